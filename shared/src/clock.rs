@@ -1,0 +1,10 @@
+//! The one time base every stage stamps its samples with.
+
+/// Nanoseconds of `CLOCK_MONOTONIC`. Every process reads the same kernel clock, so
+/// stamps taken in different processes can be subtracted to get a stage latency.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}

@@ -1,0 +1,13 @@
+//! The cdhrm message contract: every sample that crosses a process boundary, the
+//! capacities that size them, the service names they travel under, and the arm's
+//! configuration. Every other crate depends on this one and on nothing of each other's
+//! wire types, so a payload is defined exactly once (iceoryx2 refuses to connect two
+//! binaries whose payload types differ).
+
+pub mod clock;
+pub mod config;
+pub mod messages;
+pub mod services;
+
+pub use config::{ArmConfig, Config, ConfigError, FieldError, JointLimits};
+pub use messages::*;

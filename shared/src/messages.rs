@@ -1,0 +1,317 @@
+//! Fixed-size samples of the data flow (ARCHITECTURE.md):
+//!
+//! ```text
+//! planner --TaskSetpoint--> kinematics --CableSetpoint--> servo --ActuatorCommand--> hal-sim
+//!                                                           ^                           |
+//!                                                           +-------SensorFeedback------+
+//! every process --Health-->; servo --ServoStatus-->; kinematics --PoseEstimate-->
+//! ```
+//!
+//! Every payload is `#[repr(C)]`, `Copy`, pointer-free and sized by the capacity
+//! constants below, with an active-count field saying how much of each array is used.
+//! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::clock::monotonic_ns`]); a stamp of
+//! 0 means "not taken". Units are SI.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Most joints any message can carry. The prototype has 5; 64 leaves room for long
+/// arms (the kinematics benchmarks go to 50) at a few KiB per sample.
+pub const MAX_JOINTS: usize = 64;
+/// Three cables per joint.
+pub const MAX_CABLES: usize = 3 * MAX_JOINTS;
+/// Two angles (alpha, beta) per joint, ordered `[a1, b1, a2, b2, ...]`.
+pub const MAX_ANGLES: usize = 2 * MAX_JOINTS;
+
+/// A sample whose active count exceeds its capacity is malformed and must be dropped.
+pub trait ActiveCount {
+    /// The count field as sent.
+    fn active_count(&self) -> usize;
+    /// The capacity of the arrays the count indexes.
+    fn capacity(&self) -> usize;
+    fn count_is_valid(&self) -> bool {
+        self.active_count() <= self.capacity()
+    }
+}
+
+/// A pose-space target for one tick, from the planner.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct TaskSetpoint {
+    /// The hardware tick this setpoint is meant for.
+    pub tick: u64,
+    /// When the planner published it (origin of the setpoint chain).
+    pub planner_published_ns: u64,
+    /// End-effector position in the base frame, m.
+    pub position: [f64; 3],
+    /// End-effector velocity, m/s (for feed-forward).
+    pub velocity: [f64; 3],
+    /// Desired tool-axis direction (unit vector), used when `has_direction != 0`.
+    pub direction: [f64; 3],
+    pub has_direction: u8,
+    /// 1 when the pen (or tool) is down: the stroke is part of the task.
+    pub tool_down: u8,
+    /// 1 on the trajectory's last setpoint.
+    pub last: u8,
+    pub _pad: [u8; 5],
+    /// Index of this setpoint in its trajectory.
+    pub sequence: u64,
+}
+
+/// Cable displacement setpoints for one tick, from the IK/cable solver.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct CableSetpoint {
+    pub tick: u64,
+    pub planner_published_ns: u64,
+    pub kinematics_received_ns: u64,
+    pub kinematics_published_ns: u64,
+    /// Active cables (3N).
+    pub cable_count: u32,
+    /// Active angles (2N).
+    pub angle_count: u32,
+    /// Desired displacement from the straight pose, L(q) - L(0), m.
+    pub displacement: [f64; MAX_CABLES],
+    /// Desired displacement rate, m/s.
+    pub rate: [f64; MAX_CABLES],
+    /// The joint angles the displacements come from, rad.
+    pub angles: [f64; MAX_ANGLES],
+    /// 0 when the task point was unreachable and the nearest reachable one was sent.
+    pub reachable: u8,
+    pub _pad: [u8; 7],
+    /// Distance between the commanded and the reached task point, m.
+    pub position_error: f64,
+}
+
+/// Drive set values for one tick, from the servo to the DAQ's analog outputs.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ActuatorCommand {
+    /// The feedback tick this command answers.
+    pub tick: u64,
+    /// Copied from the feedback it answers: when the DAQ took the sample.
+    pub sampled_ns: u64,
+    pub servo_received_ns: u64,
+    pub servo_published_ns: u64,
+    pub cable_count: u32,
+    pub _pad: u32,
+    /// ESCON speed set value at the DAQ analog output, V (±10 V range).
+    pub set_value_v: [f64; MAX_CABLES],
+    /// Drive enable line per cable: 1 enabled, 0 disabled.
+    pub enable: [u8; MAX_CABLES],
+}
+
+/// What the DAQ measured on one hardware tick.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SensorFeedback {
+    /// Hardware sample-clock tick number.
+    pub tick: u64,
+    /// When the DAQ took the sample (origin of the control chain).
+    pub sampled_ns: u64,
+    pub published_ns: u64,
+    pub cable_count: u32,
+    /// 1 when the DAQ watchdog has expired and outputs are in their expiration state.
+    pub watchdog_expired: u8,
+    pub _pad: [u8; 3],
+    /// Raw LM10 counts after 4X quadrature decoding.
+    pub encoder_counts: [i64; MAX_CABLES],
+    /// Measured cable (slider) displacement from the straight pose, m.
+    pub displacement: [f64; MAX_CABLES],
+    /// Drive enable state read back per cable.
+    pub drive_enabled: [u8; MAX_CABLES],
+}
+
+/// The servo's per-cycle status: what it commanded and how far each cable was off.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ServoStatus {
+    pub tick: u64,
+    pub sampled_ns: u64,
+    pub servo_published_ns: u64,
+    /// Stamps of the cable setpoint the servo used this tick (0 when holding).
+    pub setpoint_planner_published_ns: u64,
+    pub setpoint_kinematics_published_ns: u64,
+    pub setpoint_received_ns: u64,
+    pub cable_count: u32,
+    /// A [`ServoMode`] as u8 (an enum read from shared memory could hold any byte).
+    pub mode: u8,
+    pub _pad: [u8; 3],
+    /// Desired displacement used this tick, m.
+    pub desired: [f64; MAX_CABLES],
+    /// Measured displacement, m.
+    pub measured: [f64; MAX_CABLES],
+    /// desired - measured, m.
+    pub error: [f64; MAX_CABLES],
+    /// Speed command before conversion to volts, m/s of slider.
+    pub command: [f64; MAX_CABLES],
+}
+
+/// How the servo is driving the cables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ServoMode {
+    /// Not commanding; drives left to the DAQ watchdog.
+    Idle = 0,
+    /// Tracking fresh setpoints.
+    Tracking = 1,
+    /// Setpoints stale or invalid: holding the last measured cable positions.
+    Holding = 2,
+}
+
+/// The pose the kinematics process estimates from the measured cables.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct PoseEstimate {
+    /// Feedback tick the estimate is from.
+    pub tick: u64,
+    pub sampled_ns: u64,
+    pub published_ns: u64,
+    pub angle_count: u32,
+    pub _pad: u32,
+    pub angles: [f64; MAX_ANGLES],
+    pub position: [f64; 3],
+    /// Rows of the base-to-end rotation.
+    pub rotation: [[f64; 3]; 3],
+    /// RMS cable residual of the estimate, m.
+    pub residual: f64,
+}
+
+/// Which process a Health sample comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ProcessKind {
+    HalSim = 0,
+    Servo = 1,
+    Kinematics = 2,
+    Planner = 3,
+    Recorder = 4,
+}
+
+/// Life-cycle state reported in Health.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ProcessState {
+    Starting = 0,
+    Ready = 1,
+    Running = 2,
+    /// Running but degraded: holding, or a neighbour is missing.
+    Degraded = 3,
+    /// A latched fault; see `last_fault`.
+    Fault = 4,
+    Stopping = 5,
+}
+
+/// Periodic liveness and counters of one process.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Health {
+    pub tick: u64,
+    pub published_ns: u64,
+    pub pid: u32,
+    /// A [`ProcessKind`] as u8.
+    pub kind: u8,
+    /// A [`ProcessState`] as u8.
+    pub state: u8,
+    pub _pad: [u8; 2],
+    /// Samples handled since start.
+    pub cycles: u64,
+    /// Inputs rejected (stale, invalid, malformed).
+    pub rejected: u64,
+    /// Deadlines missed (own overruns).
+    pub overruns: u64,
+    /// Code of the last fault (0 = none); meaning defined per process.
+    pub last_fault: u32,
+    pub _pad2: u32,
+}
+
+macro_rules! impl_u8_enum {
+    ($($ty:ident { $($variant:ident),* })*) => {$(
+        impl TryFrom<u8> for $ty {
+            type Error = u8;
+            fn try_from(v: u8) -> Result<Self, u8> {
+                $(if v == $ty::$variant as u8 { return Ok($ty::$variant); })*
+                Err(v)
+            }
+        }
+    )*};
+}
+
+impl_u8_enum! {
+    ServoMode { Idle, Tracking, Holding }
+    ProcessKind { HalSim, Servo, Kinematics, Planner, Recorder }
+    ProcessState { Starting, Ready, Running, Degraded, Fault, Stopping }
+}
+
+macro_rules! impl_active_count {
+    ($($ty:ty => $field:ident, $cap:expr;)*) => {$(
+        impl ActiveCount for $ty {
+            fn active_count(&self) -> usize { self.$field as usize }
+            fn capacity(&self) -> usize { $cap }
+        }
+    )*};
+}
+
+impl_active_count! {
+    CableSetpoint => cable_count, MAX_CABLES;
+    ActuatorCommand => cable_count, MAX_CABLES;
+    SensorFeedback => cable_count, MAX_CABLES;
+    ServoStatus => cable_count, MAX_CABLES;
+    PoseEstimate => angle_count, MAX_ANGLES;
+}
+
+impl CableSetpoint {
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            planner_published_ns: 0,
+            kinematics_received_ns: 0,
+            kinematics_published_ns: 0,
+            cable_count: 0,
+            angle_count: 0,
+            displacement: [0.0; MAX_CABLES],
+            rate: [0.0; MAX_CABLES],
+            angles: [0.0; MAX_ANGLES],
+            reachable: 1,
+            _pad: [0; 7],
+            position_error: 0.0,
+        }
+    }
+}
+
+// Compile-time checks: every payload is Copy and pointer-free (ZeroCopySend requires
+// that of every field), and has the size the other processes were built with. A size
+// change is a protocol change: update the number here on purpose, never by accident.
+const _: () = {
+    const fn payload<T: Copy + ZeroCopySend>(expected: usize) {
+        assert!(core::mem::size_of::<T>() == expected);
+        assert!(core::mem::align_of::<T>() == 8);
+    }
+    payload::<TaskSetpoint>(104);
+    payload::<CableSetpoint>(40 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 16);
+    payload::<ActuatorCommand>(40 + 9 * MAX_CABLES);
+    payload::<SensorFeedback>(32 + 17 * MAX_CABLES);
+    payload::<ServoStatus>(56 + 32 * MAX_CABLES);
+    payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
+    payload::<Health>(56);
+};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn enums_round_trip_and_reject_unknown_bytes() {
+        assert_eq!(ServoMode::try_from(ServoMode::Holding as u8), Ok(ServoMode::Holding));
+        assert_eq!(ProcessState::try_from(4), Ok(ProcessState::Fault));
+        assert_eq!(ProcessKind::try_from(200), Err(200));
+    }
+
+    #[test]
+    fn oversize_count_is_invalid() {
+        let mut s = CableSetpoint::zeroed();
+        s.cable_count = 15;
+        assert!(s.count_is_valid());
+        s.cable_count = (MAX_CABLES + 1) as u32;
+        assert!(!s.count_is_valid());
+    }
+}

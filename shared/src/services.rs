@@ -1,0 +1,67 @@
+//! Service names, in one place. Every name sits under a run's domain prefix so that
+//! parallel tests and a live deployment on the same machine never meet.
+
+/// One iceoryx2 publish-subscribe topic of the data flow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    TaskSetpoint,
+    CableSetpoint,
+    ActuatorCommand,
+    SensorFeedback,
+    ServoStatus,
+    PoseEstimate,
+    Health,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 7] = [
+        Topic::TaskSetpoint,
+        Topic::CableSetpoint,
+        Topic::ActuatorCommand,
+        Topic::SensorFeedback,
+        Topic::ServoStatus,
+        Topic::PoseEstimate,
+        Topic::Health,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Topic::TaskSetpoint => "task_setpoint",
+            Topic::CableSetpoint => "cable_setpoint",
+            Topic::ActuatorCommand => "actuator_command",
+            Topic::SensorFeedback => "sensor_feedback",
+            Topic::ServoStatus => "servo_status",
+            Topic::PoseEstimate => "pose_estimate",
+            Topic::Health => "health",
+        }
+    }
+}
+
+/// The domain used when none is given: a deployment on the base controller.
+pub const DEFAULT_DOMAIN: &str = "cdhrm";
+
+/// Full service name of `topic` in `domain`, e.g. `cdhrm/sensor_feedback`.
+pub fn service_name(domain: &str, topic: Topic) -> String {
+    format!("{domain}/{}", topic.as_str())
+}
+
+/// Name of the event service that wakes the consumer of `topic`.
+pub fn event_name(domain: &str, topic: Topic) -> String {
+    format!("{domain}/{}.event", topic.as_str())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_unique_and_prefixed() {
+        let mut names: Vec<String> = Topic::ALL.iter().map(|t| service_name("run7", *t)).collect();
+        names.extend(Topic::ALL.iter().map(|t| event_name("run7", *t)));
+        assert!(names.iter().all(|n| n.starts_with("run7/")));
+        let count = names.len();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), count);
+    }
+}
