@@ -1,0 +1,447 @@
+//! Forward kinematics of the chain: eqs (1)-(7) of EQUATIONS.md and their Jacobians.
+//!
+//! Joint `i` (0-based here; the paper's `i + 1`) maps frame I_i to frame J_i by
+//! `transl(D) · R_i · transl(D)`, with `R_i = Rz(a)·Ry(b)` for the paper's odd joints and
+//! `Ry(b)·Rz(a)` for its even ones; each tube then adds `transl(H)`. All world quantities
+//! below are in the base frame I_1.
+
+use cdhrm_shared::{ArmConfig, JointLimits};
+use nalgebra::{DMatrix, Matrix3, Matrix4, Vector3};
+
+/// The arm's geometry, precomputed for fast evaluation.
+#[derive(Debug, Clone)]
+pub struct Chain {
+    joints: usize,
+    d: f64,
+    h: f64,
+    limits: Vec<JointLimits>,
+    /// Per cable r: hole vector p minus / plus D·x, and the joint (0-based) it ends at.
+    cables: Vec<CableGeometry>,
+    /// 2(R² + D²): the squared span is this minus 2·uᵀ·R_i·w (see `span`).
+    span_offset: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct CableGeometry {
+    /// p - D·x: the hole as seen from the universal joint's centre, proximal side.
+    u: Vector3<f64>,
+    /// p + D·x: the hole as seen from the centre, distal side, before rotation.
+    w: Vector3<f64>,
+    /// Joint k (0-based) this cable terminates at.
+    joint: usize,
+}
+
+/// Position and rotation of a frame in the base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub position: Vector3<f64>,
+    pub rotation: Matrix3<f64>,
+}
+
+impl Pose {
+    /// The tool axis: the x axis of the end frame (the tube axis).
+    pub fn axis(&self) -> Vector3<f64> {
+        self.rotation.column(0).into_owned()
+    }
+}
+
+/// Every frame of one configuration, kept so Jacobians need no second FK pass.
+#[derive(Debug, Clone, Default)]
+pub struct Frames {
+    /// `rotation[i]`: base-to-frame-I_{i+1} rotation, i = 0..=N (0 is the identity).
+    pub rotation: Vec<Matrix3<f64>>,
+    /// `origin[i]`: origin of frame I_{i+1}; `origin[N]` is the end-effector.
+    pub origin: Vec<Vector3<f64>>,
+    /// `centre[i]`: centre of universal joint i.
+    pub centre: Vec<Vector3<f64>>,
+    /// `local[i]`: R_i of joint i alone.
+    pub local: Vec<Matrix3<f64>>,
+    /// `trig[i]` = (sin a, cos a, sin b, cos b) of joint i.
+    pub trig: Vec<[f64; 4]>,
+}
+
+impl Frames {
+    pub fn end(&self) -> Pose {
+        let n = self.origin.len() - 1;
+        Pose { position: self.origin[n], rotation: self.rotation[n] }
+    }
+}
+
+/// The paper's odd joints (1, 3, 5, ...) are 0-based even indices.
+fn is_paper_odd(i: usize) -> bool {
+    i % 2 == 0
+}
+
+fn rot_z(s: f64, c: f64) -> Matrix3<f64> {
+    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+}
+fn rot_y(s: f64, c: f64) -> Matrix3<f64> {
+    Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
+}
+/// d/da of rot_z(a).
+fn drot_z(s: f64, c: f64) -> Matrix3<f64> {
+    Matrix3::new(-s, -c, 0.0, c, -s, 0.0, 0.0, 0.0, 0.0)
+}
+/// d/db of rot_y(b).
+fn drot_y(s: f64, c: f64) -> Matrix3<f64> {
+    Matrix3::new(-s, 0.0, c, 0.0, 0.0, 0.0, -c, 0.0, -s)
+}
+
+impl Chain {
+    /// The chain of a configuration. The config is assumed validated
+    /// ([`cdhrm_shared::Config::validated`]); N may exceed the message capacity here,
+    /// the library itself has no limit.
+    pub fn new(arm: &ArmConfig) -> Self {
+        let n = arm.joints;
+        let (r, d) = (arm.tube_radius_m, arm.joint_offset_m);
+        let mut cables = Vec::with_capacity(3 * n);
+        for k in 0..n {
+            for j in 0..3 {
+                // Eq (3): phi_{j,k} = k·360°/M + (j-1)·120°, with the paper's 1-based k, j.
+                let phi = (k + 1) as f64 * std::f64::consts::TAU / arm.holes as f64
+                    + j as f64 * std::f64::consts::TAU / 3.0;
+                // Eq (4): the hole in every plate the cable crosses.
+                let p = Vector3::new(0.0, r * phi.cos(), -r * phi.sin());
+                let dx = Vector3::new(d, 0.0, 0.0);
+                cables.push(CableGeometry { u: p - dx, w: p + dx, joint: k });
+            }
+        }
+        Self {
+            joints: n,
+            d,
+            h: arm.tube_length_m,
+            limits: (0..n).map(|k| arm.limits(k)).collect(),
+            cables,
+            span_offset: 2.0 * (r * r + d * d),
+        }
+    }
+
+    pub fn joints(&self) -> usize {
+        self.joints
+    }
+    pub fn angle_count(&self) -> usize {
+        2 * self.joints
+    }
+    pub fn cable_count(&self) -> usize {
+        3 * self.joints
+    }
+    pub fn limits(&self) -> &[JointLimits] {
+        &self.limits
+    }
+    /// Joint centre to joint centre, 2D + H.
+    pub fn link_length(&self) -> f64 {
+        2.0 * self.d + self.h
+    }
+    /// Last joint centre to the end-effector, D + H.
+    pub fn tip_length(&self) -> f64 {
+        self.d + self.h
+    }
+    /// Reach of the straight arm, N·(2D + H).
+    pub fn straight_length(&self) -> f64 {
+        self.joints as f64 * self.link_length()
+    }
+    /// Each cable's length at the straight pose: k·(2D + H) for a cable of joint k.
+    pub fn straight_cable_length(&self, cable: usize) -> f64 {
+        (self.cables[cable].joint + 1) as f64 * self.link_length()
+    }
+
+    /// Lower and upper bound of angle index `m` (`a_k` at 2k, `b_k` at 2k+1).
+    pub fn angle_bounds(&self, m: usize) -> (f64, f64) {
+        let l = &self.limits[m / 2];
+        if m % 2 == 0 {
+            (l.alpha_min_rad, l.alpha_max_rad)
+        } else {
+            (l.beta_min_rad, l.beta_max_rad)
+        }
+    }
+
+    /// Clamp every angle into its limits (non-finite angles become 0).
+    pub fn clamp_to_limits(&self, q: &mut [f64]) {
+        for (m, v) in q.iter_mut().enumerate() {
+            let (lo, hi) = self.angle_bounds(m);
+            *v = if v.is_finite() { v.clamp(lo, hi) } else { 0.0 };
+        }
+    }
+
+    /// The first angle outside its limits: (index, value, lo, hi).
+    pub fn first_limit_violation(&self, q: &[f64]) -> Option<(usize, f64, f64, f64)> {
+        q.iter().enumerate().find_map(|(m, &v)| {
+            let (lo, hi) = self.angle_bounds(m);
+            (!(lo..=hi).contains(&v)).then_some((m, v, lo, hi))
+        })
+    }
+
+    /// R_i of joint `i` (0-based) from its sines and cosines.
+    fn local_rotation(i: usize, [sa, ca, sb, cb]: [f64; 4]) -> Matrix3<f64> {
+        if is_paper_odd(i) {
+            rot_z(sa, ca) * rot_y(sb, cb)
+        } else {
+            rot_y(sb, cb) * rot_z(sa, ca)
+        }
+    }
+
+    /// d R_i / d a and d R_i / d b.
+    fn local_rotation_derivatives(i: usize, [sa, ca, sb, cb]: [f64; 4]) -> (Matrix3<f64>, Matrix3<f64>) {
+        if is_paper_odd(i) {
+            (drot_z(sa, ca) * rot_y(sb, cb), rot_z(sa, ca) * drot_y(sb, cb))
+        } else {
+            (rot_y(sb, cb) * drot_z(sa, ca), drot_y(sb, cb) * rot_z(sa, ca))
+        }
+    }
+
+    /// Eqs (1)/(2): the homogeneous transform I_i -> J_i of joint `i` (0-based).
+    pub fn joint_transform(&self, i: usize, a: f64, b: f64) -> Matrix4<f64> {
+        let (sa, ca) = a.sin_cos();
+        let (sb, cb) = b.sin_cos();
+        let r = Self::local_rotation(i, [sa, ca, sb, cb]);
+        let p = Vector3::new(self.d, 0.0, 0.0) + r * Vector3::new(self.d, 0.0, 0.0);
+        let mut t = Matrix4::identity();
+        t.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+        t.fixed_view_mut::<3, 1>(0, 3).copy_from(&p);
+        t
+    }
+
+    /// Eq (7): every frame for angles `q` (length 2N), into `frames` (reused, no
+    /// allocation once sized).
+    pub fn frames_into(&self, q: &[f64], frames: &mut Frames) {
+        assert_eq!(q.len(), self.angle_count(), "angle vector length");
+        let n = self.joints;
+        frames.rotation.resize(n + 1, Matrix3::identity());
+        frames.origin.resize(n + 1, Vector3::zeros());
+        frames.centre.resize(n, Vector3::zeros());
+        frames.local.resize(n, Matrix3::identity());
+        frames.trig.resize(n, [0.0; 4]);
+        frames.rotation[0] = Matrix3::identity();
+        frames.origin[0] = Vector3::zeros();
+        for i in 0..n {
+            let (sa, ca) = q[2 * i].sin_cos();
+            let (sb, cb) = q[2 * i + 1].sin_cos();
+            let trig = [sa, ca, sb, cb];
+            let local = Self::local_rotation(i, trig);
+            let prev = frames.rotation[i];
+            let centre = frames.origin[i] + prev.column(0) * self.d;
+            let rot = prev * local;
+            frames.origin[i + 1] = centre + rot.column(0) * (self.d + self.h);
+            frames.centre[i] = centre;
+            frames.rotation[i + 1] = rot;
+            frames.local[i] = local;
+            frames.trig[i] = trig;
+        }
+    }
+
+    /// All frames, allocated.
+    pub fn frames(&self, q: &[f64]) -> Frames {
+        let mut f = Frames::default();
+        self.frames_into(q, &mut f);
+        f
+    }
+
+    /// Eq (7): the end-effector pose T_0^N.
+    pub fn forward(&self, q: &[f64]) -> Pose {
+        self.frames(q).end()
+    }
+
+    /// Eq (5): span of cable `c` across joint `i` with rotation `local`:
+    /// ‖T_i·p − p‖ = ‖D·x + R_i(p + D·x) − p‖ = ‖R_i·w − u‖, and since ‖R_i·w‖ = ‖w‖ and
+    /// ‖u‖ = ‖w‖ = √(R² + D²), its square is 2(R² + D²) − 2·uᵀ·R_i·w.
+    #[inline]
+    fn span(&self, c: &CableGeometry, local: &Matrix3<f64>) -> f64 {
+        (self.span_offset - 2.0 * c.u.dot(&(local * c.w))).max(0.0).sqrt()
+    }
+
+    /// Eq (6): every cable's length from the joints' rotations in `frames`.
+    pub fn cable_lengths_from(&self, frames: &Frames, out: &mut [f64]) {
+        assert_eq!(out.len(), self.cable_count(), "cable vector length");
+        for (len, c) in out.iter_mut().zip(&self.cables) {
+            let spans: f64 = frames.local[..=c.joint].iter().map(|local| self.span(c, local)).sum();
+            *len = spans + (c.joint + 1) as f64 * self.h;
+        }
+    }
+
+    /// Cable lengths for angles `q`.
+    pub fn cable_lengths(&self, q: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.cable_count()];
+        self.cable_lengths_from(&self.frames(q), &mut out);
+        out
+    }
+
+    /// Cable displacements from the straight pose, L(q) − L(0), from `frames`.
+    pub fn cable_displacements_from(&self, frames: &Frames, out: &mut [f64]) {
+        assert_eq!(out.len(), self.cable_count(), "cable vector length");
+        let two_d = 2.0 * self.d;
+        for (disp, c) in out.iter_mut().zip(&self.cables) {
+            // Summing (span − 2D) rather than subtracting k(2D + H) at the end keeps the
+            // small displacement free of the large lengths' rounding.
+            *disp = frames.local[..=c.joint].iter().map(|local| self.span(c, local) - two_d).sum();
+        }
+    }
+
+    /// Cable displacements for angles `q`.
+    pub fn cable_displacements(&self, q: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.cable_count()];
+        self.cable_displacements_from(&self.frames(q), &mut out);
+        out
+    }
+
+    /// World axis and centre of rotation of angle `m` in `frames`.
+    #[inline]
+    pub fn angle_axis(&self, frames: &Frames, m: usize) -> Vector3<f64> {
+        let i = m / 2;
+        let [sa, ca, sb, cb] = frames.trig[i];
+        let prev = &frames.rotation[i];
+        let local_axis = match (is_paper_odd(i), m % 2 == 0) {
+            // Rz(a)·Ry(b): a turns about z of I_i, b about Rz(a)·y.
+            (true, true) => Vector3::z(),
+            (true, false) => Vector3::new(-sa, ca, 0.0),
+            // Ry(b)·Rz(a): b turns about y of I_i, a about Ry(b)·z.
+            (false, true) => Vector3::new(sb, 0.0, cb),
+            (false, false) => Vector3::y(),
+        };
+        prev * local_axis
+    }
+
+    /// Analytic Jacobians of the end-effector position (3 x 2N) and of its tool axis
+    /// (3 x 2N) with respect to the angles, column by column into `position` and `axis`.
+    pub fn end_jacobians_from(&self, frames: &Frames, position: &mut [Vector3<f64>], axis: &mut [Vector3<f64>]) {
+        let end = frames.end();
+        let t = end.axis();
+        for m in 0..self.angle_count() {
+            let omega = self.angle_axis(frames, m);
+            position[m] = omega.cross(&(end.position - frames.centre[m / 2]));
+            axis[m] = omega.cross(&t);
+        }
+    }
+
+    /// The end-effector position Jacobian as a matrix (3 x 2N).
+    pub fn position_jacobian(&self, q: &[f64]) -> DMatrix<f64> {
+        self.end_jacobians(q).0
+    }
+
+    /// Position and tool-axis Jacobians as matrices (each 3 x 2N).
+    pub fn end_jacobians(&self, q: &[f64]) -> (DMatrix<f64>, DMatrix<f64>) {
+        let frames = self.frames(q);
+        let n = self.angle_count();
+        let mut p = vec![Vector3::zeros(); n];
+        let mut t = vec![Vector3::zeros(); n];
+        self.end_jacobians_from(&frames, &mut p, &mut t);
+        (DMatrix::from_fn(3, n, |r, c| p[c][r]), DMatrix::from_fn(3, n, |r, c| t[c][r]))
+    }
+
+    /// d span / d(a_i, b_i) of cable `c` across joint `i`.
+    #[inline]
+    fn span_gradient(&self, c: &CableGeometry, i: usize, frames: &Frames) -> [f64; 2] {
+        let span = self.span(c, &frames.local[i]);
+        let (da, db) = Self::local_rotation_derivatives(i, frames.trig[i]);
+        if span <= 0.0 {
+            return [0.0, 0.0];
+        }
+        [-c.u.dot(&(da * c.w)) / span, -c.u.dot(&(db * c.w)) / span]
+    }
+
+    /// Cable-length Jacobian (3N x 2N), row-major into `out`. Block lower triangular:
+    /// cable of joint k depends on joints 0..=k only.
+    pub fn cable_jacobian_from(&self, frames: &Frames, out: &mut [f64]) {
+        let n = self.angle_count();
+        assert_eq!(out.len(), self.cable_count() * n, "cable Jacobian size");
+        out.fill(0.0);
+        for (r, c) in self.cables.iter().enumerate() {
+            for i in 0..=c.joint {
+                let [ga, gb] = self.span_gradient(c, i, frames);
+                out[r * n + 2 * i] = ga;
+                out[r * n + 2 * i + 1] = gb;
+            }
+        }
+    }
+
+    /// Cable-length Jacobian as a matrix (3N x 2N).
+    pub fn cable_jacobian(&self, q: &[f64]) -> DMatrix<f64> {
+        let n = self.angle_count();
+        let mut rows = vec![0.0; self.cable_count() * n];
+        self.cable_jacobian_from(&self.frames(q), &mut rows);
+        DMatrix::from_row_slice(self.cable_count(), n, &rows)
+    }
+
+    /// Displacement of cable `cable` contributed by joint `i` alone: span − 2D, and its
+    /// gradient in (a_i, b_i). The estimator solves joint by joint with this.
+    pub(crate) fn span_term(&self, cable: usize, i: usize, a: f64, b: f64) -> (f64, [f64; 2]) {
+        let (sa, ca) = a.sin_cos();
+        let (sb, cb) = b.sin_cos();
+        let trig = [sa, ca, sb, cb];
+        let c = &self.cables[cable];
+        let local = Self::local_rotation(i, trig);
+        let span = self.span(c, &local);
+        let (da, db) = Self::local_rotation_derivatives(i, trig);
+        let g = if span > 0.0 { [-c.u.dot(&(da * c.w)) / span, -c.u.dot(&(db * c.w)) / span] } else { [0.0; 2] };
+        (span - 2.0 * self.d, g)
+    }
+
+    /// First-order sensitivity of span − 2D to (a, b) of the joint a cable crosses:
+    /// d ≈ −R·cos(phi)·a − R·sin(phi)·b, from the hole's (y, z) = (R cos phi, −R sin phi).
+    pub(crate) fn small_angle_gradient(&self, cable: usize) -> [f64; 2] {
+        let u = self.cables[cable].u;
+        [-u.y, u.z]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn prototype() -> Chain {
+        Chain::new(&ArmConfig::default())
+    }
+
+    #[test]
+    fn joint_transform_matches_the_restated_matrices() {
+        let c = prototype();
+        let (a, b, d) = (0.3_f64, -0.2_f64, 0.012);
+        let (sa, ca, sb, cb) = (a.sin(), a.cos(), b.sin(), b.cos());
+        let odd = c.joint_transform(0, a, b);
+        let expect_odd = Matrix4::new(
+            ca * cb, -sa, ca * sb, d + d * ca * cb,
+            sa * cb, ca, sa * sb, d * sa * cb,
+            -sb, 0.0, cb, -d * sb,
+            0.0, 0.0, 0.0, 1.0,
+        );
+        assert!((odd - expect_odd).abs().max() < 1e-15);
+        let even = c.joint_transform(1, a, b);
+        let expect_even = Matrix4::new(
+            cb * ca, -cb * sa, sb, d + d * cb * ca,
+            sa, ca, 0.0, d * sa,
+            -sb * ca, sb * sa, cb, -d * sb * ca,
+            0.0, 0.0, 0.0, 1.0,
+        );
+        assert!((even - expect_even).abs().max() < 1e-15);
+    }
+
+    #[test]
+    fn frames_agree_with_the_product_of_homogeneous_transforms() {
+        let c = prototype();
+        let q = [0.1, -0.2, 0.3, 0.05, -0.25, 0.15, 0.2, -0.1, 0.0, 0.4];
+        let mut t = Matrix4::identity();
+        let mut h = Matrix4::identity();
+        h[(0, 3)] = 0.106;
+        for i in 0..5 {
+            t = t * c.joint_transform(i, q[2 * i], q[2 * i + 1]) * h;
+        }
+        let pose = c.forward(&q);
+        assert!((pose.position - t.fixed_view::<3, 1>(0, 3)).norm() < 1e-15);
+        assert!((pose.rotation - t.fixed_view::<3, 3>(0, 0)).abs().max() < 1e-15);
+    }
+
+    #[test]
+    fn span_shortcut_equals_the_norm_of_eq5() {
+        let c = prototype();
+        let (a, b) = (0.35, -0.28);
+        for i in 0..2 {
+            let t = c.joint_transform(i, a, b);
+            for (r, cable) in c.cables.iter().enumerate() {
+                let p = (cable.u + cable.w) / 2.0;
+                let tp = t.fixed_view::<3, 3>(0, 0) * p + t.fixed_view::<3, 1>(0, 3);
+                let direct = (tp - p).norm();
+                let (term, _) = c.span_term(r, i, a, b);
+                assert!((term + 0.024 - direct).abs() < 1e-15, "cable {r} joint {i}");
+            }
+        }
+    }
+}

@@ -1,0 +1,647 @@
+//! Inverse kinematics of the hyper-redundant chain: 2N angles for a 3-D target position,
+//! optionally also the tool-axis direction (5 task rows).
+//!
+//! Two methods:
+//!
+//! * [`IkMethod::MinimumNorm`] (default): a damped Newton iteration on the analytic
+//!   Jacobian that solves `min ½‖q‖²  subject to  x(q) = target, q within limits`. Each
+//!   step takes the minimum-norm *posture* of the linearised constraint,
+//!   `q⁺ = Jᵀ(JJᵀ + λ²I)⁻¹(e + J·q)`, rather than the minimum-norm *increment*, so its
+//!   fixed points are exactly the constrained optimum's KKT points (q in the row space
+//!   of J). This is the redundancy resolution: least total bending, which spreads the
+//!   bend evenly along the arm instead of piling it on a few joints, and a solution that
+//!   is a smooth function of the target (implicit function theorem), so a streamed path
+//!   gives a smooth joint path with no drift from where the stream started. λ is adapted
+//!   Levenberg-Marquardt style; joints at a limit that the step would push further out
+//!   are frozen for that step (active set), and every iterate is clamped, so limits hold
+//!   strictly. An unreachable target converges to the nearest reachable point (the
+//!   damped least-squares fixed point) and is flagged.
+//!
+//! * [`IkMethod::Fabrik`]: geometric, in the spirit of the paper's Section 3.3: FABRIK on
+//!   the joint centres, which sit 2D + H apart; after every backward pass, the forward
+//!   pass turns each link direction into the universal joint's (a, b) exactly, clamps
+//!   them to the limits, and rebuilds the chain from them, so every iterate is a real
+//!   configuration. It is cheap per iteration but converges only linearly and leaves
+//!   the posture to the seed, so it is kept as the comparison (see the `ik_compare`
+//!   benchmark).
+
+use crate::chain::{Chain, Frames};
+use nalgebra::{Matrix3, Vector3};
+use std::fmt;
+
+/// Which IK algorithm to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum IkMethod {
+    #[default]
+    MinimumNorm,
+    Fabrik,
+}
+
+/// What the end-effector should reach.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkTarget {
+    /// Position in the base frame, m.
+    pub position: Vector3<f64>,
+    /// Unit tool-axis direction, if it is also prescribed.
+    pub direction: Option<Vector3<f64>>,
+}
+
+impl IkTarget {
+    pub fn position(position: Vector3<f64>) -> Self {
+        Self { position, direction: None }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkOptions {
+    pub method: IkMethod,
+    pub max_iterations: usize,
+    /// Converged when the position error is below this, m.
+    pub position_tolerance_m: f64,
+    /// Converged when the tool-axis error is below this, rad.
+    pub direction_tolerance_rad: f64,
+    /// A result whose error is above this is flagged unreachable, m.
+    pub reach_tolerance_m: f64,
+    /// Weight of one radian of tool-axis error against one metre of position error, m.
+    pub direction_weight_m: f64,
+    /// Largest posture change of any angle in one step of a warm solve, rad.
+    pub max_posture_step_rad: f64,
+    /// Largest length (2-norm over all angles) of one step, rad.
+    pub max_step_rad: f64,
+}
+
+impl Default for IkOptions {
+    fn default() -> Self {
+        Self {
+            method: IkMethod::MinimumNorm,
+            max_iterations: 200,
+            position_tolerance_m: 1e-12,
+            direction_tolerance_rad: 1e-11,
+            reach_tolerance_m: 1e-6,
+            direction_weight_m: 0.1,
+            max_step_rad: 0.5,
+            max_posture_step_rad: 2e-3,
+        }
+    }
+}
+
+/// Result of one solve. Always finite and within the joint limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IkSolution {
+    pub angles: Vec<f64>,
+    /// Where the end-effector actually is for `angles`.
+    pub position: Vector3<f64>,
+    pub position_error_m: f64,
+    /// Tool-axis error (0 when no direction was asked for), rad.
+    pub direction_error_rad: f64,
+    /// False when the target could not be reached within the reach tolerance; `angles`
+    /// are then the nearest reachable configuration found.
+    pub reachable: bool,
+    pub iterations: usize,
+}
+
+/// Input the solver refuses, naming the field and the value.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IkError {
+    NonFinite { field: &'static str, index: usize, value: f64 },
+    SeedLength { expected: usize, got: usize },
+    ZeroDirection,
+}
+
+impl fmt::Display for IkError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            IkError::NonFinite { field, index, value } => write!(f, "{field}[{index}] = {value} is not finite"),
+            IkError::SeedLength { expected, got } => {
+                write!(f, "seed has {got} angles, the arm has {expected} (2 per joint)")
+            }
+            IkError::ZeroDirection => write!(f, "direction has zero length"),
+        }
+    }
+}
+
+impl std::error::Error for IkError {}
+
+/// Rows of the task: 3 of position, plus 2 of tool axis when it is prescribed.
+const MAX_ROWS: usize = 5;
+type Column = [f64; MAX_ROWS];
+
+const LAMBDA_MIN: f64 = 1e-9;
+const LAMBDA_MAX: f64 = 1e3;
+/// Regularisation of the posture projector, m: keeps it bounded at singular poses
+/// (its eigenvalues stay in [0, 1]) while exact elsewhere to ~(μ/σ)².
+const POSTURE_DAMPING_M: f64 = 1e-9;
+/// A posture this close to its optimum is left alone when already on target, rad.
+const POSTURE_SETTLED_RAD: f64 = 1e-9;
+/// Re-solves per step after stopping joints on their limits.
+const MAX_CLAMP_PASSES: usize = 6;
+/// Below this error a step that raises the error slightly is still taken: near the
+/// constraint the posture steps move along it, and their second-order error is mended
+/// by the next step.
+const ACCEPT_BAND_M: f64 = 1e-5;
+/// Below this task error the steps leave the posture alone (see `minimum_norm`), m.
+const POLISH_BELOW_M: f64 = 1e-7;
+/// See `minimum_norm`.
+const POSTURE_FIGHTS: usize = 4;
+/// FABRIK passes without a better error before it gives up (it creeps near the
+/// straight pose, so it gets longer than the Newton method).
+const FABRIK_STALL_STEPS: usize = 30;
+/// Steps without a better error before an unreachable target is given up on.
+const STALL_STEPS: usize = 8;
+/// Angle of the bend put into an exactly straight seed, rad: at q = 0 the Jacobian has
+/// no row along the arm, so a straight seed could never shorten the reach.
+const STRAIGHT_SEED_BEND_RAD: f64 = 0.02;
+
+/// Restart seeds (bend per joint, turn of its plane), tried in order while the target
+/// is not reached: toward the target harder, then curled away and back (an S or a hook).
+const RESTART_SEEDS: [(f64, f64); 4] = [(0.15, 0.0), (0.3, 0.0), (0.15, std::f64::consts::PI), (0.15, 1.5)];
+
+/// A reusable solver: owns the chain and every buffer, so warm-started streaming
+/// allocates nothing but the returned angles.
+#[derive(Debug, Clone)]
+pub struct IkSolver {
+    chain: Chain,
+    pub options: IkOptions,
+    frames: Frames,
+    trial_frames: Frames,
+    columns: Vec<Column>,
+    q: Vec<f64>,
+    trial: Vec<f64>,
+    step: Vec<f64>,
+    free: Vec<bool>,
+    points: Vec<Vector3<f64>>,
+}
+
+/// Task error at one configuration.
+#[derive(Debug, Clone, Copy)]
+struct TaskError {
+    rows: Column,
+    position_m: f64,
+    direction_rad: f64,
+    /// Weighted norm of `rows`: what the iteration decreases.
+    merit: f64,
+}
+
+/// The target with the precomputed basis of the plane normal to its direction.
+struct Goal {
+    position: Vector3<f64>,
+    direction: Option<(Vector3<f64>, [Vector3<f64>; 2])>,
+    weight: f64,
+}
+
+impl Goal {
+    fn rows(&self) -> usize {
+        if self.direction.is_some() {
+            5
+        } else {
+            3
+        }
+    }
+
+    fn error(&self, frames: &Frames) -> TaskError {
+        let end = frames.end();
+        let dp = self.position - end.position;
+        let mut rows = [dp.x, dp.y, dp.z, 0.0, 0.0];
+        let position_m = dp.norm();
+        let mut direction_rad = 0.0;
+        if let Some((goal, [u1, u2])) = &self.direction {
+            let t = end.axis();
+            // Tangent-plane coordinates of t, scaled to the geodesic angle so that the
+            // error keeps growing past 90° instead of shrinking again.
+            let (c1, c2) = (u1.dot(&t), u2.dot(&t));
+            let sin = (c1 * c1 + c2 * c2).sqrt();
+            direction_rad = sin.atan2(goal.dot(&t));
+            let scale = if sin > 1e-300 { direction_rad / sin } else { 1.0 };
+            rows[3] = -c1 * scale * self.weight;
+            rows[4] = -c2 * scale * self.weight;
+        }
+        let merit = rows.iter().map(|r| r * r).sum::<f64>().sqrt();
+        TaskError { rows, position_m, direction_rad, merit }
+    }
+}
+
+impl IkSolver {
+    pub fn new(chain: Chain) -> Self {
+        let n = chain.angle_count();
+        Self {
+            frames: Frames::default(),
+            trial_frames: Frames::default(),
+            columns: vec![[0.0; MAX_ROWS]; n],
+            q: vec![0.0; n],
+            trial: vec![0.0; n],
+            step: vec![0.0; n],
+            free: vec![true; n],
+            points: vec![Vector3::zeros(); chain.joints() + 1],
+            options: IkOptions::default(),
+            chain,
+        }
+    }
+
+    pub fn with_options(chain: Chain, options: IkOptions) -> Self {
+        let mut s = Self::new(chain);
+        s.options = options;
+        s
+    }
+
+    pub fn chain(&self) -> &Chain {
+        &self.chain
+    }
+
+    /// Solve for `target` starting from `seed` (2N angles; the previous solution when
+    /// streaming, all zeros for a cold solve). Refuses non-finite input; never returns
+    /// NaN or out-of-limit angles.
+    pub fn solve(&mut self, target: &IkTarget, seed: &[f64]) -> Result<IkSolution, IkError> {
+        let n = self.chain.angle_count();
+        if seed.len() != n {
+            return Err(IkError::SeedLength { expected: n, got: seed.len() });
+        }
+        check_finite("target", target.position.as_slice())?;
+        check_finite("seed", seed)?;
+        let direction = match target.direction {
+            None => None,
+            Some(d) => {
+                check_finite("direction", d.as_slice())?;
+                let norm = d.norm();
+                if norm < 1e-12 {
+                    return Err(IkError::ZeroDirection);
+                }
+                let d = d / norm;
+                Some((d, tangent_basis(&d)))
+            }
+        };
+        let goal = Goal { position: target.position, direction, weight: self.options.direction_weight_m };
+        self.q.copy_from_slice(seed);
+        self.chain.clamp_to_limits(&mut self.q);
+        let cold = self.q.iter().all(|v| v.abs() < 1e-9);
+        if cold {
+            self.prebend(&goal.position, STRAIGHT_SEED_BEND_RAD, 0.0);
+        }
+        let (mut error, mut iterations) = self.run(&goal, cold);
+        // A cold solve that ends in a local minimum (the limits fold the reachable
+        // set's boundary) restarts from a few deterministic seeds and keeps the best.
+        // A warm solve never does: streaming must not jump to another posture, so it
+        // returns the nearest reachable point near its seed, flagged.
+        let mut restart = 0;
+        while cold && !self.is_reachable(&goal, &error) && restart < RESTART_SEEDS.len() {
+            let best = (self.q.clone(), error);
+            let (bend, turn) = RESTART_SEEDS[restart];
+            restart += 1;
+            self.prebend(&goal.position, bend, turn);
+            if goal.direction.is_some() && restart == 1 {
+                // Reach the point first; its posture is a good seed for the axis.
+                let point = Goal { position: goal.position, direction: None, weight: goal.weight };
+                iterations += self.run(&point, cold).1;
+            }
+            let (e, it) = self.run(&goal, cold);
+            iterations += it;
+            error = e;
+            if best.1.merit < error.merit {
+                self.q = best.0;
+                error = best.1;
+            }
+        }
+        self.chain.frames_into(&self.q, &mut self.frames);
+        let reachable = self.is_reachable(&goal, &error);
+        Ok(IkSolution {
+            angles: self.q.clone(),
+            position: self.frames.end().position,
+            position_error_m: error.position_m,
+            direction_error_rad: error.direction_rad,
+            reachable,
+            iterations,
+        })
+    }
+
+    fn is_reachable(&self, goal: &Goal, error: &TaskError) -> bool {
+        error.position_m <= self.options.reach_tolerance_m
+            && (goal.direction.is_none() || error.direction_rad * goal.weight <= self.options.reach_tolerance_m)
+    }
+
+    fn run(&mut self, goal: &Goal, cold: bool) -> (TaskError, usize) {
+        match self.options.method {
+            IkMethod::MinimumNorm => self.minimum_norm(goal, cold),
+            IkMethod::Fabrik => self.fabrik(goal),
+        }
+    }
+
+    /// Seed every joint with the same bend of `bend` rad, in the plane of the target's
+    /// lateral offset turned by `turn` rad about the base axis.
+    fn prebend(&mut self, target: &Vector3<f64>, bend: f64, turn: f64) {
+        let lateral = (target.y * target.y + target.z * target.z).sqrt();
+        let plane = if lateral > 1e-9 { target.z.atan2(target.y) } else { 0.0 } + turn;
+        // a turns the arm toward +y, b toward −z (small-angle reading of eqs 1-2).
+        for i in 0..self.chain.joints() {
+            self.q[2 * i] = bend * plane.cos();
+            self.q[2 * i + 1] = -bend * plane.sin();
+        }
+        self.chain.clamp_to_limits(&mut self.q);
+    }
+
+    fn minimum_norm(&mut self, goal: &Goal, cold: bool) -> (TaskError, usize) {
+        let opts = self.options;
+        // Streaming: the posture drifts toward its optimum at a bounded rate, so a limit
+        // that engages or lets go bends the joint path instead of kinking it.
+        let posture_cap = if cold { f64::INFINITY } else { opts.max_posture_step_rad };
+        self.chain.frames_into(&self.q, &mut self.frames);
+        let mut error = goal.error(&self.frames);
+        let mut lambda = LAMBDA_MIN;
+        let mut posture_gain = 1.0;
+        // Posture steps that raised the error near the target (taken or refused): past
+        // POSTURE_FIGHTS the posture and the limits are at odds, and the solve finishes
+        // on the task alone.
+        let mut fights = 0;
+        let mut best_merit = error.merit;
+        let mut stalled = 0;
+        let mut iterations = 0;
+        while iterations < opts.max_iterations {
+            let on_target =
+                error.position_m < opts.position_tolerance_m && error.direction_rad < opts.direction_tolerance_rad;
+            if on_target && iterations > 0 {
+                break;
+            }
+            // The posture moves on the first step and, in a cold solve, while far from
+            // the target; the rest are plain Newton steps, which converge quadratically
+            // where the posture's own (linear) convergence would not. A warm solve thus
+            // moves the posture by at most one capped step per call.
+            let gain =
+                if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { posture_gain } else { 0.0 };
+            self.fill_columns(goal);
+            let posture_move = self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain, posture_cap);
+            if on_target && posture_move < POSTURE_SETTLED_RAD {
+                break;
+            }
+            iterations += 1;
+            for ((t, q), s) in self.trial.iter_mut().zip(&self.q).zip(&self.step) {
+                *t = q + s;
+            }
+            self.chain.clamp_to_limits(&mut self.trial);
+            self.chain.frames_into(&self.trial, &mut self.trial_frames);
+            let trial_error = goal.error(&self.trial_frames);
+            let raised = trial_error.merit > error.merit;
+            if raised && gain > 0.0 && error.merit < ACCEPT_BAND_M {
+                fights += 1;
+                if fights >= POSTURE_FIGHTS {
+                    posture_gain = 0.0;
+                }
+            }
+            if !raised || (gain > 0.0 && trial_error.merit < ACCEPT_BAND_M) {
+                std::mem::swap(&mut self.q, &mut self.trial);
+                std::mem::swap(&mut self.frames, &mut self.trial_frames);
+                error = trial_error;
+                lambda = (lambda * 0.1).max(LAMBDA_MIN);
+                if posture_gain > 0.0 {
+                    posture_gain = (posture_gain * 2.0).min(1.0);
+                }
+                // An unreachable target: accepted steps stop lowering the error.
+                if error.merit < best_merit * (1.0 - 1e-9) {
+                    best_merit = error.merit;
+                    stalled = 0;
+                } else if error.merit > ACCEPT_BAND_M {
+                    stalled += 1;
+                    if stalled >= STALL_STEPS {
+                        break;
+                    }
+                }
+            } else {
+                // Too long a step: damp the task part and shorten the posture part.
+                lambda = (lambda * 10.0).max(1e-4);
+                posture_gain *= 0.5;
+                if lambda > LAMBDA_MAX {
+                    break;
+                }
+            }
+        }
+        (error, iterations)
+    }
+
+    /// Jacobian columns of the task rows at `self.frames`.
+    fn fill_columns(&mut self, goal: &Goal) {
+        let frames = &self.frames;
+        let end = frames.end();
+        let t = end.axis();
+        for (m, col) in self.columns.iter_mut().enumerate() {
+            let omega = self.chain.angle_axis(frames, m);
+            let dp = omega.cross(&(end.position - frames.centre[m / 2]));
+            col[0] = dp.x;
+            col[1] = dp.y;
+            col[2] = dp.z;
+            if let Some((_, [u1, u2])) = &goal.direction {
+                let dt = omega.cross(&t);
+                col[3] = u1.dot(&dt) * goal.weight;
+                col[4] = u2.dot(&dt) * goal.weight;
+            }
+        }
+    }
+
+    /// One step into `self.step`: the damped task step `Jᵀ(JJᵀ + λ²I)⁻¹e` plus
+    /// `gain` times the posture step `−(I − Jᵀ(JJᵀ + μ²I)⁻¹J)·q`, which moves along the
+    /// linearised constraint toward the least-bending posture (at gain 1 the sum lands
+    /// on the linearised problem's minimum-norm point). A joint whose step would leave
+    /// its limits is stopped on the limit and the others are solved again with that
+    /// fixed motion taken out of the task (clamping loop), so the step stays consistent
+    /// with the linearised task instead of being cut afterwards.
+    /// Returns the largest posture component asked for (before the cap).
+    fn minimum_norm_step(&mut self, rows: usize, e: &Column, lambda: f64, gain: f64, posture_cap: f64) -> f64 {
+        self.free.fill(true);
+        self.step.fill(0.0);
+        let mut posture_move = 0.0_f64;
+        for _pass in 0..=self.q.len().min(MAX_CLAMP_PASSES) {
+            // G = J_f J_fᵀ and J_f q_f over the free columns; the task less the motion
+            // of the clamped ones.
+            let mut g = [[0.0; MAX_ROWS]; MAX_ROWS];
+            let mut jq = [0.0; MAX_ROWS];
+            let mut task_rhs = *e;
+            for ((col, &q), (&free, &fixed)) in self.columns.iter().zip(&self.q).zip(self.free.iter().zip(&self.step)) {
+                if !free {
+                    for r in 0..rows {
+                        task_rhs[r] -= col[r] * fixed;
+                    }
+                    continue;
+                }
+                for r in 0..rows {
+                    jq[r] += col[r] * q;
+                    for c in 0..=r {
+                        g[r][c] += col[r] * col[c];
+                    }
+                }
+            }
+            let damped_solve = |mut rhs: Column, damping: f64| {
+                let mut a = g;
+                for (r, row) in a.iter_mut().enumerate().take(rows) {
+                    row[r] += damping * damping;
+                }
+                cholesky_solve(&mut a, &mut rhs, rows);
+                rhs
+            };
+            let y_task = damped_solve(task_rhs, lambda);
+            let y_posture = if gain > 0.0 { damped_solve(jq, POSTURE_DAMPING_M) } else { [0.0; MAX_ROWS] };
+            let posture_of = |m: usize| {
+                let col = &self.columns[m];
+                (0..rows).map(|r| col[r] * y_posture[r]).sum::<f64>() - self.q[m]
+            };
+            let mut gain = gain;
+            if gain > 0.0 {
+                posture_move =
+                    (0..self.q.len()).filter(|&m| self.free[m]).fold(0.0_f64, |l, m| l.max(posture_of(m).abs()));
+                if posture_move * gain > posture_cap {
+                    gain = posture_cap / posture_move;
+                }
+            }
+            let mut newly_clamped = false;
+            for m in 0..self.q.len() {
+                if !self.free[m] {
+                    continue;
+                }
+                let col = &self.columns[m];
+                let mut s: f64 = (0..rows).map(|r| col[r] * y_task[r]).sum();
+                if gain > 0.0 {
+                    s += gain * posture_of(m);
+                }
+                let (lo, hi) = self.chain.angle_bounds(m);
+                let target = self.q[m] + s;
+                if target < lo || target > hi {
+                    self.step[m] = target.clamp(lo, hi) - self.q[m];
+                    self.free[m] = false;
+                    newly_clamped = true;
+                } else {
+                    self.step[m] = s;
+                }
+            }
+            if !newly_clamped {
+                break;
+            }
+        }
+        // Trust region on the whole step (2-norm): a long arm turns many joints at once.
+        let length = self.step.iter().map(|s| s * s).sum::<f64>().sqrt();
+        if !length.is_finite() {
+            self.step.fill(0.0);
+        } else if length > self.options.max_step_rad {
+            let scale = self.options.max_step_rad / length;
+            self.step.iter_mut().for_each(|s| *s *= scale);
+        }
+        posture_move
+    }
+
+    fn fabrik(&mut self, goal: &Goal) -> (TaskError, usize) {
+        let opts = self.options;
+        let n = self.chain.joints();
+        let link = self.chain.link_length();
+        let tip = self.chain.tip_length();
+        let length = |i: usize| if i + 1 == n { tip } else { link };
+        self.chain.frames_into(&self.q, &mut self.frames);
+        self.load_points();
+        let mut error = goal.error(&self.frames);
+        let mut best = error.merit;
+        let mut stalled = 0;
+        let mut iterations = 0;
+        while iterations < opts.max_iterations {
+            if error.position_m < opts.position_tolerance_m && error.direction_rad < opts.direction_tolerance_rad {
+                break;
+            }
+            iterations += 1;
+            // Backward: pin the tip (and, with a direction, the last centre) on the goal.
+            let mut from = n;
+            self.points[n] = goal.position;
+            if let Some((d, _)) = &goal.direction {
+                self.points[n - 1] = goal.position - d * length(n - 1);
+                from = n - 1;
+            }
+            for i in (1..from).rev() {
+                let toward = self.points[i] - self.points[i + 1];
+                self.points[i] = self.points[i + 1] + toward.normalize() * length(i);
+            }
+            // Forward: from the fixed first centre, each link direction becomes the
+            // joint's (a, b), clamped to the limits, and the chain is rebuilt from them.
+            let mut rot = Matrix3::identity();
+            for i in 0..n {
+                let toward = self.points[i + 1] - self.points[i];
+                let local = rot.transpose() * toward.normalize();
+                let (a, b) = angles_for_direction(i, &local);
+                let (lo_a, hi_a) = self.chain.angle_bounds(2 * i);
+                let (lo_b, hi_b) = self.chain.angle_bounds(2 * i + 1);
+                self.q[2 * i] = if a.is_finite() { a.clamp(lo_a, hi_a) } else { 0.0 };
+                self.q[2 * i + 1] = if b.is_finite() { b.clamp(lo_b, hi_b) } else { 0.0 };
+                let t = self.chain.joint_transform(i, self.q[2 * i], self.q[2 * i + 1]);
+                rot *= t.fixed_view::<3, 3>(0, 0);
+                self.points[i + 1] = self.points[i] + rot.column(0) * length(i);
+            }
+            self.chain.frames_into(&self.q, &mut self.frames);
+            error = goal.error(&self.frames);
+            if error.merit < best * (1.0 - 1e-9) {
+                best = error.merit;
+                stalled = 0;
+            } else {
+                stalled += 1;
+                if stalled >= FABRIK_STALL_STEPS {
+                    break;
+                }
+            }
+        }
+        (error, iterations)
+    }
+
+    /// Joint centres and tip of `self.frames` into `self.points`.
+    fn load_points(&mut self) {
+        let n = self.chain.joints();
+        self.points[..n].copy_from_slice(&self.frames.centre);
+        self.points[n] = self.frames.end().position;
+    }
+}
+
+/// (a, b) of joint `i` that point its distal link along `d` (unit, in frame I_i):
+/// odd joints give R·x = (ca·cb, sa·cb, −sb), even ones (cb·ca, sa, −sb·ca).
+fn angles_for_direction(i: usize, d: &Vector3<f64>) -> (f64, f64) {
+    if i % 2 == 0 {
+        (d.y.atan2(d.x), (-d.z).clamp(-1.0, 1.0).asin())
+    } else {
+        (d.y.clamp(-1.0, 1.0).asin(), (-d.z).atan2(d.x))
+    }
+}
+
+/// Two unit vectors completing `d` to an orthonormal basis.
+fn tangent_basis(d: &Vector3<f64>) -> [Vector3<f64>; 2] {
+    let helper = if d.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let u1 = d.cross(&helper).normalize();
+    [u1, d.cross(&u1)]
+}
+
+fn check_finite(field: &'static str, values: &[f64]) -> Result<(), IkError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(IkError::NonFinite { field, index, value: values[index] }),
+        None => Ok(()),
+    }
+}
+
+/// Solve A·x = b in place for the leading `m` x `m` block of a symmetric positive
+/// definite A whose lower triangle is filled (λ² > 0 keeps it definite).
+fn cholesky_solve(a: &mut [[f64; MAX_ROWS]; MAX_ROWS], b: &mut Column, m: usize) {
+    for j in 0..m {
+        let mut d = a[j][j];
+        for k in 0..j {
+            d -= a[j][k] * a[j][k];
+        }
+        let d = d.max(f64::MIN_POSITIVE).sqrt();
+        a[j][j] = d;
+        for i in j + 1..m {
+            let mut s = a[i][j];
+            for k in 0..j {
+                s -= a[i][k] * a[j][k];
+            }
+            a[i][j] = s / d;
+        }
+    }
+    for i in 0..m {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= a[i][k] * b[k];
+        }
+        b[i] = s / a[i][i];
+    }
+    for i in (0..m).rev() {
+        let mut s = b[i];
+        for k in i + 1..m {
+            s -= a[k][i] * b[k];
+        }
+        b[i] = s / a[i][i];
+    }
+}
