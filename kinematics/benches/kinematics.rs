@@ -1,1 +1,131 @@
-fn main(){}
+//! Criterion timings of the kinematics for N = 5, 10, 20, 50 joints.
+//! Targets (N = 5): FK + all cables <= 1 µs; IK cold median <= 10 µs, warm <= 2 µs;
+//! N = 50: IK cold <= 1 ms. Run: `cargo bench -p cdhrm-kinematics --bench kinematics`.
+
+use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget};
+use cdhrm_shared::ArmConfig;
+use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::hint::black_box;
+
+const SIZES: [usize; 4] = [5, 10, 20, 50];
+
+fn chain(n: usize) -> Chain {
+    Chain::new(&ArmConfig::default().with_joints(n))
+}
+
+/// Reachable targets: FK of random in-limit angles (seeded, the same every run).
+fn configurations(c: &Chain, count: usize) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    (0..count)
+        .map(|_| {
+            (0..c.angle_count())
+                .map(|m| {
+                    let (lo, hi) = c.angle_bounds(m);
+                    rng.random_range(lo..=hi)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn forward(cr: &mut Criterion) {
+    let mut g = cr.benchmark_group("fk_and_cables");
+    for n in SIZES {
+        let c = chain(n);
+        let q = configurations(&c, 1).remove(0);
+        let mut frames = Frames::default();
+        let mut cables = vec![0.0; c.cable_count()];
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                c.frames_into(black_box(&q), &mut frames);
+                c.cable_displacements_from(&frames, &mut cables);
+                black_box(cables[0])
+            })
+        });
+    }
+    g.finish();
+}
+
+fn jacobians(cr: &mut Criterion) {
+    let mut g = cr.benchmark_group("jacobians");
+    for n in SIZES {
+        let c = chain(n);
+        let q = configurations(&c, 1).remove(0);
+        let frames = c.frames(&q);
+        let mut p = vec![Vector3::zeros(); c.angle_count()];
+        let mut t = vec![Vector3::zeros(); c.angle_count()];
+        let mut cable = vec![0.0; c.cable_count() * c.angle_count()];
+        g.bench_with_input(BenchmarkId::new("end_effector", n), &n, |b, _| {
+            b.iter(|| {
+                c.end_jacobians_from(black_box(&frames), &mut p, &mut t);
+                black_box(p[0])
+            })
+        });
+        g.bench_with_input(BenchmarkId::new("cables", n), &n, |b, _| {
+            b.iter(|| {
+                c.cable_jacobian_from(black_box(&frames), &mut cable);
+                black_box(cable[0])
+            })
+        });
+    }
+    g.finish();
+}
+
+fn inverse(cr: &mut Criterion) {
+    let mut g = cr.benchmark_group("ik");
+    for n in SIZES {
+        let c = chain(n);
+        let targets: Vec<Vector3<f64>> = configurations(&c, 64).iter().map(|q| c.forward(q).position).collect();
+        let mut solver = IkSolver::new(c.clone());
+        let zero = vec![0.0; c.angle_count()];
+        // Warm: the seed is the solution of a target 0.1 mm away.
+        let warm: Vec<(Vec<f64>, Vector3<f64>)> = targets
+            .iter()
+            .map(|t| {
+                let near = t + Vector3::new(1.0, -1.0, 1.0).normalize() * 1e-4;
+                (solver.solve(&IkTarget::position(near), &zero).unwrap().angles, *t)
+            })
+            .collect();
+        let mut i = 0;
+        g.bench_with_input(BenchmarkId::new("cold", n), &n, |b, _| {
+            b.iter(|| {
+                i = (i + 1) % targets.len();
+                black_box(solver.solve(&IkTarget::position(targets[i]), &zero).unwrap().position_error_m)
+            })
+        });
+        g.bench_with_input(BenchmarkId::new("warm", n), &n, |b, _| {
+            b.iter_batched(
+                || {
+                    i = (i + 1) % warm.len();
+                    &warm[i]
+                },
+                |(seed, t)| black_box(solver.solve(&IkTarget::position(*t), seed).unwrap().position_error_m),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    g.finish();
+}
+
+fn estimate(cr: &mut Criterion) {
+    let mut g = cr.benchmark_group("cables_to_joints");
+    for n in SIZES {
+        let c = chain(n);
+        let d = c.cable_displacements(&configurations(&c, 1).remove(0));
+        let mut est = CableEstimator::new();
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| black_box(est.estimate(&c, black_box(&d)).residual_rms))
+        });
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
+    targets = forward, jacobians, inverse, estimate
+}
+criterion_main!(benches);

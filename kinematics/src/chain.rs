@@ -361,16 +361,26 @@ impl Chain {
         DMatrix::from_row_slice(self.cable_count(), n, &rows)
     }
 
-    /// Displacement of cable `cable` contributed by joint `i` alone: span − 2D, and its
-    /// gradient in (a_i, b_i). The estimator solves joint by joint with this.
-    pub(crate) fn span_term(&self, cable: usize, i: usize, a: f64, b: f64) -> (f64, [f64; 2]) {
+    /// R_i of joint `i` and its derivatives in a and b, for angles (a, b).
+    pub(crate) fn joint_rotations(i: usize, a: f64, b: f64) -> [Matrix3<f64>; 3] {
         let (sa, ca) = a.sin_cos();
         let (sb, cb) = b.sin_cos();
         let trig = [sa, ca, sb, cb];
-        let c = &self.cables[cable];
-        let local = Self::local_rotation(i, trig);
-        let span = self.span(c, &local);
         let (da, db) = Self::local_rotation_derivatives(i, trig);
+        [Self::local_rotation(i, trig), da, db]
+    }
+
+    /// Displacement of cable `cable` contributed by a joint with rotation `local`
+    /// (span − 2D). The estimator peels joints off with this.
+    pub(crate) fn span_displacement(&self, cable: usize, local: &Matrix3<f64>) -> f64 {
+        self.span(&self.cables[cable], local) - 2.0 * self.d
+    }
+
+    /// span − 2D of `cable` across a joint with rotations `[R, dR/da, dR/db]`, and its
+    /// gradient in (a, b).
+    pub(crate) fn span_term(&self, cable: usize, [local, da, db]: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
+        let c = &self.cables[cable];
+        let span = self.span(c, local);
         let g = if span > 0.0 { [-c.u.dot(&(da * c.w)) / span, -c.u.dot(&(db * c.w)) / span] } else { [0.0; 2] };
         (span - 2.0 * self.d, g)
     }
@@ -439,7 +449,7 @@ mod tests {
                 let p = (cable.u + cable.w) / 2.0;
                 let tp = t.fixed_view::<3, 3>(0, 0) * p + t.fixed_view::<3, 1>(0, 3);
                 let direct = (tp - p).norm();
-                let (term, _) = c.span_term(r, i, a, b);
+                let (term, _) = c.span_term(r, &Chain::joint_rotations(i, a, b));
                 assert!((term + 0.024 - direct).abs() < 1e-15, "cable {r} joint {i}");
             }
         }

@@ -53,8 +53,9 @@ impl CableEstimator {
             angles[2 * k] = a;
             angles[2 * k + 1] = b;
             // Joint k's span is now known for every cable that crosses it further out.
+            let [local, _, _] = Chain::joint_rotations(k, a, b);
             for r in 3 * (k + 1)..3 * n {
-                self.remaining[r] -= chain.span_term(r, k, a, b).0;
+                self.remaining[r] -= chain.span_displacement(r, &local);
             }
         }
         chain.frames_into(&angles, &mut self.frames);
@@ -84,8 +85,9 @@ fn solve_joint(chain: &Chain, k: usize, targets: &[f64]) -> [f64; 2] {
     for _ in 0..MAX_GAUSS_NEWTON_STEPS {
         let mut jac = [[0.0; 2]; 3];
         let mut res = [0.0; 3];
+        let rotations = Chain::joint_rotations(k, q[0], q[1]);
         for j in 0..3 {
-            let (value, g) = chain.span_term(3 * k + j, k, q[0], q[1]);
+            let (value, g) = chain.span_term(3 * k + j, &rotations);
             jac[j] = g;
             res[j] = targets[j] - value;
         }

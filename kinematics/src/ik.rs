@@ -27,6 +27,8 @@
 
 use crate::chain::{Chain, Frames};
 use nalgebra::{Matrix3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use std::fmt;
 
 /// Which IK algorithm to run.
@@ -154,7 +156,20 @@ const STRAIGHT_SEED_BEND_RAD: f64 = 0.02;
 
 /// Restart seeds (bend per joint, turn of its plane), tried in order while the target
 /// is not reached: toward the target harder, then curled away and back (an S or a hook).
-const RESTART_SEEDS: [(f64, f64); 4] = [(0.15, 0.0), (0.3, 0.0), (0.15, std::f64::consts::PI), (0.15, 1.5)];
+const RESTART_SEEDS: [(f64, f64); 8] = [
+    (0.15, 0.0),
+    (0.3, 0.0),
+    (0.15, std::f64::consts::PI),
+    (0.15, std::f64::consts::FRAC_PI_2),
+    (0.15, -std::f64::consts::FRAC_PI_2),
+    (0.3, std::f64::consts::PI),
+    (0.05, 0.0),
+    (0.3, std::f64::consts::FRAC_PI_2),
+];
+
+/// Seeded random restarts after the fixed ones.
+const RANDOM_RESTARTS: usize = 8;
+const RANDOM_RESTART_SEED: u64 = 0x5eed;
 
 /// A reusable solver: owns the chain and every buffer, so warm-started streaming
 /// allocates nothing but the returned angles.
@@ -282,12 +297,22 @@ impl IkSolver {
         // A warm solve never does: streaming must not jump to another posture, so it
         // returns the nearest reachable point near its seed, flagged.
         let mut restart = 0;
-        while cold && !self.is_reachable(&goal, &error) && restart < RESTART_SEEDS.len() {
+        let mut rng = ChaCha8Rng::seed_from_u64(RANDOM_RESTART_SEED);
+        while cold && !self.is_reachable(&goal, &error) && restart < RESTART_SEEDS.len() + RANDOM_RESTARTS {
             let best = (self.q.clone(), error);
-            let (bend, turn) = RESTART_SEEDS[restart];
+            match RESTART_SEEDS.get(restart) {
+                Some(&(bend, turn)) => self.prebend(&goal.position, bend, turn),
+                // Then seeded random postures in the inner half of the limits: the
+                // same sequence every call, so a solve stays a function of its input.
+                None => {
+                    for m in 0..self.q.len() {
+                        let (lo, hi) = self.chain.angle_bounds(m);
+                        self.q[m] = 0.5 * rng.random_range(lo..=hi);
+                    }
+                }
+            }
             restart += 1;
-            self.prebend(&goal.position, bend, turn);
-            if goal.direction.is_some() && restart == 1 {
+            if goal.direction.is_some() {
                 // Reach the point first; its posture is a good seed for the axis.
                 let point = Goal { position: goal.position, direction: None, weight: goal.weight };
                 iterations += self.run(&point, cold).1;

@@ -103,10 +103,10 @@ fn plot(points: &[Vector3<f64>], s: &WorkspaceSummary, path: &Path) -> Result<()
             .x_label_area_size(35)
             .y_label_area_size(50)
             .build_cartesian_2d(pad(xr), pad(yr))?;
-        chart.configure_mesh().x_desc(xl).y_desc(yl).draw()?;
+        chart.configure_mesh().light_line_style(WHITE).x_desc(xl).y_desc(yl).draw()?;
         chart.draw_series(points.iter().map(|p| {
             let (u, v) = project(p);
-            Circle::new((mm(u), mm(v)), 1, BLUE.mix(0.3).filled())
+            Circle::new((mm(u), mm(v)), 2, BLUE.mix(0.35).filled())
         }))?;
     }
     root.present()?;
