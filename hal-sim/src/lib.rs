@@ -1,1 +1,238 @@
-//! Simulated hardware: QPID DAQ, ESCON drives, EC-max motors, gearheads, lead screws, LM10 encoders. Built in the pipeline issue.
+//! Simulated hardware of the prototype (the paper's Table 2), channel for channel:
+//!
+//! * DAQ (Quanser QPID): analog outputs ±10 V quantised to 16 bits, encoder counters,
+//!   a hardware sample clock, and a watchdog that sends every output to its expiration
+//!   state (drive disabled, 0 V) when commands stop, latched until re-armed.
+//! * Drive (ESCON 50/5, speed mode): set value ±10 V -> ±max motor speed, a PI speed
+//!   controller with the configured closed-loop bandwidth, current limit.
+//! * Motor (EC-max 30) + gearhead (GP 32 C) + lead screw: J·dω/dt = k_t·i − b·ω, slider
+//!   speed = ω / (2π·ratio) · lead.
+//! * Encoder (LM10): counts = floor(x / resolution) after 4X decoding.
+//!
+//! The arm is rigid and its cables inextensible here, so the slider positions are the
+//! cable displacements; the true pose follows from them by the cables-to-joints
+//! estimate on the unquantised positions.
+
+use cdhrm_shared::config::HardwareConfig;
+use std::f64::consts::TAU;
+
+/// One cable's drive train: ESCON speed loop, motor, gearhead, lead screw, slider.
+#[derive(Debug, Clone, Default)]
+pub struct Channel {
+    /// Motor speed, rad/s.
+    pub speed: f64,
+    /// Slider position = cable displacement, m.
+    pub position: f64,
+    /// Motor current, A.
+    pub current: f64,
+    integral: f64,
+}
+
+/// Gains of the drive's PI speed loop, from the wanted bandwidth on the pure inertia.
+#[derive(Debug, Clone, Copy)]
+pub struct SpeedLoop {
+    kp: f64,
+    ki: f64,
+}
+
+impl SpeedLoop {
+    pub fn new(hw: &HardwareConfig) -> Self {
+        let wb = TAU * hw.speed_loop_bandwidth_hz;
+        // Open loop kp·k_t/(J·s) crosses over at wb; the integral zero a quarter below.
+        let kp = hw.motor_inertia_kgm2 * wb / hw.motor_torque_constant_nm_a;
+        Self { kp, ki: kp * wb / 4.0 }
+    }
+}
+
+/// The hardware of all channels.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    pub hw: HardwareConfig,
+    pub channels: Vec<Channel>,
+    speed_loop: SpeedLoop,
+    max_speed_rad_s: f64,
+    /// Slider metres per motor radian.
+    m_per_rad: f64,
+    dac_step_v: f64,
+}
+
+impl Plant {
+    pub fn new(hw: &HardwareConfig, cables: usize) -> Self {
+        Self {
+            speed_loop: SpeedLoop::new(hw),
+            max_speed_rad_s: hw.drive_max_speed_rpm * TAU / 60.0,
+            m_per_rad: hw.lead_m / (TAU * hw.gear_ratio),
+            dac_step_v: 2.0 * hw.analog_out_range_v / f64::from(1u32 << hw.analog_out_bits),
+            channels: vec![Channel::default(); cables],
+            hw: hw.clone(),
+        }
+    }
+
+    /// What the DAQ's 16-bit DAC actually puts out for a requested voltage.
+    pub fn dac(&self, volts: f64) -> f64 {
+        let range = self.hw.analog_out_range_v;
+        if !volts.is_finite() {
+            return 0.0;
+        }
+        let code = (volts.clamp(-range, range - self.dac_step_v) / self.dac_step_v).round();
+        code * self.dac_step_v
+    }
+
+    /// Encoder count of channel `r`.
+    pub fn encoder_count(&self, r: usize) -> i64 {
+        (self.channels[r].position / self.hw.encoder_resolution_m).floor() as i64
+    }
+
+    /// Advance every channel by `dt` with DAC outputs `volts` and enable lines `enabled`.
+    pub fn step(&mut self, volts: &[f64], enabled: &[bool], dt: f64) {
+        let h = dt / f64::from(self.hw.substeps);
+        let SpeedLoop { kp, ki } = self.speed_loop;
+        let (kt, j, b, imax) = (
+            self.hw.motor_torque_constant_nm_a,
+            self.hw.motor_inertia_kgm2,
+            self.hw.motor_viscous_nms,
+            self.hw.drive_current_limit_a,
+        );
+        for (r, ch) in self.channels.iter_mut().enumerate() {
+            let set_speed = volts[r] / self.hw.analog_out_range_v * self.max_speed_rad_s;
+            for _ in 0..self.hw.substeps {
+                let current = if enabled[r] {
+                    let err = set_speed - ch.speed;
+                    let unclamped = kp * err + ki * ch.integral;
+                    let current = unclamped.clamp(-imax, imax);
+                    // Anti-windup: integrate only while the current is not limited.
+                    if current == unclamped {
+                        ch.integral += err * h;
+                    }
+                    current
+                } else {
+                    // A disabled ESCON lets the motor coast: no current, no integral.
+                    ch.integral = 0.0;
+                    0.0
+                };
+                // Semi-implicit Euler: speed first, then position with the new speed.
+                ch.speed += (kt * current - b * ch.speed) / j * h;
+                ch.position += ch.speed * self.m_per_rad * h;
+                ch.current = current;
+            }
+        }
+    }
+
+    /// Slider speed of channel `r`, m/s.
+    pub fn slider_speed(&self, r: usize) -> f64 {
+        self.channels[r].speed * self.m_per_rad
+    }
+}
+
+/// The DAQ watchdog: expires after `limit` ticks without a fresh command and stays
+/// expired (latched) until re-armed.
+#[derive(Debug, Clone)]
+pub struct Watchdog {
+    limit: u64,
+    missed: u64,
+    pub expired: bool,
+    pub trips: u64,
+}
+
+impl Watchdog {
+    pub fn new(limit: u64) -> Self {
+        Self { limit, missed: 0, expired: false, trips: 0 }
+    }
+
+    /// Record one tick; `fresh` when a command for it arrived. Returns true on the tick
+    /// it trips.
+    pub fn tick(&mut self, fresh: bool) -> bool {
+        if fresh {
+            self.missed = 0;
+            return false;
+        }
+        self.missed += 1;
+        if !self.expired && self.missed >= self.limit {
+            self.expired = true;
+            self.trips += 1;
+            return true;
+        }
+        false
+    }
+
+    pub fn rearm(&mut self) {
+        self.expired = false;
+        self.missed = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plant() -> Plant {
+        Plant::new(&HardwareConfig::default(), 1)
+    }
+
+    #[test]
+    fn full_set_value_reaches_full_slider_speed() {
+        let mut p = plant();
+        for _ in 0..200 {
+            p.step(&[10.0 - 1e-3], &[true], 1e-3);
+        }
+        let expected = HardwareConfig::default().max_slider_speed_m_s();
+        assert!((p.slider_speed(0) - expected).abs() < 1e-3 * expected, "{} vs {expected}", p.slider_speed(0));
+    }
+
+    #[test]
+    fn speed_loop_settles_in_a_few_milliseconds() {
+        let mut p = plant();
+        let target = 0.01 / HardwareConfig::default().max_slider_speed_m_s() * 10.0;
+        let mut t63 = None;
+        for k in 0..300 {
+            p.step(&[target], &[true], 1e-4);
+            if t63.is_none() && p.slider_speed(0) >= 0.632 * 0.01 {
+                t63 = Some(k);
+            }
+        }
+        // 100 Hz bandwidth: a time constant near 1.6 ms.
+        let t63 = t63.expect("reaches 63%") as f64 * 1e-4;
+        assert!((0.8e-3..3e-3).contains(&t63), "time constant {t63}");
+        assert!((p.slider_speed(0) - 0.01).abs() < 1e-4, "{}", p.slider_speed(0));
+    }
+
+    #[test]
+    fn dac_is_16_bit_and_clamped() {
+        let p = plant();
+        let step: f64 = 20.0 / 65536.0;
+        assert_eq!(p.dac(0.0), 0.0);
+        assert!((p.dac(1.0) - (1.0 / step).round() * step).abs() < 1e-12);
+        assert!(p.dac(50.0) < 10.0 && p.dac(-50.0) == -10.0);
+        assert_eq!(p.dac(f64::NAN), 0.0);
+    }
+
+    #[test]
+    fn disabled_drive_produces_no_torque() {
+        let mut p = plant();
+        p.step(&[5.0], &[false], 1e-3);
+        assert_eq!(p.channels[0].position, 0.0);
+        assert_eq!(p.channels[0].current, 0.0);
+    }
+
+    #[test]
+    fn encoder_quantises_to_its_resolution() {
+        let mut p = plant();
+        p.channels[0].position = 12.7e-6;
+        assert_eq!(p.encoder_count(0), 12);
+        p.channels[0].position = -0.5e-6;
+        assert_eq!(p.encoder_count(0), -1);
+    }
+
+    #[test]
+    fn watchdog_trips_after_limit_and_latches() {
+        let mut w = Watchdog::new(3);
+        assert!(!w.tick(false) && !w.tick(false));
+        assert!(w.tick(false));
+        assert!(w.expired);
+        assert!(!w.tick(true));
+        assert!(w.expired, "latched until re-armed");
+        w.rearm();
+        assert!(!w.expired);
+        assert_eq!(w.trips, 1);
+    }
+}

@@ -1,1 +1,10 @@
-//! Task trajectories (board writing, lines, arcs, waypoint files) and their time scaling. Built in the pipeline issue.
+//! Task trajectories for the arm: board writing with a built-in stroke font, straight
+//! lines, arcs and waypoint files; minimum-jerk time scaling within the speed,
+//! acceleration and jerk limits; and the whole-trajectory check that must pass before
+//! the first setpoint is streamed.
+
+pub mod font;
+pub mod preview;
+pub mod trajectory;
+
+pub use trajectory::{check, time_scale, CheckReport, Sample, Segment, Shape, Trajectory};

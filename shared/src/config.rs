@@ -7,11 +7,176 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
 
-/// Everything a run is configured by. Later stages add their own sections.
+/// Everything a run is configured by, one section per concern.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub arm: ArmConfig,
+    pub clock: ClockConfig,
+    pub servo: ServoConfig,
+    pub hardware: HardwareConfig,
+    pub planner: PlannerConfig,
+    pub board: BoardConfig,
+}
+
+/// The DAQ's hardware sample clock: the one clock of the system.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClockConfig {
+    pub rate_hz: f64,
+}
+
+impl Default for ClockConfig {
+    fn default() -> Self {
+        Self { rate_hz: 1000.0 }
+    }
+}
+
+impl ClockConfig {
+    pub fn period_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+/// The cable servo, eq (8): u = Kp·e + Kc·∫e + Kd·(dl_d/dt − dl/dt), with e in metres of
+/// cable and u a slider speed command in m/s (then scaled to the drive's set-value volts).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    /// Proportional gain, 1/s (paper: 10).
+    pub kp: f64,
+    /// Integral gain, 1/s² (paper: 10).
+    pub kc: f64,
+    /// Gain on the cable speed error, dimensionless (paper: 1).
+    pub kd: f64,
+    /// Gain of the added speed feed-forward u += k·dl_d/dt (0 = the paper's eq 8 alone).
+    pub velocity_feedforward: f64,
+    /// Anti-windup: the integral term's contribution is kept within ±this, m/s.
+    pub integral_limit_m_s: f64,
+    /// A cable setpoint older than this many ticks is stale: hold.
+    pub setpoint_stale_ticks: u64,
+    /// In lockstep, how long to wait for the setpoint of the current tick before holding.
+    pub lockstep_setpoint_timeout_ms: u64,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        Self {
+            kp: 10.0,
+            kc: 10.0,
+            kd: 1.0,
+            velocity_feedforward: 1.0,
+            integral_limit_m_s: 0.01,
+            setpoint_stale_ticks: 50,
+            lockstep_setpoint_timeout_ms: 2000,
+        }
+    }
+}
+
+/// The simulated hardware: Quanser QPID, ESCON 50/5 (speed mode), Maxon EC-max 30 with a
+/// GP 32 C gearhead, lead screw and slider, LM10 encoder. Values are datasheet figures
+/// where given (README lists the sources) and labelled estimates otherwise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HardwareConfig {
+    /// DAQ analog output range ±V and resolution (QPID: ±10 V, 16 bit).
+    pub analog_out_range_v: f64,
+    pub analog_out_bits: u32,
+    /// Ticks without a command before the DAQ watchdog trips.
+    pub watchdog_ticks: u64,
+    /// LM10 resolution after 4X decoding, m per count.
+    pub encoder_resolution_m: f64,
+    /// ESCON set value: ±analog_out_range_v maps to ±this motor speed, rpm.
+    pub drive_max_speed_rpm: f64,
+    /// ESCON current limit, A.
+    pub drive_current_limit_a: f64,
+    /// Closed-loop bandwidth of the ESCON speed controller, Hz (estimate).
+    pub speed_loop_bandwidth_hz: f64,
+    /// EC-max 30 torque constant, N·m/A.
+    pub motor_torque_constant_nm_a: f64,
+    /// Rotor inertia plus reflected gear/screw/slider inertia, kg·m².
+    pub motor_inertia_kgm2: f64,
+    /// Viscous friction at the motor, N·m·s/rad (estimate).
+    pub motor_viscous_nms: f64,
+    /// GP 32 C reduction.
+    pub gear_ratio: f64,
+    /// Lead-screw lead, m per revolution.
+    pub lead_m: f64,
+    /// Plant integration steps per tick.
+    pub substeps: u32,
+}
+
+impl Default for HardwareConfig {
+    fn default() -> Self {
+        Self {
+            analog_out_range_v: 10.0,
+            analog_out_bits: 16,
+            watchdog_ticks: 5,
+            encoder_resolution_m: 1e-6,
+            drive_max_speed_rpm: 8000.0,
+            drive_current_limit_a: 5.0,
+            speed_loop_bandwidth_hz: 100.0,
+            motor_torque_constant_nm_a: 0.0255,
+            motor_inertia_kgm2: 2.3e-6,
+            motor_viscous_nms: 1e-6,
+            gear_ratio: 5.8,
+            lead_m: 0.004,
+            substeps: 10,
+        }
+    }
+}
+
+impl HardwareConfig {
+    /// Slider speed at full motor speed, m/s.
+    pub fn max_slider_speed_m_s(&self) -> f64 {
+        self.drive_max_speed_rpm / 60.0 / self.gear_ratio * self.lead_m
+    }
+}
+
+/// Trajectory limits (defaults: the paper's Table 4) and streaming.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    pub max_speed_m_s: f64,
+    pub max_accel_m_s2: f64,
+    pub max_jerk_m_s3: f64,
+    /// How many ticks ahead of the clock setpoints are streamed.
+    pub lead_ticks: u64,
+    /// Rest before the first and after the last motion, s.
+    pub settle_s: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self { max_speed_m_s: 0.086, max_accel_m_s2: 0.43, max_jerk_m_s3: 5.0, lead_ticks: 20, settle_s: 0.3 }
+    }
+}
+
+/// Where the white board is and what is written on it. The board is the plane
+/// x = `distance_m`, facing the arm; text runs along +y, letters up along +z.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BoardConfig {
+    pub text: String,
+    pub distance_m: f64,
+    pub center_y_m: f64,
+    pub center_z_m: f64,
+    pub letter_height_m: f64,
+    /// How far the pen leaves the board between strokes, m.
+    pub pen_lift_m: f64,
+}
+
+impl Default for BoardConfig {
+    fn default() -> Self {
+        Self {
+            text: "ZJU".into(),
+            distance_m: 0.58,
+            center_y_m: 0.0,
+            center_z_m: 0.0,
+            letter_height_m: 0.04,
+            pen_lift_m: 0.01,
+        }
+    }
 }
 
 /// Geometry of the arm (the paper's Table 1 symbols in brackets) and its joint limits.
@@ -177,9 +342,82 @@ impl Config {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
+    /// Every problem in every section.
+    pub fn problems(&self) -> Vec<FieldError> {
+        let mut errors = self.arm.problems();
+        let positive = [
+            ("clock.rate_hz", self.clock.rate_hz),
+            ("servo.integral_limit_m_s", self.servo.integral_limit_m_s),
+            ("hardware.analog_out_range_v", self.hardware.analog_out_range_v),
+            ("hardware.encoder_resolution_m", self.hardware.encoder_resolution_m),
+            ("hardware.drive_max_speed_rpm", self.hardware.drive_max_speed_rpm),
+            ("hardware.drive_current_limit_a", self.hardware.drive_current_limit_a),
+            ("hardware.speed_loop_bandwidth_hz", self.hardware.speed_loop_bandwidth_hz),
+            ("hardware.motor_torque_constant_nm_a", self.hardware.motor_torque_constant_nm_a),
+            ("hardware.motor_inertia_kgm2", self.hardware.motor_inertia_kgm2),
+            ("hardware.gear_ratio", self.hardware.gear_ratio),
+            ("hardware.lead_m", self.hardware.lead_m),
+            ("planner.max_speed_m_s", self.planner.max_speed_m_s),
+            ("planner.max_accel_m_s2", self.planner.max_accel_m_s2),
+            ("planner.max_jerk_m_s3", self.planner.max_jerk_m_s3),
+            ("board.distance_m", self.board.distance_m),
+            ("board.letter_height_m", self.board.letter_height_m),
+        ];
+        for (field, value) in positive {
+            if !value.is_finite() || value <= 0.0 {
+                errors.push(FieldError::new(field, value, "must be finite and > 0"));
+            }
+        }
+        let non_negative = [
+            ("servo.kp", self.servo.kp),
+            ("servo.kc", self.servo.kc),
+            ("servo.kd", self.servo.kd),
+            ("servo.velocity_feedforward", self.servo.velocity_feedforward),
+            ("hardware.motor_viscous_nms", self.hardware.motor_viscous_nms),
+            ("planner.settle_s", self.planner.settle_s),
+            ("board.pen_lift_m", self.board.pen_lift_m),
+        ];
+        for (field, value) in non_negative {
+            if !value.is_finite() || value < 0.0 {
+                errors.push(FieldError::new(field, value, "must be finite and >= 0"));
+            }
+        }
+        for (field, value) in [("board.center_y_m", self.board.center_y_m), ("board.center_z_m", self.board.center_z_m)] {
+            if !value.is_finite() {
+                errors.push(FieldError::new(field, value, "must be finite"));
+            }
+        }
+        if self.clock.rate_hz.is_finite() && !(10.0..=20_000.0).contains(&self.clock.rate_hz) {
+            errors.push(FieldError::new("clock.rate_hz", self.clock.rate_hz, "must be within 10..=20000 Hz"));
+        }
+        if !(2..=24).contains(&self.hardware.analog_out_bits) {
+            errors.push(FieldError::new("hardware.analog_out_bits", self.hardware.analog_out_bits, "must be 2..=24"));
+        }
+        if self.hardware.watchdog_ticks == 0 {
+            errors.push(FieldError::new("hardware.watchdog_ticks", 0, "must be at least 1"));
+        }
+        if self.hardware.substeps == 0 || self.hardware.substeps > 1000 {
+            errors.push(FieldError::new("hardware.substeps", self.hardware.substeps, "must be 1..=1000"));
+        }
+        if self.servo.setpoint_stale_ticks == 0 {
+            errors.push(FieldError::new("servo.setpoint_stale_ticks", 0, "must be at least 1"));
+        }
+        if self.planner.lead_ticks == 0 || self.planner.lead_ticks as usize > crate::transport::SUBSCRIBER_BUFFER / 4 {
+            errors.push(FieldError::new(
+                "planner.lead_ticks",
+                self.planner.lead_ticks,
+                format!("must be 1..={}", crate::transport::SUBSCRIBER_BUFFER / 4),
+            ));
+        }
+        if let Some(c) = self.board.text.chars().find(|c| !c.is_ascii() || c.is_ascii_control()) {
+            errors.push(FieldError::new("board.text", format!("{:?}", self.board.text), format!("has {c:?}, not printable ASCII")));
+        }
+        errors
+    }
+
     /// Self if every field is valid, else every problem found.
     pub fn validated(self) -> Result<Self, ConfigError> {
-        let problems = self.arm.problems();
+        let problems = self.problems();
         if problems.is_empty() {
             Ok(self)
         } else {

@@ -7,7 +7,9 @@
 pub mod clock;
 pub mod config;
 pub mod messages;
+pub mod process;
 pub mod services;
+pub mod transport;
 
 pub use config::{ArmConfig, Config, ConfigError, FieldError, JointLimits};
 pub use messages::*;

@@ -77,7 +77,11 @@ pub struct CableSetpoint {
     pub angles: [f64; MAX_ANGLES],
     /// 0 when the task point was unreachable and the nearest reachable one was sent.
     pub reachable: u8,
-    pub _pad: [u8; 7],
+    /// 1 on the trajectory's last setpoint: the servo then holds it.
+    pub last: u8,
+    /// 1 when the rate limit cut this step short.
+    pub rate_limited: u8,
+    pub _pad: [u8; 5],
     /// Distance between the commanded and the reached task point, m.
     pub position_error: f64,
 }
@@ -176,6 +180,26 @@ pub struct PoseEstimate {
     pub residual: f64,
 }
 
+/// What only a simulator knows: the true cable (slider) displacements before the
+/// encoder quantises them, and the pose they put the arm in. Published by hal-sim for
+/// the report; no control process may subscribe to it.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SimTruth {
+    pub tick: u64,
+    pub sampled_ns: u64,
+    pub cable_count: u32,
+    pub angle_count: u32,
+    pub displacement: [f64; MAX_CABLES],
+    /// True slider speed, m/s.
+    pub velocity: [f64; MAX_CABLES],
+    /// Motor current, A.
+    pub current: [f64; MAX_CABLES],
+    pub angles: [f64; MAX_ANGLES],
+    pub position: [f64; 3],
+    pub _pad: u64,
+}
+
 /// Which process a Health sample comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
@@ -257,6 +281,7 @@ impl_active_count! {
     SensorFeedback => cable_count, MAX_CABLES;
     ServoStatus => cable_count, MAX_CABLES;
     PoseEstimate => angle_count, MAX_ANGLES;
+    SimTruth => cable_count, MAX_CABLES;
 }
 
 impl CableSetpoint {
@@ -272,7 +297,9 @@ impl CableSetpoint {
             rate: [0.0; MAX_CABLES],
             angles: [0.0; MAX_ANGLES],
             reachable: 1,
-            _pad: [0; 7],
+            last: 0,
+            rate_limited: 0,
+            _pad: [0; 5],
             position_error: 0.0,
         }
     }
@@ -293,6 +320,7 @@ const _: () = {
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
+    payload::<SimTruth>(24 + 24 * MAX_CABLES + 8 * MAX_ANGLES + 32);
 };
 
 #[cfg(test)]

@@ -10,17 +10,19 @@ pub enum Topic {
     SensorFeedback,
     ServoStatus,
     PoseEstimate,
+    SimTruth,
     Health,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 8] = [
         Topic::TaskSetpoint,
         Topic::CableSetpoint,
         Topic::ActuatorCommand,
         Topic::SensorFeedback,
         Topic::ServoStatus,
         Topic::PoseEstimate,
+        Topic::SimTruth,
         Topic::Health,
     ];
 
@@ -32,6 +34,7 @@ impl Topic {
             Topic::SensorFeedback => "sensor_feedback",
             Topic::ServoStatus => "servo_status",
             Topic::PoseEstimate => "pose_estimate",
+            Topic::SimTruth => "sim_truth",
             Topic::Health => "health",
         }
     }

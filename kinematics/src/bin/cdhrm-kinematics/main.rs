@@ -1,8 +1,11 @@
 //! `cdhrm-kinematics`: offline kinematics tools (fk, ik, estimate, workspace), JSON out,
 //! SI units. Every bad input exits non-zero naming the field and the value.
 
+mod serve;
+
 use cdhrm_kinematics::{workspace, CableEstimator, Chain, IkMethod, IkOptions, IkSolver, IkTarget};
-use cdhrm_shared::{ArmConfig, Config};
+use cdhrm_shared::process::RunArgs;
+use cdhrm_shared::Config;
 use clap::{Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
 use serde::Deserialize;
@@ -62,6 +65,14 @@ enum Command {
         #[arg(long)]
         batch: bool,
     },
+    /// Run as the IK/cable-solver process of the pipeline (TaskSetpoint -> CableSetpoint).
+    Serve {
+        /// Service-name prefix of this run.
+        #[arg(long, default_value = cdhrm_shared::services::DEFAULT_DOMAIN)]
+        domain: String,
+        #[arg(long)]
+        lockstep: bool,
+    },
     /// Sample the reachable workspace: CSV of points, SVG of three projections.
     Workspace {
         #[arg(long, default_value_t = 20000)]
@@ -91,27 +102,25 @@ fn main() -> ExitCode {
     }
 }
 
-fn load_arm(cli: &Cli) -> Result<ArmConfig, String> {
-    let config = match &cli.config {
+fn load_config(cli: &Cli) -> Result<Config, String> {
+    let mut config = match &cli.config {
         Some(path) => Config::load(path).map_err(|e| e.to_string())?,
         None => Config::default(),
     };
-    let arm = match cli.joints {
-        Some(n) => config.arm.with_joints(n),
-        None => config.arm,
-    };
-    let problems = arm.problems();
-    if !problems.is_empty() {
-        let origin = if cli.joints.is_some() { " (after --joints)" } else { "" };
-        let list: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
-        return Err(format!("invalid config{origin}: {}", list.join("; ")));
+    if let Some(n) = cli.joints {
+        config.arm = config.arm.with_joints(n);
+        let problems = config.problems();
+        if !problems.is_empty() {
+            let list: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+            return Err(format!("invalid config (after --joints): {}", list.join("; ")));
+        }
     }
-    Ok(arm)
+    Ok(config)
 }
 
 fn run(cli: Cli) -> Result<(), String> {
-    let arm = load_arm(&cli)?;
-    let chain = Chain::new(&arm);
+    let config = load_config(&cli)?;
+    let chain = Chain::new(&config.arm);
     match cli.command {
         Command::Fk { angles, batch } => {
             if batch {
@@ -177,6 +186,11 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             let d = parse_list("--displacements", displacements.as_deref().unwrap_or_default(), chain.cable_count())?;
             print_json(&estimate(&chain, &mut estimator, &d, "--displacements")?);
+        }
+        Command::Serve { domain, lockstep } => {
+            cdhrm_shared::process::init_logging();
+            let run = RunArgs { domain, config: cli.config.clone(), lockstep };
+            serve::serve(&run, &config).map_err(|e| format!("kinematics serve failed: {e}"))?;
         }
         Command::Workspace { samples, out, seed } => {
             if samples == 0 {

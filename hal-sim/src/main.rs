@@ -1,0 +1,235 @@
+//! `cdhrm-hal-sim`: the simulated hardware process. It plays the DAQ's sample clock:
+//! every tick it samples the encoders, publishes SensorFeedback (and the simulator's
+//! truth), then integrates the plant over the tick with the command that answered it.
+//!
+//! Real time: ticks follow CLOCK_MONOTONIC with absolute sleeps; a command must arrive
+//! before the next tick to count as fresh. Lockstep: the next tick starts as soon as the
+//! command for this one has arrived, so a run is deterministic and as fast as the
+//! machine allows.
+
+use cdhrm_hal_sim::{Plant, Watchdog};
+use cdhrm_kinematics::{CableEstimator, Chain};
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox};
+use cdhrm_shared::{
+    ActiveCount, ActuatorCommand, ProcessKind, ProcessState, SensorFeedback, SimTruth, MAX_ANGLES, MAX_CABLES,
+};
+use clap::Parser;
+use std::process::ExitCode;
+use std::time::Duration;
+use tracing::{error, info, warn};
+
+#[derive(Parser)]
+#[command(name = "cdhrm-hal-sim", version, about = "Simulated QPID DAQ, ESCON drives, motors and LM10 encoders")]
+struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Stop after this many ticks (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    ticks: Option<u64>,
+    /// Try SCHED_FIFO at this priority (real-time mode).
+    #[arg(long)]
+    rt_priority: Option<i32>,
+    /// Pin to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+}
+
+/// In lockstep, a servo silent this long is treated as absent for that tick.
+const LOCKSTEP_COMMAND_TIMEOUT: Duration = Duration::from_secs(2);
+const LOCKSTEP_RESEND: Duration = Duration::from_millis(50);
+const HEALTH_EVERY_TICKS: u64 = 100;
+
+fn main() -> ExitCode {
+    init_logging();
+    let args = Args::parse();
+    let config = match args.run.load_config() {
+        Ok(c) => c,
+        Err(e) => {
+            error!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    cdhrm_shared::process::apply_realtime("hal-sim", args.rt_priority, args.cpu);
+    match run(&args, &config) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("hal-sim failed: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::transport::Error> {
+    let domain = &args.run.domain;
+    let node = node(domain, "hal-sim")?;
+    let feedback_out = Outbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    let truth_out = Outbox::<SimTruth>::new(&node, domain, Topic::SimTruth)?;
+    let commands = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
+    let mut health = HealthReporter::new(&node, domain, ProcessKind::HalSim)?;
+
+    let cables = config.arm.cables();
+    let chain = Chain::new(&config.arm);
+    let mut estimator = CableEstimator::new();
+    let mut plant = Plant::new(&config.hardware, cables);
+    let mut watchdog = Watchdog::new(config.hardware.watchdog_ticks);
+    let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
+    let dt = period_ns as f64 * 1e-9;
+    let mut volts = vec![0.0; cables];
+    let mut enabled = vec![false; cables];
+    let mut true_positions = vec![0.0; cables];
+
+    health.publish(ProcessState::Ready, 0)?;
+    info!(cables, rate_hz = config.clock.rate_hz, lockstep = args.run.lockstep, "hal-sim ready");
+    let mut tick: u64 = 0;
+    let mut next_ns = monotonic_ns() + period_ns;
+    loop {
+        if !keep_running(&node) {
+            break;
+        }
+        if args.ticks.is_some_and(|limit| tick >= limit) {
+            break;
+        }
+        // Sample: encoders now, then publish.
+        let sampled_ns = monotonic_ns();
+        let mut fb = SensorFeedback {
+            tick,
+            sampled_ns,
+            published_ns: 0,
+            cable_count: cables as u32,
+            watchdog_expired: u8::from(watchdog.expired),
+            _pad: [0; 3],
+            encoder_counts: [0; MAX_CABLES],
+            displacement: [0.0; MAX_CABLES],
+            drive_enabled: [0; MAX_CABLES],
+        };
+        for r in 0..cables {
+            let count = plant.encoder_count(r);
+            fb.encoder_counts[r] = count;
+            fb.displacement[r] = count as f64 * config.hardware.encoder_resolution_m;
+            fb.drive_enabled[r] = u8::from(enabled[r] && !watchdog.expired);
+            true_positions[r] = plant.channels[r].position;
+        }
+        let est = estimator.estimate(&chain, &true_positions);
+        let mut truth = SimTruth {
+            tick,
+            sampled_ns,
+            cable_count: cables as u32,
+            angle_count: chain.angle_count() as u32,
+            displacement: [0.0; MAX_CABLES],
+            velocity: [0.0; MAX_CABLES],
+            current: [0.0; MAX_CABLES],
+            angles: [0.0; MAX_ANGLES],
+            position: est.pose.position.into(),
+            _pad: 0,
+        };
+        truth.displacement[..cables].copy_from_slice(&true_positions);
+        for r in 0..cables {
+            truth.velocity[r] = plant.slider_speed(r);
+            truth.current[r] = plant.channels[r].current;
+        }
+        truth.angles[..est.angles.len()].copy_from_slice(&est.angles);
+        fb.published_ns = monotonic_ns();
+        feedback_out.send(&fb)?;
+        truth_out.send(&truth)?;
+
+        // Wait for the tick's end (real time) or for its command (lockstep), then take
+        // the newest valid command that answers this tick.
+        let mut own_overrun = false;
+        let command = if args.run.lockstep {
+            let deadline = std::time::Instant::now() + LOCKSTEP_COMMAND_TIMEOUT;
+            loop {
+                if let Some(cmd) = take_command(&commands, tick, cables, &mut health)? {
+                    break Some(cmd);
+                }
+                let left = deadline.saturating_duration_since(std::time::Instant::now());
+                if !keep_running(&node) {
+                    break None;
+                }
+                if left.is_zero() {
+                    warn!(tick, "lockstep: no command within {LOCKSTEP_COMMAND_TIMEOUT:?}");
+                    break None;
+                }
+                if !commands.wait(left.min(LOCKSTEP_RESEND))? {
+                    // A servo that subscribed after this tick's sample never saw it: say it
+                    // again (same tick, same values) rather than stall.
+                    feedback_out.send(&fb)?;
+                }
+            }
+        } else {
+            let now = monotonic_ns();
+            if now > next_ns + period_ns / 2 {
+                // We were descheduled past the tick: our overrun, not the servo's.
+                own_overrun = true;
+                health.sample.overruns += 1;
+                next_ns = now;
+            } else {
+                sleep_until(next_ns);
+            }
+            next_ns += period_ns;
+            take_command(&commands, tick, cables, &mut health)?
+        };
+        let fresh = command.is_some();
+        if let Some(cmd) = command {
+            for r in 0..cables {
+                volts[r] = plant.dac(cmd.set_value_v[r]);
+                enabled[r] = cmd.enable[r] != 0;
+            }
+        }
+        if watchdog.tick(fresh || own_overrun) {
+            warn!(tick, "DAQ watchdog expired: drives disabled, outputs 0 V (latched)");
+            health.sample.last_fault = FAULT_WATCHDOG;
+            health.publish(ProcessState::Fault, tick)?;
+        }
+        if watchdog.expired {
+            volts.fill(0.0);
+            enabled.fill(false);
+        }
+        plant.step(&volts, &enabled, dt);
+        health.sample.cycles += 1;
+        tick += 1;
+        if tick % HEALTH_EVERY_TICKS == 0 {
+            let state = if watchdog.expired { ProcessState::Fault } else { ProcessState::Running };
+            health.publish(state, tick)?;
+        }
+    }
+    health.publish(ProcessState::Stopping, tick)?;
+    info!(ticks = tick, overruns = health.sample.overruns, watchdog_trips = watchdog.trips, "hal-sim stopped");
+    Ok(())
+}
+
+/// Health fault code: the DAQ watchdog expired.
+const FAULT_WATCHDOG: u32 = 1;
+
+/// Drain the command queue; the last valid command for `tick`, if any. Malformed
+/// samples (bad count, non-finite set values) are counted and dropped, never applied.
+fn take_command(
+    commands: &Inbox<ActuatorCommand>,
+    tick: u64,
+    cables: usize,
+    health: &mut HealthReporter,
+) -> Result<Option<ActuatorCommand>, cdhrm_shared::transport::Error> {
+    let mut found = None;
+    while let Some(cmd) = commands.try_recv()? {
+        if !cmd.count_is_valid()
+            || cmd.cable_count as usize != cables
+            || cmd.set_value_v[..cables].iter().any(|v| !v.is_finite())
+        {
+            health.sample.rejected += 1;
+            continue;
+        }
+        if cmd.tick == tick {
+            found = Some(cmd);
+        }
+    }
+    Ok(found)
+}
+
+fn sleep_until(deadline_ns: u64) {
+    let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as i64, tv_nsec: (deadline_ns % 1_000_000_000) as i64 };
+    // SAFETY: a valid timespec; an interrupted sleep just returns early, and the caller
+    // re-reads the clock next tick.
+    unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+}

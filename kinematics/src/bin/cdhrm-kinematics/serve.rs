@@ -1,0 +1,227 @@
+//! `cdhrm-kinematics serve`: the IK/cable-solver process. Each TaskSetpoint becomes a
+//! CableSetpoint (displacements from warm-started IK, rates through the Jacobians); each
+//! SensorFeedback becomes a PoseEstimate (cables to joints).
+//!
+//! Safety contract: never NaN, never a joint outside its limits (the IK guarantees
+//! both and refuses non-finite input); an unreachable point sends the nearest reachable
+//! one flagged; no cable is asked to move faster than its slider can (rate limit).
+
+use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget};
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::process::{HealthReporter, RunArgs};
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{keep_running, node, CallbackProgression, Error, Inbox, Outbox};
+use cdhrm_shared::{
+    ActiveCount, CableSetpoint, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint,
+    MAX_ANGLES,
+};
+use nalgebra::Vector3;
+use std::time::Duration;
+use tracing::{info, warn};
+
+/// Fraction of the slider's top speed a setpoint stream may ask for.
+const RATE_LIMIT_FRACTION: f64 = 0.9;
+const HEALTH_EVERY: u64 = 100;
+/// Fastest posture change a streamed solve may make, rad/s per angle.
+const POSTURE_RATE_RAD_S: f64 = 0.02;
+
+pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
+    let domain = &run.domain;
+    let node = node(domain, "kinematics")?;
+    let task_in = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
+    let feedback_in = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    let cable_out = Outbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
+    let pose_out = Outbox::<PoseEstimate>::new(&node, domain, Topic::PoseEstimate)?;
+    let mut health = HealthReporter::new(&node, domain, ProcessKind::Kinematics)?;
+
+    let chain = Chain::new(&config.arm);
+    let mut solver = IkSolver::new(chain.clone());
+    // The posture drift toward least bending is real cable motion: bound it in rad/s.
+    solver.options.max_posture_step_rad = POSTURE_RATE_RAD_S * config.clock.period_s();
+    let dt = config.clock.period_s();
+    let mut pending: Option<CableSetpoint> = None;
+    let mut before: Option<(u64, [f64; cdhrm_shared::MAX_CABLES])> = None;
+    let mut estimator = CableEstimator::new();
+    let mut converter = Converter::new(&chain, config);
+    let mut measured_angles: Option<Vec<f64>> = None;
+
+    let waitset = cdhrm_shared::transport::waitset()?;
+    let _task_guard = waitset.attach_notification(task_in.listener())?;
+    let _feedback_guard = waitset.attach_notification(feedback_in.listener())?;
+
+    health.publish(ProcessState::Ready, 0)?;
+    info!(joints = chain.joints(), "kinematics ready");
+    let mut last_tick = 0;
+    while keep_running(&node) {
+        waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50))?;
+        task_in.clear_notifications()?;
+        feedback_in.clear_notifications()?;
+
+        // Pose estimate from the newest feedback (older ones are superseded).
+        let mut newest = None;
+        while let Some(fb) = feedback_in.try_recv()? {
+            newest = Some(fb);
+        }
+        if let Some(fb) = newest.filter(|f| f.count_is_valid() && f.cable_count as usize == chain.cable_count()) {
+            let est = estimator.estimate(&chain, &fb.displacement[..chain.cable_count()]);
+            let mut pose = PoseEstimate {
+                tick: fb.tick,
+                sampled_ns: fb.sampled_ns,
+                published_ns: 0,
+                angle_count: chain.angle_count() as u32,
+                _pad: 0,
+                angles: [0.0; MAX_ANGLES],
+                position: est.pose.position.into(),
+                rotation: std::array::from_fn(|r| std::array::from_fn(|c| est.pose.rotation[(r, c)])),
+                residual: est.residual_rms,
+            };
+            pose.angles[..est.angles.len()].copy_from_slice(&est.angles);
+            pose.published_ns = monotonic_ns();
+            pose_out.send(&pose)?;
+            if measured_angles.is_none() {
+                let mut seed = est.angles.clone();
+                chain.clamp_to_limits(&mut seed);
+                measured_angles = Some(seed);
+            }
+            last_tick = fb.tick;
+        }
+
+        while let Some(task) = task_in.try_recv()? {
+            let received_ns = monotonic_ns();
+            let seed = converter.previous_angles.clone().or_else(|| measured_angles.clone());
+            match converter.convert(&mut solver, &task, seed, received_ns) {
+                Ok(sp) => {
+                    if sp.reachable == 0 {
+                        warn!(tick = task.tick, error_m = sp.position_error, "unreachable task point: sending the nearest");
+                    }
+                    // Each setpoint leaves one task later, with its rate as the central
+                    // difference of its neighbours (the IK path's own rate, posture motion
+                    // included, which no Jacobian of the task velocity alone gives).
+                    if let Some(mut p) = pending.take() {
+                        set_rate(&mut p, before.as_ref(), Some((sp.tick, &sp.displacement)), dt);
+                        p.kinematics_published_ns = monotonic_ns();
+                        cable_out.send(&p)?;
+                        before = Some((p.tick, p.displacement));
+                    }
+                    if sp.last != 0 {
+                        let mut last = sp;
+                        set_rate(&mut last, before.as_ref(), None, dt);
+                        last.kinematics_published_ns = monotonic_ns();
+                        cable_out.send(&last)?;
+                        before = None;
+                    } else {
+                        pending = Some(sp);
+                    }
+                    health.sample.cycles += 1;
+                }
+                Err(e) => {
+                    warn!(tick = task.tick, "task setpoint refused: {e}");
+                    health.sample.rejected += 1;
+                }
+            }
+        }
+        if last_tick % HEALTH_EVERY == 0 {
+            health.publish(ProcessState::Running, last_tick)?;
+        }
+    }
+    health.publish(ProcessState::Stopping, last_tick)?;
+    info!(setpoints = health.sample.cycles, rejected = health.sample.rejected, "kinematics stopped");
+    Ok(())
+}
+
+/// Rate of `sp` from its neighbours' displacements (central where both exist).
+fn set_rate(
+    sp: &mut CableSetpoint,
+    before: Option<&(u64, [f64; cdhrm_shared::MAX_CABLES])>,
+    after: Option<(u64, &[f64; cdhrm_shared::MAX_CABLES])>,
+    dt: f64,
+) {
+    let n = sp.cable_count as usize;
+    let (t0, d0) = before.map_or((sp.tick, &sp.displacement), |(t, d)| (*t, d));
+    let (t1, d1) = after.unwrap_or((sp.tick, &sp.displacement));
+    let span = t1.saturating_sub(t0) as f64 * dt;
+    let rates: Vec<f64> = (0..n).map(|r| if span > 0.0 { (d1[r] - d0[r]) / span } else { 0.0 }).collect();
+    sp.rate[..n].copy_from_slice(&rates);
+}
+
+/// Task setpoints to cable setpoints, with the warm start and the rate limit as state.
+struct Converter {
+    chain: Chain,
+    frames: Frames,
+    displacement: Vec<f64>,
+    previous_angles: Option<Vec<f64>>,
+    previous: Option<(u64, Vec<f64>)>,
+    max_step_m_per_tick: f64,
+}
+
+impl Converter {
+    fn new(chain: &Chain, config: &Config) -> Self {
+        Self {
+            chain: chain.clone(),
+            frames: Frames::default(),
+            displacement: vec![0.0; chain.cable_count()],
+            previous_angles: None,
+            previous: None,
+            max_step_m_per_tick: RATE_LIMIT_FRACTION * config.hardware.max_slider_speed_m_s() * config.clock.period_s(),
+        }
+    }
+
+    fn convert(
+        &mut self,
+        solver: &mut IkSolver,
+        task: &TaskSetpoint,
+        seed: Option<Vec<f64>>,
+        received_ns: u64,
+    ) -> Result<CableSetpoint, String> {
+        let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+        if !finite(&task.position) || !finite(&task.velocity) || (task.has_direction != 0 && !finite(&task.direction)) {
+            return Err("non-finite position, velocity or direction".into());
+        }
+        if let Some((tick, _)) = &self.previous {
+            if task.tick <= *tick {
+                return Err(format!("tick {} not after {tick}", task.tick));
+            }
+        }
+        let target = IkTarget {
+            position: Vector3::from(task.position),
+            direction: (task.has_direction != 0).then(|| Vector3::from(task.direction)),
+        };
+        let seed = seed.unwrap_or_else(|| vec![0.0; self.chain.angle_count()]);
+        let solution = solver.solve(&target, &seed).map_err(|e| e.to_string())?;
+        let cables = self.chain.cable_count();
+        self.chain.frames_into(&solution.angles, &mut self.frames);
+        self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
+
+        let mut sp = CableSetpoint::zeroed();
+        sp.tick = task.tick;
+        sp.planner_published_ns = task.planner_published_ns;
+        sp.kinematics_received_ns = received_ns;
+        sp.cable_count = cables as u32;
+        sp.angle_count = self.chain.angle_count() as u32;
+        sp.reachable = u8::from(solution.reachable);
+        sp.last = task.last;
+        sp.position_error = solution.position_error_m;
+        sp.angles[..solution.angles.len()].copy_from_slice(&solution.angles);
+        sp.displacement[..cables].copy_from_slice(&self.displacement);
+
+        // Rate limit against the previous setpoint: scale the whole step so that no cable
+        // moves faster than its slider can follow.
+        if let Some((tick, previous)) = &self.previous {
+            let allowed = self.max_step_m_per_tick * (task.tick - tick) as f64;
+            let largest = (0..cables).map(|r| (sp.displacement[r] - previous[r]).abs()).fold(0.0, f64::max);
+            if largest > allowed {
+                let scale = allowed / largest;
+                for r in 0..cables {
+                    sp.displacement[r] = previous[r] + (sp.displacement[r] - previous[r]) * scale;
+                }
+                sp.rate_limited = 1;
+            }
+        }
+        if sp.displacement[..cables].iter().any(|v| !v.is_finite()) {
+            return Err("solver produced a non-finite cable value".into());
+        }
+        self.previous_angles = Some(solution.angles);
+        self.previous = Some((task.tick, sp.displacement[..cables].to_vec()));
+        Ok(sp)
+    }
+}

@@ -1,0 +1,443 @@
+//! Paths (lines, arcs, board writing, waypoint files), their time scaling, and the
+//! whole-trajectory check that runs before anything moves.
+//!
+//! Time scaling: every segment is rest-to-rest with the minimum-jerk (quintic) profile
+//! s(τ) = L·(10τ³ − 15τ⁴ + 6τ⁵), whose peaks are 1.875·L/T in speed, 5.774·L/T² in
+//! acceleration and 60·L/T³ in jerk; T is the shortest whole number of ticks that keeps
+//! all three within the limits (arcs add their centripetal acceleration, so their T is
+//! stretched until the sampled total acceleration fits). Stopping at every vertex is
+//! what a pen on a board does at a letter's corners, and it keeps every limit exact.
+
+use crate::font;
+use cdhrm_kinematics::{Chain, IkSolver, IkTarget};
+use cdhrm_shared::config::{BoardConfig, PlannerConfig};
+use nalgebra::Vector3;
+use std::path::Path;
+
+/// One piece of path.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shape {
+    Line { from: Vector3<f64>, to: Vector3<f64> },
+    /// Circle arc about `center` in the plane spanned by unit vectors `e1`, `e2`.
+    Arc { center: Vector3<f64>, radius: f64, e1: Vector3<f64>, e2: Vector3<f64>, start_rad: f64, sweep_rad: f64 },
+}
+
+impl Shape {
+    pub fn length(&self) -> f64 {
+        match self {
+            Shape::Line { from, to } => (to - from).norm(),
+            Shape::Arc { radius, sweep_rad, .. } => radius * sweep_rad.abs(),
+        }
+    }
+
+    /// Point and unit tangent at arc length `s`.
+    fn at(&self, s: f64) -> (Vector3<f64>, Vector3<f64>) {
+        match self {
+            Shape::Line { from, to } => {
+                let l = (to - from).norm();
+                let dir = if l > 0.0 { (to - from) / l } else { Vector3::zeros() };
+                (from + dir * s, dir)
+            }
+            Shape::Arc { center, radius, e1, e2, start_rad, sweep_rad } => {
+                let theta = start_rad + sweep_rad.signum() * s / radius;
+                let (sn, cs) = theta.sin_cos();
+                let p = center + (e1 * cs + e2 * sn) * *radius;
+                let t = (-e1 * sn + e2 * cs) * sweep_rad.signum();
+                (p, t)
+            }
+        }
+    }
+
+    pub fn start(&self) -> Vector3<f64> {
+        self.at(0.0).0
+    }
+    pub fn end(&self) -> Vector3<f64> {
+        self.at(self.length()).0
+    }
+
+    fn radius(&self) -> Option<f64> {
+        match self {
+            Shape::Line { .. } => None,
+            Shape::Arc { radius, .. } => Some(*radius),
+        }
+    }
+}
+
+/// A shape with its tool state and, for waypoint files with times, a fixed duration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    pub shape: Shape,
+    pub tool_down: bool,
+    pub duration_s: Option<f64>,
+}
+
+impl Segment {
+    pub fn line(from: Vector3<f64>, to: Vector3<f64>, tool_down: bool) -> Self {
+        Self { shape: Shape::Line { from, to }, tool_down, duration_s: None }
+    }
+}
+
+/// One tick of a trajectory.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t: f64,
+    pub position: Vector3<f64>,
+    pub velocity: Vector3<f64>,
+    pub tool_down: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct Trajectory {
+    pub dt: f64,
+    pub samples: Vec<Sample>,
+}
+
+/// Quintic rest-to-rest profile: (s/L, ds/dt·T/L, d²s/dt²·T²/L) at τ.
+fn quintic(tau: f64) -> (f64, f64, f64) {
+    let (t2, t3) = (tau * tau, tau * tau * tau);
+    (10.0 * t3 - 15.0 * t3 * tau + 6.0 * t3 * t2, 30.0 * t2 - 60.0 * t3 + 30.0 * t2 * t2, 60.0 * tau - 180.0 * t2 + 120.0 * t3)
+}
+
+/// Shortest duration of `shape` within the limits, in whole ticks of `dt`.
+fn duration_ticks(shape: &Shape, limits: &PlannerConfig, dt: f64) -> usize {
+    let l = shape.length();
+    if l == 0.0 {
+        return 0;
+    }
+    let mut t = (1.875 * l / limits.max_speed_m_s)
+        .max((5.7735 * l / limits.max_accel_m_s2).sqrt())
+        .max((60.0 * l / limits.max_jerk_m_s3).cbrt());
+    if let Some(r) = shape.radius() {
+        // Stretch until tangential and centripetal acceleration together fit.
+        let peak = |t: f64| {
+            (0..=200)
+                .map(|k| {
+                    let (_, v, a) = quintic(k as f64 / 200.0);
+                    let (v, a) = (v * l / t, a * l / (t * t));
+                    (a * a + (v * v / r).powi(2)).sqrt()
+                })
+                .fold(0.0, f64::max)
+        };
+        while peak(t) > limits.max_accel_m_s2 {
+            t *= 1.02;
+        }
+    }
+    (t / dt).ceil() as usize
+}
+
+/// Time-scale `segments` from rest to rest, with `settle_s` of rest before and after.
+pub fn time_scale(segments: &[Segment], limits: &PlannerConfig, dt: f64) -> Trajectory {
+    let settle = (limits.settle_s / dt).round() as usize;
+    let first = segments.first().map_or(Vector3::zeros(), |s| s.shape.start());
+    let rest = |p: Vector3<f64>, tool_down: bool| Sample { t: 0.0, position: p, velocity: Vector3::zeros(), tool_down };
+    let mut samples = vec![rest(first, segments.first().is_some_and(|s| s.tool_down)); settle + 1];
+    for seg in segments {
+        let n = match seg.duration_s {
+            Some(d) => (d / dt).round().max(1.0) as usize,
+            None => duration_ticks(&seg.shape, limits, dt),
+        };
+        let (l, big_t) = (seg.shape.length(), n as f64 * dt);
+        for k in 1..=n {
+            let (s, v, _) = quintic(k as f64 / n as f64);
+            let (p, tangent) = seg.shape.at(s * l);
+            samples.push(Sample { t: 0.0, position: p, velocity: tangent * (v * l / big_t), tool_down: seg.tool_down });
+        }
+    }
+    let last = samples.last().map_or(first, |s| s.position);
+    samples.extend(std::iter::repeat_n(rest(last, false), settle));
+    for (k, s) in samples.iter_mut().enumerate() {
+        s.t = k as f64 * dt;
+    }
+    Trajectory { dt, samples }
+}
+
+/// Strokes of the board text as 3-D segments, starting from `start`: pen-up moves at
+/// `pen_lift_m` in front of the board, strokes on it. Text runs along −y so that it
+/// reads left to right seen from the arm's base; letters stand along +z.
+pub fn board_segments(board: &BoardConfig, start: Vector3<f64>) -> Result<Vec<Segment>, String> {
+    let strokes = font::text_strokes(&board.text)?;
+    if strokes.is_empty() {
+        return Err(format!("board.text = {:?}: nothing to write", board.text));
+    }
+    let scale = board.letter_height_m / font::HEIGHT;
+    let half_width = font::text_width(&board.text) * scale / 2.0;
+    let on_board = |(gx, gy): (f64, f64)| {
+        Vector3::new(
+            board.distance_m,
+            board.center_y_m + half_width - gx * scale,
+            board.center_z_m - font::HEIGHT * scale / 2.0 + gy * scale,
+        )
+    };
+    let lift = Vector3::new(-board.pen_lift_m, 0.0, 0.0);
+    let mut segments = Vec::new();
+    let mut at = start;
+    for stroke in strokes {
+        let first = on_board(stroke[0]);
+        segments.push(Segment::line(at, first + lift, false));
+        segments.push(Segment::line(first + lift, first, false));
+        for pair in stroke.windows(2) {
+            segments.push(Segment::line(on_board(pair[0]), on_board(pair[1]), true));
+        }
+        let end = on_board(*stroke.last().unwrap());
+        segments.push(Segment::line(end, end + lift, false));
+        at = end + lift;
+    }
+    // Drop zero-length moves (a stroke that starts where the last pen-up ended).
+    segments.retain(|s| s.shape.length() > 1e-12);
+    Ok(segments)
+}
+
+/// A circle arc in the board plane (x = center.x), from `start_deg` sweeping `sweep_deg`
+/// (degrees at the edge, radians inside), reached from `start` by a pen-up line.
+pub fn arc_segments(
+    start: Vector3<f64>,
+    center: Vector3<f64>,
+    radius: f64,
+    start_deg: f64,
+    sweep_deg: f64,
+) -> Result<Vec<Segment>, String> {
+    if !(radius.is_finite() && radius > 0.0) {
+        return Err(format!("--radius = {radius}: must be finite and > 0"));
+    }
+    for (field, v) in [("--start-deg", start_deg), ("--sweep-deg", sweep_deg)] {
+        if !v.is_finite() {
+            return Err(format!("{field} = {v} is not finite"));
+        }
+    }
+    let arc = Shape::Arc {
+        center,
+        radius,
+        e1: Vector3::y(),
+        e2: Vector3::z(),
+        start_rad: start_deg.to_radians(),
+        sweep_rad: sweep_deg.to_radians(),
+    };
+    Ok(vec![Segment::line(start, arc.start(), false), Segment { shape: arc, tool_down: true, duration_s: None }])
+}
+
+/// Waypoints from a CSV (header `x,y,z[,tool_down][,t]`) or TOML (`[[waypoint]]` with the
+/// same keys) file, as lines from `start` through every point. With `t` (seconds from
+/// the first waypoint) the durations are the file's and the check may refuse them.
+pub fn waypoint_segments(path: &Path, start: Vector3<f64>) -> Result<Vec<Segment>, String> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {name}: {e}"))?;
+    let rows: Vec<Waypoint> = if path.extension().is_some_and(|e| e == "toml") {
+        #[derive(serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct File {
+            waypoint: Vec<Waypoint>,
+        }
+        toml::from_str::<File>(&text).map_err(|e| format!("{name}: {e}"))?.waypoint
+    } else {
+        let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
+        let mut rows = Vec::new();
+        for (i, record) in reader.deserialize::<Waypoint>().enumerate() {
+            rows.push(record.map_err(|e| format!("{name} row {}: {e}", i + 1))?);
+        }
+        rows
+    };
+    if rows.is_empty() {
+        return Err(format!("{name}: no waypoints"));
+    }
+    let mut segments = Vec::new();
+    let mut at = start;
+    let mut last_t: Option<f64> = None;
+    for (i, w) in rows.iter().enumerate() {
+        let row = i + 1;
+        for (field, v) in [("x", w.x), ("y", w.y), ("z", w.z)] {
+            if !v.is_finite() {
+                return Err(format!("{name} row {row}: {field} = {v} is not finite"));
+            }
+        }
+        let p = Vector3::new(w.x, w.y, w.z);
+        let mut seg = Segment::line(at, p, w.tool_down.unwrap_or(false));
+        if let Some(t) = w.t {
+            if !t.is_finite() || last_t.is_some_and(|l| t <= l) || (last_t.is_none() && t < 0.0) {
+                return Err(format!("{name} row {row}: t = {t} must be finite and after the previous waypoint's"));
+            }
+            if let Some(l) = last_t {
+                seg.duration_s = Some(t - l);
+            }
+            last_t = Some(t);
+        }
+        segments.push(seg);
+        at = p;
+    }
+    segments.retain(|s| s.shape.length() > 1e-12 || s.duration_s.is_some());
+    Ok(segments)
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Waypoint {
+    x: f64,
+    y: f64,
+    z: f64,
+    #[serde(default, deserialize_with = "flag")]
+    tool_down: Option<bool>,
+    #[serde(default)]
+    t: Option<f64>,
+}
+
+fn flag<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<bool>, D::Error> {
+    #[derive(serde::Deserialize)]
+    #[serde(untagged)]
+    enum Flag {
+        B(bool),
+        N(u8),
+        S(String),
+    }
+    Ok(match Option::<Flag>::deserialize(d)? {
+        None => None,
+        Some(Flag::B(b)) => Some(b),
+        Some(Flag::N(n)) => Some(n != 0),
+        Some(Flag::S(s)) => match s.as_str() {
+            "" => None,
+            "1" | "true" | "down" => Some(true),
+            "0" | "false" | "up" => Some(false),
+            other => return Err(serde::de::Error::custom(format!("tool_down = '{other}' is not 0/1/true/false"))),
+        },
+    })
+}
+
+use serde::Deserialize as _;
+
+/// What the whole-trajectory check found.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckReport {
+    pub peak_speed_m_s: f64,
+    pub peak_accel_m_s2: f64,
+    pub worst_ik_error_m: f64,
+    pub duration_s: f64,
+}
+
+/// The whole trajectory, checked before the first setpoint leaves: every sample finite,
+/// within speed and acceleration limits (sampled, with 2% for the discretisation), and
+/// reachable (IK along the path, warm-started as the solver process will). A refusal
+/// names the first bad point.
+pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result<CheckReport, String> {
+    let s = &traj.samples;
+    let where_ = |k: usize| {
+        let p = s[k].position;
+        format!("point {k} (t = {:.3} s, [{:.4}, {:.4}, {:.4}] m)", s[k].t, p.x, p.y, p.z)
+    };
+    for (k, sample) in s.iter().enumerate() {
+        if !sample.position.iter().chain(sample.velocity.iter()).all(|v| v.is_finite()) {
+            return Err(format!("{} is not finite", where_(k)));
+        }
+    }
+    let (mut peak_v, mut peak_a) = (0.0_f64, 0.0_f64);
+    for k in 1..s.len().saturating_sub(1) {
+        let v = (s[k + 1].position - s[k - 1].position).norm() / (2.0 * traj.dt);
+        let a = (s[k + 1].position - 2.0 * s[k].position + s[k - 1].position).norm() / (traj.dt * traj.dt);
+        if v > limits.max_speed_m_s * 1.02 {
+            return Err(format!("{} moves at {v:.4} m/s, above planner.max_speed_m_s = {}", where_(k), limits.max_speed_m_s));
+        }
+        if a > limits.max_accel_m_s2 * 1.02 {
+            return Err(format!(
+                "{} accelerates at {a:.4} m/s², above planner.max_accel_m_s2 = {}",
+                where_(k),
+                limits.max_accel_m_s2
+            ));
+        }
+        peak_v = peak_v.max(v);
+        peak_a = peak_a.max(a);
+    }
+    let mut solver = IkSolver::new(chain.clone());
+    let mut q = vec![0.0; chain.angle_count()];
+    let mut worst = 0.0_f64;
+    for (k, sample) in s.iter().enumerate() {
+        let solution = solver.solve(&IkTarget::position(sample.position), &q).map_err(|e| format!("{}: {e}", where_(k)))?;
+        if !solution.reachable {
+            // A warm solve never jumps branches; before refusing, try a cold one.
+            let cold = solver.solve(&IkTarget::position(sample.position), &vec![0.0; q.len()]).map_err(|e| e.to_string())?;
+            if !cold.reachable {
+                return Err(format!(
+                    "{} is unreachable: the nearest reachable point is {:.2} mm away",
+                    where_(k),
+                    cold.position_error_m * 1e3
+                ));
+            }
+            q = cold.angles;
+            continue;
+        }
+        worst = worst.max(solution.position_error_m);
+        q = solution.angles;
+    }
+    Ok(CheckReport {
+        peak_speed_m_s: peak_v,
+        peak_accel_m_s2: peak_a,
+        worst_ik_error_m: worst,
+        duration_s: s.last().map_or(0.0, |x| x.t),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdhrm_shared::ArmConfig;
+
+    fn limits() -> PlannerConfig {
+        PlannerConfig::default()
+    }
+
+    #[test]
+    fn line_respects_every_limit_and_ends_at_rest() {
+        let seg = Segment::line(Vector3::new(0.6, 0.0, 0.0), Vector3::new(0.6, 0.1, 0.0), true);
+        let traj = time_scale(&[seg], &limits(), 1e-3);
+        let report = check(&traj, &limits(), &Chain::new(&ArmConfig::default())).unwrap();
+        assert!(report.peak_speed_m_s <= 0.086 * 1.001, "{report:?}");
+        assert!(report.peak_accel_m_s2 <= 0.43 * 1.02, "{report:?}");
+        let last = traj.samples.last().unwrap();
+        assert!((last.position - Vector3::new(0.6, 0.1, 0.0)).norm() < 1e-12);
+        assert_eq!(last.velocity, Vector3::zeros());
+    }
+
+    #[test]
+    fn arc_includes_centripetal_acceleration() {
+        let segs = arc_segments(Vector3::new(0.6, 0.0, 0.0), Vector3::new(0.6, 0.0, 0.0), 0.005, 0.0, 360.0).unwrap();
+        let traj = time_scale(&segs, &limits(), 1e-3);
+        let report = check(&traj, &limits(), &Chain::new(&ArmConfig::default())).unwrap();
+        assert!(report.peak_accel_m_s2 <= 0.43 * 1.02, "{report:?}");
+        let end = traj.samples.last().unwrap().position;
+        assert!((end - Vector3::new(0.6, 0.005, 0.0)).norm() < 1e-9, "full circle returns: {end:?}");
+    }
+
+    #[test]
+    fn board_text_is_on_the_board_with_pen_up_moves_in_front() {
+        let board = BoardConfig::default();
+        let segs = board_segments(&board, Vector3::new(0.65, 0.0, 0.0)).unwrap();
+        for s in &segs {
+            if s.tool_down {
+                assert!((s.shape.start().x - board.distance_m).abs() < 1e-12);
+                assert!((s.shape.end().x - board.distance_m).abs() < 1e-12);
+            }
+        }
+        assert!(segs.iter().filter(|s| s.tool_down).count() >= 3 + 4 + 5);
+    }
+
+    #[test]
+    fn too_fast_waypoints_and_unreachable_points_are_refused_with_the_point() {
+        let dir = std::env::temp_dir().join(format!("cdhrm-planner-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let chain = Chain::new(&ArmConfig::default());
+        let start = Vector3::new(0.6, 0.0, 0.0);
+        let fast = dir.join("fast.csv");
+        std::fs::write(&fast, "x,y,z,t\n0.6,0,0,0\n0.6,0.1,0,0.2\n").unwrap();
+        let traj = time_scale(&waypoint_segments(&fast, start).unwrap(), &limits(), 1e-3);
+        let e = check(&traj, &limits(), &chain).unwrap_err();
+        assert!(e.contains("above planner.max_") && e.contains("point 301"), "{e}");
+        let far = dir.join("far.toml");
+        std::fs::write(&far, "[[waypoint]]\nx = 0.6\ny = 0.0\nz = 0.0\n[[waypoint]]\nx = 0.3\ny = 0.0\nz = 0.0\n").unwrap();
+        let traj = time_scale(&waypoint_segments(&far, start).unwrap(), &limits(), 1e-3);
+        let e = check(&traj, &limits(), &chain).unwrap_err();
+        assert!(e.contains("unreachable"), "{e}");
+        let bad = dir.join("bad.csv");
+        std::fs::write(&bad, "x,y,z\n0.6,0,0\n0.6,abc,0\n").unwrap();
+        let e = waypoint_segments(&bad, start).unwrap_err();
+        assert!(e.contains("row 2"), "{e}");
+        std::fs::write(&bad, "x,y,z\n0.6,NaN,0\n").unwrap();
+        let e = waypoint_segments(&bad, start).unwrap_err();
+        assert!(e.contains("row 1: y = NaN is not finite"), "{e}");
+    }
+}

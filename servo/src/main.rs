@@ -1,0 +1,254 @@
+//! `cdhrm-servo`: woken by each SensorFeedback tick, answers with the ActuatorCommand for
+//! that tick (one PID per cable) and publishes its status.
+//!
+//! Safety contract: feedback stale -> stop commanding (the DAQ watchdog takes over);
+//! setpoint stale, invalid or missing -> hold the cable positions measured when it went
+//! missing. A restarted servo starts in hold at the measured positions, so it does not
+//! jump.
+
+use cdhrm_servo::Pid;
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
+use cdhrm_shared::{
+    ActiveCount, ActuatorCommand, CableSetpoint, Config, ProcessKind, ProcessState, SensorFeedback, ServoMode,
+    ServoStatus, MAX_CABLES,
+};
+use clap::Parser;
+use std::collections::VecDeque;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+use tracing::{error, info, warn};
+
+#[derive(Parser)]
+#[command(name = "cdhrm-servo", version, about = "3N-channel PID cable servo (eq. 8)")]
+struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    #[arg(long)]
+    rt_priority: Option<i32>,
+    #[arg(long)]
+    cpu: Option<usize>,
+}
+
+/// A setpoint displacement beyond this is not a cable the slider can reach, m.
+const MAX_DISPLACEMENT_M: f64 = 0.2;
+/// Feedback silent this long (real time) means the hardware is gone: stop commanding.
+const FEEDBACK_STALE: Duration = Duration::from_millis(20);
+const LOCKSTEP_FEEDBACK_WAIT: Duration = Duration::from_secs(5);
+const HEALTH_EVERY_TICKS: u64 = 100;
+
+/// Health fault codes of the servo.
+const FAULT_FEEDBACK_STALE: u32 = 1;
+const FAULT_SETPOINT_HOLD: u32 = 2;
+
+fn main() -> ExitCode {
+    init_logging();
+    let args = Args::parse();
+    let config = match args.run.load_config() {
+        Ok(c) => c,
+        Err(e) => {
+            error!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    cdhrm_shared::process::apply_realtime("servo", args.rt_priority, args.cpu);
+    match run(&args, &config) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("servo failed: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+struct Setpoints {
+    queue: VecDeque<CableSetpoint>,
+    newest_tick: Option<u64>,
+    first_tick: Option<u64>,
+    ended: Option<CableSetpoint>,
+}
+
+impl Setpoints {
+    /// Take in every pending setpoint; malformed or out-of-order ones are rejected.
+    fn drain(&mut self, inbox: &Inbox<CableSetpoint>, cables: usize, rejected: &mut u64) -> Result<(), Error> {
+        while let Some(sp) = inbox.try_recv()? {
+            let valid = sp.count_is_valid()
+                && sp.cable_count as usize == cables
+                && sp.displacement[..cables].iter().chain(&sp.rate[..cables]).all(|v| v.is_finite())
+                && sp.displacement[..cables].iter().all(|v| v.abs() <= MAX_DISPLACEMENT_M)
+                && self.newest_tick.is_none_or(|t| sp.tick > t);
+            if !valid {
+                *rejected += 1;
+                continue;
+            }
+            self.newest_tick = Some(sp.tick);
+            self.first_tick.get_or_insert(sp.tick);
+            if sp.last != 0 {
+                self.ended = Some(sp);
+            }
+            self.queue.push_back(sp);
+        }
+        Ok(())
+    }
+
+    /// The setpoint for `tick`: exact if present, else the latest older one within
+    /// `stale` ticks, else the final one once the stream has ended.
+    fn select(&mut self, tick: u64, stale: u64) -> Option<CableSetpoint> {
+        while self.queue.len() > 1 && self.queue[1].tick <= tick {
+            self.queue.pop_front();
+        }
+        match self.queue.front() {
+            Some(sp) if sp.tick == tick => Some(*sp),
+            Some(sp) if sp.tick < tick && (tick - sp.tick <= stale || sp.last != 0) => {
+                // Between ticks of a late stream: hold its position, not its speed.
+                let mut held = *sp;
+                held.rate = [0.0; MAX_CABLES];
+                Some(held)
+            }
+            _ => None,
+        }
+    }
+
+    fn has_reached(&self, tick: u64) -> bool {
+        self.ended.is_some() || self.newest_tick.is_some_and(|t| t >= tick)
+    }
+}
+
+fn run(args: &Args, config: &Config) -> Result<(), Error> {
+    let domain = &args.run.domain;
+    let node = node(domain, "servo")?;
+    let feedback_in = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    let setpoint_in = Inbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
+    let command_out = Outbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
+    let status_out = Outbox::<ServoStatus>::new(&node, domain, Topic::ServoStatus)?;
+    let mut health = HealthReporter::new(&node, domain, ProcessKind::Servo)?;
+
+    let cables = config.arm.cables();
+    let dt = config.clock.period_s();
+    let max_speed = config.hardware.max_slider_speed_m_s();
+    let volts_per_m_s = config.hardware.analog_out_range_v / max_speed;
+    let mut pid = Pid::new(&config.servo, max_speed, dt, cables);
+    let mut setpoints = Setpoints { queue: VecDeque::new(), newest_tick: None, first_tick: None, ended: None };
+    let mut hold: Option<[f64; MAX_CABLES]> = None;
+    let mut last_feedback = Instant::now();
+    let mut stale_reported = false;
+    let setpoint_timeout = Duration::from_millis(config.servo.lockstep_setpoint_timeout_ms);
+
+    health.publish(ProcessState::Ready, 0)?;
+    info!(cables, lockstep = args.run.lockstep, "servo ready");
+    while keep_running(&node) {
+        let wait = if args.run.lockstep { LOCKSTEP_FEEDBACK_WAIT } else { FEEDBACK_STALE };
+        feedback_in.wait(wait)?;
+        let mut newest: Option<SensorFeedback> = None;
+        while let Some(fb) = feedback_in.try_recv()? {
+            if fb.count_is_valid() && fb.cable_count as usize == cables && newest.is_none_or(|n| fb.tick > n.tick) {
+                newest = Some(fb);
+            } else {
+                health.sample.rejected += 1;
+            }
+        }
+        let Some(fb) = newest else {
+            if last_feedback.elapsed() >= FEEDBACK_STALE && !stale_reported {
+                // The hardware stopped talking: stop commanding, let its watchdog act.
+                warn!("feedback stale for {:?}: not commanding", last_feedback.elapsed());
+                stale_reported = true;
+                health.sample.last_fault = FAULT_FEEDBACK_STALE;
+                health.publish(ProcessState::Degraded, 0)?;
+            }
+            continue;
+        };
+        let received_ns = monotonic_ns();
+        last_feedback = Instant::now();
+        stale_reported = false;
+        let tick = fb.tick;
+
+        setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
+        if args.run.lockstep && setpoints.newest_tick.is_some() && !setpoints.has_reached(tick) {
+            // Deterministic: once a stream runs, wait for the setpoint of this very tick.
+            let deadline = Instant::now() + setpoint_timeout;
+            while !setpoints.has_reached(tick) && Instant::now() < deadline && keep_running(&node) {
+                setpoint_in.wait(deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(100)))?;
+                setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
+            }
+        } else if args.run.lockstep && setpoints.newest_tick.is_none() {
+            // Before any stream: hold until the planner's first setpoint (it starts the
+            // stream from the tick it sees), but do not stall the clock forever.
+            let deadline = Instant::now() + setpoint_timeout;
+            while setpoints.newest_tick.is_none() && Instant::now() < deadline && keep_running(&node) {
+                setpoint_in.wait(deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(100)))?;
+                setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
+            }
+        }
+        let chosen = setpoints.select(tick, config.servo.setpoint_stale_ticks);
+
+        let measured = &fb.displacement[..cables];
+        let (mode, desired, rate) = match &chosen {
+            Some(sp) => {
+                hold = None;
+                (ServoMode::Tracking, sp.displacement, sp.rate)
+            }
+            None => {
+                let held = *hold.get_or_insert_with(|| {
+                    let mut h = [0.0; MAX_CABLES];
+                    h[..cables].copy_from_slice(measured);
+                    h
+                });
+                let streaming = setpoints.first_tick.is_some_and(|first| tick > first);
+                if streaming && health.sample.last_fault != FAULT_SETPOINT_HOLD {
+                    warn!(tick, "setpoint stale or missing: holding measured cable positions");
+                    health.sample.last_fault = FAULT_SETPOINT_HOLD;
+                }
+                (ServoMode::Holding, held, [0.0; MAX_CABLES])
+            }
+        };
+
+        let mut command = ActuatorCommand {
+            tick,
+            sampled_ns: fb.sampled_ns,
+            servo_received_ns: received_ns,
+            servo_published_ns: 0,
+            cable_count: cables as u32,
+            _pad: 0,
+            set_value_v: [0.0; MAX_CABLES],
+            enable: [0; MAX_CABLES],
+        };
+        let mut status = ServoStatus {
+            tick,
+            sampled_ns: fb.sampled_ns,
+            servo_published_ns: 0,
+            setpoint_planner_published_ns: chosen.map_or(0, |s| s.planner_published_ns),
+            setpoint_kinematics_published_ns: chosen.map_or(0, |s| s.kinematics_published_ns),
+            setpoint_received_ns: chosen.map_or(0, |_| received_ns),
+            cable_count: cables as u32,
+            mode: mode as u8,
+            _pad: [0; 3],
+            desired: [0.0; MAX_CABLES],
+            measured: [0.0; MAX_CABLES],
+            error: [0.0; MAX_CABLES],
+            command: [0.0; MAX_CABLES],
+        };
+        for r in 0..cables {
+            let u = pid.update(r, desired[r], rate[r], measured[r]);
+            command.set_value_v[r] = u * volts_per_m_s;
+            command.enable[r] = 1;
+            status.desired[r] = desired[r];
+            status.measured[r] = measured[r];
+            status.error[r] = desired[r] - measured[r];
+            status.command[r] = u;
+        }
+        command.servo_published_ns = monotonic_ns();
+        status.servo_published_ns = command.servo_published_ns;
+        command_out.send(&command)?;
+        status_out.send(&status)?;
+        health.sample.cycles += 1;
+        if tick % HEALTH_EVERY_TICKS == 0 {
+            let state = if mode == ServoMode::Holding { ProcessState::Degraded } else { ProcessState::Running };
+            health.publish(state, tick)?;
+        }
+    }
+    health.publish(ProcessState::Stopping, 0)?;
+    info!(cycles = health.sample.cycles, rejected = health.sample.rejected, "servo stopped");
+    Ok(())
+}

@@ -1,0 +1,173 @@
+//! The iceoryx2 ports every process uses: a publish-subscribe service per topic plus an
+//! event service that wakes its consumers, both named under the run's domain.
+
+use crate::services::{event_name, service_name, Topic};
+use iceoryx2::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+pub use iceoryx2::prelude::{ipc, CallbackProgression, Node, NodeBuilder, WaitSetBuilder};
+
+/// Buffer of every subscriber: deep enough for the planner's look-ahead stream and for
+/// the recorder to fall behind by a few hundred milliseconds without losing a sample.
+pub const SUBSCRIBER_BUFFER: usize = 4096;
+const MAX_PORTS: usize = 16;
+
+pub type Error = Box<dyn std::error::Error + Send + Sync>;
+
+fn err(context: &str, e: impl std::fmt::Debug) -> Error {
+    format!("{context}: {e:?}").into()
+}
+
+/// Set by SIGINT/SIGTERM. The process owns this flag rather than iceoryx2's signal
+/// state, which is cleared by whichever call reads it first (a listener's wait, say).
+static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_stop_signal(_: libc::c_int) {
+    STOP_REQUESTED.store(true, Ordering::SeqCst);
+}
+
+/// Route SIGINT and SIGTERM to the stop flag (no SA_RESTART: blocking waits return).
+pub fn install_stop_handler() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        let mut action: libc::sigaction = std::mem::zeroed();
+        action.sa_sigaction = on_stop_signal as extern "C" fn(libc::c_int) as usize;
+        libc::sigemptyset(&mut action.sa_mask);
+        libc::sigaction(libc::SIGINT, &action, std::ptr::null_mut());
+        libc::sigaction(libc::SIGTERM, &action, std::ptr::null_mut());
+    }
+}
+
+/// Ask this process's loops to stop, as a signal would.
+pub fn request_stop() {
+    STOP_REQUESTED.store(true, Ordering::SeqCst);
+}
+
+/// A node named after the process, in the run's domain. Installs the stop handler.
+pub fn node(domain: &str, process: &str) -> Result<Node<ipc::Service>, Error> {
+    let name = NodeName::new(&format!("{domain}/{process}")).map_err(|e| err("node name", e))?;
+    let node = NodeBuilder::new()
+        .name(&name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| err("create node", e))?;
+    install_stop_handler();
+    Ok(node)
+}
+
+fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    topic: Topic,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, Error> {
+    let name: ServiceName = service_name(domain, topic).as_str().try_into().map_err(|e| err("service name", e))?;
+    node.service_builder(&name)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .history_size(0)
+        .max_publishers(MAX_PORTS)
+        .max_subscribers(MAX_PORTS)
+        .max_nodes(MAX_PORTS * 2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err(&format!("open service {}", topic.as_str()), e))
+}
+
+fn open_event(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    topic: Topic,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, Error> {
+    let name: ServiceName = event_name(domain, topic).as_str().try_into().map_err(|e| err("event name", e))?;
+    node.service_builder(&name)
+        .event()
+        .max_notifiers(MAX_PORTS)
+        .max_listeners(MAX_PORTS)
+        .max_nodes(MAX_PORTS * 2)
+        .open_or_create()
+        .map_err(|e| err(&format!("open event {}", topic.as_str()), e))
+}
+
+/// Sends samples of one topic and wakes its listeners.
+pub struct Outbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
+    pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
+        let publisher = open_pubsub::<T>(node, domain, topic)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err("create publisher", e))?;
+        let notifier = open_event(node, domain, topic)?.notifier_builder().create().map_err(|e| err("create notifier", e))?;
+        Ok(Self { publisher, notifier })
+    }
+
+    /// Publish `value` and notify.
+    pub fn send(&self, value: &T) -> Result<(), Error> {
+        let sample = self.publisher.loan_uninit().map_err(|e| err("loan", e))?;
+        sample.write_payload(*value).send().map_err(|e| err("send", e))?;
+        self.notifier.notify().map_err(|e| err("notify", e))?;
+        Ok(())
+    }
+}
+
+/// Receives samples of one topic; can block until its publisher notifies.
+pub struct Inbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
+    pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
+        let subscriber = open_pubsub::<T>(node, domain, topic)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("create subscriber", e))?;
+        let listener = open_event(node, domain, topic)?.listener_builder().create().map_err(|e| err("create listener", e))?;
+        Ok(Self { subscriber, listener })
+    }
+
+    /// The next sample, copied out of shared memory (so it can be validated and kept).
+    pub fn try_recv(&self) -> Result<Option<T>, Error> {
+        Ok(self.subscriber.receive().map_err(|e| err("receive", e))?.map(|s| *s.payload()))
+    }
+
+    /// Block until notified or `timeout` passes; true when notified. A signal ends the
+    /// wait early (false); the caller's `keep_running` check then sees it.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, Error> {
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n > 0),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(err("wait", e)),
+        }
+    }
+
+    /// The event listener, to attach to a WaitSet.
+    pub fn listener(&self) -> &iceoryx2::port::listener::Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Drain pending notifications without blocking.
+    pub fn clear_notifications(&self) -> Result<(), Error> {
+        self.listener.try_wait(|_| {}).map_err(|e| err("try_wait", e))?;
+        Ok(())
+    }
+}
+
+/// A WaitSet that leaves signals to this process's stop handler.
+pub fn waitset() -> Result<iceoryx2::waitset::WaitSet<ipc::Service>, Error> {
+    let ws = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| err("create waitset", e))?;
+    install_stop_handler();
+    Ok(ws)
+}
+
+/// True until SIGINT/SIGTERM arrives (or `request_stop`).
+pub fn keep_running(_node: &Node<ipc::Service>) -> bool {
+    !STOP_REQUESTED.load(Ordering::SeqCst)
+}

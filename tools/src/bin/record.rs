@@ -1,0 +1,112 @@
+//! `cdhrm-record`: subscribes to every topic of a run and appends each sample to the run
+//! log. It is its own process, so the crash of a control process loses nothing that was
+//! already published; it flushes at least every 100 ms and drains everything on SIGTERM.
+
+use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{keep_running, node, CallbackProgression, Error, Inbox};
+use cdhrm_shared::{
+    ActuatorCommand, CableSetpoint, Health, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, ServoStatus,
+    SimTruth, TaskSetpoint,
+};
+use cdhrm_tools::log::{Header, Record, Writer};
+use clap::Parser;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+use tracing::{error, info};
+
+#[derive(Parser)]
+#[command(name = "cdhrm-record", version, about = "Records every topic of a run into a checksummed log")]
+struct Args {
+    #[command(flatten)]
+    run: RunArgs,
+    /// Log file to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+const FLUSH_EVERY: Duration = Duration::from_millis(100);
+
+fn main() -> ExitCode {
+    init_logging();
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("recorder failed: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<(), Error> {
+    let config = args.run.load_config()?;
+    let domain = &args.run.domain;
+    let node = node(domain, "recorder")?;
+    let feedback = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    let truth = Inbox::<SimTruth>::new(&node, domain, Topic::SimTruth)?;
+    let command = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
+    let status = Inbox::<ServoStatus>::new(&node, domain, Topic::ServoStatus)?;
+    let task = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
+    let cable = Inbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
+    let pose = Inbox::<PoseEstimate>::new(&node, domain, Topic::PoseEstimate)?;
+    let health_in = Inbox::<Health>::new(&node, domain, Topic::Health)?;
+    let mut health = HealthReporter::new(&node, domain, ProcessKind::Recorder)?;
+
+    let file = std::fs::File::create(&args.out).map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
+    let header = Header {
+        software_version: env!("CARGO_PKG_VERSION").into(),
+        format_version: 1,
+        domain: domain.clone(),
+        lockstep: args.run.lockstep,
+        started_unix_s: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()),
+        config_toml: config.to_toml_string(),
+    };
+    let mut writer = Writer::new(BufWriter::with_capacity(1 << 20, file), &header)?;
+
+    let waitset = cdhrm_shared::transport::waitset()?;
+    let _guards = [
+        waitset.attach_notification(feedback.listener())?,
+        waitset.attach_notification(truth.listener())?,
+        waitset.attach_notification(command.listener())?,
+        waitset.attach_notification(status.listener())?,
+        waitset.attach_notification(task.listener())?,
+        waitset.attach_notification(cable.listener())?,
+        waitset.attach_notification(pose.listener())?,
+        waitset.attach_notification(health_in.listener())?,
+    ];
+
+    macro_rules! drain {
+        ($($inbox:ident),*) => {{
+            let mut n = 0u64;
+            $(
+                $inbox.clear_notifications()?;
+                while let Some(s) = $inbox.try_recv()? {
+                    writer.record(&Record::from(&s))?;
+                    n += 1;
+                }
+            )*
+            n
+        }};
+    }
+
+    health.publish(ProcessState::Ready, 0)?;
+    info!(out = %args.out.display(), "recorder ready");
+    let mut last_flush = Instant::now();
+    while keep_running(&node) {
+        waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, FLUSH_EVERY)?;
+        drain!(feedback, truth, command, status, task, cable, pose, health_in);
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            writer.flush()?;
+            last_flush = Instant::now();
+        }
+    }
+    // Stopping: take what is still queued, then flush.
+    drain!(feedback, truth, command, status, task, cable, pose, health_in);
+    writer.flush()?;
+    health.publish(ProcessState::Stopping, 0)?;
+    info!(frames = writer.frames, "recorder stopped");
+    Ok(())
+}

@@ -1,0 +1,4 @@
+//! Run tooling: the run-log format, the recorder, the report, and the launcher.
+
+pub mod log;
+pub mod report;

@@ -1,0 +1,463 @@
+//! The run report: from a run log, the paper's Table 3 (RMSE of cable displacement per
+//! cable and per joint) and Table 4 figures, end-effector errors against the simulator's
+//! truth and against the cable-based estimate, SVG plots in the manner of the paper's
+//! Figures 7-9, a CSV of every channel, and `summary.json`.
+
+use crate::log::{self, Record};
+use plotters::prelude::*;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The paper's Table 3 range (per joint, board writing and SET1-3), in 1e-4 cm = µm.
+const PAPER_RMSE_RANGE_UM: (f64, f64) = (7.45, 54.68);
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub mode: String,
+    pub joints: usize,
+    pub cables: usize,
+    pub ticks_run: u64,
+    pub task_ticks: u64,
+    pub missed_ticks: u64,
+    pub watchdog_trips: u64,
+    pub hold_ticks_in_task: u64,
+    pub wall_time_s: f64,
+    pub simulated_time_s: f64,
+    pub real_time_factor: f64,
+    pub log_frames: usize,
+    pub log_torn_tail: Option<String>,
+    /// RMSE of (desired − measured) cable displacement over the task, m, per cable.
+    pub per_cable_rmse_m: Vec<f64>,
+    /// Per joint: RMS over its three cables, m.
+    pub per_joint_rmse_m: Vec<f64>,
+    pub max_cable_rmse_m: f64,
+    /// Largest per-cable RMSE as a percentage of that cable's length (Table 4).
+    pub tracking_error_percent_of_cable_length: f64,
+    pub peak_ee_speed_m_s: f64,
+    pub peak_ee_accel_m_s2: f64,
+    pub practical_peak_ee_speed_m_s: f64,
+    /// End-effector position error, truth vs desired, m.
+    pub ee_error_truth_rms_m: f64,
+    pub ee_error_truth_max_m: f64,
+    /// Cable-based estimate vs desired, m.
+    pub ee_error_estimate_rms_m: f64,
+    pub ee_error_estimate_max_m: f64,
+    /// Estimate vs truth (what encoder quantisation costs), m.
+    pub estimate_vs_truth_rms_m: f64,
+    pub load_kg: f64,
+}
+
+#[derive(Default)]
+struct Tick {
+    t: f64,
+    desired: Option<Vec<f64>>,
+    measured: Option<Vec<f64>>,
+    command: Option<Vec<f64>>,
+    mode: Option<u8>,
+    volts: Option<Vec<f64>>,
+    truth: Option<Vec<f64>>,
+    truth_position: Option<[f64; 3]>,
+    task: Option<([f64; 3], [f64; 3], bool)>,
+    angles: Option<Vec<f64>>,
+    estimate: Option<[f64; 3]>,
+    feedback: bool,
+    watchdog: bool,
+    sampled_ns: u64,
+}
+
+fn rms(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
+    if n == 0 {
+        0.0
+    } else {
+        (sum / n as f64).sqrt()
+    }
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// Read `run_dir/log.bin` and write report.md, the plots, channels.csv, summary.json.
+pub fn write(run_dir: &Path) -> Result<Summary, String> {
+    let log = log::read(&run_dir.join("log.bin"))?;
+    let config = log.header.config()?;
+    let dt = config.clock.period_s();
+    let cables = config.arm.cables();
+    let mut ticks: BTreeMap<u64, Tick> = BTreeMap::new();
+    for r in &log.records {
+        match r {
+            Record::Feedback { tick, watchdog_expired, sampled_ns, .. } => {
+                let e = ticks.entry(*tick).or_default();
+                e.feedback = true;
+                e.watchdog = *watchdog_expired;
+                if e.sampled_ns == 0 {
+                    e.sampled_ns = *sampled_ns;
+                }
+            }
+            Record::Status { tick, mode, desired, measured, command, .. } => {
+                let e = ticks.entry(*tick).or_default();
+                e.desired = Some(desired.clone());
+                e.measured = Some(measured.clone());
+                e.command = Some(command.clone());
+                e.mode = Some(*mode);
+            }
+            Record::Command { tick, volts, .. } => ticks.entry(*tick).or_default().volts = Some(volts.clone()),
+            Record::Truth { tick, displacement, position, .. } => {
+                let e = ticks.entry(*tick).or_default();
+                e.truth = Some(displacement.clone());
+                e.truth_position = Some(*position);
+            }
+            Record::Task { tick, position, velocity, tool_down, .. } => {
+                ticks.entry(*tick).or_default().task = Some((*position, *velocity, *tool_down))
+            }
+            Record::Cable { tick, angles, .. } => ticks.entry(*tick).or_default().angles = Some(angles.clone()),
+            Record::Pose { tick, position, .. } => ticks.entry(*tick).or_default().estimate = Some(*position),
+            Record::Health { .. } => {}
+        }
+    }
+    for (tick, t) in ticks.iter_mut() {
+        t.t = *tick as f64 * dt;
+    }
+    let task_ticks: Vec<u64> = ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k).collect();
+    let (Some(&first), Some(&last)) = (task_ticks.first(), task_ticks.last()) else {
+        return Err("the log holds no task setpoints: nothing was run".into());
+    };
+    let window: Vec<&Tick> = ticks.range(first..=last).map(|(_, t)| t).collect();
+
+    // Table 3: per-cable RMSE of desired − measured over the task.
+    let per_cable: Vec<f64> = (0..cables)
+        .map(|r| {
+            rms(window.iter().filter_map(|t| Some(t.desired.as_ref()?[r] - t.measured.as_ref()?[r])))
+        })
+        .collect();
+    let per_joint: Vec<f64> =
+        (0..config.arm.joints).map(|k| rms(per_cable[3 * k..3 * k + 3].iter().copied())).collect();
+    let link = 2.0 * config.arm.joint_offset_m + config.arm.tube_length_m;
+    let percent = (0..cables).map(|r| per_cable[r] / ((r / 3 + 1) as f64 * link) * 100.0).fold(0.0, f64::max);
+
+    // Table 4 and end-effector errors.
+    let task_samples: Vec<(f64, [f64; 3], [f64; 3])> =
+        window.iter().filter_map(|t| t.task.map(|(p, v, _)| (t.t, p, v))).collect();
+    let peak_speed = task_samples.iter().map(|(_, _, v)| dist(v, &[0.0; 3])).fold(0.0, f64::max);
+    let peak_accel = task_samples.windows(2).map(|w| dist(&w[1].2, &w[0].2) / (w[1].0 - w[0].0)).fold(0.0, f64::max);
+    let truth_path: Vec<(f64, [f64; 3])> = window.iter().filter_map(|t| Some((t.t, t.truth_position?))).collect();
+    let practical_speed: Vec<(f64, f64)> =
+        truth_path.windows(2).map(|w| (w[1].0, dist(&w[1].1, &w[0].1) / (w[1].0 - w[0].0))).collect();
+    let truth_errors: Vec<f64> = window.iter().filter_map(|t| Some(dist(&t.truth_position?, &t.task?.0))).collect();
+    let estimate_errors: Vec<f64> = window.iter().filter_map(|t| Some(dist(&t.estimate?, &t.task?.0))).collect();
+    let estimate_vs_truth: Vec<f64> =
+        window.iter().filter_map(|t| Some(dist(&t.estimate?, &t.truth_position?))).collect();
+
+    let feedback_ticks: Vec<u64> = ticks.iter().filter(|(_, t)| t.feedback).map(|(k, _)| *k).collect();
+    let missed = ticks.range(..feedback_ticks.last().copied().unwrap_or(0)).filter(|(_, t)| t.feedback && t.volts.is_none()).count();
+    let mut trips = 0;
+    let mut was = false;
+    for t in ticks.values().filter(|t| t.feedback) {
+        if t.watchdog && !was {
+            trips += 1;
+        }
+        was = t.watchdog;
+    }
+    let stamps: Vec<u64> = ticks.values().filter(|t| t.sampled_ns > 0).map(|t| t.sampled_ns).collect();
+    let wall = match (stamps.first(), stamps.last()) {
+        (Some(a), Some(b)) if b > a => (b - a) as f64 * 1e-9,
+        _ => 0.0,
+    };
+    let simulated = feedback_ticks.len().saturating_sub(1) as f64 * dt;
+    let summary = Summary {
+        mode: if log.header.lockstep { "lockstep".into() } else { "real time".into() },
+        joints: config.arm.joints,
+        cables,
+        ticks_run: feedback_ticks.len() as u64,
+        task_ticks: last - first + 1,
+        missed_ticks: missed as u64,
+        watchdog_trips: trips,
+        hold_ticks_in_task: window.iter().filter(|t| t.mode == Some(cdhrm_shared::ServoMode::Holding as u8)).count() as u64,
+        wall_time_s: wall,
+        simulated_time_s: simulated,
+        real_time_factor: if wall > 0.0 { simulated / wall } else { 0.0 },
+        log_frames: log.records.len(),
+        log_torn_tail: log.torn.clone(),
+        max_cable_rmse_m: per_cable.iter().copied().fold(0.0, f64::max),
+        per_cable_rmse_m: per_cable.clone(),
+        per_joint_rmse_m: per_joint.clone(),
+        tracking_error_percent_of_cable_length: percent,
+        peak_ee_speed_m_s: peak_speed,
+        peak_ee_accel_m_s2: peak_accel,
+        practical_peak_ee_speed_m_s: practical_speed.iter().map(|v| v.1).fold(0.0, f64::max),
+        ee_error_truth_rms_m: rms(truth_errors.iter().copied()),
+        ee_error_truth_max_m: truth_errors.iter().copied().fold(0.0, f64::max),
+        ee_error_estimate_rms_m: rms(estimate_errors.iter().copied()),
+        ee_error_estimate_max_m: estimate_errors.iter().copied().fold(0.0, f64::max),
+        estimate_vs_truth_rms_m: rms(estimate_vs_truth.iter().copied()),
+        load_kg: 0.0,
+    };
+
+    std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&summary).unwrap())
+        .map_err(|e| format!("summary.json: {e}"))?;
+    write_csv(run_dir, &ticks, cables).map_err(|e| format!("channels.csv: {e}"))?;
+    plots(run_dir, &window, cables, &practical_speed).map_err(|e| format!("plots: {e}"))?;
+    std::fs::write(run_dir.join("report.md"), markdown(&summary, &config)).map_err(|e| format!("report.md: {e}"))?;
+    Ok(summary)
+}
+
+fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
+    let mut md = String::new();
+    let um = |m: f64| m * 1e6;
+    let _ = writeln!(md, "# cdhrm run report\n");
+    let _ = writeln!(
+        md,
+        "Board writing of \"{}\", {} joints / {} cables, {} mode, clock {} Hz. Simulated hardware (hal-sim), \
+         servo gains Kp = {}, Kc = {}, Kd = {}, speed feed-forward {}.\n",
+        config.board.text,
+        s.joints,
+        s.cables,
+        s.mode,
+        config.clock.rate_hz,
+        config.servo.kp,
+        config.servo.kc,
+        config.servo.kd,
+        config.servo.velocity_feedforward
+    );
+    let _ = writeln!(md, "| run | value |\n|---|---|");
+    let _ = writeln!(md, "| ticks run | {} ({} in the task) |", s.ticks_run, s.task_ticks);
+    let _ = writeln!(md, "| simulated / wall time | {:.2} s / {:.2} s (real-time factor {:.1}) |", s.simulated_time_s, s.wall_time_s, s.real_time_factor);
+    let _ = writeln!(md, "| missed ticks | {} |", s.missed_ticks);
+    let _ = writeln!(md, "| watchdog trips | {} |", s.watchdog_trips);
+    let _ = writeln!(md, "| servo hold ticks during the task | {} |", s.hold_ticks_in_task);
+    let _ = writeln!(md, "| log frames | {}{} |\n", s.log_frames, s.log_torn_tail.as_ref().map_or(String::new(), |t| format!(" (torn tail: {t})")));
+
+    let _ = writeln!(md, "## Table 3: RMSE of cable displacement\n");
+    let _ = writeln!(md, "In µm; 1 µm = 1e-4 cm, so the same numbers are the paper's unit (1e-4 cm).\n");
+    let _ = writeln!(md, "| joint | cable 1 | cable 2 | cable 3 | joint (RMS of its cables) |\n|---|---|---|---|---|");
+    for k in 0..s.joints {
+        let c = &s.per_cable_rmse_m[3 * k..3 * k + 3];
+        let _ = writeln!(md, "| {} | {:.2} | {:.2} | {:.2} | {:.2} |", k + 1, um(c[0]), um(c[1]), um(c[2]), um(s.per_joint_rmse_m[k]));
+    }
+    let _ = writeln!(
+        md,
+        "\nLargest cable RMSE {:.2} µm. The paper reports {:.2} to {:.2} (1e-4 cm) per joint on the real prototype.\n",
+        um(s.max_cable_rmse_m),
+        PAPER_RMSE_RANGE_UM.0,
+        PAPER_RMSE_RANGE_UM.1
+    );
+    let _ = writeln!(md, "## Table 4\n\n| | load | peak EE speed | peak EE acceleration | tracking error (% of cable length) |\n|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "| this run | {:.1} kg | {:.3} m/s | {:.2} m/s² | {:.4} % |",
+        s.load_kg, s.peak_ee_speed_m_s, s.peak_ee_accel_m_s2, s.tracking_error_percent_of_cable_length
+    );
+    let _ = writeln!(md, "| paper (largest of its sets) | 0.5 kg | 0.086 m/s | 0.43 m/s² | 0.011 % |\n");
+    let _ = writeln!(md, "## End-effector error\n\n| | RMS | max |\n|---|---|---|");
+    let _ = writeln!(md, "| simulator truth vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_truth_rms_m), um(s.ee_error_truth_max_m));
+    let _ = writeln!(md, "| cable-based estimate vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_estimate_rms_m), um(s.ee_error_estimate_max_m));
+    let _ = writeln!(md, "| estimate vs truth (encoder quantisation) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
+    let _ = writeln!(md, "## Plots\n");
+    for (file, title) in [
+        ("path.svg", "Desired vs practical writing path on the board (Figure 7)"),
+        ("joint_angles.svg", "Desired joint angles (Figure 8a)"),
+        ("cable_displacement.svg", "Desired vs practical cable displacement (Figures 8b, 9a)"),
+        ("tracking_error.svg", "Tracking error per cable (Figure 9b)"),
+        ("velocity.svg", "End-effector velocity (Figure 9d)"),
+    ] {
+        let _ = writeln!(md, "### {title}\n\n![{title}]({file})\n");
+    }
+    let _ = writeln!(md, "Every channel per tick: `channels.csv`; the figures above machine-readable: `summary.json`.");
+    md
+}
+
+fn write_csv(dir: &Path, ticks: &BTreeMap<u64, Tick>, cables: usize) -> Result<(), Box<dyn std::error::Error>> {
+    let mut w = csv::Writer::from_path(dir.join("channels.csv"))?;
+    let mut header = vec!["tick".to_string(), "t_s".into(), "servo_mode".into()];
+    for r in 1..=cables {
+        for f in ["desired_m", "measured_m", "true_m", "error_m", "command_m_s", "set_value_v"] {
+            header.push(format!("cable{r}_{f}"));
+        }
+    }
+    let angles = ticks.values().find_map(|t| t.angles.as_ref().map(|a| a.len())).unwrap_or(0);
+    for m in 0..angles {
+        header.push(format!("{}{}_desired_rad", if m % 2 == 0 { "a" } else { "b" }, m / 2 + 1));
+    }
+    for p in ["desired", "true", "estimate"] {
+        for c in ["x", "y", "z"] {
+            header.push(format!("ee_{p}_{c}_m"));
+        }
+    }
+    header.push("tool_down".into());
+    w.write_record(&header)?;
+    let cell = |v: Option<f64>| v.map_or(String::new(), |x| x.to_string());
+    for (tick, t) in ticks {
+        let mut row = vec![tick.to_string(), t.t.to_string(), t.mode.map_or(String::new(), |m| m.to_string())];
+        for r in 0..cables {
+            let d = t.desired.as_ref().map(|v| v[r]);
+            let m = t.measured.as_ref().map(|v| v[r]);
+            row.push(cell(d));
+            row.push(cell(m));
+            row.push(cell(t.truth.as_ref().map(|v| v[r])));
+            row.push(cell(d.zip(m).map(|(d, m)| d - m)));
+            row.push(cell(t.command.as_ref().map(|v| v[r])));
+            row.push(cell(t.volts.as_ref().map(|v| v[r])));
+        }
+        for m in 0..angles {
+            row.push(cell(t.angles.as_ref().map(|a| a[m])));
+        }
+        for p in [t.task.map(|x| x.0), t.truth_position, t.estimate] {
+            for c in 0..3 {
+                row.push(cell(p.map(|p| p[c])));
+            }
+        }
+        row.push(t.task.map_or(String::new(), |x| u8::from(x.2).to_string()));
+        w.write_record(&row)?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// At most `max` evenly spaced items, so the SVGs stay small.
+fn thin<T: Copy>(v: &[T], max: usize) -> Vec<T> {
+    let step = v.len().div_ceil(max).max(1);
+    v.iter().step_by(step).copied().collect()
+}
+
+fn series_chart<'a>(
+    path: &'a Path,
+    title: &str,
+    y_label: &str,
+    series: &[(String, Vec<(f64, f64)>, RGBColor)],
+) -> Result<(), Box<dyn std::error::Error + 'a>> {
+    let root = SVGBackend::new(path, (1000, 480)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let all = series.iter().flat_map(|s| s.1.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in all {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 >= x1 {
+        x1 = x0 + 1.0;
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-9);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))?;
+    chart.configure_mesh().light_line_style(WHITE).x_desc("t (s)").y_desc(y_label).draw()?;
+    for (name, points, color) in series {
+        let color = *color;
+        chart
+            .draw_series(LineSeries::new(thin(points, 2000), color))?
+            .label(name.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], color));
+    }
+    if series.len() <= 16 {
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn color(i: usize) -> RGBColor {
+    let (r, g, b) = Palette99::COLORS[i % Palette99::COLORS.len()];
+    RGBColor(r, g, b)
+}
+
+fn plots(dir: &Path, window: &[&Tick], cables: usize, practical_speed: &[(f64, f64)]) -> Result<(), String> {
+    let e = |x: Box<dyn std::error::Error + '_>| x.to_string();
+    // Figure 7: the writing path on the board, pen-down samples, seen from the base.
+    {
+        let path = dir.join("path.svg");
+        let root = SVGBackend::new(&path, (900, 520)).into_drawing_area();
+        root.fill(&WHITE).map_err(|x| x.to_string())?;
+        let desired: Vec<(f64, f64)> =
+            window.iter().filter_map(|t| t.task.filter(|x| x.2).map(|x| (-x.0[1] * 1e3, x.0[2] * 1e3))).collect();
+        let practical: Vec<(f64, f64)> = window
+            .iter()
+            .filter(|t| t.task.is_some_and(|x| x.2))
+            .filter_map(|t| t.truth_position.map(|p| (-p[1] * 1e3, p[2] * 1e3)))
+            .collect();
+        let (u0, u1) = desired.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+        let (v0, v1) = desired.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        if !desired.is_empty() {
+            let mut chart = ChartBuilder::on(&root)
+                .caption("Writing path on the board, seen from the base", ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(50)
+                .build_cartesian_2d(u0 - 5.0..u1 + 5.0, v0 - 5.0..v1 + 5.0)
+                .map_err(|x| x.to_string())?;
+            chart.configure_mesh().light_line_style(WHITE).x_desc("u = -y (mm)").y_desc("v = z (mm)").draw().map_err(|x| x.to_string())?;
+            chart
+                .draw_series(desired.iter().step_by(3).map(|&p| Circle::new(p, 2, BLUE.filled())))
+                .map_err(|x| x.to_string())?
+                .label("desired")
+                .legend(|(x, y)| Circle::new((x, y), 3, BLUE.filled()));
+            chart
+                .draw_series(practical.iter().step_by(3).map(|&p| Circle::new(p, 1, RED.filled())))
+                .map_err(|x| x.to_string())?
+                .label("practical (simulator truth)")
+                .legend(|(x, y)| Circle::new((x, y), 3, RED.filled()));
+            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|x| x.to_string())?;
+        }
+        root.present().map_err(|x| x.to_string())?;
+    }
+    let angles = window.iter().find_map(|t| t.angles.as_ref().map(|a| a.len())).unwrap_or(0);
+    let angle_series: Vec<(String, Vec<(f64, f64)>, RGBColor)> = (0..angles)
+        .map(|m| {
+            let pts = window.iter().filter_map(|t| Some((t.t, t.angles.as_ref()?[m].to_degrees()))).collect();
+            (format!("{}{}", if m % 2 == 0 { "α" } else { "β" }, m / 2 + 1), pts, color(m))
+        })
+        .collect();
+    series_chart(&dir.join("joint_angles.svg"), "Desired joint angles", "angle (deg)", &angle_series).map_err(e)?;
+    let mut cable_series = Vec::new();
+    for r in 0..cables {
+        let d = window.iter().filter_map(|t| Some((t.t, t.desired.as_ref()?[r] * 1e3))).collect();
+        let m = window.iter().filter_map(|t| Some((t.t, t.measured.as_ref()?[r] * 1e3))).collect();
+        cable_series.push((format!("l_d{}", r + 1), d, color(r)));
+        cable_series.push((format!("l_{}", r + 1), m, color(r).mix(0.5).to_rgba().rgb_tuple_color()));
+    }
+    series_chart(
+        &dir.join("cable_displacement.svg"),
+        "Desired (l_d) and practical (l, encoder) cable displacement",
+        "displacement (mm)",
+        &cable_series,
+    )
+    .map_err(e)?;
+    let error_series: Vec<_> = (0..cables)
+        .map(|r| {
+            let pts = window.iter().filter_map(|t| Some((t.t, (t.desired.as_ref()?[r] - t.measured.as_ref()?[r]) * 1e6))).collect();
+            (format!("e{}", r + 1), pts, color(r))
+        })
+        .collect();
+    series_chart(&dir.join("tracking_error.svg"), "Tracking error per cable", "e = l_d - l (µm)", &error_series).map_err(e)?;
+    let desired_speed: Vec<(f64, f64)> =
+        window.iter().filter_map(|t| t.task.map(|x| (t.t, dist(&x.1, &[0.0; 3]) * 1e3))).collect();
+    let practical: Vec<(f64, f64)> = practical_speed.iter().map(|&(t, v)| (t, v * 1e3)).collect();
+    series_chart(
+        &dir.join("velocity.svg"),
+        "End-effector speed",
+        "speed (mm/s)",
+        &[("desired".into(), desired_speed, BLUE), ("practical (truth)".into(), practical, RED)],
+    )
+    .map_err(e)?;
+    Ok(())
+}
+
+trait RgbTuple {
+    fn rgb_tuple_color(&self) -> RGBColor;
+}
+
+impl RgbTuple for RGBAColor {
+    fn rgb_tuple_color(&self) -> RGBColor {
+        // Blend toward white by the alpha, so a lighter shade of the same hue.
+        let a = self.3;
+        let blend = |c: u8| (f64::from(c) * a + 255.0 * (1.0 - a)) as u8;
+        RGBColor(blend(self.0), blend(self.1), blend(self.2))
+    }
+}
