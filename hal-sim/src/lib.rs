@@ -124,24 +124,30 @@ impl Plant {
     }
 }
 
-/// The DAQ watchdog: expires after `limit` ticks without a fresh command and stays
-/// expired (latched) until re-armed.
+/// The DAQ watchdog: armed by the first command (until then the outputs sit in their
+/// expiration state anyway), it expires after `limit` ticks without a fresh command and
+/// stays expired (latched) until re-armed.
 #[derive(Debug, Clone)]
 pub struct Watchdog {
     limit: u64,
     missed: u64,
+    armed: bool,
     pub expired: bool,
     pub trips: u64,
 }
 
 impl Watchdog {
     pub fn new(limit: u64) -> Self {
-        Self { limit, missed: 0, expired: false, trips: 0 }
+        Self { limit, missed: 0, armed: false, expired: false, trips: 0 }
     }
 
     /// Record one tick; `fresh` when a command for it arrived. Returns true on the tick
     /// it trips.
     pub fn tick(&mut self, fresh: bool) -> bool {
+        if !self.armed {
+            self.armed = fresh;
+            return false;
+        }
         if fresh {
             self.missed = 0;
             return false;
@@ -226,6 +232,9 @@ mod tests {
     #[test]
     fn watchdog_trips_after_limit_and_latches() {
         let mut w = Watchdog::new(3);
+        // Not armed before the first command.
+        assert!(!w.tick(false) && !w.tick(false) && !w.tick(false) && !w.tick(false));
+        assert!(!w.tick(true));
         assert!(!w.tick(false) && !w.tick(false));
         assert!(w.tick(false));
         assert!(w.expired);

@@ -133,6 +133,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let mut setpoints = Setpoints { queue: VecDeque::new(), newest_tick: None, first_tick: None, ended: None };
     let mut hold: Option<[f64; MAX_CABLES]> = None;
     let mut last_feedback = Instant::now();
+    let mut last_answered: Option<u64> = None;
     let mut stale_reported = false;
     let setpoint_timeout = Duration::from_millis(config.servo.lockstep_setpoint_timeout_ms);
 
@@ -143,11 +144,13 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         feedback_in.wait(wait)?;
         let mut newest: Option<SensorFeedback> = None;
         while let Some(fb) = feedback_in.try_recv()? {
-            if fb.count_is_valid() && fb.cable_count as usize == cables && newest.is_none_or(|n| fb.tick > n.tick) {
-                newest = Some(fb);
-            } else {
+            if !fb.count_is_valid() || fb.cable_count as usize != cables {
                 health.sample.rejected += 1;
+            } else if last_answered.is_none_or(|t| fb.tick > t) && newest.is_none_or(|n| fb.tick > n.tick) {
+                newest = Some(fb);
             }
+            // Else a repeat of a tick already answered (the lockstep clock says a tick
+            // again when nobody answered it in time): each tick gets one command.
         }
         let Some(fb) = newest else {
             if last_feedback.elapsed() >= FEEDBACK_STALE && !stale_reported {
@@ -163,6 +166,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         last_feedback = Instant::now();
         stale_reported = false;
         let tick = fb.tick;
+        last_answered = Some(tick);
 
         setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
         if args.run.lockstep && setpoints.newest_tick.is_some() && !setpoints.has_reached(tick) {

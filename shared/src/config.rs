@@ -140,7 +140,9 @@ pub struct PlannerConfig {
     pub max_speed_m_s: f64,
     pub max_accel_m_s2: f64,
     pub max_jerk_m_s3: f64,
-    /// How many ticks ahead of the clock setpoints are streamed.
+    /// How many ticks ahead of the clock setpoints are streamed: the planner and solver
+    /// may be descheduled this long without the servo running dry (these VMs stall
+    /// processes for 20-30 ms at p99).
     pub lead_ticks: u64,
     /// Rest before the first and after the last motion, s.
     pub settle_s: f64,
@@ -148,7 +150,7 @@ pub struct PlannerConfig {
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        Self { max_speed_m_s: 0.086, max_accel_m_s2: 0.43, max_jerk_m_s3: 5.0, lead_ticks: 20, settle_s: 0.3 }
+        Self { max_speed_m_s: 0.086, max_accel_m_s2: 0.43, max_jerk_m_s3: 5.0, lead_ticks: 100, settle_s: 0.3 }
     }
 }
 

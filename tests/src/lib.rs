@@ -1,1 +1,38 @@
-//! System tests that start real cdhrm processes live in `tests/`; see the pipeline issue.
+//! Helpers of the system tests: where the binaries are, fresh run directories, and a
+//! launcher call. The tests themselves are in `tests/tests/`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The directory holding this build's binaries (target/<profile>/).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>").to_path_buf();
+    for name in ["cdhrm-launch", "cdhrm-hal-sim", "cdhrm-servo", "cdhrm-kinematics", "cdhrm-planner", "cdhrm-record"] {
+        assert!(dir.join(name).exists(), "{} missing: build the workspace (`cargo test --workspace` does)", dir.join(name).display());
+    }
+    dir
+}
+
+/// A fresh, empty directory for one test.
+pub fn scratch(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("cdhrm-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Run the launcher with `args`, its runs under `runs`, in a domain of its own.
+pub fn launch(runs: &Path, tag: &str, args: &[&str]) -> Output {
+    Command::new(bin_dir().join("cdhrm-launch"))
+        .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", runs.to_str().unwrap(), "--run-id", tag])
+        .args(["--domain", &format!("test-{tag}-{}", std::process::id())])
+        .args(args)
+        .output()
+        .expect("launcher starts")
+}
+
+pub fn summary(run_dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&text).unwrap()
+}

@@ -23,6 +23,7 @@ pub struct Summary {
     pub missed_ticks: u64,
     pub watchdog_trips: u64,
     pub hold_ticks_in_task: u64,
+    /// Wall and simulated time of the task (first to last task tick).
     pub wall_time_s: f64,
     pub simulated_time_s: f64,
     pub real_time_factor: f64,
@@ -152,7 +153,12 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         window.iter().filter_map(|t| Some(dist(&t.estimate?, &t.truth_position?))).collect();
 
     let feedback_ticks: Vec<u64> = ticks.iter().filter(|(_, t)| t.feedback).map(|(k, _)| *k).collect();
-    let missed = ticks.range(..feedback_ticks.last().copied().unwrap_or(0)).filter(|(_, t)| t.feedback && t.volts.is_none()).count();
+    // Missed: ticks the DAQ sampled, from the servo's first answer on, with no answer.
+    let first_answer = ticks.iter().find(|(_, t)| t.volts.is_some()).map_or(0, |(k, _)| *k);
+    let missed = ticks
+        .range(first_answer..feedback_ticks.last().copied().unwrap_or(0))
+        .filter(|(_, t)| t.feedback && t.volts.is_none())
+        .count();
     let mut trips = 0;
     let mut was = false;
     for t in ticks.values().filter(|t| t.feedback) {
@@ -161,12 +167,14 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         }
         was = t.watchdog;
     }
-    let stamps: Vec<u64> = ticks.values().filter(|t| t.sampled_ns > 0).map(|t| t.sampled_ns).collect();
+    // Real-time factor over the task, where the pipeline runs at full rate (before it the
+    // lockstep clock waits for the planner to start).
+    let stamps: Vec<u64> = window.iter().filter(|t| t.sampled_ns > 0).map(|t| t.sampled_ns).collect();
     let wall = match (stamps.first(), stamps.last()) {
         (Some(a), Some(b)) if b > a => (b - a) as f64 * 1e-9,
         _ => 0.0,
     };
-    let simulated = feedback_ticks.len().saturating_sub(1) as f64 * dt;
+    let simulated = stamps.len().saturating_sub(1) as f64 * dt;
     let summary = Summary {
         mode: if log.header.lockstep { "lockstep".into() } else { "real time".into() },
         joints: config.arm.joints,
@@ -224,7 +232,7 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     );
     let _ = writeln!(md, "| run | value |\n|---|---|");
     let _ = writeln!(md, "| ticks run | {} ({} in the task) |", s.ticks_run, s.task_ticks);
-    let _ = writeln!(md, "| simulated / wall time | {:.2} s / {:.2} s (real-time factor {:.1}) |", s.simulated_time_s, s.wall_time_s, s.real_time_factor);
+    let _ = writeln!(md, "| task: simulated / wall time | {:.2} s / {:.2} s (real-time factor {:.1}) |", s.simulated_time_s, s.wall_time_s, s.real_time_factor);
     let _ = writeln!(md, "| missed ticks | {} |", s.missed_ticks);
     let _ = writeln!(md, "| watchdog trips | {} |", s.watchdog_trips);
     let _ = writeln!(md, "| servo hold ticks during the task | {} |", s.hold_ticks_in_task);
@@ -403,7 +411,13 @@ fn plots(dir: &Path, window: &[&Tick], cables: usize, practical_speed: &[(f64, f
                 .map_err(|x| x.to_string())?
                 .label("practical (simulator truth)")
                 .legend(|(x, y)| Circle::new((x, y), 3, RED.filled()));
-            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|x| x.to_string())?;
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperMiddle)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|x| x.to_string())?;
         }
         root.present().map_err(|x| x.to_string())?;
     }
