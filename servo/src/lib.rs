@@ -9,21 +9,24 @@
 //! with Kd = 1 the speed-error term alone leaves half of the desired speed to the
 //! proportional and integral terms, so every ramp of the trajectory costs millimetres of
 //! lag; with the feed-forward the lag shrinks to what the drive's own speed loop adds.
-//! The measured speed is the encoder's finite difference through a first-order filter
-//! (a 1 µm count over a 1 ms tick is a 1 mm/s step). The output saturates at the drive's
+//! The measured speed dl_r/dt is the encoder's backward difference over one tick, as
+//! eq (8) has it. It is not filtered: any filter's lag enters the Kd term during every
+//! acceleration, and on the board-writing task a 2 ms filter raised the worst cable RMSE
+//! from 0.36 µm to 2.65 µm, while the quantisation noise it would remove (one 1 µm count
+//! per 1 ms tick, 1 mm/s, ~0.1 V of set value) is smoothed by the drive's speed loop
+//! anyway. The output saturates at the drive's
 //! full speed; the integral stops growing while the output saturates in its direction
 //! and its contribution is kept within ±`integral_limit` (anti-windup).
 
 use cdhrm_shared::config::ServoConfig;
 
-/// Time constant of the measured-speed filter, s.
-const SPEED_FILTER_S: f64 = 0.002;
 
 /// One cable's controller state.
 #[derive(Debug, Clone, Default)]
 pub struct CablePid {
     integral: f64,
     last_measured: Option<f64>,
+    /// Measured speed of the last update, m/s.
     speed: f64,
 }
 
@@ -50,9 +53,7 @@ impl Pid {
     pub fn update(&mut self, r: usize, desired: f64, desired_rate: f64, measured: f64) -> f64 {
         let g = &self.gains;
         let c = &mut self.cables[r];
-        let raw_speed = c.last_measured.map_or(0.0, |last| (measured - last) / self.dt);
-        let alpha = self.dt / (SPEED_FILTER_S + self.dt);
-        c.speed += alpha * (raw_speed - c.speed);
+        c.speed = c.last_measured.map_or(0.0, |last| (measured - last) / self.dt);
         c.last_measured = Some(measured);
         let error = desired - measured;
         let without_integral = g.kp * error + g.kd * (desired_rate - c.speed) + g.velocity_feedforward * desired_rate;
@@ -109,12 +110,16 @@ mod tests {
 
     #[test]
     fn integral_removes_steady_error() {
-        // A plant that loses 1 mm/s: the integral must cancel it.
+        // A speed-mode drive (first order, 2 ms) that loses 1 mm/s: the integral must
+        // cancel the loss.
         let mut p = pid(1.0);
-        let mut x = 0.0;
+        let (mut x, mut v) = (0.0, 0.0);
         for _ in 0..20_000 {
             let u = p.update(0, 0.001, 0.0, x);
-            x += (u - 0.001) * 1e-3;
+            for _ in 0..10 {
+                v += (u - v) * 1e-4 / 2e-3;
+                x += (v - 0.001) * 1e-4;
+            }
         }
         assert!((x - 0.001).abs() < 1e-7, "{x}");
     }
