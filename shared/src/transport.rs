@@ -167,7 +167,16 @@ pub fn waitset() -> Result<iceoryx2::waitset::WaitSet<ipc::Service>, Error> {
     Ok(ws)
 }
 
-/// True until SIGINT/SIGTERM arrives (or `request_stop`).
+/// True until SIGINT/SIGTERM arrives (or `request_stop`). iceoryx2 re-registers its own
+/// SIGINT handler when it sets up interruptible calls, so its record of a termination
+/// request counts too; either one latches the stop.
 pub fn keep_running(_node: &Node<ipc::Service>) -> bool {
-    !STOP_REQUESTED.load(Ordering::SeqCst)
+    if STOP_REQUESTED.load(Ordering::SeqCst) {
+        return false;
+    }
+    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+        STOP_REQUESTED.store(true, Ordering::SeqCst);
+        return false;
+    }
+    true
 }

@@ -258,9 +258,10 @@ fn run(args: &Args) -> u8 {
             stop(p);
         }
     }
-    if outcome == EXIT_INTERRUPTED || outcome == EXIT_PROCESS_FAILED && procs.len() < 5 {
+    if !run_dir.join("log.bin").exists() {
         return outcome;
     }
+    // Report whatever ran, also after a failure or an interrupt.
     match cdhrm_tools::report::write(&run_dir) {
         Ok(s) => {
             info!(
@@ -276,9 +277,11 @@ fn run(args: &Args) -> u8 {
             }
         }
         Err(e) => {
-            error!("report failed: {e}");
             if outcome == 0 {
+                error!("report failed: {e}");
                 outcome = EXIT_PROCESS_FAILED;
+            } else {
+                warn!("no report: {e}");
             }
         }
     }
