@@ -8,7 +8,7 @@
 //! machine allows.
 
 use cdhrm_hal_sim::{Plant, Watchdog};
-use cdhrm_kinematics::{CableEstimator, Chain};
+use cdhrm_kinematics::Chain;
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
@@ -40,6 +40,8 @@ struct Args {
 /// In lockstep, a servo silent this long is treated as absent for that tick.
 const LOCKSTEP_COMMAND_TIMEOUT: Duration = Duration::from_secs(2);
 const LOCKSTEP_RESEND: Duration = Duration::from_millis(50);
+/// In lockstep, poll this long for the servo's answer before blocking on its event.
+const LOCKSTEP_SPIN: Duration = Duration::from_micros(50);
 const HEALTH_EVERY_TICKS: u64 = 100;
 
 fn main() -> ExitCode {
@@ -66,13 +68,12 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     let domain = &args.run.domain;
     let node = node(domain, "hal-sim")?;
     let feedback_out = Outbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
-    let truth_out = Outbox::<SimTruth>::new(&node, domain, Topic::SimTruth)?;
+    let truth_out = Outbox::<SimTruth>::quiet(&node, domain, Topic::SimTruth)?;
     let commands = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
     let mut health = HealthReporter::new(&node, domain, ProcessKind::HalSim)?;
 
     let cables = config.arm.cables();
     let chain = Chain::new(&config.arm);
-    let mut estimator = CableEstimator::new();
     let mut plant = Plant::new(&config.hardware, cables);
     let mut watchdog = Watchdog::new(config.hardware.watchdog_ticks);
     let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
@@ -112,7 +113,6 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             fb.drive_enabled[r] = u8::from(enabled[r] && !watchdog.expired);
             true_positions[r] = plant.channels[r].position;
         }
-        let est = estimator.estimate(&chain, &true_positions);
         let mut truth = SimTruth {
             tick,
             sampled_ns,
@@ -121,8 +121,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             displacement: [0.0; MAX_CABLES],
             velocity: [0.0; MAX_CABLES],
             current: [0.0; MAX_CABLES],
+            // The pose these positions give is computed by the report, off the control path.
             angles: [0.0; MAX_ANGLES],
-            position: est.pose.position.into(),
+            position: [0.0; 3],
             _pad: 0,
         };
         truth.displacement[..cables].copy_from_slice(&true_positions);
@@ -130,7 +131,6 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             truth.velocity[r] = plant.slider_speed(r);
             truth.current[r] = plant.channels[r].current;
         }
-        truth.angles[..est.angles.len()].copy_from_slice(&est.angles);
         fb.published_ns = monotonic_ns();
         feedback_out.send(&fb)?;
         truth_out.send(&truth)?;
@@ -152,7 +152,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
                     warn!(tick, "lockstep: no command within {LOCKSTEP_COMMAND_TIMEOUT:?}");
                     break None;
                 }
-                if !commands.wait(left.min(LOCKSTEP_RESEND))? {
+                if !commands.spin_wait(LOCKSTEP_SPIN, left.min(LOCKSTEP_RESEND))? {
                     // A servo that subscribed after this tick's sample never saw it: say it
                     // again (same tick, same values) rather than stall.
                     feedback_out.send(&fb)?;

@@ -37,6 +37,8 @@ const MAX_DISPLACEMENT_M: f64 = 0.2;
 /// Feedback silent this long (real time) means the hardware is gone: stop commanding.
 const FEEDBACK_STALE: Duration = Duration::from_millis(20);
 const LOCKSTEP_FEEDBACK_WAIT: Duration = Duration::from_secs(5);
+/// In lockstep, poll this long for the next tick before blocking on its event.
+const LOCKSTEP_SPIN: Duration = Duration::from_micros(50);
 const HEALTH_EVERY_TICKS: u64 = 100;
 
 /// Health fault codes of the servo.
@@ -122,7 +124,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let feedback_in = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
     let setpoint_in = Inbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
     let command_out = Outbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
-    let status_out = Outbox::<ServoStatus>::new(&node, domain, Topic::ServoStatus)?;
+    let status_out = Outbox::<ServoStatus>::quiet(&node, domain, Topic::ServoStatus)?;
     let mut health = HealthReporter::new(&node, domain, ProcessKind::Servo)?;
 
     let cables = config.arm.cables();
@@ -140,8 +142,11 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     health.publish(ProcessState::Ready, 0)?;
     info!(cables, lockstep = args.run.lockstep, "servo ready");
     while keep_running(&node) {
-        let wait = if args.run.lockstep { LOCKSTEP_FEEDBACK_WAIT } else { FEEDBACK_STALE };
-        feedback_in.wait(wait)?;
+        if args.run.lockstep {
+            feedback_in.spin_wait(LOCKSTEP_SPIN, LOCKSTEP_FEEDBACK_WAIT)?;
+        } else {
+            feedback_in.wait(FEEDBACK_STALE)?;
+        }
         let mut newest: Option<SensorFeedback> = None;
         while let Some(fb) = feedback_in.try_recv()? {
             if !fb.count_is_valid() || fb.cable_count as usize != cables {

@@ -181,8 +181,10 @@ pub struct PoseEstimate {
 }
 
 /// What only a simulator knows: the true cable (slider) displacements before the
-/// encoder quantises them, and the pose they put the arm in. Published by hal-sim for
-/// the report; no control process may subscribe to it.
+/// encoder quantises them, their speeds and motor currents, and (where the plant models
+/// them apart from the cables) the true joint angles and tip position; zero angles and
+/// position mean "follow from the displacements". Published by hal-sim for the report;
+/// no control process may subscribe to it.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct SimTruth {

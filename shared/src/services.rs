@@ -53,6 +53,15 @@ pub fn event_name(domain: &str, topic: Topic) -> String {
     format!("{domain}/{}.event", topic.as_str())
 }
 
+/// Name of the event service notified on every [`SPARSE_EVERY`]-th sample of `topic`,
+/// for consumers that drain in batches (recorder, planner, pose estimate).
+pub fn sparse_event_name(domain: &str, topic: Topic) -> String {
+    format!("{domain}/{}.sparse", topic.as_str())
+}
+
+/// One sparse wake-up per this many samples.
+pub const SPARSE_EVERY: u64 = 10;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -61,6 +70,7 @@ mod tests {
     fn names_are_unique_and_prefixed() {
         let mut names: Vec<String> = Topic::ALL.iter().map(|t| service_name("run7", *t)).collect();
         names.extend(Topic::ALL.iter().map(|t| event_name("run7", *t)));
+        names.extend(Topic::ALL.iter().map(|t| sparse_event_name("run7", *t)));
         assert!(names.iter().all(|n| n.starts_with("run7/")));
         let count = names.len();
         names.sort();

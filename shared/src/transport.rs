@@ -1,7 +1,7 @@
 //! The iceoryx2 ports every process uses: a publish-subscribe service per topic plus an
 //! event service that wakes its consumers, both named under the run's domain.
 
-use crate::services::{event_name, service_name, Topic};
+use crate::services::{event_name, service_name, sparse_event_name, Topic, SPARSE_EVERY};
 use iceoryx2::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -79,7 +79,15 @@ fn open_event(
     domain: &str,
     topic: Topic,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, Error> {
-    let name: ServiceName = event_name(domain, topic).as_str().try_into().map_err(|e| err("event name", e))?;
+    open_event_named(node, &event_name(domain, topic), topic)
+}
+
+fn open_event_named(
+    node: &Node<ipc::Service>,
+    name: &str,
+    topic: Topic,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, Error> {
+    let name: ServiceName = name.try_into().map_err(|e| err("event name", e))?;
     node.service_builder(&name)
         .event()
         .max_notifiers(MAX_PORTS)
@@ -89,10 +97,14 @@ fn open_event(
         .map_err(|e| err(&format!("open event {}", topic.as_str()), e))
 }
 
-/// Sends samples of one topic and wakes its listeners.
+/// Sends samples of one topic and wakes its listeners: those of every sample, and those
+/// of every SPARSE_EVERY-th (batch consumers, which then drain what is queued).
 pub struct Outbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
     publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
-    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    /// None for a quiet outbox, whose samples wait for the consumer's next wake-up.
+    notifier: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
+    sparse: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    sent: std::cell::Cell<u64>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
@@ -102,16 +114,47 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
             .create()
             .map_err(|e| err("create publisher", e))?;
         let notifier = open_event(node, domain, topic)?.notifier_builder().create().map_err(|e| err("create notifier", e))?;
-        Ok(Self { publisher, notifier })
+        Ok(Self { publisher, notifier: Some(notifier), sparse: sparse_notifier(node, domain, topic)?, sent: 0.into() })
     }
 
-    /// Publish `value` and notify.
+    /// An outbox that publishes without waking anyone: for topics only the recorder
+    /// reads, which it drains whenever another topic of the same tick wakes it. Each
+    /// notification is a system call per listener on the control path.
+    pub fn quiet(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
+        let publisher = open_pubsub::<T>(node, domain, topic)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err("create publisher", e))?;
+        open_event(node, domain, topic)?;
+        Ok(Self { publisher, notifier: None, sparse: sparse_notifier(node, domain, topic)?, sent: 0.into() })
+    }
+
+    /// Publish `value` and notify (unless quiet); every SPARSE_EVERY-th also wakes the
+    /// batch consumers.
     pub fn send(&self, value: &T) -> Result<(), Error> {
         let sample = self.publisher.loan_uninit().map_err(|e| err("loan", e))?;
         sample.write_payload(*value).send().map_err(|e| err("send", e))?;
-        self.notifier.notify().map_err(|e| err("notify", e))?;
+        if let Some(n) = &self.notifier {
+            n.notify().map_err(|e| err("notify", e))?;
+        }
+        let sent = self.sent.get() + 1;
+        self.sent.set(sent);
+        if sent % SPARSE_EVERY == 0 {
+            self.sparse.notify().map_err(|e| err("notify", e))?;
+        }
         Ok(())
     }
+}
+
+fn sparse_notifier(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    topic: Topic,
+) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>, Error> {
+    open_event_named(node, &sparse_event_name(domain, topic), topic)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| err("create notifier", e))
 }
 
 /// Receives samples of one topic; can block until its publisher notifies.
@@ -130,6 +173,20 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         Ok(Self { subscriber, listener })
     }
 
+    /// An inbox woken only every SPARSE_EVERY-th sample: for consumers that drain in
+    /// batches and need not run every tick.
+    pub fn sparse(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
+        let subscriber = open_pubsub::<T>(node, domain, topic)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("create subscriber", e))?;
+        let listener = open_event_named(node, &sparse_event_name(domain, topic), topic)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err("create listener", e))?;
+        Ok(Self { subscriber, listener })
+    }
+
     /// The next sample, copied out of shared memory (so it can be validated and kept).
     pub fn try_recv(&self) -> Result<Option<T>, Error> {
         Ok(self.subscriber.receive().map_err(|e| err("receive", e))?.map(|s| *s.payload()))
@@ -143,6 +200,25 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
             Err(e) => Err(err("wait", e)),
         }
+    }
+
+    /// Like [`Inbox::wait`], but first polls for a sample for up to `spin` (a blocking
+    /// wake-up costs tens of µs on a VM; a poll costs nanoseconds while a core is free).
+    /// True when a sample is pending.
+    pub fn spin_wait(&self, spin: Duration, timeout: Duration) -> Result<bool, Error> {
+        if !spin.is_zero() {
+            let until = std::time::Instant::now() + spin;
+            loop {
+                if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
+                    return Ok(true);
+                }
+                if std::time::Instant::now() >= until {
+                    break;
+                }
+                std::hint::spin_loop();
+            }
+        }
+        self.wait(timeout)
     }
 
     /// The event listener, to attach to a WaitSet.

@@ -1,5 +1,6 @@
 //! `cdhrm-record`: subscribes to every topic of a run and appends each sample to the run
-//! log. It is its own process, so the crash of a control process loses nothing that was
+//! log, woken every few samples (it drains everything queued; subscriber buffers hold
+//! seconds). It is its own process, so the crash of a control process loses nothing that was
 //! already published; it flushes at least every 100 ms and drains everything on SIGTERM.
 
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
@@ -45,14 +46,14 @@ fn run(args: &Args) -> Result<(), Error> {
     let config = args.run.load_config()?;
     let domain = &args.run.domain;
     let node = node(domain, "recorder")?;
-    let feedback = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
-    let truth = Inbox::<SimTruth>::new(&node, domain, Topic::SimTruth)?;
-    let command = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
-    let status = Inbox::<ServoStatus>::new(&node, domain, Topic::ServoStatus)?;
-    let task = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
-    let cable = Inbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
-    let pose = Inbox::<PoseEstimate>::new(&node, domain, Topic::PoseEstimate)?;
-    let health_in = Inbox::<Health>::new(&node, domain, Topic::Health)?;
+    let feedback = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
+    let truth = Inbox::<SimTruth>::sparse(&node, domain, Topic::SimTruth)?;
+    let command = Inbox::<ActuatorCommand>::sparse(&node, domain, Topic::ActuatorCommand)?;
+    let status = Inbox::<ServoStatus>::sparse(&node, domain, Topic::ServoStatus)?;
+    let task = Inbox::<TaskSetpoint>::sparse(&node, domain, Topic::TaskSetpoint)?;
+    let cable = Inbox::<CableSetpoint>::sparse(&node, domain, Topic::CableSetpoint)?;
+    let pose = Inbox::<PoseEstimate>::sparse(&node, domain, Topic::PoseEstimate)?;
+    let health_in = Inbox::<Health>::sparse(&node, domain, Topic::Health)?;
     let mut health = HealthReporter::new(&node, domain, ProcessKind::Recorder)?;
 
     let file = std::fs::File::create(&args.out).map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;

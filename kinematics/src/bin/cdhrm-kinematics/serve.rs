@@ -29,6 +29,7 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
     let domain = &run.domain;
     let node = node(domain, "kinematics")?;
     let task_in = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
+    // The pose estimate is for monitoring and the planner's start: every few ticks will do.
     let feedback_in = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
     let cable_out = Outbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
     let pose_out = Outbox::<PoseEstimate>::new(&node, domain, Topic::PoseEstimate)?;
