@@ -178,7 +178,10 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
                 enabled[r] = cmd.enable[r] != 0;
             }
         }
-        if watchdog.tick(fresh || own_overrun) {
+        // A tick this process itself was late for (descheduled) gave the servo no chance
+        // to answer: it neither counts as missed nor arms the watchdog.
+        let excused = own_overrun && !fresh;
+        if !excused && watchdog.tick(fresh) {
             warn!(tick, "DAQ watchdog expired: drives disabled, outputs 0 V (latched)");
             health.sample.last_fault = FAULT_WATCHDOG;
             health.publish(ProcessState::Fault, tick)?;
