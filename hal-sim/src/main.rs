@@ -10,7 +10,7 @@
 use cdhrm_hal_sim::{Plant, Watchdog};
 use cdhrm_kinematics::Chain;
 use cdhrm_shared::clock::monotonic_ns;
-use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
+use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox};
 use cdhrm_shared::{
@@ -19,7 +19,7 @@ use cdhrm_shared::{
 use clap::Parser;
 use std::process::ExitCode;
 use std::time::Duration;
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 #[derive(Parser)]
 #[command(name = "cdhrm-hal-sim", version, about = "Simulated QPID DAQ, ESCON drives, motors and LM10 encoders")]
@@ -45,23 +45,8 @@ const LOCKSTEP_SPIN: Duration = Duration::from_micros(50);
 const HEALTH_EVERY_TICKS: u64 = 100;
 
 fn main() -> ExitCode {
-    init_logging();
     let args = Args::parse();
-    let config = match args.run.load_config() {
-        Ok(c) => c,
-        Err(e) => {
-            error!("{e}");
-            return ExitCode::from(2);
-        }
-    };
-    cdhrm_shared::process::apply_realtime("hal-sim", args.rt_priority, args.cpu);
-    match run(&args, &config) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            error!("hal-sim failed: {e}");
-            ExitCode::from(1)
-        }
-    }
+    cdhrm_shared::process::run_process("hal-sim", &args.run, args.rt_priority, args.cpu, |config| run(&args, config))
 }
 
 fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::transport::Error> {

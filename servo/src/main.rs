@@ -8,7 +8,7 @@
 
 use cdhrm_servo::Pid;
 use cdhrm_shared::clock::monotonic_ns;
-use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
+use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
 use cdhrm_shared::{
@@ -19,7 +19,7 @@ use clap::Parser;
 use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 #[derive(Parser)]
 #[command(name = "cdhrm-servo", version, about = "3N-channel PID cable servo (eq. 8)")]
@@ -46,23 +46,8 @@ const FAULT_FEEDBACK_STALE: u32 = 1;
 const FAULT_SETPOINT_HOLD: u32 = 2;
 
 fn main() -> ExitCode {
-    init_logging();
     let args = Args::parse();
-    let config = match args.run.load_config() {
-        Ok(c) => c,
-        Err(e) => {
-            error!("{e}");
-            return ExitCode::from(2);
-        }
-    };
-    cdhrm_shared::process::apply_realtime("servo", args.rt_priority, args.cpu);
-    match run(&args, &config) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            error!("servo failed: {e}");
-            ExitCode::from(1)
-        }
-    }
+    cdhrm_shared::process::run_process("servo", &args.run, args.rt_priority, args.cpu, |config| run(&args, config))
 }
 
 struct Setpoints {

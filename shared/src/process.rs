@@ -30,6 +30,34 @@ impl RunArgs {
     }
 }
 
+/// The body of a control process's `main`: log to stderr, load the config (exit 2 on a
+/// bad one, before anything is opened), take real-time scheduling where asked, run
+/// (exit 1 on failure).
+pub fn run_process(
+    name: &str,
+    run: &RunArgs,
+    rt_priority: Option<i32>,
+    cpu: Option<usize>,
+    body: impl FnOnce(&Config) -> Result<(), Error>,
+) -> std::process::ExitCode {
+    init_logging();
+    let config = match run.load_config() {
+        Ok(c) => c,
+        Err(e) => {
+            tracing::error!("{e}");
+            return std::process::ExitCode::from(2);
+        }
+    };
+    apply_realtime(name, rt_priority, cpu);
+    match body(&config) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{name} failed: {e}");
+            std::process::ExitCode::from(1)
+        }
+    }
+}
+
 /// Publishes this process's Health.
 pub struct HealthReporter {
     outbox: Outbox<Health>,

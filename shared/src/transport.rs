@@ -107,12 +107,25 @@ pub struct Outbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
     sent: std::cell::Cell<u64>,
 }
 
+fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    topic: Topic,
+) -> Result<iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>, Error> {
+    open_pubsub::<T>(node, domain, topic)?.publisher_builder().create().map_err(|e| err("create publisher", e))
+}
+
+fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    topic: Topic,
+) -> Result<iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>, Error> {
+    open_pubsub::<T>(node, domain, topic)?.subscriber_builder().create().map_err(|e| err("create subscriber", e))
+}
+
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
     pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
-        let publisher = open_pubsub::<T>(node, domain, topic)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| err("create publisher", e))?;
+        let publisher = publisher::<T>(node, domain, topic)?;
         let notifier = open_event(node, domain, topic)?.notifier_builder().create().map_err(|e| err("create notifier", e))?;
         Ok(Self { publisher, notifier: Some(notifier), sparse: sparse_notifier(node, domain, topic)?, sent: 0.into() })
     }
@@ -121,10 +134,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
     /// reads, which it drains whenever another topic of the same tick wakes it. Each
     /// notification is a system call per listener on the control path.
     pub fn quiet(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
-        let publisher = open_pubsub::<T>(node, domain, topic)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| err("create publisher", e))?;
+        let publisher = publisher::<T>(node, domain, topic)?;
         open_event(node, domain, topic)?;
         Ok(Self { publisher, notifier: None, sparse: sparse_notifier(node, domain, topic)?, sent: 0.into() })
     }
@@ -165,10 +175,7 @@ pub struct Inbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
-        let subscriber = open_pubsub::<T>(node, domain, topic)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| err("create subscriber", e))?;
+        let subscriber = subscriber::<T>(node, domain, topic)?;
         let listener = open_event(node, domain, topic)?.listener_builder().create().map_err(|e| err("create listener", e))?;
         Ok(Self { subscriber, listener })
     }
@@ -176,10 +183,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     /// An inbox woken only every SPARSE_EVERY-th sample: for consumers that drain in
     /// batches and need not run every tick.
     pub fn sparse(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
-        let subscriber = open_pubsub::<T>(node, domain, topic)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| err("create subscriber", e))?;
+        let subscriber = subscriber::<T>(node, domain, topic)?;
         let listener = open_event_named(node, &sparse_event_name(domain, topic), topic)?
             .listener_builder()
             .create()

@@ -42,7 +42,10 @@ fn lockstep_writing_tracks_within_the_papers_worst_and_reports_everything() {
     let (mut commands, mut statuses, mut tasks, mut cables) = (BTreeSet::new(), BTreeSet::new(), 0u64, 0u64);
     for r in &log.records {
         match r {
-            Record::Feedback { tick, .. } => assert!(feedback.insert(*tick) || true),
+            // The lockstep clock may say a tick again when nobody answered it in time.
+            Record::Feedback { tick, .. } => {
+                feedback.insert(*tick);
+            }
             Record::Command { tick, .. } => assert!(commands.insert(*tick), "two commands for tick {tick}"),
             Record::Status { tick, .. } => assert!(statuses.insert(*tick), "two statuses for tick {tick}"),
             Record::Task { .. } => tasks += 1,
