@@ -5,7 +5,7 @@
 #   ./launch.sh --lockstep      the same, deterministic and as fast as the machine allows
 #   ./launch.sh --help          every option
 # Exit codes: 0 done, 2 bad config, 3 trajectory refused, 4 a process failed,
-#             5 faults (watchdog trips), 130 interrupted.
+#             5 faults (watchdog trips), 6 domain in use by a live run, 130 interrupted.
 set -euo pipefail
 cd "$(dirname "$0")"
 cargo build --release --quiet --bins

@@ -260,3 +260,64 @@ pub fn keep_running(_node: &Node<ipc::Service>) -> bool {
     }
     true
 }
+
+/// The nodes of one domain, found through iceoryx2's node registry.
+#[derive(Debug, Default)]
+pub struct DomainSurvey {
+    /// Live nodes: name and process id.
+    pub alive: Vec<(String, i32)>,
+    /// Dead nodes (their process died without cleaning up); their resources were removed
+    /// when the survey was asked to clean.
+    pub dead: Vec<String>,
+}
+
+/// Every node named under `domain/`: the live ones, and the dead ones (a crashed or
+/// SIGKILLed process; iceoryx2 sees them through its node liveness), whose stale shared
+/// memory is removed when `clean` so that the domain starts clean.
+pub fn survey_domain(domain: &str, clean: bool) -> Result<DomainSurvey, Error> {
+    use iceoryx2::node::{NodeState, NodeView};
+    let prefix = format!("{domain}/");
+    let mut survey = DomainSurvey::default();
+    let mut dead = Vec::new();
+    Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
+        match state {
+            NodeState::Alive(view) => {
+                if let Some(d) = view.details().as_ref().filter(|d| d.name().as_str().starts_with(&prefix)) {
+                    survey.alive.push((d.name().as_str().to_string(), d.process_id().value()));
+                }
+            }
+            NodeState::Dead(view) => {
+                if let Some(d) = view.details().as_ref().filter(|d| d.name().as_str().starts_with(&prefix)) {
+                    dead.push((d.name().as_str().to_string(), view.clone()));
+                }
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| err("list nodes", e))?;
+    for (name, view) in dead {
+        if clean {
+            view.try_remove_stale_resources().map_err(|e| err(&format!("clean up dead node {name}"), e))?;
+        }
+        survey.dead.push(name);
+    }
+    Ok(survey)
+}
+
+/// Whether the node of `process` in `domain` is alive (false when dead or gone).
+pub fn process_alive(domain: &str, process: &str) -> bool {
+    use iceoryx2::node::{NodeState, NodeView};
+    let name = format!("{domain}/{process}");
+    let mut alive = false;
+    let _ = Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
+        if let NodeState::Alive(view) = state {
+            if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
+                alive = true;
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}

@@ -3,7 +3,9 @@
 //! that order (each waited for until its Health says Ready), shows progress, stops them
 //! in order when the task ends or on Ctrl-C (hal-sim first, so the clock stops before
 //! the servo; the recorder last, so it drains everything), reaps every child, writes the
-//! report into the run directory, and exits with a code that says what happened.
+//! report into the run directory, and exits with a code that says what happened. It
+//! first cleans the resources of dead nodes in its domain (a crash of everything) and
+//! refuses a domain in which a run is alive.
 //!
 //! The recorder starts first, not fourth: a subscriber only sees what is published after
 //! it exists, and the log must hold the run from its first tick.
@@ -56,6 +58,7 @@ const EXIT_BAD_CONFIG: u8 = 2;
 const EXIT_REFUSED: u8 = 3;
 const EXIT_PROCESS_FAILED: u8 = 4;
 const EXIT_FAULTS: u8 = 5;
+const EXIT_DOMAIN_BUSY: u8 = 6;
 const EXIT_INTERRUPTED: u8 = 130;
 
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
@@ -132,6 +135,24 @@ fn run(args: &Args) -> u8 {
         }
     }
 
+    // A domain left behind by a crash (every process SIGKILLed) is cleaned; a domain in
+    // use by a live run is refused: two runs must never drive the same arm.
+    match cdhrm_shared::transport::survey_domain(&domain, true) {
+        Ok(survey) => {
+            if !survey.dead.is_empty() {
+                warn!("removed the resources of dead nodes in domain {domain}: {}", survey.dead.join(", "));
+            }
+            if !survey.alive.is_empty() {
+                let live: Vec<String> = survey.alive.iter().map(|(n, pid)| format!("{n} (pid {pid})")).collect();
+                error!("domain {domain} is in use by a live run: {}; stop it or choose another --domain", live.join(", "));
+                return EXIT_DOMAIN_BUSY;
+            }
+        }
+        Err(e) => {
+            error!("cannot survey domain {domain}: {e}");
+            return EXIT_PROCESS_FAILED;
+        }
+    }
     let node = match node(&domain, "launcher") {
         Ok(n) => n,
         Err(e) => {

@@ -1,0 +1,73 @@
+//! Start-up rules: a domain left behind by a crash of everything is cleaned and starts
+//! normally; a domain with a live run is refused.
+
+use cdhrm_shared::process::RunArgs;
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{node, survey_domain, Inbox};
+use cdhrm_shared::{Health, ProcessState};
+use cdhrm_system_tests::{bin_dir, scratch, summary};
+use std::process::Command;
+use std::time::Duration;
+
+#[test]
+fn second_launch_in_a_live_domain_is_refused() {
+    let dir = scratch("busy");
+    let domain = format!("test-busy-{}", std::process::id());
+    // A live node of another run in the domain (this test process holds it).
+    let _other = node(&domain, "hal-sim").unwrap();
+    let out = Command::new(bin_dir().join("cdhrm-launch"))
+        .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", "second"])
+        .args(["--domain", &domain, "--lockstep"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(6), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("domain {domain} is in use")) && err.contains(&format!("{domain}/hal-sim")), "{err}");
+    assert!(!dir.join("second").join("log.bin").exists(), "nothing may start");
+}
+
+#[test]
+fn start_up_after_everything_was_sigkilled_cleans_up_and_runs() {
+    let dir = scratch("crash");
+    let domain = format!("test-crash-{}", std::process::id());
+    let run = RunArgs { domain: domain.clone(), config: None, lockstep: true };
+    // A real hal-sim in the domain: wait (blocking, on its Health) until it is up, then
+    // SIGKILL it, so its node and shared memory are left behind as after a crash.
+    let watcher = node(&domain, "test-watcher").unwrap();
+    let health = Inbox::<Health>::new(&watcher, &domain, Topic::Health).unwrap();
+    let mut victim = Command::new(bin_dir().join("cdhrm-hal-sim"))
+        .args(["--domain", &run.domain, "--lockstep"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let ready = loop {
+        if let Some(h) = health.try_recv().unwrap() {
+            if h.pid == victim.id() && h.state == ProcessState::Ready as u8 {
+                break true;
+            }
+            continue;
+        }
+        if victim.try_wait().unwrap().is_some() {
+            break false;
+        }
+        health.wait(Duration::from_secs(10)).unwrap();
+    };
+    assert!(ready, "hal-sim did not come up");
+    drop(health);
+    drop(watcher);
+    victim.kill().unwrap(); // SIGKILL
+    victim.wait().unwrap(); // reaped: now iceoryx2 sees its node as dead
+    let before = survey_domain(&domain, false).unwrap();
+    assert!(before.alive.is_empty(), "{before:?}");
+    assert_eq!(before.dead, vec![format!("{domain}/hal-sim")], "the crash left a dead node behind");
+
+    let out = Command::new(bin_dir().join("cdhrm-launch"))
+        .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", "after"])
+        .args(["--domain", &domain, "--lockstep", "--text", "-"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("removed the resources of dead nodes") && err.contains(&format!("{domain}/hal-sim")), "{err}");
+    assert_eq!(summary(&dir.join("after"))["watchdog_trips"], 0);
+}
