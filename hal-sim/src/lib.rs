@@ -87,10 +87,11 @@ impl Plant {
     pub fn step(&mut self, volts: &[f64], enabled: &[bool], dt: f64) {
         let h = dt / f64::from(self.hw.substeps);
         let SpeedLoop { kp, ki } = self.speed_loop;
-        let (kt, j, b, imax) = (
+        let (kt, j, b, coulomb, imax) = (
             self.hw.motor_torque_constant_nm_a,
             self.hw.motor_inertia_kgm2,
             self.hw.motor_viscous_nms,
+            self.hw.motor_coulomb_nm,
             self.hw.drive_current_limit_a,
         );
         for (r, ch) in self.channels.iter_mut().enumerate() {
@@ -111,7 +112,12 @@ impl Plant {
                     0.0
                 };
                 // Semi-implicit Euler: speed first, then position with the new speed.
-                ch.speed += (kt * current - b * ch.speed) / j * h;
+                // Coulomb friction opposes motion, and holds the motor still (stiction)
+                // while the drive's torque is below it.
+                let drive = kt * current - b * ch.speed;
+                let friction = coulomb.min((drive + ch.speed * j / h).abs());
+                let opposing = if ch.speed != 0.0 { ch.speed.signum() } else { drive.signum() };
+                ch.speed += (drive - friction * opposing) / j * h;
                 ch.position += ch.speed * self.m_per_rad * h;
                 ch.current = current;
             }
@@ -200,6 +206,25 @@ mod tests {
         let t63 = t63.expect("reaches 63%") as f64 * 1e-4;
         assert!((0.8e-3..3e-3).contains(&t63), "time constant {t63}");
         assert!((p.slider_speed(0) - 0.01).abs() < 1e-4, "{}", p.slider_speed(0));
+    }
+
+    #[test]
+    fn disabled_drive_stops_within_tens_of_milliseconds() {
+        let mut p = plant();
+        for _ in 0..100 {
+            p.step(&[5.0], &[true], 1e-3);
+        }
+        assert!(p.slider_speed(0) > 0.04);
+        let mut stopped_after = None;
+        for k in 0..200 {
+            p.step(&[5.0], &[false], 1e-3);
+            if stopped_after.is_none() && p.slider_speed(0) == 0.0 {
+                stopped_after = Some(k + 1);
+            }
+        }
+        let ms = stopped_after.expect("friction stops the disabled motor");
+        assert!(ms <= 80, "stopped after {ms} ms");
+        assert_eq!(p.slider_speed(0), 0.0, "and it stays stopped");
     }
 
     #[test]

@@ -157,6 +157,11 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             take_command(&commands, tick, cables, &mut health)?
         };
         let fresh = command.is_some();
+        if command.is_some_and(|c| c.rearm != 0) && watchdog.expired {
+            watchdog.rearm();
+            info!(tick, "DAQ watchdog re-armed by the servo");
+            health.publish(ProcessState::Running, tick)?;
+        }
         if let Some(cmd) = command {
             for r in 0..cables {
                 volts[r] = plant.dac(cmd.set_value_v[r]);

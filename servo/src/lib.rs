@@ -44,9 +44,10 @@ impl Pid {
         Self { gains: gains.clone(), max_speed: max_speed_m_s, dt, cables: vec![CablePid::default(); cables] }
     }
 
-    /// Forget integrals and speed history (a restart resumes from measured positions).
-    pub fn reset(&mut self) {
-        self.cables.iter_mut().for_each(|c| *c = CablePid::default());
+    /// Forget the integrals: entering a hold, what they learned while tracking would
+    /// otherwise keep pushing the cables away from the held positions.
+    pub fn reset_integrals(&mut self) {
+        self.cables.iter_mut().for_each(|c| c.integral = 0.0);
     }
 
     /// Speed command of cable `r`, m/s, for desired position/speed and measured position.

@@ -26,6 +26,10 @@ use tracing::{info, warn};
 struct Args {
     #[command(flatten)]
     run: RunArgs,
+    /// Re-arm an expired DAQ watchdog: this servo was started to take over after one
+    /// (the launcher passes it only once hal-sim has confirmed the expiry).
+    #[arg(long)]
+    rearm: bool,
     #[arg(long)]
     rt_priority: Option<i32>,
     #[arg(long)]
@@ -184,6 +188,9 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
                 (ServoMode::Tracking, sp.displacement, sp.rate)
             }
             None => {
+                if hold.is_none() {
+                    pid.reset_integrals();
+                }
                 let held = *hold.get_or_insert_with(|| {
                     let mut h = [0.0; MAX_CABLES];
                     h[..cables].copy_from_slice(measured);
@@ -204,7 +211,8 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             servo_received_ns: received_ns,
             servo_published_ns: 0,
             cable_count: cables as u32,
-            _pad: 0,
+            rearm: u8::from(args.rearm && fb.watchdog_expired != 0),
+            _pad: [0; 3],
             set_value_v: [0.0; MAX_CABLES],
             enable: [0; MAX_CABLES],
         };

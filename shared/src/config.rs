@@ -98,6 +98,9 @@ pub struct HardwareConfig {
     pub motor_inertia_kgm2: f64,
     /// Viscous friction at the motor, N·m·s/rad (estimate).
     pub motor_viscous_nms: f64,
+    /// Coulomb friction of gearhead, lead screw and slider at the motor, N·m (estimate):
+    /// it is what stops a disabled drive's slider within tens of milliseconds.
+    pub motor_coulomb_nm: f64,
     /// GP 32 C reduction.
     pub gear_ratio: f64,
     /// Lead-screw lead, m per revolution.
@@ -119,6 +122,7 @@ impl Default for HardwareConfig {
             motor_torque_constant_nm_a: 0.0255,
             motor_inertia_kgm2: 2.3e-6,
             motor_viscous_nms: 1e-6,
+            motor_coulomb_nm: 0.015,
             gear_ratio: 5.8,
             lead_m: 0.004,
             substeps: 10,
@@ -376,6 +380,7 @@ impl Config {
             ("servo.kd", self.servo.kd),
             ("servo.velocity_feedforward", self.servo.velocity_feedforward),
             ("hardware.motor_viscous_nms", self.hardware.motor_viscous_nms),
+            ("hardware.motor_coulomb_nm", self.hardware.motor_coulomb_nm),
             ("planner.settle_s", self.planner.settle_s),
             ("board.pen_lift_m", self.board.pen_lift_m),
         ];

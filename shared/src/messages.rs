@@ -97,7 +97,10 @@ pub struct ActuatorCommand {
     pub servo_received_ns: u64,
     pub servo_published_ns: u64,
     pub cable_count: u32,
-    pub _pad: u32,
+    /// 1 asks the DAQ to re-arm an expired watchdog (sent only by a servo started to
+    /// take over after one, with `--rearm`).
+    pub rearm: u8,
+    pub _pad: [u8; 3],
     /// ESCON speed set value at the DAQ analog output, V (±10 V range).
     pub set_value_v: [f64; MAX_CABLES],
     /// Drive enable line per cable: 1 enabled, 0 disabled.

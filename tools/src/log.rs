@@ -35,7 +35,15 @@ impl Header {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Record {
-    Feedback { tick: u64, sampled_ns: u64, published_ns: u64, watchdog_expired: bool, counts: Vec<i64>, displacement: Vec<f64> },
+    Feedback {
+        tick: u64,
+        sampled_ns: u64,
+        published_ns: u64,
+        watchdog_expired: bool,
+        counts: Vec<i64>,
+        displacement: Vec<f64>,
+        drive_enabled: Vec<u8>,
+    },
     Truth { tick: u64, displacement: Vec<f64>, velocity: Vec<f64>, current: Vec<f64>, angles: Vec<f64>, position: [f64; 3] },
     Command { tick: u64, sampled_ns: u64, received_ns: u64, published_ns: u64, volts: Vec<f64>, enable: Vec<u8> },
     Status {
@@ -80,6 +88,7 @@ impl From<&SensorFeedback> for Record {
             watchdog_expired: s.watchdog_expired != 0,
             counts: active(&s.encoder_counts, s.cable_count),
             displacement: active(&s.displacement, s.cable_count),
+            drive_enabled: active(&s.drive_enabled, s.cable_count),
         }
     }
 }
@@ -217,6 +226,24 @@ pub struct Log {
     /// Set when the file ends inside a frame or a frame's CRC fails: what, and at which
     /// byte offset. Everything before it was read.
     pub torn: Option<String>,
+}
+
+/// A run's whole log: `log.bin` and the parts a restarted recorder wrote
+/// (`log.1.bin`, ...), records in order. `torn` reports the first part's tear.
+pub fn read_run(run_dir: &Path) -> Result<Log, String> {
+    let mut log = read(&run_dir.join("log.bin"))?;
+    for n in 1.. {
+        let part = run_dir.join(format!("log.{n}.bin"));
+        if !part.exists() {
+            break;
+        }
+        let more = read(&part)?;
+        if log.torn.is_none() {
+            log.torn = more.torn.map(|t| format!("log.{n}.bin: {t}"));
+        }
+        log.records.extend(more.records);
+    }
+    Ok(log)
 }
 
 pub fn read(path: &Path) -> Result<Log, String> {

@@ -83,7 +83,7 @@ fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 
 /// Read `run_dir/log.bin` and write report.md, the plots, channels.csv, summary.json.
 pub fn write(run_dir: &Path) -> Result<Summary, String> {
-    let log = log::read(&run_dir.join("log.bin"))?;
+    let log = log::read_run(run_dir)?;
     let config = log.header.config()?;
     let dt = config.clock.period_s();
     let cables = config.arm.cables();

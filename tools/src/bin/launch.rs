@@ -13,7 +13,7 @@
 use cdhrm_shared::process::init_logging;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox};
-use cdhrm_shared::{Config, Health, ProcessKind, ProcessState};
+use cdhrm_shared::{Config, Health, ProcessKind, ProcessState, SensorFeedback};
 use clap::Parser;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -51,6 +51,133 @@ struct Args {
     /// Real time: SCHED_FIFO priority for servo and hal-sim, where permitted.
     #[arg(long, default_value_t = 80)]
     rt_priority: i32,
+    /// Inject a process fault: `kill:PROCESS@TICK` (SIGKILL) or `stop:PROCESS@TICK+MS`
+    /// (SIGSTOP, SIGCONT MS later). Repeatable.
+    #[arg(long, value_parser = parse_injection)]
+    inject: Vec<Injection>,
+}
+
+#[derive(Debug, Clone)]
+struct Injection {
+    target: String,
+    tick: u64,
+    stop_ms: Option<u64>,
+}
+
+fn parse_injection(text: &str) -> Result<Injection, String> {
+    let bad = || format!("--inject = '{text}': expected kill:PROCESS@TICK or stop:PROCESS@TICK+MS");
+    let (action, rest) = text.split_once(':').ok_or_else(bad)?;
+    let (target, when) = rest.split_once('@').ok_or_else(bad)?;
+    if !["recorder", "hal-sim", "servo", "kinematics", "planner"].contains(&target) {
+        return Err(format!("--inject = '{text}': no process '{target}'"));
+    }
+    let (tick, stop_ms) = match action {
+        "kill" => (when.parse().map_err(|_| bad())?, None),
+        "stop" => {
+            let (t, ms) = when.split_once('+').ok_or_else(bad)?;
+            (t.parse().map_err(|_| bad())?, Some(ms.parse().map_err(|_| bad())?))
+        }
+        _ => return Err(bad()),
+    };
+    Ok(Injection { target: target.to_string(), tick, stop_ms })
+}
+
+/// How to start one process.
+struct Spec {
+    name: &'static str,
+    binary: &'static str,
+    kind: ProcessKind,
+    argv: Vec<String>,
+}
+
+#[derive(serde::Serialize)]
+struct Event {
+    time_s: f64,
+    tick: u64,
+    process: &'static str,
+    event: &'static str,
+    detail: String,
+}
+
+/// Starts processes, restarts them by policy, and keeps the record of what happened.
+struct Supervisor {
+    run_dir: PathBuf,
+    bin_dir: PathBuf,
+    started: Instant,
+    events: Vec<Event>,
+    restarts: std::collections::HashMap<&'static str, u32>,
+}
+
+impl Supervisor {
+    fn event(&mut self, tick: u64, process: &'static str, event: &'static str, detail: &str) {
+        warn!("{process} {event} at tick {tick}: {detail}");
+        self.events.push(Event { time_s: self.started.elapsed().as_secs_f64(), tick, process, event, detail: detail.into() });
+    }
+
+    /// Start `spec` (restart number `restart`, if any) and wait until it is ready.
+    fn start(
+        &self,
+        spec: &Spec,
+        node: &cdhrm_shared::transport::Node<cdhrm_shared::transport::ipc::Service>,
+        health: &Inbox<Health>,
+        restart: Option<u32>,
+    ) -> Result<Proc, String> {
+        let suffix = restart.map_or(String::new(), |n| format!(".{n}"));
+        let mut argv = spec.argv.clone();
+        if let Some(n) = restart {
+            match spec.kind {
+                // A restarted recorder starts a new log part; the report reads them all.
+                ProcessKind::Recorder => {
+                    if let Some(out) = argv.iter().position(|a| a == "--out") {
+                        argv[out + 1] = self.run_dir.join(format!("log.{n}.bin")).display().to_string();
+                    }
+                }
+                ProcessKind::Servo => argv.push("--rearm".into()),
+                _ => {}
+            }
+        }
+        let log = self.run_dir.join(format!("{}{suffix}.log", spec.name));
+        let stderr = std::fs::File::create(&log).map(Stdio::from).unwrap_or(Stdio::inherit());
+        let child = Command::new(self.bin_dir.join(spec.binary))
+            .args(&argv)
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            // Own process group: the terminal's Ctrl-C reaches only the launcher, which
+            // then stops the children in order.
+            .process_group(0)
+            .spawn()
+            .map_err(|e| format!("cannot start {}: {e}", spec.name))?;
+        let mut p = Proc { name: spec.name, kind: spec.kind, child };
+        wait_ready(node, health, &mut p).map_err(|e| format!("{e} (see {})", log.display()))?;
+        Ok(p)
+    }
+
+    fn restart(
+        &mut self,
+        tick: u64,
+        spec: &Spec,
+        node: &cdhrm_shared::transport::Node<cdhrm_shared::transport::ipc::Service>,
+        health: &Inbox<Health>,
+    ) -> Result<Proc, String> {
+        let n = self.restarts.entry(spec.name).or_insert(0);
+        *n += 1;
+        let n = *n;
+        if n > MAX_RESTARTS {
+            return Err(format!("{} died {n} times: giving up", spec.name));
+        }
+        let p = self.start(spec, node, health, Some(n))?;
+        let detail = if spec.kind == ProcessKind::Servo { "restarted with --rearm" } else { "restarted" };
+        self.event(tick, spec.name, "restarted", &format!("{detail} (pid {})", p.child.id()));
+        Ok(p)
+    }
+
+    fn write_summary(&self) {
+        let path = self.run_dir.join("supervision.json");
+        let _ = std::fs::write(&path, serde_json::to_string_pretty(&self.events).unwrap_or_default());
+        for e in &self.events {
+            info!("supervision: {:.3} s tick {} {} {} {}", e.time_s, e.tick, e.process, e.event, e.detail);
+        }
+    }
 }
 
 /// Exit codes.
@@ -59,6 +186,9 @@ const EXIT_REFUSED: u8 = 3;
 const EXIT_PROCESS_FAILED: u8 = 4;
 const EXIT_FAULTS: u8 = 5;
 const EXIT_DOMAIN_BUSY: u8 = 6;
+const EXIT_RECOVERED: u8 = 7;
+/// Restarts per process before the supervisor gives up.
+const MAX_RESTARTS: u32 = 3;
 const EXIT_INTERRUPTED: u8 = 130;
 
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
@@ -188,94 +318,180 @@ fn run(args: &Args) -> u8 {
     }
     let mut planner_args = common(args.lockstep);
     planner_args.append(&mut task_args);
-    let plan: [(&'static str, &str, ProcessKind, Vec<String>); 5] = [
-        ("recorder", "cdhrm-record", ProcessKind::Recorder, log_arg),
-        ("hal-sim", "cdhrm-hal-sim", ProcessKind::HalSim, hal_args),
-        ("servo", "cdhrm-servo", ProcessKind::Servo, servo_args),
-        ("kinematics", "cdhrm-kinematics", ProcessKind::Kinematics, kin_args),
-        ("planner", "cdhrm-planner", ProcessKind::Planner, planner_args),
+    let specs: Vec<Spec> = vec![
+        Spec { name: "recorder", binary: "cdhrm-record", kind: ProcessKind::Recorder, argv: log_arg },
+        Spec { name: "hal-sim", binary: "cdhrm-hal-sim", kind: ProcessKind::HalSim, argv: hal_args },
+        Spec { name: "servo", binary: "cdhrm-servo", kind: ProcessKind::Servo, argv: servo_args },
+        Spec { name: "kinematics", binary: "cdhrm-kinematics", kind: ProcessKind::Kinematics, argv: kin_args },
+        Spec { name: "planner", binary: "cdhrm-planner", kind: ProcessKind::Planner, argv: planner_args },
     ];
+    let feedback = match Inbox::<SensorFeedback>::sparse(&node, &domain, Topic::SensorFeedback) {
+        Ok(f) => f,
+        Err(e) => {
+            error!("{e}");
+            return EXIT_PROCESS_FAILED;
+        }
+    };
     info!(run = %run_dir.display(), domain = %domain, lockstep = args.lockstep, "starting");
     let started = Instant::now();
+    let mut sup = Supervisor { run_dir: run_dir.clone(), bin_dir, started, events: Vec::new(), restarts: Default::default() };
     let mut procs: Vec<Proc> = Vec::new();
     let mut outcome = 0u8;
-    for (name, binary, kind, argv) in plan {
-        let stderr = std::fs::File::create(run_dir.join(format!("{name}.log"))).map(Stdio::from).unwrap_or(Stdio::inherit());
-        let spawned = Command::new(bin_dir.join(binary))
-            .args(&argv)
-            .stdout(Stdio::null())
-            .stderr(stderr)
-            // Own process group: the terminal's Ctrl-C reaches only the launcher, which
-            // then stops the children in order.
-            .process_group(0)
-            .spawn();
-        match spawned {
-            Ok(child) => procs.push(Proc { name, kind, child }),
+    for spec in &specs {
+        match sup.start(spec, &node, &health, None) {
+            Ok(p) => procs.push(p),
             Err(e) => {
-                error!("cannot start {name}: {e}");
+                error!("{e}");
                 outcome = EXIT_PROCESS_FAILED;
                 break;
             }
         }
-        if let Err(e) = wait_ready(&node, &health, procs.last_mut().unwrap()) {
-            error!("{e} (see {})", run_dir.join(format!("{name}.log")).display());
-            outcome = EXIT_PROCESS_FAILED;
-            break;
-        }
-        info!("{name} ready");
+        info!("{} ready", spec.name);
     }
 
-    // Run: until the planner exits, a child dies, or Ctrl-C.
+    // Run: until the planner finishes, an unrecoverable death, or Ctrl-C. Restart
+    // policy: recorder, kinematics and planner are restarted at once (at most
+    // MAX_RESTARTS each); the servo only once hal-sim shows its watchdog expired (its
+    // outputs are safe), and then with --rearm; a dead hal-sim (the hardware) ends the run.
     let mut faults = 0u64;
+    let mut injections = args.inject.clone();
+    let mut resume_at: Vec<(Instant, u32, &'static str)> = Vec::new();
+    let mut servo_restart_pending = false;
+    let mut watchdog_expired = false;
+    // Whether the watchdog was seen armed since the current servo started: only then is
+    // an expiry this servo's doing (older samples may still say "expired").
+    let mut armed_under_servo = true;
+    let mut tick = 0u64;
     if outcome == 0 {
         let mut last_progress = Instant::now();
-        let mut tick = 0;
-        loop {
+        'run: loop {
             if !keep_running(&node) {
                 warn!("interrupted: stopping in order");
                 outcome = EXIT_INTERRUPTED;
                 break;
             }
             while let Ok(Some(h)) = health.try_recv() {
-                tick = tick.max(h.tick);
                 if h.state == ProcessState::Fault as u8 {
                     faults += 1;
                 }
             }
-            if let Some(p) = procs.iter_mut().find(|p| p.kind == ProcessKind::Planner) {
-                if let Ok(Some(status)) = p.child.try_wait() {
-                    match status.code() {
-                        Some(0) => info!("task complete"),
-                        Some(3) => {
-                            error!("planner refused the trajectory");
-                            outcome = EXIT_REFUSED;
+            while let Ok(Some(fb)) = feedback.try_recv() {
+                tick = tick.max(fb.tick);
+                watchdog_expired = fb.watchdog_expired != 0;
+                armed_under_servo |= !watchdog_expired;
+            }
+            // Injected faults: real signals at a given tick.
+            injections.retain(|inj| {
+                if tick < inj.tick {
+                    return true;
+                }
+                if let Some(p) = procs.iter().find(|p| p.name == inj.target) {
+                    let pid = p.child.id();
+                    let signal = if inj.stop_ms.is_some() { libc::SIGSTOP } else { libc::SIGKILL };
+                    // SAFETY: signalling our own child by pid.
+                    unsafe { libc::kill(pid as i32, signal) };
+                    let what = match inj.stop_ms {
+                        Some(ms) => {
+                            resume_at.push((Instant::now() + Duration::from_millis(ms), pid, p.name));
+                            format!("SIGSTOP for {ms} ms")
                         }
-                        other => {
-                            error!("planner ended with {other:?}");
-                            outcome = EXIT_PROCESS_FAILED;
-                        }
+                        None => "SIGKILL".to_string(),
+                    };
+                    sup.event(tick, p.name, "injected", &what);
+                }
+                false
+            });
+            resume_at.retain(|&(at, pid, name)| {
+                if Instant::now() < at {
+                    return true;
+                }
+                // SAFETY: as above.
+                unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+                sup.event(tick, name, "injected", "SIGCONT");
+                false
+            });
+            // Deaths and the restart policy.
+            let mut i = 0;
+            while i < procs.len() {
+                let status = match procs[i].child.try_wait() {
+                    Ok(Some(status)) => status,
+                    _ => {
+                        i += 1;
+                        continue;
                     }
-                    break;
+                };
+                let p = procs.remove(i);
+                if p.kind == ProcessKind::Planner && status.code() == Some(0) {
+                    info!("task complete");
+                    break 'run;
+                }
+                if p.kind == ProcessKind::Planner && status.code() == Some(EXIT_REFUSED as i32) {
+                    error!("planner refused the trajectory");
+                    outcome = EXIT_REFUSED;
+                    break 'run;
+                }
+                sup.event(tick, p.name, "died", &status.to_string());
+                let spec = specs.iter().find(|s| s.name == p.name).unwrap();
+                match p.kind {
+                    ProcessKind::HalSim => {
+                        error!("hal-sim (the hardware) died: stopping");
+                        outcome = EXIT_PROCESS_FAILED;
+                        break 'run;
+                    }
+                    ProcessKind::Servo => servo_restart_pending = true,
+                    _ => match sup.restart(tick, spec, &node, &health) {
+                        Ok(p) => procs.push(p),
+                        Err(e) => {
+                            error!("{e}");
+                            outcome = EXIT_PROCESS_FAILED;
+                            break 'run;
+                        }
+                    },
                 }
             }
-            if let Some(p) = procs.iter_mut().find_map(|p| {
-                (p.kind != ProcessKind::Planner && matches!(p.child.try_wait(), Ok(Some(_)))).then_some(p.name)
-            }) {
-                error!("{p} died during the run");
-                outcome = EXIT_PROCESS_FAILED;
-                break;
+            // A live servo under an expired watchdog (it was stalled): replace it, so
+            // that the re-arm is a deliberate take-over, never a resumed stale loop.
+            if watchdog_expired && armed_under_servo && !servo_restart_pending {
+                if let Some(pos) = procs.iter().position(|p| p.kind == ProcessKind::Servo) {
+                    let mut p = procs.remove(pos);
+                    sup.event(tick, p.name, "stopped", "watchdog expired under it");
+                    stop(&mut p);
+                    servo_restart_pending = true;
+                }
+            }
+            if servo_restart_pending && watchdog_expired {
+                let spec = specs.iter().find(|s| s.kind == ProcessKind::Servo).unwrap();
+                match sup.restart(tick, spec, &node, &health) {
+                    Ok(p) => {
+                        procs.push(p);
+                        servo_restart_pending = false;
+                        armed_under_servo = false;
+                    }
+                    Err(e) => {
+                        error!("{e}");
+                        outcome = EXIT_PROCESS_FAILED;
+                        break 'run;
+                    }
+                }
             }
             if last_progress.elapsed() >= Duration::from_secs(1) {
                 info!("tick {tick}, {:.1} s", started.elapsed().as_secs_f64());
                 last_progress = Instant::now();
             }
-            health.wait(Duration::from_millis(100)).ok();
+            feedback.wait(Duration::from_millis(20)).ok();
         }
     }
+    if outcome == 0 && !sup.events.is_empty() && sup.events.iter().any(|e| e.event == "died" || e.event == "stopped") {
+        outcome = EXIT_RECOVERED;
+    }
+    sup.write_summary();
 
     // Stop in order: the clock first, then the servo, the solver, the planner, the log.
     for name in ["hal-sim", "servo", "kinematics", "planner", "recorder"] {
         if let Some(p) = procs.iter_mut().find(|p| p.name == name) {
+            // A process left SIGSTOPped by an injection must be resumed to hear SIGTERM.
+            // SAFETY: signalling our own child by pid.
+            unsafe { libc::kill(p.child.id() as i32, libc::SIGCONT) };
             stop(p);
         }
     }
