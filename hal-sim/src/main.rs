@@ -71,6 +71,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     info!(cables, rate_hz = config.clock.rate_hz, lockstep = args.run.lockstep, "hal-sim ready");
     let mut tick: u64 = 0;
     let mut next_ns = monotonic_ns() + period_ns;
+    let mut late = false;
     loop {
         if !keep_running(&node) {
             break;
@@ -86,7 +87,8 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             published_ns: 0,
             cable_count: cables as u32,
             watchdog_expired: u8::from(watchdog.expired),
-            _pad: [0; 3],
+            clock_overrun: u8::from(late),
+            _pad: [0; 2],
             encoder_counts: [0; MAX_CABLES],
             displacement: [0.0; MAX_CABLES],
             drive_enabled: [0; MAX_CABLES],
@@ -171,6 +173,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         // A tick this process itself was late for (descheduled) gave the servo no chance
         // to answer: it neither counts as missed nor arms the watchdog.
         let excused = own_overrun && !fresh;
+        late = own_overrun;
         if !excused && watchdog.tick(fresh) {
             warn!(tick, "DAQ watchdog expired: drives disabled, outputs 0 V (latched)");
             health.sample.last_fault = FAULT_WATCHDOG;

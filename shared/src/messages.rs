@@ -119,7 +119,10 @@ pub struct SensorFeedback {
     pub cable_count: u32,
     /// 1 when the DAQ watchdog has expired and outputs are in their expiration state.
     pub watchdog_expired: u8,
-    pub _pad: [u8; 3],
+    /// 1 when the DAQ itself ran this tick late (descheduled): the tick before it gave
+    /// the servo no chance to answer and does not count toward the watchdog.
+    pub clock_overrun: u8,
+    pub _pad: [u8; 2],
     /// Raw LM10 counts after 4X quadrature decoding.
     pub encoder_counts: [i64; MAX_CABLES],
     /// Measured cable (slider) displacement from the straight pose, m.

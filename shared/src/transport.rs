@@ -12,6 +12,8 @@ pub use iceoryx2::prelude::{ipc, CallbackProgression, Node, NodeBuilder, WaitSet
 /// the recorder to fall behind by a few hundred milliseconds without losing a sample.
 pub const SUBSCRIBER_BUFFER: usize = 4096;
 const MAX_PORTS: usize = 16;
+/// Samples replayed to a new subscriber: a quarter second at 1 kHz.
+pub const HISTORY: usize = 256;
 
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
@@ -65,7 +67,10 @@ fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node.service_builder(&name)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
-        .history_size(0)
+        // A subscriber that (re)connects gets the last HISTORY samples: a restarted
+        // recorder recovers what its dead predecessor had not yet written, and every
+        // consumer already discards samples whose tick has passed.
+        .history_size(HISTORY)
         .max_publishers(MAX_PORTS)
         .max_subscribers(MAX_PORTS)
         .max_nodes(MAX_PORTS * 2)
@@ -298,7 +303,11 @@ pub fn survey_domain(domain: &str, clean: bool) -> Result<DomainSurvey, Error> {
     .map_err(|e| err("list nodes", e))?;
     for (name, view) in dead {
         if clean {
-            view.try_remove_stale_resources().map_err(|e| err(&format!("clean up dead node {name}"), e))?;
+            match view.try_remove_stale_resources() {
+                // Someone else (an opening service, say) is already removing it.
+                Ok(()) | Err(iceoryx2::node::NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode) => {}
+                Err(e) => return Err(err(&format!("clean up dead node {name}"), e)),
+            }
         }
         survey.dead.push(name);
     }

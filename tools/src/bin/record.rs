@@ -1,7 +1,8 @@
 //! `cdhrm-record`: subscribes to every topic of a run and appends each sample to the run
 //! log, woken every few samples (it drains everything queued; subscriber buffers hold
 //! seconds). It is its own process, so the crash of a control process loses nothing that was
-//! already published; it flushes at least every 100 ms and drains everything on SIGTERM.
+//! already published; it flushes every 20 ms, drains everything on SIGTERM, and a
+//! restarted recorder starts a new log part with the topics' replayed history.
 
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
@@ -28,7 +29,9 @@ struct Args {
     out: PathBuf,
 }
 
-const FLUSH_EVERY: Duration = Duration::from_millis(100);
+/// A SIGKILLed recorder loses what it had not flushed; its restarted successor gets the
+/// last HISTORY samples of every topic replayed, which must cover this plus its restart.
+const FLUSH_EVERY: Duration = Duration::from_millis(20);
 
 fn main() -> ExitCode {
     init_logging();

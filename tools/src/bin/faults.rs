@@ -1,0 +1,53 @@
+//! `cdhrm-faults`: runs every fault scenario against the real processes and prints the
+//! table (scenario, detected by, detection latency, largest cable excursion, final state,
+//! frames lost); `--json FILE` writes it; exits non-zero if any scenario fails.
+
+use cdhrm_tools::faults;
+use clap::Parser;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "cdhrm-faults", version, about = "Process-level fault-injection campaign")]
+struct Args {
+    /// Write the outcomes as a JSON array.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Runs of the scenarios go here.
+    #[arg(long, default_value = "runs/faults")]
+    runs_dir: PathBuf,
+    /// Only scenarios whose name contains this.
+    #[arg(long)]
+    only: Option<String>,
+    /// Where the cdhrm binaries are (default: beside this one).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let bin_dir = args.bin_dir.clone().unwrap_or_else(|| {
+        std::env::current_exe().ok().and_then(|p| p.parent().map(|d| d.to_path_buf())).unwrap_or_default()
+    });
+    let mut outcomes = Vec::new();
+    for kind in faults::ALL {
+        if args.only.as_ref().is_some_and(|o| !kind.name().contains(o.as_str())) {
+            continue;
+        }
+        eprintln!("running: {}", kind.name());
+        outcomes.push(faults::run(kind, &bin_dir, &args.runs_dir));
+    }
+    println!("{}", faults::table(&outcomes));
+    if let Some(path) = &args.json {
+        if let Err(e) = std::fs::write(path, serde_json::to_string_pretty(&outcomes).unwrap()) {
+            eprintln!("error: cannot write {}: {e}", path.display());
+            return ExitCode::from(2);
+        }
+    }
+    let failed = outcomes.iter().filter(|o| !o.pass).count();
+    if failed > 0 {
+        eprintln!("{failed} scenario(s) failed");
+        return ExitCode::from(1);
+    }
+    ExitCode::SUCCESS
+}

@@ -1,0 +1,374 @@
+//! The fault campaign: each scenario runs the real processes through the launcher, with
+//! a real signal injected at a tick (or a bad input), and is judged from what the run log
+//! and the supervision record say happened. `cdhrm-faults` runs them all; the system tests
+//! run each one and assert it passes.
+
+use crate::log::{self, Record};
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+use std::process::Command;
+
+/// The default DAQ watchdog, ticks, and the hold-drift bound of the safety contract.
+const WATCHDOG_TICKS: u64 = 5;
+const MAX_HOLD_DRIFT_M: f64 = 10e-6;
+/// Where the injections land: mid-trajectory of the "-" task (4 s, pen on the board
+/// from about 1.9 s).
+const FAULT_TICK: u64 = 2000;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    KillServo,
+    StopServo,
+    KillHalSim,
+    StopHalSim,
+    KillPlanner,
+    KillKinematics,
+    KillRecorder,
+    StopPlanner,
+    StopKinematics,
+    BadConfig,
+    NanWaypoint,
+    UnreachableWaypoint,
+    TooFastWaypoint,
+}
+
+pub const ALL: [Kind; 13] = [
+    Kind::KillServo,
+    Kind::StopServo,
+    Kind::KillHalSim,
+    Kind::StopHalSim,
+    Kind::KillPlanner,
+    Kind::KillKinematics,
+    Kind::KillRecorder,
+    Kind::StopPlanner,
+    Kind::StopKinematics,
+    Kind::BadConfig,
+    Kind::NanWaypoint,
+    Kind::UnreachableWaypoint,
+    Kind::TooFastWaypoint,
+];
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::KillServo => "SIGKILL servo",
+            Kind::StopServo => "SIGSTOP servo 100 ms",
+            Kind::KillHalSim => "SIGKILL hal-sim",
+            Kind::StopHalSim => "SIGSTOP hal-sim 100 ms (sample-clock stall)",
+            Kind::KillPlanner => "SIGKILL planner",
+            Kind::KillKinematics => "SIGKILL kinematics",
+            Kind::KillRecorder => "SIGKILL recorder",
+            Kind::StopPlanner => "SIGSTOP planner 400 ms",
+            Kind::StopKinematics => "SIGSTOP kinematics 400 ms",
+            Kind::BadConfig => "bad config (NaN gain, negative radius)",
+            Kind::NanWaypoint => "NaN in a waypoint file",
+            Kind::UnreachableWaypoint => "unreachable waypoint",
+            Kind::TooFastWaypoint => "too-fast waypoint timing",
+        }
+    }
+
+    fn inject(self) -> Option<String> {
+        let t = FAULT_TICK;
+        Some(match self {
+            Kind::KillServo => format!("kill:servo@{t}"),
+            Kind::StopServo => format!("stop:servo@{t}+100"),
+            Kind::KillHalSim => format!("kill:hal-sim@{t}"),
+            Kind::StopHalSim => format!("stop:hal-sim@{t}+100"),
+            Kind::KillPlanner => format!("kill:planner@{t}"),
+            Kind::KillKinematics => format!("kill:kinematics@{t}"),
+            Kind::KillRecorder => format!("kill:recorder@{t}"),
+            Kind::StopPlanner => format!("stop:planner@{t}+400"),
+            Kind::StopKinematics => format!("stop:kinematics@{t}+400"),
+            _ => return None,
+        })
+    }
+}
+
+/// One row of the campaign table.
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    pub scenario: String,
+    pub detected: bool,
+    pub detected_by: String,
+    pub detection_ticks: Option<u64>,
+    pub detection_ms: Option<f64>,
+    pub max_excursion_m: f64,
+    pub final_state: String,
+    pub frames_lost: u64,
+    pub pass: bool,
+    pub detail: String,
+}
+
+/// What a launcher exit code means.
+fn final_state(code: Option<i32>) -> String {
+    match code {
+        Some(0) => "completed".into(),
+        Some(2) => "refused: bad config, nothing started".into(),
+        Some(3) => "refused: trajectory, nothing started".into(),
+        Some(4) => "stopped: process failed".into(),
+        Some(5) => "completed with faults".into(),
+        Some(7) => "completed after restarts".into(),
+        Some(c) => format!("exit {c}"),
+        None => "killed".into(),
+    }
+}
+
+/// Run one scenario with the binaries in `bin_dir`, its run under `runs_dir`.
+pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
+    let id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
+    let run_dir = runs_dir.join(&id);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    std::fs::create_dir_all(runs_dir).expect("runs dir");
+    let mut cmd = Command::new(bin_dir.join("cdhrm-launch"));
+    cmd.args(["--bin-dir", bin_dir.to_str().unwrap(), "--runs-dir", runs_dir.to_str().unwrap(), "--run-id", &id]);
+    cmd.args(["--domain", &format!("faults-{id}-{}", std::process::id())]);
+    let input = runs_dir.join(format!("{id}.input"));
+    match kind {
+        Kind::BadConfig => {
+            std::fs::write(&input, "[arm]\ntube_radius_m = -0.01\n[servo]\nkp = nan\n").unwrap();
+            cmd.args(["--config", input.to_str().unwrap()]);
+        }
+        Kind::NanWaypoint | Kind::UnreachableWaypoint | Kind::TooFastWaypoint => {
+            let text = match kind {
+                Kind::NanWaypoint => "x,y,z\n0.6,0.0,0.0\n0.6,NaN,0.0\n",
+                Kind::UnreachableWaypoint => "x,y,z\n0.2,0.0,0.0\n",
+                _ => "x,y,z,t\n0.6,0.0,0.0,0\n0.6,0.1,0.0,0.3\n",
+            };
+            std::fs::write(&input, text).unwrap();
+            let file = input.with_extension("csv");
+            std::fs::rename(&input, &file).unwrap();
+            cmd.args(["--waypoints", file.to_str().unwrap()]);
+        }
+        _ => {
+            cmd.args(["--text", "-", "--inject", &kind.inject().unwrap()]);
+        }
+    }
+    let out = cmd.output().expect("launcher runs");
+    let code = out.status.code();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    let mut o = Outcome {
+        scenario: kind.name().into(),
+        detected: false,
+        detected_by: String::new(),
+        detection_ticks: None,
+        detection_ms: None,
+        max_excursion_m: 0.0,
+        final_state: final_state(code),
+        frames_lost: 0,
+        pass: false,
+        detail: String::new(),
+    };
+    if kind.inject().is_none() {
+        // Bad input: refused before anything started, naming what was wrong.
+        let (want_code, by, needle) = match kind {
+            Kind::BadConfig => (2, "launcher config check", "arm.tube_radius_m = -0.01"),
+            Kind::NanWaypoint => (3, "planner whole-trajectory check", "y = NaN is not finite"),
+            Kind::UnreachableWaypoint => (3, "planner whole-trajectory check", "unreachable"),
+            _ => (3, "planner whole-trajectory check", "above planner.max_"),
+        };
+        o.detected = code == Some(want_code) && stderr.contains(needle);
+        o.detected_by = by.into();
+        o.detection_ticks = Some(0);
+        o.detection_ms = Some(0.0);
+        let started = run_dir.join("log.bin").exists();
+        o.pass = o.detected && !started;
+        o.detail = if started { "a process was started".into() } else { format!("message names '{needle}'") };
+        return o;
+    }
+    let Ok(log) = log::read_run(&run_dir) else {
+        o.detail = format!("no readable log; launcher said: {}", stderr.lines().last().unwrap_or(""));
+        return o;
+    };
+    let events: Vec<serde_json::Value> = std::fs::read_to_string(run_dir.join("supervision.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let event_tick = |process: &str, event: &str| {
+        events.iter().find(|e| e["process"] == process && e["event"] == event).and_then(|e| e["tick"].as_u64())
+    };
+    let dt = log.header.config().map_or(1e-3, |c| c.clock.period_s());
+    let a = Analysis::of(&log);
+    let injected = events.iter().find(|e| e["event"] == "injected").and_then(|e| e["tick"].as_u64()).unwrap_or(FAULT_TICK);
+    // Nothing published before the fault may be lost: every DAQ tick up to the fault is
+    // in the log (a dead recorder loses only what was published while it was dead).
+    o.frames_lost = a.missing_ticks(injected);
+    match kind {
+        Kind::KillServo | Kind::StopServo => {
+            o.detected_by = "DAQ watchdog (hal-sim), then launcher".into();
+            if let Some((last_command, expired)) = a.watchdog_expiry() {
+                let excused = a.overruns.range(last_command + 1..=expired).count() as u64;
+                let ticks = expired - last_command - excused;
+                o.detected = true;
+                o.detection_ticks = Some(ticks);
+                o.detection_ms = Some(ticks as f64 * dt * 1e3);
+                o.max_excursion_m = a.excursion_from(last_command, expired + 100);
+                let disabled = a.disabled_at(expired);
+                o.pass = ticks <= WATCHDOG_TICKS + 1 && disabled && code == Some(7) && o.frames_lost == 0;
+                o.detail = format!("drives disabled: {disabled}; new servo re-armed: {}", a.rearmed_after(expired));
+            }
+        }
+        Kind::KillHalSim => {
+            o.detected_by = "servo (feedback stale), launcher (waitpid)".into();
+            let died = event_tick("hal-sim", "died");
+            o.detected = died.is_some();
+            o.detection_ticks = died.map(|d| d.saturating_sub(injected));
+            o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
+            // With no samples the servo has nothing to answer: no command after the
+            // last sample, i.e. it stopped commanding at once.
+            let after = a.commands.range(a.last_feedback + 1..).count();
+            o.pass = o.detected && after == 0 && code == Some(4) && o.frames_lost == 0;
+            o.detail = format!("commands after the last sample: {after}");
+        }
+        Kind::StopHalSim => {
+            o.detected_by = "servo (feedback stale); hal-sim counts its own overrun".into();
+            let stale = a.servo_stale_reported;
+            o.detected = stale;
+            o.pass = stale && a.watchdog_expiry().is_none() && code == Some(0) && o.frames_lost == 0;
+            o.detail = format!("watchdog trips: {}", u8::from(a.watchdog_expiry().is_some()));
+        }
+        Kind::KillPlanner | Kind::KillKinematics | Kind::KillRecorder => {
+            let name = match kind {
+                Kind::KillPlanner => "planner",
+                Kind::KillKinematics => "kinematics",
+                _ => "recorder",
+            };
+            o.detected_by = "launcher (waitpid), restarted".into();
+            let died = event_tick(name, "died");
+            o.detected = died.is_some() && event_tick(name, "restarted").is_some();
+            o.detection_ticks = died.map(|d| d.saturating_sub(injected));
+            o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
+            o.max_excursion_m = a.hold_drift().map_or(0.0, |(_, _, d)| d);
+            o.pass = o.detected && code == Some(7) && o.frames_lost == 0 && o.max_excursion_m <= MAX_HOLD_DRIFT_M;
+        }
+        Kind::StopPlanner | Kind::StopKinematics => {
+            o.detected_by = "servo (setpoint stale → hold measured)".into();
+            if let Some((start, ticks, drift)) = a.hold_drift() {
+                o.detected = true;
+                o.detection_ticks = Some(start.saturating_sub(injected));
+                o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
+                o.max_excursion_m = drift;
+                o.detail = format!("held {ticks} ticks");
+                o.pass = drift <= MAX_HOLD_DRIFT_M && code == Some(0) && o.frames_lost == 0;
+            }
+        }
+        _ => unreachable!(),
+    }
+    o
+}
+
+/// What a run log says about a fault.
+struct Analysis {
+    commands: BTreeSet<u64>,
+    feedback: BTreeMap<u64, (bool, bool)>,
+    overruns: BTreeSet<u64>,
+    last_feedback: u64,
+    measured: BTreeMap<u64, Vec<f64>>,
+    holding: BTreeSet<u64>,
+    servo_stale_reported: bool,
+}
+
+impl Analysis {
+    fn of(log: &log::Log) -> Self {
+        let mut a = Analysis {
+            commands: BTreeSet::new(),
+            feedback: BTreeMap::new(),
+            overruns: BTreeSet::new(),
+            last_feedback: 0,
+            measured: BTreeMap::new(),
+            holding: BTreeSet::new(),
+            servo_stale_reported: false,
+        };
+        for r in &log.records {
+            match r {
+                Record::Command { tick, .. } => {
+                    a.commands.insert(*tick);
+                }
+                Record::Feedback { tick, watchdog_expired, drive_enabled, clock_overrun, displacement, .. } => {
+                    a.feedback.insert(*tick, (*watchdog_expired, drive_enabled.iter().any(|e| *e != 0)));
+                    if *clock_overrun {
+                        a.overruns.insert(*tick);
+                    }
+                    a.last_feedback = a.last_feedback.max(*tick);
+                    a.measured.insert(*tick, displacement.clone());
+                }
+                Record::Status { tick, mode, .. } if *mode == cdhrm_shared::ServoMode::Holding as u8 => {
+                    a.holding.insert(*tick);
+                }
+                Record::Health { kind, last_fault, .. }
+                    if *kind == cdhrm_shared::ProcessKind::Servo as u8 && *last_fault == 1 =>
+                {
+                    a.servo_stale_reported = true;
+                }
+                _ => {}
+            }
+        }
+        a
+    }
+
+    /// Ticks missing from the log among those up to `until`.
+    fn missing_ticks(&self, until: u64) -> u64 {
+        let Some(&first) = self.feedback.keys().next() else { return until };
+        let present = self.feedback.range(first..=until).count() as u64;
+        (until.min(self.last_feedback) + 1 - first).saturating_sub(present)
+    }
+
+    /// (last command before the first expiry, tick of the first expired sample).
+    fn watchdog_expiry(&self) -> Option<(u64, u64)> {
+        let expired = *self.feedback.iter().find(|(_, (e, _))| *e)?.0;
+        Some((*self.commands.range(..expired).next_back()?, expired))
+    }
+
+    fn disabled_at(&self, tick: u64) -> bool {
+        self.feedback.get(&tick).is_some_and(|(_, enabled)| !enabled)
+    }
+
+    fn rearmed_after(&self, tick: u64) -> bool {
+        self.feedback.range(tick..).any(|(_, (e, _))| !e)
+    }
+
+    /// Largest cable motion between `from` and `to` relative to the position at `from`.
+    fn excursion_from(&self, from: u64, to: u64) -> f64 {
+        let Some(origin) = self.measured.get(&from) else { return 0.0 };
+        self.measured
+            .range(from..=to)
+            .flat_map(|(_, m)| m.iter().zip(origin).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max)
+    }
+
+    /// The first contiguous hold after the task began: (start tick, length, largest cable
+    /// motion while holding).
+    fn hold_drift(&self) -> Option<(u64, u64, f64)> {
+        let start = *self.holding.range(1000..).next()?;
+        let mut end = start;
+        while self.holding.contains(&(end + 1)) {
+            end += 1;
+        }
+        Some((start, end - start + 1, self.excursion_from(start, end)))
+    }
+}
+
+/// The campaign as a markdown table.
+pub fn table(outcomes: &[Outcome]) -> String {
+    let mut t = String::from(
+        "| scenario | detected | detected by | detection | max cable excursion | final state | frames lost | pass |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for o in outcomes {
+        let detection = match (o.detection_ticks, o.detection_ms) {
+            (Some(t), Some(ms)) => format!("{t} ticks / {ms:.0} ms"),
+            _ => "—".into(),
+        };
+        t.push_str(&format!(
+            "| {} | {} | {} | {} | {:.1} µm | {} | {} | {} |\n",
+            o.scenario,
+            if o.detected { "yes" } else { "no" },
+            o.detected_by,
+            detection,
+            o.max_excursion_m * 1e6,
+            o.final_state,
+            o.frames_lost,
+            if o.pass { "PASS" } else { "FAIL" }
+        ));
+    }
+    t
+}
