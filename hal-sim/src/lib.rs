@@ -16,6 +16,35 @@
 use cdhrm_shared::config::HardwareConfig;
 use std::f64::consts::TAU;
 
+/// A hardware fault that can be injected on one channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HardwareFault {
+    /// The encoder count freezes.
+    EncoderStuck,
+    /// The encoder count jumps by `ENCODER_JUMP_COUNTS`.
+    EncoderJump,
+    /// The motor locks (gearhead or screw seized): no motion, the drive hits its current limit.
+    MotorStall,
+    /// The ESCON goes to its fault state: no torque, and it reads back as not enabled.
+    DriveFault,
+}
+
+/// Size of an injected encoder jump, counts.
+pub const ENCODER_JUMP_COUNTS: i64 = 2000;
+
+impl std::str::FromStr for HardwareFault {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "encoder-stuck" => Self::EncoderStuck,
+            "encoder-jump" => Self::EncoderJump,
+            "motor-stall" => Self::MotorStall,
+            "drive-fault" => Self::DriveFault,
+            other => return Err(format!("'{other}' is not encoder-stuck, encoder-jump, motor-stall or drive-fault")),
+        })
+    }
+}
+
 /// One cable's drive train: ESCON speed loop, motor, gearhead, lead screw, slider.
 #[derive(Debug, Clone, Default)]
 pub struct Channel {
@@ -26,6 +55,11 @@ pub struct Channel {
     /// Motor current, A.
     pub current: f64,
     integral: f64,
+    /// Injected faults in force on this channel.
+    pub stuck_count: Option<i64>,
+    pub count_offset: i64,
+    pub stalled: bool,
+    pub drive_faulted: bool,
 }
 
 /// Gains of the drive's PI speed loop, from the wanted bandwidth on the pure inertia.
@@ -78,9 +112,22 @@ impl Plant {
         code * self.dac_step_v
     }
 
-    /// Encoder count of channel `r`.
+    /// Encoder count of channel `r`, as its (possibly faulty) encoder reports it.
     pub fn encoder_count(&self, r: usize) -> i64 {
-        (self.channels[r].position / self.hw.encoder_resolution_m).floor() as i64
+        let ch = &self.channels[r];
+        ch.stuck_count.unwrap_or_else(|| (ch.position / self.hw.encoder_resolution_m).floor() as i64 + ch.count_offset)
+    }
+
+    /// Put `fault` in force on channel `r`.
+    pub fn inject(&mut self, r: usize, fault: HardwareFault) {
+        let count = self.encoder_count(r);
+        let ch = &mut self.channels[r];
+        match fault {
+            HardwareFault::EncoderStuck => ch.stuck_count = Some(count),
+            HardwareFault::EncoderJump => ch.count_offset += ENCODER_JUMP_COUNTS,
+            HardwareFault::MotorStall => ch.stalled = true,
+            HardwareFault::DriveFault => ch.drive_faulted = true,
+        }
     }
 
     /// Advance every channel by `dt` with DAC outputs `volts` and enable lines `enabled`.
@@ -97,7 +144,7 @@ impl Plant {
         for (r, ch) in self.channels.iter_mut().enumerate() {
             let set_speed = volts[r] / self.hw.analog_out_range_v * self.max_speed_rad_s;
             for _ in 0..self.hw.substeps {
-                let current = if enabled[r] {
+                let current = if enabled[r] && !ch.drive_faulted {
                     let err = set_speed - ch.speed;
                     let unclamped = kp * err + ki * ch.integral;
                     let current = unclamped.clamp(-imax, imax);
@@ -118,6 +165,9 @@ impl Plant {
                 let friction = coulomb.min((drive + ch.speed * j / h).abs());
                 let opposing = if ch.speed != 0.0 { ch.speed.signum() } else { drive.signum() };
                 ch.speed += (drive - friction * opposing) / j * h;
+                if ch.stalled {
+                    ch.speed = 0.0;
+                }
                 ch.position += ch.speed * self.m_per_rad * h;
                 ch.current = current;
             }
@@ -243,6 +293,26 @@ mod tests {
         p.step(&[5.0], &[false], 1e-3);
         assert_eq!(p.channels[0].position, 0.0);
         assert_eq!(p.channels[0].current, 0.0);
+    }
+
+    #[test]
+    fn injected_faults_behave_as_named() {
+        let mut p = Plant::new(&HardwareConfig::default(), 4);
+        p.inject(0, HardwareFault::EncoderStuck);
+        p.inject(1, HardwareFault::EncoderJump);
+        p.inject(2, HardwareFault::MotorStall);
+        p.inject(3, HardwareFault::DriveFault);
+        for _ in 0..50 {
+            p.step(&[2.0; 4], &[true; 4], 1e-3);
+        }
+        assert_eq!(p.encoder_count(0), 0, "stuck");
+        assert!(p.channels[0].position > 5e-4, "but the slider moves");
+        assert!(p.encoder_count(1) > ENCODER_JUMP_COUNTS, "jumped");
+        assert_eq!(p.channels[2].position, 0.0, "stalled");
+        assert_eq!(p.channels[2].current.abs(), HardwareConfig::default().drive_current_limit_a, "at the current limit");
+        assert_eq!(p.channels[3].current, 0.0, "faulted drive gives no torque");
+        assert_eq!("motor-stall".parse::<HardwareFault>(), Ok(HardwareFault::MotorStall));
+        assert!("melt".parse::<HardwareFault>().is_err());
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! command for this one has arrived, so a run is deterministic and as fast as the
 //! machine allows.
 
-use cdhrm_hal_sim::{Plant, Watchdog};
+use cdhrm_hal_sim::{HardwareFault, Plant, Watchdog};
 use cdhrm_kinematics::Chain;
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
@@ -35,6 +35,23 @@ struct Args {
     /// Pin to this CPU.
     #[arg(long)]
     cpu: Option<usize>,
+    /// Inject a hardware fault: KIND:CABLE@TICK, KIND one of encoder-stuck,
+    /// encoder-jump, motor-stall, drive-fault; CABLE 1..=3N (the paper's r). Repeatable.
+    #[arg(long, value_parser = parse_fault)]
+    fault: Vec<(HardwareFault, usize, u64)>,
+}
+
+fn parse_fault(text: &str) -> Result<(HardwareFault, usize, u64), String> {
+    let bad = |why: String| format!("--fault = '{text}': {why}");
+    let (kind, rest) = text.split_once(':').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
+    let (cable, tick) = rest.split_once('@').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
+    let kind = kind.parse().map_err(bad)?;
+    let cable: usize = cable.parse().map_err(|_| bad(format!("cable '{cable}' is not a number")))?;
+    if cable == 0 {
+        return Err(bad("cables count from 1".into()));
+    }
+    let tick = tick.parse().map_err(|_| bad(format!("tick '{tick}' is not a number")))?;
+    Ok((kind, cable - 1, tick))
 }
 
 /// In lockstep, a servo silent this long is treated as absent for that tick.
@@ -58,6 +75,10 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     let mut health = HealthReporter::new(&node, domain, ProcessKind::HalSim)?;
 
     let cables = config.arm.cables();
+    if let Some((_, r, _)) = args.fault.iter().find(|(_, r, _)| *r >= cables) {
+        return Err(format!("--fault: cable {} is beyond the arm's {cables}", r + 1).into());
+    }
+    let mut pending_faults = args.fault.clone();
     let chain = Chain::new(&config.arm);
     let mut plant = Plant::new(&config.hardware, cables);
     let mut watchdog = Watchdog::new(config.hardware.watchdog_ticks);
@@ -79,6 +100,14 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         if args.ticks.is_some_and(|limit| tick >= limit) {
             break;
         }
+        pending_faults.retain(|&(kind, r, at)| {
+            if tick < at {
+                return true;
+            }
+            warn!(tick, cable = r + 1, "injected hardware fault: {kind:?}");
+            plant.inject(r, kind);
+            false
+        });
         // Sample: encoders now, then publish.
         let sampled_ns = monotonic_ns();
         let mut fb = SensorFeedback {
@@ -92,12 +121,14 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             encoder_counts: [0; MAX_CABLES],
             displacement: [0.0; MAX_CABLES],
             drive_enabled: [0; MAX_CABLES],
+            motor_current: [0.0; MAX_CABLES],
         };
         for r in 0..cables {
             let count = plant.encoder_count(r);
             fb.encoder_counts[r] = count;
             fb.displacement[r] = count as f64 * config.hardware.encoder_resolution_m;
-            fb.drive_enabled[r] = u8::from(enabled[r] && !watchdog.expired);
+            fb.drive_enabled[r] = u8::from(enabled[r] && !watchdog.expired && !plant.channels[r].drive_faulted);
+            fb.motor_current[r] = plant.channels[r].current;
             true_positions[r] = plant.channels[r].position;
         }
         let mut truth = SimTruth {
@@ -176,7 +207,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         late = own_overrun;
         if !excused && watchdog.tick(fresh) {
             warn!(tick, "DAQ watchdog expired: drives disabled, outputs 0 V (latched)");
-            health.sample.last_fault = FAULT_WATCHDOG;
+            health.sample.last_fault = cdhrm_shared::fault::WATCHDOG_EXPIRED;
             health.publish(ProcessState::Fault, tick)?;
         }
         if watchdog.expired {
@@ -196,8 +227,6 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     Ok(())
 }
 
-/// Health fault code: the DAQ watchdog expired.
-const FAULT_WATCHDOG: u32 = 1;
 
 /// Drain the command queue; the last valid command for `tick`, if any. Malformed
 /// samples (bad count, non-finite set values) are counted and dropped, never applied.

@@ -125,3 +125,143 @@ mod tests {
         assert!((x - 0.001).abs() < 1e-7, "{x}");
     }
 }
+
+/// Hardware-fault detection from what the servo sees each tick (encoders, drive
+/// read-back, current monitors) against what it commanded.
+#[derive(Debug, Clone)]
+pub struct FaultMonitor {
+    /// Largest plausible encoder change in one tick, m.
+    max_step_m: f64,
+    current_limit_a: f64,
+    last: Vec<Option<f64>>,
+    last_tick: Option<u64>,
+    still_ticks: Vec<u32>,
+    disabled_ticks: Vec<u32>,
+}
+
+/// A commanded slider speed above this must show on the encoder, m/s.
+const NO_MOTION_SPEED_M_S: f64 = 0.002;
+/// Ticks of commanded motion with an unchanged encoder before it is a fault (the drive
+/// breaks stiction within a few).
+const NO_MOTION_TICKS: u32 = 20;
+/// Ticks a drive we enabled must read back disabled to be faulty (one late command
+/// leaves a drive briefly off).
+const DRIVE_OFF_TICKS: u32 = 3;
+
+/// A detected hardware fault: its code (`cdhrm_shared::fault`) and the cable (0-based).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Detected {
+    pub code: u32,
+    pub cable: usize,
+}
+
+impl FaultMonitor {
+    pub fn new(max_slider_speed_m_s: f64, dt: f64, encoder_resolution_m: f64, current_limit_a: f64, cables: usize) -> Self {
+        Self {
+            // Twice the top speed over a tick, plus two counts of quantisation.
+            max_step_m: 2.0 * max_slider_speed_m_s * dt + 2.0 * encoder_resolution_m,
+            current_limit_a,
+            last: vec![None; cables],
+            last_tick: None,
+            still_ticks: vec![0; cables],
+            disabled_ticks: vec![0; cables],
+        }
+    }
+
+    /// Check one tick. `commanded` is last tick's speed command per cable (m/s),
+    /// `enabled` whether our previous commands enabled the drives. Nothing is checked
+    /// while the DAQ watchdog holds the drives off.
+    pub fn check(
+        &mut self,
+        tick: u64,
+        measured: &[f64],
+        drive_readback: &[u8],
+        current: &[f64],
+        commanded: &[f64],
+        enabled: bool,
+        watchdog_expired: bool,
+    ) -> Option<Detected> {
+        use cdhrm_shared::fault;
+        let mut found = None;
+        // A late servo answers only the newest sample: the plausible change grows with
+        // the ticks since the last one it saw.
+        let gap = self.last_tick.replace(tick).map_or(1, |t| tick.saturating_sub(t).max(1));
+        for r in 0..measured.len() {
+            let last = self.last[r].replace(measured[r]);
+            if watchdog_expired || !enabled {
+                self.still_ticks[r] = 0;
+                continue;
+            }
+            if drive_readback[r] == 0 {
+                self.disabled_ticks[r] += 1;
+                if self.disabled_ticks[r] >= DRIVE_OFF_TICKS {
+                    found = found.or(Some(Detected { code: fault::DRIVE_FAULT, cable: r }));
+                }
+                continue;
+            }
+            self.disabled_ticks[r] = 0;
+            let Some(last) = last else { continue };
+            if (measured[r] - last).abs() > self.max_step_m * gap as f64 {
+                found = found.or(Some(Detected { code: fault::ENCODER_JUMP, cable: r }));
+                continue;
+            }
+            if commanded[r].abs() > NO_MOTION_SPEED_M_S && measured[r] == last {
+                self.still_ticks[r] += 1;
+                if self.still_ticks[r] >= NO_MOTION_TICKS {
+                    // A seized motor draws the drive's full current; a stuck encoder
+                    // hides a motor that is moving normally.
+                    let code = if current[r].abs() >= 0.9 * self.current_limit_a { fault::MOTOR_STALL } else { fault::ENCODER_STUCK };
+                    found = found.or(Some(Detected { code, cable: r }));
+                }
+            } else {
+                self.still_ticks[r] = 0;
+            }
+        }
+        found
+    }
+}
+
+#[cfg(test)]
+mod fault_tests {
+    use super::*;
+    use cdhrm_shared::fault;
+
+    fn monitor() -> FaultMonitor {
+        FaultMonitor::new(0.092, 1e-3, 1e-6, 5.0, 2)
+    }
+
+    #[test]
+    fn normal_motion_raises_nothing() {
+        let mut m = monitor();
+        for k in 0..100 {
+            let x = k as f64 * 10e-6;
+            assert_eq!(m.check(k, &[x, 0.0], &[1, 1], &[0.5, 0.0], &[0.01, 0.0], true, false), None);
+        }
+    }
+
+    #[test]
+    fn each_fault_is_named_with_its_cable() {
+        let mut m = monitor();
+        let found = (0..3).map(|_| m.check(0, &[0.0, 0.0], &[1, 0], &[0.0; 2], &[0.0; 2], true, false)).last().unwrap();
+        assert_eq!(found, Some(Detected { code: fault::DRIVE_FAULT, cable: 1 }));
+        let mut m = monitor();
+        m.check(0, &[0.0, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false);
+        // 2 mm over five ticks is plausible for a servo that skipped four samples...
+        assert_eq!(m.check(5, &[0.0005, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false), None);
+        // ...2 mm in one tick is not.
+        assert_eq!(m.check(6, &[0.0025, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false), Some(Detected { code: fault::ENCODER_JUMP, cable: 0 }));
+        for (current, code) in [(0.3, fault::ENCODER_STUCK), (5.0, fault::MOTOR_STALL)] {
+            let mut m = monitor();
+            let found = (0..30).find_map(|_| m.check(0, &[0.0, 0.0], &[1, 1], &[0.0, current], &[0.0, 0.01], true, false));
+            assert_eq!(found, Some(Detected { code, cable: 1 }));
+        }
+    }
+
+    #[test]
+    fn nothing_is_blamed_while_the_watchdog_holds_the_drives_off() {
+        let mut m = monitor();
+        for _ in 0..50 {
+            assert_eq!(m.check(0, &[0.0, 0.0], &[0, 0], &[0.0; 2], &[0.05, 0.05], true, true), None);
+        }
+    }
+}

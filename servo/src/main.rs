@@ -6,20 +6,20 @@
 //! missing. A restarted servo starts in hold at the measured positions, so it does not
 //! jump.
 
-use cdhrm_servo::Pid;
+use cdhrm_servo::{FaultMonitor, Pid};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
 use cdhrm_shared::{
-    ActiveCount, ActuatorCommand, CableSetpoint, Config, ProcessKind, ProcessState, SensorFeedback, ServoMode,
+    fault, ActiveCount, ActuatorCommand, CableSetpoint, Config, ProcessKind, ProcessState, SensorFeedback, ServoMode,
     ServoStatus, MAX_CABLES,
 };
 use clap::Parser;
 use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use tracing::{info, warn};
+use tracing::{error, info, warn};
 
 #[derive(Parser)]
 #[command(name = "cdhrm-servo", version, about = "3N-channel PID cable servo (eq. 8)")]
@@ -45,9 +45,6 @@ const LOCKSTEP_FEEDBACK_WAIT: Duration = Duration::from_secs(5);
 const LOCKSTEP_SPIN: Duration = Duration::from_micros(50);
 const HEALTH_EVERY_TICKS: u64 = 100;
 
-/// Health fault codes of the servo.
-const FAULT_FEEDBACK_STALE: u32 = 1;
-const FAULT_SETPOINT_HOLD: u32 = 2;
 
 fn main() -> ExitCode {
     let args = Args::parse();
@@ -123,6 +120,19 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let mut pid = Pid::new(&config.servo, max_speed, dt, cables);
     let mut setpoints = Setpoints { queue: VecDeque::new(), newest_tick: None, first_tick: None, ended: None };
     let mut hold: Option<[f64; MAX_CABLES]> = None;
+    let mut monitor = FaultMonitor::new(
+        max_speed,
+        dt,
+        config.hardware.encoder_resolution_m,
+        config.hardware.drive_current_limit_a,
+        cables,
+    );
+    let mut last_command = [0.0; MAX_CABLES];
+    // Whether our commands have been enabling the drives for a couple of ticks (the
+    // read-back of a drive lags its enable by a tick).
+    let mut enabled_ticks = 0u32;
+    // A detected hardware fault: latched, with every cable held where it was.
+    let mut hardware_fault: Option<(cdhrm_servo::Detected, [f64; MAX_CABLES])> = None;
     let mut last_feedback = Instant::now();
     let mut last_answered: Option<u64> = None;
     let mut stale_reported = false;
@@ -151,7 +161,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
                 // The hardware stopped talking: stop commanding, let its watchdog act.
                 warn!("feedback stale for {:?}: not commanding", last_feedback.elapsed());
                 stale_reported = true;
-                health.sample.last_fault = FAULT_FEEDBACK_STALE;
+                health.sample.last_fault = fault::FEEDBACK_STALE;
                 health.publish(ProcessState::Degraded, 0)?;
             }
             continue;
@@ -182,7 +192,30 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         let chosen = setpoints.select(tick, config.servo.setpoint_stale_ticks);
 
         let measured = &fb.displacement[..cables];
-        let (mode, desired, rate) = match &chosen {
+        let drives_commanded_on = enabled_ticks >= 2;
+        if hardware_fault.is_none() {
+            let found = monitor.check(
+                tick,
+                measured,
+                &fb.drive_enabled[..cables],
+                &fb.motor_current[..cables],
+                &last_command[..cables],
+                drives_commanded_on,
+                fb.watchdog_expired != 0,
+            );
+            if let Some(d) = found {
+                error!(tick, cable = d.cable + 1, "{} on cable {}: safe stop, every cable held", fault::name(d.code), d.cable + 1);
+                let mut held = [0.0; MAX_CABLES];
+                held[..cables].copy_from_slice(measured);
+                hardware_fault = Some((d, held));
+                health.sample.last_fault = d.code;
+                health.sample.fault_cable = d.cable as u32;
+                health.publish(ProcessState::Fault, tick)?;
+            }
+        }
+        let (mode, desired, rate) = match (&hardware_fault, &chosen) {
+            (Some((_, held)), _) => (ServoMode::Fault, *held, [0.0; MAX_CABLES]),
+            (None, chosen) => match chosen {
             Some(sp) => {
                 hold = None;
                 (ServoMode::Tracking, sp.displacement, sp.rate)
@@ -197,12 +230,13 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
                     h
                 });
                 let streaming = setpoints.first_tick.is_some_and(|first| tick > first);
-                if streaming && health.sample.last_fault != FAULT_SETPOINT_HOLD {
+                if streaming && health.sample.last_fault != fault::SETPOINT_HOLD {
                     warn!(tick, "setpoint stale or missing: holding measured cable positions");
-                    health.sample.last_fault = FAULT_SETPOINT_HOLD;
+                    health.sample.last_fault = fault::SETPOINT_HOLD;
                 }
                 (ServoMode::Holding, held, [0.0; MAX_CABLES])
             }
+            },
         };
 
         let mut command = ActuatorCommand {
@@ -232,9 +266,15 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             command: [0.0; MAX_CABLES],
         };
         for r in 0..cables {
-            let u = pid.update(r, desired[r], rate[r], measured[r]);
+            let mut u = pid.update(r, desired[r], rate[r], measured[r]);
+            // The faulty channel's drive is disabled, its set value 0: it must not fight.
+            let disabled = hardware_fault.is_some_and(|(d, _)| d.cable == r);
+            if disabled {
+                u = 0.0;
+            }
+            last_command[r] = u;
             command.set_value_v[r] = u * volts_per_m_s;
-            command.enable[r] = 1;
+            command.enable[r] = u8::from(!disabled);
             status.desired[r] = desired[r];
             status.measured[r] = measured[r];
             status.error[r] = desired[r] - measured[r];
@@ -244,9 +284,14 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         status.servo_published_ns = command.servo_published_ns;
         command_out.send(&command)?;
         status_out.send(&status)?;
+        enabled_ticks = enabled_ticks.saturating_add(1);
         health.sample.cycles += 1;
         if tick % HEALTH_EVERY_TICKS == 0 {
-            let state = if mode == ServoMode::Holding { ProcessState::Degraded } else { ProcessState::Running };
+            let state = match mode {
+                ServoMode::Fault => ProcessState::Fault,
+                ServoMode::Holding => ProcessState::Degraded,
+                _ => ProcessState::Running,
+            };
             health.publish(state, tick)?;
         }
     }

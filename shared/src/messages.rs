@@ -127,8 +127,10 @@ pub struct SensorFeedback {
     pub encoder_counts: [i64; MAX_CABLES],
     /// Measured cable (slider) displacement from the straight pose, m.
     pub displacement: [f64; MAX_CABLES],
-    /// Drive enable state read back per cable.
+    /// Drive enable state read back per cable (0 also when the drive reports a fault).
     pub drive_enabled: [u8; MAX_CABLES],
+    /// Motor current from each ESCON's current monitor on the DAQ's analog inputs, A.
+    pub motor_current: [f64; MAX_CABLES],
 }
 
 /// The servo's per-cycle status: what it commanded and how far each cable was off.
@@ -166,6 +168,43 @@ pub enum ServoMode {
     Tracking = 1,
     /// Setpoints stale or invalid: holding the last measured cable positions.
     Holding = 2,
+    /// A hardware fault was detected: every cable held, the faulty one's drive disabled;
+    /// latched until the servo is restarted. See `Health::last_fault`.
+    Fault = 3,
+}
+
+/// Fault codes carried in `Health::last_fault` (0 = none).
+pub mod fault {
+    pub const WATCHDOG_EXPIRED: u32 = 1;
+    pub const FEEDBACK_STALE: u32 = 2;
+    pub const SETPOINT_HOLD: u32 = 3;
+    pub const NEIGHBOUR_DEAD: u32 = 4;
+    /// Hardware faults the servo detects: code = base + kind; the cable (0-based) is
+    /// `Health::rejected`'s companion field `fault_cable`.
+    pub const DRIVE_FAULT: u32 = 10;
+    pub const ENCODER_JUMP: u32 = 11;
+    pub const ENCODER_STUCK: u32 = 12;
+    pub const MOTOR_STALL: u32 = 13;
+
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            0 => "none",
+            WATCHDOG_EXPIRED => "DAQ watchdog expired",
+            FEEDBACK_STALE => "feedback stale",
+            SETPOINT_HOLD => "setpoint stale: holding",
+            NEIGHBOUR_DEAD => "neighbour process dead",
+            DRIVE_FAULT => "drive fault",
+            ENCODER_JUMP => "encoder jump",
+            ENCODER_STUCK => "encoder stuck",
+            MOTOR_STALL => "motor stall",
+            _ => "unknown",
+        }
+    }
+
+    /// True for the hardware faults that safe-stop the arm.
+    pub fn is_hardware(code: u32) -> bool {
+        (DRIVE_FAULT..=MOTOR_STALL).contains(&code)
+    }
 }
 
 /// The pose the kinematics process estimates from the measured cables.
@@ -251,9 +290,10 @@ pub struct Health {
     pub rejected: u64,
     /// Deadlines missed (own overruns).
     pub overruns: u64,
-    /// Code of the last fault (0 = none); meaning defined per process.
+    /// Code of the last fault (0 = none), see [`fault`].
     pub last_fault: u32,
-    pub _pad2: u32,
+    /// Cable (0-based) of a hardware fault, else 0.
+    pub fault_cable: u32,
 }
 
 macro_rules! impl_u8_enum {
@@ -269,7 +309,7 @@ macro_rules! impl_u8_enum {
 }
 
 impl_u8_enum! {
-    ServoMode { Idle, Tracking, Holding }
+    ServoMode { Idle, Tracking, Holding, Fault }
     ProcessKind { HalSim, Servo, Kinematics, Planner, Recorder }
     ProcessState { Starting, Ready, Running, Degraded, Fault, Stopping }
 }
@@ -324,7 +364,7 @@ const _: () = {
     payload::<TaskSetpoint>(104);
     payload::<CableSetpoint>(40 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 16);
     payload::<ActuatorCommand>(40 + 9 * MAX_CABLES);
-    payload::<SensorFeedback>(32 + 17 * MAX_CABLES);
+    payload::<SensorFeedback>(32 + 25 * MAX_CABLES);
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);

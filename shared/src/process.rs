@@ -79,7 +79,7 @@ impl HealthReporter {
                 rejected: 0,
                 overruns: 0,
                 last_fault: 0,
-                _pad2: 0,
+                fault_cable: 0,
             },
         })
     }

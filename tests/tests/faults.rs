@@ -67,3 +67,19 @@ fn unreachable_waypoint() {
 fn too_fast_waypoint() {
     check(Kind::TooFastWaypoint);
 }
+#[test]
+fn encoder_stuck() {
+    check(Kind::EncoderStuck);
+}
+#[test]
+fn encoder_jump() {
+    check(Kind::EncoderJump);
+}
+#[test]
+fn motor_stall() {
+    check(Kind::MotorStall);
+}
+#[test]
+fn drive_fault() {
+    check(Kind::DriveFault);
+}

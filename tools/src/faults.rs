@@ -31,9 +31,17 @@ pub enum Kind {
     NanWaypoint,
     UnreachableWaypoint,
     TooFastWaypoint,
+    EncoderStuck,
+    EncoderJump,
+    MotorStall,
+    DriveFault,
 }
 
-pub const ALL: [Kind; 13] = [
+pub const ALL: [Kind; 17] = [
+    Kind::EncoderStuck,
+    Kind::EncoderJump,
+    Kind::MotorStall,
+    Kind::DriveFault,
     Kind::KillServo,
     Kind::StopServo,
     Kind::KillHalSim,
@@ -65,7 +73,24 @@ impl Kind {
             Kind::NanWaypoint => "NaN in a waypoint file",
             Kind::UnreachableWaypoint => "unreachable waypoint",
             Kind::TooFastWaypoint => "too-fast waypoint timing",
+            Kind::EncoderStuck => "encoder stuck (cable 14)",
+            Kind::EncoderJump => "encoder jump (cable 14)",
+            Kind::MotorStall => "motor stall (cable 14)",
+            Kind::DriveFault => "drive fault (cable 14)",
         }
+    }
+
+    /// The simulated hardware fault of this scenario, and the fault code the servo must
+    /// name for it.
+    fn hardware(self) -> Option<(&'static str, u32)> {
+        use cdhrm_shared::fault;
+        Some(match self {
+            Kind::EncoderStuck => ("encoder-stuck", fault::ENCODER_STUCK),
+            Kind::EncoderJump => ("encoder-jump", fault::ENCODER_JUMP),
+            Kind::MotorStall => ("motor-stall", fault::MOTOR_STALL),
+            Kind::DriveFault => ("drive-fault", fault::DRIVE_FAULT),
+            _ => return None,
+        })
     }
 
     fn inject(self) -> Option<String> {
@@ -107,7 +132,7 @@ fn final_state(code: Option<i32>) -> String {
         Some(2) => "refused: bad config, nothing started".into(),
         Some(3) => "refused: trajectory, nothing started".into(),
         Some(4) => "stopped: process failed".into(),
-        Some(5) => "completed with faults".into(),
+        Some(5) => "safe stop: fault named".into(),
         Some(7) => "completed after restarts".into(),
         Some(c) => format!("exit {c}"),
         None => "killed".into(),
@@ -140,9 +165,15 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             std::fs::rename(&input, &file).unwrap();
             cmd.args(["--waypoints", file.to_str().unwrap()]);
         }
-        _ => {
-            cmd.args(["--text", "-", "--inject", &kind.inject().unwrap()]);
-        }
+        _ => match kind.hardware() {
+            // Cable 14 (joint 5) moves throughout the stroke, so a missing motion shows.
+            Some((name, _)) => {
+                cmd.args(["--text", "-", "--hw-fault", &format!("{name}:14@{FAULT_TICK}")]);
+            }
+            None => {
+                cmd.args(["--text", "-", "--inject", &kind.inject().unwrap()]);
+            }
+        },
     }
     let out = cmd.output().expect("launcher runs");
     let code = out.status.code();
@@ -159,7 +190,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         pass: false,
         detail: String::new(),
     };
-    if kind.inject().is_none() {
+    if kind.inject().is_none() && kind.hardware().is_none() {
         // Bad input: refused before anything started, naming what was wrong.
         let (want_code, by, needle) = match kind {
             Kind::BadConfig => (2, "launcher config check", "arm.tube_radius_m = -0.01"),
@@ -194,6 +225,20 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     // in the log (a dead recorder loses only what was published while it was dead).
     o.frames_lost = a.missing_ticks(injected);
     match kind {
+        Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault => {
+            let (_, want) = kind.hardware().unwrap();
+            o.detected_by = "servo (hardware-fault monitor) → safe stop".into();
+            if let Some((tick, cable)) = a.servo_fault {
+                o.detected = a.servo_fault_code == want && cable == 13;
+                o.detection_ticks = Some(tick.saturating_sub(FAULT_TICK));
+                o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
+                // How far the real cables moved after the fault: the truth, as a faulty
+                // encoder's reading is exactly what cannot be trusted.
+                o.max_excursion_m = a.true_excursion_from(tick);
+                o.detail = format!("named: {} on cable {}", cdhrm_shared::fault::name(a.servo_fault_code), cable + 1);
+            }
+            o.pass = o.detected && code == Some(5) && o.frames_lost == 0 && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
+        }
         Kind::KillServo | Kind::StopServo => {
             o.detected_by = "DAQ watchdog (hal-sim), then launcher".into();
             if let Some((last_command, expired)) = a.watchdog_expiry() {
@@ -257,6 +302,9 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     o
 }
 
+/// After a hardware fault is named, the arm must stop within this much true cable motion.
+const MAX_SAFE_STOP_EXCURSION_M: f64 = 0.5e-3;
+
 /// What a run log says about a fault.
 struct Analysis {
     commands: BTreeSet<u64>,
@@ -266,6 +314,10 @@ struct Analysis {
     measured: BTreeMap<u64, Vec<f64>>,
     holding: BTreeSet<u64>,
     servo_stale_reported: bool,
+    /// First hardware fault the servo reported: (tick, cable), and its code.
+    servo_fault: Option<(u64, usize)>,
+    servo_fault_code: u32,
+    truth: BTreeMap<u64, Vec<f64>>,
 }
 
 impl Analysis {
@@ -278,6 +330,9 @@ impl Analysis {
             measured: BTreeMap::new(),
             holding: BTreeSet::new(),
             servo_stale_reported: false,
+            servo_fault: None,
+            servo_fault_code: 0,
+            truth: BTreeMap::new(),
         };
         for r in &log.records {
             match r {
@@ -295,10 +350,19 @@ impl Analysis {
                 Record::Status { tick, mode, .. } if *mode == cdhrm_shared::ServoMode::Holding as u8 => {
                     a.holding.insert(*tick);
                 }
-                Record::Health { kind, last_fault, .. }
-                    if *kind == cdhrm_shared::ProcessKind::Servo as u8 && *last_fault == 1 =>
+                Record::Health { kind, last_fault, fault_cable, tick, .. }
+                    if *kind == cdhrm_shared::ProcessKind::Servo as u8 =>
                 {
-                    a.servo_stale_reported = true;
+                    if *last_fault == cdhrm_shared::fault::FEEDBACK_STALE {
+                        a.servo_stale_reported = true;
+                    }
+                    if cdhrm_shared::fault::is_hardware(*last_fault) && a.servo_fault.is_none() {
+                        a.servo_fault = Some((*tick, *fault_cable as usize));
+                        a.servo_fault_code = *last_fault;
+                    }
+                }
+                Record::Truth { tick, displacement, .. } => {
+                    a.truth.insert(*tick, displacement.clone());
                 }
                 _ => {}
             }
@@ -334,6 +398,12 @@ impl Analysis {
             .range(from..=to)
             .flat_map(|(_, m)| m.iter().zip(origin).map(|(a, b)| (a - b).abs()))
             .fold(0.0, f64::max)
+    }
+
+    /// Largest true cable motion after `from` (to the end of the log).
+    fn true_excursion_from(&self, from: u64) -> f64 {
+        let Some(origin) = self.truth.get(&from) else { return f64::INFINITY };
+        self.truth.range(from..).flat_map(|(_, m)| m.iter().zip(origin).map(|(a, b)| (a - b).abs())).fold(0.0, f64::max)
     }
 
     /// The first contiguous hold after the task began: (start tick, length, largest cable

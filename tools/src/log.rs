@@ -73,7 +73,18 @@ pub enum Record {
         position_error: f64,
     },
     Pose { tick: u64, angles: Vec<f64>, position: [f64; 3], residual: f64 },
-    Health { kind: u8, state: u8, tick: u64, pid: u32, cycles: u64, rejected: u64, overruns: u64, last_fault: u32, published_ns: u64 },
+    Health {
+        kind: u8,
+        state: u8,
+        tick: u64,
+        pid: u32,
+        cycles: u64,
+        rejected: u64,
+        overruns: u64,
+        last_fault: u32,
+        fault_cable: u32,
+        published_ns: u64,
+    },
 }
 
 fn active<T: Copy>(values: &[T], count: u32) -> Vec<T> {
@@ -179,6 +190,7 @@ impl From<&Health> for Record {
             rejected: s.rejected,
             overruns: s.overruns,
             last_fault: s.last_fault,
+            fault_cable: s.fault_cable,
             published_ns: s.published_ns,
         }
     }

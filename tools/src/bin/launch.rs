@@ -55,6 +55,10 @@ struct Args {
     /// (SIGSTOP, SIGCONT MS later). Repeatable.
     #[arg(long, value_parser = parse_injection)]
     inject: Vec<Injection>,
+    /// Inject a simulated hardware fault, passed to hal-sim: KIND:CABLE@TICK with KIND
+    /// encoder-stuck, encoder-jump, motor-stall or drive-fault. Repeatable.
+    #[arg(long)]
+    hw_fault: Vec<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -310,6 +314,9 @@ fn run(args: &Args) -> u8 {
     log_arg.extend(["--out".into(), run_dir.join("log.bin").display().to_string()]);
     let mut hal_args = common(args.lockstep);
     hal_args.extend(rt.iter().cloned());
+    for f in &args.hw_fault {
+        hal_args.extend(["--fault".to_string(), f.clone()]);
+    }
     let mut servo_args = common(args.lockstep);
     servo_args.extend(rt.iter().cloned());
     let mut kin_args = vec!["--config".to_string(), config_path.display().to_string(), "serve".into(), "--domain".into(), domain.clone()];
@@ -373,6 +380,13 @@ fn run(args: &Args) -> u8 {
             while let Ok(Some(h)) = health.try_recv() {
                 if h.state == ProcessState::Fault as u8 {
                     faults += 1;
+                    if h.kind == ProcessKind::Servo as u8 && cdhrm_shared::fault::is_hardware(h.last_fault) {
+                        let what = format!("{} on cable {}", cdhrm_shared::fault::name(h.last_fault), h.fault_cable + 1);
+                        error!("servo safe-stopped the arm: {what}; ending the run");
+                        sup.event(h.tick, "servo", "safe stop", &what);
+                        outcome = EXIT_FAULTS;
+                        break 'run;
+                    }
                 }
             }
             while let Ok(Some(fb)) = feedback.try_recv() {
