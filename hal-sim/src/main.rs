@@ -206,7 +206,8 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         let excused = own_overrun && !fresh;
         late = own_overrun;
         if !excused && watchdog.tick(fresh) {
-            warn!(tick, "DAQ watchdog expired: drives disabled, outputs 0 V (latched)");
+            let servo = if cdhrm_shared::transport::process_alive(&args.run.domain, "servo") { "silent" } else { "dead" };
+            warn!(tick, "DAQ watchdog expired (servo {servo}): drives disabled, outputs 0 V (latched)");
             health.sample.last_fault = cdhrm_shared::fault::WATCHDOG_EXPIRED;
             health.publish(ProcessState::Fault, tick)?;
         }

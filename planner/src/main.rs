@@ -9,7 +9,7 @@ use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
-use cdhrm_shared::{Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
+use cdhrm_shared::{ActiveCount, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use clap::{Parser, Subcommand};
 use nalgebra::Vector3;
 use std::path::PathBuf;
@@ -212,7 +212,14 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
         feedback_in.wait(Duration::from_millis(100))?;
         let mut now_tick = None;
         while let Some(fb) = feedback_in.try_recv()? {
-            now_tick = Some(now_tick.map_or(fb.tick, |t: u64| t.max(fb.tick)));
+            // A malformed sample must not move the stream's clock.
+            let cables = config.arm.cables();
+            if fb.count_is_valid()
+                && fb.cable_count as usize == cables
+                && fb.displacement[..cables].iter().all(|d| d.is_finite())
+            {
+                now_tick = Some(now_tick.map_or(fb.tick, |t: u64| t.max(fb.tick)));
+            }
         }
         let Some(now) = now_tick else { continue };
         let first = *first_tick.get_or_insert(now + 1);

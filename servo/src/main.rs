@@ -148,7 +148,10 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         }
         let mut newest: Option<SensorFeedback> = None;
         while let Some(fb) = feedback_in.try_recv()? {
-            if !fb.count_is_valid() || fb.cable_count as usize != cables {
+            if !fb.count_is_valid()
+                || fb.cable_count as usize != cables
+                || fb.displacement[..cables].iter().any(|d| !d.is_finite())
+            {
                 health.sample.rejected += 1;
             } else if last_answered.is_none_or(|t| fb.tick > t) && newest.is_none_or(|n| fb.tick > n.tick) {
                 newest = Some(fb);
@@ -159,9 +162,15 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         let Some(fb) = newest else {
             if last_feedback.elapsed() >= FEEDBACK_STALE && !stale_reported {
                 // The hardware stopped talking: stop commanding, let its watchdog act.
-                warn!("feedback stale for {:?}: not commanding", last_feedback.elapsed());
+                // Its node's liveness tells a dead hal-sim from a stalled one.
                 stale_reported = true;
-                health.sample.last_fault = fault::FEEDBACK_STALE;
+                if cdhrm_shared::transport::process_alive(domain, "hal-sim") {
+                    warn!("feedback stale for {:?} (hal-sim alive, stalled): not commanding", last_feedback.elapsed());
+                    health.sample.last_fault = fault::FEEDBACK_STALE;
+                } else {
+                    error!("hal-sim is dead (its node is gone): not commanding");
+                    health.sample.last_fault = fault::NEIGHBOUR_DEAD;
+                }
                 health.publish(ProcessState::Degraded, 0)?;
             }
             continue;

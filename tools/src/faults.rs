@@ -353,7 +353,7 @@ impl Analysis {
                 Record::Health { kind, last_fault, fault_cable, tick, .. }
                     if *kind == cdhrm_shared::ProcessKind::Servo as u8 =>
                 {
-                    if *last_fault == cdhrm_shared::fault::FEEDBACK_STALE {
+                    if [cdhrm_shared::fault::FEEDBACK_STALE, cdhrm_shared::fault::NEIGHBOUR_DEAD].contains(last_fault) {
                         a.servo_stale_reported = true;
                     }
                     if cdhrm_shared::fault::is_hardware(*last_fault) && a.servo_fault.is_none() {

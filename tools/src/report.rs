@@ -29,6 +29,8 @@ pub struct Summary {
     pub real_time_factor: f64,
     pub log_frames: usize,
     pub log_torn_tail: Option<String>,
+    /// Records with counts that do not fit the arm or non-finite values (dropped).
+    pub malformed_records: usize,
     /// RMSE of (desired − measured) cable displacement over the task, m, per cable.
     pub per_cable_rmse_m: Vec<f64>,
     /// Per joint: RMS over its three cables, m.
@@ -68,6 +70,21 @@ struct Tick {
     sampled_ns: u64,
 }
 
+/// Counts match the arm and every value is finite.
+fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    match r {
+        Record::Feedback { displacement, .. } => displacement.len() == cables && finite(displacement),
+        Record::Truth { displacement, .. } => displacement.len() == cables && finite(displacement),
+        Record::Command { volts, .. } => volts.len() == cables && finite(volts),
+        Record::Status { desired, measured, .. } => desired.len() == cables && measured.len() == cables,
+        Record::Task { position, velocity, .. } => finite(position) && finite(velocity),
+        Record::Cable { displacement, angles: a, .. } => displacement.len() == cables && a.len() == angles && finite(displacement),
+        Record::Pose { position, .. } => finite(position),
+        Record::Health { .. } => true,
+    }
+}
+
 fn rms(values: impl Iterator<Item = f64>) -> f64 {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
     if n == 0 {
@@ -88,7 +105,15 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
     let dt = config.clock.period_s();
     let cables = config.arm.cables();
     let mut ticks: BTreeMap<u64, Tick> = BTreeMap::new();
+    let angle_count = 2 * config.arm.joints;
+    let mut malformed = 0usize;
     for r in &log.records {
+        // The recorder keeps every sample as sent; the report uses the well-formed ones
+        // (a malformed one was dropped by its consumers too) and counts the rest.
+        if !well_formed(r, cables, angle_count) {
+            malformed += 1;
+            continue;
+        }
         match r {
             Record::Feedback { tick, watchdog_expired, sampled_ns, .. } => {
                 let e = ticks.entry(*tick).or_default();
@@ -197,6 +222,7 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         simulated_time_s: simulated,
         real_time_factor: if wall > 0.0 { simulated / wall } else { 0.0 },
         log_frames: log.records.len(),
+        malformed_records: malformed,
         log_torn_tail: log.torn.clone(),
         max_cable_rmse_m: per_cable.iter().copied().fold(0.0, f64::max),
         per_cable_rmse_m: per_cable.clone(),
@@ -245,6 +271,7 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     let _ = writeln!(md, "| missed ticks | {} |", s.missed_ticks);
     let _ = writeln!(md, "| watchdog trips | {} |", s.watchdog_trips);
     let _ = writeln!(md, "| servo hold ticks during the task | {} |", s.hold_ticks_in_task);
+    let _ = writeln!(md, "| malformed samples seen (dropped) | {} |", s.malformed_records);
     let _ = writeln!(md, "| log frames | {}{} |\n", s.log_frames, s.log_torn_tail.as_ref().map_or(String::new(), |t| format!(" (torn tail: {t})")));
 
     let _ = writeln!(md, "## Table 3: RMSE of cable displacement\n");

@@ -59,11 +59,18 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
         feedback_in.clear_notifications()?;
 
         // Pose estimate from the newest feedback (older ones are superseded).
-        let mut newest = None;
+        let mut newest: Option<SensorFeedback> = None;
         while let Some(fb) = feedback_in.try_recv()? {
-            newest = Some(fb);
+            if newest.is_none_or(|n| fb.tick > n.tick) {
+                newest = Some(fb);
+            }
         }
-        if let Some(fb) = newest.filter(|f| f.count_is_valid() && f.cable_count as usize == chain.cable_count()) {
+        let well_formed = |f: &SensorFeedback| {
+            f.count_is_valid()
+                && f.cable_count as usize == chain.cable_count()
+                && f.displacement[..chain.cable_count()].iter().all(|d| d.is_finite())
+        };
+        if let Some(fb) = newest.filter(well_formed) {
             let est = estimator.estimate(&chain, &fb.displacement[..chain.cable_count()]);
             let mut pose = PoseEstimate {
                 tick: fb.tick,

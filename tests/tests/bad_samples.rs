@@ -1,0 +1,142 @@
+//! Malformed samples published into a live run reach no motor: every consumer drops
+//! them (counted in its Health), and the run goes on as if they had not been sent.
+
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{node, Inbox, Outbox};
+use cdhrm_shared::{
+    ActuatorCommand, CableSetpoint, Health, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint, MAX_CABLES,
+};
+use cdhrm_system_tests::{bin_dir, scratch, summary};
+use cdhrm_tools::log::{self, Record};
+use std::io::{BufRead, BufReader, Read};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+#[test]
+fn malformed_samples_are_dropped_and_the_run_goes_on() {
+    let dir = scratch("badsamples");
+    let domain = format!("test-badsamples-{}", std::process::id());
+    let config = dir.join("config.toml");
+    std::fs::write(&config, "[planner]\nsettle_s = 0.5\n").unwrap();
+    let mut launcher = Command::new(bin_dir().join("cdhrm-launch"))
+        .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", "run"])
+        .args(["--domain", &domain, "--config", config.to_str().unwrap(), "--text", "-"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Join the domain only once the launcher has claimed it (it refuses a busy one).
+    let mut stderr = BufReader::new(launcher.stderr.take().unwrap());
+    let mut seen = String::new();
+    let mut line = String::new();
+    while stderr.read_line(&mut line).unwrap() > 0 {
+        seen.push_str(&line);
+        if line.contains("recorder ready") {
+            break;
+        }
+        line.clear();
+    }
+    assert!(seen.contains("recorder ready"), "{seen}");
+    let n = node(&domain, "intruder").unwrap();
+    let health = Inbox::<Health>::new(&n, &domain, Topic::Health).unwrap();
+    // Wait (blocking, on Health) until the planner streams, then send the bad samples.
+    loop {
+        if let Some(h) = health.try_recv().unwrap() {
+            if h.kind == ProcessKind::Planner as u8 && h.state == ProcessState::Ready as u8 {
+                break;
+            }
+            continue;
+        }
+        health.wait(Duration::from_secs(30)).unwrap();
+    }
+    let cable_out = Outbox::<CableSetpoint>::new(&n, &domain, Topic::CableSetpoint).unwrap();
+    let mut sp = CableSetpoint::zeroed();
+    sp.cable_count = 999;
+    cable_out.send(&sp).unwrap();
+    sp.cable_count = 15;
+    sp.tick = u64::MAX / 2;
+    sp.displacement[3] = f64::NAN;
+    cable_out.send(&sp).unwrap();
+    let feedback_out = Outbox::<SensorFeedback>::new(&n, &domain, Topic::SensorFeedback).unwrap();
+    let mut fb = SensorFeedback {
+        tick: u64::MAX / 2,
+        sampled_ns: 0,
+        published_ns: 0,
+        cable_count: 999,
+        watchdog_expired: 0,
+        clock_overrun: 0,
+        _pad: [0; 2],
+        encoder_counts: [0; MAX_CABLES],
+        displacement: [0.0; MAX_CABLES],
+        drive_enabled: [1; MAX_CABLES],
+        motor_current: [0.0; MAX_CABLES],
+    };
+    feedback_out.send(&fb).unwrap();
+    fb.cable_count = 15;
+    fb.displacement[0] = f64::INFINITY;
+    feedback_out.send(&fb).unwrap();
+    let command_out = Outbox::<ActuatorCommand>::new(&n, &domain, Topic::ActuatorCommand).unwrap();
+    let cmd = ActuatorCommand {
+        tick: 0,
+        sampled_ns: 0,
+        servo_received_ns: 0,
+        servo_published_ns: 0,
+        cable_count: 999,
+        rearm: 0,
+        _pad: [0; 3],
+        set_value_v: [f64::NAN; MAX_CABLES],
+        enable: [1; MAX_CABLES],
+    };
+    command_out.send(&cmd).unwrap();
+    let task_out = Outbox::<TaskSetpoint>::new(&n, &domain, Topic::TaskSetpoint).unwrap();
+    task_out
+        .send(&TaskSetpoint {
+            tick: u64::MAX / 2,
+            planner_published_ns: 0,
+            position: [f64::NAN, 0.0, 0.0],
+            velocity: [0.0; 3],
+            direction: [0.0; 3],
+            has_direction: 0,
+            tool_down: 0,
+            last: 0,
+            _pad: [0; 5],
+            sequence: 0,
+        })
+        .unwrap();
+    // Keep the intruder's ports until the run is over: a sample whose publisher is gone
+    // before a subscriber connected would never arrive, and then nothing is tested.
+
+    let mut rest = String::new();
+    stderr.read_to_string(&mut rest).unwrap();
+    let status = launcher.wait().unwrap();
+    drop((cable_out, feedback_out, command_out, task_out, health, n));
+    assert_eq!(status.code(), Some(0), "{seen}{rest}");
+    let run = dir.join("run");
+    let s = summary(&run);
+    // The whole task ran: a spoofed far-future tick did not end it early.
+    assert!(s["ticks_run"].as_u64().unwrap() >= s["task_ticks"].as_u64().unwrap(), "{s}");
+    assert!(s["task_ticks"].as_u64().unwrap() >= 4000);
+    // Had the far-future setpoint been taken, every real one after it would be "out of
+    // order" and the servo would hold for the rest of the run; a real-time run may hold a
+    // tick or two when a setpoint is late.
+    let holds = s["hold_ticks_in_task"].as_u64().unwrap();
+    assert!(holds <= 5, "the bad setpoints interrupted tracking: {holds} hold ticks");
+    assert!(s["malformed_records"].as_u64().unwrap() >= 5, "the recorder saw the bad samples");
+    assert!(s["max_cable_rmse_m"].as_f64().unwrap() < 0.5e-3);
+    // Every command of the arm's shape (what the DAQ would apply) was finite; the
+    // consumers counted the rejects.
+    let log = log::read_run(&run).unwrap();
+    let mut rejected = std::collections::HashMap::new();
+    for r in &log.records {
+        match r {
+            Record::Command { volts, .. } if volts.len() == 15 => assert!(volts.iter().all(|v| v.is_finite())),
+            Record::Health { kind, rejected: n, .. } => {
+                let e = rejected.entry(*kind).or_insert(0);
+                *e = (*e).max(*n);
+            }
+            _ => {}
+        }
+    }
+    assert!(rejected.get(&(ProcessKind::Servo as u8)).copied().unwrap_or(0) >= 3, "servo rejects: {rejected:?}");
+    assert!(rejected.get(&(ProcessKind::HalSim as u8)).copied().unwrap_or(0) >= 1, "hal-sim rejects: {rejected:?}");
+    assert!(rejected.get(&(ProcessKind::Kinematics as u8)).copied().unwrap_or(0) >= 1, "kinematics rejects: {rejected:?}");
+}
