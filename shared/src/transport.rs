@@ -12,8 +12,9 @@ pub use iceoryx2::prelude::{ipc, CallbackProgression, Node, NodeBuilder, WaitSet
 /// the recorder to fall behind by a few hundred milliseconds without losing a sample.
 pub const SUBSCRIBER_BUFFER: usize = 4096;
 const MAX_PORTS: usize = 16;
-/// Samples replayed to a new subscriber: a quarter second at 1 kHz.
-pub const HISTORY: usize = 256;
+/// Samples replayed to a new subscriber: 128 ms at 1 kHz, covering a recorder's 20 ms
+/// flush interval plus its restart.
+pub const HISTORY: usize = 128;
 
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
