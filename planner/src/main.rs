@@ -65,6 +65,8 @@ enum Task {
 /// Exit codes: 0 done, 2 bad config or arguments, 3 trajectory refused, 1 runtime failure.
 const EXIT_REFUSED: u8 = 3;
 const POSE_WAIT: Duration = Duration::from_secs(10);
+/// Without a sample for this long the planner asks whether hal-sim's node is alive.
+const CLOCK_SILENT: Duration = Duration::from_secs(1);
 
 fn main() -> ExitCode {
     init_logging();
@@ -208,8 +210,15 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
     let total = traj.samples.len() as u64;
     let mut first_tick: Option<u64> = None;
     let mut sent: u64 = 0;
+    let mut last_feedback = Instant::now();
     while keep_running(&node) {
         feedback_in.wait(Duration::from_millis(100))?;
+        if last_feedback.elapsed() > CLOCK_SILENT && !cdhrm_shared::transport::process_alive(domain, "hal-sim") {
+            // The clock is gone for good (its node is dead, not just slow): nothing to
+            // stream against.
+            error!(sent, "hal-sim is dead (its node is gone): stopping the stream");
+            return Ok(ExitCode::from(1));
+        }
         let mut now_tick = None;
         while let Some(fb) = feedback_in.try_recv()? {
             // A malformed sample must not move the stream's clock.
@@ -222,6 +231,7 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
             }
         }
         let Some(now) = now_tick else { continue };
+        last_feedback = Instant::now();
         let first = *first_tick.get_or_insert(now + 1);
         while sent < total && first + sent <= now + lead {
             let s = &traj.samples[sent as usize];

@@ -1,5 +1,5 @@
 //! `cdhrm-kinematics serve`: the IK/cable-solver process. Each TaskSetpoint becomes a
-//! CableSetpoint (displacements from warm-started IK, rates through the Jacobians); each
+//! CableSetpoint (displacements from warm-started IK, rates from the IK path itself); each
 //! SensorFeedback becomes a PoseEstimate (cables to joints).
 //!
 //! Safety contract: never NaN, never a joint outside its limits (the IK guarantees
