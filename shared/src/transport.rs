@@ -12,8 +12,8 @@ pub use iceoryx2::prelude::{ipc, CallbackProgression, Node, NodeBuilder, WaitSet
 /// the recorder to fall behind by a few hundred milliseconds without losing a sample.
 pub const SUBSCRIBER_BUFFER: usize = 4096;
 const MAX_PORTS: usize = 16;
-/// Samples replayed to a new subscriber: 128 ms at 1 kHz, covering a recorder's 20 ms
-/// flush interval plus its restart.
+/// Samples replayed to a new subscriber: far more than a recorder has queued between two
+/// wake-ups (it is woken every SPARSE_EVERY samples and flushes each time).
 pub const HISTORY: usize = 128;
 
 pub type Error = Box<dyn std::error::Error + Send + Sync>;

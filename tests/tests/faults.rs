@@ -83,3 +83,15 @@ fn motor_stall() {
 fn drive_fault() {
     check(Kind::DriveFault);
 }
+#[test]
+fn sigkill_planner_lockstep() {
+    check(Kind::KillPlannerLockstep);
+}
+#[test]
+fn sigkill_kinematics_lockstep() {
+    check(Kind::KillKinematicsLockstep);
+}
+#[test]
+fn sigkill_recorder_lockstep() {
+    check(Kind::KillRecorderLockstep);
+}

@@ -25,6 +25,9 @@ pub enum Kind {
     KillPlanner,
     KillKinematics,
     KillRecorder,
+    KillPlannerLockstep,
+    KillKinematicsLockstep,
+    KillRecorderLockstep,
     StopPlanner,
     StopKinematics,
     BadConfig,
@@ -37,7 +40,7 @@ pub enum Kind {
     DriveFault,
 }
 
-pub const ALL: [Kind; 17] = [
+pub const ALL: [Kind; 20] = [
     Kind::EncoderStuck,
     Kind::EncoderJump,
     Kind::MotorStall,
@@ -49,6 +52,9 @@ pub const ALL: [Kind; 17] = [
     Kind::KillPlanner,
     Kind::KillKinematics,
     Kind::KillRecorder,
+    Kind::KillPlannerLockstep,
+    Kind::KillKinematicsLockstep,
+    Kind::KillRecorderLockstep,
     Kind::StopPlanner,
     Kind::StopKinematics,
     Kind::BadConfig,
@@ -67,6 +73,9 @@ impl Kind {
             Kind::KillPlanner => "SIGKILL planner",
             Kind::KillKinematics => "SIGKILL kinematics",
             Kind::KillRecorder => "SIGKILL recorder",
+            Kind::KillPlannerLockstep => "SIGKILL planner (lockstep)",
+            Kind::KillKinematicsLockstep => "SIGKILL kinematics (lockstep)",
+            Kind::KillRecorderLockstep => "SIGKILL recorder (lockstep)",
             Kind::StopPlanner => "SIGSTOP planner 400 ms",
             Kind::StopKinematics => "SIGSTOP kinematics 400 ms",
             Kind::BadConfig => "bad config (NaN gain, negative radius)",
@@ -93,6 +102,11 @@ impl Kind {
         })
     }
 
+    /// Faults that are not about timing also run in lockstep (deterministic ticks).
+    fn lockstep(self) -> bool {
+        matches!(self, Kind::KillPlannerLockstep | Kind::KillKinematicsLockstep | Kind::KillRecorderLockstep)
+    }
+
     fn inject(self) -> Option<String> {
         let t = FAULT_TICK;
         Some(match self {
@@ -102,7 +116,9 @@ impl Kind {
             Kind::StopHalSim => format!("stop:hal-sim@{t}+100"),
             Kind::KillPlanner => format!("kill:planner@{t}"),
             Kind::KillKinematics => format!("kill:kinematics@{t}"),
-            Kind::KillRecorder => format!("kill:recorder@{t}"),
+            Kind::KillRecorder | Kind::KillRecorderLockstep => format!("kill:recorder@{t}"),
+            Kind::KillPlannerLockstep => format!("kill:planner@{t}"),
+            Kind::KillKinematicsLockstep => format!("kill:kinematics@{t}"),
             Kind::StopPlanner => format!("stop:planner@{t}+400"),
             Kind::StopKinematics => format!("stop:kinematics@{t}+400"),
             _ => return None,
@@ -141,7 +157,10 @@ fn final_state(code: Option<i32>) -> String {
 
 /// Run one scenario with the binaries in `bin_dir`, its run under `runs_dir`.
 pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
-    let id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
+    let mut id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
+    if kind.lockstep() {
+        id.push_str("-lockstep");
+    }
     let run_dir = runs_dir.join(&id);
     let _ = std::fs::remove_dir_all(&run_dir);
     std::fs::create_dir_all(runs_dir).expect("runs dir");
@@ -172,6 +191,9 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             }
             None => {
                 cmd.args(["--text", "-", "--inject", &kind.inject().unwrap()]);
+                if kind.lockstep() {
+                    cmd.arg("--lockstep");
+                }
             }
         },
     }
@@ -272,10 +294,15 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             o.pass = stale && a.watchdog_expiry().is_none() && code == Some(0) && o.frames_lost == 0;
             o.detail = format!("watchdog trips: {}", u8::from(a.watchdog_expiry().is_some()));
         }
-        Kind::KillPlanner | Kind::KillKinematics | Kind::KillRecorder => {
+        Kind::KillPlanner
+        | Kind::KillKinematics
+        | Kind::KillRecorder
+        | Kind::KillPlannerLockstep
+        | Kind::KillKinematicsLockstep
+        | Kind::KillRecorderLockstep => {
             let name = match kind {
-                Kind::KillPlanner => "planner",
-                Kind::KillKinematics => "kinematics",
+                Kind::KillPlanner | Kind::KillPlannerLockstep => "planner",
+                Kind::KillKinematics | Kind::KillKinematicsLockstep => "kinematics",
                 _ => "recorder",
             };
             o.detected_by = "launcher (waitpid), restarted".into();

@@ -1,7 +1,7 @@
 //! `cdhrm-record`: subscribes to every topic of a run and appends each sample to the run
 //! log, woken every few samples (it drains everything queued; subscriber buffers hold
 //! seconds). It is its own process, so the crash of a control process loses nothing that was
-//! already published; it flushes every 20 ms, drains everything on SIGTERM, and a
+//! already published; it flushes after every wake-up, drains everything on SIGTERM, and a
 //! restarted recorder starts a new log part with the topics' replayed history.
 
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
@@ -101,8 +101,11 @@ fn run(args: &Args) -> Result<(), Error> {
     let mut last_flush = Instant::now();
     while keep_running(&node) {
         waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, FLUSH_EVERY)?;
-        drain!(feedback, truth, command, status, task, cable, pose, health_in);
-        if last_flush.elapsed() >= FLUSH_EVERY {
+        let written = drain!(feedback, truth, command, status, task, cable, pose, health_in);
+        // Flush what a wake-up brought (a SIGKILL then loses at most the samples still
+        // queued, which the topics' history replays to a restarted recorder), and at
+        // least every FLUSH_EVERY.
+        if written > 0 || last_flush.elapsed() >= FLUSH_EVERY {
             writer.flush()?;
             last_flush = Instant::now();
         }
