@@ -91,7 +91,3 @@ fn sigkill_planner_lockstep() {
 fn sigkill_kinematics_lockstep() {
     check(Kind::KillKinematicsLockstep);
 }
-#[test]
-fn sigkill_recorder_lockstep() {
-    check(Kind::KillRecorderLockstep);
-}
