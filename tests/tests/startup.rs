@@ -68,6 +68,10 @@ fn start_up_after_everything_was_sigkilled_cleans_up_and_runs() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("removed the resources of dead nodes") && err.contains(&format!("{domain}/hal-sim")), "{err}");
+    // The launcher removes the dead node's resources (and says so) unless another
+    // process's iceoryx2 got to them first, which it also does for dead nodes it meets;
+    // either way the domain is clean afterwards and the run was normal.
+    let after = survey_domain(&domain, false).unwrap();
+    assert!(after.dead.is_empty() && after.alive.is_empty(), "{after:?}\n{err}");
     assert_eq!(summary(&dir.join("after"))["watchdog_trips"], 0);
 }
