@@ -7,7 +7,12 @@
 use cdhrm_system_tests::{bin_dir, scratch};
 use cdhrm_tools::faults::{self, Kind};
 
+/// One scenario at a time: each pins its servo and hal-sim to CPU 1 with SCHED_FIFO, and
+/// two real-time runs side by side on two cores would measure each other, not the fault.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn check(kind: Kind) {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(&format!("fault-{kind:?}"));
     let o = faults::run(kind, &bin_dir(), &dir);
     println!("{}", faults::table(std::slice::from_ref(&o)));
