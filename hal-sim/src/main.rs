@@ -8,7 +8,6 @@
 //! machine allows.
 
 use cdhrm_hal_sim::{HardwareFault, Plant, Watchdog};
-use cdhrm_kinematics::Chain;
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
@@ -79,7 +78,6 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         return Err(format!("--fault: cable {} is beyond the arm's {cables}", r + 1).into());
     }
     let mut pending_faults = args.fault.clone();
-    let chain = Chain::new(&config.arm);
     let mut plant = Plant::new(&config.hardware, cables);
     let mut watchdog = Watchdog::new(config.hardware.watchdog_ticks);
     let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
@@ -135,7 +133,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             tick,
             sampled_ns,
             cable_count: cables as u32,
-            angle_count: chain.angle_count() as u32,
+            angle_count: 2 * config.arm.joints as u32,
             displacement: [0.0; MAX_CABLES],
             velocity: [0.0; MAX_CABLES],
             current: [0.0; MAX_CABLES],

@@ -327,26 +327,18 @@ impl Chain {
         (DMatrix::from_fn(3, n, |r, c| p[c][r]), DMatrix::from_fn(3, n, |r, c| t[c][r]))
     }
 
-    /// d span / d(a_i, b_i) of cable `c` across joint `i`.
-    #[inline]
-    fn span_gradient(&self, c: &CableGeometry, i: usize, frames: &Frames) -> [f64; 2] {
-        let span = self.span(c, &frames.local[i]);
-        let (da, db) = Self::local_rotation_derivatives(i, frames.trig[i]);
-        if span <= 0.0 {
-            return [0.0, 0.0];
-        }
-        [-c.u.dot(&(da * c.w)) / span, -c.u.dot(&(db * c.w)) / span]
-    }
-
     /// Cable-length Jacobian (3N x 2N), row-major into `out`. Block lower triangular:
     /// cable of joint k depends on joints 0..=k only.
     pub fn cable_jacobian_from(&self, frames: &Frames, out: &mut [f64]) {
         let n = self.angle_count();
         assert_eq!(out.len(), self.cable_count() * n, "cable Jacobian size");
         out.fill(0.0);
-        for (r, c) in self.cables.iter().enumerate() {
-            for i in 0..=c.joint {
-                let [ga, gb] = self.span_gradient(c, i, frames);
+        for i in 0..self.joints {
+            // Joint i's rotation derivatives once; every cable of joint i or beyond crosses it.
+            let (da, db) = Self::local_rotation_derivatives(i, frames.trig[i]);
+            let rotations = [frames.local[i], da, db];
+            for r in 3 * i..self.cable_count() {
+                let (_, [ga, gb]) = self.span_term(r, &rotations);
                 out[r * n + 2 * i] = ga;
                 out[r * n + 2 * i + 1] = gb;
             }

@@ -182,18 +182,14 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         last_answered = Some(tick);
 
         setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
-        if args.run.lockstep && setpoints.newest_tick.is_some() && !setpoints.has_reached(tick) {
-            // Deterministic: once a stream runs, wait for the setpoint of this very tick.
+        if args.run.lockstep {
+            // Deterministic: once a stream runs, wait for the setpoint of this very tick;
+            // before any stream, wait for the planner's first setpoint (it starts the
+            // stream from the tick it sees). Never stall the clock past the timeout.
+            let streaming = setpoints.newest_tick.is_some();
+            let ready = |s: &Setpoints| if streaming { s.has_reached(tick) } else { s.newest_tick.is_some() };
             let deadline = Instant::now() + setpoint_timeout;
-            while !setpoints.has_reached(tick) && Instant::now() < deadline && keep_running(&node) {
-                setpoint_in.wait(deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(100)))?;
-                setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
-            }
-        } else if args.run.lockstep && setpoints.newest_tick.is_none() {
-            // Before any stream: hold until the planner's first setpoint (it starts the
-            // stream from the tick it sees), but do not stall the clock forever.
-            let deadline = Instant::now() + setpoint_timeout;
-            while setpoints.newest_tick.is_none() && Instant::now() < deadline && keep_running(&node) {
+            while !ready(&setpoints) && Instant::now() < deadline && keep_running(&node) {
                 setpoint_in.wait(deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(100)))?;
                 setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
             }

@@ -53,6 +53,7 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
     health.publish(ProcessState::Ready, 0)?;
     info!(joints = chain.joints(), "kinematics ready");
     let mut last_tick = 0;
+    let mut health_period = 0;
     while keep_running(&node) {
         waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50))?;
         task_in.clear_notifications()?;
@@ -128,7 +129,9 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
                 }
             }
         }
-        if last_tick % HEALTH_EVERY == 0 {
+        // Once per HEALTH_EVERY ticks of the clock, not on every wake-up in that tick.
+        if last_tick / HEALTH_EVERY != health_period {
+            health_period = last_tick / HEALTH_EVERY;
             health.publish(ProcessState::Running, last_tick)?;
         }
     }
