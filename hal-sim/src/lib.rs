@@ -5,15 +5,21 @@
 //!   state (drive disabled, 0 V) when commands stop, latched until re-armed.
 //! * Drive (ESCON 50/5, speed mode): set value ±10 V -> ±max motor speed, a PI speed
 //!   controller with the configured closed-loop bandwidth, current limit.
-//! * Motor (EC-max 30) + gearhead (GP 32 C) + lead screw: J·dω/dt = k_t·i − b·ω, slider
-//!   speed = ω / (2π·ratio) · lead.
+//! * Motor (EC-max 30) + gearhead (GP 32 C) + lead screw: J·dω/dt = k_t·i − b·ω + τ_T −
+//!   friction, with τ_T = T·lead/(2π·ratio) the cable tension's torque (a tension pays
+//!   cable out, towards positive displacement) and friction = Coulomb + a load-dependent
+//!   share of τ_T (the screw's thread friction; self-locking by default, so tension
+//!   alone never turns a motor); slider speed = ω / (2π·ratio) · lead.
 //! * Encoder (LM10): counts = floor(x / resolution) after 4X decoding.
 //!
 //! The arm is rigid and its cables inextensible here, so the slider positions are the
 //! cable displacements; the true pose follows from them by the cables-to-joints
-//! estimate on the unquantised positions.
+//! estimate on the unquantised positions, and the tensions from the pose by the statics
+//! of `cdhrm_kinematics::statics`.
 
+use cdhrm_kinematics::{CableEstimator, Chain, StaticsError, TensionModel};
 use cdhrm_shared::config::HardwareConfig;
+use cdhrm_shared::Config;
 use std::f64::consts::TAU;
 
 /// A hardware fault that can be injected on one channel.
@@ -27,6 +33,8 @@ pub enum HardwareFault {
     MotorStall,
     /// The ESCON goes to its fault state: no torque, and it reads back as not enabled.
     DriveFault,
+    /// The cable parts: its slider carries no tension, its joint loses one of three cables.
+    CableBreak,
 }
 
 /// Size of an injected encoder jump, counts.
@@ -40,7 +48,10 @@ impl std::str::FromStr for HardwareFault {
             "encoder-jump" => Self::EncoderJump,
             "motor-stall" => Self::MotorStall,
             "drive-fault" => Self::DriveFault,
-            other => return Err(format!("'{other}' is not encoder-stuck, encoder-jump, motor-stall or drive-fault")),
+            "cable-break" => Self::CableBreak,
+            other => {
+                return Err(format!("'{other}' is not encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break"))
+            }
         })
     }
 }
@@ -54,12 +65,15 @@ pub struct Channel {
     pub position: f64,
     /// Motor current, A.
     pub current: f64,
+    /// Cable tension at the slider, N.
+    pub tension: f64,
     integral: f64,
     /// Injected faults in force on this channel.
     pub stuck_count: Option<i64>,
     pub count_offset: i64,
     pub stalled: bool,
     pub drive_faulted: bool,
+    pub cable_broken: bool,
 }
 
 /// Gains of the drive's PI speed loop, from the wanted bandwidth on the pure inertia.
@@ -85,7 +99,7 @@ pub struct Plant {
     pub channels: Vec<Channel>,
     speed_loop: SpeedLoop,
     max_speed_rad_s: f64,
-    /// Slider metres per motor radian.
+    /// Slider metres per motor radian (also N·m of motor load per N of tension).
     m_per_rad: f64,
     dac_step_v: f64,
 }
@@ -95,7 +109,7 @@ impl Plant {
         Self {
             speed_loop: SpeedLoop::new(hw),
             max_speed_rad_s: hw.drive_max_speed_rpm * TAU / 60.0,
-            m_per_rad: hw.lead_m / (TAU * hw.gear_ratio),
+            m_per_rad: hw.m_per_motor_rad(),
             dac_step_v: 2.0 * hw.analog_out_range_v / f64::from(1u32 << hw.analog_out_bits),
             channels: vec![Channel::default(); cables],
             hw: hw.clone(),
@@ -127,6 +141,17 @@ impl Plant {
             HardwareFault::EncoderJump => ch.count_offset += ENCODER_JUMP_COUNTS,
             HardwareFault::MotorStall => ch.stalled = true,
             HardwareFault::DriveFault => ch.drive_faulted = true,
+            HardwareFault::CableBreak => {
+                ch.cable_broken = true;
+                ch.tension = 0.0;
+            }
+        }
+    }
+
+    /// Set the cable tensions the sliders hold, N (a broken cable stays at zero).
+    pub fn set_tensions(&mut self, tensions: &[f64]) {
+        for (ch, &t) in self.channels.iter_mut().zip(tensions) {
+            ch.tension = if ch.cable_broken || !t.is_finite() { 0.0 } else { t.max(0.0) };
         }
     }
 
@@ -134,15 +159,16 @@ impl Plant {
     pub fn step(&mut self, volts: &[f64], enabled: &[bool], dt: f64) {
         let h = dt / f64::from(self.hw.substeps);
         let SpeedLoop { kp, ki } = self.speed_loop;
-        let (kt, j, b, coulomb, imax) = (
+        let (kt, j, b, imax) = (
             self.hw.motor_torque_constant_nm_a,
             self.hw.motor_inertia_kgm2,
             self.hw.motor_viscous_nms,
-            self.hw.motor_coulomb_nm,
             self.hw.drive_current_limit_a,
         );
         for (r, ch) in self.channels.iter_mut().enumerate() {
             let set_speed = volts[r] / self.hw.analog_out_range_v * self.max_speed_rad_s;
+            let load = ch.tension * self.m_per_rad;
+            let coulomb = self.hw.motor_coulomb_nm + self.hw.screw_friction_ratio * load;
             for _ in 0..self.hw.substeps {
                 let current = if enabled[r] && !ch.drive_faulted {
                     let err = set_speed - ch.speed;
@@ -159,9 +185,9 @@ impl Plant {
                     0.0
                 };
                 // Semi-implicit Euler: speed first, then position with the new speed.
-                // Coulomb friction opposes motion, and holds the motor still (stiction)
-                // while the drive's torque is below it.
-                let drive = kt * current - b * ch.speed;
+                // Friction opposes motion, and holds the motor still (stiction) while
+                // the drive's and the cable's torque together are below it.
+                let drive = kt * current - b * ch.speed + load;
                 let friction = coulomb.min((drive + ch.speed * j / h).abs());
                 let opposing = if ch.speed != 0.0 { ch.speed.signum() } else { drive.signum() };
                 ch.speed += (drive - friction * opposing) / j * h;
@@ -177,6 +203,61 @@ impl Plant {
     /// Slider speed of channel `r`, m/s.
     pub fn slider_speed(&self, r: usize) -> f64 {
         self.channels[r].speed * self.m_per_rad
+    }
+}
+
+/// The arm the cables hold: its true pose from the sliders' true positions, and the
+/// tensions that pose needs against weight and buoyancy.
+#[derive(Debug, Clone)]
+pub struct Arm {
+    chain: Chain,
+    estimator: CableEstimator,
+    tensions: TensionModel,
+    /// True joint angles of the last update.
+    pub angles: Vec<f64>,
+    /// True end-effector position of the last update, m.
+    pub position: [f64; 3],
+    /// Cable tensions of the last update, N.
+    pub tension: Vec<f64>,
+    /// Joints whose intact cables can no longer hold them.
+    pub unheld_joints: Vec<usize>,
+    arm_side: Vec<f64>,
+}
+
+impl Arm {
+    pub fn new(config: &Config) -> Self {
+        let chain = Chain::new(&config.arm);
+        let (angles, cables) = (chain.angle_count(), chain.cable_count());
+        Self {
+            estimator: CableEstimator::new(),
+            tensions: TensionModel::new(&config.mechanics),
+            angles: vec![0.0; angles],
+            position: [0.0; 3],
+            tension: vec![0.0; cables],
+            unheld_joints: Vec::new(),
+            arm_side: vec![0.0; cables],
+            chain,
+        }
+    }
+
+    /// Update pose and tensions from the sliders' true positions. A broken cable no
+    /// longer ties its slider to the arm: its arm-side displacement is what the last
+    /// pose gives (the joint's two other cables hold it).
+    pub fn update(&mut self, slider_positions: &[f64], broken: &[bool]) -> Result<(), StaticsError> {
+        self.arm_side.copy_from_slice(slider_positions);
+        if broken.iter().any(|&b| b) {
+            let predicted = self.chain.cable_displacements(&self.angles);
+            for (r, _) in broken.iter().enumerate().filter(|(_, &b)| b) {
+                self.arm_side[r] = predicted[r];
+            }
+        }
+        let estimate = self.estimator.estimate(&self.chain, &self.arm_side);
+        self.angles.copy_from_slice(&estimate.angles);
+        self.position = estimate.pose.position.into();
+        let solved = self.tensions.solve(&self.chain, &self.angles, broken)?;
+        self.tension.copy_from_slice(&solved.tension);
+        self.unheld_joints = solved.unheld_joints;
+        Ok(())
     }
 }
 
@@ -275,6 +356,42 @@ mod tests {
         let ms = stopped_after.expect("friction stops the disabled motor");
         assert!(ms <= 80, "stopped after {ms} ms");
         assert_eq!(p.slider_speed(0), 0.0, "and it stays stopped");
+    }
+
+    /// Self-locking screw: a disabled drive holds a tensioned cable where it is.
+    #[test]
+    fn tension_alone_does_not_turn_a_disabled_motor() {
+        let mut p = plant();
+        p.set_tensions(&[300.0]);
+        for _ in 0..100 {
+            p.step(&[0.0], &[false], 1e-3);
+        }
+        assert_eq!(p.channels[0].position, 0.0);
+    }
+
+    /// Pulling a tensioned cable in costs current; with the cable broken, only friction is left.
+    #[test]
+    fn pulling_against_tension_draws_current_and_a_broken_cable_does_not() {
+        let hw = HardwareConfig::default();
+        let pull = -0.005 / hw.max_slider_speed_m_s() * 10.0;
+        let steady_current = |broken: bool| {
+            let mut p = Plant::new(&hw, 1);
+            p.set_tensions(&[100.0]);
+            if broken {
+                p.inject(0, HardwareFault::CableBreak);
+                p.set_tensions(&[100.0]);
+            }
+            for _ in 0..200 {
+                p.step(&[pull], &[true], 1e-3);
+            }
+            assert!(p.slider_speed(0) < -0.004, "pulling in");
+            p.channels[0].current
+        };
+        let load_torque = 100.0 * hw.m_per_motor_rad() * (1.0 + hw.screw_friction_ratio);
+        let loaded = steady_current(false);
+        let broken = steady_current(true);
+        assert!((loaded * hw.motor_torque_constant_nm_a + load_torque + hw.motor_coulomb_nm).abs() < 1e-3, "{loaded}");
+        assert!((broken * hw.motor_torque_constant_nm_a + hw.motor_coulomb_nm).abs() < 1e-3, "{broken}");
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! command for this one has arrived, so a run is deterministic and as fast as the
 //! machine allows.
 
-use cdhrm_hal_sim::{HardwareFault, Plant, Watchdog};
+use cdhrm_hal_sim::{Arm, HardwareFault, Plant, Watchdog};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
@@ -35,7 +35,8 @@ struct Args {
     #[arg(long)]
     cpu: Option<usize>,
     /// Inject a hardware fault: KIND:CABLE@TICK, KIND one of encoder-stuck,
-    /// encoder-jump, motor-stall, drive-fault; CABLE 1..=3N (the paper's r). Repeatable.
+    /// encoder-jump, motor-stall, drive-fault, cable-break; CABLE 1..=3N (the paper's r).
+    /// Repeatable.
     #[arg(long, value_parser = parse_fault)]
     fault: Vec<(HardwareFault, usize, u64)>,
 }
@@ -79,6 +80,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     }
     let mut pending_faults = args.fault.clone();
     let mut plant = Plant::new(&config.hardware, cables);
+    let mut arm = Arm::new(config);
+    let mut broken = vec![false; cables];
+    let mut reported_unheld = Vec::new();
     let mut watchdog = Watchdog::new(config.hardware.watchdog_ticks);
     let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
     let dt = period_ns as f64 * 1e-9;
@@ -104,6 +108,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             }
             warn!(tick, cable = r + 1, "injected hardware fault: {kind:?}");
             plant.inject(r, kind);
+            broken[r] |= kind == HardwareFault::CableBreak;
             false
         });
         // Sample: encoders now, then publish.
@@ -129,6 +134,17 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             fb.motor_current[r] = plant.channels[r].current;
             true_positions[r] = plant.channels[r].position;
         }
+        // The pose the sliders hold, and the tensions it takes (applied over this tick).
+        if let Err(e) = arm.update(&true_positions, &broken) {
+            warn!(tick, "statics: {e}; tensions kept from the last tick");
+        }
+        plant.set_tensions(&arm.tension);
+        if arm.unheld_joints != reported_unheld {
+            for joint in &arm.unheld_joints {
+                warn!(tick, joint = joint + 1, "a joint's intact cables can no longer hold it (one would have to push)");
+            }
+            reported_unheld.clone_from(&arm.unheld_joints);
+        }
         let mut truth = SimTruth {
             tick,
             sampled_ns,
@@ -137,12 +153,14 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             displacement: [0.0; MAX_CABLES],
             velocity: [0.0; MAX_CABLES],
             current: [0.0; MAX_CABLES],
-            // The pose these positions give is computed by the report, off the control path.
+            tension: [0.0; MAX_CABLES],
             angles: [0.0; MAX_ANGLES],
-            position: [0.0; 3],
+            position: arm.position,
             _pad: 0,
         };
         truth.displacement[..cables].copy_from_slice(&true_positions);
+        truth.tension[..cables].copy_from_slice(&arm.tension);
+        truth.angles[..arm.angles.len()].copy_from_slice(&arm.angles);
         for r in 0..cables {
             truth.velocity[r] = plant.slider_speed(r);
             truth.current[r] = plant.channels[r].current;

@@ -12,8 +12,10 @@
 pub mod chain;
 pub mod estimate;
 pub mod ik;
+pub mod statics;
 pub mod workspace;
 
 pub use chain::{Chain, Frames, Pose};
 pub use estimate::{CableEstimator, Estimate};
 pub use ik::{IkMethod, IkOptions, IkSolution, IkSolver, IkTarget};
+pub use statics::{StaticsError, TensionModel, Tensions};

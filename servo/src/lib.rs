@@ -133,10 +133,14 @@ pub struct FaultMonitor {
     /// Largest plausible encoder change in one tick, m.
     max_step_m: f64,
     current_limit_a: f64,
+    /// Pulling a cable in at its least tension takes more current than this, A; a
+    /// slider pulling with less has lost its load.
+    slack_current_a: f64,
     last: Vec<Option<f64>>,
     last_tick: Option<u64>,
     still_ticks: Vec<u32>,
     disabled_ticks: Vec<u32>,
+    slack_ticks: Vec<u32>,
 }
 
 /// A commanded slider speed above this must show on the encoder, m/s.
@@ -148,6 +152,10 @@ const NO_MOTION_TICKS: u32 = 20;
 /// leaves a drive briefly off).
 const DRIVE_OFF_TICKS: u32 = 3;
 
+/// Ticks on which a slider pulls cable in with no load's worth of current before the
+/// cable counts as broken (about 10 µm of pull-in).
+const SLACK_PULL_TICKS: u32 = 10;
+
 /// A detected hardware fault: its code (`cdhrm_shared::fault`) and the cable (0-based).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Detected {
@@ -156,15 +164,21 @@ pub struct Detected {
 }
 
 impl FaultMonitor {
-    pub fn new(max_slider_speed_m_s: f64, dt: f64, encoder_resolution_m: f64, current_limit_a: f64, cables: usize) -> Self {
+    pub fn new(config: &cdhrm_shared::Config) -> Self {
+        let (hw, cables) = (&config.hardware, config.arm.cables());
+        // A cable of tension T costs (1 + screw friction)·T·lead/(2π·ratio) plus the
+        // Coulomb friction to pull in; half the least tension's share is the threshold.
+        let least_load_nm = (1.0 + hw.screw_friction_ratio) * config.mechanics.min_tension_n * hw.m_per_motor_rad();
         Self {
             // Twice the top speed over a tick, plus two counts of quantisation.
-            max_step_m: 2.0 * max_slider_speed_m_s * dt + 2.0 * encoder_resolution_m,
-            current_limit_a,
+            max_step_m: 2.0 * hw.max_slider_speed_m_s() * config.clock.period_s() + 2.0 * hw.encoder_resolution_m,
+            current_limit_a: hw.drive_current_limit_a,
+            slack_current_a: (hw.motor_coulomb_nm + 0.5 * least_load_nm) / hw.motor_torque_constant_nm_a,
             last: vec![None; cables],
             last_tick: None,
             still_ticks: vec![0; cables],
             disabled_ticks: vec![0; cables],
+            slack_ticks: vec![0; cables],
         }
     }
 
@@ -205,6 +219,18 @@ impl FaultMonitor {
                 found = found.or(Some(Detected { code: fault::ENCODER_JUMP, cable: r }));
                 continue;
             }
+            // Cable tension pays cable out (positive displacement): a slider that pulls in
+            // (count falling) against a taut cable draws at least the slack current.
+            if measured[r] < last && commanded[r] < 0.0 {
+                if current[r] > -self.slack_current_a {
+                    self.slack_ticks[r] += 1;
+                    if self.slack_ticks[r] >= SLACK_PULL_TICKS {
+                        found = found.or(Some(Detected { code: fault::CABLE_BREAK, cable: r }));
+                    }
+                } else {
+                    self.slack_ticks[r] = 0;
+                }
+            }
             if commanded[r].abs() > NO_MOTION_SPEED_M_S && measured[r] == last {
                 self.still_ticks[r] += 1;
                 if self.still_ticks[r] >= NO_MOTION_TICKS {
@@ -226,8 +252,9 @@ mod fault_tests {
     use super::*;
     use cdhrm_shared::fault;
 
+    /// The prototype's hardware (slack current ≈ 0.79 A); the tests use two of its cables.
     fn monitor() -> FaultMonitor {
-        FaultMonitor::new(0.092, 1e-3, 1e-6, 5.0, 2)
+        FaultMonitor::new(&cdhrm_shared::Config::default())
     }
 
     #[test]
@@ -254,6 +281,23 @@ mod fault_tests {
             let mut m = monitor();
             let found = (0..30).find_map(|_| m.check(0, &[0.0, 0.0], &[1, 1], &[0.0, current], &[0.0, 0.01], true, false));
             assert_eq!(found, Some(Detected { code, cable: 1 }));
+        }
+    }
+
+    #[test]
+    fn pulling_in_without_load_current_is_a_broken_cable() {
+        // Cable 0 pulls in at 1 mm/s with a taut cable's current; cable 1 with only friction.
+        let mut m = monitor();
+        let found = (0..30).find_map(|k| {
+            let x = -(k as f64) * 1e-6;
+            m.check(k, &[x, x], &[1, 1], &[-1.0, -0.6], &[-0.001, -0.001], true, false)
+        });
+        assert_eq!(found, Some(Detected { code: fault::CABLE_BREAK, cable: 1 }));
+        // Paying out (positive motion) needs little current with or without load: no verdict.
+        let mut m = monitor();
+        for k in 0..30 {
+            let x = k as f64 * 1e-6;
+            assert_eq!(m.check(k, &[x, x], &[1, 1], &[0.1, 0.1], &[0.001, 0.001], true, false), None);
         }
     }
 

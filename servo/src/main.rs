@@ -3,8 +3,9 @@
 //!
 //! Safety contract: feedback stale -> stop commanding (the DAQ watchdog takes over);
 //! setpoint stale, invalid or missing -> hold the cable positions measured when it went
-//! missing. A restarted servo starts in hold at the measured positions, so it does not
-//! jump.
+//! missing. A servo starts (or restarts) from the measured positions, and whenever
+//! tracking resumes after a hold the reference closes its gap to the stream at no more
+//! than `servo.resume_speed_m_s` (bumpless transfer).
 
 use cdhrm_servo::{FaultMonitor, Pid};
 use cdhrm_shared::clock::monotonic_ns;
@@ -104,6 +105,30 @@ impl Setpoints {
     }
 }
 
+/// Bumpless transfer: the offset between the held positions and the stream at the tick
+/// tracking resumed, closed at no more than the resume speed (so however far the stream
+/// moved on during a hold or an outage, the arm joins it gently).
+struct Resume {
+    offset: [f64; MAX_CABLES],
+}
+
+impl Resume {
+    /// Close the offset by one tick's `step` (m) and add what remains (and the closing
+    /// speed, m/s) to the reference; true once it is closed.
+    fn apply(&mut self, step: f64, dt: f64, desired: &mut [f64], rate: &mut [f64]) -> bool {
+        let mut closed = true;
+        for r in 0..desired.len() {
+            let o = &mut self.offset[r];
+            let closing = o.clamp(-step, step);
+            *o -= closing;
+            desired[r] += *o;
+            rate[r] -= closing / dt;
+            closed &= *o == 0.0;
+        }
+        closed
+    }
+}
+
 fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let domain = &args.run.domain;
     let node = node(domain, "servo")?;
@@ -120,13 +145,10 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let mut pid = Pid::new(&config.servo, max_speed, dt, cables);
     let mut setpoints = Setpoints { queue: VecDeque::new(), newest_tick: None, first_tick: None, ended: None };
     let mut hold: Option<[f64; MAX_CABLES]> = None;
-    let mut monitor = FaultMonitor::new(
-        max_speed,
-        dt,
-        config.hardware.encoder_resolution_m,
-        config.hardware.drive_current_limit_a,
-        cables,
-    );
+    let mut resume: Option<Resume> = None;
+    let mut last_command_tick: Option<u64> = None;
+    let resume_step = config.servo.resume_speed_m_s * dt;
+    let mut monitor = FaultMonitor::new(config);
     let mut last_command = [0.0; MAX_CABLES];
     // Whether our commands have been enabling the drives for a couple of ticks (the
     // read-back of a drive lags its enable by a tick).
@@ -197,6 +219,14 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         let chosen = setpoints.select(tick, config.servo.setpoint_stale_ticks);
 
         let measured = &fb.displacement[..cables];
+        if last_command_tick.is_none() {
+            // Starting (or restarted): the reference begins where the arm is, and a
+            // stream already running is joined through the resume blend.
+            let mut here = [0.0; MAX_CABLES];
+            here[..cables].copy_from_slice(measured);
+            hold = Some(here);
+        }
+        last_command_tick = Some(tick);
         let drives_commanded_on = enabled_ticks >= 2;
         if hardware_fault.is_none() {
             let found = monitor.check(
@@ -222,8 +252,20 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             (Some((_, held)), _) => (ServoMode::Fault, *held, [0.0; MAX_CABLES]),
             (None, chosen) => match chosen {
             Some(sp) => {
-                hold = None;
-                (ServoMode::Tracking, sp.displacement, sp.rate)
+                if let Some(held) = hold.take() {
+                    let mut offset = [0.0; MAX_CABLES];
+                    for r in 0..cables {
+                        offset[r] = held[r] - sp.displacement[r];
+                    }
+                    resume = Some(Resume { offset });
+                }
+                let (mut desired, mut rate) = (sp.displacement, sp.rate);
+                if let Some(blend) = &mut resume {
+                    if blend.apply(resume_step, dt, &mut desired[..cables], &mut rate[..cables]) {
+                        resume = None;
+                    }
+                }
+                (ServoMode::Tracking, desired, rate)
             }
             None => {
                 if hold.is_none() {

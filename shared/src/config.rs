@@ -17,6 +17,7 @@ pub struct Config {
     pub hardware: HardwareConfig,
     pub planner: PlannerConfig,
     pub board: BoardConfig,
+    pub mechanics: MechanicsConfig,
 }
 
 /// The DAQ's hardware sample clock: the one clock of the system.
@@ -57,6 +58,10 @@ pub struct ServoConfig {
     pub setpoint_stale_ticks: u64,
     /// In lockstep, how long to wait for the setpoint of the current tick before holding.
     pub lockstep_setpoint_timeout_ms: u64,
+    /// When tracking resumes after a hold (or a restart), the reference starts at the
+    /// held positions and closes its gap to the stream at no more than this, m/s, so it
+    /// never steps.
+    pub resume_speed_m_s: f64,
 }
 
 impl Default for ServoConfig {
@@ -69,6 +74,7 @@ impl Default for ServoConfig {
             integral_limit_m_s: 0.01,
             setpoint_stale_ticks: 50,
             lockstep_setpoint_timeout_ms: 2000,
+            resume_speed_m_s: 0.001,
         }
     }
 }
@@ -105,6 +111,11 @@ pub struct HardwareConfig {
     pub gear_ratio: f64,
     /// Lead-screw lead, m per revolution.
     pub lead_m: f64,
+    /// Load-dependent friction of the lead screw and nut, as a fraction of the cable
+    /// load's torque at the motor (estimate: a trapezoidal screw of ~43 % efficiency).
+    /// At 1 or more the screw is self-locking: cable tension alone cannot turn it, so a
+    /// disabled drive holds its cable.
+    pub screw_friction_ratio: f64,
     /// Plant integration steps per tick.
     pub substeps: u32,
 }
@@ -125,12 +136,19 @@ impl Default for HardwareConfig {
             motor_coulomb_nm: 0.015,
             gear_ratio: 5.8,
             lead_m: 0.004,
+            screw_friction_ratio: 1.3,
             substeps: 10,
         }
     }
 }
 
 impl HardwareConfig {
+    /// Slider metres per motor radian: lead / (2π·ratio). A cable tension T loads the
+    /// motor with T times this, N·m.
+    pub fn m_per_motor_rad(&self) -> f64 {
+        self.lead_m / (std::f64::consts::TAU * self.gear_ratio)
+    }
+
     /// Slider speed at full motor speed, m/s.
     pub fn max_slider_speed_m_s(&self) -> f64 {
         self.drive_max_speed_rpm / 60.0 / self.gear_ratio * self.lead_m
@@ -182,6 +200,57 @@ impl Default for BoardConfig {
             letter_height_m: 0.04,
             pen_lift_m: 0.01,
         }
+    }
+}
+
+/// What the arm carries and the water it moves in: the loads its cables must hold.
+/// The base frame has x along the straight arm and z up (the board's letters run up z).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MechanicsConfig {
+    /// Mass of one tubular link with its joint parts, kg (estimate: aluminium tube and
+    /// plates of the prototype's size).
+    pub link_mass_kg: f64,
+    /// Water one link displaces, m³ (estimate: a flooded tube, its walls and plates).
+    pub link_volume_m3: f64,
+    /// Mass and volume of what the end-effector carries, kg and m³ (SET2: 0.5 kg).
+    pub payload_mass_kg: f64,
+    pub payload_volume_m3: f64,
+    /// Density of the fluid around the arm, kg/m³ (the paper's container: fresh water).
+    pub fluid_density_kg_m3: f64,
+    /// Gravity in the base frame, m/s².
+    pub gravity_m_s2: [f64; 3],
+    /// Every cable is kept at least this tight, N (estimate): the tension distribution
+    /// adds a common pretension so that no cable goes slack.
+    pub min_tension_n: f64,
+    /// Highest tension a cable may carry, N (estimate: a 1 mm steel rope is rated for
+    /// several times this).
+    pub max_tension_n: f64,
+}
+
+impl Default for MechanicsConfig {
+    fn default() -> Self {
+        Self {
+            link_mass_kg: 0.2,
+            link_volume_m3: 8e-5,
+            payload_mass_kg: 0.0,
+            payload_volume_m3: 0.0,
+            fluid_density_kg_m3: 1000.0,
+            gravity_m_s2: [0.0, 0.0, -9.81],
+            min_tension_n: 40.0,
+            max_tension_n: 400.0,
+        }
+    }
+}
+
+impl MechanicsConfig {
+    /// Weight less buoyancy of one link, N, in the base frame.
+    pub fn link_wet_weight(&self) -> [f64; 3] {
+        self.gravity_m_s2.map(|g| g * (self.link_mass_kg - self.fluid_density_kg_m3 * self.link_volume_m3))
+    }
+    /// Weight less buoyancy of the payload, N, in the base frame.
+    pub fn payload_wet_weight(&self) -> [f64; 3] {
+        self.gravity_m_s2.map(|g| g * (self.payload_mass_kg - self.fluid_density_kg_m3 * self.payload_volume_m3))
     }
 }
 
@@ -354,6 +423,7 @@ impl Config {
         let positive = [
             ("clock.rate_hz", self.clock.rate_hz),
             ("servo.integral_limit_m_s", self.servo.integral_limit_m_s),
+            ("servo.resume_speed_m_s", self.servo.resume_speed_m_s),
             ("hardware.analog_out_range_v", self.hardware.analog_out_range_v),
             ("hardware.encoder_resolution_m", self.hardware.encoder_resolution_m),
             ("hardware.drive_max_speed_rpm", self.hardware.drive_max_speed_rpm),
@@ -383,11 +453,29 @@ impl Config {
             ("hardware.motor_coulomb_nm", self.hardware.motor_coulomb_nm),
             ("planner.settle_s", self.planner.settle_s),
             ("board.pen_lift_m", self.board.pen_lift_m),
+            ("hardware.screw_friction_ratio", self.hardware.screw_friction_ratio),
+            ("mechanics.link_mass_kg", self.mechanics.link_mass_kg),
+            ("mechanics.link_volume_m3", self.mechanics.link_volume_m3),
+            ("mechanics.payload_mass_kg", self.mechanics.payload_mass_kg),
+            ("mechanics.payload_volume_m3", self.mechanics.payload_volume_m3),
+            ("mechanics.fluid_density_kg_m3", self.mechanics.fluid_density_kg_m3),
         ];
         for (field, value) in non_negative {
             if !value.is_finite() || value < 0.0 {
                 errors.push(FieldError::new(field, value, "must be finite and >= 0"));
             }
+        }
+        for (axis, g) in ["x", "y", "z"].iter().zip(self.mechanics.gravity_m_s2) {
+            if !g.is_finite() {
+                errors.push(FieldError::new(format!("mechanics.gravity_m_s2.{axis}"), g, "must be finite"));
+            }
+        }
+        let m = &self.mechanics;
+        if !m.min_tension_n.is_finite() || m.min_tension_n <= 0.0 {
+            errors.push(FieldError::new("mechanics.min_tension_n", m.min_tension_n, "must be finite and > 0"));
+        }
+        if !m.max_tension_n.is_finite() || m.max_tension_n <= m.min_tension_n {
+            errors.push(FieldError::new("mechanics.max_tension_n", m.max_tension_n, "must be finite and above mechanics.min_tension_n"));
         }
         for (field, value) in [("board.center_y_m", self.board.center_y_m), ("board.center_z_m", self.board.center_z_m)] {
             if !value.is_finite() {

@@ -185,6 +185,7 @@ pub mod fault {
     pub const ENCODER_JUMP: u32 = 11;
     pub const ENCODER_STUCK: u32 = 12;
     pub const MOTOR_STALL: u32 = 13;
+    pub const CABLE_BREAK: u32 = 14;
 
     pub fn name(code: u32) -> &'static str {
         match code {
@@ -197,13 +198,14 @@ pub mod fault {
             ENCODER_JUMP => "encoder jump",
             ENCODER_STUCK => "encoder stuck",
             MOTOR_STALL => "motor stall",
+            CABLE_BREAK => "cable break (load lost)",
             _ => "unknown",
         }
     }
 
     /// True for the hardware faults that safe-stop the arm.
     pub fn is_hardware(code: u32) -> bool {
-        (DRIVE_FAULT..=MOTOR_STALL).contains(&code)
+        (DRIVE_FAULT..=CABLE_BREAK).contains(&code)
     }
 }
 
@@ -242,6 +244,8 @@ pub struct SimTruth {
     pub velocity: [f64; MAX_CABLES],
     /// Motor current, A.
     pub current: [f64; MAX_CABLES],
+    /// Cable tension at the slider, N.
+    pub tension: [f64; MAX_CABLES],
     pub angles: [f64; MAX_ANGLES],
     pub position: [f64; 3],
     pub _pad: u64,
@@ -368,7 +372,7 @@ const _: () = {
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
-    payload::<SimTruth>(24 + 24 * MAX_CABLES + 8 * MAX_ANGLES + 32);
+    payload::<SimTruth>(24 + 32 * MAX_CABLES + 8 * MAX_ANGLES + 32);
 };
 
 #[cfg(test)]

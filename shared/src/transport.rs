@@ -331,3 +331,38 @@ pub fn process_alive(domain: &str, process: &str) -> bool {
     });
     alive
 }
+
+/// Watches neighbour processes' nodes in a domain and tells when one dies (iceoryx2 node
+/// liveness, not silence). A neighbour counts once it has been seen alive; a restarted
+/// one is watched again.
+pub struct NeighbourWatch {
+    domain: String,
+    neighbours: Vec<(&'static str, bool)>,
+    last_check: Option<std::time::Instant>,
+}
+
+/// How often the node list is surveyed (it walks the domain's node directory).
+const NEIGHBOUR_CHECK_EVERY: Duration = Duration::from_millis(250);
+
+impl NeighbourWatch {
+    pub fn new(domain: &str, neighbours: &[&'static str]) -> Self {
+        Self { domain: domain.to_string(), neighbours: neighbours.iter().map(|n| (*n, false)).collect(), last_check: None }
+    }
+
+    /// Neighbours that died since the last call (surveyed at most every 250 ms).
+    pub fn newly_dead(&mut self) -> Vec<&'static str> {
+        if self.last_check.is_some_and(|t| t.elapsed() < NEIGHBOUR_CHECK_EVERY) {
+            return Vec::new();
+        }
+        self.last_check = Some(std::time::Instant::now());
+        let mut dead = Vec::new();
+        for (name, seen_alive) in &mut self.neighbours {
+            let alive = process_alive(&self.domain, name);
+            if *seen_alive && !alive {
+                dead.push(*name);
+            }
+            *seen_alive = alive;
+        }
+        dead
+    }
+}

@@ -96,3 +96,8 @@ fn sigkill_planner_lockstep() {
 fn sigkill_kinematics_lockstep() {
     check(Kind::KillKinematicsLockstep);
 }
+
+#[test]
+fn cable_break() {
+    check(Kind::CableBreak);
+}

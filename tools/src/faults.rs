@@ -15,6 +15,8 @@ const MAX_HOLD_DRIFT_M: f64 = 10e-6;
 /// Where the injections land: mid-trajectory of the "-" task (4 s, pen on the board
 /// from about 1.9 s).
 const FAULT_TICK: u64 = 2000;
+/// The channel hardware faults hit (0-based; the paper's cable 14, on joint 5).
+const FAULT_CABLE: usize = 13;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
@@ -37,13 +39,15 @@ pub enum Kind {
     EncoderJump,
     MotorStall,
     DriveFault,
+    CableBreak,
 }
 
-pub const ALL: [Kind; 19] = [
+pub const ALL: [Kind; 20] = [
     Kind::EncoderStuck,
     Kind::EncoderJump,
     Kind::MotorStall,
     Kind::DriveFault,
+    Kind::CableBreak,
     Kind::KillServo,
     Kind::StopServo,
     Kind::KillHalSim,
@@ -83,6 +87,7 @@ impl Kind {
             Kind::EncoderJump => "encoder jump (cable 14)",
             Kind::MotorStall => "motor stall (cable 14)",
             Kind::DriveFault => "drive fault (cable 14)",
+            Kind::CableBreak => "cable break (cable 14)",
         }
     }
 
@@ -95,6 +100,7 @@ impl Kind {
             Kind::EncoderJump => ("encoder-jump", fault::ENCODER_JUMP),
             Kind::MotorStall => ("motor-stall", fault::MOTOR_STALL),
             Kind::DriveFault => ("drive-fault", fault::DRIVE_FAULT),
+            Kind::CableBreak => ("cable-break", fault::CABLE_BREAK),
             _ => return None,
         })
     }
@@ -186,7 +192,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         _ => match kind.hardware() {
             // Cable 14 (joint 5) moves throughout the stroke, so a missing motion shows.
             Some((name, _)) => {
-                cmd.args(["--text", "-", "--hw-fault", &format!("{name}:14@{FAULT_TICK}")]);
+                cmd.args(["--text", "-", "--hw-fault", &format!("{name}:{}@{FAULT_TICK}", FAULT_CABLE + 1)]);
             }
             None => {
                 cmd.args(["--text", "-", "--inject", &kind.inject().unwrap()]);
@@ -246,17 +252,26 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     // in the log (a dead recorder loses only what was published while it was dead).
     o.frames_lost = a.missing_ticks(injected);
     match kind {
-        Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault => {
+        Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault | Kind::CableBreak => {
             let (_, want) = kind.hardware().unwrap();
             o.detected_by = "servo (hardware-fault monitor) → safe stop".into();
             if let Some((tick, cable)) = a.servo_fault {
-                o.detected = a.servo_fault_code == want && cable == 13;
+                // A broken cable leaves its joint on two cables, which cannot both pull
+                // for most loads: whichever of the joint's cables pulls in first shows
+                // the lost load. Every other fault must name cable 14 itself.
+                let named_right = if kind == Kind::CableBreak { cable / 3 == FAULT_CABLE / 3 } else { cable == FAULT_CABLE };
+                o.detected = a.servo_fault_code == want && named_right;
                 o.detection_ticks = Some(tick.saturating_sub(FAULT_TICK));
                 o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
                 // How far the real cables moved after the fault: the truth, as a faulty
                 // encoder's reading is exactly what cannot be trusted.
                 o.max_excursion_m = a.true_excursion_from(tick);
-                o.detail = format!("named: {} on cable {}", cdhrm_shared::fault::name(a.servo_fault_code), cable + 1);
+                o.detail = format!(
+                    "named: {} on cable {} (joint {})",
+                    cdhrm_shared::fault::name(a.servo_fault_code),
+                    cable + 1,
+                    cable / 3 + 1
+                );
             }
             o.pass = o.detected && code == Some(5) && o.frames_lost == 0 && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
         }
@@ -270,8 +285,19 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 o.detection_ms = Some(ticks as f64 * dt * 1e3);
                 o.max_excursion_m = a.excursion_from(last_command, expired + 100);
                 let disabled = a.disabled_at(expired);
-                o.pass = ticks <= WATCHDOG_TICKS + 1 && disabled && code == Some(7) && o.frames_lost == 0;
-                o.detail = format!("drives disabled: {disabled}; new servo re-armed: {}", a.rearmed_after(expired));
+                // Bumpless restart: the new servo's reference joins the stream (which
+                // moved on during the outage) without a step.
+                let step = a.resume_jump_after(expired);
+                o.pass = ticks <= WATCHDOG_TICKS + 1
+                    && disabled
+                    && code == Some(7)
+                    && o.frames_lost == 0
+                    && step <= MAX_RESUME_STEP_M;
+                o.detail = format!(
+                    "drives disabled: {disabled}; new servo re-armed: {}; its reference joins the stream with steps <= {:.1} µm/tick",
+                    a.rearmed_after(expired),
+                    step * 1e6
+                );
             }
         }
         Kind::KillHalSim => {
@@ -327,6 +353,10 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     o
 }
 
+/// A restarted servo's reference may close its gap to the stream by at most this much
+/// per tick: the default resume speed (1 mm/s), plus rounding.
+const MAX_RESUME_STEP_M: f64 = 1.01e-6;
+
 /// After a hardware fault is named, the arm must stop within this much true cable motion.
 const MAX_SAFE_STOP_EXCURSION_M: f64 = 0.5e-3;
 
@@ -338,6 +368,9 @@ struct Analysis {
     last_feedback: u64,
     measured: BTreeMap<u64, Vec<f64>>,
     holding: BTreeSet<u64>,
+    desired: BTreeMap<u64, Vec<f64>>,
+    /// The cable setpoint stream, per tick.
+    stream: BTreeMap<u64, Vec<f64>>,
     servo_stale_reported: bool,
     /// First hardware fault the servo reported: (tick, cable), and its code.
     servo_fault: Option<(u64, usize)>,
@@ -354,6 +387,8 @@ impl Analysis {
             last_feedback: 0,
             measured: BTreeMap::new(),
             holding: BTreeSet::new(),
+            desired: BTreeMap::new(),
+            stream: BTreeMap::new(),
             servo_stale_reported: false,
             servo_fault: None,
             servo_fault_code: 0,
@@ -372,8 +407,11 @@ impl Analysis {
                     a.last_feedback = a.last_feedback.max(*tick);
                     a.measured.insert(*tick, displacement.clone());
                 }
-                Record::Status { tick, mode, .. } if *mode == cdhrm_shared::ServoMode::Holding as u8 => {
-                    a.holding.insert(*tick);
+                Record::Status { tick, mode, desired, .. } => {
+                    if *mode == cdhrm_shared::ServoMode::Holding as u8 {
+                        a.holding.insert(*tick);
+                    }
+                    a.desired.insert(*tick, desired.clone());
                 }
                 Record::Health { kind, last_fault, fault_cable, tick, .. }
                     if *kind == cdhrm_shared::ProcessKind::Servo as u8 =>
@@ -388,6 +426,9 @@ impl Analysis {
                 }
                 Record::Truth { tick, displacement, .. } => {
                     a.truth.insert(*tick, displacement.clone());
+                }
+                Record::Cable { tick, displacement, .. } => {
+                    a.stream.insert(*tick, displacement.clone());
                 }
                 _ => {}
             }
@@ -423,6 +464,27 @@ impl Analysis {
             .range(from..=to)
             .flat_map(|(_, m)| m.iter().zip(origin).map(|(a, b)| (a - b).abs()))
             .fold(0.0, f64::max)
+    }
+
+    /// How a restarted servo's reference joins the stream: the larger of its first
+    /// reference's distance from the measured positions and the largest per-tick step of
+    /// (reference − stream) on any cable over its first 400 ticks after `tick`. A servo
+    /// that snapped to a stream which moved on during its outage shows the whole gap.
+    fn resume_jump_after(&self, tick: u64) -> f64 {
+        let Some((&first, _)) = self.desired.range(tick + 1..).next() else { return f64::INFINITY };
+        let lag = |t: u64| -> Option<Vec<f64>> {
+            let (reference, stream) = (self.desired.get(&t)?, self.stream.get(&t)?);
+            Some(reference.iter().zip(stream).map(|(r, s)| r - s).collect())
+        };
+        // Its first reference must be where the arm is: the positions it measured then.
+        let start = match (self.desired.get(&first), self.measured.get(&first)) {
+            (Some(reference), Some(measured)) => reference.iter().zip(measured).map(|(r, m)| (r - m).abs()).fold(0.0, f64::max),
+            _ => f64::INFINITY,
+        };
+        (first + 1..first + 400)
+            .filter_map(|t| Some((lag(t)?, lag(t - 1)?)))
+            .flat_map(|(now, before)| now.into_iter().zip(before).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>())
+            .fold(start, f64::max)
     }
 
     /// Largest true cable motion after `from` (to the end of the log).

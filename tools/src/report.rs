@@ -144,17 +144,8 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
             Record::Health { .. } => {}
         }
     }
-    // The true pose: the simulator's rigid arm sits where its true cable positions put
-    // it (the control path does not spend time on this).
-    let chain = cdhrm_kinematics::Chain::new(&config.arm);
-    let mut estimator = cdhrm_kinematics::CableEstimator::new();
     for (tick, t) in ticks.iter_mut() {
         t.t = *tick as f64 * dt;
-        if let (Some(d), Some(p)) = (&t.truth, &mut t.truth_position) {
-            if *p == [0.0; 3] && d.len() == chain.cable_count() {
-                *p = estimator.estimate(&chain, d).pose.position.into();
-            }
-        }
     }
     let task_ticks: Vec<u64> = ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k).collect();
     let (Some(&first), Some(&last)) = (task_ticks.first(), task_ticks.last()) else {

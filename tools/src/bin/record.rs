@@ -17,7 +17,7 @@ use std::io::BufWriter;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use tracing::{error, info};
+use tracing::{error, info, warn};
 
 #[derive(Parser)]
 #[command(name = "cdhrm-record", version, about = "Records every topic of a run into a checksummed log")]
@@ -96,6 +96,7 @@ fn run(args: &Args) -> Result<(), Error> {
         }};
     }
 
+    let mut neighbours = cdhrm_shared::transport::NeighbourWatch::new(domain, &["hal-sim", "servo", "kinematics", "planner"]);
     health.publish(ProcessState::Ready, 0)?;
     info!(out = %args.out.display(), "recorder ready");
     let mut last_flush = Instant::now();
@@ -108,6 +109,12 @@ fn run(args: &Args) -> Result<(), Error> {
         if written > 0 || last_flush.elapsed() >= FLUSH_EVERY {
             writer.flush()?;
             last_flush = Instant::now();
+        }
+        for dead in neighbours.newly_dead() {
+            // The log then shows where that process's samples end, and why.
+            warn!("{dead} is dead (its node is gone)");
+            health.sample.last_fault = cdhrm_shared::fault::NEIGHBOUR_DEAD;
+            health.publish(ProcessState::Degraded, 0)?;
         }
     }
     // Stopping: take what is still queued, then flush.

@@ -17,7 +17,7 @@ use cdhrm_shared::{
 };
 use nalgebra::Vector3;
 use std::time::Duration;
-use tracing::{info, warn};
+use tracing::{error, info, warn};
 
 /// Fraction of the slider's top speed a setpoint stream may ask for.
 const RATE_LIMIT_FRACTION: f64 = 0.9;
@@ -50,6 +50,7 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
     let _task_guard = waitset.attach_notification(task_in.listener())?;
     let _feedback_guard = waitset.attach_notification(feedback_in.listener())?;
 
+    let mut neighbours = cdhrm_shared::transport::NeighbourWatch::new(domain, &["planner", "servo"]);
     health.publish(ProcessState::Ready, 0)?;
     info!(joints = chain.joints(), "kinematics ready");
     let mut last_tick = 0;
@@ -128,6 +129,13 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
                     health.sample.rejected += 1;
                 }
             }
+        }
+        for dead in neighbours.newly_dead() {
+            // Nothing to stop here (the servo holds without setpoints); say it, and let
+            // the launcher's restart policy act.
+            error!("{dead} is dead (its node is gone)");
+            health.sample.last_fault = cdhrm_shared::fault::NEIGHBOUR_DEAD;
+            health.publish(ProcessState::Degraded, last_tick)?;
         }
         // Once per HEALTH_EVERY ticks of the clock, not on every wake-up in that tick.
         if last_tick / HEALTH_EVERY != health_period {

@@ -1,0 +1,296 @@
+//! Statics of the chain: the cable tensions that hold a pose against the links' and the
+//! payload's weight less buoyancy.
+//!
+//! By virtual work, a cable of tension T does work −T·dL on the arm, and a load f at a
+//! point c does f·dc; in equilibrium, for every angle θ_m,
+//!
+//!   Σ_r T_r ∂L_r/∂θ_m = Q_m,   Q_m = Σ_loads a_m · ((c − o_m) × f)
+//!
+//! with a_m the angle's world axis and o_m its joint's centre. Since a cable's length is
+//! the sum of its spans and joint i's span depends on joint i's angles only, the cable
+//! Jacobian is block lower triangular and the system solves joint by joint from the tip
+//! inward: joint i's two equations hold its own three cables' tensions once the cables
+//! of the joints beyond it (which cross joint i too) are known.
+//!
+//! Two equations, three cables: the tensions are the minimum-norm solution plus a
+//! multiple of the null-space vector n (all positive: pulling all three cables equally
+//! bends nothing, near [1, 1, 1]), chosen so that the slackest cable sits exactly at the
+//! minimum pretension. This is the least tension that keeps every cable taut, so the
+//! motors and the cables carry no more than the pose needs.
+
+use crate::chain::{Chain, Frames};
+use cdhrm_shared::config::MechanicsConfig;
+use nalgebra::{Matrix2, Vector2, Vector3};
+use std::fmt;
+
+/// Why a pose cannot be held.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StaticsError {
+    /// Joint `joint`'s three cables cannot all pull and still hold it (the null space
+    /// is not all-positive: far outside any usable bend).
+    NoPositiveDistribution { joint: usize },
+    /// Angles or loads are not finite.
+    NotFinite,
+}
+
+impl fmt::Display for StaticsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NoPositiveDistribution { joint } => {
+                write!(f, "joint {}: no distribution of its three cable tensions keeps all of them pulling", joint + 1)
+            }
+            Self::NotFinite => write!(f, "angles or loads are not finite"),
+        }
+    }
+}
+
+impl std::error::Error for StaticsError {}
+
+/// The tensions of one pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensions {
+    /// Per cable, N (0 for a broken cable).
+    pub tension: Vec<f64>,
+    /// Generalized load force on each angle, N·m (what the cables must balance).
+    pub joint_load: Vec<f64>,
+    /// Joints whose intact cables cannot hold them (a broken cable left the other two
+    /// needing to push): their tensions are clamped at zero and the joint is not held.
+    pub unheld_joints: Vec<usize>,
+}
+
+impl Tensions {
+    /// The tightest cable: (cable index, tension).
+    pub fn max(&self) -> (usize, f64) {
+        self.tension.iter().copied().enumerate().fold((0, f64::MIN), |a, b| if b.1 > a.1 { b } else { a })
+    }
+}
+
+/// Solves tensions for a stream of poses, reusing its buffers.
+#[derive(Debug, Clone)]
+pub struct TensionModel {
+    link_load: Vector3<f64>,
+    payload_load: Vector3<f64>,
+    min_tension: f64,
+    frames: Frames,
+    jacobian: Vec<f64>,
+}
+
+impl TensionModel {
+    pub fn new(mechanics: &MechanicsConfig) -> Self {
+        Self {
+            link_load: Vector3::from(mechanics.link_wet_weight()),
+            payload_load: Vector3::from(mechanics.payload_wet_weight()),
+            min_tension: mechanics.min_tension_n,
+            frames: Frames::default(),
+            jacobian: Vec::new(),
+        }
+    }
+
+    /// Change the payload's wet weight (a grasped object), N in the base frame.
+    pub fn set_payload_load(&mut self, load: Vector3<f64>) {
+        self.payload_load = load;
+    }
+
+    /// Tensions holding angles `q`; `broken[r]` marks cables that carry nothing.
+    pub fn solve(&mut self, chain: &Chain, q: &[f64], broken: &[bool]) -> Result<Tensions, StaticsError> {
+        if q.iter().any(|v| !v.is_finite()) || !self.link_load.iter().chain(self.payload_load.iter()).all(|v| v.is_finite()) {
+            return Err(StaticsError::NotFinite);
+        }
+        let (n, angles, cables) = (chain.joints(), chain.angle_count(), chain.cable_count());
+        assert_eq!(broken.len(), cables, "broken-cable mask length");
+        chain.frames_into(q, &mut self.frames);
+        self.jacobian.resize(cables * angles, 0.0);
+        chain.cable_jacobian_from(&self.frames, &mut self.jacobian);
+        let joint_load = self.joint_loads(chain);
+        let jac = |r: usize, m: usize| self.jacobian[r * angles + m];
+
+        let mut tension = vec![0.0; cables];
+        let mut unheld_joints = Vec::new();
+        for i in (0..n).rev() {
+            let (ma, mb) = (2 * i, 2 * i + 1);
+            // What joint i's own cables must still provide after the outer cables' share.
+            let mut need = Vector2::new(joint_load[ma], joint_load[mb]);
+            for r in 3 * (i + 1)..cables {
+                need -= Vector2::new(jac(r, ma), jac(r, mb)) * tension[r];
+            }
+            let own: [usize; 3] = [3 * i, 3 * i + 1, 3 * i + 2];
+            let intact: Vec<usize> = own.iter().copied().filter(|&r| !broken[r]).collect();
+            if intact.len() == 3 {
+                let t = distribute(own.map(|r| Vector2::new(jac(r, ma), jac(r, mb))), need, self.min_tension)
+                    .ok_or(StaticsError::NoPositiveDistribution { joint: i })?;
+                for (k, &r) in own.iter().enumerate() {
+                    tension[r] = t[k];
+                }
+            } else {
+                // No redundancy left: the intact cables alone must balance the joint.
+                let solved = match intact.as_slice() {
+                    [r1, r2] => Matrix2::new(jac(*r1, ma), jac(*r2, ma), jac(*r1, mb), jac(*r2, mb))
+                        .try_inverse()
+                        .map(|inv| inv * need),
+                    _ => None,
+                };
+                match solved {
+                    Some(t) if t.iter().all(|&v| v >= 0.0) => {
+                        tension[intact[0]] = t[0];
+                        tension[intact[1]] = t[1];
+                    }
+                    other => {
+                        if let Some(t) = other {
+                            tension[intact[0]] = t[0].max(0.0);
+                            tension[intact[1]] = t[1].max(0.0);
+                        }
+                        unheld_joints.push(i);
+                    }
+                }
+            }
+        }
+        unheld_joints.reverse();
+        Ok(Tensions { tension, joint_load, unheld_joints })
+    }
+
+    /// Q_m for every angle: the loads' moments about each joint centre along its axes.
+    fn joint_loads(&self, chain: &Chain) -> Vec<f64> {
+        let f = &self.frames;
+        let n = chain.joints();
+        // Link j's load acts at its middle, D + H/2 beyond its joint centre.
+        let link_mid: Vec<Vector3<f64>> =
+            (0..n).map(|j| f.centre[j] + f.rotation[j + 1].column(0) * link_middle(chain)).collect();
+        let end = f.origin[n];
+        (0..chain.angle_count())
+            .map(|m| {
+                let i = m / 2;
+                let o = f.centre[i];
+                let mut moment = (end - o).cross(&self.payload_load);
+                for c in &link_mid[i..] {
+                    moment += (c - o).cross(&self.link_load);
+                }
+                chain.angle_axis(f, m).dot(&moment)
+            })
+            .collect()
+    }
+}
+
+/// Distance from a joint centre to the middle of the link after it: D + H/2.
+fn link_middle(chain: &Chain) -> f64 {
+    // link_length = 2D + H and tip_length = D + H, so D = link − tip and H = 2·tip − link.
+    let d = chain.link_length() - chain.tip_length();
+    let h = 2.0 * chain.tip_length() - chain.link_length();
+    d + h / 2.0
+}
+
+/// Three tensions with A·t = need (A's columns `columns`), min(t) = `min_tension`.
+fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) -> Option<[f64; 3]> {
+    let rows = [Vector3::new(columns[0].x, columns[1].x, columns[2].x), Vector3::new(columns[0].y, columns[1].y, columns[2].y)];
+    let mut null = rows[0].cross(&rows[1]);
+    if null.sum() < 0.0 {
+        null = -null;
+    }
+    if null.iter().any(|&v| v <= 0.0) {
+        return None;
+    }
+    // Minimum-norm particular solution t = Aᵀ(AAᵀ)⁻¹·need.
+    let gram = Matrix2::new(rows[0].dot(&rows[0]), rows[0].dot(&rows[1]), rows[1].dot(&rows[0]), rows[1].dot(&rows[1]));
+    let y = gram.try_inverse()? * need;
+    let particular = rows[0] * y.x + rows[1] * y.y;
+    let lambda = (0..3).map(|k| (min_tension - particular[k]) / null[k]).fold(f64::MIN, f64::max);
+    let t = particular + null * lambda;
+    Some([t[0], t[1], t[2]])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdhrm_shared::ArmConfig;
+
+    fn setup() -> (Chain, TensionModel, MechanicsConfig) {
+        let m = MechanicsConfig::default();
+        (Chain::new(&ArmConfig::default()), TensionModel::new(&m), m)
+    }
+
+    #[test]
+    fn weightless_straight_arm_has_every_cable_at_pretension() {
+        let (chain, _, mut m) = setup();
+        m.gravity_m_s2 = [0.0; 3];
+        let mut model = TensionModel::new(&m);
+        let t = model.solve(&chain, &[0.0; 10], &[false; 15]).unwrap();
+        for (r, v) in t.tension.iter().enumerate() {
+            assert!((v - m.min_tension_n).abs() < 1e-9, "cable {r}: {v}");
+        }
+    }
+
+    /// Tensions balance the loads: the virtual-work equations hold for every angle.
+    #[test]
+    fn tensions_balance_the_loads_and_none_is_slack() {
+        let (chain, mut model, m) = setup();
+        let q = [0.2, -0.1, 0.3, 0.15, -0.25, 0.05, 0.1, 0.2, -0.3, -0.2];
+        let t = model.solve(&chain, &q, &[false; 15]).unwrap();
+        let jac = chain.cable_jacobian(&q);
+        for mi in 0..10 {
+            let pulled: f64 = (0..15).map(|r| jac[(r, mi)] * t.tension[r]).sum();
+            assert!((pulled - t.joint_load[mi]).abs() < 1e-9, "angle {mi}: {pulled} vs {}", t.joint_load[mi]);
+        }
+        for k in 0..5 {
+            let own = &t.tension[3 * k..3 * k + 3];
+            let least = own.iter().copied().fold(f64::MAX, f64::min);
+            assert!((least - m.min_tension_n).abs() < 1e-9, "joint {k}: slackest {least}");
+        }
+    }
+
+    /// The generalized load equals the finite-difference gradient of the potential.
+    #[test]
+    fn joint_load_is_the_potential_gradient() {
+        let (chain, mut model, m) = setup();
+        let q = [0.1, 0.2, -0.2, 0.1, 0.3, -0.1, 0.0, 0.25, -0.15, 0.1];
+        let t = model.solve(&chain, &q, &[false; 15]).unwrap();
+        let potential = |q: &[f64]| {
+            let f = chain.frames(q);
+            let w = Vector3::from(m.link_wet_weight());
+            let mut v = 0.0;
+            for j in 0..5 {
+                v -= w.dot(&(f.centre[j] + f.rotation[j + 1].column(0) * link_middle(&chain)));
+            }
+            v
+        };
+        for mi in 0..10 {
+            let h = 1e-6;
+            let (mut qp, mut qm) = (q, q);
+            qp[mi] += h;
+            qm[mi] -= h;
+            let grad = -(potential(&qp) - potential(&qm)) / (2.0 * h);
+            assert!((grad - t.joint_load[mi]).abs() < 1e-6, "angle {mi}: {grad} vs {}", t.joint_load[mi]);
+        }
+    }
+
+    #[test]
+    fn a_payload_raises_the_tensions() {
+        let (chain, mut model, mut m) = setup();
+        let q = [0.0, 0.1, 0.0, 0.1, 0.0, 0.1, 0.0, 0.1, 0.0, 0.1];
+        let unloaded = model.solve(&chain, &q, &[false; 15]).unwrap().max().1;
+        m.payload_mass_kg = 0.5;
+        let loaded = TensionModel::new(&m).solve(&chain, &q, &[false; 15]).unwrap().max().1;
+        // 0.5 kg at ~0.6 m from the base is ~2.9 N·m on joint 1, shared by all 15 cables
+        // that cross it at R = 34 mm.
+        assert!(loaded > unloaded + 10.0, "{unloaded} -> {loaded}");
+    }
+
+    #[test]
+    fn a_broken_cable_carries_nothing_and_may_leave_its_joint_unheld() {
+        let (chain, mut model, _) = setup();
+        let q = [0.0; 10];
+        let mut broken = [false; 15];
+        broken[13] = true;
+        let t = model.solve(&chain, &q, &broken).unwrap();
+        assert_eq!(t.tension[13], 0.0);
+        assert!(t.tension.iter().all(|v| v.is_finite() && *v >= 0.0));
+        let intact = model.solve(&chain, &q, &[false; 15]).unwrap();
+        assert_ne!(t.tension[12], intact.tension[12], "the joint's other cables take the load");
+    }
+
+    #[test]
+    fn non_finite_angles_are_refused() {
+        let (chain, mut model, _) = setup();
+        let mut q = [0.0; 10];
+        q[3] = f64::NAN;
+        assert_eq!(model.solve(&chain, &q, &[false; 15]), Err(StaticsError::NotFinite));
+    }
+}
