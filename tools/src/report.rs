@@ -50,6 +50,11 @@ pub struct Summary {
     /// Estimate vs truth (what encoder quantisation costs), m.
     pub estimate_vs_truth_rms_m: f64,
     pub load_kg: f64,
+    /// Per cable, the least and the largest tension over the task, N.
+    pub tension_min_n: Vec<f64>,
+    pub tension_max_n: Vec<f64>,
+    /// Largest motor current magnitude over the task, A.
+    pub peak_motor_current_a: f64,
 }
 
 #[derive(Default)]
@@ -62,6 +67,8 @@ struct Tick {
     volts: Option<Vec<f64>>,
     truth: Option<Vec<f64>>,
     truth_position: Option<[f64; 3]>,
+    tension: Option<Vec<f64>>,
+    current: Option<Vec<f64>>,
     task: Option<([f64; 3], [f64; 3], bool)>,
     angles: Option<Vec<f64>>,
     estimate: Option<[f64; 3]>,
@@ -131,10 +138,12 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
                 e.mode = Some(*mode);
             }
             Record::Command { tick, volts, .. } => ticks.entry(*tick).or_default().volts = Some(volts.clone()),
-            Record::Truth { tick, displacement, position, .. } => {
+            Record::Truth { tick, displacement, position, tension, current, .. } => {
                 let e = ticks.entry(*tick).or_default();
                 e.truth = Some(displacement.clone());
                 e.truth_position = Some(*position);
+                e.tension = Some(tension.clone());
+                e.current = Some(current.clone());
             }
             Record::Task { tick, position, velocity, tool_down, .. } => {
                 ticks.entry(*tick).or_default().task = Some((*position, *velocity, *tool_down))
@@ -227,7 +236,18 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         ee_error_estimate_rms_m: rms(estimate_errors.iter().copied()),
         ee_error_estimate_max_m: estimate_errors.iter().copied().fold(0.0, f64::max),
         estimate_vs_truth_rms_m: rms(estimate_vs_truth.iter().copied()),
-        load_kg: 0.0,
+        load_kg: config.mechanics.payload_mass_kg,
+        tension_min_n: (0..cables)
+            .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(f64::INFINITY, f64::min))
+            .collect(),
+        tension_max_n: (0..cables)
+            .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(0.0, f64::max))
+            .collect(),
+        peak_motor_current_a: window
+            .iter()
+            .filter_map(|t| t.current.as_ref())
+            .flat_map(|c| c.iter().map(|v| v.abs()))
+            .fold(0.0, f64::max),
     };
 
     std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&summary).unwrap())
@@ -290,6 +310,13 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     let _ = writeln!(md, "| simulator truth vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_truth_rms_m), um(s.ee_error_truth_max_m));
     let _ = writeln!(md, "| cable-based estimate vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_estimate_rms_m), um(s.ee_error_estimate_max_m));
     let _ = writeln!(md, "| estimate vs truth (encoder quantisation) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
+    let _ = writeln!(md, "## Cable tensions (statics: weight less buoyancy, minimum pretension {} N)\n", config.mechanics.min_tension_n);
+    let _ = writeln!(md, "Least – largest over the task, N.\n\n| joint | cable 1 | cable 2 | cable 3 |\n|---|---|---|---|");
+    for k in 0..s.joints {
+        let cell = |r: usize| format!("{:.1} – {:.1}", s.tension_min_n[r], s.tension_max_n[r]);
+        let _ = writeln!(md, "| {} | {} | {} | {} |", k + 1, cell(3 * k), cell(3 * k + 1), cell(3 * k + 2));
+    }
+    let _ = writeln!(md, "\nPeak motor current {:.2} A (drive limit {} A).\n", s.peak_motor_current_a, config.hardware.drive_current_limit_a);
     let _ = writeln!(md, "## Plots\n");
     for (file, title) in [
         ("path.svg", "Desired vs practical writing path on the board (Figure 7)"),
