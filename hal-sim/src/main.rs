@@ -39,6 +39,16 @@ struct Args {
     /// Repeatable.
     #[arg(long, value_parser = parse_fault)]
     fault: Vec<(HardwareFault, usize, u64)>,
+    /// Stall the DAQ's sample clock: TICK+MS, no samples for MS milliseconds from TICK
+    /// while the drives keep running on their last set values (real-time mode only).
+    #[arg(long, value_parser = parse_clock_stall)]
+    clock_stall: Option<(u64, u64)>,
+}
+
+fn parse_clock_stall(text: &str) -> Result<(u64, u64), String> {
+    let bad = || format!("--clock-stall = '{text}': expected TICK+MS, both whole numbers");
+    let (tick, ms) = text.split_once('+').ok_or_else(bad)?;
+    Ok((tick.parse().map_err(|_| bad())?, ms.parse().map_err(|_| bad())?))
 }
 
 fn parse_fault(text: &str) -> Result<(HardwareFault, usize, u64), String> {
@@ -78,6 +88,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     if let Some((_, r, _)) = args.fault.iter().find(|(_, r, _)| *r >= cables) {
         return Err(format!("--fault: cable {} is beyond the arm's {cables}", r + 1).into());
     }
+    if args.clock_stall.is_some() && args.run.lockstep {
+        return Err("--clock-stall: a stalled clock is about wall time; it needs real-time mode".into());
+    }
     let mut pending_faults = args.fault.clone();
     let mut plant = Plant::new(&config.hardware, cables);
     let mut arm = Arm::new(config);
@@ -111,6 +124,30 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             broken[r] |= kind == HardwareFault::CableBreak;
             false
         });
+        if let Some((at, ms)) = args.clock_stall {
+            let stall_ticks = (ms as f64 * 1e-3 / dt).round() as u64;
+            if (at..at + stall_ticks).contains(&tick) {
+                if tick == at {
+                    warn!(tick, ms, "injected sample-clock stall: no samples, outputs held");
+                }
+                // The board's clock has stopped: nothing is sampled or published, but the
+                // drives run on the held outputs and the watchdog timer keeps counting.
+                sleep_until(next_ns);
+                next_ns += period_ns;
+                if watchdog.tick(false) {
+                    warn!(tick, "DAQ watchdog expired during the clock stall: drives disabled, outputs 0 V (latched)");
+                    health.sample.last_fault = cdhrm_shared::fault::WATCHDOG_EXPIRED;
+                    health.publish(ProcessState::Fault, tick)?;
+                }
+                if watchdog.expired {
+                    volts.fill(0.0);
+                    enabled.fill(false);
+                }
+                plant.step(&volts, &enabled, dt);
+                tick += 1;
+                continue;
+            }
+        }
         // Sample: encoders now, then publish.
         let sampled_ns = monotonic_ns();
         let mut fb = SensorFeedback {

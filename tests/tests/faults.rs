@@ -101,3 +101,8 @@ fn sigkill_kinematics_lockstep() {
 fn cable_break() {
     check(Kind::CableBreak);
 }
+
+#[test]
+fn sample_clock_stall() {
+    check(Kind::ClockStall);
+}

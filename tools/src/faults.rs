@@ -40,14 +40,16 @@ pub enum Kind {
     MotorStall,
     DriveFault,
     CableBreak,
+    ClockStall,
 }
 
-pub const ALL: [Kind; 20] = [
+pub const ALL: [Kind; 21] = [
     Kind::EncoderStuck,
     Kind::EncoderJump,
     Kind::MotorStall,
     Kind::DriveFault,
     Kind::CableBreak,
+    Kind::ClockStall,
     Kind::KillServo,
     Kind::StopServo,
     Kind::KillHalSim,
@@ -71,7 +73,8 @@ impl Kind {
             Kind::KillServo => "SIGKILL servo",
             Kind::StopServo => "SIGSTOP servo 100 ms",
             Kind::KillHalSim => "SIGKILL hal-sim",
-            Kind::StopHalSim => "SIGSTOP hal-sim 100 ms (sample-clock stall)",
+            Kind::StopHalSim => "SIGSTOP hal-sim 100 ms",
+            Kind::ClockStall => "sample-clock stall 100 ms",
             Kind::KillPlanner => "SIGKILL planner",
             Kind::KillKinematics => "SIGKILL kinematics",
             Kind::KillRecorder => "SIGKILL recorder",
@@ -110,6 +113,11 @@ impl Kind {
     /// few samples its dead predecessor had queued but not drained are lost.
     fn lockstep(self) -> bool {
         matches!(self, Kind::KillPlannerLockstep | Kind::KillKinematicsLockstep)
+    }
+
+    /// Bad inputs: refused before anything starts.
+    fn is_bad_input(self) -> bool {
+        matches!(self, Kind::BadConfig | Kind::NanWaypoint | Kind::UnreachableWaypoint | Kind::TooFastWaypoint)
     }
 
     fn inject(self) -> Option<String> {
@@ -189,6 +197,9 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             std::fs::rename(&input, &file).unwrap();
             cmd.args(["--waypoints", file.to_str().unwrap()]);
         }
+        Kind::ClockStall => {
+            cmd.args(["--text", "-", "--hw-fault", &format!("clock-stall@{FAULT_TICK}+100")]);
+        }
         _ => match kind.hardware() {
             // Cable 14 (joint 5) moves throughout the stroke, so a missing motion shows.
             Some((name, _)) => {
@@ -217,7 +228,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         pass: false,
         detail: String::new(),
     };
-    if kind.inject().is_none() && kind.hardware().is_none() {
+    if kind.is_bad_input() {
         // Bad input: refused before anything started, naming what was wrong.
         let (want_code, by, needle) = match kind {
             Kind::BadConfig => (2, "launcher config check", "arm.tube_radius_m = -0.01"),
@@ -250,7 +261,8 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     let injected = events.iter().find(|e| e["event"] == "injected").and_then(|e| e["tick"].as_u64()).unwrap_or(FAULT_TICK);
     // Nothing published before the fault may be lost: every DAQ tick up to the fault is
     // in the log (a dead recorder loses only what was published while it was dead).
-    o.frames_lost = a.missing_ticks(injected);
+    // (A stalled clock samples nothing from its first stalled tick on.)
+    o.frames_lost = a.missing_ticks(if kind == Kind::ClockStall { injected - 1 } else { injected });
     match kind {
         Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault | Kind::CableBreak => {
             let (_, want) = kind.hardware().unwrap();
@@ -297,6 +309,30 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                     "drives disabled: {disabled}; new servo re-armed: {}; its reference joins the stream with steps <= {:.1} µm/tick",
                     a.rearmed_after(expired),
                     step * 1e6
+                );
+            }
+        }
+        Kind::ClockStall => {
+            // No samples, so no commands: the board's watchdog counts the silence, the
+            // drives stop on the held outputs, and the servo is replaced to re-arm it.
+            o.detected_by = "DAQ watchdog (hal-sim), servo (feedback stale), then launcher".into();
+            let last_command = a.commands.range(..=injected).next_back().copied();
+            if let (Some(last_command), Some(tripped)) = (last_command, a.watchdog_tripped) {
+                let ticks = tripped.saturating_sub(last_command);
+                o.detected = true;
+                o.detection_ticks = Some(ticks);
+                o.detection_ms = Some(ticks as f64 * dt * 1e3);
+                let resumed = a.feedback.range(injected + 1..).next().map(|(t, _)| *t).unwrap_or(injected);
+                o.max_excursion_m = a.excursion_from(last_command, resumed + 100);
+                let disabled = a.disabled_at(resumed);
+                o.pass = ticks <= WATCHDOG_TICKS + 1
+                    && disabled
+                    && a.servo_stale_reported
+                    && code == Some(7)
+                    && o.frames_lost == 0;
+                o.detail = format!(
+                    "samples resumed at tick {resumed} with drives disabled: {disabled}; servo saw stale feedback: {}",
+                    a.servo_stale_reported
                 );
             }
         }
@@ -375,6 +411,8 @@ struct Analysis {
     /// First hardware fault the servo reported: (tick, cable), and its code.
     servo_fault: Option<(u64, usize)>,
     servo_fault_code: u32,
+    /// Tick hal-sim reported its watchdog expired at.
+    watchdog_tripped: Option<u64>,
     truth: BTreeMap<u64, Vec<f64>>,
 }
 
@@ -392,6 +430,7 @@ impl Analysis {
             servo_stale_reported: false,
             servo_fault: None,
             servo_fault_code: 0,
+            watchdog_tripped: None,
             truth: BTreeMap::new(),
         };
         for r in &log.records {
@@ -423,6 +462,12 @@ impl Analysis {
                         a.servo_fault = Some((*tick, *fault_cable as usize));
                         a.servo_fault_code = *last_fault;
                     }
+                }
+                Record::Health { kind, last_fault, tick, .. }
+                    if *kind == cdhrm_shared::ProcessKind::HalSim as u8
+                        && *last_fault == cdhrm_shared::fault::WATCHDOG_EXPIRED =>
+                {
+                    a.watchdog_tripped = a.watchdog_tripped.or(Some(*tick));
                 }
                 Record::Truth { tick, displacement, .. } => {
                     a.truth.insert(*tick, displacement.clone());

@@ -56,7 +56,8 @@ struct Args {
     #[arg(long, value_parser = parse_injection)]
     inject: Vec<Injection>,
     /// Inject a simulated hardware fault, passed to hal-sim: KIND:CABLE@TICK with KIND
-    /// encoder-stuck, encoder-jump, motor-stall or drive-fault. Repeatable.
+    /// encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break; or
+    /// clock-stall@TICK+MS (the DAQ's sample clock stops for MS ms). Repeatable.
     #[arg(long)]
     hw_fault: Vec<String>,
 }
@@ -315,7 +316,10 @@ fn run(args: &Args) -> u8 {
     let mut hal_args = common(args.lockstep);
     hal_args.extend(rt.iter().cloned());
     for f in &args.hw_fault {
-        hal_args.extend(["--fault".to_string(), f.clone()]);
+        match f.strip_prefix("clock-stall@") {
+            Some(when) => hal_args.extend(["--clock-stall".to_string(), when.to_string()]),
+            None => hal_args.extend(["--fault".to_string(), f.clone()]),
+        }
     }
     let mut servo_args = common(args.lockstep);
     servo_args.extend(rt.iter().cloned());
