@@ -8,7 +8,7 @@
 //! machine allows.
 
 use cdhrm_hal_sim::{Arm, HardwareFault, Plant, Watchdog};
-use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox};
@@ -108,6 +108,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     let mut tick: u64 = 0;
     let mut next_ns = monotonic_ns() + period_ns;
     let mut late = false;
+    // The last command applied (its tick, when) and the last plant step's cost, ns.
+    let mut last_applied = (0u64, 0u64);
+    let mut plant_step_ns = 0u64;
     loop {
         if !keep_running(&node) {
             break;
@@ -172,9 +175,11 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             true_positions[r] = plant.channels[r].position;
         }
         // The pose the sliders hold, and the tensions it takes (applied over this tick).
+        let arm_started = monotonic_ns();
         if let Err(e) = arm.update(&true_positions, &broken) {
             warn!(tick, "statics: {e}; tensions kept from the last tick");
         }
+        let arm_update_ns = monotonic_ns() - arm_started;
         plant.set_tensions(&arm.tension);
         if arm.unheld_joints != reported_unheld {
             for joint in &arm.unheld_joints {
@@ -193,7 +198,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             tension: [0.0; MAX_CABLES],
             angles: [0.0; MAX_ANGLES],
             position: arm.position,
-            _pad: 0,
+            applied_tick: last_applied.0,
+            applied_ns: last_applied.1,
+            plant_step_ns,
         };
         truth.displacement[..cables].copy_from_slice(&true_positions);
         truth.tension[..cables].copy_from_slice(&arm.tension);
@@ -206,14 +213,15 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         feedback_out.send(&fb)?;
         truth_out.send(&truth)?;
 
-        // Wait for the tick's end (real time) or for its command (lockstep), then take
-        // the newest valid command that answers this tick.
+        // Lockstep: wait for this tick's command, then start the next tick. Real time: a
+        // command is applied the moment it arrives (the servo writes the DAQ's outputs
+        // itself), and the tick ends at its deadline either way.
         let mut own_overrun = false;
-        let command = if args.run.lockstep {
+        let command: Option<(ActuatorCommand, u64)> = if args.run.lockstep {
             let deadline = std::time::Instant::now() + LOCKSTEP_COMMAND_TIMEOUT;
             loop {
                 if let Some(cmd) = take_command(&commands, tick, cables, &mut health)? {
-                    break Some(cmd);
+                    break Some((cmd, monotonic_ns()));
                 }
                 let left = deadline.saturating_duration_since(std::time::Instant::now());
                 if !keep_running(&node) {
@@ -230,6 +238,18 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
                 }
             }
         } else {
+            let mut found = None;
+            loop {
+                if let Some(cmd) = take_command(&commands, tick, cables, &mut health)? {
+                    found = Some((cmd, monotonic_ns()));
+                    break;
+                }
+                let now = monotonic_ns();
+                if now >= next_ns || !keep_running(&node) {
+                    break;
+                }
+                commands.await_sample(args.run.wakeup, Duration::from_nanos(next_ns - now))?;
+            }
             let now = monotonic_ns();
             if now > next_ns + period_ns / 2 {
                 // We were descheduled past the tick: our overrun, not the servo's.
@@ -240,8 +260,21 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
                 sleep_until(next_ns);
             }
             next_ns += period_ns;
-            take_command(&commands, tick, cables, &mut health)?
+            found
         };
+        // Until the command arrived the outputs held last tick's values (real time).
+        let step_started = monotonic_ns();
+        let held_for = match (command, args.run.lockstep) {
+            (Some((_, at)), false) => (at.saturating_sub(sampled_ns) as f64 * 1e-9).min(dt),
+            _ => 0.0,
+        };
+        if held_for > 0.0 {
+            plant.step(&volts, &enabled, held_for);
+        }
+        let command = command.map(|(cmd, at)| {
+            last_applied = (cmd.tick, at);
+            cmd
+        });
         let fresh = command.is_some();
         if command.is_some_and(|c| c.rearm != 0) && watchdog.expired {
             watchdog.rearm();
@@ -268,7 +301,8 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             volts.fill(0.0);
             enabled.fill(false);
         }
-        plant.step(&volts, &enabled, dt);
+        plant.step(&volts, &enabled, dt - held_for);
+        plant_step_ns = monotonic_ns() - step_started + arm_update_ns;
         health.sample.cycles += 1;
         tick += 1;
         if tick % HEALTH_EVERY_TICKS == 0 {
@@ -304,11 +338,4 @@ fn take_command(
         }
     }
     Ok(found)
-}
-
-fn sleep_until(deadline_ns: u64) {
-    let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as i64, tv_nsec: (deadline_ns % 1_000_000_000) as i64 };
-    // SAFETY: a valid timespec; an interrupted sleep just returns early, and the caller
-    // re-reads the clock next tick.
-    unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
 }

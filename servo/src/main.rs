@@ -53,7 +53,8 @@ fn main() -> ExitCode {
 }
 
 struct Setpoints {
-    queue: VecDeque<CableSetpoint>,
+    /// Accepted setpoints with the time each was taken from shared memory, ns.
+    queue: VecDeque<(CableSetpoint, u64)>,
     newest_tick: Option<u64>,
     first_tick: Option<u64>,
     ended: Option<CableSetpoint>,
@@ -63,6 +64,7 @@ impl Setpoints {
     /// Take in every pending setpoint; malformed or out-of-order ones are rejected.
     fn drain(&mut self, inbox: &Inbox<CableSetpoint>, cables: usize, rejected: &mut u64) -> Result<(), Error> {
         while let Some(sp) = inbox.try_recv()? {
+            let taken_ns = monotonic_ns();
             let valid = sp.count_is_valid()
                 && sp.cable_count as usize == cables
                 && sp.displacement[..cables].iter().chain(&sp.rate[..cables]).all(|v| v.is_finite())
@@ -77,24 +79,25 @@ impl Setpoints {
             if sp.last != 0 {
                 self.ended = Some(sp);
             }
-            self.queue.push_back(sp);
+            self.queue.push_back((sp, taken_ns));
         }
         Ok(())
     }
 
     /// The setpoint for `tick`: exact if present, else the latest older one within
     /// `stale` ticks, else the final one once the stream has ended.
-    fn select(&mut self, tick: u64, stale: u64) -> Option<CableSetpoint> {
-        while self.queue.len() > 1 && self.queue[1].tick <= tick {
+    /// With it, when it was taken from shared memory.
+    fn select(&mut self, tick: u64, stale: u64) -> Option<(CableSetpoint, u64)> {
+        while self.queue.len() > 1 && self.queue[1].0.tick <= tick {
             self.queue.pop_front();
         }
         match self.queue.front() {
-            Some(sp) if sp.tick == tick => Some(*sp),
-            Some(sp) if sp.tick < tick && (tick - sp.tick <= stale || sp.last != 0) => {
+            Some((sp, taken)) if sp.tick == tick => Some((*sp, *taken)),
+            Some((sp, taken)) if sp.tick < tick && (tick - sp.tick <= stale || sp.last != 0) => {
                 // Between ticks of a late stream: hold its position, not its speed.
                 let mut held = *sp;
                 held.rate = [0.0; MAX_CABLES];
-                Some(held)
+                Some((held, *taken))
             }
             _ => None,
         }
@@ -166,7 +169,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         if args.run.lockstep {
             feedback_in.spin_wait(LOCKSTEP_SPIN, LOCKSTEP_FEEDBACK_WAIT)?;
         } else {
-            feedback_in.wait(FEEDBACK_STALE)?;
+            feedback_in.await_sample(args.run.wakeup, FEEDBACK_STALE)?;
         }
         let mut newest: Option<SensorFeedback> = None;
         while let Some(fb) = feedback_in.try_recv()? {
@@ -216,7 +219,8 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
                 setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
             }
         }
-        let chosen = setpoints.select(tick, config.servo.setpoint_stale_ticks);
+        let selected = setpoints.select(tick, config.servo.setpoint_stale_ticks);
+        let chosen = selected.map(|(sp, _)| sp);
 
         let measured = &fb.displacement[..cables];
         if last_command_tick.is_none() {
@@ -303,7 +307,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             servo_published_ns: 0,
             setpoint_planner_published_ns: chosen.map_or(0, |s| s.planner_published_ns),
             setpoint_kinematics_published_ns: chosen.map_or(0, |s| s.kinematics_published_ns),
-            setpoint_received_ns: chosen.map_or(0, |_| received_ns),
+            setpoint_received_ns: selected.map_or(0, |(_, taken)| taken),
             cable_count: cables as u32,
             mode: mode as u8,
             _pad: [0; 3],

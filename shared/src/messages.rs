@@ -65,6 +65,9 @@ pub struct CableSetpoint {
     pub planner_published_ns: u64,
     pub kinematics_received_ns: u64,
     pub kinematics_published_ns: u64,
+    /// How long the inverse kinematics of this setpoint took, ns (a stage time: the
+    /// setpoint is published one task later, once its successor gives its rate).
+    pub solve_ns: u64,
     /// Active cables (3N).
     pub cable_count: u32,
     /// Active angles (2N).
@@ -248,7 +251,11 @@ pub struct SimTruth {
     pub tension: [f64; MAX_CABLES],
     pub angles: [f64; MAX_ANGLES],
     pub position: [f64; 3],
-    pub _pad: u64,
+    /// The last command hal-sim applied: the tick it answered and when it was taken
+    /// (CLOCK_MONOTONIC ns; 0 for none), and how long the plant step took, ns.
+    pub applied_tick: u64,
+    pub applied_ns: u64,
+    pub plant_step_ns: u64,
 }
 
 /// Which process a Health sample comes from.
@@ -336,6 +343,42 @@ impl_active_count! {
     SimTruth => cable_count, MAX_CABLES;
 }
 
+impl SensorFeedback {
+    /// All zero: no cables, tick 0.
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            sampled_ns: 0,
+            published_ns: 0,
+            cable_count: 0,
+            watchdog_expired: 0,
+            clock_overrun: 0,
+            _pad: [0; 2],
+            encoder_counts: [0; MAX_CABLES],
+            displacement: [0.0; MAX_CABLES],
+            drive_enabled: [0; MAX_CABLES],
+            motor_current: [0.0; MAX_CABLES],
+        }
+    }
+}
+
+impl ActuatorCommand {
+    /// All zero: no cables, every drive off.
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            sampled_ns: 0,
+            servo_received_ns: 0,
+            servo_published_ns: 0,
+            cable_count: 0,
+            rearm: 0,
+            _pad: [0; 3],
+            set_value_v: [0.0; MAX_CABLES],
+            enable: [0; MAX_CABLES],
+        }
+    }
+}
+
 impl CableSetpoint {
     pub const fn zeroed() -> Self {
         Self {
@@ -343,6 +386,7 @@ impl CableSetpoint {
             planner_published_ns: 0,
             kinematics_received_ns: 0,
             kinematics_published_ns: 0,
+            solve_ns: 0,
             cable_count: 0,
             angle_count: 0,
             displacement: [0.0; MAX_CABLES],
@@ -366,13 +410,13 @@ const _: () = {
         assert!(core::mem::align_of::<T>() == 8);
     }
     payload::<TaskSetpoint>(104);
-    payload::<CableSetpoint>(40 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 16);
+    payload::<CableSetpoint>(48 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 16);
     payload::<ActuatorCommand>(40 + 9 * MAX_CABLES);
     payload::<SensorFeedback>(32 + 25 * MAX_CABLES);
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
-    payload::<SimTruth>(24 + 32 * MAX_CABLES + 8 * MAX_ANGLES + 32);
+    payload::<SimTruth>(24 + 32 * MAX_CABLES + 8 * MAX_ANGLES + 48);
 };
 
 #[cfg(test)]

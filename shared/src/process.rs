@@ -19,6 +19,9 @@ pub struct RunArgs {
     /// Lockstep: the clock advances only when the servo has answered (deterministic).
     #[arg(long)]
     pub lockstep: bool,
+    /// How the servo and hal-sim wait for their next sample in real time.
+    #[arg(long, value_enum, default_value_t = crate::transport::Wakeup::Event)]
+    pub wakeup: crate::transport::Wakeup,
 }
 
 impl RunArgs {

@@ -103,6 +103,25 @@ fn open_event_named(
         .map_err(|e| err(&format!("open event {}", topic.as_str()), e))
 }
 
+/// How a control process waits for its next sample: blocking on the topic's iceoryx2
+/// event (a futex wake-up, the default), or polling the subscriber (the lowest latency,
+/// a core's worth of CPU).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Wakeup {
+    #[default]
+    Event,
+    Spin,
+}
+
+impl Wakeup {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Wakeup::Event => "event",
+            Wakeup::Spin => "spin",
+        }
+    }
+}
+
 /// Sends samples of one topic and wakes its listeners: those of every sample, and those
 /// of every SPARSE_EVERY-th (batch consumers, which then drain what is queued).
 pub struct Outbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
@@ -229,6 +248,28 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             }
         }
         self.wait(timeout)
+    }
+
+    /// Wait for a sample the way `wakeup` says, at most `timeout`; true when one is
+    /// pending (event: when notified).
+    pub fn await_sample(&self, wakeup: Wakeup, timeout: Duration) -> Result<bool, Error> {
+        match wakeup {
+            Wakeup::Event => self.wait(timeout),
+            Wakeup::Spin => {
+                let until = std::time::Instant::now() + timeout;
+                loop {
+                    if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
+                        return Ok(true);
+                    }
+                    if std::time::Instant::now() >= until || STOP_REQUESTED.load(Ordering::Relaxed) {
+                        return Ok(false);
+                    }
+                    // Let a process of the same real-time priority on this core run
+                    // (hal-sim and the servo share CPU 1): a pure spin would starve it.
+                    std::thread::yield_now();
+                }
+            }
+        }
     }
 
     /// The event listener, to attach to a WaitSet.

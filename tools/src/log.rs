@@ -53,6 +53,9 @@ pub enum Record {
         tension: Vec<f64>,
         angles: Vec<f64>,
         position: [f64; 3],
+        applied_tick: u64,
+        applied_ns: u64,
+        plant_step_ns: u64,
     },
     Command { tick: u64, sampled_ns: u64, received_ns: u64, published_ns: u64, volts: Vec<f64>, enable: Vec<u8> },
     Status {
@@ -79,6 +82,7 @@ pub enum Record {
         reachable: bool,
         rate_limited: bool,
         position_error: f64,
+        solve_ns: u64,
     },
     Pose { tick: u64, angles: Vec<f64>, position: [f64; 3], residual: f64 },
     Health {
@@ -123,6 +127,9 @@ impl From<&SimTruth> for Record {
             current: active(&s.current, s.cable_count),
             angles: active(&s.angles, s.angle_count),
             position: s.position,
+            applied_tick: s.applied_tick,
+            applied_ns: s.applied_ns,
+            plant_step_ns: s.plant_step_ns,
         }
     }
 }
@@ -180,6 +187,7 @@ impl From<&CableSetpoint> for Record {
             reachable: s.reachable != 0,
             rate_limited: s.rate_limited != 0,
             position_error: s.position_error,
+            solve_ns: s.solve_ns,
         }
     }
 }

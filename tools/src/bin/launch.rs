@@ -60,6 +60,13 @@ struct Args {
     /// clock-stall@TICK+MS (the DAQ's sample clock stops for MS ms). Repeatable.
     #[arg(long)]
     hw_fault: Vec<String>,
+    /// Real time: how the servo and hal-sim wait for their next sample.
+    #[arg(long, value_enum, default_value_t = cdhrm_shared::transport::Wakeup::Event)]
+    wakeup: cdhrm_shared::transport::Wakeup,
+    /// Planning load (latency benchmarks): extra cold IK solves per task point in the
+    /// kinematics process.
+    #[arg(long, default_value_t = 0)]
+    planning_load: u32,
 }
 
 #[derive(Debug, Clone)]
@@ -310,7 +317,12 @@ fn run(args: &Args) -> u8 {
         }
         v
     };
-    let rt: Vec<String> = if args.lockstep { vec![] } else { vec!["--rt-priority".into(), args.rt_priority.to_string(), "--cpu".into(), "1".into()] };
+    let rt: Vec<String> = if args.lockstep {
+        vec![]
+    } else {
+        let wakeup = args.wakeup.as_str().to_string();
+        vec!["--rt-priority".into(), args.rt_priority.to_string(), "--cpu".into(), "1".into(), "--wakeup".into(), wakeup]
+    };
     let mut log_arg = common(args.lockstep);
     log_arg.extend(["--out".into(), run_dir.join("log.bin").display().to_string()]);
     let mut hal_args = common(args.lockstep);
@@ -326,6 +338,9 @@ fn run(args: &Args) -> u8 {
     let mut kin_args = vec!["--config".to_string(), config_path.display().to_string(), "serve".into(), "--domain".into(), domain.clone()];
     if args.lockstep {
         kin_args.push("--lockstep".into());
+    }
+    if args.planning_load > 0 {
+        kin_args.extend(["--planning-load".into(), args.planning_load.to_string()]);
     }
     let mut planner_args = common(args.lockstep);
     planner_args.append(&mut task_args);

@@ -72,6 +72,10 @@ enum Command {
         domain: String,
         #[arg(long)]
         lockstep: bool,
+        /// Planning load for latency benchmarks: this many extra cold IK solves of each
+        /// task point (results discarded), as a heavier planner would cost.
+        #[arg(long, default_value_t = 0)]
+        planning_load: u32,
     },
     /// Sample the reachable workspace: CSV of points, SVG of three projections.
     Workspace {
@@ -187,10 +191,10 @@ fn run(cli: Cli) -> Result<(), String> {
             let d = parse_list("--displacements", displacements.as_deref().unwrap_or_default(), chain.cable_count())?;
             print_json(&estimate(&chain, &mut estimator, &d, "--displacements")?);
         }
-        Command::Serve { domain, lockstep } => {
+        Command::Serve { domain, lockstep, planning_load } => {
             cdhrm_shared::process::init_logging();
-            let run = RunArgs { domain, config: cli.config.clone(), lockstep };
-            serve::serve(&run, &config).map_err(|e| format!("kinematics serve failed: {e}"))?;
+            let run = RunArgs { domain, config: cli.config.clone(), lockstep, wakeup: Default::default() };
+            serve::serve(&run, &config, planning_load).map_err(|e| format!("kinematics serve failed: {e}"))?;
         }
         Command::Workspace { samples, out, seed } => {
             if samples == 0 {

@@ -25,7 +25,7 @@ const HEALTH_EVERY: u64 = 100;
 /// Fastest posture change a streamed solve may make, rad/s per angle.
 const POSTURE_RATE_RAD_S: f64 = 0.02;
 
-pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
+pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), Error> {
     let domain = &run.domain;
     let node = node(domain, "kinematics")?;
     let task_in = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
@@ -45,6 +45,8 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
     let mut estimator = CableEstimator::new();
     let mut converter = Converter::new(&chain, config);
     let mut measured_angles: Option<Vec<f64>> = None;
+    let mut load_solver = IkSolver::new(chain.clone());
+    let cold_seed = vec![0.0; chain.angle_count()];
 
     let waitset = cdhrm_shared::transport::waitset()?;
     let _task_guard = waitset.attach_notification(task_in.listener())?;
@@ -99,6 +101,10 @@ pub fn serve(run: &RunArgs, config: &Config) -> Result<(), Error> {
         while let Some(task) = task_in.try_recv()? {
             let received_ns = monotonic_ns();
             let seed = converter.previous_angles.clone().or_else(|| measured_angles.clone());
+            for _ in 0..planning_load {
+                let target = IkTarget { position: Vector3::from(task.position), direction: None };
+                std::hint::black_box(load_solver.solve(&target, &cold_seed).ok());
+            }
             match converter.convert(&mut solver, &task, seed, received_ns) {
                 Ok(sp) => {
                     if sp.reachable == 0 {
@@ -241,6 +247,7 @@ impl Converter {
         }
         self.previous_angles = Some(solution.angles);
         self.previous = Some((task.tick, sp.displacement[..cables].to_vec()));
+        sp.solve_ns = monotonic_ns().saturating_sub(received_ns);
         Ok(sp)
     }
 }

@@ -1,0 +1,69 @@
+//! CI smoke run of the latency benchmark: a short real-time measurement whose JSON must
+//! hold every figure the issue names, each with samples behind it. The figures
+//! themselves are never asserted (this machine's timing is not the code's).
+
+use cdhrm_system_tests::{bin_dir, scratch};
+use std::process::Command;
+
+#[test]
+fn latency_benchmark_writes_a_complete_report() {
+    let dir = scratch("bench-smoke");
+    let json = dir.join("latency.json");
+    let out = Command::new(bin_dir().join("cdhrm-bench"))
+        .args(["latency", "--seconds", "1", "--planning-load", "5", "--json", json.to_str().unwrap()])
+        .output()
+        .expect("cdhrm-bench runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let configurations = doc["configurations"].as_array().expect("configurations");
+    assert_eq!(configurations.len(), 1);
+    let c = &configurations[0];
+    for figure in [
+        "control_latency_ns",
+        "setpoint_latency_ns",
+        "servo_period_jitter_ns",
+        "baseline_ipc_ns",
+        "baseline_timer_jitter_ns",
+        "loaded_control_latency_ns",
+    ] {
+        for field in ["p50", "p90", "p99", "p999", "max", "count"] {
+            assert!(c[figure][field].is_u64(), "{figure}.{field} missing: {c}");
+        }
+        assert!(c[figure]["count"].as_u64().unwrap() > 0, "{figure} has no samples");
+        assert!(c[figure]["p50"].as_u64() <= c[figure]["max"].as_u64(), "{figure}: p50 above max");
+    }
+    for stage in ["control_1_sample_to_servo", "control_2_servo_compute", "control_3_command_to_applied", "setpoint_2_ik_solve"] {
+        assert!(c["stages_ns"][stage]["count"].as_u64().unwrap_or(0) > 0, "stage {stage}: {c}");
+    }
+    for part in ["pid", "plant", "ik"] {
+        assert!(c["compute_in_process_ns"][part]["count"].as_u64().unwrap_or(0) > 0, "in-process {part}");
+        assert!(c["compute_pipeline_ns"][part]["count"].as_u64().unwrap_or(0) > 0, "pipeline {part}");
+    }
+    for ratio in ["control_vs_ipc_p99", "jitter_vs_timer_p99", "loaded_vs_quiet_control_p99"] {
+        assert!(c["ratios"][ratio].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "ratio {ratio}: {c}");
+    }
+    assert!(dir.join("latency.md").exists(), "markdown table");
+    assert!(dir.join("latency-1000hz-n5-event.svg").exists(), "latency plot");
+}
+
+#[test]
+fn bad_arguments_are_refused_naming_them() {
+    let dir = scratch("bench-bad");
+    let json = dir.join("x.json");
+    for (args, needle) in [
+        (vec!["--rate", "50"], "--rate = 50"),
+        (vec!["--joints", "0"], "--joints = 0"),
+        (vec!["--seconds", "0.1"], "--seconds = 0.1"),
+    ] {
+        let out = Command::new(bin_dir().join("cdhrm-bench"))
+            .arg("latency")
+            .args(&args)
+            .args(["--json", json.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!json.exists(), "nothing written");
+    }
+}

@@ -1,0 +1,718 @@
+//! Latency benchmark: where the time of the real pipeline goes, measured against the
+//! machine's own limits in the same run.
+//!
+//! For each case (clock rate, joints, wake-up mechanism) it runs, one after the other:
+//! 1. a bare timer loop at the rate, paced like hal-sim (absolute sleeps, SCHED_FIFO,
+//!    CPU 1): its period jitter is the floor for the servo's;
+//! 2. a raw two-process iceoryx2 ping-pong with the pipeline's own payloads
+//!    (SensorFeedback out, ActuatorCommand back), transport and wake-up, placed like
+//!    hal-sim and the servo: its round trip is the floor for the control latency;
+//! 3. the same computations in-process, no IPC (PID + fault monitor, plant + statics,
+//!    warm IK);
+//! 4. the real pipeline through the launcher in real time, then again with a heavy
+//!    planning load (extra cold IK solves per task point in the kinematics process).
+//!
+//! Every figure is an HdrHistogram summarised as p50/p90/p99/p99.9/max. Stage stamps
+//! come from the samples themselves (CLOCK_MONOTONIC, one clock for all processes), read
+//! back from the run log.
+
+use crate::log::{self, Record};
+use cdhrm_shared::clock::{monotonic_ns, sleep_until};
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox, Wakeup};
+use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, MAX_CABLES};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::Duration;
+
+/// Percentiles of one histogram, ns.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Percentiles {
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+    pub count: u64,
+}
+
+/// A latency histogram, 1 ns to 100 s at 3 significant digits.
+pub fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds")
+}
+
+pub fn histogram_of(values: impl IntoIterator<Item = u64>) -> Histogram<u64> {
+    let mut h = histogram();
+    for v in values {
+        // Values beyond the bounds are clamped, never dropped (a count must stay a count).
+        h.saturating_record(v.max(1));
+    }
+    h
+}
+
+pub fn percentiles(h: &Histogram<u64>) -> Percentiles {
+    let q = |q: f64| if h.is_empty() { 0 } else { h.value_at_quantile(q) };
+    Percentiles { p50: q(0.5), p90: q(0.9), p99: q(0.99), p999: q(0.999), max: h.max(), count: h.len() }
+}
+
+/// One configuration to measure.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Case {
+    pub rate_hz: u32,
+    pub joints: usize,
+    pub wakeup: &'static str,
+    pub seconds: f64,
+}
+
+impl Case {
+    pub fn wakeup(&self) -> Wakeup {
+        if self.wakeup == "spin" {
+            Wakeup::Spin
+        } else {
+            Wakeup::Event
+        }
+    }
+
+    /// The run configuration: the prototype with this case's joints and clock; the
+    /// stream lead and the watchdog keep their durations (100 ms, 5 ms) at any rate.
+    pub fn config(&self) -> Config {
+        let mut c = Config::default();
+        c.arm.joints = self.joints;
+        c.clock.rate_hz = f64::from(self.rate_hz);
+        c.planner.lead_ticks = u64::from(self.rate_hz / 10).max(1);
+        c.hardware.watchdog_ticks = u64::from(self.rate_hz / 200).max(5);
+        c
+    }
+
+    fn id(&self) -> String {
+        format!("{}hz-n{}-{}", self.rate_hz, self.joints, self.wakeup)
+    }
+}
+
+/// Intervals of a bare timer loop at `rate_hz`, paced exactly as hal-sim paces its clock:
+/// |interval − period| per tick, and the periods it overran by more than half a period.
+pub fn timer_loop(rate_hz: u32, seconds: f64) -> (Vec<u64>, u64) {
+    let period = 1_000_000_000 / u64::from(rate_hz);
+    let ticks = (seconds * f64::from(rate_hz)) as usize;
+    let mut jitter = Vec::with_capacity(ticks);
+    let mut missed = 0;
+    let mut next = monotonic_ns() + period;
+    let mut previous: Option<u64> = None;
+    for _ in 0..ticks {
+        sleep_until(next);
+        let now = monotonic_ns();
+        if let Some(p) = previous {
+            jitter.push((now - p).abs_diff(period));
+        }
+        previous = Some(now);
+        next += period;
+        if now > next - period / 2 {
+            missed += 1;
+            next = now + period;
+        }
+    }
+    (jitter, missed)
+}
+
+/// The ping side of the baseline: at `rate_hz`, publish a SensorFeedback and wait for
+/// the ActuatorCommand that answers it; the round trips, ns.
+pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wakeup) -> Result<Vec<u64>, String> {
+    let e = |e: cdhrm_shared::transport::Error| e.to_string();
+    let node = node(domain, "ping").map_err(e)?;
+    let out = Outbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback).map_err(e)?;
+    let back = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand).map_err(e)?;
+    let mut fb = SensorFeedback::zeroed();
+    fb.cable_count = cables as u32;
+    // Until the pong answers, probe (it may not have subscribed yet).
+    let mut answered = false;
+    for probe in 0..500u64 {
+        fb.tick = u64::MAX - probe;
+        out.send(&fb).map_err(e)?;
+        if back.await_sample(Wakeup::Event, Duration::from_millis(10)).map_err(e)? {
+            while back.try_recv().map_err(e)?.is_some() {}
+            answered = true;
+            break;
+        }
+    }
+    if !answered {
+        return Err("pong never answered".into());
+    }
+    let period = 1_000_000_000 / u64::from(rate_hz);
+    let ticks = (seconds * f64::from(rate_hz)) as u64;
+    let mut rtt = Vec::with_capacity(ticks as usize);
+    let mut next = monotonic_ns() + period;
+    for tick in 0..ticks {
+        sleep_until(next);
+        next += period;
+        let sent = monotonic_ns();
+        fb.tick = tick;
+        fb.sampled_ns = sent;
+        out.send(&fb).map_err(e)?;
+        // As hal-sim does: the answer must come within the tick.
+        loop {
+            if let Some(cmd) = back.try_recv().map_err(e)? {
+                if cmd.tick == tick {
+                    rtt.push(monotonic_ns() - sent);
+                    break;
+                }
+                continue;
+            }
+            let now = monotonic_ns();
+            if now >= next || !keep_running(&node) {
+                break;
+            }
+            back.await_sample(wakeup, Duration::from_nanos(next - now)).map_err(e)?;
+        }
+        let now = monotonic_ns();
+        if now > next + period / 2 {
+            next = now + period;
+        }
+    }
+    Ok(rtt)
+}
+
+/// The pong side: answer every SensorFeedback with an ActuatorCommand, until stopped.
+pub fn pong(domain: &str, cables: usize, wakeup: Wakeup) -> Result<(), String> {
+    let e = |e: cdhrm_shared::transport::Error| e.to_string();
+    let node = node(domain, "pong").map_err(e)?;
+    let inbox = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback).map_err(e)?;
+    let out = Outbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand).map_err(e)?;
+    let mut cmd = ActuatorCommand::zeroed();
+    cmd.cable_count = cables as u32;
+    while keep_running(&node) {
+        inbox.await_sample(wakeup, Duration::from_millis(100)).map_err(e)?;
+        while let Some(fb) = inbox.try_recv().map_err(e)? {
+            cmd.tick = fb.tick;
+            cmd.sampled_ns = fb.sampled_ns;
+            out.send(&cmd).map_err(e)?;
+        }
+    }
+    Ok(())
+}
+
+/// The pipeline's per-tick computations in this process, no IPC: ns per call of the
+/// servo's (PID + fault monitor over every cable), hal-sim's (statics + plant step) and
+/// the kinematics process's (warm IK + cable displacements).
+pub fn compute_in_process(config: &Config, samples: usize) -> BTreeMap<&'static str, Vec<u64>> {
+    use cdhrm_kinematics::{Chain, IkSolver, IkTarget};
+    let cables = config.arm.cables();
+    let dt = config.clock.period_s();
+    let chain = Chain::new(&config.arm);
+    let mut out = BTreeMap::new();
+
+    let mut pid = cdhrm_servo::Pid::new(&config.servo, config.hardware.max_slider_speed_m_s(), dt, cables);
+    let mut monitor = cdhrm_servo::FaultMonitor::new(config);
+    let (mut measured, readback, current, mut command) = (vec![0.0; cables], vec![1u8; cables], vec![1.0; cables], vec![0.0; cables]);
+    let mut pid_ns = Vec::with_capacity(samples);
+    for k in 0..samples {
+        let t0 = monotonic_ns();
+        std::hint::black_box(monitor.check(k as u64, &measured, &readback, &current, &command, true, false));
+        for r in 0..cables {
+            let desired = 1e-3 * (k as f64 * dt + r as f64).sin();
+            command[r] = pid.update(r, desired, 0.0, measured[r]);
+        }
+        pid_ns.push(monotonic_ns() - t0);
+        for r in 0..cables {
+            measured[r] += command[r] * dt;
+        }
+    }
+    out.insert("pid", pid_ns);
+
+    let mut plant = cdhrm_hal_sim::Plant::new(&config.hardware, cables);
+    let mut arm = cdhrm_hal_sim::Arm::new(config);
+    let (volts, enabled, broken) = (vec![0.5; cables], vec![true; cables], vec![false; cables]);
+    let mut positions = vec![0.0; cables];
+    let mut plant_ns = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        let t0 = monotonic_ns();
+        for (p, ch) in positions.iter_mut().zip(&plant.channels) {
+            *p = ch.position;
+        }
+        let _ = arm.update(&positions, &broken);
+        plant.set_tensions(&arm.tension);
+        plant.step(&volts, &enabled, dt);
+        plant_ns.push(monotonic_ns() - t0);
+    }
+    out.insert("plant", plant_ns);
+
+    let mut solver = IkSolver::new(chain.clone());
+    let mut angles = vec![0.0; chain.angle_count()];
+    let start = chain.forward(&vec![0.02; chain.angle_count()]).position;
+    let mut ik_ns = Vec::with_capacity(samples);
+    for k in 0..samples {
+        // A 2 cm circle walked at 1 kHz steps, warm-started, as the serve process does.
+        let phase = k as f64 * 1e-3;
+        let target = IkTarget { position: start + nalgebra::Vector3::new(0.0, 0.02 * phase.cos(), 0.02 * phase.sin()), direction: None };
+        let t0 = monotonic_ns();
+        if let Ok(s) = solver.solve(&target, &angles) {
+            std::hint::black_box(chain.cable_displacements(&s.angles));
+            angles = s.angles;
+        }
+        ik_ns.push(monotonic_ns() - t0);
+    }
+    out.insert("ik", ik_ns);
+    out
+}
+
+/// What one real-time pipeline run measured, ns.
+#[derive(Debug, Default)]
+pub struct PipelineRun {
+    pub control: Vec<u64>,
+    pub sample_to_servo: Vec<u64>,
+    pub servo_compute: Vec<u64>,
+    pub command_to_applied: Vec<u64>,
+    pub servo_period_jitter: Vec<u64>,
+    pub setpoint: Vec<u64>,
+    pub planner_to_kinematics: Vec<u64>,
+    pub ik_solve: Vec<u64>,
+    pub kinematics_holdback: Vec<u64>,
+    pub kinematics_to_servo: Vec<u64>,
+    pub plant_step: Vec<u64>,
+    pub missed_ticks: u64,
+    pub watchdog_trips: u64,
+    pub run_dir: PathBuf,
+}
+
+/// A waypoint file for `seconds` of motion: a 2 cm circle, 16 sides of 0.5 s each,
+/// around a point at 90 % of the straight reach (the ZJU board's distance for N = 5).
+fn waypoints(config: &Config, seconds: f64) -> String {
+    let reach = config.arm.straight_length();
+    let mut csv = String::from("x,y,z,t\n");
+    let sides = (seconds / 0.5).ceil().max(2.0) as usize;
+    for k in 0..=sides {
+        let phase = k as f64 * std::f64::consts::TAU / 16.0;
+        csv.push_str(&format!("{:.6},{:.6},{:.6},{:.3}\n", 0.9 * reach, 0.02 * phase.sin(), 0.02 * (1.0 - phase.cos()), k as f64 * 0.5));
+    }
+    csv
+}
+
+/// Run the pipeline in real time through the launcher and read its stamps back.
+pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32) -> Result<PipelineRun, String> {
+    let config = case.config();
+    let id = format!("{}{}", case.id(), if planning_load > 0 { "-loaded" } else { "" });
+    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let config_file = work.join(format!("{id}.toml"));
+    let waypoint_file = work.join(format!("{id}.csv"));
+    std::fs::write(&config_file, toml::to_string(&config).map_err(|e| e.to_string())?).map_err(|e| e.to_string())?;
+    std::fs::write(&waypoint_file, waypoints(&config, case.seconds)).map_err(|e| e.to_string())?;
+    let run_dir = work.join(&id);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let out = Command::new(bin_dir.join("cdhrm-launch"))
+        .args(["--bin-dir", &bin_dir.display().to_string(), "--runs-dir", &work.display().to_string(), "--run-id", &id])
+        .args(["--domain", &format!("bench-{id}-{}", std::process::id())])
+        .args(["--config", &config_file.display().to_string(), "--waypoints", &waypoint_file.display().to_string()])
+        .args(["--wakeup", case.wakeup, "--planning-load", &planning_load.to_string()])
+        .output()
+        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+    // 5: a watchdog trip ended the run; its stamps are still what this run did.
+    if !matches!(out.status.code(), Some(0) | Some(5)) {
+        let err = String::from_utf8_lossy(&out.stderr);
+        return Err(format!("pipeline run {id} failed ({}): {}", out.status, err.lines().last().unwrap_or("")));
+    }
+    let log = log::read_run(&run_dir)?;
+    let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
+    let summary: serde_json::Value = std::fs::read_to_string(run_dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    run.missed_ticks = summary["missed_ticks"].as_u64().unwrap_or(0);
+    run.watchdog_trips = summary["watchdog_trips"].as_u64().unwrap_or(0);
+    run.run_dir = run_dir;
+    Ok(run)
+}
+
+/// Stage latencies from a run log's stamps.
+pub fn analyse(log: &log::Log, period_ns: u64) -> PipelineRun {
+    let mut sampled = BTreeMap::new();
+    let mut commands = BTreeMap::new();
+    let mut applied = BTreeMap::new();
+    let mut run = PipelineRun::default();
+    let mut last_setpoint_stamp = 0;
+    for r in &log.records {
+        match r {
+            Record::Feedback { tick, sampled_ns, .. } => {
+                sampled.insert(*tick, *sampled_ns);
+            }
+            Record::Command { tick, received_ns, published_ns, .. } => {
+                commands.insert(*tick, (*received_ns, *published_ns));
+            }
+            Record::Truth { applied_tick, applied_ns, plant_step_ns, .. } => {
+                if *applied_ns > 0 {
+                    applied.insert(*applied_tick, *applied_ns);
+                }
+                if *plant_step_ns > 0 {
+                    run.plant_step.push(*plant_step_ns);
+                }
+            }
+            Record::Cable { planner_ns, received_ns, published_ns, solve_ns, .. } => {
+                run.planner_to_kinematics.push(received_ns.saturating_sub(*planner_ns));
+                run.ik_solve.push(*solve_ns);
+                run.kinematics_holdback.push(published_ns.saturating_sub(*received_ns).saturating_sub(*solve_ns));
+            }
+            Record::Status { setpoint_planner_ns, setpoint_kinematics_ns, setpoint_received_ns, .. } => {
+                // Each setpoint once (a late stream is held over several ticks).
+                if *setpoint_received_ns > 0 && *setpoint_planner_ns != last_setpoint_stamp {
+                    last_setpoint_stamp = *setpoint_planner_ns;
+                    run.setpoint.push(setpoint_received_ns.saturating_sub(*setpoint_planner_ns));
+                    run.kinematics_to_servo.push(setpoint_received_ns.saturating_sub(*setpoint_kinematics_ns));
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut previous_wake: Option<(u64, u64)> = None;
+    for (tick, (received, published)) in &commands {
+        let Some(&sample) = sampled.get(tick) else { continue };
+        run.sample_to_servo.push(received.saturating_sub(sample));
+        run.servo_compute.push(published.saturating_sub(*received));
+        if let Some(&at) = applied.get(tick) {
+            run.control.push(at.saturating_sub(sample));
+            run.command_to_applied.push(at.saturating_sub(*published));
+        }
+        if let Some((t, wake)) = previous_wake {
+            if t + 1 == *tick {
+                run.servo_period_jitter.push((received.saturating_sub(wake)).abs_diff(period_ns));
+            }
+        }
+        previous_wake = Some((*tick, *received));
+    }
+    run
+}
+
+/// This binary's path, to start its helper modes as child processes.
+fn me() -> PathBuf {
+    std::env::current_exe().expect("own path")
+}
+
+fn spawn_helper(args: &[String]) -> Result<Child, String> {
+    Command::new(me()).args(args).spawn().map_err(|e| format!("spawn {}: {e}", args.join(" ")))
+}
+
+/// What a helper process measured: its samples, ns, and (timer) the overrun periods.
+#[derive(Debug, Default, Serialize, serde::Deserialize)]
+pub struct HelperOutput {
+    pub samples_ns: Vec<u64>,
+    pub overruns: u64,
+}
+
+impl HelperOutput {
+    pub fn write(&self, path: &Path) -> Result<(), String> {
+        std::fs::write(path, serde_json::to_vec(self).map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    fn read(path: &Path) -> Result<Self, String> {
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+/// Real-time placement of the helpers: as the launcher places servo and hal-sim.
+fn rt_args() -> Vec<String> {
+    vec!["--rt-priority".into(), "80".into(), "--cpu".into(), "1".into()]
+}
+
+/// Everything measured for one case.
+#[derive(Debug, Serialize)]
+pub struct CaseResult {
+    #[serde(flatten)]
+    pub case: Case,
+    pub cables: usize,
+    pub control_latency_ns: Percentiles,
+    pub setpoint_latency_ns: Percentiles,
+    pub servo_period_jitter_ns: Percentiles,
+    pub baseline_ipc_ns: Percentiles,
+    pub baseline_timer_jitter_ns: Percentiles,
+    /// Stages of the two paths.
+    pub stages_ns: BTreeMap<&'static str, Percentiles>,
+    /// Compute per tick inside the pipeline's processes and, for the same work, in-process.
+    pub compute_pipeline_ns: BTreeMap<&'static str, Percentiles>,
+    pub compute_in_process_ns: BTreeMap<&'static str, Percentiles>,
+    /// The same pipeline with the planning load.
+    pub loaded_control_latency_ns: Percentiles,
+    pub loaded_servo_period_jitter_ns: Percentiles,
+    pub planning_load_ik_solves_per_task: u32,
+    pub missed_ticks: u64,
+    pub watchdog_trips: u64,
+    pub loaded_missed_ticks: u64,
+    pub loaded_watchdog_trips: u64,
+    pub timer_missed_periods: u64,
+    pub ratios: Ratios,
+    #[serde(skip)]
+    pub histograms: BTreeMap<&'static str, Histogram<u64>>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Ratios {
+    /// Targets: ≤ 2.
+    pub control_vs_ipc_p99: f64,
+    /// ≤ 1.2.
+    pub jitter_vs_timer_p99: f64,
+    /// ≤ 1.1.
+    pub loaded_vs_quiet_control_p99: f64,
+    pub loaded_vs_quiet_jitter_p99: f64,
+}
+
+fn ratio(a: u64, b: u64) -> f64 {
+    if b == 0 {
+        f64::NAN
+    } else {
+        a as f64 / b as f64
+    }
+}
+
+/// Measure one case: baselines, then the pipeline quiet and loaded.
+pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResult, String> {
+    let bin_dir = me().parent().expect("binary directory").to_path_buf();
+    let config = case.config();
+    let cables = config.arm.cables();
+    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let secs = case.seconds.to_string();
+    let rate = case.rate_hz.to_string();
+
+    // (b) the bare timer.
+    let timer_file = work.join(format!("{}-timer.json", case.id()));
+    let status = Command::new(me())
+        .args(["timer", "--rate", &rate, "--seconds", &secs, "--out", &timer_file.display().to_string()])
+        .args(rt_args())
+        .status()
+        .map_err(|e| e.to_string())?;
+    if !status.success() {
+        return Err(format!("timer baseline failed: {status}"));
+    }
+    let HelperOutput { samples_ns: timer, overruns: timer_missed } = HelperOutput::read(&timer_file)?;
+
+    // (a) the raw ping-pong.
+    let domain = format!("bench-pingpong-{}-{}", case.id(), std::process::id());
+    let cables_arg = cables.to_string();
+    let mut pong = spawn_helper(
+        &[
+            vec!["pong".to_string(), "--domain".into(), domain.clone(), "--cables".into(), cables_arg.clone(), "--wakeup".into(), case.wakeup.into()],
+            rt_args(),
+        ]
+        .concat(),
+    )?;
+    let ping_file = work.join(format!("{}-ping.json", case.id()));
+    let ping_status = Command::new(me())
+        .args(["ping", "--domain", &domain, "--cables", &cables_arg, "--wakeup", case.wakeup, "--rate", &rate, "--seconds", &secs])
+        .args(["--out", &ping_file.display().to_string()])
+        .args(rt_args())
+        .status();
+    // SAFETY: signalling our own child by its pid.
+    unsafe { libc::kill(pong.id() as i32, libc::SIGTERM) };
+    let _ = pong.wait();
+    match ping_status {
+        Ok(s) if s.success() => {}
+        other => return Err(format!("ping-pong baseline failed: {other:?}")),
+    }
+    let ipc = HelperOutput::read(&ping_file)?.samples_ns;
+
+    // (c) the same computation in-process.
+    let samples = ((case.seconds * f64::from(case.rate_hz)) as usize).clamp(1000, 20_000);
+    let in_process = compute_in_process(&config, samples);
+
+    // The pipeline, quiet and loaded.
+    let quiet = run_pipeline(&bin_dir, work, case, 0)?;
+    let loaded = run_pipeline(&bin_dir, work, case, planning_load)?;
+
+    let h = |v: &[u64]| histogram_of(v.iter().copied());
+    let p = |v: &[u64]| percentiles(&h(v));
+    let control = p(&quiet.control);
+    let jitter = p(&quiet.servo_period_jitter);
+    let ipc_p = p(&ipc);
+    let timer_p = p(&timer);
+    let loaded_control = p(&loaded.control);
+    let loaded_jitter = p(&loaded.servo_period_jitter);
+    let stages_ns = BTreeMap::from([
+        ("control_1_sample_to_servo", p(&quiet.sample_to_servo)),
+        ("control_2_servo_compute", p(&quiet.servo_compute)),
+        ("control_3_command_to_applied", p(&quiet.command_to_applied)),
+        ("setpoint_1_planner_to_kinematics", p(&quiet.planner_to_kinematics)),
+        ("setpoint_2_ik_solve", p(&quiet.ik_solve)),
+        ("setpoint_3_kinematics_holdback", p(&quiet.kinematics_holdback)),
+        ("setpoint_4_kinematics_to_servo", p(&quiet.kinematics_to_servo)),
+    ]);
+    let compute_pipeline_ns =
+        BTreeMap::from([("pid", p(&quiet.servo_compute)), ("plant", p(&quiet.plant_step)), ("ik", p(&quiet.ik_solve))]);
+    let compute_in_process_ns = in_process.iter().map(|(k, v)| (*k, p(v))).collect();
+    let histograms = BTreeMap::from([
+        ("control latency (pipeline)", h(&quiet.control)),
+        ("ping-pong round trip (baseline)", h(&ipc)),
+        ("servo period jitter (pipeline)", h(&quiet.servo_period_jitter)),
+        ("timer period jitter (baseline)", h(&timer)),
+        ("control latency, planning load", h(&loaded.control)),
+    ]);
+    Ok(CaseResult {
+        case: *case,
+        cables,
+        control_latency_ns: control,
+        setpoint_latency_ns: p(&quiet.setpoint),
+        servo_period_jitter_ns: jitter,
+        baseline_ipc_ns: ipc_p,
+        baseline_timer_jitter_ns: timer_p,
+        stages_ns,
+        compute_pipeline_ns,
+        compute_in_process_ns,
+        loaded_control_latency_ns: loaded_control,
+        loaded_servo_period_jitter_ns: loaded_jitter,
+        planning_load_ik_solves_per_task: planning_load,
+        missed_ticks: quiet.missed_ticks,
+        watchdog_trips: quiet.watchdog_trips,
+        loaded_missed_ticks: loaded.missed_ticks,
+        loaded_watchdog_trips: loaded.watchdog_trips,
+        timer_missed_periods: timer_missed,
+        ratios: Ratios {
+            control_vs_ipc_p99: ratio(control.p99, ipc_p.p99),
+            jitter_vs_timer_p99: ratio(jitter.p99, timer_p.p99),
+            loaded_vs_quiet_control_p99: ratio(loaded_control.p99, control.p99),
+            loaded_vs_quiet_jitter_p99: ratio(loaded_jitter.p99, jitter.p99),
+        },
+        histograms,
+    })
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1e3)
+}
+
+/// The results as a markdown table (µm... µs), one row per case.
+pub fn markdown(results: &[CaseResult]) -> String {
+    let mut md = String::from(
+        "| rate | N | wake-up | control p50 / p99 / max (µs) | ping-pong p99 | ratio (≤ 2) | servo jitter p99 | timer jitter p99 | ratio (≤ 1.2) | setpoint p99 | loaded / quiet control p99 (≤ 1.1) | missed / trips |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in results {
+        md.push_str(&format!(
+            "| {} Hz | {} | {} | {} / {} / {} | {} | {:.2} | {} | {} | {:.2} | {} | {:.2} | {} / {} |\n",
+            r.case.rate_hz,
+            r.case.joints,
+            r.case.wakeup,
+            us(r.control_latency_ns.p50),
+            us(r.control_latency_ns.p99),
+            us(r.control_latency_ns.max),
+            us(r.baseline_ipc_ns.p99),
+            r.ratios.control_vs_ipc_p99,
+            us(r.servo_period_jitter_ns.p99),
+            us(r.baseline_timer_jitter_ns.p99),
+            r.ratios.jitter_vs_timer_p99,
+            us(r.setpoint_latency_ns.p99),
+            r.ratios.loaded_vs_quiet_control_p99,
+            r.missed_ticks,
+            r.watchdog_trips,
+        ));
+    }
+    md
+}
+
+/// Percentile distribution plot (x: percentile on a "nines" scale, y: µs, log) of one
+/// case's histograms.
+pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
+    use plotters::prelude::*;
+    let root = SVGBackend::new(path, (900, 540)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let nines = |q: f64| -(1.0 - q).log10();
+    let quantiles: Vec<f64> = (0..=400).map(|k| 1.0 - 10f64.powf(-(k as f64) / 100.0)).filter(|q| *q < 1.0).collect();
+    let top = result.histograms.values().map(|h| h.max()).max().unwrap_or(1).max(1) as f64 / 1e3;
+    let bottom = result
+        .histograms
+        .values()
+        .filter(|h| !h.is_empty())
+        .map(|h| h.value_at_quantile(0.0).max(100) as f64 / 1e3)
+        .fold(f64::MAX, f64::min)
+        .min(top / 10.0);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("Latency distribution: {} Hz, N = {}, {} wake-up", result.case.rate_hz, result.case.joints, result.case.wakeup),
+            ("sans-serif", 20),
+        )
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..4.0, (bottom..top * 1.5).log_scale())
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc("percentile")
+        .y_desc("µs")
+        .x_labels(5)
+        .x_label_formatter(&|x| format!("{:.3}", 100.0 * (1.0 - 10f64.powf(-x))))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, (name, h)) in result.histograms.iter().enumerate() {
+        if h.is_empty() {
+            continue;
+        }
+        let color = Palette99::pick(i).to_rgba();
+        let points: Vec<(f64, f64)> =
+            quantiles.iter().map(|&q| (nines(q), (h.value_at_quantile(q).max(1) as f64 / 1e3).max(bottom))).collect();
+        chart
+            .draw_series(LineSeries::new(points, color.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Soak: one long quiet pipeline run at 1 kHz, N = 5, event wake-up, with the bare timer
+/// over the same time.
+#[derive(Debug, Serialize)]
+pub struct Soak {
+    pub seconds: f64,
+    pub missed_ticks: u64,
+    pub watchdog_trips: u64,
+    pub timer_missed_periods: u64,
+    pub control_latency_ns: Percentiles,
+    pub servo_period_jitter_ns: Percentiles,
+    pub baseline_timer_jitter_ns: Percentiles,
+}
+
+pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
+    let case = Case { rate_hz: 1000, joints: 5, wakeup: "event", seconds };
+    let timer_file = work.join("soak-timer.json");
+    std::fs::create_dir_all(work).map_err(|e| e.to_string())?;
+    let status = Command::new(me())
+        .args(["timer", "--rate", "1000", "--seconds", &seconds.to_string(), "--out", &timer_file.display().to_string()])
+        .args(rt_args())
+        .status()
+        .map_err(|e| e.to_string())?;
+    if !status.success() {
+        return Err(format!("soak timer failed: {status}"));
+    }
+    let HelperOutput { samples_ns: timer, overruns: timer_missed } = HelperOutput::read(&timer_file)?;
+    let bin_dir = me().parent().expect("binary directory").to_path_buf();
+    let run = run_pipeline(&bin_dir, &work.join("soak"), &case, 0)?;
+    Ok(Soak {
+        seconds,
+        missed_ticks: run.missed_ticks,
+        watchdog_trips: run.watchdog_trips,
+        timer_missed_periods: timer_missed,
+        control_latency_ns: percentiles(&histogram_of(run.control.iter().copied())),
+        servo_period_jitter_ns: percentiles(&histogram_of(run.servo_period_jitter.iter().copied())),
+        baseline_timer_jitter_ns: percentiles(&histogram_of(timer.iter().copied())),
+    })
+}
+
+/// Cases of the cross product, in the order given.
+pub fn cases(rates: &[u32], joints: &[usize], wakeups: &[&'static str], seconds: f64) -> Vec<Case> {
+    let mut out = Vec::new();
+    for &rate_hz in rates {
+        for &n in joints {
+            for &wakeup in wakeups {
+                out.push(Case { rate_hz, joints: n, wakeup, seconds });
+            }
+        }
+    }
+    out
+}
+
+/// MAX_CABLES bounds the joints a case may ask for.
+pub fn check_joints(n: usize) -> Result<(), String> {
+    if n == 0 || 3 * n > MAX_CABLES {
+        return Err(format!("--joints = {n}: must be 1..={}", MAX_CABLES / 3));
+    }
+    Ok(())
+}

@@ -1,0 +1,184 @@
+//! `cdhrm-bench latency`: the pipeline's latencies and jitter in real time, against a raw
+//! iceoryx2 ping-pong, a bare timer and the in-process cost of the same work, measured in
+//! the same run (see `cdhrm_tools::bench`). Writes JSON, a markdown table and SVG plots.
+
+use cdhrm_shared::transport::Wakeup;
+use cdhrm_tools::bench::{self, HelperOutput};
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "cdhrm-bench", version, about = "Latency benchmarks of the cdhrm pipeline")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Measure every case of RATE x JOINTS x WAKEUP (each a comma-separated list).
+    Latency {
+        /// Seconds of each measurement (timer, ping-pong, pipeline).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Clock rates, Hz.
+        #[arg(long, value_delimiter = ',', default_value = "1000")]
+        rate: Vec<u32>,
+        /// Joint counts.
+        #[arg(long, value_delimiter = ',', default_value = "5")]
+        joints: Vec<usize>,
+        /// Wake-up mechanisms of the servo and hal-sim (and the ping-pong).
+        #[arg(long, value_delimiter = ',', value_enum, default_value = "event")]
+        wakeup: Vec<Wakeup>,
+        /// Extra cold IK solves per task point in the loaded run.
+        #[arg(long, default_value_t = 50)]
+        planning_load: u32,
+        /// Also soak the pipeline this long at 1 kHz, N = 5, event wake-up (0: no soak).
+        #[arg(long, default_value_t = 0.0)]
+        soak_seconds: f64,
+        /// The results as JSON; the markdown table and the plots go beside it.
+        #[arg(long)]
+        json: PathBuf,
+    },
+    /// (helper) A bare timer loop.
+    #[command(hide = true)]
+    Timer {
+        #[arg(long)]
+        rate: u32,
+        #[arg(long)]
+        seconds: f64,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        rt: Realtime,
+    },
+    /// (helper) The ping side of the IPC baseline.
+    #[command(hide = true)]
+    Ping {
+        #[arg(long)]
+        domain: String,
+        #[arg(long)]
+        cables: usize,
+        #[arg(long, value_enum)]
+        wakeup: Wakeup,
+        #[arg(long)]
+        rate: u32,
+        #[arg(long)]
+        seconds: f64,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        rt: Realtime,
+    },
+    /// (helper) The pong side of the IPC baseline.
+    #[command(hide = true)]
+    Pong {
+        #[arg(long)]
+        domain: String,
+        #[arg(long)]
+        cables: usize,
+        #[arg(long, value_enum)]
+        wakeup: Wakeup,
+        #[command(flatten)]
+        rt: Realtime,
+    },
+}
+
+#[derive(clap::Args)]
+struct Realtime {
+    #[arg(long)]
+    rt_priority: Option<i32>,
+    #[arg(long)]
+    cpu: Option<usize>,
+}
+
+fn main() -> ExitCode {
+    cdhrm_shared::process::init_logging();
+    match run(Cli::parse().command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("cdhrm-bench: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(command: Cmd) -> Result<(), String> {
+    match command {
+        Cmd::Latency { seconds, rate, joints, wakeup, planning_load, soak_seconds, json } => {
+            if !(seconds.is_finite() && seconds >= 1.0) {
+                return Err(format!("--seconds = {seconds}: must be at least 1"));
+            }
+            if let Some(r) = rate.iter().find(|r| !(100..=10_000).contains(*r)) {
+                return Err(format!("--rate = {r}: must be 100..=10000 Hz"));
+            }
+            for &n in &joints {
+                bench::check_joints(n)?;
+            }
+            let wakeups: Vec<&'static str> = wakeup.iter().map(|w| w.as_str()).collect();
+            let work = json.with_extension("runs");
+            let mut results = Vec::new();
+            for case in bench::cases(&rate, &joints, &wakeups, seconds) {
+                eprintln!("measuring {} Hz, N = {}, {} wake-up ({} s each part)", case.rate_hz, case.joints, case.wakeup, seconds);
+                results.push(bench::measure(&case, &work, planning_load)?);
+            }
+            let soak = if soak_seconds > 0.0 {
+                eprintln!("soaking {soak_seconds} s at 1 kHz");
+                Some(bench::soak(soak_seconds, &work)?)
+            } else {
+                None
+            };
+            let table = bench::markdown(&results);
+            print!("{table}");
+            let mut md = table.clone();
+            if let Some(s) = &soak {
+                let line = format!(
+                    "\nSoak {} s at 1 kHz: {} missed ticks, {} watchdog trips (bare timer: {} overruns); control p99 {:.1} µs, servo jitter p99 {:.1} µs.\n",
+                    s.seconds,
+                    s.missed_ticks,
+                    s.watchdog_trips,
+                    s.timer_missed_periods,
+                    s.control_latency_ns.p99 as f64 / 1e3,
+                    s.servo_period_jitter_ns.p99 as f64 / 1e3
+                );
+                print!("{line}");
+                md.push_str(&line);
+            }
+            for r in &results {
+                let svg = json.with_file_name(format!(
+                    "{}-{}hz-n{}-{}.svg",
+                    json.file_stem().and_then(|s| s.to_str()).unwrap_or("latency"),
+                    r.case.rate_hz,
+                    r.case.joints,
+                    r.case.wakeup
+                ));
+                bench::plot(r, &svg)?;
+            }
+            let machine = serde_json::json!({
+                "cpus": std::thread::available_parallelism().map_or(0, |n| n.get()),
+                "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim(),
+            });
+            let doc = serde_json::json!({ "machine": machine, "configurations": results, "soak": soak });
+            std::fs::write(&json, serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?)
+                .map_err(|e| format!("{}: {e}", json.display()))?;
+            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
+            eprintln!("wrote {} (and .md, .svg plots)", json.display());
+            Ok(())
+        }
+        Cmd::Timer { rate, seconds, out, rt } => {
+            cdhrm_shared::process::apply_realtime("bench-timer", rt.rt_priority, rt.cpu);
+            let (samples_ns, overruns) = bench::timer_loop(rate, seconds);
+            HelperOutput { samples_ns, overruns }.write(&out)
+        }
+        Cmd::Ping { domain, cables, wakeup, rate, seconds, out, rt } => {
+            cdhrm_shared::process::apply_realtime("bench-ping", rt.rt_priority, rt.cpu);
+            let samples_ns = bench::ping(&domain, rate, seconds, cables, wakeup)?;
+            HelperOutput { samples_ns, overruns: 0 }.write(&out)
+        }
+        Cmd::Pong { domain, cables, wakeup, rt } => {
+            cdhrm_shared::process::apply_realtime("bench-pong", rt.rt_priority, rt.cpu);
+            bench::pong(&domain, cables, wakeup)
+        }
+    }
+}
