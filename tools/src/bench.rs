@@ -81,6 +81,8 @@ impl Case {
     pub fn config(&self) -> Config {
         let mut c = Config::default();
         c.arm.joints = self.joints;
+        // Every cable its own hole: the prototype's 15-hole plates fit five joints.
+        c.arm.holes = c.arm.holes.max(3 * self.joints);
         c.clock.rate_hz = f64::from(self.rate_hz);
         c.planner.lead_ticks = u64::from(self.rate_hz / 10).max(1);
         c.hardware.watchdog_ticks = u64::from(self.rate_hz / 200).max(5);
