@@ -12,10 +12,11 @@
 //!   alone never turns a motor); slider speed = ω / (2π·ratio) · lead.
 //! * Encoder (LM10): counts = floor(x / resolution) after 4X decoding.
 //!
-//! The arm is rigid and its cables inextensible here, so the slider positions are the
-//! cable displacements; the true pose follows from them by the cables-to-joints
-//! estimate on the unquantised positions, and the tensions from the pose by the statics
-//! of `cdhrm_kinematics::statics`.
+//! The arm's links are rigid; its cables stretch under tension (EA per cable), so a
+//! slider's position is its cable's arm-side displacement plus the stretch: the true
+//! pose follows from the sliders less the stretch by the cables-to-joints estimate, and
+//! the tensions from the pose by the statics of `cdhrm_kinematics::statics` (weight,
+//! buoyancy, payload, water drag).
 
 use cdhrm_kinematics::{CableEstimator, Chain, StaticsError, TensionModel};
 use cdhrm_shared::config::HardwareConfig;
@@ -206,45 +207,109 @@ impl Plant {
     }
 }
 
-/// The arm the cables hold: its true pose from the sliders' true positions, and the
-/// tensions that pose needs against weight and buoyancy.
+/// The arm the cables hold: its true pose from the sliders' true positions less each
+/// cable's stretch, the tensions that pose needs against weight, buoyancy and water
+/// drag, and the gripper with the object it may hold.
 #[derive(Debug, Clone)]
 pub struct Arm {
     chain: Chain,
+    mechanics: cdhrm_shared::config::MechanicsConfig,
     estimator: CableEstimator,
     tensions: TensionModel,
+    frames: cdhrm_kinematics::Frames,
+    lengths: Vec<f64>,
     /// True joint angles of the last update.
     pub angles: Vec<f64>,
     /// True end-effector position of the last update, m.
     pub position: [f64; 3],
     /// Cable tensions of the last update, N.
     pub tension: Vec<f64>,
+    /// Each cable's stretch beyond the one the encoders were zeroed at, m.
+    pub stretch: Vec<f64>,
     /// Joints whose intact cables can no longer hold them.
     pub unheld_joints: Vec<usize>,
+    pub gripper: Option<Gripper>,
     arm_side: Vec<f64>,
+    stretch_at_zero: Option<Vec<f64>>,
+    previous_middles: Option<Vec<nalgebra::Vector3<f64>>>,
+}
+
+/// Share of the gap to its static value the cable stretch closes per update.
+const STRETCH_RELAXATION: f64 = 0.1;
+
+/// The gripper at the end-effector and the object of the scene (SET3).
+#[derive(Debug, Clone)]
+pub struct Gripper {
+    config: cdhrm_shared::config::GripperConfig,
+    /// 0 open ..= 1 closed.
+    pub closure: f64,
+    pub object_position: nalgebra::Vector3<f64>,
+    pub grasped: bool,
+    offset: nalgebra::Vector3<f64>,
+}
+
+impl Gripper {
+    /// Move the jaws toward `close` over `dt`; a grasp happens when they shut with the
+    /// object's centre within the tolerance of the end-effector, a release when they open.
+    fn step(&mut self, close: bool, end: nalgebra::Vector3<f64>, dt: f64) {
+        let rate = dt / self.config.close_time_s;
+        let was_closed = self.closure >= 1.0;
+        self.closure = if close { (self.closure + rate).min(1.0) } else { (self.closure - rate).max(0.0) };
+        if self.closure >= 1.0 && !was_closed && !self.grasped {
+            let offset = self.object_position - end;
+            if offset.norm() <= self.config.grasp_tolerance_m {
+                self.grasped = true;
+                self.offset = offset;
+            }
+        }
+        if self.grasped && self.closure < 0.5 {
+            self.grasped = false;
+        }
+        if self.grasped {
+            self.object_position = end + self.offset;
+        }
+    }
 }
 
 impl Arm {
     pub fn new(config: &Config) -> Self {
         let chain = Chain::new(&config.arm);
         let (angles, cables) = (chain.angle_count(), chain.cable_count());
+        let gripper = config.gripper.present.then(|| Gripper {
+            object_position: config.gripper.object_position_m.into(),
+            config: config.gripper.clone(),
+            closure: 0.0,
+            grasped: false,
+            offset: nalgebra::Vector3::zeros(),
+        });
         Self {
+            mechanics: config.mechanics.clone(),
             estimator: CableEstimator::new(),
             tensions: TensionModel::new(&config.mechanics),
+            frames: cdhrm_kinematics::Frames::default(),
+            lengths: Vec::new(),
             angles: vec![0.0; angles],
             position: [0.0; 3],
             tension: vec![0.0; cables],
+            stretch: vec![0.0; cables],
             unheld_joints: Vec::new(),
+            gripper,
             arm_side: vec![0.0; cables],
+            stretch_at_zero: None,
+            previous_middles: None,
             chain,
         }
     }
 
-    /// Update pose and tensions from the sliders' true positions. A broken cable no
-    /// longer ties its slider to the arm: its arm-side displacement is what the last
-    /// pose gives (the joint's two other cables hold it).
-    pub fn update(&mut self, slider_positions: &[f64], broken: &[bool]) -> Result<(), StaticsError> {
-        self.arm_side.copy_from_slice(slider_positions);
+    /// Update pose, gripper and tensions from the sliders' true positions, `dt` after
+    /// the last update. A slider's position is its cable's arm-side displacement plus
+    /// the stretch beyond the encoder's zero (last update's tension: one tick of lag). A
+    /// broken cable no longer ties its slider to the arm: its arm-side displacement is
+    /// what the last pose gives (the joint's two other cables hold it).
+    pub fn update(&mut self, slider_positions: &[f64], broken: &[bool], gripper_close: bool, dt: f64) -> Result<(), StaticsError> {
+        for r in 0..self.arm_side.len() {
+            self.arm_side[r] = slider_positions[r] - self.stretch[r];
+        }
         if broken.iter().any(|&b| b) {
             let predicted = self.chain.cable_displacements(&self.angles);
             for (r, _) in broken.iter().enumerate().filter(|(_, &b)| b) {
@@ -254,9 +319,51 @@ impl Arm {
         let estimate = self.estimator.estimate(&self.chain, &self.arm_side);
         self.angles.copy_from_slice(&estimate.angles);
         self.position = estimate.pose.position.into();
-        let solved = self.tensions.solve(&self.chain, &self.angles, broken)?;
+        self.chain.frames_into(&self.angles, &mut self.frames);
+
+        // Water drag on each link's middle, against its velocity across the link's axis.
+        let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
+        let m = &self.mechanics;
+        let area = m.link_diameter_m * (self.chain.link_length() - 2.0 * (self.chain.link_length() - self.chain.tip_length()));
+        let drag: Vec<nalgebra::Vector3<f64>> = match &self.previous_middles {
+            Some(before) if dt > 0.0 => middles
+                .iter()
+                .zip(before)
+                .enumerate()
+                .map(|(j, (now, was))| {
+                    let axis = self.frames.rotation[j + 1].column(0).into_owned();
+                    let v = (now - was) / dt;
+                    let across = v - axis * axis.dot(&v);
+                    -0.5 * m.fluid_density_kg_m3 * m.drag_coefficient * area * across.norm() * across
+                })
+                .collect(),
+            _ => Vec::new(),
+        };
+        self.previous_middles = Some(middles);
+
+        let mut payload = nalgebra::Vector3::from(self.mechanics.payload_wet_weight());
+        if let Some(g) = &mut self.gripper {
+            g.step(gripper_close, estimate.pose.position, dt);
+            if g.grasped {
+                payload += nalgebra::Vector3::from(g.config.object_wet_weight(&self.mechanics));
+            }
+        }
+        self.tensions.set_payload_load(payload);
+        let solved = self.tensions.solve_with(&self.chain, &self.angles, broken, &drag)?;
         self.tension.copy_from_slice(&solved.tension);
         self.unheld_joints = solved.unheld_joints;
+
+        let total = cdhrm_kinematics::statics::stretch(&self.chain, &self.frames, &self.mechanics, &self.tension, &mut self.lengths);
+        // The encoders were zeroed on the arm at rest where it started, cables stretched.
+        let zero = self.stretch_at_zero.get_or_insert_with(|| total.clone());
+        // Pose, tensions and stretch form a stiff algebraic loop (a pose change moves
+        // the tensions, their stretch moves the pose); taken explicitly at full step it
+        // oscillates and diverges where the slackest cable of a joint changes. The
+        // stretch therefore relaxes toward its static value at STRETCH_RELAXATION per
+        // tick (a 10 ms time constant at 1 kHz).
+        for r in 0..total.len() {
+            self.stretch[r] += STRETCH_RELAXATION * (total[r] - zero[r] - self.stretch[r]);
+        }
         Ok(())
     }
 }

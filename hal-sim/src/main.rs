@@ -96,6 +96,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     let mut arm = Arm::new(config);
     let mut broken = vec![false; cables];
     let mut reported_unheld = Vec::new();
+    // The gripper's digital output, as last commanded (held through silences).
+    let mut gripper_close = false;
+    let mut was_grasped = false;
     let mut watchdog = Watchdog::new(config.hardware.watchdog_ticks);
     let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
     let dt = period_ns as f64 * 1e-9;
@@ -160,7 +163,8 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             cable_count: cables as u32,
             watchdog_expired: u8::from(watchdog.expired),
             clock_overrun: u8::from(late),
-            _pad: [0; 2],
+            gripper_closed: u8::from(arm.gripper.as_ref().is_some_and(|g| g.closure >= 1.0)),
+            _pad: [0; 1],
             encoder_counts: [0; MAX_CABLES],
             displacement: [0.0; MAX_CABLES],
             drive_enabled: [0; MAX_CABLES],
@@ -174,13 +178,22 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             fb.motor_current[r] = plant.channels[r].current;
             true_positions[r] = plant.channels[r].position;
         }
+        // The sample goes out first: the simulator's own physics below is not on the
+        // control path (a real DAQ would not compute it).
+        fb.published_ns = monotonic_ns();
+        feedback_out.send(&fb)?;
         // The pose the sliders hold, and the tensions it takes (applied over this tick).
         let arm_started = monotonic_ns();
-        if let Err(e) = arm.update(&true_positions, &broken) {
+        if let Err(e) = arm.update(&true_positions, &broken, gripper_close, dt) {
             warn!(tick, "statics: {e}; tensions kept from the last tick");
         }
         let arm_update_ns = monotonic_ns() - arm_started;
         plant.set_tensions(&arm.tension);
+        let grasped = arm.gripper.as_ref().is_some_and(|g| g.grasped);
+        if grasped != was_grasped {
+            info!(tick, "object {}", if grasped { "grasped" } else { "released" });
+            was_grasped = grasped;
+        }
         if arm.unheld_joints != reported_unheld {
             for joint in &arm.unheld_joints {
                 warn!(tick, joint = joint + 1, "a joint's intact cables can no longer hold it (one would have to push)");
@@ -201,6 +214,10 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             applied_tick: last_applied.0,
             applied_ns: last_applied.1,
             plant_step_ns,
+            object_position: arm.gripper.as_ref().map_or([0.0; 3], |g| g.object_position.into()),
+            object_grasped: u8::from(arm.gripper.as_ref().is_some_and(|g| g.grasped)),
+            object_present: u8::from(arm.gripper.is_some()),
+            _pad: [0; 6],
         };
         truth.displacement[..cables].copy_from_slice(&true_positions);
         truth.tension[..cables].copy_from_slice(&arm.tension);
@@ -209,8 +226,6 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             truth.velocity[r] = plant.slider_speed(r);
             truth.current[r] = plant.channels[r].current;
         }
-        fb.published_ns = monotonic_ns();
-        feedback_out.send(&fb)?;
         truth_out.send(&truth)?;
 
         // Lockstep: wait for this tick's command, then start the next tick. Real time: a
@@ -238,17 +253,17 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
                 }
             }
         } else {
+            // Until the command comes or the tick ends, whichever is first: the deadline
+            // is kept to the microsecond, whatever the servo does.
             let mut found = None;
             loop {
                 if let Some(cmd) = take_command(&commands, tick, cables, &mut health)? {
                     found = Some((cmd, monotonic_ns()));
                     break;
                 }
-                let now = monotonic_ns();
-                if now >= next_ns || !keep_running(&node) {
+                if !commands.await_until(args.run.wakeup, next_ns)? || !keep_running(&node) {
                     break;
                 }
-                commands.await_sample(args.run.wakeup, Duration::from_nanos(next_ns - now))?;
             }
             let now = monotonic_ns();
             if now > next_ns + period_ns / 2 {
@@ -282,6 +297,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             health.publish(ProcessState::Running, tick)?;
         }
         if let Some(cmd) = command {
+            gripper_close = cmd.gripper != 0;
             for r in 0..cables {
                 volts[r] = plant.dac(cmd.set_value_v[r]);
                 enabled[r] = cmd.enable[r] != 0;

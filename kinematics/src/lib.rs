@@ -18,4 +18,4 @@ pub mod workspace;
 pub use chain::{Chain, Frames, Pose};
 pub use estimate::{CableEstimator, Estimate};
 pub use ik::{IkMethod, IkOptions, IkSolution, IkSolver, IkTarget};
-pub use statics::{StaticsError, TensionModel, Tensions};
+pub use statics::{StaticsError, StretchModel, TensionModel, Tensions};

@@ -93,6 +93,18 @@ impl TensionModel {
 
     /// Tensions holding angles `q`; `broken[r]` marks cables that carry nothing.
     pub fn solve(&mut self, chain: &Chain, q: &[f64], broken: &[bool]) -> Result<Tensions, StaticsError> {
+        self.solve_with(chain, q, broken, &[])
+    }
+
+    /// As [`TensionModel::solve`], with an extra force on each link's middle (water drag),
+    /// N in the base frame; an empty slice for none.
+    pub fn solve_with(
+        &mut self,
+        chain: &Chain,
+        q: &[f64],
+        broken: &[bool],
+        link_forces: &[Vector3<f64>],
+    ) -> Result<Tensions, StaticsError> {
         if q.iter().any(|v| !v.is_finite()) || !self.link_load.iter().chain(self.payload_load.iter()).all(|v| v.is_finite()) {
             return Err(StaticsError::NotFinite);
         }
@@ -101,7 +113,7 @@ impl TensionModel {
         chain.frames_into(q, &mut self.frames);
         self.jacobian.resize(cables * angles, 0.0);
         chain.cable_jacobian_from(&self.frames, &mut self.jacobian);
-        let joint_load = self.joint_loads(chain);
+        let joint_load = self.joint_loads(chain, link_forces);
         let jac = |r: usize, m: usize| self.jacobian[r * angles + m];
 
         let mut tension = vec![0.0; cables];
@@ -149,25 +161,48 @@ impl TensionModel {
     }
 
     /// Q_m for every angle: the loads' moments about each joint centre along its axes.
-    fn joint_loads(&self, chain: &Chain) -> Vec<f64> {
+    fn joint_loads(&self, chain: &Chain, link_forces: &[Vector3<f64>]) -> Vec<f64> {
         let f = &self.frames;
         let n = chain.joints();
         // Link j's load acts at its middle, D + H/2 beyond its joint centre.
-        let link_mid: Vec<Vector3<f64>> =
-            (0..n).map(|j| f.centre[j] + f.rotation[j + 1].column(0) * link_middle(chain)).collect();
+        let link_mid = link_middles(chain, f);
         let end = f.origin[n];
         (0..chain.angle_count())
             .map(|m| {
                 let i = m / 2;
                 let o = f.centre[i];
                 let mut moment = (end - o).cross(&self.payload_load);
-                for c in &link_mid[i..] {
-                    moment += (c - o).cross(&self.link_load);
+                for (j, c) in link_mid.iter().enumerate().skip(i) {
+                    let extra = link_forces.get(j).copied().unwrap_or_else(Vector3::zeros);
+                    moment += (c - o).cross(&(self.link_load + extra));
                 }
                 chain.angle_axis(f, m).dot(&moment)
             })
             .collect()
     }
+}
+
+/// Each cable's stretch under `tension`, m: T·(run + L)/EA with L its arm-side length
+/// in `frames` (`lengths` is scratch of 3N).
+pub fn stretch(
+    chain: &Chain,
+    frames: &Frames,
+    mechanics: &MechanicsConfig,
+    tension: &[f64],
+    lengths: &mut Vec<f64>,
+) -> Vec<f64> {
+    lengths.resize(chain.cable_count(), 0.0);
+    chain.cable_lengths_from(frames, lengths);
+    lengths
+        .iter()
+        .zip(tension)
+        .map(|(l, t)| t * (mechanics.cable_run_m + l) / mechanics.cable_axial_stiffness_n)
+        .collect()
+}
+
+/// The middle of every link (where its weight, buoyancy and drag act), base frame.
+pub fn link_middles(chain: &Chain, frames: &Frames) -> Vec<Vector3<f64>> {
+    (0..chain.joints()).map(|j| frames.centre[j] + frames.rotation[j + 1].column(0) * link_middle(chain)).collect()
 }
 
 /// Distance from a joint centre to the middle of the link after it: D + H/2.
@@ -195,6 +230,55 @@ fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) 
     let lambda = (0..3).map(|k| (min_tension - particular[k]) / null[k]).fold(f64::MIN, f64::max);
     let t = particular + null * lambda;
     Some([t[0], t[1], t[2]])
+}
+
+/// Predicts each cable's stretch at a pose, relative to the stretch the encoders were
+/// zeroed with (the arm at rest, straight, with its configured payload): what the solver
+/// adds to a cable setpoint so that the arm-side length, not only the slider, follows
+/// the plan, and what it takes off a measurement to estimate the true pose.
+#[derive(Debug, Clone)]
+pub struct StretchModel {
+    mechanics: MechanicsConfig,
+    tensions: TensionModel,
+    frames: Frames,
+    lengths: Vec<f64>,
+    at_zero: Vec<f64>,
+    payload: Vector3<f64>,
+    with_object: Vector3<f64>,
+}
+
+impl StretchModel {
+    pub fn new(chain: &Chain, config: &cdhrm_shared::Config) -> Result<Self, StaticsError> {
+        let m = &config.mechanics;
+        let payload = Vector3::from(m.payload_wet_weight());
+        let mut model = Self {
+            mechanics: m.clone(),
+            tensions: TensionModel::new(m),
+            frames: Frames::default(),
+            lengths: Vec::new(),
+            at_zero: Vec::new(),
+            payload,
+            with_object: payload + Vector3::from(config.gripper.object_wet_weight(m)),
+        };
+        model.at_zero = model.total(chain, &vec![0.0; chain.angle_count()], false)?;
+        Ok(model)
+    }
+
+    fn total(&mut self, chain: &Chain, q: &[f64], holding_object: bool) -> Result<Vec<f64>, StaticsError> {
+        self.tensions.set_payload_load(if holding_object { self.with_object } else { self.payload });
+        let t = self.tensions.solve(chain, q, &vec![false; chain.cable_count()])?;
+        chain.frames_into(q, &mut self.frames);
+        Ok(stretch(chain, &self.frames, &self.mechanics, &t.tension, &mut self.lengths))
+    }
+
+    /// Stretch at `q` beyond the zero's, m per cable.
+    pub fn relative(&mut self, chain: &Chain, q: &[f64], holding_object: bool) -> Result<Vec<f64>, StaticsError> {
+        let mut s = self.total(chain, q, holding_object)?;
+        for (v, z) in s.iter_mut().zip(&self.at_zero) {
+            *v -= z;
+        }
+        Ok(s)
+    }
 }
 
 #[cfg(test)]

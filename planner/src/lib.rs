@@ -5,6 +5,7 @@
 
 pub mod font;
 pub mod preview;
+pub mod scene;
 pub mod trajectory;
 
 pub use trajectory::{check, time_scale, CheckReport, Sample, Segment, Shape, Trajectory};

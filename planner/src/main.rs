@@ -3,7 +3,7 @@
 //! plan and check without connecting to anything.
 
 use cdhrm_kinematics::Chain;
-use cdhrm_planner::trajectory::{arc_segments, board_segments, waypoint_segments, Segment};
+use cdhrm_planner::trajectory::{arc_segments, board_segments, grasp_segments, waypoint_segments, Segment};
 use cdhrm_planner::{check, preview, time_scale, Trajectory};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
@@ -15,7 +15,7 @@ use nalgebra::Vector3;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use tracing::{error, info};
+use tracing::{error, info, warn};
 
 #[derive(Parser)]
 #[command(name = "cdhrm-planner", version, about = "Plans, checks and streams task trajectories")]
@@ -60,6 +60,8 @@ enum Task {
     },
     /// Through the waypoints of a CSV or TOML file.
     Waypoints { file: PathBuf },
+    /// Pick the configured object up and lift it out (SET3; needs gripper.present).
+    Grasp,
 }
 
 /// Exit codes: 0 done, 2 bad config or arguments, 3 trajectory refused, 1 runtime failure.
@@ -145,6 +147,8 @@ fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Seg
             arc_segments(start, parse_point("--center", center)?, *radius, *start_deg, *sweep_deg)
         }
         Task::Waypoints { file } => waypoint_segments(file, start),
+        Task::Grasp if !config.gripper.present => Err("grasp: gripper.present = false, the arm has no gripper".into()),
+        Task::Grasp => Ok(grasp_segments(&config.gripper, start)),
     }
 }
 
@@ -159,6 +163,13 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
     })?;
+    let scene = cdhrm_planner::scene::check_scene(&traj, config, chain).map_err(|e| {
+        error!("refused: {e}");
+        ExitCode::from(EXIT_REFUSED)
+    })?;
+    for w in &scene.warnings {
+        warn!("{w}");
+    }
     println!(
         "{}",
         serde_json::json!({
@@ -168,6 +179,12 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
             "peak_speed_m_s": report.peak_speed_m_s,
             "peak_accel_m_s2": report.peak_accel_m_s2,
             "worst_ik_error_m": report.worst_ik_error_m,
+            "peak_tension_n": scene.peak_tension_n,
+            "peak_tension_cable": scene.peak_tension_cable,
+            "least_tension_n": scene.least_tension_n,
+            "peak_pull_current_a": scene.peak_pull_current_a,
+            "least_wall_clearance_m": scene.least_wall_clearance_m,
+            "warnings": scene.warnings,
         })
     );
     Ok(traj)
@@ -244,7 +261,9 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
                 has_direction: 0,
                 tool_down: u8::from(s.tool_down),
                 last: u8::from(sent + 1 == total),
-                _pad: [0; 5],
+                // With a gripper, the tool is the gripper: closed while the tool is down.
+                gripper: u8::from(config.gripper.present && s.tool_down),
+                _pad: [0; 4],
                 sequence: sent,
             };
             task_out.send(&sp)?;

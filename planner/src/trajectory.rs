@@ -10,7 +10,7 @@
 
 use crate::font;
 use cdhrm_kinematics::{Chain, IkSolver, IkTarget};
-use cdhrm_shared::config::{BoardConfig, PlannerConfig};
+use cdhrm_shared::config::{BoardConfig, GripperConfig, PlannerConfig};
 use nalgebra::Vector3;
 use std::path::Path;
 
@@ -143,8 +143,10 @@ pub fn time_scale(segments: &[Segment], limits: &PlannerConfig, dt: f64) -> Traj
             samples.push(Sample { t: 0.0, position: p, velocity: tangent * (v * l / big_t), tool_down: seg.tool_down });
         }
     }
-    let last = samples.last().map_or(first, |s| s.position);
-    samples.extend(std::iter::repeat_n(rest(last, false), settle));
+    // The final rest keeps the tool as the last segment left it (a gripper holding an
+    // object keeps holding it).
+    let last = samples.last().map_or((first, false), |s| (s.position, s.tool_down));
+    samples.extend(std::iter::repeat_n(rest(last.0, last.1), settle));
     for (k, s) in samples.iter_mut().enumerate() {
         s.t = k as f64 * dt;
     }
@@ -213,6 +215,39 @@ pub fn arc_segments(
         sweep_rad: sweep_deg.to_radians(),
     };
     Ok(vec![Segment::line(start, arc.start(), false), Segment { shape: arc, tool_down: true, duration_s: None }])
+}
+
+/// SET3, picking the object up: from `start` through the approach points to above the
+/// object, down onto it, a dwell while the gripper closes, back up through the approach
+/// points in reverse and out to the lift point, a last dwell. The segments' `tool_down` is the gripper: closed from the dwell
+/// on. (The container's walls are checked on the result by `scene::check_scene`.)
+pub fn grasp_segments(gripper: &GripperConfig, start: Vector3<f64>) -> Vec<Segment> {
+    let object = Vector3::from(gripper.object_position_m);
+    let above = object + Vector3::new(0.0, 0.0, gripper.approach_height_m);
+    let lift = Vector3::from(gripper.lift_to_m);
+    let dwell = |p: Vector3<f64>, seconds: f64| Segment { shape: Shape::Line { from: p, to: p }, tool_down: true, duration_s: Some(seconds) };
+    let mut segments = Vec::new();
+    let mut at = start;
+    for via in &gripper.approach_via_m {
+        let p = Vector3::from(*via);
+        segments.push(Segment::line(at, p, false));
+        at = p;
+    }
+    segments.push(Segment::line(at, above, false));
+    segments.push(Segment::line(above, object, false));
+    // The jaws close in close_time_s; 0.2 s more so that they have, before lifting.
+    segments.push(dwell(object, gripper.close_time_s + 0.2));
+    segments.push(Segment::line(object, above, true));
+    at = above;
+    for via in gripper.approach_via_m.iter().rev() {
+        let p = Vector3::from(*via);
+        segments.push(Segment::line(at, p, true));
+        at = p;
+    }
+    segments.push(Segment::line(at, lift, true));
+    segments.push(dwell(lift, 0.5));
+    segments.retain(|s| s.shape.length() > 1e-12 || s.duration_s.is_some());
+    segments
 }
 
 /// Waypoints from a CSV (header `x,y,z[,tool_down][,t]`) or TOML (`[[waypoint]]` with the

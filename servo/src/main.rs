@@ -11,7 +11,7 @@ use cdhrm_servo::{FaultMonitor, Pid};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
+use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox, Wakeup, SPIN_LEAD};
 use cdhrm_shared::{
     fault, ActiveCount, ActuatorCommand, CableSetpoint, Config, ProcessKind, ProcessState, SensorFeedback, ServoMode,
     ServoStatus, MAX_CABLES,
@@ -150,6 +150,9 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let mut hold: Option<[f64; MAX_CABLES]> = None;
     let mut resume: Option<Resume> = None;
     let mut last_command_tick: Option<u64> = None;
+    let mut gripper_close = false;
+    let mut last_sampled_ns: Option<u64> = None;
+    let period_ns = (config.clock.period_s() * 1e9).round() as u64;
     let resume_step = config.servo.resume_speed_m_s * dt;
     let mut monitor = FaultMonitor::new(config);
     let mut last_command = [0.0; MAX_CABLES];
@@ -169,6 +172,11 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         if args.run.lockstep {
             feedback_in.spin_wait(LOCKSTEP_SPIN, LOCKSTEP_FEEDBACK_WAIT)?;
         } else {
+            if let (Wakeup::Spin, Some(sampled)) = (args.run.wakeup, last_sampled_ns) {
+                // The next sample is due a period after the last: sleep until just before.
+                let due = sampled + period_ns;
+                cdhrm_shared::clock::sleep_until(due.saturating_sub(SPIN_LEAD.as_nanos() as u64));
+            }
             feedback_in.await_sample(args.run.wakeup, FEEDBACK_STALE)?;
         }
         let mut newest: Option<SensorFeedback> = None;
@@ -201,6 +209,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             continue;
         };
         let received_ns = monotonic_ns();
+        last_sampled_ns = Some(fb.sampled_ns);
         last_feedback = Instant::now();
         stale_reported = false;
         let tick = fb.tick;
@@ -221,6 +230,11 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         }
         let selected = setpoints.select(tick, config.servo.setpoint_stale_ticks);
         let chosen = selected.map(|(sp, _)| sp);
+        // The gripper follows the stream; a hold or a fault keeps it as it is (an object
+        // held is never dropped because a setpoint is late).
+        if let (Some(sp), None) = (&chosen, &hardware_fault) {
+            gripper_close = sp.gripper != 0;
+        }
 
         let measured = &fb.displacement[..cables];
         if last_command_tick.is_none() {
@@ -297,7 +311,8 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             servo_published_ns: 0,
             cable_count: cables as u32,
             rearm: u8::from(args.rearm && fb.watchdog_expired != 0),
-            _pad: [0; 3],
+            gripper: u8::from(gripper_close),
+            _pad: [0; 2],
             set_value_v: [0.0; MAX_CABLES],
             enable: [0; MAX_CABLES],
         };

@@ -18,6 +18,8 @@ pub struct Config {
     pub planner: PlannerConfig,
     pub board: BoardConfig,
     pub mechanics: MechanicsConfig,
+    pub gripper: GripperConfig,
+    pub container: ContainerConfig,
 }
 
 /// The DAQ's hardware sample clock: the one clock of the system.
@@ -226,6 +228,20 @@ pub struct MechanicsConfig {
     /// Highest tension a cable may carry, N (estimate: a 1 mm steel rope is rated for
     /// several times this).
     pub max_tension_n: f64,
+    /// Axial stiffness EA of a cable, N (estimate: 1 mm 7x19 stainless rope, ~0.4 mm² of
+    /// steel at an effective 100 GPa). A cable of length L stretches T·L/EA.
+    pub cable_axial_stiffness_n: f64,
+    /// Cable from the slider to the base plate, m (estimate), added to the arm-side
+    /// length of every cable when it stretches.
+    pub cable_run_m: f64,
+    /// Outer diameter of a link and its drag coefficient across its axis (estimates:
+    /// tube of the hole circle plus walls; a cylinder in cross-flow).
+    pub link_diameter_m: f64,
+    pub drag_coefficient: f64,
+    /// The solver adds each cable's predicted stretch to its setpoint (the statics at the
+    /// desired pose, with the payload the gripper holds), so the arm-side lengths, not
+    /// only the sliders, follow the plan.
+    pub compensate_stretch: bool,
 }
 
 impl Default for MechanicsConfig {
@@ -239,7 +255,78 @@ impl Default for MechanicsConfig {
             gravity_m_s2: [0.0, 0.0, -9.81],
             min_tension_n: 40.0,
             max_tension_n: 400.0,
+            cable_axial_stiffness_n: 40_000.0,
+            cable_run_m: 0.3,
+            link_diameter_m: 0.08,
+            drag_coefficient: 1.2,
+            compensate_stretch: true,
         }
+    }
+}
+
+/// A gripper at the end-effector and the object it is to pick (SET3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GripperConfig {
+    /// Whether the arm carries a gripper (and the scene an object).
+    pub present: bool,
+    /// Time from fully open to closed, s (estimate).
+    pub close_time_s: f64,
+    /// The gripper closes on the object when its centre is within this of the
+    /// end-effector, m: the grasp success criterion.
+    pub grasp_tolerance_m: f64,
+    /// Where the object rests, m (base frame), its mass and volume.
+    pub object_position_m: [f64; 3],
+    pub object_mass_kg: f64,
+    pub object_volume_m3: f64,
+    /// How far above the object the approach starts, and where it is lifted to, m.
+    pub approach_height_m: f64,
+    pub lift_to_m: [f64; 3],
+    /// Points the end-effector passes on its way from the start to above the object (and
+    /// back, after the grasp), m: the default bends the arm down inside the far wall.
+    pub approach_via_m: Vec<[f64; 3]>,
+}
+
+impl Default for GripperConfig {
+    fn default() -> Self {
+        Self {
+            present: false,
+            close_time_s: 0.3,
+            grasp_tolerance_m: 0.01,
+            object_position_m: [0.45, 0.0, -0.41],
+            object_mass_kg: 0.1,
+            object_volume_m3: 4e-5,
+            approach_height_m: 0.06,
+            lift_to_m: [0.64, 0.0, 0.05],
+            approach_via_m: vec![[0.62, 0.0, -0.05], [0.55, 0.0, -0.25]],
+        }
+    }
+}
+
+impl GripperConfig {
+    /// Weight less buoyancy of the object, N along gravity's direction, in `mechanics`'s fluid.
+    pub fn object_wet_weight(&self, mechanics: &MechanicsConfig) -> [f64; 3] {
+        mechanics.gravity_m_s2.map(|g| g * (self.object_mass_kg - mechanics.fluid_density_kg_m3 * self.object_volume_m3))
+    }
+}
+
+/// The water container (SET3): an open-topped box below the arm's base (the base sits 5
+/// cm above the rim, 10 cm behind the wall at x = `min_m.x`; the straight arm reaches out
+/// over the water and bends down into it). Its far and side walls and its floor are obstacles: below the rim
+/// every link must keep `clearance_m` (a tube's radius and a margin) from them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContainerConfig {
+    pub present: bool,
+    /// Inner corners, m (base frame): the paper's 60 x 40 x 40 cm container.
+    pub min_m: [f64; 3],
+    pub max_m: [f64; 3],
+    pub clearance_m: f64,
+}
+
+impl Default for ContainerConfig {
+    fn default() -> Self {
+        Self { present: false, min_m: [0.1, -0.2, -0.45], max_m: [0.7, 0.2, -0.05], clearance_m: 0.045 }
     }
 }
 
@@ -438,6 +525,12 @@ impl Config {
             ("planner.max_jerk_m_s3", self.planner.max_jerk_m_s3),
             ("board.distance_m", self.board.distance_m),
             ("board.letter_height_m", self.board.letter_height_m),
+            ("mechanics.cable_axial_stiffness_n", self.mechanics.cable_axial_stiffness_n),
+            ("mechanics.cable_run_m", self.mechanics.cable_run_m),
+            ("mechanics.link_diameter_m", self.mechanics.link_diameter_m),
+            ("gripper.close_time_s", self.gripper.close_time_s),
+            ("gripper.grasp_tolerance_m", self.gripper.grasp_tolerance_m),
+            ("gripper.approach_height_m", self.gripper.approach_height_m),
         ];
         for (field, value) in positive {
             if !value.is_finite() || value <= 0.0 {
@@ -459,6 +552,10 @@ impl Config {
             ("mechanics.payload_mass_kg", self.mechanics.payload_mass_kg),
             ("mechanics.payload_volume_m3", self.mechanics.payload_volume_m3),
             ("mechanics.fluid_density_kg_m3", self.mechanics.fluid_density_kg_m3),
+            ("mechanics.drag_coefficient", self.mechanics.drag_coefficient),
+            ("gripper.object_mass_kg", self.gripper.object_mass_kg),
+            ("gripper.object_volume_m3", self.gripper.object_volume_m3),
+            ("container.clearance_m", self.container.clearance_m),
         ];
         for (field, value) in non_negative {
             if !value.is_finite() || value < 0.0 {
@@ -468,6 +565,25 @@ impl Config {
         for (axis, g) in ["x", "y", "z"].iter().zip(self.mechanics.gravity_m_s2) {
             if !g.is_finite() {
                 errors.push(FieldError::new(format!("mechanics.gravity_m_s2.{axis}"), g, "must be finite"));
+            }
+        }
+        for (name, v) in [
+            ("gripper.object_position_m", self.gripper.object_position_m),
+            ("gripper.lift_to_m", self.gripper.lift_to_m),
+            ("gripper.approach_via_m", self.gripper.approach_via_m.first().copied().unwrap_or_default()),
+            ("container.min_m", self.container.min_m),
+            ("container.max_m", self.container.max_m),
+        ] {
+            for (axis, x) in ["x", "y", "z"].iter().zip(v) {
+                if !x.is_finite() {
+                    errors.push(FieldError::new(format!("{name}.{axis}"), x, "must be finite"));
+                }
+            }
+        }
+        for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+            let (lo, hi) = (self.container.min_m[k], self.container.max_m[k]);
+            if lo.is_finite() && hi.is_finite() && lo >= hi {
+                errors.push(FieldError::new(format!("container.max_m.{axis}"), hi, format!("must be above container.min_m.{axis} = {lo}")));
             }
         }
         let m = &self.mechanics;

@@ -52,7 +52,10 @@ pub struct TaskSetpoint {
     pub tool_down: u8,
     /// 1 on the trajectory's last setpoint.
     pub last: u8,
-    pub _pad: [u8; 5],
+    /// Gripper command: 1 close, 0 open (its own channel, carried with the motion so
+    /// it acts at its tick).
+    pub gripper: u8,
+    pub _pad: [u8; 4],
     /// Index of this setpoint in its trajectory.
     pub sequence: u64,
 }
@@ -84,7 +87,9 @@ pub struct CableSetpoint {
     pub last: u8,
     /// 1 when the rate limit cut this step short.
     pub rate_limited: u8,
-    pub _pad: [u8; 5],
+    /// Gripper command of the task point: 1 close, 0 open.
+    pub gripper: u8,
+    pub _pad: [u8; 4],
     /// Distance between the commanded and the reached task point, m.
     pub position_error: f64,
 }
@@ -103,7 +108,9 @@ pub struct ActuatorCommand {
     /// 1 asks the DAQ to re-arm an expired watchdog (sent only by a servo started to
     /// take over after one, with `--rearm`).
     pub rearm: u8,
-    pub _pad: [u8; 3],
+    /// The gripper's digital output: 1 close, 0 open.
+    pub gripper: u8,
+    pub _pad: [u8; 2],
     /// ESCON speed set value at the DAQ analog output, V (±10 V range).
     pub set_value_v: [f64; MAX_CABLES],
     /// Drive enable line per cable: 1 enabled, 0 disabled.
@@ -125,7 +132,9 @@ pub struct SensorFeedback {
     /// 1 when the DAQ itself ran this tick late (descheduled): the tick before it gave
     /// the servo no chance to answer and does not count toward the watchdog.
     pub clock_overrun: u8,
-    pub _pad: [u8; 2],
+    /// The gripper's "closed" digital input.
+    pub gripper_closed: u8,
+    pub _pad: [u8; 1],
     /// Raw LM10 counts after 4X quadrature decoding.
     pub encoder_counts: [i64; MAX_CABLES],
     /// Measured cable (slider) displacement from the straight pose, m.
@@ -256,6 +265,12 @@ pub struct SimTruth {
     pub applied_tick: u64,
     pub applied_ns: u64,
     pub plant_step_ns: u64,
+    /// The simulated object (SET3): where it is, m, and whether the gripper holds it
+    /// (1) or not (0); `object_present` 0 when the scenario has none.
+    pub object_position: [f64; 3],
+    pub object_grasped: u8,
+    pub object_present: u8,
+    pub _pad: [u8; 6],
 }
 
 /// Which process a Health sample comes from.
@@ -353,7 +368,8 @@ impl SensorFeedback {
             cable_count: 0,
             watchdog_expired: 0,
             clock_overrun: 0,
-            _pad: [0; 2],
+            gripper_closed: 0,
+            _pad: [0; 1],
             encoder_counts: [0; MAX_CABLES],
             displacement: [0.0; MAX_CABLES],
             drive_enabled: [0; MAX_CABLES],
@@ -372,7 +388,8 @@ impl ActuatorCommand {
             servo_published_ns: 0,
             cable_count: 0,
             rearm: 0,
-            _pad: [0; 3],
+            gripper: 0,
+            _pad: [0; 2],
             set_value_v: [0.0; MAX_CABLES],
             enable: [0; MAX_CABLES],
         }
@@ -395,7 +412,8 @@ impl CableSetpoint {
             reachable: 1,
             last: 0,
             rate_limited: 0,
-            _pad: [0; 5],
+            gripper: 0,
+            _pad: [0; 4],
             position_error: 0.0,
         }
     }
@@ -416,7 +434,7 @@ const _: () = {
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
-    payload::<SimTruth>(24 + 32 * MAX_CABLES + 8 * MAX_ANGLES + 48);
+    payload::<SimTruth>(24 + 32 * MAX_CABLES + 8 * MAX_ANGLES + 48 + 32);
 };
 
 #[cfg(test)]

@@ -103,6 +103,13 @@ fn open_event_named(
         .map_err(|e| err(&format!("open event {}", topic.as_str()), e))
 }
 
+/// Longest a spin wake-up polls before it blocks on the event.
+pub const SPIN_WINDOW: Duration = Duration::from_micros(300);
+/// Polling step of a deadline-keeping wait ([`Inbox::await_until`]).
+pub const POLL_STEP: Duration = Duration::from_micros(20);
+/// How long before a sample is due a spinning process wakes from its sleep to poll.
+pub const SPIN_LEAD: Duration = Duration::from_micros(60);
+
 /// How a control process waits for its next sample: blocking on the topic's iceoryx2
 /// event (a futex wake-up, the default), or polling the subscriber (the lowest latency,
 /// a core's worth of CPU).
@@ -256,18 +263,46 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         match wakeup {
             Wakeup::Event => self.wait(timeout),
             Wakeup::Spin => {
-                let until = std::time::Instant::now() + timeout;
+                // Poll for at most SPIN_WINDOW, then block: a real-time process that
+                // never sleeps would be throttled by the kernel (95% RT budget: a 50 ms
+                // stall every second), so callers sleep until just before a sample is due.
+                let start = std::time::Instant::now();
+                let spin = timeout.min(SPIN_WINDOW);
                 loop {
                     if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
                         return Ok(true);
                     }
-                    if std::time::Instant::now() >= until || STOP_REQUESTED.load(Ordering::Relaxed) {
-                        return Ok(false);
+                    if start.elapsed() >= spin || STOP_REQUESTED.load(Ordering::Relaxed) {
+                        break;
                     }
                     // Let a process of the same real-time priority on this core run
-                    // (hal-sim and the servo share CPU 1): a pure spin would starve it.
+                    // (hal-sim and the servo share CPU 1).
                     std::thread::yield_now();
                 }
+                self.wait(timeout.saturating_sub(start.elapsed()))
+            }
+        }
+    }
+
+    /// Wait for a sample until `deadline_ns` (CLOCK_MONOTONIC), keeping the deadline to
+    /// the microsecond: true when one is pending. iceoryx2's listener timeout rides on a
+    /// socket receive timeout (jiffy-grained: it overshoots by up to milliseconds), so a
+    /// process with a hard deadline polls instead: every POLL_STEP on the high-resolution
+    /// clock (event), or busily for SPIN_WINDOW first (spin).
+    pub fn await_until(&self, wakeup: Wakeup, deadline_ns: u64) -> Result<bool, Error> {
+        let start = crate::clock::monotonic_ns();
+        loop {
+            if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
+                return Ok(true);
+            }
+            let now = crate::clock::monotonic_ns();
+            if now >= deadline_ns || STOP_REQUESTED.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            if wakeup == Wakeup::Spin && now - start < SPIN_WINDOW.as_nanos() as u64 {
+                std::thread::yield_now();
+            } else {
+                crate::clock::sleep_until((now + POLL_STEP.as_nanos() as u64).min(deadline_ns));
             }
         }
     }

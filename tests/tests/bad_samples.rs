@@ -57,35 +57,13 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     sp.displacement[3] = f64::NAN;
     cable_out.send(&sp).unwrap();
     let feedback_out = Outbox::<SensorFeedback>::new(&n, &domain, Topic::SensorFeedback).unwrap();
-    let mut fb = SensorFeedback {
-        tick: u64::MAX / 2,
-        sampled_ns: 0,
-        published_ns: 0,
-        cable_count: 999,
-        watchdog_expired: 0,
-        clock_overrun: 0,
-        _pad: [0; 2],
-        encoder_counts: [0; MAX_CABLES],
-        displacement: [0.0; MAX_CABLES],
-        drive_enabled: [1; MAX_CABLES],
-        motor_current: [0.0; MAX_CABLES],
-    };
+    let mut fb = SensorFeedback { tick: u64::MAX / 2, cable_count: 999, drive_enabled: [1; MAX_CABLES], ..SensorFeedback::zeroed() };
     feedback_out.send(&fb).unwrap();
     fb.cable_count = 15;
     fb.displacement[0] = f64::INFINITY;
     feedback_out.send(&fb).unwrap();
     let command_out = Outbox::<ActuatorCommand>::new(&n, &domain, Topic::ActuatorCommand).unwrap();
-    let cmd = ActuatorCommand {
-        tick: 0,
-        sampled_ns: 0,
-        servo_received_ns: 0,
-        servo_published_ns: 0,
-        cable_count: 999,
-        rearm: 0,
-        _pad: [0; 3],
-        set_value_v: [f64::NAN; MAX_CABLES],
-        enable: [1; MAX_CABLES],
-    };
+    let cmd = ActuatorCommand { cable_count: 999, set_value_v: [f64::NAN; MAX_CABLES], enable: [1; MAX_CABLES], ..ActuatorCommand::zeroed() };
     command_out.send(&cmd).unwrap();
     let task_out = Outbox::<TaskSetpoint>::new(&n, &domain, Topic::TaskSetpoint).unwrap();
     task_out
@@ -98,7 +76,8 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
             has_direction: 0,
             tool_down: 0,
             last: 0,
-            _pad: [0; 5],
+            gripper: 0,
+            _pad: [0; 4],
             sequence: 0,
         })
         .unwrap();

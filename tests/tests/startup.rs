@@ -30,7 +30,7 @@ fn second_launch_in_a_live_domain_is_refused() {
 fn start_up_after_everything_was_sigkilled_cleans_up_and_runs() {
     let dir = scratch("crash");
     let domain = format!("test-crash-{}", std::process::id());
-    let run = RunArgs { domain: domain.clone(), config: None, lockstep: true };
+    let run = RunArgs { domain: domain.clone(), config: None, lockstep: true, wakeup: Default::default() };
     // A real hal-sim in the domain: wait (blocking, on its Health) until it is up, then
     // SIGKILL it, so its node and shared memory are left behind as after a crash.
     let watcher = node(&domain, "test-watcher").unwrap();

@@ -162,11 +162,10 @@ pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wak
                 }
                 continue;
             }
-            let now = monotonic_ns();
-            if now >= next || !keep_running(&node) {
+            // As hal-sim waits for its command: to the deadline, polling.
+            if !back.await_until(wakeup, next).map_err(e)? || !keep_running(&node) {
                 break;
             }
-            back.await_sample(wakeup, Duration::from_nanos(next - now)).map_err(e)?;
         }
         let now = monotonic_ns();
         if now > next + period / 2 {
@@ -177,16 +176,23 @@ pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wak
 }
 
 /// The pong side: answer every SensorFeedback with an ActuatorCommand, until stopped.
-pub fn pong(domain: &str, cables: usize, wakeup: Wakeup) -> Result<(), String> {
+pub fn pong(domain: &str, cables: usize, wakeup: Wakeup, rate_hz: u32) -> Result<(), String> {
     let e = |e: cdhrm_shared::transport::Error| e.to_string();
     let node = node(domain, "pong").map_err(e)?;
     let inbox = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback).map_err(e)?;
     let out = Outbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand).map_err(e)?;
     let mut cmd = ActuatorCommand::zeroed();
     cmd.cable_count = cables as u32;
+    let period = 1_000_000_000 / u64::from(rate_hz);
+    let mut last_ping: Option<u64> = None;
     while keep_running(&node) {
+        if let (Wakeup::Spin, Some(sent)) = (wakeup, last_ping) {
+            // As the servo does: sleep until just before the next ping is due.
+            sleep_until((sent + period).saturating_sub(cdhrm_shared::transport::SPIN_LEAD.as_nanos() as u64));
+        }
         inbox.await_sample(wakeup, Duration::from_millis(100)).map_err(e)?;
         while let Some(fb) = inbox.try_recv().map_err(e)? {
+            last_ping = (fb.sampled_ns > 0).then_some(fb.sampled_ns);
             cmd.tick = fb.tick;
             cmd.sampled_ns = fb.sampled_ns;
             out.send(&cmd).map_err(e)?;
@@ -233,7 +239,7 @@ pub fn compute_in_process(config: &Config, samples: usize) -> BTreeMap<&'static 
         for (p, ch) in positions.iter_mut().zip(&plant.channels) {
             *p = ch.position;
         }
-        let _ = arm.update(&positions, &broken);
+        let _ = arm.update(&positions, &broken, false, dt);
         plant.set_tensions(&arm.tension);
         plant.step(&volts, &enabled, dt);
         plant_ns.push(monotonic_ns() - t0);
@@ -491,7 +497,17 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     let cables_arg = cables.to_string();
     let mut pong = spawn_helper(
         &[
-            vec!["pong".to_string(), "--domain".into(), domain.clone(), "--cables".into(), cables_arg.clone(), "--wakeup".into(), case.wakeup.into()],
+            vec![
+                "pong".to_string(),
+                "--domain".into(),
+                domain.clone(),
+                "--cables".into(),
+                cables_arg.clone(),
+                "--wakeup".into(),
+                case.wakeup.into(),
+                "--rate".into(),
+                rate.clone(),
+            ],
             rt_args(),
         ]
         .concat(),

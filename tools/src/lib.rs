@@ -5,3 +5,4 @@ pub mod bench;
 pub mod faults;
 pub mod log;
 pub mod report;
+pub mod scenario;

@@ -56,6 +56,8 @@ pub enum Record {
         applied_tick: u64,
         applied_ns: u64,
         plant_step_ns: u64,
+        /// The scene's object (SET3), when there is one: where, and whether held.
+        object: Option<([f64; 3], bool)>,
     },
     Command { tick: u64, sampled_ns: u64, received_ns: u64, published_ns: u64, volts: Vec<f64>, enable: Vec<u8> },
     Status {
@@ -130,6 +132,7 @@ impl From<&SimTruth> for Record {
             applied_tick: s.applied_tick,
             applied_ns: s.applied_ns,
             plant_step_ns: s.plant_step_ns,
+            object: (s.object_present != 0).then_some((s.object_position, s.object_grasped != 0)),
         }
     }
 }

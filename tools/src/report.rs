@@ -55,6 +55,11 @@ pub struct Summary {
     pub tension_max_n: Vec<f64>,
     /// Largest motor current magnitude over the task, A.
     pub peak_motor_current_a: f64,
+    /// The object (SET3): where it ended, whether the gripper held it then, and whether
+    /// it ended above the container's rim.
+    pub object_final_position_m: Option<[f64; 3]>,
+    pub object_grasped_at_end: Option<bool>,
+    pub object_lifted_out: Option<bool>,
 }
 
 #[derive(Default)]
@@ -69,6 +74,7 @@ struct Tick {
     truth_position: Option<[f64; 3]>,
     tension: Option<Vec<f64>>,
     current: Option<Vec<f64>>,
+    object: Option<([f64; 3], bool)>,
     task: Option<([f64; 3], [f64; 3], bool)>,
     angles: Option<Vec<f64>>,
     estimate: Option<[f64; 3]>,
@@ -138,8 +144,9 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
                 e.mode = Some(*mode);
             }
             Record::Command { tick, volts, .. } => ticks.entry(*tick).or_default().volts = Some(volts.clone()),
-            Record::Truth { tick, displacement, position, tension, current, .. } => {
+            Record::Truth { tick, displacement, position, tension, current, object, .. } => {
                 let e = ticks.entry(*tick).or_default();
+                e.object = *object;
                 e.truth = Some(displacement.clone());
                 e.truth_position = Some(*position);
                 e.tension = Some(tension.clone());
@@ -236,13 +243,18 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         ee_error_estimate_rms_m: rms(estimate_errors.iter().copied()),
         ee_error_estimate_max_m: estimate_errors.iter().copied().fold(0.0, f64::max),
         estimate_vs_truth_rms_m: rms(estimate_vs_truth.iter().copied()),
-        load_kg: config.mechanics.payload_mass_kg,
+        // The payload, and the object once the gripper holds it (SET3).
+        load_kg: config.mechanics.payload_mass_kg
+            + if ticks.values().any(|t| t.object.is_some_and(|o| o.1)) { config.gripper.object_mass_kg } else { 0.0 },
         tension_min_n: (0..cables)
             .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(f64::INFINITY, f64::min))
             .collect(),
         tension_max_n: (0..cables)
             .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(0.0, f64::max))
             .collect(),
+        object_final_position_m: ticks.values().rev().find_map(|t| t.object).map(|o| o.0),
+        object_grasped_at_end: ticks.values().rev().find_map(|t| t.object).map(|o| o.1),
+        object_lifted_out: ticks.values().rev().find_map(|t| t.object).map(|o| o.1 && o.0[2] > config.container.max_m[2]),
         peak_motor_current_a: window
             .iter()
             .filter_map(|t| t.current.as_ref())
@@ -264,13 +276,16 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     let _ = writeln!(md, "# cdhrm run report\n");
     let _ = writeln!(
         md,
-        "Board writing of \"{}\", {} joints / {} cables, {} mode, clock {} Hz. Simulated hardware (hal-sim), \
-         servo gains Kp = {}, Kc = {}, Kd = {}, speed feed-forward {}.\n",
-        config.board.text,
+        "{}, {} joints / {} cables, {} mode, clock {} Hz, in {} ({} kg/m³), load {} kg. Simulated hardware \
+         (hal-sim), servo gains Kp = {}, Kc = {}, Kd = {}, speed feed-forward {}.\n",
+        if config.gripper.present { "Grasping the object".to_string() } else { format!("Board writing of \"{}\"", config.board.text) },
         s.joints,
         s.cables,
         s.mode,
         config.clock.rate_hz,
+        if config.mechanics.fluid_density_kg_m3 > 100.0 { "water" } else { "air" },
+        config.mechanics.fluid_density_kg_m3,
+        config.mechanics.payload_mass_kg,
         config.servo.kp,
         config.servo.kc,
         config.servo.kd,
@@ -317,6 +332,18 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
         let _ = writeln!(md, "| {} | {} | {} | {} |", k + 1, cell(3 * k), cell(3 * k + 1), cell(3 * k + 2));
     }
     let _ = writeln!(md, "\nPeak motor current {:.2} A (drive limit {} A).\n", s.peak_motor_current_a, config.hardware.drive_current_limit_a);
+    if let (Some(p), Some(held), Some(out)) = (s.object_final_position_m, s.object_grasped_at_end, s.object_lifted_out) {
+        let _ = writeln!(
+            md,
+            "## Grasp\n\nObject at the end: [{:.3}, {:.3}, {:.3}] m, {}; {} (rim at z = {} m).\n",
+            p[0],
+            p[1],
+            p[2],
+            if held { "held by the gripper" } else { "not held" },
+            if out { "lifted out of the container" } else { "not out of the container" },
+            config.container.max_m[2]
+        );
+    }
     let _ = writeln!(md, "## Plots\n");
     for (file, title) in [
         ("path.svg", "Desired vs practical writing path on the board (Figure 7)"),
@@ -528,4 +555,63 @@ impl RgbTuple for RGBAColor {
         let blend = |c: u8| (f64::from(c) * a + 255.0 * (1.0 - a)) as u8;
         RGBColor(blend(self.0), blend(self.1), blend(self.2))
     }
+}
+
+/// The experiment sets side by side: the paper's Table 3 layout (RMSE per joint, one
+/// column per set) and Table 4 beside the paper's rows, from each run's summary.json.
+pub fn compare_sets(runs: &[(crate::scenario::Scenario, std::path::PathBuf)], out: &Path) -> Result<(), String> {
+    let mut sets = Vec::new();
+    for (set, dir) in runs {
+        let text = std::fs::read_to_string(dir.join("summary.json")).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let s: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", dir.display()))?;
+        sets.push((set.name().to_uppercase(), s));
+    }
+    let um = |v: &serde_json::Value| v.as_f64().map_or("—".to_string(), |m| format!("{:.2}", m * 1e6));
+    let mut md = String::from("# The experiment sets side by side\n\nLockstep or real time as launched; each set's own report is in its directory.\n\n");
+    md.push_str("## Table 3: RMSE of cable displacement per joint\n\nIn µm = the paper's 1e-4 cm (the paper: 7.45 to 54.68 across joints and sets).\n\n| joint |");
+    for (name, _) in &sets {
+        md.push_str(&format!(" {name} |"));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---|".repeat(sets.len()));
+    md.push('\n');
+    let joints = sets.first().and_then(|(_, s)| s["per_joint_rmse_m"].as_array().map(Vec::len)).unwrap_or(0);
+    for k in 0..joints {
+        md.push_str(&format!("| {} |", k + 1));
+        for (_, s) in &sets {
+            md.push_str(&format!(" {} |", um(&s["per_joint_rmse_m"][k])));
+        }
+        md.push('\n');
+    }
+    md.push_str("| worst cable |");
+    for (_, s) in &sets {
+        md.push_str(&format!(" {} |", um(&s["max_cable_rmse_m"])));
+    }
+    md.push_str("\n\n## Table 4 and the true end-effector error\n\n| | load | peak EE speed | peak EE acceleration | tracking error (% of cable length) | EE error truth vs desired, RMS / max | tensions | grasp |\n|---|---|---|---|---|---|---|---|\n");
+    for (name, s) in &sets {
+        let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+        let least = s["tension_min_n"].as_array().map_or(f64::NAN, |v| v.iter().filter_map(|x| x.as_f64()).fold(f64::INFINITY, f64::min));
+        let most = s["tension_max_n"].as_array().map_or(f64::NAN, |v| v.iter().filter_map(|x| x.as_f64()).fold(0.0, f64::max));
+        let grasp = match (s["object_grasped_at_end"].as_bool(), s["object_lifted_out"].as_bool()) {
+            (Some(held), Some(out)) => format!("{}, {}", if held { "held" } else { "not held" }, if out { "lifted out" } else { "not out" }),
+            _ => "—".into(),
+        };
+        md.push_str(&format!(
+            "| {name} | {:.1} kg | {:.3} m/s | {:.2} m/s² | {:.4} % | {:.1} / {:.1} µm | {least:.0}–{most:.0} N | {grasp} |\n",
+            f("load_kg"),
+            f("peak_ee_speed_m_s"),
+            f("peak_ee_accel_m_s2"),
+            f("tracking_error_percent_of_cable_length"),
+            f("ee_error_truth_rms_m") * 1e6,
+            f("ee_error_truth_max_m") * 1e6,
+        ));
+    }
+    md.push_str("| paper, this CDHRM | 0.5 kg | ≤ 0.086 m/s | ≤ 0.43 m/s² | ≤ 0.011 % (cable length) | — | — | grasped |\n");
+    md.push_str("| paper [50] | 2.5 kg | ≥ 0.25 m/s | ≥ 0.05 m/s² | ≤ 10 % (cable tension) | | | |\n");
+    md.push_str("| paper [51] | 0.5 kg | ≤ 0.016 m/s | — | ≤ 2 % (end trajectory) | | | |\n");
+    if let (Some((_, s1)), Some((_, s2))) = (sets.iter().find(|(n, _)| n == "SET1"), sets.iter().find(|(n, _)| n == "SET2")) {
+        let ratio = s2["max_cable_rmse_m"].as_f64().unwrap_or(f64::NAN) / s1["max_cable_rmse_m"].as_f64().unwrap_or(f64::NAN);
+        md.push_str(&format!("\nSET2 / SET1 worst cable RMSE: {ratio:.2} (target ≤ 1.5: the load has little effect on the slider loop).\n"));
+    }
+    std::fs::write(out, md).map_err(|e| format!("{}: {e}", out.display()))
 }

@@ -80,6 +80,9 @@ enum Cmd {
         cables: usize,
         #[arg(long, value_enum)]
         wakeup: Wakeup,
+        /// The ping's rate, Hz (a spinning pong sleeps until just before each is due).
+        #[arg(long)]
+        rate: u32,
         #[command(flatten)]
         rt: Realtime,
     },
@@ -176,9 +179,9 @@ fn run(command: Cmd) -> Result<(), String> {
             let samples_ns = bench::ping(&domain, rate, seconds, cables, wakeup)?;
             HelperOutput { samples_ns, overruns: 0 }.write(&out)
         }
-        Cmd::Pong { domain, cables, wakeup, rt } => {
+        Cmd::Pong { domain, cables, wakeup, rate, rt } => {
             cdhrm_shared::process::apply_realtime("bench-pong", rt.rt_priority, rt.cpu);
-            bench::pong(&domain, cables, wakeup)
+            bench::pong(&domain, cables, wakeup, rate)
         }
     }
 }

@@ -14,6 +14,7 @@ use cdhrm_shared::process::init_logging;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox};
 use cdhrm_shared::{Config, Health, ProcessKind, ProcessState, SensorFeedback};
+use cdhrm_tools::scenario::Scenario;
 use clap::Parser;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -21,7 +22,7 @@ use std::process::{Child, Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
-#[derive(Parser)]
+#[derive(Parser, Clone)]
 #[command(name = "cdhrm-launch", version, about = "Run a task on the (simulated) arm and report it")]
 struct Args {
     /// Configuration TOML (default: the prototype writing "ZJU").
@@ -36,6 +37,11 @@ struct Args {
     /// Run waypoints from this CSV/TOML file instead of writing.
     #[arg(long)]
     waypoints: Option<PathBuf>,
+    /// One of the paper's experiments (on top of --config): board (in air), set1 (in
+    /// water), set2 (in water, 500 g load), set3 (grasp from the container), or all four
+    /// one after the other with a side-by-side report.
+    #[arg(long, value_enum)]
+    scenario: Option<Scenario>,
     /// Service-name domain (default: unique per launch).
     #[arg(long)]
     domain: Option<String>,
@@ -215,7 +221,40 @@ struct Proc {
 fn main() -> ExitCode {
     init_logging();
     let args = Args::parse();
+    if args.scenario == Some(Scenario::All) {
+        return ExitCode::from(run_all(&args));
+    }
     ExitCode::from(run(&args))
+}
+
+/// Every set, each a run of its own under `<runs>/<id>/<set>`, then `sets.md` beside them.
+fn run_all(args: &Args) -> u8 {
+    let id = args.run_id.clone().unwrap_or_else(default_run_id);
+    let dir = args.runs_dir.join(&id);
+    let mut worst = 0;
+    let mut runs = Vec::new();
+    for set in Scenario::SETS {
+        info!("scenario {}", set.name());
+        let mut one = args.clone();
+        one.scenario = Some(set);
+        one.runs_dir = dir.clone();
+        one.run_id = Some(set.name().into());
+        one.domain = args.domain.as_ref().map(|d| format!("{d}-{}", set.name()));
+        let code = run(&one);
+        if code != 0 {
+            warn!("scenario {} ended with exit code {code}", set.name());
+        }
+        worst = worst.max(code);
+        runs.push((set, dir.join(set.name())));
+    }
+    match cdhrm_tools::report::compare_sets(&runs, &dir.join("sets.md")) {
+        Ok(()) => info!("side-by-side report: {}", dir.join("sets.md").display()),
+        Err(e) => {
+            error!("side-by-side report: {e}");
+            worst = worst.max(EXIT_PROCESS_FAILED);
+        }
+    }
+    worst
 }
 
 fn run(args: &Args) -> u8 {
@@ -229,6 +268,9 @@ fn run(args: &Args) -> u8 {
         },
         None => Config::default(),
     };
+    if let Some(s) = args.scenario {
+        s.apply(&mut config);
+    }
     if let Some(t) = &args.text {
         config.board.text = t.clone();
     }
@@ -254,9 +296,10 @@ fn run(args: &Args) -> u8 {
         return EXIT_PROCESS_FAILED;
     }
     let domain = args.domain.clone().unwrap_or_else(|| format!("cdhrm-{}", std::process::id()));
-    let mut task_args: Vec<String> = match &args.waypoints {
-        Some(w) => vec!["waypoints".into(), w.display().to_string()],
-        None => vec!["write".into()],
+    let mut task_args: Vec<String> = match (&args.waypoints, args.scenario) {
+        (Some(w), _) => vec!["waypoints".into(), w.display().to_string()],
+        (None, Some(s)) => s.task(),
+        (None, None) => vec!["write".into()],
     };
 
     // Refuse a bad trajectory before anything starts (the arm starts straight).

@@ -6,7 +6,7 @@
 //! both and refuses non-finite input); an unreachable point sends the nearest reachable
 //! one flagged; no cable is asked to move faster than its slider can (rate limit).
 
-use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget};
+use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
@@ -46,6 +46,8 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
     let mut converter = Converter::new(&chain, config);
     let mut measured_angles: Option<Vec<f64>> = None;
     let mut load_solver = IkSolver::new(chain.clone());
+    let mut pose_stretch = config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten();
+    let mut gripper_closed = false;
     let cold_seed = vec![0.0; chain.angle_count()];
 
     let waitset = cdhrm_shared::transport::waitset()?;
@@ -75,7 +77,16 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
                 && f.displacement[..chain.cable_count()].iter().all(|d| d.is_finite())
         };
         if let Some(fb) = newest.filter(well_formed) {
-            let est = estimator.estimate(&chain, &fb.displacement[..chain.cable_count()]);
+            let measured = &fb.displacement[..chain.cable_count()];
+            let mut est = estimator.estimate(&chain, measured);
+            if let Some(model) = &mut pose_stretch {
+                // The sliders carry the stretch too: take it off (at the first estimate's
+                // pose, the gripper as last commanded) and estimate again.
+                if let Ok(s) = model.relative(&chain, &est.angles, gripper_closed) {
+                    let arm_side: Vec<f64> = measured.iter().zip(&s).map(|(m, s)| m - s).collect();
+                    est = estimator.estimate(&chain, &arm_side);
+                }
+            }
             let mut pose = PoseEstimate {
                 tick: fb.tick,
                 sampled_ns: fb.sampled_ns,
@@ -100,6 +111,7 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
 
         while let Some(task) = task_in.try_recv()? {
             let received_ns = monotonic_ns();
+            gripper_closed = task.gripper != 0;
             let seed = converter.previous_angles.clone().or_else(|| measured_angles.clone());
             for _ in 0..planning_load {
                 let target = IkTarget { position: Vector3::from(task.position), direction: None };
@@ -177,6 +189,9 @@ struct Converter {
     previous_angles: Option<Vec<f64>>,
     previous: Option<(u64, Vec<f64>)>,
     max_step_m_per_tick: f64,
+    /// With `mechanics.compensate_stretch`: the cables' predicted stretch, added to
+    /// every setpoint.
+    stretch: Option<StretchModel>,
 }
 
 impl Converter {
@@ -188,6 +203,7 @@ impl Converter {
             previous_angles: None,
             previous: None,
             max_step_m_per_tick: RATE_LIMIT_FRACTION * config.hardware.max_slider_speed_m_s() * config.clock.period_s(),
+            stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(chain, config).ok()).flatten(),
         }
     }
 
@@ -216,6 +232,13 @@ impl Converter {
         let cables = self.chain.cable_count();
         self.chain.frames_into(&solution.angles, &mut self.frames);
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
+        if let Some(model) = &mut self.stretch {
+            // The slider must pay out (or take in) the stretch as well.
+            let stretch = model.relative(&self.chain, &solution.angles, task.gripper != 0).map_err(|e| e.to_string())?;
+            for (d, s) in self.displacement.iter_mut().zip(stretch) {
+                *d += s;
+            }
+        }
 
         let mut sp = CableSetpoint::zeroed();
         sp.tick = task.tick;
@@ -225,6 +248,7 @@ impl Converter {
         sp.angle_count = self.chain.angle_count() as u32;
         sp.reachable = u8::from(solution.reachable);
         sp.last = task.last;
+        sp.gripper = task.gripper;
         sp.position_error = solution.position_error_m;
         sp.angles[..solution.angles.len()].copy_from_slice(&solution.angles);
         sp.displacement[..cables].copy_from_slice(&self.displacement);

@@ -1,0 +1,73 @@
+//! The paper's underwater experiment sets as lockstep scenarios of the real processes:
+//! each asserts its outcome (tracking within bounds, no slack cable, the grasp), and the
+//! physics checks refuse what the arm could not do before anything starts.
+
+use cdhrm_system_tests::{launch, scratch, summary};
+
+/// The paper's worst per-joint RMSE, 54.68e-4 cm.
+const PAPER_WORST_RMSE_M: f64 = 54.68e-6;
+const MIN_TENSION_N: f64 = 40.0;
+
+fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
+}
+
+/// Run a scenario in lockstep writing `text` (short, to keep the test quick).
+fn run(dir: &std::path::Path, scenario: &str, text: &str) -> serde_json::Value {
+    let out = launch(dir, scenario, &["--lockstep", "--scenario", scenario, "--text", text]);
+    assert!(out.status.success(), "{scenario}: {}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&dir.join(scenario));
+    for (r, t) in floats(&s["tension_min_n"]).iter().enumerate() {
+        assert!(*t >= MIN_TENSION_N - 1e-6, "{scenario}: cable {} went down to {t} N", r + 1);
+    }
+    assert!(s["max_cable_rmse_m"].as_f64().unwrap() < PAPER_WORST_RMSE_M, "{scenario}: {}", s["max_cable_rmse_m"]);
+    s
+}
+
+#[test]
+fn set2_load_barely_changes_the_cable_tracking_of_set1() {
+    let dir = scratch("sets12");
+    let set1 = run(&dir, "set1", "Z");
+    let set2 = run(&dir, "set2", "Z");
+    let (r1, r2) = (set1["max_cable_rmse_m"].as_f64().unwrap(), set2["max_cable_rmse_m"].as_f64().unwrap());
+    assert!(r2 <= 1.5 * r1, "SET2 worst cable {r2} m vs SET1 {r1} m");
+    assert_eq!(set2["load_kg"], 0.5);
+    // The load shows in the tensions: SET2's tightest cable carries more.
+    let most = |s: &serde_json::Value| floats(&s["tension_max_n"]).into_iter().fold(0.0, f64::max);
+    assert!(most(&set2) > most(&set1) + 5.0, "{} vs {}", most(&set2), most(&set1));
+}
+
+#[test]
+fn set3_grasps_the_object_and_lifts_it_out_of_the_container() {
+    let dir = scratch("set3");
+    let s = run(&dir, "set3", "-");
+    assert_eq!(s["object_grasped_at_end"], true, "{s}");
+    assert_eq!(s["object_lifted_out"], true, "{s}");
+}
+
+#[test]
+fn what_the_arm_cannot_hold_or_reach_is_refused_before_anything_starts() {
+    let dir = scratch("refusals");
+    for (tag, toml, needle) in [
+        // 40 kg at the tip: more tension than a cable may carry.
+        ("heavy", "[mechanics]\npayload_mass_kg = 40.0\n", "above mechanics.max_tension_n"),
+        // A weaker drive cannot pull the loaded cables in.
+        ("weak", "[hardware]\ndrive_current_limit_a = 0.5\n[mechanics]\npayload_mass_kg = 0.5\n", "above hardware.drive_current_limit_a"),
+    ] {
+        let config = dir.join(format!("{tag}.toml"));
+        std::fs::write(&config, toml).unwrap();
+        // (No --scenario: a scenario's own fields, the payload among them, win over --config.)
+        let out = launch(&dir, tag, &["--lockstep", "--text", "Z", "--config", config.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(3), "{tag}: {}", String::from_utf8_lossy(&out.stderr));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle) && err.contains("cable "), "{tag}: {err}");
+        assert!(!dir.join(tag).join("log.bin").exists(), "{tag}: a process was started");
+    }
+    // An object beside the side wall: the arm would have to touch it to get there.
+    let config = dir.join("wall.toml");
+    std::fs::write(&config, "[gripper]\nobject_position_m = [0.32, 0.185, -0.41]\n").unwrap();
+    let out = launch(&dir, "wall", &["--lockstep", "--scenario", "set3", "--config", config.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("would touch a side wall"), "{err}");
+}
