@@ -324,7 +324,7 @@ impl Arm {
         // Water drag on each link's middle, against its velocity across the link's axis.
         let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
         let m = &self.mechanics;
-        let area = m.link_diameter_m * (self.chain.link_length() - 2.0 * (self.chain.link_length() - self.chain.tip_length()));
+        let area = m.link_diameter_m * self.chain.tube_length();
         let drag: Vec<nalgebra::Vector3<f64>> = match &self.previous_middles {
             Some(before) if dt > 0.0 => middles
                 .iter()

@@ -132,6 +132,14 @@ impl Chain {
     pub fn link_length(&self) -> f64 {
         2.0 * self.d + self.h
     }
+    /// One tube's length, H.
+    pub fn tube_length(&self) -> f64 {
+        self.h
+    }
+    /// Centre of a universal joint to either of its end plates, D.
+    pub fn joint_offset(&self) -> f64 {
+        self.d
+    }
     /// Last joint centre to the end-effector, D + H.
     pub fn tip_length(&self) -> f64 {
         self.d + self.h

@@ -207,10 +207,7 @@ pub fn link_middles(chain: &Chain, frames: &Frames) -> Vec<Vector3<f64>> {
 
 /// Distance from a joint centre to the middle of the link after it: D + H/2.
 fn link_middle(chain: &Chain) -> f64 {
-    // link_length = 2D + H and tip_length = D + H, so D = link − tip and H = 2·tip − link.
-    let d = chain.link_length() - chain.tip_length();
-    let h = 2.0 * chain.tip_length() - chain.link_length();
-    d + h / 2.0
+    chain.joint_offset() + chain.tube_length() / 2.0
 }
 
 /// Three tensions with A·t = need (A's columns `columns`), min(t) = `min_tension`.

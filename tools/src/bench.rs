@@ -315,8 +315,9 @@ pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32
         .args(["--wakeup", case.wakeup, "--planning-load", &planning_load.to_string()])
         .output()
         .map_err(|e| format!("cdhrm-launch: {e}"))?;
-    // 5: a watchdog trip ended the run; its stamps are still what this run did.
-    if !matches!(out.status.code(), Some(0) | Some(5)) {
+    // 5: a watchdog trip ended the run; 7: the launcher replaced a stalled servo. Both
+    // are what this run did (the trips are counted), so their stamps count too.
+    if !matches!(out.status.code(), Some(0) | Some(5) | Some(7)) {
         let err = String::from_utf8_lossy(&out.stderr);
         return Err(format!("pipeline run {id} failed ({}): {}", out.status, err.lines().last().unwrap_or("")));
     }

@@ -128,10 +128,16 @@ fn run(command: Cmd) -> Result<(), String> {
             }
             let soak = if soak_seconds > 0.0 {
                 eprintln!("soaking {soak_seconds} s at 1 kHz");
-                Some(bench::soak(soak_seconds, &work)?)
+                // A failed soak is a result too; it must not cost the cases measured.
+                Some(bench::soak(soak_seconds, &work).map_err(|e| {
+                    eprintln!("soak failed: {e}");
+                    e
+                }))
             } else {
                 None
             };
+            let soak_failed = soak.as_ref().and_then(|s| s.as_ref().err().cloned());
+            let soak = soak.and_then(Result::ok);
             let table = bench::markdown(&results);
             print!("{table}");
             let mut md = table.clone();
@@ -167,7 +173,7 @@ fn run(command: Cmd) -> Result<(), String> {
                 .map_err(|e| format!("{}: {e}", json.display()))?;
             std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
             eprintln!("wrote {} (and .md, .svg plots)", json.display());
-            Ok(())
+            soak_failed.map_or(Ok(()), |e| Err(format!("soak: {e}")))
         }
         Cmd::Timer { rate, seconds, out, rt } => {
             cdhrm_shared::process::apply_realtime("bench-timer", rt.rt_priority, rt.cpu);
