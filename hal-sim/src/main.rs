@@ -317,7 +317,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             volts.fill(0.0);
             enabled.fill(false);
         }
-        plant.step(&volts, &enabled, dt - held_for);
+        if held_for < dt {
+            plant.step(&volts, &enabled, dt - held_for);
+        }
         plant_step_ns = monotonic_ns() - step_started + arm_update_ns;
         health.sample.cycles += 1;
         tick += 1;

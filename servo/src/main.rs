@@ -149,7 +149,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let mut setpoints = Setpoints { queue: VecDeque::new(), newest_tick: None, first_tick: None, ended: None };
     let mut hold: Option<[f64; MAX_CABLES]> = None;
     let mut resume: Option<Resume> = None;
-    let mut last_command_tick: Option<u64> = None;
+    let mut started = false;
     let mut gripper_close = false;
     let mut last_sampled_ns: Option<u64> = None;
     let period_ns = (config.clock.period_s() * 1e9).round() as u64;
@@ -237,14 +237,14 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         }
 
         let measured = &fb.displacement[..cables];
-        if last_command_tick.is_none() {
+        if !started {
             // Starting (or restarted): the reference begins where the arm is, and a
             // stream already running is joined through the resume blend.
             let mut here = [0.0; MAX_CABLES];
             here[..cables].copy_from_slice(measured);
             hold = Some(here);
+            started = true;
         }
-        last_command_tick = Some(tick);
         let drives_commanded_on = enabled_ticks >= 2;
         if hardware_fault.is_none() {
             let found = monitor.check(

@@ -152,7 +152,8 @@ pub struct ServoStatus {
     pub tick: u64,
     pub sampled_ns: u64,
     pub servo_published_ns: u64,
-    /// Stamps of the cable setpoint the servo used this tick (0 when holding).
+    /// Stamps of the cable setpoint the servo used this tick (0 when holding): when the
+    /// planner and the solver published it, and when the servo took it from shared memory.
     pub setpoint_planner_published_ns: u64,
     pub setpoint_kinematics_published_ns: u64,
     pub setpoint_received_ns: u64,
