@@ -349,7 +349,7 @@ impl Arm {
             }
         }
         self.tensions.set_payload_load(payload);
-        let solved = self.tensions.solve_with(&self.chain, &self.angles, broken, &drag)?;
+        let solved = self.tensions.solve_in(&self.chain, &self.frames, broken, &drag)?;
         self.tension.copy_from_slice(&solved.tension);
         self.unheld_joints = solved.unheld_joints;
 
@@ -403,6 +403,14 @@ impl Watchdog {
             return true;
         }
         false
+    }
+
+    /// While expired, every output sits in its expiration state: drive disabled, 0 V.
+    pub fn gate(&self, volts: &mut [f64], enabled: &mut [bool]) {
+        if self.expired {
+            volts.fill(0.0);
+            enabled.fill(false);
+        }
     }
 
     pub fn rearm(&mut self) {

@@ -141,14 +141,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
                 sleep_until(next_ns);
                 next_ns += period_ns;
                 if watchdog.tick(false) {
-                    warn!(tick, "DAQ watchdog expired during the clock stall: drives disabled, outputs 0 V (latched)");
-                    health.sample.last_fault = cdhrm_shared::fault::WATCHDOG_EXPIRED;
-                    health.publish(ProcessState::Fault, tick)?;
+                    report_expiry(&mut health, tick, "during the clock stall")?;
                 }
-                if watchdog.expired {
-                    volts.fill(0.0);
-                    enabled.fill(false);
-                }
+                watchdog.gate(&mut volts, &mut enabled);
                 plant.step(&volts, &enabled, dt);
                 tick += 1;
                 continue;
@@ -309,14 +304,9 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         late = own_overrun;
         if !excused && watchdog.tick(fresh) {
             let servo = if cdhrm_shared::transport::process_alive(&args.run.domain, "servo") { "silent" } else { "dead" };
-            warn!(tick, "DAQ watchdog expired (servo {servo}): drives disabled, outputs 0 V (latched)");
-            health.sample.last_fault = cdhrm_shared::fault::WATCHDOG_EXPIRED;
-            health.publish(ProcessState::Fault, tick)?;
+            report_expiry(&mut health, tick, &format!("(servo {servo})"))?;
         }
-        if watchdog.expired {
-            volts.fill(0.0);
-            enabled.fill(false);
-        }
+        watchdog.gate(&mut volts, &mut enabled);
         if held_for < dt {
             plant.step(&volts, &enabled, dt - held_for);
         }
@@ -333,6 +323,13 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     Ok(())
 }
 
+
+/// Log and publish a watchdog expiry; `why` says what starved it.
+fn report_expiry(health: &mut HealthReporter, tick: u64, why: &str) -> Result<(), cdhrm_shared::transport::Error> {
+    warn!(tick, "DAQ watchdog expired {why}: drives disabled, outputs 0 V (latched)");
+    health.sample.last_fault = cdhrm_shared::fault::WATCHDOG_EXPIRED;
+    health.publish(ProcessState::Fault, tick)
+}
 
 /// Drain the command queue; the last valid command for `tick`, if any. Malformed
 /// samples (bad count, non-finite set values) are counted and dropped, never applied.

@@ -105,15 +105,34 @@ impl TensionModel {
         broken: &[bool],
         link_forces: &[Vector3<f64>],
     ) -> Result<Tensions, StaticsError> {
-        if q.iter().any(|v| !v.is_finite()) || !self.link_load.iter().chain(self.payload_load.iter()).all(|v| v.is_finite()) {
+        if q.iter().any(|v| !v.is_finite()) {
+            return Err(StaticsError::NotFinite);
+        }
+        let mut frames = std::mem::take(&mut self.frames);
+        chain.frames_into(q, &mut frames);
+        let solved = self.solve_in(chain, &frames, broken, link_forces);
+        self.frames = frames;
+        solved
+    }
+
+    /// As [`TensionModel::solve_with`], for the pose whose frames the caller already has
+    /// (`chain.frames_into`), so they are not computed twice.
+    pub fn solve_in(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        broken: &[bool],
+        link_forces: &[Vector3<f64>],
+    ) -> Result<Tensions, StaticsError> {
+        let finite = frames.trig.iter().flatten().chain(self.link_load.iter()).chain(self.payload_load.iter());
+        if !finite.into_iter().all(|v| v.is_finite()) {
             return Err(StaticsError::NotFinite);
         }
         let (n, angles, cables) = (chain.joints(), chain.angle_count(), chain.cable_count());
         assert_eq!(broken.len(), cables, "broken-cable mask length");
-        chain.frames_into(q, &mut self.frames);
         self.jacobian.resize(cables * angles, 0.0);
-        chain.cable_jacobian_from(&self.frames, &mut self.jacobian);
-        let joint_load = self.joint_loads(chain, link_forces);
+        chain.cable_jacobian_from(frames, &mut self.jacobian);
+        let joint_load = self.joint_loads(chain, frames, link_forces);
         let jac = |r: usize, m: usize| self.jacobian[r * angles + m];
 
         let mut tension = vec![0.0; cables];
@@ -161,8 +180,7 @@ impl TensionModel {
     }
 
     /// Q_m for every angle: the loads' moments about each joint centre along its axes.
-    fn joint_loads(&self, chain: &Chain, link_forces: &[Vector3<f64>]) -> Vec<f64> {
-        let f = &self.frames;
+    fn joint_loads(&self, chain: &Chain, f: &Frames, link_forces: &[Vector3<f64>]) -> Vec<f64> {
         let n = chain.joints();
         // Link j's load acts at its middle, D + H/2 beyond its joint centre.
         let link_mid = link_middles(chain, f);
@@ -239,6 +257,8 @@ pub struct StretchModel {
     tensions: TensionModel,
     frames: Frames,
     lengths: Vec<f64>,
+    /// No cable is broken in the prediction.
+    intact: Vec<bool>,
     at_zero: Vec<f64>,
     payload: Vector3<f64>,
     with_object: Vector3<f64>,
@@ -253,24 +273,38 @@ impl StretchModel {
             tensions: TensionModel::new(m),
             frames: Frames::default(),
             lengths: Vec::new(),
+            intact: Vec::new(),
             at_zero: Vec::new(),
             payload,
             with_object: payload + Vector3::from(config.gripper.object_wet_weight(m)),
         };
-        model.at_zero = model.total(chain, &vec![0.0; chain.angle_count()], false)?;
+        let straight = chain.frames(&vec![0.0; chain.angle_count()]);
+        model.at_zero = model.total(chain, &straight, false)?;
         Ok(model)
     }
 
-    fn total(&mut self, chain: &Chain, q: &[f64], holding_object: bool) -> Result<Vec<f64>, StaticsError> {
+    fn total(&mut self, chain: &Chain, frames: &Frames, holding_object: bool) -> Result<Vec<f64>, StaticsError> {
         self.tensions.set_payload_load(if holding_object { self.with_object } else { self.payload });
-        let t = self.tensions.solve(chain, q, &vec![false; chain.cable_count()])?;
-        chain.frames_into(q, &mut self.frames);
-        Ok(stretch(chain, &self.frames, &self.mechanics, &t.tension, &mut self.lengths))
+        self.intact.resize(chain.cable_count(), false);
+        let t = self.tensions.solve_in(chain, frames, &self.intact, &[])?;
+        Ok(stretch(chain, frames, &self.mechanics, &t.tension, &mut self.lengths))
     }
 
-    /// Stretch at `q` beyond the zero's, m per cable.
+    /// Stretch at angles `q` beyond the zero's, m per cable.
     pub fn relative(&mut self, chain: &Chain, q: &[f64], holding_object: bool) -> Result<Vec<f64>, StaticsError> {
-        let mut s = self.total(chain, q, holding_object)?;
+        if q.iter().any(|v| !v.is_finite()) {
+            return Err(StaticsError::NotFinite);
+        }
+        let mut frames = std::mem::take(&mut self.frames);
+        chain.frames_into(q, &mut frames);
+        let s = self.relative_in(chain, &frames, holding_object);
+        self.frames = frames;
+        s
+    }
+
+    /// As [`StretchModel::relative`], for a pose whose frames the caller already has.
+    pub fn relative_in(&mut self, chain: &Chain, frames: &Frames, holding_object: bool) -> Result<Vec<f64>, StaticsError> {
+        let mut s = self.total(chain, frames, holding_object)?;
         for (v, z) in s.iter_mut().zip(&self.at_zero) {
             *v -= z;
         }

@@ -163,7 +163,7 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
     })?;
-    let scene = cdhrm_planner::scene::check_scene(&traj, config, chain).map_err(|e| {
+    let scene = cdhrm_planner::scene::check_scene(&traj, &report.angles, config, chain).map_err(|e| {
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
     })?;

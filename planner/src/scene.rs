@@ -5,7 +5,7 @@
 
 use crate::trajectory::Trajectory;
 use cdhrm_kinematics::statics::link_middles;
-use cdhrm_kinematics::{Chain, IkSolver, IkTarget, TensionModel};
+use cdhrm_kinematics::{Chain, TensionModel};
 use cdhrm_shared::Config;
 use nalgebra::Vector3;
 
@@ -26,33 +26,27 @@ pub struct SceneReport {
     pub warnings: Vec<String>,
 }
 
-/// Check every sample of `traj`; `where_` names a sample in a refusal.
-pub fn check_scene(traj: &Trajectory, config: &Config, chain: &Chain) -> Result<SceneReport, String> {
-    let where_ = |k: usize| {
-        let s = &traj.samples[k];
-        format!("point {k} (t = {:.3} s, [{:.4}, {:.4}, {:.4}] m)", s.t, s.position.x, s.position.y, s.position.z)
-    };
+/// Check every sample of `traj` at its joint `angles` (one per sample, from the
+/// whole-trajectory check's IK).
+pub fn check_scene(traj: &Trajectory, angles: &[Vec<f64>], config: &Config, chain: &Chain) -> Result<SceneReport, String> {
+    let where_ = |k: usize| traj.point_name(k);
     let m = &config.mechanics;
     let hw = &config.hardware;
     let mut tensions = TensionModel::new(m);
     let payload = Vector3::from(m.payload_wet_weight());
     let with_object = payload + Vector3::from(config.gripper.object_wet_weight(m));
     let broken = vec![false; chain.cable_count()];
-    let mut solver = IkSolver::new(chain.clone());
-    let mut q = vec![0.0; chain.angle_count()];
     let mut report = SceneReport { least_tension_n: f64::INFINITY, ..Default::default() };
     let mut warned_tension = false;
     let mut warned_current = false;
     let pull_current = |t: f64| (hw.motor_coulomb_nm + (1.0 + hw.screw_friction_ratio) * t * hw.m_per_motor_rad()) / hw.motor_torque_constant_nm_a;
     let mut frames = cdhrm_kinematics::Frames::default();
-    for (k, sample) in traj.samples.iter().enumerate() {
-        if let Ok(s) = solver.solve(&IkTarget::position(sample.position), &q) {
-            q = s.angles;
-        }
+    for (k, (sample, q)) in traj.samples.iter().zip(angles).enumerate() {
         // The object weighs on the arm once the gripper has closed on it.
         let holding = config.gripper.present && sample.tool_down;
         tensions.set_payload_load(if holding { with_object } else { payload });
-        let t = tensions.solve(chain, &q, &broken).map_err(|e| format!("{}: {e}", where_(k)))?;
+        chain.frames_into(q, &mut frames);
+        let t = tensions.solve_in(chain, &frames, &broken, &[]).map_err(|e| format!("{}: {e}", where_(k)))?;
         let (cable, peak) = t.max();
         if peak > m.max_tension_n {
             return Err(format!(
@@ -86,7 +80,6 @@ pub fn check_scene(traj: &Trajectory, config: &Config, chain: &Chain) -> Result<
         }
         report.least_tension_n = report.least_tension_n.min(t.tension.iter().copied().fold(f64::INFINITY, f64::min));
         if config.container.present {
-            chain.frames_into(&q, &mut frames);
             let clearance = wall_clearance(config, chain, &frames).map_err(|wall| format!("{}: the arm would touch {wall}", where_(k)))?;
             report.least_wall_clearance_m = Some(report.least_wall_clearance_m.map_or(clearance, |c: f64| c.min(clearance)));
         }

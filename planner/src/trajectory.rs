@@ -92,6 +92,14 @@ pub struct Trajectory {
     pub samples: Vec<Sample>,
 }
 
+impl Trajectory {
+    /// Sample `k` as a refusal names it: index, time and position.
+    pub fn point_name(&self, k: usize) -> String {
+        let s = &self.samples[k];
+        format!("point {k} (t = {:.3} s, [{:.4}, {:.4}, {:.4}] m)", s.t, s.position.x, s.position.y, s.position.z)
+    }
+}
+
 /// Quintic rest-to-rest profile: (s/L, ds/dt·T/L, d²s/dt²·T²/L) at τ.
 fn quintic(tau: f64) -> (f64, f64, f64) {
     let (t2, t3) = (tau * tau, tau * tau * tau);
@@ -338,12 +346,15 @@ fn flag<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<bool>, D::Error
 use serde::Deserialize as _;
 
 /// What the whole-trajectory check found.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct CheckReport {
     pub peak_speed_m_s: f64,
     pub peak_accel_m_s2: f64,
     pub worst_ik_error_m: f64,
     pub duration_s: f64,
+    /// The joint angles of every sample, as the check's IK found them (warm-started as
+    /// the solver process will): what the scene check evaluates the statics at.
+    pub angles: Vec<Vec<f64>>,
 }
 
 /// The whole trajectory, checked before the first setpoint leaves: every sample finite,
@@ -352,10 +363,7 @@ pub struct CheckReport {
 /// names the first bad point.
 pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result<CheckReport, String> {
     let s = &traj.samples;
-    let where_ = |k: usize| {
-        let p = s[k].position;
-        format!("point {k} (t = {:.3} s, [{:.4}, {:.4}, {:.4}] m)", s[k].t, p.x, p.y, p.z)
-    };
+    let where_ = |k: usize| traj.point_name(k);
     for (k, sample) in s.iter().enumerate() {
         if !sample.position.iter().chain(sample.velocity.iter()).all(|v| v.is_finite()) {
             return Err(format!("{} is not finite", where_(k)));
@@ -381,6 +389,7 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
     let mut solver = IkSolver::new(chain.clone());
     let mut q = vec![0.0; chain.angle_count()];
     let mut worst = 0.0_f64;
+    let mut angles = Vec::with_capacity(s.len());
     for (k, sample) in s.iter().enumerate() {
         let solution = solver.solve(&IkTarget::position(sample.position), &q).map_err(|e| format!("{}: {e}", where_(k)))?;
         if !solution.reachable {
@@ -394,16 +403,19 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
                 ));
             }
             q = cold.angles;
+            angles.push(q.clone());
             continue;
         }
         worst = worst.max(solution.position_error_m);
         q = solution.angles;
+        angles.push(q.clone());
     }
     Ok(CheckReport {
         peak_speed_m_s: peak_v,
         peak_accel_m_s2: peak_a,
         worst_ik_error_m: worst,
         duration_s: s.last().map_or(0.0, |x| x.t),
+        angles,
     })
 }
 

@@ -238,21 +238,27 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         }
     }
 
+    /// Poll for a sample for up to `spin`, calling `pause` between polls; true when one
+    /// is pending (false also once a stop is requested).
+    fn poll_for(&self, spin: Duration, pause: fn()) -> Result<bool, Error> {
+        let until = std::time::Instant::now() + spin;
+        loop {
+            if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
+                return Ok(true);
+            }
+            if std::time::Instant::now() >= until || STOP_REQUESTED.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            pause();
+        }
+    }
+
     /// Like [`Inbox::wait`], but first polls for a sample for up to `spin` (a blocking
     /// wake-up costs tens of µs on a VM; a poll costs nanoseconds while a core is free).
     /// True when a sample is pending.
     pub fn spin_wait(&self, spin: Duration, timeout: Duration) -> Result<bool, Error> {
-        if !spin.is_zero() {
-            let until = std::time::Instant::now() + spin;
-            loop {
-                if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
-                    return Ok(true);
-                }
-                if std::time::Instant::now() >= until {
-                    break;
-                }
-                std::hint::spin_loop();
-            }
+        if !spin.is_zero() && self.poll_for(spin, std::hint::spin_loop)? {
+            return Ok(true);
         }
         self.wait(timeout)
     }
@@ -266,18 +272,11 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
                 // Poll for at most SPIN_WINDOW, then block: a real-time process that
                 // never sleeps would be throttled by the kernel (95% RT budget: a 50 ms
                 // stall every second), so callers sleep until just before a sample is due.
+                // Yielding between polls lets a process of the same real-time priority on
+                // this core run (hal-sim and the servo share CPU 1).
                 let start = std::time::Instant::now();
-                let spin = timeout.min(SPIN_WINDOW);
-                loop {
-                    if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
-                        return Ok(true);
-                    }
-                    if start.elapsed() >= spin || STOP_REQUESTED.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    // Let a process of the same real-time priority on this core run
-                    // (hal-sim and the servo share CPU 1).
-                    std::thread::yield_now();
+                if self.poll_for(timeout.min(SPIN_WINDOW), std::thread::yield_now)? {
+                    return Ok(true);
                 }
                 self.wait(timeout.saturating_sub(start.elapsed()))
             }
@@ -290,7 +289,12 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     /// process with a hard deadline polls instead: every POLL_STEP on the high-resolution
     /// clock (event), or busily for SPIN_WINDOW first (spin).
     pub fn await_until(&self, wakeup: Wakeup, deadline_ns: u64) -> Result<bool, Error> {
-        let start = crate::clock::monotonic_ns();
+        if wakeup == Wakeup::Spin {
+            let left = Duration::from_nanos(deadline_ns.saturating_sub(crate::clock::monotonic_ns()));
+            if self.poll_for(left.min(SPIN_WINDOW), std::thread::yield_now)? {
+                return Ok(true);
+            }
+        }
         loop {
             if self.subscriber.has_samples().map_err(|e| err("has_samples", e))? {
                 return Ok(true);
@@ -299,11 +303,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             if now >= deadline_ns || STOP_REQUESTED.load(Ordering::Relaxed) {
                 return Ok(false);
             }
-            if wakeup == Wakeup::Spin && now - start < SPIN_WINDOW.as_nanos() as u64 {
-                std::thread::yield_now();
-            } else {
-                crate::clock::sleep_until((now + POLL_STEP.as_nanos() as u64).min(deadline_ns));
-            }
+            crate::clock::sleep_until((now + POLL_STEP.as_nanos() as u64).min(deadline_ns));
         }
     }
 

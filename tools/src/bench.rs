@@ -63,19 +63,12 @@ pub fn percentiles(h: &Histogram<u64>) -> Percentiles {
 pub struct Case {
     pub rate_hz: u32,
     pub joints: usize,
+    /// `Wakeup::as_str` of the mechanism: what the processes' `--wakeup` takes.
     pub wakeup: &'static str,
     pub seconds: f64,
 }
 
 impl Case {
-    pub fn wakeup(&self) -> Wakeup {
-        if self.wakeup == "spin" {
-            Wakeup::Spin
-        } else {
-            Wakeup::Event
-        }
-    }
-
     /// The run configuration: the prototype with this case's joints and clock; the
     /// stream lead and the watchdog keep their durations (100 ms, 5 ms) at any rate.
     pub fn config(&self) -> Config {

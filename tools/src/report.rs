@@ -216,6 +216,8 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         _ => 0.0,
     };
     let simulated = stamps.len().saturating_sub(1) as f64 * dt;
+    // Where the scene's object (SET3) ended, and whether it was held then.
+    let final_object = ticks.values().rev().find_map(|t| t.object);
     let summary = Summary {
         mode: if log.header.lockstep { "lockstep".into() } else { "real time".into() },
         joints: config.arm.joints,
@@ -245,16 +247,16 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         estimate_vs_truth_rms_m: rms(estimate_vs_truth.iter().copied()),
         // The payload, and the object once the gripper holds it (SET3).
         load_kg: config.mechanics.payload_mass_kg
-            + if ticks.values().any(|t| t.object.is_some_and(|o| o.1)) { config.gripper.object_mass_kg } else { 0.0 },
+            + if ticks.values().any(|t| t.object.is_some_and(|(_, held)| held)) { config.gripper.object_mass_kg } else { 0.0 },
         tension_min_n: (0..cables)
             .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(f64::INFINITY, f64::min))
             .collect(),
         tension_max_n: (0..cables)
             .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(0.0, f64::max))
             .collect(),
-        object_final_position_m: ticks.values().rev().find_map(|t| t.object).map(|o| o.0),
-        object_grasped_at_end: ticks.values().rev().find_map(|t| t.object).map(|o| o.1),
-        object_lifted_out: ticks.values().rev().find_map(|t| t.object).map(|o| o.1 && o.0[2] > config.container.max_m[2]),
+        object_final_position_m: final_object.map(|(p, _)| p),
+        object_grasped_at_end: final_object.map(|(_, held)| held),
+        object_lifted_out: final_object.map(|(p, held)| held && p[2] > config.container.max_m[2]),
         peak_motor_current_a: window
             .iter()
             .filter_map(|t| t.current.as_ref())

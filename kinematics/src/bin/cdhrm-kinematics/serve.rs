@@ -234,7 +234,7 @@ impl Converter {
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
         if let Some(model) = &mut self.stretch {
             // The slider must pay out (or take in) the stretch as well.
-            let stretch = model.relative(&self.chain, &solution.angles, task.gripper != 0).map_err(|e| e.to_string())?;
+            let stretch = model.relative_in(&self.chain, &self.frames, task.gripper != 0).map_err(|e| e.to_string())?;
             for (d, s) in self.displacement.iter_mut().zip(stretch) {
                 *d += s;
             }
