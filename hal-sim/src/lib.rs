@@ -13,12 +13,12 @@
 //! * Encoder (LM10): counts = floor(x / resolution) after 4X decoding.
 //!
 //! The arm's links are rigid; its cables stretch under tension (EA per cable), so a
-//! slider's position is its cable's arm-side displacement plus the stretch: the true
-//! pose follows from the sliders less the stretch by the cables-to-joints estimate, and
-//! the tensions from the pose by the statics of `cdhrm_kinematics::statics` (weight,
-//! buoyancy, payload, water drag).
+//! slider's position is its cable's arm-side displacement less the stretch: the true
+//! pose, the tensions (statics of `cdhrm_kinematics::statics`: weight, buoyancy,
+//! payload, water drag) and each joint's pretension are solved together from the
+//! sliders every tick (see [`Arm`]).
 
-use cdhrm_kinematics::{CableEstimator, Chain, StaticsError, TensionModel};
+use cdhrm_kinematics::{Chain, StaticsError, TensionModel};
 use cdhrm_shared::config::HardwareConfig;
 use cdhrm_shared::Config;
 use std::f64::consts::TAU;
@@ -207,17 +207,32 @@ impl Plant {
     }
 }
 
-/// The arm the cables hold: its true pose from the sliders' true positions less each
-/// cable's stretch, the tensions that pose needs against weight, buoyancy and water
-/// drag, and the gripper with the object it may hold.
+/// The arm the cables hold, from the sliders' true positions.
+///
+/// Links are rigid and cables elastic: cable r, of arm-side length L_r and tension T_r,
+/// runs L_r + run from its slider and is T_r·(L_r + run)/EA longer than unloaded, so a
+/// slider at x_r holds its arm-side displacement at d_r(q) = x_r + s_r, s_r the stretch
+/// beyond the one at the encoders' zero (a slider must take in the stretch as well).
+/// The tensions are the statics' least-tension distribution for the pose plus, per
+/// joint, an extra pretension e_i along its unit null vector (pulling a joint's three
+/// cables alike bends nothing): three cables, two angles and one pretension per joint,
+/// three unknowns for three equations. Pulling all three sliders of a joint in raises
+/// its pretension (EA/(L + run) ≈ 80 N per mm), paying them out lowers it, down to a
+/// slack cable. Each update solves the 3N equations x_r − d_r(q) + s_r(q, e) = 0 by a
+/// Newton iteration warm-started from the last tick (block lower triangular, joint by
+/// joint from the base out), so the pose, tensions and stretch are mutually consistent
+/// every tick: FK of the true angles reproduces every taut cable's arm-side
+/// displacement to `TRUTH_TOLERANCE_M`, with no relaxation lag.
 #[derive(Debug, Clone)]
 pub struct Arm {
     chain: Chain,
     mechanics: cdhrm_shared::config::MechanicsConfig,
-    estimator: CableEstimator,
     tensions: TensionModel,
     frames: cdhrm_kinematics::Frames,
     lengths: Vec<f64>,
+    displacement: Vec<f64>,
+    /// The compatibility solve's factorised Jacobian, kept across ticks while it works.
+    lu: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>,
     /// True joint angles of the last update.
     pub angles: Vec<f64>,
     /// True end-effector position of the last update, m.
@@ -226,16 +241,35 @@ pub struct Arm {
     pub tension: Vec<f64>,
     /// Each cable's stretch beyond the one the encoders were zeroed at, m.
     pub stretch: Vec<f64>,
+    /// Each cable's arm-side displacement, slider plus stretch, m (a broken cable's:
+    /// what the pose gives).
+    pub arm_side: Vec<f64>,
+    /// Per joint, the pretension beyond the least-tension distribution, N.
+    pub extra_pretension: Vec<f64>,
+    /// Largest |x − d(q) + s| over the taut, intact cables after the update's solve, m.
+    pub compatibility_residual_m: f64,
+    /// Cables that went slack (their slider paid out more than the pose takes).
+    pub slack_cables: usize,
+    /// How often the compatibility solve took a fresh Jacobian, and its residual
+    /// evaluations (the cost of the plant's truth).
+    pub jacobian_refreshes: u64,
+    pub residual_evaluations: u64,
     /// Joints whose intact cables can no longer hold them.
     pub unheld_joints: Vec<usize>,
     pub gripper: Option<Gripper>,
-    arm_side: Vec<f64>,
-    stretch_at_zero: Option<Vec<f64>>,
+    stretch_at_zero: Vec<f64>,
+    drag: Vec<nalgebra::Vector3<f64>>,
+    /// Time since the last update, s (the drag's velocity is taken over it).
+    dt: f64,
+    /// How the solved state [angles, pretensions] changed over the last update.
+    last_change: Vec<f64>,
     previous_middles: Option<Vec<nalgebra::Vector3<f64>>>,
 }
 
-/// Share of the gap to its static value the cable stretch closes per update.
-const STRETCH_RELAXATION: f64 = 0.1;
+/// The compatibility solve stops when every taut cable agrees to this, m.
+pub const TRUTH_TOLERANCE_M: f64 = 1e-10;
+/// Newton iterations per update at most (warm-started it takes 1-3).
+const TRUTH_MAX_ITERATIONS: usize = 40;
 
 /// The gripper at the end-effector and the object of the scene (SET3).
 #[derive(Debug, Clone)]
@@ -282,90 +316,234 @@ impl Arm {
             grasped: false,
             offset: nalgebra::Vector3::zeros(),
         });
-        Self {
+        let mut arm = Self {
             mechanics: config.mechanics.clone(),
-            estimator: CableEstimator::new(),
             tensions: TensionModel::new(&config.mechanics),
             frames: cdhrm_kinematics::Frames::default(),
-            lengths: Vec::new(),
+            lengths: vec![0.0; cables],
+            displacement: vec![0.0; cables],
+            lu: None,
             angles: vec![0.0; angles],
             position: [0.0; 3],
             tension: vec![0.0; cables],
             stretch: vec![0.0; cables],
+            arm_side: vec![0.0; cables],
+            extra_pretension: vec![0.0; chain.joints()],
+            compatibility_residual_m: 0.0,
+            slack_cables: 0,
+            jacobian_refreshes: 0,
+            residual_evaluations: 0,
             unheld_joints: Vec::new(),
             gripper,
-            arm_side: vec![0.0; cables],
-            stretch_at_zero: None,
+            stretch_at_zero: vec![0.0; cables],
+            drag: Vec::new(),
+            dt: 0.0,
+            last_change: Vec::new(),
             previous_middles: None,
             chain,
+        };
+        // The encoders were zeroed on the arm at rest, straight and pretensioned (with
+        // its payload): that stretch is every cable's zero.
+        arm.chain.frames_into(&arm.angles, &mut arm.frames);
+        if let Ok(t) = arm.tensions.solve_in(&arm.chain, &arm.frames, &vec![false; cables], &[]) {
+            arm.stretch_at_zero = cdhrm_kinematics::statics::stretch(&arm.chain, &arm.frames, &arm.mechanics, &t.tension, &mut arm.lengths);
+            arm.tension = t.tension;
         }
+        arm.position = arm.frames.end().position.into();
+        arm
     }
 
-    /// Update pose, gripper and tensions from the sliders' true positions, `dt` after
-    /// the last update. A slider's position is its cable's arm-side displacement plus
-    /// the stretch beyond the encoder's zero (last update's tension: one tick of lag). A
-    /// broken cable no longer ties its slider to the arm: its arm-side displacement is
-    /// what the last pose gives (the joint's two other cables hold it).
+    /// Update pose, tensions and gripper from the sliders' true positions, `dt` after
+    /// the last update (the water drag of the last tick's link motion loads this one).
+    /// A broken cable no longer ties its slider to the arm: its joint is held by its two
+    /// other cables, its equation drops out.
     pub fn update(&mut self, slider_positions: &[f64], broken: &[bool], gripper_close: bool, dt: f64) -> Result<(), StaticsError> {
-        for r in 0..self.arm_side.len() {
-            self.arm_side[r] = slider_positions[r] - self.stretch[r];
+        if slider_positions.iter().any(|x| !x.is_finite()) {
+            return Err(StaticsError::NotFinite);
         }
-        if broken.iter().any(|&b| b) {
-            let predicted = self.chain.cable_displacements(&self.angles);
-            for (r, _) in broken.iter().enumerate().filter(|(_, &b)| b) {
-                self.arm_side[r] = predicted[r];
-            }
+        let mut payload = nalgebra::Vector3::from(self.mechanics.payload_wet_weight());
+        if let Some(g) = self.gripper.as_ref().filter(|g| g.grasped) {
+            payload += nalgebra::Vector3::from(g.config.object_wet_weight(&self.mechanics));
         }
-        let estimate = self.estimator.estimate(&self.chain, &self.arm_side);
-        self.angles.copy_from_slice(&estimate.angles);
-        self.position = estimate.pose.position.into();
-        self.chain.frames_into(&self.angles, &mut self.frames);
+        self.tensions.set_payload_load(payload);
+        self.dt = dt;
+        let unheld = self.solve_compatibility(slider_positions, broken)?;
+        self.unheld_joints = unheld;
+        self.position = self.frames.end().position.into();
+        if let Some(g) = &mut self.gripper {
+            g.step(gripper_close, self.frames.end().position, dt);
+        }
 
-        // Water drag on each link's middle, against its velocity across the link's axis.
+        self.previous_middles = Some(cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames));
+        Ok(())
+    }
+
+    /// Newton on the 3N equations from the last pose and pretensions: for a taut cable
+    /// x − d(q) + s(q, e) = 0; for a slack one (its tension would be negative) its
+    /// tension is zero instead; for a broken one its joint's pretension stays 0 (its
+    /// joint is held by the two others, with no pretension left to choose). The
+    /// Jacobian is taken by finite differences and kept while it works: warm-started
+    /// from the last tick, one or two steps converge, and it is taken afresh only when a
+    /// step shrinks the residual by less than half (the pose moved on, or a cable went
+    /// slack). A solve that fails leaves the last tick's pose and tensions in place.
+    fn solve_compatibility(&mut self, x: &[f64], broken: &[bool]) -> Result<Vec<usize>, StaticsError> {
+        let unknowns = self.chain.angle_count() + self.chain.joints();
+        // Start from the last state moved on by its last change (the arm keeps its
+        // speed over a tick): the drag, taken at the pose solved for, then starts near
+        // its value instead of at zero.
+        let mut state: Vec<f64> = self.angles.iter().chain(&self.extra_pretension).copied().collect();
+        for (s, d) in state.iter_mut().zip(&self.last_change) {
+            *s += d;
+        }
+        let before = state.clone();
+        let mut residual = vec![0.0; unknowns];
+        let mut t = self.residual_at(x, broken, &state, &mut residual)?;
+        let mut norm = max_abs(&residual);
+        let mut fresh_jacobian = false;
+        let mut trial = state.clone();
+        let mut trial_residual = vec![0.0; unknowns];
+        for _ in 0..TRUTH_MAX_ITERATIONS {
+            if norm <= TRUTH_TOLERANCE_M {
+                break;
+            }
+            if self.lu.is_none() {
+                self.refresh_jacobian(x, broken, &state, &residual)?;
+                fresh_jacobian = true;
+            }
+            let Some(step) = self.lu.as_ref().and_then(|lu| lu.solve(&nalgebra::DVector::from_column_slice(&residual))) else {
+                self.lu = None;
+                break;
+            };
+            for ((n, s), d) in trial.iter_mut().zip(&state).zip(step.iter()) {
+                *n = s - d;
+            }
+            let solved = self.residual_at(x, broken, &trial, &mut trial_residual);
+            let trial_norm = solved.as_ref().map_or(f64::INFINITY, |_| max_abs(&trial_residual));
+            if trial_norm.is_finite() && trial_norm < norm {
+                let progress = trial_norm / norm;
+                state.copy_from_slice(&trial);
+                residual.copy_from_slice(&trial_residual);
+                norm = trial_norm;
+                t = solved?;
+                if progress > 0.5 && norm > TRUTH_TOLERANCE_M {
+                    self.lu = None;
+                }
+            } else if fresh_jacobian {
+                // Even a fresh Jacobian cannot improve: keep the best found.
+                break;
+            } else {
+                self.lu = None;
+            }
+            fresh_jacobian = false;
+        }
+        // Commit the best state found, with the frames, tensions and stretch of it.
+        if !state.iter().all(|v| v.is_finite()) {
+            return Err(StaticsError::NotFinite);
+        }
+        let t = match self.residual_at(x, broken, &state, &mut residual) {
+            Ok(t) => t,
+            Err(_) => t,
+        };
+        let angles = self.chain.angle_count();
+        self.last_change.resize(unknowns, 0.0);
+        for ((c, now), start) in self.last_change.iter_mut().zip(&state).zip(&before) {
+            // The change over this tick: the prediction's plus the correction's.
+            *c += now - start;
+        }
+        self.angles.copy_from_slice(&state[..angles]);
+        self.extra_pretension.copy_from_slice(&state[angles..]);
+        self.compatibility_residual_m = max_abs(&residual);
+        self.slack_cables = 0;
+        for r in 0..self.tension.len() {
+            let slack = !broken[r] && t.tension[r] < 0.0;
+            self.slack_cables += usize::from(slack);
+            self.tension[r] = if broken[r] { 0.0 } else { t.tension[r].max(0.0) };
+            self.stretch[r] = self.tension[r] * self.compliance(r) - self.stretch_at_zero[r];
+            self.arm_side[r] = if broken[r] || slack { self.displacement[r] } else { x[r] + self.stretch[r] };
+        }
+        Ok(t.unheld_joints)
+    }
+
+    /// Water drag on each link's middle at the pose in `frames`, against the middle's
+    /// velocity since the last update across the link's axis: ½ρC_dA|v|v. It is taken at
+    /// the pose being solved for (implicitly): a drag from the last tick's motion fed
+    /// back through the cables' compliance (a newton on a link moves a long arm's tip by
+    /// millimetres) and oscillated from tick to tick, growing, on long arms.
+    fn update_drag(&mut self) {
+        let Some(before) = self.previous_middles.as_ref().filter(|_| self.dt > 0.0) else {
+            self.drag.clear();
+            return;
+        };
         let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
         let m = &self.mechanics;
         let area = m.link_diameter_m * self.chain.tube_length();
-        let drag: Vec<nalgebra::Vector3<f64>> = match &self.previous_middles {
-            Some(before) if dt > 0.0 => middles
-                .iter()
-                .zip(before)
-                .enumerate()
-                .map(|(j, (now, was))| {
-                    let axis = self.frames.rotation[j + 1].column(0).into_owned();
-                    let v = (now - was) / dt;
-                    let across = v - axis * axis.dot(&v);
-                    -0.5 * m.fluid_density_kg_m3 * m.drag_coefficient * area * across.norm() * across
-                })
-                .collect(),
-            _ => Vec::new(),
-        };
-        self.previous_middles = Some(middles);
+        self.drag.clear();
+        for (j, (now, was)) in middles.iter().zip(before).enumerate() {
+            let axis = self.frames.rotation[j + 1].column(0).into_owned();
+            let v = (now - was) / self.dt;
+            let across = v - axis * axis.dot(&v);
+            self.drag.push(-0.5 * m.fluid_density_kg_m3 * m.drag_coefficient * area * across.norm() * across);
+        }
+    }
 
-        let mut payload = nalgebra::Vector3::from(self.mechanics.payload_wet_weight());
-        if let Some(g) = &mut self.gripper {
-            g.step(gripper_close, estimate.pose.position, dt);
-            if g.grasped {
-                payload += nalgebra::Vector3::from(g.config.object_wet_weight(&self.mechanics));
+    /// Metres of stretch per newton of cable r at the current lengths.
+    fn compliance(&self, r: usize) -> f64 {
+        (self.lengths[r] + self.mechanics.cable_run_m) / self.mechanics.cable_axial_stiffness_n
+    }
+
+    /// The equations' residuals (m) at `state` = [angles, extra pretensions], leaving
+    /// `frames`, `lengths` and `displacement` at that pose.
+    fn residual_at(&mut self, x: &[f64], broken: &[bool], state: &[f64], out: &mut [f64]) -> Result<cdhrm_kinematics::Tensions, StaticsError> {
+        self.residual_evaluations += 1;
+        let angles = self.chain.angle_count();
+        let (q, extra) = state.split_at(angles);
+        self.chain.frames_into(q, &mut self.frames);
+        self.update_drag();
+        let t = self.tensions.solve_pretensioned(&self.chain, &self.frames, broken, &self.drag, extra)?;
+        self.chain.cable_lengths_from(&self.frames, &mut self.lengths);
+        self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
+        for r in 0..x.len() {
+            let c = self.compliance(r);
+            out[r] = if broken[r] {
+                // Its joint has no pretension to choose: keep the unknown at 0 (scaled
+                // like a stretch).
+                extra[r / 3] * c
+            } else if t.tension[r] < 0.0 {
+                t.tension[r] * c
+            } else {
+                x[r] - self.displacement[r] + t.tension[r] * c - self.stretch_at_zero[r]
+            };
+        }
+        if out.iter().any(|v| !v.is_finite()) {
+            return Err(StaticsError::NotFinite);
+        }
+        Ok(t)
+    }
+
+    /// Finite-difference Jacobian of the residuals at `state`, factorised.
+    fn refresh_jacobian(&mut self, x: &[f64], broken: &[bool], state: &[f64], residual: &[f64]) -> Result<(), StaticsError> {
+        let unknowns = state.len();
+        let angles = self.chain.angle_count();
+        let mut jacobian = nalgebra::DMatrix::zeros(unknowns, unknowns);
+        let mut probe = state.to_vec();
+        let mut out = vec![0.0; unknowns];
+        for m in 0..unknowns {
+            let h = if m < angles { 1e-7 } else { 1e-4 };
+            probe[m] = state[m] + h;
+            self.residual_at(x, broken, &probe, &mut out)?;
+            probe[m] = state[m];
+            for r in 0..unknowns {
+                jacobian[(r, m)] = (out[r] - residual[r]) / h;
             }
         }
-        self.tensions.set_payload_load(payload);
-        let solved = self.tensions.solve_in(&self.chain, &self.frames, broken, &drag)?;
-        self.tension.copy_from_slice(&solved.tension);
-        self.unheld_joints = solved.unheld_joints;
-
-        let total = cdhrm_kinematics::statics::stretch(&self.chain, &self.frames, &self.mechanics, &self.tension, &mut self.lengths);
-        // The encoders were zeroed on the arm at rest where it started, cables stretched.
-        let zero = self.stretch_at_zero.get_or_insert_with(|| total.clone());
-        // Pose, tensions and stretch form a stiff algebraic loop (a pose change moves
-        // the tensions, their stretch moves the pose); taken explicitly at full step it
-        // oscillates and diverges where the slackest cable of a joint changes. The
-        // stretch therefore relaxes toward its static value at STRETCH_RELAXATION per
-        // tick (a 10 ms time constant at 1 kHz).
-        for r in 0..total.len() {
-            self.stretch[r] += STRETCH_RELAXATION * (total[r] - zero[r] - self.stretch[r]);
-        }
+        self.lu = Some(jacobian.lu());
+        self.jacobian_refreshes += 1;
         Ok(())
     }
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
 }
 
 /// The DAQ watchdog: armed by the first command (until then the outputs sit in their

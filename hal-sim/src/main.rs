@@ -212,8 +212,12 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
             object_position: arm.gripper.as_ref().map_or([0.0; 3], |g| g.object_position.into()),
             object_grasped: u8::from(arm.gripper.as_ref().is_some_and(|g| g.grasped)),
             object_present: u8::from(arm.gripper.is_some()),
-            _pad: [0; 6],
+            slack_cables: arm.slack_cables as u16,
+            _pad: [0; 4],
+            arm_side: [0.0; MAX_CABLES],
+            compatibility_residual_m: arm.compatibility_residual_m,
         };
+        truth.arm_side[..cables].copy_from_slice(&arm.arm_side);
         truth.displacement[..cables].copy_from_slice(&true_positions);
         truth.tension[..cables].copy_from_slice(&arm.tension);
         truth.angles[..arm.angles.len()].copy_from_slice(&arm.angles);

@@ -27,6 +27,42 @@ fn random_angles(c: &Chain, rng: &mut ChaCha8Rng) -> Vec<f64> {
         .collect()
 }
 
+/// `ik --batch` without seeds: every target warm-starts from the previous answer (a far
+/// posture), so reaching it relies on the cold fallback of `solve_or_restart`.
+fn seeded_batch(c: &Chain) -> serde_json::Value {
+    let mut rng = ChaCha8Rng::seed_from_u64(2020);
+    let mut solver = IkSolver::new(c.clone());
+    let mut seed = vec![0.0; c.angle_count()];
+    let (mut errors, mut times) = (Vec::new(), Vec::new());
+    let (mut success, mut restarts) = (0, 0);
+    for _ in 0..TARGETS {
+        let target = IkTarget::position(c.forward(&random_angles(c, &mut rng)).position);
+        let start = Instant::now();
+        let s = solver.solve_or_restart(&target, &seed).unwrap();
+        times.push(start.elapsed().as_secs_f64());
+        errors.push(s.position_error_m);
+        success += usize::from(s.reachable && s.position_error_m <= 1e-6);
+        restarts += usize::from(s.restarted);
+        seed = s.angles;
+    }
+    let row = json!({
+        "joints": c.joints(), "method": "MinimumNorm", "task": "position, seeded by the previous answer",
+        "targets": TARGETS, "success_rate": success as f64 / TARGETS as f64, "cold_restarts": restarts,
+        "error_median_m": percentile(&mut errors, 0.5), "error_max_m": percentile(&mut errors, 1.0),
+        "time_median_s": percentile(&mut times, 0.5), "time_p99_s": percentile(&mut times, 0.99),
+    });
+    println!(
+        "| {} | MinimumNorm | position, seeded by the previous answer ({restarts} cold restarts) | {:.1}% | {:.1e} m | {:.1e} m | | {:.1} µs | {:.1} µs |",
+        c.joints(),
+        row["success_rate"].as_f64().unwrap() * 100.0,
+        row["error_median_m"].as_f64().unwrap(),
+        row["error_max_m"].as_f64().unwrap(),
+        row["time_median_s"].as_f64().unwrap() * 1e6,
+        row["time_p99_s"].as_f64().unwrap() * 1e6,
+    );
+    row
+}
+
 fn main() {
     let mut rows = Vec::new();
     println!("| N | method | task | success | error median | error max | iterations median | time median | time p99 |");
@@ -47,13 +83,16 @@ fn main() {
                     let pose = c.forward(&random_angles(&c, &mut rng));
                     let target = IkTarget { position: pose.position, direction: with_direction.then(|| pose.axis()) };
                     let start = Instant::now();
-                    let s = solver.solve(&target, &zero).unwrap();
+                    let s = solver.solve_or_restart(&target, &zero).unwrap();
                     times.push(start.elapsed().as_secs_f64());
                     errors.push(s.position_error_m);
                     iterations.push(s.iterations as f64);
                     success += usize::from(s.reachable && s.position_error_m <= 1e-6);
                 }
                 let task = if with_direction { "position+axis" } else { "position" };
+                if method == IkMethod::MinimumNorm && !with_direction {
+                    rows.push(seeded_batch(&c));
+                }
                 let row = json!({
                     "joints": n,
                     "method": format!("{method:?}"),

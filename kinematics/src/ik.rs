@@ -100,6 +100,9 @@ pub struct IkSolution {
     /// are then the nearest reachable configuration found.
     pub reachable: bool,
     pub iterations: usize,
+    /// A warm solve missed and this is the nudged or cold solve it fell back to
+    /// ([`IkSolver::solve_or_restart`]): the posture may have jumped from the seed's.
+    pub restarted: bool,
 }
 
 /// Input the solver refuses, naming the field and the value.
@@ -123,6 +126,10 @@ impl fmt::Display for IkError {
 }
 
 impl std::error::Error for IkError {}
+
+/// Fastest posture change a streamed solve may make, rad/s per angle: the posture drift
+/// toward least bending is real cable motion.
+pub const STREAM_POSTURE_RATE_RAD_S: f64 = 0.02;
 
 /// Rows of the task: 3 of position, plus 2 of tool axis when it is prescribed.
 const MAX_ROWS: usize = 5;
@@ -153,6 +160,9 @@ const STALL_STEPS: usize = 8;
 /// Angle of the bend put into an exactly straight seed, rad: at q = 0 the Jacobian has
 /// no row along the arm, so a straight seed could never shorten the reach.
 const STRAIGHT_SEED_BEND_RAD: f64 = 0.02;
+
+/// See `solve_or_restart`: how far a missed warm seed is nudged out of its plane, rad.
+const NUDGES_RAD: [f64; 2] = [0.01, 0.03];
 
 /// Restart seeds (bend per joint, turn of its plane), tried in order while the target
 /// is not reached: toward the target harder, then curled away and back (an S or a hook).
@@ -252,6 +262,16 @@ impl IkSolver {
         }
     }
 
+    /// The solver of a stream of task points `period_s` apart, as the solver process
+    /// runs it (and the planner's whole-trajectory check, so that both take the same
+    /// joint path): the posture drifts toward least bending at no more than
+    /// [`STREAM_POSTURE_RATE_RAD_S`].
+    pub fn streaming(chain: Chain, period_s: f64) -> Self {
+        let mut s = Self::new(chain);
+        s.options.max_posture_step_rad = STREAM_POSTURE_RATE_RAD_S * period_s;
+        s
+    }
+
     pub fn with_options(chain: Chain, options: IkOptions) -> Self {
         let mut s = Self::new(chain);
         s.options = options;
@@ -288,6 +308,25 @@ impl IkSolver {
         self.q.copy_from_slice(seed);
         self.chain.clamp_to_limits(&mut self.q);
         let cold = self.q.iter().all(|v| v.abs() < 1e-9);
+        // The straight arm's own tip, where every stream starts, is the answer of a cold
+        // solve there: the Jacobian is singular on it, so iterating would only creep.
+        // (A warm seed on target still takes its posture step.)
+        self.chain.frames_into(&self.q, &mut self.frames);
+        let at_seed = goal.error(&self.frames);
+        if cold
+            && at_seed.position_m <= self.options.position_tolerance_m
+            && (goal.direction.is_none() || at_seed.direction_rad <= self.options.direction_tolerance_rad)
+        {
+            return Ok(IkSolution {
+                angles: self.q.clone(),
+                position: self.frames.end().position,
+                position_error_m: at_seed.position_m,
+                direction_error_rad: at_seed.direction_rad,
+                reachable: true,
+                iterations: 0,
+                restarted: false,
+            });
+        }
         if cold {
             self.prebend(&goal.position, STRAIGHT_SEED_BEND_RAD, 0.0);
         }
@@ -334,7 +373,53 @@ impl IkSolver {
             direction_error_rad: error.direction_rad,
             reachable,
             iterations,
+            restarted: false,
         })
+    }
+
+    /// As [`IkSolver::solve`], but a warm solve that misses its target falls back to a
+    /// cold one (with its restarts) before the target is called unreachable: a warm
+    /// solve stays near its seed's posture, and the nearest point near a seed from a far
+    /// posture can be half a metre from a target the arm reaches. Of the two, a reached
+    /// one (the warm one first) or else the closer is returned; `restarted` tells the
+    /// cold one was taken.
+    pub fn solve_or_restart(&mut self, target: &IkTarget, seed: &[f64]) -> Result<IkSolution, IkError> {
+        let warm = self.solve(target, seed)?;
+        if warm.reachable || seed.iter().all(|v| v.abs() < 1e-9) {
+            return Ok(warm);
+        }
+        // First the seed nudged out of its plane: the least-bending posture of targets
+        // in a plane is planar, and where a planar posture runs into its limits a small
+        // turn out of the plane (a few hundredths of a radian of posture) reaches on.
+        // Of the nudges that reach, the one whose posture moved least.
+        let mut best: Option<(f64, IkSolution)> = None;
+        for nudge in NUDGES_RAD {
+            for (axis, sign) in [(1, 1.0), (1, -1.0), (0, 1.0), (0, -1.0)] {
+                let nudged: Vec<f64> =
+                    seed.iter().enumerate().map(|(m, v)| if m % 2 == axis { v + sign * nudge } else { *v }).collect();
+                let s = self.solve(target, &nudged)?;
+                let moved = s.angles.iter().zip(seed).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                if s.reachable && best.as_ref().is_none_or(|(m, _)| moved < *m) {
+                    best = Some((moved, s));
+                }
+            }
+            if let Some((_, mut s)) = best {
+                s.restarted = true;
+                s.iterations += warm.iterations;
+                return Ok(s);
+            }
+        }
+        let zero = vec![0.0; seed.len()];
+        let mut cold = self.solve(target, &zero)?;
+        cold.iterations += warm.iterations;
+        let cold_better = cold.reachable || cold.position_error_m + cold.direction_error_rad * self.options.direction_weight_m
+            < warm.position_error_m + warm.direction_error_rad * self.options.direction_weight_m;
+        if cold_better {
+            cold.restarted = true;
+            Ok(cold)
+        } else {
+            Ok(IkSolution { iterations: cold.iterations, ..warm })
+        }
     }
 
     fn is_reachable(&self, goal: &Goal, error: &TaskError) -> bool {

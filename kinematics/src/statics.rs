@@ -16,7 +16,9 @@
 //! multiple of the null-space vector n (all positive: pulling all three cables equally
 //! bends nothing, near [1, 1, 1]), chosen so that the slackest cable sits exactly at the
 //! minimum pretension. This is the least tension that keeps every cable taut, so the
-//! motors and the cables carry no more than the pose needs.
+//! motors and the cables carry no more than the pose needs. [`TensionModel::solve_pretensioned`]
+//! adds a given extra pretension per joint along its unit null vector: what the plant
+//! uses, where that extra comes from the cables' compatibility (hal-sim).
 
 use crate::chain::{Chain, Frames};
 use cdhrm_shared::config::MechanicsConfig;
@@ -56,6 +58,9 @@ pub struct Tensions {
     /// Joints whose intact cables cannot hold them (a broken cable left the other two
     /// needing to push): their tensions are clamped at zero and the joint is not held.
     pub unheld_joints: Vec<usize>,
+    /// Per joint, the unit null vector of its three cables (tensions along it bend
+    /// nothing); zero for a joint with a broken cable.
+    pub null: Vec<[f64; 3]>,
 }
 
 impl Tensions {
@@ -124,6 +129,21 @@ impl TensionModel {
         broken: &[bool],
         link_forces: &[Vector3<f64>],
     ) -> Result<Tensions, StaticsError> {
+        self.solve_pretensioned(chain, frames, broken, link_forces, &[])
+    }
+
+    /// As [`TensionModel::solve_in`], with joint i's three tensions raised by
+    /// `extra[i]`·n̂ᵢ beyond the least-tension distribution (n̂ᵢ its unit null vector;
+    /// negative lowers them, and a cable may then go below the minimum or below zero:
+    /// the caller decides). An empty `extra` is the least-tension distribution.
+    pub fn solve_pretensioned(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        broken: &[bool],
+        link_forces: &[Vector3<f64>],
+        extra: &[f64],
+    ) -> Result<Tensions, StaticsError> {
         let finite = frames.trig.iter().flatten().chain(self.link_load.iter()).chain(self.payload_load.iter());
         if !finite.into_iter().all(|v| v.is_finite()) {
             return Err(StaticsError::NotFinite);
@@ -136,6 +156,7 @@ impl TensionModel {
         let jac = |r: usize, m: usize| self.jacobian[r * angles + m];
 
         let mut tension = vec![0.0; cables];
+        let mut null = vec![[0.0; 3]; n];
         let mut unheld_joints = Vec::new();
         for i in (0..n).rev() {
             let (ma, mb) = (2 * i, 2 * i + 1);
@@ -147,11 +168,13 @@ impl TensionModel {
             let own: [usize; 3] = [3 * i, 3 * i + 1, 3 * i + 2];
             let intact: Vec<usize> = own.iter().copied().filter(|&r| !broken[r]).collect();
             if intact.len() == 3 {
-                let t = distribute(own.map(|r| Vector2::new(jac(r, ma), jac(r, mb))), need, self.min_tension)
+                let (t, unit) = distribute(own.map(|r| Vector2::new(jac(r, ma), jac(r, mb))), need, self.min_tension)
                     .ok_or(StaticsError::NoPositiveDistribution { joint: i })?;
+                let more = extra.get(i).copied().unwrap_or(0.0);
                 for (k, &r) in own.iter().enumerate() {
-                    tension[r] = t[k];
+                    tension[r] = t[k] + more * unit[k];
                 }
+                null[i] = unit;
             } else {
                 // No redundancy left: the intact cables alone must balance the joint.
                 let solved = match intact.as_slice() {
@@ -176,7 +199,7 @@ impl TensionModel {
             }
         }
         unheld_joints.reverse();
-        Ok(Tensions { tension, joint_load, unheld_joints })
+        Ok(Tensions { tension, joint_load, unheld_joints, null })
     }
 
     /// Q_m for every angle: the loads' moments about each joint centre along its axes.
@@ -228,8 +251,9 @@ fn link_middle(chain: &Chain) -> f64 {
     chain.joint_offset() + chain.tube_length() / 2.0
 }
 
-/// Three tensions with A·t = need (A's columns `columns`), min(t) = `min_tension`.
-fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) -> Option<[f64; 3]> {
+/// Three tensions with A·t = need (A's columns `columns`), min(t) = `min_tension`, and
+/// the unit null vector of A.
+fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) -> Option<([f64; 3], [f64; 3])> {
     let rows = [Vector3::new(columns[0].x, columns[1].x, columns[2].x), Vector3::new(columns[0].y, columns[1].y, columns[2].y)];
     let mut null = rows[0].cross(&rows[1]);
     if null.sum() < 0.0 {
@@ -244,13 +268,20 @@ fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) 
     let particular = rows[0] * y.x + rows[1] * y.y;
     let lambda = (0..3).map(|k| (min_tension - particular[k]) / null[k]).fold(f64::MIN, f64::max);
     let t = particular + null * lambda;
-    Some([t[0], t[1], t[2]])
+    let unit = null / null.norm();
+    Some(([t[0], t[1], t[2]], [unit[0], unit[1], unit[2]]))
 }
 
 /// Predicts each cable's stretch at a pose, relative to the stretch the encoders were
-/// zeroed with (the arm at rest, straight, with its configured payload): what the solver
-/// adds to a cable setpoint so that the arm-side length, not only the slider, follows
-/// the plan, and what it takes off a measurement to estimate the true pose.
+/// zeroed with (the arm at rest, straight, with its configured payload). A slider at x
+/// holds an arm-side displacement of x + stretch (it must take the stretch in as well):
+/// the solver takes the stretch off a cable setpoint so that the arm-side length, not
+/// only the slider, follows the plan, and adds it to a measurement to estimate the true
+/// pose.
+/// Fixed-point iterations of [`StretchModel::estimate`] at most, and its tolerance.
+const ESTIMATE_ITERATIONS: usize = 12;
+const ESTIMATE_TOLERANCE_RAD: f64 = 1e-12;
+
 #[derive(Debug, Clone)]
 pub struct StretchModel {
     mechanics: MechanicsConfig,
@@ -300,6 +331,36 @@ impl StretchModel {
         let s = self.relative_in(chain, &frames, holding_object);
         self.frames = frames;
         s
+    }
+
+    /// The pose the measured slider positions hold: the cables-to-joints estimate of
+    /// `measured` plus the stretch at that pose, iterated to its fixed point (the stretch
+    /// moves the pose by tens of mrad, and the stretch at a pose that far off is tenths
+    /// of a millimetre off, so one correction is not enough; each iteration shrinks the
+    /// error by the stretch's few-% sensitivity to the pose). Falls back to the plain
+    /// estimate if the statics fail.
+    pub fn estimate(
+        &mut self,
+        chain: &Chain,
+        estimator: &mut crate::CableEstimator,
+        measured: &[f64],
+        holding_object: bool,
+    ) -> crate::Estimate {
+        let mut est = estimator.estimate(chain, measured);
+        let mut arm_side = measured.to_vec();
+        for _ in 0..ESTIMATE_ITERATIONS {
+            let Ok(s) = self.relative(chain, &est.angles, holding_object) else { break };
+            for ((a, m), s) in arm_side.iter_mut().zip(measured).zip(&s) {
+                *a = m + s;
+            }
+            let next = estimator.estimate(chain, &arm_side);
+            let moved = next.angles.iter().zip(&est.angles).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            est = next;
+            if moved < ESTIMATE_TOLERANCE_RAD {
+                break;
+            }
+        }
+        est
     }
 
     /// As [`StretchModel::relative`], for a pose whose frames the caller already has.

@@ -337,3 +337,36 @@ fn warm_started_stream_is_smooth_spread_and_drift_free() {
     let drift = q.iter().zip(&settled).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(drift < 1e-6, "posture drift after a round trip: {drift}");
 }
+
+/// `ik --batch` without seeds warm-starts each target from the previous answer: a far
+/// posture. Every reachable target must still be reached (the cold fallback), and the
+/// straight arm's own tip (where every stream starts, a singular pose) is reached at once.
+#[test]
+fn reachable_targets_are_reached_whatever_the_seed() {
+    use rand::{Rng, SeedableRng};
+    for joints in [5, 8] {
+        let c = chain(joints);
+        let mut solver = IkSolver::new(c.clone());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(300);
+        let mut seed = vec![0.0; c.angle_count()];
+        let mut restarts = 0;
+        for k in 0..300 {
+            let q: Vec<f64> = (0..c.angle_count())
+                .map(|m| {
+                    let (lo, hi) = c.angle_bounds(m);
+                    rng.random_range(lo..=hi)
+                })
+                .collect();
+            let target = IkTarget::position(c.forward(&q).position);
+            let s = solver.solve_or_restart(&target, &seed).unwrap();
+            assert!(s.reachable && s.position_error_m < 1e-6, "N = {joints}, target {k}: {s:?}");
+            restarts += usize::from(s.restarted);
+            seed = s.angles;
+        }
+        // Without the fallback some of these would come back unreachable.
+        assert!(restarts > 0, "N = {joints}: no warm solve needed the cold fallback");
+        let tip = c.forward(&vec![0.0; c.angle_count()]).position;
+        let s = solver.solve(&IkTarget::position(tip), &vec![0.0; c.angle_count()]).unwrap();
+        assert!(s.reachable && s.iterations == 0 && s.angles.iter().all(|a| *a == 0.0), "{s:?}");
+    }
+}

@@ -4,8 +4,10 @@
 //! the first setpoint is streamed.
 
 pub mod font;
+pub mod placement;
 pub mod preview;
 pub mod scene;
 pub mod trajectory;
 
+pub use placement::place_board;
 pub use trajectory::{check, time_scale, CheckReport, Sample, Segment, Shape, Trajectory};

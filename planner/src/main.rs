@@ -89,6 +89,20 @@ fn main() -> ExitCode {
         }
     }
     let chain = Chain::new(&config.arm);
+    if matches!(task, Task::Write { .. }) {
+        match cdhrm_planner::place_board(&config, &chain) {
+            Ok(board) => {
+                if config.board.auto_place {
+                    info!(distance_m = board.distance_m, letter_height_m = board.letter_height_m, "board placed from the arm's workspace");
+                }
+                config.board = board;
+            }
+            Err(e) => {
+                error!("refused: {e}");
+                return ExitCode::from(EXIT_REFUSED);
+            }
+        }
+    }
     let offline = args.check || args.preview.is_some();
     let start = match (&args.from, offline) {
         (Some(text), _) => match parse_point("--from", text) {
@@ -163,6 +177,11 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
     })?;
+    let (fastest_cable, fastest_cable_speed) =
+        cdhrm_planner::trajectory::check_cable_speeds(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s()).map_err(|e| {
+            error!("refused: {e}");
+            ExitCode::from(EXIT_REFUSED)
+        })?;
     let scene = cdhrm_planner::scene::check_scene(&traj, &report.angles, config, chain).map_err(|e| {
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
@@ -179,6 +198,9 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
             "peak_speed_m_s": report.peak_speed_m_s,
             "peak_accel_m_s2": report.peak_accel_m_s2,
             "worst_ik_error_m": report.worst_ik_error_m,
+            "ik_restarts": report.ik_restarts,
+            "fastest_cable": fastest_cable,
+            "fastest_cable_speed_m_s": fastest_cable_speed,
             "peak_tension_n": scene.peak_tension_n,
             "peak_tension_cable": scene.peak_tension_cable,
             "least_tension_n": scene.least_tension_n,

@@ -355,6 +355,18 @@ pub struct CheckReport {
     /// The joint angles of every sample, as the check's IK found them (warm-started as
     /// the solver process will): what the scene check evaluates the statics at.
     pub angles: Vec<Vec<f64>>,
+    /// Samples where the warm IK missed and a cold restart reached the point (a posture
+    /// jump the solver process will make too, under its rate limit).
+    pub ik_restarts: usize,
+}
+
+/// A distance for a message: mm above 1 mm, else µm, so that a small miss is not "0.00 mm".
+fn format_distance(metres: f64) -> String {
+    if metres >= 1e-3 {
+        format!("{:.2} mm", metres * 1e3)
+    } else {
+        format!("{:.2} µm", metres * 1e6)
+    }
 }
 
 /// The whole trajectory, checked before the first setpoint leaves: every sample finite,
@@ -386,37 +398,70 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
         peak_v = peak_v.max(v);
         peak_a = peak_a.max(a);
     }
-    let mut solver = IkSolver::new(chain.clone());
+    let mut solver = IkSolver::streaming(chain.clone(), traj.dt);
     let mut q = vec![0.0; chain.angle_count()];
     let mut worst = 0.0_f64;
     let mut angles = Vec::with_capacity(s.len());
+    let mut restarts = 0;
     for (k, sample) in s.iter().enumerate() {
-        let solution = solver.solve(&IkTarget::position(sample.position), &q).map_err(|e| format!("{}: {e}", where_(k)))?;
+        // Warm-started as the solver process will, with the same cold fallback.
+        let solution =
+            solver.solve_or_restart(&IkTarget::position(sample.position), &q).map_err(|e| format!("{}: {e}", where_(k)))?;
         if !solution.reachable {
-            // A warm solve never jumps branches; before refusing, try a cold one.
-            let cold = solver.solve(&IkTarget::position(sample.position), &vec![0.0; q.len()]).map_err(|e| e.to_string())?;
-            if !cold.reachable {
-                return Err(format!(
-                    "{} is unreachable: the nearest reachable point is {:.2} mm away",
-                    where_(k),
-                    cold.position_error_m * 1e3
-                ));
-            }
-            q = cold.angles;
-            angles.push(q.clone());
-            continue;
+            return Err(format!(
+                "{} is unreachable: the nearest reachable point found is {} away (the straight arm reaches {:.4} m; {} joints within their limits)",
+                where_(k),
+                format_distance(solution.position_error_m),
+                chain.straight_length(),
+                chain.joints()
+            ));
         }
+        restarts += usize::from(solution.restarted);
         worst = worst.max(solution.position_error_m);
         q = solution.angles;
         angles.push(q.clone());
     }
     Ok(CheckReport {
+        ik_restarts: restarts,
         peak_speed_m_s: peak_v,
         peak_accel_m_s2: peak_a,
         worst_ik_error_m: worst,
         duration_s: s.last().map_or(0.0, |x| x.t),
         angles,
     })
+}
+
+/// The cable speeds the check's joint path asks for: the fastest cable (1-based) and its
+/// speed, m/s, or a refusal naming the point where a cable would have to move faster
+/// than `max_speed_m_s` (the solver's rate limit would leave the path there: a posture
+/// jump near a singular or limit-bound pose).
+pub fn check_cable_speeds(traj: &Trajectory, angles: &[Vec<f64>], chain: &Chain, max_speed_m_s: f64) -> Result<(usize, f64), String> {
+    let mut frames = cdhrm_kinematics::Frames::default();
+    let (mut before, mut now) = (vec![0.0; chain.cable_count()], vec![0.0; chain.cable_count()]);
+    let mut fastest = (0, 0.0_f64);
+    for (k, q) in angles.iter().enumerate() {
+        chain.frames_into(q, &mut frames);
+        chain.cable_displacements_from(&frames, &mut now);
+        if k > 0 {
+            for (r, (a, b)) in now.iter().zip(&before).enumerate() {
+                let speed = (a - b).abs() / traj.dt;
+                if speed > max_speed_m_s {
+                    return Err(format!(
+                        "{}: cable {} would have to move at {:.1} mm/s, above the {:.1} mm/s the solver sends (90 % of the slider's top speed): the joint path jumps there",
+                        traj.point_name(k),
+                        r + 1,
+                        speed * 1e3,
+                        max_speed_m_s * 1e3
+                    ));
+                }
+                if speed > fastest.1 {
+                    fastest = (r + 1, speed);
+                }
+            }
+        }
+        std::mem::swap(&mut before, &mut now);
+    }
+    Ok(fastest)
 }
 
 #[cfg(test)]

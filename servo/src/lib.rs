@@ -25,7 +25,8 @@ use cdhrm_shared::config::ServoConfig;
 #[derive(Debug, Clone, Default)]
 pub struct CablePid {
     integral: f64,
-    last_measured: Option<f64>,
+    /// The last measurement and the tick it was sampled at.
+    last_measured: Option<(u64, f64)>,
     /// Measured speed of the last update, m/s.
     speed: f64,
 }
@@ -50,12 +51,20 @@ impl Pid {
         self.cables.iter_mut().for_each(|c| c.integral = 0.0);
     }
 
-    /// Speed command of cable `r`, m/s, for desired position/speed and measured position.
-    pub fn update(&mut self, r: usize, desired: f64, desired_rate: f64, measured: f64) -> f64 {
+    /// Speed command of cable `r`, m/s, for desired position/speed and the position
+    /// measured at `tick`. The measured speed is the backward difference over the ticks
+    /// since the last measurement: in real time a late servo answers only the newest
+    /// sample, and dividing two ticks' motion by one tick would double the speed and
+    /// kick the Kd term by the cable's whole speed (seen as drive-current spikes to the
+    /// 5 A limit at every missed tick).
+    pub fn update(&mut self, r: usize, tick: u64, desired: f64, desired_rate: f64, measured: f64) -> f64 {
         let g = &self.gains;
         let c = &mut self.cables[r];
-        c.speed = c.last_measured.map_or(0.0, |last| (measured - last) / self.dt);
-        c.last_measured = Some(measured);
+        c.speed = c.last_measured.map_or(0.0, |(last_tick, last)| {
+            let ticks = tick.saturating_sub(last_tick).max(1);
+            (measured - last) / (ticks as f64 * self.dt)
+        });
+        c.last_measured = Some((tick, measured));
         let error = desired - measured;
         let without_integral = g.kp * error + g.kd * (desired_rate - c.speed) + g.velocity_feedforward * desired_rate;
         let integral_term = (g.kc * c.integral).clamp(-g.integral_limit_m_s, g.integral_limit_m_s);
@@ -84,7 +93,7 @@ mod tests {
     #[test]
     fn proportional_term_is_kp_times_error() {
         let mut p = pid(0.0);
-        let u = p.update(0, 1e-3, 0.0, 0.0);
+        let u = p.update(0, 1, 1e-3, 0.0, 0.0);
         // Kp·e + Kc·(∫e after this step: not yet) = 10·1e-3.
         assert!((u - 0.01).abs() < 1e-12, "{u}");
     }
@@ -92,20 +101,30 @@ mod tests {
     #[test]
     fn derivative_and_feedforward_terms() {
         let mut p = pid(1.0);
-        let u = p.update(0, 0.0, 0.02, 0.0);
+        let u = p.update(0, 1, 0.0, 0.02, 0.0);
         // Kd·(0.02 − 0) + Kff·0.02.
         assert!((u - 0.04).abs() < 1e-12, "{u}");
+    }
+
+    /// A skipped sample (a late servo in real time) must not double the measured speed.
+    #[test]
+    fn measured_speed_spans_the_ticks_since_the_last_sample() {
+        let mut p = Pid::new(&ServoConfig { kp: 0.0, kc: 0.0, velocity_feedforward: 0.0, ..ServoConfig::default() }, 0.1, 1e-3, 1);
+        p.update(0, 10, 0.0, 0.0, 0.0);
+        // 10 µm in two ticks is 5 mm/s; the Kd term answers −Kd·5 mm/s.
+        let u = p.update(0, 12, 0.0, 0.0, 10e-6);
+        assert!((u + 0.005).abs() < 1e-12, "{u}");
     }
 
     #[test]
     fn output_saturates_and_integral_does_not_wind_up() {
         let mut p = pid(0.0);
-        for _ in 0..10_000 {
-            let u = p.update(0, 1.0, 0.0, 0.0);
+        for tick in 0..10_000 {
+            let u = p.update(0, tick, 1.0, 0.0, 0.0);
             assert!(u <= 0.1);
         }
         // Back on target: the integral did not grow while saturated, so no overshoot kick.
-        let u = p.update(0, 0.0, 0.0, 0.0);
+        let u = p.update(0, 10_000, 0.0, 0.0, 0.0);
         assert!(u.abs() <= 0.01 + 1e-9, "{u}");
     }
 
@@ -115,8 +134,8 @@ mod tests {
         // cancel the loss.
         let mut p = pid(1.0);
         let (mut x, mut v) = (0.0, 0.0);
-        for _ in 0..20_000 {
-            let u = p.update(0, 0.001, 0.0, x);
+        for tick in 0..20_000 {
+            let u = p.update(0, tick, 0.001, 0.0, x);
             for _ in 0..10 {
                 v += (u - v) * 1e-4 / 2e-3;
                 x += (v - 0.001) * 1e-4;

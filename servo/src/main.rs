@@ -332,7 +332,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             command: [0.0; MAX_CABLES],
         };
         for r in 0..cables {
-            let mut u = pid.update(r, desired[r], rate[r], measured[r]);
+            let mut u = pid.update(r, tick, desired[r], rate[r], measured[r]);
             // The faulty channel's drive is disabled, its set value 0: it must not fight.
             let disabled = hardware_fault.is_some_and(|(d, _)| d.cable == r);
             if disabled {

@@ -155,6 +155,12 @@ impl HardwareConfig {
     pub fn max_slider_speed_m_s(&self) -> f64 {
         self.drive_max_speed_rpm / 60.0 / self.gear_ratio * self.lead_m
     }
+
+    /// The fastest cable motion the solver sends, m/s: 90 % of the slider's top speed,
+    /// so that the servo keeps a margin to catch up.
+    pub fn cable_rate_limit_m_s(&self) -> f64 {
+        0.9 * self.max_slider_speed_m_s()
+    }
 }
 
 /// Trajectory limits (defaults: the paper's Table 4) and streaming.
@@ -190,17 +196,43 @@ pub struct BoardConfig {
     pub letter_height_m: f64,
     /// How far the pen leaves the board between strokes, m.
     pub pen_lift_m: f64,
+    /// Let the planner place the board from the arm's workspace: the distance (and, if
+    /// need be, the letter height) moved until every letter is reachable. Off as soon
+    /// as a file gives `distance_m`, `letter_height_m` or a centre, unless it sets this.
+    pub auto_place: bool,
 }
 
 impl Default for BoardConfig {
+    /// The prototype's board: 0.58 m in front of its base, 4 cm letters.
     fn default() -> Self {
+        Self::for_arm(&ArmConfig::default())
+    }
+}
+
+/// Where the board stands, as a share of the straight arm's reach: the prototype's 0.58 m
+/// of 0.65 m. At that distance the bend that moves the tip across the board is spread
+/// over every joint, far from the limits, for any number of joints.
+pub const BOARD_REACH_SHARE: f64 = 0.58 / 0.65;
+/// Letter height: 4 cm (the prototype's), smaller only on arms shorter than the
+/// prototype (in proportion to their reach), m.
+pub const LETTER_HEIGHT_M: f64 = 0.04;
+
+impl BoardConfig {
+    /// The default board for `arm`: on the arm's axis at `BOARD_REACH_SHARE` of its
+    /// reach, letters of `LETTER_HEIGHT_M` (scaled down with a reach below the
+    /// prototype's), rounded to 0.1 mm.
+    pub fn for_arm(arm: &ArmConfig) -> Self {
+        let reach = arm.straight_length();
+        let prototype_reach = ArmConfig::default().straight_length();
+        let round = |x: f64| (x * 1e4).round() / 1e4;
         Self {
             text: "ZJU".into(),
-            distance_m: 0.58,
+            distance_m: round(BOARD_REACH_SHARE * reach),
             center_y_m: 0.0,
             center_z_m: 0.0,
-            letter_height_m: 0.04,
+            letter_height_m: round(LETTER_HEIGHT_M * (reach / prototype_reach).min(1.0)),
             pen_lift_m: 0.01,
+            auto_place: true,
         }
     }
 }
@@ -490,10 +522,34 @@ fn check_limits(prefix: &str, l: &JointLimits, errors: &mut Vec<FieldError>) {
 }
 
 impl Config {
-    /// Parse and validate a TOML document. `origin` names it in errors.
+    /// Parse and validate a TOML document. `origin` names it in errors. What the file
+    /// leaves out follows the arm it describes: `arm.holes` is 3·joints, and the board's
+    /// distance, centre and letter height are placed from the arm's reach
+    /// ([`BoardConfig::for_arm`]).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let config: Config =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() })?;
+        let parse_error = |e: toml::de::Error| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() };
+        let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
+        let given = |section: &str, key: &str| table.get(section).and_then(|s| s.get(key)).is_some();
+        let mut config: Config = toml::from_str(text).map_err(parse_error)?;
+        if !given("arm", "holes") {
+            config.arm.holes = 3 * config.arm.joints;
+        }
+        let placed = BoardConfig::for_arm(&config.arm);
+        let board = &mut config.board;
+        let placement_keys = ["distance_m", "center_y_m", "center_z_m", "letter_height_m"];
+        if !given("board", "auto_place") && placement_keys.iter().any(|k| given("board", k)) {
+            board.auto_place = false;
+        }
+        for (key, field, value) in [
+            ("distance_m", &mut board.distance_m, placed.distance_m),
+            ("center_y_m", &mut board.center_y_m, placed.center_y_m),
+            ("center_z_m", &mut board.center_z_m, placed.center_z_m),
+            ("letter_height_m", &mut board.letter_height_m, placed.letter_height_m),
+        ] {
+            if !given("board", key) {
+                *field = value;
+            }
+        }
         config.validated()
     }
 
@@ -620,6 +676,19 @@ impl Config {
                 format!("must be 1..={}", crate::transport::SUBSCRIBER_BUFFER / 4),
             ));
         }
+        let reach = self.arm.straight_length();
+        let b = &self.board;
+        let farthest = (b.distance_m.powi(2) + (b.center_y_m.abs() + b.letter_height_m).powi(2) + (b.center_z_m.abs() + b.letter_height_m).powi(2)).sqrt();
+        if reach.is_finite() && farthest.is_finite() && farthest >= reach {
+            errors.push(FieldError::new(
+                "board.distance_m",
+                b.distance_m,
+                format!(
+                    "puts the board's letters {farthest:.4} m from the base (centre y {}, z {}, letter height {}), beyond the arm's reach of {reach:.4} m (straight, {} joints)",
+                    b.center_y_m, b.center_z_m, b.letter_height_m, self.arm.joints
+                ),
+            ));
+        }
         if let Some(c) = self.board.text.chars().find(|c| !c.is_ascii() || c.is_ascii_control()) {
             errors.push(FieldError::new("board.text", format!("{:?}", self.board.text), format!("has {c:?}, not printable ASCII")));
         }
@@ -720,6 +789,30 @@ mod tests {
         assert_eq!(radius.value, "NaN");
         let offset = p.iter().find(|e| e.field == "arm.joint_offset_m").unwrap();
         assert_eq!(offset.value, "-0.01");
+    }
+
+    #[test]
+    fn holes_and_board_follow_the_arm_unless_given() {
+        let c = Config::from_toml_str("[arm]\njoints = 10\n", "test").unwrap();
+        assert_eq!(c.arm.holes, 30);
+        assert!((c.board.distance_m - 1.16).abs() < 1e-12, "{}", c.board.distance_m);
+        assert_eq!(c.board.letter_height_m, 0.04);
+        let c = Config::from_toml_str("[arm]\njoints = 3\n", "test").unwrap();
+        assert!((c.board.distance_m - 0.348).abs() < 1e-12, "{}", c.board.distance_m);
+        assert!((c.board.letter_height_m - 0.024).abs() < 1e-12);
+        let c = Config::from_toml_str("[arm]\njoints = 10\nholes = 33\n[board]\ndistance_m = 0.9\n", "test").unwrap();
+        assert_eq!((c.arm.holes, c.board.distance_m), (33, 0.9));
+        assert_eq!(Config::default().board, Config::from_toml_str("", "test").unwrap().board);
+        assert_eq!(Config::default().board.distance_m, 0.58);
+    }
+
+    #[test]
+    fn a_board_beyond_the_reach_is_refused_naming_the_reach() {
+        let p = problems_of("[arm]\njoints = 3\n[board]\ndistance_m = 0.58\n");
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p[0].field, "board.distance_m");
+        assert_eq!(p[0].value, "0.58");
+        assert!(p[0].problem.contains("reach of 0.3900 m"), "{}", p[0].problem);
     }
 
     #[test]

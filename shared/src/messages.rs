@@ -259,8 +259,14 @@ pub struct SimTruth {
     pub current: [f64; MAX_CABLES],
     /// Cable tension at the slider, N.
     pub tension: [f64; MAX_CABLES],
+    /// Arm-side cable displacement (slider plus stretch), m: what FK of `angles` must
+    /// reproduce for every taut cable (the report checks it independently).
+    pub arm_side: [f64; MAX_CABLES],
     pub angles: [f64; MAX_ANGLES],
     pub position: [f64; 3],
+    /// Largest disagreement of the plant's pose/tension/stretch solve over the taut
+    /// cables, m, and how many cables were slack.
+    pub compatibility_residual_m: f64,
     /// The last command hal-sim applied: the tick it answered and when it was taken
     /// (CLOCK_MONOTONIC ns; 0 for none), and how long the plant step took, ns.
     pub applied_tick: u64,
@@ -271,7 +277,8 @@ pub struct SimTruth {
     pub object_position: [f64; 3],
     pub object_grasped: u8,
     pub object_present: u8,
-    pub _pad: [u8; 6],
+    pub slack_cables: u16,
+    pub _pad: [u8; 4],
 }
 
 /// Which process a Health sample comes from.
@@ -435,7 +442,7 @@ const _: () = {
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
-    payload::<SimTruth>(24 + 32 * MAX_CABLES + 8 * MAX_ANGLES + 48 + 32);
+    payload::<SimTruth>(24 + 40 * MAX_CABLES + 8 * MAX_ANGLES + 56 + 32);
 };
 
 #[cfg(test)]

@@ -7,6 +7,11 @@ use cdhrm_system_tests::{launch, scratch, summary};
 /// The paper's worst per-joint RMSE, 54.68e-4 cm.
 const PAPER_WORST_RMSE_M: f64 = 54.68e-6;
 const MIN_TENSION_N: f64 = 40.0;
+/// How far below the planned minimum a cable may run: hal-sim solves each joint's
+/// pretension from its sliders, and the servo's µm cable errors move it by ~0.08 N per
+/// µm (EA/(L + run)), so the least tension is the plan's give or take a fraction of a
+/// newton; never slack.
+const PRETENSION_WANDER_N: f64 = 2.0;
 
 fn floats(v: &serde_json::Value) -> Vec<f64> {
     v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
@@ -18,8 +23,10 @@ fn run(dir: &std::path::Path, scenario: &str, text: &str) -> serde_json::Value {
     assert!(out.status.success(), "{scenario}: {}", String::from_utf8_lossy(&out.stderr));
     let s = summary(&dir.join(scenario));
     for (r, t) in floats(&s["tension_min_n"]).iter().enumerate() {
-        assert!(*t >= MIN_TENSION_N - 1e-6, "{scenario}: cable {} went down to {t} N", r + 1);
+        assert!(*t >= MIN_TENSION_N - PRETENSION_WANDER_N, "{scenario}: cable {} went down to {t} N", r + 1);
     }
+    assert_eq!(s["slack_cable_ticks"], 0, "{scenario}: a cable went slack");
+    assert_eq!(s["truth_check_failures"], 0, "{scenario}: hal-sim's truth disagrees with its cables");
     assert!(s["max_cable_rmse_m"].as_f64().unwrap() < PAPER_WORST_RMSE_M, "{scenario}: {}", s["max_cable_rmse_m"]);
     s
 }

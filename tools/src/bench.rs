@@ -213,7 +213,7 @@ pub fn compute_in_process(config: &Config, samples: usize) -> BTreeMap<&'static 
         std::hint::black_box(monitor.check(k as u64, &measured, &readback, &current, &command, true, false));
         for r in 0..cables {
             let desired = 1e-3 * (k as f64 * dt + r as f64).sin();
-            command[r] = pid.update(r, desired, 0.0, measured[r]);
+            command[r] = pid.update(r, k as u64, desired, 0.0, measured[r]);
         }
         pid_ns.push(monotonic_ns() - t0);
         for r in 0..cables {

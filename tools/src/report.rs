@@ -13,6 +13,9 @@ use std::path::Path;
 /// The paper's Table 3 range (per joint, board writing and SET1-3), in 1e-4 cm = µm.
 const PAPER_RMSE_RANGE_UM: (f64, f64) = (7.45, 54.68);
 
+/// How closely FK of hal-sim's true angles must reproduce its arm-side cables, m.
+pub const TRUTH_CHECK_TOLERANCE_M: f64 = 1e-9;
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub mode: String,
@@ -47,8 +50,18 @@ pub struct Summary {
     /// Cable-based estimate vs desired, m.
     pub ee_error_estimate_rms_m: f64,
     pub ee_error_estimate_max_m: f64,
-    /// Estimate vs truth (what encoder quantisation costs), m.
+    /// Estimate vs truth, m: the encoders' 1 µm counts, the water drag and each joint's
+    /// pretension (which the estimator's statics leave out) and the solver's one-tick
+    /// lag (the estimate is of the last sample).
     pub estimate_vs_truth_rms_m: f64,
+    /// hal-sim's truth checked here, apart from any estimator: ticks where FK of the
+    /// true angles (this report's own kinematics) reproduces every taut cable's
+    /// arm-side displacement within `TRUTH_CHECK_TOLERANCE_M`, ticks where it does not,
+    /// the worst disagreement (m), and ticks with a slack cable (not checked on it).
+    pub truth_check_ticks: u64,
+    pub truth_check_failures: u64,
+    pub truth_check_worst_m: f64,
+    pub slack_cable_ticks: u64,
     pub load_kg: f64,
     /// Per cable, the least and the largest tension over the task, N.
     pub tension_min_n: Vec<f64>,
@@ -88,7 +101,9 @@ fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     match r {
         Record::Feedback { displacement, .. } => displacement.len() == cables && finite(displacement),
-        Record::Truth { displacement, .. } => displacement.len() == cables && finite(displacement),
+        Record::Truth { displacement, arm_side, angles: a, tension, .. } => {
+            displacement.len() == cables && arm_side.len() == cables && tension.len() == cables && a.len() == angles && finite(displacement) && finite(a)
+        }
         Record::Command { volts, .. } => volts.len() == cables && finite(volts),
         Record::Status { desired, measured, .. } => desired.len() == cables && measured.len() == cables,
         Record::Task { position, velocity, .. } => finite(position) && finite(velocity),
@@ -120,6 +135,17 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
     let mut ticks: BTreeMap<u64, Tick> = BTreeMap::new();
     let angle_count = 2 * config.arm.joints;
     let mut malformed = 0usize;
+    let chain = cdhrm_kinematics::Chain::new(&config.arm);
+    let mut frames = cdhrm_kinematics::Frames::default();
+    let mut fk = vec![0.0; cables];
+    #[derive(Default)]
+    struct TruthCheck {
+        checked: u64,
+        failures: u64,
+        worst: f64,
+        slack: u64,
+    }
+    let mut truth = TruthCheck::default();
     for r in &log.records {
         // The recorder keeps every sample as sent; the report uses the well-formed ones
         // (a malformed one was dropped by its consumers too) and counts the rest.
@@ -144,7 +170,16 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
                 e.mode = Some(*mode);
             }
             Record::Command { tick, volts, .. } => ticks.entry(*tick).or_default().volts = Some(volts.clone()),
-            Record::Truth { tick, displacement, position, tension, current, object, .. } => {
+            Record::Truth { tick, displacement, position, tension, current, object, arm_side, angles, slack_cables, .. } => {
+                // FK of the true angles against the arm-side displacements, cable by
+                // cable (a slack or broken cable's is what the pose gives anyway).
+                chain.frames_into(angles, &mut frames);
+                chain.cable_displacements_from(&frames, &mut fk);
+                let worst = fk.iter().zip(arm_side).zip(tension).filter(|(_, t)| **t > 0.0).map(|((a, b), _)| (a - b).abs()).fold(0.0, f64::max);
+                truth.checked += 1;
+                truth.failures += u64::from(worst > TRUTH_CHECK_TOLERANCE_M);
+                truth.worst = truth.worst.max(worst);
+                truth.slack += u64::from(*slack_cables > 0);
                 let e = ticks.entry(*tick).or_default();
                 e.object = *object;
                 e.truth = Some(displacement.clone());
@@ -245,6 +280,10 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         ee_error_estimate_rms_m: rms(estimate_errors.iter().copied()),
         ee_error_estimate_max_m: estimate_errors.iter().copied().fold(0.0, f64::max),
         estimate_vs_truth_rms_m: rms(estimate_vs_truth.iter().copied()),
+        truth_check_ticks: truth.checked,
+        truth_check_failures: truth.failures,
+        truth_check_worst_m: truth.worst,
+        slack_cable_ticks: truth.slack,
         // The payload, and the object once the gripper holds it (SET3).
         load_kg: config.mechanics.payload_mass_kg
             + if ticks.values().any(|t| t.object.is_some_and(|(_, held)| held)) { config.gripper.object_mass_kg } else { 0.0 },
@@ -326,7 +365,16 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     let _ = writeln!(md, "## End-effector error\n\n| | RMS | max |\n|---|---|---|");
     let _ = writeln!(md, "| simulator truth vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_truth_rms_m), um(s.ee_error_truth_max_m));
     let _ = writeln!(md, "| cable-based estimate vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_estimate_rms_m), um(s.ee_error_estimate_max_m));
-    let _ = writeln!(md, "| estimate vs truth (encoder quantisation) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
+    let _ = writeln!(md, "| estimate vs truth (encoder counts, drag and pretension the estimator leaves out, one tick of lag) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
+    let _ = writeln!(
+        md,
+        "Simulator truth, checked apart from the estimator: FK of the true angles reproduces every taut cable's arm-side displacement within {:e} m on {} of {} ticks (worst {:.1e} m); {} ticks had a slack cable.\n",
+        TRUTH_CHECK_TOLERANCE_M,
+        s.truth_check_ticks - s.truth_check_failures,
+        s.truth_check_ticks,
+        s.truth_check_worst_m,
+        s.slack_cable_ticks
+    );
     let _ = writeln!(md, "## Cable tensions (statics: weight less buoyancy, minimum pretension {} N)\n", config.mechanics.min_tension_n);
     let _ = writeln!(md, "Least – largest over the task, N.\n\n| joint | cable 1 | cable 2 | cable 3 |\n|---|---|---|---|");
     for k in 0..s.joints {

@@ -1,3 +1,4 @@
+//! `cdhrm-bench sweep`: other arms and tasks, lockstep (see `cdhrm_tools::sweep`).
 //! `cdhrm-bench latency`: the pipeline's latencies and jitter in real time, against a raw
 //! iceoryx2 ping-pong, a bare timer and the in-process cost of the same work, measured in
 //! the same run (see `cdhrm_tools::bench`). Writes JSON, a markdown table and SVG plots.
@@ -9,7 +10,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "cdhrm-bench", version, about = "Latency benchmarks of the cdhrm pipeline")]
+#[command(name = "cdhrm-bench", version, about = "Benchmarks of the cdhrm pipeline: latency (real time), sweep (other arms and tasks, lockstep)")]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -39,6 +40,16 @@ enum Cmd {
         soak_seconds: f64,
         /// The results as JSON; the markdown table and the plots go beside it.
         #[arg(long)]
+        json: PathBuf,
+    },
+    /// Lockstep runs of other arms (N = JOINTS, plus an 8-joint arm of other geometry)
+    /// and tasks (two texts, a circle, a line set, the paper's sets on the prototype).
+    Sweep {
+        #[arg(long, value_delimiter = ',', default_value = "3,4,5,6,8,10,12,16")]
+        joints: Vec<usize>,
+        /// The results as JSON; the markdown table goes beside it, the runs into
+        /// JSON's stem + `.runs/`.
+        #[arg(long, default_value = "runs/bench/sweep.json")]
         json: PathBuf,
     },
     /// (helper) A bare timer loop.
@@ -174,6 +185,22 @@ fn run(command: Cmd) -> Result<(), String> {
             std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
             eprintln!("wrote {} (and .md, .svg plots)", json.display());
             soak_failed.map_or(Ok(()), |e| Err(format!("soak: {e}")))
+        }
+        Cmd::Sweep { joints, json } => {
+            for &n in &joints {
+                bench::check_joints(n)?;
+            }
+            if let Some(dir) = json.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            }
+            let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
+            let results = cdhrm_tools::sweep::sweep(&bin_dir, &joints, &json)?;
+            let failed = results.iter().filter(|r| r.exit_code != Some(0)).count();
+            eprintln!("wrote {} ({failed} of {} cases did not finish with exit 0)", json.display(), results.len());
+            if failed > 0 {
+                return Err(format!("{failed} sweep cases did not finish with exit 0"));
+            }
+            Ok(())
         }
         Cmd::Timer { rate, seconds, out, rt } => {
             cdhrm_shared::process::apply_realtime("bench-timer", rt.rt_priority, rt.cpu);

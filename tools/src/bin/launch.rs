@@ -281,6 +281,23 @@ fn run(args: &Args) -> u8 {
             return EXIT_BAD_CONFIG;
         }
     };
+    // The board goes where this arm can write on it (unless the config places it), so
+    // that the run's config.toml says where it was.
+    let mut config = config;
+    if args.waypoints.is_none() && args.scenario.is_none_or(|s| s.task() == ["write"]) {
+        match cdhrm_planner::place_board(&config, &cdhrm_kinematics::Chain::new(&config.arm)) {
+            Ok(board) => {
+                if config.board.auto_place {
+                    info!("board placed from the arm's workspace: {} m from the base, letters {} m high", board.distance_m, board.letter_height_m);
+                }
+                config.board = board;
+            }
+            Err(e) => {
+                error!("trajectory refused; nothing was started: {e}");
+                return EXIT_REFUSED;
+            }
+        }
+    }
     let bin_dir = args.bin_dir.clone().unwrap_or_else(|| {
         std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_default()
     });

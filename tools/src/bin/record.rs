@@ -62,7 +62,7 @@ fn run(args: &Args) -> Result<(), Error> {
     let file = std::fs::File::create(&args.out).map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
     let header = Header {
         software_version: env!("CARGO_PKG_VERSION").into(),
-        format_version: 1,
+        format_version: 2,
         domain: domain.clone(),
         lockstep: args.run.lockstep,
         started_unix_s: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()),

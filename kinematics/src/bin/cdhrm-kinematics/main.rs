@@ -267,13 +267,14 @@ fn ik(
     }
     check_values(&format!("{prefix}seed"), seed, n)?;
     let goal = IkTarget { position: Vector3::from_column_slice(target), direction: direction.map(Vector3::from_column_slice) };
-    let s = solver.solve(&goal, seed).map_err(|e| format!("{prefix}{e}"))?;
+    let s = solver.solve_or_restart(&goal, seed).map_err(|e| format!("{prefix}{e}"))?;
     let mut answer = json!({
         "angles": s.angles,
         "position": s.position.as_slice(),
         "position_error_m": s.position_error_m,
         "reachable": s.reachable,
         "iterations": s.iterations,
+        "restarted": s.restarted,
     });
     if direction.is_some() {
         answer["direction_error_rad"] = json!(s.direction_error_rad);

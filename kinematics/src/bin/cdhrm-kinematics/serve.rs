@@ -19,11 +19,10 @@ use nalgebra::Vector3;
 use std::time::Duration;
 use tracing::{error, info, warn};
 
-/// Fraction of the slider's top speed a setpoint stream may ask for.
-const RATE_LIMIT_FRACTION: f64 = 0.9;
 const HEALTH_EVERY: u64 = 100;
-/// Fastest posture change a streamed solve may make, rad/s per angle.
-const POSTURE_RATE_RAD_S: f64 = 0.02;
+/// Measured angles within this of straight (0.1°, tens of encoder counts) start the stream cold, rad: as the planner's
+/// check does from the straight arm, so that both take the same joint path.
+const STRAIGHT_START_RAD: f64 = 2e-3;
 
 pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), Error> {
     let domain = &run.domain;
@@ -36,9 +35,7 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
     let mut health = HealthReporter::new(&node, domain, ProcessKind::Kinematics)?;
 
     let chain = Chain::new(&config.arm);
-    let mut solver = IkSolver::new(chain.clone());
-    // The posture drift toward least bending is real cable motion: bound it in rad/s.
-    solver.options.max_posture_step_rad = POSTURE_RATE_RAD_S * config.clock.period_s();
+    let mut solver = IkSolver::streaming(chain.clone(), config.clock.period_s());
     let dt = config.clock.period_s();
     let mut pending: Option<CableSetpoint> = None;
     let mut before: Option<(u64, [f64; cdhrm_shared::MAX_CABLES])> = None;
@@ -78,15 +75,10 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
         };
         if let Some(fb) = newest.filter(well_formed) {
             let measured = &fb.displacement[..chain.cable_count()];
-            let mut est = estimator.estimate(&chain, measured);
-            if let Some(model) = &mut pose_stretch {
-                // The sliders carry the stretch too: take it off (at the first estimate's
-                // pose, the gripper as last commanded) and estimate again.
-                if let Ok(s) = model.relative(&chain, &est.angles, gripper_closed) {
-                    let arm_side: Vec<f64> = measured.iter().zip(&s).map(|(m, s)| m - s).collect();
-                    est = estimator.estimate(&chain, &arm_side);
-                }
-            }
+            let est = match &mut pose_stretch {
+                Some(model) => model.estimate(&chain, &mut estimator, measured, gripper_closed),
+                None => estimator.estimate(&chain, measured),
+            };
             let mut pose = PoseEstimate {
                 tick: fb.tick,
                 sampled_ns: fb.sampled_ns,
@@ -104,6 +96,10 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
             if measured_angles.is_none() {
                 let mut seed = est.angles.clone();
                 chain.clamp_to_limits(&mut seed);
+                if seed.iter().all(|a| a.abs() < STRAIGHT_START_RAD) {
+                    seed.fill(0.0);
+                }
+                info!(largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())), "first seed from the measured pose");
                 measured_angles = Some(seed);
             }
             last_tick = fb.tick;
@@ -202,7 +198,7 @@ impl Converter {
             displacement: vec![0.0; chain.cable_count()],
             previous_angles: None,
             previous: None,
-            max_step_m_per_tick: RATE_LIMIT_FRACTION * config.hardware.max_slider_speed_m_s() * config.clock.period_s(),
+            max_step_m_per_tick: config.hardware.cable_rate_limit_m_s() * config.clock.period_s(),
             stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(chain, config).ok()).flatten(),
         }
     }
@@ -228,15 +224,19 @@ impl Converter {
             direction: (task.has_direction != 0).then(|| Vector3::from(task.direction)),
         };
         let seed = seed.unwrap_or_else(|| vec![0.0; self.chain.angle_count()]);
-        let solution = solver.solve(&target, &seed).map_err(|e| e.to_string())?;
+        let solution = solver.solve_or_restart(&target, &seed).map_err(|e| e.to_string())?;
+        if solution.restarted {
+            let jump = solution.angles.iter().zip(&seed).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            tracing::warn!(tick = task.tick, jump_rad = jump, "warm IK missed a reachable target: posture restarted (rate-limited)");
+        }
         let cables = self.chain.cable_count();
         self.chain.frames_into(&solution.angles, &mut self.frames);
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
         if let Some(model) = &mut self.stretch {
-            // The slider must pay out (or take in) the stretch as well.
+            // The slider must take in the stretch as well (or pay out what it loses).
             let stretch = model.relative_in(&self.chain, &self.frames, task.gripper != 0).map_err(|e| e.to_string())?;
             for (d, s) in self.displacement.iter_mut().zip(stretch) {
-                *d += s;
+                *d -= s;
             }
         }
 

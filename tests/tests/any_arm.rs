@@ -1,0 +1,67 @@
+//! Arms other than the prototype, through the launcher a user runs (lockstep): a config
+//! that gives only the number of joints gets its holes (3N) and its board placed from its
+//! workspace, and the run finishes with every cable tracked, hal-sim's truth consistent,
+//! and no safe stop on fault-free hardware. Short tasks: the sweep (`cdhrm-bench sweep`)
+//! runs the long ones.
+
+use cdhrm_system_tests::{launch, scratch, summary};
+
+/// Worst cable RMSE these arms must keep, m (the sweep's target for N <= 16).
+const WORST_RMSE_M: f64 = 10e-6;
+
+fn run(tag: &str, config_toml: &str, task: &[&str]) -> serde_json::Value {
+    let dir = scratch(tag);
+    let config = dir.join("config.toml");
+    std::fs::write(&config, format!("{config_toml}[planner]\nsettle_s = 0.1\n")).unwrap();
+    let mut args = vec!["--lockstep", "--config", config.to_str().unwrap()];
+    args.extend_from_slice(task);
+    let out = launch(&dir, tag, &args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{tag}: launch failed: {stderr}");
+    let s = summary(&dir.join(tag));
+    let cables = s["cables"].as_u64().unwrap() as usize;
+    let rmse: Vec<f64> = s["per_cable_rmse_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(rmse.len(), cables);
+    assert!(rmse.iter().all(|e| *e > 0.0 && *e <= WORST_RMSE_M), "{tag}: cable RMSE {rmse:?}");
+    assert_eq!(s["watchdog_trips"], 0, "{tag}");
+    assert_eq!(s["hold_ticks_in_task"], 0, "{tag}");
+    // hal-sim's truth: every tick checked, none off.
+    assert!(s["truth_check_ticks"].as_u64().unwrap() >= s["task_ticks"].as_u64().unwrap(), "{tag}: {s}");
+    assert_eq!(s["truth_check_failures"], 0, "{tag}: worst {}", s["truth_check_worst_m"]);
+    s
+}
+
+#[test]
+fn three_joints_write_on_a_board_placed_for_them() {
+    let s = run("n3", "[arm]\njoints = 3\n", &["--text", "-"]);
+    assert_eq!(s["joints"], 3);
+    assert_eq!(s["cables"], 9, "holes follow the joints");
+    // The planner's check accepted the board the launcher placed inside the reach.
+    let config = std::fs::read_to_string(scratch_config("n3")).unwrap();
+    let board: toml::Table = toml::from_str(&config).unwrap();
+    let distance = board["board"]["distance_m"].as_float().unwrap();
+    assert!(distance > 0.3 && distance < 0.39, "board at {distance} m for a 0.39 m arm");
+}
+
+#[test]
+fn eight_joints_of_other_geometry_follow_a_circle_from_a_waypoint_file() {
+    let dir = scratch("slim8-circle");
+    let config = cdhrm_shared::Config::from_toml_str(cdhrm_tools::sweep::SLIM8, "slim8").unwrap();
+    let board = cdhrm_planner::place_board(&config, &cdhrm_kinematics::Chain::new(&config.arm)).unwrap();
+    let placed = cdhrm_shared::Config { board, ..config };
+    let circle = dir.join("circle.csv");
+    std::fs::write(&circle, cdhrm_tools::sweep::circle_csv(&placed)).unwrap();
+    let s = run("slim8", cdhrm_tools::sweep::SLIM8, &["--waypoints", circle.to_str().unwrap()]);
+    assert_eq!(s["joints"], 8);
+}
+
+#[test]
+fn sixteen_joints_write_a_stroke() {
+    let s = run("n16", "[arm]\njoints = 16\n", &["--text", "-"]);
+    assert_eq!(s["cables"], 48);
+}
+
+/// The run directory's config.toml (what the launcher ran with).
+fn scratch_config(tag: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("cdhrm-{tag}-{}", std::process::id())).join(tag).join("config.toml")
+}

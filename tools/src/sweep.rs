@@ -1,0 +1,225 @@
+//! `cdhrm-bench sweep`: the whole pipeline (lockstep, through the launcher) on arms other
+//! than the prototype and on tasks other than "ZJU": N = 3..16 joints of the prototype's
+//! geometry and a slimmer 8-joint arm, each writing two texts on its own board (placed
+//! from its workspace), following a circle and a set of lines from waypoint files (sized
+//! from the board's letters), and the paper's sets on the prototype. Per case: exit code,
+//! worst cable RMSE, end-effector error (truth vs desired), peak tension and current,
+//! real-time factor, hal-sim's truth check. JSON plus a markdown table.
+
+use cdhrm_kinematics::Chain;
+use cdhrm_shared::Config;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// One arm of the sweep: a name and the TOML that makes it.
+#[derive(Debug, Clone)]
+pub struct Arm {
+    pub name: String,
+    pub toml: String,
+}
+
+/// The arms: the prototype's geometry at several N, and an 8-joint arm of other geometry
+/// (R = 25 mm, D = 10 mm, H = 80 mm, M = 24, ±0.35 rad).
+pub fn arms(joints: &[usize]) -> Vec<Arm> {
+    let mut arms: Vec<Arm> = joints.iter().map(|n| Arm { name: format!("N{n}"), toml: format!("[arm]\njoints = {n}\n") }).collect();
+    arms.push(Arm { name: "slim8".into(), toml: SLIM8.into() });
+    arms
+}
+
+/// The 8-joint arm of other geometry.
+pub const SLIM8: &str = "[arm]\njoints = 8\ntube_radius_m = 0.025\njoint_offset_m = 0.010\ntube_length_m = 0.080\nholes = 24\n\
+[arm.default_limits]\nalpha_min_rad = -0.35\nalpha_max_rad = 0.35\nbeta_min_rad = -0.35\nbeta_max_rad = 0.35\n";
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Task {
+    Zju,
+    Hello,
+    Circle,
+    Lines,
+    Set1,
+    Set2,
+    Set3,
+}
+
+impl Task {
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Zju => "write \"ZJU\"",
+            Task::Hello => "write \"HELLO\"",
+            Task::Circle => "circle (waypoints)",
+            Task::Lines => "line set (waypoints)",
+            Task::Set1 => "SET1",
+            Task::Set2 => "SET2 (0.5 kg)",
+            Task::Set3 => "SET3 (grasp)",
+        }
+    }
+}
+
+/// What one case measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseResult {
+    pub arm: String,
+    pub joints: usize,
+    pub task: Task,
+    pub exit_code: Option<i32>,
+    /// The launcher's last error line when it did not finish.
+    pub error: Option<String>,
+    pub worst_cable_rmse_m: Option<f64>,
+    pub ee_error_truth_rms_m: Option<f64>,
+    pub ee_error_truth_max_m: Option<f64>,
+    pub peak_tension_n: Option<f64>,
+    pub peak_motor_current_a: Option<f64>,
+    pub real_time_factor: Option<f64>,
+    pub truth_check_failures: Option<u64>,
+    pub board_distance_m: Option<f64>,
+    pub letter_height_m: Option<f64>,
+}
+
+/// A circle of the letters' height in the board plane, centred on the board: 72 points,
+/// pen down.
+pub fn circle_csv(config: &Config) -> String {
+    let b = &config.board;
+    let radius = b.letter_height_m / 2.0;
+    let mut csv = String::from("x,y,z,tool_down\n");
+    for k in 0..=72 {
+        let a = std::f64::consts::TAU * k as f64 / 72.0;
+        let _ = writeln!(csv, "{},{},{},1", b.distance_m, b.center_y_m + radius * a.cos(), b.center_z_m + radius * a.sin());
+    }
+    csv
+}
+
+/// A zigzag of lines across a box of 2 x 1 letter heights on the board, pen down, and
+/// back to its start.
+pub fn lines_csv(config: &Config) -> String {
+    let b = &config.board;
+    let (w, h) = (b.letter_height_m, b.letter_height_m / 2.0);
+    let points = [(-w, -h), (w, -h), (-w, 0.0), (w, 0.0), (-w, h), (w, h), (-w, -h)];
+    let mut csv = String::from("x,y,z,tool_down\n");
+    for (y, z) in points {
+        let _ = writeln!(csv, "{},{},{},1", b.distance_m, b.center_y_m + y, b.center_z_m + z);
+    }
+    csv
+}
+
+/// Run one case: the arm's config, the task's launcher arguments, the summary.
+pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<CaseResult, String> {
+    let id = format!("{}-{:?}", arm.name, task).to_lowercase();
+    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let config_file = work.join(format!("{id}.toml"));
+    std::fs::write(&config_file, &arm.toml).map_err(|e| e.to_string())?;
+    let config = Config::load(&config_file).map_err(|e| e.to_string())?;
+    // The board this arm writes on (placed from its workspace): the waypoint tasks are
+    // drawn on it too.
+    let board = cdhrm_planner::place_board(&config, &Chain::new(&config.arm)).ok();
+    let mut placed = config.clone();
+    if let Some(b) = &board {
+        placed.board = b.clone();
+    }
+    let mut args: Vec<String> = vec!["--config".into(), config_file.display().to_string()];
+    match task {
+        Task::Zju => args.extend(["--text".into(), "ZJU".into()]),
+        Task::Hello => args.extend(["--text".into(), "HELLO".into()]),
+        Task::Circle | Task::Lines => {
+            let file = work.join(format!("{id}.csv"));
+            let csv = if task == Task::Circle { circle_csv(&placed) } else { lines_csv(&placed) };
+            std::fs::write(&file, csv).map_err(|e| e.to_string())?;
+            args.extend(["--waypoints".into(), file.display().to_string()]);
+        }
+        Task::Set1 => args.extend(["--scenario".into(), "set1".into()]),
+        Task::Set2 => args.extend(["--scenario".into(), "set2".into()]),
+        Task::Set3 => args.extend(["--scenario".into(), "set3".into()]),
+    }
+    let run_dir = work.join(&id);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let out = Command::new(bin_dir.join("cdhrm-launch"))
+        .args(["--bin-dir", &bin_dir.display().to_string(), "--runs-dir", &work.display().to_string(), "--run-id", &id])
+        .args(["--domain", &format!("sweep-{id}-{}", std::process::id()), "--lockstep"])
+        .args(&args)
+        .output()
+        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let summary: Option<serde_json::Value> =
+        std::fs::read_to_string(run_dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let get = |key: &str| summary.as_ref().and_then(|s| s[key].as_f64());
+    let peak_tension = summary.as_ref().and_then(|s| s["tension_max_n"].as_array().map(|v| v.iter().filter_map(|x| x.as_f64()).fold(0.0, f64::max)));
+    let error = (!out.status.success()).then(|| {
+        let text = String::from_utf8_lossy(&out.stderr);
+        text.lines().rfind(|l| l.contains("ERROR") || l.contains("refused")).unwrap_or("").to_string()
+    });
+    Ok(CaseResult {
+        arm: arm.name.clone(),
+        joints: config.arm.joints,
+        task,
+        exit_code: out.status.code(),
+        error,
+        worst_cable_rmse_m: get("max_cable_rmse_m"),
+        ee_error_truth_rms_m: get("ee_error_truth_rms_m"),
+        ee_error_truth_max_m: get("ee_error_truth_max_m"),
+        peak_tension_n: peak_tension,
+        peak_motor_current_a: get("peak_motor_current_a"),
+        real_time_factor: get("real_time_factor"),
+        truth_check_failures: summary.as_ref().and_then(|s| s["truth_check_failures"].as_u64()),
+        board_distance_m: board.as_ref().map(|b| b.distance_m),
+        letter_height_m: board.as_ref().map(|b| b.letter_height_m),
+    })
+}
+
+/// The tasks of one arm: the two texts, the circle and the lines everywhere; the paper's
+/// sets on the prototype (their scene is the prototype's container).
+pub fn tasks(arm: &Arm) -> Vec<Task> {
+    let mut t = vec![Task::Zju, Task::Hello, Task::Circle, Task::Lines];
+    if arm.name == "N5" {
+        t.extend([Task::Set1, Task::Set2, Task::Set3]);
+    }
+    t
+}
+
+pub fn markdown(results: &[CaseResult]) -> String {
+    let mut md = String::from(
+        "| arm | N | task | exit | worst cable RMSE | EE error truth vs desired, RMS / max | peak tension | peak current | real-time factor | truth check failures |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let um = |v: Option<f64>| v.map_or("—".into(), |x| format!("{:.2} µm", x * 1e6));
+    for r in results {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} |",
+            r.arm,
+            r.joints,
+            r.task.name(),
+            r.exit_code.map_or("signal".into(), |c| c.to_string()),
+            um(r.worst_cable_rmse_m),
+            um(r.ee_error_truth_rms_m),
+            um(r.ee_error_truth_max_m),
+            r.peak_tension_n.map_or("—".into(), |t| format!("{t:.0} N")),
+            r.peak_motor_current_a.map_or("—".into(), |a| format!("{a:.2} A")),
+            r.real_time_factor.map_or("—".into(), |f| format!("{f:.1}x")),
+            r.truth_check_failures.map_or("—".into(), |n| n.to_string()),
+        );
+    }
+    md
+}
+
+/// Every case of `arms` x their tasks; writes `json` and the markdown beside it.
+pub fn sweep(bin_dir: &Path, joints: &[usize], json: &PathBuf) -> Result<Vec<CaseResult>, String> {
+    let work = json.with_extension("runs");
+    let mut results = Vec::new();
+    for arm in arms(joints) {
+        for task in tasks(&arm) {
+            eprintln!("sweep: {} {}", arm.name, task.name());
+            let r = run_case(bin_dir, &work, &arm, task)?;
+            eprintln!(
+                "  exit {:?}, worst cable RMSE {}",
+                r.exit_code,
+                r.worst_cable_rmse_m.map_or("—".into(), |v| format!("{:.2} µm", v * 1e6))
+            );
+            results.push(r);
+        }
+    }
+    let md = markdown(&results);
+    std::fs::write(json, serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", json.display()))?;
+    std::fs::write(json.with_extension("md"), &md).map_err(|e| e.to_string())?;
+    print!("{md}");
+    Ok(results)
+}
