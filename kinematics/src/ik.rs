@@ -162,7 +162,7 @@ const STALL_STEPS: usize = 8;
 const STRAIGHT_SEED_BEND_RAD: f64 = 0.02;
 
 /// See `solve_or_restart`: how far a missed warm seed is nudged out of its plane, rad.
-const NUDGES_RAD: [f64; 2] = [0.01, 0.03];
+const NUDGES_RAD: [f64; 3] = [0.01, 0.03, 0.1];
 
 /// Restart seeds (bend per joint, turn of its plane), tried in order while the target
 /// is not reached: toward the target harder, then curled away and back (an S or a hook).

@@ -293,6 +293,8 @@ pub struct StretchModel {
     at_zero: Vec<f64>,
     payload: Vector3<f64>,
     with_object: Vector3<f64>,
+    /// The stretch of the last [`StretchModel::estimate`], its next warm start.
+    last_stretch: Vec<f64>,
 }
 
 impl StretchModel {
@@ -308,6 +310,7 @@ impl StretchModel {
             at_zero: Vec::new(),
             payload,
             with_object: payload + Vector3::from(config.gripper.object_wet_weight(m)),
+            last_stretch: Vec::new(),
         };
         let straight = chain.frames(&vec![0.0; chain.angle_count()]);
         model.at_zero = model.total(chain, &straight, false)?;
@@ -346,13 +349,20 @@ impl StretchModel {
         measured: &[f64],
         holding_object: bool,
     ) -> crate::Estimate {
-        let mut est = estimator.estimate(chain, measured);
+        // Warm start: the last estimate's stretch (a stream of estimates moves little).
         let mut arm_side = measured.to_vec();
+        if self.last_stretch.len() == measured.len() {
+            for ((a, m), s) in arm_side.iter_mut().zip(measured).zip(&self.last_stretch) {
+                *a = m + s;
+            }
+        }
+        let mut est = estimator.estimate(chain, &arm_side);
         for _ in 0..ESTIMATE_ITERATIONS {
             let Ok(s) = self.relative(chain, &est.angles, holding_object) else { break };
             for ((a, m), s) in arm_side.iter_mut().zip(measured).zip(&s) {
                 *a = m + s;
             }
+            self.last_stretch = s;
             let next = estimator.estimate(chain, &arm_side);
             let moved = next.angles.iter().zip(&est.angles).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             est = next;

@@ -177,12 +177,15 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
     })?;
-    let (fastest_cable, fastest_cable_speed) =
-        cdhrm_planner::trajectory::check_cable_speeds(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s()).map_err(|e| {
-            error!("refused: {e}");
-            ExitCode::from(EXIT_REFUSED)
-        })?;
     let scene = cdhrm_planner::scene::check_scene(&traj, &report.angles, config, chain).map_err(|e| {
+        error!("refused: {e}");
+        ExitCode::from(EXIT_REFUSED)
+    })?;
+    // No cable faster than the solver's rate limit. (Accelerations are reported, not
+    // refused: the IK path kinks where a joint limit engages, a few m/s² of cable for a
+    // tick, on the prototype's "ZJU" too, and the drive's speed loop rounds them off.)
+    let motion = cdhrm_planner::trajectory::check_cable_motion(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s(), f64::INFINITY)
+    .map_err(|e| {
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
     })?;
@@ -199,8 +202,7 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
             "peak_accel_m_s2": report.peak_accel_m_s2,
             "worst_ik_error_m": report.worst_ik_error_m,
             "ik_restarts": report.ik_restarts,
-            "fastest_cable": fastest_cable,
-            "fastest_cable_speed_m_s": fastest_cable_speed,
+            "cable_motion": motion,
             "peak_tension_n": scene.peak_tension_n,
             "peak_tension_cable": scene.peak_tension_cable,
             "least_tension_n": scene.least_tension_n,

@@ -6,7 +6,7 @@
 //! passes the whole-trajectory check from the straight arm, with no cable asked to move
 //! faster than 60 % of the solver's rate limit.
 
-use crate::trajectory::{board_segments, check, check_cable_speeds, time_scale};
+use crate::trajectory::{board_segments, check, check_cable_motion, time_scale};
 use cdhrm_kinematics::{Chain, IkSolver, IkTarget};
 use cdhrm_shared::config::{BoardConfig, BOARD_REACH_SHARE};
 use cdhrm_shared::Config;
@@ -49,8 +49,11 @@ pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, String
             // than PLACEMENT_SPEED_SHARE of the solver's rate limit (near the edge of a
             // short arm's workspace the joint path races where the pen does not).
             let comfortable = PLACEMENT_SPEED_SHARE * config.hardware.cable_rate_limit_m_s();
-            let streamable =
-                check(&traj, &config.planner, chain).and_then(|r| check_cable_speeds(&traj, &r.angles, chain, comfortable));
+            // And no posture restart (a warm solve that missed): its jump is a fast
+            // cable transient the arm need not make on a board placed for it.
+            let streamable = check(&traj, &config.planner, chain)
+                .and_then(|r| if r.ik_restarts == 0 { Ok(r) } else { Err(format!("{} posture restarts", r.ik_restarts)) })
+                .and_then(|r| check_cable_motion(&traj, &r.angles, chain, comfortable, f64::INFINITY));
             if streamable.is_ok() {
                 return Ok(candidate);
             }
@@ -108,8 +111,8 @@ mod tests {
         assert!(placed.distance_m < chain.straight_length(), "{placed:?}");
         let traj = time_scale(&board_segments(&placed, chain.forward(&[0.0; 6]).position).unwrap(), &c.planner, 1e-3);
         let report = check(&traj, &c.planner, &chain).unwrap();
-        let (_, fastest) = check_cable_speeds(&traj, &report.angles, &chain, c.hardware.cable_rate_limit_m_s()).unwrap();
-        assert!(fastest <= PLACEMENT_SPEED_SHARE * c.hardware.cable_rate_limit_m_s(), "{fastest}");
+        let motion = check_cable_motion(&traj, &report.angles, &chain, f64::INFINITY, f64::INFINITY).unwrap();
+        assert!(motion.peak_speed_m_s <= PLACEMENT_SPEED_SHARE * c.hardware.cable_rate_limit_m_s(), "{motion:?}");
         // "ZJU" fits only in smaller letters.
         let zju = place_board(&config(3), &chain).unwrap();
         assert!(zju.letter_height_m < config(3).board.letter_height_m, "{zju:?}");

@@ -431,37 +431,74 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
     })
 }
 
-/// The cable speeds the check's joint path asks for: the fastest cable (1-based) and its
-/// speed, m/s, or a refusal naming the point where a cable would have to move faster
-/// than `max_speed_m_s` (the solver's rate limit would leave the path there: a posture
-/// jump near a singular or limit-bound pose).
-pub fn check_cable_speeds(traj: &Trajectory, angles: &[Vec<f64>], chain: &Chain, max_speed_m_s: f64) -> Result<(usize, f64), String> {
+/// The fastest and the most accelerated cable along the check's joint path.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct CableMotion {
+    /// 1-based cable and its speed, m/s.
+    pub fastest_cable: usize,
+    pub peak_speed_m_s: f64,
+    /// 1-based cable and its acceleration, m/s².
+    pub most_accelerated_cable: usize,
+    pub peak_accel_m_s2: f64,
+}
+
+/// The cable motion the check's joint path asks for, or a refusal naming the point where
+/// a cable would have to move faster than `max_speed_m_s` (the solver's rate limit would
+/// leave the path) or accelerate harder than `max_accel_m_s2` (the drive's current limit:
+/// a kink of the joint path where a limit engages on a short arm). Differences over one
+/// tick of the IK path, which is smooth to ~1e-12 m.
+pub fn check_cable_motion(
+    traj: &Trajectory,
+    angles: &[Vec<f64>],
+    chain: &Chain,
+    max_speed_m_s: f64,
+    max_accel_m_s2: f64,
+) -> Result<CableMotion, String> {
     let mut frames = cdhrm_kinematics::Frames::default();
-    let (mut before, mut now) = (vec![0.0; chain.cable_count()], vec![0.0; chain.cable_count()]);
-    let mut fastest = (0, 0.0_f64);
+    let cables = chain.cable_count();
+    let mut history: Vec<Vec<f64>> = Vec::with_capacity(3);
+    let mut motion = CableMotion::default();
     for (k, q) in angles.iter().enumerate() {
         chain.frames_into(q, &mut frames);
+        let mut now = vec![0.0; cables];
         chain.cable_displacements_from(&frames, &mut now);
-        if k > 0 {
-            for (r, (a, b)) in now.iter().zip(&before).enumerate() {
-                let speed = (a - b).abs() / traj.dt;
+        history.push(now);
+        if history.len() > 3 {
+            history.remove(0);
+        }
+        let n = history.len();
+        for r in 0..cables {
+            if n >= 2 {
+                let speed = (history[n - 1][r] - history[n - 2][r]).abs() / traj.dt;
                 if speed > max_speed_m_s {
                     return Err(format!(
-                        "{}: cable {} would have to move at {:.1} mm/s, above the {:.1} mm/s the solver sends (90 % of the slider's top speed): the joint path jumps there",
+                        "{}: cable {} would have to move at {:.1} mm/s, above {:.1} mm/s (the solver sends at most 90 % of the slider's top speed): the joint path jumps there",
                         traj.point_name(k),
                         r + 1,
                         speed * 1e3,
                         max_speed_m_s * 1e3
                     ));
                 }
-                if speed > fastest.1 {
-                    fastest = (r + 1, speed);
+                if speed > motion.peak_speed_m_s {
+                    (motion.fastest_cable, motion.peak_speed_m_s) = (r + 1, speed);
+                }
+            }
+            if n == 3 {
+                let accel = (history[2][r] - 2.0 * history[1][r] + history[0][r]).abs() / (traj.dt * traj.dt);
+                if accel > max_accel_m_s2 {
+                    return Err(format!(
+                        "{}: cable {} would have to accelerate at {accel:.2} m/s², above the {max_accel_m_s2:.2} m/s² its drive can give (current limit): the joint path kinks there",
+                        traj.point_name(k),
+                        r + 1,
+                    ));
+                }
+                if accel > motion.peak_accel_m_s2 {
+                    (motion.most_accelerated_cable, motion.peak_accel_m_s2) = (r + 1, accel);
                 }
             }
         }
-        std::mem::swap(&mut before, &mut now);
     }
-    Ok(fastest)
+    Ok(motion)
 }
 
 #[cfg(test)]

@@ -156,6 +156,11 @@ pub struct FaultMonitor {
     /// slider pulling with less has lost its load.
     slack_current_a: f64,
     last: Vec<Option<f64>>,
+    /// Per cable, its last INERTIA_WINDOW·2 + 1 measured positions (newest last).
+    recent: Vec<std::collections::VecDeque<f64>>,
+    /// Motor current per m/s² of slider acceleration, A: J/(kt·m_per_rad).
+    inertia_a_per_m_s2: f64,
+    dt: f64,
     last_tick: Option<u64>,
     still_ticks: Vec<u32>,
     disabled_ticks: Vec<u32>,
@@ -170,6 +175,10 @@ const NO_MOTION_TICKS: u32 = 20;
 /// Ticks a drive we enabled must read back disabled to be faulty (one late command
 /// leaves a drive briefly off).
 const DRIVE_OFF_TICKS: u32 = 3;
+
+/// Half-window, ticks, over which the slider's acceleration is taken (positions 2·this
+/// apart: 1 µm counts give ±0.04 m/s², ±0.03 A of inertia current).
+const INERTIA_WINDOW: usize = 5;
 
 /// Ticks on which a slider pulls cable in with no load's worth of current before the
 /// cable counts as broken (about 10 µm of pull-in).
@@ -194,6 +203,9 @@ impl FaultMonitor {
             current_limit_a: hw.drive_current_limit_a,
             slack_current_a: (hw.motor_coulomb_nm + 0.5 * least_load_nm) / hw.motor_torque_constant_nm_a,
             last: vec![None; cables],
+            recent: vec![std::collections::VecDeque::with_capacity(2 * INERTIA_WINDOW + 1); cables],
+            inertia_a_per_m_s2: hw.motor_inertia_kgm2 / (hw.motor_torque_constant_nm_a * hw.m_per_motor_rad()),
+            dt: config.clock.period_s(),
             last_tick: None,
             still_ticks: vec![0; cables],
             disabled_ticks: vec![0; cables],
@@ -239,9 +251,27 @@ impl FaultMonitor {
                 continue;
             }
             // Cable tension pays cable out (positive displacement): a slider that pulls in
-            // (count falling) against a taut cable draws at least the slack current.
-            if measured[r] < last && commanded[r] < 0.0 {
-                if current[r] > -self.slack_current_a {
+            // (count falling) against a taut cable draws at least the slack current, less
+            // what its own deceleration gives back (the rotor's inertia: 1 m/s² of slider
+            // is 0.8 A; a pull-in slowing after a kink of the joint path draws little
+            // current with its cable taut).
+            let window = &mut self.recent[r];
+            if gap > 1 {
+                window.clear();
+            }
+            if window.len() == 2 * INERTIA_WINDOW + 1 {
+                window.pop_front();
+            }
+            window.push_back(measured[r]);
+            // Until the window is full the acceleration is unknown: no verdict yet.
+            let inertia_a = (window.len() == 2 * INERTIA_WINDOW + 1).then(|| {
+                let span = INERTIA_WINDOW as f64 * self.dt;
+                let (old, mid, new) = (window[0], window[INERTIA_WINDOW], window[2 * INERTIA_WINDOW]);
+                let accel = ((new - mid) - (mid - old)) / (span * span);
+                self.inertia_a_per_m_s2 * accel
+            });
+            if let (Some(inertia_a), true) = (inertia_a, measured[r] < last && commanded[r] < 0.0) {
+                if current[r] - inertia_a > -self.slack_current_a {
                     self.slack_ticks[r] += 1;
                     if self.slack_ticks[r] >= SLACK_PULL_TICKS {
                         found = found.or(Some(Detected { code: fault::CABLE_BREAK, cable: r }));
@@ -318,6 +348,30 @@ mod fault_tests {
             let x = k as f64 * 1e-6;
             assert_eq!(m.check(k, &[x, x], &[1, 1], &[0.1, 0.1], &[0.001, 0.001], true, false), None);
         }
+    }
+
+    /// A taut cable's slider slowing its pull-in draws less current (its rotor gives
+    /// back its momentum): not a broken cable. The same low current at a steady speed is.
+    #[test]
+    fn a_decelerating_pull_in_is_not_a_lost_load() {
+        let hw = cdhrm_shared::config::HardwareConfig::default();
+        let inertia_a_per_m_s2 = hw.motor_inertia_kgm2 / (hw.motor_torque_constant_nm_a * hw.m_per_motor_rad());
+        // From 30 mm/s in, slowing at 2 m/s²: the drive needs 1.6 A less than at steady speed.
+        let (v0, a) = (-0.03, 2.0);
+        let taut_steady = -1.0;
+        let mut m = monitor();
+        for k in 0..14u64 {
+            let t = k as f64 * 1e-3;
+            let x = v0 * t + 0.5 * a * t * t;
+            let current = taut_steady + inertia_a_per_m_s2 * a;
+            assert_eq!(m.check(k, &[x, x], &[1, 1], &[current, -1.0], &[v0 + a * t, v0 + a * t], true, false), None, "tick {k}");
+        }
+        let mut m = monitor();
+        let found = (0..30u64).find_map(|k| {
+            let x = v0 * k as f64 * 1e-3;
+            m.check(k, &[x, x], &[1, 1], &[taut_steady + inertia_a_per_m_s2 * a, -1.0], &[v0, v0], true, false)
+        });
+        assert_eq!(found, Some(Detected { code: fault::CABLE_BREAK, cable: 0 }));
     }
 
     #[test]
