@@ -50,9 +50,9 @@ pub struct Summary {
     /// Cable-based estimate vs desired, m.
     pub ee_error_estimate_rms_m: f64,
     pub ee_error_estimate_max_m: f64,
-    /// Estimate vs truth, m: the encoders' 1 µm counts, the water drag and each joint's
-    /// pretension (which the estimator's statics leave out) and the solver's one-tick
-    /// lag (the estimate is of the last sample).
+    /// Estimate vs truth, m: mostly the water drag, which the estimator's statics leave
+    /// out (on "ZJU" in water 10.4 µm RMS from the exact slider positions, 10.8 µm from
+    /// the 1 µm counts; in air 2.2 and 3.6 µm).
     pub estimate_vs_truth_rms_m: f64,
     /// hal-sim's truth checked here, apart from any estimator: ticks where FK of the
     /// true angles (this report's own kinematics) reproduces every taut cable's
@@ -365,7 +365,7 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     let _ = writeln!(md, "## End-effector error\n\n| | RMS | max |\n|---|---|---|");
     let _ = writeln!(md, "| simulator truth vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_truth_rms_m), um(s.ee_error_truth_max_m));
     let _ = writeln!(md, "| cable-based estimate vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_estimate_rms_m), um(s.ee_error_estimate_max_m));
-    let _ = writeln!(md, "| estimate vs truth (encoder counts, drag and pretension the estimator leaves out, one tick of lag) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
+    let _ = writeln!(md, "| estimate vs truth (mostly the water drag the estimator's statics leave out; encoder counts add ~1 µm) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
     let _ = writeln!(
         md,
         "Simulator truth, checked apart from the estimator: FK of the true angles reproduces every taut cable's arm-side displacement within {:e} m on {} of {} ticks (worst {:.1e} m); {} ticks had a slack cable.\n",
