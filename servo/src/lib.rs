@@ -29,8 +29,6 @@ pub struct CablePid {
     last_measured: Option<(u64, f64)>,
     /// Measured speed of the last update, m/s.
     speed: f64,
-    /// The last speed command, m/s (the ramp's start).
-    last_command: Option<f64>,
 }
 
 /// All cables' controllers.
@@ -40,34 +38,11 @@ pub struct Pid {
     max_speed: f64,
     dt: f64,
     cables: Vec<CablePid>,
-    /// Largest change of a speed command from one tick to the next, m/s (infinite: none).
-    max_step_m_s: f64,
-}
-
-/// Share of the drive's current limit a one-tick change of the speed command may ask of
-/// its speed loop (see [`set_value_ramp_m_s`]).
-pub const RAMP_CURRENT_SHARE: f64 = 0.4;
-
-/// The set-value ramp, m/s per tick: the drive's PI speed loop answers a step Δω of its
-/// set value with kp·Δω of current at once (kp = J·ω_b/k_t), so a step of the command
-/// larger than this asks more than `RAMP_CURRENT_SHARE` of its current limit. Where the
-/// joint path kinks (a joint limit engaging), the setpoint rate steps by several mm/s in
-/// one tick, and unramped that drove the current to the 5 A limit. (An ESCON's own
-/// set-value ramp does the same inside the drive.)
-pub fn set_value_ramp_m_s(hw: &cdhrm_shared::config::HardwareConfig) -> f64 {
-    let kp_a_per_rad_s = hw.motor_inertia_kgm2 * std::f64::consts::TAU * hw.speed_loop_bandwidth_hz / hw.motor_torque_constant_nm_a;
-    RAMP_CURRENT_SHARE * hw.drive_current_limit_a / kp_a_per_rad_s * hw.m_per_motor_rad()
 }
 
 impl Pid {
     pub fn new(gains: &ServoConfig, max_speed_m_s: f64, dt: f64, cables: usize) -> Self {
-        Self { gains: gains.clone(), max_speed: max_speed_m_s, dt, cables: vec![CablePid::default(); cables], max_step_m_s: f64::INFINITY }
-    }
-
-    /// Ramp every speed command by at most `step` m/s per tick ([`set_value_ramp_m_s`]).
-    pub fn with_ramp(mut self, step_m_s: f64) -> Self {
-        self.max_step_m_s = step_m_s;
-        self
+        Self { gains: gains.clone(), max_speed: max_speed_m_s, dt, cables: vec![CablePid::default(); cables] }
     }
 
     /// Forget the integrals: entering a hold, what they learned while tracking would
@@ -94,9 +69,7 @@ impl Pid {
         let without_integral = g.kp * error + g.kd * (desired_rate - c.speed) + g.velocity_feedforward * desired_rate;
         let integral_term = (g.kc * c.integral).clamp(-g.integral_limit_m_s, g.integral_limit_m_s);
         let unclamped = without_integral + integral_term;
-        let ramped = c.last_command.map_or(unclamped, |last| unclamped.clamp(last - self.max_step_m_s, last + self.max_step_m_s));
-        let u = ramped.clamp(-self.max_speed, self.max_speed);
-        c.last_command = Some(u);
+        let u = unclamped.clamp(-self.max_speed, self.max_speed);
         // Integrate unless saturated and the error would push further into saturation.
         let saturated_same_way = u != unclamped && error.signum() == unclamped.signum();
         if !saturated_same_way {
@@ -131,21 +104,6 @@ mod tests {
         let u = p.update(0, 1, 0.0, 0.02, 0.0);
         // Kd·(0.02 − 0) + Kff·0.02.
         assert!((u - 0.04).abs() < 1e-12, "{u}");
-    }
-
-    /// A step of the demand is ramped, and a small one passes at once.
-    #[test]
-    fn the_set_value_ramp_limits_each_ticks_change() {
-        let mut p = pid(0.0).with_ramp(0.002);
-        assert_eq!(p.update(0, 0, 0.0, 0.0, 0.0), 0.0);
-        // Kp·1 mm = 10 mm/s asked: 2 mm/s per tick.
-        let steps: Vec<f64> = (1..5).map(|t| p.update(0, t, 1e-3, 0.0, 0.0)).collect();
-        for (k, u) in steps.iter().enumerate() {
-            assert!((u - 0.002 * (k + 1) as f64).abs() < 1e-12, "{steps:?}");
-        }
-        let hw = cdhrm_shared::config::HardwareConfig::default();
-        // The prototype's drive: 0.4 · 5 A over kp ≈ 0.0567 A per rad/s, through the screw.
-        assert!((set_value_ramp_m_s(&hw) - 0.00387).abs() < 1e-4, "{}", set_value_ramp_m_s(&hw));
     }
 
     /// A skipped sample (a late servo in real time) must not double the measured speed.

@@ -145,7 +145,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let dt = config.clock.period_s();
     let max_speed = config.hardware.max_slider_speed_m_s();
     let volts_per_m_s = config.hardware.analog_out_range_v / max_speed;
-    let mut pid = Pid::new(&config.servo, max_speed, dt, cables).with_ramp(cdhrm_servo::set_value_ramp_m_s(&config.hardware));
+    let mut pid = Pid::new(&config.servo, max_speed, dt, cables);
     let mut setpoints = Setpoints { queue: VecDeque::new(), newest_tick: None, first_tick: None, ended: None };
     let mut hold: Option<[f64; MAX_CABLES]> = None;
     let mut resume: Option<Resume> = None;
