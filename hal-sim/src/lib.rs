@@ -219,8 +219,8 @@ impl Plant {
 /// three unknowns for three equations. Pulling all three sliders of a joint in raises
 /// its pretension (EA/(L + run) ≈ 80 N per mm), paying them out lowers it, down to a
 /// slack cable. Each update solves the 3N equations x_r − d_r(q) + s_r(q, e) = 0 by a
-/// Newton iteration warm-started from the last tick (block lower triangular, joint by
-/// joint from the base out), so the pose, tensions and stretch are mutually consistent
+/// Newton iteration warm-started from the last tick (see `solve_compatibility`), with
+/// the water drag taken at the pose solved for, so the pose, tensions and stretch are mutually consistent
 /// every tick: FK of the true angles reproduces every taut cable's arm-side
 /// displacement to `TRUTH_TOLERANCE_M`, with no relaxation lag.
 #[derive(Debug, Clone)]
@@ -268,7 +268,7 @@ pub struct Arm {
 
 /// The compatibility solve stops when every taut cable agrees to this, m.
 pub const TRUTH_TOLERANCE_M: f64 = 1e-10;
-/// Newton iterations per update at most (warm-started it takes 1-3).
+/// Newton iterations per update at most (warm-started it takes a few).
 const TRUTH_MAX_ITERATIONS: usize = 40;
 
 /// The gripper at the end-effector and the object of the scene (SET3).
