@@ -250,10 +250,6 @@ pub struct Arm {
     pub compatibility_residual_m: f64,
     /// Cables that went slack (their slider paid out more than the pose takes).
     pub slack_cables: usize,
-    /// How often the compatibility solve took a fresh Jacobian, and its residual
-    /// evaluations (the cost of the plant's truth).
-    pub jacobian_refreshes: u64,
-    pub residual_evaluations: u64,
     /// Joints whose intact cables can no longer hold them.
     pub unheld_joints: Vec<usize>,
     pub gripper: Option<Gripper>,
@@ -331,8 +327,6 @@ impl Arm {
             extra_pretension: vec![0.0; chain.joints()],
             compatibility_residual_m: 0.0,
             slack_cables: 0,
-            jacobian_refreshes: 0,
-            residual_evaluations: 0,
             unheld_joints: Vec::new(),
             gripper,
             stretch_at_zero: vec![0.0; cables],
@@ -400,6 +394,9 @@ impl Arm {
         let mut t = self.residual_at(x, broken, &state, &mut residual)?;
         let mut norm = max_abs(&residual);
         let mut fresh_jacobian = false;
+        // Whether frames, lengths and displacement are still those of `state` (the last
+        // evaluation was of it, not of a refused trial).
+        let mut evaluated_at_state = true;
         let mut trial = state.clone();
         let mut trial_residual = vec![0.0; unknowns];
         for _ in 0..TRUTH_MAX_ITERATIONS {
@@ -418,6 +415,7 @@ impl Arm {
                 *n = s - d;
             }
             let solved = self.residual_at(x, broken, &trial, &mut trial_residual);
+            evaluated_at_state = false;
             let trial_norm = solved.as_ref().map_or(f64::INFINITY, |_| max_abs(&trial_residual));
             if trial_norm.is_finite() && trial_norm < norm {
                 let progress = trial_norm / norm;
@@ -425,6 +423,7 @@ impl Arm {
                 residual.copy_from_slice(&trial_residual);
                 norm = trial_norm;
                 t = solved?;
+                evaluated_at_state = true;
                 if progress > 0.5 && norm > TRUTH_TOLERANCE_M {
                     self.lu = None;
                 }
@@ -440,10 +439,9 @@ impl Arm {
         if !state.iter().all(|v| v.is_finite()) {
             return Err(StaticsError::NotFinite);
         }
-        let t = match self.residual_at(x, broken, &state, &mut residual) {
-            Ok(t) => t,
-            Err(_) => t,
-        };
+        if !evaluated_at_state {
+            t = self.residual_at(x, broken, &state, &mut residual)?;
+        }
         let angles = self.chain.angle_count();
         self.last_change.resize(unknowns, 0.0);
         for ((c, now), start) in self.last_change.iter_mut().zip(&state).zip(&before) {
@@ -494,7 +492,6 @@ impl Arm {
     /// The equations' residuals (m) at `state` = [angles, extra pretensions], leaving
     /// `frames`, `lengths` and `displacement` at that pose.
     fn residual_at(&mut self, x: &[f64], broken: &[bool], state: &[f64], out: &mut [f64]) -> Result<cdhrm_kinematics::Tensions, StaticsError> {
-        self.residual_evaluations += 1;
         let angles = self.chain.angle_count();
         let (q, extra) = state.split_at(angles);
         self.chain.frames_into(q, &mut self.frames);
@@ -537,7 +534,6 @@ impl Arm {
             }
         }
         self.lu = Some(jacobian.lu());
-        self.jacobian_refreshes += 1;
         Ok(())
     }
 }

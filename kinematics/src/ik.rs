@@ -311,12 +311,14 @@ impl IkSolver {
         // The straight arm's own tip, where every stream starts, is the answer of a cold
         // solve there: the Jacobian is singular on it, so iterating would only creep.
         // (A warm seed on target still takes its posture step.)
-        self.chain.frames_into(&self.q, &mut self.frames);
-        let at_seed = goal.error(&self.frames);
-        if cold
-            && at_seed.position_m <= self.options.position_tolerance_m
-            && (goal.direction.is_none() || at_seed.direction_rad <= self.options.direction_tolerance_rad)
-        {
+        let at_straight = cold.then(|| {
+            self.chain.frames_into(&self.q, &mut self.frames);
+            goal.error(&self.frames)
+        });
+        if let Some(at_seed) = at_straight.filter(|e| {
+            e.position_m <= self.options.position_tolerance_m
+                && (goal.direction.is_none() || e.direction_rad <= self.options.direction_tolerance_rad)
+        }) {
             return Ok(IkSolution {
                 angles: self.q.clone(),
                 position: self.frames.end().position,

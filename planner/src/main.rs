@@ -181,10 +181,8 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
     })?;
-    // No cable faster than the solver's rate limit. (Accelerations are reported, not
-    // refused: the IK path kinks where a joint limit engages, a few m/s² of cable for a
-    // tick, on the prototype's "ZJU" too, and the drive's speed loop rounds them off.)
-    let motion = cdhrm_planner::trajectory::check_cable_motion(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s(), f64::INFINITY)
+    // No cable faster than the solver's rate limit (accelerations are reported).
+    let motion = cdhrm_planner::trajectory::check_cable_motion(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s())
     .map_err(|e| {
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)

@@ -444,16 +444,11 @@ pub struct CableMotion {
 
 /// The cable motion the check's joint path asks for, or a refusal naming the point where
 /// a cable would have to move faster than `max_speed_m_s` (the solver's rate limit would
-/// leave the path) or accelerate harder than `max_accel_m_s2` (the drive's current limit:
-/// a kink of the joint path where a limit engages on a short arm). Differences over one
-/// tick of the IK path, which is smooth to ~1e-12 m.
-pub fn check_cable_motion(
-    traj: &Trajectory,
-    angles: &[Vec<f64>],
-    chain: &Chain,
-    max_speed_m_s: f64,
-    max_accel_m_s2: f64,
-) -> Result<CableMotion, String> {
+/// leave the path). Accelerations are reported, not refused: the IK path kinks where a
+/// joint limit engages, a few m/s² of cable for a tick (on the prototype's "ZJU" too),
+/// and the drive's speed loop rounds them off. Differences over one tick of the IK path,
+/// which is smooth to ~1e-12 m.
+pub fn check_cable_motion(traj: &Trajectory, angles: &[Vec<f64>], chain: &Chain, max_speed_m_s: f64) -> Result<CableMotion, String> {
     let mut frames = cdhrm_kinematics::Frames::default();
     let cables = chain.cable_count();
     let mut history: Vec<Vec<f64>> = Vec::with_capacity(3);
@@ -485,13 +480,6 @@ pub fn check_cable_motion(
             }
             if n == 3 {
                 let accel = (history[2][r] - 2.0 * history[1][r] + history[0][r]).abs() / (traj.dt * traj.dt);
-                if accel > max_accel_m_s2 {
-                    return Err(format!(
-                        "{}: cable {} would have to accelerate at {accel:.2} m/s², above the {max_accel_m_s2:.2} m/s² its drive can give (current limit): the joint path kinks there",
-                        traj.point_name(k),
-                        r + 1,
-                    ));
-                }
                 if accel > motion.peak_accel_m_s2 {
                     (motion.most_accelerated_cable, motion.peak_accel_m_s2) = (r + 1, accel);
                 }
