@@ -66,6 +66,10 @@ fn parse_fault(text: &str) -> Result<(HardwareFault, usize, u64), String> {
 
 /// In lockstep, a servo silent this long is treated as absent for that tick.
 const LOCKSTEP_COMMAND_TIMEOUT: Duration = Duration::from_secs(2);
+/// Tick 0's command may wait longer: the servo holds it back until the planner has
+/// planned (it waits up to 60 s), so that the task starts at the same tick in every
+/// lockstep run.
+const LOCKSTEP_FIRST_COMMAND_TIMEOUT: Duration = Duration::from_secs(65);
 const LOCKSTEP_RESEND: Duration = Duration::from_millis(50);
 /// In lockstep, poll this long for the servo's answer before blocking on its event.
 const LOCKSTEP_SPIN: Duration = Duration::from_micros(50);
@@ -232,7 +236,8 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         // itself), and the tick ends at its deadline either way.
         let mut own_overrun = false;
         let command: Option<(ActuatorCommand, u64)> = if args.run.lockstep {
-            let deadline = std::time::Instant::now() + LOCKSTEP_COMMAND_TIMEOUT;
+            let timeout = if tick == 0 { LOCKSTEP_FIRST_COMMAND_TIMEOUT } else { LOCKSTEP_COMMAND_TIMEOUT };
+            let deadline = std::time::Instant::now() + timeout;
             loop {
                 if let Some(cmd) = take_command(&commands, tick, cables, &mut health)? {
                     break Some((cmd, monotonic_ns()));
@@ -242,7 +247,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
                     break None;
                 }
                 if left.is_zero() {
-                    warn!(tick, "lockstep: no command within {LOCKSTEP_COMMAND_TIMEOUT:?}");
+                    warn!(tick, "lockstep: no command within {timeout:?}");
                     break None;
                 }
                 if !commands.spin_wait(LOCKSTEP_SPIN, left.min(LOCKSTEP_RESEND))? {

@@ -243,7 +243,12 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
         Err(code) => return Ok(code),
     };
     health.publish(ProcessState::Ready, 0)?;
-    info!(samples = traj.samples.len(), duration_s = traj.samples.len() as f64 * traj.dt, "trajectory accepted; streaming");
+    info!(
+        samples = traj.samples.len(),
+        duration_s = traj.samples.len() as f64 * traj.dt,
+        start_m = ?[start.x, start.y, start.z],
+        "trajectory accepted; streaming"
+    );
 
     let lead = config.planner.lead_ticks;
     let total = traj.samples.len() as u64;

@@ -42,6 +42,11 @@ const MAX_DISPLACEMENT_M: f64 = 0.2;
 /// Feedback silent this long (real time) means the hardware is gone: stop commanding.
 const FEEDBACK_STALE: Duration = Duration::from_millis(20);
 const LOCKSTEP_FEEDBACK_WAIT: Duration = Duration::from_secs(5);
+/// In lockstep, how long the clock may stand at tick 0 for the planner's first setpoint.
+/// Planning (board placement, the whole-trajectory check) takes seconds on a loaded
+/// machine: were the clock to run on meanwhile, the arm would idle a wall-clock-dependent
+/// number of ticks before the task and two runs of one task would differ.
+const LOCKSTEP_START_TIMEOUT: Duration = Duration::from_secs(60);
 /// In lockstep, poll this long for the next tick before blocking on its event.
 const LOCKSTEP_SPIN: Duration = Duration::from_micros(50);
 const HEALTH_EVERY_TICKS: u64 = 100;
@@ -222,10 +227,14 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
             // stream from the tick it sees). Never stall the clock past the timeout.
             let streaming = setpoints.newest_tick.is_some();
             let ready = |s: &Setpoints| if streaming { s.has_reached(tick) } else { s.newest_tick.is_some() };
-            let deadline = Instant::now() + setpoint_timeout;
+            let timeout = if tick == 0 && !streaming { LOCKSTEP_START_TIMEOUT } else { setpoint_timeout };
+            let deadline = Instant::now() + timeout;
             while !ready(&setpoints) && Instant::now() < deadline && keep_running(&node) {
                 setpoint_in.wait(deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(100)))?;
                 setpoints.drain(&setpoint_in, cables, &mut health.sample.rejected)?;
+            }
+            if streaming && !ready(&setpoints) && keep_running(&node) {
+                warn!(tick, "lockstep: no setpoint for this tick within {timeout:?}: holding (the run is no longer deterministic)");
             }
         }
         let selected = setpoints.select(tick, config.servo.setpoint_stale_ticks);

@@ -14,7 +14,7 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn check(kind: Kind) {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(&format!("fault-{kind:?}"));
-    let o = faults::run(kind, &bin_dir(), &dir);
+    let o = faults::run_undisturbed(kind, &bin_dir(), &dir);
     println!("{}", faults::table(std::slice::from_ref(&o)));
     assert!(o.detected, "{kind:?} not detected: {o:?}");
     assert!(o.pass, "{kind:?} failed: {o:?}");

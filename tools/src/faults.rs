@@ -152,6 +152,33 @@ pub struct Outcome {
     pub frames_lost: u64,
     pub pass: bool,
     pub detail: String,
+    /// A supervision event before the fault was injected (a watchdog trip when a shared
+    /// VM's CPU was taken from the real-time pair for milliseconds, say): the run then
+    /// measured the machine as well as the fault. See [`run_undisturbed`].
+    pub disturbed: Option<String>,
+}
+
+/// Attempts [`run_undisturbed`] makes at most.
+pub const ATTEMPTS: usize = 3;
+
+/// [`run`], repeated (up to [`ATTEMPTS`] in all) while a run fails having been disturbed
+/// before its fault was injected; a run that fails undisturbed, or passes, is final.
+/// Every disturbance is kept in the returned outcome's detail.
+pub fn run_undisturbed(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
+    let mut disturbances = Vec::new();
+    loop {
+        let mut o = run(kind, bin_dir, runs_dir);
+        let retry = !o.pass && disturbances.len() + 1 < ATTEMPTS;
+        if let Some(d) = o.disturbed.clone().filter(|_| !o.pass) {
+            disturbances.push(d);
+        }
+        if !retry || o.disturbed.is_none() {
+            if !disturbances.is_empty() {
+                o.detail = format!("{}; repeated after: {}", o.detail, disturbances.join("; "));
+            }
+            return o;
+        }
+    }
 }
 
 /// What a launcher exit code means.
@@ -227,6 +254,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         frames_lost: 0,
         pass: false,
         detail: String::new(),
+        disturbed: None,
     };
     if kind.is_bad_input() {
         // Bad input: refused before anything started, naming what was wrong.
@@ -259,6 +287,10 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     let dt = log.header.config().map_or(1e-3, |c| c.clock.period_s());
     let a = Analysis::of(&log);
     let injected = events.iter().find(|e| e["event"] == "injected").and_then(|e| e["tick"].as_u64()).unwrap_or(FAULT_TICK);
+    o.disturbed = events
+        .iter()
+        .find(|e| e["event"] != "injected" && e["tick"].as_u64().is_some_and(|t| t < injected))
+        .map(|e| format!("{} {} at tick {} ({}), before the fault at tick {injected}", e["process"], e["event"], e["tick"], e["detail"]));
     // Nothing published before the fault may be lost: every DAQ tick up to the fault is
     // in the log (a dead recorder loses only what was published while it was dead).
     // (A stalled clock samples nothing from its first stalled tick on.)

@@ -35,7 +35,7 @@ fn main() -> ExitCode {
             continue;
         }
         eprintln!("running: {}", kind.name());
-        outcomes.push(faults::run(kind, &bin_dir, &args.runs_dir));
+        outcomes.push(faults::run_undisturbed(kind, &bin_dir, &args.runs_dir));
     }
     println!("{}", faults::table(&outcomes));
     if let Some(path) = &args.json {

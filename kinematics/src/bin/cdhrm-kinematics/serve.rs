@@ -55,18 +55,29 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
     health.publish(ProcessState::Ready, 0)?;
     info!(joints = chain.joints(), "kinematics ready");
     let mut last_tick = 0;
+    let mut last_pose: Option<PoseEstimate> = None;
     let mut health_period = 0;
     while keep_running(&node) {
         waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50))?;
         task_in.clear_notifications()?;
         feedback_in.clear_notifications()?;
 
-        // Pose estimate from the newest feedback (older ones are superseded).
+        // Pose estimate from the newest feedback (older ones are superseded). A tick the
+        // lockstep clock says again is the same sample: its estimate is sent again, not
+        // made again, since the stretch model's warm start would move a second estimate
+        // in its last bits, and the planner starts from whichever it reads.
         let mut newest: Option<SensorFeedback> = None;
+        let mut repeated = false;
         while let Some(fb) = feedback_in.try_recv()? {
-            if newest.is_none_or(|n| fb.tick > n.tick) {
+            let unseen = last_pose.is_none_or(|p| fb.tick > p.tick);
+            repeated |= last_pose.is_some_and(|p| fb.tick == p.tick);
+            if unseen && newest.is_none_or(|n| fb.tick > n.tick) {
                 newest = Some(fb);
             }
+        }
+        if let (None, true, Some(pose)) = (&newest, repeated, &mut last_pose) {
+            pose.published_ns = monotonic_ns();
+            pose_out.send(pose)?;
         }
         let well_formed = |f: &SensorFeedback| {
             f.count_is_valid()
@@ -93,6 +104,7 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
             pose.angles[..est.angles.len()].copy_from_slice(&est.angles);
             pose.published_ns = monotonic_ns();
             pose_out.send(&pose)?;
+            last_pose = Some(pose);
             if measured_angles.is_none() {
                 let mut seed = est.angles.clone();
                 chain.clamp_to_limits(&mut seed);
