@@ -231,8 +231,9 @@ pub struct Arm {
     frames: cdhrm_kinematics::Frames,
     lengths: Vec<f64>,
     displacement: Vec<f64>,
-    /// The compatibility solve's factorised Jacobian, kept across ticks while it works.
-    lu: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>,
+    /// The inverse of the compatibility solve's Jacobian, kept across ticks while it
+    /// works and improved by Broyden's update after every step.
+    inverse: Option<nalgebra::DMatrix<f64>>,
     /// True joint angles of the last update.
     pub angles: Vec<f64>,
     /// True end-effector position of the last update, m.
@@ -248,6 +249,10 @@ pub struct Arm {
     pub extra_pretension: Vec<f64>,
     /// Largest |x − d(q) + s| over the taut, intact cables after the update's solve, m.
     pub compatibility_residual_m: f64,
+    /// Residual evaluations so far (each an FK and a statics solve): the truth model's cost.
+    pub residual_evaluations: u64,
+    /// Jacobian refreshes so far (each 3N evaluations).
+    pub jacobian_refreshes: u64,
     /// Cables that went slack (their slider paid out more than the pose takes).
     pub slack_cables: usize,
     /// Joints whose intact cables can no longer hold them.
@@ -318,7 +323,7 @@ impl Arm {
             frames: cdhrm_kinematics::Frames::default(),
             lengths: vec![0.0; cables],
             displacement: vec![0.0; cables],
-            lu: None,
+            inverse: None,
             angles: vec![0.0; angles],
             position: [0.0; 3],
             tension: vec![0.0; cables],
@@ -326,6 +331,8 @@ impl Arm {
             arm_side: vec![0.0; cables],
             extra_pretension: vec![0.0; chain.joints()],
             compatibility_residual_m: 0.0,
+            residual_evaluations: 0,
+            jacobian_refreshes: 0,
             slack_cables: 0,
             unheld_joints: Vec::new(),
             gripper,
@@ -376,10 +383,12 @@ impl Arm {
     /// x − d(q) + s(q, e) = 0; for a slack one (its tension would be negative) its
     /// tension is zero instead; for a broken one its joint's pretension stays 0 (its
     /// joint is held by the two others, with no pretension left to choose). The
-    /// Jacobian is taken by finite differences and kept while it works: warm-started
-    /// from the last tick, one or two steps converge, and it is taken afresh only when a
-    /// step shrinks the residual by less than half (the pose moved on, or a cable went
-    /// slack). A solve that fails leaves the last tick's pose and tensions in place.
+    /// Jacobian is taken by finite differences, inverted, and kept while it works,
+    /// improved by Broyden's update after each step: warm-started from the last tick,
+    /// two or three steps converge (about four evaluations a tick), and it is taken
+    /// afresh only when a step shrinks the residual by less than half (the pose moved
+    /// on, or a cable went slack). A solve that fails leaves the last tick's pose and
+    /// tensions in place.
     fn solve_compatibility(&mut self, x: &[f64], broken: &[bool]) -> Result<Vec<usize>, StaticsError> {
         let unknowns = self.chain.angle_count() + self.chain.joints();
         // Start from the last state moved on by its last change (the arm keeps its
@@ -403,20 +412,41 @@ impl Arm {
             if norm <= TRUTH_TOLERANCE_M {
                 break;
             }
-            if self.lu.is_none() {
+            if self.inverse.is_none() {
                 self.refresh_jacobian(x, broken, &state, &residual)?;
                 fresh_jacobian = true;
             }
-            let Some(step) = self.lu.as_ref().and_then(|lu| lu.solve(&nalgebra::DVector::from_column_slice(&residual))) else {
-                self.lu = None;
-                break;
+            let Some(inverse) = self.inverse.as_mut() else { break };
+            let f = nalgebra::DVector::from_column_slice(&residual);
+            let mut step = &*inverse * &f;
+            // A fresh Jacobian's step that overshoots (a load that changed at once, as
+            // when the gripper takes its object) is halved until it helps.
+            let (solved, trial_norm) = loop {
+                for ((n, s), d) in trial.iter_mut().zip(&state).zip(step.iter()) {
+                    *n = s - d;
+                }
+                let solved = self.residual_at(x, broken, &trial, &mut trial_residual);
+                evaluated_at_state = false;
+                let trial_norm = solved.as_ref().map_or(f64::INFINITY, |_| max_abs(&trial_residual));
+                if trial_norm < norm || !fresh_jacobian || max_abs(step.as_slice()) < TRUTH_TOLERANCE_M {
+                    break (solved, trial_norm);
+                }
+                step *= 0.5;
             };
-            for ((n, s), d) in trial.iter_mut().zip(&state).zip(step.iter()) {
-                *n = s - d;
+            if trial_norm.is_finite() {
+                // Broyden's ("good") update of the inverse from the step just taken:
+                // H += (dx − H·df)·dxᵀH / (dxᵀH·df), with dx = −step. A kept Jacobian
+                // alone converged linearly (six evaluations a tick); with the update,
+                // superlinearly.
+                let inverse = self.inverse.as_mut().expect("inverse in use");
+                let df = nalgebra::DVector::from_column_slice(&trial_residual) - &f;
+                let h_df = &*inverse * &df;
+                let dx_h = (-&step).transpose() * &*inverse;
+                let denominator = (dx_h.clone() * &df)[0];
+                if denominator.abs() > 1e-300 && denominator.is_finite() {
+                    inverse.ger(1.0 / denominator, &(-&step - h_df), &dx_h.transpose(), 1.0);
+                }
             }
-            let solved = self.residual_at(x, broken, &trial, &mut trial_residual);
-            evaluated_at_state = false;
-            let trial_norm = solved.as_ref().map_or(f64::INFINITY, |_| max_abs(&trial_residual));
             if trial_norm.is_finite() && trial_norm < norm {
                 let progress = trial_norm / norm;
                 state.copy_from_slice(&trial);
@@ -425,13 +455,13 @@ impl Arm {
                 t = solved?;
                 evaluated_at_state = true;
                 if progress > 0.5 && norm > TRUTH_TOLERANCE_M {
-                    self.lu = None;
+                    self.inverse = None;
                 }
             } else if fresh_jacobian {
                 // Even a fresh Jacobian cannot improve: keep the best found.
                 break;
             } else {
-                self.lu = None;
+                self.inverse = None;
             }
             fresh_jacobian = false;
         }
@@ -494,6 +524,7 @@ impl Arm {
     fn residual_at(&mut self, x: &[f64], broken: &[bool], state: &[f64], out: &mut [f64]) -> Result<cdhrm_kinematics::Tensions, StaticsError> {
         let angles = self.chain.angle_count();
         let (q, extra) = state.split_at(angles);
+        self.residual_evaluations += 1;
         self.chain.frames_into(q, &mut self.frames);
         self.update_drag();
         let t = self.tensions.solve_pretensioned(&self.chain, &self.frames, broken, &self.drag, extra)?;
@@ -533,7 +564,8 @@ impl Arm {
                 jacobian[(r, m)] = (out[r] - residual[r]) / h;
             }
         }
-        self.lu = Some(jacobian.lu());
+        self.inverse = jacobian.try_inverse();
+        self.jacobian_refreshes += 1;
         Ok(())
     }
 }

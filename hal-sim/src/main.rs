@@ -328,7 +328,14 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         }
     }
     health.publish(ProcessState::Stopping, tick)?;
-    info!(ticks = tick, overruns = health.sample.overruns, watchdog_trips = watchdog.trips, "hal-sim stopped");
+    info!(
+        ticks = tick,
+        overruns = health.sample.overruns,
+        watchdog_trips = watchdog.trips,
+        truth_evaluations_per_tick = arm.residual_evaluations as f64 / tick.max(1) as f64,
+        truth_jacobian_refreshes = arm.jacobian_refreshes,
+        "hal-sim stopped"
+    );
     Ok(())
 }
 

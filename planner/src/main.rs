@@ -215,8 +215,9 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
 fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<ExitCode, Error> {
     let domain = &args.run.domain;
     let node = node(domain, "planner")?;
-    // Woken every few ticks: with 100 ticks of lead it tops up the stream in batches.
-    let feedback_in = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    // Woken every few ticks (sparse): with 100 ticks of lead it tops up the stream in
+    // batches, and a wake-up per tick would take a core from the control loop.
+    let feedback_in = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
     let pose_in = Inbox::<PoseEstimate>::new(&node, domain, Topic::PoseEstimate)?;
     let task_out = Outbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
     let mut health = HealthReporter::new(&node, domain, ProcessKind::Planner)?;

@@ -254,10 +254,12 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     }
 
     /// Like [`Inbox::wait`], but first polls for a sample for up to `spin` (a blocking
-    /// wake-up costs tens of µs on a VM; a poll costs nanoseconds while a core is free).
-    /// True when a sample is pending.
+    /// wake-up costs tens of µs on a VM; a poll costs nanoseconds while a core is free),
+    /// yielding between polls: lockstep's hal-sim and servo hand every tick to each
+    /// other, often on one core, and a bare spin held that core from the partner it
+    /// waited for (lockstep ran at half the speed). True when a sample is pending.
     pub fn spin_wait(&self, spin: Duration, timeout: Duration) -> Result<bool, Error> {
-        if !spin.is_zero() && self.poll_for(spin, std::hint::spin_loop)? {
+        if !spin.is_zero() && self.poll_for(spin, std::thread::yield_now)? {
             return Ok(true);
         }
         self.wait(timeout)

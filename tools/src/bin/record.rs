@@ -70,17 +70,13 @@ fn run(args: &Args) -> Result<(), Error> {
     };
     let mut writer = Writer::new(BufWriter::with_capacity(1 << 20, file), &header)?;
 
+    // Woken by the clock (every few feedback samples) and by health (rare, and what a
+    // fault is told by); every other topic is drained on those wake-ups or at least every
+    // FLUSH_EVERY. A wake-up per topic came every tick or two and took a core from the
+    // lockstep loop.
     let waitset = cdhrm_shared::transport::waitset()?;
-    let _guards = [
-        waitset.attach_notification(feedback.listener())?,
-        waitset.attach_notification(truth.listener())?,
-        waitset.attach_notification(command.listener())?,
-        waitset.attach_notification(status.listener())?,
-        waitset.attach_notification(task.listener())?,
-        waitset.attach_notification(cable.listener())?,
-        waitset.attach_notification(pose.listener())?,
-        waitset.attach_notification(health_in.listener())?,
-    ];
+    let _guards =
+        [waitset.attach_notification(feedback.listener())?, waitset.attach_notification(health_in.listener())?];
 
     macro_rules! drain {
         ($($inbox:ident),*) => {{

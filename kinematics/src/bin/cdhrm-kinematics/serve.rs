@@ -16,10 +16,17 @@ use cdhrm_shared::{
     MAX_ANGLES,
 };
 use nalgebra::Vector3;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
 const HEALTH_EVERY: u64 = 100;
+/// A pose estimate every this many ticks (100 Hz at 1 kHz): enough to watch the arm and
+/// to start the planner from, while an estimate every tick (a stretch-compensated
+/// cables-to-joints fit) took a sixth of the CPU the lockstep loop shares.
+const POSE_EVERY_TICKS: u64 = 10;
+/// The last pose estimate is sent again after this long without a new one (a planner
+/// restarted while the lockstep clock stands still starts from it).
+const POSE_RESEND: Duration = Duration::from_millis(50);
 /// Measured angles within this of straight (0.1°, tens of encoder counts) start the stream cold, rad: as the planner's
 /// check does from the straight arm, so that both take the same joint path.
 const STRAIGHT_START_RAD: f64 = 2e-3;
@@ -28,8 +35,9 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
     let domain = &run.domain;
     let node = node(domain, "kinematics")?;
     let task_in = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
-    // The pose estimate is for monitoring and the planner's start: every few ticks will do.
-    let feedback_in = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    // The pose estimate is for monitoring and the planner's start: every few ticks will
+    // do, so feedback wakes this process only every few samples (sparse).
+    let feedback_in = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
     let cable_out = Outbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
     let pose_out = Outbox::<PoseEstimate>::new(&node, domain, Topic::PoseEstimate)?;
     let mut health = HealthReporter::new(&node, domain, ProcessKind::Kinematics)?;
@@ -56,28 +64,31 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
     info!(joints = chain.joints(), "kinematics ready");
     let mut last_tick = 0;
     let mut last_pose: Option<PoseEstimate> = None;
+    let mut last_pose_sent = Instant::now();
     let mut health_period = 0;
     while keep_running(&node) {
         waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50))?;
         task_in.clear_notifications()?;
         feedback_in.clear_notifications()?;
 
-        // Pose estimate from the newest feedback (older ones are superseded). A tick the
-        // lockstep clock says again is the same sample: its estimate is sent again, not
-        // made again, since the stretch model's warm start would move a second estimate
-        // in its last bits, and the planner starts from whichever it reads.
+        // Pose estimate from the newest feedback (older ones are superseded), every
+        // POSE_EVERY_TICKS. While the clock stands (lockstep, waiting for the planner)
+        // the last estimate is sent again, not made again: the stretch model's warm
+        // start would move a second estimate of the same sample in its last bits, and
+        // the planner starts from whichever it reads.
         let mut newest: Option<SensorFeedback> = None;
-        let mut repeated = false;
         while let Some(fb) = feedback_in.try_recv()? {
-            let unseen = last_pose.is_none_or(|p| fb.tick > p.tick);
-            repeated |= last_pose.is_some_and(|p| fb.tick == p.tick);
-            if unseen && newest.is_none_or(|n| fb.tick > n.tick) {
+            let due = last_pose.is_none_or(|p| fb.tick >= p.tick + POSE_EVERY_TICKS);
+            if due && newest.is_none_or(|n| fb.tick > n.tick) {
                 newest = Some(fb);
             }
         }
-        if let (None, true, Some(pose)) = (&newest, repeated, &mut last_pose) {
-            pose.published_ns = monotonic_ns();
-            pose_out.send(pose)?;
+        if let (None, Some(pose)) = (&newest, &mut last_pose) {
+            if last_pose_sent.elapsed() >= POSE_RESEND {
+                pose.published_ns = monotonic_ns();
+                pose_out.send(pose)?;
+                last_pose_sent = Instant::now();
+            }
         }
         let well_formed = |f: &SensorFeedback| {
             f.count_is_valid()
@@ -105,6 +116,7 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
             pose.published_ns = monotonic_ns();
             pose_out.send(&pose)?;
             last_pose = Some(pose);
+            last_pose_sent = Instant::now();
             if measured_angles.is_none() {
                 let mut seed = est.angles.clone();
                 chain.clamp_to_limits(&mut seed);
