@@ -70,6 +70,13 @@ pub struct IkOptions {
     pub max_posture_step_rad: f64,
     /// Largest length (2-norm over all angles) of one step, rad.
     pub max_step_rad: f64,
+    /// Weight of the joint-limit barrier in the posture objective (0: least bending
+    /// alone). The posture minimises Σ ½q² + margin·h²·(−ln(1 − u²)) over the angles,
+    /// u = the angle's place in its range (−1 at one limit, 1 at the other), h = half the
+    /// range: negligible mid-range (at u = 0.5 it adds 4 % to the curvature), it turns a
+    /// joint away from its limit smoothly instead of letting it run into it, where the
+    /// clamp would kink the joint path (and step the cable rates).
+    pub limit_margin: f64,
 }
 
 impl Default for IkOptions {
@@ -83,6 +90,7 @@ impl Default for IkOptions {
             direction_weight_m: 0.1,
             max_step_rad: 0.5,
             max_posture_step_rad: 2e-3,
+            limit_margin: LIMIT_MARGIN,
         }
     }
 }
@@ -130,6 +138,9 @@ impl std::error::Error for IkError {}
 /// Fastest posture change a streamed solve may make, rad/s per angle: the posture drift
 /// toward least bending is real cable motion.
 pub const STREAM_POSTURE_RATE_RAD_S: f64 = 0.02;
+
+/// Default [`IkOptions::limit_margin`].
+pub const LIMIT_MARGIN: f64 = 0.01;
 
 /// Rows of the task: 3 of position, plus 2 of tool axis when it is prescribed.
 const MAX_ROWS: usize = 5;
@@ -195,6 +206,10 @@ pub struct IkSolver {
     step: Vec<f64>,
     free: Vec<bool>,
     points: Vec<Vector3<f64>>,
+    /// Per angle at the current iterate: the posture objective's gradient, and the
+    /// inverse of its curvature (the metric both steps are taken in).
+    posture_gradient: Vec<f64>,
+    inverse_curvature: Vec<f64>,
 }
 
 /// Task error at one configuration.
@@ -257,6 +272,8 @@ impl IkSolver {
             step: vec![0.0; n],
             free: vec![true; n],
             points: vec![Vector3::zeros(); chain.joints() + 1],
+            posture_gradient: vec![0.0; n],
+            inverse_curvature: vec![1.0; n],
             options: IkOptions::default(),
             chain,
         }
@@ -330,7 +347,8 @@ impl IkSolver {
             });
         }
         if cold {
-            self.prebend(&goal.position, STRAIGHT_SEED_BEND_RAD, 0.0);
+            let bend = self.arc_bend(goal.position.norm()).max(STRAIGHT_SEED_BEND_RAD);
+            self.prebend(&goal.position, bend, 0.0);
         }
         let (mut error, mut iterations) = self.run(&goal, cold);
         // A cold solve that ends in a local minimum (the limits fold the reachable
@@ -449,6 +467,32 @@ impl IkSolver {
         self.chain.clamp_to_limits(&mut self.q);
     }
 
+    /// The bend per joint of a uniformly bent arm whose tip is `distance` from its base:
+    /// the chord of N equal links turned φ each is link·sin(Nφ/2)/sin(φ/2). A cold seed
+    /// at the target's distance leaves the Newton steps only its direction to find.
+    fn arc_bend(&self, distance: f64) -> f64 {
+        let n = self.chain.joints() as f64;
+        let link = self.chain.link_length();
+        let chord = |phi: f64| if phi < 1e-12 { n * link } else { link * (n * phi / 2.0).sin() / (phi / 2.0).sin() };
+        if distance >= chord(0.0) {
+            return 0.0;
+        }
+        // Bisection on φ in [0, π/N]: the chord falls from N·link to about 0.64·N·link.
+        let (mut lo, mut hi) = (0.0, std::f64::consts::PI / n);
+        if distance <= chord(hi) {
+            return hi;
+        }
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if chord(mid) > distance {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    }
+
     fn minimum_norm(&mut self, goal: &Goal, cold: bool) -> (TaskError, usize) {
         let opts = self.options;
         // Streaming: the posture drifts toward its optimum at a bounded rate, so a limit
@@ -545,10 +589,34 @@ impl IkSolver {
         }
     }
 
-    /// One step into `self.step`: the damped task step `Jᵀ(JJᵀ + λ²I)⁻¹e` plus
-    /// `gain` times the posture step `−(I − Jᵀ(JJᵀ + μ²I)⁻¹J)·q`, which moves along the
-    /// linearised constraint toward the least-bending posture (at gain 1 the sum lands
-    /// on the linearised problem's minimum-norm point). A joint whose step would leave
+    /// The posture objective's gradient and inverse curvature at the current angles
+    /// (see [`IkOptions::limit_margin`]).
+    fn update_posture_terms(&mut self) {
+        let margin = self.options.limit_margin;
+        for m in 0..self.q.len() {
+            let (lo, hi) = self.chain.angle_bounds(m);
+            let (centre, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+            let q = self.q[m];
+            if margin <= 0.0 || half <= 0.0 {
+                self.posture_gradient[m] = q;
+                self.inverse_curvature[m] = 1.0;
+                continue;
+            }
+            let u = ((q - centre) / half).clamp(-1.0 + 1e-9, 1.0 - 1e-9);
+            let room = 1.0 - u * u;
+            self.posture_gradient[m] = q + margin * half * 2.0 * u / room;
+            self.inverse_curvature[m] = 1.0 / (1.0 + margin * 2.0 * (1.0 + u * u) / (room * room));
+        }
+    }
+
+    /// One step into `self.step`, in the metric of the posture objective's curvature
+    /// W (diagonal; the identity without the limit barrier): the damped task step
+    /// `W⁻¹Jᵀ(JW⁻¹Jᵀ + λ²I)⁻¹e` plus `gain` times the posture step
+    /// `−(I − W⁻¹Jᵀ(JW⁻¹Jᵀ + μ²I)⁻¹J)·W⁻¹g` (g the objective's gradient), a Newton step
+    /// along the linearised constraint toward the best posture (without the barrier, at
+    /// gain 1 the sum lands on the linearised problem's minimum-norm point). A joint
+    /// near a limit thus takes a smaller share of the task and of the posture motion, and
+    /// hands it to the others smoothly. A joint whose step would leave
     /// its limits is stopped on the limit and the others are solved again with that
     /// fixed motion taken out of the task (clamping loop), so the step stays consistent
     /// with the linearised task instead of being cut afterwards.
@@ -556,24 +624,26 @@ impl IkSolver {
     fn minimum_norm_step(&mut self, rows: usize, e: &Column, lambda: f64, gain: f64, posture_cap: f64) -> f64 {
         self.free.fill(true);
         self.step.fill(0.0);
+        self.update_posture_terms();
         let mut posture_move = 0.0_f64;
         for _pass in 0..=self.q.len().min(MAX_CLAMP_PASSES) {
-            // G = J_f J_fᵀ and J_f q_f over the free columns; the task less the motion
+            // G = J_f W⁻¹J_fᵀ and J_f W⁻¹g_f over the free columns; the task less the motion
             // of the clamped ones.
             let mut g = [[0.0; MAX_ROWS]; MAX_ROWS];
             let mut jq = [0.0; MAX_ROWS];
             let mut task_rhs = *e;
-            for ((col, &q), (&free, &fixed)) in self.columns.iter().zip(&self.q).zip(self.free.iter().zip(&self.step)) {
-                if !free {
+            for (m, col) in self.columns.iter().enumerate() {
+                if !self.free[m] {
                     for r in 0..rows {
-                        task_rhs[r] -= col[r] * fixed;
+                        task_rhs[r] -= col[r] * self.step[m];
                     }
                     continue;
                 }
+                let (w_inv, gradient) = (self.inverse_curvature[m], self.posture_gradient[m]);
                 for r in 0..rows {
-                    jq[r] += col[r] * q;
+                    jq[r] += col[r] * w_inv * gradient;
                     for c in 0..=r {
-                        g[r][c] += col[r] * col[c];
+                        g[r][c] += w_inv * col[r] * col[c];
                     }
                 }
             }
@@ -589,7 +659,8 @@ impl IkSolver {
             let y_posture = if gain > 0.0 { damped_solve(jq, POSTURE_DAMPING_M) } else { [0.0; MAX_ROWS] };
             let posture_of = |m: usize| {
                 let col = &self.columns[m];
-                (0..rows).map(|r| col[r] * y_posture[r]).sum::<f64>() - self.q[m]
+                self.inverse_curvature[m]
+                    * ((0..rows).map(|r| col[r] * y_posture[r]).sum::<f64>() - self.posture_gradient[m])
             };
             let mut gain = gain;
             if gain > 0.0 {
@@ -605,7 +676,7 @@ impl IkSolver {
                     continue;
                 }
                 let col = &self.columns[m];
-                let mut s: f64 = (0..rows).map(|r| col[r] * y_task[r]).sum();
+                let mut s: f64 = self.inverse_curvature[m] * (0..rows).map(|r| col[r] * y_task[r]).sum::<f64>();
                 if gain > 0.0 {
                     s += gain * posture_of(m);
                 }

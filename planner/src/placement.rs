@@ -138,28 +138,25 @@ mod tests {
 
     #[test]
     fn a_short_arm_gets_a_board_it_can_write_on() {
-        let mut c = config(3);
-        c.board.text = "-".into();
-        let chain = Chain::new(&c.arm);
-        let placed = place_board(&c, &chain).unwrap();
-        assert!(placed.distance_m < chain.straight_length(), "{placed:?}");
-        let traj = time_scale(
-            &board_segments(&placed, chain.forward(&[0.0; 6]).position).unwrap(),
-            &c.planner,
-            1e-3,
-        );
-        let report = check(&traj, &c.planner, &chain).unwrap();
-        let motion = check_cable_motion(&traj, &report.angles, &chain, f64::INFINITY).unwrap();
-        assert!(
-            motion.peak_speed_m_s <= PLACEMENT_SPEED_SHARE * c.hardware.cable_rate_limit_m_s(),
-            "{motion:?}"
-        );
-        // "ZJU" fits only in smaller letters.
-        let zju = place_board(&config(3), &chain).unwrap();
-        assert!(
-            zju.letter_height_m < config(3).board.letter_height_m,
-            "{zju:?}"
-        );
+        for text in ["-", "ZJU"] {
+            let mut c = config(3);
+            c.board.text = text.into();
+            let chain = Chain::new(&c.arm);
+            let placed = place_board(&c, &chain).unwrap();
+            assert!(placed.distance_m < chain.straight_length(), "{placed:?}");
+            let traj = time_scale(
+                &board_segments(&placed, chain.forward(&[0.0; 6]).position).unwrap(),
+                &c.planner,
+                1e-3,
+            );
+            let report = check(&traj, &c.planner, &chain).unwrap();
+            assert_eq!(report.ik_restarts, 0, "{text}: {placed:?}");
+            let motion = check_cable_motion(&traj, &report.angles, &chain, f64::INFINITY).unwrap();
+            assert!(
+                motion.peak_speed_m_s <= PLACEMENT_SPEED_SHARE * c.hardware.cable_rate_limit_m_s(),
+                "{text}: {motion:?}"
+            );
+        }
         // One joint (2 angles) cannot follow a plane at all: refused, naming the reach.
         let one = config(1);
         let e = place_board(&one, &Chain::new(&one.arm)).unwrap_err();

@@ -31,7 +31,14 @@ extern "C" fn on_stop_signal(_: libc::c_int) {
 }
 
 /// Route SIGINT and SIGTERM to the stop flag (no SA_RESTART: blocking waits return).
+///
+/// iceoryx2's own signal handler is created first, so that it cannot replace this one
+/// later: it installs itself for every fetchable signal on first use and keeps only the
+/// last signal seen, so the launcher's SIGCONT arriving with its SIGTERM (both pending,
+/// SIGTERM delivered first) overwrote the stop, and hal-sim ran on for the launcher's
+/// whole 10 s stop timeout before it was killed.
 pub fn install_stop_handler() {
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
     // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
     unsafe {
         let mut action: libc::sigaction = std::mem::zeroed();

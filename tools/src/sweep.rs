@@ -187,6 +187,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
     let summary: Option<serde_json::Value> = std::fs::read_to_string(run_dir.join("summary.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
+    prune_bulk(&run_dir);
     let get = |key: &str| summary.as_ref().and_then(|s| s[key].as_f64());
     let peak_tension = summary.as_ref().and_then(|s| {
         s["tension_max_n"]
@@ -218,6 +219,18 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         board_distance_m: board.as_ref().map(|b| b.distance_m),
         letter_height_m: board.as_ref().map(|b| b.letter_height_m),
     })
+}
+
+/// Remove a finished case's run log and channel CSV (0.1-1 GB a case; the sweep's 39
+/// filled tens of GB), keeping its summary, report, plots, config and process logs.
+fn prune_bulk(run_dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(run_dir) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name == "channels.csv" || (name.starts_with("log") && name.ends_with(".bin")) {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
 }
 
 /// The tasks of one arm: the two texts, the circle and the lines everywhere; the paper's

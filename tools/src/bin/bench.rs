@@ -48,7 +48,8 @@ enum Cmd {
         #[arg(long, value_delimiter = ',', default_value = "3,4,5,6,8,10,12,16")]
         joints: Vec<usize>,
         /// The results as JSON; the markdown table goes beside it, the runs into
-        /// JSON's stem + `.runs/`.
+        /// JSON's stem + `.runs/` (each with its report, summary and plots; the run log and
+        /// channels.csv are removed once read).
         #[arg(long, default_value = "runs/bench/sweep.json")]
         json: PathBuf,
     },
