@@ -51,7 +51,9 @@ impl std::str::FromStr for HardwareFault {
             "drive-fault" => Self::DriveFault,
             "cable-break" => Self::CableBreak,
             other => {
-                return Err(format!("'{other}' is not encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break"))
+                return Err(format!(
+                    "'{other}' is not encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break"
+                ))
             }
         })
     }
@@ -347,7 +349,13 @@ impl Arm {
         // its payload): that stretch is every cable's zero.
         arm.chain.frames_into(&arm.angles, &mut arm.frames);
         if let Ok(t) = arm.tensions.solve_in(&arm.chain, &arm.frames, &vec![false; cables], &[]) {
-            arm.stretch_at_zero = cdhrm_kinematics::statics::stretch(&arm.chain, &arm.frames, &arm.mechanics, &t.tension, &mut arm.lengths);
+            arm.stretch_at_zero = cdhrm_kinematics::statics::stretch(
+                &arm.chain,
+                &arm.frames,
+                &arm.mechanics,
+                &t.tension,
+                &mut arm.lengths,
+            );
             arm.tension = t.tension;
         }
         arm.position = arm.frames.end().position.into();
@@ -358,7 +366,13 @@ impl Arm {
     /// the last update (the water drag of the last tick's link motion loads this one).
     /// A broken cable no longer ties its slider to the arm: its joint is held by its two
     /// other cables, its equation drops out.
-    pub fn update(&mut self, slider_positions: &[f64], broken: &[bool], gripper_close: bool, dt: f64) -> Result<(), StaticsError> {
+    pub fn update(
+        &mut self,
+        slider_positions: &[f64],
+        broken: &[bool],
+        gripper_close: bool,
+        dt: f64,
+    ) -> Result<(), StaticsError> {
         if slider_positions.iter().any(|x| !x.is_finite()) {
             return Err(StaticsError::NotFinite);
         }
@@ -521,7 +535,13 @@ impl Arm {
 
     /// The equations' residuals (m) at `state` = [angles, extra pretensions], leaving
     /// `frames`, `lengths` and `displacement` at that pose.
-    fn residual_at(&mut self, x: &[f64], broken: &[bool], state: &[f64], out: &mut [f64]) -> Result<cdhrm_kinematics::Tensions, StaticsError> {
+    fn residual_at(
+        &mut self,
+        x: &[f64],
+        broken: &[bool],
+        state: &[f64],
+        out: &mut [f64],
+    ) -> Result<cdhrm_kinematics::Tensions, StaticsError> {
         let angles = self.chain.angle_count();
         let (q, extra) = state.split_at(angles);
         self.residual_evaluations += 1;
@@ -549,7 +569,13 @@ impl Arm {
     }
 
     /// Finite-difference Jacobian of the residuals at `state`, factorised.
-    fn refresh_jacobian(&mut self, x: &[f64], broken: &[bool], state: &[f64], residual: &[f64]) -> Result<(), StaticsError> {
+    fn refresh_jacobian(
+        &mut self,
+        x: &[f64],
+        broken: &[bool],
+        state: &[f64],
+        residual: &[f64],
+    ) -> Result<(), StaticsError> {
         let unknowns = state.len();
         let angles = self.chain.angle_count();
         let mut jacobian = nalgebra::DMatrix::zeros(unknowns, unknowns);
@@ -747,7 +773,11 @@ mod tests {
         assert!(p.channels[0].position > 5e-4, "but the slider moves");
         assert!(p.encoder_count(1) > ENCODER_JUMP_COUNTS, "jumped");
         assert_eq!(p.channels[2].position, 0.0, "stalled");
-        assert_eq!(p.channels[2].current.abs(), HardwareConfig::default().drive_current_limit_a, "at the current limit");
+        assert_eq!(
+            p.channels[2].current.abs(),
+            HardwareConfig::default().drive_current_limit_a,
+            "at the current limit"
+        );
         assert_eq!(p.channels[3].current, 0.0, "faulted drive gives no torque");
         assert_eq!("motor-stall".parse::<HardwareFault>(), Ok(HardwareFault::MotorStall));
         assert!("melt".parse::<HardwareFault>().is_err());

@@ -195,7 +195,11 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         }
         if arm.unheld_joints != reported_unheld {
             for joint in &arm.unheld_joints {
-                warn!(tick, joint = joint + 1, "a joint's intact cables can no longer hold it (one would have to push)");
+                warn!(
+                    tick,
+                    joint = joint + 1,
+                    "a joint's intact cables can no longer hold it (one would have to push)"
+                );
             }
             reported_unheld.clone_from(&arm.unheld_joints);
         }
@@ -312,7 +316,8 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         let excused = own_overrun && !fresh;
         late = own_overrun;
         if !excused && watchdog.tick(fresh) {
-            let servo = if cdhrm_shared::transport::process_alive(&args.run.domain, "servo") { "silent" } else { "dead" };
+            let servo =
+                if cdhrm_shared::transport::process_alive(&args.run.domain, "servo") { "silent" } else { "dead" };
             report_expiry(&mut health, tick, &format!("(servo {servo})"))?;
         }
         watchdog.gate(&mut volts, &mut enabled);
@@ -322,7 +327,7 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         plant_step_ns = monotonic_ns() - step_started + arm_update_ns;
         health.sample.cycles += 1;
         tick += 1;
-        if tick % HEALTH_EVERY_TICKS == 0 {
+        if tick.is_multiple_of(HEALTH_EVERY_TICKS) {
             let state = if watchdog.expired { ProcessState::Fault } else { ProcessState::Running };
             health.publish(state, tick)?;
         }
@@ -338,7 +343,6 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     );
     Ok(())
 }
-
 
 /// Log and publish a watchdog expiry; `why` says what starved it.
 fn report_expiry(health: &mut HealthReporter, tick: u64, why: &str) -> Result<(), cdhrm_shared::transport::Error> {

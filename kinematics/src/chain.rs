@@ -69,7 +69,7 @@ impl Frames {
 
 /// The paper's odd joints (1, 3, 5, ...) are 0-based even indices.
 fn is_paper_odd(i: usize) -> bool {
-    i % 2 == 0
+    i.is_multiple_of(2)
 }
 
 fn rot_z(s: f64, c: f64) -> Matrix3<f64> {
@@ -98,8 +98,8 @@ impl Chain {
         for k in 0..n {
             for j in 0..3 {
                 // Eq (3): phi_{j,k} = k·360°/M + (j-1)·120°, with the paper's 1-based k, j.
-                let phi = (k + 1) as f64 * std::f64::consts::TAU / arm.holes as f64
-                    + j as f64 * std::f64::consts::TAU / 3.0;
+                let phi =
+                    (k + 1) as f64 * std::f64::consts::TAU / arm.holes as f64 + j as f64 * std::f64::consts::TAU / 3.0;
                 // Eq (4): the hole in every plate the cable crosses.
                 let p = Vector3::new(0.0, r * phi.cos(), -r * phi.sin());
                 let dx = Vector3::new(d, 0.0, 0.0);
@@ -156,7 +156,7 @@ impl Chain {
     /// Lower and upper bound of angle index `m` (`a_k` at 2k, `b_k` at 2k+1).
     pub fn angle_bounds(&self, m: usize) -> (f64, f64) {
         let l = &self.limits[m / 2];
-        if m % 2 == 0 {
+        if m.is_multiple_of(2) {
             (l.alpha_min_rad, l.alpha_max_rad)
         } else {
             (l.beta_min_rad, l.beta_max_rad)
@@ -297,7 +297,7 @@ impl Chain {
         let i = m / 2;
         let [sa, ca, sb, cb] = frames.trig[i];
         let prev = &frames.rotation[i];
-        let local_axis = match (is_paper_odd(i), m % 2 == 0) {
+        let local_axis = match (is_paper_odd(i), m.is_multiple_of(2)) {
             // Rz(a)·Ry(b): a turns about z of I_i, b about Rz(a)·y.
             (true, true) => Vector3::z(),
             (true, false) => Vector3::new(-sa, ca, 0.0),
@@ -408,18 +408,42 @@ mod tests {
         let (sa, ca, sb, cb) = (a.sin(), a.cos(), b.sin(), b.cos());
         let odd = c.joint_transform(0, a, b);
         let expect_odd = Matrix4::new(
-            ca * cb, -sa, ca * sb, d + d * ca * cb,
-            sa * cb, ca, sa * sb, d * sa * cb,
-            -sb, 0.0, cb, -d * sb,
-            0.0, 0.0, 0.0, 1.0,
+            ca * cb,
+            -sa,
+            ca * sb,
+            d + d * ca * cb,
+            sa * cb,
+            ca,
+            sa * sb,
+            d * sa * cb,
+            -sb,
+            0.0,
+            cb,
+            -d * sb,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
         );
         assert!((odd - expect_odd).abs().max() < 1e-15);
         let even = c.joint_transform(1, a, b);
         let expect_even = Matrix4::new(
-            cb * ca, -cb * sa, sb, d + d * cb * ca,
-            sa, ca, 0.0, d * sa,
-            -sb * ca, sb * sa, cb, -d * sb * ca,
-            0.0, 0.0, 0.0, 1.0,
+            cb * ca,
+            -cb * sa,
+            sb,
+            d + d * cb * ca,
+            sa,
+            ca,
+            0.0,
+            d * sa,
+            -sb * ca,
+            sb * sa,
+            cb,
+            -d * sb * ca,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
         );
         assert!((even - expect_even).abs().max() < 1e-15);
     }

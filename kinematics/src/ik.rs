@@ -432,8 +432,9 @@ impl IkSolver {
         let zero = vec![0.0; seed.len()];
         let mut cold = self.solve(target, &zero)?;
         cold.iterations += warm.iterations;
-        let cold_better = cold.reachable || cold.position_error_m + cold.direction_error_rad * self.options.direction_weight_m
-            < warm.position_error_m + warm.direction_error_rad * self.options.direction_weight_m;
+        let cold_better = cold.reachable
+            || cold.position_error_m + cold.direction_error_rad * self.options.direction_weight_m
+                < warm.position_error_m + warm.direction_error_rad * self.options.direction_weight_m;
         if cold_better {
             cold.restarted = true;
             Ok(cold)
@@ -519,8 +520,7 @@ impl IkSolver {
             // the target; the rest are plain Newton steps, which converge quadratically
             // where the posture's own (linear) convergence would not. A warm solve thus
             // moves the posture by at most one capped step per call.
-            let gain =
-                if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { posture_gain } else { 0.0 };
+            let gain = if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { posture_gain } else { 0.0 };
             self.fill_columns(goal);
             let posture_move = self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain, posture_cap);
             if on_target && posture_move < POSTURE_SETTLED_RAD {
@@ -774,7 +774,7 @@ impl IkSolver {
 /// (a, b) of joint `i` that point its distal link along `d` (unit, in frame I_i):
 /// odd joints give R·x = (ca·cb, sa·cb, −sb), even ones (cb·ca, sa, −sb·ca).
 fn angles_for_direction(i: usize, d: &Vector3<f64>) -> (f64, f64) {
-    if i % 2 == 0 {
+    if i.is_multiple_of(2) {
         (d.y.atan2(d.x), (-d.z).clamp(-1.0, 1.0).asin())
     } else {
         (d.y.clamp(-1.0, 1.0).asin(), (-d.z).atan2(d.x))
@@ -797,6 +797,7 @@ fn check_finite(field: &'static str, values: &[f64]) -> Result<(), IkError> {
 
 /// Solve A·x = b in place for the leading `m` x `m` block of a symmetric positive
 /// definite A whose lower triangle is filled (λ² > 0 keeps it definite).
+#[allow(clippy::needless_range_loop)] // the indices are the factorisation's own
 fn cholesky_solve(a: &mut [[f64; MAX_ROWS]; MAX_ROWS], b: &mut Column, m: usize) {
     for j in 0..m {
         let mut d = a[j][j];

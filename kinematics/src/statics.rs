@@ -136,6 +136,7 @@ impl TensionModel {
     /// `extra[i]`·n̂ᵢ beyond the least-tension distribution (n̂ᵢ its unit null vector;
     /// negative lowers them, and a cable may then go below the minimum or below zero:
     /// the caller decides). An empty `extra` is the least-tension distribution.
+    #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
     pub fn solve_pretensioned(
         &mut self,
         chain: &Chain,
@@ -254,7 +255,10 @@ fn link_middle(chain: &Chain) -> f64 {
 /// Three tensions with A·t = need (A's columns `columns`), min(t) = `min_tension`, and
 /// the unit null vector of A.
 fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) -> Option<([f64; 3], [f64; 3])> {
-    let rows = [Vector3::new(columns[0].x, columns[1].x, columns[2].x), Vector3::new(columns[0].y, columns[1].y, columns[2].y)];
+    let rows = [
+        Vector3::new(columns[0].x, columns[1].x, columns[2].x),
+        Vector3::new(columns[0].y, columns[1].y, columns[2].y),
+    ];
     let mut null = rows[0].cross(&rows[1]);
     if null.sum() < 0.0 {
         null = -null;
@@ -374,7 +378,12 @@ impl StretchModel {
     }
 
     /// As [`StretchModel::relative`], for a pose whose frames the caller already has.
-    pub fn relative_in(&mut self, chain: &Chain, frames: &Frames, holding_object: bool) -> Result<Vec<f64>, StaticsError> {
+    pub fn relative_in(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        holding_object: bool,
+    ) -> Result<Vec<f64>, StaticsError> {
         let mut s = self.total(chain, frames, holding_object)?;
         for (v, z) in s.iter_mut().zip(&self.at_zero) {
             *v -= z;

@@ -92,7 +92,9 @@ fn plot(points: &[Vector3<f64>], s: &WorkspaceSummary, path: &Path) -> Result<()
         let m = (r[1] - r[0]).max(1e-3) * 0.05;
         mm(r[0] - m)..mm(r[1] + m)
     };
-    let views: [(&str, &str, [f64; 2], [f64; 2], fn(&Vector3<f64>) -> (f64, f64)); 3] = [
+    // (x label, y label, x range, y range, projection)
+    type View<'l> = (&'l str, &'l str, [f64; 2], [f64; 2], fn(&Vector3<f64>) -> (f64, f64));
+    let views: [View; 3] = [
         ("x (mm)", "y (mm)", s.x_range_m, s.y_range_m, |p| (p.x, p.y)),
         ("x (mm)", "z (mm)", s.x_range_m, s.z_range_m, |p| (p.x, p.z)),
         ("y (mm)", "z (mm)", s.y_range_m, s.z_range_m, |p| (p.y, p.z)),

@@ -59,7 +59,10 @@ fn first_joint_bent_about_z_and_about_y() {
     let c = chain(5);
     let t: f64 = 0.3;
     for (q, span) in [
-        (one_joint(5, 0, t, 0.0), Box::new(|p: f64| 2.0 * (D * (t / 2.0).cos() - R * p.cos() * (t / 2.0).sin())) as Box<dyn Fn(f64) -> f64>),
+        (
+            one_joint(5, 0, t, 0.0),
+            Box::new(|p: f64| 2.0 * (D * (t / 2.0).cos() - R * p.cos() * (t / 2.0).sin())) as Box<dyn Fn(f64) -> f64>,
+        ),
         (one_joint(5, 0, 0.0, t), Box::new(|p: f64| 2.0 * (D * (t / 2.0).cos() - R * p.sin() * (t / 2.0).sin()))),
     ] {
         let lengths = c.cable_lengths(&q);
@@ -84,7 +87,8 @@ fn second_joint_bend_leaves_joint_one_cables_alone() {
     let t: f64 = -0.25;
     let d = c.cable_displacements(&one_joint(5, 1, t, 0.0));
     for (r, disp) in d.iter().enumerate() {
-        let expect = if r < 3 { 0.0 } else { 2.0 * (D * (t / 2.0).cos() - R * phi(r).cos() * (t / 2.0).sin()) - 2.0 * D };
+        let expect =
+            if r < 3 { 0.0 } else { 2.0 * (D * (t / 2.0).cos() - R * phi(r).cos() * (t / 2.0).sin()) - 2.0 * D };
         assert!((disp - expect).abs() < 1e-15, "cable {r}");
     }
 }
@@ -281,7 +285,11 @@ fn unreachable_target_gives_nearest_in_limit_solution() {
             assert!(c.first_limit_violation(&s.angles).is_none());
             // Straight ahead beyond reach: the nearest point is the straight tip.
             if target.x == 1.0 {
-                assert!((s.position_error_m - (1.0 - c.straight_length())).abs() < 1e-4, "{method:?} {}", s.position_error_m);
+                assert!(
+                    (s.position_error_m - (1.0 - c.straight_length())).abs() < 1e-4,
+                    "{method:?} {}",
+                    s.position_error_m
+                );
             }
         }
     }

@@ -86,7 +86,8 @@ pub fn glyph(c: char) -> Option<Vec<Vec<(f64, f64)>>> {
 pub fn text_strokes(text: &str) -> Result<Vec<Vec<(f64, f64)>>, String> {
     let mut strokes = Vec::new();
     for (i, c) in text.chars().enumerate() {
-        let g = glyph(c).ok_or_else(|| format!("board.text: character {c:?} at position {i} is not in the stroke font"))?;
+        let g =
+            glyph(c).ok_or_else(|| format!("board.text: character {c:?} at position {i} is not in the stroke font"))?;
         let dx = i as f64 * ADVANCE;
         strokes.extend(g.into_iter().map(|s| s.into_iter().map(|(x, y)| (x + dx, y)).collect::<Vec<_>>()));
     }

@@ -93,7 +93,11 @@ fn main() -> ExitCode {
         match cdhrm_planner::place_board(&config, &chain) {
             Ok(board) => {
                 if config.board.auto_place {
-                    info!(distance_m = board.distance_m, letter_height_m = board.letter_height_m, "board placed from the arm's workspace");
+                    info!(
+                        distance_m = board.distance_m,
+                        letter_height_m = board.letter_height_m,
+                        "board placed from the arm's workspace"
+                    );
                 }
                 config.board = board;
             }
@@ -182,7 +186,12 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
         ExitCode::from(EXIT_REFUSED)
     })?;
     // No cable faster than the solver's rate limit (accelerations are reported).
-    let motion = cdhrm_planner::trajectory::check_cable_motion(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s())
+    let motion = cdhrm_planner::trajectory::check_cable_motion(
+        &traj,
+        &report.angles,
+        chain,
+        config.hardware.cable_rate_limit_m_s(),
+    )
     .map_err(|e| {
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
@@ -298,7 +307,7 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
             sent += 1;
             health.sample.cycles = sent;
         }
-        if sent % 1000 == 0 || sent == total {
+        if sent.is_multiple_of(1000) || sent == total {
             health.publish(ProcessState::Running, now)?;
         }
         // Done once the clock has passed the last setpoint's tick.

@@ -14,24 +14,8 @@ use nalgebra::Vector3;
 
 /// Board distances tried, as shares of the straight reach: the prototype's first, then
 /// closer to the reach (short arms), then nearer the base (long ones).
-const SHARES: [f64; 16] = [
-    BOARD_REACH_SHARE,
-    0.9,
-    0.91,
-    0.92,
-    0.93,
-    0.94,
-    0.95,
-    0.96,
-    0.97,
-    0.87,
-    0.85,
-    0.8,
-    0.75,
-    0.7,
-    0.65,
-    0.6,
-];
+const SHARES: [f64; 16] =
+    [BOARD_REACH_SHARE, 0.9, 0.91, 0.92, 0.93, 0.94, 0.95, 0.96, 0.97, 0.87, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6];
 /// A placed board's task may ask a cable for this share of the solver's rate limit (the
 /// prototype's "ZJU" asks 28 %).
 const PLACEMENT_SPEED_SHARE: f64 = 0.6;
@@ -68,15 +52,16 @@ pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, String
             let comfortable = PLACEMENT_SPEED_SHARE * config.hardware.cable_rate_limit_m_s();
             // And no posture restart (a warm solve that missed): its jump is a fast
             // cable transient the arm need not make on a board placed for it.
-            let streamable = check(&traj, &config.planner, chain)
-                .and_then(|r| {
-                    if r.ik_restarts == 0 {
-                        Ok(r)
-                    } else {
-                        Err(format!("{} posture restarts", r.ik_restarts))
-                    }
-                })
-                .and_then(|r| check_cable_motion(&traj, &r.angles, chain, comfortable));
+            let streamable =
+                check(&traj, &config.planner, chain)
+                    .and_then(|r| {
+                        if r.ik_restarts == 0 {
+                            Ok(r)
+                        } else {
+                            Err(format!("{} posture restarts", r.ik_restarts))
+                        }
+                    })
+                    .and_then(|r| check_cable_motion(&traj, &r.angles, chain, comfortable));
             if streamable.is_ok() {
                 return Ok(candidate);
             }
@@ -97,26 +82,15 @@ fn round(x: f64) -> f64 {
 }
 
 fn corners_reachable(board: &BoardConfig, solver: &mut IkSolver) -> bool {
-    let half_width =
-        crate::font::text_width(&board.text) * board.letter_height_m / crate::font::HEIGHT / 2.0;
+    let half_width = crate::font::text_width(&board.text) * board.letter_height_m / crate::font::HEIGHT / 2.0;
     let half_height = board.letter_height_m / 2.0;
     let zero = vec![0.0; solver.chain().angle_count()];
-    [board.distance_m, board.distance_m - board.pen_lift_m]
-        .iter()
-        .all(|&x| {
-            [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)]
-                .iter()
-                .all(|(sy, sz)| {
-                    let p = Vector3::new(
-                        x,
-                        board.center_y_m + sy * half_width,
-                        board.center_z_m + sz * half_height,
-                    );
-                    solver
-                        .solve(&IkTarget::position(p), &zero)
-                        .is_ok_and(|s| s.reachable)
-                })
+    [board.distance_m, board.distance_m - board.pen_lift_m].iter().all(|&x| {
+        [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)].iter().all(|(sy, sz)| {
+            let p = Vector3::new(x, board.center_y_m + sy * half_width, board.center_z_m + sz * half_height);
+            solver.solve(&IkTarget::position(p), &zero).is_ok_and(|s| s.reachable)
         })
+    })
 }
 
 #[cfg(test)]
@@ -144,11 +118,8 @@ mod tests {
             let chain = Chain::new(&c.arm);
             let placed = place_board(&c, &chain).unwrap();
             assert!(placed.distance_m < chain.straight_length(), "{placed:?}");
-            let traj = time_scale(
-                &board_segments(&placed, chain.forward(&[0.0; 6]).position).unwrap(),
-                &c.planner,
-                1e-3,
-            );
+            let traj =
+                time_scale(&board_segments(&placed, chain.forward(&[0.0; 6]).position).unwrap(), &c.planner, 1e-3);
             let report = check(&traj, &c.planner, &chain).unwrap();
             assert_eq!(report.ik_restarts, 0, "{text}: {placed:?}");
             let motion = check_cable_motion(&traj, &report.angles, &chain, f64::INFINITY).unwrap();
@@ -165,20 +136,12 @@ mod tests {
 
     #[test]
     fn a_given_board_is_left_alone() {
-        let c = Config::from_toml_str("[arm]\njoints = 3\n[board]\ndistance_m = 0.3\n", "test")
-            .unwrap();
+        let c = Config::from_toml_str("[arm]\njoints = 3\n[board]\ndistance_m = 0.3\n", "test").unwrap();
         assert!(!c.board.auto_place);
         assert_eq!(
-            place_board(
-                &c,
-                &Chain::new(&ArmConfig {
-                    joints: 3,
-                    holes: 9,
-                    ..ArmConfig::default()
-                })
-            )
-            .unwrap()
-            .distance_m,
+            place_board(&c, &Chain::new(&ArmConfig { joints: 3, holes: 9, ..ArmConfig::default() }))
+                .unwrap()
+                .distance_m,
             0.3
         );
     }

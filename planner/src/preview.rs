@@ -9,7 +9,8 @@ pub fn write(traj: &Trajectory, dir: &Path) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let csv_path = dir.join("plan.csv");
     let mut w = csv::Writer::from_path(&csv_path).map_err(|e| format!("{}: {e}", csv_path.display()))?;
-    w.write_record(["t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "tool_down"]).map_err(|e| e.to_string())?;
+    w.write_record(["t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "tool_down"])
+        .map_err(|e| e.to_string())?;
     for s in &traj.samples {
         let p = s.position;
         let v = s.velocity;
@@ -51,7 +52,10 @@ fn plot(traj: &Trajectory, path: &Path) -> Result<(), Box<dyn std::error::Error>
         chart.draw_series(LineSeries::new(stroke, BLUE.stroke_width(2)))?;
     }
     chart.draw_series(
-        uv.iter().step_by(10).filter(|p| !p.2).map(|&(u, v, _)| Circle::new((u, v), 1, RGBColor(180, 180, 180).filled())),
+        uv.iter()
+            .step_by(10)
+            .filter(|p| !p.2)
+            .map(|&(u, v, _)| Circle::new((u, v), 1, RGBColor(180, 180, 180).filled())),
     )?;
     let speeds: Vec<(f64, f64)> = traj.samples.iter().map(|s| (s.t, s.velocity.norm() * 1e3)).collect();
     let tmax = speeds.last().map_or(1.0, |s| s.0).max(1e-3);

@@ -28,7 +28,12 @@ pub struct SceneReport {
 
 /// Check every sample of `traj` at its joint `angles` (one per sample, from the
 /// whole-trajectory check's IK).
-pub fn check_scene(traj: &Trajectory, angles: &[Vec<f64>], config: &Config, chain: &Chain) -> Result<SceneReport, String> {
+pub fn check_scene(
+    traj: &Trajectory,
+    angles: &[Vec<f64>],
+    config: &Config,
+    chain: &Chain,
+) -> Result<SceneReport, String> {
     let where_ = |k: usize| traj.point_name(k);
     let m = &config.mechanics;
     let hw = &config.hardware;
@@ -39,7 +44,10 @@ pub fn check_scene(traj: &Trajectory, angles: &[Vec<f64>], config: &Config, chai
     let mut report = SceneReport { least_tension_n: f64::INFINITY, ..Default::default() };
     let mut warned_tension = false;
     let mut warned_current = false;
-    let pull_current = |t: f64| (hw.motor_coulomb_nm + (1.0 + hw.screw_friction_ratio) * t * hw.m_per_motor_rad()) / hw.motor_torque_constant_nm_a;
+    let pull_current = |t: f64| {
+        (hw.motor_coulomb_nm + (1.0 + hw.screw_friction_ratio) * t * hw.m_per_motor_rad())
+            / hw.motor_torque_constant_nm_a
+    };
     let mut frames = cdhrm_kinematics::Frames::default();
     for (k, (sample, q)) in traj.samples.iter().zip(angles).enumerate() {
         // The object weighs on the arm once the gripper has closed on it.
@@ -67,11 +75,21 @@ pub fn check_scene(traj: &Trajectory, angles: &[Vec<f64>], config: &Config, chai
         }
         if peak > WARN_SHARE * m.max_tension_n && !warned_tension {
             warned_tension = true;
-            report.warnings.push(format!("{}: cable {} at {peak:.0} N, {:.0}% of its limit", where_(k), cable + 1, 100.0 * peak / m.max_tension_n));
+            report.warnings.push(format!(
+                "{}: cable {} at {peak:.0} N, {:.0}% of its limit",
+                where_(k),
+                cable + 1,
+                100.0 * peak / m.max_tension_n
+            ));
         }
         if current > WARN_SHARE * hw.drive_current_limit_a && !warned_current {
             warned_current = true;
-            report.warnings.push(format!("{}: cable {} needs {current:.2} A to pull in, {:.0}% of the drive's limit", where_(k), cable + 1, 100.0 * current / hw.drive_current_limit_a));
+            report.warnings.push(format!(
+                "{}: cable {} needs {current:.2} A to pull in, {:.0}% of the drive's limit",
+                where_(k),
+                cable + 1,
+                100.0 * current / hw.drive_current_limit_a
+            ));
         }
         if peak > report.peak_tension_n {
             report.peak_tension_n = peak;
@@ -80,8 +98,10 @@ pub fn check_scene(traj: &Trajectory, angles: &[Vec<f64>], config: &Config, chai
         }
         report.least_tension_n = report.least_tension_n.min(t.tension.iter().copied().fold(f64::INFINITY, f64::min));
         if config.container.present {
-            let clearance = wall_clearance(config, chain, &frames).map_err(|wall| format!("{}: the arm would touch {wall}", where_(k)))?;
-            report.least_wall_clearance_m = Some(report.least_wall_clearance_m.map_or(clearance, |c: f64| c.min(clearance)));
+            let clearance = wall_clearance(config, chain, &frames)
+                .map_err(|wall| format!("{}: the arm would touch {wall}", where_(k)))?;
+            report.least_wall_clearance_m =
+                Some(report.least_wall_clearance_m.map_or(clearance, |c: f64| c.min(clearance)));
         }
     }
     Ok(report)

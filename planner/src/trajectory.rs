@@ -17,9 +17,19 @@ use std::path::Path;
 /// One piece of path.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Shape {
-    Line { from: Vector3<f64>, to: Vector3<f64> },
+    Line {
+        from: Vector3<f64>,
+        to: Vector3<f64>,
+    },
     /// Circle arc about `center` in the plane spanned by unit vectors `e1`, `e2`.
-    Arc { center: Vector3<f64>, radius: f64, e1: Vector3<f64>, e2: Vector3<f64>, start_rad: f64, sweep_rad: f64 },
+    Arc {
+        center: Vector3<f64>,
+        radius: f64,
+        e1: Vector3<f64>,
+        e2: Vector3<f64>,
+        start_rad: f64,
+        sweep_rad: f64,
+    },
 }
 
 impl Shape {
@@ -103,7 +113,11 @@ impl Trajectory {
 /// Quintic rest-to-rest profile: (s/L, ds/dt·T/L, d²s/dt²·T²/L) at τ.
 fn quintic(tau: f64) -> (f64, f64, f64) {
     let (t2, t3) = (tau * tau, tau * tau * tau);
-    (10.0 * t3 - 15.0 * t3 * tau + 6.0 * t3 * t2, 30.0 * t2 - 60.0 * t3 + 30.0 * t2 * t2, 60.0 * tau - 180.0 * t2 + 120.0 * t3)
+    (
+        10.0 * t3 - 15.0 * t3 * tau + 6.0 * t3 * t2,
+        30.0 * t2 - 60.0 * t3 + 30.0 * t2 * t2,
+        60.0 * tau - 180.0 * t2 + 120.0 * t3,
+    )
 }
 
 /// Shortest duration of `shape` within the limits, in whole ticks of `dt`.
@@ -233,7 +247,11 @@ pub fn grasp_segments(gripper: &GripperConfig, start: Vector3<f64>) -> Vec<Segme
     let object = Vector3::from(gripper.object_position_m);
     let above = object + Vector3::new(0.0, 0.0, gripper.approach_height_m);
     let lift = Vector3::from(gripper.lift_to_m);
-    let dwell = |p: Vector3<f64>, seconds: f64| Segment { shape: Shape::Line { from: p, to: p }, tool_down: true, duration_s: Some(seconds) };
+    let dwell = |p: Vector3<f64>, seconds: f64| Segment {
+        shape: Shape::Line { from: p, to: p },
+        tool_down: true,
+        duration_s: Some(seconds),
+    };
     let mut segments = Vec::new();
     let mut at = start;
     for via in &gripper.approach_via_m {
@@ -386,7 +404,11 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
         let v = (s[k + 1].position - s[k - 1].position).norm() / (2.0 * traj.dt);
         let a = (s[k + 1].position - 2.0 * s[k].position + s[k - 1].position).norm() / (traj.dt * traj.dt);
         if v > limits.max_speed_m_s * 1.02 {
-            return Err(format!("{} moves at {v:.4} m/s, above planner.max_speed_m_s = {}", where_(k), limits.max_speed_m_s));
+            return Err(format!(
+                "{} moves at {v:.4} m/s, above planner.max_speed_m_s = {}",
+                where_(k),
+                limits.max_speed_m_s
+            ));
         }
         if a > limits.max_accel_m_s2 * 1.02 {
             return Err(format!(
@@ -405,8 +427,9 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
     let mut restarts = 0;
     for (k, sample) in s.iter().enumerate() {
         // Warm-started as the solver process will, with the same cold fallback.
-        let solution =
-            solver.solve_or_restart(&IkTarget::position(sample.position), &q).map_err(|e| format!("{}: {e}", where_(k)))?;
+        let solution = solver
+            .solve_or_restart(&IkTarget::position(sample.position), &q)
+            .map_err(|e| format!("{}: {e}", where_(k)))?;
         if !solution.reachable {
             return Err(format!(
                 "{} is unreachable: the nearest reachable point found is {} away (the straight arm reaches {:.4} m; {} joints within their limits)",
@@ -448,7 +471,13 @@ pub struct CableMotion {
 /// joint limit engages, a few m/s² of cable for a tick (on the prototype's "ZJU" too),
 /// and the drive's speed loop rounds them off. Differences over one tick of the IK path,
 /// which is smooth to ~1e-12 m.
-pub fn check_cable_motion(traj: &Trajectory, angles: &[Vec<f64>], chain: &Chain, max_speed_m_s: f64) -> Result<CableMotion, String> {
+#[allow(clippy::needless_range_loop)] // cable r of the last three samples
+pub fn check_cable_motion(
+    traj: &Trajectory,
+    angles: &[Vec<f64>],
+    chain: &Chain,
+    max_speed_m_s: f64,
+) -> Result<CableMotion, String> {
     let mut frames = cdhrm_kinematics::Frames::default();
     let cables = chain.cable_count();
     let mut history: Vec<Vec<f64>> = Vec::with_capacity(3);
@@ -545,7 +574,8 @@ mod tests {
         let e = check(&traj, &limits(), &chain).unwrap_err();
         assert!(e.contains("above planner.max_") && e.contains("point 301"), "{e}");
         let far = dir.join("far.toml");
-        std::fs::write(&far, "[[waypoint]]\nx = 0.6\ny = 0.0\nz = 0.0\n[[waypoint]]\nx = 0.3\ny = 0.0\nz = 0.0\n").unwrap();
+        std::fs::write(&far, "[[waypoint]]\nx = 0.6\ny = 0.0\nz = 0.0\n[[waypoint]]\nx = 0.3\ny = 0.0\nz = 0.0\n")
+            .unwrap();
         let traj = time_scale(&waypoint_segments(&far, start).unwrap(), &limits(), 1e-3);
         let e = check(&traj, &limits(), &chain).unwrap_err();
         assert!(e.contains("unreachable"), "{e}");

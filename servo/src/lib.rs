@@ -20,7 +20,6 @@
 
 use cdhrm_shared::config::ServoConfig;
 
-
 /// One cable's controller state.
 #[derive(Debug, Clone, Default)]
 pub struct CablePid {
@@ -109,7 +108,12 @@ mod tests {
     /// A skipped sample (a late servo in real time) must not double the measured speed.
     #[test]
     fn measured_speed_spans_the_ticks_since_the_last_sample() {
-        let mut p = Pid::new(&ServoConfig { kp: 0.0, kc: 0.0, velocity_feedforward: 0.0, ..ServoConfig::default() }, 0.1, 1e-3, 1);
+        let mut p = Pid::new(
+            &ServoConfig { kp: 0.0, kc: 0.0, velocity_feedforward: 0.0, ..ServoConfig::default() },
+            0.1,
+            1e-3,
+            1,
+        );
         p.update(0, 10, 0.0, 0.0, 0.0);
         // 10 µm in two ticks is 5 mm/s; the Kd term answers −Kd·5 mm/s.
         let u = p.update(0, 12, 0.0, 0.0, 10e-6);
@@ -163,6 +167,8 @@ pub struct FaultMonitor {
     dt: f64,
     last_tick: Option<u64>,
     still_ticks: Vec<u32>,
+    /// Per cable, the largest |current| since its encoder last changed, A.
+    still_peak_current_a: Vec<f64>,
     disabled_ticks: Vec<u32>,
     slack_ticks: Vec<u32>,
 }
@@ -208,6 +214,7 @@ impl FaultMonitor {
             dt: config.clock.period_s(),
             last_tick: None,
             still_ticks: vec![0; cables],
+            still_peak_current_a: vec![0.0; cables],
             disabled_ticks: vec![0; cables],
             slack_ticks: vec![0; cables],
         }
@@ -216,6 +223,7 @@ impl FaultMonitor {
     /// Check one tick. `commanded` is last tick's speed command per cable (m/s),
     /// `enabled` whether our previous commands enabled the drives. Nothing is checked
     /// while the DAQ watchdog holds the drives off.
+    #[allow(clippy::too_many_arguments)] // one sample's fields, each a different check's input
     pub fn check(
         &mut self,
         tick: u64,
@@ -233,6 +241,10 @@ impl FaultMonitor {
         let gap = self.last_tick.replace(tick).map_or(1, |t| tick.saturating_sub(t).max(1));
         for r in 0..measured.len() {
             let last = self.last[r].replace(measured[r]);
+            if last != Some(measured[r]) {
+                self.still_peak_current_a[r] = 0.0;
+            }
+            self.still_peak_current_a[r] = self.still_peak_current_a[r].max(current[r].abs());
             if watchdog_expired || !enabled {
                 self.still_ticks[r] = 0;
                 continue;
@@ -284,8 +296,15 @@ impl FaultMonitor {
                 self.still_ticks[r] += 1;
                 if self.still_ticks[r] >= NO_MOTION_TICKS {
                     // A seized motor draws the drive's full current; a stuck encoder
-                    // hides a motor that is moving normally.
-                    let code = if current[r].abs() >= 0.9 * self.current_limit_a { fault::MOTOR_STALL } else { fault::ENCODER_STUCK };
+                    // hides a motor that is moving normally. The peak since the encoder
+                    // last moved, not this tick's current: near a reversal of the
+                    // command a seized rotor's current swings from one limit through
+                    // zero toward the other, and at the verdict it may be passing zero.
+                    let code = if self.still_peak_current_a[r] >= 0.9 * self.current_limit_a {
+                        fault::MOTOR_STALL
+                    } else {
+                        fault::ENCODER_STUCK
+                    };
                     found = found.or(Some(Detected { code, cable: r }));
                 }
             } else {
@@ -325,12 +344,34 @@ mod fault_tests {
         // 2 mm over five ticks is plausible for a servo that skipped four samples...
         assert_eq!(m.check(5, &[0.0005, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false), None);
         // ...2 mm in one tick is not.
-        assert_eq!(m.check(6, &[0.0025, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false), Some(Detected { code: fault::ENCODER_JUMP, cable: 0 }));
+        assert_eq!(
+            m.check(6, &[0.0025, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false),
+            Some(Detected { code: fault::ENCODER_JUMP, cable: 0 })
+        );
         for (current, code) in [(0.3, fault::ENCODER_STUCK), (5.0, fault::MOTOR_STALL)] {
             let mut m = monitor();
-            let found = (0..30).find_map(|_| m.check(0, &[0.0, 0.0], &[1, 1], &[0.0, current], &[0.0, 0.01], true, false));
+            let found =
+                (0..30).find_map(|_| m.check(0, &[0.0, 0.0], &[1, 1], &[0.0, current], &[0.0, 0.01], true, false));
             assert_eq!(found, Some(Detected { code, cable: 1 }));
         }
+    }
+
+    #[test]
+    fn a_seized_motor_at_a_reversal_is_a_stall_not_a_stuck_encoder() {
+        // The rotor seizes while the command is slow: the drive's current climbs to the
+        // limit (tick 20), then swings back through zero as the command reverses; the 20
+        // ticks of commanded motion (above 2 mm/s from tick 31) without an encoder change
+        // end at tick 50, as the current passes zero.
+        let mut m = monitor();
+        let mut found = None;
+        for k in 0..80u64 {
+            let t = k as f64;
+            let commanded = 0.001 - 0.0001 * t;
+            let current =
+                if t < 20.0 { 5.0 * t / 20.0 } else { 5.0 * (std::f64::consts::FRAC_PI_2 * (t - 20.0) / 30.0).cos() };
+            found = found.or(m.check(k, &[0.001, 0.0], &[1, 1], &[current, 0.0], &[commanded, 0.0], true, false));
+        }
+        assert_eq!(found, Some(Detected { code: fault::MOTOR_STALL, cable: 0 }));
     }
 
     #[test]
@@ -364,7 +405,11 @@ mod fault_tests {
             let t = k as f64 * 1e-3;
             let x = v0 * t + 0.5 * a * t * t;
             let current = taut_steady + inertia_a_per_m_s2 * a;
-            assert_eq!(m.check(k, &[x, x], &[1, 1], &[current, -1.0], &[v0 + a * t, v0 + a * t], true, false), None, "tick {k}");
+            assert_eq!(
+                m.check(k, &[x, x], &[1, 1], &[current, -1.0], &[v0 + a * t, v0 + a * t], true, false),
+                None,
+                "tick {k}"
+            );
         }
         let mut m = monitor();
         let found = (0..30u64).find_map(|k| {

@@ -51,7 +51,6 @@ const LOCKSTEP_START_TIMEOUT: Duration = Duration::from_secs(60);
 const LOCKSTEP_SPIN: Duration = Duration::from_micros(50);
 const HEALTH_EVERY_TICKS: u64 = 100;
 
-
 fn main() -> ExitCode {
     let args = Args::parse();
     cdhrm_shared::process::run_process("servo", &args.run, args.rt_priority, args.cpu, |config| run(&args, config))
@@ -266,7 +265,13 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
                 fb.watchdog_expired != 0,
             );
             if let Some(d) = found {
-                error!(tick, cable = d.cable + 1, "{} on cable {}: safe stop, every cable held", fault::name(d.code), d.cable + 1);
+                error!(
+                    tick,
+                    cable = d.cable + 1,
+                    "{} on cable {}: safe stop, every cable held",
+                    fault::name(d.code),
+                    d.cable + 1
+                );
                 let mut held = [0.0; MAX_CABLES];
                 held[..cables].copy_from_slice(measured);
                 hardware_fault = Some((d, held));
@@ -278,38 +283,38 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         let (mode, desired, rate) = match (&hardware_fault, &chosen) {
             (Some((_, held)), _) => (ServoMode::Fault, *held, [0.0; MAX_CABLES]),
             (None, chosen) => match chosen {
-            Some(sp) => {
-                if let Some(held) = hold.take() {
-                    let mut offset = [0.0; MAX_CABLES];
-                    for r in 0..cables {
-                        offset[r] = held[r] - sp.displacement[r];
+                Some(sp) => {
+                    if let Some(held) = hold.take() {
+                        let mut offset = [0.0; MAX_CABLES];
+                        for r in 0..cables {
+                            offset[r] = held[r] - sp.displacement[r];
+                        }
+                        resume = Some(Resume { offset });
                     }
-                    resume = Some(Resume { offset });
-                }
-                let (mut desired, mut rate) = (sp.displacement, sp.rate);
-                if let Some(blend) = &mut resume {
-                    if blend.apply(resume_step, dt, &mut desired[..cables], &mut rate[..cables]) {
-                        resume = None;
+                    let (mut desired, mut rate) = (sp.displacement, sp.rate);
+                    if let Some(blend) = &mut resume {
+                        if blend.apply(resume_step, dt, &mut desired[..cables], &mut rate[..cables]) {
+                            resume = None;
+                        }
                     }
+                    (ServoMode::Tracking, desired, rate)
                 }
-                (ServoMode::Tracking, desired, rate)
-            }
-            None => {
-                if hold.is_none() {
-                    pid.reset_integrals();
+                None => {
+                    if hold.is_none() {
+                        pid.reset_integrals();
+                    }
+                    let held = *hold.get_or_insert_with(|| {
+                        let mut h = [0.0; MAX_CABLES];
+                        h[..cables].copy_from_slice(measured);
+                        h
+                    });
+                    let streaming = setpoints.first_tick.is_some_and(|first| tick > first);
+                    if streaming && health.sample.last_fault != fault::SETPOINT_HOLD {
+                        warn!(tick, "setpoint stale or missing: holding measured cable positions");
+                        health.sample.last_fault = fault::SETPOINT_HOLD;
+                    }
+                    (ServoMode::Holding, held, [0.0; MAX_CABLES])
                 }
-                let held = *hold.get_or_insert_with(|| {
-                    let mut h = [0.0; MAX_CABLES];
-                    h[..cables].copy_from_slice(measured);
-                    h
-                });
-                let streaming = setpoints.first_tick.is_some_and(|first| tick > first);
-                if streaming && health.sample.last_fault != fault::SETPOINT_HOLD {
-                    warn!(tick, "setpoint stale or missing: holding measured cable positions");
-                    health.sample.last_fault = fault::SETPOINT_HOLD;
-                }
-                (ServoMode::Holding, held, [0.0; MAX_CABLES])
-            }
             },
         };
 

@@ -13,7 +13,8 @@ pub fn monotonic_ns() -> u64 {
 /// loop does not drift by its own work). An interrupted sleep just returns early; the
 /// caller re-reads the clock.
 pub fn sleep_until(deadline_ns: u64) {
-    let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as i64, tv_nsec: (deadline_ns % 1_000_000_000) as i64 };
+    let ts =
+        libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as i64, tv_nsec: (deadline_ns % 1_000_000_000) as i64 };
     // SAFETY: a valid timespec; a null remainder pointer is allowed with TIMER_ABSTIME.
     unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
 }

@@ -338,7 +338,9 @@ impl Default for GripperConfig {
 impl GripperConfig {
     /// Weight less buoyancy of the object, N along gravity's direction, in `mechanics`'s fluid.
     pub fn object_wet_weight(&self, mechanics: &MechanicsConfig) -> [f64; 3] {
-        mechanics.gravity_m_s2.map(|g| g * (self.object_mass_kg - mechanics.fluid_density_kg_m3 * self.object_volume_m3))
+        mechanics
+            .gravity_m_s2
+            .map(|g| g * (self.object_mass_kg - mechanics.fluid_density_kg_m3 * self.object_volume_m3))
     }
 }
 
@@ -470,7 +472,7 @@ impl ArmConfig {
                 errors.push(FieldError::new(field, value, "must be a finite length > 0 m"));
             }
         }
-        if self.holes % 3 != 0 {
+        if !self.holes.is_multiple_of(3) {
             errors.push(FieldError::new(
                 "arm.holes",
                 self.holes,
@@ -527,7 +529,8 @@ impl Config {
     /// distance, centre and letter height are placed from the arm's reach
     /// ([`BoardConfig::for_arm`]).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let parse_error = |e: toml::de::Error| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() };
+        let parse_error =
+            |e: toml::de::Error| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() };
         let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
         let given = |section: &str, key: &str| table.get(section).and_then(|s| s.get(key)).is_some();
         let mut config: Config = toml::from_str(text).map_err(parse_error)?;
@@ -639,7 +642,11 @@ impl Config {
         for (k, axis) in ["x", "y", "z"].iter().enumerate() {
             let (lo, hi) = (self.container.min_m[k], self.container.max_m[k]);
             if lo.is_finite() && hi.is_finite() && lo >= hi {
-                errors.push(FieldError::new(format!("container.max_m.{axis}"), hi, format!("must be above container.min_m.{axis} = {lo}")));
+                errors.push(FieldError::new(
+                    format!("container.max_m.{axis}"),
+                    hi,
+                    format!("must be above container.min_m.{axis} = {lo}"),
+                ));
             }
         }
         let m = &self.mechanics;
@@ -647,9 +654,14 @@ impl Config {
             errors.push(FieldError::new("mechanics.min_tension_n", m.min_tension_n, "must be finite and > 0"));
         }
         if !m.max_tension_n.is_finite() || m.max_tension_n <= m.min_tension_n {
-            errors.push(FieldError::new("mechanics.max_tension_n", m.max_tension_n, "must be finite and above mechanics.min_tension_n"));
+            errors.push(FieldError::new(
+                "mechanics.max_tension_n",
+                m.max_tension_n,
+                "must be finite and above mechanics.min_tension_n",
+            ));
         }
-        for (field, value) in [("board.center_y_m", self.board.center_y_m), ("board.center_z_m", self.board.center_z_m)] {
+        for (field, value) in [("board.center_y_m", self.board.center_y_m), ("board.center_z_m", self.board.center_z_m)]
+        {
             if !value.is_finite() {
                 errors.push(FieldError::new(field, value, "must be finite"));
             }
@@ -678,7 +690,10 @@ impl Config {
         }
         let reach = self.arm.straight_length();
         let b = &self.board;
-        let farthest = (b.distance_m.powi(2) + (b.center_y_m.abs() + b.letter_height_m).powi(2) + (b.center_z_m.abs() + b.letter_height_m).powi(2)).sqrt();
+        let farthest = (b.distance_m.powi(2)
+            + (b.center_y_m.abs() + b.letter_height_m).powi(2)
+            + (b.center_z_m.abs() + b.letter_height_m).powi(2))
+        .sqrt();
         if reach.is_finite() && farthest.is_finite() && farthest >= reach {
             errors.push(FieldError::new(
                 "board.distance_m",
@@ -690,7 +705,11 @@ impl Config {
             ));
         }
         if let Some(c) = self.board.text.chars().find(|c| !c.is_ascii() || c.is_ascii_control()) {
-            errors.push(FieldError::new("board.text", format!("{:?}", self.board.text), format!("has {c:?}, not printable ASCII")));
+            errors.push(FieldError::new(
+                "board.text",
+                format!("{:?}", self.board.text),
+                format!("has {c:?}, not printable ASCII"),
+            ));
         }
         errors
     }

@@ -99,7 +99,8 @@ impl HealthReporter {
 pub fn init_logging() {
     // iceoryx2 warns at every start that no config file exists: defaults are intended.
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,iceoryx2=error".into());
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let _ =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }
 
 /// Give this process SCHED_FIFO at `priority` and pin it to `cpu`, where the system
@@ -115,7 +116,10 @@ pub fn apply_realtime(process: &str, priority: Option<i32>, cpu: Option<usize>) 
         if ok {
             tracing::info!("{process}: pinned to CPU {cpu}");
         } else {
-            tracing::warn!("{process}: cannot pin to CPU {cpu} ({}); running unpinned", std::io::Error::last_os_error());
+            tracing::warn!(
+                "{process}: cannot pin to CPU {cpu} ({}); running unpinned",
+                std::io::Error::last_os_error()
+            );
         }
     }
     if let Some(priority) = priority {

@@ -165,7 +165,8 @@ fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
     pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
         let publisher = publisher::<T>(node, domain, topic)?;
-        let notifier = open_event(node, domain, topic)?.notifier_builder().create().map_err(|e| err("create notifier", e))?;
+        let notifier =
+            open_event(node, domain, topic)?.notifier_builder().create().map_err(|e| err("create notifier", e))?;
         Ok(Self { publisher, notifier: Some(notifier), sparse: sparse_notifier(node, domain, topic)?, sent: 0.into() })
     }
 
@@ -188,7 +189,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
         }
         let sent = self.sent.get() + 1;
         self.sent.set(sent);
-        if sent % SPARSE_EVERY == 0 {
+        if sent.is_multiple_of(SPARSE_EVERY) {
             self.sparse.notify().map_err(|e| err("notify", e))?;
         }
         Ok(())
@@ -215,7 +216,8 @@ pub struct Inbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
     pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
         let subscriber = subscriber::<T>(node, domain, topic)?;
-        let listener = open_event(node, domain, topic)?.listener_builder().create().map_err(|e| err("create listener", e))?;
+        let listener =
+            open_event(node, domain, topic)?.listener_builder().create().map_err(|e| err("create listener", e))?;
         Ok(Self { subscriber, listener })
     }
 
@@ -431,7 +433,11 @@ const NEIGHBOUR_CHECK_EVERY: Duration = Duration::from_millis(250);
 
 impl NeighbourWatch {
     pub fn new(domain: &str, neighbours: &[&'static str]) -> Self {
-        Self { domain: domain.to_string(), neighbours: neighbours.iter().map(|n| (*n, false)).collect(), last_check: None }
+        Self {
+            domain: domain.to_string(),
+            neighbours: neighbours.iter().map(|n| (*n, false)).collect(),
+            last_check: None,
+        }
     }
 
     /// Neighbours that died since the last call (surveyed at most every 250 ms).

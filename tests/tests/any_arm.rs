@@ -20,29 +20,14 @@ fn run(tag: &str, config_toml: &str, task: &[&str]) -> serde_json::Value {
     assert_eq!(out.status.code(), Some(0), "{tag}: launch failed: {stderr}");
     let s = summary(&dir.join(tag));
     let cables = s["cables"].as_u64().unwrap() as usize;
-    let rmse: Vec<f64> = s["per_cable_rmse_m"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let rmse: Vec<f64> = s["per_cable_rmse_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     assert_eq!(rmse.len(), cables);
-    assert!(
-        rmse.iter().all(|e| *e > 0.0 && *e <= WORST_RMSE_M),
-        "{tag}: cable RMSE {rmse:?}"
-    );
+    assert!(rmse.iter().all(|e| *e > 0.0 && *e <= WORST_RMSE_M), "{tag}: cable RMSE {rmse:?}");
     assert_eq!(s["watchdog_trips"], 0, "{tag}");
     assert_eq!(s["hold_ticks_in_task"], 0, "{tag}");
     // hal-sim's truth: every tick checked, none off.
-    assert!(
-        s["truth_check_ticks"].as_u64().unwrap() >= s["task_ticks"].as_u64().unwrap(),
-        "{tag}: {s}"
-    );
-    assert_eq!(
-        s["truth_check_failures"], 0,
-        "{tag}: worst {}",
-        s["truth_check_worst_m"]
-    );
+    assert!(s["truth_check_ticks"].as_u64().unwrap() >= s["task_ticks"].as_u64().unwrap(), "{tag}: {s}");
+    assert_eq!(s["truth_check_failures"], 0, "{tag}: worst {}", s["truth_check_worst_m"]);
     s
 }
 
@@ -55,26 +40,18 @@ fn three_joints_write_on_a_board_placed_for_them() {
     let config = std::fs::read_to_string(scratch_config("n3")).unwrap();
     let board: toml::Table = toml::from_str(&config).unwrap();
     let distance = board["board"]["distance_m"].as_float().unwrap();
-    assert!(
-        distance > 0.3 && distance < 0.39,
-        "board at {distance} m for a 0.39 m arm"
-    );
+    assert!(distance > 0.3 && distance < 0.39, "board at {distance} m for a 0.39 m arm");
 }
 
 #[test]
 fn eight_joints_of_other_geometry_follow_a_circle_from_a_waypoint_file() {
     let dir = scratch("slim8-circle");
     let config = cdhrm_shared::Config::from_toml_str(cdhrm_tools::sweep::SLIM8, "slim8").unwrap();
-    let board =
-        cdhrm_planner::place_board(&config, &cdhrm_kinematics::Chain::new(&config.arm)).unwrap();
+    let board = cdhrm_planner::place_board(&config, &cdhrm_kinematics::Chain::new(&config.arm)).unwrap();
     let placed = cdhrm_shared::Config { board, ..config };
     let circle = dir.join("circle.csv");
     std::fs::write(&circle, cdhrm_tools::sweep::circle_csv(&placed)).unwrap();
-    let s = run(
-        "slim8",
-        cdhrm_tools::sweep::SLIM8,
-        &["--waypoints", circle.to_str().unwrap()],
-    );
+    let s = run("slim8", cdhrm_tools::sweep::SLIM8, &["--waypoints", circle.to_str().unwrap()]);
     assert_eq!(s["joints"], 8);
 }
 
@@ -86,8 +63,5 @@ fn sixteen_joints_write_a_stroke() {
 
 /// The run directory's config.toml (what the launcher ran with).
 fn scratch_config(tag: &str) -> std::path::PathBuf {
-    std::env::temp_dir()
-        .join(format!("cdhrm-{tag}-{}", std::process::id()))
-        .join(tag)
-        .join("config.toml")
+    std::env::temp_dir().join(format!("cdhrm-{tag}-{}", std::process::id())).join(tag).join("config.toml")
 }

@@ -57,13 +57,23 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     sp.displacement[3] = f64::NAN;
     cable_out.send(&sp).unwrap();
     let feedback_out = Outbox::<SensorFeedback>::new(&n, &domain, Topic::SensorFeedback).unwrap();
-    let mut fb = SensorFeedback { tick: u64::MAX / 2, cable_count: 999, drive_enabled: [1; MAX_CABLES], ..SensorFeedback::zeroed() };
+    let mut fb = SensorFeedback {
+        tick: u64::MAX / 2,
+        cable_count: 999,
+        drive_enabled: [1; MAX_CABLES],
+        ..SensorFeedback::zeroed()
+    };
     feedback_out.send(&fb).unwrap();
     fb.cable_count = 15;
     fb.displacement[0] = f64::INFINITY;
     feedback_out.send(&fb).unwrap();
     let command_out = Outbox::<ActuatorCommand>::new(&n, &domain, Topic::ActuatorCommand).unwrap();
-    let cmd = ActuatorCommand { cable_count: 999, set_value_v: [f64::NAN; MAX_CABLES], enable: [1; MAX_CABLES], ..ActuatorCommand::zeroed() };
+    let cmd = ActuatorCommand {
+        cable_count: 999,
+        set_value_v: [f64::NAN; MAX_CABLES],
+        enable: [1; MAX_CABLES],
+        ..ActuatorCommand::zeroed()
+    };
     command_out.send(&cmd).unwrap();
     let task_out = Outbox::<TaskSetpoint>::new(&n, &domain, Topic::TaskSetpoint).unwrap();
     task_out
@@ -117,5 +127,8 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     }
     assert!(rejected.get(&(ProcessKind::Servo as u8)).copied().unwrap_or(0) >= 3, "servo rejects: {rejected:?}");
     assert!(rejected.get(&(ProcessKind::HalSim as u8)).copied().unwrap_or(0) >= 1, "hal-sim rejects: {rejected:?}");
-    assert!(rejected.get(&(ProcessKind::Kinematics as u8)).copied().unwrap_or(0) >= 1, "kinematics rejects: {rejected:?}");
+    assert!(
+        rejected.get(&(ProcessKind::Kinematics as u8)).copied().unwrap_or(0) >= 1,
+        "kinematics rejects: {rejected:?}"
+    );
 }

@@ -32,7 +32,9 @@ fn latency_benchmark_writes_a_complete_report() {
         assert!(c[figure]["count"].as_u64().unwrap() > 0, "{figure} has no samples");
         assert!(c[figure]["p50"].as_u64() <= c[figure]["max"].as_u64(), "{figure}: p50 above max");
     }
-    for stage in ["control_1_sample_to_servo", "control_2_servo_compute", "control_3_command_to_applied", "setpoint_2_ik_solve"] {
+    for stage in
+        ["control_1_sample_to_servo", "control_2_servo_compute", "control_3_command_to_applied", "setpoint_2_ik_solve"]
+    {
         assert!(c["stages_ns"][stage]["count"].as_u64().unwrap_or(0) > 0, "stage {stage}: {c}");
     }
     for part in ["pid", "plant", "ik"] {

@@ -59,7 +59,11 @@ fn what_the_arm_cannot_hold_or_reach_is_refused_before_anything_starts() {
         // 40 kg at the tip: more tension than a cable may carry.
         ("heavy", "[mechanics]\npayload_mass_kg = 40.0\n", "above mechanics.max_tension_n"),
         // A weaker drive cannot pull the loaded cables in.
-        ("weak", "[hardware]\ndrive_current_limit_a = 0.5\n[mechanics]\npayload_mass_kg = 0.5\n", "above hardware.drive_current_limit_a"),
+        (
+            "weak",
+            "[hardware]\ndrive_current_limit_a = 0.5\n[mechanics]\npayload_mass_kg = 0.5\n",
+            "above hardware.drive_current_limit_a",
+        ),
     ] {
         let config = dir.join(format!("{tag}.toml"));
         std::fs::write(&config, toml).unwrap();

@@ -206,7 +206,8 @@ pub fn compute_in_process(config: &Config, samples: usize) -> BTreeMap<&'static 
 
     let mut pid = cdhrm_servo::Pid::new(&config.servo, config.hardware.max_slider_speed_m_s(), dt, cables);
     let mut monitor = cdhrm_servo::FaultMonitor::new(config);
-    let (mut measured, readback, current, mut command) = (vec![0.0; cables], vec![1u8; cables], vec![1.0; cables], vec![0.0; cables]);
+    let (mut measured, readback, current, mut command) =
+        (vec![0.0; cables], vec![1u8; cables], vec![1.0; cables], vec![0.0; cables]);
     let mut pid_ns = Vec::with_capacity(samples);
     for k in 0..samples {
         let t0 = monotonic_ns();
@@ -246,7 +247,10 @@ pub fn compute_in_process(config: &Config, samples: usize) -> BTreeMap<&'static 
     for k in 0..samples {
         // A 2 cm circle walked at 1 kHz steps, warm-started, as the serve process does.
         let phase = k as f64 * 1e-3;
-        let target = IkTarget { position: start + nalgebra::Vector3::new(0.0, 0.02 * phase.cos(), 0.02 * phase.sin()), direction: None };
+        let target = IkTarget {
+            position: start + nalgebra::Vector3::new(0.0, 0.02 * phase.cos(), 0.02 * phase.sin()),
+            direction: None,
+        };
         let t0 = monotonic_ns();
         if let Ok(s) = solver.solve(&target, &angles) {
             std::hint::black_box(chain.cable_displacements(&s.angles));
@@ -285,7 +289,13 @@ fn waypoints(config: &Config, seconds: f64) -> String {
     let sides = (seconds / 0.5).ceil().max(2.0) as usize;
     for k in 0..=sides {
         let phase = k as f64 * std::f64::consts::TAU / 16.0;
-        csv.push_str(&format!("{:.6},{:.6},{:.6},{:.3}\n", 0.9 * reach, 0.02 * phase.sin(), 0.02 * (1.0 - phase.cos()), k as f64 * 0.5));
+        csv.push_str(&format!(
+            "{:.6},{:.6},{:.6},{:.3}\n",
+            0.9 * reach,
+            0.02 * phase.sin(),
+            0.02 * (1.0 - phase.cos()),
+            k as f64 * 0.5
+        ));
     }
     csv
 }
@@ -354,14 +364,13 @@ pub fn analyse(log: &log::Log, period_ns: u64) -> PipelineRun {
                 run.ik_solve.push(*solve_ns);
                 run.kinematics_holdback.push(published_ns.saturating_sub(*received_ns).saturating_sub(*solve_ns));
             }
-            Record::Status { setpoint_planner_ns, setpoint_kinematics_ns, setpoint_received_ns, .. } => {
+            Record::Status { setpoint_planner_ns, setpoint_kinematics_ns, setpoint_received_ns, .. }
                 // Each setpoint once (a late stream is held over several ticks).
-                if *setpoint_received_ns > 0 && *setpoint_planner_ns != last_setpoint_stamp {
+                if *setpoint_received_ns > 0 && *setpoint_planner_ns != last_setpoint_stamp => {
                     last_setpoint_stamp = *setpoint_planner_ns;
                     run.setpoint.push(setpoint_received_ns.saturating_sub(*setpoint_planner_ns));
                     run.kinematics_to_servo.push(setpoint_received_ns.saturating_sub(*setpoint_kinematics_ns));
                 }
-            }
             _ => {}
         }
     }
@@ -402,7 +411,8 @@ pub struct HelperOutput {
 
 impl HelperOutput {
     pub fn write(&self, path: &Path) -> Result<(), String> {
-        std::fs::write(path, serde_json::to_vec(self).map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", path.display()))
+        std::fs::write(path, serde_json::to_vec(self).map_err(|e| e.to_string())?)
+            .map_err(|e| format!("{}: {e}", path.display()))
     }
 
     fn read(path: &Path) -> Result<Self, String> {
@@ -508,7 +518,19 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     )?;
     let ping_file = work.join(format!("{}-ping.json", case.id()));
     let ping_status = Command::new(me())
-        .args(["ping", "--domain", &domain, "--cables", &cables_arg, "--wakeup", case.wakeup, "--rate", &rate, "--seconds", &secs])
+        .args([
+            "ping",
+            "--domain",
+            &domain,
+            "--cables",
+            &cables_arg,
+            "--wakeup",
+            case.wakeup,
+            "--rate",
+            &rate,
+            "--seconds",
+            &secs,
+        ])
         .args(["--out", &ping_file.display().to_string()])
         .args(rt_args())
         .status();
@@ -636,7 +658,10 @@ pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
         .min(top / 10.0);
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            format!("Latency distribution: {} Hz, N = {}, {} wake-up", result.case.rate_hz, result.case.joints, result.case.wakeup),
+            format!(
+                "Latency distribution: {} Hz, N = {}, {} wake-up",
+                result.case.rate_hz, result.case.joints, result.case.wakeup
+            ),
             ("sans-serif", 20),
         )
         .margin(15)
@@ -665,7 +690,12 @@ pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| e.to_string())?;
     root.present().map_err(|e| e.to_string())
 }
 
@@ -687,7 +717,15 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let timer_file = work.join("soak-timer.json");
     std::fs::create_dir_all(work).map_err(|e| e.to_string())?;
     let status = Command::new(me())
-        .args(["timer", "--rate", "1000", "--seconds", &seconds.to_string(), "--out", &timer_file.display().to_string()])
+        .args([
+            "timer",
+            "--rate",
+            "1000",
+            "--seconds",
+            &seconds.to_string(),
+            "--out",
+            &timer_file.display().to_string(),
+        ])
         .args(rt_args())
         .status()
         .map_err(|e| e.to_string())?;

@@ -286,11 +286,15 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     };
     let dt = log.header.config().map_or(1e-3, |c| c.clock.period_s());
     let a = Analysis::of(&log);
-    let injected = events.iter().find(|e| e["event"] == "injected").and_then(|e| e["tick"].as_u64()).unwrap_or(FAULT_TICK);
-    o.disturbed = events
-        .iter()
-        .find(|e| e["event"] != "injected" && e["tick"].as_u64().is_some_and(|t| t < injected))
-        .map(|e| format!("{} {} at tick {} ({}), before the fault at tick {injected}", e["process"], e["event"], e["tick"], e["detail"]));
+    let injected =
+        events.iter().find(|e| e["event"] == "injected").and_then(|e| e["tick"].as_u64()).unwrap_or(FAULT_TICK);
+    o.disturbed =
+        events.iter().find(|e| e["event"] != "injected" && e["tick"].as_u64().is_some_and(|t| t < injected)).map(|e| {
+            format!(
+                "{} {} at tick {} ({}), before the fault at tick {injected}",
+                e["process"], e["event"], e["tick"], e["detail"]
+            )
+        });
     // Nothing published before the fault may be lost: every DAQ tick up to the fault is
     // in the log (a dead recorder loses only what was published while it was dead).
     // (A stalled clock samples nothing from its first stalled tick on.)
@@ -303,7 +307,8 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 // A broken cable leaves its joint on two cables, which cannot both pull
                 // for most loads: whichever of the joint's cables pulls in first shows
                 // the lost load. Every other fault must name cable 14 itself.
-                let named_right = if kind == Kind::CableBreak { cable / 3 == FAULT_CABLE / 3 } else { cable == FAULT_CABLE };
+                let named_right =
+                    if kind == Kind::CableBreak { cable / 3 == FAULT_CABLE / 3 } else { cable == FAULT_CABLE };
                 o.detected = a.servo_fault_code == want && named_right;
                 o.detection_ticks = Some(tick.saturating_sub(FAULT_TICK));
                 o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
@@ -317,7 +322,8 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                     cable / 3 + 1
                 );
             }
-            o.pass = o.detected && code == Some(5) && o.frames_lost == 0 && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
+            o.pass =
+                o.detected && code == Some(5) && o.frames_lost == 0 && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
         }
         Kind::KillServo | Kind::StopServo => {
             o.detected_by = "DAQ watchdog (hal-sim), then launcher".into();
@@ -555,7 +561,9 @@ impl Analysis {
         };
         // Its first reference must be where the arm is: the positions it measured then.
         let start = match (self.desired.get(&first), self.measured.get(&first)) {
-            (Some(reference), Some(measured)) => reference.iter().zip(measured).map(|(r, m)| (r - m).abs()).fold(0.0, f64::max),
+            (Some(reference), Some(measured)) => {
+                reference.iter().zip(measured).map(|(r, m)| (r - m).abs()).fold(0.0, f64::max)
+            }
             _ => f64::INFINITY,
         };
         (first + 1..first + 400)

@@ -64,7 +64,14 @@ pub enum Record {
         /// The scene's object (SET3), when there is one: where, and whether held.
         object: Option<([f64; 3], bool)>,
     },
-    Command { tick: u64, sampled_ns: u64, received_ns: u64, published_ns: u64, volts: Vec<f64>, enable: Vec<u8> },
+    Command {
+        tick: u64,
+        sampled_ns: u64,
+        received_ns: u64,
+        published_ns: u64,
+        volts: Vec<f64>,
+        enable: Vec<u8>,
+    },
     Status {
         tick: u64,
         mode: u8,
@@ -77,7 +84,15 @@ pub enum Record {
         measured: Vec<f64>,
         command: Vec<f64>,
     },
-    Task { tick: u64, published_ns: u64, position: [f64; 3], velocity: [f64; 3], tool_down: bool, last: bool, sequence: u64 },
+    Task {
+        tick: u64,
+        published_ns: u64,
+        position: [f64; 3],
+        velocity: [f64; 3],
+        tool_down: bool,
+        last: bool,
+        sequence: u64,
+    },
     Cable {
         tick: u64,
         planner_ns: u64,
@@ -91,7 +106,12 @@ pub enum Record {
         position_error: f64,
         solve_ns: u64,
     },
-    Pose { tick: u64, angles: Vec<f64>, position: [f64; 3], residual: f64 },
+    Pose {
+        tick: u64,
+        angles: Vec<f64>,
+        position: [f64; 3],
+        residual: f64,
+    },
     Health {
         kind: u8,
         state: u8,
@@ -204,7 +224,12 @@ impl From<&CableSetpoint> for Record {
 }
 impl From<&PoseEstimate> for Record {
     fn from(s: &PoseEstimate) -> Self {
-        Record::Pose { tick: s.tick, angles: active(&s.angles, s.angle_count), position: s.position, residual: s.residual }
+        Record::Pose {
+            tick: s.tick,
+            angles: active(&s.angles, s.angle_count),
+            position: s.position,
+            residual: s.residual,
+        }
     }
 }
 impl From<&Health> for Record {
@@ -325,8 +350,8 @@ pub fn parse(bytes: &[u8]) -> Result<Log, String> {
     let Some((first, rest)) = frames.split_first() else {
         return Err("log has no header frame".into());
     };
-    let (header, _): (Header, usize) =
-        bincode::serde::decode_from_slice(first, bincode::config::standard()).map_err(|e| format!("bad header: {e}"))?;
+    let (header, _): (Header, usize) = bincode::serde::decode_from_slice(first, bincode::config::standard())
+        .map_err(|e| format!("bad header: {e}"))?;
     let mut records = Vec::with_capacity(rest.len());
     for (i, payload) in rest.iter().enumerate() {
         match bincode::serde::decode_from_slice::<Record, _>(payload, bincode::config::standard()) {

@@ -102,12 +102,19 @@ fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
     match r {
         Record::Feedback { displacement, .. } => displacement.len() == cables && finite(displacement),
         Record::Truth { displacement, arm_side, angles: a, tension, .. } => {
-            displacement.len() == cables && arm_side.len() == cables && tension.len() == cables && a.len() == angles && finite(displacement) && finite(a)
+            displacement.len() == cables
+                && arm_side.len() == cables
+                && tension.len() == cables
+                && a.len() == angles
+                && finite(displacement)
+                && finite(a)
         }
         Record::Command { volts, .. } => volts.len() == cables && finite(volts),
         Record::Status { desired, measured, .. } => desired.len() == cables && measured.len() == cables,
         Record::Task { position, velocity, .. } => finite(position) && finite(velocity),
-        Record::Cable { displacement, angles: a, .. } => displacement.len() == cables && a.len() == angles && finite(displacement),
+        Record::Cable { displacement, angles: a, .. } => {
+            displacement.len() == cables && a.len() == angles && finite(displacement)
+        }
         Record::Pose { position, .. } => finite(position),
         Record::Health { .. } => true,
     }
@@ -170,12 +177,29 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
                 e.mode = Some(*mode);
             }
             Record::Command { tick, volts, .. } => ticks.entry(*tick).or_default().volts = Some(volts.clone()),
-            Record::Truth { tick, displacement, position, tension, current, object, arm_side, angles, slack_cables, .. } => {
+            Record::Truth {
+                tick,
+                displacement,
+                position,
+                tension,
+                current,
+                object,
+                arm_side,
+                angles,
+                slack_cables,
+                ..
+            } => {
                 // FK of the true angles against the arm-side displacements, cable by
                 // cable (a slack or broken cable's is what the pose gives anyway).
                 chain.frames_into(angles, &mut frames);
                 chain.cable_displacements_from(&frames, &mut fk);
-                let worst = fk.iter().zip(arm_side).zip(tension).filter(|(_, t)| **t > 0.0).map(|((a, b), _)| (a - b).abs()).fold(0.0, f64::max);
+                let worst = fk
+                    .iter()
+                    .zip(arm_side)
+                    .zip(tension)
+                    .filter(|(_, t)| **t > 0.0)
+                    .map(|((a, b), _)| (a - b).abs())
+                    .fold(0.0, f64::max);
                 truth.checked += 1;
                 truth.failures += u64::from(worst > TRUTH_CHECK_TOLERANCE_M);
                 truth.worst = truth.worst.max(worst);
@@ -206,9 +230,7 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
 
     // Table 3: per-cable RMSE of desired − measured over the task.
     let per_cable: Vec<f64> = (0..cables)
-        .map(|r| {
-            rms(window.iter().filter_map(|t| Some(t.desired.as_ref()?[r] - t.measured.as_ref()?[r])))
-        })
+        .map(|r| rms(window.iter().filter_map(|t| Some(t.desired.as_ref()?[r] - t.measured.as_ref()?[r]))))
         .collect();
     let per_joint: Vec<f64> =
         (0..config.arm.joints).map(|k| rms(per_cable[3 * k..3 * k + 3].iter().copied())).collect();
@@ -261,7 +283,8 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         task_ticks: last - first + 1,
         missed_ticks: missed as u64,
         watchdog_trips: trips,
-        hold_ticks_in_task: window.iter().filter(|t| t.mode == Some(cdhrm_shared::ServoMode::Holding as u8)).count() as u64,
+        hold_ticks_in_task: window.iter().filter(|t| t.mode == Some(cdhrm_shared::ServoMode::Holding as u8)).count()
+            as u64,
         wall_time_s: wall,
         simulated_time_s: simulated,
         real_time_factor: if wall > 0.0 { simulated / wall } else { 0.0 },
@@ -286,7 +309,11 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         slack_cable_ticks: truth.slack,
         // The payload, and the object once the gripper holds it (SET3).
         load_kg: config.mechanics.payload_mass_kg
-            + if ticks.values().any(|t| t.object.is_some_and(|(_, held)| held)) { config.gripper.object_mass_kg } else { 0.0 },
+            + if ticks.values().any(|t| t.object.is_some_and(|(_, held)| held)) {
+                config.gripper.object_mass_kg
+            } else {
+                0.0
+            },
         tension_min_n: (0..cables)
             .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(f64::INFINITY, f64::min))
             .collect(),
@@ -319,7 +346,11 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
         md,
         "{}, {} joints / {} cables, {} mode, clock {} Hz, in {} ({} kg/m³), load {} kg. Simulated hardware \
          (hal-sim), servo gains Kp = {}, Kc = {}, Kd = {}, speed feed-forward {}.\n",
-        if config.gripper.present { "Grasping the object".to_string() } else { format!("Board writing of \"{}\"", config.board.text) },
+        if config.gripper.present {
+            "Grasping the object".to_string()
+        } else {
+            format!("Board writing of \"{}\"", config.board.text)
+        },
         s.joints,
         s.cables,
         s.mode,
@@ -334,19 +365,36 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     );
     let _ = writeln!(md, "| run | value |\n|---|---|");
     let _ = writeln!(md, "| ticks run | {} ({} in the task) |", s.ticks_run, s.task_ticks);
-    let _ = writeln!(md, "| task: simulated / wall time | {:.2} s / {:.2} s (real-time factor {:.1}) |", s.simulated_time_s, s.wall_time_s, s.real_time_factor);
+    let _ = writeln!(
+        md,
+        "| task: simulated / wall time | {:.2} s / {:.2} s (real-time factor {:.1}) |",
+        s.simulated_time_s, s.wall_time_s, s.real_time_factor
+    );
     let _ = writeln!(md, "| missed ticks | {} |", s.missed_ticks);
     let _ = writeln!(md, "| watchdog trips | {} |", s.watchdog_trips);
     let _ = writeln!(md, "| servo hold ticks during the task | {} |", s.hold_ticks_in_task);
     let _ = writeln!(md, "| malformed samples seen (dropped) | {} |", s.malformed_records);
-    let _ = writeln!(md, "| log frames | {}{} |\n", s.log_frames, s.log_torn_tail.as_ref().map_or(String::new(), |t| format!(" (torn tail: {t})")));
+    let _ = writeln!(
+        md,
+        "| log frames | {}{} |\n",
+        s.log_frames,
+        s.log_torn_tail.as_ref().map_or(String::new(), |t| format!(" (torn tail: {t})"))
+    );
 
     let _ = writeln!(md, "## Table 3: RMSE of cable displacement\n");
     let _ = writeln!(md, "In µm; 1 µm = 1e-4 cm, so the same numbers are the paper's unit (1e-4 cm).\n");
     let _ = writeln!(md, "| joint | cable 1 | cable 2 | cable 3 | joint (RMS of its cables) |\n|---|---|---|---|---|");
     for k in 0..s.joints {
         let c = &s.per_cable_rmse_m[3 * k..3 * k + 3];
-        let _ = writeln!(md, "| {} | {:.2} | {:.2} | {:.2} | {:.2} |", k + 1, um(c[0]), um(c[1]), um(c[2]), um(s.per_joint_rmse_m[k]));
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            k + 1,
+            um(c[0]),
+            um(c[1]),
+            um(c[2]),
+            um(s.per_joint_rmse_m[k])
+        );
     }
     let _ = writeln!(
         md,
@@ -363,8 +411,18 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     );
     let _ = writeln!(md, "| paper (largest of its sets) | 0.5 kg | 0.086 m/s | 0.43 m/s² | 0.011 % |\n");
     let _ = writeln!(md, "## End-effector error\n\n| | RMS | max |\n|---|---|---|");
-    let _ = writeln!(md, "| simulator truth vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_truth_rms_m), um(s.ee_error_truth_max_m));
-    let _ = writeln!(md, "| cable-based estimate vs desired | {:.1} µm | {:.1} µm |", um(s.ee_error_estimate_rms_m), um(s.ee_error_estimate_max_m));
+    let _ = writeln!(
+        md,
+        "| simulator truth vs desired | {:.1} µm | {:.1} µm |",
+        um(s.ee_error_truth_rms_m),
+        um(s.ee_error_truth_max_m)
+    );
+    let _ = writeln!(
+        md,
+        "| cable-based estimate vs desired | {:.1} µm | {:.1} µm |",
+        um(s.ee_error_estimate_rms_m),
+        um(s.ee_error_estimate_max_m)
+    );
     let _ = writeln!(md, "| estimate vs truth (mostly the water drag the estimator's statics leave out; encoder counts add ~1 µm) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
     let _ = writeln!(
         md,
@@ -375,14 +433,24 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
         s.truth_check_worst_m,
         s.slack_cable_ticks
     );
-    let _ = writeln!(md, "## Cable tensions (statics: weight less buoyancy, minimum pretension {} N)\n", config.mechanics.min_tension_n);
-    let _ = writeln!(md, "Least – largest over the task, N.\n\n| joint | cable 1 | cable 2 | cable 3 |\n|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "## Cable tensions (statics: weight less buoyancy, minimum pretension {} N)\n",
+        config.mechanics.min_tension_n
+    );
+    let _ =
+        writeln!(md, "Least – largest over the task, N.\n\n| joint | cable 1 | cable 2 | cable 3 |\n|---|---|---|---|");
     for k in 0..s.joints {
         let cell = |r: usize| format!("{:.1} – {:.1}", s.tension_min_n[r], s.tension_max_n[r]);
         let _ = writeln!(md, "| {} | {} | {} | {} |", k + 1, cell(3 * k), cell(3 * k + 1), cell(3 * k + 2));
     }
-    let _ = writeln!(md, "\nPeak motor current {:.2} A (drive limit {} A).\n", s.peak_motor_current_a, config.hardware.drive_current_limit_a);
-    if let (Some(p), Some(held), Some(out)) = (s.object_final_position_m, s.object_grasped_at_end, s.object_lifted_out) {
+    let _ = writeln!(
+        md,
+        "\nPeak motor current {:.2} A (drive limit {} A).\n",
+        s.peak_motor_current_a, config.hardware.drive_current_limit_a
+    );
+    if let (Some(p), Some(held), Some(out)) = (s.object_final_position_m, s.object_grasped_at_end, s.object_lifted_out)
+    {
         let _ = writeln!(
             md,
             "## Grasp\n\nObject at the end: [{:.3}, {:.3}, {:.3}] m, {}; {} (rim at z = {} m).\n",
@@ -461,11 +529,14 @@ fn thin<T: Copy>(v: &[T], max: usize) -> Vec<T> {
     v.iter().step_by(step).copied().collect()
 }
 
+/// One plotted line: its label, its (t, value) points, its colour.
+type Series = (String, Vec<(f64, f64)>, RGBColor);
+
 fn series_chart<'a>(
     path: &'a Path,
     title: &str,
     y_label: &str,
-    series: &[(String, Vec<(f64, f64)>, RGBColor)],
+    series: &[Series],
 ) -> Result<(), Box<dyn std::error::Error + 'a>> {
     let root = SVGBackend::new(path, (1000, 480)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -531,7 +602,13 @@ fn plots(dir: &Path, window: &[&Tick], cables: usize, practical_speed: &[(f64, f
                 .y_label_area_size(50)
                 .build_cartesian_2d(u0 - 5.0..u1 + 5.0, v0 - 5.0..v1 + 5.0)
                 .map_err(|x| x.to_string())?;
-            chart.configure_mesh().light_line_style(WHITE).x_desc("u = -y (mm)").y_desc("v = z (mm)").draw().map_err(|x| x.to_string())?;
+            chart
+                .configure_mesh()
+                .light_line_style(WHITE)
+                .x_desc("u = -y (mm)")
+                .y_desc("v = z (mm)")
+                .draw()
+                .map_err(|x| x.to_string())?;
             chart
                 .draw_series(desired.iter().step_by(3).map(|&p| Circle::new(p, 2, BLUE.filled())))
                 .map_err(|x| x.to_string())?
@@ -553,7 +630,7 @@ fn plots(dir: &Path, window: &[&Tick], cables: usize, practical_speed: &[(f64, f
         root.present().map_err(|x| x.to_string())?;
     }
     let angles = window.iter().find_map(|t| t.angles.as_ref().map(|a| a.len())).unwrap_or(0);
-    let angle_series: Vec<(String, Vec<(f64, f64)>, RGBColor)> = (0..angles)
+    let angle_series: Vec<Series> = (0..angles)
         .map(|m| {
             let pts = window.iter().filter_map(|t| Some((t.t, t.angles.as_ref()?[m].to_degrees()))).collect();
             (format!("{}{}", if m % 2 == 0 { "α" } else { "β" }, m / 2 + 1), pts, color(m))
@@ -576,11 +653,15 @@ fn plots(dir: &Path, window: &[&Tick], cables: usize, practical_speed: &[(f64, f
     .map_err(e)?;
     let error_series: Vec<_> = (0..cables)
         .map(|r| {
-            let pts = window.iter().filter_map(|t| Some((t.t, (t.desired.as_ref()?[r] - t.measured.as_ref()?[r]) * 1e6))).collect();
+            let pts = window
+                .iter()
+                .filter_map(|t| Some((t.t, (t.desired.as_ref()?[r] - t.measured.as_ref()?[r]) * 1e6)))
+                .collect();
             (format!("e{}", r + 1), pts, color(r))
         })
         .collect();
-    series_chart(&dir.join("tracking_error.svg"), "Tracking error per cable", "e = l_d - l (µm)", &error_series).map_err(e)?;
+    series_chart(&dir.join("tracking_error.svg"), "Tracking error per cable", "e = l_d - l (µm)", &error_series)
+        .map_err(e)?;
     let desired_speed: Vec<(f64, f64)> =
         window.iter().filter_map(|t| t.task.map(|x| (t.t, dist(&x.1, &[0.0; 3]) * 1e3))).collect();
     let practical: Vec<(f64, f64)> = practical_speed.iter().map(|&(t, v)| (t, v * 1e3)).collect();
@@ -640,10 +721,15 @@ pub fn compare_sets(runs: &[(crate::scenario::Scenario, std::path::PathBuf)], ou
     md.push_str("\n\n## Table 4 and the true end-effector error\n\n| | load | peak EE speed | peak EE acceleration | tracking error (% of cable length) | EE error truth vs desired, RMS / max | tensions | grasp |\n|---|---|---|---|---|---|---|---|\n");
     for (name, s) in &sets {
         let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
-        let least = s["tension_min_n"].as_array().map_or(f64::NAN, |v| v.iter().filter_map(|x| x.as_f64()).fold(f64::INFINITY, f64::min));
-        let most = s["tension_max_n"].as_array().map_or(f64::NAN, |v| v.iter().filter_map(|x| x.as_f64()).fold(0.0, f64::max));
+        let least = s["tension_min_n"]
+            .as_array()
+            .map_or(f64::NAN, |v| v.iter().filter_map(|x| x.as_f64()).fold(f64::INFINITY, f64::min));
+        let most =
+            s["tension_max_n"].as_array().map_or(f64::NAN, |v| v.iter().filter_map(|x| x.as_f64()).fold(0.0, f64::max));
         let grasp = match (s["object_grasped_at_end"].as_bool(), s["object_lifted_out"].as_bool()) {
-            (Some(held), Some(out)) => format!("{}, {}", if held { "held" } else { "not held" }, if out { "lifted out" } else { "not out" }),
+            (Some(held), Some(out)) => {
+                format!("{}, {}", if held { "held" } else { "not held" }, if out { "lifted out" } else { "not out" })
+            }
             _ => "—".into(),
         };
         md.push_str(&format!(
@@ -656,11 +742,16 @@ pub fn compare_sets(runs: &[(crate::scenario::Scenario, std::path::PathBuf)], ou
             f("ee_error_truth_max_m") * 1e6,
         ));
     }
-    md.push_str("| paper, this CDHRM | 0.5 kg | ≤ 0.086 m/s | ≤ 0.43 m/s² | ≤ 0.011 % (cable length) | — | — | grasped |\n");
+    md.push_str(
+        "| paper, this CDHRM | 0.5 kg | ≤ 0.086 m/s | ≤ 0.43 m/s² | ≤ 0.011 % (cable length) | — | — | grasped |\n",
+    );
     md.push_str("| paper [50] | 2.5 kg | ≥ 0.25 m/s | ≥ 0.05 m/s² | ≤ 10 % (cable tension) | | | |\n");
     md.push_str("| paper [51] | 0.5 kg | ≤ 0.016 m/s | — | ≤ 2 % (end trajectory) | | | |\n");
-    if let (Some((_, s1)), Some((_, s2))) = (sets.iter().find(|(n, _)| n == "SET1"), sets.iter().find(|(n, _)| n == "SET2")) {
-        let ratio = s2["max_cable_rmse_m"].as_f64().unwrap_or(f64::NAN) / s1["max_cable_rmse_m"].as_f64().unwrap_or(f64::NAN);
+    if let (Some((_, s1)), Some((_, s2))) =
+        (sets.iter().find(|(n, _)| n == "SET1"), sets.iter().find(|(n, _)| n == "SET2"))
+    {
+        let ratio =
+            s2["max_cable_rmse_m"].as_f64().unwrap_or(f64::NAN) / s1["max_cable_rmse_m"].as_f64().unwrap_or(f64::NAN);
         md.push_str(&format!("\nSET2 / SET1 worst cable RMSE: {ratio:.2} (target ≤ 1.5: the load has little effect on the slider loop).\n"));
     }
     std::fs::write(out, md).map_err(|e| format!("{}: {e}", out.display()))

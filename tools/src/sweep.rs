@@ -23,22 +23,15 @@ pub struct Arm {
 /// The arms: the prototype's geometry at several N, and an 8-joint arm of other geometry
 /// (R = 25 mm, D = 10 mm, H = 80 mm, M = 24, ±0.35 rad).
 pub fn arms(joints: &[usize]) -> Vec<Arm> {
-    let mut arms: Vec<Arm> = joints
-        .iter()
-        .map(|n| Arm {
-            name: format!("N{n}"),
-            toml: format!("[arm]\njoints = {n}\n"),
-        })
-        .collect();
-    arms.push(Arm {
-        name: "slim8".into(),
-        toml: SLIM8.into(),
-    });
+    let mut arms: Vec<Arm> =
+        joints.iter().map(|n| Arm { name: format!("N{n}"), toml: format!("[arm]\njoints = {n}\n") }).collect();
+    arms.push(Arm { name: "slim8".into(), toml: SLIM8.into() });
     arms
 }
 
 /// The 8-joint arm of other geometry.
-pub const SLIM8: &str = "[arm]\njoints = 8\ntube_radius_m = 0.025\njoint_offset_m = 0.010\ntube_length_m = 0.080\nholes = 24\n\
+pub const SLIM8: &str =
+    "[arm]\njoints = 8\ntube_radius_m = 0.025\njoint_offset_m = 0.010\ntube_length_m = 0.080\nholes = 24\n\
 [arm.default_limits]\nalpha_min_rad = -0.35\nalpha_max_rad = 0.35\nbeta_min_rad = -0.35\nbeta_max_rad = 0.35\n";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -95,13 +88,8 @@ pub fn circle_csv(config: &Config) -> String {
     let mut csv = String::from("x,y,z,tool_down\n");
     for k in 0..=72 {
         let a = std::f64::consts::TAU * k as f64 / 72.0;
-        let _ = writeln!(
-            csv,
-            "{},{},{},1",
-            b.distance_m,
-            b.center_y_m + radius * a.cos(),
-            b.center_z_m + radius * a.sin()
-        );
+        let _ =
+            writeln!(csv, "{},{},{},1", b.distance_m, b.center_y_m + radius * a.cos(), b.center_z_m + radius * a.sin());
     }
     csv
 }
@@ -111,24 +99,10 @@ pub fn circle_csv(config: &Config) -> String {
 pub fn lines_csv(config: &Config) -> String {
     let b = &config.board;
     let (w, h) = (b.letter_height_m, b.letter_height_m / 2.0);
-    let points = [
-        (-w, -h),
-        (w, -h),
-        (-w, 0.0),
-        (w, 0.0),
-        (-w, h),
-        (w, h),
-        (-w, -h),
-    ];
+    let points = [(-w, -h), (w, -h), (-w, 0.0), (w, 0.0), (-w, h), (w, h), (-w, -h)];
     let mut csv = String::from("x,y,z,tool_down\n");
     for (y, z) in points {
-        let _ = writeln!(
-            csv,
-            "{},{},{},1",
-            b.distance_m,
-            b.center_y_m + y,
-            b.center_z_m + z
-        );
+        let _ = writeln!(csv, "{},{},{},1", b.distance_m, b.center_y_m + y, b.center_z_m + z);
     }
     csv
 }
@@ -153,11 +127,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         Task::Hello => args.extend(["--text".into(), "HELLO".into()]),
         Task::Circle | Task::Lines => {
             let file = work.join(format!("{id}.csv"));
-            let csv = if task == Task::Circle {
-                circle_csv(&placed)
-            } else {
-                lines_csv(&placed)
-            };
+            let csv = if task == Task::Circle { circle_csv(&placed) } else { lines_csv(&placed) };
             std::fs::write(&file, csv).map_err(|e| e.to_string())?;
             args.extend(["--waypoints".into(), file.display().to_string()]);
         }
@@ -168,38 +138,21 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
     let run_dir = work.join(&id);
     let _ = std::fs::remove_dir_all(&run_dir);
     let out = Command::new(bin_dir.join("cdhrm-launch"))
-        .args([
-            "--bin-dir",
-            &bin_dir.display().to_string(),
-            "--runs-dir",
-            &work.display().to_string(),
-            "--run-id",
-            &id,
-        ])
-        .args([
-            "--domain",
-            &format!("sweep-{id}-{}", std::process::id()),
-            "--lockstep",
-        ])
+        .args(["--bin-dir", &bin_dir.display().to_string(), "--runs-dir", &work.display().to_string(), "--run-id", &id])
+        .args(["--domain", &format!("sweep-{id}-{}", std::process::id()), "--lockstep"])
         .args(&args)
         .output()
         .map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let summary: Option<serde_json::Value> = std::fs::read_to_string(run_dir.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
+    let summary: Option<serde_json::Value> =
+        std::fs::read_to_string(run_dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
     prune_bulk(&run_dir);
     let get = |key: &str| summary.as_ref().and_then(|s| s[key].as_f64());
-    let peak_tension = summary.as_ref().and_then(|s| {
-        s["tension_max_n"]
-            .as_array()
-            .map(|v| v.iter().filter_map(|x| x.as_f64()).fold(0.0, f64::max))
-    });
+    let peak_tension = summary
+        .as_ref()
+        .and_then(|s| s["tension_max_n"].as_array().map(|v| v.iter().filter_map(|x| x.as_f64()).fold(0.0, f64::max)));
     let error = (!out.status.success()).then(|| {
         let text = String::from_utf8_lossy(&out.stderr);
-        text.lines()
-            .rfind(|l| l.contains("ERROR") || l.contains("refused"))
-            .unwrap_or("")
-            .to_string()
+        text.lines().rfind(|l| l.contains("ERROR") || l.contains("refused")).unwrap_or("").to_string()
     });
     Ok(CaseResult {
         arm: arm.name.clone(),
@@ -213,9 +166,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         peak_tension_n: peak_tension,
         peak_motor_current_a: get("peak_motor_current_a"),
         real_time_factor: get("real_time_factor"),
-        truth_check_failures: summary
-            .as_ref()
-            .and_then(|s| s["truth_check_failures"].as_u64()),
+        truth_check_failures: summary.as_ref().and_then(|s| s["truth_check_failures"].as_u64()),
         board_distance_m: board.as_ref().map(|b| b.distance_m),
         letter_height_m: board.as_ref().map(|b| b.letter_height_m),
     })
@@ -260,10 +211,8 @@ pub fn markdown(results: &[CaseResult]) -> String {
             um(r.ee_error_truth_rms_m),
             um(r.ee_error_truth_max_m),
             r.peak_tension_n.map_or("—".into(), |t| format!("{t:.0} N")),
-            r.peak_motor_current_a
-                .map_or("—".into(), |a| format!("{a:.2} A")),
-            r.real_time_factor
-                .map_or("—".into(), |f| format!("{f:.1}x")),
+            r.peak_motor_current_a.map_or("—".into(), |a| format!("{a:.2} A")),
+            r.real_time_factor.map_or("—".into(), |f| format!("{f:.1}x")),
             r.truth_check_failures.map_or("—".into(), |n| n.to_string()),
         );
     }
@@ -281,18 +230,14 @@ pub fn sweep(bin_dir: &Path, joints: &[usize], json: &PathBuf) -> Result<Vec<Cas
             eprintln!(
                 "  exit {:?}, worst cable RMSE {}",
                 r.exit_code,
-                r.worst_cable_rmse_m
-                    .map_or("—".into(), |v| format!("{:.2} µm", v * 1e6))
+                r.worst_cable_rmse_m.map_or("—".into(), |v| format!("{:.2} µm", v * 1e6))
             );
             results.push(r);
         }
     }
     let md = markdown(&results);
-    std::fs::write(
-        json,
-        serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?,
-    )
-    .map_err(|e| format!("{}: {e}", json.display()))?;
+    std::fs::write(json, serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?)
+        .map_err(|e| format!("{}: {e}", json.display()))?;
     std::fs::write(json.with_extension("md"), &md).map_err(|e| e.to_string())?;
     print!("{md}");
     Ok(results)

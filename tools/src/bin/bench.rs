@@ -10,7 +10,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "cdhrm-bench", version, about = "Benchmarks of the cdhrm pipeline: latency (real time), sweep (other arms and tasks, lockstep)")]
+#[command(
+    name = "cdhrm-bench",
+    version,
+    about = "Benchmarks of the cdhrm pipeline: latency (real time), sweep (other arms and tasks, lockstep)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -135,7 +139,10 @@ fn run(command: Cmd) -> Result<(), String> {
             let work = json.with_extension("runs");
             let mut results = Vec::new();
             for case in bench::cases(&rate, &joints, &wakeups, seconds) {
-                eprintln!("measuring {} Hz, N = {}, {} wake-up ({} s each part)", case.rate_hz, case.joints, case.wakeup, seconds);
+                eprintln!(
+                    "measuring {} Hz, N = {}, {} wake-up ({} s each part)",
+                    case.rate_hz, case.joints, case.wakeup, seconds
+                );
                 results.push(bench::measure(&case, &work, planning_load)?);
             }
             let soak = if soak_seconds > 0.0 {

@@ -129,7 +129,13 @@ struct Supervisor {
 impl Supervisor {
     fn event(&mut self, tick: u64, process: &'static str, event: &'static str, detail: &str) {
         warn!("{process} {event} at tick {tick}: {detail}");
-        self.events.push(Event { time_s: self.started.elapsed().as_secs_f64(), tick, process, event, detail: detail.into() });
+        self.events.push(Event {
+            time_s: self.started.elapsed().as_secs_f64(),
+            tick,
+            process,
+            event,
+            detail: detail.into(),
+        });
     }
 
     /// Start `spec` (restart number `restart`, if any) and wait until it is ready.
@@ -288,7 +294,10 @@ fn run(args: &Args) -> u8 {
         match cdhrm_planner::place_board(&config, &cdhrm_kinematics::Chain::new(&config.arm)) {
             Ok(board) => {
                 if config.board.auto_place {
-                    info!("board placed from the arm's workspace: {} m from the base, letters {} m high", board.distance_m, board.letter_height_m);
+                    info!(
+                        "board placed from the arm's workspace: {} m from the base, letters {} m high",
+                        board.distance_m, board.letter_height_m
+                    );
                 }
                 config.board = board;
             }
@@ -326,7 +335,9 @@ fn run(args: &Args) -> u8 {
         .stdout(Stdio::piped())
         .output();
     match check {
-        Ok(out) if out.status.success() => info!("trajectory accepted: {}", String::from_utf8_lossy(&out.stdout).trim()),
+        Ok(out) if out.status.success() => {
+            info!("trajectory accepted: {}", String::from_utf8_lossy(&out.stdout).trim())
+        }
         Ok(out) => {
             error!("trajectory refused; nothing was started:\n{}", String::from_utf8_lossy(&out.stderr).trim());
             return if out.status.code() == Some(2) { EXIT_BAD_CONFIG } else { EXIT_REFUSED };
@@ -346,7 +357,10 @@ fn run(args: &Args) -> u8 {
             }
             if !survey.alive.is_empty() {
                 let live: Vec<String> = survey.alive.iter().map(|(n, pid)| format!("{n} (pid {pid})")).collect();
-                error!("domain {domain} is in use by a live run: {}; stop it or choose another --domain", live.join(", "));
+                error!(
+                    "domain {domain} is in use by a live run: {}; stop it or choose another --domain",
+                    live.join(", ")
+                );
                 return EXIT_DOMAIN_BUSY;
             }
         }
@@ -381,7 +395,14 @@ fn run(args: &Args) -> u8 {
         vec![]
     } else {
         let wakeup = args.wakeup.as_str().to_string();
-        vec!["--rt-priority".into(), args.rt_priority.to_string(), "--cpu".into(), "1".into(), "--wakeup".into(), wakeup]
+        vec![
+            "--rt-priority".into(),
+            args.rt_priority.to_string(),
+            "--cpu".into(),
+            "1".into(),
+            "--wakeup".into(),
+            wakeup,
+        ]
     };
     let mut log_arg = common(args.lockstep);
     log_arg.extend(["--out".into(), run_dir.join("log.bin").display().to_string()]);
@@ -395,7 +416,13 @@ fn run(args: &Args) -> u8 {
     }
     let mut servo_args = common(args.lockstep);
     servo_args.extend(rt.iter().cloned());
-    let mut kin_args = vec!["--config".to_string(), config_path.display().to_string(), "serve".into(), "--domain".into(), domain.clone()];
+    let mut kin_args = vec![
+        "--config".to_string(),
+        config_path.display().to_string(),
+        "serve".into(),
+        "--domain".into(),
+        domain.clone(),
+    ];
     if args.lockstep {
         kin_args.push("--lockstep".into());
     }
@@ -420,7 +447,8 @@ fn run(args: &Args) -> u8 {
     };
     info!(run = %run_dir.display(), domain = %domain, lockstep = args.lockstep, "starting");
     let started = Instant::now();
-    let mut sup = Supervisor { run_dir: run_dir.clone(), bin_dir, started, events: Vec::new(), restarts: Default::default() };
+    let mut sup =
+        Supervisor { run_dir: run_dir.clone(), bin_dir, started, events: Vec::new(), restarts: Default::default() };
     let mut procs: Vec<Proc> = Vec::new();
     let mut outcome = 0u8;
     for spec in &specs {
@@ -460,7 +488,8 @@ fn run(args: &Args) -> u8 {
                 if h.state == ProcessState::Fault as u8 {
                     faults += 1;
                     if h.kind == ProcessKind::Servo as u8 && cdhrm_shared::fault::is_hardware(h.last_fault) {
-                        let what = format!("{} on cable {}", cdhrm_shared::fault::name(h.last_fault), h.fault_cable + 1);
+                        let what =
+                            format!("{} on cable {}", cdhrm_shared::fault::name(h.last_fault), h.fault_cable + 1);
                         error!("servo safe-stopped the arm: {what}; ending the run");
                         sup.event(h.tick, "servo", "safe stop", &what);
                         outcome = EXIT_FAULTS;

@@ -65,7 +65,9 @@ fn run(args: &Args) -> Result<(), Error> {
         format_version: 2,
         domain: domain.clone(),
         lockstep: args.run.lockstep,
-        started_unix_s: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()),
+        started_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64()),
         config_toml: config.to_toml_string(),
     };
     let mut writer = Writer::new(BufWriter::with_capacity(1 << 20, file), &header)?;
@@ -92,7 +94,8 @@ fn run(args: &Args) -> Result<(), Error> {
         }};
     }
 
-    let mut neighbours = cdhrm_shared::transport::NeighbourWatch::new(domain, &["hal-sim", "servo", "kinematics", "planner"]);
+    let mut neighbours =
+        cdhrm_shared::transport::NeighbourWatch::new(domain, &["hal-sim", "servo", "kinematics", "planner"]);
     health.publish(ProcessState::Ready, 0)?;
     info!(out = %args.out.display(), "recorder ready");
     let mut last_flush = Instant::now();

@@ -231,7 +231,7 @@ fn check_values(field: &str, values: &[f64], expected: usize) -> Result<(), Stri
 }
 
 fn angle_name(m: usize) -> String {
-    format!("{}{}", if m % 2 == 0 { "a" } else { "b" }, m / 2 + 1)
+    format!("{}{}", if m.is_multiple_of(2) { "a" } else { "b" }, m / 2 + 1)
 }
 
 fn fk(chain: &Chain, q: &[f64], field: &str) -> Result<Value, String> {
@@ -266,7 +266,8 @@ fn ik(
         check_values(&format!("{prefix}direction"), d, 3)?;
     }
     check_values(&format!("{prefix}seed"), seed, n)?;
-    let goal = IkTarget { position: Vector3::from_column_slice(target), direction: direction.map(Vector3::from_column_slice) };
+    let goal =
+        IkTarget { position: Vector3::from_column_slice(target), direction: direction.map(Vector3::from_column_slice) };
     let s = solver.solve_or_restart(&goal, seed).map_err(|e| format!("{prefix}{e}"))?;
     let mut answer = json!({
         "angles": s.angles,

@@ -51,7 +51,8 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
     let mut converter = Converter::new(&chain, config);
     let mut measured_angles: Option<Vec<f64>> = None;
     let mut load_solver = IkSolver::new(chain.clone());
-    let mut pose_stretch = config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten();
+    let mut pose_stretch =
+        config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten();
     let mut gripper_closed = false;
     let cold_seed = vec![0.0; chain.angle_count()];
 
@@ -123,7 +124,10 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
                 if seed.iter().all(|a| a.abs() < STRAIGHT_START_RAD) {
                     seed.fill(0.0);
                 }
-                info!(largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())), "first seed from the measured pose");
+                info!(
+                    largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())),
+                    "first seed from the measured pose"
+                );
                 measured_angles = Some(seed);
             }
             last_tick = fb.tick;
@@ -140,7 +144,11 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
             match converter.convert(&mut solver, &task, seed, received_ns) {
                 Ok(sp) => {
                     if sp.reachable == 0 {
-                        warn!(tick = task.tick, error_m = sp.position_error, "unreachable task point: sending the nearest");
+                        warn!(
+                            tick = task.tick,
+                            error_m = sp.position_error,
+                            "unreachable task point: sending the nearest"
+                        );
                     }
                     // Each setpoint leaves one task later, with its rate as the central
                     // difference of its neighbours (the IK path's own rate, posture motion
@@ -251,7 +259,11 @@ impl Converter {
         let solution = solver.solve_or_restart(&target, &seed).map_err(|e| e.to_string())?;
         if solution.restarted {
             let jump = solution.angles.iter().zip(&seed).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-            tracing::warn!(tick = task.tick, jump_rad = jump, "warm IK missed a reachable target: posture restarted (rate-limited)");
+            tracing::warn!(
+                tick = task.tick,
+                jump_rad = jump,
+                "warm IK missed a reachable target: posture restarted (rate-limited)"
+            );
         }
         let cables = self.chain.cable_count();
         self.chain.frames_into(&solution.angles, &mut self.frames);
@@ -284,8 +296,8 @@ impl Converter {
             let largest = (0..cables).map(|r| (sp.displacement[r] - previous[r]).abs()).fold(0.0, f64::max);
             if largest > allowed {
                 let scale = allowed / largest;
-                for r in 0..cables {
-                    sp.displacement[r] = previous[r] + (sp.displacement[r] - previous[r]) * scale;
+                for (d, p) in sp.displacement[..cables].iter_mut().zip(previous) {
+                    *d = p + (*d - p) * scale;
                 }
                 sp.rate_limited = 1;
             }
