@@ -220,6 +220,60 @@ struct Converter {
     /// With `mechanics.compensate_stretch`: the cables' predicted stretch, added to
     /// every setpoint.
     stretch: Option<StretchModel>,
+    /// The object's load as the stretch compensation counts it (0 to 1), in task time.
+    held: HeldLoad,
+}
+
+/// How much of the object's load the stretch compensation counts, from the gripper
+/// command alone (so that a lockstep run stays a function of its task): none until the
+/// jaws have had their closing time, then ramped in over HOLD_RAMP_S; ramped out once
+/// they have had half of it to open (the plant lets go at half open). Counted at once when
+/// the command came on, it stepped every cable's setpoint by up to 25 µm in one tick
+/// 0.3 s before the jaws took the object, and the drive's current hit its 5 A limit.
+struct HeldLoad {
+    share: f64,
+    /// Task ticks the gripper command has been on (positive) or off (negative).
+    ticks_in_state: i64,
+    close_ticks: i64,
+    step_per_tick: f64,
+}
+
+/// Time over which the compensation takes the object's load in or out, s.
+const HOLD_RAMP_S: f64 = 0.1;
+
+impl HeldLoad {
+    fn new(config: &Config) -> Self {
+        let dt = config.clock.period_s();
+        Self {
+            share: 0.0,
+            ticks_in_state: -1,
+            close_ticks: (config.gripper.close_time_s / dt).round() as i64,
+            step_per_tick: dt / HOLD_RAMP_S,
+        }
+    }
+
+    /// Advance by `ticks` of task time with the gripper commanded `closed`.
+    fn advance(&mut self, closed: bool, ticks: u64) -> f64 {
+        // Past this many ticks in one state the share has settled.
+        let settled = self.close_ticks as u64 + (1.0 / self.step_per_tick).ceil() as u64 + 1;
+        for _ in 0..ticks.min(settled) {
+            self.ticks_in_state = match (closed, self.ticks_in_state >= 0) {
+                (true, true) => self.ticks_in_state + 1,
+                (false, false) => self.ticks_in_state - 1,
+                (true, false) => 0,
+                (false, true) => -1,
+            };
+            let target = if self.ticks_in_state >= self.close_ticks {
+                1.0
+            } else if -self.ticks_in_state > self.close_ticks / 2 {
+                0.0
+            } else {
+                self.share
+            };
+            self.share += (target - self.share).clamp(-self.step_per_tick, self.step_per_tick);
+        }
+        self.share
+    }
 }
 
 impl Converter {
@@ -232,6 +286,7 @@ impl Converter {
             previous: None,
             max_step_m_per_tick: config.hardware.cable_rate_limit_m_s() * config.clock.period_s(),
             stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(chain, config).ok()).flatten(),
+            held: HeldLoad::new(config),
         }
     }
 
@@ -268,9 +323,18 @@ impl Converter {
         let cables = self.chain.cable_count();
         self.chain.frames_into(&solution.angles, &mut self.frames);
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
+        let elapsed = self.previous.as_ref().map_or(1, |(tick, _)| task.tick.saturating_sub(*tick));
+        let held = self.held.advance(task.gripper != 0, elapsed);
         if let Some(model) = &mut self.stretch {
-            // The slider must take in the stretch as well (or pay out what it loses).
-            let stretch = model.relative_in(&self.chain, &self.frames, task.gripper != 0).map_err(|e| e.to_string())?;
+            // The slider must take in the stretch as well (or pay out what it loses);
+            // stretch is linear in the load, so a share of the object's is a blend.
+            let free = model.relative_in(&self.chain, &self.frames, false).map_err(|e| e.to_string())?;
+            let stretch = if held > 0.0 {
+                let holding = model.relative_in(&self.chain, &self.frames, true).map_err(|e| e.to_string())?;
+                free.iter().zip(&holding).map(|(f, h)| f + held * (h - f)).collect()
+            } else {
+                free
+            };
             for (d, s) in self.displacement.iter_mut().zip(stretch) {
                 *d -= s;
             }
