@@ -1,4 +1,5 @@
-//! Forward kinematics of the chain: eqs (1)-(7) of EQUATIONS.md and their Jacobians.
+//! Forward kinematics of the chain: eqs (1)-(7) of Tang et al. 2019 (README.md, "How the
+//! kinematics works") and their Jacobians.
 //!
 //! Joint `i` (0-based here; the paper's `i + 1`) maps frame I_i to frame J_i by
 //! `transl(D) · R_i · transl(D)`, with `R_i = Rz(a)·Ry(b)` for the paper's odd joints and
