@@ -158,11 +158,16 @@ pub struct Outcome {
     pub disturbed: Option<String>,
 }
 
+/// A gap of this many periods between two of hal-sim's samples is a machine stall.
+const MACHINE_STALL_PERIODS: f64 = 5.0;
+
 /// Attempts [`run_undisturbed`] makes at most.
 pub const ATTEMPTS: usize = 3;
 
 /// [`run`], repeated (up to [`ATTEMPTS`] in all) while a run fails having been disturbed
-/// before its fault was injected; a run that fails undisturbed, or passes, is final.
+/// by the machine (a supervision event before its fault was injected, or hal-sim's own
+/// sample clock stalled for several periods); a run that fails undisturbed, or passes, is
+/// final.
 /// Every disturbance is kept in the returned outcome's detail.
 pub fn run_undisturbed(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     let mut disturbances = Vec::new();
@@ -295,6 +300,15 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 e["process"], e["event"], e["tick"], e["detail"]
             )
         });
+    // hal-sim's own sample clock (pinned, SCHED_FIFO) stalling for several periods is the
+    // machine (a VM's CPU taken away), not the fault, unless the fault is hal-sim's.
+    let (gap_ns, gap_tick) = a.longest_sample_gap;
+    // (A lockstep clock waits for its neighbours by design.)
+    let stalls_hal_sim = kind.lockstep() || matches!(kind, Kind::StopHalSim | Kind::KillHalSim | Kind::ClockStall);
+    if o.disturbed.is_none() && !stalls_hal_sim && gap_ns as f64 > MACHINE_STALL_PERIODS * dt * 1e9 {
+        o.disturbed =
+            Some(format!("hal-sim's own sample clock stalled {:.1} ms before tick {gap_tick}", gap_ns as f64 * 1e-6));
+    }
     // Nothing published before the fault may be lost: every DAQ tick up to the fault is
     // in the log (a dead recorder loses only what was published while it was dead).
     // (A stalled clock samples nothing from its first stalled tick on.)
@@ -452,6 +466,9 @@ struct Analysis {
     /// Tick hal-sim reported its watchdog expired at.
     watchdog_tripped: Option<u64>,
     truth: BTreeMap<u64, Vec<f64>>,
+    /// The longest gap between two consecutive samples of hal-sim's own clock, ns, and
+    /// the tick after it.
+    longest_sample_gap: (u64, u64),
 }
 
 impl Analysis {
@@ -470,13 +487,24 @@ impl Analysis {
             servo_fault_code: 0,
             watchdog_tripped: None,
             truth: BTreeMap::new(),
+            longest_sample_gap: (0, 0),
         };
+        let mut sampled: BTreeMap<u64, u64> = BTreeMap::new();
         for r in &log.records {
             match r {
                 Record::Command { tick, .. } => {
                     a.commands.insert(*tick);
                 }
-                Record::Feedback { tick, watchdog_expired, drive_enabled, clock_overrun, displacement, .. } => {
+                Record::Feedback {
+                    tick,
+                    sampled_ns,
+                    watchdog_expired,
+                    drive_enabled,
+                    clock_overrun,
+                    displacement,
+                    ..
+                } => {
+                    sampled.insert(*tick, *sampled_ns);
                     a.feedback.insert(*tick, (*watchdog_expired, drive_enabled.iter().any(|e| *e != 0)));
                     if *clock_overrun {
                         a.overruns.insert(*tick);
@@ -514,6 +542,12 @@ impl Analysis {
                     a.stream.insert(*tick, displacement.clone());
                 }
                 _ => {}
+            }
+        }
+        for ((_, before), (tick, after)) in sampled.iter().zip(sampled.iter().skip(1)) {
+            let gap = after.saturating_sub(*before);
+            if gap > a.longest_sample_gap.0 {
+                a.longest_sample_gap = (gap, *tick);
             }
         }
         a
