@@ -327,13 +327,17 @@ impl Converter {
         let held = self.held.advance(task.gripper != 0, elapsed);
         if let Some(model) = &mut self.stretch {
             // The slider must take in the stretch as well (or pay out what it loses);
-            // stretch is linear in the load, so a share of the object's is a blend.
-            let free = model.relative_in(&self.chain, &self.frames, false).map_err(|e| e.to_string())?;
-            let stretch = if held > 0.0 {
-                let holding = model.relative_in(&self.chain, &self.frames, true).map_err(|e| e.to_string())?;
-                free.iter().zip(&holding).map(|(f, h)| f + held * (h - f)).collect()
+            // stretch is linear in the load, so a share of the object's is a blend (both
+            // statics solved only during the 0.1 s ramp).
+            let mut stretch =
+                |holding| model.relative_in(&self.chain, &self.frames, holding).map_err(|e| e.to_string());
+            let stretch = if held <= 0.0 {
+                stretch(false)?
+            } else if held >= 1.0 {
+                stretch(true)?
             } else {
-                free
+                let (free, holding) = (stretch(false)?, stretch(true)?);
+                free.iter().zip(&holding).map(|(f, h)| f + held * (h - f)).collect()
             };
             for (d, s) in self.displacement.iter_mut().zip(stretch) {
                 *d -= s;
