@@ -161,6 +161,12 @@ const MAX_CLAMP_PASSES: usize = 6;
 const ACCEPT_BAND_M: f64 = 1e-5;
 /// Below this task error the steps leave the posture alone (see `minimum_norm`), m.
 const POLISH_BELOW_M: f64 = 1e-7;
+/// Longest posture step a cold solve takes at once, in steps of its linear
+/// convergence (see `minimum_norm`).
+const MAX_EXTRAPOLATION: f64 = 10.0;
+/// Task error, m, within which a long posture step, mended back toward the task, is
+/// taken if it lowered the posture objective.
+const EXTRAPOLATION_BAND_M: f64 = 1e-4;
 /// See `minimum_norm`.
 const POSTURE_FIGHTS: usize = 4;
 /// FABRIK passes without a better error before it gives up (it creeps near the
@@ -171,6 +177,8 @@ const STALL_STEPS: usize = 8;
 /// Angle of the bend put into an exactly straight seed, rad: at q = 0 the Jacobian has
 /// no row along the arm, so a straight seed could never shorten the reach.
 const STRAIGHT_SEED_BEND_RAD: f64 = 0.02;
+/// Bisection steps of the cold seed's arc bend: 2⁻¹⁴ of π/N.
+const ARC_BISECTIONS: usize = 14;
 
 /// See `solve_or_restart`: how far a missed warm seed is nudged out of its plane, rad.
 const NUDGES_RAD: [f64; 3] = [0.01, 0.03, 0.1];
@@ -203,6 +211,9 @@ pub struct IkSolver {
     columns: Vec<Column>,
     q: Vec<f64>,
     trial: Vec<f64>,
+    /// A trial mended back onto the task (see `corrected_trial`).
+    corrected: Vec<f64>,
+    corrected_frames: Frames,
     step: Vec<f64>,
     free: Vec<bool>,
     points: Vec<Vector3<f64>>,
@@ -210,6 +221,8 @@ pub struct IkSolver {
     /// inverse of its curvature (the metric both steps are taken in).
     posture_gradient: Vec<f64>,
     inverse_curvature: Vec<f64>,
+    /// The posture part of the current step, per angle, before its gain.
+    posture_step: Vec<f64>,
 }
 
 /// Task error at one configuration.
@@ -269,11 +282,14 @@ impl IkSolver {
             columns: vec![[0.0; MAX_ROWS]; n],
             q: vec![0.0; n],
             trial: vec![0.0; n],
+            corrected: vec![0.0; n],
+            corrected_frames: Frames::default(),
             step: vec![0.0; n],
             free: vec![true; n],
             points: vec![Vector3::zeros(); chain.joints() + 1],
             posture_gradient: vec![0.0; n],
             inverse_curvature: vec![1.0; n],
+            posture_step: vec![0.0; n],
             options: IkOptions::default(),
             chain,
         }
@@ -479,11 +495,12 @@ impl IkSolver {
             return 0.0;
         }
         // Bisection on φ in [0, π/N]: the chord falls from N·link to about 0.64·N·link.
+        // A seed needs no more than ~1e-4 of that interval: the Newton steps finish it.
         let (mut lo, mut hi) = (0.0, std::f64::consts::PI / n);
         if distance <= chord(hi) {
             return hi;
         }
-        for _ in 0..40 {
+        for _ in 0..ARC_BISECTIONS {
             let mid = 0.5 * (lo + hi);
             if chord(mid) > distance {
                 lo = mid;
@@ -510,6 +527,12 @@ impl IkSolver {
         let mut best_merit = error.merit;
         let mut stalled = 0;
         let mut iterations = 0;
+        // Cold solves: the posture converges linearly (the metric leaves out the
+        // constraint's curvature), at a steady ratio r per step; once r holds, the rest
+        // of the way is about 1/(1 − r) steps' worth, taken at once (up to MAX_EXTRAPOLATION).
+        let mut last_posture_move = f64::INFINITY;
+        let mut last_ratio = 0.0;
+        let mut extrapolation = 1.0;
         while iterations < opts.max_iterations {
             let on_target =
                 error.position_m < opts.position_tolerance_m && error.direction_rad < opts.direction_tolerance_rad;
@@ -522,7 +545,8 @@ impl IkSolver {
             // moves the posture by at most one capped step per call.
             let gain = if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { posture_gain } else { 0.0 };
             self.fill_columns(goal);
-            let posture_move = self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain, posture_cap);
+            let posture_move =
+                self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain * extrapolation, posture_cap);
             if on_target && posture_move < POSTURE_SETTLED_RAD {
                 break;
             }
@@ -532,7 +556,32 @@ impl IkSolver {
             }
             self.chain.clamp_to_limits(&mut self.trial);
             self.chain.frames_into(&self.trial, &mut self.trial_frames);
-            let trial_error = goal.error(&self.trial_frames);
+            let mut trial_error = goal.error(&self.trial_frames);
+            let mut accepted = trial_error.merit <= error.merit || (gain > 0.0 && trial_error.merit < ACCEPT_BAND_M);
+            if extrapolation > 1.0 {
+                // The long step leaves the constraint by its second-order error: one
+                // Newton step brings it back. Still refused, the plain step is next.
+                extrapolation = 1.0;
+                last_posture_move = f64::INFINITY;
+                if !accepted {
+                    trial_error = self.corrected_trial(goal, &trial_error);
+                    iterations += 1;
+                    // Back near the task (the next Newton steps converge from there)
+                    // with a better posture: what the long step was for.
+                    accepted = trial_error.merit < EXTRAPOLATION_BAND_M
+                        && self.posture_objective(&self.trial) < self.posture_objective(&self.q);
+                    if !accepted {
+                        continue;
+                    }
+                }
+            } else if cold && gain > 0.0 && accepted {
+                let ratio = posture_move / last_posture_move;
+                let steady = (0.5..0.98).contains(&ratio) && (ratio - last_ratio).abs() < 0.05 * ratio;
+                if steady {
+                    extrapolation = (1.0 / (1.0 - ratio)).min(MAX_EXTRAPOLATION);
+                }
+                (last_ratio, last_posture_move) = (ratio, posture_move);
+            }
             let raised = trial_error.merit > error.merit;
             if raised && gain > 0.0 && error.merit < ACCEPT_BAND_M {
                 fights += 1;
@@ -540,7 +589,7 @@ impl IkSolver {
                     posture_gain = 0.0;
                 }
             }
-            if !raised || (gain > 0.0 && trial_error.merit < ACCEPT_BAND_M) {
+            if accepted {
                 std::mem::swap(&mut self.q, &mut self.trial);
                 std::mem::swap(&mut self.frames, &mut self.trial_frames);
                 error = trial_error;
@@ -570,6 +619,24 @@ impl IkSolver {
         (error, iterations)
     }
 
+    /// `self.trial` after one task-only Newton step from it, with its frames and error.
+    fn corrected_trial(&mut self, goal: &Goal, trial_error: &TaskError) -> TaskError {
+        std::mem::swap(&mut self.q, &mut self.trial);
+        std::mem::swap(&mut self.frames, &mut self.trial_frames);
+        self.fill_columns(goal);
+        self.minimum_norm_step(goal.rows(), &trial_error.rows, LAMBDA_MIN, 0.0, 0.0);
+        for ((c, q), s) in self.corrected.iter_mut().zip(&self.q).zip(&self.step) {
+            *c = q + s;
+        }
+        self.chain.clamp_to_limits(&mut self.corrected);
+        self.chain.frames_into(&self.corrected, &mut self.corrected_frames);
+        std::mem::swap(&mut self.q, &mut self.trial);
+        std::mem::swap(&mut self.frames, &mut self.trial_frames);
+        std::mem::swap(&mut self.trial, &mut self.corrected);
+        std::mem::swap(&mut self.trial_frames, &mut self.corrected_frames);
+        goal.error(&self.trial_frames)
+    }
+
     /// Jacobian columns of the task rows at `self.frames`.
     fn fill_columns(&mut self, goal: &Goal) {
         let frames = &self.frames;
@@ -587,6 +654,25 @@ impl IkSolver {
                 col[4] = u2.dot(&dt) * goal.weight;
             }
         }
+    }
+
+    /// The posture objective Σ ½q² + margin·h²·(−ln(1 − u²)) at `q` (see
+    /// [`IkOptions::limit_margin`]; u the angle's place between its limits, h their half-width).
+    fn posture_objective(&self, q: &[f64]) -> f64 {
+        let margin = self.options.limit_margin;
+        (0..q.len())
+            .map(|m| {
+                let (lo, hi) = self.chain.angle_bounds(m);
+                let (centre, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+                let barrier = if margin <= 0.0 || half <= 0.0 {
+                    0.0
+                } else {
+                    let u = ((q[m] - centre) / half).clamp(-1.0 + 1e-9, 1.0 - 1e-9);
+                    -margin * half * half * (1.0 - u * u).ln()
+                };
+                0.5 * q[m] * q[m] + barrier
+            })
+            .sum()
     }
 
     /// The posture objective's gradient and inverse curvature at the current angles
@@ -647,25 +733,34 @@ impl IkSolver {
                     }
                 }
             }
-            let damped_solve = |mut rhs: Column, damping: f64| {
+            let factor = |damping: f64| {
                 let mut a = g;
                 for (r, row) in a.iter_mut().enumerate().take(rows) {
                     row[r] += damping * damping;
                 }
-                cholesky_solve(&mut a, &mut rhs, rows);
-                rhs
+                cholesky_factor(&mut a, rows);
+                a
             };
-            let y_task = damped_solve(task_rhs, lambda);
-            let y_posture = if gain > 0.0 { damped_solve(jq, POSTURE_DAMPING_M) } else { [0.0; MAX_ROWS] };
-            let posture_of = |m: usize| {
-                let col = &self.columns[m];
-                self.inverse_curvature[m]
-                    * ((0..rows).map(|r| col[r] * y_posture[r]).sum::<f64>() - self.posture_gradient[m])
-            };
+            let task_factor = factor(lambda);
+            let mut y_task = task_rhs;
+            cholesky_substitute(&task_factor, &mut y_task, rows);
             let mut gain = gain;
             if gain > 0.0 {
-                posture_move =
-                    (0..self.q.len()).filter(|&m| self.free[m]).fold(0.0_f64, |l, m| l.max(posture_of(m).abs()));
+                // The same factor when the task is undamped (the usual case).
+                let posture_factor = if lambda == POSTURE_DAMPING_M { task_factor } else { factor(POSTURE_DAMPING_M) };
+                let mut y_posture = jq;
+                cholesky_substitute(&posture_factor, &mut y_posture, rows);
+                posture_move = 0.0;
+                for m in 0..self.q.len() {
+                    self.posture_step[m] = if self.free[m] {
+                        let col = &self.columns[m];
+                        let along: f64 = col[..rows].iter().zip(&y_posture[..rows]).map(|(c, y)| c * y).sum();
+                        self.inverse_curvature[m] * (along - self.posture_gradient[m])
+                    } else {
+                        0.0
+                    };
+                    posture_move = posture_move.max(self.posture_step[m].abs());
+                }
                 if posture_move * gain > posture_cap {
                     gain = posture_cap / posture_move;
                 }
@@ -676,9 +771,10 @@ impl IkSolver {
                     continue;
                 }
                 let col = &self.columns[m];
-                let mut s: f64 = self.inverse_curvature[m] * (0..rows).map(|r| col[r] * y_task[r]).sum::<f64>();
+                let along: f64 = col[..rows].iter().zip(&y_task[..rows]).map(|(c, y)| c * y).sum();
+                let mut s = self.inverse_curvature[m] * along;
                 if gain > 0.0 {
-                    s += gain * posture_of(m);
+                    s += gain * self.posture_step[m];
                 }
                 let (lo, hi) = self.chain.angle_bounds(m);
                 let target = self.q[m] + s;
@@ -798,7 +894,7 @@ fn check_finite(field: &'static str, values: &[f64]) -> Result<(), IkError> {
 /// Solve A·x = b in place for the leading `m` x `m` block of a symmetric positive
 /// definite A whose lower triangle is filled (λ² > 0 keeps it definite).
 #[allow(clippy::needless_range_loop)] // the indices are the factorisation's own
-fn cholesky_solve(a: &mut [[f64; MAX_ROWS]; MAX_ROWS], b: &mut Column, m: usize) {
+fn cholesky_factor(a: &mut [[f64; MAX_ROWS]; MAX_ROWS], m: usize) {
     for j in 0..m {
         let mut d = a[j][j];
         for k in 0..j {
@@ -814,6 +910,10 @@ fn cholesky_solve(a: &mut [[f64; MAX_ROWS]; MAX_ROWS], b: &mut Column, m: usize)
             a[i][j] = s / d;
         }
     }
+}
+
+/// Solves L·Lᵀx = b in place, L the lower triangle [`cholesky_factor`] left in `a`.
+fn cholesky_substitute(a: &[[f64; MAX_ROWS]; MAX_ROWS], b: &mut Column, m: usize) {
     for i in 0..m {
         let mut s = b[i];
         for k in 0..i {
