@@ -177,8 +177,8 @@ const STALL_STEPS: usize = 8;
 /// Angle of the bend put into an exactly straight seed, rad: at q = 0 the Jacobian has
 /// no row along the arm, so a straight seed could never shorten the reach.
 const STRAIGHT_SEED_BEND_RAD: f64 = 0.02;
-/// Bisection steps of the cold seed's arc bend: 2⁻¹⁴ of π/N.
-const ARC_BISECTIONS: usize = 14;
+/// Newton steps of the cold seed's arc bend (see `arc_bend`).
+const ARC_NEWTON_STEPS: usize = 3;
 
 /// See `solve_or_restart`: how far a missed warm seed is nudged out of its plane, rad.
 const NUDGES_RAD: [f64; 3] = [0.01, 0.03, 0.1];
@@ -494,21 +494,26 @@ impl IkSolver {
         if distance >= chord(0.0) {
             return 0.0;
         }
-        // Bisection on φ in [0, π/N]: the chord falls from N·link to about 0.64·N·link.
-        // A seed needs no more than ~1e-4 of that interval: the Newton steps finish it.
-        let (mut lo, mut hi) = (0.0, std::f64::consts::PI / n);
-        if distance <= chord(hi) {
-            return hi;
+        // Newton on φ in [0, π/N] (the chord falls from N·link to about 0.64·N·link),
+        // from the small-angle chord N·link·(1 − (N² − 1)φ²/24): a seed needs no more
+        // than a few steps, the solve finishes it.
+        let top = std::f64::consts::PI / n;
+        if distance <= chord(top) {
+            return top;
         }
-        for _ in 0..ARC_BISECTIONS {
-            let mid = 0.5 * (lo + hi);
-            if chord(mid) > distance {
-                lo = mid;
-            } else {
-                hi = mid;
+        let mut phi = (24.0 * (1.0 - distance / (n * link)) / (n * n - 1.0).max(1e-12)).sqrt().min(top);
+        for _ in 0..ARC_NEWTON_STEPS {
+            let ((sn, cn), (sh, ch)) = ((n * phi / 2.0).sin_cos(), (phi / 2.0).sin_cos());
+            if sh < 1e-12 {
+                break;
             }
+            let slope = link * (0.5 * n * cn * sh - 0.5 * sn * ch) / (sh * sh);
+            if slope >= 0.0 {
+                break;
+            }
+            phi = (phi - (link * sn / sh - distance) / slope).clamp(0.0, top);
         }
-        0.5 * (lo + hi)
+        phi
     }
 
     fn minimum_norm(&mut self, goal: &Goal, cold: bool) -> (TaskError, usize) {

@@ -3,8 +3,12 @@
 //! plan and check without connecting to anything.
 
 use cdhrm_kinematics::Chain;
-use cdhrm_planner::trajectory::{arc_segments, board_segments, grasp_segments, waypoint_segments, Segment};
-use cdhrm_planner::{check, preview, time_scale, Trajectory};
+use cdhrm_planner::preview;
+use cdhrm_planner::scene::SceneReport;
+use cdhrm_planner::trajectory::{
+    arc_segments, board_segments, bowed_approach, check, check_cable_motion, grasp_segments, time_scale,
+    waypoint_segments, CableMotion, CheckReport, Segment, Trajectory, APPROACH_BOWS_M,
+};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
@@ -170,32 +174,48 @@ fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Seg
     }
 }
 
-/// Plan and check; on refusal log why and return the exit code.
-fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Trajectory, ExitCode> {
-    let segs = segments(task, config, start).map_err(|e| {
-        error!("refused: {e}");
-        ExitCode::from(EXIT_REFUSED)
-    })?;
-    let traj = time_scale(&segs, &config.planner, config.clock.period_s());
-    let report = check(&traj, &config.planner, chain).map_err(|e| {
-        error!("refused: {e}");
-        ExitCode::from(EXIT_REFUSED)
-    })?;
-    let scene = cdhrm_planner::scene::check_scene(&traj, &report.angles, config, chain).map_err(|e| {
-        error!("refused: {e}");
-        ExitCode::from(EXIT_REFUSED)
-    })?;
+/// A trajectory with everything its checks found.
+struct Checked {
+    traj: Trajectory,
+    report: CheckReport,
+    scene: SceneReport,
+    motion: CableMotion,
+}
+
+/// Time-scale `segs` and run every check on the result.
+fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, String> {
+    let traj = time_scale(segs, &config.planner, config.clock.period_s());
+    let report = check(&traj, &config.planner, chain)?;
+    let scene = cdhrm_planner::scene::check_scene(&traj, &report.angles, config, chain)?;
     // No cable faster than the solver's rate limit (accelerations are reported).
-    let motion = cdhrm_planner::trajectory::check_cable_motion(
-        &traj,
-        &report.angles,
-        chain,
-        config.hardware.cable_rate_limit_m_s(),
-    )
-    .map_err(|e| {
+    let motion = check_cable_motion(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s())?;
+    Ok(Checked { traj, report, scene, motion })
+}
+
+/// Plan and check; on refusal log why and return the exit code. A refused plan is tried
+/// again with its first move bowed out of its plane (see [`bowed_approach`]); the
+/// first refusal is the one reported if none passes.
+fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Trajectory, ExitCode> {
+    let refuse = |e: String| {
         error!("refused: {e}");
         ExitCode::from(EXIT_REFUSED)
-    })?;
+    };
+    let segs = segments(task, config, start).map_err(refuse)?;
+    let Checked { traj, report, scene, motion } = match checked(&segs, config, chain) {
+        Ok(c) => c,
+        Err(first_refusal) => APPROACH_BOWS_M
+            .iter()
+            .find_map(|&bow| {
+                let bowed = bowed_approach(&segs, bow)?;
+                let c = checked(&bowed, config, chain).ok()?;
+                info!(
+                    bow_m = bow,
+                    "the straight first move was refused ({first_refusal}); bowed out of its plane it passes"
+                );
+                Some(c)
+            })
+            .ok_or_else(|| refuse(first_refusal))?,
+    };
     for w in &scene.warnings {
         warn!("{w}");
     }

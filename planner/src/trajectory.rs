@@ -276,6 +276,36 @@ pub fn grasp_segments(gripper: &GripperConfig, start: Vector3<f64>) -> Vec<Segme
     segments
 }
 
+/// Out-of-plane offsets, m, of the bowed first moves the planner tries when the straight
+/// one is refused (see [`bowed_approach`]), in order.
+pub const APPROACH_BOWS_M: [f64; 4] = [0.005, -0.005, 0.02, -0.02];
+
+/// `segments` with the first move (a line without a fixed duration) bowed through a via
+/// point `bow_m` off its middle, across the plane of the move and the base axis; None
+/// if the first segment is not such a line.
+///
+/// Why: a move that starts at the straight arm's tip, as every task does, lies in a
+/// plane through the base axis, and the least-bending posture of points in such a plane
+/// is planar. Where reaching on in the plane needs more bend than the joints' limits
+/// give (a short arm pulling its tip back toward its base, e.g. N = 4 reaching a circle
+/// near its axis), the planar posture family ends, and the only postures that reach on
+/// are out of the plane: the joint path would jump. A move a few millimetres out of
+/// the plane takes the out-of-plane posture from its start.
+pub fn bowed_approach(segments: &[Segment], bow_m: f64) -> Option<Vec<Segment>> {
+    let first = segments.first()?;
+    let Shape::Line { from, to } = first.shape else { return None };
+    if first.duration_s.is_some() {
+        return None;
+    }
+    let chord = to - from;
+    let across = Vector3::x().cross(&chord);
+    let normal = if across.norm() > 1e-9 { across.normalize() } else { Vector3::z() };
+    let via = from + chord / 2.0 + normal * bow_m;
+    let mut bowed = vec![Segment::line(from, via, first.tool_down), Segment::line(via, to, first.tool_down)];
+    bowed.extend_from_slice(&segments[1..]);
+    Some(bowed)
+}
+
 /// Waypoints from a CSV (header `x,y,z[,tool_down][,t]`) or TOML (`[[waypoint]]` with the
 /// same keys) file, as lines from `start` through every point. With `t` (seconds from
 /// the first waypoint) the durations are the file's and the check may refuse them.
@@ -586,5 +616,33 @@ mod tests {
         std::fs::write(&bad, "x,y,z\n0.6,NaN,0\n").unwrap();
         let e = waypoint_segments(&bad, start).unwrap_err();
         assert!(e.contains("row 1: y = NaN is not finite"), "{e}");
+    }
+
+    /// N = 4 reaching a 16 mm circle whose start lies 16 mm off its axis: the straight
+    /// first move from the straight arm's tip is in a plane through the base axis, the
+    /// planar posture runs out of bend there and the joint path jumps (refused); bowed
+    /// 5 mm out of that plane, the same task passes every check.
+    #[test]
+    fn a_first_move_bowed_out_of_its_plane_avoids_the_planar_postures_end() {
+        let arm = ArmConfig::default().with_joints(4);
+        let chain = Chain::new(&arm);
+        let rate = cdhrm_shared::config::HardwareConfig::default().cable_rate_limit_m_s();
+        let start = chain.forward(&[0.0; 8]).position;
+        let centre = Vector3::new(0.464, 0.0, 0.0);
+        let segs = arc_segments(start, centre, 0.016, 0.0, 360.0).unwrap();
+        let passes = |segs: &[Segment]| {
+            let traj = time_scale(segs, &limits(), 1e-3);
+            let report = check(&traj, &limits(), &chain)?;
+            check_cable_motion(&traj, &report.angles, &chain, rate)
+        };
+        let e = passes(&segs).unwrap_err();
+        assert!(e.contains("the joint path jumps"), "{e}");
+        let bowed = bowed_approach(&segs, APPROACH_BOWS_M[0]).unwrap();
+        assert_eq!(bowed.len(), segs.len() + 1);
+        let via = bowed[0].shape.end();
+        // Off the plane of the base axis and the straight move, by the bow.
+        let normal = Vector3::x().cross(&(segs[0].shape.end() - start)).normalize();
+        assert!(((via - start).dot(&normal) - APPROACH_BOWS_M[0]).abs() < 1e-12);
+        passes(&bowed).unwrap();
     }
 }
