@@ -548,8 +548,7 @@ impl Arm {
         self.chain.frames_into(q, &mut self.frames);
         self.update_drag();
         let t = self.tensions.solve_pretensioned(&self.chain, &self.frames, broken, &self.drag, extra)?;
-        self.chain.cable_lengths_from(&self.frames, &mut self.lengths);
-        self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
+        self.chain.cable_lengths_and_displacements_from(&self.frames, &mut self.lengths, &mut self.displacement);
         for r in 0..x.len() {
             let c = self.compliance(r);
             out[r] = if broken[r] {

@@ -285,6 +285,29 @@ impl Chain {
         }
     }
 
+    /// [`Chain::cable_lengths_from`] and [`Chain::cable_displacements_from`] at once,
+    /// each span computed once (the simulator's truth model needs both every evaluation).
+    pub fn cable_lengths_and_displacements_from(
+        &self,
+        frames: &Frames,
+        lengths: &mut [f64],
+        displacements: &mut [f64],
+    ) {
+        assert_eq!(lengths.len(), self.cable_count(), "cable vector length");
+        assert_eq!(displacements.len(), self.cable_count(), "cable vector length");
+        let two_d = 2.0 * self.d;
+        for ((len, disp), c) in lengths.iter_mut().zip(displacements.iter_mut()).zip(&self.cables) {
+            let (mut spans, mut displacement) = (0.0, 0.0);
+            for local in &frames.local[..=c.joint] {
+                let span = self.span(c, local);
+                spans += span;
+                displacement += span - two_d;
+            }
+            *len = spans + (c.joint + 1) as f64 * self.h;
+            *disp = displacement;
+        }
+    }
+
     /// Cable displacements for angles `q`.
     pub fn cable_displacements(&self, q: &[f64]) -> Vec<f64> {
         let mut out = vec![0.0; self.cable_count()];

@@ -378,3 +378,19 @@ fn reachable_targets_are_reached_whatever_the_seed() {
         assert!(s.reachable && s.iterations == 0 && s.angles.iter().all(|a| *a == 0.0), "{s:?}");
     }
 }
+
+#[test]
+fn fused_lengths_and_displacements_equal_the_separate_ones() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for n in [1, 5, 16] {
+        let c = chain(n);
+        let frames = c.frames(&random_angles(&c, &mut rng));
+        let (mut lengths, mut displacements) = (vec![0.0; c.cable_count()], vec![0.0; c.cable_count()]);
+        c.cable_lengths_and_displacements_from(&frames, &mut lengths, &mut displacements);
+        let (mut l, mut d) = (vec![0.0; c.cable_count()], vec![0.0; c.cable_count()]);
+        c.cable_lengths_from(&frames, &mut l);
+        c.cable_displacements_from(&frames, &mut d);
+        assert_eq!(lengths, l);
+        assert_eq!(displacements, d);
+    }
+}
