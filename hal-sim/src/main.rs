@@ -77,12 +77,14 @@ const HEALTH_EVERY_TICKS: u64 = 100;
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    cdhrm_shared::process::run_process("hal-sim", &args.run, args.rt_priority, args.cpu, |config| run(&args, config))
+    cdhrm_shared::process::run_process(ProcessKind::HalSim.name(), &args.run, args.rt_priority, args.cpu, |config| {
+        run(&args, config)
+    })
 }
 
 fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::transport::Error> {
     let domain = &args.run.domain;
-    let node = node(domain, "hal-sim")?;
+    let node = node(domain, ProcessKind::HalSim.name())?;
     let feedback_out = Outbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
     let truth_out = Outbox::<SimTruth>::quiet(&node, domain, Topic::SimTruth)?;
     let commands = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
@@ -316,8 +318,11 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
         let excused = own_overrun && !fresh;
         late = own_overrun;
         if !excused && watchdog.tick(fresh) {
-            let servo =
-                if cdhrm_shared::transport::process_alive(&args.run.domain, "servo") { "silent" } else { "dead" };
+            let servo = if cdhrm_shared::transport::process_alive(&args.run.domain, ProcessKind::Servo.name()) {
+                "silent"
+            } else {
+                "dead"
+            };
             report_expiry(&mut health, tick, &format!("(servo {servo})"))?;
         }
         watchdog.gate(&mut volts, &mut enabled);

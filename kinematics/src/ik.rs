@@ -29,7 +29,6 @@ use crate::chain::{Chain, Frames};
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::fmt;
 
 /// Which IK algorithm to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -114,26 +113,15 @@ pub struct IkSolution {
 }
 
 /// Input the solver refuses, naming the field and the value.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IkError {
+    #[error("{field}[{index}] = {value} is not finite")]
     NonFinite { field: &'static str, index: usize, value: f64 },
+    #[error("seed has {got} angles, the arm has {expected} (2 per joint)")]
     SeedLength { expected: usize, got: usize },
+    #[error("direction has zero length")]
     ZeroDirection,
 }
-
-impl fmt::Display for IkError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            IkError::NonFinite { field, index, value } => write!(f, "{field}[{index}] = {value} is not finite"),
-            IkError::SeedLength { expected, got } => {
-                write!(f, "seed has {got} angles, the arm has {expected} (2 per joint)")
-            }
-            IkError::ZeroDirection => write!(f, "direction has zero length"),
-        }
-    }
-}
-
-impl std::error::Error for IkError {}
 
 /// Fastest posture change a streamed solve may make, rad/s per angle: the posture drift
 /// toward least bending is real cable motion.

@@ -23,30 +23,18 @@
 use crate::chain::{Chain, Frames};
 use cdhrm_shared::config::MechanicsConfig;
 use nalgebra::{Matrix2, Vector2, Vector3};
-use std::fmt;
 
 /// Why a pose cannot be held.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum StaticsError {
     /// Joint `joint`'s three cables cannot all pull and still hold it (the null space
     /// is not all-positive: far outside any usable bend).
+    #[error("joint {}: no distribution of its three cable tensions keeps all of them pulling", joint + 1)]
     NoPositiveDistribution { joint: usize },
     /// Angles or loads are not finite.
+    #[error("angles or loads are not finite")]
     NotFinite,
 }
-
-impl fmt::Display for StaticsError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Self::NoPositiveDistribution { joint } => {
-                write!(f, "joint {}: no distribution of its three cable tensions keeps all of them pulling", joint + 1)
-            }
-            Self::NotFinite => write!(f, "angles or loads are not finite"),
-        }
-    }
-}
-
-impl std::error::Error for StaticsError {}
 
 /// The tensions of one pose.
 #[derive(Debug, Clone, PartialEq)]

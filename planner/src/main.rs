@@ -13,6 +13,7 @@ use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
+use cdhrm_shared::Exit;
 use cdhrm_shared::{ActiveCount, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use clap::{Parser, Subcommand};
 use nalgebra::Vector3;
@@ -68,8 +69,10 @@ enum Task {
     Grasp,
 }
 
-/// Exit codes: 0 done, 2 bad config or arguments, 3 trajectory refused, 1 runtime failure.
-const EXIT_REFUSED: u8 = 3;
+// The planner exits 0 done, 2 bad config or arguments, 3 (`Exit::Refused`) trajectory
+// refused, 1 runtime failure.
+
+/// How long the planner waits for the first pose estimate.
 const POSE_WAIT: Duration = Duration::from_secs(10);
 /// Without a sample for this long the planner asks whether hal-sim's node is alive.
 const CLOCK_SILENT: Duration = Duration::from_secs(1);
@@ -107,7 +110,7 @@ fn main() -> ExitCode {
             }
             Err(e) => {
                 error!("refused: {e}");
-                return ExitCode::from(EXIT_REFUSED);
+                return ExitCode::from(Exit::Refused);
             }
         }
     }
@@ -198,7 +201,7 @@ fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, 
 fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Trajectory, ExitCode> {
     let refuse = |e: String| {
         error!("refused: {e}");
-        ExitCode::from(EXIT_REFUSED)
+        ExitCode::from(Exit::Refused)
     };
     let segs = segments(task, config, start).map_err(refuse)?;
     let Checked { traj, report, scene, motion } = match checked(&segs, config, chain) {
@@ -243,7 +246,7 @@ fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Res
 
 fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<ExitCode, Error> {
     let domain = &args.run.domain;
-    let node = node(domain, "planner")?;
+    let node = node(domain, ProcessKind::Planner.name())?;
     // Woken every few ticks (sparse): with 100 ticks of lead it tops up the stream in
     // batches, and a wake-up per tick would take a core from the control loop.
     let feedback_in = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
@@ -287,7 +290,9 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
     let mut last_feedback = Instant::now();
     while keep_running(&node) {
         feedback_in.wait(Duration::from_millis(100))?;
-        if last_feedback.elapsed() > CLOCK_SILENT && !cdhrm_shared::transport::process_alive(domain, "hal-sim") {
+        if last_feedback.elapsed() > CLOCK_SILENT
+            && !cdhrm_shared::transport::process_alive(domain, ProcessKind::HalSim.name())
+        {
             // The clock is gone for good (its node is dead, not just slow): nothing to
             // stream against.
             error!(sent, "hal-sim is dead (its node is gone): stopping the stream");

@@ -53,7 +53,9 @@ const HEALTH_EVERY_TICKS: u64 = 100;
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    cdhrm_shared::process::run_process("servo", &args.run, args.rt_priority, args.cpu, |config| run(&args, config))
+    cdhrm_shared::process::run_process(ProcessKind::Servo.name(), &args.run, args.rt_priority, args.cpu, |config| {
+        run(&args, config)
+    })
 }
 
 struct Setpoints {
@@ -138,7 +140,7 @@ impl Resume {
 
 fn run(args: &Args, config: &Config) -> Result<(), Error> {
     let domain = &args.run.domain;
-    let node = node(domain, "servo")?;
+    let node = node(domain, ProcessKind::Servo.name())?;
     let feedback_in = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
     let setpoint_in = Inbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
     let command_out = Outbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
@@ -201,7 +203,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
                 // The hardware stopped talking: stop commanding, let its watchdog act.
                 // Its node's liveness tells a dead hal-sim from a stalled one.
                 stale_reported = true;
-                if cdhrm_shared::transport::process_alive(domain, "hal-sim") {
+                if cdhrm_shared::transport::process_alive(domain, ProcessKind::HalSim.name()) {
                     warn!("feedback stale for {:?} (hal-sim alive, stalled): not commanding", last_feedback.elapsed());
                     health.sample.last_fault = fault::FEEDBACK_STALE;
                 } else {

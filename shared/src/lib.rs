@@ -6,10 +6,12 @@
 
 pub mod clock;
 pub mod config;
+pub mod exit;
 pub mod messages;
 pub mod process;
 pub mod services;
 pub mod transport;
 
 pub use config::{ArmConfig, Config, ConfigError, FieldError, JointLimits};
+pub use exit::Exit;
 pub use messages::*;

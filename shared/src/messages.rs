@@ -292,6 +292,39 @@ pub enum ProcessKind {
     Recorder = 4,
 }
 
+impl ProcessKind {
+    /// Every process of a run, in start order.
+    pub const ALL: [ProcessKind; 5] =
+        [ProcessKind::Recorder, ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner];
+
+    /// Its name: the node name in the domain, the log file's stem, the supervisor's events.
+    pub fn name(self) -> &'static str {
+        match self {
+            ProcessKind::HalSim => "hal-sim",
+            ProcessKind::Servo => "servo",
+            ProcessKind::Kinematics => "kinematics",
+            ProcessKind::Planner => "planner",
+            ProcessKind::Recorder => "recorder",
+        }
+    }
+
+    /// Its executable's file name.
+    pub fn binary(self) -> &'static str {
+        match self {
+            ProcessKind::HalSim => "cdhrm-hal-sim",
+            ProcessKind::Servo => "cdhrm-servo",
+            ProcessKind::Kinematics => "cdhrm-kinematics",
+            ProcessKind::Planner => "cdhrm-planner",
+            ProcessKind::Recorder => "cdhrm-record",
+        }
+    }
+
+    /// The kind of a process name.
+    pub fn from_name(name: &str) -> Option<ProcessKind> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
 /// Life-cycle state reported in Health.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]

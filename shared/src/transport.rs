@@ -16,10 +16,21 @@ const MAX_PORTS: usize = 16;
 /// wake-ups (it is woken every SPARSE_EVERY samples and flushes each time).
 pub const HISTORY: usize = 128;
 
+/// What the processes' run functions return: any error, boxed (transport failures are
+/// [`TransportError`]s, with their iceoryx2 source kept).
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
-fn err(context: &str, e: impl std::fmt::Debug) -> Error {
-    format!("{context}: {e:?}").into()
+/// A shared-memory operation that failed: what was being done, and iceoryx2's error.
+#[derive(Debug, thiserror::Error)]
+#[error("{context}: {source}")]
+pub struct TransportError {
+    pub context: String,
+    #[source]
+    pub source: Box<dyn std::error::Error + Send + Sync>,
+}
+
+fn err(context: &str, e: impl std::error::Error + Send + Sync + 'static) -> Error {
+    Box::new(TransportError { context: context.to_string(), source: Box::new(e) })
 }
 
 /// Set by SIGINT/SIGTERM. The process owns this flag rather than iceoryx2's signal

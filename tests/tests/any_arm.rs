@@ -4,6 +4,7 @@
 //! and no safe stop on fault-free hardware. Short tasks: the sweep (`cdhrm-bench sweep`)
 //! runs the long ones.
 
+use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch, summary};
 
 /// Worst cable RMSE these arms must keep, m (the sweep's target for N <= 16).
@@ -17,7 +18,7 @@ fn run(tag: &str, config_toml: &str, task: &[&str]) -> serde_json::Value {
     args.extend_from_slice(task);
     let out = launch(&dir, tag, &args);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(0), "{tag}: launch failed: {stderr}");
+    assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Done), "{tag}: launch failed: {stderr}");
     let s = summary(&dir.join(tag));
     let cables = s["cables"].as_u64().unwrap() as usize;
     let rmse: Vec<f64> = s["per_cable_rmse_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();

@@ -1,6 +1,7 @@
 //! The whole pipeline as real processes over real shared memory, through the launcher a
 //! user runs. Each test has its own service domain, so they run in parallel.
 
+use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch, summary};
 use cdhrm_tools::log::{self, Record};
 use std::collections::BTreeSet;
@@ -115,7 +116,7 @@ fn bad_config_is_refused_before_anything_starts() {
     let config = dir.join("bad.toml");
     std::fs::write(&config, "[arm]\ntube_radius_m = -0.01\n[servo]\nkp = nan\n").unwrap();
     let out = launch(&dir, "bad", &["--lockstep", "--config", config.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::BadConfig));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("arm.tube_radius_m = -0.01") && stderr.contains("servo.kp = NaN"), "{stderr}");
     assert!(!dir.join("bad").join("log.bin").exists(), "nothing may start");
@@ -135,7 +136,12 @@ fn bad_trajectory_files_are_refused_before_anything_starts() {
         std::fs::write(&file, text).unwrap();
         let id = name.replace('.', "-");
         let out = launch(&dir, &id, &["--lockstep", "--waypoints", file.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(3), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(
+            out.status.code().and_then(Exit::from_code),
+            Some(Exit::Refused),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains(expect), "{name}: expected '{expect}' in: {stderr}");
         assert!(!dir.join(&id).join("log.bin").exists(), "{name}: nothing may start");

@@ -2,6 +2,7 @@
 //! each asserts its outcome (tracking within bounds, no slack cable, the grasp), and the
 //! physics checks refuse what the arm could not do before anything starts.
 
+use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch, summary};
 
 /// The paper's worst per-joint RMSE, 54.68e-4 cm.
@@ -69,7 +70,12 @@ fn what_the_arm_cannot_hold_or_reach_is_refused_before_anything_starts() {
         std::fs::write(&config, toml).unwrap();
         // (No --scenario: a scenario's own fields, the payload among them, win over --config.)
         let out = launch(&dir, tag, &["--lockstep", "--text", "Z", "--config", config.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(3), "{tag}: {}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(
+            out.status.code().and_then(Exit::from_code),
+            Some(Exit::Refused),
+            "{tag}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle) && err.contains("cable "), "{tag}: {err}");
         assert!(!dir.join(tag).join("log.bin").exists(), "{tag}: a process was started");
@@ -78,7 +84,12 @@ fn what_the_arm_cannot_hold_or_reach_is_refused_before_anything_starts() {
     let config = dir.join("wall.toml");
     std::fs::write(&config, "[gripper]\nobject_position_m = [0.32, 0.185, -0.41]\n").unwrap();
     let out = launch(&dir, "wall", &["--lockstep", "--scenario", "set3", "--config", config.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code().and_then(Exit::from_code),
+        Some(Exit::Refused),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("would touch a side wall"), "{err}");
 }

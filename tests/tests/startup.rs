@@ -4,6 +4,7 @@
 use cdhrm_shared::process::RunArgs;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{node, survey_domain, Inbox};
+use cdhrm_shared::Exit;
 use cdhrm_shared::{Health, ProcessState};
 use cdhrm_system_tests::{bin_dir, scratch, summary};
 use std::process::Command;
@@ -20,7 +21,12 @@ fn second_launch_in_a_live_domain_is_refused() {
         .args(["--domain", &domain, "--lockstep"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(6), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code().and_then(Exit::from_code),
+        Some(Exit::DomainBusy),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains(&format!("domain {domain} is in use")) && err.contains(&format!("{domain}/hal-sim")), "{err}");
     assert!(!dir.join("second").join("log.bin").exists(), "nothing may start");

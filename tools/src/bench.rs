@@ -20,7 +20,7 @@ use crate::log::{self, Record};
 use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox, Wakeup};
-use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, MAX_CABLES};
+use cdhrm_shared::{ActuatorCommand, Config, Exit, SensorFeedback, MAX_CABLES};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -320,7 +320,7 @@ pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32
         .map_err(|e| format!("cdhrm-launch: {e}"))?;
     // 5: a watchdog trip ended the run; 7: the launcher replaced a stalled servo. Both
     // are what this run did (the trips are counted), so their stamps count too.
-    if !matches!(out.status.code(), Some(0) | Some(5) | Some(7)) {
+    if !matches!(out.status.code().and_then(Exit::from_code), Some(Exit::Done | Exit::Faults | Exit::Recovered)) {
         let err = String::from_utf8_lossy(&out.stderr);
         return Err(format!("pipeline run {id} failed ({}): {}", out.status, err.lines().last().unwrap_or("")));
     }

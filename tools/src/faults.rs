@@ -4,6 +4,7 @@
 //! run each one and assert it passes.
 
 use crate::log::{self, Record};
+use cdhrm_shared::{Exit, ProcessKind};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -188,14 +189,14 @@ pub fn run_undisturbed(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
 
 /// What a launcher exit code means.
 fn final_state(code: Option<i32>) -> String {
-    match code {
-        Some(0) => "completed".into(),
-        Some(2) => "refused: bad config, nothing started".into(),
-        Some(3) => "refused: trajectory, nothing started".into(),
-        Some(4) => "stopped: process failed".into(),
-        Some(5) => "safe stop: fault named".into(),
-        Some(7) => "completed after restarts".into(),
-        Some(c) => format!("exit {c}"),
+    match code.map(|c| (c, Exit::from_code(c))) {
+        Some((_, Some(Exit::Done))) => "completed".into(),
+        Some((_, Some(Exit::BadConfig))) => "refused: bad config, nothing started".into(),
+        Some((_, Some(Exit::Refused))) => "refused: trajectory, nothing started".into(),
+        Some((_, Some(Exit::ProcessFailed))) => "stopped: process failed".into(),
+        Some((_, Some(Exit::Faults))) => "safe stop: fault named".into(),
+        Some((_, Some(Exit::Recovered))) => "completed after restarts".into(),
+        Some((c, _)) => format!("exit {c}"),
         None => "killed".into(),
     }
 }
@@ -247,6 +248,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     }
     let out = cmd.output().expect("launcher runs");
     let code = out.status.code();
+    let exit = code.and_then(Exit::from_code);
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     let mut o = Outcome {
         scenario: kind.name().into(),
@@ -264,12 +266,12 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     if kind.is_bad_input() {
         // Bad input: refused before anything started, naming what was wrong.
         let (want_code, by, needle) = match kind {
-            Kind::BadConfig => (2, "launcher config check", "arm.tube_radius_m = -0.01"),
-            Kind::NanWaypoint => (3, "planner whole-trajectory check", "y = NaN is not finite"),
-            Kind::UnreachableWaypoint => (3, "planner whole-trajectory check", "unreachable"),
-            _ => (3, "planner whole-trajectory check", "above planner.max_"),
+            Kind::BadConfig => (Exit::BadConfig, "launcher config check", "arm.tube_radius_m = -0.01"),
+            Kind::NanWaypoint => (Exit::Refused, "planner whole-trajectory check", "y = NaN is not finite"),
+            Kind::UnreachableWaypoint => (Exit::Refused, "planner whole-trajectory check", "unreachable"),
+            _ => (Exit::Refused, "planner whole-trajectory check", "above planner.max_"),
         };
-        o.detected = code == Some(want_code) && stderr.contains(needle);
+        o.detected = exit == Some(want_code) && stderr.contains(needle);
         o.detected_by = by.into();
         o.detection_ticks = Some(0);
         o.detection_ms = Some(0.0);
@@ -336,8 +338,10 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                     cable / 3 + 1
                 );
             }
-            o.pass =
-                o.detected && code == Some(5) && o.frames_lost == 0 && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
+            o.pass = o.detected
+                && exit == Some(Exit::Faults)
+                && o.frames_lost == 0
+                && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
         }
         Kind::KillServo | Kind::StopServo => {
             o.detected_by = "DAQ watchdog (hal-sim), then launcher".into();
@@ -354,7 +358,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 let step = a.resume_jump_after(expired);
                 o.pass = ticks <= WATCHDOG_TICKS + 1
                     && disabled
-                    && code == Some(7)
+                    && exit == Some(Exit::Recovered)
                     && o.frames_lost == 0
                     && step <= MAX_RESUME_STEP_M;
                 o.detail = format!(
@@ -380,7 +384,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 o.pass = ticks <= WATCHDOG_TICKS + 1
                     && disabled
                     && a.servo_stale_reported
-                    && code == Some(7)
+                    && exit == Some(Exit::Recovered)
                     && o.frames_lost == 0;
                 o.detail = format!(
                     "samples resumed at tick {resumed} with drives disabled: {disabled}; servo saw stale feedback: {}",
@@ -390,21 +394,21 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         }
         Kind::KillHalSim => {
             o.detected_by = "servo (feedback stale), launcher (waitpid)".into();
-            let died = event_tick("hal-sim", "died");
+            let died = event_tick(ProcessKind::HalSim.name(), "died");
             o.detected = died.is_some();
             o.detection_ticks = died.map(|d| d.saturating_sub(injected));
             o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
             // With no samples the servo has nothing to answer: no command after the
             // last sample, i.e. it stopped commanding at once.
             let after = a.commands.range(a.last_feedback + 1..).count();
-            o.pass = o.detected && after == 0 && code == Some(4) && o.frames_lost == 0;
+            o.pass = o.detected && after == 0 && exit == Some(Exit::ProcessFailed) && o.frames_lost == 0;
             o.detail = format!("commands after the last sample: {after}");
         }
         Kind::StopHalSim => {
             o.detected_by = "servo (feedback stale); hal-sim counts its own overrun".into();
             let stale = a.servo_stale_reported;
             o.detected = stale;
-            o.pass = stale && a.watchdog_expiry().is_none() && code == Some(0) && o.frames_lost == 0;
+            o.pass = stale && a.watchdog_expiry().is_none() && exit == Some(Exit::Done) && o.frames_lost == 0;
             o.detail = format!("watchdog trips: {}", u8::from(a.watchdog_expiry().is_some()));
         }
         Kind::KillPlanner
@@ -413,9 +417,9 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         | Kind::KillPlannerLockstep
         | Kind::KillKinematicsLockstep => {
             let name = match kind {
-                Kind::KillPlanner | Kind::KillPlannerLockstep => "planner",
-                Kind::KillKinematics | Kind::KillKinematicsLockstep => "kinematics",
-                _ => "recorder",
+                Kind::KillPlanner | Kind::KillPlannerLockstep => ProcessKind::Planner.name(),
+                Kind::KillKinematics | Kind::KillKinematicsLockstep => ProcessKind::Kinematics.name(),
+                _ => ProcessKind::Recorder.name(),
             };
             o.detected_by = "launcher (waitpid), restarted".into();
             let died = event_tick(name, "died");
@@ -423,7 +427,10 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             o.detection_ticks = died.map(|d| d.saturating_sub(injected));
             o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
             o.max_excursion_m = a.hold_drift().map_or(0.0, |(_, _, d)| d);
-            o.pass = o.detected && code == Some(7) && o.frames_lost == 0 && o.max_excursion_m <= MAX_HOLD_DRIFT_M;
+            o.pass = o.detected
+                && exit == Some(Exit::Recovered)
+                && o.frames_lost == 0
+                && o.max_excursion_m <= MAX_HOLD_DRIFT_M;
         }
         Kind::StopPlanner | Kind::StopKinematics => {
             o.detected_by = "servo (setpoint stale → hold measured)".into();
@@ -433,7 +440,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
                 o.max_excursion_m = drift;
                 o.detail = format!("held {ticks} ticks");
-                o.pass = drift <= MAX_HOLD_DRIFT_M && code == Some(0) && o.frames_lost == 0;
+                o.pass = drift <= MAX_HOLD_DRIFT_M && exit == Some(Exit::Done) && o.frames_lost == 0;
             }
         }
         _ => unreachable!(),

@@ -13,7 +13,7 @@
 use cdhrm_shared::process::init_logging;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox};
-use cdhrm_shared::{Config, Health, ProcessKind, ProcessState, SensorFeedback};
+use cdhrm_shared::{Config, Exit, Health, ProcessKind, ProcessState, SensorFeedback};
 use cdhrm_tools::scenario::Scenario;
 use clap::Parser;
 use std::os::unix::process::CommandExt;
@@ -23,7 +23,12 @@ use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
 #[derive(Parser, Clone)]
-#[command(name = "cdhrm-launch", version, about = "Run a task on the (simulated) arm and report it")]
+#[command(
+    name = "cdhrm-launch",
+    version,
+    about = "Run a task on the (simulated) arm and report it",
+    after_help = format!("Exit codes:\n{}", Exit::table())
+)]
 struct Args {
     /// Configuration TOML (default: the prototype writing "ZJU").
     #[arg(long)]
@@ -86,7 +91,7 @@ fn parse_injection(text: &str) -> Result<Injection, String> {
     let bad = || format!("--inject = '{text}': expected kill:PROCESS@TICK or stop:PROCESS@TICK+MS");
     let (action, rest) = text.split_once(':').ok_or_else(bad)?;
     let (target, when) = rest.split_once('@').ok_or_else(bad)?;
-    if !["recorder", "hal-sim", "servo", "kinematics", "planner"].contains(&target) {
+    if ProcessKind::from_name(target).is_none() {
         return Err(format!("--inject = '{text}': no process '{target}'"));
     }
     let (tick, stop_ms) = match action {
@@ -204,16 +209,8 @@ impl Supervisor {
     }
 }
 
-/// Exit codes.
-const EXIT_BAD_CONFIG: u8 = 2;
-const EXIT_REFUSED: u8 = 3;
-const EXIT_PROCESS_FAILED: u8 = 4;
-const EXIT_FAULTS: u8 = 5;
-const EXIT_DOMAIN_BUSY: u8 = 6;
-const EXIT_RECOVERED: u8 = 7;
 /// Restarts per process before the supervisor gives up.
 const MAX_RESTARTS: u32 = 3;
-const EXIT_INTERRUPTED: u8 = 130;
 
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
 const STOP_TIMEOUT: Duration = Duration::from_secs(10);
@@ -228,16 +225,16 @@ fn main() -> ExitCode {
     init_logging();
     let args = Args::parse();
     if args.scenario == Some(Scenario::All) {
-        return ExitCode::from(run_all(&args));
+        return run_all(&args).into();
     }
-    ExitCode::from(run(&args))
+    run(&args).into()
 }
 
 /// Every set, each a run of its own under `<runs>/<id>/<set>`, then `sets.md` beside them.
-fn run_all(args: &Args) -> u8 {
+fn run_all(args: &Args) -> Exit {
     let id = args.run_id.clone().unwrap_or_else(default_run_id);
     let dir = args.runs_dir.join(&id);
-    let mut worst = 0;
+    let mut worst = Exit::Done;
     let mut runs = Vec::new();
     for set in Scenario::SETS {
         info!("scenario {}", set.name());
@@ -247,8 +244,8 @@ fn run_all(args: &Args) -> u8 {
         one.run_id = Some(set.name().into());
         one.domain = args.domain.as_ref().map(|d| format!("{d}-{}", set.name()));
         let code = run(&one);
-        if code != 0 {
-            warn!("scenario {} ended with exit code {code}", set.name());
+        if code != Exit::Done {
+            warn!("scenario {} ended with exit code {} ({})", set.name(), code.code(), code.meaning());
         }
         worst = worst.max(code);
         runs.push((set, dir.join(set.name())));
@@ -257,19 +254,19 @@ fn run_all(args: &Args) -> u8 {
         Ok(()) => info!("side-by-side report: {}", dir.join("sets.md").display()),
         Err(e) => {
             error!("side-by-side report: {e}");
-            worst = worst.max(EXIT_PROCESS_FAILED);
+            worst = worst.max(Exit::ProcessFailed);
         }
     }
     worst
 }
 
-fn run(args: &Args) -> u8 {
+fn run(args: &Args) -> Exit {
     let mut config = match &args.config {
         Some(p) => match Config::load(p) {
             Ok(c) => c,
             Err(e) => {
                 error!("{e}");
-                return EXIT_BAD_CONFIG;
+                return Exit::BadConfig;
             }
         },
         None => Config::default(),
@@ -284,7 +281,7 @@ fn run(args: &Args) -> u8 {
         Ok(c) => c,
         Err(e) => {
             error!("{e}");
-            return EXIT_BAD_CONFIG;
+            return Exit::BadConfig;
         }
     };
     // The board goes where this arm can write on it (unless the config places it), so
@@ -303,7 +300,7 @@ fn run(args: &Args) -> u8 {
             }
             Err(e) => {
                 error!("trajectory refused; nothing was started: {e}");
-                return EXIT_REFUSED;
+                return Exit::Refused;
             }
         }
     }
@@ -314,12 +311,12 @@ fn run(args: &Args) -> u8 {
     let run_dir = args.runs_dir.join(&run_id);
     if let Err(e) = std::fs::create_dir_all(&run_dir) {
         error!("cannot create {}: {e}", run_dir.display());
-        return EXIT_PROCESS_FAILED;
+        return Exit::ProcessFailed;
     }
     let config_path = run_dir.join("config.toml");
     if let Err(e) = std::fs::write(&config_path, config.to_toml_string()) {
         error!("cannot write {}: {e}", config_path.display());
-        return EXIT_PROCESS_FAILED;
+        return Exit::ProcessFailed;
     }
     let domain = args.domain.clone().unwrap_or_else(|| format!("cdhrm-{}", std::process::id()));
     let mut task_args: Vec<String> = match (&args.waypoints, args.scenario) {
@@ -329,7 +326,7 @@ fn run(args: &Args) -> u8 {
     };
 
     // Refuse a bad trajectory before anything starts (the arm starts straight).
-    let check = Command::new(bin_dir.join("cdhrm-planner"))
+    let check = Command::new(bin_dir.join(ProcessKind::Planner.binary()))
         .args(["--config", &config_path.display().to_string(), "--check"])
         .args(&task_args)
         .stdout(Stdio::piped())
@@ -340,11 +337,18 @@ fn run(args: &Args) -> u8 {
         }
         Ok(out) => {
             error!("trajectory refused; nothing was started:\n{}", String::from_utf8_lossy(&out.stderr).trim());
-            return if out.status.code() == Some(2) { EXIT_BAD_CONFIG } else { EXIT_REFUSED };
+            return if out.status.code().and_then(Exit::from_code) == Some(Exit::BadConfig) {
+                Exit::BadConfig
+            } else {
+                Exit::Refused
+            };
         }
         Err(e) => {
-            error!("cannot run {}: {e} (build with `cargo build --release`)", bin_dir.join("cdhrm-planner").display());
-            return EXIT_PROCESS_FAILED;
+            error!(
+                "cannot run {}: {e} (build with `cargo build --release`)",
+                bin_dir.join(ProcessKind::Planner.binary()).display()
+            );
+            return Exit::ProcessFailed;
         }
     }
 
@@ -361,26 +365,26 @@ fn run(args: &Args) -> u8 {
                     "domain {domain} is in use by a live run: {}; stop it or choose another --domain",
                     live.join(", ")
                 );
-                return EXIT_DOMAIN_BUSY;
+                return Exit::DomainBusy;
             }
         }
         Err(e) => {
             error!("cannot survey domain {domain}: {e}");
-            return EXIT_PROCESS_FAILED;
+            return Exit::ProcessFailed;
         }
     }
     let node = match node(&domain, "launcher") {
         Ok(n) => n,
         Err(e) => {
             error!("{e}");
-            return EXIT_PROCESS_FAILED;
+            return Exit::ProcessFailed;
         }
     };
     let health = match Inbox::<Health>::new(&node, &domain, Topic::Health) {
         Ok(h) => h,
         Err(e) => {
             error!("{e}");
-            return EXIT_PROCESS_FAILED;
+            return Exit::ProcessFailed;
         }
     };
 
@@ -432,17 +436,42 @@ fn run(args: &Args) -> u8 {
     let mut planner_args = common(args.lockstep);
     planner_args.append(&mut task_args);
     let specs: Vec<Spec> = vec![
-        Spec { name: "recorder", binary: "cdhrm-record", kind: ProcessKind::Recorder, argv: log_arg },
-        Spec { name: "hal-sim", binary: "cdhrm-hal-sim", kind: ProcessKind::HalSim, argv: hal_args },
-        Spec { name: "servo", binary: "cdhrm-servo", kind: ProcessKind::Servo, argv: servo_args },
-        Spec { name: "kinematics", binary: "cdhrm-kinematics", kind: ProcessKind::Kinematics, argv: kin_args },
-        Spec { name: "planner", binary: "cdhrm-planner", kind: ProcessKind::Planner, argv: planner_args },
+        Spec {
+            name: ProcessKind::Recorder.name(),
+            binary: ProcessKind::Recorder.binary(),
+            kind: ProcessKind::Recorder,
+            argv: log_arg,
+        },
+        Spec {
+            name: ProcessKind::HalSim.name(),
+            binary: ProcessKind::HalSim.binary(),
+            kind: ProcessKind::HalSim,
+            argv: hal_args,
+        },
+        Spec {
+            name: ProcessKind::Servo.name(),
+            binary: ProcessKind::Servo.binary(),
+            kind: ProcessKind::Servo,
+            argv: servo_args,
+        },
+        Spec {
+            name: ProcessKind::Kinematics.name(),
+            binary: ProcessKind::Kinematics.binary(),
+            kind: ProcessKind::Kinematics,
+            argv: kin_args,
+        },
+        Spec {
+            name: ProcessKind::Planner.name(),
+            binary: ProcessKind::Planner.binary(),
+            kind: ProcessKind::Planner,
+            argv: planner_args,
+        },
     ];
     let feedback = match Inbox::<SensorFeedback>::sparse(&node, &domain, Topic::SensorFeedback) {
         Ok(f) => f,
         Err(e) => {
             error!("{e}");
-            return EXIT_PROCESS_FAILED;
+            return Exit::ProcessFailed;
         }
     };
     info!(run = %run_dir.display(), domain = %domain, lockstep = args.lockstep, "starting");
@@ -450,13 +479,13 @@ fn run(args: &Args) -> u8 {
     let mut sup =
         Supervisor { run_dir: run_dir.clone(), bin_dir, started, events: Vec::new(), restarts: Default::default() };
     let mut procs: Vec<Proc> = Vec::new();
-    let mut outcome = 0u8;
+    let mut outcome = Exit::Done;
     for spec in &specs {
         match sup.start(spec, &node, &health, None) {
             Ok(p) => procs.push(p),
             Err(e) => {
                 error!("{e}");
-                outcome = EXIT_PROCESS_FAILED;
+                outcome = Exit::ProcessFailed;
                 break;
             }
         }
@@ -476,12 +505,12 @@ fn run(args: &Args) -> u8 {
     // an expiry this servo's doing (older samples may still say "expired").
     let mut armed_under_servo = true;
     let mut tick = 0u64;
-    if outcome == 0 {
+    if outcome == Exit::Done {
         let mut last_progress = Instant::now();
         'run: loop {
             if !keep_running(&node) {
                 warn!("interrupted: stopping in order");
-                outcome = EXIT_INTERRUPTED;
+                outcome = Exit::Interrupted;
                 break;
             }
             while let Ok(Some(h)) = health.try_recv() {
@@ -491,8 +520,8 @@ fn run(args: &Args) -> u8 {
                         let what =
                             format!("{} on cable {}", cdhrm_shared::fault::name(h.last_fault), h.fault_cable + 1);
                         error!("servo safe-stopped the arm: {what}; ending the run");
-                        sup.event(h.tick, "servo", "safe stop", &what);
-                        outcome = EXIT_FAULTS;
+                        sup.event(h.tick, ProcessKind::Servo.name(), "safe stop", &what);
+                        outcome = Exit::Faults;
                         break 'run;
                     }
                 }
@@ -547,9 +576,9 @@ fn run(args: &Args) -> u8 {
                     info!("task complete");
                     break 'run;
                 }
-                if p.kind == ProcessKind::Planner && status.code() == Some(EXIT_REFUSED as i32) {
+                if p.kind == ProcessKind::Planner && status.code() == Some(i32::from(Exit::Refused.code())) {
                     error!("planner refused the trajectory");
-                    outcome = EXIT_REFUSED;
+                    outcome = Exit::Refused;
                     break 'run;
                 }
                 sup.event(tick, p.name, "died", &status.to_string());
@@ -557,7 +586,7 @@ fn run(args: &Args) -> u8 {
                 match p.kind {
                     ProcessKind::HalSim => {
                         error!("hal-sim (the hardware) died: stopping");
-                        outcome = EXIT_PROCESS_FAILED;
+                        outcome = Exit::ProcessFailed;
                         break 'run;
                     }
                     ProcessKind::Servo => servo_restart_pending = true,
@@ -565,7 +594,7 @@ fn run(args: &Args) -> u8 {
                         Ok(p) => procs.push(p),
                         Err(e) => {
                             error!("{e}");
-                            outcome = EXIT_PROCESS_FAILED;
+                            outcome = Exit::ProcessFailed;
                             break 'run;
                         }
                     },
@@ -591,7 +620,7 @@ fn run(args: &Args) -> u8 {
                     }
                     Err(e) => {
                         error!("{e}");
-                        outcome = EXIT_PROCESS_FAILED;
+                        outcome = Exit::ProcessFailed;
                         break 'run;
                     }
                 }
@@ -603,13 +632,19 @@ fn run(args: &Args) -> u8 {
             feedback.wait(Duration::from_millis(20)).ok();
         }
     }
-    if outcome == 0 && !sup.events.is_empty() && sup.events.iter().any(|e| e.event == "died" || e.event == "stopped") {
-        outcome = EXIT_RECOVERED;
+    if outcome == Exit::Done
+        && !sup.events.is_empty()
+        && sup.events.iter().any(|e| e.event == "died" || e.event == "stopped")
+    {
+        outcome = Exit::Recovered;
     }
     sup.write_summary();
 
     // Stop in order: the clock first, then the servo, the solver, the planner, the log.
-    for name in ["hal-sim", "servo", "kinematics", "planner", "recorder"] {
+    for kind in
+        [ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner, ProcessKind::Recorder]
+    {
+        let name = kind.name();
         if let Some(p) = procs.iter_mut().find(|p| p.name == name) {
             // A process left SIGSTOPped by an injection must be resumed to hear SIGTERM.
             // SAFETY: signalling our own child by pid.
@@ -631,14 +666,14 @@ fn run(args: &Args) -> u8 {
                 s.missed_ticks,
                 s.watchdog_trips
             );
-            if outcome == 0 && (s.watchdog_trips > 0 || faults > 0) {
-                outcome = EXIT_FAULTS;
+            if outcome == Exit::Done && (s.watchdog_trips > 0 || faults > 0) {
+                outcome = Exit::Faults;
             }
         }
         Err(e) => {
-            if outcome == 0 {
+            if outcome == Exit::Done {
                 error!("report failed: {e}");
-                outcome = EXIT_PROCESS_FAILED;
+                outcome = Exit::ProcessFailed;
             } else {
                 warn!("no report: {e}");
             }

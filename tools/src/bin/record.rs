@@ -48,7 +48,7 @@ fn main() -> ExitCode {
 fn run(args: &Args) -> Result<(), Error> {
     let config = args.run.load_config()?;
     let domain = &args.run.domain;
-    let node = node(domain, "recorder")?;
+    let node = node(domain, ProcessKind::Recorder.name())?;
     let feedback = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
     let truth = Inbox::<SimTruth>::sparse(&node, domain, Topic::SimTruth)?;
     let command = Inbox::<ActuatorCommand>::sparse(&node, domain, Topic::ActuatorCommand)?;
@@ -94,8 +94,15 @@ fn run(args: &Args) -> Result<(), Error> {
         }};
     }
 
-    let mut neighbours =
-        cdhrm_shared::transport::NeighbourWatch::new(domain, &["hal-sim", "servo", "kinematics", "planner"]);
+    let mut neighbours = cdhrm_shared::transport::NeighbourWatch::new(
+        domain,
+        &[
+            ProcessKind::HalSim.name(),
+            ProcessKind::Servo.name(),
+            ProcessKind::Kinematics.name(),
+            ProcessKind::Planner.name(),
+        ],
+    );
     health.publish(ProcessState::Ready, 0)?;
     info!(out = %args.out.display(), "recorder ready");
     let mut last_flush = Instant::now();

@@ -33,7 +33,7 @@ const STRAIGHT_START_RAD: f64 = 2e-3;
 
 pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), Error> {
     let domain = &run.domain;
-    let node = node(domain, "kinematics")?;
+    let node = node(domain, ProcessKind::Kinematics.name())?;
     let task_in = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
     // The pose estimate is for monitoring and the planner's start: every few ticks will
     // do, so feedback wakes this process only every few samples (sparse).
@@ -60,7 +60,8 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
     let _task_guard = waitset.attach_notification(task_in.listener())?;
     let _feedback_guard = waitset.attach_notification(feedback_in.listener())?;
 
-    let mut neighbours = cdhrm_shared::transport::NeighbourWatch::new(domain, &["planner", "servo"]);
+    let mut neighbours =
+        cdhrm_shared::transport::NeighbourWatch::new(domain, &[ProcessKind::Planner.name(), ProcessKind::Servo.name()]);
     health.publish(ProcessState::Ready, 0)?;
     info!(joints = chain.joints(), "kinematics ready");
     let mut last_tick = 0;
