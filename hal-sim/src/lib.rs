@@ -733,11 +733,14 @@ mod tests {
             assert!(p.slider_speed(0) < -0.004, "pulling in");
             p.channels[0].current
         };
-        let load_torque = 100.0 * hw.m_per_motor_rad() * (1.0 + hw.screw_friction_ratio);
-        let loaded = steady_current(false);
-        let broken = steady_current(true);
-        assert!((loaded * hw.motor_torque_constant_nm_a + load_torque + hw.motor_coulomb_nm).abs() < 1e-3, "{loaded}");
-        assert!((broken * hw.motor_torque_constant_nm_a + hw.motor_coulomb_nm).abs() < 1e-3, "{broken}");
+        // The plant draws what the planner's check and the servo's monitor predict
+        // (`HardwareConfig::pull_current_a`; pulling in is negative current), to 1 mN·m.
+        let (loaded, broken) = (steady_current(false), steady_current(true));
+        let within = |current: f64, tension: f64| {
+            (current + hw.pull_current_a(tension)).abs() * hw.motor_torque_constant_nm_a < 1e-3
+        };
+        assert!(within(loaded, 100.0), "{loaded} A against 100 N, predicted {}", -hw.pull_current_a(100.0));
+        assert!(within(broken, 0.0), "{broken} A with the cable broken, predicted {}", -hw.pull_current_a(0.0));
     }
 
     #[test]

@@ -44,10 +44,6 @@ pub fn check_scene(
     let mut report = SceneReport { least_tension_n: f64::INFINITY, ..Default::default() };
     let mut warned_tension = false;
     let mut warned_current = false;
-    let pull_current = |t: f64| {
-        (hw.motor_coulomb_nm + (1.0 + hw.screw_friction_ratio) * t * hw.m_per_motor_rad())
-            / hw.motor_torque_constant_nm_a
-    };
     let mut frames = cdhrm_kinematics::Frames::default();
     for (k, (sample, q)) in traj.samples.iter().zip(angles).enumerate() {
         // The object weighs on the arm once the gripper has closed on it.
@@ -64,7 +60,7 @@ pub fn check_scene(
                 m.max_tension_n
             ));
         }
-        let current = pull_current(peak);
+        let current = hw.pull_current_a(peak);
         if current > hw.drive_current_limit_a {
             return Err(format!(
                 "{}: pulling cable {} in at {peak:.0} N needs {current:.2} A, above hardware.drive_current_limit_a = {}",

@@ -200,14 +200,13 @@ pub struct Detected {
 impl FaultMonitor {
     pub fn new(config: &cdhrm_shared::Config) -> Self {
         let (hw, cables) = (&config.hardware, config.arm.cables());
-        // A cable of tension T costs (1 + screw friction)·T·lead/(2π·ratio) plus the
-        // Coulomb friction to pull in; half the least tension's share is the threshold.
-        let least_load_nm = (1.0 + hw.screw_friction_ratio) * config.mechanics.min_tension_n * hw.m_per_motor_rad();
+        // Pulling in against half the least tension is the threshold (see
+        // `HardwareConfig::pull_current_a`).
         Self {
             // Twice the top speed over a tick, plus two counts of quantisation.
             max_step_m: 2.0 * hw.max_slider_speed_m_s() * config.clock.period_s() + 2.0 * hw.encoder_resolution_m,
             current_limit_a: hw.drive_current_limit_a,
-            slack_current_a: (hw.motor_coulomb_nm + 0.5 * least_load_nm) / hw.motor_torque_constant_nm_a,
+            slack_current_a: hw.pull_current_a(0.5 * config.mechanics.min_tension_n),
             last: vec![None; cables],
             recent: vec![std::collections::VecDeque::with_capacity(2 * INERTIA_WINDOW + 1); cables],
             inertia_a_per_m_s2: hw.motor_inertia_kgm2 / (hw.motor_torque_constant_nm_a * hw.m_per_motor_rad()),

@@ -151,6 +151,15 @@ impl HardwareConfig {
         self.lead_m / (std::f64::consts::TAU * self.gear_ratio)
     }
 
+    /// Steady motor current to pull a cable in against tension `tension_n`, A: the
+    /// motor's Coulomb friction plus the load through the lead screw and its friction
+    /// ((1 + screw friction)·T·lead/(2π·ratio)), over the torque constant. The planner's
+    /// check predicts with it and the servo's stall/slack monitor thresholds on it.
+    pub fn pull_current_a(&self, tension_n: f64) -> f64 {
+        (self.motor_coulomb_nm + (1.0 + self.screw_friction_ratio) * tension_n * self.m_per_motor_rad())
+            / self.motor_torque_constant_nm_a
+    }
+
     /// Slider speed at full motor speed, m/s.
     pub fn max_slider_speed_m_s(&self) -> f64 {
         self.drive_max_speed_rpm / 60.0 / self.gear_ratio * self.lead_m
