@@ -782,7 +782,8 @@ mod tests {
         );
         assert_eq!(p.channels[3].current, 0.0, "faulted drive gives no torque");
         assert_eq!("motor-stall".parse::<HardwareFault>(), Ok(HardwareFault::MotorStall));
-        assert!("melt".parse::<HardwareFault>().is_err());
+        let refused = "melt".parse::<HardwareFault>().unwrap_err();
+        assert!(refused.contains("'melt'") && refused.contains("cable-break"), "{refused}");
     }
 
     #[test]

@@ -456,17 +456,35 @@ mod tests {
         assert!(loaded > unloaded + 10.0, "{unloaded} -> {loaded}");
     }
 
+    /// Straight, joint 5's load pulls toward two of its cables: with cable 13 broken its
+    /// other two (14, 15) still balance it; with cable 14 broken the two left cannot (one
+    /// would have to push), and the joint is reported unheld; with two broken, likewise.
     #[test]
     fn a_broken_cable_carries_nothing_and_may_leave_its_joint_unheld() {
         let (chain, mut model, _) = setup();
         let q = [0.0; 10];
-        let mut broken = [false; 15];
-        broken[13] = true;
-        let t = model.solve(&chain, &q, &broken).unwrap();
-        assert_eq!(t.tension[13], 0.0);
-        assert!(t.tension.iter().all(|v| v.is_finite() && *v >= 0.0));
+        let broken = |cables: &[usize]| {
+            let mut mask = [false; 15];
+            cables.iter().for_each(|&r| mask[r] = true);
+            mask
+        };
         let intact = model.solve(&chain, &q, &[false; 15]).unwrap();
-        assert_ne!(t.tension[12], intact.tension[12], "the joint's other cables take the load");
+        assert!(intact.unheld_joints.is_empty());
+
+        let held = model.solve(&chain, &q, &broken(&[12])).unwrap();
+        assert!(held.unheld_joints.is_empty());
+        assert_eq!(held.tension[12], 0.0);
+        assert!(held.tension[13] > 0.0 && held.tension[14] > 0.0, "{:?}", &held.tension[12..]);
+        assert_ne!(held.tension[13], intact.tension[13], "the joint's other cables take the load");
+
+        for cables in [&[13][..], &[14], &[12, 13]] {
+            let t = model.solve(&chain, &q, &broken(cables)).unwrap();
+            assert_eq!(t.unheld_joints, vec![4], "cables {cables:?} broken");
+            assert!(cables.iter().all(|&r| t.tension[r] == 0.0));
+            assert!(t.tension.iter().all(|v| v.is_finite() && *v >= 0.0));
+            // The joints before it are held as before.
+            assert!(t.tension[..12].iter().all(|v| *v > 0.0));
+        }
     }
 
     #[test]

@@ -29,8 +29,10 @@ fn latency_benchmark_writes_a_complete_report() {
         for field in ["p50", "p90", "p99", "p999", "max", "count"] {
             assert!(c[figure][field].is_u64(), "{figure}.{field} missing: {c}");
         }
-        assert!(c[figure]["count"].as_u64().unwrap() > 0, "{figure} has no samples");
-        assert!(c[figure]["p50"].as_u64() <= c[figure]["max"].as_u64(), "{figure}: p50 above max");
+        // One sample a tick (or a ping) over the 1 s run at 1 kHz: a figure from a few
+        // stray samples would be no figure (real time here misses well under 1 %).
+        let count = c[figure]["count"].as_u64().unwrap();
+        assert!(count >= 800, "{figure} has {count} samples over 1 s at 1 kHz");
     }
     for stage in
         ["control_1_sample_to_servo", "control_2_servo_compute", "control_3_command_to_applied", "setpoint_2_ik_solve"]

@@ -20,10 +20,25 @@ fn report_of_a_missing_run_names_it() {
     assert!(err.contains(&missing.display().to_string()), "{err}");
 }
 
+/// A campaign filter that matches nothing must not pass by running nothing.
 #[test]
-fn recorder_and_campaign_binaries_answer_help() {
-    for bin in [env!("CARGO_BIN_EXE_cdhrm-record"), env!("CARGO_BIN_EXE_cdhrm-faults")] {
-        let out = Command::new(bin).arg("--help").output().unwrap();
-        assert!(out.status.success(), "{bin}");
-    }
+fn campaign_refuses_a_filter_that_matches_no_scenario() {
+    let out = Command::new(env!("CARGO_BIN_EXE_cdhrm-faults")).args(["--only", "no-such-scenario"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no-such-scenario") && err.contains("SIGKILL servo"), "{err}");
+}
+
+/// The recorder says which log it cannot create, and exits non-zero.
+#[test]
+fn recorder_names_the_log_it_cannot_create() {
+    let out = std::env::temp_dir().join(format!("cdhrm-no-such-dir-{}", std::process::id())).join("log.bin");
+    let status = Command::new(env!("CARGO_BIN_EXE_cdhrm-record"))
+        .args(["--domain", &format!("cdhrm-cli-record-{}", std::process::id()), "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_ne!(status.status.code(), Some(0));
+    let err = String::from_utf8_lossy(&status.stderr);
+    assert!(err.contains(&out.display().to_string()), "{err}");
 }

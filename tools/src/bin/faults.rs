@@ -29,6 +29,11 @@ fn main() -> ExitCode {
     let bin_dir = args.bin_dir.clone().unwrap_or_else(|| {
         std::env::current_exe().ok().and_then(|p| p.parent().map(|d| d.to_path_buf())).unwrap_or_default()
     });
+    if let Some(only) = args.only.as_ref().filter(|o| !faults::ALL.iter().any(|k| k.name().contains(o.as_str()))) {
+        let names: Vec<&str> = faults::ALL.iter().map(|k| k.name()).collect();
+        eprintln!("error: --only {only:?} matches no scenario (they are: {})", names.join(", "));
+        return ExitCode::from(2);
+    }
     let mut outcomes = Vec::new();
     for kind in faults::ALL {
         if args.only.as_ref().is_some_and(|o| !kind.name().contains(o.as_str())) {
