@@ -73,17 +73,22 @@ fn is_paper_odd(i: usize) -> bool {
     i.is_multiple_of(2)
 }
 
+/// The elementary rotations the written-out forms are checked against.
+#[cfg(test)]
 fn rot_z(s: f64, c: f64) -> Matrix3<f64> {
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
+#[cfg(test)]
 fn rot_y(s: f64, c: f64) -> Matrix3<f64> {
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
 /// d/da of rot_z(a).
+#[cfg(test)]
 fn drot_z(s: f64, c: f64) -> Matrix3<f64> {
     Matrix3::new(-s, -c, 0.0, c, -s, 0.0, 0.0, 0.0, 0.0)
 }
 /// d/db of rot_y(b).
+#[cfg(test)]
 fn drot_y(s: f64, c: f64) -> Matrix3<f64> {
     Matrix3::new(-s, 0.0, c, 0.0, 0.0, 0.0, -c, 0.0, -s)
 }
@@ -182,19 +187,28 @@ impl Chain {
 
     /// R_i of joint `i` (0-based) from its sines and cosines.
     fn local_rotation(i: usize, [sa, ca, sb, cb]: [f64; 4]) -> Matrix3<f64> {
+        // The products Rz(a)·Ry(b) and Ry(b)·Rz(a) written out (every FK evaluates them,
+        // the truth model several times a tick): the same values as the matrix product.
         if is_paper_odd(i) {
-            rot_z(sa, ca) * rot_y(sb, cb)
+            Matrix3::new(ca * cb, -sa, ca * sb, sa * cb, ca, sa * sb, -sb, 0.0, cb)
         } else {
-            rot_y(sb, cb) * rot_z(sa, ca)
+            Matrix3::new(cb * ca, -cb * sa, sb, sa, ca, 0.0, -sb * ca, sb * sa, cb)
         }
     }
 
     /// d R_i / d a and d R_i / d b.
     fn local_rotation_derivatives(i: usize, [sa, ca, sb, cb]: [f64; 4]) -> (Matrix3<f64>, Matrix3<f64>) {
+        // Written out as `local_rotation` is: (dRz·Ry, Rz·dRy) and (Ry·dRz, dRy·Rz).
         if is_paper_odd(i) {
-            (drot_z(sa, ca) * rot_y(sb, cb), rot_z(sa, ca) * drot_y(sb, cb))
+            (
+                Matrix3::new(-sa * cb, -ca, -sa * sb, ca * cb, -sa, ca * sb, 0.0, 0.0, 0.0),
+                Matrix3::new(-ca * sb, 0.0, ca * cb, -sa * sb, 0.0, sa * cb, -cb, 0.0, -sb),
+            )
         } else {
-            (rot_y(sb, cb) * drot_z(sa, ca), drot_y(sb, cb) * rot_z(sa, ca))
+            (
+                Matrix3::new(-cb * sa, -cb * ca, 0.0, ca, -sa, 0.0, sb * sa, sb * ca, 0.0),
+                Matrix3::new(-sb * ca, sb * sa, cb, 0.0, 0.0, 0.0, -cb * ca, cb * sa, -sb),
+            )
         }
     }
 
@@ -423,6 +437,20 @@ mod tests {
 
     fn prototype() -> Chain {
         Chain::new(&ArmConfig::default())
+    }
+
+    #[test]
+    fn written_out_local_rotations_and_derivatives_equal_the_products() {
+        for (a, b) in [(0.0_f64, 0.0_f64), (0.3, -0.2), (-0.31, 0.29), (1.2, -2.5)] {
+            let trig = [a.sin(), a.cos(), b.sin(), b.cos()];
+            let (sa, ca, sb, cb) = (trig[0], trig[1], trig[2], trig[3]);
+            assert_eq!(Chain::local_rotation(0, trig), rot_z(sa, ca) * rot_y(sb, cb));
+            assert_eq!(Chain::local_rotation(1, trig), rot_y(sb, cb) * rot_z(sa, ca));
+            let (da, db) = Chain::local_rotation_derivatives(0, trig);
+            assert_eq!((da, db), (drot_z(sa, ca) * rot_y(sb, cb), rot_z(sa, ca) * drot_y(sb, cb)));
+            let (da, db) = Chain::local_rotation_derivatives(1, trig);
+            assert_eq!((da, db), (rot_y(sb, cb) * drot_z(sa, ca), drot_y(sb, cb) * rot_z(sa, ca)));
+        }
     }
 
     #[test]

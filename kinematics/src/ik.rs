@@ -199,6 +199,8 @@ pub struct IkSolver {
     columns: Vec<Column>,
     q: Vec<f64>,
     trial: Vec<f64>,
+    /// Frames of the straight arm (q = 0), where every cold solve starts.
+    straight: Frames,
     /// A trial mended back onto the task (see `corrected_trial`).
     corrected: Vec<f64>,
     corrected_frames: Frames,
@@ -265,6 +267,7 @@ impl IkSolver {
     pub fn new(chain: Chain) -> Self {
         let n = chain.angle_count();
         Self {
+            straight: chain.frames(&vec![0.0; n]),
             frames: Frames::default(),
             trial_frames: Frames::default(),
             columns: vec![[0.0; MAX_ROWS]; n],
@@ -332,17 +335,14 @@ impl IkSolver {
         // The straight arm's own tip, where every stream starts, is the answer of a cold
         // solve there: the Jacobian is singular on it, so iterating would only creep.
         // (A warm seed on target still takes its posture step.)
-        let at_straight = cold.then(|| {
-            self.chain.frames_into(&self.q, &mut self.frames);
-            goal.error(&self.frames)
-        });
+        let at_straight = cold.then(|| goal.error(&self.straight));
         if let Some(at_seed) = at_straight.filter(|e| {
             e.position_m <= self.options.position_tolerance_m
                 && (goal.direction.is_none() || e.direction_rad <= self.options.direction_tolerance_rad)
         }) {
             return Ok(IkSolution {
                 angles: self.q.clone(),
-                position: self.frames.end().position,
+                position: self.straight.end().position,
                 position_error_m: at_seed.position_m,
                 direction_error_rad: at_seed.direction_rad,
                 reachable: true,
@@ -386,9 +386,10 @@ impl IkSolver {
             if best.1.merit < error.merit {
                 self.q = best.0;
                 error = best.1;
+                self.chain.frames_into(&self.q, &mut self.frames);
             }
         }
-        self.chain.frames_into(&self.q, &mut self.frames);
+        // `run` leaves `frames` at `q` (and so does a restart that kept the better one).
         let reachable = self.is_reachable(&goal, &error);
         Ok(IkSolution {
             angles: self.q.clone(),
