@@ -1,5 +1,5 @@
 //! Criterion timings of the kinematics for N = 5, 10, 20, 50 joints.
-//! Targets (N = 5): FK + all cables <= 1 µs; IK cold median <= 10 µs, warm <= 2 µs;
+//! Targets (N = 5): FK + all cables <= 1 µs; IK cold <= 4 µs (issue 10), warm <= 2 µs;
 //! N = 50: IK cold <= 1 ms. Run: `cargo bench -p cdhrm-kinematics --bench kinematics`.
 
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget};
