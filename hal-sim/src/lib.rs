@@ -215,10 +215,12 @@ impl Plant {
 /// runs L_r + run from its slider and is T_r·(L_r + run)/EA longer than unloaded, so a
 /// slider at x_r holds its arm-side displacement at d_r(q) = x_r + s_r, s_r the stretch
 /// beyond the one at the encoders' zero (a slider must take in the stretch as well).
-/// The tensions are the statics' least-tension distribution for the pose plus, per
-/// joint, an extra pretension e_i along its unit null vector (pulling a joint's three
+/// The tensions are, per joint, the statics' minimum-norm particular solution for the
+/// pose plus a pretension e_i along its unit null vector (pulling a joint's three
 /// cables alike bends nothing): three cables, two angles and one pretension per joint,
-/// three unknowns for three equations. Pulling all three sliders of a joint in raises
+/// three unknowns for three equations. (Measured from the least-tension distribution
+/// instead, e_i had a kink wherever that distribution's minimum cable switched, and the
+/// Newton iteration could fail across it: at N = 24 one tick ended 1.2e-6 m off.) Pulling all three sliders of a joint in raises
 /// its pretension (EA/(L + run) ≈ 80 N per mm), paying them out lowers it, down to a
 /// slack cable. Each update solves the 3N equations x_r − d_r(q) + s_r(q, e) = 0 by a
 /// Newton iteration warm-started from the last tick (see `solve_compatibility`), with
@@ -247,8 +249,10 @@ pub struct Arm {
     /// Each cable's arm-side displacement, slider plus stretch, m (a broken cable's:
     /// what the pose gives).
     pub arm_side: Vec<f64>,
-    /// Per joint, the pretension beyond the least-tension distribution, N.
-    pub extra_pretension: Vec<f64>,
+    /// Per joint, its pretension: its tensions' coordinate along its unit null vector, N
+    /// (`TensionModel::solve_absolute`; an unknown of the compatibility solve, smooth in
+    /// the pose where the least-tension distribution's minimum cable switches).
+    pub pretension: Vec<f64>,
     /// Largest |x − d(q) + s| over the taut, intact cables after the update's solve, m.
     pub compatibility_residual_m: f64,
     /// Residual evaluations so far (each an FK and a statics solve): the truth model's cost.
@@ -267,6 +271,9 @@ pub struct Arm {
     /// How the solved state [angles, pretensions] changed over the last update.
     last_change: Vec<f64>,
     previous_middles: Option<Vec<nalgebra::Vector3<f64>>>,
+    /// Each link middle's speed across its axis over the last update, m/s: the drag's
+    /// magnitude factor for the next one (see `update_drag`).
+    previous_speeds: Vec<f64>,
 }
 
 /// The compatibility solve stops when every taut cable agrees to this, m.
@@ -331,7 +338,7 @@ impl Arm {
             tension: vec![0.0; cables],
             stretch: vec![0.0; cables],
             arm_side: vec![0.0; cables],
-            extra_pretension: vec![0.0; chain.joints()],
+            pretension: vec![0.0; chain.joints()],
             compatibility_residual_m: 0.0,
             residual_evaluations: 0,
             jacobian_refreshes: 0,
@@ -343,6 +350,7 @@ impl Arm {
             dt: 0.0,
             last_change: Vec::new(),
             previous_middles: None,
+            previous_speeds: Vec::new(),
             chain,
         };
         // The encoders were zeroed on the arm at rest, straight and pretensioned (with
@@ -356,6 +364,8 @@ impl Arm {
                 &t.tension,
                 &mut arm.lengths,
             );
+            // The solve starts from the least-tension distribution.
+            arm.pretension = t.null_coordinates();
             arm.tension = t.tension;
         }
         arm.position = arm.frames.end().position.into();
@@ -389,7 +399,19 @@ impl Arm {
             g.step(gripper_close, self.frames.end().position, dt);
         }
 
-        self.previous_middles = Some(cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames));
+        let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
+        self.previous_speeds = match self.previous_middles.as_ref().filter(|_| dt > 0.0) {
+            Some(before) => middles
+                .iter()
+                .zip(before)
+                .enumerate()
+                .map(|(j, (now, was))| {
+                    cdhrm_kinematics::statics::across_link(&self.frames, j, &((now - was) / dt)).norm()
+                })
+                .collect(),
+            None => Vec::new(),
+        };
+        self.previous_middles = Some(middles);
         Ok(())
     }
 
@@ -408,7 +430,7 @@ impl Arm {
         // Start from the last state moved on by its last change (the arm keeps its
         // speed over a tick): the drag, taken at the pose solved for, then starts near
         // its value instead of at zero.
-        let mut state: Vec<f64> = self.angles.iter().chain(&self.extra_pretension).copied().collect();
+        let mut state: Vec<f64> = self.angles.iter().chain(&self.pretension).copied().collect();
         for (s, d) in state.iter_mut().zip(&self.last_change) {
             *s += d;
         }
@@ -493,7 +515,7 @@ impl Arm {
             *c += now - start;
         }
         self.angles.copy_from_slice(&state[..angles]);
-        self.extra_pretension.copy_from_slice(&state[angles..]);
+        self.pretension.copy_from_slice(&state[angles..]);
         self.compatibility_residual_m = max_abs(&residual);
         self.slack_cables = 0;
         for r in 0..self.tension.len() {
@@ -507,25 +529,34 @@ impl Arm {
     }
 
     /// Water drag on each link's middle at the pose in `frames`, against the middle's
-    /// velocity since the last update across the link's axis: ½ρC_dA|v|v. It is taken at
-    /// the pose being solved for (implicitly): a drag from the last tick's motion fed
-    /// back through the cables' compliance (a newton on a link moves a long arm's tip by
-    /// millimetres) and oscillated from tick to tick, growing, on long arms.
+    /// velocity since the last update across the link's axis: ½ρC_dA·|v₀|·v, with v
+    /// taken at the pose being solved for (implicitly) and |v₀| the speed of the last
+    /// update (semi-implicit, the drag linear in v).
+    /// - Implicit in v: a drag from the last tick's motion fed back through the cables'
+    ///   compliance (a newton on a link moves a long arm's tip by millimetres) and
+    ///   oscillated from tick to tick, growing, on long arms.
+    /// - Linear in v: the fully implicit |v|·v is not smooth where a link starts to move,
+    ///   and the compatibility solve's finite-difference Jacobian (1e-7 rad moves a
+    ///   4 m arm's far middles by 0.4 mm/s over a tick, as much as their speed) was
+    ///   wrong there: at N = 32 the solve needed hundreds of residual evaluations a
+    ///   tick and then failed. |v| changes little from one tick to the next.
     fn update_drag(&mut self) {
         let Some(before) = self.previous_middles.as_ref().filter(|_| self.dt > 0.0) else {
             self.drag.clear();
             return;
         };
         let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
-        let m = &self.mechanics;
-        let area = m.link_diameter_m * self.chain.tube_length();
-        self.drag.clear();
-        for (j, (now, was)) in middles.iter().zip(before).enumerate() {
-            let axis = self.frames.rotation[j + 1].column(0).into_owned();
-            let v = (now - was) / self.dt;
-            let across = v - axis * axis.dot(&v);
-            self.drag.push(-0.5 * m.fluid_density_kg_m3 * m.drag_coefficient * area * across.norm() * across);
-        }
+        let drag: Vec<_> = middles
+            .iter()
+            .zip(before)
+            .enumerate()
+            .map(|(j, (now, was))| {
+                let speed = self.previous_speeds.get(j).copied().unwrap_or(0.0);
+                let v = (now - was) / self.dt;
+                cdhrm_kinematics::statics::link_drag(&self.mechanics, &self.chain, &self.frames, j, &v, Some(speed))
+            })
+            .collect();
+        self.drag = drag;
     }
 
     /// Metres of stretch per newton of cable r at the current lengths.
@@ -533,7 +564,7 @@ impl Arm {
         (self.lengths[r] + self.mechanics.cable_run_m) / self.mechanics.cable_axial_stiffness_n
     }
 
-    /// The equations' residuals (m) at `state` = [angles, extra pretensions], leaving
+    /// The equations' residuals (m) at `state` = [angles, pretensions], leaving
     /// `frames`, `lengths` and `displacement` at that pose.
     fn residual_at(
         &mut self,
@@ -547,7 +578,7 @@ impl Arm {
         self.residual_evaluations += 1;
         self.chain.frames_into(q, &mut self.frames);
         self.update_drag();
-        let t = self.tensions.solve_pretensioned(&self.chain, &self.frames, broken, &self.drag, extra)?;
+        let t = self.tensions.solve_absolute(&self.chain, &self.frames, broken, &self.drag, extra)?;
         self.chain.cable_lengths_and_displacements_from(&self.frames, &mut self.lengths, &mut self.displacement);
         for r in 0..x.len() {
             let c = self.compliance(r);

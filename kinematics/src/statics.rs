@@ -51,7 +51,23 @@ pub struct Tensions {
     pub null: Vec<[f64; 3]>,
 }
 
+/// How a joint's pretension is given (see [`TensionModel::solve_absolute`]).
+#[derive(Debug, Clone, Copy)]
+enum Pretension<'a> {
+    /// Beyond the least-tension distribution.
+    Extra(&'a [f64]),
+    /// As the null coordinate of the joint's tensions.
+    Absolute(&'a [f64]),
+}
+
 impl Tensions {
+    /// Per joint, its tensions' coordinate along its unit null vector (the input of
+    /// [`TensionModel::solve_absolute`] that gives these tensions); 0 for a joint with a
+    /// broken cable.
+    pub fn null_coordinates(&self) -> Vec<f64> {
+        self.null.iter().enumerate().map(|(i, n)| (0..3).map(|k| self.tension[3 * i + k] * n[k]).sum()).collect()
+    }
+
     /// The tightest cable: (cable index, tension).
     pub fn max(&self) -> (usize, f64) {
         self.tension.iter().copied().enumerate().fold((0, f64::MIN), |a, b| if b.1 > a.1 { b } else { a })
@@ -124,7 +140,6 @@ impl TensionModel {
     /// `extra[i]`·n̂ᵢ beyond the least-tension distribution (n̂ᵢ its unit null vector;
     /// negative lowers them, and a cable may then go below the minimum or below zero:
     /// the caller decides). An empty `extra` is the least-tension distribution.
-    #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
     pub fn solve_pretensioned(
         &mut self,
         chain: &Chain,
@@ -132,6 +147,35 @@ impl TensionModel {
         broken: &[bool],
         link_forces: &[Vector3<f64>],
         extra: &[f64],
+    ) -> Result<Tensions, StaticsError> {
+        self.solve_pretension(chain, frames, broken, link_forces, Pretension::Extra(extra))
+    }
+
+    /// As [`TensionModel::solve_pretensioned`], with joint i's tensions the minimum-norm
+    /// particular solution plus `coordinates[i]`·n̂ᵢ: its pretension as a coordinate of
+    /// its own (`Tensions::null_coordinates` reads it off any distribution). Unlike the
+    /// least-tension distribution's, whose minimum cable switches as the pose moves (a
+    /// kink in the tensions), the result is smooth in the pose: what the simulator's
+    /// compatibility solve needs of its unknowns.
+    pub fn solve_absolute(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        broken: &[bool],
+        link_forces: &[Vector3<f64>],
+        coordinates: &[f64],
+    ) -> Result<Tensions, StaticsError> {
+        self.solve_pretension(chain, frames, broken, link_forces, Pretension::Absolute(coordinates))
+    }
+
+    #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
+    fn solve_pretension(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        broken: &[bool],
+        link_forces: &[Vector3<f64>],
+        pretension: Pretension,
     ) -> Result<Tensions, StaticsError> {
         let finite = frames.trig.iter().flatten().chain(self.link_load.iter()).chain(self.payload_load.iter());
         if !finite.into_iter().all(|v| v.is_finite()) {
@@ -159,7 +203,14 @@ impl TensionModel {
             if intact.len() == 3 {
                 let (t, unit) = distribute(own.map(|r| Vector2::new(jac(r, ma), jac(r, mb))), need, self.min_tension)
                     .ok_or(StaticsError::NoPositiveDistribution { joint: i })?;
-                let more = extra.get(i).copied().unwrap_or(0.0);
+                // t is the particular solution plus λ·null (the particular one is
+                // orthogonal to it), so t·n̂ is its null coordinate.
+                let more = match pretension {
+                    Pretension::Extra(extra) => extra.get(i).copied().unwrap_or(0.0),
+                    Pretension::Absolute(coordinates) => {
+                        coordinates.get(i).copied().unwrap_or(0.0) - (0..3).map(|k| t[k] * unit[k]).sum::<f64>()
+                    }
+                };
                 for (k, &r) in own.iter().enumerate() {
                     tension[r] = t[k] + more * unit[k];
                 }
@@ -235,6 +286,29 @@ pub fn link_middles(chain: &Chain, frames: &Frames) -> Vec<Vector3<f64>> {
     (0..chain.joints()).map(|j| frames.centre[j] + frames.rotation[j + 1].column(0) * link_middle(chain)).collect()
 }
 
+/// Water drag on link j's middle moving at `velocity` (m/s), with the pose in `frames`:
+/// ½ρC_dA·speed·v⊥ against the motion across the link's axis (A its diameter times its
+/// tube length). `speed` is |v⊥| for the drag of a known motion (the solver's, from
+/// its desired poses), or the last tick's |v⊥| for hal-sim's semi-implicit form.
+pub fn link_drag(
+    m: &MechanicsConfig,
+    chain: &Chain,
+    frames: &Frames,
+    j: usize,
+    velocity: &Vector3<f64>,
+    speed: Option<f64>,
+) -> Vector3<f64> {
+    let across = across_link(frames, j, velocity);
+    let area = m.link_diameter_m * chain.tube_length();
+    -0.5 * m.fluid_density_kg_m3 * m.drag_coefficient * area * speed.unwrap_or_else(|| across.norm()) * across
+}
+
+/// The part of `v` across link j's axis in `frames`.
+pub fn across_link(frames: &Frames, j: usize, v: &Vector3<f64>) -> Vector3<f64> {
+    let axis = frames.rotation[j + 1].column(0).into_owned();
+    v - axis * axis.dot(v)
+}
+
 /// Distance from a joint centre to the middle of the link after it: D + H/2.
 fn link_middle(chain: &Chain) -> f64 {
     chain.joint_offset() + chain.tube_length() / 2.0
@@ -305,14 +379,20 @@ impl StretchModel {
             last_stretch: Vec::new(),
         };
         let straight = chain.frames(&vec![0.0; chain.angle_count()]);
-        model.at_zero = model.total(chain, &straight, false)?;
+        model.at_zero = model.total(chain, &straight, false, &[])?;
         Ok(model)
     }
 
-    fn total(&mut self, chain: &Chain, frames: &Frames, holding_object: bool) -> Result<Vec<f64>, StaticsError> {
+    fn total(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        holding_object: bool,
+        link_forces: &[Vector3<f64>],
+    ) -> Result<Vec<f64>, StaticsError> {
         self.tensions.set_payload_load(if holding_object { self.with_object } else { self.payload });
         self.intact.resize(chain.cable_count(), false);
-        let t = self.tensions.solve_in(chain, frames, &self.intact, &[])?;
+        let t = self.tensions.solve_in(chain, frames, &self.intact, link_forces)?;
         Ok(stretch(chain, frames, &self.mechanics, &t.tension, &mut self.lengths))
     }
 
@@ -323,7 +403,7 @@ impl StretchModel {
         }
         let mut frames = std::mem::take(&mut self.frames);
         chain.frames_into(q, &mut frames);
-        let s = self.relative_in(chain, &frames, holding_object);
+        let s = self.relative_in(chain, &frames, holding_object, &[]);
         self.frames = frames;
         s
     }
@@ -371,8 +451,9 @@ impl StretchModel {
         chain: &Chain,
         frames: &Frames,
         holding_object: bool,
+        link_forces: &[Vector3<f64>],
     ) -> Result<Vec<f64>, StaticsError> {
-        let mut s = self.total(chain, frames, holding_object)?;
+        let mut s = self.total(chain, frames, holding_object, link_forces)?;
         for (v, z) in s.iter_mut().zip(&self.at_zero) {
             *v -= z;
         }

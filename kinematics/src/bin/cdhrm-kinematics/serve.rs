@@ -223,6 +223,11 @@ struct Converter {
     stretch: Option<StretchModel>,
     /// The object's load as the stretch compensation counts it (0 to 1), in task time.
     held: HeldLoad,
+    /// The link middles of the last DRAG_WINDOW setpoints' poses, with their ticks: the
+    /// desired motion whose water drag the stretch compensation counts.
+    previous_middles: std::collections::VecDeque<(u64, Vec<Vector3<f64>>)>,
+    mechanics: cdhrm_shared::config::MechanicsConfig,
+    dt: f64,
 }
 
 /// How much of the object's load the stretch compensation counts, from the gripper
@@ -238,6 +243,9 @@ struct HeldLoad {
     close_ticks: i64,
     step_per_tick: f64,
 }
+
+/// Setpoints over which the solver takes the desired motion's velocity for its drag.
+const DRAG_WINDOW: usize = 20;
 
 /// Time over which the compensation takes the object's load in or out, s.
 const HOLD_RAMP_S: f64 = 0.1;
@@ -288,6 +296,9 @@ impl Converter {
             max_step_m_per_tick: config.hardware.cable_rate_limit_m_s() * config.clock.period_s(),
             stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(chain, config).ok()).flatten(),
             held: HeldLoad::new(config),
+            previous_middles: std::collections::VecDeque::with_capacity(DRAG_WINDOW + 1),
+            mechanics: config.mechanics.clone(),
+            dt: config.clock.period_s(),
         }
     }
 
@@ -326,12 +337,31 @@ impl Converter {
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
         let elapsed = self.previous.as_ref().map_or(1, |(tick, _)| task.tick.saturating_sub(*tick));
         let held = self.held.advance(task.gripper != 0, elapsed);
+        // The water drag of the desired motion loads the cables as the plant's drag does:
+        // left out, its stretch bent a long arm off its path (N = 16 "ZJU": 453 µm RMS
+        // at the end-effector, 92 µm with it).
+        let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
+        // The velocity is taken over the last DRAG_WINDOW setpoints: a kink in the joint
+        // path steps the velocity, and a drag taken over one tick turned that into a step
+        // of the setpoint (N = 16: a cable's rate reversed by 9 mm/s in a tick, 4.1 A).
+        let drag: Vec<Vector3<f64>> = match self.previous_middles.front() {
+            Some((tick, before)) if task.tick > *tick => {
+                let span = (task.tick - tick) as f64 * self.dt;
+                (0..middles.len())
+                    .map(|j| {
+                        let v = (middles[j] - before[j]) / span;
+                        cdhrm_kinematics::statics::link_drag(&self.mechanics, &self.chain, &self.frames, j, &v, None)
+                    })
+                    .collect()
+            }
+            _ => Vec::new(),
+        };
         if let Some(model) = &mut self.stretch {
             // The slider must take in the stretch as well (or pay out what it loses);
             // stretch is linear in the load, so a share of the object's is a blend (both
             // statics solved only during the 0.1 s ramp).
             let mut stretch =
-                |holding| model.relative_in(&self.chain, &self.frames, holding).map_err(|e| e.to_string());
+                |holding| model.relative_in(&self.chain, &self.frames, holding, &drag).map_err(|e| e.to_string());
             let stretch = if held <= 0.0 {
                 stretch(false)?
             } else if held >= 1.0 {
@@ -376,6 +406,10 @@ impl Converter {
         }
         self.previous_angles = Some(solution.angles);
         self.previous = Some((task.tick, sp.displacement[..cables].to_vec()));
+        if self.previous_middles.len() == DRAG_WINDOW {
+            self.previous_middles.pop_front();
+        }
+        self.previous_middles.push_back((task.tick, middles));
         sp.solve_ns = monotonic_ns().saturating_sub(received_ns);
         Ok(sp)
     }
