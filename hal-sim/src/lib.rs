@@ -215,12 +215,10 @@ impl Plant {
 /// runs L_r + run from its slider and is T_r·(L_r + run)/EA longer than unloaded, so a
 /// slider at x_r holds its arm-side displacement at d_r(q) = x_r + s_r, s_r the stretch
 /// beyond the one at the encoders' zero (a slider must take in the stretch as well).
-/// The tensions are, per joint, the statics' minimum-norm particular solution for the
-/// pose plus a pretension e_i along its unit null vector (pulling a joint's three
+/// The tensions are the statics' least-tension distribution for the pose plus, per
+/// joint, an extra pretension e_i along its unit null vector (pulling a joint's three
 /// cables alike bends nothing): three cables, two angles and one pretension per joint,
-/// three unknowns for three equations. (Measured from the least-tension distribution
-/// instead, e_i had a kink wherever that distribution's minimum cable switched, and the
-/// Newton iteration could fail across it: at N = 24 one tick ended 1.2e-6 m off.) Pulling all three sliders of a joint in raises
+/// three unknowns for three equations. Pulling all three sliders of a joint in raises
 /// its pretension (EA/(L + run) ≈ 80 N per mm), paying them out lowers it, down to a
 /// slack cable. Each update solves the 3N equations x_r − d_r(q) + s_r(q, e) = 0 by a
 /// Newton iteration warm-started from the last tick (see `solve_compatibility`), with
@@ -249,10 +247,8 @@ pub struct Arm {
     /// Each cable's arm-side displacement, slider plus stretch, m (a broken cable's:
     /// what the pose gives).
     pub arm_side: Vec<f64>,
-    /// Per joint, its pretension: its tensions' coordinate along its unit null vector, N
-    /// (`TensionModel::solve_absolute`; an unknown of the compatibility solve, smooth in
-    /// the pose where the least-tension distribution's minimum cable switches).
-    pub pretension: Vec<f64>,
+    /// Per joint, the pretension beyond the least-tension distribution, N.
+    pub extra_pretension: Vec<f64>,
     /// Largest |x − d(q) + s| over the taut, intact cables after the update's solve, m.
     pub compatibility_residual_m: f64,
     /// Residual evaluations so far (each an FK and a statics solve): the truth model's cost.
@@ -338,7 +334,7 @@ impl Arm {
             tension: vec![0.0; cables],
             stretch: vec![0.0; cables],
             arm_side: vec![0.0; cables],
-            pretension: vec![0.0; chain.joints()],
+            extra_pretension: vec![0.0; chain.joints()],
             compatibility_residual_m: 0.0,
             residual_evaluations: 0,
             jacobian_refreshes: 0,
@@ -364,8 +360,6 @@ impl Arm {
                 &t.tension,
                 &mut arm.lengths,
             );
-            // The solve starts from the least-tension distribution.
-            arm.pretension = t.null_coordinates();
             arm.tension = t.tension;
         }
         arm.position = arm.frames.end().position.into();
@@ -430,7 +424,7 @@ impl Arm {
         // Start from the last state moved on by its last change (the arm keeps its
         // speed over a tick): the drag, taken at the pose solved for, then starts near
         // its value instead of at zero.
-        let mut state: Vec<f64> = self.angles.iter().chain(&self.pretension).copied().collect();
+        let mut state: Vec<f64> = self.angles.iter().chain(&self.extra_pretension).copied().collect();
         for (s, d) in state.iter_mut().zip(&self.last_change) {
             *s += d;
         }
@@ -515,7 +509,7 @@ impl Arm {
             *c += now - start;
         }
         self.angles.copy_from_slice(&state[..angles]);
-        self.pretension.copy_from_slice(&state[angles..]);
+        self.extra_pretension.copy_from_slice(&state[angles..]);
         self.compatibility_residual_m = max_abs(&residual);
         self.slack_cables = 0;
         for r in 0..self.tension.len() {
@@ -564,7 +558,7 @@ impl Arm {
         (self.lengths[r] + self.mechanics.cable_run_m) / self.mechanics.cable_axial_stiffness_n
     }
 
-    /// The equations' residuals (m) at `state` = [angles, pretensions], leaving
+    /// The equations' residuals (m) at `state` = [angles, extra pretensions], leaving
     /// `frames`, `lengths` and `displacement` at that pose.
     fn residual_at(
         &mut self,
@@ -578,7 +572,7 @@ impl Arm {
         self.residual_evaluations += 1;
         self.chain.frames_into(q, &mut self.frames);
         self.update_drag();
-        let t = self.tensions.solve_absolute(&self.chain, &self.frames, broken, &self.drag, extra)?;
+        let t = self.tensions.solve_pretensioned(&self.chain, &self.frames, broken, &self.drag, extra)?;
         self.chain.cable_lengths_and_displacements_from(&self.frames, &mut self.lengths, &mut self.displacement);
         for r in 0..x.len() {
             let c = self.compliance(r);

@@ -51,23 +51,7 @@ pub struct Tensions {
     pub null: Vec<[f64; 3]>,
 }
 
-/// How a joint's pretension is given (see [`TensionModel::solve_absolute`]).
-#[derive(Debug, Clone, Copy)]
-enum Pretension<'a> {
-    /// Beyond the least-tension distribution.
-    Extra(&'a [f64]),
-    /// As the null coordinate of the joint's tensions.
-    Absolute(&'a [f64]),
-}
-
 impl Tensions {
-    /// Per joint, its tensions' coordinate along its unit null vector (the input of
-    /// [`TensionModel::solve_absolute`] that gives these tensions); 0 for a joint with a
-    /// broken cable.
-    pub fn null_coordinates(&self) -> Vec<f64> {
-        self.null.iter().enumerate().map(|(i, n)| (0..3).map(|k| self.tension[3 * i + k] * n[k]).sum()).collect()
-    }
-
     /// The tightest cable: (cable index, tension).
     pub fn max(&self) -> (usize, f64) {
         self.tension.iter().copied().enumerate().fold((0, f64::MIN), |a, b| if b.1 > a.1 { b } else { a })
@@ -140,6 +124,7 @@ impl TensionModel {
     /// `extra[i]`·n̂ᵢ beyond the least-tension distribution (n̂ᵢ its unit null vector;
     /// negative lowers them, and a cable may then go below the minimum or below zero:
     /// the caller decides). An empty `extra` is the least-tension distribution.
+    #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
     pub fn solve_pretensioned(
         &mut self,
         chain: &Chain,
@@ -147,35 +132,6 @@ impl TensionModel {
         broken: &[bool],
         link_forces: &[Vector3<f64>],
         extra: &[f64],
-    ) -> Result<Tensions, StaticsError> {
-        self.solve_pretension(chain, frames, broken, link_forces, Pretension::Extra(extra))
-    }
-
-    /// As [`TensionModel::solve_pretensioned`], with joint i's tensions the minimum-norm
-    /// particular solution plus `coordinates[i]`·n̂ᵢ: its pretension as a coordinate of
-    /// its own (`Tensions::null_coordinates` reads it off any distribution). Unlike the
-    /// least-tension distribution's, whose minimum cable switches as the pose moves (a
-    /// kink in the tensions), the result is smooth in the pose: what the simulator's
-    /// compatibility solve needs of its unknowns.
-    pub fn solve_absolute(
-        &mut self,
-        chain: &Chain,
-        frames: &Frames,
-        broken: &[bool],
-        link_forces: &[Vector3<f64>],
-        coordinates: &[f64],
-    ) -> Result<Tensions, StaticsError> {
-        self.solve_pretension(chain, frames, broken, link_forces, Pretension::Absolute(coordinates))
-    }
-
-    #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
-    fn solve_pretension(
-        &mut self,
-        chain: &Chain,
-        frames: &Frames,
-        broken: &[bool],
-        link_forces: &[Vector3<f64>],
-        pretension: Pretension,
     ) -> Result<Tensions, StaticsError> {
         let finite = frames.trig.iter().flatten().chain(self.link_load.iter()).chain(self.payload_load.iter());
         if !finite.into_iter().all(|v| v.is_finite()) {
@@ -203,14 +159,7 @@ impl TensionModel {
             if intact.len() == 3 {
                 let (t, unit) = distribute(own.map(|r| Vector2::new(jac(r, ma), jac(r, mb))), need, self.min_tension)
                     .ok_or(StaticsError::NoPositiveDistribution { joint: i })?;
-                // t is the particular solution plus λ·null (the particular one is
-                // orthogonal to it), so t·n̂ is its null coordinate.
-                let more = match pretension {
-                    Pretension::Extra(extra) => extra.get(i).copied().unwrap_or(0.0),
-                    Pretension::Absolute(coordinates) => {
-                        coordinates.get(i).copied().unwrap_or(0.0) - (0..3).map(|k| t[k] * unit[k]).sum::<f64>()
-                    }
-                };
+                let more = extra.get(i).copied().unwrap_or(0.0);
                 for (k, &r) in own.iter().enumerate() {
                     tension[r] = t[k] + more * unit[k];
                 }
