@@ -653,20 +653,23 @@ impl IkSolver {
     /// The posture objective Σ ½q² + margin·h²·(−ln(1 − u²)) at `q` (see
     /// [`IkOptions::limit_margin`]; u the angle's place between its limits, h their half-width).
     fn posture_objective(&self, q: &[f64]) -> f64 {
-        let margin = self.options.limit_margin;
         (0..q.len())
             .map(|m| {
-                let (lo, hi) = self.chain.angle_bounds(m);
-                let (centre, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
-                let barrier = if margin <= 0.0 || half <= 0.0 {
-                    0.0
-                } else {
-                    let u = ((q[m] - centre) / half).clamp(-1.0 + 1e-9, 1.0 - 1e-9);
-                    -margin * half * half * (1.0 - u * u).ln()
-                };
+                let barrier = self
+                    .limit_place(m, q[m])
+                    .map_or(0.0, |(u, half)| -self.options.limit_margin * half * half * (1.0 - u * u).ln());
                 0.5 * q[m] * q[m] + barrier
             })
             .sum()
+    }
+
+    /// Angle m's place u ∈ (−1, 1) between its limits at value `q`, with their
+    /// half-width h: the barrier's coordinate. None without a barrier.
+    fn limit_place(&self, m: usize, q: f64) -> Option<(f64, f64)> {
+        let (lo, hi) = self.chain.angle_bounds(m);
+        let (centre, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+        (self.options.limit_margin > 0.0 && half > 0.0)
+            .then(|| (((q - centre) / half).clamp(-1.0 + 1e-9, 1.0 - 1e-9), half))
     }
 
     /// The posture objective's gradient and inverse curvature at the current angles
@@ -674,15 +677,12 @@ impl IkSolver {
     fn update_posture_terms(&mut self) {
         let margin = self.options.limit_margin;
         for m in 0..self.q.len() {
-            let (lo, hi) = self.chain.angle_bounds(m);
-            let (centre, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
             let q = self.q[m];
-            if margin <= 0.0 || half <= 0.0 {
+            let Some((u, half)) = self.limit_place(m, q) else {
                 self.posture_gradient[m] = q;
                 self.inverse_curvature[m] = 1.0;
                 continue;
-            }
-            let u = ((q - centre) / half).clamp(-1.0 + 1e-9, 1.0 - 1e-9);
+            };
             let room = 1.0 - u * u;
             self.posture_gradient[m] = q + margin * half * 2.0 * u / room;
             self.inverse_curvature[m] = 1.0 / (1.0 + margin * 2.0 * (1.0 + u * u) / (room * room));

@@ -189,15 +189,15 @@ pub fn run_undisturbed(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
 
 /// What a launcher exit code means.
 fn final_state(code: Option<i32>) -> String {
-    match code.map(|c| (c, Exit::from_code(c))) {
-        Some((_, Some(Exit::Done))) => "completed".into(),
-        Some((_, Some(Exit::BadConfig))) => "refused: bad config, nothing started".into(),
-        Some((_, Some(Exit::Refused))) => "refused: trajectory, nothing started".into(),
-        Some((_, Some(Exit::ProcessFailed))) => "stopped: process failed".into(),
-        Some((_, Some(Exit::Faults))) => "safe stop: fault named".into(),
-        Some((_, Some(Exit::Recovered))) => "completed after restarts".into(),
-        Some((c, _)) => format!("exit {c}"),
-        None => "killed".into(),
+    let Some(code) = code else { return "killed".into() };
+    match Exit::from_code(code) {
+        Some(Exit::Done) => "completed".into(),
+        Some(Exit::BadConfig) => "refused: bad config, nothing started".into(),
+        Some(Exit::Refused) => "refused: trajectory, nothing started".into(),
+        Some(Exit::ProcessFailed) => "stopped: process failed".into(),
+        Some(Exit::Faults) => "safe stop: fault named".into(),
+        Some(Exit::Recovered) => "completed after restarts".into(),
+        _ => format!("exit {code}"),
     }
 }
 

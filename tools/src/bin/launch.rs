@@ -107,8 +107,6 @@ fn parse_injection(text: &str) -> Result<Injection, String> {
 
 /// How to start one process.
 struct Spec {
-    name: &'static str,
-    binary: &'static str,
     kind: ProcessKind,
     argv: Vec<String>,
 }
@@ -165,9 +163,9 @@ impl Supervisor {
                 _ => {}
             }
         }
-        let log = self.run_dir.join(format!("{}{suffix}.log", spec.name));
+        let log = self.run_dir.join(format!("{}{suffix}.log", spec.kind.name()));
         let stderr = std::fs::File::create(&log).map(Stdio::from).unwrap_or(Stdio::inherit());
-        let child = Command::new(self.bin_dir.join(spec.binary))
+        let child = Command::new(self.bin_dir.join(spec.kind.binary()))
             .args(&argv)
             .stdout(Stdio::null())
             .stderr(stderr)
@@ -175,8 +173,8 @@ impl Supervisor {
             // then stops the children in order.
             .process_group(0)
             .spawn()
-            .map_err(|e| format!("cannot start {}: {e}", spec.name))?;
-        let mut p = Proc { name: spec.name, kind: spec.kind, child };
+            .map_err(|e| format!("cannot start {}: {e}", spec.kind.name()))?;
+        let mut p = Proc { kind: spec.kind, child };
         wait_ready(node, health, &mut p).map_err(|e| format!("{e} (see {})", log.display()))?;
         Ok(p)
     }
@@ -188,15 +186,15 @@ impl Supervisor {
         node: &cdhrm_shared::transport::Node<cdhrm_shared::transport::ipc::Service>,
         health: &Inbox<Health>,
     ) -> Result<Proc, String> {
-        let n = self.restarts.entry(spec.name).or_insert(0);
+        let n = self.restarts.entry(spec.kind.name()).or_insert(0);
         *n += 1;
         let n = *n;
         if n > MAX_RESTARTS {
-            return Err(format!("{} died {n} times: giving up", spec.name));
+            return Err(format!("{} died {n} times: giving up", spec.kind.name()));
         }
         let p = self.start(spec, node, health, Some(n))?;
         let detail = if spec.kind == ProcessKind::Servo { "restarted with --rearm" } else { "restarted" };
-        self.event(tick, spec.name, "restarted", &format!("{detail} (pid {})", p.child.id()));
+        self.event(tick, spec.kind.name(), "restarted", &format!("{detail} (pid {})", p.child.id()));
         Ok(p)
     }
 
@@ -216,7 +214,6 @@ const READY_TIMEOUT: Duration = Duration::from_secs(20);
 const STOP_TIMEOUT: Duration = Duration::from_secs(10);
 
 struct Proc {
-    name: &'static str,
     kind: ProcessKind,
     child: Child,
 }
@@ -436,36 +433,11 @@ fn run(args: &Args) -> Exit {
     let mut planner_args = common(args.lockstep);
     planner_args.append(&mut task_args);
     let specs: Vec<Spec> = vec![
-        Spec {
-            name: ProcessKind::Recorder.name(),
-            binary: ProcessKind::Recorder.binary(),
-            kind: ProcessKind::Recorder,
-            argv: log_arg,
-        },
-        Spec {
-            name: ProcessKind::HalSim.name(),
-            binary: ProcessKind::HalSim.binary(),
-            kind: ProcessKind::HalSim,
-            argv: hal_args,
-        },
-        Spec {
-            name: ProcessKind::Servo.name(),
-            binary: ProcessKind::Servo.binary(),
-            kind: ProcessKind::Servo,
-            argv: servo_args,
-        },
-        Spec {
-            name: ProcessKind::Kinematics.name(),
-            binary: ProcessKind::Kinematics.binary(),
-            kind: ProcessKind::Kinematics,
-            argv: kin_args,
-        },
-        Spec {
-            name: ProcessKind::Planner.name(),
-            binary: ProcessKind::Planner.binary(),
-            kind: ProcessKind::Planner,
-            argv: planner_args,
-        },
+        Spec { kind: ProcessKind::Recorder, argv: log_arg },
+        Spec { kind: ProcessKind::HalSim, argv: hal_args },
+        Spec { kind: ProcessKind::Servo, argv: servo_args },
+        Spec { kind: ProcessKind::Kinematics, argv: kin_args },
+        Spec { kind: ProcessKind::Planner, argv: planner_args },
     ];
     let feedback = match Inbox::<SensorFeedback>::sparse(&node, &domain, Topic::SensorFeedback) {
         Ok(f) => f,
@@ -489,7 +461,7 @@ fn run(args: &Args) -> Exit {
                 break;
             }
         }
-        info!("{} ready", spec.name);
+        info!("{} ready", spec.kind.name());
     }
 
     // Run: until the planner finishes, an unrecoverable death, or Ctrl-C. Restart
@@ -536,19 +508,19 @@ fn run(args: &Args) -> Exit {
                 if tick < inj.tick {
                     return true;
                 }
-                if let Some(p) = procs.iter().find(|p| p.name == inj.target) {
+                if let Some(p) = procs.iter().find(|p| p.kind.name() == inj.target) {
                     let pid = p.child.id();
                     let signal = if inj.stop_ms.is_some() { libc::SIGSTOP } else { libc::SIGKILL };
                     // SAFETY: signalling our own child by pid.
                     unsafe { libc::kill(pid as i32, signal) };
                     let what = match inj.stop_ms {
                         Some(ms) => {
-                            resume_at.push((Instant::now() + Duration::from_millis(ms), pid, p.name));
+                            resume_at.push((Instant::now() + Duration::from_millis(ms), pid, p.kind.name()));
                             format!("SIGSTOP for {ms} ms")
                         }
                         None => "SIGKILL".to_string(),
                     };
-                    sup.event(tick, p.name, "injected", &what);
+                    sup.event(tick, p.kind.name(), "injected", &what);
                 }
                 false
             });
@@ -581,8 +553,8 @@ fn run(args: &Args) -> Exit {
                     outcome = Exit::Refused;
                     break 'run;
                 }
-                sup.event(tick, p.name, "died", &status.to_string());
-                let spec = specs.iter().find(|s| s.name == p.name).unwrap();
+                sup.event(tick, p.kind.name(), "died", &status.to_string());
+                let spec = specs.iter().find(|s| s.kind == p.kind).unwrap();
                 match p.kind {
                     ProcessKind::HalSim => {
                         error!("hal-sim (the hardware) died: stopping");
@@ -605,7 +577,7 @@ fn run(args: &Args) -> Exit {
             if watchdog_expired && armed_under_servo && !servo_restart_pending {
                 if let Some(pos) = procs.iter().position(|p| p.kind == ProcessKind::Servo) {
                     let mut p = procs.remove(pos);
-                    sup.event(tick, p.name, "stopped", "watchdog expired under it");
+                    sup.event(tick, p.kind.name(), "stopped", "watchdog expired under it");
                     stop(&mut p);
                     servo_restart_pending = true;
                 }
@@ -644,8 +616,7 @@ fn run(args: &Args) -> Exit {
     for kind in
         [ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner, ProcessKind::Recorder]
     {
-        let name = kind.name();
-        if let Some(p) = procs.iter_mut().find(|p| p.name == name) {
+        if let Some(p) = procs.iter_mut().find(|p| p.kind == kind) {
             // A process left SIGSTOPped by an injection must be resumed to hear SIGTERM.
             // SAFETY: signalling our own child by pid.
             unsafe { libc::kill(p.child.id() as i32, libc::SIGCONT) };
@@ -712,10 +683,10 @@ fn wait_ready(
             }
         }
         if let Ok(Some(status)) = p.child.try_wait() {
-            return Err(format!("{} exited before it was ready ({status})", p.name));
+            return Err(format!("{} exited before it was ready ({status})", p.kind.name()));
         }
         if Instant::now() >= deadline {
-            return Err(format!("{} not ready within {READY_TIMEOUT:?}", p.name));
+            return Err(format!("{} not ready within {READY_TIMEOUT:?}", p.kind.name()));
         }
         if !keep_running(node) {
             return Err("interrupted while starting".into());
@@ -738,7 +709,7 @@ fn stop(p: &mut Proc) {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    warn!("{} did not stop on SIGTERM: killing it", p.name);
+    warn!("{} did not stop on SIGTERM: killing it", p.kind.name());
     let _ = p.child.kill();
     let _ = p.child.wait();
 }

@@ -302,6 +302,25 @@ impl Converter {
         }
     }
 
+    /// The water drag of the desired motion, at link `middles` of the setpoint for `tick`:
+    /// it loads the cables as the plant's drag does (left out, its stretch bent a long
+    /// arm off its path: N = 16 "ZJU", 453 µm RMS at the end-effector, 92 µm with it).
+    /// The velocity is taken over the last DRAG_WINDOW setpoints: a kink in the joint
+    /// path steps the velocity, and a drag taken over one tick turned that into a step of
+    /// the setpoint (N = 16: a cable's rate reversed by 9 mm/s in a tick, 4.1 A).
+    fn desired_drag(&self, tick: u64, middles: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
+        let Some((first, before)) = self.previous_middles.front().filter(|(first, _)| tick > *first) else {
+            return Vec::new();
+        };
+        let span = (tick - first) as f64 * self.dt;
+        (0..middles.len())
+            .map(|j| {
+                let v = (middles[j] - before[j]) / span;
+                cdhrm_kinematics::statics::link_drag(&self.mechanics, &self.chain, &self.frames, j, &v, None)
+            })
+            .collect()
+    }
+
     fn convert(
         &mut self,
         solver: &mut IkSolver,
@@ -337,25 +356,10 @@ impl Converter {
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
         let elapsed = self.previous.as_ref().map_or(1, |(tick, _)| task.tick.saturating_sub(*tick));
         let held = self.held.advance(task.gripper != 0, elapsed);
-        // The water drag of the desired motion loads the cables as the plant's drag does:
-        // left out, its stretch bent a long arm off its path (N = 16 "ZJU": 453 µm RMS
-        // at the end-effector, 92 µm with it).
-        let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
-        // The velocity is taken over the last DRAG_WINDOW setpoints: a kink in the joint
-        // path steps the velocity, and a drag taken over one tick turned that into a step
-        // of the setpoint (N = 16: a cable's rate reversed by 9 mm/s in a tick, 4.1 A).
-        let drag: Vec<Vector3<f64>> = match self.previous_middles.front() {
-            Some((tick, before)) if task.tick > *tick => {
-                let span = (task.tick - tick) as f64 * self.dt;
-                (0..middles.len())
-                    .map(|j| {
-                        let v = (middles[j] - before[j]) / span;
-                        cdhrm_kinematics::statics::link_drag(&self.mechanics, &self.chain, &self.frames, j, &v, None)
-                    })
-                    .collect()
-            }
-            _ => Vec::new(),
-        };
+        // Only the stretch compensation needs the desired motion's link middles.
+        let middles =
+            self.stretch.is_some().then(|| cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames));
+        let drag = middles.as_ref().map_or_else(Vec::new, |m| self.desired_drag(task.tick, m));
         if let Some(model) = &mut self.stretch {
             // The slider must take in the stretch as well (or pay out what it loses);
             // stretch is linear in the load, so a share of the object's is a blend (both
@@ -406,10 +410,12 @@ impl Converter {
         }
         self.previous_angles = Some(solution.angles);
         self.previous = Some((task.tick, sp.displacement[..cables].to_vec()));
-        if self.previous_middles.len() == DRAG_WINDOW {
-            self.previous_middles.pop_front();
+        if let Some(middles) = middles {
+            if self.previous_middles.len() == DRAG_WINDOW {
+                self.previous_middles.pop_front();
+            }
+            self.previous_middles.push_back((task.tick, middles));
         }
-        self.previous_middles.push_back((task.tick, middles));
         sp.solve_ns = monotonic_ns().saturating_sub(received_ns);
         Ok(sp)
     }
