@@ -67,6 +67,10 @@ pub struct IkOptions {
     pub direction_weight_m: f64,
     /// Largest posture change of any angle in one step of a warm solve, rad.
     pub max_posture_step_rad: f64,
+    /// Largest motion a posture change may give any point of the arm (joint centres,
+    /// end plates) in one step of a warm solve, m: on a long arm many small angle
+    /// changes add up along the links.
+    pub max_posture_point_move_m: f64,
     /// Largest length (2-norm over all angles) of one step, rad.
     pub max_step_rad: f64,
     /// Weight of the joint-limit barrier in the posture objective (0: least bending
@@ -89,6 +93,7 @@ impl Default for IkOptions {
             direction_weight_m: 0.1,
             max_step_rad: 0.5,
             max_posture_step_rad: 2e-3,
+            max_posture_point_move_m: f64::INFINITY,
             limit_margin: LIMIT_MARGIN,
         }
     }
@@ -126,6 +131,11 @@ pub enum IkError {
 /// Fastest posture change a streamed solve may make, rad/s per angle: the posture drift
 /// toward least bending is real cable motion.
 pub const STREAM_POSTURE_RATE_RAD_S: f64 = 0.02;
+/// Fastest a streamed solve's posture change may move any point of the arm, m/s: the
+/// drift is also links moving through water. At 0.02 rad/s per angle alone, a 64-joint
+/// arm writing "Z" swung its middle at 0.75 m/s while its tip moved at 5 cm/s, and the
+/// drag put 220 N more on a base cable.
+pub const STREAM_POSTURE_SPEED_M_S: f64 = 0.02;
 
 /// Default [`IkOptions::limit_margin`].
 pub const LIMIT_MARGIN: f64 = 0.01;
@@ -293,6 +303,7 @@ impl IkSolver {
     pub fn streaming(chain: Chain, period_s: f64) -> Self {
         let mut s = Self::new(chain);
         s.options.max_posture_step_rad = STREAM_POSTURE_RATE_RAD_S * period_s;
+        s.options.max_posture_point_move_m = STREAM_POSTURE_SPEED_M_S * period_s;
         s
     }
 
@@ -509,7 +520,11 @@ impl IkSolver {
         let opts = self.options;
         // Streaming: the posture drifts toward its optimum at a bounded rate, so a limit
         // that engages or lets go bends the joint path instead of kinking it.
-        let posture_cap = if cold { f64::INFINITY } else { opts.max_posture_step_rad };
+        let (posture_cap, point_cap) = if cold {
+            (f64::INFINITY, f64::INFINITY)
+        } else {
+            (opts.max_posture_step_rad, opts.max_posture_point_move_m)
+        };
         self.chain.frames_into(&self.q, &mut self.frames);
         let mut error = goal.error(&self.frames);
         let mut lambda = LAMBDA_MIN;
@@ -540,7 +555,7 @@ impl IkSolver {
             let gain = if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { posture_gain } else { 0.0 };
             self.fill_columns(goal);
             let posture_move =
-                self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain * extrapolation, posture_cap);
+                self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain * extrapolation, posture_cap, point_cap);
             if on_target && posture_move < POSTURE_SETTLED_RAD {
                 break;
             }
@@ -618,7 +633,7 @@ impl IkSolver {
         std::mem::swap(&mut self.q, &mut self.trial);
         std::mem::swap(&mut self.frames, &mut self.trial_frames);
         self.fill_columns(goal);
-        self.minimum_norm_step(goal.rows(), &trial_error.rows, LAMBDA_MIN, 0.0, 0.0);
+        self.minimum_norm_step(goal.rows(), &trial_error.rows, LAMBDA_MIN, 0.0, 0.0, 0.0);
         for ((c, q), s) in self.corrected.iter_mut().zip(&self.q).zip(&self.step) {
             *c = q + s;
         }
@@ -701,7 +716,15 @@ impl IkSolver {
     /// fixed motion taken out of the task (clamping loop), so the step stays consistent
     /// with the linearised task instead of being cut afterwards.
     /// Returns the largest posture component asked for (before the cap).
-    fn minimum_norm_step(&mut self, rows: usize, e: &Column, lambda: f64, gain: f64, posture_cap: f64) -> f64 {
+    fn minimum_norm_step(
+        &mut self,
+        rows: usize,
+        e: &Column,
+        lambda: f64,
+        gain: f64,
+        posture_cap: f64,
+        point_cap: f64,
+    ) -> f64 {
         self.free.fill(true);
         self.step.fill(0.0);
         self.update_posture_terms();
@@ -758,6 +781,12 @@ impl IkSolver {
                 if posture_move * gain > posture_cap {
                     gain = posture_cap / posture_move;
                 }
+                if point_cap.is_finite() {
+                    let point_move = self.largest_point_motion(&self.posture_step);
+                    if point_move * gain > point_cap {
+                        gain = point_cap / point_move;
+                    }
+                }
             }
             let mut newly_clamped = false;
             for m in 0..self.q.len() {
@@ -793,6 +822,29 @@ impl IkSolver {
             self.step.iter_mut().for_each(|s| *s *= scale);
         }
         posture_move
+    }
+
+    /// How far the angle change `step` (small) moves the farthest joint centre or end
+    /// plate from its place in `frames`, m. Each angle turns everything beyond it by
+    /// ω_m = a_m·step_m about its joint centre o_m, so a point p beyond joint i moves by
+    /// Σ ω_m × (p − o_m) = W × p − M, with W = Σ ω_m and M = Σ ω_m × o_m over the angles
+    /// up to joint i: one pass from the base.
+    fn largest_point_motion(&self, step: &[f64]) -> f64 {
+        let (n, f) = (self.chain.joints(), &self.frames);
+        let (mut w, mut moment) = (Vector3::zeros(), Vector3::zeros());
+        let mut largest = 0.0_f64;
+        for i in 0..n {
+            for m in [2 * i, 2 * i + 1] {
+                let omega = self.chain.angle_axis(f, m) * step[m];
+                w += omega;
+                moment += omega.cross(&f.centre[i]);
+            }
+            // Link i's rigid body runs from its joint centre to the next one (or the end
+            // plate of the last); a rigid body's points move most at its ends.
+            let far = if i + 1 < n { f.centre[i + 1] } else { f.origin[n] };
+            largest = largest.max((w.cross(&f.origin[i + 1]) - moment).norm()).max((w.cross(&far) - moment).norm());
+        }
+        largest
     }
 
     fn fabrik(&mut self, goal: &Goal) -> (TaskError, usize) {

@@ -5,6 +5,7 @@
 //! * [`estimate`]: measured cable displacements -> joint angles and pose, joint by joint.
 //! * [`ik`]: inverse kinematics of the redundant chain (minimum-norm damped Newton, the
 //!   default, and a FABRIK-style geometric solver on the joint centres).
+//! * [`stability`]: the cable stiffness below which a pose buckles under the cables.
 //! * [`workspace`]: sampling of the reachable end-effector points.
 //!
 //! Angles are ordered `[a1, b1, a2, b2, ...]`, cables `r = 3(k-1) + (j-1)`; SI units.
@@ -12,6 +13,7 @@
 pub mod chain;
 pub mod estimate;
 pub mod ik;
+pub mod stability;
 pub mod statics;
 pub mod workspace;
 

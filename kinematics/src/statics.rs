@@ -191,6 +191,11 @@ impl TensionModel {
         Ok(Tensions { tension, joint_load, unheld_joints, null })
     }
 
+    /// Q_m for every angle at the pose in `frames`, without link forces.
+    pub(crate) fn joint_loads_in(&self, chain: &Chain, frames: &Frames) -> Vec<f64> {
+        self.joint_loads(chain, frames, &[])
+    }
+
     /// Q_m for every angle: the loads' moments about each joint centre along its axes.
     fn joint_loads(&self, chain: &Chain, f: &Frames, link_forces: &[Vector3<f64>]) -> Vec<f64> {
         let n = chain.joints();
@@ -250,6 +255,52 @@ pub fn link_drag(
     let across = across_link(frames, j, velocity);
     let area = m.link_diameter_m * chain.tube_length();
     -0.5 * m.fluid_density_kg_m3 * m.drag_coefficient * area * speed.unwrap_or_else(|| across.norm()) * across
+}
+
+/// Poses over which [`MotionDrag`] takes the desired motion's velocity.
+pub const MOTION_DRAG_WINDOW: usize = 20;
+
+/// The water drag of a desired motion, pose by pose: each link middle's velocity over
+/// the last [`MOTION_DRAG_WINDOW`] poses. Over one pose, a kink in the joint path steps
+/// the velocity, and the drag with it (N = 16: the solver's stretch compensation turned
+/// that into a setpoint step, a cable's rate reversing by 9 mm/s in a tick, 4.1 A).
+#[derive(Debug, Clone)]
+pub struct MotionDrag {
+    /// The link middles of the last poses, with their ticks.
+    window: std::collections::VecDeque<(u64, Vec<Vector3<f64>>)>,
+    dt: f64,
+}
+
+impl MotionDrag {
+    /// For poses `dt` apart per tick, s.
+    pub fn new(dt: f64) -> Self {
+        Self { window: std::collections::VecDeque::with_capacity(MOTION_DRAG_WINDOW + 1), dt }
+    }
+
+    /// The drag on every link of the pose in `frames` (its link `middles`) at `tick`,
+    /// N in the base frame; none before a pose is remembered.
+    pub fn drag(
+        &self,
+        m: &MechanicsConfig,
+        chain: &Chain,
+        frames: &Frames,
+        tick: u64,
+        middles: &[Vector3<f64>],
+    ) -> Vec<Vector3<f64>> {
+        let Some((first, before)) = self.window.front().filter(|(first, _)| tick > *first) else {
+            return Vec::new();
+        };
+        let span = (tick - first) as f64 * self.dt;
+        (0..middles.len()).map(|j| link_drag(m, chain, frames, j, &((middles[j] - before[j]) / span), None)).collect()
+    }
+
+    /// Remember the pose of `tick` (the window keeps the last [`MOTION_DRAG_WINDOW`]).
+    pub fn remember(&mut self, tick: u64, middles: Vec<Vector3<f64>>) {
+        if self.window.len() == MOTION_DRAG_WINDOW {
+            self.window.pop_front();
+        }
+        self.window.push_back((tick, middles));
+    }
 }
 
 /// The part of `v` across link j's axis in `frames`.

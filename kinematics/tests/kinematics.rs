@@ -394,3 +394,55 @@ fn fused_lengths_and_displacements_equal_the_separate_ones() {
         assert_eq!(displacements, d);
     }
 }
+
+/// The largest distance any joint centre or end plate moves between two poses, m.
+fn largest_point_move(c: &Chain, a: &[f64], b: &[f64]) -> f64 {
+    let (fa, fb) = (c.frames(a), c.frames(b));
+    fa.centre
+        .iter()
+        .zip(&fb.centre)
+        .chain(fa.origin.iter().zip(&fb.origin))
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max)
+}
+
+/// A streamed solve drifts a long arm's posture toward least bending no faster than
+/// `STREAM_POSTURE_SPEED_M_S` at any point of the arm: held at a target reached with a
+/// bent posture, a 32-joint arm moves no point by more than that a tick, where the
+/// per-angle rate alone would swing its middle several times faster.
+#[test]
+fn streamed_posture_drift_moves_no_point_of_a_long_arm_too_fast() {
+    let c = chain(32);
+    let dt = 1e-3;
+    // A zigzag: far from least bending, so the drift runs at its cap throughout.
+    let bent: Vec<f64> = (0..c.angle_count())
+        .map(|m| {
+            if m % 4 == 0 {
+                0.1
+            } else if m % 4 == 2 {
+                -0.1
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let target = IkTarget::position(c.forward(&bent).position);
+    let fastest = |mut solver: IkSolver| {
+        let mut q = bent.clone();
+        let mut fastest = 0.0_f64;
+        for _ in 0..200 {
+            let sol = solver.solve(&target, &q).unwrap();
+            assert!(sol.reachable && sol.position_error_m < 1e-9);
+            fastest = fastest.max(largest_point_move(&c, &sol.angles, &q) / dt);
+            q = sol.angles;
+        }
+        fastest
+    };
+    let capped = fastest(IkSolver::streaming(c.clone(), dt));
+    let cap = cdhrm_kinematics::ik::STREAM_POSTURE_SPEED_M_S;
+    assert!(capped <= cap * 1.01 && capped > 0.5 * cap, "fastest point {capped} m/s");
+    let per_angle_only =
+        IkOptions { max_posture_step_rad: cdhrm_kinematics::STREAM_POSTURE_RATE_RAD_S * dt, ..IkOptions::default() };
+    let uncapped = fastest(IkSolver::with_options(c.clone(), per_angle_only));
+    assert!(uncapped > 3.0 * cap, "per-angle cap alone: {uncapped} m/s");
+}

@@ -1,10 +1,12 @@
 //! What physics and the scene say about a trajectory, before it runs: the cable tensions
-//! it needs (statics along the IK path, with the payload and, once the gripper has
-//! closed, the object), the motor current that takes, and the container's walls.
+//! it needs (statics along the IK path, with the payload, once the gripper has closed
+//! the object, and the water drag of the motion), the motor current that takes, whether
+//! the cables hold each pose without buckling, and the container's walls.
 //! Refusals name the point, the cable or the wall; warnings say what is close.
 
 use crate::trajectory::Trajectory;
-use cdhrm_kinematics::statics::link_middles;
+use cdhrm_kinematics::stability::{stability, Stability};
+use cdhrm_kinematics::statics::{link_middles, MotionDrag};
 use cdhrm_kinematics::{Chain, TensionModel};
 use cdhrm_shared::Config;
 use nalgebra::Vector3;
@@ -12,6 +14,17 @@ use nalgebra::Vector3;
 /// Tensions above this share of `mechanics.max_tension_n` (or currents above this share
 /// of the drive's limit) are accepted with a warning.
 const WARN_SHARE: f64 = 0.8;
+
+/// The cables must be this many times stiffer than the stiffness at which a pose
+/// buckles (see `cdhrm_kinematics::stability`): a rope's EA is known to some tens of
+/// percent and falls as it beds in, and near its critical stiffness the arm's softest
+/// mode is so soft that the cable lengths no longer fix its pose (water drag moves it).
+/// 1.5 is the margin usual for columns; the default cables give the prototype 7.5 and
+/// a 16-joint arm 1.6.
+pub const BUCKLING_MARGIN: f64 = 1.5;
+/// How often along the trajectory the buckling margin is checked, s (it changes slowly
+/// with the pose, and costs 4N cable Jacobians a pose).
+const STABILITY_INTERVAL_S: f64 = 0.1;
 
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct SceneReport {
@@ -23,6 +36,11 @@ pub struct SceneReport {
     pub peak_pull_current_a: f64,
     /// Closest approach of the arm to a container wall or floor, m (None: no container).
     pub least_wall_clearance_m: Option<f64>,
+    /// The most the water drag of the motion adds to a cable's tension, N.
+    pub peak_drag_tension_n: f64,
+    /// The cables' axial stiffness over the least stiffness that holds the poses
+    /// checked without buckling (infinite when none needs any).
+    pub least_buckling_margin: f64,
     pub warnings: Vec<String>,
 }
 
@@ -41,34 +59,51 @@ pub fn check_scene(
     let payload = Vector3::from(m.payload_wet_weight());
     let with_object = payload + Vector3::from(config.gripper.object_wet_weight(m));
     let broken = vec![false; chain.cable_count()];
-    let mut report = SceneReport { least_tension_n: f64::INFINITY, ..Default::default() };
+    let mut report =
+        SceneReport { least_tension_n: f64::INFINITY, least_buckling_margin: f64::INFINITY, ..Default::default() };
+    let stability_stride = ((STABILITY_INTERVAL_S / traj.dt).round() as usize).max(1);
     let mut warned_tension = false;
     let mut warned_current = false;
-    let mut frames = cdhrm_kinematics::Frames::default();
+    let (mut frames, mut scratch) = (cdhrm_kinematics::Frames::default(), cdhrm_kinematics::Frames::default());
+    // The drag as the solver counts it (a 7 m arm writing at 8.6 cm/s: 220 N more on a
+    // base cable than it holds in still water).
+    let mut motion = MotionDrag::new(traj.dt);
+    // The pose that needs the stiffest cables: (its sample, what it needs).
+    let mut stiffest: Option<(usize, Stability)> = None;
     for (k, (sample, q)) in traj.samples.iter().zip(angles).enumerate() {
         // The object weighs on the arm once the gripper has closed on it.
         let holding = config.gripper.present && sample.tool_down;
         tensions.set_payload_load(if holding { with_object } else { payload });
         chain.frames_into(q, &mut frames);
-        let t = tensions.solve_in(chain, &frames, &broken, &[]).map_err(|e| format!("{}: {e}", where_(k)))?;
+        let middles = link_middles(chain, &frames);
+        let drag = motion.drag(m, chain, &frames, k as u64, &middles);
+        let t = tensions.solve_in(chain, &frames, &broken, &drag).map_err(|e| format!("{}: {e}", where_(k)))?;
+        let still = tensions.solve_in(chain, &frames, &broken, &[]).map_err(|e| format!("{}: {e}", where_(k)))?;
         let (cable, peak) = t.max();
-        if peak > m.max_tension_n {
-            return Err(format!(
-                "{}: cable {} would carry {peak:.0} N, above mechanics.max_tension_n = {}",
-                where_(k),
-                cable + 1,
-                m.max_tension_n
-            ));
-        }
         let current = hw.pull_current_a(peak);
-        if current > hw.drive_current_limit_a {
-            return Err(format!(
-                "{}: pulling cable {} in at {peak:.0} N needs {current:.2} A, above hardware.drive_current_limit_a = {}",
-                where_(k),
-                cable + 1,
-                hw.drive_current_limit_a
-            ));
+        if peak > m.max_tension_n || current > hw.drive_current_limit_a {
+            let why = format!(
+                "{peak:.0} N ({:.0} N of it holding the pose in still water, the rest the water drag of the motion at up to planner.max_speed_m_s = {} m/s)",
+                still.tension[cable], config.planner.max_speed_m_s
+            );
+            return Err(if peak > m.max_tension_n {
+                format!(
+                    "{}: cable {} would carry {why}, above mechanics.max_tension_n = {}",
+                    where_(k),
+                    cable + 1,
+                    m.max_tension_n
+                )
+            } else {
+                format!(
+                    "{}: pulling cable {} in at {why} needs {current:.2} A, above hardware.drive_current_limit_a = {}",
+                    where_(k),
+                    cable + 1,
+                    hw.drive_current_limit_a
+                )
+            });
         }
+        let drag_share = t.tension.iter().zip(&still.tension).map(|(a, b)| a - b).fold(0.0, f64::max);
+        report.peak_drag_tension_n = report.peak_drag_tension_n.max(drag_share);
         if peak > WARN_SHARE * m.max_tension_n && !warned_tension {
             warned_tension = true;
             report.warnings.push(format!(
@@ -92,13 +127,35 @@ pub fn check_scene(
             report.peak_tension_cable = cable + 1;
             report.peak_pull_current_a = current;
         }
+        if k % stability_stride == 0 || k + 1 == traj.samples.len() {
+            let s = stability(&mut tensions, chain, m, q, &mut scratch).map_err(|e| format!("{}: {e}", where_(k)))?;
+            if stiffest.as_ref().is_none_or(|(_, worst)| s.critical_stiffness_n > worst.critical_stiffness_n) {
+                stiffest = Some((k, s));
+            }
+        }
         report.least_tension_n = report.least_tension_n.min(t.tension.iter().copied().fold(f64::INFINITY, f64::min));
+        motion.remember(k as u64, middles);
         if config.container.present {
             let clearance = wall_clearance(config, chain, &frames)
                 .map_err(|wall| format!("{}: the arm would touch {wall}", where_(k)))?;
             report.least_wall_clearance_m =
                 Some(report.least_wall_clearance_m.map_or(clearance, |c: f64| c.min(clearance)));
         }
+    }
+    if let Some((k, s)) = stiffest {
+        let margin = m.cable_axial_stiffness_n / s.critical_stiffness_n;
+        if margin < BUCKLING_MARGIN {
+            return Err(format!(
+                "{}: the arm would buckle under its cables' tension (most at joint {}): mechanics.cable_axial_stiffness_n = {} N is {margin:.2} times the {:.0} N at which this pose gives way, below the margin of {BUCKLING_MARGIN}; stiffer cables (EA >= {:.0} N, for the whole task) or less pretension (mechanics.min_tension_n = {} N) hold it",
+                where_(k),
+                s.joint + 1,
+                m.cable_axial_stiffness_n,
+                s.critical_stiffness_n,
+                (BUCKLING_MARGIN * s.critical_stiffness_n).ceil(),
+                m.min_tension_n
+            ));
+        }
+        report.least_buckling_margin = margin;
     }
     Ok(report)
 }
@@ -135,4 +192,58 @@ fn wall_clearance(config: &Config, chain: &Chain, frames: &cdhrm_kinematics::Fra
         }
     }
     Ok(least)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::{check, time_scale, Segment};
+
+    /// A straight stroke across the arm's reach at the planner's speed, checked.
+    fn stroke(config: &Config) -> Result<SceneReport, String> {
+        let chain = Chain::new(&config.arm);
+        let tip = chain.forward(&vec![0.0; chain.angle_count()]).position;
+        let from = tip - Vector3::new(0.1 * tip.x, 0.0, 0.0);
+        let seg = Segment::line(from, from + Vector3::new(0.0, 0.1 * tip.x, 0.0), true);
+        let traj = time_scale(&[seg], &config.planner, config.clock.period_s());
+        let report = check(&traj, &config.planner, &chain)?;
+        check_scene(&traj, &report.angles, config, &chain)
+    }
+
+    fn arm(joints: usize) -> Config {
+        let mut config = Config::default();
+        config.arm = config.arm.with_joints(joints);
+        config
+    }
+
+    #[test]
+    fn an_arm_that_buckles_under_its_cables_is_refused_naming_the_stiffness_it_needs() {
+        let e = stroke(&arm(24)).unwrap_err();
+        assert!(e.contains("would buckle") && e.contains("mechanics.cable_axial_stiffness_n = 40000 N"), "{e}");
+        let needed: f64 = e.split("EA >= ").nth(1).and_then(|r| r.split(' ').next()).unwrap().parse().unwrap();
+        let mut stiffer = arm(24);
+        stiffer.mechanics.cable_axial_stiffness_n = needed;
+        let report = stroke(&stiffer).unwrap();
+        assert!(
+            report.least_buckling_margin >= BUCKLING_MARGIN && report.least_buckling_margin < 1.01 * BUCKLING_MARGIN
+        );
+        // The prototype holds with a wide margin.
+        assert!(stroke(&arm(5)).unwrap().least_buckling_margin > 5.0);
+    }
+
+    /// The water drag of the motion is in the check: written at half the speed, a
+    /// stroke's drag loads the cables a quarter as much; without drag, not at all.
+    #[test]
+    fn the_motions_drag_is_in_the_tensions() {
+        let peak = |speed: f64, drag_coefficient: f64| {
+            let mut config = arm(16);
+            config.planner.max_speed_m_s = speed;
+            config.mechanics.drag_coefficient = drag_coefficient;
+            stroke(&config).unwrap().peak_drag_tension_n
+        };
+        // Drag goes as the speed squared.
+        let (fast, slow) = (peak(0.086, 1.2), peak(0.043, 1.2));
+        assert!(fast > 0.1 && (fast / slow - 4.0).abs() < 0.5, "fast {fast} N, slow {slow} N");
+        assert_eq!(peak(0.086, 0.0), 0.0);
+    }
 }

@@ -62,6 +62,38 @@ fn sixteen_joints_write_a_stroke() {
     assert_eq!(s["cables"], 48);
 }
 
+/// A 24-joint arm buckles under the pretension of its default cables (EA = 40 kN; it
+/// needs 56 kN straight): refused before anything starts, naming the field, its value
+/// and what would hold. With the stiffer cables the refusal names, it writes a stroke.
+#[test]
+fn twenty_four_joints_need_stiffer_cables_and_write_with_them() {
+    let dir = scratch("n24-default");
+    let config = dir.join("config.toml");
+    std::fs::write(&config, "[arm]\njoints = 24\n").unwrap();
+    let out = launch(&dir, "n24-default", &["--lockstep", "--config", config.to_str().unwrap(), "--text", "-"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Refused), "{stderr}");
+    assert!(
+        stderr.contains("would buckle") && stderr.contains("mechanics.cable_axial_stiffness_n = 40000 N"),
+        "{stderr}"
+    );
+    assert!(!dir.join("n24-default").join("log.bin").exists(), "nothing was started");
+    // The stiffness the refusal asks for, rounded up.
+    let needed: f64 = stderr
+        .split("EA >= ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no stiffness named: {stderr}"));
+    assert!(needed > 60_000.0 && needed < 100_000.0, "{needed}");
+    let s = run(
+        "n24",
+        &format!("[arm]\njoints = 24\n[mechanics]\ncable_axial_stiffness_n = {}\n", needed.ceil()),
+        &["--text", "-"],
+    );
+    assert_eq!(s["cables"], 72);
+}
+
 /// The run directory's config.toml (what the launcher ran with).
 fn scratch_config(tag: &str) -> std::path::PathBuf {
     std::env::temp_dir().join(format!("cdhrm-{tag}-{}", std::process::id())).join(tag).join("config.toml")

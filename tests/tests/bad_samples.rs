@@ -20,7 +20,10 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     std::fs::write(&config, "[planner]\nsettle_s = 0.5\n").unwrap();
     let mut launcher = Command::new(bin_dir().join("cdhrm-launch"))
         .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", "run"])
-        .args(["--domain", &domain, "--config", config.to_str().unwrap(), "--text", "-"])
+        // Lockstep: in real time a VM stall of 5 ms trips the DAQ watchdog now and then
+        // (2 of 4 runs on the development VM one day, with or without the bad samples),
+        // and the run ends "done after a restart": not what this test is about.
+        .args(["--domain", &domain, "--lockstep", "--config", config.to_str().unwrap(), "--text", "-"])
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -105,10 +108,9 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     assert!(s["ticks_run"].as_u64().unwrap() >= s["task_ticks"].as_u64().unwrap(), "{s}");
     assert!(s["task_ticks"].as_u64().unwrap() >= 4000);
     // Had the far-future setpoint been taken, every real one after it would be "out of
-    // order" and the servo would hold for the rest of the run; a real-time run may hold a
-    // tick or two when a setpoint is late.
+    // order" and the servo would hold for the rest of the run.
     let holds = s["hold_ticks_in_task"].as_u64().unwrap();
-    assert!(holds <= 5, "the bad setpoints interrupted tracking: {holds} hold ticks");
+    assert_eq!(holds, 0, "the bad setpoints interrupted tracking: {holds} hold ticks");
     assert!(s["malformed_records"].as_u64().unwrap() >= 5, "the recorder saw the bad samples");
     assert!(s["max_cable_rmse_m"].as_f64().unwrap() < 0.5e-3);
     // Every command of the arm's shape (what the DAQ would apply) was finite; the

@@ -6,6 +6,7 @@
 //! both and refuses non-finite input); an unreachable point sends the nearest reachable
 //! one flagged; no cable is asked to move faster than its slider can (rate limit).
 
+use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
@@ -223,11 +224,11 @@ struct Converter {
     stretch: Option<StretchModel>,
     /// The object's load as the stretch compensation counts it (0 to 1), in task time.
     held: HeldLoad,
-    /// The link middles of the last DRAG_WINDOW setpoints' poses, with their ticks: the
-    /// desired motion whose water drag the stretch compensation counts.
-    previous_middles: std::collections::VecDeque<(u64, Vec<Vector3<f64>>)>,
+    /// The desired motion, whose water drag the stretch compensation counts (left out,
+    /// its stretch bent a long arm off its path: N = 16 "ZJU", 453 µm RMS at the
+    /// end-effector, 92 µm with it).
+    motion_drag: MotionDrag,
     mechanics: cdhrm_shared::config::MechanicsConfig,
-    dt: f64,
 }
 
 /// How much of the object's load the stretch compensation counts, from the gripper
@@ -243,9 +244,6 @@ struct HeldLoad {
     close_ticks: i64,
     step_per_tick: f64,
 }
-
-/// Setpoints over which the solver takes the desired motion's velocity for its drag.
-const DRAG_WINDOW: usize = 20;
 
 /// Time over which the compensation takes the object's load in or out, s.
 const HOLD_RAMP_S: f64 = 0.1;
@@ -296,29 +294,9 @@ impl Converter {
             max_step_m_per_tick: config.hardware.cable_rate_limit_m_s() * config.clock.period_s(),
             stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(chain, config).ok()).flatten(),
             held: HeldLoad::new(config),
-            previous_middles: std::collections::VecDeque::with_capacity(DRAG_WINDOW + 1),
+            motion_drag: MotionDrag::new(config.clock.period_s()),
             mechanics: config.mechanics.clone(),
-            dt: config.clock.period_s(),
         }
-    }
-
-    /// The water drag of the desired motion, at link `middles` of the setpoint for `tick`:
-    /// it loads the cables as the plant's drag does (left out, its stretch bent a long
-    /// arm off its path: N = 16 "ZJU", 453 µm RMS at the end-effector, 92 µm with it).
-    /// The velocity is taken over the last DRAG_WINDOW setpoints: a kink in the joint
-    /// path steps the velocity, and a drag taken over one tick turned that into a step of
-    /// the setpoint (N = 16: a cable's rate reversed by 9 mm/s in a tick, 4.1 A).
-    fn desired_drag(&self, tick: u64, middles: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-        let Some((first, before)) = self.previous_middles.front().filter(|(first, _)| tick > *first) else {
-            return Vec::new();
-        };
-        let span = (tick - first) as f64 * self.dt;
-        (0..middles.len())
-            .map(|j| {
-                let v = (middles[j] - before[j]) / span;
-                cdhrm_kinematics::statics::link_drag(&self.mechanics, &self.chain, &self.frames, j, &v, None)
-            })
-            .collect()
     }
 
     fn convert(
@@ -359,7 +337,9 @@ impl Converter {
         // Only the stretch compensation needs the desired motion's link middles.
         let middles =
             self.stretch.is_some().then(|| cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames));
-        let drag = middles.as_ref().map_or_else(Vec::new, |m| self.desired_drag(task.tick, m));
+        let drag = middles
+            .as_ref()
+            .map_or_else(Vec::new, |m| self.motion_drag.drag(&self.mechanics, &self.chain, &self.frames, task.tick, m));
         if let Some(model) = &mut self.stretch {
             // The slider must take in the stretch as well (or pay out what it loses);
             // stretch is linear in the load, so a share of the object's is a blend (both
@@ -411,10 +391,7 @@ impl Converter {
         self.previous_angles = Some(solution.angles);
         self.previous = Some((task.tick, sp.displacement[..cables].to_vec()));
         if let Some(middles) = middles {
-            if self.previous_middles.len() == DRAG_WINDOW {
-                self.previous_middles.pop_front();
-            }
-            self.previous_middles.push_back((task.tick, middles));
+            self.motion_drag.remember(task.tick, middles);
         }
         sp.solve_ns = monotonic_ns().saturating_sub(received_ns);
         Ok(sp)
