@@ -2,7 +2,8 @@
 //! than the prototype and on tasks other than "ZJU": N = 3..16 joints of the prototype's
 //! geometry and a slimmer 8-joint arm, each writing two texts on its own board (placed
 //! from its workspace), following a circle and a set of lines from waypoint files (sized
-//! from the board's letters), and the paper's sets on the prototype. Per case: exit code,
+//! from the board's letters), the paper's sets on the prototype, and long arms (N = 24..64,
+//! with cables stiff enough not to buckle) writing "Z". Per case: exit code,
 //! worst cable RMSE, end-effector error (truth vs desired), peak tension and current,
 //! real-time factor, hal-sim's truth check. JSON plus a markdown table.
 
@@ -29,6 +30,38 @@ pub fn arms(joints: &[usize]) -> Vec<Arm> {
     arms
 }
 
+/// Long arms of the prototype's geometry, each with cables stiff enough not to buckle
+/// (the default 40 kN rope holds N <= 20): 1.1 times what the planner's margin asks at
+/// the straight pose (the task's poses ask a few percent more), rounded up to 10 kN.
+/// They write "Z" only: a 64-joint arm runs at about real time in lockstep.
+pub fn long_arms(joints: &[usize]) -> Result<Vec<Arm>, String> {
+    joints
+        .iter()
+        .map(|&n| {
+            let mut config = Config::default();
+            config.arm = config.arm.with_joints(n);
+            let chain = Chain::new(&config.arm);
+            let straight = vec![0.0; chain.angle_count()];
+            let mut tensions = cdhrm_kinematics::TensionModel::new(&config.mechanics);
+            let mut frames = cdhrm_kinematics::Frames::default();
+            let s = cdhrm_kinematics::stability::stability(
+                &mut tensions,
+                &chain,
+                &config.mechanics,
+                &straight,
+                &mut frames,
+            )
+            .map_err(|e| format!("N = {n}: {e}"))?;
+            let needed = 1.1 * cdhrm_planner::scene::BUCKLING_MARGIN * s.critical_stiffness_n;
+            let kn = ((needed / 1e4).ceil() * 10.0).max(40.0);
+            Ok(Arm {
+                name: format!("N{n}, EA {kn:.0} kN"),
+                toml: format!("[arm]\njoints = {n}\n[mechanics]\ncable_axial_stiffness_n = {:.0}\n", kn * 1e3),
+            })
+        })
+        .collect()
+}
+
 /// The 8-joint arm of other geometry.
 pub const SLIM8: &str =
     "[arm]\njoints = 8\ntube_radius_m = 0.025\njoint_offset_m = 0.010\ntube_length_m = 0.080\nholes = 24\n\
@@ -39,6 +72,7 @@ pub const SLIM8: &str =
 pub enum Task {
     Zju,
     Hello,
+    Z,
     Circle,
     Lines,
     Set1,
@@ -51,6 +85,7 @@ impl Task {
         match self {
             Task::Zju => "write \"ZJU\"",
             Task::Hello => "write \"HELLO\"",
+            Task::Z => "write \"Z\"",
             Task::Circle => "circle (waypoints)",
             Task::Lines => "line set (waypoints)",
             Task::Set1 => "SET1",
@@ -109,7 +144,19 @@ pub fn lines_csv(config: &Config) -> String {
 
 /// Run one case: the arm's config, the task's launcher arguments, the summary.
 pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<CaseResult, String> {
-    let id = format!("{}-{:?}", arm.name, task).to_lowercase();
+    let id: String = format!("{}-{:?}", arm.name, task)
+        .to_lowercase()
+        .chars()
+        .filter_map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                Some(c)
+            } else if c == ' ' {
+                Some('-')
+            } else {
+                None
+            }
+        })
+        .collect();
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
     let config_file = work.join(format!("{id}.toml"));
     std::fs::write(&config_file, &arm.toml).map_err(|e| e.to_string())?;
@@ -125,6 +172,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
     match task {
         Task::Zju => args.extend(["--text".into(), "ZJU".into()]),
         Task::Hello => args.extend(["--text".into(), "HELLO".into()]),
+        Task::Z => args.extend(["--text".into(), "Z".into()]),
         Task::Circle | Task::Lines => {
             let file = work.join(format!("{id}.csv"));
             let csv = if task == Task::Circle { circle_csv(&placed) } else { lines_csv(&placed) };
@@ -187,6 +235,9 @@ fn prune_bulk(run_dir: &Path) {
 /// The tasks of one arm: the two texts, the circle and the lines everywhere; the paper's
 /// sets on the prototype (their scene is the prototype's container).
 pub fn tasks(arm: &Arm) -> Vec<Task> {
+    if arm.name.contains("EA") {
+        return vec![Task::Z];
+    }
     let mut t = vec![Task::Zju, Task::Hello, Task::Circle, Task::Lines];
     if arm.name == "N5" {
         t.extend([Task::Set1, Task::Set2, Task::Set3]);
@@ -219,11 +270,13 @@ pub fn markdown(results: &[CaseResult]) -> String {
     md
 }
 
-/// Every case of `arms` x their tasks; writes `json` and the markdown beside it.
-pub fn sweep(bin_dir: &Path, joints: &[usize], json: &PathBuf) -> Result<Vec<CaseResult>, String> {
+/// Every case of the arms (`joints` of the prototype's geometry, the slim 8-joint arm and
+/// the `long` arms with their stiffer cables) x their tasks; writes `json` and the
+/// markdown beside it.
+pub fn sweep(bin_dir: &Path, joints: &[usize], long: &[usize], json: &PathBuf) -> Result<Vec<CaseResult>, String> {
     let work = json.with_extension("runs");
     let mut results = Vec::new();
-    for arm in arms(joints) {
+    for arm in arms(joints).into_iter().chain(long_arms(long)?) {
         for task in tasks(&arm) {
             eprintln!("sweep: {} {}", arm.name, task.name());
             let r = run_case(bin_dir, &work, &arm, task)?;

@@ -51,6 +51,10 @@ enum Cmd {
     Sweep {
         #[arg(long, value_delimiter = ',', default_value = "3,4,5,6,8,10,12,16")]
         joints: Vec<usize>,
+        /// Long arms of the prototype's geometry, writing "Z" with cables stiff enough
+        /// not to buckle (empty: none).
+        #[arg(long, value_delimiter = ',', default_value = "24,32,48,64")]
+        long_joints: Vec<usize>,
         /// The results as JSON; the markdown table goes beside it, the runs into
         /// JSON's stem + `.runs/` (each with its report, summary and plots; the run log and
         /// channels.csv are removed once read).
@@ -194,15 +198,15 @@ fn run(command: Cmd) -> Result<(), String> {
             eprintln!("wrote {} (and .md, .svg plots)", json.display());
             soak_failed.map_or(Ok(()), |e| Err(format!("soak: {e}")))
         }
-        Cmd::Sweep { joints, json } => {
-            for &n in &joints {
+        Cmd::Sweep { joints, long_joints, json } => {
+            for &n in joints.iter().chain(&long_joints) {
                 bench::check_joints(n)?;
             }
             if let Some(dir) = json.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
             }
             let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
-            let results = cdhrm_tools::sweep::sweep(&bin_dir, &joints, &json)?;
+            let results = cdhrm_tools::sweep::sweep(&bin_dir, &joints, &long_joints, &json)?;
             let failed = results.iter().filter(|r| r.exit_code != Some(0)).count();
             eprintln!("wrote {} ({failed} of {} cases did not finish with exit 0)", json.display(), results.len());
             if failed > 0 {
