@@ -20,6 +20,9 @@
 
 use cdhrm_shared::config::ServoConfig;
 
+pub mod node;
+pub use node::{Answer, Servo};
+
 /// One cable's controller state.
 #[derive(Debug, Clone, Default)]
 pub struct CablePid {

@@ -437,6 +437,27 @@ impl ActuatorCommand {
     }
 }
 
+impl ServoStatus {
+    /// All zero: no cables, tick 0.
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            sampled_ns: 0,
+            servo_published_ns: 0,
+            setpoint_planner_published_ns: 0,
+            setpoint_kinematics_published_ns: 0,
+            setpoint_received_ns: 0,
+            cable_count: 0,
+            mode: 0,
+            _pad: [0; 3],
+            desired: [0.0; MAX_CABLES],
+            measured: [0.0; MAX_CABLES],
+            error: [0.0; MAX_CABLES],
+            command: [0.0; MAX_CABLES],
+        }
+    }
+}
+
 impl CableSetpoint {
     pub const fn zeroed() -> Self {
         Self {

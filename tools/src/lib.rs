@@ -6,4 +6,5 @@ pub mod faults;
 pub mod log;
 pub mod report;
 pub mod scenario;
+pub mod servo_watch;
 pub mod sweep;

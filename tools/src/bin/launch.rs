@@ -15,6 +15,7 @@ use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox};
 use cdhrm_shared::{Config, Exit, Health, ProcessKind, ProcessState, SensorFeedback};
 use cdhrm_tools::scenario::Scenario;
+use cdhrm_tools::servo_watch::{ServoAction, ServoWatch};
 use clap::Parser;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -471,11 +472,7 @@ fn run(args: &Args) -> Exit {
     let mut faults = 0u64;
     let mut injections = args.inject.clone();
     let mut resume_at: Vec<(Instant, u32, &'static str)> = Vec::new();
-    let mut servo_restart_pending = false;
-    let mut watchdog_expired = false;
-    // Whether the watchdog was seen armed since the current servo started: only then is
-    // an expiry this servo's doing (older samples may still say "expired").
-    let mut armed_under_servo = true;
+    let mut servo_watch = ServoWatch::default();
     let mut tick = 0u64;
     if outcome == Exit::Done {
         let mut last_progress = Instant::now();
@@ -500,8 +497,7 @@ fn run(args: &Args) -> Exit {
             }
             while let Ok(Some(fb)) = feedback.try_recv() {
                 tick = tick.max(fb.tick);
-                watchdog_expired = fb.watchdog_expired != 0;
-                armed_under_servo |= !watchdog_expired;
+                servo_watch.feedback(fb.tick, fb.watchdog_expired != 0);
             }
             // Injected faults: real signals at a given tick.
             injections.retain(|inj| {
@@ -561,7 +557,7 @@ fn run(args: &Args) -> Exit {
                         outcome = Exit::ProcessFailed;
                         break 'run;
                     }
-                    ProcessKind::Servo => servo_restart_pending = true,
+                    ProcessKind::Servo => servo_watch.died(),
                     _ => match sup.restart(tick, spec, &node, &health) {
                         Ok(p) => procs.push(p),
                         Err(e) => {
@@ -572,28 +568,36 @@ fn run(args: &Args) -> Exit {
                     },
                 }
             }
-            // A live servo under an expired watchdog (it was stalled): replace it, so
-            // that the re-arm is a deliberate take-over, never a resumed stale loop.
-            if watchdog_expired && armed_under_servo && !servo_restart_pending {
-                if let Some(pos) = procs.iter().position(|p| p.kind == ProcessKind::Servo) {
-                    let mut p = procs.remove(pos);
-                    sup.event(tick, p.kind.name(), "stopped", "watchdog expired under it");
-                    stop(&mut p);
-                    servo_restart_pending = true;
-                }
-            }
-            if servo_restart_pending && watchdog_expired {
-                let spec = specs.iter().find(|s| s.kind == ProcessKind::Servo).unwrap();
-                match sup.restart(tick, spec, &node, &health) {
-                    Ok(p) => {
-                        procs.push(p);
-                        servo_restart_pending = false;
-                        armed_under_servo = false;
+            // The servo under the watchdog (see `cdhrm_tools::servo_watch`): a stop is
+            // followed by the restart at once when the watchdog has expired.
+            loop {
+                match servo_watch.action() {
+                    ServoAction::Nothing => break,
+                    ServoAction::Stop => {
+                        if let Some(pos) = procs.iter().position(|p| p.kind == ProcessKind::Servo) {
+                            let mut p = procs.remove(pos);
+                            sup.event(tick, p.kind.name(), "stopped", "watchdog expired under it");
+                            stop(&mut p);
+                        }
+                        servo_watch.stopped();
                     }
-                    Err(e) => {
-                        error!("{e}");
-                        outcome = Exit::ProcessFailed;
-                        break 'run;
+                    ServoAction::Restart => {
+                        let spec = specs.iter().find(|s| s.kind == ProcessKind::Servo).unwrap();
+                        match sup.restart(tick, spec, &node, &health) {
+                            Ok(p) => procs.push(p),
+                            Err(e) => {
+                                error!("{e}");
+                                outcome = Exit::ProcessFailed;
+                                break 'run;
+                            }
+                        }
+                        // What was published while it started is not its doing.
+                        while let Ok(Some(fb)) = feedback.try_recv() {
+                            tick = tick.max(fb.tick);
+                            servo_watch.feedback(fb.tick, fb.watchdog_expired != 0);
+                        }
+                        servo_watch.restarted(tick);
+                        break;
                     }
                 }
             }

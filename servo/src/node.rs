@@ -1,0 +1,403 @@
+//! The servo's per-tick logic, without shared memory: which setpoint a tick follows, the
+//! hold when there is none, the bumpless resume after it, the fault latch, and the
+//! command and status the tick answers with. `main.rs` only waits, moves samples and
+//! reports.
+//!
+//! Safety contract: setpoint stale, invalid or missing -> hold the cable positions
+//! measured when it went missing. A servo starts (or restarts) from the measured
+//! positions, and whenever tracking resumes after a hold the reference closes its gap to
+//! the stream at no more than `servo.resume_speed_m_s` (bumpless transfer). A detected
+//! hardware fault latches: every cable held where it was, the faulty channel's drive
+//! disabled at 0 V.
+
+use crate::{Detected, FaultMonitor, Pid};
+use cdhrm_shared::{
+    ActiveCount, ActuatorCommand, CableSetpoint, Config, SensorFeedback, ServoMode, ServoStatus, MAX_CABLES,
+};
+use std::collections::VecDeque;
+
+/// A setpoint displacement beyond this is not a cable the slider can reach, m.
+pub const MAX_DISPLACEMENT_M: f64 = 0.2;
+
+/// Whether a feedback sample is one this servo can act on: its count is this arm's and
+/// every displacement is finite.
+pub fn feedback_is_well_formed(fb: &SensorFeedback, cables: usize) -> bool {
+    fb.count_is_valid() && fb.cable_count as usize == cables && fb.displacement[..cables].iter().all(|d| d.is_finite())
+}
+
+/// The setpoint stream as received.
+#[derive(Debug, Default)]
+pub struct Setpoints {
+    /// Accepted setpoints with the time each was taken from shared memory, ns.
+    queue: VecDeque<(CableSetpoint, u64)>,
+    newest_tick: Option<u64>,
+    first_tick: Option<u64>,
+    ended: Option<CableSetpoint>,
+}
+
+impl Setpoints {
+    /// Take in one setpoint taken from shared memory at `taken_ns`; false (rejected)
+    /// when it is malformed, out of reach or not newer than the last one accepted.
+    pub fn offer(&mut self, sp: CableSetpoint, taken_ns: u64, cables: usize) -> bool {
+        let valid = sp.count_is_valid()
+            && sp.cable_count as usize == cables
+            && sp.displacement[..cables].iter().chain(&sp.rate[..cables]).all(|v| v.is_finite())
+            && sp.displacement[..cables].iter().all(|v| v.abs() <= MAX_DISPLACEMENT_M)
+            && self.newest_tick.is_none_or(|t| sp.tick > t);
+        if !valid {
+            return false;
+        }
+        self.newest_tick = Some(sp.tick);
+        self.first_tick.get_or_insert(sp.tick);
+        if sp.last != 0 {
+            self.ended = Some(sp);
+        }
+        self.queue.push_back((sp, taken_ns));
+        true
+    }
+
+    /// The setpoint for `tick`: exact if present, else the latest older one within
+    /// `stale` ticks, else the final one once the stream has ended.
+    /// With it, when it was taken from shared memory.
+    pub fn select(&mut self, tick: u64, stale: u64) -> Option<(CableSetpoint, u64)> {
+        while self.queue.len() > 1 && self.queue[1].0.tick <= tick {
+            self.queue.pop_front();
+        }
+        match self.queue.front() {
+            Some((sp, taken)) if sp.tick == tick => Some((*sp, *taken)),
+            Some((sp, taken)) if sp.tick < tick && (tick - sp.tick <= stale || sp.last != 0) => {
+                // Between ticks of a late stream: hold its position, not its speed.
+                let mut held = *sp;
+                held.rate = [0.0; MAX_CABLES];
+                Some((held, *taken))
+            }
+            _ => None,
+        }
+    }
+
+    /// Whether any setpoint has come (the stream has started).
+    pub fn streaming(&self) -> bool {
+        self.newest_tick.is_some()
+    }
+
+    /// Whether the stream has a setpoint for `tick` or beyond (or has ended).
+    pub fn has_reached(&self, tick: u64) -> bool {
+        self.ended.is_some() || self.newest_tick.is_some_and(|t| t >= tick)
+    }
+}
+
+/// Bumpless transfer: the offset between the held positions and the stream at the tick
+/// tracking resumed, closed at no more than the resume speed (so however far the stream
+/// moved on during a hold or an outage, the arm joins it gently).
+#[derive(Debug)]
+struct Resume {
+    offset: [f64; MAX_CABLES],
+}
+
+impl Resume {
+    /// Close the offset by one tick's `step` (m) and add what remains (and the closing
+    /// speed, m/s) to the reference; true once it is closed.
+    fn apply(&mut self, step: f64, dt: f64, desired: &mut [f64], rate: &mut [f64]) -> bool {
+        let mut closed = true;
+        for r in 0..desired.len() {
+            let o = &mut self.offset[r];
+            let closing = o.clamp(-step, step);
+            *o -= closing;
+            desired[r] += *o;
+            rate[r] -= closing / dt;
+            closed &= *o == 0.0;
+        }
+        closed
+    }
+}
+
+/// What one tick answers with.
+#[derive(Debug, Clone, Copy)]
+pub struct Answer {
+    pub command: ActuatorCommand,
+    pub status: ServoStatus,
+    pub mode: ServoMode,
+    /// A hardware fault detected this tick (the latch is set from now on).
+    pub detected: Option<Detected>,
+    /// Holding while a stream that has started is missing (stale or ended early).
+    pub holding_in_stream: bool,
+}
+
+/// The servo's state from tick to tick.
+#[derive(Debug)]
+pub struct Servo {
+    cables: usize,
+    dt: f64,
+    volts_per_m_s: f64,
+    resume_step_m: f64,
+    stale_ticks: u64,
+    /// This servo was started to take over after a watchdog expiry: re-arm it.
+    rearm: bool,
+    pid: Pid,
+    pub setpoints: Setpoints,
+    hold: Option<[f64; MAX_CABLES]>,
+    resume: Option<Resume>,
+    started: bool,
+    gripper_close: bool,
+    monitor: FaultMonitor,
+    last_command: [f64; MAX_CABLES],
+    /// Ticks our commands have been enabling the drives (the read-back of a drive lags
+    /// its enable by a tick).
+    enabled_ticks: u32,
+    /// A detected hardware fault: latched, with every cable held where it was.
+    hardware_fault: Option<(Detected, [f64; MAX_CABLES])>,
+}
+
+impl Servo {
+    pub fn new(config: &Config, rearm: bool) -> Self {
+        let cables = config.arm.cables();
+        let dt = config.clock.period_s();
+        let max_speed = config.hardware.max_slider_speed_m_s();
+        Self {
+            cables,
+            dt,
+            volts_per_m_s: config.hardware.analog_out_range_v / max_speed,
+            resume_step_m: config.servo.resume_speed_m_s * dt,
+            stale_ticks: config.servo.setpoint_stale_ticks,
+            rearm,
+            pid: Pid::new(&config.servo, max_speed, dt, cables),
+            setpoints: Setpoints::default(),
+            hold: None,
+            resume: None,
+            started: false,
+            gripper_close: false,
+            monitor: FaultMonitor::new(config),
+            last_command: [0.0; MAX_CABLES],
+            enabled_ticks: 0,
+            hardware_fault: None,
+        }
+    }
+
+    /// Take in a setpoint (see [`Setpoints::offer`]); false when rejected.
+    pub fn offer_setpoint(&mut self, sp: CableSetpoint, taken_ns: u64) -> bool {
+        self.setpoints.offer(sp, taken_ns, self.cables)
+    }
+
+    /// The answer to feedback `fb` (well formed, newer than the last answered), received
+    /// at `received_ns`.
+    pub fn step(&mut self, fb: &SensorFeedback, received_ns: u64) -> Answer {
+        let (cables, tick) = (self.cables, fb.tick);
+        let selected = self.setpoints.select(tick, self.stale_ticks);
+        let chosen = selected.map(|(sp, _)| sp);
+        // The gripper follows the stream; a hold or a fault keeps it as it is (an object
+        // held is never dropped because a setpoint is late).
+        if let (Some(sp), None) = (&chosen, &self.hardware_fault) {
+            self.gripper_close = sp.gripper != 0;
+        }
+        let measured = &fb.displacement[..cables];
+        let here = || {
+            let mut h = [0.0; MAX_CABLES];
+            h[..cables].copy_from_slice(measured);
+            h
+        };
+        if !self.started {
+            // Starting (or restarted): the reference begins where the arm is, and a
+            // stream already running is joined through the resume blend.
+            self.hold = Some(here());
+            self.started = true;
+        }
+        let mut detected = None;
+        if self.hardware_fault.is_none() {
+            detected = self.monitor.check(
+                tick,
+                measured,
+                &fb.drive_enabled[..cables],
+                &fb.motor_current[..cables],
+                &self.last_command[..cables],
+                self.enabled_ticks >= 2,
+                fb.watchdog_expired != 0,
+            );
+            self.hardware_fault = detected.map(|d| (d, here()));
+        }
+        let (mode, desired, rate) = self.reference(chosen.as_ref(), here);
+        let holding_in_stream = mode == ServoMode::Holding && self.setpoints.first_tick.is_some_and(|f| tick > f);
+
+        let mut command = ActuatorCommand {
+            tick,
+            sampled_ns: fb.sampled_ns,
+            servo_received_ns: received_ns,
+            cable_count: cables as u32,
+            rearm: u8::from(self.rearm && fb.watchdog_expired != 0),
+            gripper: u8::from(self.gripper_close),
+            ..ActuatorCommand::zeroed()
+        };
+        let mut status = ServoStatus {
+            tick,
+            sampled_ns: fb.sampled_ns,
+            setpoint_planner_published_ns: chosen.map_or(0, |s| s.planner_published_ns),
+            setpoint_kinematics_published_ns: chosen.map_or(0, |s| s.kinematics_published_ns),
+            setpoint_received_ns: selected.map_or(0, |(_, taken)| taken),
+            cable_count: cables as u32,
+            mode: mode as u8,
+            ..ServoStatus::zeroed()
+        };
+        for r in 0..cables {
+            let mut u = self.pid.update(r, tick, desired[r], rate[r], measured[r]);
+            // The faulty channel's drive is disabled, its set value 0: it must not fight.
+            let disabled = self.hardware_fault.is_some_and(|(d, _)| d.cable == r);
+            if disabled {
+                u = 0.0;
+            }
+            self.last_command[r] = u;
+            command.set_value_v[r] = u * self.volts_per_m_s;
+            command.enable[r] = u8::from(!disabled);
+            status.desired[r] = desired[r];
+            status.measured[r] = measured[r];
+            status.error[r] = desired[r] - measured[r];
+            status.command[r] = u;
+        }
+        self.enabled_ticks = self.enabled_ticks.saturating_add(1);
+        Answer { command, status, mode, detected, holding_in_stream }
+    }
+
+    /// This tick's mode and reference (positions and speeds): the latched fault's held
+    /// positions, the stream (through the resume blend after a hold), or a hold of the
+    /// positions measured when the stream went missing.
+    fn reference(
+        &mut self,
+        chosen: Option<&CableSetpoint>,
+        here: impl FnOnce() -> [f64; MAX_CABLES],
+    ) -> (ServoMode, [f64; MAX_CABLES], [f64; MAX_CABLES]) {
+        if let Some((_, held)) = &self.hardware_fault {
+            return (ServoMode::Fault, *held, [0.0; MAX_CABLES]);
+        }
+        let Some(sp) = chosen else {
+            if self.hold.is_none() {
+                self.pid.reset_integrals();
+            }
+            return (ServoMode::Holding, *self.hold.get_or_insert_with(here), [0.0; MAX_CABLES]);
+        };
+        if let Some(held) = self.hold.take() {
+            let mut offset = [0.0; MAX_CABLES];
+            for r in 0..self.cables {
+                offset[r] = held[r] - sp.displacement[r];
+            }
+            self.resume = Some(Resume { offset });
+        }
+        let (mut desired, mut rate) = (sp.displacement, sp.rate);
+        if let Some(blend) = &mut self.resume {
+            let cables = self.cables;
+            if blend.apply(self.resume_step_m, self.dt, &mut desired[..cables], &mut rate[..cables]) {
+                self.resume = None;
+            }
+        }
+        (ServoMode::Tracking, desired, rate)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdhrm_shared::fault;
+
+    const CABLES: usize = 15;
+
+    fn feedback(tick: u64, measured: f64) -> SensorFeedback {
+        let mut fb = SensorFeedback { tick, cable_count: CABLES as u32, ..SensorFeedback::zeroed() };
+        fb.displacement[..CABLES].fill(measured);
+        fb.drive_enabled[..CABLES].fill(1);
+        fb
+    }
+
+    fn setpoint(tick: u64, displacement: f64, rate: f64) -> CableSetpoint {
+        let mut sp = CableSetpoint { tick, cable_count: CABLES as u32, ..CableSetpoint::zeroed() };
+        sp.displacement[..CABLES].fill(displacement);
+        sp.rate[..CABLES].fill(rate);
+        sp
+    }
+
+    #[test]
+    fn holds_where_it_starts_and_joins_a_stream_at_the_resume_speed() {
+        let config = Config::default();
+        let step = config.servo.resume_speed_m_s * config.clock.period_s();
+        let mut servo = Servo::new(&config, false);
+        let a = servo.step(&feedback(0, 1e-3), 0);
+        assert_eq!((a.mode, a.holding_in_stream), (ServoMode::Holding, false));
+        assert_eq!(a.status.desired[0], 1e-3, "the reference starts where the arm is");
+        // A stream 2 mm away: the reference closes the gap by one step a tick, no more.
+        let mut last = 1e-3;
+        for tick in 1..=2100 {
+            assert!(servo.offer_setpoint(setpoint(tick, 3e-3, 0.0), 0));
+            let a = servo.step(&feedback(tick, last), 0);
+            assert_eq!(a.mode, ServoMode::Tracking);
+            let desired = a.status.desired[0];
+            assert!((desired - last).abs() <= step * (1.0 + 1e-9), "tick {tick}: {last} -> {desired}");
+            last = desired;
+        }
+        assert_eq!(last, 3e-3, "joined the stream");
+    }
+
+    #[test]
+    fn a_stream_gone_stale_holds_the_measured_positions() {
+        let config = Config::default();
+        let stale = config.servo.setpoint_stale_ticks;
+        let mut servo = Servo::new(&config, false);
+        assert!(servo.offer_setpoint(setpoint(0, 0.0, 0.0), 0));
+        assert_eq!(servo.step(&feedback(0, 0.0), 0).mode, ServoMode::Tracking);
+        // A late stream: between its setpoints the position holds, not its speed.
+        assert!(servo.offer_setpoint(setpoint(1, 2e-6, 0.01), 0));
+        let on_time = servo.step(&feedback(1, 2e-6), 0);
+        let late = servo.step(&feedback(2, 2e-6), 0);
+        assert_eq!(late.mode, ServoMode::Tracking);
+        assert!(on_time.status.command[0] > 0.005, "the speed feed-forward while on time");
+        assert!(late.status.command[0].abs() < 1e-3, "held still between setpoints: {}", late.status.command[0]);
+        // Nothing for longer than the stale limit: hold where the arm is then.
+        let a = servo.step(&feedback(2 + stale, 5e-6), 0);
+        assert_eq!((a.mode, a.holding_in_stream), (ServoMode::Holding, true));
+        assert_eq!(a.status.desired[0], 5e-6);
+        assert_eq!(servo.step(&feedback(3 + stale, 6e-6), 0).status.desired[0], 5e-6, "the hold stays put");
+    }
+
+    #[test]
+    fn malformed_late_or_unreachable_setpoints_are_refused() {
+        let mut servo = Servo::new(&Config::default(), false);
+        assert!(servo.offer_setpoint(setpoint(5, 0.0, 0.0), 0));
+        assert!(!servo.offer_setpoint(setpoint(5, 0.0, 0.0), 0), "not newer");
+        assert!(!servo.offer_setpoint(setpoint(6, f64::NAN, 0.0), 0), "not finite");
+        assert!(!servo.offer_setpoint(setpoint(7, 0.0, f64::INFINITY), 0), "rate not finite");
+        assert!(!servo.offer_setpoint(setpoint(8, 2.0 * MAX_DISPLACEMENT_M, 0.0), 0), "out of reach");
+        assert!(!servo.offer_setpoint(CableSetpoint { cable_count: 999, ..setpoint(9, 0.0, 0.0) }, 0), "bad count");
+        assert!(!servo.offer_setpoint(CableSetpoint { cable_count: 6, ..setpoint(10, 0.0, 0.0) }, 0), "other arm");
+        assert!(servo.offer_setpoint(setpoint(11, 0.0, 0.0), 0));
+        let mut fb = feedback(0, 0.0);
+        assert!(feedback_is_well_formed(&fb, CABLES));
+        fb.displacement[3] = f64::NAN;
+        assert!(!feedback_is_well_formed(&fb, CABLES));
+        assert!(!feedback_is_well_formed(&feedback(0, 0.0), 6));
+    }
+
+    /// A seized motor: commanded to move, its encoder never does and its current sits at
+    /// the drive's limit. The servo latches a safe stop: every cable held, the faulty
+    /// channel disabled at 0 V, and it stays so whatever the stream does.
+    #[test]
+    fn a_motor_stall_latches_a_safe_stop_with_its_channel_disabled() {
+        let config = Config::default();
+        let limit = config.hardware.drive_current_limit_a;
+        let mut servo = Servo::new(&config, false);
+        let mut detected = None;
+        for tick in 0..100 {
+            assert!(servo.offer_setpoint(setpoint(tick, tick as f64 * 1e-5, 0.01), 0));
+            let mut fb = feedback(tick, tick as f64 * 1e-5);
+            // Cable 4 stays at 0 mm, drawing the full current.
+            fb.displacement[3] = 0.0;
+            fb.motor_current[3] = limit;
+            let a = servo.step(&fb, 0);
+            if let Some(d) = a.detected {
+                detected = Some((tick, d));
+            }
+            if detected.is_some() {
+                assert_eq!(a.mode, ServoMode::Fault);
+                assert_eq!((a.command.enable[3], a.command.set_value_v[3]), (0, 0.0));
+                assert!(a.command.enable[..CABLES].iter().enumerate().all(|(r, e)| r == 3 || *e == 1));
+            }
+        }
+        let (tick, d) = detected.expect("the stall was detected");
+        assert_eq!((d.code, d.cable), (fault::MOTOR_STALL, 3));
+        assert!(tick < 40, "detected at tick {tick}");
+    }
+}
