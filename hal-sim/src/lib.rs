@@ -18,6 +18,9 @@
 //! payload, water drag) and each joint's pretension are solved together from the
 //! sliders every tick (see [`Arm`]).
 
+pub mod daq;
+pub use daq::Daq;
+
 use cdhrm_kinematics::{Chain, StaticsError, TensionModel};
 use cdhrm_shared::config::HardwareConfig;
 use cdhrm_shared::Config;

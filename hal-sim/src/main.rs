@@ -7,14 +7,13 @@
 //! command for this one has arrived, so a run is deterministic and as fast as the
 //! machine allows.
 
-use cdhrm_hal_sim::{Arm, HardwareFault, Plant, Watchdog};
+use cdhrm_hal_sim::daq::{command_is_well_formed, ArmNews, Daq};
+use cdhrm_hal_sim::HardwareFault;
 use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox};
-use cdhrm_shared::{
-    ActiveCount, ActuatorCommand, ProcessKind, ProcessState, SensorFeedback, SimTruth, MAX_ANGLES, MAX_CABLES,
-};
+use cdhrm_shared::transport::{ipc, keep_running, node, Inbox, Node, Outbox, Wakeup};
+use cdhrm_shared::{ActuatorCommand, ProcessKind, ProcessState, SensorFeedback, SimTruth};
 use clap::Parser;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -91,249 +90,62 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     let mut health = HealthReporter::new(&node, domain, ProcessKind::HalSim)?;
 
     let cables = config.arm.cables();
-    if let Some((_, r, _)) = args.fault.iter().find(|(_, r, _)| *r >= cables) {
-        return Err(format!("--fault: cable {} is beyond the arm's {cables}", r + 1).into());
-    }
     if args.clock_stall.is_some() && args.run.lockstep {
         return Err("--clock-stall: a stalled clock is about wall time; it needs real-time mode".into());
     }
-    let mut pending_faults = args.fault.clone();
-    let mut plant = Plant::new(&config.hardware, cables);
-    let mut arm = Arm::new(config);
-    let mut broken = vec![false; cables];
-    let mut reported_unheld = Vec::new();
-    // The gripper's digital output, as last commanded (held through silences).
-    let mut gripper_close = false;
-    let mut was_grasped = false;
-    let mut watchdog = Watchdog::new(config.hardware.watchdog_ticks);
+    let mut daq = Daq::new(config, &args.fault)?;
     let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
-    let dt = period_ns as f64 * 1e-9;
-    let mut volts = vec![0.0; cables];
-    let mut enabled = vec![false; cables];
-    let mut true_positions = vec![0.0; cables];
+    let stall = args.clock_stall.map(|(at, ms)| at..at + (ms as f64 * 1e6 / period_ns as f64).round() as u64);
 
     health.publish(ProcessState::Ready, 0)?;
     info!(cables, rate_hz = config.clock.rate_hz, lockstep = args.run.lockstep, "hal-sim ready");
     let mut tick: u64 = 0;
     let mut next_ns = monotonic_ns() + period_ns;
-    let mut late = false;
-    // The last command applied (its tick, when) and the last plant step's cost, ns.
-    let mut last_applied = (0u64, 0u64);
-    let mut plant_step_ns = 0u64;
-    loop {
-        if !keep_running(&node) {
-            break;
-        }
-        if args.ticks.is_some_and(|limit| tick >= limit) {
-            break;
-        }
-        pending_faults.retain(|&(kind, r, at)| {
-            if tick < at {
-                return true;
-            }
+    while keep_running(&node) && args.ticks.is_none_or(|limit| tick < limit) {
+        for (kind, r) in daq.inject_due(tick) {
             warn!(tick, cable = r + 1, "injected hardware fault: {kind:?}");
-            plant.inject(r, kind);
-            broken[r] |= kind == HardwareFault::CableBreak;
-            false
-        });
-        if let Some((at, ms)) = args.clock_stall {
-            let stall_ticks = (ms as f64 * 1e-3 / dt).round() as u64;
-            if (at..at + stall_ticks).contains(&tick) {
-                if tick == at {
-                    warn!(tick, ms, "injected sample-clock stall: no samples, outputs held");
-                }
-                // The board's clock has stopped: nothing is sampled or published, but the
-                // drives run on the held outputs and the watchdog timer keeps counting.
-                sleep_until(next_ns);
-                next_ns += period_ns;
-                if watchdog.tick(false) {
-                    report_expiry(&mut health, tick, "during the clock stall")?;
-                }
-                watchdog.gate(&mut volts, &mut enabled);
-                plant.step(&volts, &enabled, dt);
-                tick += 1;
-                continue;
+        }
+        if let Some(stalled) = stall.as_ref().filter(|s| s.contains(&tick)) {
+            if tick == stalled.start {
+                warn!(tick, "injected sample-clock stall: no samples, outputs held");
             }
+            // The board's clock has stopped: nothing is sampled or published.
+            sleep_until(next_ns);
+            next_ns += period_ns;
+            if daq.stalled_tick() {
+                report_expiry(&mut health, tick, "during the clock stall")?;
+            }
+            tick += 1;
+            continue;
         }
-        // Sample: encoders now, then publish.
+        // Sample: encoders now, then publish. The simulator's own physics after it is not
+        // on the control path (a real DAQ would not compute it).
         let sampled_ns = monotonic_ns();
-        let mut fb = SensorFeedback {
-            tick,
-            sampled_ns,
-            published_ns: 0,
-            cable_count: cables as u32,
-            watchdog_expired: u8::from(watchdog.expired),
-            clock_overrun: u8::from(late),
-            gripper_closed: u8::from(arm.gripper.as_ref().is_some_and(|g| g.closure >= 1.0)),
-            _pad: [0; 1],
-            encoder_counts: [0; MAX_CABLES],
-            displacement: [0.0; MAX_CABLES],
-            drive_enabled: [0; MAX_CABLES],
-            motor_current: [0.0; MAX_CABLES],
-        };
-        for r in 0..cables {
-            let count = plant.encoder_count(r);
-            fb.encoder_counts[r] = count;
-            fb.displacement[r] = count as f64 * config.hardware.encoder_resolution_m;
-            fb.drive_enabled[r] = u8::from(enabled[r] && !watchdog.expired && !plant.channels[r].drive_faulted);
-            fb.motor_current[r] = plant.channels[r].current;
-            true_positions[r] = plant.channels[r].position;
-        }
-        // The sample goes out first: the simulator's own physics below is not on the
-        // control path (a real DAQ would not compute it).
+        let mut fb = daq.sample(tick, sampled_ns);
         fb.published_ns = monotonic_ns();
         feedback_out.send(&fb)?;
-        // The pose the sliders hold, and the tensions it takes (applied over this tick).
-        let arm_started = monotonic_ns();
-        if let Err(e) = arm.update(&true_positions, &broken, gripper_close, dt) {
-            warn!(tick, "statics: {e}; tensions kept from the last tick");
-        }
-        let arm_update_ns = monotonic_ns() - arm_started;
-        plant.set_tensions(&arm.tension);
-        let grasped = arm.gripper.as_ref().is_some_and(|g| g.grasped);
-        if grasped != was_grasped {
-            info!(tick, "object {}", if grasped { "grasped" } else { "released" });
-            was_grasped = grasped;
-        }
-        if arm.unheld_joints != reported_unheld {
-            for joint in &arm.unheld_joints {
-                warn!(
-                    tick,
-                    joint = joint + 1,
-                    "a joint's intact cables can no longer hold it (one would have to push)"
-                );
-            }
-            reported_unheld.clone_from(&arm.unheld_joints);
-        }
-        let mut truth = SimTruth {
-            tick,
-            sampled_ns,
-            cable_count: cables as u32,
-            angle_count: 2 * config.arm.joints as u32,
-            displacement: [0.0; MAX_CABLES],
-            velocity: [0.0; MAX_CABLES],
-            current: [0.0; MAX_CABLES],
-            tension: [0.0; MAX_CABLES],
-            angles: [0.0; MAX_ANGLES],
-            position: arm.position,
-            applied_tick: last_applied.0,
-            applied_ns: last_applied.1,
-            plant_step_ns,
-            object_position: arm.gripper.as_ref().map_or([0.0; 3], |g| g.object_position.into()),
-            object_grasped: u8::from(arm.gripper.as_ref().is_some_and(|g| g.grasped)),
-            object_present: u8::from(arm.gripper.is_some()),
-            slack_cables: arm.slack_cables as u16,
-            _pad: [0; 4],
-            arm_side: [0.0; MAX_CABLES],
-            compatibility_residual_m: arm.compatibility_residual_m,
-        };
-        truth.arm_side[..cables].copy_from_slice(&arm.arm_side);
-        truth.displacement[..cables].copy_from_slice(&true_positions);
-        truth.tension[..cables].copy_from_slice(&arm.tension);
-        truth.angles[..arm.angles.len()].copy_from_slice(&arm.angles);
-        for r in 0..cables {
-            truth.velocity[r] = plant.slider_speed(r);
-            truth.current[r] = plant.channels[r].current;
-        }
+        let (truth, news) = daq.simulate(tick, sampled_ns);
+        report_news(tick, &news);
         truth_out.send(&truth)?;
 
-        // Lockstep: wait for this tick's command, then start the next tick. Real time: a
-        // command is applied the moment it arrives (the servo writes the DAQ's outputs
-        // itself), and the tick ends at its deadline either way.
-        let mut own_overrun = false;
-        let command: Option<(ActuatorCommand, u64)> = if args.run.lockstep {
-            let timeout = if tick == 0 { LOCKSTEP_FIRST_COMMAND_TIMEOUT } else { LOCKSTEP_COMMAND_TIMEOUT };
-            let deadline = std::time::Instant::now() + timeout;
-            loop {
-                if let Some(cmd) = take_command(&commands, tick, cables, &mut health)? {
-                    break Some((cmd, monotonic_ns()));
-                }
-                let left = deadline.saturating_duration_since(std::time::Instant::now());
-                if !keep_running(&node) {
-                    break None;
-                }
-                if left.is_zero() {
-                    warn!(tick, "lockstep: no command within {timeout:?}");
-                    break None;
-                }
-                if !commands.spin_wait(LOCKSTEP_SPIN, left.min(LOCKSTEP_RESEND))? {
-                    // A servo that subscribed after this tick's sample never saw it: say it
-                    // again (same tick, same values) rather than stall.
-                    feedback_out.send(&fb)?;
-                }
-            }
+        let (command, own_overrun) = if args.run.lockstep {
+            (lockstep_command(&node, &commands, &feedback_out, &fb, cables, &mut health)?, false)
         } else {
-            // Until the command comes or the tick ends, whichever is first: the deadline
-            // is kept to the microsecond, whatever the servo does.
-            let mut found = None;
-            loop {
-                if let Some(cmd) = take_command(&commands, tick, cables, &mut health)? {
-                    found = Some((cmd, monotonic_ns()));
-                    break;
-                }
-                if !commands.await_until(args.run.wakeup, next_ns)? || !keep_running(&node) {
-                    break;
-                }
-            }
-            let now = monotonic_ns();
-            if now > next_ns + period_ns / 2 {
-                // We were descheduled past the tick: our overrun, not the servo's.
-                own_overrun = true;
-                health.sample.overruns += 1;
-                next_ns = now;
-            } else {
-                sleep_until(next_ns);
-            }
-            next_ns += period_ns;
-            found
+            realtime_command(&node, &commands, args.run.wakeup, tick, (&mut next_ns, period_ns), cables, &mut health)?
         };
-        // Until the command arrived the outputs held last tick's values (real time).
-        let step_started = monotonic_ns();
-        let held_for = match (command, args.run.lockstep) {
-            (Some((_, at)), false) => (at.saturating_sub(sampled_ns) as f64 * 1e-9).min(dt),
-            _ => 0.0,
-        };
-        if held_for > 0.0 {
-            plant.step(&volts, &enabled, held_for);
-        }
-        let command = command.map(|(cmd, at)| {
-            last_applied = (cmd.tick, at);
-            cmd
-        });
-        let fresh = command.is_some();
-        if command.is_some_and(|c| c.rearm != 0) && watchdog.expired {
-            watchdog.rearm();
+        let applied = daq.apply(command, sampled_ns, args.run.lockstep, own_overrun);
+        if applied.rearmed {
             info!(tick, "DAQ watchdog re-armed by the servo");
             health.publish(ProcessState::Running, tick)?;
         }
-        if let Some(cmd) = command {
-            gripper_close = cmd.gripper != 0;
-            for r in 0..cables {
-                volts[r] = plant.dac(cmd.set_value_v[r]);
-                enabled[r] = cmd.enable[r] != 0;
-            }
+        if applied.expired {
+            let alive = cdhrm_shared::transport::process_alive(domain, ProcessKind::Servo.name());
+            report_expiry(&mut health, tick, if alive { "(servo silent)" } else { "(servo dead)" })?;
         }
-        // A tick this process itself was late for (descheduled) gave the servo no chance
-        // to answer: it neither counts as missed nor arms the watchdog.
-        let excused = own_overrun && !fresh;
-        late = own_overrun;
-        if !excused && watchdog.tick(fresh) {
-            let servo = if cdhrm_shared::transport::process_alive(&args.run.domain, ProcessKind::Servo.name()) {
-                "silent"
-            } else {
-                "dead"
-            };
-            report_expiry(&mut health, tick, &format!("(servo {servo})"))?;
-        }
-        watchdog.gate(&mut volts, &mut enabled);
-        if held_for < dt {
-            plant.step(&volts, &enabled, dt - held_for);
-        }
-        plant_step_ns = monotonic_ns() - step_started + arm_update_ns;
         health.sample.cycles += 1;
         tick += 1;
         if tick.is_multiple_of(HEALTH_EVERY_TICKS) {
-            let state = if watchdog.expired { ProcessState::Fault } else { ProcessState::Running };
+            let state = if daq.watchdog.expired { ProcessState::Fault } else { ProcessState::Running };
             health.publish(state, tick)?;
         }
     }
@@ -341,14 +153,94 @@ fn run(args: &Args, config: &cdhrm_shared::Config) -> Result<(), cdhrm_shared::t
     info!(
         ticks = tick,
         overruns = health.sample.overruns,
-        watchdog_trips = watchdog.trips,
-        truth_evaluations_per_tick = arm.residual_evaluations as f64 / tick.max(1) as f64,
-        truth_jacobian_refreshes = arm.jacobian_refreshes,
+        watchdog_trips = daq.watchdog.trips,
+        truth_evaluations_per_tick = daq.arm.residual_evaluations as f64 / tick.max(1) as f64,
+        truth_jacobian_refreshes = daq.arm.jacobian_refreshes,
         "hal-sim stopped"
     );
     Ok(())
 }
 
+/// Log what the arm's solve found.
+fn report_news(tick: u64, news: &ArmNews) {
+    if let Some(e) = &news.statics_error {
+        warn!(tick, "statics: {e}; tensions kept from the last tick");
+    }
+    if let Some(grasped) = news.grasp_changed {
+        info!(tick, "object {}", if grasped { "grasped" } else { "released" });
+    }
+    for joint in news.unheld_changed.iter().flatten() {
+        warn!(tick, joint = joint + 1, "a joint's intact cables can no longer hold it (one would have to push)");
+    }
+}
+
+/// Lockstep: wait for this tick's command (the next tick starts when it has come), or
+/// give up after the timeout.
+fn lockstep_command(
+    node: &Node<ipc::Service>,
+    commands: &Inbox<ActuatorCommand>,
+    feedback_out: &Outbox<SensorFeedback>,
+    fb: &SensorFeedback,
+    cables: usize,
+    health: &mut HealthReporter,
+) -> Result<Option<(ActuatorCommand, u64)>, cdhrm_shared::transport::Error> {
+    let timeout = if fb.tick == 0 { LOCKSTEP_FIRST_COMMAND_TIMEOUT } else { LOCKSTEP_COMMAND_TIMEOUT };
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        if let Some(cmd) = take_command(commands, fb.tick, cables, health)? {
+            return Ok(Some((cmd, monotonic_ns())));
+        }
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        if !keep_running(node) {
+            return Ok(None);
+        }
+        if left.is_zero() {
+            warn!(tick = fb.tick, "lockstep: no command within {timeout:?}");
+            return Ok(None);
+        }
+        if !commands.spin_wait(LOCKSTEP_SPIN, left.min(LOCKSTEP_RESEND))? {
+            // A servo that subscribed after this tick's sample never saw it: say it
+            // again (same tick, same values) rather than stall.
+            feedback_out.send(fb)?;
+        }
+    }
+}
+
+/// Real time: a command is applied the moment it arrives (the servo writes the DAQ's
+/// outputs itself), and the tick ends at its deadline either way, kept to the
+/// microsecond whatever the servo does. With the command, whether this process itself
+/// was descheduled past the tick (its overrun, not the servo's).
+fn realtime_command(
+    node: &Node<ipc::Service>,
+    commands: &Inbox<ActuatorCommand>,
+    wakeup: Wakeup,
+    tick: u64,
+    (next_ns, period_ns): (&mut u64, u64),
+    cables: usize,
+    health: &mut HealthReporter,
+) -> Result<(Option<(ActuatorCommand, u64)>, bool), cdhrm_shared::transport::Error> {
+    let mut found = None;
+    loop {
+        if let Some(cmd) = take_command(commands, tick, cables, health)? {
+            found = Some((cmd, monotonic_ns()));
+            break;
+        }
+        if !commands.await_until(wakeup, *next_ns)? || !keep_running(node) {
+            break;
+        }
+    }
+    let now = monotonic_ns();
+    let mut own_overrun = false;
+    if now > *next_ns + period_ns / 2 {
+        own_overrun = true;
+        health.sample.overruns += 1;
+        *next_ns = now;
+    } else {
+        sleep_until(*next_ns);
+    }
+    *next_ns += period_ns;
+    Ok((found, own_overrun))
+}
 /// Log and publish a watchdog expiry; `why` says what starved it.
 fn report_expiry(health: &mut HealthReporter, tick: u64, why: &str) -> Result<(), cdhrm_shared::transport::Error> {
     warn!(tick, "DAQ watchdog expired {why}: drives disabled, outputs 0 V (latched)");
@@ -366,10 +258,7 @@ fn take_command(
 ) -> Result<Option<ActuatorCommand>, cdhrm_shared::transport::Error> {
     let mut found = None;
     while let Some(cmd) = commands.try_recv()? {
-        if !cmd.count_is_valid()
-            || cmd.cable_count as usize != cables
-            || cmd.set_value_v[..cables].iter().any(|v| !v.is_finite())
-        {
+        if !command_is_well_formed(&cmd, cables) {
             health.sample.rejected += 1;
             continue;
         }

@@ -303,11 +303,18 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             )
         });
     // hal-sim's own sample clock (pinned, SCHED_FIFO) stalling for several periods is the
-    // machine (a VM's CPU taken away), not the fault, unless the fault is hal-sim's.
-    let (gap_ns, gap_tick) = a.longest_sample_gap;
-    // (A lockstep clock waits for its neighbours by design.)
-    let stalls_hal_sim = kind.lockstep() || matches!(kind, Kind::StopHalSim | Kind::KillHalSim | Kind::ClockStall);
-    if o.disturbed.is_none() && !stalls_hal_sim && gap_ns as f64 > MACHINE_STALL_PERIODS * dt * 1e9 {
+    // machine (a VM's CPU taken away), not the fault, except where the fault stalls it
+    // itself: a stopped or stalled hal-sim from its injection for its 100 ms and as long
+    // again to catch up (a 6 ms stall 1.4 s after a SIGSTOP of hal-sim tripped the
+    // watchdog), a killed one from its death on. A lockstep clock waits for its
+    // neighbours by design.
+    let own_stall = match kind {
+        Kind::StopHalSim | Kind::ClockStall => Some(injected..injected + (0.2 / dt).round() as u64),
+        Kind::KillHalSim => Some(injected..u64::MAX),
+        _ => None,
+    };
+    let (gap_ns, gap_tick) = a.longest_sample_gap_outside(own_stall);
+    if o.disturbed.is_none() && !kind.lockstep() && gap_ns as f64 > MACHINE_STALL_PERIODS * dt * 1e9 {
         o.disturbed =
             Some(format!("hal-sim's own sample clock stalled {:.1} ms before tick {gap_tick}", gap_ns as f64 * 1e-6));
     }
@@ -473,9 +480,8 @@ struct Analysis {
     /// Tick hal-sim reported its watchdog expired at.
     watchdog_tripped: Option<u64>,
     truth: BTreeMap<u64, Vec<f64>>,
-    /// The longest gap between two consecutive samples of hal-sim's own clock, ns, and
-    /// the tick after it.
-    longest_sample_gap: (u64, u64),
+    /// When hal-sim sampled each tick, ns.
+    sampled: BTreeMap<u64, u64>,
 }
 
 impl Analysis {
@@ -494,9 +500,8 @@ impl Analysis {
             servo_fault_code: 0,
             watchdog_tripped: None,
             truth: BTreeMap::new(),
-            longest_sample_gap: (0, 0),
+            sampled: BTreeMap::new(),
         };
-        let mut sampled: BTreeMap<u64, u64> = BTreeMap::new();
         for r in &log.records {
             match r {
                 Record::Command { tick, .. } => {
@@ -511,7 +516,7 @@ impl Analysis {
                     displacement,
                     ..
                 } => {
-                    sampled.insert(*tick, *sampled_ns);
+                    a.sampled.insert(*tick, *sampled_ns);
                     a.feedback.insert(*tick, (*watchdog_expired, drive_enabled.iter().any(|e| *e != 0)));
                     if *clock_overrun {
                         a.overruns.insert(*tick);
@@ -551,13 +556,18 @@ impl Analysis {
                 _ => {}
             }
         }
-        for ((_, before), (tick, after)) in sampled.iter().zip(sampled.iter().skip(1)) {
-            let gap = after.saturating_sub(*before);
-            if gap > a.longest_sample_gap.0 {
-                a.longest_sample_gap = (gap, *tick);
-            }
-        }
         a
+    }
+
+    /// The longest gap between two consecutive samples of hal-sim's own clock, ns, and
+    /// the tick after it, leaving out gaps ending on the ticks `skip`.
+    fn longest_sample_gap_outside(&self, skip: Option<std::ops::Range<u64>>) -> (u64, u64) {
+        let pairs = self.sampled.iter().zip(self.sampled.iter().skip(1));
+        pairs
+            .filter(|(_, (tick, _))| !skip.as_ref().is_some_and(|s| s.contains(tick)))
+            .map(|((_, before), (tick, after))| (after.saturating_sub(*before), *tick))
+            .max()
+            .unwrap_or((0, 0))
     }
 
     /// Ticks missing from the log among those up to `until`.

@@ -1,0 +1,336 @@
+//! The simulated DAQ's tick, without shared memory: inject the faults that are due,
+//! sample the encoders, solve the arm (the simulator's truth), then apply the command
+//! that answered the tick (or none) through the watchdog and integrate the plant. The
+//! process (`main.rs`) only keeps the clock, waits for commands and moves samples.
+
+use crate::{Arm, HardwareFault, Plant, Watchdog};
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::{ActiveCount, ActuatorCommand, Config, SensorFeedback, SimTruth, MAX_ANGLES, MAX_CABLES};
+
+/// A fault to inject: what, on which cable (0-based), at which tick.
+pub type ScheduledFault = (HardwareFault, usize, u64);
+
+/// Whether a command is one the DAQ may apply: its count is this arm's and every set
+/// value is finite.
+pub fn command_is_well_formed(cmd: &ActuatorCommand, cables: usize) -> bool {
+    cmd.count_is_valid()
+        && cmd.cable_count as usize == cables
+        && cmd.set_value_v[..cables].iter().all(|v| v.is_finite())
+}
+
+/// What the arm's solve found worth saying this tick.
+#[derive(Debug, Clone, Default)]
+pub struct ArmNews {
+    /// The statics failed; the tensions stay those of the last tick.
+    pub statics_error: Option<cdhrm_kinematics::StaticsError>,
+    /// The gripper took (true) or let go of (false) the object.
+    pub grasp_changed: Option<bool>,
+    /// The joints whose intact cables can no longer hold them, when that set changed.
+    pub unheld_changed: Option<Vec<usize>>,
+}
+
+/// What applying a tick's command did to the watchdog.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Applied {
+    /// The servo's command re-armed an expired watchdog.
+    pub rearmed: bool,
+    /// The watchdog expired on this tick.
+    pub expired: bool,
+}
+
+/// The DAQ, its drives and motors, and the arm they pull.
+#[derive(Debug)]
+pub struct Daq {
+    cables: usize,
+    dt: f64,
+    encoder_resolution_m: f64,
+    pub plant: Plant,
+    pub arm: Arm,
+    pub watchdog: Watchdog,
+    broken: Vec<bool>,
+    pending_faults: Vec<ScheduledFault>,
+    reported_unheld: Vec<usize>,
+    /// The gripper's digital output, as last commanded (held through silences).
+    gripper_close: bool,
+    was_grasped: bool,
+    /// The outputs as last written (held until the next command).
+    volts: Vec<f64>,
+    enabled: Vec<bool>,
+    true_positions: Vec<f64>,
+    /// The last command applied: its tick, and when (ns).
+    last_applied: (u64, u64),
+    /// The last tick's cost of the simulator's own physics, ns.
+    plant_step_ns: u64,
+    arm_update_ns: u64,
+    /// This process overran the last tick (reported in the next sample).
+    late: bool,
+}
+
+impl Daq {
+    /// The hardware of `config` at rest, with `faults` to inject; an error names a fault
+    /// on a cable the arm does not have.
+    pub fn new(config: &Config, faults: &[ScheduledFault]) -> Result<Self, String> {
+        let cables = config.arm.cables();
+        if let Some((_, r, _)) = faults.iter().find(|(_, r, _)| *r >= cables) {
+            return Err(format!("--fault: cable {} is beyond the arm's {cables}", r + 1));
+        }
+        Ok(Self {
+            cables,
+            // The sample clock's period as the process keeps it, whole nanoseconds.
+            dt: (1e9 / config.clock.rate_hz).round() as u64 as f64 * 1e-9,
+            encoder_resolution_m: config.hardware.encoder_resolution_m,
+            plant: Plant::new(&config.hardware, cables),
+            arm: Arm::new(config),
+            watchdog: Watchdog::new(config.hardware.watchdog_ticks),
+            broken: vec![false; cables],
+            pending_faults: faults.to_vec(),
+            reported_unheld: Vec::new(),
+            gripper_close: false,
+            was_grasped: false,
+            volts: vec![0.0; cables],
+            enabled: vec![false; cables],
+            true_positions: vec![0.0; cables],
+            last_applied: (0, 0),
+            plant_step_ns: 0,
+            arm_update_ns: 0,
+            late: false,
+        })
+    }
+
+    /// Put in force the faults due at `tick`; the ones injected now.
+    pub fn inject_due(&mut self, tick: u64) -> Vec<(HardwareFault, usize)> {
+        let mut injected = Vec::new();
+        let (plant, broken) = (&mut self.plant, &mut self.broken);
+        self.pending_faults.retain(|&(kind, r, at)| {
+            if tick < at {
+                return true;
+            }
+            plant.inject(r, kind);
+            broken[r] |= kind == HardwareFault::CableBreak;
+            injected.push((kind, r));
+            false
+        });
+        injected
+    }
+
+    /// A tick of a stalled sample clock: nothing is sampled, the drives run on the held
+    /// outputs and the watchdog keeps counting. True when it expired on this tick.
+    pub fn stalled_tick(&mut self) -> bool {
+        let expired = self.watchdog.tick(false);
+        self.watchdog.gate(&mut self.volts, &mut self.enabled);
+        self.plant.step(&self.volts, &self.enabled, self.dt);
+        expired
+    }
+
+    /// The encoders and drive read-backs now (`published_ns` is left to the sender).
+    pub fn sample(&mut self, tick: u64, sampled_ns: u64) -> SensorFeedback {
+        let mut fb = SensorFeedback {
+            tick,
+            sampled_ns,
+            cable_count: self.cables as u32,
+            watchdog_expired: u8::from(self.watchdog.expired),
+            clock_overrun: u8::from(self.late),
+            gripper_closed: u8::from(self.arm.gripper.as_ref().is_some_and(|g| g.closure >= 1.0)),
+            ..SensorFeedback::zeroed()
+        };
+        for r in 0..self.cables {
+            let count = self.plant.encoder_count(r);
+            let ch = &self.plant.channels[r];
+            fb.encoder_counts[r] = count;
+            fb.displacement[r] = count as f64 * self.encoder_resolution_m;
+            fb.drive_enabled[r] = u8::from(self.enabled[r] && !self.watchdog.expired && !ch.drive_faulted);
+            fb.motor_current[r] = ch.current;
+            self.true_positions[r] = ch.position;
+        }
+        fb
+    }
+
+    /// The pose the sliders hold and the tensions it takes (applied over this tick), and
+    /// the simulator's truth of the tick sampled at `sampled_ns`.
+    pub fn simulate(&mut self, tick: u64, sampled_ns: u64) -> (SimTruth, ArmNews) {
+        let mut news = ArmNews::default();
+        let started = monotonic_ns();
+        if let Err(e) = self.arm.update(&self.true_positions, &self.broken, self.gripper_close, self.dt) {
+            news.statics_error = Some(e);
+        }
+        self.arm_update_ns = monotonic_ns() - started;
+        let arm = &self.arm;
+        self.plant.set_tensions(&arm.tension);
+        let grasped = arm.gripper.as_ref().is_some_and(|g| g.grasped);
+        if grasped != self.was_grasped {
+            news.grasp_changed = Some(grasped);
+            self.was_grasped = grasped;
+        }
+        if arm.unheld_joints != self.reported_unheld {
+            news.unheld_changed = Some(arm.unheld_joints.clone());
+            self.reported_unheld.clone_from(&arm.unheld_joints);
+        }
+        let cables = self.cables;
+        let mut truth = SimTruth {
+            tick,
+            sampled_ns,
+            cable_count: cables as u32,
+            angle_count: arm.angles.len() as u32,
+            displacement: [0.0; MAX_CABLES],
+            velocity: [0.0; MAX_CABLES],
+            current: [0.0; MAX_CABLES],
+            tension: [0.0; MAX_CABLES],
+            angles: [0.0; MAX_ANGLES],
+            position: arm.position,
+            applied_tick: self.last_applied.0,
+            applied_ns: self.last_applied.1,
+            plant_step_ns: self.plant_step_ns,
+            object_position: arm.gripper.as_ref().map_or([0.0; 3], |g| g.object_position.into()),
+            object_grasped: u8::from(grasped),
+            object_present: u8::from(arm.gripper.is_some()),
+            slack_cables: arm.slack_cables as u16,
+            _pad: [0; 4],
+            arm_side: [0.0; MAX_CABLES],
+            compatibility_residual_m: arm.compatibility_residual_m,
+        };
+        truth.arm_side[..cables].copy_from_slice(&arm.arm_side);
+        truth.displacement[..cables].copy_from_slice(&self.true_positions);
+        truth.tension[..cables].copy_from_slice(&arm.tension);
+        truth.angles[..arm.angles.len()].copy_from_slice(&arm.angles);
+        for r in 0..cables {
+            truth.velocity[r] = self.plant.slider_speed(r);
+            truth.current[r] = self.plant.channels[r].current;
+        }
+        (truth, news)
+    }
+
+    /// End the tick sampled at `sampled_ns` with `command` (and when it arrived, ns), or
+    /// none. In real time the outputs held last tick's values until the command came;
+    /// `own_overrun` marks a tick this process itself was late for (descheduled), which
+    /// gave the servo no chance to answer: it neither counts as missed nor arms the
+    /// watchdog.
+    pub fn apply(
+        &mut self,
+        command: Option<(ActuatorCommand, u64)>,
+        sampled_ns: u64,
+        lockstep: bool,
+        own_overrun: bool,
+    ) -> Applied {
+        let step_started = monotonic_ns();
+        let dt = self.dt;
+        let held_for = match (command, lockstep) {
+            (Some((_, at)), false) => (at.saturating_sub(sampled_ns) as f64 * 1e-9).min(dt),
+            _ => 0.0,
+        };
+        if held_for > 0.0 {
+            self.plant.step(&self.volts, &self.enabled, held_for);
+        }
+        let mut applied = Applied::default();
+        if let Some((cmd, at)) = command {
+            self.last_applied = (cmd.tick, at);
+            if cmd.rearm != 0 && self.watchdog.expired {
+                self.watchdog.rearm();
+                applied.rearmed = true;
+            }
+            self.gripper_close = cmd.gripper != 0;
+            for r in 0..self.cables {
+                self.volts[r] = self.plant.dac(cmd.set_value_v[r]);
+                self.enabled[r] = cmd.enable[r] != 0;
+            }
+        }
+        let fresh = command.is_some();
+        let excused = own_overrun && !fresh;
+        self.late = own_overrun;
+        applied.expired = !excused && self.watchdog.tick(fresh);
+        self.watchdog.gate(&mut self.volts, &mut self.enabled);
+        if held_for < dt {
+            self.plant.step(&self.volts, &self.enabled, dt - held_for);
+        }
+        self.plant_step_ns = monotonic_ns() - step_started + self.arm_update_ns;
+        applied
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn command(tick: u64, config: &Config, volts: f64) -> ActuatorCommand {
+        let cables = config.arm.cables();
+        let mut cmd = ActuatorCommand { tick, cable_count: cables as u32, ..ActuatorCommand::zeroed() };
+        cmd.set_value_v[..cables].fill(volts);
+        cmd.enable[..cables].fill(1);
+        cmd
+    }
+
+    /// One lockstep tick: sample, simulate, apply `cmd`.
+    fn tick(daq: &mut Daq, t: u64, cmd: Option<ActuatorCommand>) -> (SensorFeedback, Applied) {
+        daq.inject_due(t);
+        let fb = daq.sample(t, 0);
+        daq.simulate(t, 0);
+        (fb, daq.apply(cmd.map(|c| (c, 0)), 0, true, false))
+    }
+
+    #[test]
+    fn commands_drive_the_sliders_and_silence_trips_the_watchdog() {
+        let config = Config::default();
+        let limit = config.hardware.watchdog_ticks;
+        let mut daq = Daq::new(&config, &[]).unwrap();
+        for t in 0..200 {
+            let (fb, applied) = tick(&mut daq, t, Some(command(t, &config, 1.0)));
+            assert!(!applied.expired);
+            assert!(fb.drive_enabled[..15].iter().all(|e| *e == u8::from(t > 0)), "tick {t}");
+        }
+        let moved = daq.sample(200, 0).displacement[0];
+        assert!(moved > 1e-4, "a tenth of full speed for 0.2 s: {moved} m");
+        // The servo goes silent: the watchdog trips after its limit, drives off, latched.
+        let mut expired_at = None;
+        for t in 200..200 + 2 * limit {
+            let (_, applied) = tick(&mut daq, t, None);
+            if applied.expired {
+                expired_at = Some(t);
+            }
+        }
+        assert_eq!(expired_at, Some(200 + limit - 1));
+        let fb = daq.sample(300, 0);
+        assert_eq!(fb.watchdog_expired, 1);
+        assert!(fb.drive_enabled[..15].iter().all(|e| *e == 0));
+        // A command alone does not re-arm it; one that asks to does.
+        let (fb, applied) = tick(&mut daq, 300, Some(command(300, &config, 0.0)));
+        assert_eq!((fb.watchdog_expired, applied.rearmed), (1, false));
+        let rearm = ActuatorCommand { rearm: 1, ..command(301, &config, 0.0) };
+        let (_, applied) = tick(&mut daq, 301, Some(rearm));
+        assert!(applied.rearmed);
+        assert_eq!(daq.sample(302, 0).watchdog_expired, 0);
+    }
+
+    #[test]
+    fn an_injected_motor_stall_stops_its_slider_at_its_tick() {
+        let config = Config::default();
+        let mut daq = Daq::new(&config, &[(HardwareFault::MotorStall, 3, 50)]).unwrap();
+        let mut at_stall = 0.0;
+        for t in 0..150 {
+            if t == 50 {
+                at_stall = daq.sample(t, 0).displacement[3];
+            }
+            tick(&mut daq, t, Some(command(t, &config, 2.0)));
+        }
+        let fb = daq.sample(150, 0);
+        assert!(fb.displacement[0] > 1e-4, "the others move on");
+        assert!((fb.displacement[3] - at_stall).abs() <= 1e-6, "{} vs {at_stall}", fb.displacement[3]);
+        assert!(fb.motor_current[3].abs() >= 0.99 * config.hardware.drive_current_limit_a);
+        assert!(Daq::new(&config, &[(HardwareFault::MotorStall, 15, 0)]).unwrap_err().contains("cable 16"));
+    }
+
+    #[test]
+    fn a_tick_this_process_overran_does_not_count_against_the_servo() {
+        let config = Config::default();
+        let mut daq = Daq::new(&config, &[]).unwrap();
+        tick(&mut daq, 0, Some(command(0, &config, 0.0)));
+        for t in 1..100 {
+            daq.sample(t, 0);
+            assert!(!daq.apply(None, 0, false, true).expired, "excused ticks never trip it");
+        }
+        assert_eq!(daq.sample(100, 0).clock_overrun, 1, "the overrun is reported");
+        let bad = ActuatorCommand { cable_count: 999, ..command(0, &config, 0.0) };
+        assert!(!command_is_well_formed(&bad, 15));
+        let mut nan = command(0, &config, 0.0);
+        nan.set_value_v[2] = f64::NAN;
+        assert!(!command_is_well_formed(&nan, 15) && command_is_well_formed(&command(0, &config, 1.0), 15));
+    }
+}
