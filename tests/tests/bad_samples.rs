@@ -1,13 +1,13 @@
 //! Malformed samples published into a live run reach no motor: every consumer drops
 //! them (counted in its Health), and the run goes on as if they had not been sent.
 
+use cdhrm_recorder::log::{self, Record};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{node, Inbox, Outbox};
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Health, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint, MAX_CABLES,
 };
 use cdhrm_system_tests::{bin_dir, scratch, summary};
-use cdhrm_tools::log::{self, Record};
 use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, Stdio};
 use std::time::Duration;

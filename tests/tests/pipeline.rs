@@ -1,9 +1,9 @@
 //! The whole pipeline as real processes over real shared memory, through the launcher a
 //! user runs. Each test has its own service domain, so they run in parallel.
 
+use cdhrm_recorder::log::{self, Record};
 use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch, summary};
-use cdhrm_tools::log::{self, Record};
 use std::collections::BTreeSet;
 
 /// The paper's worst per-joint RMSE, 54.68e-4 cm.

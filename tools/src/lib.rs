@@ -1,9 +1,10 @@
-//! Run tooling: the run-log format, the recorder, the report, the launcher, the fault
-//! campaign, the latency benchmark and the any-arm sweep.
+//! Run tooling: the launcher's supervision policy, the report, the fault campaign, the
+//! latency benchmark and the any-arm sweep. The run log is `cdhrm_recorder::log`.
+
+pub use cdhrm_recorder::log;
 
 pub mod bench;
 pub mod faults;
-pub mod log;
 pub mod report;
 pub mod scenario;
 pub mod servo_watch;

@@ -4,6 +4,7 @@
 //! already published; it flushes after every wake-up, drains everything on SIGTERM, and a
 //! restarted recorder starts a new log part with the topics' replayed history.
 
+use cdhrm_recorder::log::{Header, Record, Writer};
 use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, CallbackProgression, Error, Inbox};
@@ -11,7 +12,6 @@ use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Health, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, ServoStatus,
     SimTruth, TaskSetpoint,
 };
-use cdhrm_tools::log::{Header, Record, Writer};
 use clap::Parser;
 use std::io::BufWriter;
 use std::path::PathBuf;
