@@ -244,7 +244,7 @@ fn realtime_command(
 /// Log and publish a watchdog expiry; `why` says what starved it.
 fn report_expiry(health: &mut HealthReporter, tick: u64, why: &str) -> Result<(), cdhrm_shared::transport::Error> {
     warn!(tick, "DAQ watchdog expired {why}: drives disabled, outputs 0 V (latched)");
-    health.sample.last_fault = cdhrm_shared::fault::WATCHDOG_EXPIRED;
+    health.sample.set_fault(cdhrm_shared::Fault::WatchdogExpired);
     health.publish(ProcessState::Fault, tick)
 }
 

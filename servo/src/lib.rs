@@ -19,6 +19,7 @@
 //! and its contribution is kept within ±`integral_limit` (anti-windup).
 
 use cdhrm_shared::config::ServoConfig;
+use cdhrm_shared::Fault;
 
 pub mod node;
 pub use node::{Answer, Servo};
@@ -193,10 +194,10 @@ const INERTIA_WINDOW: usize = 5;
 /// cable counts as broken (about 10 µm of pull-in).
 const SLACK_PULL_TICKS: u32 = 10;
 
-/// A detected hardware fault: its code (`cdhrm_shared::fault`) and the cable (0-based).
+/// A detected hardware fault and the cable (0-based).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Detected {
-    pub code: u32,
+    pub code: Fault,
     pub cable: usize,
 }
 
@@ -236,7 +237,6 @@ impl FaultMonitor {
         enabled: bool,
         watchdog_expired: bool,
     ) -> Option<Detected> {
-        use cdhrm_shared::fault;
         let mut found = None;
         // A late servo answers only the newest sample: the plausible change grows with
         // the ticks since the last one it saw.
@@ -254,14 +254,14 @@ impl FaultMonitor {
             if drive_readback[r] == 0 {
                 self.disabled_ticks[r] += 1;
                 if self.disabled_ticks[r] >= DRIVE_OFF_TICKS {
-                    found = found.or(Some(Detected { code: fault::DRIVE_FAULT, cable: r }));
+                    found = found.or(Some(Detected { code: Fault::DriveFault, cable: r }));
                 }
                 continue;
             }
             self.disabled_ticks[r] = 0;
             let Some(last) = last else { continue };
             if (measured[r] - last).abs() > self.max_step_m * gap as f64 {
-                found = found.or(Some(Detected { code: fault::ENCODER_JUMP, cable: r }));
+                found = found.or(Some(Detected { code: Fault::EncoderJump, cable: r }));
                 continue;
             }
             // Cable tension pays cable out (positive displacement): a slider that pulls in
@@ -288,7 +288,7 @@ impl FaultMonitor {
                 if current[r] - inertia_a > -self.slack_current_a {
                     self.slack_ticks[r] += 1;
                     if self.slack_ticks[r] >= SLACK_PULL_TICKS {
-                        found = found.or(Some(Detected { code: fault::CABLE_BREAK, cable: r }));
+                        found = found.or(Some(Detected { code: Fault::CableBreak, cable: r }));
                     }
                 } else {
                     self.slack_ticks[r] = 0;
@@ -303,9 +303,9 @@ impl FaultMonitor {
                     // command a seized rotor's current swings from one limit through
                     // zero toward the other, and at the verdict it may be passing zero.
                     let code = if self.still_peak_current_a[r] >= 0.9 * self.current_limit_a {
-                        fault::MOTOR_STALL
+                        Fault::MotorStall
                     } else {
-                        fault::ENCODER_STUCK
+                        Fault::EncoderStuck
                     };
                     found = found.or(Some(Detected { code, cable: r }));
                 }
@@ -320,7 +320,7 @@ impl FaultMonitor {
 #[cfg(test)]
 mod fault_tests {
     use super::*;
-    use cdhrm_shared::fault;
+    use cdhrm_shared::Fault;
 
     /// The prototype's hardware (slack current ≈ 0.79 A); the tests use two of its cables.
     fn monitor() -> FaultMonitor {
@@ -340,7 +340,7 @@ mod fault_tests {
     fn each_fault_is_named_with_its_cable() {
         let mut m = monitor();
         let found = (0..3).map(|_| m.check(0, &[0.0, 0.0], &[1, 0], &[0.0; 2], &[0.0; 2], true, false)).last().unwrap();
-        assert_eq!(found, Some(Detected { code: fault::DRIVE_FAULT, cable: 1 }));
+        assert_eq!(found, Some(Detected { code: Fault::DriveFault, cable: 1 }));
         let mut m = monitor();
         m.check(0, &[0.0, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false);
         // 2 mm over five ticks is plausible for a servo that skipped four samples...
@@ -348,9 +348,9 @@ mod fault_tests {
         // ...2 mm in one tick is not.
         assert_eq!(
             m.check(6, &[0.0025, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false),
-            Some(Detected { code: fault::ENCODER_JUMP, cable: 0 })
+            Some(Detected { code: Fault::EncoderJump, cable: 0 })
         );
-        for (current, code) in [(0.3, fault::ENCODER_STUCK), (5.0, fault::MOTOR_STALL)] {
+        for (current, code) in [(0.3, Fault::EncoderStuck), (5.0, Fault::MotorStall)] {
             let mut m = monitor();
             let found =
                 (0..30).find_map(|_| m.check(0, &[0.0, 0.0], &[1, 1], &[0.0, current], &[0.0, 0.01], true, false));
@@ -373,7 +373,7 @@ mod fault_tests {
                 if t < 20.0 { 5.0 * t / 20.0 } else { 5.0 * (std::f64::consts::FRAC_PI_2 * (t - 20.0) / 30.0).cos() };
             found = found.or(m.check(k, &[0.001, 0.0], &[1, 1], &[current, 0.0], &[commanded, 0.0], true, false));
         }
-        assert_eq!(found, Some(Detected { code: fault::MOTOR_STALL, cable: 0 }));
+        assert_eq!(found, Some(Detected { code: Fault::MotorStall, cable: 0 }));
     }
 
     #[test]
@@ -384,7 +384,7 @@ mod fault_tests {
             let x = -(k as f64) * 1e-6;
             m.check(k, &[x, x], &[1, 1], &[-1.0, -0.6], &[-0.001, -0.001], true, false)
         });
-        assert_eq!(found, Some(Detected { code: fault::CABLE_BREAK, cable: 1 }));
+        assert_eq!(found, Some(Detected { code: Fault::CableBreak, cable: 1 }));
         // Paying out (positive motion) needs little current with or without load: no verdict.
         let mut m = monitor();
         for k in 0..30 {
@@ -418,7 +418,7 @@ mod fault_tests {
             let x = v0 * k as f64 * 1e-3;
             m.check(k, &[x, x], &[1, 1], &[taut_steady + inertia_a_per_m_s2 * a, -1.0], &[v0, v0], true, false)
         });
-        assert_eq!(found, Some(Detected { code: fault::CABLE_BREAK, cable: 0 }));
+        assert_eq!(found, Some(Detected { code: Fault::CableBreak, cable: 0 }));
     }
 
     #[test]

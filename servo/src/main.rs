@@ -13,7 +13,7 @@ use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox, Wakeup, SPIN_LEAD};
 use cdhrm_shared::{
-    fault, ActuatorCommand, CableSetpoint, Config, ProcessKind, ProcessState, SensorFeedback, ServoMode, ServoStatus,
+    ActuatorCommand, CableSetpoint, Config, Fault, ProcessKind, ProcessState, SensorFeedback, ServoMode, ServoStatus,
 };
 use clap::Parser;
 use std::process::ExitCode;
@@ -110,10 +110,10 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
                 stale_reported = true;
                 if cdhrm_shared::transport::process_alive(domain, ProcessKind::HalSim.name()) {
                     warn!("feedback stale for {:?} (hal-sim alive, stalled): not commanding", last_feedback.elapsed());
-                    health.sample.last_fault = fault::FEEDBACK_STALE;
+                    health.sample.set_fault(Fault::FeedbackStale);
                 } else {
                     error!("hal-sim is dead (its node is gone): not commanding");
-                    health.sample.last_fault = fault::NEIGHBOUR_DEAD;
+                    health.sample.set_fault(Fault::NeighbourDead);
                 }
                 health.publish(ProcessState::Degraded, 0)?;
             }
@@ -146,20 +146,14 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
 
         let mut answer = servo.step(&fb, received_ns);
         if let Some(d) = answer.detected {
-            error!(
-                tick,
-                cable = d.cable + 1,
-                "{} on cable {}: safe stop, every cable held",
-                fault::name(d.code),
-                d.cable + 1
-            );
-            health.sample.last_fault = d.code;
+            error!(tick, cable = d.cable + 1, "{} on cable {}: safe stop, every cable held", d.code, d.cable + 1);
+            health.sample.set_fault(d.code);
             health.sample.fault_cable = d.cable as u32;
             health.publish(ProcessState::Fault, tick)?;
         }
-        if answer.holding_in_stream && health.sample.last_fault != fault::SETPOINT_HOLD {
+        if answer.holding_in_stream && health.sample.fault() != Some(Fault::SetpointHold) {
             warn!(tick, "setpoint stale or missing: holding measured cable positions");
-            health.sample.last_fault = fault::SETPOINT_HOLD;
+            health.sample.set_fault(Fault::SetpointHold);
         }
         answer.command.servo_published_ns = monotonic_ns();
         answer.status.servo_published_ns = answer.command.servo_published_ns;

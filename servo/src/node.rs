@@ -293,7 +293,7 @@ impl Servo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cdhrm_shared::fault;
+    use cdhrm_shared::Fault;
 
     const CABLES: usize = 15;
 
@@ -397,7 +397,7 @@ mod tests {
             }
         }
         let (tick, d) = detected.expect("the stall was detected");
-        assert_eq!((d.code, d.cable), (fault::MOTOR_STALL, 3));
+        assert_eq!((d.code, d.cable), (Fault::MotorStall, 3));
         assert!(tick < 40, "detected at tick {tick}");
     }
 }

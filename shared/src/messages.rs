@@ -186,39 +186,73 @@ pub enum ServoMode {
     Fault = 3,
 }
 
-/// Fault codes carried in `Health::last_fault` (0 = none).
-pub mod fault {
-    pub const WATCHDOG_EXPIRED: u32 = 1;
-    pub const FEEDBACK_STALE: u32 = 2;
-    pub const SETPOINT_HOLD: u32 = 3;
-    pub const NEIGHBOUR_DEAD: u32 = 4;
-    /// Hardware faults the servo detects: code = base + kind; the cable (0-based) is
-    /// `Health::rejected`'s companion field `fault_cable`.
-    pub const DRIVE_FAULT: u32 = 10;
-    pub const ENCODER_JUMP: u32 = 11;
-    pub const ENCODER_STUCK: u32 = 12;
-    pub const MOTOR_STALL: u32 = 13;
-    pub const CABLE_BREAK: u32 = 14;
+/// What went wrong, as a process's Health reports it: `Health::last_fault` carries
+/// [`Fault::code`] (0 = none; a byte read from shared memory could be any number, so it
+/// is decoded with [`Fault::from_code`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum Fault {
+    WatchdogExpired = 1,
+    FeedbackStale = 2,
+    SetpointHold = 3,
+    NeighbourDead = 4,
+    /// Hardware faults the servo detects; the cable (0-based) is `Health::fault_cable`.
+    DriveFault = 10,
+    EncoderJump = 11,
+    EncoderStuck = 12,
+    MotorStall = 13,
+    CableBreak = 14,
+}
 
-    pub fn name(code: u32) -> &'static str {
-        match code {
-            0 => "none",
-            WATCHDOG_EXPIRED => "DAQ watchdog expired",
-            FEEDBACK_STALE => "feedback stale",
-            SETPOINT_HOLD => "setpoint stale: holding",
-            NEIGHBOUR_DEAD => "neighbour process dead",
-            DRIVE_FAULT => "drive fault",
-            ENCODER_JUMP => "encoder jump",
-            ENCODER_STUCK => "encoder stuck",
-            MOTOR_STALL => "motor stall",
-            CABLE_BREAK => "cable break (load lost)",
-            _ => "unknown",
+impl Fault {
+    pub const ALL: [Fault; 9] = [
+        Fault::WatchdogExpired,
+        Fault::FeedbackStale,
+        Fault::SetpointHold,
+        Fault::NeighbourDead,
+        Fault::DriveFault,
+        Fault::EncoderJump,
+        Fault::EncoderStuck,
+        Fault::MotorStall,
+        Fault::CableBreak,
+    ];
+
+    /// The code carried in `Health::last_fault`.
+    pub const fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// The fault of a code; None for 0 (none) and for codes no fault has.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|f| f.code() == code)
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Fault::WatchdogExpired => "DAQ watchdog expired",
+            Fault::FeedbackStale => "feedback stale",
+            Fault::SetpointHold => "setpoint stale: holding",
+            Fault::NeighbourDead => "neighbour process dead",
+            Fault::DriveFault => "drive fault",
+            Fault::EncoderJump => "encoder jump",
+            Fault::EncoderStuck => "encoder stuck",
+            Fault::MotorStall => "motor stall",
+            Fault::CableBreak => "cable break (load lost)",
         }
     }
 
     /// True for the hardware faults that safe-stop the arm.
-    pub fn is_hardware(code: u32) -> bool {
-        (DRIVE_FAULT..=CABLE_BREAK).contains(&code)
+    pub const fn is_hardware(self) -> bool {
+        matches!(
+            self,
+            Fault::DriveFault | Fault::EncoderJump | Fault::EncoderStuck | Fault::MotorStall | Fault::CableBreak
+        )
+    }
+}
+
+impl std::fmt::Display for Fault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -357,10 +391,22 @@ pub struct Health {
     pub rejected: u64,
     /// Deadlines missed (own overruns).
     pub overruns: u64,
-    /// Code of the last fault (0 = none), see [`fault`].
+    /// Code of the last fault (0 = none), see [`Fault`].
     pub last_fault: u32,
     /// Cable (0-based) of a hardware fault, else 0.
     pub fault_cable: u32,
+}
+
+impl Health {
+    /// The last fault, decoded (None: none, or a code no fault has).
+    pub fn fault(&self) -> Option<Fault> {
+        Fault::from_code(self.last_fault)
+    }
+
+    /// Report `fault` as the last one.
+    pub fn set_fault(&mut self, fault: Fault) {
+        self.last_fault = fault.code();
+    }
 }
 
 macro_rules! impl_u8_enum {
@@ -517,5 +563,40 @@ mod tests {
         assert!(s.count_is_valid());
         s.cable_count = (MAX_CABLES + 1) as u32;
         assert!(!s.count_is_valid());
+    }
+}
+
+#[cfg(test)]
+mod fault_tests {
+    use super::*;
+
+    /// The code a Health sample carries decodes back to its fault; 0 and codes no fault
+    /// has (anything may be read from shared memory) to none.
+    #[test]
+    fn every_fault_code_round_trips_and_nothing_else_decodes() {
+        for f in Fault::ALL {
+            assert_eq!(Fault::from_code(f.code()), Some(f));
+            let mut h = Health {
+                kind: 0,
+                state: 0,
+                _pad: [0; 2],
+                tick: 0,
+                published_ns: 0,
+                pid: 0,
+                cycles: 0,
+                rejected: 0,
+                overruns: 0,
+                last_fault: 0,
+                fault_cable: 0,
+            };
+            assert_eq!(h.fault(), None);
+            h.set_fault(f);
+            assert_eq!(h.fault(), Some(f));
+        }
+        for code in [0, 5, 9, 15, u32::MAX] {
+            assert_eq!(Fault::from_code(code), None, "{code}");
+        }
+        let hardware: Vec<u32> = Fault::ALL.into_iter().filter(|f| f.is_hardware()).map(Fault::code).collect();
+        assert_eq!(hardware, vec![10, 11, 12, 13, 14]);
     }
 }

@@ -4,7 +4,8 @@
 //! run each one and assert it passes.
 
 use crate::log::{self, Record};
-use cdhrm_shared::{Exit, ProcessKind};
+use crate::supervision::{self, EventKind};
+use cdhrm_shared::{Exit, Fault, ProcessKind};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -97,14 +98,13 @@ impl Kind {
 
     /// The simulated hardware fault of this scenario, and the fault code the servo must
     /// name for it.
-    fn hardware(self) -> Option<(&'static str, u32)> {
-        use cdhrm_shared::fault;
+    fn hardware(self) -> Option<(&'static str, Fault)> {
         Some(match self {
-            Kind::EncoderStuck => ("encoder-stuck", fault::ENCODER_STUCK),
-            Kind::EncoderJump => ("encoder-jump", fault::ENCODER_JUMP),
-            Kind::MotorStall => ("motor-stall", fault::MOTOR_STALL),
-            Kind::DriveFault => ("drive-fault", fault::DRIVE_FAULT),
-            Kind::CableBreak => ("cable-break", fault::CABLE_BREAK),
+            Kind::EncoderStuck => ("encoder-stuck", Fault::EncoderStuck),
+            Kind::EncoderJump => ("encoder-jump", Fault::EncoderJump),
+            Kind::MotorStall => ("motor-stall", Fault::MotorStall),
+            Kind::DriveFault => ("drive-fault", Fault::DriveFault),
+            Kind::CableBreak => ("cable-break", Fault::CableBreak),
             _ => return None,
         })
     }
@@ -284,24 +284,22 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         o.detail = format!("no readable log; launcher said: {}", stderr.lines().last().unwrap_or(""));
         return o;
     };
-    let events: Vec<serde_json::Value> = std::fs::read_to_string(run_dir.join("supervision.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
-    let event_tick = |process: &str, event: &str| {
-        events.iter().find(|e| e["process"] == process && e["event"] == event).and_then(|e| e["tick"].as_u64())
+    let events = match supervision::read(&run_dir) {
+        Ok(events) => events,
+        Err(e) => {
+            o.detail = e;
+            return o;
+        }
+    };
+    let event_tick = |process: &str, event: EventKind| {
+        events.iter().find(|e| e.process == process && e.event == event).map(|e| e.tick)
     };
     let dt = log.header.config().map_or(1e-3, |c| c.clock.period_s());
     let a = Analysis::of(&log);
-    let injected =
-        events.iter().find(|e| e["event"] == "injected").and_then(|e| e["tick"].as_u64()).unwrap_or(FAULT_TICK);
-    o.disturbed =
-        events.iter().find(|e| e["event"] != "injected" && e["tick"].as_u64().is_some_and(|t| t < injected)).map(|e| {
-            format!(
-                "{} {} at tick {} ({}), before the fault at tick {injected}",
-                e["process"], e["event"], e["tick"], e["detail"]
-            )
-        });
+    let injected = events.iter().find(|e| e.event == EventKind::Injected).map_or(FAULT_TICK, |e| e.tick);
+    o.disturbed = events.iter().find(|e| e.event != EventKind::Injected && e.tick < injected).map(|e| {
+        format!("{} {} at tick {} ({}), before the fault at tick {injected}", e.process, e.event, e.tick, e.detail)
+    });
     // hal-sim's own sample clock (pinned, SCHED_FIFO) stalling for several periods is the
     // machine (a VM's CPU taken away), not the fault, except where the fault stalls it
     // itself: a stopped or stalled hal-sim from its injection for its 100 ms and as long
@@ -332,7 +330,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 // the lost load. Every other fault must name cable 14 itself.
                 let named_right =
                     if kind == Kind::CableBreak { cable / 3 == FAULT_CABLE / 3 } else { cable == FAULT_CABLE };
-                o.detected = a.servo_fault_code == want && named_right;
+                o.detected = a.servo_fault_code == Some(want) && named_right;
                 o.detection_ticks = Some(tick.saturating_sub(FAULT_TICK));
                 o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
                 // How far the real cables moved after the fault: the truth, as a faulty
@@ -340,7 +338,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 o.max_excursion_m = a.true_excursion_from(tick);
                 o.detail = format!(
                     "named: {} on cable {} (joint {})",
-                    cdhrm_shared::fault::name(a.servo_fault_code),
+                    a.servo_fault_code.map_or("nothing", Fault::name),
                     cable + 1,
                     cable / 3 + 1
                 );
@@ -401,7 +399,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         }
         Kind::KillHalSim => {
             o.detected_by = "servo (feedback stale), launcher (waitpid)".into();
-            let died = event_tick(ProcessKind::HalSim.name(), "died");
+            let died = event_tick(ProcessKind::HalSim.name(), EventKind::Died);
             o.detected = died.is_some();
             o.detection_ticks = died.map(|d| d.saturating_sub(injected));
             o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
@@ -429,8 +427,8 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 _ => ProcessKind::Recorder.name(),
             };
             o.detected_by = "launcher (waitpid), restarted".into();
-            let died = event_tick(name, "died");
-            o.detected = died.is_some() && event_tick(name, "restarted").is_some();
+            let died = event_tick(name, EventKind::Died);
+            o.detected = died.is_some() && event_tick(name, EventKind::Restarted).is_some();
             o.detection_ticks = died.map(|d| d.saturating_sub(injected));
             o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
             o.max_excursion_m = a.hold_drift().map_or(0.0, |(_, _, d)| d);
@@ -476,7 +474,7 @@ struct Analysis {
     servo_stale_reported: bool,
     /// First hardware fault the servo reported: (tick, cable), and its code.
     servo_fault: Option<(u64, usize)>,
-    servo_fault_code: u32,
+    servo_fault_code: Option<Fault>,
     /// Tick hal-sim reported its watchdog expired at.
     watchdog_tripped: Option<u64>,
     truth: BTreeMap<u64, Vec<f64>>,
@@ -497,7 +495,7 @@ impl Analysis {
             stream: BTreeMap::new(),
             servo_stale_reported: false,
             servo_fault: None,
-            servo_fault_code: 0,
+            servo_fault_code: None,
             watchdog_tripped: None,
             truth: BTreeMap::new(),
             sampled: BTreeMap::new(),
@@ -533,17 +531,18 @@ impl Analysis {
                 Record::Health { kind, last_fault, fault_cable, tick, .. }
                     if *kind == cdhrm_shared::ProcessKind::Servo as u8 =>
                 {
-                    if [cdhrm_shared::fault::FEEDBACK_STALE, cdhrm_shared::fault::NEIGHBOUR_DEAD].contains(last_fault) {
+                    let fault = Fault::from_code(*last_fault);
+                    if matches!(fault, Some(Fault::FeedbackStale | Fault::NeighbourDead)) {
                         a.servo_stale_reported = true;
                     }
-                    if cdhrm_shared::fault::is_hardware(*last_fault) && a.servo_fault.is_none() {
+                    if fault.is_some_and(Fault::is_hardware) && a.servo_fault.is_none() {
                         a.servo_fault = Some((*tick, *fault_cable as usize));
-                        a.servo_fault_code = *last_fault;
+                        a.servo_fault_code = fault;
                     }
                 }
                 Record::Health { kind, last_fault, tick, .. }
                     if *kind == cdhrm_shared::ProcessKind::HalSim as u8
-                        && *last_fault == cdhrm_shared::fault::WATCHDOG_EXPIRED =>
+                        && Fault::from_code(*last_fault) == Some(Fault::WatchdogExpired) =>
                 {
                     a.watchdog_tripped = a.watchdog_tripped.or(Some(*tick));
                 }

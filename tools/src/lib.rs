@@ -8,4 +8,5 @@ pub mod faults;
 pub mod report;
 pub mod scenario;
 pub mod servo_watch;
+pub mod supervision;
 pub mod sweep;

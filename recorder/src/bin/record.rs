@@ -119,7 +119,7 @@ fn run(args: &Args) -> Result<(), Error> {
         for dead in neighbours.newly_dead() {
             // The log then shows where that process's samples end, and why.
             warn!("{dead} is dead (its node is gone)");
-            health.sample.last_fault = cdhrm_shared::fault::NEIGHBOUR_DEAD;
+            health.sample.set_fault(cdhrm_shared::Fault::NeighbourDead);
             health.publish(ProcessState::Degraded, 0)?;
         }
     }

@@ -16,6 +16,7 @@ use cdhrm_shared::transport::{keep_running, node, Inbox};
 use cdhrm_shared::{Config, Exit, Health, ProcessKind, ProcessState, SensorFeedback};
 use cdhrm_tools::scenario::Scenario;
 use cdhrm_tools::servo_watch::{ServoAction, ServoWatch};
+use cdhrm_tools::supervision::{Event, EventKind};
 use clap::Parser;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -112,15 +113,6 @@ struct Spec {
     argv: Vec<String>,
 }
 
-#[derive(serde::Serialize)]
-struct Event {
-    time_s: f64,
-    tick: u64,
-    process: &'static str,
-    event: &'static str,
-    detail: String,
-}
-
 /// Starts processes, restarts them by policy, and keeps the record of what happened.
 struct Supervisor {
     run_dir: PathBuf,
@@ -131,12 +123,12 @@ struct Supervisor {
 }
 
 impl Supervisor {
-    fn event(&mut self, tick: u64, process: &'static str, event: &'static str, detail: &str) {
+    fn event(&mut self, tick: u64, process: &'static str, event: EventKind, detail: &str) {
         warn!("{process} {event} at tick {tick}: {detail}");
         self.events.push(Event {
             time_s: self.started.elapsed().as_secs_f64(),
             tick,
-            process,
+            process: process.into(),
             event,
             detail: detail.into(),
         });
@@ -195,7 +187,7 @@ impl Supervisor {
         }
         let p = self.start(spec, node, health, Some(n))?;
         let detail = if spec.kind == ProcessKind::Servo { "restarted with --rearm" } else { "restarted" };
-        self.event(tick, spec.kind.name(), "restarted", &format!("{detail} (pid {})", p.child.id()));
+        self.event(tick, spec.kind.name(), EventKind::Restarted, &format!("{detail} (pid {})", p.child.id()));
         Ok(p)
     }
 
@@ -485,11 +477,10 @@ fn run(args: &Args) -> Exit {
             while let Ok(Some(h)) = health.try_recv() {
                 if h.state == ProcessState::Fault as u8 {
                     faults += 1;
-                    if h.kind == ProcessKind::Servo as u8 && cdhrm_shared::fault::is_hardware(h.last_fault) {
-                        let what =
-                            format!("{} on cable {}", cdhrm_shared::fault::name(h.last_fault), h.fault_cable + 1);
+                    if let Some(f) = h.fault().filter(|f| h.kind == ProcessKind::Servo as u8 && f.is_hardware()) {
+                        let what = format!("{f} on cable {}", h.fault_cable + 1);
                         error!("servo safe-stopped the arm: {what}; ending the run");
-                        sup.event(h.tick, ProcessKind::Servo.name(), "safe stop", &what);
+                        sup.event(h.tick, ProcessKind::Servo.name(), EventKind::SafeStop, &what);
                         outcome = Exit::Faults;
                         break 'run;
                     }
@@ -516,7 +507,7 @@ fn run(args: &Args) -> Exit {
                         }
                         None => "SIGKILL".to_string(),
                     };
-                    sup.event(tick, p.kind.name(), "injected", &what);
+                    sup.event(tick, p.kind.name(), EventKind::Injected, &what);
                 }
                 false
             });
@@ -526,7 +517,7 @@ fn run(args: &Args) -> Exit {
                 }
                 // SAFETY: as above.
                 unsafe { libc::kill(pid as i32, libc::SIGCONT) };
-                sup.event(tick, name, "injected", "SIGCONT");
+                sup.event(tick, name, EventKind::Injected, "SIGCONT");
                 false
             });
             // Deaths and the restart policy.
@@ -549,7 +540,7 @@ fn run(args: &Args) -> Exit {
                     outcome = Exit::Refused;
                     break 'run;
                 }
-                sup.event(tick, p.kind.name(), "died", &status.to_string());
+                sup.event(tick, p.kind.name(), EventKind::Died, &status.to_string());
                 let spec = specs.iter().find(|s| s.kind == p.kind).unwrap();
                 match p.kind {
                     ProcessKind::HalSim => {
@@ -576,7 +567,7 @@ fn run(args: &Args) -> Exit {
                     ServoAction::Stop => {
                         if let Some(pos) = procs.iter().position(|p| p.kind == ProcessKind::Servo) {
                             let mut p = procs.remove(pos);
-                            sup.event(tick, p.kind.name(), "stopped", "watchdog expired under it");
+                            sup.event(tick, p.kind.name(), EventKind::Stopped, "watchdog expired under it");
                             stop(&mut p);
                         }
                         servo_watch.stopped();
@@ -610,7 +601,7 @@ fn run(args: &Args) -> Exit {
     }
     if outcome == Exit::Done
         && !sup.events.is_empty()
-        && sup.events.iter().any(|e| e.event == "died" || e.event == "stopped")
+        && sup.events.iter().any(|e| matches!(e.event, EventKind::Died | EventKind::Stopped))
     {
         outcome = Exit::Recovered;
     }

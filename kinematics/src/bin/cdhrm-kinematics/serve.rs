@@ -182,7 +182,7 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
             // Nothing to stop here (the servo holds without setpoints); say it, and let
             // the launcher's restart policy act.
             error!("{dead} is dead (its node is gone)");
-            health.sample.last_fault = cdhrm_shared::fault::NEIGHBOUR_DEAD;
+            health.sample.set_fault(cdhrm_shared::Fault::NeighbourDead);
             health.publish(ProcessState::Degraded, last_tick)?;
         }
         // Once per HEALTH_EVERY ticks of the clock, not on every wake-up in that tick.

@@ -1,0 +1,86 @@
+//! The launcher's record of what happened to the processes of a run
+//! (`runs/<id>/supervision.json`): written by the launcher, read back typed by the fault
+//! campaign.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// What happened to a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum EventKind {
+    /// A fault was injected into it (a signal).
+    #[serde(rename = "injected")]
+    Injected,
+    /// It exited or was killed.
+    #[serde(rename = "died")]
+    Died,
+    /// The launcher stopped it (a servo under an expired watchdog).
+    #[serde(rename = "stopped")]
+    Stopped,
+    /// The launcher started it again.
+    #[serde(rename = "restarted")]
+    Restarted,
+    /// The servo safe-stopped the arm on a hardware fault.
+    #[serde(rename = "safe stop")]
+    SafeStop,
+}
+
+impl EventKind {
+    pub const fn name(self) -> &'static str {
+        match self {
+            EventKind::Injected => "injected",
+            EventKind::Died => "died",
+            EventKind::Stopped => "stopped",
+            EventKind::Restarted => "restarted",
+            EventKind::SafeStop => "safe stop",
+        }
+    }
+}
+
+impl std::fmt::Display for EventKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One entry of `supervision.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    /// Since the launcher started, s.
+    pub time_s: f64,
+    /// The newest DAQ tick the launcher had seen.
+    pub tick: u64,
+    pub process: String,
+    pub event: EventKind,
+    pub detail: String,
+}
+
+/// The events of the run in `run_dir`; none when the file is absent.
+pub fn read(run_dir: &Path) -> Result<Vec<Event>, String> {
+    let path = run_dir.join("supervision.json");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(e) => Err(format!("{}: {e}", path.display())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn events_read_back_as_written_with_the_names_the_file_has_always_used() {
+        let e = Event { time_s: 1.5, tick: 7, process: "servo".into(), event: EventKind::SafeStop, detail: "x".into() };
+        let text = serde_json::to_string(&vec![e.clone()]).unwrap();
+        assert!(text.contains("\"event\":\"safe stop\""), "{text}");
+        let dir = std::env::temp_dir().join(format!("cdhrm-supervision-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("supervision.json"), &text).unwrap();
+        assert_eq!(read(&dir).unwrap(), vec![e]);
+        std::fs::write(dir.join("supervision.json"), "[{\"event\": \"melted\"}]").unwrap();
+        assert!(read(&dir).unwrap_err().contains("supervision.json"));
+        std::fs::remove_file(dir.join("supervision.json")).unwrap();
+        assert_eq!(read(&dir).unwrap(), vec![]);
+    }
+}
