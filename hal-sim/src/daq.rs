@@ -5,18 +5,10 @@
 
 use crate::{Arm, HardwareFault, Plant, Watchdog};
 use cdhrm_shared::clock::monotonic_ns;
-use cdhrm_shared::{ActiveCount, ActuatorCommand, Config, SensorFeedback, SimTruth, MAX_ANGLES, MAX_CABLES};
+use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, SimTruth, MAX_ANGLES, MAX_CABLES};
 
 /// A fault to inject: what, on which cable (0-based), at which tick.
 pub type ScheduledFault = (HardwareFault, usize, u64);
-
-/// Whether a command is one the DAQ may apply: its count is this arm's and every set
-/// value is finite.
-pub fn command_is_well_formed(cmd: &ActuatorCommand, cables: usize) -> bool {
-    cmd.count_is_valid()
-        && cmd.cable_count as usize == cables
-        && cmd.set_value_v[..cables].iter().all(|v| v.is_finite())
-}
 
 /// What the arm's solve found worth saying this tick.
 #[derive(Debug, Clone, Default)]
@@ -328,9 +320,9 @@ mod tests {
         }
         assert_eq!(daq.sample(100, 0).clock_overrun, 1, "the overrun is reported");
         let bad = ActuatorCommand { cable_count: 999, ..command(0, &config, 0.0) };
-        assert!(!command_is_well_formed(&bad, 15));
+        assert!(!bad.is_well_formed(15));
         let mut nan = command(0, &config, 0.0);
         nan.set_value_v[2] = f64::NAN;
-        assert!(!command_is_well_formed(&nan, 15) && command_is_well_formed(&command(0, &config, 1.0), 15));
+        assert!(!nan.is_well_formed(15) && command(0, &config, 1.0).is_well_formed(15));
     }
 }

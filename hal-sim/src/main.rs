@@ -7,7 +7,7 @@
 //! command for this one has arrived, so a run is deterministic and as fast as the
 //! machine allows.
 
-use cdhrm_hal_sim::daq::{command_is_well_formed, ArmNews, Daq};
+use cdhrm_hal_sim::daq::{ArmNews, Daq};
 use cdhrm_hal_sim::HardwareFault;
 use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use cdhrm_shared::process::{HealthReporter, RunArgs};
@@ -258,7 +258,7 @@ fn take_command(
 ) -> Result<Option<ActuatorCommand>, cdhrm_shared::transport::Error> {
     let mut found = None;
     while let Some(cmd) = commands.try_recv()? {
-        if !command_is_well_formed(&cmd, cables) {
+        if !cmd.is_well_formed(cables) {
             health.sample.rejected += 1;
             continue;
         }

@@ -14,7 +14,7 @@ use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
 use cdhrm_shared::Exit;
-use cdhrm_shared::{ActiveCount, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
+use cdhrm_shared::{Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use clap::{Parser, Subcommand};
 use nalgebra::Vector3;
 use std::path::PathBuf;
@@ -304,10 +304,7 @@ fn stream(args: &Args, config: &Config, chain: &Chain, task: &Task) -> Result<Ex
         while let Some(fb) = feedback_in.try_recv()? {
             // A malformed sample must not move the stream's clock.
             let cables = config.arm.cables();
-            if fb.count_is_valid()
-                && fb.cable_count as usize == cables
-                && fb.displacement[..cables].iter().all(|d| d.is_finite())
-            {
+            if fb.is_well_formed(cables) {
                 now_tick = Some(now_tick.map_or(fb.tick, |t: u64| t.max(fb.tick)));
             }
         }

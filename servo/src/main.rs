@@ -6,7 +6,6 @@
 //! Safety contract: feedback stale -> stop commanding (the DAQ watchdog takes over); the
 //! rest is `cdhrm_servo::node`'s.
 
-use cdhrm_servo::node::feedback_is_well_formed;
 use cdhrm_servo::Servo;
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::process::{HealthReporter, RunArgs};
@@ -95,7 +94,7 @@ fn run(args: &Args, config: &Config) -> Result<(), Error> {
         }
         let mut newest: Option<SensorFeedback> = None;
         while let Some(fb) = feedback_in.try_recv()? {
-            if !feedback_is_well_formed(&fb, cables) {
+            if !fb.is_well_formed(cables) {
                 health.sample.rejected += 1;
             } else if last_answered.is_none_or(|t| fb.tick > t) && newest.is_none_or(|n| fb.tick > n.tick) {
                 newest = Some(fb);

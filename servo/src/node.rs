@@ -11,19 +11,11 @@
 //! disabled at 0 V.
 
 use crate::{Detected, FaultMonitor, Pid};
-use cdhrm_shared::{
-    ActiveCount, ActuatorCommand, CableSetpoint, Config, SensorFeedback, ServoMode, ServoStatus, MAX_CABLES,
-};
+use cdhrm_shared::{ActuatorCommand, CableSetpoint, Config, SensorFeedback, ServoMode, ServoStatus, MAX_CABLES};
 use std::collections::VecDeque;
 
 /// A setpoint displacement beyond this is not a cable the slider can reach, m.
 pub const MAX_DISPLACEMENT_M: f64 = 0.2;
-
-/// Whether a feedback sample is one this servo can act on: its count is this arm's and
-/// every displacement is finite.
-pub fn feedback_is_well_formed(fb: &SensorFeedback, cables: usize) -> bool {
-    fb.count_is_valid() && fb.cable_count as usize == cables && fb.displacement[..cables].iter().all(|d| d.is_finite())
-}
 
 /// The setpoint stream as received.
 #[derive(Debug, Default)]
@@ -39,9 +31,7 @@ impl Setpoints {
     /// Take in one setpoint taken from shared memory at `taken_ns`; false (rejected)
     /// when it is malformed, out of reach or not newer than the last one accepted.
     pub fn offer(&mut self, sp: CableSetpoint, taken_ns: u64, cables: usize) -> bool {
-        let valid = sp.count_is_valid()
-            && sp.cable_count as usize == cables
-            && sp.displacement[..cables].iter().chain(&sp.rate[..cables]).all(|v| v.is_finite())
+        let valid = sp.is_well_formed(cables)
             && sp.displacement[..cables].iter().all(|v| v.abs() <= MAX_DISPLACEMENT_M)
             && self.newest_tick.is_none_or(|t| sp.tick > t);
         if !valid {
@@ -365,10 +355,10 @@ mod tests {
         assert!(!servo.offer_setpoint(CableSetpoint { cable_count: 6, ..setpoint(10, 0.0, 0.0) }, 0), "other arm");
         assert!(servo.offer_setpoint(setpoint(11, 0.0, 0.0), 0));
         let mut fb = feedback(0, 0.0);
-        assert!(feedback_is_well_formed(&fb, CABLES));
+        assert!(fb.is_well_formed(CABLES));
         fb.displacement[3] = f64::NAN;
-        assert!(!feedback_is_well_formed(&fb, CABLES));
-        assert!(!feedback_is_well_formed(&feedback(0, 0.0), 6));
+        assert!(!fb.is_well_formed(CABLES));
+        assert!(!feedback(0, 0.0).is_well_formed(6));
     }
 
     /// A seized motor: commanded to move, its encoder never does and its current sits at

@@ -445,6 +445,41 @@ impl_active_count! {
     SimTruth => cable_count, MAX_CABLES;
 }
 
+/// Whether a sample from shared memory is one its consumers may act on (any byte
+/// pattern can arrive there): its count is the arm's, and every value a consumer uses is
+/// finite. One rule per payload, used by every consumer.
+impl SensorFeedback {
+    pub fn is_well_formed(&self, cables: usize) -> bool {
+        self.count_is_valid()
+            && self.cable_count as usize == cables
+            && self.displacement[..cables].iter().all(|d| d.is_finite())
+    }
+}
+
+impl ActuatorCommand {
+    pub fn is_well_formed(&self, cables: usize) -> bool {
+        self.count_is_valid()
+            && self.cable_count as usize == cables
+            && self.set_value_v[..cables].iter().all(|v| v.is_finite())
+    }
+}
+
+impl CableSetpoint {
+    pub fn is_well_formed(&self, cables: usize) -> bool {
+        self.count_is_valid()
+            && self.cable_count as usize == cables
+            && self.displacement[..cables].iter().chain(&self.rate[..cables]).all(|v| v.is_finite())
+    }
+}
+
+impl TaskSetpoint {
+    /// Position and velocity finite, and the direction when it is used.
+    pub fn is_well_formed(&self) -> bool {
+        let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+        finite(&self.position) && finite(&self.velocity) && (self.has_direction == 0 || finite(&self.direction))
+    }
+}
+
 impl SensorFeedback {
     /// All zero: no cables, tick 0.
     pub const fn zeroed() -> Self {
@@ -479,6 +514,89 @@ impl ActuatorCommand {
             _pad: [0; 2],
             set_value_v: [0.0; MAX_CABLES],
             enable: [0; MAX_CABLES],
+        }
+    }
+}
+
+impl TaskSetpoint {
+    /// All zero: the base origin, at rest, tick 0.
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            planner_published_ns: 0,
+            position: [0.0; 3],
+            velocity: [0.0; 3],
+            direction: [0.0; 3],
+            has_direction: 0,
+            tool_down: 0,
+            last: 0,
+            gripper: 0,
+            _pad: [0; 4],
+            sequence: 0,
+        }
+    }
+}
+
+impl PoseEstimate {
+    /// All zero: no angles, tick 0.
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            sampled_ns: 0,
+            published_ns: 0,
+            angle_count: 0,
+            _pad: 0,
+            angles: [0.0; MAX_ANGLES],
+            position: [0.0; 3],
+            rotation: [[0.0; 3]; 3],
+            residual: 0.0,
+        }
+    }
+}
+
+impl SimTruth {
+    /// All zero: no cables, tick 0.
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            sampled_ns: 0,
+            cable_count: 0,
+            angle_count: 0,
+            displacement: [0.0; MAX_CABLES],
+            velocity: [0.0; MAX_CABLES],
+            current: [0.0; MAX_CABLES],
+            tension: [0.0; MAX_CABLES],
+            arm_side: [0.0; MAX_CABLES],
+            angles: [0.0; MAX_ANGLES],
+            position: [0.0; 3],
+            compatibility_residual_m: 0.0,
+            applied_tick: 0,
+            applied_ns: 0,
+            plant_step_ns: 0,
+            object_position: [0.0; 3],
+            object_grasped: 0,
+            object_present: 0,
+            slack_cables: 0,
+            _pad: [0; 4],
+        }
+    }
+}
+
+impl Health {
+    /// All zero: kind 0, state 0, no counts, no fault.
+    pub const fn zeroed() -> Self {
+        Self {
+            tick: 0,
+            published_ns: 0,
+            pid: 0,
+            kind: 0,
+            state: 0,
+            _pad: [0; 2],
+            cycles: 0,
+            rejected: 0,
+            overruns: 0,
+            last_fault: 0,
+            fault_cable: 0,
         }
     }
 }
@@ -576,19 +694,7 @@ mod fault_tests {
     fn every_fault_code_round_trips_and_nothing_else_decodes() {
         for f in Fault::ALL {
             assert_eq!(Fault::from_code(f.code()), Some(f));
-            let mut h = Health {
-                kind: 0,
-                state: 0,
-                _pad: [0; 2],
-                tick: 0,
-                published_ns: 0,
-                pid: 0,
-                cycles: 0,
-                rejected: 0,
-                overruns: 0,
-                last_fault: 0,
-                fault_cable: 0,
-            };
+            let mut h = Health::zeroed();
             assert_eq!(h.fault(), None);
             h.set_fault(f);
             assert_eq!(h.fault(), Some(f));

@@ -80,19 +80,7 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     command_out.send(&cmd).unwrap();
     let task_out = Outbox::<TaskSetpoint>::new(&n, &domain, Topic::TaskSetpoint).unwrap();
     task_out
-        .send(&TaskSetpoint {
-            tick: u64::MAX / 2,
-            planner_published_ns: 0,
-            position: [f64::NAN, 0.0, 0.0],
-            velocity: [0.0; 3],
-            direction: [0.0; 3],
-            has_direction: 0,
-            tool_down: 0,
-            last: 0,
-            gripper: 0,
-            _pad: [0; 4],
-            sequence: 0,
-        })
+        .send(&TaskSetpoint { tick: u64::MAX / 2, position: [f64::NAN, 0.0, 0.0], ..TaskSetpoint::zeroed() })
         .unwrap();
     // Keep the intruder's ports until the run is over: a sample whose publisher is gone
     // before a subscriber connected would never arrive, and then nothing is tested.

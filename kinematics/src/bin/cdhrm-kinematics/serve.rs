@@ -13,8 +13,7 @@ use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, CallbackProgression, Error, Inbox, Outbox};
 use cdhrm_shared::{
-    ActiveCount, CableSetpoint, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint,
-    MAX_ANGLES,
+    CableSetpoint, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint, MAX_ANGLES,
 };
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
@@ -93,12 +92,7 @@ pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), E
                 last_pose_sent = Instant::now();
             }
         }
-        let well_formed = |f: &SensorFeedback| {
-            f.count_is_valid()
-                && f.cable_count as usize == chain.cable_count()
-                && f.displacement[..chain.cable_count()].iter().all(|d| d.is_finite())
-        };
-        if let Some(fb) = newest.filter(well_formed) {
+        if let Some(fb) = newest.filter(|f| f.is_well_formed(chain.cable_count())) {
             let measured = &fb.displacement[..chain.cable_count()];
             let est = match &mut pose_stretch {
                 Some(model) => model.estimate(&chain, &mut estimator, measured, gripper_closed),
@@ -306,8 +300,7 @@ impl Converter {
         seed: Option<Vec<f64>>,
         received_ns: u64,
     ) -> Result<CableSetpoint, String> {
-        let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
-        if !finite(&task.position) || !finite(&task.velocity) || (task.has_direction != 0 && !finite(&task.direction)) {
+        if !task.is_well_formed() {
             return Err("non-finite position, velocity or direction".into());
         }
         if let Some((tick, _)) = &self.previous {
