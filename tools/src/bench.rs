@@ -326,12 +326,9 @@ pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32
     }
     let log = log::read_run(&run_dir)?;
     let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
-    let summary: serde_json::Value = std::fs::read_to_string(run_dir.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
-    run.missed_ticks = summary["missed_ticks"].as_u64().unwrap_or(0);
-    run.watchdog_trips = summary["watchdog_trips"].as_u64().unwrap_or(0);
+    let summary = crate::report::read_summary(&run_dir)?;
+    run.missed_ticks = summary.missed_ticks;
+    run.watchdog_trips = summary.watchdog_trips;
     run.run_dir = run_dir;
     Ok(run)
 }

@@ -5,7 +5,7 @@
 
 use crate::log::{self, Record};
 use plotters::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -16,7 +16,7 @@ const PAPER_RMSE_RANGE_UM: (f64, f64) = (7.45, 54.68);
 /// How closely FK of hal-sim's true angles must reproduce its arm-side cables, m.
 pub const TRUTH_CHECK_TOLERANCE_M: f64 = 1e-9;
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
     pub mode: String,
     pub joints: usize,
@@ -131,6 +131,13 @@ fn rms(values: impl Iterator<Item = f64>) -> f64 {
 
 fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// The summary.json of the run in `run_dir`, typed.
+pub fn read_summary(run_dir: &Path) -> Result<Summary, String> {
+    let path = run_dir.join("summary.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// Read `run_dir/log.bin` and write report.md, the plots, channels.csv, summary.json.

@@ -191,13 +191,11 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         .args(&args)
         .output()
         .map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let summary: Option<serde_json::Value> =
-        std::fs::read_to_string(run_dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    // A run that stopped before its report has no summary: its figures are absent.
+    let summary = crate::report::read_summary(&run_dir).ok();
     prune_bulk(&run_dir);
-    let get = |key: &str| summary.as_ref().and_then(|s| s[key].as_f64());
-    let peak_tension = summary
-        .as_ref()
-        .and_then(|s| s["tension_max_n"].as_array().map(|v| v.iter().filter_map(|x| x.as_f64()).fold(0.0, f64::max)));
+    let get = |figure: fn(&crate::report::Summary) -> f64| summary.as_ref().map(figure);
+    let peak_tension = get(|s| s.tension_max_n.iter().copied().fold(0.0, f64::max));
     let error = (!out.status.success()).then(|| {
         let text = String::from_utf8_lossy(&out.stderr);
         text.lines().rfind(|l| l.contains("ERROR") || l.contains("refused")).unwrap_or("").to_string()
@@ -208,13 +206,13 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         task,
         exit_code: out.status.code(),
         error,
-        worst_cable_rmse_m: get("max_cable_rmse_m"),
-        ee_error_truth_rms_m: get("ee_error_truth_rms_m"),
-        ee_error_truth_max_m: get("ee_error_truth_max_m"),
+        worst_cable_rmse_m: get(|s| s.max_cable_rmse_m),
+        ee_error_truth_rms_m: get(|s| s.ee_error_truth_rms_m),
+        ee_error_truth_max_m: get(|s| s.ee_error_truth_max_m),
         peak_tension_n: peak_tension,
-        peak_motor_current_a: get("peak_motor_current_a"),
-        real_time_factor: get("real_time_factor"),
-        truth_check_failures: summary.as_ref().and_then(|s| s["truth_check_failures"].as_u64()),
+        peak_motor_current_a: get(|s| s.peak_motor_current_a),
+        real_time_factor: get(|s| s.real_time_factor),
+        truth_check_failures: summary.as_ref().map(|s| s.truth_check_failures),
         board_distance_m: board.as_ref().map(|b| b.distance_m),
         letter_height_m: board.as_ref().map(|b| b.letter_height_m),
     })
