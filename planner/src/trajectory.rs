@@ -196,13 +196,14 @@ pub fn board_segments(board: &BoardConfig, start: Vector3<f64>) -> Result<Vec<Se
     let mut segments = Vec::new();
     let mut at = start;
     for stroke in strokes {
-        let first = on_board(stroke[0]);
+        let (Some(&first), Some(&last)) = (stroke.first(), stroke.last()) else { continue };
+        let first = on_board(first);
         segments.push(Segment::line(at, first + lift, false));
         segments.push(Segment::line(first + lift, first, false));
         for pair in stroke.windows(2) {
             segments.push(Segment::line(on_board(pair[0]), on_board(pair[1]), true));
         }
-        let end = on_board(*stroke.last().unwrap());
+        let end = on_board(last);
         segments.push(Segment::line(end, end + lift, false));
         at = end + lift;
     }

@@ -333,8 +333,9 @@ pub fn parse(bytes: &[u8]) -> Result<Log, String> {
             torn = Some(format!("torn frame header at byte {at}"));
             break;
         }
-        let len = u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap());
-        let crc = u32::from_le_bytes(bytes[at + 4..at + 8].try_into().unwrap());
+        // The 8 header bytes are there (checked above).
+        let word = |i: usize| u32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+        let (len, crc) = (word(at), word(at + 4));
         if len > MAX_FRAME || bytes.len() - at - 8 < len as usize {
             torn = Some(format!("torn frame at byte {at} ({len} bytes announced, {} left)", bytes.len() - at - 8));
             break;

@@ -202,22 +202,19 @@ fn final_state(code: Option<i32>) -> String {
 }
 
 /// Run one scenario with the binaries in `bin_dir`, its run under `runs_dir`.
-pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
-    let mut id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
-    if kind.lockstep() {
-        id.push_str("-lockstep");
-    }
-    let run_dir = runs_dir.join(&id);
-    let _ = std::fs::remove_dir_all(&run_dir);
-    std::fs::create_dir_all(runs_dir).expect("runs dir");
+/// The launcher command of scenario `kind`, run `id` under `runs_dir` (writing the bad
+/// input files its refusal scenarios need).
+fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Result<Command, String> {
+    let io = |what: &Path, e: std::io::Error| format!("{}: {e}", what.display());
+    std::fs::create_dir_all(runs_dir).map_err(|e| io(runs_dir, e))?;
     let mut cmd = Command::new(bin_dir.join("cdhrm-launch"));
-    cmd.args(["--bin-dir", bin_dir.to_str().unwrap(), "--runs-dir", runs_dir.to_str().unwrap(), "--run-id", &id]);
+    cmd.arg("--bin-dir").arg(bin_dir).arg("--runs-dir").arg(runs_dir).args(["--run-id", id]);
     cmd.args(["--domain", &format!("faults-{id}-{}", std::process::id())]);
     let input = runs_dir.join(format!("{id}.input"));
     match kind {
         Kind::BadConfig => {
-            std::fs::write(&input, "[arm]\ntube_radius_m = -0.01\n[servo]\nkp = nan\n").unwrap();
-            cmd.args(["--config", input.to_str().unwrap()]);
+            std::fs::write(&input, "[arm]\ntube_radius_m = -0.01\n[servo]\nkp = nan\n").map_err(|e| io(&input, e))?;
+            cmd.arg("--config").arg(&input);
         }
         Kind::NanWaypoint | Kind::UnreachableWaypoint | Kind::TooFastWaypoint => {
             let text = match kind {
@@ -225,28 +222,57 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 Kind::UnreachableWaypoint => "x,y,z\n0.2,0.0,0.0\n",
                 _ => "x,y,z,t\n0.6,0.0,0.0,0\n0.6,0.1,0.0,0.3\n",
             };
-            std::fs::write(&input, text).unwrap();
             let file = input.with_extension("csv");
-            std::fs::rename(&input, &file).unwrap();
-            cmd.args(["--waypoints", file.to_str().unwrap()]);
+            std::fs::write(&file, text).map_err(|e| io(&file, e))?;
+            cmd.arg("--waypoints").arg(&file);
         }
         Kind::ClockStall => {
             cmd.args(["--text", "-", "--hw-fault", &format!("clock-stall@{FAULT_TICK}+100")]);
         }
-        _ => match kind.hardware() {
+        _ => match (kind.hardware(), kind.inject()) {
             // Cable 14 (joint 5) moves throughout the stroke, so a missing motion shows.
-            Some((name, _)) => {
+            (Some((name, _)), _) => {
                 cmd.args(["--text", "-", "--hw-fault", &format!("{name}:{}@{FAULT_TICK}", FAULT_CABLE + 1)]);
             }
-            None => {
-                cmd.args(["--text", "-", "--inject", &kind.inject().unwrap()]);
+            (None, Some(inject)) => {
+                cmd.args(["--text", "-", "--inject", &inject]);
                 if kind.lockstep() {
                     cmd.arg("--lockstep");
                 }
             }
+            (None, None) => return Err(format!("{}: neither a hardware fault nor an injection", kind.name())),
         },
     }
-    let out = cmd.output().expect("launcher runs");
+    Ok(cmd)
+}
+
+pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
+    let mut id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
+    if kind.lockstep() {
+        id.push_str("-lockstep");
+    }
+    let run_dir = runs_dir.join(&id);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let launched = launch_command(kind, bin_dir, runs_dir, &id)
+        .and_then(|mut cmd| cmd.output().map_err(|e| format!("cdhrm-launch: {e}")));
+    let out = match launched {
+        Ok(out) => out,
+        Err(e) => {
+            return Outcome {
+                scenario: kind.name().into(),
+                detected: false,
+                detected_by: String::new(),
+                detection_ticks: None,
+                detection_ms: None,
+                max_excursion_m: 0.0,
+                final_state: "not started".into(),
+                frames_lost: 0,
+                pass: false,
+                detail: e,
+                disturbed: None,
+            }
+        }
+    };
     let code = out.status.code();
     let exit = code.and_then(Exit::from_code);
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
@@ -322,7 +348,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     o.frames_lost = a.missing_ticks(if kind == Kind::ClockStall { injected - 1 } else { injected });
     match kind {
         Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault | Kind::CableBreak => {
-            let (_, want) = kind.hardware().unwrap();
+            let want = kind.hardware().map(|(_, fault)| fault);
             o.detected_by = "servo (hardware-fault monitor) → safe stop".into();
             if let Some((tick, cable)) = a.servo_fault {
                 // A broken cable leaves its joint on two cables, which cannot both pull
@@ -330,7 +356,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
                 // the lost load. Every other fault must name cable 14 itself.
                 let named_right =
                     if kind == Kind::CableBreak { cable / 3 == FAULT_CABLE / 3 } else { cable == FAULT_CABLE };
-                o.detected = a.servo_fault_code == Some(want) && named_right;
+                o.detected = a.servo_fault_code.is_some() && a.servo_fault_code == want && named_right;
                 o.detection_ticks = Some(tick.saturating_sub(FAULT_TICK));
                 o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
                 // How far the real cables moved after the fault: the truth, as a faulty

@@ -337,8 +337,8 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
             .fold(0.0, f64::max),
     };
 
-    std::fs::write(run_dir.join("summary.json"), serde_json::to_string_pretty(&summary).unwrap())
-        .map_err(|e| format!("summary.json: {e}"))?;
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| format!("summary.json: {e}"))?;
+    std::fs::write(run_dir.join("summary.json"), json).map_err(|e| format!("summary.json: {e}"))?;
     write_csv(run_dir, &ticks, cables).map_err(|e| format!("channels.csv: {e}"))?;
     plots(run_dir, &window, cables, &practical_speed).map_err(|e| format!("plots: {e}"))?;
     std::fs::write(run_dir.join("report.md"), markdown(&summary, &config)).map_err(|e| format!("report.md: {e}"))?;
