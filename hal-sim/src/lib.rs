@@ -19,6 +19,7 @@
 //! sliders every tick (see [`Arm`]).
 
 pub mod daq;
+pub mod process;
 pub use daq::Daq;
 
 use cdhrm_kinematics::{Chain, StaticsError, TensionModel};

@@ -9,8 +9,8 @@ use cdhrm_planner::trajectory::{
     arc_segments, board_segments, bowed_approach, check, check_cable_motion, grasp_segments, time_scale,
     waypoint_segments, CableMotion, CheckReport, Segment, Trajectory, APPROACH_BOWS_M,
 };
+use cdhrm_runtime::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::clock::monotonic_ns;
-use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox};
 use cdhrm_shared::Exit;

@@ -22,6 +22,7 @@ use cdhrm_shared::config::ServoConfig;
 use cdhrm_shared::Fault;
 
 pub mod node;
+pub mod process;
 pub use node::{Answer, Servo};
 
 /// One cable's controller state.

@@ -8,7 +8,6 @@ pub mod clock;
 pub mod config;
 pub mod exit;
 pub mod messages;
-pub mod process;
 pub mod services;
 pub mod transport;
 

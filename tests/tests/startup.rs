@@ -1,7 +1,7 @@
 //! Start-up rules: a domain left behind by a crash of everything is cleaned and starts
 //! normally; a domain with a live run is refused.
 
-use cdhrm_shared::process::RunArgs;
+use cdhrm_runtime::RunArgs;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{node, survey_domain, Inbox};
 use cdhrm_shared::Exit;

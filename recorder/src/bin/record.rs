@@ -5,7 +5,7 @@
 //! restarted recorder starts a new log part with the topics' replayed history.
 
 use cdhrm_recorder::log::{Header, Record, Writer};
-use cdhrm_shared::process::{init_logging, HealthReporter, RunArgs};
+use cdhrm_runtime::{init_logging, HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, CallbackProgression, Error, Inbox};
 use cdhrm_shared::{

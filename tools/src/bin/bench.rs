@@ -117,7 +117,7 @@ struct Realtime {
 }
 
 fn main() -> ExitCode {
-    cdhrm_shared::process::init_logging();
+    cdhrm_runtime::init_logging();
     match run(Cli::parse().command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -215,17 +215,17 @@ fn run(command: Cmd) -> Result<(), String> {
             Ok(())
         }
         Cmd::Timer { rate, seconds, out, rt } => {
-            cdhrm_shared::process::apply_realtime("bench-timer", rt.rt_priority, rt.cpu);
+            cdhrm_runtime::apply_realtime("bench-timer", rt.rt_priority, rt.cpu);
             let (samples_ns, overruns) = bench::timer_loop(rate, seconds);
             HelperOutput { samples_ns, overruns }.write(&out)
         }
         Cmd::Ping { domain, cables, wakeup, rate, seconds, out, rt } => {
-            cdhrm_shared::process::apply_realtime("bench-ping", rt.rt_priority, rt.cpu);
+            cdhrm_runtime::apply_realtime("bench-ping", rt.rt_priority, rt.cpu);
             let samples_ns = bench::ping(&domain, rate, seconds, cables, wakeup)?;
             HelperOutput { samples_ns, overruns: 0 }.write(&out)
         }
         Cmd::Pong { domain, cables, wakeup, rate, rt } => {
-            cdhrm_shared::process::apply_realtime("bench-pong", rt.rt_priority, rt.cpu);
+            cdhrm_runtime::apply_realtime("bench-pong", rt.rt_priority, rt.cpu);
             bench::pong(&domain, cables, wakeup, rate)
         }
     }

@@ -10,7 +10,7 @@
 //! The recorder starts first, not fourth: a subscriber only sees what is published after
 //! it exists, and the log must hold the run from its first tick.
 
-use cdhrm_shared::process::init_logging;
+use cdhrm_runtime::init_logging;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox};
 use cdhrm_shared::{Config, Exit, Health, ProcessKind, ProcessState, SensorFeedback};

@@ -4,7 +4,7 @@
 mod serve;
 
 use cdhrm_kinematics::{workspace, CableEstimator, Chain, IkMethod, IkOptions, IkSolver, IkTarget};
-use cdhrm_shared::process::RunArgs;
+use cdhrm_runtime::RunArgs;
 use cdhrm_shared::Config;
 use clap::{Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
@@ -192,7 +192,7 @@ fn run(cli: Cli) -> Result<(), String> {
             print_json(&estimate(&chain, &mut estimator, &d, "--displacements")?);
         }
         Command::Serve { domain, lockstep, planning_load } => {
-            cdhrm_shared::process::init_logging();
+            cdhrm_runtime::init_logging();
             let run = RunArgs { domain, config: cli.config.clone(), lockstep, wakeup: Default::default() };
             serve::serve(&run, &config, planning_load).map_err(|e| format!("kinematics serve failed: {e}"))?;
         }

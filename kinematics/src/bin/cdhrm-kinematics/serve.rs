@@ -8,8 +8,8 @@
 
 use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
+use cdhrm_runtime::{HealthReporter, RunArgs};
 use cdhrm_shared::clock::monotonic_ns;
-use cdhrm_shared::process::{HealthReporter, RunArgs};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, CallbackProgression, Error, Inbox, Outbox};
 use cdhrm_shared::{

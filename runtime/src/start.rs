@@ -1,10 +1,10 @@
-//! What every cdhrm process shares: its command-line run options, its config, and its
-//! Health reports.
+//! What every cdhrm process starts with: its command-line run options, its config, its
+//! log, its scheduling, and its Health reports.
 
-use crate::config::Config;
-use crate::messages::{Health, ProcessKind, ProcessState};
-use crate::services::{Topic, DEFAULT_DOMAIN};
-use crate::transport::{ipc, Error, Node, Outbox};
+use cdhrm_shared::config::Config;
+use cdhrm_shared::messages::{Health, ProcessKind, ProcessState};
+use cdhrm_shared::services::{Topic, DEFAULT_DOMAIN};
+use cdhrm_shared::transport::{ipc, Error, Node, Outbox};
 use std::path::PathBuf;
 
 /// Options every process takes.
@@ -20,8 +20,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub lockstep: bool,
     /// How the servo and hal-sim wait for their next sample in real time.
-    #[arg(long, value_enum, default_value_t = crate::transport::Wakeup::Event)]
-    pub wakeup: crate::transport::Wakeup,
+    #[arg(long, value_enum, default_value_t = cdhrm_shared::transport::Wakeup::Event)]
+    pub wakeup: cdhrm_shared::transport::Wakeup,
 }
 
 impl RunArgs {
@@ -33,33 +33,8 @@ impl RunArgs {
     }
 }
 
-/// The body of a control process's `main`: log to stderr, load the config (exit 2 on a
-/// bad one, before anything is opened), take real-time scheduling where asked, run
-/// (exit 1 on failure).
-pub fn run_process(
-    name: &str,
-    run: &RunArgs,
-    rt_priority: Option<i32>,
-    cpu: Option<usize>,
-    body: impl FnOnce(&Config) -> Result<(), Error>,
-) -> std::process::ExitCode {
-    init_logging();
-    let config = match run.load_config() {
-        Ok(c) => c,
-        Err(e) => {
-            tracing::error!("{e}");
-            return std::process::ExitCode::from(2);
-        }
-    };
-    apply_realtime(name, rt_priority, cpu);
-    match body(&config) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{name} failed: {e}");
-            std::process::ExitCode::from(1)
-        }
-    }
-}
+/// A control process publishes its Health every this many ticks (10 Hz at 1 kHz).
+pub const HEALTH_EVERY_TICKS: u64 = 100;
 
 /// Publishes this process's Health.
 pub struct HealthReporter {
@@ -87,10 +62,19 @@ impl HealthReporter {
         })
     }
 
+    /// Publish on the runtime's cadence: at every `HEALTH_EVERY_TICKS`-th tick (the
+    /// launcher's supervision reads these; `state` is asked only when one is due).
+    pub fn on_cadence(&mut self, tick: u64, state: impl FnOnce() -> ProcessState) -> Result<(), Error> {
+        if tick.is_multiple_of(HEALTH_EVERY_TICKS) {
+            self.publish(state(), tick)?;
+        }
+        Ok(())
+    }
+
     pub fn publish(&mut self, state: ProcessState, tick: u64) -> Result<(), Error> {
         self.sample.state = state as u8;
         self.sample.tick = tick;
-        self.sample.published_ns = crate::clock::monotonic_ns();
+        self.sample.published_ns = cdhrm_shared::clock::monotonic_ns();
         self.outbox.send(&self.sample)
     }
 }

@@ -1,0 +1,107 @@
+//! The runtime every cdhrm process runs in. It owns what each process used to write for
+//! itself: start-up (log, config, real-time scheduling, the node in the run's domain),
+//! how the process waits for its next sample ([`Pacing`], chosen once from the run's
+//! options), the Health reports' cadence, the stop signals, and the orderly stop. A
+//! process is a [`Process`]: built once, stepped until the run stops, stopped.
+//!
+//! ```text
+//! run(kind, args) ── init log, load config (exit 2), SCHED_FIFO/pin where asked
+//!    └─ node + Health ─ build(rt) ─ Ready ─ loop { step(rt) } ─ Stopping ─ stop(rt)
+//! ```
+//!
+//! See `docs/ARCHITECTURE.md` for where each concern lives.
+
+pub mod pacing;
+mod start;
+
+pub use pacing::{Pacing, TickClock};
+pub use start::{apply_realtime, init_logging, HealthReporter, RunArgs, HEALTH_EVERY_TICKS};
+
+use cdhrm_shared::transport::{ipc, keep_running, node, Error, Node};
+use cdhrm_shared::{Config, Exit, ProcessKind, ProcessState};
+use std::process::ExitCode;
+
+/// What a process's step tells the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// The process is done (its tick limit, its task): stop as a signal would.
+    Finish,
+}
+
+/// A cdhrm process: its state between ticks and its per-tick work.
+pub trait Process {
+    /// One turn of the loop: wait for inputs as `rt.pacing` says, compute, publish.
+    fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error>;
+    /// The tick the process has reached (its Stopping report carries it).
+    fn tick(&self) -> u64;
+    /// After the loop, once Stopping is published: the process's last words.
+    fn stop(&mut self, _rt: &mut Runtime) -> Result<(), Error> {
+        Ok(())
+    }
+}
+
+/// What a process gets from the runtime: its node, domain, config, pacing and Health.
+pub struct Runtime {
+    pub kind: ProcessKind,
+    pub domain: String,
+    pub node: Node<ipc::Service>,
+    pub config: Config,
+    pub pacing: Pacing,
+    pub health: HealthReporter,
+}
+
+/// SCHED_FIFO priority and CPU a process asks for (real-time mode).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Scheduling {
+    pub priority: Option<i32>,
+    pub cpu: Option<usize>,
+}
+
+/// The whole of a process's `main`: start up, build the process with `build`, step it
+/// until a stop signal or its own `Flow::Finish`, stop. Exit codes: 0 after an orderly
+/// stop, 2 for a bad config (nothing opened), 1 for a failure.
+pub fn run<P: Process>(
+    kind: ProcessKind,
+    args: &RunArgs,
+    scheduling: Scheduling,
+    build: impl FnOnce(&mut Runtime) -> Result<P, Error>,
+) -> ExitCode {
+    init_logging();
+    let config = match args.load_config() {
+        Ok(c) => c,
+        Err(e) => {
+            tracing::error!("{e}");
+            return Exit::BadConfig.into();
+        }
+    };
+    apply_realtime(kind.name(), scheduling.priority, scheduling.cpu);
+    match serve(kind, args, config, build) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{} failed: {e}", kind.name());
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn serve<P: Process>(
+    kind: ProcessKind,
+    args: &RunArgs,
+    config: Config,
+    build: impl FnOnce(&mut Runtime) -> Result<P, Error>,
+) -> Result<(), Error> {
+    let node = node(&args.domain, kind.name())?;
+    let health = HealthReporter::new(&node, &args.domain, kind)?;
+    let pacing = Pacing::of(args);
+    let mut rt = Runtime { kind, domain: args.domain.clone(), node, config, pacing, health };
+    let mut process = build(&mut rt)?;
+    rt.health.publish(ProcessState::Ready, 0)?;
+    while keep_running(&rt.node) {
+        if process.step(&mut rt)? == Flow::Finish {
+            break;
+        }
+    }
+    rt.health.publish(ProcessState::Stopping, process.tick())?;
+    process.stop(&mut rt)
+}
