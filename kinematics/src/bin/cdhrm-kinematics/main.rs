@@ -98,7 +98,7 @@ enum Method {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(message) => {
             eprintln!("error: {message}");
             ExitCode::from(2)
@@ -122,7 +122,7 @@ fn load_config(cli: &Cli) -> Result<Config, String> {
     Ok(config)
 }
 
-fn run(cli: Cli) -> Result<(), String> {
+fn run(cli: Cli) -> Result<ExitCode, String> {
     let config = load_config(&cli)?;
     let chain = Chain::new(&config.arm);
     match cli.command {
@@ -136,7 +136,8 @@ fn run(cli: Cli) -> Result<(), String> {
                     }
                     let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
                     fk(&chain, &req.angles, "angles")
-                });
+                })
+                .map(|()| ExitCode::SUCCESS);
             }
             let q = parse_list("--angles", angles.as_deref().unwrap_or_default(), chain.angle_count())?;
             print_json(&fk(&chain, &q, "--angles")?);
@@ -165,7 +166,8 @@ fn run(cli: Cli) -> Result<(), String> {
                     let (answer, angles) = ik(&mut solver, &req.target, req.direction.as_deref(), &seed, "")?;
                     previous = angles;
                     Ok(answer)
-                });
+                })
+                .map(|()| ExitCode::SUCCESS);
             }
             let t = parse_list("--target", target.as_deref().unwrap_or_default(), 3)?;
             let d = direction.map(|d| parse_list("--direction", &d, 3)).transpose()?;
@@ -186,15 +188,17 @@ fn run(cli: Cli) -> Result<(), String> {
                     }
                     let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
                     estimate(&chain, &mut estimator, &req.displacements, "displacements")
-                });
+                })
+                .map(|()| ExitCode::SUCCESS);
             }
             let d = parse_list("--displacements", displacements.as_deref().unwrap_or_default(), chain.cable_count())?;
             print_json(&estimate(&chain, &mut estimator, &d, "--displacements")?);
         }
         Command::Serve { domain, lockstep, planning_load } => {
-            cdhrm_runtime::init_logging();
             let run = RunArgs { domain, config: cli.config.clone(), lockstep, wakeup: Default::default() };
-            serve::serve(&run, &config, planning_load).map_err(|e| format!("kinematics serve failed: {e}"))?;
+            let kind = cdhrm_shared::ProcessKind::Kinematics;
+            let process = |rt: &mut cdhrm_runtime::Runtime| serve::KinematicsProcess::new(rt, planning_load);
+            return Ok(cdhrm_runtime::run(kind, &run, cdhrm_runtime::Scheduling::default(), process));
         }
         Command::Workspace { samples, out, seed } => {
             if samples == 0 {
@@ -204,7 +208,7 @@ fn run(cli: Cli) -> Result<(), String> {
             print_json(&serde_json::to_value(summary).expect("summary serialises"));
         }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Comma-separated numbers for `field`, exactly `expected` of them, all finite.

@@ -1,6 +1,7 @@
 //! `cdhrm-kinematics serve`: the IK/cable-solver process. Each TaskSetpoint becomes a
-//! CableSetpoint (displacements from warm-started IK, rates from the IK path itself); each
-//! SensorFeedback becomes a PoseEstimate (cables to joints).
+//! CableSetpoint (displacements from warm-started IK, rates from the IK path itself); every
+//! POSE_EVERY_TICKS-th SensorFeedback becomes a PoseEstimate (cables to joints). It runs
+//! in the node runtime like every other process.
 //!
 //! Safety contract: never NaN, never a joint outside its limits (the IK guarantees
 //! both and refuses non-finite input); an unreachable point sends the nearest reachable
@@ -8,186 +9,225 @@
 
 use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
-use cdhrm_runtime::{HealthReporter, RunArgs};
+use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{keep_running, node, CallbackProgression, Error, Inbox, Outbox};
+use cdhrm_shared::transport::{Error, Inbox, NeighbourWatch, Outbox};
 use cdhrm_shared::{
     CableSetpoint, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint, MAX_ANGLES,
+    MAX_CABLES,
 };
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
-const HEALTH_EVERY: u64 = 100;
-/// A pose estimate every this many ticks (100 Hz at 1 kHz): enough to watch the arm and
-/// to start the planner from, while an estimate every tick (a stretch-compensated
-/// cables-to-joints fit) took a sixth of the CPU the lockstep loop shares.
+/// A pose estimate of every tick that is a multiple of this (100 Hz at 1 kHz): enough to
+/// watch the arm and to start the planner from, while an estimate every tick (a
+/// stretch-compensated cables-to-joints fit) took a sixth of the CPU the lockstep loop
+/// shares. Fixed ticks, not the newest sample at a wake-up: a lockstep run's estimates
+/// (and the warm starts between them) are then the same in every run.
 const POSE_EVERY_TICKS: u64 = 10;
+/// Between task setpoints the process looks at the feedback this often (it is woken by
+/// task setpoints only).
+const FEEDBACK_POLL: Duration = Duration::from_millis(1);
 /// The last pose estimate is sent again after this long without a new one (a planner
 /// restarted while the lockstep clock stands still starts from it).
 const POSE_RESEND: Duration = Duration::from_millis(50);
 /// Measured angles within this of straight (0.1°, tens of encoder counts) start the stream cold, rad: as the planner's
 /// check does from the straight arm, so that both take the same joint path.
 const STRAIGHT_START_RAD: f64 = 2e-3;
+/// Health once per this many ticks of the clock, not on every wake-up in that tick.
+const HEALTH_EVERY: u64 = 100;
 
-pub fn serve(run: &RunArgs, config: &Config, planning_load: u32) -> Result<(), Error> {
-    let domain = &run.domain;
-    let node = node(domain, ProcessKind::Kinematics.name())?;
-    let task_in = Inbox::<TaskSetpoint>::new(&node, domain, Topic::TaskSetpoint)?;
-    // The pose estimate is for monitoring and the planner's start: every few ticks will
-    // do, so feedback wakes this process only every few samples (sparse).
-    let feedback_in = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
-    let cable_out = Outbox::<CableSetpoint>::new(&node, domain, Topic::CableSetpoint)?;
-    let pose_out = Outbox::<PoseEstimate>::new(&node, domain, Topic::PoseEstimate)?;
-    let mut health = HealthReporter::new(&node, domain, ProcessKind::Kinematics)?;
+pub struct KinematicsProcess {
+    task_in: Inbox<TaskSetpoint>,
+    feedback_in: Inbox<SensorFeedback>,
+    cable_out: Outbox<CableSetpoint>,
+    pose_out: Outbox<PoseEstimate>,
+    neighbours: NeighbourWatch,
+    chain: Chain,
+    dt: f64,
+    planning_load: u32,
+    solver: IkSolver,
+    load_solver: IkSolver,
+    converter: Converter,
+    estimator: CableEstimator,
+    pose_stretch: Option<StretchModel>,
+    /// The setpoint converted last, sent once the next one gives its rate.
+    pending: Option<CableSetpoint>,
+    /// The setpoint sent last: tick and displacements.
+    before: Option<(u64, [f64; MAX_CABLES])>,
+    /// The first estimate's angles: the stream's first seed.
+    measured_angles: Option<Vec<f64>>,
+    gripper_closed: bool,
+    last_tick: u64,
+    last_pose: Option<PoseEstimate>,
+    last_pose_sent: Instant,
+    health_period: u64,
+}
 
-    let chain = Chain::new(&config.arm);
-    let mut solver = IkSolver::streaming(chain.clone(), config.clock.period_s());
-    let dt = config.clock.period_s();
-    let mut pending: Option<CableSetpoint> = None;
-    let mut before: Option<(u64, [f64; cdhrm_shared::MAX_CABLES])> = None;
-    let mut estimator = CableEstimator::new();
-    let mut converter = Converter::new(&chain, config);
-    let mut measured_angles: Option<Vec<f64>> = None;
-    let mut load_solver = IkSolver::new(chain.clone());
-    let mut pose_stretch =
-        config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten();
-    let mut gripper_closed = false;
-    let cold_seed = vec![0.0; chain.angle_count()];
+impl KinematicsProcess {
+    pub fn new(rt: &mut Runtime, planning_load: u32) -> Result<Self, Error> {
+        let (node, domain, config) = (&rt.node, &rt.domain, &rt.config);
+        let chain = Chain::new(&config.arm);
+        let process = Self {
+            task_in: Inbox::new(node, domain, Topic::TaskSetpoint)?,
+            // Read every POSE_EVERY_TICKS-th sample; woken by none (see FEEDBACK_POLL).
+            feedback_in: Inbox::sparse(node, domain, Topic::SensorFeedback)?,
+            cable_out: Outbox::new(node, domain, Topic::CableSetpoint)?,
+            pose_out: Outbox::new(node, domain, Topic::PoseEstimate)?,
+            neighbours: NeighbourWatch::new(domain, &[ProcessKind::Planner.name(), ProcessKind::Servo.name()]),
+            dt: config.clock.period_s(),
+            planning_load,
+            solver: IkSolver::streaming(chain.clone(), config.clock.period_s()),
+            load_solver: IkSolver::new(chain.clone()),
+            converter: Converter::new(&chain, config),
+            estimator: CableEstimator::new(),
+            pose_stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten(),
+            pending: None,
+            before: None,
+            measured_angles: None,
+            gripper_closed: false,
+            last_tick: 0,
+            last_pose: None,
+            last_pose_sent: Instant::now(),
+            health_period: 0,
+            chain,
+        };
+        info!(joints = process.chain.joints(), "kinematics ready");
+        Ok(process)
+    }
 
-    let waitset = cdhrm_shared::transport::waitset()?;
-    let _task_guard = waitset.attach_notification(task_in.listener())?;
-    let _feedback_guard = waitset.attach_notification(feedback_in.listener())?;
-
-    let mut neighbours =
-        cdhrm_shared::transport::NeighbourWatch::new(domain, &[ProcessKind::Planner.name(), ProcessKind::Servo.name()]);
-    health.publish(ProcessState::Ready, 0)?;
-    info!(joints = chain.joints(), "kinematics ready");
-    let mut last_tick = 0;
-    let mut last_pose: Option<PoseEstimate> = None;
-    let mut last_pose_sent = Instant::now();
-    let mut health_period = 0;
-    while keep_running(&node) {
-        waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50))?;
-        task_in.clear_notifications()?;
-        feedback_in.clear_notifications()?;
-
-        // Pose estimate from the newest feedback (older ones are superseded), every
-        // POSE_EVERY_TICKS. While the clock stands (lockstep, waiting for the planner)
-        // the last estimate is sent again, not made again: the stretch model's warm
-        // start would move a second estimate of the same sample in its last bits, and
-        // the planner starts from whichever it reads.
-        let mut newest: Option<SensorFeedback> = None;
-        while let Some(fb) = feedback_in.try_recv()? {
-            let due = last_pose.is_none_or(|p| fb.tick >= p.tick + POSE_EVERY_TICKS);
-            if due && newest.is_none_or(|n| fb.tick > n.tick) {
-                newest = Some(fb);
+    /// Estimate the pose of every pending feedback whose tick is due; while the clock
+    /// stands (lockstep, waiting for the planner) send the last estimate again instead
+    /// (a second estimate of the same sample would move in its last bits with the stretch
+    /// model's warm start, and the planner starts from whichever it reads).
+    fn estimate_poses(&mut self) -> Result<(), Error> {
+        let mut estimated = false;
+        while let Some(fb) = self.feedback_in.try_recv()? {
+            let due = fb.tick.is_multiple_of(POSE_EVERY_TICKS) && self.last_pose.is_none_or(|p| fb.tick > p.tick);
+            if due && fb.is_well_formed(self.chain.cable_count()) {
+                self.estimate(&fb)?;
+                estimated = true;
             }
         }
-        if let (None, Some(pose)) = (&newest, &mut last_pose) {
-            if last_pose_sent.elapsed() >= POSE_RESEND {
+        if let (false, Some(pose)) = (estimated, &mut self.last_pose) {
+            if self.last_pose_sent.elapsed() >= POSE_RESEND {
                 pose.published_ns = monotonic_ns();
-                pose_out.send(pose)?;
-                last_pose_sent = Instant::now();
+                self.pose_out.send(pose)?;
+                self.last_pose_sent = Instant::now();
             }
         }
-        if let Some(fb) = newest.filter(|f| f.is_well_formed(chain.cable_count())) {
-            let measured = &fb.displacement[..chain.cable_count()];
-            let est = match &mut pose_stretch {
-                Some(model) => model.estimate(&chain, &mut estimator, measured, gripper_closed),
-                None => estimator.estimate(&chain, measured),
-            };
-            let mut pose = PoseEstimate {
-                tick: fb.tick,
-                sampled_ns: fb.sampled_ns,
-                published_ns: 0,
-                angle_count: chain.angle_count() as u32,
-                _pad: 0,
-                angles: [0.0; MAX_ANGLES],
-                position: est.pose.position.into(),
-                rotation: std::array::from_fn(|r| std::array::from_fn(|c| est.pose.rotation[(r, c)])),
-                residual: est.residual_rms,
-            };
-            pose.angles[..est.angles.len()].copy_from_slice(&est.angles);
-            pose.published_ns = monotonic_ns();
-            pose_out.send(&pose)?;
-            last_pose = Some(pose);
-            last_pose_sent = Instant::now();
-            if measured_angles.is_none() {
-                let mut seed = est.angles.clone();
-                chain.clamp_to_limits(&mut seed);
-                if seed.iter().all(|a| a.abs() < STRAIGHT_START_RAD) {
-                    seed.fill(0.0);
-                }
-                info!(
-                    largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())),
-                    "first seed from the measured pose"
-                );
-                measured_angles = Some(seed);
-            }
-            last_tick = fb.tick;
-        }
+        Ok(())
+    }
 
-        while let Some(task) = task_in.try_recv()? {
-            let received_ns = monotonic_ns();
-            gripper_closed = task.gripper != 0;
-            let seed = converter.previous_angles.clone().or_else(|| measured_angles.clone());
-            for _ in 0..planning_load {
-                let target = IkTarget { position: Vector3::from(task.position), direction: None };
-                std::hint::black_box(load_solver.solve(&target, &cold_seed).ok());
+    fn estimate(&mut self, fb: &SensorFeedback) -> Result<(), Error> {
+        let measured = &fb.displacement[..self.chain.cable_count()];
+        let est = match &mut self.pose_stretch {
+            Some(model) => model.estimate(&self.chain, &mut self.estimator, measured, self.gripper_closed),
+            None => self.estimator.estimate(&self.chain, measured),
+        };
+        let mut pose = PoseEstimate {
+            tick: fb.tick,
+            sampled_ns: fb.sampled_ns,
+            published_ns: 0,
+            angle_count: self.chain.angle_count() as u32,
+            _pad: 0,
+            angles: [0.0; MAX_ANGLES],
+            position: est.pose.position.into(),
+            rotation: std::array::from_fn(|r| std::array::from_fn(|c| est.pose.rotation[(r, c)])),
+            residual: est.residual_rms,
+        };
+        pose.angles[..est.angles.len()].copy_from_slice(&est.angles);
+        pose.published_ns = monotonic_ns();
+        self.pose_out.send(&pose)?;
+        self.last_pose = Some(pose);
+        self.last_pose_sent = Instant::now();
+        if self.measured_angles.is_none() {
+            let mut seed = est.angles.clone();
+            self.chain.clamp_to_limits(&mut seed);
+            if seed.iter().all(|a| a.abs() < STRAIGHT_START_RAD) {
+                seed.fill(0.0);
             }
-            match converter.convert(&mut solver, &task, seed, received_ns) {
-                Ok(sp) => {
-                    if sp.reachable == 0 {
-                        warn!(
-                            tick = task.tick,
-                            error_m = sp.position_error,
-                            "unreachable task point: sending the nearest"
-                        );
-                    }
-                    // Each setpoint leaves one task later, with its rate as the central
-                    // difference of its neighbours (the IK path's own rate, posture motion
-                    // included, which no Jacobian of the task velocity alone gives).
-                    if let Some(mut p) = pending.take() {
-                        set_rate(&mut p, before.as_ref(), Some((sp.tick, &sp.displacement)), dt);
-                        p.kinematics_published_ns = monotonic_ns();
-                        cable_out.send(&p)?;
-                        before = Some((p.tick, p.displacement));
-                    }
-                    if sp.last != 0 {
-                        let mut last = sp;
-                        set_rate(&mut last, before.as_ref(), None, dt);
-                        last.kinematics_published_ns = monotonic_ns();
-                        cable_out.send(&last)?;
-                        before = None;
-                    } else {
-                        pending = Some(sp);
-                    }
-                    health.sample.cycles += 1;
-                }
+            info!(largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())), "first seed from the measured pose");
+            self.measured_angles = Some(seed);
+        }
+        self.last_tick = fb.tick;
+        Ok(())
+    }
+
+    /// Convert every pending task setpoint. Each setpoint leaves one task later, with its
+    /// rate as the central difference of its neighbours (the IK path's own rate, posture
+    /// motion included, which no Jacobian of the task velocity alone gives).
+    fn convert_tasks(&mut self, rt: &mut Runtime) -> Result<(), Error> {
+        while let Some(task) = self.task_in.try_recv()? {
+            let received_ns = monotonic_ns();
+            self.gripper_closed = task.gripper != 0;
+            let seed = self.converter.previous_angles.clone().or_else(|| self.measured_angles.clone());
+            for _ in 0..self.planning_load {
+                let target = IkTarget { position: Vector3::from(task.position), direction: None };
+                std::hint::black_box(self.load_solver.solve(&target, &vec![0.0; self.chain.angle_count()]).ok());
+            }
+            let sp = match self.converter.convert(&mut self.solver, &task, seed, received_ns) {
+                Ok(sp) => sp,
                 Err(e) => {
                     warn!(tick = task.tick, "task setpoint refused: {e}");
-                    health.sample.rejected += 1;
+                    rt.health.sample.rejected += 1;
+                    continue;
                 }
+            };
+            if sp.reachable == 0 {
+                warn!(tick = task.tick, error_m = sp.position_error, "unreachable task point: sending the nearest");
             }
+            if let Some(mut p) = self.pending.take() {
+                set_rate(&mut p, self.before.as_ref(), Some((sp.tick, &sp.displacement)), self.dt);
+                p.kinematics_published_ns = monotonic_ns();
+                self.cable_out.send(&p)?;
+                self.before = Some((p.tick, p.displacement));
+            }
+            if sp.last != 0 {
+                let mut last = sp;
+                set_rate(&mut last, self.before.as_ref(), None, self.dt);
+                last.kinematics_published_ns = monotonic_ns();
+                self.cable_out.send(&last)?;
+                self.before = None;
+            } else {
+                self.pending = Some(sp);
+            }
+            rt.health.sample.cycles += 1;
         }
-        for dead in neighbours.newly_dead() {
+        Ok(())
+    }
+}
+
+impl Process for KinematicsProcess {
+    fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
+        // Woken by a task setpoint, or after FEEDBACK_POLL to look at the feedback.
+        self.task_in.wait(FEEDBACK_POLL)?;
+        self.estimate_poses()?;
+        self.convert_tasks(rt)?;
+        for dead in self.neighbours.newly_dead() {
             // Nothing to stop here (the servo holds without setpoints); say it, and let
             // the launcher's restart policy act.
             error!("{dead} is dead (its node is gone)");
-            health.sample.set_fault(cdhrm_shared::Fault::NeighbourDead);
-            health.publish(ProcessState::Degraded, last_tick)?;
+            rt.health.sample.set_fault(cdhrm_shared::Fault::NeighbourDead);
+            rt.health.publish(ProcessState::Degraded, self.last_tick)?;
         }
-        // Once per HEALTH_EVERY ticks of the clock, not on every wake-up in that tick.
-        if last_tick / HEALTH_EVERY != health_period {
-            health_period = last_tick / HEALTH_EVERY;
-            health.publish(ProcessState::Running, last_tick)?;
+        if self.last_tick / HEALTH_EVERY != self.health_period {
+            self.health_period = self.last_tick / HEALTH_EVERY;
+            rt.health.publish(ProcessState::Running, self.last_tick)?;
         }
+        Ok(Flow::Continue)
     }
-    health.publish(ProcessState::Stopping, last_tick)?;
-    info!(setpoints = health.sample.cycles, rejected = health.sample.rejected, "kinematics stopped");
-    Ok(())
+
+    fn tick(&self) -> u64 {
+        self.last_tick
+    }
+
+    fn stop(&mut self, rt: &mut Runtime) -> Result<(), Error> {
+        info!(setpoints = rt.health.sample.cycles, rejected = rt.health.sample.rejected, "kinematics stopped");
+        Ok(())
+    }
 }
 
 /// Rate of `sp` from its neighbours' displacements (central where both exist).
