@@ -6,7 +6,9 @@
 pub mod font;
 pub mod placement;
 pub mod preview;
+pub mod process;
 pub mod scene;
+pub mod task;
 pub mod trajectory;
 
 pub use placement::place_board;

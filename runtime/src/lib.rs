@@ -29,6 +29,22 @@ pub enum Flow {
     Finish,
 }
 
+/// Why a process did not get to run its loop.
+#[derive(Debug)]
+pub enum Startup {
+    /// Start-up failed (exit 1).
+    Failed(Error),
+    /// The process decided to exit with this code before its loop (the planner's
+    /// refusal, say); it has said why.
+    Exit(ExitCode),
+}
+
+impl From<Error> for Startup {
+    fn from(e: Error) -> Self {
+        Startup::Failed(e)
+    }
+}
+
 /// A cdhrm process: its state between ticks and its per-tick work.
 pub trait Process {
     /// One turn of the loop: wait for inputs as `rt.pacing` says, compute, publish.
@@ -38,6 +54,10 @@ pub trait Process {
     /// After the loop, once Stopping is published: the process's last words.
     fn stop(&mut self, _rt: &mut Runtime) -> Result<(), Error> {
         Ok(())
+    }
+    /// The process's exit code after an orderly stop.
+    fn exit_code(&self) -> ExitCode {
+        ExitCode::SUCCESS
     }
 }
 
@@ -59,43 +79,57 @@ pub struct Scheduling {
 }
 
 /// The whole of a process's `main`: start up, build the process with `build`, step it
-/// until a stop signal or its own `Flow::Finish`, stop. Exit codes: 0 after an orderly
-/// stop, 2 for a bad config (nothing opened), 1 for a failure.
-pub fn run<P: Process>(
+/// until a stop signal or its own `Flow::Finish`, stop. Exit codes: the process's own
+/// after an orderly stop (0 unless it says otherwise), 2 for a bad config (nothing
+/// opened), 1 for a failure.
+pub fn run<P: Process, E: Into<Startup>>(
     kind: ProcessKind,
     args: &RunArgs,
     scheduling: Scheduling,
-    build: impl FnOnce(&mut Runtime) -> Result<P, Error>,
+    build: impl FnOnce(&mut Runtime) -> Result<P, E>,
 ) -> ExitCode {
     init_logging();
-    let config = match args.load_config() {
-        Ok(c) => c,
+    match args.load_config() {
+        Ok(config) => run_with_config(kind, args, config, scheduling, build),
         Err(e) => {
             tracing::error!("{e}");
-            return Exit::BadConfig.into();
+            Exit::BadConfig.into()
         }
-    };
+    }
+}
+
+/// [`run`] with a config the process has already loaded (and completed, as the planner
+/// places its board).
+pub fn run_with_config<P: Process, E: Into<Startup>>(
+    kind: ProcessKind,
+    args: &RunArgs,
+    config: Config,
+    scheduling: Scheduling,
+    build: impl FnOnce(&mut Runtime) -> Result<P, E>,
+) -> ExitCode {
+    init_logging();
     apply_realtime(kind.name(), scheduling.priority, scheduling.cpu);
     match serve(kind, args, config, build) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+        Ok(code) => code,
+        Err(Startup::Exit(code)) => code,
+        Err(Startup::Failed(e)) => {
             tracing::error!("{} failed: {e}", kind.name());
             ExitCode::from(1)
         }
     }
 }
 
-fn serve<P: Process>(
+fn serve<P: Process, E: Into<Startup>>(
     kind: ProcessKind,
     args: &RunArgs,
     config: Config,
-    build: impl FnOnce(&mut Runtime) -> Result<P, Error>,
-) -> Result<(), Error> {
+    build: impl FnOnce(&mut Runtime) -> Result<P, E>,
+) -> Result<ExitCode, Startup> {
     let node = node(&args.domain, kind.name())?;
     let health = HealthReporter::new(&node, &args.domain, kind)?;
     let pacing = Pacing::of(args);
     let mut rt = Runtime { kind, domain: args.domain.clone(), node, config, pacing, health };
-    let mut process = build(&mut rt)?;
+    let mut process = build(&mut rt).map_err(Into::into)?;
     rt.health.publish(ProcessState::Ready, 0)?;
     while keep_running(&rt.node) {
         if process.step(&mut rt)? == Flow::Finish {
@@ -103,5 +137,6 @@ fn serve<P: Process>(
         }
     }
     rt.health.publish(ProcessState::Stopping, process.tick())?;
-    process.stop(&mut rt)
+    process.stop(&mut rt)?;
+    Ok(process.exit_code())
 }

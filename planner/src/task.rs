@@ -1,0 +1,142 @@
+//! A task as the planner takes it (board writing, a line, an arc, waypoints, a grasp),
+//! turned into path segments, time-scaled and checked whole: `plan` gives the trajectory
+//! or the exit code of its refusal.
+
+use crate::scene::SceneReport;
+use crate::trajectory::{
+    arc_segments, board_segments, bowed_approach, check, check_cable_motion, grasp_segments, time_scale,
+    waypoint_segments, CableMotion, CheckReport, Segment, Trajectory, APPROACH_BOWS_M,
+};
+use cdhrm_kinematics::Chain;
+use cdhrm_shared::{Config, Exit};
+use clap::Subcommand;
+use nalgebra::Vector3;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tracing::{error, info, warn};
+
+#[derive(Subcommand, Clone)]
+pub enum Task {
+    /// Write text on the board (default: board.text of the config).
+    Write {
+        #[arg(long)]
+        text: Option<String>,
+    },
+    /// A straight line to a point.
+    Line {
+        #[arg(long, allow_hyphen_values = true)]
+        to: String,
+    },
+    /// A circle arc in the plane x = center.x.
+    Arc {
+        #[arg(long, allow_hyphen_values = true)]
+        center: String,
+        #[arg(long)]
+        radius: f64,
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        start_deg: f64,
+        #[arg(long, default_value_t = 360.0, allow_hyphen_values = true)]
+        sweep_deg: f64,
+    },
+    /// Through the waypoints of a CSV or TOML file.
+    Waypoints { file: PathBuf },
+    /// Pick the configured object up and lift it out (SET3; needs gripper.present).
+    Grasp,
+}
+
+pub fn parse_point(field: &str, text: &str) -> Result<Vector3<f64>, String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .enumerate()
+        .map(|(i, s)| s.trim().parse::<f64>().map_err(|_| format!("{field}[{i}] = '{}' is not a number", s.trim())))
+        .collect::<Result<_, _>>()?;
+    if v.len() != 3 {
+        return Err(format!("{field} has {} values, expected 3", v.len()));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(format!("{field}[{i}] = {} is not finite", v[i]));
+    }
+    Ok(Vector3::new(v[0], v[1], v[2]))
+}
+
+fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Segment>, String> {
+    match task {
+        Task::Write { .. } => board_segments(&config.board, start),
+        Task::Line { to } => Ok(vec![Segment::line(start, parse_point("--to", to)?, true)]),
+        Task::Arc { center, radius, start_deg, sweep_deg } => {
+            arc_segments(start, parse_point("--center", center)?, *radius, *start_deg, *sweep_deg)
+        }
+        Task::Waypoints { file } => waypoint_segments(file, start),
+        Task::Grasp if !config.gripper.present => Err("grasp: gripper.present = false, the arm has no gripper".into()),
+        Task::Grasp => Ok(grasp_segments(&config.gripper, start)),
+    }
+}
+
+/// A trajectory with everything its checks found.
+struct Checked {
+    traj: Trajectory,
+    report: CheckReport,
+    scene: SceneReport,
+    motion: CableMotion,
+}
+
+/// Time-scale `segs` and run every check on the result.
+fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, String> {
+    let traj = time_scale(segs, &config.planner, config.clock.period_s());
+    let report = check(&traj, &config.planner, chain)?;
+    let scene = crate::scene::check_scene(&traj, &report.angles, config, chain)?;
+    // No cable faster than the solver's rate limit (accelerations are reported).
+    let motion = check_cable_motion(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s())?;
+    Ok(Checked { traj, report, scene, motion })
+}
+
+/// Plan and check; on refusal log why and return the exit code. A refused plan is tried
+/// again with its first move bowed out of its plane (see [`bowed_approach`]); the
+/// first refusal is the one reported if none passes.
+pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Trajectory, ExitCode> {
+    let refuse = |e: String| {
+        error!("refused: {e}");
+        ExitCode::from(Exit::Refused)
+    };
+    let segs = segments(task, config, start).map_err(refuse)?;
+    let Checked { traj, report, scene, motion } = match checked(&segs, config, chain) {
+        Ok(c) => c,
+        Err(first_refusal) => APPROACH_BOWS_M
+            .iter()
+            .find_map(|&bow| {
+                let bowed = bowed_approach(&segs, bow)?;
+                let c = checked(&bowed, config, chain).ok()?;
+                info!(
+                    bow_m = bow,
+                    "the straight first move was refused ({first_refusal}); bowed out of its plane it passes"
+                );
+                Some(c)
+            })
+            .ok_or_else(|| refuse(first_refusal))?,
+    };
+    for w in &scene.warnings {
+        warn!("{w}");
+    }
+    println!(
+        "{}",
+        serde_json::json!({
+            "accepted": true,
+            "samples": traj.samples.len(),
+            "duration_s": report.duration_s,
+            "peak_speed_m_s": report.peak_speed_m_s,
+            "peak_accel_m_s2": report.peak_accel_m_s2,
+            "worst_ik_error_m": report.worst_ik_error_m,
+            "ik_restarts": report.ik_restarts,
+            "cable_motion": motion,
+            "peak_tension_n": scene.peak_tension_n,
+            "peak_tension_cable": scene.peak_tension_cable,
+            "least_tension_n": scene.least_tension_n,
+            "peak_pull_current_a": scene.peak_pull_current_a,
+            "least_wall_clearance_m": scene.least_wall_clearance_m,
+            "peak_drag_tension_n": scene.peak_drag_tension_n,
+            "least_buckling_margin": scene.least_buckling_margin,
+            "warnings": scene.warnings,
+        })
+    );
+    Ok(traj)
+}
