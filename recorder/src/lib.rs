@@ -2,3 +2,4 @@
 //! evaluator, and the `cdhrm-record` process, which links nothing else (no plotting).
 
 pub mod log;
+pub mod process;
