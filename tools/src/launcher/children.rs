@@ -1,0 +1,208 @@
+//! The launcher's children: how each is started (its `Spec`), waited for until Ready,
+//! restarted by policy with the record of what happened (`Supervisor`), and stopped.
+
+use super::args::LaunchArgs;
+use super::prepare::Prepared;
+use crate::supervision::{Event, EventKind};
+use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
+use cdhrm_shared::{Health, ProcessKind, ProcessState};
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+
+/// How to start one process.
+pub struct Spec {
+    pub kind: ProcessKind,
+    pub argv: Vec<String>,
+}
+
+/// Starts processes, restarts them by policy, and keeps the record of what happened.
+pub struct Supervisor {
+    pub run_dir: PathBuf,
+    pub bin_dir: PathBuf,
+    pub started: Instant,
+    pub events: Vec<Event>,
+    pub restarts: std::collections::HashMap<&'static str, u32>,
+}
+
+impl Supervisor {
+    pub fn event(&mut self, tick: u64, process: &'static str, event: EventKind, detail: &str) {
+        warn!("{process} {event} at tick {tick}: {detail}");
+        self.events.push(Event {
+            time_s: self.started.elapsed().as_secs_f64(),
+            tick,
+            process: process.into(),
+            event,
+            detail: detail.into(),
+        });
+    }
+
+    /// Start `spec` (restart number `restart`, if any) and wait until it is ready.
+    pub fn start(
+        &self,
+        spec: &Spec,
+        node: &Node<ipc::Service>,
+        health: &Inbox<Health>,
+        restart: Option<u32>,
+    ) -> Result<Proc, String> {
+        let suffix = restart.map_or(String::new(), |n| format!(".{n}"));
+        let mut argv = spec.argv.clone();
+        if let Some(n) = restart {
+            match spec.kind {
+                // A restarted recorder starts a new log part; the report reads them all.
+                ProcessKind::Recorder => {
+                    if let Some(out) = argv.iter().position(|a| a == "--out") {
+                        argv[out + 1] = self.run_dir.join(format!("log.{n}.bin")).display().to_string();
+                    }
+                }
+                ProcessKind::Servo => argv.push("--rearm".into()),
+                _ => {}
+            }
+        }
+        let log = self.run_dir.join(format!("{}{suffix}.log", spec.kind.name()));
+        let stderr = std::fs::File::create(&log).map(Stdio::from).unwrap_or(Stdio::inherit());
+        let child = Command::new(self.bin_dir.join(spec.kind.binary()))
+            .args(&argv)
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            // Own process group: the terminal's Ctrl-C reaches only the launcher, which
+            // then stops the children in order.
+            .process_group(0)
+            .spawn()
+            .map_err(|e| format!("cannot start {}: {e}", spec.kind.name()))?;
+        let mut p = Proc { kind: spec.kind, child };
+        wait_ready(node, health, &mut p).map_err(|e| format!("{e} (see {})", log.display()))?;
+        Ok(p)
+    }
+
+    pub fn restart(
+        &mut self,
+        tick: u64,
+        spec: &Spec,
+        node: &Node<ipc::Service>,
+        health: &Inbox<Health>,
+    ) -> Result<Proc, String> {
+        let n = self.restarts.entry(spec.kind.name()).or_insert(0);
+        *n += 1;
+        let n = *n;
+        if n > MAX_RESTARTS {
+            return Err(format!("{} died {n} times: giving up", spec.kind.name()));
+        }
+        let p = self.start(spec, node, health, Some(n))?;
+        let detail = if spec.kind == ProcessKind::Servo { "restarted with --rearm" } else { "restarted" };
+        self.event(tick, spec.kind.name(), EventKind::Restarted, &format!("{detail} (pid {})", p.child.id()));
+        Ok(p)
+    }
+
+    pub fn write_summary(&self) {
+        let path = self.run_dir.join("supervision.json");
+        let _ = std::fs::write(&path, serde_json::to_string_pretty(&self.events).unwrap_or_default());
+        for e in &self.events {
+            info!("supervision: {:.3} s tick {} {} {} {}", e.time_s, e.tick, e.process, e.event, e.detail);
+        }
+    }
+}
+
+/// Restarts per process before the supervisor gives up.
+const MAX_RESTARTS: u32 = 3;
+
+const READY_TIMEOUT: Duration = Duration::from_secs(20);
+const STOP_TIMEOUT: Duration = Duration::from_secs(10);
+
+pub struct Proc {
+    pub kind: ProcessKind,
+    pub child: Child,
+}
+
+/// Wait until `p` reports Ready over Health, or fail if it exits or takes too long.
+fn wait_ready(node: &Node<ipc::Service>, health: &Inbox<Health>, p: &mut Proc) -> Result<(), String> {
+    let deadline = Instant::now() + READY_TIMEOUT;
+    loop {
+        while let Ok(Some(h)) = health.try_recv() {
+            if h.kind == p.kind as u8 && h.pid == p.child.id() && h.state >= ProcessState::Ready as u8 {
+                return Ok(());
+            }
+        }
+        if let Ok(Some(status)) = p.child.try_wait() {
+            return Err(format!("{} exited before it was ready ({status})", p.kind.name()));
+        }
+        if Instant::now() >= deadline {
+            return Err(format!("{} not ready within {READY_TIMEOUT:?}", p.kind.name()));
+        }
+        if !keep_running(node) {
+            return Err("interrupted while starting".into());
+        }
+        health.wait(Duration::from_millis(100)).map_err(|e| e.to_string())?;
+    }
+}
+
+/// SIGTERM, wait, then SIGKILL; always reaped.
+pub fn stop(p: &mut Proc) {
+    if let Ok(Some(_)) = p.child.try_wait() {
+        return;
+    }
+    // SAFETY: signalling our own child by pid.
+    unsafe { libc::kill(p.child.id() as i32, libc::SIGTERM) };
+    let deadline = Instant::now() + STOP_TIMEOUT;
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = p.child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    warn!("{} did not stop on SIGTERM: killing it", p.kind.name());
+    let _ = p.child.kill();
+    let _ = p.child.wait();
+}
+
+/// The five processes of a run, in start order, with their arguments. The recorder
+/// starts first, not fourth: a subscriber only sees what is published after it exists,
+/// and the log must hold the run from its first tick.
+pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
+    let config = prepared.config_path.display().to_string();
+    let common = || {
+        let mut v = vec!["--domain".to_string(), prepared.domain.clone(), "--config".into(), config.clone()];
+        if args.lockstep {
+            v.push("--lockstep".into());
+        }
+        v
+    };
+    // Real time: servo and hal-sim SCHED_FIFO on CPU 1, waking as asked.
+    let realtime: Vec<String> = if args.lockstep {
+        vec![]
+    } else {
+        let (priority, wakeup) = (args.rt_priority.to_string(), args.wakeup.as_str().to_string());
+        vec!["--rt-priority".into(), priority, "--cpu".into(), "1".into(), "--wakeup".into(), wakeup]
+    };
+    let mut recorder = common();
+    recorder.extend(["--out".into(), prepared.run_dir.join("log.bin").display().to_string()]);
+    let mut hal_sim = common();
+    hal_sim.extend(realtime.iter().cloned());
+    for f in &args.hw_fault {
+        match f.strip_prefix("clock-stall@") {
+            Some(when) => hal_sim.extend(["--clock-stall".to_string(), when.to_string()]),
+            None => hal_sim.extend(["--fault".to_string(), f.clone()]),
+        }
+    }
+    let mut servo = common();
+    servo.extend(realtime.iter().cloned());
+    let mut kinematics = vec!["--config".to_string(), config.clone(), "serve".into(), "--domain".into()];
+    kinematics.push(prepared.domain.clone());
+    if args.lockstep {
+        kinematics.push("--lockstep".into());
+    }
+    if args.planning_load > 0 {
+        kinematics.extend(["--planning-load".into(), args.planning_load.to_string()]);
+    }
+    let mut planner = common();
+    planner.extend(prepared.task_args.iter().cloned());
+    vec![
+        Spec { kind: ProcessKind::Recorder, argv: recorder },
+        Spec { kind: ProcessKind::HalSim, argv: hal_sim },
+        Spec { kind: ProcessKind::Servo, argv: servo },
+        Spec { kind: ProcessKind::Kinematics, argv: kinematics },
+        Spec { kind: ProcessKind::Planner, argv: planner },
+    ]
+}

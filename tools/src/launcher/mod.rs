@@ -1,0 +1,152 @@
+//! The launcher (`cdhrm-launch`): runs one task on the arm. It checks the config and the
+//! trajectory before anything starts (`prepare`), claims the domain, starts recorder,
+//! hal-sim, servo, kinematics and planner in that order, each waited for until its
+//! Health says Ready (`children`), supervises the run (`supervise`), stops the processes
+//! in order when the task ends or on Ctrl-C (hal-sim first, so the clock stops before
+//! the servo; the recorder last, so it drains everything), reaps every child, writes the
+//! report into the run directory, and exits with a code that says what happened.
+
+pub mod args;
+pub mod children;
+pub mod prepare;
+pub mod supervise;
+
+use crate::scenario::Scenario;
+use crate::supervision::EventKind;
+use args::LaunchArgs;
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{node, Inbox};
+use cdhrm_shared::{Exit, Health, SensorFeedback};
+use children::{specs, Supervisor};
+use prepare::{default_run_id, prepare};
+use std::path::Path;
+use std::time::Instant;
+use supervise::{Ports, Supervision};
+use tracing::{error, info, warn};
+
+/// One run of the task the options name; how it ended.
+pub fn run(args: &LaunchArgs) -> Exit {
+    let prepared = match prepare(args) {
+        Ok(p) => p,
+        Err(code) => return code,
+    };
+    if let Err(code) = claim_domain(&prepared.domain) {
+        return code;
+    }
+    let ports = match open_ports(&prepared.domain) {
+        Ok(p) => p,
+        Err(e) => {
+            error!("{e}");
+            return Exit::ProcessFailed;
+        }
+    };
+    let specs = specs(args, &prepared);
+    info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, "starting");
+    let sup = Supervisor {
+        run_dir: prepared.run_dir.clone(),
+        bin_dir: prepared.bin_dir.clone(),
+        started: Instant::now(),
+        events: Vec::new(),
+        restarts: Default::default(),
+    };
+    let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone());
+    let mut outcome = match supervision.start_all() {
+        Ok(()) => supervision.supervise(),
+        Err(code) => code,
+    };
+    let recovered = supervision.sup.events.iter().any(|e| matches!(e.event, EventKind::Died | EventKind::Stopped));
+    if outcome == Exit::Done && recovered {
+        outcome = Exit::Recovered;
+    }
+    supervision.sup.write_summary();
+    supervision.stop_all();
+    report(&prepared.run_dir, outcome, supervision.faults)
+}
+
+/// Every set, each a run of its own under `<runs>/<id>/<set>`, then `sets.md` beside them.
+pub fn run_all(args: &LaunchArgs) -> Exit {
+    let id = args.run_id.clone().unwrap_or_else(default_run_id);
+    let dir = args.runs_dir.join(&id);
+    let mut worst = Exit::Done;
+    let mut runs = Vec::new();
+    for set in Scenario::SETS {
+        info!("scenario {}", set.name());
+        let mut one = args.clone();
+        one.scenario = Some(set);
+        one.runs_dir = dir.clone();
+        one.run_id = Some(set.name().into());
+        one.domain = args.domain.as_ref().map(|d| format!("{d}-{}", set.name()));
+        let code = run(&one);
+        if code != Exit::Done {
+            warn!("scenario {} ended with exit code {} ({})", set.name(), code.code(), code.meaning());
+        }
+        worst = worst.max(code);
+        runs.push((set, dir.join(set.name())));
+    }
+    match crate::report::compare_sets(&runs, &dir.join("sets.md")) {
+        Ok(()) => info!("side-by-side report: {}", dir.join("sets.md").display()),
+        Err(e) => {
+            error!("side-by-side report: {e}");
+            worst = worst.max(Exit::ProcessFailed);
+        }
+    }
+    worst
+}
+
+/// A domain left behind by a crash (every process SIGKILLed) is cleaned; a domain in
+/// use by a live run is refused: two runs must never drive the same arm.
+fn claim_domain(domain: &str) -> Result<(), Exit> {
+    let survey = cdhrm_shared::transport::survey_domain(domain, true).map_err(|e| {
+        error!("cannot survey domain {domain}: {e}");
+        Exit::ProcessFailed
+    })?;
+    if !survey.dead.is_empty() {
+        warn!("removed the resources of dead nodes in domain {domain}: {}", survey.dead.join(", "));
+    }
+    if !survey.alive.is_empty() {
+        let live: Vec<String> = survey.alive.iter().map(|(n, pid)| format!("{n} (pid {pid})")).collect();
+        error!("domain {domain} is in use by a live run: {}; stop it or choose another --domain", live.join(", "));
+        return Err(Exit::DomainBusy);
+    }
+    Ok(())
+}
+
+/// The launcher's node and what it reads.
+fn open_ports(domain: &str) -> Result<Ports, cdhrm_shared::transport::Error> {
+    let node = node(domain, "launcher")?;
+    let health = Inbox::<Health>::new(&node, domain, Topic::Health)?;
+    let feedback = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
+    Ok(Ports { node, health, feedback })
+}
+
+/// Report whatever ran, also after a failure or an interrupt; a fault the report finds
+/// (a watchdog trip) turns a done run into `Faults`.
+fn report(run_dir: &Path, mut outcome: Exit, faults: u64) -> Exit {
+    if !run_dir.join("log.bin").exists() {
+        return outcome;
+    }
+    match crate::report::write(run_dir) {
+        Ok(s) => {
+            info!(
+                "report: {} (max cable RMSE {:.2} µm, real-time factor {:.1}, missed ticks {}, watchdog trips {})",
+                run_dir.join("report.md").display(),
+                s.max_cable_rmse_m * 1e6,
+                s.real_time_factor,
+                s.missed_ticks,
+                s.watchdog_trips
+            );
+            if outcome == Exit::Done && (s.watchdog_trips > 0 || faults > 0) {
+                outcome = Exit::Faults;
+            }
+        }
+        Err(e) => {
+            if outcome == Exit::Done {
+                error!("report failed: {e}");
+                outcome = Exit::ProcessFailed;
+            } else {
+                warn!("no report: {e}");
+            }
+        }
+    }
+    outcome
+}

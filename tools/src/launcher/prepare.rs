@@ -1,0 +1,130 @@
+//! Everything the launcher settles before it starts a process: the config (validated,
+//! with the board placed from the arm's reach), the run directory with its config.toml,
+//! the domain, the task, and the planner's verdict on the whole trajectory. A refusal
+//! here has started nothing.
+
+use super::args::LaunchArgs;
+use cdhrm_shared::{Config, Exit, ProcessKind};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use tracing::{error, info};
+
+/// What a run starts from.
+pub struct Prepared {
+    pub config_path: PathBuf,
+    pub run_dir: PathBuf,
+    pub bin_dir: PathBuf,
+    pub domain: String,
+    /// The planner's task arguments (`write`, `waypoints FILE`, ...).
+    pub task_args: Vec<String>,
+}
+
+pub fn prepare(args: &LaunchArgs) -> Result<Prepared, Exit> {
+    let config = load_config(args)?;
+    let bin_dir = args.bin_dir.clone().unwrap_or_else(|| {
+        std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_default()
+    });
+    let run_id = args.run_id.clone().unwrap_or_else(default_run_id);
+    let run_dir = args.runs_dir.join(&run_id);
+    if let Err(e) = std::fs::create_dir_all(&run_dir) {
+        error!("cannot create {}: {e}", run_dir.display());
+        return Err(Exit::ProcessFailed);
+    }
+    let config_path = run_dir.join("config.toml");
+    if let Err(e) = std::fs::write(&config_path, config.to_toml_string()) {
+        error!("cannot write {}: {e}", config_path.display());
+        return Err(Exit::ProcessFailed);
+    }
+    let domain = args.domain.clone().unwrap_or_else(|| format!("cdhrm-{}", std::process::id()));
+    let task_args: Vec<String> = match (&args.waypoints, args.scenario) {
+        (Some(w), _) => vec!["waypoints".into(), w.display().to_string()],
+        (None, Some(s)) => s.task(),
+        (None, None) => vec!["write".into()],
+    };
+    let prepared = Prepared { config_path, run_dir, bin_dir, domain, task_args };
+    check_trajectory(&prepared)?;
+    Ok(prepared)
+}
+
+/// The config of the run: the file (or the prototype), the scenario and text on top,
+/// validated, and the board placed where this arm can write on it (unless the config
+/// places it), so that the run's config.toml says where it was.
+fn load_config(args: &LaunchArgs) -> Result<Config, Exit> {
+    let mut config = match &args.config {
+        Some(p) => Config::load(p).map_err(|e| {
+            error!("{e}");
+            Exit::BadConfig
+        })?,
+        None => Config::default(),
+    };
+    if let Some(s) = args.scenario {
+        s.apply(&mut config);
+    }
+    if let Some(t) = &args.text {
+        config.board.text = t.clone();
+    }
+    let mut config = config.validated().map_err(|e| {
+        error!("{e}");
+        Exit::BadConfig
+    })?;
+    if args.waypoints.is_none() && args.scenario.is_none_or(|s| s.task() == ["write"]) {
+        let board = cdhrm_planner::place_board(&config, &cdhrm_kinematics::Chain::new(&config.arm)).map_err(|e| {
+            error!("trajectory refused; nothing was started: {e}");
+            Exit::Refused
+        })?;
+        if config.board.auto_place {
+            info!(
+                "board placed from the arm's workspace: {} m from the base, letters {} m high",
+                board.distance_m, board.letter_height_m
+            );
+        }
+        config.board = board;
+    }
+    Ok(config)
+}
+
+/// Refuse a bad trajectory before anything starts (the arm starts straight): the
+/// planner's `--check` of the whole task.
+fn check_trajectory(prepared: &Prepared) -> Result<(), Exit> {
+    let planner = prepared.bin_dir.join(ProcessKind::Planner.binary());
+    let check = Command::new(&planner)
+        .args(["--config", &prepared.config_path.display().to_string(), "--check"])
+        .args(&prepared.task_args)
+        .stdout(Stdio::piped())
+        .output();
+    match check {
+        Ok(out) if out.status.success() => {
+            info!("trajectory accepted: {}", String::from_utf8_lossy(&out.stdout).trim());
+            Ok(())
+        }
+        Ok(out) => {
+            error!("trajectory refused; nothing was started:\n{}", String::from_utf8_lossy(&out.stderr).trim());
+            Err(if out.status.code().and_then(Exit::from_code) == Some(Exit::BadConfig) {
+                Exit::BadConfig
+            } else {
+                Exit::Refused
+            })
+        }
+        Err(e) => {
+            error!("cannot run {}: {e} (build with `cargo build --release`)", planner.display());
+            Err(Exit::ProcessFailed)
+        }
+    }
+}
+
+/// UTC date and time, and the pid: `20261215-063425-4233`.
+pub fn default_run_id() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (d, s) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970 (Howard Hinnant's algorithm).
+    let z = d as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}{month:02}{day:02}-{:02}{:02}{:02}-{}", s / 3600, s / 60 % 60, s % 60, std::process::id())
+}

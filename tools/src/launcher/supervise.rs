@@ -1,0 +1,246 @@
+//! The launcher's run: until the planner finishes, an unrecoverable death, a safe stop
+//! or Ctrl-C. Restart policy: recorder, kinematics and planner are restarted at once (at
+//! most MAX_RESTARTS each); the servo only once hal-sim shows its watchdog expired (its
+//! outputs are safe), and then with --rearm (see `crate::servo_watch`); a dead hal-sim
+//! (the hardware) ends the run.
+
+use super::args::Injection;
+use super::children::{stop, Proc, Spec, Supervisor};
+use crate::servo_watch::{ServoAction, ServoWatch};
+use crate::supervision::EventKind;
+use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
+use cdhrm_shared::{Exit, Health, ProcessKind, ProcessState, SensorFeedback};
+use std::ops::ControlFlow::{self, Break, Continue};
+use std::time::{Duration, Instant};
+use tracing::{error, info, warn};
+
+/// What the launcher reads: every Health, and the clock (sparse).
+pub struct Ports {
+    pub node: Node<ipc::Service>,
+    pub health: Inbox<Health>,
+    pub feedback: Inbox<SensorFeedback>,
+}
+
+/// The run's supervision state.
+pub struct Supervision<'a> {
+    specs: &'a [Spec],
+    node: Node<ipc::Service>,
+    health: Inbox<Health>,
+    feedback: Inbox<SensorFeedback>,
+    pub sup: Supervisor,
+    pub procs: Vec<Proc>,
+    servo_watch: ServoWatch,
+    /// Process faults still to inject, and SIGSTOPped processes to resume: when, pid, name.
+    injections: Vec<Injection>,
+    resume_at: Vec<(Instant, u32, &'static str)>,
+    /// The newest tick of the clock seen.
+    tick: u64,
+    /// Health samples in the Fault state.
+    pub faults: u64,
+}
+
+impl<'a> Supervision<'a> {
+    pub fn new(
+        specs: &'a [Spec],
+        Ports { node, health, feedback }: Ports,
+        sup: Supervisor,
+        injections: Vec<Injection>,
+    ) -> Self {
+        Self {
+            specs,
+            node,
+            health,
+            feedback,
+            sup,
+            procs: Vec::new(),
+            servo_watch: ServoWatch::default(),
+            injections,
+            resume_at: Vec::new(),
+            tick: 0,
+            faults: 0,
+        }
+    }
+
+    /// Start every process in order, each waited for until Ready.
+    pub fn start_all(&mut self) -> Result<(), Exit> {
+        for spec in self.specs {
+            let p = self.sup.start(spec, &self.node, &self.health, None).map_err(|e| {
+                error!("{e}");
+                Exit::ProcessFailed
+            })?;
+            self.procs.push(p);
+            info!("{} ready", spec.kind.name());
+        }
+        Ok(())
+    }
+
+    /// Supervise until the run ends; how it ended (`Exit::Done` when the task did).
+    pub fn supervise(&mut self) -> Exit {
+        let mut last_progress = Instant::now();
+        loop {
+            if let Break(outcome) = self.turn() {
+                return outcome;
+            }
+            if last_progress.elapsed() >= Duration::from_secs(1) {
+                info!("tick {}, {:.1} s", self.tick, self.sup.started.elapsed().as_secs_f64());
+                last_progress = Instant::now();
+            }
+            self.feedback.wait(Duration::from_millis(20)).ok();
+        }
+    }
+
+    fn turn(&mut self) -> ControlFlow<Exit> {
+        if !keep_running(&self.node) {
+            warn!("interrupted: stopping in order");
+            return Break(Exit::Interrupted);
+        }
+        self.read_health()?;
+        self.read_feedback();
+        self.inject();
+        self.reap()?;
+        self.servo_policy()
+    }
+
+    /// Count faults; a hardware fault the servo safe-stopped on ends the run.
+    fn read_health(&mut self) -> ControlFlow<Exit> {
+        while let Ok(Some(h)) = self.health.try_recv() {
+            if h.state != ProcessState::Fault as u8 {
+                continue;
+            }
+            self.faults += 1;
+            if let Some(f) = h.fault().filter(|f| h.kind == ProcessKind::Servo as u8 && f.is_hardware()) {
+                let what = format!("{f} on cable {}", h.fault_cable + 1);
+                error!("servo safe-stopped the arm: {what}; ending the run");
+                self.sup.event(h.tick, ProcessKind::Servo.name(), EventKind::SafeStop, &what);
+                return Break(Exit::Faults);
+            }
+        }
+        Continue(())
+    }
+
+    /// The clock and the watchdog as the feedback shows them.
+    fn read_feedback(&mut self) {
+        while let Ok(Some(fb)) = self.feedback.try_recv() {
+            self.tick = self.tick.max(fb.tick);
+            self.servo_watch.feedback(fb.tick, fb.watchdog_expired != 0);
+        }
+    }
+
+    /// Injected faults: real signals at a given tick, and the SIGCONT after a SIGSTOP.
+    fn inject(&mut self) {
+        let tick = self.tick;
+        let due: Vec<Injection> = self.injections.iter().filter(|i| tick >= i.tick).cloned().collect();
+        self.injections.retain(|i| tick < i.tick);
+        for inj in due {
+            let Some(p) = self.procs.iter().find(|p| p.kind.name() == inj.target) else { continue };
+            let (pid, name) = (p.child.id(), p.kind.name());
+            let signal = if inj.stop_ms.is_some() { libc::SIGSTOP } else { libc::SIGKILL };
+            // SAFETY: signalling our own child by pid.
+            unsafe { libc::kill(pid as i32, signal) };
+            let what = match inj.stop_ms {
+                Some(ms) => {
+                    self.resume_at.push((Instant::now() + Duration::from_millis(ms), pid, name));
+                    format!("SIGSTOP for {ms} ms")
+                }
+                None => "SIGKILL".to_string(),
+            };
+            self.sup.event(tick, name, EventKind::Injected, &what);
+        }
+        let now = Instant::now();
+        for (_, pid, name) in self.resume_at.iter().filter(|(at, ..)| now >= *at) {
+            // SAFETY: as above.
+            unsafe { libc::kill(*pid as i32, libc::SIGCONT) };
+            self.sup.event(tick, name, EventKind::Injected, "SIGCONT");
+        }
+        self.resume_at.retain(|(at, ..)| now < *at);
+    }
+
+    /// Deaths and the restart policy. The planner's own exit ends the run: 0 the task is
+    /// complete, `Refused` it refused the trajectory from where the arm was.
+    fn reap(&mut self) -> ControlFlow<Exit> {
+        let mut i = 0;
+        while i < self.procs.len() {
+            let Ok(Some(status)) = self.procs[i].child.try_wait() else {
+                i += 1;
+                continue;
+            };
+            let p = self.procs.remove(i);
+            if p.kind == ProcessKind::Planner && status.code() == Some(0) {
+                info!("task complete");
+                return Break(Exit::Done);
+            }
+            if p.kind == ProcessKind::Planner && status.code() == Some(i32::from(Exit::Refused.code())) {
+                error!("planner refused the trajectory");
+                return Break(Exit::Refused);
+            }
+            self.sup.event(self.tick, p.kind.name(), EventKind::Died, &status.to_string());
+            match p.kind {
+                ProcessKind::HalSim => {
+                    error!("hal-sim (the hardware) died: stopping");
+                    return Break(Exit::ProcessFailed);
+                }
+                ProcessKind::Servo => self.servo_watch.died(),
+                kind => self.restart(kind)?,
+            }
+        }
+        Continue(())
+    }
+
+    fn restart(&mut self, kind: ProcessKind) -> ControlFlow<Exit> {
+        let Some(spec) = self.specs.iter().find(|s| s.kind == kind) else { return Continue(()) };
+        match self.sup.restart(self.tick, spec, &self.node, &self.health) {
+            Ok(p) => {
+                self.procs.push(p);
+                Continue(())
+            }
+            Err(e) => {
+                error!("{e}");
+                Break(Exit::ProcessFailed)
+            }
+        }
+    }
+
+    /// The servo under the watchdog: a stop is followed by the restart at once when the
+    /// watchdog has expired.
+    fn servo_policy(&mut self) -> ControlFlow<Exit> {
+        loop {
+            match self.servo_watch.action() {
+                ServoAction::Nothing => return Continue(()),
+                ServoAction::Stop => {
+                    if let Some(pos) = self.procs.iter().position(|p| p.kind == ProcessKind::Servo) {
+                        let mut p = self.procs.remove(pos);
+                        self.sup.event(self.tick, p.kind.name(), EventKind::Stopped, "watchdog expired under it");
+                        stop(&mut p);
+                    }
+                    self.servo_watch.stopped();
+                }
+                ServoAction::Restart => {
+                    self.restart(ProcessKind::Servo)?;
+                    // What was published while it started is not its doing.
+                    self.read_feedback();
+                    self.servo_watch.restarted(self.tick);
+                    return Continue(());
+                }
+            }
+        }
+    }
+
+    /// Stop in order: the clock first, then the servo, the solver, the planner, the log.
+    pub fn stop_all(&mut self) {
+        let order = [
+            ProcessKind::HalSim,
+            ProcessKind::Servo,
+            ProcessKind::Kinematics,
+            ProcessKind::Planner,
+            ProcessKind::Recorder,
+        ];
+        for kind in order {
+            if let Some(p) = self.procs.iter_mut().find(|p| p.kind == kind) {
+                // A process left SIGSTOPped by an injection must be resumed to hear SIGTERM.
+                // SAFETY: signalling our own child by pid.
+                unsafe { libc::kill(p.child.id() as i32, libc::SIGCONT) };
+                stop(p);
+            }
+        }
+    }
+}
