@@ -44,6 +44,61 @@ pub enum Task {
     Grasp,
 }
 
+/// The config the task runs with: its text on the board (validated), and for a writing
+/// task the board placed from the arm's reach. A bad value is `BadConfig`, a board the
+/// arm cannot write on `Refused`.
+pub fn task_config(mut config: Config, task: &Task) -> Result<Config, (String, Exit)> {
+    if let Task::Write { text: Some(t) } = task {
+        config.board.text = t.clone();
+        config = config.validated().map_err(|e| (e.to_string(), Exit::BadConfig))?;
+    }
+    if matches!(task, Task::Write { .. }) {
+        let board = crate::place_board(&config, &Chain::new(&config.arm))
+            .map_err(|e| (format!("refused: {e}"), Exit::Refused))?;
+        if config.board.auto_place {
+            info!(
+                distance_m = board.distance_m,
+                letter_height_m = board.letter_height_m,
+                "board placed from the arm's workspace"
+            );
+        }
+        config.board = board;
+    }
+    Ok(config)
+}
+
+/// `--check` / `--preview`: plan from `from` (default: the straight arm's tip) and check,
+/// printing the check as JSON; with `preview`, write the planned path there. Connects to
+/// nothing.
+pub fn check_offline(
+    task: &Task,
+    config: &Config,
+    chain: &Chain,
+    from: Option<&str>,
+    preview: Option<&std::path::Path>,
+) -> ExitCode {
+    let start = match from.map(|text| parse_point("--from", text)) {
+        Some(Ok(p)) => p,
+        Some(Err(e)) => {
+            error!("{e}");
+            return Exit::BadConfig.into();
+        }
+        None => chain.forward(&vec![0.0; chain.angle_count()]).position,
+    };
+    let traj = match plan(task, config, chain, start) {
+        Ok(t) => t,
+        Err(code) => return code,
+    };
+    if let Some(dir) = preview {
+        if let Err(e) = crate::preview::write(&traj, dir) {
+            error!("{e}");
+            return ExitCode::from(1);
+        }
+        info!("preview written to {}", dir.display());
+    }
+    ExitCode::SUCCESS
+}
+
 pub fn parse_point(field: &str, text: &str) -> Result<Vector3<f64>, String> {
     let v: Vec<f64> = text
         .split(',')

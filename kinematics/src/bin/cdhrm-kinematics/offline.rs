@@ -1,0 +1,238 @@
+//! The offline tools of `cdhrm-kinematics` (fk, ik, estimate, workspace) and the
+//! dispatch to the `serve` process: JSON out, SI units, every bad input named.
+
+use crate::{serve, Cli, Command, Method};
+use cdhrm_kinematics::{workspace, CableEstimator, Chain, IkMethod, IkOptions, IkSolver, IkTarget};
+use cdhrm_runtime::RunArgs;
+use cdhrm_shared::Config;
+use nalgebra::Vector3;
+use serde::Deserialize;
+use serde_json::{json, Value};
+use std::io::{BufRead, Write};
+use std::process::ExitCode;
+
+fn load_config(cli: &Cli) -> Result<Config, String> {
+    let mut config = match &cli.config {
+        Some(path) => Config::load(path).map_err(|e| e.to_string())?,
+        None => Config::default(),
+    };
+    if let Some(n) = cli.joints {
+        config.arm = config.arm.with_joints(n);
+        let problems = config.problems();
+        if !problems.is_empty() {
+            let list: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+            return Err(format!("invalid config (after --joints): {}", list.join("; ")));
+        }
+    }
+    Ok(config)
+}
+
+pub fn run(cli: Cli) -> Result<ExitCode, String> {
+    let config = load_config(&cli)?;
+    let chain = Chain::new(&config.arm);
+    match cli.command {
+        Command::Fk { angles, batch } => {
+            if batch {
+                return run_batch(|line| {
+                    #[derive(Deserialize)]
+                    #[serde(deny_unknown_fields)]
+                    struct Req {
+                        angles: Vec<f64>,
+                    }
+                    let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
+                    fk(&chain, &req.angles, "angles")
+                })
+                .map(|()| ExitCode::SUCCESS);
+            }
+            let q = parse_list("--angles", angles.as_deref().unwrap_or_default(), chain.angle_count())?;
+            print_json(&fk(&chain, &q, "--angles")?);
+        }
+        Command::Ik { target, direction, seed, method, batch } => {
+            let options = IkOptions {
+                method: match method {
+                    Method::MinimumNorm => IkMethod::MinimumNorm,
+                    Method::Fabrik => IkMethod::Fabrik,
+                },
+                ..IkOptions::default()
+            };
+            let mut solver = IkSolver::with_options(chain.clone(), options);
+            if batch {
+                let mut previous = vec![0.0; chain.angle_count()];
+                return run_batch(|line| {
+                    #[derive(Deserialize)]
+                    #[serde(deny_unknown_fields)]
+                    struct Req {
+                        target: Vec<f64>,
+                        direction: Option<Vec<f64>>,
+                        seed: Option<Vec<f64>>,
+                    }
+                    let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
+                    let seed = req.seed.unwrap_or_else(|| previous.clone());
+                    let (answer, angles) = ik(&mut solver, &req.target, req.direction.as_deref(), &seed, "")?;
+                    previous = angles;
+                    Ok(answer)
+                })
+                .map(|()| ExitCode::SUCCESS);
+            }
+            let t = parse_list("--target", target.as_deref().unwrap_or_default(), 3)?;
+            let d = direction.map(|d| parse_list("--direction", &d, 3)).transpose()?;
+            let s = match seed {
+                Some(s) => parse_list("--seed", &s, chain.angle_count())?,
+                None => vec![0.0; chain.angle_count()],
+            };
+            print_json(&ik(&mut solver, &t, d.as_deref(), &s, "--")?.0);
+        }
+        Command::Estimate { displacements, batch } => {
+            let mut estimator = CableEstimator::new();
+            if batch {
+                return run_batch(|line| {
+                    #[derive(Deserialize)]
+                    #[serde(deny_unknown_fields)]
+                    struct Req {
+                        displacements: Vec<f64>,
+                    }
+                    let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
+                    estimate(&chain, &mut estimator, &req.displacements, "displacements")
+                })
+                .map(|()| ExitCode::SUCCESS);
+            }
+            let d = parse_list("--displacements", displacements.as_deref().unwrap_or_default(), chain.cable_count())?;
+            print_json(&estimate(&chain, &mut estimator, &d, "--displacements")?);
+        }
+        Command::Serve { domain, lockstep, planning_load } => {
+            let run = RunArgs { domain, config: cli.config.clone(), lockstep, wakeup: Default::default() };
+            let kind = cdhrm_shared::ProcessKind::Kinematics;
+            let process = |rt: &mut cdhrm_runtime::Runtime| serve::KinematicsProcess::new(rt, planning_load);
+            return Ok(cdhrm_runtime::run(kind, &run, cdhrm_runtime::Scheduling::default(), process));
+        }
+        Command::Workspace { samples, out, seed } => {
+            if samples == 0 {
+                return Err("--samples = 0: must be at least 1".into());
+            }
+            let summary = workspace::write(&chain, samples, seed, &out)?;
+            print_json(&serde_json::to_value(summary).expect("summary serialises"));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Comma-separated numbers for `field`, exactly `expected` of them, all finite.
+fn parse_list(field: &str, text: &str, expected: usize) -> Result<Vec<f64>, String> {
+    let values = text
+        .split(',')
+        .enumerate()
+        .map(|(i, item)| {
+            item.trim().parse::<f64>().map_err(|_| format!("{field}[{i}] = '{}' is not a number", item.trim()))
+        })
+        .collect::<Result<Vec<f64>, String>>()?;
+    check_values(field, &values, expected)?;
+    Ok(values)
+}
+
+fn check_values(field: &str, values: &[f64], expected: usize) -> Result<(), String> {
+    if values.len() != expected {
+        return Err(format!("{field} has {} values, expected {expected}", values.len()));
+    }
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(format!("{field}[{i}] = {} is not finite", values[i]));
+    }
+    Ok(())
+}
+
+fn angle_name(m: usize) -> String {
+    format!("{}{}", if m.is_multiple_of(2) { "a" } else { "b" }, m / 2 + 1)
+}
+
+fn fk(chain: &Chain, q: &[f64], field: &str) -> Result<Value, String> {
+    check_values(field, q, chain.angle_count())?;
+    if let Some((m, v, lo, hi)) = chain.first_limit_violation(q) {
+        return Err(format!("{field}[{m}] ({}) = {v} rad is outside its limits [{lo}, {hi}] rad", angle_name(m)));
+    }
+    let frames = chain.frames(q);
+    let pose = frames.end();
+    let mut lengths = vec![0.0; chain.cable_count()];
+    let mut displacements = vec![0.0; chain.cable_count()];
+    chain.cable_lengths_from(&frames, &mut lengths);
+    chain.cable_displacements_from(&frames, &mut displacements);
+    Ok(json!({
+        "position": pose.position.as_slice(),
+        "rotation": rows(&pose.rotation),
+        "cable_lengths": lengths,
+        "cable_displacements": displacements,
+    }))
+}
+
+fn ik(
+    solver: &mut IkSolver,
+    target: &[f64],
+    direction: Option<&[f64]>,
+    seed: &[f64],
+    prefix: &str,
+) -> Result<(Value, Vec<f64>), String> {
+    let n = solver.chain().angle_count();
+    check_values(&format!("{prefix}target"), target, 3)?;
+    if let Some(d) = direction {
+        check_values(&format!("{prefix}direction"), d, 3)?;
+    }
+    check_values(&format!("{prefix}seed"), seed, n)?;
+    let goal =
+        IkTarget { position: Vector3::from_column_slice(target), direction: direction.map(Vector3::from_column_slice) };
+    let s = solver.solve_or_restart(&goal, seed).map_err(|e| format!("{prefix}{e}"))?;
+    let mut answer = json!({
+        "angles": s.angles,
+        "position": s.position.as_slice(),
+        "position_error_m": s.position_error_m,
+        "reachable": s.reachable,
+        "iterations": s.iterations,
+        "restarted": s.restarted,
+    });
+    if direction.is_some() {
+        answer["direction_error_rad"] = json!(s.direction_error_rad);
+    }
+    Ok((answer, s.angles))
+}
+
+fn estimate(chain: &Chain, estimator: &mut CableEstimator, d: &[f64], field: &str) -> Result<Value, String> {
+    check_values(field, d, chain.cable_count())?;
+    let e = estimator.estimate(chain, d);
+    Ok(json!({
+        "angles": e.angles,
+        "position": e.pose.position.as_slice(),
+        "rotation": rows(&e.pose.rotation),
+        "residual_m": e.residual_rms,
+        "residual_max_m": e.residual_max,
+    }))
+}
+
+fn rows(m: &nalgebra::Matrix3<f64>) -> [[f64; 3]; 3] {
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+fn print_json(v: &Value) {
+    println!("{v}");
+}
+
+/// One answer line per request line, in order; a bad line answers {"error": ...} and the
+/// rest go on. Exits non-zero at the end if any line was bad, so scripts notice.
+fn run_batch(mut answer: impl FnMut(&str) -> Result<Value, String>) -> Result<(), String> {
+    let stdin = std::io::stdin();
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut bad = 0usize;
+    for (i, line) in stdin.lock().lines().enumerate() {
+        let line = line.map_err(|e| format!("reading stdin: {e}"))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let v = answer(&line).unwrap_or_else(|e| {
+            bad += 1;
+            json!({ "error": format!("line {}: {e}", i + 1) })
+        });
+        writeln!(out, "{v}").map_err(|e| format!("writing stdout: {e}"))?;
+    }
+    out.flush().map_err(|e| format!("writing stdout: {e}"))?;
+    if bad > 0 {
+        return Err(format!("{bad} request line(s) refused"));
+    }
+    Ok(())
+}
