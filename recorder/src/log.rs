@@ -126,6 +126,23 @@ pub enum Record {
     },
 }
 
+impl Record {
+    /// The tick of the clock the sample is for (a Health sample's is its process's own
+    /// count, not the clock's: none).
+    pub fn clock_tick(&self) -> Option<u64> {
+        match self {
+            Record::Feedback { tick, .. }
+            | Record::Truth { tick, .. }
+            | Record::Command { tick, .. }
+            | Record::Status { tick, .. }
+            | Record::Task { tick, .. }
+            | Record::Cable { tick, .. }
+            | Record::Pose { tick, .. } => Some(*tick),
+            Record::Health { .. } => None,
+        }
+    }
+}
+
 fn active<T: Copy>(values: &[T], count: u32) -> Vec<T> {
     values[..(count as usize).min(values.len())].to_vec()
 }

@@ -141,60 +141,82 @@ pub fn read_summary(run_dir: &Path) -> Result<Summary, String> {
 }
 
 /// Read `run_dir/log.bin` and write report.md, the plots, channels.csv, summary.json.
+/// Write the report of the run in `run_dir` (summary.json, report.md, channels.csv and
+/// the plots) from its log; the summary.
 pub fn write(run_dir: &Path) -> Result<Summary, String> {
     let log = log::read_run(run_dir)?;
     let config = log.header.config()?;
-    let dt = config.clock.period_s();
+    let analysis = analyse(&log, &config)?;
+    let summary = &analysis.summary;
+    let window = analysis.window();
+    let json = serde_json::to_string_pretty(summary).map_err(|e| format!("summary.json: {e}"))?;
+    std::fs::write(run_dir.join("summary.json"), json).map_err(|e| format!("summary.json: {e}"))?;
+    write_csv(run_dir, &analysis.ticks, config.arm.cables()).map_err(|e| format!("channels.csv: {e}"))?;
+    let practical_speed = practical_speed(&window);
+    plots(run_dir, &window, config.arm.cables(), &practical_speed).map_err(|e| format!("plots: {e}"))?;
+    std::fs::write(run_dir.join("report.md"), markdown(summary, &config)).map_err(|e| format!("report.md: {e}"))?;
+    Ok(analysis.summary)
+}
+
+/// FK of hal-sim's true angles against its arm-side cables, every Truth sample.
+#[derive(Debug, Default)]
+struct TruthCheck {
+    checked: u64,
+    failures: u64,
+    worst: f64,
+    slack: u64,
+}
+
+/// A run log read tick by tick, and its summary.
+struct Analysis {
+    ticks: BTreeMap<u64, Tick>,
+    /// The task: the first and last tick with a task setpoint.
+    task: (u64, u64),
+    summary: Summary,
+}
+
+impl Analysis {
+    /// The ticks of the task.
+    fn window(&self) -> Vec<&Tick> {
+        self.ticks.range(self.task.0..=self.task.1).map(|(_, t)| t).collect()
+    }
+}
+
+/// The samples of `log` gathered by tick (malformed ones counted and left out), with
+/// hal-sim's truth checked against FK on the way.
+fn collect(log: &log::Log, config: &cdhrm_shared::Config) -> (BTreeMap<u64, Tick>, usize, TruthCheck) {
     let cables = config.arm.cables();
-    let mut ticks: BTreeMap<u64, Tick> = BTreeMap::new();
-    let angle_count = 2 * config.arm.joints;
-    let mut malformed = 0usize;
     let chain = cdhrm_kinematics::Chain::new(&config.arm);
     let mut frames = cdhrm_kinematics::Frames::default();
     let mut fk = vec![0.0; cables];
-    #[derive(Default)]
-    struct TruthCheck {
-        checked: u64,
-        failures: u64,
-        worst: f64,
-        slack: u64,
-    }
-    let mut truth = TruthCheck::default();
+    let (mut ticks, mut malformed, mut truth) = (BTreeMap::<u64, Tick>::new(), 0, TruthCheck::default());
     for r in &log.records {
         // The recorder keeps every sample as sent; the report uses the well-formed ones
         // (a malformed one was dropped by its consumers too) and counts the rest.
-        if !well_formed(r, cables, angle_count) {
+        if !well_formed(r, cables, chain.angle_count()) {
             malformed += 1;
             continue;
         }
+        // Health samples carry their process's tick, not the clock's: no entry of theirs.
+        let Some(tick) = r.clock_tick() else { continue };
+        let e = ticks.entry(tick).or_default();
         match r {
-            Record::Feedback { tick, watchdog_expired, sampled_ns, .. } => {
-                let e = ticks.entry(*tick).or_default();
+            Record::Feedback { watchdog_expired, sampled_ns, .. } => {
                 e.feedback = true;
                 e.watchdog = *watchdog_expired;
                 if e.sampled_ns == 0 {
                     e.sampled_ns = *sampled_ns;
                 }
             }
-            Record::Status { tick, mode, desired, measured, command, .. } => {
-                let e = ticks.entry(*tick).or_default();
+            Record::Status { mode, desired, measured, command, .. } => {
                 e.desired = Some(desired.clone());
                 e.measured = Some(measured.clone());
                 e.command = Some(command.clone());
                 e.mode = Some(*mode);
             }
-            Record::Command { tick, volts, .. } => ticks.entry(*tick).or_default().volts = Some(volts.clone()),
+            Record::Command { volts, .. } => e.volts = Some(volts.clone()),
             Record::Truth {
-                tick,
-                displacement,
-                position,
-                tension,
-                current,
-                object,
-                arm_side,
-                angles,
-                slack_cables,
-                ..
+                displacement, position, tension, current, object, arm_side, angles, slack_cables, ..
             } => {
                 // FK of the true angles against the arm-side displacements, cable by
                 // cable (a slack or broken cable's is what the pose gives anyway).
@@ -211,34 +233,77 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
                 truth.failures += u64::from(worst > TRUTH_CHECK_TOLERANCE_M);
                 truth.worst = truth.worst.max(worst);
                 truth.slack += u64::from(*slack_cables > 0);
-                let e = ticks.entry(*tick).or_default();
                 e.object = *object;
                 e.truth = Some(displacement.clone());
                 e.truth_position = Some(*position);
                 e.tension = Some(tension.clone());
                 e.current = Some(current.clone());
             }
-            Record::Task { tick, position, velocity, tool_down, .. } => {
-                ticks.entry(*tick).or_default().task = Some((*position, *velocity, *tool_down))
-            }
-            Record::Cable { tick, angles, .. } => ticks.entry(*tick).or_default().angles = Some(angles.clone()),
-            Record::Pose { tick, position, .. } => ticks.entry(*tick).or_default().estimate = Some(*position),
+            Record::Task { position, velocity, tool_down, .. } => e.task = Some((*position, *velocity, *tool_down)),
+            Record::Cable { angles, .. } => e.angles = Some(angles.clone()),
+            Record::Pose { position, .. } => e.estimate = Some(*position),
             Record::Health { .. } => {}
         }
     }
     for (tick, t) in ticks.iter_mut() {
-        t.t = *tick as f64 * dt;
+        t.t = *tick as f64 * config.clock.period_s();
     }
-    let task_ticks: Vec<u64> = ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k).collect();
-    let (Some(&first), Some(&last)) = (task_ticks.first(), task_ticks.last()) else {
+    (ticks, malformed, truth)
+}
+
+/// Table 3: per-cable RMSE of desired − measured over the task.
+fn per_cable_rmse(window: &[&Tick], cables: usize) -> Vec<f64> {
+    (0..cables)
+        .map(|r| rms(window.iter().filter_map(|t| Some(t.desired.as_ref()?[r] - t.measured.as_ref()?[r]))))
+        .collect()
+}
+
+/// Ticks the DAQ sampled, from the servo's first answer on, with no answer.
+fn missed_ticks(ticks: &BTreeMap<u64, Tick>) -> u64 {
+    let first_answer = ticks.iter().find(|(_, t)| t.volts.is_some()).map_or(0, |(k, _)| *k);
+    let last_sample = ticks.iter().rev().find(|(_, t)| t.feedback).map_or(0, |(k, _)| *k);
+    ticks.range(first_answer..last_sample).filter(|(_, t)| t.feedback && t.volts.is_none()).count() as u64
+}
+
+/// Watchdog expiries: sampled ticks where the watchdog reads expired after one where it
+/// did not.
+fn watchdog_trips(ticks: &BTreeMap<u64, Tick>) -> u64 {
+    let mut trips = 0;
+    let mut was = false;
+    for t in ticks.values().filter(|t| t.feedback) {
+        trips += u64::from(t.watchdog && !was);
+        was = t.watchdog;
+    }
+    trips
+}
+
+/// Wall and simulated time over the task, s, from the DAQ's sample stamps: where the
+/// pipeline runs at full rate (before it the lockstep clock waits for the planner).
+fn task_time(window: &[&Tick], dt: f64) -> (f64, f64) {
+    let stamps: Vec<u64> = window.iter().filter(|t| t.sampled_ns > 0).map(|t| t.sampled_ns).collect();
+    let wall = match (stamps.first(), stamps.last()) {
+        (Some(a), Some(b)) if b > a => (b - a) as f64 * 1e-9,
+        _ => 0.0,
+    };
+    (wall, stamps.len().saturating_sub(1) as f64 * dt)
+}
+
+/// The true end-effector speed over the task: (t, m/s).
+fn practical_speed(window: &[&Tick]) -> Vec<(f64, f64)> {
+    let truth_path: Vec<(f64, [f64; 3])> = window.iter().filter_map(|t| Some((t.t, t.truth_position?))).collect();
+    truth_path.windows(2).map(|w| (w[1].0, dist(&w[1].1, &w[0].1) / (w[1].0 - w[0].0))).collect()
+}
+
+/// Read `log` and summarise it.
+fn analyse(log: &log::Log, config: &cdhrm_shared::Config) -> Result<Analysis, String> {
+    let (ticks, malformed, truth) = collect(log, config);
+    let task_ticks = || ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k);
+    let (Some(first), Some(last)) = (task_ticks().next(), task_ticks().next_back()) else {
         return Err("the log holds no task setpoints: nothing was run".into());
     };
     let window: Vec<&Tick> = ticks.range(first..=last).map(|(_, t)| t).collect();
-
-    // Table 3: per-cable RMSE of desired − measured over the task.
-    let per_cable: Vec<f64> = (0..cables)
-        .map(|r| rms(window.iter().filter_map(|t| Some(t.desired.as_ref()?[r] - t.measured.as_ref()?[r]))))
-        .collect();
+    let cables = config.arm.cables();
+    let per_cable = per_cable_rmse(&window, cables);
     let per_joint: Vec<f64> =
         (0..config.arm.joints).map(|k| rms(per_cable[3 * k..3 * k + 3].iter().copied())).collect();
     let link = 2.0 * config.arm.joint_offset_m + config.arm.tube_length_m;
@@ -249,47 +314,23 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         window.iter().filter_map(|t| t.task.map(|(p, v, _)| (t.t, p, v))).collect();
     let peak_speed = task_samples.iter().map(|(_, _, v)| dist(v, &[0.0; 3])).fold(0.0, f64::max);
     let peak_accel = task_samples.windows(2).map(|w| dist(&w[1].2, &w[0].2) / (w[1].0 - w[0].0)).fold(0.0, f64::max);
-    let truth_path: Vec<(f64, [f64; 3])> = window.iter().filter_map(|t| Some((t.t, t.truth_position?))).collect();
-    let practical_speed: Vec<(f64, f64)> =
-        truth_path.windows(2).map(|w| (w[1].0, dist(&w[1].1, &w[0].1) / (w[1].0 - w[0].0))).collect();
-    let truth_errors: Vec<f64> = window.iter().filter_map(|t| Some(dist(&t.truth_position?, &t.task?.0))).collect();
-    let estimate_errors: Vec<f64> = window.iter().filter_map(|t| Some(dist(&t.estimate?, &t.task?.0))).collect();
-    let estimate_vs_truth: Vec<f64> =
-        window.iter().filter_map(|t| Some(dist(&t.estimate?, &t.truth_position?))).collect();
-
-    let feedback_ticks: Vec<u64> = ticks.iter().filter(|(_, t)| t.feedback).map(|(k, _)| *k).collect();
-    // Missed: ticks the DAQ sampled, from the servo's first answer on, with no answer.
-    let first_answer = ticks.iter().find(|(_, t)| t.volts.is_some()).map_or(0, |(k, _)| *k);
-    let missed = ticks
-        .range(first_answer..feedback_ticks.last().copied().unwrap_or(0))
-        .filter(|(_, t)| t.feedback && t.volts.is_none())
-        .count();
-    let mut trips = 0;
-    let mut was = false;
-    for t in ticks.values().filter(|t| t.feedback) {
-        if t.watchdog && !was {
-            trips += 1;
-        }
-        was = t.watchdog;
-    }
-    // Real-time factor over the task, where the pipeline runs at full rate (before it the
-    // lockstep clock waits for the planner to start).
-    let stamps: Vec<u64> = window.iter().filter(|t| t.sampled_ns > 0).map(|t| t.sampled_ns).collect();
-    let wall = match (stamps.first(), stamps.last()) {
-        (Some(a), Some(b)) if b > a => (b - a) as f64 * 1e-9,
-        _ => 0.0,
-    };
-    let simulated = stamps.len().saturating_sub(1) as f64 * dt;
+    let errors = |of: fn(&Tick) -> Option<f64>| -> Vec<f64> { window.iter().filter_map(|t| of(t)).collect() };
+    let truth_errors = errors(|t| Some(dist(&t.truth_position?, &t.task?.0)));
+    let estimate_errors = errors(|t| Some(dist(&t.estimate?, &t.task?.0)));
+    let estimate_vs_truth = errors(|t| Some(dist(&t.estimate?, &t.truth_position?)));
+    let (wall, simulated) = task_time(&window, config.clock.period_s());
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    let tension = |r: usize| window.iter().filter_map(move |t| t.tension.as_ref()?.get(r).copied());
     // Where the scene's object (SET3) ended, and whether it was held then.
     let final_object = ticks.values().rev().find_map(|t| t.object);
     let summary = Summary {
         mode: if log.header.lockstep { "lockstep".into() } else { "real time".into() },
         joints: config.arm.joints,
         cables,
-        ticks_run: feedback_ticks.len() as u64,
+        ticks_run: ticks.values().filter(|t| t.feedback).count() as u64,
         task_ticks: last - first + 1,
-        missed_ticks: missed as u64,
-        watchdog_trips: trips,
+        missed_ticks: missed_ticks(&ticks),
+        watchdog_trips: watchdog_trips(&ticks),
         hold_ticks_in_task: window.iter().filter(|t| t.mode == Some(cdhrm_shared::ServoMode::Holding as u8)).count()
             as u64,
         wall_time_s: wall,
@@ -298,17 +339,17 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
         log_frames: log.records.len(),
         malformed_records: malformed,
         log_torn_tail: log.torn.clone(),
-        max_cable_rmse_m: per_cable.iter().copied().fold(0.0, f64::max),
+        max_cable_rmse_m: max(&per_cable),
         per_cable_rmse_m: per_cable.clone(),
-        per_joint_rmse_m: per_joint.clone(),
+        per_joint_rmse_m: per_joint,
         tracking_error_percent_of_cable_length: percent,
         peak_ee_speed_m_s: peak_speed,
         peak_ee_accel_m_s2: peak_accel,
-        practical_peak_ee_speed_m_s: practical_speed.iter().map(|v| v.1).fold(0.0, f64::max),
+        practical_peak_ee_speed_m_s: practical_speed(&window).iter().map(|v| v.1).fold(0.0, f64::max),
         ee_error_truth_rms_m: rms(truth_errors.iter().copied()),
-        ee_error_truth_max_m: truth_errors.iter().copied().fold(0.0, f64::max),
+        ee_error_truth_max_m: max(&truth_errors),
         ee_error_estimate_rms_m: rms(estimate_errors.iter().copied()),
-        ee_error_estimate_max_m: estimate_errors.iter().copied().fold(0.0, f64::max),
+        ee_error_estimate_max_m: max(&estimate_errors),
         estimate_vs_truth_rms_m: rms(estimate_vs_truth.iter().copied()),
         truth_check_ticks: truth.checked,
         truth_check_failures: truth.failures,
@@ -321,12 +362,8 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
             } else {
                 0.0
             },
-        tension_min_n: (0..cables)
-            .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(f64::INFINITY, f64::min))
-            .collect(),
-        tension_max_n: (0..cables)
-            .map(|r| window.iter().filter_map(|t| t.tension.as_ref()?.get(r).copied()).fold(0.0, f64::max))
-            .collect(),
+        tension_min_n: (0..cables).map(|r| tension(r).fold(f64::INFINITY, f64::min)).collect(),
+        tension_max_n: (0..cables).map(|r| tension(r).fold(0.0, f64::max)).collect(),
         object_final_position_m: final_object.map(|(p, _)| p),
         object_grasped_at_end: final_object.map(|(_, held)| held),
         object_lifted_out: final_object.map(|(p, held)| held && p[2] > config.container.max_m[2]),
@@ -336,13 +373,7 @@ pub fn write(run_dir: &Path) -> Result<Summary, String> {
             .flat_map(|c| c.iter().map(|v| v.abs()))
             .fold(0.0, f64::max),
     };
-
-    let json = serde_json::to_string_pretty(&summary).map_err(|e| format!("summary.json: {e}"))?;
-    std::fs::write(run_dir.join("summary.json"), json).map_err(|e| format!("summary.json: {e}"))?;
-    write_csv(run_dir, &ticks, cables).map_err(|e| format!("channels.csv: {e}"))?;
-    plots(run_dir, &window, cables, &practical_speed).map_err(|e| format!("plots: {e}"))?;
-    std::fs::write(run_dir.join("report.md"), markdown(&summary, &config)).map_err(|e| format!("report.md: {e}"))?;
-    Ok(summary)
+    Ok(Analysis { ticks, task: (first, last), summary })
 }
 
 fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
@@ -762,4 +793,181 @@ pub fn compare_sets(runs: &[(crate::scenario::Scenario, std::path::PathBuf)], ou
         md.push_str(&format!("\nSET2 / SET1 worst cable RMSE: {ratio:.2} (target ≤ 1.5: the load has little effect on the slider loop).\n"));
     }
     std::fs::write(out, md).map_err(|e| format!("{}: {e}", out.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    //! The report's metrics on a hand-made log whose every figure is known.
+    use super::*;
+    use crate::log::{Header, Log};
+    use cdhrm_shared::{Config, ServoMode};
+
+    const CABLES: usize = 15;
+
+    fn feedback(tick: u64, sampled_ns: u64, watchdog: bool) -> Record {
+        Record::Feedback {
+            tick,
+            sampled_ns,
+            published_ns: sampled_ns,
+            watchdog_expired: watchdog,
+            clock_overrun: false,
+            counts: vec![0; CABLES],
+            displacement: vec![0.0; CABLES],
+            drive_enabled: vec![1; CABLES],
+        }
+    }
+
+    fn command(tick: u64) -> Record {
+        Record::Command {
+            tick,
+            sampled_ns: 0,
+            received_ns: 0,
+            published_ns: 0,
+            volts: vec![0.0; CABLES],
+            enable: vec![1; CABLES],
+        }
+    }
+
+    fn status(tick: u64, mode: ServoMode, error_cable_1: f64) -> Record {
+        let mut desired = vec![0.0; CABLES];
+        desired[0] = error_cable_1;
+        Record::Status {
+            tick,
+            mode: mode as u8,
+            sampled_ns: 0,
+            published_ns: 0,
+            setpoint_planner_ns: 0,
+            setpoint_kinematics_ns: 0,
+            setpoint_received_ns: 0,
+            desired,
+            measured: vec![0.0; CABLES],
+            command: vec![0.0; CABLES],
+        }
+    }
+
+    fn task(tick: u64, x: f64) -> Record {
+        Record::Task {
+            tick,
+            published_ns: 0,
+            position: [x, 0.0, 0.0],
+            velocity: [0.01, 0.0, 0.0],
+            tool_down: true,
+            last: false,
+            sequence: tick,
+        }
+    }
+
+    /// The straight arm's truth: FK of zero angles gives zero displacements, so the truth
+    /// check holds unless `arm_side` is moved.
+    fn truth(tick: u64, x: f64, arm_side_1: f64) -> Record {
+        let mut arm_side = vec![0.0; CABLES];
+        arm_side[0] = arm_side_1;
+        Record::Truth {
+            tick,
+            displacement: vec![0.0; CABLES],
+            velocity: vec![0.0; CABLES],
+            current: vec![1.5; CABLES],
+            tension: vec![40.0; CABLES],
+            arm_side,
+            angles: vec![0.0; 10],
+            position: [x, 0.0, 0.0],
+            compatibility_residual_m: 0.0,
+            slack_cables: 0,
+            applied_tick: tick,
+            applied_ns: 0,
+            plant_step_ns: 0,
+            object: None,
+        }
+    }
+
+    fn log(records: Vec<Record>) -> Log {
+        let header = Header {
+            software_version: "test".into(),
+            format_version: 2,
+            domain: "test".into(),
+            lockstep: true,
+            started_unix_s: 0.0,
+            config_toml: Config::default().to_toml_string(),
+        };
+        Log { header, records, torn: None }
+    }
+
+    /// Ticks 0..10 sampled every 0.5 ms (1 ms ticks: twice real time); the task runs over
+    /// ticks 2..=7 with cable 1 off by 3 µm on ticks 2..=4 and exact after; tick 5 is
+    /// never answered; the watchdog reads expired on ticks 3-4 and 8; the servo holds on
+    /// tick 6; the truth's cable 1 is 2 nm off FK on tick 7.
+    fn run() -> Log {
+        let mut records = Vec::new();
+        for tick in 0..10u64 {
+            records.push(feedback(tick, 1_000_000 + tick * 500_000, matches!(tick, 3 | 4 | 8)));
+            if tick != 5 {
+                records.push(command(tick));
+            }
+            let mode = if tick == 6 { ServoMode::Holding } else { ServoMode::Tracking };
+            records.push(status(tick, mode, if (2..=4).contains(&tick) { 3e-6 } else { 0.0 }));
+            if (2..=7).contains(&tick) {
+                records.push(task(tick, 0.5));
+            }
+            records.push(truth(tick, 0.5 + if tick == 4 { 1e-3 } else { 0.0 }, if tick == 7 { 2e-9 } else { 0.0 }));
+        }
+        // A malformed sample (wrong cable count) is counted, never used.
+        let mut bad = feedback(11, 0, true);
+        if let Record::Feedback { displacement, .. } = &mut bad {
+            displacement.pop();
+        }
+        records.push(bad);
+        log(records)
+    }
+
+    #[test]
+    fn tracking_error_is_the_rms_over_the_task_of_each_cable() {
+        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        // Cable 1: 3 µm on 3 of the task's 6 ticks.
+        let expected = (3.0 * 9e-12 / 6.0_f64).sqrt();
+        assert!((s.per_cable_rmse_m[0] - expected).abs() < 1e-15, "{}", s.per_cable_rmse_m[0]);
+        assert_eq!(s.max_cable_rmse_m, s.per_cable_rmse_m[0]);
+        assert!(s.per_cable_rmse_m[1..].iter().all(|e| *e == 0.0));
+        assert!((s.per_joint_rmse_m[0] - expected / 3f64.sqrt()).abs() < 1e-15);
+        assert_eq!(s.task_ticks, 6);
+        assert_eq!(s.hold_ticks_in_task, 1);
+    }
+
+    #[test]
+    fn missed_ticks_and_watchdog_trips_are_counted_from_the_samples() {
+        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        assert_eq!(s.missed_ticks, 1, "tick 5 had no command");
+        assert_eq!(s.watchdog_trips, 2, "expired on 3-4 (one trip) and on 8 (another)");
+        assert_eq!(s.ticks_run, 10);
+        assert_eq!(s.malformed_records, 1);
+    }
+
+    #[test]
+    fn real_time_factor_is_simulated_over_wall_time_during_the_task() {
+        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        // Ticks 2..=7: 5 ticks of 1 ms simulated in 5 × 0.5 ms.
+        assert!((s.simulated_time_s - 5e-3).abs() < 1e-12);
+        assert!((s.wall_time_s - 2.5e-3).abs() < 1e-12);
+        assert!((s.real_time_factor - 2.0).abs() < 1e-9, "{}", s.real_time_factor);
+    }
+
+    #[test]
+    fn truth_is_checked_against_fk_every_sample_and_end_effector_error_measured() {
+        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        assert_eq!(s.truth_check_ticks, 10);
+        assert_eq!(s.truth_check_failures, 1, "2 nm off on tick 7, beyond the 1 nm tolerance");
+        assert!((s.truth_check_worst_m - 2e-9).abs() < 1e-15, "{}", s.truth_check_worst_m);
+        // The truth is 1 mm off the task on tick 4 of six.
+        assert!((s.ee_error_truth_max_m - 1e-3).abs() < 1e-12);
+        assert!((s.ee_error_truth_rms_m - (1e-6_f64 / 6.0).sqrt()).abs() < 1e-12);
+        assert_eq!(s.peak_motor_current_a, 1.5);
+        assert_eq!(s.tension_max_n[0], 40.0);
+    }
+
+    #[test]
+    fn a_log_without_a_task_is_refused_by_name() {
+        let mut only_feedback = run();
+        only_feedback.records.retain(|r| !matches!(r, Record::Task { .. }));
+        let e = analyse(&only_feedback, &Config::default()).err().expect("no task: no report");
+        assert!(e.contains("no task setpoints"), "{e}");
+    }
 }
