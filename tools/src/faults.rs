@@ -201,7 +201,6 @@ fn final_state(code: Option<i32>) -> String {
     }
 }
 
-/// Run one scenario with the binaries in `bin_dir`, its run under `runs_dir`.
 /// The launcher command of scenario `kind`, run `id` under `runs_dir` (writing the bad
 /// input files its refusal scenarios need).
 fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Result<Command, String> {
@@ -246,11 +245,43 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
     Ok(cmd)
 }
 
-pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
+/// The campaign's id of scenario `kind`: its run directory's name.
+fn run_id(kind: Kind) -> String {
     let mut id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
     if kind.lockstep() {
         id.push_str("-lockstep");
     }
+    id
+}
+
+impl Outcome {
+    fn new(kind: Kind, final_state: String) -> Self {
+        Outcome {
+            scenario: kind.name().into(),
+            detected: false,
+            detected_by: String::new(),
+            detection_ticks: None,
+            detection_ms: None,
+            max_excursion_m: 0.0,
+            final_state,
+            frames_lost: 0,
+            pass: false,
+            detail: String::new(),
+            disturbed: None,
+        }
+    }
+
+    /// Detected at `tick`, `from` ticks after the fault, with ticks of `dt` s.
+    fn detected_after(&mut self, ticks: u64, dt: f64) {
+        self.detection_ticks = Some(ticks);
+        self.detection_ms = Some(ticks as f64 * dt * 1e3);
+    }
+}
+
+/// Run one scenario with the binaries in `bin_dir`, its run under `runs_dir`, and judge
+/// it from the launcher's exit code, its supervision events and the run log.
+pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
+    let id = run_id(kind);
     let run_dir = runs_dir.join(&id);
     let _ = std::fs::remove_dir_all(&run_dir);
     let launched = launch_command(kind, bin_dir, runs_dir, &id)
@@ -258,52 +289,16 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     let out = match launched {
         Ok(out) => out,
         Err(e) => {
-            return Outcome {
-                scenario: kind.name().into(),
-                detected: false,
-                detected_by: String::new(),
-                detection_ticks: None,
-                detection_ms: None,
-                max_excursion_m: 0.0,
-                final_state: "not started".into(),
-                frames_lost: 0,
-                pass: false,
-                detail: e,
-                disturbed: None,
-            }
+            let mut o = Outcome::new(kind, "not started".into());
+            o.detail = e;
+            return o;
         }
     };
-    let code = out.status.code();
-    let exit = code.and_then(Exit::from_code);
+    let mut o = Outcome::new(kind, final_state(out.status.code()));
+    let exit = out.status.code().and_then(Exit::from_code);
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    let mut o = Outcome {
-        scenario: kind.name().into(),
-        detected: false,
-        detected_by: String::new(),
-        detection_ticks: None,
-        detection_ms: None,
-        max_excursion_m: 0.0,
-        final_state: final_state(code),
-        frames_lost: 0,
-        pass: false,
-        detail: String::new(),
-        disturbed: None,
-    };
     if kind.is_bad_input() {
-        // Bad input: refused before anything started, naming what was wrong.
-        let (want_code, by, needle) = match kind {
-            Kind::BadConfig => (Exit::BadConfig, "launcher config check", "arm.tube_radius_m = -0.01"),
-            Kind::NanWaypoint => (Exit::Refused, "planner whole-trajectory check", "y = NaN is not finite"),
-            Kind::UnreachableWaypoint => (Exit::Refused, "planner whole-trajectory check", "unreachable"),
-            _ => (Exit::Refused, "planner whole-trajectory check", "above planner.max_"),
-        };
-        o.detected = exit == Some(want_code) && stderr.contains(needle);
-        o.detected_by = by.into();
-        o.detection_ticks = Some(0);
-        o.detection_ms = Some(0.0);
-        let started = run_dir.join("log.bin").exists();
-        o.pass = o.detected && !started;
-        o.detail = if started { "a process was started".into() } else { format!("message names '{needle}'") };
+        judge_refusal(kind, &mut o, exit, &stderr, &run_dir);
         return o;
     }
     let Ok(log) = log::read_run(&run_dir) else {
@@ -317,166 +312,218 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             return o;
         }
     };
-    let event_tick = |process: &str, event: EventKind| {
-        events.iter().find(|e| e.process == process && e.event == event).map(|e| e.tick)
-    };
-    let dt = log.header.config().map_or(1e-3, |c| c.clock.period_s());
-    let a = Analysis::of(&log);
-    let injected = events.iter().find(|e| e.event == EventKind::Injected).map_or(FAULT_TICK, |e| e.tick);
-    o.disturbed = events.iter().find(|e| e.event != EventKind::Injected && e.tick < injected).map(|e| {
-        format!("{} {} at tick {} ({}), before the fault at tick {injected}", e.process, e.event, e.tick, e.detail)
-    });
-    // hal-sim's own sample clock (pinned, SCHED_FIFO) stalling for several periods is the
-    // machine (a VM's CPU taken away), not the fault, except where the fault stalls it
-    // itself: a stopped or stalled hal-sim from its injection for its 100 ms and as long
-    // again to catch up (a 6 ms stall 1.4 s after a SIGSTOP of hal-sim tripped the
-    // watchdog), a killed one from its death on. A lockstep clock waits for its
-    // neighbours by design.
-    let own_stall = match kind {
-        Kind::StopHalSim | Kind::ClockStall => Some(injected..injected + (0.2 / dt).round() as u64),
-        Kind::KillHalSim => Some(injected..u64::MAX),
-        _ => None,
-    };
-    let (gap_ns, gap_tick) = a.longest_sample_gap_outside(own_stall);
-    if o.disturbed.is_none() && !kind.lockstep() && gap_ns as f64 > MACHINE_STALL_PERIODS * dt * 1e9 {
-        o.disturbed =
-            Some(format!("hal-sim's own sample clock stalled {:.1} ms before tick {gap_tick}", gap_ns as f64 * 1e-6));
-    }
+    let run = Judged::new(kind, &log, events, exit);
+    o.disturbed = run.disturbance();
     // Nothing published before the fault may be lost: every DAQ tick up to the fault is
     // in the log (a dead recorder loses only what was published while it was dead).
     // (A stalled clock samples nothing from its first stalled tick on.)
-    o.frames_lost = a.missing_ticks(if kind == Kind::ClockStall { injected - 1 } else { injected });
+    o.frames_lost = run.a.missing_ticks(if kind == Kind::ClockStall { run.injected - 1 } else { run.injected });
     match kind {
         Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault | Kind::CableBreak => {
-            let want = kind.hardware().map(|(_, fault)| fault);
-            o.detected_by = "servo (hardware-fault monitor) → safe stop".into();
-            if let Some((tick, cable)) = a.servo_fault {
-                // A broken cable leaves its joint on two cables, which cannot both pull
-                // for most loads: whichever of the joint's cables pulls in first shows
-                // the lost load. Every other fault must name cable 14 itself.
-                let named_right =
-                    if kind == Kind::CableBreak { cable / 3 == FAULT_CABLE / 3 } else { cable == FAULT_CABLE };
-                o.detected = a.servo_fault_code.is_some() && a.servo_fault_code == want && named_right;
-                o.detection_ticks = Some(tick.saturating_sub(FAULT_TICK));
-                o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
-                // How far the real cables moved after the fault: the truth, as a faulty
-                // encoder's reading is exactly what cannot be trusted.
-                o.max_excursion_m = a.true_excursion_from(tick);
-                o.detail = format!(
-                    "named: {} on cable {} (joint {})",
-                    a.servo_fault_code.map_or("nothing", Fault::name),
-                    cable + 1,
-                    cable / 3 + 1
-                );
-            }
-            o.pass = o.detected
-                && exit == Some(Exit::Faults)
-                && o.frames_lost == 0
-                && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
+            run.judge_hardware_fault(&mut o)
         }
-        Kind::KillServo | Kind::StopServo => {
-            o.detected_by = "DAQ watchdog (hal-sim), then launcher".into();
-            if let Some((last_command, expired)) = a.watchdog_expiry() {
-                let excused = a.overruns.range(last_command + 1..=expired).count() as u64;
-                let ticks = expired - last_command - excused;
-                o.detected = true;
-                o.detection_ticks = Some(ticks);
-                o.detection_ms = Some(ticks as f64 * dt * 1e3);
-                o.max_excursion_m = a.excursion_from(last_command, expired + 100);
-                let disabled = a.disabled_at(expired);
-                // Bumpless restart: the new servo's reference joins the stream (which
-                // moved on during the outage) without a step.
-                let step = a.resume_jump_after(expired);
-                o.pass = ticks <= WATCHDOG_TICKS + 1
-                    && disabled
-                    && exit == Some(Exit::Recovered)
-                    && o.frames_lost == 0
-                    && step <= MAX_RESUME_STEP_M;
-                o.detail = format!(
-                    "drives disabled: {disabled}; new servo re-armed: {}; its reference joins the stream with steps <= {:.1} µm/tick",
-                    a.rearmed_after(expired),
-                    step * 1e6
-                );
-            }
-        }
-        Kind::ClockStall => {
-            // No samples, so no commands: the board's watchdog counts the silence, the
-            // drives stop on the held outputs, and the servo is replaced to re-arm it.
-            o.detected_by = "DAQ watchdog (hal-sim), servo (feedback stale), then launcher".into();
-            let last_command = a.commands.range(..=injected).next_back().copied();
-            if let (Some(last_command), Some(tripped)) = (last_command, a.watchdog_tripped) {
-                let ticks = tripped.saturating_sub(last_command);
-                o.detected = true;
-                o.detection_ticks = Some(ticks);
-                o.detection_ms = Some(ticks as f64 * dt * 1e3);
-                let resumed = a.feedback.range(injected + 1..).next().map(|(t, _)| *t).unwrap_or(injected);
-                o.max_excursion_m = a.excursion_from(last_command, resumed + 100);
-                let disabled = a.disabled_at(resumed);
-                o.pass = ticks <= WATCHDOG_TICKS + 1
-                    && disabled
-                    && a.servo_stale_reported
-                    && exit == Some(Exit::Recovered)
-                    && o.frames_lost == 0;
-                o.detail = format!(
-                    "samples resumed at tick {resumed} with drives disabled: {disabled}; servo saw stale feedback: {}",
-                    a.servo_stale_reported
-                );
-            }
-        }
-        Kind::KillHalSim => {
-            o.detected_by = "servo (feedback stale), launcher (waitpid)".into();
-            let died = event_tick(ProcessKind::HalSim.name(), EventKind::Died);
-            o.detected = died.is_some();
-            o.detection_ticks = died.map(|d| d.saturating_sub(injected));
-            o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
-            // With no samples the servo has nothing to answer: no command after the
-            // last sample, i.e. it stopped commanding at once.
-            let after = a.commands.range(a.last_feedback + 1..).count();
-            o.pass = o.detected && after == 0 && exit == Some(Exit::ProcessFailed) && o.frames_lost == 0;
-            o.detail = format!("commands after the last sample: {after}");
-        }
-        Kind::StopHalSim => {
-            o.detected_by = "servo (feedback stale); hal-sim counts its own overrun".into();
-            let stale = a.servo_stale_reported;
-            o.detected = stale;
-            o.pass = stale && a.watchdog_expiry().is_none() && exit == Some(Exit::Done) && o.frames_lost == 0;
-            o.detail = format!("watchdog trips: {}", u8::from(a.watchdog_expiry().is_some()));
-        }
+        Kind::KillServo | Kind::StopServo => run.judge_servo_loss(&mut o),
+        Kind::ClockStall => run.judge_clock_stall(&mut o),
+        Kind::KillHalSim => run.judge_hal_sim_death(&mut o),
+        Kind::StopHalSim => run.judge_hal_sim_stop(&mut o),
         Kind::KillPlanner
         | Kind::KillKinematics
         | Kind::KillRecorder
         | Kind::KillPlannerLockstep
-        | Kind::KillKinematicsLockstep => {
-            let name = match kind {
-                Kind::KillPlanner | Kind::KillPlannerLockstep => ProcessKind::Planner.name(),
-                Kind::KillKinematics | Kind::KillKinematicsLockstep => ProcessKind::Kinematics.name(),
-                _ => ProcessKind::Recorder.name(),
-            };
-            o.detected_by = "launcher (waitpid), restarted".into();
-            let died = event_tick(name, EventKind::Died);
-            o.detected = died.is_some() && event_tick(name, EventKind::Restarted).is_some();
-            o.detection_ticks = died.map(|d| d.saturating_sub(injected));
-            o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
-            o.max_excursion_m = a.hold_drift().map_or(0.0, |(_, _, d)| d);
-            o.pass = o.detected
-                && exit == Some(Exit::Recovered)
-                && o.frames_lost == 0
-                && o.max_excursion_m <= MAX_HOLD_DRIFT_M;
-        }
-        Kind::StopPlanner | Kind::StopKinematics => {
-            o.detected_by = "servo (setpoint stale → hold measured)".into();
-            if let Some((start, ticks, drift)) = a.hold_drift() {
-                o.detected = true;
-                o.detection_ticks = Some(start.saturating_sub(injected));
-                o.detection_ms = o.detection_ticks.map(|t| t as f64 * dt * 1e3);
-                o.max_excursion_m = drift;
-                o.detail = format!("held {ticks} ticks");
-                o.pass = drift <= MAX_HOLD_DRIFT_M && exit == Some(Exit::Done) && o.frames_lost == 0;
-            }
-        }
-        _ => unreachable!(),
+        | Kind::KillKinematicsLockstep => run.judge_restart(&mut o),
+        Kind::StopPlanner | Kind::StopKinematics => run.judge_hold(&mut o),
+        _ => unreachable!("bad-input scenarios are judged above"),
     }
     o
+}
+
+/// Bad input: refused before anything started, naming what was wrong.
+fn judge_refusal(kind: Kind, o: &mut Outcome, exit: Option<Exit>, stderr: &str, run_dir: &Path) {
+    let (want_code, by, needle) = match kind {
+        Kind::BadConfig => (Exit::BadConfig, "launcher config check", "arm.tube_radius_m = -0.01"),
+        Kind::NanWaypoint => (Exit::Refused, "planner whole-trajectory check", "y = NaN is not finite"),
+        Kind::UnreachableWaypoint => (Exit::Refused, "planner whole-trajectory check", "unreachable"),
+        _ => (Exit::Refused, "planner whole-trajectory check", "above planner.max_"),
+    };
+    o.detected = exit == Some(want_code) && stderr.contains(needle);
+    o.detected_by = by.into();
+    o.detected_after(0, 0.0);
+    let started = run_dir.join("log.bin").exists();
+    o.pass = o.detected && !started;
+    o.detail = if started { "a process was started".into() } else { format!("message names '{needle}'") };
+}
+
+/// A finished run with a fault in it: what its log and events show.
+struct Judged {
+    kind: Kind,
+    a: Analysis,
+    events: Vec<supervision::Event>,
+    exit: Option<Exit>,
+    dt: f64,
+    /// The tick the fault was injected at.
+    injected: u64,
+}
+
+impl Judged {
+    fn new(kind: Kind, log: &log::Log, events: Vec<supervision::Event>, exit: Option<Exit>) -> Self {
+        let dt = log.header.config().map_or(1e-3, |c| c.clock.period_s());
+        let injected = events.iter().find(|e| e.event == EventKind::Injected).map_or(FAULT_TICK, |e| e.tick);
+        Self { kind, a: Analysis::of(log), events, exit, dt, injected }
+    }
+
+    fn event_tick(&self, process: &str, event: EventKind) -> Option<u64> {
+        self.events.iter().find(|e| e.process == process && e.event == event).map(|e| e.tick)
+    }
+
+    /// Whether the machine, not the fault, disturbed the run: a supervision event before
+    /// the fault, or hal-sim's own sample clock (pinned, SCHED_FIFO) stalling for several
+    /// periods (a VM's CPU taken away), except where the fault stalls it itself: a
+    /// stopped or stalled hal-sim from its injection for its 100 ms and as long again to
+    /// catch up (a 6 ms stall 1.4 s after a SIGSTOP of hal-sim tripped the watchdog), a
+    /// killed one from its death on. A lockstep clock waits for its neighbours by design.
+    fn disturbance(&self) -> Option<String> {
+        let injected = self.injected;
+        let early = self.events.iter().find(|e| e.event != EventKind::Injected && e.tick < injected).map(|e| {
+            format!("{} {} at tick {} ({}), before the fault at tick {injected}", e.process, e.event, e.tick, e.detail)
+        });
+        if early.is_some() || self.kind.lockstep() {
+            return early;
+        }
+        let own_stall = match self.kind {
+            Kind::StopHalSim | Kind::ClockStall => Some(injected..injected + (0.2 / self.dt).round() as u64),
+            Kind::KillHalSim => Some(injected..u64::MAX),
+            _ => None,
+        };
+        let (gap_ns, gap_tick) = self.a.longest_sample_gap_outside(own_stall);
+        (gap_ns as f64 > MACHINE_STALL_PERIODS * self.dt * 1e9).then(|| {
+            format!("hal-sim's own sample clock stalled {:.1} ms before tick {gap_tick}", gap_ns as f64 * 1e-6)
+        })
+    }
+
+    fn judge_hardware_fault(&self, o: &mut Outcome) {
+        let want = self.kind.hardware().map(|(_, fault)| fault);
+        o.detected_by = "servo (hardware-fault monitor) → safe stop".into();
+        if let Some((tick, cable)) = self.a.servo_fault {
+            // A broken cable leaves its joint on two cables, which cannot both pull for
+            // most loads: whichever of the joint's cables pulls in first shows the lost
+            // load. Every other fault must name cable 14 itself.
+            let named_right =
+                if self.kind == Kind::CableBreak { cable / 3 == FAULT_CABLE / 3 } else { cable == FAULT_CABLE };
+            o.detected = self.a.servo_fault_code.is_some() && self.a.servo_fault_code == want && named_right;
+            o.detected_after(tick.saturating_sub(FAULT_TICK), self.dt);
+            // How far the real cables moved after the fault: the truth, as a faulty
+            // encoder's reading is exactly what cannot be trusted.
+            o.max_excursion_m = self.a.true_excursion_from(tick);
+            let code = self.a.servo_fault_code.map_or("nothing", Fault::name);
+            o.detail = format!("named: {code} on cable {} (joint {})", cable + 1, cable / 3 + 1);
+        }
+        o.pass = o.detected
+            && self.exit == Some(Exit::Faults)
+            && o.frames_lost == 0
+            && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
+    }
+
+    fn judge_servo_loss(&self, o: &mut Outcome) {
+        o.detected_by = "DAQ watchdog (hal-sim), then launcher".into();
+        let Some((last_command, expired)) = self.a.watchdog_expiry() else { return };
+        let excused = self.a.overruns.range(last_command + 1..=expired).count() as u64;
+        let ticks = expired - last_command - excused;
+        o.detected = true;
+        o.detected_after(ticks, self.dt);
+        o.max_excursion_m = self.a.excursion_from(last_command, expired + 100);
+        let disabled = self.a.disabled_at(expired);
+        // Bumpless restart: the new servo's reference joins the stream (which moved on
+        // during the outage) without a step.
+        let step = self.a.resume_jump_after(expired);
+        o.pass = ticks <= WATCHDOG_TICKS + 1
+            && disabled
+            && self.exit == Some(Exit::Recovered)
+            && o.frames_lost == 0
+            && step <= MAX_RESUME_STEP_M;
+        o.detail = format!(
+            "drives disabled: {disabled}; new servo re-armed: {}; its reference joins the stream with steps <= {:.1} µm/tick",
+            self.a.rearmed_after(expired),
+            step * 1e6
+        );
+    }
+
+    /// No samples, so no commands: the board's watchdog counts the silence, the drives
+    /// stop on the held outputs, and the servo is replaced to re-arm it.
+    fn judge_clock_stall(&self, o: &mut Outcome) {
+        o.detected_by = "DAQ watchdog (hal-sim), servo (feedback stale), then launcher".into();
+        let last_command = self.a.commands.range(..=self.injected).next_back().copied();
+        let (Some(last_command), Some(tripped)) = (last_command, self.a.watchdog_tripped) else { return };
+        let ticks = tripped.saturating_sub(last_command);
+        o.detected = true;
+        o.detected_after(ticks, self.dt);
+        let resumed = self.a.feedback.range(self.injected + 1..).next().map_or(self.injected, |(t, _)| *t);
+        o.max_excursion_m = self.a.excursion_from(last_command, resumed + 100);
+        let disabled = self.a.disabled_at(resumed);
+        let stale = self.a.servo_stale_reported;
+        o.pass = ticks <= WATCHDOG_TICKS + 1
+            && disabled
+            && stale
+            && self.exit == Some(Exit::Recovered)
+            && o.frames_lost == 0;
+        o.detail = format!(
+            "samples resumed at tick {resumed} with drives disabled: {disabled}; servo saw stale feedback: {stale}"
+        );
+    }
+
+    fn judge_hal_sim_death(&self, o: &mut Outcome) {
+        o.detected_by = "servo (feedback stale), launcher (waitpid)".into();
+        let died = self.event_tick(ProcessKind::HalSim.name(), EventKind::Died);
+        o.detected = died.is_some();
+        if let Some(d) = died {
+            o.detected_after(d.saturating_sub(self.injected), self.dt);
+        }
+        // With no samples the servo has nothing to answer: no command after the last
+        // sample, i.e. it stopped commanding at once.
+        let after = self.a.commands.range(self.a.last_feedback + 1..).count();
+        o.pass = o.detected && after == 0 && self.exit == Some(Exit::ProcessFailed) && o.frames_lost == 0;
+        o.detail = format!("commands after the last sample: {after}");
+    }
+
+    fn judge_hal_sim_stop(&self, o: &mut Outcome) {
+        o.detected_by = "servo (feedback stale); hal-sim counts its own overrun".into();
+        let stale = self.a.servo_stale_reported;
+        o.detected = stale;
+        let tripped = self.a.watchdog_expiry().is_some();
+        o.pass = stale && !tripped && self.exit == Some(Exit::Done) && o.frames_lost == 0;
+        o.detail = format!("watchdog trips: {}", u8::from(tripped));
+    }
+
+    /// A killed planner, solver or recorder is restarted; a hold it causes may drift at
+    /// most MAX_HOLD_DRIFT_M. (Without a hold the excursion is taken as 0: issue 12
+    /// measures the outage itself.)
+    fn judge_restart(&self, o: &mut Outcome) {
+        let name = match self.kind {
+            Kind::KillPlanner | Kind::KillPlannerLockstep => ProcessKind::Planner.name(),
+            Kind::KillKinematics | Kind::KillKinematicsLockstep => ProcessKind::Kinematics.name(),
+            _ => ProcessKind::Recorder.name(),
+        };
+        o.detected_by = "launcher (waitpid), restarted".into();
+        let died = self.event_tick(name, EventKind::Died);
+        o.detected = died.is_some() && self.event_tick(name, EventKind::Restarted).is_some();
+        if let Some(d) = died {
+            o.detected_after(d.saturating_sub(self.injected), self.dt);
+        }
+        o.max_excursion_m = self.a.hold_drift().map_or(0.0, |(_, _, d)| d);
+        o.pass = o.detected
+            && self.exit == Some(Exit::Recovered)
+            && o.frames_lost == 0
+            && o.max_excursion_m <= MAX_HOLD_DRIFT_M;
+    }
+
+    fn judge_hold(&self, o: &mut Outcome) {
+        o.detected_by = "servo (setpoint stale → hold measured)".into();
+        let Some((start, ticks, drift)) = self.a.hold_drift() else { return };
+        o.detected = true;
+        o.detected_after(start.saturating_sub(self.injected), self.dt);
+        o.max_excursion_m = drift;
+        o.detail = format!("held {ticks} ticks");
+        o.pass = drift <= MAX_HOLD_DRIFT_M && self.exit == Some(Exit::Done) && o.frames_lost == 0;
+    }
 }
 
 /// A restarted servo's reference may close its gap to the stream by at most this much
