@@ -35,7 +35,12 @@ fn main() -> ExitCode {
     init_logging();
     let args = Args::parse();
     let task = args.task.clone().unwrap_or(Task::Write { text: None });
-    let config = match args.run.load_config().map_err(|e| (e, Exit::BadConfig)).and_then(|c| task_config(c, &task)) {
+    let config = match args
+        .run
+        .load_config()
+        .map_err(|e| (e.to_string(), Exit::BadConfig))
+        .and_then(|c| task_config(c, &task))
+    {
         Ok(c) => c,
         Err((e, code)) => {
             error!("{e}");

@@ -9,7 +9,28 @@ use cdhrm_shared::{
 };
 use serde::{Deserialize, Serialize};
 use std::io::{Read, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// Why a log (or a part of one) cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("not a cdhrm run log (bad magic{})", if *.empty { ", the file is empty" } else { "" })]
+    NotALog { empty: bool },
+    #[error("log has no header frame")]
+    NoHeader,
+    #[error("bad header: {0}")]
+    BadHeader(#[source] bincode::error::DecodeError),
+    #[error("the header's config: {0}")]
+    Config(#[source] cdhrm_shared::ConfigError),
+    #[error("{path}: {source}")]
+    In {
+        path: PathBuf,
+        #[source]
+        source: Box<LogError>,
+    },
+}
 
 pub const MAGIC: &[u8; 8] = b"CDHRMLG1";
 /// Frames larger than this are corrupt (the largest record is a few KiB).
@@ -28,8 +49,8 @@ pub struct Header {
 }
 
 impl Header {
-    pub fn config(&self) -> Result<Config, String> {
-        Config::from_toml_str(&self.config_toml, "log header").map_err(|e| e.to_string())
+    pub fn config(&self) -> Result<Config, LogError> {
+        Config::from_toml_str(&self.config_toml, "log header").map_err(LogError::Config)
     }
 }
 
@@ -310,18 +331,29 @@ pub struct Log {
     /// Set when the file ends inside a frame or a frame's CRC fails: what, and at which
     /// byte offset. Everything before it was read.
     pub torn: Option<String>,
+    /// Parts of the run's log that could not be read at all (an empty part a recorder
+    /// restarted on a full disk left, say), each with why: skipped, the rest read.
+    pub skipped_parts: Vec<String>,
 }
 
 /// A run's whole log: `log.bin` and the parts a restarted recorder wrote
-/// (`log.1.bin`, ...), records in order. `torn` reports the first part's tear.
-pub fn read_run(run_dir: &Path) -> Result<Log, String> {
+/// (`log.1.bin`, ...), records in order. `torn` reports the first part's tear; a part
+/// that cannot be read at all is skipped and named in `skipped_parts` (the first,
+/// `log.bin`, holds the header and must be readable).
+pub fn read_run(run_dir: &Path) -> Result<Log, LogError> {
     let mut log = read(&run_dir.join("log.bin"))?;
     for n in 1.. {
         let part = run_dir.join(format!("log.{n}.bin"));
         if !part.exists() {
             break;
         }
-        let more = read(&part)?;
+        let more = match read(&part) {
+            Ok(more) => more,
+            Err(e) => {
+                log.skipped_parts.push(e.to_string());
+                continue;
+            }
+        };
         if log.torn.is_none() {
             log.torn = more.torn.map(|t| format!("log.{n}.bin: {t}"));
         }
@@ -330,17 +362,17 @@ pub fn read_run(run_dir: &Path) -> Result<Log, String> {
     Ok(log)
 }
 
-pub fn read(path: &Path) -> Result<Log, String> {
+pub fn read(path: &Path) -> Result<Log, LogError> {
     let mut bytes = Vec::new();
     std::fs::File::open(path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    parse(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+        .map_err(|source| LogError::Io { path: path.into(), source })?;
+    parse(&bytes).map_err(|e| LogError::In { path: path.into(), source: Box::new(e) })
 }
 
-pub fn parse(bytes: &[u8]) -> Result<Log, String> {
+pub fn parse(bytes: &[u8]) -> Result<Log, LogError> {
     if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err("not a cdhrm run log (bad magic)".into());
+        return Err(LogError::NotALog { empty: bytes.is_empty() });
     }
     let mut at = MAGIC.len();
     let mut frames = Vec::new();
@@ -366,10 +398,10 @@ pub fn parse(bytes: &[u8]) -> Result<Log, String> {
         at += 8 + len as usize;
     }
     let Some((first, rest)) = frames.split_first() else {
-        return Err("log has no header frame".into());
+        return Err(LogError::NoHeader);
     };
-    let (header, _): (Header, usize) = bincode::serde::decode_from_slice(first, bincode::config::standard())
-        .map_err(|e| format!("bad header: {e}"))?;
+    let (header, _): (Header, usize) =
+        bincode::serde::decode_from_slice(first, bincode::config::standard()).map_err(LogError::BadHeader)?;
     let mut records = Vec::with_capacity(rest.len());
     for (i, payload) in rest.iter().enumerate() {
         match bincode::serde::decode_from_slice::<Record, _>(payload, bincode::config::standard()) {
@@ -380,7 +412,7 @@ pub fn parse(bytes: &[u8]) -> Result<Log, String> {
             }
         }
     }
-    Ok(Log { header, records, torn })
+    Ok(Log { header, records, torn, skipped_parts: Vec::new() })
 }
 
 #[cfg(test)]
@@ -404,6 +436,26 @@ mod tests {
             w.record(&Record::Pose { tick, angles: vec![0.1; 10], position: [0.6, 0.0, 0.0], residual: 0.0 }).unwrap();
         }
         w.out
+    }
+
+    #[test]
+    fn a_run_reads_every_readable_part_and_names_the_others() {
+        let dir = std::env::temp_dir().join(format!("cdhrm-log-parts-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("log.bin"), sample_log(3)).unwrap();
+        // A recorder restarted on a full disk: its part is empty.
+        std::fs::write(dir.join("log.1.bin"), b"").unwrap();
+        std::fs::write(dir.join("log.2.bin"), sample_log(2)).unwrap();
+        let log = read_run(&dir).unwrap();
+        assert_eq!(log.records.len(), 5, "log.bin's 3 and log.2.bin's 2");
+        assert_eq!(log.skipped_parts.len(), 1, "{:?}", log.skipped_parts);
+        assert!(log.skipped_parts[0].contains("log.1.bin") && log.skipped_parts[0].contains("empty"));
+        // The first part holds the header: without it there is no run to read.
+        std::fs::write(dir.join("log.bin"), b"").unwrap();
+        assert!(
+            matches!(read_run(&dir), Err(LogError::In { source, .. }) if matches!(*source, LogError::NotALog { empty: true }))
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

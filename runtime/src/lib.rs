@@ -15,7 +15,9 @@ pub mod pacing;
 mod start;
 
 pub use pacing::{Pacing, TickClock};
-pub use start::{apply_realtime, init_logging, HealthReporter, RunArgs, HEALTH_EVERY_TICKS};
+pub use start::{
+    apply_realtime, init_logging, stop_with_supervisor, HealthReporter, RunArgs, HEALTH_EVERY_TICKS, SUPERVISOR_PID_ENV,
+};
 
 use cdhrm_shared::transport::{ipc, keep_running, node, Error, Node};
 use cdhrm_shared::{Config, Exit, ProcessKind, ProcessState};
@@ -108,6 +110,7 @@ pub fn run_with_config<P: Process, E: Into<Startup>>(
     build: impl FnOnce(&mut Runtime) -> Result<P, E>,
 ) -> ExitCode {
     init_logging();
+    stop_with_supervisor();
     apply_realtime(kind.name(), scheduling.priority, scheduling.cpu);
     match serve(kind, args, config, build) {
         Ok(code) => code,

@@ -25,9 +25,9 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
-    pub fn load_config(&self) -> Result<Config, String> {
+    pub fn load_config(&self) -> Result<Config, cdhrm_shared::ConfigError> {
         match &self.config {
-            Some(path) => Config::load(path).map_err(|e| e.to_string()),
+            Some(path) => Config::load(path),
             None => Ok(Config::default()),
         }
     }
@@ -117,5 +117,33 @@ pub fn apply_realtime(process: &str, priority: Option<i32>, cpu: Option<usize>) 
                 std::io::Error::last_os_error()
             );
         }
+    }
+}
+
+/// Through this environment variable the launcher tells each child its pid.
+pub const SUPERVISOR_PID_ENV: &str = "CDHRM_SUPERVISOR_PID";
+
+/// Children never outlive supervision. A process the launcher started asks the kernel
+/// for SIGTERM when the launcher dies, by any death (`PR_SET_PDEATHSIG`: a SIGKILL, an
+/// OOM kill, a closed session), and stops the way a normal stop does: the servo stops
+/// commanding, hal-sim's watchdog sees no command, the recorder drains, flushes and
+/// closes its log. A launcher already dead when this runs (it died during start-up)
+/// shows in the parent pid: the process stops at once. Started by hand (no launcher),
+/// nothing changes.
+pub fn stop_with_supervisor() {
+    let Some(supervisor) = std::env::var(SUPERVISOR_PID_ENV).ok().and_then(|v| v.parse::<i32>().ok()) else {
+        return;
+    };
+    // The stop handler first: SIGTERM must reach it, not the default action.
+    cdhrm_shared::transport::install_stop_handler();
+    // SAFETY: plain prctl on this process with a valid signal number.
+    let set = unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) } == 0;
+    if !set {
+        tracing::warn!("cannot ask for SIGTERM on the launcher's death: {}", std::io::Error::last_os_error());
+    }
+    // SAFETY: getppid cannot fail.
+    if unsafe { libc::getppid() } != supervisor {
+        tracing::warn!("the launcher (pid {supervisor}) is gone: stopping");
+        cdhrm_shared::transport::request_stop();
     }
 }

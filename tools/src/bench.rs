@@ -324,9 +324,9 @@ pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32
         let err = String::from_utf8_lossy(&out.stderr);
         return Err(format!("pipeline run {id} failed ({}): {}", out.status, err.lines().last().unwrap_or("")));
     }
-    let log = log::read_run(&run_dir)?;
+    let log = log::read_run(&run_dir).map_err(|e| e.to_string())?;
     let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
-    let summary = crate::report::read_summary(&run_dir)?;
+    let summary = crate::report::read_summary(&run_dir).map_err(|e| e.to_string())?;
     run.missed_ticks = summary.missed_ticks;
     run.watchdog_trips = summary.watchdog_trips;
     run.run_dir = run_dir;

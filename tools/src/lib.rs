@@ -5,6 +5,7 @@ pub use cdhrm_recorder::log;
 
 pub mod bench;
 pub mod faults;
+pub mod files;
 pub mod launcher;
 pub mod report;
 pub mod scenario;

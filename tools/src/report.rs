@@ -32,6 +32,9 @@ pub struct Summary {
     pub real_time_factor: f64,
     pub log_frames: usize,
     pub log_torn_tail: Option<String>,
+    /// Log parts that could not be read at all, with why (skipped; the rest reported).
+    #[serde(default)]
+    pub log_skipped_parts: Vec<String>,
     /// Records with counts that do not fit the arm or non-finite values (dropped).
     pub malformed_records: usize,
     /// RMSE of (desired − measured) cable displacement over the task, m, per cable.
@@ -134,27 +137,50 @@ fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 }
 
 /// The summary.json of the run in `run_dir`, typed.
-pub fn read_summary(run_dir: &Path) -> Result<Summary, String> {
-    let path = run_dir.join("summary.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+/// Why a report could not be written (or a summary read).
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Log(#[from] log::LogError),
+    #[error("the log holds no task setpoints: nothing was run")]
+    NoTask,
+    #[error("{file}: {source}")]
+    File {
+        file: std::path::PathBuf,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
-/// Read `run_dir/log.bin` and write report.md, the plots, channels.csv, summary.json.
+impl ReportError {
+    fn file(file: &Path, source: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Self {
+        ReportError::File { file: file.into(), source: source.into() }
+    }
+}
+
+pub fn read_summary(run_dir: &Path) -> Result<Summary, ReportError> {
+    let path = run_dir.join("summary.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| ReportError::file(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| ReportError::file(&path, e))
+}
+
 /// Write the report of the run in `run_dir` (summary.json, report.md, channels.csv and
 /// the plots) from its log; the summary.
-pub fn write(run_dir: &Path) -> Result<Summary, String> {
+pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     let log = log::read_run(run_dir)?;
     let config = log.header.config()?;
     let analysis = analyse(&log, &config)?;
     let summary = &analysis.summary;
     let window = analysis.window();
-    let json = serde_json::to_string_pretty(summary).map_err(|e| format!("summary.json: {e}"))?;
-    std::fs::write(run_dir.join("summary.json"), json).map_err(|e| format!("summary.json: {e}"))?;
-    write_csv(run_dir, &analysis.ticks, config.arm.cables()).map_err(|e| format!("channels.csv: {e}"))?;
+    let path = run_dir.join("summary.json");
+    let json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::file(&path, e))?;
+    crate::files::write_atomic(&path, json.as_bytes()).map_err(|e| ReportError::file(&path, e))?;
+    let csv = run_dir.join("channels.csv");
+    write_csv(run_dir, &analysis.ticks, config.arm.cables()).map_err(|e| ReportError::file(&csv, e.to_string()))?;
     let practical_speed = practical_speed(&window);
-    plots(run_dir, &window, config.arm.cables(), &practical_speed).map_err(|e| format!("plots: {e}"))?;
-    std::fs::write(run_dir.join("report.md"), markdown(summary, &config)).map_err(|e| format!("report.md: {e}"))?;
+    plots(run_dir, &window, config.arm.cables(), &practical_speed).map_err(|e| ReportError::file(run_dir, e))?;
+    let md = run_dir.join("report.md");
+    std::fs::write(&md, markdown(summary, &config)).map_err(|e| ReportError::file(&md, e))?;
     Ok(analysis.summary)
 }
 
@@ -295,11 +321,11 @@ fn practical_speed(window: &[&Tick]) -> Vec<(f64, f64)> {
 }
 
 /// Read `log` and summarise it.
-fn analyse(log: &log::Log, config: &cdhrm_shared::Config) -> Result<Analysis, String> {
+fn analyse(log: &log::Log, config: &cdhrm_shared::Config) -> Result<Analysis, ReportError> {
     let (ticks, malformed, truth) = collect(log, config);
     let task_ticks = || ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k);
     let (Some(first), Some(last)) = (task_ticks().next(), task_ticks().next_back()) else {
-        return Err("the log holds no task setpoints: nothing was run".into());
+        return Err(ReportError::NoTask);
     };
     let window: Vec<&Tick> = ticks.range(first..=last).map(|(_, t)| t).collect();
     let cables = config.arm.cables();
@@ -339,6 +365,7 @@ fn analyse(log: &log::Log, config: &cdhrm_shared::Config) -> Result<Analysis, St
         log_frames: log.records.len(),
         malformed_records: malformed,
         log_torn_tail: log.torn.clone(),
+        log_skipped_parts: log.skipped_parts.clone(),
         max_cable_rmse_m: max(&per_cable),
         per_cable_rmse_m: per_cable.clone(),
         per_joint_rmse_m: per_joint,
@@ -414,9 +441,14 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
     let _ = writeln!(md, "| malformed samples seen (dropped) | {} |", s.malformed_records);
     let _ = writeln!(
         md,
-        "| log frames | {}{} |\n",
+        "| log frames | {}{}{} |\n",
         s.log_frames,
-        s.log_torn_tail.as_ref().map_or(String::new(), |t| format!(" (torn tail: {t})"))
+        s.log_torn_tail.as_ref().map_or(String::new(), |t| format!(" (torn tail: {t})")),
+        if s.log_skipped_parts.is_empty() {
+            String::new()
+        } else {
+            format!(" ({} unreadable parts skipped: {})", s.log_skipped_parts.len(), s.log_skipped_parts.join("; "))
+        }
     );
 
     let _ = writeln!(md, "## Table 3: RMSE of cable displacement\n");
@@ -889,7 +921,7 @@ mod tests {
             started_unix_s: 0.0,
             config_toml: Config::default().to_toml_string(),
         };
-        Log { header, records, torn: None }
+        Log { header, records, torn: None, skipped_parts: Vec::new() }
     }
 
     /// Ticks 0..10 sampled every 0.5 ms (1 ms ticks: twice real time); the task runs over
@@ -968,6 +1000,7 @@ mod tests {
         let mut only_feedback = run();
         only_feedback.records.retain(|r| !matches!(r, Record::Task { .. }));
         let e = analyse(&only_feedback, &Config::default()).err().expect("no task: no report");
-        assert!(e.contains("no task setpoints"), "{e}");
+        assert!(matches!(e, ReportError::NoTask), "{e}");
+        assert!(e.to_string().contains("no task setpoints"), "{e}");
     }
 }

@@ -67,6 +67,8 @@ impl Supervisor {
             .args(&argv)
             .stdout(Stdio::null())
             .stderr(stderr)
+            // The child stops when this process dies (see cdhrm_runtime::stop_with_supervisor).
+            .env(cdhrm_runtime::SUPERVISOR_PID_ENV, std::process::id().to_string())
             // Own process group: the terminal's Ctrl-C reaches only the launcher, which
             // then stops the children in order.
             .process_group(0)
@@ -96,9 +98,16 @@ impl Supervisor {
         Ok(p)
     }
 
+    /// The run's supervision record, `supervision.json`, written atomically (valid JSON
+    /// or absent, never empty); a failure is said, not hidden.
     pub fn write_summary(&self) {
         let path = self.run_dir.join("supervision.json");
-        let _ = std::fs::write(&path, serde_json::to_string_pretty(&self.events).unwrap_or_default());
+        let written = serde_json::to_string_pretty(&self.events)
+            .map_err(std::io::Error::other)
+            .and_then(|json| crate::files::write_atomic(&path, json.as_bytes()));
+        if let Err(e) = written {
+            tracing::error!("cannot write {}: {e}", path.display());
+        }
         for e in &self.events {
             info!("supervision: {:.3} s tick {} {} {} {}", e.time_s, e.tick, e.process, e.event, e.detail);
         }
