@@ -81,3 +81,55 @@ fn start_up_after_everything_was_sigkilled_cleans_up_and_runs() {
     assert!(after.dead.is_empty() && after.alive.is_empty(), "{after:?}\n{err}");
     assert_eq!(summary(&dir.join("after"))["watchdog_trips"], 0);
 }
+
+#[test]
+fn two_launchers_racing_for_one_domain_one_runs_the_other_is_refused() {
+    let dir = scratch("race");
+    let domain = format!("test-race-{}", std::process::id());
+    let start = |id: &str| {
+        Command::new(bin_dir().join("cdhrm-launch"))
+            .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", id])
+            .args(["--domain", &domain, "--lockstep", "--text", "-"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    // At the same instant.
+    let (a, b) = (start("a"), start("b"));
+    let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
+    let code = |o: &std::process::Output| o.status.code().and_then(Exit::from_code);
+    let (winner, loser, loser_id) = match (code(&a), code(&b)) {
+        (Some(Exit::Done), Some(Exit::DomainBusy)) => (a, b, "b"),
+        (Some(Exit::DomainBusy), Some(Exit::Done)) => (b, a, "a"),
+        other => panic!(
+            "expected one run and one refusal, got {other:?}:\n{}\n{}",
+            String::from_utf8_lossy(&a.stderr),
+            String::from_utf8_lossy(&b.stderr)
+        ),
+    };
+    let err = String::from_utf8_lossy(&loser.stderr);
+    assert!(err.contains(&format!("domain {domain} is in use")), "{err}");
+    assert!(!dir.join(loser_id).exists(), "the refused launcher created nothing");
+    let winner_id = if loser_id == "a" { "b" } else { "a" };
+    assert_eq!(summary(&dir.join(winner_id))["missed_ticks"], 0, "{}", String::from_utf8_lossy(&winner.stderr));
+}
+
+#[test]
+fn bad_options_are_refused_before_anything_starts() {
+    let dir = scratch("bad-options");
+    let missing = dir.join("missing.csv").display().to_string();
+    let cases = [
+        (["--hw-fault", "motor-stal:3@10"], "--hw-fault = 'motor-stal:3@10'", "'motor-stal'"),
+        (["--hw-fault", "motor-stall:99@10"], "--hw-fault = 'motor-stall:99@10'", "cable 99 is beyond"),
+        (["--inject", "kill:servoo@10"], "--inject = 'kill:servoo@10'", "no process 'servoo'"),
+        (["--waypoints", missing.as_str()], "--waypoints", "no such file"),
+    ];
+    for (option, names, why) in cases {
+        let out = cdhrm_system_tests::launch(&dir, "bad", &["--lockstep", option[0], option[1]]);
+        assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::BadConfig), "{option:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(names) && err.contains(why), "{option:?}: {err}");
+        assert!(!dir.join("bad").join("log.bin").exists(), "{option:?}: nothing may start");
+    }
+}

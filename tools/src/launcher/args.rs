@@ -52,7 +52,7 @@ pub struct LaunchArgs {
     /// Inject a simulated hardware fault, passed to hal-sim: KIND:CABLE@TICK with KIND
     /// encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break; or
     /// clock-stall@TICK+MS (the DAQ's sample clock stops for MS ms). Repeatable.
-    #[arg(long)]
+    #[arg(long, value_parser = parse_hw_fault)]
     pub hw_fault: Vec<String>,
     /// Real time: how the servo and hal-sim wait for their next sample.
     #[arg(long, value_enum, default_value_t = cdhrm_shared::transport::Wakeup::Event)]
@@ -86,4 +86,39 @@ pub fn parse_injection(text: &str) -> Result<Injection, String> {
         _ => return Err(bad()),
     };
     Ok(Injection { target: target.to_string(), tick, stop_ms })
+}
+
+/// `--hw-fault`: checked here, before anything starts (hal-sim takes it as given), with
+/// hal-sim's own parsers; the cable's range is checked against the arm in `prepare`.
+pub fn parse_hw_fault(text: &str) -> Result<String, String> {
+    let checked = match text.strip_prefix("clock-stall@") {
+        Some(when) => cdhrm_hal_sim::process::parse_clock_stall(when).map(|_| ()),
+        None => cdhrm_hal_sim::process::parse_fault(text).map(|_| ()),
+    };
+    checked
+        .map(|()| text.to_string())
+        .map_err(|e| e.replace("--fault", "--hw-fault").replace("--clock-stall", "--hw-fault"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hardware_faults_are_checked_before_anything_starts() {
+        assert_eq!(parse_hw_fault("motor-stall:14@2000").as_deref(), Ok("motor-stall:14@2000"));
+        assert!(parse_hw_fault("clock-stall@2000+100").is_ok());
+        let e = parse_hw_fault("motor-stal:14@2000").unwrap_err();
+        assert!(e.contains("--hw-fault = 'motor-stal:14@2000'") && e.contains("'motor-stal'"), "{e}");
+        assert!(parse_hw_fault("clock-stall@2000").unwrap_err().contains("TICK+MS"));
+        assert!(parse_hw_fault("drive-fault:0@5").unwrap_err().contains("count from 1"));
+    }
+
+    #[test]
+    fn injections_name_the_process_and_the_form() {
+        assert!(parse_injection("kill:servo@2000").is_ok());
+        assert!(parse_injection("stop:planner@2000+100").is_ok());
+        assert!(parse_injection("kill:servoo@2000").unwrap_err().contains("no process 'servoo'"));
+        assert!(parse_injection("kill:servo").unwrap_err().contains("expected kill:PROCESS@TICK"));
+    }
 }

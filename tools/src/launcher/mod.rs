@@ -26,7 +26,13 @@ use tracing::{error, info, warn};
 
 /// One run of the task the options name; how it ended.
 pub fn run(args: &LaunchArgs) -> Exit {
-    let prepared = match prepare(args) {
+    let domain = args.domain.clone().unwrap_or_else(|| format!("cdhrm-{}", std::process::id()));
+    // One run per domain, taken before anything is created: held until this returns.
+    let _lock = match lock_domain(&domain) {
+        Ok(lock) => lock,
+        Err(code) => return code,
+    };
+    let prepared = match prepare(args, &domain) {
         Ok(p) => p,
         Err(code) => return code,
     };
@@ -91,6 +97,34 @@ pub fn run_all(args: &LaunchArgs) -> Exit {
         }
     }
     worst
+}
+
+/// Exclusive ownership of `domain`: an advisory lock on its lock file, which the kernel
+/// releases when this process ends however it ends. Two launchers started at the same
+/// instant: one holds it, the other is refused (`DomainBusy`) before it has created or
+/// cleaned anything. (Surveying the domain's nodes alone could not tell: both could
+/// survey before either had created its node.)
+fn lock_domain(domain: &str) -> Result<std::fs::File, Exit> {
+    let name: String = domain.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
+    let path = std::env::temp_dir().join(format!("cdhrm-domain-{name}.lock"));
+    let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&path).map_err(|e| {
+        error!("cannot open the domain's lock {}: {e}", path.display());
+        Exit::ProcessFailed
+    })?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => {
+            error!(
+                "domain {domain} is in use by a live run (it holds {}); stop it or choose another --domain",
+                path.display()
+            );
+            Err(Exit::DomainBusy)
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            error!("cannot lock {}: {e}", path.display());
+            Err(Exit::ProcessFailed)
+        }
+    }
 }
 
 /// A domain left behind by a crash (every process SIGKILLed) is cleaned; a domain in

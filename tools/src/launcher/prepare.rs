@@ -19,8 +19,9 @@ pub struct Prepared {
     pub task_args: Vec<String>,
 }
 
-pub fn prepare(args: &LaunchArgs) -> Result<Prepared, Exit> {
+pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
     let config = load_config(args)?;
+    check_options(args, &config)?;
     let bin_dir = args.bin_dir.clone().unwrap_or_else(|| {
         std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_default()
     });
@@ -35,7 +36,7 @@ pub fn prepare(args: &LaunchArgs) -> Result<Prepared, Exit> {
         error!("cannot write {}: {e}", config_path.display());
         return Err(Exit::ProcessFailed);
     }
-    let domain = args.domain.clone().unwrap_or_else(|| format!("cdhrm-{}", std::process::id()));
+    let domain = domain.to_string();
     let task_args: Vec<String> = match (&args.waypoints, args.scenario) {
         (Some(w), _) => vec!["waypoints".into(), w.display().to_string()],
         (None, Some(s)) => s.task(),
@@ -81,6 +82,28 @@ fn load_config(args: &LaunchArgs) -> Result<Config, Exit> {
         config.board = board;
     }
     Ok(config)
+}
+
+/// What the options name must exist on this arm: a fault's cable, a waypoint file.
+fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
+    let refuse = |why: String| {
+        error!("{why}; nothing was started");
+        Exit::BadConfig
+    };
+    for f in args.hw_fault.iter().filter(|f| !f.starts_with("clock-stall@")) {
+        let (_, cable, _) = cdhrm_hal_sim::process::parse_fault(f).map_err(refuse)?;
+        if cable >= config.arm.cables() {
+            return Err(refuse(format!(
+                "--hw-fault = '{f}': cable {} is beyond this arm's {} cables",
+                cable + 1,
+                config.arm.cables()
+            )));
+        }
+    }
+    if let Some(w) = args.waypoints.as_ref().filter(|w| !w.is_file()) {
+        return Err(refuse(format!("--waypoints = '{}': no such file", w.display())));
+    }
+    Ok(())
 }
 
 /// Refuse a bad trajectory before anything starts (the arm starts straight): the
