@@ -333,6 +333,48 @@ impl Converter {
         }
     }
 
+    /// With `mechanics.compensate_stretch`: take the cables' predicted stretch off the
+    /// displacements (a slider must take in the stretch as well, or pay out what it
+    /// loses), with the desired motion's drag and `held` of the object's load; the link
+    /// middles the drag was taken at, for the next tick's.
+    fn compensate_stretch(&mut self, tick: u64, held: f64) -> Result<Option<Vec<nalgebra::Vector3<f64>>>, String> {
+        let Some(model) = &mut self.stretch else { return Ok(None) };
+        let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
+        let drag = self.motion_drag.drag(&self.mechanics, &self.chain, &self.frames, tick, &middles);
+        // Stretch is linear in the load, so a share of the object's is a blend (both
+        // statics solved only during the 0.1 s ramp).
+        let mut stretch =
+            |holding| model.relative_in(&self.chain, &self.frames, holding, &drag).map_err(|e| e.to_string());
+        let stretch = if held <= 0.0 {
+            stretch(false)?
+        } else if held >= 1.0 {
+            stretch(true)?
+        } else {
+            let (free, holding) = (stretch(false)?, stretch(true)?);
+            free.iter().zip(&holding).map(|(f, h)| f + held * (h - f)).collect()
+        };
+        for (d, s) in self.displacement.iter_mut().zip(stretch) {
+            *d -= s;
+        }
+        Ok(Some(middles))
+    }
+
+    /// Rate limit against the previous setpoint: scale the whole step so that no cable
+    /// moves faster than its slider can follow.
+    fn rate_limit(&self, sp: &mut CableSetpoint) {
+        let cables = self.chain.cable_count();
+        let Some((tick, previous)) = &self.previous else { return };
+        let allowed = self.max_step_m_per_tick * (sp.tick - tick) as f64;
+        let largest = (0..cables).map(|r| (sp.displacement[r] - previous[r]).abs()).fold(0.0, f64::max);
+        if largest > allowed {
+            let scale = allowed / largest;
+            for (d, p) in sp.displacement[..cables].iter_mut().zip(previous) {
+                *d = p + (*d - p) * scale;
+            }
+            sp.rate_limited = 1;
+        }
+    }
+
     fn convert(
         &mut self,
         solver: &mut IkSolver,
@@ -367,31 +409,7 @@ impl Converter {
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
         let elapsed = self.previous.as_ref().map_or(1, |(tick, _)| task.tick.saturating_sub(*tick));
         let held = self.held.advance(task.gripper != 0, elapsed);
-        // Only the stretch compensation needs the desired motion's link middles.
-        let middles =
-            self.stretch.is_some().then(|| cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames));
-        let drag = middles
-            .as_ref()
-            .map_or_else(Vec::new, |m| self.motion_drag.drag(&self.mechanics, &self.chain, &self.frames, task.tick, m));
-        if let Some(model) = &mut self.stretch {
-            // The slider must take in the stretch as well (or pay out what it loses);
-            // stretch is linear in the load, so a share of the object's is a blend (both
-            // statics solved only during the 0.1 s ramp).
-            let mut stretch =
-                |holding| model.relative_in(&self.chain, &self.frames, holding, &drag).map_err(|e| e.to_string());
-            let stretch = if held <= 0.0 {
-                stretch(false)?
-            } else if held >= 1.0 {
-                stretch(true)?
-            } else {
-                let (free, holding) = (stretch(false)?, stretch(true)?);
-                free.iter().zip(&holding).map(|(f, h)| f + held * (h - f)).collect()
-            };
-            for (d, s) in self.displacement.iter_mut().zip(stretch) {
-                *d -= s;
-            }
-        }
-
+        let middles = self.compensate_stretch(task.tick, held)?;
         let mut sp = CableSetpoint::zeroed();
         sp.tick = task.tick;
         sp.planner_published_ns = task.planner_published_ns;
@@ -405,19 +423,7 @@ impl Converter {
         sp.angles[..solution.angles.len()].copy_from_slice(&solution.angles);
         sp.displacement[..cables].copy_from_slice(&self.displacement);
 
-        // Rate limit against the previous setpoint: scale the whole step so that no cable
-        // moves faster than its slider can follow.
-        if let Some((tick, previous)) = &self.previous {
-            let allowed = self.max_step_m_per_tick * (task.tick - tick) as f64;
-            let largest = (0..cables).map(|r| (sp.displacement[r] - previous[r]).abs()).fold(0.0, f64::max);
-            if largest > allowed {
-                let scale = allowed / largest;
-                for (d, p) in sp.displacement[..cables].iter_mut().zip(previous) {
-                    *d = p + (*d - p) * scale;
-                }
-                sp.rate_limited = 1;
-            }
-        }
+        self.rate_limit(&mut sp);
         if sp.displacement[..cables].iter().any(|v| !v.is_finite()) {
             return Err("solver produced a non-finite cable value".into());
         }
