@@ -78,7 +78,7 @@ fn every_child_stops_within_a_second_of_the_launchers_death() {
     let (gone, runs) = kill_launcher_when(|names| all.iter().all(|n| names.iter().any(|m| m == n)), "orphans-running");
     assert!(gone <= Duration::from_secs(1), "children gone {gone:?} after the launcher's death");
     // The recorder stopped the way a normal stop does: its log is whole.
-    let log = cdhrm_tools::log::read_run(&runs.join("orphans-running")).expect("the log is readable");
+    let log = cdhrm_recorder::log::read_run(&runs.join("orphans-running")).expect("the log is readable");
     assert!(log.torn.is_none(), "torn log: {:?}", log.torn);
     assert!(!log.records.is_empty());
 }

@@ -326,7 +326,7 @@ pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32
     }
     let log = log::read_run(&run_dir).map_err(|e| e.to_string())?;
     let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
-    let summary = crate::report::read_summary(&run_dir).map_err(|e| e.to_string())?;
+    let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
     run.missed_ticks = summary.missed_ticks;
     run.watchdog_trips = summary.watchdog_trips;
     run.run_dir = run_dir;

@@ -4,7 +4,7 @@
 //! run each one and assert it passes.
 
 use crate::log::{self, Record};
-use crate::supervision::{self, EventKind};
+use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::{Exit, Fault, ProcessKind};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};

@@ -1,14 +1,9 @@
-//! Run tooling: the launcher's supervision policy, the report, the fault campaign, the
-//! latency benchmark and the any-arm sweep. The run log is `cdhrm_recorder::log`.
+//! The evaluators: the fault campaign, the latency benchmark and the any-arm sweep. They
+//! run the launcher (`cdhrm_launcher`) and judge its runs from the run log
+//! (`cdhrm_recorder::log`), the report (`cdhrm_report`) and the supervision record.
 
 pub use cdhrm_recorder::log;
 
 pub mod bench;
 pub mod faults;
-pub mod files;
-pub mod launcher;
-pub mod report;
-pub mod scenario;
-pub mod servo_watch;
-pub mod supervision;
 pub mod sweep;

@@ -192,9 +192,9 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         .output()
         .map_err(|e| format!("cdhrm-launch: {e}"))?;
     // A run that stopped before its report has no summary: its figures are absent.
-    let summary = crate::report::read_summary(&run_dir).ok();
+    let summary = cdhrm_report::read_summary(&run_dir).ok();
     prune_bulk(&run_dir);
-    let get = |figure: fn(&crate::report::Summary) -> f64| summary.as_ref().map(figure);
+    let get = |figure: fn(&cdhrm_report::Summary) -> f64| summary.as_ref().map(figure);
     let peak_tension = get(|s| s.tension_max_n.iter().copied().fold(0.0, f64::max));
     let error = (!out.status.success()).then(|| {
         let text = String::from_utf8_lossy(&out.stderr);

@@ -1,9 +1,9 @@
-//! `cdhrm-launch`: runs one task on the arm and reports it (`cdhrm_tools::launcher`).
+//! `cdhrm-launch`: runs one task on the arm and reports it (`cdhrm_launcher`).
 
+use cdhrm_launcher::args::LaunchArgs;
+use cdhrm_launcher::scenario::Scenario;
+use cdhrm_launcher::{run, run_all};
 use cdhrm_runtime::init_logging;
-use cdhrm_tools::launcher::args::LaunchArgs;
-use cdhrm_tools::launcher::{run, run_all};
-use cdhrm_tools::scenario::Scenario;
 use clap::Parser;
 use std::process::ExitCode;
 

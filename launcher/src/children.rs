@@ -104,7 +104,7 @@ impl Supervisor {
         let path = self.run_dir.join("supervision.json");
         let written = serde_json::to_string_pretty(&self.events)
             .map_err(std::io::Error::other)
-            .and_then(|json| crate::files::write_atomic(&path, json.as_bytes()));
+            .and_then(|json| cdhrm_report::files::write_atomic(&path, json.as_bytes()));
         if let Err(e) = written {
             tracing::error!("cannot write {}: {e}", path.display());
         }

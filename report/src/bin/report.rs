@@ -13,7 +13,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    match cdhrm_tools::report::write(&args.run_dir) {
+    match cdhrm_report::write(&args.run_dir) {
         Ok(s) => {
             println!("{}", serde_json::to_string(&s).expect("summary serialises"));
             eprintln!("report: {}", args.run_dir.join("report.md").display());

@@ -9,7 +9,10 @@
 pub mod args;
 pub mod children;
 pub mod prepare;
+pub mod scenario;
+pub mod servo_watch;
 pub mod supervise;
+pub mod supervision;
 
 use crate::scenario::Scenario;
 use crate::supervision::EventKind;
@@ -87,9 +90,9 @@ pub fn run_all(args: &LaunchArgs) -> Exit {
             warn!("scenario {} ended with exit code {} ({})", set.name(), code.code(), code.meaning());
         }
         worst = worst.max(code);
-        runs.push((set, dir.join(set.name())));
+        runs.push((set.name(), dir.join(set.name())));
     }
-    match crate::report::compare_sets(&runs, &dir.join("sets.md")) {
+    match cdhrm_report::compare_sets(&runs, &dir.join("sets.md")) {
         Ok(()) => info!("side-by-side report: {}", dir.join("sets.md").display()),
         Err(e) => {
             error!("side-by-side report: {e}");
@@ -159,7 +162,7 @@ fn report(run_dir: &Path, mut outcome: Exit, faults: u64) -> Exit {
     if !run_dir.join("log.bin").exists() {
         return outcome;
     }
-    match crate::report::write(run_dir) {
+    match cdhrm_report::write(run_dir) {
         Ok(s) => {
             info!(
                 "report: {} (max cable RMSE {:.2} µm, real-time factor {:.1}, missed ticks {}, watchdog trips {})",

@@ -3,7 +3,9 @@
 //! truth and against the cable-based estimate, SVG plots in the manner of the paper's
 //! Figures 7-9, a CSV of every channel, and `summary.json`.
 
-use crate::log::{self, Record};
+pub mod files;
+
+use cdhrm_recorder::log::{self, Record};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -760,12 +762,12 @@ impl RgbTuple for RGBAColor {
 
 /// The experiment sets side by side: the paper's Table 3 layout (RMSE per joint, one
 /// column per set) and Table 4 beside the paper's rows, from each run's summary.json.
-pub fn compare_sets(runs: &[(crate::scenario::Scenario, std::path::PathBuf)], out: &Path) -> Result<(), String> {
+pub fn compare_sets(runs: &[(&str, std::path::PathBuf)], out: &Path) -> Result<(), String> {
     let mut sets = Vec::new();
     for (set, dir) in runs {
         let text = std::fs::read_to_string(dir.join("summary.json")).map_err(|e| format!("{}: {e}", dir.display()))?;
         let s: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", dir.display()))?;
-        sets.push((set.name().to_uppercase(), s));
+        sets.push((set.to_uppercase(), s));
     }
     let um = |v: &serde_json::Value| v.as_f64().map_or("—".to_string(), |m| format!("{:.2}", m * 1e6));
     let mut md = String::from("# The experiment sets side by side\n\nLockstep or real time as launched; each set's own report is in its directory.\n\n");
@@ -831,7 +833,7 @@ pub fn compare_sets(runs: &[(crate::scenario::Scenario, std::path::PathBuf)], ou
 mod tests {
     //! The report's metrics on a hand-made log whose every figure is known.
     use super::*;
-    use crate::log::{Header, Log};
+    use cdhrm_recorder::log::{Header, Log};
     use cdhrm_shared::{Config, ServoMode};
 
     const CABLES: usize = 15;
