@@ -58,13 +58,22 @@ pub struct Daq {
     late: bool,
 }
 
+/// A fault asked for on a cable the arm does not have.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("--fault: cable {cable} is beyond the arm's {cables}")]
+pub struct NoSuchCable {
+    /// The paper's r, from 1.
+    pub cable: usize,
+    pub cables: usize,
+}
+
 impl Daq {
     /// The hardware of `config` at rest, with `faults` to inject; an error names a fault
     /// on a cable the arm does not have.
-    pub fn new(config: &Config, faults: &[ScheduledFault]) -> Result<Self, String> {
+    pub fn new(config: &Config, faults: &[ScheduledFault]) -> Result<Self, NoSuchCable> {
         let cables = config.arm.cables();
         if let Some((_, r, _)) = faults.iter().find(|(_, r, _)| *r >= cables) {
-            return Err(format!("--fault: cable {} is beyond the arm's {cables}", r + 1));
+            return Err(NoSuchCable { cable: r + 1, cables });
         }
         Ok(Self {
             cables,
@@ -306,7 +315,10 @@ mod tests {
         assert!(fb.displacement[0] > 1e-4, "the others move on");
         assert!((fb.displacement[3] - at_stall).abs() <= 1e-6, "{} vs {at_stall}", fb.displacement[3]);
         assert!(fb.motor_current[3].abs() >= 0.99 * config.hardware.drive_current_limit_a);
-        assert!(Daq::new(&config, &[(HardwareFault::MotorStall, 15, 0)]).unwrap_err().contains("cable 16"));
+        assert_eq!(
+            Daq::new(&config, &[(HardwareFault::MotorStall, 15, 0)]).unwrap_err(),
+            NoSuchCable { cable: 16, cables: 15 }
+        );
     }
 
     #[test]

@@ -41,17 +41,33 @@ pub fn sample(chain: &Chain, samples: usize, seed: u64) -> Vec<Vector3<f64>> {
         .collect()
 }
 
+/// A workspace file that could not be written: which, and why.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {path}: {source}")]
+pub struct WriteError {
+    pub path: std::path::PathBuf,
+    #[source]
+    pub source: Box<dyn std::error::Error + Send + Sync>,
+}
+
 /// Sample the workspace and write `workspace.csv` and `workspace.svg` into `dir`.
-pub fn write(chain: &Chain, samples: usize, seed: u64, dir: &Path) -> Result<WorkspaceSummary, String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+pub fn write(chain: &Chain, samples: usize, seed: u64, dir: &Path) -> Result<WorkspaceSummary, WriteError> {
+    let failed = |path: &Path| {
+        let path = path.to_path_buf();
+        move |e: Box<dyn std::error::Error + Send + Sync>| WriteError { path, source: e }
+    };
+    std::fs::create_dir_all(dir).map_err(|e| failed(dir)(e.into()))?;
     let points = sample(chain, samples, seed);
     let csv_path = dir.join("workspace.csv");
-    let mut w = csv::Writer::from_path(&csv_path).map_err(|e| format!("cannot write {}: {e}", csv_path.display()))?;
-    w.write_record(["x_m", "y_m", "z_m"]).map_err(|e| e.to_string())?;
-    for p in &points {
-        w.write_record([p.x.to_string(), p.y.to_string(), p.z.to_string()]).map_err(|e| e.to_string())?;
-    }
-    w.flush().map_err(|e| e.to_string())?;
+    let write_csv = || -> Result<(), csv::Error> {
+        let mut w = csv::Writer::from_path(&csv_path)?;
+        w.write_record(["x_m", "y_m", "z_m"])?;
+        for p in &points {
+            w.write_record([p.x.to_string(), p.y.to_string(), p.z.to_string()])?;
+        }
+        Ok(w.flush()?)
+    };
+    write_csv().map_err(|e| failed(&csv_path)(e.into()))?;
 
     let range = |f: fn(&Vector3<f64>) -> f64| {
         points.iter().map(f).fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| [lo.min(v), hi.max(v)])
@@ -69,7 +85,8 @@ pub fn write(chain: &Chain, samples: usize, seed: u64, dir: &Path) -> Result<Wor
         csv: csv_path.display().to_string(),
         svg: dir.join("workspace.svg").display().to_string(),
     };
-    plot(&points, &summary, &dir.join("workspace.svg")).map_err(|e| format!("cannot draw workspace.svg: {e}"))?;
+    let svg = dir.join("workspace.svg");
+    plot(&points, &summary, &svg).map_err(|e| failed(&svg)(e.to_string().into()))?;
     Ok(summary)
 }
 

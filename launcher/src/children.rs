@@ -12,6 +12,31 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 
+/// Why a process could not be (re)started.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    #[error("cannot start {process}: {source}")]
+    Spawn {
+        process: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{process} exited before it was ready ({status}) (see {log})")]
+    ExitedEarly { process: &'static str, status: std::process::ExitStatus, log: String },
+    #[error("{process} not ready within {READY_TIMEOUT:?} (see {log})")]
+    NotReady { process: &'static str, log: String },
+    #[error("interrupted while starting {process}")]
+    Interrupted { process: &'static str },
+    #[error("{process}'s Health: {source}")]
+    Health {
+        process: &'static str,
+        #[source]
+        source: cdhrm_shared::transport::Error,
+    },
+    #[error("{process} died {deaths} times: giving up")]
+    GaveUp { process: &'static str, deaths: u32 },
+}
+
 /// How to start one process.
 pub struct Spec {
     pub kind: ProcessKind,
@@ -46,7 +71,7 @@ impl Supervisor {
         node: &Node<ipc::Service>,
         health: &Inbox<Health>,
         restart: Option<u32>,
-    ) -> Result<Proc, String> {
+    ) -> Result<Proc, LaunchError> {
         let suffix = restart.map_or(String::new(), |n| format!(".{n}"));
         let mut argv = spec.argv.clone();
         if let Some(n) = restart {
@@ -73,9 +98,13 @@ impl Supervisor {
             // then stops the children in order.
             .process_group(0)
             .spawn()
-            .map_err(|e| format!("cannot start {}: {e}", spec.kind.name()))?;
+            .map_err(|source| LaunchError::Spawn { process: spec.kind.name(), source })?;
         let mut p = Proc { kind: spec.kind, child };
-        wait_ready(node, health, &mut p).map_err(|e| format!("{e} (see {})", log.display()))?;
+        if let Err(e) = wait_ready(node, health, &mut p, &log.display().to_string()) {
+            // Not ready is not left running.
+            stop(&mut p);
+            return Err(e);
+        }
         Ok(p)
     }
 
@@ -85,12 +114,12 @@ impl Supervisor {
         spec: &Spec,
         node: &Node<ipc::Service>,
         health: &Inbox<Health>,
-    ) -> Result<Proc, String> {
+    ) -> Result<Proc, LaunchError> {
         let n = self.restarts.entry(spec.kind.name()).or_insert(0);
         *n += 1;
         let n = *n;
         if n > MAX_RESTARTS {
-            return Err(format!("{} died {n} times: giving up", spec.kind.name()));
+            return Err(LaunchError::GaveUp { process: spec.kind.name(), deaths: n });
         }
         let p = self.start(spec, node, health, Some(n))?;
         let detail = if spec.kind == ProcessKind::Servo { "restarted with --rearm" } else { "restarted" };
@@ -125,8 +154,10 @@ pub struct Proc {
     pub child: Child,
 }
 
-/// Wait until `p` reports Ready over Health, or fail if it exits or takes too long.
-fn wait_ready(node: &Node<ipc::Service>, health: &Inbox<Health>, p: &mut Proc) -> Result<(), String> {
+/// Wait until `p` reports Ready over Health, or fail if it exits or takes too long
+/// (`log`: where its own account is).
+fn wait_ready(node: &Node<ipc::Service>, health: &Inbox<Health>, p: &mut Proc, log: &str) -> Result<(), LaunchError> {
+    let (process, log) = (p.kind.name(), log.to_string());
     let deadline = Instant::now() + READY_TIMEOUT;
     loop {
         while let Ok(Some(h)) = health.try_recv() {
@@ -135,15 +166,15 @@ fn wait_ready(node: &Node<ipc::Service>, health: &Inbox<Health>, p: &mut Proc) -
             }
         }
         if let Ok(Some(status)) = p.child.try_wait() {
-            return Err(format!("{} exited before it was ready ({status})", p.kind.name()));
+            return Err(LaunchError::ExitedEarly { process, status, log });
         }
         if Instant::now() >= deadline {
-            return Err(format!("{} not ready within {READY_TIMEOUT:?}", p.kind.name()));
+            return Err(LaunchError::NotReady { process, log });
         }
         if !keep_running(node) {
-            return Err("interrupted while starting".into());
+            return Err(LaunchError::Interrupted { process });
         }
-        health.wait(Duration::from_millis(100)).map_err(|e| e.to_string())?;
+        health.wait(Duration::from_millis(100)).map_err(|source| LaunchError::Health { process, source })?;
     }
 }
 

@@ -12,4 +12,37 @@ pub mod task;
 pub mod trajectory;
 
 pub use placement::place_board;
+
+/// Why a task cannot be planned or its trajectory is refused. A refusal says what, the
+/// value and the limit (or the reach); where a library underneath failed, its error is
+/// kept as the source.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    #[error("{0}")]
+    Refused(String),
+    #[error("{at}: {source}")]
+    Statics {
+        at: String,
+        #[source]
+        source: cdhrm_kinematics::StaticsError,
+    },
+    #[error("{at}: {source}")]
+    Ik {
+        at: String,
+        #[source]
+        source: cdhrm_kinematics::ik::IkError,
+    },
+    #[error("{path}: {source}")]
+    File {
+        path: std::path::PathBuf,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+}
+
+impl From<String> for PlanError {
+    fn from(refusal: String) -> Self {
+        PlanError::Refused(refusal)
+    }
+}
 pub use trajectory::{check, time_scale, CheckReport, Sample, Segment, Shape, Trajectory};

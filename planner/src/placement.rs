@@ -24,7 +24,7 @@ const LETTER_SHARES: [f64; 3] = [1.0, 0.5, 0.25];
 
 /// The board to write on: `config.board` itself unless `auto_place`; otherwise the first
 /// placement whose writing task passes the check, or an error naming the reach.
-pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, String> {
+pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, crate::PlanError> {
     let board = &config.board;
     if !board.auto_place {
         return Ok(board.clone());
@@ -52,16 +52,15 @@ pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, String
             let comfortable = PLACEMENT_SPEED_SHARE * config.hardware.cable_rate_limit_m_s();
             // And no posture restart (a warm solve that missed): its jump is a fast
             // cable transient the arm need not make on a board placed for it.
-            let streamable =
-                check(&traj, &config.planner, chain)
-                    .and_then(|r| {
-                        if r.ik_restarts == 0 {
-                            Ok(r)
-                        } else {
-                            Err(format!("{} posture restarts", r.ik_restarts))
-                        }
-                    })
-                    .and_then(|r| check_cable_motion(&traj, &r.angles, chain, comfortable));
+            let streamable = check(&traj, &config.planner, chain)
+                .and_then(|r| {
+                    if r.ik_restarts == 0 {
+                        Ok(r)
+                    } else {
+                        Err(format!("{} posture restarts", r.ik_restarts).into())
+                    }
+                })
+                .and_then(|r| check_cable_motion(&traj, &r.angles, chain, comfortable));
             if streamable.is_ok() {
                 return Ok(candidate);
             }
@@ -74,7 +73,7 @@ pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, String
         chain.joints(),
         board.letter_height_m * LETTER_SHARES[LETTER_SHARES.len() - 1],
         board.text
-    ))
+    ).into())
 }
 
 fn round(x: f64) -> f64 {
@@ -130,7 +129,7 @@ mod tests {
         }
         // One joint (2 angles) cannot follow a plane at all: refused, naming the reach.
         let one = config(1);
-        let e = place_board(&one, &Chain::new(&one.arm)).unwrap_err();
+        let e = place_board(&one, &Chain::new(&one.arm)).unwrap_err().to_string();
         assert!(e.contains("0.1300 m, 1 joints") && e.contains("ZJU"), "{e}");
     }
 

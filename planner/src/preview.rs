@@ -2,25 +2,30 @@
 //! running anything.
 
 use crate::trajectory::Trajectory;
+use crate::PlanError;
 use plotters::prelude::*;
 use std::path::Path;
 
-pub fn write(traj: &Trajectory, dir: &Path) -> Result<(), String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+pub fn write(traj: &Trajectory, dir: &Path) -> Result<(), PlanError> {
+    let file = |path: &Path| {
+        let path = path.to_path_buf();
+        move |e: Box<dyn std::error::Error + Send + Sync>| PlanError::File { path, source: e }
+    };
+    std::fs::create_dir_all(dir).map_err(|e| file(dir)(e.into()))?;
     let csv_path = dir.join("plan.csv");
-    let mut w = csv::Writer::from_path(&csv_path).map_err(|e| format!("{}: {e}", csv_path.display()))?;
-    w.write_record(["t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "tool_down"])
-        .map_err(|e| e.to_string())?;
-    for s in &traj.samples {
-        let p = s.position;
-        let v = s.velocity;
-        w.write_record(
-            [s.t, p.x, p.y, p.z, v.x, v.y, v.z, f64::from(u8::from(s.tool_down))].iter().map(|x| x.to_string()),
-        )
-        .map_err(|e| e.to_string())?;
-    }
-    w.flush().map_err(|e| e.to_string())?;
-    plot(traj, &dir.join("plan.svg")).map_err(|e| format!("plan.svg: {e}"))
+    let write_csv = || -> Result<(), csv::Error> {
+        let mut w = csv::Writer::from_path(&csv_path)?;
+        w.write_record(["t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "tool_down"])?;
+        for s in &traj.samples {
+            let (p, v) = (s.position, s.velocity);
+            let row = [s.t, p.x, p.y, p.z, v.x, v.y, v.z, f64::from(u8::from(s.tool_down))];
+            w.write_record(row.iter().map(|x| x.to_string()))?;
+        }
+        Ok(w.flush()?)
+    };
+    write_csv().map_err(|e| file(&csv_path)(e.into()))?;
+    let svg = dir.join("plan.svg");
+    plot(traj, &svg).map_err(|e| file(&svg)(e.to_string().into()))
 }
 
 fn plot(traj: &Trajectory, path: &Path) -> Result<(), Box<dyn std::error::Error>> {

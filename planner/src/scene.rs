@@ -51,7 +51,7 @@ pub fn check_scene(
     angles: &[Vec<f64>],
     config: &Config,
     chain: &Chain,
-) -> Result<SceneReport, String> {
+) -> Result<SceneReport, crate::PlanError> {
     let where_ = |k: usize| traj.point_name(k);
     let m = &config.mechanics;
     let hw = &config.hardware;
@@ -77,8 +77,9 @@ pub fn check_scene(
         chain.frames_into(q, &mut frames);
         let middles = link_middles(chain, &frames);
         let drag = motion.drag(m, chain, &frames, k as u64, &middles);
-        let t = tensions.solve_in(chain, &frames, &broken, &drag).map_err(|e| format!("{}: {e}", where_(k)))?;
-        let still = tensions.solve_in(chain, &frames, &broken, &[]).map_err(|e| format!("{}: {e}", where_(k)))?;
+        let statics = |source| crate::PlanError::Statics { at: where_(k), source };
+        let t = tensions.solve_in(chain, &frames, &broken, &drag).map_err(statics)?;
+        let still = tensions.solve_in(chain, &frames, &broken, &[]).map_err(statics)?;
         let (cable, peak) = t.max();
         let current = hw.pull_current_a(peak);
         if peak > m.max_tension_n || current > hw.drive_current_limit_a {
@@ -100,7 +101,8 @@ pub fn check_scene(
                     cable + 1,
                     hw.drive_current_limit_a
                 )
-            });
+            }
+            .into());
         }
         let drag_share = t.tension.iter().zip(&still.tension).map(|(a, b)| a - b).fold(0.0, f64::max);
         report.peak_drag_tension_n = report.peak_drag_tension_n.max(drag_share);
@@ -128,7 +130,8 @@ pub fn check_scene(
             report.peak_pull_current_a = current;
         }
         if k % stability_stride == 0 || k + 1 == traj.samples.len() {
-            let s = stability(&mut tensions, chain, m, q, &mut scratch).map_err(|e| format!("{}: {e}", where_(k)))?;
+            let s = stability(&mut tensions, chain, m, q, &mut scratch)
+                .map_err(|source| crate::PlanError::Statics { at: where_(k), source })?;
             if stiffest.as_ref().is_none_or(|(_, worst)| s.critical_stiffness_n > worst.critical_stiffness_n) {
                 stiffest = Some((k, s));
             }
@@ -153,7 +156,7 @@ pub fn check_scene(
                 s.critical_stiffness_n,
                 (BUCKLING_MARGIN * s.critical_stiffness_n).ceil(),
                 m.min_tension_n
-            ));
+            ).into());
         }
         report.least_buckling_margin = margin;
     }
@@ -164,7 +167,7 @@ pub fn check_scene(
 /// plates and middles with `container.clearance_m` of tube radius; the end-effector with
 /// the gripper's 2 cm), or the wall it would touch. Only what is below the rim counts,
 /// and the wall the base is mounted on is not an obstacle.
-fn wall_clearance(config: &Config, chain: &Chain, frames: &cdhrm_kinematics::Frames) -> Result<f64, String> {
+fn wall_clearance(config: &Config, chain: &Chain, frames: &cdhrm_kinematics::Frames) -> Result<f64, crate::PlanError> {
     const GRIPPER_RADIUS_M: f64 = 0.02;
     let c = &config.container;
     let n = chain.joints();
@@ -186,7 +189,7 @@ fn wall_clearance(config: &Config, chain: &Chain, frames: &cdhrm_kinematics::Fra
         ] {
             let clearance = gap - radius;
             if clearance < 0.0 {
-                return Err(format!("{wall} ({:.1} mm short)", -clearance * 1e3));
+                return Err(format!("{wall} ({:.1} mm short)", -clearance * 1e3).into());
             }
             least = least.min(clearance);
         }
@@ -200,7 +203,7 @@ mod tests {
     use crate::trajectory::{check, time_scale, Segment};
 
     /// A straight stroke across the arm's reach at the planner's speed, checked.
-    fn stroke(config: &Config) -> Result<SceneReport, String> {
+    fn stroke(config: &Config) -> Result<SceneReport, crate::PlanError> {
         let chain = Chain::new(&config.arm);
         let tip = chain.forward(&vec![0.0; chain.angle_count()]).position;
         let from = tip - Vector3::new(0.1 * tip.x, 0.0, 0.0);
@@ -218,7 +221,7 @@ mod tests {
 
     #[test]
     fn an_arm_that_buckles_under_its_cables_is_refused_naming_the_stiffness_it_needs() {
-        let e = stroke(&arm(24)).unwrap_err();
+        let e = stroke(&arm(24)).unwrap_err().to_string();
         assert!(e.contains("would buckle") && e.contains("mechanics.cable_axial_stiffness_n = 40000 N"), "{e}");
         let needed: f64 = e.split("EA >= ").nth(1).and_then(|r| r.split(' ').next()).unwrap().parse().unwrap();
         let mut stiffer = arm(24);

@@ -99,22 +99,22 @@ pub fn check_offline(
     ExitCode::SUCCESS
 }
 
-pub fn parse_point(field: &str, text: &str) -> Result<Vector3<f64>, String> {
+pub fn parse_point(field: &str, text: &str) -> Result<Vector3<f64>, crate::PlanError> {
     let v: Vec<f64> = text
         .split(',')
         .enumerate()
         .map(|(i, s)| s.trim().parse::<f64>().map_err(|_| format!("{field}[{i}] = '{}' is not a number", s.trim())))
         .collect::<Result<_, _>>()?;
     if v.len() != 3 {
-        return Err(format!("{field} has {} values, expected 3", v.len()));
+        return Err(format!("{field} has {} values, expected 3", v.len()).into());
     }
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(format!("{field}[{i}] = {} is not finite", v[i]));
+        return Err(format!("{field}[{i}] = {} is not finite", v[i]).into());
     }
     Ok(Vector3::new(v[0], v[1], v[2]))
 }
 
-fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Segment>, String> {
+fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Segment>, crate::PlanError> {
     match task {
         Task::Write { .. } => board_segments(&config.board, start),
         Task::Line { to } => Ok(vec![Segment::line(start, parse_point("--to", to)?, true)]),
@@ -122,7 +122,9 @@ fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Seg
             arc_segments(start, parse_point("--center", center)?, *radius, *start_deg, *sweep_deg)
         }
         Task::Waypoints { file } => waypoint_segments(file, start),
-        Task::Grasp if !config.gripper.present => Err("grasp: gripper.present = false, the arm has no gripper".into()),
+        Task::Grasp if !config.gripper.present => {
+            Err(String::from("grasp: gripper.present = false, the arm has no gripper").into())
+        }
         Task::Grasp => Ok(grasp_segments(&config.gripper, start)),
     }
 }
@@ -136,7 +138,7 @@ struct Checked {
 }
 
 /// Time-scale `segs` and run every check on the result.
-fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, String> {
+fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, crate::PlanError> {
     let traj = time_scale(segs, &config.planner, config.clock.period_s());
     let report = check(&traj, &config.planner, chain)?;
     let scene = crate::scene::check_scene(&traj, &report.angles, config, chain)?;
@@ -149,7 +151,7 @@ fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, 
 /// again with its first move bowed out of its plane (see [`bowed_approach`]); the
 /// first refusal is the one reported if none passes.
 pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Trajectory, ExitCode> {
-    let refuse = |e: String| {
+    let refuse = |e: crate::PlanError| {
         error!("refused: {e}");
         ExitCode::from(Exit::Refused)
     };

@@ -178,10 +178,10 @@ pub fn time_scale(segments: &[Segment], limits: &PlannerConfig, dt: f64) -> Traj
 /// Strokes of the board text as 3-D segments, starting from `start`: pen-up moves at
 /// `pen_lift_m` in front of the board, strokes on it. Text runs along −y so that it
 /// reads left to right seen from the arm's base; letters stand along +z.
-pub fn board_segments(board: &BoardConfig, start: Vector3<f64>) -> Result<Vec<Segment>, String> {
+pub fn board_segments(board: &BoardConfig, start: Vector3<f64>) -> Result<Vec<Segment>, crate::PlanError> {
     let strokes = font::text_strokes(&board.text)?;
     if strokes.is_empty() {
-        return Err(format!("board.text = {:?}: nothing to write", board.text));
+        return Err(format!("board.text = {:?}: nothing to write", board.text).into());
     }
     let scale = board.letter_height_m / font::HEIGHT;
     let half_width = font::text_width(&board.text) * scale / 2.0;
@@ -220,13 +220,13 @@ pub fn arc_segments(
     radius: f64,
     start_deg: f64,
     sweep_deg: f64,
-) -> Result<Vec<Segment>, String> {
+) -> Result<Vec<Segment>, crate::PlanError> {
     if !(radius.is_finite() && radius > 0.0) {
-        return Err(format!("--radius = {radius}: must be finite and > 0"));
+        return Err(format!("--radius = {radius}: must be finite and > 0").into());
     }
     for (field, v) in [("--start-deg", start_deg), ("--sweep-deg", sweep_deg)] {
         if !v.is_finite() {
-            return Err(format!("{field} = {v} is not finite"));
+            return Err(format!("{field} = {v} is not finite").into());
         }
     }
     let arc = Shape::Arc {
@@ -310,7 +310,7 @@ pub fn bowed_approach(segments: &[Segment], bow_m: f64) -> Option<Vec<Segment>> 
 /// Waypoints from a CSV (header `x,y,z[,tool_down][,t]`) or TOML (`[[waypoint]]` with the
 /// same keys) file, as lines from `start` through every point. With `t` (seconds from
 /// the first waypoint) the durations are the file's and the check may refuse them.
-pub fn waypoint_segments(path: &Path, start: Vector3<f64>) -> Result<Vec<Segment>, String> {
+pub fn waypoint_segments(path: &Path, start: Vector3<f64>) -> Result<Vec<Segment>, crate::PlanError> {
     let name = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {name}: {e}"))?;
     let rows: Vec<Waypoint> = if path.extension().is_some_and(|e| e == "toml") {
@@ -329,7 +329,7 @@ pub fn waypoint_segments(path: &Path, start: Vector3<f64>) -> Result<Vec<Segment
         rows
     };
     if rows.is_empty() {
-        return Err(format!("{name}: no waypoints"));
+        return Err(format!("{name}: no waypoints").into());
     }
     let mut segments = Vec::new();
     let mut at = start;
@@ -338,14 +338,16 @@ pub fn waypoint_segments(path: &Path, start: Vector3<f64>) -> Result<Vec<Segment
         let row = i + 1;
         for (field, v) in [("x", w.x), ("y", w.y), ("z", w.z)] {
             if !v.is_finite() {
-                return Err(format!("{name} row {row}: {field} = {v} is not finite"));
+                return Err(format!("{name} row {row}: {field} = {v} is not finite").into());
             }
         }
         let p = Vector3::new(w.x, w.y, w.z);
         let mut seg = Segment::line(at, p, w.tool_down.unwrap_or(false));
         if let Some(t) = w.t {
             if !t.is_finite() || last_t.is_some_and(|l| t <= l) || (last_t.is_none() && t < 0.0) {
-                return Err(format!("{name} row {row}: t = {t} must be finite and after the previous waypoint's"));
+                return Err(
+                    format!("{name} row {row}: t = {t} must be finite and after the previous waypoint's").into()
+                );
             }
             if let Some(l) = last_t {
                 seg.duration_s = Some(t - l);
@@ -422,12 +424,12 @@ fn format_distance(metres: f64) -> String {
 /// within speed and acceleration limits (sampled, with 2% for the discretisation), and
 /// reachable (IK along the path, warm-started as the solver process will). A refusal
 /// names the first bad point.
-pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result<CheckReport, String> {
+pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result<CheckReport, crate::PlanError> {
     let s = &traj.samples;
     let where_ = |k: usize| traj.point_name(k);
     for (k, sample) in s.iter().enumerate() {
         if !sample.position.iter().chain(sample.velocity.iter()).all(|v| v.is_finite()) {
-            return Err(format!("{} is not finite", where_(k)));
+            return Err(format!("{} is not finite", where_(k)).into());
         }
     }
     let (mut peak_v, mut peak_a) = (0.0_f64, 0.0_f64);
@@ -439,14 +441,16 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
                 "{} moves at {v:.4} m/s, above planner.max_speed_m_s = {}",
                 where_(k),
                 limits.max_speed_m_s
-            ));
+            )
+            .into());
         }
         if a > limits.max_accel_m_s2 * 1.02 {
             return Err(format!(
                 "{} accelerates at {a:.4} m/s², above planner.max_accel_m_s2 = {}",
                 where_(k),
                 limits.max_accel_m_s2
-            ));
+            )
+            .into());
         }
         peak_v = peak_v.max(v);
         peak_a = peak_a.max(a);
@@ -460,7 +464,7 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
         // Warm-started as the solver process will, with the same cold fallback.
         let solution = solver
             .solve_or_restart(&IkTarget::position(sample.position), &q)
-            .map_err(|e| format!("{}: {e}", where_(k)))?;
+            .map_err(|source| crate::PlanError::Ik { at: where_(k), source })?;
         if !solution.reachable {
             return Err(format!(
                 "{} is unreachable: the nearest reachable point found is {} away (the straight arm reaches {:.4} m; {} joints within their limits)",
@@ -468,7 +472,7 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
                 format_distance(solution.position_error_m),
                 chain.straight_length(),
                 chain.joints()
-            ));
+            ).into());
         }
         restarts += usize::from(solution.restarted);
         worst = worst.max(solution.position_error_m);
@@ -508,7 +512,7 @@ pub fn check_cable_motion(
     angles: &[Vec<f64>],
     chain: &Chain,
     max_speed_m_s: f64,
-) -> Result<CableMotion, String> {
+) -> Result<CableMotion, crate::PlanError> {
     let mut frames = cdhrm_kinematics::Frames::default();
     let cables = chain.cable_count();
     let mut history: Vec<Vec<f64>> = Vec::with_capacity(3);
@@ -532,7 +536,7 @@ pub fn check_cable_motion(
                         r + 1,
                         speed * 1e3,
                         max_speed_m_s * 1e3
-                    ));
+                    ).into());
                 }
                 if speed > motion.peak_speed_m_s {
                     (motion.fastest_cable, motion.peak_speed_m_s) = (r + 1, speed);
@@ -602,20 +606,20 @@ mod tests {
         let fast = dir.join("fast.csv");
         std::fs::write(&fast, "x,y,z,t\n0.6,0,0,0\n0.6,0.1,0,0.2\n").unwrap();
         let traj = time_scale(&waypoint_segments(&fast, start).unwrap(), &limits(), 1e-3);
-        let e = check(&traj, &limits(), &chain).unwrap_err();
+        let e = check(&traj, &limits(), &chain).unwrap_err().to_string();
         assert!(e.contains("above planner.max_") && e.contains("point 301"), "{e}");
         let far = dir.join("far.toml");
         std::fs::write(&far, "[[waypoint]]\nx = 0.6\ny = 0.0\nz = 0.0\n[[waypoint]]\nx = 0.3\ny = 0.0\nz = 0.0\n")
             .unwrap();
         let traj = time_scale(&waypoint_segments(&far, start).unwrap(), &limits(), 1e-3);
-        let e = check(&traj, &limits(), &chain).unwrap_err();
+        let e = check(&traj, &limits(), &chain).unwrap_err().to_string();
         assert!(e.contains("unreachable"), "{e}");
         let bad = dir.join("bad.csv");
         std::fs::write(&bad, "x,y,z\n0.6,0,0\n0.6,abc,0\n").unwrap();
-        let e = waypoint_segments(&bad, start).unwrap_err();
+        let e = waypoint_segments(&bad, start).unwrap_err().to_string();
         assert!(e.contains("row 2"), "{e}");
         std::fs::write(&bad, "x,y,z\n0.6,NaN,0\n").unwrap();
-        let e = waypoint_segments(&bad, start).unwrap_err();
+        let e = waypoint_segments(&bad, start).unwrap_err().to_string();
         assert!(e.contains("row 1: y = NaN is not finite"), "{e}");
     }
 
@@ -636,7 +640,7 @@ mod tests {
             let report = check(&traj, &limits(), &chain)?;
             check_cable_motion(&traj, &report.angles, &chain, rate)
         };
-        let e = passes(&segs).unwrap_err();
+        let e = passes(&segs).unwrap_err().to_string();
         assert!(e.contains("the joint path jumps"), "{e}");
         let bowed = bowed_approach(&segs, APPROACH_BOWS_M[0]).unwrap();
         assert_eq!(bowed.len(), segs.len() + 1);

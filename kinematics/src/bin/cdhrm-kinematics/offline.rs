@@ -192,7 +192,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, String> {
             if samples == 0 {
                 return Err("--samples = 0: must be at least 1".into());
             }
-            let summary = workspace::write(&chain, samples, seed, &out)?;
+            let summary = workspace::write(&chain, samples, seed, &out).map_err(|e| e.to_string())?;
             print_json(&serde_json::to_value(summary).expect("summary serialises"));
         }
     }
