@@ -321,6 +321,11 @@ impl<W: Write> Writer<W> {
     pub fn flush(&mut self) -> std::io::Result<()> {
         self.out.flush()
     }
+
+    /// The underlying writer (flush first).
+    pub fn into_inner(self) -> W {
+        self.out
+    }
 }
 
 /// A log read back.

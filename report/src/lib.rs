@@ -103,27 +103,36 @@ struct Tick {
 
 /// Counts match the arm and every value is finite.
 fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
-    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    // Finite and of a size a real sample can have (metres, m/s, newtons, amperes, volts
+    // all well below it): a finite 1e200 from a faulty publisher squared to infinity in
+    // an RMSE, and an arbitrary-bytes test found the report's peak speed infinite.
+    let sane = |v: &[f64]| v.iter().all(|x| x.is_finite() && x.abs() <= PLAUSIBLE);
     match r {
-        Record::Feedback { displacement, .. } => displacement.len() == cables && finite(displacement),
-        Record::Truth { displacement, arm_side, angles: a, tension, .. } => {
+        Record::Feedback { displacement, .. } => displacement.len() == cables && sane(displacement),
+        Record::Truth { displacement, arm_side, angles: a, tension, current, position, .. } => {
             displacement.len() == cables
                 && arm_side.len() == cables
                 && tension.len() == cables
+                && current.len() == cables
                 && a.len() == angles
-                && finite(displacement)
-                && finite(a)
+                && [displacement, arm_side, tension, current, a].iter().all(|v| sane(v))
+                && sane(position)
         }
-        Record::Command { volts, .. } => volts.len() == cables && finite(volts),
-        Record::Status { desired, measured, .. } => desired.len() == cables && measured.len() == cables,
-        Record::Task { position, velocity, .. } => finite(position) && finite(velocity),
+        Record::Command { volts, .. } => volts.len() == cables && sane(volts),
+        Record::Status { desired, measured, command, .. } => {
+            desired.len() == cables && measured.len() == cables && sane(desired) && sane(measured) && sane(command)
+        }
+        Record::Task { position, velocity, .. } => sane(position) && sane(velocity),
         Record::Cable { displacement, angles: a, .. } => {
-            displacement.len() == cables && a.len() == angles && finite(displacement)
+            displacement.len() == cables && a.len() == angles && sane(displacement) && sane(a)
         }
-        Record::Pose { position, .. } => finite(position),
+        Record::Pose { position, .. } => sane(position),
         Record::Health { .. } => true,
     }
 }
+
+/// Beyond this no value of a sample is physical (SI units).
+const PLAUSIBLE: f64 = 1e6;
 
 fn rms(values: impl Iterator<Item = f64>) -> f64 {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
@@ -1004,5 +1013,38 @@ mod tests {
         let e = analyse(&only_feedback, &Config::default()).err().expect("no task: no report");
         assert!(matches!(e, ReportError::NoTask), "{e}");
         assert!(e.to_string().contains("no task setpoints"), "{e}");
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+        /// Arbitrary samples in the log (what a faulty process could have published):
+        /// the report never panics, counts what it drops, and its figures are finite.
+        #[test]
+        fn arbitrary_samples_are_counted_not_reported(
+            seeds in proptest::collection::vec(proptest::collection::vec(proptest::prelude::any::<u8>(), 16384), 1..12)
+        ) {
+            use cdhrm_shared::{ActuatorCommand, CableSetpoint, PlainData, PoseEstimate, SensorFeedback, ServoStatus, SimTruth, TaskSetpoint};
+            let mut records = run().records;
+            for b in &seeds {
+                let of = |n: usize| &b[..n];
+                records.push(Record::from(&SensorFeedback::from_bytes(of(std::mem::size_of::<SensorFeedback>())).unwrap()));
+                records.push(Record::from(&SimTruth::from_bytes(of(std::mem::size_of::<SimTruth>())).unwrap()));
+                records.push(Record::from(&ActuatorCommand::from_bytes(of(std::mem::size_of::<ActuatorCommand>())).unwrap()));
+                records.push(Record::from(&ServoStatus::from_bytes(of(std::mem::size_of::<ServoStatus>())).unwrap()));
+                records.push(Record::from(&TaskSetpoint::from_bytes(of(std::mem::size_of::<TaskSetpoint>())).unwrap()));
+                records.push(Record::from(&CableSetpoint::from_bytes(of(std::mem::size_of::<CableSetpoint>())).unwrap()));
+                records.push(Record::from(&PoseEstimate::from_bytes(of(std::mem::size_of::<PoseEstimate>())).unwrap()));
+            }
+            let s = analyse(&log(records), &Config::default()).unwrap().summary;
+            proptest::prop_assert!(s.malformed_records >= 1);
+            for (name, v) in [
+                ("max_cable_rmse_m", s.max_cable_rmse_m),
+                ("ee_error_truth_rms_m", s.ee_error_truth_rms_m),
+                ("peak_ee_speed_m_s", s.peak_ee_speed_m_s),
+                ("peak_motor_current_a", s.peak_motor_current_a),
+            ] {
+                proptest::prop_assert!(v.is_finite(), "{} = {}", name, v);
+            }
+        }
     }
 }

@@ -1,0 +1,58 @@
+//! Any byte pattern of any payload is logged and read back without a panic: the log's
+//! framing does not depend on the values being sane.
+
+use cdhrm_recorder::log::{parse, Header, Record, Writer};
+use cdhrm_shared::{
+    ActuatorCommand, CableSetpoint, Config, Health, PlainData, PoseEstimate, SensorFeedback, ServoStatus, SimTruth,
+    TaskSetpoint,
+};
+use proptest::prelude::*;
+
+fn bytes(len: usize) -> impl Strategy<Value = Vec<u8>> {
+    proptest::collection::vec(any::<u8>(), len)
+}
+
+fn records(b: &[Vec<u8>]) -> Vec<Record> {
+    vec![
+        Record::from(&SensorFeedback::from_bytes(&b[0]).unwrap()),
+        Record::from(&SimTruth::from_bytes(&b[1]).unwrap()),
+        Record::from(&ActuatorCommand::from_bytes(&b[2]).unwrap()),
+        Record::from(&ServoStatus::from_bytes(&b[3]).unwrap()),
+        Record::from(&TaskSetpoint::from_bytes(&b[4]).unwrap()),
+        Record::from(&CableSetpoint::from_bytes(&b[5]).unwrap()),
+        Record::from(&PoseEstimate::from_bytes(&b[6]).unwrap()),
+        Record::from(&Health::from_bytes(&b[7]).unwrap()),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn every_payload_is_logged_and_read_back(
+        b in (
+            bytes(std::mem::size_of::<SensorFeedback>()), bytes(std::mem::size_of::<SimTruth>()),
+            bytes(std::mem::size_of::<ActuatorCommand>()), bytes(std::mem::size_of::<ServoStatus>()),
+            bytes(std::mem::size_of::<TaskSetpoint>()), bytes(std::mem::size_of::<CableSetpoint>()),
+            bytes(std::mem::size_of::<PoseEstimate>()), bytes(std::mem::size_of::<Health>()),
+        )
+    ) {
+        let b = [b.0, b.1, b.2, b.3, b.4, b.5, b.6, b.7];
+        let header = Header {
+            software_version: "test".into(),
+            format_version: 2,
+            domain: "d".into(),
+            lockstep: true,
+            started_unix_s: 0.0,
+            config_toml: Config::default().to_toml_string(),
+        };
+        let mut w = Writer::new(Vec::new(), &header).unwrap();
+        let written = records(&b);
+        for r in &written {
+            w.record(r).unwrap();
+        }
+        w.flush().unwrap();
+        let log = parse(&w.into_inner()).unwrap();
+        prop_assert!(log.torn.is_none());
+        prop_assert_eq!(log.records.len(), written.len());
+    }
+}
