@@ -8,16 +8,15 @@
 use crate::log::{Header, Record, Writer};
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{Error, Inbox, NeighbourWatch};
+use cdhrm_shared::transport::{Error, Inbox};
 use cdhrm_shared::{
-    ActuatorCommand, CableSetpoint, Health, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, ServoStatus,
-    SimTruth, TaskSetpoint,
+    ActuatorCommand, CableSetpoint, Health, PoseEstimate, SensorFeedback, ServoStatus, SimTruth, TaskSetpoint,
 };
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 use std::time::{Duration, Instant};
-use tracing::{info, warn};
+use tracing::info;
 
 /// A SIGKILLed recorder loses what it had not flushed; its restarted successor gets the
 /// last HISTORY samples of every topic replayed, which must cover this plus its restart.
@@ -39,7 +38,6 @@ struct Inboxes {
 pub struct RecorderProcess {
     inboxes: Inboxes,
     writer: Writer<BufWriter<File>>,
-    neighbours: NeighbourWatch,
     last_flush: Instant,
 }
 
@@ -72,10 +70,8 @@ impl RecorderProcess {
             config_toml: rt.config.to_toml_string(),
         };
         let writer = Writer::new(BufWriter::with_capacity(1 << 20, file), &header)?;
-        let watched =
-            [ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner].map(|k| k.name());
         info!(out = %out.display(), "recorder ready");
-        Ok(Self { inboxes, writer, neighbours: NeighbourWatch::new(domain, &watched), last_flush: Instant::now() })
+        Ok(Self { inboxes, writer, last_flush: Instant::now() })
     }
 
     /// Write every queued sample of every topic; how many.
@@ -107,7 +103,7 @@ where
 }
 
 impl Process for RecorderProcess {
-    fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
+    fn step(&mut self, _rt: &mut Runtime) -> Result<Flow, Error> {
         self.inboxes.feedback.wait(FLUSH_EVERY)?;
         let written = self.drain()?;
         // Flush what a wake-up brought (a SIGKILL then loses at most the samples still
@@ -116,12 +112,6 @@ impl Process for RecorderProcess {
         if written > 0 || self.last_flush.elapsed() >= FLUSH_EVERY {
             self.writer.flush()?;
             self.last_flush = Instant::now();
-        }
-        for dead in self.neighbours.newly_dead() {
-            // The log then shows where that process's samples end, and why.
-            warn!("{dead} is dead (its node is gone)");
-            rt.health.sample.set_fault(cdhrm_shared::Fault::NeighbourDead);
-            rt.health.publish(ProcessState::Degraded, 0)?;
         }
         Ok(Flow::Continue)
     }

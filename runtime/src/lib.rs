@@ -1,7 +1,8 @@
 //! The runtime every cdhrm process runs in. It owns what each process used to write for
 //! itself: start-up (log, config, real-time scheduling, the node in the run's domain),
 //! how the process waits for its next sample ([`Pacing`], chosen once from the run's
-//! options), the Health reports' cadence, the stop signals, and the orderly stop. A
+//! options), the Health reports' cadence, its neighbours' deaths, the stop signals (and
+//! the launcher's death), and the orderly stop. A
 //! process is a [`Process`]: built once, stepped until the run stops, stopped.
 //!
 //! ```text
@@ -19,7 +20,7 @@ pub use start::{
     apply_realtime, init_logging, stop_with_supervisor, HealthReporter, RunArgs, HEALTH_EVERY_TICKS, SUPERVISOR_PID_ENV,
 };
 
-use cdhrm_shared::transport::{ipc, keep_running, node, Error, Node};
+use cdhrm_shared::transport::{ipc, keep_running, node, Error, NeighbourWatch, Node};
 use cdhrm_shared::{Config, Exit, ProcessKind, ProcessState};
 use std::process::ExitCode;
 
@@ -71,6 +72,38 @@ pub struct Runtime {
     pub config: Config,
     pub pacing: Pacing,
     pub health: HealthReporter,
+    /// The neighbours whose death this process reports (see [`Runtime::report_dead_neighbours`]).
+    neighbours: NeighbourWatch,
+}
+
+/// Whose death each process reports, besides the launcher's waitpid: the solver its
+/// planner and servo, the recorder every process it records. The servo and hal-sim
+/// tell each other's death by their own means (stale feedback and a node check; the
+/// DAQ watchdog), the planner by its clock's silence.
+fn neighbours_of(kind: ProcessKind) -> Vec<&'static str> {
+    let kinds: &[ProcessKind] = match kind {
+        ProcessKind::Kinematics => &[ProcessKind::Planner, ProcessKind::Servo],
+        ProcessKind::Recorder => {
+            &[ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner]
+        }
+        _ => &[],
+    };
+    kinds.iter().map(|k| k.name()).collect()
+}
+
+impl Runtime {
+    /// Say a neighbour's death (its iceoryx2 node gone; surveyed at most every 250 ms):
+    /// logged, the `NeighbourDead` fault set and Health Degraded at `tick`. Nothing stops
+    /// here: the launcher's restart policy acts, and the log shows where that process's
+    /// samples end, and why.
+    pub fn report_dead_neighbours(&mut self, tick: u64) -> Result<(), Error> {
+        for dead in self.neighbours.newly_dead() {
+            tracing::warn!("{dead} is dead (its node is gone)");
+            self.health.sample.set_fault(cdhrm_shared::Fault::NeighbourDead);
+            self.health.publish(ProcessState::Degraded, tick)?;
+        }
+        Ok(())
+    }
 }
 
 /// SCHED_FIFO priority and CPU a process asks for (real-time mode).
@@ -131,13 +164,15 @@ fn serve<P: Process, E: Into<Startup>>(
     let node = node(&args.domain, kind.name())?;
     let health = HealthReporter::new(&node, &args.domain, kind)?;
     let pacing = Pacing::of(args);
-    let mut rt = Runtime { kind, domain: args.domain.clone(), node, config, pacing, health };
+    let neighbours = NeighbourWatch::new(&args.domain, &neighbours_of(kind));
+    let mut rt = Runtime { kind, domain: args.domain.clone(), node, config, pacing, health, neighbours };
     let mut process = build(&mut rt).map_err(Into::into)?;
     rt.health.publish(ProcessState::Ready, 0)?;
     while keep_running(&rt.node) {
         if process.step(&mut rt)? == Flow::Finish {
             break;
         }
+        rt.report_dead_neighbours(process.tick())?;
     }
     rt.health.publish(ProcessState::Stopping, process.tick())?;
     process.stop(&mut rt)?;

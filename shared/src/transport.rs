@@ -415,27 +415,35 @@ pub fn survey_domain(domain: &str, clean: bool) -> Result<DomainSurvey, Error> {
 
 /// Whether the node of `process` in `domain` is alive (false when dead or gone).
 pub fn process_alive(domain: &str, process: &str) -> bool {
+    process_pid(domain, process).is_some()
+}
+
+/// The process id of the live node of `process` in `domain`, if there is one.
+pub fn process_pid(domain: &str, process: &str) -> Option<i32> {
     use iceoryx2::node::{NodeState, NodeView};
     let name = format!("{domain}/{process}");
-    let mut alive = false;
+    let mut pid = None;
     let _ = Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
         if let NodeState::Alive(view) = state {
-            if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
-                alive = true;
+            if let Some(d) = view.details().as_ref().filter(|d| d.name().as_str() == name) {
+                pid = Some(d.process_id().value());
                 return CallbackProgression::Stop;
             }
         }
         CallbackProgression::Continue
     });
-    alive
+    pid
 }
 
 /// Watches neighbour processes' nodes in a domain and tells when one dies (iceoryx2 node
 /// liveness, not silence). A neighbour counts once it has been seen alive; a restarted
-/// one is watched again.
+/// one is watched again. A death and restart between two surveys shows as another
+/// process id under the same name: a death too (a restart takes tens of ms, the survey
+/// comes every 250 ms).
 pub struct NeighbourWatch {
     domain: String,
-    neighbours: Vec<(&'static str, bool)>,
+    /// Each neighbour with the pid it was last seen alive with.
+    neighbours: Vec<(&'static str, Option<i32>)>,
     last_check: Option<std::time::Instant>,
 }
 
@@ -446,7 +454,7 @@ impl NeighbourWatch {
     pub fn new(domain: &str, neighbours: &[&'static str]) -> Self {
         Self {
             domain: domain.to_string(),
-            neighbours: neighbours.iter().map(|n| (*n, false)).collect(),
+            neighbours: neighbours.iter().map(|n| (*n, None)).collect(),
             last_check: None,
         }
     }
@@ -458,12 +466,12 @@ impl NeighbourWatch {
         }
         self.last_check = Some(std::time::Instant::now());
         let mut dead = Vec::new();
-        for (name, seen_alive) in &mut self.neighbours {
-            let alive = process_alive(&self.domain, name);
-            if *seen_alive && !alive {
+        for (name, seen) in &mut self.neighbours {
+            let now = process_pid(&self.domain, name);
+            if seen.is_some() && now != *seen {
                 dead.push(*name);
             }
-            *seen_alive = alive;
+            *seen = now;
         }
         dead
     }

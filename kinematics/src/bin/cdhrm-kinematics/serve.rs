@@ -12,14 +12,13 @@ use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, Stretc
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{Error, Inbox, NeighbourWatch, Outbox};
+use cdhrm_shared::transport::{Error, Inbox, Outbox};
 use cdhrm_shared::{
-    CableSetpoint, Config, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint, MAX_ANGLES,
-    MAX_CABLES,
+    CableSetpoint, Config, PoseEstimate, ProcessState, SensorFeedback, TaskSetpoint, MAX_ANGLES, MAX_CABLES,
 };
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 /// A pose estimate of every tick that is a multiple of this (100 Hz at 1 kHz): enough to
 /// watch the arm and to start the planner from, while an estimate every tick (a
@@ -44,7 +43,6 @@ pub struct KinematicsProcess {
     feedback_in: Inbox<SensorFeedback>,
     cable_out: Outbox<CableSetpoint>,
     pose_out: Outbox<PoseEstimate>,
-    neighbours: NeighbourWatch,
     chain: Chain,
     dt: f64,
     planning_load: u32,
@@ -76,7 +74,6 @@ impl KinematicsProcess {
             feedback_in: Inbox::sparse(node, domain, Topic::SensorFeedback)?,
             cable_out: Outbox::new(node, domain, Topic::CableSetpoint)?,
             pose_out: Outbox::new(node, domain, Topic::PoseEstimate)?,
-            neighbours: NeighbourWatch::new(domain, &[ProcessKind::Planner.name(), ProcessKind::Servo.name()]),
             dt: config.clock.period_s(),
             planning_load,
             solver: IkSolver::streaming(chain.clone(), config.clock.period_s()),
@@ -206,13 +203,6 @@ impl Process for KinematicsProcess {
         self.task_in.wait(FEEDBACK_POLL)?;
         self.estimate_poses()?;
         self.convert_tasks(rt)?;
-        for dead in self.neighbours.newly_dead() {
-            // Nothing to stop here (the servo holds without setpoints); say it, and let
-            // the launcher's restart policy act.
-            error!("{dead} is dead (its node is gone)");
-            rt.health.sample.set_fault(cdhrm_shared::Fault::NeighbourDead);
-            rt.health.publish(ProcessState::Degraded, self.last_tick)?;
-        }
         if self.last_tick / HEALTH_EVERY != self.health_period {
             self.health_period = self.last_tick / HEALTH_EVERY;
             rt.health.publish(ProcessState::Running, self.last_tick)?;
