@@ -2,8 +2,8 @@
 //! itself: start-up (log, config, real-time scheduling, the node in the run's domain),
 //! how the process waits for its next sample ([`Pacing`], chosen once from the run's
 //! options), the Health reports' cadence, its neighbours' deaths, the stop signals (and
-//! the launcher's death), and the orderly stop. A
-//! process is a [`Process`]: built once, stepped until the run stops, stopped.
+//! the launcher's death), and the orderly stop. A process is a [`Process`]: built once,
+//! stepped until the run stops, stopped.
 //!
 //! ```text
 //! run(kind, args) ── init log, load config (exit 2), SCHED_FIFO/pin where asked
