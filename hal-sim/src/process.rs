@@ -12,7 +12,7 @@ use crate::daq::{ArmNews, Daq, ScheduledFault};
 use cdhrm_runtime::{Flow, Pacing, Process, Runtime, TickClock};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox};
+use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox, Wakeup};
 use cdhrm_shared::{ActuatorCommand, Fault, ProcessKind, ProcessState, SensorFeedback, SimTruth};
 use std::ops::Range;
 use std::time::{Duration, Instant};
@@ -141,8 +141,11 @@ impl HalSimProcess {
     /// outputs itself), and the tick ends at its deadline either way, kept to the
     /// microsecond whatever the servo does. With the command, whether this process itself
     /// was descheduled past the tick (its overrun, not the servo's).
-    fn realtime_command(&mut self, rt: &mut Runtime) -> Result<(Option<(ActuatorCommand, u64)>, bool), Error> {
-        let Pacing::RealTime(wakeup) = rt.pacing else { unreachable!("real-time pacing") };
+    fn realtime_command(
+        &mut self,
+        rt: &mut Runtime,
+        wakeup: Wakeup,
+    ) -> Result<(Option<(ActuatorCommand, u64)>, bool), Error> {
         let mut found = None;
         loop {
             if let Some(cmd) = self.take_command(rt, self.tick)? {
@@ -199,9 +202,11 @@ impl Process for HalSimProcess {
         report_news(tick, &news);
         self.truth_out.send(&truth)?;
 
+        let (command, own_overrun) = match rt.pacing {
+            Pacing::Lockstep => (self.lockstep_command(rt, &fb)?, false),
+            Pacing::RealTime(wakeup) => self.realtime_command(rt, wakeup)?,
+        };
         let lockstep = rt.pacing.is_lockstep();
-        let (command, own_overrun) =
-            if lockstep { (self.lockstep_command(rt, &fb)?, false) } else { self.realtime_command(rt)? };
         let applied = self.daq.apply(command, sampled_ns, lockstep, own_overrun);
         if applied.rearmed {
             info!(tick, "DAQ watchdog re-armed by the servo");

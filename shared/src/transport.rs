@@ -461,7 +461,8 @@ impl NeighbourWatch {
 
     /// Neighbours that died since the last call (surveyed at most every 250 ms).
     pub fn newly_dead(&mut self) -> Vec<&'static str> {
-        if self.last_check.is_some_and(|t| t.elapsed() < NEIGHBOUR_CHECK_EVERY) {
+        // Nobody to watch (the servo, hal-sim): not even a clock read on their tick.
+        if self.neighbours.is_empty() || self.last_check.is_some_and(|t| t.elapsed() < NEIGHBOUR_CHECK_EVERY) {
             return Vec::new();
         }
         self.last_check = Some(std::time::Instant::now());

@@ -9,7 +9,7 @@
 
 use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
-use cdhrm_runtime::{Flow, Process, Runtime};
+use cdhrm_runtime::{Flow, Process, Runtime, HEALTH_EVERY_TICKS};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{Error, Inbox, Outbox};
@@ -35,8 +35,6 @@ const POSE_RESEND: Duration = Duration::from_millis(50);
 /// Measured angles within this of straight (0.1°, tens of encoder counts) start the stream cold, rad: as the planner's
 /// check does from the straight arm, so that both take the same joint path.
 const STRAIGHT_START_RAD: f64 = 2e-3;
-/// Health once per this many ticks of the clock, not on every wake-up in that tick.
-const HEALTH_EVERY: u64 = 100;
 
 pub struct KinematicsProcess {
     task_in: Inbox<TaskSetpoint>,
@@ -48,6 +46,8 @@ pub struct KinematicsProcess {
     planning_load: u32,
     solver: IkSolver,
     load_solver: IkSolver,
+    /// The straight arm: the planning load's cold seed.
+    cold_seed: Vec<f64>,
     converter: Converter,
     estimator: CableEstimator,
     pose_stretch: Option<StretchModel>,
@@ -78,6 +78,7 @@ impl KinematicsProcess {
             planning_load,
             solver: IkSolver::streaming(chain.clone(), config.clock.period_s()),
             load_solver: IkSolver::new(chain.clone()),
+            cold_seed: vec![0.0; chain.angle_count()],
             converter: Converter::new(&chain, config),
             estimator: CableEstimator::new(),
             pose_stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten(),
@@ -163,7 +164,7 @@ impl KinematicsProcess {
             let seed = self.converter.previous_angles.clone().or_else(|| self.measured_angles.clone());
             for _ in 0..self.planning_load {
                 let target = IkTarget { position: Vector3::from(task.position), direction: None };
-                std::hint::black_box(self.load_solver.solve(&target, &vec![0.0; self.chain.angle_count()]).ok());
+                std::hint::black_box(self.load_solver.solve(&target, &self.cold_seed).ok());
             }
             let sp = match self.converter.convert(&mut self.solver, &task, seed, received_ns) {
                 Ok(sp) => sp,
@@ -203,8 +204,9 @@ impl Process for KinematicsProcess {
         self.task_in.wait(FEEDBACK_POLL)?;
         self.estimate_poses()?;
         self.convert_tasks(rt)?;
-        if self.last_tick / HEALTH_EVERY != self.health_period {
-            self.health_period = self.last_tick / HEALTH_EVERY;
+        // Once per HEALTH_EVERY_TICKS ticks of the clock, not on every wake-up in that tick.
+        if self.last_tick / HEALTH_EVERY_TICKS != self.health_period {
+            self.health_period = self.last_tick / HEALTH_EVERY_TICKS;
             rt.health.publish(ProcessState::Running, self.last_tick)?;
         }
         Ok(Flow::Continue)
