@@ -25,7 +25,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::{Child, Command, ExitStatus};
 use std::time::Duration;
 
 /// Percentiles of one histogram, ns.
@@ -302,6 +302,19 @@ fn waypoints(config: &Config, seconds: f64) -> String {
 
 /// Run the pipeline in real time through the launcher and read its stamps back.
 pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32) -> Result<PipelineRun, String> {
+    let (mut launch, run_dir) = pipeline_command(bin_dir, work, case, planning_load)?;
+    let out = launch.output().map_err(|e| format!("cdhrm-launch: {e}"))?;
+    Ok(finish_pipeline(out.status, &String::from_utf8_lossy(&out.stderr), &run_dir, case)?.0)
+}
+
+/// The launcher command of one case's run (config and waypoint file written into
+/// `work`), and the run directory it will write.
+pub fn pipeline_command(
+    bin_dir: &Path,
+    work: &Path,
+    case: &Case,
+    planning_load: u32,
+) -> Result<(Command, PathBuf), String> {
     let config = case.config();
     let id = format!("{}{}", case.id(), if planning_load > 0 { "-loaded" } else { "" });
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
@@ -311,26 +324,35 @@ pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32
     std::fs::write(&waypoint_file, waypoints(&config, case.seconds)).map_err(|e| e.to_string())?;
     let run_dir = work.join(&id);
     let _ = std::fs::remove_dir_all(&run_dir);
-    let out = Command::new(bin_dir.join("cdhrm-launch"))
+    let mut launch = Command::new(bin_dir.join("cdhrm-launch"));
+    launch
         .args(["--bin-dir", &bin_dir.display().to_string(), "--runs-dir", &work.display().to_string(), "--run-id", &id])
         .args(["--domain", &format!("bench-{id}-{}", std::process::id())])
         .args(["--config", &config_file.display().to_string(), "--waypoints", &waypoint_file.display().to_string()])
-        .args(["--wakeup", case.wakeup, "--planning-load", &planning_load.to_string()])
-        .output()
-        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+        .args(["--wakeup", case.wakeup, "--planning-load", &planning_load.to_string()]);
+    Ok((launch, run_dir))
+}
+
+/// Read back what a finished launcher run wrote: its stage latencies from the log, its
+/// missed ticks and watchdog trips from the summary; with the log.
+pub fn finish_pipeline(
+    status: ExitStatus,
+    stderr: &str,
+    run_dir: &Path,
+    case: &Case,
+) -> Result<(PipelineRun, log::Log), String> {
     // 5: a watchdog trip ended the run; 7: the launcher replaced a stalled servo. Both
     // are what this run did (the trips are counted), so their stamps count too.
-    if !matches!(out.status.code().and_then(Exit::from_code), Some(Exit::Done | Exit::Faults | Exit::Recovered)) {
-        let err = String::from_utf8_lossy(&out.stderr);
-        return Err(format!("pipeline run {id} failed ({}): {}", out.status, err.lines().last().unwrap_or("")));
+    if !matches!(status.code().and_then(Exit::from_code), Some(Exit::Done | Exit::Faults | Exit::Recovered)) {
+        return Err(format!("pipeline run {} failed ({status}): {}", run_dir.display(), stderr.lines().last().unwrap_or("")));
     }
-    let log = log::read_run(&run_dir).map_err(|e| e.to_string())?;
+    let log = log::read_run(run_dir).map_err(|e| e.to_string())?;
     let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
-    let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
+    let summary = cdhrm_report::read_summary(run_dir).map_err(|e| e.to_string())?;
     run.missed_ticks = summary.missed_ticks;
     run.watchdog_trips = summary.watchdog_trips;
-    run.run_dir = run_dir;
-    Ok(run)
+    run.run_dir = run_dir.to_path_buf();
+    Ok((run, log))
 }
 
 /// Stage latencies from a run log's stamps.
@@ -391,7 +413,7 @@ pub fn analyse(log: &log::Log, period_ns: u64) -> PipelineRun {
 }
 
 /// This binary's path, to start its helper modes as child processes.
-fn me() -> PathBuf {
+pub(crate) fn me() -> PathBuf {
     std::env::current_exe().expect("own path")
 }
 
@@ -412,14 +434,14 @@ impl HelperOutput {
             .map_err(|e| format!("{}: {e}", path.display()))
     }
 
-    fn read(path: &Path) -> Result<Self, String> {
+    pub fn read(path: &Path) -> Result<Self, String> {
         let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
         serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))
     }
 }
 
 /// Real-time placement of the helpers: as the launcher places servo and hal-sim.
-fn rt_args() -> Vec<String> {
+pub(crate) fn rt_args() -> Vec<String> {
     vec!["--rt-priority".into(), "80".into(), "--cpu".into(), "1".into()]
 }
 
@@ -694,53 +716,6 @@ pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
         .draw()
         .map_err(|e| e.to_string())?;
     root.present().map_err(|e| e.to_string())
-}
-
-/// Soak: one long quiet pipeline run at 1 kHz, N = 5, event wake-up, with the bare timer
-/// over the same time.
-#[derive(Debug, Serialize)]
-pub struct Soak {
-    pub seconds: f64,
-    pub missed_ticks: u64,
-    pub watchdog_trips: u64,
-    pub timer_missed_periods: u64,
-    pub control_latency_ns: Percentiles,
-    pub servo_period_jitter_ns: Percentiles,
-    pub baseline_timer_jitter_ns: Percentiles,
-}
-
-pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
-    let case = Case { rate_hz: 1000, joints: 5, wakeup: "event", seconds };
-    let timer_file = work.join("soak-timer.json");
-    std::fs::create_dir_all(work).map_err(|e| e.to_string())?;
-    let status = Command::new(me())
-        .args([
-            "timer",
-            "--rate",
-            "1000",
-            "--seconds",
-            &seconds.to_string(),
-            "--out",
-            &timer_file.display().to_string(),
-        ])
-        .args(rt_args())
-        .status()
-        .map_err(|e| e.to_string())?;
-    if !status.success() {
-        return Err(format!("soak timer failed: {status}"));
-    }
-    let HelperOutput { samples_ns: timer, overruns: timer_missed } = HelperOutput::read(&timer_file)?;
-    let bin_dir = me().parent().expect("binary directory").to_path_buf();
-    let run = run_pipeline(&bin_dir, &work.join("soak"), &case, 0)?;
-    Ok(Soak {
-        seconds,
-        missed_ticks: run.missed_ticks,
-        watchdog_trips: run.watchdog_trips,
-        timer_missed_periods: timer_missed,
-        control_latency_ns: percentiles(&histogram_of(run.control.iter().copied())),
-        servo_period_jitter_ns: percentiles(&histogram_of(run.servo_period_jitter.iter().copied())),
-        baseline_timer_jitter_ns: percentiles(&histogram_of(timer.iter().copied())),
-    })
 }
 
 /// Cases of the cross product, in the order given.

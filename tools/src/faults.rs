@@ -713,6 +713,31 @@ impl Analysis {
     }
 }
 
+/// The servo's holds after the task began (from tick 1000): how many, their ticks, and
+/// the largest cable motion during any of them relative to where it began.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Holds {
+    pub count: u64,
+    pub ticks: u64,
+    pub max_excursion_m: f64,
+}
+
+pub fn holds(log: &log::Log) -> Holds {
+    let a = Analysis::of(log);
+    let mut holds = Holds::default();
+    let mut ticks = a.holding.range(1000..).copied().peekable();
+    while let Some(start) = ticks.next() {
+        let mut end = start;
+        while ticks.next_if_eq(&(end + 1)).is_some() {
+            end += 1;
+        }
+        holds.count += 1;
+        holds.ticks += end - start + 1;
+        holds.max_excursion_m = holds.max_excursion_m.max(a.excursion_from(start, end));
+    }
+    holds
+}
+
 /// The campaign as a markdown table.
 pub fn table(outcomes: &[Outcome]) -> String {
     let mut t = String::from(

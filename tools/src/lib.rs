@@ -1,4 +1,4 @@
-//! The evaluators: the fault campaign, the latency benchmark and the any-arm sweep. They
+//! The evaluators: the fault campaign, the latency benchmark, the soak and the any-arm sweep. They
 //! run the launcher (`cdhrm_launcher`) and judge its runs from the run log
 //! (`cdhrm_recorder::log`), the report (`cdhrm_report`) and the supervision record.
 
@@ -6,4 +6,5 @@ pub use cdhrm_recorder::log;
 
 pub mod bench;
 pub mod faults;
+pub mod soak;
 pub mod sweep;

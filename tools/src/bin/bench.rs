@@ -1,4 +1,5 @@
 //! `cdhrm-bench sweep`: other arms and tasks, lockstep (see `cdhrm_tools::sweep`).
+//! `cdhrm-bench soak`: one long real-time run (see `cdhrm_tools::soak`).
 //! `cdhrm-bench latency`: the pipeline's latencies and jitter in real time, against a raw
 //! iceoryx2 ping-pong, a bare timer and the in-process cost of the same work, measured in
 //! the same run (see `cdhrm_tools::bench`). Writes JSON, a markdown table and SVG plots.
@@ -39,11 +40,18 @@ enum Cmd {
         /// Extra cold IK solves per task point in the loaded run.
         #[arg(long, default_value_t = 50)]
         planning_load: u32,
-        /// Also soak the pipeline this long at 1 kHz, N = 5, event wake-up (0: no soak).
-        #[arg(long, default_value_t = 0.0)]
-        soak_seconds: f64,
         /// The results as JSON; the markdown table and the plots go beside it.
         #[arg(long)]
+        json: PathBuf,
+    },
+    /// One long real-time run at 1 kHz, N = 5, event wake-up, after a bare timer baseline
+    /// (up to 5 min): missed ticks, watchdog trips, holds, memory of every process, the log
+    /// and the report.
+    Soak {
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
+        /// The result as JSON; the markdown paragraph goes beside it.
+        #[arg(long, default_value = "runs/bench/soak.json")]
         json: PathBuf,
     },
     /// Lockstep runs of other arms (N = JOINTS, plus an 8-joint arm of other geometry)
@@ -129,7 +137,7 @@ fn main() -> ExitCode {
 
 fn run(command: Cmd) -> Result<(), String> {
     match command {
-        Cmd::Latency { seconds, rate, joints, wakeup, planning_load, soak_seconds, json } => {
+        Cmd::Latency { seconds, rate, joints, wakeup, planning_load, json } => {
             if !(seconds.is_finite() && seconds >= 1.0) {
                 return Err(format!("--seconds = {seconds}: must be at least 1"));
             }
@@ -149,34 +157,9 @@ fn run(command: Cmd) -> Result<(), String> {
                 );
                 results.push(bench::measure(&case, &work, planning_load)?);
             }
-            let soak = if soak_seconds > 0.0 {
-                eprintln!("soaking {soak_seconds} s at 1 kHz");
-                // A failed soak is a result too; it must not cost the cases measured.
-                Some(bench::soak(soak_seconds, &work).map_err(|e| {
-                    eprintln!("soak failed: {e}");
-                    e
-                }))
-            } else {
-                None
-            };
-            let soak_failed = soak.as_ref().and_then(|s| s.as_ref().err().cloned());
-            let soak = soak.and_then(Result::ok);
             let table = bench::markdown(&results);
             print!("{table}");
-            let mut md = table.clone();
-            if let Some(s) = &soak {
-                let line = format!(
-                    "\nSoak {} s at 1 kHz: {} missed ticks, {} watchdog trips (bare timer: {} overruns); control p99 {:.1} µs, servo jitter p99 {:.1} µs.\n",
-                    s.seconds,
-                    s.missed_ticks,
-                    s.watchdog_trips,
-                    s.timer_missed_periods,
-                    s.control_latency_ns.p99 as f64 / 1e3,
-                    s.servo_period_jitter_ns.p99 as f64 / 1e3
-                );
-                print!("{line}");
-                md.push_str(&line);
-            }
+            let md = table.clone();
             for r in &results {
                 let svg = json.with_file_name(format!(
                     "{}-{}hz-n{}-{}.svg",
@@ -191,12 +174,27 @@ fn run(command: Cmd) -> Result<(), String> {
                 "cpus": std::thread::available_parallelism().map_or(0, |n| n.get()),
                 "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim(),
             });
-            let doc = serde_json::json!({ "machine": machine, "configurations": results, "soak": soak });
+            let doc = serde_json::json!({ "machine": machine, "configurations": results });
             std::fs::write(&json, serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?)
                 .map_err(|e| format!("{}: {e}", json.display()))?;
             std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
             eprintln!("wrote {} (and .md, .svg plots)", json.display());
-            soak_failed.map_or(Ok(()), |e| Err(format!("soak: {e}")))
+            Ok(())
+        }
+        Cmd::Soak { minutes, json } => {
+            if !(minutes.is_finite() && minutes * 60.0 >= 30.0) {
+                return Err(format!("--minutes = {minutes}: must be at least 0.5"));
+            }
+            let work = json.with_extension("runs");
+            eprintln!("soaking {minutes} min at 1 kHz (after a bare timer baseline)");
+            let soak = cdhrm_tools::soak::soak(minutes * 60.0, &work)?;
+            let md = cdhrm_tools::soak::markdown(&soak);
+            print!("{md}");
+            std::fs::write(&json, serde_json::to_string_pretty(&soak).map_err(|e| e.to_string())?)
+                .map_err(|e| format!("{}: {e}", json.display()))?;
+            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
+            eprintln!("wrote {} (and .md)", json.display());
+            Ok(())
         }
         Cmd::Sweep { joints, long_joints, json } => {
             for &n in joints.iter().chain(&long_joints) {

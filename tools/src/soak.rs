@@ -1,0 +1,238 @@
+//! `cdhrm-bench soak`: one long quiet real-time run at 1 kHz (N = 5, event wake-up), after
+//! a bare timer baseline of up to BASELINE_MAX_S on the same core. It reports what a long
+//! run must not show: missed ticks and watchdog trips beyond the bare timer's own
+//! overruns, a hold that lets the cables move, memory growth of any process, and a log
+//! or report that does not check out.
+
+use crate::bench::{self, Case, HelperOutput, Percentiles};
+use crate::faults;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The bare timer's baseline runs this long at most (a rate, not a total, is compared).
+const BASELINE_MAX_S: f64 = 300.0;
+
+/// Memory is read this long after the last process is up (start-up allocations done).
+const SETTLE: Duration = Duration::from_secs(10);
+
+#[derive(Debug, Serialize)]
+pub struct Soak {
+    pub seconds: f64,
+    pub missed_ticks: u64,
+    pub watchdog_trips: u64,
+    /// The bare timer alone on the same core, over `baseline_seconds`.
+    pub baseline_seconds: f64,
+    pub baseline_missed_periods: u64,
+    /// Missed periods per hour, pipeline and bare timer.
+    pub missed_per_hour: f64,
+    pub baseline_missed_per_hour: f64,
+    pub control_latency_ns: Percentiles,
+    pub servo_period_jitter_ns: Percentiles,
+    pub baseline_timer_jitter_ns: Percentiles,
+    /// The servo's holds after the task began, and the largest cable motion during any.
+    pub holds: faults::Holds,
+    /// Resident memory of every process of the run.
+    pub memory: Memory,
+    pub log_bytes: u64,
+    pub log_frames: usize,
+    /// Whether the report checks out, and what did not.
+    pub report_ok: bool,
+    pub report_problems: Vec<String>,
+}
+
+/// One process's resident memory: once settled, at the end (last sample before the
+/// stop) and the largest, KiB; growth from settled to end, %.
+#[derive(Debug, Clone, Serialize)]
+pub struct Rss {
+    pub pid: u32,
+    pub start_kib: u64,
+    pub end_kib: u64,
+    pub max_kib: u64,
+    pub growth_percent: f64,
+}
+
+pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
+    let case = Case { rate_hz: 1000, joints: 5, wakeup: "event", seconds };
+    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let baseline_seconds = seconds.min(BASELINE_MAX_S);
+    let baseline = bare_timer(baseline_seconds, work)?;
+
+    let bin_dir = bench::me().parent().expect("binary directory").to_path_buf();
+    let (mut launch, run_dir) = bench::pipeline_command(&bin_dir, &work.join("soak"), &case, 0)?;
+    let stderr_path = work.join("soak-launch.log");
+    let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
+    let mut child = launch
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let memory = watch_memory(&mut child)?;
+    let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let launch_log = std::fs::read_to_string(&stderr_path).unwrap_or_default();
+    let (run, log) = bench::finish_pipeline(status, &launch_log, &run_dir, &case)?;
+    let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
+    let log_bytes = std::fs::read_dir(&run_dir)
+        .map_err(|e| format!("{}: {e}", run_dir.display()))?
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().starts_with("log"))
+        .filter_map(|e| e.metadata().ok())
+        .map(|m| m.len())
+        .sum();
+    let mut report_problems = Vec::new();
+    if !run_dir.join("report.md").is_file() {
+        report_problems.push("no report.md".into());
+    }
+    if summary.log_frames != log.records.len() {
+        report_problems.push(format!("the report read {} frames, the log holds {}", summary.log_frames, log.records.len()));
+    }
+    for (what, n) in [
+        ("malformed records", summary.malformed_records as u64),
+        ("skipped log parts", summary.log_skipped_parts.len() as u64),
+        ("truth check failures", summary.truth_check_failures),
+    ] {
+        if n > 0 {
+            report_problems.push(format!("{what}: {n}"));
+        }
+    }
+    let per_hour = |n: u64, s: f64| n as f64 * 3600.0 / s;
+    Ok(Soak {
+        seconds,
+        missed_ticks: run.missed_ticks,
+        watchdog_trips: run.watchdog_trips,
+        baseline_seconds,
+        baseline_missed_periods: baseline.overruns,
+        missed_per_hour: per_hour(run.missed_ticks, seconds),
+        baseline_missed_per_hour: per_hour(baseline.overruns, baseline_seconds),
+        control_latency_ns: bench::percentiles(&bench::histogram_of(run.control.iter().copied())),
+        servo_period_jitter_ns: bench::percentiles(&bench::histogram_of(run.servo_period_jitter.iter().copied())),
+        baseline_timer_jitter_ns: bench::percentiles(&bench::histogram_of(baseline.samples_ns.iter().copied())),
+        holds: faults::holds(&log),
+        memory,
+        log_bytes,
+        log_frames: log.records.len(),
+        report_ok: report_problems.is_empty(),
+        report_problems,
+    })
+}
+
+/// The bare timer at 1 kHz on the servo's core and priority.
+fn bare_timer(seconds: f64, work: &Path) -> Result<HelperOutput, String> {
+    let out = work.join("soak-timer.json");
+    let status = Command::new(bench::me())
+        .args(["timer", "--rate", "1000", "--seconds", &seconds.to_string(), "--out", &out.display().to_string()])
+        .args(bench::rt_args())
+        .status()
+        .map_err(|e| e.to_string())?;
+    if !status.success() {
+        return Err(format!("soak timer failed: {status}"));
+    }
+    HelperOutput::read(&out)
+}
+
+/// Sample the resident memory of the launcher and its children once a second until it
+/// exits. Each process's first sample is taken SETTLE after the last of the five came
+/// up, its last while all five still run (a restarted process, another pid, starts its
+/// own record); after that the launcher writes the report, whose peak is kept apart.
+fn watch_memory(launcher: &mut std::process::Child) -> Result<Memory, String> {
+    let mut memory = Memory::default();
+    let mut all_up: Option<Instant> = None;
+    while launcher.try_wait().map_err(|e| e.to_string())?.is_none() {
+        let mut processes = children_of(launcher.id());
+        let running = processes.len() >= 5;
+        if running {
+            all_up.get_or_insert_with(Instant::now);
+        }
+        processes.push((launcher.id(), "cdhrm-launch".into()));
+        if running && all_up.is_some_and(|t| t.elapsed() >= SETTLE) {
+            for (pid, name) in processes {
+                if let Some(kib) = resident_kib(pid) {
+                    memory.sample(name, pid, kib);
+                }
+            }
+        } else if all_up.is_some() && !running {
+            let kib = resident_kib(launcher.id()).unwrap_or(0);
+            memory.report_peak_kib = memory.report_peak_kib.max(kib);
+        }
+        std::thread::sleep(Duration::from_secs(1));
+    }
+    Ok(memory)
+}
+
+#[derive(Debug, Default, Serialize)]
+pub struct Memory {
+    pub processes: BTreeMap<String, Rss>,
+    /// The launcher's peak while it writes the report (it reads the whole log), KiB.
+    pub report_peak_kib: u64,
+}
+
+impl Memory {
+    fn sample(&mut self, name: String, pid: u32, kib: u64) {
+        let fresh = Rss { pid, start_kib: kib, end_kib: kib, max_kib: kib, growth_percent: 0.0 };
+        let entry = self.processes.entry(name).or_insert_with(|| fresh.clone());
+        if entry.pid != pid {
+            *entry = fresh;
+        }
+        entry.end_kib = kib;
+        entry.max_kib = entry.max_kib.max(kib);
+        entry.growth_percent = 100.0 * (kib as f64 - entry.start_kib as f64) / entry.start_kib.max(1) as f64;
+    }
+}
+
+/// (pid, name) of every live process whose parent is `parent`.
+fn children_of(parent: u32) -> Vec<(u32, String)> {
+    let Ok(entries) = std::fs::read_dir("/proc") else { return Vec::new() };
+    entries
+        .filter_map(Result::ok)
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter_map(|pid| {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            // "pid (comm) state ppid ...": the name may hold spaces, so split after ')'.
+            let (name, rest) = stat.split_once(" (")?.1.rsplit_once(") ")?;
+            let ppid: u32 = rest.split_whitespace().nth(1)?.parse().ok()?;
+            (ppid == parent && !rest.starts_with('Z')).then(|| (pid, name.to_string()))
+        })
+        .collect()
+}
+
+/// VmRSS of `pid`, KiB.
+fn resident_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The soak as one markdown paragraph.
+pub fn markdown(s: &Soak) -> String {
+    let mut out = format!(
+        "Soak {:.0} min at 1 kHz (N = 5, event wake-up): {} missed ticks ({:.0}/h; the bare timer alone {:.0}/h over {:.0} s), {} watchdog trips; control p99 {:.1} µs, servo period jitter p99 {:.1} µs (bare timer {:.1} µs). Holds after the task began: {} ({} ticks), largest cable motion during one {:.2} µm. Log {:.1} MB, {} frames; report {}.\n\n| process | RSS settled | RSS end | RSS max | growth |\n|---|---|---|---|---|\n",
+        s.seconds / 60.0,
+        s.missed_ticks,
+        s.missed_per_hour,
+        s.baseline_missed_per_hour,
+        s.baseline_seconds,
+        s.watchdog_trips,
+        s.control_latency_ns.p99 as f64 / 1e3,
+        s.servo_period_jitter_ns.p99 as f64 / 1e3,
+        s.baseline_timer_jitter_ns.p99 as f64 / 1e3,
+        s.holds.count,
+        s.holds.ticks,
+        s.holds.max_excursion_m * 1e6,
+        s.log_bytes as f64 / 1e6,
+        s.log_frames,
+        if s.report_ok { "checks out".to_string() } else { format!("does not check out: {}", s.report_problems.join("; ")) },
+    );
+    for (name, r) in &s.memory.processes {
+        out.push_str(&format!(
+            "| {name} | {} KiB | {} KiB | {} KiB | {:+.2} % |\n",
+            r.start_kib, r.end_kib, r.max_kib, r.growth_percent
+        ));
+    }
+    out.push_str(&format!(
+        "\nThe launcher's peak while it writes the report (it reads the whole log): {:.0} MB.\n",
+        s.memory.report_peak_kib as f64 / 1024.0
+    ));
+    out
+}
