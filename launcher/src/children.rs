@@ -131,8 +131,9 @@ impl Supervisor {
     /// or absent, never empty); a failure is said, not hidden.
     pub fn write_summary(&self) {
         let path = self.run_dir.join("supervision.json");
-        let written = serde_json::to_string_pretty(&self.events)
-            .map_err(std::io::Error::other)
+        // The run directory may have been removed during the run.
+        let written = std::fs::create_dir_all(&self.run_dir)
+            .and_then(|()| serde_json::to_string_pretty(&self.events).map_err(std::io::Error::other))
             .and_then(|json| cdhrm_report::files::write_atomic(&path, json.as_bytes()));
         if let Err(e) = written {
             tracing::error!("cannot write {}: {e}", path.display());
@@ -237,6 +238,8 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
         kinematics.extend(["--planning-load".into(), args.planning_load.to_string()]);
     }
     let mut planner = common();
+    // A restarted planner resumes the stream its predecessor recorded here.
+    planner.extend(["--stream-state".into(), prepared.run_dir.join("stream.json").display().to_string()]);
     planner.extend(prepared.task_args.iter().cloned());
     vec![
         Spec { kind: ProcessKind::Recorder, argv: recorder },

@@ -49,6 +49,13 @@ pub fn run(args: &LaunchArgs) -> Exit {
             return Exit::ProcessFailed;
         }
     };
+    let reserve = match Reserve::take(&prepared.run_dir) {
+        Ok(r) => r,
+        Err(e) => {
+            error!("{e}: the run could not be recorded, so it does not start");
+            return Exit::LogLost;
+        }
+    };
     let specs = specs(args, &prepared);
     info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, "starting");
     let sup = Supervisor {
@@ -67,9 +74,52 @@ pub fn run(args: &LaunchArgs) -> Exit {
     if outcome == Exit::Done && recovered {
         outcome = Exit::Recovered;
     }
+    if outcome == Exit::LogLost {
+        supervision.hold(args.lockstep);
+    }
+    // What the run writes now (supervision.json, the report) has the reserved room.
+    reserve.release();
     supervision.sup.write_summary();
     supervision.stop_all();
     report(&prepared.run_dir, outcome, supervision.faults)
+}
+
+/// Room kept on the run directory's filesystem for what the launcher writes after the
+/// run (supervision.json, summary.json, report.md, the plots): a file of zeros written
+/// before anything starts (written, not sparse, so the blocks are really taken), removed
+/// when the run ends, so that a disk the run log filled still takes the report.
+struct Reserve {
+    path: std::path::PathBuf,
+}
+
+impl Reserve {
+    const BYTES: usize = 4 << 20;
+
+    fn take(run_dir: &Path) -> Result<Self, String> {
+        let path = run_dir.join(".reserve");
+        let written = std::fs::File::create(&path).and_then(|mut f| {
+            use std::io::Write;
+            f.write_all(&vec![0u8; Self::BYTES])?;
+            f.sync_all()
+        });
+        match written {
+            Ok(()) => Ok(Self { path }),
+            Err(e) => {
+                let _ = std::fs::remove_file(&path);
+                Err(format!("cannot reserve {} MiB for the report in {}: {e}", Self::BYTES >> 20, run_dir.display()))
+            }
+        }
+    }
+
+    fn release(self) {
+        // Gone with a removed run directory, which is the recorder's to report.
+        if let Err(e) = std::fs::remove_file(&self.path).or_else(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => Ok(()),
+            _ => Err(e),
+        }) {
+            warn!("cannot remove {}: {e}", self.path.display());
+        }
+    }
 }
 
 /// Every set, each a run of its own under `<runs>/<id>/<set>`, then `sets.md` beside them.
@@ -162,7 +212,14 @@ fn report(run_dir: &Path, mut outcome: Exit, faults: u64) -> Exit {
     if !run_dir.join("log.bin").exists() {
         return outcome;
     }
-    match cdhrm_report::write(run_dir) {
+    let written = match cdhrm_report::write(run_dir) {
+        Err(cdhrm_report::ReportError::Incomplete { summary, missing }) => {
+            warn!("report incomplete: {missing} (summary.json and report.md written)");
+            Ok(*summary)
+        }
+        other => other,
+    };
+    match written {
         Ok(s) => {
             info!(
                 "report: {} (max cable RMSE {:.2} µm, real-time factor {:.1}, missed ticks {}, watchdog trips {})",

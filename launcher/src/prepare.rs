@@ -31,6 +31,8 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
         error!("cannot create {}: {e}", run_dir.display());
         return Err(Exit::ProcessFailed);
     }
+    // A stream recorded by an earlier run under this id is not this run's to resume.
+    let _ = std::fs::remove_file(run_dir.join("stream.json"));
     let config_path = run_dir.join("config.toml");
     if let Err(e) = std::fs::write(&config_path, config.to_toml_string()) {
         error!("cannot write {}: {e}", config_path.display());

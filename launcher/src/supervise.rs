@@ -9,10 +9,22 @@ use super::children::{stop, Proc, Spec, Supervisor};
 use crate::servo_watch::{ServoAction, ServoWatch};
 use crate::supervision::EventKind;
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
-use cdhrm_shared::{Exit, Health, ProcessKind, ProcessState, SensorFeedback};
+use cdhrm_shared::{Exit, Fault, Health, ProcessKind, ProcessState, SensorFeedback};
 use std::ops::ControlFlow::{self, Break, Continue};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
+
+/// How long the launcher waits for the servo to hold before it stops the arm anyway:
+/// the stream lead (100 ms) plus the stale limit, with room for a slow machine.
+const HOLD_WAIT: Duration = Duration::from_secs(2);
+
+/// The OS error a recorder's Health carries, as words.
+fn log_write_error(errno: u32) -> String {
+    match i32::try_from(errno) {
+        Ok(n) if n > 0 => std::io::Error::from_raw_os_error(n).to_string(),
+        _ => "its log file was removed or replaced".into(),
+    }
+}
 
 /// What the launcher reads: every Health, and the clock (sparse).
 pub struct Ports {
@@ -101,13 +113,22 @@ impl<'a> Supervision<'a> {
         self.servo_policy()
     }
 
-    /// Count faults; a hardware fault the servo safe-stopped on ends the run.
+    /// Count faults; a hardware fault the servo safe-stopped on ends the run, and so
+    /// does a run log the recorder cannot write.
     fn read_health(&mut self) -> ControlFlow<Exit> {
         while let Ok(Some(h)) = self.health.try_recv() {
+            let recorder = h.kind == ProcessKind::Recorder as u8;
+            if recorder && h.state == ProcessState::Degraded as u8 && h.fault() == Some(Fault::LogRestored) {
+                let what = format!("the run log was removed and restored in {}", self.sup.run_dir.display());
+                self.sup.event(self.tick, ProcessKind::Recorder.name(), EventKind::LogRestored, &what);
+            }
             if h.state != ProcessState::Fault as u8 {
                 continue;
             }
             self.faults += 1;
+            if h.kind == ProcessKind::Recorder as u8 && h.fault() == Some(Fault::LogWrite) {
+                return Break(self.log_lost(&log_write_error(h.fault_cable)));
+            }
             if let Some(f) = h.fault().filter(|f| h.kind == ProcessKind::Servo as u8 && f.is_hardware()) {
                 let what = format!("{f} on cable {}", h.fault_cable + 1);
                 error!("servo safe-stopped the arm: {what}; ending the run");
@@ -174,6 +195,10 @@ impl<'a> Supervision<'a> {
                 return Break(Exit::Refused);
             }
             self.sup.event(self.tick, p.kind.name(), EventKind::Died, &status.to_string());
+            // Its Health said why, unless that was missed; a restart would write no better.
+            if p.kind == ProcessKind::Recorder && status.code() == Some(i32::from(Exit::LogLost.code())) {
+                return Break(self.log_lost("its exit code says so (see recorder.log if it could be written)"));
+            }
             match p.kind {
                 ProcessKind::HalSim => {
                     error!("hal-sim (the hardware) died: stopping");
@@ -223,6 +248,50 @@ impl<'a> Supervision<'a> {
                 }
             }
         }
+    }
+
+    /// The run log cannot be written: the run cannot go on unrecorded.
+    fn log_lost(&mut self, why: &str) -> Exit {
+        let what = format!("cannot write the run log in {}: {why}", self.sup.run_dir.display());
+        error!("the recorder {what}; holding the arm, then stopping");
+        self.sup.event(self.tick, ProcessKind::Recorder.name(), EventKind::LogLost, &what);
+        Exit::LogLost
+    }
+
+    /// Bring the arm to rest under control before the ordered stop: stop the planner, so
+    /// the setpoint stream ends and the servo holds the cable positions it measures when
+    /// the stream goes stale (its safety contract), and wait until it says it holds (at
+    /// most HOLD_WAIT). The ordered stop that follows disables the drives, and the
+    /// self-locking lead screws keep the arm where it was held. Disabling the drives at
+    /// once instead would leave the arm wherever friction stops it mid-motion. In
+    /// lockstep the clock waits for the stream, so the simulated arm stops with the
+    /// planner: nothing to wait for.
+    pub fn hold(&mut self, lockstep: bool) {
+        if let Some(pos) = self.procs.iter().position(|p| p.kind == ProcessKind::Planner) {
+            let mut planner = self.procs.remove(pos);
+            stop(&mut planner);
+            self.sup.event(self.tick, planner.kind.name(), EventKind::Stopped, "to hold the arm");
+        }
+        if lockstep {
+            return;
+        }
+        let deadline = Instant::now() + HOLD_WAIT;
+        while Instant::now() < deadline {
+            self.read_feedback();
+            while let Ok(Some(h)) = self.health.try_recv() {
+                if h.kind == ProcessKind::Servo as u8 && h.fault() == Some(Fault::SetpointHold) {
+                    self.sup.event(
+                        h.tick,
+                        ProcessKind::Servo.name(),
+                        EventKind::Held,
+                        "holding the measured positions",
+                    );
+                    return;
+                }
+            }
+            self.feedback.wait(Duration::from_millis(10)).ok();
+        }
+        warn!("the servo did not report a hold within {HOLD_WAIT:?}: stopping anyway");
     }
 
     /// Stop in order: the clock first, then the servo, the solver, the planner, the log.

@@ -23,6 +23,15 @@ pub enum EventKind {
     /// The servo safe-stopped the arm on a hardware fault.
     #[serde(rename = "safe stop")]
     SafeStop,
+    /// The recorder could not write the run log.
+    #[serde(rename = "log lost")]
+    LogLost,
+    /// The run log was removed under the recorder and restored from its open file.
+    #[serde(rename = "log restored")]
+    LogRestored,
+    /// The servo held the arm (before a stop the launcher asked for).
+    #[serde(rename = "held")]
+    Held,
 }
 
 impl EventKind {
@@ -33,6 +42,9 @@ impl EventKind {
             EventKind::Stopped => "stopped",
             EventKind::Restarted => "restarted",
             EventKind::SafeStop => "safe stop",
+            EventKind::LogLost => "log lost",
+            EventKind::LogRestored => "log restored",
+            EventKind::Held => "held",
         }
     }
 }

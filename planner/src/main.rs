@@ -27,6 +27,11 @@ struct Args {
     /// Start point x,y,z (m) for --check/--preview; default: the straight arm's tip.
     #[arg(long, allow_hyphen_values = true)]
     from: Option<String>,
+    /// Record the stream here when it starts (its first tick and the start position); a
+    /// planner started with the file present (a restart) plans the same trajectory from
+    /// the recorded start and resumes it at the clock's tick instead of starting over.
+    #[arg(long, value_name = "FILE")]
+    stream_state: Option<PathBuf>,
     #[command(subcommand)]
     task: Option<Task>,
 }
@@ -51,6 +56,7 @@ fn main() -> ExitCode {
     if args.check || args.preview.is_some() {
         return check_offline(&task, &config, &chain, args.from.as_deref(), args.preview.as_deref());
     }
-    let streaming = |rt: &mut cdhrm_runtime::Runtime| PlannerProcess::start(rt, &chain, &task);
+    let state = args.stream_state.as_deref();
+    let streaming = |rt: &mut cdhrm_runtime::Runtime| PlannerProcess::start(rt, &chain, &task, state);
     cdhrm_runtime::run_with_config(ProcessKind::Planner, &args.run, config, Scheduling::default(), streaming)
 }

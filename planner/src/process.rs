@@ -1,6 +1,13 @@
 //! The planner process: it starts where the arm is (the first pose estimate), plans and
 //! checks the whole task, and then streams TaskSetpoints ahead of the clock, each
 //! stamped with the tick it is for, `planner.lead_ticks` ahead of the newest feedback.
+//!
+//! Bumpless restart: the planner records its stream's first tick and start position
+//! (`--stream-state`) when it starts streaming. A restarted planner finding the record
+//! plans the same trajectory from the same start (planning is deterministic) and resumes
+//! it after the clock's newest tick; what its predecessor had streamed ahead the solver
+//! already has, and drops when it comes again. Planning anew from where the arm was
+//! instead started the task over.
 
 use crate::task::{plan, Task};
 use crate::trajectory::Trajectory;
@@ -11,12 +18,17 @@ use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox};
 use cdhrm_shared::{Exit, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use tracing::{error, info};
+use tracing::{error, info, warn};
 
 /// How long the planner waits for the first pose estimate.
 const POSE_WAIT: Duration = Duration::from_secs(10);
+/// Without a clock notification for this long the planner delivers its history to new
+/// subscribers.
+const CLOCK_QUIET: Duration = Duration::from_millis(20);
 /// Without a sample for this long the planner asks whether hal-sim's node is alive.
 const CLOCK_SILENT: Duration = Duration::from_secs(1);
 
@@ -29,6 +41,10 @@ pub struct PlannerProcess {
     lead: u64,
     /// The tick of the first setpoint, one after the newest feedback when streaming began.
     first_tick: Option<u64>,
+    /// Where the stream is recorded when it starts (None: a resumed stream, or no file).
+    record_to: Option<(PathBuf, StreamState)>,
+    /// A recorded stream to resume after the clock's first tick seen.
+    resuming: bool,
     sent: u64,
     now: u64,
     last_feedback: Instant,
@@ -37,7 +53,8 @@ pub struct PlannerProcess {
 
 impl PlannerProcess {
     /// Wait for the arm's pose, plan from it and check; a refusal exits with its code.
-    pub fn start(rt: &mut Runtime, chain: &Chain, task: &Task) -> Result<Self, Startup> {
+    /// With a stream recorded at `state` (a restart), plan from its start and resume it.
+    pub fn start(rt: &mut Runtime, chain: &Chain, task: &Task, state: Option<&Path>) -> Result<Self, Startup> {
         let (node, domain) = (&rt.node, &rt.domain);
         // Woken every few ticks (sparse): with 100 ticks of lead it tops up the stream in
         // batches, and a wake-up per tick would take a core from the control loop.
@@ -45,22 +62,41 @@ impl PlannerProcess {
         let pose_in = Inbox::<PoseEstimate>::new(node, domain, Topic::PoseEstimate)?;
         let task_out = Outbox::new(node, domain, Topic::TaskSetpoint)?;
         rt.health.publish(ProcessState::Starting, 0)?;
-        let start = first_pose(rt, &pose_in)?;
+        let resumed = state.and_then(StreamState::read);
+        let start = match &resumed {
+            Some(s) => Vector3::from(s.start_m),
+            None => first_pose(rt, &pose_in)?,
+        };
         let traj = plan(task, &rt.config, chain, start).map_err(Startup::Exit)?;
+        if let Some(s) = resumed.as_ref().filter(|s| s.samples != traj.samples.len() as u64) {
+            // Not the same trajectory (another task or config under the same file).
+            error!(recorded = s.samples, planned = traj.samples.len(), "the recorded stream is not this task's");
+            return Err(Startup::Exit(ExitCode::from(1)));
+        }
         info!(
             samples = traj.samples.len(),
             duration_s = traj.samples.len() as f64 * traj.dt,
             start_m = ?[start.x, start.y, start.z],
+            resumed_from_tick = resumed.as_ref().map(|s| s.first_tick),
             "trajectory accepted; streaming"
         );
+        let samples = traj.samples.len() as u64;
+        let record_to = match (&resumed, state) {
+            (None, Some(path)) => {
+                Some((path.to_path_buf(), StreamState { first_tick: 0, start_m: start.into(), samples }))
+            }
+            _ => None,
+        };
         Ok(Self {
+            record_to,
             feedback_in,
             task_out,
             traj,
             gripper: rt.config.gripper.present,
             cables: rt.config.arm.cables(),
             lead: rt.config.planner.lead_ticks,
-            first_tick: None,
+            first_tick: resumed.as_ref().map(|s| s.first_tick),
+            resuming: resumed.is_some(),
             sent: 0,
             now: 0,
             last_feedback: Instant::now(),
@@ -106,6 +142,30 @@ impl PlannerProcess {
     }
 }
 
+/// What a restarted planner needs to resume the stream: the same trajectory (its start,
+/// and its length as a check) and the tick it began at.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StreamState {
+    pub first_tick: u64,
+    pub start_m: [f64; 3],
+    pub samples: u64,
+}
+
+impl StreamState {
+    /// The recorded stream, if any (an unreadable record is said and ignored).
+    fn read(path: &Path) -> Option<Self> {
+        let text = std::fs::read_to_string(path).ok()?;
+        serde_json::from_str(&text).map_err(|e| warn!("{}: {e}: planning anew", path.display())).ok()
+    }
+
+    /// Written whole or not at all (temp file + rename).
+    fn write(&self, path: &Path) -> std::io::Result<()> {
+        let temporary = path.with_extension("json.tmp");
+        std::fs::write(&temporary, serde_json::to_vec(self).map_err(std::io::Error::other)?)?;
+        std::fs::rename(&temporary, path)
+    }
+}
+
 /// Start where the arm is: the position of the newest pose estimate, waiting up to
 /// POSE_WAIT for one.
 fn first_pose(rt: &Runtime, pose_in: &Inbox<PoseEstimate>) -> Result<Vector3<f64>, Startup> {
@@ -128,7 +188,11 @@ fn first_pose(rt: &Runtime, pose_in: &Inbox<PoseEstimate>) -> Result<Vector3<f64
 
 impl Process for PlannerProcess {
     fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
-        self.feedback_in.wait(Duration::from_millis(100))?;
+        if !self.feedback_in.wait(CLOCK_QUIET)? {
+            // A lockstep clock waits for the stream: a solver restarted meanwhile must
+            // get what was streamed ahead (the topic's history) without a new send.
+            self.task_out.update_connections()?;
+        }
         if self.last_feedback.elapsed() > CLOCK_SILENT && !process_alive(&rt.domain, ProcessKind::HalSim.name()) {
             // The clock is gone for good (its node is dead, not just slow): nothing to
             // stream against.
@@ -140,6 +204,18 @@ impl Process for PlannerProcess {
         self.now = now;
         self.last_feedback = Instant::now();
         let first = *self.first_tick.get_or_insert(now + 1);
+        if self.resuming {
+            // From the first tick after the clock's.
+            self.resuming = false;
+            self.sent = (now + 1).saturating_sub(first).min(self.traj.samples.len() as u64);
+            info!(tick = now, sample = self.sent, "resuming the recorded stream");
+        }
+        if let Some((path, mut state)) = self.record_to.take() {
+            state.first_tick = first;
+            if let Err(e) = state.write(&path) {
+                warn!("cannot record the stream in {}: {e} (a restarted planner would start over)", path.display());
+            }
+        }
         self.top_up(now, first)?;
         rt.health.sample.cycles = self.sent;
         let total = self.traj.samples.len() as u64;

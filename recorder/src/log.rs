@@ -323,6 +323,11 @@ impl<W: Write> Writer<W> {
     }
 
     /// The underlying writer (flush first).
+    pub fn get_mut(&mut self) -> &mut W {
+        &mut self.out
+    }
+
+    /// The underlying writer (flush first).
     pub fn into_inner(self) -> W {
         self.out
     }

@@ -4,24 +4,49 @@
 //! process loses nothing that was already published; it flushes after every wake-up,
 //! drains everything when it stops, and a restarted recorder starts a new log part with
 //! the topics' replayed history.
+//!
+//! A write error (disk full, permission lost, I/O error, or the log file removed with
+//! its directory) is a named stop, not a panic: the recorder logs the path and the OS
+//! error, reports `Fault::LogWrite` with the error number in its Health (the launcher
+//! holds and stops the arm, and can say why even when this process's own log file cannot
+//! be written either), and exits with `Exit::LogLost`. A log file removed under it (its
+//! directory deleted) is not lost: the open file still holds every byte, and the
+//! recorder writes it back at its path and goes on.
 
 use crate::log::{Header, Record, Writer};
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{Error, Inbox};
+use cdhrm_shared::transport::{self, Error, Inbox};
 use cdhrm_shared::{
-    ActuatorCommand, CableSetpoint, Health, PoseEstimate, SensorFeedback, ServoStatus, SimTruth, TaskSetpoint,
+    ActuatorCommand, CableSetpoint, Exit, Fault, Health, PoseEstimate, ProcessKind, ProcessState, SensorFeedback,
+    ServoStatus, SimTruth, TaskSetpoint,
 };
 use std::fs::File;
 use std::io::BufWriter;
-use std::path::Path;
+use std::os::fd::AsRawFd;
+use std::os::unix::fs::MetadataExt;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use tracing::info;
+use tracing::{error, info, warn};
 
 /// A SIGKILLed recorder loses what it had not flushed; its restarted successor gets the
 /// last HISTORY samples of every topic replayed, which must cover this plus its restart.
 /// Without feedback (the clock stopped) the other topics are drained this often too.
 const FLUSH_EVERY: Duration = Duration::from_millis(20);
+
+/// How often the recorder checks that its log file is still where the run's report will
+/// look for it (writes to a removed file succeed, and would be lost when it closes).
+const CHECK_PATH_EVERY: Duration = Duration::from_millis(500);
+
+/// How long a stopping recorder waits for the clock and the servo to stop.
+const LAST_WORDS: Duration = Duration::from_millis(500);
+
+/// Why a drain stopped short.
+enum DrainError {
+    Receive(Error),
+    Write(std::io::Error),
+}
 
 /// One inbox per topic.
 struct Inboxes {
@@ -39,6 +64,12 @@ pub struct RecorderProcess {
     inboxes: Inboxes,
     writer: Writer<BufWriter<File>>,
     last_flush: Instant,
+    path: PathBuf,
+    /// The log file's inode, to tell it from a file of the same name (or none).
+    inode: u64,
+    last_path_check: Instant,
+    /// Set once a write failed: nothing more is written, and the exit says why.
+    lost: bool,
 }
 
 impl RecorderProcess {
@@ -59,6 +90,7 @@ impl RecorderProcess {
             health: Inbox::sparse(node, domain, Topic::Health)?,
         };
         let file = File::create(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+        let inode = file.metadata().map_err(|e| format!("{}: {e}", out.display()))?.ino();
         let header = Header {
             software_version: env!("CARGO_PKG_VERSION").into(),
             format_version: 2,
@@ -69,13 +101,22 @@ impl RecorderProcess {
                 .map_or(0.0, |d| d.as_secs_f64()),
             config_toml: rt.config.to_toml_string(),
         };
-        let writer = Writer::new(BufWriter::with_capacity(1 << 20, file), &header)?;
+        let writer = Writer::new(BufWriter::with_capacity(1 << 20, file), &header)
+            .map_err(|e| format!("cannot write {}: {e}", out.display()))?;
         info!(out = %out.display(), "recorder ready");
-        Ok(Self { inboxes, writer, last_flush: Instant::now() })
+        Ok(Self {
+            inboxes,
+            writer,
+            last_flush: Instant::now(),
+            path: out.to_path_buf(),
+            inode,
+            last_path_check: Instant::now(),
+            lost: false,
+        })
     }
 
     /// Write every queued sample of every topic; how many.
-    fn drain(&mut self) -> Result<u64, Error> {
+    fn drain(&mut self) -> Result<u64, DrainError> {
         let Inboxes { feedback, truth, command, status, task, cable, pose, health } = &self.inboxes;
         let w = &mut self.writer;
         Ok(drain_into(feedback, w)?
@@ -87,31 +128,96 @@ impl RecorderProcess {
             + drain_into(pose, w)?
             + drain_into(health, w)?)
     }
+
+    /// Flush what a wake-up brought (a SIGKILL then loses at most the samples still
+    /// queued, which the topics' history replays to a restarted recorder), and at least
+    /// every FLUSH_EVERY.
+    fn flush(&mut self, written: u64) -> Result<(), std::io::Error> {
+        if written > 0 || self.last_flush.elapsed() >= FLUSH_EVERY {
+            self.writer.flush()?;
+            self.last_flush = Instant::now();
+        }
+        Ok(())
+    }
+
+    /// Now and then: is the file at the log's path still this log? A removed one (its
+    /// directory lost, say) is restored from the open file, which still holds every
+    /// byte, and recording goes on; another file in its place is a write error.
+    fn keep_path(&mut self, rt: &mut Runtime) -> Result<(), std::io::Error> {
+        if self.last_path_check.elapsed() < CHECK_PATH_EVERY {
+            return Ok(());
+        }
+        self.last_path_check = Instant::now();
+        match std::fs::metadata(&self.path) {
+            Ok(m) if m.ino() == self.inode => Ok(()),
+            Ok(_) => Err(std::io::Error::other("another file took its place")),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                let bytes = self.restore()?;
+                warn!(
+                    "the run log {} was removed (its directory lost?): restored it from the open file ({bytes} bytes); recording goes on",
+                    self.path.display()
+                );
+                rt.health.sample.set_fault(Fault::LogRestored);
+                rt.health.publish(ProcessState::Degraded, 0).map_err(|e| std::io::Error::other(e.to_string()))
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Write the whole log again at its path, from the open (removed) file, and go on
+    /// writing there; how many bytes.
+    fn restore(&mut self) -> Result<u64, std::io::Error> {
+        self.writer.flush()?;
+        let file = self.writer.get_mut().get_mut();
+        // The removed file stays readable through this process's descriptor.
+        let mut removed = File::open(format!("/proc/self/fd/{}", file.as_raw_fd()))?;
+        if let Some(dir) = self.path.parent() {
+            std::fs::create_dir_all(dir)?;
+        }
+        let mut restored = File::create(&self.path)?;
+        let bytes = std::io::copy(&mut removed, &mut restored)?;
+        self.inode = restored.metadata()?.ino();
+        *file = restored;
+        Ok(bytes)
+    }
+
+    /// A write failed: say so with the path and the OS error, report it, stop writing.
+    fn lose(&mut self, rt: &mut Runtime, e: &std::io::Error) -> Result<(), Error> {
+        error!("cannot write the run log {}: {e}; stopping the recorder", self.path.display());
+        self.lost = true;
+        rt.health.sample.set_fault(Fault::LogWrite);
+        rt.health.sample.fault_cable = e.raw_os_error().map_or(0, |n| n as u32);
+        rt.health.publish(ProcessState::Fault, 0)
+    }
 }
 
-fn drain_into<T>(inbox: &Inbox<T>, writer: &mut Writer<BufWriter<File>>) -> Result<u64, Error>
+fn drain_into<T>(inbox: &Inbox<T>, writer: &mut Writer<BufWriter<File>>) -> Result<u64, DrainError>
 where
     T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
     for<'a> Record: From<&'a T>,
 {
     let mut n = 0;
-    while let Some(s) = inbox.try_recv()? {
-        writer.record(&Record::from(&s))?;
+    while let Some(s) = inbox.try_recv().map_err(DrainError::Receive)? {
+        writer.record(&Record::from(&s)).map_err(DrainError::Write)?;
         n += 1;
     }
     Ok(n)
 }
 
 impl Process for RecorderProcess {
-    fn step(&mut self, _rt: &mut Runtime) -> Result<Flow, Error> {
+    fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
         self.inboxes.feedback.wait(FLUSH_EVERY)?;
-        let written = self.drain()?;
-        // Flush what a wake-up brought (a SIGKILL then loses at most the samples still
-        // queued, which the topics' history replays to a restarted recorder), and at
-        // least every FLUSH_EVERY.
-        if written > 0 || self.last_flush.elapsed() >= FLUSH_EVERY {
-            self.writer.flush()?;
-            self.last_flush = Instant::now();
+        let written = match self.drain() {
+            Ok(n) => n,
+            Err(DrainError::Receive(e)) => return Err(e),
+            Err(DrainError::Write(e)) => {
+                self.lose(rt, &e)?;
+                return Ok(Flow::Finish);
+            }
+        };
+        if let Err(e) = self.flush(written).and_then(|()| self.keep_path(rt)) {
+            self.lose(rt, &e)?;
+            return Ok(Flow::Finish);
         }
         Ok(Flow::Continue)
     }
@@ -120,11 +226,44 @@ impl Process for RecorderProcess {
         0
     }
 
-    /// Take what is still queued, then flush.
-    fn stop(&mut self, _rt: &mut Runtime) -> Result<(), Error> {
-        self.drain()?;
-        self.writer.flush()?;
-        info!(frames = self.writer.frames, "recorder stopped");
+    /// Take what is still queued until the clock and the servo have stopped (at most
+    /// LAST_WORDS), then flush (unless the log is lost already). The launcher stops them
+    /// before the recorder; when it dies instead, every process is told at once, and
+    /// their last samples must still reach the log.
+    fn stop(&mut self, rt: &mut Runtime) -> Result<(), Error> {
+        if !self.lost {
+            let until = Instant::now() + LAST_WORDS;
+            let written = loop {
+                match self.drain() {
+                    Ok(_) => {}
+                    Err(DrainError::Receive(e)) => return Err(e),
+                    Err(DrainError::Write(e)) => break Err(e),
+                }
+                let running = [ProcessKind::HalSim, ProcessKind::Servo]
+                    .iter()
+                    .any(|k| transport::process_alive(&rt.domain, k.name()));
+                if !running || Instant::now() >= until {
+                    break self.drain().map_err(|e| match e {
+                        DrainError::Write(e) => e,
+                        DrainError::Receive(e) => std::io::Error::other(e.to_string()),
+                    });
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            .and_then(|_| self.writer.flush());
+            if let Err(e) = written {
+                self.lose(rt, &e)?;
+            }
+        }
+        info!(frames = self.writer.frames, lost = self.lost, "recorder stopped");
         Ok(())
+    }
+
+    fn exit_code(&self) -> ExitCode {
+        if self.lost {
+            Exit::LogLost.into()
+        } else {
+            ExitCode::SUCCESS
+        }
     }
 }

@@ -161,6 +161,10 @@ pub enum ReportError {
         #[source]
         source: Box<dyn std::error::Error + Send + Sync>,
     },
+    /// summary.json and report.md were written, a plot or channels.csv was not (a disk
+    /// that filled, say).
+    #[error("report incomplete (summary.json and report.md written): {missing}")]
+    Incomplete { summary: Box<Summary>, missing: Box<ReportError> },
 }
 
 impl ReportError {
@@ -176,7 +180,8 @@ pub fn read_summary(run_dir: &Path) -> Result<Summary, ReportError> {
 }
 
 /// Write the report of the run in `run_dir` (summary.json, report.md, channels.csv and
-/// the plots) from its log; the summary.
+/// the plots) from its log; the summary. Smallest first: when only the plots or the CSV
+/// could not be written, the error is `Incomplete` and still carries the summary.
 pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     let log = log::read_run(run_dir)?;
     let config = log.header.config()?;
@@ -186,13 +191,21 @@ pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     let path = run_dir.join("summary.json");
     let json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::file(&path, e))?;
     crate::files::write_atomic(&path, json.as_bytes()).map_err(|e| ReportError::file(&path, e))?;
-    let csv = run_dir.join("channels.csv");
-    write_csv(run_dir, &analysis.ticks, config.arm.cables()).map_err(|e| ReportError::file(&csv, e.to_string()))?;
-    let practical_speed = practical_speed(&window);
-    plots(run_dir, &window, config.arm.cables(), &practical_speed).map_err(|e| ReportError::file(run_dir, e))?;
     let md = run_dir.join("report.md");
-    std::fs::write(&md, markdown(summary, &config)).map_err(|e| ReportError::file(&md, e))?;
-    Ok(analysis.summary)
+    crate::files::write_atomic(&md, markdown(summary, &config).as_bytes()).map_err(|e| ReportError::file(&md, e))?;
+    let practical_speed = practical_speed(&window);
+    let csv = run_dir.join("channels.csv");
+    let rest = plots(run_dir, &window, config.arm.cables(), &practical_speed)
+        .map_err(|e| ReportError::file(run_dir, e))
+        .and_then(|()| {
+            write_csv(run_dir, &analysis.ticks, config.arm.cables()).map_err(|e| ReportError::file(&csv, e.to_string()))
+        });
+    match rest {
+        Ok(()) => Ok(analysis.summary),
+        Err(missing) => {
+            Err(ReportError::Incomplete { summary: Box::new(analysis.summary), missing: Box::new(missing) })
+        }
+    }
 }
 
 /// FK of hal-sim's true angles against its arm-side cables, every Truth sample.

@@ -73,6 +73,12 @@ impl Pid {
         let without_integral = g.kp * error + g.kd * (desired_rate - c.speed) + g.velocity_feedforward * desired_rate;
         let integral_term = (g.kc * c.integral).clamp(-g.integral_limit_m_s, g.integral_limit_m_s);
         let unclamped = without_integral + integral_term;
+        // The last guard before a drive: nothing non-finite leaves (well-formed feedback
+        // cannot give one; a NaN would pass `clamp`).
+        if !unclamped.is_finite() {
+            c.integral = 0.0;
+            return 0.0;
+        }
         let u = unclamped.clamp(-self.max_speed, self.max_speed);
         // Integrate unless saturated and the error would push further into saturation.
         let saturated_same_way = u != unclamped && error.signum() == unclamped.signum();

@@ -115,8 +115,10 @@ impl ServoProcess {
         let timeout = if tick == 0 && !streaming { LOCKSTEP_START_TIMEOUT } else { self.setpoint_timeout };
         let deadline = Instant::now() + timeout;
         while !ready(&self.servo) && Instant::now() < deadline && keep_running(&rt.node) {
-            self.setpoint_in
-                .wait(deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(100)))?;
+            // A solver restarted meanwhile joins the stream at this servo's reference:
+            // its status history must reach it while the clock stands.
+            self.status_out.update_connections()?;
+            self.setpoint_in.wait(deadline.saturating_duration_since(Instant::now()).min(Duration::from_millis(20)))?;
             self.drain_setpoints(&mut rt.health.sample.rejected)?;
         }
         if streaming && !ready(&self.servo) && keep_running(&rt.node) {

@@ -21,13 +21,16 @@ pub enum Exit {
     DomainBusy = 6,
     /// A process died and was restarted, and the task still ended.
     Recovered = 7,
+    /// The run log could not be written (disk full, permission lost, I/O error, its
+    /// directory removed): the arm was held, then stopped.
+    LogLost = 8,
     /// Interrupted (SIGINT/SIGTERM).
     Interrupted = 130,
 }
 
 impl Exit {
     /// Every code, in order.
-    pub const ALL: [Exit; 8] = [
+    pub const ALL: [Exit; 9] = [
         Exit::Done,
         Exit::BadConfig,
         Exit::Refused,
@@ -35,6 +38,7 @@ impl Exit {
         Exit::Faults,
         Exit::DomainBusy,
         Exit::Recovered,
+        Exit::LogLost,
         Exit::Interrupted,
     ];
 
@@ -57,6 +61,7 @@ impl Exit {
             Exit::Faults => "faults (watchdog trip or safe stop)",
             Exit::DomainBusy => "domain in use by a live run",
             Exit::Recovered => "done after a process was restarted",
+            Exit::LogLost => "the run log could not be written",
             Exit::Interrupted => "interrupted",
         }
     }

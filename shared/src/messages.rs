@@ -196,6 +196,12 @@ pub enum Fault {
     FeedbackStale = 2,
     SetpointHold = 3,
     NeighbourDead = 4,
+    /// The recorder cannot write the run log; `Health::fault_cable` carries the OS error
+    /// number (0 when there is none, e.g. the log file was removed).
+    LogWrite = 5,
+    /// The run log was removed under the recorder (its directory deleted) and restored
+    /// from the open file: nothing lost, the run goes on.
+    LogRestored = 6,
     /// Hardware faults the servo detects; the cable (0-based) is `Health::fault_cable`.
     DriveFault = 10,
     EncoderJump = 11,
@@ -205,11 +211,13 @@ pub enum Fault {
 }
 
 impl Fault {
-    pub const ALL: [Fault; 9] = [
+    pub const ALL: [Fault; 11] = [
         Fault::WatchdogExpired,
         Fault::FeedbackStale,
         Fault::SetpointHold,
         Fault::NeighbourDead,
+        Fault::LogWrite,
+        Fault::LogRestored,
         Fault::DriveFault,
         Fault::EncoderJump,
         Fault::EncoderStuck,
@@ -233,6 +241,8 @@ impl Fault {
             Fault::FeedbackStale => "feedback stale",
             Fault::SetpointHold => "setpoint stale: holding",
             Fault::NeighbourDead => "neighbour process dead",
+            Fault::LogWrite => "run log write failed",
+            Fault::LogRestored => "run log removed: restored",
             Fault::DriveFault => "drive fault",
             Fault::EncoderJump => "encoder jump",
             Fault::EncoderStuck => "encoder stuck",
@@ -393,7 +403,7 @@ pub struct Health {
     pub overruns: u64,
     /// Code of the last fault (0 = none), see [`Fault`].
     pub last_fault: u32,
-    /// Cable (0-based) of a hardware fault, else 0.
+    /// Cable (0-based) of a hardware fault; the OS error number of a `LogWrite`; else 0.
     pub fault_cable: u32,
 }
 
@@ -448,11 +458,18 @@ impl_active_count! {
 /// Whether a sample from shared memory is one its consumers may act on (any byte
 /// pattern can arrive there): its count is the arm's, and every value a consumer uses is
 /// finite. One rule per payload, used by every consumer.
+/// No slider displaces its cable this far, m, nor draws this much current, A: a
+/// feedback sample beyond either is not a reading (finite values of 1e190 made the
+/// servo's speed estimate overflow to a NaN command).
+pub const FEEDBACK_DISPLACEMENT_LIMIT_M: f64 = 1.0;
+pub const FEEDBACK_CURRENT_LIMIT_A: f64 = 1e3;
+
 impl SensorFeedback {
     pub fn is_well_formed(&self, cables: usize) -> bool {
         self.count_is_valid()
             && self.cable_count as usize == cables
-            && self.displacement[..cables].iter().all(|d| d.is_finite())
+            && self.displacement[..cables].iter().all(|d| d.is_finite() && d.abs() <= FEEDBACK_DISPLACEMENT_LIMIT_M)
+            && self.motor_current[..cables].iter().all(|i| i.is_finite() && i.abs() <= FEEDBACK_CURRENT_LIMIT_A)
     }
 }
 
@@ -699,7 +716,7 @@ mod fault_tests {
             h.set_fault(f);
             assert_eq!(h.fault(), Some(f));
         }
-        for code in [0, 5, 9, 15, u32::MAX] {
+        for code in [0, 7, 9, 15, u32::MAX] {
             assert_eq!(Fault::from_code(code), None, "{code}");
         }
         let hardware: Vec<u32> = Fault::ALL.into_iter().filter(|f| f.is_hardware()).map(Fault::code).collect();

@@ -190,6 +190,14 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
         Ok(Self { publisher, notifier: None, sparse: sparse_notifier(node, domain, topic)?, sent: 0.into() })
     }
 
+    /// Deliver the history to subscribers that connected since the last send (sending
+    /// does it too): a publisher that waits on a clock standing still must, or a
+    /// restarted consumer gets nothing until the clock moves.
+    pub fn update_connections(&self) -> Result<(), Error> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher.update_connections().map_err(|e| err("update connections", e))
+    }
+
     /// Publish `value` and notify (unless quiet); every SPARSE_EVERY-th also wakes the
     /// batch consumers.
     pub fn send(&self, value: &T) -> Result<(), Error> {

@@ -1,7 +1,10 @@
 //! Any byte pattern in shared memory, read as each payload: validation never panics, and
 //! what it accepts has the counts of this arm and finite values.
 
-use cdhrm_shared::{ActuatorCommand, CableSetpoint, PlainData, SensorFeedback, TaskSetpoint, MAX_CABLES};
+use cdhrm_shared::{
+    ActuatorCommand, CableSetpoint, PlainData, SensorFeedback, TaskSetpoint, FEEDBACK_CURRENT_LIMIT_A,
+    FEEDBACK_DISPLACEMENT_LIMIT_M, MAX_CABLES,
+};
 use proptest::prelude::*;
 
 const CABLES: usize = 15;
@@ -13,7 +16,7 @@ fn bytes_of<T: PlainData + std::fmt::Debug>() -> impl Strategy<Value = T> {
 /// Any f64 bit pattern half the time (NaN, infinities, huge values), small finite ones
 /// otherwise.
 fn value() -> impl Strategy<Value = f64> {
-    prop_oneof![any::<u64>().prop_map(f64::from_bits), -1.0..1.0f64]
+    prop_oneof![any::<u64>().prop_map(f64::from_bits), -1.2..1.2f64, -1.2e3..1.2e3f64]
 }
 
 proptest! {
@@ -39,12 +42,16 @@ proptest! {
     }
 
     #[test]
-    fn a_feedback_of_this_arm_is_accepted_exactly_when_every_value_is_finite(
-        values in proptest::collection::vec(value(), CABLES)
+    fn a_feedback_of_this_arm_is_accepted_exactly_when_every_value_is_a_reading(
+        values in proptest::collection::vec(value(), CABLES),
+        currents in proptest::collection::vec(value(), CABLES),
     ) {
         let mut fb = SensorFeedback { cable_count: CABLES as u32, ..SensorFeedback::zeroed() };
         fb.displacement[..CABLES].copy_from_slice(&values);
-        prop_assert_eq!(fb.is_well_formed(CABLES), values.iter().all(|v| v.is_finite()));
+        fb.motor_current[..CABLES].copy_from_slice(&currents);
+        let readings = values.iter().all(|v| v.is_finite() && v.abs() <= FEEDBACK_DISPLACEMENT_LIMIT_M)
+            && currents.iter().all(|i| i.is_finite() && i.abs() <= FEEDBACK_CURRENT_LIMIT_A);
+        prop_assert_eq!(fb.is_well_formed(CABLES), readings);
         prop_assert!(!fb.is_well_formed(CABLES - 1), "another arm's count is refused");
     }
 }

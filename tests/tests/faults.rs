@@ -106,3 +106,39 @@ fn cable_break() {
 fn sample_clock_stall() {
     check(Kind::ClockStall);
 }
+
+// Around the control processes (`cdhrm_tools::faults::around`).
+
+#[test]
+fn bad_hw_fault_option() {
+    check(Kind::BadHwFault);
+}
+
+/// Every child gone within 1 s of the launcher's SIGKILL, stopped the normal way: the
+/// drives disabled (or the clock stopped) within W + 1 ticks of the servo's last
+/// command, the log whole to its end.
+#[test]
+fn sigkill_launcher_mid_task() {
+    check(Kind::KillLauncher);
+}
+
+#[test]
+fn sigkill_launcher_during_start_up() {
+    check(Kind::KillLauncherStartUp);
+}
+
+/// Needs root (a tmpfs is mounted), as CI has.
+#[test]
+fn disk_full_mid_task() {
+    check(Kind::FullDisk);
+}
+
+#[test]
+fn run_directory_removed_mid_task() {
+    check(Kind::LostLogDir);
+}
+
+#[test]
+fn two_launchers_racing_for_a_domain() {
+    check(Kind::RacingLaunchers);
+}

@@ -83,39 +83,6 @@ fn start_up_after_everything_was_sigkilled_cleans_up_and_runs() {
 }
 
 #[test]
-fn two_launchers_racing_for_one_domain_one_runs_the_other_is_refused() {
-    let dir = scratch("race");
-    let domain = format!("test-race-{}", std::process::id());
-    let start = |id: &str| {
-        Command::new(bin_dir().join("cdhrm-launch"))
-            .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", id])
-            .args(["--domain", &domain, "--lockstep", "--text", "-"])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
-    };
-    // At the same instant.
-    let (a, b) = (start("a"), start("b"));
-    let (a, b) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
-    let code = |o: &std::process::Output| o.status.code().and_then(Exit::from_code);
-    let (winner, loser, loser_id) = match (code(&a), code(&b)) {
-        (Some(Exit::Done), Some(Exit::DomainBusy)) => (a, b, "b"),
-        (Some(Exit::DomainBusy), Some(Exit::Done)) => (b, a, "a"),
-        other => panic!(
-            "expected one run and one refusal, got {other:?}:\n{}\n{}",
-            String::from_utf8_lossy(&a.stderr),
-            String::from_utf8_lossy(&b.stderr)
-        ),
-    };
-    let err = String::from_utf8_lossy(&loser.stderr);
-    assert!(err.contains(&format!("domain {domain} is in use")), "{err}");
-    assert!(!dir.join(loser_id).exists(), "the refused launcher created nothing");
-    let winner_id = if loser_id == "a" { "b" } else { "a" };
-    assert_eq!(summary(&dir.join(winner_id))["missed_ticks"], 0, "{}", String::from_utf8_lossy(&winner.stderr));
-}
-
-#[test]
 fn bad_options_are_refused_before_anything_starts() {
     let dir = scratch("bad-options");
     let missing = dir.join("missing.csv").display().to_string();

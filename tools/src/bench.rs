@@ -304,7 +304,7 @@ fn waypoints(config: &Config, seconds: f64) -> String {
 pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32) -> Result<PipelineRun, String> {
     let (mut launch, run_dir) = pipeline_command(bin_dir, work, case, planning_load)?;
     let out = launch.output().map_err(|e| format!("cdhrm-launch: {e}"))?;
-    Ok(finish_pipeline(out.status, &String::from_utf8_lossy(&out.stderr), &run_dir, case)?.0)
+    finish_pipeline(out.status, &String::from_utf8_lossy(&out.stderr), &run_dir, case)
 }
 
 /// The launcher command of one case's run (config and waypoint file written into
@@ -334,17 +334,16 @@ pub fn pipeline_command(
 }
 
 /// Read back what a finished launcher run wrote: its stage latencies from the log, its
-/// missed ticks and watchdog trips from the summary; with the log.
-pub fn finish_pipeline(
-    status: ExitStatus,
-    stderr: &str,
-    run_dir: &Path,
-    case: &Case,
-) -> Result<(PipelineRun, log::Log), String> {
+/// missed ticks and watchdog trips from the summary.
+fn finish_pipeline(status: ExitStatus, stderr: &str, run_dir: &Path, case: &Case) -> Result<PipelineRun, String> {
     // 5: a watchdog trip ended the run; 7: the launcher replaced a stalled servo. Both
     // are what this run did (the trips are counted), so their stamps count too.
     if !matches!(status.code().and_then(Exit::from_code), Some(Exit::Done | Exit::Faults | Exit::Recovered)) {
-        return Err(format!("pipeline run {} failed ({status}): {}", run_dir.display(), stderr.lines().last().unwrap_or("")));
+        return Err(format!(
+            "pipeline run {} failed ({status}): {}",
+            run_dir.display(),
+            stderr.lines().last().unwrap_or("")
+        ));
     }
     let log = log::read_run(run_dir).map_err(|e| e.to_string())?;
     let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
@@ -352,7 +351,7 @@ pub fn finish_pipeline(
     run.missed_ticks = summary.missed_ticks;
     run.watchdog_trips = summary.watchdog_trips;
     run.run_dir = run_dir.to_path_buf();
-    Ok((run, log))
+    Ok(run)
 }
 
 /// Stage latencies from a run log's stamps.

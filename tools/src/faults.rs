@@ -3,6 +3,8 @@
 //! and the supervision record say happened. `cdhrm-faults` runs them all; the system tests
 //! run each one and assert it passes.
 
+mod around;
+
 use crate::log::{self, Record};
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::{Exit, Fault, ProcessKind};
@@ -43,9 +45,15 @@ pub enum Kind {
     DriveFault,
     CableBreak,
     ClockStall,
+    KillLauncher,
+    KillLauncherStartUp,
+    FullDisk,
+    LostLogDir,
+    RacingLaunchers,
+    BadHwFault,
 }
 
-pub const ALL: [Kind; 21] = [
+pub const ALL: [Kind; 27] = [
     Kind::EncoderStuck,
     Kind::EncoderJump,
     Kind::MotorStall,
@@ -67,6 +75,12 @@ pub const ALL: [Kind; 21] = [
     Kind::NanWaypoint,
     Kind::UnreachableWaypoint,
     Kind::TooFastWaypoint,
+    Kind::BadHwFault,
+    Kind::KillLauncher,
+    Kind::KillLauncherStartUp,
+    Kind::FullDisk,
+    Kind::LostLogDir,
+    Kind::RacingLaunchers,
 ];
 
 impl Kind {
@@ -93,6 +107,12 @@ impl Kind {
             Kind::MotorStall => "motor stall (cable 14)",
             Kind::DriveFault => "drive fault (cable 14)",
             Kind::CableBreak => "cable break (cable 14)",
+            Kind::KillLauncher => "SIGKILL launcher mid-task",
+            Kind::KillLauncherStartUp => "SIGKILL launcher during start-up",
+            Kind::FullDisk => "disk full mid-task",
+            Kind::LostLogDir => "run directory removed mid-task",
+            Kind::RacingLaunchers => "two launchers racing for a domain",
+            Kind::BadHwFault => "bad --hw-fault (a typo)",
         }
     }
 
@@ -118,7 +138,10 @@ impl Kind {
 
     /// Bad inputs: refused before anything starts.
     fn is_bad_input(self) -> bool {
-        matches!(self, Kind::BadConfig | Kind::NanWaypoint | Kind::UnreachableWaypoint | Kind::TooFastWaypoint)
+        matches!(
+            self,
+            Kind::BadConfig | Kind::NanWaypoint | Kind::UnreachableWaypoint | Kind::TooFastWaypoint | Kind::BadHwFault
+        )
     }
 
     fn inject(self) -> Option<String> {
@@ -188,7 +211,7 @@ pub fn run_undisturbed(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
 }
 
 /// What a launcher exit code means.
-fn final_state(code: Option<i32>) -> String {
+pub(crate) fn final_state(code: Option<i32>) -> String {
     let Some(code) = code else { return "killed".into() };
     match Exit::from_code(code) {
         Some(Exit::Done) => "completed".into(),
@@ -197,6 +220,8 @@ fn final_state(code: Option<i32>) -> String {
         Some(Exit::ProcessFailed) => "stopped: process failed".into(),
         Some(Exit::Faults) => "safe stop: fault named".into(),
         Some(Exit::Recovered) => "completed after restarts".into(),
+        Some(Exit::LogLost) => "held, then stopped: run log lost".into(),
+        Some(Exit::DomainBusy) => "refused: domain in use".into(),
         _ => format!("exit {code}"),
     }
 }
@@ -228,6 +253,9 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
         Kind::ClockStall => {
             cmd.args(["--text", "-", "--hw-fault", &format!("clock-stall@{FAULT_TICK}+100")]);
         }
+        Kind::BadHwFault => {
+            cmd.args(["--text", "-", "--hw-fault", "motor-stal:3@2000"]);
+        }
         _ => match (kind.hardware(), kind.inject()) {
             // Cable 14 (joint 5) moves throughout the stroke, so a missing motion shows.
             (Some((name, _)), _) => {
@@ -247,6 +275,9 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
 
 /// The campaign's id of scenario `kind`: its run directory's name.
 fn run_id(kind: Kind) -> String {
+    if kind == Kind::KillLauncherStartUp {
+        return "sigkill-launcher-start-up".into();
+    }
     let mut id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
     if kind.lockstep() {
         id.push_str("-lockstep");
@@ -282,6 +313,13 @@ impl Outcome {
 /// it from the launcher's exit code, its supervision events and the run log.
 pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     let id = run_id(kind);
+    match kind {
+        Kind::KillLauncher | Kind::KillLauncherStartUp => return around::kill_launcher(kind, bin_dir, runs_dir, &id),
+        Kind::FullDisk => return around::full_disk(bin_dir, runs_dir, &id),
+        Kind::LostLogDir => return around::lost_log_dir(bin_dir, runs_dir, &id),
+        Kind::RacingLaunchers => return around::racing_launchers(bin_dir, runs_dir, &id),
+        _ => {}
+    }
     let run_dir = runs_dir.join(&id);
     let _ = std::fs::remove_dir_all(&run_dir);
     let launched = launch_command(kind, bin_dir, runs_dir, &id)
@@ -330,7 +368,10 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         | Kind::KillKinematics
         | Kind::KillRecorder
         | Kind::KillPlannerLockstep
-        | Kind::KillKinematicsLockstep => run.judge_restart(&mut o),
+        | Kind::KillKinematicsLockstep => match uninterrupted_stream(bin_dir, runs_dir) {
+            Ok(reference) => run.judge_restart(&mut o, &reference),
+            Err(e) => o.detail = format!("no uninterrupted run to compare with: {e}"),
+        },
         Kind::StopPlanner | Kind::StopKinematics => run.judge_hold(&mut o),
         _ => unreachable!("bad-input scenarios are judged above"),
     }
@@ -343,6 +384,7 @@ fn judge_refusal(kind: Kind, o: &mut Outcome, exit: Option<Exit>, stderr: &str, 
         Kind::BadConfig => (Exit::BadConfig, "launcher config check", "arm.tube_radius_m = -0.01"),
         Kind::NanWaypoint => (Exit::Refused, "planner whole-trajectory check", "y = NaN is not finite"),
         Kind::UnreachableWaypoint => (Exit::Refused, "planner whole-trajectory check", "unreachable"),
+        Kind::BadHwFault => (Exit::BadConfig, "launcher option check", "--hw-fault = 'motor-stal:3@2000'"),
         _ => (Exit::Refused, "planner whole-trajectory check", "above planner.max_"),
     };
     o.detected = exit == Some(want_code) && stderr.contains(needle);
@@ -493,10 +535,13 @@ impl Judged {
         o.detail = format!("watchdog trips: {}", u8::from(tripped));
     }
 
-    /// A killed planner, solver or recorder is restarted; a hold it causes may drift at
-    /// most MAX_HOLD_DRIFT_M. (Without a hold the excursion is taken as 0: issue 12
-    /// measures the outage itself.)
-    fn judge_restart(&self, o: &mut Outcome) {
+    /// A killed planner, solver or recorder is restarted, and the arm goes on as if
+    /// nothing had died: over the outage (from the kill to RECOVERY_TICKS after the
+    /// restart) the servo's reference stays within MAX_HOLD_DRIFT_M of the uninterrupted
+    /// stream: in lockstep, what a run without the fault sent for the same task tick; in
+    /// real time, what the dead process had sent (the restarted one sends the ticks its
+    /// predecessor had streamed ahead again) and the stream the servo was sent.
+    fn judge_restart(&self, o: &mut Outcome, uninterrupted: &Stream) {
         let name = match self.kind {
             Kind::KillPlanner | Kind::KillPlannerLockstep => ProcessKind::Planner.name(),
             Kind::KillKinematics | Kind::KillKinematicsLockstep => ProcessKind::Kinematics.name(),
@@ -508,7 +553,33 @@ impl Judged {
         if let Some(d) = died {
             o.detected_after(d.saturating_sub(self.injected), self.dt);
         }
-        o.max_excursion_m = self.a.hold_drift().map_or(0.0, |(_, _, d)| d);
+        let restarted = self.event_tick(name, EventKind::Restarted).unwrap_or(self.injected);
+        let window = self.injected..=restarted + RECOVERY_TICKS;
+        let (deviation, how) = if self.kind.lockstep() {
+            (
+                self.a.deviation_from(uninterrupted, window.clone()),
+                "reference vs an uninterrupted lockstep run".to_string(),
+            )
+        } else {
+            // Real time is not repeatable to the µm (the straight start is singular), so
+            // the run is its own reference: the servo followed what it was sent, and what
+            // a restarted process sent again matches what its predecessor had sent.
+            let (followed, resent) = self.a.resent_deviation(window.clone());
+            let needs_resent = name != ProcessKind::Recorder.name();
+            let deviation = match resent {
+                Some(r) => Some(followed.max(r)),
+                None if !needs_resent => Some(followed),
+                None => None,
+            };
+            let resent = resent.map_or("nothing sent again".into(), |r| format!("{:.2} µm", r * 1e6));
+            (deviation, format!("reference vs its stream {:.2} µm, sent again vs first sent {resent}", followed * 1e6))
+        };
+        o.max_excursion_m = deviation.unwrap_or(f64::INFINITY);
+        let hold = self
+            .a
+            .hold_drift()
+            .map_or("none".to_string(), |(_, ticks, d)| format!("{ticks} ticks, drift {:.2} µm", d * 1e6));
+        o.detail = format!("over ticks {}..={}: {how}; hold: {hold}", window.start(), window.end());
         o.pass = o.detected
             && self.exit == Some(Exit::Recovered)
             && o.frames_lost == 0
@@ -524,6 +595,47 @@ impl Judged {
         o.detail = format!("held {ticks} ticks");
         o.pass = drift <= MAX_HOLD_DRIFT_M && self.exit == Some(Exit::Done) && o.frames_lost == 0;
     }
+}
+
+/// After a restart, the outage is judged this long (1 s at 1 kHz).
+const RECOVERY_TICKS: u64 = 1000;
+
+/// A cable setpoint stream by task tick (0 = the stream's first tick).
+type Stream = BTreeMap<u64, Vec<f64>>;
+
+/// The "-" task run in lockstep without a fault: the stream every restart is compared
+/// with. Planning and the IK are deterministic, so a run without a fault sends the same
+/// setpoint for the same task tick in lockstep and in real time.
+fn uninterrupted_stream(bin_dir: &Path, runs_dir: &Path) -> Result<Stream, String> {
+    let id = "uninterrupted";
+    let run_dir = runs_dir.join(id);
+    if log::read_run(&run_dir).is_err() {
+        let out = Command::new(bin_dir.join("cdhrm-launch"))
+            .arg("--bin-dir")
+            .arg(bin_dir)
+            .arg("--runs-dir")
+            .arg(runs_dir)
+            .args(["--run-id", id, "--domain", &format!("faults-{id}-{}", std::process::id())])
+            .args(["--text", "-", "--lockstep"])
+            .output()
+            .map_err(|e| format!("cdhrm-launch: {e}"))?;
+        if !out.status.success() {
+            return Err(format!("the uninterrupted run failed ({})", out.status));
+        }
+    }
+    let log = log::read_run(&run_dir).map_err(|e| e.to_string())?;
+    Ok(task_stream(&Analysis::of(&log).stream))
+}
+
+/// The largest element-wise difference of two equally long series.
+fn largest_difference(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+/// `stream` keyed by task tick.
+fn task_stream(stream: &BTreeMap<u64, Vec<f64>>) -> Stream {
+    let first = stream.keys().next().copied().unwrap_or(0);
+    stream.iter().map(|(t, d)| (t - first, d.clone())).collect()
 }
 
 /// A restarted servo's reference may close its gap to the stream by at most this much
@@ -544,6 +656,12 @@ struct Analysis {
     desired: BTreeMap<u64, Vec<f64>>,
     /// The cable setpoint stream, per tick.
     stream: BTreeMap<u64, Vec<f64>>,
+    /// Task points by tick (the first sent).
+    tasks: BTreeMap<u64, [f64; 3]>,
+    /// Ticks whose task point or cable setpoint was sent twice (a restarted process
+    /// re-sending what its predecessor had), with the largest difference between the
+    /// two, m.
+    resent: BTreeMap<u64, f64>,
     servo_stale_reported: bool,
     /// First hardware fault the servo reported: (tick, cable), and its code.
     servo_fault: Option<(u64, usize)>,
@@ -566,6 +684,8 @@ impl Analysis {
             holding: BTreeSet::new(),
             desired: BTreeMap::new(),
             stream: BTreeMap::new(),
+            tasks: BTreeMap::new(),
+            resent: BTreeMap::new(),
             servo_stale_reported: false,
             servo_fault: None,
             servo_fault_code: None,
@@ -623,7 +743,20 @@ impl Analysis {
                     a.truth.insert(*tick, displacement.clone());
                 }
                 Record::Cable { tick, displacement, .. } => {
-                    a.stream.insert(*tick, displacement.clone());
+                    // Sent again for a tick (by a restarted solver): against the first.
+                    if let Some(first) = a.stream.get(tick) {
+                        a.resent.insert(*tick, largest_difference(first, displacement));
+                    } else {
+                        a.stream.insert(*tick, displacement.clone());
+                    }
+                }
+                Record::Task { tick, position, .. } => {
+                    // Sent again for a tick (by a restarted planner): against the first.
+                    if let Some(first) = a.tasks.get(tick) {
+                        a.resent.insert(*tick, largest_difference(first, position).max(a.resent_at(*tick)));
+                    } else {
+                        a.tasks.insert(*tick, *position);
+                    }
                 }
                 _ => {}
             }
@@ -701,6 +834,37 @@ impl Analysis {
         self.truth.range(from..).flat_map(|(_, m)| m.iter().zip(origin).map(|(a, b)| (a - b).abs())).fold(0.0, f64::max)
     }
 
+    fn resent_at(&self, tick: u64) -> f64 {
+        self.resent.get(&tick).copied().unwrap_or(0.0)
+    }
+
+    /// How far the servo's reference is from the stream it was sent over `ticks` (a
+    /// hold shows here), and how far what a restarted process sent again is from what
+    /// its predecessor had sent for the same ticks (None: nothing was sent again).
+    fn resent_deviation(&self, ticks: std::ops::RangeInclusive<u64>) -> (f64, Option<f64>) {
+        let followed = self
+            .desired
+            .range(ticks.clone())
+            .filter_map(|(t, r)| Some(largest_difference(r, self.stream.get(t)?)))
+            .fold(0.0, f64::max);
+        let resent = self.resent.range(ticks).map(|(_, d)| *d).reduce(f64::max);
+        (followed, resent)
+    }
+
+    /// The largest distance between the servo's reference and `uninterrupted` over
+    /// `ticks`, both by task tick (None: no tick of the window in both).
+    fn deviation_from(&self, uninterrupted: &Stream, ticks: std::ops::RangeInclusive<u64>) -> Option<f64> {
+        let first = *self.stream.keys().next()?;
+        let pairs: Vec<(&Vec<f64>, &Vec<f64>)> = self
+            .desired
+            .range(ticks)
+            .filter_map(|(t, reference)| Some((reference, uninterrupted.get(&t.checked_sub(first)?)?)))
+            .collect();
+        (!pairs.is_empty()).then(|| {
+            pairs.iter().flat_map(|(r, u)| r.iter().zip(u.iter()).map(|(a, b)| (a - b).abs())).fold(0.0, f64::max)
+        })
+    }
+
     /// The first contiguous hold after the task began: (start tick, length, largest cable
     /// motion while holding).
     fn hold_drift(&self) -> Option<(u64, u64, f64)> {
@@ -746,6 +910,7 @@ pub fn table(outcomes: &[Outcome]) -> String {
     for o in outcomes {
         let detection = match (o.detection_ticks, o.detection_ms) {
             (Some(t), Some(ms)) => format!("{t} ticks / {ms:.0} ms"),
+            (None, Some(ms)) => format!("{ms:.0} ms"),
             _ => "—".into(),
         };
         t.push_str(&format!(

@@ -6,5 +6,6 @@ pub use cdhrm_recorder::log;
 
 pub mod bench;
 pub mod faults;
+pub mod procs;
 pub mod soak;
 pub mod sweep;

@@ -5,7 +5,7 @@
 //! or report that does not check out.
 
 use crate::bench::{self, Case, HelperOutput, Percentiles};
-use crate::faults;
+use crate::{faults, procs};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -13,7 +13,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// The bare timer's baseline runs this long at most (a rate, not a total, is compared).
-const BASELINE_MAX_S: f64 = 300.0;
+const BASELINE_MAX_S: f64 = 120.0;
 
 /// Memory is read this long after the last process is up (start-up allocations done).
 const SETTLE: Duration = Duration::from_secs(10);
@@ -21,6 +21,10 @@ const SETTLE: Duration = Duration::from_secs(10);
 #[derive(Debug, Serialize)]
 pub struct Soak {
     pub seconds: f64,
+    /// The launcher's (0: the task ran to its end).
+    pub exit_code: Option<i32>,
+    /// What the launcher recorded (a servo replaced after a watchdog trip, say).
+    pub supervision_events: Vec<String>,
     pub missed_ticks: u64,
     pub watchdog_trips: u64,
     /// The bare timer alone on the same core, over `baseline_seconds`.
@@ -64,15 +68,12 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let (mut launch, run_dir) = bench::pipeline_command(&bin_dir, &work.join("soak"), &case, 0)?;
     let stderr_path = work.join("soak-launch.log");
     let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
-    let mut child = launch
-        .stdout(Stdio::null())
-        .stderr(stderr)
-        .spawn()
-        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
     let memory = watch_memory(&mut child)?;
     let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let launch_log = std::fs::read_to_string(&stderr_path).unwrap_or_default();
-    let (run, log) = bench::finish_pipeline(status, &launch_log, &run_dir, &case)?;
+    // However the run ended, what it did is the soak's result.
+    let log = crate::log::read_run(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    let run = bench::analyse(&log, 1_000_000);
     let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
     let log_bytes = std::fs::read_dir(&run_dir)
         .map_err(|e| format!("{}: {e}", run_dir.display()))?
@@ -86,7 +87,11 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
         report_problems.push("no report.md".into());
     }
     if summary.log_frames != log.records.len() {
-        report_problems.push(format!("the report read {} frames, the log holds {}", summary.log_frames, log.records.len()));
+        report_problems.push(format!(
+            "the report read {} frames, the log holds {}",
+            summary.log_frames,
+            log.records.len()
+        ));
     }
     for (what, n) in [
         ("malformed records", summary.malformed_records as u64),
@@ -98,13 +103,19 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
         }
     }
     let per_hour = |n: u64, s: f64| n as f64 * 3600.0 / s;
+    let events = cdhrm_launcher::supervision::read(&run_dir).unwrap_or_default();
     Ok(Soak {
         seconds,
-        missed_ticks: run.missed_ticks,
-        watchdog_trips: run.watchdog_trips,
+        exit_code: status.code(),
+        supervision_events: events
+            .iter()
+            .map(|e| format!("{:.1} s tick {} {} {}: {}", e.time_s, e.tick, e.process, e.event, e.detail))
+            .collect(),
+        missed_ticks: summary.missed_ticks,
+        watchdog_trips: summary.watchdog_trips,
         baseline_seconds,
         baseline_missed_periods: baseline.overruns,
-        missed_per_hour: per_hour(run.missed_ticks, seconds),
+        missed_per_hour: per_hour(summary.missed_ticks, seconds),
         baseline_missed_per_hour: per_hour(baseline.overruns, baseline_seconds),
         control_latency_ns: bench::percentiles(&bench::histogram_of(run.control.iter().copied())),
         servo_period_jitter_ns: bench::percentiles(&bench::histogram_of(run.servo_period_jitter.iter().copied())),
@@ -140,7 +151,7 @@ fn watch_memory(launcher: &mut std::process::Child) -> Result<Memory, String> {
     let mut memory = Memory::default();
     let mut all_up: Option<Instant> = None;
     while launcher.try_wait().map_err(|e| e.to_string())?.is_none() {
-        let mut processes = children_of(launcher.id());
+        let mut processes = procs::children(launcher.id());
         let running = processes.len() >= 5;
         if running {
             all_up.get_or_insert_with(Instant::now);
@@ -148,12 +159,12 @@ fn watch_memory(launcher: &mut std::process::Child) -> Result<Memory, String> {
         processes.push((launcher.id(), "cdhrm-launch".into()));
         if running && all_up.is_some_and(|t| t.elapsed() >= SETTLE) {
             for (pid, name) in processes {
-                if let Some(kib) = resident_kib(pid) {
+                if let Some(kib) = procs::resident_kib(pid) {
                     memory.sample(name, pid, kib);
                 }
             }
         } else if all_up.is_some() && !running {
-            let kib = resident_kib(launcher.id()).unwrap_or(0);
+            let kib = procs::resident_kib(launcher.id()).unwrap_or(0);
             memory.report_peak_kib = memory.report_peak_kib.max(kib);
         }
         std::thread::sleep(Duration::from_secs(1));
@@ -181,34 +192,12 @@ impl Memory {
     }
 }
 
-/// (pid, name) of every live process whose parent is `parent`.
-fn children_of(parent: u32) -> Vec<(u32, String)> {
-    let Ok(entries) = std::fs::read_dir("/proc") else { return Vec::new() };
-    entries
-        .filter_map(Result::ok)
-        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
-        .filter_map(|pid| {
-            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-            // "pid (comm) state ppid ...": the name may hold spaces, so split after ')'.
-            let (name, rest) = stat.split_once(" (")?.1.rsplit_once(") ")?;
-            let ppid: u32 = rest.split_whitespace().nth(1)?.parse().ok()?;
-            (ppid == parent && !rest.starts_with('Z')).then(|| (pid, name.to_string()))
-        })
-        .collect()
-}
-
-/// VmRSS of `pid`, KiB.
-fn resident_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
-}
-
 /// The soak as one markdown paragraph.
 pub fn markdown(s: &Soak) -> String {
     let mut out = format!(
-        "Soak {:.0} min at 1 kHz (N = 5, event wake-up): {} missed ticks ({:.0}/h; the bare timer alone {:.0}/h over {:.0} s), {} watchdog trips; control p99 {:.1} µs, servo period jitter p99 {:.1} µs (bare timer {:.1} µs). Holds after the task began: {} ({} ticks), largest cable motion during one {:.2} µm. Log {:.1} MB, {} frames; report {}.\n\n| process | RSS settled | RSS end | RSS max | growth |\n|---|---|---|---|---|\n",
+        "Soak {:.0} min at 1 kHz (N = 5, event wake-up), exit code {}: {} missed ticks ({:.0}/h; the bare timer alone {:.0}/h over {:.0} s), {} watchdog trips; control p99 {:.1} µs, servo period jitter p99 {:.1} µs (bare timer {:.1} µs). Holds after the task began: {} ({} ticks), largest cable motion during one {:.2} µm. Log {:.1} MB, {} frames; report {}.\n\n| process | RSS settled | RSS end | RSS max | growth |\n|---|---|---|---|---|\n",
         s.seconds / 60.0,
+        s.exit_code.map_or("none (killed)".into(), |c| c.to_string()),
         s.missed_ticks,
         s.missed_per_hour,
         s.baseline_missed_per_hour,
@@ -229,6 +218,9 @@ pub fn markdown(s: &Soak) -> String {
             "| {name} | {} KiB | {} KiB | {} KiB | {:+.2} % |\n",
             r.start_kib, r.end_kib, r.max_kib, r.growth_percent
         ));
+    }
+    for e in &s.supervision_events {
+        out.push_str(&format!("\nSupervision: {e}"));
     }
     out.push_str(&format!(
         "\nThe launcher's peak while it writes the report (it reads the whole log): {:.0} MB.\n",

@@ -14,7 +14,8 @@ use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{Error, Inbox, Outbox};
 use cdhrm_shared::{
-    CableSetpoint, Config, PoseEstimate, ProcessState, SensorFeedback, TaskSetpoint, MAX_ANGLES, MAX_CABLES,
+    CableSetpoint, Config, PoseEstimate, ProcessState, SensorFeedback, ServoStatus, TaskSetpoint, MAX_ANGLES,
+    MAX_CABLES,
 };
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
@@ -58,6 +59,12 @@ pub struct KinematicsProcess {
     /// The first estimate's angles: the stream's first seed.
     measured_angles: Option<Vec<f64>>,
     gripper_closed: bool,
+    /// The newest well-formed sample seen.
+    newest_feedback: Option<SensorFeedback>,
+    /// The stream is converted after this tick (see `stream_start`).
+    stream_after: Option<u64>,
+    /// Task setpoints that came again (after a planner restart), dropped.
+    resent: u64,
     last_tick: u64,
     last_pose: Option<PoseEstimate>,
     last_pose_sent: Instant,
@@ -86,6 +93,9 @@ impl KinematicsProcess {
             before: None,
             measured_angles: None,
             gripper_closed: false,
+            newest_feedback: None,
+            stream_after: None,
+            resent: 0,
             last_tick: 0,
             last_pose: None,
             last_pose_sent: Instant::now(),
@@ -103,11 +113,15 @@ impl KinematicsProcess {
     fn estimate_poses(&mut self) -> Result<(), Error> {
         let mut estimated = false;
         while let Some(fb) = self.feedback_in.try_recv()? {
+            if !fb.is_well_formed(self.chain.cable_count()) {
+                continue;
+            }
             let due = fb.tick.is_multiple_of(POSE_EVERY_TICKS) && self.last_pose.is_none_or(|p| fb.tick > p.tick);
-            if due && fb.is_well_formed(self.chain.cable_count()) {
+            if due {
                 self.estimate(&fb)?;
                 estimated = true;
             }
+            self.newest_feedback = Some(fb);
         }
         if let (false, Some(pose)) = (estimated, &mut self.last_pose) {
             if self.last_pose_sent.elapsed() >= POSE_RESEND {
@@ -119,12 +133,54 @@ impl KinematicsProcess {
         Ok(())
     }
 
+    /// The pose cable displacements (of a slider's side) say.
+    fn estimate_pose(&mut self, displacement: &[f64]) -> cdhrm_kinematics::estimate::Estimate {
+        let cables = &displacement[..self.chain.cable_count()];
+        match &mut self.pose_stretch {
+            Some(model) => model.estimate(&self.chain, &mut self.estimator, cables, self.gripper_closed),
+            None => self.estimator.estimate(&self.chain, cables),
+        }
+    }
+
+    /// Where the stream starts, found at its first task: the tick after which tasks
+    /// are converted, with the first seed set. At a normal start the first task is
+    /// after the clock's tick and the seed is the measured pose. A restarted solver is
+    /// replayed the topics' history, tasks whose tick has passed among them: it joins
+    /// the stream where the servo's reference is (its newest status: the dead solver's
+    /// own setpoint, whose posture the cables give back to 0.01 mrad), or failing that
+    /// where the arm is. Seeded from the first sample it saw instead (100 ticks old),
+    /// the redundant arm's minimum-norm steps took another posture, 1.6-2.9 mrad off the
+    /// uninterrupted stream (65-120 µm on the cables); from the measured pose, 0.2 mrad
+    /// (8-12 µm: tracking and estimate errors).
+    fn stream_start(&mut self, rt: &Runtime, first_task: u64, fb: &SensorFeedback) -> Result<u64, Error> {
+        let joined = if first_task <= fb.tick { servo_reference(rt, self.chain.cable_count())? } else { None };
+        let (tick, cables) = joined.unwrap_or((fb.tick, fb.displacement));
+        let est = self.estimate_pose(&cables);
+        self.seed_from(tick, &est.angles);
+        if joined.is_some() {
+            info!(tick, "joined the stream at the servo's reference");
+        }
+        Ok(tick)
+    }
+
+    /// The stream's first seed: the measured angles, within the limits (zero when the
+    /// arm is straight).
+    fn seed_from(&mut self, tick: u64, angles: &[f64]) {
+        let mut seed = angles.to_vec();
+        self.chain.clamp_to_limits(&mut seed);
+        if seed.iter().all(|a| a.abs() < STRAIGHT_START_RAD) {
+            seed.fill(0.0);
+        }
+        info!(
+            tick,
+            largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())),
+            "first seed from the measured pose"
+        );
+        self.measured_angles = Some(seed);
+    }
+
     fn estimate(&mut self, fb: &SensorFeedback) -> Result<(), Error> {
-        let measured = &fb.displacement[..self.chain.cable_count()];
-        let est = match &mut self.pose_stretch {
-            Some(model) => model.estimate(&self.chain, &mut self.estimator, measured, self.gripper_closed),
-            None => self.estimator.estimate(&self.chain, measured),
-        };
+        let est = self.estimate_pose(&fb.displacement);
         let mut pose = PoseEstimate {
             tick: fb.tick,
             sampled_ns: fb.sampled_ns,
@@ -142,13 +198,7 @@ impl KinematicsProcess {
         self.last_pose = Some(pose);
         self.last_pose_sent = Instant::now();
         if self.measured_angles.is_none() {
-            let mut seed = est.angles.clone();
-            self.chain.clamp_to_limits(&mut seed);
-            if seed.iter().all(|a| a.abs() < STRAIGHT_START_RAD) {
-                seed.fill(0.0);
-            }
-            info!(largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())), "first seed from the measured pose");
-            self.measured_angles = Some(seed);
+            self.seed_from(fb.tick, &est.angles);
         }
         self.last_tick = fb.tick;
         Ok(())
@@ -158,8 +208,32 @@ impl KinematicsProcess {
     /// rate as the central difference of its neighbours (the IK path's own rate, posture
     /// motion included, which no Jacobian of the task velocity alone gives).
     fn convert_tasks(&mut self, rt: &mut Runtime) -> Result<(), Error> {
+        // No stream without a seed: the tasks wait in the inbox for the first sample.
+        if self.converter.previous_angles.is_none() && self.newest_feedback.is_none() {
+            return Ok(());
+        }
         while let Some(task) = self.task_in.try_recv()? {
             let received_ns = monotonic_ns();
+            if let (None, Some(fb)) = (&self.converter.previous_angles, self.newest_feedback) {
+                let after = match self.stream_after {
+                    Some(t) => t,
+                    None => {
+                        let t = self.stream_start(rt, task.tick, &fb)?;
+                        self.stream_after = Some(t);
+                        t
+                    }
+                };
+                if task.tick <= after {
+                    self.resent += 1;
+                    continue;
+                }
+            }
+            // Streamed again by a restarted planner (it resumes after the clock's tick,
+            // behind what its predecessor had streamed ahead): already converted.
+            if self.converter.previous.as_ref().is_some_and(|(tick, _)| task.tick <= *tick) {
+                self.resent += 1;
+                continue;
+            }
             self.gripper_closed = task.gripper != 0;
             let seed = self.converter.previous_angles.clone().or_else(|| self.measured_angles.clone());
             for _ in 0..self.planning_load {
@@ -217,9 +291,41 @@ impl Process for KinematicsProcess {
     }
 
     fn stop(&mut self, rt: &mut Runtime) -> Result<(), Error> {
-        info!(setpoints = rt.health.sample.cycles, rejected = rt.health.sample.rejected, "kinematics stopped");
+        info!(
+            setpoints = rt.health.sample.cycles,
+            rejected = rt.health.sample.rejected,
+            resent = self.resent,
+            "kinematics stopped"
+        );
         Ok(())
     }
+}
+
+/// How long a restarted solver waits for the servo's status (its history).
+const REFERENCE_WAIT: Duration = Duration::from_millis(300);
+
+/// The servo's newest reference: its tick and desired displacements (None: no status
+/// within REFERENCE_WAIT, or a malformed one). Subscribed for this once: the status
+/// topic's history brings it.
+fn servo_reference(rt: &Runtime, cables: usize) -> Result<Option<(u64, [f64; MAX_CABLES])>, Error> {
+    let status = Inbox::<ServoStatus>::sparse(&rt.node, &rt.domain, Topic::ServoStatus)?;
+    let deadline = Instant::now() + REFERENCE_WAIT;
+    let mut newest: Option<ServoStatus> = None;
+    while Instant::now() < deadline {
+        while let Some(s) = status.try_recv()? {
+            newest = Some(s);
+        }
+        if newest.is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // Read from shared memory: only a reference of this arm's cables, finite and within
+    // a slider's reach, may seed the solver.
+    let usable = |s: &ServoStatus| {
+        s.cable_count as usize == cables && s.desired[..cables].iter().all(|v| v.is_finite() && v.abs() <= 0.2)
+    };
+    Ok(newest.filter(usable).map(|s| (s.tick, s.desired)))
 }
 
 /// Rate of `sp` from its neighbours' displacements (central where both exist).
