@@ -33,8 +33,8 @@ pub enum LaunchError {
         #[source]
         source: cdhrm_shared::transport::Error,
     },
-    #[error("{process} died {deaths} times: giving up")]
-    GaveUp { process: &'static str, deaths: u32 },
+    #[error("{process} died {deaths} times within {window_s} s: giving up")]
+    GaveUp { process: &'static str, deaths: u32, window_s: u64 },
 }
 
 /// How to start one process.
@@ -49,7 +49,7 @@ pub struct Supervisor {
     pub bin_dir: PathBuf,
     pub started: Instant,
     pub events: Vec<Event>,
-    pub restarts: std::collections::HashMap<&'static str, u32>,
+    pub restarts: std::collections::HashMap<&'static str, Restarts>,
 }
 
 impl Supervisor {
@@ -115,11 +115,11 @@ impl Supervisor {
         node: &Node<ipc::Service>,
         health: &Inbox<Health>,
     ) -> Result<Proc, LaunchError> {
-        let n = self.restarts.entry(spec.kind.name()).or_insert(0);
-        *n += 1;
-        let n = *n;
-        if n > MAX_RESTARTS {
-            return Err(LaunchError::GaveUp { process: spec.kind.name(), deaths: n });
+        let restarts = self.restarts.entry(spec.kind.name()).or_default();
+        let n = restarts.died(Instant::now());
+        if restarts.recent.len() > MAX_RESTARTS {
+            let deaths = restarts.recent.len() as u32;
+            return Err(LaunchError::GaveUp { process: spec.kind.name(), deaths, window_s: RESTART_WINDOW.as_secs() });
         }
         let p = self.start(spec, node, health, Some(n))?;
         let detail = if spec.kind == ProcessKind::Servo { "restarted with --rearm" } else { "restarted" };
@@ -144,8 +144,32 @@ impl Supervisor {
     }
 }
 
-/// Restarts per process before the supervisor gives up.
-const MAX_RESTARTS: u32 = 3;
+/// Restarts per process within RESTART_WINDOW before the supervisor gives up: a process
+/// that keeps dying is given up on, while a long run survives the odd death (a 30 min
+/// soak on a shared VM had its servo replaced four times over 4.5 min of builds
+/// beside it, and a limit per run ended it).
+const MAX_RESTARTS: usize = 3;
+const RESTART_WINDOW: Duration = Duration::from_secs(60);
+
+/// One process's deaths: how many in all (its log parts are numbered by it) and when
+/// the recent ones were.
+#[derive(Debug, Default)]
+pub struct Restarts {
+    count: u32,
+    recent: std::collections::VecDeque<Instant>,
+}
+
+impl Restarts {
+    /// Count a death at `now`; the restart's number.
+    fn died(&mut self, now: Instant) -> u32 {
+        self.count += 1;
+        self.recent.push_back(now);
+        while self.recent.front().is_some_and(|t| now.duration_since(*t) > RESTART_WINDOW) {
+            self.recent.pop_front();
+        }
+        self.count
+    }
+}
 
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
 const STOP_TIMEOUT: Duration = Duration::from_secs(10);
@@ -248,4 +272,27 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
         Spec { kind: ProcessKind::Kinematics, argv: kinematics },
         Spec { kind: ProcessKind::Planner, argv: planner },
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deaths far apart are survived however many; more than MAX_RESTARTS within the
+    /// window are not. The count (the log parts' numbers) goes on either way.
+    #[test]
+    fn restarts_are_limited_per_window_not_per_run() {
+        let start = Instant::now();
+        let mut r = Restarts::default();
+        for k in 0..10u32 {
+            assert_eq!(r.died(start + RESTART_WINDOW * 2 * k), k + 1);
+            assert_eq!(r.recent.len(), 1, "a death two windows after the last stands alone");
+        }
+        let later = start + RESTART_WINDOW * 30;
+        for k in 0..=MAX_RESTARTS as u32 {
+            r.died(later + Duration::from_secs(u64::from(k)));
+        }
+        assert!(r.recent.len() > MAX_RESTARTS, "four deaths within a minute: give up");
+        assert_eq!(r.count, 14);
+    }
 }

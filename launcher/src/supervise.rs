@@ -1,8 +1,8 @@
 //! The launcher's run: until the planner finishes, an unrecoverable death, a safe stop
 //! or Ctrl-C. Restart policy: recorder, kinematics and planner are restarted at once (at
-//! most MAX_RESTARTS each); the servo only once hal-sim shows its watchdog expired (its
-//! outputs are safe), and then with --rearm (see `crate::servo_watch`); a dead hal-sim
-//! (the hardware) ends the run.
+//! most MAX_RESTARTS each within a minute); the servo only once hal-sim shows its
+//! watchdog expired (its outputs are safe), and then with --rearm (see
+//! `crate::servo_watch`); a dead hal-sim (the hardware) ends the run.
 
 use super::args::Injection;
 use super::children::{stop, Proc, Spec, Supervisor};

@@ -144,7 +144,9 @@ impl KinematicsProcess {
 
     /// Where the stream starts, found at its first task: the tick after which tasks
     /// are converted, with the first seed set. At a normal start the first task is
-    /// after the clock's tick and the seed is the measured pose. A restarted solver is
+    /// after the clock's tick and the seed is the first measured pose (the arm has
+    /// rested since; estimating again would move the estimator's warm start, and every
+    /// later estimate in its last bits). A restarted solver is
     /// replayed the topics' history, tasks whose tick has passed among them: it joins
     /// the stream where the servo's reference is (its newest status: the dead solver's
     /// own setpoint, whose posture the cables give back to 0.01 mrad), or failing that
@@ -153,6 +155,9 @@ impl KinematicsProcess {
     /// uninterrupted stream (65-120 µm on the cables); from the measured pose, 0.2 mrad
     /// (8-12 µm: tracking and estimate errors).
     fn stream_start(&mut self, rt: &Runtime, first_task: u64, fb: &SensorFeedback) -> Result<u64, Error> {
+        if first_task > fb.tick && self.measured_angles.is_some() {
+            return Ok(fb.tick);
+        }
         let joined = if first_task <= fb.tick { servo_reference(rt, self.chain.cable_count())? } else { None };
         let (tick, cables) = joined.unwrap_or((fb.tick, fb.displacement));
         let est = self.estimate_pose(&cables);
