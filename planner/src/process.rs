@@ -9,7 +9,7 @@
 //! already has, and drops when it comes again. Planning anew from where the arm was
 //! instead started the task over.
 
-use crate::task::{plan, Task};
+use crate::task::{plan, replan, Plan, Task};
 use crate::trajectory::Trajectory;
 use cdhrm_kinematics::Chain;
 use cdhrm_runtime::{Flow, Process, Runtime, Startup};
@@ -63,11 +63,19 @@ impl PlannerProcess {
         let task_out = Outbox::new(node, domain, Topic::TaskSetpoint)?;
         rt.health.publish(ProcessState::Starting, 0)?;
         let resumed = state.and_then(StreamState::read);
-        let start = match &resumed {
-            Some(s) => Vector3::from(s.start_m),
-            None => first_pose(rt, &pose_in)?,
+        let (start, traj, bow_m) = match &resumed {
+            // Checked by its predecessor: planned again as it was accepted.
+            Some(s) => (
+                Vector3::from(s.start_m),
+                replan(task, &rt.config, s.start_m.into(), s.bow_m).map_err(Startup::Exit)?,
+                s.bow_m,
+            ),
+            None => {
+                let start = first_pose(rt, &pose_in)?;
+                let Plan { traj, bow_m } = plan(task, &rt.config, chain, start).map_err(Startup::Exit)?;
+                (start, traj, bow_m)
+            }
         };
-        let traj = plan(task, &rt.config, chain, start).map_err(Startup::Exit)?;
         if let Some(s) = resumed.as_ref().filter(|s| s.samples != traj.samples.len() as u64) {
             // Not the same trajectory (another task or config under the same file).
             error!(recorded = s.samples, planned = traj.samples.len(), "the recorded stream is not this task's");
@@ -83,7 +91,7 @@ impl PlannerProcess {
         let samples = traj.samples.len() as u64;
         let record_to = match (&resumed, state) {
             (None, Some(path)) => {
-                Some((path.to_path_buf(), StreamState { first_tick: 0, start_m: start.into(), samples }))
+                Some((path.to_path_buf(), StreamState { first_tick: 0, start_m: start.into(), samples, bow_m }))
             }
             _ => None,
         };
@@ -149,6 +157,9 @@ pub struct StreamState {
     pub first_tick: u64,
     pub start_m: [f64; 3],
     pub samples: u64,
+    /// The accepted plan's bow of its first move (see `task::Plan`).
+    #[serde(default)]
+    pub bow_m: Option<f64>,
 }
 
 impl StreamState {

@@ -86,7 +86,7 @@ pub fn check_offline(
         None => chain.forward(&vec![0.0; chain.angle_count()]).position,
     };
     let traj = match plan(task, config, chain, start) {
-        Ok(t) => t,
+        Ok(p) => p.traj,
         Err(code) => return code,
     };
     if let Some(dir) = preview {
@@ -147,17 +147,25 @@ fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, 
     Ok(Checked { traj, report, scene, motion })
 }
 
+fn refuse(e: crate::PlanError) -> ExitCode {
+    error!("refused: {e}");
+    ExitCode::from(Exit::Refused)
+}
+
+/// An accepted trajectory and how its first move was bowed out of its plane (None:
+/// straight), which [`replan`] needs to plan it again.
+pub struct Plan {
+    pub traj: Trajectory,
+    pub bow_m: Option<f64>,
+}
+
 /// Plan and check; on refusal log why and return the exit code. A refused plan is tried
 /// again with its first move bowed out of its plane (see [`bowed_approach`]); the
 /// first refusal is the one reported if none passes.
-pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Trajectory, ExitCode> {
-    let refuse = |e: crate::PlanError| {
-        error!("refused: {e}");
-        ExitCode::from(Exit::Refused)
-    };
+pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Plan, ExitCode> {
     let segs = segments(task, config, start).map_err(refuse)?;
-    let Checked { traj, report, scene, motion } = match checked(&segs, config, chain) {
-        Ok(c) => c,
+    let (Checked { traj, report, scene, motion }, bow_m) = match checked(&segs, config, chain) {
+        Ok(c) => (c, None),
         Err(first_refusal) => APPROACH_BOWS_M
             .iter()
             .find_map(|&bow| {
@@ -167,7 +175,7 @@ pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) ->
                     bow_m = bow,
                     "the straight first move was refused ({first_refusal}); bowed out of its plane it passes"
                 );
-                Some(c)
+                Some((c, Some(bow)))
             })
             .ok_or_else(|| refuse(first_refusal))?,
     };
@@ -195,5 +203,19 @@ pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) ->
             "warnings": scene.warnings,
         })
     );
-    Ok(traj)
+    Ok(Plan { traj, bow_m })
+}
+
+/// The trajectory [`plan`] accepted for the same task, config and start, with its bow,
+/// planned again without its checks: a restarted planner resumes its predecessor's
+/// stream, and must be ready within the stream's lead (the checks cost tens of ms on a
+/// short task, seconds on a long one). Planning is deterministic, and the caller checks
+/// the length against the record.
+pub fn replan(task: &Task, config: &Config, start: Vector3<f64>, bow_m: Option<f64>) -> Result<Trajectory, ExitCode> {
+    let mut segs = segments(task, config, start).map_err(refuse)?;
+    if let Some(bow) = bow_m {
+        segs = bowed_approach(&segs, bow)
+            .ok_or_else(|| refuse(format!("the recorded stream's bow {bow} m does not fit this task").into()))?;
+    }
+    Ok(time_scale(&segs, &config.planner, config.clock.period_s()))
 }

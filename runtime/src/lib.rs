@@ -144,8 +144,7 @@ pub fn run_with_config<P: Process, E: Into<Startup>>(
 ) -> ExitCode {
     init_logging();
     stop_with_supervisor();
-    apply_realtime(kind.name(), scheduling.priority, scheduling.cpu);
-    match serve(kind, args, config, build) {
+    match serve(kind, args, config, scheduling, build) {
         Ok(code) => code,
         Err(Startup::Exit(code)) => code,
         Err(Startup::Failed(e)) => {
@@ -159,6 +158,7 @@ fn serve<P: Process, E: Into<Startup>>(
     kind: ProcessKind,
     args: &RunArgs,
     config: Config,
+    scheduling: Scheduling,
     build: impl FnOnce(&mut Runtime) -> Result<P, E>,
 ) -> Result<ExitCode, Startup> {
     let node = node(&args.domain, kind.name())?;
@@ -167,6 +167,9 @@ fn serve<P: Process, E: Into<Startup>>(
     let neighbours = NeighbourWatch::new(&args.domain, &neighbours_of(kind));
     let mut rt = Runtime { kind, domain: args.domain.clone(), node, config, pacing, health, neighbours };
     let mut process = build(&mut rt).map_err(Into::into)?;
+    // Real-time only once built: a servo restarted beside a running hal-sim set up its
+    // node and ports at SCHED_FIFO on hal-sim's CPU, and hal-sim's clock stalled 35-60 ms.
+    apply_realtime(kind.name(), scheduling.priority, scheduling.cpu);
     rt.health.publish(ProcessState::Ready, 0)?;
     while keep_running(&rt.node) {
         if process.step(&mut rt)? == Flow::Finish {
