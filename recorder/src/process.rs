@@ -181,6 +181,24 @@ impl RecorderProcess {
         Ok(bytes)
     }
 
+    /// Drain until the clock and the servo have stopped (at most LAST_WORDS), then
+    /// flush. The launcher stops them before the recorder; when it dies instead, every
+    /// process is told at once, and their last samples must still reach the log.
+    fn drain_last_words(&mut self, rt: &Runtime) -> Result<(), DrainError> {
+        let until = Instant::now() + LAST_WORDS;
+        loop {
+            // Looked at before draining: what they sent before stopping is queued by then.
+            let running = [ProcessKind::HalSim, ProcessKind::Servo]
+                .iter()
+                .any(|k| transport::process_alive(&rt.domain, k.name()));
+            self.drain()?;
+            if !running || Instant::now() >= until {
+                return self.writer.flush().map_err(DrainError::Write);
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
     /// A write failed: say so with the path and the OS error, report it, stop writing.
     fn lose(&mut self, rt: &mut Runtime, e: &std::io::Error) -> Result<(), Error> {
         error!("cannot write the run log {}: {e}; stopping the recorder", self.path.display());
@@ -207,52 +225,30 @@ where
 impl Process for RecorderProcess {
     fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
         self.inboxes.feedback.wait(FLUSH_EVERY)?;
-        let written = match self.drain() {
-            Ok(n) => n,
-            Err(DrainError::Receive(e)) => return Err(e),
+        let kept = self
+            .drain()
+            .and_then(|written| self.flush(written).and_then(|()| self.keep_path(rt)).map_err(DrainError::Write));
+        match kept {
+            Ok(()) => Ok(Flow::Continue),
+            Err(DrainError::Receive(e)) => Err(e),
             Err(DrainError::Write(e)) => {
                 self.lose(rt, &e)?;
-                return Ok(Flow::Finish);
+                Ok(Flow::Finish)
             }
-        };
-        if let Err(e) = self.flush(written).and_then(|()| self.keep_path(rt)) {
-            self.lose(rt, &e)?;
-            return Ok(Flow::Finish);
         }
-        Ok(Flow::Continue)
     }
 
     fn tick(&self) -> u64 {
         0
     }
 
-    /// Take what is still queued until the clock and the servo have stopped (at most
-    /// LAST_WORDS), then flush (unless the log is lost already). The launcher stops them
-    /// before the recorder; when it dies instead, every process is told at once, and
-    /// their last samples must still reach the log.
+    /// Take what is still queued, then flush (unless the log is lost already).
     fn stop(&mut self, rt: &mut Runtime) -> Result<(), Error> {
         if !self.lost {
-            let until = Instant::now() + LAST_WORDS;
-            let written = loop {
-                match self.drain() {
-                    Ok(_) => {}
-                    Err(DrainError::Receive(e)) => return Err(e),
-                    Err(DrainError::Write(e)) => break Err(e),
-                }
-                let running = [ProcessKind::HalSim, ProcessKind::Servo]
-                    .iter()
-                    .any(|k| transport::process_alive(&rt.domain, k.name()));
-                if !running || Instant::now() >= until {
-                    break self.drain().map_err(|e| match e {
-                        DrainError::Write(e) => e,
-                        DrainError::Receive(e) => std::io::Error::other(e.to_string()),
-                    });
-                }
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            .and_then(|_| self.writer.flush());
-            if let Err(e) = written {
-                self.lose(rt, &e)?;
+            match self.drain_last_words(rt) {
+                Ok(()) => {}
+                Err(DrainError::Receive(e)) => return Err(e),
+                Err(DrainError::Write(e)) => self.lose(rt, &e)?,
             }
         }
         info!(frames = self.writer.frames, lost = self.lost, "recorder stopped");

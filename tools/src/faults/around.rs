@@ -143,7 +143,7 @@ pub(super) fn kill_launcher(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &st
     };
     let survey = survey_domain(&domain, true).map(|s| s.alive.len() + s.dead.len()).unwrap_or(usize::MAX);
     o.final_state = match gone {
-        Some(t) => format!("{} children gone {:.0} ms after the kill", pids.len(), t.as_secs_f64() * 1e3),
+        Some(t) => format!("all {} of its processes gone {:.0} ms after the kill", pids.len(), t.as_secs_f64() * 1e3),
         None => format!("children still running 10 s after the kill (of {})", pids.len()),
     };
     o.detected = gone.is_some();

@@ -63,8 +63,8 @@ pub struct KinematicsProcess {
     newest_feedback: Option<SensorFeedback>,
     /// The stream is converted after this tick (see `stream_start`).
     stream_after: Option<u64>,
-    /// Task setpoints that came again (after a planner restart), dropped.
-    resent: u64,
+    /// Task setpoints skipped (see `skip`).
+    skipped: u64,
     last_tick: u64,
     last_pose: Option<PoseEstimate>,
     last_pose_sent: Instant,
@@ -95,7 +95,7 @@ impl KinematicsProcess {
             gripper_closed: false,
             newest_feedback: None,
             stream_after: None,
-            resent: 0,
+            skipped: 0,
             last_tick: 0,
             last_pose: None,
             last_pose_sent: Instant::now(),
@@ -168,8 +168,8 @@ impl KinematicsProcess {
         Ok(tick)
     }
 
-    /// The stream's first seed: the measured angles, within the limits (zero when the
-    /// arm is straight).
+    /// The stream's first seed: `angles` (of the pose the cables say at `tick`), within
+    /// the limits (zero when the arm is straight).
     fn seed_from(&mut self, tick: u64, angles: &[f64]) {
         let mut seed = angles.to_vec();
         self.chain.clamp_to_limits(&mut seed);
@@ -179,7 +179,7 @@ impl KinematicsProcess {
         info!(
             tick,
             largest_rad = seed.iter().fold(0.0_f64, |m, a| m.max(a.abs())),
-            "first seed from the measured pose"
+            "the stream's first seed, from the cables"
         );
         self.measured_angles = Some(seed);
     }
@@ -209,6 +209,20 @@ impl KinematicsProcess {
         Ok(())
     }
 
+    /// Whether `task` is to be skipped (and counted): before the stream's start (see
+    /// `stream_start`, which the first task settles), or sent again by a restarted
+    /// planner (it resumes after the clock's tick, behind what its predecessor had
+    /// streamed ahead), so converted already.
+    fn skip(&mut self, rt: &Runtime, task: &TaskSetpoint) -> Result<bool, Error> {
+        if let (None, None, Some(fb)) = (self.stream_after, &self.converter.previous_angles, self.newest_feedback) {
+            self.stream_after = Some(self.stream_start(rt, task.tick, &fb)?);
+        }
+        let converted = self.converter.previous.as_ref().map(|(tick, _)| *tick);
+        let skip = self.stream_after.max(converted).is_some_and(|t| task.tick <= t);
+        self.skipped += u64::from(skip);
+        Ok(skip)
+    }
+
     /// Convert every pending task setpoint. Each setpoint leaves one task later, with its
     /// rate as the central difference of its neighbours (the IK path's own rate, posture
     /// motion included, which no Jacobian of the task velocity alone gives).
@@ -219,24 +233,7 @@ impl KinematicsProcess {
         }
         while let Some(task) = self.task_in.try_recv()? {
             let received_ns = monotonic_ns();
-            if let (None, Some(fb)) = (&self.converter.previous_angles, self.newest_feedback) {
-                let after = match self.stream_after {
-                    Some(t) => t,
-                    None => {
-                        let t = self.stream_start(rt, task.tick, &fb)?;
-                        self.stream_after = Some(t);
-                        t
-                    }
-                };
-                if task.tick <= after {
-                    self.resent += 1;
-                    continue;
-                }
-            }
-            // Streamed again by a restarted planner (it resumes after the clock's tick,
-            // behind what its predecessor had streamed ahead): already converted.
-            if self.converter.previous.as_ref().is_some_and(|(tick, _)| task.tick <= *tick) {
-                self.resent += 1;
+            if self.skip(rt, &task)? {
                 continue;
             }
             self.gripper_closed = task.gripper != 0;
@@ -299,7 +296,7 @@ impl Process for KinematicsProcess {
         info!(
             setpoints = rt.health.sample.cycles,
             rejected = rt.health.sample.rejected,
-            resent = self.resent,
+            skipped = self.skipped,
             "kinematics stopped"
         );
         Ok(())
