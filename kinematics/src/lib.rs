@@ -7,6 +7,7 @@
 //!   default, and a FABRIK-style geometric solver on the joint centres).
 //! * [`stability`]: the cable stiffness below which a pose buckles under the cables.
 //! * [`workspace`]: sampling of the reachable end-effector points.
+//! * [`urdf`]: the arm as a URDF (each universal joint two revolute joints).
 //!
 //! Angles are ordered `[a1, b1, a2, b2, ...]`, cables `r = 3(k-1) + (j-1)`; SI units.
 
@@ -15,6 +16,7 @@ pub mod estimate;
 pub mod ik;
 pub mod stability;
 pub mod statics;
+pub mod urdf;
 pub mod workspace;
 
 pub use chain::{Chain, Frames, Pose};

@@ -76,6 +76,13 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         planning_load: u32,
     },
+    /// The arm as a URDF: each universal joint two revolute joints in the paper's order,
+    /// the tubes as visuals and collisions, the masses from `[mechanics]`.
+    Urdf {
+        /// Write it here (default: standard output).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Sample the reachable workspace: CSV of points, SVG of three projections.
     Workspace {
         #[arg(long, default_value_t = 20000)]
@@ -187,6 +194,13 @@ pub fn run(cli: Cli) -> Result<ExitCode, String> {
             let kind = cdhrm_shared::ProcessKind::Kinematics;
             let process = |rt: &mut cdhrm_runtime::Runtime| serve::KinematicsProcess::new(rt, planning_load);
             return Ok(cdhrm_runtime::run(kind, &run, cdhrm_runtime::Scheduling::default(), process));
+        }
+        Command::Urdf { out } => {
+            let text = cdhrm_kinematics::urdf::urdf(&config);
+            match out {
+                Some(path) => std::fs::write(&path, text).map_err(|e| format!("--out {}: {e}", path.display()))?,
+                None => print!("{text}"),
+            }
         }
         Command::Workspace { samples, out, seed } => {
             if samples == 0 {
