@@ -23,8 +23,8 @@ pub enum LaunchError {
     },
     #[error("{process} exited before it was ready ({status}) (see {log})")]
     ExitedEarly { process: &'static str, status: std::process::ExitStatus, log: String },
-    #[error("{process} not ready within {READY_TIMEOUT:?} (see {log})")]
-    NotReady { process: &'static str, log: String },
+    #[error("{process} not ready within {timeout:?} (see {log})")]
+    NotReady { process: &'static str, timeout: Duration, log: String },
     #[error("interrupted while starting {process}")]
     Interrupted { process: &'static str },
     #[error("{process}'s Health: {source}")]
@@ -50,6 +50,8 @@ pub struct Supervisor {
     pub started: Instant,
     pub events: Vec<Event>,
     pub restarts: std::collections::HashMap<&'static str, Restarts>,
+    /// How long the launcher's trajectory check took (see `ready_timeout`).
+    pub planning: Duration,
 }
 
 impl Supervisor {
@@ -62,6 +64,16 @@ impl Supervisor {
             event,
             detail: detail.into(),
         });
+    }
+
+    /// How long `kind` may take to be ready: READY_TIMEOUT, and for the planner (which
+    /// plans and checks the whole task first) twice what the launcher's own check took
+    /// on top, so that a long task is not given up on for its length.
+    fn ready_timeout(&self, kind: ProcessKind) -> Duration {
+        match kind {
+            ProcessKind::Planner => READY_TIMEOUT + 2 * self.planning,
+            _ => READY_TIMEOUT,
+        }
     }
 
     /// Start `spec` (restart number `restart`, if any) and wait until it is ready.
@@ -100,7 +112,7 @@ impl Supervisor {
             .spawn()
             .map_err(|source| LaunchError::Spawn { process: spec.kind.name(), source })?;
         let mut p = Proc { kind: spec.kind, child };
-        if let Err(e) = wait_ready(node, health, &mut p, &log.display().to_string()) {
+        if let Err(e) = wait_ready(node, health, &mut p, self.ready_timeout(spec.kind), &log.display().to_string()) {
             // Not ready is not left running.
             stop(&mut p);
             return Err(e);
@@ -181,9 +193,15 @@ pub struct Proc {
 
 /// Wait until `p` reports Ready over Health, or fail if it exits or takes too long
 /// (`log`: where its own account is).
-fn wait_ready(node: &Node<ipc::Service>, health: &Inbox<Health>, p: &mut Proc, log: &str) -> Result<(), LaunchError> {
+fn wait_ready(
+    node: &Node<ipc::Service>,
+    health: &Inbox<Health>,
+    p: &mut Proc,
+    timeout: Duration,
+    log: &str,
+) -> Result<(), LaunchError> {
     let (process, log) = (p.kind.name(), log.to_string());
-    let deadline = Instant::now() + READY_TIMEOUT;
+    let deadline = Instant::now() + timeout;
     loop {
         while let Ok(Some(h)) = health.try_recv() {
             if h.kind == p.kind as u8 && h.pid == p.child.id() && h.state >= ProcessState::Ready as u8 {
@@ -194,7 +212,7 @@ fn wait_ready(node: &Node<ipc::Service>, health: &Inbox<Health>, p: &mut Proc, l
             return Err(LaunchError::ExitedEarly { process, status, log });
         }
         if Instant::now() >= deadline {
-            return Err(LaunchError::NotReady { process, log });
+            return Err(LaunchError::NotReady { process, timeout, log });
         }
         if !keep_running(node) {
             return Err(LaunchError::Interrupted { process });

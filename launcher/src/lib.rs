@@ -64,6 +64,7 @@ pub fn run(args: &LaunchArgs) -> Exit {
         started: Instant::now(),
         events: Vec::new(),
         restarts: Default::default(),
+        planning: prepared.check_took,
     };
     let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone());
     let mut outcome = match supervision.start_all() {

@@ -7,6 +7,7 @@ use super::args::LaunchArgs;
 use cdhrm_shared::{Config, Exit, ProcessKind};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 use tracing::{error, info};
 
 /// What a run starts from.
@@ -17,6 +18,9 @@ pub struct Prepared {
     pub domain: String,
     /// The planner's task arguments (`write`, `waypoints FILE`, ...).
     pub task_args: Vec<String>,
+    /// How long the trajectory check took: the serving planner plans and checks the same
+    /// task again before it is ready (a 30 min task: about 20 s).
+    pub check_took: Duration,
 }
 
 pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
@@ -44,8 +48,10 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
         (None, Some(s)) => s.task(),
         (None, None) => vec!["write".into()],
     };
-    let prepared = Prepared { config_path, run_dir, bin_dir, domain, task_args };
+    let mut prepared = Prepared { config_path, run_dir, bin_dir, domain, task_args, check_took: Duration::ZERO };
+    let started = Instant::now();
     check_trajectory(&prepared)?;
+    prepared.check_took = started.elapsed();
     Ok(prepared)
 }
 
