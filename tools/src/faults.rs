@@ -806,9 +806,12 @@ impl Analysis {
     }
 
     /// How a restarted servo's reference joins the stream: the larger of its first
-    /// reference's distance from the measured positions and the largest per-tick step of
-    /// (reference − stream) on any cable over its first 400 ticks after `tick`. A servo
-    /// that snapped to a stream which moved on during its outage shows the whole gap.
+    /// reference's distance from the measured positions and the largest per-tick step on
+    /// any cable over its first 400 ticks after `tick`: of (reference − stream) while it
+    /// tracks, of the reference itself into, during and out of a hold (a new servo holds
+    /// where the arm is until its first setpoint arrives, a few ticks, while the stream
+    /// moves on). A servo that snapped to a stream which moved on during its outage shows
+    /// the whole gap.
     fn resume_jump_after(&self, tick: u64) -> f64 {
         let Some((&first, _)) = self.desired.range(tick + 1..).next() else { return f64::INFINITY };
         let lag = |t: u64| -> Option<Vec<f64>> {
@@ -822,10 +825,16 @@ impl Analysis {
             }
             _ => f64::INFINITY,
         };
-        (first + 1..first + 400)
-            .filter_map(|t| Some((lag(t)?, lag(t - 1)?)))
-            .flat_map(|(now, before)| now.into_iter().zip(before).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>())
-            .fold(start, f64::max)
+        let step = |t: u64| -> Option<Vec<f64>> {
+            if self.holding.contains(&t) || self.holding.contains(&(t - 1)) {
+                let (now, before) = (self.desired.get(&t)?, self.desired.get(&(t - 1))?);
+                Some(now.iter().zip(before).map(|(a, b)| a - b).collect())
+            } else {
+                let (now, before) = (lag(t)?, lag(t - 1)?);
+                Some(now.iter().zip(before).map(|(a, b)| a - b).collect())
+            }
+        };
+        (first + 1..first + 400).filter_map(step).flatten().map(f64::abs).fold(start, f64::max)
     }
 
     /// Largest true cable motion after `from` (to the end of the log).
