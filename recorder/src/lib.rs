@@ -1,5 +1,6 @@
 //! The run log and its recorder: the log format and reader ([`log`]), used by every
-//! evaluator, and the `cdhrm-record` process, which links nothing else (no plotting).
+//! evaluator, its MCAP view ([`mcap`]), and the `cdhrm-record` process (no plotting).
 
 pub mod log;
+pub mod mcap;
 pub mod process;

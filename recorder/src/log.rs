@@ -351,6 +351,10 @@ pub struct Log {
 /// that cannot be read at all is skipped and named in `skipped_parts` (the first,
 /// `log.bin`, holds the header and must be readable).
 pub fn read_run(run_dir: &Path) -> Result<Log, LogError> {
+    // A run kept (or shared) as its MCAP alone is read from that.
+    if !run_dir.join("log.bin").exists() && run_dir.join("run.mcap").exists() {
+        return crate::mcap::read(&run_dir.join("run.mcap"));
+    }
     let mut log = read(&run_dir.join("log.bin"))?;
     for n in 1.. {
         let part = run_dir.join(format!("log.{n}.bin"));

@@ -14,6 +14,7 @@
 //! recorder writes it back at its path and goes on.
 
 use crate::log::{Header, Record, Writer};
+use crate::mcap::McapLog;
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{self, Error, Inbox};
@@ -63,6 +64,9 @@ struct Inboxes {
 pub struct RecorderProcess {
     inboxes: Inboxes,
     writer: Writer<BufWriter<File>>,
+    /// The run as MCAP beside the log (see [`crate::mcap`]); dropped, with a warning,
+    /// at its first write error (the log is the record).
+    view: Option<McapLog<BufWriter<File>>>,
     last_flush: Instant,
     path: PathBuf,
     /// The log file's inode, to tell it from a file of the same name (or none).
@@ -103,10 +107,17 @@ impl RecorderProcess {
         };
         let writer = Writer::new(BufWriter::with_capacity(1 << 20, file), &header)
             .map_err(|e| format!("cannot write {}: {e}", out.display()))?;
-        info!(out = %out.display(), "recorder ready");
+        let view_path = mcap_path(out);
+        let view = File::create(&view_path)
+            .map_err(mcap::McapError::Io)
+            .and_then(|f| McapLog::new(BufWriter::with_capacity(1 << 20, f), &header, &rt.config))
+            .map_err(|e| warn!("cannot write {}: {e}; recording without it", view_path.display()))
+            .ok();
+        info!(out = %out.display(), mcap = %view_path.display(), "recorder ready");
         Ok(Self {
             inboxes,
             writer,
+            view,
             last_flush: Instant::now(),
             path: out.to_path_buf(),
             inode,
@@ -118,7 +129,7 @@ impl RecorderProcess {
     /// Write every queued sample of every topic; how many.
     fn drain(&mut self) -> Result<u64, DrainError> {
         let Inboxes { feedback, truth, command, status, task, cable, pose, health } = &self.inboxes;
-        let w = &mut self.writer;
+        let w = &mut Sinks { log: &mut self.writer, view: &mut self.view };
         Ok(drain_into(feedback, w)?
             + drain_into(truth, w)?
             + drain_into(command, w)?
@@ -129,12 +140,19 @@ impl RecorderProcess {
             + drain_into(health, w)?)
     }
 
+    /// Flush the log, and finish the MCAP's chunk (readable to here after a SIGKILL).
+    fn flush_all(&mut self) -> Result<(), std::io::Error> {
+        self.writer.flush()?;
+        view_result(&mut self.view, |v| v.flush());
+        Ok(())
+    }
+
     /// Flush what a wake-up brought (a SIGKILL then loses at most the samples still
     /// queued, which the topics' history replays to a restarted recorder), and at least
     /// every FLUSH_EVERY.
     fn flush(&mut self, written: u64) -> Result<(), std::io::Error> {
         if written > 0 || self.last_flush.elapsed() >= FLUSH_EVERY {
-            self.writer.flush()?;
+            self.flush_all()?;
             self.last_flush = Instant::now();
         }
         Ok(())
@@ -193,7 +211,9 @@ impl RecorderProcess {
                 .any(|k| transport::process_alive(&rt.domain, k.name()));
             self.drain()?;
             if !running || Instant::now() >= until {
-                return self.writer.flush().map_err(DrainError::Write);
+                self.flush_all().map_err(DrainError::Write)?;
+                view_result(&mut self.view, |v| v.finish());
+                return Ok(());
             }
             std::thread::sleep(Duration::from_millis(2));
         }
@@ -209,14 +229,40 @@ impl RecorderProcess {
     }
 }
 
-fn drain_into<T>(inbox: &Inbox<T>, writer: &mut Writer<BufWriter<File>>) -> Result<u64, DrainError>
+/// Where each sample goes: the log, and its MCAP view.
+struct Sinks<'a> {
+    log: &'a mut Writer<BufWriter<File>>,
+    view: &'a mut Option<McapLog<BufWriter<File>>>,
+}
+
+/// `op` on the MCAP view; its first error drops it, with a warning.
+fn view_result(
+    view: &mut Option<McapLog<BufWriter<File>>>,
+    op: impl FnOnce(&mut McapLog<BufWriter<File>>) -> Result<(), mcap::McapError>,
+) {
+    if let Some(e) = view.as_mut().and_then(|v| op(v).err()) {
+        warn!("cannot write the run's MCAP: {e}; recording the log without it");
+        *view = None;
+    }
+}
+
+/// `log.N.bin` → `run.N.mcap`, `log.bin` → `run.mcap`, beside it.
+fn mcap_path(log: &Path) -> PathBuf {
+    let name = log.file_name().and_then(|n| n.to_str()).unwrap_or("log.bin");
+    let part = name.strip_prefix("log").and_then(|r| r.strip_suffix(".bin")).unwrap_or("");
+    log.with_file_name(format!("run{part}.mcap"))
+}
+
+fn drain_into<T>(inbox: &Inbox<T>, sinks: &mut Sinks) -> Result<u64, DrainError>
 where
     T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
     for<'a> Record: From<&'a T>,
 {
     let mut n = 0;
     while let Some(s) = inbox.try_recv().map_err(DrainError::Receive)? {
-        writer.record(&Record::from(&s)).map_err(DrainError::Write)?;
+        let record = Record::from(&s);
+        sinks.log.record(&record).map_err(DrainError::Write)?;
+        view_result(sinks.view, |v| v.record(&record));
         n += 1;
     }
     Ok(n)
@@ -251,7 +297,8 @@ impl Process for RecorderProcess {
                 Err(DrainError::Write(e)) => self.lose(rt, &e)?,
             }
         }
-        info!(frames = self.writer.frames, lost = self.lost, "recorder stopped");
+        let mcap_messages = self.view.as_ref().map(|v| v.messages);
+        info!(frames = self.writer.frames, ?mcap_messages, lost = self.lost, "recorder stopped");
         Ok(())
     }
 

@@ -1,7 +1,9 @@
 //! Any byte pattern of any payload is logged and read back without a panic: the log's
-//! framing does not depend on the values being sane.
+//! framing does not depend on the values being sane, and neither does its MCAP view
+//! (far-future ticks, NaN angles, wrong cable counts).
 
 use cdhrm_recorder::log::{parse, Header, Record, Writer};
+use cdhrm_recorder::mcap::McapLog;
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Health, PlainData, PoseEstimate, SensorFeedback, ServoStatus, SimTruth,
     TaskSetpoint,
@@ -54,5 +56,11 @@ proptest! {
         let log = parse(&w.into_inner()).unwrap();
         prop_assert!(log.torn.is_none());
         prop_assert_eq!(log.records.len(), written.len());
+
+        let mut view = McapLog::new(std::io::Cursor::new(Vec::new()), &header, &Config::default()).unwrap();
+        for r in &written {
+            view.record(r).unwrap();
+        }
+        view.finish().unwrap();
     }
 }

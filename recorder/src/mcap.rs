@@ -1,0 +1,418 @@
+//! The run as MCAP (`runs/<id>/run.mcap`), beside the run log, for the tools robotics
+//! people replay a robot in (Foxglove, PlotJuggler, `mcap` CLI, any MCAP reader).
+//!
+//! Beside `log.bin`, not instead of it: the run log stays the record the report and the
+//! fault campaign check, frame by frame with CRCs; the MCAP is its view, written by the
+//! same recorder from the same samples. It is chunked and each chunk is finished at
+//! every flush of the log (every wake-up, at least every 20 ms), so a SIGKILLed
+//! recorder leaves a file the MCAP readers open up to its last flush (without the
+//! summary, which only a clean stop writes); a restarted recorder writes `run.<n>.mcap`.
+//!
+//! Channels (JSON messages; log time = the sample's tick × the clock period, so a
+//! lockstep run replays at real speed):
+//! - one per topic, `/<topic>` (`/servo/status`, `/sim/truth`, ...), schema `cdhrm.<Kind>`:
+//!   the sample's fields as the run log has them (per-cable arrays: `desired`,
+//!   `measured`, `command` and `error` of the servo; `displacement`, `tension`,
+//!   `current` of the truth; the set values `volts` of the command; ...);
+//! - `/tf`, `foxglove.FrameTransforms`: `base_link` in `world`, and every tube's frame
+//!   and the end-effector, true (`true/...`, from hal-sim's angles) and desired
+//!   (`desired/...`, from the solver's angles), at most every TF_EVERY_TICKS;
+//! - `/scene`, `foxglove.SceneUpdate`: the tubes and end plates of both arms (in their
+//!   frames, so `/tf` moves them) and the board, once at the start;
+//! - `/log`, `foxglove.Log`: every process's state changes and faults from Health.
+//!
+//! The config is the `config` metadata record and the `config.toml` attachment.
+
+use crate::log::{Header, Record};
+use cdhrm_kinematics::Chain;
+use cdhrm_shared::{Config, Fault, ProcessKind};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+/// 3D at 50 Hz on the 1 kHz clock (displays need no more; the numbers are in the
+/// per-topic channels at every tick).
+pub const TF_EVERY_TICKS: u64 = 20;
+
+/// The well-known schemas this file uses, by name; their JSON schema is the part of
+/// Foxglove's that these messages fill in.
+pub const FRAME_TRANSFORMS: &str = "foxglove.FrameTransforms";
+pub const SCENE_UPDATE: &str = "foxglove.SceneUpdate";
+pub const LOG: &str = "foxglove.Log";
+
+/// The per-topic channels: record kind, topic.
+pub const TOPICS: [(&str, &str); 8] = [
+    ("Feedback", "/sensor/feedback"),
+    ("Truth", "/sim/truth"),
+    ("Command", "/servo/command"),
+    ("Status", "/servo/status"),
+    ("Task", "/planner/task"),
+    ("Cable", "/kinematics/cable_setpoint"),
+    ("Pose", "/kinematics/pose"),
+    ("Health", "/health"),
+];
+
+type McapError = mcap::McapError;
+
+pub struct McapLog<W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    chain: Chain,
+    config: Config,
+    period_ns: u64,
+    /// Channel id per record kind, in TOPICS order.
+    topics: [u16; TOPICS.len()],
+    tf: u16,
+    scene: u16,
+    log: u16,
+    scene_sent: bool,
+    last_tf: BTreeMap<&'static str, u64>,
+    /// Each process's last (state, fault), so that only changes are logged.
+    states: BTreeMap<u8, (u8, u32)>,
+    sequence: u32,
+    pub messages: u64,
+}
+
+impl<W: Write + Seek> McapLog<W> {
+    /// Start the file with its channels, the config as metadata and as an attachment.
+    pub fn new(out: W, header: &Header, config: &Config) -> Result<Self, McapError> {
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .library(format!("cdhrm-record {}", header.software_version))
+            .chunk_size(Some(1 << 20))
+            .create(out)?;
+        let mut topics = [0; TOPICS.len()];
+        for (id, (kind, topic)) in topics.iter_mut().zip(TOPICS) {
+            let schema = writer.add_schema(
+                &format!("cdhrm.{kind}"),
+                "jsonschema",
+                json!({"type": "object", "title": format!("cdhrm {kind} sample")}).to_string().as_bytes(),
+            )?;
+            *id = writer.add_channel(schema, topic, "json", &BTreeMap::new())?;
+        }
+        let mut well_known = |name: &str, topic: &str, schema: Value| -> Result<u16, McapError> {
+            let id = writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?;
+            writer.add_channel(id, topic, "json", &BTreeMap::new())
+        };
+        let tf = well_known(FRAME_TRANSFORMS, "/tf", frame_transforms_schema())?;
+        let scene = well_known(SCENE_UPDATE, "/scene", scene_update_schema())?;
+        let log = well_known(LOG, "/log", log_schema())?;
+        let fields = BTreeMap::from([
+            ("config_toml".to_string(), header.config_toml.clone()),
+            ("software_version".to_string(), header.software_version.clone()),
+            ("domain".to_string(), header.domain.clone()),
+            ("lockstep".to_string(), header.lockstep.to_string()),
+        ]);
+        writer.write_metadata(&mcap::records::Metadata { name: "config".into(), metadata: fields })?;
+        writer.attach(&mcap::Attachment {
+            log_time: 0,
+            create_time: 0,
+            name: "config.toml".into(),
+            media_type: "application/toml".into(),
+            data: std::borrow::Cow::Borrowed(header.config_toml.as_bytes()),
+        })?;
+        Ok(Self {
+            writer,
+            chain: Chain::new(&config.arm),
+            config: config.clone(),
+            period_ns: (config.clock.period_s() * 1e9).round() as u64,
+            topics,
+            tf,
+            scene,
+            log,
+            scene_sent: false,
+            last_tf: BTreeMap::new(),
+            states: BTreeMap::new(),
+            sequence: 0,
+            messages: 0,
+        })
+    }
+
+    /// Write `record` to its topic's channel, and what it shows to `/tf`, `/scene` and
+    /// `/log`.
+    pub fn record(&mut self, record: &Record) -> Result<(), McapError> {
+        let (kind, tick, mut fields) = split(record);
+        let Some(index) = TOPICS.iter().position(|(k, _)| *k == kind) else { return Ok(()) };
+        let time = tick.saturating_mul(self.period_ns);
+        match record {
+            Record::Status { desired, measured, .. } => {
+                let error: Vec<f64> = desired.iter().zip(measured).map(|(d, m)| d - m).collect();
+                fields["error"] = json!(error);
+            }
+            Record::Truth { angles, .. } => {
+                if !self.scene_sent {
+                    self.scene_sent = true;
+                    let scene = self.scene_update(time);
+                    self.send(self.scene, time, &scene)?;
+                }
+                self.frames("true", tick, angles)?;
+            }
+            Record::Cable { angles, .. } => self.frames("desired", tick, angles)?,
+            Record::Health { kind, state, last_fault, fault_cable, .. } => {
+                self.health_log(time, *kind, *state, *last_fault, *fault_cable)?;
+            }
+            _ => {}
+        }
+        self.send(self.topics[index], time, &fields)
+    }
+
+    /// Finish the current chunk and flush: readable to here whatever comes next.
+    pub fn flush(&mut self) -> Result<(), McapError> {
+        self.writer.flush()
+    }
+
+    /// The summary and footer: a complete, indexed file.
+    pub fn finish(&mut self) -> Result<(), McapError> {
+        self.writer.finish().map(|_| ())
+    }
+
+    fn send(&mut self, channel: u16, time: u64, message: &Value) -> Result<(), McapError> {
+        let data = serde_json::to_vec(message).map_err(|e| McapError::Io(std::io::Error::other(e)))?;
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: time,
+            publish_time: time,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.messages += 1;
+        self.writer.write_to_known_channel(&header, &data)
+    }
+
+    /// Every tube's frame and the end-effector of the arm at `angles`, under `prefix`.
+    fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<(), McapError> {
+        if angles.len() != self.chain.angle_count() || angles.iter().any(|a| !a.is_finite()) {
+            return Ok(());
+        }
+        if self.last_tf.get(prefix).is_some_and(|last| tick < last.saturating_add(TF_EVERY_TICKS)) {
+            return Ok(());
+        }
+        self.last_tf.insert(prefix, tick);
+        let time = tick.saturating_mul(self.period_ns);
+        let frames = self.chain.frames(angles);
+        let mut transforms = vec![transform(time, "world", "base_link", &Vector3::zeros(), &Matrix3::identity())];
+        for i in 0..self.chain.joints() {
+            let child = format!("{prefix}/tube{}", i + 1);
+            transforms.push(transform(time, "base_link", &child, &frames.centre[i], &frames.rotation[i + 1]));
+        }
+        let end = frames.end();
+        transforms.push(transform(time, "base_link", &format!("{prefix}/end_effector"), &end.position, &end.rotation));
+        self.send(self.tf, time, &json!({ "transforms": transforms }))
+    }
+
+    /// The tubes and plates of both arms in their own frames, and the board.
+    fn scene_update(&self, time: u64) -> Value {
+        let (d, h) = (self.chain.joint_offset(), self.chain.tube_length());
+        let tube_diameter = self.config.mechanics.link_diameter_m;
+        let plate_diameter = 2.3 * self.config.arm.tube_radius_m;
+        // A cylinder's axis is z; the tubes run along x.
+        let along_x = quaternion(&Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2));
+        let cylinder = |x: f64, diameter: f64, length: f64, rgba: [f64; 4]| {
+            json!({
+                "pose": { "position": { "x": x, "y": 0.0, "z": 0.0 }, "orientation": along_x },
+                "size": { "x": diameter, "y": diameter, "z": length },
+                "bottom_scale": 1.0, "top_scale": 1.0,
+                "color": { "r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3] },
+            })
+        };
+        let mut entities = Vec::new();
+        for (prefix, alpha) in [("true", 1.0), ("desired", 0.3)] {
+            for k in 1..=self.chain.joints() {
+                entities.push(json!({
+                    "timestamp": stamp(time), "frame_id": format!("{prefix}/tube{k}"),
+                    "id": format!("{prefix}/tube{k}"), "lifetime": stamp(0), "frame_locked": true,
+                    "cylinders": [
+                        cylinder(d + h / 2.0, tube_diameter, h, [0.75, 0.75, 0.78, alpha]),
+                        cylinder(d, plate_diameter, 2e-3, [0.2, 0.35, 0.6, alpha]),
+                        cylinder(d + h, plate_diameter, 2e-3, [0.2, 0.35, 0.6, alpha]),
+                    ],
+                }));
+            }
+        }
+        let b = &self.config.board;
+        entities.push(json!({
+            "timestamp": stamp(time), "frame_id": "base_link", "id": "board", "lifetime": stamp(0),
+            "frame_locked": true,
+            "cubes": [{
+                "pose": {
+                    "position": { "x": b.distance_m + 0.005, "y": b.center_y_m, "z": b.center_z_m },
+                    "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
+                },
+                "size": { "x": 0.01, "y": 12.0 * b.letter_height_m, "z": 4.0 * b.letter_height_m },
+                "color": { "r": 0.95, "g": 0.95, "b": 0.9, "a": 0.8 },
+            }],
+        }));
+        json!({ "deletions": [], "entities": entities })
+    }
+
+    /// A process's state change or new fault as a `foxglove.Log` line.
+    fn health_log(&mut self, time: u64, kind: u8, state: u8, fault: u32, cable: u32) -> Result<(), McapError> {
+        if self.states.insert(kind, (state, fault)) == Some((state, fault)) {
+            return Ok(());
+        }
+        let name = ProcessKind::ALL.into_iter().find(|k| *k as u8 == kind).map_or("?", |k| k.name());
+        let state_name = cdhrm_shared::ProcessState::try_from(state).map_or("?".to_string(), |s| format!("{s:?}"));
+        let (level, text) = match Fault::from_code(fault) {
+            Some(f) => (4, format!("{name}: {state_name}, fault {f} (cable or detail {cable})")),
+            None => (2, format!("{name}: {state_name}")),
+        };
+        let line =
+            json!({ "timestamp": stamp(time), "level": level, "message": text, "name": name, "file": "", "line": 0 });
+        self.send(self.log, time, &line)
+    }
+}
+
+/// A record's kind, its tick and its fields as JSON (serde's externally tagged form,
+/// unwrapped).
+pub fn split(record: &Record) -> (&'static str, u64, Value) {
+    let value = serde_json::to_value(record).unwrap_or(Value::Null);
+    let (kind, fields) = match value {
+        Value::Object(map) => map.into_iter().next().unwrap_or((String::new(), Value::Null)),
+        _ => (String::new(), Value::Null),
+    };
+    let kind = TOPICS.iter().find(|(k, _)| *k == kind).map_or("", |(k, _)| *k);
+    let tick = fields.get("tick").and_then(Value::as_u64).unwrap_or(0);
+    (kind, tick, fields)
+}
+
+/// The record a per-topic message of `kind` holds (what `cdhrm-report` reads back).
+pub fn record_of(kind: &str, fields: &[u8]) -> Option<Record> {
+    let fields: Value = serde_json::from_slice(fields).ok()?;
+    let mut wrapped = serde_json::Map::new();
+    wrapped.insert(kind.to_string(), fields);
+    serde_json::from_value(Value::Object(wrapped)).ok()
+}
+
+fn stamp(ns: u64) -> Value {
+    json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
+}
+
+fn quaternion(r: &Rotation3<f64>) -> Value {
+    let q = UnitQuaternion::from_rotation_matrix(r);
+    json!({ "x": q.i, "y": q.j, "z": q.k, "w": q.w })
+}
+
+fn transform(time: u64, parent: &str, child: &str, p: &Vector3<f64>, r: &Matrix3<f64>) -> Value {
+    json!({
+        "timestamp": stamp(time),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": { "x": p.x, "y": p.y, "z": p.z },
+        "rotation": quaternion(&Rotation3::from_matrix_unchecked(*r)),
+    })
+}
+
+fn object(properties: Value) -> Value {
+    json!({ "type": "object", "properties": properties })
+}
+
+fn time_schema() -> Value {
+    object(json!({ "sec": { "type": "integer" }, "nsec": { "type": "integer" } }))
+}
+
+fn vector_schema(names: &[&str]) -> Value {
+    let mut p = serde_json::Map::new();
+    for n in names {
+        p.insert((*n).to_string(), json!({ "type": "number" }));
+    }
+    object(Value::Object(p))
+}
+
+fn pose_schema() -> Value {
+    object(json!({ "position": vector_schema(&["x", "y", "z"]), "orientation": vector_schema(&["x", "y", "z", "w"]) }))
+}
+
+fn array(items: Value) -> Value {
+    json!({ "type": "array", "items": items })
+}
+
+/// Foxglove's FrameTransforms, as far as these messages fill it in.
+fn frame_transforms_schema() -> Value {
+    let t = object(json!({
+        "timestamp": time_schema(),
+        "parent_frame_id": { "type": "string" },
+        "child_frame_id": { "type": "string" },
+        "translation": vector_schema(&["x", "y", "z"]),
+        "rotation": vector_schema(&["x", "y", "z", "w"]),
+    }));
+    let mut s = object(json!({ "transforms": array(t) }));
+    s["title"] = json!(FRAME_TRANSFORMS);
+    s
+}
+
+/// Foxglove's SceneUpdate, as far as these messages fill it in (cubes and cylinders).
+fn scene_update_schema() -> Value {
+    let color = vector_schema(&["r", "g", "b", "a"]);
+    let cube = object(json!({ "pose": pose_schema(), "size": vector_schema(&["x", "y", "z"]), "color": color }));
+    let cylinder = object(json!({
+        "pose": pose_schema(), "size": vector_schema(&["x", "y", "z"]),
+        "bottom_scale": { "type": "number" }, "top_scale": { "type": "number" }, "color": color,
+    }));
+    let entity = object(json!({
+        "timestamp": time_schema(), "frame_id": { "type": "string" }, "id": { "type": "string" },
+        "lifetime": time_schema(), "frame_locked": { "type": "boolean" },
+        "cubes": array(cube), "cylinders": array(cylinder),
+    }));
+    let mut s = object(json!({ "deletions": array(object(json!({}))), "entities": array(entity) }));
+    s["title"] = json!(SCENE_UPDATE);
+    s
+}
+
+/// Foxglove's Log.
+fn log_schema() -> Value {
+    let mut s = object(json!({
+        "timestamp": time_schema(), "level": { "type": "integer" }, "message": { "type": "string" },
+        "name": { "type": "string" }, "file": { "type": "string" }, "line": { "type": "integer" },
+    }));
+    s["title"] = json!(LOG);
+    s
+}
+
+/// A run's MCAP read back as a run log: the header from the `config` metadata, the
+/// records from the per-topic channels, in the order written. A file that ends early
+/// (a SIGKILLed recorder's, a truncated copy) is read to its last complete chunk, and
+/// `torn` says where it stopped.
+pub fn read(path: &std::path::Path) -> Result<crate::log::Log, crate::log::LogError> {
+    use crate::log::{Log, LogError};
+    let io = |source| LogError::Io { path: path.into(), source };
+    let bytes = std::fs::read(path).map_err(io)?;
+    let ignore_end = || mcap::read::Options::IgnoreEndMagic.into();
+    let not_mcap = |e: mcap::McapError| io(std::io::Error::other(format!("not an MCAP file: {e}")));
+    let mut header = None;
+    for record in mcap::read::LinearReader::new_with_options(&bytes, ignore_end()).map_err(not_mcap)? {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == "config" => {
+                let field = |k: &str| m.metadata.get(k).cloned().unwrap_or_default();
+                header = Some(Header {
+                    software_version: field("software_version"),
+                    format_version: 2,
+                    domain: field("domain"),
+                    lockstep: field("lockstep") == "true",
+                    started_unix_s: 0.0,
+                    config_toml: field("config_toml"),
+                });
+                break;
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    let header = header.ok_or(LogError::NoHeader)?;
+    let (mut records, mut torn) = (Vec::new(), None);
+    for message in mcap::MessageStream::new_with_options(&bytes, ignore_end()).map_err(not_mcap)? {
+        match message {
+            Ok(m) => {
+                let kind = TOPICS.iter().find(|(_, t)| *t == m.channel.topic).map(|(k, _)| *k);
+                if let Some(r) = kind.and_then(|k| record_of(k, &m.data)) {
+                    records.push(r);
+                }
+            }
+            Err(e) => {
+                torn = Some(format!("the MCAP stops after {} records: {e}", records.len()));
+                break;
+            }
+        }
+    }
+    Ok(Log { header, records, torn, skipped_parts: Vec::new() })
+}

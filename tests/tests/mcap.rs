@@ -1,0 +1,119 @@
+//! Every run writes `runs/<id>/run.mcap` beside its log: read back here with the `mcap`
+//! crate (as Foxglove or the `mcap` CLI would): every channel present with the schemas
+//! named in `cdhrm_recorder::mcap`, one message per logged sample on the per-topic
+//! channels, 3D decimated to TF_EVERY_TICKS, the true end-effector frame where hal-sim
+//! says the tip is, the config as metadata and attachment; a truncated copy read up to
+//! its last complete chunk; and the report made from the MCAP alone matching the one
+//! made from the log.
+
+use cdhrm_recorder::log::{self, Record};
+use cdhrm_recorder::mcap::{self as run_mcap, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TF_EVERY_TICKS, TOPICS};
+use cdhrm_system_tests::{bin_dir, launch, scratch, summary};
+use std::collections::BTreeMap;
+
+fn kind_of(r: &Record) -> &'static str {
+    run_mcap::split(r).0
+}
+
+#[test]
+fn a_lockstep_run_writes_an_mcap_the_readers_open() {
+    let dir = scratch("mcap");
+    let config = dir.join("config.toml");
+    std::fs::write(&config, "[planner]\nsettle_s = 0.1\n").unwrap();
+    let out = launch(&dir, "m", &["--lockstep", "--config", config.to_str().unwrap(), "--text", "Z"]);
+    assert!(out.status.success(), "launch failed: {}", String::from_utf8_lossy(&out.stderr));
+    let run = dir.join("m");
+    let bytes = std::fs::read(run.join("run.mcap")).expect("run.mcap written");
+    let logged = log::read(&run.join("log.bin")).unwrap();
+
+    // Channels, schemas and counts.
+    let mut counts: BTreeMap<String, u64> = BTreeMap::new();
+    let mut schemas: BTreeMap<String, String> = BTreeMap::new();
+    let mut true_tip: BTreeMap<u64, [f64; 3]> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let m = m.expect("every message of a complete file reads");
+        *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        let schema = m.channel.schema.as_ref().map_or(String::new(), |s| s.name.clone());
+        schemas.insert(m.channel.topic.clone(), schema);
+        if m.channel.topic == "/tf" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            for t in v["transforms"].as_array().unwrap() {
+                if t["child_frame_id"] == "true/end_effector" {
+                    let tick = (t["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000
+                        + t["timestamp"]["nsec"].as_u64().unwrap())
+                        / 1_000_000;
+                    let p = &t["translation"];
+                    true_tip.insert(tick, ["x", "y", "z"].map(|c| p[c].as_f64().unwrap()));
+                }
+            }
+        }
+    }
+    let mut per_kind: BTreeMap<&str, u64> = BTreeMap::new();
+    for r in &logged.records {
+        *per_kind.entry(kind_of(r)).or_default() += 1;
+    }
+    for (kind, topic) in TOPICS {
+        let n = per_kind.get(kind).copied().unwrap_or(0);
+        assert!(n > 0, "the log has no {kind} records");
+        assert_eq!(counts.get(topic).copied(), Some(n), "{topic}: one message per logged {kind} sample");
+        assert_eq!(schemas[topic], format!("cdhrm.{kind}"));
+    }
+    assert_eq!(schemas["/tf"], FRAME_TRANSFORMS);
+    assert_eq!(schemas["/scene"], SCENE_UPDATE);
+    assert_eq!(schemas["/log"], LOG);
+    assert_eq!(counts["/scene"], 1);
+    assert!(counts["/log"] >= 5, "every process's start is logged: {}", counts["/log"]);
+    let truth_ticks = per_kind["Truth"];
+    let expected = truth_ticks / TF_EVERY_TICKS;
+    assert!(
+        true_tip.len() as u64 >= expected - 1 && true_tip.len() as u64 <= expected + 1,
+        "true frames every {TF_EVERY_TICKS} ticks: {} for {truth_ticks} ticks",
+        true_tip.len()
+    );
+
+    // The true end-effector frame is eq 7 of hal-sim's angles: where hal-sim says the tip is.
+    let mut compared = 0;
+    for r in &logged.records {
+        if let Record::Truth { tick, position, .. } = r {
+            if let Some(tip) = true_tip.get(tick) {
+                let d = (0..3).map(|i| (tip[i] - position[i]).abs()).fold(0.0, f64::max);
+                assert!(d < 1e-9, "tick {tick}: frame {tip:?} vs truth {position:?}");
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared as u64 >= expected - 1, "only {compared} frames compared");
+
+    // The config, as metadata and attachment, indexed in the summary.
+    let s = mcap::Summary::read(&bytes).unwrap().expect("a clean stop writes the summary");
+    assert!(s.attachment_indexes.iter().any(|a| a.name == "config.toml"));
+    assert!(s.metadata_indexes.iter().any(|m| m.name == "config"));
+
+    // Read back as a run log: the same records as log.bin.
+    let back = run_mcap::read(&run.join("run.mcap")).unwrap();
+    assert!(back.torn.is_none(), "{:?}", back.torn);
+    assert_eq!(back.records, logged.records);
+    assert_eq!(back.header.config_toml, logged.header.config_toml);
+
+    // A truncated copy (a SIGKILLed recorder's file, a copy cut short) reads up to its
+    // last complete chunk: a prefix of the records, and says where it stopped.
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let partial = run_mcap::read(&cut).unwrap();
+    assert!(partial.torn.is_some(), "a cut file is reported torn");
+    let n = partial.records.len();
+    assert!(n > logged.records.len() / 3, "only {n} of {} records before the cut", logged.records.len());
+    assert_eq!(partial.records[..], logged.records[..n]);
+
+    // The report from the MCAP alone is the report of the log.
+    let alone = dir.join("mcap-only");
+    std::fs::create_dir_all(&alone).unwrap();
+    std::fs::copy(run.join("run.mcap"), alone.join("run.mcap")).unwrap();
+    // (Both by the same binary: the launcher's inlining of the same sums differs in the
+    // last bits.)
+    for dir in [&alone, &run] {
+        let report = std::process::Command::new(bin_dir().join("cdhrm-report")).arg(dir).output().unwrap();
+        assert!(report.status.success(), "report of {}: {}", dir.display(), String::from_utf8_lossy(&report.stderr));
+    }
+    assert_eq!(summary(&alone)["per_cable_rmse_m"], summary(&run)["per_cable_rmse_m"]);
+}
