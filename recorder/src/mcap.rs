@@ -10,7 +10,8 @@
 //!
 //! Channels (JSON messages; log time = the sample's tick × the clock period, so a
 //! lockstep run replays at real speed):
-//! - one per topic, `/<topic>` (`/servo/status`, `/sim/truth`, ...), schema `cdhrm.<Kind>`:
+//! - one per topic, `/<topic>` (`/servo/status`, `/sim/truth`, ...), schema `cdhrm.<Kind>`,
+//!   every TOPIC_EVERY_TICKS-th tick (pose estimates and Health: every sample):
 //!   the sample's fields as the run log has them (per-cable arrays: `desired`,
 //!   `measured`, `command` and `error` of the servo; `displacement`, `tension`,
 //!   `current` of the truth; the set values `volts` of the command; ...);
@@ -31,9 +32,12 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
-/// 3D at 50 Hz on the 1 kHz clock (displays need no more; the numbers are in the
-/// per-topic channels at every tick).
+/// 3D at 50 Hz on the 1 kHz clock (displays need no more).
 pub const TF_EVERY_TICKS: u64 = 20;
+/// The per-tick topics at 100 Hz on the 1 kHz clock. At every tick, as JSON, the view
+/// was three times the size of the run log (6 MB per second of run) and its encoding
+/// took the recorder 65 % of a core at lockstep speed; the run log keeps every sample.
+pub const TOPIC_EVERY_TICKS: u64 = 10;
 
 /// The well-known schemas this file uses, by name; their JSON schema is the part of
 /// Foxglove's that these messages fill in.
@@ -70,6 +74,9 @@ pub struct McapLog<W: Write + Seek> {
     /// Each process's last (state, fault), so that only changes are logged.
     states: BTreeMap<u8, (u8, u32)>,
     sequence: u32,
+    /// Reused: a sample as serialised, and the message made of it.
+    buffer: Vec<u8>,
+    message: Vec<u8>,
     pub messages: u64,
 }
 
@@ -125,6 +132,8 @@ impl<W: Write + Seek> McapLog<W> {
             last_tf: BTreeMap::new(),
             states: BTreeMap::new(),
             sequence: 0,
+            buffer: Vec::with_capacity(8192),
+            message: Vec::with_capacity(8192),
             messages: 0,
         })
     }
@@ -132,14 +141,10 @@ impl<W: Write + Seek> McapLog<W> {
     /// Write `record` to its topic's channel, and what it shows to `/tf`, `/scene` and
     /// `/log`.
     pub fn record(&mut self, record: &Record) -> Result<(), McapError> {
-        let (kind, tick, mut fields) = split(record);
+        let (kind, tick) = kind_and_tick(record);
         let Some(index) = TOPICS.iter().position(|(k, _)| *k == kind) else { return Ok(()) };
         let time = tick.saturating_mul(self.period_ns);
         match record {
-            Record::Status { desired, measured, .. } => {
-                let error: Vec<f64> = desired.iter().zip(measured).map(|(d, m)| d - m).collect();
-                fields["error"] = json!(error);
-            }
             Record::Truth { angles, .. } => {
                 if !self.scene_sent {
                     self.scene_sent = true;
@@ -154,7 +159,28 @@ impl<W: Write + Seek> McapLog<W> {
             }
             _ => {}
         }
-        self.send(self.topics[index], time, &fields)
+        if !shown(record) {
+            return Ok(());
+        }
+        // Serialised straight into a reused buffer (a JSON value tree per sample cost
+        // the lockstep pipeline a fifth of its speed): `{"Kind":{fields}}`, unwrapped.
+        self.buffer.clear();
+        serde_json::to_writer(&mut self.buffer, record).map_err(|e| McapError::Io(std::io::Error::other(e)))?;
+        let fields = kind.len() + 4..self.buffer.len() - 1;
+        self.message.clear();
+        if let Record::Status { desired, measured, .. } = record {
+            let error: Vec<f64> = desired.iter().zip(measured).map(|(d, m)| d - m).collect();
+            self.message.extend_from_slice(b"{\"error\":");
+            serde_json::to_writer(&mut self.message, &error).map_err(|e| McapError::Io(std::io::Error::other(e)))?;
+            self.message.push(b',');
+            self.message.extend_from_slice(&self.buffer[fields.start + 1..fields.end]);
+        } else {
+            self.message.extend_from_slice(&self.buffer[fields]);
+        }
+        let message = std::mem::take(&mut self.message);
+        let sent = self.send_bytes(self.topics[index], time, &message);
+        self.message = message;
+        sent
     }
 
     /// Finish the current chunk and flush: readable to here whatever comes next.
@@ -169,6 +195,10 @@ impl<W: Write + Seek> McapLog<W> {
 
     fn send(&mut self, channel: u16, time: u64, message: &Value) -> Result<(), McapError> {
         let data = serde_json::to_vec(message).map_err(|e| McapError::Io(std::io::Error::other(e)))?;
+        self.send_bytes(channel, time, &data)
+    }
+
+    fn send_bytes(&mut self, channel: u16, time: u64, data: &[u8]) -> Result<(), McapError> {
         let header = mcap::records::MessageHeader {
             channel_id: channel,
             sequence: self.sequence,
@@ -177,7 +207,7 @@ impl<W: Write + Seek> McapLog<W> {
         };
         self.sequence = self.sequence.wrapping_add(1);
         self.messages += 1;
-        self.writer.write_to_known_channel(&header, &data)
+        self.writer.write_to_known_channel(&header, data)
     }
 
     /// Every tube's frame and the end-effector of the arm at `angles`, under `prefix`.
@@ -260,6 +290,30 @@ impl<W: Write + Seek> McapLog<W> {
         let line =
             json!({ "timestamp": stamp(time), "level": level, "message": text, "name": name, "file": "", "line": 0 });
         self.send(self.log, time, &line)
+    }
+}
+
+/// Whether `record` goes to its topic's channel: the per-tick topics every
+/// TOPIC_EVERY_TICKS (their full rate is in the run log), the sparse ones (pose
+/// estimates, Health) always.
+pub fn shown(record: &Record) -> bool {
+    match record {
+        Record::Pose { .. } | Record::Health { .. } => true,
+        _ => kind_and_tick(record).1.is_multiple_of(TOPIC_EVERY_TICKS),
+    }
+}
+
+/// A record's kind (its variant's name) and tick.
+fn kind_and_tick(record: &Record) -> (&'static str, u64) {
+    match record {
+        Record::Feedback { tick, .. } => ("Feedback", *tick),
+        Record::Truth { tick, .. } => ("Truth", *tick),
+        Record::Command { tick, .. } => ("Command", *tick),
+        Record::Status { tick, .. } => ("Status", *tick),
+        Record::Task { tick, .. } => ("Task", *tick),
+        Record::Cable { tick, .. } => ("Cable", *tick),
+        Record::Pose { tick, .. } => ("Pose", *tick),
+        Record::Health { tick, .. } => ("Health", *tick),
     }
 }
 
@@ -370,7 +424,7 @@ fn log_schema() -> Value {
 }
 
 /// A run's MCAP read back as a run log: the header from the `config` metadata, the
-/// records from the per-topic channels, in the order written. A file that ends early
+/// records from the per-topic channels, in the order written (the ones [`shown`]). A file that ends early
 /// (a SIGKILLed recorder's, a truncated copy) is read to its last complete chunk, and
 /// `torn` says where it stopped.
 pub fn read(path: &std::path::Path) -> Result<crate::log::Log, crate::log::LogError> {

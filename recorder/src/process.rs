@@ -229,6 +229,17 @@ impl RecorderProcess {
     }
 }
 
+/// This process's CPU time so far (user + system), s, from /proc (0 where unreadable):
+/// what recording costs the cores the control loop shares.
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the command name (which may hold spaces): utime and stime are the
+    // 12th and 13th, in clock ticks of 100 Hz.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let ticks: f64 = rest.split_whitespace().skip(11).take(2).filter_map(|v| v.parse::<f64>().ok()).sum();
+    ticks / 100.0
+}
+
 /// Where each sample goes: the log, and its MCAP view.
 struct Sinks<'a> {
     log: &'a mut Writer<BufWriter<File>>,
@@ -298,7 +309,7 @@ impl Process for RecorderProcess {
             }
         }
         let mcap_messages = self.view.as_ref().map(|v| v.messages);
-        info!(frames = self.writer.frames, ?mcap_messages, lost = self.lost, "recorder stopped");
+        info!(frames = self.writer.frames, ?mcap_messages, lost = self.lost, cpu_s = cpu_seconds(), "recorder stopped");
         Ok(())
     }
 

@@ -1,13 +1,14 @@
 //! Every run writes `runs/<id>/run.mcap` beside its log: read back here with the `mcap`
 //! crate (as Foxglove or the `mcap` CLI would): every channel present with the schemas
-//! named in `cdhrm_recorder::mcap`, one message per logged sample on the per-topic
-//! channels, 3D decimated to TF_EVERY_TICKS, the true end-effector frame where hal-sim
+//! named in `cdhrm_recorder::mcap`, one message per shown sample on the per-topic
+//! channels (every TOPIC_EVERY_TICKS-th tick), 3D decimated to TF_EVERY_TICKS, the true end-effector frame where hal-sim
 //! says the tip is, the config as metadata and attachment; a truncated copy read up to
-//! its last complete chunk; and the report made from the MCAP alone matching the one
-//! made from the log.
+//! its last complete chunk; and a report made from the MCAP alone.
 
 use cdhrm_recorder::log::{self, Record};
-use cdhrm_recorder::mcap::{self as run_mcap, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TF_EVERY_TICKS, TOPICS};
+use cdhrm_recorder::mcap::{
+    self as run_mcap, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TF_EVERY_TICKS, TOPICS, TOPIC_EVERY_TICKS,
+};
 use cdhrm_system_tests::{bin_dir, launch, scratch, summary};
 use std::collections::BTreeMap;
 
@@ -49,13 +50,21 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
         }
     }
     let mut per_kind: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut shown_per_kind: BTreeMap<&str, u64> = BTreeMap::new();
     for r in &logged.records {
         *per_kind.entry(kind_of(r)).or_default() += 1;
+        *shown_per_kind.entry(kind_of(r)).or_default() += u64::from(run_mcap::shown(r));
     }
     for (kind, topic) in TOPICS {
-        let n = per_kind.get(kind).copied().unwrap_or(0);
+        let n = shown_per_kind.get(kind).copied().unwrap_or(0);
         assert!(n > 0, "the log has no {kind} records");
-        assert_eq!(counts.get(topic).copied(), Some(n), "{topic}: one message per logged {kind} sample");
+        if !matches!(kind, "Pose" | "Health") {
+            let all = per_kind[kind];
+            // (The lockstep clock says a tick again when nobody answered it in time.)
+            let expected = all as f64 / TOPIC_EVERY_TICKS as f64;
+            assert!((n as f64 - expected).abs() <= 0.01 * expected + 3.0, "{kind}: {n} of {all} shown");
+        }
+        assert_eq!(counts.get(topic).copied(), Some(n), "{topic}: one message per shown {kind} sample");
         assert_eq!(schemas[topic], format!("cdhrm.{kind}"));
     }
     assert_eq!(schemas["/tf"], FRAME_TRANSFORMS);
@@ -89,10 +98,11 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     assert!(s.attachment_indexes.iter().any(|a| a.name == "config.toml"));
     assert!(s.metadata_indexes.iter().any(|m| m.name == "config"));
 
-    // Read back as a run log: the same records as log.bin.
+    // Read back as a run log: the same records as log.bin, decimated.
+    let shown: Vec<Record> = logged.records.iter().filter(|r| run_mcap::shown(r)).cloned().collect();
     let back = run_mcap::read(&run.join("run.mcap")).unwrap();
     assert!(back.torn.is_none(), "{:?}", back.torn);
-    assert_eq!(back.records, logged.records);
+    assert_eq!(back.records, shown);
     assert_eq!(back.header.config_toml, logged.header.config_toml);
 
     // A truncated copy (a SIGKILLed recorder's file, a copy cut short) reads up to its
@@ -102,18 +112,22 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     let partial = run_mcap::read(&cut).unwrap();
     assert!(partial.torn.is_some(), "a cut file is reported torn");
     let n = partial.records.len();
-    assert!(n > logged.records.len() / 3, "only {n} of {} records before the cut", logged.records.len());
-    assert_eq!(partial.records[..], logged.records[..n]);
+    assert!(n > shown.len() / 3, "only {n} of {} records before the cut", shown.len());
+    assert_eq!(partial.records[..], shown[..n]);
 
-    // The report from the MCAP alone is the report of the log.
+    // The report from the MCAP alone: the same run, its figures from a tenth of the
+    // samples (the cable RMSEs within 10 % of the log's).
     let alone = dir.join("mcap-only");
     std::fs::create_dir_all(&alone).unwrap();
     std::fs::copy(run.join("run.mcap"), alone.join("run.mcap")).unwrap();
-    // (Both by the same binary: the launcher's inlining of the same sums differs in the
-    // last bits.)
-    for dir in [&alone, &run] {
-        let report = std::process::Command::new(bin_dir().join("cdhrm-report")).arg(dir).output().unwrap();
-        assert!(report.status.success(), "report of {}: {}", dir.display(), String::from_utf8_lossy(&report.stderr));
+    let report = std::process::Command::new(bin_dir().join("cdhrm-report")).arg(&alone).output().unwrap();
+    assert!(report.status.success(), "report from the MCAP: {}", String::from_utf8_lossy(&report.stderr));
+    let rmse = |dir: &std::path::Path| -> Vec<f64> {
+        summary(dir)["per_cable_rmse_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()
+    };
+    let (from_mcap, from_log) = (rmse(&alone), rmse(&run));
+    assert_eq!(from_mcap.len(), from_log.len());
+    for (c, (m, l)) in from_mcap.iter().zip(&from_log).enumerate() {
+        assert!((m - l).abs() <= 0.1 * l, "cable {}: RMSE {m:e} from the MCAP, {l:e} from the log", c + 1);
     }
-    assert_eq!(summary(&alone)["per_cable_rmse_m"], summary(&run)["per_cable_rmse_m"]);
 }
