@@ -2,7 +2,7 @@
 
 use crate::scenario::Scenario;
 use cdhrm_shared::{Exit, ProcessKind};
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
 #[derive(Parser, Clone)]
@@ -13,6 +13,8 @@ use std::path::PathBuf;
     after_help = format!("Exit codes:\n{}", Exit::table())
 )]
 pub struct LaunchArgs {
+    #[command(subcommand)]
+    pub command: Option<Command>,
     /// Configuration TOML (default: the prototype writing "ZJU").
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -61,6 +63,17 @@ pub struct LaunchArgs {
     /// kinematics process.
     #[arg(long, default_value_t = 0)]
     pub planning_load: u32,
+    /// When the run ends, print one machine-readable summary on stdout (JSON: the run
+    /// directory, the exit code and its meaning, the report's headline figures).
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Subcommand, Clone)]
+pub enum Command {
+    /// Print the shell completions of cdhrm-launch (e.g. `cdhrm-launch completions bash
+    /// > /etc/bash_completion.d/cdhrm-launch`).
+    Completions { shell: clap_complete::Shell },
 }
 
 #[derive(Debug, Clone)]

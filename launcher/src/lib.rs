@@ -9,6 +9,7 @@
 pub mod args;
 pub mod children;
 pub mod prepare;
+pub mod progress;
 pub mod scenario;
 pub mod servo_watch;
 pub mod supervise;
@@ -29,16 +30,26 @@ use tracing::{error, info, warn};
 
 /// One run of the task the options name; how it ended.
 pub fn run(args: &LaunchArgs) -> Exit {
+    run_reporting(args).0
+}
+
+/// [`run`], and the run's directory once there is one.
+pub fn run_reporting(args: &LaunchArgs) -> (Exit, Option<std::path::PathBuf>) {
     let domain = args.domain.clone().unwrap_or_else(|| format!("cdhrm-{}", std::process::id()));
     // One run per domain, taken before anything is created: held until this returns.
     let _lock = match lock_domain(&domain) {
         Ok(lock) => lock,
-        Err(code) => return code,
+        Err(code) => return (code, None),
     };
     let prepared = match prepare(args, &domain) {
         Ok(p) => p,
-        Err(code) => return code,
+        Err(code) => return (code, None),
     };
+    (run_prepared(args, &prepared), Some(prepared.run_dir.clone()))
+}
+
+/// The run itself, everything settled.
+fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     if let Err(code) = claim_domain(&prepared.domain) {
         return code;
     }
@@ -56,7 +67,7 @@ pub fn run(args: &LaunchArgs) -> Exit {
             return Exit::LogLost;
         }
     };
-    let specs = specs(args, &prepared);
+    let specs = specs(args, prepared);
     info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, "starting");
     let sup = Supervisor {
         run_dir: prepared.run_dir.clone(),
@@ -66,7 +77,8 @@ pub fn run(args: &LaunchArgs) -> Exit {
         restarts: Default::default(),
         planning: prepared.check_took,
     };
-    let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone());
+    let progress = progress::Progress::new(prepared.task_s, prepared.period_s);
+    let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress);
     let mut outcome = match supervision.start_all() {
         Ok(()) => supervision.supervise(),
         Err(code) => code,

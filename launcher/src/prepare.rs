@@ -21,6 +21,10 @@ pub struct Prepared {
     /// How long the trajectory check took: the serving planner plans and checks the same
     /// task again before it is ready (a 30 min task: about 20 s).
     pub check_took: Duration,
+    /// The task's length and the clock's period, s, from the check's verdict (0 if it
+    /// did not say).
+    pub task_s: f64,
+    pub period_s: f64,
 }
 
 pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
@@ -48,10 +52,20 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
         (None, Some(s)) => s.task(),
         (None, None) => vec!["write".into()],
     };
-    let mut prepared = Prepared { config_path, run_dir, bin_dir, domain, task_args, check_took: Duration::ZERO };
+    let mut prepared = Prepared {
+        config_path,
+        run_dir,
+        bin_dir,
+        domain,
+        task_args,
+        check_took: Duration::ZERO,
+        task_s: 0.0,
+        period_s: config.clock.period_s(),
+    };
     let started = Instant::now();
-    check_trajectory(&prepared)?;
+    let verdict = check_trajectory(&prepared)?;
     prepared.check_took = started.elapsed();
+    prepared.task_s = verdict["duration_s"].as_f64().unwrap_or(0.0);
     Ok(prepared)
 }
 
@@ -115,8 +129,8 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
 }
 
 /// Refuse a bad trajectory before anything starts (the arm starts straight): the
-/// planner's `--check` of the whole task.
-fn check_trajectory(prepared: &Prepared) -> Result<(), Exit> {
+/// planner's `--check` of the whole task; its verdict (JSON: samples, duration, peaks).
+fn check_trajectory(prepared: &Prepared) -> Result<serde_json::Value, Exit> {
     let planner = prepared.bin_dir.join(ProcessKind::Planner.binary());
     let check = Command::new(&planner)
         .args(["--config", &prepared.config_path.display().to_string(), "--check"])
@@ -125,8 +139,9 @@ fn check_trajectory(prepared: &Prepared) -> Result<(), Exit> {
         .output();
     match check {
         Ok(out) if out.status.success() => {
-            info!("trajectory accepted: {}", String::from_utf8_lossy(&out.stdout).trim());
-            Ok(())
+            let verdict = String::from_utf8_lossy(&out.stdout);
+            info!("trajectory accepted: {}", verdict.trim());
+            Ok(serde_json::from_str(verdict.trim()).unwrap_or_default())
         }
         Ok(out) => {
             error!("trajectory refused; nothing was started:\n{}", String::from_utf8_lossy(&out.stderr).trim());

@@ -6,6 +6,7 @@
 
 use super::args::Injection;
 use super::children::{stop, Proc, Spec, Supervisor};
+use crate::progress::Progress;
 use crate::servo_watch::{ServoAction, ServoWatch};
 use crate::supervision::EventKind;
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
@@ -49,6 +50,7 @@ pub struct Supervision<'a> {
     tick: u64,
     /// Health samples in the Fault state.
     pub faults: u64,
+    progress: Progress,
 }
 
 impl<'a> Supervision<'a> {
@@ -57,6 +59,7 @@ impl<'a> Supervision<'a> {
         Ports { node, health, feedback }: Ports,
         sup: Supervisor,
         injections: Vec<Injection>,
+        progress: Progress,
     ) -> Self {
         Self {
             specs,
@@ -70,6 +73,7 @@ impl<'a> Supervision<'a> {
             resume_at: Vec::new(),
             tick: 0,
             faults: 0,
+            progress,
         }
     }
 
@@ -88,14 +92,14 @@ impl<'a> Supervision<'a> {
 
     /// Supervise until the run ends; how it ended (`Exit::Done` when the task did).
     pub fn supervise(&mut self) -> Exit {
-        let mut last_progress = Instant::now();
+        self.read_feedback();
+        self.progress.begin(self.tick);
         loop {
             if let Break(outcome) = self.turn() {
                 return outcome;
             }
-            if last_progress.elapsed() >= Duration::from_secs(1) {
-                info!("tick {}, {:.1} s", self.tick, self.sup.started.elapsed().as_secs_f64());
-                last_progress = Instant::now();
+            if let Some(line) = self.progress.line(self.tick) {
+                info!("{line}");
             }
             self.feedback.wait(Duration::from_millis(20)).ok();
         }
@@ -117,6 +121,9 @@ impl<'a> Supervision<'a> {
     /// does a run log the recorder cannot write.
     fn read_health(&mut self) -> ControlFlow<Exit> {
         while let Ok(Some(h)) = self.health.try_recv() {
+            if h.kind == ProcessKind::HalSim as u8 {
+                self.progress.missed = h.overruns;
+            }
             let recorder = h.kind == ProcessKind::Recorder as u8;
             if recorder && h.state == ProcessState::Degraded as u8 && h.fault() == Some(Fault::LogRestored) {
                 let what = format!("the run log was removed and restored in {}", self.sup.run_dir.display());

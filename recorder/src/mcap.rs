@@ -3,10 +3,10 @@
 //!
 //! Beside `log.bin`, not instead of it: the run log stays the record the report and the
 //! fault campaign check, frame by frame with CRCs; the MCAP is its view, written by the
-//! same recorder from the same samples. It is chunked and each chunk is finished at
-//! every flush of the log (every wake-up, at least every 20 ms), so a SIGKILLed
-//! recorder leaves a file the MCAP readers open up to its last flush (without the
-//! summary, which only a clean stop writes); a restarted recorder writes `run.<n>.mcap`.
+//! same recorder from the same samples. It is chunked and a chunk is finished every
+//! second, so a SIGKILLed recorder leaves a file the MCAP readers open up to its last
+//! chunk (without the summary, which only a clean stop writes); a restarted recorder
+//! writes `run.<n>.mcap`.
 //!
 //! Channels (JSON messages; log time = the sample's tick × the clock period, so a
 //! lockstep run replays at real speed):

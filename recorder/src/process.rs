@@ -36,6 +36,12 @@ use tracing::{error, info, warn};
 /// Without feedback (the clock stopped) the other topics are drained this often too.
 const FLUSH_EVERY: Duration = Duration::from_millis(20);
 
+/// How often the MCAP's chunk is finished: the writer keeps an index entry per chunk
+/// for the summary, and a chunk per 20 ms flush grew the recorder by 48 MB over a
+/// 30 min soak. A SIGKILLed recorder's MCAP ends up to this much early (the log loses
+/// nothing more).
+const MCAP_CHUNK_EVERY: Duration = Duration::from_secs(1);
+
 /// How often the recorder checks that its log file is still where the run's report will
 /// look for it (writes to a removed file succeed, and would be lost when it closes).
 const CHECK_PATH_EVERY: Duration = Duration::from_millis(500);
@@ -68,6 +74,7 @@ pub struct RecorderProcess {
     /// at its first write error (the log is the record).
     view: Option<McapLog<BufWriter<File>>>,
     last_flush: Instant,
+    last_chunk: Instant,
     path: PathBuf,
     /// The log file's inode, to tell it from a file of the same name (or none).
     inode: u64,
@@ -119,6 +126,7 @@ impl RecorderProcess {
             writer,
             view,
             last_flush: Instant::now(),
+            last_chunk: Instant::now(),
             path: out.to_path_buf(),
             inode,
             last_path_check: Instant::now(),
@@ -140,10 +148,14 @@ impl RecorderProcess {
             + drain_into(health, w)?)
     }
 
-    /// Flush the log, and finish the MCAP's chunk (readable to here after a SIGKILL).
+    /// Flush the log, and every MCAP_CHUNK_EVERY finish the MCAP's chunk (readable to
+    /// there after a SIGKILL).
     fn flush_all(&mut self) -> Result<(), std::io::Error> {
         self.writer.flush()?;
-        view_result(&mut self.view, |v| v.flush());
+        if self.last_chunk.elapsed() >= MCAP_CHUNK_EVERY {
+            self.last_chunk = Instant::now();
+            view_result(&mut self.view, |v| v.flush());
+        }
         Ok(())
     }
 
@@ -211,7 +223,7 @@ impl RecorderProcess {
                 .any(|k| transport::process_alive(&rt.domain, k.name()));
             self.drain()?;
             if !running || Instant::now() >= until {
-                self.flush_all().map_err(DrainError::Write)?;
+                self.writer.flush().map_err(DrainError::Write)?;
                 view_result(&mut self.view, |v| v.finish());
                 return Ok(());
             }

@@ -83,8 +83,15 @@ impl HealthReporter {
 pub fn init_logging() {
     // iceoryx2 warns at every start that no config file exists: defaults are intended.
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,iceoryx2=error".into());
-    let _ =
-        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    // Colour only for a person at a terminal: a process's log file, a pipe or a CI log
+    // gets plain text.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(ansi)
+        .try_init();
 }
 
 /// Give this process SCHED_FIFO at `priority` and pin it to `cpu`, where the system

@@ -21,9 +21,23 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     let dir = scratch("mcap");
     let config = dir.join("config.toml");
     std::fs::write(&config, "[planner]\nsettle_s = 0.1\n").unwrap();
-    let out = launch(&dir, "m", &["--lockstep", "--config", config.to_str().unwrap(), "--text", "Z"]);
-    assert!(out.status.success(), "launch failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = launch(&dir, "m", &["--lockstep", "--config", config.to_str().unwrap(), "--text", "Z", "--json"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "launch failed: {stderr}");
     let run = dir.join("m");
+
+    // `--json`: one line on stdout with the run, its exit and the report's headline;
+    // and no colour codes where no terminal reads (the launcher's pipe, the logs).
+    let line: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON summary on stdout");
+    assert_eq!(line["exit_code"], 0);
+    assert_eq!(line["exit"], "done");
+    assert_eq!(line["run_dir"], run.display().to_string());
+    assert_eq!(line["report"]["max_cable_rmse_m"], summary(&run)["max_cable_rmse_m"]);
+    assert!(!stderr.contains('\u{1b}'), "colour codes in a pipe");
+    for log in ["recorder.log", "servo.log", "hal-sim.log", "kinematics.log", "planner.log"] {
+        let text = std::fs::read_to_string(run.join(log)).unwrap();
+        assert!(!text.contains('\u{1b}'), "colour codes in {log}");
+    }
     let bytes = std::fs::read(run.join("run.mcap")).expect("run.mcap written");
     let logged = log::read(&run.join("log.bin")).unwrap();
 
@@ -31,11 +45,15 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut schemas: BTreeMap<String, String> = BTreeMap::new();
     let mut true_tip: BTreeMap<u64, [f64; 3]> = BTreeMap::new();
+    let mut fields_of: BTreeMap<String, std::collections::BTreeSet<String>> = BTreeMap::new();
     for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
         let m = m.expect("every message of a complete file reads");
         *counts.entry(m.channel.topic.clone()).or_default() += 1;
         let schema = m.channel.schema.as_ref().map_or(String::new(), |s| s.name.clone());
         schemas.insert(m.channel.topic.clone(), schema);
+        if let Ok(serde_json::Value::Object(o)) = serde_json::from_slice::<serde_json::Value>(&m.data) {
+            fields_of.entry(m.channel.topic.clone()).or_insert_with(|| o.keys().cloned().collect());
+        }
         if m.channel.topic == "/tf" {
             let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
             for t in v["transforms"].as_array().unwrap() {
@@ -79,6 +97,29 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
         "true frames every {TF_EVERY_TICKS} ticks: {} for {truth_ticks} ticks",
         true_tip.len()
     );
+
+    // The Foxglove layout in docs/ plots fields these channels have.
+    let layout: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/foxglove/cdhrm-layout.json")).unwrap(),
+    )
+    .unwrap();
+    for (id, panel) in layout["configById"].as_object().unwrap() {
+        for path in panel["paths"].as_array().into_iter().flatten() {
+            let value = path["value"].as_str().unwrap();
+            let (topic, field) = value.split_once('.').unwrap();
+            let field = field.split('[').next().unwrap();
+            assert!(fields_of.get(topic).is_some_and(|f| f.contains(field)), "{id} plots {value}: no such field");
+        }
+        for topic in panel["topics"]
+            .as_object()
+            .into_iter()
+            .flatten()
+            .map(|(t, _)| t)
+            .chain(panel["topicToRender"].as_str().map(String::from).as_ref())
+        {
+            assert!(counts.contains_key(topic.as_str()), "{id} shows {topic}: no such channel");
+        }
+    }
 
     // The true end-effector frame is eq 7 of hal-sim's angles: where hal-sim says the tip is.
     let mut compared = 0;

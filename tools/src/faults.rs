@@ -898,7 +898,10 @@ pub struct Holds {
 pub fn holds(log: &log::Log) -> Holds {
     let a = Analysis::of(log);
     let mut holds = Holds::default();
-    let mut ticks = a.holding.range(1000..).copied().peekable();
+    // From the task's first setpoint: before it the servo holds by design (the planner
+    // plans and checks the whole task first, 22 s for a 30 min one).
+    let began = a.tasks.keys().next().copied().unwrap_or(0);
+    let mut ticks = a.holding.range(began..).copied().peekable();
     while let Some(start) = ticks.next() {
         let mut end = start;
         while ticks.next_if_eq(&(end + 1)).is_some() {
