@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
 /// How long the launcher waits for the servo to hold before it stops the arm anyway:
-/// the stream lead (100 ms) plus the stale limit, with room for a slow machine.
+/// the stream lead (200 ms) plus the stale limit, with room for a slow machine.
 const HOLD_WAIT: Duration = Duration::from_secs(2);
 
 /// The OS error a recorder's Health carries, as words.

@@ -56,7 +56,7 @@ impl PlannerProcess {
     /// With a stream recorded at `state` (a restart), plan from its start and resume it.
     pub fn start(rt: &mut Runtime, chain: &Chain, task: &Task, state: Option<&Path>) -> Result<Self, Startup> {
         let (node, domain) = (&rt.node, &rt.domain);
-        // Woken every few ticks (sparse): with 100 ticks of lead it tops up the stream in
+        // Woken every few ticks (sparse): with 200 ticks of lead it tops up the stream in
         // batches, and a wake-up per tick would take a core from the control loop.
         let feedback_in = Inbox::sparse(node, domain, Topic::SensorFeedback)?;
         let pose_in = Inbox::<PoseEstimate>::new(node, domain, Topic::PoseEstimate)?;

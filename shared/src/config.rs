@@ -189,7 +189,7 @@ pub struct PlannerConfig {
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        Self { max_speed_m_s: 0.086, max_accel_m_s2: 0.43, max_jerk_m_s3: 5.0, lead_ticks: 100, settle_s: 0.3 }
+        Self { max_speed_m_s: 0.086, max_accel_m_s2: 0.43, max_jerk_m_s3: 5.0, lead_ticks: 200, settle_s: 0.3 }
     }
 }
 

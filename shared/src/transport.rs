@@ -13,8 +13,10 @@ pub use iceoryx2::prelude::{ipc, CallbackProgression, Node, NodeBuilder, WaitSet
 pub const SUBSCRIBER_BUFFER: usize = 4096;
 const MAX_PORTS: usize = 16;
 /// Samples replayed to a new subscriber: far more than a recorder has queued between two
-/// wake-ups (it is woken every SPARSE_EVERY samples and flushes each time).
-pub const HISTORY: usize = 128;
+/// wake-ups (it is woken every SPARSE_EVERY samples and flushes each time), and more than
+/// the planner's lead (200 ticks), so that a restarted servo finds the setpoint of the
+/// tick it starts at among the cable setpoints streamed ahead.
+pub const HISTORY: usize = 256;
 
 /// What the processes' run functions return: any error, boxed (transport failures are
 /// [`TransportError`]s, with their iceoryx2 source kept).
