@@ -252,9 +252,12 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
         }
         v
     };
-    // Real time: servo and hal-sim SCHED_FIFO on CPU 1, waking as asked.
+    // Real time: servo and hal-sim SCHED_FIFO on CPU 1, waking as asked. Lockstep: the
+    // two on CPU 1 as well, where each one's yielding poll hands the core straight to
+    // the other (unpinned, each spun on its own core while the solver and the recorder
+    // waited for one: 20-30 % slower).
     let realtime: Vec<String> = if args.lockstep {
-        vec![]
+        vec!["--cpu".into(), "1".into()]
     } else {
         let (priority, wakeup) = (args.rt_priority.to_string(), args.wakeup.as_str().to_string());
         vec!["--rt-priority".into(), priority, "--cpu".into(), "1".into(), "--wakeup".into(), wakeup]

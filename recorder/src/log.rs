@@ -295,12 +295,15 @@ fn encode<T: Serialize>(value: &T) -> Vec<u8> {
 pub struct Writer<W: Write> {
     out: W,
     pub frames: u64,
+    /// The frame being encoded, reused: a fresh vector per record, grown by
+    /// reallocation, was an eighth of the recorder's time.
+    encoded: Vec<u8>,
 }
 
 impl<W: Write> Writer<W> {
     pub fn new(mut out: W, header: &Header) -> std::io::Result<Self> {
         out.write_all(MAGIC)?;
-        let mut w = Self { out, frames: 0 };
+        let mut w = Self { out, frames: 0, encoded: Vec::with_capacity(4096) };
         w.frame(&encode(header))?;
         w.frames = 0;
         Ok(w)
@@ -315,7 +318,13 @@ impl<W: Write> Writer<W> {
     }
 
     pub fn record(&mut self, record: &Record) -> std::io::Result<()> {
-        self.frame(&encode(record))
+        let mut encoded = std::mem::take(&mut self.encoded);
+        encoded.clear();
+        bincode::serde::encode_into_std_write(record, &mut encoded, bincode::config::standard())
+            .expect("log records always encode");
+        let written = self.frame(&encoded);
+        self.encoded = encoded;
+        written
     }
 
     pub fn flush(&mut self) -> std::io::Result<()> {

@@ -221,14 +221,24 @@ impl<W: Write + Seek> McapLog<W> {
         self.last_tf.insert(prefix, tick);
         let time = tick.saturating_mul(self.period_ns);
         let frames = self.chain.frames(angles);
-        let mut transforms = vec![transform(time, "world", "base_link", &Vector3::zeros(), &Matrix3::identity())];
+        let stamp = Stamp::of(time);
+        let child = |name: String, p: &Vector3<f64>, r: &Matrix3<f64>| Transform::new(stamp, "base_link", name, p, r);
+        let mut transforms = Vec::with_capacity(self.chain.joints() + 2);
+        transforms.push(Transform::new(stamp, "world", "base_link".into(), &Vector3::zeros(), &Matrix3::identity()));
         for i in 0..self.chain.joints() {
-            let child = format!("{prefix}/tube{}", i + 1);
-            transforms.push(transform(time, "base_link", &child, &frames.centre[i], &frames.rotation[i + 1]));
+            transforms.push(child(format!("{prefix}/tube{}", i + 1), &frames.centre[i], &frames.rotation[i + 1]));
         }
         let end = frames.end();
-        transforms.push(transform(time, "base_link", &format!("{prefix}/end_effector"), &end.position, &end.rotation));
-        self.send(self.tf, time, &json!({ "transforms": transforms }))
+        transforms.push(child(format!("{prefix}/end_effector"), &end.position, &end.rotation));
+        // Typed, into the reused buffer: a JSON value tree per transform was a fifth of
+        // the recorder's time.
+        self.message.clear();
+        serde_json::to_writer(&mut self.message, &FrameTransforms { transforms })
+            .map_err(|e| McapError::Io(std::io::Error::other(e)))?;
+        let message = std::mem::take(&mut self.message);
+        let sent = self.send_bytes(self.tf, time, &message);
+        self.message = message;
+        sent
     }
 
     /// The tubes and plates of both arms in their own frames, and the board.
@@ -347,14 +357,59 @@ fn quaternion(r: &Rotation3<f64>) -> Value {
     json!({ "x": q.i, "y": q.j, "z": q.k, "w": q.w })
 }
 
-fn transform(time: u64, parent: &str, child: &str, p: &Vector3<f64>, r: &Matrix3<f64>) -> Value {
-    json!({
-        "timestamp": stamp(time),
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": { "x": p.x, "y": p.y, "z": p.z },
-        "rotation": quaternion(&Rotation3::from_matrix_unchecked(*r)),
-    })
+/// foxglove.FrameTransforms, as its JSON schema names the fields.
+#[derive(serde::Serialize)]
+struct FrameTransforms {
+    transforms: Vec<Transform>,
+}
+
+#[derive(serde::Serialize, Clone, Copy)]
+struct Stamp {
+    sec: u64,
+    nsec: u64,
+}
+
+impl Stamp {
+    fn of(ns: u64) -> Self {
+        Self { sec: ns / 1_000_000_000, nsec: ns % 1_000_000_000 }
+    }
+}
+
+#[derive(serde::Serialize)]
+struct Xyz {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+#[derive(serde::Serialize)]
+struct Xyzw {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+#[derive(serde::Serialize)]
+struct Transform {
+    timestamp: Stamp,
+    parent_frame_id: &'static str,
+    child_frame_id: String,
+    translation: Xyz,
+    rotation: Xyzw,
+}
+
+impl Transform {
+    fn new(timestamp: Stamp, parent: &'static str, child: String, p: &Vector3<f64>, r: &Matrix3<f64>) -> Self {
+        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+        Self {
+            timestamp,
+            parent_frame_id: parent,
+            child_frame_id: child,
+            translation: Xyz { x: p.x, y: p.y, z: p.z },
+            rotation: Xyzw { x: q.i, y: q.j, z: q.k, w: q.w },
+        }
+    }
 }
 
 fn object(properties: Value) -> Value {

@@ -36,6 +36,10 @@ use tracing::{error, info, warn};
 /// Without feedback (the clock stopped) the other topics are drained this often too.
 const FLUSH_EVERY: Duration = Duration::from_millis(20);
 
+/// How often the recorder drains every topic: at 50x real time 100 ticks, well inside
+/// the subscribers' buffers (SUBSCRIBER_BUFFER samples).
+const DRAIN_EVERY: Duration = Duration::from_millis(2);
+
 /// How often the MCAP's chunk is finished: the writer keeps an index entry per chunk
 /// for the summary, and a chunk per 20 ms flush grew the recorder by 48 MB over a
 /// 30 min soak. A SIGKILLed recorder's MCAP ends up to this much early (the log loses
@@ -87,18 +91,18 @@ impl RecorderProcess {
     /// Subscribe to every topic and start the log at `out` with the run's header.
     pub fn new(rt: &mut Runtime, out: &Path) -> Result<Self, Error> {
         let (node, domain) = (&rt.node, &rt.domain);
-        // Every topic is woken sparsely; this process waits on the clock's (feedback)
-        // alone: a wake-up per topic came every tick or two and took a core from the
-        // lockstep loop.
+        // Nobody wakes this process: it drains every DRAIN_EVERY. Woken by the feedback
+        // every tenth sample, it took 2-3x the wake-ups and each of its eight listeners
+        // cost a publisher a system call per notification, on the control path.
         let inboxes = Inboxes {
-            feedback: Inbox::sparse(node, domain, Topic::SensorFeedback)?,
-            truth: Inbox::sparse(node, domain, Topic::SimTruth)?,
-            command: Inbox::sparse(node, domain, Topic::ActuatorCommand)?,
-            status: Inbox::sparse(node, domain, Topic::ServoStatus)?,
-            task: Inbox::sparse(node, domain, Topic::TaskSetpoint)?,
-            cable: Inbox::sparse(node, domain, Topic::CableSetpoint)?,
-            pose: Inbox::sparse(node, domain, Topic::PoseEstimate)?,
-            health: Inbox::sparse(node, domain, Topic::Health)?,
+            feedback: Inbox::polled(node, domain, Topic::SensorFeedback)?,
+            truth: Inbox::polled(node, domain, Topic::SimTruth)?,
+            command: Inbox::polled(node, domain, Topic::ActuatorCommand)?,
+            status: Inbox::polled(node, domain, Topic::ServoStatus)?,
+            task: Inbox::polled(node, domain, Topic::TaskSetpoint)?,
+            cable: Inbox::polled(node, domain, Topic::CableSetpoint)?,
+            pose: Inbox::polled(node, domain, Topic::PoseEstimate)?,
+            health: Inbox::polled(node, domain, Topic::Health)?,
         };
         let file = File::create(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
         let inode = file.metadata().map_err(|e| format!("{}: {e}", out.display()))?.ino();
@@ -241,17 +245,6 @@ impl RecorderProcess {
     }
 }
 
-/// This process's CPU time so far (user + system), s, from /proc (0 where unreadable):
-/// what recording costs the cores the control loop shares.
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    // Fields after the command name (which may hold spaces): utime and stime are the
-    // 12th and 13th, in clock ticks of 100 Hz.
-    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let ticks: f64 = rest.split_whitespace().skip(11).take(2).filter_map(|v| v.parse::<f64>().ok()).sum();
-    ticks / 100.0
-}
-
 /// Where each sample goes: the log, and its MCAP view.
 struct Sinks<'a> {
     log: &'a mut Writer<BufWriter<File>>,
@@ -278,7 +271,7 @@ fn mcap_path(log: &Path) -> PathBuf {
 
 fn drain_into<T>(inbox: &Inbox<T>, sinks: &mut Sinks) -> Result<u64, DrainError>
 where
-    T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static,
+    T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + cdhrm_shared::messages::Payload + 'static,
     for<'a> Record: From<&'a T>,
 {
     let mut n = 0;
@@ -293,7 +286,7 @@ where
 
 impl Process for RecorderProcess {
     fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
-        self.inboxes.feedback.wait(FLUSH_EVERY)?;
+        self.inboxes.feedback.wait(DRAIN_EVERY)?;
         let kept = self
             .drain()
             .and_then(|written| self.flush(written).and_then(|()| self.keep_path(rt)).map_err(DrainError::Write));
@@ -321,7 +314,7 @@ impl Process for RecorderProcess {
             }
         }
         let mcap_messages = self.view.as_ref().map(|v| v.messages);
-        info!(frames = self.writer.frames, ?mcap_messages, lost = self.lost, cpu_s = cpu_seconds(), "recorder stopped");
+        info!(frames = self.writer.frames, ?mcap_messages, lost = self.lost, "recorder stopped");
         Ok(())
     }
 

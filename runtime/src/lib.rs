@@ -154,6 +154,20 @@ pub fn run_with_config<P: Process, E: Into<Startup>>(
     }
 }
 
+/// This process's CPU time so far (user + system), s: what it cost the cores it shares
+/// with the control loop (0 where unreadable).
+pub fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let usage = unsafe {
+        let mut usage: libc::rusage = std::mem::zeroed();
+        (libc::getrusage(libc::RUSAGE_SELF, &mut usage) == 0).then_some(usage)
+    };
+    usage.map_or(0.0, |u| {
+        let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        s(u.ru_utime) + s(u.ru_stime)
+    })
+}
+
 fn serve<P: Process, E: Into<Startup>>(
     kind: ProcessKind,
     args: &RunArgs,
@@ -179,5 +193,6 @@ fn serve<P: Process, E: Into<Startup>>(
     }
     rt.health.publish(ProcessState::Stopping, process.tick())?;
     process.stop(&mut rt)?;
+    tracing::info!(tick = process.tick(), cpu_s = cpu_seconds(), "{} done", kind.name());
     Ok(process.exit_code())
 }

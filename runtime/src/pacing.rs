@@ -35,7 +35,9 @@ impl Pacing {
     /// Wait up to `timeout` for a sample on `inbox`; true when one is pending. `due_ns`
     /// is when the next one is expected, if known: a spinning real-time process sleeps
     /// until just before it (a process that never slept would be throttled by the kernel).
-    pub fn await_sample<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static>(
+    pub fn await_sample<
+        T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + cdhrm_shared::messages::Payload + 'static,
+    >(
         self,
         inbox: &Inbox<T>,
         due_ns: Option<u64>,

@@ -455,6 +455,94 @@ impl_active_count! {
     SimTruth => cable_count, MAX_CABLES;
 }
 
+/// How a consumer copies a sample out of shared memory: the header and the active part
+/// of each array (`count` entries, at most the capacity), the rest zero. A whole copy
+/// moved up to 6 KB per sample through the cache from the publisher's core, where an
+/// arm of 5 joints uses 120 bytes per array: five consumers of every feedback sample
+/// spent more of a lockstep tick on it than the servo's whole control law.
+pub trait Payload: Copy {
+    fn active_copy(&self) -> Self {
+        *self
+    }
+}
+
+/// `src[..n]` (n clamped to the capacity) in an array otherwise zero.
+fn prefix<T: Copy + Default, const CAP: usize>(src: &[T; CAP], n: usize) -> [T; CAP] {
+    let n = n.min(CAP);
+    let mut out = [T::default(); CAP];
+    out[..n].copy_from_slice(&src[..n]);
+    out
+}
+
+impl Payload for TaskSetpoint {}
+impl Payload for Health {}
+
+impl Payload for CableSetpoint {
+    fn active_copy(&self) -> Self {
+        let (c, a) = (self.cable_count as usize, self.angle_count as usize);
+        Self {
+            displacement: prefix(&self.displacement, c),
+            rate: prefix(&self.rate, c),
+            angles: prefix(&self.angles, a),
+            ..*self
+        }
+    }
+}
+
+impl Payload for ActuatorCommand {
+    fn active_copy(&self) -> Self {
+        let c = self.cable_count as usize;
+        Self { set_value_v: prefix(&self.set_value_v, c), enable: prefix(&self.enable, c), ..*self }
+    }
+}
+
+impl Payload for SensorFeedback {
+    fn active_copy(&self) -> Self {
+        let c = self.cable_count as usize;
+        Self {
+            encoder_counts: prefix(&self.encoder_counts, c),
+            displacement: prefix(&self.displacement, c),
+            drive_enabled: prefix(&self.drive_enabled, c),
+            motor_current: prefix(&self.motor_current, c),
+            ..*self
+        }
+    }
+}
+
+impl Payload for ServoStatus {
+    fn active_copy(&self) -> Self {
+        let c = self.cable_count as usize;
+        Self {
+            desired: prefix(&self.desired, c),
+            measured: prefix(&self.measured, c),
+            error: prefix(&self.error, c),
+            command: prefix(&self.command, c),
+            ..*self
+        }
+    }
+}
+
+impl Payload for PoseEstimate {
+    fn active_copy(&self) -> Self {
+        Self { angles: prefix(&self.angles, self.angle_count as usize), ..*self }
+    }
+}
+
+impl Payload for SimTruth {
+    fn active_copy(&self) -> Self {
+        let (c, a) = (self.cable_count as usize, self.angle_count as usize);
+        Self {
+            displacement: prefix(&self.displacement, c),
+            velocity: prefix(&self.velocity, c),
+            current: prefix(&self.current, c),
+            tension: prefix(&self.tension, c),
+            arm_side: prefix(&self.arm_side, c),
+            angles: prefix(&self.angles, a),
+            ..*self
+        }
+    }
+}
+
 /// Whether a sample from shared memory is one its consumers may act on (any byte
 /// pattern can arrive there): its count is the arm's, and every value a consumer uses is
 /// finite. One rule per payload, used by every consumer.
@@ -683,6 +771,26 @@ const _: () = {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_active_copy_keeps_the_header_and_the_active_entries_and_zeroes_the_rest() {
+        let mut truth = SimTruth::zeroed();
+        (truth.tick, truth.cable_count, truth.angle_count) = (7, 15, 10);
+        truth.displacement = [1.5; MAX_CABLES];
+        truth.angles = [0.25; MAX_ANGLES];
+        (truth.position, truth.compatibility_residual_m, truth.plant_step_ns) = ([1.0, 2.0, 3.0], 1e-9, 42);
+        let copy = truth.active_copy();
+        assert_eq!((copy.tick, copy.cable_count, copy.angle_count), (7, 15, 10));
+        assert_eq!((copy.position, copy.compatibility_residual_m, copy.plant_step_ns), ([1.0, 2.0, 3.0], 1e-9, 42));
+        assert!(copy.displacement[..15].iter().all(|&d| d == 1.5) && copy.displacement[15..].iter().all(|&d| d == 0.0));
+        assert!(copy.angles[..10].iter().all(|&a| a == 0.25) && copy.angles[10..].iter().all(|&a| a == 0.0));
+        // A count beyond the capacity copies everything and stays malformed.
+        let mut feedback = SensorFeedback::zeroed();
+        feedback.cable_count = u32::MAX;
+        feedback.displacement = [2.0; MAX_CABLES];
+        let copy = feedback.active_copy();
+        assert!(copy.displacement.iter().all(|&d| d == 2.0) && !copy.count_is_valid());
+    }
 
     #[test]
     fn enums_round_trip_and_reject_unknown_bytes() {

@@ -1,6 +1,7 @@
 //! The iceoryx2 ports every process uses: a publish-subscribe service per topic plus an
 //! event service that wakes its consumers, both named under the run's domain.
 
+use crate::messages::Payload;
 use crate::services::{event_name, service_name, sparse_event_name, Topic, SPARSE_EVERY};
 use iceoryx2::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -255,15 +256,16 @@ fn sparse_notifier(
 /// Receives samples of one topic; can block until its publisher notifies.
 pub struct Inbox<T: std::fmt::Debug + ZeroCopySend + 'static> {
     subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
-    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    /// None for a polled inbox, which nobody wakes.
+    listener: Option<iceoryx2::port::listener::Listener<ipc::Service>>,
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
+impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Inbox<T> {
     pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
         let subscriber = subscriber::<T>(node, domain, topic)?;
         let listener =
             open_event(node, domain, topic)?.listener_builder().create().map_err(|e| err("create listener", e))?;
-        Ok(Self { subscriber, listener })
+        Ok(Self { subscriber, listener: Some(listener) })
     }
 
     /// An inbox woken only every SPARSE_EVERY-th sample: for consumers that drain in
@@ -274,18 +276,30 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
             .listener_builder()
             .create()
             .map_err(|e| err("create listener", e))?;
-        Ok(Self { subscriber, listener })
+        Ok(Self { subscriber, listener: Some(listener) })
     }
 
-    /// The next sample, copied out of shared memory (so it can be validated and kept).
+    /// An inbox nobody wakes: for a consumer that drains on its own schedule (the
+    /// recorder). Each listener costs its publishers a system call per notification.
+    pub fn polled(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
+        Ok(Self { subscriber: subscriber::<T>(node, domain, topic)?, listener: None })
+    }
+
+    /// The next sample, copied out of shared memory (so it can be validated and kept):
+    /// its active part ([`Payload::active_copy`]).
     pub fn try_recv(&self) -> Result<Option<T>, Error> {
-        Ok(self.subscriber.receive().map_err(|e| err("receive", e))?.map(|s| *s.payload()))
+        Ok(self.subscriber.receive().map_err(|e| err("receive", e))?.map(|s| s.payload().active_copy()))
     }
 
     /// Block until notified or `timeout` passes; true when notified. A signal ends the
     /// wait early (false); the caller's `keep_running` check then sees it.
+    /// A polled inbox sleeps out the timeout and says whether a sample is pending.
     pub fn wait(&self, timeout: Duration) -> Result<bool, Error> {
-        match self.listener.timed_wait(|_| {}, timeout) {
+        let Some(listener) = &self.listener else {
+            std::thread::sleep(timeout);
+            return self.subscriber.has_samples().map_err(|e| err("has_samples", e));
+        };
+        match listener.timed_wait(|_| {}, timeout) {
             Ok(n) => Ok(n > 0),
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
             Err(e) => Err(err("wait", e)),
@@ -363,14 +377,11 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<T> {
         }
     }
 
-    /// The event listener, to attach to a WaitSet.
-    pub fn listener(&self) -> &iceoryx2::port::listener::Listener<ipc::Service> {
-        &self.listener
-    }
-
     /// Drain pending notifications without blocking.
     pub fn clear_notifications(&self) -> Result<(), Error> {
-        self.listener.try_wait(|_| {}).map_err(|e| err("try_wait", e))?;
+        if let Some(listener) = &self.listener {
+            listener.try_wait(|_| {}).map_err(|e| err("try_wait", e))?;
+        }
         Ok(())
     }
 }
