@@ -25,9 +25,13 @@ pub fn running(pid: u32) -> bool {
         .unwrap_or(false)
 }
 
-/// VmRSS of `pid`, KiB.
-pub fn resident_kib(pid: u32) -> Option<u64> {
+/// Resident memory of `pid`, KiB: its private (anonymous) pages, RssAnon, and the
+/// shared memory it has mapped in, RssShmem.
+pub fn resident_kib(pid: u32) -> Option<(u64, u64)> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
+    let field = |name: &str| -> Option<u64> {
+        let line = status.lines().find(|l| l.starts_with(name))?;
+        line.split_whitespace().nth(1)?.parse().ok()
+    };
+    Some((field("RssAnon:")?, field("RssShmem:")?))
 }

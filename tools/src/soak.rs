@@ -47,8 +47,12 @@ pub struct Soak {
     pub report_problems: Vec<String>,
 }
 
-/// One process's resident memory: once settled, at the end (last sample before the
-/// stop) and the largest, KiB; growth from settled to end, %.
+/// One process's resident memory, KiB: its private pages (RssAnon: the heap, where a
+/// leak would show) once settled, at the end (last sample before the stop) and the
+/// largest, with the growth from settled to end, %; and the shared memory mapped in at
+/// the end (RssShmem). The shared part grows as a subscriber first touches the pages
+/// of its publishers' sample chunks, up to their segments' size (in a 45 s lockstep run
+/// the launcher's RssShmem went 0.3 -> 2.5 MB while its RssAnon stood at 6.2 MB).
 #[derive(Debug, Clone, Serialize)]
 pub struct Rss {
     pub pid: u32,
@@ -56,6 +60,8 @@ pub struct Rss {
     pub end_kib: u64,
     pub max_kib: u64,
     pub growth_percent: f64,
+    pub shared_start_kib: u64,
+    pub shared_end_kib: u64,
 }
 
 pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
@@ -159,12 +165,12 @@ fn watch_memory(launcher: &mut std::process::Child) -> Result<Memory, String> {
         processes.push((launcher.id(), "cdhrm-launch".into()));
         if running && all_up.is_some_and(|t| t.elapsed() >= SETTLE) {
             for (pid, name) in processes {
-                if let Some(kib) = procs::resident_kib(pid) {
-                    memory.sample(name, pid, kib);
+                if let Some((private, shared)) = procs::resident_kib(pid) {
+                    memory.sample(name, pid, private, shared);
                 }
             }
         } else if all_up.is_some() && !running {
-            let kib = procs::resident_kib(launcher.id()).unwrap_or(0);
+            let kib = procs::resident_kib(launcher.id()).map_or(0, |(private, shared)| private + shared);
             memory.report_peak_kib = memory.report_peak_kib.max(kib);
         }
         std::thread::sleep(Duration::from_secs(1));
@@ -180,13 +186,22 @@ pub struct Memory {
 }
 
 impl Memory {
-    fn sample(&mut self, name: String, pid: u32, kib: u64) {
-        let fresh = Rss { pid, start_kib: kib, end_kib: kib, max_kib: kib, growth_percent: 0.0 };
+    fn sample(&mut self, name: String, pid: u32, kib: u64, shared_kib: u64) {
+        let fresh = Rss {
+            pid,
+            start_kib: kib,
+            end_kib: kib,
+            max_kib: kib,
+            growth_percent: 0.0,
+            shared_start_kib: shared_kib,
+            shared_end_kib: shared_kib,
+        };
         let entry = self.processes.entry(name).or_insert_with(|| fresh.clone());
         if entry.pid != pid {
             *entry = fresh;
         }
         entry.end_kib = kib;
+        entry.shared_end_kib = shared_kib;
         entry.max_kib = entry.max_kib.max(kib);
         entry.growth_percent = 100.0 * (kib as f64 - entry.start_kib as f64) / entry.start_kib.max(1) as f64;
     }
@@ -195,7 +210,7 @@ impl Memory {
 /// The soak as one markdown paragraph.
 pub fn markdown(s: &Soak) -> String {
     let mut out = format!(
-        "Soak {:.0} min at 1 kHz (N = 5, event wake-up), exit code {}: {} missed ticks ({:.0}/h; the bare timer alone {:.0}/h over {:.0} s), {} watchdog trips; control p99 {:.1} µs, servo period jitter p99 {:.1} µs (bare timer {:.1} µs). Holds after the task began: {} ({} ticks), largest cable motion during one {:.2} µm. Log {:.1} MB, {} frames; report {}.\n\n| process | RSS settled | RSS end | RSS max | growth |\n|---|---|---|---|---|\n",
+        "Soak {:.0} min at 1 kHz (N = 5, event wake-up), exit code {}: {} missed ticks ({:.0}/h; the bare timer alone {:.0}/h over {:.0} s), {} watchdog trips; control p99 {:.1} µs, servo period jitter p99 {:.1} µs (bare timer {:.1} µs). Holds after the task began: {} ({} ticks), largest cable motion during one {:.2} µm. Log {:.1} MB, {} frames; report {}.\n\n| process | private RSS settled | end | max | growth | shared memory mapped, settled -> end |\n|---|---|---|---|---|---|\n",
         s.seconds / 60.0,
         s.exit_code.map_or("none (killed)".into(), |c| c.to_string()),
         s.missed_ticks,
@@ -215,8 +230,8 @@ pub fn markdown(s: &Soak) -> String {
     );
     for (name, r) in &s.memory.processes {
         out.push_str(&format!(
-            "| {name} | {} KiB | {} KiB | {} KiB | {:+.2} % |\n",
-            r.start_kib, r.end_kib, r.max_kib, r.growth_percent
+            "| {name} | {} KiB | {} KiB | {} KiB | {:+.2} % | {} -> {} KiB |\n",
+            r.start_kib, r.end_kib, r.max_kib, r.growth_percent, r.shared_start_kib, r.shared_end_kib
         ));
     }
     for e in &s.supervision_events {
