@@ -1,9 +1,49 @@
-//! What a person watching a run reads once a second: how far the task is, in simulated
-//! time and as a share, how fast it runs against real time, the ticks hal-sim missed, and
-//! when it will be done. Plain lines through the log (no colour when it is not a
-//! terminal), so a CI log or a file reads the same as a screen.
+//! What a person watching a run reads: how far the task is, in simulated time and as a
+//! share, how fast it runs against real time, the ticks hal-sim missed, and when it will
+//! be done. At a terminal a progress bar (indicatif) under the log, which [`LogWriter`]
+//! lifts for each log line; anywhere else (a CI log, a file) a plain line once a second
+//! through the log, without colour, so that it reads the same as a screen.
 
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::{IsTerminal, Write};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
+
+/// The bar being drawn, if any, for the log writer to lift.
+static BAR: OnceLock<ProgressBar> = OnceLock::new();
+
+/// The launcher's log: stderr, with the progress bar (when one is drawn) cleared for
+/// each line and drawn again under it, so that neither tears the other.
+#[derive(Clone, Copy, Default)]
+pub struct LogWriter;
+
+impl<'a> tracing_subscriber::fmt::MakeWriter<'a> for LogWriter {
+    type Writer = LogWriter;
+    fn make_writer(&'a self) -> LogWriter {
+        LogWriter
+    }
+}
+
+impl Write for LogWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        match BAR.get().filter(|bar| !bar.is_finished()) {
+            Some(bar) => bar.suspend(|| std::io::stderr().write(buf)),
+            None => std::io::stderr().write(buf),
+        }
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        std::io::stderr().flush()
+    }
+}
+
+/// A bar over the task's ticks, drawn on stderr at most 10 times a second.
+fn task_bar(ticks: u64, target: ProgressDrawTarget) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(ticks), target);
+    let style = ProgressStyle::with_template("{bar:30.cyan/blue} {percent:>3}% {prefix}, {msg}, ETA {eta}")
+        .unwrap_or_else(|_| ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar
+}
 
 /// How often a line is written.
 pub const EVERY: Duration = Duration::from_secs(1);
@@ -17,20 +57,56 @@ pub struct Progress {
     last_line: Instant,
     /// Ticks hal-sim reported late (its Health's overruns).
     pub missed: u64,
+    /// At a terminal, the bar that replaces the lines.
+    bar: Option<ProgressBar>,
 }
 
 impl Progress {
+    /// Lines, or a bar when stderr is a terminal and the task's length is known.
     pub fn new(task_s: f64, period_s: f64) -> Self {
-        Self { task_s, period_s, start: None, last_line: Instant::now(), missed: 0 }
+        let mut progress = Self::lines(task_s, period_s);
+        if std::io::stderr().is_terminal() && task_s > 0.0 {
+            let bar = task_bar(progress.task_ticks(), ProgressDrawTarget::stderr_with_hz(10));
+            let _ = BAR.set(bar.clone());
+            progress.bar = Some(bar);
+        }
+        progress
+    }
+
+    fn lines(task_s: f64, period_s: f64) -> Self {
+        Self { task_s, period_s, start: None, last_line: Instant::now(), missed: 0, bar: None }
+    }
+
+    fn task_ticks(&self) -> u64 {
+        (self.task_s / self.period_s).round() as u64
     }
 
     /// The task begins at `tick` (the planner is ready and streams from here).
     pub fn begin(&mut self, tick: u64) {
         self.start = Some((tick, Instant::now()));
+        if let Some(bar) = &self.bar {
+            bar.reset();
+        }
     }
 
-    /// The line for `tick`, once every EVERY.
+    /// The run is over: the bar goes (the log and the report say the rest).
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+
+    /// The line for `tick`, once every EVERY; with a bar, the bar moves instead.
     pub fn line(&mut self, tick: u64) -> Option<String> {
+        if let (Some(bar), Some((first, began))) = (&self.bar, self.start) {
+            let simulated = tick.saturating_sub(first) as f64 * self.period_s;
+            let wall = began.elapsed().as_secs_f64();
+            let speed = if wall > 0.0 { simulated / wall } else { 0.0 };
+            bar.set_position(tick.saturating_sub(first).min(self.task_ticks()));
+            bar.set_prefix(format!("simulated {simulated:.1} s of {:.1} s", self.task_s));
+            bar.set_message(format!("{speed:.1}x real time, missed ticks {}", self.missed));
+            return None;
+        }
         if self.last_line.elapsed() < EVERY {
             return None;
         }
@@ -71,5 +147,22 @@ mod tests {
             "{line}"
         );
         assert_eq!(p.line(5001), None, "once a second");
+    }
+
+    #[test]
+    fn the_bar_follows_the_task_and_says_speed_and_misses() {
+        let mut p = Progress::lines(10.0, 0.001);
+        p.bar = Some(task_bar(p.task_ticks(), ProgressDrawTarget::hidden()));
+        p.begin(1000);
+        p.start = Some((1000, Instant::now() - Duration::from_secs(2)));
+        p.missed = 3;
+        assert_eq!(p.line(5000), None, "no lines while a bar is drawn");
+        let bar = p.bar.as_ref().unwrap();
+        assert_eq!((bar.position(), bar.length()), (4000, Some(10_000)));
+        assert_eq!(bar.prefix(), "simulated 4.0 s of 10.0 s");
+        assert!(bar.message().starts_with("2.0x real time, missed ticks 3"), "{}", bar.message());
+        // Past the task's end the bar stays full.
+        p.line(20_000);
+        assert_eq!(p.bar.as_ref().unwrap().position(), 10_000);
     }
 }

@@ -96,6 +96,7 @@ impl<'a> Supervision<'a> {
         self.progress.begin(self.tick);
         loop {
             if let Break(outcome) = self.turn() {
+                self.progress.finish();
                 return outcome;
             }
             if let Some(line) = self.progress.line(self.tick) {

@@ -355,87 +355,170 @@ pub struct Log {
     pub skipped_parts: Vec<String>,
 }
 
+/// What a run's log says of itself besides its records: its header, how many records
+/// were read, and what was torn or skipped (as in [`Log`]).
+#[derive(Debug, Clone)]
+pub struct RunMeta {
+    pub header: Header,
+    pub records: usize,
+    pub torn: Option<String>,
+    pub skipped_parts: Vec<String>,
+}
+
 /// A run's whole log: `log.bin` and the parts a restarted recorder wrote
 /// (`log.1.bin`, ...), records in order. `torn` reports the first part's tear; a part
 /// that cannot be read at all is skipped and named in `skipped_parts` (the first,
 /// `log.bin`, holds the header and must be readable).
 pub fn read_run(run_dir: &Path) -> Result<Log, LogError> {
+    let mut records = Vec::new();
+    let meta = for_each_in_run(run_dir, |r| records.push(r))?;
+    Ok(Log { header: meta.header, records, torn: meta.torn, skipped_parts: meta.skipped_parts })
+}
+
+/// As [`read_run`], handing each record to `each` as it is read instead of keeping them:
+/// the reader's memory does not grow with the run (a 30 min soak's 3.7 GB log, read
+/// whole and then decoded, took the report to 10.5 GB).
+pub fn for_each_in_run(run_dir: &Path, mut each: impl FnMut(Record)) -> Result<RunMeta, LogError> {
     // A run kept (or shared) as its MCAP alone is read from that.
     if !run_dir.join("log.bin").exists() && run_dir.join("run.mcap").exists() {
-        return crate::mcap::read(&run_dir.join("run.mcap"));
+        let log = crate::mcap::read(&run_dir.join("run.mcap"))?;
+        let records = log.records.len();
+        log.records.into_iter().for_each(&mut each);
+        return Ok(RunMeta { header: log.header, records, torn: log.torn, skipped_parts: log.skipped_parts });
     }
-    let mut log = read(&run_dir.join("log.bin"))?;
+    let first = run_dir.join("log.bin");
+    let (header, mut records, mut torn) = read_part(&first, &mut each)?;
+    let mut skipped_parts = Vec::new();
     for n in 1.. {
         let part = run_dir.join(format!("log.{n}.bin"));
         if !part.exists() {
             break;
         }
-        let more = match read(&part) {
-            Ok(more) => more,
-            Err(e) => {
-                log.skipped_parts.push(e.to_string());
-                continue;
+        match read_part(&part, &mut each) {
+            Ok((_, more, part_torn)) => {
+                records += more;
+                if torn.is_none() {
+                    torn = part_torn.map(|t| format!("log.{n}.bin: {t}"));
+                }
             }
-        };
-        if log.torn.is_none() {
-            log.torn = more.torn.map(|t| format!("log.{n}.bin: {t}"));
+            Err(e) => skipped_parts.push(e.to_string()),
         }
-        log.records.extend(more.records);
     }
-    Ok(log)
+    Ok(RunMeta { header, records, torn, skipped_parts })
+}
+
+/// The header of a run's log (its config, mode and versions), without its records.
+pub fn read_run_header(run_dir: &Path) -> Result<Header, LogError> {
+    let first = run_dir.join("log.bin");
+    if !first.exists() && run_dir.join("run.mcap").exists() {
+        return Ok(crate::mcap::read(&run_dir.join("run.mcap"))?.header);
+    }
+    let file = std::fs::File::open(&first).map_err(|source| LogError::Io { path: first.clone(), source })?;
+    // The header frame is the first, at most MAX_FRAME long: what follows within that
+    // many bytes is read (and torn at the cut), the rest of the file never.
+    let input = std::io::BufReader::new(file).take(MAGIC.len() as u64 + 8 + u64::from(MAX_FRAME));
+    read_frames(input, &mut |_| {}).map(|(header, _, _)| header).map_err(|e| match e {
+        LogError::Io { source, .. } => LogError::Io { path: first.clone(), source },
+        e => LogError::In { path: first.clone(), source: Box::new(e) },
+    })
+}
+
+/// One log file, streamed: its header, how many records it gave `each`, its tear.
+fn read_part(path: &Path, each: &mut impl FnMut(Record)) -> Result<(Header, usize, Option<String>), LogError> {
+    let file = std::fs::File::open(path).map_err(|source| LogError::Io { path: path.into(), source })?;
+    read_frames(std::io::BufReader::with_capacity(1 << 20, file), each).map_err(|e| match e {
+        LogError::Io { source, .. } => LogError::Io { path: path.into(), source },
+        e => LogError::In { path: path.into(), source: Box::new(e) },
+    })
 }
 
 pub fn read(path: &Path) -> Result<Log, LogError> {
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|source| LogError::Io { path: path.into(), source })?;
-    parse(&bytes).map_err(|e| LogError::In { path: path.into(), source: Box::new(e) })
+    let mut records = Vec::new();
+    let (header, _, torn) = read_part(path, &mut |r| records.push(r))?;
+    Ok(Log { header, records, torn, skipped_parts: Vec::new() })
 }
 
 pub fn parse(bytes: &[u8]) -> Result<Log, LogError> {
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        return Err(LogError::NotALog { empty: bytes.is_empty() });
+    let mut records = Vec::new();
+    let (header, _, torn) = read_frames(bytes, &mut |r| records.push(r))?;
+    Ok(Log { header, records, torn, skipped_parts: Vec::new() })
+}
+
+/// Up to `buf.len()` bytes from `input`, fewer only at its end.
+fn read_up_to(input: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match input.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
     }
-    let mut at = MAGIC.len();
-    let mut frames = Vec::new();
-    let mut torn = None;
-    while at < bytes.len() {
-        if bytes.len() - at < 8 {
+    Ok(got)
+}
+
+/// The frames of one log from `input`: the header, then each record to `each` until the
+/// end or the first frame that is torn, fails its checksum or does not decode (its
+/// description, and where it was, is the third value; everything before it was read).
+fn read_frames(
+    mut input: impl Read,
+    each: &mut impl FnMut(Record),
+) -> Result<(Header, usize, Option<String>), LogError> {
+    let io = |source| LogError::Io { path: PathBuf::new(), source };
+    let mut magic = [0u8; MAGIC.len()];
+    let got = read_up_to(&mut input, &mut magic).map_err(io)?;
+    if got < MAGIC.len() || &magic != MAGIC {
+        return Err(LogError::NotALog { empty: got == 0 });
+    }
+    let (mut at, mut header, mut records, mut torn) = (MAGIC.len(), None::<Header>, 0, None);
+    let mut payload = Vec::new();
+    loop {
+        let mut head = [0u8; 8];
+        let got = read_up_to(&mut input, &mut head).map_err(io)?;
+        if got == 0 {
+            break;
+        }
+        if got < head.len() {
             torn = Some(format!("torn frame header at byte {at}"));
             break;
         }
-        // The 8 header bytes are there (checked above).
-        let word = |i: usize| u32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
-        let (len, crc) = (word(at), word(at + 4));
-        if len > MAX_FRAME || bytes.len() - at - 8 < len as usize {
-            torn = Some(format!("torn frame at byte {at} ({len} bytes announced, {} left)", bytes.len() - at - 8));
+        let word = |i: usize| u32::from_le_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
+        let (len, crc) = (word(0), word(4));
+        if len > MAX_FRAME {
+            torn = Some(format!("torn frame at byte {at} ({len} bytes announced)"));
             break;
         }
-        let payload = &bytes[at + 8..at + 8 + len as usize];
-        if crc32fast::hash(payload) != crc {
+        payload.resize(len as usize, 0);
+        let got = read_up_to(&mut input, &mut payload).map_err(io)?;
+        if got < payload.len() {
+            torn = Some(format!("torn frame at byte {at} ({len} bytes announced, {got} left)"));
+            break;
+        }
+        if crc32fast::hash(&payload) != crc {
             torn = Some(format!("checksum mismatch in frame at byte {at}"));
             break;
         }
-        frames.push(payload);
-        at += 8 + len as usize;
-    }
-    let Some((first, rest)) = frames.split_first() else {
-        return Err(LogError::NoHeader);
-    };
-    let (header, _): (Header, usize) =
-        bincode::serde::decode_from_slice(first, bincode::config::standard()).map_err(LogError::BadHeader)?;
-    let mut records = Vec::with_capacity(rest.len());
-    for (i, payload) in rest.iter().enumerate() {
-        match bincode::serde::decode_from_slice::<Record, _>(payload, bincode::config::standard()) {
-            Ok((r, _)) => records.push(r),
+        at += 8 + payload.len();
+        if header.is_none() {
+            let (h, _): (Header, usize) = bincode::serde::decode_from_slice(&payload, bincode::config::standard())
+                .map_err(LogError::BadHeader)?;
+            header = Some(h);
+            continue;
+        }
+        match bincode::serde::decode_from_slice::<Record, _>(&payload, bincode::config::standard()) {
+            Ok((r, _)) => {
+                each(r);
+                records += 1;
+            }
             Err(e) => {
-                torn = Some(format!("undecodable record {i}: {e}"));
+                torn = Some(format!("undecodable record {records}: {e}"));
                 break;
             }
         }
     }
-    Ok(Log { header, records, torn, skipped_parts: Vec::new() })
+    let header = header.ok_or(LogError::NoHeader)?;
+    Ok((header, records, torn))
 }
 
 #[cfg(test)]
@@ -478,6 +561,20 @@ mod tests {
         assert!(
             matches!(read_run(&dir), Err(LogError::In { source, .. }) if matches!(*source, LogError::NotALog { empty: true }))
         );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_header_is_read_alone_and_the_records_streamed_in_order() {
+        let dir = std::env::temp_dir().join(format!("cdhrm-log-stream-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // More records than the header read's window (MAX_FRAME bytes) holds.
+        std::fs::write(dir.join("log.bin"), sample_log(20_000)).unwrap();
+        assert_eq!(read_run_header(&dir).unwrap().domain, "d");
+        let mut ticks = Vec::new();
+        let meta = for_each_in_run(&dir, |r| ticks.push(r.clock_tick().unwrap())).unwrap();
+        assert_eq!((meta.records, meta.torn), (20_000, None));
+        assert!(ticks.iter().copied().eq(0..20_000));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

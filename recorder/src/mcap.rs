@@ -145,15 +145,21 @@ impl<W: Write + Seek> McapLog<W> {
         let Some(index) = TOPICS.iter().position(|(k, _)| *k == kind) else { return Ok(()) };
         let time = tick.saturating_mul(self.period_ns);
         match record {
-            Record::Truth { angles, .. } => {
+            Record::Truth { angles, object, .. } => {
                 if !self.scene_sent {
                     self.scene_sent = true;
                     let scene = self.scene_update(time);
                     self.send(self.scene, time, &scene)?;
                 }
-                self.frames("true", tick, angles)?;
+                if self.frames("true", tick, angles)? {
+                    if let Some((position, held)) = object {
+                        self.object(time, position, *held)?;
+                    }
+                }
             }
-            Record::Cable { angles, .. } => self.frames("desired", tick, angles)?,
+            Record::Cable { angles, .. } => {
+                self.frames("desired", tick, angles)?;
+            }
             Record::Health { kind, state, last_fault, fault_cable, .. } => {
                 self.health_log(time, *kind, *state, *last_fault, *fault_cable)?;
             }
@@ -211,12 +217,13 @@ impl<W: Write + Seek> McapLog<W> {
     }
 
     /// Every tube's frame and the end-effector of the arm at `angles`, under `prefix`.
-    fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<(), McapError> {
+    /// True when they were sent (at most every TF_EVERY_TICKS).
+    fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<bool, McapError> {
         if angles.len() != self.chain.angle_count() || angles.iter().any(|a| !a.is_finite()) {
-            return Ok(());
+            return Ok(false);
         }
         if self.last_tf.get(prefix).is_some_and(|last| tick < last.saturating_add(TF_EVERY_TICKS)) {
-            return Ok(());
+            return Ok(false);
         }
         self.last_tf.insert(prefix, tick);
         let time = tick.saturating_mul(self.period_ns);
@@ -238,7 +245,7 @@ impl<W: Write + Seek> McapLog<W> {
         let message = std::mem::take(&mut self.message);
         let sent = self.send_bytes(self.tf, time, &message);
         self.message = message;
-        sent
+        sent.map(|()| true)
     }
 
     /// The tubes and plates of both arms in their own frames, and the board.
@@ -283,7 +290,44 @@ impl<W: Write + Seek> McapLog<W> {
                 "color": { "r": 0.95, "g": 0.95, "b": 0.9, "a": 0.8 },
             }],
         }));
+        let c = &self.config.container;
+        if c.present {
+            let centre = |i: usize| (c.min_m[i] + c.max_m[i]) / 2.0;
+            let size = |i: usize| c.max_m[i] - c.min_m[i];
+            entities.push(json!({
+                "timestamp": stamp(time), "frame_id": "base_link", "id": "container", "lifetime": stamp(0),
+                "frame_locked": true,
+                "cubes": [{
+                    "pose": {
+                        "position": { "x": centre(0), "y": centre(1), "z": centre(2) },
+                        "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
+                    },
+                    "size": { "x": size(0), "y": size(1), "z": size(2) },
+                    "color": { "r": 0.3, "g": 0.55, "b": 0.85, "a": 0.15 },
+                }],
+            }));
+        }
         json!({ "deletions": [], "entities": entities })
+    }
+
+    /// The scene's object (SET3) where the truth has it: a sphere of its volume, sent
+    /// with the true frames (it moves with the gripper once held).
+    fn object(&mut self, time: u64, position: &[f64; 3], held: bool) -> Result<(), McapError> {
+        let diameter = 2.0 * (3.0 * self.config.gripper.object_volume_m3 / (4.0 * std::f64::consts::PI)).cbrt();
+        let rgba = if held { [0.2, 0.75, 0.3, 1.0] } else { [0.9, 0.5, 0.1, 1.0] };
+        let update = json!({ "deletions": [], "entities": [{
+            "timestamp": stamp(time), "frame_id": "base_link", "id": "object", "lifetime": stamp(0),
+            "frame_locked": false,
+            "spheres": [{
+                "pose": {
+                    "position": { "x": position[0], "y": position[1], "z": position[2] },
+                    "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
+                },
+                "size": { "x": diameter, "y": diameter, "z": diameter },
+                "color": { "r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3] },
+            }],
+        }]});
+        self.send(self.scene, time, &update)
     }
 
     /// A process's state change or new fault as a `foxglove.Log` line.
@@ -450,7 +494,8 @@ fn frame_transforms_schema() -> Value {
     s
 }
 
-/// Foxglove's SceneUpdate, as far as these messages fill it in (cubes and cylinders).
+/// Foxglove's SceneUpdate, as far as these messages fill it in (cubes, cylinders and
+/// spheres).
 fn scene_update_schema() -> Value {
     let color = vector_schema(&["r", "g", "b", "a"]);
     let cube = object(json!({ "pose": pose_schema(), "size": vector_schema(&["x", "y", "z"]), "color": color }));
@@ -461,7 +506,7 @@ fn scene_update_schema() -> Value {
     let entity = object(json!({
         "timestamp": time_schema(), "frame_id": { "type": "string" }, "id": { "type": "string" },
         "lifetime": time_schema(), "frame_locked": { "type": "boolean" },
-        "cubes": array(cube), "cylinders": array(cylinder),
+        "cubes": array(cube.clone()), "cylinders": array(cylinder), "spheres": array(cube),
     }));
     let mut s = object(json!({ "deletions": array(object(json!({}))), "entities": array(entity) }));
     s["title"] = json!(SCENE_UPDATE);
@@ -524,4 +569,51 @@ pub fn read(path: &std::path::Path) -> Result<crate::log::Log, crate::log::LogEr
         }
     }
     Ok(Log { header, records, torn, skipped_parts: Vec::new() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdhrm_shared::messages::SimTruth;
+
+    #[test]
+    fn the_scene_holds_the_container_and_follows_the_object() {
+        let mut config = Config::default();
+        (config.container.present, config.gripper.present) = (true, true);
+        let header = Header {
+            software_version: "test".into(),
+            format_version: 2,
+            domain: "d".into(),
+            lockstep: true,
+            started_unix_s: 0.0,
+            config_toml: config.to_toml_string(),
+        };
+        let mut log = McapLog::new(std::io::Cursor::new(Vec::new()), &header, &config).unwrap();
+        let chain = Chain::new(&config.arm);
+        for tick in 0..45 {
+            let mut truth = SimTruth::zeroed();
+            (truth.tick, truth.cable_count, truth.angle_count) = (tick, 15, chain.angle_count() as u32);
+            (truth.object_present, truth.object_grasped) = (1, u8::from(tick >= 40));
+            truth.object_position = [0.5, 0.0, -0.4 + tick as f64 * 1e-3];
+            log.record(&Record::from(&truth)).unwrap();
+        }
+        log.finish().unwrap();
+        let bytes = log.writer.into_inner().into_inner();
+        let scenes: Vec<Value> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == "/scene")
+            .map(|m| serde_json::from_slice(&m.data).unwrap())
+            .collect();
+        let ids = |s: &Value| -> Vec<String> {
+            s["entities"].as_array().unwrap().iter().map(|e| e["id"].as_str().unwrap().to_string()).collect()
+        };
+        assert!(ids(&scenes[0]).contains(&"container".to_string()), "{:?}", ids(&scenes[0]));
+        // The object with every /tf of the truth: ticks 0, 20 and 40, held at the last.
+        let objects: Vec<&Value> = scenes.iter().filter(|s| ids(s) == ["object"]).collect();
+        assert_eq!(objects.len(), 3);
+        let sphere = &objects[2]["entities"][0]["spheres"][0];
+        assert!((sphere["pose"]["position"]["z"].as_f64().unwrap() - (-0.36)).abs() < 1e-12);
+        assert_eq!(sphere["color"]["g"].as_f64(), Some(0.75), "green once held");
+    }
 }

@@ -183,9 +183,11 @@ pub fn read_summary(run_dir: &Path) -> Result<Summary, ReportError> {
 /// the plots) from its log; the summary. Smallest first: when only the plots or the CSV
 /// could not be written, the error is `Incomplete` and still carries the summary.
 pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
-    let log = log::read_run(run_dir)?;
-    let config = log.header.config()?;
-    let analysis = analyse(&log, &config)?;
+    // Streamed: the records are gathered by tick as they are read, never held.
+    let config = log::read_run_header(run_dir)?.config()?;
+    let mut samples = Samples::new(&config);
+    let meta = log::for_each_in_run(run_dir, |r| samples.add(&r))?;
+    let analysis = analyse(&meta, samples, &config)?;
     let summary = &analysis.summary;
     let window = analysis.window();
     let path = run_dir.join("summary.json");
@@ -232,24 +234,45 @@ impl Analysis {
     }
 }
 
-/// The samples of `log` gathered by tick (malformed ones counted and left out), with
-/// hal-sim's truth checked against FK on the way.
-fn collect(log: &log::Log, config: &cdhrm_shared::Config) -> (BTreeMap<u64, Tick>, usize, TruthCheck) {
-    let cables = config.arm.cables();
-    let chain = cdhrm_kinematics::Chain::new(&config.arm);
-    let mut frames = cdhrm_kinematics::Frames::default();
-    let mut fk = vec![0.0; cables];
-    let (mut ticks, mut malformed, mut truth) = (BTreeMap::<u64, Tick>::new(), 0, TruthCheck::default());
-    for r in &log.records {
+/// The samples of a log gathered by tick as they are read (malformed ones counted and
+/// left out), with hal-sim's truth checked against FK on the way.
+struct Samples {
+    cables: usize,
+    chain: cdhrm_kinematics::Chain,
+    frames: cdhrm_kinematics::Frames,
+    fk: Vec<f64>,
+    period_s: f64,
+    ticks: BTreeMap<u64, Tick>,
+    malformed: usize,
+    truth: TruthCheck,
+}
+
+impl Samples {
+    fn new(config: &cdhrm_shared::Config) -> Self {
+        let cables = config.arm.cables();
+        Self {
+            cables,
+            chain: cdhrm_kinematics::Chain::new(&config.arm),
+            frames: cdhrm_kinematics::Frames::default(),
+            fk: vec![0.0; cables],
+            period_s: config.clock.period_s(),
+            ticks: BTreeMap::new(),
+            malformed: 0,
+            truth: TruthCheck::default(),
+        }
+    }
+
+    fn add(&mut self, r: &Record) {
+        let (chain, truth) = (&self.chain, &mut self.truth);
         // The recorder keeps every sample as sent; the report uses the well-formed ones
         // (a malformed one was dropped by its consumers too) and counts the rest.
-        if !well_formed(r, cables, chain.angle_count()) {
-            malformed += 1;
-            continue;
+        if !well_formed(r, self.cables, chain.angle_count()) {
+            self.malformed += 1;
+            return;
         }
         // Health samples carry their process's tick, not the clock's: no entry of theirs.
-        let Some(tick) = r.clock_tick() else { continue };
-        let e = ticks.entry(tick).or_default();
+        let Some(tick) = r.clock_tick() else { return };
+        let e = self.ticks.entry(tick).or_insert_with(|| Tick { t: tick as f64 * self.period_s, ..Tick::default() });
         match r {
             Record::Feedback { watchdog_expired, sampled_ns, .. } => {
                 e.feedback = true;
@@ -270,9 +293,10 @@ fn collect(log: &log::Log, config: &cdhrm_shared::Config) -> (BTreeMap<u64, Tick
             } => {
                 // FK of the true angles against the arm-side displacements, cable by
                 // cable (a slack or broken cable's is what the pose gives anyway).
-                chain.frames_into(angles, &mut frames);
-                chain.cable_displacements_from(&frames, &mut fk);
-                let worst = fk
+                chain.frames_into(angles, &mut self.frames);
+                chain.cable_displacements_from(&self.frames, &mut self.fk);
+                let worst = self
+                    .fk
                     .iter()
                     .zip(arm_side)
                     .zip(tension)
@@ -295,10 +319,6 @@ fn collect(log: &log::Log, config: &cdhrm_shared::Config) -> (BTreeMap<u64, Tick
             Record::Health { .. } => {}
         }
     }
-    for (tick, t) in ticks.iter_mut() {
-        t.t = *tick as f64 * config.clock.period_s();
-    }
-    (ticks, malformed, truth)
 }
 
 /// Table 3: per-cable RMSE of desired − measured over the task.
@@ -345,8 +365,8 @@ fn practical_speed(window: &[&Tick]) -> Vec<(f64, f64)> {
 }
 
 /// Read `log` and summarise it.
-fn analyse(log: &log::Log, config: &cdhrm_shared::Config) -> Result<Analysis, ReportError> {
-    let (ticks, malformed, truth) = collect(log, config);
+fn analyse(log: &log::RunMeta, samples: Samples, config: &cdhrm_shared::Config) -> Result<Analysis, ReportError> {
+    let Samples { ticks, malformed, truth, .. } = samples;
     let task_ticks = || ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k);
     let (Some(first), Some(last)) = (task_ticks().next(), task_ticks().next_back()) else {
         return Err(ReportError::NoTask);
@@ -386,7 +406,7 @@ fn analyse(log: &log::Log, config: &cdhrm_shared::Config) -> Result<Analysis, Re
         wall_time_s: wall,
         simulated_time_s: simulated,
         real_time_factor: if wall > 0.0 { simulated / wall } else { 0.0 },
-        log_frames: log.records.len(),
+        log_frames: log.records,
         malformed_records: malformed,
         log_torn_tail: log.torn.clone(),
         log_skipped_parts: log.skipped_parts.clone(),
@@ -855,6 +875,19 @@ pub fn compare_sets(runs: &[(&str, std::path::PathBuf)], out: &Path) -> Result<(
 mod tests {
     //! The report's metrics on a hand-made log whose every figure is known.
     use super::*;
+
+    /// [`analyse`] of a log in memory, as `write` does it streaming.
+    fn analyse_log(log: &Log, config: &Config) -> Result<Analysis, ReportError> {
+        let mut samples = Samples::new(config);
+        log.records.iter().for_each(|r| samples.add(r));
+        let meta = log::RunMeta {
+            header: log.header.clone(),
+            records: log.records.len(),
+            torn: log.torn.clone(),
+            skipped_parts: log.skipped_parts.clone(),
+        };
+        analyse(&meta, samples, config)
+    }
     use cdhrm_recorder::log::{Header, Log};
     use cdhrm_shared::{Config, ServoMode};
 
@@ -977,7 +1010,7 @@ mod tests {
 
     #[test]
     fn tracking_error_is_the_rms_over_the_task_of_each_cable() {
-        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        let s = analyse_log(&run(), &Config::default()).unwrap().summary;
         // Cable 1: 3 µm on 3 of the task's 6 ticks.
         let expected = (3.0 * 9e-12 / 6.0_f64).sqrt();
         assert!((s.per_cable_rmse_m[0] - expected).abs() < 1e-15, "{}", s.per_cable_rmse_m[0]);
@@ -990,7 +1023,7 @@ mod tests {
 
     #[test]
     fn missed_ticks_and_watchdog_trips_are_counted_from_the_samples() {
-        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        let s = analyse_log(&run(), &Config::default()).unwrap().summary;
         assert_eq!(s.missed_ticks, 1, "tick 5 had no command");
         assert_eq!(s.watchdog_trips, 2, "expired on 3-4 (one trip) and on 8 (another)");
         assert_eq!(s.ticks_run, 10);
@@ -999,7 +1032,7 @@ mod tests {
 
     #[test]
     fn real_time_factor_is_simulated_over_wall_time_during_the_task() {
-        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        let s = analyse_log(&run(), &Config::default()).unwrap().summary;
         // Ticks 2..=7: 5 ticks of 1 ms simulated in 5 × 0.5 ms.
         assert!((s.simulated_time_s - 5e-3).abs() < 1e-12);
         assert!((s.wall_time_s - 2.5e-3).abs() < 1e-12);
@@ -1008,7 +1041,7 @@ mod tests {
 
     #[test]
     fn truth_is_checked_against_fk_every_sample_and_end_effector_error_measured() {
-        let s = analyse(&run(), &Config::default()).unwrap().summary;
+        let s = analyse_log(&run(), &Config::default()).unwrap().summary;
         assert_eq!(s.truth_check_ticks, 10);
         assert_eq!(s.truth_check_failures, 1, "2 nm off on tick 7, beyond the 1 nm tolerance");
         assert!((s.truth_check_worst_m - 2e-9).abs() < 1e-15, "{}", s.truth_check_worst_m);
@@ -1023,7 +1056,7 @@ mod tests {
     fn a_log_without_a_task_is_refused_by_name() {
         let mut only_feedback = run();
         only_feedback.records.retain(|r| !matches!(r, Record::Task { .. }));
-        let e = analyse(&only_feedback, &Config::default()).err().expect("no task: no report");
+        let e = analyse_log(&only_feedback, &Config::default()).err().expect("no task: no report");
         assert!(matches!(e, ReportError::NoTask), "{e}");
         assert!(e.to_string().contains("no task setpoints"), "{e}");
     }
@@ -1048,7 +1081,7 @@ mod tests {
                 records.push(Record::from(&CableSetpoint::from_bytes(of(std::mem::size_of::<CableSetpoint>())).unwrap()));
                 records.push(Record::from(&PoseEstimate::from_bytes(of(std::mem::size_of::<PoseEstimate>())).unwrap()));
             }
-            let s = analyse(&log(records), &Config::default()).unwrap().summary;
+            let s = analyse_log(&log(records), &Config::default()).unwrap().summary;
             proptest::prop_assert!(s.malformed_records >= 1);
             for (name, v) in [
                 ("max_cable_rmse_m", s.max_cable_rmse_m),

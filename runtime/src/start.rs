@@ -81,6 +81,14 @@ impl HealthReporter {
 
 /// Start the process's log: `tracing` to stderr, level from RUST_LOG (default info).
 pub fn init_logging() {
+    init_logging_to(std::io::stderr);
+}
+
+/// [`init_logging`] through `writer` (a terminal's stderr shared with a progress bar).
+pub fn init_logging_to<W>(writer: W)
+where
+    W: for<'a> tracing_subscriber::fmt::MakeWriter<'a> + Send + Sync + 'static,
+{
     // iceoryx2 warns at every start that no config file exists: defaults are intended.
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,iceoryx2=error".into());
     // Colour only for a person at a terminal: a process's log file, a pipe or a CI log
@@ -88,7 +96,7 @@ pub fn init_logging() {
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(writer)
         .with_target(false)
         .with_ansi(ansi)
         .try_init();

@@ -10,12 +10,12 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The bare timer's baseline runs this long at most (a rate, not a total, is compared).
 const BASELINE_MAX_S: f64 = 120.0;
 
-/// Memory is read this long after the last process is up (start-up allocations done).
+/// Memory counts as settled this long after the stream began (start-up allocations done).
 const SETTLE: Duration = Duration::from_secs(10);
 
 #[derive(Debug, Serialize)]
@@ -75,10 +75,15 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let stderr_path = work.join("soak-launch.log");
     let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
     let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let memory = watch_memory(&mut child)?;
+    let (readings, report_peak_kib) = watch_memory(&mut child)?;
     let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
     // However the run ended, what it did is the soak's result.
     let log = crate::log::read_run(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    // Settled: SETTLE after the stream began, not after the processes came up (the
+    // planner plans a 30 min task for 20 s, and the servo's setpoint queue, the
+    // recorder's buffers and the solver's state fill only once the stream runs).
+    let settled_from = first_setpoint_ns(&log).map_or(0, |ns| ns + SETTLE.as_nanos() as u64);
+    let memory = Memory::of(&readings, settled_from, report_peak_kib);
     let run = bench::analyse(&log, 1_000_000);
     let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
     let log_bytes = std::fs::read_dir(&run_dir)
@@ -149,33 +154,52 @@ fn bare_timer(seconds: f64, work: &Path) -> Result<HelperOutput, String> {
     HelperOutput::read(&out)
 }
 
-/// Sample the resident memory of the launcher and its children once a second until it
-/// exits. Each process's first sample is taken SETTLE after the last of the five came
-/// up, its last while all five still run (a restarted process, another pid, starts its
-/// own record); after that the launcher writes the report, whose peak is kept apart.
-fn watch_memory(launcher: &mut std::process::Child) -> Result<Memory, String> {
-    let mut memory = Memory::default();
-    let mut all_up: Option<Instant> = None;
+/// One reading of one process's memory: when (CLOCK_MONOTONIC, ns, the clock the
+/// log's samples are stamped with), which process, its private and shared KiB.
+struct Reading {
+    at_ns: u64,
+    name: String,
+    pid: u32,
+    private_kib: u64,
+    shared_kib: u64,
+}
+
+/// Read the memory of the launcher and its children once a second until it exits, while
+/// all five children run (a restarted process, another pid, starts its own record);
+/// after that the launcher writes the report, whose peak, KiB, is kept apart.
+fn watch_memory(launcher: &mut std::process::Child) -> Result<(Vec<Reading>, u64), String> {
+    let (mut readings, mut report_peak_kib, mut all_up) = (Vec::new(), 0, false);
     while launcher.try_wait().map_err(|e| e.to_string())?.is_none() {
         let mut processes = procs::children(launcher.id());
         let running = processes.len() >= 5;
-        if running {
-            all_up.get_or_insert_with(Instant::now);
-        }
+        all_up |= running;
         processes.push((launcher.id(), "cdhrm-launch".into()));
-        if running && all_up.is_some_and(|t| t.elapsed() >= SETTLE) {
+        if running {
+            let at_ns = cdhrm_shared::clock::monotonic_ns();
             for (pid, name) in processes {
-                if let Some((private, shared)) = procs::resident_kib(pid) {
-                    memory.sample(name, pid, private, shared);
+                if let Some((private_kib, shared_kib)) = procs::resident_kib(pid) {
+                    readings.push(Reading { at_ns, name, pid, private_kib, shared_kib });
                 }
             }
-        } else if all_up.is_some() && !running {
+        } else if all_up {
             let kib = procs::resident_kib(launcher.id()).map_or(0, |(private, shared)| private + shared);
-            memory.report_peak_kib = memory.report_peak_kib.max(kib);
+            report_peak_kib = report_peak_kib.max(kib);
         }
         std::thread::sleep(Duration::from_secs(1));
     }
-    Ok(memory)
+    Ok((readings, report_peak_kib))
+}
+
+/// When the stream began: the sample time of the tick of the first task setpoint.
+fn first_setpoint_ns(log: &crate::log::Log) -> Option<u64> {
+    let first = log.records.iter().find_map(|r| match r {
+        crate::log::Record::Task { tick, .. } => Some(*tick),
+        _ => None,
+    })?;
+    log.records.iter().find_map(|r| match r {
+        crate::log::Record::Feedback { tick, sampled_ns, .. } if *tick == first => Some(*sampled_ns),
+        _ => None,
+    })
 }
 
 #[derive(Debug, Default, Serialize)]
@@ -186,6 +210,15 @@ pub struct Memory {
 }
 
 impl Memory {
+    /// Each process's memory from the readings taken from `settled_from_ns` on.
+    fn of(readings: &[Reading], settled_from_ns: u64, report_peak_kib: u64) -> Self {
+        let mut memory = Memory { report_peak_kib, ..Memory::default() };
+        for r in readings.iter().filter(|r| r.at_ns >= settled_from_ns) {
+            memory.sample(r.name.clone(), r.pid, r.private_kib, r.shared_kib);
+        }
+        memory
+    }
+
     fn sample(&mut self, name: String, pid: u32, kib: u64, shared_kib: u64) {
         let fresh = Rss {
             pid,

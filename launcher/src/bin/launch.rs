@@ -1,15 +1,16 @@
 //! `cdhrm-launch`: runs one task on the arm and reports it (`cdhrm_launcher`).
 
 use cdhrm_launcher::args::{Command, LaunchArgs};
+use cdhrm_launcher::progress::LogWriter;
 use cdhrm_launcher::scenario::Scenario;
 use cdhrm_launcher::{run_all, run_reporting};
-use cdhrm_runtime::init_logging;
+use cdhrm_runtime::init_logging_to;
 use cdhrm_shared::Exit;
 use clap::{CommandFactory, Parser};
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    init_logging();
+    init_logging_to(LogWriter);
     let args = LaunchArgs::parse();
     if let Some(Command::Completions { shell }) = args.command {
         clap_complete::generate(shell, &mut LaunchArgs::command(), "cdhrm-launch", &mut std::io::stdout());
