@@ -6,11 +6,12 @@
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::{IsTerminal, Write};
-use std::sync::OnceLock;
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// The bar being drawn, if any, for the log writer to lift.
-static BAR: OnceLock<ProgressBar> = OnceLock::new();
+/// The bar being drawn, if any, for the log writer to lift (each run of `--scenario
+/// all` draws its own).
+static BAR: Mutex<Option<ProgressBar>> = Mutex::new(None);
 
 /// The launcher's log: stderr, with the progress bar (when one is drawn) cleared for
 /// each line and drawn again under it, so that neither tears the other.
@@ -26,7 +27,8 @@ impl<'a> tracing_subscriber::fmt::MakeWriter<'a> for LogWriter {
 
 impl Write for LogWriter {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        match BAR.get().filter(|bar| !bar.is_finished()) {
+        let bar = BAR.lock().ok().and_then(|bar| bar.clone());
+        match bar.filter(|bar| !bar.is_finished()) {
             Some(bar) => bar.suspend(|| std::io::stderr().write(buf)),
             None => std::io::stderr().write(buf),
         }
@@ -67,7 +69,9 @@ impl Progress {
         let mut progress = Self::lines(task_s, period_s);
         if std::io::stderr().is_terminal() && task_s > 0.0 {
             let bar = task_bar(progress.task_ticks(), ProgressDrawTarget::stderr_with_hz(10));
-            let _ = BAR.set(bar.clone());
+            if let Ok(mut drawn) = BAR.lock() {
+                *drawn = Some(bar.clone());
+            }
             progress.bar = Some(bar);
         }
         progress

@@ -41,9 +41,9 @@ const FLUSH_EVERY: Duration = Duration::from_millis(20);
 const DRAIN_EVERY: Duration = Duration::from_millis(2);
 
 /// How often the MCAP's chunk is finished: the writer keeps an index entry per chunk
-/// for the summary, and a chunk per 20 ms flush grew the recorder by 48 MB over a
-/// 30 min soak. A SIGKILLed recorder's MCAP ends up to this much early (the log loses
-/// nothing more).
+/// in memory for the summary (a chunk per 20 ms flush made 90 000 of them in a 30 min
+/// soak). A SIGKILLed recorder's MCAP ends up to this much early (the log loses nothing
+/// more).
 const MCAP_CHUNK_EVERY: Duration = Duration::from_secs(1);
 
 /// How often the recorder checks that its log file is still where the run's report will
