@@ -281,6 +281,22 @@ impl Chain {
         }
     }
 
+    /// The path of cable `r` in the base frame, hole by hole: from the base plate's hole,
+    /// across every joint it crosses (the hole before the joint, the first being the base
+    /// plate's, and the hole after it), up the tube to the plate it ends at. Its length
+    /// is eq (6)'s.
+    pub fn cable_path(&self, frames: &Frames, r: usize) -> Vec<Vector3<f64>> {
+        let c = &self.cables[r];
+        let mut points = Vec::with_capacity(2 * c.joint + 3);
+        for i in 0..=c.joint {
+            points.push(frames.centre[i] + frames.rotation[i] * c.u);
+            points.push(frames.centre[i] + frames.rotation[i + 1] * c.w);
+        }
+        // The hole itself (p = (u + w) / 2) in the plate a tube's length on.
+        points.push(frames.origin[c.joint + 1] + frames.rotation[c.joint + 1] * ((c.u + c.w) / 2.0));
+        points
+    }
+
     /// Cable lengths for angles `q`.
     pub fn cable_lengths(&self, q: &[f64]) -> Vec<f64> {
         let mut out = vec![0.0; self.cable_count()];
@@ -437,6 +453,21 @@ mod tests {
 
     fn prototype() -> Chain {
         Chain::new(&ArmConfig::default())
+    }
+
+    #[test]
+    fn a_cable_path_is_as_long_as_eq_6_says() {
+        let arm = ArmConfig { joints: 7, holes: 21, ..ArmConfig::default() };
+        for chain in [prototype(), Chain::new(&arm)] {
+            let q: Vec<f64> = (0..chain.angle_count()).map(|m| 0.3 * ((m as f64) * 1.7).sin()).collect();
+            let frames = chain.frames(&q);
+            let lengths = chain.cable_lengths(&q);
+            for (r, length) in lengths.iter().enumerate() {
+                let path = chain.cable_path(&frames, r);
+                let along: f64 = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+                assert!((along - length).abs() < 1e-12, "cable {r}: {along} vs {length}");
+            }
+        }
     }
 
     #[test]

@@ -39,6 +39,10 @@ pub const TF_EVERY_TICKS: u64 = 20;
 /// took the recorder 65 % of a core at lockstep speed; the run log keeps every sample.
 pub const TOPIC_EVERY_TICKS: u64 = 10;
 
+/// The true arm's cables go to `/scene` at every this many ticks (10 Hz at 1 kHz): a
+/// line strip per cable, hole to hole, is several kB of JSON.
+pub const CABLES_EVERY_TICKS: u64 = 100;
+
 /// The well-known schemas this file uses, by name; their JSON schema is the part of
 /// Foxglove's that these messages fill in.
 pub const FRAME_TRANSFORMS: &str = "foxglove.FrameTransforms";
@@ -154,6 +158,9 @@ impl<W: Write + Seek> McapLog<W> {
                 if self.frames("true", tick, angles)? {
                     if let Some((position, held)) = object {
                         self.object(time, position, *held)?;
+                    }
+                    if tick.is_multiple_of(CABLES_EVERY_TICKS) {
+                        self.cables(time, angles)?;
                     }
                 }
             }
@@ -308,6 +315,29 @@ impl<W: Write + Seek> McapLog<W> {
             }));
         }
         json!({ "deletions": [], "entities": entities })
+    }
+
+    /// Every cable of the true arm, hole to hole, as a line strip in the base frame.
+    fn cables(&mut self, time: u64, angles: &[f64]) -> Result<(), McapError> {
+        let frames = self.chain.frames(angles);
+        let point = |p: Vector3<f64>| json!({ "x": p.x, "y": p.y, "z": p.z });
+        let identity = json!({
+            "position": { "x": 0.0, "y": 0.0, "z": 0.0 }, "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
+        });
+        let lines: Vec<Value> = (0..self.chain.cable_count())
+            .map(|r| {
+                let points: Vec<Value> = self.chain.cable_path(&frames, r).into_iter().map(point).collect();
+                json!({
+                    "type": 0, "pose": identity, "thickness": 0.0015, "scale_invisible": false, "points": points,
+                    "color": { "r": 0.85, "g": 0.2, "b": 0.2, "a": 1.0 }, "colors": [], "indices": [],
+                })
+            })
+            .collect();
+        let update = json!({ "deletions": [], "entities": [{
+            "timestamp": stamp(time), "frame_id": "base_link", "id": "cables", "lifetime": stamp(0),
+            "frame_locked": false, "lines": lines,
+        }]});
+        self.send(self.scene, time, &update)
     }
 
     /// The scene's object (SET3) where the truth has it: a sphere of its volume, sent
@@ -494,8 +524,8 @@ fn frame_transforms_schema() -> Value {
     s
 }
 
-/// Foxglove's SceneUpdate, as far as these messages fill it in (cubes, cylinders and
-/// spheres).
+/// Foxglove's SceneUpdate, as far as these messages fill it in (cubes, cylinders,
+/// spheres and lines).
 fn scene_update_schema() -> Value {
     let color = vector_schema(&["r", "g", "b", "a"]);
     let cube = object(json!({ "pose": pose_schema(), "size": vector_schema(&["x", "y", "z"]), "color": color }));
@@ -503,10 +533,14 @@ fn scene_update_schema() -> Value {
         "pose": pose_schema(), "size": vector_schema(&["x", "y", "z"]),
         "bottom_scale": { "type": "number" }, "top_scale": { "type": "number" }, "color": color,
     }));
+    let line = object(json!({
+        "type": { "type": "integer" }, "pose": pose_schema(), "thickness": { "type": "number" },
+        "scale_invisible": { "type": "boolean" }, "points": array(vector_schema(&["x", "y", "z"])), "color": color,
+    }));
     let entity = object(json!({
         "timestamp": time_schema(), "frame_id": { "type": "string" }, "id": { "type": "string" },
         "lifetime": time_schema(), "frame_locked": { "type": "boolean" },
-        "cubes": array(cube.clone()), "cylinders": array(cylinder), "spheres": array(cube),
+        "cubes": array(cube.clone()), "cylinders": array(cylinder), "spheres": array(cube), "lines": array(line),
     }));
     let mut s = object(json!({ "deletions": array(object(json!({}))), "entities": array(entity) }));
     s["title"] = json!(SCENE_UPDATE);
@@ -610,6 +644,14 @@ mod tests {
         };
         assert!(ids(&scenes[0]).contains(&"container".to_string()), "{:?}", ids(&scenes[0]));
         // The object with every /tf of the truth: ticks 0, 20 and 40, held at the last.
+        let cables: Vec<&Value> = scenes.iter().filter(|s| ids(s) == ["cables"]).collect();
+        assert_eq!(cables.len(), 1, "tick 0 (then every CABLES_EVERY_TICKS)");
+        let strips = cables[0]["entities"][0]["lines"].as_array().unwrap();
+        assert_eq!(strips.len(), 15);
+        // Cable 1 ends a tube past joint 1: the base plate's hole, the hole after the
+        // joint, the plate it ends at; cable 15 crosses all five joints.
+        assert_eq!(strips[0]["points"].as_array().unwrap().len(), 3);
+        assert_eq!(strips[14]["points"].as_array().unwrap().len(), 11);
         let objects: Vec<&Value> = scenes.iter().filter(|s| ids(s) == ["object"]).collect();
         assert_eq!(objects.len(), 3);
         let sphere = &objects[2]["entities"][0]["spheres"][0];

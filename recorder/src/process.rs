@@ -33,7 +33,7 @@ use tracing::{error, info, warn};
 
 /// A SIGKILLed recorder loses what it had not flushed; its restarted successor gets the
 /// last HISTORY samples of every topic replayed, which must cover this plus its restart.
-/// Without feedback (the clock stopped) the other topics are drained this often too.
+/// What a drain brings is flushed at once; with nothing new, the log still every this.
 const FLUSH_EVERY: Duration = Duration::from_millis(20);
 
 /// How often the recorder drains every topic: at 50x real time 100 ticks, well inside

@@ -7,7 +7,8 @@
 
 use cdhrm_recorder::log::{self, Record};
 use cdhrm_recorder::mcap::{
-    self as run_mcap, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TF_EVERY_TICKS, TOPICS, TOPIC_EVERY_TICKS,
+    self as run_mcap, CABLES_EVERY_TICKS, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TF_EVERY_TICKS, TOPICS,
+    TOPIC_EVERY_TICKS,
 };
 use cdhrm_system_tests::{bin_dir, launch, scratch, summary};
 use std::collections::BTreeMap;
@@ -88,7 +89,10 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     assert_eq!(schemas["/tf"], FRAME_TRANSFORMS);
     assert_eq!(schemas["/scene"], SCENE_UPDATE);
     assert_eq!(schemas["/log"], LOG);
-    assert_eq!(counts["/scene"], 1);
+    // The scene once, then the true cables with every true /tf of a CABLES_EVERY_TICKS-th tick.
+    let cable_updates = true_tip.keys().filter(|t| *t % CABLES_EVERY_TICKS == 0).count() as u64;
+    assert!(cable_updates > 0, "no cables drawn");
+    assert_eq!(counts["/scene"], 1 + cable_updates);
     assert!(counts["/log"] >= 5, "every process's start is logged: {}", counts["/log"]);
     let truth_ticks = per_kind["Truth"];
     let expected = truth_ticks / TF_EVERY_TICKS;
