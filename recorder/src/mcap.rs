@@ -206,9 +206,15 @@ impl<W: Write + Seek> McapLog<W> {
         self.writer.finish().map(|_| ())
     }
 
-    fn send(&mut self, channel: u16, time: u64, message: &Value) -> Result<(), McapError> {
-        let data = serde_json::to_vec(message).map_err(|e| McapError::Io(std::io::Error::other(e)))?;
-        self.send_bytes(channel, time, &data)
+    /// `message` as JSON, serialised into the reused buffer.
+    fn send(&mut self, channel: u16, time: u64, message: &impl serde::Serialize) -> Result<(), McapError> {
+        let mut data = std::mem::take(&mut self.message);
+        data.clear();
+        let sent = serde_json::to_writer(&mut data, message)
+            .map_err(|e| McapError::Io(std::io::Error::other(e)))
+            .and_then(|()| self.send_bytes(channel, time, &data));
+        self.message = data;
+        sent
     }
 
     fn send_bytes(&mut self, channel: u16, time: u64, data: &[u8]) -> Result<(), McapError> {
@@ -244,15 +250,9 @@ impl<W: Write + Seek> McapLog<W> {
         }
         let end = frames.end();
         transforms.push(child(format!("{prefix}/end_effector"), &end.position, &end.rotation));
-        // Typed, into the reused buffer: a JSON value tree per transform was a fifth of
-        // the recorder's time.
-        self.message.clear();
-        serde_json::to_writer(&mut self.message, &FrameTransforms { transforms })
-            .map_err(|e| McapError::Io(std::io::Error::other(e)))?;
-        let message = std::mem::take(&mut self.message);
-        let sent = self.send_bytes(self.tf, time, &message);
-        self.message = message;
-        sent.map(|()| true)
+        // Typed records: a JSON value tree per transform was a fifth of the recorder's
+        // time.
+        self.send(self.tf, time, &FrameTransforms { transforms }).map(|()| true)
     }
 
     /// The tubes and plates of both arms in their own frames, and the board.
