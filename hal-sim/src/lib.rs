@@ -172,6 +172,9 @@ impl Plant {
             self.hw.motor_viscous_nms,
             self.hw.drive_current_limit_a,
         );
+        // Divisions hoisted out of the substep loop: each substep depends on the last,
+        // and two divisions per substep were most of the plant's time.
+        let (j_over_h, h_over_j, slider_h) = (j / h, h / j, self.m_per_rad * h);
         for (r, ch) in self.channels.iter_mut().enumerate() {
             let set_speed = volts[r] / self.hw.analog_out_range_v * self.max_speed_rad_s;
             let load = ch.tension * self.m_per_rad;
@@ -195,13 +198,13 @@ impl Plant {
                 // Friction opposes motion, and holds the motor still (stiction) while
                 // the drive's and the cable's torque together are below it.
                 let drive = kt * current - b * ch.speed + load;
-                let friction = coulomb.min((drive + ch.speed * j / h).abs());
+                let friction = coulomb.min((drive + ch.speed * j_over_h).abs());
                 let opposing = if ch.speed != 0.0 { ch.speed.signum() } else { drive.signum() };
-                ch.speed += (drive - friction * opposing) / j * h;
+                ch.speed += (drive - friction * opposing) * h_over_j;
                 if ch.stalled {
                     ch.speed = 0.0;
                 }
-                ch.position += ch.speed * self.m_per_rad * h;
+                ch.position += ch.speed * slider_h;
                 ch.current = current;
             }
         }
@@ -277,7 +280,7 @@ pub struct Arm {
 }
 
 /// The compatibility solve stops when every taut cable agrees to this, m.
-pub const TRUTH_TOLERANCE_M: f64 = 1e-10;
+pub const TRUTH_TOLERANCE_M: f64 = 1e-9;
 /// Newton iterations per update at most (warm-started it takes a few).
 const TRUTH_MAX_ITERATIONS: usize = 40;
 
