@@ -97,6 +97,27 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     report(&prepared.run_dir, outcome, supervision.faults)
 }
 
+/// Rewrite each of the run's MCAP files (written unchunked, see `cdhrm_recorder::mcap`)
+/// chunked and indexed, for viewers to seek in. A file that cannot be (the disk is
+/// full) stays as the recorder left it, which every MCAP reader still opens.
+fn index_mcaps(run_dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(run_dir) else { return };
+    let mut mcaps: Vec<_> =
+        entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "mcap")).collect();
+    mcaps.sort();
+    for path in mcaps {
+        match cdhrm_recorder::mcap::index(&path) {
+            Ok(done) => match done.torn {
+                None => info!(mcap = %path.display(), messages = done.messages, "MCAP indexed"),
+                Some(why) => {
+                    warn!(mcap = %path.display(), messages = done.messages, "MCAP indexed up to a torn end: {why}")
+                }
+            },
+            Err(e) => warn!(mcap = %path.display(), "MCAP left unindexed: {e}"),
+        }
+    }
+}
+
 /// Room kept on the run directory's filesystem for what the launcher writes after the
 /// run (supervision.json, summary.json, report.md, the plots): a file of zeros written
 /// before anything starts (written, not sparse, so the blocks are really taken), removed
@@ -255,5 +276,7 @@ fn report(run_dir: &Path, mut outcome: Exit, faults: u64) -> Exit {
             }
         }
     }
+    // After the report: on a full disk the report takes the room first.
+    index_mcaps(run_dir);
     outcome
 }

@@ -3,10 +3,14 @@
 //!
 //! Beside `log.bin`, not instead of it: the run log stays the record the report and the
 //! fault campaign check, frame by frame with CRCs; the MCAP is its view, written by the
-//! same recorder from the same samples. It is chunked and a chunk is finished every
-//! second, so a SIGKILLed recorder leaves a file the MCAP readers open up to its last
-//! chunk (without the summary, which only a clean stop writes); a restarted recorder
-//! writes `run.<n>.mcap`.
+//! same recorder from the same samples. While the run goes on it is written unchunked,
+//! flushed with the log (every 20 ms at most), so a SIGKILLed recorder leaves a file the
+//! MCAP readers open up to its last complete record (without the summary, which only a
+//! clean stop writes); a restarted recorder writes `run.<n>.mcap`. Unchunked because the
+//! mcap crate's writer keeps an index entry per chunk in memory for the summary (about
+//! 700 B a chunk: 1.2 MB over a 30 min run finishing a chunk a second), and a recorder
+//! must not grow with the run. After the run, [`index`] rewrites each file chunked and
+//! indexed (what viewers need to seek in a long run), outside the real-time part.
 //!
 //! Channels (JSON messages; log time = the sample's tick × the clock period, so a
 //! lockstep run replays at real speed):
@@ -91,7 +95,7 @@ impl<W: Write + Seek> McapLog<W> {
             .compression(None)
             .profile("")
             .library(format!("cdhrm-record {}", header.software_version))
-            .chunk_size(Some(1 << 20))
+            .use_chunks(false)
             .create(out)?;
         let mut topics = [0; TOPICS.len()];
         for (id, (kind, topic)) in topics.iter_mut().zip(TOPICS) {
@@ -196,7 +200,7 @@ impl<W: Write + Seek> McapLog<W> {
         sent
     }
 
-    /// Finish the current chunk and flush: readable to here whatever comes next.
+    /// Flush: readable to here whatever comes next.
     pub fn flush(&mut self) -> Result<(), McapError> {
         self.writer.flush()
     }
@@ -557,6 +561,111 @@ fn log_schema() -> Value {
     s
 }
 
+/// Bytes of a chunk in an indexed MCAP: a viewer reads (and a torn file loses) a chunk
+/// at a time.
+const INDEXED_CHUNK_BYTES: u64 = 1 << 20;
+
+/// What [`index`] did with a file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Indexed {
+    pub messages: u64,
+    /// Why reading stopped early (a SIGKILLed recorder's file ends mid-record): every
+    /// complete record before it is kept.
+    pub torn: Option<String>,
+}
+
+/// Rewrite `path` (an MCAP as the recorder writes it, unchunked, finished or torn) as a
+/// chunked MCAP with message and chunk indexes and a summary, through a temporary file
+/// renamed over it: the file is the old one or the new one, never half of either.
+/// Streams (memory bounded by the chunk and the index); an error leaves the file as it
+/// was.
+pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
+    use mcap::records::Record as R;
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::collections::HashMap;
+    use std::io::Read;
+    let temporary = path.with_extension("mcap.indexing");
+    let rewrite = || -> Result<Indexed, McapError> {
+        let mut input = std::fs::File::open(path)?;
+        let output = std::io::BufWriter::new(std::fs::File::create(&temporary)?);
+        let mut output = Some(output);
+        let mut writer: Option<mcap::Writer<std::io::BufWriter<std::fs::File>>> = None;
+        let (mut schemas, mut channels) = (HashMap::new(), HashMap::new());
+        let mut done = Indexed { messages: 0, torn: None };
+        let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_skip_end_magic(true));
+        while let Some(event) = reader.next_event() {
+            let record = match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let read = input.read(reader.insert(need))?;
+                    reader.notify_read(read);
+                    continue;
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => mcap::parse_record(opcode, data),
+                Err(e) => Err(e),
+            };
+            let record = match record {
+                Ok(r) => r,
+                Err(e) => {
+                    done.torn = Some(e.to_string());
+                    break;
+                }
+            };
+            if let R::Header(h) = &record {
+                writer = Some(
+                    mcap::WriteOptions::new()
+                        .compression(None)
+                        .profile(h.profile.clone())
+                        .library(h.library.clone())
+                        .chunk_size(Some(INDEXED_CHUNK_BYTES))
+                        .create(output.take().expect("one header"))?,
+                );
+                continue;
+            }
+            let Some(w) = writer.as_mut() else {
+                return Err(McapError::UnexpectedEof);
+            };
+            match record {
+                R::Schema { header, data } if !schemas.contains_key(&header.id) => {
+                    schemas.insert(header.id, w.add_schema(&header.name, &header.encoding, &data)?);
+                }
+                R::Channel(c) if !channels.contains_key(&c.id) => {
+                    let schema = schemas.get(&c.schema_id).copied().unwrap_or(0);
+                    channels.insert(c.id, w.add_channel(schema, &c.topic, &c.message_encoding, &c.metadata)?);
+                }
+                R::Message { header, data } => {
+                    let channel_id = *channels
+                        .get(&header.channel_id)
+                        .ok_or(McapError::UnknownChannel(header.sequence, header.channel_id))?;
+                    w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, ..header }, &data)?;
+                    done.messages += 1;
+                }
+                R::Metadata(m) => w.write_metadata(&m)?,
+                R::Attachment { header, data, .. } => w.attach(&mcap::Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })?,
+                // The summary (repeated schemas and channels, statistics, indexes) is the
+                // new writer's to make.
+                R::DataEnd(_) => break,
+                _ => {}
+            }
+        }
+        let mut writer = writer.ok_or(McapError::UnexpectedEof)?;
+        writer.finish()?;
+        writer.into_inner().into_inner().map_err(|e| McapError::Io(e.into_error()))?.sync_all()?;
+        std::fs::rename(&temporary, path)?;
+        Ok(done)
+    };
+    let result = rewrite();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&temporary);
+    }
+    result
+}
+
 /// A run's MCAP read back as a run log: the header from the `config` metadata, the
 /// records from the per-topic channels, in the order written (the ones [`shown`]). A file that ends early
 /// (a SIGKILLed recorder's, a truncated copy) is read to its last complete chunk, and
@@ -609,6 +718,66 @@ pub fn read(path: &std::path::Path) -> Result<crate::log::Log, crate::log::LogEr
 mod tests {
     use super::*;
     use cdhrm_shared::messages::SimTruth;
+
+    #[test]
+    fn index_makes_a_torn_or_finished_recording_chunked_and_indexed() {
+        let config = Config::default();
+        let header = Header {
+            software_version: "test".into(),
+            format_version: 2,
+            domain: "d".into(),
+            lockstep: true,
+            started_unix_s: 0.0,
+            config_toml: config.to_toml_string(),
+        };
+        let dir = std::env::temp_dir().join(format!("cdhrm-index-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.mcap");
+        let mut log =
+            McapLog::new(std::io::BufWriter::new(std::fs::File::create(&path).unwrap()), &header, &config).unwrap();
+        let chain = Chain::new(&config.arm);
+        for tick in 0..5000 {
+            let mut truth = SimTruth::zeroed();
+            (truth.tick, truth.cable_count, truth.angle_count) = (tick, 15, chain.angle_count() as u32);
+            log.record(&Record::from(&truth)).unwrap();
+        }
+        log.finish().unwrap();
+        let written = log.messages;
+        drop(log);
+        let recorded = std::fs::read(&path).unwrap();
+        assert!(mcap::Summary::read(&recorded).unwrap().unwrap().chunk_indexes.is_empty(), "written unchunked");
+        let torn = dir.join("torn.mcap");
+        std::fs::write(&torn, &recorded[..recorded.len() / 2]).unwrap();
+
+        let done = index(&path).unwrap();
+        assert_eq!((done.messages, done.torn), (written, None));
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        assert!(summary.chunk_indexes.len() > 1);
+        assert!(summary.attachment_indexes.iter().any(|a| a.name == "config.toml"));
+        let before: Vec<_> = mcap::MessageStream::new(&recorded).unwrap().map(|m| m.unwrap()).collect();
+        let after: Vec<_> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).collect();
+        assert_eq!(before.len(), after.len());
+        for (b, a) in before.iter().zip(&after) {
+            assert_eq!((&b.channel.topic, b.log_time, &b.data), (&a.channel.topic, a.log_time, &a.data));
+        }
+
+        // A torn file keeps every complete record, and is complete afterwards.
+        let done = index(&torn).unwrap();
+        assert!(done.torn.is_some());
+        assert!(done.messages > written / 3 && done.messages < written, "{} of {written}", done.messages);
+        let bytes = std::fs::read(&torn).unwrap();
+        assert!(mcap::Summary::read(&bytes).unwrap().is_some());
+        assert_eq!(mcap::MessageStream::new(&bytes).unwrap().count() as u64, done.messages);
+
+        // Not an MCAP: an error, the file untouched, no temporary left.
+        let junk = dir.join("junk.mcap");
+        std::fs::write(&junk, b"not an mcap").unwrap();
+        assert!(index(&junk).is_err());
+        assert_eq!(std::fs::read(&junk).unwrap(), b"not an mcap");
+        assert!(!dir.join("junk.mcap.indexing").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn the_scene_holds_the_container_and_follows_the_object() {

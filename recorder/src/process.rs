@@ -40,12 +40,6 @@ const FLUSH_EVERY: Duration = Duration::from_millis(20);
 /// the subscribers' buffers (SUBSCRIBER_BUFFER samples).
 const DRAIN_EVERY: Duration = Duration::from_millis(2);
 
-/// How often the MCAP's chunk is finished: the writer keeps an index entry per chunk
-/// in memory for the summary (a chunk per 20 ms flush made 90 000 of them in a 30 min
-/// soak). A SIGKILLed recorder's MCAP ends up to this much early (the log loses nothing
-/// more).
-const MCAP_CHUNK_EVERY: Duration = Duration::from_secs(1);
-
 /// How often the recorder checks that its log file is still where the run's report will
 /// look for it (writes to a removed file succeed, and would be lost when it closes).
 const CHECK_PATH_EVERY: Duration = Duration::from_millis(500);
@@ -78,7 +72,6 @@ pub struct RecorderProcess {
     /// at its first write error (the log is the record).
     view: Option<McapLog<BufWriter<File>>>,
     last_flush: Instant,
-    last_chunk: Instant,
     path: PathBuf,
     /// The log file's inode, to tell it from a file of the same name (or none).
     inode: u64,
@@ -130,7 +123,6 @@ impl RecorderProcess {
             writer,
             view,
             last_flush: Instant::now(),
-            last_chunk: Instant::now(),
             path: out.to_path_buf(),
             inode,
             last_path_check: Instant::now(),
@@ -152,14 +144,10 @@ impl RecorderProcess {
             + drain_into(health, w)?)
     }
 
-    /// Flush the log, and every MCAP_CHUNK_EVERY finish the MCAP's chunk (readable to
-    /// there after a SIGKILL).
+    /// Flush the log and the MCAP (both readable to here after a SIGKILL).
     fn flush_all(&mut self) -> Result<(), std::io::Error> {
         self.writer.flush()?;
-        if self.last_chunk.elapsed() >= MCAP_CHUNK_EVERY {
-            self.last_chunk = Instant::now();
-            view_result(&mut self.view, |v| v.flush());
-        }
+        view_result(&mut self.view, |v| v.flush());
         Ok(())
     }
 

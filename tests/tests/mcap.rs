@@ -140,6 +140,8 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
 
     // The config, as metadata and attachment, indexed in the summary.
     let s = mcap::Summary::read(&bytes).unwrap().expect("a clean stop writes the summary");
+    // Written unchunked during the run, indexed by the launcher after it: viewers seek.
+    assert!(s.chunk_indexes.len() > 1, "{} chunks indexed", s.chunk_indexes.len());
     assert!(s.attachment_indexes.iter().any(|a| a.name == "config.toml"));
     assert!(s.metadata_indexes.iter().any(|m| m.name == "config"));
 
