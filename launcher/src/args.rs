@@ -63,6 +63,17 @@ pub struct LaunchArgs {
     /// kinematics process.
     #[arg(long, default_value_t = 0)]
     pub planning_load: u32,
+    /// Serve the run live over the Foxglove WebSocket protocol (`cdhrm-view`: in
+    /// Foxglove, Open connection → Foxglove WebSocket → ws://HOST:PORT). It starts before
+    /// the task is planned, so a viewer can connect first.
+    #[arg(long)]
+    pub view: bool,
+    /// `--view`: the address to listen on (loopback unless told otherwise).
+    #[arg(long, default_value = "127.0.0.1", requires = "view")]
+    pub view_host: String,
+    /// `--view`: the port to listen on (0: any free one; the viewer's log says which).
+    #[arg(long, default_value_t = 8765, requires = "view")]
+    pub view_port: u16,
     /// When the run ends, print one machine-readable summary on stdout (JSON: the run
     /// directory, the exit code and its meaning, the report's headline figures).
     #[arg(long)]

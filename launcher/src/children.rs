@@ -4,8 +4,9 @@
 use super::args::LaunchArgs;
 use super::prepare::Prepared;
 use crate::supervision::{Event, EventKind};
-use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
-use cdhrm_shared::{Health, ProcessKind, ProcessState};
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node, Outbox};
+use cdhrm_shared::{Health, ProcessKind, ProcessState, SupervisionNote};
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -52,11 +53,22 @@ pub struct Supervisor {
     pub restarts: std::collections::HashMap<&'static str, Restarts>,
     /// How long the launcher's trajectory check took (see `ready_timeout`).
     pub planning: Duration,
+    /// Each event also goes to the run's record (the recorder logs it; the MCAP shows it
+    /// on `/log`); None when the topic could not be opened (the events still go to
+    /// supervision.json).
+    pub notes: Option<Outbox<SupervisionNote>>,
 }
 
 impl Supervisor {
     pub fn event(&mut self, tick: u64, process: &'static str, event: EventKind, detail: &str) {
         warn!("{process} {event} at tick {tick}: {detail}");
+        if let Some(notes) = &self.notes {
+            let note =
+                SupervisionNote::new(tick, monotonic_ns(), event.level(), &format!("{process} {event}: {detail}"));
+            if let Err(e) = notes.send(&note) {
+                warn!("cannot publish the supervision event for the run's record: {e}");
+            }
+        }
         self.events.push(Event {
             time_s: self.started.elapsed().as_secs_f64(),
             tick,
@@ -223,21 +235,43 @@ fn wait_ready(
 
 /// SIGTERM, wait, then SIGKILL; always reaped.
 pub fn stop(p: &mut Proc) {
-    if let Ok(Some(_)) = p.child.try_wait() {
+    stop_child(&mut p.child, p.kind.name());
+}
+
+/// [`stop`] for any child of the launcher (`name` for the warning).
+pub fn stop_child(child: &mut Child, name: &str) {
+    if let Ok(Some(_)) = child.try_wait() {
         return;
     }
     // SAFETY: signalling our own child by pid.
-    unsafe { libc::kill(p.child.id() as i32, libc::SIGTERM) };
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let deadline = Instant::now() + STOP_TIMEOUT;
     while Instant::now() < deadline {
-        if let Ok(Some(_)) = p.child.try_wait() {
+        if let Ok(Some(_)) = child.try_wait() {
             return;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    warn!("{} did not stop on SIGTERM: killing it", p.kind.name());
-    let _ = p.child.kill();
-    let _ = p.child.wait();
+    warn!("{name} did not stop on SIGTERM: killing it");
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// `--view`: start `cdhrm-view` on the run's domain, its log `viewer.log` in the run
+/// directory. Not one of the run's processes: nothing of the control depends on it, a
+/// viewer that dies is said and the run goes on (it dies with the launcher, like them).
+pub fn start_viewer(args: &LaunchArgs, prepared: &Prepared) -> Result<Child, LaunchError> {
+    let log = prepared.run_dir.join("viewer.log");
+    let stderr = std::fs::File::create(&log).map(Stdio::from).unwrap_or(Stdio::inherit());
+    Command::new(prepared.bin_dir.join("cdhrm-view"))
+        .args(["--domain", &prepared.domain, "--config", &prepared.config_path.display().to_string()])
+        .args(["--host", &args.view_host, "--port", &args.view_port.to_string()])
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .env(cdhrm_runtime::SUPERVISOR_PID_ENV, std::process::id().to_string())
+        .process_group(0)
+        .spawn()
+        .map_err(|source| LaunchError::Spawn { process: "viewer", source })
 }
 
 /// The five processes of a run, in start order, with their arguments. The recorder

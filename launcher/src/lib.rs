@@ -69,6 +69,19 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     };
     let specs = specs(args, prepared);
     info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, "starting");
+    let mut viewer = match args.view.then(|| children::start_viewer(args, prepared)).transpose() {
+        Ok(v) => v,
+        Err(e) => {
+            error!("{e}");
+            return Exit::ProcessFailed;
+        }
+    };
+    if viewer.is_some() {
+        info!(
+            "live view: ws://{}:{} (in Foxglove: Open connection → Foxglove WebSocket)",
+            args.view_host, args.view_port
+        );
+    }
     let sup = Supervisor {
         run_dir: prepared.run_dir.clone(),
         bin_dir: prepared.bin_dir.clone(),
@@ -76,6 +89,9 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
         events: Vec::new(),
         restarts: Default::default(),
         planning: prepared.check_took,
+        notes: cdhrm_shared::transport::Outbox::quiet(&ports.node, &prepared.domain, Topic::Supervision)
+            .map_err(|e| warn!("supervision events will not be in the run's log: {e}"))
+            .ok(),
     };
     let progress = progress::Progress::new(prepared.task_s, prepared.period_s);
     let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress);
@@ -94,6 +110,12 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     reserve.release();
     supervision.sup.write_summary();
     supervision.stop_all();
+    if let Some(v) = viewer.as_mut() {
+        if let Ok(Some(status)) = v.try_wait() {
+            warn!("the viewer ended during the run ({status}): see viewer.log");
+        }
+        children::stop_child(v, "viewer");
+    }
     report(&prepared.run_dir, outcome, supervision.faults)
 }
 

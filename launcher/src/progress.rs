@@ -170,3 +170,84 @@ mod tests {
         assert_eq!(p.bar.as_ref().unwrap().position(), 10_000);
     }
 }
+
+/// Progress over a list of steps (the fault campaign's scenarios, the benchmark's cases,
+/// the sweep's arms and tasks): at a terminal a bar with the step's name, how many are
+/// done and an ETA from the mean step so far; anywhere else one plain line as each step
+/// begins, with the same figures.
+pub struct Steps {
+    what: &'static str,
+    total: u64,
+    done: u64,
+    started: Instant,
+    bar: Option<ProgressBar>,
+}
+
+impl Steps {
+    pub fn new(what: &'static str, total: usize) -> Self {
+        let total = total as u64;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr_with_hz(4));
+            let style = ProgressStyle::with_template("{bar:30.cyan/blue} {pos}/{len} {prefix}: {msg}, ETA {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar());
+            bar.set_style(style);
+            bar.set_prefix(what);
+            bar
+        });
+        Self { what, total, done: 0, started: Instant::now(), bar }
+    }
+
+    /// Step `name` begins.
+    pub fn begin(&mut self, name: &str) {
+        match &self.bar {
+            Some(bar) => bar.set_message(name.to_string()),
+            None => eprintln!("{}", self.line(name)),
+        }
+    }
+
+    /// The plain line of step `name`: its number, the share done, the ETA.
+    fn line(&self, name: &str) -> String {
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let eta = match self.done {
+            0 => "ETA unknown".to_string(),
+            d => format!("ETA {:.0} s", elapsed / d as f64 * (self.total - d) as f64),
+        };
+        let share = (100 * self.done).checked_div(self.total).unwrap_or(0);
+        format!("{} {}/{} ({share} % done, {eta}): {name}", self.what, self.done + 1, self.total)
+    }
+
+    /// The step begun last is over; `result` is said with it (kept above the bar).
+    pub fn end(&mut self, result: &str) {
+        self.done += 1;
+        match &self.bar {
+            Some(bar) => {
+                if !result.is_empty() {
+                    bar.println(result);
+                }
+                bar.inc(1);
+            }
+            None if !result.is_empty() => eprintln!("  {result}"),
+            None => {}
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+#[cfg(test)]
+mod steps_tests {
+    use super::*;
+
+    #[test]
+    fn a_plain_line_counts_the_steps_and_estimates_from_those_done() {
+        let mut steps = Steps { what: "scenario", total: 4, done: 0, started: Instant::now(), bar: None };
+        assert_eq!(steps.line("kill servo"), "scenario 1/4 (0 % done, ETA unknown): kill servo");
+        steps.started = Instant::now() - Duration::from_secs(10);
+        steps.done = 2;
+        assert_eq!(steps.line("cut"), "scenario 3/4 (50 % done, ETA 10 s): cut");
+    }
+}

@@ -49,6 +49,18 @@ impl EventKind {
     }
 }
 
+impl EventKind {
+    /// Its level in the run's record (`SupervisionNote::level`): 1 information,
+    /// 2 warning, 3 error.
+    pub const fn level(self) -> u8 {
+        match self {
+            EventKind::Injected | EventKind::Restarted | EventKind::Held => 1,
+            EventKind::Died | EventKind::Stopped | EventKind::LogRestored => 2,
+            EventKind::SafeStop | EventKind::LogLost => 3,
+        }
+    }
+}
+
 impl std::fmt::Display for EventKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

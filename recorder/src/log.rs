@@ -145,6 +145,13 @@ pub enum Record {
         fault_cable: u32,
         published_ns: u64,
     },
+    /// A supervision event of the launcher (`SupervisionNote`).
+    Supervision {
+        tick: u64,
+        published_ns: u64,
+        level: u8,
+        text: String,
+    },
 }
 
 impl Record {
@@ -159,7 +166,18 @@ impl Record {
             | Record::Task { tick, .. }
             | Record::Cable { tick, .. }
             | Record::Pose { tick, .. } => Some(*tick),
-            Record::Health { .. } => None,
+            Record::Health { .. } | Record::Supervision { .. } => None,
+        }
+    }
+}
+
+impl From<&cdhrm_shared::SupervisionNote> for Record {
+    fn from(n: &cdhrm_shared::SupervisionNote) -> Self {
+        Record::Supervision {
+            tick: n.tick,
+            published_ns: n.published_ns,
+            level: n.level,
+            text: n.text().map_or_else(|| format!("(a malformed note of {} bytes)", n.text_len), str::to_string),
         }
     }
 }

@@ -67,8 +67,68 @@ pub const TOPICS: [(&str, &str); 8] = [
 
 type McapError = mcap::McapError;
 
-pub struct McapLog<W: Write + Seek> {
+/// Why the view could not write a message.
+#[derive(Debug, thiserror::Error)]
+pub enum ViewError {
+    #[error("MCAP: {0}")]
+    Mcap(#[from] McapError),
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("live view: {0}")]
+    Live(String),
+}
+
+/// Where the view's messages go: an MCAP file ([`McapSink`]) or a live server
+/// (`cdhrm-view`'s Foxglove WebSocket). The messages and their decimation are the view's,
+/// the same for both.
+pub trait Sink {
+    /// Open a channel of JSON messages on `topic` with the JSON schema `schema`, named
+    /// `schema_name`; its id (0, 1, ... in the order opened).
+    fn channel(&mut self, topic: &str, schema_name: &str, schema: &Value) -> Result<u16, ViewError>;
+    /// Whether anybody takes `channel`'s messages now (a live view: a client subscribed);
+    /// nothing is built for a channel nobody takes.
+    fn wanted(&self, _channel: u16) -> bool {
+        true
+    }
+    /// Whether the static scene should go out again (a live client subscribed to it after
+    /// it was sent).
+    fn scene_wanted_again(&self) -> bool {
+        false
+    }
+    fn write(&mut self, channel: u16, time_ns: u64, data: &[u8]) -> Result<(), ViewError>;
+}
+
+/// The view into an MCAP file.
+pub struct McapSink<W: Write + Seek> {
     writer: mcap::Writer<W>,
+    sequence: u32,
+}
+
+impl<W: Write + Seek> Sink for McapSink<W> {
+    fn channel(&mut self, topic: &str, schema_name: &str, schema: &Value) -> Result<u16, ViewError> {
+        let id = self.writer.add_schema(schema_name, "jsonschema", schema.to_string().as_bytes())?;
+        Ok(self.writer.add_channel(id, topic, "json", &BTreeMap::new())?)
+    }
+
+    fn write(&mut self, channel: u16, time_ns: u64, data: &[u8]) -> Result<(), ViewError> {
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        Ok(self.writer.write_to_known_channel(&header, data)?)
+    }
+}
+
+/// The run as MCAP: the view into a file.
+pub type McapLog<W> = View<McapSink<W>>;
+
+/// The run as the tools show it: per-topic channels, frames, scene and log, built from
+/// run-log records and written to a [`Sink`].
+pub struct View<S: Sink> {
+    sink: S,
     chain: Chain,
     config: Config,
     period_ns: u64,
@@ -78,41 +138,27 @@ pub struct McapLog<W: Write + Seek> {
     scene: u16,
     log: u16,
     scene_sent: bool,
+    /// A sample's angles did not fit the config's arm.
+    arm_mismatch: bool,
+    /// The tick of the last frames sent, per prefix ("true", "desired").
     last_tf: BTreeMap<&'static str, u64>,
-    /// Each process's last (state, fault), so that only changes are logged.
+    /// Each process's last state and fault, to log only their changes.
     states: BTreeMap<u8, (u8, u32)>,
-    sequence: u32,
     /// Reused: a sample as serialised, and the message made of it.
     buffer: Vec<u8>,
     message: Vec<u8>,
     pub messages: u64,
 }
 
-impl<W: Write + Seek> McapLog<W> {
+impl<W: Write + Seek> View<McapSink<W>> {
     /// Start the file with its channels, the config as metadata and as an attachment.
-    pub fn new(out: W, header: &Header, config: &Config) -> Result<Self, McapError> {
+    pub fn new(out: W, header: &Header, config: &Config) -> Result<Self, ViewError> {
         let mut writer = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
             .library(format!("cdhrm-record {}", header.software_version))
             .use_chunks(false)
             .create(out)?;
-        let mut topics = [0; TOPICS.len()];
-        for (id, (kind, topic)) in topics.iter_mut().zip(TOPICS) {
-            let schema = writer.add_schema(
-                &format!("cdhrm.{kind}"),
-                "jsonschema",
-                json!({"type": "object", "title": format!("cdhrm {kind} sample")}).to_string().as_bytes(),
-            )?;
-            *id = writer.add_channel(schema, topic, "json", &BTreeMap::new())?;
-        }
-        let mut well_known = |name: &str, topic: &str, schema: Value| -> Result<u16, McapError> {
-            let id = writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?;
-            writer.add_channel(id, topic, "json", &BTreeMap::new())
-        };
-        let tf = well_known(FRAME_TRANSFORMS, "/tf", frame_transforms_schema())?;
-        let scene = well_known(SCENE_UPDATE, "/scene", scene_update_schema())?;
-        let log = well_known(LOG, "/log", log_schema())?;
         let fields = BTreeMap::from([
             ("config_toml".to_string(), header.config_toml.clone()),
             ("software_version".to_string(), header.software_version.clone()),
@@ -127,8 +173,39 @@ impl<W: Write + Seek> McapLog<W> {
             media_type: "application/toml".into(),
             data: std::borrow::Cow::Borrowed(header.config_toml.as_bytes()),
         })?;
+        View::with_sink(McapSink { writer, sequence: 0 }, config)
+    }
+
+    /// Flush: readable to here whatever comes next.
+    pub fn flush(&mut self) -> Result<(), ViewError> {
+        Ok(self.sink.writer.flush()?)
+    }
+
+    /// The summary and footer: a complete file.
+    pub fn finish(&mut self) -> Result<(), ViewError> {
+        self.sink.writer.finish()?;
+        Ok(())
+    }
+
+    /// The file's writer (after [`View::finish`]).
+    pub fn into_inner(self) -> W {
+        self.sink.writer.into_inner()
+    }
+}
+
+impl<S: Sink> View<S> {
+    /// The view's channels opened on `sink`.
+    pub fn with_sink(mut sink: S, config: &Config) -> Result<Self, ViewError> {
+        let mut topics = [0; TOPICS.len()];
+        for (id, (kind, topic)) in topics.iter_mut().zip(TOPICS) {
+            let schema = json!({"type": "object", "title": format!("cdhrm {kind} sample")});
+            *id = sink.channel(topic, &format!("cdhrm.{kind}"), &schema)?;
+        }
+        let tf = sink.channel("/tf", FRAME_TRANSFORMS, &frame_transforms_schema())?;
+        let scene = sink.channel("/scene", SCENE_UPDATE, &scene_update_schema())?;
+        let log = sink.channel("/log", LOG, &log_schema())?;
         Ok(Self {
-            writer,
+            sink,
             chain: Chain::new(&config.arm),
             config: config.clone(),
             period_ns: (config.clock.period_s() * 1e9).round() as u64,
@@ -137,24 +214,48 @@ impl<W: Write + Seek> McapLog<W> {
             scene,
             log,
             scene_sent: false,
+            arm_mismatch: false,
             last_tf: BTreeMap::new(),
             states: BTreeMap::new(),
-            sequence: 0,
             buffer: Vec::with_capacity(8192),
             message: Vec::with_capacity(8192),
             messages: 0,
         })
     }
 
+    /// Whether a record of `kind` would make a message now (a live view: a client wants a
+    /// channel it feeds).
+    pub fn needs(&self, kind: &str) -> bool {
+        if kind == "Supervision" {
+            return self.sink.wanted(self.log);
+        }
+        let Some(index) = TOPICS.iter().position(|(k, _)| *k == kind) else { return false };
+        self.sink.wanted(self.topics[index])
+            || match kind {
+                "Truth" => self.sink.wanted(self.tf) || self.sink.wanted(self.scene),
+                "Cable" => self.sink.wanted(self.tf),
+                "Health" => self.sink.wanted(self.log),
+                _ => false,
+            }
+    }
+
+    /// Whether the run's angles did not fit the config's arm (no frames drawn then).
+    pub fn arm_mismatch(&self) -> bool {
+        self.arm_mismatch
+    }
+
     /// Write `record` to its topic's channel, and what it shows to `/tf`, `/scene` and
     /// `/log`.
-    pub fn record(&mut self, record: &Record) -> Result<(), McapError> {
+    pub fn record(&mut self, record: &Record) -> Result<(), ViewError> {
+        if let Record::Supervision { tick, level, text, .. } = record {
+            return self.supervision_log(*tick, *level, text);
+        }
         let (kind, tick) = kind_and_tick(record);
         let Some(index) = TOPICS.iter().position(|(k, _)| *k == kind) else { return Ok(()) };
         let time = tick.saturating_mul(self.period_ns);
         match record {
             Record::Truth { angles, object, .. } => {
-                if !self.scene_sent {
+                if !self.scene_sent || self.sink.scene_wanted_again() {
                     self.scene_sent = true;
                     let scene = self.scene_update(time);
                     self.send(self.scene, time, &scene)?;
@@ -176,19 +277,19 @@ impl<W: Write + Seek> McapLog<W> {
             }
             _ => {}
         }
-        if !shown(record) {
+        if !shown(record) || !self.sink.wanted(self.topics[index]) {
             return Ok(());
         }
         // Serialised straight into a reused buffer (a JSON value tree per sample cost
         // the lockstep pipeline a fifth of its speed): `{"Kind":{fields}}`, unwrapped.
         self.buffer.clear();
-        serde_json::to_writer(&mut self.buffer, record).map_err(|e| McapError::Io(std::io::Error::other(e)))?;
+        serde_json::to_writer(&mut self.buffer, record)?;
         let fields = kind.len() + 4..self.buffer.len() - 1;
         self.message.clear();
         if let Record::Status { desired, measured, .. } = record {
             let error: Vec<f64> = desired.iter().zip(measured).map(|(d, m)| d - m).collect();
             self.message.extend_from_slice(b"{\"error\":");
-            serde_json::to_writer(&mut self.message, &error).map_err(|e| McapError::Io(std::io::Error::other(e)))?;
+            serde_json::to_writer(&mut self.message, &error)?;
             self.message.push(b',');
             self.message.extend_from_slice(&self.buffer[fields.start + 1..fields.end]);
         } else {
@@ -200,43 +301,33 @@ impl<W: Write + Seek> McapLog<W> {
         sent
     }
 
-    /// Flush: readable to here whatever comes next.
-    pub fn flush(&mut self) -> Result<(), McapError> {
-        self.writer.flush()
-    }
-
-    /// The summary and footer: a complete, indexed file.
-    pub fn finish(&mut self) -> Result<(), McapError> {
-        self.writer.finish().map(|_| ())
-    }
-
-    /// `message` as JSON, serialised into the reused buffer.
-    fn send(&mut self, channel: u16, time: u64, message: &impl serde::Serialize) -> Result<(), McapError> {
+    /// `message` as JSON, serialised into the reused buffer (unless nobody takes it).
+    fn send(&mut self, channel: u16, time: u64, message: &impl serde::Serialize) -> Result<(), ViewError> {
+        if !self.sink.wanted(channel) {
+            return Ok(());
+        }
         let mut data = std::mem::take(&mut self.message);
         data.clear();
         let sent = serde_json::to_writer(&mut data, message)
-            .map_err(|e| McapError::Io(std::io::Error::other(e)))
+            .map_err(ViewError::from)
             .and_then(|()| self.send_bytes(channel, time, &data));
         self.message = data;
         sent
     }
 
-    fn send_bytes(&mut self, channel: u16, time: u64, data: &[u8]) -> Result<(), McapError> {
-        let header = mcap::records::MessageHeader {
-            channel_id: channel,
-            sequence: self.sequence,
-            log_time: time,
-            publish_time: time,
-        };
-        self.sequence = self.sequence.wrapping_add(1);
+    fn send_bytes(&mut self, channel: u16, time: u64, data: &[u8]) -> Result<(), ViewError> {
         self.messages += 1;
-        self.writer.write_to_known_channel(&header, data)
+        self.sink.write(channel, time, data)
     }
 
     /// Every tube's frame and the end-effector of the arm at `angles`, under `prefix`.
     /// True when they were sent (at most every TF_EVERY_TICKS).
-    fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<bool, McapError> {
-        if angles.len() != self.chain.angle_count() || angles.iter().any(|a| !a.is_finite()) {
+    fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<bool, ViewError> {
+        if angles.len() != self.chain.angle_count() {
+            self.arm_mismatch |= !angles.is_empty();
+            return Ok(false);
+        }
+        if !self.sink.wanted(self.tf) || angles.iter().any(|a| !a.is_finite()) {
             return Ok(false);
         }
         if self.last_tf.get(prefix).is_some_and(|last| tick < last.saturating_add(TF_EVERY_TICKS)) {
@@ -322,7 +413,7 @@ impl<W: Write + Seek> McapLog<W> {
     }
 
     /// Every cable of the true arm, hole to hole, as a line strip in the base frame.
-    fn cables(&mut self, time: u64, angles: &[f64]) -> Result<(), McapError> {
+    fn cables(&mut self, time: u64, angles: &[f64]) -> Result<(), ViewError> {
         let frames = self.chain.frames(angles);
         let point = |p: Vector3<f64>| json!({ "x": p.x, "y": p.y, "z": p.z });
         let identity = json!({
@@ -346,7 +437,7 @@ impl<W: Write + Seek> McapLog<W> {
 
     /// The scene's object (SET3) where the truth has it: a sphere of its volume, sent
     /// with the true frames (it moves with the gripper once held).
-    fn object(&mut self, time: u64, position: &[f64; 3], held: bool) -> Result<(), McapError> {
+    fn object(&mut self, time: u64, position: &[f64; 3], held: bool) -> Result<(), ViewError> {
         let diameter = 2.0 * (3.0 * self.config.gripper.object_volume_m3 / (4.0 * std::f64::consts::PI)).cbrt();
         let rgba = if held { [0.2, 0.75, 0.3, 1.0] } else { [0.9, 0.5, 0.1, 1.0] };
         let update = json!({ "deletions": [], "entities": [{
@@ -365,7 +456,7 @@ impl<W: Write + Seek> McapLog<W> {
     }
 
     /// A process's state change or new fault as a `foxglove.Log` line.
-    fn health_log(&mut self, time: u64, kind: u8, state: u8, fault: u32, cable: u32) -> Result<(), McapError> {
+    fn health_log(&mut self, time: u64, kind: u8, state: u8, fault: u32, cable: u32) -> Result<(), ViewError> {
         if self.states.insert(kind, (state, fault)) == Some((state, fault)) {
             return Ok(());
         }
@@ -381,12 +472,27 @@ impl<W: Write + Seek> McapLog<W> {
     }
 }
 
+impl<S: Sink> View<S> {
+    /// A supervision event of the launcher as a `foxglove.Log` line (foxglove's levels:
+    /// the note's plus one, 2 info, 3 warning, 4 error).
+    fn supervision_log(&mut self, tick: u64, level: u8, text: &str) -> Result<(), ViewError> {
+        let time = tick.saturating_mul(self.period_ns);
+        let line = json!({
+            "timestamp": stamp(time), "level": level.saturating_add(1), "message": text, "name": "launcher",
+            "file": "", "line": 0,
+        });
+        self.send(self.log, time, &line)
+    }
+}
+
 /// Whether `record` goes to its topic's channel: the per-tick topics every
 /// TOPIC_EVERY_TICKS (their full rate is in the run log), the sparse ones (pose
 /// estimates, Health) always.
 pub fn shown(record: &Record) -> bool {
     match record {
         Record::Pose { .. } | Record::Health { .. } => true,
+        // No topic channel of its own: the launcher's lines on `/log`.
+        Record::Supervision { .. } => false,
         _ => kind_and_tick(record).1.is_multiple_of(TOPIC_EVERY_TICKS),
     }
 }
@@ -402,6 +508,7 @@ fn kind_and_tick(record: &Record) -> (&'static str, u64) {
         Record::Cable { tick, .. } => ("Cable", *tick),
         Record::Pose { tick, .. } => ("Pose", *tick),
         Record::Health { tick, .. } => ("Health", *tick),
+        Record::Supervision { tick, .. } => ("Supervision", *tick),
     }
 }
 
@@ -666,6 +773,49 @@ pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
     result
 }
 
+/// Every message of the MCAP at `path`, in file order, streamed (a file of any length
+/// in bounded memory): `f(topic, log time ns, data)`. A file that ends early is read to
+/// its last complete record; how many messages were read.
+pub fn for_each_message(path: &std::path::Path, mut f: impl FnMut(&str, u64, &[u8])) -> Result<u64, McapError> {
+    use mcap::records::Record as R;
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::io::Read;
+    let mut input = std::fs::File::open(path)?;
+    let mut topics = std::collections::HashMap::new();
+    let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_skip_end_magic(true));
+    let mut messages = 0;
+    while let Some(event) = reader.next_event() {
+        let record = match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let read = input.read(reader.insert(need))?;
+                reader.notify_read(read);
+                continue;
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
+                Ok(r) => r,
+                Err(_) => break,
+            },
+            // Torn after its start: what was read stands.
+            Err(_) if !topics.is_empty() => break,
+            Err(e) => return Err(e),
+        };
+        match record {
+            R::Channel(c) => {
+                topics.insert(c.id, c.topic);
+            }
+            R::Message { header, data } => {
+                if let Some(topic) = topics.get(&header.channel_id) {
+                    f(topic, header.log_time, &data);
+                    messages += 1;
+                }
+            }
+            R::DataEnd(_) => break,
+            _ => {}
+        }
+    }
+    Ok(messages)
+}
+
 /// A run's MCAP read back as a run log: the header from the `config` metadata, the
 /// records from the per-topic channels, in the order written (the ones [`shown`]). A file that ends early
 /// (a SIGKILLed recorder's, a truncated copy) is read to its last complete chunk, and
@@ -801,7 +951,7 @@ mod tests {
             log.record(&Record::from(&truth)).unwrap();
         }
         log.finish().unwrap();
-        let bytes = log.writer.into_inner().into_inner();
+        let bytes = log.into_inner().into_inner();
         let scenes: Vec<Value> = mcap::MessageStream::new(&bytes)
             .unwrap()
             .map(|m| m.unwrap())

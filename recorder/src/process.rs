@@ -14,13 +14,13 @@
 //! recorder writes it back at its path and goes on.
 
 use crate::log::{Header, Record, Writer};
-use crate::mcap::McapLog;
+use crate::mcap::{McapLog, ViewError};
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{self, Error, Inbox};
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Exit, Fault, Health, PoseEstimate, ProcessKind, ProcessState, SensorFeedback,
-    ServoStatus, SimTruth, TaskSetpoint,
+    ServoStatus, SimTruth, SupervisionNote, TaskSetpoint,
 };
 use std::fs::File;
 use std::io::BufWriter;
@@ -63,6 +63,7 @@ struct Inboxes {
     cable: Inbox<CableSetpoint>,
     pose: Inbox<PoseEstimate>,
     health: Inbox<Health>,
+    supervision: Inbox<SupervisionNote>,
 }
 
 pub struct RecorderProcess {
@@ -96,6 +97,7 @@ impl RecorderProcess {
             cable: Inbox::polled(node, domain, Topic::CableSetpoint)?,
             pose: Inbox::polled(node, domain, Topic::PoseEstimate)?,
             health: Inbox::polled(node, domain, Topic::Health)?,
+            supervision: Inbox::polled(node, domain, Topic::Supervision)?,
         };
         let file = File::create(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
         let inode = file.metadata().map_err(|e| format!("{}: {e}", out.display()))?.ino();
@@ -113,7 +115,7 @@ impl RecorderProcess {
             .map_err(|e| format!("cannot write {}: {e}", out.display()))?;
         let view_path = mcap_path(out);
         let view = File::create(&view_path)
-            .map_err(mcap::McapError::Io)
+            .map_err(|e| ViewError::Mcap(::mcap::McapError::Io(e)))
             .and_then(|f| McapLog::new(BufWriter::with_capacity(1 << 20, f), &header, &rt.config))
             .map_err(|e| warn!("cannot write {}: {e}; recording without it", view_path.display()))
             .ok();
@@ -132,7 +134,7 @@ impl RecorderProcess {
 
     /// Write every queued sample of every topic; how many.
     fn drain(&mut self) -> Result<u64, DrainError> {
-        let Inboxes { feedback, truth, command, status, task, cable, pose, health } = &self.inboxes;
+        let Inboxes { feedback, truth, command, status, task, cable, pose, health, supervision } = &self.inboxes;
         let w = &mut Sinks { log: &mut self.writer, view: &mut self.view };
         Ok(drain_into(feedback, w)?
             + drain_into(truth, w)?
@@ -141,7 +143,8 @@ impl RecorderProcess {
             + drain_into(task, w)?
             + drain_into(cable, w)?
             + drain_into(pose, w)?
-            + drain_into(health, w)?)
+            + drain_into(health, w)?
+            + drain_into(supervision, w)?)
     }
 
     /// Flush the log and the MCAP (both readable to here after a SIGKILL).
@@ -242,7 +245,7 @@ struct Sinks<'a> {
 /// `op` on the MCAP view; its first error drops it, with a warning.
 fn view_result(
     view: &mut Option<McapLog<BufWriter<File>>>,
-    op: impl FnOnce(&mut McapLog<BufWriter<File>>) -> Result<(), mcap::McapError>,
+    op: impl FnOnce(&mut McapLog<BufWriter<File>>) -> Result<(), ViewError>,
 ) {
     if let Some(e) = view.as_mut().and_then(|v| op(v).err()) {
         warn!("cannot write the run's MCAP: {e}; recording the log without it");

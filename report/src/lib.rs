@@ -4,6 +4,7 @@
 //! Figures 7-9, a CSV of every channel, and `summary.json`.
 
 pub mod files;
+pub mod scene3d;
 
 use cdhrm_recorder::log::{self, Record};
 use plotters::prelude::*;
@@ -127,7 +128,7 @@ fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
             displacement.len() == cables && a.len() == angles && sane(displacement) && sane(a)
         }
         Record::Pose { position, .. } => sane(position),
-        Record::Health { .. } => true,
+        Record::Health { .. } | Record::Supervision { .. } => true,
     }
 }
 
@@ -201,6 +202,16 @@ pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
         .map_err(|e| ReportError::file(run_dir, e))
         .and_then(|()| {
             write_csv(run_dir, &analysis.ticks, config.arm.cables()).map_err(|e| ReportError::file(&csv, e.to_string()))
+        })
+        .and_then(|()| {
+            // The arm in 3D as a viewer of the run's MCAP sees it (a run kept as its log
+            // alone has none).
+            let mcap = run_dir.join("run.mcap");
+            let svg = run_dir.join("arm_3d.svg");
+            match mcap.exists() {
+                true => scene3d::render(&mcap, &svg, 2.0 / 3.0).map_err(|e| ReportError::file(&svg, e)),
+                false => Ok(()),
+            }
         });
     match rest {
         Ok(()) => Ok(analysis.summary),
@@ -316,7 +327,7 @@ impl Samples {
             Record::Task { position, velocity, tool_down, .. } => e.task = Some((*position, *velocity, *tool_down)),
             Record::Cable { angles, .. } => e.angles = Some(angles.clone()),
             Record::Pose { position, .. } => e.estimate = Some(*position),
-            Record::Health { .. } => {}
+            Record::Health { .. } | Record::Supervision { .. } => {}
         }
     }
 }

@@ -476,6 +476,47 @@ fn prefix<T: Copy + Default, const CAP: usize>(src: &[T; CAP], n: usize) -> [T; 
 
 impl Payload for TaskSetpoint {}
 impl Payload for Health {}
+impl Payload for SupervisionNote {}
+
+/// Longest text of a [`SupervisionNote`], bytes of UTF-8.
+pub const NOTE_TEXT_BYTES: usize = 240;
+
+/// One event of the launcher's supervision (a process died, was restarted, a safe stop,
+/// a lost log...), published for the run's record: the recorder logs it, and the MCAP
+/// carries it on `/log` beside the processes' own state changes.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SupervisionNote {
+    /// The newest DAQ tick the launcher had seen.
+    pub tick: u64,
+    pub published_ns: u64,
+    /// Bytes of `text` in use.
+    pub text_len: u32,
+    /// 1 information, 2 warning, 3 error (foxglove.Log's levels less one).
+    pub level: u8,
+    pub _pad: [u8; 3],
+    /// "process event: detail", UTF-8, cut at a character boundary to fit.
+    pub text: [u8; NOTE_TEXT_BYTES],
+}
+
+impl SupervisionNote {
+    pub fn new(tick: u64, published_ns: u64, level: u8, text: &str) -> Self {
+        let mut end = text.len().min(NOTE_TEXT_BYTES);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut bytes = [0; NOTE_TEXT_BYTES];
+        bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
+        Self { tick, published_ns, text_len: end as u32, level, _pad: [0; 3], text: bytes }
+    }
+
+    /// The text; None when it is not what [`SupervisionNote::new`] writes (a length beyond
+    /// the capacity, bytes that are not UTF-8).
+    pub fn text(&self) -> Option<&str> {
+        let bytes = self.text.get(..self.text_len as usize)?;
+        std::str::from_utf8(bytes).ok()
+    }
+}
 
 impl Payload for CableSetpoint {
     fn active_copy(&self) -> Self {
@@ -765,12 +806,27 @@ const _: () = {
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
+    payload::<SupervisionNote>(24 + NOTE_TEXT_BYTES);
     payload::<SimTruth>(24 + 40 * MAX_CABLES + 8 * MAX_ANGLES + 56 + 32);
 };
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_note_keeps_its_text_cut_at_a_character_boundary() {
+        let n = SupervisionNote::new(5, 6, 2, "servo died: SIGKILL");
+        assert_eq!((n.tick, n.level, n.text()), (5, 2, Some("servo died: SIGKILL")));
+        let long = "é".repeat(NOTE_TEXT_BYTES);
+        let cut = SupervisionNote::new(0, 0, 1, &long);
+        assert_eq!(cut.text().map(|t| t.chars().count()), Some(NOTE_TEXT_BYTES / 2));
+        let mut bad = cut;
+        bad.text_len = NOTE_TEXT_BYTES as u32 + 1;
+        assert_eq!(bad.text(), None);
+        bad.text_len = 1;
+        assert_eq!(bad.text(), None, "half a character is not text");
+    }
 
     #[test]
     fn an_active_copy_keeps_the_header_and_the_active_entries_and_zeroes_the_rest() {

@@ -12,10 +12,12 @@ pub enum Topic {
     PoseEstimate,
     SimTruth,
     Health,
+    /// The launcher's supervision events (`SupervisionNote`), for the run's record.
+    Supervision,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 8] = [
+    pub const ALL: [Topic; 9] = [
         Topic::TaskSetpoint,
         Topic::CableSetpoint,
         Topic::ActuatorCommand,
@@ -24,6 +26,7 @@ impl Topic {
         Topic::PoseEstimate,
         Topic::SimTruth,
         Topic::Health,
+        Topic::Supervision,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -36,6 +39,7 @@ impl Topic {
             Topic::PoseEstimate => "pose_estimate",
             Topic::SimTruth => "sim_truth",
             Topic::Health => "health",
+            Topic::Supervision => "supervision",
         }
     }
 }

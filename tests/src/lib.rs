@@ -8,7 +8,15 @@ use std::process::{Command, Output};
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>").to_path_buf();
-    for name in ["cdhrm-launch", "cdhrm-hal-sim", "cdhrm-servo", "cdhrm-kinematics", "cdhrm-planner", "cdhrm-record"] {
+    for name in [
+        "cdhrm-launch",
+        "cdhrm-hal-sim",
+        "cdhrm-servo",
+        "cdhrm-kinematics",
+        "cdhrm-planner",
+        "cdhrm-record",
+        "cdhrm-view",
+    ] {
         assert!(
             dir.join(name).exists(),
             "{} missing: build the workspace (`cargo test --workspace` does)",

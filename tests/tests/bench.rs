@@ -25,6 +25,7 @@ fn latency_benchmark_writes_a_complete_report() {
         "baseline_ipc_ns",
         "baseline_timer_jitter_ns",
         "loaded_control_latency_ns",
+        "viewed_control_latency_ns",
     ] {
         for field in ["p50", "p90", "p99", "p999", "max", "count"] {
             assert!(c[figure][field].is_u64(), "{figure}.{field} missing: {c}");
@@ -43,9 +44,14 @@ fn latency_benchmark_writes_a_complete_report() {
         assert!(c["compute_in_process_ns"][part]["count"].as_u64().unwrap_or(0) > 0, "in-process {part}");
         assert!(c["compute_pipeline_ns"][part]["count"].as_u64().unwrap_or(0) > 0, "pipeline {part}");
     }
-    for ratio in ["control_vs_ipc_p99", "jitter_vs_timer_p99", "loaded_vs_quiet_control_p99"] {
+    for ratio in
+        ["control_vs_ipc_p99", "jitter_vs_timer_p99", "loaded_vs_quiet_control_p99", "viewed_vs_quiet_control_p99"]
+    {
         assert!(c["ratios"][ratio].as_f64().is_some_and(|r| r.is_finite() && r > 0.0), "ratio {ratio}: {c}");
     }
+    // The viewed run had a client that got messages (a ratio over a view nobody watched
+    // would measure nothing).
+    assert!(c["viewer_messages"].as_u64().unwrap_or(0) > 0, "the viewer client got nothing: {c}");
     assert!(dir.join("latency.md").exists(), "markdown table");
     assert!(dir.join("latency-1000hz-n5-event.svg").exists(), "latency plot");
 }

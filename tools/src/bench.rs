@@ -10,7 +10,9 @@
 //! 3. the same computations in-process, no IPC (PID + fault monitor, plant + statics,
 //!    warm IK);
 //! 4. the real pipeline through the launcher in real time, then again with a heavy
-//!    planning load (extra cold IK solves per task point in the kinematics process).
+//!    planning load (extra cold IK solves per task point in the kinematics process), and
+//!    again with the live view (`--view`) serving a Foxglove client subscribed to every
+//!    channel (`cdhrm_viewer::client`).
 //!
 //! Every figure is an HdrHistogram summarised as p50/p90/p99/p99.9/max. Stage stamps
 //! come from the samples themselves (CLOCK_MONOTONIC, one clock for all processes), read
@@ -25,7 +27,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 /// Percentiles of one histogram, ns.
@@ -302,9 +304,41 @@ fn waypoints(config: &Config, seconds: f64) -> String {
 
 /// Run the pipeline in real time through the launcher and read its stamps back.
 pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32) -> Result<PipelineRun, String> {
-    let (mut launch, run_dir) = pipeline_command(bin_dir, work, case, planning_load)?;
+    let (mut launch, run_dir) = pipeline_command(bin_dir, work, case, planning_load, None)?;
     let out = launch.output().map_err(|e| format!("cdhrm-launch: {e}"))?;
     finish_pipeline(out.status, &String::from_utf8_lossy(&out.stderr), &run_dir, case)
+}
+
+/// [`run_pipeline`] with the live view (`--view`) serving a client that subscribes to
+/// every channel, as a Foxglove app showing the whole layout would; also how many
+/// messages the client received.
+pub fn run_pipeline_viewed(bin_dir: &Path, work: &Path, case: &Case) -> Result<(PipelineRun, u64), String> {
+    use cdhrm_viewer::client::{FoxgloveClient, Next};
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_err(|e| format!("no free port: {e}"))?
+        .port();
+    let (mut launch, run_dir) = pipeline_command(bin_dir, work, case, 0, Some(port))?;
+    let stderr_path = work.join(format!("{}-viewed-launch.log", case.id()));
+    let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
+    let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let watched =
+        FoxgloveClient::connect(&format!("ws://127.0.0.1:{port}"), Duration::from_secs(120)).and_then(|mut client| {
+            client.subscribe(|_| true)?;
+            let mut messages = 0;
+            loop {
+                match client.receive()? {
+                    Next::Message(_) => messages += 1,
+                    Next::Closed => return Ok(messages),
+                    Next::Idle if child.try_wait().map_err(|e| e.to_string())?.is_some() => return Ok(messages),
+                    Next::Idle => {}
+                }
+            }
+        });
+    let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let messages = watched.map_err(|e| format!("the benchmark's viewer: {e}"))?;
+    let stderr = std::fs::read_to_string(&stderr_path).unwrap_or_default();
+    Ok((finish_pipeline(status, &stderr, &run_dir, case)?, messages))
 }
 
 /// The launcher command of one case's run (config and waypoint file written into
@@ -314,9 +348,15 @@ pub fn pipeline_command(
     work: &Path,
     case: &Case,
     planning_load: u32,
+    view_port: Option<u16>,
 ) -> Result<(Command, PathBuf), String> {
     let config = case.config();
-    let id = format!("{}{}", case.id(), if planning_load > 0 { "-loaded" } else { "" });
+    let variant = match (planning_load > 0, view_port.is_some()) {
+        (true, _) => "-loaded",
+        (false, true) => "-viewed",
+        (false, false) => "",
+    };
+    let id = format!("{}{variant}", case.id());
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
     let config_file = work.join(format!("{id}.toml"));
     let waypoint_file = work.join(format!("{id}.csv"));
@@ -330,6 +370,9 @@ pub fn pipeline_command(
         .args(["--domain", &format!("bench-{id}-{}", std::process::id())])
         .args(["--config", &config_file.display().to_string(), "--waypoints", &waypoint_file.display().to_string()])
         .args(["--wakeup", case.wakeup, "--planning-load", &planning_load.to_string()]);
+    if let Some(port) = view_port {
+        launch.args(["--view", "--view-port", &port.to_string()]);
+    }
     Ok((launch, run_dir))
 }
 
@@ -468,6 +511,12 @@ pub struct CaseResult {
     pub watchdog_trips: u64,
     pub loaded_missed_ticks: u64,
     pub loaded_watchdog_trips: u64,
+    /// The same pipeline with the live view serving a client subscribed to everything.
+    pub viewed_control_latency_ns: Percentiles,
+    pub viewed_servo_period_jitter_ns: Percentiles,
+    pub viewed_missed_ticks: u64,
+    pub viewed_watchdog_trips: u64,
+    pub viewer_messages: u64,
     pub timer_missed_periods: u64,
     pub ratios: Ratios,
     #[serde(skip)]
@@ -483,6 +532,8 @@ pub struct Ratios {
     /// ≤ 1.1.
     pub loaded_vs_quiet_control_p99: f64,
     pub loaded_vs_quiet_jitter_p99: f64,
+    /// ≤ 1.1.
+    pub viewed_vs_quiet_control_p99: f64,
 }
 
 fn ratio(a: u64, b: u64) -> f64 {
@@ -568,6 +619,7 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     // The pipeline, quiet and loaded.
     let quiet = run_pipeline(&bin_dir, work, case, 0)?;
     let loaded = run_pipeline(&bin_dir, work, case, planning_load)?;
+    let (viewed, viewer_messages) = run_pipeline_viewed(&bin_dir, work, case)?;
 
     let h = |v: &[u64]| histogram_of(v.iter().copied());
     let p = |v: &[u64]| percentiles(&h(v));
@@ -577,6 +629,7 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     let timer_p = p(&timer);
     let loaded_control = p(&loaded.control);
     let loaded_jitter = p(&loaded.servo_period_jitter);
+    let viewed_control = p(&viewed.control);
     let stages_ns = BTreeMap::from([
         ("control_1_sample_to_servo", p(&quiet.sample_to_servo)),
         ("control_2_servo_compute", p(&quiet.servo_compute)),
@@ -595,6 +648,7 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
         ("servo period jitter (pipeline)", h(&quiet.servo_period_jitter)),
         ("timer period jitter (baseline)", h(&timer)),
         ("control latency, planning load", h(&loaded.control)),
+        ("control latency, live view", h(&viewed.control)),
     ]);
     Ok(CaseResult {
         case: *case,
@@ -614,12 +668,18 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
         watchdog_trips: quiet.watchdog_trips,
         loaded_missed_ticks: loaded.missed_ticks,
         loaded_watchdog_trips: loaded.watchdog_trips,
+        viewed_control_latency_ns: viewed_control,
+        viewed_servo_period_jitter_ns: p(&viewed.servo_period_jitter),
+        viewed_missed_ticks: viewed.missed_ticks,
+        viewed_watchdog_trips: viewed.watchdog_trips,
+        viewer_messages,
         timer_missed_periods: timer_missed,
         ratios: Ratios {
             control_vs_ipc_p99: ratio(control.p99, ipc_p.p99),
             jitter_vs_timer_p99: ratio(jitter.p99, timer_p.p99),
             loaded_vs_quiet_control_p99: ratio(loaded_control.p99, control.p99),
             loaded_vs_quiet_jitter_p99: ratio(loaded_jitter.p99, jitter.p99),
+            viewed_vs_quiet_control_p99: ratio(viewed_control.p99, control.p99),
         },
         histograms,
     })
@@ -632,12 +692,12 @@ fn us(ns: u64) -> String {
 /// The results as a markdown table (µm... µs), one row per case.
 pub fn markdown(results: &[CaseResult]) -> String {
     let mut md = String::from(
-        "| rate | N | wake-up | control p50 / p99 / max (µs) | ping-pong p99 | ratio (≤ 2) | servo jitter p99 | timer jitter p99 | ratio (≤ 1.2) | setpoint p99 | loaded / quiet control p99 (≤ 1.1) | missed / trips |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| rate | N | wake-up | control p50 / p99 / max (µs) | ping-pong p99 | ratio (≤ 2) | servo jitter p99 | timer jitter p99 | ratio (≤ 1.2) | setpoint p99 | loaded / quiet control p99 (≤ 1.1) | viewed / quiet control p99 (≤ 1.1) | missed / trips |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         md.push_str(&format!(
-            "| {} Hz | {} | {} | {} / {} / {} | {} | {:.2} | {} | {} | {:.2} | {} | {:.2} | {} / {} |\n",
+            "| {} Hz | {} | {} | {} / {} / {} | {} | {:.2} | {} | {} | {:.2} | {} | {:.2} | {:.2} ({} messages) | {} / {} |\n",
             r.case.rate_hz,
             r.case.joints,
             r.case.wakeup,
@@ -651,6 +711,8 @@ pub fn markdown(results: &[CaseResult]) -> String {
             r.ratios.jitter_vs_timer_p99,
             us(r.setpoint_latency_ns.p99),
             r.ratios.loaded_vs_quiet_control_p99,
+            r.ratios.viewed_vs_quiet_control_p99,
+            r.viewer_messages,
             r.missed_ticks,
             r.watchdog_trips,
         ));

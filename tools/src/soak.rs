@@ -71,7 +71,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let baseline = bare_timer(baseline_seconds, work)?;
 
     let bin_dir = bench::me().parent().expect("binary directory").to_path_buf();
-    let (mut launch, run_dir) = bench::pipeline_command(&bin_dir, &work.join("soak"), &case, 0)?;
+    let (mut launch, run_dir) = bench::pipeline_command(&bin_dir, &work.join("soak"), &case, 0, None)?;
     let stderr_path = work.join("soak-launch.log");
     let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
     let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;

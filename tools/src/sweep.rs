@@ -273,19 +273,26 @@ pub fn markdown(results: &[CaseResult]) -> String {
 /// markdown beside it.
 pub fn sweep(bin_dir: &Path, joints: &[usize], long: &[usize], json: &PathBuf) -> Result<Vec<CaseResult>, String> {
     let work = json.with_extension("runs");
+    let cases: Vec<_> = arms(joints)
+        .into_iter()
+        .chain(long_arms(long)?)
+        .flat_map(|arm| tasks(&arm).into_iter().map(move |task| (arm.clone(), task)))
+        .collect();
+    let mut steps = cdhrm_launcher::progress::Steps::new("sweep case", cases.len());
     let mut results = Vec::new();
-    for arm in arms(joints).into_iter().chain(long_arms(long)?) {
-        for task in tasks(&arm) {
-            eprintln!("sweep: {} {}", arm.name, task.name());
-            let r = run_case(bin_dir, &work, &arm, task)?;
-            eprintln!(
-                "  exit {:?}, worst cable RMSE {}",
-                r.exit_code,
-                r.worst_cable_rmse_m.map_or("—".into(), |v| format!("{:.2} µm", v * 1e6))
-            );
-            results.push(r);
-        }
+    for (arm, task) in cases {
+        steps.begin(&format!("{} {}", arm.name, task.name()));
+        let r = run_case(bin_dir, &work, &arm, task)?;
+        steps.end(&format!(
+            "{} {}: exit {:?}, worst cable RMSE {}",
+            arm.name,
+            task.name(),
+            r.exit_code,
+            r.worst_cable_rmse_m.map_or("—".into(), |v| format!("{:.2} µm", v * 1e6))
+        ));
+        results.push(r);
     }
+    steps.finish();
     let md = markdown(&results);
     std::fs::write(json, serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?)
         .map_err(|e| format!("{}: {e}", json.display()))?;

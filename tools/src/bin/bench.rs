@@ -150,13 +150,17 @@ fn run(command: Cmd) -> Result<(), String> {
             let wakeups: Vec<&'static str> = wakeup.iter().map(|w| w.as_str()).collect();
             let work = json.with_extension("runs");
             let mut results = Vec::new();
-            for case in bench::cases(&rate, &joints, &wakeups, seconds) {
-                eprintln!(
-                    "measuring {} Hz, N = {}, {} wake-up ({} s each part)",
+            let cases = bench::cases(&rate, &joints, &wakeups, seconds);
+            let mut steps = cdhrm_launcher::progress::Steps::new("latency case", cases.len());
+            for case in cases {
+                steps.begin(&format!(
+                    "{} Hz, N = {}, {} wake-up ({} s each of 5 parts)",
                     case.rate_hz, case.joints, case.wakeup, seconds
-                );
+                ));
                 results.push(bench::measure(&case, &work, planning_load)?);
+                steps.end("");
             }
+            steps.finish();
             let table = bench::markdown(&results);
             print!("{table}");
             let md = table.clone();

@@ -34,14 +34,17 @@ fn main() -> ExitCode {
         eprintln!("error: --only {only:?} matches no scenario (they are: {})", names.join(", "));
         return ExitCode::from(2);
     }
+    let chosen: Vec<_> =
+        faults::ALL.into_iter().filter(|k| args.only.as_ref().is_none_or(|o| k.name().contains(o.as_str()))).collect();
+    let mut steps = cdhrm_launcher::progress::Steps::new("scenario", chosen.len());
     let mut outcomes = Vec::new();
-    for kind in faults::ALL {
-        if args.only.as_ref().is_some_and(|o| !kind.name().contains(o.as_str())) {
-            continue;
-        }
-        eprintln!("running: {}", kind.name());
-        outcomes.push(faults::run_undisturbed(kind, &bin_dir, &args.runs_dir));
+    for kind in chosen {
+        steps.begin(kind.name());
+        let outcome = faults::run_undisturbed(kind, &bin_dir, &args.runs_dir);
+        steps.end(&format!("{}: {}", kind.name(), if outcome.pass { "pass" } else { "FAIL" }));
+        outcomes.push(outcome);
     }
+    steps.finish();
     println!("{}", faults::table(&outcomes));
     if let Some(path) = &args.json {
         if let Err(e) = std::fs::write(path, serde_json::to_string_pretty(&outcomes).unwrap()) {

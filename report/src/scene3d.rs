@@ -1,0 +1,190 @@
+//! The arm in 3D (`arm_3d.svg`), drawn from the run's MCAP: the scene it carries
+//! (`/scene`: the tubes and plates in their frames, the board, the cables) placed by its
+//! frames (`/tf`), as Foxglove's 3D panel shows them, at one instant of the task, with
+//! the true tip's whole path. What the picture shows is what a viewer of the file sees.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use plotters::prelude::*;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// What the file holds that the picture needs.
+#[derive(Default)]
+struct Scene {
+    /// The first scene update: tubes, plates, board (container, object).
+    statics: Vec<Value>,
+    /// Frame name → (position, rotation) in base_link, at the instant drawn.
+    frames: BTreeMap<String, (Vector3<f64>, UnitQuaternion<f64>)>,
+    /// The true cables at the instant drawn (line strips in base_link).
+    cables: Option<Value>,
+    /// The true tip over the run.
+    tip: Vec<Vector3<f64>>,
+}
+
+fn vector(v: &Value) -> Vector3<f64> {
+    Vector3::new(v["x"].as_f64().unwrap_or(0.0), v["y"].as_f64().unwrap_or(0.0), v["z"].as_f64().unwrap_or(0.0))
+}
+
+fn rotation(v: &Value) -> UnitQuaternion<f64> {
+    let q = nalgebra::Quaternion::new(
+        v["w"].as_f64().unwrap_or(1.0),
+        v["x"].as_f64().unwrap_or(0.0),
+        v["y"].as_f64().unwrap_or(0.0),
+        v["z"].as_f64().unwrap_or(0.0),
+    );
+    UnitQuaternion::from_quaternion(q)
+}
+
+/// Read the MCAP at `mcap`: the frames and cables at `fraction` (0..1) of its /tf time
+/// span, the statics and the tip's path.
+fn read(mcap: &Path, fraction: f64) -> Result<Scene, String> {
+    // First pass: the time span of the true frames.
+    let (mut first, mut last) = (u64::MAX, 0);
+    cdhrm_recorder::mcap::for_each_message(mcap, |topic, time, _| {
+        if topic == "/tf" {
+            (first, last) = (first.min(time), last.max(time));
+        }
+    })
+    .map_err(|e| format!("{}: {e}", mcap.display()))?;
+    if first > last {
+        return Err(format!("{}: no frames", mcap.display()));
+    }
+    let at = first + ((last - first) as f64 * fraction) as u64;
+    let mut scene = Scene::default();
+    cdhrm_recorder::mcap::for_each_message(mcap, |topic, time, data| {
+        if topic != "/tf" && topic != "/scene" {
+            return;
+        }
+        let Ok(v) = serde_json::from_slice::<Value>(data) else { return };
+        match topic {
+            "/tf" => {
+                for t in v["transforms"].as_array().into_iter().flatten() {
+                    let child = t["child_frame_id"].as_str().unwrap_or_default();
+                    let placed = (vector(&t["translation"]), rotation(&t["rotation"]));
+                    if child == "true/end_effector" {
+                        scene.tip.push(placed.0);
+                    }
+                    if time <= at {
+                        scene.frames.insert(child.to_string(), placed);
+                    }
+                }
+            }
+            "/scene" => {
+                for e in v["entities"].as_array().into_iter().flatten() {
+                    if e["id"] == "cables" {
+                        if time <= at {
+                            scene.cables = Some(e.clone());
+                        }
+                    } else if scene.statics.iter().all(|s| s["id"] != e["id"]) {
+                        scene.statics.push(e.clone());
+                    }
+                }
+            }
+            _ => {}
+        }
+    })
+    .map_err(|e| format!("{}: {e}", mcap.display()))?;
+    Ok(scene)
+}
+
+/// Draw the run's MCAP `mcap` into `svg`, the arm as it was at `fraction` of the run.
+pub fn render(mcap: &Path, svg: &Path, fraction: f64) -> Result<(), String> {
+    let scene = read(mcap, fraction)?;
+    fn e(x: impl std::fmt::Display) -> String {
+        x.to_string()
+    }
+    // Segments in base_link: (from, to, colour, width).
+    let mut segments: Vec<(Vector3<f64>, Vector3<f64>, RGBAColor, u32)> = Vec::new();
+    for entity in &scene.statics {
+        let frame = entity["frame_id"].as_str().unwrap_or_default();
+        let Some((origin, rot)) = scene
+            .frames
+            .get(frame)
+            .copied()
+            .or_else(|| (frame == "base_link").then(|| (Vector3::zeros(), UnitQuaternion::identity())))
+        else {
+            continue;
+        };
+        let place = |p: Vector3<f64>| origin + rot * p;
+        let desired = frame.starts_with("desired/");
+        for c in entity["cylinders"].as_array().into_iter().flatten() {
+            // A cylinder's axis is its pose's z.
+            let centre = vector(&c["pose"]["position"]);
+            let axis = rotation(&c["pose"]["orientation"]) * Vector3::z();
+            let (length, diameter) = (c["size"]["z"].as_f64().unwrap_or(0.0), c["size"]["x"].as_f64().unwrap_or(0.0));
+            let plate = length < diameter;
+            let colour = match (desired, plate) {
+                (true, _) => RGBAColor(120, 140, 200, 0.35),
+                (false, true) => RGBAColor(50, 90, 150, 1.0),
+                (false, false) => RGBAColor(150, 150, 160, 1.0),
+            };
+            if plate {
+                // A plate: a short bar across the tube, its diameter long.
+                let across = rot * (rotation(&c["pose"]["orientation"]) * Vector3::x());
+                let middle = place(centre);
+                segments.push((middle - across * diameter / 2.0, middle + across * diameter / 2.0, colour, 3));
+            } else {
+                let half = axis * length / 2.0;
+                segments.push((place(centre - half), place(centre + half), colour, if desired { 3 } else { 6 }));
+            }
+        }
+        for b in entity["cubes"].as_array().into_iter().flatten() {
+            // The board (and the container): the outline of its face towards the arm.
+            let (centre, size) = (place(vector(&b["pose"]["position"])), vector(&b["size"]));
+            let x = centre.x - size.x / 2.0;
+            let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0)]
+                .map(|(u, v)| Vector3::new(x, centre.y + u * size.y / 2.0, centre.z + v * size.z / 2.0));
+            for w in corners.windows(2) {
+                segments.push((w[0], w[1], RGBAColor(90, 90, 90, 1.0), 1));
+            }
+        }
+    }
+    for line in scene.cables.iter().flat_map(|c| c["lines"].as_array().into_iter().flatten()) {
+        let points: Vec<Vector3<f64>> = line["points"].as_array().into_iter().flatten().map(vector).collect();
+        for w in points.windows(2) {
+            segments.push((w[0], w[1], RGBAColor(200, 50, 50, 0.9), 1));
+        }
+    }
+    if segments.is_empty() {
+        return Err(format!("{}: no scene to draw", mcap.display()));
+    }
+    // Bounds over everything drawn, equal on every axis (no distortion).
+    let all = segments.iter().flat_map(|s| [s.0, s.1]).chain(scene.tip.iter().copied());
+    let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
+    for p in all {
+        lo = lo.inf(&p);
+        hi = hi.sup(&p);
+    }
+    let middle = (lo + hi) / 2.0;
+    let half = (hi - lo).max() / 2.0 * 1.05;
+    let range = |i: usize| middle[i] - half..middle[i] + half;
+
+    let root = SVGBackend::new(svg, (900, 700)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    // plotters' 3D y is up: world (x, y, z) is drawn as (x, z, y).
+    let mut chart = ChartBuilder::on(&root)
+        .caption("The arm at two thirds of the task (from run.mcap: /scene placed by /tf)", ("sans-serif", 18))
+        .margin(10)
+        .build_cartesian_3d(range(0), range(2), range(1))
+        .map_err(e)?;
+    chart.with_projection(|mut p| {
+        p.pitch = 0.3;
+        p.yaw = 0.9;
+        p.scale = 0.9;
+        p.into_matrix()
+    });
+    chart.configure_axes().light_grid_style(RGBAColor(230, 230, 230, 1.0)).max_light_lines(2).draw().map_err(e)?;
+    let to_plot = |p: &Vector3<f64>| (p.x, p.z, p.y);
+    for (from, to, colour, width) in &segments {
+        chart.draw_series(LineSeries::new([to_plot(from), to_plot(to)], colour.stroke_width(*width))).map_err(e)?;
+    }
+    chart
+        .draw_series(LineSeries::new(scene.tip.iter().map(to_plot), RGBAColor(30, 150, 60, 1.0).stroke_width(1)))
+        .map_err(e)?
+        .label("true tip path")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBAColor(30, 150, 60, 1.0)));
+    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
