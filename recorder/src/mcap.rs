@@ -21,7 +21,7 @@
 //!   `current` of the truth; the set values `volts` of the command; ...);
 //! - `/tf`, `foxglove.FrameTransforms`: `base_link` in `world`, and every tube's frame
 //!   and the end-effector, true (`true/...`, from hal-sim's angles) and desired
-//!   (`desired/...`, from the solver's angles), at most every TF_EVERY_TICKS;
+//!   (`desired/...`, from the solver's angles), at TF_HZ whatever the clock's rate;
 //! - `/scene`, `foxglove.SceneUpdate`: the tubes and end plates of both arms (in their
 //!   frames, so `/tf` moves them) and the board, once at the start;
 //! - `/log`, `foxglove.Log`: every process's state changes and faults from Health.
@@ -36,8 +36,13 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
-/// 3D at 50 Hz on the 1 kHz clock (displays need no more).
-pub const TF_EVERY_TICKS: u64 = 20;
+/// 3D at 50 Hz (displays need no more), on any clock: see [`tf_every_ticks`].
+pub const TF_HZ: f64 = 50.0;
+
+/// The clock ticks between two sets of frames: 20 at the prototype's 1 kHz, 100 at 5 kHz.
+pub fn tf_every_ticks(config: &Config) -> u64 {
+    (config.clock.rate_hz / TF_HZ).round().max(1.0) as u64
+}
 /// The per-tick topics at 100 Hz on the 1 kHz clock. At every tick, as JSON, the view
 /// was three times the size of the run log (6 MB per second of run) and its encoding
 /// took the recorder 65 % of a core at lockstep speed; the run log keeps every sample.
@@ -140,6 +145,8 @@ pub struct View<S: Sink> {
     scene_sent: bool,
     /// A sample's angles did not fit the config's arm.
     arm_mismatch: bool,
+    /// Ticks between two sets of frames (TF_HZ on this clock).
+    tf_every: u64,
     /// The tick of the last frames sent, per prefix ("true", "desired").
     last_tf: BTreeMap<&'static str, u64>,
     /// Each process's last state and fault, to log only their changes.
@@ -215,6 +222,7 @@ impl<S: Sink> View<S> {
             log,
             scene_sent: false,
             arm_mismatch: false,
+            tf_every: tf_every_ticks(config),
             last_tf: BTreeMap::new(),
             states: BTreeMap::new(),
             buffer: Vec::with_capacity(8192),
@@ -321,7 +329,7 @@ impl<S: Sink> View<S> {
     }
 
     /// Every tube's frame and the end-effector of the arm at `angles`, under `prefix`.
-    /// True when they were sent (at most every TF_EVERY_TICKS).
+    /// True when they were sent (at most every `tf_every` ticks).
     fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<bool, ViewError> {
         if angles.len() != self.chain.angle_count() {
             self.arm_mismatch |= !angles.is_empty();
@@ -330,7 +338,7 @@ impl<S: Sink> View<S> {
         if !self.sink.wanted(self.tf) || angles.iter().any(|a| !a.is_finite()) {
             return Ok(false);
         }
-        if self.last_tf.get(prefix).is_some_and(|last| tick < last.saturating_add(TF_EVERY_TICKS)) {
+        if self.last_tf.get(prefix).is_some_and(|last| tick < last.saturating_add(self.tf_every)) {
             return Ok(false);
         }
         self.last_tf.insert(prefix, tick);
@@ -868,6 +876,32 @@ pub fn read(path: &std::path::Path) -> Result<crate::log::Log, crate::log::LogEr
 mod tests {
     use super::*;
     use cdhrm_shared::messages::SimTruth;
+
+    #[test]
+    fn frames_go_at_fifty_hertz_on_any_clock() {
+        for rate_hz in [1000.0, 5000.0, 200.0] {
+            let mut config = Config::default();
+            config.clock.rate_hz = rate_hz;
+            let chain = Chain::new(&config.arm);
+            let sink = McapSink {
+                writer: mcap::WriteOptions::new().use_chunks(false).create(std::io::Cursor::new(Vec::new())).unwrap(),
+                sequence: 0,
+            };
+            let mut view = View::with_sink(sink, &config).unwrap();
+            let seconds = 2.0;
+            for tick in 0..(seconds * rate_hz) as u64 {
+                let mut truth = SimTruth::zeroed();
+                (truth.tick, truth.cable_count, truth.angle_count) = (tick, 15, chain.angle_count() as u32);
+                view.record(&Record::from(&truth)).unwrap();
+            }
+            view.finish().unwrap();
+            let bytes = view.into_inner().into_inner();
+            let frames =
+                mcap::MessageStream::new(&bytes).unwrap().filter(|m| m.as_ref().unwrap().channel.topic == "/tf");
+            let hz = frames.count() as f64 / seconds;
+            assert!((hz - TF_HZ).abs() <= 1.0, "{hz} Hz of frames at a {rate_hz} Hz clock");
+        }
+    }
 
     #[test]
     fn index_makes_a_torn_or_finished_recording_chunked_and_indexed() {

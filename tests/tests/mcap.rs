@@ -1,14 +1,13 @@
 //! Every run writes `runs/<id>/run.mcap` beside its log: read back here with the `mcap`
 //! crate (as Foxglove or the `mcap` CLI would): every channel present with the schemas
 //! named in `cdhrm_recorder::mcap`, one message per shown sample on the per-topic
-//! channels (every TOPIC_EVERY_TICKS-th tick), 3D decimated to TF_EVERY_TICKS, the true end-effector frame where hal-sim
+//! channels (every TOPIC_EVERY_TICKS-th tick), 3D at TF_HZ, the true end-effector frame where hal-sim
 //! says the tip is, the config as metadata and attachment; a truncated copy read up to
 //! its last complete chunk; and a report made from the MCAP alone.
 
 use cdhrm_recorder::log::{self, Record};
 use cdhrm_recorder::mcap::{
-    self as run_mcap, CABLES_EVERY_TICKS, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TF_EVERY_TICKS, TOPICS,
-    TOPIC_EVERY_TICKS,
+    self as run_mcap, CABLES_EVERY_TICKS, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TOPICS, TOPIC_EVERY_TICKS,
 };
 use cdhrm_system_tests::{bin_dir, launch, scratch, summary};
 use std::collections::BTreeMap;
@@ -95,10 +94,11 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     assert_eq!(counts["/scene"], 1 + cable_updates);
     assert!(counts["/log"] >= 5, "every process's start is logged: {}", counts["/log"]);
     let truth_ticks = per_kind["Truth"];
-    let expected = truth_ticks / TF_EVERY_TICKS;
+    let tf_every = run_mcap::tf_every_ticks(&cdhrm_shared::Config::default());
+    let expected = truth_ticks / tf_every;
     assert!(
         true_tip.len() as u64 >= expected - 1 && true_tip.len() as u64 <= expected + 1,
-        "true frames every {TF_EVERY_TICKS} ticks: {} for {truth_ticks} ticks",
+        "true frames every {tf_every} ticks: {} for {truth_ticks} ticks",
         true_tip.len()
     );
 

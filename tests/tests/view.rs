@@ -6,7 +6,7 @@
 //! although it connected after the scene first went out.
 
 use cdhrm_recorder::log::{self, Record};
-use cdhrm_recorder::mcap::{FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TF_EVERY_TICKS, TOPICS};
+use cdhrm_recorder::mcap::{FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TOPICS};
 use cdhrm_system_tests::{bin_dir, scratch};
 use cdhrm_viewer::client::{FoxgloveClient, Next};
 use std::collections::BTreeMap;
@@ -87,11 +87,12 @@ fn a_live_run_serves_foxglove_clients_what_the_arm_does() {
             }
         }
     }
+    let tf_every = cdhrm_recorder::mcap::tf_every_ticks(&cdhrm_shared::Config::default());
     let task_ticks = logged.records.iter().filter(|r| matches!(r, Record::Truth { .. })).count() as u64;
     assert!(
-        compared as u64 >= task_ticks / TF_EVERY_TICKS / 2,
+        compared as u64 >= task_ticks / tf_every / 2,
         "{compared} live frames compared, of {} the run's {task_ticks} ticks had",
-        task_ticks / TF_EVERY_TICKS
+        task_ticks / tf_every
     );
     // The tip moved while the client watched (it is not one frame over and over).
     let xs: Vec<f64> = true_tip.values().map(|p| p[1]).collect();

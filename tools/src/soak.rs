@@ -75,7 +75,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let stderr_path = work.join("soak-launch.log");
     let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
     let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let (readings, report_peak_kib) = watch_memory(&mut child)?;
+    let (readings, report_peak_kib) = watch_memory(&mut child, seconds)?;
     let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
     // However the run ended, what it did is the soak's result.
     let log = crate::log::read_run(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
@@ -167,9 +167,21 @@ struct Reading {
 /// Read the memory of the launcher and its children once a second until it exits, while
 /// all five children run (a restarted process, another pid, starts its own record);
 /// after that the launcher writes the report, whose peak, KiB, is kept apart.
-fn watch_memory(launcher: &mut std::process::Child) -> Result<(Vec<Reading>, u64), String> {
+/// A person watching sees the soak's minutes go by (a bar at a terminal, else a line a
+/// minute), with an ETA.
+fn watch_memory(launcher: &mut std::process::Child, seconds: f64) -> Result<(Vec<Reading>, u64), String> {
     let (mut readings, mut report_peak_kib, mut all_up) = (Vec::new(), 0, false);
+    let minutes = (seconds / 60.0).ceil() as usize;
+    let mut steps = cdhrm_launcher::progress::Steps::new("soak minute", minutes + 1);
+    let (mut minute, started) = (0, std::time::Instant::now());
+    steps.begin("planning and starting");
     while launcher.try_wait().map_err(|e| e.to_string())?.is_none() {
+        let now = (started.elapsed().as_secs_f64() / 60.0) as usize;
+        if now > minute && minute < minutes {
+            minute = now;
+            steps.end("");
+            steps.begin(&format!("minute {minute} of {minutes}, {} memory readings", readings.len()));
+        }
         let mut processes = procs::children(launcher.id());
         let running = processes.len() >= 5;
         all_up |= running;
@@ -187,6 +199,7 @@ fn watch_memory(launcher: &mut std::process::Child) -> Result<(Vec<Reading>, u64
         }
         std::thread::sleep(Duration::from_secs(1));
     }
+    steps.finish();
     Ok((readings, report_peak_kib))
 }
 
