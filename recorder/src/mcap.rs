@@ -696,9 +696,7 @@ pub struct Indexed {
 /// was.
 pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
     use mcap::records::Record as R;
-    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     use std::collections::HashMap;
-    use std::io::Read;
     let temporary = path.with_extension("mcap.indexing");
     let rewrite = || -> Result<Indexed, McapError> {
         let mut input = std::fs::File::open(path)?;
@@ -706,25 +704,8 @@ pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
         let mut output = Some(output);
         let mut writer: Option<mcap::Writer<std::io::BufWriter<std::fs::File>>> = None;
         let (mut schemas, mut channels) = (HashMap::new(), HashMap::new());
-        let mut done = Indexed { messages: 0, torn: None };
-        let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_skip_end_magic(true));
-        while let Some(event) = reader.next_event() {
-            let record = match event {
-                Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let read = input.read(reader.insert(need))?;
-                    reader.notify_read(read);
-                    continue;
-                }
-                Ok(LinearReadEvent::Record { opcode, data }) => mcap::parse_record(opcode, data),
-                Err(e) => Err(e),
-            };
-            let record = match record {
-                Ok(r) => r,
-                Err(e) => {
-                    done.torn = Some(e.to_string());
-                    break;
-                }
-            };
+        let mut messages = 0;
+        let torn = for_each_record(&mut input, |record| {
             if let R::Header(h) = &record {
                 writer = Some(
                     mcap::WriteOptions::new()
@@ -734,11 +715,9 @@ pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
                         .chunk_size(Some(INDEXED_CHUNK_BYTES))
                         .create(output.take().expect("one header"))?,
                 );
-                continue;
+                return Ok(());
             }
-            let Some(w) = writer.as_mut() else {
-                return Err(McapError::UnexpectedEof);
-            };
+            let w = writer.as_mut().ok_or(McapError::UnexpectedEof)?;
             match record {
                 R::Schema { header, data } if !schemas.contains_key(&header.id) => {
                     schemas.insert(header.id, w.add_schema(&header.name, &header.encoding, &data)?);
@@ -752,7 +731,7 @@ pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
                         .get(&header.channel_id)
                         .ok_or(McapError::UnknownChannel(header.sequence, header.channel_id))?;
                     w.write_to_known_channel(&mcap::records::MessageHeader { channel_id, ..header }, &data)?;
-                    done.messages += 1;
+                    messages += 1;
                 }
                 R::Metadata(m) => w.write_metadata(&m)?,
                 R::Attachment { header, data, .. } => w.attach(&mcap::Attachment {
@@ -764,15 +743,15 @@ pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
                 })?,
                 // The summary (repeated schemas and channels, statistics, indexes) is the
                 // new writer's to make.
-                R::DataEnd(_) => break,
                 _ => {}
             }
-        }
+            Ok(())
+        })?;
         let mut writer = writer.ok_or(McapError::UnexpectedEof)?;
         writer.finish()?;
         writer.into_inner().into_inner().map_err(|e| McapError::Io(e.into_error()))?.sync_all()?;
         std::fs::rename(&temporary, path)?;
-        Ok(done)
+        Ok(Indexed { messages, torn: torn.map(|e| e.to_string()) })
     };
     let result = rewrite();
     if result.is_err() {
@@ -781,17 +760,16 @@ pub fn index(path: &std::path::Path) -> Result<Indexed, McapError> {
     result
 }
 
-/// Every message of the MCAP at `path`, in file order, streamed (a file of any length
-/// in bounded memory): `f(topic, log time ns, data)`. A file that ends early is read to
-/// its last complete record; how many messages were read.
-pub fn for_each_message(path: &std::path::Path, mut f: impl FnMut(&str, u64, &[u8])) -> Result<u64, McapError> {
-    use mcap::records::Record as R;
+/// Every record of the MCAP `input` up to its data's end (the summary after it is left
+/// unread), streamed in bounded memory, each given to `f`. A file that ends early or
+/// holds a record that does not parse stops there: that error is returned as `Ok(Some)`,
+/// what came before it stands. An error of `f` or of reading the file is `Err`.
+fn for_each_record(
+    input: &mut impl std::io::Read,
+    mut f: impl FnMut(mcap::records::Record) -> Result<(), McapError>,
+) -> Result<Option<McapError>, McapError> {
     use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    use std::io::Read;
-    let mut input = std::fs::File::open(path)?;
-    let mut topics = std::collections::HashMap::new();
     let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_skip_end_magic(true));
-    let mut messages = 0;
     while let Some(event) = reader.next_event() {
         let record = match event {
             Ok(LinearReadEvent::ReadRequest(need)) => {
@@ -799,14 +777,26 @@ pub fn for_each_message(path: &std::path::Path, mut f: impl FnMut(&str, u64, &[u
                 reader.notify_read(read);
                 continue;
             }
-            Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
-                Ok(r) => r,
-                Err(_) => break,
-            },
-            // Torn after its start: what was read stands.
-            Err(_) if !topics.is_empty() => break,
-            Err(e) => return Err(e),
+            Ok(LinearReadEvent::Record { opcode, data }) => mcap::parse_record(opcode, data),
+            Err(e) => Err(e),
         };
+        match record {
+            Ok(mcap::records::Record::DataEnd(_)) => break,
+            Ok(r) => f(r)?,
+            Err(e) => return Ok(Some(e)),
+        }
+    }
+    Ok(None)
+}
+
+/// Every message of the MCAP at `path`, in file order, streamed (a file of any length
+/// in bounded memory): `f(topic, log time ns, data)`. A file that ends early is read to
+/// its last complete record; how many messages were read.
+pub fn for_each_message(path: &std::path::Path, mut f: impl FnMut(&str, u64, &[u8])) -> Result<u64, McapError> {
+    use mcap::records::Record as R;
+    let mut topics = std::collections::HashMap::new();
+    let mut messages = 0;
+    let torn = for_each_record(&mut std::fs::File::open(path)?, |record| {
         match record {
             R::Channel(c) => {
                 topics.insert(c.id, c.topic);
@@ -817,11 +807,15 @@ pub fn for_each_message(path: &std::path::Path, mut f: impl FnMut(&str, u64, &[u
                     messages += 1;
                 }
             }
-            R::DataEnd(_) => break,
             _ => {}
         }
+        Ok(())
+    })?;
+    // Torn before anything of it was read: not an MCAP file.
+    match torn {
+        Some(e) if topics.is_empty() => Err(e),
+        _ => Ok(messages),
     }
-    Ok(messages)
 }
 
 /// A run's MCAP read back as a run log: the header from the `config` metadata, the
