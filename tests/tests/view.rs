@@ -17,15 +17,25 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
+/// The prototype, then another arm (N = 10, 30 cables, its board placed from its reach;
+/// the viewer takes the run's config, so its frames are this arm's). One after the
+/// other: two real-time runs at once on two cores would test the machine.
 #[test]
 fn a_live_run_serves_foxglove_clients_what_the_arm_does() {
-    let dir = scratch("view");
+    watch_a_live_run("view", &[]);
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/examples/ten-joints.toml");
+    watch_a_live_run("view-n10", &["--config", config]);
+}
+
+fn watch_a_live_run(tag: &str, extra: &[&str]) {
+    let dir = scratch(tag);
     let port = free_port();
     let stderr = std::fs::File::create(dir.join("launch.log")).unwrap();
     let mut launcher = Command::new(bin_dir().join("cdhrm-launch"))
         .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", "v"])
-        .args(["--domain", &format!("test-view-{}", std::process::id())])
+        .args(["--domain", &format!("test-{tag}-{}", std::process::id())])
         .args(["--text", "Z", "--view", "--view-port", &port.to_string()])
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(stderr)
         .spawn()
@@ -87,7 +97,7 @@ fn a_live_run_serves_foxglove_clients_what_the_arm_does() {
             }
         }
     }
-    let tf_every = cdhrm_recorder::mcap::tf_every_ticks(&cdhrm_shared::Config::default());
+    let tf_every = cdhrm_recorder::mcap::tf_every_ticks(&logged.header.config().unwrap());
     let task_ticks = logged.records.iter().filter(|r| matches!(r, Record::Truth { .. })).count() as u64;
     assert!(
         compared as u64 >= task_ticks / tf_every / 2,
