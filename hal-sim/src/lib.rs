@@ -173,13 +173,18 @@ impl Plant {
             self.hw.drive_current_limit_a,
         );
         // Divisions hoisted out of the substep loop: each substep depends on the last,
-        // and two divisions per substep were most of the plant's time.
+        // and two divisions per substep were most of the plant's time. The channels are
+        // independent: stepping all of them one substep at a time (rather than one
+        // channel through all its substeps) lets the CPU overlap their dependency
+        // chains. Each channel's arithmetic, and so its result, is the same either way.
         let (j_over_h, h_over_j, slider_h) = (j / h, h / j, self.m_per_rad * h);
-        for (r, ch) in self.channels.iter_mut().enumerate() {
-            let set_speed = volts[r] / self.hw.analog_out_range_v * self.max_speed_rad_s;
-            let load = ch.tension * self.m_per_rad;
-            let coulomb = self.hw.motor_coulomb_nm + self.hw.screw_friction_ratio * load;
-            for _ in 0..self.hw.substeps {
+        let (range, max_speed, m_per_rad) = (self.hw.analog_out_range_v, self.max_speed_rad_s, self.m_per_rad);
+        let (coulomb_nm, screw_friction) = (self.hw.motor_coulomb_nm, self.hw.screw_friction_ratio);
+        for _ in 0..self.hw.substeps {
+            for (r, ch) in self.channels.iter_mut().enumerate() {
+                let set_speed = volts[r] / range * max_speed;
+                let load = ch.tension * m_per_rad;
+                let coulomb = coulomb_nm + screw_friction * load;
                 let current = if enabled[r] && !ch.drive_faulted {
                     let err = set_speed - ch.speed;
                     let unclamped = kp * err + ki * ch.integral;
@@ -579,8 +584,9 @@ impl Arm {
         self.residual_evaluations += 1;
         self.chain.frames_into(q, &mut self.frames);
         self.update_drag();
-        let t = self.tensions.solve_pretensioned(&self.chain, &self.frames, broken, &self.drag, extra)?;
-        self.chain.cable_lengths_and_displacements_from(&self.frames, &mut self.lengths, &mut self.displacement);
+        let cables = Some((&mut self.lengths[..], &mut self.displacement[..]));
+        let t =
+            self.tensions.solve_pretensioned_measuring(&self.chain, &self.frames, broken, &self.drag, extra, cables)?;
         for r in 0..x.len() {
             let c = self.compliance(r);
             out[r] = if broken[r] {

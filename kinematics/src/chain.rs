@@ -392,6 +392,33 @@ impl Chain {
     /// Cable-length Jacobian (3N x 2N), row-major into `out`. Block lower triangular:
     /// cable of joint k depends on joints 0..=k only.
     pub fn cable_jacobian_from(&self, frames: &Frames, out: &mut [f64]) {
+        self.jacobian_pass(frames, out, None);
+    }
+
+    /// [`Chain::cable_jacobian_from`] and [`Chain::cable_lengths_and_displacements_from`]
+    /// in one pass: the Jacobian takes every span anyway, and taking them twice was a
+    /// sixth of the simulator's arm solve at N = 16. The same sums in the same order: the
+    /// same values to the last bit.
+    pub fn cable_jacobian_and_lengths_from(
+        &self,
+        frames: &Frames,
+        jacobian: &mut [f64],
+        lengths: &mut [f64],
+        displacements: &mut [f64],
+    ) {
+        assert_eq!(lengths.len(), self.cable_count(), "cable vector length");
+        assert_eq!(displacements.len(), self.cable_count(), "cable vector length");
+        lengths.fill(0.0);
+        displacements.fill(0.0);
+        self.jacobian_pass(frames, jacobian, Some((&mut *lengths, &mut *displacements)));
+        for (len, c) in lengths.iter_mut().zip(&self.cables) {
+            *len += (c.joint + 1) as f64 * self.h;
+        }
+    }
+
+    /// The Jacobian into `out`; with `spans`, each cable's sum of spans and of
+    /// (span − 2D) over the joints it crosses, joint by joint from the base.
+    fn jacobian_pass(&self, frames: &Frames, out: &mut [f64], mut spans: Option<(&mut [f64], &mut [f64])>) {
         let n = self.angle_count();
         assert_eq!(out.len(), self.cable_count() * n, "cable Jacobian size");
         out.fill(0.0);
@@ -400,9 +427,13 @@ impl Chain {
             let (da, db) = Self::local_rotation_derivatives(i, frames.trig[i]);
             let rotations = [frames.local[i], da, db];
             for r in 3 * i..self.cable_count() {
-                let (_, [ga, gb]) = self.span_term(r, &rotations);
+                let (span, [ga, gb]) = self.span_and_gradient(r, &rotations);
                 out[r * n + 2 * i] = ga;
                 out[r * n + 2 * i + 1] = gb;
+                if let Some((lengths, displacements)) = spans.as_mut() {
+                    lengths[r] += span;
+                    displacements[r] += span - 2.0 * self.d;
+                }
             }
         }
     }
@@ -432,11 +463,18 @@ impl Chain {
 
     /// span − 2D of `cable` across a joint with rotations `[R, dR/da, dR/db]`, and its
     /// gradient in (a, b).
-    pub(crate) fn span_term(&self, cable: usize, [local, da, db]: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
+    pub(crate) fn span_term(&self, cable: usize, rotations: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
+        let (span, g) = self.span_and_gradient(cable, rotations);
+        (span - 2.0 * self.d, g)
+    }
+
+    /// The span of `cable` across a joint with rotations `[R, dR/da, dR/db]`, and its
+    /// gradient in (a, b).
+    fn span_and_gradient(&self, cable: usize, [local, da, db]: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
         let c = &self.cables[cable];
         let span = self.span(c, local);
         let g = if span > 0.0 { [-c.u.dot(&(da * c.w)) / span, -c.u.dot(&(db * c.w)) / span] } else { [0.0; 2] };
-        (span - 2.0 * self.d, g)
+        (span, g)
     }
 
     /// First-order sensitivity of span − 2D to (a, b) of the joint a cable crosses:
@@ -453,6 +491,21 @@ mod tests {
 
     fn prototype() -> Chain {
         Chain::new(&ArmConfig::default())
+    }
+
+    #[test]
+    fn one_pass_gives_the_jacobian_lengths_and_displacements_of_the_separate_ones() {
+        let chain = Chain::new(&ArmConfig::default().with_joints(7));
+        let q: Vec<f64> = (0..chain.angle_count()).map(|m| 0.2 * ((m as f64) * 0.9).cos()).collect();
+        let frames = chain.frames(&q);
+        let (cables, angles) = (chain.cable_count(), chain.angle_count());
+        let (mut jacobian, mut lengths, mut displacements) =
+            (vec![0.0; cables * angles], vec![0.0; cables], vec![0.0; cables]);
+        chain.cable_jacobian_from(&frames, &mut jacobian);
+        chain.cable_lengths_and_displacements_from(&frames, &mut lengths, &mut displacements);
+        let (mut j1, mut l1, mut d1) = (vec![1.0; cables * angles], vec![1.0; cables], vec![1.0; cables]);
+        chain.cable_jacobian_and_lengths_from(&frames, &mut j1, &mut l1, &mut d1);
+        assert_eq!((j1, l1, d1), (jacobian, lengths, displacements), "to the last bit");
     }
 
     #[test]

@@ -124,7 +124,6 @@ impl TensionModel {
     /// `extra[i]`·n̂ᵢ beyond the least-tension distribution (n̂ᵢ its unit null vector;
     /// negative lowers them, and a cable may then go below the minimum or below zero:
     /// the caller decides). An empty `extra` is the least-tension distribution.
-    #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
     pub fn solve_pretensioned(
         &mut self,
         chain: &Chain,
@@ -133,6 +132,22 @@ impl TensionModel {
         link_forces: &[Vector3<f64>],
         extra: &[f64],
     ) -> Result<Tensions, StaticsError> {
+        self.solve_pretensioned_measuring(chain, frames, broken, link_forces, extra, None)
+    }
+
+    /// [`TensionModel::solve_pretensioned`], and with `cables` every cable's length and
+    /// displacement at the pose into `measure`, as [`Chain::cable_lengths_and_displacements_from`]
+    /// gives them, from the spans the cable Jacobian takes anyway.
+    #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
+    pub fn solve_pretensioned_measuring(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        broken: &[bool],
+        link_forces: &[Vector3<f64>],
+        extra: &[f64],
+        measure: Option<(&mut [f64], &mut [f64])>,
+    ) -> Result<Tensions, StaticsError> {
         let finite = frames.trig.iter().flatten().chain(self.link_load.iter()).chain(self.payload_load.iter());
         if !finite.into_iter().all(|v| v.is_finite()) {
             return Err(StaticsError::NotFinite);
@@ -140,7 +155,12 @@ impl TensionModel {
         let (n, angles, cables) = (chain.joints(), chain.angle_count(), chain.cable_count());
         assert_eq!(broken.len(), cables, "broken-cable mask length");
         self.jacobian.resize(cables * angles, 0.0);
-        chain.cable_jacobian_from(frames, &mut self.jacobian);
+        match measure {
+            Some((lengths, displacements)) => {
+                chain.cable_jacobian_and_lengths_from(frames, &mut self.jacobian, lengths, displacements)
+            }
+            None => chain.cable_jacobian_from(frames, &mut self.jacobian),
+        }
         let joint_load = self.joint_loads(chain, frames, link_forces);
         let jac = |r: usize, m: usize| self.jacobian[r * angles + m];
 
@@ -228,6 +248,11 @@ pub fn stretch(
 ) -> Vec<f64> {
     lengths.resize(chain.cable_count(), 0.0);
     chain.cable_lengths_from(frames, lengths);
+    stretch_at(mechanics, lengths, tension)
+}
+
+/// Each cable's stretch under `tension` at arm-side `lengths`, m: T·(run + L)/EA.
+fn stretch_at(mechanics: &MechanicsConfig, lengths: &[f64], tension: &[f64]) -> Vec<f64> {
     lengths
         .iter()
         .zip(tension)
@@ -344,9 +369,12 @@ fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) 
 /// the solver takes the stretch off a cable setpoint so that the arm-side length, not
 /// only the slider, follows the plan, and adds it to a measurement to estimate the true
 /// pose.
-/// Fixed-point iterations of [`StretchModel::estimate`] at most, and its tolerance.
+/// Fixed-point iterations of [`StretchModel::estimate`] at most, and its tolerance:
+/// 1e-9 rad moves the prototype's tip by 0.7 nm, a thousandth of an encoder count (at
+/// 1e-12 the iterations took a third of the solver process's time; the report's
+/// estimate-vs-truth figure is the same to 0.1 µm either way).
 const ESTIMATE_ITERATIONS: usize = 12;
-const ESTIMATE_TOLERANCE_RAD: f64 = 1e-12;
+const ESTIMATE_TOLERANCE_RAD: f64 = 1e-9;
 
 #[derive(Debug, Clone)]
 pub struct StretchModel {
@@ -354,6 +382,7 @@ pub struct StretchModel {
     tensions: TensionModel,
     frames: Frames,
     lengths: Vec<f64>,
+    displacements: Vec<f64>,
     /// No cable is broken in the prediction.
     intact: Vec<bool>,
     at_zero: Vec<f64>,
@@ -372,6 +401,7 @@ impl StretchModel {
             tensions: TensionModel::new(m),
             frames: Frames::default(),
             lengths: Vec::new(),
+            displacements: Vec::new(),
             intact: Vec::new(),
             at_zero: Vec::new(),
             payload,
@@ -391,9 +421,14 @@ impl StretchModel {
         link_forces: &[Vector3<f64>],
     ) -> Result<Vec<f64>, StaticsError> {
         self.tensions.set_payload_load(if holding_object { self.with_object } else { self.payload });
-        self.intact.resize(chain.cable_count(), false);
-        let t = self.tensions.solve_in(chain, frames, &self.intact, link_forces)?;
-        Ok(stretch(chain, frames, &self.mechanics, &t.tension, &mut self.lengths))
+        let cables = chain.cable_count();
+        self.intact.resize(cables, false);
+        self.lengths.resize(cables, 0.0);
+        self.displacements.resize(cables, 0.0);
+        // The lengths from the spans the tension solve's Jacobian takes.
+        let measure = Some((&mut self.lengths[..], &mut self.displacements[..]));
+        let t = self.tensions.solve_pretensioned_measuring(chain, frames, &self.intact, link_forces, &[], measure)?;
+        Ok(stretch_at(&self.mechanics, &self.lengths, &t.tension))
     }
 
     /// Stretch at angles `q` beyond the zero's, m per cable.

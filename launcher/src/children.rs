@@ -277,6 +277,9 @@ pub fn start_viewer(args: &LaunchArgs, prepared: &Prepared) -> Result<Child, Lau
 /// The five processes of a run, in start order, with their arguments. The recorder
 /// starts first, not fourth: a subscriber only sees what is published after it exists,
 /// and the log must hold the run from its first tick.
+/// The core of the control loop: hal-sim and the servo run there.
+pub const CONTROL_CPU: usize = 1;
+
 pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
     let config = prepared.config_path.display().to_string();
     let common = || {
@@ -286,15 +289,17 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
         }
         v
     };
-    // Real time: servo and hal-sim SCHED_FIFO on CPU 1, waking as asked. Lockstep: the
-    // two on CPU 1 as well, where each one's yielding poll hands the core straight to
-    // the other (unpinned, each spun on its own core while the solver and the recorder
-    // waited for one: 20-30 % slower).
+    // Real time: servo and hal-sim SCHED_FIFO on CONTROL_CPU, waking as asked. Lockstep:
+    // the two on CONTROL_CPU as well, where each one's yielding poll hands the core
+    // straight to the other (unpinned, each spun on its own core while the solver and
+    // the recorder waited for one: 20-30 % slower), and the rest kept off it (see
+    // `run_prepared`).
+    let cpu = CONTROL_CPU.to_string();
     let realtime: Vec<String> = if args.lockstep {
-        vec!["--cpu".into(), "1".into()]
+        vec!["--cpu".into(), cpu]
     } else {
         let (priority, wakeup) = (args.rt_priority.to_string(), args.wakeup.as_str().to_string());
-        vec!["--rt-priority".into(), priority, "--cpu".into(), "1".into(), "--wakeup".into(), wakeup]
+        vec!["--rt-priority".into(), priority, "--cpu".into(), cpu, "--wakeup".into(), wakeup]
     };
     let mut recorder = common();
     recorder.extend(["--out".into(), prepared.run_dir.join("log.bin").display().to_string()]);

@@ -266,8 +266,9 @@ where
     for<'a> Record: From<&'a T>,
 {
     let mut n = 0;
-    while let Some(s) = inbox.try_recv().map_err(DrainError::Receive)? {
-        let record = Record::from(&s);
+    // Each record is taken from the sample where it lies (its active part, counts
+    // clamped): copying every sample out first moved a quarter of the recorder's time.
+    while let Some(record) = inbox.try_recv_with(|s| Record::from(s)).map_err(DrainError::Receive)? {
         sinks.log.record(&record).map_err(DrainError::Write)?;
         view_result(sinks.view, |v| v.record(&record));
         n += 1;

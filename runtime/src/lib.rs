@@ -17,8 +17,8 @@ mod start;
 
 pub use pacing::{Pacing, TickClock};
 pub use start::{
-    apply_realtime, init_logging, init_logging_to, stop_with_supervisor, HealthReporter, RunArgs, HEALTH_EVERY_TICKS,
-    SUPERVISOR_PID_ENV,
+    apply_realtime, init_logging, init_logging_to, stop_with_supervisor, AvoidCpu, HealthReporter, RunArgs,
+    HEALTH_EVERY_TICKS, SUPERVISOR_PID_ENV,
 };
 
 use cdhrm_shared::transport::{ipc, keep_running, node, Error, NeighbourWatch, Node};

@@ -135,6 +135,45 @@ pub fn apply_realtime(process: &str, priority: Option<i32>, cpu: Option<usize>) 
     }
 }
 
+/// While held, this process (and every child it starts meanwhile: they inherit the
+/// mask) runs on the CPUs it may use except `cpu`; dropped, the previous mask is back.
+/// Nothing changes where `cpu` is not in the mask or is the only CPU in it.
+pub struct AvoidCpu {
+    previous: Option<libc::cpu_set_t>,
+}
+
+impl AvoidCpu {
+    pub fn new(cpu: usize) -> Self {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; sched_getaffinity and
+        // sched_setaffinity read and write only the set they are given, of its size;
+        // CPU_ISSET/CPU_CLR/CPU_COUNT stay inside it (cpu is checked against its size).
+        let previous = unsafe {
+            let mut mask: libc::cpu_set_t = std::mem::zeroed();
+            let size = std::mem::size_of::<libc::cpu_set_t>();
+            let readable = libc::sched_getaffinity(0, size, &mut mask) == 0;
+            let avoidable = readable && cpu < 8 * size && libc::CPU_ISSET(cpu, &mask) && libc::CPU_COUNT(&mask) > 1;
+            let mut others = mask;
+            if avoidable {
+                libc::CPU_CLR(cpu, &mut others);
+            }
+            (avoidable && libc::sched_setaffinity(0, size, &others) == 0).then_some(mask)
+        };
+        if previous.is_some() {
+            tracing::info!("keeping off CPU {cpu}, and so are the processes started meanwhile");
+        }
+        Self { previous }
+    }
+}
+
+impl Drop for AvoidCpu {
+    fn drop(&mut self) {
+        if let Some(mask) = &self.previous {
+            // SAFETY: as in `new`, with the mask read there.
+            unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), mask) };
+        }
+    }
+}
+
 /// Through this environment variable the launcher tells each child its pid.
 pub const SUPERVISOR_PID_ENV: &str = "CDHRM_SUPERVISOR_PID";
 

@@ -455,28 +455,175 @@ impl_active_count! {
     SimTruth => cable_count, MAX_CABLES;
 }
 
-/// How a consumer copies a sample out of shared memory: the header and the active part
-/// of each array (`count` entries, at most the capacity), the rest zero. A whole copy
-/// moved up to 6 KB per sample through the cache from the publisher's core, where an
-/// arm of 5 joints uses 120 bytes per array: five consumers of every feedback sample
-/// spent more of a lockstep tick on it than the servo's whole control law.
-pub trait Payload: Copy {
-    fn active_copy(&self) -> Self {
-        *self
+/// Which count says how much of an array is in use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CountedBy {
+    Cables,
+    Angles,
+}
+
+/// An array of a payload of which only the first `count` entries are in use.
+#[derive(Debug, Clone, Copy)]
+pub struct CountedArray {
+    /// Byte offset of the array in the payload.
+    pub offset: usize,
+    pub element_bytes: usize,
+    pub capacity: usize,
+    pub counted_by: CountedBy,
+}
+
+impl CountedArray {
+    const fn new<E>(offset: usize, capacity: usize, counted_by: CountedBy) -> Self {
+        Self { offset, element_bytes: std::mem::size_of::<E>(), capacity, counted_by }
+    }
+
+    fn end(&self) -> usize {
+        self.offset + self.capacity * self.element_bytes
     }
 }
 
-/// `src[..n]` (n clamped to the capacity) in an array otherwise zero.
-fn prefix<T: Copy + Default, const CAP: usize>(src: &[T; CAP], n: usize) -> [T; CAP] {
-    let n = n.min(CAP);
-    let mut out = [T::default(); CAP];
-    out[..n].copy_from_slice(&src[..n]);
-    out
+/// How a sample moves through shared memory: only its header and the active part of
+/// each counted array (`count` entries, at most the capacity). A whole sample is up to
+/// 9 KB where an arm of 5 joints uses 120 bytes per array: whole copies, into shared
+/// memory and out of it, cost the lockstep loop's two processes more of a tick than the
+/// servo's whole control law.
+///
+/// # Safety
+/// Implementors are `#[repr(C)]` plain data for which every byte pattern is a valid
+/// value (shared memory can hold any bytes: enums travel as u8, flags as u8), and
+/// `ARRAYS` lists counted arrays of the type, by field offset, in field order.
+pub unsafe trait Payload: Copy {
+    /// The counted arrays, in field order (none: the whole sample is always in use).
+    const ARRAYS: &'static [CountedArray] = &[];
+
+    /// The cables and angles in use, as the sample says (each array clamps them to its
+    /// capacity).
+    fn counts(&self) -> (usize, usize) {
+        (0, 0)
+    }
+
+    /// The sample with its active part, and the rest zero.
+    fn active_copy(&self) -> Self {
+        if Self::ARRAYS.is_empty() {
+            return *self;
+        }
+        let mut out = std::mem::MaybeUninit::<Self>::zeroed();
+        // SAFETY: `out` is zeroed (a valid value, per the trait's contract) and
+        // `write_active` writes bytes of a valid value over parts of it.
+        unsafe {
+            self.write_active(out.as_mut_ptr());
+            out.assume_init()
+        }
+    }
+
+    /// Write the active part of `self` to `dst`, leaving the unused tail of every counted
+    /// array as it was.
+    ///
+    /// # Safety
+    /// `dst` is valid for writes of `Self`. The bytes not written stay what they were:
+    /// to read `*dst` as a `Self` afterwards they must have been initialised before (a
+    /// shared-memory chunk is: the OS zeroes it when mapped, and only samples are
+    /// written over it since).
+    unsafe fn write_active(&self, dst: *mut Self) {
+        let (cables, angles) = self.counts();
+        let (src, dst) = ((self as *const Self).cast::<u8>(), dst.cast::<u8>());
+        let copy = |from: usize, to: usize| {
+            // SAFETY: from <= to <= size_of::<Self>() (ARRAYS lie inside Self, in order:
+            // see the unit test); both pointers are valid for Self and do not overlap;
+            // copy_nonoverlapping copies padding bytes as they are.
+            unsafe { std::ptr::copy_nonoverlapping(src.add(from), dst.add(from), to - from) }
+        };
+        let mut from = 0;
+        for array in Self::ARRAYS {
+            let count = match array.counted_by {
+                CountedBy::Cables => cables,
+                CountedBy::Angles => angles,
+            };
+            copy(from, array.offset + count.min(array.capacity) * array.element_bytes);
+            from = array.end();
+        }
+        copy(from, std::mem::size_of::<Self>());
+    }
 }
 
-impl Payload for TaskSetpoint {}
-impl Payload for Health {}
-impl Payload for SupervisionNote {}
+macro_rules! counted_arrays {
+    ($ty:ident { $($field:ident: $elem:ty, $cap:expr, $by:ident;)* }) => {
+        &[$(CountedArray::new::<$elem>(std::mem::offset_of!($ty, $field), $cap, CountedBy::$by)),*]
+    };
+}
+
+// SAFETY (every impl below): repr(C) structs of integers, floats and arrays of them, for
+// which any bytes are a value; ARRAYS in field order inside the struct (checked by
+// `counted_arrays_lie_in_field_order_inside_their_payload`).
+unsafe impl Payload for TaskSetpoint {}
+unsafe impl Payload for Health {}
+unsafe impl Payload for SupervisionNote {}
+
+unsafe impl Payload for CableSetpoint {
+    const ARRAYS: &'static [CountedArray] = counted_arrays!(CableSetpoint {
+        displacement: f64, MAX_CABLES, Cables;
+        rate: f64, MAX_CABLES, Cables;
+        angles: f64, MAX_ANGLES, Angles;
+    });
+    fn counts(&self) -> (usize, usize) {
+        (self.cable_count as usize, self.angle_count as usize)
+    }
+}
+
+unsafe impl Payload for ActuatorCommand {
+    const ARRAYS: &'static [CountedArray] = counted_arrays!(ActuatorCommand {
+        set_value_v: f64, MAX_CABLES, Cables;
+        enable: u8, MAX_CABLES, Cables;
+    });
+    fn counts(&self) -> (usize, usize) {
+        (self.cable_count as usize, 0)
+    }
+}
+
+unsafe impl Payload for SensorFeedback {
+    const ARRAYS: &'static [CountedArray] = counted_arrays!(SensorFeedback {
+        encoder_counts: i64, MAX_CABLES, Cables;
+        displacement: f64, MAX_CABLES, Cables;
+        drive_enabled: u8, MAX_CABLES, Cables;
+        motor_current: f64, MAX_CABLES, Cables;
+    });
+    fn counts(&self) -> (usize, usize) {
+        (self.cable_count as usize, 0)
+    }
+}
+
+unsafe impl Payload for ServoStatus {
+    const ARRAYS: &'static [CountedArray] = counted_arrays!(ServoStatus {
+        desired: f64, MAX_CABLES, Cables;
+        measured: f64, MAX_CABLES, Cables;
+        error: f64, MAX_CABLES, Cables;
+        command: f64, MAX_CABLES, Cables;
+    });
+    fn counts(&self) -> (usize, usize) {
+        (self.cable_count as usize, 0)
+    }
+}
+
+unsafe impl Payload for PoseEstimate {
+    const ARRAYS: &'static [CountedArray] = counted_arrays!(PoseEstimate { angles: f64, MAX_ANGLES, Angles; });
+    fn counts(&self) -> (usize, usize) {
+        (0, self.angle_count as usize)
+    }
+}
+
+unsafe impl Payload for SimTruth {
+    const ARRAYS: &'static [CountedArray] = counted_arrays!(SimTruth {
+        displacement: f64, MAX_CABLES, Cables;
+        velocity: f64, MAX_CABLES, Cables;
+        current: f64, MAX_CABLES, Cables;
+        tension: f64, MAX_CABLES, Cables;
+        arm_side: f64, MAX_CABLES, Cables;
+        angles: f64, MAX_ANGLES, Angles;
+    });
+    fn counts(&self) -> (usize, usize) {
+        (self.cable_count as usize, self.angle_count as usize)
+    }
+}
 
 /// Longest text of a [`SupervisionNote`], bytes of UTF-8.
 pub const NOTE_TEXT_BYTES: usize = 240;
@@ -515,72 +662,6 @@ impl SupervisionNote {
     pub fn text(&self) -> Option<&str> {
         let bytes = self.text.get(..self.text_len as usize)?;
         std::str::from_utf8(bytes).ok()
-    }
-}
-
-impl Payload for CableSetpoint {
-    fn active_copy(&self) -> Self {
-        let (c, a) = (self.cable_count as usize, self.angle_count as usize);
-        Self {
-            displacement: prefix(&self.displacement, c),
-            rate: prefix(&self.rate, c),
-            angles: prefix(&self.angles, a),
-            ..*self
-        }
-    }
-}
-
-impl Payload for ActuatorCommand {
-    fn active_copy(&self) -> Self {
-        let c = self.cable_count as usize;
-        Self { set_value_v: prefix(&self.set_value_v, c), enable: prefix(&self.enable, c), ..*self }
-    }
-}
-
-impl Payload for SensorFeedback {
-    fn active_copy(&self) -> Self {
-        let c = self.cable_count as usize;
-        Self {
-            encoder_counts: prefix(&self.encoder_counts, c),
-            displacement: prefix(&self.displacement, c),
-            drive_enabled: prefix(&self.drive_enabled, c),
-            motor_current: prefix(&self.motor_current, c),
-            ..*self
-        }
-    }
-}
-
-impl Payload for ServoStatus {
-    fn active_copy(&self) -> Self {
-        let c = self.cable_count as usize;
-        Self {
-            desired: prefix(&self.desired, c),
-            measured: prefix(&self.measured, c),
-            error: prefix(&self.error, c),
-            command: prefix(&self.command, c),
-            ..*self
-        }
-    }
-}
-
-impl Payload for PoseEstimate {
-    fn active_copy(&self) -> Self {
-        Self { angles: prefix(&self.angles, self.angle_count as usize), ..*self }
-    }
-}
-
-impl Payload for SimTruth {
-    fn active_copy(&self) -> Self {
-        let (c, a) = (self.cable_count as usize, self.angle_count as usize);
-        Self {
-            displacement: prefix(&self.displacement, c),
-            velocity: prefix(&self.velocity, c),
-            current: prefix(&self.current, c),
-            tension: prefix(&self.tension, c),
-            arm_side: prefix(&self.arm_side, c),
-            angles: prefix(&self.angles, a),
-            ..*self
-        }
     }
 }
 
@@ -846,6 +927,41 @@ mod tests {
         feedback.displacement = [2.0; MAX_CABLES];
         let copy = feedback.active_copy();
         assert!(copy.displacement.iter().all(|&d| d == 2.0) && !copy.count_is_valid());
+    }
+
+    #[test]
+    fn counted_arrays_lie_in_field_order_inside_their_payload() {
+        fn check<T: Payload>(name: &str, arrays: usize) {
+            assert_eq!(T::ARRAYS.len(), arrays, "{name}");
+            let mut end = 0;
+            for a in T::ARRAYS {
+                assert!(a.offset >= end && a.end() <= std::mem::size_of::<T>(), "{name}: {a:?}");
+                end = a.end();
+            }
+        }
+        check::<CableSetpoint>("CableSetpoint", 3);
+        check::<ActuatorCommand>("ActuatorCommand", 2);
+        check::<SensorFeedback>("SensorFeedback", 4);
+        check::<ServoStatus>("ServoStatus", 4);
+        check::<PoseEstimate>("PoseEstimate", 1);
+        check::<SimTruth>("SimTruth", 6);
+    }
+
+    #[test]
+    fn writing_the_active_part_leaves_the_tails_as_they_were() {
+        let mut sent = ServoStatus::zeroed();
+        (sent.tick, sent.cable_count, sent.mode) = (9, 15, 2);
+        sent.desired = [1.0; MAX_CABLES];
+        sent.command = [4.0; MAX_CABLES];
+        let mut chunk = ServoStatus::zeroed();
+        chunk.desired = [-1.0; MAX_CABLES];
+        chunk.command = [-4.0; MAX_CABLES];
+        // SAFETY: `chunk` is a valid, initialised ServoStatus.
+        unsafe { sent.write_active(&mut chunk) };
+        assert_eq!((chunk.tick, chunk.cable_count, chunk.mode), (9, 15, 2));
+        assert!(chunk.desired[..15].iter().all(|&d| d == 1.0) && chunk.desired[15..].iter().all(|&d| d == -1.0));
+        assert!(chunk.command[..15].iter().all(|&c| c == 4.0) && chunk.command[15..].iter().all(|&c| c == -4.0));
+        assert_eq!(chunk.active_copy(), sent.active_copy(), "what a receiver reads is what was sent");
     }
 
     #[test]

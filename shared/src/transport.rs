@@ -200,7 +200,7 @@ fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
     open_pubsub::<T>(node, domain, topic)?.subscriber_builder().create().map_err(|e| err("create subscriber", e))
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
+impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Outbox<T> {
     pub fn new(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
         let publisher = publisher::<T>(node, domain, topic)?;
         let notifier =
@@ -228,8 +228,18 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Outbox<T> {
     /// Publish `value` and notify (unless quiet); every SPARSE_EVERY-th also wakes the
     /// batch consumers.
     pub fn send(&self, value: &T) -> Result<(), Error> {
-        let sample = self.publisher.loan_uninit().map_err(|e| err("loan", e))?;
-        sample.write_payload(*value).send().map_err(|e| err("send", e))?;
+        let mut sample = self.publisher.loan_uninit().map_err(|e| err("loan", e))?;
+        // SAFETY: the chunk is valid for a T; the bytes `write_active` leaves (the unused
+        // tails of the counted arrays) are initialised: iceoryx2's data segment is
+        // shared memory the OS zeroed when it was created, and this publisher writes
+        // only samples' active parts over it (any bytes are a T: Payload's contract).
+        // With the arm's counts fixed for a run the tails stay zero; receivers read
+        // the active part only anyway.
+        let sample = unsafe {
+            value.write_active(sample.payload_mut().as_mut_ptr());
+            sample.assume_init()
+        };
+        sample.send().map_err(|e| err("send", e))?;
         if let Some(n) = &self.notifier {
             n.notify().map_err(|e| err("notify", e))?;
         }
@@ -288,7 +298,15 @@ impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Inbox<T> {
     /// The next sample, copied out of shared memory (so it can be validated and kept):
     /// its active part ([`Payload::active_copy`]).
     pub fn try_recv(&self) -> Result<Option<T>, Error> {
-        Ok(self.subscriber.receive().map_err(|e| err("receive", e))?.map(|s| s.payload().active_copy()))
+        self.try_recv_with(Payload::active_copy)
+    }
+
+    /// The next sample, read where it lies in shared memory by `read` (no copy of the
+    /// sample): for a consumer that takes only parts of it (the recorder, the active
+    /// part of each array). `read` must treat the sample as untrusted bytes: clamp its
+    /// counts, validate its values.
+    pub fn try_recv_with<R>(&self, read: impl FnOnce(&T) -> R) -> Result<Option<R>, Error> {
+        Ok(self.subscriber.receive().map_err(|e| err("receive", e))?.map(|s| read(s.payload())))
     }
 
     /// Block until notified or `timeout` passes; true when notified. A signal ends the

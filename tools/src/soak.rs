@@ -60,8 +60,54 @@ pub struct Rss {
     pub end_kib: u64,
     pub max_kib: u64,
     pub growth_percent: f64,
+    /// The least-squares line through every settled reading: its rise from the first
+    /// reading to the last, % of its value at the first. Unlike two readings' difference,
+    /// it tells a steady climb (a leak) from an allocator's pages coming and going.
+    pub trend_percent: f64,
+    /// The private KiB at each whole minute after settling (the first reading of it).
+    pub minutes_kib: Vec<u64>,
     pub shared_start_kib: u64,
     pub shared_end_kib: u64,
+    #[serde(skip)]
+    fit: LineFit,
+}
+
+/// Running sums for a least-squares line of KiB over seconds.
+#[derive(Debug, Clone, Copy, Default)]
+struct LineFit {
+    n: f64,
+    t: f64,
+    y: f64,
+    tt: f64,
+    ty: f64,
+    first_s: f64,
+    last_s: f64,
+}
+
+impl LineFit {
+    fn add(&mut self, seconds: f64, kib: f64) {
+        if self.n == 0.0 {
+            self.first_s = seconds;
+        }
+        self.last_s = seconds;
+        self.n += 1.0;
+        self.t += seconds;
+        self.y += kib;
+        self.tt += seconds * seconds;
+        self.ty += seconds * kib;
+    }
+
+    /// The line's rise over the readings, % of its value at the first (0 with fewer
+    /// than two readings).
+    fn rise_percent(&self) -> f64 {
+        let spread = self.n * self.tt - self.t * self.t;
+        if self.n < 2.0 || spread <= 0.0 {
+            return 0.0;
+        }
+        let slope = (self.n * self.ty - self.t * self.y) / spread;
+        let at_first = (self.y - slope * self.t) / self.n + slope * self.first_s;
+        100.0 * slope * (self.last_s - self.first_s) / at_first.max(1.0)
+    }
 }
 
 pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
@@ -227,20 +273,25 @@ impl Memory {
     fn of(readings: &[Reading], settled_from_ns: u64, report_peak_kib: u64) -> Self {
         let mut memory = Memory { report_peak_kib, ..Memory::default() };
         for r in readings.iter().filter(|r| r.at_ns >= settled_from_ns) {
-            memory.sample(r.name.clone(), r.pid, r.private_kib, r.shared_kib);
+            let seconds = (r.at_ns - settled_from_ns) as f64 * 1e-9;
+            memory.sample(r.name.clone(), r.pid, seconds, r.private_kib, r.shared_kib);
         }
         memory
     }
 
-    fn sample(&mut self, name: String, pid: u32, kib: u64, shared_kib: u64) {
+    /// One reading, `seconds` after settling.
+    fn sample(&mut self, name: String, pid: u32, seconds: f64, kib: u64, shared_kib: u64) {
         let fresh = Rss {
             pid,
             start_kib: kib,
             end_kib: kib,
             max_kib: kib,
             growth_percent: 0.0,
+            trend_percent: 0.0,
+            minutes_kib: Vec::new(),
             shared_start_kib: shared_kib,
             shared_end_kib: shared_kib,
+            fit: LineFit::default(),
         };
         let entry = self.processes.entry(name).or_insert_with(|| fresh.clone());
         if entry.pid != pid {
@@ -250,13 +301,18 @@ impl Memory {
         entry.shared_end_kib = shared_kib;
         entry.max_kib = entry.max_kib.max(kib);
         entry.growth_percent = 100.0 * (kib as f64 - entry.start_kib as f64) / entry.start_kib.max(1) as f64;
+        entry.fit.add(seconds, kib as f64);
+        entry.trend_percent = entry.fit.rise_percent();
+        if (seconds / 60.0) as usize >= entry.minutes_kib.len() {
+            entry.minutes_kib.push(kib);
+        }
     }
 }
 
 /// The soak as one markdown paragraph.
 pub fn markdown(s: &Soak) -> String {
     let mut out = format!(
-        "Soak {:.0} min at 1 kHz (N = 5, event wake-up), exit code {}: {} missed ticks ({:.0}/h; the bare timer alone {:.0}/h over {:.0} s), {} watchdog trips; control p99 {:.1} µs, servo period jitter p99 {:.1} µs (bare timer {:.1} µs). Holds after the task began: {} ({} ticks), largest cable motion during one {:.2} µm. Log {:.1} MB, {} frames; report {}.\n\n| process | private RSS settled | end | max | growth | shared memory mapped, settled -> end |\n|---|---|---|---|---|---|\n",
+        "Soak {:.0} min at 1 kHz (N = 5, event wake-up), exit code {}: {} missed ticks ({:.0}/h; the bare timer alone {:.0}/h over {:.0} s), {} watchdog trips; control p99 {:.1} µs, servo period jitter p99 {:.1} µs (bare timer {:.1} µs). Holds after the task began: {} ({} ticks), largest cable motion during one {:.2} µm. Log {:.1} MB, {} frames; report {}.\n\n| process | private RSS settled | end | max | growth | trend | shared memory mapped, settled -> end |\n|---|---|---|---|---|---|---|\n",
         s.seconds / 60.0,
         s.exit_code.map_or("none (killed)".into(), |c| c.to_string()),
         s.missed_ticks,
@@ -276,8 +332,8 @@ pub fn markdown(s: &Soak) -> String {
     );
     for (name, r) in &s.memory.processes {
         out.push_str(&format!(
-            "| {name} | {} KiB | {} KiB | {} KiB | {:+.2} % | {} -> {} KiB |\n",
-            r.start_kib, r.end_kib, r.max_kib, r.growth_percent, r.shared_start_kib, r.shared_end_kib
+            "| {name} | {} KiB | {} KiB | {} KiB | {:+.2} % | {:+.2} % | {} -> {} KiB |\n",
+            r.start_kib, r.end_kib, r.max_kib, r.growth_percent, r.trend_percent, r.shared_start_kib, r.shared_end_kib
         ));
     }
     for e in &s.supervision_events {
@@ -288,4 +344,31 @@ pub fn markdown(s: &Soak) -> String {
         s.memory.report_peak_kib as f64 / 1024.0
     ));
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_trend_is_a_steady_climb_not_the_ups_and_downs() {
+        let mut memory = Memory::default();
+        // 30 min of readings a second: pages that come and go by 1 MB around 16 MB.
+        for s in 0..1800 {
+            let kib = 16_000 + if s % 20 < 10 { 1_000 } else { 0 };
+            memory.sample("cdhrm-record".into(), 7, f64::from(s), kib, 0);
+        }
+        let flat = &memory.processes["cdhrm-record"];
+        assert!(flat.trend_percent.abs() < 0.2, "{}", flat.trend_percent);
+        // Two readings, one at a high and one at a low, differ by 6 % with nothing leaking.
+        assert!(flat.growth_percent < -5.0 && flat.max_kib == 17_000, "{}", flat.growth_percent);
+        assert_eq!(flat.minutes_kib.len(), 30);
+        // A leak of 1 KiB a second: 10 MB/h.
+        for s in 0..180 {
+            memory.sample("cdhrm-servo".into(), 8, f64::from(s), 4_000 + s as u64, 0);
+        }
+        let leaking = &memory.processes["cdhrm-servo"];
+        assert!((leaking.trend_percent - 100.0 * 179.0 / 4_000.0).abs() < 1e-6, "{}", leaking.trend_percent);
+        assert_eq!(leaking.minutes_kib, vec![4_000, 4_060, 4_120]);
+    }
 }
