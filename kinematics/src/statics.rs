@@ -135,9 +135,9 @@ impl TensionModel {
         self.solve_pretensioned_measuring(chain, frames, broken, link_forces, extra, None)
     }
 
-    /// [`TensionModel::solve_pretensioned`], and with `cables` every cable's length and
-    /// displacement at the pose into `measure`, as [`Chain::cable_lengths_and_displacements_from`]
-    /// gives them, from the spans the cable Jacobian takes anyway.
+    /// [`TensionModel::solve_pretensioned`], and with `measure` every cable's length and
+    /// displacement at the pose, as [`Chain::cable_lengths_and_displacements_from`] gives
+    /// them, from the spans the cable Jacobian takes anyway.
     #[allow(clippy::needless_range_loop)] // cable r and its column of the Jacobian go together
     pub fn solve_pretensioned_measuring(
         &mut self,

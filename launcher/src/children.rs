@@ -274,12 +274,12 @@ pub fn start_viewer(args: &LaunchArgs, prepared: &Prepared) -> Result<Child, Lau
         .map_err(|source| LaunchError::Spawn { process: "viewer", source })
 }
 
-/// The five processes of a run, in start order, with their arguments. The recorder
-/// starts first, not fourth: a subscriber only sees what is published after it exists,
-/// and the log must hold the run from its first tick.
 /// The core of the control loop: hal-sim and the servo run there.
 pub const CONTROL_CPU: usize = 1;
 
+/// The five processes of a run, in start order, with their arguments. The recorder
+/// starts first, not fourth: a subscriber only sees what is published after it exists,
+/// and the log must hold the run from its first tick.
 pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
     let config = prepared.config_path.display().to_string();
     let common = || {

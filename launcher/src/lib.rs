@@ -71,8 +71,8 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     // Lockstep: hal-sim and the servo hand every tick to each other on CONTROL_CPU, and
     // the tick takes as long as the two take there; everything else (this launcher,
     // the viewer, the recorder, the solver, the planner) is kept off that core while
-    // the run lasts. Scheduled there as well, they delayed the hand-over: 1.23x
-    // faster kept off (prototype, lockstep, medians of 5 alternated runs).
+    // the run lasts. Scheduled there as well, they delayed the hand-over: 1.1-1.2x
+    // faster kept off (prototype, two sets of 5 alternated pairs).
     let off_control_cpu = args.lockstep.then(|| cdhrm_runtime::AvoidCpu::new(children::CONTROL_CPU));
     info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, "starting");
     let mut viewer = match args.view.then(|| children::start_viewer(args, prepared)).transpose() {
