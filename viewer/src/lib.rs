@@ -189,9 +189,11 @@ where
     for<'a> Record: From<&'a T>,
 {
     let needed = show && view.needs(kind);
-    while let Some(sample) = inbox.try_recv()? {
-        if needed {
-            view.record(&Record::from(&sample))?;
+    // Read where the sample lies, as the recorder does: a sample nobody wants is only
+    // released, not copied out first.
+    while let Some(record) = inbox.try_recv_with(|s| needed.then(|| Record::from(s)))? {
+        if let Some(record) = record {
+            view.record(&record)?;
         }
     }
     Ok(())
