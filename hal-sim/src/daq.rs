@@ -140,7 +140,7 @@ impl Daq {
             fb.encoder_counts[r] = count;
             fb.displacement[r] = count as f64 * self.encoder_resolution_m;
             fb.drive_enabled[r] = u8::from(self.enabled[r] && !self.watchdog.expired && !ch.drive_faulted);
-            fb.motor_current[r] = ch.current;
+            fb.motor_current[r] = ch.monitored_current;
             self.true_positions[r] = ch.position;
         }
         fb

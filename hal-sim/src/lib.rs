@@ -70,8 +70,13 @@ pub struct Channel {
     pub speed: f64,
     /// Slider position = cable displacement, m.
     pub position: f64,
-    /// Motor current, A.
+    /// Motor current at the end of the last step, A.
     pub current: f64,
+    /// What the ESCON's analog current monitor (set to the averaged actual current) puts
+    /// on the DAQ's input: the current's mean over the last step, A. The instantaneous
+    /// current swings by ±0.3 A within a tick as the speed loop answers each new set
+    /// value, so its value at the tick's end is not the current that moved the slider.
+    pub monitored_current: f64,
     /// Cable tension at the slider, N.
     pub tension: f64,
     integral: f64,
@@ -180,6 +185,10 @@ impl Plant {
         let (j_over_h, h_over_j, slider_h) = (j / h, h / j, self.m_per_rad * h);
         let (range, max_speed, m_per_rad) = (self.hw.analog_out_range_v, self.max_speed_rad_s, self.m_per_rad);
         let (coulomb_nm, screw_friction) = (self.hw.motor_coulomb_nm, self.hw.screw_friction_ratio);
+        for ch in &mut self.channels {
+            ch.monitored_current = 0.0;
+        }
+        let share = 1.0 / f64::from(self.hw.substeps);
         for _ in 0..self.hw.substeps {
             for (r, ch) in self.channels.iter_mut().enumerate() {
                 let set_speed = volts[r] / range * max_speed;
@@ -211,6 +220,7 @@ impl Plant {
                 }
                 ch.position += ch.speed * slider_h;
                 ch.current = current;
+                ch.monitored_current += current * share;
             }
         }
     }

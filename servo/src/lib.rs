@@ -171,8 +171,9 @@ pub struct FaultMonitor {
     /// slider pulling with less has lost its load.
     slack_current_a: f64,
     last: Vec<Option<f64>>,
-    /// Per cable, its last INERTIA_WINDOW·2 + 1 measured positions (newest last).
-    recent: Vec<std::collections::VecDeque<f64>>,
+    /// Per cable, its last INERTIA_WINDOW·2 + 1 measured positions and currents
+    /// (newest last).
+    recent: Vec<std::collections::VecDeque<(f64, f64)>>,
     /// Motor current per m/s² of slider acceleration, A: J/(kt·m_per_rad).
     inertia_a_per_m_s2: f64,
     dt: f64,
@@ -196,6 +197,24 @@ const DRIVE_OFF_TICKS: u32 = 3;
 /// Half-window, ticks, over which the slider's acceleration is taken (positions 2·this
 /// apart: 1 µm counts give ±0.04 m/s², ±0.03 A of inertia current).
 const INERTIA_WINDOW: usize = 5;
+
+/// The load current over a full window: the currents weighted as the positions' second
+/// difference weights the acceleration (a triangle centred on the window's middle), less
+/// the inertia's share. The second difference of positions W ticks apart is the
+/// acceleration averaged over the window with weights (W − |k − W|)/W²; the current of one
+/// tick, compared with it, is out of step by W ticks: on a pull-in whose acceleration eases
+/// at 90 m/s³ (an arm turning out of a plane, slim8's 4 cm circle) that was 0.4 A of
+/// "missing" load on a taut 51 N cable, a false cable break. Averaging also takes out the
+/// speed loop's tick-to-tick current ripple (±0.25 A there).
+fn load_current_a(window: &std::collections::VecDeque<(f64, f64)>, inertia_a_per_m_s2: f64, dt: f64) -> f64 {
+    let w = INERTIA_WINDOW as f64;
+    let span = w * dt;
+    let (old, mid, new) = (window[0].0, window[INERTIA_WINDOW].0, window[2 * INERTIA_WINDOW].0);
+    let accel = ((new - mid) - (mid - old)) / (span * span);
+    let current: f64 =
+        window.iter().enumerate().map(|(k, &(_, i))| (w - (k as f64 - w).abs()) * i).sum::<f64>() / (w * w);
+    current - inertia_a_per_m_s2 * accel
+}
 
 /// Ticks on which a slider pulls cable in with no load's worth of current before the
 /// cable counts as broken (about 10 µm of pull-in).
@@ -283,16 +302,12 @@ impl FaultMonitor {
             if window.len() == 2 * INERTIA_WINDOW + 1 {
                 window.pop_front();
             }
-            window.push_back(measured[r]);
+            window.push_back((measured[r], current[r]));
             // Until the window is full the acceleration is unknown: no verdict yet.
-            let inertia_a = (window.len() == 2 * INERTIA_WINDOW + 1).then(|| {
-                let span = INERTIA_WINDOW as f64 * self.dt;
-                let (old, mid, new) = (window[0], window[INERTIA_WINDOW], window[2 * INERTIA_WINDOW]);
-                let accel = ((new - mid) - (mid - old)) / (span * span);
-                self.inertia_a_per_m_s2 * accel
-            });
-            if let (Some(inertia_a), true) = (inertia_a, measured[r] < last && commanded[r] < 0.0) {
-                if current[r] - inertia_a > -self.slack_current_a {
+            let load_a = (window.len() == 2 * INERTIA_WINDOW + 1)
+                .then(|| load_current_a(window, self.inertia_a_per_m_s2, self.dt));
+            if let (Some(load_a), true) = (load_a, measured[r] < last && commanded[r] < 0.0) {
+                if load_a > -self.slack_current_a {
                     self.slack_ticks[r] += 1;
                     if self.slack_ticks[r] >= SLACK_PULL_TICKS {
                         found = found.or(Some(Detected { code: Fault::CableBreak, cable: r }));
@@ -426,6 +441,31 @@ mod fault_tests {
             m.check(k, &[x, x], &[1, 1], &[taut_steady + inertia_a_per_m_s2 * a, -1.0], &[v0, v0], true, false)
         });
         assert_eq!(found, Some(Detected { code: Fault::CableBreak, cable: 0 }));
+    }
+
+    /// A taut cable's pull-in whose acceleration eases fast (slim8's 4 cm circle: an arm
+    /// turning out of a plane, cable 23 from 25 to 56 mm/s in, 51 N): the current follows
+    /// the acceleration of this tick while the positions' second difference gives the
+    /// acceleration of five ticks ago. Compared out of step, it read as a lost load.
+    #[test]
+    fn a_pull_in_with_easing_acceleration_is_not_a_lost_load() {
+        let hw = cdhrm_shared::config::HardwareConfig::default();
+        let inertia_a_per_m_s2 = hw.motor_inertia_kgm2 / (hw.motor_torque_constant_nm_a * hw.m_per_motor_rad());
+        let taut = -hw.pull_current_a(51.0);
+        let (v0, a0, jerk) = (-0.025, -2.2, 93.0);
+        let mut m = monitor();
+        for k in 0..30u64 {
+            let t = k as f64 * 1e-3;
+            let x = v0 * t + a0 * t * t / 2.0 + jerk * t * t * t / 6.0;
+            let counted = (x / 1e-6).floor() * 1e-6;
+            let current = taut + inertia_a_per_m_s2 * (a0 + jerk * t);
+            let speed = v0 + a0 * t + jerk * t * t / 2.0;
+            assert_eq!(
+                m.check(k, &[counted, 0.0], &[1, 1], &[current, 0.0], &[speed, 0.0], true, false),
+                None,
+                "tick {k}"
+            );
+        }
     }
 
     #[test]

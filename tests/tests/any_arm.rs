@@ -56,6 +56,24 @@ fn eight_joints_of_other_geometry_follow_a_circle_from_a_waypoint_file() {
     assert_eq!(s["joints"], 8);
 }
 
+/// Issue 10's case: slim8 enters a 4 cm circle deep inside its reach (x = 0.55 m) from
+/// the straight pose. The first move folds it in its plane to where the planar postures
+/// end and it must turn out of the plane, pulling cable 23 in from 25 to 56 mm/s with
+/// its acceleration easing fast; the servo's lost-load check, comparing the current of
+/// the tick with the acceleration of five ticks before, safe-stopped it as a broken cable.
+#[test]
+fn eight_joints_of_other_geometry_turn_out_of_their_plane_into_a_deep_circle() {
+    let dir = scratch("slim8-deep-circle");
+    let config = cdhrm_shared::Config::from_toml_str(cdhrm_tools::sweep::SLIM8, "slim8").unwrap();
+    let csv = cdhrm_tools::sweep::deep_circle_csv(&cdhrm_kinematics::Chain::new(&config.arm)).unwrap();
+    let first: Vec<f64> = csv.lines().nth(1).unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    assert!((first[0] - 0.55).abs() < 0.002 && (first[1] - 0.02).abs() < 1e-9, "the issue's circle: {first:?}");
+    let circle = dir.join("deep.csv");
+    std::fs::write(&circle, csv).unwrap();
+    let s = run("slim8-deep", cdhrm_tools::sweep::SLIM8, &["--waypoints", circle.to_str().unwrap()]);
+    assert_eq!(s["joints"], 8);
+}
+
 #[test]
 fn sixteen_joints_write_a_stroke() {
     let s = run("n16", "[arm]\njoints = 16\n", &["--text", "-"]);

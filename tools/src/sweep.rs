@@ -67,7 +67,7 @@ pub const SLIM8: &str =
     "[arm]\njoints = 8\ntube_radius_m = 0.025\njoint_offset_m = 0.010\ntube_length_m = 0.080\nholes = 24\n\
 [arm.default_limits]\nalpha_min_rad = -0.35\nalpha_max_rad = 0.35\nbeta_min_rad = -0.35\nbeta_max_rad = 0.35\n";
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Task {
     Zju,
@@ -75,6 +75,10 @@ pub enum Task {
     Z,
     Circle,
     Lines,
+    /// A small circle deep inside the reach, entered from the straight pose: the first
+    /// move folds the arm in its plane to the end of the planar postures, where it must
+    /// turn out of the plane (issue 10's slim8 case, a false cable break before).
+    DeepCircle,
     Set1,
     Set2,
     Set3,
@@ -88,6 +92,7 @@ impl Task {
             Task::Z => "write \"Z\"",
             Task::Circle => "circle (waypoints)",
             Task::Lines => "line set (waypoints)",
+            Task::DeepCircle => "deep circle (waypoints)",
             Task::Set1 => "SET1",
             Task::Set2 => "SET2 (0.5 kg)",
             Task::Set3 => "SET3 (grasp)",
@@ -127,6 +132,41 @@ pub fn circle_csv(config: &Config) -> String {
             writeln!(csv, "{},{},{},1", b.distance_m, b.center_y_m + radius * a.cos(), b.center_z_m + radius * a.sin());
     }
     csv
+}
+
+/// The nearest point to the base on the arm's axis that the arm reaches (folded with
+/// every joint near its limits), m: bisection on cold IK solves, to 0.1 mm.
+pub fn fold_depth_m(chain: &Chain) -> Result<f64, String> {
+    let mut solver = cdhrm_kinematics::IkSolver::new(chain.clone());
+    let straight = vec![0.0; chain.angle_count()];
+    let (mut unreachable, mut reachable) = (0.0, chain.straight_length());
+    while reachable - unreachable > 1e-4 {
+        let x = 0.5 * (unreachable + reachable);
+        let target = cdhrm_kinematics::IkTarget::position(nalgebra::Vector3::new(x, 0.0, 0.0));
+        let solution = solver.solve_or_restart(&target, &straight).map_err(|e| e.to_string())?;
+        if solution.reachable {
+            reachable = x;
+        } else {
+            unreachable = x;
+        }
+    }
+    Ok(reachable)
+}
+
+/// A circle of radius 1/40 of the straight arm's reach, centred on the arm's axis in the
+/// plane 4 % of the way from the fold depth to the straight reach (on the 0.8 m slim8:
+/// 2 cm at x = 0.55 m, issue 10's case), but no nearer the base than half the reach (the
+/// 16-joint arm folds back to 8 cm of its base, where its cables would buckle it: the
+/// planner refuses that), pen up to its first point and down around it: 72 points.
+pub fn deep_circle_csv(chain: &Chain) -> Result<String, String> {
+    let (reach, fold) = (chain.straight_length(), fold_depth_m(chain)?);
+    let (x, radius) = ((fold + 0.04 * (reach - fold)).max(0.5 * reach), reach / 40.0);
+    let mut csv = String::from("x,y,z,tool_down\n");
+    for k in 0..=72 {
+        let a = std::f64::consts::TAU * k as f64 / 72.0;
+        let _ = writeln!(csv, "{x},{},{},{}", radius * a.cos(), radius * a.sin(), u8::from(k > 0));
+    }
+    Ok(csv)
 }
 
 /// A zigzag of lines across a box of 2 x 1 letter heights on the board, pen down, and
@@ -173,9 +213,13 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         Task::Zju => args.extend(["--text".into(), "ZJU".into()]),
         Task::Hello => args.extend(["--text".into(), "HELLO".into()]),
         Task::Z => args.extend(["--text".into(), "Z".into()]),
-        Task::Circle | Task::Lines => {
+        Task::Circle | Task::Lines | Task::DeepCircle => {
             let file = work.join(format!("{id}.csv"));
-            let csv = if task == Task::Circle { circle_csv(&placed) } else { lines_csv(&placed) };
+            let csv = match task {
+                Task::Circle => circle_csv(&placed),
+                Task::Lines => lines_csv(&placed),
+                _ => deep_circle_csv(&Chain::new(&config.arm))?,
+            };
             std::fs::write(&file, csv).map_err(|e| e.to_string())?;
             args.extend(["--waypoints".into(), file.display().to_string()]);
         }
@@ -236,7 +280,7 @@ pub fn tasks(arm: &Arm) -> Vec<Task> {
     if arm.name.contains("EA") {
         return vec![Task::Z];
     }
-    let mut t = vec![Task::Zju, Task::Hello, Task::Circle, Task::Lines];
+    let mut t = vec![Task::Zju, Task::Hello, Task::Circle, Task::Lines, Task::DeepCircle];
     if arm.name == "N5" {
         t.extend([Task::Set1, Task::Set2, Task::Set3]);
     }
@@ -269,14 +313,21 @@ pub fn markdown(results: &[CaseResult]) -> String {
 }
 
 /// Every case of the arms (`joints` of the prototype's geometry, the slim 8-joint arm and
-/// the `long` arms with their stiffer cables) x their tasks; writes `json` and the
-/// markdown beside it.
-pub fn sweep(bin_dir: &Path, joints: &[usize], long: &[usize], json: &PathBuf) -> Result<Vec<CaseResult>, String> {
+/// the `long` arms with their stiffer cables) x their tasks (only those in `only`, when
+/// given); writes `json` and the markdown beside it.
+pub fn sweep(
+    bin_dir: &Path,
+    joints: &[usize],
+    long: &[usize],
+    only: &[Task],
+    json: &PathBuf,
+) -> Result<Vec<CaseResult>, String> {
     let work = json.with_extension("runs");
     let cases: Vec<_> = arms(joints)
         .into_iter()
         .chain(long_arms(long)?)
         .flat_map(|arm| tasks(&arm).into_iter().map(move |task| (arm.clone(), task)))
+        .filter(|(_, task)| only.is_empty() || only.contains(task))
         .collect();
     let mut steps = cdhrm_launcher::progress::Steps::new("sweep case", cases.len());
     let mut results = Vec::new();

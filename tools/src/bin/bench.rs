@@ -60,9 +60,12 @@ enum Cmd {
         #[arg(long, value_delimiter = ',', default_value = "3,4,5,6,8,10,12,16")]
         joints: Vec<usize>,
         /// Long arms of the prototype's geometry, writing "Z" with cables stiff enough
-        /// not to buckle (empty: none).
-        #[arg(long, value_delimiter = ',', default_value = "24,32,48,64")]
+        /// not to buckle (`--long-joints` alone: none).
+        #[arg(long, value_delimiter = ',', num_args = 0.., default_value = "24,32,48,64")]
         long_joints: Vec<usize>,
+        /// Only these tasks (default: each arm's every task).
+        #[arg(long, value_delimiter = ',')]
+        tasks: Vec<cdhrm_tools::sweep::Task>,
         /// The results as JSON; the markdown table goes beside it, the runs into
         /// JSON's stem + `.runs/` (each with its report, summary and plots; the run log and
         /// channels.csv are removed once read).
@@ -200,7 +203,7 @@ fn run(command: Cmd) -> Result<(), String> {
             eprintln!("wrote {} (and .md)", json.display());
             Ok(())
         }
-        Cmd::Sweep { joints, long_joints, json } => {
+        Cmd::Sweep { joints, long_joints, tasks, json } => {
             for &n in joints.iter().chain(&long_joints) {
                 bench::check_joints(n)?;
             }
@@ -208,7 +211,7 @@ fn run(command: Cmd) -> Result<(), String> {
                 std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
             }
             let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
-            let results = cdhrm_tools::sweep::sweep(&bin_dir, &joints, &long_joints, &json)?;
+            let results = cdhrm_tools::sweep::sweep(&bin_dir, &joints, &long_joints, &tasks, &json)?;
             let failed = results.iter().filter(|r| r.exit_code != Some(0)).count();
             eprintln!("wrote {} ({failed} of {} cases did not finish with exit 0)", json.display(), results.len());
             if failed > 0 {
