@@ -8,6 +8,7 @@ use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Health, PoseEstimate, SensorFeedback, ServoStatus, SimTruth, TaskSetpoint,
 };
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
@@ -54,27 +55,31 @@ impl Header {
     }
 }
 
+/// One frame of the log: a sample of one topic, its active arrays only. Written from the
+/// sample where it lies in shared memory (`RecordOf<'a>` borrows its arrays: the recorder
+/// allocates nothing per sample), read back owned ([`Record`]); both serialise alike
+/// (a borrowed slice and a vector are the same sequence to serde).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Record {
+pub enum RecordOf<'a> {
     Feedback {
         tick: u64,
         sampled_ns: u64,
         published_ns: u64,
         watchdog_expired: bool,
         clock_overrun: bool,
-        counts: Vec<i64>,
-        displacement: Vec<f64>,
-        drive_enabled: Vec<u8>,
+        counts: Cow<'a, [i64]>,
+        displacement: Cow<'a, [f64]>,
+        drive_enabled: Cow<'a, [u8]>,
     },
     Truth {
         tick: u64,
-        displacement: Vec<f64>,
-        velocity: Vec<f64>,
-        current: Vec<f64>,
-        tension: Vec<f64>,
+        displacement: Cow<'a, [f64]>,
+        velocity: Cow<'a, [f64]>,
+        current: Cow<'a, [f64]>,
+        tension: Cow<'a, [f64]>,
         /// Arm-side displacement (slider plus stretch) per cable, m.
-        arm_side: Vec<f64>,
-        angles: Vec<f64>,
+        arm_side: Cow<'a, [f64]>,
+        angles: Cow<'a, [f64]>,
         position: [f64; 3],
         /// hal-sim's own pose/tension/stretch solve: largest disagreement, m; slack cables.
         compatibility_residual_m: f64,
@@ -90,8 +95,8 @@ pub enum Record {
         sampled_ns: u64,
         received_ns: u64,
         published_ns: u64,
-        volts: Vec<f64>,
-        enable: Vec<u8>,
+        volts: Cow<'a, [f64]>,
+        enable: Cow<'a, [u8]>,
     },
     Status {
         tick: u64,
@@ -101,9 +106,9 @@ pub enum Record {
         setpoint_planner_ns: u64,
         setpoint_kinematics_ns: u64,
         setpoint_received_ns: u64,
-        desired: Vec<f64>,
-        measured: Vec<f64>,
-        command: Vec<f64>,
+        desired: Cow<'a, [f64]>,
+        measured: Cow<'a, [f64]>,
+        command: Cow<'a, [f64]>,
     },
     Task {
         tick: u64,
@@ -119,9 +124,9 @@ pub enum Record {
         planner_ns: u64,
         received_ns: u64,
         published_ns: u64,
-        displacement: Vec<f64>,
-        rate: Vec<f64>,
-        angles: Vec<f64>,
+        displacement: Cow<'a, [f64]>,
+        rate: Cow<'a, [f64]>,
+        angles: Cow<'a, [f64]>,
         reachable: bool,
         rate_limited: bool,
         position_error: f64,
@@ -129,7 +134,7 @@ pub enum Record {
     },
     Pose {
         tick: u64,
-        angles: Vec<f64>,
+        angles: Cow<'a, [f64]>,
         position: [f64; 3],
         residual: f64,
     },
@@ -150,45 +155,197 @@ pub enum Record {
         tick: u64,
         published_ns: u64,
         level: u8,
-        text: String,
+        text: Cow<'a, str>,
     },
 }
 
-impl Record {
+/// A record read back from a log: owns its arrays.
+pub type Record = RecordOf<'static>;
+
+impl RecordOf<'_> {
     /// The tick of the clock the sample is for (a Health sample's is its process's own
     /// count, not the clock's: none).
     pub fn clock_tick(&self) -> Option<u64> {
         match self {
-            Record::Feedback { tick, .. }
-            | Record::Truth { tick, .. }
-            | Record::Command { tick, .. }
-            | Record::Status { tick, .. }
-            | Record::Task { tick, .. }
-            | Record::Cable { tick, .. }
-            | Record::Pose { tick, .. } => Some(*tick),
-            Record::Health { .. } | Record::Supervision { .. } => None,
+            Self::Feedback { tick, .. }
+            | Self::Truth { tick, .. }
+            | Self::Command { tick, .. }
+            | Self::Status { tick, .. }
+            | Self::Task { tick, .. }
+            | Self::Cable { tick, .. }
+            | Self::Pose { tick, .. } => Some(*tick),
+            Self::Health { .. } | Self::Supervision { .. } => None,
         }
     }
 }
 
-impl From<&cdhrm_shared::SupervisionNote> for Record {
-    fn from(n: &cdhrm_shared::SupervisionNote) -> Self {
-        Record::Supervision {
+impl RecordOf<'_> {
+    /// The record with its arrays copied out of the sample it borrows.
+    pub fn into_owned(self) -> Record {
+        let own = |c: Cow<'_, [f64]>| Cow::Owned(c.into_owned());
+        match self {
+            Self::Feedback {
+                tick,
+                sampled_ns,
+                published_ns,
+                watchdog_expired,
+                clock_overrun,
+                counts,
+                displacement,
+                drive_enabled,
+            } => RecordOf::Feedback {
+                tick,
+                sampled_ns,
+                published_ns,
+                watchdog_expired,
+                clock_overrun,
+                counts: Cow::Owned(counts.into_owned()),
+                displacement: own(displacement),
+                drive_enabled: Cow::Owned(drive_enabled.into_owned()),
+            },
+            Self::Truth {
+                tick,
+                displacement,
+                velocity,
+                current,
+                tension,
+                arm_side,
+                angles,
+                position,
+                compatibility_residual_m,
+                slack_cables,
+                applied_tick,
+                applied_ns,
+                plant_step_ns,
+                object,
+            } => RecordOf::Truth {
+                tick,
+                displacement: own(displacement),
+                velocity: own(velocity),
+                current: own(current),
+                tension: own(tension),
+                arm_side: own(arm_side),
+                angles: own(angles),
+                position,
+                compatibility_residual_m,
+                slack_cables,
+                applied_tick,
+                applied_ns,
+                plant_step_ns,
+                object,
+            },
+            Self::Command { tick, sampled_ns, received_ns, published_ns, volts, enable } => RecordOf::Command {
+                tick,
+                sampled_ns,
+                received_ns,
+                published_ns,
+                volts: own(volts),
+                enable: Cow::Owned(enable.into_owned()),
+            },
+            Self::Status {
+                tick,
+                mode,
+                sampled_ns,
+                published_ns,
+                setpoint_planner_ns,
+                setpoint_kinematics_ns,
+                setpoint_received_ns,
+                desired,
+                measured,
+                command,
+            } => RecordOf::Status {
+                tick,
+                mode,
+                sampled_ns,
+                published_ns,
+                setpoint_planner_ns,
+                setpoint_kinematics_ns,
+                setpoint_received_ns,
+                desired: own(desired),
+                measured: own(measured),
+                command: own(command),
+            },
+            Self::Task { tick, published_ns, position, velocity, tool_down, last, sequence } => {
+                RecordOf::Task { tick, published_ns, position, velocity, tool_down, last, sequence }
+            }
+            Self::Cable {
+                tick,
+                planner_ns,
+                received_ns,
+                published_ns,
+                displacement,
+                rate,
+                angles,
+                reachable,
+                rate_limited,
+                position_error,
+                solve_ns,
+            } => RecordOf::Cable {
+                tick,
+                planner_ns,
+                received_ns,
+                published_ns,
+                displacement: own(displacement),
+                rate: own(rate),
+                angles: own(angles),
+                reachable,
+                rate_limited,
+                position_error,
+                solve_ns,
+            },
+            Self::Pose { tick, angles, position, residual } => {
+                RecordOf::Pose { tick, angles: own(angles), position, residual }
+            }
+            Self::Health {
+                kind,
+                state,
+                tick,
+                pid,
+                cycles,
+                rejected,
+                overruns,
+                last_fault,
+                fault_cable,
+                published_ns,
+            } => RecordOf::Health {
+                kind,
+                state,
+                tick,
+                pid,
+                cycles,
+                rejected,
+                overruns,
+                last_fault,
+                fault_cable,
+                published_ns,
+            },
+            Self::Supervision { tick, published_ns, level, text } => {
+                RecordOf::Supervision { tick, published_ns, level, text: Cow::Owned(text.into_owned()) }
+            }
+        }
+    }
+}
+
+impl<'a> From<&'a cdhrm_shared::SupervisionNote> for RecordOf<'a> {
+    fn from(n: &'a cdhrm_shared::SupervisionNote) -> Self {
+        Self::Supervision {
             tick: n.tick,
             published_ns: n.published_ns,
             level: n.level,
-            text: n.text().map_or_else(|| format!("(a malformed note of {} bytes)", n.text_len), str::to_string),
+            text: n
+                .text()
+                .map_or_else(|| Cow::Owned(format!("(a malformed note of {} bytes)", n.text_len)), Cow::Borrowed),
         }
     }
 }
 
-fn active<T: Copy>(values: &[T], count: u32) -> Vec<T> {
-    values[..(count as usize).min(values.len())].to_vec()
+fn active<T: Clone>(values: &[T], count: u32) -> Cow<'_, [T]> {
+    Cow::Borrowed(&values[..(count as usize).min(values.len())])
 }
 
-impl From<&SensorFeedback> for Record {
-    fn from(s: &SensorFeedback) -> Self {
-        Record::Feedback {
+impl<'a> From<&'a SensorFeedback> for RecordOf<'a> {
+    fn from(s: &'a SensorFeedback) -> Self {
+        Self::Feedback {
             tick: s.tick,
             sampled_ns: s.sampled_ns,
             published_ns: s.published_ns,
@@ -200,9 +357,9 @@ impl From<&SensorFeedback> for Record {
         }
     }
 }
-impl From<&SimTruth> for Record {
-    fn from(s: &SimTruth) -> Self {
-        Record::Truth {
+impl<'a> From<&'a SimTruth> for RecordOf<'a> {
+    fn from(s: &'a SimTruth) -> Self {
+        Self::Truth {
             tick: s.tick,
             displacement: active(&s.displacement, s.cable_count),
             velocity: active(&s.velocity, s.cable_count),
@@ -220,9 +377,9 @@ impl From<&SimTruth> for Record {
         }
     }
 }
-impl From<&ActuatorCommand> for Record {
-    fn from(s: &ActuatorCommand) -> Self {
-        Record::Command {
+impl<'a> From<&'a ActuatorCommand> for RecordOf<'a> {
+    fn from(s: &'a ActuatorCommand) -> Self {
+        Self::Command {
             tick: s.tick,
             sampled_ns: s.sampled_ns,
             received_ns: s.servo_received_ns,
@@ -232,9 +389,9 @@ impl From<&ActuatorCommand> for Record {
         }
     }
 }
-impl From<&ServoStatus> for Record {
-    fn from(s: &ServoStatus) -> Self {
-        Record::Status {
+impl<'a> From<&'a ServoStatus> for RecordOf<'a> {
+    fn from(s: &'a ServoStatus) -> Self {
+        Self::Status {
             tick: s.tick,
             mode: s.mode,
             sampled_ns: s.sampled_ns,
@@ -248,9 +405,9 @@ impl From<&ServoStatus> for Record {
         }
     }
 }
-impl From<&TaskSetpoint> for Record {
-    fn from(s: &TaskSetpoint) -> Self {
-        Record::Task {
+impl<'a> From<&'a TaskSetpoint> for RecordOf<'a> {
+    fn from(s: &'a TaskSetpoint) -> Self {
+        Self::Task {
             tick: s.tick,
             published_ns: s.planner_published_ns,
             position: s.position,
@@ -261,9 +418,9 @@ impl From<&TaskSetpoint> for Record {
         }
     }
 }
-impl From<&CableSetpoint> for Record {
-    fn from(s: &CableSetpoint) -> Self {
-        Record::Cable {
+impl<'a> From<&'a CableSetpoint> for RecordOf<'a> {
+    fn from(s: &'a CableSetpoint) -> Self {
+        Self::Cable {
             tick: s.tick,
             planner_ns: s.planner_published_ns,
             received_ns: s.kinematics_received_ns,
@@ -278,9 +435,9 @@ impl From<&CableSetpoint> for Record {
         }
     }
 }
-impl From<&PoseEstimate> for Record {
-    fn from(s: &PoseEstimate) -> Self {
-        Record::Pose {
+impl<'a> From<&'a PoseEstimate> for RecordOf<'a> {
+    fn from(s: &'a PoseEstimate) -> Self {
+        Self::Pose {
             tick: s.tick,
             angles: active(&s.angles, s.angle_count),
             position: s.position,
@@ -288,9 +445,9 @@ impl From<&PoseEstimate> for Record {
         }
     }
 }
-impl From<&Health> for Record {
-    fn from(s: &Health) -> Self {
-        Record::Health {
+impl<'a> From<&'a Health> for RecordOf<'a> {
+    fn from(s: &'a Health) -> Self {
+        Self::Health {
             kind: s.kind,
             state: s.state,
             tick: s.tick,
@@ -335,7 +492,7 @@ impl<W: Write> Writer<W> {
         Ok(())
     }
 
-    pub fn record(&mut self, record: &Record) -> std::io::Result<()> {
+    pub fn record(&mut self, record: &RecordOf<'_>) -> std::io::Result<()> {
         let mut encoded = std::mem::take(&mut self.encoded);
         encoded.clear();
         bincode::serde::encode_into_std_write(record, &mut encoded, bincode::config::standard())
@@ -557,7 +714,8 @@ mod tests {
     fn sample_log(n: u64) -> Vec<u8> {
         let mut w = Writer::new(Vec::new(), &header()).unwrap();
         for tick in 0..n {
-            w.record(&Record::Pose { tick, angles: vec![0.1; 10], position: [0.6, 0.0, 0.0], residual: 0.0 }).unwrap();
+            w.record(&Record::Pose { tick, angles: vec![0.1; 10].into(), position: [0.6, 0.0, 0.0], residual: 0.0 })
+                .unwrap();
         }
         w.out
     }

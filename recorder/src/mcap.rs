@@ -28,7 +28,7 @@
 //!
 //! The config is the `config` metadata record and the `config.toml` attachment.
 
-use crate::log::{Header, Record};
+use crate::log::{Header, Record, RecordOf};
 use cdhrm_kinematics::Chain;
 use cdhrm_shared::{Config, Fault, ProcessKind};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
@@ -151,9 +151,10 @@ pub struct View<S: Sink> {
     last_tf: BTreeMap<&'static str, u64>,
     /// Each process's last state and fault, to log only their changes.
     states: BTreeMap<u8, (u8, u32)>,
-    /// Reused: a sample as serialised, and the message made of it.
+    /// Reused: a sample as serialised, the message made of it, a status's errors.
     buffer: Vec<u8>,
     message: Vec<u8>,
+    error: Vec<f64>,
     pub messages: u64,
 }
 
@@ -227,6 +228,7 @@ impl<S: Sink> View<S> {
             states: BTreeMap::new(),
             buffer: Vec::with_capacity(8192),
             message: Vec::with_capacity(8192),
+            error: Vec::with_capacity(cdhrm_shared::MAX_CABLES),
             messages: 0,
         })
     }
@@ -254,15 +256,15 @@ impl<S: Sink> View<S> {
 
     /// Write `record` to its topic's channel, and what it shows to `/tf`, `/scene` and
     /// `/log`.
-    pub fn record(&mut self, record: &Record) -> Result<(), ViewError> {
-        if let Record::Supervision { tick, level, text, .. } = record {
+    pub fn record(&mut self, record: &RecordOf<'_>) -> Result<(), ViewError> {
+        if let RecordOf::Supervision { tick, level, text, .. } = record {
             return self.supervision_log(*tick, *level, text);
         }
         let (kind, tick) = kind_and_tick(record);
         let Some(index) = TOPICS.iter().position(|(k, _)| *k == kind) else { return Ok(()) };
         let time = tick.saturating_mul(self.period_ns);
         match record {
-            Record::Truth { angles, object, .. } => {
+            RecordOf::Truth { angles, object, .. } => {
                 if !self.scene_sent || self.sink.scene_wanted_again() {
                     self.scene_sent = true;
                     let scene = self.scene_update(time);
@@ -277,10 +279,10 @@ impl<S: Sink> View<S> {
                     }
                 }
             }
-            Record::Cable { angles, .. } => {
+            RecordOf::Cable { angles, .. } => {
                 self.frames("desired", tick, angles)?;
             }
-            Record::Health { kind, state, last_fault, fault_cable, .. } => {
+            RecordOf::Health { kind, state, last_fault, fault_cable, .. } => {
                 self.health_log(time, *kind, *state, *last_fault, *fault_cable)?;
             }
             _ => {}
@@ -294,10 +296,11 @@ impl<S: Sink> View<S> {
         serde_json::to_writer(&mut self.buffer, record)?;
         let fields = kind.len() + 4..self.buffer.len() - 1;
         self.message.clear();
-        if let Record::Status { desired, measured, .. } = record {
-            let error: Vec<f64> = desired.iter().zip(measured).map(|(d, m)| d - m).collect();
+        if let RecordOf::Status { desired, measured, .. } = record {
+            self.error.clear();
+            self.error.extend(desired.iter().zip(measured.iter()).map(|(d, m)| d - m));
             self.message.extend_from_slice(b"{\"error\":");
-            serde_json::to_writer(&mut self.message, &error)?;
+            serde_json::to_writer(&mut self.message, &self.error)?;
             self.message.push(b',');
             self.message.extend_from_slice(&self.buffer[fields.start + 1..fields.end]);
         } else {
@@ -496,33 +499,33 @@ impl<S: Sink> View<S> {
 /// Whether `record` goes to its topic's channel: the per-tick topics every
 /// TOPIC_EVERY_TICKS (their full rate is in the run log), the sparse ones (pose
 /// estimates, Health) always.
-pub fn shown(record: &Record) -> bool {
+pub fn shown(record: &RecordOf<'_>) -> bool {
     match record {
-        Record::Pose { .. } | Record::Health { .. } => true,
+        RecordOf::Pose { .. } | RecordOf::Health { .. } => true,
         // No topic channel of its own: the launcher's lines on `/log`.
-        Record::Supervision { .. } => false,
+        RecordOf::Supervision { .. } => false,
         _ => kind_and_tick(record).1.is_multiple_of(TOPIC_EVERY_TICKS),
     }
 }
 
 /// A record's kind (its variant's name) and tick.
-fn kind_and_tick(record: &Record) -> (&'static str, u64) {
+fn kind_and_tick(record: &RecordOf<'_>) -> (&'static str, u64) {
     match record {
-        Record::Feedback { tick, .. } => ("Feedback", *tick),
-        Record::Truth { tick, .. } => ("Truth", *tick),
-        Record::Command { tick, .. } => ("Command", *tick),
-        Record::Status { tick, .. } => ("Status", *tick),
-        Record::Task { tick, .. } => ("Task", *tick),
-        Record::Cable { tick, .. } => ("Cable", *tick),
-        Record::Pose { tick, .. } => ("Pose", *tick),
-        Record::Health { tick, .. } => ("Health", *tick),
-        Record::Supervision { tick, .. } => ("Supervision", *tick),
+        RecordOf::Feedback { tick, .. } => ("Feedback", *tick),
+        RecordOf::Truth { tick, .. } => ("Truth", *tick),
+        RecordOf::Command { tick, .. } => ("Command", *tick),
+        RecordOf::Status { tick, .. } => ("Status", *tick),
+        RecordOf::Task { tick, .. } => ("Task", *tick),
+        RecordOf::Cable { tick, .. } => ("Cable", *tick),
+        RecordOf::Pose { tick, .. } => ("Pose", *tick),
+        RecordOf::Health { tick, .. } => ("Health", *tick),
+        RecordOf::Supervision { tick, .. } => ("Supervision", *tick),
     }
 }
 
 /// A record's kind, its tick and its fields as JSON (serde's externally tagged form,
 /// unwrapped).
-pub fn split(record: &Record) -> (&'static str, u64, Value) {
+pub fn split(record: &RecordOf<'_>) -> (&'static str, u64, Value) {
     let value = serde_json::to_value(record).unwrap_or(Value::Null);
     let (kind, fields) = match value {
         Value::Object(map) => map.into_iter().next().unwrap_or((String::new(), Value::Null)),
@@ -886,7 +889,7 @@ mod tests {
             for tick in 0..(seconds * rate_hz) as u64 {
                 let mut truth = SimTruth::zeroed();
                 (truth.tick, truth.cable_count, truth.angle_count) = (tick, 15, chain.angle_count() as u32);
-                view.record(&Record::from(&truth)).unwrap();
+                view.record(&RecordOf::from(&truth)).unwrap();
             }
             view.finish().unwrap();
             let bytes = view.into_inner().into_inner();
@@ -917,7 +920,7 @@ mod tests {
         for tick in 0..5000 {
             let mut truth = SimTruth::zeroed();
             (truth.tick, truth.cable_count, truth.angle_count) = (tick, 15, chain.angle_count() as u32);
-            log.record(&Record::from(&truth)).unwrap();
+            log.record(&RecordOf::from(&truth)).unwrap();
         }
         log.finish().unwrap();
         let written = log.messages;
@@ -976,7 +979,7 @@ mod tests {
             (truth.tick, truth.cable_count, truth.angle_count) = (tick, 15, chain.angle_count() as u32);
             (truth.object_present, truth.object_grasped) = (1, u8::from(tick >= 40));
             truth.object_position = [0.5, 0.0, -0.4 + tick as f64 * 1e-3];
-            log.record(&Record::from(&truth)).unwrap();
+            log.record(&RecordOf::from(&truth)).unwrap();
         }
         log.finish().unwrap();
         let bytes = log.into_inner().into_inner();

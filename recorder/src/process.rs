@@ -13,7 +13,7 @@
 //! directory deleted) is not lost: the open file still holds every byte, and the
 //! recorder writes it back at its path and goes on.
 
-use crate::log::{Header, Record, Writer};
+use crate::log::{Header, RecordOf, Writer};
 use crate::mcap::{McapLog, ViewError};
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::services::Topic;
@@ -263,14 +263,21 @@ fn mcap_path(log: &Path) -> PathBuf {
 fn drain_into<T>(inbox: &Inbox<T>, sinks: &mut Sinks) -> Result<u64, DrainError>
 where
     T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + cdhrm_shared::messages::Payload + 'static,
-    for<'a> Record: From<&'a T>,
+    for<'a> RecordOf<'a>: From<&'a T>,
 {
     let mut n = 0;
-    // Each record is taken from the sample where it lies (its active part, counts
-    // clamped): copying every sample out first moved a quarter of the recorder's time.
-    while let Some(record) = inbox.try_recv_with(|s| Record::from(s)).map_err(DrainError::Receive)? {
-        sinks.log.record(&record).map_err(DrainError::Write)?;
+    // Each record is written from the sample where it lies, borrowing its active part
+    // (counts clamped): copying every sample out first moved a quarter of the recorder's
+    // time, and a record owning copies of its arrays was an allocation per sample (the
+    // allocator's pages then stepped the recorder's memory up now and then in a soak).
+    let mut write = |s: &T| -> std::io::Result<()> {
+        let record = RecordOf::from(s);
+        sinks.log.record(&record)?;
         view_result(sinks.view, |v| v.record(&record));
+        Ok(())
+    };
+    while let Some(written) = inbox.try_recv_with(&mut write).map_err(DrainError::Receive)? {
+        written.map_err(DrainError::Write)?;
         n += 1;
     }
     Ok(n)

@@ -2,7 +2,7 @@
 //! framing does not depend on the values being sane, and neither does its MCAP view
 //! (far-future ticks, NaN angles, wrong cable counts).
 
-use cdhrm_recorder::log::{parse, Header, Record, Writer};
+use cdhrm_recorder::log::{parse, Header, Record, RecordOf, Writer};
 use cdhrm_recorder::mcap::McapLog;
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Health, PlainData, PoseEstimate, SensorFeedback, ServoStatus, SimTruth,
@@ -16,14 +16,14 @@ fn bytes(len: usize) -> impl Strategy<Value = Vec<u8>> {
 
 fn records(b: &[Vec<u8>]) -> Vec<Record> {
     vec![
-        Record::from(&SensorFeedback::from_bytes(&b[0]).unwrap()),
-        Record::from(&SimTruth::from_bytes(&b[1]).unwrap()),
-        Record::from(&ActuatorCommand::from_bytes(&b[2]).unwrap()),
-        Record::from(&ServoStatus::from_bytes(&b[3]).unwrap()),
-        Record::from(&TaskSetpoint::from_bytes(&b[4]).unwrap()),
-        Record::from(&CableSetpoint::from_bytes(&b[5]).unwrap()),
-        Record::from(&PoseEstimate::from_bytes(&b[6]).unwrap()),
-        Record::from(&Health::from_bytes(&b[7]).unwrap()),
+        RecordOf::from(&SensorFeedback::from_bytes(&b[0]).unwrap()).into_owned(),
+        RecordOf::from(&SimTruth::from_bytes(&b[1]).unwrap()).into_owned(),
+        RecordOf::from(&ActuatorCommand::from_bytes(&b[2]).unwrap()).into_owned(),
+        RecordOf::from(&ServoStatus::from_bytes(&b[3]).unwrap()).into_owned(),
+        RecordOf::from(&TaskSetpoint::from_bytes(&b[4]).unwrap()).into_owned(),
+        RecordOf::from(&CableSetpoint::from_bytes(&b[5]).unwrap()).into_owned(),
+        RecordOf::from(&PoseEstimate::from_bytes(&b[6]).unwrap()).into_owned(),
+        RecordOf::from(&Health::from_bytes(&b[7]).unwrap()).into_owned(),
     ]
 }
 

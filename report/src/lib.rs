@@ -293,12 +293,12 @@ impl Samples {
                 }
             }
             Record::Status { mode, desired, measured, command, .. } => {
-                e.desired = Some(desired.clone());
-                e.measured = Some(measured.clone());
-                e.command = Some(command.clone());
+                e.desired = Some(desired.to_vec());
+                e.measured = Some(measured.to_vec());
+                e.command = Some(command.to_vec());
                 e.mode = Some(*mode);
             }
-            Record::Command { volts, .. } => e.volts = Some(volts.clone()),
+            Record::Command { volts, .. } => e.volts = Some(volts.to_vec()),
             Record::Truth {
                 displacement, position, tension, current, object, arm_side, angles, slack_cables, ..
             } => {
@@ -309,8 +309,8 @@ impl Samples {
                 let worst = self
                     .fk
                     .iter()
-                    .zip(arm_side)
-                    .zip(tension)
+                    .zip(arm_side.iter())
+                    .zip(tension.iter())
                     .filter(|(_, t)| **t > 0.0)
                     .map(|((a, b), _)| (a - b).abs())
                     .fold(0.0, f64::max);
@@ -319,13 +319,13 @@ impl Samples {
                 truth.worst = truth.worst.max(worst);
                 truth.slack += u64::from(*slack_cables > 0);
                 e.object = *object;
-                e.truth = Some(displacement.clone());
+                e.truth = Some(displacement.to_vec());
                 e.truth_position = Some(*position);
-                e.tension = Some(tension.clone());
-                e.current = Some(current.clone());
+                e.tension = Some(tension.to_vec());
+                e.current = Some(current.to_vec());
             }
             Record::Task { position, velocity, tool_down, .. } => e.task = Some((*position, *velocity, *tool_down)),
-            Record::Cable { angles, .. } => e.angles = Some(angles.clone()),
+            Record::Cable { angles, .. } => e.angles = Some(angles.to_vec()),
             Record::Pose { position, .. } => e.estimate = Some(*position),
             Record::Health { .. } | Record::Supervision { .. } => {}
         }
@@ -899,7 +899,7 @@ mod tests {
         };
         analyse(&meta, samples, config)
     }
-    use cdhrm_recorder::log::{Header, Log};
+    use cdhrm_recorder::log::{Header, Log, RecordOf};
     use cdhrm_shared::{Config, ServoMode};
 
     const CABLES: usize = 15;
@@ -911,9 +911,9 @@ mod tests {
             published_ns: sampled_ns,
             watchdog_expired: watchdog,
             clock_overrun: false,
-            counts: vec![0; CABLES],
-            displacement: vec![0.0; CABLES],
-            drive_enabled: vec![1; CABLES],
+            counts: vec![0; CABLES].into(),
+            displacement: vec![0.0; CABLES].into(),
+            drive_enabled: vec![1; CABLES].into(),
         }
     }
 
@@ -923,8 +923,8 @@ mod tests {
             sampled_ns: 0,
             received_ns: 0,
             published_ns: 0,
-            volts: vec![0.0; CABLES],
-            enable: vec![1; CABLES],
+            volts: vec![0.0; CABLES].into(),
+            enable: vec![1; CABLES].into(),
         }
     }
 
@@ -939,9 +939,9 @@ mod tests {
             setpoint_planner_ns: 0,
             setpoint_kinematics_ns: 0,
             setpoint_received_ns: 0,
-            desired,
-            measured: vec![0.0; CABLES],
-            command: vec![0.0; CABLES],
+            desired: desired.into(),
+            measured: vec![0.0; CABLES].into(),
+            command: vec![0.0; CABLES].into(),
         }
     }
 
@@ -964,12 +964,12 @@ mod tests {
         arm_side[0] = arm_side_1;
         Record::Truth {
             tick,
-            displacement: vec![0.0; CABLES],
-            velocity: vec![0.0; CABLES],
-            current: vec![1.5; CABLES],
-            tension: vec![40.0; CABLES],
-            arm_side,
-            angles: vec![0.0; 10],
+            displacement: vec![0.0; CABLES].into(),
+            velocity: vec![0.0; CABLES].into(),
+            current: vec![1.5; CABLES].into(),
+            tension: vec![40.0; CABLES].into(),
+            arm_side: arm_side.into(),
+            angles: vec![0.0; 10].into(),
             position: [x, 0.0, 0.0],
             compatibility_residual_m: 0.0,
             slack_cables: 0,
@@ -1013,7 +1013,7 @@ mod tests {
         // A malformed sample (wrong cable count) is counted, never used.
         let mut bad = feedback(11, 0, true);
         if let Record::Feedback { displacement, .. } = &mut bad {
-            displacement.pop();
+            displacement.to_mut().pop();
         }
         records.push(bad);
         log(records)
@@ -1084,13 +1084,13 @@ mod tests {
             let mut records = run().records;
             for b in &seeds {
                 let of = |n: usize| &b[..n];
-                records.push(Record::from(&SensorFeedback::from_bytes(of(std::mem::size_of::<SensorFeedback>())).unwrap()));
-                records.push(Record::from(&SimTruth::from_bytes(of(std::mem::size_of::<SimTruth>())).unwrap()));
-                records.push(Record::from(&ActuatorCommand::from_bytes(of(std::mem::size_of::<ActuatorCommand>())).unwrap()));
-                records.push(Record::from(&ServoStatus::from_bytes(of(std::mem::size_of::<ServoStatus>())).unwrap()));
-                records.push(Record::from(&TaskSetpoint::from_bytes(of(std::mem::size_of::<TaskSetpoint>())).unwrap()));
-                records.push(Record::from(&CableSetpoint::from_bytes(of(std::mem::size_of::<CableSetpoint>())).unwrap()));
-                records.push(Record::from(&PoseEstimate::from_bytes(of(std::mem::size_of::<PoseEstimate>())).unwrap()));
+                records.push(RecordOf::from(&SensorFeedback::from_bytes(of(std::mem::size_of::<SensorFeedback>())).unwrap()).into_owned());
+                records.push(RecordOf::from(&SimTruth::from_bytes(of(std::mem::size_of::<SimTruth>())).unwrap()).into_owned());
+                records.push(RecordOf::from(&ActuatorCommand::from_bytes(of(std::mem::size_of::<ActuatorCommand>())).unwrap()).into_owned());
+                records.push(RecordOf::from(&ServoStatus::from_bytes(of(std::mem::size_of::<ServoStatus>())).unwrap()).into_owned());
+                records.push(RecordOf::from(&TaskSetpoint::from_bytes(of(std::mem::size_of::<TaskSetpoint>())).unwrap()).into_owned());
+                records.push(RecordOf::from(&CableSetpoint::from_bytes(of(std::mem::size_of::<CableSetpoint>())).unwrap()).into_owned());
+                records.push(RecordOf::from(&PoseEstimate::from_bytes(of(std::mem::size_of::<PoseEstimate>())).unwrap()).into_owned());
             }
             let s = analyse_log(&log(records), &Config::default()).unwrap().summary;
             proptest::prop_assert!(s.malformed_records >= 1);

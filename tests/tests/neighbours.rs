@@ -30,7 +30,7 @@ fn a_dead_planner_is_reported_by_the_solver_and_the_recorder() {
         .records
         .into_iter()
         .filter_map(|r| match r {
-            Record::Supervision { text, .. } => Some(text),
+            Record::Supervision { text, .. } => Some(text.into_owned()),
             _ => None,
         })
         .collect();

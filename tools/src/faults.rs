@@ -713,13 +713,13 @@ impl Analysis {
                         a.overruns.insert(*tick);
                     }
                     a.last_feedback = a.last_feedback.max(*tick);
-                    a.measured.insert(*tick, displacement.clone());
+                    a.measured.insert(*tick, displacement.to_vec());
                 }
                 Record::Status { tick, mode, desired, .. } => {
                     if *mode == cdhrm_shared::ServoMode::Holding as u8 {
                         a.holding.insert(*tick);
                     }
-                    a.desired.insert(*tick, desired.clone());
+                    a.desired.insert(*tick, desired.to_vec());
                 }
                 Record::Health { kind, last_fault, fault_cable, tick, .. }
                     if *kind == cdhrm_shared::ProcessKind::Servo as u8 =>
@@ -740,14 +740,14 @@ impl Analysis {
                     a.watchdog_tripped = a.watchdog_tripped.or(Some(*tick));
                 }
                 Record::Truth { tick, displacement, .. } => {
-                    a.truth.insert(*tick, displacement.clone());
+                    a.truth.insert(*tick, displacement.to_vec());
                 }
                 Record::Cable { tick, displacement, .. } => {
                     // Sent again for a tick (by a restarted solver): against the first.
                     if let Some(first) = a.stream.get(tick) {
                         a.resent.insert(*tick, largest_difference(first, displacement));
                     } else {
-                        a.stream.insert(*tick, displacement.clone());
+                        a.stream.insert(*tick, displacement.to_vec());
                     }
                 }
                 Record::Task { tick, position, .. } => {

@@ -11,7 +11,7 @@
 
 pub mod client;
 
-use cdhrm_recorder::log::Record;
+use cdhrm_recorder::log::RecordOf;
 use cdhrm_recorder::mcap::{Sink, View, ViewError};
 use cdhrm_shared::messages::Payload;
 use cdhrm_shared::services::Topic;
@@ -186,15 +186,14 @@ impl Inboxes {
 fn drain_into<T>(inbox: &Inbox<T>, kind: &str, view: &mut View<LiveSink>, show: bool) -> Result<(), ViewerError>
 where
     T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Payload + 'static,
-    for<'a> Record: From<&'a T>,
+    for<'a> RecordOf<'a>: From<&'a T>,
 {
     let needed = show && view.needs(kind);
-    // Read where the sample lies, as the recorder does: a sample nobody wants is only
-    // released, not copied out first.
-    while let Some(record) = inbox.try_recv_with(|s| needed.then(|| Record::from(s)))? {
-        if let Some(record) = record {
-            view.record(&record)?;
-        }
+    // Shown from where the sample lies, as the recorder writes it: a sample nobody wants
+    // is only released, one wanted becomes a message without a copy of its arrays.
+    let mut show = |s: &T| if needed { view.record(&RecordOf::from(s)) } else { Ok(()) };
+    while let Some(shown) = inbox.try_recv_with(&mut show)? {
+        shown?;
     }
     Ok(())
 }
