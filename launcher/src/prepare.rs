@@ -52,6 +52,12 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
         (None, Some(s)) => s.task(),
         (None, None) => vec!["write".into()],
     };
+    let task =
+        cdhrm_report::files::TaskFile { description: describe_task(args, &config), planner_args: task_args.clone() };
+    if let Err(e) = task.write(&run_dir) {
+        error!("cannot write {}: {e}", run_dir.join(cdhrm_report::files::TaskFile::NAME).display());
+        return Err(Exit::ProcessFailed);
+    }
     let mut prepared = Prepared {
         config_path,
         run_dir,
@@ -67,6 +73,18 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
     prepared.check_took = started.elapsed();
     prepared.task_s = verdict["duration_s"].as_f64().unwrap_or(0.0);
     Ok(prepared)
+}
+
+/// The task in words, for the report: what the planner is told to do.
+fn describe_task(args: &LaunchArgs, config: &Config) -> String {
+    let scenario = args.scenario.map(|s| format!(" ({})", s.name().to_uppercase())).unwrap_or_default();
+    match (&args.waypoints, args.scenario.map(|s| s.task())) {
+        (Some(w), _) => {
+            format!("Following the waypoints of {}", w.file_name().map_or(w.as_os_str(), |n| n).to_string_lossy())
+        }
+        (None, Some(task)) if task == ["grasp"] => format!("Grasping the object{scenario}"),
+        _ => format!("Board writing of \"{}\"{scenario}", config.board.text),
+    }
 }
 
 /// The config of the run: the file (or the prototype), the scenario and text on top,

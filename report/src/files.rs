@@ -22,6 +22,30 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     }
 }
 
+/// A run's `task.json`: its task in words for the report, and the planner's task
+/// arguments. The launcher writes it before anything starts; a run without one (its
+/// processes started by hand) is described from its config.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TaskFile {
+    pub description: String,
+    pub planner_args: Vec<String>,
+}
+
+impl TaskFile {
+    pub const NAME: &'static str = "task.json";
+
+    pub fn write(&self, run_dir: &Path) -> std::io::Result<()> {
+        let json = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
+        write_atomic(&run_dir.join(Self::NAME), &json)
+    }
+
+    /// The run's task file, if it has a readable one.
+    pub fn read(run_dir: &Path) -> Option<Self> {
+        let text = std::fs::read_to_string(run_dir.join(Self::NAME)).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -38,6 +62,10 @@ mod tests {
         assert_eq!(left.len(), 1, "{left:?}");
         // A directory that is not there: an error, and nothing written.
         assert!(write_atomic(&dir.join("missing/b.json"), b"{}").is_err());
+        let task =
+            TaskFile { description: "Following the waypoints of c.csv".into(), planner_args: vec!["waypoints".into()] };
+        task.write(&dir).unwrap();
+        assert_eq!(TaskFile::read(&dir), Some(task));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -195,7 +195,9 @@ pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     let json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::file(&path, e))?;
     crate::files::write_atomic(&path, json.as_bytes()).map_err(|e| ReportError::file(&path, e))?;
     let md = run_dir.join("report.md");
-    crate::files::write_atomic(&md, markdown(summary, &config).as_bytes()).map_err(|e| ReportError::file(&md, e))?;
+    let task = files::TaskFile::read(run_dir).map(|t| t.description);
+    crate::files::write_atomic(&md, markdown(summary, &config, task.as_deref()).as_bytes())
+        .map_err(|e| ReportError::file(&md, e))?;
     let practical_speed = practical_speed(&window);
     let csv = run_dir.join("channels.csv");
     let rest = plots(run_dir, &window, config.arm.cables(), &practical_speed)
@@ -458,7 +460,8 @@ fn analyse(log: &log::RunMeta, samples: Samples, config: &cdhrm_shared::Config) 
     Ok(Analysis { ticks, task: (first, last), summary })
 }
 
-fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
+/// The report in markdown; `task` in words (the run's `task.json`), or else from the config.
+fn markdown(s: &Summary, config: &cdhrm_shared::Config, task: Option<&str>) -> String {
     let mut md = String::new();
     let um = |m: f64| m * 1e6;
     let _ = writeln!(md, "# cdhrm run report\n");
@@ -466,10 +469,10 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config) -> String {
         md,
         "{}, {} joints / {} cables, {} mode, clock {} Hz, in {} ({} kg/m³), load {} kg. Simulated hardware \
          (hal-sim), servo gains Kp = {}, Kc = {}, Kd = {}, speed feed-forward {}.\n",
-        if config.gripper.present {
-            "Grasping the object".to_string()
-        } else {
-            format!("Board writing of \"{}\"", config.board.text)
+        match task {
+            Some(task) => task.to_string(),
+            None if config.gripper.present => "Grasping the object".to_string(),
+            None => format!("Board writing of \"{}\"", config.board.text),
         },
         s.joints,
         s.cables,
