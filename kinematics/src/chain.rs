@@ -286,15 +286,20 @@ impl Chain {
     /// plate's, and the hole after it), up the tube to the plate it ends at. Its length
     /// is eq (6)'s.
     pub fn cable_path(&self, frames: &Frames, r: usize) -> Vec<Vector3<f64>> {
+        let mut points = Vec::with_capacity(2 * self.cables[r].joint + 3);
+        self.cable_path_into(frames, r, &mut points);
+        points
+    }
+
+    /// [`Chain::cable_path`] appended to `points` (a reused buffer allocates nothing).
+    pub fn cable_path_into(&self, frames: &Frames, r: usize, points: &mut Vec<Vector3<f64>>) {
         let c = &self.cables[r];
-        let mut points = Vec::with_capacity(2 * c.joint + 3);
         for i in 0..=c.joint {
             points.push(frames.centre[i] + frames.rotation[i] * c.u);
             points.push(frames.centre[i] + frames.rotation[i + 1] * c.w);
         }
         // The hole itself (p = (u + w) / 2) in the plate a tube's length on.
         points.push(frames.origin[c.joint + 1] + frames.rotation[c.joint + 1] * ((c.u + c.w) / 2.0));
-        points
     }
 
     /// Cable lengths for angles `q`.

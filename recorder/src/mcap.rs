@@ -155,6 +155,11 @@ pub struct View<S: Sink> {
     buffer: Vec<u8>,
     message: Vec<u8>,
     error: Vec<f64>,
+    /// Reused for the cables' lines: the arm's frames, every cable's points end to end,
+    /// and where each cable's end.
+    cable_frames: cdhrm_kinematics::Frames,
+    cable_points: Vec<Vector3<f64>>,
+    cable_ends: Vec<usize>,
     pub messages: u64,
 }
 
@@ -229,6 +234,9 @@ impl<S: Sink> View<S> {
             buffer: Vec::with_capacity(8192),
             message: Vec::with_capacity(8192),
             error: Vec::with_capacity(cdhrm_shared::MAX_CABLES),
+            cable_frames: cdhrm_kinematics::Frames::default(),
+            cable_points: Vec::new(),
+            cable_ends: Vec::new(),
             messages: 0,
         })
     }
@@ -424,26 +432,38 @@ impl<S: Sink> View<S> {
     }
 
     /// Every cable of the true arm, hole to hole, as a line strip in the base frame.
+    /// Every cable's path as a line of the scene. Built from typed structs over reused
+    /// buffers: as JSON value trees these were most of the recorder's allocations and
+    /// page faults in a soak (a tree of maps per point, 5 times a second).
     fn cables(&mut self, time: u64, angles: &[f64]) -> Result<(), ViewError> {
-        let frames = self.chain.frames(angles);
-        let point = |p: Vector3<f64>| json!({ "x": p.x, "y": p.y, "z": p.z });
-        let identity = json!({
-            "position": { "x": 0.0, "y": 0.0, "z": 0.0 }, "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
-        });
-        let lines: Vec<Value> = (0..self.chain.cable_count())
-            .map(|r| {
-                let points: Vec<Value> = self.chain.cable_path(&frames, r).into_iter().map(point).collect();
-                json!({
-                    "type": 0, "pose": identity, "thickness": 0.0015, "scale_invisible": false, "points": points,
-                    "color": { "r": 0.85, "g": 0.2, "b": 0.2, "a": 1.0 }, "colors": [], "indices": [],
-                })
-            })
-            .collect();
-        let update = json!({ "deletions": [], "entities": [{
-            "timestamp": stamp(time), "frame_id": "base_link", "id": "cables", "lifetime": stamp(0),
-            "frame_locked": false, "lines": lines,
-        }]});
-        self.send(self.scene, time, &update)
+        if !self.sink.wanted(self.scene) {
+            return Ok(());
+        }
+        self.chain.frames_into(angles, &mut self.cable_frames);
+        self.cable_points.clear();
+        self.cable_ends.clear();
+        for r in 0..self.chain.cable_count() {
+            self.chain.cable_path_into(&self.cable_frames, r, &mut self.cable_points);
+            self.cable_ends.push(self.cable_points.len());
+        }
+        let update = CableScene {
+            deletions: [],
+            entities: [CableEntity {
+                timestamp: Stamp::of(time),
+                frame_id: "base_link",
+                id: "cables",
+                lifetime: Stamp::of(0),
+                frame_locked: false,
+                lines: CableLines { points: &self.cable_points, ends: &self.cable_ends },
+            }],
+        };
+        let mut data = std::mem::take(&mut self.message);
+        data.clear();
+        let sent = serde_json::to_writer(&mut data, &update)
+            .map_err(ViewError::from)
+            .and_then(|()| self.send_bytes(self.scene, time, &data));
+        self.message = data;
+        sent
     }
 
     /// The scene's object (SET3) where the truth has it: a sphere of its volume, sent
@@ -551,6 +571,85 @@ fn stamp(ns: u64) -> Value {
 fn quaternion(r: &Rotation3<f64>) -> Value {
     let q = UnitQuaternion::from_rotation_matrix(r);
     json!({ "x": q.i, "y": q.j, "z": q.k, "w": q.w })
+}
+
+/// A foxglove.SceneUpdate of the cables' lines, as its JSON schema names the fields.
+#[derive(serde::Serialize)]
+struct CableScene<'a> {
+    deletions: [(); 0],
+    entities: [CableEntity<'a>; 1],
+}
+
+#[derive(serde::Serialize)]
+struct CableEntity<'a> {
+    timestamp: Stamp,
+    frame_id: &'static str,
+    id: &'static str,
+    lifetime: Stamp,
+    frame_locked: bool,
+    lines: CableLines<'a>,
+}
+
+/// Every cable's line: `points` end to end, cable r's ending at `ends[r]`.
+struct CableLines<'a> {
+    points: &'a [Vector3<f64>],
+    ends: &'a [usize],
+}
+
+impl serde::Serialize for CableLines<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeSeq;
+        let mut lines = s.serialize_seq(Some(self.ends.len()))?;
+        let mut start = 0;
+        for &end in self.ends {
+            lines.serialize_element(&CableLine { points: &self.points[start..end] })?;
+            start = end;
+        }
+        lines.end()
+    }
+}
+
+/// One cable as a foxglove.LinePrimitive: a red line strip through its holes.
+struct CableLine<'a> {
+    points: &'a [Vector3<f64>],
+}
+
+impl serde::Serialize for CableLine<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        struct Points<'a>(&'a [Vector3<f64>]);
+        impl serde::Serialize for Points<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_seq(self.0.iter().map(|p| Xyz { x: p.x, y: p.y, z: p.z }))
+            }
+        }
+        let identity =
+            Pose { position: Xyz { x: 0.0, y: 0.0, z: 0.0 }, orientation: Xyzw { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } };
+        let mut line = s.serialize_struct("LinePrimitive", 8)?;
+        line.serialize_field("type", &0)?;
+        line.serialize_field("pose", &identity)?;
+        line.serialize_field("thickness", &0.0015)?;
+        line.serialize_field("scale_invisible", &false)?;
+        line.serialize_field("points", &Points(self.points))?;
+        line.serialize_field("color", &Rgba { r: 0.85, g: 0.2, b: 0.2, a: 1.0 })?;
+        line.serialize_field("colors", &[(); 0])?;
+        line.serialize_field("indices", &[(); 0])?;
+        line.end()
+    }
+}
+
+#[derive(serde::Serialize)]
+struct Pose {
+    position: Xyz,
+    orientation: Xyzw,
+}
+
+#[derive(serde::Serialize)]
+struct Rgba {
+    r: f64,
+    g: f64,
+    b: f64,
+    a: f64,
 }
 
 /// foxglove.FrameTransforms, as its JSON schema names the fields.
@@ -1002,6 +1101,29 @@ mod tests {
         // joint, the plate it ends at; cable 15 crosses all five joints.
         assert_eq!(strips[0]["points"].as_array().unwrap().len(), 3);
         assert_eq!(strips[14]["points"].as_array().unwrap().len(), 11);
+        // Field for field the message the JSON value tree made (now written from typed
+        // structs over reused buffers).
+        let frames = chain.frames(&vec![0.0; chain.angle_count()]);
+        let point = |p: Vector3<f64>| json!({ "x": p.x, "y": p.y, "z": p.z });
+        let expected: Vec<Value> = (0..15)
+            .map(|r| {
+                json!({
+                    "type": 0,
+                    "pose": { "position": { "x": 0.0, "y": 0.0, "z": 0.0 },
+                              "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 } },
+                    "thickness": 0.0015, "scale_invisible": false,
+                    "points": chain.cable_path(&frames, r).into_iter().map(point).collect::<Vec<_>>(),
+                    "color": { "r": 0.85, "g": 0.2, "b": 0.2, "a": 1.0 }, "colors": [], "indices": [],
+                })
+            })
+            .collect();
+        assert_eq!(strips, &expected);
+        let entity = &cables[0]["entities"][0];
+        assert_eq!(
+            (&entity["frame_id"], &entity["id"], &entity["frame_locked"], &entity["lifetime"]),
+            (&json!("base_link"), &json!("cables"), &json!(false), &json!({ "sec": 0, "nsec": 0 }))
+        );
+        assert_eq!(cables[0]["deletions"], json!([]));
         let objects: Vec<&Value> = scenes.iter().filter(|s| ids(s) == ["object"]).collect();
         assert_eq!(objects.len(), 3);
         let sphere = &objects[2]["entities"][0]["spheres"][0];
