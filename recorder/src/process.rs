@@ -268,8 +268,7 @@ where
     let mut n = 0;
     // Each record is written from the sample where it lies, borrowing its active part
     // (counts clamped): copying every sample out first moved a quarter of the recorder's
-    // time, and a record owning copies of its arrays was an allocation per sample (the
-    // allocator's pages then stepped the recorder's memory up now and then in a soak).
+    // time, and a record owning copies of its arrays was several allocations per sample.
     let mut write = |s: &T| -> std::io::Result<()> {
         let record = RecordOf::from(s);
         sinks.log.record(&record)?;

@@ -1,8 +1,7 @@
 //! Writing a sample to the run log allocates nothing once the writer's buffer has grown
 //! to the largest frame: the record borrows the sample's active arrays where they lie,
 //! and the frame is encoded into a reused buffer. (A record owning copies of its arrays
-//! was several allocations per sample, 50 000 a second in real time: the allocator's
-//! pages stepped the recorder's memory up now and then in a soak.)
+//! was several allocations per sample, tens of thousands a second in real time.)
 
 use cdhrm_recorder::log::{Header, RecordOf, Writer};
 use cdhrm_shared::{ActuatorCommand, CableSetpoint, Config, SensorFeedback, ServoStatus, SimTruth};

@@ -191,8 +191,8 @@ where
     let needed = show && view.needs(kind);
     // Shown from where the sample lies, as the recorder writes it: a sample nobody wants
     // is only released, one wanted becomes a message without a copy of its arrays.
-    let mut show = |s: &T| if needed { view.record(&RecordOf::from(s)) } else { Ok(()) };
-    while let Some(shown) = inbox.try_recv_with(&mut show)? {
+    let mut display = |s: &T| if needed { view.record(&RecordOf::from(s)) } else { Ok(()) };
+    while let Some(shown) = inbox.try_recv_with(&mut display)? {
         shown?;
     }
     Ok(())
