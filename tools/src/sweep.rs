@@ -203,7 +203,8 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
     let config = Config::load(&config_file).map_err(|e| e.to_string())?;
     // The board this arm writes on (placed from its workspace): the waypoint tasks are
     // drawn on it too.
-    let board = cdhrm_planner::place_board(&config, &Chain::new(&config.arm)).ok();
+    let chain = Chain::new(&config.arm);
+    let board = cdhrm_planner::place_board(&config, &chain).ok();
     let mut placed = config.clone();
     if let Some(b) = &board {
         placed.board = b.clone();
@@ -218,7 +219,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
             let csv = match task {
                 Task::Circle => circle_csv(&placed),
                 Task::Lines => lines_csv(&placed),
-                _ => deep_circle_csv(&Chain::new(&config.arm))?,
+                _ => deep_circle_csv(&chain)?,
             };
             std::fs::write(&file, csv).map_err(|e| e.to_string())?;
             args.extend(["--waypoints".into(), file.display().to_string()]);
