@@ -147,17 +147,17 @@ pub struct View<S: Sink> {
     arm_mismatch: bool,
     /// Ticks between two sets of frames (TF_HZ on this clock).
     tf_every: u64,
-    /// The tick of the last frames sent, per prefix ("true", "desired").
-    last_tf: BTreeMap<&'static str, u64>,
+    /// The true and the desired arm's frames as last sent, with their names.
+    true_frames: FrameSet,
+    desired_frames: FrameSet,
     /// Each process's last state and fault, to log only their changes.
     states: BTreeMap<u8, (u8, u32)>,
     /// Reused: a sample as serialised, the message made of it, a status's errors.
     buffer: Vec<u8>,
     message: Vec<u8>,
     error: Vec<f64>,
-    /// Reused for the cables' lines: the arm's frames, every cable's points end to end,
-    /// and where each cable's end.
-    cable_frames: cdhrm_kinematics::Frames,
+    /// Reused for the cables' lines: every cable's points end to end, and where each
+    /// cable's end.
     cable_points: Vec<Vector3<f64>>,
     cable_ends: Vec<usize>,
     pub messages: u64,
@@ -229,12 +229,12 @@ impl<S: Sink> View<S> {
             scene_sent: false,
             arm_mismatch: false,
             tf_every: tf_every_ticks(config),
-            last_tf: BTreeMap::new(),
+            true_frames: FrameSet::new("true", config.arm.joints),
+            desired_frames: FrameSet::new("desired", config.arm.joints),
             states: BTreeMap::new(),
             buffer: Vec::with_capacity(8192),
             message: Vec::with_capacity(8192),
             error: Vec::with_capacity(cdhrm_shared::MAX_CABLES),
-            cable_frames: cdhrm_kinematics::Frames::default(),
             cable_points: Vec::new(),
             cable_ends: Vec::new(),
             messages: 0,
@@ -283,7 +283,7 @@ impl<S: Sink> View<S> {
                         self.object(time, position, *held)?;
                     }
                     if tick.is_multiple_of(CABLES_EVERY_TICKS) {
-                        self.cables(time, angles)?;
+                        self.cables(time)?;
                     }
                 }
             }
@@ -340,7 +340,9 @@ impl<S: Sink> View<S> {
     }
 
     /// Every tube's frame and the end-effector of the arm at `angles`, under `prefix`.
-    /// True when they were sent (at most every `tf_every` ticks).
+    /// True when they were sent (at most every `tf_every` ticks). Serialised from the
+    /// reused frames and frame names: at 50 Hz per arm a vector of transforms with a
+    /// `String` per frame name was the view's steadiest allocation.
     fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<bool, ViewError> {
         if angles.len() != self.chain.angle_count() {
             self.arm_mismatch |= !angles.is_empty();
@@ -349,24 +351,20 @@ impl<S: Sink> View<S> {
         if !self.sink.wanted(self.tf) || angles.iter().any(|a| !a.is_finite()) {
             return Ok(false);
         }
-        if self.last_tf.get(prefix).is_some_and(|last| tick < last.saturating_add(self.tf_every)) {
+        let set = if prefix == "true" { &mut self.true_frames } else { &mut self.desired_frames };
+        if set.last_tick.is_some_and(|last| tick < last.saturating_add(self.tf_every)) {
             return Ok(false);
         }
-        self.last_tf.insert(prefix, tick);
+        set.last_tick = Some(tick);
+        self.chain.frames_into(angles, &mut set.frames);
         let time = tick.saturating_mul(self.period_ns);
-        let frames = self.chain.frames(angles);
-        let stamp = Stamp::of(time);
-        let child = |name: String, p: &Vector3<f64>, r: &Matrix3<f64>| Transform::new(stamp, "base_link", name, p, r);
-        let mut transforms = Vec::with_capacity(self.chain.joints() + 2);
-        transforms.push(Transform::new(stamp, "world", "base_link".into(), &Vector3::zeros(), &Matrix3::identity()));
-        for i in 0..self.chain.joints() {
-            transforms.push(child(format!("{prefix}/tube{}", i + 1), &frames.centre[i], &frames.rotation[i + 1]));
-        }
-        let end = frames.end();
-        transforms.push(child(format!("{prefix}/end_effector"), &end.position, &end.rotation));
-        // Typed records: a JSON value tree per transform was a fifth of the recorder's
-        // time.
-        self.send(self.tf, time, &FrameTransforms { transforms }).map(|()| true)
+        let set = if prefix == "true" { &self.true_frames } else { &self.desired_frames };
+        let mut data = std::mem::take(&mut self.message);
+        data.clear();
+        let serialised = serde_json::to_writer(&mut data, &FrameTransforms { stamp: Stamp::of(time), set });
+        let sent = serialised.map_err(ViewError::from).and_then(|()| self.send_bytes(self.tf, time, &data));
+        self.message = data;
+        sent.map(|()| true)
     }
 
     /// The tubes and plates of both arms in their own frames, and the board.
@@ -431,22 +429,21 @@ impl<S: Sink> View<S> {
         json!({ "deletions": [], "entities": entities })
     }
 
-    /// Every cable of the true arm, hole to hole, as a line strip in the base frame.
-    /// Every cable's path as a line of the scene. Built from typed structs over reused
-    /// buffers: as JSON value trees these were most of the recorder's allocations and
-    /// page faults in a soak (a tree of maps per point, 5 times a second).
-    fn cables(&mut self, time: u64, angles: &[f64]) -> Result<(), ViewError> {
+    /// Every cable of the true arm (where its frames were just sent), hole to hole, as a
+    /// line strip in the base frame. Built from typed structs over reused buffers: as
+    /// JSON value trees these were most of the recorder's allocations and page faults in
+    /// a soak (a tree of maps per point, 5 times a second).
+    fn cables(&mut self, time: u64) -> Result<(), ViewError> {
         if !self.sink.wanted(self.scene) {
             return Ok(());
         }
-        self.chain.frames_into(angles, &mut self.cable_frames);
         self.cable_points.clear();
         self.cable_ends.clear();
         for r in 0..self.chain.cable_count() {
-            self.chain.cable_path_into(&self.cable_frames, r, &mut self.cable_points);
+            self.chain.cable_path_into(&self.true_frames.frames, r, &mut self.cable_points);
             self.cable_ends.push(self.cable_points.len());
         }
-        let update = CableScene {
+        let update = SceneOf {
             deletions: [],
             entities: [CableEntity {
                 timestamp: Stamp::of(time),
@@ -471,18 +468,24 @@ impl<S: Sink> View<S> {
     fn object(&mut self, time: u64, position: &[f64; 3], held: bool) -> Result<(), ViewError> {
         let diameter = 2.0 * (3.0 * self.config.gripper.object_volume_m3 / (4.0 * std::f64::consts::PI)).cbrt();
         let rgba = if held { [0.2, 0.75, 0.3, 1.0] } else { [0.9, 0.5, 0.1, 1.0] };
-        let update = json!({ "deletions": [], "entities": [{
-            "timestamp": stamp(time), "frame_id": "base_link", "id": "object", "lifetime": stamp(0),
-            "frame_locked": false,
-            "spheres": [{
-                "pose": {
-                    "position": { "x": position[0], "y": position[1], "z": position[2] },
-                    "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 },
-                },
-                "size": { "x": diameter, "y": diameter, "z": diameter },
-                "color": { "r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3] },
+        let update = SceneOf {
+            deletions: [],
+            entities: [SphereEntity {
+                timestamp: Stamp::of(time),
+                frame_id: "base_link",
+                id: "object",
+                lifetime: Stamp::of(0),
+                frame_locked: false,
+                spheres: [Sphere {
+                    pose: Pose {
+                        position: Xyz { x: position[0], y: position[1], z: position[2] },
+                        orientation: Xyzw { x: 0.0, y: 0.0, z: 0.0, w: 1.0 },
+                    },
+                    size: Xyz { x: diameter, y: diameter, z: diameter },
+                    color: Rgba { r: rgba[0], g: rgba[1], b: rgba[2], a: rgba[3] },
+                }],
             }],
-        }]});
+        };
         self.send(self.scene, time, &update)
     }
 
@@ -573,11 +576,29 @@ fn quaternion(r: &Rotation3<f64>) -> Value {
     json!({ "x": q.i, "y": q.j, "z": q.k, "w": q.w })
 }
 
-/// A foxglove.SceneUpdate of the cables' lines, as its JSON schema names the fields.
+/// A foxglove.SceneUpdate of one entity, as its JSON schema names the fields.
 #[derive(serde::Serialize)]
-struct CableScene<'a> {
+struct SceneOf<E> {
     deletions: [(); 0],
-    entities: [CableEntity<'a>; 1],
+    entities: [E; 1],
+}
+
+/// The object (SET3) as a sphere.
+#[derive(serde::Serialize)]
+struct SphereEntity {
+    timestamp: Stamp,
+    frame_id: &'static str,
+    id: &'static str,
+    lifetime: Stamp,
+    frame_locked: bool,
+    spheres: [Sphere; 1],
+}
+
+#[derive(serde::Serialize)]
+struct Sphere {
+    pose: Pose,
+    size: Xyz,
+    color: Rgba,
 }
 
 #[derive(serde::Serialize)]
@@ -652,10 +673,56 @@ struct Rgba {
     a: f64,
 }
 
-/// foxglove.FrameTransforms, as its JSON schema names the fields.
-#[derive(serde::Serialize)]
-struct FrameTransforms {
-    transforms: Vec<Transform>,
+/// One arm's frames for `/tf`: where its tubes and end-effector were at the last set
+/// sent, and their names under the arm's prefix, made once.
+struct FrameSet {
+    last_tick: Option<u64>,
+    frames: cdhrm_kinematics::Frames,
+    /// `<prefix>/tube1` .. `<prefix>/tubeN`, then `<prefix>/end_effector`.
+    names: Vec<String>,
+}
+
+impl FrameSet {
+    fn new(prefix: &str, joints: usize) -> Self {
+        let mut names: Vec<String> = (1..=joints).map(|k| format!("{prefix}/tube{k}")).collect();
+        names.push(format!("{prefix}/end_effector"));
+        Self { last_tick: None, frames: cdhrm_kinematics::Frames::default(), names }
+    }
+}
+
+/// foxglove.FrameTransforms of a [`FrameSet`], as its JSON schema names the fields:
+/// `base_link` in `world`, then every tube's frame and the end-effector in `base_link`.
+struct FrameTransforms<'a> {
+    stamp: Stamp,
+    set: &'a FrameSet,
+}
+
+impl serde::Serialize for FrameTransforms<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let mut message = serializer.serialize_struct("FrameTransforms", 1)?;
+        message.serialize_field("transforms", &TransformList(self))?;
+        message.end()
+    }
+}
+
+struct TransformList<'a>(&'a FrameTransforms<'a>);
+
+impl serde::Serialize for TransformList<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeSeq;
+        let FrameTransforms { stamp, set } = *self.0;
+        let (frames, joints) = (&set.frames, set.frames.centre.len());
+        let mut list = serializer.serialize_seq(Some(joints + 2))?;
+        list.serialize_element(&Transform::new(stamp, "world", "base_link", &Vector3::zeros(), &Matrix3::identity()))?;
+        for i in 0..joints {
+            let tube = Transform::new(stamp, "base_link", &set.names[i], &frames.centre[i], &frames.rotation[i + 1]);
+            list.serialize_element(&tube)?;
+        }
+        let end = frames.end();
+        list.serialize_element(&Transform::new(stamp, "base_link", &set.names[joints], &end.position, &end.rotation))?;
+        list.end()
+    }
 }
 
 #[derive(serde::Serialize, Clone, Copy)]
@@ -686,16 +753,16 @@ struct Xyzw {
 }
 
 #[derive(serde::Serialize)]
-struct Transform {
+struct Transform<'a> {
     timestamp: Stamp,
     parent_frame_id: &'static str,
-    child_frame_id: String,
+    child_frame_id: &'a str,
     translation: Xyz,
     rotation: Xyzw,
 }
 
-impl Transform {
-    fn new(timestamp: Stamp, parent: &'static str, child: String, p: &Vector3<f64>, r: &Matrix3<f64>) -> Self {
+impl<'a> Transform<'a> {
+    fn new(timestamp: Stamp, parent: &'static str, child: &'a str, p: &Vector3<f64>, r: &Matrix3<f64>) -> Self {
         let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
         Self {
             timestamp,
