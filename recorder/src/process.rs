@@ -43,6 +43,8 @@ const DRAIN_EVERY: Duration = Duration::from_millis(2);
 /// How often the recorder checks that its log file is still where the run's report will
 /// look for it (writes to a removed file succeed, and would be lost when it closes).
 const CHECK_PATH_EVERY: Duration = Duration::from_millis(500);
+/// The recorder's heap and private memory are logged this often (a soak reads them).
+const MEMORY_EVERY: Duration = Duration::from_secs(60);
 
 /// How long a stopping recorder waits for the clock and the servo to stop.
 const LAST_WORDS: Duration = Duration::from_millis(500);
@@ -77,6 +79,7 @@ pub struct RecorderProcess {
     /// The log file's inode, to tell it from a file of the same name (or none).
     inode: u64,
     last_path_check: Instant,
+    last_memory_report: Instant,
     /// Set once a write failed: nothing more is written, and the exit says why.
     lost: bool,
 }
@@ -128,6 +131,7 @@ impl RecorderProcess {
             path: out.to_path_buf(),
             inode,
             last_path_check: Instant::now(),
+            last_memory_report: Instant::now(),
             lost: false,
         })
     }
@@ -254,6 +258,19 @@ fn view_result(
 }
 
 /// `log.N.bin` → `run.N.mcap`, `log.bin` → `run.mcap`, beside it.
+/// The heap the recorder holds (its allocator's count) beside its private memory
+/// (RssAnon): the second growing while the first stays flat is the allocator's keeping,
+/// not the recorder's; the allocations made meanwhile are what churns its pages.
+fn report_memory(frames: u64) {
+    let crate::heap::Heap { live_bytes, live_blocks, allocations } = crate::heap::now();
+    let private_kib = std::fs::read_to_string("/proc/self/status").ok().and_then(|s| {
+        s.lines().find_map(|l| {
+            l.strip_prefix("RssAnon:").and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        })
+    });
+    info!(heap_kib = live_bytes / 1024, heap_blocks = live_blocks, allocations, ?private_kib, frames, "memory");
+}
+
 fn mcap_path(log: &Path) -> PathBuf {
     let name = log.file_name().and_then(|n| n.to_str()).unwrap_or("log.bin");
     let part = name.strip_prefix("log").and_then(|r| r.strip_suffix(".bin")).unwrap_or("");
@@ -285,6 +302,10 @@ where
 impl Process for RecorderProcess {
     fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
         self.inboxes.feedback.wait(DRAIN_EVERY)?;
+        if self.last_memory_report.elapsed() >= MEMORY_EVERY {
+            self.last_memory_report = Instant::now();
+            report_memory(self.writer.frames);
+        }
         let kept = self
             .drain()
             .and_then(|written| self.flush(written).and_then(|()| self.keep_path(rt)).map_err(DrainError::Write));
@@ -312,6 +333,7 @@ impl Process for RecorderProcess {
             }
         }
         let mcap_messages = self.view.as_ref().map(|v| v.messages);
+        report_memory(self.writer.frames);
         info!(frames = self.writer.frames, ?mcap_messages, lost = self.lost, "recorder stopped");
         Ok(())
     }

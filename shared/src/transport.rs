@@ -483,19 +483,35 @@ pub fn process_alive(domain: &str, process: &str) -> bool {
 
 /// The process id of the live node of `process` in `domain`, if there is one.
 pub fn process_pid(domain: &str, process: &str) -> Option<i32> {
+    live_pids(domain, &[process])[0]
+}
+
+/// The process id of each of `processes`' live nodes in `domain`, from one walk of the
+/// node directory (each walk reads every node's record: a process that watches several
+/// neighbours a few times a second allocates and frees for each, and the allocator's
+/// pages churn with it).
+pub fn live_pids(domain: &str, processes: &[&str]) -> Vec<Option<i32>> {
     use iceoryx2::node::{NodeState, NodeView};
-    let name = format!("{domain}/{process}");
-    let mut pid = None;
+    let prefix = format!("{domain}/");
+    let mut pids = vec![None; processes.len()];
+    let mut found = 0;
     let _ = Node::<ipc::Service>::list(iceoryx2_config(), |state| {
         if let NodeState::Alive(view) = state {
-            if let Some(d) = view.details().as_ref().filter(|d| d.name().as_str() == name) {
-                pid = Some(d.process_id().value());
-                return CallbackProgression::Stop;
+            let name = view.details().as_ref().and_then(|d| {
+                let process = d.name().as_str().strip_prefix(&prefix)?;
+                Some((processes.iter().position(|p| *p == process)?, d.process_id().value()))
+            });
+            if let Some((i, pid)) = name.filter(|(i, _)| pids[*i].is_none()) {
+                pids[i] = Some(pid);
+                found += 1;
+                if found == processes.len() {
+                    return CallbackProgression::Stop;
+                }
             }
         }
         CallbackProgression::Continue
     });
-    pid
+    pids
 }
 
 /// Watches neighbour processes' nodes in a domain and tells when one dies (iceoryx2 node
@@ -529,9 +545,9 @@ impl NeighbourWatch {
             return Vec::new();
         }
         self.last_check = Some(std::time::Instant::now());
+        let names: Vec<&str> = self.neighbours.iter().map(|(name, _)| *name).collect();
         let mut dead = Vec::new();
-        for (name, seen) in &mut self.neighbours {
-            let now = process_pid(&self.domain, name);
+        for ((name, seen), now) in self.neighbours.iter_mut().zip(live_pids(&self.domain, &names)) {
             if seen.is_some() && now != *seen {
                 dead.push(*name);
             }

@@ -11,9 +11,10 @@ use std::process::ExitCode;
 // mimalloc, not glibc's malloc: the recorder allocates and frees about 150 000 times a
 // second in bursts (a drain's records, their JSON), and under that glibc's heap crept
 // up about 0.6 KB/s in real time (a 3 min run: private RSS +1.8 %) while heaptrack
-// showed the live heap flat. With mimalloc, the same run: flat to the KiB.
+// showed the live heap flat. With mimalloc, the same run: flat to the KiB. Counted, so
+// that the recorder's log says what its heap holds (`cdhrm_recorder::heap`).
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: cdhrm_recorder::heap::CountedMimalloc = cdhrm_recorder::heap::CountedMimalloc;
 
 #[derive(Parser)]
 #[command(name = "cdhrm-record", version, about = "Records every topic of a run into a checksummed log")]
