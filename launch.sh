@@ -3,6 +3,12 @@
 # recorder, hal-sim, servo, kinematics and planner, and writes the report to runs/<id>/.
 #   ./launch.sh                 the prototype writing "ZJU" in real time
 #   ./launch.sh --lockstep      the same, deterministic and as fast as the machine allows
+#   ./launch.sh --two-hosts [--lockstep]
+#                               the same run split as across two hosts on this machine:
+#                               the base controller's part (runs/<id>-base) and the
+#                               operator's (runs/<id>, with the report), each in its own
+#                               shared-memory domain, joined only by cdhrm-bridge over
+#                               Zenoh on loopback port $CDHRM_LINK_PORT (default 7447)
 #   ./launch.sh --help          every option
 # Exit codes (cdhrm_shared::Exit): 0 done, 2 bad config or option, 3 trajectory refused,
 #   4 a process failed, 5 faults (watchdog trip or safe stop), 6 domain in use by a live run,
@@ -11,4 +17,21 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 cargo build --release --quiet --bins
-exec target/release/cdhrm-launch "$@"
+if [[ "${1:-}" != "--two-hosts" ]]; then
+    exec target/release/cdhrm-launch "$@"
+fi
+shift
+endpoint="tcp/127.0.0.1:${CDHRM_LINK_PORT:-7447}"
+id="$(date -u +%Y%m%dT%H%M%SZ)-$$"
+target/release/cdhrm-launch --host base --connect "$endpoint" --link "cdhrm-$$" \
+    --run-id "$id-base" --domain "cdhrm-$$-base" "$@" &
+base=$!
+# A background job of a script ignores Ctrl-C: pass it on, so both parts stop in order.
+trap 'kill -INT "$base" 2>/dev/null || true' INT TERM
+operator_code=0
+target/release/cdhrm-launch --host operator --listen "$endpoint" --link "cdhrm-$$" \
+    --run-id "$id" --domain "cdhrm-$$-operator" "$@" || operator_code=$?
+base_code=0
+wait "$base" || base_code=$?
+echo "two hosts: operator part exit $operator_code (runs/$id), base part exit $base_code (runs/$id-base)" >&2
+exit $(( operator_code > base_code ? operator_code : base_code ))

@@ -78,6 +78,21 @@ pub struct LaunchArgs {
     /// directory, the exit code and its meaning, the report's headline figures).
     #[arg(long)]
     pub json: bool,
+    /// Run one host's part of the run, joined to the other host's part (started there
+    /// with the other value) by `cdhrm-bridge` over Zenoh: `base` (the arm's controller)
+    /// runs hal-sim, servo and kinematics, `operator` the recorder and the planner (and
+    /// the viewer); the operator's part writes the report. Needs --listen or --connect.
+    #[arg(long, value_enum)]
+    pub host: Option<cdhrm_bridge::split::Host>,
+    /// With --host: the processes on this host, comma-separated (the other host runs the
+    /// rest; the servo and hal-sim always share one).
+    #[arg(long, value_name = "NAMES", requires = "host")]
+    pub local: Option<String>,
+    /// With --host: the link's name, the same on both hosts (Zenoh keys `cdhrm/<LINK>/`).
+    #[arg(long, default_value = "cdhrm", value_name = "LINK")]
+    pub link: String,
+    #[command(flatten)]
+    pub endpoints: cdhrm_bridge::link::LinkArgs,
 }
 
 #[derive(Subcommand, Clone)]

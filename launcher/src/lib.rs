@@ -8,6 +8,7 @@
 
 pub mod args;
 pub mod children;
+pub mod hosts;
 pub mod prepare;
 pub mod progress;
 pub mod scenario;
@@ -67,7 +68,9 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
             return Exit::LogLost;
         }
     };
-    let specs = specs(args, prepared);
+    let split = hosts::split(args).and_then(Result::ok);
+    let mut specs = specs(args, prepared);
+    specs.retain(|s| hosts::is_local(split.as_ref(), s.kind));
     // Lockstep: hal-sim and the servo hand every tick to each other on CONTROL_CPU, and
     // the tick takes as long as the two take there; everything else (this launcher,
     // the viewer, the recorder, the solver, the planner) is kept off that core while
@@ -99,8 +102,15 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
             .map_err(|e| warn!("supervision events will not be in the run's log: {e}"))
             .ok(),
     };
+    let part = match split.map(|split| host_part(args, prepared, &ports, split)).transpose() {
+        Ok(part) => part,
+        Err(e) => {
+            error!("{e}");
+            return Exit::ProcessFailed;
+        }
+    };
     let progress = progress::Progress::new(prepared.task_s, prepared.period_s);
-    let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress);
+    let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress, part);
     let mut outcome = match supervision.start_all() {
         Ok(()) => supervision.supervise(),
         Err(code) => code,
@@ -125,6 +135,33 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     // The report may use every core.
     drop(off_control_cpu);
     report(&prepared.run_dir, outcome, supervision.faults)
+}
+
+/// `--host`: this host's part of the run, its bridge started.
+fn host_part<'a>(
+    args: &'a LaunchArgs,
+    prepared: &'a prepare::Prepared,
+    ports: &Ports,
+    split: cdhrm_bridge::split::Split,
+) -> Result<supervise::HostPart<'a>, String> {
+    let (node, domain) = (&ports.node, &prepared.domain);
+    let link = hosts::LinkWatch::new(node, domain).map_err(|e| e.to_string())?;
+    let planner_remote = !split.is_local(cdhrm_bridge::split::Place::Process(cdhrm_shared::ProcessKind::Planner));
+    let task = planner_remote
+        .then(|| Inbox::<cdhrm_shared::TaskSetpoint>::polled(node, domain, Topic::TaskSetpoint))
+        .transpose()
+        .map_err(|e| e.to_string())?;
+    let bridge = hosts::start_bridge(args, prepared, None).map_err(|e| e.to_string())?;
+    info!(host = ?args.host, "this host's part of the run; bridge started (see bridge.log)");
+    Ok(supervise::HostPart {
+        split,
+        link,
+        bridge,
+        bridge_restarts: 0,
+        start_bridge: Box::new(move |n| hosts::start_bridge(args, prepared, Some(n))),
+        task,
+        last_tick: None,
+    })
 }
 
 /// Rewrite each of the run's MCAP files (written unchunked, see `cdhrm_recorder::mcap`)

@@ -143,6 +143,16 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
     if let Some(w) = args.waypoints.as_ref().filter(|w| !w.is_file()) {
         return Err(refuse(format!("--waypoints = '{}': no such file", w.display())));
     }
+    match crate::hosts::split(args) {
+        Some(split) => {
+            split.map_err(refuse)?;
+            args.endpoints.check().map_err(|e| refuse(e.to_string()))?;
+        }
+        None if args.endpoints.listen.is_some() || args.endpoints.connect.is_some() => {
+            return Err(refuse("--listen and --connect join two hosts' parts of a run: give --host too".into()));
+        }
+        None => {}
+    }
     Ok(())
 }
 

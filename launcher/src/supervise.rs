@@ -5,12 +5,14 @@
 //! `crate::servo_watch`); a dead hal-sim (the hardware) ends the run.
 
 use super::args::Injection;
-use super::children::{stop, Proc, Spec, Supervisor};
+use super::children::{stop, stop_child, LaunchError, Proc, Spec, Supervisor};
+use crate::hosts::LinkWatch;
 use crate::progress::Progress;
 use crate::servo_watch::{ServoAction, ServoWatch};
 use crate::supervision::EventKind;
+use cdhrm_bridge::split::{Place, Split};
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
-use cdhrm_shared::{Exit, Fault, Health, ProcessKind, ProcessState, SensorFeedback};
+use cdhrm_shared::{Exit, Fault, Health, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use std::ops::ControlFlow::{self, Break, Continue};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
@@ -34,6 +36,23 @@ pub struct Ports {
     pub feedback: Inbox<SensorFeedback>,
 }
 
+/// How often a dead bridge is restarted before the run is given up.
+const MAX_BRIDGE_RESTARTS: u32 = 5;
+
+/// One host's part of a run: the bridge to the other host and what it says of it.
+pub struct HostPart<'a> {
+    pub split: Split,
+    pub link: LinkWatch,
+    pub bridge: std::process::Child,
+    pub bridge_restarts: u32,
+    /// Starts the bridge again (its restart number).
+    pub start_bridge: Box<dyn Fn(u32) -> Result<std::process::Child, LaunchError> + 'a>,
+    /// With the planner on the other host: its stream, to see where the task ends.
+    pub task: Option<Inbox<TaskSetpoint>>,
+    /// The tick of the stream's last setpoint, once seen.
+    pub last_tick: Option<u64>,
+}
+
 /// The run's supervision state.
 pub struct Supervision<'a> {
     specs: &'a [Spec],
@@ -51,6 +70,8 @@ pub struct Supervision<'a> {
     /// Health samples in the Fault state.
     pub faults: u64,
     progress: Progress,
+    /// `--host`: this host's part of a run across two hosts.
+    pub part: Option<HostPart<'a>>,
 }
 
 impl<'a> Supervision<'a> {
@@ -60,6 +81,7 @@ impl<'a> Supervision<'a> {
         sup: Supervisor,
         injections: Vec<Injection>,
         progress: Progress,
+        part: Option<HostPart<'a>>,
     ) -> Self {
         Self {
             specs,
@@ -74,18 +96,34 @@ impl<'a> Supervision<'a> {
             tick: 0,
             faults: 0,
             progress,
+            part,
         }
     }
 
-    /// Start every process in order, each waited for until Ready.
+    /// Start every process in order, each waited for until Ready. One host's part of a
+    /// run first waits for the link, and before each process waits for those of the
+    /// other host that start before it (their liveliness tokens): the recorder before
+    /// the clock, the solver before the planner.
     pub fn start_all(&mut self) -> Result<(), Exit> {
-        for spec in self.specs {
-            let p = self.sup.start(spec, &self.node, &self.health, None).map_err(|e| {
-                error!("{e}");
-                Exit::ProcessFailed
-            })?;
-            self.procs.push(p);
-            info!("{} ready", spec.kind.name());
+        let failed = |e: LaunchError| {
+            error!("{e}");
+            Exit::ProcessFailed
+        };
+        if let Some(part) = &mut self.part {
+            part.link.await_until(&self.node, &mut part.bridge, "the link", |s| s.link_up == 1).map_err(failed)?;
+            info!("link up: the other host's bridge answers");
+        }
+        for kind in ProcessKind::ALL {
+            if let Some(spec) = self.specs.iter().find(|s| s.kind == kind) {
+                let p = self.sup.start(spec, &self.node, &self.health, None).map_err(failed)?;
+                self.procs.push(p);
+                info!("{} ready", kind.name());
+            } else if let Some(part) = self.part.as_mut().filter(|p| !p.split.is_local(Place::Process(kind))) {
+                part.link
+                    .await_until(&self.node, &mut part.bridge, kind.name(), |s| s.remote_alive(kind))
+                    .map_err(failed)?;
+                info!("{} alive on the other host", kind.name());
+            }
         }
         Ok(())
     }
@@ -115,7 +153,51 @@ impl<'a> Supervision<'a> {
         self.read_feedback();
         self.inject();
         self.reap()?;
-        self.servo_policy()
+        self.watch_part()?;
+        // The servo's policy is its host's.
+        if crate::hosts::is_local(self.part.as_ref().map(|p| &p.split), ProcessKind::Servo) {
+            self.servo_policy()?;
+        }
+        Continue(())
+    }
+
+    /// One host's part: the bridge kept alive (restarted at once: the servo holds on
+    /// what it has meanwhile), and with the planner on the other host, the task's end
+    /// seen where the planner sees it (the clock past the stream's last setpoint).
+    fn watch_part(&mut self) -> ControlFlow<Exit> {
+        let Some(part) = &mut self.part else { return Continue(()) };
+        part.link.refresh();
+        if let Ok(Some(status)) = part.bridge.try_wait() {
+            self.sup.event(self.tick, "bridge", EventKind::Died, &status.to_string());
+            if part.bridge_restarts >= MAX_BRIDGE_RESTARTS {
+                error!("the bridge died {} times: giving up", part.bridge_restarts + 1);
+                return Break(Exit::ProcessFailed);
+            }
+            part.bridge_restarts += 1;
+            match (part.start_bridge)(part.bridge_restarts) {
+                Ok(child) => {
+                    let detail = format!("restarted (pid {})", child.id());
+                    part.bridge = child;
+                    self.sup.event(self.tick, "bridge", EventKind::Restarted, &detail);
+                }
+                Err(e) => {
+                    error!("{e}");
+                    return Break(Exit::ProcessFailed);
+                }
+            }
+        }
+        if let Some(task) = &part.task {
+            while let Ok(Some(sp)) = task.try_recv() {
+                if sp.last != 0 {
+                    part.last_tick = Some(sp.tick);
+                }
+            }
+        }
+        if part.last_tick.is_some_and(|last| self.tick > last + 1) {
+            info!("task complete: the clock has passed the stream's last setpoint");
+            return Break(Exit::Done);
+        }
+        Continue(())
     }
 
     /// Count faults; a hardware fault the servo safe-stopped on ends the run, and so
@@ -318,6 +400,10 @@ impl<'a> Supervision<'a> {
                 unsafe { libc::kill(p.child.id() as i32, libc::SIGCONT) };
                 stop(p);
             }
+        }
+        // Last: what this host's processes said last crosses before the link goes.
+        if let Some(part) = &mut self.part {
+            stop_child(&mut part.bridge, "bridge");
         }
     }
 }

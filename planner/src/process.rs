@@ -16,7 +16,7 @@ use cdhrm_runtime::{Flow, Process, Runtime, Startup};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox};
-use cdhrm_shared::{Exit, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
+use cdhrm_shared::{Exit, LinkStatus, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -34,6 +34,10 @@ const CLOCK_SILENT: Duration = Duration::from_secs(1);
 
 pub struct PlannerProcess {
     feedback_in: Inbox<SensorFeedback>,
+    /// The link to the arm's host, when the clock is across one (`cdhrm-bridge`).
+    link_in: Inbox<LinkStatus>,
+    link: Option<LinkStatus>,
+    link_down_said: bool,
     task_out: Outbox<TaskSetpoint>,
     traj: Trajectory,
     gripper: bool,
@@ -61,6 +65,7 @@ impl PlannerProcess {
         let feedback_in = Inbox::sparse(node, domain, Topic::SensorFeedback)?;
         let pose_in = Inbox::<PoseEstimate>::new(node, domain, Topic::PoseEstimate)?;
         let task_out = Outbox::new(node, domain, Topic::TaskSetpoint)?;
+        let link_in = Inbox::polled(node, domain, Topic::Link)?;
         rt.health.publish(ProcessState::Starting, 0)?;
         let resumed = state.and_then(StreamState::read);
         let (start, traj, bow_m) = match &resumed {
@@ -98,6 +103,9 @@ impl PlannerProcess {
         Ok(Self {
             record_to,
             feedback_in,
+            link_in,
+            link: None,
+            link_down_said: false,
             task_out,
             traj,
             gripper: rt.config.gripper.present,
@@ -110,6 +118,28 @@ impl PlannerProcess {
             last_feedback: Instant::now(),
             outcome: None,
         })
+    }
+
+    /// Whether hal-sim (the clock) may still be there: its node on this host, or across
+    /// the link its liveliness token. A link that is down is not a dead clock: the
+    /// stream waits for it (the servo holds on the arm's host meanwhile).
+    fn clock_alive(&mut self, rt: &Runtime) -> Result<bool, Error> {
+        if process_alive(&rt.domain, ProcessKind::HalSim.name()) {
+            return Ok(true);
+        }
+        while let Some(status) = self.link_in.try_recv()? {
+            self.link = Some(status);
+        }
+        let Some(link) = self.link else { return Ok(false) };
+        if link.link_up == 0 {
+            if !self.link_down_said {
+                warn!(sent = self.sent, "the link to the arm's host is down: waiting for the clock");
+                self.link_down_said = true;
+            }
+            return Ok(true);
+        }
+        self.link_down_said = false;
+        Ok(link.remote_alive(ProcessKind::HalSim))
     }
 
     /// The newest tick among the pending feedback (a malformed sample must not move the
@@ -204,7 +234,7 @@ impl Process for PlannerProcess {
             // get what was streamed ahead (the topic's history) without a new send.
             self.task_out.update_connections()?;
         }
-        if self.last_feedback.elapsed() > CLOCK_SILENT && !process_alive(&rt.domain, ProcessKind::HalSim.name()) {
+        if self.last_feedback.elapsed() > CLOCK_SILENT && !self.clock_alive(rt)? {
             // The clock is gone for good (its node is dead, not just slow): nothing to
             // stream against.
             error!(sent = self.sent, "hal-sim is dead (its node is gone): stopping the stream");

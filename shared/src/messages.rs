@@ -558,6 +558,7 @@ macro_rules! counted_arrays {
 unsafe impl Payload for TaskSetpoint {}
 unsafe impl Payload for Health {}
 unsafe impl Payload for SupervisionNote {}
+unsafe impl Payload for LinkStatus {}
 
 unsafe impl Payload for CableSetpoint {
     const ARRAYS: &'static [CountedArray] = counted_arrays!(CableSetpoint {
@@ -622,6 +623,52 @@ unsafe impl Payload for SimTruth {
     });
     fn counts(&self) -> (usize, usize) {
         (self.cable_count as usize, self.angle_count as usize)
+    }
+}
+
+/// The link to the other host as this host's bridge (`cdhrm-bridge`) sees it: published
+/// on `Topic::Link` at every change and every 50 ms. iceoryx2's node liveness ends at the
+/// host; across the link a neighbour's life is its Zenoh liveliness token, which this
+/// carries, so that a process can tell "the link is down" (`link_up` 0: the peer bridge's
+/// token is gone, or never came) from "the remote process died" (link up, its bit clear).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct LinkStatus {
+    pub published_ns: u64,
+    /// Counts up with every status published.
+    pub sequence: u64,
+    /// Samples sent to the peer, received from it, and refused (malformed, or of another
+    /// layout or config: see the bridge's log).
+    pub sent: u64,
+    pub received: u64,
+    pub refused: u64,
+    /// This host's monotonic time when the last sample from the peer arrived (0: none).
+    pub last_received_ns: u64,
+    /// Bit k set: the peer host's process of `ProcessKind` k is alive.
+    pub remote_alive: u32,
+    /// 1 while the peer's bridge is reachable (its liveliness token is seen).
+    pub link_up: u8,
+    pub _pad: [u8; 3],
+}
+
+impl LinkStatus {
+    pub const fn zeroed() -> Self {
+        Self {
+            published_ns: 0,
+            sequence: 0,
+            sent: 0,
+            received: 0,
+            refused: 0,
+            last_received_ns: 0,
+            remote_alive: 0,
+            link_up: 0,
+            _pad: [0; 3],
+        }
+    }
+
+    /// Whether the peer host's `kind` is alive, as its liveliness token says.
+    pub fn remote_alive(&self, kind: ProcessKind) -> bool {
+        self.link_up != 0 && self.remote_alive & (1 << kind as u32) != 0
     }
 }
 
@@ -889,6 +936,7 @@ const _: () = {
     payload::<Health>(56);
     payload::<SupervisionNote>(24 + NOTE_TEXT_BYTES);
     payload::<SimTruth>(24 + 40 * MAX_CABLES + 8 * MAX_ANGLES + 56 + 32);
+    payload::<LinkStatus>(56);
 };
 
 #[cfg(test)]
@@ -1029,3 +1077,5 @@ unsafe impl PlainData for ServoStatus {}
 unsafe impl PlainData for PoseEstimate {}
 unsafe impl PlainData for SimTruth {}
 unsafe impl PlainData for Health {}
+unsafe impl PlainData for SupervisionNote {}
+unsafe impl PlainData for LinkStatus {}

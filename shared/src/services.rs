@@ -14,10 +14,12 @@ pub enum Topic {
     Health,
     /// The launcher's supervision events (`SupervisionNote`), for the run's record.
     Supervision,
+    /// The link to the other host (`LinkStatus`), from `cdhrm-bridge`.
+    Link,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 9] = [
+    pub const ALL: [Topic; 10] = [
         Topic::TaskSetpoint,
         Topic::CableSetpoint,
         Topic::ActuatorCommand,
@@ -27,6 +29,7 @@ impl Topic {
         Topic::SimTruth,
         Topic::Health,
         Topic::Supervision,
+        Topic::Link,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -40,6 +43,7 @@ impl Topic {
             Topic::SimTruth => "sim_truth",
             Topic::Health => "health",
             Topic::Supervision => "supervision",
+            Topic::Link => "link",
         }
     }
 }

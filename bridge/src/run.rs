@@ -1,0 +1,549 @@
+//! The bridge process: its loop sends this host's samples to the peer, a second thread
+//! publishes the peer's here, and the link's state goes out as LinkStatus.
+
+use crate::link::LinkArgs;
+use crate::split::{Host, Place, Split};
+use crate::wire::{self, Refusal, Stamp};
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{keep_running, node, process_alive, Error, Inbox, Outbox};
+use cdhrm_shared::{
+    ActuatorCommand, CableSetpoint, Config, Exit, Health, LinkStatus, Payload, PlainData, PoseEstimate, ProcessKind,
+    SensorFeedback, ServoStatus, SimTruth, SupervisionNote, TaskSetpoint,
+};
+use iceoryx2::prelude::{ipc, Node, ZeroCopySend};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tracing::{error, info, warn};
+use zenoh::handlers::FifoChannel;
+use zenoh::sample::SampleKind;
+use zenoh::Wait;
+
+/// What the bridge is told.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BridgeArgs {
+    /// This host's iceoryx2 domain (its part of the run).
+    #[arg(long)]
+    pub domain: String,
+    /// Which side of the link this is.
+    #[arg(long, value_enum)]
+    pub host: Host,
+    /// The run's config TOML; both hosts must give the same (its hash is compared).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// The processes on this host, comma-separated (default: hal-sim,servo,kinematics on
+    /// the base, planner,recorder,viewer on the operator station).
+    #[arg(long, value_name = "NAMES")]
+    pub local: Option<String>,
+    /// The link's name: the Zenoh key prefix `cdhrm/<LINK>/`. Both sides give the same.
+    #[arg(long, default_value = "cdhrm")]
+    pub link: String,
+    #[command(flatten)]
+    pub endpoints: LinkArgs,
+}
+
+/// How often the link's state is published (and the local processes' lives looked at).
+const STATUS_EVERY: Duration = Duration::from_millis(50);
+/// The longest the loop waits for a local sample before it looks at the link again.
+const WAIT: Duration = Duration::from_millis(2);
+/// Samples from the peer queued for this host's domain at most (a second of the arm's
+/// topics at 1 kHz): beyond it Zenoh holds the link back.
+const INBOUND_QUEUE: usize = 8192;
+
+/// Counters the inbound thread keeps and the loop publishes.
+#[derive(Default)]
+struct Counters {
+    received: AtomicU64,
+    refused: AtomicU64,
+    last_received_ns: AtomicU64,
+}
+
+/// The bridge, run until stopped; its exit code.
+pub fn run(args: &BridgeArgs) -> Exit {
+    match Bridge::start(args).and_then(|mut bridge| bridge.serve()) {
+        Ok(code) => code,
+        Err(Failure(code, why)) => {
+            error!("{why}");
+            code
+        }
+    }
+}
+
+/// A failure and the exit code it means.
+struct Failure(Exit, String);
+
+fn failed(e: impl std::fmt::Display) -> Failure {
+    Failure(Exit::ProcessFailed, e.to_string())
+}
+
+struct Bridge {
+    domain: String,
+    split: Split,
+    stamp: Stamp,
+    session: zenoh::Session,
+    node: Node<ipc::Service>,
+    forwards: Vec<Box<dyn Forward>>,
+    peers: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    prefix: String,
+    /// This host's live processes, each with its token.
+    tokens: Vec<(Place, zenoh::liveliness::LivelinessToken)>,
+    _bridge_token: zenoh::liveliness::LivelinessToken,
+    status: LinkStatus,
+    status_out: Outbox<LinkStatus>,
+    counters: Arc<Counters>,
+    inbound: Option<std::thread::JoinHandle<Result<(), String>>>,
+    stop_inbound: Arc<AtomicBool>,
+}
+
+impl Bridge {
+    fn start(args: &BridgeArgs) -> Result<Self, Failure> {
+        let bad = |e: String| Failure(Exit::BadConfig, e);
+        let config = match &args.config {
+            Some(path) => Config::load(path).map_err(|e| bad(e.to_string()))?,
+            None => Config::default(),
+        };
+        let split = match &args.local {
+            Some(names) => Split::parse(args.host, names).map_err(bad)?,
+            None => Split::default_for(args.host),
+        };
+        if args.link.is_empty() || args.link.contains(['/', '*', '$', '?', '#']) {
+            return Err(bad(format!("--link = '{}': a name without / * $ ? #", args.link)));
+        }
+        let zenoh_config = args.endpoints.zenoh_config().map_err(|e| bad(e.to_string()))?;
+        let stamp = Stamp { layout: wire::layout_hash(), config: wire::config_hash(&config) };
+        let node = node(&args.domain, "bridge").map_err(failed)?;
+        let session =
+            zenoh::open(zenoh_config).wait().map_err(|e| failed(format!("cannot open the Zenoh session: {e}")))?;
+        let prefix = format!("cdhrm/{}", args.link);
+        let me = format!("{prefix}/{}", args.host.name());
+        let forwards = forwards(&node, &args.domain, &session, &me, &split, stamp).map_err(failed)?;
+        let peer = format!("{prefix}/{}", args.host.peer().name());
+        let peers = session
+            .liveliness()
+            .declare_subscriber(format!("{peer}/**"))
+            .history(true)
+            .with(FifoChannel::new(256))
+            .wait()
+            .map_err(failed)?;
+        let samples = session
+            .declare_subscriber(format!("{peer}/data/*"))
+            .with(FifoChannel::new(INBOUND_QUEUE))
+            .wait()
+            .map_err(failed)?;
+        let counters = Arc::new(Counters::default());
+        let stop_inbound = Arc::new(AtomicBool::new(false));
+        let inbound = {
+            let (domain, topics, counters, stop) =
+                (args.domain.clone(), split.incoming(), counters.clone(), stop_inbound.clone());
+            std::thread::Builder::new()
+                .name("inbound".into())
+                .spawn(move || deliver_all(&domain, &topics, stamp, &samples, &counters, &stop))
+                .map_err(failed)?
+        };
+        // Declared last: a peer that sees this token finds this side's subscribers in
+        // place (Zenoh keeps one session's declarations in order).
+        let bridge_key = format!("{me}/bridge/{:016x}/{:016x}", stamp.layout, stamp.config);
+        let bridge_token = session.liveliness().declare_token(bridge_key).wait().map_err(failed)?;
+        let status_out = Outbox::quiet(&node, &args.domain, Topic::Link).map_err(failed)?;
+        info!(
+            host = args.host.name(),
+            domain = %args.domain,
+            local = ?split.local().iter().map(|p| p.name()).collect::<Vec<_>>(),
+            sending = ?split.outgoing().iter().map(|t| t.as_str()).collect::<Vec<_>>(),
+            receiving = ?split.incoming().iter().map(|t| t.as_str()).collect::<Vec<_>>(),
+            layout = format!("{:016x}", stamp.layout),
+            config = format!("{:016x}", stamp.config),
+            "bridge ready"
+        );
+        Ok(Self {
+            domain: args.domain.clone(),
+            split,
+            stamp,
+            session,
+            node,
+            forwards,
+            peers,
+            prefix: me,
+            tokens: Vec::new(),
+            _bridge_token: bridge_token,
+            status: LinkStatus::zeroed(),
+            status_out,
+            counters,
+            inbound: Some(inbound),
+            stop_inbound,
+        })
+    }
+
+    /// Until stopped (a signal) or refused by the peer.
+    fn serve(&mut self) -> Result<Exit, Failure> {
+        let mut next_status = Instant::now();
+        let outcome = loop {
+            if !keep_running(&self.node) {
+                // What this host's processes said last still crosses.
+                for f in &mut self.forwards {
+                    self.status.sent += f.forward().map_err(failed)?;
+                }
+                break Ok(Exit::Done);
+            }
+            if let Some(first) = self.forwards.first() {
+                first.wait(WAIT).map_err(failed)?;
+            } else {
+                std::thread::sleep(WAIT);
+            }
+            let mut sent = 0;
+            for f in &mut self.forwards {
+                sent += f.forward().map_err(failed)?;
+            }
+            self.status.sent += sent;
+            let changed = match self.watch_peer() {
+                Ok(changed) => changed,
+                Err(refusal) => break Err(refusal),
+            };
+            if changed || Instant::now() >= next_status {
+                next_status = Instant::now() + STATUS_EVERY;
+                self.keep_tokens().map_err(failed)?;
+                self.publish_status().map_err(failed)?;
+            }
+            if self.inbound.as_ref().is_some_and(|t| t.is_finished()) {
+                let result = self.inbound.take().map(|t| t.join());
+                break match result {
+                    Some(Ok(Err(e))) => Err(failed(format!("inbound: {e}"))),
+                    _ => Err(failed("the inbound thread ended")),
+                };
+            }
+        };
+        self.stop_inbound.store(true, Ordering::SeqCst);
+        if let Some(t) = self.inbound.take() {
+            let _ = t.join();
+        }
+        self.status.link_up = 0;
+        let _ = self.publish_status();
+        let _ = self.session.close().wait();
+        info!(
+            sent = self.status.sent,
+            received = self.status.received,
+            refused = self.status.refused,
+            "bridge stopped"
+        );
+        outcome
+    }
+
+    /// The peer's tokens that came or went; true when the link's state changed. A peer
+    /// bridge of another build or config is refused.
+    fn watch_peer(&mut self) -> Result<bool, Failure> {
+        let mut changed = false;
+        while let Some(sample) = self.peers.try_recv().map_err(failed)? {
+            let key = sample.key_expr().as_str();
+            let alive = sample.kind() == SampleKind::Put;
+            let rest = key.rsplit_once("/bridge/").map(|(_, r)| r);
+            if let Some(stamp) = rest {
+                if alive {
+                    self.check_peer_stamp(stamp)?;
+                }
+                info!(peer = key, "the peer's bridge {}", if alive { "is up" } else { "is gone: the link is down" });
+                self.status.link_up = u8::from(alive);
+                if !alive {
+                    self.status.remote_alive = 0;
+                }
+            } else if let Some(kind) = key.rsplit_once("/process/").and_then(|(_, n)| ProcessKind::from_name(n)) {
+                info!(peer = key, "the peer's {} {}", kind.name(), if alive { "is alive" } else { "died" });
+                let bit = 1 << kind as u32;
+                self.status.remote_alive =
+                    if alive { self.status.remote_alive | bit } else { self.status.remote_alive & !bit };
+            }
+            changed = true;
+        }
+        Ok(changed)
+    }
+
+    fn check_peer_stamp(&self, stamp: &str) -> Result<(), Failure> {
+        let (layout, config) = stamp.split_once('/').unwrap_or((stamp, ""));
+        let (layout, config) = (u64::from_str_radix(layout, 16), u64::from_str_radix(config, 16));
+        let refusal = match (layout, config) {
+            (Ok(l), _) if l != self.stamp.layout => Refusal::Layout { theirs: l, ours: self.stamp.layout },
+            (_, Ok(c)) if c != self.stamp.config => Refusal::Config { theirs: c, ours: self.stamp.config },
+            (Ok(_), Ok(_)) => return Ok(()),
+            _ => {
+                return Err(Failure(
+                    Exit::BadConfig,
+                    format!("the peer's bridge token '{stamp}' is not a layout/config pair"),
+                ))
+            }
+        };
+        Err(Failure(Exit::BadConfig, format!("the peer's bridge was refused: {refusal}")))
+    }
+
+    /// A token for each of this host's live processes, none for the others.
+    fn keep_tokens(&mut self) -> Result<(), Error> {
+        for &place in self.split.local() {
+            let Place::Process(kind) = place else { continue };
+            let alive = process_alive(&self.domain, kind.name());
+            let held = self.tokens.iter().position(|(p, _)| *p == place);
+            match (alive, held) {
+                (true, None) => {
+                    let key = format!("{}/process/{}", self.prefix, kind.name());
+                    let token = self.session.liveliness().declare_token(key).wait()?;
+                    self.tokens.push((place, token));
+                }
+                (false, Some(i)) => {
+                    let (_, token) = self.tokens.swap_remove(i);
+                    token.undeclare().wait()?;
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    fn publish_status(&mut self) -> Result<(), Error> {
+        let c = &self.counters;
+        self.status.received = c.received.load(Ordering::Relaxed);
+        self.status.refused = c.refused.load(Ordering::Relaxed);
+        self.status.last_received_ns = c.last_received_ns.load(Ordering::Relaxed);
+        self.status.sequence += 1;
+        self.status.published_ns = monotonic_ns();
+        self.status_out.send(&self.status)
+    }
+}
+
+/// Which samples of a topic are this host's to send (None: all).
+type Keep<T> = Option<Box<dyn Fn(&T) -> bool>>;
+
+/// One topic this host sends: its inbox here, its publisher on the link.
+trait Forward {
+    /// Send every queued sample; how many.
+    fn forward(&mut self) -> Result<u64, Error>;
+    /// Wait for a sample for up to `timeout`.
+    fn wait(&self, timeout: Duration) -> Result<bool, Error>;
+}
+
+struct Forwarding<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> {
+    inbox: Inbox<T>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    stamp: Stamp,
+    /// Whether a sample is this host's to send (Health: its own processes'); None: all.
+    keep: Keep<T>,
+    buffer: Vec<u8>,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Forward for Forwarding<T> {
+    fn forward(&mut self) -> Result<u64, Error> {
+        let mut sent = 0;
+        loop {
+            let (buffer, keep, stamp) = (&mut self.buffer, &self.keep, self.stamp);
+            let taken = self.inbox.try_recv_with(|sample| {
+                buffer.clear();
+                let kept = keep.as_ref().is_none_or(|keep| keep(sample));
+                if kept {
+                    wire::encode(stamp, sample, buffer);
+                }
+                kept
+            })?;
+            match taken {
+                None => return Ok(sent),
+                Some(false) => {}
+                Some(true) => {
+                    self.publisher.put(&self.buffer[..]).wait()?;
+                    sent += 1;
+                }
+            }
+        }
+    }
+
+    fn wait(&self, timeout: Duration) -> Result<bool, Error> {
+        self.inbox.wait(timeout)
+    }
+}
+
+/// How a topic's inbox wakes the bridge.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Wake {
+    /// At every sample: the stream a control process on the other host waits for.
+    Each,
+    /// Every SPARSE_EVERY samples: the clock, for the planner and the record.
+    Sparse,
+    /// Never: drained when something else wakes the bridge.
+    Polled,
+}
+
+impl Wake {
+    fn inbox<T: std::fmt::Debug + ZeroCopySend + Payload + 'static>(
+        self,
+        node: &Node<ipc::Service>,
+        domain: &str,
+        topic: Topic,
+    ) -> Result<Inbox<T>, Error> {
+        match self {
+            Wake::Each => Inbox::new(node, domain, topic),
+            Wake::Sparse => Inbox::sparse(node, domain, topic),
+            Wake::Polled => Inbox::polled(node, domain, topic),
+        }
+    }
+}
+
+/// The topics this host sends, the one that wakes the bridge first: the task's stream
+/// toward the arm at every sample (a listener per sample of the arm's topics would cost
+/// hal-sim a system call a tick), else the clock ten samples at a time.
+fn forwards(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    session: &zenoh::Session,
+    me: &str,
+    split: &Split,
+    stamp: Stamp,
+) -> Result<Vec<Box<dyn Forward>>, Error> {
+    let remote = |kind| !split.is_local(Place::Process(kind));
+    let mut topics: Vec<(Topic, Wake)> = split
+        .outgoing()
+        .into_iter()
+        .map(|topic| {
+            let wake = match topic {
+                Topic::TaskSetpoint if remote(ProcessKind::Kinematics) => Wake::Each,
+                Topic::CableSetpoint if remote(ProcessKind::Servo) => Wake::Each,
+                Topic::SensorFeedback => Wake::Sparse,
+                _ => Wake::Polled,
+            };
+            (topic, wake)
+        })
+        .collect();
+    topics.sort_by_key(|(_, wake)| match wake {
+        Wake::Each => 0,
+        Wake::Sparse => 1,
+        Wake::Polled => 2,
+    });
+    topics.into_iter().map(|(topic, wake)| forward(node, domain, session, me, topic, wake, split, stamp)).collect()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn forward(
+    node: &Node<ipc::Service>,
+    domain: &str,
+    session: &zenoh::Session,
+    me: &str,
+    topic: Topic,
+    wake: Wake,
+    split: &Split,
+    stamp: Stamp,
+) -> Result<Box<dyn Forward>, Error> {
+    use zenoh::qos::{CongestionControl, Priority};
+    // The stream a control process waits for goes at once (express) and first. Nothing
+    // is dropped when the link is congested: the bridge waits (what it has not sent
+    // waits in its inboxes, 4096 samples a topic), for the record must be whole (with
+    // Drop, a lockstep run lost a dozen ticks of ServoStatus on loopback).
+    let urgent = wake == Wake::Each;
+    let publisher = session
+        .declare_publisher(format!("{me}/data/{}", topic.as_str()))
+        .congestion_control(CongestionControl::Block)
+        .priority(if urgent { Priority::RealTime } else { Priority::Data })
+        .express(urgent)
+        .wait()?;
+    fn boxed<T: std::fmt::Debug + ZeroCopySend + Payload + 'static>(
+        inbox: Inbox<T>,
+        publisher: zenoh::pubsub::Publisher<'static>,
+        stamp: Stamp,
+        keep: Keep<T>,
+    ) -> Box<dyn Forward> {
+        Box::new(Forwarding { inbox, publisher, stamp, keep, buffer: Vec::with_capacity(16 << 10) })
+    }
+    Ok(match topic {
+        Topic::TaskSetpoint => boxed::<TaskSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::CableSetpoint => boxed::<CableSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::ActuatorCommand => boxed::<ActuatorCommand>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::SensorFeedback => boxed::<SensorFeedback>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::ServoStatus => boxed::<ServoStatus>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::PoseEstimate => boxed::<PoseEstimate>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::SimTruth => boxed::<SimTruth>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::Supervision => boxed::<SupervisionNote>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::Health => {
+            let split = split.clone();
+            let own: Box<dyn Fn(&Health) -> bool> = Box::new(move |h| split.is_local_kind(h.kind));
+            boxed::<Health>(wake.inbox(node, domain, topic)?, publisher, stamp, Some(own))
+        }
+        Topic::Link => return Err(format!("the topic {} does not cross", topic.as_str()).into()),
+    })
+}
+
+/// One topic the peer sends: published here as its producer would.
+trait Deliver {
+    fn deliver(&self, data: &[u8]) -> Result<Result<(), Refusal>, Error>;
+}
+
+struct Delivery<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> {
+    outbox: Outbox<T>,
+    stamp: Stamp,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Payload + PlainData + 'static> Deliver for Delivery<T> {
+    fn deliver(&self, data: &[u8]) -> Result<Result<(), Refusal>, Error> {
+        match wire::decode::<T>(self.stamp, data) {
+            Ok(sample) => self.outbox.send(&sample).map(Ok),
+            Err(refusal) => Ok(Err(refusal)),
+        }
+    }
+}
+
+/// The inbound thread: every sample of the peer's into this host's domain, through a
+/// node of its own (iceoryx2's ports stay on the thread that made them).
+fn deliver_all(
+    domain: &str,
+    topics: &[Topic],
+    stamp: Stamp,
+    samples: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    counters: &Counters,
+    stop: &AtomicBool,
+) -> Result<(), String> {
+    let node = node(domain, "bridge-in").map_err(|e| e.to_string())?;
+    let mut deliveries: Vec<(&'static str, Box<dyn Deliver>)> = Vec::new();
+    for &topic in topics {
+        fn boxed<T: std::fmt::Debug + ZeroCopySend + Payload + PlainData + 'static>(
+            node: &Node<ipc::Service>,
+            domain: &str,
+            topic: Topic,
+            stamp: Stamp,
+        ) -> Result<Box<dyn Deliver>, Error> {
+            Ok(Box::new(Delivery::<T> { outbox: Outbox::new(node, domain, topic)?, stamp }))
+        }
+        let delivery = match topic {
+            Topic::TaskSetpoint => boxed::<TaskSetpoint>(&node, domain, topic, stamp),
+            Topic::CableSetpoint => boxed::<CableSetpoint>(&node, domain, topic, stamp),
+            Topic::ActuatorCommand => boxed::<ActuatorCommand>(&node, domain, topic, stamp),
+            Topic::SensorFeedback => boxed::<SensorFeedback>(&node, domain, topic, stamp),
+            Topic::ServoStatus => boxed::<ServoStatus>(&node, domain, topic, stamp),
+            Topic::PoseEstimate => boxed::<PoseEstimate>(&node, domain, topic, stamp),
+            Topic::SimTruth => boxed::<SimTruth>(&node, domain, topic, stamp),
+            Topic::Health => boxed::<Health>(&node, domain, topic, stamp),
+            Topic::Supervision => boxed::<SupervisionNote>(&node, domain, topic, stamp),
+            Topic::Link => continue,
+        }
+        .map_err(|e| e.to_string())?;
+        deliveries.push((topic.as_str(), delivery));
+    }
+    let mut last_warning: Option<Instant> = None;
+    while !stop.load(Ordering::SeqCst) {
+        let Some(sample) = samples.recv_timeout(Duration::from_millis(50)).map_err(|e| e.to_string())? else {
+            continue;
+        };
+        let key = sample.key_expr().as_str();
+        let topic = key.rsplit_once('/').map_or(key, |(_, t)| t);
+        let Some((_, delivery)) = deliveries.iter().find(|(t, _)| *t == topic) else {
+            counters.refused.fetch_add(1, Ordering::Relaxed);
+            continue;
+        };
+        let data = sample.payload().to_bytes();
+        match delivery.deliver(&data).map_err(|e| e.to_string())? {
+            Ok(()) => {
+                counters.received.fetch_add(1, Ordering::Relaxed);
+                counters.last_received_ns.store(monotonic_ns(), Ordering::Relaxed);
+            }
+            Err(refusal) => {
+                counters.refused.fetch_add(1, Ordering::Relaxed);
+                if last_warning.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+                    last_warning = Some(Instant::now());
+                    warn!(key, "refused a sample from the peer: {refusal}");
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,213 @@
+//! Which process runs on which host, and so which topics cross the link and which way.
+//!
+//! The default split keeps the real-time pair and what feeds it at the tick's pace on the
+//! arm's base controller (hal-sim, servo, and kinematics: the solver turns each task
+//! point into cable lengths within the stream's lead, and its stretch compensation reads
+//! the servo's status every few ticks), and puts what people use on the operator station
+//! (planner, recorder, viewer). What crosses is then one small TaskSetpoint per tick
+//! toward the arm, streamed 200 ticks ahead, so the link's latency and jitter only eat
+//! into that lead; and the arm's samples toward the operator, for the planner's clock,
+//! the record and the view, none of which is on the control path.
+
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::ProcessKind;
+
+/// The two sides of the link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Host {
+    /// The operator station: planner, recorder, viewer by default.
+    Operator,
+    /// The arm's base controller: hal-sim, servo, kinematics by default.
+    Base,
+}
+
+impl Host {
+    pub fn name(self) -> &'static str {
+        match self {
+            Host::Operator => "operator",
+            Host::Base => "base",
+        }
+    }
+
+    pub fn peer(self) -> Host {
+        match self {
+            Host::Operator => Host::Base,
+            Host::Base => Host::Operator,
+        }
+    }
+}
+
+/// A process that may sit on either host. The launcher runs on both (each host's part
+/// of a run has its own).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Place {
+    Process(ProcessKind),
+    Viewer,
+}
+
+impl Place {
+    pub const ALL: [Place; 6] = [
+        Place::Process(ProcessKind::HalSim),
+        Place::Process(ProcessKind::Servo),
+        Place::Process(ProcessKind::Kinematics),
+        Place::Process(ProcessKind::Planner),
+        Place::Process(ProcessKind::Recorder),
+        Place::Viewer,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Place::Process(kind) => kind.name(),
+            Place::Viewer => "viewer",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Place> {
+        Self::ALL.into_iter().find(|p| p.name() == name)
+    }
+}
+
+/// The processes on this host; the others are on the peer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Split {
+    pub host: Host,
+    local: Vec<Place>,
+}
+
+impl Split {
+    /// The default split for `host`.
+    pub fn default_for(host: Host) -> Self {
+        use ProcessKind::*;
+        let base = [Place::Process(HalSim), Place::Process(Servo), Place::Process(Kinematics)];
+        let local = match host {
+            Host::Base => base.to_vec(),
+            Host::Operator => Place::ALL.into_iter().filter(|p| !base.contains(p)).collect(),
+        };
+        Self { host, local }
+    }
+
+    /// `names` (comma-separated process names) on `host`, the rest on the peer.
+    pub fn parse(host: Host, names: &str) -> Result<Self, String> {
+        let mut local = Vec::new();
+        for name in names.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+            let place = Place::from_name(name).ok_or_else(|| {
+                let known: Vec<_> = Place::ALL.iter().map(|p| p.name()).collect();
+                format!("--local = '{names}': no process '{name}' (one of {})", known.join(", "))
+            })?;
+            if !local.contains(&place) {
+                local.push(place);
+            }
+        }
+        let split = Self { host, local };
+        let servo = split.is_local(Place::Process(ProcessKind::Servo));
+        if servo != split.is_local(Place::Process(ProcessKind::HalSim)) {
+            return Err(format!(
+                "--local = '{names}': the servo and hal-sim run on one host (the real-time pair never crosses a link)"
+            ));
+        }
+        Ok(split)
+    }
+
+    pub fn is_local(&self, place: Place) -> bool {
+        self.local.contains(&place)
+    }
+
+    pub fn local(&self) -> &[Place] {
+        &self.local
+    }
+
+    /// Whether a Health sample of `kind` is this host's to send.
+    pub fn is_local_kind(&self, kind: u8) -> bool {
+        self.local.iter().any(|p| matches!(p, Place::Process(k) if *k as u8 == kind))
+    }
+
+    /// The topics this host sends to the peer: those whose producer is here and of which
+    /// some consumer is there. Health goes both ways, each host sending its own
+    /// processes' (see [`Split::is_local_kind`]); the launcher's supervision notes go to
+    /// the recorder's host.
+    pub fn outgoing(&self) -> Vec<Topic> {
+        self.crossing(|this, place| this.is_local(place), |this, place| !this.is_local(place))
+    }
+
+    /// The topics the peer sends to this host.
+    pub fn incoming(&self) -> Vec<Topic> {
+        self.crossing(|this, place| !this.is_local(place), |this, place| this.is_local(place))
+    }
+
+    fn crossing(&self, from: impl Fn(&Self, Place) -> bool, to: impl Fn(&Self, Place) -> bool) -> Vec<Topic> {
+        use ProcessKind::*;
+        let p = Place::Process;
+        let routes: [(Topic, Option<Place>, &[Place]); 9] = [
+            (Topic::TaskSetpoint, Some(p(Planner)), &[p(Kinematics), p(Recorder), Place::Viewer]),
+            (Topic::CableSetpoint, Some(p(Kinematics)), &[p(Servo), p(Recorder), Place::Viewer]),
+            (Topic::ActuatorCommand, Some(p(Servo)), &[p(HalSim), p(Recorder), Place::Viewer]),
+            (
+                Topic::SensorFeedback,
+                Some(p(HalSim)),
+                &[p(Servo), p(Kinematics), p(Planner), p(Recorder), Place::Viewer],
+            ),
+            (Topic::ServoStatus, Some(p(Servo)), &[p(Kinematics), p(Recorder), Place::Viewer]),
+            (Topic::PoseEstimate, Some(p(Kinematics)), &[p(Planner), p(Recorder), Place::Viewer]),
+            (Topic::SimTruth, Some(p(HalSim)), &[p(Recorder), Place::Viewer]),
+            // Every process sends Health, and the launcher on each host reads it.
+            (Topic::Health, None, &[]),
+            // From this host's launcher.
+            (Topic::Supervision, None, &[p(Recorder)]),
+        ];
+        routes
+            .into_iter()
+            .filter(|(topic, producer, consumers)| match (topic, producer) {
+                (Topic::Health, _) => true,
+                (_, Some(producer)) => from(self, *producer) && consumers.iter().any(|c| to(self, *c)),
+                (_, None) => consumers.iter().any(|c| to(self, *c)) && !consumers.iter().any(|c| from(self, *c)),
+            })
+            .map(|(topic, ..)| topic)
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_split_sends_the_task_to_the_arm_and_the_arm_to_the_operator() {
+        let (operator, base) = (Split::default_for(Host::Operator), Split::default_for(Host::Base));
+        assert_eq!(operator.outgoing(), vec![Topic::TaskSetpoint, Topic::Health]);
+        assert_eq!(operator.outgoing(), base.incoming());
+        assert_eq!(base.outgoing(), operator.incoming());
+        assert_eq!(
+            base.outgoing(),
+            vec![
+                Topic::CableSetpoint,
+                Topic::ActuatorCommand,
+                Topic::SensorFeedback,
+                Topic::ServoStatus,
+                Topic::PoseEstimate,
+                Topic::SimTruth,
+                Topic::Health,
+                Topic::Supervision,
+            ]
+        );
+        assert!(base.is_local_kind(ProcessKind::Servo as u8) && !base.is_local_kind(ProcessKind::Planner as u8));
+    }
+
+    #[test]
+    fn another_split_moves_the_topics_with_the_processes() {
+        // The solver on the operator station: the cable setpoints cross instead.
+        let base = Split::parse(Host::Base, "hal-sim,servo").unwrap();
+        assert!(base.incoming().contains(&Topic::CableSetpoint) && !base.incoming().contains(&Topic::TaskSetpoint));
+        assert!(base.outgoing().contains(&Topic::ServoStatus));
+        let operator = Split::parse(Host::Operator, "kinematics,planner,recorder,viewer").unwrap();
+        assert_eq!(operator.outgoing(), base.incoming());
+        assert_eq!(operator.incoming(), base.outgoing());
+    }
+
+    #[test]
+    fn a_split_of_the_real_time_pair_or_an_unknown_name_is_refused_by_name() {
+        let e = Split::parse(Host::Base, "servo,kinematics").unwrap_err();
+        assert!(e.contains("'servo,kinematics'") && e.contains("real-time pair"), "{e}");
+        let e = Split::parse(Host::Base, "hal-sim,servoo").unwrap_err();
+        assert!(e.contains("no process 'servoo'"), "{e}");
+    }
+}

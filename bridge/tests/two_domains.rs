@@ -1,0 +1,196 @@
+//! Two bridges, each in its own iceoryx2 domain, joined over Zenoh on loopback: the only
+//! path between the two domains is the link. Samples cross unchanged and only the way
+//! the split says; the peer's processes and the link itself are seen alive and dead
+//! through Zenoh's liveliness; a peer of another config is refused.
+
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{node, Inbox, Outbox};
+use cdhrm_shared::{Config, Health, LinkStatus, Payload, ProcessKind, SensorFeedback, TaskSetpoint, MAX_CABLES};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const DEADLINE: Duration = Duration::from_secs(20);
+
+/// A bridge process, SIGKILLed if a failed assertion leaves it running.
+struct Running(Option<Child>);
+
+impl Running {
+    fn take(mut self) -> Child {
+        self.0.take().unwrap()
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if let Some(child) = &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A bridge of `host` in `domain`, listening or connecting on `port`.
+fn bridge(domain: &str, host: &str, endpoint: (&str, u16), config: Option<&std::path::Path>) -> Child {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_cdhrm-bridge"));
+    command.args(["--domain", domain, "--host", host, endpoint.0, &format!("tcp/127.0.0.1:{}", endpoint.1)]);
+    command.args(["--link", domain]);
+    if let Some(config) = config {
+        command.arg("--config").arg(config);
+    }
+    command.stderr(Stdio::piped()).spawn().unwrap()
+}
+
+/// Stop `child` as the launcher does (SIGTERM) and wait for it.
+fn stop(child: Child) -> std::process::Output {
+    // SAFETY: a plain kill(2) of our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    wait_exit(child, "stop on SIGTERM")
+}
+
+/// Wait for `child` to exit by itself (SIGKILLed after the deadline, and failed).
+fn wait_exit(mut child: Child, what: &str) -> std::process::Output {
+    let deadline = Instant::now() + DEADLINE;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("the bridge did not {what} within {DEADLINE:?}: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// Wait (polling its inbox) until the newest LinkStatus satisfies `ok`; that status.
+fn await_link(inbox: &Inbox<LinkStatus>, what: &str, ok: impl Fn(&LinkStatus) -> bool) -> LinkStatus {
+    let deadline = Instant::now() + DEADLINE;
+    loop {
+        while let Some(status) = inbox.try_recv().unwrap() {
+            if ok(&status) {
+                return status;
+            }
+        }
+        assert!(Instant::now() < deadline, "no link status with {what} within {DEADLINE:?}");
+        inbox.wait(Duration::from_millis(5)).unwrap();
+    }
+}
+
+/// Receive until `count` samples came or the deadline passed.
+fn receive<T: Payload + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(inbox: &Inbox<T>, count: usize) -> Vec<T> {
+    let (mut got, deadline) = (Vec::new(), Instant::now() + DEADLINE);
+    while got.len() < count && Instant::now() < deadline {
+        match inbox.try_recv().unwrap() {
+            Some(s) => got.push(s),
+            None => {
+                inbox.wait(Duration::from_millis(5)).unwrap();
+            }
+        }
+    }
+    got
+}
+
+#[test]
+fn samples_cross_unchanged_the_way_the_split_says_and_lives_cross_as_tokens() {
+    let (operator_domain, base_domain) = (format!("bro{}", std::process::id()), format!("brb{}", std::process::id()));
+    let port = free_port();
+    // The same link name on both sides: the base's.
+    let link = base_domain.clone();
+    let mut op = Command::new(env!("CARGO_BIN_EXE_cdhrm-bridge"));
+    op.args(["--domain", &operator_domain, "--host", "operator", "--link", &link]);
+    op.args(["--listen", &format!("tcp/127.0.0.1:{port}")]);
+    let operator = Running(Some(op.stderr(Stdio::piped()).spawn().unwrap()));
+    let base = Running(Some(bridge(&base_domain, "base", ("--connect", port), None)));
+
+    let operator_node = node(&operator_domain, "test").unwrap();
+    let base_node = node(&base_domain, "test").unwrap();
+    let operator_link = Inbox::<LinkStatus>::polled(&operator_node, &operator_domain, Topic::Link).unwrap();
+    let base_link = Inbox::<LinkStatus>::polled(&base_node, &base_domain, Topic::Link).unwrap();
+    await_link(&operator_link, "link up", |s| s.link_up == 1);
+    await_link(&base_link, "link up", |s| s.link_up == 1);
+
+    // The task toward the arm: every setpoint, as sent.
+    let task_out = Outbox::<TaskSetpoint>::new(&operator_node, &operator_domain, Topic::TaskSetpoint).unwrap();
+    let task_in = Inbox::<TaskSetpoint>::new(&base_node, &base_domain, Topic::TaskSetpoint).unwrap();
+    let sent: Vec<TaskSetpoint> = (0..200)
+        .map(|k| TaskSetpoint { tick: 1000 + k, position: [0.9, 0.001 * k as f64, -0.02], ..TaskSetpoint::zeroed() })
+        .collect();
+    for s in &sent {
+        task_out.send(s).unwrap();
+    }
+    assert_eq!(receive(&task_in, sent.len()), sent, "the task's stream on the base");
+
+    // The arm's feedback toward the operator, its active part as sent.
+    let feedback_out = Outbox::<SensorFeedback>::new(&base_node, &base_domain, Topic::SensorFeedback).unwrap();
+    let feedback_in = Inbox::<SensorFeedback>::polled(&operator_node, &operator_domain, Topic::SensorFeedback).unwrap();
+    let mut feedback = SensorFeedback { tick: 7, cable_count: 24, ..SensorFeedback::zeroed() };
+    feedback.displacement = [0.0125; MAX_CABLES];
+    for tick in 0..50 {
+        feedback.tick = tick;
+        feedback_out.send(&feedback).unwrap();
+    }
+    let got = receive(&feedback_in, 50);
+    assert_eq!(got.len(), 50);
+    assert!(got.iter().enumerate().all(|(k, f)| *f == SensorFeedback { tick: k as u64, ..feedback.active_copy() }));
+
+    // Health: each host sends only its own processes' (no sample comes back around).
+    let health_out = Outbox::<Health>::new(&operator_node, &operator_domain, Topic::Health).unwrap();
+    let health_in = Inbox::<Health>::polled(&base_node, &base_domain, Topic::Health).unwrap();
+    for (tick, kind) in
+        [(1, ProcessKind::Servo), (2, ProcessKind::Planner), (3, ProcessKind::HalSim), (4, ProcessKind::Recorder)]
+    {
+        health_out.send(&Health { tick, kind: kind as u8, ..Health::zeroed() }).unwrap();
+    }
+    let got: Vec<u64> = receive(&health_in, 2).iter().map(|h| h.tick).collect();
+    assert_eq!(got, vec![2, 4], "the planner's and the recorder's Health only");
+
+    // The base's servo, seen alive and dead through its token.
+    let servo = node(&base_domain, "servo").unwrap();
+    let started = Instant::now();
+    await_link(&operator_link, "the servo alive", |s| s.remote_alive(ProcessKind::Servo));
+    let seen_alive = started.elapsed();
+    drop(servo);
+    let died = Instant::now();
+    let status = await_link(&operator_link, "the servo dead", |s| !s.remote_alive(ProcessKind::Servo));
+    assert_eq!(status.link_up, 1, "the servo died; the link is up");
+    eprintln!("remote servo seen alive in {seen_alive:?}, dead in {:?}", died.elapsed());
+
+    // The base's bridge SIGKILLed: the link is down on the operator's side, soon.
+    let mut base = base.take();
+    base.kill().unwrap();
+    let killed = Instant::now();
+    let _ = base.wait();
+    let status = await_link(&operator_link, "the link down", |s| s.link_up == 0);
+    let detected = killed.elapsed();
+    eprintln!("the base's bridge SIGKILLed: link down on the operator's side in {detected:?}");
+    assert!(status.received >= 50 && status.refused == 0, "{status:?}");
+    assert!(detected < Duration::from_secs(2), "link down seen after {detected:?} (lease 1 s)");
+
+    let out = stop(operator.take());
+    assert!(out.status.success(), "operator bridge: {:?}\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn a_peer_of_another_config_is_refused_before_any_sample_crosses() {
+    let domain = format!("brc{}", std::process::id());
+    let mut config = Config::default();
+    config.clock.rate_hz = 500.0;
+    let path = std::env::temp_dir().join(format!("{domain}.toml"));
+    std::fs::write(&path, config.to_toml_string()).unwrap();
+    let port = free_port();
+    let operator = bridge(&format!("{domain}o"), "operator", ("--listen", port), None);
+    let mut base = Command::new(env!("CARGO_BIN_EXE_cdhrm-bridge"));
+    base.args(["--domain", &format!("{domain}b"), "--host", "base", "--link", &format!("{domain}o")]);
+    base.args(["--connect", &format!("tcp/127.0.0.1:{port}")]).arg("--config").arg(&path);
+    let base = base.stderr(Stdio::piped()).spawn().unwrap();
+    for (side, child) in [("operator", operator), ("base", base)] {
+        let out = wait_exit(child, "refuse its peer");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{side}: {stderr}");
+        assert!(stderr.contains("another config") && stderr.contains("same config file"), "{side}: {stderr}");
+    }
+    let _ = std::fs::remove_file(path);
+}
