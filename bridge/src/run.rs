@@ -6,7 +6,7 @@ use crate::split::{Host, Place, Split};
 use crate::wire::{self, Refusal, Stamp};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{keep_running, node, process_alive, Error, Inbox, Outbox};
+use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox, ProcessWatch};
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Exit, Health, LinkStatus, Payload, PlainData, PoseEstimate, ProcessKind,
     SensorFeedback, ServoStatus, SimTruth, SupervisionNote, TaskSetpoint,
@@ -78,7 +78,6 @@ fn failed(e: impl std::fmt::Display) -> Failure {
 }
 
 struct Bridge {
-    domain: String,
     split: Split,
     stamp: Stamp,
     session: zenoh::Session,
@@ -86,6 +85,8 @@ struct Bridge {
     forwards: Vec<Box<dyn Forward>>,
     peers: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     prefix: String,
+    /// This host's processes, followed.
+    local_processes: ProcessWatch,
     /// This host's live processes, each with its token.
     tokens: Vec<(Place, zenoh::liveliness::LivelinessToken)>,
     _bridge_token: zenoh::liveliness::LivelinessToken,
@@ -107,6 +108,14 @@ impl Bridge {
             Some(names) => Split::parse(args.host, names).map_err(bad)?,
             None => Split::default_for(args.host),
         };
+        let local_names: Vec<&'static str> = split
+            .local()
+            .iter()
+            .filter_map(|p| match p {
+                Place::Process(kind) => Some(kind.name()),
+                _ => None,
+            })
+            .collect();
         if args.link.is_empty() || args.link.contains(['/', '*', '$', '?', '#']) {
             return Err(bad(format!("--link = '{}': a name without / * $ ? #", args.link)));
         }
@@ -157,7 +166,6 @@ impl Bridge {
             "bridge ready"
         );
         Ok(Self {
-            domain: args.domain.clone(),
             split,
             stamp,
             session,
@@ -165,6 +173,7 @@ impl Bridge {
             forwards,
             peers,
             prefix: me,
+            local_processes: ProcessWatch::new(&args.domain, &local_names),
             tokens: Vec::new(),
             _bridge_token: bridge_token,
             status: LinkStatus::zeroed(),
@@ -276,9 +285,10 @@ impl Bridge {
 
     /// A token for each of this host's live processes, none for the others.
     fn keep_tokens(&mut self) -> Result<(), Error> {
+        self.local_processes.survey();
         for &place in self.split.local() {
             let Place::Process(kind) = place else { continue };
-            let alive = process_alive(&self.domain, kind.name());
+            let alive = self.local_processes.alive(kind.name());
             let held = self.tokens.iter().position(|(p, _)| *p == place);
             match (alive, held) {
                 (true, None) => {

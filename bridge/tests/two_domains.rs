@@ -18,6 +18,13 @@ impl Running {
     fn take(mut self) -> Child {
         self.0.take().unwrap()
     }
+
+    /// SIGKILL it now and reap it.
+    fn kill(&mut self) {
+        let mut child = self.0.take().unwrap();
+        child.kill().unwrap();
+        child.wait().unwrap();
+    }
 }
 
 impl Drop for Running {
@@ -27,6 +34,29 @@ impl Drop for Running {
             let _ = child.wait();
         }
     }
+}
+
+/// Not a test: a process holding a node named by `CDHRM_HOLD_NODE` ("domain/process")
+/// until killed (this binary again), standing for one of a host's processes.
+#[test]
+#[ignore = "run by the tests here as a host's process"]
+fn hold_a_node() {
+    let Ok(name) = std::env::var("CDHRM_HOLD_NODE") else { return };
+    let (domain, process) = name.split_once('/').expect("domain/process");
+    let _node = node(domain, process).expect("node");
+    loop {
+        std::thread::park();
+    }
+}
+
+fn process_with_node(domain: &str, process: &str) -> Running {
+    let child = Command::new(std::env::current_exe().unwrap())
+        .args(["hold_a_node", "--exact", "--ignored", "--nocapture"])
+        .env("CDHRM_HOLD_NODE", format!("{domain}/{process}"))
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    Running(Some(child))
 }
 
 fn free_port() -> u16 {
@@ -147,16 +177,16 @@ fn samples_cross_unchanged_the_way_the_split_says_and_lives_cross_as_tokens() {
     let got: Vec<u64> = receive(&health_in, 2).iter().map(|h| h.tick).collect();
     assert_eq!(got, vec![2, 4], "the planner's and the recorder's Health only");
 
-    // The base's servo, seen alive and dead through its token.
-    let servo = node(&base_domain, "servo").unwrap();
+    // The base's servo (a process with its node), seen alive and dead through its token.
     let started = Instant::now();
+    let mut servo = process_with_node(&base_domain, "servo");
     await_link(&operator_link, "the servo alive", |s| s.remote_alive(ProcessKind::Servo));
     let seen_alive = started.elapsed();
-    drop(servo);
     let died = Instant::now();
+    servo.kill();
     let status = await_link(&operator_link, "the servo dead", |s| !s.remote_alive(ProcessKind::Servo));
     assert_eq!(status.link_up, 1, "the servo died; the link is up");
-    eprintln!("remote servo seen alive in {seen_alive:?}, dead in {:?}", died.elapsed());
+    eprintln!("remote servo seen alive in {seen_alive:?} from its start, dead in {:?}", died.elapsed());
 
     // The base's bridge SIGKILLed: the link is down on the operator's side, soon.
     let mut base = base.take();

@@ -514,45 +514,118 @@ pub fn live_pids(domain: &str, processes: &[&str]) -> Vec<Option<i32>> {
     pids
 }
 
-/// Watches neighbour processes' nodes in a domain and tells when one dies (iceoryx2 node
-/// liveness, not silence). A neighbour counts once it has been seen alive; a restarted
-/// one is watched again. A death and restart between two surveys shows as another
-/// process id under the same name: a death too (a restart takes tens of ms, the survey
-/// comes every 250 ms).
-pub struct NeighbourWatch {
+/// Which of some named processes of a domain are alive, followed cheaply: a process is
+/// found once by a walk of iceoryx2's node directory, then followed through a pidfd of
+/// its process id, which tells its exit (even before it is reaped) without walking
+/// again. A walk reads every node's record and allocates for each (iceoryx2 escapes
+/// their strings a boxed byte at a time: thousands of allocations per walk); a process
+/// that surveys its neighbours a few times a second all run long churned its allocator's
+/// pages with it. So the directory is walked only while some process is not found.
+/// Where pidfds are not to be had (a kernel older than 5.3), every survey walks. So what
+/// is followed is the process, not only its node: a process that dropped its node and
+/// lives on is alive here until it exits (each of ours drops its node as it exits).
+pub struct ProcessWatch {
     domain: String,
-    /// Each neighbour with the pid it was last seen alive with.
-    neighbours: Vec<(&'static str, Option<i32>)>,
+    watched: Vec<Watched>,
+}
+
+struct Watched {
+    name: &'static str,
+    /// The process id it was last seen alive with, and its pidfd.
+    seen: Option<(i32, Option<std::os::fd::OwnedFd>)>,
+    /// The process id of its last death: a node directory walked just after can still
+    /// list that node as alive, and one death is told once.
+    died: Option<i32>,
+}
+
+impl ProcessWatch {
+    pub fn new(domain: &str, names: &[&'static str]) -> Self {
+        let watched = names.iter().map(|name| Watched { name, seen: None, died: None }).collect();
+        Self { domain: domain.to_string(), watched }
+    }
+
+    /// Look now; the processes that died since the last survey (a death and a restart
+    /// in between show as a death: the process id differs).
+    pub fn survey(&mut self) -> Vec<&'static str> {
+        let mut dead = Vec::new();
+        for w in &mut self.watched {
+            if let Some((_, Some(pidfd))) = &w.seen {
+                if has_exited(pidfd) {
+                    dead.push(w.name);
+                    w.died = w.seen.take().map(|(pid, _)| pid);
+                }
+            }
+        }
+        // Walk for those not found yet and those without a pidfd.
+        let unsure: Vec<&str> =
+            self.watched.iter().filter(|w| !matches!(w.seen, Some((_, Some(_))))).map(|w| w.name).collect();
+        if unsure.is_empty() {
+            return dead;
+        }
+        let pids = live_pids(&self.domain, &unsure);
+        for (name, now) in unsure.iter().zip(pids) {
+            let w = self.watched.iter_mut().find(|w| w.name == *name).expect("watched");
+            match (&w.seen, now) {
+                (Some((pid, _)), now) if now != Some(*pid) => {
+                    dead.push(w.name);
+                    w.died = Some(*pid);
+                }
+                (Some(_), _) => continue,
+                (None, _) => {}
+            }
+            w.seen = now.filter(|pid| w.died != Some(*pid)).map(|pid| (pid, pidfd_open(pid)));
+        }
+        dead
+    }
+
+    /// Whether `name` was alive at the last survey.
+    pub fn alive(&self, name: &str) -> bool {
+        self.watched.iter().any(|w| w.name == name && w.seen.is_some())
+    }
+}
+
+/// A pidfd of `pid` (Linux 5.3), or none: then the process is followed by walks.
+fn pidfd_open(pid: i32) -> Option<std::os::fd::OwnedFd> {
+    use std::os::fd::FromRawFd;
+    // SAFETY: pidfd_open takes a pid and flags and returns a new descriptor or -1.
+    let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid, 0) };
+    // SAFETY: a non-negative return is a descriptor this process now owns alone.
+    (fd >= 0).then(|| unsafe { std::os::fd::OwnedFd::from_raw_fd(fd as i32) })
+}
+
+/// A pidfd polls readable once its process has exited (zombie or reaped).
+fn has_exited(pidfd: &std::os::fd::OwnedFd) -> bool {
+    use std::os::fd::AsRawFd;
+    let mut poll = libc::pollfd { fd: pidfd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+    // SAFETY: one valid pollfd, no wait.
+    unsafe { libc::poll(&mut poll, 1, 0) == 1 }
+}
+
+/// Watches neighbour processes in a domain and tells when one dies (iceoryx2 node
+/// liveness and the process's exit, not silence). A neighbour counts once it has been
+/// seen alive; a restarted one is watched again. A death and restart between two surveys
+/// shows as another process id under the same name: a death too (a restart takes tens
+/// of ms, the survey comes every 250 ms).
+pub struct NeighbourWatch {
+    watch: ProcessWatch,
     last_check: Option<std::time::Instant>,
 }
 
-/// How often the node list is surveyed (it walks the domain's node directory).
+/// How often the neighbours are surveyed.
 const NEIGHBOUR_CHECK_EVERY: Duration = Duration::from_millis(250);
 
 impl NeighbourWatch {
     pub fn new(domain: &str, neighbours: &[&'static str]) -> Self {
-        Self {
-            domain: domain.to_string(),
-            neighbours: neighbours.iter().map(|n| (*n, None)).collect(),
-            last_check: None,
-        }
+        Self { watch: ProcessWatch::new(domain, neighbours), last_check: None }
     }
 
     /// Neighbours that died since the last call (surveyed at most every 250 ms).
     pub fn newly_dead(&mut self) -> Vec<&'static str> {
         // Nobody to watch (the servo, hal-sim): not even a clock read on their tick.
-        if self.neighbours.is_empty() || self.last_check.is_some_and(|t| t.elapsed() < NEIGHBOUR_CHECK_EVERY) {
+        if self.watch.watched.is_empty() || self.last_check.is_some_and(|t| t.elapsed() < NEIGHBOUR_CHECK_EVERY) {
             return Vec::new();
         }
         self.last_check = Some(std::time::Instant::now());
-        let names: Vec<&str> = self.neighbours.iter().map(|(name, _)| *name).collect();
-        let mut dead = Vec::new();
-        for ((name, seen), now) in self.neighbours.iter_mut().zip(live_pids(&self.domain, &names)) {
-            if seen.is_some() && now != *seen {
-                dead.push(*name);
-            }
-            *seen = now;
-        }
-        dead
+        self.watch.survey()
     }
 }
