@@ -84,12 +84,18 @@ struct Bridge {
     node: Node<ipc::Service>,
     forwards: Vec<Box<dyn Forward>>,
     peers: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    /// The peer's echoes of this host's timed stream, each timed as it arrives (on
+    /// Zenoh's thread: the loop waits on local samples) against the send time it carries.
+    _echoes: zenoh::pubsub::Subscriber<()>,
+    round_trip: Arc<std::sync::Mutex<hdrhistogram::Histogram<u64>>>,
     prefix: String,
     /// This host's processes, followed.
     local_processes: ProcessWatch,
     /// This host's live processes, each with its token.
     tokens: Vec<(Place, zenoh::liveliness::LivelinessToken)>,
     _bridge_token: zenoh::liveliness::LivelinessToken,
+    /// The peer's bridge's token is seen (the link is up once it also subscribes).
+    peer_bridge: bool,
     status: LinkStatus,
     status_out: Outbox<LinkStatus>,
     counters: Arc<Counters>,
@@ -140,6 +146,29 @@ impl Bridge {
             .with(FifoChannel::new(INBOUND_QUEUE))
             .wait()
             .map_err(failed)?;
+        let round_trip = Arc::new(std::sync::Mutex::new(hdrhistogram::Histogram::new(3).map_err(failed)?));
+        let echoes = {
+            let round_trip = round_trip.clone();
+            session
+                .declare_subscriber(format!("{peer}/echo"))
+                .callback(move |echo| {
+                    let now = monotonic_ns();
+                    if let Ok(sent) = <[u8; 8]>::try_from(echo.payload().to_bytes().as_ref()) {
+                        let trip = now.saturating_sub(u64::from_le_bytes(sent)).max(1);
+                        let _ = round_trip.lock().map(|mut h| h.record(trip));
+                    }
+                })
+                .wait()
+                .map_err(failed)?
+        };
+        // The peer's timed samples' send times, back as soon as each is delivered here.
+        let echo = session
+            .declare_publisher(format!("{me}/echo"))
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .priority(zenoh::qos::Priority::RealTime)
+            .express(true)
+            .wait()
+            .map_err(failed)?;
         let counters = Arc::new(Counters::default());
         let stop_inbound = Arc::new(AtomicBool::new(false));
         let inbound = {
@@ -147,7 +176,7 @@ impl Bridge {
                 (args.domain.clone(), split.incoming(), counters.clone(), stop_inbound.clone());
             std::thread::Builder::new()
                 .name("inbound".into())
-                .spawn(move || deliver_all(&domain, &topics, stamp, &samples, &counters, &stop))
+                .spawn(move || deliver_all(&domain, &topics, stamp, (&samples, &echo), &counters, &stop))
                 .map_err(failed)?
         };
         // Declared last: a peer that sees this token finds this side's subscribers in
@@ -172,10 +201,13 @@ impl Bridge {
             node,
             forwards,
             peers,
+            _echoes: echoes,
+            round_trip,
             prefix: me,
             local_processes: ProcessWatch::new(&args.domain, &local_names),
             tokens: Vec::new(),
             _bridge_token: bridge_token,
+            peer_bridge: false,
             status: LinkStatus::zeroed(),
             status_out,
             counters,
@@ -205,10 +237,15 @@ impl Bridge {
                 sent += f.forward().map_err(failed)?;
             }
             self.status.sent += sent;
-            let changed = match self.watch_peer() {
+            let mut changed = match self.watch_peer() {
                 Ok(changed) => changed,
                 Err(refusal) => break Err(refusal),
             };
+            if self.peer_bridge && self.status.link_up == 0 && self.peer_subscribes() {
+                info!("the link is up: the peer's bridge subscribes to what this one sends");
+                self.status.link_up = 1;
+                changed = true;
+            }
             if changed || Instant::now() >= next_status {
                 next_status = Instant::now() + STATUS_EVERY;
                 self.keep_tokens().map_err(failed)?;
@@ -251,8 +288,9 @@ impl Bridge {
                     self.check_peer_stamp(stamp)?;
                 }
                 info!(peer = key, "the peer's bridge {}", if alive { "is up" } else { "is gone: the link is down" });
-                self.status.link_up = u8::from(alive);
+                self.peer_bridge = alive;
                 if !alive {
+                    self.status.link_up = 0;
                     self.status.remote_alive = 0;
                 }
             } else if let Some(kind) = key.rsplit_once("/process/").and_then(|(_, n)| ProcessKind::from_name(n)) {
@@ -264,6 +302,13 @@ impl Bridge {
             changed = true;
         }
         Ok(changed)
+    }
+
+    /// Whether the peer's subscription to this host's samples has reached this side: a
+    /// peer's token can come before its subscriber's declaration (after a reconnect,
+    /// say), and what is sent meanwhile matches no one and is dropped.
+    fn peer_subscribes(&self) -> bool {
+        self.forwards.iter().all(|f| f.matched())
     }
 
     fn check_peer_stamp(&self, stamp: &str) -> Result<(), Failure> {
@@ -307,6 +352,12 @@ impl Bridge {
     }
 
     fn publish_status(&mut self) -> Result<(), Error> {
+        if let Ok(h) = self.round_trip.lock() {
+            self.status.round_trips = h.len();
+            self.status.round_trip_p50_ns = h.value_at_quantile(0.5);
+            self.status.round_trip_p99_ns = h.value_at_quantile(0.99);
+            self.status.round_trip_max_ns = h.max();
+        }
         let c = &self.counters;
         self.status.received = c.received.load(Ordering::Relaxed);
         self.status.refused = c.refused.load(Ordering::Relaxed);
@@ -326,6 +377,8 @@ trait Forward {
     fn forward(&mut self) -> Result<u64, Error>;
     /// Wait for a sample for up to `timeout`.
     fn wait(&self, timeout: Duration) -> Result<bool, Error>;
+    /// Whether a subscriber across the link is known to Zenoh.
+    fn matched(&self) -> bool;
 }
 
 struct Forwarding<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> {
@@ -334,6 +387,9 @@ struct Forwarding<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> {
     stamp: Stamp,
     /// Whether a sample is this host's to send (Health: its own processes'); None: all.
     keep: Keep<T>,
+    /// Whether each sample carries its send time for the peer to echo (the stream a
+    /// control process across the link waits for).
+    timed: bool,
     buffer: Vec<u8>,
 }
 
@@ -354,7 +410,12 @@ impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Forward for Forwardi
                 None => return Ok(sent),
                 Some(false) => {}
                 Some(true) => {
-                    self.publisher.put(&self.buffer[..]).wait()?;
+                    let put = self.publisher.put(&self.buffer[..]);
+                    if self.timed {
+                        put.attachment(monotonic_ns().to_le_bytes()).wait()?;
+                    } else {
+                        put.wait()?;
+                    }
                     sent += 1;
                 }
             }
@@ -363,6 +424,10 @@ impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Forward for Forwardi
 
     fn wait(&self, timeout: Duration) -> Result<bool, Error> {
         self.inbox.wait(timeout)
+    }
+
+    fn matched(&self) -> bool {
+        self.publisher.matching_status().wait().is_ok_and(|m| m.matching())
     }
 }
 
@@ -453,22 +518,31 @@ fn forward(
         publisher: zenoh::pubsub::Publisher<'static>,
         stamp: Stamp,
         keep: Keep<T>,
+        timed: bool,
     ) -> Box<dyn Forward> {
-        Box::new(Forwarding { inbox, publisher, stamp, keep, buffer: Vec::with_capacity(16 << 10) })
+        Box::new(Forwarding { inbox, publisher, stamp, keep, timed, buffer: Vec::with_capacity(16 << 10) })
     }
     Ok(match topic {
-        Topic::TaskSetpoint => boxed::<TaskSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
-        Topic::CableSetpoint => boxed::<CableSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
-        Topic::ActuatorCommand => boxed::<ActuatorCommand>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
-        Topic::SensorFeedback => boxed::<SensorFeedback>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
-        Topic::ServoStatus => boxed::<ServoStatus>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
-        Topic::PoseEstimate => boxed::<PoseEstimate>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
-        Topic::SimTruth => boxed::<SimTruth>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
-        Topic::Supervision => boxed::<SupervisionNote>(wake.inbox(node, domain, topic)?, publisher, stamp, None),
+        Topic::TaskSetpoint => boxed::<TaskSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
+        Topic::CableSetpoint => {
+            boxed::<CableSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+        }
+        Topic::ActuatorCommand => {
+            boxed::<ActuatorCommand>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+        }
+        Topic::SensorFeedback => {
+            boxed::<SensorFeedback>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+        }
+        Topic::ServoStatus => boxed::<ServoStatus>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
+        Topic::PoseEstimate => boxed::<PoseEstimate>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
+        Topic::SimTruth => boxed::<SimTruth>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
+        Topic::Supervision => {
+            boxed::<SupervisionNote>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+        }
         Topic::Health => {
             let split = split.clone();
             let own: Box<dyn Fn(&Health) -> bool> = Box::new(move |h| split.is_local_kind(h.kind));
-            boxed::<Health>(wake.inbox(node, domain, topic)?, publisher, stamp, Some(own))
+            boxed::<Health>(wake.inbox(node, domain, topic)?, publisher, stamp, Some(own), urgent)
         }
         Topic::Link => return Err(format!("the topic {} does not cross", topic.as_str()).into()),
     })
@@ -499,7 +573,10 @@ fn deliver_all(
     domain: &str,
     topics: &[Topic],
     stamp: Stamp,
-    samples: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    (samples, echo): (
+        &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+        &zenoh::pubsub::Publisher<'static>,
+    ),
     counters: &Counters,
     stop: &AtomicBool,
 ) -> Result<(), String> {
@@ -545,6 +622,10 @@ fn deliver_all(
             Ok(()) => {
                 counters.received.fetch_add(1, Ordering::Relaxed);
                 counters.last_received_ns.store(monotonic_ns(), Ordering::Relaxed);
+                // Published here: its send time goes back (a lost echo is a lost figure).
+                if let Some(sent) = sample.attachment() {
+                    echo.put(sent.clone()).wait().map_err(|e| e.to_string())?;
+                }
             }
             Err(refusal) => {
                 counters.refused.fetch_add(1, Ordering::Relaxed);

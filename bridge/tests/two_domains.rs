@@ -11,6 +11,9 @@ use std::time::{Duration, Instant};
 
 const DEADLINE: Duration = Duration::from_secs(20);
 
+/// One test at a time (each starts and kills bridges: their links' timing is the point).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A bridge process, SIGKILLed if a failed assertion leaves it running.
 struct Running(Option<Child>);
 
@@ -111,7 +114,16 @@ fn await_link(inbox: &Inbox<LinkStatus>, what: &str, ok: impl Fn(&LinkStatus) ->
 
 /// Receive until `count` samples came or the deadline passed.
 fn receive<T: Payload + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(inbox: &Inbox<T>, count: usize) -> Vec<T> {
-    let (mut got, deadline) = (Vec::new(), Instant::now() + DEADLINE);
+    receive_for(inbox, count, DEADLINE)
+}
+
+/// Receive until `count` samples came or `wait` passed.
+fn receive_for<T: Payload + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    inbox: &Inbox<T>,
+    count: usize,
+    wait: Duration,
+) -> Vec<T> {
+    let (mut got, deadline) = (Vec::new(), Instant::now() + wait);
     while got.len() < count && Instant::now() < deadline {
         match inbox.try_recv().unwrap() {
             Some(s) => got.push(s),
@@ -125,6 +137,7 @@ fn receive<T: Payload + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(inbox
 
 #[test]
 fn samples_cross_unchanged_the_way_the_split_says_and_lives_cross_as_tokens() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let (operator_domain, base_domain) = (format!("bro{}", std::process::id()), format!("brb{}", std::process::id()));
     let port = free_port();
     // The same link name on both sides: the base's.
@@ -205,6 +218,7 @@ fn samples_cross_unchanged_the_way_the_split_says_and_lives_cross_as_tokens() {
 
 #[test]
 fn a_peer_of_another_config_is_refused_before_any_sample_crosses() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let domain = format!("brc{}", std::process::id());
     let mut config = Config::default();
     config.clock.rate_hz = 500.0;
@@ -223,4 +237,111 @@ fn a_peer_of_another_config_is_refused_before_any_sample_crosses() {
         assert!(stderr.contains("another config") && stderr.contains("same config file"), "{side}: {stderr}");
     }
     let _ = std::fs::remove_file(path);
+}
+
+/// A CA and, signed by it, a certificate and key for each of `names` (valid for
+/// localhost), as PEM files in `dir`: (ca, [(cert, key)]).
+fn certificates(
+    dir: &std::path::Path,
+    tag: &str,
+    names: &[&str],
+) -> (std::path::PathBuf, Vec<(std::path::PathBuf, std::path::PathBuf)>) {
+    use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair, KeyUsagePurpose};
+    let ca_key = KeyPair::generate().unwrap();
+    let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca_params.distinguished_name.push(DnType::CommonName, format!("cdhrm test CA {tag}"));
+    ca_params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::DigitalSignature];
+    let ca_cert = ca_params.self_signed(&ca_key).unwrap();
+    let ca_path = dir.join(format!("{tag}-ca.pem"));
+    std::fs::write(&ca_path, ca_cert.pem()).unwrap();
+    let issuer = Issuer::new(ca_params, ca_key);
+    let leaves = names
+        .iter()
+        .map(|name| {
+            let key = KeyPair::generate().unwrap();
+            let mut params = CertificateParams::new(vec!["localhost".to_string(), "127.0.0.1".to_string()]).unwrap();
+            params.distinguished_name.push(DnType::CommonName, format!("cdhrm {name}"));
+            let cert = params.signed_by(&key, &issuer).unwrap();
+            let (cert_path, key_path) = (dir.join(format!("{tag}-{name}.pem")), dir.join(format!("{tag}-{name}.key")));
+            std::fs::write(&cert_path, cert.pem()).unwrap();
+            std::fs::write(&key_path, key.serialize_pem()).unwrap();
+            (cert_path, key_path)
+        })
+        .collect();
+    (ca_path, leaves)
+}
+
+/// A bridge over mutual TLS: `--listen` or `--connect` on `endpoint`, with this CA and
+/// this side's certificate and key.
+fn tls_bridge(
+    domain: &str,
+    host: &str,
+    link: &str,
+    endpoint: (&str, &str),
+    files: (&std::path::Path, &std::path::Path, &std::path::Path),
+) -> Running {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_cdhrm-bridge"));
+    command.args(["--domain", domain, "--host", host, "--link", link, endpoint.0, endpoint.1]);
+    command.arg("--tls-ca").arg(files.0).arg("--tls-cert").arg(files.1).arg("--tls-key").arg(files.2);
+    Running(Some(command.stderr(Stdio::piped()).spawn().unwrap()))
+}
+
+#[test]
+fn the_link_runs_over_mutual_tls() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let id = std::process::id();
+    let dir = std::env::temp_dir().join(format!("cdhrm-tls-{id}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (ca, leaves) = certificates(&dir, "ours", &["operator", "base"]);
+    let (operator_domain, base_domain, link) = (format!("tlo{id}"), format!("tlb{id}"), format!("tls{id}"));
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let operator =
+        tls_bridge(&operator_domain, "operator", &link, ("--listen", &endpoint), (&ca, &leaves[0].0, &leaves[0].1));
+    let base = tls_bridge(&base_domain, "base", &link, ("--connect", &endpoint), (&ca, &leaves[1].0, &leaves[1].1));
+    let (operator_node, base_node) = (node(&operator_domain, "test").unwrap(), node(&base_domain, "test").unwrap());
+    let operator_link = Inbox::<LinkStatus>::polled(&operator_node, &operator_domain, Topic::Link).unwrap();
+    let base_link = Inbox::<LinkStatus>::polled(&base_node, &base_domain, Topic::Link).unwrap();
+    await_link(&operator_link, "link up over TLS", |s| s.link_up == 1);
+    await_link(&base_link, "link up over TLS", |s| s.link_up == 1);
+    let task_out = Outbox::<TaskSetpoint>::new(&operator_node, &operator_domain, Topic::TaskSetpoint).unwrap();
+    let task_in = Inbox::<TaskSetpoint>::new(&base_node, &base_domain, Topic::TaskSetpoint).unwrap();
+    let sent: Vec<TaskSetpoint> = (0..50)
+        .map(|k| TaskSetpoint { tick: k, position: [0.8, 0.0, 0.001 * k as f64], ..TaskSetpoint::zeroed() })
+        .collect();
+    // A TLS link here has been seen to drop once soon after it came up (both of its
+    // ends saw the connection close; Zenoh reconnects at once), losing what was sent
+    // then: the stream is sent again on the new link, at most twice, and the drop said.
+    let mut drops = 0;
+    loop {
+        for s in &sent {
+            task_out.send(s).unwrap();
+        }
+        let got = receive_for(&task_in, sent.len(), Duration::from_secs(3));
+        if got == sent {
+            break;
+        }
+        let dropped = std::iter::from_fn(|| base_link.try_recv().unwrap()).any(|s| s.link_up == 0);
+        let what = format!("{} of {} received, the link dropped meanwhile: {dropped}", got.len(), sent.len());
+        assert!(dropped && drops < 2, "the task's stream over TLS: {what}");
+        drops += 1;
+        eprintln!("the task's stream over TLS: {what}; sent again");
+        await_link(&base_link, "the link up again", |s| s.link_up == 1);
+        while task_in.try_recv().unwrap().is_some() {}
+    }
+    // The setpoints' send times came back: the round trip, on the operator's clock (an
+    // echo may be dropped, never held back: the first few can go before the operator's
+    // echo subscription is known on the base's side).
+    let status = await_link(&operator_link, "the setpoints' round trips", |s| s.round_trips >= 40);
+    assert!(status.round_trip_p50_ns > 0 && status.round_trip_p99_ns >= status.round_trip_p50_ns, "{status:?}");
+    eprintln!(
+        "over TLS on loopback: round trip p50 {} µs, p99 {} µs",
+        status.round_trip_p50_ns / 1000,
+        status.round_trip_p99_ns / 1000
+    );
+    for (side, bridge) in [("base", base), ("operator", operator)] {
+        let out = stop(bridge.take());
+        assert!(out.status.success(), "{side} bridge: {:?}\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

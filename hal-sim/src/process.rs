@@ -12,7 +12,7 @@ use crate::daq::{ArmNews, Daq, ScheduledFault};
 use cdhrm_runtime::{Flow, Pacing, Process, Runtime, TickClock};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox, Wakeup};
+use cdhrm_shared::transport::{keep_running, Error, Inbox, Outbox, ProcessWatch, Wakeup};
 use cdhrm_shared::{ActuatorCommand, Fault, ProcessKind, ProcessState, SensorFeedback, SimTruth};
 use std::ops::Range;
 use std::time::{Duration, Instant};
@@ -70,6 +70,10 @@ pub struct HalSimProcess {
     stall: Option<Range<u64>>,
     tick_limit: Option<u64>,
     tick: u64,
+    /// The commanding servo's process, for the watchdog's expiry: found once (see
+    /// [`HalSimProcess::find_servo`]), then followed through its pidfd.
+    servo: ProcessWatch,
+    servo_sought: Option<Instant>,
 }
 
 impl HalSimProcess {
@@ -90,6 +94,8 @@ impl HalSimProcess {
             stall: options.clock_stall.map(|(at, ms)| at..at + ticks_of(ms)),
             tick_limit: options.ticks,
             tick: 0,
+            servo: ProcessWatch::new(domain, &[ProcessKind::Servo.name()]),
+            servo_sought: None,
         };
         info!(
             cables = process.cables,
@@ -98,6 +104,20 @@ impl HalSimProcess {
             "hal-sim ready"
         );
         Ok(process)
+    }
+
+    /// Find the servo that commands (a walk of iceoryx2's node directory, at most once a
+    /// second until found), so that the watchdog's expiry, on this real-time loop, asks
+    /// the servo's pidfd (a poll) whether it died rather than walking the directory then
+    /// (thousands of allocations: that first walk, at a servo's death, stepped this
+    /// process's private memory by 56-60 KiB for good).
+    fn find_servo(&mut self) {
+        let seeking = self.servo_sought.is_some_and(|t| t.elapsed() < Duration::from_secs(1));
+        if seeking || self.servo.alive(ProcessKind::Servo.name()) {
+            return;
+        }
+        self.servo_sought = Some(Instant::now());
+        self.servo.survey();
     }
 
     /// A tick of the stalled board: nothing is sampled or published, the drives run on.
@@ -207,13 +227,17 @@ impl Process for HalSimProcess {
             Pacing::RealTime(wakeup) => self.realtime_command(rt, wakeup)?,
         };
         let lockstep = rt.pacing.is_lockstep();
+        if command.is_some() {
+            self.find_servo();
+        }
         let applied = self.daq.apply(command, sampled_ns, lockstep, own_overrun);
         if applied.rearmed {
             info!(tick, "DAQ watchdog re-armed by the servo");
             rt.health.publish(ProcessState::Running, tick)?;
         }
         if applied.expired {
-            let alive = process_alive(&rt.domain, ProcessKind::Servo.name());
+            self.servo.survey();
+            let alive = self.servo.alive(ProcessKind::Servo.name());
             report_expiry(rt, tick, if alive { "(servo silent)" } else { "(servo dead)" })?;
         }
         rt.health.sample.cycles += 1;

@@ -157,6 +157,22 @@ pub enum RecordOf<'a> {
         level: u8,
         text: Cow<'a, str>,
     },
+    /// The link to the other host as this host's bridge saw it (`LinkStatus`, a run
+    /// across two hosts): whether it was up, the peer's live processes, the samples
+    /// across, and the round trip of the timed stream (ns, this host's clock).
+    Link {
+        published_ns: u64,
+        link_up: bool,
+        remote_alive: u32,
+        sent: u64,
+        received: u64,
+        refused: u64,
+        last_received_ns: u64,
+        round_trips: u64,
+        round_trip_p50_ns: u64,
+        round_trip_p99_ns: u64,
+        round_trip_max_ns: u64,
+    },
 }
 
 /// A record read back from a log: owns its arrays.
@@ -174,7 +190,7 @@ impl RecordOf<'_> {
             | Self::Task { tick, .. }
             | Self::Cable { tick, .. }
             | Self::Pose { tick, .. } => Some(*tick),
-            Self::Health { .. } | Self::Supervision { .. } => None,
+            Self::Health { .. } | Self::Supervision { .. } | Self::Link { .. } => None,
         }
     }
 
@@ -196,6 +212,24 @@ impl<'a> From<&'a cdhrm_shared::SupervisionNote> for RecordOf<'a> {
             text: n
                 .text()
                 .map_or_else(|| Cow::Owned(format!("(a malformed note of {} bytes)", n.text_len)), Cow::Borrowed),
+        }
+    }
+}
+
+impl From<&cdhrm_shared::LinkStatus> for RecordOf<'_> {
+    fn from(l: &cdhrm_shared::LinkStatus) -> Self {
+        Self::Link {
+            published_ns: l.published_ns,
+            link_up: l.link_up != 0,
+            remote_alive: l.remote_alive,
+            sent: l.sent,
+            received: l.received,
+            refused: l.refused,
+            last_received_ns: l.last_received_ns,
+            round_trips: l.round_trips,
+            round_trip_p50_ns: l.round_trip_p50_ns,
+            round_trip_p99_ns: l.round_trip_p99_ns,
+            round_trip_max_ns: l.round_trip_max_ns,
         }
     }
 }

@@ -526,7 +526,7 @@ pub fn shown(record: &RecordOf<'_>) -> bool {
     match record {
         RecordOf::Pose { .. } | RecordOf::Health { .. } => true,
         // No topic channel of its own: the launcher's lines on `/log`.
-        RecordOf::Supervision { .. } => false,
+        RecordOf::Supervision { .. } | RecordOf::Link { .. } => false,
         _ => kind_and_tick(record).1.is_multiple_of(TOPIC_EVERY_TICKS),
     }
 }
@@ -543,6 +543,7 @@ fn kind_and_tick(record: &RecordOf<'_>) -> (&'static str, u64) {
         RecordOf::Pose { tick, .. } => ("Pose", *tick),
         RecordOf::Health { tick, .. } => ("Health", *tick),
         RecordOf::Supervision { tick, .. } => ("Supervision", *tick),
+        RecordOf::Link { .. } => ("Link", 0),
     }
 }
 

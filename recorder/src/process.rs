@@ -19,8 +19,8 @@ use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{self, Error, Inbox};
 use cdhrm_shared::{
-    ActuatorCommand, CableSetpoint, Exit, Fault, Health, PoseEstimate, ProcessKind, ProcessState, SensorFeedback,
-    ServoStatus, SimTruth, SupervisionNote, TaskSetpoint,
+    ActuatorCommand, CableSetpoint, Exit, Fault, Health, LinkStatus, PoseEstimate, ProcessKind, ProcessState,
+    SensorFeedback, ServoStatus, SimTruth, SupervisionNote, TaskSetpoint,
 };
 use std::fs::File;
 use std::io::BufWriter;
@@ -66,6 +66,7 @@ struct Inboxes {
     pose: Inbox<PoseEstimate>,
     health: Inbox<Health>,
     supervision: Inbox<SupervisionNote>,
+    link: Inbox<LinkStatus>,
 }
 
 pub struct RecorderProcess {
@@ -101,6 +102,7 @@ impl RecorderProcess {
             pose: Inbox::polled(node, domain, Topic::PoseEstimate)?,
             health: Inbox::polled(node, domain, Topic::Health)?,
             supervision: Inbox::polled(node, domain, Topic::Supervision)?,
+            link: Inbox::polled(node, domain, Topic::Link)?,
         };
         let file = File::create(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
         let inode = file.metadata().map_err(|e| format!("{}: {e}", out.display()))?.ino();
@@ -138,7 +140,7 @@ impl RecorderProcess {
 
     /// Write every queued sample of every topic; how many.
     fn drain(&mut self) -> Result<u64, DrainError> {
-        let Inboxes { feedback, truth, command, status, task, cable, pose, health, supervision } = &self.inboxes;
+        let Inboxes { feedback, truth, command, status, task, cable, pose, health, supervision, link } = &self.inboxes;
         let w = &mut Sinks { log: &mut self.writer, view: &mut self.view };
         Ok(drain_into(feedback, w)?
             + drain_into(truth, w)?
@@ -148,7 +150,8 @@ impl RecorderProcess {
             + drain_into(cable, w)?
             + drain_into(pose, w)?
             + drain_into(health, w)?
-            + drain_into(supervision, w)?)
+            + drain_into(supervision, w)?
+            + drain_into(link, w)?)
     }
 
     /// Flush the log and the MCAP (both readable to here after a SIGKILL).

@@ -79,6 +79,82 @@ pub struct Summary {
     pub object_final_position_m: Option<[f64; 3]>,
     pub object_grasped_at_end: Option<bool>,
     pub object_lifted_out: Option<bool>,
+    /// The link to the other host, for a run across two hosts (none on one host).
+    #[serde(default)]
+    pub link: Option<LinkSummary>,
+}
+
+/// The link to the other host as this host's bridge saw it (its `LinkStatus` records).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LinkSummary {
+    /// The timed stream toward the other host's control process (the task's setpoints,
+    /// in the default split), bridge to bridge and back, read on this host's clock alone:
+    /// how many round trips, their median, 99th percentile and largest, ms. The one-way
+    /// setpoint latency is about half, and the stream's lead must exceed it.
+    pub round_trips: u64,
+    pub round_trip_p50_ms: f64,
+    pub round_trip_p99_ms: f64,
+    pub round_trip_max_ms: f64,
+    /// Outages the link came back from (after it first came up), and their time in all,
+    /// s. (At a run's end the peer's bridge stops first: that is not an outage.)
+    pub outages: u64,
+    pub down_s: f64,
+    /// The longest the peer was silent while the link was up (nothing received), ms: a
+    /// link cut shorter than Zenoh's lease shows here, not as an outage.
+    pub longest_silence_ms: f64,
+    /// Samples sent across, received, and refused by this host's bridge.
+    pub sent: u64,
+    pub received: u64,
+    pub refused: u64,
+}
+
+/// The bridge's statuses, folded as they are read.
+#[derive(Debug, Default)]
+struct LinkStatuses {
+    summary: Option<LinkSummary>,
+    /// Since when the link has been down (after it was up), and whether it ever was up.
+    down_since: Option<u64>,
+    was_up: bool,
+}
+
+impl LinkStatuses {
+    fn add(&mut self, r: &Record) {
+        let Record::Link {
+            published_ns,
+            link_up,
+            sent,
+            received,
+            refused,
+            last_received_ns,
+            round_trips,
+            round_trip_p50_ns,
+            round_trip_p99_ns,
+            round_trip_max_ns,
+            ..
+        } = r
+        else {
+            return;
+        };
+        let s = self.summary.get_or_insert_with(LinkSummary::default);
+        match (*link_up, self.down_since) {
+            (true, Some(since)) => {
+                s.outages += 1;
+                s.down_s += published_ns.saturating_sub(since) as f64 * 1e-9;
+                self.down_since = None;
+            }
+            (false, None) if self.was_up => self.down_since = Some(*published_ns),
+            _ => {}
+        }
+        self.was_up |= *link_up;
+        if *link_up && *last_received_ns > 0 {
+            s.longest_silence_ms =
+                s.longest_silence_ms.max(published_ns.saturating_sub(*last_received_ns) as f64 * 1e-6);
+        }
+        let ms = |ns: &u64| *ns as f64 * 1e-6;
+        (s.round_trips, s.round_trip_p50_ms, s.round_trip_p99_ms, s.round_trip_max_ms) =
+            (*round_trips, ms(round_trip_p50_ns), ms(round_trip_p99_ns), ms(round_trip_max_ns));
+        (s.sent, s.received, s.refused) = (*sent, *received, *refused);
+    }
 }
 
 #[derive(Default)]
@@ -128,7 +204,7 @@ fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
             displacement.len() == cables && a.len() == angles && sane(displacement) && sane(a)
         }
         Record::Pose { position, .. } => sane(position),
-        Record::Health { .. } | Record::Supervision { .. } => true,
+        Record::Health { .. } | Record::Supervision { .. } | Record::Link { .. } => true,
     }
 }
 
@@ -258,6 +334,7 @@ struct Samples {
     ticks: BTreeMap<u64, Tick>,
     malformed: usize,
     truth: TruthCheck,
+    link: LinkStatuses,
 }
 
 impl Samples {
@@ -272,6 +349,7 @@ impl Samples {
             ticks: BTreeMap::new(),
             malformed: 0,
             truth: TruthCheck::default(),
+            link: LinkStatuses::default(),
         }
     }
 
@@ -283,6 +361,7 @@ impl Samples {
             self.malformed += 1;
             return;
         }
+        self.link.add(r);
         // Health samples carry their process's tick, not the clock's: no entry of theirs.
         let Some(tick) = r.clock_tick() else { return };
         let e = self.ticks.entry(tick).or_insert_with(|| Tick { t: tick as f64 * self.period_s, ..Tick::default() });
@@ -329,7 +408,7 @@ impl Samples {
             Record::Task { position, velocity, tool_down, .. } => e.task = Some((*position, *velocity, *tool_down)),
             Record::Cable { angles, .. } => e.angles = Some(angles.to_vec()),
             Record::Pose { position, .. } => e.estimate = Some(*position),
-            Record::Health { .. } | Record::Supervision { .. } => {}
+            Record::Health { .. } | Record::Supervision { .. } | Record::Link { .. } => {}
         }
     }
 }
@@ -379,7 +458,7 @@ fn practical_speed(window: &[&Tick]) -> Vec<(f64, f64)> {
 
 /// Read `log` and summarise it.
 fn analyse(log: &log::RunMeta, samples: Samples, config: &cdhrm_shared::Config) -> Result<Analysis, ReportError> {
-    let Samples { ticks, malformed, truth, .. } = samples;
+    let Samples { ticks, malformed, truth, link: link_statuses, .. } = samples;
     let task_ticks = || ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k);
     let (Some(first), Some(last)) = (task_ticks().next(), task_ticks().next_back()) else {
         return Err(ReportError::NoTask);
@@ -451,6 +530,7 @@ fn analyse(log: &log::RunMeta, samples: Samples, config: &cdhrm_shared::Config) 
         object_final_position_m: final_object.map(|(p, _)| p),
         object_grasped_at_end: final_object.map(|(_, held)| held),
         object_lifted_out: final_object.map(|(p, held)| held && p[2] > config.container.max_m[2]),
+        link: link_statuses.summary,
         peak_motor_current_a: window
             .iter()
             .filter_map(|t| t.current.as_ref())
@@ -497,6 +577,18 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config, task: Option<&str>) -> S
     let _ = writeln!(md, "| watchdog trips | {} |", s.watchdog_trips);
     let _ = writeln!(md, "| servo hold ticks during the task | {} |", s.hold_ticks_in_task);
     let _ = writeln!(md, "| malformed samples seen (dropped) | {} |", s.malformed_records);
+    if let Some(l) = &s.link {
+        let _ = writeln!(
+            md,
+            "| across the link: task setpoints' round trip, bridge to bridge (p50 / p99 / max) | {:.2} / {:.2} / {:.2} ms ({} round trips) |",
+            l.round_trip_p50_ms, l.round_trip_p99_ms, l.round_trip_max_ms, l.round_trips
+        );
+        let _ = writeln!(
+            md,
+            "| across the link: outages, down time, longest silence; samples sent / received / refused | {}, {:.3} s, {:.0} ms; {} / {} / {} |",
+            l.outages, l.down_s, l.longest_silence_ms, l.sent, l.received, l.refused
+        );
+    }
     let _ = writeln!(
         md,
         "| log frames | {}{}{} |\n",

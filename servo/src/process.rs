@@ -12,7 +12,8 @@ use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox};
 use cdhrm_shared::{
-    ActuatorCommand, CableSetpoint, Fault, ProcessKind, ProcessState, SensorFeedback, ServoMode, ServoStatus,
+    ActuatorCommand, CableSetpoint, Fault, LinkStatus, ProcessKind, ProcessState, SensorFeedback, ServoMode,
+    ServoStatus,
 };
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
@@ -27,6 +28,10 @@ const LOCKSTEP_FEEDBACK_WAIT: Duration = Duration::from_secs(5);
 /// number of ticks before the task and two runs of one task would differ.
 const LOCKSTEP_START_TIMEOUT: Duration = Duration::from_secs(60);
 
+/// The operator's host silent this long, link up: a cut or a stall (its bridge's status
+/// comes every 50 ms, the planner's stream at every tick).
+const LINK_SILENCE_MS: f64 = 100.0;
+
 pub struct ServoProcess {
     feedback_in: Inbox<SensorFeedback>,
     setpoint_in: Inbox<CableSetpoint>,
@@ -40,6 +45,10 @@ pub struct ServoProcess {
     last_feedback: Instant,
     last_answered: Option<u64>,
     stale_reported: bool,
+    /// The link to the operator's host, when the planner is across one (`cdhrm-bridge`):
+    /// read only when the stream stops, to say why.
+    link_in: Inbox<LinkStatus>,
+    link: Option<LinkStatus>,
 }
 
 impl ServoProcess {
@@ -59,6 +68,8 @@ impl ServoProcess {
             last_feedback: Instant::now(),
             last_answered: None,
             stale_reported: false,
+            link_in: Inbox::polled(node, domain, Topic::Link)?,
+            link: None,
         };
         info!(cables = process.cables, lockstep = rt.pacing.is_lockstep(), "servo ready");
         Ok(process)
@@ -104,6 +115,32 @@ impl ServoProcess {
             rt.health.sample.set_fault(Fault::NeighbourDead);
         }
         rt.health.publish(ProcessState::Degraded, 0)
+    }
+
+    /// Why the stream stopped, as far as this host can tell: the solver dead here, or,
+    /// across the link (its bridge's LinkStatus), the link down, the operator's host
+    /// silent while the link is still up by its lease (a cut shorter than the lease), or
+    /// the planner dead there.
+    fn why_no_setpoints(&mut self, rt: &Runtime) -> Result<String, Error> {
+        if !process_alive(&rt.domain, ProcessKind::Kinematics.name()) {
+            return Ok("the solver (kinematics) is dead".into());
+        }
+        while let Some(status) = self.link_in.try_recv()? {
+            self.link = Some(status);
+        }
+        let Some(link) = self.link else { return Ok("the solver is alive: the stream is late".into()) };
+        let silent_ms = monotonic_ns().saturating_sub(link.last_received_ns) as f64 * 1e-6;
+        Ok(if link.link_up == 0 {
+            "the link to the operator's host is down".into()
+        } else if !link.remote_alive(ProcessKind::Planner) {
+            "the planner, across the link, is dead".into()
+        } else if silent_ms > LINK_SILENCE_MS {
+            format!(
+                "nothing from the operator's host for {silent_ms:.0} ms: the link is cut or stalled, up by its lease"
+            )
+        } else {
+            "the stream is late: the link is up and the planner alive".into()
+        })
     }
 
     /// Lockstep is deterministic: once a stream runs, wait for the setpoint of this very
@@ -164,7 +201,8 @@ impl Process for ServoProcess {
             rt.health.publish(ProcessState::Fault, fb.tick)?;
         }
         if answer.holding_in_stream && rt.health.sample.fault() != Some(Fault::SetpointHold) {
-            warn!(tick = fb.tick, "setpoint stale or missing: holding measured cable positions");
+            let why = self.why_no_setpoints(rt)?;
+            warn!(tick = fb.tick, "setpoint stale or missing ({why}): holding measured cable positions");
             rt.health.sample.set_fault(Fault::SetpointHold);
         }
         answer.command.servo_published_ns = monotonic_ns();

@@ -644,6 +644,15 @@ pub struct LinkStatus {
     pub refused: u64,
     /// This host's monotonic time when the last sample from the peer arrived (0: none).
     pub last_received_ns: u64,
+    /// The stream toward the other host's control process (the task's setpoints, in the
+    /// default split), bridge to bridge and back: each sample carries this host's send
+    /// time, the peer echoes it as it delivers the sample, so that a round trip is read
+    /// on one clock (two hosts' clocks are never subtracted). Echoes received so far,
+    /// and their round trip's median, 99th percentile and largest, ns (0: none yet).
+    pub round_trips: u64,
+    pub round_trip_p50_ns: u64,
+    pub round_trip_p99_ns: u64,
+    pub round_trip_max_ns: u64,
     /// Bit k set: the peer host's process of `ProcessKind` k is alive.
     pub remote_alive: u32,
     /// 1 while the peer's bridge is reachable (its liveliness token is seen).
@@ -660,6 +669,10 @@ impl LinkStatus {
             received: 0,
             refused: 0,
             last_received_ns: 0,
+            round_trips: 0,
+            round_trip_p50_ns: 0,
+            round_trip_p99_ns: 0,
+            round_trip_max_ns: 0,
             remote_alive: 0,
             link_up: 0,
             _pad: [0; 3],
@@ -936,7 +949,7 @@ const _: () = {
     payload::<Health>(56);
     payload::<SupervisionNote>(24 + NOTE_TEXT_BYTES);
     payload::<SimTruth>(24 + 40 * MAX_CABLES + 8 * MAX_ANGLES + 56 + 32);
-    payload::<LinkStatus>(56);
+    payload::<LinkStatus>(88);
 };
 
 #[cfg(test)]

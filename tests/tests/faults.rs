@@ -142,3 +142,12 @@ fn run_directory_removed_mid_task() {
 fn two_launchers_racing_for_a_domain() {
     check(Kind::RacingLaunchers);
 }
+/// Across two hosts (two network namespaces joined by a veth pair: root and `ip`).
+#[test]
+fn link_cut_500_ms() {
+    check(Kind::LinkCut);
+}
+#[test]
+fn sigkill_bridge_on_the_base() {
+    check(Kind::KillBridge);
+}

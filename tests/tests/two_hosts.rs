@@ -59,6 +59,14 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one() {
         assert_eq!(one[figure], two[figure], "{figure}: one host {}, two hosts {}", one[figure], two[figure]);
     }
     assert!(two["task_ticks"].as_u64().unwrap() > 1000, "{two}");
+    // The task's setpoints' round trip across the link, read on the operator's clock.
+    let link = &two["link"];
+    assert!(link["round_trips"].as_u64().unwrap() > 1000, "{link}");
+    let (p50, p99) = (link["round_trip_p50_ms"].as_f64().unwrap(), link["round_trip_p99_ms"].as_f64().unwrap());
+    assert!(p50 > 0.0 && p99 >= p50, "{link}");
+    assert_eq!(link["refused"], 0, "{link}");
+    eprintln!("task setpoints' round trip across the link: p50 {p50:.3} ms, p99 {p99:.3} ms");
+    assert!(one["link"].is_null(), "a one-host run has no link: {}", one["link"]);
     // Each host's part ran only its own processes.
     assert!(dir.join("operator/planner.log").exists() && !dir.join("operator/servo.log").exists());
     assert!(dir.join("base/servo.log").exists() && !dir.join("base/planner.log").exists());

@@ -4,6 +4,7 @@
 //! run each one and assert it passes.
 
 mod around;
+mod link;
 
 use crate::log::{self, Record};
 use cdhrm_launcher::supervision::{self, EventKind};
@@ -51,9 +52,11 @@ pub enum Kind {
     LostLogDir,
     RacingLaunchers,
     BadHwFault,
+    LinkCut,
+    KillBridge,
 }
 
-pub const ALL: [Kind; 27] = [
+pub const ALL: [Kind; 29] = [
     Kind::EncoderStuck,
     Kind::EncoderJump,
     Kind::MotorStall,
@@ -81,6 +84,8 @@ pub const ALL: [Kind; 27] = [
     Kind::FullDisk,
     Kind::LostLogDir,
     Kind::RacingLaunchers,
+    Kind::LinkCut,
+    Kind::KillBridge,
 ];
 
 impl Kind {
@@ -113,6 +118,8 @@ impl Kind {
             Kind::LostLogDir => "run directory removed mid-task",
             Kind::RacingLaunchers => "two launchers racing for a domain",
             Kind::BadHwFault => "bad --hw-fault (a typo)",
+            Kind::LinkCut => "link cut 500 ms (two hosts)",
+            Kind::KillBridge => "SIGKILL bridge (base host)",
         }
     }
 
@@ -318,6 +325,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         Kind::FullDisk => return around::full_disk(bin_dir, runs_dir, &id),
         Kind::LostLogDir => return around::lost_log_dir(bin_dir, runs_dir, &id),
         Kind::RacingLaunchers => return around::racing_launchers(bin_dir, runs_dir, &id),
+        Kind::LinkCut | Kind::KillBridge => return link::link_fault(kind, bin_dir, runs_dir, &id),
         _ => {}
     }
     let run_dir = runs_dir.join(&id);
@@ -872,6 +880,28 @@ impl Analysis {
         (!pairs.is_empty()).then(|| {
             pairs.iter().flat_map(|(r, u)| r.iter().zip(u.iter()).map(|(a, b)| (a - b).abs())).fold(0.0, f64::max)
         })
+    }
+
+    /// The largest per-tick step of the servo's reference on any cable over the 400 ticks
+    /// after `tick` (a hold's end): through the resume blend it moves no faster than the
+    /// stream plus the resume speed; a reference that snapped to a stream which moved on
+    /// meanwhile steps by the whole gap.
+    fn reference_step_after(&self, tick: u64) -> f64 {
+        let steps = self.desired.range(tick + 1..tick + 400).filter_map(|(t, now)| {
+            let before = self.desired.get(&(t - 1))?;
+            Some(largest_difference(now, before))
+        });
+        steps.fold(0.0, f64::max)
+    }
+
+    /// The largest per-tick step of the setpoint stream on any cable (the trajectory's
+    /// own fastest motion).
+    fn largest_stream_step(&self) -> f64 {
+        let pairs = self.stream.iter().zip(self.stream.iter().skip(1));
+        pairs
+            .filter(|((t0, _), (t1, _))| *t1 - *t0 == 1)
+            .map(|((_, a), (_, b))| largest_difference(a, b))
+            .fold(0.0, f64::max)
     }
 
     /// The first contiguous hold after the task began: (start tick, length, largest cable

@@ -6,6 +6,8 @@ pub use cdhrm_recorder::log;
 
 pub mod bench;
 pub mod faults;
+pub mod link;
+pub mod netns;
 pub mod procs;
 pub mod soak;
 pub mod sweep;

@@ -72,6 +72,43 @@ enum Cmd {
         #[arg(long, default_value = "runs/bench/sweep.json")]
         json: PathBuf,
     },
+    /// The task's setpoints across two hosts (two network namespaces and a veth pair: as
+    /// root) through both bridges, against a raw Zenoh ping-pong of the same bytes over
+    /// the same link, in the same run.
+    Link {
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Setpoints a second (the clock's rate).
+        #[arg(long, default_value_t = 1000)]
+        rate: u32,
+        /// The result as JSON; the markdown table goes beside it.
+        #[arg(long, default_value = "runs/bench/link.json")]
+        json: PathBuf,
+    },
+    /// (helper) The ping side of the raw Zenoh baseline.
+    #[command(hide = true)]
+    ZenohPing {
+        #[arg(long)]
+        listen: String,
+        #[arg(long)]
+        key: String,
+        #[arg(long)]
+        rate: u32,
+        #[arg(long)]
+        seconds: f64,
+        #[arg(long)]
+        bytes: usize,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// (helper) The pong side of the raw Zenoh baseline.
+    #[command(hide = true)]
+    ZenohPong {
+        #[arg(long)]
+        connect: String,
+        #[arg(long)]
+        key: String,
+    },
     /// (helper) A bare timer loop.
     #[command(hide = true)]
     Timer {
@@ -219,6 +256,28 @@ fn run(command: Cmd) -> Result<(), String> {
             }
             Ok(())
         }
+        Cmd::Link { seconds, rate, json } => {
+            if !(seconds.is_finite() && seconds > 0.0) || rate == 0 {
+                return Err(format!("--seconds = {seconds}, --rate = {rate}: both must be positive"));
+            }
+            if let Some(dir) = json.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            }
+            let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
+            let result = cdhrm_tools::link::bench(&bin_dir, seconds, rate, &json.with_extension("runs"))?;
+            let md = cdhrm_tools::link::markdown(&result);
+            print!("{md}");
+            std::fs::write(&json, serde_json::to_string_pretty(&result).map_err(|e| e.to_string())?)
+                .map_err(|e| format!("{}: {e}", json.display()))?;
+            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
+            eprintln!("wrote {} (and .md)", json.display());
+            Ok(())
+        }
+        Cmd::ZenohPing { listen, key, rate, seconds, bytes, out } => {
+            let samples_ns = cdhrm_tools::link::zenoh_ping(&listen, &key, rate, seconds, bytes)?;
+            HelperOutput { samples_ns, overruns: 0 }.write(&out)
+        }
+        Cmd::ZenohPong { connect, key } => cdhrm_tools::link::zenoh_pong(&connect, &key),
         Cmd::Timer { rate, seconds, out, rt } => {
             cdhrm_runtime::apply_realtime("bench-timer", rt.rt_priority, rt.cpu);
             let (samples_ns, overruns) = bench::timer_loop(rate, seconds);

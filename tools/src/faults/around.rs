@@ -43,12 +43,12 @@ fn spawn(bin_dir: &Path, runs_dir: &Path, id: &str, domain: &str, extra: &[&str]
         .map_err(|e| format!("cdhrm-launch: {e}"))
 }
 
-fn launch_log(runs_dir: &Path, id: &str) -> String {
+pub(super) fn launch_log(runs_dir: &Path, id: &str) -> String {
     std::fs::read_to_string(runs_dir.join(format!("{id}.launch.log"))).unwrap_or_default()
 }
 
 /// Wait until the launcher's children named by `ready` are up.
-fn wait_for_children(launcher: &mut Child, ready: impl Fn(&[String]) -> bool) -> Result<Vec<u32>, String> {
+pub(super) fn wait_for_children(launcher: &mut Child, ready: impl Fn(&[String]) -> bool) -> Result<Vec<u32>, String> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let children = procs::children(launcher.id());
@@ -75,7 +75,7 @@ fn all_five(names: &[String]) -> bool {
 /// Wait, on the run's own clock, until it reaches `tick` (every process must be up: a
 /// node of ours in the domain before the launcher claims it would be refused as a live
 /// run).
-fn wait_for_tick(domain: &str, tick: u64, launcher: &mut Child) -> Result<(), String> {
+pub(super) fn wait_for_tick(domain: &str, tick: u64, launcher: &mut Child) -> Result<(), String> {
     let watcher = node(domain, "faults-watcher").map_err(|e| e.to_string())?;
     let clock = Inbox::<SensorFeedback>::sparse(&watcher, domain, Topic::SensorFeedback).map_err(|e| e.to_string())?;
     let deadline = Instant::now() + Duration::from_secs(60);

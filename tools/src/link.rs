@@ -1,0 +1,338 @@
+//! `cdhrm-bench link`: the task's setpoints across two hosts, against a raw Zenoh
+//! ping-pong of the same bytes over the same link in the same run. The two hosts are two
+//! network namespaces joined by a veth pair (root and `ip`); a bridge runs in each, and
+//! this process, which shares the machine's shared memory with both, publishes
+//! TaskSetpoints in the operator's domain at the clock's rate and receives them in the
+//! base's. Figures: the round trip as the operator's bridge measures it (each setpoint
+//! carries its send time, the base's bridge echoes it as it delivers the setpoint: one
+//! clock), the one-way latency planner → base domain (one machine: one clock here too),
+//! and the raw Zenoh round trip of a payload of the same size, same QoS, same config.
+
+use crate::bench::{histogram_of, percentiles, Percentiles};
+use crate::netns::TwoHosts;
+use cdhrm_bridge::link::LinkArgs;
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{node, Inbox, Outbox};
+use cdhrm_shared::{LinkStatus, TaskSetpoint};
+use serde::Serialize;
+use std::path::Path;
+use std::process::{Child, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// The bridges' port and the raw ping-pong's, on the operator's address.
+const BRIDGE_PORT: u16 = 7447;
+const RAW_PORT: u16 = 7448;
+/// The link must come up within this.
+const LINK_DEADLINE: Duration = Duration::from_secs(30);
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LinkBench {
+    pub seconds: f64,
+    pub rate_hz: u32,
+    /// Bytes on the wire per setpoint: the bridge's header and the sample (plus the 8
+    /// bytes of its send time, which the raw ping carries too).
+    pub payload_bytes: usize,
+    /// Task setpoints sent, and received in the base's domain.
+    pub sent: u64,
+    pub received: u64,
+    /// Round trip through both bridges, as the operator's bridge measured it, ns.
+    pub bridge_round_trip_ns: RoundTrip,
+    /// One way, this process's publish in the operator's domain to its receive in the
+    /// base's (one machine, one clock), ns.
+    pub one_way_ns: Percentiles,
+    /// Raw Zenoh ping-pong of as many bytes over the same link, ns.
+    pub raw_round_trip_ns: Percentiles,
+    /// bridge p99 / raw p99 (the target: <= 1.5).
+    pub p99_ratio: f64,
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct RoundTrip {
+    pub p50: u64,
+    pub p99: u64,
+    pub max: u64,
+    pub count: u64,
+}
+
+/// Kills a helper left running when the bench fails half-way.
+struct Helper(Child);
+
+impl Drop for Helper {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Helper {
+    /// SIGTERM, and its exit (a bridge stops the way the launcher stops it).
+    fn stop(mut self) -> Result<(), String> {
+        // SAFETY: our own child.
+        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        let status = self.0.wait().map_err(|e| e.to_string())?;
+        status.success().then_some(()).ok_or_else(|| format!("a helper exited {status}"))
+    }
+}
+
+fn spawn_in(ns: &str, program: &Path, args: &[String], log: &Path) -> Result<Helper, String> {
+    let err = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+    let child = TwoHosts::command(ns, program)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .map_err(|e| format!("ip netns exec {}: {e}", program.display()))?;
+    Ok(Helper(child))
+}
+
+pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<LinkBench, String> {
+    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let hosts =
+        TwoHosts::create("bench").map_err(|e| format!("two hosts need network namespaces (root and ip): {e}"))?;
+    let link = format!("bench-link-{}", std::process::id());
+    let (operator_domain, base_domain) = (format!("{link}-operator"), format!("{link}-base"));
+    let bridge = bin_dir.join("cdhrm-bridge");
+    let endpoint = |port: u16| format!("tcp/{}:{port}", hosts.operator_ip);
+    let bridge_args = |domain: &str, host: &str, option: &str, port: u16| -> Vec<String> {
+        ["--domain", domain, "--host", host, "--link", &link, option, &endpoint(port)].map(String::from).to_vec()
+    };
+    let operator_bridge = spawn_in(
+        &hosts.operator,
+        &bridge,
+        &bridge_args(&operator_domain, "operator", "--listen", BRIDGE_PORT),
+        &work.join("bridge-operator.log"),
+    )?;
+    let base_bridge = spawn_in(
+        &hosts.base,
+        &bridge,
+        &bridge_args(&base_domain, "base", "--connect", BRIDGE_PORT),
+        &work.join("bridge-base.log"),
+    )?;
+
+    let operator = node(&operator_domain, "bench-planner").map_err(|e| e.to_string())?;
+    let base = node(&base_domain, "bench-kinematics").map_err(|e| e.to_string())?;
+    let status = Inbox::<LinkStatus>::polled(&operator, &operator_domain, Topic::Link).map_err(|e| e.to_string())?;
+    let task_out =
+        Outbox::<TaskSetpoint>::new(&operator, &operator_domain, Topic::TaskSetpoint).map_err(|e| e.to_string())?;
+    let task_in = Inbox::<TaskSetpoint>::polled(&base, &base_domain, Topic::TaskSetpoint).map_err(|e| e.to_string())?;
+    let newest = |status: &Inbox<LinkStatus>| -> Result<Option<LinkStatus>, String> {
+        let mut newest = None;
+        while let Some(s) = status.try_recv().map_err(|e| e.to_string())? {
+            newest = Some(s);
+        }
+        Ok(newest)
+    };
+    let deadline = Instant::now() + LINK_DEADLINE;
+    let mut up = false;
+    while !up {
+        up = newest(&status)?.map_or(up, |s| s.link_up == 1);
+        if Instant::now() > deadline {
+            return Err(format!("the bridges' link did not come up within {LINK_DEADLINE:?} (see {})", work.display()));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    // The stream, paced by the clock's period; each setpoint received on the base's side
+    // timed against its publish time.
+    let period = Duration::from_secs_f64(1.0 / rate_hz as f64);
+    let count = (seconds * rate_hz as f64).round() as u64;
+    let mut one_way = Vec::with_capacity(count as usize);
+    let start = Instant::now();
+    let receive = |one_way: &mut Vec<u64>| -> Result<(), String> {
+        while let Some(s) = task_in.try_recv().map_err(|e| e.to_string())? {
+            one_way.push(monotonic_ns().saturating_sub(s.planner_published_ns));
+        }
+        Ok(())
+    };
+    for k in 0..count {
+        let due = start + period * k as u32;
+        while Instant::now() < due {
+            receive(&mut one_way)?;
+            std::thread::sleep(Duration::from_micros(50));
+        }
+        let point = TaskSetpoint {
+            tick: k,
+            planner_published_ns: monotonic_ns(),
+            position: [0.8, 0.0, 0.0],
+            ..TaskSetpoint::zeroed()
+        };
+        task_out.send(&point).map_err(|e| e.to_string())?;
+    }
+    let drain_until = Instant::now() + Duration::from_secs(2);
+    while (one_way.len() as u64) < count && Instant::now() < drain_until {
+        receive(&mut one_way)?;
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // The operator's bridge publishes its figures every 50 ms.
+    std::thread::sleep(Duration::from_millis(120));
+    let last = newest(&status)?.ok_or("no link status at the end")?;
+    base_bridge.stop()?;
+    operator_bridge.stop()?;
+
+    // The raw ping-pong over the same link.
+    let payload_bytes = payload_bytes();
+    let raw_out = work.join("raw.json");
+    let pong = spawn_in(
+        &hosts.base,
+        &bin_dir.join("cdhrm-bench"),
+        &["zenoh-pong".into(), "--connect".into(), endpoint(RAW_PORT), "--key".into(), link.clone()],
+        &work.join("pong.log"),
+    )?;
+    let ping_args: Vec<String> = vec![
+        "zenoh-ping".into(),
+        "--listen".into(),
+        endpoint(RAW_PORT),
+        "--key".into(),
+        link.clone(),
+        "--rate".into(),
+        rate_hz.to_string(),
+        "--seconds".into(),
+        seconds.to_string(),
+        "--bytes".into(),
+        payload_bytes.to_string(),
+        "--out".into(),
+        raw_out.display().to_string(),
+    ];
+    let mut ping = spawn_in(&hosts.operator, &bin_dir.join("cdhrm-bench"), &ping_args, &work.join("ping.log"))?;
+    let status_code = ping.0.wait().map_err(|e| e.to_string())?;
+    pong.stop().ok();
+    if !status_code.success() {
+        return Err(format!("the raw ping exited {status_code} (see {})", work.join("ping.log").display()));
+    }
+    let raw = crate::bench::HelperOutput::read(&raw_out)?;
+    let raw_round_trip_ns = percentiles(&histogram_of(raw.samples_ns));
+    let bridge_round_trip_ns = RoundTrip {
+        p50: last.round_trip_p50_ns,
+        p99: last.round_trip_p99_ns,
+        max: last.round_trip_max_ns,
+        count: last.round_trips,
+    };
+    Ok(LinkBench {
+        seconds,
+        rate_hz,
+        payload_bytes,
+        sent: count,
+        received: one_way.len() as u64,
+        p99_ratio: bridge_round_trip_ns.p99 as f64 / raw_round_trip_ns.p99.max(1) as f64,
+        bridge_round_trip_ns,
+        one_way_ns: percentiles(&histogram_of(one_way)),
+        raw_round_trip_ns,
+    })
+}
+
+/// A TaskSetpoint on the wire: the bridge's header and the sample, plus its send time.
+pub fn payload_bytes() -> usize {
+    cdhrm_bridge::wire::HEADER_BYTES + std::mem::size_of::<TaskSetpoint>() + 8
+}
+
+/// The raw Zenoh session of the ping-pong: the bridge's own config (peer mode, no
+/// scouting, this endpoint only).
+fn session(listen: Option<String>, connect: Option<String>) -> Result<zenoh::Session, String> {
+    let args = LinkArgs { listen, connect, lease_ms: 1000, ..LinkArgs::default() };
+    let config = args.zenoh_config().map_err(|e| e.to_string())?;
+    zenoh::open(config).wait().map_err(|e| e.to_string())
+}
+
+/// A publisher of the bridge's timed stream's QoS.
+fn publisher(session: &zenoh::Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>, String> {
+    use zenoh::qos::{CongestionControl, Priority};
+    session
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(|e| e.to_string())
+}
+
+/// The ping: `bytes`-long payloads at `rate_hz` for `seconds` (after the first pong),
+/// each with its send time in its first 8 bytes; round trips in ns.
+pub fn zenoh_ping(listen: &str, key: &str, rate_hz: u32, seconds: f64, bytes: usize) -> Result<Vec<u64>, String> {
+    let session = session(Some(listen.into()), None)?;
+    let out = publisher(&session, format!("bench/{key}/ping"))?;
+    let trips = Arc::new(Mutex::new(Vec::new()));
+    let _pongs = {
+        let trips = trips.clone();
+        session
+            .declare_subscriber(format!("bench/{key}/pong"))
+            .callback(move |pong| {
+                let now = monotonic_ns();
+                let bytes = pong.payload().to_bytes();
+                if let Some(sent) = bytes.get(..8).and_then(|b| <[u8; 8]>::try_from(b).ok()) {
+                    let _ = trips.lock().map(|mut t| t.push(now.saturating_sub(u64::from_le_bytes(sent))));
+                }
+            })
+            .wait()
+            .map_err(|e| e.to_string())?
+    };
+    let mut payload = vec![0u8; bytes.max(8)];
+    let deadline = Instant::now() + LINK_DEADLINE;
+    // Until the pong answers (its session and subscriber are up).
+    while trips.lock().map_err(|e| e.to_string())?.is_empty() {
+        if Instant::now() > deadline {
+            return Err(format!("no pong within {LINK_DEADLINE:?}"));
+        }
+        payload[..8].copy_from_slice(&monotonic_ns().to_le_bytes());
+        out.put(payload.clone()).wait().map_err(|e| e.to_string())?;
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    trips.lock().map_err(|e| e.to_string())?.clear();
+    let period = Duration::from_secs_f64(1.0 / rate_hz as f64);
+    let count = (seconds * rate_hz as f64).round() as u64;
+    let start = Instant::now();
+    for k in 0..count {
+        let due = start + period * k as u32;
+        while Instant::now() < due {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+        payload[..8].copy_from_slice(&monotonic_ns().to_le_bytes());
+        out.put(payload.clone()).wait().map_err(|e| e.to_string())?;
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let trips = trips.lock().map_err(|e| e.to_string())?.clone();
+    Ok(trips)
+}
+
+/// The pong: every ping back as it came, until killed (SIGTERM).
+pub fn zenoh_pong(connect: &str, key: &str) -> Result<(), String> {
+    let session = session(None, Some(connect.into()))?;
+    let back = publisher(&session, format!("bench/{key}/pong"))?;
+    let pings = session.declare_subscriber(format!("bench/{key}/ping")).wait().map_err(|e| e.to_string())?;
+    while let Ok(ping) = pings.recv() {
+        back.put(ping.payload().clone()).wait().map_err(|e| e.to_string())?;
+    }
+    Err("the ping subscription ended".into())
+}
+
+pub fn markdown(b: &LinkBench) -> String {
+    let ms = |ns: u64| ns as f64 * 1e-6;
+    format!(
+        "| path ({} B a setpoint, {} Hz, {} s) | p50 | p99 | max | count |\n|---|---|---|---|---|\n\
+         | task setpoints' round trip through both bridges | {:.3} ms | {:.3} ms | {:.3} ms | {} |\n\
+         | raw Zenoh ping-pong, same bytes, same link | {:.3} ms | {:.3} ms | {:.3} ms | {} |\n\
+         | one way, planner's domain → base's domain | {:.3} ms | {:.3} ms | {:.3} ms | {} |\n\n\
+         p99 ratio, bridges / raw Zenoh: **{:.2}** (target <= 1.5); setpoints received {} of {}.\n",
+        b.payload_bytes,
+        b.rate_hz,
+        b.seconds,
+        ms(b.bridge_round_trip_ns.p50),
+        ms(b.bridge_round_trip_ns.p99),
+        ms(b.bridge_round_trip_ns.max),
+        b.bridge_round_trip_ns.count,
+        ms(b.raw_round_trip_ns.p50),
+        ms(b.raw_round_trip_ns.p99),
+        ms(b.raw_round_trip_ns.max),
+        b.raw_round_trip_ns.count,
+        ms(b.one_way_ns.p50),
+        ms(b.one_way_ns.p99),
+        ms(b.one_way_ns.max),
+        b.one_way_ns.count,
+        b.p99_ratio,
+        b.received,
+        b.sent
+    )
+}
