@@ -10,10 +10,11 @@ use cdhrm_system_tests::{launch, scratch};
 #[test]
 fn a_dead_planner_is_reported_by_the_solver_and_the_recorder() {
     let dir = scratch("neighbours");
-    // The default task, killed a fifth of the way: the neighbours have seen the planner
-    // alive by then (they survey every 250 ms), and the run goes on long enough after it
-    // for the next survey.
-    let out = launch(&dir, "run", &["--lockstep", "--inject", "kill:planner@3000"]);
+    // The short task in real time, the planner killed 1.5 s in: the neighbours have seen
+    // it alive by then (they survey every 250 ms), and the run goes on for seconds after
+    // it. (In lockstep the whole default task took 0.65 s of wall time on a quiet
+    // machine: the kill could fall after the recorder's last survey.)
+    let out = launch(&dir, "run", &["--text", "-", "--inject", "kill:planner@1500"]);
     assert_eq!(
         out.status.code().and_then(Exit::from_code),
         Some(Exit::Recovered),
