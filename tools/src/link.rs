@@ -17,7 +17,6 @@ use cdhrm_shared::transport::{node, Inbox, Outbox};
 use cdhrm_shared::{LinkStatus, TaskSetpoint};
 use serde::Serialize;
 use std::path::Path;
-use std::process::{Child, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -57,37 +56,6 @@ pub struct RoundTrip {
     pub count: u64,
 }
 
-/// Kills a helper left running when the bench fails half-way.
-struct Helper(Child);
-
-impl Drop for Helper {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Helper {
-    /// SIGTERM, and its exit (a bridge stops the way the launcher stops it).
-    fn stop(mut self) -> Result<(), String> {
-        // SAFETY: our own child.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let status = self.0.wait().map_err(|e| e.to_string())?;
-        status.success().then_some(()).ok_or_else(|| format!("a helper exited {status}"))
-    }
-}
-
-fn spawn_in(ns: &str, program: &Path, args: &[String], log: &Path) -> Result<Helper, String> {
-    let err = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
-    let child = TwoHosts::command(ns, program)
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(err)
-        .spawn()
-        .map_err(|e| format!("ip netns exec {}: {e}", program.display()))?;
-    Ok(Helper(child))
-}
-
 pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<LinkBench, String> {
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
     let hosts =
@@ -99,13 +67,13 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
     let bridge_args = |domain: &str, host: &str, option: &str, port: u16| -> Vec<String> {
         ["--domain", domain, "--host", host, "--link", &link, option, &endpoint(port)].map(String::from).to_vec()
     };
-    let operator_bridge = spawn_in(
+    let operator_bridge = TwoHosts::spawn(
         &hosts.operator,
         &bridge,
         &bridge_args(&operator_domain, "operator", "--listen", BRIDGE_PORT),
         &work.join("bridge-operator.log"),
     )?;
-    let base_bridge = spawn_in(
+    let base_bridge = TwoHosts::spawn(
         &hosts.base,
         &bridge,
         &bridge_args(&base_domain, "base", "--connect", BRIDGE_PORT),
@@ -175,7 +143,7 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
     // The raw ping-pong over the same link.
     let payload_bytes = payload_bytes();
     let raw_out = work.join("raw.json");
-    let pong = spawn_in(
+    let pong = TwoHosts::spawn(
         &hosts.base,
         &bin_dir.join("cdhrm-bench"),
         &["zenoh-pong".into(), "--connect".into(), endpoint(RAW_PORT), "--key".into(), link.clone()],
@@ -196,8 +164,8 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
         "--out".into(),
         raw_out.display().to_string(),
     ];
-    let mut ping = spawn_in(&hosts.operator, &bin_dir.join("cdhrm-bench"), &ping_args, &work.join("ping.log"))?;
-    let status_code = ping.0.wait().map_err(|e| e.to_string())?;
+    let ping = TwoHosts::spawn(&hosts.operator, &bin_dir.join("cdhrm-bench"), &ping_args, &work.join("ping.log"))?;
+    let status_code = ping.wait()?;
     pong.stop().ok();
     if !status_code.success() {
         return Err(format!("the raw ping exited {status_code} (see {})", work.join("ping.log").display()));

@@ -2,7 +2,8 @@
 //! system tests and the link faults of the campaign.
 
 use std::path::Path;
-use std::process::Command;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
 
 /// Two network namespaces joined by a veth pair, standing for the operator station and
 /// the arm's base controller: a process started in one reaches the other only over the
@@ -97,6 +98,18 @@ impl TwoHosts {
         Ok(())
     }
 
+    /// Start `program` with `args` inside namespace `ns`, its stderr to `log`.
+    pub fn spawn(ns: &str, program: &Path, args: &[String], log: &Path) -> Result<InNamespace, String> {
+        let err = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+        let child = Self::command(ns, program)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(err)
+            .spawn()
+            .map_err(|e| format!("ip netns exec {}: {e}", program.display()))?;
+        Ok(InNamespace(Some(child)))
+    }
+
     /// `program` to be run inside namespace `ns`.
     pub fn command(ns: &str, program: &Path) -> Command {
         let mut command = Command::new("ip");
@@ -112,5 +125,50 @@ impl Drop for TwoHosts {
         }
         // Left in the root namespace only by a failed step.
         let _ = Command::new("ip").args(["link", "del", &self.veth]).output();
+    }
+}
+
+/// A process started in one of the namespaces, SIGKILLed if left running (a scenario or
+/// a bench that fails half-way leaves nothing behind).
+pub struct InNamespace(Option<Child>);
+
+impl Drop for InNamespace {
+    fn drop(&mut self) {
+        if let Some(child) = &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+impl InNamespace {
+    pub fn child(&mut self) -> &mut Child {
+        self.0.as_mut().expect("running")
+    }
+
+    /// Its exit code (None: killed, or not ended within `deadline`, and then left to drop).
+    pub fn wait_until(&mut self, deadline: Instant) -> Option<i32> {
+        let child = self.child();
+        while child.try_wait().ok()?.is_none() {
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.0.take()?.wait().ok()?.code()
+    }
+
+    /// Wait for its exit, however long.
+    pub fn wait(mut self) -> Result<ExitStatus, String> {
+        self.0.take().expect("running").wait().map_err(|e| e.to_string())
+    }
+
+    /// SIGTERM (the way the launcher stops its children), and its exit: an error unless 0.
+    pub fn stop(mut self) -> Result<(), String> {
+        let mut child = self.0.take().expect("running");
+        // SAFETY: our own child, not yet reaped.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let status = child.wait().map_err(|e| e.to_string())?;
+        status.success().then_some(()).ok_or_else(|| format!("a helper exited {status}"))
     }
 }

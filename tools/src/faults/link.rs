@@ -11,12 +11,11 @@
 use super::around::{launch_log, wait_for_children, wait_for_tick};
 use super::{final_state, Analysis, Kind, Outcome, FAULT_TICK, MAX_HOLD_DRIFT_M, MAX_RESUME_STEP_M};
 use crate::log;
-use crate::netns::TwoHosts;
+use crate::netns::{InNamespace, TwoHosts};
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::transport::live_pids;
 use cdhrm_shared::Exit;
 use std::path::Path;
-use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 /// How long the link is cut.
@@ -28,56 +27,27 @@ const RUN_DEADLINE: Duration = Duration::from_secs(120);
 /// The base's processes, as the launcher's children are named (15 characters at most).
 const BASE: [&str; 4] = ["cdhrm-hal-sim", "cdhrm-servo", "cdhrm-kinematic", "cdhrm-bridge"];
 
-/// One host's part: its launcher, killed with the namespace if left running.
-struct Part(Option<Child>);
-
-impl Drop for Part {
-    fn drop(&mut self) {
-        if let Some(child) = &mut self.0 {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
-}
-
-impl Part {
-    fn child(&mut self) -> &mut Child {
-        self.0.as_mut().expect("running")
-    }
-
-    /// Its exit code (None: killed, or not ended within `deadline`).
-    fn wait_until(&mut self, deadline: Instant) -> Option<i32> {
-        let child = self.child();
-        while child.try_wait().ok()?.is_none() {
-            if Instant::now() >= deadline {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        self.0.take()?.wait().ok()?.code()
-    }
-}
-
 /// `host`'s part of run `id` (the base's run directory is `<id>-base`).
-fn start(hosts: &TwoHosts, host: &str, bin_dir: &Path, runs_dir: &Path, id: &str, link: &str) -> Result<Part, String> {
+fn start(
+    hosts: &TwoHosts,
+    host: &str,
+    bin_dir: &Path,
+    runs_dir: &Path,
+    id: &str,
+    link: &str,
+) -> Result<InNamespace, String> {
     let (ns, run_id, endpoint_option) = match host {
         "base" => (&hosts.base, format!("{id}-base"), "--connect"),
         _ => (&hosts.operator, id.to_string(), "--listen"),
     };
-    let err_path = runs_dir.join(format!("{run_id}.launch.log"));
-    let err = std::fs::File::create(&err_path).map_err(|e| format!("{}: {e}", err_path.display()))?;
-    let child = TwoHosts::command(ns, &bin_dir.join("cdhrm-launch"))
-        .arg("--bin-dir")
-        .arg(bin_dir)
-        .arg("--runs-dir")
-        .arg(runs_dir)
-        .args(["--run-id", &run_id, "--domain", &format!("{link}-{host}"), "--host", host, "--link", link])
-        .args([endpoint_option, &format!("tcp/{}:{LINK_PORT}", hosts.operator_ip), "--text", "-"])
-        .stdout(Stdio::null())
-        .stderr(err)
-        .spawn()
-        .map_err(|e| format!("ip netns exec cdhrm-launch: {e}"))?;
-    Ok(Part(Some(child)))
+    let mut args: Vec<String> = vec!["--bin-dir".into(), bin_dir.display().to_string()];
+    args.extend(["--runs-dir".into(), runs_dir.display().to_string()]);
+    let domain = format!("{link}-{host}");
+    args.extend(["--run-id", &run_id, "--domain", &domain, "--host", host, "--link", link].map(String::from));
+    let endpoint = format!("tcp/{}:{LINK_PORT}", hosts.operator_ip);
+    args.extend([endpoint_option, &endpoint, "--text", "-"].map(String::from));
+    let log = runs_dir.join(format!("{run_id}.launch.log"));
+    TwoHosts::spawn(ns, &bin_dir.join("cdhrm-launch"), &args, &log)
 }
 
 /// What the two parts did.
