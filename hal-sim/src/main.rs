@@ -9,6 +9,10 @@ use cdhrm_shared::ProcessKind;
 use clap::Parser;
 use std::process::ExitCode;
 
+// mimalloc, counted: see `cdhrm_runtime::heap` for why every process has it.
+#[global_allocator]
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
+
 #[derive(Parser)]
 #[command(name = "cdhrm-hal-sim", version, about = "Simulated QPID DAQ, ESCON drives, motors and LM10 encoders")]
 struct Args {

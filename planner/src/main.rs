@@ -13,6 +13,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use tracing::error;
 
+// mimalloc, counted: see `cdhrm_runtime::heap` for why every process has it.
+#[global_allocator]
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
+
 #[derive(Parser)]
 #[command(name = "cdhrm-planner", version, about = "Plans, checks and streams task trajectories")]
 struct Args {

@@ -265,12 +265,8 @@ fn view_result(
 /// (RssAnon): the second growing while the first stays flat is the allocator's keeping,
 /// not the recorder's; the allocations made meanwhile are what churns its pages.
 fn report_memory(frames: u64) {
-    let crate::heap::Heap { live_bytes, live_blocks, allocations } = crate::heap::now();
-    let private_kib = std::fs::read_to_string("/proc/self/status").ok().and_then(|s| {
-        s.lines().find_map(|l| {
-            l.strip_prefix("RssAnon:").and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-        })
-    });
+    let cdhrm_runtime::heap::Heap { live_bytes, live_blocks, allocations } = cdhrm_runtime::heap::now();
+    let private_kib = cdhrm_runtime::heap::private_kib();
     info!(heap_kib = live_bytes / 1024, heap_blocks = live_blocks, allocations, ?private_kib, frames, "memory");
 }
 

@@ -12,6 +12,7 @@
 //!
 //! See `docs/ARCHITECTURE.md` for where each concern lives.
 
+pub mod heap;
 pub mod pacing;
 mod start;
 
@@ -194,6 +195,16 @@ fn serve<P: Process, E: Into<Startup>>(
     }
     rt.health.publish(ProcessState::Stopping, process.tick())?;
     process.stop(&mut rt)?;
-    tracing::info!(tick = process.tick(), cpu_s = cpu_seconds(), "{} done", kind.name());
+    let heap::Heap { live_bytes, live_blocks, allocations } = heap::now();
+    tracing::info!(
+        tick = process.tick(),
+        cpu_s = cpu_seconds(),
+        heap_kib = live_bytes / 1024,
+        heap_blocks = live_blocks,
+        allocations,
+        private_kib = ?heap::private_kib(),
+        "{} done",
+        kind.name()
+    );
     Ok(process.exit_code())
 }

@@ -8,6 +8,10 @@ use cdhrm_shared::ProcessKind;
 use clap::Parser;
 use std::process::ExitCode;
 
+// mimalloc, counted: see `cdhrm_runtime::heap` for why every process has it.
+#[global_allocator]
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
+
 #[derive(Parser)]
 #[command(name = "cdhrm-servo", version, about = "3N-channel PID cable servo (eq. 8)")]
 struct Args {

@@ -7,6 +7,10 @@ use cdhrm_bridge::run::{run, BridgeArgs};
 use clap::Parser;
 use std::process::ExitCode;
 
+// mimalloc, counted: see `cdhrm_runtime::heap` for why every process has it.
+#[global_allocator]
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
+
 #[derive(Parser)]
 #[command(name = "cdhrm-bridge", version, about = "Carries a run's topics between two hosts over Zenoh")]
 struct Args {

@@ -9,6 +9,10 @@ use cdhrm_shared::Exit;
 use clap::{CommandFactory, Parser};
 use std::process::ExitCode;
 
+// mimalloc, counted: see `cdhrm_runtime::heap` for why every process has it.
+#[global_allocator]
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
+
 fn main() -> ExitCode {
     init_logging_to(LogWriter);
     let args = LaunchArgs::parse();

@@ -14,7 +14,7 @@ use std::process::ExitCode;
 // showed the live heap flat. With mimalloc, the same run: flat to the KiB. Counted, so
 // that the recorder's log says what its heap holds (`cdhrm_recorder::heap`).
 #[global_allocator]
-static ALLOCATOR: cdhrm_recorder::heap::CountedMimalloc = cdhrm_recorder::heap::CountedMimalloc;
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
 
 #[derive(Parser)]
 #[command(name = "cdhrm-record", version, about = "Records every topic of a run into a checksummed log")]

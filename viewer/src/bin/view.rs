@@ -6,6 +6,10 @@ use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+// mimalloc, counted: see `cdhrm_runtime::heap` for why every process has it.
+#[global_allocator]
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
+
 #[derive(Parser)]
 #[command(
     name = "cdhrm-view",

@@ -8,6 +8,10 @@ mod serve;
 use clap::Parser;
 use std::process::ExitCode;
 
+// mimalloc, counted: see `cdhrm_runtime::heap` for why every process has it.
+#[global_allocator]
+static ALLOCATOR: cdhrm_runtime::heap::CountedMimalloc = cdhrm_runtime::heap::CountedMimalloc;
+
 fn main() -> ExitCode {
     let cli = offline::Cli::parse();
     match offline::run(cli) {

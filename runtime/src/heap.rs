@@ -1,6 +1,21 @@
-//! The recorder's allocator, counted: mimalloc, with the bytes and blocks live at any
-//! moment kept beside it, so that the recorder can say in its log whether a change of
-//! its private memory is its own heap growing or the allocator keeping pages.
+//! Every process's allocator, counted: mimalloc, with the bytes and blocks live at any
+//! moment kept beside it, so that a process can say in its log (its "done" line) whether
+//! a change of its private memory is its own heap growing or the allocator keeping
+//! pages. Each binary installs it:
+//! `#[global_allocator] static ALLOCATOR: CountedMimalloc = CountedMimalloc;`
+//!
+//! Why not glibc's malloc: a burst of short-lived allocations (a walk of iceoryx2's node
+//! directory, about 7 600 allocations, when a neighbour restarts) left glibc's heap a
+//! step larger each time: in a 30-minute soak hal-sim grew 2.4 % in steps of 4-56 KiB at
+//! the servo's restarts, kinematics 1 %, while their live heaps stayed flat; the planner
+//! held 284 MB after planning its task. Under mimalloc the same three-restart run keeps
+//! hal-sim at 3 560 KiB to the 4 KiB, and the planner at 5 MB.
+//!
+//! Why `no_thp` (the process opts out of transparent huge pages): with THP "always",
+//! mimalloc's eagerly committed arena is backed by 2 MiB pages as soon as it is touched,
+//! and every process's private memory was 10-21 MB against a live heap of 2-6 MB. Huge
+//! pages buy nothing for heaps this small, and the kernel's compaction for them is a
+//! known source of latency spikes in real-time processes.
 
 use std::alloc::{GlobalAlloc, Layout};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -67,4 +82,10 @@ pub fn now() -> Heap {
         live_blocks: LIVE_BLOCKS.load(Ordering::Relaxed),
         allocations: ALLOCATIONS.load(Ordering::Relaxed),
     }
+}
+
+/// This process's private resident memory (RssAnon), KiB, if /proc says.
+pub fn private_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status.lines().find_map(|l| l.strip_prefix("RssAnon:")?.trim().trim_end_matches("kB").trim().parse().ok())
 }
