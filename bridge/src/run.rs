@@ -47,6 +47,13 @@ pub struct BridgeArgs {
 const STATUS_EVERY: Duration = Duration::from_millis(50);
 /// The longest the loop waits for a local sample before it looks at the link again.
 const WAIT: Duration = Duration::from_millis(2);
+/// How often a local process of the split that is not running is looked for by a walk of
+/// the node directory: about 1 ms the forwarding loop spends on nothing else (every 50 ms,
+/// it put the bridges' p99 round trip at 2.6-3.3 times raw Zenoh's; with no walk at all,
+/// 0.8-1.3 times). A process is found by its Health instead (it names its pid, and every
+/// process publishes one as it starts); the walk is the fallback. A death is told at once
+/// either way (a pidfd).
+const LOCAL_WALK_EVERY: Duration = Duration::from_secs(5);
 /// Samples from the peer queued for this host's domain at most (a second of the arm's
 /// topics at 1 kHz): beyond it Zenoh holds the link back.
 const INBOUND_QUEUE: usize = 8192;
@@ -89,8 +96,9 @@ struct Bridge {
     _echoes: zenoh::pubsub::Subscriber<()>,
     round_trip: Arc<std::sync::Mutex<hdrhistogram::Histogram<u64>>>,
     prefix: String,
-    /// This host's processes, followed.
+    /// This host's processes, followed; found through their Health.
     local_processes: ProcessWatch,
+    local_health: Inbox<Health>,
     /// This host's live processes, each with its token.
     tokens: Vec<(Place, zenoh::liveliness::LivelinessToken)>,
     _bridge_token: zenoh::liveliness::LivelinessToken,
@@ -184,6 +192,7 @@ impl Bridge {
         let bridge_key = format!("{me}/bridge/{:016x}/{:016x}", stamp.layout, stamp.config);
         let bridge_token = session.liveliness().declare_token(bridge_key).wait().map_err(failed)?;
         let status_out = Outbox::quiet(&node, &args.domain, Topic::Link).map_err(failed)?;
+        let local_health = Inbox::polled(&node, &args.domain, Topic::Health).map_err(failed)?;
         info!(
             host = args.host.name(),
             domain = %args.domain,
@@ -204,7 +213,8 @@ impl Bridge {
             _echoes: echoes,
             round_trip,
             prefix: me,
-            local_processes: ProcessWatch::new(&args.domain, &local_names),
+            local_processes: ProcessWatch::new(&args.domain, &local_names, LOCAL_WALK_EVERY),
+            local_health,
             tokens: Vec::new(),
             _bridge_token: bridge_token,
             peer_bridge: false,
@@ -331,6 +341,12 @@ impl Bridge {
     /// A token for each of this host's live processes, none for the others.
     fn keep_tokens(&mut self) -> Result<(), Error> {
         self.local_processes.survey();
+        while let Some(health) = self.local_health.try_recv()? {
+            let kind = ProcessKind::try_from(health.kind).ok().filter(|k| self.split.is_local(Place::Process(*k)));
+            if let Some(kind) = kind {
+                self.local_processes.adopt(kind.name(), health.pid as i32);
+            }
+        }
         for &place in self.split.local() {
             let Place::Process(kind) = place else { continue };
             let alive = self.local_processes.alive(kind.name());

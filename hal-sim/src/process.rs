@@ -73,7 +73,6 @@ pub struct HalSimProcess {
     /// The commanding servo's process, for the watchdog's expiry: found once (see
     /// [`HalSimProcess::find_servo`]), then followed through its pidfd.
     servo: ProcessWatch,
-    servo_sought: Option<Instant>,
 }
 
 impl HalSimProcess {
@@ -94,8 +93,7 @@ impl HalSimProcess {
             stall: options.clock_stall.map(|(at, ms)| at..at + ticks_of(ms)),
             tick_limit: options.ticks,
             tick: 0,
-            servo: ProcessWatch::new(domain, &[ProcessKind::Servo.name()]),
-            servo_sought: None,
+            servo: ProcessWatch::new(domain, &[ProcessKind::Servo.name()], Duration::from_secs(1)),
         };
         info!(
             cables = process.cables,
@@ -112,12 +110,9 @@ impl HalSimProcess {
     /// (thousands of allocations: that first walk, at a servo's death, stepped this
     /// process's private memory by 56-60 KiB for good).
     fn find_servo(&mut self) {
-        let seeking = self.servo_sought.is_some_and(|t| t.elapsed() < Duration::from_secs(1));
-        if seeking || self.servo.alive(ProcessKind::Servo.name()) {
-            return;
+        if !self.servo.all_found() {
+            self.servo.survey();
         }
-        self.servo_sought = Some(Instant::now());
-        self.servo.survey();
     }
 
     /// A tick of the stalled board: nothing is sampled or published, the drives run on.

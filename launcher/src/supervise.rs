@@ -107,7 +107,12 @@ impl<'a> Supervision<'a> {
     pub fn start_all(&mut self) -> Result<(), Exit> {
         let failed = |e: LaunchError| {
             error!("{e}");
-            Exit::ProcessFailed
+            // The bridge refuses a peer of another build or config with exit 2, and so
+            // does this part of the run: the same mistake, the same code.
+            match e {
+                LaunchError::ExitedEarly { process: "bridge", status, .. } if refused(status) => Exit::BadConfig,
+                _ => Exit::ProcessFailed,
+            }
         };
         if let Some(part) = &mut self.part {
             part.link.await_until(&self.node, &mut part.bridge, "the link", |s| s.link_up == 1).map_err(failed)?;
@@ -169,6 +174,10 @@ impl<'a> Supervision<'a> {
         part.link.refresh();
         if let Ok(Some(status)) = part.bridge.try_wait() {
             self.sup.event(self.tick, "bridge", EventKind::Died, &status.to_string());
+            if refused(status) {
+                error!("the bridge refused the other host's bridge (another build or config: see bridge.log)");
+                return Break(Exit::BadConfig);
+            }
             if part.bridge_restarts >= MAX_BRIDGE_RESTARTS {
                 error!("the bridge died {} times: giving up", part.bridge_restarts + 1);
                 return Break(Exit::ProcessFailed);
@@ -406,4 +415,9 @@ impl<'a> Supervision<'a> {
             stop_child(&mut part.bridge, "bridge");
         }
     }
+}
+
+/// Whether the bridge exited refusing its peer (a restart would only be refused again).
+fn refused(status: std::process::ExitStatus) -> bool {
+    status.code() == Some(Exit::BadConfig as i32)
 }

@@ -46,8 +46,11 @@ impl Setpoints {
         true
     }
 
-    /// The setpoint for `tick`: exact if present, else the latest older one within
-    /// `stale` ticks, else the final one once the stream has ended.
+    /// The setpoint for `tick`: exact if present; else, inside a hole in the stream no
+    /// longer than `stale` ticks whose far side has come, the two sides interpolated (a
+    /// restarted bridge or solver loses a few setpoints; the lead brings the next ones
+    /// before the servo gets there); else the latest older one within `stale` ticks
+    /// (a late stream); else the final one once the stream has ended.
     /// With it, when it was taken from shared memory.
     pub fn select(&mut self, tick: u64, stale: u64) -> Option<(CableSetpoint, u64)> {
         while self.queue.len() > 1 && self.queue[1].0.tick <= tick {
@@ -55,6 +58,19 @@ impl Setpoints {
         }
         match self.queue.front() {
             Some((sp, taken)) if sp.tick == tick => Some((*sp, *taken)),
+            Some((before, taken))
+                if before.tick < tick
+                    && self.queue.get(1).is_some_and(|(after, _)| after.tick - before.tick <= stale) =>
+            {
+                let after = &self.queue[1].0;
+                let along = (tick - before.tick) as f64 / (after.tick - before.tick) as f64;
+                let mut between = CableSetpoint { tick, ..*before };
+                for r in 0..before.cable_count as usize {
+                    between.displacement[r] += along * (after.displacement[r] - before.displacement[r]);
+                    between.rate[r] += along * (after.rate[r] - before.rate[r]);
+                }
+                Some((between, *taken))
+            }
             Some((sp, taken)) if sp.tick < tick && (tick - sp.tick <= stale || sp.last != 0) => {
                 // Between ticks of a late stream: hold its position, not its speed.
                 let mut held = *sp;
@@ -127,6 +143,9 @@ pub struct Servo {
     pub setpoints: Setpoints,
     hold: Option<[f64; MAX_CABLES]>,
     resume: Option<Resume>,
+    /// While tracking: last tick's setpoint (its tick), whether it was a late stream's
+    /// older setpoint held, and the reference it gave.
+    last_tracked: Option<(u64, bool, [f64; MAX_CABLES])>,
     started: bool,
     gripper_close: bool,
     monitor: FaultMonitor,
@@ -154,6 +173,7 @@ impl Servo {
             setpoints: Setpoints::default(),
             hold: None,
             resume: None,
+            last_tracked: None,
             started: false,
             gripper_close: false,
             monitor: FaultMonitor::new(config),
@@ -204,7 +224,7 @@ impl Servo {
             );
             self.hardware_fault = detected.map(|d| (d, here()));
         }
-        let (mode, desired, rate) = self.reference(chosen.as_ref(), here);
+        let (mode, desired, rate) = self.reference(tick, chosen.as_ref(), here);
         let holding_in_stream = mode == ServoMode::Holding && self.setpoints.first_tick.is_some_and(|f| tick > f);
 
         let mut command = ActuatorCommand {
@@ -250,22 +270,35 @@ impl Servo {
     /// positions measured when the stream went missing.
     fn reference(
         &mut self,
+        tick: u64,
         chosen: Option<&CableSetpoint>,
         here: impl FnOnce() -> [f64; MAX_CABLES],
     ) -> (ServoMode, [f64; MAX_CABLES], [f64; MAX_CABLES]) {
         if let Some((_, held)) = &self.hardware_fault {
+            self.last_tracked = None;
             return (ServoMode::Fault, *held, [0.0; MAX_CABLES]);
         }
         let Some(sp) = chosen else {
+            self.last_tracked = None;
             if self.hold.is_none() {
                 self.pid.reset_integrals();
             }
             return (ServoMode::Holding, *self.hold.get_or_insert_with(here), [0.0; MAX_CABLES]);
         };
-        if let Some(held) = self.hold.take() {
+        // Joined through the blend from where the reference was: after a hold, and when
+        // a late stream's older setpoint was held and another has come (the stream caught
+        // up: without the blend the reference stepped by all the stream moved meanwhile,
+        // 136 µm in a tick after a link cut). Ticks this servo skipped are no break: the
+        // stream's own setpoint for this tick is where the reference would be.
+        let from = match (self.hold.take(), &self.last_tracked) {
+            (Some(held), _) => Some(held),
+            (None, Some((last_tick, true, last))) if sp.tick != *last_tick => Some(*last),
+            _ => None,
+        };
+        if let Some(from) = from {
             let mut offset = [0.0; MAX_CABLES];
             for r in 0..self.cables {
-                offset[r] = held[r] - sp.displacement[r];
+                offset[r] = from[r] - sp.displacement[r];
             }
             self.resume = Some(Resume { offset });
         }
@@ -276,6 +309,7 @@ impl Servo {
                 self.resume = None;
             }
         }
+        self.last_tracked = Some((sp.tick, sp.tick < tick, desired));
         (ServoMode::Tracking, desired, rate)
     }
 }
@@ -320,6 +354,76 @@ mod tests {
             last = desired;
         }
         assert_eq!(last, 3e-3, "joined the stream");
+    }
+
+    /// A hole in the stream (setpoints 100..=129 never sent: a bridge restarted) whose far
+    /// side is queued: the reference crosses it on the line between its two sides.
+    #[test]
+    fn a_hole_in_the_stream_is_crossed_on_the_line_between_its_sides() {
+        let config = Config::default();
+        let speed = 20e-6;
+        let mut servo = Servo::new(&config, false);
+        for tick in (0..400u64).filter(|t| !(100..130).contains(t)) {
+            assert!(servo.offer_setpoint(setpoint(tick, tick as f64 * speed, 0.02), 0));
+        }
+        let mut last = 0.0;
+        for tick in 0..400u64 {
+            let a = servo.step(&feedback(tick, last), 0);
+            assert_eq!(a.mode, ServoMode::Tracking, "tick {tick}");
+            last = a.status.desired[0];
+            assert!((last - tick as f64 * speed).abs() < 1e-12, "tick {tick}: {last} off the line");
+        }
+    }
+
+    /// Ticks the servo skips (its own overruns) are no break in the stream: the reference
+    /// is the stream's at every tick it answers, with no blend to lag it.
+    #[test]
+    fn skipped_ticks_leave_the_reference_on_the_stream() {
+        let mut servo = Servo::new(&Config::default(), false);
+        for tick in 0..300u64 {
+            assert!(servo.offer_setpoint(setpoint(tick, tick as f64 * 20e-6, 0.02), 0));
+        }
+        let mut last = 0.0;
+        for tick in (0..300u64).filter(|t| t % 7 != 3) {
+            let a = servo.step(&feedback(tick, last), 0);
+            last = a.status.desired[0];
+            assert_eq!(last, tick as f64 * 20e-6, "tick {tick}");
+        }
+    }
+
+    /// A stream late by less than the stale limit (its older setpoint held), then caught
+    /// up all at once: the reference goes on from where it was, no faster than the stream
+    /// and the resume speed together.
+    #[test]
+    fn a_late_stream_that_catches_up_is_joined_without_a_step() {
+        let config = Config::default();
+        let step = config.servo.resume_speed_m_s * config.clock.period_s();
+        let speed = 20e-6; // m a tick: 20 mm/s
+        let mut servo = Servo::new(&config, false);
+        let mut last = None;
+        for tick in 0..1000u64 {
+            // Setpoints 100..130 come late: at tick 130 they arrive all together.
+            match tick {
+                100..=129 => {}
+                130 => {
+                    for late in 100..=130 {
+                        assert!(servo.offer_setpoint(setpoint(late, late as f64 * speed, 0.02), 0));
+                    }
+                }
+                _ => assert!(servo.offer_setpoint(setpoint(tick, tick as f64 * speed, 0.02), 0)),
+            }
+            // The arm follows its reference (the fault monitor sees it move as commanded).
+            let a = servo.step(&feedback(tick, last.unwrap_or(0.0)), 0);
+            assert_eq!(a.mode, ServoMode::Tracking, "tick {tick}");
+            let desired = a.status.desired[0];
+            if let Some(last) = last {
+                let moved: f64 = desired - last;
+                assert!(moved.abs() <= speed + step + 1e-12, "tick {tick}: the reference stepped {moved} m");
+            }
+            last = Some(desired);
+        }
+        // The 30 ticks' gap (0.6 mm) closed at the resume speed (1 µm a tick).
+        assert!((last.unwrap() - 999.0 * speed).abs() < 1e-12, "joined the stream again");
     }
 
     #[test]

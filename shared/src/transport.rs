@@ -524,9 +524,14 @@ pub fn live_pids(domain: &str, processes: &[&str]) -> Vec<Option<i32>> {
 /// Where pidfds are not to be had (a kernel older than 5.3), every survey walks. So what
 /// is followed is the process, not only its node: a process that dropped its node and
 /// lives on is alive here until it exits (each of ours drops its node as it exits).
+/// While someone is missing, a walk is made at most every `walk_every`: a walk takes
+/// about a millisecond, time a loop that also forwards samples (the bridge) spends doing
+/// nothing else.
 pub struct ProcessWatch {
     domain: String,
     watched: Vec<Watched>,
+    walk_every: Duration,
+    last_walk: Option<std::time::Instant>,
 }
 
 struct Watched {
@@ -539,9 +544,11 @@ struct Watched {
 }
 
 impl ProcessWatch {
-    pub fn new(domain: &str, names: &[&'static str]) -> Self {
+    /// Watch `names` in `domain`, walking the node directory for the missing ones at most
+    /// every `walk_every` (zero: at every survey).
+    pub fn new(domain: &str, names: &[&'static str], walk_every: Duration) -> Self {
         let watched = names.iter().map(|name| Watched { name, seen: None, died: None }).collect();
-        Self { domain: domain.to_string(), watched }
+        Self { domain: domain.to_string(), watched, walk_every, last_walk: None }
     }
 
     /// Look now; the processes that died since the last survey (a death and a restart
@@ -556,12 +563,15 @@ impl ProcessWatch {
                 }
             }
         }
-        // Walk for those not found yet and those without a pidfd.
-        let unsure: Vec<&str> =
-            self.watched.iter().filter(|w| !matches!(w.seen, Some((_, Some(_))))).map(|w| w.name).collect();
-        if unsure.is_empty() {
+        // Walk for those not found yet and those without a pidfd (nothing allocated when
+        // there is no walk to make).
+        let is_unsure = |w: &Watched| !matches!(w.seen, Some((_, Some(_))));
+        let walked_lately = self.last_walk.is_some_and(|t| t.elapsed() < self.walk_every);
+        if walked_lately || !self.watched.iter().any(is_unsure) {
             return dead;
         }
+        let unsure: Vec<&str> = self.watched.iter().filter(|w| is_unsure(w)).map(|w| w.name).collect();
+        self.last_walk = Some(std::time::Instant::now());
         let pids = live_pids(&self.domain, &unsure);
         for (name, now) in unsure.iter().zip(pids) {
             let w = self.watched.iter_mut().find(|w| w.name == *name).expect("watched");
@@ -581,6 +591,25 @@ impl ProcessWatch {
     /// Whether `name` was alive at the last survey.
     pub fn alive(&self, name: &str) -> bool {
         self.watched.iter().any(|w| w.name == name && w.seen.is_some())
+    }
+
+    /// Follow `name` as process `pid`, learnt otherwise than by a walk (the process's own
+    /// Health names its pid): no walk is needed to find it. Ignored while `name` is
+    /// followed already, for the process whose death was told last, and for a pid
+    /// without a pidfd (exited and reaped, or a kernel without them: then walks find it).
+    pub fn adopt(&mut self, name: &str, pid: i32) {
+        let Some(w) = self.watched.iter_mut().find(|w| w.name == name) else { return };
+        if w.seen.is_some() || w.died == Some(pid) {
+            return;
+        }
+        if let Some(pidfd) = pidfd_open(pid) {
+            w.seen = Some((pid, Some(pidfd)));
+        }
+    }
+
+    /// Whether every watched process was alive at the last survey.
+    pub fn all_found(&self) -> bool {
+        self.watched.iter().all(|w| w.seen.is_some())
     }
 }
 
@@ -616,7 +645,8 @@ const NEIGHBOUR_CHECK_EVERY: Duration = Duration::from_millis(250);
 
 impl NeighbourWatch {
     pub fn new(domain: &str, neighbours: &[&'static str]) -> Self {
-        Self { watch: ProcessWatch::new(domain, neighbours), last_check: None }
+        // Its own cadence throttles the walks too.
+        Self { watch: ProcessWatch::new(domain, neighbours, Duration::ZERO), last_check: None }
     }
 
     /// Neighbours that died since the last call (surveyed at most every 250 ms).

@@ -147,6 +147,12 @@ fn two_launchers_racing_for_a_domain() {
 fn link_cut_500_ms() {
     check(Kind::LinkCut);
 }
+/// Needs `iptables-legacy` besides (the packets are delayed and dropped in user space
+/// through NFQUEUE: this kernel has no netem).
+#[test]
+fn lossy_slow_link() {
+    check(Kind::LossyLink);
+}
 #[test]
 fn sigkill_bridge_on_the_base() {
     check(Kind::KillBridge);

@@ -5,10 +5,30 @@
 
 use cdhrm_shared::Exit;
 use cdhrm_system_tests::{bin_dir, launch, scratch, summary, TwoHosts};
+use std::path::Path;
 use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// `host`'s part of a run (`operator` listens, `base` connects), in namespace `ns` if
+/// given; its run directory `dir/<host>`, its stderr `dir/<host>.stderr`.
+fn part(dir: &Path, host: &str, ns: Option<&String>, link: &str, endpoint: &str, task: &[&str]) -> Command {
+    let launcher = bin_dir().join("cdhrm-launch");
+    let mut command = match ns {
+        Some(ns) => TwoHosts::command(ns, &launcher),
+        None => Command::new(&launcher),
+    };
+    let link_option = if host == "operator" { "--listen" } else { "--connect" };
+    command
+        .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", host])
+        .args(["--domain", &format!("{link}-{host}"), "--host", host, "--link", link, link_option, endpoint])
+        .args(task)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join(format!("{host}.stderr"))).unwrap());
+    command
 }
 
 #[test]
@@ -28,22 +48,9 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one() {
     let (port, link) = (free_port(), format!("test-two-hosts-{}", std::process::id()));
     let operator_ip = hosts.as_ref().map_or("127.0.0.1", |h| h.operator_ip);
     let endpoint = format!("tcp/{operator_ip}:{port}");
-    let launcher = bin_dir().join("cdhrm-launch");
-    let part = |host: &str, ns: Option<&String>, link_option: &str| {
-        let mut command = match ns {
-            Some(ns) => TwoHosts::command(ns, &launcher),
-            None => Command::new(&launcher),
-        };
-        command
-            .args(["--bin-dir", bin_dir().to_str().unwrap(), "--runs-dir", dir.to_str().unwrap(), "--run-id", host])
-            .args(["--domain", &format!("{link}-{host}"), "--host", host, "--link", &link, link_option, &endpoint])
-            .args(task)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.join(format!("{host}.stderr"))).unwrap());
-        command
-    };
-    let mut base = part("base", hosts.as_ref().map(|h| &h.base), "--connect").spawn().unwrap();
-    let operator = part("operator", hosts.as_ref().map(|h| &h.operator), "--listen").status().unwrap();
+    let part = |host, ns| part(&dir, host, ns, &link, &endpoint, &task);
+    let mut base = part("base", hosts.as_ref().map(|h| &h.base)).spawn().unwrap();
+    let operator = part("operator", hosts.as_ref().map(|h| &h.operator)).status().unwrap();
     if !operator.success() {
         // Not left waiting for a link that will not come.
         let _ = base.kill();
@@ -71,4 +78,43 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one() {
     assert!(dir.join("operator/planner.log").exists() && !dir.join("operator/servo.log").exists());
     assert!(dir.join("base/servo.log").exists() && !dir.join("base/planner.log").exists());
     assert!(dir.join("base/bridge.log").exists() && dir.join("operator/bridge.log").exists());
+}
+
+/// Two parts whose configs differ refuse each other before anything moves: both bridges
+/// see the other's config hash, and both launchers exit 2 (bad config), as a bad config
+/// on one host does, rather than 4 (a process failed) or a restarted bridge.
+#[test]
+fn parts_of_two_configs_refuse_each_other_with_exit_2() {
+    let dir = scratch("two-configs");
+    let (base_config, operator_config) = (dir.join("base.toml"), dir.join("operator.toml"));
+    std::fs::write(&base_config, "[planner]\nsettle_s = 0.1\n").unwrap();
+    std::fs::write(&operator_config, "[planner]\nsettle_s = 0.2\n").unwrap();
+    let (port, link) = (free_port(), format!("test-two-configs-{}", std::process::id()));
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let task = |config: &Path| ["--lockstep", "--config", config.to_str().unwrap(), "--text", "-"].map(String::from);
+    let start = |host: &str, config: &Path| {
+        let task = task(config);
+        let task: Vec<&str> = task.iter().map(String::as_str).collect();
+        part(&dir, host, None, &link, &endpoint, &task).spawn().unwrap()
+    };
+    let (mut base, mut operator) = (start("base", &base_config), start("operator", &operator_config));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let exit = |child: &mut std::process::Child| loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status.code();
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let (operator, base) = (exit(&mut operator), exit(&mut base));
+    let stderr = |host: &str| std::fs::read_to_string(dir.join(format!("{host}.stderr"))).unwrap_or_default();
+    assert_eq!(operator.and_then(Exit::from_code), Some(Exit::BadConfig), "operator: {}", stderr("operator"));
+    assert_eq!(base.and_then(Exit::from_code), Some(Exit::BadConfig), "base: {}", stderr("base"));
+    let bridge_log = std::fs::read_to_string(dir.join("base/bridge.log")).unwrap_or_default();
+    assert!(bridge_log.contains("refused"), "the base's bridge does not say it refused: {bridge_log}");
+    // Nothing moved: the base never started its servo.
+    assert!(!dir.join("base/servo.log").exists(), "the base started its servo");
 }

@@ -53,10 +53,11 @@ pub enum Kind {
     RacingLaunchers,
     BadHwFault,
     LinkCut,
+    LossyLink,
     KillBridge,
 }
 
-pub const ALL: [Kind; 29] = [
+pub const ALL: [Kind; 30] = [
     Kind::EncoderStuck,
     Kind::EncoderJump,
     Kind::MotorStall,
@@ -85,6 +86,7 @@ pub const ALL: [Kind; 29] = [
     Kind::LostLogDir,
     Kind::RacingLaunchers,
     Kind::LinkCut,
+    Kind::LossyLink,
     Kind::KillBridge,
 ];
 
@@ -119,6 +121,7 @@ impl Kind {
             Kind::RacingLaunchers => "two launchers racing for a domain",
             Kind::BadHwFault => "bad --hw-fault (a typo)",
             Kind::LinkCut => "link cut 500 ms (two hosts)",
+            Kind::LossyLink => "link 20 % loss, 50 ms delay, 1 s (two hosts)",
             Kind::KillBridge => "SIGKILL bridge (base host)",
         }
     }
@@ -325,7 +328,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         Kind::FullDisk => return around::full_disk(bin_dir, runs_dir, &id),
         Kind::LostLogDir => return around::lost_log_dir(bin_dir, runs_dir, &id),
         Kind::RacingLaunchers => return around::racing_launchers(bin_dir, runs_dir, &id),
-        Kind::LinkCut | Kind::KillBridge => return link::link_fault(kind, bin_dir, runs_dir, &id),
+        Kind::LinkCut | Kind::LossyLink | Kind::KillBridge => return link::link_fault(kind, bin_dir, runs_dir, &id),
         _ => {}
     }
     let run_dir = runs_dir.join(&id);
@@ -882,13 +885,10 @@ impl Analysis {
         })
     }
 
-    /// The largest per-tick step of the servo's reference on any cable over the 400 ticks
-    /// after `tick` (a hold's end): through the resume blend it moves no faster than the
-    /// stream plus the resume speed; a reference that snapped to a stream which moved on
-    /// meanwhile steps by the whole gap.
-    fn reference_step_after(&self, tick: u64) -> f64 {
-        let steps = self.desired.range(tick + 1..tick + 400).filter_map(|(t, now)| {
-            let before = self.desired.get(&(t - 1))?;
+    /// The largest per-tick step of the servo's reference on any cable over `ticks`.
+    fn reference_step_over(&self, ticks: std::ops::Range<u64>) -> f64 {
+        let steps = self.desired.range(ticks).filter_map(|(t, now)| {
+            let before = self.desired.get(&t.checked_sub(1)?)?;
             Some(largest_difference(now, before))
         });
         steps.fold(0.0, f64::max)

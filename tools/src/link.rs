@@ -304,3 +304,116 @@ pub fn markdown(b: &LinkBench) -> String {
         b.sent
     )
 }
+
+/// `cdhrm-bench link --task`: the same task in real time on one host and split across
+/// the two, each part in its own namespace, only the link between them.
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskAcross {
+    /// The task's options as given to both runs (none: the prototype writing "ZJU").
+    pub task: Vec<String>,
+    pub one_host: TaskFigures,
+    pub two_hosts: TaskFigures,
+    /// Two hosts' largest cable RMSE / one host's (the target: within 10 %).
+    pub rmse_ratio: f64,
+    /// The task setpoints' round trip across the link, as the operator's bridge timed it.
+    pub round_trip_p50_ms: f64,
+    pub round_trip_p99_ms: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskFigures {
+    pub exit_code: Option<i32>,
+    pub max_cable_rmse_m: f64,
+    pub ee_error_truth_rms_m: f64,
+    pub watchdog_trips: u64,
+    pub missed_ticks: u64,
+    pub hold_ticks_in_task: u64,
+    pub task_ticks: u64,
+}
+
+impl TaskFigures {
+    fn of(exit_code: Option<i32>, s: &cdhrm_report::Summary) -> Self {
+        Self {
+            exit_code,
+            max_cable_rmse_m: s.max_cable_rmse_m,
+            ee_error_truth_rms_m: s.ee_error_truth_rms_m,
+            watchdog_trips: s.watchdog_trips,
+            missed_ticks: s.missed_ticks,
+            hold_ticks_in_task: s.hold_ticks_in_task,
+            task_ticks: s.task_ticks,
+        }
+    }
+}
+
+/// Run `task` (launcher options) in real time on one host, then across two, under `work`.
+pub fn task_across(bin_dir: &Path, work: &Path, task: &[String]) -> Result<TaskAcross, String> {
+    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    for dir in ["one", "two", "two-base"] {
+        let _ = std::fs::remove_dir_all(work.join(dir));
+    }
+    let id = std::process::id();
+    let one = std::process::Command::new(bin_dir.join("cdhrm-launch"))
+        .args(["--bin-dir", &bin_dir.display().to_string(), "--runs-dir", &work.display().to_string()])
+        .args(["--run-id", "one", "--domain", &format!("bench-task-one-{id}")])
+        .args(task)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(work.join("one.launch.log")).map_err(|e| e.to_string())?)
+        .status()
+        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+
+    let hosts =
+        TwoHosts::create("task").map_err(|e| format!("two hosts need network namespaces (root and ip): {e}"))?;
+    let link = format!("bench-task-{id}");
+    let mut operator = hosts.launch_part("operator", bin_dir, work, "two", &link, task)?;
+    let mut base = hosts.launch_part("base", bin_dir, work, "two", &link, task)?;
+    let deadline = Instant::now() + Duration::from_secs(600);
+    let (operator_exit, base_exit) = (operator.wait_until(deadline), base.wait_until(deadline));
+    drop(hosts);
+    let summary = |dir: &str| {
+        cdhrm_report::read_summary(&work.join(dir))
+            .map_err(|e| format!("{dir}'s report: {e} (see {})", work.join(format!("{dir}.launch.log")).display()))
+    };
+    let (one_summary, two_summary) = (summary("one")?, summary("two")?);
+    let link_figures = two_summary.link.as_ref();
+    let mut two_hosts = TaskFigures::of(operator_exit, &two_summary);
+    // The base's part ends on its own code (a restart there shows only in it).
+    two_hosts.exit_code = match (operator_exit, base_exit) {
+        (Some(o), Some(b)) => Some(o.max(b)),
+        _ => None,
+    };
+    Ok(TaskAcross {
+        task: task.to_vec(),
+        rmse_ratio: two_summary.max_cable_rmse_m / one_summary.max_cable_rmse_m.max(f64::MIN_POSITIVE),
+        round_trip_p50_ms: link_figures.map_or(f64::NAN, |l| l.round_trip_p50_ms),
+        round_trip_p99_ms: link_figures.map_or(f64::NAN, |l| l.round_trip_p99_ms),
+        one_host: TaskFigures::of(one.code(), &one_summary),
+        two_hosts,
+    })
+}
+
+pub fn task_markdown(t: &TaskAcross) -> String {
+    let row = |name: &str, f: &TaskFigures| {
+        format!(
+            "| {name} | {} | {:.2} µm | {:.2} mm | {} | {} | {} | {} |\n",
+            f.exit_code.map_or("killed".to_string(), |c| c.to_string()),
+            f.max_cable_rmse_m * 1e6,
+            f.ee_error_truth_rms_m * 1e3,
+            f.watchdog_trips,
+            f.missed_ticks,
+            f.hold_ticks_in_task,
+            f.task_ticks
+        )
+    };
+    let task = if t.task.is_empty() { "the prototype writing \"ZJU\"".to_string() } else { t.task.join(" ") };
+    format!(
+        "Real time, {task}:\n\n| run | exit | max cable RMSE | tip error (truth, RMS) | watchdog trips | missed \
+         ticks | hold ticks in the task | task ticks |\n|---|---|---|---|---|---|---|---|\n{}{}\n\
+         Cable RMSE two hosts / one: **{:.3}** (target within 10 %); task setpoints' round trip across the link \
+         p50 {:.2} ms, p99 {:.2} ms.\n",
+        row("one host", &t.one_host),
+        row("two hosts (veth link)", &t.two_hosts),
+        t.rmse_ratio,
+        t.round_trip_p50_ms,
+        t.round_trip_p99_ms
+    )
+}

@@ -84,6 +84,13 @@ enum Cmd {
         /// The result as JSON; the markdown table goes beside it.
         #[arg(long, default_value = "runs/bench/link.json")]
         json: PathBuf,
+        /// Instead of the ping-pong: run a task in real time on one host and then across
+        /// the two, and compare (cable RMSE, watchdog trips, holds). The launcher's task
+        /// options follow `--`, e.g. `-- --config arm.toml --text OK` (none: "ZJU").
+        #[arg(long)]
+        task: bool,
+        #[arg(last = true)]
+        task_options: Vec<String>,
     },
     /// (helper) The ping side of the raw Zenoh baseline.
     #[command(hide = true)]
@@ -256,7 +263,7 @@ fn run(command: Cmd) -> Result<(), String> {
             }
             Ok(())
         }
-        Cmd::Link { seconds, rate, json } => {
+        Cmd::Link { seconds, rate, json, task, task_options } => {
             if !(seconds.is_finite() && seconds > 0.0) || rate == 0 {
                 return Err(format!("--seconds = {seconds}, --rate = {rate}: both must be positive"));
             }
@@ -264,10 +271,16 @@ fn run(command: Cmd) -> Result<(), String> {
                 std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
             }
             let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
-            let result = cdhrm_tools::link::bench(&bin_dir, seconds, rate, &json.with_extension("runs"))?;
-            let md = cdhrm_tools::link::markdown(&result);
+            let work = json.with_extension("runs");
+            let (md, json_text) = if task {
+                let result = cdhrm_tools::link::task_across(&bin_dir, &work, &task_options)?;
+                (cdhrm_tools::link::task_markdown(&result), serde_json::to_string_pretty(&result))
+            } else {
+                let result = cdhrm_tools::link::bench(&bin_dir, seconds, rate, &work)?;
+                (cdhrm_tools::link::markdown(&result), serde_json::to_string_pretty(&result))
+            };
             print!("{md}");
-            std::fs::write(&json, serde_json::to_string_pretty(&result).map_err(|e| e.to_string())?)
+            std::fs::write(&json, json_text.map_err(|e| e.to_string())?)
                 .map_err(|e| format!("{}: {e}", json.display()))?;
             std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
             eprintln!("wrote {} (and .md)", json.display());

@@ -1,5 +1,7 @@
-//! Faults on the link between the two hosts of a split run: the link cut for 500 ms, and
-//! the base controller's bridge SIGKILLed. Each host's part runs in its own network
+//! Faults on the link between the two hosts of a split run: the link cut for 500 ms, the
+//! link lossy and slow for 1 s (20 % of the packets dropped each way, the rest held 50 ms
+//! each way: a round trip of 100 ms and more, TCP's retransmissions on top), and the base
+//! controller's bridge SIGKILLed. Each host's part runs in its own network
 //! namespace, the two joined only by a veth pair (`netns::TwoHosts`; root and `ip`),
 //! each in its own iceoryx2 domain, real time, the "-" task; the fault strikes at
 //! FAULT_TICK of the base's clock. Judged from the operator's run log (the recorder is
@@ -11,7 +13,7 @@
 use super::around::{launch_log, wait_for_children, wait_for_tick};
 use super::{final_state, Analysis, Kind, Outcome, FAULT_TICK, MAX_HOLD_DRIFT_M, MAX_RESUME_STEP_M};
 use crate::log;
-use crate::netns::{InNamespace, TwoHosts};
+use crate::netns::{Impaired, Impairment, TwoHosts};
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::transport::live_pids;
 use cdhrm_shared::Exit;
@@ -20,35 +22,13 @@ use std::time::{Duration, Instant};
 
 /// How long the link is cut.
 const CUT: Duration = Duration::from_millis(500);
-/// The operator's bridge listens here (in a namespace of its own: no port is taken).
-const LINK_PORT: u16 = 7447;
+/// The lossy link, and for how long.
+const LOSSY: Impairment = Impairment { loss: 0.2, delay: Duration::from_millis(50), seed: 14 };
+const LOSSY_FOR: Duration = Duration::from_secs(1);
 /// Both parts of a run end within this, or are killed.
 const RUN_DEADLINE: Duration = Duration::from_secs(120);
 /// The base's processes, as the launcher's children are named (15 characters at most).
 const BASE: [&str; 4] = ["cdhrm-hal-sim", "cdhrm-servo", "cdhrm-kinematic", "cdhrm-bridge"];
-
-/// `host`'s part of run `id` (the base's run directory is `<id>-base`).
-fn start(
-    hosts: &TwoHosts,
-    host: &str,
-    bin_dir: &Path,
-    runs_dir: &Path,
-    id: &str,
-    link: &str,
-) -> Result<InNamespace, String> {
-    let (ns, run_id, endpoint_option) = match host {
-        "base" => (&hosts.base, format!("{id}-base"), "--connect"),
-        _ => (&hosts.operator, id.to_string(), "--listen"),
-    };
-    let mut args: Vec<String> = vec!["--bin-dir".into(), bin_dir.display().to_string()];
-    args.extend(["--runs-dir".into(), runs_dir.display().to_string()]);
-    let domain = format!("{link}-{host}");
-    args.extend(["--run-id", &run_id, "--domain", &domain, "--host", host, "--link", link].map(String::from));
-    let endpoint = format!("tcp/{}:{LINK_PORT}", hosts.operator_ip);
-    args.extend([endpoint_option, &endpoint, "--text", "-"].map(String::from));
-    let log = runs_dir.join(format!("{run_id}.launch.log"));
-    TwoHosts::spawn(ns, &bin_dir.join("cdhrm-launch"), &args, &log)
-}
 
 /// What the two parts did.
 struct Ran {
@@ -56,6 +36,8 @@ struct Ran {
     base_exit: Option<i32>,
     /// When the base's bridge was SIGKILLed, and its pid.
     killed: Option<i32>,
+    /// What the lossy link did to the packets.
+    impaired: Option<Impaired>,
 }
 
 fn run_split(kind: Kind, hosts: &TwoHosts, bin_dir: &Path, runs_dir: &Path, id: &str) -> Result<Ran, String> {
@@ -64,17 +46,23 @@ fn run_split(kind: Kind, hosts: &TwoHosts, bin_dir: &Path, runs_dir: &Path, id: 
         let _ = std::fs::remove_dir_all(runs_dir.join(dir));
     }
     let link = format!("faults-{id}-{}", std::process::id());
-    let mut operator = start(hosts, "operator", bin_dir, runs_dir, id, &link)?;
-    let mut base = start(hosts, "base", bin_dir, runs_dir, id, &link)?;
+    let task = ["--text".to_string(), "-".to_string()];
+    let mut operator = hosts.launch_part("operator", bin_dir, runs_dir, id, &link, &task)?;
+    let mut base = hosts.launch_part("base", bin_dir, runs_dir, id, &link, &task)?;
     let base_domain = format!("{link}-base");
     wait_for_children(base.child(), |names| BASE.iter().all(|n| names.iter().any(|m| m == n)))?;
     wait_for_tick(&base_domain, FAULT_TICK, base.child())?;
-    let mut killed = None;
+    let (mut killed, mut impaired) = (None, None);
     match kind {
         Kind::LinkCut => {
             hosts.set_link(false)?;
             std::thread::sleep(CUT);
             hosts.set_link(true)?;
+        }
+        Kind::LossyLink => {
+            let link = hosts.impair(LOSSY)?;
+            std::thread::sleep(LOSSY_FOR);
+            impaired = Some(link.restore()?);
         }
         Kind::KillBridge => {
             let pid = live_pids(&base_domain, &["bridge"])[0].ok_or("the base's bridge has no live node")?;
@@ -87,7 +75,7 @@ fn run_split(kind: Kind, hosts: &TwoHosts, bin_dir: &Path, runs_dir: &Path, id: 
     let deadline = Instant::now() + RUN_DEADLINE;
     let operator_exit = operator.wait_until(deadline);
     let base_exit = base.wait_until(deadline);
-    Ok(Ran { operator_exit, base_exit, killed })
+    Ok(Ran { operator_exit, base_exit, killed, impaired })
 }
 
 /// Run link fault `kind` as run `id` under `runs_dir` and judge it.
@@ -136,29 +124,36 @@ fn judge(kind: Kind, o: &mut Outcome, ran: &Ran, runs_dir: &Path, id: &str) -> R
     let want_base = if kind == Kind::KillBridge { Exit::Recovered } else { Exit::Done };
     // The servo holds once the stream's lead (200 ms) is spent: a link cut of 500 ms
     // must show a hold; a bridge restarted within the lead may not.
-    let (hold, excursion, step) = match a.hold_drift() {
+    let (hold, excursion) = match a.hold_drift() {
         Some((start, ticks, drift)) => {
             o.detected_after(start.saturating_sub(FAULT_TICK), dt);
-            let step = a.reference_step_after(start + ticks - 1);
-            (format!("held {ticks} ticks ({:.0} ms)", ticks as f64 * dt * 1e3), drift, step)
+            (format!("held {ticks} ticks ({:.0} ms)", ticks as f64 * dt * 1e3), drift)
         }
         None => {
             // Then the servo followed the stream throughout: its reference against the
             // stream it was sent over the outage, which a step would show.
             let (followed, _) = a.resent_deviation(FAULT_TICK..=FAULT_TICK + 3000);
-            ("no hold (the stream's lead covered the outage)".to_string(), followed, a.reference_step_after(FAULT_TICK))
+            ("no hold (the stream's lead covered the outage)".to_string(), followed)
         }
     };
-    // Reported, not judged yet: after a cut the reference stepped up to 136 µm/tick, and
-    // with no hold at all (reference = stream throughout) up to 102, while the stream's
-    // largest step between consecutive ticks is 29: the measure itself is in question.
+    // Bumpless, through the fault, every hold and every resume after it: the reference
+    // moves no faster a tick than the stream's fastest and the resume speed together.
+    // (It stepped 136-188 µm in a tick after a cut, and 102 µm after the bridge's
+    // restart with no hold, while the stream's largest step is 29: the servo held a late
+    // setpoint, then jumped to the stream that had caught up; it now crosses a hole in
+    // the stream on the line between its sides, and joins a late stream by the blend.)
+    let step = a.reference_step_over(FAULT_TICK..FAULT_TICK + 3000);
     let smooth = a.largest_stream_step() + MAX_RESUME_STEP_M;
     o.detected_by = match kind {
         Kind::KillBridge => "base launcher (waitpid) restarts the bridge; servo holds if the stream runs dry".into(),
+        Kind::LossyLink => "servo holds if the stream runs dry (the lead is 200 ms)".into(),
         _ => "servo (setpoint stale → hold)".into(),
     };
-    o.detected = match kind {
-        Kind::KillBridge => ran.killed.is_some() && restarted.is_some(),
+    // The lossy link is detected when it did what it says to the packets (a hold is the
+    // servo's answer only if the lead ran out).
+    o.detected = match (kind, ran.impaired) {
+        (Kind::KillBridge, _) => ran.killed.is_some() && restarted.is_some(),
+        (Kind::LossyLink, Some(i)) => i.dropped > 0 && i.delayed > 0,
         _ => o.detection_ticks.is_some(),
     };
     if let (Kind::KillBridge, Some(t)) = (kind, restarted) {
@@ -167,13 +162,16 @@ fn judge(kind: Kind, o: &mut Outcome, ran: &Ran, runs_dir: &Path, id: &str) -> R
     o.max_excursion_m = excursion;
     let tripped = a.watchdog_tripped.is_some() || a.watchdog_expiry().is_some();
     o.detail = format!(
-        "{hold}; reference steps after it <= {:.2} µm/tick (the stream's own <= {:.2}); watchdog trips: {}; \
+        "{hold}; the reference's steps from the fault on <= {:.2} µm/tick (the stream's own <= {:.2}); watchdog trips: {}; \
          ticks missing after the fault: {lost_after}{}",
         step * 1e6,
         (smooth - MAX_RESUME_STEP_M) * 1e6,
         u8::from(tripped),
         restarted.map_or(String::new(), |t| format!("; bridge restarted at tick {t}"))
     );
+    if let Some(i) = ran.impaired {
+        o.detail += &format!("; packets dropped {}, delayed {}", i.dropped, i.delayed);
+    }
     if let Ok(Some(l)) = cdhrm_report::read_summary(&runs_dir.join(id)).map(|s| s.link) {
         o.detail += &format!(
             "; the peer silent at most {:.0} ms, link outages {}; setpoints' round trip p50/p99 {:.2}/{:.2} ms",
@@ -182,6 +180,7 @@ fn judge(kind: Kind, o: &mut Outcome, ran: &Ran, runs_dir: &Path, id: &str) -> R
     }
     o.pass = o.detected
         && excursion <= MAX_HOLD_DRIFT_M
+        && step <= smooth
         && !tripped
         && o.frames_lost == 0
         && ran.operator_exit.and_then(Exit::from_code) == Some(Exit::Done)
