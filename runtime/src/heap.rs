@@ -8,8 +8,9 @@
 //! directory, about 7 600 allocations, when a neighbour restarts) left glibc's heap a
 //! step larger each time: in a 30-minute soak hal-sim grew 2.4 % in steps of 4-56 KiB at
 //! the servo's restarts, kinematics 1 %, while their live heaps stayed flat; the planner
-//! held 284 MB after planning its task. Under mimalloc the same three-restart run keeps
-//! hal-sim at 3 560 KiB to the 4 KiB, and the planner at 5 MB.
+//! kept the 284 MB its planning of a 30-minute task had taken. Under mimalloc a run with
+//! three servo restarts keeps hal-sim at 3 560 KiB to the 4 KiB, and in a 30-minute soak
+//! the planner gave back 65 % of its planning's memory (331 → 117 MB).
 //!
 //! Why `no_thp` (the process opts out of transparent huge pages): with THP "always",
 //! mimalloc's eagerly committed arena is backed by 2 MiB pages as soon as it is touched,
