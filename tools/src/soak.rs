@@ -2,18 +2,28 @@
 //! a bare timer baseline of up to BASELINE_MAX_S on the same core. It reports what a long
 //! run must not show: missed ticks and watchdog trips beyond the bare timer's own
 //! overruns, a hold that lets the cables move, memory growth of any process, and a log
-//! or report that does not check out.
+//! or report that does not check out. A witness (a 1 kHz SCHED_FIFO timer pinned to the
+//! other core, for the whole run) notes every moment the machine stalled it, so that each
+//! watchdog trip is matched to a stall seen at the same moment, or counted unexplained.
 
 use crate::bench::{self, Case, HelperOutput, Percentiles};
 use crate::{faults, procs};
+use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// The bare timer's baseline runs this long at most (a rate, not a total, is compared).
 const BASELINE_MAX_S: f64 = 120.0;
+
+/// The witness notes a wake-up this much late as a stall of the machine.
+const WITNESS_STALL_NS: u64 = 2_000_000;
+/// A trip is explained by a stall ending within this before it (the watchdog's W = 5
+/// ticks of silence and the tick that sees it).
+const TRIP_WINDOW_NS: u64 = 10_000_000;
 
 /// Memory counts as settled this long after the stream began (start-up allocations done).
 const SETTLE: Duration = Duration::from_secs(10);
@@ -27,6 +37,13 @@ pub struct Soak {
     pub supervision_events: Vec<String>,
     pub missed_ticks: u64,
     pub watchdog_trips: u64,
+    /// Each trip (the first feedback that says the watchdog expired), and whether the
+    /// witness on the other core was stalled within TRIP_WINDOW_NS before it.
+    pub trips: Vec<Trip>,
+    pub unexplained_trips: u64,
+    /// The witness's stalls (late by 2 ms or more) over the whole run, and the longest.
+    pub witness_stalls: u64,
+    pub witness_longest_stall_ns: u64,
     /// The bare timer alone on the same core, over `baseline_seconds`.
     pub baseline_seconds: f64,
     pub baseline_missed_periods: u64,
@@ -110,6 +127,55 @@ impl LineFit {
     }
 }
 
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Trip {
+    /// Seconds since the run's first sample.
+    pub at_s: f64,
+    pub explained: bool,
+}
+
+/// A wake-up of the witness that came late: when it was due, and by how much, ns.
+#[derive(Debug, Clone, Copy)]
+struct Stall {
+    due_ns: u64,
+    late_ns: u64,
+}
+
+/// The witness, on this thread until `stop`: a 1 kHz timer at the servo's priority on the
+/// core the real-time pair does not use; its late wake-ups.
+fn witness(stop: &AtomicBool) -> Vec<Stall> {
+    cdhrm_runtime::apply_realtime("soak-witness", Some(80), Some(0));
+    let period = 1_000_000;
+    let mut stalls = Vec::new();
+    let mut next = monotonic_ns() + period;
+    while !stop.load(Ordering::Relaxed) {
+        sleep_until(next);
+        let now = monotonic_ns();
+        let late = now.saturating_sub(next);
+        if late >= WITNESS_STALL_NS {
+            stalls.push(Stall { due_ns: next, late_ns: late });
+        }
+        next = (next + period).max(now + period / 2);
+    }
+    stalls
+}
+
+/// The run's watchdog trips, from each feedback's (sampled_ns, watchdog expired) in
+/// order (a trip: the flag rising), each matched to a stall of the witness that ended
+/// within TRIP_WINDOW_NS before it.
+fn trips(feedback: impl IntoIterator<Item = (u64, bool)>, stalls: &[Stall]) -> Vec<Trip> {
+    let (mut first_ns, mut expired, mut trips) = (None, false, Vec::new());
+    for (t, now_expired) in feedback {
+        let first = *first_ns.get_or_insert(t);
+        if now_expired && !expired {
+            let explained = stalls.iter().any(|s| s.due_ns <= t && s.due_ns + s.late_ns + TRIP_WINDOW_NS >= t);
+            trips.push(Trip { at_s: t.saturating_sub(first) as f64 * 1e-9, explained });
+        }
+        expired = now_expired;
+    }
+    trips
+}
+
 pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let case = Case { rate_hz: 1000, joints: 5, wakeup: "event", seconds };
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
@@ -120,9 +186,20 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let (mut launch, run_dir) = bench::pipeline_command(&bin_dir, &work.join("soak"), &case, 0, None)?;
     let stderr_path = work.join("soak-launch.log");
     let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
-    let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let (readings, report_peak_kib) = watch_memory(&mut child, seconds)?;
-    let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let stop_witness = AtomicBool::new(false);
+    let (watched, stalls) = std::thread::scope(|scope| {
+        let witness = scope.spawn(|| witness(&stop_witness));
+        let watched = (|| {
+            let mut child =
+                launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
+            let (readings, report_peak_kib) = watch_memory(&mut child, seconds)?;
+            let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
+            Ok::<_, String>((readings, report_peak_kib, status))
+        })();
+        stop_witness.store(true, Ordering::Relaxed);
+        (watched, witness.join().unwrap_or_default())
+    });
+    let (readings, report_peak_kib, status) = watched?;
     // However the run ended, what it did is the soak's result.
     let log = crate::log::read_run(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
     // Settled: SETTLE after the stream began, not after the processes came up (the
@@ -161,7 +238,16 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     }
     let per_hour = |n: u64, s: f64| n as f64 * 3600.0 / s;
     let events = cdhrm_launcher::supervision::read(&run_dir).unwrap_or_default();
+    let feedback = log.records.iter().filter_map(|r| match r {
+        crate::log::Record::Feedback { sampled_ns, watchdog_expired, .. } => Some((*sampled_ns, *watchdog_expired)),
+        _ => None,
+    });
+    let trips = trips(feedback, &stalls);
     Ok(Soak {
+        unexplained_trips: trips.iter().filter(|t| !t.explained).count() as u64,
+        trips,
+        witness_stalls: stalls.len() as u64,
+        witness_longest_stall_ns: stalls.iter().map(|s| s.late_ns).max().unwrap_or(0),
         seconds,
         exit_code: status.code(),
         supervision_events: events
@@ -336,6 +422,18 @@ pub fn markdown(s: &Soak) -> String {
             r.start_kib, r.end_kib, r.max_kib, r.growth_percent, r.trend_percent, r.shared_start_kib, r.shared_end_kib
         ));
     }
+    out.push_str(&format!(
+        "\nWatchdog trips unexplained: {} of {} (a trip is explained by a stall of the witness, a 1 kHz timer on the \
+         other core, ending within {} ms before it; the witness stalled {} times by 2 ms or more, at most {:.1} ms).\n",
+        s.unexplained_trips,
+        s.watchdog_trips,
+        TRIP_WINDOW_NS / 1_000_000,
+        s.witness_stalls,
+        s.witness_longest_stall_ns as f64 / 1e6
+    ));
+    for t in &s.trips {
+        out.push_str(&format!("\nTrip at {:.1} s: {}", t.at_s, if t.explained { "explained" } else { "unexplained" }));
+    }
     for e in &s.supervision_events {
         out.push_str(&format!("\nSupervision: {e}"));
     }
@@ -349,6 +447,20 @@ pub fn markdown(s: &Soak) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trip_is_explained_only_by_a_stall_just_before_it() {
+        let ms = 1_000_000;
+        // Expired from 100 ms to 110 ms, and from 500 ms on: two trips.
+        let feedback = (0..1000u64).map(|i| (i * ms, (100..110).contains(&i) || i >= 500));
+        // The witness stalled 6 ms from 92 ms (ends 98 ms, 2 ms before the first trip),
+        // and at 300 ms, long before the second.
+        let stalls = [Stall { due_ns: 92 * ms, late_ns: 6 * ms }, Stall { due_ns: 300 * ms, late_ns: 6 * ms }];
+        let t = trips(feedback, &stalls);
+        assert_eq!(t.len(), 2);
+        assert!((t[0].at_s - 0.1).abs() < 1e-9 && t[0].explained, "{t:?}");
+        assert!((t[1].at_s - 0.5).abs() < 1e-9 && !t[1].explained, "{t:?}");
+    }
 
     #[test]
     fn the_trend_is_a_steady_climb_not_the_ups_and_downs() {
