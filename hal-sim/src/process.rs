@@ -213,6 +213,14 @@ impl Process for HalSimProcess {
         let mut fb = self.daq.sample(tick, sampled_ns);
         fb.published_ns = monotonic_ns();
         self.feedback_out.send(&fb)?;
+        if !rt.pacing.is_lockstep() {
+            // Hand the core to the servo the sample just woke (same SCHED_FIFO priority,
+            // same core): it answers before the simulation below runs. Left to this
+            // process's next sleep, the hand-over sometimes never came on this VM's
+            // kernel: traced, hal-sim slept 40 times in 6 ms with the woken servo ready
+            // and no context switch, and the watchdog expired (README, "Soak").
+            std::thread::yield_now();
+        }
         let (truth, news) = self.daq.simulate(tick, sampled_ns);
         report_news(tick, &news);
         self.truth_out.send(&truth)?;

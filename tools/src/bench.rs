@@ -89,29 +89,43 @@ impl Case {
     }
 }
 
-/// Intervals of a bare timer loop at `rate_hz`, paced exactly as hal-sim paces its clock:
+/// Intervals of a bare timer loop at `rate_hz` over `seconds` (see [`pace`]):
 /// |interval − period| per tick, and the periods it overran by more than half a period.
 pub fn timer_loop(rate_hz: u32, seconds: f64) -> (Vec<u64>, u64) {
-    let period = 1_000_000_000 / u64::from(rate_hz);
     let ticks = (seconds * f64::from(rate_hz)) as usize;
+    let period = 1_000_000_000 / u64::from(rate_hz);
     let mut jitter = Vec::with_capacity(ticks);
-    let mut missed = 0;
-    let mut next = monotonic_ns() + period;
     let mut previous: Option<u64> = None;
-    for _ in 0..ticks {
-        sleep_until(next);
-        let now = monotonic_ns();
+    let missed = pace(rate_hz, |_, now| {
         if let Some(p) = previous {
             jitter.push((now - p).abs_diff(period));
         }
         previous = Some(now);
+        jitter.len() + 1 < ticks
+    });
+    (jitter, missed)
+}
+
+/// A timer at `rate_hz` on this thread, paced as hal-sim paces its clock (absolute sleeps;
+/// a wake-up more than half a period late starts the next period from then, no burst to
+/// catch up): `on_wake(due_ns, now_ns)` after each sleep, until it returns false. The
+/// periods it overran.
+pub fn pace(rate_hz: u32, mut on_wake: impl FnMut(u64, u64) -> bool) -> u64 {
+    let period = 1_000_000_000 / u64::from(rate_hz);
+    let mut missed = 0;
+    let mut next = monotonic_ns() + period;
+    loop {
+        sleep_until(next);
+        let now = monotonic_ns();
+        if !on_wake(next, now) {
+            return missed;
+        }
         next += period;
         if now > next - period / 2 {
             missed += 1;
             next = now + period;
         }
     }
-    (jitter, missed)
 }
 
 /// The ping side of the baseline: at `rate_hz`, publish a SensorFeedback and wait for

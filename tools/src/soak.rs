@@ -2,13 +2,14 @@
 //! a bare timer baseline of up to BASELINE_MAX_S on the same core. It reports what a long
 //! run must not show: missed ticks and watchdog trips beyond the bare timer's own
 //! overruns, a hold that lets the cables move, memory growth of any process, and a log
-//! or report that does not check out. A witness (a 1 kHz SCHED_FIFO timer pinned to the
-//! other core, for the whole run) notes every moment the machine stalled it, so that each
-//! watchdog trip is matched to a stall seen at the same moment, or counted unexplained.
+//! or report that does not check out. Two witnesses run for the whole soak, 1 kHz
+//! SCHED_FIFO timers: one on the pair's core above their priority (nothing of the run can
+//! delay it, only the machine), one on the other core. Each watchdog trip is explained
+//! when the witness on the pair's core was itself stalled at that moment (the core was
+//! taken from everything on it), or counted unexplained: the run's own doing.
 
 use crate::bench::{self, Case, HelperOutput, Percentiles};
 use crate::{faults, procs};
-use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -19,8 +20,14 @@ use std::time::Duration;
 /// The bare timer's baseline runs this long at most (a rate, not a total, is compared).
 const BASELINE_MAX_S: f64 = 120.0;
 
-/// The witness notes a wake-up this much late as a stall of the machine.
+/// A witness late by this much counts as a stall of its core.
 const WITNESS_STALL_NS: u64 = 2_000_000;
+/// The core of the real-time pair (servo and hal-sim), their priority, and the other core.
+const PAIR_CPU: usize = cdhrm_launcher::children::CONTROL_CPU;
+const PAIR_PRIORITY: i32 = 80;
+const OTHER_CPU: usize = 1 - PAIR_CPU;
+/// The witnesses note every wake-up this much late (a trip names the worst near it).
+const WITNESS_LATE_NS: u64 = 200_000;
 /// A trip is explained by a stall ending within this before it (the watchdog's W = 5
 /// ticks of silence and the tick that sees it).
 const TRIP_WINDOW_NS: u64 = 10_000_000;
@@ -37,13 +44,13 @@ pub struct Soak {
     pub supervision_events: Vec<String>,
     pub missed_ticks: u64,
     pub watchdog_trips: u64,
-    /// Each trip (the first feedback that says the watchdog expired), and whether the
-    /// witness on the other core was stalled within TRIP_WINDOW_NS before it.
+    /// Each trip (the first feedback that says the watchdog expired), with what the
+    /// witnesses saw within TRIP_WINDOW_NS before it.
     pub trips: Vec<Trip>,
     pub unexplained_trips: u64,
-    /// The witness's stalls (late by 2 ms or more) over the whole run, and the longest.
-    pub witness_stalls: u64,
-    pub witness_longest_stall_ns: u64,
+    /// Each witness's stalls (late by WITNESS_STALL_NS or more) over the whole run.
+    pub pair_core_witness: WitnessSummary,
+    pub other_core_witness: WitnessSummary,
     /// The bare timer alone on the same core, over `baseline_seconds`.
     pub baseline_seconds: f64,
     pub baseline_missed_periods: u64,
@@ -131,45 +138,73 @@ impl LineFit {
 pub struct Trip {
     /// Seconds since the run's first sample.
     pub at_s: f64,
+    /// The most each witness woke late within TRIP_WINDOW_NS before the trip, ns.
+    pub pair_core_late_ns: u64,
+    pub other_core_late_ns: u64,
+    /// The pair's core itself was taken then: its witness late by WITNESS_STALL_NS or more.
     pub explained: bool,
 }
 
-/// A wake-up of the witness that came late: when it was due, and by how much, ns.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct WitnessSummary {
+    pub cpu: usize,
+    pub priority: i32,
+    pub stalls: u64,
+    pub longest_stall_ns: u64,
+}
+
+impl WitnessSummary {
+    fn of(cpu: usize, priority: i32, late: &[Stall]) -> Self {
+        let stalls = late.iter().filter(|s| s.late_ns >= WITNESS_STALL_NS);
+        Self {
+            cpu,
+            priority,
+            stalls: stalls.clone().count() as u64,
+            longest_stall_ns: stalls.map(|s| s.late_ns).max().unwrap_or(0),
+        }
+    }
+}
+
+/// A wake-up of a witness that came late: when it was due, and by how much, ns.
 #[derive(Debug, Clone, Copy)]
 struct Stall {
     due_ns: u64,
     late_ns: u64,
 }
 
-/// The witness, on this thread until `stop`: a 1 kHz timer at the servo's priority on the
-/// core the real-time pair does not use; its late wake-ups.
-fn witness(stop: &AtomicBool) -> Vec<Stall> {
-    cdhrm_runtime::apply_realtime("soak-witness", Some(80), Some(0));
-    let period = 1_000_000;
+/// A witness, on this thread until `stop`: a 1 kHz SCHED_FIFO timer at `priority` pinned
+/// to `cpu`; its wake-ups late by `at_least_ns` or more.
+fn witness(cpu: usize, priority: i32, at_least_ns: u64, stop: &AtomicBool) -> Vec<Stall> {
+    cdhrm_runtime::apply_realtime(&format!("soak-witness-cpu{cpu}"), Some(priority), Some(cpu));
     let mut stalls = Vec::new();
-    let mut next = monotonic_ns() + period;
-    while !stop.load(Ordering::Relaxed) {
-        sleep_until(next);
-        let now = monotonic_ns();
-        let late = now.saturating_sub(next);
-        if late >= WITNESS_STALL_NS {
-            stalls.push(Stall { due_ns: next, late_ns: late });
+    bench::pace(1000, |due_ns, now_ns| {
+        let late_ns = now_ns.saturating_sub(due_ns);
+        if late_ns >= at_least_ns {
+            stalls.push(Stall { due_ns, late_ns });
         }
-        next = (next + period).max(now + period / 2);
-    }
+        !stop.load(Ordering::Relaxed)
+    });
     stalls
 }
 
 /// The run's watchdog trips, from each feedback's (sampled_ns, watchdog expired) in
-/// order (a trip: the flag rising), each matched to a stall of the witness that ended
-/// within TRIP_WINDOW_NS before it.
-fn trips(feedback: impl IntoIterator<Item = (u64, bool)>, stalls: &[Stall]) -> Vec<Trip> {
+/// order (a trip: the flag rising), each with the worst late wake-up of either witness
+/// that ended within TRIP_WINDOW_NS before it.
+fn trips(feedback: impl IntoIterator<Item = (u64, bool)>, pair_core: &[Stall], other_core: &[Stall]) -> Vec<Trip> {
+    let worst_before = |late: &[Stall], t: u64| {
+        late.iter().filter(|s| s.due_ns <= t && s.due_ns + s.late_ns + TRIP_WINDOW_NS >= t).map(|s| s.late_ns).max()
+    };
     let (mut first_ns, mut expired, mut trips) = (None, false, Vec::new());
     for (t, now_expired) in feedback {
         let first = *first_ns.get_or_insert(t);
         if now_expired && !expired {
-            let explained = stalls.iter().any(|s| s.due_ns <= t && s.due_ns + s.late_ns + TRIP_WINDOW_NS >= t);
-            trips.push(Trip { at_s: t.saturating_sub(first) as f64 * 1e-9, explained });
+            let pair_core_late_ns = worst_before(pair_core, t).unwrap_or(0);
+            trips.push(Trip {
+                at_s: t.saturating_sub(first) as f64 * 1e-9,
+                pair_core_late_ns,
+                other_core_late_ns: worst_before(other_core, t).unwrap_or(0),
+                explained: pair_core_late_ns >= WITNESS_STALL_NS,
+            });
         }
         expired = now_expired;
     }
@@ -187,8 +222,9 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let stderr_path = work.join("soak-launch.log");
     let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
     let stop_witness = AtomicBool::new(false);
-    let (watched, stalls) = std::thread::scope(|scope| {
-        let witness = scope.spawn(|| witness(&stop_witness));
+    let (watched, other_core_late, pair_core_late) = std::thread::scope(|scope| {
+        let other_core = scope.spawn(|| witness(OTHER_CPU, PAIR_PRIORITY, WITNESS_LATE_NS, &stop_witness));
+        let pair_core = scope.spawn(|| witness(PAIR_CPU, PAIR_PRIORITY + 10, WITNESS_LATE_NS, &stop_witness));
         let watched = (|| {
             let mut child =
                 launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
@@ -197,7 +233,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
             Ok::<_, String>((readings, report_peak_kib, status))
         })();
         stop_witness.store(true, Ordering::Relaxed);
-        (watched, witness.join().unwrap_or_default())
+        (watched, other_core.join().unwrap_or_default(), pair_core.join().unwrap_or_default())
     });
     let (readings, report_peak_kib, status) = watched?;
     // However the run ended, what it did is the soak's result.
@@ -242,12 +278,12 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
         crate::log::Record::Feedback { sampled_ns, watchdog_expired, .. } => Some((*sampled_ns, *watchdog_expired)),
         _ => None,
     });
-    let trips = trips(feedback, &stalls);
+    let trips = trips(feedback, &pair_core_late, &other_core_late);
     Ok(Soak {
         unexplained_trips: trips.iter().filter(|t| !t.explained).count() as u64,
         trips,
-        witness_stalls: stalls.len() as u64,
-        witness_longest_stall_ns: stalls.iter().map(|s| s.late_ns).max().unwrap_or(0),
+        pair_core_witness: WitnessSummary::of(PAIR_CPU, PAIR_PRIORITY + 10, &pair_core_late),
+        other_core_witness: WitnessSummary::of(OTHER_CPU, PAIR_PRIORITY, &other_core_late),
         seconds,
         exit_code: status.code(),
         supervision_events: events
@@ -422,17 +458,34 @@ pub fn markdown(s: &Soak) -> String {
             r.start_kib, r.end_kib, r.max_kib, r.growth_percent, r.trend_percent, r.shared_start_kib, r.shared_end_kib
         ));
     }
+    let (pair, other) = (&s.pair_core_witness, &s.other_core_witness);
     out.push_str(&format!(
-        "\nWatchdog trips unexplained: {} of {} (a trip is explained by a stall of the witness, a 1 kHz timer on the \
-         other core, ending within {} ms before it; the witness stalled {} times by 2 ms or more, at most {:.1} ms).\n",
+        "\nWatchdog trips unexplained: {} of {} (a trip is explained when the witness on the pair's core, a 1 kHz \
+         SCHED_FIFO timer at priority {} on CPU {}, woke {} ms late or more within {} ms before it: the core itself was \
+         taken). Over the run it stalled {} times by {} ms or more, at most {:.1} ms; the witness on CPU {} (priority {}) \
+         {} times, at most {:.1} ms.\n",
         s.unexplained_trips,
         s.watchdog_trips,
+        pair.priority,
+        pair.cpu,
+        WITNESS_STALL_NS / 1_000_000,
         TRIP_WINDOW_NS / 1_000_000,
-        s.witness_stalls,
-        s.witness_longest_stall_ns as f64 / 1e6
+        pair.stalls,
+        WITNESS_STALL_NS / 1_000_000,
+        pair.longest_stall_ns as f64 / 1e6,
+        other.cpu,
+        other.priority,
+        other.stalls,
+        other.longest_stall_ns as f64 / 1e6,
     ));
     for t in &s.trips {
-        out.push_str(&format!("\nTrip at {:.1} s: {}", t.at_s, if t.explained { "explained" } else { "unexplained" }));
+        out.push_str(&format!(
+            "\nTrip at {:.1} s: {} (pair's core witness late by at most {:.2} ms, other core's {:.2} ms)",
+            t.at_s,
+            if t.explained { "explained" } else { "unexplained" },
+            t.pair_core_late_ns as f64 / 1e6,
+            t.other_core_late_ns as f64 / 1e6
+        ));
     }
     for e in &s.supervision_events {
         out.push_str(&format!("\nSupervision: {e}"));
@@ -449,17 +502,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_trip_is_explained_only_by_a_stall_just_before_it() {
+    fn a_trip_is_explained_only_by_a_stall_of_the_pairs_core_just_before_it() {
         let ms = 1_000_000;
         // Expired from 100 ms to 110 ms, and from 500 ms on: two trips.
         let feedback = (0..1000u64).map(|i| (i * ms, (100..110).contains(&i) || i >= 500));
-        // The witness stalled 6 ms from 92 ms (ends 98 ms, 2 ms before the first trip),
-        // and at 300 ms, long before the second.
-        let stalls = [Stall { due_ns: 92 * ms, late_ns: 6 * ms }, Stall { due_ns: 300 * ms, late_ns: 6 * ms }];
-        let t = trips(feedback, &stalls);
+        // The pair's core witness stalled 6 ms from 92 ms (ends 98 ms, 2 ms before the
+        // first trip), and at 300 ms, long before the second; just before the second it
+        // was only 0.5 ms late. The other core's witness stalled 3 ms just before the
+        // second: that explains nothing on the pair's core.
+        let pair = [
+            Stall { due_ns: 92 * ms, late_ns: 6 * ms },
+            Stall { due_ns: 300 * ms, late_ns: 6 * ms },
+            Stall { due_ns: 497 * ms, late_ns: ms / 2 },
+        ];
+        let other = [Stall { due_ns: 495 * ms, late_ns: 3 * ms }];
+        let t = trips(feedback, &pair, &other);
         assert_eq!(t.len(), 2);
-        assert!((t[0].at_s - 0.1).abs() < 1e-9 && t[0].explained, "{t:?}");
+        assert!((t[0].at_s - 0.1).abs() < 1e-9 && t[0].explained && t[0].pair_core_late_ns == 6 * ms, "{t:?}");
         assert!((t[1].at_s - 0.5).abs() < 1e-9 && !t[1].explained, "{t:?}");
+        assert_eq!((t[1].pair_core_late_ns, t[1].other_core_late_ns), (ms / 2, 3 * ms));
     }
 
     #[test]
