@@ -22,7 +22,8 @@ const BASELINE_MAX_S: f64 = 120.0;
 
 /// A witness late by this much counts as a stall of its core.
 const WITNESS_STALL_NS: u64 = 2_000_000;
-/// The core of the real-time pair (servo and hal-sim), their priority, and the other core.
+/// The core of the real-time pair (servo and hal-sim), their priority (the launcher's
+/// default `--rt-priority`, which the soak's run keeps), and the other core.
 const PAIR_CPU: usize = cdhrm_launcher::children::CONTROL_CPU;
 const PAIR_PRIORITY: i32 = 80;
 const OTHER_CPU: usize = 1 - PAIR_CPU;
