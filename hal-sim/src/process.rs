@@ -154,20 +154,19 @@ impl HalSimProcess {
 
     /// Real time: a command is applied the moment it arrives (the servo writes the DAQ's
     /// outputs itself), and the tick ends at its deadline either way, kept to the
-    /// microsecond whatever the servo does. With the command, whether this process itself
-    /// was descheduled past the tick (its overrun, not the servo's).
+    /// microsecond whatever the servo does. `found`: the command already taken, with
+    /// when. With the command, whether this process itself was descheduled past the tick
+    /// (its overrun, not the servo's).
     fn realtime_command(
         &mut self,
         rt: &mut Runtime,
         wakeup: Wakeup,
+        mut found: Option<(ActuatorCommand, u64)>,
     ) -> Result<(Option<(ActuatorCommand, u64)>, bool), Error> {
-        let mut found = None;
-        loop {
+        while found.is_none() {
             if let Some(cmd) = self.take_command(rt, self.tick)? {
                 found = Some((cmd, monotonic_ns()));
-                break;
-            }
-            if !self.commands.await_until(wakeup, self.clock.deadline_ns())? || !keep_running(&rt.node) {
+            } else if !self.commands.await_until(wakeup, self.clock.deadline_ns())? || !keep_running(&rt.node) {
                 break;
             }
         }
@@ -213,21 +212,25 @@ impl Process for HalSimProcess {
         let mut fb = self.daq.sample(tick, sampled_ns);
         fb.published_ns = monotonic_ns();
         self.feedback_out.send(&fb)?;
-        if !rt.pacing.is_lockstep() {
+        let answered = if rt.pacing.is_lockstep() {
+            None
+        } else {
             // Hand the core to the servo the sample just woke (same SCHED_FIFO priority,
-            // same core): it answers before the simulation below runs. Left to this
+            // same core): it answers before the simulation below runs, and its command
+            // is taken (applied from) the moment the yield returns. Left to this
             // process's next sleep, the hand-over sometimes never came on this VM's
             // kernel: traced, hal-sim slept 40 times in 6 ms with the woken servo ready
             // and no context switch, and the watchdog expired (README, "Soak").
             std::thread::yield_now();
-        }
+            self.take_command(rt, tick)?.map(|cmd| (cmd, monotonic_ns()))
+        };
         let (truth, news) = self.daq.simulate(tick, sampled_ns);
         report_news(tick, &news);
         self.truth_out.send(&truth)?;
 
         let (command, own_overrun) = match rt.pacing {
             Pacing::Lockstep => (self.lockstep_command(rt, &fb)?, false),
-            Pacing::RealTime(wakeup) => self.realtime_command(rt, wakeup)?,
+            Pacing::RealTime(wakeup) => self.realtime_command(rt, wakeup, answered)?,
         };
         let lockstep = rt.pacing.is_lockstep();
         if command.is_some() {

@@ -116,14 +116,14 @@ pub fn pace(rate_hz: u32, mut on_wake: impl FnMut(u64, u64) -> bool) -> u64 {
     let mut next = monotonic_ns() + period;
     loop {
         sleep_until(next);
-        let now = monotonic_ns();
-        if !on_wake(next, now) {
-            return missed;
-        }
+        let (due, now) = (next, monotonic_ns());
         next += period;
-        if now > next - period / 2 {
+        if now > due + period / 2 {
             missed += 1;
             next = now + period;
+        }
+        if !on_wake(due, now) {
+            return missed;
         }
     }
 }
