@@ -498,8 +498,13 @@ impl HelperOutput {
 
 /// Real-time placement of the helpers: as the launcher places servo and hal-sim.
 pub(crate) fn rt_args() -> Vec<String> {
-    vec!["--rt-priority".into(), "80".into(), "--cpu".into(), "1".into()]
+    vec!["--rt-priority".into(), RT_PRIORITY.to_string(), "--cpu".into(), RT_CPU.to_string()]
 }
+
+/// Where and at which SCHED_FIFO priority the pipeline's real-time pair runs (the
+/// launcher's CONTROL_CPU and default `--rt-priority`), and so the baselines beside it.
+pub(crate) const RT_CPU: usize = cdhrm_launcher::children::CONTROL_CPU;
+pub(crate) const RT_PRIORITY: i32 = 80;
 
 /// Everything measured for one case.
 #[derive(Debug, Serialize)]

@@ -22,10 +22,11 @@ const BASELINE_MAX_S: f64 = 120.0;
 
 /// A witness late by this much counts as a stall of its core.
 const WITNESS_STALL_NS: u64 = 2_000_000;
-/// The core of the real-time pair (servo and hal-sim), their priority (the launcher's
-/// default `--rt-priority`, which the soak's run keeps), and the other core.
-const PAIR_CPU: usize = cdhrm_launcher::children::CONTROL_CPU;
-const PAIR_PRIORITY: i32 = 80;
+/// The core of the real-time pair (servo and hal-sim) and their priority, the witness's
+/// priority on that core (above them), and the other core.
+const PAIR_CPU: usize = bench::RT_CPU;
+const PAIR_PRIORITY: i32 = bench::RT_PRIORITY;
+const PAIR_WITNESS_PRIORITY: i32 = PAIR_PRIORITY + 10;
 const OTHER_CPU: usize = 1 - PAIR_CPU;
 /// The witnesses note every wake-up this much late (a trip names the worst near it).
 const WITNESS_LATE_NS: u64 = 200_000;
@@ -225,7 +226,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let stop_witness = AtomicBool::new(false);
     let (watched, other_core_late, pair_core_late) = std::thread::scope(|scope| {
         let other_core = scope.spawn(|| witness(OTHER_CPU, PAIR_PRIORITY, WITNESS_LATE_NS, &stop_witness));
-        let pair_core = scope.spawn(|| witness(PAIR_CPU, PAIR_PRIORITY + 10, WITNESS_LATE_NS, &stop_witness));
+        let pair_core = scope.spawn(|| witness(PAIR_CPU, PAIR_WITNESS_PRIORITY, WITNESS_LATE_NS, &stop_witness));
         let watched = (|| {
             let mut child =
                 launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
@@ -283,7 +284,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     Ok(Soak {
         unexplained_trips: trips.iter().filter(|t| !t.explained).count() as u64,
         trips,
-        pair_core_witness: WitnessSummary::of(PAIR_CPU, PAIR_PRIORITY + 10, &pair_core_late),
+        pair_core_witness: WitnessSummary::of(PAIR_CPU, PAIR_WITNESS_PRIORITY, &pair_core_late),
         other_core_witness: WitnessSummary::of(OTHER_CPU, PAIR_PRIORITY, &other_core_late),
         seconds,
         exit_code: status.code(),
