@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Run a task on the simulated arm: builds the release binaries if needed, then starts
+# Run a task on the simulated arm: builds the release binaries it needs, then starts
 # recorder, hal-sim, servo, kinematics and planner, and writes the report to runs/<id>/.
 #   ./launch.sh                 the prototype writing "ZJU" in real time
 #   ./launch.sh --lockstep      the same, deterministic and as fast as the machine allows
@@ -16,7 +16,25 @@
 #   130 interrupted.
 set -euo pipefail
 cd "$(dirname "$0")"
-cargo build --release --quiet --bins
+# Build only what this run starts: the control processes, the recorder and the launcher
+# always; the live view's server and the bridge (Zenoh) only when the run asks for them.
+bins=(cdhrm-launch cdhrm-hal-sim cdhrm-servo cdhrm-kinematics cdhrm-planner cdhrm-record)
+for arg in "$@"; do
+    case "$arg" in
+        --view) bins+=(cdhrm-view) ;;
+        --two-hosts | --host | --host=*) bins+=(cdhrm-bridge) ;;
+    esac
+done
+# A first build says what it builds and shows cargo's progress; a later one is quiet.
+quiet=--quiet
+for bin in "${bins[@]}"; do
+    if [[ ! -x "target/release/$bin" ]]; then
+        echo "launch.sh: building ${bins[*]} (release; the first build takes about 3 minutes on 2 cores, later ones seconds)" >&2
+        quiet=
+        break
+    fi
+done
+cargo build --release --locked $quiet "${bins[@]/#/--bin=}"
 if [[ "${1:-}" != "--two-hosts" ]]; then
     exec target/release/cdhrm-launch "$@"
 fi

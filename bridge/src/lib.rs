@@ -2,7 +2,7 @@
 //! keeps its own iceoryx2 domain; the bridge on each side subscribes there to the topics
 //! the other side consumes, sends them over the link ([`wire`]), and publishes what
 //! arrives into its own domain as the producers on the other host would. Which topics
-//! cross, and which way, follows from which process runs where ([`split`]).
+//! cross, and which way, follows from which process runs where ([`cdhrm_shared::hosts`]).
 //!
 //! Liveness across the link is Zenoh's: each bridge declares a liveliness token for
 //! itself (naming its build's sample layout and its config's hash, so that two that
@@ -11,5 +11,4 @@
 
 pub mod link;
 pub mod run;
-pub mod split;
 pub mod wire;

@@ -1,10 +1,10 @@
 //! The bridge process: its loop sends this host's samples to the peer, a second thread
 //! publishes the peer's here, and the link's state goes out as LinkStatus.
 
-use crate::link::LinkArgs;
-use crate::split::{Host, Place, Split};
+use crate::link::zenoh_config;
 use crate::wire::{self, Refusal, Stamp};
 use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::hosts::{Host, LinkArgs, Place, Split};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox, ProcessWatch};
 use cdhrm_shared::{
@@ -133,7 +133,7 @@ impl Bridge {
         if args.link.is_empty() || args.link.contains(['/', '*', '$', '?', '#']) {
             return Err(bad(format!("--link = '{}': a name without / * $ ? #", args.link)));
         }
-        let zenoh_config = args.endpoints.zenoh_config().map_err(|e| bad(e.to_string()))?;
+        let zenoh_config = zenoh_config(&args.endpoints).map_err(|e| bad(e.to_string()))?;
         let stamp = Stamp { layout: wire::layout_hash(), config: wire::config_hash(&config) };
         let node = node(&args.domain, "bridge").map_err(failed)?;
         let session =

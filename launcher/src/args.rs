@@ -83,7 +83,7 @@ pub struct LaunchArgs {
     /// runs hal-sim, servo and kinematics, `operator` the recorder and the planner (and
     /// the viewer); the operator's part writes the report. Needs --listen or --connect.
     #[arg(long, value_enum)]
-    pub host: Option<cdhrm_bridge::split::Host>,
+    pub host: Option<cdhrm_shared::hosts::Host>,
     /// With --host: the processes on this host, comma-separated (the other host runs the
     /// rest; the servo and hal-sim always share one).
     #[arg(long, value_name = "NAMES", requires = "host")]
@@ -92,7 +92,7 @@ pub struct LaunchArgs {
     #[arg(long, default_value = "cdhrm", value_name = "LINK")]
     pub link: String,
     #[command(flatten)]
-    pub endpoints: cdhrm_bridge::link::LinkArgs,
+    pub endpoints: cdhrm_shared::hosts::LinkArgs,
 }
 
 #[derive(Subcommand, Clone)]

@@ -5,7 +5,7 @@
 use crate::args::LaunchArgs;
 use crate::children::LaunchError;
 use crate::prepare::Prepared;
-use cdhrm_bridge::split::{Place, Split};
+use cdhrm_shared::hosts::{Place, Split};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
 use cdhrm_shared::{LinkStatus, ProcessKind};

@@ -142,11 +142,11 @@ fn host_part<'a>(
     args: &'a LaunchArgs,
     prepared: &'a prepare::Prepared,
     ports: &Ports,
-    split: cdhrm_bridge::split::Split,
+    split: cdhrm_shared::hosts::Split,
 ) -> Result<supervise::HostPart<'a>, String> {
     let (node, domain) = (&ports.node, &prepared.domain);
     let link = hosts::LinkWatch::new(node, domain).map_err(|e| e.to_string())?;
-    let planner_remote = !split.is_local(cdhrm_bridge::split::Place::Process(cdhrm_shared::ProcessKind::Planner));
+    let planner_remote = !split.is_local(cdhrm_shared::hosts::Place::Process(cdhrm_shared::ProcessKind::Planner));
     let task = planner_remote
         .then(|| Inbox::<cdhrm_shared::TaskSetpoint>::polled(node, domain, Topic::TaskSetpoint))
         .transpose()

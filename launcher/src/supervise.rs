@@ -10,7 +10,7 @@ use crate::hosts::LinkWatch;
 use crate::progress::Progress;
 use crate::servo_watch::{ServoAction, ServoWatch};
 use crate::supervision::EventKind;
-use cdhrm_bridge::split::{Place, Split};
+use cdhrm_shared::hosts::{Place, Split};
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
 use cdhrm_shared::{Exit, Fault, Health, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use std::ops::ControlFlow::{self, Break, Continue};

@@ -7,6 +7,7 @@
 pub mod clock;
 pub mod config;
 pub mod exit;
+pub mod hosts;
 pub mod messages;
 pub mod services;
 pub mod transport;

@@ -4,7 +4,10 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// The directory holding this build's binaries (target/<profile>/).
+/// The directory holding this build's binaries (target/<profile>/). `cargo test
+/// --workspace` builds them because every package with a binary has an integration test
+/// of its own (cargo builds a package's binaries for those only); `cargo test -p
+/// cdhrm-system-tests` alone does not.
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>").to_path_buf();
@@ -20,7 +23,7 @@ pub fn bin_dir() -> PathBuf {
     ] {
         assert!(
             dir.join(name).exists(),
-            "{} missing: build the workspace (`cargo test --workspace` does)",
+            "{} missing: run the whole suite (`cargo test --workspace` builds every binary), or `cargo build --bins` before testing this package alone",
             dir.join(name).display()
         );
     }

@@ -10,8 +10,8 @@
 
 use crate::bench::{histogram_of, percentiles, Percentiles};
 use crate::netns::TwoHosts;
-use cdhrm_bridge::link::LinkArgs;
 use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::hosts::LinkArgs;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{node, Inbox, Outbox};
 use cdhrm_shared::{LinkStatus, TaskSetpoint};
@@ -200,7 +200,7 @@ pub fn payload_bytes() -> usize {
 /// scouting, this endpoint only).
 fn session(listen: Option<String>, connect: Option<String>) -> Result<zenoh::Session, String> {
     let args = LinkArgs { listen, connect, lease_ms: 1000, ..LinkArgs::default() };
-    let config = args.zenoh_config().map_err(|e| e.to_string())?;
+    let config = cdhrm_bridge::link::zenoh_config(&args).map_err(|e| e.to_string())?;
     zenoh::open(config).wait().map_err(|e| e.to_string())
 }
 

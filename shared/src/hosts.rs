@@ -1,4 +1,7 @@
-//! Which process runs on which host, and so which topics cross the link and which way.
+//! Which process runs on which host, which topics cross the link and which way, and how
+//! the two hosts reach each other ([`LinkArgs`]; `cdhrm-bridge` turns them into its Zenoh
+//! session). Here, not in the bridge, so that the launcher plans a split without linking
+//! Zenoh.
 //!
 //! The default split keeps the real-time pair and what feeds it at the tick's pace on the
 //! arm's base controller (hal-sim, servo, and kinematics: the solver turns each task
@@ -9,8 +12,9 @@
 //! into that lead; and the arm's samples toward the operator, for the planner's clock,
 //! the record and the view, none of which is on the control path.
 
-use cdhrm_shared::services::Topic;
-use cdhrm_shared::ProcessKind;
+use crate::services::Topic;
+use crate::ProcessKind;
+use std::path::PathBuf;
 
 /// The two sides of the link.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -166,6 +170,75 @@ impl Split {
     }
 }
 
+/// How the two hosts' bridges reach each other (the launcher's and the bridge's options).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct LinkArgs {
+    /// Accept the peer's connection on this Zenoh endpoint (e.g. `tcp/10.0.0.2:7447`,
+    /// `tls/10.0.0.2:7447`). Nothing is listened on unless given; the other side then
+    /// `--connect`s to it.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Option<String>,
+    /// Connect to the peer at this Zenoh endpoint (retried until it answers).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Option<String>,
+    /// TLS: the certificate authority both sides' certificates are signed by (PEM).
+    /// With `--tls-cert` and `--tls-key`, the link is mutual TLS: each side proves itself
+    /// to the other, and only `tls/` endpoints are allowed.
+    #[arg(long, value_name = "FILE", requires_all = ["tls_cert", "tls_key"])]
+    pub tls_ca: Option<PathBuf>,
+    /// TLS: this side's certificate (PEM), signed by `--tls-ca`.
+    #[arg(long, value_name = "FILE", requires = "tls_ca")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS: this side's private key (PEM).
+    #[arg(long, value_name = "FILE", requires = "tls_ca")]
+    pub tls_key: Option<PathBuf>,
+    /// Declare the link (and the peer's processes) lost after this long without a word
+    /// from the peer, ms (Zenoh's lease; keep-alives go at a quarter of it).
+    #[arg(long, default_value_t = 1000, value_name = "MS")]
+    pub lease_ms: u64,
+}
+
+/// A link option that cannot work, named.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct LinkError(pub String);
+
+impl LinkArgs {
+    /// Whether the link is (mutual) TLS.
+    pub fn tls(&self) -> bool {
+        self.tls_ca.is_some()
+    }
+
+    /// Every endpoint checked: one given, of the link's protocol, TLS files readable.
+    pub fn check(&self) -> Result<(), LinkError> {
+        if self.listen.is_none() && self.connect.is_none() {
+            return Err(LinkError("give --listen ENDPOINT on one host and --connect ENDPOINT on the other".into()));
+        }
+        let want = if self.tls() { "tls/" } else { "tcp/" };
+        for (option, endpoint) in [("--listen", &self.listen), ("--connect", &self.connect)] {
+            let Some(endpoint) = endpoint else { continue };
+            if !endpoint.starts_with(want) {
+                let why = if self.tls() { "with --tls-ca the link is TLS" } else { "without --tls-ca the link is TCP" };
+                return Err(LinkError(format!("{option} = '{endpoint}': expected {want}HOST:PORT ({why})")));
+            }
+            let address = &endpoint[want.len()..];
+            if address.rsplit_once(':').is_none_or(|(host, port)| host.is_empty() || port.parse::<u16>().is_err()) {
+                return Err(LinkError(format!("{option} = '{endpoint}': expected {want}HOST:PORT")));
+            }
+        }
+        for (option, file) in [("--tls-ca", &self.tls_ca), ("--tls-cert", &self.tls_cert), ("--tls-key", &self.tls_key)]
+        {
+            if let Some(file) = file {
+                std::fs::metadata(file).map_err(|e| LinkError(format!("{option} = '{}': {e}", file.display())))?;
+            }
+        }
+        if self.lease_ms < 100 {
+            return Err(LinkError(format!("--lease-ms = {}: at least 100 ms", self.lease_ms)));
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -209,5 +282,29 @@ mod tests {
         assert!(e.contains("'servo,kinematics'") && e.contains("real-time pair"), "{e}");
         let e = Split::parse(Host::Base, "hal-sim,servoo").unwrap_err();
         assert!(e.contains("no process 'servoo'"), "{e}");
+    }
+
+    fn args(listen: Option<&str>, connect: Option<&str>) -> LinkArgs {
+        LinkArgs {
+            listen: listen.map(Into::into),
+            connect: connect.map(Into::into),
+            lease_ms: 1000,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_bad_endpoint_is_refused_by_name() {
+        assert!(args(None, None).check().unwrap_err().to_string().contains("--listen ENDPOINT"));
+        let e = args(Some("udp/1.2.3.4:7447"), None).check().unwrap_err().to_string();
+        assert!(e.contains("--listen = 'udp/1.2.3.4:7447'") && e.contains("tcp/HOST:PORT"), "{e}");
+        let e = args(None, Some("tcp/1.2.3.4:99999")).check().unwrap_err().to_string();
+        assert!(e.contains("--connect = 'tcp/1.2.3.4:99999'"), "{e}");
+        let mut tls = args(None, Some("tcp/1.2.3.4:7447"));
+        (tls.tls_ca, tls.tls_cert, tls.tls_key) =
+            (Some("/nonexistent/ca.pem".into()), Some("c".into()), Some("k".into()));
+        assert!(tls.check().unwrap_err().to_string().contains("with --tls-ca the link is TLS"));
+        tls.connect = Some("tls/1.2.3.4:7447".into());
+        assert!(tls.check().unwrap_err().to_string().contains("--tls-ca = '/nonexistent/ca.pem'"));
     }
 }
