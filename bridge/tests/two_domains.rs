@@ -100,14 +100,15 @@ fn wait_exit(mut child: Child, what: &str) -> std::process::Output {
 
 /// Wait (polling its inbox) until the newest LinkStatus satisfies `ok`; that status.
 fn await_link(inbox: &Inbox<LinkStatus>, what: &str, ok: impl Fn(&LinkStatus) -> bool) -> LinkStatus {
-    let deadline = Instant::now() + DEADLINE;
+    let (deadline, mut last) = (Instant::now() + DEADLINE, None);
     loop {
         while let Some(status) = inbox.try_recv().unwrap() {
             if ok(&status) {
                 return status;
             }
+            last = Some(status);
         }
-        assert!(Instant::now() < deadline, "no link status with {what} within {DEADLINE:?}");
+        assert!(Instant::now() < deadline, "no link status with {what} within {DEADLINE:?}; the last: {last:?}");
         inbox.wait(Duration::from_millis(5)).unwrap();
     }
 }
@@ -314,8 +315,14 @@ fn the_link_runs_over_mutual_tls() {
     // then: the stream is sent again on the new link, at most twice, and the drop said.
     let mut drops = 0;
     loop {
+        // At the stream's own pace, one a tick (1 kHz), not in one burst: the base echoes
+        // each setpoint's send time as it delivers it, express and droppable (a lost echo
+        // is a lost figure, never a held-back sample), and 50 echoes at once overflowed
+        // Zenoh's real-time queue (2 batches, 1 ms before a drop) over TLS here: 23-27 of
+        // 50 came back in 3 runs of 10 (and the round trips' check below failed).
         for s in &sent {
             task_out.send(s).unwrap();
+            std::thread::sleep(Duration::from_millis(1));
         }
         let got = receive_for(&task_in, sent.len(), Duration::from_secs(3));
         if got == sent {
@@ -323,7 +330,12 @@ fn the_link_runs_over_mutual_tls() {
         }
         let dropped = std::iter::from_fn(|| base_link.try_recv().unwrap()).any(|s| s.link_up == 0);
         let what = format!("{} of {} received, the link dropped meanwhile: {dropped}", got.len(), sent.len());
-        assert!(dropped && drops < 2, "the task's stream over TLS: {what}");
+        if !(dropped && drops < 2) {
+            let logs = [("base", base), ("operator", operator)].map(|(side, bridge)| {
+                format!("{side} bridge:\n{}", String::from_utf8_lossy(&stop(bridge.take()).stderr))
+            });
+            panic!("the task's stream over TLS: {what}\n{}", logs.join("\n"));
+        }
         drops += 1;
         eprintln!("the task's stream over TLS: {what}; sent again");
         await_link(&base_link, "the link up again", |s| s.link_up == 1);

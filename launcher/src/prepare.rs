@@ -33,6 +33,7 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
     let bin_dir = args.bin_dir.clone().unwrap_or_else(|| {
         std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_default()
     });
+    check_binaries(args, &bin_dir)?;
     let run_id = args.run_id.clone().unwrap_or_else(default_run_id);
     let run_dir = args.runs_dir.join(&run_id);
     if let Err(e) = std::fs::create_dir_all(&run_dir) {
@@ -154,6 +155,33 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
         None => {}
     }
     Ok(())
+}
+
+/// Every binary this run starts is built, before anything starts (`launch.sh` builds
+/// only those its options ask for): the planner, which checks the task on either host,
+/// this host's processes, the viewer with `--view`, the bridge with `--host`. A missing
+/// one is named with the command that builds it.
+fn check_binaries(args: &LaunchArgs, bin_dir: &Path) -> Result<(), Exit> {
+    let split = crate::hosts::split(args).and_then(Result::ok);
+    let mut needed: Vec<&str> = ProcessKind::ALL
+        .into_iter()
+        .filter(|&kind| kind == ProcessKind::Planner || crate::hosts::is_local(split.as_ref(), kind))
+        .map(ProcessKind::binary)
+        .collect();
+    needed.extend(args.view.then_some("cdhrm-view"));
+    needed.extend(args.host.is_some().then_some("cdhrm-bridge"));
+    let missing: Vec<&str> = needed.into_iter().filter(|bin| !bin_dir.join(bin).is_file()).collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let build: Vec<String> = missing.iter().map(|bin| format!("--bin {bin}")).collect();
+    error!(
+        "not built in {}: {}; nothing was started (build with `cargo build --release {}`, or run through launch.sh)",
+        bin_dir.display(),
+        missing.join(", "),
+        build.join(" ")
+    );
+    Err(Exit::ProcessFailed)
 }
 
 /// Refuse a bad trajectory before anything starts (the arm starts straight): the

@@ -38,3 +38,24 @@ fn a_refused_run_says_so_in_its_json_line() {
     assert_eq!(line["exit_code"], 2);
     assert_eq!(line["run_dir"], serde_json::Value::Null, "nothing was started");
 }
+
+#[test]
+fn a_binary_not_built_is_named_before_anything_starts() {
+    let empty = std::env::temp_dir().join(format!("cdhrm-no-bins-{}", std::process::id()));
+    std::fs::create_dir_all(&empty).unwrap();
+    let runs = empty.join("runs");
+    let out = Command::new(env!("CARGO_BIN_EXE_cdhrm-launch"))
+        .args(["--bin-dir", empty.to_str().unwrap(), "--runs-dir", runs.to_str().unwrap(), "--view"])
+        .args(["--domain", &format!("cli-bins-{}", std::process::id())])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(4), "{err}");
+    for bin in ["cdhrm-planner", "cdhrm-hal-sim", "cdhrm-servo", "cdhrm-record", "cdhrm-view"] {
+        assert!(err.contains(bin), "{bin} not named: {err}");
+    }
+    assert!(!err.contains("cdhrm-bridge"), "one host: no bridge needed: {err}");
+    assert!(err.contains("cargo build --release --bin"), "{err}");
+    assert!(!runs.exists(), "nothing was started, not even a run directory");
+    let _ = std::fs::remove_dir_all(&empty);
+}
