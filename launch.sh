@@ -25,16 +25,15 @@ for arg in "$@"; do
         --two-hosts | --host | --host=*) bins+=(cdhrm-bridge) ;;
     esac
 done
-# A first build says what it builds and shows cargo's progress; a later one is quiet.
-quiet=--quiet
+# A first build says what it builds and how long it takes; cargo shows its progress
+# (a rebuild after a change names what it compiles, an up-to-date build one line).
 for bin in "${bins[@]}"; do
     if [[ ! -x "target/release/$bin" ]]; then
-        echo "launch.sh: building ${bins[*]} (release; the first build takes about 3 minutes on 2 cores, later ones seconds)" >&2
-        quiet=
+        echo "launch.sh: building ${bins[*]} (release: the first build takes about 3.5 minutes on 2 cores, more with --view or --two-hosts; later ones seconds)" >&2
         break
     fi
 done
-cargo build --release --locked $quiet "${bins[@]/#/--bin=}"
+cargo build --release --locked "${bins[@]/#/--bin=}"
 if [[ "${1:-}" != "--two-hosts" ]]; then
     exec target/release/cdhrm-launch "$@"
 fi
