@@ -48,12 +48,7 @@ mod tests {
     use super::*;
 
     fn args(listen: Option<&str>, connect: Option<&str>) -> LinkArgs {
-        LinkArgs {
-            listen: listen.map(Into::into),
-            connect: connect.map(Into::into),
-            lease_ms: 1000,
-            ..Default::default()
-        }
+        LinkArgs::tcp(listen.map(Into::into), connect.map(Into::into))
     }
 
     #[test]

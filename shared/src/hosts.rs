@@ -194,7 +194,7 @@ pub struct LinkArgs {
     pub tls_key: Option<PathBuf>,
     /// Declare the link (and the peer's processes) lost after this long without a word
     /// from the peer, ms (Zenoh's lease; keep-alives go at a quarter of it).
-    #[arg(long, default_value_t = 1000, value_name = "MS")]
+    #[arg(long, default_value_t = LinkArgs::DEFAULT_LEASE_MS, value_name = "MS")]
     pub lease_ms: u64,
 }
 
@@ -204,6 +204,14 @@ pub struct LinkArgs {
 pub struct LinkError(pub String);
 
 impl LinkArgs {
+    /// `--lease-ms`'s default: a second without a word from the peer.
+    pub const DEFAULT_LEASE_MS: u64 = 1000;
+
+    /// A plain TCP link: listen on or connect to these endpoints, the default lease.
+    pub fn tcp(listen: Option<String>, connect: Option<String>) -> Self {
+        Self { listen, connect, lease_ms: Self::DEFAULT_LEASE_MS, ..Self::default() }
+    }
+
     /// Whether the link is (mutual) TLS.
     pub fn tls(&self) -> bool {
         self.tls_ca.is_some()
@@ -285,12 +293,7 @@ mod tests {
     }
 
     fn args(listen: Option<&str>, connect: Option<&str>) -> LinkArgs {
-        LinkArgs {
-            listen: listen.map(Into::into),
-            connect: connect.map(Into::into),
-            lease_ms: 1000,
-            ..Default::default()
-        }
+        LinkArgs::tcp(listen.map(Into::into), connect.map(Into::into))
     }
 
     #[test]

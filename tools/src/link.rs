@@ -199,7 +199,7 @@ pub fn payload_bytes() -> usize {
 /// The raw Zenoh session of the ping-pong: the bridge's own config (peer mode, no
 /// scouting, this endpoint only).
 fn session(listen: Option<String>, connect: Option<String>) -> Result<zenoh::Session, String> {
-    let args = LinkArgs { listen, connect, lease_ms: 1000, ..LinkArgs::default() };
+    let args = LinkArgs::tcp(listen, connect);
     let config = cdhrm_bridge::link::zenoh_config(&args).map_err(|e| e.to_string())?;
     zenoh::open(config).wait().map_err(|e| e.to_string())
 }
