@@ -86,6 +86,11 @@ impl LinkWatch {
         }
     }
 
+    /// Wait for the next status, at most `timeout`.
+    pub fn wait(&self, timeout: Duration) {
+        let _ = self.inbox.wait(timeout);
+    }
+
     /// Wait until `ok` holds of the link (`what`: said while waiting and in the error),
     /// at most REMOTE_WAIT; the bridge must stay alive meanwhile.
     pub fn await_until(

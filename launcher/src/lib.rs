@@ -125,6 +125,9 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     // What the run writes now (supervision.json, the report) has the reserved room.
     reserve.release();
     supervision.sup.write_summary();
+    if matches!(outcome, Exit::Done | Exit::Recovered) {
+        supervision.await_peer_end();
+    }
     supervision.stop_all();
     if let Some(v) = viewer.as_mut() {
         if let Ok(Some(status)) = v.try_wait() {

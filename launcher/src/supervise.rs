@@ -39,6 +39,10 @@ pub struct Ports {
 /// How often a dead bridge is restarted before the run is given up.
 const MAX_BRIDGE_RESTARTS: u32 = 5;
 
+/// How long a completed run's operator part waits for the arm's part to end (it ends
+/// when its clock passes the stream's last setpoint, ticks after the planner here).
+const PEER_END_WAIT: Duration = Duration::from_secs(5);
+
 /// One host's part of a run: the bridge to the other host and what it says of it.
 pub struct HostPart<'a> {
     pub split: Split,
@@ -394,6 +398,37 @@ impl<'a> Supervision<'a> {
     }
 
     /// Stop in order: the clock first, then the servo, the solver, the planner, the log.
+    /// A completed run's part that records the other host's real-time pair (the
+    /// operator's, by default): wait until that pair has ended on the other host, at
+    /// most `PEER_END_WAIT`, before this host's recorder stops. Its planner ends the task
+    /// as soon as it sees the clock pass the last setpoint, while the arm's last samples
+    /// are still crossing: measured, the base's bridge had sent 19 832 samples and this
+    /// one received 19 046 when the operator stopped first, and the report lacked the
+    /// servo's last 175 ticks (the lockstep run across two hosts then differed from the
+    /// run on one). The base's bridge forwards every sample within its 2 ms wait, long
+    /// before it drops a dead process's token (every 50 ms), and Zenoh keeps the order.
+    pub fn await_peer_end(&mut self) {
+        let Some(part) = &mut self.part else { return };
+        if part.split.is_local(Place::Process(ProcessKind::Servo))
+            || !part.split.is_local(Place::Process(ProcessKind::Recorder))
+        {
+            return;
+        }
+        let deadline = Instant::now() + PEER_END_WAIT;
+        loop {
+            part.link.refresh();
+            let s = &part.link.newest;
+            if s.link_up == 0 || !(s.remote_alive(ProcessKind::Servo) || s.remote_alive(ProcessKind::HalSim)) {
+                return;
+            }
+            if Instant::now() >= deadline {
+                warn!("the other host's servo and hal-sim still run {PEER_END_WAIT:?} after the task: stopping, the record may lack their last samples");
+                return;
+            }
+            part.link.wait(Duration::from_millis(20));
+        }
+    }
+
     pub fn stop_all(&mut self) {
         let order = [
             ProcessKind::HalSim,
