@@ -86,21 +86,17 @@ impl LinkWatch {
         }
     }
 
-    /// Wait for the next status, at most `timeout`.
-    pub fn wait(&self, timeout: Duration) {
-        let _ = self.inbox.wait(timeout);
-    }
-
     /// Wait until `ok` holds of the link (`what`: said while waiting and in the error),
-    /// at most REMOTE_WAIT; the bridge must stay alive meanwhile.
+    /// at most `timeout`; the bridge must stay alive meanwhile.
     pub fn await_until(
         &mut self,
         node: &Node<ipc::Service>,
         bridge: &mut Child,
         what: &'static str,
+        timeout: Duration,
         ok: impl Fn(&LinkStatus) -> bool,
     ) -> Result<(), LaunchError> {
-        let deadline = Instant::now() + REMOTE_WAIT;
+        let deadline = Instant::now() + timeout;
         let mut said = false;
         loop {
             self.refresh();
@@ -115,7 +111,7 @@ impl LinkWatch {
                 return Err(LaunchError::ExitedEarly { process: "bridge", status, log: "bridge.log".into() });
             }
             if Instant::now() >= deadline {
-                return Err(LaunchError::NotReady { process: what, timeout: REMOTE_WAIT, log: "bridge.log".into() });
+                return Err(LaunchError::NotReady { process: what, timeout, log: "bridge.log".into() });
             }
             if !keep_running(node) {
                 return Err(LaunchError::Interrupted { process: what });

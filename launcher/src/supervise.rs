@@ -6,13 +6,13 @@
 
 use super::args::Injection;
 use super::children::{stop, stop_child, LaunchError, Proc, Spec, Supervisor};
-use crate::hosts::LinkWatch;
+use crate::hosts::{LinkWatch, REMOTE_WAIT};
 use crate::progress::Progress;
 use crate::servo_watch::{ServoAction, ServoWatch};
 use crate::supervision::EventKind;
 use cdhrm_shared::hosts::{Place, Split};
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
-use cdhrm_shared::{Exit, Fault, Health, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
+use cdhrm_shared::{Exit, Fault, Health, LinkStatus, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
 use std::ops::ControlFlow::{self, Break, Continue};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
@@ -119,7 +119,9 @@ impl<'a> Supervision<'a> {
             }
         };
         if let Some(part) = &mut self.part {
-            part.link.await_until(&self.node, &mut part.bridge, "the link", |s| s.link_up == 1).map_err(failed)?;
+            part.link
+                .await_until(&self.node, &mut part.bridge, "the link", REMOTE_WAIT, |s| s.link_up == 1)
+                .map_err(failed)?;
             info!("link up: the other host's bridge answers");
         }
         for kind in ProcessKind::ALL {
@@ -129,7 +131,7 @@ impl<'a> Supervision<'a> {
                 info!("{} ready", kind.name());
             } else if let Some(part) = self.part.as_mut().filter(|p| !p.split.is_local(Place::Process(kind))) {
                 part.link
-                    .await_until(&self.node, &mut part.bridge, kind.name(), |s| s.remote_alive(kind))
+                    .await_until(&self.node, &mut part.bridge, kind.name(), REMOTE_WAIT, |s| s.remote_alive(kind))
                     .map_err(failed)?;
                 info!("{} alive on the other host", kind.name());
             }
@@ -406,7 +408,7 @@ impl<'a> Supervision<'a> {
     /// one received 19 046 when the operator stopped first, and the report lacked the
     /// servo's last 175 ticks (the lockstep run across two hosts then differed from the
     /// run on one). The base's bridge forwards every sample within its 2 ms wait, long
-    /// before it drops a dead process's token (every 50 ms), and Zenoh keeps the order.
+    /// before it drops a dead process's token (every 50 ms): after, sent = received.
     pub fn await_peer_end(&mut self) {
         let Some(part) = &mut self.part else { return };
         if part.split.is_local(Place::Process(ProcessKind::Servo))
@@ -414,18 +416,12 @@ impl<'a> Supervision<'a> {
         {
             return;
         }
-        let deadline = Instant::now() + PEER_END_WAIT;
-        loop {
-            part.link.refresh();
-            let s = &part.link.newest;
-            if s.link_up == 0 || !(s.remote_alive(ProcessKind::Servo) || s.remote_alive(ProcessKind::HalSim)) {
-                return;
-            }
-            if Instant::now() >= deadline {
-                warn!("the other host's servo and hal-sim still run {PEER_END_WAIT:?} after the task: stopping, the record may lack their last samples");
-                return;
-            }
-            part.link.wait(Duration::from_millis(20));
+        let ended = |s: &LinkStatus| {
+            s.link_up == 0 || !(s.remote_alive(ProcessKind::Servo) || s.remote_alive(ProcessKind::HalSim))
+        };
+        let what = "the other host's servo and hal-sim to end";
+        if let Err(e) = part.link.await_until(&self.node, &mut part.bridge, what, PEER_END_WAIT, ended) {
+            warn!("{e}: stopping, the record may lack the other host's last samples");
         }
     }
 
