@@ -9,6 +9,13 @@
 #                               operator's (runs/<id>, with the report), each in its own
 #                               shared-memory domain, joined only by cdhrm-bridge over
 #                               Zenoh on loopback port $CDHRM_LINK_PORT (default 7447)
+#   ./launch.sh --hal ethercat [--lockstep]
+#                               the same run over real EtherCAT frames: the simulated
+#                               arm behind emulated EPOS4 drives on a veth pair into a
+#                               network namespace (root), driven by the EtherCAT master
+#   ./launch.sh --hal ethercat:eth1 [--scan]
+#                               real drives on eth1 (--scan: list and check the bus,
+#                               enable nothing)
 #   ./launch.sh --help          every option
 # Exit codes (cdhrm_shared::Exit): 0 done, 2 bad config or option, 3 trajectory refused,
 #   4 a process failed, 5 faults (watchdog trip or safe stop), 6 domain in use by a live run,
@@ -23,6 +30,7 @@ for arg in "$@"; do
     case "$arg" in
         --view) bins+=(cdhrm-view) ;;
         --two-hosts | --host | --host=*) bins+=(cdhrm-bridge) ;;
+        ethercat | ethercat:* | --hal=ethercat*) bins+=(cdhrm-hal) ;;
     esac
 done
 # A first build says what it builds and how long it takes; cargo shows its progress

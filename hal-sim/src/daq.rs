@@ -56,6 +56,9 @@ pub struct Daq {
     arm_update_ns: u64,
     /// This process overran the last tick (reported in the next sample).
     late: bool,
+    /// The set values pass the QPID's 16-bit DAC (true) or reach the drives as numbers
+    /// (a fieldbus drive's target velocity).
+    through_dac: bool,
 }
 
 /// A fault asked for on a cable the arm does not have.
@@ -95,7 +98,14 @@ impl Daq {
             plant_step_ns: 0,
             arm_update_ns: 0,
             late: false,
+            through_dac: true,
         })
+    }
+
+    /// Set values that reach the drives as numbers, not through the DAC.
+    pub fn with_digital_set_values(mut self) -> Self {
+        self.through_dac = false;
+        self
     }
 
     /// Put in force the faults due at `tick`; the ones injected now.
@@ -222,6 +232,7 @@ impl Daq {
             self.plant.step(&self.volts, &self.enabled, held_for);
         }
         let mut applied = Applied::default();
+        let range = self.plant.hw.analog_out_range_v;
         if let Some((cmd, at)) = command {
             self.last_applied = (cmd.tick, at);
             if cmd.rearm != 0 && self.watchdog.expired {
@@ -230,7 +241,14 @@ impl Daq {
             }
             self.gripper_close = cmd.gripper != 0;
             for r in 0..self.cables {
-                self.volts[r] = self.plant.dac(cmd.set_value_v[r]);
+                let v = cmd.set_value_v[r];
+                self.volts[r] = if self.through_dac {
+                    self.plant.dac(v)
+                } else if v.is_finite() {
+                    v.clamp(-range, range)
+                } else {
+                    0.0
+                };
                 self.enabled[r] = cmd.enable[r] != 0;
             }
         }

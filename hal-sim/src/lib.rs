@@ -19,6 +19,7 @@
 //! sliders every tick (see [`Arm`]).
 
 pub mod daq;
+pub mod ethercat;
 pub mod process;
 pub use daq::Daq;
 
@@ -647,56 +648,8 @@ fn max_abs(v: &[f64]) -> f64 {
     v.iter().fold(0.0, |m, x| m.max(x.abs()))
 }
 
-/// The DAQ watchdog: armed by the first command (until then the outputs sit in their
-/// expiration state anyway), it expires after `limit` ticks without a fresh command and
-/// stays expired (latched) until re-armed.
-#[derive(Debug, Clone)]
-pub struct Watchdog {
-    limit: u64,
-    missed: u64,
-    armed: bool,
-    pub expired: bool,
-    pub trips: u64,
-}
-
-impl Watchdog {
-    pub fn new(limit: u64) -> Self {
-        Self { limit, missed: 0, armed: false, expired: false, trips: 0 }
-    }
-
-    /// Record one tick; `fresh` when a command for it arrived. Returns true on the tick
-    /// it trips.
-    pub fn tick(&mut self, fresh: bool) -> bool {
-        if !self.armed {
-            self.armed = fresh;
-            return false;
-        }
-        if fresh {
-            self.missed = 0;
-            return false;
-        }
-        self.missed += 1;
-        if !self.expired && self.missed >= self.limit {
-            self.expired = true;
-            self.trips += 1;
-            return true;
-        }
-        false
-    }
-
-    /// While expired, every output sits in its expiration state: drive disabled, 0 V.
-    pub fn gate(&self, volts: &mut [f64], enabled: &mut [bool]) {
-        if self.expired {
-            volts.fill(0.0);
-            enabled.fill(false);
-        }
-    }
-
-    pub fn rearm(&mut self) {
-        self.expired = false;
-        self.missed = 0;
-    }
-}
+/// The DAQ watchdog is the hardware boundary's command watchdog.
+pub use cdhrm_hal::Watchdog;
 
 #[cfg(test)]
 mod tests {

@@ -36,11 +36,24 @@ struct Args {
     /// while the drives keep running on their last set values (real-time mode only).
     #[arg(long, value_parser = parse_clock_stall)]
     clock_stall: Option<(u64, u64)>,
+    /// Play the drives on EtherCAT instead of the DAQ: one emulated EPOS4 per cable,
+    /// answering a master's frames on this interface (raw sockets: CAP_NET_RAW).
+    #[arg(long, value_name = "IFACE")]
+    ethercat: Option<String>,
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
     let scheduling = Scheduling { priority: args.rt_priority, cpu: args.cpu };
+    if let Some(interface) = &args.ethercat {
+        if args.clock_stall.is_some() || args.ticks.is_some() {
+            eprintln!(
+                "cdhrm-hal-sim: --clock-stall and --ticks are the DAQ's; with --ethercat the master keeps the clock"
+            );
+            return cdhrm_shared::Exit::BadConfig.into();
+        }
+        return cdhrm_hal_sim::ethercat::process::run(interface, &args.run, &args.fault);
+    }
     let options = HalSimOptions { ticks: args.ticks, faults: args.fault, clock_stall: args.clock_stall };
     cdhrm_runtime::run(ProcessKind::HalSim, &args.run, scheduling, |rt| HalSimProcess::new(rt, &options))
 }

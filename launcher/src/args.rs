@@ -56,6 +56,15 @@ pub struct LaunchArgs {
     /// clock-stall@TICK+MS (the DAQ's sample clock stops for MS ms). Repeatable.
     #[arg(long, value_parser = parse_hw_fault)]
     pub hw_fault: Vec<String>,
+    /// The hardware: `sim` (the simulated DAQ and drives), `ethercat` (the simulated arm
+    /// behind emulated EPOS4 drives over real EtherCAT frames on a veth pair this
+    /// launcher sets up; root), or `ethercat:IFACE` (real drives on that interface).
+    #[arg(long, value_parser = crate::hal::parse_hal, default_value = "sim")]
+    pub hal: crate::hal::HalChoice,
+    /// With `--hal ethercat[:IFACE]`: list every drive on the bus with its identity and
+    /// state, check it against the config, enable nothing, and stop.
+    #[arg(long)]
+    pub scan: bool,
     /// Real time: how the servo and hal-sim wait for their next sample.
     #[arg(long, value_enum, default_value_t = cdhrm_shared::transport::Wakeup::Event)]
     pub wakeup: cdhrm_shared::transport::Wakeup,

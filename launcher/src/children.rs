@@ -42,6 +42,9 @@ pub enum LaunchError {
 pub struct Spec {
     pub kind: ProcessKind,
     pub argv: Vec<String>,
+    /// The binary (the kind's own, but for the hardware process on EtherCAT: the
+    /// master, `cdhrm-hal run`).
+    pub program: &'static str,
 }
 
 /// Starts processes, restarts them by policy, and keeps the record of what happened.
@@ -112,7 +115,7 @@ impl Supervisor {
         }
         let log = self.run_dir.join(format!("{}{suffix}.log", spec.kind.name()));
         let stderr = std::fs::File::create(&log).map(Stdio::from).unwrap_or(Stdio::inherit());
-        let child = Command::new(self.bin_dir.join(spec.kind.binary()))
+        let child = Command::new(self.bin_dir.join(spec.program))
             .args(&argv)
             .stdout(Stdio::null())
             .stderr(stderr)
@@ -280,7 +283,10 @@ pub const CONTROL_CPU: usize = 1;
 /// The five processes of a run, in start order, with their arguments. The recorder
 /// starts first, not fourth: a subscriber only sees what is published after it exists,
 /// and the log must hold the run from its first tick.
-pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
+/// `master_interface`: the hardware is EtherCAT drives on this interface (the hardware
+/// process is then `cdhrm-hal run` on it, and the simulated faults go to the emulated
+/// drives instead).
+pub fn specs(args: &LaunchArgs, prepared: &Prepared, master_interface: Option<&str>) -> Vec<Spec> {
     let config = prepared.config_path.display().to_string();
     let common = || {
         let mut v = vec!["--domain".to_string(), prepared.domain.clone(), "--config".into(), config.clone()];
@@ -303,9 +309,13 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
     };
     let mut recorder = common();
     recorder.extend(["--out".into(), prepared.run_dir.join("log.bin").display().to_string()]);
-    let mut hal_sim = common();
+    let (mut hal_sim, hardware_program) = match master_interface {
+        Some(interface) => (vec!["--interface".to_string(), interface.to_string(), "run".into()], "cdhrm-hal"),
+        None => (Vec::new(), ProcessKind::HalSim.binary()),
+    };
+    hal_sim.extend(common());
     hal_sim.extend(realtime.iter().cloned());
-    for f in &args.hw_fault {
+    for f in args.hw_fault.iter().filter(|_| master_interface.is_none()) {
         match f.strip_prefix("clock-stall@") {
             Some(when) => hal_sim.extend(["--clock-stall".to_string(), when.to_string()]),
             None => hal_sim.extend(["--fault".to_string(), f.clone()]),
@@ -326,11 +336,11 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared) -> Vec<Spec> {
     planner.extend(["--stream-state".into(), prepared.run_dir.join("stream.json").display().to_string()]);
     planner.extend(prepared.task_args.iter().cloned());
     vec![
-        Spec { kind: ProcessKind::Recorder, argv: recorder },
-        Spec { kind: ProcessKind::HalSim, argv: hal_sim },
-        Spec { kind: ProcessKind::Servo, argv: servo },
-        Spec { kind: ProcessKind::Kinematics, argv: kinematics },
-        Spec { kind: ProcessKind::Planner, argv: planner },
+        Spec { kind: ProcessKind::Recorder, argv: recorder, program: ProcessKind::Recorder.binary() },
+        Spec { kind: ProcessKind::HalSim, argv: hal_sim, program: hardware_program },
+        Spec { kind: ProcessKind::Servo, argv: servo, program: ProcessKind::Servo.binary() },
+        Spec { kind: ProcessKind::Kinematics, argv: kinematics, program: ProcessKind::Kinematics.binary() },
+        Spec { kind: ProcessKind::Planner, argv: planner, program: ProcessKind::Planner.binary() },
     ]
 }
 

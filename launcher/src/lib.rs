@@ -8,6 +8,7 @@
 
 pub mod args;
 pub mod children;
+pub mod hal;
 pub mod hosts;
 pub mod prepare;
 pub mod progress;
@@ -68,8 +69,46 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
             return Exit::LogLost;
         }
     };
+    // The emulated drives (`--hal ethercat`) first: the master scans them at its start.
+    let drives = match &args.hal {
+        hal::HalChoice::EmulatedEthercat => {
+            let mut drive_args = vec!["--domain".to_string(), prepared.domain.clone()];
+            drive_args.extend(["--config".to_string(), prepared.config_path.display().to_string()]);
+            if args.lockstep {
+                drive_args.push("--lockstep".into());
+            }
+            for f in &args.hw_fault {
+                drive_args.extend(["--fault".to_string(), f.clone()]);
+            }
+            match hal::EmulatedDrives::start(&prepared.bin_dir, &drive_args, &prepared.run_dir.join("drives.log")) {
+                Ok(d) => Some(d),
+                Err(e) => {
+                    error!("{e}; nothing was started");
+                    return Exit::BadConfig;
+                }
+            }
+        }
+        _ => None,
+    };
+    let master_interface = match &args.hal {
+        hal::HalChoice::Sim => None,
+        hal::HalChoice::EmulatedEthercat => drives.as_ref().map(|d| d.wire.master_if.clone()),
+        hal::HalChoice::Ethercat(i) => Some(i.clone()),
+    };
+    let hardware = args.hal.describe(master_interface.as_deref());
+    if let Err(e) = std::fs::write(prepared.run_dir.join("hardware"), format!("{hardware}\n")) {
+        warn!("the report will not say which hardware ran: {e}");
+    }
+    if args.scan {
+        let interface = master_interface.clone().unwrap_or_default();
+        return match hal::scan(&prepared.bin_dir, &interface, &prepared.config_path) {
+            0 => Exit::Done,
+            2 => Exit::BadConfig,
+            _ => Exit::ProcessFailed,
+        };
+    }
     let split = hosts::split(args).and_then(Result::ok);
-    let mut specs = specs(args, prepared);
+    let mut specs = specs(args, prepared, master_interface.as_deref());
     specs.retain(|s| hosts::is_local(split.as_ref(), s.kind));
     // Lockstep: hal-sim and the servo hand every tick to each other on CONTROL_CPU, and
     // the tick takes as long as the two take there; everything else (this launcher,
@@ -77,7 +116,7 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     // the run lasts. Scheduled there as well, they delayed the hand-over: 1.1-1.2x
     // faster kept off (prototype, two sets of 5 alternated pairs).
     let off_control_cpu = args.lockstep.then(|| cdhrm_runtime::AvoidCpu::new(children::CONTROL_CPU));
-    info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, "starting");
+    info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, hardware, "starting");
     let mut viewer = match args.view.then(|| children::start_viewer(args, prepared)).transpose() {
         Ok(v) => v,
         Err(e) => {
@@ -129,6 +168,8 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
         supervision.await_peer_end();
     }
     supervision.stop_all();
+    // The emulated drives after the master has disabled them and let go of the bus.
+    drop(drives);
     if let Some(v) = viewer.as_mut() {
         if let Ok(Some(status)) = v.try_wait() {
             warn!("the viewer ended during the run ({status}): see viewer.log");

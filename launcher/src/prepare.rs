@@ -131,6 +131,23 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
         error!("{why}; nothing was started");
         Exit::BadConfig
     };
+    if args.hal.is_ethercat() {
+        if let Some(f) = args.hw_fault.iter().find(|f| f.starts_with("clock-stall@")) {
+            return Err(refuse(format!(
+                "--hw-fault = '{f}': the DAQ's sample clock; with --hal ethercat the master keeps the clock"
+            )));
+        }
+        if matches!(args.hal, crate::hal::HalChoice::Ethercat(_)) && !args.hw_fault.is_empty() {
+            return Err(refuse(
+                "--hw-fault: simulated faults need simulated drives (--hal sim or ethercat), not real ones".into(),
+            ));
+        }
+        if args.host.is_some() {
+            return Err(refuse("--hal ethercat with --host: not yet (the drives are on the base's bus)".into()));
+        }
+    } else if args.scan {
+        return Err(refuse("--scan: lists an EtherCAT bus; give --hal ethercat or --hal ethercat:IFACE".into()));
+    }
     for f in args.hw_fault.iter().filter(|f| !f.starts_with("clock-stall@")) {
         let (_, cable, _) = cdhrm_hal_sim::process::parse_fault(f).map_err(refuse)?;
         if cable >= config.arm.cables() {
@@ -170,6 +187,7 @@ fn check_binaries(args: &LaunchArgs, bin_dir: &Path) -> Result<(), Exit> {
         .collect();
     needed.extend(args.view.then_some("cdhrm-view"));
     needed.extend(args.host.is_some().then_some("cdhrm-bridge"));
+    needed.extend(args.hal.is_ethercat().then_some("cdhrm-hal"));
     let missing: Vec<&str> = needed.into_iter().filter(|bin| !bin_dir.join(bin).is_file()).collect();
     if missing.is_empty() {
         return Ok(());

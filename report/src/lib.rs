@@ -22,6 +22,10 @@ pub const TRUTH_CHECK_TOLERANCE_M: f64 = 1e-9;
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
     pub mode: String,
+    /// The hardware the run drove (`sim`, or `ethercat:IFACE`, emulated or real drives),
+    /// as the launcher wrote it in the run's `hardware` file.
+    #[serde(default)]
+    pub hardware: String,
     pub joints: usize,
     pub cables: usize,
     pub ticks_run: u64,
@@ -264,7 +268,10 @@ pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     let config = log::read_run_header(run_dir)?.config()?;
     let mut samples = Samples::new(&config);
     let meta = log::for_each_in_run(run_dir, |r| samples.add(&r))?;
-    let analysis = analyse(&meta, samples, &config)?;
+    let mut analysis = analyse(&meta, samples, &config)?;
+    analysis.summary.hardware = std::fs::read_to_string(run_dir.join("hardware"))
+        .map(|h| h.trim().to_string())
+        .unwrap_or_else(|_| "sim (simulated QPID DAQ and ESCON drives)".into());
     let summary = &analysis.summary;
     let window = analysis.window();
     let path = run_dir.join("summary.json");
@@ -487,6 +494,7 @@ fn analyse(log: &log::RunMeta, samples: Samples, config: &cdhrm_shared::Config) 
     let final_object = ticks.values().rev().find_map(|t| t.object);
     let summary = Summary {
         mode: if log.header.lockstep { "lockstep".into() } else { "real time".into() },
+        hardware: String::new(),
         joints: config.arm.joints,
         cables,
         ticks_run: ticks.values().filter(|t| t.feedback).count() as u64,
@@ -547,8 +555,8 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config, task: Option<&str>) -> S
     let _ = writeln!(md, "# cdhrm run report\n");
     let _ = writeln!(
         md,
-        "{}, {} joints / {} cables, {} mode, clock {} Hz, in {} ({} kg/m³), load {} kg. Simulated hardware \
-         (hal-sim), servo gains Kp = {}, Kc = {}, Kd = {}, speed feed-forward {}.\n",
+        "{}, {} joints / {} cables, {} mode, clock {} Hz, in {} ({} kg/m³), load {} kg. Hardware: {}, servo \
+         gains Kp = {}, Kc = {}, Kd = {}, speed feed-forward {}.\n",
         match task {
             Some(task) => task.to_string(),
             None if config.gripper.present => "Grasping the object".to_string(),
@@ -561,6 +569,7 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config, task: Option<&str>) -> S
         if config.mechanics.fluid_density_kg_m3 > 100.0 { "water" } else { "air" },
         config.mechanics.fluid_density_kg_m3,
         config.mechanics.payload_mass_kg,
+        s.hardware,
         config.servo.kp,
         config.servo.kc,
         config.servo.kd,

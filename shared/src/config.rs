@@ -20,6 +20,7 @@ pub struct Config {
     pub mechanics: MechanicsConfig,
     pub gripper: GripperConfig,
     pub container: ContainerConfig,
+    pub ethercat: EthercatConfig,
 }
 
 /// The DAQ's hardware sample clock: the one clock of the system.
@@ -169,6 +170,165 @@ impl HardwareConfig {
     /// so that the servo keeps a margin to catch up.
     pub fn cable_rate_limit_m_s(&self) -> f64 {
         0.9 * self.max_slider_speed_m_s()
+    }
+}
+
+/// The drives on EtherCAT (the `ethercat` hardware backend, and the emulated bus of
+/// `cdhrm-hal-sim --ethercat`): one CiA 402 drive per cable (a Maxon EPOS4 by default),
+/// in cyclic synchronous velocity mode, synchronised by distributed clocks (SYNC0 at the
+/// clock's rate).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EthercatConfig {
+    /// The network interface the bus is on (`--hal ethercat:IFACE` overrides it).
+    pub interface: String,
+    /// The identity every drive must report (SII and object 0x1018): vendor id
+    /// (Maxon: 0xFB), product code, and revision (0: any revision).
+    pub vendor_id: u32,
+    pub product_code: u32,
+    pub revision: u32,
+    /// `csv` (cyclic synchronous velocity: the servo's slider speed, the default) or
+    /// `csp` (cyclic synchronous position: the drive integrates it into a position).
+    pub mode: DriveMode,
+    /// Cable r (from 0) is driven by the drive at bus position `bus_positions[r]` (0 =
+    /// the first drive after the master). Empty: cable r at position r.
+    pub bus_positions: Vec<u16>,
+    /// +1 or -1 per cable: -1 where a drive's positive direction pays its cable in.
+    /// Empty: all +1.
+    pub directions: Vec<i8>,
+    /// Encoder counts per metre of slider travel (the drive's position sensor); 0: from
+    /// `hardware.encoder_resolution_m` (the LM10's 1 µm: 1e6).
+    pub counts_per_m: f64,
+    /// The drive's velocity unit, in motor rpm (object 0x60A9; 0.001 = milli-rpm). Slider
+    /// m/s become motor rpm through `hardware.gear_ratio` and `hardware.lead_m`.
+    pub velocity_unit_rpm: f64,
+    /// Output current limit written to each drive (0x3001:02), A; 0: from
+    /// `hardware.drive_current_limit_a`.
+    pub current_limit_a: f64,
+    /// Each drive's sync-manager watchdog: with no process data for this long the drive
+    /// stops on its own (AL status code 0x001B), ms.
+    pub sm_watchdog_ms: f64,
+    /// Working-counter errors in a row before the master safe-stops.
+    pub wkc_errors_in_a_row: u32,
+}
+
+/// The drives' cyclic mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DriveMode {
+    Csv,
+    Csp,
+}
+
+impl Default for EthercatConfig {
+    fn default() -> Self {
+        Self {
+            interface: String::new(),
+            vendor_id: 0x0000_00FB,
+            product_code: 0x6350_0000,
+            revision: 0,
+            mode: DriveMode::Csv,
+            bus_positions: Vec::new(),
+            directions: Vec::new(),
+            counts_per_m: 0.0,
+            velocity_unit_rpm: 0.001,
+            current_limit_a: 0.0,
+            sm_watchdog_ms: 10.0,
+            wkc_errors_in_a_row: 3,
+        }
+    }
+}
+
+impl EthercatConfig {
+    /// The bus position of cable `r`'s drive.
+    pub fn bus_position(&self, r: usize) -> u16 {
+        self.bus_positions.get(r).copied().unwrap_or(r as u16)
+    }
+
+    /// The direction sign of cable `r`'s drive.
+    pub fn direction(&self, r: usize) -> f64 {
+        f64::from(self.directions.get(r).copied().unwrap_or(1))
+    }
+
+    /// Encoder counts per metre of slider, with the hardware's default.
+    pub fn counts_per_m(&self, hw: &HardwareConfig) -> f64 {
+        if self.counts_per_m > 0.0 {
+            self.counts_per_m
+        } else {
+            1.0 / hw.encoder_resolution_m
+        }
+    }
+
+    /// Drive velocity units per m/s of slider speed.
+    pub fn velocity_units_per_m_s(&self, hw: &HardwareConfig) -> f64 {
+        60.0 * hw.gear_ratio / hw.lead_m / self.velocity_unit_rpm
+    }
+
+    /// The current limit, A, with the hardware's default.
+    pub fn current_limit_a(&self, hw: &HardwareConfig) -> f64 {
+        if self.current_limit_a > 0.0 {
+            self.current_limit_a
+        } else {
+            hw.drive_current_limit_a
+        }
+    }
+
+    fn problems(&self, cables: usize, errors: &mut Vec<FieldError>) {
+        if !self.bus_positions.is_empty() {
+            if self.bus_positions.len() != cables {
+                errors.push(FieldError::new(
+                    "ethercat.bus_positions",
+                    format!("{} entries", self.bus_positions.len()),
+                    format!("must be empty or one per cable ({cables})"),
+                ));
+            }
+            let mut seen = std::collections::BTreeSet::new();
+            for (r, &p) in self.bus_positions.iter().enumerate() {
+                if usize::from(p) >= cables.max(self.bus_positions.len()) || !seen.insert(p) {
+                    errors.push(FieldError::new(
+                        format!("ethercat.bus_positions[{r}]"),
+                        p,
+                        format!("must be a distinct position 0..{}", cables.max(1) - 1),
+                    ));
+                }
+            }
+        }
+        if !self.directions.is_empty() && self.directions.len() != cables {
+            errors.push(FieldError::new(
+                "ethercat.directions",
+                format!("{} entries", self.directions.len()),
+                format!("must be empty or one per cable ({cables})"),
+            ));
+        }
+        for (r, &d) in self.directions.iter().enumerate() {
+            if d != 1 && d != -1 {
+                errors.push(FieldError::new(format!("ethercat.directions[{r}]"), d, "must be 1 or -1"));
+            }
+        }
+        for (field, value) in
+            [("ethercat.counts_per_m", self.counts_per_m), ("ethercat.current_limit_a", self.current_limit_a)]
+        {
+            if !value.is_finite() || value < 0.0 {
+                errors.push(FieldError::new(field, value, "must be finite and >= 0 (0: the hardware section's)"));
+            }
+        }
+        for (field, value) in
+            [("ethercat.velocity_unit_rpm", self.velocity_unit_rpm), ("ethercat.sm_watchdog_ms", self.sm_watchdog_ms)]
+        {
+            if !value.is_finite() || value <= 0.0 {
+                errors.push(FieldError::new(field, value, "must be finite and > 0"));
+            }
+        }
+        if self.sm_watchdog_ms.is_finite() && self.sm_watchdog_ms > 6553.5 {
+            errors.push(FieldError::new(
+                "ethercat.sm_watchdog_ms",
+                self.sm_watchdog_ms,
+                "must be at most 6553.5 (the ESC's 16-bit count of 100 µs)",
+            ));
+        }
+        if self.wkc_errors_in_a_row == 0 {
+            errors.push(FieldError::new("ethercat.wkc_errors_in_a_row", 0, "must be at least 1"));
+        }
     }
 }
 
@@ -575,6 +735,7 @@ impl Config {
     /// Every problem in every section.
     pub fn problems(&self) -> Vec<FieldError> {
         let mut errors = self.arm.problems();
+        self.ethercat.problems(self.arm.cables(), &mut errors);
         let positive = [
             ("clock.rate_hz", self.clock.rate_hz),
             ("servo.integral_limit_m_s", self.servo.integral_limit_m_s),
@@ -816,6 +977,26 @@ mod tests {
         assert_eq!(radius.value, "NaN");
         let offset = p.iter().find(|e| e.field == "arm.joint_offset_m").unwrap();
         assert_eq!(offset.value, "-0.01");
+    }
+
+    #[test]
+    fn a_bad_ethercat_section_is_named_field_by_field() {
+        let p = problems_of(
+            "[ethercat]\nbus_positions = [0, 1]\ndirections = [1, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\nsm_watchdog_ms = 0\nwkc_errors_in_a_row = 0\nvelocity_unit_rpm = -1\n",
+        );
+        let named = |field: &str, value: &str| p.iter().any(|e| e.field == field && e.value == value);
+        assert!(named("ethercat.bus_positions", "2 entries"), "{p:?}");
+        assert!(named("ethercat.directions[1]", "0"), "{p:?}");
+        assert!(named("ethercat.sm_watchdog_ms", "0"), "{p:?}");
+        assert!(named("ethercat.wkc_errors_in_a_row", "0"), "{p:?}");
+        assert!(named("ethercat.velocity_unit_rpm", "-1"), "{p:?}");
+        let p = problems_of("[ethercat]\nbus_positions = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 13]\n");
+        assert!(p.iter().any(|e| e.field == "ethercat.bus_positions[14]" && e.value == "13"), "{p:?}");
+        let c = Config::default();
+        assert_eq!((c.ethercat.bus_position(3), c.ethercat.direction(3)), (3, 1.0));
+        // 60 s/min x 5.8 / 4 mm, in milli-rpm: 87 million units per m/s.
+        assert!((c.ethercat.velocity_units_per_m_s(&c.hardware) - 8.7e7).abs() < 1.0);
+        assert_eq!(c.ethercat.counts_per_m(&c.hardware), 1e6);
     }
 
     #[test]

@@ -20,6 +20,7 @@ pub fn bin_dir() -> PathBuf {
         "cdhrm-record",
         "cdhrm-view",
         "cdhrm-bridge",
+        "cdhrm-hal",
     ] {
         assert!(
             dir.join(name).exists(),

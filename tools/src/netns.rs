@@ -161,6 +161,22 @@ impl Drop for TwoHosts {
     }
 }
 
+pub use cdhrm_launcher::hal::EthercatWire;
+
+/// `cdhrm-hal-sim --ethercat` on `wire`'s drives' end, with `args` after, its stderr to
+/// `log`.
+pub fn spawn_drives(wire: &EthercatWire, bin_dir: &Path, args: &[String], log: &Path) -> Result<InNamespace, String> {
+    let err = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+    let child = wire
+        .drives_command(bin_dir)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .map_err(|e| format!("ip netns exec cdhrm-hal-sim: {e}"))?;
+    Ok(InNamespace(Some(child)))
+}
+
 /// A process started in one of the namespaces, SIGKILLed if left running (a scenario or
 /// a bench that fails half-way leaves nothing behind).
 pub struct InNamespace(Option<Child>);

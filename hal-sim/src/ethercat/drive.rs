@@ -1,0 +1,324 @@
+//! One emulated EPOS4: its object dictionary (identity, PDO mapping and assignment,
+//! the CiA 402 objects it is driven by), the PDO images it packs and unpacks, and its
+//! per-cycle behaviour in front of one channel of the plant: controlword through the
+//! state machine, target velocity (CSV) or position (CSP) to the speed loop's set
+//! value, encoder, velocity and current back.
+
+use super::cia402::{Machine, State};
+use super::coe::{abort, Dictionary, DownloadCheck};
+use super::sii::{Identity, DEVICE_NAME, PROCESS_DATA_MAX};
+use cdhrm_shared::config::{DriveMode, EthercatConfig, HardwareConfig};
+
+/// The objects a master maps (index, subindex, bytes) and which direction they go.
+const RX_MAPPABLE: [(u16, u8, usize); 5] =
+    [(0x6040, 0, 2), (0x60FF, 0, 4), (0x607A, 0, 4), (0x60FE, 1, 4), (0x6060, 0, 1)];
+const TX_MAPPABLE: [(u16, u8, usize); 7] =
+    [(0x6041, 0, 2), (0x6064, 0, 4), (0x606C, 0, 4), (0x30D1, 2, 4), (0x603F, 0, 2), (0x60FD, 0, 4), (0x6061, 0, 1)];
+
+/// CiA 402 error codes the drive raises.
+pub mod error_code {
+    /// Continuous over-current: the current held at its limit (a stalled motor).
+    pub const OVER_CURRENT: u16 = 0x2310;
+    /// The power stage's own fault (the injected `drive-fault`).
+    pub const POWER_STAGE: u16 = 0x2320;
+    /// Following error (CSP): the position left the following-error window.
+    pub const FOLLOWING_ERROR: u16 = 0x8611;
+    /// The process data stopped (the sync-manager watchdog).
+    pub const COMMUNICATION: u16 = 0x8130;
+}
+
+/// How long the current may sit at its limit before the drive faults, s.
+const OVER_CURRENT_S: f64 = 0.2;
+/// CSP position loop gain, 1/s (the drive's own).
+const POSITION_GAIN: f64 = 60.0;
+
+/// What one cycle asks of the plant's channel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Demand {
+    /// Slider speed set value, m/s (the drive's speed loop follows it).
+    pub speed_m_s: f64,
+    pub torque_on: bool,
+    /// The drive's first digital output (the gripper, on the first drive).
+    pub output_0: bool,
+}
+
+/// What the plant's channel reads back.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measured {
+    pub counts: i64,
+    pub speed_m_s: f64,
+    pub current_a: f64,
+    pub stopped: bool,
+    pub power_stage_fault: bool,
+    pub at_current_limit: bool,
+}
+
+/// A drive's mapping: (index, subindex, bytes) in order.
+type Layout = Vec<(u16, u8, usize)>;
+
+#[derive(Debug, Clone)]
+pub struct Drive {
+    pub dict: Dictionary,
+    pub machine: Machine,
+    rx: Layout,
+    tx: Layout,
+    direction: f64,
+    counts_per_m: f64,
+    /// Motor rpm per m/s of slider, over the velocity unit.
+    velocity_units_per_m_s_at_unit_rpm: f64,
+    dt: f64,
+    last_target_position: Option<i32>,
+    over_current_s: f64,
+}
+
+impl Drive {
+    /// The drive at `position` on the bus, wired to a cable with `direction`.
+    pub fn new(id: Identity, ec: &EthercatConfig, hw: &HardwareConfig, direction: f64, rate_hz: f64) -> Self {
+        let mut d = Dictionary::default();
+        d.add(0x1000, 0, &0x0002_0192u32.to_le_bytes(), false);
+        d.add(0x1008, 0, DEVICE_NAME.as_bytes(), false);
+        d.add(0x1018, 0, &[4], false);
+        for (sub, v) in [(1, id.vendor_id), (2, id.product_code), (3, id.revision), (4, id.serial)] {
+            d.add(0x1018, sub, &v.to_le_bytes(), false);
+        }
+        // Four PDOs each way (as an EPOS4); by default the first carries controlword and
+        // target velocity out, statusword and position in, the others nothing.
+        let default_rx = [0x6040_0010u32, 0x60FF_0020];
+        let default_tx = [0x6041_0010u32, 0x6064_0020];
+        for (pdo, entries) in (0..4u16).flat_map(|k| {
+            let (rx, tx): (&[u32], &[u32]) = if k == 0 { (&default_rx, &default_tx) } else { (&[], &[]) };
+            [(0x1600 + k, rx), (0x1A00 + k, tx)]
+        }) {
+            d.add(pdo, 0, &[entries.len() as u8], true);
+            for sub in 1..=8u8 {
+                let v = entries.get(usize::from(sub) - 1).copied().unwrap_or(0);
+                d.add(pdo, sub, &v.to_le_bytes(), true);
+            }
+        }
+        for (assign, pdo) in [(0x1C12u16, 0x1600u16), (0x1C13, 0x1A00)] {
+            d.add(assign, 0, &[1], true);
+            d.add(assign, 1, &pdo.to_le_bytes(), true);
+        }
+        d.add(0x1C00, 0, &[4], false);
+        for (sub, kind) in [(1u8, 1u8), (2, 2), (3, 3), (4, 4)] {
+            d.add(0x1C00, sub, &[kind], false);
+        }
+        // Sync: 0 free run, 2 DC SYNC0; the cycle time, ns.
+        for sm in [0x1C32u16, 0x1C33] {
+            d.add(sm, 1, &0u16.to_le_bytes(), true);
+            d.add(sm, 2, &((1e9 / rate_hz) as u32).to_le_bytes(), true);
+            d.add(sm, 4, &0x0005u16.to_le_bytes(), false);
+        }
+        for (index, sub, bytes) in RX_MAPPABLE.iter().chain(TX_MAPPABLE.iter()) {
+            d.add(*index, *sub, &vec![0; *bytes], RX_MAPPABLE.iter().any(|m| (m.0, m.1) == (*index, *sub)));
+        }
+        d.add(0x60FE, 0, &[1], false);
+        d.add(0x6065, 0, &2000u32.to_le_bytes(), true);
+        d.add(0x6502, 0, &0x0000_0180u32.to_le_bytes(), false);
+        // Velocity unit (0x60A9): rpm (0x00B44700) by default, 0xFDB44700 milli-rpm.
+        d.add(0x60A9, 0, &0x00B4_4700u32.to_le_bytes(), true);
+        let limit_ma = (hw.drive_current_limit_a * 1000.0) as u32;
+        d.add(0x3001, 1, &limit_ma.to_le_bytes(), true);
+        d.add(0x3001, 2, &limit_ma.to_le_bytes(), true);
+        let mut drive = Self {
+            dict: d,
+            machine: Machine::default(),
+            rx: Vec::new(),
+            tx: Vec::new(),
+            direction,
+            counts_per_m: 1.0 / hw.encoder_resolution_m,
+            velocity_units_per_m_s_at_unit_rpm: ec.velocity_units_per_m_s(hw) * ec.velocity_unit_rpm,
+            dt: 1.0 / rate_hz,
+            last_target_position: None,
+            over_current_s: 0.0,
+        };
+        drive.set_mode(ec.mode);
+        drive
+    }
+
+    fn set_mode(&mut self, mode: DriveMode) {
+        let code = match mode {
+            DriveMode::Csv => 9,
+            DriveMode::Csp => 8,
+        };
+        self.dict.set(0x6060, 0, &[code]);
+    }
+
+    /// The velocity unit in rpm, from 0x60A9's prefix (10^prefix rpm).
+    fn velocity_unit_rpm(&self) -> f64 {
+        let prefix = (self.dict.u32(0x60A9, 0) >> 24) as u8 as i8;
+        10f64.powi(i32::from(prefix))
+    }
+
+    fn velocity_units_per_m_s(&self) -> f64 {
+        self.velocity_units_per_m_s_at_unit_rpm / self.velocity_unit_rpm()
+    }
+
+    /// The mapping of the PDOs assigned to `assign` (0x1C12 or 0x1C13).
+    fn layout(&self, assign: u16) -> Layout {
+        let mut out = Vec::new();
+        for k in 1..=self.dict.u32(assign, 0) as u8 {
+            let pdo = self.dict.u32(assign, k) as u16;
+            for sub in 1..=self.dict.u32(pdo, 0) as u8 {
+                let entry = self.dict.u32(pdo, sub);
+                out.push(((entry >> 16) as u16, (entry >> 8) as u8, (entry & 0xFF) as usize / 8));
+            }
+        }
+        out
+    }
+
+    /// The process image sizes the mapping gives, (outputs, inputs) bytes.
+    pub fn image_sizes(&self) -> (usize, usize) {
+        let size = |l: Layout| l.iter().map(|e| e.2).sum();
+        (size(self.layout(0x1C12)), size(self.layout(0x1C13)))
+    }
+
+    /// PRE-OP to SAFE-OP: the mapping is fixed from now on.
+    pub fn start_process_data(&mut self) {
+        self.rx = self.layout(0x1C12);
+        self.tx = self.layout(0x1C13);
+        self.last_target_position = None;
+    }
+
+    /// The master left OP (or its process data stopped): the outputs are no longer
+    /// valid, and an enabled drive stops (its fault reaction).
+    pub fn outputs_lost(&mut self, code: Option<u16>) {
+        match code {
+            Some(code) => self.machine.fault(code),
+            None if self.machine.state.torque_on() => self.machine.state = State::QuickStopActive,
+            None => {}
+        }
+    }
+
+    /// A cycle's start: the outputs the master wrote (None: outside OP, held at safe
+    /// values) through the state machine, against the channel as it is now; what the
+    /// channel is asked to do over the cycle.
+    pub fn command(&mut self, outputs: Option<&[u8]>, m: &Measured) -> Demand {
+        let mut at = 0;
+        if let Some(out) = outputs {
+            for &(index, sub, n) in &self.rx {
+                if let Some(bytes) = out.get(at..at + n) {
+                    self.dict.set(index, sub, bytes);
+                }
+                at += n;
+            }
+        }
+        let controlword = if outputs.is_some() { self.dict.u32(0x6040, 0) as u16 } else { 0x0002 };
+        if m.power_stage_fault {
+            self.machine.fault(error_code::POWER_STAGE);
+        }
+        self.over_current_s = if m.at_current_limit { self.over_current_s + self.dt } else { 0.0 };
+        if self.over_current_s >= OVER_CURRENT_S {
+            self.machine.fault(error_code::OVER_CURRENT);
+        }
+        let position = self.position(m);
+        let mode = self.dict.i32(0x6060, 0) as i8;
+        if mode == 8 && self.machine.state == State::OperationEnabled {
+            let target = self.dict.i32(0x607A, 0);
+            if (i64::from(target) - i64::from(position)).unsigned_abs() > u64::from(self.dict.u32(0x6065, 0)) {
+                self.machine.fault(error_code::FOLLOWING_ERROR);
+            }
+        }
+        self.machine.step(controlword, m.stopped);
+        let state = self.machine.state;
+        let speed_m_s = match state {
+            State::OperationEnabled if mode == 9 => {
+                self.direction * f64::from(self.dict.i32(0x60FF, 0)) / self.velocity_units_per_m_s()
+            }
+            State::OperationEnabled if mode == 8 => {
+                let target = self.dict.i32(0x607A, 0);
+                let feed = self.last_target_position.map_or(0.0, |last| f64::from(target - last) / self.dt);
+                self.last_target_position = Some(target);
+                let counts_per_s = feed + POSITION_GAIN * f64::from(target - position);
+                self.direction * counts_per_s / self.counts_per_m
+            }
+            _ => 0.0,
+        };
+        if state != State::OperationEnabled {
+            self.last_target_position = None;
+        }
+        Demand { speed_m_s, torque_on: state.torque_on(), output_0: self.dict.u32(0x60FE, 1) & 0x0001_0000 != 0 }
+    }
+
+    fn position(&self, m: &Measured) -> i32 {
+        (m.counts as f64 * self.direction) as i32
+    }
+
+    /// The cycle's end: the channel as it is after it, latched into the inputs the next
+    /// frame reads.
+    pub fn latch(&mut self, m: &Measured, inputs: &mut [u8]) {
+        let state = self.machine.state;
+        let mode = self.dict.i32(0x6060, 0) as i8;
+        let mode_display = if state == State::OperationEnabled { mode } else { 0 };
+        self.dict.set(0x6061, 0, &[mode_display as u8]);
+        self.dict.set(0x6041, 0, &state.statusword().to_le_bytes());
+        self.dict.set(0x603F, 0, &self.machine.error_code.to_le_bytes());
+        self.dict.set(0x6064, 0, &self.position(m).to_le_bytes());
+        let velocity = (m.speed_m_s * self.direction * self.velocity_units_per_m_s()).round() as i32;
+        self.dict.set(0x606C, 0, &velocity.to_le_bytes());
+        self.dict.set(0x30D1, 2, &((m.current_a * 1000.0 * self.direction).round() as i32).to_le_bytes());
+        let mut at = 0;
+        for &(index, sub, n) in &self.tx {
+            if let (Some(dst), Some(src)) = (inputs.get_mut(at..at + n), self.dict.get(index, sub)) {
+                dst.copy_from_slice(&src[..n]);
+            }
+            at += n;
+        }
+    }
+
+    /// The current limit the master set, A.
+    pub fn current_limit_a(&self) -> f64 {
+        f64::from(self.dict.u32(0x3001, 2)) / 1000.0
+    }
+}
+
+/// The checks a download passes before it is stored; `pre_op`: the drive is in PRE-OP
+/// (mappings and assignments change only there).
+pub struct Checks {
+    pub pre_op: bool,
+}
+
+impl DownloadCheck for Checks {
+    fn check(&self, dict: &Dictionary, index: u16, sub: u8, data: &[u8]) -> Result<(), u32> {
+        let word = |d: &[u8]| d.iter().rev().fold(0u32, |acc, b| (acc << 8) | u32::from(*b));
+        let value = word(data);
+        let mapping = matches!(index, 0x1600..=0x1603 | 0x1A00..=0x1A03);
+        let assignment = matches!(index, 0x1C12 | 0x1C13);
+        if (mapping || assignment) && !self.pre_op {
+            return Err(abort::WRONG_STATE);
+        }
+        if mapping && sub == 0 {
+            if value > 8 {
+                return Err(abort::VALUE_RANGE);
+            }
+            let table = if index < 0x1A00 { &RX_MAPPABLE[..] } else { &TX_MAPPABLE[..] };
+            let mut bytes = 0;
+            for k in 1..=value as u8 {
+                let e = dict.u32(index, k);
+                let (i, s, bits) = ((e >> 16) as u16, (e >> 8) as u8, e & 0xFF);
+                match table.iter().find(|m| (m.0, m.1) == (i, s)) {
+                    Some(m) if m.2 as u32 * 8 == bits => bytes += m.2,
+                    // 0x06040041: the object cannot be mapped into the PDO.
+                    _ => return Err(0x0604_0041),
+                }
+            }
+            if bytes > usize::from(PROCESS_DATA_MAX) {
+                // 0x06040042: the number and length of the mapped objects exceed the PDO.
+                return Err(0x0604_0042);
+            }
+        }
+        if assignment && sub > 0 && value != 0 {
+            let base = if index == 0x1C12 { 0x1600 } else { 0x1A00 };
+            if !(base..base + 4).contains(&value) {
+                return Err(abort::VALUE_RANGE);
+            }
+        }
+        if index == 0x60A9 && !matches!(value, 0x00B4_4700 | 0xFDB4_4700 | 0xFEB4_4700 | 0xFFB4_4700) {
+            return Err(abort::VALUE_RANGE);
+        }
+        if index == 0x6060 && !matches!(value as u8, 8 | 9) {
+            return Err(abort::VALUE_RANGE);
+        }
+        Ok(())
+    }
+}

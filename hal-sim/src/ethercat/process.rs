@@ -1,0 +1,125 @@
+//! `cdhrm-hal-sim --ethercat IFACE`: the emulated drives' process. It answers every
+//! EtherCAT frame on the interface at once, then runs the drives' cycle (the plant one
+//! period on) once every drive has had its outputs, and publishes the simulator's
+//! truth on the run's domain as the DAQ does. In real time the drives also run on, on
+//! their own clock, through a period without a frame (a real drive does not stop
+//! because the master is late), and each drive's SM watchdog stops it when the frames
+//! stop. It is hardware, not a control process: no Health, not supervised; it stops on
+//! SIGINT/SIGTERM (or its launcher's death).
+
+use super::Bus;
+use crate::daq::ScheduledFault;
+use cdhrm_hal::ethercat::socket::RawSocket;
+use cdhrm_runtime::RunArgs;
+use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::services::Topic;
+use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox};
+use cdhrm_shared::{ActuatorCommand, Exit, SimTruth};
+use std::process::ExitCode;
+use std::time::Duration;
+use tracing::{error, info, warn};
+
+/// The longest an Ethernet frame can be.
+const FRAME_MAX: usize = 1518;
+/// Without frames, the loop still wakes this often (watchdogs, stop signals).
+const IDLE_WAKE: Duration = Duration::from_millis(1);
+
+/// Play the drives on `interface` until stopped.
+pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCode {
+    cdhrm_runtime::init_logging();
+    cdhrm_runtime::stop_with_supervisor();
+    let config = match args.load_config() {
+        Ok(c) => c,
+        Err(e) => {
+            error!("{e}");
+            return Exit::BadConfig.into();
+        }
+    };
+    let mut bus = match Bus::new(&config, faults) {
+        Ok(b) => b,
+        Err(e) => {
+            error!("{e}");
+            return Exit::BadConfig.into();
+        }
+    };
+    let socket = match RawSocket::open(interface) {
+        Ok(s) => s,
+        Err(e) => {
+            error!("{e}");
+            return Exit::BadConfig.into();
+        }
+    };
+    let served = node(&args.domain, "ethercat-drives").and_then(|node| {
+        let truth_out = Outbox::<SimTruth>::quiet(&node, &args.domain, Topic::SimTruth)?;
+        // The servo's commands, only for their ticks (see `Bus::align_tick`).
+        let commands = Inbox::<ActuatorCommand>::new(&node, &args.domain, Topic::ActuatorCommand)?;
+        info!(
+            interface,
+            drives = bus.escs.len(),
+            vendor_id = format_args!("{:#010x}", config.ethercat.vendor_id),
+            product_code = format_args!("{:#010x}", config.ethercat.product_code),
+            lockstep = args.lockstep,
+            "emulated EtherCAT drives ready"
+        );
+        let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
+        let mut frame = vec![0u8; FRAME_MAX];
+        let (mut last_cycle_ns, mut watchdog_trips) = (0u64, 0u64);
+        while keep_running(&node) {
+            let wait = if args.lockstep || last_cycle_ns == 0 {
+                IDLE_WAKE
+            } else {
+                Duration::from_nanos((last_cycle_ns + period_ns * 3 / 2).saturating_sub(monotonic_ns())).min(IDLE_WAKE)
+            };
+            if let Some(n) = socket.recv(&mut frame, wait)? {
+                let now = monotonic_ns();
+                // In real time the frame returns the inputs latched before it, so the
+                // period it starts is sampled by the master's next tick's feedback.
+                while let Some(cmd) = commands.try_recv()? {
+                    bus.align_tick(cmd.tick + u64::from(!args.lockstep));
+                }
+                if args.lockstep {
+                    let (processed, truth) = bus.process_lockstep(&mut frame[..n], now);
+                    if processed.answered {
+                        socket.send(&frame[..n])?;
+                    }
+                    if let Some(truth) = truth {
+                        truth_out.send(&truth)?;
+                    }
+                } else {
+                    let processed = bus.process(&mut frame[..n], now);
+                    if processed.answered {
+                        // Answered before the plant steps: the round trip is the wire's.
+                        socket.send(&frame[..n])?;
+                    }
+                    if processed.process_data {
+                        truth_out.send(&bus.cycle(now))?;
+                        last_cycle_ns = now;
+                    }
+                }
+            }
+            let now = monotonic_ns();
+            let running = bus.escs.iter().any(|e| e.al_state() >= super::esc::al::SAFE_OP);
+            if !args.lockstep && running && last_cycle_ns > 0 && now >= last_cycle_ns + period_ns * 3 / 2 {
+                // A period without a frame: the drives run on their last outputs.
+                last_cycle_ns += period_ns;
+                truth_out.send(&bus.cycle(last_cycle_ns))?;
+            }
+            for position in bus.check_watchdogs(now) {
+                watchdog_trips += 1;
+                warn!(
+                    position,
+                    "SM watchdog: no process data within its time; the drive stops (AL status code 0x001B)"
+                );
+            }
+        }
+        info!(frames = bus.frames, ticks = bus.tick(), watchdog_trips, "emulated drives stopped");
+        Ok(())
+    });
+    match served {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("emulated drives failed: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

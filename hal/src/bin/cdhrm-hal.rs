@@ -1,0 +1,230 @@
+//! `cdhrm-hal`: the arm's drives on EtherCAT. `run` is the pipeline's hardware process
+//! on them (in place of `cdhrm-hal-sim`: feedback out, the servo's commands in, at the
+//! clock's rate). For bring-up: `scan` lists every drive with its identity and state
+//! and checks the bus against the config (nothing is enabled); `jog` enables every
+//! drive, moves one cable at a set speed for a while (the others hold), and says how
+//! far its encoder says it went: the check of a cable's direction and counts per metre
+//! before a run.
+
+use cdhrm_hal::cia402::{next_controlword, DriveState};
+use cdhrm_hal::ethercat::arm::EthercatArm;
+use cdhrm_hal::ethercat::{check_bus, DriveOutputs, EthercatError, Master};
+use cdhrm_hal::process::HardwareProcess;
+use cdhrm_runtime::{Scheduling, Startup};
+use cdhrm_shared::{Config, Exit, ProcessKind};
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(name = "cdhrm-hal", version, about = "Bring up cdhrm's EtherCAT drives: scan the bus, jog a cable")]
+struct Args {
+    /// The network interface of the bus (default: the config's ethercat.interface).
+    #[arg(long, value_name = "IFACE")]
+    interface: Option<String>,
+    /// Configuration TOML (default: the built-in prototype).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The pipeline's hardware process on the bus (the launcher's `--hal ethercat`).
+    Run {
+        #[command(flatten)]
+        run: cdhrm_runtime::RunArgs,
+        /// Try SCHED_FIFO at this priority (real-time mode).
+        #[arg(long)]
+        rt_priority: Option<i32>,
+        /// Pin to this CPU.
+        #[arg(long)]
+        cpu: Option<usize>,
+    },
+    /// Every drive on the bus, its identity and state, against the config.
+    Scan,
+    /// Move one cable at a speed for a while, the others holding.
+    Jog {
+        /// The cable, from 1 (the paper's r).
+        #[arg(long)]
+        cable: usize,
+        /// Slider speed, m/s (positive pays the cable out).
+        #[arg(long, allow_hyphen_values = true)]
+        speed: f64,
+        #[arg(long, default_value_t = 0.5)]
+        seconds: f64,
+    },
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    if let Command::Run { run, rt_priority, cpu } = &args.command {
+        return hardware_process(args.interface.as_deref(), run, Scheduling { priority: *rt_priority, cpu: *cpu });
+    }
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .init();
+    let config = match &args.config {
+        Some(path) => Config::load(path),
+        None => Ok(Config::default()),
+    };
+    let config = match config {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("cdhrm-hal: {e}");
+            return Exit::BadConfig.into();
+        }
+    };
+    let interface = args.interface.clone().unwrap_or_else(|| config.ethercat.interface.clone());
+    if interface.is_empty() {
+        eprintln!("cdhrm-hal: no interface: give --interface or set ethercat.interface in the config");
+        return Exit::BadConfig.into();
+    }
+    if let Command::Jog { cable, speed, seconds } = args.command {
+        let cables = config.arm.cables();
+        if cable == 0 || cable > cables {
+            eprintln!("cdhrm-hal: --cable = {cable}: the arm's cables are 1..={cables}");
+            return Exit::BadConfig.into();
+        }
+        let top = config.hardware.max_slider_speed_m_s();
+        if !speed.is_finite() || speed.abs() > top {
+            eprintln!("cdhrm-hal: --speed = {speed}: must be finite and within ±{top:.4} m/s (the slider's top speed)");
+            return Exit::BadConfig.into();
+        }
+        if !seconds.is_finite() || !(0.0..=60.0).contains(&seconds) {
+            eprintln!("cdhrm-hal: --seconds = {seconds}: must be within 0..=60");
+            return Exit::BadConfig.into();
+        }
+    }
+    let mut master = match Master::open(&interface) {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("cdhrm-hal: {e}");
+            return Exit::BadConfig.into();
+        }
+    };
+    match run(&mut master, &config, &args.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e @ (EthercatError::Count { .. } | EthercatError::Identity { .. })) => {
+            eprintln!("cdhrm-hal: the bus is not the config's: {e}; nothing was enabled");
+            Exit::BadConfig.into()
+        }
+        Err(e) => {
+            eprintln!("cdhrm-hal: {e}");
+            let _ = master.stop();
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `run`: the hardware process, in the node runtime. Bad options and a bus unlike the
+/// config exit 2 before anything is enabled.
+fn hardware_process(interface: Option<&str>, run: &cdhrm_runtime::RunArgs, scheduling: Scheduling) -> ExitCode {
+    cdhrm_runtime::run(ProcessKind::HalSim, run, scheduling, |rt| {
+        let interface = interface.map(str::to_string).unwrap_or_else(|| rt.config.ethercat.interface.clone());
+        let refuse = |e: &dyn std::fmt::Display| {
+            tracing::error!("{e}");
+            Startup::Exit(Exit::BadConfig.into())
+        };
+        if interface.is_empty() {
+            return Err(refuse(&"no interface: give --interface or set ethercat.interface in the config"));
+        }
+        let master = Master::open(&interface).map_err(|e| refuse(&e))?;
+        let arm = EthercatArm::new(master, &rt.config, !rt.pacing.is_lockstep());
+        HardwareProcess::new(rt, arm).map_err(|e| match e.downcast_ref::<EthercatError>() {
+            Some(EthercatError::Count { .. } | EthercatError::Identity { .. }) => {
+                refuse(&format!("the bus is not the config's: {e}; nothing was enabled"))
+            }
+            _ => Startup::Failed(e),
+        })
+    })
+}
+
+fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), EthercatError> {
+    let found = master.scan()?;
+    if let Command::Scan = command {
+        println!("{} drives on {}:", found.len(), master.interface());
+        for d in &found {
+            println!("{d}");
+        }
+    }
+    check_bus(&found, &config.ethercat, config.arm.cables())?;
+    let Command::Jog { cable, speed, seconds } = *command else {
+        if matches!(command, Command::Run { .. }) {
+            unreachable!("run is served by hardware_process");
+        }
+        println!("the bus matches the config: {} drives, one per cable", found.len());
+        return Ok(());
+    };
+    let (ec, hw) = (&config.ethercat, &config.hardware);
+    master.start(ec, config.clock.rate_hz, ec.current_limit_a(hw), true)?;
+    let r = cable - 1;
+    let position = usize::from(ec.bus_position(r));
+    let units_per_m_s = ec.velocity_units_per_m_s(hw);
+    let counts_per_m = ec.counts_per_m(hw);
+    let period = Duration::from_secs_f64(1.0 / config.clock.rate_hz);
+    let mut outputs = vec![DriveOutputs::default(); master.drives()];
+    let mut exchange = master.exchange(&outputs)?;
+    // Enable every drive (at zero speed: holding), then move the one cable.
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while !exchange.inputs.iter().all(|i| DriveState::of(i.statusword) == DriveState::OperationEnabled) {
+        if Instant::now() > deadline {
+            let states: Vec<String> = exchange
+                .inputs
+                .iter()
+                .enumerate()
+                .map(|(p, i)| format!("{p}: {:?}", DriveState::of(i.statusword)))
+                .collect();
+            return Err(EthercatError::State(format!("the drives did not enable within 2 s: {}", states.join(", "))));
+        }
+        for (out, inp) in outputs.iter_mut().zip(&exchange.inputs) {
+            out.controlword = next_controlword(DriveState::of(inp.statusword), true, false);
+        }
+        exchange = master.exchange(&outputs)?;
+        std::thread::sleep(period);
+    }
+    let start = exchange.inputs[position].position;
+    let cycles = (seconds * config.clock.rate_hz).round() as u64;
+    let mut wkc_errors = 0;
+    let mut next = Instant::now();
+    for k in 0..cycles + 50 {
+        let moving = k < cycles;
+        outputs[position].target_velocity =
+            if moving { (speed * ec.direction(r) * units_per_m_s).round() as i32 } else { 0 };
+        exchange = master.exchange(&outputs)?;
+        if exchange.working_counter != exchange.expected_working_counter {
+            wkc_errors += 1;
+        }
+        if let Some((p, i)) = exchange
+            .inputs
+            .iter()
+            .enumerate()
+            .find(|(_, i)| DriveState::of(i.statusword) != DriveState::OperationEnabled)
+        {
+            return Err(EthercatError::State(format!(
+                "the drive at bus position {p} left operation enabled after {k} cycles: {:?}, error code {:#06x}",
+                DriveState::of(i.statusword),
+                i.error_code
+            )));
+        }
+        next += period;
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+    }
+    let end = exchange.inputs[position].position;
+    let moved_m = f64::from(end - start) * ec.direction(r) / counts_per_m;
+    for out in &mut outputs {
+        out.controlword = next_controlword(DriveState::OperationEnabled, false, false);
+        out.target_velocity = 0;
+    }
+    master.exchange(&outputs)?;
+    master.stop()?;
+    println!(
+        "cable {cable} (drive at bus position {position}): {:+.6} m asked ({speed} m/s for {seconds} s), {moved_m:+.6} m moved ({} counts), {wkc_errors} working-counter errors",
+        speed * seconds,
+        end - start
+    );
+    Ok(())
+}

@@ -1,0 +1,250 @@
+//! The arm's drives on EtherCAT as a [`Hardware`]: cable r is the drive at bus position
+//! `ethercat.bus_positions[r]`; the servo's slider speed becomes the drive's target
+//! velocity (CSV) or a target position integrated from it (CSP), in the drive's units
+//! and direction; its enable, the CiA 402 controlword that steps the drive towards
+//! operation enabled or back to switched on. Feedback: position actual (the slider's
+//! encoder) in metres, the current, and "enabled" only in operation enabled. The
+//! master's own command watchdog disables every drive when the servo goes silent
+//! (latched until a command re-arms it, which also resets drives in Fault); the
+//! drives' SM watchdog stops them if the master itself goes silent.
+
+use super::{check_bus, DriveInputs, DriveOutputs, EthercatError, Exchange, Master, GRIPPER_OUTPUT};
+use crate::boundary::{HalError, Hardware, Watchdog};
+use crate::cia402::{controlword, next_controlword, DriveState};
+use cdhrm_shared::config::DriveMode;
+use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback};
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+
+pub struct EthercatArm {
+    master: Master,
+    config: Config,
+    /// Run without the drives' SM watchdog (lockstep: the master waits for its servo).
+    sm_watchdog: bool,
+    cables: usize,
+    /// Bus position of each cable.
+    position_of: Vec<usize>,
+    direction: Vec<f64>,
+    units_per_m_s: f64,
+    counts_per_m: f64,
+    m_s_per_volt: f64,
+    dt: f64,
+    watchdog: Watchdog,
+    outputs: Vec<DriveOutputs>,
+    inputs: Vec<DriveInputs>,
+    /// CSP: the target position each drive is driven to, counts.
+    targets: Vec<f64>,
+    wkc_errors_in_a_row: u32,
+    reported_faults: Vec<u16>,
+}
+
+impl EthercatArm {
+    pub fn new(master: Master, config: &Config, sm_watchdog: bool) -> Self {
+        let (ec, hw) = (&config.ethercat, &config.hardware);
+        let cables = config.arm.cables();
+        Self {
+            master,
+            sm_watchdog,
+            cables,
+            position_of: (0..cables).map(|r| usize::from(ec.bus_position(r))).collect(),
+            direction: (0..cables).map(|r| ec.direction(r)).collect(),
+            units_per_m_s: ec.velocity_units_per_m_s(hw),
+            counts_per_m: ec.counts_per_m(hw),
+            m_s_per_volt: hw.max_slider_speed_m_s() / hw.analog_out_range_v,
+            dt: config.clock.period_s(),
+            watchdog: Watchdog::new(hw.watchdog_ticks),
+            outputs: vec![DriveOutputs::default(); cables],
+            inputs: vec![DriveInputs::default(); cables],
+            targets: vec![0.0; cables],
+            wkc_errors_in_a_row: 0,
+            reported_faults: vec![0; cables],
+            config: config.clone(),
+        }
+    }
+
+    fn exchange(&mut self) -> Result<Exchange, EthercatError> {
+        let exchange = self.master.exchange(&self.outputs)?;
+        if exchange.working_counter == exchange.expected_working_counter {
+            self.wkc_errors_in_a_row = 0;
+        } else {
+            self.wkc_errors_in_a_row += 1;
+            warn!(
+                working_counter = exchange.working_counter,
+                expected = exchange.expected_working_counter,
+                in_a_row = self.wkc_errors_in_a_row,
+                "EtherCAT working-counter error: some drive did not answer the process data"
+            );
+            let limit = self.config.ethercat.wkc_errors_in_a_row;
+            if self.wkc_errors_in_a_row >= limit {
+                return Err(EthercatError::State(format!(
+                    "{} working-counter errors in a row (ethercat.wkc_errors_in_a_row = {limit}): last {} of {}",
+                    self.wkc_errors_in_a_row, exchange.working_counter, exchange.expected_working_counter
+                )));
+            }
+            // The inputs of a frame that some drive missed are not trusted: the last
+            // good ones stand for this cycle.
+            return Ok(Exchange { inputs: self.inputs.clone(), ..exchange });
+        }
+        self.inputs.clone_from(&exchange.inputs);
+        Ok(exchange)
+    }
+
+    /// Outputs for one drive from the servo's cable command.
+    fn drive_outputs(&mut self, r: usize, speed_m_s: f64, enable: bool, reset: bool) {
+        let p = self.position_of[r];
+        let state = DriveState::of(self.inputs[p].statusword);
+        let mut word = next_controlword(state, enable, reset);
+        // A fault reset is an edge: after one cycle of it, the bit drops again.
+        if word == controlword::FAULT_RESET && self.outputs[p].controlword == controlword::FAULT_RESET {
+            word = controlword::DISABLE_VOLTAGE;
+        }
+        let out = &mut self.outputs[p];
+        out.controlword = word;
+        let moving = enable && state == DriveState::OperationEnabled;
+        let speed = if moving && speed_m_s.is_finite() { speed_m_s } else { 0.0 };
+        out.target_velocity = (speed * self.direction[r] * self.units_per_m_s).round() as i32;
+        if !moving {
+            self.targets[p] = f64::from(self.inputs[p].position);
+        } else {
+            self.targets[p] += speed * self.direction[r] * self.counts_per_m * self.dt;
+        }
+        out.target_position = self.targets[p].round() as i32;
+        if self.config.ethercat.mode == DriveMode::Csp {
+            out.target_velocity = 0;
+        }
+    }
+
+    fn feedback(&mut self, tick: u64, exchange: &Exchange) -> SensorFeedback {
+        let mut fb = SensorFeedback {
+            tick,
+            sampled_ns: cdhrm_shared::clock::monotonic_ns(),
+            cable_count: self.cables as u32,
+            watchdog_expired: u8::from(self.watchdog.expired),
+            ..SensorFeedback::zeroed()
+        };
+        for r in 0..self.cables {
+            let p = self.position_of[r];
+            let i = &exchange.inputs[p];
+            let counts = (f64::from(i.position) * self.direction[r]) as i64;
+            fb.encoder_counts[r] = counts;
+            fb.displacement[r] = counts as f64 / self.counts_per_m;
+            let state = DriveState::of(i.statusword);
+            fb.drive_enabled[r] = u8::from(state == DriveState::OperationEnabled && !self.watchdog.expired);
+            fb.motor_current[r] = f64::from(i.current_ma) * 1e-3 * self.direction[r];
+            if i.error_code != 0 && i.error_code != self.reported_faults[p] {
+                warn!(
+                    tick,
+                    cable = r + 1,
+                    position = p,
+                    error_code = format_args!("{:#06x}", i.error_code),
+                    ?state,
+                    "drive fault"
+                );
+            }
+            self.reported_faults[p] = i.error_code;
+        }
+        fb
+    }
+}
+
+impl Hardware for EthercatArm {
+    fn configure(&mut self) -> Result<(), HalError> {
+        let found = self.master.scan()?;
+        check_bus(&found, &self.config.ethercat, self.cables)?;
+        info!(drives = found.len(), interface = self.master.interface(), "the bus matches the config");
+        Ok(())
+    }
+
+    fn enable(&mut self) -> Result<(), HalError> {
+        let (ec, hw) = (&self.config.ethercat, &self.config.hardware);
+        self.master.start(ec, self.config.clock.rate_hz, ec.current_limit_a(hw), self.sm_watchdog)?;
+        // Every drive to switched on (powered, no torque): from there one cycle of the
+        // servo's enable puts it in operation.
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            let exchange = self.exchange()?;
+            if exchange.inputs.iter().all(|i| DriveState::of(i.statusword) == DriveState::SwitchedOn) {
+                for (p, t) in self.targets.iter_mut().enumerate() {
+                    *t = f64::from(exchange.inputs[p].position);
+                }
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                let states: Vec<String> = exchange
+                    .inputs
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, i)| DriveState::of(i.statusword) != DriveState::SwitchedOn)
+                    .map(|(p, i)| format!("{p}: {:?} (error code {:#06x})", DriveState::of(i.statusword), i.error_code))
+                    .collect();
+                return Err(format!("drives not switched on within 2 s: {}", states.join(", ")).into());
+            }
+            for (out, i) in self.outputs.iter_mut().zip(&exchange.inputs) {
+                out.controlword = next_controlword(DriveState::of(i.statusword), false, true);
+            }
+            std::thread::sleep(Duration::from_secs_f64(self.dt));
+        }
+    }
+
+    fn cycle(&mut self, tick: u64, command: Option<&ActuatorCommand>) -> Result<SensorFeedback, HalError> {
+        if self.watchdog.tick(command.is_some()) {
+            warn!(tick, "command watchdog expired: every drive disabled (latched until re-armed)");
+        }
+        let rearm = command.is_some_and(|c| c.rearm != 0);
+        if rearm && self.watchdog.expired {
+            self.watchdog.rearm();
+            info!(tick, "command watchdog re-armed by the servo; drives in Fault reset");
+        }
+        let expired = self.watchdog.expired;
+        for r in 0..self.cables {
+            let (speed, enable) = match command {
+                Some(c) if !expired => (c.set_value_v[r] * self.m_s_per_volt, c.enable[r] != 0),
+                // No answer this tick: hold the last set values (the watchdog counts).
+                None if !expired => {
+                    let p = self.position_of[r];
+                    let held = f64::from(self.outputs[p].target_velocity) / self.direction[r] / self.units_per_m_s;
+                    (held, self.outputs[p].controlword == controlword::ENABLE_OPERATION)
+                }
+                _ => (0.0, false),
+            };
+            self.drive_outputs(r, speed, enable, rearm);
+        }
+        let gripper = command.map_or(self.outputs[self.position_of[0]].digital_outputs != 0, |c| c.gripper != 0);
+        self.outputs[self.position_of[0]].digital_outputs = if gripper { GRIPPER_OUTPUT } else { 0 };
+        let exchange = self.exchange()?;
+        Ok(self.feedback(tick, &exchange))
+    }
+
+    fn disable(&mut self) -> Result<(), HalError> {
+        for out in &mut self.outputs {
+            out.controlword = controlword::SWITCH_ON;
+            out.target_velocity = 0;
+        }
+        for _ in 0..3 {
+            self.exchange()?;
+            std::thread::sleep(Duration::from_secs_f64(self.dt));
+        }
+        self.master.stop()?;
+        Ok(())
+    }
+
+    fn safe_stop(&mut self) {
+        for out in &mut self.outputs {
+            out.controlword = controlword::QUICK_STOP;
+            out.target_velocity = 0;
+        }
+        for _ in 0..3 {
+            if let Err(e) = self.master.exchange(&self.outputs) {
+                warn!("safe stop: the quick stop did not reach the drives ({e}); their SM watchdog stops them");
+                break;
+            }
+        }
+        if let Err(e) = self.master.stop() {
+            warn!("safe stop: the bus did not go back to INIT ({e})");
+        }
+    }
+
+    fn name(&self) -> String {
+        format!("ethercat:{}", self.master.interface())
+    }
+}

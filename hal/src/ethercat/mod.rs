@@ -1,0 +1,421 @@
+//! The EtherCAT backend: the drives as CiA 402 slaves (Maxon EPOS4) on an ethercrab
+//! master. [`Master::open`] starts the master on an interface, [`Master::scan`] brings
+//! the bus to PRE-OP and reads every drive's identity (nothing enabled),
+//! [`check_bus`] holds it against the config, [`Master::start`] writes each drive's
+//! PDO mapping, mode, velocity unit and current limit over CoE at PRE-OP, arms the
+//! SM watchdogs and distributed clocks (SYNC0 at the clock's rate), and brings the
+//! bus to OP; [`Master::exchange`] is one process-data cycle.
+
+pub mod arm;
+pub mod io;
+pub mod socket;
+
+use crate::FoundDrive;
+use cdhrm_shared::config::{DriveMode, EthercatConfig};
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op, PreOp};
+use ethercrab::{
+    DcSync, DefaultLock, MainDevice, MainDeviceConfig, PduStorage, RegisterAddress, SubDeviceGroup, Timeouts,
+};
+use futures_lite::future::block_on;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The most drives one bus carries: one per cable of the largest arm, rounded up to
+/// the power of two ethercrab's group storage takes.
+pub const MAX_DRIVES: usize = cdhrm_shared::MAX_CABLES.next_power_of_two();
+const MAX_PDI: usize = MAX_DRIVES * (RX_BYTES + TX_BYTES);
+const MAX_FRAMES: usize = 32;
+const MAX_PDU_DATA: usize = PduStorage::element_size(1400);
+static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
+
+/// The outputs the master maps (RxPDO 0x1600): controlword, target velocity, target
+/// position, digital outputs (both targets mapped, so CSV and CSP differ only by
+/// 0x6060).
+const RX_MAPPING: [u32; 4] = [0x6040_0010, 0x60FF_0020, 0x607A_0020, 0x60FE_0120];
+const RX_BYTES: usize = 14;
+/// The inputs (TxPDO 0x1A00): statusword, position actual, velocity actual, current
+/// actual averaged (EPOS4 0x30D1:02, mA), error code.
+const TX_MAPPING: [u32; 5] = [0x6041_0010, 0x6064_0020, 0x606C_0020, 0x30D1_0220, 0x603F_0010];
+const TX_BYTES: usize = 16;
+/// The velocity unit objects (0x60A9) for 10^-3..10^0 rpm.
+const VELOCITY_UNITS: [(f64, u32); 4] =
+    [(0.001, 0xFDB4_4700), (0.01, 0xFEB4_4700), (0.1, 0xFFB4_4700), (1.0, 0x00B4_4700)];
+/// The gripper's output: the first physical digital output (0x60FE:01 bit 16).
+pub const GRIPPER_OUTPUT: u32 = 0x0001_0000;
+
+type PreOpGroup = SubDeviceGroup<MAX_DRIVES, MAX_PDI, DefaultLock, PreOp>;
+type OpGroup = SubDeviceGroup<MAX_DRIVES, MAX_PDI, DefaultLock, Op, HasDc>;
+
+/// What went wrong, naming the interface, the bus position or the object.
+#[derive(Debug, thiserror::Error)]
+pub enum EthercatError {
+    #[error("EtherCAT interface {0}: no such network interface")]
+    NoSuchInterface(String),
+    #[error(
+        "EtherCAT interface {0}: raw sockets need CAP_NET_RAW (run as root, or `setcap cap_net_raw+ep` on the binary)"
+    )]
+    NoPermission(String),
+    #[error("EtherCAT interface {0}: {1}")]
+    Socket(String, std::io::Error),
+    #[error("one EtherCAT master per process")]
+    SecondMaster,
+    #[error("the bus has {found} drives, the arm {expected} cables: {what}")]
+    Count { expected: usize, found: usize, what: String },
+    #[error("drive at bus position {position}: expected vendor {ev:#010x} product {ep:#010x}{er}, found vendor {fv:#010x} product {fp:#010x} revision {fr:#010x} ({name})")]
+    Identity { position: u16, ev: u32, ep: u32, er: String, fv: u32, fp: u32, fr: u32, name: String },
+    #[error("drive at bus position {position}: writing {what}: {source}")]
+    Configure { position: u16, what: String, source: ethercrab::error::Error },
+    #[error("{what}: {source}")]
+    Bus { what: &'static str, source: ethercrab::error::Error },
+    #[error("{0}")]
+    State(String),
+}
+
+/// One drive's outputs for a cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DriveOutputs {
+    pub controlword: u16,
+    pub target_velocity: i32,
+    pub target_position: i32,
+    pub digital_outputs: u32,
+}
+
+/// One drive's inputs from a cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DriveInputs {
+    pub statusword: u16,
+    pub position: i32,
+    pub velocity: i32,
+    pub current_ma: i32,
+    pub error_code: u16,
+}
+
+impl DriveOutputs {
+    fn pack(&self, out: &mut [u8]) {
+        out[0..2].copy_from_slice(&self.controlword.to_le_bytes());
+        out[2..6].copy_from_slice(&self.target_velocity.to_le_bytes());
+        out[6..10].copy_from_slice(&self.target_position.to_le_bytes());
+        out[10..14].copy_from_slice(&self.digital_outputs.to_le_bytes());
+    }
+}
+
+impl DriveInputs {
+    fn unpack(b: &[u8]) -> Self {
+        let i32_at = |k: usize| i32::from_le_bytes(b[k..k + 4].try_into().unwrap());
+        Self {
+            statusword: u16::from_le_bytes([b[0], b[1]]),
+            position: i32_at(2),
+            velocity: i32_at(6),
+            current_ma: i32_at(10),
+            error_code: u16::from_le_bytes([b[14], b[15]]),
+        }
+    }
+}
+
+/// What one cycle brought back.
+#[derive(Debug, Clone)]
+pub struct Exchange {
+    pub inputs: Vec<DriveInputs>,
+    /// The process data's working counter, and the one every drive answering gives.
+    pub working_counter: u16,
+    pub expected_working_counter: u16,
+    /// The DC system time of the cycle (ns since 2000).
+    pub dc_time_ns: u64,
+    /// Wait this long from the cycle's start for the next (aligned to SYNC0).
+    pub next_cycle_wait: Duration,
+}
+
+/// The master on one interface.
+pub struct Master {
+    interface: String,
+    maindevice: Arc<MainDevice<'static>>,
+    pre_op: Option<PreOpGroup>,
+    op: Option<OpGroup>,
+    outputs: Vec<DriveOutputs>,
+}
+
+/// How long the bus may take to reach a state.
+const STATE_TIMEOUT: Duration = Duration::from_secs(10);
+
+impl Master {
+    /// Start the master's frame I/O on `interface`.
+    pub fn open(interface: &str) -> Result<Self, EthercatError> {
+        let socket = socket::RawSocket::open(interface).map_err(|e| match e {
+            socket::OpenError::NoSuchInterface(i) => EthercatError::NoSuchInterface(i),
+            socket::OpenError::NoPermission(i) => EthercatError::NoPermission(i),
+            socket::OpenError::Os(i, e) => EthercatError::Socket(i, e),
+        })?;
+        let (tx, rx, pdu_loop) = PDU_STORAGE.try_split().map_err(|_| EthercatError::SecondMaster)?;
+        std::thread::Builder::new()
+            .name("ethercat-io".into())
+            .spawn(move || {
+                if let Err(e) = io::run(socket, tx, rx) {
+                    tracing::error!("EtherCAT frame I/O stopped: {e}");
+                }
+            })
+            .map_err(|e| EthercatError::Socket(interface.into(), e))?;
+        let timeouts = Timeouts {
+            state_transition: STATE_TIMEOUT,
+            // Generous for bring-up on a loaded controller: a PDU that comes late is
+            // waited for, not repeated.
+            pdu: Duration::from_millis(500),
+            eeprom: Duration::from_secs(1),
+            mailbox_echo: Duration::from_secs(1),
+            mailbox_response: Duration::from_secs(2),
+            ..Timeouts::default()
+        };
+        let config = MainDeviceConfig { dc_static_sync_iterations: 1000, ..MainDeviceConfig::default() };
+        Ok(Self {
+            interface: interface.into(),
+            maindevice: Arc::new(MainDevice::new(pdu_loop, timeouts, config)),
+            pre_op: None,
+            op: None,
+            outputs: Vec::new(),
+        })
+    }
+
+    pub fn interface(&self) -> &str {
+        &self.interface
+    }
+
+    /// Bring the bus to PRE-OP and say what is on it (nothing is enabled).
+    pub fn scan(&mut self) -> Result<Vec<FoundDrive>, EthercatError> {
+        let md = &*self.maindevice;
+        let group: PreOpGroup = block_on(md.init_single_group::<MAX_DRIVES, MAX_PDI>(ethercrab::std::ethercat_now))
+            .map_err(|source| EthercatError::Bus { what: "bringing the bus to PRE-OP", source })?;
+        let mut found = Vec::new();
+        for (position, sd) in group.iter(md).enumerate() {
+            let id = sd.identity();
+            let state = block_on(sd.status()).map(|(s, _)| format!("{s}")).unwrap_or_else(|e| format!("? ({e})"));
+            found.push(FoundDrive {
+                position: position as u16,
+                name: sd.name().to_string(),
+                vendor_id: id.vendor_id,
+                product_code: id.product_id,
+                revision: id.revision,
+                serial: id.serial,
+                state,
+            });
+        }
+        self.pre_op = Some(group);
+        Ok(found)
+    }
+
+    /// Configure every drive and bring the bus to OP with the drives disabled.
+    /// `sm_watchdog`: false in lockstep (a lockstep master may wait for its servo longer
+    /// than any watchdog; the ESC's 0 disables it).
+    pub fn start(
+        &mut self,
+        ec: &EthercatConfig,
+        rate_hz: f64,
+        current_limit_a: f64,
+        sm_watchdog: bool,
+    ) -> Result<(), EthercatError> {
+        let mut group = self.pre_op.take().ok_or_else(|| EthercatError::State("start before scan".into()))?;
+        let md = &*self.maindevice;
+        let period = Duration::from_nanos((1e9 / rate_hz).round() as u64);
+        let unit = VELOCITY_UNITS
+            .iter()
+            .find(|(rpm, _)| (rpm / ec.velocity_unit_rpm - 1.0).abs() < 1e-9)
+            .map(|u| u.1)
+            .ok_or_else(|| {
+                EthercatError::State(format!(
+                    "ethercat.velocity_unit_rpm = {}: an EPOS4 takes 0.001, 0.01, 0.1 or 1",
+                    ec.velocity_unit_rpm
+                ))
+            })?;
+        let watchdog_counts: u16 = if sm_watchdog { (ec.sm_watchdog_ms * 10.0).round() as u16 } else { 0 };
+        let mode: u8 = match ec.mode {
+            DriveMode::Csv => 9,
+            DriveMode::Csp => 8,
+        };
+        for mut sd in group.iter_mut(md) {
+            let position = sd.configured_address() - 0x1000;
+            let fail = |what: &str| {
+                let what = what.to_string();
+                move |source| EthercatError::Configure { position, what, source }
+            };
+            block_on(async {
+                sd.sdo_write(0x1C12, 0, 0u8).await.map_err(fail("0x1C12:00 (RxPDO assign)"))?;
+                sd.sdo_write(0x1C13, 0, 0u8).await.map_err(fail("0x1C13:00 (TxPDO assign)"))?;
+                for (pdo, entries) in [(0x1600u16, &RX_MAPPING[..]), (0x1A00, &TX_MAPPING[..])] {
+                    sd.sdo_write(pdo, 0, 0u8).await.map_err(fail(&format!("{pdo:#06x}:00")))?;
+                    for (k, e) in entries.iter().enumerate() {
+                        sd.sdo_write(pdo, k as u8 + 1, *e)
+                            .await
+                            .map_err(fail(&format!("{pdo:#06x}:{:02} = {e:#010x}", k + 1)))?;
+                    }
+                    sd.sdo_write(pdo, 0, entries.len() as u8).await.map_err(fail(&format!("{pdo:#06x}:00")))?;
+                }
+                sd.sdo_write(0x1C12, 1, 0x1600u16).await.map_err(fail("0x1C12:01"))?;
+                sd.sdo_write(0x1C12, 0, 1u8).await.map_err(fail("0x1C12:00"))?;
+                sd.sdo_write(0x1C13, 1, 0x1A00u16).await.map_err(fail("0x1C13:01"))?;
+                sd.sdo_write(0x1C13, 0, 1u8).await.map_err(fail("0x1C13:00"))?;
+                sd.sdo_write(0x6060, 0, mode).await.map_err(fail("0x6060 (modes of operation)"))?;
+                sd.sdo_write(0x60A9, 0, unit).await.map_err(fail("0x60A9 (SI unit velocity)"))?;
+                let limit_ma = (current_limit_a * 1000.0).round() as u32;
+                sd.sdo_write(0x3001, 2, limit_ma).await.map_err(fail("0x3001:02 (output current limit)"))?;
+                // Synchronous with SYNC0, at the servo's period.
+                sd.sdo_write(0x1C32, 1, 2u16).await.map_err(fail("0x1C32:01 (sync mode)"))?;
+                sd.sdo_write(0x1C32, 2, period.as_nanos() as u32).await.map_err(fail("0x1C32:02 (cycle time)"))?;
+                // SM watchdog: 100 µs units (divider 2498 at 25 MHz).
+                sd.register_write(RegisterAddress::WatchdogDivider, 2498u16)
+                    .await
+                    .map_err(fail("0x0400 (watchdog divider)"))?;
+                sd.register_write(RegisterAddress::SyncManagerWatchdog, watchdog_counts)
+                    .await
+                    .map_err(fail("0x0420 (SM watchdog)"))?;
+                Ok::<(), EthercatError>(())
+            })?;
+            sd.set_dc_sync(DcSync::Sync0);
+        }
+        let bus = |what: &'static str| move |source| EthercatError::Bus { what, source };
+        let group = block_on(async {
+            let group = group.into_pre_op_pdi(md).await.map_err(bus("mapping the process data"))?;
+            let group = group
+                .configure_dc_sync(
+                    md,
+                    DcConfiguration {
+                        start_delay: Duration::from_millis(50),
+                        sync0_period: period,
+                        sync0_shift: period / 2,
+                    },
+                )
+                .await
+                .map_err(bus("configuring distributed clocks"))?;
+            let group = group.into_safe_op(md).await.map_err(bus("PRE-OP -> SAFE-OP"))?;
+            group.request_into_op(md).await.map_err(bus("SAFE-OP -> OP"))
+        })?;
+        let drives = group.len();
+        self.outputs = vec![DriveOutputs::default(); drives];
+        self.op = Some(group);
+        let deadline = Instant::now() + STATE_TIMEOUT;
+        loop {
+            let cycle = Instant::now();
+            let all_op = {
+                let group = self.op.as_ref().unwrap();
+                let r = block_on(group.tx_rx_dc(md)).map_err(bus("process data while going to OP"))?;
+                r.all_op()
+            };
+            if all_op {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                return Err(EthercatError::State(format!("the bus did not reach OP within {STATE_TIMEOUT:?}")));
+            }
+            std::thread::sleep((cycle + period).saturating_duration_since(Instant::now()));
+        }
+    }
+
+    /// The number of drives in OP.
+    pub fn drives(&self) -> usize {
+        self.outputs.len()
+    }
+
+    /// One process-data cycle: `outputs` (by bus position) out, every drive's inputs in.
+    pub fn exchange(&mut self, outputs: &[DriveOutputs]) -> Result<Exchange, EthercatError> {
+        let md = &*self.maindevice;
+        let group = self.op.as_ref().ok_or_else(|| EthercatError::State("exchange before start".into()))?;
+        for (sd, out) in group.iter(md).zip(outputs) {
+            out.pack(&mut sd.outputs_raw_mut());
+        }
+        let response =
+            block_on(group.tx_rx_dc(md)).map_err(|source| EthercatError::Bus { what: "process data", source })?;
+        let inputs = group.iter(md).map(|sd| DriveInputs::unpack(&sd.inputs_raw())).collect();
+        Ok(Exchange {
+            inputs,
+            working_counter: response.working_counter,
+            expected_working_counter: 3 * group.len() as u16,
+            dc_time_ns: response.extra.dc_system_time,
+            next_cycle_wait: response.extra.next_cycle_wait,
+        })
+    }
+
+    /// Back to INIT (the drives' outputs invalid: they stop).
+    pub fn stop(&mut self) -> Result<(), EthercatError> {
+        let md = &*self.maindevice;
+        if let Some(group) = self.op.take() {
+            block_on(async {
+                let g = group.into_safe_op(md).await?;
+                let g = g.into_pre_op(md).await?;
+                g.into_init(md).await.map(|_| ())
+            })
+            .map_err(|source| EthercatError::Bus { what: "OP -> INIT", source })?;
+        }
+        Ok(())
+    }
+}
+
+/// The bus as found against the config: one drive per cable, each of the configured
+/// identity (revision 0 in the config: any). Refused before anything is enabled,
+/// naming the bus position and both identities.
+pub fn check_bus(found: &[FoundDrive], ec: &EthercatConfig, cables: usize) -> Result<(), EthercatError> {
+    if found.len() != cables {
+        let what = if found.len() < cables {
+            format!("missing from bus position {} on", found.len())
+        } else {
+            let extra: Vec<String> = found[cables..].iter().map(|d| format!("{} ({})", d.position, d.name)).collect();
+            format!("extra at bus positions {}", extra.join(", "))
+        };
+        return Err(EthercatError::Count { expected: cables, found: found.len(), what });
+    }
+    for d in found {
+        let revision_ok = ec.revision == 0 || d.revision == ec.revision;
+        if d.vendor_id != ec.vendor_id || d.product_code != ec.product_code || !revision_ok {
+            return Err(EthercatError::Identity {
+                position: d.position,
+                ev: ec.vendor_id,
+                ep: ec.product_code,
+                er: if ec.revision == 0 { String::new() } else { format!(" revision {:#010x}", ec.revision) },
+                fv: d.vendor_id,
+                fp: d.product_code,
+                fr: d.revision,
+                name: d.name.clone(),
+            });
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn drive(position: u16, product: u32) -> FoundDrive {
+        FoundDrive {
+            position,
+            name: "EPOS4".into(),
+            vendor_id: 0xFB,
+            product_code: product,
+            revision: 0x0160_0000,
+            serial: 1,
+            state: "PRE-OP".into(),
+        }
+    }
+
+    #[test]
+    fn a_bus_unlike_the_config_is_refused_naming_the_position_and_both_identities() {
+        let ec = EthercatConfig::default();
+        let good: Vec<FoundDrive> = (0..3).map(|p| drive(p, ec.product_code)).collect();
+        assert!(check_bus(&good, &ec, 3).is_ok());
+        let e = check_bus(&good[..2], &ec, 3).unwrap_err().to_string();
+        assert!(e.contains("2 drives") && e.contains("3 cables") && e.contains("position 2"), "{e}");
+        let e = check_bus(&good, &ec, 2).unwrap_err().to_string();
+        assert!(e.contains("extra at bus positions 2"), "{e}");
+        let mut wrong = good.clone();
+        wrong[1] = drive(1, 0x1234);
+        let e = check_bus(&wrong, &ec, 3).unwrap_err().to_string();
+        assert!(e.contains("position 1") && e.contains("0x63500000") && e.contains("0x00001234"), "{e}");
+    }
+
+    #[test]
+    fn the_mapping_sizes_match_the_images() {
+        let bytes = |m: &[u32]| m.iter().map(|e| (e & 0xFF) as usize / 8).sum::<usize>();
+        assert_eq!(bytes(&RX_MAPPING), RX_BYTES);
+        assert_eq!(bytes(&TX_MAPPING), TX_BYTES);
+        let mut buf = [0u8; RX_BYTES];
+        DriveOutputs { controlword: 0x0F, target_velocity: -5, target_position: 7, digital_outputs: GRIPPER_OUTPUT }
+            .pack(&mut buf);
+        assert_eq!(&buf[..6], &[0x0F, 0, 0xFB, 0xFF, 0xFF, 0xFF]);
+    }
+}

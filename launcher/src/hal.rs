@@ -1,0 +1,194 @@
+//! Which hardware a run drives (`--hal`): the simulated DAQ (`sim`, the default), the
+//! simulated arm behind emulated EPOS4 drives on a veth pair this launcher sets up
+//! (`ethercat`, root), or real drives on an interface (`ethercat:IFACE`). With EtherCAT
+//! the pipeline's hardware process is `cdhrm-hal run`, the master, in place of
+//! `cdhrm-hal-sim`; `--scan` lists the bus and stops.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// `--hal`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum HalChoice {
+    Sim,
+    /// The simulated arm's emulated drives, on a veth pair into a namespace.
+    EmulatedEthercat,
+    /// Real drives on this interface.
+    Ethercat(String),
+}
+
+impl HalChoice {
+    pub fn is_ethercat(&self) -> bool {
+        !matches!(self, HalChoice::Sim)
+    }
+
+    /// What the report calls it.
+    pub fn describe(&self, interface: Option<&str>) -> String {
+        match self {
+            HalChoice::Sim => "sim (simulated QPID DAQ and ESCON drives)".into(),
+            HalChoice::EmulatedEthercat => {
+                format!("ethercat:{} (emulated EPOS4 drives on a veth pair)", interface.unwrap_or("?"))
+            }
+            HalChoice::Ethercat(i) => format!("ethercat:{i}"),
+        }
+    }
+}
+
+pub fn parse_hal(text: &str) -> Result<HalChoice, String> {
+    match text {
+        "sim" => Ok(HalChoice::Sim),
+        "ethercat" => Ok(HalChoice::EmulatedEthercat),
+        _ => match text.strip_prefix("ethercat:") {
+            Some(i) if !i.is_empty() => Ok(HalChoice::Ethercat(i.to_string())),
+            _ => Err(format!("--hal = '{text}': expected sim, ethercat or ethercat:IFACE")),
+        },
+    }
+}
+
+/// An EtherCAT cable: a veth pair with the master's end in this namespace and the
+/// drives' end in a namespace of its own, where `cdhrm-hal-sim --ethercat` plays the
+/// drives. No addresses: EtherCAT frames are raw Ethernet. Needs root and `ip`;
+/// removed on drop.
+pub struct EthercatWire {
+    /// The drives' namespace.
+    pub drives_ns: String,
+    /// The master's interface (in this namespace).
+    pub master_if: String,
+    /// The drives' interface (in `drives_ns`).
+    pub drives_if: String,
+}
+
+impl EthercatWire {
+    pub fn create(tag: &str) -> Result<Self, String> {
+        static MADE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let made = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let id = std::process::id() % 100_000 * 10 + made % 10;
+        let wire = Self {
+            drives_ns: format!("cdhrm-{tag}-drives-{id}"),
+            master_if: format!("em{id}"),
+            drives_if: format!("ed{id}"),
+        };
+        let (ns, em, ed) = (wire.drives_ns.as_str(), wire.master_if.as_str(), wire.drives_if.as_str());
+        let steps: [&[&str]; 6] = [
+            &["netns", "add", ns],
+            &["link", "add", em, "type", "veth", "peer", "name", ed],
+            &["link", "set", ed, "netns", ns],
+            &["link", "set", em, "up"],
+            &["-n", ns, "link", "set", ed, "up"],
+            &["-n", ns, "link", "set", "lo", "up"],
+        ];
+        for step in steps {
+            let out = Command::new("ip").args(step).output().map_err(|e| format!("ip: {e}"))?;
+            if !out.status.success() {
+                return Err(format!("ip {}: {}", step.join(" "), String::from_utf8_lossy(&out.stderr).trim()));
+            }
+        }
+        Ok(wire)
+    }
+
+    /// Take the drives' end down (`false`: the cable pulled) or up again.
+    pub fn set_link(&self, up: bool) -> Result<(), String> {
+        let state = if up { "up" } else { "down" };
+        let out = Command::new("ip")
+            .args(["-n", &self.drives_ns, "link", "set", &self.drives_if, state])
+            .output()
+            .map_err(|e| format!("ip: {e}"))?;
+        out.status.success().then_some(()).ok_or_else(|| String::from_utf8_lossy(&out.stderr).trim().to_string())
+    }
+
+    /// `cdhrm-hal-sim --ethercat` on the drives' end, its arguments to be added.
+    pub fn drives_command(&self, bin_dir: &Path) -> Command {
+        let mut command = Command::new("ip");
+        command.args(["netns", "exec", &self.drives_ns]).arg(bin_dir.join("cdhrm-hal-sim"));
+        command.args(["--ethercat", &self.drives_if]);
+        command
+    }
+}
+
+impl Drop for EthercatWire {
+    fn drop(&mut self) {
+        let _ = Command::new("ip").args(["netns", "del", &self.drives_ns]).output();
+        let _ = Command::new("ip").args(["link", "del", &self.master_if]).output();
+    }
+}
+
+/// The emulated drives of a run: their process and their wire, stopped and removed on
+/// drop (after the master, which the supervisor stops first).
+pub struct EmulatedDrives {
+    pub wire: EthercatWire,
+    child: Child,
+}
+
+impl EmulatedDrives {
+    /// Start them with `args` (domain, config, lockstep, faults), their log in
+    /// `log`, and wait until they say they are ready.
+    pub fn start(bin_dir: &Path, args: &[String], log: &Path) -> Result<Self, String> {
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } != 0 {
+            return Err("--hal ethercat sets up a veth pair and a network namespace for the emulated drives: run as root (or give --hal ethercat:IFACE for drives on a real interface)".into());
+        }
+        let wire = EthercatWire::create("run")?;
+        let stderr = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+        let child = wire
+            .drives_command(bin_dir)
+            .args(args)
+            .env(cdhrm_runtime::SUPERVISOR_PID_ENV, std::process::id().to_string())
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .process_group(0)
+            .spawn()
+            .map_err(|e| format!("cdhrm-hal-sim --ethercat: {e}"))?;
+        let mut drives = Self { wire, child };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let text = std::fs::read_to_string(log).unwrap_or_default();
+            if text.contains("emulated EtherCAT drives ready") {
+                return Ok(drives);
+            }
+            if let Ok(Some(status)) = drives.child.try_wait() {
+                return Err(format!(
+                    "the emulated drives exited {status} before they were ready (see {})",
+                    log.display()
+                ));
+            }
+            if Instant::now() > deadline {
+                return Err(format!("the emulated drives were not ready within 30 s (see {})", log.display()));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for EmulatedDrives {
+    fn drop(&mut self) {
+        // SAFETY: our own child, not yet reaped (ip netns exec passes SIGTERM on by
+        // exec'ing the drives' binary in its place).
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while self.child.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+use std::os::unix::process::CommandExt;
+
+/// `--scan`: the bus on `interface` against the config, by `cdhrm-hal scan`; its exit
+/// code (0 the bus matches, 2 it does not or the options are bad).
+pub fn scan(bin_dir: &Path, interface: &str, config: &Path) -> i32 {
+    let status = Command::new(bin_dir.join("cdhrm-hal"))
+        .args(["--interface", interface, "--config"])
+        .arg(config)
+        .arg("scan")
+        .status();
+    match status {
+        Ok(s) => s.code().unwrap_or(1),
+        Err(e) => {
+            tracing::error!("cdhrm-hal: {e}");
+            1
+        }
+    }
+}

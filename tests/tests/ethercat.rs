@@ -1,0 +1,244 @@
+//! The EtherCAT backend over a real wire: a veth pair into a network namespace where
+//! `cdhrm-hal-sim --ethercat` plays one EPOS4 per cable behind the real protocol (raw
+//! EtherType 0x88A4 frames). cdhrm's master (`cdhrm-hal`, on ethercrab) scans, checks
+//! and jogs the drives; SOEM (through pysoem), an independent master, finds,
+//! identifies, maps, brings to OP and moves them with a mapping of its own.
+
+use cdhrm_system_tests::{bin_dir, scratch};
+use cdhrm_tools::netns::{spawn_drives, EthercatWire, InNamespace};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+/// The emulated drives of `config` (None: the prototype's 15) on `wire`, once they say
+/// they are ready. In lockstep: the plant steps once per process-data frame and never
+/// on its own, so how far a cable moves depends on the frames alone, not on how late a
+/// loaded machine delivers them.
+fn drives(wire: &EthercatWire, dir: &Path, config: Option<&Path>, tag: &str) -> InNamespace {
+    let mut args = vec!["--domain".to_string(), format!("ecat-{tag}-{}", std::process::id()), "--lockstep".into()];
+    if let Some(c) = config {
+        args.extend(["--config".to_string(), c.display().to_string()]);
+    }
+    let log = dir.join("drives.log");
+    let mut emulator = spawn_drives(wire, &bin_dir(), &args, &log).expect("the emulated drives start");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        if text.contains("emulated EtherCAT drives ready") {
+            return emulator;
+        }
+        if let Ok(Some(status)) = emulator.child().try_wait() {
+            panic!("the emulated drives exited {status}: {text}");
+        }
+        assert!(Instant::now() < deadline, "the emulated drives never said ready: {text}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn hal(wire: &EthercatWire, config: Option<&Path>, args: &[&str]) -> Output {
+    let mut command = Command::new(bin_dir().join("cdhrm-hal"));
+    command.args(["--interface", &wire.master_if]);
+    if let Some(c) = config {
+        command.arg("--config").arg(c);
+    }
+    command.args(args).output().expect("cdhrm-hal runs")
+}
+
+fn text(out: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+/// `cable R ... : +A m asked (...), +M m moved (C counts)`: (asked, moved).
+fn jogged(out: &Output) -> (f64, f64) {
+    let t = text(out);
+    let line = t.lines().find(|l| l.contains(" m moved ")).unwrap_or_else(|| panic!("no jog line: {t}"));
+    let number_before = |word: &str| -> f64 {
+        let head = &line[..line.find(word).unwrap()];
+        head.rsplit(' ').find(|w| !w.is_empty()).unwrap().parse().unwrap()
+    };
+    (number_before(" m asked"), number_before(" m moved"))
+}
+
+fn write_config(dir: &Path, name: &str, toml: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, toml).unwrap();
+    path
+}
+
+/// The drives' SM watchdog for these tests: a loaded test machine may hold the master
+/// off its cycle for tens of milliseconds (the default 10 ms would stop the drives, as
+/// it should on a controller that late).
+const TEST_WATCHDOG: &str = "sm_watchdog_ms = 1000\n";
+
+#[test]
+fn cdhrms_master_finds_identifies_and_moves_every_emulated_drive() {
+    let dir = scratch("ecat-default");
+    let wire = EthercatWire::create("ecdef").expect("veth pair and namespace (root, iproute2)");
+    let _drives = drives(&wire, &dir, None, "default");
+    let master = write_config(&dir, "master.toml", &format!("[ethercat]\n{TEST_WATCHDOG}"));
+    let out = hal(&wire, Some(&master), &["scan"]);
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert!(t.contains("15 drives on"), "{t}");
+    assert_eq!(t.matches("EPOS4      vendor 0x000000fb  product 0x63500000").count(), 15, "{t}");
+    assert!(t.contains("Pre-Operational") && t.contains("the bus matches the config"), "{t}");
+    // Out and back: the encoder says the cable went as far as asked, both ways.
+    for speed in ["0.002", "-0.002"] {
+        let out = hal(&wire, Some(&master), &["jog", "--cable", "4", "--speed", speed, "--seconds", "0.5"]);
+        assert!(out.status.success(), "{}", text(&out));
+        let (asked, moved) = jogged(&out);
+        assert!((moved - asked).abs() < 0.05 * asked.abs(), "asked {asked} m, moved {moved} m: {}", text(&out));
+        assert!(text(&out).contains(" 0 working-counter errors"), "{}", text(&out));
+    }
+}
+
+#[test]
+fn off_the_default_a_ten_joint_arm_wired_in_reverse_order_with_a_reversed_drive() {
+    let dir = scratch("ecat-ten");
+    // 30 drives; cable r on bus position 29 - r, and cable 7's drive mounted reversed:
+    // the emulated bus is wired so, and the master is told so.
+    let positions: Vec<String> = (0..30).rev().map(|p| p.to_string()).collect();
+    let mut directions = vec!["1"; 30];
+    directions[6] = "-1";
+    let toml = format!(
+        "[arm]\njoints = 10\n\n[ethercat]\nbus_positions = [{}]\ndirections = [{}]\n{TEST_WATCHDOG}",
+        positions.join(", "),
+        directions.join(", ")
+    );
+    let config = write_config(&dir, "ten.toml", &toml);
+    let wire = EthercatWire::create("ecten").expect("veth pair and namespace (root, iproute2)");
+    let _drives = drives(&wire, &dir, Some(&config), "ten");
+    let out = hal(&wire, Some(&config), &["scan"]);
+    assert!(out.status.success() && text(&out).contains("30 drives on"), "{}", text(&out));
+    for cable in ["7", "30"] {
+        let out = hal(&wire, Some(&config), &["jog", "--cable", cable, "--speed", "0.003", "--seconds", "0.4"]);
+        let t = text(&out);
+        assert!(out.status.success(), "{t}");
+        let expected_position = 30 - cable.parse::<usize>().unwrap();
+        assert!(t.contains(&format!("(drive at bus position {expected_position})")), "{t}");
+        let (asked, moved) = jogged(&out);
+        assert!((moved - asked).abs() < 0.05 * asked, "cable {cable}: asked {asked} m, moved {moved} m: {t}");
+    }
+}
+
+#[test]
+fn a_bus_unlike_the_config_is_refused_before_anything_is_enabled() {
+    let dir = scratch("ecat-mismatch");
+    let wire = EthercatWire::create("ecmis").expect("veth pair and namespace (root, iproute2)");
+    let _drives = drives(&wire, &dir, None, "mismatch");
+    // The wrong product code: named with the position and both identities.
+    let wrong = write_config(&dir, "wrong.toml", "[ethercat]\nproduct_code = 0x12345678\n");
+    let out = hal(&wire, Some(&wrong), &["jog", "--cable", "1", "--speed", "0.001"]);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{t}");
+    assert!(t.contains("bus position 0") && t.contains("0x12345678") && t.contains("0x63500000"), "{t}");
+    assert!(t.contains("nothing was enabled"), "{t}");
+    // An arm of 4 joints (12 cables) on a bus of 15 drives: the extra three named.
+    let short = write_config(&dir, "short.toml", "[arm]\njoints = 4\n");
+    let out = hal(&wire, Some(&short), &["scan"]);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{t}");
+    assert!(t.contains("15 drives, the arm 12 cables") && t.contains("extra at bus positions 12"), "{t}");
+    // And a bus of 15 for an arm of 6 joints (18): the missing ones.
+    let long = write_config(&dir, "long.toml", "[arm]\njoints = 6\n");
+    let out = hal(&wire, Some(&long), &["scan"]);
+    assert!(text(&out).contains("missing from bus position 15 on"), "{}", text(&out));
+}
+
+/// A Python with pysoem: the machine's if it has it, else a virtual environment under
+/// the target directory, made (from PyPI) on first use.
+fn python_with_pysoem() -> PathBuf {
+    let has = |python: &Path| {
+        Command::new(python).args(["-c", "import pysoem"]).output().map(|o| o.status.success()).unwrap_or(false)
+    };
+    if has(Path::new("python3")) {
+        return "python3".into();
+    }
+    let venv = bin_dir().join("pysoem-venv");
+    let python = venv.join("bin/python3");
+    if !has(&python) {
+        let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).output().expect("python3 runs");
+        assert!(made.status.success(), "python3 -m venv: {}", String::from_utf8_lossy(&made.stderr));
+        let pip = Command::new(venv.join("bin/pip")).args(["install", "--quiet", "pysoem==1.1.13"]).output().unwrap();
+        assert!(
+            pip.status.success(),
+            "pip install pysoem==1.1.13 (SOEM, the independent master this test checks against): {}",
+            String::from_utf8_lossy(&pip.stderr)
+        );
+    }
+    python
+}
+
+#[test]
+fn soem_an_independent_master_finds_maps_and_moves_the_emulated_drives() {
+    let python = python_with_pysoem();
+    let dir = scratch("ecat-soem");
+    let wire = EthercatWire::create("ecsoem").expect("veth pair and namespace (root, iproute2)");
+    let _drives = drives(&wire, &dir, None, "soem");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("ethercat/soem_conformance.py");
+    // Cable 4 at 1000 rpm (in milli-rpm, the unit the script sets) for 300 cycles.
+    let out = Command::new(&python).arg(&script).args([&wire.master_if, "4", "1000000"]).output().unwrap();
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    let report: serde_json::Value =
+        serde_json::from_str(t.lines().last().unwrap()).unwrap_or_else(|e| panic!("{e}: {t}"));
+    assert_eq!(report["found"], 15, "{t}");
+    for s in report["slaves"].as_array().unwrap() {
+        assert_eq!(
+            (s["name"].as_str(), s["vendor"].as_u64(), s["product"].as_u64()),
+            (Some("EPOS4"), Some(0xFB), Some(0x6350_0000))
+        );
+    }
+    // SOEM's own mapping (6 bytes out, 10 in) took effect; DC, SAFE-OP, OP reached.
+    assert_eq!(report["image"], serde_json::json!([6, 10]), "{t}");
+    for key in ["dc", "safe_op", "op"] {
+        assert_eq!(report[key], true, "{key}: {t}");
+    }
+    assert_eq!(report["sdo_vendor"], 0xFB);
+    // Every LRW answered by every drive (3 each: read and write).
+    assert_eq!((report["expected_wkc"].as_u64(), report["wkc_min"].as_u64()), (Some(45), Some(45)), "{t}");
+    assert!(report["statuswords"].as_array().unwrap().iter().all(|s| s.as_u64().unwrap() & 0x6F == 0x27), "{t}");
+    // 1000 rpm motor: 0.0115 m/s at the slider; 300 cycles of at least 1 ms each.
+    let moved = report["moved_counts"].as_f64().unwrap() * 1e-6;
+    assert!(moved > 0.9 * 0.3 * 0.011_49, "moved {moved} m: {t}");
+    assert_eq!(report["others_moved"], 0, "{t}");
+}
+
+/// The whole pipeline over EtherCAT (`--hal ethercat`: the launcher's veth pair, the
+/// emulated drives, `cdhrm-hal run` as the hardware process) against the same task on
+/// the simulated DAQ, both in lockstep: the same cable tracking to 2 %, the truth
+/// where the sim's is, the report naming the backend. Off the default too: a 10-joint
+/// arm (30 drives).
+fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml: &str, text: &str) {
+    let dir = scratch(&format!("ecat-pipeline-{tag}"));
+    let config = write_config(&dir, "config.toml", &format!("[planner]\nsettle_s = 0.1\n{config_toml}"));
+    let config = config.to_str().unwrap();
+    let run = |id: &str, hal: &str| {
+        let out =
+            cdhrm_system_tests::launch(&dir, id, &["--lockstep", "--hal", hal, "--config", config, "--text", text]);
+        assert!(out.status.success(), "{id}: {}", String::from_utf8_lossy(&out.stderr));
+        cdhrm_system_tests::summary(&dir.join(id))
+    };
+    let (sim, ecat) = (run(&format!("{tag}-sim"), "sim"), run(&format!("{tag}-ecat"), "ethercat"));
+    assert!(ecat["hardware"].as_str().unwrap().starts_with("ethercat:"), "{}", ecat["hardware"]);
+    assert!(sim["hardware"].as_str().unwrap().starts_with("sim"), "{}", sim["hardware"]);
+    let f = |s: &serde_json::Value, k: &str| s[k].as_f64().unwrap_or_else(|| panic!("{k}: {s}"));
+    let (a, b) = (f(&sim, "max_cable_rmse_m"), f(&ecat, "max_cable_rmse_m"));
+    assert!(b > 0.0 && (b - a).abs() <= 0.02 * a, "cable RMSE: shared memory {a} m, EtherCAT {b} m");
+    let (a, b) = (f(&sim, "ee_error_truth_rms_m"), f(&ecat, "ee_error_truth_rms_m"));
+    assert!(b > 0.0 && (b - a).abs() <= 0.05 * a, "end-effector error against the truth: {a} m and {b} m");
+    for s in [&sim, &ecat] {
+        assert_eq!((s["watchdog_trips"].as_u64(), s["missed_ticks"].as_u64()), (Some(0), Some(0)), "{s}");
+        assert_eq!(s["truth_check_failures"], 0, "{s}");
+    }
+}
+
+#[test]
+fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_the_prototype() {
+    lockstep_over_ethercat_tracks_as_the_shared_memory_run("proto", "", "ZJ");
+}
+
+#[test]
+fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm() {
+    lockstep_over_ethercat_tracks_as_the_shared_memory_run("ten", "[arm]\njoints = 10\n", "Z");
+}
