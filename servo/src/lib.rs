@@ -182,6 +182,8 @@ pub struct FaultMonitor {
     /// Per cable, the largest |current| since its encoder last changed, A.
     still_peak_current_a: Vec<f64>,
     disabled_ticks: Vec<u32>,
+    /// The drive has read back enabled since we enabled it.
+    seen_enabled: Vec<bool>,
     slack_ticks: Vec<u32>,
 }
 
@@ -193,6 +195,12 @@ const NO_MOTION_TICKS: u32 = 20;
 /// Ticks a drive we enabled must read back disabled to be faulty (one late command
 /// leaves a drive briefly off).
 const DRIVE_OFF_TICKS: u32 = 3;
+/// Ticks a drive may take to read back enabled the first time after we enable it: the
+/// DAQ's ESCON does at once, a CiA 402 drive on a fieldbus steps through its state
+/// machine a cycle at a time, a frame behind (3 to 4 ticks at 1 kHz, more on a late
+/// cycle; an EPOS4 may take milliseconds more), and a drive that never gets there is
+/// faulty all the same.
+const DRIVE_ENABLE_TICKS: u32 = 50;
 
 /// Half-window, ticks, over which the slider's acceleration is taken (positions 2·this
 /// apart: 1 µm counts give ±0.04 m/s², ±0.03 A of inertia current).
@@ -245,6 +253,7 @@ impl FaultMonitor {
             still_ticks: vec![0; cables],
             still_peak_current_a: vec![0.0; cables],
             disabled_ticks: vec![0; cables],
+            seen_enabled: vec![false; cables],
             slack_ticks: vec![0; cables],
         }
     }
@@ -275,16 +284,19 @@ impl FaultMonitor {
             self.still_peak_current_a[r] = self.still_peak_current_a[r].max(current[r].abs());
             if watchdog_expired || !enabled {
                 self.still_ticks[r] = 0;
+                self.seen_enabled[r] = false;
                 continue;
             }
             if drive_readback[r] == 0 {
                 self.disabled_ticks[r] += 1;
-                if self.disabled_ticks[r] >= DRIVE_OFF_TICKS {
+                let allowed = if self.seen_enabled[r] { DRIVE_OFF_TICKS } else { DRIVE_ENABLE_TICKS };
+                if self.disabled_ticks[r] >= allowed {
                     found = found.or(Some(Detected { code: Fault::DriveFault, cable: r }));
                 }
                 continue;
             }
             self.disabled_ticks[r] = 0;
+            self.seen_enabled[r] = true;
             let Some(last) = last else { continue };
             if (measured[r] - last).abs() > self.max_step_m * gap as f64 {
                 found = found.or(Some(Detected { code: Fault::EncoderJump, cable: r }));
@@ -361,8 +373,16 @@ mod fault_tests {
     #[test]
     fn each_fault_is_named_with_its_cable() {
         let mut m = monitor();
+        m.check(0, &[0.0, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false);
         let found = (0..3).map(|_| m.check(0, &[0.0, 0.0], &[1, 0], &[0.0; 2], &[0.0; 2], true, false)).last().unwrap();
         assert_eq!(found, Some(Detected { code: Fault::DriveFault, cable: 1 }));
+        // A drive that never reads back enabled is given its state machine's time
+        // (DRIVE_ENABLE_TICKS), then named all the same.
+        let mut m = monitor();
+        let first = (1..=DRIVE_ENABLE_TICKS)
+            .map(|k| m.check(u64::from(k), &[0.0, 0.0], &[1, 0], &[0.0; 2], &[0.0; 2], true, false))
+            .position(|d| d.is_some());
+        assert_eq!(first, Some(DRIVE_ENABLE_TICKS as usize - 1));
         let mut m = monitor();
         m.check(0, &[0.0, 0.0], &[1, 1], &[0.0; 2], &[0.0; 2], true, false);
         // 2 mm over five ticks is plausible for a servo that skipped four samples...

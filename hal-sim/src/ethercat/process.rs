@@ -24,6 +24,20 @@ const FRAME_MAX: usize = 1518;
 /// Without frames, the loop still wakes this often (watchdogs, stop signals).
 const IDLE_WAKE: Duration = Duration::from_millis(1);
 
+/// The interface went down (its cable pulled): not the drives' failure.
+fn link_down(e: &std::io::Error) -> bool {
+    matches!(e.raw_os_error(), Some(libc::ENETDOWN | libc::ENXIO | libc::ENOBUFS))
+}
+
+/// Send a reply; one the interface cannot take because it is down is lost, as on a
+/// pulled cable.
+fn send(socket: &RawSocket, frame: &[u8]) -> std::io::Result<()> {
+    match socket.send(frame) {
+        Err(e) if link_down(&e) => Ok(()),
+        other => other,
+    }
+}
+
 /// Play the drives on `interface` until stopped.
 pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCode {
     cdhrm_runtime::init_logging();
@@ -64,13 +78,24 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
         let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
         let mut frame = vec![0u8; FRAME_MAX];
         let (mut last_cycle_ns, mut watchdog_trips) = (0u64, 0u64);
+        let mut all_op = false;
         while keep_running(&node) {
             let wait = if args.lockstep || last_cycle_ns == 0 {
                 IDLE_WAKE
             } else {
                 Duration::from_nanos((last_cycle_ns + period_ns * 3 / 2).saturating_sub(monotonic_ns())).min(IDLE_WAKE)
             };
-            if let Some(n) = socket.recv(&mut frame, wait)? {
+            let received = match socket.recv(&mut frame, wait) {
+                Ok(r) => r,
+                Err(e) if link_down(&e) => {
+                    // The cable pulled: the drives run on until their SM watchdog, and
+                    // answer again when it is back.
+                    std::thread::sleep(IDLE_WAKE);
+                    None
+                }
+                Err(e) => return Err(e.into()),
+            };
+            if let Some(n) = received {
                 let now = monotonic_ns();
                 // In real time the frame returns the inputs latched before it, so the
                 // period it starts is sampled by the master's next tick's feedback.
@@ -80,7 +105,7 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
                 if args.lockstep {
                     let (processed, truth) = bus.process_lockstep(&mut frame[..n], now);
                     if processed.answered {
-                        socket.send(&frame[..n])?;
+                        send(&socket, &frame[..n])?;
                     }
                     if let Some(truth) = truth {
                         truth_out.send(&truth)?;
@@ -89,7 +114,7 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
                     let processed = bus.process(&mut frame[..n], now);
                     if processed.answered {
                         // Answered before the plant steps: the round trip is the wire's.
-                        socket.send(&frame[..n])?;
+                        send(&socket, &frame[..n])?;
                     }
                     if processed.process_data {
                         truth_out.send(&bus.cycle(now))?;
@@ -98,6 +123,11 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
                 }
             }
             let now = monotonic_ns();
+            let op = bus.escs.iter().all(|e| e.al_state() == super::esc::al::OP);
+            if op != all_op {
+                all_op = op;
+                info!(drives = bus.escs.len(), "{}", if op { "every drive in OP" } else { "the bus left OP" });
+            }
             let running = bus.escs.iter().any(|e| e.al_state() >= super::esc::al::SAFE_OP);
             if !args.lockstep && running && last_cycle_ns > 0 && now >= last_cycle_ns + period_ns * 3 / 2 {
                 // A period without a frame: the drives run on their last outputs.

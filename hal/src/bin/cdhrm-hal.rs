@@ -160,14 +160,14 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         return Ok(());
     };
     let (ec, hw) = (&config.ethercat, &config.hardware);
-    master.start(ec, config.clock.rate_hz, ec.current_limit_a(hw), true)?;
+    master.start(ec, config.clock.rate_hz, ec.current_limit_a(hw))?;
     let r = cable - 1;
     let position = usize::from(ec.bus_position(r));
     let units_per_m_s = ec.velocity_units_per_m_s(hw);
     let counts_per_m = ec.counts_per_m(hw);
     let period = Duration::from_secs_f64(1.0 / config.clock.rate_hz);
     let mut outputs = vec![DriveOutputs::default(); master.drives()];
-    let mut exchange = master.exchange(&outputs)?;
+    let mut exchange = master.arm_sm_watchdogs(&outputs, ec.sm_watchdog_ms)?;
     // Enable every drive (at zero speed: holding), then move the one cable.
     let deadline = Instant::now() + Duration::from_secs(2);
     while !exchange.inputs.iter().all(|i| DriveState::of(i.statusword) == DriveState::OperationEnabled) {

@@ -19,8 +19,10 @@ use tracing::{info, warn};
 pub struct EthercatArm {
     master: Master,
     config: Config,
-    /// Run without the drives' SM watchdog (lockstep: the master waits for its servo).
+    /// Arm the drives' SM watchdog at the first cycle (not in lockstep: the master waits
+    /// for its servo as long as that takes).
     sm_watchdog: bool,
+    armed: bool,
     cables: usize,
     /// Bus position of each cable.
     position_of: Vec<usize>,
@@ -45,6 +47,7 @@ impl EthercatArm {
         Self {
             master,
             sm_watchdog,
+            armed: false,
             cables,
             position_of: (0..cables).map(|r| usize::from(ec.bus_position(r))).collect(),
             direction: (0..cables).map(|r| ec.direction(r)).collect(),
@@ -157,7 +160,7 @@ impl Hardware for EthercatArm {
 
     fn enable(&mut self) -> Result<(), HalError> {
         let (ec, hw) = (&self.config.ethercat, &self.config.hardware);
-        self.master.start(ec, self.config.clock.rate_hz, ec.current_limit_a(hw), self.sm_watchdog)?;
+        self.master.start(ec, self.config.clock.rate_hz, ec.current_limit_a(hw))?;
         // Every drive to switched on (powered, no torque): from there one cycle of the
         // servo's enable puts it in operation.
         let deadline = Instant::now() + Duration::from_secs(2);
@@ -187,6 +190,10 @@ impl Hardware for EthercatArm {
     }
 
     fn cycle(&mut self, tick: u64, command: Option<&ActuatorCommand>) -> Result<SensorFeedback, HalError> {
+        if self.sm_watchdog && !self.armed {
+            self.master.arm_sm_watchdogs(&self.outputs, self.config.ethercat.sm_watchdog_ms)?;
+            self.armed = true;
+        }
         if self.watchdog.tick(command.is_some()) {
             warn!(tick, "command watchdog expired: every drive disabled (latched until re-armed)");
         }

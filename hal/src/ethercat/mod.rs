@@ -201,16 +201,12 @@ impl Master {
         Ok(found)
     }
 
-    /// Configure every drive and bring the bus to OP with the drives disabled.
-    /// `sm_watchdog`: false in lockstep (a lockstep master may wait for its servo longer
-    /// than any watchdog; the ESC's 0 disables it).
-    pub fn start(
-        &mut self,
-        ec: &EthercatConfig,
-        rate_hz: f64,
-        current_limit_a: f64,
-        sm_watchdog: bool,
-    ) -> Result<(), EthercatError> {
+    /// Configure every drive and bring the bus to OP with the drives disabled. The SM
+    /// watchdogs are written off here (0): the cyclic exchange they guard starts when
+    /// the caller starts cycling, and it arms them then ([`Master::arm_sm_watchdogs`]);
+    /// armed at OP, a controller slow between its start-up and its first cycle stopped
+    /// the drives before they had moved.
+    pub fn start(&mut self, ec: &EthercatConfig, rate_hz: f64, current_limit_a: f64) -> Result<(), EthercatError> {
         let mut group = self.pre_op.take().ok_or_else(|| EthercatError::State("start before scan".into()))?;
         let md = &*self.maindevice;
         let period = Duration::from_nanos((1e9 / rate_hz).round() as u64);
@@ -224,7 +220,6 @@ impl Master {
                     ec.velocity_unit_rpm
                 ))
             })?;
-        let watchdog_counts: u16 = if sm_watchdog { (ec.sm_watchdog_ms * 10.0).round() as u16 } else { 0 };
         let mode: u8 = match ec.mode {
             DriveMode::Csv => 9,
             DriveMode::Csp => 8,
@@ -262,7 +257,7 @@ impl Master {
                 sd.register_write(RegisterAddress::WatchdogDivider, 2498u16)
                     .await
                     .map_err(fail("0x0400 (watchdog divider)"))?;
-                sd.register_write(RegisterAddress::SyncManagerWatchdog, watchdog_counts)
+                sd.register_write(RegisterAddress::SyncManagerWatchdog, 0u16)
                     .await
                     .map_err(fail("0x0420 (SM watchdog)"))?;
                 Ok::<(), EthercatError>(())
@@ -305,6 +300,23 @@ impl Master {
             }
             std::thread::sleep((cycle + period).saturating_duration_since(Instant::now()));
         }
+    }
+
+    /// Every drive's SM watchdog to `ms` (in its 100 µs counts), in one broadcast
+    /// frame right after a process-data cycle (a watchdog runs from its drive's last
+    /// outputs: armed drive by drive, or long after the last cycle, it fired at once).
+    /// With no process data for that long, a drive stops on its own.
+    pub fn arm_sm_watchdogs(&mut self, outputs: &[DriveOutputs], ms: f64) -> Result<Exchange, EthercatError> {
+        let exchange = self.exchange(outputs)?;
+        let counts = (ms * 10.0).round() as u16;
+        let md = &*self.maindevice;
+        block_on(
+            ethercrab::Command::bwr(RegisterAddress::SyncManagerWatchdog.into())
+                .with_wkc(self.outputs.len() as u16)
+                .send(md, counts),
+        )
+        .map_err(|source| EthercatError::Bus { what: "arming the SM watchdogs (0x0420, every drive)", source })?;
+        Ok(exchange)
     }
 
     /// The number of drives in OP.
