@@ -9,7 +9,7 @@ use crate::boundary::{HalError, Hardware};
 use cdhrm_runtime::{Flow, Pacing, Process, Runtime, TickClock};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, Error, Inbox, Outbox};
-use cdhrm_shared::{ActuatorCommand, Fault, ProcessState, SensorFeedback};
+use cdhrm_shared::{ActuatorCommand, ProcessState, SensorFeedback};
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
@@ -114,7 +114,6 @@ impl<H: Hardware> Process for HardwareProcess<H> {
                 error!(tick = self.tick, "{}: {e}; safe stop", self.hardware.name());
                 self.hardware.safe_stop();
                 self.stopped = true;
-                rt.health.sample.set_fault(Fault::WatchdogExpired);
                 rt.health.publish(ProcessState::Fault, self.tick)?;
                 return Err(format!("{}: {e}", self.hardware.name()).into());
             }

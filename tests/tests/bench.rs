@@ -77,3 +77,29 @@ fn bad_arguments_are_refused_naming_them() {
         assert!(!json.exists(), "nothing written");
     }
 }
+
+/// Smoke run of `cdhrm-bench ethercat` (root: a veth pair and a namespace): every figure
+/// present, with a sample per period behind it; the figures themselves not asserted.
+#[test]
+fn ethercat_benchmark_writes_a_complete_report() {
+    let dir = scratch("bench-ethercat");
+    let json = dir.join("ethercat.json");
+    let out = Command::new(bin_dir().join("cdhrm-bench"))
+        .args(["ethercat", "--seconds", "1", "--joints", "2", "--json", json.to_str().unwrap()])
+        .output()
+        .expect("cdhrm-bench runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cases: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let c = &cases[0];
+    assert_eq!(
+        (c["joints"].as_u64(), c["drives"].as_u64(), c["cycles"].as_u64()),
+        (Some(2), Some(6), Some(1000)),
+        "{c}"
+    );
+    for figure in ["bare_round_trip_ns", "master_round_trip_ns"] {
+        let count = c[figure]["count"].as_u64().unwrap_or(0);
+        assert!(count >= 800 && c[figure]["p99"].as_u64().unwrap_or(0) > 0, "{figure}: {c}");
+    }
+    assert!(c["p99_ratio"].as_f64().is_some_and(|r| r > 0.0), "{c}");
+    assert_eq!(c["wkc_errors"], 0, "every drive answered every cycle: {c}");
+}

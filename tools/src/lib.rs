@@ -5,6 +5,7 @@
 pub use cdhrm_recorder::log;
 
 pub mod bench;
+pub mod ecat_bench;
 pub mod faults;
 pub mod link;
 pub mod netns;

@@ -72,7 +72,8 @@ pub struct Drive {
 }
 
 impl Drive {
-    /// The drive at `position` on the bus, wired to a cable with `direction`.
+    /// A drive of identity `id`, wired to a cable with `direction` (+1 or -1), cycling at
+    /// `rate_hz`.
     pub fn new(id: Identity, ec: &EthercatConfig, hw: &HardwareConfig, direction: f64, rate_hz: f64) -> Self {
         let mut d = Dictionary::default();
         d.add(0x1000, 0, &0x0002_0192u32.to_le_bytes(), false);
@@ -117,6 +118,8 @@ impl Drive {
         d.add(0x6502, 0, &0x0000_0180u32.to_le_bytes(), false);
         // Velocity unit (0x60A9): rpm (0x00B44700) by default, 0xFDB44700 milli-rpm.
         d.add(0x60A9, 0, &0x00B4_4700u32.to_le_bytes(), true);
+        // Stored as the master writes it; the plant keeps hardware.drive_current_limit_a
+        // (one limit for every channel).
         let limit_ma = (hw.drive_current_limit_a * 1000.0) as u32;
         d.add(0x3001, 1, &limit_ma.to_le_bytes(), true);
         d.add(0x3001, 2, &limit_ma.to_le_bytes(), true);
@@ -264,11 +267,6 @@ impl Drive {
             }
             at += n;
         }
-    }
-
-    /// The current limit the master set, A.
-    pub fn current_limit_a(&self) -> f64 {
-        f64::from(self.dict.u32(0x3001, 2)) / 1000.0
     }
 }
 

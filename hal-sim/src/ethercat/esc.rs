@@ -185,6 +185,12 @@ impl Esc {
         }
     }
 
+    /// FMMU `k`'s 16 configuration bytes (a plain look: no read side effects).
+    pub fn fmmu(&self, k: usize) -> [u8; 16] {
+        let at = usize::from(reg::FMMU) + 16 * k;
+        self.mem[at..at + 16].try_into().unwrap()
+    }
+
     /// A physical read of `data.len()` bytes at `at`.
     pub fn read(&mut self, at: u16, data: &mut [u8], now_ns: u64) {
         let range = usize::from(at)..usize::from(at) + data.len();

@@ -330,9 +330,8 @@ fn logical_access(esc: &mut Esc, logical: u32, data: &mut [u8], reads: bool, wri
     let mut access = esc::Access::default();
     let (lo, hi) = (u64::from(logical), u64::from(logical) + data.len() as u64);
     let incoming = data.to_vec();
-    for k in 0..8u16 {
-        let mut fmmu = [0u8; 16];
-        esc.read(esc::reg::FMMU + 16 * k, &mut fmmu, now);
+    for k in 0..8 {
+        let fmmu = esc.fmmu(k);
         if fmmu[12] & 0x01 == 0 {
             continue;
         }
@@ -355,4 +354,62 @@ fn logical_access(esc: &mut Esc, logical: u32, data: &mut [u8], reads: bool, wri
         }
     }
     access
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame of one datagram: command, address, data; from the master's address.
+    fn frame(command: u8, address: [u8; 4], data: &[u8]) -> Vec<u8> {
+        let mut f = vec![0xFF; 6];
+        f.extend_from_slice(&[0x10; 6]);
+        f.extend_from_slice(&ETHERTYPE.to_be_bytes());
+        f.extend_from_slice(&((DATAGRAM_HEADER + data.len() + 2) as u16 | 0x1000).to_le_bytes());
+        f.extend_from_slice(&[command, 0x01]);
+        f.extend_from_slice(&address);
+        f.extend_from_slice(&(data.len() as u16).to_le_bytes());
+        f.extend_from_slice(&[0, 0]);
+        f.extend_from_slice(data);
+        f.extend_from_slice(&[0, 0]);
+        f
+    }
+
+    /// (address field's first word, data, working counter) of a processed one-datagram frame.
+    fn answer(f: &[u8]) -> (u16, Vec<u8>, u16) {
+        let len = usize::from(u16::from_le_bytes([f[22], f[23]]) & 0x07FF);
+        let data = f[26..26 + len].to_vec();
+        (u16::from_le_bytes([f[18], f[19]]), data, u16::from_le_bytes([f[26 + len], f[27 + len]]))
+    }
+
+    #[test]
+    fn datagrams_are_answered_as_a_line_of_escs_would() {
+        let mut bus = Bus::new(&Config::default(), &[]).unwrap();
+        // A broadcast read of the type register: every drive answers, the address
+        // counts them, the frame comes back marked as passed.
+        let mut f = frame(7, [0, 0, 0, 0], &[0]);
+        assert!(bus.process(&mut f, 1).answered);
+        assert_eq!(answer(&f), (15, vec![0x11], 15));
+        assert_ne!(f[6] & 0x02, 0);
+        assert!(!bus.process(&mut f, 2).answered, "an answered frame is not answered again");
+        // Auto-increment write of drive 3's station address, then a configured read of
+        // its AL status there: INIT, no error.
+        let mut f = frame(2, [(-3i16) as u16 as u8, 0xFF, 0x10, 0x00], &0x1003u16.to_le_bytes());
+        bus.process(&mut f, 3);
+        assert_eq!(answer(&f).2, 1);
+        let mut f = frame(4, [0x03, 0x10, 0x30, 0x01], &[0, 0]);
+        bus.process(&mut f, 4);
+        assert_eq!(answer(&f), (0x1003, vec![0x01, 0x00], 1));
+        // PRE-OP without the mailbox sync managers set up: refused with the error
+        // indicator and AL status code 0x0016, and the ESC stays in INIT.
+        let mut f = frame(5, [0x03, 0x10, 0x20, 0x01], &[esc::al::PRE_OP, 0]);
+        bus.process(&mut f, 5);
+        let mut f = frame(4, [0x03, 0x10, 0x30, 0x01], &[0; 6]);
+        bus.process(&mut f, 6);
+        assert_eq!(answer(&f).1, vec![0x11, 0x00, 0, 0, 0x16, 0x00]);
+        // A configured read of a station nobody has: nobody answers.
+        let mut f = frame(4, [0x99, 0x10, 0x30, 0x01], &[0, 0]);
+        bus.process(&mut f, 7);
+        assert_eq!(answer(&f).2, 0);
+    }
 }

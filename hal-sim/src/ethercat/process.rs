@@ -79,6 +79,8 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
         let mut frame = vec![0u8; FRAME_MAX];
         let (mut last_cycle_ns, mut watchdog_trips) = (0u64, 0u64);
         let mut all_op = false;
+        // What answering costs here: from a frame's arrival to its reply's send, ns.
+        let (mut answer_ns, mut answers) = (0u64, 0u64);
         while keep_running(&node) {
             let wait = if args.lockstep || last_cycle_ns == 0 {
                 IDLE_WAKE
@@ -106,6 +108,7 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
                     let (processed, truth) = bus.process_lockstep(&mut frame[..n], now);
                     if processed.answered {
                         send(&socket, &frame[..n])?;
+                        (answer_ns, answers) = (answer_ns + monotonic_ns() - now, answers + 1);
                     }
                     if let Some(truth) = truth {
                         truth_out.send(&truth)?;
@@ -115,6 +118,7 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
                     if processed.answered {
                         // Answered before the plant steps: the round trip is the wire's.
                         send(&socket, &frame[..n])?;
+                        (answer_ns, answers) = (answer_ns + monotonic_ns() - now, answers + 1);
                     }
                     if processed.process_data {
                         truth_out.send(&bus.cycle(now))?;
@@ -142,7 +146,8 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
                 );
             }
         }
-        info!(frames = bus.frames, ticks = bus.tick(), watchdog_trips, "emulated drives stopped");
+        let mean_answer_us = answer_ns as f64 / answers.max(1) as f64 / 1e3;
+        info!(frames = bus.frames, ticks = bus.tick(), watchdog_trips, mean_answer_us, "emulated drives stopped");
         Ok(())
     });
     match served {

@@ -45,6 +45,13 @@ enum Command {
     },
     /// Every drive on the bus, its identity and state, against the config.
     Scan,
+    /// The master's cycle for a while at the clock's rate, drives in OP and not enabled:
+    /// each exchange's round trip and the cycles it missed, as JSON on stdout (the
+    /// EtherCAT part of `cdhrm-bench ethercat`).
+    Bench {
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
     /// Move one cable at a speed for a while, the others holding.
     Jog {
         /// The cable, from 1 (the paper's r).
@@ -152,6 +159,9 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         }
     }
     check_bus(&found, &config.ethercat, config.arm.cables())?;
+    if let Command::Bench { seconds } = *command {
+        return bench(master, config, seconds);
+    }
     let Command::Jog { cable, speed, seconds } = *command else {
         if matches!(command, Command::Run { .. }) {
             unreachable!("run is served by hardware_process");
@@ -225,6 +235,44 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         "cable {cable} (drive at bus position {position}): {:+.6} m asked ({speed} m/s for {seconds} s), {moved_m:+.6} m moved ({} counts), {wkc_errors} working-counter errors",
         speed * seconds,
         end - start
+    );
+    Ok(())
+}
+
+/// `bench`: the bus in OP, one exchange per period on an absolute clock; every
+/// exchange's round trip (ns) and the periods missed (an exchange that ended past the
+/// next period's start), as JSON.
+fn bench(master: &mut Master, config: &Config, seconds: f64) -> Result<(), EthercatError> {
+    let ec = &config.ethercat;
+    master.start(ec, config.clock.rate_hz, ec.current_limit_a(&config.hardware))?;
+    let outputs = vec![DriveOutputs::default(); master.drives()];
+    master.arm_sm_watchdogs(&outputs, ec.sm_watchdog_ms)?;
+    let period = Duration::from_secs_f64(1.0 / config.clock.rate_hz);
+    let cycles = (seconds * config.clock.rate_hz).round() as u64;
+    let (mut round_trips, mut missed, mut wkc_errors) = (Vec::with_capacity(cycles as usize), 0u64, 0u64);
+    let mut next = Instant::now() + period;
+    for _ in 0..cycles {
+        let sent = Instant::now();
+        let exchange = master.exchange(&outputs)?;
+        let done = Instant::now();
+        round_trips.push((done - sent).as_nanos() as u64);
+        wkc_errors += u64::from(exchange.working_counter != exchange.expected_working_counter);
+        if done > next {
+            missed += 1;
+            while next < done {
+                next += period;
+            }
+        }
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        next += period;
+    }
+    master.stop()?;
+    let foreign = cdhrm_hal::ethercat::io::FOREIGN_FRAMES.load(std::sync::atomic::Ordering::Relaxed);
+    let list: Vec<String> = round_trips.iter().map(u64::to_string).collect();
+    println!(
+        "{{\"drives\": {}, \"cycles\": {cycles}, \"missed\": {missed}, \"wkc_errors\": {wkc_errors}, \"foreign_frames\": {foreign}, \"round_trips_ns\": [{}]}}",
+        master.drives(),
+        list.join(", ")
     );
     Ok(())
 }

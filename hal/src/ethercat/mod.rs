@@ -49,12 +49,9 @@ type OpGroup = SubDeviceGroup<MAX_DRIVES, MAX_PDI, DefaultLock, Op, HasDc>;
 /// What went wrong, naming the interface, the bus position or the object.
 #[derive(Debug, thiserror::Error)]
 pub enum EthercatError {
-    #[error("EtherCAT interface {0}: no such network interface")]
-    NoSuchInterface(String),
-    #[error(
-        "EtherCAT interface {0}: raw sockets need CAP_NET_RAW (run as root, or `setcap cap_net_raw+ep` on the binary)"
-    )]
-    NoPermission(String),
+    /// No such interface, no CAP_NET_RAW, or the socket's own error.
+    #[error(transparent)]
+    Open(#[from] socket::OpenError),
     #[error("EtherCAT interface {0}: {1}")]
     Socket(String, std::io::Error),
     #[error("one EtherCAT master per process")]
@@ -132,6 +129,11 @@ pub struct Master {
     pre_op: Option<PreOpGroup>,
     op: Option<OpGroup>,
     outputs: Vec<DriveOutputs>,
+    /// The process data's working counter with every drive answering, as it was when
+    /// the whole bus reached OP (each drive counts 1 for each frame its inputs are read
+    /// in and 2 for each its outputs are written in: 3 per drive on a bus whose image
+    /// fits one frame, more where ethercrab splits it over several).
+    expected_wkc: u16,
 }
 
 /// How long the bus may take to reach a state.
@@ -140,11 +142,7 @@ const STATE_TIMEOUT: Duration = Duration::from_secs(10);
 impl Master {
     /// Start the master's frame I/O on `interface`.
     pub fn open(interface: &str) -> Result<Self, EthercatError> {
-        let socket = socket::RawSocket::open(interface).map_err(|e| match e {
-            socket::OpenError::NoSuchInterface(i) => EthercatError::NoSuchInterface(i),
-            socket::OpenError::NoPermission(i) => EthercatError::NoPermission(i),
-            socket::OpenError::Os(i, e) => EthercatError::Socket(i, e),
-        })?;
+        let socket = socket::RawSocket::open(interface)?;
         let (tx, rx, pdu_loop) = PDU_STORAGE.try_split().map_err(|_| EthercatError::SecondMaster)?;
         std::thread::Builder::new()
             .name("ethercat-io".into())
@@ -171,6 +169,7 @@ impl Master {
             pre_op: None,
             op: None,
             outputs: Vec::new(),
+            expected_wkc: 0,
         })
     }
 
@@ -287,12 +286,13 @@ impl Master {
         let deadline = Instant::now() + STATE_TIMEOUT;
         loop {
             let cycle = Instant::now();
-            let all_op = {
+            let (all_op, wkc) = {
                 let group = self.op.as_ref().unwrap();
                 let r = block_on(group.tx_rx_dc(md)).map_err(bus("process data while going to OP"))?;
-                r.all_op()
+                (r.all_op(), r.working_counter)
             };
             if all_op {
+                self.expected_wkc = wkc;
                 return Ok(());
             }
             if Instant::now() > deadline {
@@ -337,7 +337,7 @@ impl Master {
         Ok(Exchange {
             inputs,
             working_counter: response.working_counter,
-            expected_working_counter: 3 * group.len() as u16,
+            expected_working_counter: self.expected_wkc,
             dc_time_ns: response.extra.dc_system_time,
             next_cycle_wait: response.extra.next_cycle_wait,
         })

@@ -44,6 +44,23 @@ enum Cmd {
         #[arg(long)]
         json: PathBuf,
     },
+    /// The EtherCAT master against the emulated drives of each arm on a veth pair (root):
+    /// its frame round trips and missed cycles at the clock's rate, against a bare
+    /// raw-socket ping-pong on the same wire in the same run.
+    Ethercat {
+        /// Seconds of each measurement (ping-pong, master).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Joint counts (3 drives each).
+        #[arg(long, value_delimiter = ',', default_value = "5,16")]
+        joints: Vec<usize>,
+        /// Clock rate, Hz.
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// The results as JSON; the markdown table beside it.
+        #[arg(long)]
+        json: PathBuf,
+    },
     /// One long real-time run at 1 kHz, N = 5, event wake-up, after a bare timer baseline
     /// (up to 5 min): missed ticks, watchdog trips, holds, memory of every process, the log
     /// and the report.
@@ -230,6 +247,31 @@ fn run(command: Cmd) -> Result<(), String> {
                 .map_err(|e| format!("{}: {e}", json.display()))?;
             std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
             eprintln!("wrote {} (and .md, .svg plots)", json.display());
+            Ok(())
+        }
+        Cmd::Ethercat { seconds, joints, rate, json } => {
+            if !(seconds.is_finite() && seconds >= 1.0) {
+                return Err(format!("--seconds = {seconds}: must be at least 1"));
+            }
+            if !(rate.is_finite() && (100.0..=10_000.0).contains(&rate)) {
+                return Err(format!("--rate = {rate}: must be 100..=10000 Hz"));
+            }
+            for &n in &joints {
+                bench::check_joints(n)?;
+            }
+            let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
+            let work = json.with_extension("runs");
+            let mut cases = Vec::new();
+            for &n in &joints {
+                eprintln!("EtherCAT, N = {n} ({} drives), {rate} Hz, {seconds} s each part", 3 * n);
+                cases.push(cdhrm_tools::ecat_bench::measure(&bin_dir, &work, n, rate, seconds)?);
+            }
+            let md = cdhrm_tools::ecat_bench::markdown(&cases);
+            print!("{md}");
+            std::fs::write(&json, serde_json::to_string_pretty(&cases).map_err(|e| e.to_string())?)
+                .map_err(|e| format!("{}: {e}", json.display()))?;
+            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
+            eprintln!("wrote {} (and .md)", json.display());
             Ok(())
         }
         Cmd::Soak { minutes, json } => {
