@@ -101,6 +101,20 @@ fn cdhrms_master_finds_identifies_and_moves_every_emulated_drive() {
 }
 
 #[test]
+fn in_cyclic_synchronous_position_mode_the_drive_follows_the_integrated_target() {
+    let dir = scratch("ecat-csp");
+    let wire = EthercatWire::create("eccsp").expect("veth pair and namespace (root, iproute2)");
+    let _drives = drives(&wire, &dir, None, "csp");
+    let master = write_config(&dir, "csp.toml", &format!("[ethercat]\nmode = \"csp\"\n{TEST_WATCHDOG}"));
+    for speed in ["0.002", "-0.002"] {
+        let out = hal(&wire, Some(&master), &["jog", "--cable", "5", "--speed", speed, "--seconds", "0.5"]);
+        assert!(out.status.success(), "{}", text(&out));
+        let (asked, moved) = jogged(&out);
+        assert!((moved - asked).abs() < 0.05 * asked.abs(), "CSP: asked {asked} m, moved {moved} m: {}", text(&out));
+    }
+}
+
+#[test]
 fn off_the_default_a_ten_joint_arm_wired_in_reverse_order_with_a_reversed_drive() {
     let dir = scratch("ecat-ten");
     // 30 drives; cable r on bus position 29 - r, and cable 7's drive mounted reversed:

@@ -200,10 +200,20 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
     let cycles = (seconds * config.clock.rate_hz).round() as u64;
     let mut wkc_errors = 0;
     let mut next = Instant::now();
+    // CSV: the speed; CSP: the position it integrates to, cycle by cycle (every other
+    // drive holds where it is).
+    for (out, i) in outputs.iter_mut().zip(&exchange.inputs) {
+        out.target_position = i.position;
+    }
+    let csp = ec.mode == cdhrm_shared::config::DriveMode::Csp;
+    let step_counts = speed * ec.direction(r) * counts_per_m / config.clock.rate_hz;
     for k in 0..cycles + 50 {
         let moving = k < cycles;
         outputs[position].target_velocity =
-            if moving { (speed * ec.direction(r) * units_per_m_s).round() as i32 } else { 0 };
+            if moving && !csp { (speed * ec.direction(r) * units_per_m_s).round() as i32 } else { 0 };
+        if csp {
+            outputs[position].target_position = start + (step_counts * k.min(cycles) as f64).round() as i32;
+        }
         exchange = master.exchange(&outputs)?;
         if exchange.working_counter != exchange.expected_working_counter {
             wkc_errors += 1;
