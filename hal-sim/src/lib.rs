@@ -41,6 +41,21 @@ pub enum HardwareFault {
     DriveFault,
     /// The cable parts: its slider carries no tension, its joint loses one of three cables.
     CableBreak,
+    /// The cable's EtherCAT drive loses its sync and drops out of OP (SAFE-OP + error,
+    /// AL status code 0x001A): it stops, and the process data's working counter comes
+    /// back short. A fault of the bus: emulated drives only (`--hal ethercat`).
+    BusError,
+    /// The cable's EtherCAT drive is of another product (its SII's product code one
+    /// more than the config's): a bus built unlike its config, found at start-up
+    /// whatever the tick. Emulated drives only.
+    WrongDrive,
+}
+
+impl HardwareFault {
+    /// Faults of the EtherCAT bus, which the simulated DAQ has not.
+    pub fn needs_ethercat(self) -> bool {
+        matches!(self, Self::BusError | Self::WrongDrive)
+    }
 }
 
 /// Size of an injected encoder jump, counts.
@@ -55,9 +70,11 @@ impl std::str::FromStr for HardwareFault {
             "motor-stall" => Self::MotorStall,
             "drive-fault" => Self::DriveFault,
             "cable-break" => Self::CableBreak,
+            "bus-error" => Self::BusError,
+            "wrong-drive" => Self::WrongDrive,
             other => {
                 return Err(format!(
-                    "'{other}' is not encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break"
+                    "'{other}' is not encoder-stuck, encoder-jump, motor-stall, drive-fault, cable-break, bus-error or wrong-drive"
                 ))
             }
         })
@@ -158,6 +175,8 @@ impl Plant {
                 ch.cable_broken = true;
                 ch.tension = 0.0;
             }
+            // The drive's bus, not the channel: the emulated ESC takes it (ethercat::Bus).
+            HardwareFault::BusError | HardwareFault::WrongDrive => {}
         }
     }
 
@@ -785,6 +804,10 @@ mod tests {
         assert_eq!("motor-stall".parse::<HardwareFault>(), Ok(HardwareFault::MotorStall));
         let refused = "melt".parse::<HardwareFault>().unwrap_err();
         assert!(refused.contains("'melt'") && refused.contains("cable-break"), "{refused}");
+        // The bus's own faults are the emulated drives', not the simulated DAQ's.
+        assert!("bus-error".parse::<HardwareFault>().unwrap().needs_ethercat());
+        assert!("wrong-drive".parse::<HardwareFault>().unwrap().needs_ethercat());
+        assert!(!HardwareFault::DriveFault.needs_ethercat());
     }
 
     #[test]

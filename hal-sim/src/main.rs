@@ -28,8 +28,9 @@ struct Args {
     #[arg(long)]
     cpu: Option<usize>,
     /// Inject a hardware fault: KIND:CABLE@TICK, KIND one of encoder-stuck,
-    /// encoder-jump, motor-stall, drive-fault, cable-break; CABLE 1..=3N (the paper's r).
-    /// Repeatable.
+    /// encoder-jump, motor-stall, drive-fault, cable-break (and, with --ethercat,
+    /// bus-error: the drive drops out of OP, and wrong-drive: its identity is not the
+    /// config's, at start-up); CABLE 1..=3N (the paper's r). Repeatable.
     #[arg(long, value_parser = parse_fault)]
     fault: Vec<ScheduledFault>,
     /// Stall the DAQ's sample clock: TICK+MS, no samples for MS milliseconds from TICK
@@ -53,6 +54,10 @@ fn main() -> ExitCode {
             return cdhrm_shared::Exit::BadConfig.into();
         }
         return cdhrm_hal_sim::ethercat::process::run(interface, &args.run, &args.fault);
+    }
+    if let Some((kind, _, _)) = args.fault.iter().find(|(kind, ..)| kind.needs_ethercat()) {
+        eprintln!("cdhrm-hal-sim: --fault {kind:?}: a fault of the EtherCAT bus; it needs --ethercat");
+        return cdhrm_shared::Exit::BadConfig.into();
     }
     let options = HalSimOptions { ticks: args.ticks, faults: args.fault, clock_stall: args.clock_stall };
     cdhrm_runtime::run(ProcessKind::HalSim, &args.run, scheduling, |rt| HalSimProcess::new(rt, &options))

@@ -48,7 +48,8 @@ pub struct LaunchArgs {
     #[arg(long, default_value_t = 80)]
     pub rt_priority: i32,
     /// Inject a process fault: `kill:PROCESS@TICK` (SIGKILL) or `stop:PROCESS@TICK+MS`
-    /// (SIGSTOP, SIGCONT MS later). Repeatable.
+    /// (SIGSTOP, SIGCONT MS later); with --hal ethercat, `unplug:ethercat@TICK` pulls
+    /// the emulated bus's cable. Repeatable.
     #[arg(long, value_parser = parse_injection)]
     pub inject: Vec<Injection>,
     /// Inject a simulated hardware fault, passed to hal-sim: KIND:CABLE@TICK with KIND
@@ -111,29 +112,52 @@ pub enum Command {
     Completions { shell: clap_complete::Shell },
 }
 
-#[derive(Debug, Clone)]
-pub struct Injection {
-    pub target: String,
-    pub tick: u64,
-    pub stop_ms: Option<u64>,
+/// What an injection does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    /// SIGKILL the process.
+    Kill,
+    /// SIGSTOP it, SIGCONT after this many milliseconds.
+    Stop { ms: u64 },
+    /// Pull the EtherCAT cable (`--hal ethercat`'s veth, the drives' end down) for good.
+    Unplug,
 }
 
+#[derive(Debug, Clone)]
+pub struct Injection {
+    /// The process, or `ethercat` (the cable).
+    pub target: String,
+    pub tick: u64,
+    pub action: Action,
+}
+
+/// The `--inject` target that is the EtherCAT cable, not a process.
+pub const ETHERCAT_CABLE: &str = "ethercat";
+
 pub fn parse_injection(text: &str) -> Result<Injection, String> {
-    let bad = || format!("--inject = '{text}': expected kill:PROCESS@TICK or stop:PROCESS@TICK+MS");
+    let bad = || {
+        format!("--inject = '{text}': expected kill:PROCESS@TICK, stop:PROCESS@TICK+MS or unplug:{ETHERCAT_CABLE}@TICK")
+    };
     let (action, rest) = text.split_once(':').ok_or_else(bad)?;
     let (target, when) = rest.split_once('@').ok_or_else(bad)?;
+    if action == "unplug" {
+        if target != ETHERCAT_CABLE {
+            return Err(format!("--inject = '{text}': only the EtherCAT cable unplugs ('{ETHERCAT_CABLE}')"));
+        }
+        return Ok(Injection { target: target.into(), tick: when.parse().map_err(|_| bad())?, action: Action::Unplug });
+    }
     if ProcessKind::from_name(target).is_none() {
         return Err(format!("--inject = '{text}': no process '{target}'"));
     }
-    let (tick, stop_ms) = match action {
-        "kill" => (when.parse().map_err(|_| bad())?, None),
+    let (tick, action) = match action {
+        "kill" => (when.parse().map_err(|_| bad())?, Action::Kill),
         "stop" => {
             let (t, ms) = when.split_once('+').ok_or_else(bad)?;
-            (t.parse().map_err(|_| bad())?, Some(ms.parse().map_err(|_| bad())?))
+            (t.parse().map_err(|_| bad())?, Action::Stop { ms: ms.parse().map_err(|_| bad())? })
         }
         _ => return Err(bad()),
     };
-    Ok(Injection { target: target.to_string(), tick, stop_ms })
+    Ok(Injection { target: target.to_string(), tick, action })
 }
 
 /// `--hw-fault`: checked here, before anything starts (hal-sim takes it as given), with
@@ -168,5 +192,7 @@ mod tests {
         assert!(parse_injection("stop:planner@2000+100").is_ok());
         assert!(parse_injection("kill:servoo@2000").unwrap_err().contains("no process 'servoo'"));
         assert!(parse_injection("kill:servo").unwrap_err().contains("expected kill:PROCESS@TICK"));
+        assert_eq!(parse_injection("unplug:ethercat@2000").unwrap().action, Action::Unplug);
+        assert!(parse_injection("unplug:servo@2000").unwrap_err().contains("only the EtherCAT cable"));
     }
 }

@@ -89,12 +89,7 @@ impl EthercatWire {
 
     /// Take the drives' end down (`false`: the cable pulled) or up again.
     pub fn set_link(&self, up: bool) -> Result<(), String> {
-        let state = if up { "up" } else { "down" };
-        let out = Command::new("ip")
-            .args(["-n", &self.drives_ns, "link", "set", &self.drives_if, state])
-            .output()
-            .map_err(|e| format!("ip: {e}"))?;
-        out.status.success().then_some(()).ok_or_else(|| String::from_utf8_lossy(&out.stderr).trim().to_string())
+        set_link(&self.drives_ns, &self.drives_if, up)
     }
 
     /// `cdhrm-hal-sim --ethercat` on the drives' end, its arguments to be added.
@@ -111,6 +106,14 @@ impl Drop for EthercatWire {
         let _ = Command::new("ip").args(["netns", "del", &self.drives_ns]).output();
         let _ = Command::new("ip").args(["link", "del", &self.master_if]).output();
     }
+}
+
+/// Link `link` in namespace `ns` down (`false`: a cable pulled) or up.
+pub fn set_link(ns: &str, link: &str, up: bool) -> Result<(), String> {
+    let state = if up { "up" } else { "down" };
+    let out =
+        Command::new("ip").args(["-n", ns, "link", "set", link, state]).output().map_err(|e| format!("ip: {e}"))?;
+    out.status.success().then_some(()).ok_or_else(|| String::from_utf8_lossy(&out.stderr).trim().to_string())
 }
 
 /// The emulated drives of a run: their process and their wire, stopped and removed on

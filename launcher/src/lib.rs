@@ -150,6 +150,7 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     };
     let progress = progress::Progress::new(prepared.task_s, prepared.period_s);
     let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress, part);
+    supervision.ethercat_cable = drives.as_ref().map(|d| (d.wire.drives_ns.clone(), d.wire.drives_if.clone()));
     let mut outcome = match supervision.start_all() {
         Ok(()) => supervision.supervise(),
         Err(code) => code,

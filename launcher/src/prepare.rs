@@ -3,7 +3,7 @@
 //! the domain, the task, and the planner's verdict on the whole trajectory. A refusal
 //! here has started nothing.
 
-use super::args::LaunchArgs;
+use super::args::{Action, LaunchArgs};
 use cdhrm_shared::{Config, Exit, ProcessKind};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -145,11 +145,26 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
         if args.host.is_some() {
             return Err(refuse("--hal ethercat with --host: not yet (the drives are on the base's bus)".into()));
         }
+        if matches!(args.hal, crate::hal::HalChoice::Ethercat(_))
+            && args.inject.iter().any(|i| i.action == Action::Unplug)
+        {
+            return Err(refuse(
+                "--inject unplug: the emulated bus's cable (--hal ethercat); a real one is pulled by hand".into(),
+            ));
+        }
+    } else if let Some(i) = args.inject.iter().find(|i| i.action == Action::Unplug) {
+        return Err(refuse(format!(
+            "--inject unplug:{}@{}: there is no EtherCAT cable without --hal ethercat",
+            i.target, i.tick
+        )));
     } else if args.scan {
         return Err(refuse("--scan: lists an EtherCAT bus; give --hal ethercat or --hal ethercat:IFACE".into()));
     }
     for f in args.hw_fault.iter().filter(|f| !f.starts_with("clock-stall@")) {
-        let (_, cable, _) = cdhrm_hal_sim::process::parse_fault(f).map_err(refuse)?;
+        let (kind, cable, _) = cdhrm_hal_sim::process::parse_fault(f).map_err(refuse)?;
+        if kind.needs_ethercat() && !args.hal.is_ethercat() {
+            return Err(refuse(format!("--hw-fault = '{f}': a fault of the EtherCAT bus; it needs --hal ethercat")));
+        }
         if cable >= config.arm.cables() {
             return Err(refuse(format!(
                 "--hw-fault = '{f}': cable {} is beyond this arm's {} cables",

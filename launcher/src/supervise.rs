@@ -4,7 +4,7 @@
 //! watchdog expired (its outputs are safe), and then with --rearm (see
 //! `crate::servo_watch`); a dead hal-sim (the hardware) ends the run.
 
-use super::args::Injection;
+use super::args::{Action, Injection, ETHERCAT_CABLE};
 use super::children::{stop, stop_child, LaunchError, Proc, Spec, Supervisor};
 use crate::hosts::{LinkWatch, REMOTE_WAIT};
 use crate::progress::Progress;
@@ -76,6 +76,9 @@ pub struct Supervision<'a> {
     progress: Progress,
     /// `--host`: this host's part of a run across two hosts.
     pub part: Option<HostPart<'a>>,
+    /// `--hal ethercat`: the emulated bus's cable (the drives' namespace and link), for
+    /// `--inject unplug:ethercat@TICK`.
+    pub ethercat_cable: Option<(String, String)>,
 }
 
 impl<'a> Supervision<'a> {
@@ -101,6 +104,7 @@ impl<'a> Supervision<'a> {
             faults: 0,
             progress,
             part,
+            ethercat_cable: None,
         }
     }
 
@@ -258,17 +262,26 @@ impl<'a> Supervision<'a> {
         let due: Vec<Injection> = self.injections.iter().filter(|i| tick >= i.tick).cloned().collect();
         self.injections.retain(|i| tick < i.tick);
         for inj in due {
+            if inj.action == Action::Unplug {
+                let what = match self.ethercat_cable.as_ref().map(|(ns, link)| crate::hal::set_link(ns, link, false)) {
+                    Some(Ok(())) => "the EtherCAT cable pulled (the drives' end of the veth down)".to_string(),
+                    Some(Err(e)) => format!("the EtherCAT cable could not be pulled: {e}"),
+                    None => "no EtherCAT cable to pull".to_string(),
+                };
+                self.sup.event(tick, ETHERCAT_CABLE, EventKind::Injected, &what);
+                continue;
+            }
             let Some(p) = self.procs.iter().find(|p| p.kind.name() == inj.target) else { continue };
             let (pid, name) = (p.child.id(), p.kind.name());
-            let signal = if inj.stop_ms.is_some() { libc::SIGSTOP } else { libc::SIGKILL };
+            let signal = if inj.action == Action::Kill { libc::SIGKILL } else { libc::SIGSTOP };
             // SAFETY: signalling our own child by pid.
             unsafe { libc::kill(pid as i32, signal) };
-            let what = match inj.stop_ms {
-                Some(ms) => {
+            let what = match inj.action {
+                Action::Stop { ms } => {
                     self.resume_at.push((Instant::now() + Duration::from_millis(ms), pid, name));
                     format!("SIGSTOP for {ms} ms")
                 }
-                None => "SIGKILL".to_string(),
+                _ => "SIGKILL".to_string(),
             };
             self.sup.event(tick, name, EventKind::Injected, &what);
         }

@@ -59,3 +59,20 @@ fn a_binary_not_built_is_named_before_anything_starts() {
     assert!(!runs.exists(), "nothing was started, not even a run directory");
     let _ = std::fs::remove_dir_all(&empty);
 }
+
+#[test]
+fn the_buss_own_faults_are_refused_without_the_bus() {
+    let refused = |args: &[&str], needle: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_cdhrm-launch"))
+            .args(args)
+            .args(["--domain", &format!("cli-bus-{}", std::process::id())])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    };
+    refused(&["--hw-fault", "bus-error:14@2000"], "'bus-error:14@2000': a fault of the EtherCAT bus");
+    refused(&["--inject", "unplug:ethercat@2000"], "no EtherCAT cable without --hal ethercat");
+    refused(&["--hal", "ethercat:eth9", "--inject", "unplug:ethercat@2000"], "a real one is pulled by hand");
+}

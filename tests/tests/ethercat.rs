@@ -287,121 +287,18 @@ fn launch_undisturbed(dir: &Path, id: &str, args: &[&str]) -> Output {
     unreachable!()
 }
 
-/// A tracing line's time of day, s (`2026-12-22T04:53:22.637872Z ...`).
-fn log_time_s(line: &str) -> Option<f64> {
-    let t = line.split_whitespace().next()?.split('T').nth(1)?.trim_end_matches('Z');
-    let mut parts = t.split(':');
-    let (h, m, s): (f64, f64, f64) =
-        (parts.next()?.parse().ok()?, parts.next()?.parse().ok()?, parts.next()?.parse().ok()?);
-    Some(h * 3600.0 + m * 60.0 + s)
-}
-
-#[test]
-fn a_killed_master_is_stopped_by_the_drives_own_watchdog() {
-    let _turn = real_time_turn();
-    // Real time: the master (the hardware process, `cdhrm-hal run`) SIGKILLed mid-stroke.
-    let dir = scratch("ecat-kill");
-    let out = launch_undisturbed(&dir, "kill", &["--hal", "ethercat", "--text", "-", "--inject", "kill:hal-sim@2000"]);
-    let launcher = String::from_utf8_lossy(&out.stderr).into_owned();
-    let drives = std::fs::read_to_string(dir.join("kill/drives.log")).unwrap();
-    let killed =
-        launcher.lines().find(|l| l.contains("injected at tick") && l.contains("SIGKILL")).and_then(log_time_s);
-    let trips: Vec<f64> = drives.lines().filter(|l| l.contains("SM watchdog")).filter_map(log_time_s).collect();
-    assert_eq!(trips.len(), 15, "every drive's SM watchdog: {drives}\n{launcher}");
-    let after_ms = (trips.iter().copied().fold(0.0, f64::max) - killed.expect("the kill logged")) * 1e3;
-    // The drives' watchdog is 10 ms (the config's default), counted from the master's
-    // last frame (up to a period before the kill is logged); they look every 1 ms.
-    assert!((7.5..=30.0).contains(&after_ms), "the drives stopped {after_ms:.1} ms after the master died");
-    // And they did stop: the truth's last sample has every slider at rest.
-    let log = cdhrm_recorder::log::read(&dir.join("kill/log.bin")).unwrap();
-    let last = log
-        .records
-        .iter()
-        .rev()
-        .find_map(|r| match r {
-            cdhrm_recorder::log::Record::Truth { tick, velocity, .. } => Some((*tick, velocity.to_vec())),
-            _ => None,
-        })
-        .expect("truth recorded");
-    let fastest = last.1.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    assert!(fastest < 1e-4, "tick {}: a slider still at {fastest} m/s after the drives stopped", last.0);
-}
-
-#[test]
-fn a_pulled_cable_stops_the_master_with_the_drives_stopping_on_their_own() {
-    let dir = scratch("ecat-pulled");
-    let wire = EthercatWire::create("ecpul").expect("veth pair and namespace (root, iproute2)");
-    // Real time here: the drives run on their own clock while the master is away.
-    let log = dir.join("drives.log");
-    let args = vec!["--domain".to_string(), format!("ecat-pulled-{}", std::process::id())];
-    let mut emulator = spawn_drives(&wire, &bin_dir(), &args, &log).expect("the emulated drives start");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !std::fs::read_to_string(&log).unwrap_or_default().contains("ready") {
-        assert!(emulator.child().try_wait().unwrap().is_none() && Instant::now() < deadline, "drives not ready");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // A watchdog a loaded test machine does not trip before the pull.
-    let master = write_config(&dir, "master.toml", "[ethercat]\nsm_watchdog_ms = 200\n");
-    let mut jog = Command::new(bin_dir().join("cdhrm-hal"))
-        .args(["--interface", &wire.master_if, "--config", master.to_str().unwrap()])
-        .args(["jog", "--cable", "2", "--speed", "0.002", "--seconds", "20"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Pulled once the drive is moving (its SM watchdog armed in OP).
-    while !std::fs::read_to_string(&log).unwrap_or_default().contains("every drive in OP") && Instant::now() < deadline
-    {
-        std::thread::sleep(Duration::from_millis(20));
-        if jog.try_wait().unwrap().is_some() {
-            break;
-        }
-    }
-    std::thread::sleep(Duration::from_millis(500));
-    wire.set_link(false).unwrap();
-    let out = jog.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "the master stops, failed: {err}");
-    assert!(err.contains("process data") && err.contains("timeout"), "named: {err}");
-    // The drives stop on their own 200 ms after the last frame reached them.
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let mut drives = String::new();
-    while Instant::now() < deadline {
-        drives = std::fs::read_to_string(&log).unwrap();
-        if drives.matches("SM watchdog").count() == 15 {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!("not every drive stopped on its own watchdog: {drives}");
-}
-
-/// A drive fault on the emulated bus (cable 14's power stage, then its motor seized):
-/// the drive reports it (CiA 402 Fault, error code 0x2320) or the servo sees the stall,
-/// names the cable and safe-stops the arm (exit 5), as on the simulated DAQ.
-fn a_drive_fault_is_named(fault: &str, named: &str) {
-    let _turn = real_time_turn();
-    let dir = scratch(&format!("ecat-{fault}"));
-    let hw_fault = format!("{fault}:14@2000");
-    let out = launch_undisturbed(&dir, fault, &["--hal", "ethercat", "--text", "-", "--hw-fault", &hw_fault]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(5), "{err}");
-    assert!(err.contains(&format!("{named} on cable 14")), "{err}");
-}
-
-#[test]
-fn a_drive_that_faults_is_named_and_the_arm_safe_stopped() {
-    a_drive_fault_is_named("drive-fault", "drive fault");
-    let master = std::fs::read_to_string(scratch_path("ecat-drive-fault").join("drive-fault/hal-sim.log")).unwrap();
-    assert!(master.contains("error_code=0x2320"), "the master names the drive's error code: {master}");
-}
-
+/// A seized motor behind an emulated drive (cable 14's): the servo sees the stall
+/// (the drive at its current limit, the slider not moving), names the cable and
+/// safe-stops the arm (exit 5), as on the simulated DAQ. The EtherCAT faults of the
+/// campaign (the master killed, the cable pulled, a drive faulting, leaving OP or of
+/// the wrong identity) are its rows: `tests/tests/faults.rs`.
 #[test]
 fn a_seized_motor_is_named_and_the_arm_safe_stopped() {
-    a_drive_fault_is_named("motor-stall", "motor stall");
-}
-
-/// Where [`scratch`] put a test's directory (without emptying it).
-fn scratch_path(tag: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("cdhrm-{tag}-{}", std::process::id()))
+    let _turn = real_time_turn();
+    let dir = scratch("ecat-motor-stall");
+    let args = ["--hal", "ethercat", "--text", "-", "--hw-fault", "motor-stall:14@2000"];
+    let out = launch_undisturbed(&dir, "motor-stall", &args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(5), "{err}");
+    assert!(err.contains("motor stall on cable 14"), "{err}");
 }

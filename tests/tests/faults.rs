@@ -157,3 +157,25 @@ fn lossy_slow_link() {
 fn sigkill_bridge_on_the_base() {
     check(Kind::KillBridge);
 }
+/// The EtherCAT backend's faults, on the simulated arm behind emulated EPOS4 drives on
+/// a veth pair into a namespace (`--hal ethercat`: root and `ip`).
+#[test]
+fn ethercat_master_sigkilled() {
+    check(Kind::EcatKillMaster);
+}
+#[test]
+fn ethercat_cable_pulled_mid_task() {
+    check(Kind::EcatUnplug);
+}
+#[test]
+fn ethercat_drive_fault() {
+    check(Kind::EcatDriveFault);
+}
+#[test]
+fn ethercat_drive_leaves_op() {
+    check(Kind::EcatBusError);
+}
+#[test]
+fn ethercat_drive_of_the_wrong_identity() {
+    check(Kind::EcatWrongDrive);
+}

@@ -4,6 +4,7 @@
 //! run each one and assert it passes.
 
 mod around;
+mod ethercat;
 mod link;
 
 use crate::log::{self, Record};
@@ -55,9 +56,14 @@ pub enum Kind {
     LinkCut,
     LossyLink,
     KillBridge,
+    EcatKillMaster,
+    EcatUnplug,
+    EcatDriveFault,
+    EcatBusError,
+    EcatWrongDrive,
 }
 
-pub const ALL: [Kind; 30] = [
+pub const ALL: [Kind; 35] = [
     Kind::EncoderStuck,
     Kind::EncoderJump,
     Kind::MotorStall,
@@ -88,6 +94,11 @@ pub const ALL: [Kind; 30] = [
     Kind::LinkCut,
     Kind::LossyLink,
     Kind::KillBridge,
+    Kind::EcatKillMaster,
+    Kind::EcatUnplug,
+    Kind::EcatDriveFault,
+    Kind::EcatBusError,
+    Kind::EcatWrongDrive,
 ];
 
 impl Kind {
@@ -123,6 +134,11 @@ impl Kind {
             Kind::LinkCut => "link cut 500 ms (two hosts)",
             Kind::LossyLink => "link 20 % loss, 50 ms delay, 1 s (two hosts)",
             Kind::KillBridge => "SIGKILL bridge (base host)",
+            Kind::EcatKillMaster => "SIGKILL EtherCAT master",
+            Kind::EcatUnplug => "EtherCAT cable pulled mid-task",
+            Kind::EcatDriveFault => "EtherCAT drive fault (cable 14)",
+            Kind::EcatBusError => "EtherCAT drive leaves OP (cable 14)",
+            Kind::EcatWrongDrive => "EtherCAT drive of the wrong identity (cable 7)",
         }
     }
 
@@ -133,7 +149,7 @@ impl Kind {
             Kind::EncoderStuck => ("encoder-stuck", Fault::EncoderStuck),
             Kind::EncoderJump => ("encoder-jump", Fault::EncoderJump),
             Kind::MotorStall => ("motor-stall", Fault::MotorStall),
-            Kind::DriveFault => ("drive-fault", Fault::DriveFault),
+            Kind::DriveFault | Kind::EcatDriveFault => ("drive-fault", Fault::DriveFault),
             Kind::CableBreak => ("cable-break", Fault::CableBreak),
             _ => return None,
         })
@@ -144,6 +160,14 @@ impl Kind {
     /// few samples its dead predecessor had queued but not drained are lost.
     fn lockstep(self) -> bool {
         matches!(self, Kind::KillPlannerLockstep | Kind::KillKinematicsLockstep)
+    }
+
+    /// Run on the simulated arm behind emulated EtherCAT drives (`--hal ethercat`).
+    fn is_ethercat(self) -> bool {
+        matches!(
+            self,
+            Kind::EcatKillMaster | Kind::EcatUnplug | Kind::EcatDriveFault | Kind::EcatBusError | Kind::EcatWrongDrive
+        )
     }
 
     /// Bad inputs: refused before anything starts.
@@ -266,6 +290,9 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
         Kind::BadHwFault => {
             cmd.args(["--text", "-", "--hw-fault", "motor-stal:3@2000"]);
         }
+        _ if kind.is_ethercat() => {
+            cmd.args(["--hal", "ethercat", "--text", "-"]).args(ethercat::options(kind));
+        }
         _ => match (kind.hardware(), kind.inject()) {
             // Cable 14 (joint 5) moves throughout the stroke, so a missing motion shows.
             (Some((name, _)), _) => {
@@ -287,6 +314,9 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
 fn run_id(kind: Kind) -> String {
     if kind == Kind::KillLauncherStartUp {
         return "sigkill-launcher-start-up".into();
+    }
+    if kind.is_ethercat() {
+        return format!("ethercat-{kind:?}").to_lowercase();
     }
     let mut id = kind.name().split(' ').take(2).collect::<Vec<_>>().join("-").to_lowercase().replace(['(', ')'], "");
     if kind.lockstep() {
@@ -350,6 +380,11 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         judge_refusal(kind, &mut o, exit, &stderr, &run_dir);
         return o;
     }
+    let said = ethercat::Said::read(&run_dir, &stderr);
+    if kind == Kind::EcatWrongDrive {
+        ethercat::judge_wrong_drive(&mut o, exit, &said);
+        return o;
+    }
     let Ok(log) = log::read_run(&run_dir) else {
         o.detail = format!("no readable log; launcher said: {}", stderr.lines().last().unwrap_or(""));
         return o;
@@ -384,6 +419,12 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
             Err(e) => o.detail = format!("no uninterrupted run to compare with: {e}"),
         },
         Kind::StopPlanner | Kind::StopKinematics => run.judge_hold(&mut o),
+        _ if kind.is_ethercat() => {
+            let config = log.header.config();
+            let cables = config.as_ref().map_or(15, |c| c.arm.cables());
+            let sm_watchdog_ms = config.as_ref().map_or(10.0, |c| c.ethercat.sm_watchdog_ms);
+            run.judge_ethercat(&mut o, &said, cables, sm_watchdog_ms);
+        }
         _ => unreachable!("bad-input scenarios are judged above"),
     }
     o
@@ -444,7 +485,7 @@ impl Judged {
         }
         let own_stall = match self.kind {
             Kind::StopHalSim | Kind::ClockStall => Some(injected..injected + (0.2 / self.dt).round() as u64),
-            Kind::KillHalSim => Some(injected..u64::MAX),
+            Kind::KillHalSim | Kind::EcatKillMaster | Kind::EcatUnplug | Kind::EcatBusError => Some(injected..u64::MAX),
             _ => None,
         };
         let (gap_ns, gap_tick) = self.a.longest_sample_gap_outside(own_stall);
@@ -680,6 +721,8 @@ struct Analysis {
     /// Tick hal-sim reported its watchdog expired at.
     watchdog_tripped: Option<u64>,
     truth: BTreeMap<u64, Vec<f64>>,
+    /// The fastest slider in the truth's last sample, m/s.
+    last_true_speed: f64,
     /// When hal-sim sampled each tick, ns.
     sampled: BTreeMap<u64, u64>,
 }
@@ -698,6 +741,7 @@ impl Analysis {
             tasks: BTreeMap::new(),
             resent: BTreeMap::new(),
             servo_stale_reported: false,
+            last_true_speed: 0.0,
             servo_fault: None,
             servo_fault_code: None,
             watchdog_tripped: None,
@@ -750,8 +794,9 @@ impl Analysis {
                 {
                     a.watchdog_tripped = a.watchdog_tripped.or(Some(*tick));
                 }
-                Record::Truth { tick, displacement, .. } => {
+                Record::Truth { tick, displacement, velocity, .. } => {
                     a.truth.insert(*tick, displacement.to_vec());
+                    a.last_true_speed = velocity.iter().fold(0.0, |m, v| m.max(v.abs()));
                 }
                 Record::Cable { tick, displacement, .. } => {
                     // Sent again for a tick (by a restarted solver): against the first.
@@ -849,6 +894,10 @@ impl Analysis {
     }
 
     /// Largest true cable motion after `from` (to the end of the log).
+    fn last_true_speed(&self) -> f64 {
+        self.last_true_speed
+    }
+
     fn true_excursion_from(&self, from: u64) -> f64 {
         let Some(origin) = self.truth.get(&from) else { return f64::INFINITY };
         self.truth.range(from..).flat_map(|(_, m)| m.iter().zip(origin).map(|(a, b)| (a - b).abs())).fold(0.0, f64::max)

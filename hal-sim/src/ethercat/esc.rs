@@ -52,6 +52,7 @@ pub mod al {
     pub const UNKNOWN_STATE: u16 = 0x0012;
     pub const BOOT_NOT_SUPPORTED: u16 = 0x0013;
     pub const INVALID_MAILBOX_CONFIG: u16 = 0x0016;
+    pub const SYNC_ERROR: u16 = 0x001A;
     pub const SM_WATCHDOG: u16 = 0x001B;
     pub const INVALID_OUTPUT_CONFIG: u16 = 0x001D;
     pub const INVALID_INPUT_CONFIG: u16 = 0x001E;
@@ -462,6 +463,28 @@ impl Esc {
     pub fn latch_inputs(&mut self, m: &Measured) {
         let (start, len, _) = self.sm(3);
         self.drive.latch(m, &mut self.mem[usize::from(start)..usize::from(start) + usize::from(len)]);
+    }
+
+    /// Whether a write of `n` bytes at `at` through an FMMU is taken: the outputs'
+    /// sync manager is active in OP only (a slave's firmware deactivates it outside
+    /// OP, as Beckhoff's slave stack does, so a drive out of OP neither takes the
+    /// outputs nor counts them in the working counter).
+    pub fn takes_process_write(&self, at: u16, n: usize) -> bool {
+        let (start, len, _) = self.sm(2);
+        let overlaps =
+            usize::from(at) < usize::from(start) + usize::from(len) && usize::from(start) < usize::from(at) + n;
+        !overlaps || self.al_state == al::OP
+    }
+
+    /// The drive loses its sync (an injected fault): it stops as on a lost master, and
+    /// its ESC drops to SAFE-OP with the error indicator and code 0x001A, so that the
+    /// process data's working counter comes back short by its outputs' 2.
+    pub fn lose_sync(&mut self) {
+        self.drive.outputs_lost(Some(error_code::COMMUNICATION));
+        self.al_state = al::SAFE_OP;
+        self.al_error = true;
+        self.al_code = al::SYNC_ERROR;
+        self.publish_al();
     }
 
     /// The SM watchdog: in OP, outputs unwritten for its time stop the drive and drop the

@@ -16,6 +16,7 @@ pub mod process;
 pub mod sii;
 
 use crate::daq::{Daq, NoSuchCable, ScheduledFault};
+use crate::HardwareFault;
 use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, SimTruth};
 use drive::{Drive, Measured};
 use esc::Esc;
@@ -57,9 +58,10 @@ impl Bus {
         }
         let escs = (0..cables)
             .map(|p| {
+                let wrong = faults.iter().any(|&(kind, r, _)| kind == HardwareFault::WrongDrive && r == cable_at[p]);
                 let id = sii::Identity {
                     vendor_id: ec.vendor_id,
-                    product_code: ec.product_code,
+                    product_code: ec.product_code + u32::from(wrong),
                     revision: if ec.revision == 0 { 0x0160_0000 } else { ec.revision },
                     serial: 0x4000_0000 + p as u32,
                 };
@@ -269,6 +271,10 @@ impl Bus {
         self.tick += 1;
         for (kind, r) in self.daq.inject_due(self.tick) {
             tracing::warn!(tick = self.tick, cable = r + 1, "injected hardware fault: {kind:?}");
+            if kind == HardwareFault::BusError {
+                let p = self.cable_at.iter().position(|&c| c == r).expect("every cable has a drive");
+                self.escs[p].lose_sync();
+            }
         }
         self.fb = self.daq.sample(self.tick, now_ns);
         let (truth, _) = self.daq.simulate(self.tick, now_ns);
@@ -348,7 +354,7 @@ fn logical_access(esc: &mut Esc, logical: u32, data: &mut [u8], reads: bool, wri
             esc.read(in_phys, &mut data[in_data..in_data + n], now);
             access.read = true;
         }
-        if kind & 0x02 != 0 && writes {
+        if kind & 0x02 != 0 && writes && esc.takes_process_write(in_phys, n) {
             esc.write(in_phys, &incoming[in_data..in_data + n], now);
             access.written = true;
         }

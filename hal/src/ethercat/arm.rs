@@ -80,8 +80,11 @@ impl EthercatArm {
             let limit = self.config.ethercat.wkc_errors_in_a_row;
             if self.wkc_errors_in_a_row >= limit {
                 return Err(EthercatError::State(format!(
-                    "{} working-counter errors in a row (ethercat.wkc_errors_in_a_row = {limit}): last {} of {}",
-                    self.wkc_errors_in_a_row, exchange.working_counter, exchange.expected_working_counter
+                    "{} working-counter errors in a row (ethercat.wkc_errors_in_a_row = {limit}): last {} of {}; {}",
+                    self.wkc_errors_in_a_row,
+                    exchange.working_counter,
+                    exchange.expected_working_counter,
+                    self.which_drives_left()
                 )));
             }
             // The inputs of a frame that some drive missed are not trusted: the last
@@ -90,6 +93,23 @@ impl EthercatArm {
         }
         self.inputs.clone_from(&exchange.inputs);
         Ok(exchange)
+    }
+
+    /// Which drives the short working counter is about, each with its cable.
+    fn which_drives_left(&self) -> String {
+        let left = self.master.drives_out_of_op();
+        if left.is_empty() {
+            return "every drive still in OP (frames lost on the wire?)".into();
+        }
+        let named: Vec<String> = left
+            .iter()
+            .map(|d| {
+                let cable = self.position_of.iter().position(|&p| p == usize::from(d.position));
+                let cable = cable.map_or("no cable".into(), |r| format!("cable {}", r + 1));
+                format!("the drive at bus position {} ({cable}) in {}, AL status code {}", d.position, d.state, d.code)
+            })
+            .collect();
+        named.join("; ")
     }
 
     /// Outputs for one drive from the servo's cable command.

@@ -122,6 +122,26 @@ pub struct Exchange {
     pub next_cycle_wait: Duration,
 }
 
+/// A drive found out of OP: its bus position, its AL state as its ESC says it, and
+/// its AL status code with ethercrab's name for it.
+#[derive(Debug, Clone)]
+pub struct DriveOutOfOp {
+    pub position: u16,
+    pub state: String,
+    pub code: String,
+}
+
+fn al_state_name(state: u16) -> &'static str {
+    match state {
+        0x01 => "INIT",
+        0x02 => "PRE-OP",
+        0x03 => "BOOT",
+        0x04 => "SAFE-OP",
+        0x08 => "OP",
+        _ => "an unknown AL state",
+    }
+}
+
 /// The master on one interface.
 pub struct Master {
     interface: String,
@@ -341,6 +361,27 @@ impl Master {
             dc_time_ns: response.extra.dc_system_time,
             next_cycle_wait: response.extra.next_cycle_wait,
         })
+    }
+
+    /// The drives whose ESC is not in OP or flags an error, with their AL status code,
+    /// read one by one (after the process data came back short: which drive left).
+    /// A drive that does not answer the read either is said so.
+    pub fn drives_out_of_op(&self) -> Vec<DriveOutOfOp> {
+        let md = &*self.maindevice;
+        let Some(group) = self.op.as_ref() else { return Vec::new() };
+        let mut out = Vec::new();
+        for (position, sd) in group.iter(md).enumerate() {
+            let status = block_on(sd.register_read::<u16>(RegisterAddress::AlStatus));
+            let code = block_on(sd.register_read::<ethercrab::AlStatusCode>(RegisterAddress::AlStatusCode));
+            let state = match status {
+                Ok(s) if s & 0x0F == 0x08 && s & 0x10 == 0 => continue,
+                Ok(s) => format!("{}{}", al_state_name(s & 0x0F), if s & 0x10 != 0 { " + error" } else { "" }),
+                Err(e) => format!("not answering ({e})"),
+            };
+            let code = code.map_or_else(|e| format!("unread ({e})"), |c| c.to_string());
+            out.push(DriveOutOfOp { position: position as u16, state, code });
+        }
+        out
     }
 
     /// Back to INIT (the drives' outputs invalid: they stop).
