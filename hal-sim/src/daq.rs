@@ -4,6 +4,7 @@
 //! process (`main.rs`) only keeps the clock, waits for commands and moves samples.
 
 use crate::{Arm, HardwareFault, Plant, Watchdog};
+pub use cdhrm_hal::Applied;
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, SimTruth, MAX_ANGLES, MAX_CABLES};
 
@@ -19,15 +20,6 @@ pub struct ArmNews {
     pub grasp_changed: Option<bool>,
     /// The joints whose intact cables can no longer hold them, when that set changed.
     pub unheld_changed: Option<Vec<usize>>,
-}
-
-/// What applying a tick's command did to the watchdog.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct Applied {
-    /// The servo's command re-armed an expired watchdog.
-    pub rearmed: bool,
-    /// The watchdog expired on this tick.
-    pub expired: bool,
 }
 
 /// The DAQ, its drives and motors, and the arm they pull.
@@ -256,6 +248,7 @@ impl Daq {
         let excused = own_overrun && !fresh;
         self.late = own_overrun;
         applied.expired = !excused && self.watchdog.tick(fresh);
+        applied.latched = self.watchdog.expired;
         self.watchdog.gate(&mut self.volts, &mut self.enabled);
         if held_for < dt {
             self.plant.step(&self.volts, &self.enabled, dt - held_for);

@@ -1,9 +1,12 @@
 //! `cdhrm-hal-sim`: the simulated hardware process (QPID DAQ, ESCON drives, motors,
-//! encoders and the arm they hold). Its loop is `cdhrm_hal_sim::process::HalSimProcess`
-//! in the node runtime; its per-tick logic is `cdhrm_hal_sim::daq::Daq`.
+//! encoders and the arm they hold): the pipeline's hardware process
+//! (`cdhrm_hal::process::HardwareProcess`) on the `sim` backend
+//! (`cdhrm_hal_sim::process::SimHardware`), whose per-tick logic is
+//! `cdhrm_hal_sim::daq::Daq`. With `--ethercat`, the same arm behind emulated drives.
 
+use cdhrm_hal::process::HardwareProcess;
 use cdhrm_hal_sim::daq::ScheduledFault;
-use cdhrm_hal_sim::process::{parse_clock_stall, parse_fault, HalSimOptions, HalSimProcess};
+use cdhrm_hal_sim::process::{parse_clock_stall, parse_fault, HalSimOptions, SimHardware};
 use cdhrm_runtime::{RunArgs, Scheduling};
 use cdhrm_shared::ProcessKind;
 use clap::Parser;
@@ -60,5 +63,8 @@ fn main() -> ExitCode {
         return cdhrm_shared::Exit::BadConfig.into();
     }
     let options = HalSimOptions { ticks: args.ticks, faults: args.fault, clock_stall: args.clock_stall };
-    cdhrm_runtime::run(ProcessKind::HalSim, &args.run, scheduling, |rt| HalSimProcess::new(rt, &options))
+    cdhrm_runtime::run(ProcessKind::HalSim, &args.run, scheduling, |rt| {
+        let sim = SimHardware::new(rt, &options)?;
+        HardwareProcess::new(rt, sim, options.ticks)
+    })
 }

@@ -11,15 +11,53 @@ use cdhrm_shared::{ActuatorCommand, SensorFeedback};
 /// object, the interface).
 pub type HalError = Box<dyn std::error::Error + Send + Sync>;
 
+/// One tick's sample, or none: the hardware's sample clock stalled this tick (the
+/// simulated DAQ's injected stall), and whether its command watchdog expired meanwhile.
+#[derive(Debug, Clone)]
+pub enum Sample {
+    Taken(Box<SensorFeedback>),
+    Stalled { expired: bool },
+}
+
+/// What writing a tick's command did to the command watchdog.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Applied {
+    /// The servo's command re-armed an expired watchdog.
+    pub rearmed: bool,
+    /// The watchdog expired on this tick.
+    pub expired: bool,
+    /// It is expired after this tick (latched until re-armed).
+    pub latched: bool,
+}
+
+/// A tick is: [`Hardware::sample`] (every drive read, the sample published), then
+/// [`Hardware::meanwhile`] while the servo computes, then [`Hardware::apply`] with its
+/// answer. A bus whose frame both writes and reads (EtherCAT) sends the command applied
+/// at tick t with the read of tick t + 1.
 pub trait Hardware {
     /// Find the hardware and check it against the config: count, identity, order.
     /// Nothing is enabled; an error names what differs.
     fn configure(&mut self) -> Result<(), HalError>;
     /// Make every drive ready to move (powered, no torque until a command enables it).
     fn enable(&mut self) -> Result<(), HalError>;
-    /// One tick: `command` out (None: the servo did not answer; the drives hold their
-    /// last set values until the command watchdog trips), the sample of `tick` in.
-    fn cycle(&mut self, tick: u64, command: Option<&ActuatorCommand>) -> Result<SensorFeedback, HalError>;
+    /// Read every drive: the sample of `tick`, taken at `sampled_ns`.
+    fn sample(&mut self, tick: u64, sampled_ns: u64) -> Result<Sample, HalError>;
+    /// Off the control path, while the servo answers (the simulator runs its physics
+    /// and publishes its truth here). Nothing by default.
+    fn meanwhile(&mut self, _tick: u64, _sampled_ns: u64) -> Result<(), HalError> {
+        Ok(())
+    }
+    /// The servo's answer to the sample taken at `sampled_ns` and when it arrived (None:
+    /// none in time; the drives hold their last set values until the command watchdog
+    /// trips), written through the command watchdog. `own_overrun`: this process itself
+    /// was late for the tick (descheduled), which gave the servo no chance to answer.
+    fn apply(
+        &mut self,
+        command: Option<(&ActuatorCommand, u64)>,
+        sampled_ns: u64,
+        lockstep: bool,
+        own_overrun: bool,
+    ) -> Result<Applied, HalError>;
     /// Every drive to no torque, then the hardware to its idle state.
     fn disable(&mut self) -> Result<(), HalError>;
     /// Stop every drive now, whatever state the hardware is in. Cannot fail: it does

@@ -7,7 +7,7 @@ pub mod cia402;
 pub mod ethercat;
 pub mod process;
 
-pub use boundary::{HalError, Hardware, Watchdog};
+pub use boundary::{Applied, HalError, Hardware, Sample, Watchdog};
 
 /// A drive found on a bus: where, and what it says it is.
 #[derive(Debug, Clone, PartialEq, Eq)]

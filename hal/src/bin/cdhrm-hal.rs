@@ -141,7 +141,7 @@ fn hardware_process(interface: Option<&str>, run: &cdhrm_runtime::RunArgs, sched
         }
         let master = Master::open(&interface).map_err(|e| refuse(&e))?;
         let arm = EthercatArm::new(master, &rt.config, !rt.pacing.is_lockstep());
-        HardwareProcess::new(rt, arm).map_err(|e| match e.downcast_ref::<EthercatError>() {
+        HardwareProcess::new(rt, arm, None).map_err(|e| match e.downcast_ref::<EthercatError>() {
             Some(EthercatError::Count { .. } | EthercatError::Identity { .. }) => {
                 refuse(&format!("the bus is not the config's: {e}; nothing was enabled"))
             }

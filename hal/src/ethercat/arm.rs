@@ -9,7 +9,7 @@
 //! drives' SM watchdog stops them if the master itself goes silent.
 
 use super::{check_bus, DriveInputs, DriveOutputs, EthercatError, Exchange, Master, GRIPPER_OUTPUT};
-use crate::boundary::{HalError, Hardware, Watchdog};
+use crate::boundary::{Applied, HalError, Hardware, Sample, Watchdog};
 use crate::cia402::{controlword, next_controlword, DriveState};
 use cdhrm_shared::config::DriveMode;
 use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback};
@@ -137,10 +137,10 @@ impl EthercatArm {
         }
     }
 
-    fn feedback(&mut self, tick: u64, exchange: &Exchange) -> SensorFeedback {
+    fn feedback(&mut self, tick: u64, sampled_ns: u64, exchange: &Exchange) -> SensorFeedback {
         let mut fb = SensorFeedback {
             tick,
-            sampled_ns: cdhrm_shared::clock::monotonic_ns(),
+            sampled_ns,
             cable_count: self.cables as u32,
             watchdog_expired: u8::from(self.watchdog.expired),
             ..SensorFeedback::zeroed()
@@ -209,20 +209,36 @@ impl Hardware for EthercatArm {
         }
     }
 
-    fn cycle(&mut self, tick: u64, command: Option<&ActuatorCommand>) -> Result<SensorFeedback, HalError> {
+    /// One process-data frame: the outputs the last command set out, every drive's
+    /// inputs in. The drives' SM watchdogs are armed with the first (see
+    /// [`Master::arm_sm_watchdogs`]).
+    fn sample(&mut self, tick: u64, sampled_ns: u64) -> Result<Sample, HalError> {
         if self.sm_watchdog && !self.armed {
             self.master.arm_sm_watchdogs(&self.outputs, self.config.ethercat.sm_watchdog_ms)?;
             self.armed = true;
         }
-        if self.watchdog.tick(command.is_some()) {
-            warn!(tick, "command watchdog expired: every drive disabled (latched until re-armed)");
-        }
+        let exchange = self.exchange()?;
+        Ok(Sample::Taken(Box::new(self.feedback(tick, sampled_ns, &exchange))))
+    }
+
+    /// The servo's answer into every drive's outputs, sent with the next frame.
+    fn apply(
+        &mut self,
+        command: Option<(&ActuatorCommand, u64)>,
+        _sampled_ns: u64,
+        _lockstep: bool,
+        _own_overrun: bool,
+    ) -> Result<Applied, HalError> {
+        let command = command.map(|(c, _)| c);
+        let mut applied = Applied { expired: self.watchdog.tick(command.is_some()), ..Applied::default() };
         let rearm = command.is_some_and(|c| c.rearm != 0);
         if rearm && self.watchdog.expired {
             self.watchdog.rearm();
-            info!(tick, "command watchdog re-armed by the servo; drives in Fault reset");
+            applied.rearmed = true;
+            info!("drives in Fault reset by the re-arming command");
         }
         let expired = self.watchdog.expired;
+        applied.latched = expired;
         for r in 0..self.cables {
             let (speed, enable) = match command {
                 Some(c) if !expired => (c.set_value_v[r] * self.m_s_per_volt, c.enable[r] != 0),
@@ -238,8 +254,7 @@ impl Hardware for EthercatArm {
         }
         let gripper = command.map_or(self.outputs[self.position_of[0]].digital_outputs != 0, |c| c.gripper != 0);
         self.outputs[self.position_of[0]].digital_outputs = if gripper { GRIPPER_OUTPUT } else { 0 };
-        let exchange = self.exchange()?;
-        Ok(self.feedback(tick, &exchange))
+        Ok(applied)
     }
 
     fn disable(&mut self) -> Result<(), HalError> {
