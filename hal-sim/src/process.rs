@@ -12,7 +12,7 @@ use cdhrm_hal::{Applied, HalError, Hardware, Sample};
 use cdhrm_runtime::Runtime;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{Error, Outbox};
-use cdhrm_shared::{ActuatorCommand, SimTruth};
+use cdhrm_shared::{ActuatorCommand, SensorFeedback, SimTruth};
 use std::ops::Range;
 use tracing::{info, warn};
 
@@ -83,7 +83,7 @@ impl Hardware for SimHardware {
         Ok(())
     }
 
-    fn sample(&mut self, tick: u64, sampled_ns: u64) -> Result<Sample, HalError> {
+    fn sample(&mut self, tick: u64, sampled_ns: u64, fb: &mut SensorFeedback) -> Result<Sample, HalError> {
         for (kind, r) in self.daq.inject_due(tick) {
             warn!(tick, cable = r + 1, "injected hardware fault: {kind:?}");
         }
@@ -94,7 +94,8 @@ impl Hardware for SimHardware {
             // A tick of the stalled board: the drives run on, the watchdog counts.
             return Ok(Sample::Stalled { expired: self.daq.stalled_tick() });
         }
-        Ok(Sample::Taken(Box::new(self.daq.sample(tick, sampled_ns))))
+        *fb = self.daq.sample(tick, sampled_ns);
+        Ok(Sample::Taken)
     }
 
     /// The simulator's own physics: not on the control path (a real DAQ would not

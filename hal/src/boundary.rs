@@ -11,11 +11,12 @@ use cdhrm_shared::{ActuatorCommand, SensorFeedback};
 /// object, the interface).
 pub type HalError = Box<dyn std::error::Error + Send + Sync>;
 
-/// One tick's sample, or none: the hardware's sample clock stalled this tick (the
-/// simulated DAQ's injected stall), and whether its command watchdog expired meanwhile.
-#[derive(Debug, Clone)]
+/// Whether a tick was sampled, or not: the hardware's sample clock stalled this tick
+/// (the simulated DAQ's injected stall), and whether its command watchdog expired
+/// meanwhile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Sample {
-    Taken(Box<SensorFeedback>),
+    Taken,
     Stalled { expired: bool },
 }
 
@@ -40,8 +41,9 @@ pub trait Hardware {
     fn configure(&mut self) -> Result<(), HalError>;
     /// Make every drive ready to move (powered, no torque until a command enables it).
     fn enable(&mut self) -> Result<(), HalError>;
-    /// Read every drive: the sample of `tick`, taken at `sampled_ns`.
-    fn sample(&mut self, tick: u64, sampled_ns: u64) -> Result<Sample, HalError>;
+    /// Read every drive into `fb`: the sample of `tick`, taken at `sampled_ns` (the
+    /// process's one buffer: a tick allocates nothing).
+    fn sample(&mut self, tick: u64, sampled_ns: u64, fb: &mut SensorFeedback) -> Result<Sample, HalError>;
     /// Off the control path, while the servo answers (the simulator runs its physics
     /// and publishes its truth here). Nothing by default.
     fn meanwhile(&mut self, _tick: u64, _sampled_ns: u64) -> Result<(), HalError> {

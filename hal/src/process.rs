@@ -36,6 +36,8 @@ pub struct HardwareProcess<H: Hardware> {
     clock: TickClock,
     tick_limit: Option<u64>,
     tick: u64,
+    /// The sample being taken (written in place by the hardware).
+    feedback: SensorFeedback,
     stopped: bool,
     /// The commanding servo's process, for the watchdog's expiry: found once (see
     /// [`HardwareProcess::find_servo`]), then followed through its pidfd.
@@ -64,6 +66,7 @@ impl<H: Hardware> HardwareProcess<H> {
             clock: TickClock::start(period_ns),
             tick_limit,
             tick: 0,
+            feedback: SensorFeedback::zeroed(),
             stopped: false,
             servo: ProcessWatch::new(domain, &[ProcessKind::Servo.name()], Duration::from_secs(1)),
             hardware,
@@ -175,8 +178,9 @@ impl<H: Hardware> Process for HardwareProcess<H> {
         }
         let tick = self.tick;
         let sampled_ns = monotonic_ns();
-        let mut fb = match self.hardware.sample(tick, sampled_ns) {
-            Ok(Sample::Taken(fb)) => fb,
+        let mut fb = self.feedback;
+        match self.hardware.sample(tick, sampled_ns, &mut fb) {
+            Ok(Sample::Taken) => {}
             Ok(Sample::Stalled { expired }) => {
                 // Nothing sampled or published; the drives run on their held values.
                 self.clock.skip_tick();
@@ -187,7 +191,7 @@ impl<H: Hardware> Process for HardwareProcess<H> {
                 return Ok(Flow::Continue);
             }
             Err(e) => return self.failed(rt, e),
-        };
+        }
         fb.published_ns = monotonic_ns();
         self.feedback_out.send(&fb)?;
         let answered = if rt.pacing.is_lockstep() {

@@ -10,14 +10,25 @@ fn latency_benchmark_writes_a_complete_report() {
     let dir = scratch("bench-smoke");
     let json = dir.join("latency.json");
     let out = Command::new(bin_dir().join("cdhrm-bench"))
-        .args(["latency", "--seconds", "1", "--planning-load", "5", "--json", json.to_str().unwrap()])
+        .args(["latency", "--seconds", "1", "--planning-load", "5", "--hal", "sim,ethercat"])
+        .args(["--json", json.to_str().unwrap()])
         .output()
         .expect("cdhrm-bench runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let configurations = doc["configurations"].as_array().expect("configurations");
-    assert_eq!(configurations.len(), 1);
-    let c = &configurations[0];
+    // Both backends, each measured whole: the simulated DAQ and the simulated arm
+    // behind emulated EtherCAT drives (root).
+    assert_eq!(configurations.len(), 2);
+    for (c, hal) in configurations.iter().zip(["sim", "ethercat"]) {
+        assert_eq!(c["hal"], hal);
+        check_latency_case(c);
+        assert!(dir.join(format!("latency-1000hz-n5-event-{hal}.svg")).exists(), "latency plot");
+    }
+    assert!(dir.join("latency.md").exists(), "markdown table");
+}
+
+fn check_latency_case(c: &serde_json::Value) {
     for figure in [
         "control_latency_ns",
         "setpoint_latency_ns",
@@ -52,8 +63,6 @@ fn latency_benchmark_writes_a_complete_report() {
     // The viewed run had a client that got messages (a ratio over a view nobody watched
     // would measure nothing).
     assert!(c["viewer_messages"].as_u64().unwrap_or(0) > 0, "the viewer client got nothing: {c}");
-    assert!(dir.join("latency.md").exists(), "markdown table");
-    assert!(dir.join("latency-1000hz-n5-event.svg").exists(), "latency plot");
 }
 
 #[test]

@@ -4,11 +4,46 @@
 //! and jogs the drives; SOEM (through pysoem), an independent master, finds,
 //! identifies, maps, brings to OP and moves them with a mapping of its own.
 
+use cdhrm_hal::ethercat::{arm::EthercatArm, Master};
+use cdhrm_hal::Hardware;
+use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback};
 use cdhrm_system_tests::{bin_dir, scratch};
 use cdhrm_tools::netns::{spawn_drives, EthercatWire, InNamespace};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
+
+/// Counts this thread's allocations (the master's frame I/O thread and the test
+/// harness's threads do not count).
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: every call is the system allocator's, with the same arguments.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|n| n.get())
+}
 
 /// The emulated drives of `config` (None: the prototype's 15) on `wire`, once they say
 /// they are ready. In lockstep: the plant steps once per process-data frame and never
@@ -98,6 +133,51 @@ fn cdhrms_master_finds_identifies_and_moves_every_emulated_drive() {
         assert!((moved - asked).abs() < 0.05 * asked.abs(), "asked {asked} m, moved {moved} m: {}", text(&out));
         assert!(text(&out).contains(" 0 working-counter errors"), "{}", text(&out));
     }
+}
+
+/// The EtherCAT backend's tick, as the hardware process runs it (one frame out and in,
+/// the feedback written into the process's buffer, the servo's command into every
+/// drive's outputs), allocates nothing once the bus is in OP: a real-time loop that
+/// allocates can wait on the allocator's locks and page faults. In this process (one
+/// master per process: ethercrab's frame storage is static).
+#[test]
+fn a_tick_of_the_ethercat_backend_allocates_nothing() {
+    let dir = scratch("ecat-alloc");
+    let wire = EthercatWire::create("ecall").expect("veth pair and namespace (root, iproute2)");
+    let _drives = drives(&wire, &dir, None, "alloc");
+    let config = Config::default();
+    let cables = config.arm.cables();
+    let master = Master::open(&wire.master_if).expect("the master opens its interface");
+    let mut arm = EthercatArm::new(master, &config, false);
+    arm.configure().expect("the bus is the config's");
+    arm.enable().expect("every drive switched on");
+    let mut cmd = ActuatorCommand { cable_count: cables as u32, ..ActuatorCommand::zeroed() };
+    cmd.enable[..cables].fill(1);
+    cmd.set_value_v[..cables].fill(0.05);
+    let mut fb = SensorFeedback::zeroed();
+    let mut tick = |t: u64, fb: &mut SensorFeedback| {
+        arm.sample(t, 0, fb).expect("a cycle");
+        cmd.tick = t;
+        arm.apply(Some((&cmd, 0)), 0, true, false).expect("the command applied");
+    };
+    // The drives enable over the first cycles (CiA 402's handshake).
+    for t in 0..100 {
+        tick(t, &mut fb);
+    }
+    assert!(
+        fb.drive_enabled[..cables].iter().all(|&e| e == 1),
+        "every drive enabled: {:?}",
+        &fb.drive_enabled[..cables]
+    );
+    let start = fb.displacement[0];
+    let before = allocations();
+    for t in 100..1100 {
+        tick(t, &mut fb);
+    }
+    let allocated = allocations() - before;
+    assert!(fb.displacement[0] > start, "the sliders moved ({start} -> {} m)", fb.displacement[0]);
+    assert_eq!(allocated, 0, "allocations in 1000 ticks of the EtherCAT backend");
+    arm.disable().expect("disabled");
 }
 
 #[test]

@@ -68,6 +68,9 @@ pub struct Case {
     /// `Wakeup::as_str` of the mechanism: what the processes' `--wakeup` takes.
     pub wakeup: &'static str,
     pub seconds: f64,
+    /// The hardware backend the pipeline runs on: `sim`, or `ethercat` (the simulated
+    /// arm behind emulated drives on a veth pair: root).
+    pub hal: &'static str,
 }
 
 impl Case {
@@ -85,7 +88,7 @@ impl Case {
     }
 
     fn id(&self) -> String {
-        format!("{}hz-n{}-{}", self.rate_hz, self.joints, self.wakeup)
+        format!("{}hz-n{}-{}-{}", self.rate_hz, self.joints, self.wakeup, self.hal)
     }
 }
 
@@ -387,6 +390,7 @@ pub fn pipeline_command(
     if let Some(port) = view_port {
         launch.args(["--view", "--view-port", &port.to_string()]);
     }
+    launch.args(["--hal", case.hal]);
     Ok((launch, run_dir))
 }
 
@@ -711,15 +715,16 @@ fn us(ns: u64) -> String {
 /// The results as a markdown table (µm... µs), one row per case.
 pub fn markdown(results: &[CaseResult]) -> String {
     let mut md = String::from(
-        "| rate | N | wake-up | control p50 / p99 / max (µs) | ping-pong p99 | ratio (≤ 2) | servo jitter p99 | timer jitter p99 | ratio (≤ 1.2) | setpoint p99 | loaded / quiet control p99 (≤ 1.1) | viewed / quiet control p99 (≤ 1.1) | missed / trips |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| rate | N | wake-up | hardware | control p50 / p99 / max (µs) | ping-pong p99 | ratio (≤ 2) | servo jitter p99 | timer jitter p99 | ratio (≤ 1.2) | setpoint p99 | loaded / quiet control p99 (≤ 1.1) | viewed / quiet control p99 (≤ 1.1) | missed / trips |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         md.push_str(&format!(
-            "| {} Hz | {} | {} | {} / {} / {} | {} | {:.2} | {} | {} | {:.2} | {} | {:.2} | {:.2} ({} messages) | {} / {} |\n",
+            "| {} Hz | {} | {} | {} | {} / {} / {} | {} | {:.2} | {} | {} | {:.2} | {} | {:.2} | {:.2} ({} messages) | {} / {} |\n",
             r.case.rate_hz,
             r.case.joints,
             r.case.wakeup,
+            r.case.hal,
             us(r.control_latency_ns.p50),
             us(r.control_latency_ns.p99),
             us(r.control_latency_ns.max),
@@ -799,12 +804,20 @@ pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
 }
 
 /// Cases of the cross product, in the order given.
-pub fn cases(rates: &[u32], joints: &[usize], wakeups: &[&'static str], seconds: f64) -> Vec<Case> {
+pub fn cases(
+    rates: &[u32],
+    joints: &[usize],
+    wakeups: &[&'static str],
+    hals: &[&'static str],
+    seconds: f64,
+) -> Vec<Case> {
     let mut out = Vec::new();
     for &rate_hz in rates {
         for &n in joints {
             for &wakeup in wakeups {
-                out.push(Case { rate_hz, joints: n, wakeup, seconds });
+                for &hal in hals {
+                    out.push(Case { rate_hz, joints: n, wakeup, seconds, hal });
+                }
             }
         }
     }

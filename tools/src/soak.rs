@@ -214,7 +214,7 @@ fn trips(feedback: impl IntoIterator<Item = (u64, bool)>, pair_core: &[Stall], o
 }
 
 pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
-    let case = Case { rate_hz: 1000, joints: 5, wakeup: "event", seconds };
+    let case = Case { rate_hz: 1000, joints: 5, wakeup: "event", seconds, hal: "sim" };
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
     let baseline_seconds = seconds.min(BASELINE_MAX_S);
     let baseline = bare_timer(baseline_seconds, work)?;

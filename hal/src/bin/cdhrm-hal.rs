@@ -177,32 +177,32 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
     let counts_per_m = ec.counts_per_m(hw);
     let period = Duration::from_secs_f64(1.0 / config.clock.rate_hz);
     let mut outputs = vec![DriveOutputs::default(); master.drives()];
-    let mut exchange = master.arm_sm_watchdogs(&outputs, ec.sm_watchdog_ms)?;
+    master.arm_sm_watchdogs(&outputs, ec.sm_watchdog_ms)?;
     // Enable every drive (at zero speed: holding), then move the one cable.
     let deadline = Instant::now() + Duration::from_secs(2);
-    while !exchange.inputs.iter().all(|i| DriveState::of(i.statusword) == DriveState::OperationEnabled) {
+    while !master.inputs().iter().all(|i| DriveState::of(i.statusword) == DriveState::OperationEnabled) {
         if Instant::now() > deadline {
-            let states: Vec<String> = exchange
-                .inputs
+            let states: Vec<String> = master
+                .inputs()
                 .iter()
                 .enumerate()
                 .map(|(p, i)| format!("{p}: {:?}", DriveState::of(i.statusword)))
                 .collect();
             return Err(EthercatError::State(format!("the drives did not enable within 2 s: {}", states.join(", "))));
         }
-        for (out, inp) in outputs.iter_mut().zip(&exchange.inputs) {
+        for (out, inp) in outputs.iter_mut().zip(master.inputs()) {
             out.controlword = next_controlword(DriveState::of(inp.statusword), true, false);
         }
-        exchange = master.exchange(&outputs)?;
+        master.exchange(&outputs)?;
         std::thread::sleep(period);
     }
-    let start = exchange.inputs[position].position;
+    let start = master.inputs()[position].position;
     let cycles = (seconds * config.clock.rate_hz).round() as u64;
     let mut wkc_errors = 0;
     let mut next = Instant::now();
     // CSV: the speed; CSP: the position it integrates to, cycle by cycle (every other
     // drive holds where it is).
-    for (out, i) in outputs.iter_mut().zip(&exchange.inputs) {
+    for (out, i) in outputs.iter_mut().zip(master.inputs()) {
         out.target_position = i.position;
     }
     let csp = ec.mode == cdhrm_shared::config::DriveMode::Csp;
@@ -214,12 +214,12 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         if csp {
             outputs[position].target_position = start + (step_counts * k.min(cycles) as f64).round() as i32;
         }
-        exchange = master.exchange(&outputs)?;
+        let exchange = master.exchange(&outputs)?;
         if exchange.working_counter != exchange.expected_working_counter {
             wkc_errors += 1;
         }
-        if let Some((p, i)) = exchange
-            .inputs
+        if let Some((p, i)) = master
+            .inputs()
             .iter()
             .enumerate()
             .find(|(_, i)| DriveState::of(i.statusword) != DriveState::OperationEnabled)
@@ -233,7 +233,7 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         next += period;
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
     }
-    let end = exchange.inputs[position].position;
+    let end = master.inputs()[position].position;
     let moved_m = f64::from(end - start) * ec.direction(r) / counts_per_m;
     for out in &mut outputs {
         out.controlword = next_controlword(DriveState::OperationEnabled, false, false);

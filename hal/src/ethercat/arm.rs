@@ -89,9 +89,10 @@ impl EthercatArm {
             }
             // The inputs of a frame that some drive missed are not trusted: the last
             // good ones stand for this cycle.
-            return Ok(Exchange { inputs: self.inputs.clone(), ..exchange });
+            return Ok(exchange);
         }
-        self.inputs.clone_from(&exchange.inputs);
+        self.inputs.clear();
+        self.inputs.extend_from_slice(self.master.inputs());
         Ok(exchange)
     }
 
@@ -137,7 +138,8 @@ impl EthercatArm {
         }
     }
 
-    fn feedback(&mut self, tick: u64, sampled_ns: u64, exchange: &Exchange) -> SensorFeedback {
+    /// The last good inputs as the tick's sample.
+    fn feedback(&mut self, tick: u64, sampled_ns: u64) -> SensorFeedback {
         let mut fb = SensorFeedback {
             tick,
             sampled_ns,
@@ -147,7 +149,7 @@ impl EthercatArm {
         };
         for r in 0..self.cables {
             let p = self.position_of[r];
-            let i = &exchange.inputs[p];
+            let i = &self.inputs[p];
             let counts = (f64::from(i.position) * self.direction[r]) as i64;
             fb.encoder_counts[r] = counts;
             fb.displacement[r] = counts as f64 / self.counts_per_m;
@@ -185,15 +187,15 @@ impl Hardware for EthercatArm {
         // servo's enable puts it in operation.
         let deadline = Instant::now() + Duration::from_secs(2);
         loop {
-            let exchange = self.exchange()?;
-            if exchange.inputs.iter().all(|i| DriveState::of(i.statusword) == DriveState::SwitchedOn) {
+            self.exchange()?;
+            if self.inputs.iter().all(|i| DriveState::of(i.statusword) == DriveState::SwitchedOn) {
                 for (p, t) in self.targets.iter_mut().enumerate() {
-                    *t = f64::from(exchange.inputs[p].position);
+                    *t = f64::from(self.inputs[p].position);
                 }
                 return Ok(());
             }
             if Instant::now() > deadline {
-                let states: Vec<String> = exchange
+                let states: Vec<String> = self
                     .inputs
                     .iter()
                     .enumerate()
@@ -202,7 +204,7 @@ impl Hardware for EthercatArm {
                     .collect();
                 return Err(format!("drives not switched on within 2 s: {}", states.join(", ")).into());
             }
-            for (out, i) in self.outputs.iter_mut().zip(&exchange.inputs) {
+            for (out, i) in self.outputs.iter_mut().zip(&self.inputs) {
                 out.controlword = next_controlword(DriveState::of(i.statusword), false, true);
             }
             std::thread::sleep(Duration::from_secs_f64(self.dt));
@@ -212,13 +214,14 @@ impl Hardware for EthercatArm {
     /// One process-data frame: the outputs the last command set out, every drive's
     /// inputs in. The drives' SM watchdogs are armed with the first (see
     /// [`Master::arm_sm_watchdogs`]).
-    fn sample(&mut self, tick: u64, sampled_ns: u64) -> Result<Sample, HalError> {
+    fn sample(&mut self, tick: u64, sampled_ns: u64, fb: &mut SensorFeedback) -> Result<Sample, HalError> {
         if self.sm_watchdog && !self.armed {
             self.master.arm_sm_watchdogs(&self.outputs, self.config.ethercat.sm_watchdog_ms)?;
             self.armed = true;
         }
-        let exchange = self.exchange()?;
-        Ok(Sample::Taken(Box::new(self.feedback(tick, sampled_ns, &exchange))))
+        self.exchange()?;
+        *fb = self.feedback(tick, sampled_ns);
+        Ok(Sample::Taken)
     }
 
     /// The servo's answer into every drive's outputs, sent with the next frame.

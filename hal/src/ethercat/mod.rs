@@ -109,10 +109,9 @@ impl DriveInputs {
     }
 }
 
-/// What one cycle brought back.
-#[derive(Debug, Clone)]
+/// What one cycle brought back besides the inputs ([`Master::inputs`]).
+#[derive(Debug, Clone, Copy)]
 pub struct Exchange {
-    pub inputs: Vec<DriveInputs>,
     /// The process data's working counter, and the one every drive answering gives.
     pub working_counter: u16,
     pub expected_working_counter: u16,
@@ -149,6 +148,9 @@ pub struct Master {
     pre_op: Option<PreOpGroup>,
     op: Option<OpGroup>,
     outputs: Vec<DriveOutputs>,
+    /// Every drive's inputs from the last cycle, by bus position (one buffer, written
+    /// in place: a cycle allocates nothing).
+    inputs: Vec<DriveInputs>,
     /// The process data's working counter with every drive answering, as it was when
     /// the whole bus reached OP (each drive counts 1 for each frame its inputs are read
     /// in and 2 for each its outputs are written in: 3 per drive on a bus whose image
@@ -189,6 +191,7 @@ impl Master {
             pre_op: None,
             op: None,
             outputs: Vec::new(),
+            inputs: Vec::new(),
             expected_wkc: 0,
         })
     }
@@ -353,9 +356,11 @@ impl Master {
         }
         let response =
             block_on(group.tx_rx_dc(md)).map_err(|source| EthercatError::Bus { what: "process data", source })?;
-        let inputs = group.iter(md).map(|sd| DriveInputs::unpack(&sd.inputs_raw())).collect();
+        self.inputs.resize(group.len(), DriveInputs::default());
+        for (input, sd) in self.inputs.iter_mut().zip(group.iter(md)) {
+            *input = DriveInputs::unpack(&sd.inputs_raw());
+        }
         Ok(Exchange {
-            inputs,
             working_counter: response.working_counter,
             expected_working_counter: self.expected_wkc,
             dc_time_ns: response.extra.dc_system_time,
@@ -382,6 +387,11 @@ impl Master {
             out.push(DriveOutOfOp { position: position as u16, state, code });
         }
         out
+    }
+
+    /// Every drive's inputs from the last cycle, by bus position.
+    pub fn inputs(&self) -> &[DriveInputs] {
+        &self.inputs
     }
 
     /// Back to INIT (the drives' outputs invalid: they stop).

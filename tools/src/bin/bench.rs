@@ -37,6 +37,10 @@ enum Cmd {
         /// Wake-up mechanisms of the servo and hal-sim (and the ping-pong).
         #[arg(long, value_delimiter = ',', value_enum, default_value = "event")]
         wakeup: Vec<Wakeup>,
+        /// Hardware backends: `sim`, `ethercat` (the simulated arm behind emulated
+        /// EPOS4 drives on a veth pair: root).
+        #[arg(long, value_delimiter = ',', default_value = "sim", value_parser = ["sim", "ethercat"])]
+        hal: Vec<String>,
         /// Extra cold IK solves per task point in the loaded run.
         #[arg(long, default_value_t = 50)]
         planning_load: u32,
@@ -201,7 +205,7 @@ fn main() -> ExitCode {
 
 fn run(command: Cmd) -> Result<(), String> {
     match command {
-        Cmd::Latency { seconds, rate, joints, wakeup, planning_load, json } => {
+        Cmd::Latency { seconds, rate, joints, wakeup, hal, planning_load, json } => {
             if !(seconds.is_finite() && seconds >= 1.0) {
                 return Err(format!("--seconds = {seconds}: must be at least 1"));
             }
@@ -214,12 +218,14 @@ fn run(command: Cmd) -> Result<(), String> {
             let wakeups: Vec<&'static str> = wakeup.iter().map(|w| w.as_str()).collect();
             let work = json.with_extension("runs");
             let mut results = Vec::new();
-            let cases = bench::cases(&rate, &joints, &wakeups, seconds);
+            let hals: Vec<&'static str> =
+                hal.iter().map(|h| if h == "ethercat" { "ethercat" } else { "sim" }).collect();
+            let cases = bench::cases(&rate, &joints, &wakeups, &hals, seconds);
             let mut steps = cdhrm_launcher::progress::Steps::new("latency case", cases.len());
             for case in cases {
                 steps.begin(&format!(
-                    "{} Hz, N = {}, {} wake-up ({} s each of 5 parts)",
-                    case.rate_hz, case.joints, case.wakeup, seconds
+                    "{} Hz, N = {}, {} wake-up, {} ({} s each of 5 parts)",
+                    case.rate_hz, case.joints, case.wakeup, case.hal, seconds
                 ));
                 results.push(bench::measure(&case, &work, planning_load)?);
                 steps.end("");
@@ -230,11 +236,12 @@ fn run(command: Cmd) -> Result<(), String> {
             let md = table.clone();
             for r in &results {
                 let svg = json.with_file_name(format!(
-                    "{}-{}hz-n{}-{}.svg",
+                    "{}-{}hz-n{}-{}-{}.svg",
                     json.file_stem().and_then(|s| s.to_str()).unwrap_or("latency"),
                     r.case.rate_hz,
                     r.case.joints,
-                    r.case.wakeup
+                    r.case.wakeup,
+                    r.case.hal
                 ));
                 bench::plot(r, &svg)?;
             }
