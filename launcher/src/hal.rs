@@ -143,23 +143,27 @@ impl EmulatedDrives {
             .spawn()
             .map_err(|e| format!("cdhrm-hal-sim --ethercat: {e}"))?;
         let mut drives = Self { wire, child };
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            let text = std::fs::read_to_string(log).unwrap_or_default();
-            if text.contains("emulated EtherCAT drives ready") {
-                return Ok(drives);
-            }
-            if let Ok(Some(status)) = drives.child.try_wait() {
-                return Err(format!(
-                    "the emulated drives exited {status} before they were ready (see {})",
-                    log.display()
-                ));
-            }
-            if Instant::now() > deadline {
-                return Err(format!("the emulated drives were not ready within 30 s (see {})", log.display()));
-            }
-            std::thread::sleep(Duration::from_millis(20));
+        await_drives_ready(&mut drives.child, log)?;
+        Ok(drives)
+    }
+}
+
+/// Wait until the emulated drives started as `child` say in `log` that they are ready
+/// (at most 30 s); an error says they exited or were late, pointing at the log.
+pub fn await_drives_ready(child: &mut Child, log: &Path) -> Result<(), String> {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if text.contains("emulated EtherCAT drives ready") {
+            return Ok(());
         }
+        if let Ok(Some(status)) = child.try_wait() {
+            return Err(format!("the emulated drives exited {status} before they were ready (see {})", log.display()));
+        }
+        if Instant::now() > deadline {
+            return Err(format!("the emulated drives were not ready within 30 s (see {})", log.display()));
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 

@@ -13,7 +13,6 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::time::{Duration, Instant};
 
 /// Counts this thread's allocations (the master's frame I/O thread and the test
 /// harness's threads do not count).
@@ -54,20 +53,7 @@ fn drives(wire: &EthercatWire, dir: &Path, config: Option<&Path>, tag: &str) -> 
     if let Some(c) = config {
         args.extend(["--config".to_string(), c.display().to_string()]);
     }
-    let log = dir.join("drives.log");
-    let mut emulator = spawn_drives(wire, &bin_dir(), &args, &log).expect("the emulated drives start");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        if text.contains("emulated EtherCAT drives ready") {
-            return emulator;
-        }
-        if let Ok(Some(status)) = emulator.child().try_wait() {
-            panic!("the emulated drives exited {status}: {text}");
-        }
-        assert!(Instant::now() < deadline, "the emulated drives never said ready: {text}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    spawn_drives(wire, &bin_dir(), &args, &dir.join("drives.log")).expect("the emulated drives ready")
 }
 
 fn hal(wire: &EthercatWire, config: Option<&Path>, args: &[&str]) -> Output {

@@ -11,7 +11,7 @@ use cdhrm_hal::ethercat::socket::{RawSocket, ETHERTYPE};
 use cdhrm_launcher::hal::EthercatWire;
 use serde::Serialize;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, Serialize)]
@@ -76,26 +76,10 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
         .map_err(|e| format!("{}: {e}", config.display()))?;
     let wire = EthercatWire::create("bench")?;
     let log = work.join(format!("n{joints}-drives.log"));
-    let mut drives = wire
-        .drives_command(bin_dir)
-        .args([
-            "--config",
-            config.to_str().unwrap_or_default(),
-            "--domain",
-            &format!("ecat-bench-{}", std::process::id()),
-        ])
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&log).map_err(|e| e.to_string())?)
-        .spawn()
-        .map_err(|e| format!("cdhrm-hal-sim --ethercat: {e}"))?;
+    let domain = format!("ecat-bench-{}", std::process::id());
+    let args = ["--config".to_string(), config.display().to_string(), "--domain".to_string(), domain];
+    let mut drives = crate::netns::spawn_drives(&wire, bin_dir, &args, &log)?;
     let result = (|| {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while !std::fs::read_to_string(&log).unwrap_or_default().contains("drives ready") {
-            if Instant::now() > deadline || drives.try_wait().ok().flatten().is_some() {
-                return Err(format!("the emulated drives did not start (see {})", log.display()));
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
         let bare = bare_ping_pong(&wire.master_if, seconds, rate_hz)?;
         let out = Command::new(bin_dir.join("cdhrm-hal"))
             .args(["--interface", &wire.master_if, "--config", config.to_str().unwrap_or_default()])
@@ -123,9 +107,10 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
             foreign_frames: u("foreign_frames"),
         })
     })();
+    // SIGTERM, so that the drives log what answering cost them before they stop.
     // SAFETY: our own child, not yet reaped.
-    unsafe { libc::kill(drives.id() as i32, libc::SIGTERM) };
-    let _ = drives.wait();
+    unsafe { libc::kill(drives.child().id() as i32, libc::SIGTERM) };
+    let _ = drives.child().wait();
     result
 }
 

@@ -164,7 +164,7 @@ impl Drop for TwoHosts {
 pub use cdhrm_launcher::hal::EthercatWire;
 
 /// `cdhrm-hal-sim --ethercat` on `wire`'s drives' end, with `args` after, its stderr to
-/// `log`.
+/// `log`, once it says it is ready.
 pub fn spawn_drives(wire: &EthercatWire, bin_dir: &Path, args: &[String], log: &Path) -> Result<InNamespace, String> {
     let err = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
     let child = wire
@@ -174,7 +174,9 @@ pub fn spawn_drives(wire: &EthercatWire, bin_dir: &Path, args: &[String], log: &
         .stderr(err)
         .spawn()
         .map_err(|e| format!("ip netns exec cdhrm-hal-sim: {e}"))?;
-    Ok(InNamespace(Some(child)))
+    let mut drives = InNamespace(Some(child));
+    cdhrm_launcher::hal::await_drives_ready(drives.child(), log)?;
+    Ok(drives)
 }
 
 /// A process started in one of the namespaces, SIGKILLed if left running (a scenario or
