@@ -42,7 +42,6 @@ fn tick(cr: &mut Criterion) {
         config.arm = config.arm.with_joints(n);
         let path = motion(&config);
         let mut daq = Daq::new(&config, &[]).expect("no faults");
-        let volts_per_m_s = config.hardware.analog_out_range_v / config.hardware.max_slider_speed_m_s();
         let cables = config.arm.cables();
         let mut tick = 0_u64;
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
@@ -52,7 +51,7 @@ fn tick(cr: &mut Criterion) {
                 let desired = &path[tick as usize % MOTION_TICKS];
                 let mut cmd = ActuatorCommand { tick, cable_count: cables as u32, ..ActuatorCommand::zeroed() };
                 for (r, (d, x)) in desired.iter().zip(&fb.displacement[..cables]).enumerate() {
-                    cmd.set_value_v[r] = 20.0 * (d - x) * volts_per_m_s;
+                    cmd.speed_m_s[r] = 20.0 * (d - x);
                     cmd.enable[r] = 1;
                 }
                 daq.apply(Some((cmd, 0)), 0, true, false);

@@ -51,6 +51,9 @@ pub struct Daq {
     /// The set values pass the QPID's 16-bit DAC (true) or reach the drives as numbers
     /// (a fieldbus drive's target velocity).
     through_dac: bool,
+    /// The ESCONs' speed scale as configured (±range V is ± the slider's top speed): the
+    /// servo's slider speed in m/s becomes this many volts on the analog output.
+    volts_per_m_s: f64,
 }
 
 /// A fault asked for on a cable the arm does not have.
@@ -91,6 +94,7 @@ impl Daq {
             arm_update_ns: 0,
             late: false,
             through_dac: true,
+            volts_per_m_s: config.hardware.analog_out_range_v / config.hardware.max_slider_speed_m_s(),
         })
     }
 
@@ -233,7 +237,7 @@ impl Daq {
             }
             self.gripper_close = cmd.gripper != 0;
             for r in 0..self.cables {
-                let v = cmd.set_value_v[r];
+                let v = cmd.speed_m_s[r] * self.volts_per_m_s;
                 self.volts[r] = if self.through_dac {
                     self.plant.dac(v)
                 } else if v.is_finite() {
@@ -262,10 +266,12 @@ impl Daq {
 mod tests {
     use super::*;
 
+    /// A command of `volts` at the analog outputs, as the servo says it: a slider speed.
     fn command(tick: u64, config: &Config, volts: f64) -> ActuatorCommand {
         let cables = config.arm.cables();
         let mut cmd = ActuatorCommand { tick, cable_count: cables as u32, ..ActuatorCommand::zeroed() };
-        cmd.set_value_v[..cables].fill(volts);
+        let hw = &config.hardware;
+        cmd.speed_m_s[..cables].fill(volts * hw.max_slider_speed_m_s() / hw.analog_out_range_v);
         cmd.enable[..cables].fill(1);
         cmd
     }
@@ -345,7 +351,7 @@ mod tests {
         let bad = ActuatorCommand { cable_count: 999, ..command(0, &config, 0.0) };
         assert!(!bad.is_well_formed(15));
         let mut nan = command(0, &config, 0.0);
-        nan.set_value_v[2] = f64::NAN;
+        nan.speed_m_s[2] = f64::NAN;
         assert!(!nan.is_well_formed(15) && command(0, &config, 1.0).is_well_formed(15));
     }
 }

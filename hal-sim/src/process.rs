@@ -4,8 +4,8 @@
 //! Each tick it samples the encoders (the DAQ's sample clock), then, while the servo
 //! answers, solves the arm and publishes the simulator's truth, then integrates the
 //! plant over the tick with the command that answered it. The per-tick logic is
-//! [`Daq`]; the servo's slider speed reaches the ESCONs as volts on the QPID's analog
-//! outputs (`set_value_v`).
+//! [`Daq`]; the servo's slider speed (`ActuatorCommand::speed_m_s`) reaches the ESCONs
+//! as volts on the QPID's analog outputs.
 
 use crate::daq::{ArmNews, Daq, ScheduledFault};
 use cdhrm_hal::{Applied, HalError, Hardware, Sample};

@@ -38,7 +38,7 @@ fn a_tick_allocates_nothing() {
     let cables = config.arm.cables();
     let mut daq = Daq::new(&config, &[]).unwrap();
     let mut cmd = ActuatorCommand { cable_count: cables as u32, ..ActuatorCommand::zeroed() };
-    cmd.set_value_v[..cables].fill(0.3);
+    cmd.speed_m_s[..cables].fill(0.002);
     cmd.enable[..cables].fill(1);
     let mut per_phase = [0u64; 4];
     for tick in 0..400u64 {

@@ -23,6 +23,8 @@ pub enum LogError {
     NoHeader,
     #[error("bad header: {0}")]
     BadHeader(#[source] bincode::error::DecodeError),
+    #[error("log format_version {found}: this reader reads {FORMAT_VERSION} (format 2 recorded the command's set values in volts, 3 in m/s)")]
+    Version { found: u32 },
     #[error("the header's config: {0}")]
     Config(#[source] cdhrm_shared::ConfigError),
     #[error("{path}: {source}")]
@@ -34,6 +36,8 @@ pub enum LogError {
 }
 
 pub const MAGIC: &[u8; 8] = b"CDHRMLG1";
+/// What the records mean, bumped when a field's meaning changes (the framing is MAGIC's).
+pub const FORMAT_VERSION: u32 = 3;
 /// Frames larger than this are corrupt (the largest record is a few KiB).
 const MAX_FRAME: u32 = 1 << 20;
 
@@ -95,7 +99,8 @@ pub enum RecordOf<'a> {
         sampled_ns: u64,
         received_ns: u64,
         published_ns: u64,
-        volts: Cow<'a, [f64]>,
+        /// The slider speed set values, m/s.
+        speed_m_s: Cow<'a, [f64]>,
         enable: Cow<'a, [u8]>,
     },
     Status {
@@ -279,7 +284,7 @@ impl<'a> From<&'a ActuatorCommand> for RecordOf<'a> {
             sampled_ns: s.sampled_ns,
             received_ns: s.servo_received_ns,
             published_ns: s.servo_published_ns,
-            volts: active(&s.set_value_v, s.cable_count),
+            speed_m_s: active(&s.speed_m_s, s.cable_count),
             enable: active(&s.enable, s.cable_count),
         }
     }
@@ -573,6 +578,9 @@ fn read_frames(
         if header.is_none() {
             let (h, _): (Header, usize) = bincode::serde::decode_from_slice(&payload, bincode::config::standard())
                 .map_err(LogError::BadHeader)?;
+            if h.format_version != FORMAT_VERSION {
+                return Err(LogError::Version { found: h.format_version });
+            }
             header = Some(h);
             continue;
         }
@@ -598,7 +606,7 @@ mod tests {
     fn header() -> Header {
         Header {
             software_version: "test".into(),
-            format_version: 1,
+            format_version: FORMAT_VERSION,
             domain: "d".into(),
             lockstep: true,
             started_unix_s: 0.0,
@@ -633,6 +641,17 @@ mod tests {
             matches!(read_run(&dir), Err(LogError::In { source, .. }) if matches!(*source, LogError::NotALog { empty: true }))
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_log_of_another_format_is_refused_naming_its_version() {
+        // Format 2 recorded the command in volts: read as m/s it would be wrong, not unreadable.
+        let mut w = Writer::new(Vec::new(), &Header { format_version: 2, ..header() }).unwrap();
+        w.record(&Record::Pose { tick: 0, angles: vec![0.1; 10].into(), position: [0.6, 0.0, 0.0], residual: 0.0 })
+            .unwrap();
+        let err = read_frames(w.out.as_slice(), &mut |_| {}).unwrap_err();
+        assert!(matches!(err, LogError::Version { found: 2 }), "{err}");
+        assert!(err.to_string().contains("format_version 2"), "{err}");
     }
 
     #[test]

@@ -18,7 +18,7 @@
 //!   every TOPIC_EVERY_TICKS-th tick (pose estimates and Health: every sample):
 //!   the sample's fields as the run log has them (per-cable arrays: `desired`,
 //!   `measured`, `command` and `error` of the servo; `displacement`, `tension`,
-//!   `current` of the truth; the set values `volts` of the command; ...);
+//!   `current` of the truth; the slider speed set values `speed_m_s` of the command; ...);
 //! - `/tf`, `foxglove.FrameTransforms`: `base_link` in `world`, and every tube's frame
 //!   and the end-effector, true (`true/...`, from hal-sim's angles) and desired
 //!   (`desired/...`, from the solver's angles), at TF_HZ whatever the clock's rate;
@@ -177,6 +177,7 @@ impl<W: Write + Seek> View<McapSink<W>> {
             ("software_version".to_string(), header.software_version.clone()),
             ("domain".to_string(), header.domain.clone()),
             ("lockstep".to_string(), header.lockstep.to_string()),
+            ("format_version".to_string(), header.format_version.to_string()),
         ]);
         writer.write_metadata(&mcap::records::Metadata { name: "config".into(), metadata: fields })?;
         writer.attach(&mcap::Attachment {
@@ -1003,9 +1004,14 @@ pub fn read(path: &std::path::Path) -> Result<crate::log::Log, crate::log::LogEr
         match record {
             Ok(mcap::records::Record::Metadata(m)) if m.name == "config" => {
                 let field = |k: &str| m.metadata.get(k).cloned().unwrap_or_default();
+                // Written since format 3; the MCAPs before it were all format 2.
+                let format_version = field("format_version").parse().unwrap_or(2);
+                if format_version != crate::log::FORMAT_VERSION {
+                    return Err(LogError::Version { found: format_version });
+                }
                 header = Some(Header {
                     software_version: field("software_version"),
-                    format_version: 2,
+                    format_version,
                     domain: field("domain"),
                     lockstep: field("lockstep") == "true",
                     started_unix_s: 0.0,
@@ -1072,7 +1078,7 @@ mod tests {
         let config = Config::default();
         let header = Header {
             software_version: "test".into(),
-            format_version: 2,
+            format_version: crate::log::FORMAT_VERSION,
             domain: "d".into(),
             lockstep: true,
             started_unix_s: 0.0,
@@ -1133,7 +1139,7 @@ mod tests {
         (config.container.present, config.gripper.present) = (true, true);
         let header = Header {
             software_version: "test".into(),
-            format_version: 2,
+            format_version: crate::log::FORMAT_VERSION,
             domain: "d".into(),
             lockstep: true,
             started_unix_s: 0.0,

@@ -108,7 +108,7 @@ impl RecorderProcess {
         let inode = file.metadata().map_err(|e| format!("{}: {e}", out.display()))?.ino();
         let header = Header {
             software_version: env!("CARGO_PKG_VERSION").into(),
-            format_version: 2,
+            format_version: crate::log::FORMAT_VERSION,
             domain: domain.clone(),
             lockstep: rt.pacing.is_lockstep(),
             started_unix_s: std::time::SystemTime::now()

@@ -41,7 +41,7 @@ proptest! {
         let b = [b.0, b.1, b.2, b.3, b.4, b.5, b.6, b.7];
         let header = Header {
             software_version: "test".into(),
-            format_version: 2,
+            format_version: cdhrm_recorder::log::FORMAT_VERSION,
             domain: "d".into(),
             lockstep: true,
             started_unix_s: 0.0,

@@ -44,7 +44,7 @@ static ALLOCATOR: Counting = Counting;
 fn header(config: &Config) -> Header {
     Header {
         software_version: "test".into(),
-        format_version: 2,
+        format_version: cdhrm_recorder::log::FORMAT_VERSION,
         domain: "test".into(),
         lockstep: true,
         started_unix_s: 0.0,

@@ -168,7 +168,8 @@ struct Tick {
     measured: Option<Vec<f64>>,
     command: Option<Vec<f64>>,
     mode: Option<u8>,
-    volts: Option<Vec<f64>>,
+    /// The command's slider speed set values (the tick was answered).
+    set_value: Option<Vec<f64>>,
     truth: Option<Vec<f64>>,
     truth_position: Option<[f64; 3]>,
     tension: Option<Vec<f64>>,
@@ -184,7 +185,7 @@ struct Tick {
 
 /// Counts match the arm and every value is finite.
 fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
-    // Finite and of a size a real sample can have (metres, m/s, newtons, amperes, volts
+    // Finite and of a size a real sample can have (metres, m/s, newtons, amperes
     // all well below it): a finite 1e200 from a faulty publisher squared to infinity in
     // an RMSE, and an arbitrary-bytes test found the report's peak speed infinite.
     let sane = |v: &[f64]| v.iter().all(|x| x.is_finite() && x.abs() <= PLAUSIBLE);
@@ -199,7 +200,7 @@ fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
                 && [displacement, arm_side, tension, current, a].iter().all(|v| sane(v))
                 && sane(position)
         }
-        Record::Command { volts, .. } => volts.len() == cables && sane(volts),
+        Record::Command { speed_m_s, .. } => speed_m_s.len() == cables && sane(speed_m_s),
         Record::Status { desired, measured, command, .. } => {
             desired.len() == cables && measured.len() == cables && sane(desired) && sane(measured) && sane(command)
         }
@@ -386,7 +387,7 @@ impl Samples {
                 e.command = Some(command.to_vec());
                 e.mode = Some(*mode);
             }
-            Record::Command { volts, .. } => e.volts = Some(volts.to_vec()),
+            Record::Command { speed_m_s, .. } => e.set_value = Some(speed_m_s.to_vec()),
             Record::Truth {
                 displacement, position, tension, current, object, arm_side, angles, slack_cables, ..
             } => {
@@ -429,9 +430,9 @@ fn per_cable_rmse(window: &[&Tick], cables: usize) -> Vec<f64> {
 
 /// Ticks the DAQ sampled, from the servo's first answer on, with no answer.
 fn missed_ticks(ticks: &BTreeMap<u64, Tick>) -> u64 {
-    let first_answer = ticks.iter().find(|(_, t)| t.volts.is_some()).map_or(0, |(k, _)| *k);
+    let first_answer = ticks.iter().find(|(_, t)| t.set_value.is_some()).map_or(0, |(k, _)| *k);
     let last_sample = ticks.iter().rev().find(|(_, t)| t.feedback).map_or(0, |(k, _)| *k);
-    ticks.range(first_answer..last_sample).filter(|(_, t)| t.feedback && t.volts.is_none()).count() as u64
+    ticks.range(first_answer..last_sample).filter(|(_, t)| t.feedback && t.set_value.is_none()).count() as u64
 }
 
 /// Watchdog expiries: sampled ticks where the watchdog reads expired after one where it
@@ -709,7 +710,7 @@ fn write_csv(dir: &Path, ticks: &BTreeMap<u64, Tick>, cables: usize) -> Result<(
     let mut w = csv::Writer::from_path(dir.join("channels.csv"))?;
     let mut header = vec!["tick".to_string(), "t_s".into(), "servo_mode".into()];
     for r in 1..=cables {
-        for f in ["desired_m", "measured_m", "true_m", "error_m", "command_m_s", "set_value_v"] {
+        for f in ["desired_m", "measured_m", "true_m", "error_m", "command_m_s", "set_value_m_s"] {
             header.push(format!("cable{r}_{f}"));
         }
     }
@@ -735,7 +736,7 @@ fn write_csv(dir: &Path, ticks: &BTreeMap<u64, Tick>, cables: usize) -> Result<(
             row.push(cell(t.truth.as_ref().map(|v| v[r])));
             row.push(cell(d.zip(m).map(|(d, m)| d - m)));
             row.push(cell(t.command.as_ref().map(|v| v[r])));
-            row.push(cell(t.volts.as_ref().map(|v| v[r])));
+            row.push(cell(t.set_value.as_ref().map(|v| v[r])));
         }
         for m in 0..angles {
             row.push(cell(t.angles.as_ref().map(|a| a[m])));
@@ -1027,7 +1028,7 @@ mod tests {
             sampled_ns: 0,
             received_ns: 0,
             published_ns: 0,
-            volts: vec![0.0; CABLES].into(),
+            speed_m_s: vec![0.0; CABLES].into(),
             enable: vec![1; CABLES].into(),
         }
     }
@@ -1087,7 +1088,7 @@ mod tests {
     fn log(records: Vec<Record>) -> Log {
         let header = Header {
             software_version: "test".into(),
-            format_version: 2,
+            format_version: log::FORMAT_VERSION,
             domain: "test".into(),
             lockstep: true,
             started_unix_s: 0.0,

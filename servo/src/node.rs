@@ -134,7 +134,6 @@ pub struct Answer {
 pub struct Servo {
     cables: usize,
     dt: f64,
-    volts_per_m_s: f64,
     resume_step_m: f64,
     stale_ticks: u64,
     /// This servo was started to take over after a watchdog expiry: re-arm it.
@@ -165,7 +164,6 @@ impl Servo {
         Self {
             cables,
             dt,
-            volts_per_m_s: config.hardware.analog_out_range_v / max_speed,
             resume_step_m: config.servo.resume_speed_m_s * dt,
             stale_ticks: config.servo.setpoint_stale_ticks,
             rearm,
@@ -254,7 +252,7 @@ impl Servo {
                 u = 0.0;
             }
             self.last_command[r] = u;
-            command.set_value_v[r] = u * self.volts_per_m_s;
+            command.speed_m_s[r] = u;
             command.enable[r] = u8::from(!disabled);
             status.desired[r] = desired[r];
             status.measured[r] = measured[r];
@@ -486,7 +484,7 @@ mod tests {
             }
             if detected.is_some() {
                 assert_eq!(a.mode, ServoMode::Fault);
-                assert_eq!((a.command.enable[3], a.command.set_value_v[3]), (0, 0.0));
+                assert_eq!((a.command.enable[3], a.command.speed_m_s[3]), (0, 0.0));
                 assert!(a.command.enable[..CABLES].iter().enumerate().all(|(r, e)| r == 3 || *e == 1));
             }
         }

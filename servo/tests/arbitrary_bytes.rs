@@ -65,7 +65,7 @@ proptest! {
         )
     ) {
         let config = Config::default();
-        let limit_v = config.hardware.analog_out_range_v;
+        let limit = config.hardware.max_slider_speed_m_s();
         let mut servo = Servo::new(&config, false);
         for (k, (fb, sp)) in ticks.iter().enumerate() {
             let sp = setpoint(sp, k as u64 + 1);
@@ -80,8 +80,8 @@ proptest! {
             }
             let answer = servo.step(&fb, 0);
             for r in 0..CABLES {
-                let v = answer.command.set_value_v[r];
-                prop_assert!(v.is_finite() && v.abs() <= limit_v + 1e-9, "tick {k} cable {r}: {v} V");
+                let v = answer.command.speed_m_s[r];
+                prop_assert!(v.is_finite() && v.abs() <= limit + 1e-9, "tick {k} cable {r}: {v} m/s");
                 prop_assert!(answer.command.enable[r] <= 1);
                 prop_assert!(answer.status.desired[r].is_finite(), "tick {k} cable {r}: reference {}", answer.status.desired[r]);
             }

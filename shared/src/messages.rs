@@ -111,8 +111,10 @@ pub struct ActuatorCommand {
     /// The gripper's digital output: 1 close, 0 open.
     pub gripper: u8,
     pub _pad: [u8; 2],
-    /// ESCON speed set value at the DAQ analog output, V (±10 V range).
-    pub set_value_v: [f64; MAX_CABLES],
+    /// Slider speed set value per cable, m/s (a physical unit: each hardware backend
+    /// converts it to what its drive takes, volts on an ESCON's analog input or an
+    /// EPOS4's target velocity).
+    pub speed_m_s: [f64; MAX_CABLES],
     /// Drive enable line per cable: 1 enabled, 0 disabled.
     pub enable: [u8; MAX_CABLES],
 }
@@ -573,7 +575,7 @@ unsafe impl Payload for CableSetpoint {
 
 unsafe impl Payload for ActuatorCommand {
     const ARRAYS: &'static [CountedArray] = counted_arrays!(ActuatorCommand {
-        set_value_v: f64, MAX_CABLES, Cables;
+        speed_m_s: f64, MAX_CABLES, Cables;
         enable: u8, MAX_CABLES, Cables;
     });
     fn counts(&self) -> (usize, usize) {
@@ -747,7 +749,7 @@ impl ActuatorCommand {
     pub fn is_well_formed(&self, cables: usize) -> bool {
         self.count_is_valid()
             && self.cable_count as usize == cables
-            && self.set_value_v[..cables].iter().all(|v| v.is_finite())
+            && self.speed_m_s[..cables].iter().all(|v| v.is_finite())
     }
 }
 
@@ -799,7 +801,7 @@ impl ActuatorCommand {
             rearm: 0,
             gripper: 0,
             _pad: [0; 2],
-            set_value_v: [0.0; MAX_CABLES],
+            speed_m_s: [0.0; MAX_CABLES],
             enable: [0; MAX_CABLES],
         }
     }

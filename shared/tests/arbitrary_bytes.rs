@@ -29,7 +29,7 @@ proptest! {
                 prop_assert!(fb.displacement[..cables].iter().all(|d| d.is_finite()));
             }
             if cmd.is_well_formed(cables) {
-                prop_assert!(cables <= MAX_CABLES && cmd.set_value_v[..cables].iter().all(|v| v.is_finite()));
+                prop_assert!(cables <= MAX_CABLES && cmd.speed_m_s[..cables].iter().all(|v| v.is_finite()));
             }
             if sp.is_well_formed(cables) {
                 prop_assert!(cables <= MAX_CABLES);

@@ -73,7 +73,7 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     let command_out = Outbox::<ActuatorCommand>::new(&n, &domain, Topic::ActuatorCommand).unwrap();
     let cmd = ActuatorCommand {
         cable_count: 999,
-        set_value_v: [f64::NAN; MAX_CABLES],
+        speed_m_s: [f64::NAN; MAX_CABLES],
         enable: [1; MAX_CABLES],
         ..ActuatorCommand::zeroed()
     };
@@ -107,7 +107,9 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     let mut rejected = std::collections::HashMap::new();
     for r in &log.records {
         match r {
-            Record::Command { volts, .. } if volts.len() == 15 => assert!(volts.iter().all(|v| v.is_finite())),
+            Record::Command { speed_m_s, .. } if speed_m_s.len() == 15 => {
+                assert!(speed_m_s.iter().all(|v| v.is_finite()))
+            }
             Record::Health { kind, rejected: n, .. } => {
                 let e = rejected.entry(*kind).or_insert(0);
                 *e = (*e).max(*n);

@@ -139,7 +139,7 @@ fn a_tick_of_the_ethercat_backend_allocates_nothing() {
     arm.enable().expect("every drive switched on");
     let mut cmd = ActuatorCommand { cable_count: cables as u32, ..ActuatorCommand::zeroed() };
     cmd.enable[..cables].fill(1);
-    cmd.set_value_v[..cables].fill(0.05);
+    cmd.speed_m_s[..cables].fill(0.002);
     let mut fb = SensorFeedback::zeroed();
     let mut tick = |t: u64, fb: &mut SensorFeedback| {
         arm.sample(t, 0, fb).expect("a cycle");

@@ -41,7 +41,6 @@ pub struct Bus {
     cable_at: Vec<usize>,
     pub daq: Daq,
     tick: u64,
-    volts_per_m_s: f64,
     fb: SensorFeedback,
     pub frames: u64,
 }
@@ -74,15 +73,7 @@ impl Bus {
         let mut daq = Daq::new(config, faults)?.with_digital_set_values();
         daq.inject_due(0);
         let fb = daq.sample(0, 0);
-        Ok(Self {
-            escs,
-            cable_at,
-            daq,
-            tick: 0,
-            volts_per_m_s: hw.analog_out_range_v / hw.max_slider_speed_m_s(),
-            fb,
-            frames: 0,
-        })
+        Ok(Self { escs, cable_at, daq, tick: 0, fb, frames: 0 })
     }
 
     /// The ticks the plant has run.
@@ -261,7 +252,7 @@ impl Bus {
             let outputs = esc.outputs();
             esc.outputs_fresh = false;
             let demand = esc.drive.command(in_op.then_some(outputs.as_slice()), &measured);
-            cmd.set_value_v[r] = demand.speed_m_s * self.volts_per_m_s;
+            cmd.speed_m_s[r] = demand.speed_m_s;
             cmd.enable[r] = u8::from(demand.torque_on);
             if r == 0 {
                 cmd.gripper = u8::from(demand.output_0);

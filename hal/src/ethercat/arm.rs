@@ -29,7 +29,6 @@ pub struct EthercatArm {
     direction: Vec<f64>,
     units_per_m_s: f64,
     counts_per_m: f64,
-    m_s_per_volt: f64,
     dt: f64,
     watchdog: Watchdog,
     outputs: Vec<DriveOutputs>,
@@ -53,7 +52,6 @@ impl EthercatArm {
             direction: (0..cables).map(|r| ec.direction(r)).collect(),
             units_per_m_s: ec.velocity_units_per_m_s(hw),
             counts_per_m: ec.counts_per_m(hw),
-            m_s_per_volt: hw.max_slider_speed_m_s() / hw.analog_out_range_v,
             dt: config.clock.period_s(),
             watchdog: Watchdog::new(hw.watchdog_ticks),
             outputs: vec![DriveOutputs::default(); cables],
@@ -244,7 +242,7 @@ impl Hardware for EthercatArm {
         applied.latched = expired;
         for r in 0..self.cables {
             let (speed, enable) = match command {
-                Some(c) if !expired => (c.set_value_v[r] * self.m_s_per_volt, c.enable[r] != 0),
+                Some(c) if !expired => (c.speed_m_s[r], c.enable[r] != 0),
                 // No answer this tick: hold the last set values (the watchdog counts).
                 None if !expired => {
                     let p = self.position_of[r];
