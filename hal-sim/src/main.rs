@@ -56,7 +56,7 @@ fn main() -> ExitCode {
             );
             return cdhrm_shared::Exit::BadConfig.into();
         }
-        return cdhrm_hal_sim::ethercat::process::run(interface, &args.run, &args.fault);
+        return cdhrm_hal_sim::ethercat::process::run(interface, &args.run, scheduling, &args.fault);
     }
     if let Some((kind, _, _)) = args.fault.iter().find(|(kind, ..)| kind.needs_ethercat()) {
         eprintln!("cdhrm-hal-sim: --fault {kind:?}: a fault of the EtherCAT bus; it needs --ethercat");

@@ -116,6 +116,19 @@ pub fn set_link(ns: &str, link: &str, up: bool) -> Result<(), String> {
     out.status.success().then_some(()).ok_or_else(|| String::from_utf8_lossy(&out.stderr).trim().to_string())
 }
 
+/// The core the emulated drives run on in real time, beside the control pair's.
+pub const DRIVES_CPU: usize = 0;
+
+/// The emulated drives' placement in real time: SCHED_FIFO below the control pair
+/// (`rt_priority` - 10), on [`DRIVES_CPU`]. They stand in for drives, whose ESCs pass a
+/// frame in microseconds whatever the controller is doing; under the default scheduler
+/// on the core the planner, solver and recorder share, a frame waited for them to be
+/// scheduled (the master's round trip p99 several times the wire's).
+pub fn drives_realtime(rt_priority: i32) -> Vec<String> {
+    let priority = (rt_priority - 10).max(1);
+    vec!["--rt-priority".into(), priority.to_string(), "--cpu".into(), DRIVES_CPU.to_string()]
+}
+
 /// The emulated drives of a run: their process and their wire, stopped and removed on
 /// drop (after the master, which the supervisor stops first).
 pub struct EmulatedDrives {

@@ -76,6 +76,8 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
             drive_args.extend(["--config".to_string(), prepared.config_path.display().to_string()]);
             if args.lockstep {
                 drive_args.push("--lockstep".into());
+            } else {
+                drive_args.extend(hal::drives_realtime(args.rt_priority));
             }
             for f in &args.hw_fault {
                 drive_args.extend(["--fault".to_string(), f.clone()]);

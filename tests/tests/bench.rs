@@ -105,10 +105,11 @@ fn ethercat_benchmark_writes_a_complete_report() {
         (Some(2), Some(6), Some(1000)),
         "{c}"
     );
-    for figure in ["bare_round_trip_ns", "master_round_trip_ns"] {
+    for figure in ["bare_round_trip_ns", "frame_round_trip_ns", "cycle_ns"] {
         let count = c[figure]["count"].as_u64().unwrap_or(0);
         assert!(count >= 800 && c[figure]["p99"].as_u64().unwrap_or(0) > 0, "{figure}: {c}");
     }
     assert!(c["p99_ratio"].as_f64().is_some_and(|r| r > 0.0), "{c}");
+    assert_eq!(c["frames_per_cycle"].as_f64(), Some(1.0), "6 drives' image is one frame: {c}");
     assert_eq!(c["wkc_errors"], 0, "every drive answered every cycle: {c}");
 }

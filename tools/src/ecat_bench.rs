@@ -4,9 +4,14 @@
 //! one broadcast read of one register, sent and awaited by a raw socket with no master
 //! in between: the wire and the drives' own answer, the floor under the master's round
 //! trip. The master (`cdhrm-hal bench`) exchanges the whole process image each period
-//! (one LRW, the DC time's FRMW, the drives' AL status reads).
+//! (one LRW, the DC time's FRMW, the drives' AL status reads: one frame for up to 37
+//! drives, two above, one after the other); its frame round trip is each frame's, from
+//! its send to its reply, its cycle the whole exchange with the master's own work.
+//! Everything is placed as a real-time run places it: the drives as the launcher does
+//! (`cdhrm_launcher::hal::drives_realtime`), the master and the ping-pong as the
+//! control pair (SCHED_FIFO on the control core).
 
-use crate::bench::{histogram_of, percentiles, Percentiles};
+use crate::bench::{histogram_of, percentiles, Percentiles, RT_CPU, RT_PRIORITY};
 use cdhrm_hal::ethercat::socket::{RawSocket, ETHERTYPE};
 use cdhrm_launcher::hal::EthercatWire;
 use serde::Serialize;
@@ -20,9 +25,15 @@ pub struct EthercatCase {
     pub drives: usize,
     pub rate_hz: f64,
     pub bare_round_trip_ns: Percentiles,
-    pub master_round_trip_ns: Percentiles,
-    /// The master's p99 round trip over the bare one's.
+    /// Each of the master's frames, from its send to its reply.
+    pub frame_round_trip_ns: Percentiles,
+    /// The master's frame round trip p99 over the bare one's (the target: <= 1.5).
     pub p99_ratio: f64,
+    pub frames_per_cycle: f64,
+    /// The master's whole exchange of a cycle (its frames and its own work).
+    pub cycle_ns: Percentiles,
+    /// The cycle's p99 over the bare round trip's.
+    pub cycle_p99_ratio: f64,
     pub cycles: u64,
     pub missed_cycles: u64,
     pub wkc_errors: u64,
@@ -77,30 +88,45 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
     let wire = EthercatWire::create("bench")?;
     let log = work.join(format!("n{joints}-drives.log"));
     let domain = format!("ecat-bench-{}", std::process::id());
-    let args = ["--config".to_string(), config.display().to_string(), "--domain".to_string(), domain];
+    let mut args = vec!["--config".to_string(), config.display().to_string(), "--domain".to_string(), domain];
+    args.extend(cdhrm_launcher::hal::drives_realtime(RT_PRIORITY));
     let mut drives = crate::netns::spawn_drives(&wire, bin_dir, &args, &log)?;
     let result = (|| {
-        let bare = bare_ping_pong(&wire.master_if, seconds, rate_hz)?;
+        let interface = wire.master_if.clone();
+        let bare = std::thread::spawn(move || {
+            cdhrm_runtime::apply_realtime("bench-ping", Some(RT_PRIORITY), Some(RT_CPU));
+            bare_ping_pong(&interface, seconds, rate_hz)
+        })
+        .join()
+        .map_err(|_| "the ping-pong thread panicked".to_string())??;
         let out = Command::new(bin_dir.join("cdhrm-hal"))
             .args(["--interface", &wire.master_if, "--config", config.to_str().unwrap_or_default()])
             .args(["bench", "--seconds", &seconds.to_string()])
+            .args(crate::bench::rt_args())
             .output()
             .map_err(|e| format!("cdhrm-hal bench: {e}"))?;
         if !out.status.success() {
             return Err(format!("cdhrm-hal bench: {}", String::from_utf8_lossy(&out.stderr)));
         }
         let m: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| format!("cdhrm-hal bench: {e}"))?;
-        let round_trips: Vec<u64> =
-            m["round_trips_ns"].as_array().map(|a| a.iter().filter_map(|v| v.as_u64()).collect()).unwrap_or_default();
-        let (bare, master) = (percentiles(&histogram_of(bare)), percentiles(&histogram_of(round_trips)));
+        let list = |k: &str| -> Vec<u64> {
+            m[k].as_array().map(|a| a.iter().filter_map(|v| v.as_u64()).collect()).unwrap_or_default()
+        };
+        let (cycles, frames) = (list("round_trips_ns"), list("frame_round_trips_ns"));
+        let frames_per_cycle = frames.len() as f64 / cycles.len().max(1) as f64;
+        let bare = percentiles(&histogram_of(bare));
+        let (cycle, frame) = (percentiles(&histogram_of(cycles)), percentiles(&histogram_of(frames)));
         let u = |k: &str| m[k].as_u64().unwrap_or(0);
         Ok(EthercatCase {
             joints,
             drives: u("drives") as usize,
             rate_hz,
-            p99_ratio: master.p99 as f64 / bare.p99.max(1) as f64,
+            p99_ratio: frame.p99 as f64 / bare.p99.max(1) as f64,
+            cycle_p99_ratio: cycle.p99 as f64 / bare.p99.max(1) as f64,
             bare_round_trip_ns: bare,
-            master_round_trip_ns: master,
+            frame_round_trip_ns: frame,
+            frames_per_cycle,
+            cycle_ns: cycle,
             cycles: u("cycles"),
             missed_cycles: u("missed"),
             wkc_errors: u("wkc_errors"),
@@ -118,19 +144,23 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
 pub fn markdown(cases: &[EthercatCase]) -> String {
     let us = |ns: u64| ns as f64 / 1e3;
     let mut md = String::from(
-        "| N | drives | rate | bare ping-pong p50 / p99 | master exchange p50 / p99 | p99 ratio | missed cycles | wkc errors |\n|---|---|---|---|---|---|---|---|\n",
+        "| N | drives | rate | bare ping-pong p50 / p99 | master frame p50 / p99 | p99 ratio (≤ 1.5) | frames a cycle | master cycle p50 / p99 | cycle / bare p99 | missed cycles | wkc errors |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for c in cases {
         md.push_str(&format!(
-            "| {} | {} | {} Hz | {:.0} / {:.0} µs | {:.0} / {:.0} µs | {:.2} | {} of {} | {} |\n",
+            "| {} | {} | {} Hz | {:.0} / {:.0} µs | {:.0} / {:.0} µs | {:.2} | {:.1} | {:.0} / {:.0} µs | {:.2} | {} of {} | {} |\n",
             c.joints,
             c.drives,
             c.rate_hz,
             us(c.bare_round_trip_ns.p50),
             us(c.bare_round_trip_ns.p99),
-            us(c.master_round_trip_ns.p50),
-            us(c.master_round_trip_ns.p99),
+            us(c.frame_round_trip_ns.p50),
+            us(c.frame_round_trip_ns.p99),
             c.p99_ratio,
+            c.frames_per_cycle,
+            us(c.cycle_ns.p50),
+            us(c.cycle_ns.p99),
+            c.cycle_p99_ratio,
             c.missed_cycles,
             c.cycles,
             c.wkc_errors

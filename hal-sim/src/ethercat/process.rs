@@ -1,7 +1,10 @@
 //! `cdhrm-hal-sim --ethercat IFACE`: the emulated drives' process. It answers every
 //! EtherCAT frame on the interface at once, then runs the drives' cycle (the plant one
 //! period on) once every drive has had its outputs, and publishes the simulator's
-//! truth on the run's domain as the DAQ does. In real time the drives also run on, on
+//! truth on the run's domain as the DAQ does. (A bus whose image takes two frames has
+//! its outputs when the second has passed: the cycle ran after each frame that carried
+//! process data before, so twice a period at N = 16, and the second frame waited for
+//! the first's step.) In real time the drives also run on, on
 //! their own clock, through a period without a frame (a real drive does not stop
 //! because the master is late), and each drive's SM watchdog stops it when the frames
 //! stop. It is hardware, not a control process: no Health, not supervised; it stops on
@@ -10,7 +13,7 @@
 use super::Bus;
 use crate::daq::ScheduledFault;
 use cdhrm_hal::ethercat::socket::RawSocket;
-use cdhrm_runtime::RunArgs;
+use cdhrm_runtime::{RunArgs, Scheduling};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox};
@@ -39,9 +42,12 @@ fn send(socket: &RawSocket, frame: &[u8]) -> std::io::Result<()> {
 }
 
 /// Play the drives on `interface` until stopped.
-pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCode {
+/// `scheduling`: SCHED_FIFO and a core in real time, as hardware answers (see
+/// `cdhrm_launcher::hal::drives_realtime`).
+pub fn run(interface: &str, args: &RunArgs, scheduling: Scheduling, faults: &[ScheduledFault]) -> ExitCode {
     cdhrm_runtime::init_logging();
     cdhrm_runtime::stop_with_supervisor();
+    cdhrm_runtime::apply_realtime("ethercat-drives", scheduling.priority, scheduling.cpu);
     let config = match args.load_config() {
         Ok(c) => c,
         Err(e) => {
@@ -120,7 +126,7 @@ pub fn run(interface: &str, args: &RunArgs, faults: &[ScheduledFault]) -> ExitCo
                         send(&socket, &frame[..n])?;
                         (answer_ns, answers) = (answer_ns + monotonic_ns() - now, answers + 1);
                     }
-                    if processed.process_data {
+                    if processed.process_data && bus.outputs_complete() {
                         truth_out.send(&bus.cycle(now))?;
                         last_cycle_ns = now;
                     }

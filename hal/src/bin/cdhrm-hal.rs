@@ -51,6 +51,12 @@ enum Command {
     Bench {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// Try SCHED_FIFO at this priority (as `run` in real time).
+        #[arg(long)]
+        rt_priority: Option<i32>,
+        /// Pin to this CPU.
+        #[arg(long)]
+        cpu: Option<usize>,
     },
     /// Move one cable at a speed for a while, the others holding.
     Jog {
@@ -106,6 +112,10 @@ fn main() -> ExitCode {
             return Exit::BadConfig.into();
         }
     }
+    if let Command::Bench { rt_priority, cpu, .. } = args.command {
+        // Placed as `run` is in real time, before the master starts its threads.
+        cdhrm_runtime::apply_realtime("cdhrm-hal bench", rt_priority, cpu);
+    }
     let mut master = match Master::open(&interface) {
         Ok(m) => m,
         Err(e) => {
@@ -159,7 +169,7 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         }
     }
     check_bus(&found, &config.ethercat, config.arm.cables())?;
-    if let Command::Bench { seconds } = *command {
+    if let Command::Bench { seconds, .. } = *command {
         return bench(master, config, seconds);
     }
     let Command::Jog { cable, speed, seconds } = *command else {
@@ -250,8 +260,8 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
 }
 
 /// `bench`: the bus in OP, one exchange per period on an absolute clock; every
-/// exchange's round trip (ns) and the periods missed (an exchange that ended past the
-/// next period's start), as JSON.
+/// exchange's round trip (ns), every frame's within them, and the periods missed (an
+/// exchange that ended past the next period's start), as JSON.
 fn bench(master: &mut Master, config: &Config, seconds: f64) -> Result<(), EthercatError> {
     let ec = &config.ethercat;
     master.start(ec, config.clock.rate_hz, ec.current_limit_a(&config.hardware))?;
@@ -260,12 +270,14 @@ fn bench(master: &mut Master, config: &Config, seconds: f64) -> Result<(), Ether
     let period = Duration::from_secs_f64(1.0 / config.clock.rate_hz);
     let cycles = (seconds * config.clock.rate_hz).round() as u64;
     let (mut round_trips, mut missed, mut wkc_errors) = (Vec::with_capacity(cycles as usize), 0u64, 0u64);
+    let mut frame_round_trips = Vec::with_capacity(2 * cycles as usize);
     let mut next = Instant::now() + period;
     for _ in 0..cycles {
         let sent = Instant::now();
         let exchange = master.exchange(&outputs)?;
         let done = Instant::now();
         round_trips.push((done - sent).as_nanos() as u64);
+        frame_round_trips.extend_from_slice(master.frame_round_trips());
         wkc_errors += u64::from(exchange.working_counter != exchange.expected_working_counter);
         if done > next {
             missed += 1;
@@ -278,11 +290,12 @@ fn bench(master: &mut Master, config: &Config, seconds: f64) -> Result<(), Ether
     }
     master.stop()?;
     let foreign = cdhrm_hal::ethercat::io::FOREIGN_FRAMES.load(std::sync::atomic::Ordering::Relaxed);
-    let list: Vec<String> = round_trips.iter().map(u64::to_string).collect();
+    let list = |v: &[u64]| v.iter().map(u64::to_string).collect::<Vec<_>>().join(", ");
     println!(
-        "{{\"drives\": {}, \"cycles\": {cycles}, \"missed\": {missed}, \"wkc_errors\": {wkc_errors}, \"foreign_frames\": {foreign}, \"round_trips_ns\": [{}]}}",
+        "{{\"drives\": {}, \"cycles\": {cycles}, \"missed\": {missed}, \"wkc_errors\": {wkc_errors}, \"foreign_frames\": {foreign}, \"round_trips_ns\": [{}], \"frame_round_trips_ns\": [{}]}}",
         master.drives(),
-        list.join(", ")
+        list(&round_trips),
+        list(&frame_round_trips)
     );
     Ok(())
 }

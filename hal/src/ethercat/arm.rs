@@ -77,12 +77,10 @@ impl EthercatArm {
             );
             let limit = self.config.ethercat.wkc_errors_in_a_row;
             if self.wkc_errors_in_a_row >= limit {
+                let left = self.which_drives_left();
                 return Err(EthercatError::State(format!(
-                    "{} working-counter errors in a row (ethercat.wkc_errors_in_a_row = {limit}): last {} of {}; {}",
-                    self.wkc_errors_in_a_row,
-                    exchange.working_counter,
-                    exchange.expected_working_counter,
-                    self.which_drives_left()
+                    "{} working-counter errors in a row (ethercat.wkc_errors_in_a_row = {limit}): last {} of {}; {left}",
+                    self.wkc_errors_in_a_row, exchange.working_counter, exchange.expected_working_counter,
                 )));
             }
             // The inputs of a frame that some drive missed are not trusted: the last
@@ -95,7 +93,7 @@ impl EthercatArm {
     }
 
     /// Which drives the short working counter is about, each with its cable.
-    fn which_drives_left(&self) -> String {
+    fn which_drives_left(&mut self) -> String {
         let left = self.master.drives_out_of_op();
         if left.is_empty() {
             return "every drive still in OP (frames lost on the wire?)".into();

@@ -16,7 +16,6 @@ use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op, PreOp};
 use ethercrab::{
     DcSync, DefaultLock, MainDevice, MainDeviceConfig, PduStorage, RegisterAddress, SubDeviceGroup, Timeouts,
 };
-use futures_lite::future::block_on;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -144,6 +143,7 @@ fn al_state_name(state: u16) -> &'static str {
 /// The master on one interface.
 pub struct Master {
     interface: String,
+    io: io::FrameIo,
     maindevice: Arc<MainDevice<'static>>,
     pre_op: Option<PreOpGroup>,
     op: Option<OpGroup>,
@@ -166,14 +166,7 @@ impl Master {
     pub fn open(interface: &str) -> Result<Self, EthercatError> {
         let socket = socket::RawSocket::open(interface)?;
         let (tx, rx, pdu_loop) = PDU_STORAGE.try_split().map_err(|_| EthercatError::SecondMaster)?;
-        std::thread::Builder::new()
-            .name("ethercat-io".into())
-            .spawn(move || {
-                if let Err(e) = io::run(socket, tx, rx) {
-                    tracing::error!("EtherCAT frame I/O stopped: {e}");
-                }
-            })
-            .map_err(|e| EthercatError::Socket(interface.into(), e))?;
+        let io = io::FrameIo::new(socket, tx, rx).map_err(|e| EthercatError::Socket(interface.into(), e))?;
         let timeouts = Timeouts {
             state_transition: STATE_TIMEOUT,
             // Generous for bring-up on a loaded controller: a PDU that comes late is
@@ -187,6 +180,7 @@ impl Master {
         let config = MainDeviceConfig { dc_static_sync_iterations: 1000, ..MainDeviceConfig::default() };
         Ok(Self {
             interface: interface.into(),
+            io,
             maindevice: Arc::new(MainDevice::new(pdu_loop, timeouts, config)),
             pre_op: None,
             op: None,
@@ -203,12 +197,15 @@ impl Master {
     /// Bring the bus to PRE-OP and say what is on it (nothing is enabled).
     pub fn scan(&mut self) -> Result<Vec<FoundDrive>, EthercatError> {
         let md = &*self.maindevice;
-        let group: PreOpGroup = block_on(md.init_single_group::<MAX_DRIVES, MAX_PDI>(ethercrab::std::ethercat_now))
+        let group: PreOpGroup = self
+            .io
+            .block_on(md.init_single_group::<MAX_DRIVES, MAX_PDI>(ethercrab::std::ethercat_now))
             .map_err(|source| EthercatError::Bus { what: "bringing the bus to PRE-OP", source })?;
         let mut found = Vec::new();
         for (position, sd) in group.iter(md).enumerate() {
             let id = sd.identity();
-            let state = block_on(sd.status()).map(|(s, _)| format!("{s}")).unwrap_or_else(|e| format!("? ({e})"));
+            let state =
+                self.io.block_on(sd.status()).map(|(s, _)| format!("{s}")).unwrap_or_else(|e| format!("? ({e})"));
             found.push(FoundDrive {
                 position: position as u16,
                 name: sd.name().to_string(),
@@ -252,7 +249,7 @@ impl Master {
                 let what = what.to_string();
                 move |source| EthercatError::Configure { position, what, source }
             };
-            block_on(async {
+            self.io.block_on(async {
                 sd.sdo_write(0x1C12, 0, 0u8).await.map_err(fail("0x1C12:00 (RxPDO assign)"))?;
                 sd.sdo_write(0x1C13, 0, 0u8).await.map_err(fail("0x1C13:00 (TxPDO assign)"))?;
                 for (pdo, entries) in [(0x1600u16, &RX_MAPPING[..]), (0x1A00, &TX_MAPPING[..])] {
@@ -287,7 +284,7 @@ impl Master {
             sd.set_dc_sync(DcSync::Sync0);
         }
         let bus = |what: &'static str| move |source| EthercatError::Bus { what, source };
-        let group = block_on(async {
+        let group = self.io.block_on(async {
             let group = group.into_pre_op_pdi(md).await.map_err(bus("mapping the process data"))?;
             let group = group
                 .configure_dc_sync(
@@ -311,7 +308,7 @@ impl Master {
             let cycle = Instant::now();
             let (all_op, wkc) = {
                 let group = self.op.as_ref().unwrap();
-                let r = block_on(group.tx_rx_dc(md)).map_err(bus("process data while going to OP"))?;
+                let r = self.io.block_on(group.tx_rx_dc(md)).map_err(bus("process data while going to OP"))?;
                 (r.all_op(), r.working_counter)
             };
             if all_op {
@@ -333,12 +330,13 @@ impl Master {
         let exchange = self.exchange(outputs)?;
         let counts = (ms * 10.0).round() as u16;
         let md = &*self.maindevice;
-        block_on(
-            ethercrab::Command::bwr(RegisterAddress::SyncManagerWatchdog.into())
-                .with_wkc(self.outputs.len() as u16)
-                .send(md, counts),
-        )
-        .map_err(|source| EthercatError::Bus { what: "arming the SM watchdogs (0x0420, every drive)", source })?;
+        self.io
+            .block_on(
+                ethercrab::Command::bwr(RegisterAddress::SyncManagerWatchdog.into())
+                    .with_wkc(self.outputs.len() as u16)
+                    .send(md, counts),
+            )
+            .map_err(|source| EthercatError::Bus { what: "arming the SM watchdogs (0x0420, every drive)", source })?;
         Ok(exchange)
     }
 
@@ -354,8 +352,10 @@ impl Master {
         for (sd, out) in group.iter(md).zip(outputs) {
             out.pack(&mut sd.outputs_raw_mut());
         }
-        let response =
-            block_on(group.tx_rx_dc(md)).map_err(|source| EthercatError::Bus { what: "process data", source })?;
+        let response = self
+            .io
+            .block_on(group.tx_rx_dc(md))
+            .map_err(|source| EthercatError::Bus { what: "process data", source })?;
         self.inputs.resize(group.len(), DriveInputs::default());
         for (input, sd) in self.inputs.iter_mut().zip(group.iter(md)) {
             *input = DriveInputs::unpack(&sd.inputs_raw());
@@ -371,13 +371,13 @@ impl Master {
     /// The drives whose ESC is not in OP or flags an error, with their AL status code,
     /// read one by one (after the process data came back short: which drive left).
     /// A drive that does not answer the read either is said so.
-    pub fn drives_out_of_op(&self) -> Vec<DriveOutOfOp> {
+    pub fn drives_out_of_op(&mut self) -> Vec<DriveOutOfOp> {
         let md = &*self.maindevice;
         let Some(group) = self.op.as_ref() else { return Vec::new() };
         let mut out = Vec::new();
         for (position, sd) in group.iter(md).enumerate() {
-            let status = block_on(sd.register_read::<u16>(RegisterAddress::AlStatus));
-            let code = block_on(sd.register_read::<ethercrab::AlStatusCode>(RegisterAddress::AlStatusCode));
+            let status = self.io.block_on(sd.register_read::<u16>(RegisterAddress::AlStatus));
+            let code = self.io.block_on(sd.register_read::<ethercrab::AlStatusCode>(RegisterAddress::AlStatusCode));
             let state = match status {
                 Ok(s) if s & 0x0F == 0x08 && s & 0x10 == 0 => continue,
                 Ok(s) => format!("{}{}", al_state_name(s & 0x0F), if s & 0x10 != 0 { " + error" } else { "" }),
@@ -389,6 +389,12 @@ impl Master {
         out
     }
 
+    /// The round trip of each frame of the last cycle, ns: the wire's and the drives'
+    /// share of it, without the master's own work.
+    pub fn frame_round_trips(&self) -> &[u64] {
+        self.io.round_trips()
+    }
+
     /// Every drive's inputs from the last cycle, by bus position.
     pub fn inputs(&self) -> &[DriveInputs] {
         &self.inputs
@@ -398,12 +404,13 @@ impl Master {
     pub fn stop(&mut self) -> Result<(), EthercatError> {
         let md = &*self.maindevice;
         if let Some(group) = self.op.take() {
-            block_on(async {
-                let g = group.into_safe_op(md).await?;
-                let g = g.into_pre_op(md).await?;
-                g.into_init(md).await.map(|_| ())
-            })
-            .map_err(|source| EthercatError::Bus { what: "OP -> INIT", source })?;
+            self.io
+                .block_on(async {
+                    let g = group.into_safe_op(md).await?;
+                    let g = g.into_pre_op(md).await?;
+                    g.into_init(md).await.map(|_| ())
+                })
+                .map_err(|source| EthercatError::Bus { what: "OP -> INIT", source })?;
         }
         Ok(())
     }

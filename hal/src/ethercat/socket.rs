@@ -81,9 +81,14 @@ impl RawSocket {
     /// Wait up to `timeout` for a frame; its length in `buf`, or None on timeout.
     pub fn recv(&self, buf: &mut [u8], timeout: Duration) -> io::Result<Option<usize>> {
         let mut pfd = libc::pollfd { fd: self.fd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
-        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
-        // SAFETY: one pollfd.
-        let ready = unsafe { libc::poll(&mut pfd, 1, ms) };
+        // ppoll, not poll: poll's whole milliseconds made the drives' half-period wait
+        // for their SYNC0 a whole period, and they ran one cycle in two.
+        let timeout = libc::timespec {
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+        };
+        // SAFETY: one pollfd, a valid timespec, no signal mask.
+        let ready = unsafe { libc::ppoll(&mut pfd, 1, &timeout, std::ptr::null()) };
         if ready < 0 {
             let e = io::Error::last_os_error();
             return if e.kind() == io::ErrorKind::Interrupted { Ok(None) } else { Err(e) };
@@ -116,5 +121,11 @@ impl RawSocket {
     pub fn fd(&self) -> std::os::fd::BorrowedFd<'_> {
         use std::os::fd::AsFd;
         self.fd.as_fd()
+    }
+}
+
+impl std::os::fd::AsFd for RawSocket {
+    fn as_fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        self.fd()
     }
 }
