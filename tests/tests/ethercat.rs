@@ -14,8 +14,8 @@ use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// Counts this thread's allocations (the master's frame I/O thread and the test
-/// harness's threads do not count).
+/// Counts this thread's allocations (async-io's timer thread, which the master's PDU
+/// timeouts use, and the test harness's threads do not count).
 struct Counting;
 
 thread_local! {
@@ -45,7 +45,7 @@ fn allocations() -> u64 {
 }
 
 /// The emulated drives of `config` (None: the prototype's 15) on `wire`, once they say
-/// they are ready. In lockstep: the plant steps once per process-data frame and never
+/// they are ready. In lockstep: the plant steps once per cycle's process data and never
 /// on its own, so how far a cable moves depends on the frames alone, not on how late a
 /// loaded machine delivers them.
 fn drives(wire: &EthercatWire, dir: &Path, config: Option<&Path>, tag: &str) -> InNamespace {
