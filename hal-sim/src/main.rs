@@ -44,6 +44,12 @@ struct Args {
     /// answering a master's frames on this interface (raw sockets: CAP_NET_RAW).
     #[arg(long, value_name = "IFACE")]
     ethercat: Option<String>,
+    /// With --ethercat: the drives' quartzes run this many parts per million fast
+    /// (negative: slow) against this host's, so their distributed clock drifts against
+    /// the master's as real drives' do (tens of ppm).
+    #[arg(long, value_name = "PPM", default_value_t = 0, allow_negative_numbers = true,
+          value_parser = clap::value_parser!(i64).range(-10_000..=10_000))]
+    dc_drift_ppm: i64,
 }
 
 fn main() -> ExitCode {
@@ -56,7 +62,14 @@ fn main() -> ExitCode {
             );
             return cdhrm_shared::Exit::BadConfig.into();
         }
-        return cdhrm_hal_sim::ethercat::process::run(interface, &args.run, scheduling, &args.fault);
+        return cdhrm_hal_sim::ethercat::process::run(interface, &args.run, scheduling, &args.fault, args.dc_drift_ppm);
+    }
+    if args.dc_drift_ppm != 0 {
+        eprintln!(
+            "cdhrm-hal-sim: --dc-drift-ppm {}: the emulated drives' clock; it needs --ethercat",
+            args.dc_drift_ppm
+        );
+        return cdhrm_shared::Exit::BadConfig.into();
     }
     if let Some((kind, _, _)) = args.fault.iter().find(|(kind, ..)| kind.needs_ethercat()) {
         eprintln!("cdhrm-hal-sim: --fault {kind:?}: a fault of the EtherCAT bus; it needs --ethercat");

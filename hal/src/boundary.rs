@@ -49,6 +49,14 @@ pub trait Hardware {
     fn meanwhile(&mut self, _tick: u64, _sampled_ns: u64) -> Result<(), HalError> {
         Ok(())
     }
+    /// When the hardware's own clock says the next tick starts (CLOCK_MONOTONIC ns),
+    /// known after [`Hardware::sample`], for hardware that keeps a clock: an EtherCAT
+    /// bus's distributed clock, on whose SYNC0 the drives act. The process's tick clock
+    /// follows it in real time. None (the default): the process's clock is the tick's
+    /// (the simulated DAQ, whose sample clock is the QPID's own timer).
+    fn next_tick_due_ns(&self) -> Option<u64> {
+        None
+    }
     /// The servo's answer to the sample taken at `sampled_ns` and when it arrived (None:
     /// none in time; the drives hold their last set values until the command watchdog
     /// trips), written through the command watchdog. `own_overrun`: this process itself

@@ -3,7 +3,8 @@
 //! it has the hardware sample every drive, publishes the SensorFeedback, lets the
 //! hardware do its off-path work while the servo answers, then writes the answer.
 //!
-//! Real time: ticks follow CLOCK_MONOTONIC with absolute sleeps; a command must arrive
+//! Real time: ticks follow CLOCK_MONOTONIC with absolute sleeps, phase-locked to the
+//! hardware's own clock where it has one (`Hardware::next_tick_due_ns`); a command must arrive
 //! before the next tick to count as fresh, and is applied from the moment it arrived.
 //! Lockstep: the next tick starts as soon as the command for this one has arrived, so a
 //! run is deterministic and as fast as the machine allows. A backend error (a bus that
@@ -191,6 +192,9 @@ impl<H: Hardware> Process for HardwareProcess<H> {
                 return Ok(Flow::Continue);
             }
             Err(e) => return self.failed(rt, e),
+        }
+        if let (Pacing::RealTime(_), Some(due)) = (rt.pacing, self.hardware.next_tick_due_ns()) {
+            self.clock.follow(due);
         }
         fb.published_ns = monotonic_ns();
         self.feedback_out.send(&fb)?;

@@ -96,6 +96,26 @@ impl TickClock {
         overrun
     }
 
+    /// Follow the hardware's clock: `due_ns`, when the hardware says the next tick
+    /// starts (an EtherCAT bus: the master's cycle half a period after the drives'
+    /// SYNC0), pulls the next deadline towards it. The phase error is taken modulo the
+    /// period (a tick due one period later is the same phase) and corrected by an
+    /// eighth a tick, at most a fiftieth of a period: `due_ns` carries the frame's own
+    /// jitter, which must not become the period's, and no tick is cut short by more
+    /// than 2 %. A clock that drifts against this host's by d per tick is followed
+    /// within 8·d (8 µs at 1 000 ppm and 1 kHz). Without this the master's cycle
+    /// walks through the drives' SYNC0 as the two quartzes drift apart (at 50 ppm,
+    /// once every 20 s), and around each crossing the drives miss outputs.
+    pub fn follow(&mut self, due_ns: u64) {
+        let period = self.period_ns as i64;
+        let mut error = (due_ns as i64).wrapping_sub(self.next_ns as i64).rem_euclid(period);
+        if error > period / 2 {
+            error -= period;
+        }
+        let most = period / 50;
+        self.next_ns = self.next_ns.wrapping_add_signed((error / 8).clamp(-most, most));
+    }
+
     /// A tick in which nothing is sampled (a stalled board): sleep through it.
     pub fn skip_tick(&mut self) {
         sleep_until(self.next_ns);
@@ -122,6 +142,49 @@ mod tests {
         let mut clock = TickClock { next_ns: 1_000_000, period_ns: 1_000_000 };
         assert!(clock.end_tick_at(1_600_000));
         assert_eq!(clock.deadline_ns(), 2_600_000, "a period from the late end, not from the missed deadline");
+    }
+
+    /// The hardware's clock `due` ns after this one's next deadline, drifting by `drift`
+    /// ns a tick: the phase error after `ticks` ticks of following it.
+    fn follow_for(ticks: u64, offset: i64, drift: i64) -> (i64, i64) {
+        let period = 1_000_000;
+        let mut clock = TickClock { next_ns: 10 * period, period_ns: period };
+        let mut largest_step = 0;
+        let mut error = 0;
+        for k in 0..ticks as i64 {
+            let hardware_next = (10 * period) as i64 + k * period as i64 + offset + k * drift;
+            let before = clock.next_ns;
+            clock.follow(hardware_next as u64);
+            largest_step = largest_step.max((clock.next_ns as i64 - before as i64).abs());
+            error = hardware_next - clock.next_ns as i64;
+            clock.next_ns += period;
+        }
+        (error, largest_step)
+    }
+
+    #[test]
+    fn a_hardware_clock_out_of_phase_is_caught_up_gradually() {
+        let (error, largest_step) = follow_for(200, 300_000, 0);
+        assert!(error.abs() < 1_000, "locked within 1 µs after 200 ticks, {error} ns left");
+        assert_eq!(largest_step, 20_000, "no tick moves by more than 2 % of the period");
+    }
+
+    #[test]
+    fn the_phase_error_is_taken_modulo_the_period() {
+        // 0.9 periods late is 0.1 periods early: the clock steps back, not forward.
+        let mut clock = TickClock { next_ns: 5_000_000, period_ns: 1_000_000 };
+        clock.follow(5_900_000);
+        assert_eq!(clock.next_ns, 5_000_000 - 12_500);
+        clock.follow(clock.next_ns + 3_000_000 + 80_000);
+        assert_eq!(clock.next_ns, 5_000_000 - 12_500 + 10_000);
+    }
+
+    #[test]
+    fn a_drifting_hardware_clock_is_followed_within_eight_drifts() {
+        for drift in [-1_000, -50, 50, 1_000] {
+            let (error, _) = follow_for(2_000, 0, drift);
+            assert!((error - 7 * drift).abs() <= 8, "drift {drift} ns a tick: error {error} ns");
+        }
     }
 
     #[test]

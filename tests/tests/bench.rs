@@ -105,7 +105,7 @@ fn ethercat_benchmark_writes_a_complete_report() {
         (Some(2), Some(6), Some(1000)),
         "{c}"
     );
-    for figure in ["bare_round_trip_ns", "frame_round_trip_ns", "cycle_ns"] {
+    for figure in ["bare_round_trip_ns", "frame_round_trip_ns", "cycle_ns", "after_sync0_ns"] {
         let count = c[figure]["count"].as_u64().unwrap_or(0);
         assert!(count >= 800 && c[figure]["p99"].as_u64().unwrap_or(0) > 0, "{figure}: {c}");
     }

@@ -368,3 +368,60 @@ fn a_seized_motor_is_named_and_the_arm_safe_stopped() {
     assert_eq!(out.status.code(), Some(5), "{err}");
     assert!(err.contains("motor stall on cable 14"), "{err}");
 }
+
+/// The control pair's real-time priority, as the launcher's default.
+const RT_PRIORITY: i32 = 80;
+
+/// The phases after SYNC0 of `cdhrm-hal bench`'s frames over `seconds` in real time
+/// against drives whose quartzes run `drift_ppm` fast, µs, sorted (the first 0.3 s, the
+/// lock's catching up, left out).
+fn phases_after_sync0(tag: &str, drift_ppm: i64, seconds: f64, extra: &[&str]) -> Vec<f64> {
+    let dir = scratch(tag);
+    let wire = EthercatWire::create(tag).expect("veth pair and namespace (root, iproute2)");
+    // Placed as in a real-time run (SCHED_FIFO, the drives on CPU 0, the master on the
+    // control core): what is measured is the clocks, not this machine's other load.
+    let mut args = vec!["--domain".to_string(), format!("ecat-{tag}-{}", std::process::id())];
+    args.extend(["--dc-drift-ppm".into(), drift_ppm.to_string()]);
+    args.extend(cdhrm_launcher::hal::drives_realtime(RT_PRIORITY));
+    let _drives = spawn_drives(&wire, &bin_dir(), &args, &dir.join("drives.log")).expect("the emulated drives ready");
+    let master = write_config(&dir, "master.toml", &format!("[ethercat]\n{TEST_WATCHDOG}"));
+    let cpu = cdhrm_launcher::children::CONTROL_CPU.to_string();
+    let (seconds, priority) = (seconds.to_string(), RT_PRIORITY.to_string());
+    let mut bench = vec!["bench", "--seconds", &seconds, "--rt-priority", &priority, "--cpu", &cpu];
+    bench.extend_from_slice(extra);
+    let out = hal(&wire, Some(&master), &bench);
+    assert!(out.status.success(), "{}", text(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("the bench's JSON");
+    let all = json["after_sync0_ns"].as_array().expect("after_sync0_ns");
+    let mut phases: Vec<f64> = all.iter().skip(300).map(|v| v.as_f64().unwrap() / 1e3).collect();
+    assert!(phases.len() > 1000, "{} cycles", phases.len());
+    phases.sort_by(f64::total_cmp);
+    phases
+}
+
+/// The drives act on SYNC0 of their own (distributed) clock, which runs on its own
+/// quartz: the master's cycle must follow it, half a period after SYNC0, or it walks
+/// across SYNC0 and the drives miss outputs around each crossing. Here the drives run
+/// 1 000 ppm fast (real quartzes differ by tens of ppm: the same walk, slower).
+/// Followed, the frames pass the drives at the aim (the median within 100 µs of it) and
+/// not one in a hundred comes within a tenth of a period of SYNC0; on the host's clock
+/// alone (`--free-running`) the phase walks 2.7 ms in 2.7 s, through every SYNC0, and a
+/// fifth of the frames come that close.
+#[test]
+fn the_masters_cycle_follows_the_drives_drifting_clock() {
+    let _turn = real_time_turn();
+    let near_sync0 = |v: &[f64]| v.iter().filter(|&&p| !(100.0..900.0).contains(&p)).count() as f64 / v.len() as f64;
+    let followed = phases_after_sync0("ecdcf", 1000, 3.0, &[]);
+    let at = |q: f64| followed[((followed.len() - 1) as f64 * q) as usize];
+    let (p1, p50, p99) = (at(0.01), at(0.5), at(0.99));
+    let summary = format!("p1 {p1:.0} µs, p50 {p50:.0} µs, p99 {p99:.0} µs after SYNC0 (aim 500 µs)");
+    assert!((400.0..600.0).contains(&p50), "followed: {summary}");
+    assert!(near_sync0(&followed) < 0.01, "followed: {:.1} % near SYNC0; {summary}", near_sync0(&followed) * 100.0);
+    let free = phases_after_sync0("ecdcr", 1000, 3.0, &["--free-running"]);
+    assert!(near_sync0(&free) > 0.1, "free-running: only {:.1} % near SYNC0", near_sync0(&free) * 100.0);
+    eprintln!(
+        "followed: {summary}, {:.1} % near SYNC0; free-running: {:.1} % near SYNC0",
+        near_sync0(&followed) * 100.0,
+        near_sync0(&free) * 100.0
+    );
+}

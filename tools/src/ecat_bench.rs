@@ -6,7 +6,9 @@
 //! trip. The master (`cdhrm-hal bench`) exchanges the whole process image each period
 //! (one LRW, the DC time's FRMW, the drives' AL status reads: one frame for up to 37
 //! drives, two above, one after the other); its frame round trip is each frame's, from
-//! its send to its reply, its cycle the whole exchange with the master's own work.
+//! its send to its reply, its cycle the whole exchange with the master's own work, and
+//! its phase how long after the drives' SYNC0 its frame passed them (the cycle follows
+//! the drives' clock, aiming at half a period).
 //! Everything is placed as a real-time run places it: the drives as the launcher does
 //! (`cdhrm_launcher::hal::drives_realtime`), the master and the ping-pong as the
 //! control pair (SCHED_FIFO on the control core).
@@ -34,6 +36,8 @@ pub struct EthercatCase {
     pub cycle_ns: Percentiles,
     /// The cycle's p99 over the bare round trip's.
     pub cycle_p99_ratio: f64,
+    /// How long after the drives' SYNC0 the frames passed them (aim: half a period).
+    pub after_sync0_ns: Percentiles,
     pub cycles: u64,
     pub missed_cycles: u64,
     pub wkc_errors: u64,
@@ -127,6 +131,7 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
             frame_round_trip_ns: frame,
             frames_per_cycle,
             cycle_ns: cycle,
+            after_sync0_ns: percentiles(&histogram_of(list("after_sync0_ns"))),
             cycles: u("cycles"),
             missed_cycles: u("missed"),
             wkc_errors: u("wkc_errors"),
@@ -144,11 +149,11 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
 pub fn markdown(cases: &[EthercatCase]) -> String {
     let us = |ns: u64| ns as f64 / 1e3;
     let mut md = String::from(
-        "| N | drives | rate | bare ping-pong p50 / p99 | master frame p50 / p99 | p99 ratio (≤ 1.5) | frames a cycle | master cycle p50 / p99 | cycle / bare p99 | missed cycles | wkc errors |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| N | drives | rate | bare ping-pong p50 / p99 | master frame p50 / p99 | p99 ratio (≤ 1.5) | frames a cycle | master cycle p50 / p99 | cycle / bare p99 | after SYNC0 p50 / p99 | missed cycles | wkc errors |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for c in cases {
         md.push_str(&format!(
-            "| {} | {} | {} Hz | {:.0} / {:.0} µs | {:.0} / {:.0} µs | {:.2} | {:.1} | {:.0} / {:.0} µs | {:.2} | {} of {} | {} |\n",
+            "| {} | {} | {} Hz | {:.0} / {:.0} µs | {:.0} / {:.0} µs | {:.2} | {:.1} | {:.0} / {:.0} µs | {:.2} | {:.0} / {:.0} µs | {} of {} | {} |\n",
             c.joints,
             c.drives,
             c.rate_hz,
@@ -161,6 +166,8 @@ pub fn markdown(cases: &[EthercatCase]) -> String {
             us(c.cycle_ns.p50),
             us(c.cycle_ns.p99),
             c.cycle_p99_ratio,
+            us(c.after_sync0_ns.p50),
+            us(c.after_sync0_ns.p99),
             c.missed_cycles,
             c.cycles,
             c.wkc_errors

@@ -75,6 +75,8 @@ pub struct Esc {
     /// This ESC's local clock is the host's monotonic clock plus this, ns (every ESC's
     /// differs, as on a real bus, so the master's offsets matter).
     clock_base_ns: u64,
+    /// How much faster than the host's this ESC's quartz runs, parts per million.
+    pub clock_drift_ppm: i64,
     pub position: u16,
     pub last_on_bus: bool,
     al_state: u8,
@@ -107,6 +109,7 @@ impl Esc {
             mem,
             eeprom: sii::image(identity),
             clock_base_ns: 1_000_000_007 * (u64::from(position) + 1),
+            clock_drift_ppm: 0,
             position,
             last_on_bus,
             al_state: al::INIT,
@@ -165,7 +168,11 @@ impl Esc {
     }
 
     fn local_time(&self, now_ns: u64) -> u64 {
-        now_ns.wrapping_add(self.clock_base_ns).wrapping_add(u64::from(self.position) * HOP_NS)
+        let drift = (i128::from(now_ns) * i128::from(self.clock_drift_ppm) / 1_000_000) as i64;
+        now_ns
+            .wrapping_add_signed(drift)
+            .wrapping_add(self.clock_base_ns)
+            .wrapping_add(u64::from(self.position) * HOP_NS)
     }
 
     fn system_time(&self, now_ns: u64) -> u64 {

@@ -76,6 +76,15 @@ impl Bus {
         Ok(Self { escs, cable_at, daq, tick: 0, fb, frames: 0 })
     }
 
+    /// Every drive's quartz `ppm` parts per million fast (negative: slow) against the
+    /// host's, as two quartzes differ (tens of ppm): their distributed clock then
+    /// drifts against the master's, which must follow it.
+    pub fn set_clock_drift_ppm(&mut self, ppm: i64) {
+        for esc in &mut self.escs {
+            esc.clock_drift_ppm = ppm;
+        }
+    }
+
     /// The ticks the plant has run.
     pub fn tick(&self) -> u64 {
         self.tick

@@ -44,7 +44,14 @@ fn send(socket: &RawSocket, frame: &[u8]) -> std::io::Result<()> {
 /// Play the drives on `interface` until stopped.
 /// `scheduling`: SCHED_FIFO and a core in real time, as hardware answers (see
 /// `cdhrm_launcher::hal::drives_realtime`).
-pub fn run(interface: &str, args: &RunArgs, scheduling: Scheduling, faults: &[ScheduledFault]) -> ExitCode {
+/// `clock_drift_ppm`: how much faster the drives' quartzes run than the host's.
+pub fn run(
+    interface: &str,
+    args: &RunArgs,
+    scheduling: Scheduling,
+    faults: &[ScheduledFault],
+    clock_drift_ppm: i64,
+) -> ExitCode {
     cdhrm_runtime::init_logging();
     cdhrm_runtime::stop_with_supervisor();
     cdhrm_runtime::apply_realtime("ethercat-drives", scheduling.priority, scheduling.cpu);
@@ -62,6 +69,7 @@ pub fn run(interface: &str, args: &RunArgs, scheduling: Scheduling, faults: &[Sc
             return Exit::BadConfig.into();
         }
     };
+    bus.set_clock_drift_ppm(clock_drift_ppm);
     let socket = match RawSocket::open(interface) {
         Ok(s) => s,
         Err(e) => {
@@ -79,6 +87,7 @@ pub fn run(interface: &str, args: &RunArgs, scheduling: Scheduling, faults: &[Sc
             vendor_id = format_args!("{:#010x}", config.ethercat.vendor_id),
             product_code = format_args!("{:#010x}", config.ethercat.product_code),
             lockstep = args.lockstep,
+            clock_drift_ppm,
             "emulated EtherCAT drives ready"
         );
         let period_ns = (1e9 / config.clock.rate_hz).round() as u64;

@@ -10,7 +10,8 @@ use cdhrm_hal::cia402::{next_controlword, DriveState};
 use cdhrm_hal::ethercat::arm::EthercatArm;
 use cdhrm_hal::ethercat::{check_bus, DriveOutputs, EthercatError, Master};
 use cdhrm_hal::process::HardwareProcess;
-use cdhrm_runtime::{Scheduling, Startup};
+use cdhrm_runtime::{Scheduling, Startup, TickClock};
+use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::{Config, Exit, ProcessKind};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -57,6 +58,10 @@ enum Command {
         /// Pin to this CPU.
         #[arg(long)]
         cpu: Option<usize>,
+        /// Keep the cycle on this host's clock alone, not following the drives'
+        /// distributed clock (to see what following it does).
+        #[arg(long)]
+        free_running: bool,
     },
     /// Move one cable at a speed for a while, the others holding.
     Jog {
@@ -169,8 +174,8 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         }
     }
     check_bus(&found, &config.ethercat, config.arm.cables())?;
-    if let Command::Bench { seconds, .. } = *command {
-        return bench(master, config, seconds);
+    if let Command::Bench { seconds, free_running, .. } = *command {
+        return bench(master, config, seconds, !free_running);
     }
     let Command::Jog { cable, speed, seconds } = *command else {
         if matches!(command, Command::Run { .. }) {
@@ -262,40 +267,41 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
 /// `bench`: the bus in OP, one exchange per period on an absolute clock; every
 /// exchange's round trip (ns), every frame's within them, and the periods missed (an
 /// exchange that ended past the next period's start), as JSON.
-fn bench(master: &mut Master, config: &Config, seconds: f64) -> Result<(), EthercatError> {
+fn bench(master: &mut Master, config: &Config, seconds: f64, follow_drives: bool) -> Result<(), EthercatError> {
     let ec = &config.ethercat;
     master.start(ec, config.clock.rate_hz, ec.current_limit_a(&config.hardware))?;
     let outputs = vec![DriveOutputs::default(); master.drives()];
     master.arm_sm_watchdogs(&outputs, ec.sm_watchdog_ms)?;
-    let period = Duration::from_secs_f64(1.0 / config.clock.rate_hz);
     let cycles = (seconds * config.clock.rate_hz).round() as u64;
     let (mut round_trips, mut missed, mut wkc_errors) = (Vec::with_capacity(cycles as usize), 0u64, 0u64);
     let mut frame_round_trips = Vec::with_capacity(2 * cycles as usize);
-    let mut next = Instant::now() + period;
+    let mut after_sync0 = Vec::with_capacity(cycles as usize);
+    // Paced as `run` paces its ticks (cdhrm_hal::process): the same clock, following
+    // the drives' as it does.
+    let mut clock = TickClock::start((1e9 / config.clock.rate_hz).round() as u64);
     for _ in 0..cycles {
-        let sent = Instant::now();
+        let sent = monotonic_ns();
         let exchange = master.exchange(&outputs)?;
-        let done = Instant::now();
-        round_trips.push((done - sent).as_nanos() as u64);
+        let done = monotonic_ns();
+        round_trips.push(done - sent);
         frame_round_trips.extend_from_slice(master.frame_round_trips());
+        after_sync0.push(exchange.after_sync0.as_nanos() as u64);
         wkc_errors += u64::from(exchange.working_counter != exchange.expected_working_counter);
-        if done > next {
-            missed += 1;
-            while next < done {
-                next += period;
-            }
+        if follow_drives {
+            clock.follow(sent + exchange.next_cycle_wait.as_nanos() as u64);
         }
-        std::thread::sleep(next.saturating_duration_since(Instant::now()));
-        next += period;
+        missed += u64::from(done > clock.deadline_ns());
+        clock.end_tick();
     }
     master.stop()?;
     let foreign = cdhrm_hal::ethercat::io::FOREIGN_FRAMES.load(std::sync::atomic::Ordering::Relaxed);
     let list = |v: &[u64]| v.iter().map(u64::to_string).collect::<Vec<_>>().join(", ");
     println!(
-        "{{\"drives\": {}, \"cycles\": {cycles}, \"missed\": {missed}, \"wkc_errors\": {wkc_errors}, \"foreign_frames\": {foreign}, \"round_trips_ns\": [{}], \"frame_round_trips_ns\": [{}]}}",
+        "{{\"drives\": {}, \"cycles\": {cycles}, \"missed\": {missed}, \"wkc_errors\": {wkc_errors}, \"foreign_frames\": {foreign}, \"round_trips_ns\": [{}], \"frame_round_trips_ns\": [{}], \"after_sync0_ns\": [{}]}}",
         master.drives(),
         list(&round_trips),
-        list(&frame_round_trips)
+        list(&frame_round_trips),
+        list(&after_sync0)
     );
     Ok(())
 }

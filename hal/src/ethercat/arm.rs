@@ -37,6 +37,41 @@ pub struct EthercatArm {
     targets: Vec<f64>,
     wkc_errors_in_a_row: u32,
     reported_faults: Vec<u16>,
+    /// When the drives' clock says the next cycle starts (see `next_tick_due_ns`).
+    next_cycle_ns: Option<u64>,
+    /// Where on the drives' clock the frames passed, for the log at the end.
+    phase: PhaseHistogram,
+}
+
+/// The master's phase after the drives' SYNC0 over a run, in 1 % bins of the period:
+/// a fixed array, so that a cycle allocates nothing.
+#[derive(Debug, Clone)]
+pub struct PhaseHistogram {
+    period_ns: u64,
+    bins: [u64; 100],
+}
+
+impl PhaseHistogram {
+    pub fn new(period_ns: u64) -> Self {
+        Self { period_ns: period_ns.max(1), bins: [0; 100] }
+    }
+
+    pub fn record(&mut self, after_sync0: Duration) {
+        let bin = (after_sync0.as_nanos() as u64 % self.period_ns) * 100 / self.period_ns;
+        self.bins[bin as usize] += 1;
+    }
+
+    /// The phase below which a fraction `q` of the frames passed (its bin's middle), µs.
+    pub fn quantile_us(&self, q: f64) -> f64 {
+        let total: u64 = self.bins.iter().sum();
+        let wanted = (q * total as f64).ceil().max(1.0) as u64;
+        let mut seen = 0;
+        let bin = self.bins.iter().position(|&n| {
+            seen += n;
+            seen >= wanted
+        });
+        bin.map_or(0.0, |b| (b as f64 + 0.5) * self.period_ns as f64 / 100.0 / 1e3)
+    }
 }
 
 impl EthercatArm {
@@ -59,6 +94,8 @@ impl EthercatArm {
             targets: vec![0.0; cables],
             wkc_errors_in_a_row: 0,
             reported_faults: vec![0; cables],
+            next_cycle_ns: None,
+            phase: PhaseHistogram::new((config.clock.period_s() * 1e9).round() as u64),
             config: config.clone(),
         }
     }
@@ -215,9 +252,20 @@ impl Hardware for EthercatArm {
             self.master.arm_sm_watchdogs(&self.outputs, self.config.ethercat.sm_watchdog_ms)?;
             self.armed = true;
         }
-        self.exchange()?;
+        let exchange = self.exchange()?;
+        // ethercrab's wait is from the read of the drives' clock, which this frame made
+        // just after `sampled_ns` (by half its round trip: a constant the lock absorbs).
+        self.next_cycle_ns = Some(sampled_ns + exchange.next_cycle_wait.as_nanos() as u64);
+        self.phase.record(exchange.after_sync0);
         *fb = self.feedback(tick, sampled_ns);
         Ok(Sample::Taken)
+    }
+
+    /// The drives act on SYNC0 and the cycle is meant half a period after it
+    /// (`Master::start`'s SYNC0 shift), so that jitter either way does not take a
+    /// frame across a SYNC0: the tick follows the drives' clock.
+    fn next_tick_due_ns(&self) -> Option<u64> {
+        self.next_cycle_ns
     }
 
     /// The servo's answer into every drive's outputs, sent with the next frame.
@@ -266,6 +314,14 @@ impl Hardware for EthercatArm {
             std::thread::sleep(Duration::from_secs_f64(self.dt));
         }
         self.master.stop()?;
+        let p = |q| self.phase.quantile_us(q);
+        info!(
+            p1_us = p(0.01),
+            p50_us = p(0.5),
+            p99_us = p(0.99),
+            period_us = self.dt * 1e6,
+            "the frames passed the drives' clock this long after SYNC0 (aimed at half a period)"
+        );
         Ok(())
     }
 

@@ -118,6 +118,9 @@ pub struct Exchange {
     pub dc_time_ns: u64,
     /// Wait this long from the cycle's start for the next (aligned to SYNC0).
     pub next_cycle_wait: Duration,
+    /// How long after the drives' last SYNC0 the frame passed the reference clock (the
+    /// first drive with DC): the master's phase on the drives' clock.
+    pub after_sync0: Duration,
 }
 
 /// A drive found out of OP: its bus position, its AL state as its ESC says it, and
@@ -365,6 +368,7 @@ impl Master {
             expected_working_counter: self.expected_wkc,
             dc_time_ns: response.extra.dc_system_time,
             next_cycle_wait: response.extra.next_cycle_wait,
+            after_sync0: response.extra.cycle_start_offset,
         })
     }
 
