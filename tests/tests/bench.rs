@@ -23,6 +23,9 @@ fn latency_benchmark_writes_a_complete_report() {
     for (c, hal) in configurations.iter().zip(["sim", "ethercat"]) {
         assert_eq!(c["hal"], hal);
         check_latency_case(c);
+        // On EtherCAT, the master's frames against the bare wire, in the same run.
+        let frame_ratio = c["ethercat"]["p99_ratio"].as_f64();
+        assert_eq!(frame_ratio.is_some_and(|r| r > 0.0), hal == "ethercat", "{}", c["ethercat"]);
         assert!(dir.join(format!("latency-1000hz-n5-event-{hal}.svg")).exists(), "latency plot");
     }
     assert!(dir.join("latency.md").exists(), "markdown table");
@@ -33,6 +36,7 @@ fn check_latency_case(c: &serde_json::Value) {
         "control_latency_ns",
         "setpoint_latency_ns",
         "servo_period_jitter_ns",
+        "hardware_period_jitter_ns",
         "baseline_ipc_ns",
         "baseline_timer_jitter_ns",
         "loaded_control_latency_ns",

@@ -8,7 +8,8 @@
 //!    (SensorFeedback out, ActuatorCommand back), transport and wake-up, placed like
 //!    hal-sim and the servo: its round trip is the floor for the control latency;
 //! 3. the same computations in-process, no IPC (PID + fault monitor, plant + statics,
-//!    warm IK);
+//!    warm IK); on EtherCAT also the master's frames against a bare raw-socket
+//!    ping-pong on the same wire (`crate::ecat_bench`);
 //! 4. the real pipeline through the launcher in real time, then again with a heavy
 //!    planning load (extra cold IK solves per task point in the kinematics process), and
 //!    again with the live view (`--view`) serving a Foxglove client subscribed to every
@@ -289,6 +290,9 @@ pub struct PipelineRun {
     pub servo_compute: Vec<u64>,
     pub command_to_applied: Vec<u64>,
     pub servo_period_jitter: Vec<u64>,
+    /// The hardware process's own: its samples' intervals against the period (what of
+    /// the servo's is the clock's, what the hand-over's).
+    pub hardware_period_jitter: Vec<u64>,
     pub setpoint: Vec<u64>,
     pub planner_to_kinematics: Vec<u64>,
     pub ik_solve: Vec<u64>,
@@ -453,6 +457,11 @@ pub fn analyse(log: &log::Log, period_ns: u64) -> PipelineRun {
             _ => {}
         }
     }
+    for ((t0, s0), (t1, s1)) in sampled.iter().zip(sampled.iter().skip(1)) {
+        if t0 + 1 == *t1 {
+            run.hardware_period_jitter.push(s1.saturating_sub(*s0).abs_diff(period_ns));
+        }
+    }
     let mut previous_wake: Option<(u64, u64)> = None;
     for (tick, (received, published)) in &commands {
         let Some(&sample) = sampled.get(tick) else { continue };
@@ -519,6 +528,8 @@ pub struct CaseResult {
     pub control_latency_ns: Percentiles,
     pub setpoint_latency_ns: Percentiles,
     pub servo_period_jitter_ns: Percentiles,
+    /// The hardware process's sample clock's (see `PipelineRun::hardware_period_jitter`).
+    pub hardware_period_jitter_ns: Percentiles,
     pub baseline_ipc_ns: Percentiles,
     pub baseline_timer_jitter_ns: Percentiles,
     /// Stages of the two paths.
@@ -541,6 +552,10 @@ pub struct CaseResult {
     pub viewed_watchdog_trips: u64,
     pub viewer_messages: u64,
     pub timer_missed_periods: u64,
+    /// On EtherCAT: the master's frame round trips and cycle against a bare raw-socket
+    /// ping-pong on the same wire (`cdhrm-bench ethercat`'s figures for this arm).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ethercat: Option<crate::ecat_bench::EthercatCase>,
     pub ratios: Ratios,
     #[serde(skip)]
     pub histograms: BTreeMap<&'static str, Histogram<u64>>,
@@ -635,6 +650,18 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     }
     let ipc = HelperOutput::read(&ping_file)?.samples_ns;
 
+    // (d) on EtherCAT, the master's frames against a bare ping-pong on the same wire.
+    let ethercat = match case.hal {
+        "ethercat" => Some(crate::ecat_bench::measure(
+            &bin_dir,
+            &work.join("ethercat"),
+            case.joints,
+            f64::from(case.rate_hz),
+            case.seconds,
+        )?),
+        _ => None,
+    };
+
     // (c) the same computation in-process.
     let samples = ((case.seconds * f64::from(case.rate_hz)) as usize).clamp(1000, 20_000);
     let in_process = compute_in_process(&config, samples);
@@ -679,6 +706,7 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
         control_latency_ns: control,
         setpoint_latency_ns: p(&quiet.setpoint),
         servo_period_jitter_ns: jitter,
+        hardware_period_jitter_ns: p(&quiet.hardware_period_jitter),
         baseline_ipc_ns: ipc_p,
         baseline_timer_jitter_ns: timer_p,
         stages_ns,
@@ -697,6 +725,7 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
         viewed_watchdog_trips: viewed.watchdog_trips,
         viewer_messages,
         timer_missed_periods: timer_missed,
+        ethercat,
         ratios: Ratios {
             control_vs_ipc_p99: ratio(control.p99, ipc_p.p99),
             jitter_vs_timer_p99: ratio(jitter.p99, timer_p.p99),
@@ -715,12 +744,12 @@ fn us(ns: u64) -> String {
 /// The results as a markdown table (µm... µs), one row per case.
 pub fn markdown(results: &[CaseResult]) -> String {
     let mut md = String::from(
-        "| rate | N | wake-up | hardware | control p50 / p99 / max (µs) | ping-pong p99 | ratio (≤ 2) | servo jitter p99 | timer jitter p99 | ratio (≤ 1.2) | setpoint p99 | loaded / quiet control p99 (≤ 1.1) | viewed / quiet control p99 (≤ 1.1) | missed / trips |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| rate | N | wake-up | hardware | control p50 / p99 / max (µs) | ping-pong p99 | ratio (≤ 2) | servo jitter p99 | its sample clock's | timer jitter p99 | ratio (≤ 1.2) | setpoint p99 | loaded / quiet control p99 (≤ 1.1) | viewed / quiet control p99 (≤ 1.1) | EtherCAT frame / bare p99 (≤ 1.5) | missed / trips |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
         md.push_str(&format!(
-            "| {} Hz | {} | {} | {} | {} / {} / {} | {} | {:.2} | {} | {} | {:.2} | {} | {:.2} | {:.2} ({} messages) | {} / {} |\n",
+            "| {} Hz | {} | {} | {} | {} / {} / {} | {} | {:.2} | {} | {} | {} | {:.2} | {} | {:.2} | {:.2} ({} messages) | {} | {} / {} |\n",
             r.case.rate_hz,
             r.case.joints,
             r.case.wakeup,
@@ -731,12 +760,14 @@ pub fn markdown(results: &[CaseResult]) -> String {
             us(r.baseline_ipc_ns.p99),
             r.ratios.control_vs_ipc_p99,
             us(r.servo_period_jitter_ns.p99),
+            us(r.hardware_period_jitter_ns.p99),
             us(r.baseline_timer_jitter_ns.p99),
             r.ratios.jitter_vs_timer_p99,
             us(r.setpoint_latency_ns.p99),
             r.ratios.loaded_vs_quiet_control_p99,
             r.ratios.viewed_vs_quiet_control_p99,
             r.viewer_messages,
+            r.ethercat.as_ref().map_or("-".into(), |e| format!("{:.2}", e.p99_ratio)),
             r.missed_ticks,
             r.watchdog_trips,
         ));
