@@ -50,9 +50,14 @@ fn check_latency_case(c: &serde_json::Value) {
         let count = c[figure]["count"].as_u64().unwrap();
         assert!(count >= 800, "{figure} has {count} samples over 1 s at 1 kHz");
     }
-    for stage in
-        ["control_1_sample_to_servo", "control_2_servo_compute", "control_3_command_to_applied", "setpoint_2_ik_solve"]
-    {
+    for stage in [
+        "control_1_sample_to_servo",
+        "control_1a_hardware_read",
+        "control_1b_handover",
+        "control_2_servo_compute",
+        "control_3_command_to_applied",
+        "setpoint_2_ik_solve",
+    ] {
         assert!(c["stages_ns"][stage]["count"].as_u64().unwrap_or(0) > 0, "stage {stage}: {c}");
     }
     for part in ["pid", "plant", "ik"] {

@@ -287,6 +287,10 @@ pub fn compute_in_process(config: &Config, samples: usize) -> BTreeMap<&'static 
 pub struct PipelineRun {
     pub control: Vec<u64>,
     pub sample_to_servo: Vec<u64>,
+    /// Its two parts: the hardware's read (sampled to published: on EtherCAT the bus
+    /// exchange) and the hand-over (published to the servo's receipt: the wake-up).
+    pub hardware_read: Vec<u64>,
+    pub handover: Vec<u64>,
     pub servo_compute: Vec<u64>,
     pub command_to_applied: Vec<u64>,
     pub servo_period_jitter: Vec<u64>,
@@ -422,14 +426,16 @@ fn finish_pipeline(status: ExitStatus, stderr: &str, run_dir: &Path, case: &Case
 /// Stage latencies from a run log's stamps.
 pub fn analyse(log: &log::Log, period_ns: u64) -> PipelineRun {
     let mut sampled = BTreeMap::new();
+    let mut feedback_published = BTreeMap::new();
     let mut commands = BTreeMap::new();
     let mut applied = BTreeMap::new();
     let mut run = PipelineRun::default();
     let mut last_setpoint_stamp = 0;
     for r in &log.records {
         match r {
-            Record::Feedback { tick, sampled_ns, .. } => {
+            Record::Feedback { tick, sampled_ns, published_ns, .. } => {
                 sampled.insert(*tick, *sampled_ns);
+                feedback_published.insert(*tick, *published_ns);
             }
             Record::Command { tick, received_ns, published_ns, .. } => {
                 commands.insert(*tick, (*received_ns, *published_ns));
@@ -466,6 +472,10 @@ pub fn analyse(log: &log::Log, period_ns: u64) -> PipelineRun {
     for (tick, (received, published)) in &commands {
         let Some(&sample) = sampled.get(tick) else { continue };
         run.sample_to_servo.push(received.saturating_sub(sample));
+        if let Some(&feedback_out) = feedback_published.get(tick) {
+            run.hardware_read.push(feedback_out.saturating_sub(sample));
+            run.handover.push(received.saturating_sub(feedback_out));
+        }
         run.servo_compute.push(published.saturating_sub(*received));
         if let Some(&at) = applied.get(tick) {
             run.control.push(at.saturating_sub(sample));
@@ -682,6 +692,8 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     let viewed_control = p(&viewed.control);
     let stages_ns = BTreeMap::from([
         ("control_1_sample_to_servo", p(&quiet.sample_to_servo)),
+        ("control_1a_hardware_read", p(&quiet.hardware_read)),
+        ("control_1b_handover", p(&quiet.handover)),
         ("control_2_servo_compute", p(&quiet.servo_compute)),
         ("control_3_command_to_applied", p(&quiet.command_to_applied)),
         ("setpoint_1_planner_to_kinematics", p(&quiet.planner_to_kinematics)),
