@@ -1,4 +1,4 @@
-//! Forward kinematics of the chain: eqs (1)-(7) of Tang et al. 2019 (README.md, "How the
+//! Forward kinematics of the chain: eqs (1)-(7) of Tang et al. 2019 (docs/kinematics.md, "How the
 //! kinematics works") and their Jacobians.
 //!
 //! Joint `i` (0-based here; the paper's `i + 1`) maps frame I_i to frame J_i by

@@ -84,7 +84,7 @@ impl Default for ServoConfig {
 
 /// The simulated hardware: Quanser QPID, ESCON 50/5 (speed mode), Maxon EC-max 30 with a
 /// GP 32 C gearhead, lead screw and slider, LM10 encoder. Values are datasheet figures
-/// where given (README lists the sources) and labelled estimates otherwise.
+/// where given (docs/configuration.md lists the sources) and labelled estimates otherwise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HardwareConfig {

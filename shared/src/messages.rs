@@ -1,4 +1,4 @@
-//! Fixed-size samples of the data flow (README.md, "The pipeline"):
+//! Fixed-size samples of the data flow (docs/running.md, "The pipeline"):
 //!
 //! ```text
 //! planner --TaskSetpoint--> kinematics --CableSetpoint--> servo --ActuatorCommand--> hal-sim
