@@ -10,36 +10,11 @@
 use cdhrm_recorder::log::{Header, RecordOf, Writer};
 use cdhrm_recorder::mcap::McapLog;
 use cdhrm_shared::{ActuatorCommand, CableSetpoint, Config, Health, SensorFeedback, ServoStatus, SimTruth};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use cdhrm_test_support::allocations;
 
-/// Counts this thread's allocations (the test harness's own threads do not count).
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count() {
-    ALLOCATIONS.with(|n| n.set(n.get() + 1));
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+/// Counts this thread's allocations (`cdhrm_test_support`).
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: cdhrm_test_support::CountingAllocator = cdhrm_test_support::CountingAllocator;
 
 fn header(config: &Config) -> Header {
     Header {
@@ -77,11 +52,11 @@ fn a_logged_sample_allocates_nothing() {
     };
     // The frame buffer grows to the largest record first.
     write_tick(&mut writer, 0);
-    let before = ALLOCATIONS.with(Cell::get);
+    let before = allocations();
     for tick in 1..=1000 {
         write_tick(&mut writer, tick);
     }
-    let allocations = ALLOCATIONS.with(Cell::get) - before;
+    let allocations = allocations() - before;
     assert_eq!(allocations, 0, "{allocations} allocations for 5000 logged samples");
     assert_eq!(writer.frames, 5005);
 }
@@ -140,11 +115,11 @@ fn the_mcap_view_of_a_run_allocates_nothing_per_sample() {
     for tick in 0..200 {
         show_tick(&mut view, tick);
     }
-    let (before, messages_before) = (ALLOCATIONS.with(Cell::get), view.messages);
+    let (before, messages_before) = (allocations(), view.messages);
     for tick in 200..5200 {
         show_tick(&mut view, tick);
     }
-    let allocations = ALLOCATIONS.with(Cell::get) - before;
+    let allocations = allocations() - before;
     let messages = view.messages - messages_before;
     // 5 s at 1 kHz: frames of both arms and the object at 50 Hz, cables at 10 Hz, four
     // per-tick topics at 100 Hz, Health at every sample.

@@ -2,28 +2,11 @@
 //! fault monitor, the hold and the resume blend) allocates nothing.
 use cdhrm_servo::Servo;
 use cdhrm_shared::{CableSetpoint, Config, SensorFeedback};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use cdhrm_test_support::allocations;
 
-struct Counting;
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+/// Counts this thread's allocations (`cdhrm_test_support`).
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: cdhrm_test_support::CountingAllocator = cdhrm_test_support::CountingAllocator;
 
 #[test]
 fn a_tick_allocates_nothing() {
@@ -53,10 +36,10 @@ fn a_tick_allocates_nothing() {
     for tick in 0..300 {
         tick_once(&mut servo, tick, true);
     }
-    let before = ALLOCATIONS.with(Cell::get);
+    let before = allocations();
     // Tracking, then a stream that stops (a hold), then comes back (the blend).
     for tick in 300..1000 {
         tick_once(&mut servo, tick, !(500..700).contains(&tick));
     }
-    assert_eq!(ALLOCATIONS.with(Cell::get) - before, 0, "allocations in 700 servo ticks");
+    assert_eq!(allocations() - before, 0, "allocations in 700 servo ticks");
 }

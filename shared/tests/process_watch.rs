@@ -4,38 +4,13 @@
 //! one is walked for at most as often as the watch is told.
 
 use cdhrm_shared::transport::{node, survey_domain, ProcessWatch};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use cdhrm_test_support::allocations;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Counts this thread's allocations (the test harness's own threads do not count).
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+/// Counts this thread's allocations (`cdhrm_test_support`).
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(|n| n.get())
-}
+static ALLOCATOR: cdhrm_test_support::CountingAllocator = cdhrm_test_support::CountingAllocator;
 
 /// Not a test: the neighbour process the tests start (this binary again), holding a node
 /// named by `CDHRM_HOLD_NODE` ("domain/process") until it is killed.

@@ -8,41 +8,14 @@ use cdhrm_hal::ethercat::{arm::EthercatArm, Master};
 use cdhrm_hal::Hardware;
 use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback};
 use cdhrm_system_tests::{bin_dir, scratch};
+use cdhrm_test_support::allocations;
 use cdhrm_tools::netns::{spawn_drives, EthercatWire, InNamespace};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// Counts this thread's allocations (async-io's timer thread, which the master's PDU
-/// timeouts use, and the test harness's threads do not count).
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: every call is the system allocator's, with the same arguments.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+/// Counts this thread's allocations (`cdhrm_test_support`).
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(|n| n.get())
-}
+static ALLOCATOR: cdhrm_test_support::CountingAllocator = cdhrm_test_support::CountingAllocator;
 
 /// The emulated drives of `config` (None: the prototype's 15) on `wire`, once they say
 /// they are ready. In lockstep: the plant steps once per cycle's process data and never
