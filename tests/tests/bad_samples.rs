@@ -100,7 +100,8 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     let holds = s["hold_ticks_in_task"].as_u64().unwrap();
     assert_eq!(holds, 0, "the bad setpoints interrupted tracking: {holds} hold ticks");
     assert!(s["malformed_records"].as_u64().unwrap() >= 5, "the recorder saw the bad samples");
-    assert!(s["max_cable_rmse_m"].as_f64().unwrap() < 0.5e-3);
+    // The bad samples do not disturb tracking: 3.26 µm measured (lockstep), bound at 3x.
+    assert!(s["max_cable_rmse_m"].as_f64().unwrap() < 10e-6, "{}", s["max_cable_rmse_m"]);
     // Every command of the arm's shape (what the DAQ would apply) was finite; the
     // consumers counted the rejects.
     let log = log::read_run(&run).unwrap();

@@ -6,8 +6,10 @@ use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch, summary};
 use std::collections::BTreeSet;
 
-/// The paper's worst per-joint RMSE, 54.68e-4 cm.
-const PAPER_WORST_RMSE_M: f64 = 54.68e-6;
+/// The worst cable RMSE this run may have: about 3x the 4.18 µm it measures (lockstep,
+/// deterministic; docs/running.md's "ZJU" is 4.21 µm), so that a tracking regression of
+/// a few times fails here, well inside the paper's worst, 54.68 µm.
+const WORST_RMSE_M: f64 = 12.5e-6;
 
 fn write_config(dir: &std::path::Path, extra: &str) -> String {
     let path = dir.join("config.toml");
@@ -16,7 +18,7 @@ fn write_config(dir: &std::path::Path, extra: &str) -> String {
 }
 
 #[test]
-fn lockstep_writing_tracks_within_the_papers_worst_and_reports_everything() {
+fn lockstep_writing_tracks_within_three_times_its_measured_rmse_and_reports_everything() {
     let dir = scratch("lockstep");
     let config = write_config(&dir, "");
     let out = launch(&dir, "zj", &["--lockstep", "--config", &config, "--text", "ZJ"]);
@@ -28,7 +30,7 @@ fn lockstep_writing_tracks_within_the_papers_worst_and_reports_everything() {
     let rmse: Vec<f64> = s["per_cable_rmse_m"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     assert_eq!(rmse.len(), 15);
     for (r, e) in rmse.iter().enumerate() {
-        assert!(*e < PAPER_WORST_RMSE_M, "cable {r}: RMSE {e} m");
+        assert!(*e < WORST_RMSE_M, "cable {r}: RMSE {e} m");
         assert!(*e > 0.0, "cable {r}: an RMSE of exactly 0 means nothing was compared");
     }
     assert_eq!(s["watchdog_trips"], 0);

@@ -5,8 +5,10 @@
 use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch, summary};
 
-/// The paper's worst per-joint RMSE, 54.68e-4 cm.
-const PAPER_WORST_RMSE_M: f64 = 54.68e-6;
+/// The worst cable RMSE a scenario may have: about 3x the most these runs measure
+/// (lockstep "Z": SET1 4.39, SET2 4.46, SET3 2.29 µm), well inside the paper's worst,
+/// 54.68 µm.
+const WORST_RMSE_M: f64 = 13.5e-6;
 const MIN_TENSION_N: f64 = 40.0;
 /// How far below the planned minimum a cable may run: hal-sim solves each joint's
 /// pretension from its sliders, and the servo's µm cable errors move it by ~0.08 N per
@@ -28,7 +30,7 @@ fn run(dir: &std::path::Path, scenario: &str, text: &str) -> serde_json::Value {
     }
     assert_eq!(s["slack_cable_ticks"], 0, "{scenario}: a cable went slack");
     assert_eq!(s["truth_check_failures"], 0, "{scenario}: hal-sim's truth disagrees with its cables");
-    assert!(s["max_cable_rmse_m"].as_f64().unwrap() < PAPER_WORST_RMSE_M, "{scenario}: {}", s["max_cable_rmse_m"]);
+    assert!(s["max_cable_rmse_m"].as_f64().unwrap() < WORST_RMSE_M, "{scenario}: {}", s["max_cable_rmse_m"]);
     s
 }
 
