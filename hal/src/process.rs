@@ -22,10 +22,6 @@ use tracing::{error, info, warn};
 
 /// In lockstep, a servo silent this long is treated as absent for that tick.
 const LOCKSTEP_COMMAND_TIMEOUT: Duration = Duration::from_secs(2);
-/// Tick 0's command may wait longer: the servo holds it back until the planner has
-/// planned (it waits up to 60 s), so that the task starts at the same tick in every
-/// lockstep run.
-const LOCKSTEP_FIRST_COMMAND_TIMEOUT: Duration = Duration::from_secs(65);
 /// In lockstep, the tick's feedback is said again after this long without an answer.
 const LOCKSTEP_RESEND: Duration = Duration::from_millis(50);
 
@@ -102,7 +98,8 @@ impl<H: Hardware> HardwareProcess<H> {
     /// Lockstep: wait for this tick's command (the next tick starts when it has come),
     /// or give up after the timeout.
     fn lockstep_command(&self, rt: &mut Runtime, fb: &SensorFeedback) -> Result<Option<(ActuatorCommand, u64)>, Error> {
-        let timeout = if fb.tick == 0 { LOCKSTEP_FIRST_COMMAND_TIMEOUT } else { LOCKSTEP_COMMAND_TIMEOUT };
+        let timeout =
+            if fb.tick == 0 { cdhrm_shared::lockstep::FIRST_COMMAND_TIMEOUT } else { LOCKSTEP_COMMAND_TIMEOUT };
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(cmd) = self.take_command(rt, fb.tick)? {

@@ -192,6 +192,13 @@ const NO_MOTION_SPEED_M_S: f64 = 0.002;
 /// Ticks of commanded motion with an unchanged encoder before it is a fault (the drive
 /// breaks stiction within a few).
 const NO_MOTION_TICKS: u32 = 20;
+
+/// A cable commanded to move whose encoder stands still is a seized motor when its drive
+/// has run into its current limit meanwhile (a locked rotor draws all the drive gives),
+/// and a stuck encoder otherwise (a free motor draws what its load takes, well below the
+/// limit). A tenth below the limit: the current read is the tick's average of a current
+/// the drive holds at its limit, not the limit's exact value.
+const STALL_SHARE_OF_CURRENT_LIMIT: f64 = 0.9;
 /// Ticks a drive we enabled must read back disabled to be faulty (one late command
 /// leaves a drive briefly off).
 const DRIVE_OFF_TICKS: u32 = 3;
@@ -336,7 +343,7 @@ impl FaultMonitor {
                     // last moved, not this tick's current: near a reversal of the
                     // command a seized rotor's current swings from one limit through
                     // zero toward the other, and at the verdict it may be passing zero.
-                    let code = if self.still_peak_current_a[r] >= 0.9 * self.current_limit_a {
+                    let code = if self.still_peak_current_a[r] >= STALL_SHARE_OF_CURRENT_LIMIT * self.current_limit_a {
                         Fault::MotorStall
                     } else {
                         Fault::EncoderStuck

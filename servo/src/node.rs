@@ -14,9 +14,6 @@ use crate::{Detected, FaultMonitor, Pid};
 use cdhrm_shared::{ActuatorCommand, CableSetpoint, Config, SensorFeedback, ServoMode, ServoStatus, MAX_CABLES};
 use std::collections::VecDeque;
 
-/// A setpoint displacement beyond this is not a cable the slider can reach, m.
-pub const MAX_DISPLACEMENT_M: f64 = 0.2;
-
 /// The setpoint stream as received.
 #[derive(Debug, Default)]
 pub struct Setpoints {
@@ -29,10 +26,12 @@ pub struct Setpoints {
 
 impl Setpoints {
     /// Take in one setpoint taken from shared memory at `taken_ns`; false (rejected)
-    /// when it is malformed, out of reach or not newer than the last one accepted.
-    pub fn offer(&mut self, sp: CableSetpoint, taken_ns: u64, cables: usize) -> bool {
+    /// when it is malformed, beyond the sliders' `travel_m` either way (not a cable the
+    /// slider can reach: `hardware.slider_travel_m`) or not newer than the last one
+    /// accepted.
+    pub fn offer(&mut self, sp: CableSetpoint, taken_ns: u64, cables: usize, travel_m: f64) -> bool {
         let valid = sp.is_well_formed(cables)
-            && sp.displacement[..cables].iter().all(|v| v.abs() <= MAX_DISPLACEMENT_M)
+            && sp.displacement[..cables].iter().all(|v| v.abs() <= travel_m)
             && self.newest_tick.is_none_or(|t| sp.tick > t);
         if !valid {
             return false;
@@ -133,6 +132,8 @@ pub struct Answer {
 #[derive(Debug)]
 pub struct Servo {
     cables: usize,
+    /// `hardware.slider_travel_m`: a setpoint beyond it is refused.
+    travel_m: f64,
     dt: f64,
     resume_step_m: f64,
     stale_ticks: u64,
@@ -163,6 +164,7 @@ impl Servo {
         let max_speed = config.hardware.max_slider_speed_m_s();
         Self {
             cables,
+            travel_m: config.hardware.slider_travel_m,
             dt,
             resume_step_m: config.servo.resume_speed_m_s * dt,
             stale_ticks: config.servo.setpoint_stale_ticks,
@@ -183,7 +185,7 @@ impl Servo {
 
     /// Take in a setpoint (see [`Setpoints::offer`]); false when rejected.
     pub fn offer_setpoint(&mut self, sp: CableSetpoint, taken_ns: u64) -> bool {
-        self.setpoints.offer(sp, taken_ns, self.cables)
+        self.setpoints.offer(sp, taken_ns, self.cables, self.travel_m)
     }
 
     /// The answer to feedback `fb` (well formed, newer than the last answered), received
@@ -452,7 +454,10 @@ mod tests {
         assert!(!servo.offer_setpoint(setpoint(5, 0.0, 0.0), 0), "not newer");
         assert!(!servo.offer_setpoint(setpoint(6, f64::NAN, 0.0), 0), "not finite");
         assert!(!servo.offer_setpoint(setpoint(7, 0.0, f64::INFINITY), 0), "rate not finite");
-        assert!(!servo.offer_setpoint(setpoint(8, 2.0 * MAX_DISPLACEMENT_M, 0.0), 0), "out of reach");
+        assert!(
+            !servo.offer_setpoint(setpoint(8, 2.0 * Config::default().hardware.slider_travel_m, 0.0), 0),
+            "out of reach"
+        );
         assert!(!servo.offer_setpoint(CableSetpoint { cable_count: 999, ..setpoint(9, 0.0, 0.0) }, 0), "bad count");
         assert!(!servo.offer_setpoint(CableSetpoint { cable_count: 6, ..setpoint(10, 0.0, 0.0) }, 0), "other arm");
         assert!(servo.offer_setpoint(setpoint(11, 0.0, 0.0), 0));

@@ -22,11 +22,6 @@ use tracing::{error, info, warn};
 const FEEDBACK_STALE: Duration = Duration::from_millis(20);
 /// In lockstep the clock is this process's own answer: feedback waits are long.
 const LOCKSTEP_FEEDBACK_WAIT: Duration = Duration::from_secs(5);
-/// In lockstep, how long the clock may stand at tick 0 for the planner's first setpoint.
-/// Planning (board placement, the whole-trajectory check) takes seconds on a loaded
-/// machine: were the clock to run on meanwhile, the arm would idle a wall-clock-dependent
-/// number of ticks before the task and two runs of one task would differ.
-const LOCKSTEP_START_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// The operator's host silent this long, link up: a cut or a stall (its bridge's status
 /// comes every 50 ms, the planner's stream at every tick).
@@ -149,7 +144,8 @@ impl ServoProcess {
     fn await_lockstep_setpoint(&mut self, rt: &mut Runtime, tick: u64) -> Result<(), Error> {
         let streaming = self.servo.setpoints.streaming();
         let ready = |s: &Servo| if streaming { s.setpoints.has_reached(tick) } else { s.setpoints.streaming() };
-        let timeout = if tick == 0 && !streaming { LOCKSTEP_START_TIMEOUT } else { self.setpoint_timeout };
+        let timeout =
+            if tick == 0 && !streaming { cdhrm_shared::lockstep::START_TIMEOUT } else { self.setpoint_timeout };
         let deadline = Instant::now() + timeout;
         while !ready(&self.servo) && Instant::now() < deadline && keep_running(&rt.node) {
             // A solver restarted meanwhile joins the stream at this servo's reference:

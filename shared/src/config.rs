@@ -121,6 +121,11 @@ pub struct HardwareConfig {
     pub screw_friction_ratio: f64,
     /// Plant integration steps per tick.
     pub substeps: u32,
+    /// How far a slider can go either way from where its cable is zeroed, m (the lead
+    /// screw's usable length: an estimate, the paper names none). The servo refuses a
+    /// setpoint beyond it: no cable of the arm needs more, and none the slider cannot
+    /// reach is followed.
+    pub slider_travel_m: f64,
 }
 
 impl Default for HardwareConfig {
@@ -141,6 +146,7 @@ impl Default for HardwareConfig {
             lead_m: 0.004,
             screw_friction_ratio: 1.3,
             substeps: 10,
+            slider_travel_m: 0.2,
         }
     }
 }
@@ -749,6 +755,7 @@ impl Config {
             ("hardware.motor_inertia_kgm2", self.hardware.motor_inertia_kgm2),
             ("hardware.gear_ratio", self.hardware.gear_ratio),
             ("hardware.lead_m", self.hardware.lead_m),
+            ("hardware.slider_travel_m", self.hardware.slider_travel_m),
             ("planner.max_speed_m_s", self.planner.max_speed_m_s),
             ("planner.max_accel_m_s2", self.planner.max_accel_m_s2),
             ("planner.max_jerk_m_s3", self.planner.max_jerk_m_s3),

@@ -8,6 +8,7 @@ pub mod clock;
 pub mod config;
 pub mod exit;
 pub mod hosts;
+pub mod lockstep;
 pub mod messages;
 pub mod services;
 pub mod transport;
