@@ -1,5 +1,5 @@
 //! What a person watching a run reads: how far the task is, in simulated time and as a
-//! share, how fast it runs against real time, the ticks hal-sim missed, and when it will
+//! share, how fast it runs against real time, the hardware clock's overruns, and when it will
 //! be done. At a terminal a progress bar (indicatif) under the log, which [`LogWriter`]
 //! lifts for each log line; anywhere else (a CI log, a file) a plain line once a second
 //! through the log, without colour, so that it reads the same as a screen.
@@ -57,8 +57,9 @@ pub struct Progress {
     /// The clock's tick and the time when the task began (every process ready).
     start: Option<(u64, Instant)>,
     last_line: Instant,
-    /// Ticks hal-sim reported late (its Health's overruns).
-    pub missed: u64,
+    /// Ticks the hardware process's own clock overran (its Health's overruns): not the
+    /// report's missed ticks, which are ticks the servo left unanswered.
+    pub clock_overruns: u64,
     /// At a terminal, the bar that replaces the lines.
     bar: Option<ProgressBar>,
 }
@@ -78,7 +79,7 @@ impl Progress {
     }
 
     fn lines(task_s: f64, period_s: f64) -> Self {
-        Self { task_s, period_s, start: None, last_line: Instant::now(), missed: 0, bar: None }
+        Self { task_s, period_s, start: None, last_line: Instant::now(), clock_overruns: 0, bar: None }
     }
 
     fn task_ticks(&self) -> u64 {
@@ -108,7 +109,7 @@ impl Progress {
             let speed = if wall > 0.0 { simulated / wall } else { 0.0 };
             bar.set_position(tick.saturating_sub(first).min(self.task_ticks()));
             bar.set_prefix(format!("simulated {simulated:.1} s of {:.1} s", self.task_s));
-            bar.set_message(format!("{speed:.1}x real time, missed ticks {}", self.missed));
+            bar.set_message(format!("{speed:.1}x real time, clock overruns {}", self.clock_overruns));
             return None;
         }
         if self.last_line.elapsed() < EVERY {
@@ -120,15 +121,18 @@ impl Progress {
         let wall = began.elapsed().as_secs_f64();
         let speed = if wall > 0.0 { simulated / wall } else { 0.0 };
         if self.task_s <= 0.0 {
-            return Some(format!("simulated {simulated:.1} s, {speed:.1}x real time, missed ticks {}", self.missed));
+            return Some(format!(
+                "simulated {simulated:.1} s, {speed:.1}x real time, clock overruns {}",
+                self.clock_overruns
+            ));
         }
         let share = (simulated / self.task_s).min(1.0);
         let eta = if speed > 0.0 { (self.task_s - simulated).max(0.0) / speed } else { f64::INFINITY };
         Some(format!(
-            "task {:.0} %: simulated {simulated:.1} s of {:.1} s, {speed:.1}x real time, missed ticks {}, ETA {eta:.0} s",
+            "task {:.0} %: simulated {simulated:.1} s of {:.1} s, {speed:.1}x real time, clock overruns {}, ETA {eta:.0} s",
             share * 100.0,
             self.task_s,
-            self.missed
+            self.clock_overruns
         ))
     }
 }
@@ -143,11 +147,11 @@ mod tests {
         p.begin(1000);
         p.start = Some((1000, Instant::now() - Duration::from_secs(2)));
         p.last_line = Instant::now() - EVERY;
-        p.missed = 3;
+        p.clock_overruns = 3;
         // 4 s simulated in 2 s of wall time: 40 %, 2x, 6 s left at 2x = 3 s.
         let line = p.line(5000).unwrap();
         assert!(
-            line.starts_with("task 40 %: simulated 4.0 s of 10.0 s, 2.0x real time, missed ticks 3, ETA 3 s"),
+            line.starts_with("task 40 %: simulated 4.0 s of 10.0 s, 2.0x real time, clock overruns 3, ETA 3 s"),
             "{line}"
         );
         assert_eq!(p.line(5001), None, "once a second");
@@ -159,12 +163,12 @@ mod tests {
         p.bar = Some(task_bar(p.task_ticks(), ProgressDrawTarget::hidden()));
         p.begin(1000);
         p.start = Some((1000, Instant::now() - Duration::from_secs(2)));
-        p.missed = 3;
+        p.clock_overruns = 3;
         assert_eq!(p.line(5000), None, "no lines while a bar is drawn");
         let bar = p.bar.as_ref().unwrap();
         assert_eq!((bar.position(), bar.length()), (4000, Some(10_000)));
         assert_eq!(bar.prefix(), "simulated 4.0 s of 10.0 s");
-        assert!(bar.message().starts_with("2.0x real time, missed ticks 3"), "{}", bar.message());
+        assert!(bar.message().starts_with("2.0x real time, clock overruns 3"), "{}", bar.message());
         // Past the task's end the bar stays full.
         p.line(20_000);
         assert_eq!(p.bar.as_ref().unwrap().position(), 10_000);

@@ -224,7 +224,7 @@ impl<'a> Supervision<'a> {
     fn read_health(&mut self) -> ControlFlow<Exit> {
         while let Ok(Some(h)) = self.health.try_recv() {
             if h.kind == ProcessKind::HalSim as u8 {
-                self.progress.missed = h.overruns;
+                self.progress.clock_overruns = h.overruns;
             }
             let recorder = h.kind == ProcessKind::Recorder as u8;
             if recorder && h.state == ProcessState::Degraded as u8 && h.fault() == Some(Fault::LogRestored) {
