@@ -263,8 +263,13 @@ impl<'a> Supervision<'a> {
         self.injections.retain(|i| tick < i.tick);
         for inj in due {
             if inj.action == Action::Unplug {
+                let began = Instant::now();
                 let what = match self.ethercat_cable.as_ref().map(|(ns, link)| crate::hal::set_link(ns, link, false)) {
-                    Some(Ok(())) => "the EtherCAT cable pulled (the drives' end of the veth down)".to_string(),
+                    // How long `ip` took: the link went down somewhere within it.
+                    Some(Ok(())) => format!(
+                        "the EtherCAT cable pulled (the drives' end of the veth down) in {:.1} ms",
+                        began.elapsed().as_secs_f64() * 1e3
+                    ),
                     Some(Err(e)) => format!("the EtherCAT cable could not be pulled: {e}"),
                     None => "no EtherCAT cable to pull".to_string(),
                 };

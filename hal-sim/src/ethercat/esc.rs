@@ -495,21 +495,22 @@ impl Esc {
     }
 
     /// The SM watchdog: in OP, outputs unwritten for its time stop the drive and drop the
-    /// ESC to SAFE-OP with the error indicator and code 0x001B. True when it fired now.
-    pub fn check_watchdog(&mut self, now_ns: u64) -> bool {
+    /// ESC to SAFE-OP with the error indicator and code 0x001B. When it fired now, how
+    /// long the outputs had gone unwritten, ns.
+    pub fn check_watchdog(&mut self, now_ns: u64) -> Option<u64> {
         let divider_ns = (u64::from(self.u16_at(reg::WATCHDOG_DIVIDER)) + 2) * 40;
         let limit_ns = u64::from(self.u16_at(reg::SM_WATCHDOG)) * divider_ns;
         let watched = self.mem[usize::from(reg::SM) + 16 + 4] & 0x40 != 0;
         if self.al_state != al::OP || limit_ns == 0 || !watched {
             self.mem[reg::SM_WATCHDOG_STATUS as usize] = 1;
-            return false;
+            return None;
         }
         if self.last_outputs_ns == 0 {
             self.last_outputs_ns = now_ns;
         }
         if now_ns.saturating_sub(self.last_outputs_ns) < limit_ns {
             self.mem[reg::SM_WATCHDOG_STATUS as usize] = 1;
-            return false;
+            return None;
         }
         self.mem[reg::SM_WATCHDOG_STATUS as usize] = 0;
         self.drive.outputs_lost(Some(error_code::COMMUNICATION));
@@ -517,6 +518,6 @@ impl Esc {
         self.al_error = true;
         self.al_code = al::SM_WATCHDOG;
         self.publish_al();
-        true
+        Some(now_ns.saturating_sub(self.last_outputs_ns))
     }
 }

@@ -298,9 +298,10 @@ impl Bus {
         }
     }
 
-    /// Every drive's SM watchdog; the bus positions that fired now.
-    pub fn check_watchdogs(&mut self, now_ns: u64) -> Vec<u16> {
-        self.escs.iter_mut().filter_map(|e| e.check_watchdog(now_ns).then_some(e.position)).collect()
+    /// Every drive's SM watchdog; the bus positions that fired now, each with how long
+    /// its outputs had gone unwritten (ns).
+    pub fn check_watchdogs(&mut self, now_ns: u64) -> Vec<(u16, u64)> {
+        self.escs.iter_mut().filter_map(|e| e.check_watchdog(now_ns).map(|silent| (e.position, silent))).collect()
     }
 }
 

@@ -153,10 +153,11 @@ pub fn run(
                 last_cycle_ns += period_ns;
                 truth_out.send(&bus.cycle(last_cycle_ns))?;
             }
-            for position in bus.check_watchdogs(now) {
+            for (position, silent_ns) in bus.check_watchdogs(now) {
                 watchdog_trips += 1;
                 warn!(
                     position,
+                    silent_ms = silent_ns as f64 / 1e6,
                     "SM watchdog: no process data within its time; the drive stops (AL status code 0x001B)"
                 );
             }

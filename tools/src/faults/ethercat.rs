@@ -41,10 +41,23 @@ impl Said {
     }
 
     /// When every drive's SM watchdog had fired, s of the day, and how many fired.
-    fn sm_watchdog_trips(&self) -> (usize, Option<f64>) {
-        let trips: Vec<f64> =
-            self.drives.lines().filter(|l| l.contains("SM watchdog")).filter_map(log_time_s).collect();
-        (trips.len(), trips.iter().copied().reduce(f64::max))
+    /// Every drive's SM watchdog trip: when it was said (s of the day) and how long the
+    /// drive had gone without process data then (its watchdog's own measure, ms).
+    fn sm_watchdog_trips(&self) -> Vec<(f64, f64)> {
+        let silent_ms = |l: &str| l.split("silent_ms=").nth(1)?.split_whitespace().next()?.parse::<f64>().ok();
+        self.drives
+            .lines()
+            .filter(|l| l.contains("SM watchdog"))
+            .filter_map(|l| Some((log_time_s(l)?, silent_ms(l)?)))
+            .collect()
+    }
+
+    /// How long pulling the cable took the launcher (`ip` taking the link down), s: the
+    /// link went down somewhere within it, before the injection was said. 0 for a kill.
+    fn pull_s(&self) -> f64 {
+        let line = self.launcher.lines().find(|l| l.contains("injected at tick"));
+        let ms = line.and_then(|l| l.split("veth down) in ").nth(1)?.split(" ms").next()?.parse::<f64>().ok());
+        ms.unwrap_or(0.0) / 1e3
     }
 
     /// When the launcher injected the fault, s of the day.
@@ -88,13 +101,24 @@ impl Judged {
             Kind::EcatKillMaster => "every drive's SM watchdog, then launcher (waitpid)".into(),
             _ => "every drive's SM watchdog; master (process data timeout), then launcher".into(),
         };
-        let (trips, last_trip) = said.sm_watchdog_trips();
-        let after_ms = last_trip.zip(said.injected_at()).map(|(trip, at)| (trip - at) * 1e3);
-        o.detected = trips == cables;
-        o.detection_ms = after_ms;
+        // Detection is each drive's own: how long it went without process data before its
+        // watchdog stopped it (the frames stop when the link goes down, somewhere within
+        // the launcher's `ip` call: timing the trip against when the injection was said
+        // put it up to that call's length early, once -3 ms on a loaded machine). Each
+        // silence must have begun with the fault: within the pull (or, for a kill, at
+        // it), give or take a period for the last frame.
+        let trips = said.sm_watchdog_trips();
+        let period_s = self.dt;
+        let caused = said.injected_at().is_some_and(|at| {
+            let from = at - said.pull_s() - 2.0 * period_s;
+            trips.iter().all(|(when, silent_ms)| (from..=at + period_s).contains(&(when - silent_ms / 1e3)))
+        });
+        let slowest_ms = trips.iter().map(|(_, ms)| *ms).reduce(f64::max);
+        o.detected = trips.len() == cables && caused;
+        o.detection_ms = slowest_ms;
         o.max_excursion_m = self.a.true_excursion_from(self.injected);
         let fastest = self.a.last_true_speed();
-        let in_time = after_ms.is_some_and(|ms| (0.75 * sm_watchdog_ms..=3.0 * sm_watchdog_ms).contains(&ms));
+        let in_time = slowest_ms.is_some_and(|ms| (0.75 * sm_watchdog_ms..=3.0 * sm_watchdog_ms).contains(&ms));
         let named = self.kind == Kind::EcatKillMaster || said.master.contains("process data");
         o.pass = o.detected
             && in_time
@@ -104,7 +128,9 @@ impl Judged {
             && o.frames_lost == 0
             && o.max_excursion_m <= MAX_SAFE_STOP_EXCURSION_M;
         o.detail = format!(
-            "{trips} of {cables} drives stopped on their SM watchdog ({sm_watchdog_ms} ms); fastest slider at the end {:.1} µm/s{}",
+            "{} of {cables} drives stopped on their SM watchdog ({sm_watchdog_ms} ms){}; fastest slider at the end {:.1} µm/s{}",
+            trips.len(),
+            if caused { "" } else { ", not all silent from the fault on" },
             fastest * 1e6,
             if named { "" } else { "; the master did not name the process data" }
         );
