@@ -76,7 +76,7 @@ impl Daq {
         Ok(Self {
             cables,
             // The sample clock's period as the process keeps it, whole nanoseconds.
-            dt: (1e9 / config.clock.rate_hz).round() as u64 as f64 * 1e-9,
+            dt: config.clock.period_ns() as f64 * 1e-9,
             encoder_resolution_m: config.hardware.encoder_resolution_m,
             plant: Plant::new(&config.hardware, cables),
             arm: Arm::new(config),

@@ -62,7 +62,7 @@ impl SimHardware {
             return Err("--clock-stall: a stalled clock is about wall time; it needs real-time mode".into());
         }
         let (node, domain, config) = (&rt.node, &rt.domain, &rt.config);
-        let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
+        let period_ns = config.clock.period_ns();
         let ticks_of = |ms: u64| (ms as f64 * 1e6 / period_ns as f64).round() as u64;
         Ok(Self {
             truth_out: Outbox::quiet(node, domain, Topic::SimTruth)?,

@@ -48,7 +48,7 @@ impl<H: Hardware> HardwareProcess<H> {
         hardware.configure()?;
         hardware.enable()?;
         let (node, domain, config) = (&rt.node, &rt.domain, &rt.config);
-        let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
+        let period_ns = config.clock.period_ns();
         info!(
             hardware = hardware.name(),
             cables = config.arm.cables(),

@@ -222,7 +222,7 @@ impl<S: Sink> View<S> {
             sink,
             chain: Chain::new(&config.arm),
             config: config.clone(),
-            period_ns: (config.clock.period_s() * 1e9).round() as u64,
+            period_ns: config.clock.period_ns(),
             topics,
             tf,
             scene,

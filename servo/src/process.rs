@@ -57,7 +57,7 @@ impl ServoProcess {
             status_out: Outbox::quiet(node, domain, Topic::ServoStatus)?,
             servo: Servo::new(config, rearm),
             cables: config.arm.cables(),
-            period_ns: (config.clock.period_s() * 1e9).round() as u64,
+            period_ns: config.clock.period_ns(),
             setpoint_timeout: Duration::from_millis(config.servo.lockstep_setpoint_timeout_ms),
             last_sampled_ns: None,
             last_feedback: Instant::now(),

@@ -40,6 +40,11 @@ impl ClockConfig {
     pub fn period_s(&self) -> f64 {
         1.0 / self.rate_hz
     }
+
+    /// The period in whole nanoseconds, as every clock of a run keeps it.
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
 }
 
 /// The cable servo, eq (8): u = Kp·e + Kc·∫e + Kd·(dl_d/dt − dl/dt), with e in metres of

@@ -90,7 +90,7 @@ pub fn run(
             clock_drift_ppm,
             "emulated EtherCAT drives ready"
         );
-        let period_ns = (1e9 / config.clock.rate_hz).round() as u64;
+        let period_ns = config.clock.period_ns();
         let mut frame = vec![0u8; FRAME_MAX];
         let (mut last_cycle_ns, mut watchdog_trips) = (0u64, 0u64);
         let mut all_op = false;

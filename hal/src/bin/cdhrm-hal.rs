@@ -278,7 +278,7 @@ fn bench(master: &mut Master, config: &Config, seconds: f64, follow_drives: bool
     let mut after_sync0 = Vec::with_capacity(cycles as usize);
     // Paced as `run` paces its ticks (cdhrm_hal::process): the same clock, following
     // the drives' as it does.
-    let mut clock = TickClock::start((1e9 / config.clock.rate_hz).round() as u64);
+    let mut clock = TickClock::start(config.clock.period_ns());
     for _ in 0..cycles {
         let sent = monotonic_ns();
         let exchange = master.exchange(&outputs)?;
@@ -288,7 +288,7 @@ fn bench(master: &mut Master, config: &Config, seconds: f64, follow_drives: bool
         after_sync0.push(exchange.after_sync0.as_nanos() as u64);
         wkc_errors += u64::from(exchange.working_counter != exchange.expected_working_counter);
         if follow_drives {
-            clock.follow(sent + exchange.next_cycle_wait.as_nanos() as u64);
+            clock.follow(exchange.next_cycle_due_ns);
         }
         missed += u64::from(done > clock.deadline_ns());
         clock.end_tick();

@@ -95,7 +95,7 @@ impl EthercatArm {
             wkc_errors_in_a_row: 0,
             reported_faults: vec![0; cables],
             next_cycle_ns: None,
-            phase: PhaseHistogram::new((config.clock.period_s() * 1e9).round() as u64),
+            phase: PhaseHistogram::new(config.clock.period_ns()),
             config: config.clone(),
         }
     }
@@ -253,9 +253,7 @@ impl Hardware for EthercatArm {
             self.armed = true;
         }
         let exchange = self.exchange()?;
-        // ethercrab's wait is from the read of the drives' clock, which this frame made
-        // just after `sampled_ns` (by half its round trip: a constant the lock absorbs).
-        self.next_cycle_ns = Some(sampled_ns + exchange.next_cycle_wait.as_nanos() as u64);
+        self.next_cycle_ns = Some(exchange.next_cycle_due_ns);
         self.phase.record(exchange.after_sync0);
         *fb = self.feedback(tick, sampled_ns);
         Ok(Sample::Taken)

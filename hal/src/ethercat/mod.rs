@@ -11,6 +11,7 @@ pub mod io;
 pub mod socket;
 
 use crate::FoundDrive;
+use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::config::{DriveMode, EthercatConfig};
 use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op, PreOp};
 use ethercrab::{
@@ -116,8 +117,11 @@ pub struct Exchange {
     pub expected_working_counter: u16,
     /// The DC system time of the cycle (ns since 2000).
     pub dc_time_ns: u64,
-    /// Wait this long from the cycle's start for the next (aligned to SYNC0).
-    pub next_cycle_wait: Duration,
+    /// When the next cycle should start (CLOCK_MONOTONIC ns), half a period after the
+    /// drives' next SYNC0: ethercrab's wait, counted from just before this exchange sent
+    /// its frame (the drives' clock was read just after, by half a round trip: a
+    /// constant a follower absorbs).
+    pub next_cycle_due_ns: u64,
     /// How long after the drives' last SYNC0 the frame passed the reference clock (the
     /// first drive with DC): the master's phase on the drives' clock.
     pub after_sync0: Duration,
@@ -355,6 +359,7 @@ impl Master {
         for (sd, out) in group.iter(md).zip(outputs) {
             out.pack(&mut sd.outputs_raw_mut());
         }
+        let started_ns = monotonic_ns();
         let response = self
             .io
             .block_on(group.tx_rx_dc(md))
@@ -367,7 +372,7 @@ impl Master {
             working_counter: response.working_counter,
             expected_working_counter: self.expected_wkc,
             dc_time_ns: response.extra.dc_system_time,
-            next_cycle_wait: response.extra.next_cycle_wait,
+            next_cycle_due_ns: started_ns + response.extra.next_cycle_wait.as_nanos() as u64,
             after_sync0: response.extra.cycle_start_offset,
         })
     }
