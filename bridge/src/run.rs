@@ -4,6 +4,7 @@
 use crate::link::zenoh_config;
 use crate::wire::{self, Refusal, Stamp};
 use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::dataflow::{self, Party, Wake};
 use cdhrm_shared::hosts::{Host, LinkArgs, Place, Split};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox, ProcessWatch};
@@ -447,32 +448,6 @@ impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Forward for Forwardi
     }
 }
 
-/// How a topic's inbox wakes the bridge.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Wake {
-    /// At every sample: the stream a control process on the other host waits for.
-    Each,
-    /// Every SPARSE_EVERY samples: the clock, for the planner and the record.
-    Sparse,
-    /// Never: drained when something else wakes the bridge.
-    Polled,
-}
-
-impl Wake {
-    fn inbox<T: std::fmt::Debug + ZeroCopySend + Payload + 'static>(
-        self,
-        node: &Node<ipc::Service>,
-        domain: &str,
-        topic: Topic,
-    ) -> Result<Inbox<T>, Error> {
-        match self {
-            Wake::Each => Inbox::new(node, domain, topic),
-            Wake::Sparse => Inbox::sparse(node, domain, topic),
-            Wake::Polled => Inbox::polled(node, domain, topic),
-        }
-    }
-}
-
 /// The topics this host sends, the one that wakes the bridge first: the task's stream
 /// toward the arm at every sample (a listener per sample of the arm's topics would cost
 /// hal-sim a system call a tick), else the clock ten samples at a time.
@@ -484,25 +459,19 @@ fn forwards(
     split: &Split,
     stamp: Stamp,
 ) -> Result<Vec<Box<dyn Forward>>, Error> {
-    let remote = |kind| !split.is_local(Place::Process(kind));
+    let remote = |party: Party| party.place().is_some_and(|place| !split.is_local(place));
     let mut topics: Vec<(Topic, Wake)> = split
         .outgoing()
         .into_iter()
         .map(|topic| {
-            let wake = match topic {
-                Topic::TaskSetpoint if remote(ProcessKind::Kinematics) => Wake::Each,
-                Topic::CableSetpoint if remote(ProcessKind::Servo) => Wake::Each,
-                Topic::SensorFeedback => Wake::Sparse,
-                _ => Wake::Polled,
-            };
+            let wake = dataflow::flow(topic).bridge_wake(remote);
+            // The clock wakes the bridge at least every tenth sample whoever takes it
+            // across: the topics nobody waits for are drained then.
+            let wake = if topic == Topic::SensorFeedback { wake.min(Wake::Sparse) } else { wake };
             (topic, wake)
         })
         .collect();
-    topics.sort_by_key(|(_, wake)| match wake {
-        Wake::Each => 0,
-        Wake::Sparse => 1,
-        Wake::Polled => 2,
-    });
+    topics.sort_by_key(|(_, wake)| *wake);
     topics.into_iter().map(|(topic, wake)| forward(node, domain, session, me, topic, wake, split, stamp)).collect()
 }
 
@@ -539,26 +508,32 @@ fn forward(
         Box::new(Forwarding { inbox, publisher, stamp, keep, timed, buffer: Vec::with_capacity(16 << 10) })
     }
     Ok(match topic {
-        Topic::TaskSetpoint => boxed::<TaskSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
+        Topic::TaskSetpoint => {
+            boxed::<TaskSetpoint>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
+        }
         Topic::CableSetpoint => {
-            boxed::<CableSetpoint>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+            boxed::<CableSetpoint>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
         }
         Topic::ActuatorCommand => {
-            boxed::<ActuatorCommand>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+            boxed::<ActuatorCommand>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
         }
         Topic::SensorFeedback => {
-            boxed::<SensorFeedback>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+            boxed::<SensorFeedback>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
         }
-        Topic::ServoStatus => boxed::<ServoStatus>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
-        Topic::PoseEstimate => boxed::<PoseEstimate>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
-        Topic::SimTruth => boxed::<SimTruth>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent),
+        Topic::ServoStatus => {
+            boxed::<ServoStatus>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
+        }
+        Topic::PoseEstimate => {
+            boxed::<PoseEstimate>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
+        }
+        Topic::SimTruth => boxed::<SimTruth>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent),
         Topic::Supervision => {
-            boxed::<SupervisionNote>(wake.inbox(node, domain, topic)?, publisher, stamp, None, urgent)
+            boxed::<SupervisionNote>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
         }
         Topic::Health => {
             let split = split.clone();
             let own: Box<dyn Fn(&Health) -> bool> = Box::new(move |h| split.is_local_kind(h.kind));
-            boxed::<Health>(wake.inbox(node, domain, topic)?, publisher, stamp, Some(own), urgent)
+            boxed::<Health>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, Some(own), urgent)
         }
         Topic::Link => return Err(format!("the topic {} does not cross", topic.as_str()).into()),
     })

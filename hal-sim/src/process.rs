@@ -65,7 +65,7 @@ impl SimHardware {
         let period_ns = config.clock.period_ns();
         let ticks_of = |ms: u64| (ms as f64 * 1e6 / period_ns as f64).round() as u64;
         Ok(Self {
-            truth_out: Outbox::quiet(node, domain, Topic::SimTruth)?,
+            truth_out: Outbox::producing(node, domain, Topic::SimTruth)?,
             daq: Daq::new(config, &options.faults)?,
             stall: options.clock_stall.map(|(at, ms)| at..at + ticks_of(ms)),
         })

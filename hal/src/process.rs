@@ -14,6 +14,7 @@
 use crate::boundary::{Applied, HalError, Hardware, Sample};
 use cdhrm_runtime::{Flow, Pacing, Process, Runtime, TickClock};
 use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, Error, Inbox, Outbox, ProcessWatch, Wakeup};
 use cdhrm_shared::{ActuatorCommand, Fault, ProcessKind, ProcessState, SensorFeedback};
@@ -57,8 +58,8 @@ impl<H: Hardware> HardwareProcess<H> {
             "hardware ready"
         );
         Ok(Self {
-            feedback_out: Outbox::new(node, domain, Topic::SensorFeedback)?,
-            commands: Inbox::new(node, domain, Topic::ActuatorCommand)?,
+            feedback_out: Outbox::producing(node, domain, Topic::SensorFeedback)?,
+            commands: Inbox::taking(node, domain, Topic::ActuatorCommand, Party::HAL_SIM)?,
             cables: config.arm.cables(),
             clock: TickClock::start(period_ns),
             tick_limit,

@@ -280,9 +280,9 @@ pub fn start_viewer(args: &LaunchArgs, prepared: &Prepared) -> Result<Child, Lau
 /// The core of the control loop: hal-sim and the servo run there.
 pub const CONTROL_CPU: usize = 1;
 
-/// The five processes of a run, in start order, with their arguments. The recorder
-/// starts first, not fourth: a subscriber only sees what is published after it exists,
-/// and the log must hold the run from its first tick.
+/// The five processes of a run with their arguments, in the data flow's start order
+/// ([`cdhrm_shared::dataflow::start_order`]: the recorder first, since a subscriber only
+/// sees what is published after it exists, then from the hardware up the command path).
 /// `master_interface`: the hardware is EtherCAT drives on this interface (the hardware
 /// process is then `cdhrm-hal run` on it, and the simulated faults go to the emulated
 /// drives instead).
@@ -335,13 +335,16 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared, master_interface: Option<&s
     // A restarted planner resumes the stream its predecessor recorded here.
     planner.extend(["--stream-state".into(), prepared.run_dir.join("stream.json").display().to_string()]);
     planner.extend(prepared.task_args.iter().cloned());
-    vec![
+    let mut specs = vec![
         Spec { kind: ProcessKind::Recorder, argv: recorder, program: ProcessKind::Recorder.binary() },
         Spec { kind: ProcessKind::HalSim, argv: hal_sim, program: hardware_program },
         Spec { kind: ProcessKind::Servo, argv: servo, program: ProcessKind::Servo.binary() },
         Spec { kind: ProcessKind::Kinematics, argv: kinematics, program: ProcessKind::Kinematics.binary() },
         Spec { kind: ProcessKind::Planner, argv: planner, program: ProcessKind::Planner.binary() },
-    ]
+    ];
+    let order = cdhrm_shared::dataflow::start_order();
+    specs.sort_by_key(|s| order.iter().position(|k| *k == s.kind));
+    specs
 }
 
 #[cfg(test)]

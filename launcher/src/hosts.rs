@@ -5,6 +5,7 @@
 use crate::args::LaunchArgs;
 use crate::children::LaunchError;
 use crate::prepare::Prepared;
+use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::hosts::{Place, Split};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
@@ -76,7 +77,7 @@ pub struct LinkWatch {
 
 impl LinkWatch {
     pub fn new(node: &Node<ipc::Service>, domain: &str) -> Result<Self, cdhrm_shared::transport::Error> {
-        Ok(Self { inbox: Inbox::polled(node, domain, Topic::Link)?, newest: LinkStatus::zeroed() })
+        Ok(Self { inbox: Inbox::taking(node, domain, Topic::Link, Party::Launcher)?, newest: LinkStatus::zeroed() })
     }
 
     /// Take the newest status.

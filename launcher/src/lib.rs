@@ -20,6 +20,7 @@ pub mod supervision;
 use crate::scenario::Scenario;
 use crate::supervision::EventKind;
 use args::LaunchArgs;
+use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{node, Inbox};
 use cdhrm_shared::{Exit, Health, SensorFeedback};
@@ -139,7 +140,7 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
         events: Vec::new(),
         restarts: Default::default(),
         planning: prepared.check_took,
-        notes: cdhrm_shared::transport::Outbox::quiet(&ports.node, &prepared.domain, Topic::Supervision)
+        notes: cdhrm_shared::transport::Outbox::producing(&ports.node, &prepared.domain, Topic::Supervision)
             .map_err(|e| warn!("supervision events will not be in the run's log: {e}"))
             .ok(),
     };
@@ -195,7 +196,7 @@ fn host_part<'a>(
     let link = hosts::LinkWatch::new(node, domain).map_err(|e| e.to_string())?;
     let planner_remote = !split.is_local(cdhrm_shared::hosts::Place::Process(cdhrm_shared::ProcessKind::Planner));
     let task = planner_remote
-        .then(|| Inbox::<cdhrm_shared::TaskSetpoint>::polled(node, domain, Topic::TaskSetpoint))
+        .then(|| Inbox::<cdhrm_shared::TaskSetpoint>::taking(node, domain, Topic::TaskSetpoint, Party::Launcher))
         .transpose()
         .map_err(|e| e.to_string())?;
     let bridge = hosts::start_bridge(args, prepared, None).map_err(|e| e.to_string())?;
@@ -349,8 +350,8 @@ fn claim_domain(domain: &str) -> Result<(), Exit> {
 /// The launcher's node and what it reads.
 fn open_ports(domain: &str) -> Result<Ports, cdhrm_shared::transport::Error> {
     let node = node(domain, "launcher")?;
-    let health = Inbox::<Health>::new(&node, domain, Topic::Health)?;
-    let feedback = Inbox::<SensorFeedback>::sparse(&node, domain, Topic::SensorFeedback)?;
+    let health = Inbox::<Health>::taking(&node, domain, Topic::Health, Party::Launcher)?;
+    let feedback = Inbox::<SensorFeedback>::taking(&node, domain, Topic::SensorFeedback, Party::Launcher)?;
     Ok(Ports { node, health, feedback })
 }
 

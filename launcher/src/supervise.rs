@@ -128,7 +128,7 @@ impl<'a> Supervision<'a> {
                 .map_err(failed)?;
             info!("link up: the other host's bridge answers");
         }
-        for kind in ProcessKind::ALL {
+        for kind in cdhrm_shared::dataflow::start_order() {
             if let Some(spec) = self.specs.iter().find(|s| s.kind == kind) {
                 let p = self.sup.start(spec, &self.node, &self.health, None).map_err(failed)?;
                 self.procs.push(p);
@@ -444,14 +444,7 @@ impl<'a> Supervision<'a> {
     }
 
     pub fn stop_all(&mut self) {
-        let order = [
-            ProcessKind::HalSim,
-            ProcessKind::Servo,
-            ProcessKind::Kinematics,
-            ProcessKind::Planner,
-            ProcessKind::Recorder,
-        ];
-        for kind in order {
+        for kind in cdhrm_shared::dataflow::stop_order() {
             if let Some(p) = self.procs.iter_mut().find(|p| p.kind == kind) {
                 // A process left SIGSTOPped by an injection must be resumed to hear SIGTERM.
                 // SAFETY: signalling our own child by pid.

@@ -14,6 +14,7 @@ use crate::trajectory::Trajectory;
 use cdhrm_kinematics::Chain;
 use cdhrm_runtime::{Flow, Process, Runtime, Startup};
 use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox};
 use cdhrm_shared::{Exit, LinkStatus, PoseEstimate, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
@@ -62,10 +63,10 @@ impl PlannerProcess {
         let (node, domain) = (&rt.node, &rt.domain);
         // Woken every few ticks (sparse): with 200 ticks of lead it tops up the stream in
         // batches, and a wake-up per tick would take a core from the control loop.
-        let feedback_in = Inbox::sparse(node, domain, Topic::SensorFeedback)?;
-        let pose_in = Inbox::<PoseEstimate>::new(node, domain, Topic::PoseEstimate)?;
-        let task_out = Outbox::new(node, domain, Topic::TaskSetpoint)?;
-        let link_in = Inbox::polled(node, domain, Topic::Link)?;
+        let feedback_in = Inbox::taking(node, domain, Topic::SensorFeedback, Party::PLANNER)?;
+        let pose_in = Inbox::<PoseEstimate>::taking(node, domain, Topic::PoseEstimate, Party::PLANNER)?;
+        let task_out = Outbox::producing(node, domain, Topic::TaskSetpoint)?;
+        let link_in = Inbox::taking(node, domain, Topic::Link, Party::PLANNER)?;
         rt.health.publish(ProcessState::Starting, 0)?;
         let resumed = state.and_then(StreamState::read);
         let (start, traj, bow_m) = match &resumed {

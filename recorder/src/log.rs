@@ -4,6 +4,7 @@
 //! can tear at most the last frame: the reader detects it (short or bad CRC) and
 //! reports it, and everything before it stays readable.
 
+use cdhrm_shared::services::Topic;
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Health, PoseEstimate, SensorFeedback, ServoStatus, SimTruth, TaskSetpoint,
 };
@@ -56,6 +57,22 @@ pub struct Header {
 impl Header {
     pub fn config(&self) -> Result<Config, LogError> {
         Config::from_toml_str(&self.config_toml, "log header").map_err(LogError::Config)
+    }
+}
+
+/// The record kind (the [`RecordOf`] variant) a topic's samples are written as.
+pub fn record_kind(topic: Topic) -> &'static str {
+    match topic {
+        Topic::SensorFeedback => "Feedback",
+        Topic::SimTruth => "Truth",
+        Topic::ActuatorCommand => "Command",
+        Topic::ServoStatus => "Status",
+        Topic::TaskSetpoint => "Task",
+        Topic::CableSetpoint => "Cable",
+        Topic::PoseEstimate => "Pose",
+        Topic::Health => "Health",
+        Topic::Supervision => "Supervision",
+        Topic::Link => "Link",
     }
 }
 

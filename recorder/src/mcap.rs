@@ -30,6 +30,7 @@
 
 use crate::log::{Header, Record, RecordOf};
 use cdhrm_kinematics::Chain;
+use cdhrm_shared::dataflow::Shown;
 use cdhrm_shared::{Config, Fault, ProcessKind};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
@@ -58,17 +59,17 @@ pub const FRAME_TRANSFORMS: &str = "foxglove.FrameTransforms";
 pub const SCENE_UPDATE: &str = "foxglove.SceneUpdate";
 pub const LOG: &str = "foxglove.Log";
 
-/// The per-topic channels: record kind, topic.
-pub const TOPICS: [(&str, &str); 8] = [
-    ("Feedback", "/sensor/feedback"),
-    ("Truth", "/sim/truth"),
-    ("Command", "/servo/command"),
-    ("Status", "/servo/status"),
-    ("Task", "/planner/task"),
-    ("Cable", "/kinematics/cable_setpoint"),
-    ("Pose", "/kinematics/pose"),
-    ("Health", "/health"),
-];
+/// The per-topic channels (record kind, topic), in the data flow's order: each topic the
+/// table ([`cdhrm_shared::dataflow`]) shows on a channel of its own.
+pub static TOPICS: std::sync::LazyLock<Vec<(&'static str, &'static str)>> = std::sync::LazyLock::new(|| {
+    cdhrm_shared::dataflow::DATAFLOW
+        .iter()
+        .filter_map(|flow| match flow.shown {
+            Shown::Channel(channel) => Some((crate::log::record_kind(flow.topic), channel)),
+            Shown::Log | Shown::No => None,
+        })
+        .collect()
+});
 
 type McapError = mcap::McapError;
 
@@ -138,7 +139,7 @@ pub struct View<S: Sink> {
     config: Config,
     period_ns: u64,
     /// Channel id per record kind, in TOPICS order.
-    topics: [u16; TOPICS.len()],
+    topics: Vec<u16>,
     tf: u16,
     scene: u16,
     log: u16,
@@ -210,8 +211,8 @@ impl<W: Write + Seek> View<McapSink<W>> {
 impl<S: Sink> View<S> {
     /// The view's channels opened on `sink`.
     pub fn with_sink(mut sink: S, config: &Config) -> Result<Self, ViewError> {
-        let mut topics = [0; TOPICS.len()];
-        for (id, (kind, topic)) in topics.iter_mut().zip(TOPICS) {
+        let mut topics = vec![0; TOPICS.len()];
+        for (id, (kind, topic)) in topics.iter_mut().zip(TOPICS.iter()) {
             let schema = json!({"type": "object", "title": format!("cdhrm {kind} sample")});
             *id = sink.channel(topic, &format!("cdhrm.{kind}"), &schema)?;
         }
@@ -256,6 +257,11 @@ impl<S: Sink> View<S> {
                 "Health" => self.sink.wanted(self.log),
                 _ => false,
             }
+    }
+
+    /// Whether `record` would make a message now ([`View::needs`] of its kind).
+    pub fn needs_record(&self, record: &RecordOf<'_>) -> bool {
+        self.needs(kind_and_tick(record).0)
     }
 
     /// Whether the run's angles did not fit the config's arm (no frames drawn then).

@@ -13,15 +13,13 @@
 //! directory deleted) is not lost: the open file still holds every byte, and the
 //! recorder writes it back at its path and goes on.
 
-use crate::log::{Header, RecordOf, Writer};
+use crate::inboxes::TopicInboxes;
+use crate::log::{Header, Writer};
 use crate::mcap::{McapLog, ViewError};
 use cdhrm_runtime::{Flow, Process, Runtime};
-use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{self, Error, Inbox};
-use cdhrm_shared::{
-    ActuatorCommand, CableSetpoint, Exit, Fault, Health, LinkStatus, PoseEstimate, ProcessKind, ProcessState,
-    SensorFeedback, ServoStatus, SimTruth, SupervisionNote, TaskSetpoint,
-};
+use cdhrm_shared::dataflow::Party;
+use cdhrm_shared::transport::{self, Error};
+use cdhrm_shared::{Exit, Fault, ProcessKind, ProcessState};
 use std::fs::File;
 use std::io::BufWriter;
 use std::os::fd::AsRawFd;
@@ -49,28 +47,12 @@ const MEMORY_EVERY: Duration = Duration::from_secs(60);
 /// How long a stopping recorder waits for the clock and the servo to stop.
 const LAST_WORDS: Duration = Duration::from_millis(500);
 
-/// Why a drain stopped short.
-enum DrainError {
-    Receive(Error),
-    Write(std::io::Error),
-}
-
-/// One inbox per topic.
-struct Inboxes {
-    feedback: Inbox<SensorFeedback>,
-    truth: Inbox<SimTruth>,
-    command: Inbox<ActuatorCommand>,
-    status: Inbox<ServoStatus>,
-    task: Inbox<TaskSetpoint>,
-    cable: Inbox<CableSetpoint>,
-    pose: Inbox<PoseEstimate>,
-    health: Inbox<Health>,
-    supervision: Inbox<SupervisionNote>,
-    link: Inbox<LinkStatus>,
-}
+/// Why a drain stopped short: a receive, or the log's write.
+type DrainError = crate::inboxes::DrainError<std::io::Error>;
 
 pub struct RecorderProcess {
-    inboxes: Inboxes,
+    /// Every topic the table gives the recorder.
+    inboxes: TopicInboxes,
     writer: Writer<BufWriter<File>>,
     /// The run as MCAP beside the log (see [`crate::mcap`]); dropped, with a warning,
     /// at its first write error (the log is the record).
@@ -92,18 +74,7 @@ impl RecorderProcess {
         // Nobody wakes this process: it drains every DRAIN_EVERY. Woken by the feedback
         // every tenth sample, it took 2-3x the wake-ups and each of its eight listeners
         // cost a publisher a system call per notification, on the control path.
-        let inboxes = Inboxes {
-            feedback: Inbox::polled(node, domain, Topic::SensorFeedback)?,
-            truth: Inbox::polled(node, domain, Topic::SimTruth)?,
-            command: Inbox::polled(node, domain, Topic::ActuatorCommand)?,
-            status: Inbox::polled(node, domain, Topic::ServoStatus)?,
-            task: Inbox::polled(node, domain, Topic::TaskSetpoint)?,
-            cable: Inbox::polled(node, domain, Topic::CableSetpoint)?,
-            pose: Inbox::polled(node, domain, Topic::PoseEstimate)?,
-            health: Inbox::polled(node, domain, Topic::Health)?,
-            supervision: Inbox::polled(node, domain, Topic::Supervision)?,
-            link: Inbox::polled(node, domain, Topic::Link)?,
-        };
+        let inboxes = TopicInboxes::open(node, domain, Party::RECORDER)?;
         let file = File::create(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
         let inode = file.metadata().map_err(|e| format!("{}: {e}", out.display()))?.ino();
         let header = Header {
@@ -138,20 +109,17 @@ impl RecorderProcess {
         })
     }
 
-    /// Write every queued sample of every topic; how many.
+    /// Write every queued sample of every topic; how many. Each record is written from
+    /// the sample where it lies, borrowing its active part (counts clamped): copying every
+    /// sample out first moved a quarter of the recorder's time, and a record owning copies
+    /// of its arrays was several allocations per sample.
     fn drain(&mut self) -> Result<u64, DrainError> {
-        let Inboxes { feedback, truth, command, status, task, cable, pose, health, supervision, link } = &self.inboxes;
-        let w = &mut Sinks { log: &mut self.writer, view: &mut self.view };
-        Ok(drain_into(feedback, w)?
-            + drain_into(truth, w)?
-            + drain_into(command, w)?
-            + drain_into(status, w)?
-            + drain_into(task, w)?
-            + drain_into(cable, w)?
-            + drain_into(pose, w)?
-            + drain_into(health, w)?
-            + drain_into(supervision, w)?
-            + drain_into(link, w)?)
+        let (log, view) = (&mut self.writer, &mut self.view);
+        self.inboxes.drain(|record| {
+            log.record(record)?;
+            view_result(view, |v| v.record(record));
+            Ok(())
+        })
     }
 
     /// Flush the log and the MCAP (both readable to here after a SIGKILL).
@@ -225,7 +193,7 @@ impl RecorderProcess {
                 .any(|k| transport::process_alive(&rt.domain, k.name()));
             self.drain()?;
             if !running || Instant::now() >= until {
-                self.writer.flush().map_err(DrainError::Write)?;
+                self.writer.flush().map_err(DrainError::Taker)?;
                 view_result(&mut self.view, |v| v.finish());
                 return Ok(());
             }
@@ -244,11 +212,6 @@ impl RecorderProcess {
 }
 
 /// Where each sample goes: the log, and its MCAP view.
-struct Sinks<'a> {
-    log: &'a mut Writer<BufWriter<File>>,
-    view: &'a mut Option<McapLog<BufWriter<File>>>,
-}
-
 /// `op` on the MCAP view; its first error drops it, with a warning.
 fn view_result(
     view: &mut Option<McapLog<BufWriter<File>>>,
@@ -276,42 +239,20 @@ fn mcap_path(log: &Path) -> PathBuf {
     log.with_file_name(format!("run{part}.mcap"))
 }
 
-fn drain_into<T>(inbox: &Inbox<T>, sinks: &mut Sinks) -> Result<u64, DrainError>
-where
-    T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + cdhrm_shared::messages::Payload + 'static,
-    for<'a> RecordOf<'a>: From<&'a T>,
-{
-    let mut n = 0;
-    // Each record is written from the sample where it lies, borrowing its active part
-    // (counts clamped): copying every sample out first moved a quarter of the recorder's
-    // time, and a record owning copies of its arrays was several allocations per sample.
-    let mut write = |s: &T| -> std::io::Result<()> {
-        let record = RecordOf::from(s);
-        sinks.log.record(&record)?;
-        view_result(sinks.view, |v| v.record(&record));
-        Ok(())
-    };
-    while let Some(written) = inbox.try_recv_with(&mut write).map_err(DrainError::Receive)? {
-        written.map_err(DrainError::Write)?;
-        n += 1;
-    }
-    Ok(n)
-}
-
 impl Process for RecorderProcess {
     fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
-        self.inboxes.feedback.wait(DRAIN_EVERY)?;
+        std::thread::sleep(DRAIN_EVERY);
         if self.last_memory_report.elapsed() >= MEMORY_EVERY {
             self.last_memory_report = Instant::now();
             report_memory(self.writer.frames);
         }
         let kept = self
             .drain()
-            .and_then(|written| self.flush(written).and_then(|()| self.keep_path(rt)).map_err(DrainError::Write));
+            .and_then(|written| self.flush(written).and_then(|()| self.keep_path(rt)).map_err(DrainError::Taker));
         match kept {
             Ok(()) => Ok(Flow::Continue),
             Err(DrainError::Receive(e)) => Err(e),
-            Err(DrainError::Write(e)) => {
+            Err(DrainError::Taker(e)) => {
                 self.lose(rt, &e)?;
                 Ok(Flow::Finish)
             }
@@ -328,7 +269,7 @@ impl Process for RecorderProcess {
             match self.drain_last_words(rt) {
                 Ok(()) => {}
                 Err(DrainError::Receive(e)) => return Err(e),
-                Err(DrainError::Write(e)) => self.lose(rt, &e)?,
+                Err(DrainError::Taker(e)) => self.lose(rt, &e)?,
             }
         }
         let mcap_messages = self.view.as_ref().map(|v| v.messages);

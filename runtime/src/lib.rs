@@ -78,19 +78,13 @@ pub struct Runtime {
     neighbours: NeighbourWatch,
 }
 
-/// Whose death each process reports, besides the launcher's waitpid: the solver its
-/// planner and servo, the recorder every process it records. The servo and hal-sim
+/// Whose death each process reports, besides the launcher's waitpid, as the data flow's
+/// table declares it (`Take::watches`): the solver its planner and servo, the recorder
+/// the producers of the control path's topics. The servo and hal-sim
 /// tell each other's death by their own means (stale feedback and a node check; the
 /// DAQ watchdog), the planner by its clock's silence.
 fn neighbours_of(kind: ProcessKind) -> Vec<&'static str> {
-    let kinds: &[ProcessKind] = match kind {
-        ProcessKind::Kinematics => &[ProcessKind::Planner, ProcessKind::Servo],
-        ProcessKind::Recorder => {
-            &[ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner]
-        }
-        _ => &[],
-    };
-    kinds.iter().map(|k| k.name()).collect()
+    cdhrm_shared::dataflow::neighbours_of(kind).into_iter().map(ProcessKind::name).collect()
 }
 
 impl Runtime {

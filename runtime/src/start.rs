@@ -45,7 +45,7 @@ pub struct HealthReporter {
 impl HealthReporter {
     pub fn new(node: &Node<ipc::Service>, domain: &str, kind: ProcessKind) -> Result<Self, Error> {
         Ok(Self {
-            outbox: Outbox::new(node, domain, Topic::Health)?,
+            outbox: Outbox::producing(node, domain, Topic::Health)?,
             sample: Health {
                 tick: 0,
                 published_ns: 0,

@@ -9,6 +9,7 @@
 use crate::Servo;
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox};
 use cdhrm_shared::{
@@ -51,10 +52,10 @@ impl ServoProcess {
     pub fn new(rt: &mut Runtime, rearm: bool) -> Result<Self, Error> {
         let (node, domain, config) = (&rt.node, &rt.domain, &rt.config);
         let process = Self {
-            feedback_in: Inbox::new(node, domain, Topic::SensorFeedback)?,
-            setpoint_in: Inbox::new(node, domain, Topic::CableSetpoint)?,
-            command_out: Outbox::new(node, domain, Topic::ActuatorCommand)?,
-            status_out: Outbox::quiet(node, domain, Topic::ServoStatus)?,
+            feedback_in: Inbox::taking(node, domain, Topic::SensorFeedback, Party::SERVO)?,
+            setpoint_in: Inbox::taking(node, domain, Topic::CableSetpoint, Party::SERVO)?,
+            command_out: Outbox::producing(node, domain, Topic::ActuatorCommand)?,
+            status_out: Outbox::producing(node, domain, Topic::ServoStatus)?,
             servo: Servo::new(config, rearm),
             cables: config.arm.cables(),
             period_ns: config.clock.period_ns(),
@@ -63,7 +64,7 @@ impl ServoProcess {
             last_feedback: Instant::now(),
             last_answered: None,
             stale_reported: false,
-            link_in: Inbox::polled(node, domain, Topic::Link)?,
+            link_in: Inbox::taking(node, domain, Topic::Link, Party::SERVO)?,
             link: None,
         };
         info!(cables = process.cables, lockstep = rt.pacing.is_lockstep(), "servo ready");

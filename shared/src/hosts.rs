@@ -126,9 +126,9 @@ impl Split {
     }
 
     /// The topics this host sends to the peer: those whose producer is here and of which
-    /// some consumer is there. Health goes both ways, each host sending its own
-    /// processes' (see [`Split::is_local_kind`]); the launcher's supervision notes go to
-    /// the recorder's host.
+    /// some taker is there ([`crate::dataflow::crossing`]). Health goes both ways, each
+    /// host sending its own processes' (see [`Split::is_local_kind`]); the launcher's
+    /// supervision notes go to the recorder's host.
     pub fn outgoing(&self) -> Vec<Topic> {
         self.crossing(|this, place| this.is_local(place), |this, place| !this.is_local(place))
     }
@@ -139,34 +139,7 @@ impl Split {
     }
 
     fn crossing(&self, from: impl Fn(&Self, Place) -> bool, to: impl Fn(&Self, Place) -> bool) -> Vec<Topic> {
-        use ProcessKind::*;
-        let p = Place::Process;
-        let routes: [(Topic, Option<Place>, &[Place]); 9] = [
-            (Topic::TaskSetpoint, Some(p(Planner)), &[p(Kinematics), p(Recorder), Place::Viewer]),
-            (Topic::CableSetpoint, Some(p(Kinematics)), &[p(Servo), p(Recorder), Place::Viewer]),
-            (Topic::ActuatorCommand, Some(p(Servo)), &[p(HalSim), p(Recorder), Place::Viewer]),
-            (
-                Topic::SensorFeedback,
-                Some(p(HalSim)),
-                &[p(Servo), p(Kinematics), p(Planner), p(Recorder), Place::Viewer],
-            ),
-            (Topic::ServoStatus, Some(p(Servo)), &[p(Kinematics), p(Recorder), Place::Viewer]),
-            (Topic::PoseEstimate, Some(p(Kinematics)), &[p(Planner), p(Recorder), Place::Viewer]),
-            (Topic::SimTruth, Some(p(HalSim)), &[p(Recorder), Place::Viewer]),
-            // Every process sends Health, and the launcher on each host reads it.
-            (Topic::Health, None, &[]),
-            // From this host's launcher.
-            (Topic::Supervision, None, &[p(Recorder)]),
-        ];
-        routes
-            .into_iter()
-            .filter(|(topic, producer, consumers)| match (topic, producer) {
-                (Topic::Health, _) => true,
-                (_, Some(producer)) => from(self, *producer) && consumers.iter().any(|c| to(self, *c)),
-                (_, None) => consumers.iter().any(|c| to(self, *c)) && !consumers.iter().any(|c| from(self, *c)),
-            })
-            .map(|(topic, ..)| topic)
-            .collect()
+        crate::dataflow::crossing(|place| from(self, place), |place| to(self, place))
     }
 }
 
@@ -260,12 +233,12 @@ mod tests {
         assert_eq!(
             base.outgoing(),
             vec![
-                Topic::CableSetpoint,
-                Topic::ActuatorCommand,
                 Topic::SensorFeedback,
-                Topic::ServoStatus,
-                Topic::PoseEstimate,
                 Topic::SimTruth,
+                Topic::ActuatorCommand,
+                Topic::ServoStatus,
+                Topic::CableSetpoint,
+                Topic::PoseEstimate,
                 Topic::Health,
                 Topic::Supervision,
             ]

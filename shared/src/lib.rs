@@ -6,6 +6,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod dataflow;
 pub mod exit;
 pub mod hosts;
 pub mod lockstep;

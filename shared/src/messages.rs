@@ -339,9 +339,10 @@ pub enum ProcessKind {
 }
 
 impl ProcessKind {
-    /// Every process of a run, in start order.
+    /// Every process of a run (the launcher's start order is
+    /// [`crate::dataflow::start_order`]).
     pub const ALL: [ProcessKind; 5] =
-        [ProcessKind::Recorder, ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner];
+        [ProcessKind::HalSim, ProcessKind::Servo, ProcessKind::Kinematics, ProcessKind::Planner, ProcessKind::Recorder];
 
     /// Its name: the node name in the domain, the log file's stem, the supervisor's events.
     pub fn name(self) -> &'static str {

@@ -1,6 +1,7 @@
 //! The iceoryx2 ports every process uses: a publish-subscribe service per topic plus an
 //! event service that wakes its consumers, both named under the run's domain.
 
+use crate::dataflow::{self, Party, Wake};
 use crate::messages::Payload;
 use crate::services::{event_name, service_name, sparse_event_name, Topic, SPARSE_EVERY};
 use iceoryx2::prelude::*;
@@ -30,6 +31,14 @@ pub struct TransportError {
     pub context: String,
     #[source]
     pub source: Box<dyn std::error::Error + Send + Sync>,
+}
+
+/// A port the data flow's table does not declare.
+#[derive(Debug, thiserror::Error)]
+#[error("{taker} takes {topic}, which the data flow's table (shared/src/dataflow.rs) does not give it")]
+pub struct NotInTheDataflow {
+    pub taker: &'static str,
+    pub topic: &'static str,
 }
 
 fn err(context: &str, e: impl std::error::Error + Send + Sync + 'static) -> Error {
@@ -217,6 +226,16 @@ impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Outbox<T> {
         Ok(Self { publisher, notifier: None, sparse: sparse_notifier(node, domain, topic)?, sent: 0.into() })
     }
 
+    /// The outbox of `topic` for its producer: notifying at every sample when some taker
+    /// waits for each (the data flow's table), else quiet.
+    pub fn producing(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
+        if dataflow::flow(topic).notifies_each() {
+            Self::new(node, domain, topic)
+        } else {
+            Self::quiet(node, domain, topic)
+        }
+    }
+
     /// Deliver the history to subscribers that connected since the last send (sending
     /// does it too): a publisher that waits on a clock standing still must, or a
     /// restarted consumer gets nothing until the clock moves.
@@ -293,6 +312,23 @@ impl<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> Inbox<T> {
     /// recorder). Each listener costs its publishers a system call per notification.
     pub fn polled(node: &Node<ipc::Service>, domain: &str, topic: Topic) -> Result<Self, Error> {
         Ok(Self { subscriber: subscriber::<T>(node, domain, topic)?, listener: None })
+    }
+
+    /// An inbox woken as `wake` says.
+    pub fn woken(node: &Node<ipc::Service>, domain: &str, topic: Topic, wake: Wake) -> Result<Self, Error> {
+        match wake {
+            Wake::Each => Self::new(node, domain, topic),
+            Wake::Sparse => Self::sparse(node, domain, topic),
+            Wake::Polled => Self::polled(node, domain, topic),
+        }
+    }
+
+    /// `by`'s inbox of `topic`, woken as the data flow's table says; refused, naming
+    /// both, if the table does not give `by` that topic.
+    pub fn taking(node: &Node<ipc::Service>, domain: &str, topic: Topic, by: Party) -> Result<Self, Error> {
+        let take =
+            dataflow::flow(topic).taken_by(by).ok_or(NotInTheDataflow { taker: by.name(), topic: topic.as_str() })?;
+        Self::woken(node, domain, topic, take.wake)
     }
 
     /// The next sample, copied out of shared memory (so it can be validated and kept):

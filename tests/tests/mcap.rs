@@ -73,7 +73,7 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
         *per_kind.entry(kind_of(r)).or_default() += 1;
         *shown_per_kind.entry(kind_of(r)).or_default() += u64::from(run_mcap::shown(r));
     }
-    for (kind, topic) in TOPICS {
+    for &(kind, topic) in TOPICS.iter() {
         let n = shown_per_kind.get(kind).copied().unwrap_or(0);
         assert!(n > 0, "the log has no {kind} records");
         if !matches!(kind, "Pose" | "Health") {

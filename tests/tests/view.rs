@@ -46,7 +46,7 @@ fn watch_a_live_run(tag: &str, extra: &[&str]) {
     assert!(client.server_name.starts_with("cdhrm"), "server {:?}", client.server_name);
     let schema_of: BTreeMap<String, String> =
         client.channels.iter().map(|c| (c.topic.clone(), c.schema_name.clone())).collect();
-    for (kind, topic) in TOPICS {
+    for &(kind, topic) in TOPICS.iter() {
         assert_eq!(schema_of.get(topic).map(String::as_str), Some(format!("cdhrm.{kind}").as_str()), "{topic}");
     }
     assert_eq!(schema_of["/tf"], FRAME_TRANSFORMS);

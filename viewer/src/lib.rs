@@ -11,15 +11,11 @@
 
 pub mod client;
 
-use cdhrm_recorder::log::RecordOf;
+use cdhrm_recorder::inboxes::{DrainError, TopicInboxes};
 use cdhrm_recorder::mcap::{Sink, View, ViewError};
-use cdhrm_shared::messages::Payload;
-use cdhrm_shared::services::Topic;
-use cdhrm_shared::transport::{self, Inbox};
-use cdhrm_shared::{
-    ActuatorCommand, CableSetpoint, Config, Health, PoseEstimate, SensorFeedback, ServoStatus, SimTruth,
-    SupervisionNote, TaskSetpoint,
-};
+use cdhrm_shared::dataflow::Party;
+use cdhrm_shared::transport;
+use cdhrm_shared::Config;
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -92,19 +88,6 @@ impl Sink for LiveSink {
     }
 }
 
-/// One inbox per topic, polled.
-struct Inboxes {
-    feedback: Inbox<SensorFeedback>,
-    truth: Inbox<SimTruth>,
-    command: Inbox<ActuatorCommand>,
-    status: Inbox<ServoStatus>,
-    task: Inbox<TaskSetpoint>,
-    cable: Inbox<CableSetpoint>,
-    pose: Inbox<PoseEstimate>,
-    health: Inbox<Health>,
-    supervision: Inbox<SupervisionNote>,
-}
-
 /// Where to serve, and the run to show.
 pub struct Options {
     pub domain: String,
@@ -118,17 +101,8 @@ pub struct Options {
 pub fn run(options: &Options) -> Result<(), ViewerError> {
     let node = transport::node(&options.domain, "viewer")?;
     let domain = &options.domain;
-    let inboxes = Inboxes {
-        feedback: Inbox::polled(&node, domain, Topic::SensorFeedback)?,
-        truth: Inbox::polled(&node, domain, Topic::SimTruth)?,
-        command: Inbox::polled(&node, domain, Topic::ActuatorCommand)?,
-        status: Inbox::polled(&node, domain, Topic::ServoStatus)?,
-        task: Inbox::polled(&node, domain, Topic::TaskSetpoint)?,
-        cable: Inbox::polled(&node, domain, Topic::CableSetpoint)?,
-        pose: Inbox::polled(&node, domain, Topic::PoseEstimate)?,
-        health: Inbox::polled(&node, domain, Topic::Health)?,
-        supervision: Inbox::polled(&node, domain, Topic::Supervision)?,
-    };
+    // Every topic the data flow gives the viewer, polled.
+    let inboxes = TopicInboxes::open(&node, domain, Party::Viewer)?;
     let scene_subscribed = Arc::new(SceneSubscriptions::default());
     let sink = LiveSink { channels: Vec::new(), scene_subscribed: scene_subscribed.clone() };
     let mut view = View::with_sink(sink, &options.config)?;
@@ -151,7 +125,7 @@ pub fn run(options: &Options) -> Result<(), ViewerError> {
         // first client comes, what queued meanwhile is dropped unshown: it is the past.
         let was_watched = std::mem::replace(&mut watched, server.client_count() > 0);
         if watched {
-            inboxes.drain(&mut view, was_watched)?;
+            drain(&inboxes, &mut view, was_watched)?;
         }
         if !arm_mismatch_warned && view.arm_mismatch() {
             arm_mismatch_warned = true;
@@ -164,36 +138,14 @@ pub fn run(options: &Options) -> Result<(), ViewerError> {
     Ok(())
 }
 
-impl Inboxes {
-    /// Take every queued sample; with `show`, build the view's messages of those a
-    /// client wants.
-    fn drain(&self, view: &mut View<LiveSink>, show: bool) -> Result<(), ViewerError> {
-        let Inboxes { feedback, truth, command, status, task, cable, pose, health, supervision } = self;
-        drain_into(feedback, "Feedback", view, show)?;
-        drain_into(truth, "Truth", view, show)?;
-        drain_into(command, "Command", view, show)?;
-        drain_into(status, "Status", view, show)?;
-        drain_into(task, "Task", view, show)?;
-        drain_into(cable, "Cable", view, show)?;
-        drain_into(pose, "Pose", view, show)?;
-        drain_into(health, "Health", view, show)?;
-        drain_into(supervision, "Supervision", view, show)
+/// Take every queued sample; with `show`, build the view's messages of those a client
+/// wants. Shown from where the sample lies, as the recorder writes it: a sample nobody
+/// wants is only released, one wanted becomes a message without a copy of its arrays.
+fn drain(inboxes: &TopicInboxes, view: &mut View<LiveSink>, show: bool) -> Result<(), ViewerError> {
+    let shown = inboxes.drain(|record| if show && view.needs_record(record) { view.record(record) } else { Ok(()) });
+    match shown {
+        Ok(_) => Ok(()),
+        Err(DrainError::Receive(e)) => Err(e.into()),
+        Err(DrainError::Taker(e)) => Err(e.into()),
     }
-}
-
-/// Take every queued sample of one topic (record `kind`); with `show`, build the view's
-/// messages of those a client wants.
-fn drain_into<T>(inbox: &Inbox<T>, kind: &str, view: &mut View<LiveSink>, show: bool) -> Result<(), ViewerError>
-where
-    T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Payload + 'static,
-    for<'a> RecordOf<'a>: From<&'a T>,
-{
-    let needed = show && view.needs(kind);
-    // Shown from where the sample lies, as the recorder writes it: a sample nobody wants
-    // is only released, one wanted becomes a message without a copy of its arrays.
-    let mut display = |s: &T| if needed { view.record(&RecordOf::from(s)) } else { Ok(()) };
-    while let Some(shown) = inbox.try_recv_with(&mut display)? {
-        shown?;
-    }
-    Ok(())
 }

@@ -11,6 +11,7 @@ use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
 use cdhrm_runtime::{Flow, Process, Runtime, HEALTH_EVERY_TICKS};
 use cdhrm_shared::clock::monotonic_ns;
+use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{Error, Inbox, Outbox};
 use cdhrm_shared::{
@@ -76,11 +77,11 @@ impl KinematicsProcess {
         let (node, domain, config) = (&rt.node, &rt.domain, &rt.config);
         let chain = Chain::new(&config.arm);
         let process = Self {
-            task_in: Inbox::new(node, domain, Topic::TaskSetpoint)?,
+            task_in: Inbox::taking(node, domain, Topic::TaskSetpoint, Party::KINEMATICS)?,
             // Read every POSE_EVERY_TICKS-th sample; woken by none (see FEEDBACK_POLL).
-            feedback_in: Inbox::sparse(node, domain, Topic::SensorFeedback)?,
-            cable_out: Outbox::new(node, domain, Topic::CableSetpoint)?,
-            pose_out: Outbox::new(node, domain, Topic::PoseEstimate)?,
+            feedback_in: Inbox::taking(node, domain, Topic::SensorFeedback, Party::KINEMATICS)?,
+            cable_out: Outbox::producing(node, domain, Topic::CableSetpoint)?,
+            pose_out: Outbox::producing(node, domain, Topic::PoseEstimate)?,
             dt: config.clock.period_s(),
             planning_load,
             solver: IkSolver::streaming(chain.clone(), config.clock.period_s()),
@@ -310,7 +311,7 @@ const REFERENCE_WAIT: Duration = Duration::from_millis(300);
 /// within REFERENCE_WAIT, or a malformed one). Subscribed for this once: the status
 /// topic's history brings it.
 fn servo_reference(rt: &Runtime, cables: usize) -> Result<Option<(u64, [f64; MAX_CABLES])>, Error> {
-    let status = Inbox::<ServoStatus>::sparse(&rt.node, &rt.domain, Topic::ServoStatus)?;
+    let status = Inbox::<ServoStatus>::taking(&rt.node, &rt.domain, Topic::ServoStatus, Party::KINEMATICS)?;
     let deadline = Instant::now() + REFERENCE_WAIT;
     let mut newest: Option<ServoStatus> = None;
     while Instant::now() < deadline {
