@@ -3,13 +3,17 @@
 //! truth and against the cable-based estimate, SVG plots in the manner of the paper's
 //! Figures 7-9, a CSV of every channel, and `summary.json`.
 
+mod analysis;
+mod channels;
 pub mod files;
 pub mod scene3d;
+
+use analysis::{Samples, Tick};
+use channels::Channels;
 
 use cdhrm_recorder::log::{self, Record};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -44,6 +48,10 @@ pub struct Summary {
     pub log_skipped_parts: Vec<String>,
     /// Records with counts that do not fit the arm or non-finite values (dropped).
     pub malformed_records: usize,
+    /// Records of a tick the report had already folded in, far behind the clock (a log
+    /// written out of order beyond any subscriber's buffer; dropped).
+    #[serde(default)]
+    pub late_records: u64,
     /// RMSE of (desired − measured) cable displacement over the task, m, per cable.
     pub per_cable_rmse_m: Vec<f64>,
     /// Per joint: RMS over its three cables, m.
@@ -161,30 +169,8 @@ impl LinkStatuses {
     }
 }
 
-#[derive(Default)]
-struct Tick {
-    t: f64,
-    desired: Option<Vec<f64>>,
-    measured: Option<Vec<f64>>,
-    command: Option<Vec<f64>>,
-    mode: Option<u8>,
-    /// The command's slider speed set values (the tick was answered).
-    set_value: Option<Vec<f64>>,
-    truth: Option<Vec<f64>>,
-    truth_position: Option<[f64; 3]>,
-    tension: Option<Vec<f64>>,
-    current: Option<Vec<f64>>,
-    object: Option<([f64; 3], bool)>,
-    task: Option<([f64; 3], [f64; 3], bool)>,
-    angles: Option<Vec<f64>>,
-    estimate: Option<[f64; 3]>,
-    feedback: bool,
-    watchdog: bool,
-    sampled_ns: u64,
-}
-
 /// Counts match the arm and every value is finite.
-fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
+pub(crate) fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
     // Finite and of a size a real sample can have (metres, m/s, newtons, amperes
     // all well below it): a finite 1e200 from a faulty publisher squared to infinity in
     // an RMSE, and an arbitrary-bytes test found the report's peak speed infinite.
@@ -217,11 +203,16 @@ fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
 const PLAUSIBLE: f64 = 1e6;
 
 fn rms(values: impl Iterator<Item = f64>) -> f64 {
-    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
+    let (sum, n) = values.fold((0.0, 0u64), |(s, n), v| (s + v * v, n + 1));
+    rms_of(sum, n)
+}
+
+/// The root mean square of `n` values whose squares sum to `sum_sq` (0 of none).
+fn rms_of(sum_sq: f64, n: u64) -> f64 {
     if n == 0 {
         0.0
     } else {
-        (sum / n as f64).sqrt()
+        (sum_sq / n as f64).sqrt()
     }
 }
 
@@ -265,16 +256,18 @@ pub fn read_summary(run_dir: &Path) -> Result<Summary, ReportError> {
 /// the plots) from its log; the summary. Smallest first: when only the plots or the CSV
 /// could not be written, the error is `Incomplete` and still carries the summary.
 pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
-    // Streamed: the records are gathered by tick as they are read, never held.
+    // Streamed: the records are folded by tick as they are read, never held (see
+    // `analysis`); the channels' CSV is written on the way.
     let config = log::read_run_header(run_dir)?.config()?;
-    let mut samples = Samples::new(&config);
+    let channels = Channels::create(run_dir, config.arm.cables(), 2 * config.arm.joints);
+    let mut samples = Samples::new(&config, Some(channels));
     let meta = log::for_each_in_run(run_dir, |r| samples.add(&r))?;
-    let mut analysis = analyse(&meta, samples, &config)?;
+    let mut analysis = samples.finish(&meta, &config)?;
     analysis.summary.hardware = std::fs::read_to_string(run_dir.join("hardware"))
         .map(|h| h.trim().to_string())
         .unwrap_or_else(|_| "sim (simulated QPID DAQ and ESCON drives)".into());
     let summary = &analysis.summary;
-    let window = analysis.window();
+    let window: Vec<&Tick> = analysis.window.iter().collect();
     let path = run_dir.join("summary.json");
     let json = serde_json::to_string_pretty(summary).map_err(|e| ReportError::file(&path, e))?;
     crate::files::write_atomic(&path, json.as_bytes()).map_err(|e| ReportError::file(&path, e))?;
@@ -283,11 +276,11 @@ pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     crate::files::write_atomic(&md, markdown(summary, &config, task.as_deref()).as_bytes())
         .map_err(|e| ReportError::file(&md, e))?;
     let practical_speed = practical_speed(&window);
-    let csv = run_dir.join("channels.csv");
     let rest = plots(run_dir, &window, config.arm.cables(), &practical_speed)
         .map_err(|e| ReportError::file(run_dir, e))
-        .and_then(|()| {
-            write_csv(run_dir, &analysis.ticks, config.arm.cables()).map_err(|e| ReportError::file(&csv, e.to_string()))
+        .and_then(|()| match analysis.channels.take().map(Channels::finish) {
+            Some(Err((csv, e))) => Err(ReportError::file(&csv, e)),
+            _ => Ok(()),
         })
         .and_then(|()| {
             // The arm in 3D as a viewer of the run's MCAP sees it (a run kept as its log
@@ -307,246 +300,10 @@ pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     }
 }
 
-/// FK of hal-sim's true angles against its arm-side cables, every Truth sample.
-#[derive(Debug, Default)]
-struct TruthCheck {
-    checked: u64,
-    failures: u64,
-    worst: f64,
-    slack: u64,
-}
-
-/// A run log read tick by tick, and its summary.
-struct Analysis {
-    ticks: BTreeMap<u64, Tick>,
-    /// The task: the first and last tick with a task setpoint.
-    task: (u64, u64),
-    summary: Summary,
-}
-
-impl Analysis {
-    /// The ticks of the task.
-    fn window(&self) -> Vec<&Tick> {
-        self.ticks.range(self.task.0..=self.task.1).map(|(_, t)| t).collect()
-    }
-}
-
-/// The samples of a log gathered by tick as they are read (malformed ones counted and
-/// left out), with hal-sim's truth checked against FK on the way.
-struct Samples {
-    cables: usize,
-    chain: cdhrm_kinematics::Chain,
-    frames: cdhrm_kinematics::Frames,
-    fk: Vec<f64>,
-    period_s: f64,
-    ticks: BTreeMap<u64, Tick>,
-    malformed: usize,
-    truth: TruthCheck,
-    link: LinkStatuses,
-}
-
-impl Samples {
-    fn new(config: &cdhrm_shared::Config) -> Self {
-        let cables = config.arm.cables();
-        Self {
-            cables,
-            chain: cdhrm_kinematics::Chain::new(&config.arm),
-            frames: cdhrm_kinematics::Frames::default(),
-            fk: vec![0.0; cables],
-            period_s: config.clock.period_s(),
-            ticks: BTreeMap::new(),
-            malformed: 0,
-            truth: TruthCheck::default(),
-            link: LinkStatuses::default(),
-        }
-    }
-
-    fn add(&mut self, r: &Record) {
-        let (chain, truth) = (&self.chain, &mut self.truth);
-        // The recorder keeps every sample as sent; the report uses the well-formed ones
-        // (a malformed one was dropped by its consumers too) and counts the rest.
-        if !well_formed(r, self.cables, chain.angle_count()) {
-            self.malformed += 1;
-            return;
-        }
-        self.link.add(r);
-        // Health samples carry their process's tick, not the clock's: no entry of theirs.
-        let Some(tick) = r.clock_tick() else { return };
-        let e = self.ticks.entry(tick).or_insert_with(|| Tick { t: tick as f64 * self.period_s, ..Tick::default() });
-        match r {
-            Record::Feedback { watchdog_expired, sampled_ns, .. } => {
-                e.feedback = true;
-                e.watchdog = *watchdog_expired;
-                if e.sampled_ns == 0 {
-                    e.sampled_ns = *sampled_ns;
-                }
-            }
-            Record::Status { mode, desired, measured, command, .. } => {
-                e.desired = Some(desired.to_vec());
-                e.measured = Some(measured.to_vec());
-                e.command = Some(command.to_vec());
-                e.mode = Some(*mode);
-            }
-            Record::Command { speed_m_s, .. } => e.set_value = Some(speed_m_s.to_vec()),
-            Record::Truth {
-                displacement, position, tension, current, object, arm_side, angles, slack_cables, ..
-            } => {
-                // FK of the true angles against the arm-side displacements, cable by
-                // cable (a slack or broken cable's is what the pose gives anyway).
-                chain.frames_into(angles, &mut self.frames);
-                chain.cable_displacements_from(&self.frames, &mut self.fk);
-                let worst = self
-                    .fk
-                    .iter()
-                    .zip(arm_side.iter())
-                    .zip(tension.iter())
-                    .filter(|(_, t)| **t > 0.0)
-                    .map(|((a, b), _)| (a - b).abs())
-                    .fold(0.0, f64::max);
-                truth.checked += 1;
-                truth.failures += u64::from(worst > TRUTH_CHECK_TOLERANCE_M);
-                truth.worst = truth.worst.max(worst);
-                truth.slack += u64::from(*slack_cables > 0);
-                e.object = *object;
-                e.truth = Some(displacement.to_vec());
-                e.truth_position = Some(*position);
-                e.tension = Some(tension.to_vec());
-                e.current = Some(current.to_vec());
-            }
-            Record::Task { position, velocity, tool_down, .. } => e.task = Some((*position, *velocity, *tool_down)),
-            Record::Cable { angles, .. } => e.angles = Some(angles.to_vec()),
-            Record::Pose { position, .. } => e.estimate = Some(*position),
-            Record::Health { .. } | Record::Supervision { .. } | Record::Link { .. } => {}
-        }
-    }
-}
-
-/// Table 3: per-cable RMSE of desired − measured over the task.
-fn per_cable_rmse(window: &[&Tick], cables: usize) -> Vec<f64> {
-    (0..cables)
-        .map(|r| rms(window.iter().filter_map(|t| Some(t.desired.as_ref()?[r] - t.measured.as_ref()?[r]))))
-        .collect()
-}
-
-/// Ticks the DAQ sampled, from the servo's first answer on, with no answer.
-fn missed_ticks(ticks: &BTreeMap<u64, Tick>) -> u64 {
-    let first_answer = ticks.iter().find(|(_, t)| t.set_value.is_some()).map_or(0, |(k, _)| *k);
-    let last_sample = ticks.iter().rev().find(|(_, t)| t.feedback).map_or(0, |(k, _)| *k);
-    ticks.range(first_answer..last_sample).filter(|(_, t)| t.feedback && t.set_value.is_none()).count() as u64
-}
-
-/// Watchdog expiries: sampled ticks where the watchdog reads expired after one where it
-/// did not.
-fn watchdog_trips(ticks: &BTreeMap<u64, Tick>) -> u64 {
-    let mut trips = 0;
-    let mut was = false;
-    for t in ticks.values().filter(|t| t.feedback) {
-        trips += u64::from(t.watchdog && !was);
-        was = t.watchdog;
-    }
-    trips
-}
-
-/// Wall and simulated time over the task, s, from the DAQ's sample stamps: where the
-/// pipeline runs at full rate (before it the lockstep clock waits for the planner).
-fn task_time(window: &[&Tick], dt: f64) -> (f64, f64) {
-    let stamps: Vec<u64> = window.iter().filter(|t| t.sampled_ns > 0).map(|t| t.sampled_ns).collect();
-    let wall = match (stamps.first(), stamps.last()) {
-        (Some(a), Some(b)) if b > a => (b - a) as f64 * 1e-9,
-        _ => 0.0,
-    };
-    (wall, stamps.len().saturating_sub(1) as f64 * dt)
-}
-
 /// The true end-effector speed over the task: (t, m/s).
 fn practical_speed(window: &[&Tick]) -> Vec<(f64, f64)> {
     let truth_path: Vec<(f64, [f64; 3])> = window.iter().filter_map(|t| Some((t.t, t.truth_position?))).collect();
     truth_path.windows(2).map(|w| (w[1].0, dist(&w[1].1, &w[0].1) / (w[1].0 - w[0].0))).collect()
-}
-
-/// Read `log` and summarise it.
-fn analyse(log: &log::RunMeta, samples: Samples, config: &cdhrm_shared::Config) -> Result<Analysis, ReportError> {
-    let Samples { ticks, malformed, truth, link: link_statuses, .. } = samples;
-    let task_ticks = || ticks.iter().filter(|(_, t)| t.task.is_some()).map(|(k, _)| *k);
-    let (Some(first), Some(last)) = (task_ticks().next(), task_ticks().next_back()) else {
-        return Err(ReportError::NoTask);
-    };
-    let window: Vec<&Tick> = ticks.range(first..=last).map(|(_, t)| t).collect();
-    let cables = config.arm.cables();
-    let per_cable = per_cable_rmse(&window, cables);
-    let per_joint: Vec<f64> =
-        (0..config.arm.joints).map(|k| rms(per_cable[3 * k..3 * k + 3].iter().copied())).collect();
-    let link = 2.0 * config.arm.joint_offset_m + config.arm.tube_length_m;
-    let percent = (0..cables).map(|r| per_cable[r] / ((r / 3 + 1) as f64 * link) * 100.0).fold(0.0, f64::max);
-
-    // Table 4 and end-effector errors.
-    let task_samples: Vec<(f64, [f64; 3], [f64; 3])> =
-        window.iter().filter_map(|t| t.task.map(|(p, v, _)| (t.t, p, v))).collect();
-    let peak_speed = task_samples.iter().map(|(_, _, v)| dist(v, &[0.0; 3])).fold(0.0, f64::max);
-    let peak_accel = task_samples.windows(2).map(|w| dist(&w[1].2, &w[0].2) / (w[1].0 - w[0].0)).fold(0.0, f64::max);
-    let errors = |of: fn(&Tick) -> Option<f64>| -> Vec<f64> { window.iter().filter_map(|t| of(t)).collect() };
-    let truth_errors = errors(|t| Some(dist(&t.truth_position?, &t.task?.0)));
-    let estimate_errors = errors(|t| Some(dist(&t.estimate?, &t.task?.0)));
-    let estimate_vs_truth = errors(|t| Some(dist(&t.estimate?, &t.truth_position?)));
-    let (wall, simulated) = task_time(&window, config.clock.period_s());
-    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
-    let tension = |r: usize| window.iter().filter_map(move |t| t.tension.as_ref()?.get(r).copied());
-    // Where the scene's object (SET3) ended, and whether it was held then.
-    let final_object = ticks.values().rev().find_map(|t| t.object);
-    let summary = Summary {
-        mode: if log.header.lockstep { "lockstep".into() } else { "real time".into() },
-        hardware: String::new(),
-        joints: config.arm.joints,
-        cables,
-        ticks_run: ticks.values().filter(|t| t.feedback).count() as u64,
-        task_ticks: last - first + 1,
-        missed_ticks: missed_ticks(&ticks),
-        watchdog_trips: watchdog_trips(&ticks),
-        hold_ticks_in_task: window.iter().filter(|t| t.mode == Some(cdhrm_shared::ServoMode::Holding as u8)).count()
-            as u64,
-        wall_time_s: wall,
-        simulated_time_s: simulated,
-        real_time_factor: if wall > 0.0 { simulated / wall } else { 0.0 },
-        log_frames: log.records,
-        malformed_records: malformed,
-        log_torn_tail: log.torn.clone(),
-        log_skipped_parts: log.skipped_parts.clone(),
-        max_cable_rmse_m: max(&per_cable),
-        per_cable_rmse_m: per_cable.clone(),
-        per_joint_rmse_m: per_joint,
-        tracking_error_percent_of_cable_length: percent,
-        peak_ee_speed_m_s: peak_speed,
-        peak_ee_accel_m_s2: peak_accel,
-        practical_peak_ee_speed_m_s: practical_speed(&window).iter().map(|v| v.1).fold(0.0, f64::max),
-        ee_error_truth_rms_m: rms(truth_errors.iter().copied()),
-        ee_error_truth_max_m: max(&truth_errors),
-        ee_error_estimate_rms_m: rms(estimate_errors.iter().copied()),
-        ee_error_estimate_max_m: max(&estimate_errors),
-        estimate_vs_truth_rms_m: rms(estimate_vs_truth.iter().copied()),
-        truth_check_ticks: truth.checked,
-        truth_check_failures: truth.failures,
-        truth_check_worst_m: truth.worst,
-        slack_cable_ticks: truth.slack,
-        // The payload, and the object once the gripper holds it (SET3).
-        load_kg: config.mechanics.payload_mass_kg
-            + if ticks.values().any(|t| t.object.is_some_and(|(_, held)| held)) {
-                config.gripper.object_mass_kg
-            } else {
-                0.0
-            },
-        tension_min_n: (0..cables).map(|r| tension(r).fold(f64::INFINITY, f64::min)).collect(),
-        tension_max_n: (0..cables).map(|r| tension(r).fold(0.0, f64::max)).collect(),
-        object_final_position_m: final_object.map(|(p, _)| p),
-        object_grasped_at_end: final_object.map(|(_, held)| held),
-        object_lifted_out: final_object.map(|(p, held)| held && p[2] > config.container.max_m[2]),
-        link: link_statuses.summary,
-        peak_motor_current_a: window
-            .iter()
-            .filter_map(|t| t.current.as_ref())
-            .flat_map(|c| c.iter().map(|v| v.abs()))
-            .fold(0.0, f64::max),
-    };
-    Ok(Analysis { ticks, task: (first, last), summary })
 }
 
 /// The report in markdown; `task` in words (the run's `task.json`), or else from the config.
@@ -704,53 +461,6 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config, task: Option<&str>) -> S
     }
     let _ = writeln!(md, "Every channel per tick: `channels.csv`; the figures above machine-readable: `summary.json`.");
     md
-}
-
-fn write_csv(dir: &Path, ticks: &BTreeMap<u64, Tick>, cables: usize) -> Result<(), Box<dyn std::error::Error>> {
-    let mut w = csv::Writer::from_path(dir.join("channels.csv"))?;
-    let mut header = vec!["tick".to_string(), "t_s".into(), "servo_mode".into()];
-    for r in 1..=cables {
-        for f in ["desired_m", "measured_m", "true_m", "error_m", "command_m_s", "set_value_m_s"] {
-            header.push(format!("cable{r}_{f}"));
-        }
-    }
-    let angles = ticks.values().find_map(|t| t.angles.as_ref().map(|a| a.len())).unwrap_or(0);
-    for m in 0..angles {
-        header.push(format!("{}{}_desired_rad", if m % 2 == 0 { "a" } else { "b" }, m / 2 + 1));
-    }
-    for p in ["desired", "true", "estimate"] {
-        for c in ["x", "y", "z"] {
-            header.push(format!("ee_{p}_{c}_m"));
-        }
-    }
-    header.push("tool_down".into());
-    w.write_record(&header)?;
-    let cell = |v: Option<f64>| v.map_or(String::new(), |x| x.to_string());
-    for (tick, t) in ticks {
-        let mut row = vec![tick.to_string(), t.t.to_string(), t.mode.map_or(String::new(), |m| m.to_string())];
-        for r in 0..cables {
-            let d = t.desired.as_ref().map(|v| v[r]);
-            let m = t.measured.as_ref().map(|v| v[r]);
-            row.push(cell(d));
-            row.push(cell(m));
-            row.push(cell(t.truth.as_ref().map(|v| v[r])));
-            row.push(cell(d.zip(m).map(|(d, m)| d - m)));
-            row.push(cell(t.command.as_ref().map(|v| v[r])));
-            row.push(cell(t.set_value.as_ref().map(|v| v[r])));
-        }
-        for m in 0..angles {
-            row.push(cell(t.angles.as_ref().map(|a| a[m])));
-        }
-        for p in [t.task.map(|x| x.0), t.truth_position, t.estimate] {
-            for c in 0..3 {
-                row.push(cell(p.map(|p| p[c])));
-            }
-        }
-        row.push(t.task.map_or(String::new(), |x| u8::from(x.2).to_string()));
-        w.write_record(&row)?;
-    }
-    w.flush()?;
-    Ok(())
 }
 
 /// At most `max` evenly spaced items, so the SVGs stay small.
@@ -992,9 +702,9 @@ mod tests {
     //! The report's metrics on a hand-made log whose every figure is known.
     use super::*;
 
-    /// [`analyse`] of a log in memory, as `write` does it streaming.
-    fn analyse_log(log: &Log, config: &Config) -> Result<Analysis, ReportError> {
-        let mut samples = Samples::new(config);
+    /// The analysis of a log in memory, as `write` does it streaming.
+    fn analyse_log(log: &Log, config: &Config) -> Result<analysis::Analysis, ReportError> {
+        let mut samples = Samples::new(config, None);
         log.records.iter().for_each(|r| samples.add(r));
         let meta = log::RunMeta {
             header: log.header.clone(),
@@ -1002,7 +712,7 @@ mod tests {
             torn: log.torn.clone(),
             skipped_parts: log.skipped_parts.clone(),
         };
-        analyse(&meta, samples, config)
+        samples.finish(&meta, config)
     }
     use cdhrm_recorder::log::{Header, Log, RecordOf};
     use cdhrm_shared::{Config, ServoMode};
