@@ -9,7 +9,7 @@ use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, SimTruth, MAX_ANGLES, MAX_CABLES};
 
 /// A fault to inject: what, on which cable (0-based), at which tick.
-pub type ScheduledFault = (HardwareFault, usize, u64);
+pub use cdhrm_shared::faults::ScheduledFault;
 
 /// What the arm's solve found worth saying this tick.
 #[derive(Debug, Clone, Default)]

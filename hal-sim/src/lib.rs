@@ -28,58 +28,10 @@ use cdhrm_shared::config::HardwareConfig;
 use cdhrm_shared::Config;
 use std::f64::consts::TAU;
 
-/// A hardware fault that can be injected on one channel.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum HardwareFault {
-    /// The encoder count freezes.
-    EncoderStuck,
-    /// The encoder count jumps by `ENCODER_JUMP_COUNTS`.
-    EncoderJump,
-    /// The motor locks (gearhead or screw seized): no motion, the drive hits its current limit.
-    MotorStall,
-    /// The ESCON goes to its fault state: no torque, and it reads back as not enabled.
-    DriveFault,
-    /// The cable parts: its slider carries no tension, its joint loses one of three cables.
-    CableBreak,
-    /// The cable's EtherCAT drive loses its sync and drops out of OP (SAFE-OP + error,
-    /// AL status code 0x001A): it stops, and the process data's working counter comes
-    /// back short. A fault of the bus: emulated drives only (`--hal ethercat`).
-    BusError,
-    /// The cable's EtherCAT drive is of another product (its SII's product code one
-    /// more than the config's): a bus built unlike its config, found at start-up
-    /// whatever the tick. Emulated drives only.
-    WrongDrive,
-}
-
-impl HardwareFault {
-    /// Faults of the EtherCAT bus, which the simulated DAQ has not.
-    pub fn needs_ethercat(self) -> bool {
-        matches!(self, Self::BusError | Self::WrongDrive)
-    }
-}
+pub use cdhrm_shared::faults::HardwareFault;
 
 /// Size of an injected encoder jump, counts.
 pub const ENCODER_JUMP_COUNTS: i64 = 2000;
-
-impl std::str::FromStr for HardwareFault {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Ok(match s {
-            "encoder-stuck" => Self::EncoderStuck,
-            "encoder-jump" => Self::EncoderJump,
-            "motor-stall" => Self::MotorStall,
-            "drive-fault" => Self::DriveFault,
-            "cable-break" => Self::CableBreak,
-            "bus-error" => Self::BusError,
-            "wrong-drive" => Self::WrongDrive,
-            other => {
-                return Err(format!(
-                    "'{other}' is not encoder-stuck, encoder-jump, motor-stall, drive-fault, cable-break, bus-error or wrong-drive"
-                ))
-            }
-        })
-    }
-}
 
 /// One cable's drive train: ESCON speed loop, motor, gearhead, lead screw, slider.
 #[derive(Debug, Clone, Default)]

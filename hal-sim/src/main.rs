@@ -6,8 +6,9 @@
 
 use cdhrm_hal::process::HardwareProcess;
 use cdhrm_hal_sim::daq::ScheduledFault;
-use cdhrm_hal_sim::process::{parse_clock_stall, parse_fault, HalSimOptions, SimHardware};
+use cdhrm_hal_sim::process::{HalSimOptions, SimHardware};
 use cdhrm_runtime::{RunArgs, Scheduling};
+use cdhrm_shared::faults::{parse_clock_stall, parse_fault};
 use cdhrm_shared::ProcessKind;
 use clap::Parser;
 use std::process::ExitCode;

@@ -27,28 +27,6 @@ pub struct HalSimOptions {
     pub clock_stall: Option<(u64, u64)>,
 }
 
-/// `--clock-stall TICK+MS`.
-pub fn parse_clock_stall(text: &str) -> Result<(u64, u64), String> {
-    let bad = || format!("--clock-stall = '{text}': expected TICK+MS, both whole numbers");
-    let (tick, ms) = text.split_once('+').ok_or_else(bad)?;
-    Ok((tick.parse().map_err(|_| bad())?, ms.parse().map_err(|_| bad())?))
-}
-
-/// `--fault KIND:CABLE@TICK`, CABLE counted from 1 (the paper's r); the cable comes back
-/// 0-based.
-pub fn parse_fault(text: &str) -> Result<ScheduledFault, String> {
-    let bad = |why: String| format!("--fault = '{text}': {why}");
-    let (kind, rest) = text.split_once(':').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
-    let (cable, tick) = rest.split_once('@').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
-    let kind = kind.parse().map_err(bad)?;
-    let cable: usize = cable.parse().map_err(|_| bad(format!("cable '{cable}' is not a number")))?;
-    if cable == 0 {
-        return Err(bad("cables count from 1".into()));
-    }
-    let tick = tick.parse().map_err(|_| bad(format!("tick '{tick}' is not a number")))?;
-    Ok((kind, cable - 1, tick))
-}
-
 /// The simulated DAQ, drives, motors and arm, and the truth they publish.
 pub struct SimHardware {
     truth_out: Outbox<SimTruth>,
@@ -149,26 +127,5 @@ fn report_news(tick: u64, news: &ArmNews) {
     }
     for joint in news.unheld_changed.iter().flatten() {
         warn!(tick, joint = joint + 1, "a joint's intact cables can no longer hold it (one would have to push)");
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::HardwareFault;
-
-    #[test]
-    fn fault_options_parse_and_name_what_is_wrong() {
-        assert_eq!(parse_fault("motor-stall:3@1200"), Ok((HardwareFault::MotorStall, 2, 1200)));
-        let refused = |text: &str, why: &str| {
-            let e = parse_fault(text).expect_err(text);
-            assert!(e.contains(text) && e.contains(why), "{text}: {e}");
-        };
-        refused("motor-stal:3@1200", "motor-stal");
-        refused("motor-stall:0@1200", "count from 1");
-        refused("motor-stall:x@1200", "'x' is not a number");
-        refused("motor-stall:3", "KIND:CABLE@TICK");
-        assert_eq!(parse_clock_stall("500+20"), Ok((500, 20)));
-        assert!(parse_clock_stall("500-20").unwrap_err().contains("TICK+MS"));
     }
 }

@@ -1,7 +1,8 @@
 //! The launcher's options: what to run, where, and which faults to inject.
 
 use crate::scenario::Scenario;
-use cdhrm_shared::{Exit, ProcessKind};
+pub use cdhrm_shared::faults::{parse_hw_fault, parse_injection, Action, HwFault, Injection, Target, ETHERCAT_CABLE};
+use cdhrm_shared::Exit;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -56,7 +57,7 @@ pub struct LaunchArgs {
     /// encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break; or
     /// clock-stall@TICK+MS (the DAQ's sample clock stops for MS ms). Repeatable.
     #[arg(long, value_parser = parse_hw_fault)]
-    pub hw_fault: Vec<String>,
+    pub hw_fault: Vec<HwFault>,
     /// The hardware: `sim` (the simulated DAQ and drives), `ethercat` (the simulated arm
     /// behind emulated EPOS4 drives over real EtherCAT frames on a veth pair this
     /// launcher sets up; root), or `ethercat:IFACE` (real drives on that interface).
@@ -110,89 +111,4 @@ pub enum Command {
     /// Print the shell completions of cdhrm-launch (e.g. `cdhrm-launch completions bash
     /// > /etc/bash_completion.d/cdhrm-launch`).
     Completions { shell: clap_complete::Shell },
-}
-
-/// What an injection does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Action {
-    /// SIGKILL the process.
-    Kill,
-    /// SIGSTOP it, SIGCONT after this many milliseconds.
-    Stop { ms: u64 },
-    /// Pull the EtherCAT cable (`--hal ethercat`'s veth, the drives' end down) for good.
-    Unplug,
-}
-
-#[derive(Debug, Clone)]
-pub struct Injection {
-    /// The process, or `ethercat` (the cable).
-    pub target: String,
-    pub tick: u64,
-    pub action: Action,
-}
-
-/// The `--inject` target that is the EtherCAT cable, not a process.
-pub const ETHERCAT_CABLE: &str = "ethercat";
-
-pub fn parse_injection(text: &str) -> Result<Injection, String> {
-    let bad = || {
-        format!("--inject = '{text}': expected kill:PROCESS@TICK, stop:PROCESS@TICK+MS or unplug:{ETHERCAT_CABLE}@TICK")
-    };
-    let (action, rest) = text.split_once(':').ok_or_else(bad)?;
-    let (target, when) = rest.split_once('@').ok_or_else(bad)?;
-    if action == "unplug" {
-        if target != ETHERCAT_CABLE {
-            return Err(format!("--inject = '{text}': only the EtherCAT cable unplugs ('{ETHERCAT_CABLE}')"));
-        }
-        return Ok(Injection { target: target.into(), tick: when.parse().map_err(|_| bad())?, action: Action::Unplug });
-    }
-    if ProcessKind::from_name(target).is_none() {
-        return Err(format!("--inject = '{text}': no process '{target}'"));
-    }
-    let (tick, action) = match action {
-        "kill" => (when.parse().map_err(|_| bad())?, Action::Kill),
-        "stop" => {
-            let (t, ms) = when.split_once('+').ok_or_else(bad)?;
-            (t.parse().map_err(|_| bad())?, Action::Stop { ms: ms.parse().map_err(|_| bad())? })
-        }
-        _ => return Err(bad()),
-    };
-    Ok(Injection { target: target.to_string(), tick, action })
-}
-
-/// `--hw-fault`: checked here, before anything starts (hal-sim takes it as given), with
-/// hal-sim's own parsers; the cable's range is checked against the arm in `prepare`.
-pub fn parse_hw_fault(text: &str) -> Result<String, String> {
-    let checked = match text.strip_prefix("clock-stall@") {
-        Some(when) => cdhrm_hal_sim::process::parse_clock_stall(when).map(|_| ()),
-        None => cdhrm_hal_sim::process::parse_fault(text).map(|_| ()),
-    };
-    checked
-        .map(|()| text.to_string())
-        .map_err(|e| e.replace("--fault", "--hw-fault").replace("--clock-stall", "--hw-fault"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn hardware_faults_are_checked_before_anything_starts() {
-        assert_eq!(parse_hw_fault("motor-stall:14@2000").as_deref(), Ok("motor-stall:14@2000"));
-        assert!(parse_hw_fault("clock-stall@2000+100").is_ok());
-        let e = parse_hw_fault("motor-stal:14@2000").unwrap_err();
-        assert!(e.contains("--hw-fault = 'motor-stal:14@2000'") && e.contains("'motor-stal'"), "{e}");
-        assert!(parse_hw_fault("clock-stall@2000").unwrap_err().contains("TICK+MS"));
-        assert!(parse_hw_fault("drive-fault:0@5").unwrap_err().contains("count from 1"));
-    }
-
-    #[test]
-    fn injections_name_the_process_and_the_form() {
-        assert!(parse_injection("kill:servo@2000").is_ok());
-        assert!(parse_injection("stop:planner@2000+100").is_ok());
-        assert!(parse_injection("kill:servoo@2000").unwrap_err().contains("no process 'servoo'"));
-        assert!(parse_injection("kill:servo").unwrap_err().contains("expected kill:PROCESS@TICK"));
-        assert_eq!(parse_injection("unplug:ethercat@2000").unwrap().action, Action::Unplug);
-        assert!(parse_injection("unplug:servo@2000").unwrap_err().contains("only the EtherCAT cable"));
-    }
 }

@@ -316,10 +316,7 @@ pub fn specs(args: &LaunchArgs, prepared: &Prepared, master_interface: Option<&s
     hal_sim.extend(common());
     hal_sim.extend(realtime.iter().cloned());
     for f in args.hw_fault.iter().filter(|_| master_interface.is_none()) {
-        match f.strip_prefix("clock-stall@") {
-            Some(when) => hal_sim.extend(["--clock-stall".to_string(), when.to_string()]),
-            None => hal_sim.extend(["--fault".to_string(), f.clone()]),
-        }
+        hal_sim.extend(f.simulator_args());
     }
     let mut servo = common();
     servo.extend(realtime.iter().cloned());

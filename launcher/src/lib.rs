@@ -81,7 +81,7 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
                 drive_args.extend(hal::drives_realtime(args.rt_priority));
             }
             for f in &args.hw_fault {
-                drive_args.extend(["--fault".to_string(), f.clone()]);
+                drive_args.extend(f.simulator_args());
             }
             match hal::EmulatedDrives::start(&prepared.bin_dir, &drive_args, &prepared.run_dir.join("drives.log")) {
                 Ok(d) => Some(d),

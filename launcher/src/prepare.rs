@@ -3,7 +3,7 @@
 //! the domain, the task, and the planner's verdict on the whole trajectory. A refusal
 //! here has started nothing.
 
-use super::args::{Action, LaunchArgs};
+use super::args::{Action, HwFault, LaunchArgs};
 use cdhrm_shared::{Config, Exit, ProcessKind};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -132,7 +132,7 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
         Exit::BadConfig
     };
     if args.hal.is_ethercat() {
-        if let Some(f) = args.hw_fault.iter().find(|f| f.starts_with("clock-stall@")) {
+        if let Some(f) = args.hw_fault.iter().find(|f| matches!(f, HwFault::ClockStall { .. })) {
             return Err(refuse(format!(
                 "--hw-fault = '{f}': the DAQ's sample clock; with --hal ethercat the master keeps the clock"
             )));
@@ -155,14 +155,15 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
     } else if let Some(i) = args.inject.iter().find(|i| i.action == Action::Unplug) {
         return Err(refuse(format!(
             "--inject unplug:{}@{}: there is no EtherCAT cable without --hal ethercat",
-            i.target, i.tick
+            i.target.name(),
+            i.tick
         )));
     } else if args.scan {
         return Err(refuse("--scan: lists an EtherCAT bus; give --hal ethercat or --hal ethercat:IFACE".into()));
     }
-    for f in args.hw_fault.iter().filter(|f| !f.starts_with("clock-stall@")) {
-        let (kind, cable, _) = cdhrm_hal_sim::process::parse_fault(f).map_err(refuse)?;
-        if kind.needs_ethercat() && !args.hal.is_ethercat() {
+    for f in &args.hw_fault {
+        let HwFault::Channel { fault, cable, .. } = *f else { continue };
+        if fault.needs_ethercat() && !args.hal.is_ethercat() {
             return Err(refuse(format!("--hw-fault = '{f}': a fault of the EtherCAT bus; it needs --hal ethercat")));
         }
         if cable >= config.arm.cables() {

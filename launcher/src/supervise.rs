@@ -4,7 +4,7 @@
 //! watchdog expired (its outputs are safe), and then with --rearm (see
 //! `crate::servo_watch`); a dead hal-sim (the hardware) ends the run.
 
-use super::args::{Action, Injection, ETHERCAT_CABLE};
+use super::args::{Action, Injection, Target, ETHERCAT_CABLE};
 use super::children::{stop, stop_child, LaunchError, Proc, Spec, Supervisor};
 use crate::hosts::{LinkWatch, REMOTE_WAIT};
 use crate::progress::Progress;
@@ -276,7 +276,7 @@ impl<'a> Supervision<'a> {
                 self.sup.event(tick, ETHERCAT_CABLE, EventKind::Injected, &what);
                 continue;
             }
-            let Some(p) = self.procs.iter().find(|p| p.kind.name() == inj.target) else { continue };
+            let Some(p) = self.procs.iter().find(|p| Target::Process(p.kind) == inj.target) else { continue };
             let (pid, name) = (p.child.id(), p.kind.name());
             let signal = if inj.action == Action::Kill { libc::SIGKILL } else { libc::SIGSTOP };
             // SAFETY: signalling our own child by pid.

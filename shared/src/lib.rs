@@ -8,6 +8,7 @@ pub mod clock;
 pub mod config;
 pub mod dataflow;
 pub mod exit;
+pub mod faults;
 pub mod hosts;
 pub mod lockstep;
 pub mod messages;
