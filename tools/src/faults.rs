@@ -397,35 +397,14 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         }
     };
     let run = Judged::new(kind, &log, events, exit);
-    o.disturbed = run.disturbance();
-    // Nothing published before the fault may be lost: every DAQ tick up to the fault is
-    // in the log (a dead recorder loses only what was published while it was dead).
-    // (A stalled clock samples nothing from its first stalled tick on.)
-    o.frames_lost = run.a.missing_ticks(if kind == Kind::ClockStall { run.injected - 1 } else { run.injected });
-    match kind {
-        Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault | Kind::CableBreak => {
-            run.judge_hardware_fault(&mut o)
-        }
-        Kind::KillServo | Kind::StopServo => run.judge_servo_loss(&mut o),
-        Kind::ClockStall => run.judge_clock_stall(&mut o),
-        Kind::KillHalSim => run.judge_hal_sim_death(&mut o),
-        Kind::StopHalSim => run.judge_hal_sim_stop(&mut o),
-        Kind::KillPlanner
-        | Kind::KillKinematics
-        | Kind::KillRecorder
-        | Kind::KillPlannerLockstep
-        | Kind::KillKinematicsLockstep => match uninterrupted_stream(bin_dir, runs_dir) {
-            Ok(reference) => run.judge_restart(&mut o, &reference),
-            Err(e) => o.detail = format!("no uninterrupted run to compare with: {e}"),
-        },
-        Kind::StopPlanner | Kind::StopKinematics => run.judge_hold(&mut o),
-        _ if kind.is_ethercat() => {
-            let config = log.header.config();
-            let cables = config.as_ref().map_or(15, |c| c.arm.cables());
-            let sm_watchdog_ms = config.as_ref().map_or(10.0, |c| c.ethercat.sm_watchdog_ms);
-            run.judge_ethercat(&mut o, &said, cables, sm_watchdog_ms);
-        }
-        _ => unreachable!("bad-input scenarios are judged above"),
+    if kind.is_ethercat() {
+        run.judge_common(&mut o);
+        let config = log.header.config();
+        let cables = config.as_ref().map_or(15, |c| c.arm.cables());
+        let sm_watchdog_ms = config.as_ref().map_or(10.0, |c| c.ethercat.sm_watchdog_ms);
+        run.judge_ethercat(&mut o, &said, cables, sm_watchdog_ms);
+    } else {
+        run.judge(&mut o, || uninterrupted_stream(bin_dir, runs_dir));
     }
     o
 }
@@ -467,6 +446,42 @@ impl Judged {
 
     fn event_tick(&self, process: &str, event: EventKind) -> Option<u64> {
         self.events.iter().find(|e| e.process == process && e.event == event).map(|e| e.tick)
+    }
+
+    /// What every run is judged on: whether the machine disturbed it, and whether
+    /// anything published before the fault is missing from the log (a dead recorder loses
+    /// only what was published while it was dead; a stalled clock samples nothing from
+    /// its first stalled tick on).
+    fn judge_common(&self, o: &mut Outcome) {
+        o.disturbed = self.disturbance();
+        let until = if self.kind == Kind::ClockStall { self.injected - 1 } else { self.injected };
+        o.frames_lost = self.a.missing_ticks(until);
+    }
+
+    /// Judge a run of a process or hardware fault (the EtherCAT ones need the drives'
+    /// own words: [`Judged::judge_ethercat`]); `reference` runs the task without a fault,
+    /// for the restarts in lockstep.
+    fn judge(&self, o: &mut Outcome, reference: impl FnOnce() -> Result<Stream, String>) {
+        self.judge_common(o);
+        match self.kind {
+            Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault | Kind::CableBreak => {
+                self.judge_hardware_fault(o)
+            }
+            Kind::KillServo | Kind::StopServo => self.judge_servo_loss(o),
+            Kind::ClockStall => self.judge_clock_stall(o),
+            Kind::KillHalSim => self.judge_hal_sim_death(o),
+            Kind::StopHalSim => self.judge_hal_sim_stop(o),
+            Kind::KillPlanner
+            | Kind::KillKinematics
+            | Kind::KillRecorder
+            | Kind::KillPlannerLockstep
+            | Kind::KillKinematicsLockstep => match reference() {
+                Ok(reference) => self.judge_restart(o, &reference),
+                Err(e) => o.detail = format!("no uninterrupted run to compare with: {e}"),
+            },
+            Kind::StopPlanner | Kind::StopKinematics => self.judge_hold(o),
+            other => o.detail = format!("{} is not judged from its log alone", other.name()),
+        }
     }
 
     /// Whether the machine, not the fault, disturbed the run: a supervision event before
@@ -1017,4 +1032,253 @@ pub fn table(outcomes: &[Outcome]) -> String {
         ));
     }
     t
+}
+
+#[cfg(test)]
+mod judges {
+    //! Each judge on made-up logs: a run that handled its fault as the safety contract
+    //! says passes, and the same run with the one thing wrong that the judge exists to
+    //! catch fails.
+    use super::*;
+    use cdhrm_recorder::log::{Header, Log};
+    use cdhrm_shared::{Config, ServoMode};
+
+    const CABLES: usize = 15;
+    const END: u64 = 3000;
+    /// Every cable sits here: the arm holds still, so any motion a test adds is the
+    /// excursion it measures.
+    const AT: f64 = 1e-3;
+
+    fn feedback(tick: u64, expired: bool, enabled: bool, at: f64) -> Record {
+        Record::Feedback {
+            tick,
+            sampled_ns: tick * 1_000_000,
+            published_ns: tick * 1_000_000,
+            watchdog_expired: expired,
+            clock_overrun: false,
+            counts: vec![0; CABLES].into(),
+            displacement: vec![at; CABLES].into(),
+            drive_enabled: vec![u8::from(enabled); CABLES].into(),
+        }
+    }
+
+    fn command(tick: u64) -> Record {
+        Record::Command {
+            tick,
+            sampled_ns: 0,
+            received_ns: 0,
+            published_ns: 0,
+            speed_m_s: vec![0.0; CABLES].into(),
+            enable: vec![1; CABLES].into(),
+        }
+    }
+
+    fn status(tick: u64, mode: ServoMode) -> Record {
+        Record::Status {
+            tick,
+            mode: mode as u8,
+            sampled_ns: 0,
+            published_ns: 0,
+            setpoint_planner_ns: 0,
+            setpoint_kinematics_ns: 0,
+            setpoint_received_ns: 0,
+            desired: vec![AT; CABLES].into(),
+            measured: vec![AT; CABLES].into(),
+            command: vec![0.0; CABLES].into(),
+        }
+    }
+
+    fn cable(tick: u64) -> Record {
+        Record::Cable {
+            tick,
+            planner_ns: 0,
+            received_ns: 0,
+            published_ns: 0,
+            displacement: vec![AT; CABLES].into(),
+            rate: vec![0.0; CABLES].into(),
+            angles: vec![0.0; 10].into(),
+            reachable: true,
+            rate_limited: false,
+            position_error: 0.0,
+            solve_ns: 0,
+        }
+    }
+
+    fn truth(tick: u64, at: f64) -> Record {
+        Record::Truth {
+            tick,
+            displacement: vec![at; CABLES].into(),
+            velocity: vec![0.0; CABLES].into(),
+            current: vec![0.0; CABLES].into(),
+            tension: vec![40.0; CABLES].into(),
+            arm_side: vec![at; CABLES].into(),
+            angles: vec![0.0; 10].into(),
+            position: [0.6, 0.0, 0.0],
+            compatibility_residual_m: 0.0,
+            slack_cables: 0,
+            applied_tick: tick,
+            applied_ns: 0,
+            plant_step_ns: 0,
+            object: None,
+        }
+    }
+
+    fn health(kind: ProcessKind, tick: u64, fault: Fault, cable: usize) -> Record {
+        Record::Health {
+            kind: kind as u8,
+            state: cdhrm_shared::ProcessState::Fault as u8,
+            tick,
+            pid: 1,
+            cycles: tick,
+            rejected: 0,
+            overruns: 0,
+            last_fault: fault.code(),
+            fault_cable: cable as u32,
+            published_ns: 0,
+        }
+    }
+
+    fn event(tick: u64, process: &str, event: EventKind) -> supervision::Event {
+        supervision::Event { time_s: tick as f64 * 1e-3, tick, process: process.into(), event, detail: String::new() }
+    }
+
+    /// A run that tracks still from tick 0 to END, every tick sampled, answered and
+    /// recorded; `tick` may change or drop each tick's records.
+    fn run(mut tick: impl FnMut(u64, &mut Vec<Record>)) -> Log {
+        let mut records = Vec::new();
+        for t in 0..END {
+            let mut these =
+                vec![feedback(t, false, true, AT), command(t), status(t, ServoMode::Tracking), cable(t), truth(t, AT)];
+            tick(t, &mut these);
+            records.extend(these);
+        }
+        let header = Header {
+            software_version: "test".into(),
+            format_version: log::FORMAT_VERSION,
+            domain: "test".into(),
+            lockstep: false,
+            started_unix_s: 0.0,
+            config_toml: Config::default().to_toml_string(),
+        };
+        Log { header, records, torn: None, skipped_parts: Vec::new() }
+    }
+
+    fn judged(kind: Kind, log: &Log, mut events: Vec<supervision::Event>, exit: Exit) -> Outcome {
+        events.insert(0, event(FAULT_TICK, "launcher", EventKind::Injected));
+        let mut o = Outcome::new(kind, format!("{exit:?}"));
+        Judged::new(kind, log, events, Some(exit)).judge(&mut o, || Err("no reference in a unit test".into()));
+        o
+    }
+
+    fn is_feedback(r: &Record) -> bool {
+        matches!(r, Record::Feedback { .. })
+    }
+
+    /// The motor on cable 14 seizes: the servo names it within ticks and stops safely.
+    fn stalled(named_cable: usize) -> Log {
+        run(|t, records| {
+            if t == FAULT_TICK + 3 {
+                records.push(health(ProcessKind::Servo, t, Fault::MotorStall, named_cable));
+            }
+            if t > FAULT_TICK + 3 {
+                records.retain(|r| !matches!(r, Record::Command { .. }));
+            }
+        })
+    }
+
+    #[test]
+    fn a_hardware_fault_passes_when_the_servo_names_its_cable_and_fails_when_it_names_another() {
+        let o = judged(Kind::MotorStall, &stalled(FAULT_CABLE), vec![], Exit::Faults);
+        assert!(o.pass && o.detected && o.detection_ticks == Some(3), "{o:?}");
+        let o = judged(Kind::MotorStall, &stalled(2), vec![], Exit::Faults);
+        assert!(!o.pass && !o.detected, "the wrong cable named: {o:?}");
+        let o = judged(Kind::MotorStall, &stalled(FAULT_CABLE), vec![], Exit::Done);
+        assert!(!o.pass, "no safe stop: {o:?}");
+    }
+
+    /// The servo dies at the fault: its commands stop, the DAQ watchdog expires
+    /// `expiry` ticks later and disables the drives, a new servo re-arms them.
+    fn servo_lost(expiry: u64) -> Log {
+        let expired = FAULT_TICK + expiry;
+        let rearmed = FAULT_TICK + 200;
+        run(|t, records| {
+            if (FAULT_TICK..rearmed).contains(&t) {
+                records.retain(|r| !matches!(r, Record::Command { .. } | Record::Status { .. }));
+            }
+            if (expired..rearmed).contains(&t) {
+                records.retain(|r| !is_feedback(r));
+                records.push(feedback(t, true, false, AT));
+            }
+        })
+    }
+
+    #[test]
+    fn a_lost_servo_passes_when_the_watchdog_disables_the_drives_in_time_and_fails_when_late() {
+        let restarted = vec![event(FAULT_TICK + 5, "servo", EventKind::Died)];
+        let o = judged(Kind::KillServo, &servo_lost(WATCHDOG_TICKS), restarted.clone(), Exit::Recovered);
+        assert!(o.pass && o.detection_ticks == Some(WATCHDOG_TICKS + 1), "{o:?}");
+        let o = judged(Kind::KillServo, &servo_lost(50), restarted, Exit::Recovered);
+        assert!(!o.pass && o.detection_ticks == Some(51), "the drives ran on for 50 ticks: {o:?}");
+    }
+
+    /// hal-sim dies at the fault: its samples end, and with them the servo's commands
+    /// (unless `commands_after`).
+    fn hal_sim_dead(commands_after: bool) -> Log {
+        run(|t, records| {
+            if t > FAULT_TICK {
+                records.retain(|r| matches!(r, Record::Command { .. }) && commands_after);
+            }
+        })
+    }
+
+    #[test]
+    fn a_dead_hal_sim_passes_when_the_servo_stops_commanding_and_fails_when_it_goes_on() {
+        let died = vec![event(FAULT_TICK + 1, "hal-sim", EventKind::Died)];
+        let o = judged(Kind::KillHalSim, &hal_sim_dead(false), died.clone(), Exit::ProcessFailed);
+        assert!(o.pass, "{o:?}");
+        let o = judged(Kind::KillHalSim, &hal_sim_dead(true), died, Exit::ProcessFailed);
+        assert!(!o.pass && o.detail.contains("commands after the last sample: 999"), "{o:?}");
+    }
+
+    /// The planner stops: the servo holds the measured positions from a few ticks after
+    /// the fault while the arm moves `drift` (it should not).
+    fn held(drift: f64) -> Log {
+        let hold = FAULT_TICK + 10..FAULT_TICK + 400;
+        run(|t, records| {
+            if hold.contains(&t) {
+                records.retain(|r| !matches!(r, Record::Status { .. }) && !is_feedback(r));
+                records.push(status(t, ServoMode::Holding));
+                let moved = AT + drift * (t - hold.start) as f64 / (hold.end - hold.start) as f64;
+                records.push(feedback(t, false, true, moved));
+            }
+        })
+    }
+
+    #[test]
+    fn a_hold_passes_when_the_arm_stays_and_fails_when_it_drifts() {
+        let o = judged(Kind::StopPlanner, &held(0.0), vec![], Exit::Done);
+        assert!(o.pass && o.detection_ticks == Some(10) && o.max_excursion_m == 0.0, "{o:?}");
+        let o = judged(Kind::StopPlanner, &held(50e-6), vec![], Exit::Done);
+        assert!(!o.pass && o.max_excursion_m > MAX_HOLD_DRIFT_M, "drifted 50 µm while holding: {o:?}");
+    }
+
+    #[test]
+    fn a_sample_missing_from_the_log_before_the_fault_fails_a_run_that_otherwise_passes() {
+        let mut log = stalled(FAULT_CABLE);
+        log.records.retain(|r| !(is_feedback(r) && r.clock_tick() == Some(1500)));
+        let o = judged(Kind::MotorStall, &log, vec![], Exit::Faults);
+        assert!(!o.pass && o.frames_lost == 1, "{o:?}");
+    }
+
+    #[test]
+    fn a_machine_stall_before_the_fault_is_said_as_a_disturbance() {
+        let mut log = stalled(FAULT_CABLE);
+        for r in &mut log.records {
+            if let Record::Feedback { tick, sampled_ns, .. } = r {
+                *sampled_ns += if *tick >= 1000 { 20_000_000 } else { 0 };
+            }
+        }
+        let o = judged(Kind::MotorStall, &log, vec![], Exit::Faults);
+        assert!(o.disturbed.as_deref().is_some_and(|d| d.contains("stalled 21.0 ms")), "{o:?}");
+    }
 }
