@@ -212,7 +212,7 @@ fn host_part<'a>(
     })
 }
 
-/// Rewrite each of the run's MCAP files (written unchunked, see `cdhrm_recorder::mcap`)
+/// Rewrite each of the run's MCAP files (written unchunked, see `cdhrm_runlog::mcap`)
 /// chunked and indexed, for viewers to seek in. A file that cannot be (the disk is
 /// full) stays as the recorder left it, which every MCAP reader still opens.
 fn index_mcaps(run_dir: &Path) {
@@ -221,7 +221,7 @@ fn index_mcaps(run_dir: &Path) {
         entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "mcap")).collect();
     mcaps.sort();
     for path in mcaps {
-        match cdhrm_recorder::mcap::index(&path) {
+        match cdhrm_runlog::mcap::index(&path) {
             Ok(done) => match done.torn {
                 None => info!(mcap = %path.display(), messages = done.messages, "MCAP indexed"),
                 Some(why) => {

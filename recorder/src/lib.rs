@@ -1,7 +1,4 @@
-//! The run log and its recorder: the log format and reader ([`log`]), used by every
-//! evaluator, its MCAP view ([`mcap`]), and the `cdhrm-record` process (no plotting).
+//! The recorder process (`cdhrm-record`): every topic of a run into its log and MCAP
+//! (the format, the view and the reader are `cdhrm-runlog`'s).
 
-pub mod inboxes;
-pub mod log;
-pub mod mcap;
 pub mod process;

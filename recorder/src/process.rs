@@ -13,9 +13,9 @@
 //! directory deleted) is not lost: the open file still holds every byte, and the
 //! recorder writes it back at its path and goes on.
 
-use crate::inboxes::TopicInboxes;
-use crate::log::{Header, Writer};
-use crate::mcap::{McapLog, ViewError};
+use cdhrm_runlog::inboxes::TopicInboxes;
+use cdhrm_runlog::log::{Header, Writer};
+use cdhrm_runlog::mcap::{McapLog, ViewError};
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::transport::{self, Error};
@@ -48,13 +48,13 @@ const MEMORY_EVERY: Duration = Duration::from_secs(60);
 const LAST_WORDS: Duration = Duration::from_millis(500);
 
 /// Why a drain stopped short: a receive, or the log's write.
-type DrainError = crate::inboxes::DrainError<std::io::Error>;
+type DrainError = cdhrm_runlog::inboxes::DrainError<std::io::Error>;
 
 pub struct RecorderProcess {
     /// Every topic the table gives the recorder.
     inboxes: TopicInboxes,
     writer: Writer<BufWriter<File>>,
-    /// The run as MCAP beside the log (see [`crate::mcap`]); dropped, with a warning,
+    /// The run as MCAP beside the log (see [`cdhrm_runlog::mcap`]); dropped, with a warning,
     /// at its first write error (the log is the record).
     view: Option<McapLog<BufWriter<File>>>,
     last_flush: Instant,
@@ -79,7 +79,7 @@ impl RecorderProcess {
         let inode = file.metadata().map_err(|e| format!("{}: {e}", out.display()))?.ino();
         let header = Header {
             software_version: env!("CARGO_PKG_VERSION").into(),
-            format_version: crate::log::FORMAT_VERSION,
+            format_version: cdhrm_runlog::log::FORMAT_VERSION,
             domain: domain.clone(),
             lockstep: rt.pacing.is_lockstep(),
             started_unix_s: std::time::SystemTime::now()

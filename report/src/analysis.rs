@@ -9,7 +9,7 @@
 
 use crate::channels::Channels;
 use crate::{dist, rms_of, LinkStatuses, ReportError, Summary, TRUTH_CHECK_TOLERANCE_M};
-use cdhrm_recorder::log::{self, Record};
+use cdhrm_runlog::log::{self, Record};
 use cdhrm_shared::transport::{HISTORY, SUBSCRIBER_BUFFER};
 use std::collections::{BTreeMap, VecDeque};
 

@@ -11,7 +11,7 @@ pub mod scene3d;
 use analysis::{Samples, Tick};
 use channels::Channels;
 
-use cdhrm_recorder::log::{self, Record};
+use cdhrm_runlog::log::{self, Record};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -258,10 +258,10 @@ pub fn read_summary(run_dir: &Path) -> Result<Summary, ReportError> {
 pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     // Streamed: the records are folded by tick as they are read, never held (see
     // `analysis`); the channels' CSV is written on the way.
-    let config = log::read_run_header(run_dir)?.config()?;
+    let config = cdhrm_runlog::run::read_run_header(run_dir)?.config()?;
     let channels = Channels::create(run_dir, config.arm.cables(), 2 * config.arm.joints);
     let mut samples = Samples::new(&config, Some(channels));
-    let meta = log::for_each_in_run(run_dir, |r| samples.add(&r))?;
+    let meta = cdhrm_runlog::run::for_each_in_run(run_dir, |r| samples.add(&r))?;
     let mut analysis = samples.finish(&meta, &config)?;
     analysis.summary.hardware = std::fs::read_to_string(run_dir.join("hardware"))
         .map(|h| h.trim().to_string())
@@ -714,7 +714,7 @@ mod tests {
         };
         samples.finish(&meta, config)
     }
-    use cdhrm_recorder::log::{Header, Log, RecordOf};
+    use cdhrm_runlog::log::{Header, Log, RecordOf};
     use cdhrm_shared::{Config, ServoMode};
 
     const CABLES: usize = 15;

@@ -41,7 +41,7 @@ fn rotation(v: &Value) -> UnitQuaternion<f64> {
 fn read(mcap: &Path, fraction: f64) -> Result<Scene, String> {
     // First pass: the time span of the true frames.
     let (mut first, mut last) = (u64::MAX, 0);
-    cdhrm_recorder::mcap::for_each_message(mcap, |topic, time, _| {
+    cdhrm_runlog::mcap::for_each_message(mcap, |topic, time, _| {
         if topic == "/tf" {
             (first, last) = (first.min(time), last.max(time));
         }
@@ -52,7 +52,7 @@ fn read(mcap: &Path, fraction: f64) -> Result<Scene, String> {
     }
     let at = first + ((last - first) as f64 * fraction) as u64;
     let mut scene = Scene::default();
-    cdhrm_recorder::mcap::for_each_message(mcap, |topic, time, data| {
+    cdhrm_runlog::mcap::for_each_message(mcap, |topic, time, data| {
         if topic != "/tf" && topic != "/scene" {
             return;
         }

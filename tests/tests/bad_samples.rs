@@ -1,7 +1,7 @@
 //! Malformed samples published into a live run reach no motor: every consumer drops
 //! them (counted in its Health), and the run goes on as if they had not been sent.
 
-use cdhrm_recorder::log::{self, Record};
+use cdhrm_runlog::log::Record;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{node, Inbox, Outbox};
 use cdhrm_shared::{
@@ -104,7 +104,7 @@ fn malformed_samples_are_dropped_and_the_run_goes_on() {
     assert!(s["max_cable_rmse_m"].as_f64().unwrap() < 10e-6, "{}", s["max_cable_rmse_m"]);
     // Every command of the arm's shape (what the DAQ would apply) was finite; the
     // consumers counted the rejects.
-    let log = log::read_run(&run).unwrap();
+    let log = cdhrm_runlog::run::read_run(&run).unwrap();
     let mut rejected = std::collections::HashMap::new();
     for r in &log.records {
         match r {

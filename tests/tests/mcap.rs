@@ -1,12 +1,12 @@
 //! Every run writes `runs/<id>/run.mcap` beside its log: read back here with the `mcap`
 //! crate (as Foxglove or the `mcap` CLI would): every channel present with the schemas
-//! named in `cdhrm_recorder::mcap`, one message per shown sample on the per-topic
+//! named in `cdhrm_runlog::mcap`, one message per shown sample on the per-topic
 //! channels (every TOPIC_EVERY_TICKS-th tick), 3D at TF_HZ, the true end-effector frame where hal-sim
 //! says the tip is, the config as metadata and attachment; a truncated copy read up to
 //! its last complete chunk; and a report made from the MCAP alone.
 
-use cdhrm_recorder::log::{self, Record};
-use cdhrm_recorder::mcap::{
+use cdhrm_runlog::log::{self, Record};
+use cdhrm_runlog::mcap::{
     self as run_mcap, CABLES_EVERY_TICKS, FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TOPICS, TOPIC_EVERY_TICKS,
 };
 use cdhrm_system_tests::{bin_dir, launch, scratch, summary};

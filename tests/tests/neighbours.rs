@@ -3,7 +3,7 @@
 //! launcher's own account of it (injected, died, restarted) is in the run's record: the
 //! log, and the MCAP's `/log` as the launcher's lines.
 
-use cdhrm_recorder::log::{self, Record};
+use cdhrm_runlog::log::Record;
 use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch};
 
@@ -26,7 +26,7 @@ fn a_dead_planner_is_reported_by_the_solver_and_the_recorder() {
         assert!(log.contains("planner is dead (its node is gone)"), "{process}.log:\n{log}");
     }
     let run = dir.join("run");
-    let notes: Vec<String> = log::read_run(&run)
+    let notes: Vec<String> = cdhrm_runlog::run::read_run(&run)
         .unwrap()
         .records
         .into_iter()
@@ -39,7 +39,7 @@ fn a_dead_planner_is_reported_by_the_solver_and_the_recorder() {
         assert!(notes.iter().any(|n| n.starts_with(event)), "no '{event}' in the log's supervision notes: {notes:?}");
     }
     let mut launcher_lines = Vec::new();
-    cdhrm_recorder::mcap::for_each_message(&run.join("run.mcap"), |topic, _, data| {
+    cdhrm_runlog::mcap::for_each_message(&run.join("run.mcap"), |topic, _, data| {
         let line: serde_json::Value = serde_json::from_slice(data).unwrap_or_default();
         if topic == "/log" && line["name"] == "launcher" {
             launcher_lines.push(line["message"].as_str().unwrap_or_default().to_string());

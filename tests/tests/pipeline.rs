@@ -1,7 +1,7 @@
 //! The whole pipeline as real processes over real shared memory, through the launcher a
 //! user runs. Each test has its own service domain, so they run in parallel.
 
-use cdhrm_recorder::log::{self, Record};
+use cdhrm_runlog::log::{self, Record};
 use cdhrm_shared::Exit;
 use cdhrm_system_tests::{launch, scratch, summary};
 use std::collections::BTreeSet;

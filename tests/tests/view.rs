@@ -5,8 +5,8 @@
 //! log has the true tip at the same tick; and the static scene, sent again for it
 //! although it connected after the scene first went out.
 
-use cdhrm_recorder::log::{self, Record};
-use cdhrm_recorder::mcap::{FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TOPICS};
+use cdhrm_runlog::log::{self, Record};
+use cdhrm_runlog::mcap::{FRAME_TRANSFORMS, LOG, SCENE_UPDATE, TOPICS};
 use cdhrm_system_tests::{bin_dir, scratch};
 use cdhrm_viewer::client::{FoxgloveClient, Next};
 use std::collections::BTreeMap;
@@ -97,7 +97,7 @@ fn watch_a_live_run(tag: &str, extra: &[&str]) {
             }
         }
     }
-    let tf_every = cdhrm_recorder::mcap::tf_every_ticks(&logged.header.config().unwrap());
+    let tf_every = cdhrm_runlog::mcap::tf_every_ticks(&logged.header.config().unwrap());
     let task_ticks = logged.records.iter().filter(|r| matches!(r, Record::Truth { .. })).count() as u64;
     assert!(
         compared as u64 >= task_ticks / tf_every / 2,

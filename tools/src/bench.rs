@@ -414,7 +414,7 @@ fn finish_pipeline(status: ExitStatus, stderr: &str, run_dir: &Path, case: &Case
             stderr.lines().last().unwrap_or("")
         ));
     }
-    let log = log::read_run(run_dir).map_err(|e| e.to_string())?;
+    let log = cdhrm_runlog::run::read_run(run_dir).map_err(|e| e.to_string())?;
     let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
     let summary = cdhrm_report::read_summary(run_dir).map_err(|e| e.to_string())?;
     run.missed_ticks = summary.missed_ticks;

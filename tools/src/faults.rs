@@ -385,7 +385,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         ethercat::judge_wrong_drive(&mut o, exit, &said);
         return o;
     }
-    let Ok(log) = log::read_run(&run_dir) else {
+    let Ok(log) = cdhrm_runlog::run::read_run(&run_dir) else {
         o.detail = format!("no readable log; launcher said: {}", stderr.lines().last().unwrap_or(""));
         return o;
     };
@@ -676,7 +676,7 @@ type Stream = BTreeMap<u64, Vec<f64>>;
 fn uninterrupted_stream(bin_dir: &Path, runs_dir: &Path) -> Result<Stream, String> {
     let id = "uninterrupted";
     let run_dir = runs_dir.join(id);
-    if log::read_run(&run_dir).is_err() {
+    if cdhrm_runlog::run::read_run(&run_dir).is_err() {
         let out = Command::new(bin_dir.join("cdhrm-launch"))
             .arg("--bin-dir")
             .arg(bin_dir)
@@ -690,7 +690,7 @@ fn uninterrupted_stream(bin_dir: &Path, runs_dir: &Path) -> Result<Stream, Strin
             return Err(format!("the uninterrupted run failed ({})", out.status));
         }
     }
-    let log = log::read_run(&run_dir).map_err(|e| e.to_string())?;
+    let log = cdhrm_runlog::run::read_run(&run_dir).map_err(|e| e.to_string())?;
     Ok(task_stream(&Analysis::of(&log).stream))
 }
 
@@ -1040,7 +1040,7 @@ mod judges {
     //! says passes, and the same run with the one thing wrong that the judge exists to
     //! catch fails.
     use super::*;
-    use cdhrm_recorder::log::{Header, Log};
+    use cdhrm_runlog::log::{Header, Log};
     use cdhrm_shared::{Config, ServoMode};
 
     const CABLES: usize = 15;

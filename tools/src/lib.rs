@@ -1,8 +1,8 @@
 //! The evaluators: the fault campaign, the latency benchmark, the soak and the any-arm sweep. They
 //! run the launcher (`cdhrm_launcher`) and judge its runs from the run log
-//! (`cdhrm_recorder::log`), the report (`cdhrm_report`) and the supervision record.
+//! (`cdhrm_runlog::log`), the report (`cdhrm_report`) and the supervision record.
 
-pub use cdhrm_recorder::log;
+pub use cdhrm_runlog::log;
 
 pub mod bench;
 pub mod ecat_bench;

@@ -239,7 +239,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     });
     let (readings, report_peak_kib, status) = watched?;
     // However the run ended, what it did is the soak's result.
-    let log = crate::log::read_run(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    let log = cdhrm_runlog::run::read_run(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
     // Settled: SETTLE after the stream began, not after the processes came up (the
     // planner plans a 30 min task for 20 s, and the servo's setpoint queue, the
     // recorder's buffers and the solver's state fill only once the stream runs).

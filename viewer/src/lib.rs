@@ -1,5 +1,5 @@
 //! The live view: a run's topics served over the Foxglove WebSocket protocol while it
-//! runs, the same channels as the run's MCAP (`cdhrm_recorder::mcap`: per-topic JSON,
+//! runs, the same channels as the run's MCAP (`cdhrm_runlog::mcap`: per-topic JSON,
 //! `/tf`, `/scene`, `/log`), built by the same [`View`] from the same records.
 //!
 //! A non-real-time subscriber like the recorder: it polls its inboxes every
@@ -11,8 +11,8 @@
 
 pub mod client;
 
-use cdhrm_recorder::inboxes::{DrainError, TopicInboxes};
-use cdhrm_recorder::mcap::{Sink, View, ViewError};
+use cdhrm_runlog::inboxes::{DrainError, TopicInboxes};
+use cdhrm_runlog::mcap::{Sink, View, ViewError};
 use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::transport;
 use cdhrm_shared::Config;

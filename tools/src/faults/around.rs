@@ -5,7 +5,7 @@
 //! the supervision record afterwards.
 
 use super::{Analysis, Kind, Outcome, FAULT_TICK, WATCHDOG_TICKS};
-use crate::{log, procs};
+use crate::procs;
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{node, survey_domain, Inbox};
@@ -155,7 +155,7 @@ pub(super) fn kill_launcher(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &st
         return o;
     }
     let run_dir = runs_dir.join(id);
-    let log = match log::read_run(&run_dir) {
+    let log = match cdhrm_runlog::run::read_run(&run_dir) {
         Ok(log) => log,
         Err(e) => {
             o.detail = format!("no readable log: {e}");
@@ -257,7 +257,7 @@ pub(super) fn full_disk(bin_dir: &Path, runs_dir: &Path, id: &str) -> Outcome {
     let held = held_at.is_some();
     let summary = cdhrm_report::read_summary(&run_dir);
     let panicked = panics_in(&run_dir);
-    let log = log::read_run(&run_dir);
+    let log = cdhrm_runlog::run::read_run(&run_dir);
     let last_logged = log.as_ref().map(|l| Analysis::of(l).last_feedback).unwrap_or(0);
     let dt = log.as_ref().ok().and_then(|l| l.header.config().ok()).map_or(1e-3, |c| c.clock.period_s());
     o.detected = named && lost_at.is_some();
@@ -317,7 +317,7 @@ pub(super) fn lost_log_dir(bin_dir: &Path, runs_dir: &Path, id: &str) -> Outcome
     o.final_state = super::final_state(status.code());
     let events = supervision::read(&run_dir).unwrap_or_default();
     let restored_at = events.iter().find(|e| e.event == EventKind::LogRestored).map(|e| e.tick);
-    let log = match log::read_run(&run_dir) {
+    let log = match cdhrm_runlog::run::read_run(&run_dir) {
         Ok(log) => log,
         Err(e) => {
             o.detail = format!("no readable log: {e}");

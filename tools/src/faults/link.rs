@@ -12,7 +12,6 @@
 
 use super::around::{launch_log, wait_for_children, wait_for_tick};
 use super::{final_state, Analysis, Kind, Outcome, FAULT_TICK, MAX_HOLD_DRIFT_M, MAX_RESUME_STEP_M};
-use crate::log;
 use crate::netns::{Impaired, Impairment, TwoHosts};
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::transport::live_pids;
@@ -109,7 +108,7 @@ fn last_line(text: &str) -> &str {
 }
 
 fn judge(kind: Kind, o: &mut Outcome, ran: &Ran, runs_dir: &Path, id: &str) -> Result<(), String> {
-    let log = log::read_run(&runs_dir.join(id)).map_err(|e| format!("the operator's log: {e}"))?;
+    let log = cdhrm_runlog::run::read_run(&runs_dir.join(id)).map_err(|e| format!("the operator's log: {e}"))?;
     let base_events = supervision::read(&runs_dir.join(format!("{id}-base")))?;
     let operator_events = supervision::read(&runs_dir.join(id))?;
     let a = Analysis::of(&log);

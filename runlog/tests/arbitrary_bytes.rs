@@ -2,8 +2,8 @@
 //! framing does not depend on the values being sane, and neither does its MCAP view
 //! (far-future ticks, NaN angles, wrong cable counts).
 
-use cdhrm_recorder::log::{parse, Header, Record, RecordOf, Writer};
-use cdhrm_recorder::mcap::McapLog;
+use cdhrm_runlog::log::{parse, Header, Record, RecordOf, Writer};
+use cdhrm_runlog::mcap::McapLog;
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Health, PlainData, PoseEstimate, SensorFeedback, ServoStatus, SimTruth,
     TaskSetpoint,
@@ -41,7 +41,7 @@ proptest! {
         let b = [b.0, b.1, b.2, b.3, b.4, b.5, b.6, b.7];
         let header = Header {
             software_version: "test".into(),
-            format_version: cdhrm_recorder::log::FORMAT_VERSION,
+            format_version: cdhrm_runlog::log::FORMAT_VERSION,
             domain: "d".into(),
             lockstep: true,
             started_unix_s: 0.0,

@@ -7,8 +7,8 @@
 //! the view's JSON value trees and frame names kept the allocator's pages churning, the
 //! likeliest cause of the recorder's one step of private memory in a real-time soak.)
 
-use cdhrm_recorder::log::{Header, RecordOf, Writer};
-use cdhrm_recorder::mcap::McapLog;
+use cdhrm_runlog::log::{Header, RecordOf, Writer};
+use cdhrm_runlog::mcap::McapLog;
 use cdhrm_shared::{ActuatorCommand, CableSetpoint, Config, Health, SensorFeedback, ServoStatus, SimTruth};
 use cdhrm_test_support::allocations;
 
@@ -19,7 +19,7 @@ static ALLOCATOR: cdhrm_test_support::CountingAllocator = cdhrm_test_support::Co
 fn header(config: &Config) -> Header {
     Header {
         software_version: "test".into(),
-        format_version: cdhrm_recorder::log::FORMAT_VERSION,
+        format_version: cdhrm_runlog::log::FORMAT_VERSION,
         domain: "test".into(),
         lockstep: true,
         started_unix_s: 0.0,
