@@ -4,6 +4,7 @@
 
 mod offline;
 mod serve;
+mod workspace;
 
 use clap::Parser;
 use std::process::ExitCode;

@@ -2,7 +2,8 @@
 //! dispatch to the `serve` process: JSON out, SI units, every bad input named.
 
 use crate::serve;
-use cdhrm_kinematics::{workspace, CableEstimator, Chain, IkMethod, IkOptions, IkSolver, IkTarget};
+use crate::workspace;
+use cdhrm_kinematics::{CableEstimator, Chain, IkMethod, IkOptions, IkSolver, IkTarget};
 use cdhrm_runtime::RunArgs;
 use cdhrm_shared::Config;
 use clap::{Parser, Subcommand, ValueEnum};
