@@ -378,6 +378,12 @@ fn report(run_dir: &Path, mut outcome: Exit, faults: u64) -> Exit {
                 s.missed_ticks,
                 s.watchdog_trips
             );
+            if s.log_lost_ticks > 0 {
+                warn!(
+                    "the log lacks samples of {} ticks: the recorder fell a subscriber's buffer behind (a slow disk?) and their oldest samples were overwritten",
+                    s.log_lost_ticks
+                );
+            }
             if outcome == Exit::Done && (s.watchdog_trips > 0 || faults > 0) {
                 outcome = Exit::Faults;
             }

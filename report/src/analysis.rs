@@ -256,20 +256,30 @@ struct RunStats {
     unanswered_pending: u64,
     watchdog_trips: u64,
     watchdog_was: bool,
+    /// Ticks the log lacks samples of: a clock tick skipped between two recorded ones,
+    /// or an answered tick (its servo status is there) whose command is not.
+    lost: u64,
+    last_sampled: Option<u64>,
     final_object: Option<([f64; 3], bool)>,
     object_held: bool,
 }
 
 impl RunStats {
-    fn add(&mut self, t: &Tick) {
+    fn add(&mut self, tick: u64, t: &Tick) {
         self.answered_once |= t.set_value.is_some();
         if t.feedback {
             self.ticks_run += 1;
-            // Every unanswered sampled tick before this sampled one counts.
+            self.lost += self.last_sampled.map_or(0, |last| tick.saturating_sub(last + 1));
+            self.last_sampled = Some(tick);
+            // Every unanswered sampled tick before this sampled one counts. A tick the
+            // servo answered (its status is in the log) whose command the log lacks was
+            // lost by the recorder, not missed by the servo.
             self.missed += std::mem::take(&mut self.unanswered_pending);
-            if self.answered_once && t.set_value.is_none() {
+            let answered = t.set_value.is_some() || t.mode.is_some();
+            if self.answered_once && !answered {
                 self.unanswered_pending = 1;
             }
+            self.lost += u64::from(t.set_value.is_none() && t.mode.is_some());
             self.watchdog_trips += u64::from(t.watchdog && !self.watchdog_was);
             self.watchdog_was = t.watchdog;
         }
@@ -396,7 +406,7 @@ impl Samples {
     /// Fold a tick no more records can come for.
     fn close(&mut self, tick: u64, t: Tick) {
         self.closed_through = Some(tick);
-        self.run.add(&t);
+        self.run.add(tick, &t);
         if let Some(channels) = &mut self.channels {
             channels.row(tick, &t);
         }
@@ -442,6 +452,7 @@ impl Samples {
             log_frames: meta.records,
             malformed_records: self.malformed,
             late_records: self.late,
+            log_lost_ticks: self.run.lost,
             log_torn_tail: meta.torn.clone(),
             log_skipped_parts: meta.skipped_parts.clone(),
             max_cable_rmse_m: per_cable.iter().copied().fold(0.0, f64::max),

@@ -52,6 +52,12 @@ pub struct Summary {
     /// written out of order beyond any subscriber's buffer; dropped).
     #[serde(default)]
     pub late_records: u64,
+    /// Ticks the log lacks samples of (the recorder fell a subscriber's buffer behind
+    /// and the oldest were overwritten): a clock tick skipped between two recorded ones,
+    /// or an answered tick (its servo status recorded) without its command. Not counted
+    /// as missed ticks, which are the servo's.
+    #[serde(default)]
+    pub log_lost_ticks: u64,
     /// RMSE of (desired − measured) cable displacement over the task, m, per cable.
     pub per_cable_rmse_m: Vec<f64>,
     /// Per joint: RMS over its three cables, m.
@@ -341,6 +347,9 @@ fn markdown(s: &Summary, config: &cdhrm_shared::Config, task: Option<&str>) -> S
         s.simulated_time_s, s.wall_time_s, s.real_time_factor
     );
     let _ = writeln!(md, "| missed ticks | {} |", s.missed_ticks);
+    if s.log_lost_ticks > 0 {
+        let _ = writeln!(md, "| ticks the log lacks samples of (the recorder fell behind) | {} |", s.log_lost_ticks);
+    }
     let _ = writeln!(md, "| watchdog trips | {} |", s.watchdog_trips);
     let _ = writeln!(md, "| servo hold ticks during the task | {} |", s.hold_ticks_in_task);
     let _ = writeln!(md, "| malformed samples seen (dropped) | {} |", s.malformed_records);
@@ -809,7 +818,7 @@ mod tests {
 
     /// Ticks 0..10 sampled every 0.5 ms (1 ms ticks: twice real time); the task runs over
     /// ticks 2..=7 with cable 1 off by 3 µm on ticks 2..=4 and exact after; tick 5 is
-    /// never answered; the watchdog reads expired on ticks 3-4 and 8; the servo holds on
+    /// never answered (no command, no status); the watchdog reads expired on ticks 3-4 and 8; the servo holds on
     /// tick 6; the truth's cable 1 is 2 nm off FK on tick 7.
     fn run() -> Log {
         let mut records = Vec::new();
@@ -819,7 +828,9 @@ mod tests {
                 records.push(command(tick));
             }
             let mode = if tick == 6 { ServoMode::Holding } else { ServoMode::Tracking };
-            records.push(status(tick, mode, if (2..=4).contains(&tick) { 3e-6 } else { 0.0 }));
+            if tick != 5 {
+                records.push(status(tick, mode, if (2..=4).contains(&tick) { 3e-6 } else { 0.0 }));
+            }
             if (2..=7).contains(&tick) {
                 records.push(task(tick, 0.5));
             }
@@ -837,8 +848,8 @@ mod tests {
     #[test]
     fn tracking_error_is_the_rms_over_the_task_of_each_cable() {
         let s = analyse_log(&run(), &Config::default()).unwrap().summary;
-        // Cable 1: 3 µm on 3 of the task's 6 ticks.
-        let expected = (3.0 * 9e-12 / 6.0_f64).sqrt();
+        // Cable 1: 3 µm on 3 of the task's 5 answered ticks.
+        let expected = (3.0 * 9e-12 / 5.0_f64).sqrt();
         assert!((s.per_cable_rmse_m[0] - expected).abs() < 1e-15, "{}", s.per_cable_rmse_m[0]);
         assert_eq!(s.max_cable_rmse_m, s.per_cable_rmse_m[0]);
         assert!(s.per_cable_rmse_m[1..].iter().all(|e| *e == 0.0));
@@ -854,6 +865,20 @@ mod tests {
         assert_eq!(s.watchdog_trips, 2, "expired on 3-4 (one trip) and on 8 (another)");
         assert_eq!(s.ticks_run, 10);
         assert_eq!(s.malformed_records, 1);
+    }
+
+    #[test]
+    fn samples_the_log_lacks_are_counted_apart_from_the_servos_misses() {
+        let mut lossy = run();
+        // The recorder lost tick 8's feedback and tick 3's command (its status is there:
+        // the servo answered it).
+        lossy.records.retain(|r| {
+            !matches!(r, Record::Feedback { tick: 8, .. }) && !matches!(r, Record::Command { tick: 3, .. })
+        });
+        let s = analyse_log(&lossy, &Config::default()).unwrap().summary;
+        assert_eq!(s.log_lost_ticks, 2);
+        assert_eq!(s.missed_ticks, 1, "tick 5, unanswered, still the one miss");
+        assert_eq!(analyse_log(&run(), &Config::default()).unwrap().summary.log_lost_ticks, 0);
     }
 
     #[test]
