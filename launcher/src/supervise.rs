@@ -21,14 +21,6 @@ use tracing::{error, info, warn};
 /// the stream lead (200 ms) plus the stale limit, with room for a slow machine.
 const HOLD_WAIT: Duration = Duration::from_secs(2);
 
-/// The OS error a recorder's Health carries, as words.
-fn log_write_error(errno: u32) -> String {
-    match i32::try_from(errno) {
-        Ok(n) if n > 0 => std::io::Error::from_raw_os_error(n).to_string(),
-        _ => "its log file was removed or replaced".into(),
-    }
-}
-
 /// What the launcher reads: every Health, and the clock (sparse).
 pub struct Ports {
     pub node: Node<ipc::Service>,
@@ -222,27 +214,38 @@ impl<'a> Supervision<'a> {
     /// Count faults; a hardware fault the servo safe-stopped on ends the run, and so
     /// does a run log the recorder cannot write.
     fn read_health(&mut self) -> ControlFlow<Exit> {
+        use cdhrm_shared::FaultDetail::{Cable, OsError};
+        use ProcessKind::{HalSim, Recorder, Servo};
         while let Ok(Some(h)) = self.health.try_recv() {
-            if h.kind == ProcessKind::HalSim as u8 {
+            let Ok(h) = h.report().map_err(|e| warn!("{e}: ignored")) else { continue };
+            if h.process == HalSim {
                 self.progress.clock_overruns = h.overruns;
             }
-            let recorder = h.kind == ProcessKind::Recorder as u8;
-            if recorder && h.state == ProcessState::Degraded as u8 && h.fault() == Some(Fault::LogRestored) {
-                let what = format!("the run log was removed and restored in {}", self.sup.run_dir.display());
-                self.sup.event(self.tick, ProcessKind::Recorder.name(), EventKind::LogRestored, &what);
-            }
-            if h.state != ProcessState::Fault as u8 {
-                continue;
-            }
-            self.faults += 1;
-            if h.kind == ProcessKind::Recorder as u8 && h.fault() == Some(Fault::LogWrite) {
-                return Break(self.log_lost(&log_write_error(h.fault_cable)));
-            }
-            if let Some(f) = h.fault().filter(|f| h.kind == ProcessKind::Servo as u8 && f.is_hardware()) {
-                let what = format!("{f} on cable {}", h.fault_cable + 1);
-                error!("servo safe-stopped the arm: {what}; ending the run");
-                self.sup.event(h.tick, ProcessKind::Servo.name(), EventKind::SafeStop, &what);
-                return Break(Exit::Faults);
+            match (h.process, h.state, h.fault) {
+                (Recorder, ProcessState::Degraded, Some((Fault::LogRestored, _))) => {
+                    let what = format!("the run log was removed and restored in {}", self.sup.run_dir.display());
+                    self.sup.event(self.tick, Recorder.name(), EventKind::LogRestored, &what);
+                }
+                (_, ProcessState::Fault, fault) => {
+                    self.faults += 1;
+                    match fault {
+                        Some((Fault::LogWrite, detail)) if h.process == Recorder => {
+                            let why = match detail {
+                                OsError(errno) => std::io::Error::from_raw_os_error(errno).to_string(),
+                                _ => "its log file was removed or replaced".into(),
+                            };
+                            return Break(self.log_lost(&why));
+                        }
+                        Some((f, Cable(cable))) if h.process == Servo => {
+                            let what = format!("{f} on cable {}", cable + 1);
+                            error!("servo safe-stopped the arm: {what}; ending the run");
+                            self.sup.event(h.tick, Servo.name(), EventKind::SafeStop, &what);
+                            return Break(Exit::Faults);
+                        }
+                        _ => {}
+                    }
+                }
+                _ => {}
             }
         }
         Continue(())

@@ -19,7 +19,7 @@ use cdhrm_runlog::mcap::{McapLog, ViewError};
 use cdhrm_runtime::{Flow, Process, Runtime};
 use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::transport::{self, Error};
-use cdhrm_shared::{Exit, Fault, ProcessKind, ProcessState};
+use cdhrm_shared::{Exit, Fault, FaultDetail, ProcessKind, ProcessState};
 use std::fs::File;
 use std::io::BufWriter;
 use std::os::fd::AsRawFd;
@@ -205,8 +205,8 @@ impl RecorderProcess {
     fn lose(&mut self, rt: &mut Runtime, e: &std::io::Error) -> Result<(), Error> {
         error!("cannot write the run log {}: {e}; stopping the recorder", self.path.display());
         self.lost = true;
-        rt.health.sample.set_fault(Fault::LogWrite);
-        rt.health.sample.fault_cable = e.raw_os_error().map_or(0, |n| n as u32);
+        let detail = e.raw_os_error().map_or(FaultDetail::None, FaultDetail::OsError);
+        rt.health.sample.set_fault_about(Fault::LogWrite, detail);
         rt.health.publish(ProcessState::Fault, 0)
     }
 }

@@ -373,7 +373,7 @@ impl<'a> From<&'a Health> for RecordOf<'a> {
             rejected: s.rejected,
             overruns: s.overruns,
             last_fault: s.last_fault,
-            fault_cable: s.fault_cable,
+            fault_cable: s.fault_detail,
             published_ns: s.published_ns,
         }
     }

@@ -31,7 +31,7 @@
 use crate::log::{Header, Record, RecordOf};
 use cdhrm_kinematics::Chain;
 use cdhrm_shared::dataflow::Shown;
-use cdhrm_shared::{Config, Fault, ProcessKind};
+use cdhrm_shared::{Config, Fault, FaultDetail, ProcessKind};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
@@ -497,14 +497,20 @@ impl<S: Sink> View<S> {
     }
 
     /// A process's state change or new fault as a `foxglove.Log` line.
-    fn health_log(&mut self, time: u64, kind: u8, state: u8, fault: u32, cable: u32) -> Result<(), ViewError> {
+    fn health_log(&mut self, time: u64, kind: u8, state: u8, fault: u32, detail: u32) -> Result<(), ViewError> {
         if self.states.insert(kind, (state, fault)) == Some((state, fault)) {
             return Ok(());
         }
         let name = ProcessKind::ALL.into_iter().find(|k| *k as u8 == kind).map_or("?", |k| k.name());
         let state_name = cdhrm_shared::ProcessState::try_from(state).map_or("?".to_string(), |s| format!("{s:?}"));
-        let (level, text) = match Fault::from_code(fault) {
-            Some(f) => (4, format!("{name}: {state_name}, fault {f} (cable or detail {cable})")),
+        let (level, text) = match Fault::from_code(fault).map(|f| (f, f.detail_of(detail))) {
+            Some((f, FaultDetail::Cable(cable))) => {
+                (4, format!("{name}: {state_name}, fault {f} on cable {}", cable + 1))
+            }
+            Some((f, FaultDetail::OsError(errno))) => {
+                (4, format!("{name}: {state_name}, fault {f}: {}", std::io::Error::from_raw_os_error(errno)))
+            }
+            Some((f, FaultDetail::None)) => (4, format!("{name}: {state_name}, fault {f}")),
             None => (2, format!("{name}: {state_name}")),
         };
         let line =

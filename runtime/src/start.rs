@@ -57,7 +57,7 @@ impl HealthReporter {
                 rejected: 0,
                 overruns: 0,
                 last_fault: 0,
-                fault_cable: 0,
+                fault_detail: 0,
             },
         })
     }

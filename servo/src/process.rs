@@ -13,8 +13,8 @@ use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, process_alive, Error, Inbox, Outbox};
 use cdhrm_shared::{
-    ActuatorCommand, CableSetpoint, Fault, LinkStatus, ProcessKind, ProcessState, SensorFeedback, ServoMode,
-    ServoStatus,
+    ActuatorCommand, CableSetpoint, Fault, FaultDetail, LinkStatus, ProcessKind, ProcessState, SensorFeedback,
+    ServoMode, ServoStatus,
 };
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
@@ -193,8 +193,7 @@ impl Process for ServoProcess {
                 d.code,
                 d.cable + 1
             );
-            rt.health.sample.set_fault(d.code);
-            rt.health.sample.fault_cable = d.cable as u32;
+            rt.health.sample.set_fault_about(d.code, FaultDetail::Cable(d.cable));
             rt.health.publish(ProcessState::Fault, fb.tick)?;
         }
         if answer.holding_in_stream && rt.health.sample.fault() != Some(Fault::SetpointHold) {

@@ -198,13 +198,13 @@ pub enum Fault {
     FeedbackStale = 2,
     SetpointHold = 3,
     NeighbourDead = 4,
-    /// The recorder cannot write the run log; `Health::fault_cable` carries the OS error
+    /// The recorder cannot write the run log; `Health::fault_detail` carries the OS error
     /// number (0 when there is none, e.g. the log file was removed).
     LogWrite = 5,
     /// The run log was removed under the recorder (its directory deleted) and restored
     /// from the open file: nothing lost, the run goes on.
     LogRestored = 6,
-    /// Hardware faults the servo detects; the cable (0-based) is `Health::fault_cable`.
+    /// Hardware faults the servo detects; the cable (0-based) is `Health::fault_detail`.
     DriveFault = 10,
     EncoderJump = 11,
     EncoderStuck = 12,
@@ -233,6 +233,15 @@ impl Fault {
     }
 
     /// The fault of a code; None for 0 (none) and for codes no fault has.
+    /// What a raw fault detail says for this fault.
+    pub fn detail_of(self, raw: u32) -> FaultDetail {
+        match self {
+            f if f.is_hardware() => FaultDetail::Cable(raw as usize),
+            Fault::LogWrite if raw > 0 => FaultDetail::OsError(raw as i32),
+            _ => FaultDetail::None,
+        }
+    }
+
     pub fn from_code(code: u32) -> Option<Self> {
         Self::ALL.into_iter().find(|f| f.code() == code)
     }
@@ -406,8 +415,39 @@ pub struct Health {
     pub overruns: u64,
     /// Code of the last fault (0 = none), see [`Fault`].
     pub last_fault: u32,
-    /// Cable (0-based) of a hardware fault; the OS error number of a `LogWrite`; else 0.
-    pub fault_cable: u32,
+    /// The fault's detail, raw (read it with [`Health::report`]): the cable (0-based) of
+    /// a hardware fault, the OS error number of a `LogWrite`, else 0.
+    pub fault_detail: u32,
+}
+
+/// What a fault is about, decoded by its kind from [`Health::fault_detail`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultDetail {
+    None,
+    /// The cable (0-based) a hardware fault is on.
+    Cable(usize),
+    /// The OS error a `LogWrite` met (`std::io::Error::from_raw_os_error`).
+    OsError(i32),
+}
+
+/// A Health sample decoded once: its process, state and fault as types.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HealthReport {
+    pub process: ProcessKind,
+    pub state: ProcessState,
+    pub tick: u64,
+    pub overruns: u64,
+    /// The last fault and what it is about (None: none).
+    pub fault: Option<(Fault, FaultDetail)>,
+}
+
+/// A Health sample whose codes no process, state or fault has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("Health with kind {kind}, state {state}, fault code {fault}: not a process, state or fault of this build")]
+pub struct UnknownHealth {
+    pub kind: u8,
+    pub state: u8,
+    pub fault: u32,
 }
 
 impl Health {
@@ -416,9 +456,34 @@ impl Health {
         Fault::from_code(self.last_fault)
     }
 
-    /// Report `fault` as the last one.
+    /// Report `fault` as the last one, with nothing more to say.
     pub fn set_fault(&mut self, fault: Fault) {
+        self.set_fault_about(fault, FaultDetail::None);
+    }
+
+    /// Report `fault` as the last one, and what it is about.
+    pub fn set_fault_about(&mut self, fault: Fault, detail: FaultDetail) {
         self.last_fault = fault.code();
+        self.fault_detail = match detail {
+            FaultDetail::None => 0,
+            FaultDetail::Cable(cable) => cable as u32,
+            FaultDetail::OsError(errno) => errno.max(0) as u32,
+        };
+    }
+
+    /// The sample decoded: its process, state and fault as types.
+    pub fn report(&self) -> Result<HealthReport, UnknownHealth> {
+        let unknown = UnknownHealth { kind: self.kind, state: self.state, fault: self.last_fault };
+        let process = ProcessKind::try_from(self.kind).map_err(|_| unknown)?;
+        let state = ProcessState::try_from(self.state).map_err(|_| unknown)?;
+        let fault = match self.last_fault {
+            0 => None,
+            code => {
+                let fault = Fault::from_code(code).ok_or(unknown)?;
+                Some((fault, fault.detail_of(self.fault_detail)))
+            }
+        };
+        Ok(HealthReport { process, state, tick: self.tick, overruns: self.overruns, fault })
     }
 }
 
@@ -886,7 +951,7 @@ impl Health {
             rejected: 0,
             overruns: 0,
             last_fault: 0,
-            fault_cable: 0,
+            fault_detail: 0,
         }
     }
 }
@@ -958,6 +1023,29 @@ const _: () = {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn health_is_decoded_once_into_its_process_state_and_fault_detail() {
+        let mut h = Health::zeroed();
+        h.kind = ProcessKind::Servo as u8;
+        h.state = ProcessState::Fault as u8;
+        h.set_fault_about(Fault::MotorStall, FaultDetail::Cable(13));
+        let r = h.report().unwrap();
+        assert_eq!((r.process, r.state), (ProcessKind::Servo, ProcessState::Fault));
+        assert_eq!(r.fault, Some((Fault::MotorStall, FaultDetail::Cable(13))));
+        h.kind = ProcessKind::Recorder as u8;
+        h.set_fault_about(Fault::LogWrite, FaultDetail::OsError(28));
+        assert_eq!(h.report().unwrap().fault, Some((Fault::LogWrite, FaultDetail::OsError(28))));
+        h.set_fault_about(Fault::LogWrite, FaultDetail::None);
+        assert_eq!(h.report().unwrap().fault, Some((Fault::LogWrite, FaultDetail::None)), "no OS error: removed");
+        h.set_fault(Fault::SetpointHold);
+        assert_eq!(h.report().unwrap().fault, Some((Fault::SetpointHold, FaultDetail::None)));
+        h.last_fault = 0;
+        assert_eq!(h.report().unwrap().fault, None);
+        h.kind = 9;
+        let e = h.report().unwrap_err();
+        assert!(e.to_string().contains("kind 9"), "{e}");
+    }
 
     #[test]
     fn a_note_keeps_its_text_cut_at_a_character_boundary() {

@@ -798,9 +798,13 @@ impl Analysis {
                     if matches!(fault, Some(Fault::FeedbackStale | Fault::NeighbourDead)) {
                         a.servo_stale_reported = true;
                     }
-                    if fault.is_some_and(Fault::is_hardware) && a.servo_fault.is_none() {
-                        a.servo_fault = Some((*tick, *fault_cable as usize));
-                        a.servo_fault_code = fault;
+                    if let Some((f, cdhrm_shared::FaultDetail::Cable(cable))) =
+                        fault.map(|f| (f, f.detail_of(*fault_cable)))
+                    {
+                        if a.servo_fault.is_none() {
+                            a.servo_fault = Some((*tick, cable));
+                            a.servo_fault_code = Some(f);
+                        }
                     }
                 }
                 Record::Health { kind, last_fault, tick, .. }
