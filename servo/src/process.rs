@@ -19,8 +19,6 @@ use cdhrm_shared::{
 use std::time::{Duration, Instant};
 use tracing::{error, info, warn};
 
-/// Feedback silent this long (real time) means the hardware is gone: stop commanding.
-const FEEDBACK_STALE: Duration = Duration::from_millis(20);
 /// In lockstep the clock is this process's own answer: feedback waits are long.
 const LOCKSTEP_FEEDBACK_WAIT: Duration = Duration::from_secs(5);
 
@@ -37,6 +35,8 @@ pub struct ServoProcess {
     cables: usize,
     period_ns: u64,
     setpoint_timeout: Duration,
+    /// Real time: feedback silent this long means the hardware is gone (`servo.feedback_stale_ticks`).
+    feedback_stale: Duration,
     last_sampled_ns: Option<u64>,
     last_feedback: Instant,
     last_answered: Option<u64>,
@@ -60,6 +60,7 @@ impl ServoProcess {
             cables: config.arm.cables(),
             period_ns: config.clock.period_ns(),
             setpoint_timeout: Duration::from_millis(config.servo.lockstep_setpoint_timeout_ms),
+            feedback_stale: Duration::from_nanos(config.servo.feedback_stale_ticks * config.clock.period_ns()),
             last_sampled_ns: None,
             last_feedback: Instant::now(),
             last_answered: None,
@@ -96,10 +97,10 @@ impl ServoProcess {
         Ok(newest)
     }
 
-    /// No feedback: once it has been silent FEEDBACK_STALE, stop commanding and let the
+    /// No feedback: once it has been silent `servo.feedback_stale_ticks` periods, stop commanding and let the
     /// watchdog act, saying whether hal-sim is dead (its node gone) or stalled.
     fn on_silence(&mut self, rt: &mut Runtime) -> Result<(), Error> {
-        if self.last_feedback.elapsed() < FEEDBACK_STALE || self.stale_reported {
+        if self.last_feedback.elapsed() < self.feedback_stale || self.stale_reported {
             return Ok(());
         }
         self.stale_reported = true;
@@ -167,7 +168,7 @@ impl ServoProcess {
 
 impl Process for ServoProcess {
     fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
-        let wait = if rt.pacing.is_lockstep() { LOCKSTEP_FEEDBACK_WAIT } else { FEEDBACK_STALE };
+        let wait = if rt.pacing.is_lockstep() { LOCKSTEP_FEEDBACK_WAIT } else { self.feedback_stale };
         let due_ns = self.last_sampled_ns.map(|sampled| sampled + self.period_ns);
         rt.pacing.await_sample(&self.feedback_in, due_ns, wait)?;
         let Some(fb) = self.newest_feedback(&mut rt.health.sample.rejected)? else {

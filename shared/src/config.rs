@@ -64,6 +64,11 @@ pub struct ServoConfig {
     pub integral_limit_m_s: f64,
     /// A cable setpoint older than this many ticks is stale: hold.
     pub setpoint_stale_ticks: u64,
+    /// Real time: no feedback for this many periods means the hardware (or its process)
+    /// is gone: stop commanding and say so. Four times the DAQ watchdog's default, so
+    /// that the hardware's own watchdog has disabled the drives by then and the servo
+    /// only reports what already acted; far below a person's notice.
+    pub feedback_stale_ticks: u64,
     /// In lockstep, how long to wait for the setpoint of the current tick before holding.
     pub lockstep_setpoint_timeout_ms: u64,
     /// When tracking resumes after a hold (or a restart), the reference starts at the
@@ -81,6 +86,7 @@ impl Default for ServoConfig {
             velocity_feedforward: 1.0,
             integral_limit_m_s: 0.01,
             setpoint_stale_ticks: 50,
+            feedback_stale_ticks: 20,
             lockstep_setpoint_timeout_ms: 2000,
             resume_speed_m_s: 0.001,
         }
@@ -862,6 +868,9 @@ impl Config {
         }
         if self.servo.setpoint_stale_ticks == 0 {
             errors.push(FieldError::new("servo.setpoint_stale_ticks", 0, "must be at least 1"));
+        }
+        if self.servo.feedback_stale_ticks == 0 {
+            errors.push(FieldError::new("servo.feedback_stale_ticks", 0, "must be at least 1"));
         }
         if self.planner.lead_ticks == 0 || self.planner.lead_ticks as usize > crate::transport::SUBSCRIBER_BUFFER / 4 {
             errors.push(FieldError::new(
