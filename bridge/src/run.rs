@@ -120,7 +120,7 @@ impl Bridge {
             None => Config::default(),
         };
         let split = match &args.local {
-            Some(names) => Split::parse(args.host, names).map_err(bad)?,
+            Some(names) => Split::parse(args.host, names).map_err(|e| bad(e.to_string()))?,
             None => Split::default_for(args.host),
         };
         let local_names: Vec<&'static str> = split

@@ -754,7 +754,7 @@ mod tests {
         );
         assert_eq!(p.channels[3].current, 0.0, "faulted drive gives no torque");
         assert_eq!("motor-stall".parse::<HardwareFault>(), Ok(HardwareFault::MotorStall));
-        let refused = "melt".parse::<HardwareFault>().unwrap_err();
+        let refused = "melt".parse::<HardwareFault>().unwrap_err().to_string();
         assert!(refused.contains("'melt'") && refused.contains("cable-break"), "{refused}");
         // The bus's own faults are the emulated drives', not the simulated DAQ's.
         assert!("bus-error".parse::<HardwareFault>().unwrap().needs_ethercat());

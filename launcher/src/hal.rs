@@ -4,6 +4,7 @@
 //! the pipeline's hardware process is `cdhrm-hal run`, the master, in place of
 //! `cdhrm-hal-sim`; `--scan` lists the bus and stops.
 
+use cdhrm_shared::faults::OptionError;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -35,14 +36,47 @@ impl HalChoice {
     }
 }
 
-pub fn parse_hal(text: &str) -> Result<HalChoice, String> {
+pub fn parse_hal(text: &str) -> Result<HalChoice, OptionError> {
     match text {
         "sim" => Ok(HalChoice::Sim),
         "ethercat" => Ok(HalChoice::EmulatedEthercat),
         _ => match text.strip_prefix("ethercat:") {
             Some(i) if !i.is_empty() => Ok(HalChoice::Ethercat(i.to_string())),
-            _ => Err(format!("--hal = '{text}': expected sim, ethercat or ethercat:IFACE")),
+            _ => Err(OptionError {
+                option: "--hal",
+                text: text.into(),
+                why: "expected sim, ethercat or ethercat:IFACE".into(),
+            }),
         },
+    }
+}
+
+/// Why the emulated drives' wire or process could not be set up, named.
+#[derive(Debug, thiserror::Error)]
+pub enum WireError {
+    #[error("ip: {0}")]
+    NoIp(std::io::Error),
+    #[error("ip {step}: {stderr}")]
+    Ip { step: String, stderr: String },
+    #[error("--hal ethercat sets up a veth pair and a network namespace for the emulated drives: run as root (or give --hal ethercat:IFACE for drives on a real interface)")]
+    NotRoot,
+    #[error("{path}: {source}", path = .path.display())]
+    Log { path: std::path::PathBuf, source: std::io::Error },
+    #[error("cdhrm-hal-sim --ethercat: {0}")]
+    Spawn(std::io::Error),
+    #[error("the emulated drives exited {status} before they were ready (see {log})", log = .log.display())]
+    Exited { status: std::process::ExitStatus, log: std::path::PathBuf },
+    #[error("the emulated drives were not ready within 30 s (see {log})", log = .log.display())]
+    Late { log: std::path::PathBuf },
+}
+
+/// Run `ip` with `args`; its refusal named with its words.
+fn ip(args: &[&str]) -> Result<(), WireError> {
+    let out = Command::new("ip").args(args).output().map_err(WireError::NoIp)?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(WireError::Ip { step: args.join(" "), stderr: String::from_utf8_lossy(&out.stderr).trim().into() })
     }
 }
 
@@ -60,7 +94,7 @@ pub struct EthercatWire {
 }
 
 impl EthercatWire {
-    pub fn create(tag: &str) -> Result<Self, String> {
+    pub fn create(tag: &str) -> Result<Self, WireError> {
         static MADE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let made = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let id = std::process::id() % 100_000 * 10 + made % 10;
@@ -79,16 +113,13 @@ impl EthercatWire {
             &["-n", ns, "link", "set", "lo", "up"],
         ];
         for step in steps {
-            let out = Command::new("ip").args(step).output().map_err(|e| format!("ip: {e}"))?;
-            if !out.status.success() {
-                return Err(format!("ip {}: {}", step.join(" "), String::from_utf8_lossy(&out.stderr).trim()));
-            }
+            ip(step)?;
         }
         Ok(wire)
     }
 
     /// Take the drives' end down (`false`: the cable pulled) or up again.
-    pub fn set_link(&self, up: bool) -> Result<(), String> {
+    pub fn set_link(&self, up: bool) -> Result<(), WireError> {
         set_link(&self.drives_ns, &self.drives_if, up)
     }
 
@@ -109,11 +140,8 @@ impl Drop for EthercatWire {
 }
 
 /// Link `link` in namespace `ns` down (`false`: a cable pulled) or up.
-pub fn set_link(ns: &str, link: &str, up: bool) -> Result<(), String> {
-    let state = if up { "up" } else { "down" };
-    let out =
-        Command::new("ip").args(["-n", ns, "link", "set", link, state]).output().map_err(|e| format!("ip: {e}"))?;
-    out.status.success().then_some(()).ok_or_else(|| String::from_utf8_lossy(&out.stderr).trim().to_string())
+pub fn set_link(ns: &str, link: &str, up: bool) -> Result<(), WireError> {
+    ip(&["-n", ns, "link", "set", link, if up { "up" } else { "down" }])
 }
 
 /// The core the emulated drives run on in real time, beside the control pair's.
@@ -139,13 +167,13 @@ pub struct EmulatedDrives {
 impl EmulatedDrives {
     /// Start them with `args` (domain, config, lockstep, faults), their log in
     /// `log`, and wait until they say they are ready.
-    pub fn start(bin_dir: &Path, args: &[String], log: &Path) -> Result<Self, String> {
+    pub fn start(bin_dir: &Path, args: &[String], log: &Path) -> Result<Self, WireError> {
         // SAFETY: geteuid has no preconditions.
         if unsafe { libc::geteuid() } != 0 {
-            return Err("--hal ethercat sets up a veth pair and a network namespace for the emulated drives: run as root (or give --hal ethercat:IFACE for drives on a real interface)".into());
+            return Err(WireError::NotRoot);
         }
         let wire = EthercatWire::create("run")?;
-        let stderr = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+        let stderr = std::fs::File::create(log).map_err(|source| WireError::Log { path: log.into(), source })?;
         let child = wire
             .drives_command(bin_dir)
             .args(args)
@@ -154,7 +182,7 @@ impl EmulatedDrives {
             .stderr(stderr)
             .process_group(0)
             .spawn()
-            .map_err(|e| format!("cdhrm-hal-sim --ethercat: {e}"))?;
+            .map_err(WireError::Spawn)?;
         let mut drives = Self { wire, child };
         await_drives_ready(&mut drives.child, log)?;
         Ok(drives)
@@ -163,7 +191,7 @@ impl EmulatedDrives {
 
 /// Wait until the emulated drives started as `child` say in `log` that they are ready
 /// (at most 30 s); an error says they exited or were late, pointing at the log.
-pub fn await_drives_ready(child: &mut Child, log: &Path) -> Result<(), String> {
+pub fn await_drives_ready(child: &mut Child, log: &Path) -> Result<(), WireError> {
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
         let text = std::fs::read_to_string(log).unwrap_or_default();
@@ -171,10 +199,10 @@ pub fn await_drives_ready(child: &mut Child, log: &Path) -> Result<(), String> {
             return Ok(());
         }
         if let Ok(Some(status)) = child.try_wait() {
-            return Err(format!("the emulated drives exited {status} before they were ready (see {})", log.display()));
+            return Err(WireError::Exited { status, log: log.into() });
         }
         if Instant::now() > deadline {
-            return Err(format!("the emulated drives were not ready within 30 s (see {})", log.display()));
+            return Err(WireError::Late { log: log.into() });
         }
         std::thread::sleep(Duration::from_millis(20));
     }

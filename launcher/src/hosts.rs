@@ -6,7 +6,7 @@ use crate::args::LaunchArgs;
 use crate::children::LaunchError;
 use crate::prepare::Prepared;
 use cdhrm_shared::dataflow::Party;
-use cdhrm_shared::hosts::{Place, Split};
+use cdhrm_shared::hosts::{Place, Split, SplitError};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
 use cdhrm_shared::{LinkStatus, ProcessKind};
@@ -20,7 +20,7 @@ use tracing::info;
 pub const REMOTE_WAIT: Duration = Duration::from_secs(120);
 
 /// The split of this run, if it is one host's part of it (checked in `prepare`).
-pub fn split(args: &LaunchArgs) -> Option<Result<Split, String>> {
+pub fn split(args: &LaunchArgs) -> Option<Result<Split, SplitError>> {
     let host = args.host?;
     Some(match &args.local {
         Some(names) => Split::parse(host, names),

@@ -179,7 +179,7 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
     }
     match crate::hosts::split(args) {
         Some(split) => {
-            split.map_err(refuse)?;
+            split.map_err(|e| refuse(e.to_string()))?;
             args.endpoints.check().map_err(|e| refuse(e.to_string()))?;
         }
         None if args.endpoints.listen.is_some() || args.endpoints.connect.is_some() => {

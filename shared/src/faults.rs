@@ -59,13 +59,15 @@ impl HardwareFault {
     }
 }
 
+/// A fault name no hardware fault has.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("'{0}' is not {names}", names = HardwareFault::ALL.map(HardwareFault::name).join(", "))]
+pub struct UnknownFault(pub String);
+
 impl std::str::FromStr for HardwareFault {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|f| f.name() == s).ok_or_else(|| {
-            let names: Vec<_> = Self::ALL.iter().map(|f| f.name()).collect();
-            format!("'{s}' is not {}", names.join(", "))
-        })
+    type Err = UnknownFault;
+    fn from_str(s: &str) -> Result<Self, UnknownFault> {
+        Self::ALL.into_iter().find(|f| f.name() == s).ok_or_else(|| UnknownFault(s.into()))
     }
 }
 
@@ -93,7 +95,7 @@ pub fn parse_fault_of(option: &'static str, text: &str) -> Result<ScheduledFault
     let bad = |why: String| OptionError::new(option, text, why);
     let (kind, rest) = text.split_once(':').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
     let (cable, tick) = rest.split_once('@').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
-    let kind = kind.parse().map_err(bad)?;
+    let kind = kind.parse().map_err(|e: UnknownFault| bad(e.to_string()))?;
     let cable: usize = cable.parse().map_err(|_| bad(format!("cable '{cable}' is not a number")))?;
     if cable == 0 {
         return Err(bad("cables count from 1".into()));

@@ -71,6 +71,15 @@ impl Place {
     }
 }
 
+/// A `--local` split that cannot run, named.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SplitError {
+    #[error("--local = '{names}': no process '{name}' (one of {known})")]
+    NoSuchProcess { names: String, name: String, known: String },
+    #[error("--local = '{names}': the servo and hal-sim run on one host (the real-time pair never crosses a link)")]
+    RealTimePairSplit { names: String },
+}
+
 /// The processes on this host; the others are on the peer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Split {
@@ -91,12 +100,13 @@ impl Split {
     }
 
     /// `names` (comma-separated process names) on `host`, the rest on the peer.
-    pub fn parse(host: Host, names: &str) -> Result<Self, String> {
+    pub fn parse(host: Host, names: &str) -> Result<Self, SplitError> {
         let mut local = Vec::new();
         for name in names.split(',').map(str::trim).filter(|n| !n.is_empty()) {
-            let place = Place::from_name(name).ok_or_else(|| {
-                let known: Vec<_> = Place::ALL.iter().map(|p| p.name()).collect();
-                format!("--local = '{names}': no process '{name}' (one of {})", known.join(", "))
+            let place = Place::from_name(name).ok_or_else(|| SplitError::NoSuchProcess {
+                names: names.into(),
+                name: name.into(),
+                known: Place::ALL.iter().map(|p| p.name()).collect::<Vec<_>>().join(", "),
             })?;
             if !local.contains(&place) {
                 local.push(place);
@@ -105,9 +115,7 @@ impl Split {
         let split = Self { host, local };
         let servo = split.is_local(Place::Process(ProcessKind::Servo));
         if servo != split.is_local(Place::Process(ProcessKind::HalSim)) {
-            return Err(format!(
-                "--local = '{names}': the servo and hal-sim run on one host (the real-time pair never crosses a link)"
-            ));
+            return Err(SplitError::RealTimePairSplit { names: names.into() });
         }
         Ok(split)
     }
@@ -259,9 +267,9 @@ mod tests {
 
     #[test]
     fn a_split_of_the_real_time_pair_or_an_unknown_name_is_refused_by_name() {
-        let e = Split::parse(Host::Base, "servo,kinematics").unwrap_err();
+        let e = Split::parse(Host::Base, "servo,kinematics").unwrap_err().to_string();
         assert!(e.contains("'servo,kinematics'") && e.contains("real-time pair"), "{e}");
-        let e = Split::parse(Host::Base, "hal-sim,servoo").unwrap_err();
+        let e = Split::parse(Host::Base, "hal-sim,servoo").unwrap_err().to_string();
         assert!(e.contains("no process 'servoo'"), "{e}");
     }
 

@@ -89,7 +89,7 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
     let config = work.join(format!("n{joints}.toml"));
     std::fs::write(&config, format!("[arm]\njoints = {joints}\n\n[clock]\nrate_hz = {rate_hz}\n"))
         .map_err(|e| format!("{}: {e}", config.display()))?;
-    let wire = EthercatWire::create("bench")?;
+    let wire = EthercatWire::create("bench").map_err(|e| e.to_string())?;
     let log = work.join(format!("n{joints}-drives.log"));
     let domain = format!("ecat-bench-{}", std::process::id());
     let mut args = vec!["--config".to_string(), config.display().to_string(), "--domain".to_string(), domain];

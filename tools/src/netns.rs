@@ -175,7 +175,7 @@ pub fn spawn_drives(wire: &EthercatWire, bin_dir: &Path, args: &[String], log: &
         .spawn()
         .map_err(|e| format!("ip netns exec cdhrm-hal-sim: {e}"))?;
     let mut drives = InNamespace(Some(child));
-    cdhrm_launcher::hal::await_drives_ready(drives.child(), log)?;
+    cdhrm_launcher::hal::await_drives_ready(drives.child(), log).map_err(|e| e.to_string())?;
     Ok(drives)
 }
 
