@@ -53,46 +53,19 @@ pub fn run_reporting(args: &LaunchArgs) -> (Exit, Option<std::path::PathBuf>) {
 
 /// The run itself, everything settled.
 fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
-    if let Err(code) = claim_domain(&prepared.domain) {
-        return code;
+    match run_settled(args, prepared) {
+        Ok(exit) | Err(exit) => exit,
     }
-    let ports = match open_ports(&prepared.domain) {
-        Ok(p) => p,
-        Err(e) => {
-            error!("{e}");
-            return Exit::ProcessFailed;
-        }
-    };
-    let reserve = match Reserve::take(&prepared.run_dir) {
-        Ok(r) => r,
-        Err(e) => {
-            error!("{e}: the run could not be recorded, so it does not start");
-            return Exit::LogLost;
-        }
-    };
+}
+
+/// What [`run_prepared`] does; `Err` is a run that could not start, and why it ended.
+fn run_settled(args: &LaunchArgs, prepared: &prepare::Prepared) -> Result<Exit, Exit> {
+    claim_domain(&prepared.domain)?;
+    let ports = open_ports(&prepared.domain).map_err(|e| failed(&e, Exit::ProcessFailed))?;
+    let reserve = Reserve::take(&prepared.run_dir)
+        .map_err(|e| failed(&format!("{e}: the run could not be recorded, so it does not start"), Exit::LogLost))?;
     // The emulated drives (`--hal ethercat`) first: the master scans them at its start.
-    let drives = match &args.hal {
-        hal::HalChoice::EmulatedEthercat => {
-            let mut drive_args = vec!["--domain".to_string(), prepared.domain.clone()];
-            drive_args.extend(["--config".to_string(), prepared.config_path.display().to_string()]);
-            if args.lockstep {
-                drive_args.push("--lockstep".into());
-            } else {
-                drive_args.extend(hal::drives_realtime(args.rt_priority));
-            }
-            for f in &args.hw_fault {
-                drive_args.extend(f.simulator_args());
-            }
-            match hal::EmulatedDrives::start(&prepared.bin_dir, &drive_args, &prepared.run_dir.join("drives.log")) {
-                Ok(d) => Some(d),
-                Err(e) => {
-                    error!("{e}; nothing was started");
-                    return Exit::BadConfig;
-                }
-            }
-        }
-        _ => None,
-    };
+    let drives = start_emulated_drives(args, prepared)?;
     let master_interface = match &args.hal {
         hal::HalChoice::Sim => None,
         hal::HalChoice::EmulatedEthercat => drives.as_ref().map(|d| d.wire.master_if.clone()),
@@ -104,11 +77,11 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     }
     if args.scan {
         let interface = master_interface.clone().unwrap_or_default();
-        return match hal::scan(&prepared.bin_dir, &interface, &prepared.config_path) {
+        return Ok(match hal::scan(&prepared.bin_dir, &interface, &prepared.config_path) {
             0 => Exit::Done,
             2 => Exit::BadConfig,
             _ => Exit::ProcessFailed,
-        };
+        });
     }
     let split = hosts::split(args).and_then(Result::ok);
     let mut specs = specs(args, prepared, master_interface.as_deref());
@@ -120,20 +93,69 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
     // faster kept off (prototype, two sets of 5 alternated pairs).
     let off_control_cpu = args.lockstep.then(|| cdhrm_runtime::AvoidCpu::new(children::CONTROL_CPU));
     info!(run = %prepared.run_dir.display(), domain = %prepared.domain, lockstep = args.lockstep, hardware, "starting");
-    let mut viewer = match args.view.then(|| children::start_viewer(args, prepared)).transpose() {
-        Ok(v) => v,
-        Err(e) => {
-            error!("{e}");
-            return Exit::ProcessFailed;
-        }
-    };
+    let mut viewer = args
+        .view
+        .then(|| children::start_viewer(args, prepared))
+        .transpose()
+        .map_err(|e| failed(&e, Exit::ProcessFailed))?;
     if viewer.is_some() {
         info!(
             "live view: ws://{}:{} (in Foxglove: Open connection → Foxglove WebSocket)",
             args.view_host, args.view_port
         );
     }
-    let sup = Supervisor {
+    let sup = supervisor(prepared, &ports);
+    let part = split
+        .map(|split| host_part(args, prepared, &ports, split))
+        .transpose()
+        .map_err(|e| failed(&e, Exit::ProcessFailed))?;
+    let progress = progress::Progress::new(prepared.task_s, prepared.period_s);
+    let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress, part);
+    supervision.ethercat_cable = drives.as_ref().map(|d| (d.wire.drives_ns.clone(), d.wire.drives_if.clone()));
+    let outcome = supervise(&mut supervision, args, reserve);
+    // The emulated drives after the master has disabled them and let go of the bus.
+    drop(drives);
+    if let Some(v) = viewer.as_mut() {
+        if let Ok(Some(status)) = v.try_wait() {
+            warn!("the viewer ended during the run ({status}): see viewer.log");
+        }
+        children::stop_child(v, "viewer");
+    }
+    // The report may use every core.
+    drop(off_control_cpu);
+    Ok(report(&prepared.run_dir, outcome, supervision.faults))
+}
+
+/// Say `e` and end the run with `exit`.
+fn failed(e: &dyn std::fmt::Display, exit: Exit) -> Exit {
+    error!("{e}");
+    exit
+}
+
+/// `--hal ethercat`: the emulated drives on their veth pair, ready (None for the other
+/// hardware).
+fn start_emulated_drives(args: &LaunchArgs, prepared: &prepare::Prepared) -> Result<Option<hal::EmulatedDrives>, Exit> {
+    if !matches!(args.hal, hal::HalChoice::EmulatedEthercat) {
+        return Ok(None);
+    }
+    let mut drive_args = vec!["--domain".to_string(), prepared.domain.clone()];
+    drive_args.extend(["--config".to_string(), prepared.config_path.display().to_string()]);
+    if args.lockstep {
+        drive_args.push("--lockstep".into());
+    } else {
+        drive_args.extend(hal::drives_realtime(args.rt_priority));
+    }
+    for f in &args.hw_fault {
+        drive_args.extend(f.simulator_args());
+    }
+    hal::EmulatedDrives::start(&prepared.bin_dir, &drive_args, &prepared.run_dir.join("drives.log"))
+        .map(Some)
+        .map_err(|e| failed(&format!("{e}; nothing was started"), Exit::BadConfig))
+}
+
+/// The run's supervisor, its events also going to the run's record.
+fn supervisor(prepared: &prepare::Prepared, ports: &Ports) -> Supervisor {
+    Supervisor {
         run_dir: prepared.run_dir.clone(),
         bin_dir: prepared.bin_dir.clone(),
         started: Instant::now(),
@@ -143,17 +165,11 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
         notes: cdhrm_shared::transport::Outbox::producing(&ports.node, &prepared.domain, Topic::Supervision)
             .map_err(|e| warn!("supervision events will not be in the run's log: {e}"))
             .ok(),
-    };
-    let part = match split.map(|split| host_part(args, prepared, &ports, split)).transpose() {
-        Ok(part) => part,
-        Err(e) => {
-            error!("{e}");
-            return Exit::ProcessFailed;
-        }
-    };
-    let progress = progress::Progress::new(prepared.task_s, prepared.period_s);
-    let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress, part);
-    supervision.ethercat_cable = drives.as_ref().map(|d| (d.wire.drives_ns.clone(), d.wire.drives_if.clone()));
+    }
+}
+
+/// Start every process, supervise the run to its end, and stop them; how it ended.
+fn supervise(supervision: &mut Supervision<'_>, args: &LaunchArgs, reserve: Reserve) -> Exit {
     let mut outcome = match supervision.start_all() {
         Ok(()) => supervision.supervise(),
         Err(code) => code,
@@ -172,17 +188,7 @@ fn run_prepared(args: &LaunchArgs, prepared: &prepare::Prepared) -> Exit {
         supervision.await_peer_end();
     }
     supervision.stop_all();
-    // The emulated drives after the master has disabled them and let go of the bus.
-    drop(drives);
-    if let Some(v) = viewer.as_mut() {
-        if let Ok(Some(status)) = v.try_wait() {
-            warn!("the viewer ended during the run ({status}): see viewer.log");
-        }
-        children::stop_child(v, "viewer");
-    }
-    // The report may use every core.
-    drop(off_control_cpu);
-    report(&prepared.run_dir, outcome, supervision.faults)
+    outcome
 }
 
 /// `--host`: this host's part of the run, its bridge started.
