@@ -78,6 +78,64 @@ pub fn run(args: &BridgeArgs) -> Exit {
     }
 }
 
+/// The bridge's options checked (nothing opened yet): the run's config, this host's
+/// split, the Zenoh session's config.
+fn checked(args: &BridgeArgs) -> Result<(Config, Split, zenoh::Config), Failure> {
+    let bad = |e: String| Failure(Exit::BadConfig, e);
+    let config = match &args.config {
+        Some(path) => Config::load(path).map_err(|e| bad(e.to_string()))?,
+        None => Config::default(),
+    };
+    let split = match &args.local {
+        Some(names) => Split::parse(args.host, names).map_err(|e| bad(e.to_string()))?,
+        None => Split::default_for(args.host),
+    };
+    if args.link.is_empty() || args.link.contains(['/', '*', '$', '?', '#']) {
+        return Err(bad(format!("--link = '{}': a name without / * $ ? #", args.link)));
+    }
+    let zenoh_config = zenoh_config(&args.endpoints).map_err(|e| bad(e.to_string()))?;
+    Ok((config, split, zenoh_config))
+}
+
+/// The peer's echoes of this host's timed stream, each timed as it arrives (on Zenoh's
+/// thread) into the round-trip histogram; and this host's echo of the peer's, back as
+/// soon as each of its timed samples is delivered here.
+#[allow(clippy::type_complexity)]
+fn round_trips(
+    session: &zenoh::Session,
+    me: &str,
+    peer: &str,
+) -> Result<
+    (
+        zenoh::pubsub::Subscriber<()>,
+        zenoh::pubsub::Publisher<'static>,
+        Arc<std::sync::Mutex<hdrhistogram::Histogram<u64>>>,
+    ),
+    Failure,
+> {
+    let round_trip = Arc::new(std::sync::Mutex::new(hdrhistogram::Histogram::new(3).map_err(failed)?));
+    let timed = round_trip.clone();
+    let echoes = session
+        .declare_subscriber(format!("{peer}/echo"))
+        .callback(move |echo| {
+            let now = monotonic_ns();
+            if let Ok(sent) = <[u8; 8]>::try_from(echo.payload().to_bytes().as_ref()) {
+                let trip = now.saturating_sub(u64::from_le_bytes(sent)).max(1);
+                let _ = timed.lock().map(|mut h| h.record(trip));
+            }
+        })
+        .wait()
+        .map_err(failed)?;
+    let echo = session
+        .declare_publisher(format!("{me}/echo"))
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .priority(zenoh::qos::Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(failed)?;
+    Ok((echoes, echo, round_trip))
+}
+
 /// A failure and the exit code it means.
 struct Failure(Exit, String);
 
@@ -114,15 +172,7 @@ struct Bridge {
 
 impl Bridge {
     fn start(args: &BridgeArgs) -> Result<Self, Failure> {
-        let bad = |e: String| Failure(Exit::BadConfig, e);
-        let config = match &args.config {
-            Some(path) => Config::load(path).map_err(|e| bad(e.to_string()))?,
-            None => Config::default(),
-        };
-        let split = match &args.local {
-            Some(names) => Split::parse(args.host, names).map_err(|e| bad(e.to_string()))?,
-            None => Split::default_for(args.host),
-        };
+        let (config, split, zenoh_config) = checked(args)?;
         let local_names: Vec<&'static str> = split
             .local()
             .iter()
@@ -131,10 +181,6 @@ impl Bridge {
                 _ => None,
             })
             .collect();
-        if args.link.is_empty() || args.link.contains(['/', '*', '$', '?', '#']) {
-            return Err(bad(format!("--link = '{}': a name without / * $ ? #", args.link)));
-        }
-        let zenoh_config = zenoh_config(&args.endpoints).map_err(|e| bad(e.to_string()))?;
         let stamp = Stamp { layout: wire::layout_hash(), config: wire::config_hash(&config) };
         let node = node(&args.domain, "bridge").map_err(failed)?;
         let session =
@@ -155,29 +201,7 @@ impl Bridge {
             .with(FifoChannel::new(INBOUND_QUEUE))
             .wait()
             .map_err(failed)?;
-        let round_trip = Arc::new(std::sync::Mutex::new(hdrhistogram::Histogram::new(3).map_err(failed)?));
-        let echoes = {
-            let round_trip = round_trip.clone();
-            session
-                .declare_subscriber(format!("{peer}/echo"))
-                .callback(move |echo| {
-                    let now = monotonic_ns();
-                    if let Ok(sent) = <[u8; 8]>::try_from(echo.payload().to_bytes().as_ref()) {
-                        let trip = now.saturating_sub(u64::from_le_bytes(sent)).max(1);
-                        let _ = round_trip.lock().map(|mut h| h.record(trip));
-                    }
-                })
-                .wait()
-                .map_err(failed)?
-        };
-        // The peer's timed samples' send times, back as soon as each is delivered here.
-        let echo = session
-            .declare_publisher(format!("{me}/echo"))
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .priority(zenoh::qos::Priority::RealTime)
-            .express(true)
-            .wait()
-            .map_err(failed)?;
+        let (echoes, echo, round_trip) = round_trips(&session, &me, &peer)?;
         let counters = Arc::new(Counters::default());
         let stop_inbound = Arc::new(AtomicBool::new(false));
         let inbound = {
