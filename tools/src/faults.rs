@@ -63,136 +63,141 @@ pub enum Kind {
     EcatWrongDrive,
 }
 
-pub const ALL: [Kind; 35] = [
-    Kind::EncoderStuck,
-    Kind::EncoderJump,
-    Kind::MotorStall,
-    Kind::DriveFault,
-    Kind::CableBreak,
-    Kind::ClockStall,
-    Kind::KillServo,
-    Kind::StopServo,
-    Kind::KillHalSim,
-    Kind::StopHalSim,
-    Kind::KillPlanner,
-    Kind::KillKinematics,
-    Kind::KillRecorder,
-    Kind::KillPlannerLockstep,
-    Kind::KillKinematicsLockstep,
-    Kind::StopPlanner,
-    Kind::StopKinematics,
-    Kind::BadConfig,
-    Kind::NanWaypoint,
-    Kind::UnreachableWaypoint,
-    Kind::TooFastWaypoint,
-    Kind::BadHwFault,
-    Kind::KillLauncher,
-    Kind::KillLauncherStartUp,
-    Kind::FullDisk,
-    Kind::LostLogDir,
-    Kind::RacingLaunchers,
-    Kind::LinkCut,
-    Kind::LossyLink,
-    Kind::KillBridge,
-    Kind::EcatKillMaster,
-    Kind::EcatUnplug,
-    Kind::EcatDriveFault,
-    Kind::EcatBusError,
-    Kind::EcatWrongDrive,
+/// Every scenario of the campaign, in its order.
+pub const ALL: [Kind; 35] = {
+    let mut all = [Kind::KillServo; 35];
+    let mut k = 0;
+    while k < SCENARIOS.len() {
+        all[k] = SCENARIOS[k].kind;
+        k += 1;
+    }
+    all
+};
+
+/// What a scenario injects through the launcher (`--inject`), at FAULT_TICK.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Signal {
+    /// SIGKILL the process.
+    Kill(&'static str),
+    /// SIGSTOP it, SIGCONT this many ms later.
+    Stop(&'static str, u64),
+}
+
+/// One scenario: its row of the campaign and how it is run.
+#[derive(Debug, Clone, Copy)]
+pub struct Scenario {
+    pub kind: Kind,
+    pub name: &'static str,
+    signal: Option<Signal>,
+    /// The simulated hardware fault, and the fault code the servo must name for it.
+    hardware: Option<(&'static str, Fault)>,
+    /// Run in lockstep (deterministic ticks). Not the recorder: at 20x real time its
+    /// restart outlasts the topics' history, so the few samples its dead predecessor had
+    /// queued but not drained are lost.
+    lockstep: bool,
+    /// On the simulated arm behind emulated EtherCAT drives (`--hal ethercat`).
+    ethercat: bool,
+    /// Bad input: refused before anything starts.
+    bad_input: bool,
+}
+
+impl Scenario {
+    const fn new(kind: Kind, name: &'static str) -> Self {
+        Self { kind, name, signal: None, hardware: None, lockstep: false, ethercat: false, bad_input: false }
+    }
+    const fn kill(self, process: &'static str) -> Self {
+        Self { signal: Some(Signal::Kill(process)), ..self }
+    }
+    const fn stop(self, process: &'static str, ms: u64) -> Self {
+        Self { signal: Some(Signal::Stop(process, ms)), ..self }
+    }
+    const fn hw(self, option: &'static str, fault: Fault) -> Self {
+        Self { hardware: Some((option, fault)), ..self }
+    }
+    const fn in_lockstep(self) -> Self {
+        Self { lockstep: true, ..self }
+    }
+    const fn on_ethercat(self) -> Self {
+        Self { ethercat: true, ..self }
+    }
+    const fn refused(self) -> Self {
+        Self { bad_input: true, ..self }
+    }
+}
+
+/// The campaign, one row per scenario.
+pub const SCENARIOS: [Scenario; 35] = [
+    Scenario::new(Kind::EncoderStuck, "encoder stuck (cable 14)").hw("encoder-stuck", Fault::EncoderStuck),
+    Scenario::new(Kind::EncoderJump, "encoder jump (cable 14)").hw("encoder-jump", Fault::EncoderJump),
+    Scenario::new(Kind::MotorStall, "motor stall (cable 14)").hw("motor-stall", Fault::MotorStall),
+    Scenario::new(Kind::DriveFault, "drive fault (cable 14)").hw("drive-fault", Fault::DriveFault),
+    Scenario::new(Kind::CableBreak, "cable break (cable 14)").hw("cable-break", Fault::CableBreak),
+    Scenario::new(Kind::ClockStall, "sample-clock stall 100 ms"),
+    Scenario::new(Kind::KillServo, "SIGKILL servo").kill("servo"),
+    Scenario::new(Kind::StopServo, "SIGSTOP servo 100 ms").stop("servo", 100),
+    Scenario::new(Kind::KillHalSim, "SIGKILL hal-sim").kill("hal-sim"),
+    Scenario::new(Kind::StopHalSim, "SIGSTOP hal-sim 100 ms").stop("hal-sim", 100),
+    Scenario::new(Kind::KillPlanner, "SIGKILL planner").kill("planner"),
+    Scenario::new(Kind::KillKinematics, "SIGKILL kinematics").kill("kinematics"),
+    Scenario::new(Kind::KillRecorder, "SIGKILL recorder").kill("recorder"),
+    Scenario::new(Kind::KillPlannerLockstep, "SIGKILL planner (lockstep)").kill("planner").in_lockstep(),
+    Scenario::new(Kind::KillKinematicsLockstep, "SIGKILL kinematics (lockstep)").kill("kinematics").in_lockstep(),
+    Scenario::new(Kind::StopPlanner, "SIGSTOP planner 400 ms").stop("planner", 400),
+    Scenario::new(Kind::StopKinematics, "SIGSTOP kinematics 400 ms").stop("kinematics", 400),
+    Scenario::new(Kind::BadConfig, "bad config (NaN gain, negative radius)").refused(),
+    Scenario::new(Kind::NanWaypoint, "NaN in a waypoint file").refused(),
+    Scenario::new(Kind::UnreachableWaypoint, "unreachable waypoint").refused(),
+    Scenario::new(Kind::TooFastWaypoint, "too-fast waypoint timing").refused(),
+    Scenario::new(Kind::BadHwFault, "bad --hw-fault (a typo)").refused(),
+    Scenario::new(Kind::KillLauncher, "SIGKILL launcher mid-task"),
+    Scenario::new(Kind::KillLauncherStartUp, "SIGKILL launcher during start-up"),
+    Scenario::new(Kind::FullDisk, "disk full mid-task"),
+    Scenario::new(Kind::LostLogDir, "run directory removed mid-task"),
+    Scenario::new(Kind::RacingLaunchers, "two launchers racing for a domain"),
+    Scenario::new(Kind::LinkCut, "link cut 500 ms (two hosts)"),
+    Scenario::new(Kind::LossyLink, "link 20 % loss, 50 ms delay, 1 s (two hosts)"),
+    Scenario::new(Kind::KillBridge, "SIGKILL bridge (base host)"),
+    Scenario::new(Kind::EcatKillMaster, "SIGKILL EtherCAT master").on_ethercat(),
+    Scenario::new(Kind::EcatUnplug, "EtherCAT cable pulled mid-task").on_ethercat(),
+    Scenario::new(Kind::EcatDriveFault, "EtherCAT drive fault (cable 14)")
+        .hw("drive-fault", Fault::DriveFault)
+        .on_ethercat(),
+    Scenario::new(Kind::EcatBusError, "EtherCAT drive leaves OP (cable 14)").on_ethercat(),
+    Scenario::new(Kind::EcatWrongDrive, "EtherCAT drive of the wrong identity (cable 7)").on_ethercat(),
 ];
 
 impl Kind {
+    fn scenario(self) -> &'static Scenario {
+        SCENARIOS.iter().find(|s| s.kind == self).expect("every kind has its row (a test checks)")
+    }
+
     pub fn name(self) -> &'static str {
-        match self {
-            Kind::KillServo => "SIGKILL servo",
-            Kind::StopServo => "SIGSTOP servo 100 ms",
-            Kind::KillHalSim => "SIGKILL hal-sim",
-            Kind::StopHalSim => "SIGSTOP hal-sim 100 ms",
-            Kind::ClockStall => "sample-clock stall 100 ms",
-            Kind::KillPlanner => "SIGKILL planner",
-            Kind::KillKinematics => "SIGKILL kinematics",
-            Kind::KillRecorder => "SIGKILL recorder",
-            Kind::KillPlannerLockstep => "SIGKILL planner (lockstep)",
-            Kind::KillKinematicsLockstep => "SIGKILL kinematics (lockstep)",
-            Kind::StopPlanner => "SIGSTOP planner 400 ms",
-            Kind::StopKinematics => "SIGSTOP kinematics 400 ms",
-            Kind::BadConfig => "bad config (NaN gain, negative radius)",
-            Kind::NanWaypoint => "NaN in a waypoint file",
-            Kind::UnreachableWaypoint => "unreachable waypoint",
-            Kind::TooFastWaypoint => "too-fast waypoint timing",
-            Kind::EncoderStuck => "encoder stuck (cable 14)",
-            Kind::EncoderJump => "encoder jump (cable 14)",
-            Kind::MotorStall => "motor stall (cable 14)",
-            Kind::DriveFault => "drive fault (cable 14)",
-            Kind::CableBreak => "cable break (cable 14)",
-            Kind::KillLauncher => "SIGKILL launcher mid-task",
-            Kind::KillLauncherStartUp => "SIGKILL launcher during start-up",
-            Kind::FullDisk => "disk full mid-task",
-            Kind::LostLogDir => "run directory removed mid-task",
-            Kind::RacingLaunchers => "two launchers racing for a domain",
-            Kind::BadHwFault => "bad --hw-fault (a typo)",
-            Kind::LinkCut => "link cut 500 ms (two hosts)",
-            Kind::LossyLink => "link 20 % loss, 50 ms delay, 1 s (two hosts)",
-            Kind::KillBridge => "SIGKILL bridge (base host)",
-            Kind::EcatKillMaster => "SIGKILL EtherCAT master",
-            Kind::EcatUnplug => "EtherCAT cable pulled mid-task",
-            Kind::EcatDriveFault => "EtherCAT drive fault (cable 14)",
-            Kind::EcatBusError => "EtherCAT drive leaves OP (cable 14)",
-            Kind::EcatWrongDrive => "EtherCAT drive of the wrong identity (cable 7)",
-        }
+        self.scenario().name
     }
 
     /// The simulated hardware fault of this scenario, and the fault code the servo must
     /// name for it.
     fn hardware(self) -> Option<(&'static str, Fault)> {
-        Some(match self {
-            Kind::EncoderStuck => ("encoder-stuck", Fault::EncoderStuck),
-            Kind::EncoderJump => ("encoder-jump", Fault::EncoderJump),
-            Kind::MotorStall => ("motor-stall", Fault::MotorStall),
-            Kind::DriveFault | Kind::EcatDriveFault => ("drive-fault", Fault::DriveFault),
-            Kind::CableBreak => ("cable-break", Fault::CableBreak),
-            _ => return None,
-        })
+        self.scenario().hardware
     }
 
-    /// Faults that are not about timing also run in lockstep (deterministic ticks). Not
-    /// the recorder: at 20x real time its restart outlasts the topics' history, so the
-    /// few samples its dead predecessor had queued but not drained are lost.
     fn lockstep(self) -> bool {
-        matches!(self, Kind::KillPlannerLockstep | Kind::KillKinematicsLockstep)
+        self.scenario().lockstep
     }
 
-    /// Run on the simulated arm behind emulated EtherCAT drives (`--hal ethercat`).
     fn is_ethercat(self) -> bool {
-        matches!(
-            self,
-            Kind::EcatKillMaster | Kind::EcatUnplug | Kind::EcatDriveFault | Kind::EcatBusError | Kind::EcatWrongDrive
-        )
+        self.scenario().ethercat
     }
 
-    /// Bad inputs: refused before anything starts.
     fn is_bad_input(self) -> bool {
-        matches!(
-            self,
-            Kind::BadConfig | Kind::NanWaypoint | Kind::UnreachableWaypoint | Kind::TooFastWaypoint | Kind::BadHwFault
-        )
+        self.scenario().bad_input
     }
 
     fn inject(self) -> Option<String> {
         let t = FAULT_TICK;
-        Some(match self {
-            Kind::KillServo => format!("kill:servo@{t}"),
-            Kind::StopServo => format!("stop:servo@{t}+100"),
-            Kind::KillHalSim => format!("kill:hal-sim@{t}"),
-            Kind::StopHalSim => format!("stop:hal-sim@{t}+100"),
-            Kind::KillPlanner => format!("kill:planner@{t}"),
-            Kind::KillKinematics => format!("kill:kinematics@{t}"),
-            Kind::KillRecorder => format!("kill:recorder@{t}"),
-            Kind::KillPlannerLockstep => format!("kill:planner@{t}"),
-            Kind::KillKinematicsLockstep => format!("kill:kinematics@{t}"),
-            Kind::StopPlanner => format!("stop:planner@{t}+400"),
-            Kind::StopKinematics => format!("stop:kinematics@{t}+400"),
-            _ => return None,
+        self.scenario().signal.map(|signal| match signal {
+            Signal::Kill(process) => format!("kill:{process}@{t}"),
+            Signal::Stop(process, ms) => format!("stop:{process}@{t}+{ms}"),
         })
     }
 }
@@ -1188,6 +1193,17 @@ mod judges {
                 records.retain(|r| !matches!(r, Record::Command { .. }));
             }
         })
+    }
+
+    #[test]
+    fn every_scenario_has_one_row() {
+        for kind in ALL {
+            assert_eq!(SCENARIOS.iter().filter(|s| s.kind == kind).count(), 1, "{kind:?}");
+        }
+        assert_eq!(Kind::StopPlanner.inject().as_deref(), Some("stop:planner@2000+400"));
+        assert!(Kind::KillKinematicsLockstep.lockstep() && !Kind::KillKinematics.lockstep());
+        assert_eq!(Kind::EcatDriveFault.hardware(), Some(("drive-fault", Fault::DriveFault)));
+        assert!(Kind::EcatDriveFault.is_ethercat() && Kind::BadHwFault.is_bad_input());
     }
 
     #[test]
