@@ -2,9 +2,9 @@
 //! log, its scheduling, and its Health reports.
 
 use cdhrm_shared::config::Config;
-use cdhrm_shared::messages::{Health, ProcessKind, ProcessState};
 use cdhrm_shared::services::{Topic, DEFAULT_DOMAIN};
 use cdhrm_shared::transport::{ipc, Error, Node, Outbox};
+use cdhrm_shared::{Health, ProcessKind, ProcessState};
 use std::path::PathBuf;
 
 /// Options every process takes.

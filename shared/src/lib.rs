@@ -9,6 +9,7 @@ pub mod config;
 pub mod dataflow;
 pub mod exit;
 pub mod faults;
+pub mod health;
 pub mod hosts;
 pub mod lockstep;
 pub mod messages;
@@ -17,4 +18,5 @@ pub mod transport;
 
 pub use config::{ArmConfig, Config, ConfigError, FieldError, JointLimits};
 pub use exit::Exit;
+pub use health::*;
 pub use messages::*;
