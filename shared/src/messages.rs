@@ -806,6 +806,34 @@ const _: () = {
     payload::<LinkStatus>(88);
 };
 
+/// A payload whose every field is an integer, a float or an array of them, so that any
+/// byte pattern of its size is a value of it: what shared memory may hold when a
+/// publisher is faulty or hostile. Consumers validate it (`is_well_formed`).
+///
+/// # Safety
+/// Only for `#[repr(C)]` structs whose fields are all integers, floats or arrays of
+/// them (no `bool`, `char`, enum, reference or pointer).
+pub unsafe trait PlainData: Copy + Sized {
+    /// The value these bytes hold; None unless exactly `size_of::<Self>()` of them.
+    fn from_bytes(bytes: &[u8]) -> Option<Self> {
+        // SAFETY: the length is checked, the read is unaligned, and every bit pattern is
+        // a value of Self (the trait's contract).
+        (bytes.len() == std::mem::size_of::<Self>()).then(|| unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast()) })
+    }
+}
+
+// SAFETY: each is #[repr(C)] with integer and float fields (and arrays of them) only.
+unsafe impl PlainData for TaskSetpoint {}
+unsafe impl PlainData for CableSetpoint {}
+unsafe impl PlainData for ActuatorCommand {}
+unsafe impl PlainData for SensorFeedback {}
+unsafe impl PlainData for ServoStatus {}
+unsafe impl PlainData for PoseEstimate {}
+unsafe impl PlainData for SimTruth {}
+unsafe impl PlainData for Health {}
+unsafe impl PlainData for SupervisionNote {}
+unsafe impl PlainData for LinkStatus {}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -895,31 +923,3 @@ mod tests {
         assert!(!s.count_is_valid());
     }
 }
-
-/// A payload whose every field is an integer, a float or an array of them, so that any
-/// byte pattern of its size is a value of it: what shared memory may hold when a
-/// publisher is faulty or hostile. Consumers validate it (`is_well_formed`).
-///
-/// # Safety
-/// Only for `#[repr(C)]` structs whose fields are all integers, floats or arrays of
-/// them (no `bool`, `char`, enum, reference or pointer).
-pub unsafe trait PlainData: Copy + Sized {
-    /// The value these bytes hold; None unless exactly `size_of::<Self>()` of them.
-    fn from_bytes(bytes: &[u8]) -> Option<Self> {
-        // SAFETY: the length is checked, the read is unaligned, and every bit pattern is
-        // a value of Self (the trait's contract).
-        (bytes.len() == std::mem::size_of::<Self>()).then(|| unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast()) })
-    }
-}
-
-// SAFETY: each is #[repr(C)] with integer and float fields (and arrays of them) only.
-unsafe impl PlainData for TaskSetpoint {}
-unsafe impl PlainData for CableSetpoint {}
-unsafe impl PlainData for ActuatorCommand {}
-unsafe impl PlainData for SensorFeedback {}
-unsafe impl PlainData for ServoStatus {}
-unsafe impl PlainData for PoseEstimate {}
-unsafe impl PlainData for SimTruth {}
-unsafe impl PlainData for Health {}
-unsafe impl PlainData for SupervisionNote {}
-unsafe impl PlainData for LinkStatus {}
