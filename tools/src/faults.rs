@@ -465,7 +465,7 @@ impl Judged {
 
     /// Judge a run of a process or hardware fault (the EtherCAT ones need the drives'
     /// own words: [`Judged::judge_ethercat`]); `reference` runs the task without a fault,
-    /// for the restarts in lockstep.
+    /// for the restarts in lockstep (called for those alone).
     fn judge(&self, o: &mut Outcome, reference: impl FnOnce() -> Result<Stream, String>) {
         self.judge_common(o);
         match self.kind {
@@ -480,10 +480,14 @@ impl Judged {
             | Kind::KillKinematics
             | Kind::KillRecorder
             | Kind::KillPlannerLockstep
-            | Kind::KillKinematicsLockstep => match reference() {
-                Ok(reference) => self.judge_restart(o, &reference),
-                Err(e) => o.detail = format!("no uninterrupted run to compare with: {e}"),
-            },
+            | Kind::KillKinematicsLockstep => {
+                // Only lockstep repeats to the µm: a real-time run is its own reference.
+                let reference = if self.kind.lockstep() { reference() } else { Ok(Stream::new()) };
+                match reference {
+                    Ok(reference) => self.judge_restart(o, &reference),
+                    Err(e) => o.detail = format!("no uninterrupted run to compare with: {e}"),
+                }
+            }
             Kind::StopPlanner | Kind::StopKinematics => self.judge_hold(o),
             other => o.detail = format!("{} is not judged from its log alone", other.name()),
         }
@@ -1280,6 +1284,100 @@ mod judges {
         assert!(o.pass && o.detection_ticks == Some(10) && o.max_excursion_m == 0.0, "{o:?}");
         let o = judged(Kind::StopPlanner, &held(50e-6), vec![], Exit::Done);
         assert!(!o.pass && o.max_excursion_m > MAX_HOLD_DRIFT_M, "drifted 50 µm while holding: {o:?}");
+    }
+
+    /// The sample clock stalls at the fault for 100 ms: no samples, so no commands; the
+    /// board's watchdog expires `expiry` ticks after the last command, the drives come
+    /// back disabled, and the servo says its feedback went stale (unless not `stale`).
+    fn clock_stalled(expiry: u64, stale: bool) -> Log {
+        let resumed = FAULT_TICK + 1;
+        let mut log = run(|t, records| {
+            if t > FAULT_TICK {
+                records.retain(|r| !matches!(r, Record::Command { .. }) && !is_feedback(r));
+                records.push(feedback(t, t < FAULT_TICK + 100, t >= FAULT_TICK + 100, AT));
+            }
+            if t == FAULT_TICK + expiry {
+                records.push(health(ProcessKind::HalSim, t, Fault::WatchdogExpired, 0));
+            }
+            if t == FAULT_TICK + 20 && stale {
+                records.push(health(ProcessKind::Servo, t, Fault::FeedbackStale, 0));
+            }
+        });
+        // The samples resume 100 ms late (the stall is the fault's own, not the machine's).
+        for r in &mut log.records {
+            if let Record::Feedback { tick, sampled_ns, .. } = r {
+                *sampled_ns += if *tick >= resumed { 100_000_000 } else { 0 };
+            }
+        }
+        log
+    }
+
+    #[test]
+    fn a_clock_stall_passes_when_the_watchdog_trips_in_time_and_the_servo_sees_it_and_fails_otherwise() {
+        let o = judged(Kind::ClockStall, &clock_stalled(WATCHDOG_TICKS, true), vec![], Exit::Recovered);
+        assert!(o.pass && o.disturbed.is_none(), "{o:?}");
+        let o = judged(Kind::ClockStall, &clock_stalled(WATCHDOG_TICKS, false), vec![], Exit::Recovered);
+        assert!(!o.pass && o.detail.contains("stale feedback: false"), "the servo never saw it: {o:?}");
+        let o = judged(Kind::ClockStall, &clock_stalled(40, true), vec![], Exit::Recovered);
+        assert!(!o.pass && o.detection_ticks == Some(40), "the watchdog 40 ticks late: {o:?}");
+    }
+
+    /// hal-sim is stopped 100 ms: the servo says its feedback went stale; the watchdog
+    /// must not trip (unless `tripped`).
+    fn hal_sim_stopped(tripped: bool) -> Log {
+        run(|t, records| {
+            if t == FAULT_TICK + 20 {
+                records.push(health(ProcessKind::Servo, t, Fault::FeedbackStale, 0));
+            }
+            if tripped && t == FAULT_TICK + 150 {
+                records.retain(|r| !is_feedback(r));
+                records.push(feedback(t, true, false, AT));
+            }
+        })
+    }
+
+    #[test]
+    fn a_stopped_hal_sim_passes_without_a_trip_and_fails_with_one() {
+        let o = judged(Kind::StopHalSim, &hal_sim_stopped(false), vec![], Exit::Done);
+        assert!(o.pass && o.detected, "{o:?}");
+        let o = judged(Kind::StopHalSim, &hal_sim_stopped(true), vec![], Exit::Done);
+        assert!(!o.pass && o.detail.contains("watchdog trips: 1"), "{o:?}");
+    }
+
+    /// The planner is killed at the fault and restarted 100 ticks later; the restarted one
+    /// sends the ticks its predecessor had streamed ahead again, `off` from what it sent.
+    fn planner_restarted(off: f64) -> Log {
+        let task = |tick: u64, x: f64| Record::Task {
+            tick,
+            published_ns: 0,
+            position: [x, 0.0, 0.0],
+            velocity: [0.0; 3],
+            tool_down: false,
+            last: false,
+            sequence: tick,
+        };
+        run(|t, records| {
+            records.push(task(t, 0.6));
+            if (FAULT_TICK + 100..FAULT_TICK + 300).contains(&t) {
+                records.push(task(t, 0.6 + off));
+            }
+        })
+    }
+
+    #[test]
+    fn a_restarted_planner_passes_when_it_resends_its_stream_and_fails_when_it_resends_another() {
+        let restarted = || {
+            vec![
+                event(FAULT_TICK, "planner", EventKind::Died),
+                event(FAULT_TICK + 100, "planner", EventKind::Restarted),
+            ]
+        };
+        let o = judged(Kind::KillPlanner, &planner_restarted(0.0), restarted(), Exit::Recovered);
+        assert!(o.pass && o.max_excursion_m == 0.0, "{o:?}");
+        let o = judged(Kind::KillPlanner, &planner_restarted(50e-6), restarted(), Exit::Recovered);
+        assert!(!o.pass && (o.max_excursion_m - 50e-6).abs() < 1e-9, "re-sent 50 µm off: {o:?}");
+        let o = judged(Kind::KillPlanner, &planner_restarted(0.0), vec![], Exit::Recovered);
+        assert!(!o.pass && !o.detected, "no death nor restart said: {o:?}");
     }
 
     #[test]
