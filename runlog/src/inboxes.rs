@@ -26,11 +26,6 @@ impl TopicInboxes {
         Ok(Self { inboxes })
     }
 
-    /// The topics, in drain order.
-    pub fn topics(&self) -> Vec<Topic> {
-        self.inboxes.iter().map(|i| i.topic()).collect()
-    }
-
     /// Take every queued sample of every topic, handing each to `each` as a record read
     /// where it lies (no copy of its arrays); how many. The first error `each` returns
     /// stops the drain and is returned.
@@ -69,13 +64,11 @@ impl<E> From<Error> for DrainError<E> {
 
 /// One topic's inbox, its payload type erased.
 trait DrainRecords {
-    fn topic(&self) -> Topic;
     /// Take samples until none is queued or `each` says stop; how many were taken.
     fn drain(&self, each: &mut dyn FnMut(&RecordOf<'_>) -> bool) -> Result<u64, Error>;
 }
 
 struct Typed<T: std::fmt::Debug + ZeroCopySend + Payload + 'static> {
-    topic: Topic,
     inbox: Inbox<T>,
 }
 
@@ -84,10 +77,6 @@ where
     T: std::fmt::Debug + ZeroCopySend + Payload + 'static,
     for<'a> RecordOf<'a>: From<&'a T>,
 {
-    fn topic(&self) -> Topic {
-        self.topic
-    }
-
     fn drain(&self, each: &mut dyn FnMut(&RecordOf<'_>) -> bool) -> Result<u64, Error> {
         let mut taken = 0;
         while let Some(go_on) = self.inbox.try_recv_with(|s: &T| each(&RecordOf::from(s)))? {
@@ -105,7 +94,7 @@ where
     T: std::fmt::Debug + ZeroCopySend + Payload + 'static,
     for<'a> RecordOf<'a>: From<&'a T>,
 {
-    Ok(Box::new(Typed { topic, inbox: Inbox::<T>::taking(node, domain, topic, by)? }))
+    Ok(Box::new(Typed { inbox: Inbox::<T>::taking(node, domain, topic, by)? }))
 }
 
 /// The payload type of each topic (the table's `payload` column, as a type).

@@ -121,8 +121,6 @@ pub struct Flow {
     pub payload: &'static str,
     pub producer: Producer,
     pub takers: &'static [Take],
-    /// Whether the recorder writes it to the run log.
-    pub recorded: bool,
     pub shown: Shown,
     /// How the bridge that forwards it to the other host is woken: at most as often as
     /// this, and only as often as a taker on the other side is ([`Flow::bridge_wake`]).
@@ -148,7 +146,6 @@ pub const DATAFLOW: [Flow; 10] = [
             watching(P::RECORDER, Polled),
             take(P::Viewer, Polled),
         ],
-        recorded: true,
         shown: Shown::Channel("/sensor/feedback"),
         across: Sparse,
         what: "the encoders at each tick: the one clock",
@@ -158,7 +155,6 @@ pub const DATAFLOW: [Flow; 10] = [
         payload: "SimTruth",
         producer: Producer::One(P::HAL_SIM),
         takers: &[take(P::RECORDER, Polled), take(P::Viewer, Polled)],
-        recorded: true,
         shown: Shown::Channel("/sim/truth"),
         across: Polled,
         what: "the simulated arm's true state (the record and the view only)",
@@ -168,7 +164,6 @@ pub const DATAFLOW: [Flow; 10] = [
         payload: "ActuatorCommand",
         producer: Producer::One(P::SERVO),
         takers: &[take(P::HAL_SIM, Each), watching(P::RECORDER, Polled), take(P::Viewer, Polled)],
-        recorded: true,
         shown: Shown::Channel("/servo/command"),
         across: Polled,
         what: "each drive's speed for the tick",
@@ -178,7 +173,6 @@ pub const DATAFLOW: [Flow; 10] = [
         payload: "ServoStatus",
         producer: Producer::One(P::SERVO),
         takers: &[watching(P::KINEMATICS, Sparse), take(P::RECORDER, Polled), take(P::Viewer, Polled)],
-        recorded: true,
         shown: Shown::Channel("/servo/status"),
         across: Polled,
         what: "the servo's errors, mode and reference (the solver's stretch compensation)",
@@ -193,7 +187,6 @@ pub const DATAFLOW: [Flow; 10] = [
             watching(P::RECORDER, Polled),
             take(P::Viewer, Polled),
         ],
-        recorded: true,
         shown: Shown::Channel("/planner/task"),
         across: Each,
         what: "the task's joint angles for a tick, streamed ahead",
@@ -203,7 +196,6 @@ pub const DATAFLOW: [Flow; 10] = [
         payload: "CableSetpoint",
         producer: Producer::One(P::KINEMATICS),
         takers: &[take(P::SERVO, Each), watching(P::RECORDER, Polled), take(P::Viewer, Polled)],
-        recorded: true,
         shown: Shown::Channel("/kinematics/cable_setpoint"),
         across: Each,
         what: "each cable's displacement for a tick",
@@ -213,7 +205,6 @@ pub const DATAFLOW: [Flow; 10] = [
         payload: "PoseEstimate",
         producer: Producer::One(P::KINEMATICS),
         takers: &[take(P::PLANNER, Each), take(P::RECORDER, Polled), take(P::Viewer, Polled)],
-        recorded: true,
         shown: Shown::Channel("/kinematics/pose"),
         across: Polled,
         what: "the joint angles the cables say (the planner's first pose)",
@@ -223,7 +214,6 @@ pub const DATAFLOW: [Flow; 10] = [
         payload: "Health",
         producer: Producer::EveryProcess,
         takers: &[take(P::Launcher, Each), take(P::RECORDER, Polled), take(P::Viewer, Polled)],
-        recorded: true,
         shown: Shown::Channel("/health"),
         across: Polled,
         what: "each process's state and fault",
@@ -233,7 +223,6 @@ pub const DATAFLOW: [Flow; 10] = [
         payload: "SupervisionNote",
         producer: Producer::One(P::Launcher),
         takers: &[take(P::RECORDER, Polled), take(P::Viewer, Polled)],
-        recorded: true,
         shown: Shown::Log,
         across: Polled,
         what: "the launcher's supervision events, for the record",
@@ -249,7 +238,6 @@ pub const DATAFLOW: [Flow; 10] = [
             take(P::RECORDER, Polled),
             take(P::Viewer, Polled),
         ],
-        recorded: true,
         shown: Shown::No,
         across: Polled,
         what: "the link to the other host and the peer's processes (never crosses)",
@@ -262,6 +250,11 @@ pub fn flow(topic: Topic) -> &'static Flow {
 }
 
 impl Flow {
+    /// Whether the recorder writes it to the run log (the recorder is among its takers).
+    pub fn recorded(&self) -> bool {
+        self.taken_by(P::RECORDER).is_some()
+    }
+
     /// How `by` takes this topic, if it does.
     pub fn taken_by(&self, by: Party) -> Option<&'static Take> {
         self.takers.iter().find(|t| t.by == by)
@@ -355,7 +348,7 @@ pub fn crossing(from: impl Fn(Place) -> bool, to: impl Fn(Place) -> bool) -> Vec
         .filter(|flow| match flow.producer {
             Producer::EveryProcess => true,
             Producer::One(Party::Bridge) => false,
-            Producer::One(Party::Launcher) => flow.recorded && on(&to, P::RECORDER) && !on(&from, P::RECORDER),
+            Producer::One(Party::Launcher) => flow.recorded() && on(&to, P::RECORDER) && !on(&from, P::RECORDER),
             Producer::One(producer) => on(&from, producer) && flow.takers.iter().any(|t| on(&to, t.by)),
         })
         .map(|flow| flow.topic)
@@ -406,7 +399,7 @@ pub fn markdown() -> String {
             flow.payload,
             producer_name(flow.producer),
             takers.join(", "),
-            if flow.recorded { "yes" } else { "no" },
+            if flow.recorded() { "yes" } else { "no" },
             shown,
             lives
         );
@@ -451,9 +444,7 @@ mod tests {
         for (topic, type_name) in type_names {
             assert!(type_name.ends_with(&format!("::{}", flow(topic).payload)), "{topic:?}: {type_name}");
         }
-        for flow in &DATAFLOW {
-            assert_eq!(flow.recorded, flow.taken_by(Party::RECORDER).is_some(), "{:?}", flow.topic);
-        }
+        assert!(DATAFLOW.iter().all(Flow::recorded), "the recorder takes every topic");
     }
 
     #[test]

@@ -142,9 +142,7 @@ impl HwFault {
     /// The simulator's option that injects it, and its value.
     pub fn simulator_args(&self) -> [String; 2] {
         match *self {
-            HwFault::Channel { fault, cable, tick } => {
-                ["--fault".into(), format!("{}:{}@{tick}", fault.name(), cable + 1)]
-            }
+            HwFault::Channel { .. } => ["--fault".into(), self.to_string()],
             HwFault::ClockStall { tick, ms } => ["--clock-stall".into(), format!("{tick}+{ms}")],
         }
     }

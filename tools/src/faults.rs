@@ -9,6 +9,7 @@ mod link;
 
 use crate::log::{self, Record};
 use cdhrm_launcher::supervision::{self, EventKind};
+use cdhrm_shared::faults::{HardwareFault, HwFault};
 use cdhrm_shared::{Exit, Fault, ProcessKind};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
@@ -90,7 +91,7 @@ pub struct Scenario {
     pub name: &'static str,
     signal: Option<Signal>,
     /// The simulated hardware fault, and the fault code the servo must name for it.
-    hardware: Option<(&'static str, Fault)>,
+    hardware: Option<(HardwareFault, Fault)>,
     /// Run in lockstep (deterministic ticks). Not the recorder: at 20x real time its
     /// restart outlasts the topics' history, so the few samples its dead predecessor had
     /// queued but not drained are lost.
@@ -111,8 +112,8 @@ impl Scenario {
     const fn stop(self, process: &'static str, ms: u64) -> Self {
         Self { signal: Some(Signal::Stop(process, ms)), ..self }
     }
-    const fn hw(self, option: &'static str, fault: Fault) -> Self {
-        Self { hardware: Some((option, fault)), ..self }
+    const fn hw(self, injected: HardwareFault, fault: Fault) -> Self {
+        Self { hardware: Some((injected, fault)), ..self }
     }
     const fn in_lockstep(self) -> Self {
         Self { lockstep: true, ..self }
@@ -127,11 +128,11 @@ impl Scenario {
 
 /// The campaign, one row per scenario.
 pub const SCENARIOS: [Scenario; 35] = [
-    Scenario::new(Kind::EncoderStuck, "encoder stuck (cable 14)").hw("encoder-stuck", Fault::EncoderStuck),
-    Scenario::new(Kind::EncoderJump, "encoder jump (cable 14)").hw("encoder-jump", Fault::EncoderJump),
-    Scenario::new(Kind::MotorStall, "motor stall (cable 14)").hw("motor-stall", Fault::MotorStall),
-    Scenario::new(Kind::DriveFault, "drive fault (cable 14)").hw("drive-fault", Fault::DriveFault),
-    Scenario::new(Kind::CableBreak, "cable break (cable 14)").hw("cable-break", Fault::CableBreak),
+    Scenario::new(Kind::EncoderStuck, "encoder stuck (cable 14)").hw(HardwareFault::EncoderStuck, Fault::EncoderStuck),
+    Scenario::new(Kind::EncoderJump, "encoder jump (cable 14)").hw(HardwareFault::EncoderJump, Fault::EncoderJump),
+    Scenario::new(Kind::MotorStall, "motor stall (cable 14)").hw(HardwareFault::MotorStall, Fault::MotorStall),
+    Scenario::new(Kind::DriveFault, "drive fault (cable 14)").hw(HardwareFault::DriveFault, Fault::DriveFault),
+    Scenario::new(Kind::CableBreak, "cable break (cable 14)").hw(HardwareFault::CableBreak, Fault::CableBreak),
     Scenario::new(Kind::ClockStall, "sample-clock stall 100 ms"),
     Scenario::new(Kind::KillServo, "SIGKILL servo").kill("servo"),
     Scenario::new(Kind::StopServo, "SIGSTOP servo 100 ms").stop("servo", 100),
@@ -160,7 +161,7 @@ pub const SCENARIOS: [Scenario; 35] = [
     Scenario::new(Kind::EcatKillMaster, "SIGKILL EtherCAT master").on_ethercat(),
     Scenario::new(Kind::EcatUnplug, "EtherCAT cable pulled mid-task").on_ethercat(),
     Scenario::new(Kind::EcatDriveFault, "EtherCAT drive fault (cable 14)")
-        .hw("drive-fault", Fault::DriveFault)
+        .hw(HardwareFault::DriveFault, Fault::DriveFault)
         .on_ethercat(),
     Scenario::new(Kind::EcatBusError, "EtherCAT drive leaves OP (cable 14)").on_ethercat(),
     Scenario::new(Kind::EcatWrongDrive, "EtherCAT drive of the wrong identity (cable 7)").on_ethercat(),
@@ -177,7 +178,7 @@ impl Kind {
 
     /// The simulated hardware fault of this scenario, and the fault code the servo must
     /// name for it.
-    fn hardware(self) -> Option<(&'static str, Fault)> {
+    fn hardware(self) -> Option<(HardwareFault, Fault)> {
         self.scenario().hardware
     }
 
@@ -300,8 +301,9 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
         }
         _ => match (kind.hardware(), kind.inject()) {
             // Cable 14 (joint 5) moves throughout the stroke, so a missing motion shows.
-            (Some((name, _)), _) => {
-                cmd.args(["--text", "-", "--hw-fault", &format!("{name}:{}@{FAULT_TICK}", FAULT_CABLE + 1)]);
+            (Some((fault, _)), _) => {
+                let hw_fault = HwFault::Channel { fault, cable: FAULT_CABLE, tick: FAULT_TICK };
+                cmd.args(["--text", "-", "--hw-fault", &hw_fault.to_string()]);
             }
             (None, Some(inject)) => {
                 cmd.args(["--text", "-", "--inject", &inject]);
@@ -1206,7 +1208,7 @@ mod judges {
         }
         assert_eq!(Kind::StopPlanner.inject().as_deref(), Some("stop:planner@2000+400"));
         assert!(Kind::KillKinematicsLockstep.lockstep() && !Kind::KillKinematics.lockstep());
-        assert_eq!(Kind::EcatDriveFault.hardware(), Some(("drive-fault", Fault::DriveFault)));
+        assert_eq!(Kind::EcatDriveFault.hardware(), Some((HardwareFault::DriveFault, Fault::DriveFault)));
         assert!(Kind::EcatDriveFault.is_ethercat() && Kind::BadHwFault.is_bad_input());
     }
 
