@@ -1,51 +1,24 @@
-//! A run log read once, in bounded memory: its records gathered by tick in a short
-//! reorder window, each tick folded into the run's figures, the channels' CSV and the
-//! plots' samples as soon as no more of its records can come, and then dropped. Memory is
-//! set by the arm's size (a tick's vectors times the reorder window, the plots' sample
-//! budget), not by the run's length: an afternoon's run reports like a minute's.
+//! A run log read once, in bounded memory: its ticks, as the run log's tick window hands
+//! them on ([`cdhrm_runlog::ticks`]), each folded into the run's counts (the run log's
+//! own, [`RunCounts`]), the task's figures, the channels' CSV and the plots' samples, and
+//! then dropped. Memory is set by the arm's size (a tick's vectors times the reorder
+//! window, the plots' sample budget), not by the run's length: an afternoon's run reports
+//! like a minute's.
 //!
 //! The sums are taken tick by tick in tick order, as a whole-log pass would, so the
 //! figures are the same to the last digit.
 
 use crate::channels::Channels;
 use crate::{dist, rms_of, LinkStatuses, ReportError, Summary, TRUTH_CHECK_TOLERANCE_M};
+use cdhrm_runlog::counts::RunCounts;
 use cdhrm_runlog::log::{self, Record};
-use cdhrm_shared::transport::{HISTORY, SUBSCRIBER_BUFFER};
-use std::collections::{BTreeMap, VecDeque};
-
-/// How far behind the newest clock tick a record can still come: the recorder drains
-/// topic by topic, each at most a subscriber's buffer behind; the setpoints run the
-/// stream's lead ahead of the clock; a restarted recorder's part starts with the topics'
-/// replayed history. A tick this far behind the clock is final. A record that still
-/// comes later is counted (`late_records`), not used.
-const REORDER_TICKS: u64 = 2 * (SUBSCRIBER_BUFFER + HISTORY) as u64;
+pub(crate) use cdhrm_runlog::ticks::Tick;
+use cdhrm_runlog::ticks::TickWindow;
+use std::collections::VecDeque;
 
 /// The plots' samples, bytes: evenly spaced ticks of the task are kept within it (every
 /// tick of a minute-long run of the prototype; every few of a long one or a large arm).
 const PLOT_BUDGET_BYTES: usize = 64 << 20;
-
-/// The samples of one tick.
-#[derive(Default, Clone)]
-pub(crate) struct Tick {
-    pub t: f64,
-    pub desired: Option<Vec<f64>>,
-    pub measured: Option<Vec<f64>>,
-    pub command: Option<Vec<f64>>,
-    pub mode: Option<u8>,
-    /// The command's slider speed set values (the tick was answered).
-    pub set_value: Option<Vec<f64>>,
-    pub truth: Option<Vec<f64>>,
-    pub truth_position: Option<[f64; 3]>,
-    pub tension: Option<Vec<f64>>,
-    pub current: Option<Vec<f64>>,
-    pub object: Option<([f64; 3], bool)>,
-    pub task: Option<([f64; 3], [f64; 3], bool)>,
-    pub angles: Option<Vec<f64>>,
-    pub estimate: Option<[f64; 3]>,
-    pub feedback: bool,
-    pub watchdog: bool,
-    pub sampled_ns: u64,
-}
 
 /// FK of hal-sim's true angles against its arm-side cables, every Truth sample.
 #[derive(Debug, Default)]
@@ -54,6 +27,33 @@ struct TruthCheck {
     failures: u64,
     worst: f64,
     slack: u64,
+}
+
+impl TruthCheck {
+    /// One truth sample: its angles, arm-side displacements, tensions, slack cables.
+    fn check(
+        &mut self,
+        chain: &cdhrm_kinematics::Chain,
+        frames: &mut cdhrm_kinematics::Frames,
+        fk: &mut [f64],
+        (angles, arm_side, tension, slack_cables): (&[f64], &[f64], &[f64], u16),
+    ) {
+        // FK of the true angles against the arm-side displacements, cable by cable (a
+        // slack or broken cable's is what the pose gives anyway).
+        chain.frames_into(angles, frames);
+        chain.cable_displacements_from(frames, fk);
+        let worst = fk
+            .iter()
+            .zip(arm_side)
+            .zip(tension)
+            .filter(|(_, t)| **t > 0.0)
+            .map(|((a, b), _)| (a - b).abs())
+            .fold(0.0, f64::max);
+        self.checked += 1;
+        self.failures += u64::from(worst > TRUTH_CHECK_TOLERANCE_M);
+        self.worst = self.worst.max(worst);
+        self.slack += u64::from(slack_cables > 0);
+    }
 }
 
 /// A root mean square and a maximum, summed in the order given.
@@ -245,51 +245,6 @@ impl TaskWindow {
     }
 }
 
-/// The whole run's figures (not the task's alone).
-#[derive(Default)]
-struct RunStats {
-    ticks_run: u64,
-    /// Ticks sampled with no answer, from the servo's first answer on; those after the
-    /// last sampled tick so far wait in `unanswered_since`.
-    missed: u64,
-    answered_once: bool,
-    unanswered_pending: u64,
-    watchdog_trips: u64,
-    watchdog_was: bool,
-    /// Ticks the log lacks samples of: a clock tick skipped between two recorded ones,
-    /// or an answered tick (its servo status is there) whose command is not.
-    lost: u64,
-    last_sampled: Option<u64>,
-    final_object: Option<([f64; 3], bool)>,
-    object_held: bool,
-}
-
-impl RunStats {
-    fn add(&mut self, tick: u64, t: &Tick) {
-        self.answered_once |= t.set_value.is_some();
-        if t.feedback {
-            self.ticks_run += 1;
-            self.lost += self.last_sampled.map_or(0, |last| tick.saturating_sub(last + 1));
-            self.last_sampled = Some(tick);
-            // Every unanswered sampled tick before this sampled one counts. A tick the
-            // servo answered (its status is in the log) whose command the log lacks was
-            // lost by the recorder, not missed by the servo.
-            self.missed += std::mem::take(&mut self.unanswered_pending);
-            let answered = t.set_value.is_some() || t.mode.is_some();
-            if self.answered_once && !answered {
-                self.unanswered_pending = 1;
-            }
-            self.lost += u64::from(t.set_value.is_none() && t.mode.is_some());
-            self.watchdog_trips += u64::from(t.watchdog && !self.watchdog_was);
-            self.watchdog_was = t.watchdog;
-        }
-        if t.object.is_some() {
-            self.final_object = t.object;
-        }
-        self.object_held |= t.object.is_some_and(|(_, held)| held);
-    }
-}
-
 /// Evenly spaced items within a budget: every `stride`-th is kept, and when the budget
 /// is full every other kept one goes and the stride doubles.
 pub(crate) struct Decimated<T> {
@@ -327,18 +282,14 @@ pub(crate) struct Samples {
     chain: cdhrm_kinematics::Chain,
     frames: cdhrm_kinematics::Frames,
     fk: Vec<f64>,
-    period_s: f64,
-    /// Ticks that may still get records, by tick.
-    open: BTreeMap<u64, Tick>,
-    /// The newest clock (feedback) tick read.
-    clock: u64,
-    /// Ticks up to here are folded in.
-    closed_through: Option<u64>,
-    late: u64,
+    ticks: TickWindow,
     malformed: usize,
     truth: TruthCheck,
     link: LinkStatuses,
-    run: RunStats,
+    run: RunCounts,
+    /// The last object sample (position, held), and whether it was ever held.
+    final_object: Option<([f64; 3], bool)>,
+    object_held: bool,
     task: TaskWindow,
     /// Every tick's channels, as a CSV, written as it closes.
     pub channels: Option<Channels>,
@@ -356,15 +307,13 @@ impl Samples {
             chain: cdhrm_kinematics::Chain::new(&config.arm),
             frames: cdhrm_kinematics::Frames::default(),
             fk: vec![0.0; cables],
-            period_s: config.clock.period_s(),
-            open: BTreeMap::new(),
-            clock: 0,
-            closed_through: None,
-            late: 0,
+            ticks: TickWindow::new(config.clock.period_s()),
             malformed: 0,
             truth: TruthCheck::default(),
             link: LinkStatuses::default(),
-            run: RunStats::default(),
+            run: RunCounts::default(),
+            final_object: None,
+            object_held: false,
             task: TaskWindow {
                 first: None,
                 last: 0,
@@ -385,28 +334,22 @@ impl Samples {
             return;
         }
         self.link.add(r);
-        // Health samples carry their process's tick, not the clock's: no entry of theirs.
-        let Some(tick) = r.clock_tick() else { return };
-        if self.closed_through.is_some_and(|closed| tick <= closed) {
-            self.late += 1;
-            return;
+        if let Record::Truth { angles, arm_side, tension, slack_cables, .. } = r {
+            self.truth.check(&self.chain, &mut self.frames, &mut self.fk, (angles, arm_side, tension, *slack_cables));
         }
-        let period_s = self.period_s;
-        let e = self.open.entry(tick).or_insert_with(|| Tick { t: tick as f64 * period_s, ..Tick::default() });
-        fill(e, r, &self.chain, &mut self.frames, &mut self.fk, &mut self.truth);
-        if matches!(r, Record::Feedback { .. }) && tick > self.clock {
-            self.clock = tick;
-            while let Some(entry) = self.open.first_entry().filter(|e| *e.key() + REORDER_TICKS < self.clock) {
-                let (tick, t) = entry.remove_entry();
-                self.close(tick, t);
-            }
+        self.ticks.add(r);
+        while let Some((tick, t)) = self.ticks.pop_final() {
+            self.close(tick, t);
         }
     }
 
     /// Fold a tick no more records can come for.
     fn close(&mut self, tick: u64, t: Tick) {
-        self.closed_through = Some(tick);
         self.run.add(tick, &t);
+        if t.object.is_some() {
+            self.final_object = t.object;
+        }
+        self.object_held |= t.object.is_some_and(|(_, held)| held);
         if let Some(channels) = &mut self.channels {
             channels.row(tick, &t);
         }
@@ -418,9 +361,10 @@ impl Samples {
 
     /// Every tick folded in; the summary (its hardware left for the caller).
     pub fn finish(mut self, meta: &log::RunMeta, config: &cdhrm_shared::Config) -> Result<Analysis, ReportError> {
-        while let Some((tick, t)) = self.open.pop_first() {
+        while let Some((tick, t)) = self.ticks.pop_at_end() {
             self.close(tick, t);
         }
+        self.run.finish();
         let Some(first) = self.task.first else { return Err(ReportError::NoTask) };
         let last = self.task.last;
         let w = &self.task.stats;
@@ -435,7 +379,7 @@ impl Samples {
             _ => 0.0,
         };
         let simulated = w.stamps.saturating_sub(1) as f64 * config.clock.period_s();
-        let final_object = self.run.final_object;
+        let final_object = self.final_object;
         let summary = Summary {
             mode: if meta.header.lockstep { "lockstep".into() } else { "real time".into() },
             hardware: String::new(),
@@ -451,7 +395,7 @@ impl Samples {
             real_time_factor: if wall > 0.0 { simulated / wall } else { 0.0 },
             log_frames: meta.records,
             malformed_records: self.malformed,
-            late_records: self.late,
+            late_records: self.ticks.late(),
             log_lost_ticks: self.run.lost,
             log_torn_tail: meta.torn.clone(),
             log_skipped_parts: meta.skipped_parts.clone(),
@@ -473,7 +417,7 @@ impl Samples {
             slack_cable_ticks: self.truth.slack,
             // The payload, and the object once the gripper holds it (SET3).
             load_kg: config.mechanics.payload_mass_kg
-                + if self.run.object_held { config.gripper.object_mass_kg } else { 0.0 },
+                + if self.object_held { config.gripper.object_mass_kg } else { 0.0 },
             tension_min_n: w.tension_min.clone(),
             tension_max_n: w.tension_max.clone(),
             object_final_position_m: final_object.map(|(p, _)| p),
@@ -484,59 +428,6 @@ impl Samples {
         };
         let plotted = self.plotted.items.into_iter().filter(|(k, _)| (first..=last).contains(k)).map(|(_, t)| t);
         Ok(Analysis { summary, window: plotted.collect(), channels: self.channels })
-    }
-}
-
-/// One record's samples into its tick, hal-sim's truth checked against FK on the way.
-fn fill(
-    e: &mut Tick,
-    r: &Record,
-    chain: &cdhrm_kinematics::Chain,
-    frames: &mut cdhrm_kinematics::Frames,
-    fk: &mut [f64],
-    truth: &mut TruthCheck,
-) {
-    match r {
-        Record::Feedback { watchdog_expired, sampled_ns, .. } => {
-            e.feedback = true;
-            e.watchdog = *watchdog_expired;
-            if e.sampled_ns == 0 {
-                e.sampled_ns = *sampled_ns;
-            }
-        }
-        Record::Status { mode, desired, measured, command, .. } => {
-            e.desired = Some(desired.to_vec());
-            e.measured = Some(measured.to_vec());
-            e.command = Some(command.to_vec());
-            e.mode = Some(*mode);
-        }
-        Record::Command { speed_m_s, .. } => e.set_value = Some(speed_m_s.to_vec()),
-        Record::Truth { displacement, position, tension, current, object, arm_side, angles, slack_cables, .. } => {
-            // FK of the true angles against the arm-side displacements, cable by
-            // cable (a slack or broken cable's is what the pose gives anyway).
-            chain.frames_into(angles, frames);
-            chain.cable_displacements_from(frames, fk);
-            let worst = fk
-                .iter()
-                .zip(arm_side.iter())
-                .zip(tension.iter())
-                .filter(|(_, t)| **t > 0.0)
-                .map(|((a, b), _)| (a - b).abs())
-                .fold(0.0, f64::max);
-            truth.checked += 1;
-            truth.failures += u64::from(worst > TRUTH_CHECK_TOLERANCE_M);
-            truth.worst = truth.worst.max(worst);
-            truth.slack += u64::from(*slack_cables > 0);
-            e.object = *object;
-            e.truth = Some(displacement.to_vec());
-            e.truth_position = Some(*position);
-            e.tension = Some(tension.to_vec());
-            e.current = Some(current.to_vec());
-        }
-        Record::Task { position, velocity, tool_down, .. } => e.task = Some((*position, *velocity, *tool_down)),
-        Record::Cable { angles, .. } => e.angles = Some(angles.to_vec()),
-        Record::Pose { position, .. } => e.estimate = Some(*position),
-        Record::Health { .. } | Record::Supervision { .. } | Record::Link { .. } => {}
     }
 }
 

@@ -19,7 +19,7 @@
 //! come from the samples themselves (CLOCK_MONOTONIC, one clock for all processes), read
 //! back from the run log.
 
-use crate::log::{self, Record};
+use crate::stages::{StageLatencies, Stages};
 use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Inbox, Outbox, Wakeup};
@@ -282,27 +282,11 @@ pub fn compute_in_process(config: &Config, samples: usize) -> BTreeMap<&'static 
     out
 }
 
-/// What one real-time pipeline run measured, ns.
-#[derive(Debug, Default)]
+/// What one real-time pipeline run measured: its stages (ns), its missed ticks and
+/// watchdog trips.
+#[derive(Debug)]
 pub struct PipelineRun {
-    pub control: Vec<u64>,
-    pub sample_to_servo: Vec<u64>,
-    /// Its two parts: the hardware's read (sampled to published: on EtherCAT the bus
-    /// exchange) and the hand-over (published to the servo's receipt: the wake-up).
-    pub hardware_read: Vec<u64>,
-    pub handover: Vec<u64>,
-    pub servo_compute: Vec<u64>,
-    pub command_to_applied: Vec<u64>,
-    pub servo_period_jitter: Vec<u64>,
-    /// The hardware process's own: its samples' intervals against the period (what of
-    /// the servo's is the clock's, what the hand-over's).
-    pub hardware_period_jitter: Vec<u64>,
-    pub setpoint: Vec<u64>,
-    pub planner_to_kinematics: Vec<u64>,
-    pub ik_solve: Vec<u64>,
-    pub kinematics_holdback: Vec<u64>,
-    pub kinematics_to_servo: Vec<u64>,
-    pub plant_step: Vec<u64>,
+    pub stages: StageLatencies,
     pub missed_ticks: u64,
     pub watchdog_trips: u64,
     pub run_dir: PathBuf,
@@ -414,81 +398,15 @@ fn finish_pipeline(status: ExitStatus, stderr: &str, run_dir: &Path, case: &Case
             stderr.lines().last().unwrap_or("")
         ));
     }
-    let log = cdhrm_runlog::run::read_run(run_dir).map_err(|e| e.to_string())?;
-    let mut run = analyse(&log, 1_000_000_000 / u64::from(case.rate_hz));
+    let mut stages = Stages::new(1_000_000_000 / u64::from(case.rate_hz));
+    cdhrm_runlog::run::for_each_in_run(run_dir, |r| stages.add(&r)).map_err(|e| e.to_string())?;
     let summary = cdhrm_report::read_summary(run_dir).map_err(|e| e.to_string())?;
-    run.missed_ticks = summary.missed_ticks;
-    run.watchdog_trips = summary.watchdog_trips;
-    run.run_dir = run_dir.to_path_buf();
-    Ok(run)
-}
-
-/// Stage latencies from a run log's stamps.
-pub fn analyse(log: &log::Log, period_ns: u64) -> PipelineRun {
-    let mut sampled = BTreeMap::new();
-    let mut feedback_published = BTreeMap::new();
-    let mut commands = BTreeMap::new();
-    let mut applied = BTreeMap::new();
-    let mut run = PipelineRun::default();
-    let mut last_setpoint_stamp = 0;
-    for r in &log.records {
-        match r {
-            Record::Feedback { tick, sampled_ns, published_ns, .. } => {
-                sampled.insert(*tick, *sampled_ns);
-                feedback_published.insert(*tick, *published_ns);
-            }
-            Record::Command { tick, received_ns, published_ns, .. } => {
-                commands.insert(*tick, (*received_ns, *published_ns));
-            }
-            Record::Truth { applied_tick, applied_ns, plant_step_ns, .. } => {
-                if *applied_ns > 0 {
-                    applied.insert(*applied_tick, *applied_ns);
-                }
-                if *plant_step_ns > 0 {
-                    run.plant_step.push(*plant_step_ns);
-                }
-            }
-            Record::Cable { planner_ns, received_ns, published_ns, solve_ns, .. } => {
-                run.planner_to_kinematics.push(received_ns.saturating_sub(*planner_ns));
-                run.ik_solve.push(*solve_ns);
-                run.kinematics_holdback.push(published_ns.saturating_sub(*received_ns).saturating_sub(*solve_ns));
-            }
-            Record::Status { setpoint_planner_ns, setpoint_kinematics_ns, setpoint_received_ns, .. }
-                // Each setpoint once (a late stream is held over several ticks).
-                if *setpoint_received_ns > 0 && *setpoint_planner_ns != last_setpoint_stamp => {
-                    last_setpoint_stamp = *setpoint_planner_ns;
-                    run.setpoint.push(setpoint_received_ns.saturating_sub(*setpoint_planner_ns));
-                    run.kinematics_to_servo.push(setpoint_received_ns.saturating_sub(*setpoint_kinematics_ns));
-                }
-            _ => {}
-        }
-    }
-    for ((t0, s0), (t1, s1)) in sampled.iter().zip(sampled.iter().skip(1)) {
-        if t0 + 1 == *t1 {
-            run.hardware_period_jitter.push(s1.saturating_sub(*s0).abs_diff(period_ns));
-        }
-    }
-    let mut previous_wake: Option<(u64, u64)> = None;
-    for (tick, (received, published)) in &commands {
-        let Some(&sample) = sampled.get(tick) else { continue };
-        run.sample_to_servo.push(received.saturating_sub(sample));
-        if let Some(&feedback_out) = feedback_published.get(tick) {
-            run.hardware_read.push(feedback_out.saturating_sub(sample));
-            run.handover.push(received.saturating_sub(feedback_out));
-        }
-        run.servo_compute.push(published.saturating_sub(*received));
-        if let Some(&at) = applied.get(tick) {
-            run.control.push(at.saturating_sub(sample));
-            run.command_to_applied.push(at.saturating_sub(*published));
-        }
-        if let Some((t, wake)) = previous_wake {
-            if t + 1 == *tick {
-                run.servo_period_jitter.push((received.saturating_sub(wake)).abs_diff(period_ns));
-            }
-        }
-        previous_wake = Some((*tick, *received));
-    }
-    run
+    Ok(PipelineRun {
+        stages: stages.finish(),
+        missed_ticks: summary.missed_ticks,
+        watchdog_trips: summary.watchdog_trips,
+        run_dir: run_dir.to_path_buf(),
+    })
 }
 
 /// This binary's path, to start its helper modes as child processes.
@@ -681,44 +599,48 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     let loaded = run_pipeline(&bin_dir, work, case, planning_load)?;
     let (viewed, viewer_messages) = run_pipeline_viewed(&bin_dir, work, case)?;
 
+    // The baselines are samples, the pipeline's stages histograms already.
     let h = |v: &[u64]| histogram_of(v.iter().copied());
-    let p = |v: &[u64]| percentiles(&h(v));
-    let control = p(&quiet.control);
-    let jitter = p(&quiet.servo_period_jitter);
-    let ipc_p = p(&ipc);
-    let timer_p = p(&timer);
-    let loaded_control = p(&loaded.control);
-    let loaded_jitter = p(&loaded.servo_period_jitter);
-    let viewed_control = p(&viewed.control);
+    let p = percentiles;
+    let control = p(&quiet.stages.control);
+    let jitter = p(&quiet.stages.servo_period_jitter);
+    let ipc_p = p(&h(&ipc));
+    let timer_p = p(&h(&timer));
+    let loaded_control = p(&loaded.stages.control);
+    let loaded_jitter = p(&loaded.stages.servo_period_jitter);
+    let viewed_control = p(&viewed.stages.control);
     let stages_ns = BTreeMap::from([
-        ("control_1_sample_to_servo", p(&quiet.sample_to_servo)),
-        ("control_1a_hardware_read", p(&quiet.hardware_read)),
-        ("control_1b_handover", p(&quiet.handover)),
-        ("control_2_servo_compute", p(&quiet.servo_compute)),
-        ("control_3_command_to_applied", p(&quiet.command_to_applied)),
-        ("setpoint_1_planner_to_kinematics", p(&quiet.planner_to_kinematics)),
-        ("setpoint_2_ik_solve", p(&quiet.ik_solve)),
-        ("setpoint_3_kinematics_holdback", p(&quiet.kinematics_holdback)),
-        ("setpoint_4_kinematics_to_servo", p(&quiet.kinematics_to_servo)),
+        ("control_1_sample_to_servo", p(&quiet.stages.sample_to_servo)),
+        ("control_1a_hardware_read", p(&quiet.stages.hardware_read)),
+        ("control_1b_handover", p(&quiet.stages.handover)),
+        ("control_2_servo_compute", p(&quiet.stages.servo_compute)),
+        ("control_3_command_to_applied", p(&quiet.stages.command_to_applied)),
+        ("setpoint_1_planner_to_kinematics", p(&quiet.stages.planner_to_kinematics)),
+        ("setpoint_2_ik_solve", p(&quiet.stages.ik_solve)),
+        ("setpoint_3_kinematics_holdback", p(&quiet.stages.kinematics_holdback)),
+        ("setpoint_4_kinematics_to_servo", p(&quiet.stages.kinematics_to_servo)),
     ]);
-    let compute_pipeline_ns =
-        BTreeMap::from([("pid", p(&quiet.servo_compute)), ("plant", p(&quiet.plant_step)), ("ik", p(&quiet.ik_solve))]);
-    let compute_in_process_ns = in_process.iter().map(|(k, v)| (*k, p(v))).collect();
+    let compute_pipeline_ns = BTreeMap::from([
+        ("pid", p(&quiet.stages.servo_compute)),
+        ("plant", p(&quiet.stages.plant_step)),
+        ("ik", p(&quiet.stages.ik_solve)),
+    ]);
+    let compute_in_process_ns = in_process.iter().map(|(k, v)| (*k, p(&h(v)))).collect();
     let histograms = BTreeMap::from([
-        ("control latency (pipeline)", h(&quiet.control)),
+        ("control latency (pipeline)", quiet.stages.control.clone()),
         ("ping-pong round trip (baseline)", h(&ipc)),
-        ("servo period jitter (pipeline)", h(&quiet.servo_period_jitter)),
+        ("servo period jitter (pipeline)", quiet.stages.servo_period_jitter.clone()),
         ("timer period jitter (baseline)", h(&timer)),
-        ("control latency, planning load", h(&loaded.control)),
-        ("control latency, live view", h(&viewed.control)),
+        ("control latency, planning load", loaded.stages.control.clone()),
+        ("control latency, live view", viewed.stages.control.clone()),
     ]);
     Ok(CaseResult {
         case: *case,
         cables,
         control_latency_ns: control,
-        setpoint_latency_ns: p(&quiet.setpoint),
+        setpoint_latency_ns: p(&quiet.stages.setpoint),
         servo_period_jitter_ns: jitter,
-        hardware_period_jitter_ns: p(&quiet.hardware_period_jitter),
+        hardware_period_jitter_ns: p(&quiet.stages.hardware_period_jitter),
         baseline_ipc_ns: ipc_p,
         baseline_timer_jitter_ns: timer_p,
         stages_ns,
@@ -732,7 +654,7 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
         loaded_missed_ticks: loaded.missed_ticks,
         loaded_watchdog_trips: loaded.watchdog_trips,
         viewed_control_latency_ns: viewed_control,
-        viewed_servo_period_jitter_ns: p(&viewed.servo_period_jitter),
+        viewed_servo_period_jitter_ns: p(&viewed.stages.servo_period_jitter),
         viewed_missed_ticks: viewed.missed_ticks,
         viewed_watchdog_trips: viewed.watchdog_trips,
         viewer_messages,

@@ -9,6 +9,8 @@ mod link;
 
 use crate::log::{self, Record};
 use cdhrm_launcher::supervision::{self, EventKind};
+use cdhrm_runlog::counts::RunCounts;
+use cdhrm_runlog::ticks::ticks_of;
 use cdhrm_shared::faults::{HardwareFault, HwFault};
 use cdhrm_shared::{Exit, Fault, ProcessKind};
 use serde::Serialize;
@@ -751,6 +753,9 @@ struct Analysis {
     last_true_speed: f64,
     /// When hal-sim sampled each tick, ns.
     sampled: BTreeMap<u64, u64>,
+    /// What every reader of a run counts (its holds, its watchdog trips), counted as the
+    /// report counts them.
+    counts: RunCounts,
 }
 
 impl Analysis {
@@ -773,7 +778,12 @@ impl Analysis {
             watchdog_tripped: None,
             truth: BTreeMap::new(),
             sampled: BTreeMap::new(),
+            counts: RunCounts::default(),
         };
+        for (tick, t) in ticks_of(&log.records, log.header.config().map_or(1e-3, |c| c.clock.period_s())) {
+            a.counts.add(tick, &t);
+        }
+        a.counts.finish();
         for r in &log.records {
             match r {
                 Record::Command { tick, .. } => {
@@ -870,7 +880,7 @@ impl Analysis {
 
     /// (last command before the first expiry, tick of the first expired sample).
     fn watchdog_expiry(&self) -> Option<(u64, u64)> {
-        let expired = *self.feedback.iter().find(|(_, (e, _))| *e)?.0;
+        let expired = self.counts.first_trip?;
         Some((*self.commands.range(..expired).next_back()?, expired))
     }
 
@@ -983,44 +993,11 @@ impl Analysis {
             .fold(0.0, f64::max)
     }
 
-    /// The first contiguous hold after the task began: (start tick, length, largest cable
-    /// motion while holding).
+    /// The first hold after the task began: (start tick, length, largest cable motion
+    /// while holding).
     fn hold_drift(&self) -> Option<(u64, u64, f64)> {
-        let start = *self.holding.range(1000..).next()?;
-        let mut end = start;
-        while self.holding.contains(&(end + 1)) {
-            end += 1;
-        }
-        Some((start, end - start + 1, self.excursion_from(start, end)))
+        self.counts.holds.first.map(|h| (h.start, h.ticks, h.excursion_m))
     }
-}
-
-/// The servo's holds after the task began (from tick 1000): how many, their ticks, and
-/// the largest cable motion during any of them relative to where it began.
-#[derive(Debug, Default, Clone, Serialize)]
-pub struct Holds {
-    pub count: u64,
-    pub ticks: u64,
-    pub max_excursion_m: f64,
-}
-
-pub fn holds(log: &log::Log) -> Holds {
-    let a = Analysis::of(log);
-    let mut holds = Holds::default();
-    // From the task's first setpoint: before it the servo holds by design (the planner
-    // plans and checks the whole task first, 22 s for a 30 min one).
-    let began = a.tasks.keys().next().copied().unwrap_or(0);
-    let mut ticks = a.holding.range(began..).copied().peekable();
-    while let Some(start) = ticks.next() {
-        let mut end = start;
-        while ticks.next_if_eq(&(end + 1)).is_some() {
-            end += 1;
-        }
-        holds.count += 1;
-        holds.ticks += end - start + 1;
-        holds.max_excursion_m = holds.max_excursion_m.max(a.excursion_from(start, end));
-    }
-    holds
 }
 
 /// The campaign as a markdown table.
@@ -1119,6 +1096,11 @@ mod judges {
         }
     }
 
+    fn task(tick: u64) -> Record {
+        let (position, velocity) = ([0.6, 0.0, 0.0], [0.0; 3]);
+        Record::Task { tick, published_ns: 0, position, velocity, tool_down: false, last: false, sequence: tick }
+    }
+
     fn truth(tick: u64, at: f64) -> Record {
         Record::Truth {
             tick,
@@ -1157,13 +1139,19 @@ mod judges {
         supervision::Event { time_s: tick as f64 * 1e-3, tick, process: process.into(), event, detail: String::new() }
     }
 
-    /// A run that tracks still from tick 0 to END, every tick sampled, answered and
+    /// A run that tracks a still task from tick 0 to END, every tick sampled, answered and
     /// recorded; `tick` may change or drop each tick's records.
     fn run(mut tick: impl FnMut(u64, &mut Vec<Record>)) -> Log {
         let mut records = Vec::new();
         for t in 0..END {
-            let mut these =
-                vec![feedback(t, false, true, AT), command(t), status(t, ServoMode::Tracking), cable(t), truth(t, AT)];
+            let mut these = vec![
+                feedback(t, false, true, AT),
+                command(t),
+                status(t, ServoMode::Tracking),
+                task(t),
+                cable(t),
+                truth(t, AT),
+            ];
             tick(t, &mut these);
             records.extend(these);
         }

@@ -11,4 +11,5 @@ pub mod link;
 pub mod netns;
 pub mod procs;
 pub mod soak;
+pub mod stages;
 pub mod sweep;

@@ -9,7 +9,11 @@
 //! taken from everything on it), or counted unexplained: the run's own doing.
 
 use crate::bench::{self, Case, HelperOutput, Percentiles};
-use crate::{faults, procs};
+use crate::log::Record;
+use crate::procs;
+use crate::stages::{StageLatencies, Stages};
+use cdhrm_runlog::counts::{Holds, RunCounts};
+use cdhrm_runlog::ticks::TickWindow;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -63,7 +67,7 @@ pub struct Soak {
     pub servo_period_jitter_ns: Percentiles,
     pub baseline_timer_jitter_ns: Percentiles,
     /// The servo's holds after the task began, and the largest cable motion during any.
-    pub holds: faults::Holds,
+    pub holds: Holds,
     /// Resident memory of every process of the run.
     pub memory: Memory,
     pub log_bytes: u64,
@@ -239,13 +243,12 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     });
     let (readings, report_peak_kib, status) = watched?;
     // However the run ended, what it did is the soak's result.
-    let log = cdhrm_runlog::run::read_run(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    let log = LogRead::of(&run_dir)?;
     // Settled: SETTLE after the stream began, not after the processes came up (the
     // planner plans a 30 min task for 20 s, and the servo's setpoint queue, the
     // recorder's buffers and the solver's state fill only once the stream runs).
-    let settled_from = first_setpoint_ns(&log).map_or(0, |ns| ns + SETTLE.as_nanos() as u64);
+    let settled_from = log.counts.task_began.map_or(0, |(_, ns)| ns + SETTLE.as_nanos() as u64);
     let memory = Memory::of(&readings, settled_from, report_peak_kib);
-    let run = bench::analyse(&log, 1_000_000);
     let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
     let log_bytes = std::fs::read_dir(&run_dir)
         .map_err(|e| format!("{}: {e}", run_dir.display()))?
@@ -258,12 +261,8 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     if !run_dir.join("report.md").is_file() {
         report_problems.push("no report.md".into());
     }
-    if summary.log_frames != log.records.len() {
-        report_problems.push(format!(
-            "the report read {} frames, the log holds {}",
-            summary.log_frames,
-            log.records.len()
-        ));
+    if summary.log_frames != log.records {
+        report_problems.push(format!("the report read {} frames, the log holds {}", summary.log_frames, log.records));
     }
     for (what, n) in [
         ("malformed records", summary.malformed_records as u64),
@@ -276,11 +275,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     }
     let per_hour = |n: u64, s: f64| n as f64 * 3600.0 / s;
     let events = cdhrm_launcher::supervision::read(&run_dir).unwrap_or_default();
-    let feedback = log.records.iter().filter_map(|r| match r {
-        crate::log::Record::Feedback { sampled_ns, watchdog_expired, .. } => Some((*sampled_ns, *watchdog_expired)),
-        _ => None,
-    });
-    let trips = trips(feedback, &pair_core_late, &other_core_late);
+    let trips = trips(log.watchdog_changes.iter().copied(), &pair_core_late, &other_core_late);
     Ok(Soak {
         unexplained_trips: trips.iter().filter(|t| !t.explained).count() as u64,
         trips,
@@ -298,13 +293,13 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
         baseline_missed_periods: baseline.overruns,
         missed_per_hour: per_hour(summary.missed_ticks, seconds),
         baseline_missed_per_hour: per_hour(baseline.overruns, baseline_seconds),
-        control_latency_ns: bench::percentiles(&bench::histogram_of(run.control.iter().copied())),
-        servo_period_jitter_ns: bench::percentiles(&bench::histogram_of(run.servo_period_jitter.iter().copied())),
+        control_latency_ns: bench::percentiles(&log.stages.control),
+        servo_period_jitter_ns: bench::percentiles(&log.stages.servo_period_jitter),
         baseline_timer_jitter_ns: bench::percentiles(&bench::histogram_of(baseline.samples_ns.iter().copied())),
-        holds: faults::holds(&log),
+        holds: log.counts.holds.clone(),
         memory,
         log_bytes,
-        log_frames: log.records.len(),
+        log_frames: log.records,
         report_ok: report_problems.is_empty(),
         report_problems,
     })
@@ -374,21 +369,48 @@ fn watch_memory(launcher: &mut std::process::Child, seconds: f64) -> Result<(Vec
 }
 
 /// When the stream began: the sample time of the tick of the first task setpoint.
-fn first_setpoint_ns(log: &crate::log::Log) -> Option<u64> {
-    let first = log.records.iter().find_map(|r| match r {
-        crate::log::Record::Task { tick, .. } => Some(*tick),
-        _ => None,
-    })?;
-    log.records.iter().find_map(|r| match r {
-        crate::log::Record::Feedback { tick, sampled_ns, .. } if *tick == first => Some(*sampled_ns),
-        _ => None,
-    })
+/// What the soak reads from its run's log, in one streaming pass (a 30 min log is
+/// 3.6 GB): the counts, the stages' latencies, the watchdog's changes (the first
+/// feedback sample and each change of its watchdog flag: sampled ns, expired), the
+/// number of records.
+struct LogRead {
+    counts: RunCounts,
+    stages: StageLatencies,
+    watchdog_changes: Vec<(u64, bool)>,
+    records: usize,
+}
+
+impl LogRead {
+    fn of(run_dir: &Path) -> Result<Self, String> {
+        let mut ticks = TickWindow::new(1e-3);
+        let mut counts = RunCounts::default();
+        let mut stages = Stages::new(1_000_000);
+        let mut watchdog_changes: Vec<(u64, bool)> = Vec::new();
+        let meta = cdhrm_runlog::run::for_each_in_run(run_dir, |r| {
+            if let Record::Feedback { sampled_ns, watchdog_expired, .. } = r {
+                if watchdog_changes.last().is_none_or(|(_, was)| *was != watchdog_expired) {
+                    watchdog_changes.push((sampled_ns, watchdog_expired));
+                }
+            }
+            stages.add(&r);
+            ticks.add(&r);
+            while let Some((tick, t)) = ticks.pop_final() {
+                counts.add(tick, &t);
+            }
+        })
+        .map_err(|e| format!("{}: {e}", run_dir.display()))?;
+        while let Some((tick, t)) = ticks.pop_at_end() {
+            counts.add(tick, &t);
+        }
+        counts.finish();
+        Ok(Self { counts, stages: stages.finish(), watchdog_changes, records: meta.records })
+    }
 }
 
 #[derive(Debug, Default, Serialize)]
 pub struct Memory {
     pub processes: BTreeMap<String, Rss>,
-    /// The launcher's peak while it writes the report (it reads the whole log), KiB.
+    /// The launcher's peak while it writes the report (it reads the log once, streaming), KiB.
     pub report_peak_kib: u64,
 }
 
@@ -493,7 +515,7 @@ pub fn markdown(s: &Soak) -> String {
         out.push_str(&format!("\nSupervision: {e}"));
     }
     out.push_str(&format!(
-        "\nThe launcher's peak while it writes the report (it reads the whole log): {:.0} MB.\n",
+        "\nThe launcher's peak while it writes the report (it reads the log once, streaming): {:.0} MB.\n",
         s.memory.report_peak_kib as f64 / 1024.0
     ));
     out
