@@ -458,18 +458,8 @@ impl Arm {
                 step *= 0.5;
             };
             if trial_norm.is_finite() {
-                // Broyden's ("good") update of the inverse from the step just taken:
-                // H += (dx − H·df)·dxᵀH / (dxᵀH·df), with dx = −step. A kept Jacobian
-                // alone converged linearly (six evaluations a tick); with the update,
-                // superlinearly.
                 let inverse = self.inverse.as_mut().expect("inverse in use");
-                let df = nalgebra::DVector::from_column_slice(&trial_residual) - &f;
-                let h_df = &*inverse * &df;
-                let dx_h = (-&step).transpose() * &*inverse;
-                let denominator = (dx_h.clone() * &df)[0];
-                if denominator.abs() > 1e-300 && denominator.is_finite() {
-                    inverse.ger(1.0 / denominator, &(-&step - h_df), &dx_h.transpose(), 1.0);
-                }
+                broyden_update(inverse, &step, &f, &trial_residual);
             }
             if trial_norm.is_finite() && trial_norm < norm {
                 let progress = trial_norm / norm;
@@ -489,22 +479,36 @@ impl Arm {
             }
             fresh_jacobian = false;
         }
-        // Commit the best state found, with the frames, tensions and stretch of it.
+        if !evaluated_at_state && state.iter().all(|v| v.is_finite()) {
+            t = self.residual_at(x, broken, &state, &mut residual)?;
+        }
+        self.commit(x, broken, &state, &before, &residual, t)
+    }
+
+    /// Commit the best state found, with the frames, tensions and stretch of it (`t`,
+    /// `residual`: of `state`; `before`: the state the tick started from).
+    fn commit(
+        &mut self,
+        x: &[f64],
+        broken: &[bool],
+        state: &[f64],
+        before: &[f64],
+        residual: &[f64],
+        t: cdhrm_kinematics::Tensions,
+    ) -> Result<Vec<usize>, StaticsError> {
         if !state.iter().all(|v| v.is_finite()) {
             return Err(StaticsError::NotFinite);
         }
-        if !evaluated_at_state {
-            t = self.residual_at(x, broken, &state, &mut residual)?;
-        }
+        let unknowns = state.len();
         let angles = self.chain.angle_count();
         self.last_change.resize(unknowns, 0.0);
-        for ((c, now), start) in self.last_change.iter_mut().zip(&state).zip(&before) {
+        for ((c, now), start) in self.last_change.iter_mut().zip(state).zip(before) {
             // The change over this tick: the prediction's plus the correction's.
             *c += now - start;
         }
         self.angles.copy_from_slice(&state[..angles]);
         self.extra_pretension.copy_from_slice(&state[angles..]);
-        self.compatibility_residual_m = max_abs(&residual);
+        self.compatibility_residual_m = max_abs(residual);
         self.slack_cables = 0;
         for r in 0..self.tension.len() {
             let slack = !broken[r] && t.tension[r] < 0.0;
@@ -612,6 +616,25 @@ impl Arm {
         self.inverse = jacobian.try_inverse();
         self.jacobian_refreshes += 1;
         Ok(())
+    }
+}
+
+/// Broyden's ("good") update of the `inverse` Jacobian from the step just taken (the
+/// residual went from `f` to `f_new`): H += (dx − H·df)·dxᵀH / (dxᵀH·df), with dx =
+/// −step. A kept Jacobian alone converged linearly (six evaluations a tick); with the
+/// update, superlinearly.
+fn broyden_update(
+    inverse: &mut nalgebra::DMatrix<f64>,
+    step: &nalgebra::DVector<f64>,
+    f: &nalgebra::DVector<f64>,
+    f_new: &[f64],
+) {
+    let df = nalgebra::DVector::from_column_slice(f_new) - f;
+    let h_df = &*inverse * &df;
+    let dx_h = (-step).transpose() * &*inverse;
+    let denominator = (dx_h.clone() * &df)[0];
+    if denominator.abs() > 1e-300 && denominator.is_finite() {
+        inverse.ger(1.0 / denominator, &(-step - h_df), &dx_h.transpose(), 1.0);
     }
 }
 

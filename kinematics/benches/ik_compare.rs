@@ -74,70 +74,88 @@ fn main() {
                 if with_direction && method == IkMethod::Fabrik && n > 5 {
                     continue;
                 }
-                let mut rng = ChaCha8Rng::seed_from_u64(2019);
-                let mut solver = IkSolver::with_options(c.clone(), IkOptions { method, ..IkOptions::default() });
-                let zero = vec![0.0; c.angle_count()];
-                let (mut errors, mut iterations, mut times) = (Vec::new(), Vec::new(), Vec::new());
-                let mut success = 0;
-                for _ in 0..TARGETS {
-                    let pose = c.forward(&random_angles(&c, &mut rng));
-                    let target = IkTarget { position: pose.position, direction: with_direction.then(|| pose.axis()) };
-                    let start = Instant::now();
-                    let s = solver.solve_or_restart(&target, &zero).unwrap();
-                    times.push(start.elapsed().as_secs_f64());
-                    errors.push(s.position_error_m);
-                    iterations.push(s.iterations as f64);
-                    success += usize::from(s.reachable && s.position_error_m <= 1e-6);
-                }
-                let task = if with_direction { "position+axis" } else { "position" };
                 if method == IkMethod::MinimumNorm && !with_direction {
                     rows.push(seeded_batch(&c));
                 }
-                let row = json!({
-                    "joints": n,
-                    "method": format!("{method:?}"),
-                    "task": task,
-                    "targets": TARGETS,
-                    "success_rate": success as f64 / TARGETS as f64,
-                    "error_median_m": percentile(&mut errors, 0.5),
-                    "error_max_m": percentile(&mut errors, 1.0),
-                    "iterations_median": percentile(&mut iterations, 0.5),
-                    "time_median_s": percentile(&mut times, 0.5),
-                    "time_p99_s": percentile(&mut times, 0.99),
-                });
-                println!(
-                    "| {n} | {method:?} | {task} | {:.1}% | {:.1e} m | {:.1e} m | {} | {:.1} µs | {:.1} µs |",
-                    row["success_rate"].as_f64().unwrap() * 100.0,
-                    row["error_median_m"].as_f64().unwrap(),
-                    row["error_max_m"].as_f64().unwrap(),
-                    row["iterations_median"],
-                    row["time_median_s"].as_f64().unwrap() * 1e6,
-                    row["time_p99_s"].as_f64().unwrap() * 1e6,
-                );
-                rows.push(row);
+                rows.push(cold_batch(&c, method, with_direction));
             }
         }
     }
-
-    // Pose error from 1 µm encoder quantization through the cables-to-joints estimate.
     let c = Chain::new(&ArmConfig::default());
+    let quantization = quantization(&c);
+    println!("\n1 µm encoder quantization -> tip error: {quantization}");
+    let stream = streaming(&c);
+    println!("streaming 0.1 mm steps: {stream}");
+
+    let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/ik_compare.json");
+    let doc = json!({ "ik": rows, "quantization": quantization, "streaming": stream });
+    std::fs::write(&out, serde_json::to_string_pretty(&doc).unwrap()).expect("write ik_compare.json");
+    println!("wrote {}", out.display());
+}
+
+/// Cold solves of random reachable targets by `method` (with the tip's axis too, or not).
+fn cold_batch(c: &Chain, method: IkMethod, with_direction: bool) -> serde_json::Value {
+    let n = c.joints();
+    let mut rng = ChaCha8Rng::seed_from_u64(2019);
+    let mut solver = IkSolver::with_options(c.clone(), IkOptions { method, ..IkOptions::default() });
+    let zero = vec![0.0; c.angle_count()];
+    let (mut errors, mut iterations, mut times) = (Vec::new(), Vec::new(), Vec::new());
+    let mut success = 0;
+    for _ in 0..TARGETS {
+        let pose = c.forward(&random_angles(c, &mut rng));
+        let target = IkTarget { position: pose.position, direction: with_direction.then(|| pose.axis()) };
+        let start = Instant::now();
+        let s = solver.solve_or_restart(&target, &zero).unwrap();
+        times.push(start.elapsed().as_secs_f64());
+        errors.push(s.position_error_m);
+        iterations.push(s.iterations as f64);
+        success += usize::from(s.reachable && s.position_error_m <= 1e-6);
+    }
+    let task = if with_direction { "position+axis" } else { "position" };
+    let row = json!({
+        "joints": n,
+        "method": format!("{method:?}"),
+        "task": task,
+        "targets": TARGETS,
+        "success_rate": success as f64 / TARGETS as f64,
+        "error_median_m": percentile(&mut errors, 0.5),
+        "error_max_m": percentile(&mut errors, 1.0),
+        "iterations_median": percentile(&mut iterations, 0.5),
+        "time_median_s": percentile(&mut times, 0.5),
+        "time_p99_s": percentile(&mut times, 0.99),
+    });
+    println!(
+        "| {n} | {method:?} | {task} | {:.1}% | {:.1e} m | {:.1e} m | {} | {:.1} µs | {:.1} µs |",
+        row["success_rate"].as_f64().unwrap() * 100.0,
+        row["error_median_m"].as_f64().unwrap(),
+        row["error_max_m"].as_f64().unwrap(),
+        row["iterations_median"],
+        row["time_median_s"].as_f64().unwrap() * 1e6,
+        row["time_p99_s"].as_f64().unwrap() * 1e6,
+    );
+    row
+}
+
+/// Pose error from 1 µm encoder quantization through the cables-to-joints estimate.
+fn quantization(c: &Chain) -> serde_json::Value {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let mut est = CableEstimator::new();
     let mut tip = Vec::new();
     for _ in 0..TARGETS {
-        let q = random_angles(&c, &mut rng);
+        let q = random_angles(c, &mut rng);
         let quantized: Vec<f64> = c.cable_displacements(&q).iter().map(|d| (d * 1e6).round() * 1e-6).collect();
-        tip.push((est.estimate(&c, &quantized).pose.position - c.forward(&q).position).norm());
+        tip.push((est.estimate(c, &quantized).pose.position - c.forward(&q).position).norm());
     }
-    let quantization = json!({
+    json!({
         "encoder_resolution_m": 1e-6,
         "tip_error_median_m": percentile(&mut tip, 0.5),
         "tip_error_p99_m": percentile(&mut tip, 0.99),
         "tip_error_max_m": percentile(&mut tip, 1.0),
-    });
-    println!("\n1 µm encoder quantization -> tip error: {quantization}");
+    })
+}
 
-    // Streaming along a 0.1 mm-per-tick path: iterations per warm solve.
+/// Streaming along a 0.1 mm-per-tick path: iterations per warm solve.
+fn streaming(c: &Chain) -> serde_json::Value {
     let mut solver = IkSolver::new(c.clone());
     let a = Vector3::new(0.58, 0.12, -0.08);
     let b = Vector3::new(0.55, -0.12, 0.1);
@@ -149,15 +167,9 @@ fn main() {
         warm_iterations.push(sol.iterations as f64);
         q = sol.angles;
     }
-    let stream = json!({
+    json!({
         "steps": steps,
         "iterations_median": percentile(&mut warm_iterations, 0.5),
         "iterations_max": percentile(&mut warm_iterations, 1.0),
-    });
-    println!("streaming 0.1 mm steps: {stream}");
-
-    let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/ik_compare.json");
-    let doc = json!({ "ik": rows, "quantization": quantization, "streaming": stream });
-    std::fs::write(&out, serde_json::to_string_pretty(&doc).unwrap()).expect("write ik_compare.json");
-    println!("wrote {}", out.display());
+    })
 }

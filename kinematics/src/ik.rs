@@ -235,6 +235,86 @@ struct TaskError {
     merit: f64,
 }
 
+/// The damping of a `minimum_norm` solve: the task's λ and the posture step's gain,
+/// raised after a refused step and lowered after a taken one.
+struct Damping {
+    lambda: f64,
+    posture_gain: f64,
+    /// Posture steps that raised the error near the target (taken or refused): past
+    /// POSTURE_FIGHTS the posture and the limits are at odds, and the solve finishes on
+    /// the task alone.
+    fights: usize,
+    best_merit: f64,
+    /// Accepted steps in a row that did not lower the error (an unreachable target).
+    stalled: usize,
+}
+
+impl Damping {
+    fn new(merit: f64) -> Self {
+        Damping { lambda: LAMBDA_MIN, posture_gain: 1.0, fights: 0, best_merit: merit, stalled: 0 }
+    }
+
+    /// After a step with posture `gain` from an error of merit `before` to a trial of
+    /// merit `trial`, `accepted` or refused: the damping for the next. True when the
+    /// solve should stop (stalled, or damped beyond LAMBDA_MAX).
+    fn after_step(&mut self, gain: f64, before: f64, trial: f64, accepted: bool) -> bool {
+        if trial > before && gain > 0.0 && before < ACCEPT_BAND_M {
+            self.fights += 1;
+            if self.fights >= POSTURE_FIGHTS {
+                self.posture_gain = 0.0;
+            }
+        }
+        if accepted {
+            self.lambda = (self.lambda * 0.1).max(LAMBDA_MIN);
+            if self.posture_gain > 0.0 {
+                self.posture_gain = (self.posture_gain * 2.0).min(1.0);
+            }
+            if trial < self.best_merit * (1.0 - 1e-9) {
+                self.best_merit = trial;
+                self.stalled = 0;
+            } else if trial > ACCEPT_BAND_M {
+                self.stalled += 1;
+                return self.stalled >= STALL_STEPS;
+            }
+            false
+        } else {
+            // Too long a step: damp the task part and shorten the posture part.
+            self.lambda = (self.lambda * 10.0).max(1e-4);
+            self.posture_gain *= 0.5;
+            self.lambda > LAMBDA_MAX
+        }
+    }
+}
+
+/// Cold solves: the posture converges linearly (the metric leaves out the constraint's
+/// curvature), at a steady ratio r per step; once r holds, the rest of the way is about
+/// 1/(1 − r) steps' worth, taken at once (up to MAX_EXTRAPOLATION).
+#[derive(Clone, Copy)]
+struct Extrapolation {
+    /// The posture step's multiple for the next step (1: none).
+    factor: f64,
+    last_move: f64,
+    last_ratio: f64,
+}
+
+impl Default for Extrapolation {
+    fn default() -> Self {
+        Extrapolation { factor: 1.0, last_move: f64::INFINITY, last_ratio: 0.0 }
+    }
+}
+
+impl Extrapolation {
+    /// A taken posture step of `posture_move`: extrapolate when the ratio holds.
+    fn observe(&mut self, posture_move: f64) {
+        let ratio = posture_move / self.last_move;
+        let steady = (0.5..0.98).contains(&ratio) && (ratio - self.last_ratio).abs() < 0.05 * ratio;
+        if steady {
+            self.factor = (1.0 / (1.0 - ratio)).min(MAX_EXTRAPOLATION);
+        }
+        (self.last_ratio, self.last_move) = (ratio, posture_move);
+    }
+}
+
 /// The target with the precomputed basis of the plane normal to its direction.
 struct Goal {
     position: Vector3<f64>,
@@ -327,19 +407,7 @@ impl IkSolver {
         }
         check_finite("target", target.position.as_slice())?;
         check_finite("seed", seed)?;
-        let direction = match target.direction {
-            None => None,
-            Some(d) => {
-                check_finite("direction", d.as_slice())?;
-                let norm = d.norm();
-                if norm < 1e-12 {
-                    return Err(IkError::ZeroDirection);
-                }
-                let d = d / norm;
-                Some((d, tangent_basis(&d)))
-            }
-        };
-        let goal = Goal { position: target.position, direction, weight: self.options.direction_weight_m };
+        let goal = self.goal_of(target)?;
         self.q.copy_from_slice(seed);
         self.chain.clamp_to_limits(&mut self.q);
         let cold = self.q.iter().all(|v| v.abs() < 1e-9);
@@ -370,9 +438,46 @@ impl IkSolver {
         // set's boundary) restarts from a few deterministic seeds and keeps the best.
         // A warm solve never does: streaming must not jump to another posture, so it
         // returns the nearest reachable point near its seed, flagged.
+        if cold {
+            (error, iterations) = self.restart_cold(&goal, error, iterations);
+        }
+        // `run` leaves `frames` at `q` (and so does a restart that kept the better one).
+        let reachable = self.is_reachable(&goal, &error);
+        Ok(IkSolution {
+            angles: self.q.clone(),
+            position: self.frames.end().position,
+            position_error_m: error.position_m,
+            direction_error_rad: error.direction_rad,
+            reachable,
+            iterations,
+            restarted: false,
+        })
+    }
+
+    /// The goal of `target`: its direction (if any) normalised with its tangent basis.
+    fn goal_of(&self, target: &IkTarget) -> Result<Goal, IkError> {
+        let direction = match target.direction {
+            None => None,
+            Some(d) => {
+                check_finite("direction", d.as_slice())?;
+                let norm = d.norm();
+                if norm < 1e-12 {
+                    return Err(IkError::ZeroDirection);
+                }
+                let d = d / norm;
+                Some((d, tangent_basis(&d)))
+            }
+        };
+        Ok(Goal { position: target.position, direction, weight: self.options.direction_weight_m })
+    }
+
+    /// A cold solve that missed (its `error` after `iterations`) tried again from the
+    /// restart seeds, then seeded random postures, until one reaches; the best kept.
+    fn restart_cold(&mut self, goal: &Goal, mut error: TaskError, mut iterations: usize) -> (TaskError, usize) {
+        let cold = true;
         let mut restart = 0;
         let mut rng = ChaCha8Rng::seed_from_u64(RANDOM_RESTART_SEED);
-        while cold && !self.is_reachable(&goal, &error) && restart < RESTART_SEEDS.len() + RANDOM_RESTARTS {
+        while !self.is_reachable(goal, &error) && restart < RESTART_SEEDS.len() + RANDOM_RESTARTS {
             let best = (self.q.clone(), error);
             match RESTART_SEEDS.get(restart) {
                 Some(&(bend, turn)) => self.prebend(&goal.position, bend, turn),
@@ -391,7 +496,7 @@ impl IkSolver {
                 let point = Goal { position: goal.position, direction: None, weight: goal.weight };
                 iterations += self.run(&point, cold).1;
             }
-            let (e, it) = self.run(&goal, cold);
+            let (e, it) = self.run(goal, cold);
             iterations += it;
             error = e;
             if best.1.merit < error.merit {
@@ -400,17 +505,7 @@ impl IkSolver {
                 self.chain.frames_into(&self.q, &mut self.frames);
             }
         }
-        // `run` leaves `frames` at `q` (and so does a restart that kept the better one).
-        let reachable = self.is_reachable(&goal, &error);
-        Ok(IkSolution {
-            angles: self.q.clone(),
-            position: self.frames.end().position,
-            position_error_m: error.position_m,
-            direction_error_rad: error.direction_rad,
-            reachable,
-            iterations,
-            restarted: false,
-        })
+        (error, iterations)
     }
 
     /// As [`IkSolver::solve`], but a warm solve that misses its target falls back to a
@@ -527,21 +622,9 @@ impl IkSolver {
         };
         self.chain.frames_into(&self.q, &mut self.frames);
         let mut error = goal.error(&self.frames);
-        let mut lambda = LAMBDA_MIN;
-        let mut posture_gain = 1.0;
-        // Posture steps that raised the error near the target (taken or refused): past
-        // POSTURE_FIGHTS the posture and the limits are at odds, and the solve finishes
-        // on the task alone.
-        let mut fights = 0;
-        let mut best_merit = error.merit;
-        let mut stalled = 0;
+        let mut damping = Damping::new(error.merit);
         let mut iterations = 0;
-        // Cold solves: the posture converges linearly (the metric leaves out the
-        // constraint's curvature), at a steady ratio r per step; once r holds, the rest
-        // of the way is about 1/(1 − r) steps' worth, taken at once (up to MAX_EXTRAPOLATION).
-        let mut last_posture_move = f64::INFINITY;
-        let mut last_ratio = 0.0;
-        let mut extrapolation = 1.0;
+        let mut extrapolation = Extrapolation::default();
         while iterations < opts.max_iterations {
             let on_target =
                 error.position_m < opts.position_tolerance_m && error.direction_rad < opts.direction_tolerance_rad;
@@ -552,10 +635,12 @@ impl IkSolver {
             // the target; the rest are plain Newton steps, which converge quadratically
             // where the posture's own (linear) convergence would not. A warm solve thus
             // moves the posture by at most one capped step per call.
-            let gain = if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { posture_gain } else { 0.0 };
+            let gain =
+                if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { damping.posture_gain } else { 0.0 };
             self.fill_columns(goal);
+            let (lambda, long) = (damping.lambda, extrapolation.factor);
             let posture_move =
-                self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain * extrapolation, posture_cap, point_cap);
+                self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain * long, posture_cap, point_cap);
             if on_target && posture_move < POSTURE_SETTLED_RAD {
                 break;
             }
@@ -567,11 +652,10 @@ impl IkSolver {
             self.chain.frames_into(&self.trial, &mut self.trial_frames);
             let mut trial_error = goal.error(&self.trial_frames);
             let mut accepted = trial_error.merit <= error.merit || (gain > 0.0 && trial_error.merit < ACCEPT_BAND_M);
-            if extrapolation > 1.0 {
+            if extrapolation.factor > 1.0 {
                 // The long step leaves the constraint by its second-order error: one
                 // Newton step brings it back. Still refused, the plain step is next.
-                extrapolation = 1.0;
-                last_posture_move = f64::INFINITY;
+                extrapolation = Extrapolation { factor: 1.0, last_move: f64::INFINITY, ..extrapolation };
                 if !accepted {
                     trial_error = self.corrected_trial(goal, &trial_error);
                     iterations += 1;
@@ -584,45 +668,16 @@ impl IkSolver {
                     }
                 }
             } else if cold && gain > 0.0 && accepted {
-                let ratio = posture_move / last_posture_move;
-                let steady = (0.5..0.98).contains(&ratio) && (ratio - last_ratio).abs() < 0.05 * ratio;
-                if steady {
-                    extrapolation = (1.0 / (1.0 - ratio)).min(MAX_EXTRAPOLATION);
-                }
-                (last_ratio, last_posture_move) = (ratio, posture_move);
+                extrapolation.observe(posture_move);
             }
-            let raised = trial_error.merit > error.merit;
-            if raised && gain > 0.0 && error.merit < ACCEPT_BAND_M {
-                fights += 1;
-                if fights >= POSTURE_FIGHTS {
-                    posture_gain = 0.0;
-                }
-            }
+            let stop = damping.after_step(gain, error.merit, trial_error.merit, accepted);
             if accepted {
                 std::mem::swap(&mut self.q, &mut self.trial);
                 std::mem::swap(&mut self.frames, &mut self.trial_frames);
                 error = trial_error;
-                lambda = (lambda * 0.1).max(LAMBDA_MIN);
-                if posture_gain > 0.0 {
-                    posture_gain = (posture_gain * 2.0).min(1.0);
-                }
-                // An unreachable target: accepted steps stop lowering the error.
-                if error.merit < best_merit * (1.0 - 1e-9) {
-                    best_merit = error.merit;
-                    stalled = 0;
-                } else if error.merit > ACCEPT_BAND_M {
-                    stalled += 1;
-                    if stalled >= STALL_STEPS {
-                        break;
-                    }
-                }
-            } else {
-                // Too long a step: damp the task part and shorten the posture part.
-                lambda = (lambda * 10.0).max(1e-4);
-                posture_gain *= 0.5;
-                if lambda > LAMBDA_MAX {
-                    break;
-                }
+            }
+            if stop {
+                break;
             }
         }
         (error, iterations)
@@ -767,17 +822,7 @@ impl IkSolver {
                 let posture_factor = if lambda == POSTURE_DAMPING_M { task_factor } else { factor(POSTURE_DAMPING_M) };
                 let mut y_posture = jq;
                 cholesky_substitute(&posture_factor, &mut y_posture, rows);
-                posture_move = 0.0;
-                for m in 0..self.q.len() {
-                    self.posture_step[m] = if self.free[m] {
-                        let col = &self.columns[m];
-                        let along: f64 = col[..rows].iter().zip(&y_posture[..rows]).map(|(c, y)| c * y).sum();
-                        self.inverse_curvature[m] * (along - self.posture_gradient[m])
-                    } else {
-                        0.0
-                    };
-                    posture_move = posture_move.max(self.posture_step[m].abs());
-                }
+                posture_move = self.fill_posture_step(rows, &y_posture);
                 if posture_move * gain > posture_cap {
                     gain = posture_cap / posture_move;
                 }
@@ -788,32 +833,61 @@ impl IkSolver {
                     }
                 }
             }
-            let mut newly_clamped = false;
-            for m in 0..self.q.len() {
-                if !self.free[m] {
-                    continue;
-                }
-                let col = &self.columns[m];
-                let along: f64 = col[..rows].iter().zip(&y_task[..rows]).map(|(c, y)| c * y).sum();
-                let mut s = self.inverse_curvature[m] * along;
-                if gain > 0.0 {
-                    s += gain * self.posture_step[m];
-                }
-                let (lo, hi) = self.chain.angle_bounds(m);
-                let target = self.q[m] + s;
-                if target < lo || target > hi {
-                    self.step[m] = target.clamp(lo, hi) - self.q[m];
-                    self.free[m] = false;
-                    newly_clamped = true;
-                } else {
-                    self.step[m] = s;
-                }
-            }
-            if !newly_clamped {
+            if !self.take_free_steps(rows, &y_task, gain) {
                 break;
             }
         }
-        // Trust region on the whole step (2-norm): a long arm turns many joints at once.
+        self.trust_region();
+        posture_move
+    }
+
+    /// The posture step of the free angles into `self.posture_step` (zero for the
+    /// clamped), from the solved `y_posture`; its largest component.
+    fn fill_posture_step(&mut self, rows: usize, y_posture: &Column) -> f64 {
+        let mut posture_move = 0.0_f64;
+        for m in 0..self.q.len() {
+            self.posture_step[m] = if self.free[m] {
+                let col = &self.columns[m];
+                let along: f64 = col[..rows].iter().zip(&y_posture[..rows]).map(|(c, y)| c * y).sum();
+                self.inverse_curvature[m] * (along - self.posture_gradient[m])
+            } else {
+                0.0
+            };
+            posture_move = posture_move.max(self.posture_step[m].abs());
+        }
+        posture_move
+    }
+
+    /// The free angles' steps (task from the solved `y_task`, plus `gain` times the
+    /// posture step) into `self.step`; an angle whose step would leave its limits is
+    /// stopped on the limit and no longer free. True when one was newly clamped.
+    fn take_free_steps(&mut self, rows: usize, y_task: &Column, gain: f64) -> bool {
+        let mut newly_clamped = false;
+        for m in 0..self.q.len() {
+            if !self.free[m] {
+                continue;
+            }
+            let col = &self.columns[m];
+            let along: f64 = col[..rows].iter().zip(&y_task[..rows]).map(|(c, y)| c * y).sum();
+            let mut s = self.inverse_curvature[m] * along;
+            if gain > 0.0 {
+                s += gain * self.posture_step[m];
+            }
+            let (lo, hi) = self.chain.angle_bounds(m);
+            let target = self.q[m] + s;
+            if target < lo || target > hi {
+                self.step[m] = target.clamp(lo, hi) - self.q[m];
+                self.free[m] = false;
+                newly_clamped = true;
+            } else {
+                self.step[m] = s;
+            }
+        }
+        newly_clamped
+    }
+
+    /// Trust region on the whole step (2-norm): a long arm turns many joints at once.
+    fn trust_region(&mut self) {
         let length = self.step.iter().map(|s| s * s).sum::<f64>().sqrt();
         if !length.is_finite() {
             self.step.fill(0.0);
@@ -821,7 +895,6 @@ impl IkSolver {
             let scale = self.options.max_step_rad / length;
             self.step.iter_mut().for_each(|s| *s *= scale);
         }
-        posture_move
     }
 
     /// How far the angle change `step` (small) moves the farthest joint centre or end

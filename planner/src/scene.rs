@@ -62,8 +62,7 @@ pub fn check_scene(
     let mut report =
         SceneReport { least_tension_n: f64::INFINITY, least_buckling_margin: f64::INFINITY, ..Default::default() };
     let stability_stride = ((STABILITY_INTERVAL_S / traj.dt).round() as usize).max(1);
-    let mut warned_tension = false;
-    let mut warned_current = false;
+    let mut warned = Warned::default();
     let (mut frames, mut scratch) = (cdhrm_kinematics::Frames::default(), cdhrm_kinematics::Frames::default());
     // The drag as the solver counts it (a 7 m arm writing at 8.6 cm/s: 220 N more on a
     // base cable than it holds in still water).
@@ -82,53 +81,10 @@ pub fn check_scene(
         let still = tensions.solve_in(chain, &frames, &broken, &[]).map_err(statics)?;
         let (cable, peak) = t.max();
         let current = hw.pull_current_a(peak);
-        if peak > m.max_tension_n || current > hw.drive_current_limit_a {
-            let why = format!(
-                "{peak:.0} N ({:.0} N of it holding the pose in still water, the rest the water drag of the motion at up to planner.max_speed_m_s = {} m/s)",
-                still.tension[cable], config.planner.max_speed_m_s
-            );
-            return Err(if peak > m.max_tension_n {
-                format!(
-                    "{}: cable {} would carry {why}, above mechanics.max_tension_n = {}",
-                    where_(k),
-                    cable + 1,
-                    m.max_tension_n
-                )
-            } else {
-                format!(
-                    "{}: pulling cable {} in at {why} needs {current:.2} A, above hardware.drive_current_limit_a = {}",
-                    where_(k),
-                    cable + 1,
-                    hw.drive_current_limit_a
-                )
-            }
-            .into());
-        }
+        refuse_overload(&where_(k), cable, peak, current, still.tension[cable], config)?;
         let drag_share = t.tension.iter().zip(&still.tension).map(|(a, b)| a - b).fold(0.0, f64::max);
         report.peak_drag_tension_n = report.peak_drag_tension_n.max(drag_share);
-        if peak > WARN_SHARE * m.max_tension_n && !warned_tension {
-            warned_tension = true;
-            report.warnings.push(format!(
-                "{}: cable {} at {peak:.0} N, {:.0}% of its limit",
-                where_(k),
-                cable + 1,
-                100.0 * peak / m.max_tension_n
-            ));
-        }
-        if current > WARN_SHARE * hw.drive_current_limit_a && !warned_current {
-            warned_current = true;
-            report.warnings.push(format!(
-                "{}: cable {} needs {current:.2} A to pull in, {:.0}% of the drive's limit",
-                where_(k),
-                cable + 1,
-                100.0 * current / hw.drive_current_limit_a
-            ));
-        }
-        if peak > report.peak_tension_n {
-            report.peak_tension_n = peak;
-            report.peak_tension_cable = cable + 1;
-            report.peak_pull_current_a = current;
-        }
+        warned.note(&mut report, || where_(k), cable, peak, current, config);
         if k % stability_stride == 0 || k + 1 == traj.samples.len() {
             let s = stability(&mut tensions, chain, m, q, &mut scratch)
                 .map_err(|source| crate::PlanError::Statics { at: where_(k), source })?;
@@ -146,21 +102,107 @@ pub fn check_scene(
         }
     }
     if let Some((k, s)) = stiffest {
-        let margin = m.cable_axial_stiffness_n / s.critical_stiffness_n;
-        if margin < BUCKLING_MARGIN {
-            return Err(format!(
-                "{}: the arm would buckle under its cables' tension (most at joint {}): mechanics.cable_axial_stiffness_n = {} N is {margin:.2} times the {:.0} N at which this pose gives way, below the margin of {BUCKLING_MARGIN}; stiffer cables (EA >= {:.0} N, for the whole task) or less pretension (mechanics.min_tension_n = {} N) hold it",
-                where_(k),
-                s.joint + 1,
-                m.cable_axial_stiffness_n,
-                s.critical_stiffness_n,
-                (BUCKLING_MARGIN * s.critical_stiffness_n).ceil(),
-                m.min_tension_n
-            ).into());
-        }
-        report.least_buckling_margin = margin;
+        report.least_buckling_margin = buckling_margin(&where_(k), &s, m)?;
     }
     Ok(report)
+}
+
+/// Refused: the most loaded cable above its tension limit, or its drive above its
+/// current limit to pull it in; `still` is that cable's share holding the pose in still
+/// water (the rest is the motion's drag).
+fn refuse_overload(
+    at: &str,
+    cable: usize,
+    peak: f64,
+    current: f64,
+    still: f64,
+    config: &Config,
+) -> Result<(), crate::PlanError> {
+    let (m, hw) = (&config.mechanics, &config.hardware);
+    if peak <= m.max_tension_n && current <= hw.drive_current_limit_a {
+        return Ok(());
+    }
+    let why = format!(
+        "{peak:.0} N ({still:.0} N of it holding the pose in still water, the rest the water drag of the motion at up to planner.max_speed_m_s = {} m/s)",
+        config.planner.max_speed_m_s
+    );
+    Err(if peak > m.max_tension_n {
+        format!("{at}: cable {} would carry {why}, above mechanics.max_tension_n = {}", cable + 1, m.max_tension_n)
+    } else {
+        format!(
+            "{at}: pulling cable {} in at {why} needs {current:.2} A, above hardware.drive_current_limit_a = {}",
+            cable + 1,
+            hw.drive_current_limit_a
+        )
+    }
+    .into())
+}
+
+/// Which warnings near a limit were given (each once a trajectory).
+#[derive(Default)]
+struct Warned {
+    tension: bool,
+    current: bool,
+}
+
+impl Warned {
+    /// A warning for a load near a limit (the first time), and the peak load kept.
+    fn note(
+        &mut self,
+        report: &mut SceneReport,
+        at: impl Fn() -> String,
+        cable: usize,
+        peak: f64,
+        current: f64,
+        config: &Config,
+    ) {
+        let (m, hw) = (&config.mechanics, &config.hardware);
+        if peak > WARN_SHARE * m.max_tension_n && !self.tension {
+            self.tension = true;
+            report.warnings.push(format!(
+                "{}: cable {} at {peak:.0} N, {:.0}% of its limit",
+                at(),
+                cable + 1,
+                100.0 * peak / m.max_tension_n
+            ));
+        }
+        if current > WARN_SHARE * hw.drive_current_limit_a && !self.current {
+            self.current = true;
+            report.warnings.push(format!(
+                "{}: cable {} needs {current:.2} A to pull in, {:.0}% of the drive's limit",
+                at(),
+                cable + 1,
+                100.0 * current / hw.drive_current_limit_a
+            ));
+        }
+        if peak > report.peak_tension_n {
+            report.peak_tension_n = peak;
+            report.peak_tension_cable = cable + 1;
+            report.peak_pull_current_a = current;
+        }
+    }
+}
+
+/// The cables' stiffness over what the stiffest-needing pose `s` (at `at`) needs, or the
+/// refusal when below the margin.
+fn buckling_margin(
+    at: &str,
+    s: &Stability,
+    m: &cdhrm_shared::config::MechanicsConfig,
+) -> Result<f64, crate::PlanError> {
+    let margin = m.cable_axial_stiffness_n / s.critical_stiffness_n;
+    if margin < BUCKLING_MARGIN {
+        return Err(format!(
+            "{}: the arm would buckle under its cables' tension (most at joint {}): mechanics.cable_axial_stiffness_n = {} N is {margin:.2} times the {:.0} N at which this pose gives way, below the margin of {BUCKLING_MARGIN}; stiffer cables (EA >= {:.0} N, for the whole task) or less pretension (mechanics.min_tension_n = {} N) hold it",
+            at,
+            s.joint + 1,
+            m.cable_axial_stiffness_n,
+            s.critical_stiffness_n,
+            (BUCKLING_MARGIN * s.critical_stiffness_n).ceil(),
+            m.min_tension_n
+        ).into());
+    }
+    Ok(margin)
 }
 
 /// The arm's least clearance to the container's walls and floor (links: their centres,

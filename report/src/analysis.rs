@@ -9,7 +9,8 @@
 //! figures are the same to the last digit.
 
 use crate::channels::Channels;
-use crate::{dist, rms_of, LinkStatuses, ReportError, Summary, TRUTH_CHECK_TOLERANCE_M};
+use crate::summary::LinkStatuses;
+use crate::{dist, rms_of, ReportError, Summary, TRUTH_CHECK_TOLERANCE_M};
 use cdhrm_runlog::counts::RunCounts;
 use cdhrm_runlog::log::{self, Record};
 pub(crate) use cdhrm_runlog::ticks::Tick;

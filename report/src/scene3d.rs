@@ -9,6 +9,23 @@ use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// Why the picture could not be drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum Scene3dError {
+    #[error("{}: {source}", file.display())]
+    Mcap { file: std::path::PathBuf, source: cdhrm_runlog::mcap::McapError },
+    #[error("{}: no frames", .0.display())]
+    NoFrames(std::path::PathBuf),
+    #[error("{}: no scene to draw", .0.display())]
+    NoScene(std::path::PathBuf),
+    /// plotters' errors borrow the backend, so kept as text.
+    #[error("{}: {message}", file.display())]
+    Draw { file: std::path::PathBuf, message: String },
+}
+
+/// A line of the picture in base_link: from, to, colour, width.
+type Segment = (Vector3<f64>, Vector3<f64>, RGBAColor, u32);
+
 /// What the file holds that the picture needs.
 #[derive(Default)]
 struct Scene {
@@ -38,7 +55,8 @@ fn rotation(v: &Value) -> UnitQuaternion<f64> {
 
 /// Read the MCAP at `mcap`: the frames and cables at `fraction` (0..1) of its /tf time
 /// span, the statics and the tip's path.
-fn read(mcap: &Path, fraction: f64) -> Result<Scene, String> {
+fn read(mcap: &Path, fraction: f64) -> Result<Scene, Scene3dError> {
+    let failed = |source| Scene3dError::Mcap { file: mcap.to_path_buf(), source };
     // First pass: the time span of the true frames.
     let (mut first, mut last) = (u64::MAX, 0);
     cdhrm_runlog::mcap::for_each_message(mcap, |topic, time, _| {
@@ -46,9 +64,9 @@ fn read(mcap: &Path, fraction: f64) -> Result<Scene, String> {
             (first, last) = (first.min(time), last.max(time));
         }
     })
-    .map_err(|e| format!("{}: {e}", mcap.display()))?;
+    .map_err(failed)?;
     if first > last {
-        return Err(format!("{}: no frames", mcap.display()));
+        return Err(Scene3dError::NoFrames(mcap.to_path_buf()));
     }
     let at = first + ((last - first) as f64 * fraction) as u64;
     let mut scene = Scene::default();
@@ -84,18 +102,23 @@ fn read(mcap: &Path, fraction: f64) -> Result<Scene, String> {
             _ => {}
         }
     })
-    .map_err(|e| format!("{}: {e}", mcap.display()))?;
+    .map_err(failed)?;
     Ok(scene)
 }
 
 /// Draw the run's MCAP `mcap` into `svg`, the arm as it was at `fraction` of the run.
-pub fn render(mcap: &Path, svg: &Path, fraction: f64) -> Result<(), String> {
+pub fn render(mcap: &Path, svg: &Path, fraction: f64) -> Result<(), Scene3dError> {
     let scene = read(mcap, fraction)?;
-    fn e(x: impl std::fmt::Display) -> String {
-        x.to_string()
+    let segments = segments(&scene);
+    if segments.is_empty() {
+        return Err(Scene3dError::NoScene(mcap.to_path_buf()));
     }
-    // Segments in base_link: (from, to, colour, width).
-    let mut segments: Vec<(Vector3<f64>, Vector3<f64>, RGBAColor, u32)> = Vec::new();
+    draw(svg, &segments, &scene.tip).map_err(|e| Scene3dError::Draw { file: svg.to_path_buf(), message: e.to_string() })
+}
+
+/// The scene's tubes, plates, board outline and cables placed by their frames, as lines.
+fn segments(scene: &Scene) -> Vec<Segment> {
+    let mut segments = Vec::new();
     for entity in &scene.statics {
         let frame = entity["frame_id"].as_str().unwrap_or_default();
         let Some((origin, rot)) = scene
@@ -146,11 +169,13 @@ pub fn render(mcap: &Path, svg: &Path, fraction: f64) -> Result<(), String> {
             segments.push((w[0], w[1], RGBAColor(200, 50, 50, 0.9), 1));
         }
     }
-    if segments.is_empty() {
-        return Err(format!("{}: no scene to draw", mcap.display()));
-    }
+    segments
+}
+
+/// The lines and the tip's path into `svg`, projected.
+fn draw<'a>(svg: &'a Path, segments: &[Segment], tip: &[Vector3<f64>]) -> Result<(), Box<dyn std::error::Error + 'a>> {
     // Bounds over everything drawn, equal on every axis (no distortion).
-    let all = segments.iter().flat_map(|s| [s.0, s.1]).chain(scene.tip.iter().copied());
+    let all = segments.iter().flat_map(|s| [s.0, s.1]).chain(tip.iter().copied());
     let (mut lo, mut hi) = (Vector3::repeat(f64::MAX), Vector3::repeat(f64::MIN));
     for p in all {
         lo = lo.inf(&p);
@@ -161,30 +186,28 @@ pub fn render(mcap: &Path, svg: &Path, fraction: f64) -> Result<(), String> {
     let range = |i: usize| middle[i] - half..middle[i] + half;
 
     let root = SVGBackend::new(svg, (900, 700)).into_drawing_area();
-    root.fill(&WHITE).map_err(e)?;
+    root.fill(&WHITE)?;
     // plotters' 3D y is up: world (x, y, z) is drawn as (x, z, y).
     let mut chart = ChartBuilder::on(&root)
         .caption("The arm at two thirds of the task (from run.mcap: /scene placed by /tf)", ("sans-serif", 18))
         .margin(10)
-        .build_cartesian_3d(range(0), range(2), range(1))
-        .map_err(e)?;
+        .build_cartesian_3d(range(0), range(2), range(1))?;
     chart.with_projection(|mut p| {
         p.pitch = 0.3;
         p.yaw = 0.9;
         p.scale = 0.9;
         p.into_matrix()
     });
-    chart.configure_axes().light_grid_style(RGBAColor(230, 230, 230, 1.0)).max_light_lines(2).draw().map_err(e)?;
+    chart.configure_axes().light_grid_style(RGBAColor(230, 230, 230, 1.0)).max_light_lines(2).draw()?;
     let to_plot = |p: &Vector3<f64>| (p.x, p.z, p.y);
-    for (from, to, colour, width) in &segments {
-        chart.draw_series(LineSeries::new([to_plot(from), to_plot(to)], colour.stroke_width(*width))).map_err(e)?;
+    for (from, to, colour, width) in segments {
+        chart.draw_series(LineSeries::new([to_plot(from), to_plot(to)], colour.stroke_width(*width)))?;
     }
     chart
-        .draw_series(LineSeries::new(scene.tip.iter().map(to_plot), RGBAColor(30, 150, 60, 1.0).stroke_width(1)))
-        .map_err(e)?
+        .draw_series(LineSeries::new(tip.iter().map(to_plot), RGBAColor(30, 150, 60, 1.0).stroke_width(1)))?
         .label("true tip path")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBAColor(30, 150, 60, 1.0)));
-    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw().map_err(e)?;
-    root.present().map_err(e)?;
+    chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
+    root.present()?;
     Ok(())
 }

@@ -71,7 +71,7 @@ pub static TOPICS: std::sync::LazyLock<Vec<(&'static str, &'static str)>> = std:
         .collect()
 });
 
-type McapError = mcap::McapError;
+pub type McapError = mcap::McapError;
 
 /// Why the view could not write a message.
 #[derive(Debug, thiserror::Error)]

@@ -753,6 +753,16 @@ impl Config {
     pub fn problems(&self) -> Vec<FieldError> {
         let mut errors = self.arm.problems();
         self.ethercat.problems(self.arm.cables(), &mut errors);
+        self.sign_problems(&mut errors);
+        self.vector_problems(&mut errors);
+        self.tension_and_board_centre_problems(&mut errors);
+        self.count_problems(&mut errors);
+        self.board_problems(&mut errors);
+        errors
+    }
+
+    /// The quantities that must be finite and positive, or at least not negative.
+    fn sign_problems(&self, errors: &mut Vec<FieldError>) {
         let positive = [
             ("clock.rate_hz", self.clock.rate_hz),
             ("servo.integral_limit_m_s", self.servo.integral_limit_m_s),
@@ -809,6 +819,10 @@ impl Config {
                 errors.push(FieldError::new(field, value, "must be finite and >= 0"));
             }
         }
+    }
+
+    /// Gravity and the scene's points finite, and the container's box not inside out.
+    fn vector_problems(&self, errors: &mut Vec<FieldError>) {
         for (axis, g) in ["x", "y", "z"].iter().zip(self.mechanics.gravity_m_s2) {
             if !g.is_finite() {
                 errors.push(FieldError::new(format!("mechanics.gravity_m_s2.{axis}"), g, "must be finite"));
@@ -837,6 +851,10 @@ impl Config {
                 ));
             }
         }
+    }
+
+    /// The tension band, and the board's centre finite.
+    fn tension_and_board_centre_problems(&self, errors: &mut Vec<FieldError>) {
         let m = &self.mechanics;
         if !m.min_tension_n.is_finite() || m.min_tension_n <= 0.0 {
             errors.push(FieldError::new("mechanics.min_tension_n", m.min_tension_n, "must be finite and > 0"));
@@ -854,6 +872,10 @@ impl Config {
                 errors.push(FieldError::new(field, value, "must be finite"));
             }
         }
+    }
+
+    /// The clock's rate and the counts (bits, ticks, substeps) within their ranges.
+    fn count_problems(&self, errors: &mut Vec<FieldError>) {
         if self.clock.rate_hz.is_finite() && !(10.0..=20_000.0).contains(&self.clock.rate_hz) {
             errors.push(FieldError::new("clock.rate_hz", self.clock.rate_hz, "must be within 10..=20000 Hz"));
         }
@@ -879,6 +901,10 @@ impl Config {
                 format!("must be 1..={}", crate::transport::SUBSCRIBER_BUFFER / 4),
             ));
         }
+    }
+
+    /// The board within the arm's reach, and its text printable.
+    fn board_problems(&self, errors: &mut Vec<FieldError>) {
         let reach = self.arm.straight_length();
         let b = &self.board;
         let farthest = (b.distance_m.powi(2)
@@ -902,7 +928,6 @@ impl Config {
                 format!("has {c:?}, not printable ASCII"),
             ));
         }
-        errors
     }
 
     /// Self if every field is valid, else every problem found.

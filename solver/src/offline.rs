@@ -139,39 +139,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, String> {
             print_json(&fk(&chain, &q, "--angles")?);
         }
         Command::Ik { target, direction, seed, method, batch } => {
-            let options = IkOptions {
-                method: match method {
-                    Method::MinimumNorm => IkMethod::MinimumNorm,
-                    Method::Fabrik => IkMethod::Fabrik,
-                },
-                ..IkOptions::default()
-            };
-            let mut solver = IkSolver::with_options(chain.clone(), options);
-            if batch {
-                let mut previous = vec![0.0; chain.angle_count()];
-                return run_batch(|line| {
-                    #[derive(Deserialize)]
-                    #[serde(deny_unknown_fields)]
-                    struct Req {
-                        target: Vec<f64>,
-                        direction: Option<Vec<f64>>,
-                        seed: Option<Vec<f64>>,
-                    }
-                    let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
-                    let seed = req.seed.unwrap_or_else(|| previous.clone());
-                    let (answer, angles) = ik(&mut solver, &req.target, req.direction.as_deref(), &seed, "")?;
-                    previous = angles;
-                    Ok(answer)
-                })
-                .map(|()| ExitCode::SUCCESS);
-            }
-            let t = parse_list("--target", target.as_deref().unwrap_or_default(), 3)?;
-            let d = direction.map(|d| parse_list("--direction", &d, 3)).transpose()?;
-            let s = match seed {
-                Some(s) => parse_list("--seed", &s, chain.angle_count())?,
-                None => vec![0.0; chain.angle_count()],
-            };
-            print_json(&ik(&mut solver, &t, d.as_deref(), &s, "--")?.0);
+            ik_command(&chain, target.as_deref(), direction.as_deref(), seed.as_deref(), method, batch)?;
         }
         Command::Estimate { displacements, batch } => {
             let mut estimator = CableEstimator::new();
@@ -212,6 +180,51 @@ pub fn run(cli: Cli) -> Result<ExitCode, String> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `ik`: one target from the options, or (`batch`) a JSON request per line of stdin,
+/// each seeded by the previous answer unless it names its seed.
+fn ik_command(
+    chain: &Chain,
+    target: Option<&str>,
+    direction: Option<&str>,
+    seed: Option<&str>,
+    method: Method,
+    batch: bool,
+) -> Result<(), String> {
+    let options = IkOptions {
+        method: match method {
+            Method::MinimumNorm => IkMethod::MinimumNorm,
+            Method::Fabrik => IkMethod::Fabrik,
+        },
+        ..IkOptions::default()
+    };
+    let mut solver = IkSolver::with_options(chain.clone(), options);
+    if batch {
+        let mut previous = vec![0.0; chain.angle_count()];
+        return run_batch(|line| {
+            #[derive(Deserialize)]
+            #[serde(deny_unknown_fields)]
+            struct Req {
+                target: Vec<f64>,
+                direction: Option<Vec<f64>>,
+                seed: Option<Vec<f64>>,
+            }
+            let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
+            let seed = req.seed.unwrap_or_else(|| previous.clone());
+            let (answer, angles) = ik(&mut solver, &req.target, req.direction.as_deref(), &seed, "")?;
+            previous = angles;
+            Ok(answer)
+        });
+    }
+    let t = parse_list("--target", target.unwrap_or_default(), 3)?;
+    let d = direction.map(|d| parse_list("--direction", d, 3)).transpose()?;
+    let s = match seed {
+        Some(s) => parse_list("--seed", s, chain.angle_count())?,
+        None => vec![0.0; chain.angle_count()],
+    };
+    print_json(&ik(&mut solver, &t, d.as_deref(), &s, "--")?.0);
+    Ok(())
 }
 
 /// Comma-separated numbers for `field`, exactly `expected` of them, all finite.

@@ -516,10 +516,49 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     let config = case.config();
     let cables = config.arm.cables();
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
-    let secs = case.seconds.to_string();
-    let rate = case.rate_hz.to_string();
-
     // (b) the bare timer.
+    let HelperOutput { samples_ns: timer, overruns: timer_missed } = timer_baseline(case, work)?;
+    // (a) the raw ping-pong.
+    let ipc = ping_pong_baseline(case, work, cables)?;
+
+    // (d) on EtherCAT, the master's frames against a bare ping-pong on the same wire.
+    let ethercat = match case.hal {
+        "ethercat" => Some(crate::ecat_bench::measure(
+            &bin_dir,
+            &work.join("ethercat"),
+            case.joints,
+            f64::from(case.rate_hz),
+            case.seconds,
+        )?),
+        _ => None,
+    };
+
+    // (c) the same computation in-process.
+    let samples = ((case.seconds * f64::from(case.rate_hz)) as usize).clamp(1000, 20_000);
+    let in_process = compute_in_process(&config, samples);
+
+    // The pipeline, quiet and loaded.
+    let quiet = run_pipeline(&bin_dir, work, case, 0)?;
+    let loaded = run_pipeline(&bin_dir, work, case, planning_load)?;
+    let (viewed, viewer_messages) = run_pipeline_viewed(&bin_dir, work, case)?;
+    let baselines = Baselines { timer, timer_missed, ipc, in_process };
+    Ok(CaseResult::of(case, cables, &baselines, [&quiet, &loaded, &viewed], viewer_messages, planning_load, ethercat))
+}
+
+/// The baselines a case's pipeline is compared with.
+struct Baselines {
+    /// The bare timer's periods, ns, and the periods it missed.
+    timer: Vec<u64>,
+    timer_missed: u64,
+    /// The raw ping-pong's round trips, ns.
+    ipc: Vec<u64>,
+    /// The same computation in one process, per stage, ns.
+    in_process: BTreeMap<&'static str, Vec<u64>>,
+}
+
+/// The bare timer at the case's rate, in a helper process.
+fn timer_baseline(case: &Case, work: &Path) -> Result<HelperOutput, String> {
+    let (secs, rate) = (case.seconds.to_string(), case.rate_hz.to_string());
     let timer_file = work.join(format!("{}-timer.json", case.id()));
     let status = Command::new(me())
         .args(["timer", "--rate", &rate, "--seconds", &secs, "--out", &timer_file.display().to_string()])
@@ -529,9 +568,13 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
     if !status.success() {
         return Err(format!("timer baseline failed: {status}"));
     }
-    let HelperOutput { samples_ns: timer, overruns: timer_missed } = HelperOutput::read(&timer_file)?;
+    HelperOutput::read(&timer_file)
+}
 
-    // (a) the raw ping-pong.
+/// The raw ping-pong of the case's sample sizes between two helper processes: its round
+/// trips, ns.
+fn ping_pong_baseline(case: &Case, work: &Path, cables: usize) -> Result<Vec<u64>, String> {
+    let (secs, rate) = (case.seconds.to_string(), case.rate_hz.to_string());
     let domain = format!("bench-pingpong-{}-{}", case.id(), std::process::id());
     let cables_arg = cables.to_string();
     let mut pong = spawn_helper(
@@ -576,99 +619,102 @@ pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResul
         Ok(s) if s.success() => {}
         other => return Err(format!("ping-pong baseline failed: {other:?}")),
     }
-    let ipc = HelperOutput::read(&ping_file)?.samples_ns;
+    Ok(HelperOutput::read(&ping_file)?.samples_ns)
+}
 
-    // (d) on EtherCAT, the master's frames against a bare ping-pong on the same wire.
-    let ethercat = match case.hal {
-        "ethercat" => Some(crate::ecat_bench::measure(
-            &bin_dir,
-            &work.join("ethercat"),
-            case.joints,
-            f64::from(case.rate_hz),
-            case.seconds,
-        )?),
-        _ => None,
-    };
+impl CaseResult {
+    /// The case's figures from its baselines and its pipeline runs (quiet, under
+    /// planning load, watched live).
+    fn of(
+        case: &Case,
+        cables: usize,
+        baselines: &Baselines,
+        [quiet, loaded, viewed]: [&PipelineRun; 3],
+        viewer_messages: u64,
+        planning_load: u32,
+        ethercat: Option<crate::ecat_bench::EthercatCase>,
+    ) -> Self {
+        let Baselines { timer, timer_missed, ipc, in_process } = baselines;
+        // The baselines are samples, the pipeline's stages histograms already.
+        let h = |v: &[u64]| histogram_of(v.iter().copied());
+        let p = percentiles;
+        let control = p(&quiet.stages.control);
+        let jitter = p(&quiet.stages.servo_period_jitter);
+        let ipc_p = p(&h(ipc));
+        let timer_p = p(&h(timer));
+        let loaded_control = p(&loaded.stages.control);
+        let loaded_jitter = p(&loaded.stages.servo_period_jitter);
+        let viewed_control = p(&viewed.stages.control);
+        let (stages_ns, compute_pipeline_ns) = stage_percentiles(&quiet.stages);
+        let compute_in_process_ns = in_process.iter().map(|(k, v)| (*k, p(&h(v)))).collect();
+        let histograms = BTreeMap::from([
+            ("control latency (pipeline)", quiet.stages.control.clone()),
+            ("ping-pong round trip (baseline)", h(ipc)),
+            ("servo period jitter (pipeline)", quiet.stages.servo_period_jitter.clone()),
+            ("timer period jitter (baseline)", h(timer)),
+            ("control latency, planning load", loaded.stages.control.clone()),
+            ("control latency, live view", viewed.stages.control.clone()),
+        ]);
+        CaseResult {
+            case: *case,
+            cables,
+            control_latency_ns: control,
+            setpoint_latency_ns: p(&quiet.stages.setpoint),
+            servo_period_jitter_ns: jitter,
+            hardware_period_jitter_ns: p(&quiet.stages.hardware_period_jitter),
+            baseline_ipc_ns: ipc_p,
+            baseline_timer_jitter_ns: timer_p,
+            stages_ns,
+            compute_pipeline_ns,
+            compute_in_process_ns,
+            loaded_control_latency_ns: loaded_control,
+            loaded_servo_period_jitter_ns: loaded_jitter,
+            planning_load_ik_solves_per_task: planning_load,
+            missed_ticks: quiet.missed_ticks,
+            watchdog_trips: quiet.watchdog_trips,
+            loaded_missed_ticks: loaded.missed_ticks,
+            loaded_watchdog_trips: loaded.watchdog_trips,
+            viewed_control_latency_ns: viewed_control,
+            viewed_servo_period_jitter_ns: p(&viewed.stages.servo_period_jitter),
+            viewed_missed_ticks: viewed.missed_ticks,
+            viewed_watchdog_trips: viewed.watchdog_trips,
+            viewer_messages,
+            timer_missed_periods: *timer_missed,
+            ethercat,
+            ratios: Ratios {
+                control_vs_ipc_p99: ratio(control.p99, ipc_p.p99),
+                jitter_vs_timer_p99: ratio(jitter.p99, timer_p.p99),
+                loaded_vs_quiet_control_p99: ratio(loaded_control.p99, control.p99),
+                loaded_vs_quiet_jitter_p99: ratio(loaded_jitter.p99, jitter.p99),
+                viewed_vs_quiet_control_p99: ratio(viewed_control.p99, control.p99),
+            },
+            histograms,
+        }
+    }
+}
 
-    // (c) the same computation in-process.
-    let samples = ((case.seconds * f64::from(case.rate_hz)) as usize).clamp(1000, 20_000);
-    let in_process = compute_in_process(&config, samples);
-
-    // The pipeline, quiet and loaded.
-    let quiet = run_pipeline(&bin_dir, work, case, 0)?;
-    let loaded = run_pipeline(&bin_dir, work, case, planning_load)?;
-    let (viewed, viewer_messages) = run_pipeline_viewed(&bin_dir, work, case)?;
-
-    // The baselines are samples, the pipeline's stages histograms already.
-    let h = |v: &[u64]| histogram_of(v.iter().copied());
+/// The quiet pipeline's stages (the control and setpoint paths, by step) and its
+/// computations (PID, plant, IK), as percentiles.
+type StagePercentiles = BTreeMap<&'static str, Percentiles>;
+fn stage_percentiles(stages: &crate::stages::StageLatencies) -> (StagePercentiles, StagePercentiles) {
     let p = percentiles;
-    let control = p(&quiet.stages.control);
-    let jitter = p(&quiet.stages.servo_period_jitter);
-    let ipc_p = p(&h(&ipc));
-    let timer_p = p(&h(&timer));
-    let loaded_control = p(&loaded.stages.control);
-    let loaded_jitter = p(&loaded.stages.servo_period_jitter);
-    let viewed_control = p(&viewed.stages.control);
     let stages_ns = BTreeMap::from([
-        ("control_1_sample_to_servo", p(&quiet.stages.sample_to_servo)),
-        ("control_1a_hardware_read", p(&quiet.stages.hardware_read)),
-        ("control_1b_handover", p(&quiet.stages.handover)),
-        ("control_2_servo_compute", p(&quiet.stages.servo_compute)),
-        ("control_3_command_to_applied", p(&quiet.stages.command_to_applied)),
-        ("setpoint_1_planner_to_kinematics", p(&quiet.stages.planner_to_kinematics)),
-        ("setpoint_2_ik_solve", p(&quiet.stages.ik_solve)),
-        ("setpoint_3_kinematics_holdback", p(&quiet.stages.kinematics_holdback)),
-        ("setpoint_4_kinematics_to_servo", p(&quiet.stages.kinematics_to_servo)),
+        ("control_1_sample_to_servo", p(&stages.sample_to_servo)),
+        ("control_1a_hardware_read", p(&stages.hardware_read)),
+        ("control_1b_handover", p(&stages.handover)),
+        ("control_2_servo_compute", p(&stages.servo_compute)),
+        ("control_3_command_to_applied", p(&stages.command_to_applied)),
+        ("setpoint_1_planner_to_kinematics", p(&stages.planner_to_kinematics)),
+        ("setpoint_2_ik_solve", p(&stages.ik_solve)),
+        ("setpoint_3_kinematics_holdback", p(&stages.kinematics_holdback)),
+        ("setpoint_4_kinematics_to_servo", p(&stages.kinematics_to_servo)),
     ]);
     let compute_pipeline_ns = BTreeMap::from([
-        ("pid", p(&quiet.stages.servo_compute)),
-        ("plant", p(&quiet.stages.plant_step)),
-        ("ik", p(&quiet.stages.ik_solve)),
+        ("pid", p(&stages.servo_compute)),
+        ("plant", p(&stages.plant_step)),
+        ("ik", p(&stages.ik_solve)),
     ]);
-    let compute_in_process_ns = in_process.iter().map(|(k, v)| (*k, p(&h(v)))).collect();
-    let histograms = BTreeMap::from([
-        ("control latency (pipeline)", quiet.stages.control.clone()),
-        ("ping-pong round trip (baseline)", h(&ipc)),
-        ("servo period jitter (pipeline)", quiet.stages.servo_period_jitter.clone()),
-        ("timer period jitter (baseline)", h(&timer)),
-        ("control latency, planning load", loaded.stages.control.clone()),
-        ("control latency, live view", viewed.stages.control.clone()),
-    ]);
-    Ok(CaseResult {
-        case: *case,
-        cables,
-        control_latency_ns: control,
-        setpoint_latency_ns: p(&quiet.stages.setpoint),
-        servo_period_jitter_ns: jitter,
-        hardware_period_jitter_ns: p(&quiet.stages.hardware_period_jitter),
-        baseline_ipc_ns: ipc_p,
-        baseline_timer_jitter_ns: timer_p,
-        stages_ns,
-        compute_pipeline_ns,
-        compute_in_process_ns,
-        loaded_control_latency_ns: loaded_control,
-        loaded_servo_period_jitter_ns: loaded_jitter,
-        planning_load_ik_solves_per_task: planning_load,
-        missed_ticks: quiet.missed_ticks,
-        watchdog_trips: quiet.watchdog_trips,
-        loaded_missed_ticks: loaded.missed_ticks,
-        loaded_watchdog_trips: loaded.watchdog_trips,
-        viewed_control_latency_ns: viewed_control,
-        viewed_servo_period_jitter_ns: p(&viewed.stages.servo_period_jitter),
-        viewed_missed_ticks: viewed.missed_ticks,
-        viewed_watchdog_trips: viewed.watchdog_trips,
-        viewer_messages,
-        timer_missed_periods: timer_missed,
-        ethercat,
-        ratios: Ratios {
-            control_vs_ipc_p99: ratio(control.p99, ipc_p.p99),
-            jitter_vs_timer_p99: ratio(jitter.p99, timer_p.p99),
-            loaded_vs_quiet_control_p99: ratio(loaded_control.p99, control.p99),
-            loaded_vs_quiet_jitter_p99: ratio(loaded_jitter.p99, jitter.p99),
-            viewed_vs_quiet_control_p99: ratio(viewed_control.p99, control.p99),
-        },
-        histograms,
-    })
+    (stages_ns, compute_pipeline_ns)
 }
 
 fn us(ns: u64) -> String {

@@ -726,6 +726,7 @@ const MAX_RESUME_STEP_M: f64 = 1.01e-6;
 const MAX_SAFE_STOP_EXCURSION_M: f64 = 0.5e-3;
 
 /// What a run log says about a fault.
+#[derive(Default)]
 struct Analysis {
     commands: BTreeSet<u64>,
     feedback: BTreeMap<u64, (bool, bool)>,
@@ -760,104 +761,93 @@ struct Analysis {
 
 impl Analysis {
     fn of(log: &log::Log) -> Self {
-        let mut a = Analysis {
-            commands: BTreeSet::new(),
-            feedback: BTreeMap::new(),
-            overruns: BTreeSet::new(),
-            last_feedback: 0,
-            measured: BTreeMap::new(),
-            holding: BTreeSet::new(),
-            desired: BTreeMap::new(),
-            stream: BTreeMap::new(),
-            tasks: BTreeMap::new(),
-            resent: BTreeMap::new(),
-            servo_stale_reported: false,
-            last_true_speed: 0.0,
-            servo_fault: None,
-            servo_fault_code: None,
-            watchdog_tripped: None,
-            truth: BTreeMap::new(),
-            sampled: BTreeMap::new(),
-            counts: RunCounts::default(),
-        };
+        let mut a = Analysis::default();
         for (tick, t) in ticks_of(&log.records, log.header.config().map_or(1e-3, |c| c.clock.period_s())) {
             a.counts.add(tick, &t);
         }
         a.counts.finish();
         for r in &log.records {
-            match r {
-                Record::Command { tick, .. } => {
-                    a.commands.insert(*tick);
-                }
-                Record::Feedback {
-                    tick,
-                    sampled_ns,
-                    watchdog_expired,
-                    drive_enabled,
-                    clock_overrun,
-                    displacement,
-                    ..
-                } => {
-                    a.sampled.insert(*tick, *sampled_ns);
-                    a.feedback.insert(*tick, (*watchdog_expired, drive_enabled.iter().any(|e| *e != 0)));
-                    if *clock_overrun {
-                        a.overruns.insert(*tick);
-                    }
-                    a.last_feedback = a.last_feedback.max(*tick);
-                    a.measured.insert(*tick, displacement.to_vec());
-                }
-                Record::Status { tick, mode, desired, .. } => {
-                    if *mode == cdhrm_shared::ServoMode::Holding as u8 {
-                        a.holding.insert(*tick);
-                    }
-                    a.desired.insert(*tick, desired.to_vec());
-                }
-                Record::Health { kind, last_fault, fault_cable, tick, .. }
-                    if *kind == cdhrm_shared::ProcessKind::Servo as u8 =>
-                {
-                    let fault = Fault::from_code(*last_fault);
-                    if matches!(fault, Some(Fault::FeedbackStale | Fault::NeighbourDead)) {
-                        a.servo_stale_reported = true;
-                    }
-                    if let Some((f, cdhrm_shared::FaultDetail::Cable(cable))) =
-                        fault.map(|f| (f, f.detail_of(*fault_cable)))
-                    {
-                        if a.servo_fault.is_none() {
-                            a.servo_fault = Some((*tick, cable));
-                            a.servo_fault_code = Some(f);
-                        }
-                    }
-                }
-                Record::Health { kind, last_fault, tick, .. }
-                    if *kind == cdhrm_shared::ProcessKind::HalSim as u8
-                        && Fault::from_code(*last_fault) == Some(Fault::WatchdogExpired) =>
-                {
-                    a.watchdog_tripped = a.watchdog_tripped.or(Some(*tick));
-                }
-                Record::Truth { tick, displacement, velocity, .. } => {
-                    a.truth.insert(*tick, displacement.to_vec());
-                    a.last_true_speed = velocity.iter().fold(0.0, |m, v| m.max(v.abs()));
-                }
-                Record::Cable { tick, displacement, .. } => {
-                    // Sent again for a tick (by a restarted solver): against the first.
-                    if let Some(first) = a.stream.get(tick) {
-                        a.resent.insert(*tick, largest_difference(first, displacement));
-                    } else {
-                        a.stream.insert(*tick, displacement.to_vec());
-                    }
-                }
-                Record::Task { tick, position, .. } => {
-                    // Sent again for a tick (by a restarted planner): against the first.
-                    if let Some(first) = a.tasks.get(tick) {
-                        a.resent.insert(*tick, largest_difference(first, position).max(a.resent_at(*tick)));
-                    } else {
-                        a.tasks.insert(*tick, *position);
-                    }
-                }
-                _ => {}
-            }
+            a.add(r);
         }
         a
+    }
+
+    /// What `r` says, kept by tick.
+    fn add(&mut self, r: &Record) {
+        match r {
+            Record::Command { tick, .. } => {
+                self.commands.insert(*tick);
+            }
+            Record::Feedback {
+                tick, sampled_ns, watchdog_expired, drive_enabled, clock_overrun, displacement, ..
+            } => {
+                self.sampled.insert(*tick, *sampled_ns);
+                self.feedback.insert(*tick, (*watchdog_expired, drive_enabled.iter().any(|e| *e != 0)));
+                if *clock_overrun {
+                    self.overruns.insert(*tick);
+                }
+                self.last_feedback = self.last_feedback.max(*tick);
+                self.measured.insert(*tick, displacement.to_vec());
+            }
+            Record::Status { tick, mode, desired, .. } => {
+                if *mode == cdhrm_shared::ServoMode::Holding as u8 {
+                    self.holding.insert(*tick);
+                }
+                self.desired.insert(*tick, desired.to_vec());
+            }
+            Record::Health { .. } => self.add_health(r),
+            Record::Truth { tick, displacement, velocity, .. } => {
+                self.truth.insert(*tick, displacement.to_vec());
+                self.last_true_speed = velocity.iter().fold(0.0, |m, v| m.max(v.abs()));
+            }
+            Record::Cable { tick, displacement, .. } => {
+                // Sent again for a tick (by a restarted solver): against the first.
+                if let Some(first) = self.stream.get(tick) {
+                    self.resent.insert(*tick, largest_difference(first, displacement));
+                } else {
+                    self.stream.insert(*tick, displacement.to_vec());
+                }
+            }
+            Record::Task { tick, position, .. } => {
+                // Sent again for a tick (by a restarted planner): against the first.
+                if let Some(first) = self.tasks.get(tick) {
+                    self.resent.insert(*tick, largest_difference(first, position).max(self.resent_at(*tick)));
+                } else {
+                    self.tasks.insert(*tick, *position);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The servo's faults (a stale neighbour, the first hardware fault on a cable) and
+    /// hal-sim's watchdog expiry, from their health.
+    fn add_health(&mut self, r: &Record) {
+        match r {
+            Record::Health { kind, last_fault, fault_cable, tick, .. }
+                if *kind == cdhrm_shared::ProcessKind::Servo as u8 =>
+            {
+                let fault = Fault::from_code(*last_fault);
+                if matches!(fault, Some(Fault::FeedbackStale | Fault::NeighbourDead)) {
+                    self.servo_stale_reported = true;
+                }
+                if let Some((f, cdhrm_shared::FaultDetail::Cable(cable))) =
+                    fault.map(|f| (f, f.detail_of(*fault_cable)))
+                {
+                    if self.servo_fault.is_none() {
+                        self.servo_fault = Some((*tick, cable));
+                        self.servo_fault_code = Some(f);
+                    }
+                }
+            }
+            Record::Health { kind, last_fault, tick, .. }
+                if *kind == cdhrm_shared::ProcessKind::HalSim as u8
+                    && Fault::from_code(*last_fault) == Some(Fault::WatchdogExpired) =>
+            {
+                self.watchdog_tripped = self.watchdog_tripped.or(Some(*tick));
+            }
+            _ => {}
+        }
     }
 
     /// The longest gap between two consecutive samples of hal-sim's own clock, ns, and

@@ -61,11 +61,46 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
     let hosts =
         TwoHosts::create("bench").map_err(|e| format!("two hosts need network namespaces (root and ip): {e}"))?;
     let link = format!("bench-link-{}", std::process::id());
+    let (count, one_way, last) = bridged_stream(bin_dir, &hosts, &link, work, seconds, rate_hz)?;
+    let payload_bytes = payload_bytes();
+    let raw = raw_ping_pong(bin_dir, &hosts, &link, work, (seconds, rate_hz, payload_bytes))?;
+    let raw_round_trip_ns = percentiles(&histogram_of(raw));
+    let bridge_round_trip_ns = RoundTrip {
+        p50: last.round_trip_p50_ns,
+        p99: last.round_trip_p99_ns,
+        max: last.round_trip_max_ns,
+        count: last.round_trips,
+    };
+    Ok(LinkBench {
+        seconds,
+        rate_hz,
+        payload_bytes,
+        sent: count,
+        received: one_way.len() as u64,
+        p99_ratio: bridge_round_trip_ns.p99 as f64 / raw_round_trip_ns.p99.max(1) as f64,
+        bridge_round_trip_ns,
+        one_way_ns: percentiles(&histogram_of(one_way)),
+        raw_round_trip_ns,
+    })
+}
+
+/// The two bridges between the hosts, and through them a stream of task setpoints at
+/// `rate_hz` for `seconds`, each timed from its publish on the operator's side to its
+/// receive on the base's: how many were sent, the one-way times, ns, and the operator's
+/// bridge's last status (its round trips).
+fn bridged_stream(
+    bin_dir: &Path,
+    hosts: &TwoHosts,
+    link: &str,
+    work: &Path,
+    seconds: f64,
+    rate_hz: u32,
+) -> Result<(u64, Vec<u64>, LinkStatus), String> {
     let (operator_domain, base_domain) = (format!("{link}-operator"), format!("{link}-base"));
     let bridge = bin_dir.join("cdhrm-bridge");
     let endpoint = |port: u16| format!("tcp/{}:{port}", hosts.operator_ip);
     let bridge_args = |domain: &str, host: &str, option: &str, port: u16| -> Vec<String> {
-        ["--domain", domain, "--host", host, "--link", &link, option, &endpoint(port)].map(String::from).to_vec()
+        ["--domain", domain, "--host", host, "--link", link, option, &endpoint(port)].map(String::from).to_vec()
     };
     let operator_bridge = TwoHosts::spawn(
         &hosts.operator,
@@ -102,9 +137,23 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+    let (count, one_way) = stream_setpoints(&task_out, &task_in, seconds, rate_hz)?;
+    // The operator's bridge publishes its figures every 50 ms.
+    std::thread::sleep(Duration::from_millis(120));
+    let last = newest(&status)?.ok_or("no link status at the end")?;
+    base_bridge.stop()?;
+    operator_bridge.stop()?;
+    Ok((count, one_way, last))
+}
 
-    // The stream, paced by the clock's period; each setpoint received on the base's side
-    // timed against its publish time.
+/// The stream, paced by the clock's period; each setpoint received on the base's side
+/// timed against its publish time: how many were sent, and the one-way times, ns.
+fn stream_setpoints(
+    task_out: &Outbox<TaskSetpoint>,
+    task_in: &Inbox<TaskSetpoint>,
+    seconds: f64,
+    rate_hz: u32,
+) -> Result<(u64, Vec<u64>), String> {
     let period = Duration::from_secs_f64(1.0 / rate_hz as f64);
     let count = (seconds * rate_hz as f64).round() as u64;
     let mut one_way = Vec::with_capacity(count as usize);
@@ -134,19 +183,24 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
         receive(&mut one_way)?;
         std::thread::sleep(Duration::from_millis(1));
     }
-    // The operator's bridge publishes its figures every 50 ms.
-    std::thread::sleep(Duration::from_millis(120));
-    let last = newest(&status)?.ok_or("no link status at the end")?;
-    base_bridge.stop()?;
-    operator_bridge.stop()?;
+    Ok((count, one_way))
+}
 
-    // The raw ping-pong over the same link.
-    let payload_bytes = payload_bytes();
+/// The raw Zenoh ping-pong over the same link, of as many bytes at the same rate: its
+/// round trips, ns.
+fn raw_ping_pong(
+    bin_dir: &Path,
+    hosts: &TwoHosts,
+    link: &str,
+    work: &Path,
+    (seconds, rate_hz, payload_bytes): (f64, u32, usize),
+) -> Result<Vec<u64>, String> {
+    let endpoint = |port: u16| format!("tcp/{}:{port}", hosts.operator_ip);
     let raw_out = work.join("raw.json");
     let pong = TwoHosts::spawn(
         &hosts.base,
         &bin_dir.join("cdhrm-bench"),
-        &["zenoh-pong".into(), "--connect".into(), endpoint(RAW_PORT), "--key".into(), link.clone()],
+        &["zenoh-pong".into(), "--connect".into(), endpoint(RAW_PORT), "--key".into(), link.to_string()],
         &work.join("pong.log"),
     )?;
     let ping_args: Vec<String> = vec![
@@ -154,7 +208,7 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
         "--listen".into(),
         endpoint(RAW_PORT),
         "--key".into(),
-        link.clone(),
+        link.to_string(),
         "--rate".into(),
         rate_hz.to_string(),
         "--seconds".into(),
@@ -170,25 +224,7 @@ pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<
     if !status_code.success() {
         return Err(format!("the raw ping exited {status_code} (see {})", work.join("ping.log").display()));
     }
-    let raw = crate::bench::HelperOutput::read(&raw_out)?;
-    let raw_round_trip_ns = percentiles(&histogram_of(raw.samples_ns));
-    let bridge_round_trip_ns = RoundTrip {
-        p50: last.round_trip_p50_ns,
-        p99: last.round_trip_p99_ns,
-        max: last.round_trip_max_ns,
-        count: last.round_trips,
-    };
-    Ok(LinkBench {
-        seconds,
-        rate_hz,
-        payload_bytes,
-        sent: count,
-        received: one_way.len() as u64,
-        p99_ratio: bridge_round_trip_ns.p99 as f64 / raw_round_trip_ns.p99.max(1) as f64,
-        bridge_round_trip_ns,
-        one_way_ns: percentiles(&histogram_of(one_way)),
-        raw_round_trip_ns,
-    })
+    Ok(crate::bench::HelperOutput::read(&raw_out)?.samples_ns)
 }
 
 /// A TaskSetpoint on the wire: the bridge's header and the sample, plus its send time.

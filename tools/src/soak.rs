@@ -250,29 +250,8 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     let settled_from = log.counts.task_began.map_or(0, |(_, ns)| ns + SETTLE.as_nanos() as u64);
     let memory = Memory::of(&readings, settled_from, report_peak_kib);
     let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
-    let log_bytes = std::fs::read_dir(&run_dir)
-        .map_err(|e| format!("{}: {e}", run_dir.display()))?
-        .filter_map(Result::ok)
-        .filter(|e| e.file_name().to_string_lossy().starts_with("log"))
-        .filter_map(|e| e.metadata().ok())
-        .map(|m| m.len())
-        .sum();
-    let mut report_problems = Vec::new();
-    if !run_dir.join("report.md").is_file() {
-        report_problems.push("no report.md".into());
-    }
-    if summary.log_frames != log.records {
-        report_problems.push(format!("the report read {} frames, the log holds {}", summary.log_frames, log.records));
-    }
-    for (what, n) in [
-        ("malformed records", summary.malformed_records as u64),
-        ("skipped log parts", summary.log_skipped_parts.len() as u64),
-        ("truth check failures", summary.truth_check_failures),
-    ] {
-        if n > 0 {
-            report_problems.push(format!("{what}: {n}"));
-        }
-    }
+    let log_bytes = log_bytes(&run_dir)?;
+    let report_problems = report_problems(&run_dir, &summary, log.records);
     let per_hour = |n: u64, s: f64| n as f64 * 3600.0 / s;
     let events = cdhrm_launcher::supervision::read(&run_dir).unwrap_or_default();
     let trips = trips(log.watchdog_changes.iter().copied(), &pair_core_late, &other_core_late);
@@ -303,6 +282,39 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
         report_ok: report_problems.is_empty(),
         report_problems,
     })
+}
+
+/// The bytes of the run's log files.
+fn log_bytes(run_dir: &Path) -> Result<u64, String> {
+    Ok(std::fs::read_dir(run_dir)
+        .map_err(|e| format!("{}: {e}", run_dir.display()))?
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().starts_with("log"))
+        .filter_map(|e| e.metadata().ok())
+        .map(|m| m.len())
+        .sum())
+}
+
+/// What is wrong with the run's report (none: it checks out): missing, short of the
+/// log's `records`, or counting malformed records, skipped parts or truth failures.
+fn report_problems(run_dir: &Path, summary: &cdhrm_report::Summary, records: usize) -> Vec<String> {
+    let mut problems = Vec::new();
+    if !run_dir.join("report.md").is_file() {
+        problems.push("no report.md".into());
+    }
+    if summary.log_frames != records {
+        problems.push(format!("the report read {} frames, the log holds {records}", summary.log_frames));
+    }
+    for (what, n) in [
+        ("malformed records", summary.malformed_records as u64),
+        ("skipped log parts", summary.log_skipped_parts.len() as u64),
+        ("truth check failures", summary.truth_check_failures),
+    ] {
+        if n > 0 {
+            problems.push(format!("{what}: {n}"));
+        }
+    }
+    problems
 }
 
 /// The bare timer at 1 kHz on the servo's core and priority.

@@ -184,6 +184,12 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         println!("the bus matches the config: {} drives, one per cable", found.len());
         return Ok(());
     };
+    jog(master, config, cable, speed, seconds)
+}
+
+/// `jog`: every drive enabled (holding), one cable moved at `speed` for `seconds`, then
+/// every drive disabled; what it was asked and what it moved, printed.
+fn jog(master: &mut Master, config: &Config, cable: usize, speed: f64, seconds: f64) -> Result<(), EthercatError> {
     let (ec, hw) = (&config.ethercat, &config.hardware);
     master.start(ec, config.clock.rate_hz, ec.current_limit_a(hw))?;
     let r = cable - 1;
@@ -194,23 +200,7 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
     let mut outputs = vec![DriveOutputs::default(); master.drives()];
     master.arm_sm_watchdogs(&outputs, ec.sm_watchdog_ms)?;
     // Enable every drive (at zero speed: holding), then move the one cable.
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while !master.inputs().iter().all(|i| DriveState::of(i.statusword) == DriveState::OperationEnabled) {
-        if Instant::now() > deadline {
-            let states: Vec<String> = master
-                .inputs()
-                .iter()
-                .enumerate()
-                .map(|(p, i)| format!("{p}: {:?}", DriveState::of(i.statusword)))
-                .collect();
-            return Err(EthercatError::State(format!("the drives did not enable within 2 s: {}", states.join(", "))));
-        }
-        for (out, inp) in outputs.iter_mut().zip(master.inputs()) {
-            out.controlword = next_controlword(DriveState::of(inp.statusword), true, false);
-        }
-        master.exchange(&outputs)?;
-        std::thread::sleep(period);
-    }
+    enable_all(master, &mut outputs, period)?;
     let start = master.inputs()[position].position;
     let cycles = (seconds * config.clock.rate_hz).round() as u64;
     let mut wkc_errors = 0;
@@ -261,6 +251,29 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         speed * seconds,
         end - start
     );
+    Ok(())
+}
+
+/// Every drive through CiA 402's state machine to operation enabled, one exchange a
+/// `period`; refused after 2 s, naming each drive's state.
+fn enable_all(master: &mut Master, outputs: &mut [DriveOutputs], period: Duration) -> Result<(), EthercatError> {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while !master.inputs().iter().all(|i| DriveState::of(i.statusword) == DriveState::OperationEnabled) {
+        if Instant::now() > deadline {
+            let states: Vec<String> = master
+                .inputs()
+                .iter()
+                .enumerate()
+                .map(|(p, i)| format!("{p}: {:?}", DriveState::of(i.statusword)))
+                .collect();
+            return Err(EthercatError::State(format!("the drives did not enable within 2 s: {}", states.join(", "))));
+        }
+        for (out, inp) in outputs.iter_mut().zip(master.inputs()) {
+            out.controlword = next_controlword(DriveState::of(inp.statusword), true, false);
+        }
+        master.exchange(outputs)?;
+        std::thread::sleep(period);
+    }
     Ok(())
 }
 

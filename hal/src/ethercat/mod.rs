@@ -168,6 +168,26 @@ pub struct Master {
 /// How long the bus may take to reach a state.
 const STATE_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// The config's drive mode as CiA 402's modes of operation (0x6060: 9 CSV, 8 CSP), and
+/// its velocity unit as the EPOS4's SI unit code (0x60A9).
+fn mode_and_velocity_unit(ec: &EthercatConfig) -> Result<(u8, u32), EthercatError> {
+    let unit = VELOCITY_UNITS
+        .iter()
+        .find(|(rpm, _)| (rpm / ec.velocity_unit_rpm - 1.0).abs() < 1e-9)
+        .map(|u| u.1)
+        .ok_or_else(|| {
+            EthercatError::State(format!(
+                "ethercat.velocity_unit_rpm = {}: an EPOS4 takes 0.001, 0.01, 0.1 or 1",
+                ec.velocity_unit_rpm
+            ))
+        })?;
+    let mode = match ec.mode {
+        DriveMode::Csv => 9,
+        DriveMode::Csp => 8,
+    };
+    Ok((mode, unit))
+}
+
 impl Master {
     /// Start the master's frame I/O on `interface`.
     pub fn open(interface: &str) -> Result<Self, EthercatError> {
@@ -236,20 +256,7 @@ impl Master {
         let mut group = self.pre_op.take().ok_or_else(|| EthercatError::State("start before scan".into()))?;
         let md = &*self.maindevice;
         let period = Duration::from_nanos((1e9 / rate_hz).round() as u64);
-        let unit = VELOCITY_UNITS
-            .iter()
-            .find(|(rpm, _)| (rpm / ec.velocity_unit_rpm - 1.0).abs() < 1e-9)
-            .map(|u| u.1)
-            .ok_or_else(|| {
-                EthercatError::State(format!(
-                    "ethercat.velocity_unit_rpm = {}: an EPOS4 takes 0.001, 0.01, 0.1 or 1",
-                    ec.velocity_unit_rpm
-                ))
-            })?;
-        let mode: u8 = match ec.mode {
-            DriveMode::Csv => 9,
-            DriveMode::Csp => 8,
-        };
+        let (mode, unit) = mode_and_velocity_unit(ec)?;
         for mut sd in group.iter_mut(md) {
             let position = sd.configured_address() - 0x1000;
             let fail = |what: &str| {
@@ -310,6 +317,14 @@ impl Master {
         let drives = group.len();
         self.outputs = vec![DriveOutputs::default(); drives];
         self.op = Some(group);
+        self.await_op(period)
+    }
+
+    /// Cycle the process data every `period` until every drive reports OP (its working
+    /// counter then expected of every exchange), or refuse after STATE_TIMEOUT.
+    fn await_op(&mut self, period: Duration) -> Result<(), EthercatError> {
+        let md = &*self.maindevice;
+        let bus = |what: &'static str| move |source| EthercatError::Bus { what, source };
         let deadline = Instant::now() + STATE_TIMEOUT;
         loop {
             let cycle = Instant::now();

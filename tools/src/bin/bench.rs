@@ -7,7 +7,7 @@
 use cdhrm_shared::transport::Wakeup;
 use cdhrm_tools::bench::{self, HelperOutput};
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -206,81 +206,9 @@ fn main() -> ExitCode {
 fn run(command: Cmd) -> Result<(), String> {
     match command {
         Cmd::Latency { seconds, rate, joints, wakeup, hal, planning_load, json } => {
-            if !(seconds.is_finite() && seconds >= 1.0) {
-                return Err(format!("--seconds = {seconds}: must be at least 1"));
-            }
-            if let Some(r) = rate.iter().find(|r| !(100..=10_000).contains(*r)) {
-                return Err(format!("--rate = {r}: must be 100..=10000 Hz"));
-            }
-            for &n in &joints {
-                bench::check_joints(n)?;
-            }
-            let wakeups: Vec<&'static str> = wakeup.iter().map(|w| w.as_str()).collect();
-            let work = json.with_extension("runs");
-            let mut results = Vec::new();
-            let hals: Vec<&'static str> =
-                hal.iter().map(|h| if h == "ethercat" { "ethercat" } else { "sim" }).collect();
-            let cases = bench::cases(&rate, &joints, &wakeups, &hals, seconds);
-            let mut steps = cdhrm_launcher::progress::Steps::new("latency case", cases.len());
-            for case in cases {
-                steps.begin(&format!(
-                    "{} Hz, N = {}, {} wake-up, {} ({} s each of 5 parts)",
-                    case.rate_hz, case.joints, case.wakeup, case.hal, seconds
-                ));
-                results.push(bench::measure(&case, &work, planning_load)?);
-                steps.end("");
-            }
-            steps.finish();
-            let table = bench::markdown(&results);
-            print!("{table}");
-            let md = table.clone();
-            for r in &results {
-                let svg = json.with_file_name(format!(
-                    "{}-{}hz-n{}-{}-{}.svg",
-                    json.file_stem().and_then(|s| s.to_str()).unwrap_or("latency"),
-                    r.case.rate_hz,
-                    r.case.joints,
-                    r.case.wakeup,
-                    r.case.hal
-                ));
-                bench::plot(r, &svg)?;
-            }
-            let machine = serde_json::json!({
-                "cpus": std::thread::available_parallelism().map_or(0, |n| n.get()),
-                "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim(),
-            });
-            let doc = serde_json::json!({ "machine": machine, "configurations": results });
-            std::fs::write(&json, serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?)
-                .map_err(|e| format!("{}: {e}", json.display()))?;
-            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
-            eprintln!("wrote {} (and .md, .svg plots)", json.display());
-            Ok(())
+            latency(seconds, &rate, &joints, &wakeup, &hal, planning_load, &json)
         }
-        Cmd::Ethercat { seconds, joints, rate, json } => {
-            if !(seconds.is_finite() && seconds >= 1.0) {
-                return Err(format!("--seconds = {seconds}: must be at least 1"));
-            }
-            if !(rate.is_finite() && (100.0..=10_000.0).contains(&rate)) {
-                return Err(format!("--rate = {rate}: must be 100..=10000 Hz"));
-            }
-            for &n in &joints {
-                bench::check_joints(n)?;
-            }
-            let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
-            let work = json.with_extension("runs");
-            let mut cases = Vec::new();
-            for &n in &joints {
-                eprintln!("EtherCAT, N = {n} ({} drives), {rate} Hz, {seconds} s each part", 3 * n);
-                cases.push(cdhrm_tools::ecat_bench::measure(&bin_dir, &work, n, rate, seconds)?);
-            }
-            let md = cdhrm_tools::ecat_bench::markdown(&cases);
-            print!("{md}");
-            std::fs::write(&json, serde_json::to_string_pretty(&cases).map_err(|e| e.to_string())?)
-                .map_err(|e| format!("{}: {e}", json.display()))?;
-            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
-            eprintln!("wrote {} (and .md)", json.display());
-            Ok(())
-        }
+        Cmd::Ethercat { seconds, joints, rate, json } => ethercat(seconds, &joints, rate, &json),
         Cmd::Soak { minutes, json } => {
             if !(minutes.is_finite() && minutes * 60.0 >= 30.0) {
                 return Err(format!("--minutes = {minutes}: must be at least 0.5"));
@@ -288,23 +216,14 @@ fn run(command: Cmd) -> Result<(), String> {
             let work = json.with_extension("runs");
             eprintln!("soaking {minutes} min at 1 kHz (after a bare timer baseline)");
             let soak = cdhrm_tools::soak::soak(minutes * 60.0, &work)?;
-            let md = cdhrm_tools::soak::markdown(&soak);
-            print!("{md}");
-            std::fs::write(&json, serde_json::to_string_pretty(&soak).map_err(|e| e.to_string())?)
-                .map_err(|e| format!("{}: {e}", json.display()))?;
-            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
-            eprintln!("wrote {} (and .md)", json.display());
-            Ok(())
+            write_results(&json, serde_json::to_string_pretty(&soak), cdhrm_tools::soak::markdown(&soak), "")
         }
         Cmd::Sweep { joints, long_joints, tasks, json } => {
             for &n in joints.iter().chain(&long_joints) {
                 bench::check_joints(n)?;
             }
-            if let Some(dir) = json.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-            }
-            let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
-            let results = cdhrm_tools::sweep::sweep(&bin_dir, &joints, &long_joints, &tasks, &json)?;
+            create_parent(&json)?;
+            let results = cdhrm_tools::sweep::sweep(&bin_dir(), &joints, &long_joints, &tasks, &json)?;
             let failed = results.iter().filter(|r| r.exit_code != Some(0)).count();
             eprintln!("wrote {} ({failed} of {} cases did not finish with exit 0)", json.display(), results.len());
             if failed > 0 {
@@ -316,24 +235,16 @@ fn run(command: Cmd) -> Result<(), String> {
             if !(seconds.is_finite() && seconds > 0.0) || rate == 0 {
                 return Err(format!("--seconds = {seconds}, --rate = {rate}: both must be positive"));
             }
-            if let Some(dir) = json.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-            }
-            let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default();
+            create_parent(&json)?;
             let work = json.with_extension("runs");
             let (md, json_text) = if task {
-                let result = cdhrm_tools::link::task_across(&bin_dir, &work, &task_options)?;
+                let result = cdhrm_tools::link::task_across(&bin_dir(), &work, &task_options)?;
                 (cdhrm_tools::link::task_markdown(&result), serde_json::to_string_pretty(&result))
             } else {
-                let result = cdhrm_tools::link::bench(&bin_dir, seconds, rate, &work)?;
+                let result = cdhrm_tools::link::bench(&bin_dir(), seconds, rate, &work)?;
                 (cdhrm_tools::link::markdown(&result), serde_json::to_string_pretty(&result))
             };
-            print!("{md}");
-            std::fs::write(&json, json_text.map_err(|e| e.to_string())?)
-                .map_err(|e| format!("{}: {e}", json.display()))?;
-            std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
-            eprintln!("wrote {} (and .md)", json.display());
-            Ok(())
+            write_results(&json, json_text, md, "")
         }
         Cmd::ZenohPing { listen, key, rate, seconds, bytes, out } => {
             let samples_ns = cdhrm_tools::link::zenoh_ping(&listen, &key, rate, seconds, bytes)?;
@@ -355,4 +266,103 @@ fn run(command: Cmd) -> Result<(), String> {
             bench::pong(&domain, cables, wakeup, rate)
         }
     }
+}
+
+/// The directory this binary is in (the helpers and the pipeline's binaries beside it).
+fn bin_dir() -> PathBuf {
+    std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default()
+}
+
+fn create_parent(json: &Path) -> Result<(), String> {
+    match json.parent().filter(|d| !d.as_os_str().is_empty()) {
+        Some(dir) => std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display())),
+        None => Ok(()),
+    }
+}
+
+/// The results as `json` (`json_text`) and beside it as markdown (`md`, also printed);
+/// `also` names further files written.
+fn write_results(json: &Path, json_text: serde_json::Result<String>, md: String, also: &str) -> Result<(), String> {
+    print!("{md}");
+    std::fs::write(json, json_text.map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", json.display()))?;
+    std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
+    eprintln!("wrote {} (and .md{also})", json.display());
+    Ok(())
+}
+
+fn check_seconds(seconds: f64) -> Result<(), String> {
+    match seconds.is_finite() && seconds >= 1.0 {
+        true => Ok(()),
+        false => Err(format!("--seconds = {seconds}: must be at least 1")),
+    }
+}
+
+/// `latency`: every case of rates × arms × wake-ups × hardware, as JSON, markdown and a
+/// plot per case.
+fn latency(
+    seconds: f64,
+    rate: &[u32],
+    joints: &[usize],
+    wakeup: &[Wakeup],
+    hal: &[String],
+    planning_load: u32,
+    json: &Path,
+) -> Result<(), String> {
+    check_seconds(seconds)?;
+    if let Some(r) = rate.iter().find(|r| !(100..=10_000).contains(*r)) {
+        return Err(format!("--rate = {r}: must be 100..=10000 Hz"));
+    }
+    for &n in joints {
+        bench::check_joints(n)?;
+    }
+    let wakeups: Vec<&'static str> = wakeup.iter().map(|w| w.as_str()).collect();
+    let work = json.with_extension("runs");
+    let mut results = Vec::new();
+    let hals: Vec<&'static str> = hal.iter().map(|h| if h == "ethercat" { "ethercat" } else { "sim" }).collect();
+    let cases = bench::cases(rate, joints, &wakeups, &hals, seconds);
+    let mut steps = cdhrm_launcher::progress::Steps::new("latency case", cases.len());
+    for case in cases {
+        steps.begin(&format!(
+            "{} Hz, N = {}, {} wake-up, {} ({} s each of 5 parts)",
+            case.rate_hz, case.joints, case.wakeup, case.hal, seconds
+        ));
+        results.push(bench::measure(&case, &work, planning_load)?);
+        steps.end("");
+    }
+    steps.finish();
+    for r in &results {
+        let svg = json.with_file_name(format!(
+            "{}-{}hz-n{}-{}-{}.svg",
+            json.file_stem().and_then(|s| s.to_str()).unwrap_or("latency"),
+            r.case.rate_hz,
+            r.case.joints,
+            r.case.wakeup,
+            r.case.hal
+        ));
+        bench::plot(r, &svg)?;
+    }
+    let machine = serde_json::json!({
+        "cpus": std::thread::available_parallelism().map_or(0, |n| n.get()),
+        "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim(),
+    });
+    let doc = serde_json::json!({ "machine": machine, "configurations": results });
+    write_results(json, serde_json::to_string_pretty(&doc), bench::markdown(&results), ", .svg plots")
+}
+
+/// `ethercat`: the master's frames over the veth pair for each arm, as JSON and markdown.
+fn ethercat(seconds: f64, joints: &[usize], rate: f64, json: &Path) -> Result<(), String> {
+    check_seconds(seconds)?;
+    if !(rate.is_finite() && (100.0..=10_000.0).contains(&rate)) {
+        return Err(format!("--rate = {rate}: must be 100..=10000 Hz"));
+    }
+    for &n in joints {
+        bench::check_joints(n)?;
+    }
+    let work = json.with_extension("runs");
+    let mut cases = Vec::new();
+    for &n in joints {
+        eprintln!("EtherCAT, N = {n} ({} drives), {rate} Hz, {seconds} s each part", 3 * n);
+        cases.push(cdhrm_tools::ecat_bench::measure(&bin_dir(), &work, n, rate, seconds)?);
+    }
+    write_results(json, serde_json::to_string_pretty(&cases), cdhrm_tools::ecat_bench::markdown(&cases), "")
 }
