@@ -166,7 +166,7 @@ struct Bridge {
     status: LinkStatus,
     status_out: Outbox<LinkStatus>,
     counters: Arc<Counters>,
-    inbound: Option<std::thread::JoinHandle<Result<(), String>>>,
+    inbound: Option<std::thread::JoinHandle<Result<(), InboundError>>>,
     stop_inbound: Arc<AtomicBool>,
 }
 
@@ -582,6 +582,15 @@ impl<T: std::fmt::Debug + ZeroCopySend + Payload + PlainData + 'static> Deliver 
     }
 }
 
+/// Why the inbound thread stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum InboundError {
+    #[error(transparent)]
+    Ipc(#[from] Error),
+    #[error("zenoh: {0}")]
+    Zenoh(zenoh::Error),
+}
+
 /// The inbound thread: every sample of the peer's into this host's domain, through a
 /// node of its own (iceoryx2's ports stay on the thread that made them).
 fn deliver_all(
@@ -594,8 +603,8 @@ fn deliver_all(
     ),
     counters: &Counters,
     stop: &AtomicBool,
-) -> Result<(), String> {
-    let node = node(domain, "bridge-in").map_err(|e| e.to_string())?;
+) -> Result<(), InboundError> {
+    let node = node(domain, "bridge-in")?;
     let mut deliveries: Vec<(&'static str, Box<dyn Deliver>)> = Vec::new();
     for &topic in topics {
         fn boxed<T: std::fmt::Debug + ZeroCopySend + Payload + PlainData + 'static>(
@@ -617,13 +626,12 @@ fn deliver_all(
             Topic::Health => boxed::<Health>(&node, domain, topic, stamp),
             Topic::Supervision => boxed::<SupervisionNote>(&node, domain, topic, stamp),
             Topic::Link => continue,
-        }
-        .map_err(|e| e.to_string())?;
+        }?;
         deliveries.push((topic.as_str(), delivery));
     }
     let mut last_warning: Option<Instant> = None;
     while !stop.load(Ordering::SeqCst) {
-        let Some(sample) = samples.recv_timeout(Duration::from_millis(50)).map_err(|e| e.to_string())? else {
+        let Some(sample) = samples.recv_timeout(Duration::from_millis(50)).map_err(InboundError::Zenoh)? else {
             continue;
         };
         let key = sample.key_expr().as_str();
@@ -633,13 +641,13 @@ fn deliver_all(
             continue;
         };
         let data = sample.payload().to_bytes();
-        match delivery.deliver(&data).map_err(|e| e.to_string())? {
+        match delivery.deliver(&data)? {
             Ok(()) => {
                 counters.received.fetch_add(1, Ordering::Relaxed);
                 counters.last_received_ns.store(monotonic_ns(), Ordering::Relaxed);
                 // Published here: its send time goes back (a lost echo is a lost figure).
                 if let Some(sent) = sample.attachment() {
-                    echo.put(sent.clone()).wait().map_err(|e| e.to_string())?;
+                    echo.put(sent.clone()).wait().map_err(InboundError::Zenoh)?;
                 }
             }
             Err(refusal) => {

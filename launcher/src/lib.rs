@@ -197,15 +197,14 @@ fn host_part<'a>(
     prepared: &'a prepare::Prepared,
     ports: &Ports,
     split: cdhrm_shared::hosts::Split,
-) -> Result<supervise::HostPart<'a>, String> {
+) -> Result<supervise::HostPart<'a>, cdhrm_shared::transport::Error> {
     let (node, domain) = (&ports.node, &prepared.domain);
-    let link = hosts::LinkWatch::new(node, domain).map_err(|e| e.to_string())?;
+    let link = hosts::LinkWatch::new(node, domain)?;
     let planner_remote = !split.is_local(cdhrm_shared::hosts::Place::Process(cdhrm_shared::ProcessKind::Planner));
     let task = planner_remote
         .then(|| Inbox::<cdhrm_shared::TaskSetpoint>::taking(node, domain, Topic::TaskSetpoint, Party::Launcher))
-        .transpose()
-        .map_err(|e| e.to_string())?;
-    let bridge = hosts::start_bridge(args, prepared, None).map_err(|e| e.to_string())?;
+        .transpose()?;
+    let bridge = hosts::start_bridge(args, prepared, None)?;
     info!(host = ?args.host, "this host's part of the run; bridge started (see bridge.log)");
     Ok(supervise::HostPart {
         split,
@@ -247,10 +246,18 @@ struct Reserve {
     path: std::path::PathBuf,
 }
 
+/// The reserve could not be written: the run could not be recorded either.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot reserve {} MiB for the report in {}: {source}", Reserve::BYTES >> 20, dir.display())]
+struct ReserveError {
+    dir: std::path::PathBuf,
+    source: std::io::Error,
+}
+
 impl Reserve {
     const BYTES: usize = 4 << 20;
 
-    fn take(run_dir: &Path) -> Result<Self, String> {
+    fn take(run_dir: &Path) -> Result<Self, ReserveError> {
         let path = run_dir.join(".reserve");
         let written = std::fs::File::create(&path).and_then(|mut f| {
             use std::io::Write;
@@ -261,7 +268,7 @@ impl Reserve {
             Ok(()) => Ok(Self { path }),
             Err(e) => {
                 let _ = std::fs::remove_file(&path);
-                Err(format!("cannot reserve {} MiB for the report in {}: {e}", Self::BYTES >> 20, run_dir.display()))
+                Err(ReserveError { dir: run_dir.to_path_buf(), source: e })
             }
         }
     }

@@ -79,13 +79,22 @@ pub struct Event {
     pub detail: String,
 }
 
+/// Why `supervision.json` could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("{}: {source}", path.display())]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+    #[error("{}: {source}", path.display())]
+    Json { path: std::path::PathBuf, source: serde_json::Error },
+}
+
 /// The events of the run in `run_dir`; none when the file is absent.
-pub fn read(run_dir: &Path) -> Result<Vec<Event>, String> {
+pub fn read(run_dir: &Path) -> Result<Vec<Event>, ReadError> {
     let path = run_dir.join("supervision.json");
     match std::fs::read_to_string(&path) {
-        Ok(text) => serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display())),
+        Ok(text) => serde_json::from_str(&text).map_err(|source| ReadError::Json { path, source }),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
-        Err(e) => Err(format!("{}: {e}", path.display())),
+        Err(source) => Err(ReadError::Io { path, source }),
     }
 }
 
@@ -103,7 +112,7 @@ mod tests {
         std::fs::write(dir.join("supervision.json"), &text).unwrap();
         assert_eq!(read(&dir).unwrap(), vec![e]);
         std::fs::write(dir.join("supervision.json"), "[{\"event\": \"melted\"}]").unwrap();
-        assert!(read(&dir).unwrap_err().contains("supervision.json"));
+        assert!(read(&dir).unwrap_err().to_string().contains("supervision.json"));
         std::fs::remove_file(dir.join("supervision.json")).unwrap();
         assert_eq!(read(&dir).unwrap(), vec![]);
     }

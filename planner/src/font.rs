@@ -81,13 +81,20 @@ pub fn glyph(c: char) -> Option<Vec<Vec<(f64, f64)>>> {
     )
 }
 
+/// A character of `board.text` the stroke font lacks.
+#[derive(Debug, thiserror::Error)]
+#[error("board.text: character {character:?} at position {position} is not in the stroke font")]
+pub struct NotInFont {
+    pub character: char,
+    pub position: usize,
+}
+
 /// Strokes of a whole text in grid units, glyphs placed left to right; the first
 /// character the font lacks is an error naming it.
-pub fn text_strokes(text: &str) -> Result<Vec<Vec<(f64, f64)>>, String> {
+pub fn text_strokes(text: &str) -> Result<Vec<Vec<(f64, f64)>>, NotInFont> {
     let mut strokes = Vec::new();
     for (i, c) in text.chars().enumerate() {
-        let g =
-            glyph(c).ok_or_else(|| format!("board.text: character {c:?} at position {i} is not in the stroke font"))?;
+        let g = glyph(c).ok_or(NotInFont { character: c, position: i })?;
         let dx = i as f64 * ADVANCE;
         strokes.extend(g.into_iter().map(|s| s.into_iter().map(|(x, y)| (x + dx, y)).collect::<Vec<_>>()));
     }
@@ -120,7 +127,7 @@ mod tests {
     #[test]
     fn unknown_character_is_named() {
         let e = text_strokes("ZJ#U").unwrap_err();
-        assert!(e.contains("'#' at position 2"), "{e}");
+        assert!(e.to_string().contains("'#' at position 2"), "{e}");
     }
 
     #[test]

@@ -40,6 +40,12 @@ pub enum PlanError {
     },
 }
 
+impl From<font::NotInFont> for PlanError {
+    fn from(e: font::NotInFont) -> Self {
+        PlanError::Refused(e.to_string())
+    }
+}
+
 impl From<String> for PlanError {
     fn from(refusal: String) -> Self {
         PlanError::Refused(refusal)

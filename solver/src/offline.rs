@@ -14,6 +14,43 @@ use std::io::{BufRead, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// Why an offline tool refused, naming the option or field and its value.
+#[derive(Debug, thiserror::Error)]
+pub enum OfflineError {
+    #[error(transparent)]
+    Config(#[from] cdhrm_shared::ConfigError),
+    #[error("invalid config (after --joints): {}", join(.0))]
+    ConfigAfterJoints(Vec<cdhrm_shared::FieldError>),
+    #[error("bad request: {0}")]
+    BadRequest(#[from] serde_json::Error),
+    #[error("{field}[{index}] = '{text}' is not a number")]
+    NotANumber { field: String, index: usize, text: String },
+    #[error("{field} has {got} values, expected {expected}")]
+    Count { field: String, got: usize, expected: usize },
+    #[error("{field}[{index}] = {value} is not finite")]
+    NotFinite { field: String, index: usize, value: f64 },
+    #[error("{field}[{index}] ({name}) = {value} rad is outside its limits [{lo}, {hi}] rad")]
+    OutsideLimits { field: String, index: usize, name: String, value: f64, lo: f64, hi: f64 },
+    #[error("{prefix}{source}")]
+    Ik { prefix: &'static str, source: cdhrm_kinematics::ik::IkError },
+    #[error("--samples = 0: must be at least 1")]
+    NoSamples,
+    #[error(transparent)]
+    Workspace(#[from] workspace::WriteError),
+    #[error("--out {}: {source}", path.display())]
+    Out { path: PathBuf, source: std::io::Error },
+    #[error("reading stdin: {0}")]
+    Stdin(std::io::Error),
+    #[error("writing stdout: {0}")]
+    Stdout(std::io::Error),
+    #[error("{0} request line(s) refused")]
+    Refused(usize),
+}
+
+fn join(problems: &[cdhrm_shared::FieldError]) -> String {
+    problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
+}
+
 #[derive(Parser)]
 #[command(name = "cdhrm-kinematics", version, about = "Kinematics of the cable-driven hyper-redundant manipulator")]
 pub struct Cli {
@@ -102,23 +139,22 @@ pub enum Method {
     Fabrik,
 }
 
-fn load_config(cli: &Cli) -> Result<Config, String> {
+fn load_config(cli: &Cli) -> Result<Config, OfflineError> {
     let mut config = match &cli.config {
-        Some(path) => Config::load(path).map_err(|e| e.to_string())?,
+        Some(path) => Config::load(path)?,
         None => Config::default(),
     };
     if let Some(n) = cli.joints {
         config.arm = config.arm.with_joints(n);
         let problems = config.problems();
         if !problems.is_empty() {
-            let list: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
-            return Err(format!("invalid config (after --joints): {}", list.join("; ")));
+            return Err(OfflineError::ConfigAfterJoints(problems));
         }
     }
     Ok(config)
 }
 
-pub fn run(cli: Cli) -> Result<ExitCode, String> {
+pub fn run(cli: Cli) -> Result<ExitCode, OfflineError> {
     let config = load_config(&cli)?;
     let chain = Chain::new(&config.arm);
     match cli.command {
@@ -130,7 +166,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, String> {
                     struct Req {
                         angles: Vec<f64>,
                     }
-                    let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
+                    let req: Req = serde_json::from_str(line)?;
                     fk(&chain, &req.angles, "angles")
                 })
                 .map(|()| ExitCode::SUCCESS);
@@ -150,7 +186,7 @@ pub fn run(cli: Cli) -> Result<ExitCode, String> {
                     struct Req {
                         displacements: Vec<f64>,
                     }
-                    let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
+                    let req: Req = serde_json::from_str(line)?;
                     estimate(&chain, &mut estimator, &req.displacements, "displacements")
                 })
                 .map(|()| ExitCode::SUCCESS);
@@ -167,15 +203,15 @@ pub fn run(cli: Cli) -> Result<ExitCode, String> {
         Command::Urdf { out } => {
             let text = cdhrm_kinematics::urdf::urdf(&config);
             match out {
-                Some(path) => std::fs::write(&path, text).map_err(|e| format!("--out {}: {e}", path.display()))?,
+                Some(path) => std::fs::write(&path, text).map_err(|source| OfflineError::Out { path, source })?,
                 None => print!("{text}"),
             }
         }
         Command::Workspace { samples, out, seed } => {
             if samples == 0 {
-                return Err("--samples = 0: must be at least 1".into());
+                return Err(OfflineError::NoSamples);
             }
-            let summary = workspace::write(&chain, samples, seed, &out).map_err(|e| e.to_string())?;
+            let summary = workspace::write(&chain, samples, seed, &out)?;
             print_json(&serde_json::to_value(summary).expect("summary serialises"));
         }
     }
@@ -191,7 +227,7 @@ fn ik_command(
     seed: Option<&str>,
     method: Method,
     batch: bool,
-) -> Result<(), String> {
+) -> Result<(), OfflineError> {
     let options = IkOptions {
         method: match method {
             Method::MinimumNorm => IkMethod::MinimumNorm,
@@ -210,7 +246,7 @@ fn ik_command(
                 direction: Option<Vec<f64>>,
                 seed: Option<Vec<f64>>,
             }
-            let req: Req = serde_json::from_str(line).map_err(|e| format!("bad request: {e}"))?;
+            let req: Req = serde_json::from_str(line)?;
             let seed = req.seed.unwrap_or_else(|| previous.clone());
             let (answer, angles) = ik(&mut solver, &req.target, req.direction.as_deref(), &seed, "")?;
             previous = angles;
@@ -228,24 +264,28 @@ fn ik_command(
 }
 
 /// Comma-separated numbers for `field`, exactly `expected` of them, all finite.
-fn parse_list(field: &str, text: &str, expected: usize) -> Result<Vec<f64>, String> {
+fn parse_list(field: &str, text: &str, expected: usize) -> Result<Vec<f64>, OfflineError> {
     let values = text
         .split(',')
         .enumerate()
-        .map(|(i, item)| {
-            item.trim().parse::<f64>().map_err(|_| format!("{field}[{i}] = '{}' is not a number", item.trim()))
+        .map(|(index, item)| {
+            item.trim().parse::<f64>().map_err(|_| OfflineError::NotANumber {
+                field: field.into(),
+                index,
+                text: item.trim().into(),
+            })
         })
-        .collect::<Result<Vec<f64>, String>>()?;
+        .collect::<Result<Vec<f64>, OfflineError>>()?;
     check_values(field, &values, expected)?;
     Ok(values)
 }
 
-fn check_values(field: &str, values: &[f64], expected: usize) -> Result<(), String> {
+fn check_values(field: &str, values: &[f64], expected: usize) -> Result<(), OfflineError> {
     if values.len() != expected {
-        return Err(format!("{field} has {} values, expected {expected}", values.len()));
+        return Err(OfflineError::Count { field: field.into(), got: values.len(), expected });
     }
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-        return Err(format!("{field}[{i}] = {} is not finite", values[i]));
+        return Err(OfflineError::NotFinite { field: field.into(), index: i, value: values[i] });
     }
     Ok(())
 }
@@ -254,10 +294,11 @@ fn angle_name(m: usize) -> String {
     format!("{}{}", if m.is_multiple_of(2) { "a" } else { "b" }, m / 2 + 1)
 }
 
-fn fk(chain: &Chain, q: &[f64], field: &str) -> Result<Value, String> {
+fn fk(chain: &Chain, q: &[f64], field: &str) -> Result<Value, OfflineError> {
     check_values(field, q, chain.angle_count())?;
-    if let Some((m, v, lo, hi)) = chain.first_limit_violation(q) {
-        return Err(format!("{field}[{m}] ({}) = {v} rad is outside its limits [{lo}, {hi}] rad", angle_name(m)));
+    if let Some((m, value, lo, hi)) = chain.first_limit_violation(q) {
+        let (field, name) = (field.into(), angle_name(m));
+        return Err(OfflineError::OutsideLimits { field, index: m, name, value, lo, hi });
     }
     let frames = chain.frames(q);
     let pose = frames.end();
@@ -278,8 +319,8 @@ fn ik(
     target: &[f64],
     direction: Option<&[f64]>,
     seed: &[f64],
-    prefix: &str,
-) -> Result<(Value, Vec<f64>), String> {
+    prefix: &'static str,
+) -> Result<(Value, Vec<f64>), OfflineError> {
     let n = solver.chain().angle_count();
     check_values(&format!("{prefix}target"), target, 3)?;
     if let Some(d) = direction {
@@ -288,7 +329,7 @@ fn ik(
     check_values(&format!("{prefix}seed"), seed, n)?;
     let goal =
         IkTarget { position: Vector3::from_column_slice(target), direction: direction.map(Vector3::from_column_slice) };
-    let s = solver.solve_or_restart(&goal, seed).map_err(|e| format!("{prefix}{e}"))?;
+    let s = solver.solve_or_restart(&goal, seed).map_err(|source| OfflineError::Ik { prefix, source })?;
     let mut answer = json!({
         "angles": s.angles,
         "position": s.position.as_slice(),
@@ -303,7 +344,7 @@ fn ik(
     Ok((answer, s.angles))
 }
 
-fn estimate(chain: &Chain, estimator: &mut CableEstimator, d: &[f64], field: &str) -> Result<Value, String> {
+fn estimate(chain: &Chain, estimator: &mut CableEstimator, d: &[f64], field: &str) -> Result<Value, OfflineError> {
     check_values(field, d, chain.cable_count())?;
     let e = estimator.estimate(chain, d);
     Ok(json!({
@@ -325,13 +366,13 @@ fn print_json(v: &Value) {
 
 /// One answer line per request line, in order; a bad line answers {"error": ...} and the
 /// rest go on. Exits non-zero at the end if any line was bad, so scripts notice.
-fn run_batch(mut answer: impl FnMut(&str) -> Result<Value, String>) -> Result<(), String> {
+fn run_batch(mut answer: impl FnMut(&str) -> Result<Value, OfflineError>) -> Result<(), OfflineError> {
     let stdin = std::io::stdin();
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     let mut bad = 0usize;
     for (i, line) in stdin.lock().lines().enumerate() {
-        let line = line.map_err(|e| format!("reading stdin: {e}"))?;
+        let line = line.map_err(OfflineError::Stdin)?;
         if line.trim().is_empty() {
             continue;
         }
@@ -339,11 +380,11 @@ fn run_batch(mut answer: impl FnMut(&str) -> Result<Value, String>) -> Result<()
             bad += 1;
             json!({ "error": format!("line {}: {e}", i + 1) })
         });
-        writeln!(out, "{v}").map_err(|e| format!("writing stdout: {e}"))?;
+        writeln!(out, "{v}").map_err(OfflineError::Stdout)?;
     }
-    out.flush().map_err(|e| format!("writing stdout: {e}"))?;
+    out.flush().map_err(OfflineError::Stdout)?;
     if bad > 0 {
-        return Err(format!("{bad} request line(s) refused"));
+        return Err(OfflineError::Refused(bad));
     }
     Ok(())
 }

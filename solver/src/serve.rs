@@ -8,6 +8,7 @@
 //! one flagged; no cable is asked to move faster than its slider can (rate limit).
 
 use cdhrm_kinematics::statics::MotionDrag;
+use cdhrm_kinematics::StaticsError;
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
 use cdhrm_runtime::{Flow, Process, Runtime, HEALTH_EVERY_TICKS};
 use cdhrm_shared::clock::monotonic_ns;
@@ -418,6 +419,21 @@ impl HeldLoad {
     }
 }
 
+/// Why a task setpoint was refused (counted in Health's `rejected`, nothing sent).
+#[derive(Debug, thiserror::Error)]
+pub enum Refused {
+    #[error("non-finite position, velocity or direction")]
+    NotFinite,
+    #[error("tick {tick} not after {previous}")]
+    NotAfter { tick: u64, previous: u64 },
+    #[error("solver produced a non-finite cable value")]
+    NotFiniteAnswer,
+    #[error(transparent)]
+    Ik(#[from] cdhrm_kinematics::ik::IkError),
+    #[error(transparent)]
+    Stretch(#[from] StaticsError),
+}
+
 impl Converter {
     fn new(chain: &Chain, config: &Config) -> Self {
         Self {
@@ -438,14 +454,17 @@ impl Converter {
     /// displacements (a slider must take in the stretch as well, or pay out what it
     /// loses), with the desired motion's drag and `held` of the object's load; the link
     /// middles the drag was taken at, for the next tick's.
-    fn compensate_stretch(&mut self, tick: u64, held: f64) -> Result<Option<Vec<nalgebra::Vector3<f64>>>, String> {
+    fn compensate_stretch(
+        &mut self,
+        tick: u64,
+        held: f64,
+    ) -> Result<Option<Vec<nalgebra::Vector3<f64>>>, StaticsError> {
         let Some(model) = &mut self.stretch else { return Ok(None) };
         let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
         let drag = self.motion_drag.drag(&self.mechanics, &self.chain, &self.frames, tick, &middles);
         // Stretch is linear in the load, so a share of the object's is a blend (both
         // statics solved only during the 0.1 s ramp).
-        let mut stretch =
-            |holding| model.relative_in(&self.chain, &self.frames, holding, &drag).map_err(|e| e.to_string());
+        let mut stretch = |holding| model.relative_in(&self.chain, &self.frames, holding, &drag);
         let stretch = if held <= 0.0 {
             stretch(false)?
         } else if held >= 1.0 {
@@ -482,13 +501,13 @@ impl Converter {
         task: &TaskSetpoint,
         seed: Option<Vec<f64>>,
         received_ns: u64,
-    ) -> Result<CableSetpoint, String> {
+    ) -> Result<CableSetpoint, Refused> {
         if !task.is_well_formed() {
-            return Err("non-finite position, velocity or direction".into());
+            return Err(Refused::NotFinite);
         }
         if let Some((tick, _)) = &self.previous {
             if task.tick <= *tick {
-                return Err(format!("tick {} not after {tick}", task.tick));
+                return Err(Refused::NotAfter { tick: task.tick, previous: *tick });
             }
         }
         let target = IkTarget {
@@ -496,7 +515,7 @@ impl Converter {
             direction: (task.has_direction != 0).then(|| Vector3::from(task.direction)),
         };
         let seed = seed.unwrap_or_else(|| vec![0.0; self.chain.angle_count()]);
-        let solution = solver.solve_or_restart(&target, &seed).map_err(|e| e.to_string())?;
+        let solution = solver.solve_or_restart(&target, &seed)?;
         if solution.restarted {
             let jump = solution.angles.iter().zip(&seed).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             tracing::warn!(
@@ -526,7 +545,7 @@ impl Converter {
 
         self.rate_limit(&mut sp);
         if sp.displacement[..cables].iter().any(|v| !v.is_finite()) {
-            return Err("solver produced a non-finite cable value".into());
+            return Err(Refused::NotFiniteAnswer);
         }
         self.previous_angles = Some(solution.angles);
         self.previous = Some((task.tick, sp.displacement[..cables].to_vec()));

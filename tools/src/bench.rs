@@ -19,6 +19,7 @@
 //! come from the samples themselves (CLOCK_MONOTONIC, one clock for all processes), read
 //! back from the run log.
 
+use crate::error::{context, failed, ToolError};
 use crate::stages::{StageLatencies, Stages};
 use cdhrm_shared::clock::{monotonic_ns, sleep_until};
 use cdhrm_shared::services::Topic;
@@ -134,26 +135,25 @@ pub fn pace(rate_hz: u32, mut on_wake: impl FnMut(u64, u64) -> bool) -> u64 {
 
 /// The ping side of the baseline: at `rate_hz`, publish a SensorFeedback and wait for
 /// the ActuatorCommand that answers it; the round trips, ns.
-pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wakeup) -> Result<Vec<u64>, String> {
-    let e = |e: cdhrm_shared::transport::Error| e.to_string();
-    let node = node(domain, "ping").map_err(e)?;
-    let out = Outbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback).map_err(e)?;
-    let back = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand).map_err(e)?;
+pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wakeup) -> Result<Vec<u64>, ToolError> {
+    let node = node(domain, "ping")?;
+    let out = Outbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    let back = Inbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
     let mut fb = SensorFeedback::zeroed();
     fb.cable_count = cables as u32;
     // Until the pong answers, probe (it may not have subscribed yet).
     let mut answered = false;
     for probe in 0..500u64 {
         fb.tick = u64::MAX - probe;
-        out.send(&fb).map_err(e)?;
-        if back.await_sample(Wakeup::Event, Duration::from_millis(10)).map_err(e)? {
-            while back.try_recv().map_err(e)?.is_some() {}
+        out.send(&fb)?;
+        if back.await_sample(Wakeup::Event, Duration::from_millis(10))? {
+            while back.try_recv()?.is_some() {}
             answered = true;
             break;
         }
     }
     if !answered {
-        return Err("pong never answered".into());
+        return Err(failed("pong never answered"));
     }
     let period = 1_000_000_000 / u64::from(rate_hz);
     let ticks = (seconds * f64::from(rate_hz)) as u64;
@@ -165,10 +165,10 @@ pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wak
         let sent = monotonic_ns();
         fb.tick = tick;
         fb.sampled_ns = sent;
-        out.send(&fb).map_err(e)?;
+        out.send(&fb)?;
         // As hal-sim does: the answer must come within the tick.
         loop {
-            if let Some(cmd) = back.try_recv().map_err(e)? {
+            if let Some(cmd) = back.try_recv()? {
                 if cmd.tick == tick {
                     rtt.push(monotonic_ns() - sent);
                     break;
@@ -176,7 +176,7 @@ pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wak
                 continue;
             }
             // As hal-sim waits for its command: to the deadline, polling.
-            if !back.await_until(wakeup, next).map_err(e)? || !keep_running(&node) {
+            if !back.await_until(wakeup, next)? || !keep_running(&node) {
                 break;
             }
         }
@@ -189,11 +189,10 @@ pub fn ping(domain: &str, rate_hz: u32, seconds: f64, cables: usize, wakeup: Wak
 }
 
 /// The pong side: answer every SensorFeedback with an ActuatorCommand, until stopped.
-pub fn pong(domain: &str, cables: usize, wakeup: Wakeup, rate_hz: u32) -> Result<(), String> {
-    let e = |e: cdhrm_shared::transport::Error| e.to_string();
-    let node = node(domain, "pong").map_err(e)?;
-    let inbox = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback).map_err(e)?;
-    let out = Outbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand).map_err(e)?;
+pub fn pong(domain: &str, cables: usize, wakeup: Wakeup, rate_hz: u32) -> Result<(), ToolError> {
+    let node = node(domain, "pong")?;
+    let inbox = Inbox::<SensorFeedback>::new(&node, domain, Topic::SensorFeedback)?;
+    let out = Outbox::<ActuatorCommand>::new(&node, domain, Topic::ActuatorCommand)?;
     let mut cmd = ActuatorCommand::zeroed();
     cmd.cable_count = cables as u32;
     let period = 1_000_000_000 / u64::from(rate_hz);
@@ -203,12 +202,12 @@ pub fn pong(domain: &str, cables: usize, wakeup: Wakeup, rate_hz: u32) -> Result
             // As the servo does: sleep until just before the next ping is due.
             sleep_until((sent + period).saturating_sub(cdhrm_shared::transport::SPIN_LEAD.as_nanos() as u64));
         }
-        inbox.await_sample(wakeup, Duration::from_millis(100)).map_err(e)?;
-        while let Some(fb) = inbox.try_recv().map_err(e)? {
+        inbox.await_sample(wakeup, Duration::from_millis(100))?;
+        while let Some(fb) = inbox.try_recv()? {
             last_ping = (fb.sampled_ns > 0).then_some(fb.sampled_ns);
             cmd.tick = fb.tick;
             cmd.sampled_ns = fb.sampled_ns;
-            out.send(&cmd).map_err(e)?;
+            out.send(&cmd)?;
         }
     }
     Ok(())
@@ -312,40 +311,41 @@ fn waypoints(config: &Config, seconds: f64) -> String {
 }
 
 /// Run the pipeline in real time through the launcher and read its stamps back.
-pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32) -> Result<PipelineRun, String> {
+pub fn run_pipeline(bin_dir: &Path, work: &Path, case: &Case, planning_load: u32) -> Result<PipelineRun, ToolError> {
     let (mut launch, run_dir) = pipeline_command(bin_dir, work, case, planning_load, None)?;
-    let out = launch.output().map_err(|e| format!("cdhrm-launch: {e}"))?;
+    let out = launch.output().map_err(context("cdhrm-launch"))?;
     finish_pipeline(out.status, &String::from_utf8_lossy(&out.stderr), &run_dir, case)
 }
 
 /// [`run_pipeline`] with the live view (`--view`) serving a client that subscribes to
 /// every channel, as a Foxglove app showing the whole layout would; also how many
 /// messages the client received.
-pub fn run_pipeline_viewed(bin_dir: &Path, work: &Path, case: &Case) -> Result<(PipelineRun, u64), String> {
+pub fn run_pipeline_viewed(bin_dir: &Path, work: &Path, case: &Case) -> Result<(PipelineRun, u64), ToolError> {
     use cdhrm_viewer::client::{FoxgloveClient, Next};
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
-        .map_err(|e| format!("no free port: {e}"))?
+        .map_err(context("no free port"))?
         .port();
     let (mut launch, run_dir) = pipeline_command(bin_dir, work, case, 0, Some(port))?;
     let stderr_path = work.join(format!("{}-viewed-launch.log", case.id()));
-    let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
-    let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let watched =
-        FoxgloveClient::connect(&format!("ws://127.0.0.1:{port}"), Duration::from_secs(120)).and_then(|mut client| {
+    let stderr = std::fs::File::create(&stderr_path).map_err(context(stderr_path.display()))?;
+    let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(context("cdhrm-launch"))?;
+    let watched = FoxgloveClient::connect(&format!("ws://127.0.0.1:{port}"), Duration::from_secs(120))
+        .map_err(ToolError::from)
+        .and_then(|mut client| {
             client.subscribe(|_| true)?;
             let mut messages = 0;
             loop {
                 match client.receive()? {
                     Next::Message(_) => messages += 1,
                     Next::Closed => return Ok(messages),
-                    Next::Idle if child.try_wait().map_err(|e| e.to_string())?.is_some() => return Ok(messages),
+                    Next::Idle if child.try_wait()?.is_some() => return Ok(messages),
                     Next::Idle => {}
                 }
             }
         });
-    let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
-    let messages = watched.map_err(|e| format!("the benchmark's viewer: {e}"))?;
+    let status = child.wait().map_err(context("cdhrm-launch"))?;
+    let messages = watched.map_err(context("the benchmark's viewer"))?;
     let stderr = std::fs::read_to_string(&stderr_path).unwrap_or_default();
     Ok((finish_pipeline(status, &stderr, &run_dir, case)?, messages))
 }
@@ -358,7 +358,7 @@ pub fn pipeline_command(
     case: &Case,
     planning_load: u32,
     view_port: Option<u16>,
-) -> Result<(Command, PathBuf), String> {
+) -> Result<(Command, PathBuf), ToolError> {
     let config = case.config();
     let variant = match (planning_load > 0, view_port.is_some()) {
         (true, _) => "-loaded",
@@ -366,11 +366,11 @@ pub fn pipeline_command(
         (false, false) => "",
     };
     let id = format!("{}{variant}", case.id());
-    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    std::fs::create_dir_all(work).map_err(context(work.display()))?;
     let config_file = work.join(format!("{id}.toml"));
     let waypoint_file = work.join(format!("{id}.csv"));
-    std::fs::write(&config_file, toml::to_string(&config).map_err(|e| e.to_string())?).map_err(|e| e.to_string())?;
-    std::fs::write(&waypoint_file, waypoints(&config, case.seconds)).map_err(|e| e.to_string())?;
+    std::fs::write(&config_file, toml::to_string(&config)?)?;
+    std::fs::write(&waypoint_file, waypoints(&config, case.seconds))?;
     let run_dir = work.join(&id);
     let _ = std::fs::remove_dir_all(&run_dir);
     let mut launch = Command::new(bin_dir.join("cdhrm-launch"));
@@ -388,19 +388,19 @@ pub fn pipeline_command(
 
 /// Read back what a finished launcher run wrote: its stage latencies from the log, its
 /// missed ticks and watchdog trips from the summary.
-fn finish_pipeline(status: ExitStatus, stderr: &str, run_dir: &Path, case: &Case) -> Result<PipelineRun, String> {
+fn finish_pipeline(status: ExitStatus, stderr: &str, run_dir: &Path, case: &Case) -> Result<PipelineRun, ToolError> {
     // 5: a watchdog trip ended the run; 7: the launcher replaced a stalled servo. Both
     // are what this run did (the trips are counted), so their stamps count too.
     if !matches!(status.code().and_then(Exit::from_code), Some(Exit::Done | Exit::Faults | Exit::Recovered)) {
-        return Err(format!(
+        return Err(failed(format!(
             "pipeline run {} failed ({status}): {}",
             run_dir.display(),
             stderr.lines().last().unwrap_or("")
-        ));
+        )));
     }
     let mut stages = Stages::new(1_000_000_000 / u64::from(case.rate_hz));
-    cdhrm_runlog::run::for_each_in_run(run_dir, |r| stages.add(&r)).map_err(|e| e.to_string())?;
-    let summary = cdhrm_report::read_summary(run_dir).map_err(|e| e.to_string())?;
+    cdhrm_runlog::run::for_each_in_run(run_dir, |r| stages.add(&r))?;
+    let summary = cdhrm_report::read_summary(run_dir)?;
     Ok(PipelineRun {
         stages: stages.finish(),
         missed_ticks: summary.missed_ticks,
@@ -414,8 +414,8 @@ pub(crate) fn me() -> PathBuf {
     std::env::current_exe().expect("own path")
 }
 
-fn spawn_helper(args: &[String]) -> Result<Child, String> {
-    Command::new(me()).args(args).spawn().map_err(|e| format!("spawn {}: {e}", args.join(" ")))
+fn spawn_helper(args: &[String]) -> Result<Child, ToolError> {
+    Command::new(me()).args(args).spawn().map_err(context(format!("spawn {}", args.join(" "))))
 }
 
 /// What a helper process measured: its samples, ns, and (timer) the overrun periods.
@@ -426,14 +426,13 @@ pub struct HelperOutput {
 }
 
 impl HelperOutput {
-    pub fn write(&self, path: &Path) -> Result<(), String> {
-        std::fs::write(path, serde_json::to_vec(self).map_err(|e| e.to_string())?)
-            .map_err(|e| format!("{}: {e}", path.display()))
+    pub fn write(&self, path: &Path) -> Result<(), ToolError> {
+        std::fs::write(path, serde_json::to_vec(self)?).map_err(context(path.display()))
     }
 
-    pub fn read(path: &Path) -> Result<Self, String> {
-        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+    pub fn read(path: &Path) -> Result<Self, ToolError> {
+        let bytes = std::fs::read(path).map_err(context(path.display()))?;
+        serde_json::from_slice(&bytes).map_err(context(path.display()))
     }
 }
 
@@ -511,11 +510,11 @@ fn ratio(a: u64, b: u64) -> f64 {
 }
 
 /// Measure one case: baselines, then the pipeline quiet and loaded.
-pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResult, String> {
+pub fn measure(case: &Case, work: &Path, planning_load: u32) -> Result<CaseResult, ToolError> {
     let bin_dir = me().parent().expect("binary directory").to_path_buf();
     let config = case.config();
     let cables = config.arm.cables();
-    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    std::fs::create_dir_all(work).map_err(context(work.display()))?;
     // (b) the bare timer.
     let HelperOutput { samples_ns: timer, overruns: timer_missed } = timer_baseline(case, work)?;
     // (a) the raw ping-pong.
@@ -557,23 +556,22 @@ struct Baselines {
 }
 
 /// The bare timer at the case's rate, in a helper process.
-fn timer_baseline(case: &Case, work: &Path) -> Result<HelperOutput, String> {
+fn timer_baseline(case: &Case, work: &Path) -> Result<HelperOutput, ToolError> {
     let (secs, rate) = (case.seconds.to_string(), case.rate_hz.to_string());
     let timer_file = work.join(format!("{}-timer.json", case.id()));
     let status = Command::new(me())
         .args(["timer", "--rate", &rate, "--seconds", &secs, "--out", &timer_file.display().to_string()])
         .args(rt_args())
-        .status()
-        .map_err(|e| e.to_string())?;
+        .status()?;
     if !status.success() {
-        return Err(format!("timer baseline failed: {status}"));
+        return Err(failed(format!("timer baseline failed: {status}")));
     }
     HelperOutput::read(&timer_file)
 }
 
 /// The raw ping-pong of the case's sample sizes between two helper processes: its round
 /// trips, ns.
-fn ping_pong_baseline(case: &Case, work: &Path, cables: usize) -> Result<Vec<u64>, String> {
+fn ping_pong_baseline(case: &Case, work: &Path, cables: usize) -> Result<Vec<u64>, ToolError> {
     let (secs, rate) = (case.seconds.to_string(), case.rate_hz.to_string());
     let domain = format!("bench-pingpong-{}-{}", case.id(), std::process::id());
     let cables_arg = cables.to_string();
@@ -617,7 +615,7 @@ fn ping_pong_baseline(case: &Case, work: &Path, cables: usize) -> Result<Vec<u64
     let _ = pong.wait();
     match ping_status {
         Ok(s) if s.success() => {}
-        other => return Err(format!("ping-pong baseline failed: {other:?}")),
+        other => return Err(failed(format!("ping-pong baseline failed: {other:?}"))),
     }
     Ok(HelperOutput::read(&ping_file)?.samples_ns)
 }
@@ -757,10 +755,10 @@ pub fn markdown(results: &[CaseResult]) -> String {
 
 /// Percentile distribution plot (x: percentile on a "nines" scale, y: µs, log) of one
 /// case's histograms.
-pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
+pub fn plot(result: &CaseResult, path: &Path) -> Result<(), ToolError> {
     use plotters::prelude::*;
     let root = SVGBackend::new(path, (900, 540)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    root.fill(&WHITE)?;
     let nines = |q: f64| -(1.0 - q).log10();
     let quantiles: Vec<f64> = (0..=400).map(|k| 1.0 - 10f64.powf(-(k as f64) / 100.0)).filter(|q| *q < 1.0).collect();
     let top = result.histograms.values().map(|h| h.max()).max().unwrap_or(1).max(1) as f64 / 1e3;
@@ -782,16 +780,14 @@ pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..4.0, (bottom..top * 1.5).log_scale())
-        .map_err(|e| e.to_string())?;
+        .build_cartesian_2d(0.0..4.0, (bottom..top * 1.5).log_scale())?;
     chart
         .configure_mesh()
         .x_desc("percentile")
         .y_desc("µs")
         .x_labels(5)
         .x_label_formatter(&|x| format!("{:.3}", 100.0 * (1.0 - 10f64.powf(-x))))
-        .draw()
-        .map_err(|e| e.to_string())?;
+        .draw()?;
     for (i, (name, h)) in result.histograms.iter().enumerate() {
         if h.is_empty() {
             continue;
@@ -800,18 +796,12 @@ pub fn plot(result: &CaseResult, path: &Path) -> Result<(), String> {
         let points: Vec<(f64, f64)> =
             quantiles.iter().map(|&q| (nines(q), (h.value_at_quantile(q).max(1) as f64 / 1e3).max(bottom))).collect();
         chart
-            .draw_series(LineSeries::new(points, color.stroke_width(2)))
-            .map_err(|e| e.to_string())?
+            .draw_series(LineSeries::new(points, color.stroke_width(2)))?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| e.to_string())?;
-    root.present().map_err(|e| e.to_string())
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    Ok(root.present()?)
 }
 
 /// Cases of the cross product, in the order given.
@@ -836,9 +826,9 @@ pub fn cases(
 }
 
 /// MAX_CABLES bounds the joints a case may ask for.
-pub fn check_joints(n: usize) -> Result<(), String> {
+pub fn check_joints(n: usize) -> Result<(), ToolError> {
     if n == 0 || 3 * n > MAX_CABLES {
-        return Err(format!("--joints = {n}: must be 1..={}", MAX_CABLES / 3));
+        return Err(failed(format!("--joints = {n}: must be 1..={}", MAX_CABLES / 3)));
     }
     Ok(())
 }

@@ -14,6 +14,7 @@
 //! control pair (SCHED_FIFO on the control core).
 
 use crate::bench::{histogram_of, percentiles, Percentiles, RT_CPU, RT_PRIORITY};
+use crate::error::{context, failed, ToolError};
 use cdhrm_hal::ethercat::socket::{RawSocket, ETHERTYPE};
 use cdhrm_launcher::hal::EthercatWire;
 use serde::Serialize;
@@ -57,8 +58,8 @@ fn bare_frame() -> Vec<u8> {
 }
 
 /// `seconds` of ping-pongs, one per period of `rate_hz`; each round trip, ns.
-fn bare_ping_pong(interface: &str, seconds: f64, rate_hz: f64) -> Result<Vec<u64>, String> {
-    let socket = RawSocket::open(interface).map_err(|e| e.to_string())?;
+fn bare_ping_pong(interface: &str, seconds: f64, rate_hz: f64) -> Result<Vec<u64>, ToolError> {
+    let socket = RawSocket::open(interface)?;
     let frame = bare_frame();
     let mut buf = vec![0u8; 1518];
     let period = Duration::from_secs_f64(1.0 / rate_hz);
@@ -67,13 +68,13 @@ fn bare_ping_pong(interface: &str, seconds: f64, rate_hz: f64) -> Result<Vec<u64
     let mut next = Instant::now();
     while Instant::now() < end {
         let sent = Instant::now();
-        socket.send(&frame).map_err(|e| format!("ping: {e}"))?;
+        socket.send(&frame).map_err(context("ping"))?;
         loop {
-            match socket.recv(&mut buf, Duration::from_millis(100)).map_err(|e| format!("pong: {e}"))? {
+            match socket.recv(&mut buf, Duration::from_millis(100)).map_err(context("pong"))? {
                 // The answer: our frame, passed by the drives (the source's local bit set).
                 Some(n) if n >= 20 && buf[6] & 0x02 != 0 && buf[17] == 0x42 => break,
                 Some(_) => continue,
-                None => return Err("no answer to a ping within 100 ms".into()),
+                None => return Err(failed("no answer to a ping within 100 ms")),
             }
         }
         out.push(sent.elapsed().as_nanos() as u64);
@@ -84,12 +85,18 @@ fn bare_ping_pong(interface: &str, seconds: f64, rate_hz: f64) -> Result<Vec<u64
 }
 
 /// One arm of `joints` (the prototype otherwise) at `rate_hz`.
-pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds: f64) -> Result<EthercatCase, String> {
-    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+pub fn measure(
+    bin_dir: &Path,
+    work: &Path,
+    joints: usize,
+    rate_hz: f64,
+    seconds: f64,
+) -> Result<EthercatCase, ToolError> {
+    std::fs::create_dir_all(work).map_err(context(work.display()))?;
     let config = work.join(format!("n{joints}.toml"));
     std::fs::write(&config, format!("[arm]\njoints = {joints}\n\n[clock]\nrate_hz = {rate_hz}\n"))
-        .map_err(|e| format!("{}: {e}", config.display()))?;
-    let wire = EthercatWire::create("bench").map_err(|e| e.to_string())?;
+        .map_err(context(config.display()))?;
+    let wire = EthercatWire::create("bench")?;
     let log = work.join(format!("n{joints}-drives.log"));
     let domain = format!("ecat-bench-{}", std::process::id());
     let mut args = vec!["--config".to_string(), config.display().to_string(), "--domain".to_string(), domain];
@@ -102,17 +109,17 @@ pub fn measure(bin_dir: &Path, work: &Path, joints: usize, rate_hz: f64, seconds
             bare_ping_pong(&interface, seconds, rate_hz)
         })
         .join()
-        .map_err(|_| "the ping-pong thread panicked".to_string())??;
+        .map_err(|_| failed("the ping-pong thread panicked"))??;
         let out = Command::new(bin_dir.join("cdhrm-hal"))
             .args(["--interface", &wire.master_if, "--config", config.to_str().unwrap_or_default()])
             .args(["bench", "--seconds", &seconds.to_string()])
             .args(crate::bench::rt_args())
             .output()
-            .map_err(|e| format!("cdhrm-hal bench: {e}"))?;
+            .map_err(context("cdhrm-hal bench"))?;
         if !out.status.success() {
-            return Err(format!("cdhrm-hal bench: {}", String::from_utf8_lossy(&out.stderr)));
+            return Err(failed(format!("cdhrm-hal bench: {}", String::from_utf8_lossy(&out.stderr))));
         }
-        let m: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| format!("cdhrm-hal bench: {e}"))?;
+        let m: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(context("cdhrm-hal bench"))?;
         let list = |k: &str| -> Vec<u64> {
             m[k].as_array().map(|a| a.iter().filter_map(|v| v.as_u64()).collect()).unwrap_or_default()
         };

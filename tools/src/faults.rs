@@ -7,6 +7,7 @@ mod around;
 mod ethercat;
 mod link;
 
+use crate::error::{context, failed, ToolError};
 use crate::log::{self, Record};
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_runlog::counts::RunCounts;
@@ -270,16 +271,16 @@ pub(crate) fn final_state(code: Option<i32>) -> String {
 
 /// The launcher command of scenario `kind`, run `id` under `runs_dir` (writing the bad
 /// input files its refusal scenarios need).
-fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Result<Command, String> {
-    let io = |what: &Path, e: std::io::Error| format!("{}: {e}", what.display());
-    std::fs::create_dir_all(runs_dir).map_err(|e| io(runs_dir, e))?;
+fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Result<Command, ToolError> {
+    std::fs::create_dir_all(runs_dir).map_err(context(runs_dir.display()))?;
     let mut cmd = Command::new(bin_dir.join("cdhrm-launch"));
     cmd.arg("--bin-dir").arg(bin_dir).arg("--runs-dir").arg(runs_dir).args(["--run-id", id]);
     cmd.args(["--domain", &format!("faults-{id}-{}", std::process::id())]);
     let input = runs_dir.join(format!("{id}.input"));
     match kind {
         Kind::BadConfig => {
-            std::fs::write(&input, "[arm]\ntube_radius_m = -0.01\n[servo]\nkp = nan\n").map_err(|e| io(&input, e))?;
+            std::fs::write(&input, "[arm]\ntube_radius_m = -0.01\n[servo]\nkp = nan\n")
+                .map_err(context(input.display()))?;
             cmd.arg("--config").arg(&input);
         }
         Kind::NanWaypoint | Kind::UnreachableWaypoint | Kind::TooFastWaypoint => {
@@ -289,7 +290,7 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
                 _ => "x,y,z,t\n0.6,0.0,0.0,0\n0.6,0.1,0.0,0.3\n",
             };
             let file = input.with_extension("csv");
-            std::fs::write(&file, text).map_err(|e| io(&file, e))?;
+            std::fs::write(&file, text).map_err(context(file.display()))?;
             cmd.arg("--waypoints").arg(&file);
         }
         Kind::ClockStall => {
@@ -313,7 +314,7 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
                     cmd.arg("--lockstep");
                 }
             }
-            (None, None) => return Err(format!("{}: neither a hardware fault nor an injection", kind.name())),
+            (None, None) => return Err(failed(format!("{}: neither a hardware fault nor an injection", kind.name()))),
         },
     }
     Ok(cmd)
@@ -372,13 +373,13 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     }
     let run_dir = runs_dir.join(&id);
     let _ = std::fs::remove_dir_all(&run_dir);
-    let launched = launch_command(kind, bin_dir, runs_dir, &id)
-        .and_then(|mut cmd| cmd.output().map_err(|e| format!("cdhrm-launch: {e}")));
+    let launched =
+        launch_command(kind, bin_dir, runs_dir, &id).and_then(|mut cmd| cmd.output().map_err(context("cdhrm-launch")));
     let out = match launched {
         Ok(out) => out,
         Err(e) => {
             let mut o = Outcome::new(kind, "not started".into());
-            o.detail = e;
+            o.detail = e.to_string();
             return o;
         }
     };
@@ -401,7 +402,7 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
     let events = match supervision::read(&run_dir) {
         Ok(events) => events,
         Err(e) => {
-            o.detail = e;
+            o.detail = e.to_string();
             return o;
         }
     };
@@ -470,7 +471,7 @@ impl Judged {
     /// Judge a run of a process or hardware fault (the EtherCAT ones need the drives'
     /// own words: [`Judged::judge_ethercat`]); `reference` runs the task without a fault,
     /// for the restarts in lockstep (called for those alone).
-    fn judge(&self, o: &mut Outcome, reference: impl FnOnce() -> Result<Stream, String>) {
+    fn judge(&self, o: &mut Outcome, reference: impl FnOnce() -> Result<Stream, ToolError>) {
         self.judge_common(o);
         match self.kind {
             Kind::EncoderStuck | Kind::EncoderJump | Kind::MotorStall | Kind::DriveFault | Kind::CableBreak => {
@@ -686,7 +687,7 @@ type Stream = BTreeMap<u64, Vec<f64>>;
 /// The "-" task run in lockstep without a fault: the stream every restart is compared
 /// with. Planning and the IK are deterministic, so a run without a fault sends the same
 /// setpoint for the same task tick in lockstep and in real time.
-fn uninterrupted_stream(bin_dir: &Path, runs_dir: &Path) -> Result<Stream, String> {
+fn uninterrupted_stream(bin_dir: &Path, runs_dir: &Path) -> Result<Stream, ToolError> {
     let id = "uninterrupted";
     let run_dir = runs_dir.join(id);
     if cdhrm_runlog::run::read_run(&run_dir).is_err() {
@@ -698,12 +699,12 @@ fn uninterrupted_stream(bin_dir: &Path, runs_dir: &Path) -> Result<Stream, Strin
             .args(["--run-id", id, "--domain", &format!("faults-{id}-{}", std::process::id())])
             .args(["--text", "-", "--lockstep"])
             .output()
-            .map_err(|e| format!("cdhrm-launch: {e}"))?;
+            .map_err(context("cdhrm-launch"))?;
         if !out.status.success() {
-            return Err(format!("the uninterrupted run failed ({})", out.status));
+            return Err(failed(format!("the uninterrupted run failed ({})", out.status)));
         }
     }
-    let log = cdhrm_runlog::run::read_run(&run_dir).map_err(|e| e.to_string())?;
+    let log = cdhrm_runlog::run::read_run(&run_dir)?;
     Ok(task_stream(&Analysis::of(&log).stream))
 }
 
@@ -1159,7 +1160,7 @@ mod judges {
     fn judged(kind: Kind, log: &Log, mut events: Vec<supervision::Event>, exit: Exit) -> Outcome {
         events.insert(0, event(FAULT_TICK, "launcher", EventKind::Injected));
         let mut o = Outcome::new(kind, format!("{exit:?}"));
-        Judged::new(kind, log, events, Some(exit)).judge(&mut o, || Err("no reference in a unit test".into()));
+        Judged::new(kind, log, events, Some(exit)).judge(&mut o, || Err(failed("no reference in a unit test")));
         o
     }
 

@@ -6,6 +6,7 @@ pub use cdhrm_runlog::log;
 
 pub mod bench;
 pub mod ecat_bench;
+pub mod error;
 pub mod faults;
 pub mod link;
 pub mod netns;

@@ -9,6 +9,7 @@
 //! and the raw Zenoh round trip of a payload of the same size, same QoS, same config.
 
 use crate::bench::{histogram_of, percentiles, Percentiles};
+use crate::error::{context, failed, ToolError};
 use crate::netns::TwoHosts;
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::hosts::LinkArgs;
@@ -56,10 +57,9 @@ pub struct RoundTrip {
     pub count: u64,
 }
 
-pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<LinkBench, String> {
-    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
-    let hosts =
-        TwoHosts::create("bench").map_err(|e| format!("two hosts need network namespaces (root and ip): {e}"))?;
+pub fn bench(bin_dir: &Path, seconds: f64, rate_hz: u32, work: &Path) -> Result<LinkBench, ToolError> {
+    std::fs::create_dir_all(work).map_err(context(work.display()))?;
+    let hosts = TwoHosts::create("bench").map_err(context("two hosts need network namespaces (root and ip)"))?;
     let link = format!("bench-link-{}", std::process::id());
     let (count, one_way, last) = bridged_stream(bin_dir, &hosts, &link, work, seconds, rate_hz)?;
     let payload_bytes = payload_bytes();
@@ -95,7 +95,7 @@ fn bridged_stream(
     work: &Path,
     seconds: f64,
     rate_hz: u32,
-) -> Result<(u64, Vec<u64>, LinkStatus), String> {
+) -> Result<(u64, Vec<u64>, LinkStatus), ToolError> {
     let (operator_domain, base_domain) = (format!("{link}-operator"), format!("{link}-base"));
     let bridge = bin_dir.join("cdhrm-bridge");
     let endpoint = |port: u16| format!("tcp/{}:{port}", hosts.operator_ip);
@@ -115,15 +115,14 @@ fn bridged_stream(
         &work.join("bridge-base.log"),
     )?;
 
-    let operator = node(&operator_domain, "bench-planner").map_err(|e| e.to_string())?;
-    let base = node(&base_domain, "bench-kinematics").map_err(|e| e.to_string())?;
-    let status = Inbox::<LinkStatus>::polled(&operator, &operator_domain, Topic::Link).map_err(|e| e.to_string())?;
-    let task_out =
-        Outbox::<TaskSetpoint>::new(&operator, &operator_domain, Topic::TaskSetpoint).map_err(|e| e.to_string())?;
-    let task_in = Inbox::<TaskSetpoint>::polled(&base, &base_domain, Topic::TaskSetpoint).map_err(|e| e.to_string())?;
-    let newest = |status: &Inbox<LinkStatus>| -> Result<Option<LinkStatus>, String> {
+    let operator = node(&operator_domain, "bench-planner")?;
+    let base = node(&base_domain, "bench-kinematics")?;
+    let status = Inbox::<LinkStatus>::polled(&operator, &operator_domain, Topic::Link)?;
+    let task_out = Outbox::<TaskSetpoint>::new(&operator, &operator_domain, Topic::TaskSetpoint)?;
+    let task_in = Inbox::<TaskSetpoint>::polled(&base, &base_domain, Topic::TaskSetpoint)?;
+    let newest = |status: &Inbox<LinkStatus>| -> Result<Option<LinkStatus>, ToolError> {
         let mut newest = None;
-        while let Some(s) = status.try_recv().map_err(|e| e.to_string())? {
+        while let Some(s) = status.try_recv()? {
             newest = Some(s);
         }
         Ok(newest)
@@ -133,14 +132,17 @@ fn bridged_stream(
     while !up {
         up = newest(&status)?.map_or(up, |s| s.link_up == 1);
         if Instant::now() > deadline {
-            return Err(format!("the bridges' link did not come up within {LINK_DEADLINE:?} (see {})", work.display()));
+            return Err(failed(format!(
+                "the bridges' link did not come up within {LINK_DEADLINE:?} (see {})",
+                work.display()
+            )));
         }
         std::thread::sleep(Duration::from_millis(20));
     }
     let (count, one_way) = stream_setpoints(&task_out, &task_in, seconds, rate_hz)?;
     // The operator's bridge publishes its figures every 50 ms.
     std::thread::sleep(Duration::from_millis(120));
-    let last = newest(&status)?.ok_or("no link status at the end")?;
+    let last = newest(&status)?.ok_or_else(|| failed("no link status at the end"))?;
     base_bridge.stop()?;
     operator_bridge.stop()?;
     Ok((count, one_way, last))
@@ -153,13 +155,13 @@ fn stream_setpoints(
     task_in: &Inbox<TaskSetpoint>,
     seconds: f64,
     rate_hz: u32,
-) -> Result<(u64, Vec<u64>), String> {
+) -> Result<(u64, Vec<u64>), ToolError> {
     let period = Duration::from_secs_f64(1.0 / rate_hz as f64);
     let count = (seconds * rate_hz as f64).round() as u64;
     let mut one_way = Vec::with_capacity(count as usize);
     let start = Instant::now();
-    let receive = |one_way: &mut Vec<u64>| -> Result<(), String> {
-        while let Some(s) = task_in.try_recv().map_err(|e| e.to_string())? {
+    let receive = |one_way: &mut Vec<u64>| -> Result<(), ToolError> {
+        while let Some(s) = task_in.try_recv()? {
             one_way.push(monotonic_ns().saturating_sub(s.planner_published_ns));
         }
         Ok(())
@@ -176,7 +178,7 @@ fn stream_setpoints(
             position: [0.8, 0.0, 0.0],
             ..TaskSetpoint::zeroed()
         };
-        task_out.send(&point).map_err(|e| e.to_string())?;
+        task_out.send(&point)?;
     }
     let drain_until = Instant::now() + Duration::from_secs(2);
     while (one_way.len() as u64) < count && Instant::now() < drain_until {
@@ -194,7 +196,7 @@ fn raw_ping_pong(
     link: &str,
     work: &Path,
     (seconds, rate_hz, payload_bytes): (f64, u32, usize),
-) -> Result<Vec<u64>, String> {
+) -> Result<Vec<u64>, ToolError> {
     let endpoint = |port: u16| format!("tcp/{}:{port}", hosts.operator_ip);
     let raw_out = work.join("raw.json");
     let pong = TwoHosts::spawn(
@@ -222,7 +224,7 @@ fn raw_ping_pong(
     let status_code = ping.wait()?;
     pong.stop().ok();
     if !status_code.success() {
-        return Err(format!("the raw ping exited {status_code} (see {})", work.join("ping.log").display()));
+        return Err(failed(format!("the raw ping exited {status_code} (see {})", work.join("ping.log").display())));
     }
     Ok(crate::bench::HelperOutput::read(&raw_out)?.samples_ns)
 }
@@ -234,27 +236,26 @@ pub fn payload_bytes() -> usize {
 
 /// The raw Zenoh session of the ping-pong: the bridge's own config (peer mode, no
 /// scouting, this endpoint only).
-fn session(listen: Option<String>, connect: Option<String>) -> Result<zenoh::Session, String> {
+fn session(listen: Option<String>, connect: Option<String>) -> Result<zenoh::Session, ToolError> {
     let args = LinkArgs::tcp(listen, connect);
-    let config = cdhrm_bridge::link::zenoh_config(&args).map_err(|e| e.to_string())?;
-    zenoh::open(config).wait().map_err(|e| e.to_string())
+    let config = cdhrm_bridge::link::zenoh_config(&args)?;
+    Ok(zenoh::open(config).wait()?)
 }
 
 /// A publisher of the bridge's timed stream's QoS.
-fn publisher(session: &zenoh::Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>, String> {
+fn publisher(session: &zenoh::Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>, ToolError> {
     use zenoh::qos::{CongestionControl, Priority};
-    session
+    Ok(session
         .declare_publisher(key)
         .congestion_control(CongestionControl::Block)
         .priority(Priority::RealTime)
         .express(true)
-        .wait()
-        .map_err(|e| e.to_string())
+        .wait()?)
 }
 
 /// The ping: `bytes`-long payloads at `rate_hz` for `seconds` (after the first pong),
 /// each with its send time in its first 8 bytes; round trips in ns.
-pub fn zenoh_ping(listen: &str, key: &str, rate_hz: u32, seconds: f64, bytes: usize) -> Result<Vec<u64>, String> {
+pub fn zenoh_ping(listen: &str, key: &str, rate_hz: u32, seconds: f64, bytes: usize) -> Result<Vec<u64>, ToolError> {
     let session = session(Some(listen.into()), None)?;
     let out = publisher(&session, format!("bench/{key}/ping"))?;
     let trips = Arc::new(Mutex::new(Vec::new()));
@@ -269,22 +270,21 @@ pub fn zenoh_ping(listen: &str, key: &str, rate_hz: u32, seconds: f64, bytes: us
                     let _ = trips.lock().map(|mut t| t.push(now.saturating_sub(u64::from_le_bytes(sent))));
                 }
             })
-            .wait()
-            .map_err(|e| e.to_string())?
+            .wait()?
     };
     let mut payload = vec![0u8; bytes.max(8)];
     let deadline = Instant::now() + LINK_DEADLINE;
     // Until the pong answers (its session and subscriber are up).
-    while trips.lock().map_err(|e| e.to_string())?.is_empty() {
+    while trips.lock().map_err(|_| failed("the ping's receiver panicked"))?.is_empty() {
         if Instant::now() > deadline {
-            return Err(format!("no pong within {LINK_DEADLINE:?}"));
+            return Err(failed(format!("no pong within {LINK_DEADLINE:?}")));
         }
         payload[..8].copy_from_slice(&monotonic_ns().to_le_bytes());
-        out.put(payload.clone()).wait().map_err(|e| e.to_string())?;
+        out.put(payload.clone()).wait()?;
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_millis(100));
-    trips.lock().map_err(|e| e.to_string())?.clear();
+    trips.lock().map_err(|_| failed("the ping's receiver panicked"))?.clear();
     let period = Duration::from_secs_f64(1.0 / rate_hz as f64);
     let count = (seconds * rate_hz as f64).round() as u64;
     let start = Instant::now();
@@ -294,22 +294,22 @@ pub fn zenoh_ping(listen: &str, key: &str, rate_hz: u32, seconds: f64, bytes: us
             std::thread::sleep(Duration::from_micros(50));
         }
         payload[..8].copy_from_slice(&monotonic_ns().to_le_bytes());
-        out.put(payload.clone()).wait().map_err(|e| e.to_string())?;
+        out.put(payload.clone()).wait()?;
     }
     std::thread::sleep(Duration::from_millis(500));
-    let trips = trips.lock().map_err(|e| e.to_string())?.clone();
+    let trips = trips.lock().map_err(|_| failed("the ping's receiver panicked"))?.clone();
     Ok(trips)
 }
 
 /// The pong: every ping back as it came, until killed (SIGTERM).
-pub fn zenoh_pong(connect: &str, key: &str) -> Result<(), String> {
+pub fn zenoh_pong(connect: &str, key: &str) -> Result<(), ToolError> {
     let session = session(None, Some(connect.into()))?;
     let back = publisher(&session, format!("bench/{key}/pong"))?;
-    let pings = session.declare_subscriber(format!("bench/{key}/ping")).wait().map_err(|e| e.to_string())?;
+    let pings = session.declare_subscriber(format!("bench/{key}/ping")).wait()?;
     while let Ok(ping) = pings.recv() {
-        back.put(ping.payload().clone()).wait().map_err(|e| e.to_string())?;
+        back.put(ping.payload().clone()).wait()?;
     }
-    Err("the ping subscription ended".into())
+    Err(failed("the ping subscription ended"))
 }
 
 pub fn markdown(b: &LinkBench) -> String {
@@ -382,8 +382,8 @@ impl TaskFigures {
 }
 
 /// Run `task` (launcher options) in real time on one host, then across two, under `work`.
-pub fn task_across(bin_dir: &Path, work: &Path, task: &[String]) -> Result<TaskAcross, String> {
-    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+pub fn task_across(bin_dir: &Path, work: &Path, task: &[String]) -> Result<TaskAcross, ToolError> {
+    std::fs::create_dir_all(work).map_err(context(work.display()))?;
     for dir in ["one", "two", "two-base"] {
         let _ = std::fs::remove_dir_all(work.join(dir));
     }
@@ -393,12 +393,11 @@ pub fn task_across(bin_dir: &Path, work: &Path, task: &[String]) -> Result<TaskA
         .args(["--run-id", "one", "--domain", &format!("bench-task-one-{id}")])
         .args(task)
         .stdout(std::process::Stdio::null())
-        .stderr(std::fs::File::create(work.join("one.launch.log")).map_err(|e| e.to_string())?)
+        .stderr(std::fs::File::create(work.join("one.launch.log"))?)
         .status()
-        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+        .map_err(context("cdhrm-launch"))?;
 
-    let hosts =
-        TwoHosts::create("task").map_err(|e| format!("two hosts need network namespaces (root and ip): {e}"))?;
+    let hosts = TwoHosts::create("task").map_err(context("two hosts need network namespaces (root and ip)"))?;
     let link = format!("bench-task-{id}");
     let mut operator = hosts.launch_part("operator", bin_dir, work, "two", &link, task)?;
     let mut base = hosts.launch_part("base", bin_dir, work, "two", &link, task)?;
@@ -407,7 +406,7 @@ pub fn task_across(bin_dir: &Path, work: &Path, task: &[String]) -> Result<TaskA
     drop(hosts);
     let summary = |dir: &str| {
         cdhrm_report::read_summary(&work.join(dir))
-            .map_err(|e| format!("{dir}'s report: {e} (see {})", work.join(format!("{dir}.launch.log")).display()))
+            .map_err(context(format!("{dir}'s report (see {})", work.join(format!("{dir}.launch.log")).display())))
     };
     let (one_summary, two_summary) = (summary("one")?, summary("two")?);
     let link_figures = two_summary.link.as_ref();

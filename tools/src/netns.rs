@@ -1,6 +1,7 @@
 //! Two hosts on one machine: two network namespaces joined by a veth pair, for the
 //! system tests and the link faults of the campaign.
 
+use crate::error::{context, failed, ToolError};
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -26,7 +27,7 @@ pub struct TwoHosts {
 
 impl TwoHosts {
     /// The pair, or why it cannot be made here.
-    pub fn create(tag: &str) -> Result<Self, String> {
+    pub fn create(tag: &str) -> Result<Self, ToolError> {
         // Unique among this machine's pairs: this process's id and its own count of them.
         static MADE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let made = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -80,9 +81,9 @@ impl TwoHosts {
             vec!["-n".into(), hosts.base.clone(), "link".into(), "set".into(), "lo".into(), "up".into()],
         ];
         for step in steps {
-            let out = Command::new("ip").args(&step).output().map_err(|e| format!("ip: {e}"))?;
+            let out = Command::new("ip").args(&step).output().map_err(context("ip"))?;
             if !out.status.success() {
-                return Err(format!("ip {}: {}", step.join(" "), String::from_utf8_lossy(&out.stderr).trim()));
+                return Err(failed(format!("ip {}: {}", step.join(" "), String::from_utf8_lossy(&out.stderr).trim())));
             }
         }
         Ok(hosts)
@@ -90,27 +91,27 @@ impl TwoHosts {
 
     /// Take the base's end of the link down (`false`) or up again: a cut cable, or a
     /// switch that lost power, as both hosts see it (their sockets stay open).
-    pub fn set_link(&self, up: bool) -> Result<(), String> {
+    pub fn set_link(&self, up: bool) -> Result<(), ToolError> {
         let state = if up { "up" } else { "down" };
         let out = Command::new("ip")
             .args(["-n", &self.base, "link", "set", &self.base_veth, state])
             .output()
-            .map_err(|e| format!("ip: {e}"))?;
+            .map_err(context("ip"))?;
         if !out.status.success() {
-            return Err(format!("ip link set {state}: {}", String::from_utf8_lossy(&out.stderr).trim()));
+            return Err(failed(format!("ip link set {state}: {}", String::from_utf8_lossy(&out.stderr).trim())));
         }
         Ok(())
     }
 
     /// Start `program` with `args` inside namespace `ns`, its stderr to `log`.
-    pub fn spawn(ns: &str, program: &Path, args: &[String], log: &Path) -> Result<InNamespace, String> {
-        let err = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+    pub fn spawn(ns: &str, program: &Path, args: &[String], log: &Path) -> Result<InNamespace, ToolError> {
+        let err = std::fs::File::create(log).map_err(context(log.display()))?;
         let child = Self::command(ns, program)
             .args(args)
             .stdout(Stdio::null())
             .stderr(err)
             .spawn()
-            .map_err(|e| format!("ip netns exec {}: {e}", program.display()))?;
+            .map_err(context(format!("ip netns exec {}", program.display())))?;
         Ok(InNamespace(Some(child)))
     }
 
@@ -127,7 +128,7 @@ impl TwoHosts {
         id: &str,
         link: &str,
         task: &[String],
-    ) -> Result<InNamespace, String> {
+    ) -> Result<InNamespace, ToolError> {
         let (ns, run_id, endpoint_option) = match host {
             "base" => (&self.base, format!("{id}-base"), "--connect"),
             _ => (&self.operator, id.to_string(), "--listen"),
@@ -165,17 +166,22 @@ pub use cdhrm_launcher::hal::EthercatWire;
 
 /// `cdhrm-hal-sim --ethercat` on `wire`'s drives' end, with `args` after, its stderr to
 /// `log`, once it says it is ready.
-pub fn spawn_drives(wire: &EthercatWire, bin_dir: &Path, args: &[String], log: &Path) -> Result<InNamespace, String> {
-    let err = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+pub fn spawn_drives(
+    wire: &EthercatWire,
+    bin_dir: &Path,
+    args: &[String],
+    log: &Path,
+) -> Result<InNamespace, ToolError> {
+    let err = std::fs::File::create(log).map_err(context(log.display()))?;
     let child = wire
         .drives_command(bin_dir)
         .args(args)
         .stdout(Stdio::null())
         .stderr(err)
         .spawn()
-        .map_err(|e| format!("ip netns exec cdhrm-hal-sim: {e}"))?;
+        .map_err(context("ip netns exec cdhrm-hal-sim"))?;
     let mut drives = InNamespace(Some(child));
-    cdhrm_launcher::hal::await_drives_ready(drives.child(), log).map_err(|e| e.to_string())?;
+    cdhrm_launcher::hal::await_drives_ready(drives.child(), log)?;
     Ok(drives)
 }
 
@@ -210,17 +216,17 @@ impl InNamespace {
     }
 
     /// Wait for its exit, however long.
-    pub fn wait(mut self) -> Result<ExitStatus, String> {
-        self.0.take().expect("running").wait().map_err(|e| e.to_string())
+    pub fn wait(mut self) -> Result<ExitStatus, ToolError> {
+        Ok(self.0.take().expect("running").wait()?)
     }
 
     /// SIGTERM (the way the launcher stops its children), and its exit: an error unless 0.
-    pub fn stop(mut self) -> Result<(), String> {
+    pub fn stop(mut self) -> Result<(), ToolError> {
         let mut child = self.0.take().expect("running");
         // SAFETY: our own child, not yet reaped.
         unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-        let status = child.wait().map_err(|e| e.to_string())?;
-        status.success().then_some(()).ok_or_else(|| format!("a helper exited {status}"))
+        let status = child.wait()?;
+        status.success().then_some(()).ok_or_else(|| failed(format!("a helper exited {status}")))
     }
 }
 
@@ -255,7 +261,7 @@ pub struct ImpairedLink {
     base: String,
     veth: String,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: Option<std::thread::JoinHandle<Result<Impaired, String>>>,
+    thread: Option<std::thread::JoinHandle<Result<Impaired, ToolError>>>,
     diverted: bool,
 }
 
@@ -270,32 +276,32 @@ fn divert_rules(veth: &str) -> [Vec<String>; 2] {
     [rule("INPUT", "-i"), rule("OUTPUT", "-o")]
 }
 
-fn iptables(ns: &str, action: &str, rule: &[String]) -> Result<(), String> {
+fn iptables(ns: &str, action: &str, rule: &[String]) -> Result<(), ToolError> {
     let out = Command::new("ip")
         .args(["netns", "exec", ns, "iptables-legacy", action])
         .args(rule)
         .output()
-        .map_err(|e| format!("ip netns exec {ns} iptables-legacy: {e}"))?;
+        .map_err(context(format!("ip netns exec {ns} iptables-legacy")))?;
     if !out.status.success() {
-        return Err(format!(
+        return Err(failed(format!(
             "iptables-legacy {action} {}: {} (the lossy link needs the iptables package)",
             rule.join(" "),
             String::from_utf8_lossy(&out.stderr).trim()
-        ));
+        )));
     }
     Ok(())
 }
 
 impl TwoHosts {
     /// Make the link lossy and slow as `impairment` says, from now until restored.
-    pub fn impair(&self, impairment: Impairment) -> Result<ImpairedLink, String> {
+    pub fn impair(&self, impairment: Impairment) -> Result<ImpairedLink, ToolError> {
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (bound_tx, bound_rx) = std::sync::mpsc::channel();
         let (base, flag) = (self.base.clone(), stop.clone());
         let thread = std::thread::Builder::new()
             .name("impair".into())
             .spawn(move || give_verdicts(&base, impairment, &flag, bound_tx))
-            .map_err(|e| format!("the impairing thread: {e}"))?;
+            .map_err(context("the impairing thread"))?;
         let mut link = ImpairedLink {
             base: self.base.clone(),
             veth: self.base_veth.clone(),
@@ -305,7 +311,7 @@ impl TwoHosts {
         };
         // The queue is bound before any packet is diverted to it.
         if bound_rx.recv_timeout(Duration::from_secs(5)).is_err() {
-            return Err(link.finish().err().unwrap_or_else(|| "the impairing thread never bound its queue".into()));
+            return Err(link.finish().err().unwrap_or_else(|| failed("the impairing thread never bound its queue")));
         }
         link.diverted = true;
         for rule in divert_rules(&link.veth) {
@@ -317,12 +323,12 @@ impl TwoHosts {
 
 impl ImpairedLink {
     /// The link as it was; what the impairment did.
-    pub fn restore(mut self) -> Result<Impaired, String> {
+    pub fn restore(mut self) -> Result<Impaired, ToolError> {
         self.undivert()?;
         self.finish()
     }
 
-    fn undivert(&mut self) -> Result<(), String> {
+    fn undivert(&mut self) -> Result<(), ToolError> {
         if std::mem::take(&mut self.diverted) {
             for rule in divert_rules(&self.veth) {
                 iptables(&self.base, "-D", &rule)?;
@@ -331,12 +337,12 @@ impl ImpairedLink {
         Ok(())
     }
 
-    fn finish(&mut self) -> Result<Impaired, String> {
+    fn finish(&mut self) -> Result<Impaired, ToolError> {
         self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
         match self.thread.take().map(|t| t.join()) {
             Some(Ok(result)) => result,
-            Some(Err(_)) => Err("the impairing thread panicked".into()),
-            None => Err("already restored".into()),
+            Some(Err(_)) => Err(failed("the impairing thread panicked")),
+            None => Err(failed("already restored")),
         }
     }
 }
@@ -358,20 +364,20 @@ fn give_verdicts(
     impairment: Impairment,
     stop: &std::sync::atomic::AtomicBool,
     bound: std::sync::mpsc::Sender<()>,
-) -> Result<Impaired, String> {
+) -> Result<Impaired, ToolError> {
     use rand::{Rng, SeedableRng};
     use std::os::fd::AsRawFd;
-    let ns = std::fs::File::open(format!("/run/netns/{base}")).map_err(|e| format!("/run/netns/{base}: {e}"))?;
+    let ns = std::fs::File::open(format!("/run/netns/{base}")).map_err(context(format!("/run/netns/{base}")))?;
     // SAFETY: a namespace file this thread opened; setns moves only this thread.
     if unsafe { libc::setns(ns.as_raw_fd(), libc::CLONE_NEWNET) } != 0 {
-        return Err(format!("setns {base}: {}", std::io::Error::last_os_error()));
+        return Err(failed(format!("setns {base}: {}", std::io::Error::last_os_error())));
     }
-    let mut queue = nfq::Queue::open().map_err(|e| format!("NFQUEUE: {e}"))?;
-    queue.bind(IMPAIR_QUEUE).map_err(|e| format!("NFQUEUE bind {IMPAIR_QUEUE}: {e}"))?;
+    let mut queue = nfq::Queue::open().map_err(context("NFQUEUE"))?;
+    queue.bind(IMPAIR_QUEUE).map_err(context(format!("NFQUEUE bind {IMPAIR_QUEUE}")))?;
     // Metadata only: a verdict needs the packet's id, not its bytes.
-    queue.set_copy_range(IMPAIR_QUEUE, 0).map_err(|e| format!("NFQUEUE copy range: {e}"))?;
+    queue.set_copy_range(IMPAIR_QUEUE, 0).map_err(context("NFQUEUE copy range"))?;
     // Room for every packet held meanwhile (the kernel's 1024 would drop beyond it).
-    queue.set_queue_max_len(IMPAIR_QUEUE, 16_384).map_err(|e| format!("NFQUEUE queue length: {e}"))?;
+    queue.set_queue_max_len(IMPAIR_QUEUE, 16_384).map_err(context("NFQUEUE queue length"))?;
     queue.set_nonblocking(true);
     let _ = bound.send(());
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(impairment.seed);
@@ -379,7 +385,7 @@ fn give_verdicts(
     let mut did = Impaired::default();
     let verdict = |queue: &mut nfq::Queue, mut msg: nfq::Message, v: nfq::Verdict| {
         msg.set_verdict(v);
-        queue.verdict(msg).map_err(|e| format!("NFQUEUE verdict: {e}"))
+        queue.verdict(msg).map_err(context("NFQUEUE verdict"))
     };
     while !stop.load(std::sync::atomic::Ordering::SeqCst) {
         loop {
@@ -390,7 +396,7 @@ fn give_verdicts(
                 }
                 Ok(msg) => held.push_back((Instant::now() + impairment.delay, msg)),
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
-                Err(e) => return Err(format!("NFQUEUE recv: {e}")),
+                Err(e) => return Err(failed(format!("NFQUEUE recv: {e}"))),
             }
         }
         let now = Instant::now();

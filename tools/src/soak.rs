@@ -9,6 +9,7 @@
 //! taken from everything on it), or counted unexplained: the run's own doing.
 
 use crate::bench::{self, Case, HelperOutput, Percentiles};
+use crate::error::{context, failed, ToolError};
 use crate::log::Record;
 use crate::procs;
 use crate::stages::{StageLatencies, Stages};
@@ -217,26 +218,25 @@ fn trips(feedback: impl IntoIterator<Item = (u64, bool)>, pair_core: &[Stall], o
     trips
 }
 
-pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
+pub fn soak(seconds: f64, work: &Path) -> Result<Soak, ToolError> {
     let case = Case { rate_hz: 1000, joints: 5, wakeup: "event", seconds, hal: "sim" };
-    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    std::fs::create_dir_all(work).map_err(context(work.display()))?;
     let baseline_seconds = seconds.min(BASELINE_MAX_S);
     let baseline = bare_timer(baseline_seconds, work)?;
 
     let bin_dir = bench::me().parent().expect("binary directory").to_path_buf();
     let (mut launch, run_dir) = bench::pipeline_command(&bin_dir, &work.join("soak"), &case, 0, None)?;
     let stderr_path = work.join("soak-launch.log");
-    let stderr = std::fs::File::create(&stderr_path).map_err(|e| format!("{}: {e}", stderr_path.display()))?;
+    let stderr = std::fs::File::create(&stderr_path).map_err(context(stderr_path.display()))?;
     let stop_witness = AtomicBool::new(false);
     let (watched, other_core_late, pair_core_late) = std::thread::scope(|scope| {
         let other_core = scope.spawn(|| witness(OTHER_CPU, PAIR_PRIORITY, WITNESS_LATE_NS, &stop_witness));
         let pair_core = scope.spawn(|| witness(PAIR_CPU, PAIR_WITNESS_PRIORITY, WITNESS_LATE_NS, &stop_witness));
         let watched = (|| {
-            let mut child =
-                launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(|e| format!("cdhrm-launch: {e}"))?;
+            let mut child = launch.stdout(Stdio::null()).stderr(stderr).spawn().map_err(context("cdhrm-launch"))?;
             let (readings, report_peak_kib) = watch_memory(&mut child, seconds)?;
-            let status = child.wait().map_err(|e| format!("cdhrm-launch: {e}"))?;
-            Ok::<_, String>((readings, report_peak_kib, status))
+            let status = child.wait().map_err(context("cdhrm-launch"))?;
+            Ok::<_, ToolError>((readings, report_peak_kib, status))
         })();
         stop_witness.store(true, Ordering::Relaxed);
         (watched, other_core.join().unwrap_or_default(), pair_core.join().unwrap_or_default())
@@ -249,7 +249,7 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
     // recorder's buffers and the solver's state fill only once the stream runs).
     let settled_from = log.counts.task_began.map_or(0, |(_, ns)| ns + SETTLE.as_nanos() as u64);
     let memory = Memory::of(&readings, settled_from, report_peak_kib);
-    let summary = cdhrm_report::read_summary(&run_dir).map_err(|e| e.to_string())?;
+    let summary = cdhrm_report::read_summary(&run_dir)?;
     let log_bytes = log_bytes(&run_dir)?;
     let report_problems = report_problems(&run_dir, &summary, log.records);
     let per_hour = |n: u64, s: f64| n as f64 * 3600.0 / s;
@@ -285,9 +285,9 @@ pub fn soak(seconds: f64, work: &Path) -> Result<Soak, String> {
 }
 
 /// The bytes of the run's log files.
-fn log_bytes(run_dir: &Path) -> Result<u64, String> {
+fn log_bytes(run_dir: &Path) -> Result<u64, ToolError> {
     Ok(std::fs::read_dir(run_dir)
-        .map_err(|e| format!("{}: {e}", run_dir.display()))?
+        .map_err(context(run_dir.display()))?
         .filter_map(Result::ok)
         .filter(|e| e.file_name().to_string_lossy().starts_with("log"))
         .filter_map(|e| e.metadata().ok())
@@ -318,15 +318,14 @@ fn report_problems(run_dir: &Path, summary: &cdhrm_report::Summary, records: usi
 }
 
 /// The bare timer at 1 kHz on the servo's core and priority.
-fn bare_timer(seconds: f64, work: &Path) -> Result<HelperOutput, String> {
+fn bare_timer(seconds: f64, work: &Path) -> Result<HelperOutput, ToolError> {
     let out = work.join("soak-timer.json");
     let status = Command::new(bench::me())
         .args(["timer", "--rate", "1000", "--seconds", &seconds.to_string(), "--out", &out.display().to_string()])
         .args(bench::rt_args())
-        .status()
-        .map_err(|e| e.to_string())?;
+        .status()?;
     if !status.success() {
-        return Err(format!("soak timer failed: {status}"));
+        return Err(failed(format!("soak timer failed: {status}")));
     }
     HelperOutput::read(&out)
 }
@@ -346,13 +345,13 @@ struct Reading {
 /// after that the launcher writes the report, whose peak, KiB, is kept apart.
 /// A person watching sees the soak's minutes go by (a bar at a terminal, else a line a
 /// minute), with an ETA.
-fn watch_memory(launcher: &mut std::process::Child, seconds: f64) -> Result<(Vec<Reading>, u64), String> {
+fn watch_memory(launcher: &mut std::process::Child, seconds: f64) -> Result<(Vec<Reading>, u64), ToolError> {
     let (mut readings, mut report_peak_kib, mut all_up) = (Vec::new(), 0, false);
     let minutes = (seconds / 60.0).ceil() as usize;
     let mut steps = cdhrm_launcher::progress::Steps::new("soak minute", minutes + 1);
     let (mut minute, started) = (0, std::time::Instant::now());
     steps.begin("planning and starting");
-    while launcher.try_wait().map_err(|e| e.to_string())?.is_none() {
+    while launcher.try_wait()?.is_none() {
         let now = (started.elapsed().as_secs_f64() / 60.0) as usize;
         if now > minute && minute < minutes {
             minute = now;
@@ -393,7 +392,7 @@ struct LogRead {
 }
 
 impl LogRead {
-    fn of(run_dir: &Path) -> Result<Self, String> {
+    fn of(run_dir: &Path) -> Result<Self, ToolError> {
         let mut ticks = TickWindow::new(1e-3);
         let mut counts = RunCounts::default();
         let mut stages = Stages::new(1_000_000);
@@ -410,7 +409,7 @@ impl LogRead {
                 counts.add(tick, &t);
             }
         })
-        .map_err(|e| format!("{}: {e}", run_dir.display()))?;
+        .map_err(context(run_dir.display()))?;
         while let Some((tick, t)) = ticks.pop_at_end() {
             counts.add(tick, &t);
         }

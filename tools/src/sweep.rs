@@ -7,6 +7,7 @@
 //! worst cable RMSE, end-effector error (truth vs desired), peak tension and current,
 //! real-time factor, hal-sim's truth check. JSON plus a markdown table.
 
+use crate::error::{context, ToolError};
 use cdhrm_kinematics::Chain;
 use cdhrm_shared::Config;
 use serde::Serialize;
@@ -34,7 +35,7 @@ pub fn arms(joints: &[usize]) -> Vec<Arm> {
 /// (the default 40 kN rope holds N <= 20): 1.1 times what the planner's margin asks at
 /// the straight pose (the task's poses ask a few percent more), rounded up to 10 kN.
 /// They write "Z" only: a 64-joint arm runs at about real time in lockstep.
-pub fn long_arms(joints: &[usize]) -> Result<Vec<Arm>, String> {
+pub fn long_arms(joints: &[usize]) -> Result<Vec<Arm>, ToolError> {
     joints
         .iter()
         .map(|&n| {
@@ -51,7 +52,7 @@ pub fn long_arms(joints: &[usize]) -> Result<Vec<Arm>, String> {
                 &straight,
                 &mut frames,
             )
-            .map_err(|e| format!("N = {n}: {e}"))?;
+            .map_err(context(format!("N = {n}")))?;
             let needed = 1.1 * cdhrm_planner::scene::BUCKLING_MARGIN * s.critical_stiffness_n;
             let kn = ((needed / 1e4).ceil() * 10.0).max(40.0);
             Ok(Arm {
@@ -136,14 +137,14 @@ pub fn circle_csv(config: &Config) -> String {
 
 /// The nearest point to the base on the arm's axis that the arm reaches (folded with
 /// every joint near its limits), m: bisection on cold IK solves, to 0.1 mm.
-pub fn fold_depth_m(chain: &Chain) -> Result<f64, String> {
+pub fn fold_depth_m(chain: &Chain) -> Result<f64, ToolError> {
     let mut solver = cdhrm_kinematics::IkSolver::new(chain.clone());
     let straight = vec![0.0; chain.angle_count()];
     let (mut unreachable, mut reachable) = (0.0, chain.straight_length());
     while reachable - unreachable > 1e-4 {
         let x = 0.5 * (unreachable + reachable);
         let target = cdhrm_kinematics::IkTarget::position(nalgebra::Vector3::new(x, 0.0, 0.0));
-        let solution = solver.solve_or_restart(&target, &straight).map_err(|e| e.to_string())?;
+        let solution = solver.solve_or_restart(&target, &straight)?;
         if solution.reachable {
             reachable = x;
         } else {
@@ -158,7 +159,7 @@ pub fn fold_depth_m(chain: &Chain) -> Result<f64, String> {
 /// 2 cm at x = 0.55 m, issue 10's case), but no nearer the base than half the reach (the
 /// 16-joint arm folds back to 8 cm of its base, where its cables would buckle it: the
 /// planner refuses that), pen up to its first point and down around it: 72 points.
-pub fn deep_circle_csv(chain: &Chain) -> Result<String, String> {
+pub fn deep_circle_csv(chain: &Chain) -> Result<String, ToolError> {
     let (reach, fold) = (chain.straight_length(), fold_depth_m(chain)?);
     let (x, radius) = ((fold + 0.04 * (reach - fold)).max(0.5 * reach), reach / 40.0);
     let mut csv = String::from("x,y,z,tool_down\n");
@@ -183,7 +184,7 @@ pub fn lines_csv(config: &Config) -> String {
 }
 
 /// Run one case: the arm's config, the task's launcher arguments, the summary.
-pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<CaseResult, String> {
+pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<CaseResult, ToolError> {
     let id: String = format!("{}-{:?}", arm.name, task)
         .to_lowercase()
         .chars()
@@ -197,10 +198,10 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
             }
         })
         .collect();
-    std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
+    std::fs::create_dir_all(work).map_err(context(work.display()))?;
     let config_file = work.join(format!("{id}.toml"));
-    std::fs::write(&config_file, &arm.toml).map_err(|e| e.to_string())?;
-    let config = Config::load(&config_file).map_err(|e| e.to_string())?;
+    std::fs::write(&config_file, &arm.toml)?;
+    let config = Config::load(&config_file)?;
     // The board this arm writes on (placed from its workspace): the waypoint tasks are
     // drawn on it too.
     let chain = Chain::new(&config.arm);
@@ -221,7 +222,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
                 Task::Lines => lines_csv(&placed),
                 _ => deep_circle_csv(&chain)?,
             };
-            std::fs::write(&file, csv).map_err(|e| e.to_string())?;
+            std::fs::write(&file, csv)?;
             args.extend(["--waypoints".into(), file.display().to_string()]);
         }
         Task::Set1 => args.extend(["--scenario".into(), "set1".into()]),
@@ -235,7 +236,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
         .args(["--domain", &format!("sweep-{id}-{}", std::process::id()), "--lockstep"])
         .args(&args)
         .output()
-        .map_err(|e| format!("cdhrm-launch: {e}"))?;
+        .map_err(context("cdhrm-launch"))?;
     // A run that stopped before its report has no summary: its figures are absent.
     let summary = cdhrm_report::read_summary(&run_dir).ok();
     prune_bulk(&run_dir);
@@ -322,7 +323,7 @@ pub fn sweep(
     long: &[usize],
     only: &[Task],
     json: &PathBuf,
-) -> Result<Vec<CaseResult>, String> {
+) -> Result<Vec<CaseResult>, ToolError> {
     let work = json.with_extension("runs");
     let cases: Vec<_> = arms(joints)
         .into_iter()
@@ -346,9 +347,8 @@ pub fn sweep(
     }
     steps.finish();
     let md = markdown(&results);
-    std::fs::write(json, serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?)
-        .map_err(|e| format!("{}: {e}", json.display()))?;
-    std::fs::write(json.with_extension("md"), &md).map_err(|e| e.to_string())?;
+    std::fs::write(json, serde_json::to_string_pretty(&results)?).map_err(context(json.display()))?;
+    std::fs::write(json.with_extension("md"), &md)?;
     print!("{md}");
     Ok(results)
 }

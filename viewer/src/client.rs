@@ -40,6 +40,27 @@ pub enum Next {
     Closed,
 }
 
+/// Why the client could not connect, subscribe or read.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    #[error("{url}: {source}")]
+    Url { url: String, source: tungstenite::Error },
+    #[error("cannot connect to {url}: {source}")]
+    Connect { url: String, source: tungstenite::Error },
+    #[error("read timeout: {0}")]
+    Timeout(std::io::Error),
+    #[error("{url}: no channels advertised within {timeout:?}")]
+    NoChannels { url: String, timeout: Duration },
+    #[error("{url}: closed before advertising its channels")]
+    ClosedEarly { url: String },
+    #[error("subscribe: {0}")]
+    Subscribe(tungstenite::Error),
+    #[error("read: {0}")]
+    Read(tungstenite::Error),
+    #[error("{source}: {text}")]
+    NotJson { text: String, source: serde_json::Error },
+}
+
 pub struct FoxgloveClient {
     socket: WebSocket<MaybeTlsStream<TcpStream>>,
     pub server_name: String,
@@ -55,8 +76,8 @@ impl FoxgloveClient {
     /// Connect to `url` (e.g. `ws://127.0.0.1:8765`), retrying while nothing listens
     /// there yet, for at most `timeout`; then read the server info and the channel
     /// advertisements.
-    pub fn connect(url: &str, timeout: Duration) -> Result<Self, String> {
-        let mut request = url.into_client_request().map_err(|e| format!("{url}: {e}"))?;
+    pub fn connect(url: &str, timeout: Duration) -> Result<Self, ClientError> {
+        let mut request = url.into_client_request().map_err(|source| ClientError::Url { url: url.into(), source })?;
         request.headers_mut().insert("Sec-WebSocket-Protocol", SUBPROTOCOL.parse().expect("a header value"));
         let deadline = Instant::now() + timeout;
         let (socket, _) = loop {
@@ -68,11 +89,11 @@ impl FoxgloveClient {
                 {
                     std::thread::sleep(Duration::from_millis(20));
                 }
-                Err(e) => return Err(format!("cannot connect to {url}: {e}")),
+                Err(source) => return Err(ClientError::Connect { url: url.into(), source }),
             }
         };
         if let MaybeTlsStream::Plain(stream) = socket.get_ref() {
-            stream.set_read_timeout(Some(READ_TIMEOUT)).map_err(|e| e.to_string())?;
+            stream.set_read_timeout(Some(READ_TIMEOUT)).map_err(ClientError::Timeout)?;
         }
         let mut client =
             Self { socket, server_name: String::new(), channels: Vec::new(), subscriptions: HashMap::new() };
@@ -80,17 +101,17 @@ impl FoxgloveClient {
         let deadline = Instant::now() + timeout;
         while client.channels.is_empty() {
             if Instant::now() > deadline {
-                return Err(format!("{url}: no channels advertised within {timeout:?}"));
+                return Err(ClientError::NoChannels { url: url.into(), timeout });
             }
             if let Next::Closed = client.receive()? {
-                return Err(format!("{url}: closed before advertising its channels"));
+                return Err(ClientError::ClosedEarly { url: url.into() });
             }
         }
         Ok(client)
     }
 
     /// Subscribe to every advertised channel whose topic `wanted` accepts.
-    pub fn subscribe(&mut self, wanted: impl Fn(&str) -> bool) -> Result<usize, String> {
+    pub fn subscribe(&mut self, wanted: impl Fn(&str) -> bool) -> Result<usize, ClientError> {
         let mut subscriptions = Vec::new();
         for c in self.channels.iter().filter(|c| wanted(&c.topic)) {
             let id = self.subscriptions.len() as u32 + 1;
@@ -99,13 +120,13 @@ impl FoxgloveClient {
         }
         let n = subscriptions.len();
         let request = serde_json::json!({ "op": "subscribe", "subscriptions": subscriptions });
-        self.socket.send(tungstenite::Message::text(request.to_string())).map_err(|e| format!("subscribe: {e}"))?;
+        self.socket.send(tungstenite::Message::text(request.to_string())).map_err(ClientError::Subscribe)?;
         Ok(n)
     }
 
     /// The next message of a subscribed channel, or Idle (nothing within the read
     /// timeout, or a server info or advertisement taken in), or Closed.
-    pub fn receive(&mut self) -> Result<Next, String> {
+    pub fn receive(&mut self) -> Result<Next, ClientError> {
         let message = match self.socket.read() {
             Ok(m) => m,
             Err(tungstenite::Error::Io(e))
@@ -118,11 +139,12 @@ impl FoxgloveClient {
                 | tungstenite::Error::AlreadyClosed
                 | tungstenite::Error::Protocol(tungstenite::error::ProtocolError::ResetWithoutClosingHandshake),
             ) => return Ok(Next::Closed),
-            Err(e) => return Err(format!("read: {e}")),
+            Err(e) => return Err(ClientError::Read(e)),
         };
         match message {
             tungstenite::Message::Text(text) => {
-                let v: serde_json::Value = serde_json::from_str(text.as_str()).map_err(|e| format!("{e}: {text}"))?;
+                let v: serde_json::Value = serde_json::from_str(text.as_str())
+                    .map_err(|source| ClientError::NotJson { text: text.to_string(), source })?;
                 match v["op"].as_str() {
                     Some("serverInfo") => self.server_name = v["name"].as_str().unwrap_or_default().to_string(),
                     Some("advertise") => {

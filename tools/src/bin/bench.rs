@@ -6,6 +6,7 @@
 
 use cdhrm_shared::transport::Wakeup;
 use cdhrm_tools::bench::{self, HelperOutput};
+use cdhrm_tools::error::{context, failed, ToolError};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -203,7 +204,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(command: Cmd) -> Result<(), String> {
+fn run(command: Cmd) -> Result<(), ToolError> {
     match command {
         Cmd::Latency { seconds, rate, joints, wakeup, hal, planning_load, json } => {
             latency(seconds, &rate, &joints, &wakeup, &hal, planning_load, &json)
@@ -211,7 +212,7 @@ fn run(command: Cmd) -> Result<(), String> {
         Cmd::Ethercat { seconds, joints, rate, json } => ethercat(seconds, &joints, rate, &json),
         Cmd::Soak { minutes, json } => {
             if !(minutes.is_finite() && minutes * 60.0 >= 30.0) {
-                return Err(format!("--minutes = {minutes}: must be at least 0.5"));
+                return Err(failed(format!("--minutes = {minutes}: must be at least 0.5")));
             }
             let work = json.with_extension("runs");
             eprintln!("soaking {minutes} min at 1 kHz (after a bare timer baseline)");
@@ -224,16 +225,16 @@ fn run(command: Cmd) -> Result<(), String> {
             }
             create_parent(&json)?;
             let results = cdhrm_tools::sweep::sweep(&bin_dir(), &joints, &long_joints, &tasks, &json)?;
-            let failed = results.iter().filter(|r| r.exit_code != Some(0)).count();
-            eprintln!("wrote {} ({failed} of {} cases did not finish with exit 0)", json.display(), results.len());
-            if failed > 0 {
-                return Err(format!("{failed} sweep cases did not finish with exit 0"));
+            let unfinished = results.iter().filter(|r| r.exit_code != Some(0)).count();
+            eprintln!("wrote {} ({unfinished} of {} cases did not finish with exit 0)", json.display(), results.len());
+            if unfinished > 0 {
+                return Err(failed(format!("{unfinished} sweep cases did not finish with exit 0")));
             }
             Ok(())
         }
         Cmd::Link { seconds, rate, json, task, task_options } => {
             if !(seconds.is_finite() && seconds > 0.0) || rate == 0 {
-                return Err(format!("--seconds = {seconds}, --rate = {rate}: both must be positive"));
+                return Err(failed(format!("--seconds = {seconds}, --rate = {rate}: both must be positive")));
             }
             create_parent(&json)?;
             let work = json.with_extension("runs");
@@ -273,27 +274,27 @@ fn bin_dir() -> PathBuf {
     std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from)).unwrap_or_default()
 }
 
-fn create_parent(json: &Path) -> Result<(), String> {
+fn create_parent(json: &Path) -> Result<(), ToolError> {
     match json.parent().filter(|d| !d.as_os_str().is_empty()) {
-        Some(dir) => std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display())),
+        Some(dir) => std::fs::create_dir_all(dir).map_err(context(dir.display())),
         None => Ok(()),
     }
 }
 
 /// The results as `json` (`json_text`) and beside it as markdown (`md`, also printed);
 /// `also` names further files written.
-fn write_results(json: &Path, json_text: serde_json::Result<String>, md: String, also: &str) -> Result<(), String> {
+fn write_results(json: &Path, json_text: serde_json::Result<String>, md: String, also: &str) -> Result<(), ToolError> {
     print!("{md}");
-    std::fs::write(json, json_text.map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", json.display()))?;
-    std::fs::write(json.with_extension("md"), md).map_err(|e| e.to_string())?;
+    std::fs::write(json, json_text?).map_err(context(json.display()))?;
+    std::fs::write(json.with_extension("md"), md)?;
     eprintln!("wrote {} (and .md{also})", json.display());
     Ok(())
 }
 
-fn check_seconds(seconds: f64) -> Result<(), String> {
+fn check_seconds(seconds: f64) -> Result<(), ToolError> {
     match seconds.is_finite() && seconds >= 1.0 {
         true => Ok(()),
-        false => Err(format!("--seconds = {seconds}: must be at least 1")),
+        false => Err(failed(format!("--seconds = {seconds}: must be at least 1"))),
     }
 }
 
@@ -307,10 +308,10 @@ fn latency(
     hal: &[String],
     planning_load: u32,
     json: &Path,
-) -> Result<(), String> {
+) -> Result<(), ToolError> {
     check_seconds(seconds)?;
     if let Some(r) = rate.iter().find(|r| !(100..=10_000).contains(*r)) {
-        return Err(format!("--rate = {r}: must be 100..=10000 Hz"));
+        return Err(failed(format!("--rate = {r}: must be 100..=10000 Hz")));
     }
     for &n in joints {
         bench::check_joints(n)?;
@@ -350,10 +351,10 @@ fn latency(
 }
 
 /// `ethercat`: the master's frames over the veth pair for each arm, as JSON and markdown.
-fn ethercat(seconds: f64, joints: &[usize], rate: f64, json: &Path) -> Result<(), String> {
+fn ethercat(seconds: f64, joints: &[usize], rate: f64, json: &Path) -> Result<(), ToolError> {
     check_seconds(seconds)?;
     if !(rate.is_finite() && (100.0..=10_000.0).contains(&rate)) {
-        return Err(format!("--rate = {rate}: must be 100..=10000 Hz"));
+        return Err(failed(format!("--rate = {rate}: must be 100..=10000 Hz")));
     }
     for &n in joints {
         bench::check_joints(n)?;

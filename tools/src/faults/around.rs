@@ -5,6 +5,7 @@
 //! the supervision record afterwards.
 
 use super::{Analysis, Kind, Outcome, FAULT_TICK, WATCHDOG_TICKS};
+use crate::error::{context, failed, ToolError};
 use crate::procs;
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::services::Topic;
@@ -26,10 +27,10 @@ const LOG_CHECK_TICKS: u64 = 600;
 
 /// A launcher of scenario `id` (the "-" task, real time) with `extra` options; its
 /// stderr goes to `<runs_dir>/<id>.launch.log`.
-fn spawn(bin_dir: &Path, runs_dir: &Path, id: &str, domain: &str, extra: &[&str]) -> Result<Child, String> {
-    std::fs::create_dir_all(runs_dir).map_err(|e| format!("{}: {e}", runs_dir.display()))?;
+fn spawn(bin_dir: &Path, runs_dir: &Path, id: &str, domain: &str, extra: &[&str]) -> Result<Child, ToolError> {
+    std::fs::create_dir_all(runs_dir).map_err(context(runs_dir.display()))?;
     let err_path = runs_dir.join(format!("{id}.launch.log"));
-    let err = std::fs::File::create(&err_path).map_err(|e| format!("{}: {e}", err_path.display()))?;
+    let err = std::fs::File::create(&err_path).map_err(context(err_path.display()))?;
     Command::new(bin_dir.join("cdhrm-launch"))
         .arg("--bin-dir")
         .arg(bin_dir)
@@ -40,7 +41,7 @@ fn spawn(bin_dir: &Path, runs_dir: &Path, id: &str, domain: &str, extra: &[&str]
         .stdout(Stdio::null())
         .stderr(err)
         .spawn()
-        .map_err(|e| format!("cdhrm-launch: {e}"))
+        .map_err(context("cdhrm-launch"))
 }
 
 pub(super) fn launch_log(runs_dir: &Path, id: &str) -> String {
@@ -48,7 +49,10 @@ pub(super) fn launch_log(runs_dir: &Path, id: &str) -> String {
 }
 
 /// Wait until the launcher's children named by `ready` are up.
-pub(super) fn wait_for_children(launcher: &mut Child, ready: impl Fn(&[String]) -> bool) -> Result<Vec<u32>, String> {
+pub(super) fn wait_for_children(
+    launcher: &mut Child,
+    ready: impl Fn(&[String]) -> bool,
+) -> Result<Vec<u32>, ToolError> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let children = procs::children(launcher.id());
@@ -56,11 +60,11 @@ pub(super) fn wait_for_children(launcher: &mut Child, ready: impl Fn(&[String]) 
         if ready(&names) {
             return Ok(children.into_iter().map(|(p, _)| p).collect());
         }
-        if launcher.try_wait().map_err(|e| e.to_string())?.is_some() {
-            return Err(format!("the launcher ended first (children seen: {names:?})"));
+        if launcher.try_wait()?.is_some() {
+            return Err(failed(format!("the launcher ended first (children seen: {names:?})")));
         }
         if Instant::now() >= deadline {
-            return Err(format!("the launcher never got there (children: {names:?})"));
+            return Err(failed(format!("the launcher never got there (children: {names:?})")));
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -75,20 +79,20 @@ fn all_five(names: &[String]) -> bool {
 /// Wait, on the run's own clock, until it reaches `tick` (every process must be up: a
 /// node of ours in the domain before the launcher claims it would be refused as a live
 /// run).
-pub(super) fn wait_for_tick(domain: &str, tick: u64, launcher: &mut Child) -> Result<(), String> {
-    let watcher = node(domain, "faults-watcher").map_err(|e| e.to_string())?;
-    let clock = Inbox::<SensorFeedback>::sparse(&watcher, domain, Topic::SensorFeedback).map_err(|e| e.to_string())?;
+pub(super) fn wait_for_tick(domain: &str, tick: u64, launcher: &mut Child) -> Result<(), ToolError> {
+    let watcher = node(domain, "faults-watcher")?;
+    let clock = Inbox::<SensorFeedback>::sparse(&watcher, domain, Topic::SensorFeedback)?;
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        while let Some(fb) = clock.try_recv().map_err(|e| e.to_string())? {
+        while let Some(fb) = clock.try_recv()? {
             if fb.tick >= tick {
                 return Ok(());
             }
         }
-        if launcher.try_wait().map_err(|e| e.to_string())?.is_some() || Instant::now() >= deadline {
-            return Err(format!("the run never reached tick {tick}"));
+        if launcher.try_wait()?.is_some() || Instant::now() >= deadline {
+            return Err(failed(format!("the run never reached tick {tick}")));
         }
-        clock.wait(Duration::from_millis(50)).map_err(|e| e.to_string())?;
+        clock.wait(Duration::from_millis(50))?;
     }
 }
 
@@ -128,16 +132,16 @@ pub(super) fn kill_launcher(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &st
             wait_for_tick(&domain, FAULT_TICK, &mut launcher)?;
             pids
         };
-        launcher.kill().map_err(|e| e.to_string())?;
+        launcher.kill()?;
         let killed = Instant::now();
-        launcher.wait().map_err(|e| e.to_string())?;
+        launcher.wait()?;
         let gone = gone_after(&pids, killed);
         Ok((pids, gone))
     });
     let (pids, gone) = match struck {
         Ok(r) => r,
         Err(e) => {
-            o.detail = e;
+            o.detail = e.to_string();
             return o;
         }
     };
@@ -187,19 +191,19 @@ struct Tmpfs {
 }
 
 impl Tmpfs {
-    fn mount(path: &Path, bytes: u64) -> Result<Self, String> {
-        std::fs::create_dir_all(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    fn mount(path: &Path, bytes: u64) -> Result<Self, ToolError> {
+        std::fs::create_dir_all(path).map_err(context(path.display()))?;
         let c = |s: &str| std::ffi::CString::new(s).expect("no NUL");
         let (target, options) = (c(&path.display().to_string()), c(&format!("size={bytes}")));
         // SAFETY: valid NUL-terminated strings; mounting needs CAP_SYS_ADMIN (root).
         let rc =
             unsafe { libc::mount(c"tmpfs".as_ptr(), target.as_ptr(), c"tmpfs".as_ptr(), 0, options.as_ptr().cast()) };
         if rc != 0 {
-            return Err(format!(
+            return Err(failed(format!(
                 "cannot mount a {bytes}-byte tmpfs on {} (needs root): {}",
                 path.display(),
                 std::io::Error::last_os_error()
-            ));
+            )));
         }
         Ok(Self { path: path.to_path_buf() })
     }
@@ -235,16 +239,16 @@ pub(super) fn full_disk(bin_dir: &Path, runs_dir: &Path, id: &str) -> Outcome {
     let fs_dir = runs_dir.join(format!("{id}.tmpfs"));
     let domain = format!("faults-{id}-{}", std::process::id());
     let ran = Tmpfs::mount(&fs_dir, FULL_DISK_BYTES).and_then(|fs| {
-        let status = spawn(bin_dir, &fs.path, id, &domain, &[])?.wait().map_err(|e| e.to_string())?;
+        let status = spawn(bin_dir, &fs.path, id, &domain, &[])?.wait()?;
         let kept = runs_dir.join(id);
         let _ = std::fs::remove_dir_all(&kept);
-        copy_dir(&fs.path.join(id), &kept).map_err(|e| format!("copying the run off the tmpfs: {e}"))?;
+        copy_dir(&fs.path.join(id), &kept).map_err(context("copying the run off the tmpfs"))?;
         Ok((status, launch_log(&fs.path, id)))
     });
     let (status, stderr) = match ran {
         Ok(r) => r,
         Err(e) => {
-            o.detail = e;
+            o.detail = e.to_string();
             return o;
         }
     };
@@ -304,13 +308,13 @@ pub(super) fn lost_log_dir(bin_dir: &Path, runs_dir: &Path, id: &str) -> Outcome
     let ran = spawn(bin_dir, runs_dir, id, &domain, &[]).and_then(|mut launcher| {
         wait_for_children(&mut launcher, all_five)?;
         wait_for_tick(&domain, FAULT_TICK, &mut launcher)?;
-        std::fs::remove_dir_all(&run_dir).map_err(|e| format!("removing {}: {e}", run_dir.display()))?;
-        launcher.wait().map_err(|e| e.to_string())
+        std::fs::remove_dir_all(&run_dir).map_err(context(format!("removing {}", run_dir.display())))?;
+        Ok(launcher.wait()?)
     });
     let status = match ran {
         Ok(s) => s,
         Err(e) => {
-            o.detail = e;
+            o.detail = e.to_string();
             return o;
         }
     };
@@ -359,7 +363,7 @@ pub(super) fn racing_launchers(bin_dir: &Path, runs_dir: &Path, id: &str) -> Out
     let both = spawn(bin_dir, runs_dir, &a, &domain, &["--lockstep"])
         .and_then(|first| Ok((first, spawn(bin_dir, runs_dir, &b, &domain, &["--lockstep"])?)))
         .and_then(|(mut first, mut second)| {
-            let codes = (first.wait().map_err(|e| e.to_string())?, second.wait().map_err(|e| e.to_string())?);
+            let codes = (first.wait()?, second.wait()?);
             Ok((codes.0.code().and_then(Exit::from_code), codes.1.code().and_then(Exit::from_code)))
         });
     let (winner, loser) = match both {
@@ -370,7 +374,7 @@ pub(super) fn racing_launchers(bin_dir: &Path, runs_dir: &Path, id: &str) -> Out
             return o;
         }
         Err(e) => {
-            o.detail = e;
+            o.detail = e.to_string();
             return o;
         }
     };

@@ -12,6 +12,7 @@
 
 use super::around::{launch_log, wait_for_children, wait_for_tick};
 use super::{final_state, Analysis, Kind, Outcome, FAULT_TICK, MAX_HOLD_DRIFT_M, MAX_RESUME_STEP_M};
+use crate::error::{context, failed, ToolError};
 use crate::netns::{Impaired, Impairment, TwoHosts};
 use cdhrm_launcher::supervision::{self, EventKind};
 use cdhrm_shared::transport::live_pids;
@@ -39,8 +40,8 @@ struct Ran {
     impaired: Option<Impaired>,
 }
 
-fn run_split(kind: Kind, hosts: &TwoHosts, bin_dir: &Path, runs_dir: &Path, id: &str) -> Result<Ran, String> {
-    std::fs::create_dir_all(runs_dir).map_err(|e| format!("{}: {e}", runs_dir.display()))?;
+fn run_split(kind: Kind, hosts: &TwoHosts, bin_dir: &Path, runs_dir: &Path, id: &str) -> Result<Ran, ToolError> {
+    std::fs::create_dir_all(runs_dir).map_err(context(runs_dir.display()))?;
     for dir in [id.to_string(), format!("{id}-base")] {
         let _ = std::fs::remove_dir_all(runs_dir.join(dir));
     }
@@ -64,7 +65,8 @@ fn run_split(kind: Kind, hosts: &TwoHosts, bin_dir: &Path, runs_dir: &Path, id: 
             impaired = Some(link.restore()?);
         }
         Kind::KillBridge => {
-            let pid = live_pids(&base_domain, &["bridge"])[0].ok_or("the base's bridge has no live node")?;
+            let pid =
+                live_pids(&base_domain, &["bridge"])[0].ok_or_else(|| failed("the base's bridge has no live node"))?;
             // SAFETY: a process of this scenario's own run.
             unsafe { libc::kill(pid, libc::SIGKILL) };
             killed = Some(pid);
@@ -98,7 +100,7 @@ pub(super) fn link_fault(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) 
     o.final_state = format!("operator {}, base {}", final_state(ran.operator_exit), final_state(ran.base_exit));
     match judge(kind, &mut o, &ran, runs_dir, id) {
         Ok(()) => {}
-        Err(e) => o.detail = e,
+        Err(e) => o.detail = e.to_string(),
     }
     o
 }
@@ -107,8 +109,8 @@ fn last_line(text: &str) -> &str {
     text.lines().last().unwrap_or("")
 }
 
-fn judge(kind: Kind, o: &mut Outcome, ran: &Ran, runs_dir: &Path, id: &str) -> Result<(), String> {
-    let log = cdhrm_runlog::run::read_run(&runs_dir.join(id)).map_err(|e| format!("the operator's log: {e}"))?;
+fn judge(kind: Kind, o: &mut Outcome, ran: &Ran, runs_dir: &Path, id: &str) -> Result<(), ToolError> {
+    let log = cdhrm_runlog::run::read_run(&runs_dir.join(id)).map_err(context("the operator's log"))?;
     let base_events = supervision::read(&runs_dir.join(format!("{id}-base")))?;
     let operator_events = supervision::read(&runs_dir.join(id))?;
     let a = Analysis::of(&log);
