@@ -1380,4 +1380,103 @@ mod judges {
         let o = judged(Kind::MotorStall, &log, vec![], Exit::Faults);
         assert!(o.disturbed.as_deref().is_some_and(|d| d.contains("stalled 21.0 ms")), "{o:?}");
     }
+
+    fn restarted(process: &str) -> Vec<supervision::Event> {
+        vec![event(FAULT_TICK, process, EventKind::Died), event(FAULT_TICK + 100, process, EventKind::Restarted)]
+    }
+
+    #[test]
+    fn a_lockstep_restart_passes_on_the_uninterrupted_stream_and_fails_off_it_or_without_one() {
+        let log = run(|_, _| {});
+        let judge = |reference: Result<Stream, ToolError>| {
+            let mut events = restarted("kinematics");
+            events.insert(0, event(FAULT_TICK, "launcher", EventKind::Injected));
+            let mut o = Outcome::new(Kind::KillKinematicsLockstep, "Recovered".into());
+            Judged::new(Kind::KillKinematicsLockstep, &log, events, Some(Exit::Recovered)).judge(&mut o, || reference);
+            o
+        };
+        let stream = |off: f64| (0..END).map(|t| (t, vec![AT + off; CABLES])).collect::<Stream>();
+        let o = judge(Ok(stream(0.0)));
+        assert!(o.pass && o.max_excursion_m == 0.0, "{o:?}");
+        let o = judge(Ok(stream(50e-6)));
+        assert!(
+            !o.pass && (o.max_excursion_m - 50e-6).abs() < 1e-12,
+            "the reference 50 µm off the uninterrupted run: {o:?}"
+        );
+        let o = judge(Err(failed("the uninterrupted run failed")));
+        assert!(!o.pass && o.detail.contains("no uninterrupted run"), "{o:?}");
+    }
+
+    #[test]
+    fn a_refusal_passes_when_the_exit_and_the_message_name_it_and_nothing_started() {
+        let dir = std::env::temp_dir().join(format!("cdhrm-refusal-judge-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let said = "error: invalid config: arm.tube_radius_m = -0.01: must be finite and > 0";
+        let judge = |exit: Exit, stderr: &str| {
+            let mut o = Outcome::new(Kind::BadConfig, format!("{exit:?}"));
+            judge_refusal(Kind::BadConfig, &mut o, Some(exit), stderr, &dir);
+            o
+        };
+        assert!(judge(Exit::BadConfig, said).pass);
+        assert!(!judge(Exit::Refused, said).pass, "the wrong exit code");
+        assert!(!judge(Exit::BadConfig, "error: invalid config").pass, "the field not named");
+        std::fs::write(dir.join("log.bin"), b"").unwrap();
+        let o = judge(Exit::BadConfig, said);
+        assert!(!o.pass && o.detail.contains("started"), "a process had started: {o:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// What the drives and the launcher say when the master goes silent at 2.005 s of
+    /// the day: `trips` SM watchdog trips after `silent_ms` each.
+    fn silent_master(trips: usize, silent_ms: f64) -> ethercat::Said {
+        let when = 2.005 + silent_ms / 1e3;
+        let line = format!("1970-01-01T00:00:{when:09.6}Z WARN drive: SM watchdog expired silent_ms={silent_ms}\n");
+        ethercat::Said {
+            master: String::new(),
+            drives: line.repeat(trips),
+            launcher: "1970-01-01T00:00:02.005000Z INFO injected at tick 2000: kill:hal-sim".into(),
+        }
+    }
+
+    #[test]
+    fn a_killed_master_passes_when_every_drive_stops_on_its_watchdog_in_time_and_fails_otherwise() {
+        let log = run(|t, records| {
+            if t > FAULT_TICK {
+                records.retain(|r| !matches!(r, Record::Command { .. }));
+            }
+        });
+        let judge = |said: &ethercat::Said| {
+            let events = vec![event(FAULT_TICK, "launcher", EventKind::Injected)];
+            let mut o = Outcome::new(Kind::EcatKillMaster, "ProcessFailed".into());
+            let run = Judged::new(Kind::EcatKillMaster, &log, events, Some(Exit::ProcessFailed));
+            run.judge_common(&mut o);
+            run.judge_ethercat(&mut o, said, CABLES, 10.0);
+            o
+        };
+        let o = judge(&silent_master(CABLES, 10.5));
+        assert!(o.pass && o.detection_ms == Some(10.5), "{o:?}");
+        assert!(!judge(&silent_master(CABLES - 1, 10.5)).pass, "a drive that never stopped");
+        assert!(!judge(&silent_master(CABLES, 40.0)).pass, "watchdogs 4 times their time");
+    }
+
+    #[test]
+    fn a_bus_error_passes_when_the_master_names_the_drive_within_five_ticks_and_fails_when_late() {
+        let log = run(|_, _| {});
+        let judge = |tick: u64| {
+            let line = format!(
+                "1970-01-01T00:00:02.004000Z ERROR 3 working-counter errors in a row: the drive at bus position {FAULT_CABLE} (cable {}) in SAFE-OP + error, AL status 0x001a tick={tick}",
+                FAULT_CABLE + 1
+            );
+            let said = ethercat::Said { master: line, drives: String::new(), launcher: String::new() };
+            let events = vec![event(FAULT_TICK, "launcher", EventKind::Injected)];
+            let mut o = Outcome::new(Kind::EcatBusError, "ProcessFailed".into());
+            let run = Judged::new(Kind::EcatBusError, &log, events, Some(Exit::ProcessFailed));
+            run.judge_common(&mut o);
+            run.judge_ethercat(&mut o, &said, CABLES, 10.0);
+            o
+        };
+        let o = judge(FAULT_TICK + 3);
+        assert!(o.pass && o.detection_ticks == Some(3), "{o:?}");
+        assert!(!judge(FAULT_TICK + 20).pass, "named 20 ticks late");
+    }
 }
