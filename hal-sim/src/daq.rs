@@ -73,13 +73,14 @@ impl Daq {
         if let Some((_, r, _)) = faults.iter().find(|(_, r, _)| *r >= cables) {
             return Err(NoSuchCable { cable: r + 1, cables });
         }
+        let arm = Arm::new(config);
         Ok(Self {
             cables,
             // The sample clock's period as the process keeps it, whole nanoseconds.
             dt: config.clock.period_ns() as f64 * 1e-9,
             encoder_resolution_m: config.hardware.encoder_resolution_m,
-            plant: Plant::new(&config.hardware, cables),
-            arm: Arm::new(config),
+            plant: Plant::new(&config.hardware, cables).with_encoder_zeros(&arm.encoder_zero_m),
+            arm,
             watchdog: Watchdog::new(config.hardware.watchdog_ticks),
             broken: vec![false; cables],
             pending_faults: faults.to_vec(),

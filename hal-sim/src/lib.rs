@@ -23,6 +23,7 @@ pub mod ethercat;
 pub mod process;
 pub use daq::Daq;
 
+use cdhrm_kinematics::as_built::Deviations;
 use cdhrm_kinematics::{Chain, StaticsError, TensionModel};
 use cdhrm_shared::config::HardwareConfig;
 use cdhrm_shared::Config;
@@ -79,6 +80,9 @@ impl SpeedLoop {
 pub struct Plant {
     pub hw: HardwareConfig,
     pub channels: Vec<Channel>,
+    /// Per cable: the slider position its encoder reads zero at, m (0: homed exactly
+    /// on the straight arm; as built, off by the homing's tolerance).
+    encoder_zero_m: Vec<f64>,
     speed_loop: SpeedLoop,
     max_speed_rad_s: f64,
     /// Slider metres per motor radian (also N·m of motor load per N of tension).
@@ -94,8 +98,15 @@ impl Plant {
             m_per_rad: hw.m_per_motor_rad(),
             dac_step_v: 2.0 * hw.analog_out_range_v / f64::from(1u32 << hw.analog_out_bits),
             channels: vec![Channel::default(); cables],
+            encoder_zero_m: vec![0.0; cables],
             hw: hw.clone(),
         }
+    }
+
+    /// The same drive trains with their encoders zeroed at `zeros` (per cable, m).
+    pub fn with_encoder_zeros(mut self, zeros: &[f64]) -> Self {
+        self.encoder_zero_m.copy_from_slice(zeros);
+        self
     }
 
     /// What the DAQ's 16-bit DAC actually puts out for a requested voltage.
@@ -111,7 +122,8 @@ impl Plant {
     /// Encoder count of channel `r`, as its (possibly faulty) encoder reports it.
     pub fn encoder_count(&self, r: usize) -> i64 {
         let ch = &self.channels[r];
-        ch.stuck_count.unwrap_or_else(|| (ch.position / self.hw.encoder_resolution_m).floor() as i64 + ch.count_offset)
+        let read = ch.position - self.encoder_zero_m[r];
+        ch.stuck_count.unwrap_or_else(|| (read / self.hw.encoder_resolution_m).floor() as i64 + ch.count_offset)
     }
 
     /// Put `fault` in force on channel `r`.
@@ -255,6 +267,10 @@ pub struct Arm {
     pub unheld_joints: Vec<usize>,
     pub gripper: Option<Gripper>,
     stretch_at_zero: Vec<f64>,
+    /// Each cable's axial stiffness EA, N (the drawing's, or as built).
+    stiffness_n: Vec<f64>,
+    /// Each cable's slider position its encoder reads zero at, m (as built).
+    pub encoder_zero_m: Vec<f64>,
     drag: Vec<nalgebra::Vector3<f64>>,
     /// Time since the last update, s (the drag's velocity is taken over it).
     dt: f64,
@@ -307,8 +323,14 @@ impl Gripper {
 
 impl Arm {
     pub fn new(config: &Config) -> Self {
-        let chain = Chain::new(&config.arm);
+        // As built, from `[plant.as_built]`: the controller is never told these.
+        let built = config.plant.as_built.as_ref().map(|b| Deviations::of(&config.arm, b));
+        let chain = match &built {
+            Some(d) => Chain::as_built(&config.arm, d),
+            None => Chain::new(&config.arm),
+        };
         let (angles, cables) = (chain.angle_count(), chain.cable_count());
+        let ea = config.mechanics.cable_axial_stiffness_n;
         let gripper = config.gripper.present.then(|| Gripper {
             object_position: config.gripper.object_position_m.into(),
             config: config.gripper.clone(),
@@ -336,6 +358,10 @@ impl Arm {
             unheld_joints: Vec::new(),
             gripper,
             stretch_at_zero: vec![0.0; cables],
+            stiffness_n: built
+                .as_ref()
+                .map_or(vec![ea; cables], |d| d.stiffness_factor.iter().map(|f| f * ea).collect()),
+            encoder_zero_m: built.map_or(vec![0.0; cables], |d| d.encoder_zero_m),
             drag: Vec::new(),
             dt: 0.0,
             last_change: Vec::new(),
@@ -347,13 +373,10 @@ impl Arm {
         // its payload): that stretch is every cable's zero.
         arm.chain.frames_into(&arm.angles, &mut arm.frames);
         if let Ok(t) = arm.tensions.solve_in(&arm.chain, &arm.frames, &vec![false; cables], &[]) {
-            arm.stretch_at_zero = cdhrm_kinematics::statics::stretch(
-                &arm.chain,
-                &arm.frames,
-                &arm.mechanics,
-                &t.tension,
-                &mut arm.lengths,
-            );
+            arm.chain.cable_lengths_from(&arm.frames, &mut arm.lengths);
+            let run = arm.mechanics.cable_run_m;
+            arm.stretch_at_zero =
+                (0..cables).map(|r| t.tension[r] * (run + arm.lengths[r]) / arm.stiffness_n[r]).collect();
             arm.tension = t.tension;
         }
         arm.position = arm.frames.end().position.into();
@@ -553,7 +576,7 @@ impl Arm {
 
     /// Metres of stretch per newton of cable r at the current lengths.
     fn compliance(&self, r: usize) -> f64 {
-        (self.lengths[r] + self.mechanics.cable_run_m) / self.mechanics.cable_axial_stiffness_n
+        (self.lengths[r] + self.mechanics.cable_run_m) / self.stiffness_n[r]
     }
 
     /// The equations' residuals (m) at `state` = [angles, extra pretensions], leaving

@@ -9,27 +9,51 @@
 use cdhrm_shared::{ArmConfig, JointLimits};
 use nalgebra::{DMatrix, Matrix3, Matrix4, Vector3};
 
-/// The arm's geometry, precomputed for fast evaluation.
+/// The arm's geometry, precomputed for fast evaluation: as drawn (the config's arm,
+/// every part alike) or as built (each part off the drawing by its own deviation, see
+/// [`crate::as_built`]).
 #[derive(Debug, Clone)]
 pub struct Chain {
     joints: usize,
+    /// The drawing's D and H (what the tubes and plates are drawn with).
     d: f64,
     h: f64,
+    /// Per joint i: its proximal plate to its centre (D), and its centre to the next
+    /// tube's far plate (D + H); the drawing's D and D + H when built as drawn.
+    centre_offset: Vec<f64>,
+    next_origin: Vec<f64>,
+    /// Per joint i: its centre to its distal plate (D as drawn).
+    distal_offset: Vec<f64>,
     limits: Vec<JointLimits>,
-    /// Per cable r: hole vector p minus / plus D·x, and the joint (0-based) it ends at.
+    /// Per cable r: the joints it crosses (`crossings[first..=first + joint]`), its tubes'
+    /// length and the joint (0-based) it ends at.
     cables: Vec<CableGeometry>,
-    /// 2(R² + D²): the squared span is this minus 2·uᵀ·R_i·w (see `span`).
-    span_offset: f64,
+    crossings: Vec<Crossing>,
 }
 
 #[derive(Debug, Clone, Copy)]
 struct CableGeometry {
-    /// p - D·x: the hole as seen from the universal joint's centre, proximal side.
-    u: Vector3<f64>,
-    /// p + D·x: the hole as seen from the centre, distal side, before rotation.
-    w: Vector3<f64>,
+    /// Its crossing of joint 0 in `crossings`; joint i's is `first + i`.
+    first: usize,
+    /// The tubes it runs along, base to its end plate: (k + 1)·H as drawn.
+    tubes_m: f64,
+    /// Its hole in the plate it ends at, in that plate's frame.
+    end_hole: Vector3<f64>,
     /// Joint k (0-based) this cable terminates at.
     joint: usize,
+}
+
+/// One cable across one joint: eq (5)'s span ‖D·x + R_i(p' + D·x) − p‖ = ‖R_i·w − u‖.
+#[derive(Debug, Clone, Copy)]
+struct Crossing {
+    /// p − D·x: the proximal plate's hole as seen from the joint's centre.
+    u: Vector3<f64>,
+    /// p' + D·x: the distal plate's hole as seen from the centre, before rotation.
+    w: Vector3<f64>,
+    /// ‖u‖² + ‖w‖² (2(R² + D²) as drawn): the squared span is this minus 2·uᵀ·R_i·w.
+    offset: f64,
+    /// The span of the straight joint (2D as drawn): displacements count from it.
+    straight: f64,
 }
 
 /// Position and rotation of a frame in the base frame.
@@ -68,6 +92,16 @@ impl Frames {
     }
 }
 
+/// Eq (4): cable `r`'s hole as drawn, in every plate it crosses, in the plate's frame:
+/// (0, R cos phi, −R sin phi) with eq (3)'s phi_{j,k} = k·360°/M + (j-1)·120° (the
+/// paper's 1-based k, j).
+pub fn nominal_hole(arm: &ArmConfig, r: usize) -> Vector3<f64> {
+    let (k, j) = (r / 3, r % 3);
+    let phi = (k + 1) as f64 * std::f64::consts::TAU / arm.holes as f64 + j as f64 * std::f64::consts::TAU / 3.0;
+    let radius = arm.tube_radius_m;
+    Vector3::new(0.0, radius * phi.cos(), -radius * phi.sin())
+}
+
 /// The paper's odd joints (1, 3, 5, ...) are 0-based even indices.
 fn is_paper_odd(i: usize) -> bool {
     i.is_multiple_of(2)
@@ -99,27 +133,82 @@ impl Chain {
     /// the library itself has no limit.
     pub fn new(arm: &ArmConfig) -> Self {
         let n = arm.joints;
-        let (r, d) = (arm.tube_radius_m, arm.joint_offset_m);
+        let (r, d, h) = (arm.tube_radius_m, arm.joint_offset_m, arm.tube_length_m);
         let mut cables = Vec::with_capacity(3 * n);
+        let mut crossings = Vec::with_capacity(3 * n * (n + 1) / 2);
+        let dx = Vector3::new(d, 0.0, 0.0);
         for k in 0..n {
             for j in 0..3 {
-                // Eq (3): phi_{j,k} = k·360°/M + (j-1)·120°, with the paper's 1-based k, j.
-                let phi =
-                    (k + 1) as f64 * std::f64::consts::TAU / arm.holes as f64 + j as f64 * std::f64::consts::TAU / 3.0;
                 // Eq (4): the hole in every plate the cable crosses.
-                let p = Vector3::new(0.0, r * phi.cos(), -r * phi.sin());
-                let dx = Vector3::new(d, 0.0, 0.0);
-                cables.push(CableGeometry { u: p - dx, w: p + dx, joint: k });
+                let p = nominal_hole(arm, 3 * k + j);
+                let first = crossings.len();
+                let crossing = Crossing { u: p - dx, w: p + dx, offset: 2.0 * (r * r + d * d), straight: 2.0 * d };
+                crossings.extend(std::iter::repeat_n(crossing, k + 1));
+                cables.push(CableGeometry { first, tubes_m: (k + 1) as f64 * h, end_hole: p, joint: k });
             }
         }
         Self {
             joints: n,
             d,
-            h: arm.tube_length_m,
+            h,
+            centre_offset: vec![d; n],
+            next_origin: vec![d + h; n],
+            distal_offset: vec![d; n],
             limits: (0..n).map(|k| arm.limits(k)).collect(),
             cables,
-            span_offset: 2.0 * (r * r + d * d),
+            crossings,
         }
+    }
+
+    /// The chain of `arm` as built with `deviations`: every plate's holes, every joint's
+    /// plate offsets and every tube's length off the drawing by its own amount.
+    pub fn as_built(arm: &ArmConfig, deviations: &crate::as_built::Deviations) -> Self {
+        let n = arm.joints;
+        let (d, h) = (arm.joint_offset_m, arm.tube_length_m);
+        let x = Vector3::x();
+        // Plate 0 is the base's; tube i has plate 2i + 1 at its start and 2i + 2 at its end.
+        let hole = |plate: usize, r: usize| deviations.hole(arm, plate, r);
+        let mut cables = Vec::with_capacity(3 * n);
+        let mut crossings = Vec::with_capacity(3 * n * (n + 1) / 2);
+        for r in 0..3 * n {
+            let k = r / 3;
+            let first = crossings.len();
+            for i in 0..=k {
+                // Joint i: from the end plate of tube i − 1 (the base's for i = 0) to the
+                // start plate of tube i.
+                let u = hole(2 * i, r) - x * (d + deviations.plate_offset_m[2 * i]);
+                let w = hole(2 * i + 1, r) + x * (d + deviations.plate_offset_m[2 * i + 1]);
+                let straight = (w - u).norm();
+                crossings.push(Crossing { u, w, offset: u.norm_squared() + w.norm_squared(), straight });
+            }
+            let tubes_m = (0..=k).map(|i| h + deviations.tube_length_m[i]).sum();
+            cables.push(CableGeometry { first, tubes_m, end_hole: hole(2 * k + 2, r), joint: k });
+        }
+        Self {
+            joints: n,
+            d,
+            h,
+            centre_offset: (0..n).map(|i| d + deviations.plate_offset_m[2 * i]).collect(),
+            next_origin: (0..n)
+                .map(|i| d + deviations.plate_offset_m[2 * i + 1] + h + deviations.tube_length_m[i])
+                .collect(),
+            distal_offset: (0..n).map(|i| d + deviations.plate_offset_m[2 * i + 1]).collect(),
+            limits: (0..n).map(|k| arm.limits(k)).collect(),
+            cables,
+            crossings,
+        }
+    }
+
+    /// Cable `r`'s crossing of joint `i` (`i` at most the joint it ends at).
+    #[inline]
+    fn crossing(&self, r: usize, i: usize) -> &Crossing {
+        &self.crossings[self.cables[r].first + i]
+    }
+
+    /// Cable `c`'s crossings, joint 0 first.
+    #[inline]
+    fn crossings_of(&self, c: &CableGeometry) -> &[Crossing] {
+        &self.crossings[c.first..=c.first + c.joint]
     }
 
     pub fn joints(&self) -> usize {
@@ -154,9 +243,11 @@ impl Chain {
     pub fn straight_length(&self) -> f64 {
         self.joints as f64 * self.link_length()
     }
-    /// Each cable's length at the straight pose: k·(2D + H) for a cable of joint k.
+    /// Each cable's length at the straight pose: k·(2D + H) for a cable of joint k as
+    /// drawn.
     pub fn straight_cable_length(&self, cable: usize) -> f64 {
-        (self.cables[cable].joint + 1) as f64 * self.link_length()
+        let c = &self.cables[cable];
+        self.crossings_of(c).iter().map(|x| x.straight).sum::<f64>() + c.tubes_m
     }
 
     /// Lower and upper bound of angle index `m` (`a_k` at 2k, `b_k` at 2k+1).
@@ -217,7 +308,7 @@ impl Chain {
         let (sa, ca) = a.sin_cos();
         let (sb, cb) = b.sin_cos();
         let r = Self::local_rotation(i, [sa, ca, sb, cb]);
-        let p = Vector3::new(self.d, 0.0, 0.0) + r * Vector3::new(self.d, 0.0, 0.0);
+        let p = Vector3::new(self.centre_offset[i], 0.0, 0.0) + r * Vector3::new(self.distal_offset[i], 0.0, 0.0);
         let mut t = Matrix4::identity();
         t.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
         t.fixed_view_mut::<3, 1>(0, 3).copy_from(&p);
@@ -242,9 +333,9 @@ impl Chain {
             let trig = [sa, ca, sb, cb];
             let local = Self::local_rotation(i, trig);
             let prev = frames.rotation[i];
-            let centre = frames.origin[i] + prev.column(0) * self.d;
+            let centre = frames.origin[i] + prev.column(0) * self.centre_offset[i];
             let rot = prev * local;
-            frames.origin[i + 1] = centre + rot.column(0) * (self.d + self.h);
+            frames.origin[i + 1] = centre + rot.column(0) * self.next_origin[i];
             frames.centre[i] = centre;
             frames.rotation[i + 1] = rot;
             frames.local[i] = local;
@@ -268,16 +359,16 @@ impl Chain {
     /// ‖T_i·p − p‖ = ‖D·x + R_i(p + D·x) − p‖ = ‖R_i·w − u‖, and since ‖R_i·w‖ = ‖w‖ and
     /// ‖u‖ = ‖w‖ = √(R² + D²), its square is 2(R² + D²) − 2·uᵀ·R_i·w.
     #[inline]
-    fn span(&self, c: &CableGeometry, local: &Matrix3<f64>) -> f64 {
-        (self.span_offset - 2.0 * c.u.dot(&(local * c.w))).max(0.0).sqrt()
+    fn span(x: &Crossing, local: &Matrix3<f64>) -> f64 {
+        (x.offset - 2.0 * x.u.dot(&(local * x.w))).max(0.0).sqrt()
     }
 
     /// Eq (6): every cable's length from the joints' rotations in `frames`.
     pub fn cable_lengths_from(&self, frames: &Frames, out: &mut [f64]) {
         assert_eq!(out.len(), self.cable_count(), "cable vector length");
         for (len, c) in out.iter_mut().zip(&self.cables) {
-            let spans: f64 = frames.local[..=c.joint].iter().map(|local| self.span(c, local)).sum();
-            *len = spans + (c.joint + 1) as f64 * self.h;
+            let spans: f64 = frames.local.iter().zip(self.crossings_of(c)).map(|(local, x)| Self::span(x, local)).sum();
+            *len = spans + c.tubes_m;
         }
     }
 
@@ -294,12 +385,12 @@ impl Chain {
     /// [`Chain::cable_path`] appended to `points` (a reused buffer allocates nothing).
     pub fn cable_path_into(&self, frames: &Frames, r: usize, points: &mut Vec<Vector3<f64>>) {
         let c = &self.cables[r];
-        for i in 0..=c.joint {
-            points.push(frames.centre[i] + frames.rotation[i] * c.u);
-            points.push(frames.centre[i] + frames.rotation[i + 1] * c.w);
+        for (i, x) in self.crossings_of(c).iter().enumerate() {
+            points.push(frames.centre[i] + frames.rotation[i] * x.u);
+            points.push(frames.centre[i] + frames.rotation[i + 1] * x.w);
         }
-        // The hole itself (p = (u + w) / 2) in the plate a tube's length on.
-        points.push(frames.origin[c.joint + 1] + frames.rotation[c.joint + 1] * ((c.u + c.w) / 2.0));
+        // The hole itself in the plate a tube's length on.
+        points.push(frames.origin[c.joint + 1] + frames.rotation[c.joint + 1] * c.end_hole);
     }
 
     /// Cable lengths for angles `q`.
@@ -312,11 +403,11 @@ impl Chain {
     /// Cable displacements from the straight pose, L(q) − L(0), from `frames`.
     pub fn cable_displacements_from(&self, frames: &Frames, out: &mut [f64]) {
         assert_eq!(out.len(), self.cable_count(), "cable vector length");
-        let two_d = 2.0 * self.d;
         for (disp, c) in out.iter_mut().zip(&self.cables) {
             // Summing (span − 2D) rather than subtracting k(2D + H) at the end keeps the
             // small displacement free of the large lengths' rounding.
-            *disp = frames.local[..=c.joint].iter().map(|local| self.span(c, local) - two_d).sum();
+            *disp =
+                frames.local.iter().zip(self.crossings_of(c)).map(|(local, x)| Self::span(x, local) - x.straight).sum();
         }
     }
 
@@ -330,15 +421,14 @@ impl Chain {
     ) {
         assert_eq!(lengths.len(), self.cable_count(), "cable vector length");
         assert_eq!(displacements.len(), self.cable_count(), "cable vector length");
-        let two_d = 2.0 * self.d;
         for ((len, disp), c) in lengths.iter_mut().zip(displacements.iter_mut()).zip(&self.cables) {
             let (mut spans, mut displacement) = (0.0, 0.0);
-            for local in &frames.local[..=c.joint] {
-                let span = self.span(c, local);
+            for (local, x) in frames.local.iter().zip(self.crossings_of(c)) {
+                let span = Self::span(x, local);
                 spans += span;
-                displacement += span - two_d;
+                displacement += span - x.straight;
             }
-            *len = spans + (c.joint + 1) as f64 * self.h;
+            *len = spans + c.tubes_m;
             *disp = displacement;
         }
     }
@@ -417,7 +507,7 @@ impl Chain {
         displacements.fill(0.0);
         self.jacobian_pass(frames, jacobian, Some((&mut *lengths, &mut *displacements)));
         for (len, c) in lengths.iter_mut().zip(&self.cables) {
-            *len += (c.joint + 1) as f64 * self.h;
+            *len += c.tubes_m;
         }
     }
 
@@ -432,12 +522,12 @@ impl Chain {
             let (da, db) = Self::local_rotation_derivatives(i, frames.trig[i]);
             let rotations = [frames.local[i], da, db];
             for r in 3 * i..self.cable_count() {
-                let (span, [ga, gb]) = self.span_and_gradient(r, &rotations);
+                let (span, [ga, gb]) = self.span_and_gradient(r, i, &rotations);
                 out[r * n + 2 * i] = ga;
                 out[r * n + 2 * i + 1] = gb;
                 if let Some((lengths, displacements)) = spans.as_mut() {
                     lengths[r] += span;
-                    displacements[r] += span - 2.0 * self.d;
+                    displacements[r] += span - self.crossing(r, i).straight;
                 }
             }
         }
@@ -460,32 +550,33 @@ impl Chain {
         [Self::local_rotation(i, trig), da, db]
     }
 
-    /// Displacement of cable `cable` contributed by a joint with rotation `local`
+    /// Displacement of cable `cable` contributed by joint `joint` with rotation `local`
     /// (span − 2D). The estimator peels joints off with this.
-    pub(crate) fn span_displacement(&self, cable: usize, local: &Matrix3<f64>) -> f64 {
-        self.span(&self.cables[cable], local) - 2.0 * self.d
+    pub(crate) fn span_displacement(&self, cable: usize, joint: usize, local: &Matrix3<f64>) -> f64 {
+        let x = self.crossing(cable, joint);
+        Self::span(x, local) - x.straight
     }
 
-    /// span − 2D of `cable` across a joint with rotations `[R, dR/da, dR/db]`, and its
-    /// gradient in (a, b).
-    pub(crate) fn span_term(&self, cable: usize, rotations: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
-        let (span, g) = self.span_and_gradient(cable, rotations);
-        (span - 2.0 * self.d, g)
+    /// span − 2D of `cable` across joint `joint` with rotations `[R, dR/da, dR/db]`, and
+    /// its gradient in (a, b).
+    pub(crate) fn span_term(&self, cable: usize, joint: usize, rotations: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
+        let (span, g) = self.span_and_gradient(cable, joint, rotations);
+        (span - self.crossing(cable, joint).straight, g)
     }
 
-    /// The span of `cable` across a joint with rotations `[R, dR/da, dR/db]`, and its
-    /// gradient in (a, b).
-    fn span_and_gradient(&self, cable: usize, [local, da, db]: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
-        let c = &self.cables[cable];
-        let span = self.span(c, local);
-        let g = if span > 0.0 { [-c.u.dot(&(da * c.w)) / span, -c.u.dot(&(db * c.w)) / span] } else { [0.0; 2] };
+    /// The span of `cable` across joint `joint` with rotations `[R, dR/da, dR/db]`, and
+    /// its gradient in (a, b).
+    fn span_and_gradient(&self, cable: usize, joint: usize, [local, da, db]: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
+        let x = self.crossing(cable, joint);
+        let span = Self::span(x, local);
+        let g = if span > 0.0 { [-x.u.dot(&(da * x.w)) / span, -x.u.dot(&(db * x.w)) / span] } else { [0.0; 2] };
         (span, g)
     }
 
-    /// First-order sensitivity of span − 2D to (a, b) of the joint a cable crosses:
+    /// First-order sensitivity of span − 2D to (a, b) of the joint a cable ends at:
     /// d ≈ −R·cos(phi)·a − R·sin(phi)·b, from the hole's (y, z) = (R cos phi, −R sin phi).
     pub(crate) fn small_angle_gradient(&self, cable: usize) -> [f64; 2] {
-        let u = self.cables[cable].u;
+        let u = self.crossing(cable, self.cables[cable].joint).u;
         [-u.y, u.z]
     }
 }
@@ -610,11 +701,11 @@ mod tests {
         let (a, b) = (0.35, -0.28);
         for i in 0..2 {
             let t = c.joint_transform(i, a, b);
-            for (r, cable) in c.cables.iter().enumerate() {
-                let p = (cable.u + cable.w) / 2.0;
+            for (r, cable) in c.cables.iter().enumerate().skip(3 * i) {
+                let p = cable.end_hole;
                 let tp = t.fixed_view::<3, 3>(0, 0) * p + t.fixed_view::<3, 1>(0, 3);
                 let direct = (tp - p).norm();
-                let (term, _) = c.span_term(r, &Chain::joint_rotations(i, a, b));
+                let (term, _) = c.span_term(r, i, &Chain::joint_rotations(i, a, b));
                 assert!((term + 0.024 - direct).abs() < 1e-15, "cable {r} joint {i}");
             }
         }

@@ -55,7 +55,7 @@ impl CableEstimator {
             // Joint k's span is now known for every cable that crosses it further out.
             let [local, _, _] = Chain::joint_rotations(k, a, b);
             for r in 3 * (k + 1)..3 * n {
-                self.remaining[r] -= chain.span_displacement(r, &local);
+                self.remaining[r] -= chain.span_displacement(r, k, &local);
             }
         }
         chain.frames_into(&angles, &mut self.frames);
@@ -87,7 +87,7 @@ fn solve_joint(chain: &Chain, k: usize, targets: &[f64]) -> [f64; 2] {
         let mut res = [0.0; 3];
         let rotations = Chain::joint_rotations(k, q[0], q[1]);
         for j in 0..3 {
-            let (value, g) = chain.span_term(3 * k + j, &rotations);
+            let (value, g) = chain.span_term(3 * k + j, k, &rotations);
             jac[j] = g;
             res[j] = targets[j] - value;
         }

@@ -305,7 +305,8 @@ impl Samples {
         let tick_bytes = std::mem::size_of::<Tick>() + 8 * (7 * cables + 2 * config.arm.joints) + 8 * 64;
         Self {
             cables,
-            chain: cdhrm_kinematics::Chain::new(&config.arm),
+            // The truth is checked against the arm hal-sim simulated (as built, if so).
+            chain: cdhrm_kinematics::as_built::plant_chain(config),
             frames: cdhrm_kinematics::Frames::default(),
             fk: vec![0.0; cables],
             ticks: TickWindow::new(config.clock.period_s()),

@@ -22,6 +22,23 @@ pub(crate) fn markdown(s: &Summary, config: &Config, task: Option<&str>) -> Stri
     md
 }
 
+/// The simulated arm: as drawn, or as built from its seed and tolerances (the
+/// controller was told only the drawing, so the end-effector error against the truth
+/// below is what the deviations cost).
+fn plant(config: &Config) -> String {
+    match &config.plant.as_built {
+        None => "Plant: exactly as drawn in the config.".into(),
+        Some(b) => {
+            let t = &b.tolerances;
+            format!(
+                "Plant: as built, seed {} (every hole ±{} mm in radius and ±{}° in angle, every tube length and plate \
+                 offset ±{} mm, every encoder zero ±{} mm, every cable's EA ±{} %); the controller knows only the drawing.",
+                b.seed, t.hole_mm, t.angle_deg, t.length_mm, t.zero_mm, t.ea_percent
+            )
+        }
+    }
+}
+
 /// What ran, on what, with which gains, and the run's counts.
 fn run_table(md: &mut String, s: &Summary, config: &Config, task: Option<&str>) {
     let _ = writeln!(md, "# cdhrm run report\n");
@@ -47,6 +64,7 @@ fn run_table(md: &mut String, s: &Summary, config: &Config, task: Option<&str>) 
         config.servo.kd,
         config.servo.velocity_feedforward
     );
+    let _ = writeln!(md, "{}\n", plant(config));
     let _ = writeln!(md, "| run | value |\n|---|---|");
     let _ = writeln!(md, "| ticks run | {} ({} in the task) |", s.ticks_run, s.task_ticks);
     let _ = writeln!(

@@ -21,6 +21,69 @@ pub struct Config {
     pub gripper: GripperConfig,
     pub container: ContainerConfig,
     pub ethercat: EthercatConfig,
+    pub plant: PlantConfig,
+}
+
+/// The simulated arm itself (hal-sim's alone: the controller never reads it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// The arm as built: every part off the drawing by its own deviation, drawn from
+    /// tolerances with a seed. Absent: the arm is exactly the one drawn in `[arm]`.
+    pub as_built: Option<AsBuiltConfig>,
+}
+
+/// `[plant.as_built]`: `seed = 7` alone draws every deviation from the default
+/// tolerances; `tolerances = { ... }` overrides them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct AsBuiltConfig {
+    pub seed: u64,
+    pub tolerances: Tolerances,
+}
+
+/// Each deviation is drawn uniformly within ± its tolerance (a machinist's band; the
+/// defaults are ordinary ones for turned and drilled aluminium parts and a homed slider).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Tolerances {
+    /// Every hole's radius on every plate, mm.
+    pub hole_mm: f64,
+    /// Every hole's angle on every plate, degrees.
+    pub angle_deg: f64,
+    /// Every tube's length H and every plate's offset D from its joint's centre, mm.
+    pub length_mm: f64,
+    /// Every cable's encoder zero (where its slider was homed), mm.
+    pub zero_mm: f64,
+    /// Every cable's axial stiffness EA, percent.
+    pub ea_percent: f64,
+}
+
+impl Default for Tolerances {
+    fn default() -> Self {
+        Self { hole_mm: 0.05, angle_deg: 0.1, length_mm: 0.1, zero_mm: 0.1, ea_percent: 5.0 }
+    }
+}
+
+impl PlantConfig {
+    fn problems(&self, arm: &ArmConfig, errors: &mut Vec<FieldError>) {
+        let Some(b) = &self.as_built else { return };
+        let t = &b.tolerances;
+        // A deviation may not undo the part: no hole past the plate's centre or a tube
+        // of no length, no cable of no stiffness.
+        let bounds = [
+            ("plant.as_built.tolerances.hole_mm", t.hole_mm, 0.5 * arm.tube_radius_m * 1e3),
+            ("plant.as_built.tolerances.angle_deg", t.angle_deg, 10.0),
+            ("plant.as_built.tolerances.length_mm", t.length_mm, 0.5 * arm.joint_offset_m.min(arm.tube_length_m) * 1e3),
+            ("plant.as_built.tolerances.zero_mm", t.zero_mm, 10.0),
+            ("plant.as_built.tolerances.ea_percent", t.ea_percent, 50.0),
+        ];
+        for (field, value, most) in bounds {
+            if !value.is_finite() || value < 0.0 || value > most {
+                errors.push(FieldError::new(field, value, format!("must be finite, >= 0 and at most {most}")));
+            }
+        }
+    }
 }
 
 /// The DAQ's hardware sample clock: the one clock of the system.
@@ -753,6 +816,7 @@ impl Config {
     pub fn problems(&self) -> Vec<FieldError> {
         let mut errors = self.arm.problems();
         self.ethercat.problems(self.arm.cables(), &mut errors);
+        self.plant.problems(&self.arm, &mut errors);
         self.sign_problems(&mut errors);
         self.vector_problems(&mut errors);
         self.tension_and_board_centre_problems(&mut errors);
