@@ -10,7 +10,7 @@ use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{keep_running, node, Error, Inbox, Outbox, ProcessWatch};
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Exit, Health, LinkStatus, Payload, PlainData, PoseEstimate, ProcessKind,
-    SensorFeedback, ServoStatus, SimTruth, SupervisionNote, TaskSetpoint,
+    SensorFeedback, ServoStatus, SimTruth, SupervisionNote, TaskSetpoint, TipMeasurement,
 };
 use iceoryx2::prelude::{ipc, Node, ZeroCopySend};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -559,6 +559,9 @@ fn forward(
             let own: Box<dyn Fn(&Health) -> bool> = Box::new(move |h| split.is_local_kind(h.kind));
             boxed::<Health>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, Some(own), urgent)
         }
+        Topic::Tracker => {
+            boxed::<TipMeasurement>(Inbox::woken(node, domain, topic, wake)?, publisher, stamp, None, urgent)
+        }
         Topic::Link => return Err(format!("the topic {} does not cross", topic.as_str()).into()),
     })
 }
@@ -625,6 +628,7 @@ fn deliver_all(
             Topic::SimTruth => boxed::<SimTruth>(&node, domain, topic, stamp),
             Topic::Health => boxed::<Health>(&node, domain, topic, stamp),
             Topic::Supervision => boxed::<SupervisionNote>(&node, domain, topic, stamp),
+            Topic::Tracker => boxed::<TipMeasurement>(&node, domain, topic, stamp),
             Topic::Link => continue,
         }?;
         deliveries.push((topic.as_str(), delivery));

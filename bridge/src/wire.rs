@@ -72,6 +72,7 @@ pub fn layout_hash() -> u64 {
     describe::<SimTruth>("SimTruth", &mut text);
     describe::<Health>("Health", &mut text);
     describe::<SupervisionNote>("SupervisionNote", &mut text);
+    describe::<TipMeasurement>("TipMeasurement", &mut text);
     fnv1a(text.as_bytes())
 }
 

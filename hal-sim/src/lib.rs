@@ -21,6 +21,7 @@
 pub mod daq;
 pub mod ethercat;
 pub mod process;
+pub mod tracker;
 pub use daq::Daq;
 
 use cdhrm_kinematics::as_built::Deviations;

@@ -8,11 +8,13 @@
 //! as volts on the QPID's analog outputs.
 
 use crate::daq::{ArmNews, Daq, ScheduledFault};
+use crate::tracker::Tracker;
 use cdhrm_hal::{Applied, HalError, Hardware, Sample};
 use cdhrm_runtime::Runtime;
+use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{Error, Outbox};
-use cdhrm_shared::{ActuatorCommand, SensorFeedback, SimTruth};
+use cdhrm_shared::{ActuatorCommand, SensorFeedback, SimTruth, TipMeasurement};
 use std::ops::Range;
 use tracing::{info, warn};
 
@@ -30,6 +32,8 @@ pub struct HalSimOptions {
 /// The simulated DAQ, drives, motors and arm, and the truth they publish.
 pub struct SimHardware {
     truth_out: Outbox<SimTruth>,
+    /// The external tracker, where the config has one, and its topic.
+    tracker: Option<(Tracker, Outbox<TipMeasurement>)>,
     daq: Daq,
     stall: Option<Range<u64>>,
 }
@@ -44,6 +48,10 @@ impl SimHardware {
         let ticks_of = |ms: u64| (ms as f64 * 1e6 / period_ns as f64).round() as u64;
         Ok(Self {
             truth_out: Outbox::producing(node, domain, Topic::SimTruth)?,
+            tracker: match Tracker::new(&config.tracker, config.clock.rate_hz) {
+                Some(t) => Some((t, Outbox::producing(node, domain, Topic::Tracker)?)),
+                None => None,
+            },
             daq: Daq::new(config, &options.faults)?,
             stall: options.clock_stall.map(|(at, ms)| at..at + ticks_of(ms)),
         })
@@ -82,6 +90,12 @@ impl Hardware for SimHardware {
         let (truth, news) = self.daq.simulate(tick, sampled_ns);
         report_news(tick, &news);
         self.truth_out.send(&truth)?;
+        if let Some((tracker, out)) = self.tracker.as_mut() {
+            if let Some(mut m) = tracker.step(tick, sampled_ns, truth.position) {
+                m.published_ns = monotonic_ns();
+                out.send(&m)?;
+            }
+        }
         Ok(())
     }
 

@@ -96,6 +96,11 @@ struct WindowStats {
     truth_error: Rms,
     estimate_error: Rms,
     estimate_vs_truth: Rms,
+    /// The external tracker: its measurements against the desired tip (over the task)
+    /// and against the truth (its own error), and the measurements it lost.
+    tracker_error: Rms,
+    tracker_vs_truth: Rms,
+    tracker_dropouts: u64,
     /// The DAQ's first and last sample stamps, and how many.
     first_stamp: Option<u64>,
     last_stamp: Option<u64>,
@@ -119,6 +124,9 @@ impl WindowStats {
             truth_error: Rms::default(),
             estimate_error: Rms::default(),
             estimate_vs_truth: Rms::default(),
+            tracker_error: Rms::default(),
+            tracker_vs_truth: Rms::default(),
+            tracker_dropouts: 0,
             first_stamp: None,
             last_stamp: None,
             stamps: 0,
@@ -154,6 +162,14 @@ impl WindowStats {
             if let Some(estimate) = &t.estimate {
                 self.estimate_error.add(dist(estimate, &position));
             }
+            if let Some(Some(tracked)) = &t.tracker {
+                self.tracker_error.add(dist(tracked, &position));
+            }
+        }
+        match (&t.tracker, &t.truth_position) {
+            (Some(Some(tracked)), Some(truth)) => self.tracker_vs_truth.add(dist(tracked, truth)),
+            (Some(None), _) => self.tracker_dropouts += 1,
+            _ => {}
         }
         if let (Some(estimate), Some(truth)) = (&t.estimate, &t.truth_position) {
             self.estimate_vs_truth.add(dist(estimate, truth));
@@ -192,6 +208,9 @@ impl WindowStats {
         self.truth_error.merge(&later.truth_error);
         self.estimate_error.merge(&later.estimate_error);
         self.estimate_vs_truth.merge(&later.estimate_vs_truth);
+        self.tracker_error.merge(&later.tracker_error);
+        self.tracker_vs_truth.merge(&later.tracker_vs_truth);
+        self.tracker_dropouts += later.tracker_dropouts;
         self.first_stamp = self.first_stamp.or(later.first_stamp);
         self.last_stamp = later.last_stamp.or(self.last_stamp);
         self.stamps += later.stamps;
@@ -413,6 +432,10 @@ impl Samples {
             ee_error_estimate_rms_m: w.estimate_error.rms(),
             ee_error_estimate_max_m: w.estimate_error.max,
             estimate_vs_truth_rms_m: w.estimate_vs_truth.rms(),
+            tracker_measurements: w.tracker_vs_truth.n + w.tracker_dropouts,
+            tracker_dropouts: w.tracker_dropouts,
+            tracker_vs_truth_rms_m: w.tracker_vs_truth.rms(),
+            ee_error_tracker_rms_m: w.tracker_error.rms(),
             truth_check_ticks: self.truth.checked,
             truth_check_failures: self.truth.failures,
             truth_check_worst_m: self.truth.worst,

@@ -53,6 +53,7 @@ pub(crate) fn well_formed(r: &Record, cables: usize, angles: usize) -> bool {
             displacement.len() == cables && a.len() == angles && sane(displacement) && sane(a)
         }
         Record::Pose { position, .. } => sane(position),
+        Record::Tip { position, .. } => position.as_ref().is_none_or(|p| sane(p)),
         Record::Health { .. } | Record::Supervision { .. } | Record::Link { .. } => true,
     }
 }

@@ -155,6 +155,16 @@ fn errors_and_tensions(md: &mut String, s: &Summary, config: &Config) {
         um(s.ee_error_estimate_max_m)
     );
     let _ = writeln!(md, "| estimate vs truth (mostly the water drag the estimator's statics leave out; encoder counts add ~1 µm) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
+    if s.tracker_measurements > 0 {
+        let _ = writeln!(
+            md,
+            "External tracker: {} measurements, {} lost; the tip it measured is {:.1} µm RMS off the desired path, and its own error against the truth is {:.1} µm RMS (3D).\n",
+            s.tracker_measurements,
+            s.tracker_dropouts,
+            um(s.ee_error_tracker_rms_m),
+            um(s.tracker_vs_truth_rms_m)
+        );
+    }
     let _ = writeln!(
         md,
         "Simulator truth, checked apart from the estimator: FK of the true angles reproduces every taut cable's arm-side displacement within {:e} m on {} of {} ticks (worst {:.1e} m); {} ticks had a slack cable.\n",

@@ -58,6 +58,17 @@ pub struct Summary {
     /// out (on "ZJU" in water 10.4 µm RMS from the exact slider positions, 10.8 µm from
     /// the 1 µm counts; in air 2.2 and 3.6 µm).
     pub estimate_vs_truth_rms_m: f64,
+    /// The external tracker over the task, where the run had one: its measurements and
+    /// the ones it lost, its own error against the truth, and the tip's error against
+    /// the desired path as it measured it (what a lab sees).
+    #[serde(default)]
+    pub tracker_measurements: u64,
+    #[serde(default)]
+    pub tracker_dropouts: u64,
+    #[serde(default)]
+    pub tracker_vs_truth_rms_m: f64,
+    #[serde(default)]
+    pub ee_error_tracker_rms_m: f64,
     /// hal-sim's truth checked here, apart from any estimator: ticks where FK of the
     /// true angles (this report's own kinematics) reproduces every taut cable's
     /// arm-side displacement within `TRUTH_CHECK_TOLERANCE_M`, ticks where it does not,

@@ -110,5 +110,6 @@ fn open(node: &Node<ipc::Service>, domain: &str, topic: Topic, by: Party) -> Res
         Topic::Health => typed::<Health>(node, domain, topic, by),
         Topic::Supervision => typed::<SupervisionNote>(node, domain, topic, by),
         Topic::Link => typed::<LinkStatus>(node, domain, topic, by),
+        Topic::Tracker => typed::<cdhrm_shared::TipMeasurement>(node, domain, topic, by),
     }
 }

@@ -73,6 +73,7 @@ pub fn record_kind(topic: Topic) -> &'static str {
         Topic::Health => "Health",
         Topic::Supervision => "Supervision",
         Topic::Link => "Link",
+        Topic::Tracker => "Tip",
     }
 }
 
@@ -195,6 +196,14 @@ pub enum RecordOf<'a> {
         round_trip_p99_ns: u64,
         round_trip_max_ns: u64,
     },
+    /// The tip as the external tracker measured it at `tick` (`TipMeasurement`; None in a
+    /// dropout). Appended last: logs written before it read as they did.
+    Tip {
+        tick: u64,
+        measured_ns: u64,
+        published_ns: u64,
+        position: Option<[f64; 3]>,
+    },
 }
 
 /// A record read back from a log: owns its arrays.
@@ -211,7 +220,8 @@ impl RecordOf<'_> {
             | Self::Status { tick, .. }
             | Self::Task { tick, .. }
             | Self::Cable { tick, .. }
-            | Self::Pose { tick, .. } => Some(*tick),
+            | Self::Pose { tick, .. }
+            | Self::Tip { tick, .. } => Some(*tick),
             Self::Health { .. } | Self::Supervision { .. } | Self::Link { .. } => None,
         }
     }
@@ -359,6 +369,16 @@ impl<'a> From<&'a PoseEstimate> for RecordOf<'a> {
             angles: active(&s.angles, s.angle_count),
             position: s.position,
             residual: s.residual,
+        }
+    }
+}
+impl From<&cdhrm_shared::TipMeasurement> for RecordOf<'_> {
+    fn from(s: &cdhrm_shared::TipMeasurement) -> Self {
+        Self::Tip {
+            tick: s.tick,
+            measured_ns: s.measured_ns,
+            published_ns: s.published_ns,
+            position: (s.valid == 1).then_some(s.position),
         }
     }
 }

@@ -46,6 +46,9 @@ pub struct Tick {
     /// The solver's joint angles and the servo's pose estimate of the tip.
     pub angles: Option<Vec<f64>>,
     pub estimate: Option<[f64; 3]>,
+    /// The external tracker's measurement of the tip at this tick (Some(None): it lost
+    /// the marker).
+    pub tracker: Option<Option<[f64; 3]>>,
 }
 
 impl Tick {
@@ -77,6 +80,7 @@ impl Tick {
             Record::Task { position, velocity, tool_down, .. } => self.task = Some((*position, *velocity, *tool_down)),
             Record::Cable { angles, .. } => self.angles = Some(angles.to_vec()),
             Record::Pose { position, .. } => self.estimate = Some(*position),
+            Record::Tip { position, .. } => self.tracker = Some(*position),
             Record::Health { .. } | Record::Supervision { .. } | Record::Link { .. } => {}
         }
     }

@@ -6,7 +6,7 @@ use cdhrm_runlog::log::{parse, Header, Record, RecordOf, Writer};
 use cdhrm_runlog::mcap::McapLog;
 use cdhrm_shared::{
     ActuatorCommand, CableSetpoint, Config, Health, PlainData, PoseEstimate, SensorFeedback, ServoStatus, SimTruth,
-    TaskSetpoint,
+    TaskSetpoint, TipMeasurement,
 };
 use proptest::prelude::*;
 
@@ -24,6 +24,7 @@ fn records(b: &[Vec<u8>]) -> Vec<Record> {
         RecordOf::from(&CableSetpoint::from_bytes(&b[5]).unwrap()).into_owned(),
         RecordOf::from(&PoseEstimate::from_bytes(&b[6]).unwrap()).into_owned(),
         RecordOf::from(&Health::from_bytes(&b[7]).unwrap()).into_owned(),
+        RecordOf::from(&TipMeasurement::from_bytes(&b[8]).unwrap()).into_owned(),
     ]
 }
 
@@ -36,9 +37,10 @@ proptest! {
             bytes(std::mem::size_of::<ActuatorCommand>()), bytes(std::mem::size_of::<ServoStatus>()),
             bytes(std::mem::size_of::<TaskSetpoint>()), bytes(std::mem::size_of::<CableSetpoint>()),
             bytes(std::mem::size_of::<PoseEstimate>()), bytes(std::mem::size_of::<Health>()),
+            bytes(std::mem::size_of::<TipMeasurement>()),
         )
     ) {
-        let b = [b.0, b.1, b.2, b.3, b.4, b.5, b.6, b.7];
+        let b = [b.0, b.1, b.2, b.3, b.4, b.5, b.6, b.7, b.8];
         let header = Header {
             software_version: "test".into(),
             format_version: cdhrm_runlog::log::FORMAT_VERSION,

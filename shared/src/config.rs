@@ -22,6 +22,56 @@ pub struct Config {
     pub container: ContainerConfig,
     pub ethercat: EthercatConfig,
     pub plant: PlantConfig,
+    pub tracker: TrackerConfig,
+}
+
+/// `[tracker]`: an external measurement of the tip (a laser tracker, motion capture),
+/// simulated by hal-sim from the true tip. The defaults are a laser tracker's: 100 Hz,
+/// 20 µm of noise per axis, 5 ms of latency, one sample in a hundred lost.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerConfig {
+    pub present: bool,
+    /// Measurements per second (at most the clock's rate).
+    pub rate_hz: f64,
+    /// Standard deviation of its error on each axis, m.
+    pub noise_m: f64,
+    /// From the instant measured to the sample published, s.
+    pub latency_s: f64,
+    /// Share of measurements lost (the marker not seen), 0..1.
+    pub dropout_rate: f64,
+    /// Seed of its noise and dropouts (a lockstep run stays a function of its config).
+    pub seed: u64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self { present: false, rate_hz: 100.0, noise_m: 20e-6, latency_s: 0.005, dropout_rate: 0.01, seed: 1 }
+    }
+}
+
+impl TrackerConfig {
+    fn problems(&self, clock_hz: f64, errors: &mut Vec<FieldError>) {
+        if !self.present {
+            return;
+        }
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= clock_hz) {
+            errors.push(FieldError::new(
+                "tracker.rate_hz",
+                self.rate_hz,
+                format!("must be > 0 and at most clock.rate_hz = {clock_hz}"),
+            ));
+        }
+        if !(self.noise_m.is_finite() && (0.0..=0.01).contains(&self.noise_m)) {
+            errors.push(FieldError::new("tracker.noise_m", self.noise_m, "must be within 0..=0.01 m"));
+        }
+        if !(self.latency_s.is_finite() && (0.0..=1.0).contains(&self.latency_s)) {
+            errors.push(FieldError::new("tracker.latency_s", self.latency_s, "must be within 0..=1 s"));
+        }
+        if !(self.dropout_rate.is_finite() && (0.0..1.0).contains(&self.dropout_rate)) {
+            errors.push(FieldError::new("tracker.dropout_rate", self.dropout_rate, "must be within 0..1"));
+        }
+    }
 }
 
 /// The simulated arm itself (hal-sim's alone: the controller never reads it).
@@ -817,6 +867,7 @@ impl Config {
         let mut errors = self.arm.problems();
         self.ethercat.problems(self.arm.cables(), &mut errors);
         self.plant.problems(&self.arm, &mut errors);
+        self.tracker.problems(self.clock.rate_hz, &mut errors);
         self.sign_problems(&mut errors);
         self.vector_problems(&mut errors);
         self.tension_and_board_centre_problems(&mut errors);

@@ -133,7 +133,7 @@ use Party as P;
 use Wake::{Each, Polled, Sparse};
 
 /// The data flow. Row order is the run log's and the MCAP's channel order.
-pub const DATAFLOW: [Flow; 10] = [
+pub const DATAFLOW: [Flow; 11] = [
     Flow {
         topic: Topic::SensorFeedback,
         payload: "SensorFeedback",
@@ -208,6 +208,15 @@ pub const DATAFLOW: [Flow; 10] = [
         shown: Shown::Channel("/kinematics/pose"),
         across: Polled,
         what: "the joint angles the cables say (the planner's first pose)",
+    },
+    Flow {
+        topic: Topic::Tracker,
+        payload: "TipMeasurement",
+        producer: Producer::One(P::HAL_SIM),
+        takers: &[take(P::RECORDER, Polled), take(P::Viewer, Polled)],
+        shown: Shown::Channel("/tracker"),
+        across: Polled,
+        what: "the tip as an external tracker measures it (for calibration)",
     },
     Flow {
         topic: Topic::Health,
@@ -440,6 +449,7 @@ mod tests {
             (Topic::Health, std::any::type_name::<crate::Health>()),
             (Topic::Supervision, std::any::type_name::<crate::SupervisionNote>()),
             (Topic::Link, std::any::type_name::<crate::LinkStatus>()),
+            (Topic::Tracker, std::any::type_name::<crate::TipMeasurement>()),
         ];
         for (topic, type_name) in type_names {
             assert!(type_name.ends_with(&format!("::{}", flow(topic).payload)), "{topic:?}: {type_name}");

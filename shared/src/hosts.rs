@@ -247,6 +247,7 @@ mod tests {
                 Topic::ServoStatus,
                 Topic::CableSetpoint,
                 Topic::PoseEstimate,
+                Topic::Tracker,
                 Topic::Health,
                 Topic::Supervision,
             ]

@@ -248,6 +248,32 @@ pub struct SimTruth {
     pub _pad: [u8; 4],
 }
 
+/// The end-effector as an external tracker measures it (a laser tracker, motion capture,
+/// a camera with a marker), at its own rate, with its own noise and latency, and with
+/// dropouts when it loses the marker. Simulated by hal-sim from the true tip; the report
+/// and calibration read it, and no control process takes it yet.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct TipMeasurement {
+    /// The clock's tick the tracker measured at (it is published its latency later).
+    pub tick: u64,
+    /// When it measured and when it was published (CLOCK_MONOTONIC ns).
+    pub measured_ns: u64,
+    pub published_ns: u64,
+    /// The measured tip in the base frame, m (meaningless in a dropout).
+    pub position: [f64; 3],
+    /// 1: a measurement; 0: a dropout (the tracker did not see the marker).
+    pub valid: u8,
+    pub _pad: [u8; 7],
+}
+
+impl TipMeasurement {
+    /// A dropout, or a measurement whose position is finite.
+    pub fn is_well_formed(&self) -> bool {
+        self.valid <= 1 && (self.valid == 0 || self.position.iter().all(|v| v.is_finite()))
+    }
+}
+
 /// Periodic liveness and counters of one process.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -413,6 +439,7 @@ unsafe impl Payload for TaskSetpoint {}
 unsafe impl Payload for Health {}
 unsafe impl Payload for SupervisionNote {}
 unsafe impl Payload for LinkStatus {}
+unsafe impl Payload for TipMeasurement {}
 
 unsafe impl Payload for CableSetpoint {
     const ARRAYS: &'static [CountedArray] = counted_arrays!(CableSetpoint {
@@ -804,6 +831,7 @@ const _: () = {
     payload::<SupervisionNote>(24 + NOTE_TEXT_BYTES);
     payload::<SimTruth>(24 + 40 * MAX_CABLES + 8 * MAX_ANGLES + 56 + 32);
     payload::<LinkStatus>(88);
+    payload::<TipMeasurement>(56);
 };
 
 /// A payload whose every field is an integer, a float or an array of them, so that any
@@ -833,6 +861,7 @@ unsafe impl PlainData for SimTruth {}
 unsafe impl PlainData for Health {}
 unsafe impl PlainData for SupervisionNote {}
 unsafe impl PlainData for LinkStatus {}
+unsafe impl PlainData for TipMeasurement {}
 
 #[cfg(test)]
 mod tests {

@@ -16,10 +16,12 @@ pub enum Topic {
     Supervision,
     /// The link to the other host (`LinkStatus`), from `cdhrm-bridge`.
     Link,
+    /// The tip as an external tracker measures it (`TipMeasurement`).
+    Tracker,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 10] = [
+    pub const ALL: [Topic; 11] = [
         Topic::TaskSetpoint,
         Topic::CableSetpoint,
         Topic::ActuatorCommand,
@@ -30,6 +32,7 @@ impl Topic {
         Topic::Health,
         Topic::Supervision,
         Topic::Link,
+        Topic::Tracker,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -44,6 +47,7 @@ impl Topic {
             Topic::Health => "health",
             Topic::Supervision => "supervision",
             Topic::Link => "link",
+            Topic::Tracker => "tracker",
         }
     }
 }

@@ -540,10 +540,10 @@ impl<S: Sink> View<S> {
 
 /// Whether `record` goes to its topic's channel: the per-tick topics every
 /// TOPIC_EVERY_TICKS (their full rate is in the run log), the sparse ones (pose
-/// estimates, Health) always.
+/// estimates, Health, the tracker's) always.
 pub fn shown(record: &RecordOf<'_>) -> bool {
     match record {
-        RecordOf::Pose { .. } | RecordOf::Health { .. } => true,
+        RecordOf::Pose { .. } | RecordOf::Health { .. } | RecordOf::Tip { .. } => true,
         // No topic channel of its own: the launcher's lines on `/log`.
         RecordOf::Supervision { .. } | RecordOf::Link { .. } => false,
         _ => kind_and_tick(record).1.is_multiple_of(TOPIC_EVERY_TICKS),
@@ -563,6 +563,7 @@ fn kind_and_tick(record: &RecordOf<'_>) -> (&'static str, u64) {
         RecordOf::Health { tick, .. } => ("Health", *tick),
         RecordOf::Supervision { tick, .. } => ("Supervision", *tick),
         RecordOf::Link { .. } => ("Link", 0),
+        RecordOf::Tip { tick, .. } => ("Tip", *tick),
     }
 }
 
