@@ -20,7 +20,8 @@ fn kind_of(r: &Record) -> &'static str {
 fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     let dir = scratch("mcap");
     let config = dir.join("config.toml");
-    std::fs::write(&config, "[planner]\nsettle_s = 0.1\n").unwrap();
+    // With the external tracker, so that every topic has samples to show.
+    std::fs::write(&config, "[planner]\nsettle_s = 0.1\n[tracker]\npresent = true\n").unwrap();
     let out = launch(&dir, "m", &["--lockstep", "--config", config.to_str().unwrap(), "--text", "Z", "--json"]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "launch failed: {stderr}");
@@ -76,7 +77,7 @@ fn a_lockstep_run_writes_an_mcap_the_readers_open() {
     for &(kind, topic) in TOPICS.iter() {
         let n = shown_per_kind.get(kind).copied().unwrap_or(0);
         assert!(n > 0, "the log has no {kind} records");
-        if !matches!(kind, "Pose" | "Health") {
+        if !matches!(kind, "Pose" | "Health" | "Tip") {
             let all = per_kind[kind];
             // (The lockstep clock says a tick again when nobody answered it in time.)
             let expected = all as f64 / TOPIC_EVERY_TICKS as f64;

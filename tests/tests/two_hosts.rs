@@ -35,7 +35,8 @@ fn part(dir: &Path, host: &str, ns: Option<&String>, link: &str, endpoint: &str,
 fn a_lockstep_run_across_two_hosts_is_the_run_on_one() {
     let dir = scratch("two-hosts");
     let config = dir.join("config.toml");
-    std::fs::write(&config, "[planner]\nsettle_s = 0.1\n").unwrap();
+    // With the tracker: its topic crosses from the arm's host to the recorder's too.
+    std::fs::write(&config, "[planner]\nsettle_s = 0.1\n[tracker]\npresent = true\n").unwrap();
     let config = config.to_str().unwrap();
     let task = ["--lockstep", "--config", config, "--text", "-"];
 
@@ -62,10 +63,19 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one() {
     assert_eq!(base.code().and_then(Exit::from_code), Some(Exit::Done), "base: {base_err}\noperator: {op_err}");
 
     let (one, two) = (summary(&dir.join("one")), summary(&dir.join("operator")));
-    for figure in ["per_cable_rmse_m", "ee_error_truth_rms_m", "task_ticks", "hold_ticks_in_task", "watchdog_trips"] {
+    for figure in [
+        "per_cable_rmse_m",
+        "ee_error_truth_rms_m",
+        "task_ticks",
+        "hold_ticks_in_task",
+        "watchdog_trips",
+        "tracker_measurements",
+        "tracker_vs_truth_rms_m",
+    ] {
         assert_eq!(one[figure], two[figure], "{figure}: one host {}, two hosts {}", one[figure], two[figure]);
     }
     assert!(two["task_ticks"].as_u64().unwrap() > 1000, "{two}");
+    assert!(two["tracker_measurements"].as_u64().unwrap() > 100, "{two}");
     // The task's setpoints' round trip across the link, read on the operator's clock.
     let link = &two["link"];
     assert!(link["round_trips"].as_u64().unwrap() > 1000, "{link}");
