@@ -142,6 +142,9 @@ pub type McapLog<W> = View<McapSink<W>>;
 pub struct View<S: Sink> {
     sink: S,
     chain: Chain,
+    /// The arm hal-sim simulates (as built, where the config says so): the true frames
+    /// and cables are drawn on it, the desired ones on the drawing the controller knows.
+    true_chain: Chain,
     config: Config,
     period_ns: u64,
     /// Channel id per record kind, in TOPICS order.
@@ -228,6 +231,7 @@ impl<S: Sink> View<S> {
         Ok(Self {
             sink,
             chain: Chain::new(&config.arm),
+            true_chain: cdhrm_kinematics::as_built::plant_chain(config),
             config: config.clone(),
             period_ns: config.clock.period_ns(),
             topics,
@@ -369,7 +373,8 @@ impl<S: Sink> View<S> {
             return Ok(false);
         }
         set.last_tick = Some(tick);
-        self.chain.frames_into(angles, &mut set.frames);
+        let chain = if prefix == "true" { &self.true_chain } else { &self.chain };
+        chain.frames_into(angles, &mut set.frames);
         let time = tick.saturating_mul(self.period_ns);
         let set = if prefix == "true" { &self.true_frames } else { &self.desired_frames };
         let mut data = std::mem::take(&mut self.message);
@@ -453,7 +458,7 @@ impl<S: Sink> View<S> {
         self.cable_points.clear();
         self.cable_ends.clear();
         for r in 0..self.chain.cable_count() {
-            self.chain.cable_path_into(&self.true_frames.frames, r, &mut self.cable_points);
+            self.true_chain.cable_path_into(&self.true_frames.frames, r, &mut self.cable_points);
             self.cable_ends.push(self.cable_points.len());
         }
         let update = SceneOf {
@@ -617,6 +622,52 @@ mod tests {
             let hz = frames.count() as f64 / seconds;
             assert!((hz - TF_HZ).abs() <= 1.0, "{hz} Hz of frames at a {rate_hz} Hz clock");
         }
+    }
+
+    #[test]
+    fn the_true_frames_are_drawn_on_the_arm_hal_sim_simulates_and_the_desired_on_the_drawing() {
+        let mut config = Config::default();
+        config.plant.as_built = Some(cdhrm_shared::config::AsBuiltConfig { seed: 7, ..Default::default() });
+        let (drawn, built) = (Chain::new(&config.arm), cdhrm_kinematics::as_built::plant_chain(&config));
+        let angles: Vec<f64> = (0..drawn.angle_count()).map(|m| 0.2 * (m as f64).sin()).collect();
+        let sink = McapSink {
+            writer: mcap::WriteOptions::new().use_chunks(false).create(std::io::Cursor::new(Vec::new())).unwrap(),
+            sequence: 0,
+        };
+        let mut view = View::with_sink(sink, &config).unwrap();
+        let mut truth = SimTruth::zeroed();
+        (truth.cable_count, truth.angle_count) = (15, drawn.angle_count() as u32);
+        truth.angles[..angles.len()].copy_from_slice(&angles);
+        view.record(&RecordOf::from(&truth)).unwrap();
+        view.record(&RecordOf::Cable {
+            tick: 0,
+            planner_ns: 0,
+            received_ns: 0,
+            published_ns: 0,
+            displacement: vec![0.0; 15].into(),
+            rate: vec![0.0; 15].into(),
+            angles: angles.clone().into(),
+            reachable: true,
+            rate_limited: false,
+            position_error: 0.0,
+            solve_ns: 0,
+        })
+        .unwrap();
+        view.finish().unwrap();
+        let bytes = view.into_inner().into_inner();
+        let mut tips = BTreeMap::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).filter(|m| m.channel.topic == "/tf") {
+            let v: Value = serde_json::from_slice(&m.data).unwrap();
+            for t in v["transforms"].as_array().unwrap() {
+                let name = t["child_frame_id"].as_str().unwrap().to_string();
+                if name.ends_with("/end_effector") {
+                    tips.insert(name, ["x", "y", "z"].map(|c| t["translation"][c].as_f64().unwrap()));
+                }
+            }
+        }
+        let off = |name: &str, chain: &Chain| (Vector3::from(tips[name]) - chain.forward(&angles).position).norm();
+        assert!(off("true/end_effector", &built) < 1e-12 && off("desired/end_effector", &drawn) < 1e-12, "{tips:?}");
+        assert!(off("true/end_effector", &drawn) > 1e-6, "the built arm's tip is not the drawing's");
     }
 
     #[test]
