@@ -237,20 +237,6 @@ impl TensionModel {
     }
 }
 
-/// Each cable's stretch under `tension`, m: T·(run + L)/EA with L its arm-side length
-/// in `frames` (`lengths` is scratch of 3N).
-pub fn stretch(
-    chain: &Chain,
-    frames: &Frames,
-    mechanics: &MechanicsConfig,
-    tension: &[f64],
-    lengths: &mut Vec<f64>,
-) -> Vec<f64> {
-    lengths.resize(chain.cable_count(), 0.0);
-    chain.cable_lengths_from(frames, lengths);
-    stretch_at(mechanics, lengths, tension)
-}
-
 /// Each cable's stretch under `tension` at arm-side `lengths`, m: T·(run + L)/EA.
 fn stretch_at(mechanics: &MechanicsConfig, lengths: &[f64], tension: &[f64]) -> Vec<f64> {
     lengths
