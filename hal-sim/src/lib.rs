@@ -24,7 +24,7 @@ pub mod process;
 pub mod tracker;
 pub use daq::Daq;
 
-use cdhrm_kinematics::as_built::Deviations;
+use cdhrm_kinematics::as_built;
 use cdhrm_kinematics::{Chain, StaticsError, TensionModel};
 use cdhrm_shared::config::HardwareConfig;
 use cdhrm_shared::Config;
@@ -325,11 +325,8 @@ impl Gripper {
 impl Arm {
     pub fn new(config: &Config) -> Self {
         // As built, from `[plant.as_built]`: the controller is never told these.
-        let built = config.plant.as_built.as_ref().map(|b| Deviations::of(&config.arm, b));
-        let chain = match &built {
-            Some(d) => Chain::as_built(&config.arm, d),
-            None => Chain::new(&config.arm),
-        };
+        let built = as_built::plant_deviations(config);
+        let chain = as_built::chain_of(&config.arm, built.as_ref());
         let (angles, cables) = (chain.angle_count(), chain.cable_count());
         let ea = config.mechanics.cable_axial_stiffness_n;
         let gripper = config.gripper.present.then(|| Gripper {

@@ -78,12 +78,22 @@ impl Deviations {
     }
 }
 
+/// The deviations of the simulated arm: `[plant.as_built]`'s, or none (as drawn).
+pub fn plant_deviations(config: &cdhrm_shared::Config) -> Option<Deviations> {
+    config.plant.as_built.as_ref().map(|b| Deviations::of(&config.arm, b))
+}
+
+/// The chain of `arm` built with `deviations`, or exactly as drawn without.
+pub fn chain_of(arm: &ArmConfig, deviations: Option<&Deviations>) -> crate::Chain {
+    match deviations {
+        Some(d) => crate::Chain::as_built(arm, d),
+        None => crate::Chain::new(arm),
+    }
+}
+
 /// The chain the simulated arm is: as built when `[plant.as_built]` says so, else as drawn.
 pub fn plant_chain(config: &cdhrm_shared::Config) -> crate::Chain {
-    match &config.plant.as_built {
-        Some(b) => crate::Chain::as_built(&config.arm, &Deviations::of(&config.arm, b)),
-        None => crate::Chain::new(&config.arm),
-    }
+    chain_of(&config.arm, plant_deviations(config).as_ref())
 }
 
 #[cfg(test)]

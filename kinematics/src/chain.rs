@@ -522,12 +522,13 @@ impl Chain {
             let (da, db) = Self::local_rotation_derivatives(i, frames.trig[i]);
             let rotations = [frames.local[i], da, db];
             for r in 3 * i..self.cable_count() {
-                let (span, [ga, gb]) = self.span_and_gradient(r, i, &rotations);
+                let x = self.crossing(r, i);
+                let (span, [ga, gb]) = Self::span_and_gradient(x, &rotations);
                 out[r * n + 2 * i] = ga;
                 out[r * n + 2 * i + 1] = gb;
                 if let Some((lengths, displacements)) = spans.as_mut() {
                     lengths[r] += span;
-                    displacements[r] += span - self.crossing(r, i).straight;
+                    displacements[r] += span - x.straight;
                 }
             }
         }
@@ -560,14 +561,14 @@ impl Chain {
     /// span − 2D of `cable` across joint `joint` with rotations `[R, dR/da, dR/db]`, and
     /// its gradient in (a, b).
     pub(crate) fn span_term(&self, cable: usize, joint: usize, rotations: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
-        let (span, g) = self.span_and_gradient(cable, joint, rotations);
-        (span - self.crossing(cable, joint).straight, g)
+        let x = self.crossing(cable, joint);
+        let (span, g) = Self::span_and_gradient(x, rotations);
+        (span - x.straight, g)
     }
 
-    /// The span of `cable` across joint `joint` with rotations `[R, dR/da, dR/db]`, and
-    /// its gradient in (a, b).
-    fn span_and_gradient(&self, cable: usize, joint: usize, [local, da, db]: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
-        let x = self.crossing(cable, joint);
+    /// The span of crossing `x` with the joint's rotations `[R, dR/da, dR/db]`, and its
+    /// gradient in (a, b).
+    fn span_and_gradient(x: &Crossing, [local, da, db]: &[Matrix3<f64>; 3]) -> (f64, [f64; 2]) {
         let span = Self::span(x, local);
         let g = if span > 0.0 { [-x.u.dot(&(da * x.w)) / span, -x.u.dot(&(db * x.w)) / span] } else { [0.0; 2] };
         (span, g)
