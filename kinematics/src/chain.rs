@@ -574,6 +574,23 @@ impl Chain {
         (span, g)
     }
 
+    /// Cable `cable`'s crossing of joint `joint`: (u, w, its span at `local`, its
+    /// straight span). The calibration differentiates the span in u and w.
+    pub(crate) fn crossing_vectors(
+        &self,
+        cable: usize,
+        joint: usize,
+        local: &Matrix3<f64>,
+    ) -> (Vector3<f64>, Vector3<f64>, f64, f64) {
+        let x = self.crossing(cable, joint);
+        (x.u, x.w, Self::span(x, local), x.straight)
+    }
+
+    /// The joint cable `cable` ends at (0-based).
+    pub fn cable_joint(&self, cable: usize) -> usize {
+        self.cables[cable].joint
+    }
+
     /// First-order sensitivity of span − 2D to (a, b) of the joint a cable ends at:
     /// d ≈ −R·cos(phi)·a − R·sin(phi)·b, from the hole's (y, z) = (R cos phi, −R sin phi).
     pub(crate) fn small_angle_gradient(&self, cable: usize) -> [f64; 2] {

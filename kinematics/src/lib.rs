@@ -12,6 +12,7 @@
 //! Angles are ordered `[a1, b1, a2, b2, ...]`, cables `r = 3(k-1) + (j-1)`; SI units.
 
 pub mod as_built;
+pub mod calibration;
 pub mod chain;
 pub mod estimate;
 pub mod ik;

@@ -1,0 +1,739 @@
+//! Self-calibration: the arm's as-built geometry and drive parameters identified from
+//! logged samples (each cable's encoder reading, the stretch the statics predict, and
+//! the tip where an external tracker saw it), by nonlinear least squares on the chain's
+//! own model with analytic Jacobians.
+//!
+//! **The model.** Cable r of joint k reads, at sample s,
+//!
+//! y_rs = Σ_{i≤k} (span_ri(q_is) − straight_ri) − (1 + κ_r)·σ_rs − z_r + c_ks
+//!
+//! with the spans of eq (5) on the as-built crossings (every hole's radius and angle,
+//! every plate's offset), σ_rs the statics' stretch beyond the zero's, κ_r the cable's
+//! compliance off the drawing's (EA_r = EA/(1 + κ_r)), z_r its encoder zero, and c_ks a
+//! common pull on joint k's three cables: the joint's pretension, which the plant sets
+//! from its sliders and no one measures (pulling a joint's three cables alike bends
+//! nothing). The tracker reads FK(q_s) on the as-built tubes and plate offsets.
+//! Per sample the unknowns are the 2N angles and N pulls; the globals are the
+//! deviations of [`Deviations`].
+//!
+//! **Identifiability.** Three cables per joint are two angles and a pretension: the
+//! cables alone leave no redundancy, so without a tracker nothing of the geometry is
+//! identifiable (the solve says so: rank 0). With one, each sample adds three equations.
+//! Which parameter combinations they pin is read off the reduced normal matrix, scaled
+//! by each parameter's tolerance: a direction is identified when the data give it a
+//! standard deviation under a tenth of its tolerance ([`IDENTIFIED_BELOW`]), and every
+//! other direction is held at the drawing (the minimum-norm solution in tolerance
+//! units). A common zero of a joint's three cables, for one, is the pretension's pull
+//! and never identified.
+//!
+//! **The solve.** Gauss-Newton over all samples at once, the per-sample unknowns
+//! eliminated by their Schur complement (each sample's block is 3N wide, so the reduced
+//! system is the globals' alone), the step taken in the identified subspace. The noise
+//! of cables and tracker is re-estimated from the residuals every iteration, so the
+//! covariance is the data's, not an assumption's.
+
+use crate::as_built::Deviations;
+use crate::chain::{Chain, Frames};
+use cdhrm_shared::config::Tolerances;
+use cdhrm_shared::ArmConfig;
+use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
+
+/// A direction is identified when its standard deviation is below this share of its
+/// tolerance (in the tolerance-scaled parameters).
+pub const IDENTIFIED_BELOW: f64 = 0.1;
+/// Gauss-Newton stops after this many iterations, or when no scaled parameter moves
+/// by more than [`STEP_TOLERANCE`].
+const MAX_ITERATIONS: usize = 12;
+const STEP_TOLERANCE: f64 = 1e-6;
+/// Floors of the re-estimated noise, m: below the encoder's quantisation nothing is
+/// resolved, and a floor keeps a perfect synthetic fit from dividing by zero.
+const CABLE_NOISE_FLOOR_M: f64 = 0.3e-6;
+const TIP_NOISE_FLOOR_M: f64 = 1e-6;
+
+/// One logged instant: every cable's encoder reading, the stretch the statics predict at
+/// that pose (beyond the zero's), and the tracker's tip if it saw it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    pub cables: Vec<f64>,
+    pub stretch: Vec<f64>,
+    pub tip: Option<Vector3<f64>>,
+}
+
+/// One global parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Parameter {
+    /// Cable r's encoder zero, m.
+    Zero(usize),
+    /// Cable r's compliance off the drawing's, κ (EA_r = EA / (1 + κ)).
+    Compliance(usize),
+    /// Tube i's length off H, m.
+    Tube(usize),
+    /// Plate p's offset off D, m.
+    Plate(usize),
+    /// A hole's radius off R, m, and its angle off phi, rad.
+    HoleRadius {
+        plate: usize,
+        cable: usize,
+    },
+    HoleAngle {
+        plate: usize,
+        cable: usize,
+    },
+}
+
+impl std::fmt::Display for Parameter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Zero(r) => write!(f, "zero of cable {r}"),
+            Self::Compliance(r) => write!(f, "compliance of cable {r}"),
+            Self::Tube(i) => write!(f, "length of tube {i}"),
+            Self::Plate(p) => write!(f, "offset of plate {p}"),
+            Self::HoleRadius { plate, cable } => write!(f, "radius of cable {cable}'s hole in plate {plate}"),
+            Self::HoleAngle { plate, cable } => write!(f, "angle of cable {cable}'s hole in plate {plate}"),
+        }
+    }
+}
+
+/// Where each parameter sits in the parameter vector: zeros, compliances, tubes, plates
+/// (the 2N a length depends on: the tip's plate is not one), then per cable the
+/// radius and angle of its hole in every plate it crosses (plates 0..=2k + 1 for a
+/// cable of joint k; the one it ends at takes no part in its length).
+#[derive(Debug, Clone)]
+pub struct Layout {
+    joints: usize,
+    parameters: Vec<Parameter>,
+    hole_start: Vec<usize>,
+}
+
+impl Layout {
+    pub fn new(joints: usize) -> Self {
+        let cables = 3 * joints;
+        let mut parameters: Vec<Parameter> = (0..cables).map(Parameter::Zero).collect();
+        parameters.extend((0..cables).map(Parameter::Compliance));
+        parameters.extend((0..joints).map(Parameter::Tube));
+        parameters.extend((0..2 * joints).map(Parameter::Plate));
+        let mut hole_start = Vec::with_capacity(cables);
+        for cable in 0..cables {
+            hole_start.push(parameters.len());
+            for plate in 0..2 * (cable / 3) + 2 {
+                parameters.push(Parameter::HoleRadius { plate, cable });
+                parameters.push(Parameter::HoleAngle { plate, cable });
+            }
+        }
+        Self { joints, parameters, hole_start }
+    }
+
+    pub fn len(&self) -> usize {
+        self.parameters.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.parameters.is_empty()
+    }
+    pub fn parameters(&self) -> &[Parameter] {
+        &self.parameters
+    }
+    fn zero(&self, r: usize) -> usize {
+        r
+    }
+    fn compliance(&self, r: usize) -> usize {
+        3 * self.joints + r
+    }
+    fn tube(&self, i: usize) -> usize {
+        6 * self.joints + i
+    }
+    fn plate(&self, p: usize) -> usize {
+        7 * self.joints + p
+    }
+    /// Cable r's hole radius in `plate`; its angle is the next index.
+    fn hole(&self, plate: usize, r: usize) -> usize {
+        self.hole_start[r] + 2 * plate
+    }
+
+    /// Each parameter's tolerance (its scale in the solve; 0: known exactly).
+    pub fn scales(&self, t: &Tolerances) -> Vec<f64> {
+        self.parameters
+            .iter()
+            .map(|p| match p {
+                Parameter::Zero(_) => t.zero_mm * 1e-3,
+                Parameter::Compliance(_) => t.ea_percent * 1e-2,
+                Parameter::Tube(_) | Parameter::Plate(_) => t.length_mm * 1e-3,
+                Parameter::HoleRadius { .. } => t.hole_mm * 1e-3,
+                Parameter::HoleAngle { .. } => t.angle_deg.to_radians(),
+            })
+            .collect()
+    }
+
+    /// The deviations a parameter vector stands for.
+    pub fn deviations(&self, arm: &ArmConfig, theta: &[f64]) -> Deviations {
+        let mut d = Deviations::none(arm);
+        for (p, v) in self.parameters.iter().zip(theta) {
+            match *p {
+                Parameter::Zero(r) => d.encoder_zero_m[r] = *v,
+                Parameter::Compliance(r) => d.stiffness_factor[r] = 1.0 / (1.0 + v),
+                Parameter::Tube(i) => d.tube_length_m[i] = *v,
+                Parameter::Plate(p) => d.plate_offset_m[p] = *v,
+                Parameter::HoleRadius { plate, cable } => d.hole_radius_m[plate][cable] = *v,
+                Parameter::HoleAngle { plate, cable } => d.hole_angle_rad[plate][cable] = *v,
+            }
+        }
+        d
+    }
+
+    /// The parameter vector of some deviations (the ones it has no place for, the tip
+    /// plate's offset and the holes no length depends on, are left out).
+    pub fn vector(&self, d: &Deviations) -> Vec<f64> {
+        self.parameters
+            .iter()
+            .map(|p| match *p {
+                Parameter::Zero(r) => d.encoder_zero_m[r],
+                Parameter::Compliance(r) => 1.0 / d.stiffness_factor[r] - 1.0,
+                Parameter::Tube(i) => d.tube_length_m[i],
+                Parameter::Plate(p) => d.plate_offset_m[p],
+                Parameter::HoleRadius { plate, cable } => d.hole_radius_m[plate][cable],
+                Parameter::HoleAngle { plate, cable } => d.hole_angle_rad[plate][cable],
+            })
+            .collect()
+    }
+}
+
+/// Why a calibration could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("no samples to calibrate from")]
+    NoSamples,
+    #[error("sample {sample}: {field} has {got} values, the arm has {want} cables")]
+    WrongLength { sample: usize, field: &'static str, got: usize, want: usize },
+    #[error("sample {sample}: {field} is not finite")]
+    NotFinite { sample: usize, field: &'static str },
+}
+
+/// RMS residuals of the cables and of the tracker, m.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Residuals {
+    pub cable_rms_m: f64,
+    pub tip_rms_m: f64,
+}
+
+/// What a calibration found.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    pub layout: Layout,
+    /// The estimate (parameter vector) and the deviations it stands for.
+    pub theta: Vec<f64>,
+    pub deviations: Deviations,
+    /// Each parameter's standard deviation (0 where nothing was identified).
+    pub sigma: Vec<f64>,
+    /// Each parameter's share in the identified subspace, 0..=1 (1: identified alone).
+    pub observed: Vec<f64>,
+    /// Identified directions of how many parameters, and their condition number.
+    pub rank: usize,
+    pub condition: f64,
+    /// Standard deviations of every direction in tolerance units, smallest first.
+    pub direction_sigmas: Vec<f64>,
+    /// The fit's residuals at the drawing (the per-sample unknowns fitted) and after.
+    pub before: Residuals,
+    pub after: Residuals,
+    pub iterations: usize,
+    pub samples: usize,
+    pub tracked: usize,
+    /// The noise the fit found: cables' and tracker's, m.
+    pub cable_noise_m: f64,
+    pub tip_noise_m: f64,
+    projection: Projection,
+}
+
+impl Calibration {
+    /// `truth` (a parameter vector) projected onto the identified subspace: what the
+    /// calibration can be asked to recover of it.
+    pub fn identifiable_part(&self, truth: &[f64]) -> Vec<f64> {
+        self.projection.project(truth)
+    }
+}
+
+/// The identified subspace, in tolerance-scaled coordinates.
+#[derive(Debug, Clone)]
+struct Projection {
+    scales: Vec<f64>,
+    basis: DMatrix<f64>,
+}
+
+impl Projection {
+    fn project(&self, theta: &[f64]) -> Vec<f64> {
+        let xi = DVector::from_iterator(theta.len(), theta.iter().zip(&self.scales).map(|(t, s)| scaled(*t, *s)));
+        let kept = &self.basis * (self.basis.transpose() * xi);
+        kept.iter().zip(&self.scales).map(|(x, s)| x * s).collect()
+    }
+}
+
+fn scaled(theta: f64, scale: f64) -> f64 {
+    if scale > 0.0 {
+        theta / scale
+    } else {
+        0.0
+    }
+}
+
+/// One sample's unknowns: its angles (2N) and its joints' pulls (N), m.
+#[derive(Debug, Clone)]
+struct Local {
+    q: Vec<f64>,
+    pull: Vec<f64>,
+}
+
+impl Local {
+    fn apply(&mut self, dx: &DVector<f64>) {
+        let angles = self.q.len();
+        self.q.iter_mut().enumerate().for_each(|(m, v)| *v += dx[m]);
+        self.pull.iter_mut().enumerate().for_each(|(k, v)| *v += dx[angles + k]);
+    }
+}
+
+/// One sample's weighted equations: residuals r, their Jacobians in the sample's own
+/// unknowns (A) and in the globals (B, when asked for); cable rows first, then the tip's.
+struct Equations {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    r: DVector<f64>,
+    cables: usize,
+}
+
+/// The model at one parameter vector.
+struct Model<'a> {
+    arm: &'a ArmConfig,
+    layout: &'a Layout,
+    theta: Vec<f64>,
+    chain: Chain,
+    /// Every (plate, cable)'s hole at theta, in its plate's frame.
+    holes: Vec<Vec<Vector3<f64>>>,
+    frames: Frames,
+    /// Weights: one over each group's noise.
+    cable_weight: f64,
+    tip_weight: f64,
+}
+
+impl<'a> Model<'a> {
+    fn new(arm: &'a ArmConfig, layout: &'a Layout, theta: Vec<f64>, noise: (f64, f64)) -> Self {
+        let d = layout.deviations(arm, &theta);
+        let holes = (0..2 * arm.joints + 1).map(|p| (0..arm.cables()).map(|r| d.hole(arm, p, r)).collect()).collect();
+        Self {
+            arm,
+            layout,
+            chain: Chain::as_built(arm, &d),
+            theta,
+            holes,
+            frames: Frames::default(),
+            cable_weight: 1.0 / noise.0,
+            tip_weight: 1.0 / noise.1,
+        }
+    }
+
+    fn equations(&mut self, s: &Sample, x: &Local, globals: bool) -> Equations {
+        let (n, cables, l) = (self.arm.joints, self.arm.cables(), self.layout);
+        let rows = cables + if s.tip.is_some() { 3 } else { 0 };
+        let mut a = DMatrix::zeros(rows, 3 * n);
+        let mut b = DMatrix::zeros(if globals { rows } else { 0 }, l.len());
+        let mut r = DVector::zeros(rows);
+        self.chain.frames_into(&x.q, &mut self.frames);
+        let rotations: Vec<[Matrix3<f64>; 3]> =
+            (0..n).map(|i| Chain::joint_rotations(i, x.q[2 * i], x.q[2 * i + 1])).collect();
+        for row in 0..cables {
+            let k = row / 3;
+            let mut predicted = 0.0;
+            for (i, rotation) in rotations.iter().enumerate().take(k + 1) {
+                let (value, g) = self.chain.span_term(row, i, rotation);
+                predicted += value;
+                a[(row, 2 * i)] = g[0];
+                a[(row, 2 * i + 1)] = g[1];
+                if globals {
+                    self.crossing_derivatives(&mut b, row, i, &rotation[0]);
+                }
+            }
+            let (zero, compliance) = (self.theta[l.zero(row)], self.theta[l.compliance(row)]);
+            predicted += -(1.0 + compliance) * s.stretch[row] - zero + x.pull[k];
+            a[(row, 2 * n + k)] = 1.0;
+            if globals {
+                b[(row, l.zero(row))] = -1.0;
+                b[(row, l.compliance(row))] = -s.stretch[row];
+            }
+            r[row] = s.cables[row] - predicted;
+        }
+        if let Some(tip) = s.tip {
+            self.tip_equations(&mut a, &mut b, &mut r, cables, tip, globals);
+        }
+        for row in 0..rows {
+            let w = if row < cables { self.cable_weight } else { self.tip_weight };
+            a.row_mut(row).scale_mut(w);
+            if globals {
+                b.row_mut(row).scale_mut(w);
+            }
+            r[row] *= w;
+        }
+        Equations { a, b, r, cables }
+    }
+
+    /// d(span − straight)/d(globals) of cable `row` across joint `i` into `b`: the span
+    /// ‖R·w − u‖ and the straight span ‖w − u‖, with u = hole(2i) − (D + δD_2i)·x and
+    /// w = hole(2i + 1) + (D + δD_2i+1)·x.
+    fn crossing_derivatives(&self, b: &mut DMatrix<f64>, row: usize, i: usize, local: &Matrix3<f64>) {
+        let l = self.layout;
+        let (u, w, span, straight) = self.chain.crossing_vectors(row, i, local);
+        let along = |v: Vector3<f64>, by: f64| if by > 0.0 { v / by } else { Vector3::zeros() };
+        let du = along(u - local * w, span) - along(u - w, straight);
+        let dw = along(w - local.transpose() * u, span) - along(w - u, straight);
+        b[(row, l.plate(2 * i))] -= du.x;
+        b[(row, l.plate(2 * i + 1))] += dw.x;
+        for (plate, d) in [(2 * i, du), (2 * i + 1, dw)] {
+            let h = self.holes[plate][row];
+            let radial = h / h.norm();
+            let tangential = Vector3::new(0.0, h.z, -h.y);
+            b[(row, l.hole(plate, row))] += d.dot(&radial);
+            b[(row, l.hole(plate, row) + 1)] += d.dot(&tangential);
+        }
+    }
+
+    /// The tracker's three rows: FK of the sample's angles, its angle Jacobian, and its
+    /// derivatives in every tube's length and plate's offset.
+    fn tip_equations(
+        &self,
+        a: &mut DMatrix<f64>,
+        b: &mut DMatrix<f64>,
+        r: &mut DVector<f64>,
+        first: usize,
+        tip: Vector3<f64>,
+        globals: bool,
+    ) {
+        let (f, l, n) = (&self.frames, self.layout, self.arm.joints);
+        let angles = 2 * n;
+        let (mut position, mut axis) = (vec![Vector3::zeros(); angles], vec![Vector3::zeros(); angles]);
+        self.chain.end_jacobians_from(f, &mut position, &mut axis);
+        let end = f.end().position;
+        for axis_row in 0..3 {
+            let row = first + axis_row;
+            r[row] = tip[axis_row] - end[axis_row];
+            for (m, column) in position.iter().enumerate() {
+                a[(row, m)] = column[axis_row];
+            }
+            if globals {
+                for i in 0..n {
+                    let (before, after) = (f.rotation[i].column(0), f.rotation[i + 1].column(0));
+                    b[(row, l.plate(2 * i))] = before[axis_row];
+                    b[(row, l.plate(2 * i + 1))] = after[axis_row];
+                    b[(row, l.tube(i))] = after[axis_row];
+                }
+            }
+        }
+    }
+
+    /// The sample's own unknowns fitted with the globals held (Gauss-Newton).
+    fn fit_local(&mut self, s: &Sample, x: &mut Local) {
+        for _ in 0..8 {
+            let e = self.equations(s, x, false);
+            let Some(chol) = (e.a.transpose() * &e.a).cholesky() else { return };
+            let dx = chol.solve(&(e.a.transpose() * &e.r));
+            x.apply(&dx);
+            if dx.amax() < 1e-12 {
+                return;
+            }
+        }
+    }
+
+    /// Unweighted RMS residuals over the samples.
+    fn residuals(&mut self, samples: &[Sample], locals: &[Local]) -> Residuals {
+        let (mut cable, mut tip, mut cables, mut tips) = (0.0, 0.0, 0usize, 0usize);
+        for (s, x) in samples.iter().zip(locals) {
+            let e = self.equations(s, x, false);
+            for (row, v) in e.r.iter().enumerate() {
+                if row < e.cables {
+                    cable += (v / self.cable_weight).powi(2);
+                    cables += 1;
+                } else {
+                    tip += (v / self.tip_weight).powi(2);
+                    tips += 1;
+                }
+            }
+        }
+        let rms = |sum: f64, count: usize| if count > 0 { (sum / count as f64).sqrt() } else { 0.0 };
+        Residuals { cable_rms_m: rms(cable, cables), tip_rms_m: rms(tip, tips) }
+    }
+}
+
+/// The reduced normal equations of one Gauss-Newton step: S·δθ = g over the globals,
+/// the samples' unknowns eliminated; and each group's squared residual and redundancy
+/// (for its noise).
+struct Reduced {
+    s: DMatrix<f64>,
+    g: DVector<f64>,
+    noise: (f64, f64),
+}
+
+fn reduce(model: &mut Model, samples: &[Sample], locals: &[Local]) -> Reduced {
+    let p = model.layout.len();
+    let (mut s, mut g) = (DMatrix::zeros(p, p), DVector::zeros(p));
+    // Per group: Σ (residual · its noise)² and Σ (1 − the row's local leverage).
+    let (mut squares, mut redundancy) = ([0.0; 2], [0.0; 2]);
+    let noise = [1.0 / model.cable_weight, 1.0 / model.tip_weight];
+    for (sample, x) in samples.iter().zip(locals) {
+        let e = model.equations(sample, x, true);
+        let Some(chol) = (e.a.transpose() * &e.a).cholesky() else { continue };
+        // Projecting out the sample's unknowns: B − A·H⁻¹·AᵀB, r − A·H⁻¹·Aᵀr.
+        let hat = chol.solve(&e.a.transpose());
+        let b = &e.b - &e.a * (&hat * &e.b);
+        let r = &e.r - &e.a * (&hat * &e.r);
+        s.gemm_tr(1.0, &b, &b, 1.0);
+        g.gemv_tr(1.0, &b, &r, 1.0);
+        for row in 0..e.r.len() {
+            let group = usize::from(row >= e.cables);
+            let leverage = e.a.row(row).dot(&hat.column(row).transpose());
+            squares[group] += (r[row] * noise[group]).powi(2);
+            redundancy[group] += 1.0 - leverage;
+        }
+    }
+    let estimate = |group: usize, floor: f64| {
+        if redundancy[group] > 0.5 {
+            (squares[group] / redundancy[group]).sqrt().max(floor)
+        } else {
+            noise[group]
+        }
+    };
+    Reduced { s, g, noise: (estimate(0, CABLE_NOISE_FLOOR_M), estimate(1, TIP_NOISE_FLOOR_M)) }
+}
+
+/// The identified directions of a reduced system, in tolerance units.
+struct Subspace {
+    basis: DMatrix<f64>,
+    values: Vec<f64>,
+    all_values: Vec<f64>,
+}
+
+fn subspace(s: &DMatrix<f64>, scales: &[f64]) -> Subspace {
+    let t = DVector::from_column_slice(scales);
+    let scaled = DMatrix::from_fn(s.nrows(), s.ncols(), |i, j| s[(i, j)] * t[i] * t[j]);
+    let eigen = SymmetricEigen::new(scaled);
+    let threshold = 1.0 / (IDENTIFIED_BELOW * IDENTIFIED_BELOW);
+    let kept: Vec<usize> = (0..eigen.eigenvalues.len()).filter(|&k| eigen.eigenvalues[k] > threshold).collect();
+    let basis = DMatrix::from_fn(s.nrows(), kept.len(), |i, c| eigen.eigenvectors[(i, kept[c])]);
+    Subspace {
+        values: kept.iter().map(|&k| eigen.eigenvalues[k]).collect(),
+        all_values: eigen.eigenvalues.iter().copied().collect(),
+        basis,
+    }
+}
+
+fn validate(arm: &ArmConfig, samples: &[Sample]) -> Result<(), CalibrationError> {
+    if samples.is_empty() {
+        return Err(CalibrationError::NoSamples);
+    }
+    let want = arm.cables();
+    for (sample, s) in samples.iter().enumerate() {
+        for (field, values) in [("cables", &s.cables), ("stretch", &s.stretch)] {
+            if values.len() != want {
+                return Err(CalibrationError::WrongLength { sample, field, got: values.len(), want });
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(CalibrationError::NotFinite { sample, field });
+            }
+        }
+        if s.tip.is_some_and(|t| !t.iter().all(|v| v.is_finite())) {
+            return Err(CalibrationError::NotFinite { sample, field: "tip" });
+        }
+    }
+    Ok(())
+}
+
+/// Identify `arm`'s deviations from `samples`, each parameter scaled by its tolerance.
+pub fn calibrate(
+    arm: &ArmConfig,
+    tolerances: &Tolerances,
+    samples: &[Sample],
+) -> Result<Calibration, CalibrationError> {
+    validate(arm, samples)?;
+    let layout = Layout::new(arm.joints);
+    let scales = layout.scales(tolerances);
+    let mut noise = (1e-6, 20e-6);
+    let mut model = Model::new(arm, &layout, vec![0.0; layout.len()], noise);
+    // Start: the controller's own estimate of each sample (the drawing, the stretch).
+    let mut estimator = crate::CableEstimator::new();
+    let mut locals: Vec<Local> = samples
+        .iter()
+        .map(|s| {
+            let arm_side: Vec<f64> = s.cables.iter().zip(&s.stretch).map(|(y, st)| y + st).collect();
+            Local { q: estimator.estimate(&model.chain, &arm_side).angles, pull: vec![0.0; arm.joints] }
+        })
+        .collect();
+    samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
+    let before = model.residuals(samples, &locals);
+    let mut iterations = 0;
+    let (reduced, sub) = loop {
+        let reduced = reduce(&mut model, samples, &locals);
+        let sub = subspace(&reduced.s, &scales);
+        if iterations == MAX_ITERATIONS {
+            break (reduced, sub);
+        }
+        iterations += 1;
+        // The step in tolerance units, in the identified subspace; the rest held at
+        // the drawing (θ's own component outside it is projected away).
+        let g: DVector<f64> = DVector::from_iterator(scales.len(), reduced.g.iter().zip(&scales).map(|(g, t)| g * t));
+        let coefficients = sub.basis.transpose() * &g;
+        let step = &sub.basis
+            * DVector::from_iterator(sub.values.len(), coefficients.iter().zip(&sub.values).map(|(c, v)| c / v));
+        let xi = DVector::from_iterator(scales.len(), model.theta.iter().zip(&scales).map(|(t, s)| scaled(*t, *s)));
+        let xi_new = &sub.basis * (sub.basis.transpose() * &xi) + &step;
+        let delta: Vec<f64> = (0..scales.len()).map(|j| (xi_new[j] - xi[j]) * scales[j]).collect();
+        update_locals(&mut model, samples, &mut locals, &delta);
+        let theta: Vec<f64> = model.theta.iter().zip(&delta).map(|(t, d)| t + d).collect();
+        noise = reduced.noise;
+        model = Model::new(arm, &layout, theta, noise);
+        samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
+        if (&xi_new - &xi).amax() < STEP_TOLERANCE {
+            let reduced = reduce(&mut model, samples, &locals);
+            let sub = subspace(&reduced.s, &scales);
+            break (reduced, sub);
+        }
+    };
+    let after = model.residuals(samples, &locals);
+    let theta = model.theta.clone();
+    let (sigma, observed): (Vec<f64>, Vec<f64>) = (0..scales.len())
+        .map(|j| {
+            let row = sub.basis.row(j);
+            let variance: f64 = row.iter().zip(&sub.values).map(|(v, l)| v * v / l).sum();
+            (scales[j] * variance.sqrt(), row.norm_squared())
+        })
+        .unzip();
+    let mut direction_sigmas: Vec<f64> =
+        sub.all_values.iter().map(|l| if *l > 0.0 { 1.0 / l.sqrt() } else { f64::INFINITY }).collect();
+    direction_sigmas.sort_by(f64::total_cmp);
+    let condition = match (sub.values.iter().copied().reduce(f64::max), sub.values.iter().copied().reduce(f64::min)) {
+        (Some(hi), Some(lo)) => (hi / lo).sqrt(),
+        _ => 0.0,
+    };
+    Ok(Calibration {
+        deviations: layout.deviations(arm, &theta),
+        theta,
+        sigma,
+        observed,
+        rank: sub.values.len(),
+        condition,
+        direction_sigmas,
+        before,
+        after,
+        iterations,
+        samples: samples.len(),
+        tracked: samples.iter().filter(|s| s.tip.is_some()).count(),
+        cable_noise_m: reduced.noise.0,
+        tip_noise_m: reduced.noise.1,
+        projection: Projection { scales, basis: sub.basis },
+        layout,
+    })
+}
+
+/// Each sample's unknowns moved with the globals' step: δx = H⁻¹·Aᵀ(r − B·δθ).
+fn update_locals(model: &mut Model, samples: &[Sample], locals: &mut [Local], delta: &[f64]) {
+    let delta = DVector::from_column_slice(delta);
+    for (s, x) in samples.iter().zip(locals.iter_mut()) {
+        let e = model.equations(s, x, true);
+        let Some(chol) = (e.a.transpose() * &e.a).cholesky() else { continue };
+        let dx = chol.solve(&(e.a.transpose() * (&e.r - &e.b * &delta)));
+        x.apply(&dx);
+    }
+}
+
+/// The tip as the cables alone place it (what the controller believes: each sample's
+/// cables, their zeros and stretch taken out, through the estimator on `deviations`' arm,
+/// or the drawing's), against the tracker: RMS distance over the tracked samples, m.
+pub fn cables_tip_error(arm: &ArmConfig, deviations: Option<&Deviations>, samples: &[Sample]) -> f64 {
+    let chain = crate::as_built::chain_of(arm, deviations);
+    let mut estimator = crate::CableEstimator::new();
+    let (mut sum, mut count) = (0.0, 0usize);
+    for s in samples {
+        let Some(tip) = s.tip else { continue };
+        let arm_side: Vec<f64> = (0..s.cables.len())
+            .map(|r| {
+                let (zero, factor) = deviations.map_or((0.0, 1.0), |d| (d.encoder_zero_m[r], d.stiffness_factor[r]));
+                s.cables[r] + zero + s.stretch[r] / factor
+            })
+            .collect();
+        let e = estimator.estimate(&chain, &arm_side);
+        sum += (e.pose.position - tip).norm_squared();
+        count += 1;
+    }
+    if count > 0 {
+        (sum / count as f64).sqrt()
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Samples of `arm` as built with `truth`: random poses within ±`reach` rad, each
+    /// cable read to 1 µm with its joint's pull, a made-up stretch, and the tip to 20 µm
+    /// (uniform noise of the same spread, so the test needs no normal sampler).
+    fn synthetic(arm: &ArmConfig, truth: &Deviations, count: usize, reach: f64, tracked: bool) -> Vec<Sample> {
+        let chain = Chain::as_built(arm, truth);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        (0..count)
+            .map(|_| {
+                let q: Vec<f64> = (0..chain.angle_count()).map(|_| rng.random_range(-reach..=reach)).collect();
+                let d = chain.cable_displacements(&q);
+                let pulls: Vec<f64> = (0..arm.joints).map(|_| rng.random_range(-50e-6..=50e-6)).collect();
+                let stretch: Vec<f64> = d.iter().map(|v| 0.2 * v.abs() + 40e-6).collect();
+                let cables = (0..arm.cables())
+                    .map(|r| {
+                        let read =
+                            d[r] - stretch[r] / truth.stiffness_factor[r] - truth.encoder_zero_m[r] + pulls[r / 3];
+                        (read / 1e-6).floor() * 1e-6
+                    })
+                    .collect();
+                let spread = 20e-6 * 3f64.sqrt();
+                let tip = chain.forward(&q).position + Vector3::from_fn(|_, _| rng.random_range(-spread..=spread));
+                Sample { cables, stretch, tip: tracked.then_some(tip) }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn with_a_tracker_the_identified_part_of_the_truth_is_recovered_within_three_sigma() {
+        let arm = ArmConfig::default();
+        let t = Tolerances::default();
+        let truth = Deviations::draw(&arm, &t, 7);
+        let samples = synthetic(&arm, &truth, 400, 0.3, true);
+        let c = calibrate(&arm, &t, &samples).unwrap();
+        let truth_theta = c.layout.vector(&truth);
+        let target = c.identifiable_part(&truth_theta);
+        let mut worst: f64 = 0.0;
+        for (j, p) in c.layout.parameters().iter().enumerate() {
+            if c.observed[j] > 0.99 {
+                let z = (c.theta[j] - target[j]).abs() / c.sigma[j];
+                assert!(z < 3.0, "{p}: {} vs {} ± {}", c.theta[j], target[j], c.sigma[j]);
+                worst = worst.max(z);
+            }
+        }
+        let (before, after) =
+            (cables_tip_error(&arm, None, &samples), cables_tip_error(&arm, Some(&c.deviations), &samples));
+        eprintln!(
+            "rank {} of {}, cond {:.0}, iterations {}, noise {:.2e}/{:.2e}, worst {worst:.2}σ, tip {before:.2e} -> {after:.2e}",
+            c.rank,
+            c.layout.len(),
+            c.condition,
+            c.iterations,
+            c.cable_noise_m,
+            c.tip_noise_m
+        );
+        assert!(c.rank > 3 * arm.joints, "rank {}", c.rank);
+        assert!(after < 0.3 * before, "tip {before} -> {after}");
+    }
+
+    #[test]
+    fn from_cables_alone_nothing_of_the_geometry_is_identifiable() {
+        let arm = ArmConfig::default();
+        let t = Tolerances::default();
+        let truth = Deviations::draw(&arm, &t, 7);
+        let c = calibrate(&arm, &t, &synthetic(&arm, &truth, 100, 0.3, false)).unwrap();
+        assert_eq!(c.rank, 0, "three cables per joint are its two angles and its pretension");
+        assert!(c.theta.iter().all(|v| *v == 0.0));
+    }
+}
