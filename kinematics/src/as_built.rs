@@ -6,6 +6,7 @@
 //! Plates are numbered from the base: plate 0 is the base's, tube i has plate 2i + 1 at
 //! its start and 2i + 2 at its end; joint i lies between plates 2i and 2i + 1.
 
+use cdhrm_shared::calibration::CalibrationConfig;
 use cdhrm_shared::config::{AsBuiltConfig, Tolerances};
 use cdhrm_shared::ArmConfig;
 use nalgebra::Vector3;
@@ -69,6 +70,37 @@ impl Deviations {
         Self::draw(arm, &config.tolerances, config.seed)
     }
 
+    /// The deviations a validated `[calibration]` gives (mm and degrees to SI).
+    pub fn from_calibration(c: &CalibrationConfig) -> Self {
+        let mm = |v: &[f64]| v.iter().map(|x| x * 1e-3).collect::<Vec<f64>>();
+        Self {
+            hole_radius_m: c.hole_radius_mm.iter().map(|row| mm(row)).collect(),
+            hole_angle_rad: c.hole_angle_deg.iter().map(|row| row.iter().map(|d| d.to_radians()).collect()).collect(),
+            plate_offset_m: mm(&c.plate_offset_mm),
+            tube_length_m: mm(&c.tube_length_mm),
+            encoder_zero_m: mm(&c.encoder_zero_mm),
+            stiffness_factor: c.stiffness_factor.clone(),
+        }
+    }
+
+    /// These deviations as a `[calibration]` section.
+    pub fn to_calibration(&self, source: impl Into<String>) -> CalibrationConfig {
+        let mm = |v: &[f64]| v.iter().map(|x| x * 1e3).collect::<Vec<f64>>();
+        CalibrationConfig {
+            source: source.into(),
+            encoder_zero_mm: mm(&self.encoder_zero_m),
+            stiffness_factor: self.stiffness_factor.clone(),
+            tube_length_mm: mm(&self.tube_length_m),
+            plate_offset_mm: mm(&self.plate_offset_m),
+            hole_radius_mm: self.hole_radius_m.iter().map(|row| mm(row)).collect(),
+            hole_angle_deg: self
+                .hole_angle_rad
+                .iter()
+                .map(|row| row.iter().map(|r| r.to_degrees()).collect())
+                .collect(),
+        }
+    }
+
     /// Cable `r`'s hole in plate `plate`, in the plate's frame.
     pub fn hole(&self, arm: &ArmConfig, plate: usize, r: usize) -> Vector3<f64> {
         let drawn = crate::chain::nominal_hole(arm, r);
@@ -89,6 +121,16 @@ pub fn chain_of(arm: &ArmConfig, deviations: Option<&Deviations>) -> crate::Chai
         Some(d) => crate::Chain::as_built(arm, d),
         None => crate::Chain::new(arm),
     }
+}
+
+/// The deviations the controller knows of: `[calibration]`'s, or none (the drawing).
+pub fn controller_deviations(config: &cdhrm_shared::Config) -> Option<Deviations> {
+    config.calibration.as_ref().map(Deviations::from_calibration)
+}
+
+/// The chain the controller plans and estimates on: calibrated, or as drawn.
+pub fn controller_chain(config: &cdhrm_shared::Config) -> crate::Chain {
+    chain_of(&config.arm, controller_deviations(config).as_ref())
 }
 
 /// The chain the simulated arm is: as built when `[plant.as_built]` says so, else as drawn.

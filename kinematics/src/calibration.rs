@@ -41,10 +41,14 @@ use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 /// A direction is identified when its standard deviation is below this share of its
 /// tolerance (in the tolerance-scaled parameters).
 pub const IDENTIFIED_BELOW: f64 = 0.1;
-/// Gauss-Newton stops after this many iterations, or when no scaled parameter moves
+/// Gauss-Newton stops after this many iterations in all, or when no scaled parameter moves
 /// by more than [`STEP_TOLERANCE`].
 const MAX_ITERATIONS: usize = 12;
 const STEP_TOLERANCE: f64 = 1e-6;
+/// The noise is re-estimated until it moves by less than this share, at most
+/// [`MAX_ROUNDS`] times.
+const NOISE_TOLERANCE: f64 = 0.05;
+const MAX_ROUNDS: usize = 4;
 /// Floors of the re-estimated noise, m: below the encoder's quantisation nothing is
 /// resolved, and a floor keeps a perfect synthetic fit from dividing by zero.
 const CABLE_NOISE_FLOOR_M: f64 = 0.3e-6;
@@ -234,6 +238,8 @@ pub struct Calibration {
     pub before: Residuals,
     pub after: Residuals,
     pub iterations: usize,
+    /// Times the noise was estimated (and the fit redone with it).
+    pub rounds: usize,
     pub samples: usize,
     pub tracked: usize,
     /// The noise the fit found: cables' and tracker's, m.
@@ -541,15 +547,18 @@ fn validate(arm: &ArmConfig, samples: &[Sample]) -> Result<(), CalibrationError>
 }
 
 /// Identify `arm`'s deviations from `samples`, each parameter scaled by its tolerance.
+/// `noise` is the first guess of the cables' and the tracker's (their quantisation, its
+/// data sheet), m; the fit re-estimates both.
 pub fn calibrate(
     arm: &ArmConfig,
     tolerances: &Tolerances,
     samples: &[Sample],
+    noise: (f64, f64),
 ) -> Result<Calibration, CalibrationError> {
     validate(arm, samples)?;
     let layout = Layout::new(arm.joints);
     let scales = layout.scales(tolerances);
-    let mut noise = (1e-6, 20e-6);
+    let mut noise = (noise.0.max(CABLE_NOISE_FLOOR_M), noise.1.max(TIP_NOISE_FLOOR_M));
     let mut model = Model::new(arm, &layout, vec![0.0; layout.len()], noise);
     // Start: the controller's own estimate of each sample (the drawing, the stretch).
     let mut estimator = crate::CableEstimator::new();
@@ -562,33 +571,36 @@ pub fn calibrate(
         .collect();
     samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
     let before = model.residuals(samples, &locals);
-    let mut iterations = 0;
+    let (mut iterations, mut rounds) = (0, 0);
     let (reduced, sub) = loop {
-        let reduced = reduce(&mut model, samples, &locals);
-        let sub = subspace(&reduced.s, &scales);
-        if iterations == MAX_ITERATIONS {
-            break (reduced, sub);
-        }
-        iterations += 1;
-        // The step in tolerance units, in the identified subspace; the rest held at
-        // the drawing (θ's own component outside it is projected away).
-        let g: DVector<f64> = DVector::from_iterator(scales.len(), reduced.g.iter().zip(&scales).map(|(g, t)| g * t));
-        let coefficients = sub.basis.transpose() * &g;
-        let step = &sub.basis
-            * DVector::from_iterator(sub.values.len(), coefficients.iter().zip(&sub.values).map(|(c, v)| c / v));
-        let xi = DVector::from_iterator(scales.len(), model.theta.iter().zip(&scales).map(|(t, s)| scaled(*t, *s)));
-        let xi_new = &sub.basis * (sub.basis.transpose() * &xi) + &step;
-        let delta: Vec<f64> = (0..scales.len()).map(|j| (xi_new[j] - xi[j]) * scales[j]).collect();
-        update_locals(&mut model, samples, &mut locals, &delta);
-        let theta: Vec<f64> = model.theta.iter().zip(&delta).map(|(t, d)| t + d).collect();
-        noise = reduced.noise;
-        model = Model::new(arm, &layout, theta, noise);
-        samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
-        if (&xi_new - &xi).amax() < STEP_TOLERANCE {
+        // Gauss-Newton to convergence at these weights.
+        let (reduced, sub) = loop {
             let reduced = reduce(&mut model, samples, &locals);
             let sub = subspace(&reduced.s, &scales);
+            if iterations == MAX_ITERATIONS {
+                break (reduced, sub);
+            }
+            iterations += 1;
+            let (theta, moved) = step(&mut model, samples, &mut locals, &reduced, &sub, &scales);
+            model = Model::new(arm, &layout, theta, noise);
+            samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
+            if moved < STEP_TOLERANCE {
+                let reduced = reduce(&mut model, samples, &locals);
+                let sub = subspace(&reduced.s, &scales);
+                break (reduced, sub);
+            }
+        };
+        // Then the noise the residuals say, and again if it moved: re-estimated every
+        // step instead, a residual still large made the noise large, which dropped
+        // directions, which made the residual large again.
+        rounds += 1;
+        let moved = (reduced.noise.0 / noise.0 - 1.0).abs().max((reduced.noise.1 / noise.1 - 1.0).abs());
+        if moved < NOISE_TOLERANCE || rounds == MAX_ROUNDS {
             break (reduced, sub);
         }
+        noise = reduced.noise;
+        model.cable_weight = 1.0 / noise.0;
+        model.tip_weight = 1.0 / noise.1;
     };
     let after = model.residuals(samples, &locals);
     let theta = model.theta.clone();
@@ -617,6 +629,7 @@ pub fn calibrate(
         before,
         after,
         iterations,
+        rounds,
         samples: samples.len(),
         tracked: samples.iter().filter(|s| s.tip.is_some()).count(),
         cable_noise_m: reduced.noise.0,
@@ -624,6 +637,29 @@ pub fn calibrate(
         projection: Projection { scales, basis: sub.basis },
         layout,
     })
+}
+
+/// One Gauss-Newton step in tolerance units, in the identified subspace, every other
+/// direction held at the drawing (θ's own component outside it projected away); each
+/// sample's unknowns moved with it. The new θ, and the largest scaled move.
+fn step(
+    model: &mut Model,
+    samples: &[Sample],
+    locals: &mut [Local],
+    reduced: &Reduced,
+    sub: &Subspace,
+    scales: &[f64],
+) -> (Vec<f64>, f64) {
+    let p = scales.len();
+    let g = DVector::from_iterator(p, reduced.g.iter().zip(scales).map(|(g, t)| g * t));
+    let coefficients = sub.basis.transpose() * &g;
+    let step =
+        &sub.basis * DVector::from_iterator(sub.values.len(), coefficients.iter().zip(&sub.values).map(|(c, v)| c / v));
+    let xi = DVector::from_iterator(p, model.theta.iter().zip(scales).map(|(t, s)| scaled(*t, *s)));
+    let moved = &sub.basis * (sub.basis.transpose() * &xi) + step - &xi;
+    let delta: Vec<f64> = (0..p).map(|j| moved[j] * scales[j]).collect();
+    update_locals(model, samples, locals, &delta);
+    (model.theta.iter().zip(&delta).map(|(t, d)| t + d).collect(), moved.amax())
 }
 
 /// Each sample's unknowns moved with the globals' step: δx = H⁻¹·Aᵀ(r − B·δθ).
@@ -639,27 +675,33 @@ fn update_locals(model: &mut Model, samples: &[Sample], locals: &mut [Local], de
 
 /// The tip as the cables alone place it (what the controller believes: each sample's
 /// cables, their zeros and stretch taken out, through the estimator on `deviations`' arm,
-/// or the drawing's), against the tracker: RMS distance over the tracked samples, m.
-pub fn cables_tip_error(arm: &ArmConfig, deviations: Option<&Deviations>, samples: &[Sample]) -> f64 {
+/// or the drawing's), per sample.
+pub fn cables_tips(arm: &ArmConfig, deviations: Option<&Deviations>, samples: &[Sample]) -> Vec<Vector3<f64>> {
     let chain = crate::as_built::chain_of(arm, deviations);
     let mut estimator = crate::CableEstimator::new();
-    let (mut sum, mut count) = (0.0, 0usize);
-    for s in samples {
-        let Some(tip) = s.tip else { continue };
-        let arm_side: Vec<f64> = (0..s.cables.len())
-            .map(|r| {
-                let (zero, factor) = deviations.map_or((0.0, 1.0), |d| (d.encoder_zero_m[r], d.stiffness_factor[r]));
-                s.cables[r] + zero + s.stretch[r] / factor
-            })
-            .collect();
-        let e = estimator.estimate(&chain, &arm_side);
-        sum += (e.pose.position - tip).norm_squared();
-        count += 1;
-    }
-    if count > 0 {
-        (sum / count as f64).sqrt()
-    } else {
+    samples
+        .iter()
+        .map(|s| {
+            let sliders: Vec<f64> = (0..s.cables.len())
+                .map(|r| {
+                    let (zero, factor) =
+                        deviations.map_or((0.0, 1.0), |d| (d.encoder_zero_m[r], d.stiffness_factor[r]));
+                    s.cables[r] + zero + s.stretch[r] / factor
+                })
+                .collect();
+            estimator.estimate(&chain, &sliders).pose.position
+        })
+        .collect()
+}
+
+/// RMS distance between the cables' tips on `deviations`' arm and the tracker's, m.
+pub fn cables_tip_error(arm: &ArmConfig, deviations: Option<&Deviations>, samples: &[Sample]) -> f64 {
+    let tips = cables_tips(arm, deviations, samples);
+    let d: Vec<f64> = tips.iter().zip(samples).filter_map(|(t, s)| s.tip.map(|m| (t - m).norm_squared())).collect();
+    if d.is_empty() {
         0.0
+    } else {
+        (d.iter().sum::<f64>() / d.len() as f64).sqrt()
     }
 }
 
@@ -701,7 +743,7 @@ mod tests {
         let t = Tolerances::default();
         let truth = Deviations::draw(&arm, &t, 7);
         let samples = synthetic(&arm, &truth, 400, 0.3, true);
-        let c = calibrate(&arm, &t, &samples).unwrap();
+        let c = calibrate(&arm, &t, &samples, (0.3e-6, 20e-6)).unwrap();
         let truth_theta = c.layout.vector(&truth);
         let target = c.identifiable_part(&truth_theta);
         let mut worst: f64 = 0.0;
@@ -715,11 +757,12 @@ mod tests {
         let (before, after) =
             (cables_tip_error(&arm, None, &samples), cables_tip_error(&arm, Some(&c.deviations), &samples));
         eprintln!(
-            "rank {} of {}, cond {:.0}, iterations {}, noise {:.2e}/{:.2e}, worst {worst:.2}σ, tip {before:.2e} -> {after:.2e}",
+            "rank {} of {}, cond {:.0}, iterations {} in {} rounds, noise {:.2e}/{:.2e}, worst {worst:.2}σ, tip {before:.2e} -> {after:.2e}",
             c.rank,
             c.layout.len(),
             c.condition,
             c.iterations,
+            c.rounds,
             c.cable_noise_m,
             c.tip_noise_m
         );
@@ -732,7 +775,7 @@ mod tests {
         let arm = ArmConfig::default();
         let t = Tolerances::default();
         let truth = Deviations::draw(&arm, &t, 7);
-        let c = calibrate(&arm, &t, &synthetic(&arm, &truth, 100, 0.3, false)).unwrap();
+        let c = calibrate(&arm, &t, &synthetic(&arm, &truth, 100, 0.3, false), (0.3e-6, 20e-6)).unwrap();
         assert_eq!(c.rank, 0, "three cables per joint are its two angles and its pretension");
         assert!(c.theta.iter().all(|v| *v == 0.0));
     }

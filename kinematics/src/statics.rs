@@ -237,12 +237,14 @@ impl TensionModel {
     }
 }
 
-/// Each cable's stretch under `tension` at arm-side `lengths`, m: T·(run + L)/EA.
-fn stretch_at(mechanics: &MechanicsConfig, lengths: &[f64], tension: &[f64]) -> Vec<f64> {
+/// Each cable's stretch under `tension` at arm-side `lengths`, m: T·(run + L)/EA_r, with
+/// EA_r the drawing's EA times the cable's `stiffness` factor.
+fn stretch_at(mechanics: &MechanicsConfig, stiffness: &[f64], lengths: &[f64], tension: &[f64]) -> Vec<f64> {
     lengths
         .iter()
         .zip(tension)
-        .map(|(l, t)| t * (mechanics.cable_run_m + l) / mechanics.cable_axial_stiffness_n)
+        .zip(stiffness)
+        .map(|((l, t), f)| t * (mechanics.cable_run_m + l) / (mechanics.cable_axial_stiffness_n * f))
         .collect()
 }
 
@@ -372,6 +374,8 @@ pub struct StretchModel {
     /// No cable is broken in the prediction.
     intact: Vec<bool>,
     at_zero: Vec<f64>,
+    /// Each cable's EA over the drawing's (`[calibration]`'s, or 1).
+    stiffness: Vec<f64>,
     payload: Vector3<f64>,
     with_object: Vector3<f64>,
     /// The stretch of the last [`StretchModel::estimate`], its next warm start.
@@ -390,6 +394,10 @@ impl StretchModel {
             displacements: Vec::new(),
             intact: Vec::new(),
             at_zero: Vec::new(),
+            stiffness: config
+                .calibration
+                .as_ref()
+                .map_or_else(|| vec![1.0; chain.cable_count()], |c| c.stiffness_factor.clone()),
             payload,
             with_object: payload + Vector3::from(config.gripper.object_wet_weight(m)),
             last_stretch: Vec::new(),
@@ -414,7 +422,7 @@ impl StretchModel {
         // The lengths from the spans the tension solve's Jacobian takes.
         let measure = Some((&mut self.lengths[..], &mut self.displacements[..]));
         let t = self.tensions.solve_pretensioned_measuring(chain, frames, &self.intact, link_forces, &[], measure)?;
-        Ok(stretch_at(&self.mechanics, &self.lengths, &t.tension))
+        Ok(stretch_at(&self.mechanics, &self.stiffness, &self.lengths, &t.tension))
     }
 
     /// Stretch at angles `q` beyond the zero's, m per cable.

@@ -3,7 +3,6 @@
 //! `--check` and `--preview` plan and check without connecting to anything. Exit codes:
 //! 0 done, 2 bad config or arguments, 3 (`Exit::Refused`) trajectory refused, 1 failure.
 
-use cdhrm_kinematics::Chain;
 use cdhrm_planner::process::PlannerProcess;
 use cdhrm_planner::task::{check_offline, task_config, Task};
 use cdhrm_runtime::{init_logging, RunArgs, Scheduling};
@@ -56,7 +55,7 @@ fn main() -> ExitCode {
             return code.into();
         }
     };
-    let chain = Chain::new(&config.arm);
+    let chain = cdhrm_kinematics::as_built::controller_chain(&config);
     if args.check || args.preview.is_some() {
         return check_offline(&task, &config, &chain, args.from.as_deref(), args.preview.as_deref());
     }

@@ -23,6 +23,8 @@ pub struct Config {
     pub ethercat: EthercatConfig,
     pub plant: PlantConfig,
     pub tracker: TrackerConfig,
+    /// The arm as `cdhrm-calibrate` identified it (absent: the drawing alone).
+    pub calibration: Option<crate::calibration::CalibrationConfig>,
 }
 
 /// `[tracker]`: an external measurement of the tip (a laser tracker, motion capture),
@@ -868,6 +870,9 @@ impl Config {
         self.ethercat.problems(self.arm.cables(), &mut errors);
         self.plant.problems(&self.arm, &mut errors);
         self.tracker.problems(self.clock.rate_hz, &mut errors);
+        if let Some(c) = &self.calibration {
+            c.problems(&self.arm, &mut errors);
+        }
         self.sign_problems(&mut errors);
         self.vector_problems(&mut errors);
         self.tension_and_board_centre_problems(&mut errors);

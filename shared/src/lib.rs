@@ -4,6 +4,7 @@
 //! wire types, so a payload is defined exactly once (iceoryx2 refuses to connect two
 //! binaries whose payload types differ).
 
+pub mod calibration;
 pub mod clock;
 pub mod config;
 pub mod dataflow;

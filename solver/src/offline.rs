@@ -156,7 +156,7 @@ fn load_config(cli: &Cli) -> Result<Config, OfflineError> {
 
 pub fn run(cli: Cli) -> Result<ExitCode, OfflineError> {
     let config = load_config(&cli)?;
-    let chain = Chain::new(&config.arm);
+    let chain = cdhrm_kinematics::as_built::controller_chain(&config);
     match cli.command {
         Command::Fk { angles, batch } => {
             if batch {

@@ -54,6 +54,9 @@ pub struct KinematicsProcess {
     converter: Converter,
     estimator: CableEstimator,
     pose_stretch: Option<StretchModel>,
+    /// Per cable: where its encoder reads zero off the straight arm's slider
+    /// (`[calibration]`'s; 0 as drawn). A reading plus its zero is the slider's position.
+    encoder_zero_m: Vec<f64>,
     /// The setpoint converted last, sent once the next one gives its rate.
     pending: Option<CableSetpoint>,
     /// The setpoint sent last: tick and displacements.
@@ -76,7 +79,8 @@ pub struct KinematicsProcess {
 impl KinematicsProcess {
     pub fn new(rt: &mut Runtime, planning_load: u32) -> Result<Self, Error> {
         let (node, domain, config) = (&rt.node, &rt.domain, &rt.config);
-        let chain = Chain::new(&config.arm);
+        // The arm as calibrated (`[calibration]`), or as drawn.
+        let chain = cdhrm_kinematics::as_built::controller_chain(config);
         let process = Self {
             task_in: Inbox::taking(node, domain, Topic::TaskSetpoint, Party::KINEMATICS)?,
             // Read every POSE_EVERY_TICKS-th sample; woken by none (see FEEDBACK_POLL).
@@ -91,6 +95,7 @@ impl KinematicsProcess {
             converter: Converter::new(&chain, config),
             estimator: CableEstimator::new(),
             pose_stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten(),
+            encoder_zero_m: encoder_zeros(config, &chain),
             pending: None,
             before: None,
             measured_angles: None,
@@ -137,10 +142,11 @@ impl KinematicsProcess {
 
     /// The pose cable displacements (of a slider's side) say.
     fn estimate_pose(&mut self, displacement: &[f64]) -> cdhrm_kinematics::estimate::Estimate {
-        let cables = &displacement[..self.chain.cable_count()];
+        let read = &displacement[..self.chain.cable_count()];
+        let sliders: Vec<f64> = read.iter().zip(&self.encoder_zero_m).map(|(r, z)| r + z).collect();
         match &mut self.pose_stretch {
-            Some(model) => model.estimate(&self.chain, &mut self.estimator, cables, self.gripper_closed),
-            None => self.estimator.estimate(&self.chain, cables),
+            Some(model) => model.estimate(&self.chain, &mut self.estimator, &sliders, self.gripper_closed),
+            None => self.estimator.estimate(&self.chain, &sliders),
         }
     }
 
@@ -365,6 +371,15 @@ struct Converter {
     /// end-effector, 92 µm with it).
     motion_drag: MotionDrag,
     mechanics: cdhrm_shared::config::MechanicsConfig,
+    /// Per cable: its encoder's zero (see `KinematicsProcess::encoder_zero_m`): a slider
+    /// position less it is what the encoder is to read.
+    encoder_zero_m: Vec<f64>,
+}
+
+/// Each cable's encoder zero, m: `[calibration]`'s, or 0 (homed exactly).
+fn encoder_zeros(config: &Config, chain: &Chain) -> Vec<f64> {
+    cdhrm_kinematics::as_built::controller_deviations(config)
+        .map_or_else(|| vec![0.0; chain.cable_count()], |d| d.encoder_zero_m)
 }
 
 /// How much of the object's load the stretch compensation counts, from the gripper
@@ -447,6 +462,7 @@ impl Converter {
             held: HeldLoad::new(config),
             motion_drag: MotionDrag::new(config.clock.period_s()),
             mechanics: config.mechanics.clone(),
+            encoder_zero_m: encoder_zeros(config, chain),
         }
     }
 
@@ -530,6 +546,9 @@ impl Converter {
         let elapsed = self.previous.as_ref().map_or(1, |(tick, _)| task.tick.saturating_sub(*tick));
         let held = self.held.advance(task.gripper != 0, elapsed);
         let middles = self.compensate_stretch(task.tick, held)?;
+        for (d, z) in self.displacement.iter_mut().zip(&self.encoder_zero_m) {
+            *d -= z;
+        }
         let mut sp = CableSetpoint::zeroed();
         sp.tick = task.tick;
         sp.planner_published_ns = task.planner_published_ns;

@@ -1,0 +1,327 @@
+//! `cdhrm-calibrate RUN_DIR... --out calibrated.toml`: the arm's as-built geometry,
+//! encoder zeros and cable stiffness identified from logged runs
+//! ([`cdhrm_kinematics::calibration`]), written as the runs' config with a
+//! `[calibration]` section the controller applies, and `calibration.json` beside it:
+//! what was identified, how well, and what was not.
+//!
+//! Each sample is one clock tick at which the tracker saw the tip: the encoders'
+//! readings, the statics' stretch at the pose the drawing's estimator gives them (the
+//! stretch's few-percent sensitivity to the pose makes that pose good enough), and the
+//! tracker's tip. Runs without a tracker give cable samples alone, which identify
+//! nothing (the fit says so, and why). In simulation the config holds the truth
+//! (`[plant.as_built]`), and the summary checks the estimate against it.
+
+use cdhrm_kinematics::as_built::{self, Deviations};
+use cdhrm_kinematics::calibration::{self, Calibration, CalibrationError, Parameter, Sample};
+use cdhrm_kinematics::{CableEstimator, Chain, StretchModel};
+use cdhrm_runlog::log::LogError;
+use cdhrm_shared::Config;
+use nalgebra::Vector3;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Samples kept per run at most (evenly spread over it): enough to pin what a run pins,
+/// few enough that a fit takes seconds.
+pub const DEFAULT_SAMPLES_PER_RUN: usize = 600;
+/// Without a tracker, every this many ticks is a (cables-only) sample.
+const CABLE_SAMPLE_EVERY_TICKS: u64 = 100;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{run}: {source}")]
+    Log { run: PathBuf, source: LogError },
+    #[error("{run}: its arm differs from {first}'s: calibrate runs of one arm together")]
+    ArmDiffers { run: PathBuf, first: PathBuf },
+    #[error("{run}: no encoder sample in the log")]
+    NoFeedback { run: PathBuf },
+    #[error("no run given")]
+    NoRuns,
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    #[error("{path}: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
+}
+
+/// One run's samples and, where the log has it, the true tip at each (simulation).
+struct RunSamples {
+    samples: Vec<Sample>,
+    truth: Vec<Option<Vector3<f64>>>,
+}
+
+/// A run's samples: its tracked ticks (or, with no tracker, every 100th), at most `most`.
+fn samples_of(run: &Path, config: &Config, most: usize) -> Result<RunSamples, Error> {
+    let log = cdhrm_runlog::run::read_run(run).map_err(|source| Error::Log { run: run.into(), source })?;
+    let ticks = cdhrm_runlog::ticks::ticks_of(&log.records, config.clock.period_s());
+    let tracked = ticks.iter().any(|(_, t)| matches!(t.tracker, Some(Some(_))));
+    let chosen: Vec<_> = ticks
+        .iter()
+        .filter(|(tick, t)| {
+            t.displacement.is_some()
+                && if tracked { matches!(t.tracker, Some(Some(_))) } else { tick % CABLE_SAMPLE_EVERY_TICKS == 0 }
+        })
+        .collect();
+    if chosen.is_empty() {
+        return Err(Error::NoFeedback { run: run.into() });
+    }
+    // The statics of the drawing: the calibration scales their stretch per cable.
+    let drawing = Config { calibration: None, ..config.clone() };
+    let chain = Chain::new(&drawing.arm);
+    let mut stretch = StretchModel::new(&chain, &drawing).ok();
+    let mut estimator = CableEstimator::new();
+    let every = chosen.len().div_ceil(most.max(1));
+    let (mut samples, mut truth) = (Vec::new(), Vec::new());
+    for (_, t) in chosen.into_iter().step_by(every) {
+        let cables = t.displacement.clone().unwrap_or_default();
+        let s = match stretch.as_mut() {
+            Some(model) => {
+                let angles = model.estimate(&chain, &mut estimator, &cables, false).angles;
+                model.relative(&chain, &angles, false).unwrap_or_else(|_| vec![0.0; cables.len()])
+            }
+            None => vec![0.0; cables.len()],
+        };
+        samples.push(Sample { cables, stretch: s, tip: t.tracker.flatten().map(Vector3::from) });
+        truth.push(t.truth_position.map(Vector3::from));
+    }
+    Ok(RunSamples { samples, truth })
+}
+
+/// The figures of a calibration (calibration.json).
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub runs: Vec<String>,
+    pub joints: usize,
+    pub samples: usize,
+    pub tracked: usize,
+    pub parameters: usize,
+    /// Identified directions and their condition number (tolerance-scaled).
+    pub rank: usize,
+    pub condition: f64,
+    pub iterations: usize,
+    pub compute_s: f64,
+    pub cable_noise_um: f64,
+    pub tracker_noise_um: f64,
+    /// The fit's RMS residuals on the drawing and calibrated, µm.
+    pub cable_residual_um: [f64; 2],
+    pub tracker_residual_um: [f64; 2],
+    /// The tip as the cables alone place it (what the controller believes), RMS
+    /// distance to the tracker and (simulation) to the truth, µm: on the drawing and
+    /// calibrated.
+    pub cables_tip_vs_tracker_um: Option<[f64; 2]>,
+    pub cables_tip_vs_truth_um: Option<[f64; 2]>,
+    pub groups: Vec<GroupSummary>,
+    /// Simulation only: the estimate against the truth's identifiable part.
+    pub truth_check: Option<TruthCheck>,
+    pub estimates: Vec<Estimate>,
+}
+
+/// How much of one kind of parameter the data pinned.
+#[derive(Debug, Clone, Serialize)]
+pub struct GroupSummary {
+    pub group: &'static str,
+    pub parameters: usize,
+    /// Alone (at least 99 % in the identified subspace), in combinations, not at all.
+    pub identified: usize,
+    pub in_combinations: usize,
+    pub unobserved: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TruthCheck {
+    pub identified: usize,
+    pub within_3_sigma: usize,
+    pub worst_sigmas: f64,
+    pub worst: String,
+}
+
+/// One parameter: its estimate and standard deviation (SI: m, rad, or the compliance's
+/// share), its share in the identified subspace, and the truth in simulation.
+#[derive(Debug, Clone, Serialize)]
+pub struct Estimate {
+    pub parameter: String,
+    pub estimate: f64,
+    pub sigma: f64,
+    pub observed: f64,
+    pub truth: Option<f64>,
+}
+
+fn group_of(p: &Parameter) -> &'static str {
+    match p {
+        Parameter::Zero(_) => "encoder zeros",
+        Parameter::Compliance(_) => "cable compliances (EA)",
+        Parameter::Tube(_) => "tube lengths",
+        Parameter::Plate(_) => "plate offsets",
+        Parameter::HoleRadius { .. } => "hole radii",
+        Parameter::HoleAngle { .. } => "hole angles",
+    }
+}
+
+/// RMS distance, µm, between each sample's `reference` (where there is one) and `tips`.
+fn rms_um(tips: &[Vector3<f64>], reference: &[Option<Vector3<f64>>]) -> Option<f64> {
+    let d: Vec<f64> = tips.iter().zip(reference).filter_map(|(t, r)| r.map(|r| (t - r).norm_squared())).collect();
+    (!d.is_empty()).then(|| (d.iter().sum::<f64>() / d.len() as f64).sqrt() * 1e6)
+}
+
+/// Calibrate from `runs` (at most `per_run` samples each); the runs' first config with
+/// `[calibration]` and the summary.
+pub fn calibrate_runs(runs: &[PathBuf], per_run: usize) -> Result<(Config, Summary), Error> {
+    let first = runs.first().ok_or(Error::NoRuns)?;
+    let header =
+        cdhrm_runlog::run::read_run_header(first).map_err(|source| Error::Log { run: first.clone(), source })?;
+    let config = header.config().map_err(|source| Error::Log { run: first.clone(), source })?;
+    let (mut samples, mut truth) = (Vec::new(), Vec::new());
+    for run in runs {
+        let h = cdhrm_runlog::run::read_run_header(run).map_err(|source| Error::Log { run: run.clone(), source })?;
+        let c = h.config().map_err(|source| Error::Log { run: run.clone(), source })?;
+        if c.arm != config.arm {
+            return Err(Error::ArmDiffers { run: run.clone(), first: first.clone() });
+        }
+        let mut got = samples_of(run, &c, per_run)?;
+        samples.append(&mut got.samples);
+        truth.append(&mut got.truth);
+    }
+    let arm = &config.arm;
+    let tolerances = config.plant.as_built.as_ref().map(|b| b.tolerances).unwrap_or_default();
+    let noise = (config.hardware.encoder_resolution_m / 12f64.sqrt(), config.tracker.noise_m);
+    let started = Instant::now();
+    let c = calibration::calibrate(arm, &tolerances, &samples, noise)?;
+    let compute_s = started.elapsed().as_secs_f64();
+    let tips = |d: Option<&Deviations>| calibration::cables_tips(arm, d, &samples);
+    let (drawn, calibrated) = (tips(None), tips(Some(&c.deviations)));
+    let tracker: Vec<Option<Vector3<f64>>> = samples.iter().map(|s| s.tip).collect();
+    let pair = |r: &[Option<Vector3<f64>>]| Some([rms_um(&drawn, r)?, rms_um(&calibrated, r)?]);
+    let truth_theta = as_built::plant_deviations(&config).map(|d| c.layout.vector(&d));
+    let summary = Summary {
+        runs: runs.iter().map(|r| r.display().to_string()).collect(),
+        joints: arm.joints,
+        samples: c.samples,
+        tracked: c.tracked,
+        parameters: c.layout.len(),
+        rank: c.rank,
+        condition: c.condition,
+        iterations: c.iterations,
+        compute_s,
+        cable_noise_um: c.cable_noise_m * 1e6,
+        tracker_noise_um: c.tip_noise_m * 1e6,
+        cable_residual_um: [c.before.cable_rms_m * 1e6, c.after.cable_rms_m * 1e6],
+        tracker_residual_um: [c.before.tip_rms_m * 1e6, c.after.tip_rms_m * 1e6],
+        cables_tip_vs_tracker_um: pair(&tracker),
+        cables_tip_vs_truth_um: pair(&truth),
+        groups: groups(&c),
+        truth_check: truth_theta.as_ref().map(|t| truth_check(&c, t)),
+        estimates: (0..c.layout.len())
+            .map(|j| Estimate {
+                parameter: c.layout.parameters()[j].to_string(),
+                estimate: c.theta[j],
+                sigma: c.sigma[j],
+                observed: c.observed[j],
+                truth: truth_theta.as_ref().map(|t| t[j]),
+            })
+            .collect(),
+    };
+    let source = format!("cdhrm-calibrate {} from {}", env!("CARGO_PKG_VERSION"), summary.runs.join(", "));
+    let calibrated_config = Config { calibration: Some(c.deviations.to_calibration(source)), ..config };
+    Ok((calibrated_config, summary))
+}
+
+fn groups(c: &Calibration) -> Vec<GroupSummary> {
+    let mut out: Vec<GroupSummary> = Vec::new();
+    for (p, observed) in c.layout.parameters().iter().zip(&c.observed) {
+        let name = group_of(p);
+        if out.last().is_none_or(|g| g.group != name) {
+            out.push(GroupSummary { group: name, parameters: 0, identified: 0, in_combinations: 0, unobserved: 0 });
+        }
+        let g = out.last_mut().expect("pushed");
+        g.parameters += 1;
+        match observed {
+            o if *o >= 0.99 => g.identified += 1,
+            o if *o >= 0.01 => g.in_combinations += 1,
+            _ => g.unobserved += 1,
+        }
+    }
+    // Holes alternate radius and angle per cable: fold the repeats into one row each.
+    let mut folded: Vec<GroupSummary> = Vec::new();
+    for g in out {
+        match folded.iter_mut().find(|f| f.group == g.group) {
+            Some(f) => {
+                f.parameters += g.parameters;
+                f.identified += g.identified;
+                f.in_combinations += g.in_combinations;
+                f.unobserved += g.unobserved;
+            }
+            None => folded.push(g),
+        }
+    }
+    folded
+}
+
+/// Every parameter identified alone against the truth's identifiable part.
+fn truth_check(c: &Calibration, truth: &[f64]) -> TruthCheck {
+    let target = c.identifiable_part(truth);
+    let mut check = TruthCheck { identified: 0, within_3_sigma: 0, worst_sigmas: 0.0, worst: String::new() };
+    for (j, p) in c.layout.parameters().iter().enumerate() {
+        if c.observed[j] < 0.99 || c.sigma[j] <= 0.0 {
+            continue;
+        }
+        let z = (c.theta[j] - target[j]).abs() / c.sigma[j];
+        check.identified += 1;
+        check.within_3_sigma += usize::from(z <= 3.0);
+        if z > check.worst_sigmas {
+            check.worst_sigmas = z;
+            check.worst = p.to_string();
+        }
+    }
+    check
+}
+
+/// Write the calibrated config to `out` and `calibration.json` beside it.
+pub fn write(out: &Path, config: &Config, summary: &Summary) -> Result<PathBuf, Error> {
+    let text = format!(
+        "# The arm as cdhrm-calibrate identified it: the runs' config with [calibration].\n{}",
+        config.to_toml_string()
+    );
+    std::fs::write(out, text).map_err(|source| Error::Write { path: out.into(), source })?;
+    let json = out.with_file_name("calibration.json");
+    let body = serde_json::to_string_pretty(summary).expect("a summary serialises");
+    std::fs::write(&json, body).map_err(|source| Error::Write { path: json.clone(), source })?;
+    Ok(json)
+}
+
+/// The summary for a person.
+pub fn text(s: &Summary) -> String {
+    let mut out = format!(
+        "{} samples ({} with the tracker) of a {}-joint arm; {} parameters, {} directions identified (condition {:.0}), {} iterations, {:.2} s\n",
+        s.samples, s.tracked, s.joints, s.parameters, s.rank, s.condition, s.iterations, s.compute_s
+    );
+    out += &format!(
+        "noise found: cables {:.2} µm, tracker {:.1} µm; residuals drawn -> calibrated: cables {:.2} -> {:.2} µm, tracker {:.1} -> {:.1} µm\n",
+        s.cable_noise_um,
+        s.tracker_noise_um,
+        s.cable_residual_um[0],
+        s.cable_residual_um[1],
+        s.tracker_residual_um[0],
+        s.tracker_residual_um[1]
+    );
+    for (what, pair) in [("tracker", s.cables_tip_vs_tracker_um), ("truth", s.cables_tip_vs_truth_um)] {
+        if let Some([before, after]) = pair {
+            out += &format!("tip from the cables vs the {what}: {before:.1} µm RMS drawn, {after:.1} µm calibrated\n");
+        }
+    }
+    for g in &s.groups {
+        out += &format!(
+            "  {:<24} {:>4}: {:>4} identified alone, {:>4} in combinations, {:>4} not at all\n",
+            g.group, g.parameters, g.identified, g.in_combinations, g.unobserved
+        );
+    }
+    if let Some(t) = &s.truth_check {
+        out += &format!(
+            "against the truth (simulation): {} of {} identified parameters within 3σ (worst {:.2}σ: {})\n",
+            t.within_3_sigma, t.identified, t.worst_sigmas, t.worst
+        );
+    }
+    if s.tracked == 0 {
+        out += "no tracker: three cables per joint are its two angles and its pretension, so the cables alone \
+                identify nothing of the geometry; log a run with [tracker]\n";
+    }
+    out
+}
