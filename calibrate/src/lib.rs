@@ -13,11 +13,13 @@
 
 use cdhrm_kinematics::as_built::{self, Deviations};
 use cdhrm_kinematics::calibration::{self, Calibration, CalibrationError, Parameter, Sample};
-use cdhrm_kinematics::{CableEstimator, Chain, StretchModel};
+use cdhrm_kinematics::statics;
+use cdhrm_kinematics::{CableEstimator, Chain, Frames, StretchModel};
 use cdhrm_runlog::log::LogError;
 use cdhrm_shared::Config;
 use nalgebra::Vector3;
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -49,8 +51,10 @@ struct RunSamples {
     truth: Vec<Option<Vector3<f64>>>,
 }
 
-/// A run's samples: its tracked ticks (or, with no tracker, every 100th), at most `most`.
-fn samples_of(run: &Path, config: &Config, most: usize) -> Result<RunSamples, Error> {
+/// A run's samples: its tracked ticks (or, with no tracker, every 100th), at most `most`;
+/// their stretch and pull shapes from the statics of the arm as `known` (the drawing
+/// first, then the first fit's arm: the tensions follow the holes' moment arms).
+fn samples_of(run: &Path, config: &Config, most: usize, known: Option<&Deviations>) -> Result<RunSamples, Error> {
     let log = cdhrm_runlog::run::read_run(run).map_err(|source| Error::Log { run: run.into(), source })?;
     let ticks = cdhrm_runlog::ticks::ticks_of(&log.records, config.clock.period_s());
     let tracked = ticks.iter().any(|(_, t)| matches!(t.tracker, Some(Some(_))));
@@ -66,24 +70,78 @@ fn samples_of(run: &Path, config: &Config, most: usize) -> Result<RunSamples, Er
     }
     // The statics of the drawing: the calibration scales their stretch per cable.
     let drawing = Config { calibration: None, ..config.clone() };
-    let chain = Chain::new(&drawing.arm);
+    let chain = as_built::chain_of(&drawing.arm, known);
+    let zeros = known.map_or_else(|| vec![0.0; chain.cable_count()], |d| d.encoder_zero_m.clone());
     let mut stretch = StretchModel::new(&chain, &drawing).ok();
     let mut estimator = CableEstimator::new();
+    let desired: BTreeMap<u64, &Vec<f64>> = ticks
+        .iter()
+        .filter_map(|(tick, t)| t.angles.as_ref().filter(|a| a.len() == chain.angle_count()).map(|a| (*tick, a)))
+        .collect();
     let every = chosen.len().div_ceil(most.max(1));
     let (mut samples, mut truth) = (Vec::new(), Vec::new());
-    for (_, t) in chosen.into_iter().step_by(every) {
+    for (tick, t) in chosen.into_iter().step_by(every) {
         let cables = t.displacement.clone().unwrap_or_default();
-        let s = match stretch.as_mut() {
+        let (s, pull_response) = match stretch.as_mut() {
             Some(model) => {
-                let angles = model.estimate(&chain, &mut estimator, &cables, false).angles;
-                model.relative(&chain, &angles, false).unwrap_or_else(|_| vec![0.0; cables.len()])
+                let sliders: Vec<f64> = cables.iter().zip(&zeros).map(|(c, z)| c + z).collect();
+                let angles = model.estimate(&chain, &mut estimator, &sliders, false).angles;
+                let frames = chain.frames(&angles);
+                let drag = motion_drag(&drawing, &chain, &frames, &desired, *tick);
+                stretch_and_pulls(model, &chain, &frames, &drag)
             }
-            None => vec![0.0; cables.len()],
+            None => (vec![0.0; cables.len()], alike(cables.len())),
         };
-        samples.push(Sample { cables, stretch: s, tip: t.tracker.flatten().map(Vector3::from) });
+        samples.push(Sample { cables, stretch: s, pull_response, tip: t.tracker.flatten().map(Vector3::from) });
         truth.push(t.truth_position.map(Vector3::from));
     }
     Ok(RunSamples { samples, truth })
+}
+
+/// Ticks either side of a sample over which the motion's velocity is taken.
+const DRAG_HALF_WINDOW_TICKS: u64 = 5;
+
+/// The water drag on every link at `tick`, from the desired motion's velocity centred on
+/// it (the arm follows its setpoints within micrometres; at 0.1 m/s the drag stretches a
+/// cable by micrometres, so the statics without it were 0.7 µm RMS, 6.6 µm at worst,
+/// off the plant's stretch on "ZJ", and 0.015 µm RMS with it). None at a run's ends.
+fn motion_drag(
+    config: &Config,
+    chain: &Chain,
+    frames: &Frames,
+    desired: &BTreeMap<u64, &Vec<f64>>,
+    tick: u64,
+) -> Vec<Vector3<f64>> {
+    let half = DRAG_HALF_WINDOW_TICKS;
+    let (Some(before), Some(after)) = (desired.get(&tick.saturating_sub(half)), desired.get(&(tick + half))) else {
+        return Vec::new();
+    };
+    let (a, b) =
+        (statics::link_middles(chain, &chain.frames(before)), statics::link_middles(chain, &chain.frames(after)));
+    let span = 2.0 * half as f64 * config.clock.period_s();
+    (0..chain.joints())
+        .map(|j| statics::link_drag(&config.mechanics, chain, frames, j, &((b[j] - a[j]) / span), None))
+        .collect()
+}
+
+/// The statics' stretch at the pose in `frames` under `drag`, and each joint's unknown
+/// pull's response there.
+fn stretch_and_pulls(
+    model: &mut StretchModel,
+    chain: &Chain,
+    frames: &Frames,
+    drag: &[Vector3<f64>],
+) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let cables = chain.cable_count();
+    match model.relative_in(chain, frames, false, drag) {
+        Ok(s) => (s, model.pull_response(chain, frames, false, drag).unwrap_or_else(|_| alike(cables))),
+        Err(_) => (vec![0.0; cables], alike(cables)),
+    }
+}
+
+/// Each joint's pull on its own three cables alike (where the statics cannot say).
+fn alike(cables: usize) -> Vec<Vec<f64>> {
+    (0..cables / 3).map(|k| (0..cables).map(|r| if r / 3 == k { 1.0 } else { 0.0 }).collect()).collect()
 }
 
 /// The figures of a calibration (calibration.json).
@@ -126,12 +184,18 @@ pub struct GroupSummary {
     pub unobserved: usize,
 }
 
+/// The estimate against the truth's identifiable part (what the data can tell of it):
+/// every identified direction, and every parameter the identified subspace reaches at
+/// all, in their own standard deviations.
 #[derive(Debug, Clone, Serialize)]
 pub struct TruthCheck {
-    pub identified: usize,
-    pub within_3_sigma: usize,
-    pub worst_sigmas: f64,
-    pub worst: String,
+    pub directions: usize,
+    pub directions_within_3_sigma: usize,
+    pub worst_direction_sigmas: f64,
+    pub parameters: usize,
+    pub parameters_within_3_sigma: usize,
+    pub worst_parameter_sigmas: f64,
+    pub worst_parameter: String,
 }
 
 /// One parameter: its estimate and standard deviation (SI: m, rad, or the compliance's
@@ -169,28 +233,46 @@ pub fn calibrate_runs(runs: &[PathBuf], per_run: usize) -> Result<(Config, Summa
     let header =
         cdhrm_runlog::run::read_run_header(first).map_err(|source| Error::Log { run: first.clone(), source })?;
     let config = header.config().map_err(|source| Error::Log { run: first.clone(), source })?;
-    let (mut samples, mut truth) = (Vec::new(), Vec::new());
+    let mut configs = Vec::new();
     for run in runs {
         let h = cdhrm_runlog::run::read_run_header(run).map_err(|source| Error::Log { run: run.clone(), source })?;
         let c = h.config().map_err(|source| Error::Log { run: run.clone(), source })?;
         if c.arm != config.arm {
             return Err(Error::ArmDiffers { run: run.clone(), first: first.clone() });
         }
-        let mut got = samples_of(run, &c, per_run)?;
-        samples.append(&mut got.samples);
-        truth.append(&mut got.truth);
+        configs.push(c);
     }
     let arm = &config.arm;
     let tolerances = config.plant.as_built.as_ref().map(|b| b.tolerances).unwrap_or_default();
     let noise = (config.hardware.encoder_resolution_m / 12f64.sqrt(), config.tracker.noise_m);
+    let gather = |known: Option<&Deviations>| -> Result<RunSamples, Error> {
+        let mut all = RunSamples { samples: Vec::new(), truth: Vec::new() };
+        for (run, c) in runs.iter().zip(&configs) {
+            let mut got = samples_of(run, c, per_run, known)?;
+            all.samples.append(&mut got.samples);
+            all.truth.append(&mut got.truth);
+        }
+        Ok(all)
+    };
+    // Twice: the statics' tensions depend on the holes' moment arms, so the second fit
+    // takes its stretch from the first fit's arm.
     let started = Instant::now();
+    let RunSamples { samples, truth } = gather(None)?;
+    let first_fit = calibration::calibrate(arm, &tolerances, &samples, noise)?;
+    let RunSamples { samples, truth: _ } = gather(Some(&first_fit.deviations))?;
     let c = calibration::calibrate(arm, &tolerances, &samples, noise)?;
     let compute_s = started.elapsed().as_secs_f64();
     let tips = |d: Option<&Deviations>| calibration::cables_tips(arm, d, &samples);
     let (drawn, calibrated) = (tips(None), tips(Some(&c.deviations)));
     let tracker: Vec<Option<Vector3<f64>>> = samples.iter().map(|s| s.tip).collect();
     let pair = |r: &[Option<Vector3<f64>>]| Some([rms_um(&drawn, r)?, rms_um(&calibrated, r)?]);
-    let truth_theta = as_built::plant_deviations(&config).map(|d| c.layout.vector(&d));
+    // The truth of a zero as the encoder realises it: counts are floored, so a cable
+    // reads half a count less than its slider's distance from the zero, on average.
+    let half_count = config.hardware.encoder_resolution_m / 2.0;
+    let truth_theta = as_built::plant_deviations(&config).map(|mut d| {
+        d.encoder_zero_m.iter_mut().for_each(|z| *z += half_count);
+        c.layout.vector(&d)
+    });
     let summary = Summary {
         runs: runs.iter().map(|r| r.display().to_string()).collect(),
         joints: arm.joints,
@@ -255,20 +337,29 @@ fn groups(c: &Calibration) -> Vec<GroupSummary> {
     folded
 }
 
-/// Every parameter identified alone against the truth's identifiable part.
+/// The estimate against the truth's identifiable part.
 fn truth_check(c: &Calibration, truth: &[f64]) -> TruthCheck {
+    let directions = c.direction_errors(truth);
     let target = c.identifiable_part(truth);
-    let mut check = TruthCheck { identified: 0, within_3_sigma: 0, worst_sigmas: 0.0, worst: String::new() };
+    let mut check = TruthCheck {
+        directions: directions.len(),
+        directions_within_3_sigma: directions.iter().filter(|z| **z <= 3.0).count(),
+        worst_direction_sigmas: directions.iter().copied().fold(0.0, f64::max),
+        parameters: 0,
+        parameters_within_3_sigma: 0,
+        worst_parameter_sigmas: 0.0,
+        worst_parameter: String::new(),
+    };
     for (j, p) in c.layout.parameters().iter().enumerate() {
-        if c.observed[j] < 0.99 || c.sigma[j] <= 0.0 {
+        if c.observed[j] < 0.01 || c.sigma[j] <= 0.0 {
             continue;
         }
         let z = (c.theta[j] - target[j]).abs() / c.sigma[j];
-        check.identified += 1;
-        check.within_3_sigma += usize::from(z <= 3.0);
-        if z > check.worst_sigmas {
-            check.worst_sigmas = z;
-            check.worst = p.to_string();
+        check.parameters += 1;
+        check.parameters_within_3_sigma += usize::from(z <= 3.0);
+        if z > check.worst_parameter_sigmas {
+            check.worst_parameter_sigmas = z;
+            check.worst_parameter = p.to_string();
         }
     }
     check
@@ -315,8 +406,14 @@ pub fn text(s: &Summary) -> String {
     }
     if let Some(t) = &s.truth_check {
         out += &format!(
-            "against the truth (simulation): {} of {} identified parameters within 3σ (worst {:.2}σ: {})\n",
-            t.within_3_sigma, t.identified, t.worst_sigmas, t.worst
+            "against the truth's identifiable part (simulation): {} of {} directions within 3σ (worst {:.2}σ); {} of {} parameters (worst {:.2}σ: {})\n",
+            t.directions_within_3_sigma,
+            t.directions,
+            t.worst_direction_sigmas,
+            t.parameters_within_3_sigma,
+            t.parameters,
+            t.worst_parameter_sigmas,
+            t.worst_parameter
         );
     }
     if s.tracked == 0 {

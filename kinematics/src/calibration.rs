@@ -60,6 +60,9 @@ const TIP_NOISE_FLOOR_M: f64 = 1e-6;
 pub struct Sample {
     pub cables: Vec<f64>,
     pub stretch: Vec<f64>,
+    /// Per joint k, how a pull on it (its unknown pretension) stretches every cable,
+    /// joint k's own three averaging 1 ([`crate::StretchModel::pull_response`]).
+    pub pull_response: Vec<Vec<f64>>,
     pub tip: Option<Vector3<f64>>,
 }
 
@@ -205,7 +208,7 @@ impl Layout {
 pub enum CalibrationError {
     #[error("no samples to calibrate from")]
     NoSamples,
-    #[error("sample {sample}: {field} has {got} values, the arm has {want} cables")]
+    #[error("sample {sample}: {field} has {got} values, the arm needs {want}")]
     WrongLength { sample: usize, field: &'static str, got: usize, want: usize },
     #[error("sample {sample}: {field} is not finite")]
     NotFinite { sample: usize, field: &'static str },
@@ -254,6 +257,25 @@ impl Calibration {
     pub fn identifiable_part(&self, truth: &[f64]) -> Vec<f64> {
         self.projection.project(truth)
     }
+
+    /// The identified directions: each one's standard deviation in tolerance units and
+    /// its unit vector over the tolerance-scaled parameters.
+    pub fn identified_directions(&self) -> Vec<(f64, Vec<f64>)> {
+        let p = &self.projection;
+        (0..p.values.len()).map(|k| (1.0 / p.values[k].sqrt(), p.basis.column(k).iter().copied().collect())).collect()
+    }
+
+    /// Each identified direction's error against `truth` in its own standard
+    /// deviations: |vᵀ(ξ̂ − ξ)|·√λ, tolerance-scaled.
+    pub fn direction_errors(&self, truth: &[f64]) -> Vec<f64> {
+        let p = &self.projection;
+        let error = DVector::from_iterator(
+            truth.len(),
+            self.theta.iter().zip(truth).zip(&p.scales).map(|((e, t), s)| scaled(*e, *s) - scaled(*t, *s)),
+        );
+        let along = p.basis.transpose() * error;
+        along.iter().zip(&p.values).map(|(a, l)| a.abs() * l.sqrt()).collect()
+    }
 }
 
 /// The identified subspace, in tolerance-scaled coordinates.
@@ -261,6 +283,7 @@ impl Calibration {
 struct Projection {
     scales: Vec<f64>,
     basis: DMatrix<f64>,
+    values: Vec<f64>,
 }
 
 impl Projection {
@@ -355,11 +378,15 @@ impl<'a> Model<'a> {
                 }
             }
             let (zero, compliance) = (self.theta[l.zero(row)], self.theta[l.compliance(row)]);
-            predicted += -(1.0 + compliance) * s.stretch[row] - zero + x.pull[k];
-            a[(row, 2 * n + k)] = 1.0;
+            // The pulls are pretensions' stretch: the cable's compliance scales it too.
+            let pull: f64 = (0..n).map(|j| x.pull[j] * s.pull_response[j][row]).sum();
+            predicted += (1.0 + compliance) * (pull - s.stretch[row]) - zero;
+            for j in 0..n {
+                a[(row, 2 * n + j)] = (1.0 + compliance) * s.pull_response[j][row];
+            }
             if globals {
                 b[(row, l.zero(row))] = -1.0;
-                b[(row, l.compliance(row))] = -s.stretch[row];
+                b[(row, l.compliance(row))] = pull - s.stretch[row];
             }
             r[row] = s.cables[row] - predicted;
         }
@@ -531,7 +558,16 @@ fn validate(arm: &ArmConfig, samples: &[Sample]) -> Result<(), CalibrationError>
     }
     let want = arm.cables();
     for (sample, s) in samples.iter().enumerate() {
-        for (field, values) in [("cables", &s.cables), ("stretch", &s.stretch)] {
+        if s.pull_response.len() != arm.joints {
+            return Err(CalibrationError::WrongLength {
+                sample,
+                field: "pull_response",
+                got: s.pull_response.len(),
+                want: arm.joints,
+            });
+        }
+        let pulls = s.pull_response.iter().map(|p| ("pull_response", p));
+        for (field, values) in [("cables", &s.cables), ("stretch", &s.stretch)].into_iter().chain(pulls) {
             if values.len() != want {
                 return Err(CalibrationError::WrongLength { sample, field, got: values.len(), want });
             }
@@ -634,7 +670,7 @@ pub fn calibrate(
         tracked: samples.iter().filter(|s| s.tip.is_some()).count(),
         cable_noise_m: reduced.noise.0,
         tip_noise_m: reduced.noise.1,
-        projection: Projection { scales, basis: sub.basis },
+        projection: Projection { scales, basis: sub.basis, values: sub.values.clone() },
         layout,
     })
 }
@@ -726,15 +762,20 @@ mod tests {
                 let cables = (0..arm.cables())
                     .map(|r| {
                         let read =
-                            d[r] - stretch[r] / truth.stiffness_factor[r] - truth.encoder_zero_m[r] + pulls[r / 3];
+                            d[r] - (stretch[r] - pulls[r / 3]) / truth.stiffness_factor[r] - truth.encoder_zero_m[r];
                         (read / 1e-6).floor() * 1e-6
                     })
                     .collect();
                 let spread = 20e-6 * 3f64.sqrt();
                 let tip = chain.forward(&q).position + Vector3::from_fn(|_, _| rng.random_range(-spread..=spread));
-                Sample { cables, stretch, tip: tracked.then_some(tip) }
+                Sample { cables, stretch, pull_response: alike(arm), tip: tracked.then_some(tip) }
             })
             .collect()
+    }
+
+    /// Each joint's pull on its own three cables alike, on no other.
+    fn alike(arm: &ArmConfig) -> Vec<Vec<f64>> {
+        (0..arm.joints).map(|k| (0..arm.cables()).map(|r| if r / 3 == k { 1.0 } else { 0.0 }).collect()).collect()
     }
 
     #[test]
@@ -754,6 +795,8 @@ mod tests {
                 worst = worst.max(z);
             }
         }
+        let directions = c.direction_errors(&truth_theta);
+        assert!(directions.iter().all(|z| *z < 3.0), "identified directions off the truth by {directions:?} sigma");
         let (before, after) =
             (cables_tip_error(&arm, None, &samples), cables_tip_error(&arm, Some(&c.deviations), &samples));
         eprintln!(

@@ -364,6 +364,10 @@ fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) 
 const ESTIMATE_ITERATIONS: usize = 12;
 const ESTIMATE_TOLERANCE_RAD: f64 = 1e-9;
 
+/// The pretension [`StretchModel::pull_response`] probes with, N (the statics are linear
+/// in it: any size gives the same shape).
+const PULL_PROBE_N: f64 = 1.0;
+
 #[derive(Debug, Clone)]
 pub struct StretchModel {
     mechanics: MechanicsConfig,
@@ -423,6 +427,45 @@ impl StretchModel {
         let measure = Some((&mut self.lengths[..], &mut self.displacements[..]));
         let t = self.tensions.solve_pretensioned_measuring(chain, frames, &self.intact, link_forces, &[], measure)?;
         Ok(stretch_at(&self.mechanics, &self.stiffness, &self.lengths, &t.tension))
+    }
+
+    /// What a pretension the model does not know does to the cables at the pose in
+    /// `frames`: per joint k, every cable's stretch when joint k's tensions are raised
+    /// along its unit null vector n̂ (the plant's pretension), scaled so that joint k's own
+    /// three average 1. Pulling a joint's three cables along n̂ bends nothing, so no one
+    /// sees the plant's pretension but the cables themselves; and the proximal joints
+    /// carry the distal cables' pull, so it reaches their cables too.
+    pub fn pull_response(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        holding_object: bool,
+        link_forces: &[Vector3<f64>],
+    ) -> Result<Vec<Vec<f64>>, StaticsError> {
+        let base = self.total(chain, frames, holding_object, link_forces)?;
+        let n = chain.joints();
+        let mut response = Vec::with_capacity(n);
+        for k in 0..n {
+            let mut extra = vec![0.0; n];
+            extra[k] = PULL_PROBE_N;
+            let measure = Some((&mut self.lengths[..], &mut self.displacements[..]));
+            let t = self.tensions.solve_pretensioned_measuring(
+                chain,
+                frames,
+                &self.intact,
+                link_forces,
+                &extra,
+                measure,
+            )?;
+            let pulled = stretch_at(&self.mechanics, &self.stiffness, &self.lengths, &t.tension);
+            let mut column: Vec<f64> = pulled.iter().zip(&base).map(|(p, b)| p - b).collect();
+            let own = (column[3 * k] + column[3 * k + 1] + column[3 * k + 2]) / 3.0;
+            if own > 0.0 {
+                column.iter_mut().for_each(|v| *v /= own);
+            }
+            response.push(column);
+        }
+        Ok(response)
     }
 
     /// Stretch at angles `q` beyond the zero's, m per cable.
