@@ -23,9 +23,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Samples kept per run at most (evenly spread over it): enough to pin what a run pins,
-/// few enough that a fit takes seconds.
-pub const DEFAULT_SAMPLES_PER_RUN: usize = 600;
+/// Samples kept per run at most (evenly spread over it).
+pub const DEFAULT_SAMPLES_PER_RUN: usize = calibration::SAMPLES_PER_RUN;
 /// Without a tracker, every this many ticks is a (cables-only) sample.
 const CABLE_SAMPLE_EVERY_TICKS: u64 = 100;
 
@@ -52,9 +51,10 @@ struct RunSamples {
 }
 
 /// A run's samples: its tracked ticks (or, with no tracker, every 100th), at most `most`;
-/// their stretch and pull shapes from the statics of the arm as `known` (the drawing
-/// first, then the first fit's arm: the tensions follow the holes' moment arms).
-fn samples_of(run: &Path, config: &Config, most: usize, known: Option<&Deviations>) -> Result<RunSamples, Error> {
+/// their stretch and pulls from the drawing's statics (taken again on a first fit's arm,
+/// whose holes' moment arms the tensions follow, the prototype's "ZJ" calibrated to the
+/// same tip error within its noise, 13.7 against 15.5 µm, at twice the compute).
+fn samples_of(run: &Path, config: &Config, most: usize) -> Result<RunSamples, Error> {
     let log = cdhrm_runlog::run::read_run(run).map_err(|source| Error::Log { run: run.into(), source })?;
     let ticks = cdhrm_runlog::ticks::ticks_of(&log.records, config.clock.period_s());
     let tracked = ticks.iter().any(|(_, t)| matches!(t.tracker, Some(Some(_))));
@@ -70,8 +70,7 @@ fn samples_of(run: &Path, config: &Config, most: usize, known: Option<&Deviation
     }
     // The statics of the drawing: the calibration scales their stretch per cable.
     let drawing = Config { calibration: None, ..config.clone() };
-    let chain = as_built::chain_of(&drawing.arm, known);
-    let zeros = known.map_or_else(|| vec![0.0; chain.cable_count()], |d| d.encoder_zero_m.clone());
+    let chain = Chain::new(&drawing.arm);
     let mut stretch = StretchModel::new(&chain, &drawing).ok();
     let mut estimator = CableEstimator::new();
     let desired: BTreeMap<u64, &Vec<f64>> = ticks
@@ -84,8 +83,7 @@ fn samples_of(run: &Path, config: &Config, most: usize, known: Option<&Deviation
         let cables = t.displacement.clone().unwrap_or_default();
         let (s, pull_response) = match stretch.as_mut() {
             Some(model) => {
-                let sliders: Vec<f64> = cables.iter().zip(&zeros).map(|(c, z)| c + z).collect();
-                let angles = model.estimate(&chain, &mut estimator, &sliders, false).angles;
+                let angles = model.estimate(&chain, &mut estimator, &cables, false).angles;
                 let frames = chain.frames(&angles);
                 let drag = motion_drag(&drawing, &chain, &frames, &desired, *tick);
                 stretch_and_pulls(model, &chain, &frames, &drag)
@@ -178,15 +176,15 @@ pub struct Summary {
 pub struct GroupSummary {
     pub group: &'static str,
     pub parameters: usize,
-    /// Alone (at least 99 % in the identified subspace), in combinations, not at all.
+    /// By the data (its variance under a hundredth of its tolerance's), in part, and
+    /// by its tolerance alone (the data narrowed its variance by under 1 %).
     pub identified: usize,
-    pub in_combinations: usize,
-    pub unobserved: usize,
+    pub narrowed: usize,
+    pub tolerance_only: usize,
 }
 
-/// The estimate against the truth's identifiable part (what the data can tell of it):
-/// every identified direction, and every parameter the identified subspace reaches at
-/// all, in their own standard deviations.
+/// The estimate against the truth: every identified direction, and every parameter, in
+/// their own posterior standard deviations.
 #[derive(Debug, Clone, Serialize)]
 pub struct TruthCheck {
     pub directions: usize,
@@ -245,21 +243,13 @@ pub fn calibrate_runs(runs: &[PathBuf], per_run: usize) -> Result<(Config, Summa
     let arm = &config.arm;
     let tolerances = config.plant.as_built.as_ref().map(|b| b.tolerances).unwrap_or_default();
     let noise = (config.hardware.encoder_resolution_m / 12f64.sqrt(), config.tracker.noise_m);
-    let gather = |known: Option<&Deviations>| -> Result<RunSamples, Error> {
-        let mut all = RunSamples { samples: Vec::new(), truth: Vec::new() };
-        for (run, c) in runs.iter().zip(&configs) {
-            let mut got = samples_of(run, c, per_run, known)?;
-            all.samples.append(&mut got.samples);
-            all.truth.append(&mut got.truth);
-        }
-        Ok(all)
-    };
-    // Twice: the statics' tensions depend on the holes' moment arms, so the second fit
-    // takes its stretch from the first fit's arm.
     let started = Instant::now();
-    let RunSamples { samples, truth } = gather(None)?;
-    let first_fit = calibration::calibrate(arm, &tolerances, &samples, noise)?;
-    let RunSamples { samples, truth: _ } = gather(Some(&first_fit.deviations))?;
+    let (mut samples, mut truth) = (Vec::new(), Vec::new());
+    for (run, c) in runs.iter().zip(&configs) {
+        let mut got = samples_of(run, c, per_run)?;
+        samples.append(&mut got.samples);
+        truth.append(&mut got.truth);
+    }
     let c = calibration::calibrate(arm, &tolerances, &samples, noise)?;
     let compute_s = started.elapsed().as_secs_f64();
     let tips = |d: Option<&Deviations>| calibration::cables_tips(arm, d, &samples);
@@ -311,14 +301,14 @@ fn groups(c: &Calibration) -> Vec<GroupSummary> {
     for (p, observed) in c.layout.parameters().iter().zip(&c.observed) {
         let name = group_of(p);
         if out.last().is_none_or(|g| g.group != name) {
-            out.push(GroupSummary { group: name, parameters: 0, identified: 0, in_combinations: 0, unobserved: 0 });
+            out.push(GroupSummary { group: name, parameters: 0, identified: 0, narrowed: 0, tolerance_only: 0 });
         }
         let g = out.last_mut().expect("pushed");
         g.parameters += 1;
         match observed {
             o if *o >= 0.99 => g.identified += 1,
-            o if *o >= 0.01 => g.in_combinations += 1,
-            _ => g.unobserved += 1,
+            o if *o >= 0.01 => g.narrowed += 1,
+            _ => g.tolerance_only += 1,
         }
     }
     // Holes alternate radius and angle per cable: fold the repeats into one row each.
@@ -328,8 +318,8 @@ fn groups(c: &Calibration) -> Vec<GroupSummary> {
             Some(f) => {
                 f.parameters += g.parameters;
                 f.identified += g.identified;
-                f.in_combinations += g.in_combinations;
-                f.unobserved += g.unobserved;
+                f.narrowed += g.narrowed;
+                f.tolerance_only += g.tolerance_only;
             }
             None => folded.push(g),
         }
@@ -337,10 +327,9 @@ fn groups(c: &Calibration) -> Vec<GroupSummary> {
     folded
 }
 
-/// The estimate against the truth's identifiable part.
+/// The estimate against the truth.
 fn truth_check(c: &Calibration, truth: &[f64]) -> TruthCheck {
     let directions = c.direction_errors(truth);
-    let target = c.identifiable_part(truth);
     let mut check = TruthCheck {
         directions: directions.len(),
         directions_within_3_sigma: directions.iter().filter(|z| **z <= 3.0).count(),
@@ -351,10 +340,10 @@ fn truth_check(c: &Calibration, truth: &[f64]) -> TruthCheck {
         worst_parameter: String::new(),
     };
     for (j, p) in c.layout.parameters().iter().enumerate() {
-        if c.observed[j] < 0.01 || c.sigma[j] <= 0.0 {
+        if c.sigma[j] <= 0.0 {
             continue;
         }
-        let z = (c.theta[j] - target[j]).abs() / c.sigma[j];
+        let z = (c.theta[j] - truth[j]).abs() / c.sigma[j];
         check.parameters += 1;
         check.parameters_within_3_sigma += usize::from(z <= 3.0);
         if z > check.worst_parameter_sigmas {
@@ -400,13 +389,13 @@ pub fn text(s: &Summary) -> String {
     }
     for g in &s.groups {
         out += &format!(
-            "  {:<24} {:>4}: {:>4} identified alone, {:>4} in combinations, {:>4} not at all\n",
-            g.group, g.parameters, g.identified, g.in_combinations, g.unobserved
+            "  {:<24} {:>4}: {:>4} pinned by the data, {:>4} narrowed, {:>4} left to the tolerance\n",
+            g.group, g.parameters, g.identified, g.narrowed, g.tolerance_only
         );
     }
     if let Some(t) = &s.truth_check {
         out += &format!(
-            "against the truth's identifiable part (simulation): {} of {} directions within 3σ (worst {:.2}σ); {} of {} parameters (worst {:.2}σ: {})\n",
+            "against the truth (simulation): {} of {} identified directions within 3σ (worst {:.2}σ); {} of {} parameters (worst {:.2}σ: {})\n",
             t.directions_within_3_sigma,
             t.directions,
             t.worst_direction_sigmas,

@@ -38,9 +38,17 @@ use cdhrm_shared::config::Tolerances;
 use cdhrm_shared::ArmConfig;
 use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 
+/// Samples a run gives a calibration at most, spread evenly over it: each adds three
+/// equations of the tracker, and the information grows with them (the prototype's
+/// excitation: 17 directions from 600 samples, 24 from 2 700); the fit's time grows
+/// with them too (seconds per thousand samples at N = 5).
+pub const SAMPLES_PER_RUN: usize = 3000;
 /// A direction is identified when its standard deviation is below this share of its
 /// tolerance (in the tolerance-scaled parameters).
 pub const IDENTIFIED_BELOW: f64 = 0.1;
+/// The prior's precision in tolerance units: a part within ± its tolerance, uniformly,
+/// has a variance of a third of the tolerance squared.
+const PRIOR_PRECISION: f64 = 3.0;
 /// Gauss-Newton stops after this many iterations in all, or when no scaled parameter moves
 /// by more than [`STEP_TOLERANCE`].
 const MAX_ITERATIONS: usize = 12;
@@ -228,9 +236,11 @@ pub struct Calibration {
     /// The estimate (parameter vector) and the deviations it stands for.
     pub theta: Vec<f64>,
     pub deviations: Deviations,
-    /// Each parameter's standard deviation (0 where nothing was identified).
+    /// Each parameter's posterior standard deviation (its tolerance's, tol/√3, where the
+    /// data say nothing of it).
     pub sigma: Vec<f64>,
-    /// Each parameter's share in the identified subspace, 0..=1 (1: identified alone).
+    /// How much the data narrowed each parameter: 1 − its posterior variance over its
+    /// prior's (1: the data alone, 0: the tolerance alone).
     pub observed: Vec<f64>,
     /// Identified directions of how many parameters, and their condition number.
     pub rank: usize,
@@ -252,29 +262,30 @@ pub struct Calibration {
 }
 
 impl Calibration {
-    /// `truth` (a parameter vector) projected onto the identified subspace: what the
-    /// calibration can be asked to recover of it.
-    pub fn identifiable_part(&self, truth: &[f64]) -> Vec<f64> {
-        self.projection.project(truth)
-    }
-
     /// The identified directions: each one's standard deviation in tolerance units and
     /// its unit vector over the tolerance-scaled parameters.
     pub fn identified_directions(&self) -> Vec<(f64, Vec<f64>)> {
         let p = &self.projection;
-        (0..p.values.len()).map(|k| (1.0 / p.values[k].sqrt(), p.basis.column(k).iter().copied().collect())).collect()
+        (0..p.basis.ncols())
+            .map(|k| {
+                let v = p.basis.column(k);
+                ((v.transpose() * &p.covariance * v)[0].sqrt(), v.iter().copied().collect())
+            })
+            .collect()
     }
 
-    /// Each identified direction's error against `truth` in its own standard
-    /// deviations: |vᵀ(ξ̂ − ξ)|·√λ, tolerance-scaled.
+    /// Each identified direction's error against `truth` in its own posterior standard
+    /// deviations, tolerance-scaled.
     pub fn direction_errors(&self, truth: &[f64]) -> Vec<f64> {
         let p = &self.projection;
         let error = DVector::from_iterator(
             truth.len(),
             self.theta.iter().zip(truth).zip(&p.scales).map(|((e, t), s)| scaled(*e, *s) - scaled(*t, *s)),
         );
-        let along = p.basis.transpose() * error;
-        along.iter().zip(&p.values).map(|(a, l)| a.abs() * l.sqrt()).collect()
+        self.identified_directions()
+            .iter()
+            .map(|(sigma, v)| DVector::from_column_slice(v).dot(&error).abs() / sigma)
+            .collect()
     }
 }
 
@@ -282,16 +293,9 @@ impl Calibration {
 #[derive(Debug, Clone)]
 struct Projection {
     scales: Vec<f64>,
+    /// The identified directions (columns) and the posterior covariance, scaled.
     basis: DMatrix<f64>,
-    values: Vec<f64>,
-}
-
-impl Projection {
-    fn project(&self, theta: &[f64]) -> Vec<f64> {
-        let xi = DVector::from_iterator(theta.len(), theta.iter().zip(&self.scales).map(|(t, s)| scaled(*t, *s)));
-        let kept = &self.basis * (self.basis.transpose() * xi);
-        kept.iter().zip(&self.scales).map(|(x, s)| x * s).collect()
-    }
+    covariance: DMatrix<f64>,
 }
 
 fn scaled(theta: f64, scale: f64) -> f64 {
@@ -582,6 +586,32 @@ fn validate(arm: &ArmConfig, samples: &[Sample]) -> Result<(), CalibrationError>
     Ok(())
 }
 
+/// How many directions samples like these would identify, with the noise as given (not
+/// re-estimated): for planning an excitation from the poses it will take, on the
+/// drawing, before anything moves.
+pub fn identifiable_directions(
+    arm: &ArmConfig,
+    tolerances: &Tolerances,
+    samples: &[Sample],
+    noise: (f64, f64),
+) -> Result<usize, CalibrationError> {
+    validate(arm, samples)?;
+    let layout = Layout::new(arm.joints);
+    let noise = (noise.0.max(CABLE_NOISE_FLOOR_M), noise.1.max(TIP_NOISE_FLOOR_M));
+    let mut model = Model::new(arm, &layout, vec![0.0; layout.len()], noise);
+    let mut estimator = crate::CableEstimator::new();
+    let locals: Vec<Local> = samples
+        .iter()
+        .map(|s| {
+            let mut x = Local { q: estimator.estimate(&model.chain, &s.cables).angles, pull: vec![0.0; arm.joints] };
+            model.fit_local(s, &mut x);
+            x
+        })
+        .collect();
+    let reduced = reduce(&mut model, samples, &locals);
+    Ok(subspace(&reduced.s, &layout.scales(tolerances)).values.len())
+}
+
 /// Identify `arm`'s deviations from `samples`, each parameter scaled by its tolerance.
 /// `noise` is the first guess of the cables' and the tracker's (their quantisation, its
 /// data sheet), m; the fit re-estimates both.
@@ -617,7 +647,7 @@ pub fn calibrate(
                 break (reduced, sub);
             }
             iterations += 1;
-            let (theta, moved) = step(&mut model, samples, &mut locals, &reduced, &sub, &scales);
+            let (theta, moved) = step(&mut model, samples, &mut locals, &reduced, &scales);
             model = Model::new(arm, &layout, theta, noise);
             samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
             if moved < STEP_TOLERANCE {
@@ -640,12 +670,9 @@ pub fn calibrate(
     };
     let after = model.residuals(samples, &locals);
     let theta = model.theta.clone();
+    let covariance = posterior(&reduced, &scales);
     let (sigma, observed): (Vec<f64>, Vec<f64>) = (0..scales.len())
-        .map(|j| {
-            let row = sub.basis.row(j);
-            let variance: f64 = row.iter().zip(&sub.values).map(|(v, l)| v * v / l).sum();
-            (scales[j] * variance.sqrt(), row.norm_squared())
-        })
+        .map(|j| (scales[j] * covariance[(j, j)].sqrt(), 1.0 - covariance[(j, j)] * PRIOR_PRECISION))
         .unzip();
     let mut direction_sigmas: Vec<f64> =
         sub.all_values.iter().map(|l| if *l > 0.0 { 1.0 / l.sqrt() } else { f64::INFINITY }).collect();
@@ -670,29 +697,37 @@ pub fn calibrate(
         tracked: samples.iter().filter(|s| s.tip.is_some()).count(),
         cable_noise_m: reduced.noise.0,
         tip_noise_m: reduced.noise.1,
-        projection: Projection { scales, basis: sub.basis, values: sub.values.clone() },
+        projection: Projection { scales, basis: sub.basis, covariance },
         layout,
     })
 }
 
-/// One Gauss-Newton step in tolerance units, in the identified subspace, every other
-/// direction held at the drawing (θ's own component outside it projected away); each
-/// sample's unknowns moved with it. The new θ, and the largest scaled move.
+/// The posterior covariance of the tolerance-scaled parameters: (S + P·I)⁻¹, P the
+/// prior's precision.
+fn posterior(reduced: &Reduced, scales: &[f64]) -> DMatrix<f64> {
+    let p = scales.len();
+    let mut m = DMatrix::from_fn(p, p, |i, j| reduced.s[(i, j)] * scales[i] * scales[j]);
+    for j in 0..p {
+        m[(j, j)] += PRIOR_PRECISION;
+    }
+    // S is positive semi-definite, so S + P·I is positive definite.
+    m.cholesky().map_or_else(|| DMatrix::identity(p, p) / PRIOR_PRECISION, |c| c.inverse())
+}
+
+/// One Gauss-Newton step on the data and the prior, in tolerance units:
+/// δξ = (S + P·I)⁻¹(g − P·ξ); each sample's unknowns moved with it. The new θ, and the
+/// largest scaled move.
 fn step(
     model: &mut Model,
     samples: &[Sample],
     locals: &mut [Local],
     reduced: &Reduced,
-    sub: &Subspace,
     scales: &[f64],
 ) -> (Vec<f64>, f64) {
     let p = scales.len();
-    let g = DVector::from_iterator(p, reduced.g.iter().zip(scales).map(|(g, t)| g * t));
-    let coefficients = sub.basis.transpose() * &g;
-    let step =
-        &sub.basis * DVector::from_iterator(sub.values.len(), coefficients.iter().zip(&sub.values).map(|(c, v)| c / v));
     let xi = DVector::from_iterator(p, model.theta.iter().zip(scales).map(|(t, s)| scaled(*t, *s)));
-    let moved = &sub.basis * (sub.basis.transpose() * &xi) + step - &xi;
+    let g = DVector::from_iterator(p, reduced.g.iter().zip(scales).map(|(g, t)| g * t)) - &xi * PRIOR_PRECISION;
+    let moved = posterior(reduced, scales) * g;
     let delta: Vec<f64> = (0..p).map(|j| moved[j] * scales[j]).collect();
     update_locals(model, samples, locals, &delta);
     (model.theta.iter().zip(&delta).map(|(t, d)| t + d).collect(), moved.amax())
@@ -786,14 +821,11 @@ mod tests {
         let samples = synthetic(&arm, &truth, 400, 0.3, true);
         let c = calibrate(&arm, &t, &samples, (0.3e-6, 20e-6)).unwrap();
         let truth_theta = c.layout.vector(&truth);
-        let target = c.identifiable_part(&truth_theta);
         let mut worst: f64 = 0.0;
         for (j, p) in c.layout.parameters().iter().enumerate() {
-            if c.observed[j] > 0.99 {
-                let z = (c.theta[j] - target[j]).abs() / c.sigma[j];
-                assert!(z < 3.0, "{p}: {} vs {} ± {}", c.theta[j], target[j], c.sigma[j]);
-                worst = worst.max(z);
-            }
+            let z = (c.theta[j] - truth_theta[j]).abs() / c.sigma[j];
+            assert!(z < 3.0, "{p}: {} vs {} ± {}", c.theta[j], truth_theta[j], c.sigma[j]);
+            worst = worst.max(z);
         }
         let directions = c.direction_errors(&truth_theta);
         assert!(directions.iter().all(|z| *z < 3.0), "identified directions off the truth by {directions:?} sigma");
@@ -820,6 +852,7 @@ mod tests {
         let truth = Deviations::draw(&arm, &t, 7);
         let c = calibrate(&arm, &t, &synthetic(&arm, &truth, 100, 0.3, false), (0.3e-6, 20e-6)).unwrap();
         assert_eq!(c.rank, 0, "three cables per joint are its two angles and its pretension");
-        assert!(c.theta.iter().all(|v| *v == 0.0));
+        assert!(c.theta.iter().all(|v| v.abs() < 1e-9), "the drawing kept");
+        assert!(c.observed.iter().all(|o| o.abs() < 1e-6), "the tolerances alone");
     }
 }

@@ -6,6 +6,13 @@ use cdhrm_shared::Exit;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
+/// The planner's own tasks `--task` names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlannedTask {
+    /// Tip waypoints over the arm's reach, as many as the calibration needs.
+    Calibration,
+}
+
 #[derive(Parser, Clone)]
 #[command(
     name = "cdhrm-launch",
@@ -26,8 +33,13 @@ pub struct LaunchArgs {
     #[arg(long)]
     pub text: Option<String>,
     /// Run waypoints from this CSV/TOML file instead of writing.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "task")]
     pub waypoints: Option<PathBuf>,
+    /// Run a task of the planner's own instead of writing: `calibration`, the excitation
+    /// `cdhrm-calibrate` identifies the arm from (its length chosen from the
+    /// identifiability; run it with `[tracker]`).
+    #[arg(long, value_enum)]
+    pub task: Option<PlannedTask>,
     /// One of the paper's experiments (on top of --config): board (in air), set1 (in
     /// water), set2 (in water, 500 g load), set3 (grasp from the container), or all four
     /// one after the other with a side-by-side report.

@@ -3,7 +3,7 @@
 //! the domain, the task, and the planner's verdict on the whole trajectory. A refusal
 //! here has started nothing.
 
-use super::args::{Action, HwFault, LaunchArgs};
+use super::args::{Action, HwFault, LaunchArgs, PlannedTask};
 use cdhrm_shared::{Config, Exit, ProcessKind};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -48,10 +48,11 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
         return Err(Exit::ProcessFailed);
     }
     let domain = domain.to_string();
-    let task_args: Vec<String> = match (&args.waypoints, args.scenario) {
-        (Some(w), _) => vec!["waypoints".into(), w.display().to_string()],
-        (None, Some(s)) => s.task(),
-        (None, None) => vec!["write".into()],
+    let task_args: Vec<String> = match (&args.waypoints, args.task, args.scenario) {
+        (Some(w), _, _) => vec!["waypoints".into(), w.display().to_string()],
+        (None, Some(PlannedTask::Calibration), _) => vec!["calibration".into()],
+        (None, None, Some(s)) => s.task(),
+        (None, None, None) => vec!["write".into()],
     };
     let task =
         cdhrm_report::files::TaskFile { description: describe_task(args, &config), planner_args: task_args.clone() };
@@ -79,6 +80,9 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
 /// The task in words, for the report: what the planner is told to do.
 fn describe_task(args: &LaunchArgs, config: &Config) -> String {
     let scenario = args.scenario.map(|s| format!(" ({})", s.name().to_uppercase())).unwrap_or_default();
+    if args.task == Some(PlannedTask::Calibration) {
+        return format!("The calibration's excitation{scenario}");
+    }
     match (&args.waypoints, args.scenario.map(|s| s.task())) {
         (Some(w), _) => {
             format!("Following the waypoints of {}", w.file_name().map_or(w.as_os_str(), |n| n).to_string_lossy())
@@ -109,7 +113,7 @@ fn load_config(args: &LaunchArgs) -> Result<Config, Exit> {
         error!("{e}");
         Exit::BadConfig
     })?;
-    if args.waypoints.is_none() && args.scenario.is_none_or(|s| s.task() == ["write"]) {
+    if args.waypoints.is_none() && args.task.is_none() && args.scenario.is_none_or(|s| s.task() == ["write"]) {
         let board = cdhrm_planner::place_board(&config, &cdhrm_kinematics::Chain::new(&config.arm)).map_err(|e| {
             error!("trajectory refused; nothing was started: {e}");
             Exit::Refused

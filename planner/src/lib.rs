@@ -3,6 +3,7 @@
 //! acceleration and jerk limits; and the whole-trajectory check that must pass before
 //! the first setpoint is streamed.
 
+pub mod excitation;
 pub mod font;
 pub mod placement;
 pub mod preview;

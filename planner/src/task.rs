@@ -42,6 +42,9 @@ pub enum Task {
     Waypoints { file: PathBuf },
     /// Pick the configured object up and lift it out (SET3; needs gripper.present).
     Grasp,
+    /// The calibration's excitation: tip waypoints over the arm's reach, as many as
+    /// make the calibration's parameters observable (see `excitation`).
+    Calibration,
 }
 
 /// The config the task runs with: its text on the board (validated), and for a writing
@@ -126,6 +129,7 @@ fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Seg
             Err(String::from("grasp: gripper.present = false, the arm has no gripper").into())
         }
         Task::Grasp => Ok(grasp_segments(&config.gripper, start)),
+        Task::Calibration => crate::excitation::excitation_segments(config, start),
     }
 }
 
