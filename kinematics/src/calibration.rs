@@ -38,11 +38,12 @@ use cdhrm_shared::config::Tolerances;
 use cdhrm_shared::ArmConfig;
 use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 
-/// Samples a run gives a calibration at most, spread evenly over it: each adds three
-/// equations of the tracker, and the information grows with them (the prototype's
-/// excitation: 17 directions from 600 samples, 24 from 2 700); the fit's time grows
-/// with them too (seconds per thousand samples at N = 5).
-pub const SAMPLES_PER_RUN: usize = 3000;
+/// Samples a run gives a calibration at most, spread evenly over it: a 60 s run's every
+/// tracker sample at 100 Hz. Each adds three equations of the tracker, and the
+/// information grows with them (the prototype's excitation: 17 directions from 600
+/// samples, 24 from 2 700, 31 from 10 800; held-out "ZJU" 106, 73 and 66 µm RMS); so
+/// does the fit's time, linearly.
+pub const SAMPLES_PER_RUN: usize = 6000;
 /// A direction is identified when its standard deviation is below this share of its
 /// tolerance (in the tolerance-scaled parameters).
 pub const IDENTIFIED_BELOW: f64 = 0.1;
@@ -331,6 +332,7 @@ struct Equations {
 }
 
 /// The model at one parameter vector.
+#[derive(Clone)]
 struct Model<'a> {
     arm: &'a ArmConfig,
     layout: &'a Layout,
@@ -504,11 +506,41 @@ struct Reduced {
 }
 
 fn reduce(model: &mut Model, samples: &[Sample], locals: &[Local]) -> Reduced {
-    let p = model.layout.len();
-    let (mut s, mut g) = (DMatrix::zeros(p, p), DVector::zeros(p));
-    // Per group: Σ (residual · its noise)² and Σ (1 − the row's local leverage).
-    let (mut squares, mut redundancy) = ([0.0; 2], [0.0; 2]);
     let noise = [1.0 / model.cable_weight, 1.0 / model.tip_weight];
+    let parts = in_chunks(model, samples, locals, |m, samples, locals| reduce_part(m, samples, locals, noise));
+    let p = model.layout.len();
+    let mut total = Part { s: DMatrix::zeros(p, p), g: DVector::zeros(p), squares: [0.0; 2], redundancy: [0.0; 2] };
+    for part in parts {
+        total.s += part.s;
+        total.g += part.g;
+        (0..2).for_each(|k| {
+            total.squares[k] += part.squares[k];
+            total.redundancy[k] += part.redundancy[k];
+        });
+    }
+    let estimate = |group: usize, floor: f64| {
+        if total.redundancy[group] > 0.5 {
+            (total.squares[group] / total.redundancy[group]).sqrt().max(floor)
+        } else {
+            noise[group]
+        }
+    };
+    let noise = (estimate(0, CABLE_NOISE_FLOOR_M), estimate(1, TIP_NOISE_FLOOR_M));
+    Reduced { s: total.s, g: total.g, noise }
+}
+
+/// One chunk's share of [`reduce`]: S, g and per group Σ (residual · its noise)² and
+/// Σ (1 − the row's local leverage).
+struct Part {
+    s: DMatrix<f64>,
+    g: DVector<f64>,
+    squares: [f64; 2],
+    redundancy: [f64; 2],
+}
+
+fn reduce_part(model: &mut Model, samples: &[Sample], locals: &[Local], noise: [f64; 2]) -> Part {
+    let p = model.layout.len();
+    let mut part = Part { s: DMatrix::zeros(p, p), g: DVector::zeros(p), squares: [0.0; 2], redundancy: [0.0; 2] };
     for (sample, x) in samples.iter().zip(locals) {
         let e = model.equations(sample, x, true);
         let Some(chol) = (e.a.transpose() * &e.a).cholesky() else { continue };
@@ -516,23 +548,60 @@ fn reduce(model: &mut Model, samples: &[Sample], locals: &[Local]) -> Reduced {
         let hat = chol.solve(&e.a.transpose());
         let b = &e.b - &e.a * (&hat * &e.b);
         let r = &e.r - &e.a * (&hat * &e.r);
-        s.gemm_tr(1.0, &b, &b, 1.0);
-        g.gemv_tr(1.0, &b, &r, 1.0);
+        part.s.gemm_tr(1.0, &b, &b, 1.0);
+        part.g.gemv_tr(1.0, &b, &r, 1.0);
         for row in 0..e.r.len() {
             let group = usize::from(row >= e.cables);
             let leverage = e.a.row(row).dot(&hat.column(row).transpose());
-            squares[group] += (r[row] * noise[group]).powi(2);
-            redundancy[group] += 1.0 - leverage;
+            part.squares[group] += (r[row] * noise[group]).powi(2);
+            part.redundancy[group] += 1.0 - leverage;
         }
     }
-    let estimate = |group: usize, floor: f64| {
-        if redundancy[group] > 0.5 {
-            (squares[group] / redundancy[group]).sqrt().max(floor)
-        } else {
-            noise[group]
+    part
+}
+
+/// The samples are split into this many chunks, each on a thread of its own, the
+/// chunks' sums added in order: the same result on any number of cores.
+const CHUNKS: usize = 4;
+
+/// `work` on each chunk of the samples (and their unknowns), each with its own copy of
+/// the model, on threads of their own; the chunks' results in order.
+fn in_chunks<T: Send>(
+    model: &Model,
+    samples: &[Sample],
+    locals: &[Local],
+    work: impl Fn(&mut Model, &[Sample], &[Local]) -> T + Sync,
+) -> Vec<T> {
+    let size = samples.len().div_ceil(CHUNKS).max(1);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = samples
+            .chunks(size)
+            .zip(locals.chunks(size))
+            .map(|(s, x)| {
+                let mut m = model.clone();
+                let work = &work;
+                scope.spawn(move || work(&mut m, s, x))
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("a calibration chunk panicked")).collect()
+    })
+}
+
+/// `work` on each sample's unknowns, chunk by chunk on threads of their own.
+fn each_local(
+    model: &Model,
+    samples: &[Sample],
+    locals: &mut [Local],
+    work: impl Fn(&mut Model, &Sample, &mut Local) + Sync,
+) {
+    let size = samples.len().div_ceil(CHUNKS).max(1);
+    std::thread::scope(|scope| {
+        for (s, x) in samples.chunks(size).zip(locals.chunks_mut(size)) {
+            let mut m = model.clone();
+            let work = &work;
+            scope.spawn(move || s.iter().zip(x.iter_mut()).for_each(|(s, x)| work(&mut m, s, x)));
         }
-    };
-    Reduced { s, g, noise: (estimate(0, CABLE_NOISE_FLOOR_M), estimate(1, TIP_NOISE_FLOOR_M)) }
+    });
 }
 
 /// The identified directions of a reduced system, in tolerance units.
@@ -635,7 +704,7 @@ pub fn calibrate(
             Local { q: estimator.estimate(&model.chain, &arm_side).angles, pull: vec![0.0; arm.joints] }
         })
         .collect();
-    samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
+    each_local(&model, samples, &mut locals, |m, s, x| m.fit_local(s, x));
     let before = model.residuals(samples, &locals);
     let (mut iterations, mut rounds) = (0, 0);
     let (reduced, sub) = loop {
@@ -649,7 +718,7 @@ pub fn calibrate(
             iterations += 1;
             let (theta, moved) = step(&mut model, samples, &mut locals, &reduced, &scales);
             model = Model::new(arm, &layout, theta, noise);
-            samples.iter().zip(locals.iter_mut()).for_each(|(s, x)| model.fit_local(s, x));
+            each_local(&model, samples, &mut locals, |m, s, x| m.fit_local(s, x));
             if moved < STEP_TOLERANCE {
                 let reduced = reduce(&mut model, samples, &locals);
                 let sub = subspace(&reduced.s, &scales);
@@ -736,12 +805,12 @@ fn step(
 /// Each sample's unknowns moved with the globals' step: δx = H⁻¹·Aᵀ(r − B·δθ).
 fn update_locals(model: &mut Model, samples: &[Sample], locals: &mut [Local], delta: &[f64]) {
     let delta = DVector::from_column_slice(delta);
-    for (s, x) in samples.iter().zip(locals.iter_mut()) {
-        let e = model.equations(s, x, true);
-        let Some(chol) = (e.a.transpose() * &e.a).cholesky() else { continue };
-        let dx = chol.solve(&(e.a.transpose() * (&e.r - &e.b * &delta)));
-        x.apply(&dx);
-    }
+    each_local(model, samples, locals, |m, s, x| {
+        let e = m.equations(s, x, true);
+        if let Some(chol) = (e.a.transpose() * &e.a).cholesky() {
+            x.apply(&chol.solve(&(e.a.transpose() * (&e.r - &e.b * &delta))));
+        }
+    });
 }
 
 /// The tip as the cables alone place it (what the controller believes: each sample's

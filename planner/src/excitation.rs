@@ -20,6 +20,10 @@ use tracing::info;
 /// Waypoints per batch, and batches at most.
 pub const BATCH: usize = 8;
 pub const MAX_BATCHES: usize = 8;
+/// Batches at least: the identified count levels off early, the tip error on other tasks
+/// still falls (slim8's held-out "ZJU": 140 µm RMS after 2 batches, see MIN_BATCHES'
+/// measurement in docs/calibration.md).
+pub const MIN_BATCHES: usize = 4;
 /// The waypoints' poses bend each joint within this share of its limits: the reach of a
 /// task the planner's checks pass with margin.
 const SHARE_OF_LIMITS: f64 = 0.4;
@@ -50,7 +54,7 @@ pub fn excitation_segments(config: &Config, start: Vector3<f64>) -> Result<Vec<S
         let segments = through(start, &waypoints);
         let now = identified(config, &chain, &segments)?;
         info!(batch, waypoints = waypoints.len(), identified = now, "calibration excitation");
-        if 10 * now < 11 * rank {
+        if batch >= MIN_BATCHES && 10 * now < 11 * rank {
             return Ok(segments);
         }
         rank = now;
