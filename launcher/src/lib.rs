@@ -7,6 +7,7 @@
 //! report into the run directory, and exits with a code that says what happened.
 
 pub mod args;
+pub mod calibration;
 pub mod children;
 pub mod hal;
 pub mod hosts;

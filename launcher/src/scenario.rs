@@ -1,6 +1,7 @@
 //! The paper's experiment sets as one-word scenarios (`./launch.sh --scenario NAME`):
 //! each is the run configuration with a few fields set and the task to plan.
 
+use cdhrm_shared::config::AsBuiltConfig;
 use cdhrm_shared::Config;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -15,6 +16,10 @@ pub enum Scenario {
     Set3,
     /// All four, one after the other, and a side-by-side report.
     All,
+    /// The calibration loop: an arm of seeded tolerances and a tracker, its tip error on
+    /// the task, the excitation, the calibration, the task again calibrated and on an
+    /// arm built as drawn, side by side.
+    Calibration,
 }
 
 /// SET2's load: 500 g (paper) of steel, 64 cm³ (estimate).
@@ -31,6 +36,7 @@ impl Scenario {
             Scenario::Set2 => "set2",
             Scenario::Set3 => "set3",
             Scenario::All => "all",
+            Scenario::Calibration => "calibration",
         }
     }
 
@@ -65,6 +71,11 @@ impl Scenario {
                 config.container.present = true;
             }
             Scenario::All => {}
+            // The arm as built (seed 7 unless the config draws its own) with a tracker.
+            Scenario::Calibration => {
+                config.plant.as_built.get_or_insert_with(|| AsBuiltConfig { seed: 7, ..AsBuiltConfig::default() });
+                config.tracker.present = true;
+            }
         }
     }
 

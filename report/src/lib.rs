@@ -4,6 +4,7 @@
 //! Figures 7-9, a CSV of every channel, and `summary.json`.
 
 mod analysis;
+pub mod calibration;
 mod channels;
 mod compare;
 pub mod files;

@@ -12,9 +12,9 @@ fn thin<T: Copy>(v: &[T], max: usize) -> Vec<T> {
 }
 
 /// One plotted line: its label, its (t, value) points, its colour.
-type Series = (String, Vec<(f64, f64)>, RGBColor);
+pub(crate) type Series = (String, Vec<(f64, f64)>, RGBColor);
 
-fn series_chart<'a>(
+pub(crate) fn series_chart<'a>(
     path: &'a Path,
     title: &str,
     y_label: &str,
@@ -55,7 +55,7 @@ fn series_chart<'a>(
     Ok(())
 }
 
-fn color(i: usize) -> RGBColor {
+pub(crate) fn color(i: usize) -> RGBColor {
     let (r, g, b) = Palette99::COLORS[i % Palette99::COLORS.len()];
     RGBColor(r, g, b)
 }
@@ -70,7 +70,7 @@ pub struct PlotError {
 
 impl PlotError {
     /// The error of drawing `file` (plotters' errors borrow the backend, so kept as text).
-    fn of(file: &Path) -> impl Fn(Box<dyn std::error::Error + '_>) -> PlotError + '_ {
+    pub(crate) fn of(file: &Path) -> impl Fn(Box<dyn std::error::Error + '_>) -> PlotError + '_ {
         move |e| PlotError { file: file.to_path_buf(), message: e.to_string() }
     }
 }

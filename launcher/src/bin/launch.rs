@@ -23,6 +23,9 @@ fn main() -> ExitCode {
     if args.scenario == Some(Scenario::All) {
         return run_all(&args).into();
     }
+    if args.scenario == Some(Scenario::Calibration) {
+        return cdhrm_launcher::calibration::run_calibration(&args).into();
+    }
     let (code, run_dir) = run_reporting(&args);
     if args.json {
         println!("{}", outcome_json(code, run_dir.as_deref()));
