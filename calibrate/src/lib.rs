@@ -23,8 +23,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Samples kept per run at most (evenly spread over it).
-pub const DEFAULT_SAMPLES_PER_RUN: usize = calibration::SAMPLES_PER_RUN;
 /// Without a tracker, every this many ticks is a (cables-only) sample.
 const CABLE_SAMPLE_EVERY_TICKS: u64 = 100;
 
@@ -224,9 +222,10 @@ fn rms_um(tips: &[Vector3<f64>], reference: &[Option<Vector3<f64>>]) -> Option<f
     (!d.is_empty()).then(|| (d.iter().sum::<f64>() / d.len() as f64).sqrt() * 1e6)
 }
 
-/// Calibrate from `runs` (at most `per_run` samples each); the runs' first config with
-/// `[calibration]` and the summary.
-pub fn calibrate_runs(runs: &[PathBuf], per_run: usize) -> Result<(Config, Summary), Error> {
+/// Calibrate from `runs` (at most `per_run` samples each, default
+/// [`calibration::samples_for`] the arm); the runs' first config with `[calibration]`
+/// and the summary.
+pub fn calibrate_runs(runs: &[PathBuf], per_run: Option<usize>) -> Result<(Config, Summary), Error> {
     let first = runs.first().ok_or(Error::NoRuns)?;
     let header =
         cdhrm_runlog::run::read_run_header(first).map_err(|source| Error::Log { run: first.clone(), source })?;
@@ -243,6 +242,7 @@ pub fn calibrate_runs(runs: &[PathBuf], per_run: usize) -> Result<(Config, Summa
     let arm = &config.arm;
     let tolerances = config.plant.as_built.as_ref().map(|b| b.tolerances).unwrap_or_default();
     let noise = (config.hardware.encoder_resolution_m / 12f64.sqrt(), config.tracker.noise_m);
+    let per_run = per_run.unwrap_or_else(|| calibration::samples_for(arm.joints));
     let started = Instant::now();
     let (mut samples, mut truth) = (Vec::new(), Vec::new());
     for (run, c) in runs.iter().zip(&configs) {

@@ -160,6 +160,25 @@ mod tests {
     }
 
     #[test]
+    fn deviations_written_as_a_calibration_read_back_as_themselves_and_build_the_controllers_arm() {
+        let arm = ArmConfig::default().with_joints(7);
+        let d = Deviations::draw(&arm, &Tolerances::default(), 11);
+        let back = Deviations::from_calibration(&d.to_calibration("test"));
+        let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-15);
+        assert!(close(&back.encoder_zero_m, &d.encoder_zero_m) && close(&back.tube_length_m, &d.tube_length_m));
+        assert!(back.hole_angle_rad.iter().zip(&d.hole_angle_rad).all(|(a, b)| close(a, b)));
+        let config = cdhrm_shared::Config {
+            arm: arm.clone(),
+            calibration: Some(d.to_calibration("test")),
+            ..Default::default()
+        };
+        let config = config.validated().expect("a drawn arm's deviations are a valid calibration");
+        let q: Vec<f64> = (0..arm.joints * 2).map(|m| 0.2 * (m as f64).sin()).collect();
+        let (controller, built) = (controller_chain(&config), Chain::as_built(&arm, &d));
+        assert!((controller.forward(&q).position - built.forward(&q).position).norm() < 1e-12);
+    }
+
+    #[test]
     fn the_same_seed_builds_the_same_arm_and_another_seed_another_within_the_tolerances() {
         let arm = ArmConfig::default();
         let t = Tolerances::default();

@@ -44,6 +44,23 @@ use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 /// samples, 24 from 2 700, 31 from 10 800; held-out "ZJU" 106, 73 and 66 µm RMS); so
 /// does the fit's time, linearly.
 pub const SAMPLES_PER_RUN: usize = 6000;
+/// The work one pass over the samples may take, in multiply-adds: each sample costs
+/// about P²·(3N + 3) (its share of the reduced normal matrix, P the parameters), so the
+/// parameters' N² growth makes a sample at N = 10 twenty times an N = 5 one's.
+const PASS_BUDGET: f64 = 2e10;
+/// Fewer samples than this and a long arm's fit has too little to say.
+const FEWEST_SAMPLES: usize = 200;
+
+/// The samples a run of an arm of `joints` gives a calibration: every one of a 60 s run
+/// ([`SAMPLES_PER_RUN`]) where a pass over them stays within [`PASS_BUDGET`], fewer on
+/// a longer arm (6000 at N = 5, about 2900 at 8, 1080 at 10, 230 at 14, 200 from 15 on), so that
+/// a fit takes seconds to a minute.
+pub fn samples_for(joints: usize) -> usize {
+    let parameters = Layout::new(joints).len() as f64;
+    let per_sample = parameters * parameters * (3 * joints + 3) as f64;
+    ((PASS_BUDGET / per_sample) as usize).clamp(FEWEST_SAMPLES, SAMPLES_PER_RUN)
+}
+
 /// A direction is identified when its standard deviation is below this share of its
 /// tolerance (in the tolerance-scaled parameters).
 pub const IDENTIFIED_BELOW: f64 = 0.1;

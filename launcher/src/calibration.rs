@@ -54,11 +54,10 @@ fn calibration_loop(args: &LaunchArgs) -> Result<Exit, Exit> {
     }
     let excitation = dir.join("excitation");
     let (calibrated, summary) =
-        cdhrm_calibrate::calibrate_runs(std::slice::from_ref(&excitation), cdhrm_calibrate::DEFAULT_SAMPLES_PER_RUN)
-            .map_err(|e| {
-                error!("calibration: {e}");
-                Exit::ProcessFailed
-            })?;
+        cdhrm_calibrate::calibrate_runs(std::slice::from_ref(&excitation), None).map_err(|e| {
+            error!("calibration: {e}");
+            Exit::ProcessFailed
+        })?;
     let calibrated_path = dir.join("calibrated.toml");
     cdhrm_calibrate::write(&calibrated_path, &calibrated, &summary).map_err(|e| {
         error!("calibration: {e}");

@@ -27,9 +27,6 @@ pub const MIN_BATCHES: usize = 4;
 /// The waypoints' poses bend each joint within this share of its limits: the reach of a
 /// task the planner's checks pass with margin.
 const SHARE_OF_LIMITS: f64 = 0.4;
-/// The samples the identifiability is judged on, at most (`cdhrm-calibrate`'s default
-/// per run), at the tracker's rate.
-const SAMPLES: usize = calibration::SAMPLES_PER_RUN;
 /// Seed of the waypoints: a task is a function of its config.
 const SEED: u64 = 32;
 
@@ -83,7 +80,8 @@ fn identified(config: &Config, chain: &Chain, segments: &[Segment]) -> Result<us
     let report = check(&traj, &config.planner, chain)?;
     let every_tracked = ((config.clock.rate_hz / config.tracker.rate_hz).round() as usize).max(1);
     let tracked = report.angles.len().div_ceil(every_tracked);
-    let every = every_tracked * tracked.div_ceil(SAMPLES).max(1);
+    // As many as `cdhrm-calibrate` will take of the run.
+    let every = every_tracked * tracked.div_ceil(calibration::samples_for(chain.joints())).max(1);
     let alike: Vec<Vec<f64>> = (0..chain.joints())
         .map(|k| (0..chain.cable_count()).map(|r| if r / 3 == k { 1.0 } else { 0.0 }).collect())
         .collect();

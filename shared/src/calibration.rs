@@ -78,3 +78,50 @@ fn check_list(field: &str, values: &[f64], want: usize, bound: f64, errors: &mut
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::{Config, ConfigError};
+
+    /// The fields a config's `[calibration]` is refused for (none: accepted).
+    fn refused(text: &str) -> Vec<String> {
+        match Config::from_toml_str(text, "test") {
+            Ok(_) => Vec::new(),
+            Err(ConfigError::Invalid(p)) => p.iter().map(|e| e.field.clone()).collect(),
+            Err(e) => vec![e.to_string()],
+        }
+    }
+
+    /// `[calibration]` for the prototype, its first zero and stiffness factor given.
+    fn prototype(zero: &str, factor: &str) -> String {
+        format!(
+            "[calibration]\nencoder_zero_mm = [{zero}, {z}]\nstiffness_factor = [{factor}, {f}]\n\
+             tube_length_mm = [0, 0, 0, 0, 0]\nplate_offset_mm = [{p}]\nhole_radius_mm = [{h}]\nhole_angle_deg = [{h}]\n",
+            z = vec!["0"; 14].join(", "),
+            f = vec!["1.0"; 14].join(", "),
+            p = vec!["0"; 11].join(", "),
+            h = vec![format!("[{}]", vec!["0"; 15].join(", ")); 11].join(", "),
+        )
+    }
+
+    #[test]
+    fn a_calibration_of_the_arms_size_is_accepted_and_a_wrong_one_named() {
+        assert_eq!(refused(&prototype("0.05", "1.02")), Vec::<String>::new());
+        let wrong = refused("[calibration]\nencoder_zero_mm = [0.0, 0.1]\nstiffness_factor = []\n");
+        for field in [
+            "calibration.encoder_zero_mm",
+            "calibration.stiffness_factor",
+            "calibration.tube_length_mm",
+            "calibration.hole_radius_mm",
+        ] {
+            assert!(wrong.iter().any(|f| f == field), "{field} not named in {wrong:?}");
+        }
+    }
+
+    #[test]
+    fn a_value_out_of_its_bounds_is_named_with_its_index() {
+        assert_eq!(refused(&prototype("12.5", "1.0")), vec!["calibration.encoder_zero_mm[0]"]);
+        assert_eq!(refused(&prototype("0", "2.0")), vec!["calibration.stiffness_factor[0]"]);
+        assert_eq!(refused(&prototype("nan", "1.0")), vec!["calibration.encoder_zero_mm[0]"]);
+    }
+}

@@ -17,9 +17,10 @@ struct Args {
     /// The calibrated config to write (calibration.json is written beside it).
     #[arg(long)]
     out: PathBuf,
-    /// Samples kept per run at most, spread evenly over it.
-    #[arg(long, default_value_t = cdhrm_calibrate::DEFAULT_SAMPLES_PER_RUN)]
-    samples: usize,
+    /// Samples kept per run at most, spread evenly over it (default: a 60 s run's every
+    /// tracker sample, fewer on a long arm, so that the fit takes seconds to a minute).
+    #[arg(long)]
+    samples: Option<usize>,
 }
 
 fn main() -> ExitCode {
