@@ -97,10 +97,10 @@ mod tests {
         format!(
             "[calibration]\nencoder_zero_mm = [{zero}, {z}]\nstiffness_factor = [{factor}, {f}]\n\
              tube_length_mm = [0, 0, 0, 0, 0]\nplate_offset_mm = [{p}]\nhole_radius_mm = [{h}]\nhole_angle_deg = [{h}]\n",
-            z = vec!["0"; 14].join(", "),
-            f = vec!["1.0"; 14].join(", "),
-            p = vec!["0"; 11].join(", "),
-            h = vec![format!("[{}]", vec!["0"; 15].join(", ")); 11].join(", "),
+            z = ["0"; 14].join(", "),
+            f = ["1.0"; 14].join(", "),
+            p = ["0"; 11].join(", "),
+            h = vec![format!("[{}]", ["0"; 15].join(", ")); 11].join(", "),
         )
     }
 
