@@ -21,7 +21,9 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::Instant as Clock;
+
+pub mod tracker_csv;
 
 /// Without a tracker, every this many ticks is a (cables-only) sample.
 const CABLE_SAMPLE_EVERY_TICKS: u64 = 100;
@@ -37,6 +39,10 @@ pub enum Error {
     #[error("no run given")]
     NoRuns,
     #[error(transparent)]
+    TrackerCsv(#[from] tracker_csv::CsvError),
+    #[error("{file}: its motion does not match the run's at any offset (is it this run's tracker?)")]
+    Align { file: PathBuf },
+    #[error(transparent)]
     Calibration(#[from] CalibrationError),
     #[error("{path}: {source}")]
     Write { path: PathBuf, source: std::io::Error },
@@ -46,24 +52,138 @@ pub enum Error {
 struct RunSamples {
     samples: Vec<Sample>,
     truth: Vec<Option<Vector3<f64>>>,
+    /// Where the tracker was a CSV beside the run: its clock's offset to the run's, s.
+    tracker_offset_s: Option<f64>,
 }
 
-/// A run's samples: its tracked ticks (or, with no tracker, every 100th), at most `most`;
-/// their stretch and pulls from the drawing's statics (taken again on a first fit's arm,
-/// whose holes' moment arms the tensions follow, the prototype's "ZJ" calibrated to the
-/// same tip error within its noise, 13.7 against 15.5 µm, at twice the compute).
-fn samples_of(run: &Path, config: &Config, most: usize) -> Result<RunSamples, Error> {
-    let log = cdhrm_runlog::run::read_run(run).map_err(|source| Error::Log { run: run.into(), source })?;
-    let ticks = cdhrm_runlog::ticks::ticks_of(&log.records, config.clock.period_s());
+/// One instant a sample is taken at: the encoders then, and the tip as the tracker and
+/// (simulation) the truth had it.
+struct Instant {
+    tick: u64,
+    cables: Vec<f64>,
+    tip: Option<Vector3<f64>>,
+    truth: Option<Vector3<f64>>,
+}
+
+/// Ticks either side of an instant over which the cables' rate is taken.
+const RATE_HALF_WINDOW_TICKS: usize = 5;
+
+/// Each cable's rate at tick `k`, m/s, centred over [`RATE_HALF_WINDOW_TICKS`] either
+/// side (empty where a tick is missing: the fit then takes the tracker's delay as none).
+fn cable_rate(by_tick: &[Option<&Vec<f64>>], k: usize, period_s: f64) -> Vec<f64> {
+    let h = RATE_HALF_WINDOW_TICKS;
+    match (k.checked_sub(h).and_then(|a| by_tick[a]), by_tick.get(k + h).copied().flatten()) {
+        (Some(a), Some(b)) => a.iter().zip(b).map(|(x, y)| (y - x) / (2 * h) as f64 / period_s).collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// Every tick's encoders, by tick.
+fn by_tick(ticks: &[(u64, cdhrm_runlog::ticks::Tick)]) -> Vec<Option<&Vec<f64>>> {
+    let last = ticks.last().map_or(0, |(tick, _)| *tick) as usize;
+    let mut out = vec![None; last + 1];
+    for (tick, t) in ticks {
+        out[*tick as usize] = t.displacement.as_ref();
+    }
+    out
+}
+
+/// The instants of the log's own tracker (`Record::Tip`): its tracked ticks; with none,
+/// every 100th tick, cables alone.
+fn logged_instants(ticks: &[(u64, cdhrm_runlog::ticks::Tick)]) -> Vec<Instant> {
     let tracked = ticks.iter().any(|(_, t)| matches!(t.tracker, Some(Some(_))));
-    let chosen: Vec<_> = ticks
+    ticks
         .iter()
-        .filter(|(tick, t)| {
-            t.displacement.is_some()
-                && if tracked { matches!(t.tracker, Some(Some(_))) } else { tick % CABLE_SAMPLE_EVERY_TICKS == 0 }
+        .filter(
+            |(tick, t)| if tracked { matches!(t.tracker, Some(Some(_))) } else { tick % CABLE_SAMPLE_EVERY_TICKS == 0 },
+        )
+        .filter_map(|(tick, t)| {
+            Some(Instant {
+                tick: *tick,
+                cables: t.displacement.clone()?,
+                tip: t.tracker.flatten().map(Vector3::from),
+                truth: t.truth_position.map(Vector3::from),
+            })
+        })
+        .collect()
+}
+
+/// The instants of a real tracker's CSV beside the run, its clock aligned to the run's
+/// by the motion; the encoders interpolated between the two ticks around each
+/// measurement (a 100 Hz tracker's instants fall anywhere in a 1 ms tick, and 0.5 ms is
+/// 40 µm at the tip's 0.086 m/s). The offset found, s.
+fn csv_instants(
+    run: &Path,
+    ticks: &[(u64, cdhrm_runlog::ticks::Tick)],
+    config: &Config,
+    known_offset: Option<f64>,
+) -> Result<(Vec<Instant>, f64), Error> {
+    let path = run.join(tracker_csv::FILE);
+    let measurements = tracker_csv::read(&path)?;
+    let period = config.clock.period_s();
+    let last = ticks.last().map_or(0, |(tick, _)| *tick) as usize;
+    let cables = by_tick(ticks);
+    let mut truth: Vec<Option<Vector3<f64>>> = vec![None; last + 1];
+    for (tick, t) in ticks {
+        truth[*tick as usize] = t.truth_position.map(Vector3::from);
+    }
+    // The tip the cables give at every tick (the drawing's, unstretched: only its
+    // motion is correlated), the last one held over a missing tick.
+    let chain = Chain::new(&config.arm);
+    let mut estimator = CableEstimator::new();
+    let mut tip = chain.forward(&vec![0.0; chain.angle_count()]).position;
+    let tips: Vec<Vector3<f64>> = cables
+        .iter()
+        .map(|c| {
+            if let Some(c) = c {
+                tip = estimator.estimate(&chain, c).pose.position;
+            }
+            tip
         })
         .collect();
-    if chosen.is_empty() {
+    let offset = match known_offset {
+        Some(o) => o,
+        None => tracker_csv::align(&measurements, &tips, period).ok_or_else(|| Error::Align { file: path.clone() })?,
+    };
+    let instants = measurements
+        .iter()
+        .filter_map(|m| {
+            let at = (m.t_s + offset) / period;
+            let (k, frac) = (at.floor(), at - at.floor());
+            if k < 0.0 || k as usize + 1 > last {
+                return None;
+            }
+            let k = k as usize;
+            let (a, b) = (cables[k]?, cables[k + 1]?);
+            let lerp = |x: f64, y: f64| x + frac * (y - x);
+            Some(Instant {
+                tick: k as u64,
+                cables: a.iter().zip(b).map(|(x, y)| lerp(*x, *y)).collect(),
+                tip: Some(m.position),
+                truth: truth[k].zip(truth[k + 1]).map(|(x, y)| x + (y - x) * frac),
+            })
+        })
+        .collect();
+    Ok((instants, offset))
+}
+
+/// A run's samples, at most `most`: at its tracker's instants (its own, or a real
+/// tracker's `tracker.csv` beside it), with no tracker every 100th tick; their stretch
+/// and pulls from the drawing's statics (taken again on a first fit's arm, whose holes'
+/// moment arms the tensions follow, the prototype's "ZJ" calibrated to the same tip
+/// error within its noise, 13.7 against 15.5 µm, at twice the compute).
+fn samples_of(run: &Path, config: &Config, most: usize, known_offset: Option<f64>) -> Result<RunSamples, Error> {
+    let log = cdhrm_runlog::run::read_run(run).map_err(|source| Error::Log { run: run.into(), source })?;
+    let ticks = cdhrm_runlog::ticks::ticks_of(&log.records, config.clock.period_s());
+    let period = config.clock.period_s();
+    let encoders = by_tick(&ticks);
+    let (instants, offset) = if run.join(tracker_csv::FILE).exists() {
+        let (instants, offset) = csv_instants(run, &ticks, config, known_offset)?;
+        (instants, Some(offset))
+    } else {
+        (logged_instants(&ticks), None)
+    };
+    if instants.is_empty() {
         return Err(Error::NoFeedback { run: run.into() });
     }
     // The statics of the drawing: the calibration scales their stretch per cable.
@@ -75,23 +195,23 @@ fn samples_of(run: &Path, config: &Config, most: usize) -> Result<RunSamples, Er
         .iter()
         .filter_map(|(tick, t)| t.angles.as_ref().filter(|a| a.len() == chain.angle_count()).map(|a| (*tick, a)))
         .collect();
-    let every = chosen.len().div_ceil(most.max(1));
+    let every = instants.len().div_ceil(most.max(1));
     let (mut samples, mut truth) = (Vec::new(), Vec::new());
-    for (tick, t) in chosen.into_iter().step_by(every) {
-        let cables = t.displacement.clone().unwrap_or_default();
+    for at in instants.into_iter().step_by(every) {
         let (s, pull_response) = match stretch.as_mut() {
             Some(model) => {
-                let angles = model.estimate(&chain, &mut estimator, &cables, false).angles;
+                let angles = model.estimate(&chain, &mut estimator, &at.cables, false).angles;
                 let frames = chain.frames(&angles);
-                let drag = motion_drag(&drawing, &chain, &frames, &desired, *tick);
+                let drag = motion_drag(&drawing, &chain, &frames, &desired, at.tick);
                 stretch_and_pulls(model, &chain, &frames, &drag)
             }
-            None => (vec![0.0; cables.len()], alike(cables.len())),
+            None => (vec![0.0; at.cables.len()], alike(at.cables.len())),
         };
-        samples.push(Sample { cables, stretch: s, pull_response, tip: t.tracker.flatten().map(Vector3::from) });
-        truth.push(t.truth_position.map(Vector3::from));
+        let rate = cable_rate(&encoders, at.tick as usize, period);
+        samples.push(Sample { cables: at.cables, stretch: s, pull_response, tip: at.tip, cable_rate: rate });
+        truth.push(at.truth);
     }
-    Ok(RunSamples { samples, truth })
+    Ok(RunSamples { samples, truth, tracker_offset_s: offset })
 }
 
 /// Ticks either side of a sample over which the motion's velocity is taken.
@@ -140,10 +260,22 @@ fn alike(cables: usize) -> Vec<Vec<f64>> {
     (0..cables / 3).map(|k| (0..cables).map(|r| if r / 3 == k { 1.0 } else { 0.0 }).collect()).collect()
 }
 
+/// Every run's samples, their truth and their CSV offsets, in run order.
+struct Gathered {
+    samples: Vec<Sample>,
+    truth: Vec<Option<Vector3<f64>>>,
+    offsets: Vec<Option<f64>>,
+}
+
 /// The figures of a calibration (calibration.json).
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub runs: Vec<String>,
+    /// Per run, where its tracker was a `tracker.csv` beside it: the offset found from
+    /// the tracker's clock to the run's, s (None: the log's own tracker, or none).
+    pub tracker_csv_offset_s: Vec<Option<f64>>,
+    /// The tracker's delay behind the encoders the fit found beyond that, ms, and its σ.
+    pub tracker_delay_ms: [f64; 2],
     pub joints: usize,
     pub samples: usize,
     pub tracked: usize,
@@ -213,6 +345,7 @@ fn group_of(p: &Parameter) -> &'static str {
         Parameter::Plate(_) => "plate offsets",
         Parameter::HoleRadius { .. } => "hole radii",
         Parameter::HoleAngle { .. } => "hole angles",
+        Parameter::TrackerDelay => "tracker delay",
     }
 }
 
@@ -243,15 +376,37 @@ pub fn calibrate_runs(runs: &[PathBuf], per_run: Option<usize>) -> Result<(Confi
     let tolerances = config.plant.as_built.as_ref().map(|b| b.tolerances).unwrap_or_default();
     let noise = (config.hardware.encoder_resolution_m / 12f64.sqrt(), config.tracker.noise_m);
     let per_run = per_run.unwrap_or_else(|| calibration::samples_for(arm.joints));
-    let started = Instant::now();
-    let (mut samples, mut truth) = (Vec::new(), Vec::new());
-    for (run, c) in runs.iter().zip(&configs) {
-        let mut got = samples_of(run, c, per_run)?;
-        samples.append(&mut got.samples);
-        truth.append(&mut got.truth);
+    let started = Clock::now();
+    // Every run's samples, each CSV run at its `known` offset (None: aligned afresh).
+    let gather = |known: &[Option<f64>]| -> Result<Gathered, Error> {
+        let mut all = Gathered { samples: Vec::new(), truth: Vec::new(), offsets: Vec::new() };
+        for ((run, c), offset) in runs.iter().zip(&configs).zip(known) {
+            let mut got = samples_of(run, c, per_run, *offset)?;
+            all.samples.append(&mut got.samples);
+            all.truth.append(&mut got.truth);
+            all.offsets.push(got.tracker_offset_s);
+        }
+        Ok(all)
+    };
+    let Gathered { mut samples, mut truth, mut offsets } = gather(&vec![None; runs.len()])?;
+    let mut c = calibration::calibrate(arm, &tolerances, &samples, noise)?;
+    // A CSV's alignment by the motion is a tick or so off; the fit finds the rest as the
+    // tracker's delay, but its samples were taken at the first guess's instants (their
+    // cables interpolated, their stretch and drag evaluated there). Once more at the
+    // corrected instants (1.5 ms off on the prototype's excitation: the calibrated
+    // cables' tip 79.6 µm from the truth, 15.8 µm the second time, as from the log's own tracker).
+    if offsets.iter().any(Option::is_some) {
+        let delay = c.tracker_delay_s().0;
+        let corrected: Vec<Option<f64>> = offsets.iter().map(|o| o.map(|o| o + delay)).collect();
+        Gathered { samples, truth, offsets } = gather(&corrected)?;
+        c = calibration::calibrate(arm, &tolerances, &samples, noise)?;
     }
-    let c = calibration::calibrate(arm, &tolerances, &samples, noise)?;
     let compute_s = started.elapsed().as_secs_f64();
+    // The cables at the tracker's instants, its delay taken out.
+    let (delay_s, delay_sigma_s) = c.tracker_delay_s();
+    for s in samples.iter_mut() {
+        s.cables.iter_mut().zip(&s.cable_rate).for_each(|(y, rate)| *y += rate * delay_s);
+    }
     let tips = |d: Option<&Deviations>| calibration::cables_tips(arm, d, &samples);
     let (drawn, calibrated) = (tips(None), tips(Some(&c.deviations)));
     let tracker: Vec<Option<Vector3<f64>>> = samples.iter().map(|s| s.tip).collect();
@@ -265,6 +420,8 @@ pub fn calibrate_runs(runs: &[PathBuf], per_run: Option<usize>) -> Result<(Confi
     });
     let summary = Summary {
         runs: runs.iter().map(|r| r.display().to_string()).collect(),
+        tracker_csv_offset_s: offsets,
+        tracker_delay_ms: [delay_s * 1e3, delay_sigma_s * 1e3],
         joints: arm.joints,
         samples: c.samples,
         tracked: c.tracked,
@@ -340,7 +497,8 @@ fn truth_check(c: &Calibration, truth: &[f64]) -> TruthCheck {
         worst_parameter: String::new(),
     };
     for (j, p) in c.layout.parameters().iter().enumerate() {
-        if c.sigma[j] <= 0.0 {
+        // The tracker's delay is no part of the arm: the simulation has no truth of it.
+        if c.sigma[j] <= 0.0 || *p == Parameter::TrackerDelay {
             continue;
         }
         let z = (c.theta[j] - truth[j]).abs() / c.sigma[j];
@@ -382,6 +540,12 @@ pub fn text(s: &Summary) -> String {
         s.tracker_residual_um[0],
         s.tracker_residual_um[1]
     );
+    for (run, offset) in s.runs.iter().zip(&s.tracker_csv_offset_s) {
+        if let Some(o) = offset {
+            out += &format!("{run}: the tracker's {} aligned to the run's clock at {o:+.4} s\n", tracker_csv::FILE);
+        }
+    }
+    out += &format!("tracker delay found: {:+.3} ± {:.3} ms\n", s.tracker_delay_ms[0], s.tracker_delay_ms[1]);
     for (what, pair) in [("tracker", s.cables_tip_vs_tracker_um), ("truth", s.cables_tip_vs_truth_um)] {
         if let Some([before, after]) = pair {
             out += &format!("tip from the cables vs the {what}: {before:.1} µm RMS drawn, {after:.1} µm calibrated\n");

@@ -25,13 +25,15 @@ fn a_run_that_is_not_there_is_named_and_nothing_is_written() {
     assert!(!out.exists());
 }
 
-#[test]
-fn without_a_tracker_the_cables_identify_nothing_and_the_tool_says_why() {
-    let dir = std::env::temp_dir().join(format!("cdhrm-calibrate-cables-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let run = dir.join("run");
-    std::fs::create_dir_all(&run).unwrap();
-    // A log of a bent arm's encoders alone, on the drawing, for 2 s.
+/// The bending arm the made-up logs record: every angle 0.1 rad · sin(t + m).
+fn angles(t: f64, count: usize) -> Vec<f64> {
+    (0..count).map(|m| 0.1 * (t + m as f64).sin()).collect()
+}
+
+/// A run directory whose log holds `seconds` of a prototype on the drawing bending by
+/// [`angles`], its encoders alone.
+fn encoders_only_run(run: &std::path::Path, seconds: u64) {
+    std::fs::create_dir_all(run).unwrap();
     let config = Config::default();
     let header = Header {
         software_version: "test".into(),
@@ -43,8 +45,8 @@ fn without_a_tracker_the_cables_identify_nothing_and_the_tool_says_why() {
     };
     let chain = cdhrm_kinematics::Chain::new(&config.arm);
     let mut log = Writer::new(std::fs::File::create(run.join("log.bin")).unwrap(), &header).unwrap();
-    for tick in 0..2000u64 {
-        let q: Vec<f64> = (0..chain.angle_count()).map(|m| 0.1 * ((tick as f64) * 1e-3 + m as f64).sin()).collect();
+    for tick in 0..seconds * 1000 {
+        let q = angles(tick as f64 * 1e-3, chain.angle_count());
         let displacement: Vec<f64> = chain.cable_displacements(&q).iter().map(|d| (d / 1e-6).floor() * 1e-6).collect();
         let counts: Vec<i64> = displacement.iter().map(|d| (d / 1e-6).round() as i64).collect();
         log.record(&RecordOf::Feedback {
@@ -60,7 +62,14 @@ fn without_a_tracker_the_cables_identify_nothing_and_the_tool_says_why() {
         .unwrap();
     }
     log.flush().unwrap();
-    drop(log);
+}
+
+#[test]
+fn without_a_tracker_the_cables_identify_nothing_and_the_tool_says_why() {
+    let dir = std::env::temp_dir().join(format!("cdhrm-calibrate-cables-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = dir.join("run");
+    encoders_only_run(&run, 2);
     let out = dir.join("calibrated.toml");
     let o = calibrate(&[run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
@@ -73,4 +82,41 @@ fn without_a_tracker_the_cables_identify_nothing_and_the_tool_says_why() {
     let c = written.calibration.expect("[calibration] written");
     assert!(c.encoder_zero_mm.iter().chain(&c.tube_length_mm).all(|v| v.abs() < 1e-9), "{c:?}");
     assert!(dir.join("calibration.json").exists());
+}
+
+#[test]
+fn a_real_trackers_csv_beside_the_run_is_aligned_to_its_clock_by_the_motion() {
+    let dir = std::env::temp_dir().join(format!("cdhrm-calibrate-csv-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = dir.join("run");
+    encoders_only_run(&run, 4);
+    // A 120 Hz tracker whose clock reads 812.3456 s more than the run's, with a few
+    // micrometres of made-up noise and a lost measurement now and then.
+    let chain = cdhrm_kinematics::Chain::new(&Config::default().arm);
+    let shift = 812.3456;
+    let mut csv = String::from("t_s,x_m,y_m,z_m\n");
+    for i in 0..470 {
+        let t = 0.0137 + i as f64 / 120.0;
+        if i % 97 == 5 {
+            csv += &format!("{:.6},,,\n", t + shift);
+            continue;
+        }
+        let p = chain.forward(&angles(t, chain.angle_count())).position;
+        let noise = |k: f64| 5e-6 * (1e4 * t + k).sin();
+        csv += &format!("{:.6},{:.9},{:.9},{:.9}\n", t + shift, p.x + noise(0.0), p.y + noise(1.0), p.z + noise(2.0));
+    }
+    std::fs::write(run.join("tracker.csv"), csv).unwrap();
+    let out = dir.join("calibrated.toml");
+    let o = calibrate(&[run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert_eq!(o.status.code(), Some(0), "{stdout}{stderr}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("calibration.json")).unwrap()).unwrap();
+    // Aligned by the motion to a tick or two, out of 800 s (the fit's delay takes up the
+    // rest on an arm whose cables stretch as its statics say: the system test's; these
+    // made-up encoders do not stretch, which the fit cannot know).
+    let offset = json["tracker_csv_offset_s"][0].as_f64().expect("aligned");
+    assert!((offset + shift).abs() < 2e-3, "offset {offset} s, the clocks differ by {shift} s");
+    assert!(json["tracked"].as_u64().unwrap() > 400, "{json}");
+    assert!(stdout.contains("aligned to the run's clock"), "{stdout}");
 }

@@ -64,6 +64,9 @@ pub fn samples_for(joints: usize) -> usize {
 /// A direction is identified when its standard deviation is below this share of its
 /// tolerance (in the tolerance-scaled parameters).
 pub const IDENTIFIED_BELOW: f64 = 0.1;
+/// The tracker delay's prior scale, s: a tick (the alignment of a CSV to the run's ticks
+/// leaves a fraction of one; the log's own tracker is stamped with its tick).
+const TRACKER_DELAY_SCALE_S: f64 = 1e-3;
 /// The prior's precision in tolerance units: a part within ± its tolerance, uniformly,
 /// has a variance of a third of the tolerance squared.
 const PRIOR_PRECISION: f64 = 3.0;
@@ -90,6 +93,10 @@ pub struct Sample {
     /// joint k's own three averaging 1 ([`crate::StretchModel::pull_response`]).
     pub pull_response: Vec<Vec<f64>>,
     pub tip: Option<Vector3<f64>>,
+    /// Each cable's rate at the instant, m/s (empty: unknown): the fit finds the
+    /// tracker's clock offset from it, a tracker read at t + δ having seen the cables of
+    /// t + δ.
+    pub cable_rate: Vec<f64>,
 }
 
 /// One global parameter.
@@ -112,6 +119,10 @@ pub enum Parameter {
         plate: usize,
         cable: usize,
     },
+    /// The tracker's clock behind the encoders', s: not a part of the arm, but a
+    /// tracker's own (a real one's CSV is aligned to a fraction of a tick; this is the
+    /// fraction).
+    TrackerDelay,
 }
 
 impl std::fmt::Display for Parameter {
@@ -123,6 +134,7 @@ impl std::fmt::Display for Parameter {
             Self::Plate(p) => write!(f, "offset of plate {p}"),
             Self::HoleRadius { plate, cable } => write!(f, "radius of cable {cable}'s hole in plate {plate}"),
             Self::HoleAngle { plate, cable } => write!(f, "angle of cable {cable}'s hole in plate {plate}"),
+            Self::TrackerDelay => write!(f, "the tracker's delay"),
         }
     }
 }
@@ -153,6 +165,7 @@ impl Layout {
                 parameters.push(Parameter::HoleAngle { plate, cable });
             }
         }
+        parameters.push(Parameter::TrackerDelay);
         Self { joints, parameters, hole_start }
     }
 
@@ -177,6 +190,9 @@ impl Layout {
     fn plate(&self, p: usize) -> usize {
         7 * self.joints + p
     }
+    fn delay(&self) -> usize {
+        self.parameters.len() - 1
+    }
     /// Cable r's hole radius in `plate`; its angle is the next index.
     fn hole(&self, plate: usize, r: usize) -> usize {
         self.hole_start[r] + 2 * plate
@@ -192,6 +208,7 @@ impl Layout {
                 Parameter::Tube(_) | Parameter::Plate(_) => t.length_mm * 1e-3,
                 Parameter::HoleRadius { .. } => t.hole_mm * 1e-3,
                 Parameter::HoleAngle { .. } => t.angle_deg.to_radians(),
+                Parameter::TrackerDelay => TRACKER_DELAY_SCALE_S,
             })
             .collect()
     }
@@ -207,6 +224,7 @@ impl Layout {
                 Parameter::Plate(p) => d.plate_offset_m[p] = *v,
                 Parameter::HoleRadius { plate, cable } => d.hole_radius_m[plate][cable] = *v,
                 Parameter::HoleAngle { plate, cable } => d.hole_angle_rad[plate][cable] = *v,
+                Parameter::TrackerDelay => {}
             }
         }
         d
@@ -224,6 +242,7 @@ impl Layout {
                 Parameter::Plate(p) => d.plate_offset_m[p],
                 Parameter::HoleRadius { plate, cable } => d.hole_radius_m[plate][cable],
                 Parameter::HoleAngle { plate, cable } => d.hole_angle_rad[plate][cable],
+                Parameter::TrackerDelay => 0.0,
             })
             .collect()
     }
@@ -280,6 +299,12 @@ pub struct Calibration {
 }
 
 impl Calibration {
+    /// The tracker's delay behind the encoders the fit found, and its σ, s.
+    pub fn tracker_delay_s(&self) -> (f64, f64) {
+        let j = self.layout.delay();
+        (self.theta[j], self.sigma[j])
+    }
+
     /// The identified directions: each one's standard deviation in tolerance units and
     /// its unit vector over the tolerance-scaled parameters.
     pub fn identified_directions(&self) -> Vec<(f64, Vec<f64>)> {
@@ -407,11 +432,14 @@ impl<'a> Model<'a> {
             for j in 0..n {
                 a[(row, 2 * n + j)] = (1.0 + compliance) * s.pull_response[j][row];
             }
+            // The cables at the tracker's instant: the sample's, moved by its delay.
+            let rate = s.cable_rate.get(row).copied().unwrap_or(0.0);
             if globals {
                 b[(row, l.zero(row))] = -1.0;
                 b[(row, l.compliance(row))] = pull - s.stretch[row];
+                b[(row, l.delay())] = -rate;
             }
-            r[row] = s.cables[row] - predicted;
+            r[row] = s.cables[row] + rate * self.theta[l.delay()] - predicted;
         }
         if let Some(tip) = s.tip {
             self.tip_equations(&mut a, &mut b, &mut r, cables, tip, globals);
@@ -656,6 +684,12 @@ fn validate(arm: &ArmConfig, samples: &[Sample]) -> Result<(), CalibrationError>
                 want: arm.joints,
             });
         }
+        if !s.cable_rate.is_empty() && s.cable_rate.len() != want {
+            return Err(CalibrationError::WrongLength { sample, field: "cable_rate", got: s.cable_rate.len(), want });
+        }
+        if s.cable_rate.iter().any(|v| !v.is_finite()) {
+            return Err(CalibrationError::NotFinite { sample, field: "cable_rate" });
+        }
         let pulls = s.pull_response.iter().map(|p| ("pull_response", p));
         for (field, values) in [("cables", &s.cables), ("stretch", &s.stretch)].into_iter().chain(pulls) {
             if values.len() != want {
@@ -889,7 +923,13 @@ mod tests {
                     .collect();
                 let spread = 20e-6 * 3f64.sqrt();
                 let tip = chain.forward(&q).position + Vector3::from_fn(|_, _| rng.random_range(-spread..=spread));
-                Sample { cables, stretch, pull_response: alike(arm), tip: tracked.then_some(tip) }
+                Sample {
+                    cables,
+                    stretch,
+                    pull_response: alike(arm),
+                    tip: tracked.then_some(tip),
+                    cable_rate: Vec::new(),
+                }
             })
             .collect()
     }

@@ -94,6 +94,7 @@ fn identified(config: &Config, chain: &Chain, segments: &[Segment]) -> Result<us
             stretch: vec![0.0; chain.cable_count()],
             pull_response: alike.clone(),
             tip: Some(chain.forward(q).position),
+            cable_rate: Vec::new(),
         })
         .collect();
     let noise = (config.hardware.encoder_resolution_m / 12f64.sqrt(), config.tracker.noise_m);
