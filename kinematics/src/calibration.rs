@@ -5,32 +5,37 @@
 //!
 //! **The model.** Cable r of joint k reads, at sample s,
 //!
-//! y_rs = Σ_{i≤k} (span_ri(q_is) − straight_ri) − (1 + κ_r)·σ_rs − z_r + c_ks
+//! y_rs(t_s + δ) = Σ_{i≤k} (span_ri(q_is) − straight_ri) − (1 + κ_r)·(σ_rs − Σ_j c_js·w_jrs) − z_r
 //!
 //! with the spans of eq (5) on the as-built crossings (every hole's radius and angle,
 //! every plate's offset), σ_rs the statics' stretch beyond the zero's, κ_r the cable's
-//! compliance off the drawing's (EA_r = EA/(1 + κ_r)), z_r its encoder zero, and c_ks a
-//! common pull on joint k's three cables: the joint's pretension, which the plant sets
-//! from its sliders and no one measures (pulling a joint's three cables alike bends
-//! nothing). The tracker reads FK(q_s) on the as-built tubes and plate offsets.
-//! Per sample the unknowns are the 2N angles and N pulls; the globals are the
-//! deviations of [`Deviations`].
+//! compliance off the drawing's (EA_r = EA/(1 + κ_r)), z_r its encoder zero, and c_js the
+//! pull of joint j's pretension beyond the statics', which the plant sets from its
+//! sliders and no one measures (pulling a joint's three cables along its null vector
+//! bends nothing); w_jrs is that pull's stretch of cable r, from the statics
+//! ([`crate::StretchModel::pull_response`]). δ is the tracker's delay behind the
+//! encoders (each cable's rate times it). The tracker reads FK(q_s) on the as-built tubes
+//! and plate offsets. Per sample the unknowns are the 2N angles and N pulls; the globals
+//! are the deviations of [`Deviations`] and δ.
 //!
 //! **Identifiability.** Three cables per joint are two angles and a pretension: the
 //! cables alone leave no redundancy, so without a tracker nothing of the geometry is
 //! identifiable (the solve says so: rank 0). With one, each sample adds three equations.
 //! Which parameter combinations they pin is read off the reduced normal matrix, scaled
 //! by each parameter's tolerance: a direction is identified when the data give it a
-//! standard deviation under a tenth of its tolerance ([`IDENTIFIED_BELOW`]), and every
-//! other direction is held at the drawing (the minimum-norm solution in tolerance
-//! units). A common zero of a joint's three cables, for one, is the pretension's pull
-//! and never identified.
+//! standard deviation under a tenth of its tolerance ([`IDENTIFIED_BELOW`]). A common
+//! zero of a joint's three cables, for one, is the pretension's pull and never
+//! identified.
 //!
 //! **The solve.** Gauss-Newton over all samples at once, the per-sample unknowns
 //! eliminated by their Schur complement (each sample's block is 3N wide, so the reduced
-//! system is the globals' alone), the step taken in the identified subspace. The noise
-//! of cables and tracker is re-estimated from the residuals every iteration, so the
-//! covariance is the data's, not an assumption's.
+//! system is the globals' alone). The estimate is the posterior mean under the
+//! tolerances' prior, each part uniformly within ± its tolerance: a direction the data do
+//! not reach stays at the drawing with its tolerance's uncertainty, one they reach is
+//! theirs, and one in between is shared by their weights (truncating the unidentified
+//! directions instead, the prototype's held-out "ZJU" came out 145 µm RMS against 106
+//! from the same excitation). The noise of cables and tracker is re-estimated from the
+//! residuals until it settles, so the covariance is the data's, not an assumption's.
 
 use crate::as_built::Deviations;
 use crate::chain::{Chain, Frames};
@@ -97,6 +102,13 @@ pub struct Sample {
     /// tracker's clock offset from it, a tracker read at t + δ having seen the cables of
     /// t + δ.
     pub cable_rate: Vec<f64>,
+}
+
+/// Each joint's pull on its own three cables alike and on no other: the pull response
+/// where the statics cannot say (a joint's pretension on symmetric holes, to first
+/// order).
+pub fn pulls_alike(joints: usize) -> Vec<Vec<f64>> {
+    (0..joints).map(|k| (0..3 * joints).map(|r| if r / 3 == k { 1.0 } else { 0.0 }).collect()).collect()
 }
 
 /// One global parameter.
@@ -926,7 +938,7 @@ mod tests {
                 Sample {
                     cables,
                     stretch,
-                    pull_response: alike(arm),
+                    pull_response: pulls_alike(arm.joints),
                     tip: tracked.then_some(tip),
                     cable_rate: Vec::new(),
                 }
@@ -934,13 +946,8 @@ mod tests {
             .collect()
     }
 
-    /// Each joint's pull on its own three cables alike, on no other.
-    fn alike(arm: &ArmConfig) -> Vec<Vec<f64>> {
-        (0..arm.joints).map(|k| (0..arm.cables()).map(|r| if r / 3 == k { 1.0 } else { 0.0 }).collect()).collect()
-    }
-
     #[test]
-    fn with_a_tracker_the_identified_part_of_the_truth_is_recovered_within_three_sigma() {
+    fn with_a_tracker_every_parameter_and_identified_direction_is_within_three_sigma_of_the_truth() {
         let arm = ArmConfig::default();
         let t = Tolerances::default();
         let truth = Deviations::draw(&arm, &t, 7);

@@ -82,9 +82,7 @@ fn identified(config: &Config, chain: &Chain, segments: &[Segment]) -> Result<us
     let tracked = report.angles.len().div_ceil(every_tracked);
     // As many as `cdhrm-calibrate` will take of the run.
     let every = every_tracked * tracked.div_ceil(calibration::samples_for(chain.joints())).max(1);
-    let alike: Vec<Vec<f64>> = (0..chain.joints())
-        .map(|k| (0..chain.cable_count()).map(|r| if r / 3 == k { 1.0 } else { 0.0 }).collect())
-        .collect();
+    let alike = calibration::pulls_alike(chain.joints());
     let samples: Vec<Sample> = report
         .angles
         .iter()

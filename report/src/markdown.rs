@@ -32,11 +32,33 @@ fn plant(config: &Config) -> String {
             let t = &b.tolerances;
             format!(
                 "Plant: as built, seed {} (every hole ±{} mm in radius and ±{}° in angle, every tube length and plate \
-                 offset ±{} mm, every encoder zero ±{} mm, every cable's EA ±{} %); the controller knows only the drawing.",
+                 offset ±{} mm, every encoder zero ±{} mm, every cable's EA ±{} %).",
                 b.seed, t.hole_mm, t.angle_deg, t.length_mm, t.zero_mm, t.ea_percent
             )
         }
     }
+}
+
+/// The arm the controller knew: the drawing, or `[calibration]`'s, with the largest of
+/// each kind of deviation it applied.
+fn controller(config: &Config) -> String {
+    let Some(c) = &config.calibration else { return "Controller: on the drawing alone.".into() };
+    let most = |v: &[f64]| v.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+    let table = |t: &[Vec<f64>]| t.iter().map(|row| most(row)).fold(0.0_f64, f64::max);
+    let (least_ea, most_ea) =
+        c.stiffness_factor.iter().fold((f64::INFINITY, 0.0_f64), |(lo, hi), f| (lo.min(*f), hi.max(*f)));
+    format!(
+        "Controller: calibrated ({}): encoder zeros up to {:.3} mm, cable EA {:.3} to {:.3} of the drawing's, tube \
+         lengths up to {:.3} mm, plate offsets up to {:.3} mm, holes up to {:.3} mm and {:.3}° off.",
+        if c.source.is_empty() { "no source given" } else { &c.source },
+        most(&c.encoder_zero_mm),
+        least_ea,
+        most_ea,
+        most(&c.tube_length_mm),
+        most(&c.plate_offset_mm),
+        table(&c.hole_radius_mm),
+        table(&c.hole_angle_deg),
+    )
 }
 
 /// What ran, on what, with which gains, and the run's counts.
@@ -65,6 +87,7 @@ fn run_table(md: &mut String, s: &Summary, config: &Config, task: Option<&str>) 
         config.servo.velocity_feedforward
     );
     let _ = writeln!(md, "{}\n", plant(config));
+    let _ = writeln!(md, "{}\n", controller(config));
     let _ = writeln!(md, "| run | value |\n|---|---|");
     let _ = writeln!(md, "| ticks run | {} ({} in the task) |", s.ticks_run, s.task_ticks);
     let _ = writeln!(

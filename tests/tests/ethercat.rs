@@ -305,21 +305,24 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm() {
 }
 
 /// A real-time launch (`args`, run `id` under `dir`), repeated (three times at most)
-/// while the machine disturbed it: a safe stop before tick 2000, where every fault here
-/// is injected (a loaded VM that holds the master off its cycle for several periods
-/// lets the drives run on, and the servo sees the jump). As the fault campaign's
+/// while the machine disturbed it before tick 2000, where every fault here is injected:
+/// a safe stop (a loaded VM that holds the master off its cycle for several periods
+/// lets the drives run on, and the servo sees the jump), or the hardware process ended
+/// (held off long enough, the emulated drives' sync-manager watchdog trips and the
+/// master names it: seen once in CI at tick 1485). As the fault campaign's
 /// `run_undisturbed`; each disturbance is said.
 fn launch_undisturbed(dir: &Path, id: &str, args: &[&str]) -> Output {
     for attempt in 1.. {
         let _ = std::fs::remove_dir_all(dir.join(id));
         let out = cdhrm_system_tests::launch(dir, id, args);
         let err = String::from_utf8_lossy(&out.stderr);
+        let tick_after = |l: &str, marker: &str| l.split(marker).nth(1)?.split([':', ' ']).next()?.parse::<u64>().ok();
         let early = err
             .lines()
-            .filter_map(|l| l.split("safe stop at tick ").nth(1)?.split(':').next()?.parse::<u64>().ok())
+            .filter_map(|l| tick_after(l, "safe stop at tick ").or_else(|| tick_after(l, "hal-sim died at tick ")))
             .find(|&tick| tick < 2000);
         match early {
-            Some(tick) if attempt < 3 => eprintln!("attempt {attempt} disturbed (safe stop at tick {tick}), again"),
+            Some(tick) if attempt < 3 => eprintln!("attempt {attempt} disturbed (stopped at tick {tick}), again"),
             _ => return out,
         }
     }
