@@ -81,35 +81,22 @@ fn logged_instants(ticks: &[(u64, cdhrm_runlog::ticks::Tick)]) -> Vec<Instant> {
 fn csv_instants(
     run: &Path,
     ticks: &[(u64, cdhrm_runlog::ticks::Tick)],
+    cables: &[Option<&Vec<f64>>],
     config: &Config,
     known_offset: Option<f64>,
 ) -> Result<(Vec<Instant>, f64), Error> {
     let path = run.join(tracker_csv::FILE);
     let measurements = tracker_csv::read(&path)?;
     let period = config.clock.period_s();
-    let last = ticks.last().map_or(0, |(tick, _)| *tick) as usize;
-    let cables = by_tick(ticks);
+    let last = cables.len() - 1;
     let mut truth: Vec<Option<Vector3<f64>>> = vec![None; last + 1];
     for (tick, t) in ticks {
         truth[*tick as usize] = t.truth_position.map(Vector3::from);
     }
-    // The tip the cables give at every tick (the drawing's, unstretched: only its
-    // motion is correlated), the last one held over a missing tick.
-    let chain = Chain::new(&config.arm);
-    let mut estimator = CableEstimator::new();
-    let mut tip = chain.forward(&vec![0.0; chain.angle_count()]).position;
-    let tips: Vec<Vector3<f64>> = cables
-        .iter()
-        .map(|c| {
-            if let Some(c) = c {
-                tip = estimator.estimate(&chain, c).pose.position;
-            }
-            tip
-        })
-        .collect();
     let offset = match known_offset {
         Some(o) => o,
-        None => tracker_csv::align(&measurements, &tips, period).ok_or_else(|| Error::Align { file: path.clone() })?,
+        None => tracker_csv::align(&measurements, &cable_tips(config, cables), period)
+            .ok_or_else(|| Error::Align { file: path.clone() })?,
     };
     let instants = measurements
         .iter()
@@ -133,6 +120,23 @@ fn csv_instants(
     Ok((instants, offset))
 }
 
+/// The tip the cables give at every tick (the drawing's, unstretched: only its motion is
+/// correlated), the last one held over a missing tick.
+fn cable_tips(config: &Config, cables: &[Option<&Vec<f64>>]) -> Vec<Vector3<f64>> {
+    let chain = Chain::new(&config.arm);
+    let mut estimator = CableEstimator::new();
+    let mut tip = chain.forward(&vec![0.0; chain.angle_count()]).position;
+    cables
+        .iter()
+        .map(|c| {
+            if let Some(c) = c {
+                tip = estimator.estimate(&chain, c).pose.position;
+            }
+            tip
+        })
+        .collect()
+}
+
 /// A run's samples, at most `most`: at its tracker's instants (its own, or a real
 /// tracker's `tracker.csv` beside it), with no tracker every 100th tick; their stretch
 /// and pulls from the drawing's statics (taken again on a first fit's arm, whose holes'
@@ -149,7 +153,7 @@ pub(crate) fn samples_of(
     let period = config.clock.period_s();
     let encoders = by_tick(&ticks);
     let (instants, offset) = if run.join(tracker_csv::FILE).exists() {
-        let (instants, offset) = csv_instants(run, &ticks, config, known_offset)?;
+        let (instants, offset) = csv_instants(run, &ticks, &encoders, config, known_offset)?;
         (instants, Some(offset))
     } else {
         (logged_instants(&ticks), None)

@@ -57,6 +57,8 @@ pub struct KinematicsProcess {
     /// Per cable: where its encoder reads zero off the straight arm's slider
     /// (`[calibration]`'s; 0 as drawn). A reading plus its zero is the slider's position.
     encoder_zero_m: Vec<f64>,
+    /// The readings plus their zeros, reused (the estimate allocates nothing else).
+    sliders: Vec<f64>,
     /// The setpoint converted last, sent once the next one gives its rate.
     pending: Option<CableSetpoint>,
     /// The setpoint sent last: tick and displacements.
@@ -96,6 +98,7 @@ impl KinematicsProcess {
             estimator: CableEstimator::new(),
             pose_stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten(),
             encoder_zero_m: encoder_zeros(config, &chain),
+            sliders: Vec::with_capacity(chain.cable_count()),
             pending: None,
             before: None,
             measured_angles: None,
@@ -143,10 +146,11 @@ impl KinematicsProcess {
     /// The pose cable displacements (of a slider's side) say.
     fn estimate_pose(&mut self, displacement: &[f64]) -> cdhrm_kinematics::estimate::Estimate {
         let read = &displacement[..self.chain.cable_count()];
-        let sliders: Vec<f64> = read.iter().zip(&self.encoder_zero_m).map(|(r, z)| r + z).collect();
+        self.sliders.clear();
+        self.sliders.extend(read.iter().zip(&self.encoder_zero_m).map(|(r, z)| r + z));
         match &mut self.pose_stretch {
-            Some(model) => model.estimate(&self.chain, &mut self.estimator, &sliders, self.gripper_closed),
-            None => self.estimator.estimate(&self.chain, &sliders),
+            Some(model) => model.estimate(&self.chain, &mut self.estimator, &self.sliders, self.gripper_closed),
+            None => self.estimator.estimate(&self.chain, &self.sliders),
         }
     }
 
