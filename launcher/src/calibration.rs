@@ -2,8 +2,9 @@
 //! its own under `<runs>/<id>/`: the task on the arm as built under the drawing's
 //! controller (`drawn`), the excitation (`excitation`), the calibration
 //! (`calibrated.toml`, `calibration.json`), the task again under the calibrated
-//! controller (`calibrated`) and on an arm built exactly as drawn (`exact`), then
-//! `calibration.md` and `tip_error.svg` side by side.
+//! controller (`calibrated`), calibrated with the tip's outer loop on the tracker
+//! (`tip_loop`), and on an arm built exactly as drawn (`exact`), then `calibration.md`
+//! and `tip_error.svg` side by side.
 
 use crate::args::{LaunchArgs, PlannedTask};
 use crate::prepare::default_run_id;
@@ -67,6 +68,14 @@ fn calibration_loop(args: &LaunchArgs) -> Result<Exit, Exit> {
     // The same task's config, calibrated; and on an arm built as drawn (no scenario:
     // it would build it again).
     let mut worst = step(args, &dir, "calibrated", |a| a.config = Some(calibrated_path.clone()));
+    let mut tip_loop = calibrated.clone();
+    tip_loop.tip_loop.enabled = true;
+    let tip_loop_path = dir.join("tip-loop.toml");
+    write_config(&tip_loop_path, &tip_loop)?;
+    worst = worst.max(step(args, &dir, "tip_loop", |a| {
+        a.config = Some(tip_loop_path.clone());
+        a.scenario = None;
+    }));
     let exact = Config { plant: Default::default(), calibration: None, ..calibrated };
     let exact_path = dir.join("exact.toml");
     write_config(&exact_path, &exact)?;
@@ -78,6 +87,7 @@ fn calibration_loop(args: &LaunchArgs) -> Result<Exit, Exit> {
         drawn: dir.join("drawn"),
         excitation: excitation.clone(),
         calibrated: dir.join("calibrated"),
+        tip_loop: dir.join("tip_loop"),
         exact: dir.join("exact"),
         calibration_json: dir.join("calibration.json"),
     };

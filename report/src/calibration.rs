@@ -1,7 +1,8 @@
 //! The calibration scenario side by side (`calibration.md` and `tip_error.svg`): the same
-//! task on the arm as built under the drawing's controller and under the calibrated one,
-//! beside the same task on an arm built exactly to its drawing, and what the calibration
-//! identified (its `calibration.json`).
+//! task on the arm as built under the drawing's controller, under the calibrated one, and
+//! under the calibrated one with the tip's outer loop on the tracker, beside the same task
+//! on an arm built exactly to its drawing, and what the calibration identified (its
+//! `calibration.json`).
 
 use crate::plots::{color, series_chart, PlotError, Series};
 use crate::ReportError;
@@ -15,6 +16,8 @@ pub struct CalibrationRuns {
     pub excitation: PathBuf,
     /// The same task, controller calibrated.
     pub calibrated: PathBuf,
+    /// The same task, controller calibrated, with `[tip_loop]` on the tracker.
+    pub tip_loop: PathBuf,
     /// The same task on an arm built exactly as drawn: what the controller reaches
     /// without deviations.
     pub exact: PathBuf,
@@ -60,12 +63,14 @@ pub fn compare_calibration(runs: &CalibrationRuns, out: &Path) -> Result<(), Rep
         ("as built, controller on the drawing", &runs.drawn),
         ("as built, controller calibrated", &runs.calibrated),
         ("built exactly as drawn (reference)", &runs.exact),
+        ("as built, calibrated, with the tip loop on the tracker", &runs.tip_loop),
     ];
     let mut md = String::from(
-        "# Calibration: the arm as built, before and after\n\nThe same task three times in lockstep: on the arm as built (`[plant.as_built]`), its \
-         controller first told only the drawing, then the calibration identified from the excitation run; and on \
-         an arm built exactly to its drawing, what the same controller reaches without deviations. Tip error \
-         is the true tip against the desired one.\n\n| run | tip error RMS | tip error max | pose estimate vs truth RMS | worst cable RMSE |\n|---|---|---|---|---|\n",
+        "# Calibration: the arm as built, before and after\n\nThe same task in lockstep: on the arm as built (`[plant.as_built]`), its controller \
+         first told only the drawing, then the calibration identified from the excitation run; on an arm built \
+         exactly to its drawing, what the same controller reaches without deviations; and on the arm as built \
+         again, calibrated, with the tip's outer loop trimming the task by the tracker (`[tip_loop]`). Tip \
+         error is the true tip against the desired one.\n\n| run | tip error RMS | tip error max | pose estimate vs truth RMS | worst cable RMSE |\n|---|---|---|---|---|\n",
     );
     let um = |v: &serde_json::Value| v.as_f64().map_or("—".to_string(), |m| format!("{:.1} µm", m * 1e6));
     let mut rms = Vec::new();
@@ -80,11 +85,16 @@ pub fn compare_calibration(runs: &CalibrationRuns, out: &Path) -> Result<(), Rep
         );
         rms.push(s["ee_error_truth_rms_m"].as_f64().unwrap_or(f64::NAN));
     }
+    let config = runs.tip_loop.join("config.toml");
+    let noise = cdhrm_shared::Config::load(&config).map_err(|e| ReportError::file(&config, e))?.tracker.noise_m;
     md += &format!(
         "\nCalibrated over exact: {:.2} times the tip error (the issue's target: within 1.5). Calibration cut the \
-         tip error {:.1} times.\n\n![tip error](tip_error.svg)\n",
+         tip error {:.1} times. The tip loop: {:.2} times the tracker's noise ({:.1} µm per axis; the target: \
+         within 2).\n\n![tip error](tip_error.svg)\n",
         rms[1] / rms[2],
-        rms[0] / rms[1]
+        rms[0] / rms[1],
+        rms[3] / noise,
+        noise * 1e6
     );
     md += &calibration_section(&runs.calibration_json, &runs.excitation)?;
     std::fs::write(out.join("calibration.md"), md).map_err(|e| ReportError::file(&out.join("calibration.md"), e))?;

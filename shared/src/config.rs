@@ -23,6 +23,7 @@ pub struct Config {
     pub ethercat: EthercatConfig,
     pub plant: PlantConfig,
     pub tracker: TrackerConfig,
+    pub tip_loop: TipLoopConfig,
     /// The arm as `cdhrm-calibrate` identified it (absent: the drawing alone).
     pub calibration: Option<crate::calibration::CalibrationConfig>,
 }
@@ -72,6 +73,76 @@ impl TrackerConfig {
         }
         if !(self.dropout_rate.is_finite() && (0.0..1.0).contains(&self.dropout_rate)) {
             errors.push(FieldError::new("tracker.dropout_rate", self.dropout_rate, "must be within 0..1"));
+        }
+    }
+}
+
+/// `[tip_loop]`: the solver's slow outer loop on the tracker. Each measurement of the tip
+/// against the task it was the tip of trims the task setpoints that follow, by a share
+/// (`gain`) of the error; a dropout holds the trim; a measurement that would move the
+/// trim by more than `max_jump_m` is refused (a tracker's glitch, or the marker moved),
+/// and the trim never exceeds `max_trim_m`. Off by default; needs `[tracker]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TipLoopConfig {
+    pub enabled: bool,
+    /// Share of each measured error taken into the trim, 0..=1 (0.3 at 100 Hz: a time
+    /// constant of 33 ms, and the tracker's noise passed at 0.42 of its own).
+    pub gain: f64,
+    /// A task is converted this many ticks before it is due at the servo (not the
+    /// planner's 200 ticks ahead), so that the trim is a measurement this recent.
+    pub lead_ticks: u64,
+    /// The largest trim, m: the loop can never pull the tip further than this.
+    pub max_trim_m: f64,
+    /// The largest change of the trim one measurement may ask for, m.
+    pub max_jump_m: f64,
+    /// The trim given to the tasks follows the loop's at most this fast, m/s (each
+    /// measurement's change spread over the tracker's period in any case).
+    pub max_trim_speed_m_s: f64,
+}
+
+impl Default for TipLoopConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            gain: 0.3,
+            lead_ticks: 20,
+            max_trim_m: 0.005,
+            max_jump_m: 0.002,
+            max_trim_speed_m_s: 0.005,
+        }
+    }
+}
+
+impl TipLoopConfig {
+    fn problems(&self, tracker: &TrackerConfig, planner_lead: u64, errors: &mut Vec<FieldError>) {
+        if !self.enabled {
+            return;
+        }
+        if !tracker.present {
+            errors.push(FieldError::new("tip_loop.enabled", true, "needs a tracker: [tracker] present = true"));
+        }
+        if !(self.gain.is_finite() && self.gain > 0.0 && self.gain <= 1.0) {
+            errors.push(FieldError::new("tip_loop.gain", self.gain, "must be within (0, 1]"));
+        }
+        if !(2..planner_lead).contains(&self.lead_ticks) {
+            errors.push(FieldError::new(
+                "tip_loop.lead_ticks",
+                self.lead_ticks,
+                format!("must be at least 2 and below planner.lead_ticks = {planner_lead}"),
+            ));
+        }
+        for (field, value) in [("tip_loop.max_trim_m", self.max_trim_m), ("tip_loop.max_jump_m", self.max_jump_m)] {
+            if !(value.is_finite() && value > 0.0 && value <= 0.05) {
+                errors.push(FieldError::new(field, value, "must be within (0, 0.05] m"));
+            }
+        }
+        if !(self.max_trim_speed_m_s.is_finite() && self.max_trim_speed_m_s > 0.0 && self.max_trim_speed_m_s <= 0.1) {
+            errors.push(FieldError::new(
+                "tip_loop.max_trim_speed_m_s",
+                self.max_trim_speed_m_s,
+                "must be within (0, 0.1] m/s",
+            ));
         }
     }
 }
@@ -870,6 +941,7 @@ impl Config {
         self.ethercat.problems(self.arm.cables(), &mut errors);
         self.plant.problems(&self.arm, &mut errors);
         self.tracker.problems(self.clock.rate_hz, &mut errors);
+        self.tip_loop.problems(&self.tracker, self.planner.lead_ticks, &mut errors);
         if let Some(c) = &self.calibration {
             c.problems(&self.arm, &mut errors);
         }
@@ -1143,6 +1215,19 @@ mod tests {
         assert_eq!(radius.value, "NaN");
         let offset = p.iter().find(|e| e.field == "arm.joint_offset_m").unwrap();
         assert_eq!(offset.value, "-0.01");
+    }
+
+    #[test]
+    fn a_bad_tip_loop_is_named_field_by_field() {
+        let p =
+            problems_of("[tip_loop]\nenabled = true\ngain = 1.5\nlead_ticks = 200\nmax_trim_m = 0\nmax_jump_m = nan\n");
+        let named = |field: &str, value: &str| p.iter().any(|e| e.field == field && e.value == value);
+        assert!(named("tip_loop.enabled", "true"), "no tracker: {p:?}");
+        assert!(named("tip_loop.gain", "1.5"), "{p:?}");
+        assert!(named("tip_loop.lead_ticks", "200"), "not below the planner's lead: {p:?}");
+        assert!(named("tip_loop.max_trim_m", "0"), "{p:?}");
+        assert!(named("tip_loop.max_jump_m", "NaN"), "{p:?}");
+        assert!(Config::from_toml_str("[tracker]\npresent = true\n[tip_loop]\nenabled = true\n", "test").is_ok());
     }
 
     #[test]

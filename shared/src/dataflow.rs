@@ -213,10 +213,10 @@ pub const DATAFLOW: [Flow; 11] = [
         topic: Topic::Tracker,
         payload: "TipMeasurement",
         producer: Producer::One(P::HAL_SIM),
-        takers: &[take(P::RECORDER, Polled), take(P::Viewer, Polled)],
+        takers: &[take(P::KINEMATICS, Polled), take(P::RECORDER, Polled), take(P::Viewer, Polled)],
         shown: Shown::Channel("/tracker"),
         across: Polled,
-        what: "the tip as an external tracker measures it (for calibration)",
+        what: "the tip as an external tracker measures it (calibration, the tip loop)",
     },
     Flow {
         topic: Topic::Health,

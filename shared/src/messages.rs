@@ -251,7 +251,7 @@ pub struct SimTruth {
 /// The end-effector as an external tracker measures it (a laser tracker, motion capture,
 /// a camera with a marker), at its own rate, with its own noise and latency, and with
 /// dropouts when it loses the marker. Simulated by hal-sim from the true tip; the report
-/// and calibration read it, and no control process takes it yet.
+/// and calibration read it, and with `[tip_loop]` the solver trims the tasks by it.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct TipMeasurement {

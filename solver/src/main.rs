@@ -4,6 +4,7 @@
 
 mod offline;
 mod serve;
+mod tip_loop;
 mod workspace;
 
 use clap::Parser;

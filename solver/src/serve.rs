@@ -7,6 +7,7 @@
 //! both and refuses non-finite input); an unreachable point sends the nearest reachable
 //! one flagged; no cable is asked to move faster than its slider can (rate limit).
 
+use crate::tip_loop::TipLoop;
 use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::StaticsError;
 use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
@@ -16,10 +17,11 @@ use cdhrm_shared::dataflow::Party;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{Error, Inbox, Outbox};
 use cdhrm_shared::{
-    CableSetpoint, Config, PoseEstimate, ProcessState, SensorFeedback, ServoStatus, TaskSetpoint, MAX_ANGLES,
-    MAX_CABLES,
+    CableSetpoint, Config, PoseEstimate, ProcessState, SensorFeedback, ServoStatus, TaskSetpoint, TipMeasurement,
+    MAX_ANGLES, MAX_CABLES,
 };
 use nalgebra::Vector3;
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 
@@ -44,6 +46,11 @@ pub struct KinematicsProcess {
     feedback_in: Inbox<SensorFeedback>,
     cable_out: Outbox<CableSetpoint>,
     pose_out: Outbox<PoseEstimate>,
+    /// With `[tip_loop]`: the tracker's topic and the outer loop it feeds.
+    tip_loop: Option<(Inbox<TipMeasurement>, TipLoop)>,
+    /// Task setpoints received, not yet due for conversion (with the tip loop, a task
+    /// waits until the clock is within its lead; without, none waits).
+    waiting: VecDeque<TaskSetpoint>,
     chain: Chain,
     dt: f64,
     planning_load: u32,
@@ -89,6 +96,11 @@ impl KinematicsProcess {
             feedback_in: Inbox::taking(node, domain, Topic::SensorFeedback, Party::KINEMATICS)?,
             cable_out: Outbox::producing(node, domain, Topic::CableSetpoint)?,
             pose_out: Outbox::producing(node, domain, Topic::PoseEstimate)?,
+            tip_loop: match TipLoop::new(config) {
+                Some(tip_loop) => Some((Inbox::taking(node, domain, Topic::Tracker, Party::KINEMATICS)?, tip_loop)),
+                None => None,
+            },
+            waiting: VecDeque::new(),
             dt: config.clock.period_s(),
             planning_load,
             solver: IkSolver::streaming(chain.clone(), config.clock.period_s()),
@@ -112,7 +124,7 @@ impl KinematicsProcess {
             health_period: 0,
             chain,
         };
-        info!(joints = process.chain.joints(), "kinematics ready");
+        info!(joints = process.chain.joints(), tip_loop = process.tip_loop.is_some(), "kinematics ready");
         Ok(process)
     }
 
@@ -244,18 +256,27 @@ impl KinematicsProcess {
             return Ok(());
         }
         while let Some(task) = self.task_in.try_recv()? {
+            self.waiting.push_back(task);
+        }
+        while let Some(task) = self.next_due() {
             let received_ns = monotonic_ns();
             if self.skip(rt, &task)? {
                 continue;
             }
+            let trim = self.tip_loop.as_mut().map_or_else(Vector3::zeros, |(_, l)| l.trim_for(task.tick));
             self.gripper_closed = task.gripper != 0;
             let seed = self.converter.previous_angles.clone().or_else(|| self.measured_angles.clone());
             for _ in 0..self.planning_load {
                 let target = IkTarget { position: Vector3::from(task.position), direction: None };
                 std::hint::black_box(self.load_solver.solve(&target, &self.cold_seed).ok());
             }
-            let sp = match self.converter.convert(&mut self.solver, &task, seed, received_ns) {
-                Ok(sp) => sp,
+            let sp = match self.converter.convert(&mut self.solver, &task, seed, trim, received_ns) {
+                Ok((sp, achieved)) => {
+                    if let Some((_, tip_loop)) = &mut self.tip_loop {
+                        tip_loop.given(task.tick, Vector3::from(task.position), achieved);
+                    }
+                    sp
+                }
                 Err(e) => {
                     warn!(tick = task.tick, "task setpoint refused: {e}");
                     rt.health.sample.rejected += 1;
@@ -286,11 +307,43 @@ impl KinematicsProcess {
     }
 }
 
+impl KinematicsProcess {
+    /// The next waiting task, if it is due: at once without the tip loop; with it, once
+    /// the clock (the newest feedback) is within the loop's lead of the task.
+    fn next_due(&mut self) -> Option<TaskSetpoint> {
+        let task = self.waiting.front()?;
+        let due = match (&self.tip_loop, &self.newest_feedback) {
+            (None, _) => true,
+            (Some((_, tip_loop)), Some(fb)) => tip_loop.due(task.tick, fb.tick),
+            (Some(_), None) => false,
+        };
+        if due {
+            self.waiting.pop_front()
+        } else {
+            None
+        }
+    }
+
+    /// Hand the tracker's new measurements to the tip loop (after the feedback is read:
+    /// see `TipLoop::trim_for`).
+    fn receive_tracker(&mut self) -> Result<(), Error> {
+        if let Some((inbox, tip_loop)) = &mut self.tip_loop {
+            while let Some(m) = inbox.try_recv()? {
+                if m.is_well_formed() {
+                    tip_loop.receive(m);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Process for KinematicsProcess {
     fn step(&mut self, rt: &mut Runtime) -> Result<Flow, Error> {
         // Woken by a task setpoint, or after FEEDBACK_POLL to look at the feedback.
         self.task_in.wait(FEEDBACK_POLL)?;
         self.estimate_poses()?;
+        self.receive_tracker()?;
         self.convert_tasks(rt)?;
         // Once per HEALTH_EVERY_TICKS ticks of the clock, not on every wake-up in that tick.
         if self.last_tick / HEALTH_EVERY_TICKS != self.health_period {
@@ -311,6 +364,18 @@ impl Process for KinematicsProcess {
             skipped = self.skipped,
             "kinematics stopped"
         );
+        if let Some((_, tip_loop)) = &self.tip_loop {
+            let c = &tip_loop.counts;
+            info!(
+                used = c.used,
+                dropouts = c.dropouts,
+                refused = c.refused,
+                unmatched = c.unmatched,
+                clamped = c.clamped,
+                largest_trim_m = c.largest_trim_m,
+                "tip loop stopped"
+            );
+        }
         Ok(())
     }
 }
@@ -378,7 +443,19 @@ struct Converter {
     /// Per cable: its encoder's zero (see `KinematicsProcess::encoder_zero_m`): a slider
     /// position less it is what the encoder is to read.
     encoder_zero_m: Vec<f64>,
+    /// The tip loop's trim as joint angles: its damping, m, and the end's Jacobians and
+    /// the trimmed angles, reused.
+    trim_damping_m: f64,
+    end_position_jacobian: Vec<Vector3<f64>>,
+    end_axis_jacobian: Vec<Vector3<f64>>,
+    trimmed: Vec<f64>,
 }
+
+/// The tip loop's trim is taken into the angles by least squares damped by this share of
+/// the arm's straight length: a direction along which the tip moves less than this per
+/// radian (the straight arm's own axis) takes the trim only in part, and never at the
+/// price of a large joint motion.
+const TRIM_DAMPING: f64 = 0.05;
 
 /// Each cable's encoder zero, m: `[calibration]`'s, or 0 (homed exactly).
 fn encoder_zeros(config: &Config, chain: &Chain) -> Vec<f64> {
@@ -467,7 +544,36 @@ impl Converter {
             motion_drag: MotionDrag::new(config.clock.period_s()),
             mechanics: config.mechanics.clone(),
             encoder_zero_m: encoder_zeros(config, chain),
+            trim_damping_m: TRIM_DAMPING * chain.straight_length(),
+            end_position_jacobian: vec![Vector3::zeros(); chain.angle_count()],
+            end_axis_jacobian: vec![Vector3::zeros(); chain.angle_count()],
+            trimmed: Vec::with_capacity(chain.angle_count()),
         }
+    }
+
+    /// The angles `solved` (whose frames are in `self.frames`) moved so that the tip moves
+    /// by `trim` and the tool axis, where the task gives one, does not turn: by damped
+    /// least squares on the end's Jacobians, within the limits, into `self.trimmed`.
+    /// Returns the tip's motion achieved (first order).
+    fn trim_angles(&mut self, solved: &[f64], trim: Vector3<f64>, holds_axis: bool) -> Vector3<f64> {
+        let (p, a) = (&mut self.end_position_jacobian, &mut self.end_axis_jacobian);
+        self.chain.end_jacobians_from(&self.frames, p, a);
+        // Rows: the tip's position (m), then the axis (scaled to m by the arm's length).
+        let length = self.chain.straight_length();
+        let row = |m: usize| {
+            let axis = if holds_axis { a[m] * length } else { Vector3::zeros() };
+            nalgebra::Vector6::new(p[m].x, p[m].y, p[m].z, axis.x, axis.y, axis.z)
+        };
+        let mut normal = nalgebra::Matrix6::identity() * self.trim_damping_m.powi(2);
+        for m in 0..solved.len() {
+            normal += row(m) * row(m).transpose();
+        }
+        let wanted = nalgebra::Vector6::new(trim.x, trim.y, trim.z, 0.0, 0.0, 0.0);
+        let Some(y) = normal.cholesky().map(|c| c.solve(&wanted)) else { return Vector3::zeros() };
+        self.trimmed.clear();
+        self.trimmed.extend((0..solved.len()).map(|m| solved[m] + row(m).dot(&y)));
+        self.chain.clamp_to_limits(&mut self.trimmed);
+        (0..solved.len()).map(|m| p[m] * (self.trimmed[m] - solved[m])).sum()
     }
 
     /// With `mechanics.compensate_stretch`: take the cables' predicted stretch off the
@@ -520,8 +626,9 @@ impl Converter {
         solver: &mut IkSolver,
         task: &TaskSetpoint,
         seed: Option<Vec<f64>>,
+        trim: Vector3<f64>,
         received_ns: u64,
-    ) -> Result<CableSetpoint, Refused> {
+    ) -> Result<(CableSetpoint, Vector3<f64>), Refused> {
         if !task.is_well_formed() {
             return Err(Refused::NotFinite);
         }
@@ -546,6 +653,14 @@ impl Converter {
         }
         let cables = self.chain.cable_count();
         self.chain.frames_into(&solution.angles, &mut self.frames);
+        // The tip loop's trim moves the angles sent, not the IK's stream (its warm start
+        // stays the task's own path).
+        let trimmed = trim != Vector3::zeros();
+        let mut achieved = Vector3::zeros();
+        if trimmed {
+            achieved = self.trim_angles(&solution.angles, trim, target.direction.is_some());
+            self.chain.frames_into(&self.trimmed, &mut self.frames);
+        }
         self.chain.cable_displacements_from(&self.frames, &mut self.displacement);
         let elapsed = self.previous.as_ref().map_or(1, |(tick, _)| task.tick.saturating_sub(*tick));
         let held = self.held.advance(task.gripper != 0, elapsed);
@@ -563,7 +678,8 @@ impl Converter {
         sp.last = task.last;
         sp.gripper = task.gripper;
         sp.position_error = solution.position_error_m;
-        sp.angles[..solution.angles.len()].copy_from_slice(&solution.angles);
+        let angles = if trimmed { &self.trimmed } else { &solution.angles };
+        sp.angles[..angles.len()].copy_from_slice(angles);
         sp.displacement[..cables].copy_from_slice(&self.displacement);
 
         self.rate_limit(&mut sp);
@@ -576,6 +692,6 @@ impl Converter {
             self.motion_drag.remember(task.tick, middles);
         }
         sp.solve_ns = monotonic_ns().saturating_sub(received_ns);
-        Ok(sp)
+        Ok((sp, achieved))
     }
 }

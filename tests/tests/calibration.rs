@@ -3,7 +3,8 @@
 //! planner's excitation, is calibrated from that run, and writes again calibrated; the
 //! same task on an arm built exactly as drawn is the reference. The calibrated tip comes
 //! within 1.5 times the reference's error, every identified parameter within 3σ of the
-//! truth the simulation knows.
+//! truth the simulation knows; with the tip's outer loop on the tracker, within twice the
+//! tracker's noise.
 
 use cdhrm_runlog::log::Record;
 use cdhrm_shared::Exit;
@@ -29,6 +30,18 @@ fn calibration_brings_the_arm_as_built_to_within_reach_of_one_built_as_drawn() {
     // The controller was given the calibration: the calibrated run's config has it.
     let config = std::fs::read_to_string(run.join("calibrated").join("config.toml")).unwrap();
     assert!(config.contains("[calibration]"), "{config}");
+    // The tip's outer loop on the tracker (20 µm of noise per axis) takes the rest: the
+    // calibrated tip within twice the tracker's noise, every measurement but the lost
+    // ones taken, none refused.
+    let tip_loop = tip("tip_loop");
+    assert!(tip_loop < 2.0 * 20e-6 && tip_loop < 0.7 * calibrated, "tip loop {tip_loop} m RMS, without {calibrated}");
+    let solver = std::fs::read_to_string(run.join("tip_loop").join("kinematics.log")).unwrap();
+    let said = solver.lines().find(|l| l.contains("tip loop stopped")).expect("the tip loop ran and said so");
+    let count = |key: &str| -> u64 {
+        let at = said.find(&format!(" {key}=")).unwrap_or_else(|| panic!("{key} in {said}")) + key.len() + 2;
+        said[at..].split(' ').next().unwrap().parse().unwrap()
+    };
+    assert!(count("used") > 500 && count("refused") == 0 && count("clamped") == 0, "{said}");
     let md = std::fs::read_to_string(run.join("calibration.md")).unwrap();
     assert!(md.contains("Calibrated over exact") && run.join("tip_error.svg").exists(), "{md}");
 
