@@ -14,6 +14,8 @@ pub struct Tracker {
     latency_ticks: u64,
     noise_m: f64,
     dropout_rate: f64,
+    glitch_rate: f64,
+    glitch_m: f64,
     rng: ChaCha8Rng,
     /// Measured, not yet published: (due tick, measurement).
     pending: VecDeque<(u64, TipMeasurement)>,
@@ -27,6 +29,8 @@ impl Tracker {
             latency_ticks: (config.latency_s * clock_hz).round() as u64,
             noise_m: config.noise_m,
             dropout_rate: config.dropout_rate,
+            glitch_rate: config.glitch_rate,
+            glitch_m: config.glitch_m,
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             pending: VecDeque::new(),
         })
@@ -40,6 +44,14 @@ impl Tracker {
             let mut position = [0.0; 3];
             for (p, t) in position.iter_mut().zip(tip) {
                 *p = t + self.noise_m * standard_normal(&mut self.rng);
+            }
+            // Drawn only when configured: a tracker without glitches keeps its sequence.
+            if self.glitch_rate > 0.0 && self.rng.random::<f64>() < self.glitch_rate {
+                let direction: [f64; 3] = std::array::from_fn(|_| standard_normal(&mut self.rng));
+                let norm = direction.iter().map(|d| d * d).sum::<f64>().sqrt().max(1e-12);
+                for (p, d) in position.iter_mut().zip(direction) {
+                    *p += self.glitch_m * d / norm;
+                }
             }
             let m = TipMeasurement {
                 tick,
@@ -84,5 +96,20 @@ mod tests {
         let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
         assert!((rms / config.noise_m - 1.0).abs() < 0.05, "noise {rms} m RMS, configured {} m", config.noise_m);
         assert!(Tracker::new(&TrackerConfig::default(), 1000.0).is_none(), "absent by default");
+    }
+
+    #[test]
+    fn a_glitch_is_its_distance_off_at_its_rate() {
+        let config = TrackerConfig { present: true, glitch_rate: 0.1, glitch_m: 0.005, ..TrackerConfig::default() };
+        let mut t = Tracker::new(&config, 1000.0).unwrap();
+        let tip = [0.6, 0.01, -0.02];
+        let off: Vec<f64> = (0..10_000)
+            .filter_map(|k| t.step(k, 0, tip))
+            .filter(|m| m.valid == 1)
+            .map(|m| m.position.iter().zip(tip).map(|(p, t)| (p - t).powi(2)).sum::<f64>().sqrt())
+            .collect();
+        let glitches = off.iter().filter(|d| **d > 0.004).count();
+        assert!((70..=130).contains(&glitches), "{glitches} of {} glitched at a 10 % rate", off.len());
+        assert!(off.iter().all(|d| *d < 2e-4 || (d - 0.005).abs() < 2e-4), "a glitch is 5 mm off, the rest noise");
     }
 }

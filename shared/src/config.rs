@@ -45,11 +45,25 @@ pub struct TrackerConfig {
     pub dropout_rate: f64,
     /// Seed of its noise and dropouts (a lockstep run stays a function of its config).
     pub seed: u64,
+    /// Share of measurements that are glitches, 0..1: `glitch_m` off the tip in a random
+    /// direction (a laser tracker locked on a reflection, a motion-capture marker
+    /// swapped). None by default.
+    pub glitch_rate: f64,
+    pub glitch_m: f64,
 }
 
 impl Default for TrackerConfig {
     fn default() -> Self {
-        Self { present: false, rate_hz: 100.0, noise_m: 20e-6, latency_s: 0.005, dropout_rate: 0.01, seed: 1 }
+        Self {
+            present: false,
+            rate_hz: 100.0,
+            noise_m: 20e-6,
+            latency_s: 0.005,
+            dropout_rate: 0.01,
+            seed: 1,
+            glitch_rate: 0.0,
+            glitch_m: 0.005,
+        }
     }
 }
 
@@ -73,6 +87,12 @@ impl TrackerConfig {
         }
         if !(self.dropout_rate.is_finite() && (0.0..1.0).contains(&self.dropout_rate)) {
             errors.push(FieldError::new("tracker.dropout_rate", self.dropout_rate, "must be within 0..1"));
+        }
+        if !(self.glitch_rate.is_finite() && (0.0..1.0).contains(&self.glitch_rate)) {
+            errors.push(FieldError::new("tracker.glitch_rate", self.glitch_rate, "must be within 0..1"));
+        }
+        if !(self.glitch_m.is_finite() && (0.0..=1.0).contains(&self.glitch_m)) {
+            errors.push(FieldError::new("tracker.glitch_m", self.glitch_m, "must be within 0..=1 m"));
         }
     }
 }

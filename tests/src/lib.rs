@@ -54,4 +54,15 @@ pub fn summary(run_dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap()
 }
 
+/// The tip loop's counts as the solver said them at its stop (`tip loop stopped used=..
+/// refused=..`), from the run's kinematics.log.
+pub fn tip_loop_counts(run_dir: &Path) -> std::collections::HashMap<String, f64> {
+    let log = std::fs::read_to_string(run_dir.join("kinematics.log")).expect("kinematics.log written");
+    let said = log.lines().find(|l| l.contains("tip loop stopped")).expect("the tip loop ran and said so");
+    said.split_whitespace()
+        .filter_map(|field| field.split_once('='))
+        .filter_map(|(key, value)| Some((key.to_string(), value.parse().ok()?)))
+        .collect()
+}
+
 pub use cdhrm_tools::netns::TwoHosts;

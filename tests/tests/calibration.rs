@@ -8,7 +8,7 @@
 
 use cdhrm_runlog::log::Record;
 use cdhrm_shared::Exit;
-use cdhrm_system_tests::{bin_dir, launch, scratch, summary};
+use cdhrm_system_tests::{bin_dir, launch, scratch, summary, tip_loop_counts};
 use std::process::Command;
 
 #[test]
@@ -35,13 +35,8 @@ fn calibration_brings_the_arm_as_built_to_within_reach_of_one_built_as_drawn() {
     // ones taken, none refused.
     let tip_loop = tip("tip_loop");
     assert!(tip_loop < 2.0 * 20e-6 && tip_loop < 0.7 * calibrated, "tip loop {tip_loop} m RMS, without {calibrated}");
-    let solver = std::fs::read_to_string(run.join("tip_loop").join("kinematics.log")).unwrap();
-    let said = solver.lines().find(|l| l.contains("tip loop stopped")).expect("the tip loop ran and said so");
-    let count = |key: &str| -> u64 {
-        let at = said.find(&format!(" {key}=")).unwrap_or_else(|| panic!("{key} in {said}")) + key.len() + 2;
-        said[at..].split(' ').next().unwrap().parse().unwrap()
-    };
-    assert!(count("used") > 500 && count("refused") == 0 && count("clamped") == 0, "{said}");
+    let counts = tip_loop_counts(&run.join("tip_loop"));
+    assert!(counts["used"] > 500.0 && counts["refused"] == 0.0 && counts["clamped"] == 0.0, "{counts:?}");
     let md = std::fs::read_to_string(run.join("calibration.md")).unwrap();
     assert!(md.contains("Calibrated over exact") && run.join("tip_error.svg").exists(), "{md}");
 

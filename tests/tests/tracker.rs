@@ -4,7 +4,7 @@
 //! drawing: the tracker sees the tip error the truth has, to within its own noise.
 
 use cdhrm_shared::Exit;
-use cdhrm_system_tests::{launch, scratch, summary};
+use cdhrm_system_tests::{launch, scratch, summary, tip_loop_counts};
 
 #[test]
 fn the_tracker_measures_the_tip_with_its_own_noise_and_dropouts_and_sees_what_the_truth_sees() {
@@ -33,4 +33,29 @@ fn the_tracker_measures_the_tip_with_its_own_noise_and_dropouts_and_sees_what_th
     assert!(truth > 200e-6 && (seen - truth).abs() < 2.0 * own, "tracker sees {seen} m, truth {truth} m");
     let report = std::fs::read_to_string(dir.join("run").join("report.md")).unwrap();
     assert!(report.contains("External tracker:"), "{report}");
+}
+
+/// The tip's outer loop (`[tip_loop]`) on a tracker that now and then locks onto a
+/// reflection 5 mm off: the solver trims the task by the rest and refuses every glitch,
+/// and the tip comes within twice the tracker's noise (20 µm per axis), under the error
+/// of the same run without the loop.
+#[test]
+fn the_tip_loop_trims_the_tip_to_within_the_trackers_noise_and_refuses_its_glitches() {
+    let dir = scratch("tip-loop");
+    let base = "[planner]\nsettle_s = 0.1\n[tracker]\npresent = true\nglitch_rate = 0.03\nglitch_m = 0.005\n";
+    let tip = |name: &str, extra: &str| {
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(&config, format!("{base}{extra}")).unwrap();
+        let out = launch(&dir, name, &["--lockstep", "--config", config.to_str().unwrap(), "--text", "ZJ"]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Done), "{name}: {stderr}");
+        summary(&dir.join(name))["ee_error_truth_rms_m"].as_f64().unwrap()
+    };
+    let (open, closed) = (tip("open", ""), tip("closed", "[tip_loop]\nenabled = true\n"));
+    assert!(closed < 2.0 * 20e-6 && closed < 0.7 * open, "with the loop {closed} m RMS, without {open} m");
+    let counts = tip_loop_counts(&dir.join("closed"));
+    let taken = counts["used"] + counts["refused"];
+    // 3 % of the measurements are glitches: each refused, none followed.
+    assert!(taken > 900.0 && (0.015..0.05).contains(&(counts["refused"] / taken)), "{counts:?}");
+    assert!(counts["largest_trim_m"] < 1e-3 && counts["clamped"] == 0.0, "{counts:?}");
 }
