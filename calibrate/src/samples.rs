@@ -175,7 +175,7 @@ pub(crate) fn samples_of(
     for at in instants.into_iter().step_by(every) {
         let (s, pull_response) = match stretch.as_mut() {
             Some(model) => {
-                let angles = model.estimate(&chain, &mut estimator, &at.cables, false).angles;
+                let angles = model.estimate(&chain, &mut estimator, &at.cables, false, &[]).angles;
                 let frames = chain.frames(&angles);
                 let drag = motion_drag(&drawing, &chain, &frames, &desired, at.tick);
                 stretch_and_pulls(model, &chain, &frames, &drag)

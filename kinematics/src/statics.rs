@@ -470,12 +470,24 @@ impl StretchModel {
 
     /// Stretch at angles `q` beyond the zero's, m per cable.
     pub fn relative(&mut self, chain: &Chain, q: &[f64], holding_object: bool) -> Result<Vec<f64>, StaticsError> {
+        self.relative_loaded(chain, q, holding_object, &[])
+    }
+
+    /// As [`StretchModel::relative`], with `link_forces` on the links' middles (the
+    /// motion's drag; none: empty).
+    pub fn relative_loaded(
+        &mut self,
+        chain: &Chain,
+        q: &[f64],
+        holding_object: bool,
+        link_forces: &[Vector3<f64>],
+    ) -> Result<Vec<f64>, StaticsError> {
         if q.iter().any(|v| !v.is_finite()) {
             return Err(StaticsError::NotFinite);
         }
         let mut frames = std::mem::take(&mut self.frames);
         chain.frames_into(q, &mut frames);
-        let s = self.relative_in(chain, &frames, holding_object, &[]);
+        let s = self.relative_in(chain, &frames, holding_object, link_forces);
         self.frames = frames;
         s
     }
@@ -485,13 +497,16 @@ impl StretchModel {
     /// moves the pose by tens of mrad, and the stretch at a pose that far off is tenths
     /// of a millimetre off, so one correction is not enough; each iteration shrinks the
     /// error by the stretch's few-% sensitivity to the pose). Falls back to the plain
-    /// estimate if the statics fail.
+    /// estimate if the statics fail. `link_forces`: the forces on the links' middles
+    /// (the motion's drag at the measured instant; none: empty), whose stretch the
+    /// cables hold too.
     pub fn estimate(
         &mut self,
         chain: &Chain,
         estimator: &mut crate::CableEstimator,
         measured: &[f64],
         holding_object: bool,
+        link_forces: &[Vector3<f64>],
     ) -> crate::Estimate {
         // Warm start: the last estimate's stretch (a stream of estimates moves little).
         let mut arm_side = measured.to_vec();
@@ -501,8 +516,19 @@ impl StretchModel {
             }
         }
         let mut est = estimator.estimate(chain, &arm_side);
+        let mut within = Vec::with_capacity(est.angles.len());
         for _ in 0..ESTIMATE_ITERATIONS {
-            let Ok(s) = self.relative(chain, &est.angles, holding_object) else { break };
+            // The stretch of the pose within the limits: an iterate beyond them (the
+            // arm cannot be there) has no pulling tensions, and a stretch left stale by
+            // one held every later estimate of a deep circle 50 mm off.
+            within.clear();
+            within.extend_from_slice(&est.angles);
+            chain.clamp_to_limits(&mut within);
+            let Ok(s) = self.relative_loaded(chain, &within, holding_object, link_forces) else {
+                // The plain estimate, and the next one starts cold.
+                self.last_stretch.clear();
+                return estimator.estimate(chain, measured);
+            };
             for ((a, m), s) in arm_side.iter_mut().zip(measured).zip(&s) {
                 *a = m + s;
             }
@@ -646,5 +672,28 @@ mod tests {
         let mut q = [0.0; 10];
         q[3] = f64::NAN;
         assert_eq!(model.solve(&chain, &q, &[false; 15]), Err(StaticsError::NotFinite));
+    }
+
+    /// The cables of a pose under the motion's drag hold its stretch: the estimate told
+    /// the drag finds the pose, one not told is off by the drag's stretch (on a 16-joint
+    /// arm writing in water, 0.4 mm at the tip before the solver told it).
+    #[test]
+    fn the_estimate_told_the_drag_finds_the_pose_the_cables_hold_under_it() {
+        let config = cdhrm_shared::Config::from_toml_str("[arm]\njoints = 16\n", "test").unwrap();
+        let chain = Chain::new(&config.arm);
+        let mut model = StretchModel::new(&chain, &config).unwrap();
+        let q: Vec<f64> = (0..chain.angle_count()).map(|m| 0.02 * ((m as f64) * 0.7).sin()).collect();
+        // 0.05 N across every link, the drag of the task's 0.086 m/s in water.
+        let drag = vec![Vector3::new(0.0, 0.05, -0.03); chain.joints()];
+        let stretch = model.relative_loaded(&chain, &q, false, &drag).unwrap();
+        let sliders: Vec<f64> = chain.cable_displacements(&q).iter().zip(&stretch).map(|(l, s)| l - s).collect();
+        let tip = chain.forward(&q).position;
+        let mut estimator = crate::CableEstimator::new();
+        let told = model.estimate(&chain, &mut estimator, &sliders, false, &drag);
+        let mut model = StretchModel::new(&chain, &config).unwrap();
+        let untold = model.estimate(&chain, &mut estimator, &sliders, false, &[]);
+        let (told, untold) = ((told.pose.position - tip).norm(), (untold.pose.position - tip).norm());
+        assert!(told < 1e-6, "told the drag: {told} m from the tip");
+        assert!(untold > 20.0 * told.max(1e-6), "not told: {untold} m, told: {told} m");
     }
 }

@@ -177,7 +177,7 @@ fn errors_and_tensions(md: &mut String, s: &Summary, config: &Config) {
         um(s.ee_error_estimate_rms_m),
         um(s.ee_error_estimate_max_m)
     );
-    let _ = writeln!(md, "| estimate vs truth (mostly the water drag the estimator's statics leave out; encoder counts add ~1 µm) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
+    let _ = writeln!(md, "| estimate vs truth (the encoders' 1 µm counts, the drag of the motion as desired rather than as made) | {:.1} µm | |\n", um(s.estimate_vs_truth_rms_m));
     if s.tracker_measurements > 0 {
         let _ = writeln!(
             md,

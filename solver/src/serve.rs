@@ -155,13 +155,14 @@ impl KinematicsProcess {
         Ok(())
     }
 
-    /// The pose cable displacements (of a slider's side) say.
-    fn estimate_pose(&mut self, displacement: &[f64]) -> cdhrm_kinematics::estimate::Estimate {
+    /// The pose cable displacements (of a slider's side) say at `tick`.
+    fn estimate_pose(&mut self, tick: u64, displacement: &[f64]) -> cdhrm_kinematics::estimate::Estimate {
         let read = &displacement[..self.chain.cable_count()];
         self.sliders.clear();
         self.sliders.extend(read.iter().zip(&self.encoder_zero_m).map(|(r, z)| r + z));
+        let drag = self.converter.drag_at(tick);
         match &mut self.pose_stretch {
-            Some(model) => model.estimate(&self.chain, &mut self.estimator, &self.sliders, self.gripper_closed),
+            Some(model) => model.estimate(&self.chain, &mut self.estimator, &self.sliders, self.gripper_closed, drag),
             None => self.estimator.estimate(&self.chain, &self.sliders),
         }
     }
@@ -184,7 +185,7 @@ impl KinematicsProcess {
         }
         let joined = if first_task <= fb.tick { servo_reference(rt, self.chain.cable_count())? } else { None };
         let (tick, cables) = joined.unwrap_or((fb.tick, fb.displacement));
-        let est = self.estimate_pose(&cables);
+        let est = self.estimate_pose(tick, &cables);
         self.seed_from(tick, &est.angles);
         if joined.is_some() {
             info!(tick, "joined the stream at the servo's reference");
@@ -209,7 +210,7 @@ impl KinematicsProcess {
     }
 
     fn estimate(&mut self, fb: &SensorFeedback) -> Result<(), Error> {
-        let est = self.estimate_pose(&fb.displacement);
+        let est = self.estimate_pose(fb.tick, &fb.displacement);
         let mut pose = PoseEstimate {
             tick: fb.tick,
             sampled_ns: fb.sampled_ns,
@@ -443,6 +444,9 @@ struct Converter {
     /// Per cable: its encoder's zero (see `KinematicsProcess::encoder_zero_m`): a slider
     /// position less it is what the encoder is to read.
     encoder_zero_m: Vec<f64>,
+    /// The drag of the desired motion at the ticks a pose is estimated at (every
+    /// POSE_EVERY_TICKS-th), for the estimate: the cables hold its stretch too.
+    drag_of_estimated_ticks: VecDeque<(u64, Vec<Vector3<f64>>)>,
     /// The tip loop's trim as joint angles: its damping, m, and the end's Jacobians and
     /// the trimmed angles, reused.
     trim_damping_m: f64,
@@ -456,6 +460,9 @@ struct Converter {
 /// radian (the straight arm's own axis) takes the trim only in part, and never at the
 /// price of a large joint motion.
 const TRIM_DAMPING: f64 = 0.05;
+
+/// Estimated ticks whose drag is remembered: the planner's lead (200 ticks) and more.
+const DRAG_REMEMBERED: usize = 64;
 
 /// Each cable's encoder zero, m: `[calibration]`'s, or 0 (homed exactly).
 fn encoder_zeros(config: &Config, chain: &Chain) -> Vec<f64> {
@@ -544,11 +551,18 @@ impl Converter {
             motion_drag: MotionDrag::new(config.clock.period_s()),
             mechanics: config.mechanics.clone(),
             encoder_zero_m: encoder_zeros(config, chain),
+            drag_of_estimated_ticks: VecDeque::with_capacity(DRAG_REMEMBERED),
             trim_damping_m: TRIM_DAMPING * chain.straight_length(),
             end_position_jacobian: vec![Vector3::zeros(); chain.angle_count()],
             end_axis_jacobian: vec![Vector3::zeros(); chain.angle_count()],
             trimmed: Vec::with_capacity(chain.angle_count()),
         }
+    }
+
+    /// The desired motion's drag at `tick`, if it was converted lately and is one the
+    /// pose is estimated at (none: empty).
+    fn drag_at(&self, tick: u64) -> &[Vector3<f64>] {
+        self.drag_of_estimated_ticks.iter().find(|(t, _)| *t == tick).map_or(&[], |(_, d)| d.as_slice())
     }
 
     /// The angles `solved` (whose frames are in `self.frames`) moved so that the tip moves
@@ -588,6 +602,12 @@ impl Converter {
         let Some(model) = &mut self.stretch else { return Ok(None) };
         let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
         let drag = self.motion_drag.drag(&self.mechanics, &self.chain, &self.frames, tick, &middles);
+        if tick.is_multiple_of(POSE_EVERY_TICKS) {
+            if self.drag_of_estimated_ticks.len() == DRAG_REMEMBERED {
+                self.drag_of_estimated_ticks.pop_front();
+            }
+            self.drag_of_estimated_ticks.push_back((tick, drag.clone()));
+        }
         // Stretch is linear in the load, so a share of the object's is a blend (both
         // statics solved only during the 0.1 s ramp).
         let mut stretch = |holding| model.relative_in(&self.chain, &self.frames, holding, &drag);
