@@ -361,7 +361,10 @@ fn distribute(columns: [Vector2<f64>; 3], need: Vector2<f64>, min_tension: f64) 
 /// 1e-9 rad moves the prototype's tip by 0.7 nm, a thousandth of an encoder count (at
 /// 1e-12 the iterations took a third of the solver process's time; the report's
 /// estimate-vs-truth figure is the same to 0.1 µm either way).
-const ESTIMATE_ITERATIONS: usize = 12;
+const ESTIMATE_ITERATIONS: usize = 24;
+/// The least share of the stretch's correction an estimate's iteration takes (see
+/// `StretchModel::estimate`).
+const MIN_STRETCH_SHARE: f64 = 1.0 / 16.0;
 const ESTIMATE_TOLERANCE_RAD: f64 = 1e-9;
 
 /// The pretension [`StretchModel::pull_response`] probes with, N (the statics are linear
@@ -509,14 +512,21 @@ impl StretchModel {
         link_forces: &[Vector3<f64>],
     ) -> crate::Estimate {
         // Warm start: the last estimate's stretch (a stream of estimates moves little).
-        let mut arm_side = measured.to_vec();
+        let mut applied = vec![0.0; measured.len()];
         if self.last_stretch.len() == measured.len() {
-            for ((a, m), s) in arm_side.iter_mut().zip(measured).zip(&self.last_stretch) {
-                *a = m + s;
-            }
+            applied.copy_from_slice(&self.last_stretch);
         }
+        let mut arm_side: Vec<f64> = measured.iter().zip(&applied).map(|(m, s)| m + s).collect();
         let mut est = estimator.estimate(chain, &arm_side);
         let mut within = Vec::with_capacity(est.angles.len());
+        // Each iteration takes this share of the stretch's correction: all of it while the
+        // iteration contracts, half as much each time it does not. Near the joint limits
+        // the fixed point alternates and grows (the stretch's sensitivity to the pose,
+        // times the pose's to the cables, there beyond minus one: just beyond on the
+        // prototype, where halved, that mode shrinks by 0.03 an iteration): a deep
+        // circle's estimate converges instead of swinging millimetres about the pose.
+        let mut share = 1.0;
+        let mut moved_before = f64::INFINITY;
         for _ in 0..ESTIMATE_ITERATIONS {
             // The stretch of the pose within the limits: an iterate beyond them (the
             // arm cannot be there) has no pulling tensions, and a stretch left stale by
@@ -529,16 +539,21 @@ impl StretchModel {
                 self.last_stretch.clear();
                 return estimator.estimate(chain, measured);
             };
-            for ((a, m), s) in arm_side.iter_mut().zip(measured).zip(&s) {
-                *a = m + s;
+            for (((a, m), p), s) in arm_side.iter_mut().zip(measured).zip(&mut applied).zip(&s) {
+                *p += share * (s - *p);
+                *a = m + *p;
             }
-            self.last_stretch = s;
+            self.last_stretch.clone_from(&applied);
             let next = estimator.estimate(chain, &arm_side);
             let moved = next.angles.iter().zip(&est.angles).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             est = next;
             if moved < ESTIMATE_TOLERANCE_RAD {
                 break;
             }
+            if moved > 0.9 * moved_before {
+                share = (share * 0.5).max(MIN_STRETCH_SHARE);
+            }
+            moved_before = moved;
         }
         est
     }
@@ -695,5 +710,27 @@ mod tests {
         let (told, untold) = ((told.pose.position - tip).norm(), (untold.pose.position - tip).norm());
         assert!(told < 1e-6, "told the drag: {told} m from the tip");
         assert!(untold > 20.0 * told.max(1e-6), "not told: {untold} m, told: {told} m");
+    }
+
+    /// At the corners of the joint limits (the sweep's deep circle on the prototype) the
+    /// estimate's fixed point alternates and grows unless each correction is halved:
+    /// there it swung 4-5 mrad about the pose, and a stale stretch once held it 50 mm
+    /// off. Cold, the estimate finds the pose the cables hold to within 0.1 µm at the tip.
+    #[test]
+    fn the_estimate_converges_at_the_corners_of_the_joint_limits() {
+        let config = cdhrm_shared::Config::default();
+        let chain = Chain::new(&config.arm);
+        let q = [-0.4204, 0.4289, 0.03, 0.1069, 0.4291, -0.3914, 0.4327, -0.4293, 0.4282, -0.4118];
+        let mut model = StretchModel::new(&chain, &config).unwrap();
+        let stretch = model.relative(&chain, &q, false).unwrap();
+        let sliders: Vec<f64> = chain.cable_displacements(&q).iter().zip(&stretch).map(|(l, s)| l - s).collect();
+        let tip = chain.forward(&q).position;
+        let mut estimator = crate::CableEstimator::new();
+        let mut model = StretchModel::new(&chain, &config).unwrap();
+        for k in 0..3 {
+            let e = model.estimate(&chain, &mut estimator, &sliders, false, &[]);
+            let off = (e.pose.position - tip).norm();
+            assert!(off < 1e-7, "estimate {k}: {off} m from the tip");
+        }
     }
 }

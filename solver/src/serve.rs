@@ -306,9 +306,7 @@ impl KinematicsProcess {
         }
         Ok(())
     }
-}
 
-impl KinematicsProcess {
     /// The next waiting task, if it is due: at once without the tip loop; with it, once
     /// the clock (the newest feedback) is within the loop's lead of the task.
     fn next_due(&mut self) -> Option<TaskSetpoint> {
