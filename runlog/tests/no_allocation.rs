@@ -98,8 +98,9 @@ fn the_mcap_view_of_a_run_allocates_nothing_per_sample() {
     let mut status = ServoStatus { cable_count: cables, ..ServoStatus::zeroed() };
     let mut feedback = SensorFeedback { cable_count: cables, ..SensorFeedback::zeroed() };
     let mut health = Health { kind: 2, state: 1, ..Health::zeroed() };
-    let mut show_tick = |view: &mut McapLog<Discard>, tick: u64| {
-        let bend = 0.2 * (tick as f64 * 1e-3).sin();
+    // The arm's motion at `phase` ms, shown at `tick`.
+    let mut show_tick = |view: &mut McapLog<Discard>, tick: u64, phase: u64| {
+        let bend = 0.2 * (phase as f64 * 1e-3).sin();
         truth.angles[..angles as usize].fill(bend);
         setpoint.angles[..angles as usize].fill(bend);
         status.desired[..cables as usize].fill(bend * 1e-3);
@@ -111,13 +112,16 @@ fn the_mcap_view_of_a_run_allocates_nothing_per_sample() {
         view.record(&RecordOf::from(&feedback)).unwrap();
         view.record(&RecordOf::from(&health)).unwrap();
     };
-    // The scene goes once, the buffers grow to the largest message (the cables' lines).
-    for tick in 0..200 {
-        show_tick(&mut view, tick);
+    // The scene goes once, and the buffers grow to the largest message: the same 5 s of
+    // motion shown once before they are counted. (A 200-tick warm-up counted a buffer's
+    // growth as an allocation when a later message, its numbers' digits, came out longer
+    // than any before: one at tick 300.)
+    for tick in 0..5000 {
+        show_tick(&mut view, tick, tick);
     }
     let (before, messages_before) = (allocations(), view.messages);
-    for tick in 200..5200 {
-        show_tick(&mut view, tick);
+    for tick in 5000..10_000 {
+        show_tick(&mut view, tick, tick - 5000);
     }
     let allocations = allocations() - before;
     let messages = view.messages - messages_before;
