@@ -294,8 +294,6 @@ pub struct Calibration {
     /// Identified directions of how many parameters, and their condition number.
     pub rank: usize,
     pub condition: f64,
-    /// Standard deviations of every direction in tolerance units, smallest first.
-    pub direction_sigmas: Vec<f64>,
     /// The fit's residuals at the drawing (the per-sample unknowns fitted) and after.
     pub before: Residuals,
     pub after: Residuals,
@@ -665,7 +663,6 @@ fn each_local(
 struct Subspace {
     basis: DMatrix<f64>,
     values: Vec<f64>,
-    all_values: Vec<f64>,
 }
 
 fn subspace(s: &DMatrix<f64>, scales: &[f64]) -> Subspace {
@@ -675,11 +672,7 @@ fn subspace(s: &DMatrix<f64>, scales: &[f64]) -> Subspace {
     let threshold = 1.0 / (IDENTIFIED_BELOW * IDENTIFIED_BELOW);
     let kept: Vec<usize> = (0..eigen.eigenvalues.len()).filter(|&k| eigen.eigenvalues[k] > threshold).collect();
     let basis = DMatrix::from_fn(s.nrows(), kept.len(), |i, c| eigen.eigenvectors[(i, kept[c])]);
-    Subspace {
-        values: kept.iter().map(|&k| eigen.eigenvalues[k]).collect(),
-        all_values: eigen.eigenvalues.iter().copied().collect(),
-        basis,
-    }
+    Subspace { values: kept.iter().map(|&k| eigen.eigenvalues[k]).collect(), basis }
 }
 
 fn validate(arm: &ArmConfig, samples: &[Sample]) -> Result<(), CalibrationError> {
@@ -806,9 +799,6 @@ pub fn calibrate(
     let (sigma, observed): (Vec<f64>, Vec<f64>) = (0..scales.len())
         .map(|j| (scales[j] * covariance[(j, j)].sqrt(), 1.0 - covariance[(j, j)] * PRIOR_PRECISION))
         .unzip();
-    let mut direction_sigmas: Vec<f64> =
-        sub.all_values.iter().map(|l| if *l > 0.0 { 1.0 / l.sqrt() } else { f64::INFINITY }).collect();
-    direction_sigmas.sort_by(f64::total_cmp);
     let condition = match (sub.values.iter().copied().reduce(f64::max), sub.values.iter().copied().reduce(f64::min)) {
         (Some(hi), Some(lo)) => (hi / lo).sqrt(),
         _ => 0.0,
@@ -820,7 +810,6 @@ pub fn calibrate(
         observed,
         rank: sub.values.len(),
         condition,
-        direction_sigmas,
         before,
         after,
         iterations,
