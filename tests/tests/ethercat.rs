@@ -309,18 +309,24 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm() {
 /// a safe stop (a loaded VM that holds the master off its cycle for several periods
 /// lets the drives run on, and the servo sees the jump), or the hardware process ended
 /// (held off long enough, the emulated drives' sync-manager watchdog trips and the
-/// master names it: seen once in CI at tick 1485). As the fault campaign's
-/// `run_undisturbed`; each disturbance is said.
+/// master names it: seen once in CI at tick 1485, and once before the first). As the
+/// fault campaign's `run_undisturbed`; each disturbance is said.
 fn launch_undisturbed(dir: &Path, id: &str, args: &[&str]) -> Output {
     for attempt in 1.. {
         let _ = std::fs::remove_dir_all(dir.join(id));
         let out = cdhrm_system_tests::launch(dir, id, args);
         let err = String::from_utf8_lossy(&out.stderr);
         let tick_after = |l: &str, marker: &str| l.split(marker).nth(1)?.split([':', ' ']).next()?.parse::<u64>().ok();
+        // Or held off before the first tick: the hardware process failed at start (the
+        // drives' watchdog again, seen in CI), and the launcher names the planner, which
+        // then waited for a pose in vain.
+        let hal_log = std::fs::read_to_string(dir.join(id).join("hal-sim.log")).unwrap_or_default();
+        let failed_at_start = err.contains("before it was ready") && hal_log.contains("hal-sim failed");
         let early = err
             .lines()
             .filter_map(|l| tick_after(l, "safe stop at tick ").or_else(|| tick_after(l, "hal-sim died at tick ")))
-            .find(|&tick| tick < 2000);
+            .find(|&tick| tick < 2000)
+            .or(failed_at_start.then_some(0));
         match early {
             Some(tick) if attempt < 3 => eprintln!("attempt {attempt} disturbed (stopped at tick {tick}), again"),
             _ => return out,
