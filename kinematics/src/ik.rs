@@ -71,6 +71,12 @@ pub struct IkOptions {
     /// end plates) in one step of a warm solve, m: on a long arm many small angle
     /// changes add up along the links.
     pub max_posture_point_move_m: f64,
+    /// How fast a warm solve's posture drift may slow down as it nears its optimum: the
+    /// largest angle's drift per step is at most √(2·this·distance left), rad per step²
+    /// (infinite: it stops at once). Stopping at once, a drift at its full rate ends in
+    /// one tick and every cable's rate steps (on a 16-joint arm, by up to 2 mm/s: a slow
+    /// cable's rate reverses and its drive's friction holds the slider for 8 ms).
+    pub posture_braking_rad: f64,
     /// Largest length (2-norm over all angles) of one step, rad.
     pub max_step_rad: f64,
     /// Weight of the joint-limit barrier in the posture objective (0: least bending
@@ -94,9 +100,23 @@ impl Default for IkOptions {
             max_step_rad: 0.5,
             max_posture_step_rad: 2e-3,
             max_posture_point_move_m: f64::INFINITY,
+            posture_braking_rad: f64::INFINITY,
             limit_margin: LIMIT_MARGIN,
         }
     }
+}
+
+/// Limits on one step's posture motion (see [`IkOptions`]): its largest angle change,
+/// its largest point motion, and its braking.
+#[derive(Debug, Clone, Copy)]
+struct PostureCaps {
+    angle: f64,
+    point: f64,
+    braking: f64,
+}
+
+impl PostureCaps {
+    const NONE: PostureCaps = PostureCaps { angle: f64::INFINITY, point: f64::INFINITY, braking: f64::INFINITY };
 }
 
 /// Result of one solve. Always finite and within the joint limits.
@@ -387,6 +407,17 @@ impl IkSolver {
         s
     }
 
+    /// As [`IkSolver::streaming`], with a posture drift at its full rate taking
+    /// `posture_stop_s` to stop as it reaches its optimum (0: at once; see
+    /// [`IkOptions::posture_braking_rad`]).
+    pub fn streaming_braked(chain: Chain, period_s: f64, posture_stop_s: f64) -> Self {
+        let mut s = Self::streaming(chain, period_s);
+        if posture_stop_s > 0.0 {
+            s.options.posture_braking_rad = STREAM_POSTURE_RATE_RAD_S / posture_stop_s * period_s * period_s;
+        }
+        s
+    }
+
     pub fn with_options(chain: Chain, options: IkOptions) -> Self {
         let mut s = Self::new(chain);
         s.options = options;
@@ -615,10 +646,14 @@ impl IkSolver {
         let opts = self.options;
         // Streaming: the posture drifts toward its optimum at a bounded rate, so a limit
         // that engages or lets go bends the joint path instead of kinking it.
-        let (posture_cap, point_cap) = if cold {
-            (f64::INFINITY, f64::INFINITY)
+        let caps = if cold {
+            PostureCaps::NONE
         } else {
-            (opts.max_posture_step_rad, opts.max_posture_point_move_m)
+            PostureCaps {
+                angle: opts.max_posture_step_rad,
+                point: opts.max_posture_point_move_m,
+                braking: opts.posture_braking_rad,
+            }
         };
         self.chain.frames_into(&self.q, &mut self.frames);
         let mut error = goal.error(&self.frames);
@@ -639,8 +674,7 @@ impl IkSolver {
                 if iterations == 0 || (cold && error.merit > POLISH_BELOW_M) { damping.posture_gain } else { 0.0 };
             self.fill_columns(goal);
             let (lambda, long) = (damping.lambda, extrapolation.factor);
-            let posture_move =
-                self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain * long, posture_cap, point_cap);
+            let posture_move = self.minimum_norm_step(goal.rows(), &error.rows, lambda, gain * long, caps);
             if on_target && posture_move < POSTURE_SETTLED_RAD {
                 break;
             }
@@ -688,7 +722,7 @@ impl IkSolver {
         std::mem::swap(&mut self.q, &mut self.trial);
         std::mem::swap(&mut self.frames, &mut self.trial_frames);
         self.fill_columns(goal);
-        self.minimum_norm_step(goal.rows(), &trial_error.rows, LAMBDA_MIN, 0.0, 0.0, 0.0);
+        self.minimum_norm_step(goal.rows(), &trial_error.rows, LAMBDA_MIN, 0.0, PostureCaps::NONE);
         for ((c, q), s) in self.corrected.iter_mut().zip(&self.q).zip(&self.step) {
             *c = q + s;
         }
@@ -771,15 +805,7 @@ impl IkSolver {
     /// fixed motion taken out of the task (clamping loop), so the step stays consistent
     /// with the linearised task instead of being cut afterwards.
     /// Returns the largest posture component asked for (before the cap).
-    fn minimum_norm_step(
-        &mut self,
-        rows: usize,
-        e: &Column,
-        lambda: f64,
-        gain: f64,
-        posture_cap: f64,
-        point_cap: f64,
-    ) -> f64 {
+    fn minimum_norm_step(&mut self, rows: usize, e: &Column, lambda: f64, gain: f64, caps: PostureCaps) -> f64 {
         self.free.fill(true);
         self.step.fill(0.0);
         self.update_posture_terms();
@@ -823,13 +849,16 @@ impl IkSolver {
                 let mut y_posture = jq;
                 cholesky_substitute(&posture_factor, &mut y_posture, rows);
                 posture_move = self.fill_posture_step(rows, &y_posture);
-                if posture_move * gain > posture_cap {
-                    gain = posture_cap / posture_move;
+                // The step is the whole way to the (linearised) optimum: its largest
+                // component is the distance left, which braking turns into a speed.
+                let angle_cap = caps.angle.min((2.0 * caps.braking * posture_move).sqrt());
+                if posture_move * gain > angle_cap {
+                    gain = angle_cap / posture_move;
                 }
-                if point_cap.is_finite() {
+                if caps.point.is_finite() {
                     let point_move = self.largest_point_motion(&self.posture_step);
-                    if point_move * gain > point_cap {
-                        gain = point_cap / point_move;
+                    if point_move * gain > caps.point {
+                        gain = caps.point / point_move;
                     }
                 }
             }

@@ -558,6 +558,24 @@ impl StretchModel {
         est
     }
 
+    /// As [`StretchModel::relative_in`], with `held` (0 to 1) of the object's load.
+    /// Stretch is linear in the load, so a share of it is a blend of the stretch without
+    /// and with the object (both solved only while the share is between).
+    pub fn relative_in_held(
+        &mut self,
+        chain: &Chain,
+        frames: &Frames,
+        held: f64,
+        link_forces: &[Vector3<f64>],
+    ) -> Result<Vec<f64>, StaticsError> {
+        if held <= 0.0 || held >= 1.0 {
+            return self.relative_in(chain, frames, held >= 1.0, link_forces);
+        }
+        let free = self.relative_in(chain, frames, false, link_forces)?;
+        let holding = self.relative_in(chain, frames, true, link_forces)?;
+        Ok(free.iter().zip(&holding).map(|(f, h)| f + held * (h - f)).collect())
+    }
+
     /// As [`StretchModel::relative`], for a pose whose frames the caller already has.
     pub fn relative_in(
         &mut self,

@@ -446,3 +446,43 @@ fn streamed_posture_drift_moves_no_point_of_a_long_arm_too_fast() {
     let uncapped = fastest(IkSolver::with_options(c.clone(), per_angle_only));
     assert!(uncapped > 3.0 * cap, "per-angle cap alone: {uncapped} m/s");
 }
+
+/// With `posture_stop_s`, a streamed posture drift slows down as it reaches its optimum
+/// instead of stopping in one tick: held at a target reached with a bent posture, the
+/// largest angle's rate falls by no more than the braking allows from one tick to the
+/// next, where without it the drift's last tick goes from its full rate to nothing.
+#[test]
+fn a_braked_posture_drift_slows_down_instead_of_stopping_at_once() {
+    let c = chain(5);
+    let dt = 1e-3;
+    let bent: Vec<f64> = (0..c.angle_count()).map(|m| if m % 2 == 0 { 0.05 } else { -0.02 }).collect();
+    let target = IkTarget::position(c.forward(&bent).position);
+    // Each tick's largest angle change, rad/s, until the posture has settled.
+    let rates = |mut solver: IkSolver| {
+        let mut q = bent.clone();
+        let mut rates = Vec::new();
+        for _ in 0..20_000 {
+            let sol = solver.solve(&target, &q).unwrap();
+            assert!(sol.reachable && sol.position_error_m < 1e-9);
+            let rate = sol.angles.iter().zip(&q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) / dt;
+            q = sol.angles;
+            rates.push(rate);
+            if rate < 1e-6 {
+                break;
+            }
+        }
+        rates
+    };
+    let largest_drop = |rates: &[f64]| rates.windows(2).map(|w| w[0] - w[1]).fold(0.0, f64::max);
+    let full_rate = cdhrm_kinematics::STREAM_POSTURE_RATE_RAD_S;
+    let at_once = rates(IkSolver::streaming(c.clone(), dt));
+    assert!(at_once.iter().filter(|r| **r > 0.99 * full_rate).count() > 100, "the drift ran at its cap");
+    assert!(largest_drop(&at_once) > 0.5 * full_rate, "without braking: {} rad/s", largest_drop(&at_once));
+    let stop_s = 0.1;
+    let braked = rates(IkSolver::streaming_braked(c.clone(), dt, stop_s));
+    assert!(*braked.last().unwrap() < 1e-6, "the braked drift settles");
+    // Braking at a = full_rate / stop_s: the rate falls by a·dt a tick, and by up to
+    // twice that in the last (rate √(2a·d) over a distance d of a tick or two).
+    let allowed = 2.5 * full_rate / stop_s * dt;
+    assert!(largest_drop(&braked) < allowed, "braked: {} rad/s in a tick, {allowed} allowed", largest_drop(&braked));
+}

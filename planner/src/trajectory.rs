@@ -455,7 +455,7 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
         peak_v = peak_v.max(v);
         peak_a = peak_a.max(a);
     }
-    let mut solver = IkSolver::streaming(chain.clone(), traj.dt);
+    let mut solver = IkSolver::streaming_braked(chain.clone(), traj.dt, limits.posture_stop_s);
     let mut q = vec![0.0; chain.angle_count()];
     let mut worst = 0.0_f64;
     let mut angles = Vec::with_capacity(s.len());

@@ -568,11 +568,25 @@ pub struct PlannerConfig {
     pub lead_ticks: u64,
     /// Rest before the first and after the last motion, s.
     pub settle_s: f64,
+    /// How long the streamed IK's posture drift (toward least bending, at up to
+    /// 0.02 rad/s per angle) takes to stop as it reaches its optimum, s; the solver and
+    /// this planner's check alike. 0 (the default): at once, a step in every cable's
+    /// rate. A long arm with a stiff servo wants it: N = 16, `[servo] kp = 50`, 0.1 s
+    /// takes the tip from 41.6 to 34.3 µm RMS on "ZJU" (an exact arm, the tip loop on;
+    /// docs/calibration.md).
+    pub posture_stop_s: f64,
 }
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        Self { max_speed_m_s: 0.086, max_accel_m_s2: 0.43, max_jerk_m_s3: 5.0, lead_ticks: 200, settle_s: 0.3 }
+        Self {
+            max_speed_m_s: 0.086,
+            max_accel_m_s2: 0.43,
+            max_jerk_m_s3: 5.0,
+            lead_ticks: 200,
+            settle_s: 0.3,
+            posture_stop_s: 0.0,
+        }
     }
 }
 
@@ -1014,6 +1028,7 @@ impl Config {
             ("hardware.motor_viscous_nms", self.hardware.motor_viscous_nms),
             ("hardware.motor_coulomb_nm", self.hardware.motor_coulomb_nm),
             ("planner.settle_s", self.planner.settle_s),
+            ("planner.posture_stop_s", self.planner.posture_stop_s),
             ("board.pen_lift_m", self.board.pen_lift_m),
             ("hardware.screw_friction_ratio", self.hardware.screw_friction_ratio),
             ("mechanics.link_mass_kg", self.mechanics.link_mass_kg),
@@ -1235,6 +1250,8 @@ mod tests {
         assert_eq!(radius.value, "NaN");
         let offset = p.iter().find(|e| e.field == "arm.joint_offset_m").unwrap();
         assert_eq!(offset.value, "-0.01");
+        let p = problems_of("[planner]\nposture_stop_s = -0.1\n");
+        assert!(p.iter().any(|e| e.field == "planner.posture_stop_s" && e.value == "-0.1"), "{p:?}");
     }
 
     #[test]

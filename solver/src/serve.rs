@@ -72,7 +72,6 @@ pub struct KinematicsProcess {
     before: Option<(u64, [f64; MAX_CABLES])>,
     /// The first estimate's angles: the stream's first seed.
     measured_angles: Option<Vec<f64>>,
-    gripper_closed: bool,
     /// The newest well-formed sample seen.
     newest_feedback: Option<SensorFeedback>,
     /// The stream is converted after this tick (see `stream_start`).
@@ -103,7 +102,7 @@ impl KinematicsProcess {
             waiting: VecDeque::new(),
             dt: config.clock.period_s(),
             planning_load,
-            solver: IkSolver::streaming(chain.clone(), config.clock.period_s()),
+            solver: IkSolver::streaming_braked(chain.clone(), config.clock.period_s(), config.planner.posture_stop_s),
             load_solver: IkSolver::new(chain.clone()),
             cold_seed: vec![0.0; chain.angle_count()],
             converter: Converter::new(&chain, config),
@@ -114,7 +113,6 @@ impl KinematicsProcess {
             pending: None,
             before: None,
             measured_angles: None,
-            gripper_closed: false,
             newest_feedback: None,
             stream_after: None,
             skipped: 0,
@@ -160,9 +158,9 @@ impl KinematicsProcess {
         let read = &displacement[..self.chain.cable_count()];
         self.sliders.clear();
         self.sliders.extend(read.iter().zip(&self.encoder_zero_m).map(|(r, z)| r + z));
-        let drag = self.converter.drag_at(tick);
+        let (object_held, drag) = self.converter.load_at(tick);
         match &mut self.pose_stretch {
-            Some(model) => model.estimate(&self.chain, &mut self.estimator, &self.sliders, self.gripper_closed, drag),
+            Some(model) => model.estimate(&self.chain, &mut self.estimator, &self.sliders, object_held, drag),
             None => self.estimator.estimate(&self.chain, &self.sliders),
         }
     }
@@ -265,7 +263,6 @@ impl KinematicsProcess {
                 continue;
             }
             let trim = self.tip_loop.as_mut().map_or_else(Vector3::zeros, |(_, l)| l.trim_for(task.tick));
-            self.gripper_closed = task.gripper != 0;
             let seed = self.converter.previous_angles.clone().or_else(|| self.measured_angles.clone());
             for _ in 0..self.planning_load {
                 let target = IkTarget { position: Vector3::from(task.position), direction: None };
@@ -442,9 +439,9 @@ struct Converter {
     /// Per cable: its encoder's zero (see `KinematicsProcess::encoder_zero_m`): a slider
     /// position less it is what the encoder is to read.
     encoder_zero_m: Vec<f64>,
-    /// The drag of the desired motion at the ticks a pose is estimated at (every
-    /// POSE_EVERY_TICKS-th), for the estimate: the cables hold its stretch too.
-    drag_of_estimated_ticks: VecDeque<(u64, Vec<Vector3<f64>>)>,
+    /// The loads the stretch compensation counted at the ticks a pose is estimated at
+    /// (every POSE_EVERY_TICKS-th), for the estimate: the cables hold their stretch too.
+    loads_of_estimated_ticks: VecDeque<TickLoad>,
     /// The tip loop's trim as joint angles: its damping, m, and the end's Jacobians and
     /// the trimmed angles, reused.
     trim_damping_m: f64,
@@ -459,8 +456,19 @@ struct Converter {
 /// price of a large joint motion.
 const TRIM_DAMPING: f64 = 0.05;
 
-/// Estimated ticks whose drag is remembered: the planner's lead (200 ticks) and more.
-const DRAG_REMEMBERED: usize = 64;
+/// Estimated ticks whose loads are remembered: the planner's lead (200 ticks) and more.
+const LOADS_REMEMBERED: usize = 64;
+
+/// The loads on the arm at one tick as the commands have them, for the estimate of the
+/// pose at that tick: whether the jaws hold the object (the converted task runs up to the
+/// planner's lead ahead of the cables measured: counted from the newest task, and ramped
+/// as the compensation ramps it, the estimate of a grasp took the object's stretch 0.2 s
+/// early) and the desired motion's drag on the links' middles.
+struct TickLoad {
+    tick: u64,
+    object_held: bool,
+    drag: Vec<Vector3<f64>>,
+}
 
 /// Each cable's encoder zero, m: `[calibration]`'s, or 0 (homed exactly).
 fn encoder_zeros(config: &Config, chain: &Chain) -> Vec<f64> {
@@ -476,6 +484,10 @@ fn encoder_zeros(config: &Config, chain: &Chain) -> Vec<f64> {
 /// 0.3 s before the jaws took the object, and the drive's current hit its 5 A limit.
 struct HeldLoad {
     share: f64,
+    /// Whether the jaws hold the object at the newest task tick, as the command has it:
+    /// from the end of their closing time until they are half open. The plant takes the
+    /// load then at once, so that the cables' stretch steps and the estimate's must too.
+    jaws_hold: bool,
     /// Task ticks the gripper command has been on (positive) or off (negative).
     ticks_in_state: i64,
     close_ticks: i64,
@@ -490,6 +502,7 @@ impl HeldLoad {
         let dt = config.clock.period_s();
         Self {
             share: 0.0,
+            jaws_hold: false,
             ticks_in_state: -1,
             close_ticks: (config.gripper.close_time_s / dt).round() as i64,
             step_per_tick: dt / HOLD_RAMP_S,
@@ -508,8 +521,10 @@ impl HeldLoad {
                 (false, true) => -1,
             };
             let target = if self.ticks_in_state >= self.close_ticks {
+                self.jaws_hold = true;
                 1.0
             } else if -self.ticks_in_state > self.close_ticks / 2 {
+                self.jaws_hold = false;
                 0.0
             } else {
                 self.share
@@ -549,7 +564,7 @@ impl Converter {
             motion_drag: MotionDrag::new(config.clock.period_s()),
             mechanics: config.mechanics.clone(),
             encoder_zero_m: encoder_zeros(config, chain),
-            drag_of_estimated_ticks: VecDeque::with_capacity(DRAG_REMEMBERED),
+            loads_of_estimated_ticks: VecDeque::with_capacity(LOADS_REMEMBERED),
             trim_damping_m: TRIM_DAMPING * chain.straight_length(),
             end_position_jacobian: vec![Vector3::zeros(); chain.angle_count()],
             end_axis_jacobian: vec![Vector3::zeros(); chain.angle_count()],
@@ -557,10 +572,14 @@ impl Converter {
         }
     }
 
-    /// The desired motion's drag at `tick`, if it was converted lately and is one the
-    /// pose is estimated at (none: empty).
-    fn drag_at(&self, tick: u64) -> &[Vector3<f64>] {
-        self.drag_of_estimated_ticks.iter().find(|(t, _)| *t == tick).map_or(&[], |(_, d)| d.as_slice())
+    /// Whether the jaws hold the object at `tick`, and the desired motion's drag there, if
+    /// it was converted lately and is one the pose is estimated at (else as at the newest
+    /// task, without drag).
+    fn load_at(&self, tick: u64) -> (bool, &[Vector3<f64>]) {
+        self.loads_of_estimated_ticks
+            .iter()
+            .find(|l| l.tick == tick)
+            .map_or((self.held.jaws_hold, &[]), |l| (l.object_held, l.drag.as_slice()))
     }
 
     /// The angles `solved` (whose frames are in `self.frames`) moved so that the tip moves
@@ -601,22 +620,16 @@ impl Converter {
         let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
         let drag = self.motion_drag.drag(&self.mechanics, &self.chain, &self.frames, tick, &middles);
         if tick.is_multiple_of(POSE_EVERY_TICKS) {
-            if self.drag_of_estimated_ticks.len() == DRAG_REMEMBERED {
-                self.drag_of_estimated_ticks.pop_front();
-            }
-            self.drag_of_estimated_ticks.push_back((tick, drag.clone()));
+            // The oldest entry's buffer is reused once all are taken.
+            let mut entry = match self.loads_of_estimated_ticks.len() {
+                LOADS_REMEMBERED => self.loads_of_estimated_ticks.pop_front().expect("full"),
+                _ => TickLoad { tick, object_held: false, drag: Vec::with_capacity(drag.len()) },
+            };
+            (entry.tick, entry.object_held) = (tick, self.held.jaws_hold);
+            entry.drag.clone_from(&drag);
+            self.loads_of_estimated_ticks.push_back(entry);
         }
-        // Stretch is linear in the load, so a share of the object's is a blend (both
-        // statics solved only during the 0.1 s ramp).
-        let mut stretch = |holding| model.relative_in(&self.chain, &self.frames, holding, &drag);
-        let stretch = if held <= 0.0 {
-            stretch(false)?
-        } else if held >= 1.0 {
-            stretch(true)?
-        } else {
-            let (free, holding) = (stretch(false)?, stretch(true)?);
-            free.iter().zip(&holding).map(|(f, h)| f + held * (h - f)).collect()
-        };
+        let stretch = model.relative_in_held(&self.chain, &self.frames, held, &drag)?;
         for (d, s) in self.displacement.iter_mut().zip(stretch) {
             *d -= s;
         }
@@ -711,5 +724,32 @@ impl Converter {
         }
         sp.solve_ns = monotonic_ns().saturating_sub(received_ns);
         Ok((sp, achieved))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The jaws hold the object from the end of their closing time (the plant takes its
+    /// load then) until they have had half of it to open; the compensation's share
+    /// ramps in after.
+    #[test]
+    fn the_jaws_hold_the_object_from_their_closing_time_until_half_open() {
+        let config = Config::default();
+        let close_ticks = (config.gripper.close_time_s / config.clock.period_s()).round() as u64;
+        let mut held = HeldLoad::new(&config);
+        held.advance(true, close_ticks - 10);
+        assert!(!held.jaws_hold);
+        assert_eq!(held.share, 0.0);
+        held.advance(true, 20);
+        assert!(held.jaws_hold);
+        assert!(held.share > 0.0 && held.share < 1.0, "{}", held.share);
+        held.advance(true, close_ticks);
+        assert_eq!(held.share, 1.0);
+        held.advance(false, close_ticks / 2 - 10);
+        assert!(held.jaws_hold);
+        held.advance(false, 20);
+        assert!(!held.jaws_hold);
     }
 }
