@@ -25,8 +25,8 @@ impl Tracker {
     /// The tracker of a validated config, on a clock of `clock_hz` (none when absent).
     pub fn new(config: &TrackerConfig, clock_hz: f64) -> Option<Self> {
         config.present.then(|| Self {
-            every_ticks: ((clock_hz / config.rate_hz).round() as u64).max(1),
-            latency_ticks: (config.latency_s * clock_hz).round() as u64,
+            every_ticks: config.every_ticks(clock_hz),
+            latency_ticks: config.latency_ticks(clock_hz),
             noise_m: config.noise_m,
             dropout_rate: config.dropout_rate,
             glitch_rate: config.glitch_rate,

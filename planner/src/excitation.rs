@@ -78,7 +78,7 @@ fn through(start: Vector3<f64>, waypoints: &[Vector3<f64>]) -> Vec<Segment> {
 fn identified(config: &Config, chain: &Chain, segments: &[Segment]) -> Result<usize, crate::PlanError> {
     let traj = time_scale(segments, &config.planner, config.clock.period_s());
     let report = check(&traj, &config.planner, chain)?;
-    let every_tracked = ((config.clock.rate_hz / config.tracker.rate_hz).round() as usize).max(1);
+    let every_tracked = config.tracker.every_ticks(config.clock.rate_hz) as usize;
     let tracked = report.angles.len().div_ceil(every_tracked);
     // As many as `cdhrm-calibrate` will take of the run.
     let every = every_tracked * tracked.div_ceil(calibration::samples_for(chain.joints())).max(1);

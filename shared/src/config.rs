@@ -68,6 +68,16 @@ impl Default for TrackerConfig {
 }
 
 impl TrackerConfig {
+    /// Clock ticks from one measurement to the next (at least 1), on a clock of `clock_hz`.
+    pub fn every_ticks(&self, clock_hz: f64) -> u64 {
+        ((clock_hz / self.rate_hz).round() as u64).max(1)
+    }
+
+    /// Clock ticks from the instant measured to the sample published.
+    pub fn latency_ticks(&self, clock_hz: f64) -> u64 {
+        (self.latency_s * clock_hz).round() as u64
+    }
+
     fn problems(&self, clock_hz: f64, errors: &mut Vec<FieldError>) {
         if !self.present {
             return;

@@ -36,7 +36,7 @@ pub struct TipLoop {
     applied: Vector3<f64>,
     ramp: Vector3<f64>,
     /// Ticks between measurements.
-    every_ticks: f64,
+    every_ticks: u64,
     max_ramp_m_per_tick: f64,
     /// The tasks converted lately: tick, desired position, the trim it was given.
     given: VecDeque<(u64, Vector3<f64>, Vector3<f64>)>,
@@ -59,6 +59,10 @@ pub struct Counts {
     pub largest_trim_m: f64,
 }
 
+/// Tracker periods a measurement may arrive late and still find the task it was taken
+/// at (in lockstep none is late; in real time the solver may wake after several).
+const LATE_PERIODS_KEPT: u64 = 8;
+
 impl TipLoop {
     /// The loop of a validated config, when `[tip_loop]` enables it.
     pub fn new(config: &Config) -> Option<Self> {
@@ -66,13 +70,13 @@ impl TipLoop {
         c.enabled.then(|| Self {
             gain: c.gain,
             lead_ticks: c.lead_ticks,
-            latency_ticks: (config.tracker.latency_s * config.clock.rate_hz).round() as u64,
+            latency_ticks: config.tracker.latency_ticks(config.clock.rate_hz),
             max_trim_m: c.max_trim_m,
             max_jump_m: c.max_jump_m,
             trim: Vector3::zeros(),
             applied: Vector3::zeros(),
             ramp: Vector3::zeros(),
-            every_ticks: (config.clock.rate_hz / config.tracker.rate_hz).round().max(1.0),
+            every_ticks: config.tracker.every_ticks(config.clock.rate_hz),
             max_ramp_m_per_tick: c.max_trim_speed_m_s * config.clock.period_s(),
             given: VecDeque::new(),
             measurements: VecDeque::new(),
@@ -101,7 +105,8 @@ impl TipLoop {
             }
             let m = self.measurements.pop_front().expect("a front");
             if self.take(&m) {
-                self.ramp = ((self.trim - self.applied) / self.every_ticks).cap_magnitude(self.max_ramp_m_per_tick);
+                let spread = (self.trim - self.applied) / self.every_ticks as f64;
+                self.ramp = spread.cap_magnitude(self.max_ramp_m_per_tick);
             }
         }
         let remaining = self.trim - self.applied;
@@ -113,8 +118,10 @@ impl TipLoop {
     /// trim (the arm cannot move its tip along every direction: straight, not along its
     /// axis).
     pub fn given(&mut self, task_tick: u64, desired: Vector3<f64>, achieved: Vector3<f64>) {
-        // Remember the tasks as far back as a measurement of them can arrive.
-        let keep = self.latency_ticks + self.lead_ticks + 4 * self.lead_ticks.max(10);
+        // Remember the tasks as far back as a measurement of them can arrive: one is
+        // taken by the task `latency + lead` ticks after it, or, delivered late, by one of
+        // the next LATE_PERIODS_KEPT tracker periods' tasks.
+        let keep = self.latency_ticks + self.lead_ticks + LATE_PERIODS_KEPT * self.every_ticks;
         while self.given.front().is_some_and(|(t, _, _)| t + keep < task_tick) {
             self.given.pop_front();
         }
@@ -127,10 +134,12 @@ impl TipLoop {
             self.counts.dropouts += 1;
             return false;
         }
-        let Some((_, desired, given)) = self.given.iter().find(|(t, _, _)| *t == m.tick) else {
+        // `given` is in tick order.
+        let Ok(at) = self.given.binary_search_by_key(&m.tick, |(t, _, _)| *t) else {
             self.counts.unmatched += 1;
             return false;
         };
+        let (_, desired, given) = self.given[at];
         // The tip is where the trimmed task put it, plus the arm's own offset. The trim is
         // a filtered estimate of minus that offset, not an integral: where the arm cannot
         // follow it (`achieved` short of it), it does not wind up beyond the offset.
