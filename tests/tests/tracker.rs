@@ -59,3 +59,25 @@ fn the_tip_loop_trims_the_tip_to_within_the_trackers_noise_and_refuses_its_glitc
     assert!(taken > 900.0 && (0.015..0.05).contains(&(counts["refused"] / taken)), "{counts:?}");
     assert!(counts["largest_trim_m"] < 1e-3 && counts["clamped"] == 0.0, "{counts:?}");
 }
+
+/// A 16-joint arm amplifies each cable's micrometres at its tip more than a 100 Hz
+/// tracker's loop can take out: at the paper's gains, 52 µm RMS on "ZJ" with the loop
+/// (exact arm). With `docs/examples/sixteen-joints.toml` (a stiffer cable loop, the IK's
+/// posture drift braked), 30 µm: within twice the tracker's noise.
+#[test]
+fn a_sixteen_joint_arm_with_a_stiffer_cable_loop_holds_its_tip_within_twice_the_trackers_noise() {
+    let dir = scratch("tip-loop-n16");
+    let example = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/examples/sixteen-joints.toml");
+    let loop_on = "\n[tracker]\npresent = true\n[tip_loop]\nenabled = true\n";
+    let tip = |name: &str, arm: &str| {
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(&config, format!("{arm}{loop_on}")).unwrap();
+        let out = launch(&dir, name, &["--lockstep", "--config", config.to_str().unwrap(), "--text", "ZJ"]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Done), "{name}: {stderr}");
+        summary(&dir.join(name))["ee_error_truth_rms_m"].as_f64().unwrap()
+    };
+    let stiff = tip("stiff", &std::fs::read_to_string(example).unwrap());
+    let paper = tip("paper", "[arm]\njoints = 16\n");
+    assert!(stiff < 2.0 * 20e-6 && stiff < 0.8 * paper, "{stiff} m RMS with the example's settings, {paper} m without");
+}
