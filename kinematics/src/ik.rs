@@ -851,7 +851,9 @@ impl IkSolver {
                 posture_move = self.fill_posture_step(rows, &y_posture);
                 // The step is the whole way to the (linearised) optimum: its largest
                 // component is the distance left, which braking turns into a speed.
-                let angle_cap = caps.angle.min((2.0 * caps.braking * posture_move).sqrt());
+                let braked =
+                    if caps.braking.is_finite() { (2.0 * caps.braking * posture_move).sqrt() } else { caps.angle };
+                let angle_cap = caps.angle.min(braked);
                 if posture_move * gain > angle_cap {
                     gain = angle_cap / posture_move;
                 }
