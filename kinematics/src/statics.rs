@@ -543,7 +543,6 @@ impl StretchModel {
                 *p += share * (s - *p);
                 *a = m + *p;
             }
-            self.last_stretch.clone_from(&applied);
             let next = estimator.estimate(chain, &arm_side);
             let moved = next.angles.iter().zip(&est.angles).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             est = next;
@@ -555,6 +554,7 @@ impl StretchModel {
             }
             moved_before = moved;
         }
+        self.last_stretch = applied;
         est
     }
 

@@ -43,14 +43,7 @@ fn the_tracker_measures_the_tip_with_its_own_noise_and_dropouts_and_sees_what_th
 fn the_tip_loop_trims_the_tip_to_within_the_trackers_noise_and_refuses_its_glitches() {
     let dir = scratch("tip-loop");
     let base = "[planner]\nsettle_s = 0.1\n[tracker]\npresent = true\nglitch_rate = 0.03\nglitch_m = 0.005\n";
-    let tip = |name: &str, extra: &str| {
-        let config = dir.join(format!("{name}.toml"));
-        std::fs::write(&config, format!("{base}{extra}")).unwrap();
-        let out = launch(&dir, name, &["--lockstep", "--config", config.to_str().unwrap(), "--text", "ZJ"]);
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Done), "{name}: {stderr}");
-        summary(&dir.join(name))["ee_error_truth_rms_m"].as_f64().unwrap()
-    };
+    let tip = |name: &str, extra: &str| lockstep_zj_tip_error(&dir, name, &format!("{base}{extra}"));
     let (open, closed) = (tip("open", ""), tip("closed", "[tip_loop]\nenabled = true\n"));
     assert!(closed < 2.0 * 20e-6 && closed < 0.7 * open, "with the loop {closed} m RMS, without {open} m");
     let counts = tip_loop_counts(&dir.join("closed"));
@@ -69,15 +62,19 @@ fn a_sixteen_joint_arm_with_a_stiffer_cable_loop_holds_its_tip_within_twice_the_
     let dir = scratch("tip-loop-n16");
     let example = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/examples/sixteen-joints.toml");
     let loop_on = "\n[tracker]\npresent = true\n[tip_loop]\nenabled = true\n";
-    let tip = |name: &str, arm: &str| {
-        let config = dir.join(format!("{name}.toml"));
-        std::fs::write(&config, format!("{arm}{loop_on}")).unwrap();
-        let out = launch(&dir, name, &["--lockstep", "--config", config.to_str().unwrap(), "--text", "ZJ"]);
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Done), "{name}: {stderr}");
-        summary(&dir.join(name))["ee_error_truth_rms_m"].as_f64().unwrap()
-    };
+    let tip = |name: &str, arm: &str| lockstep_zj_tip_error(&dir, name, &format!("{arm}{loop_on}"));
     let stiff = tip("stiff", &std::fs::read_to_string(example).unwrap());
     let paper = tip("paper", "[arm]\njoints = 16\n");
     assert!(stiff < 2.0 * 20e-6 && stiff < 0.8 * paper, "{stiff} m RMS with the example's settings, {paper} m without");
+}
+
+/// Lockstep "ZJ" as run `name` under `dir` with the config `toml`: the tip's RMS error
+/// against the truth, m (the run must end done).
+fn lockstep_zj_tip_error(dir: &std::path::Path, name: &str, toml: &str) -> f64 {
+    let config = dir.join(format!("{name}.toml"));
+    std::fs::write(&config, toml).unwrap();
+    let out = launch(dir, name, &["--lockstep", "--config", config.to_str().unwrap(), "--text", "ZJ"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Done), "{name}: {stderr}");
+    summary(&dir.join(name))["ee_error_truth_rms_m"].as_f64().unwrap()
 }
