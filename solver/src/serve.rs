@@ -64,7 +64,7 @@ pub struct KinematicsProcess {
     /// Per cable: where its encoder reads zero off the straight arm's slider
     /// (`[calibration]`'s; 0 as drawn). A reading plus its zero is the slider's position.
     encoder_zero_m: Vec<f64>,
-    /// The readings plus their zeros, reused (the estimate allocates nothing else).
+    /// The readings plus their zeros, reused from one estimate to the next.
     sliders: Vec<f64>,
     /// The setpoint converted last, sent once the next one gives its rate.
     pending: Option<CableSetpoint>,
