@@ -24,4 +24,4 @@ pub mod workspace;
 pub use chain::{Chain, Frames, Pose};
 pub use estimate::{CableEstimator, Estimate};
 pub use ik::{IkMethod, IkOptions, IkSolution, IkSolver, IkTarget, STREAM_POSTURE_RATE_RAD_S};
-pub use statics::{StaticsError, StretchModel, TensionModel, Tensions};
+pub use statics::{EstimatedMotion, StaticsError, StretchModel, TensionModel, Tensions};

@@ -10,7 +10,7 @@
 use crate::tip_loop::TipLoop;
 use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::StaticsError;
-use cdhrm_kinematics::{CableEstimator, Chain, Frames, IkSolver, IkTarget, StretchModel};
+use cdhrm_kinematics::{CableEstimator, Chain, EstimatedMotion, Frames, IkSolver, IkTarget, StretchModel};
 use cdhrm_runtime::{Flow, Process, Runtime, HEALTH_EVERY_TICKS};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::dataflow::Party;
@@ -61,6 +61,8 @@ pub struct KinematicsProcess {
     converter: Converter,
     estimator: CableEstimator,
     pose_stretch: Option<StretchModel>,
+    /// The motion the pose estimates make, whose water drag the cables hold.
+    estimated_motion: EstimatedMotion,
     /// Per cable: where its encoder reads zero off the straight arm's slider
     /// (`[calibration]`'s; 0 as drawn). A reading plus its zero is the slider's position.
     encoder_zero_m: Vec<f64>,
@@ -108,6 +110,7 @@ impl KinematicsProcess {
             converter: Converter::new(&chain, config),
             estimator: CableEstimator::new(),
             pose_stretch: config.mechanics.compensate_stretch.then(|| StretchModel::new(&chain, config).ok()).flatten(),
+            estimated_motion: EstimatedMotion::new(config.clock.period_s()),
             encoder_zero_m: encoder_zeros(config, &chain),
             sliders: Vec::with_capacity(chain.cable_count()),
             pending: None,
@@ -160,7 +163,10 @@ impl KinematicsProcess {
         self.sliders.extend(read.iter().zip(&self.encoder_zero_m).map(|(r, z)| r + z));
         let (object_held, drag) = self.converter.load_at(tick);
         match &mut self.pose_stretch {
-            Some(model) => model.estimate(&self.chain, &mut self.estimator, &self.sliders, object_held, drag),
+            Some(model) => {
+                let motion = &mut self.estimated_motion;
+                model.estimate_moving(&self.chain, &mut self.estimator, &self.sliders, object_held, drag, motion, tick)
+            }
             None => self.estimator.estimate(&self.chain, &self.sliders),
         }
     }
