@@ -123,9 +123,62 @@ fn estimate(cr: &mut Criterion) {
     g.finish();
 }
 
+/// The pose estimate with the cables' stretch (every 10th tick in the solver), along a
+/// slow motion whose drag the cables hold: with the plan's drag as given, and with the
+/// drag of the motion its estimates make solved with the pose (the solver's). Target:
+/// the latter within 3x the former, and under 1 ms at N = 16 (the solver's 10 ms
+/// between estimates).
+fn pose_estimate(cr: &mut Criterion) {
+    use cdhrm_kinematics::{statics, EstimatedMotion, StretchModel};
+    let mut g = cr.benchmark_group("pose_estimate");
+    for n in [5, 16] {
+        let config = cdhrm_shared::Config::from_toml_str(&format!("[arm]\njoints = {n}\n"), "bench").unwrap();
+        let c = Chain::new(&config.arm);
+        let dt = 10.0 * config.clock.period_s();
+        let pose = |k: usize| -> Vec<f64> {
+            (0..c.angle_count()).map(|m| 0.02 * ((m as f64) * 0.7).sin() + 0.005 * dt * k as f64).collect()
+        };
+        let mut truth = StretchModel::new(&c, &config).unwrap();
+        let mut drags = Vec::new();
+        let samples: Vec<Vec<f64>> = (0..50)
+            .map(|k| {
+                let (q, frames) = (pose(k), c.frames(&pose(k)));
+                let ahead = statics::link_middles(&c, &c.frames(&pose(k + 1)));
+                let now = statics::link_middles(&c, &frames);
+                let drag: Vec<_> = (0..c.joints())
+                    .map(|j| statics::link_drag(&config.mechanics, &c, &frames, j, &((ahead[j] - now[j]) / dt), None))
+                    .collect();
+                let stretch = truth.relative_loaded(&c, &q, false, &drag).unwrap();
+                drags.push(drag);
+                c.cable_displacements(&q).iter().zip(&stretch).map(|(l, s)| l - s).collect()
+            })
+            .collect();
+        let mut model = StretchModel::new(&c, &config).unwrap();
+        let mut est = CableEstimator::new();
+        let mut k = 0;
+        g.bench_with_input(BenchmarkId::new("plan_drag", n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) % samples.len();
+                black_box(model.estimate(&c, &mut est, &samples[k], false, &drags[k]).residual_rms)
+            })
+        });
+        let mut motion = EstimatedMotion::new(config.clock.period_s());
+        g.bench_with_input(BenchmarkId::new("own_motion_drag", n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) % samples.len();
+                let tick = 10 * k as u64;
+                black_box(
+                    model.estimate_moving(&c, &mut est, &samples[k], false, &drags[k], &mut motion, tick).residual_rms,
+                )
+            })
+        });
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = forward, jacobians, inverse, estimate
+    targets = forward, jacobians, inverse, estimate, pose_estimate
 }
 criterion_main!(benches);

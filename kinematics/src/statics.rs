@@ -423,12 +423,8 @@ const ESTIMATE_ITERATIONS: usize = 24;
 const MIN_STRETCH_SHARE: f64 = 1.0 / 16.0;
 const ESTIMATE_TOLERANCE_RAD: f64 = 1e-9;
 
-/// [`StretchModel::estimate_moving`]'s iterations at most, the share of the drag's
-/// correction it starts at, and its tolerance (0.1 mN moves the 16-joint arm's tip by
-/// about 0.2 µm). Warm-started from the desired motion's drag, with the previous estimates'
-/// motion behind it, four iterations at a share of 0.4 already gave the 16-joint "ZJU"
-/// estimate to 0.1 µm of sixteen at 0.2.
-const MOVING_DRAG_ITERATIONS: usize = 8;
+/// The share of the drag's correction [`StretchModel::estimate_moving`] starts at, and
+/// its tolerance (0.1 mN moves the 16-joint arm's tip by about 0.2 µm).
 const MOVING_DRAG_SHARE: f64 = 0.4;
 const MOVING_DRAG_TOLERANCE_N: f64 = 1e-4;
 
@@ -452,8 +448,8 @@ pub struct StretchModel {
     with_object: Vector3<f64>,
     /// The stretch of the last [`StretchModel::estimate`], its next warm start.
     last_stretch: Vec<f64>,
-    /// The frames of [`StretchModel::estimate_moving`]'s iterates.
-    moving_frames: Frames,
+    /// The frames of an estimate's iterates, reused.
+    fit_frames: Frames,
 }
 
 impl StretchModel {
@@ -475,7 +471,7 @@ impl StretchModel {
             payload,
             with_object: payload + Vector3::from(config.gripper.object_wet_weight(m)),
             last_stretch: Vec::new(),
-            moving_frames: Frames::default(),
+            fit_frames: Frames::default(),
         };
         let straight = chain.frames(&vec![0.0; chain.angle_count()]);
         model.at_zero = model.total(chain, &straight, false, &[])?;
@@ -579,65 +575,16 @@ impl StretchModel {
         holding_object: bool,
         link_forces: &[Vector3<f64>],
     ) -> crate::Estimate {
-        // Warm start: the last estimate's stretch (a stream of estimates moves little).
-        let mut applied = vec![0.0; measured.len()];
-        if self.last_stretch.len() == measured.len() {
-            applied.copy_from_slice(&self.last_stretch);
-        }
-        let mut arm_side: Vec<f64> = measured.iter().zip(&applied).map(|(m, s)| m + s).collect();
-        let mut est = estimator.estimate(chain, &arm_side);
-        let mut within = Vec::with_capacity(est.angles.len());
-        // Each iteration takes this share of the stretch's correction: all of it while the
-        // iteration contracts, half as much each time it does not. Near the joint limits
-        // the fixed point alternates and grows (the stretch's sensitivity to the pose,
-        // times the pose's to the cables, there beyond minus one: just beyond on the
-        // prototype, where halved, that mode shrinks by 0.03 an iteration): a deep
-        // circle's estimate converges instead of swinging millimetres about the pose.
-        let mut share = 1.0;
-        let mut moved_before = f64::INFINITY;
-        for _ in 0..ESTIMATE_ITERATIONS {
-            // The stretch of the pose within the limits: an iterate beyond them (the
-            // arm cannot be there) has no pulling tensions, and a stretch left stale by
-            // one held every later estimate of a deep circle 50 mm off.
-            within.clear();
-            within.extend_from_slice(&est.angles);
-            chain.clamp_to_limits(&mut within);
-            let Ok(s) = self.relative_loaded(chain, &within, holding_object, link_forces) else {
-                // The plain estimate, and the next one starts cold.
-                self.last_stretch.clear();
-                return estimator.estimate(chain, measured);
-            };
-            for (((a, m), p), s) in arm_side.iter_mut().zip(measured).zip(&mut applied).zip(&s) {
-                *p += share * (s - *p);
-                *a = m + *p;
-            }
-            let next = estimator.estimate(chain, &arm_side);
-            let moved = next.angles.iter().zip(&est.angles).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-            est = next;
-            if moved < ESTIMATE_TOLERANCE_RAD {
-                break;
-            }
-            if moved > 0.9 * moved_before {
-                share = (share * 0.5).max(MIN_STRETCH_SHARE);
-            }
-            moved_before = moved;
-        }
-        self.last_stretch = applied;
-        est
+        let mut forces = link_forces.to_vec();
+        self.fit(chain, estimator, measured, holding_object, &mut forces, None).0
     }
 
     /// As [`StretchModel::estimate`] of the sliders `measured` at `tick`, with the water
     /// drag of the motion the estimates themselves make (see [`EstimatedMotion`], which
     /// remembers this one), solved with the pose: the drag is the implicit
-    /// −½ρC_dA·|v|·v of the pose being solved for, as the plant's is. `start` is the drag
-    /// the solve starts from (the desired motion's; none: empty), and the estimate keeps
-    /// it while no earlier estimate is remembered.
-    ///
-    /// Its fixed point is stable but the plain iteration to it is not: an estimate a
-    /// little off moves its velocity by that over the estimates' spacing, and the drag of
-    /// that moves the pose back by more (on the 16-joint arm about twice as much, and the
-    /// iteration ran 1.9 m away). So each iteration takes a share of the drag's
-    /// correction, halved while the correction does not shrink.
+    /// −½ρC_dA·|v|·v of the pose being solved for, as the plant's is. `start` is the
+    /// plan's drag (none: empty): the solve starts from it plus the last estimate's
+    /// correction of it, and keeps it while no earlier estimate is remembered.
     #[allow(clippy::too_many_arguments)]
     pub fn estimate_moving(
         &mut self,
@@ -654,54 +601,120 @@ impl StretchModel {
             true => start.iter().zip(&motion.correction).map(|(s, c)| s + c).collect(),
             false => start.to_vec(),
         };
-        let first = self.estimate(chain, estimator, measured, holding_object, &applied);
-        let mut est = first.clone();
-        let mut frames = std::mem::take(&mut self.moving_frames);
+        let (mut est, converged) =
+            self.fit(chain, estimator, measured, holding_object, &mut applied, Some((motion, tick)));
+        let correction: Vec<_> = match converged {
+            true => applied.iter().enumerate().map(|(j, a)| a - start.get(j).unwrap_or(&zero)).collect(),
+            // A motion too fast for the estimates' spacing (its drag's correction grew):
+            // the plan's drag, and the next estimate starts from it again.
+            false => {
+                applied = start.to_vec();
+                est = self.fit(chain, estimator, measured, holding_object, &mut applied, None).0;
+                Vec::new()
+            }
+        };
+        let mut frames = std::mem::take(&mut self.fit_frames);
+        chain.frames_into(&est.angles, &mut frames);
+        motion.remember(tick, link_middles(chain, &frames), correction.into_iter());
+        self.fit_frames = frames;
+        est
+    }
+
+    /// The fixed point of [`StretchModel::estimate`] with the forces `applied` on the
+    /// links' middles; with `moving`, the drag of the motion from the last estimates to
+    /// the pose being solved for, found in the same iterations (`applied` left at it).
+    /// False when that drag's correction grew instead of converging, or the statics
+    /// failed (the plain estimate then, and the next one starts cold).
+    ///
+    /// The drag's fixed point is stable but the plain iteration to it is not: an
+    /// estimate a little off moves its velocity by that over the estimates' spacing, and
+    /// the drag of that moves the pose back by more (on the 16-joint arm about twice as
+    /// much, and the iteration ran 1.9 m away). So each iteration takes a share of the
+    /// drag's correction, halved while the correction does not shrink.
+    fn fit(
+        &mut self,
+        chain: &Chain,
+        estimator: &mut crate::CableEstimator,
+        measured: &[f64],
+        holding_object: bool,
+        applied: &mut Vec<Vector3<f64>>,
+        mut moving: Option<(&EstimatedMotion, u64)>,
+    ) -> (crate::Estimate, bool) {
+        // Warm start: the last estimate's stretch (a stream of estimates moves little).
+        let mut stretch = vec![0.0; measured.len()];
+        if self.last_stretch.len() == measured.len() {
+            stretch.copy_from_slice(&self.last_stretch);
+        }
+        let mut arm_side: Vec<f64> = measured.iter().zip(&stretch).map(|(m, s)| m + s).collect();
+        let mut est = estimator.estimate(chain, &arm_side);
+        let mut within = Vec::with_capacity(est.angles.len());
+        let mut frames = std::mem::take(&mut self.fit_frames);
         let (mut velocities, mut drag) = (Vec::new(), Vec::new());
-        let (mut share, mut change_before, mut first_change) = (MOVING_DRAG_SHARE, f64::INFINITY, None);
-        let mut iteration = 0;
-        let converged = loop {
-            chain.frames_into(&est.angles, &mut frames);
-            let middles = link_middles(chain, &frames);
-            if !motion.velocities(tick, &middles, &mut velocities) {
-                // Nothing to take a motion from: the start's drag stands.
-                motion.remember(tick, middles, std::iter::empty());
-                break true;
+        // Each iteration takes this share of the stretch's correction: all of it while the
+        // iteration contracts, half as much each time it does not. Near the joint limits
+        // the fixed point alternates and grows (the stretch's sensitivity to the pose,
+        // times the pose's to the cables, there beyond minus one: just beyond on the
+        // prototype, where halved, that mode shrinks by 0.03 an iteration): a deep
+        // circle's estimate converges instead of swinging millimetres about the pose.
+        let (mut share, mut moved_before) = (1.0, f64::INFINITY);
+        let (mut drag_share, mut change_before, mut first_change) = (MOVING_DRAG_SHARE, f64::INFINITY, None);
+        let mut drag_change = 0.0;
+        for _ in 0..ESTIMATE_ITERATIONS {
+            // The stretch of the pose within the limits: an iterate beyond them (the
+            // arm cannot be there) has no pulling tensions, and a stretch left stale by
+            // one held every later estimate of a deep circle 50 mm off.
+            within.clear();
+            within.extend_from_slice(&est.angles);
+            chain.clamp_to_limits(&mut within);
+            chain.frames_into(&within, &mut frames);
+            if let Some((motion, tick)) = moving {
+                let middles = link_middles(chain, &frames);
+                if motion.velocities(tick, &middles, &mut velocities) {
+                    drag.clear();
+                    drag.extend(
+                        (0..middles.len()).map(|j| link_drag(&self.mechanics, chain, &frames, j, &velocities[j], None)),
+                    );
+                    applied.resize(drag.len(), Vector3::zeros());
+                    drag_change = drag.iter().zip(applied.iter()).map(|(d, a)| (d - a).norm()).fold(0.0, f64::max);
+                    if drag_change > 0.9 * change_before {
+                        drag_share = (drag_share * 0.5).max(MIN_STRETCH_SHARE);
+                    }
+                    change_before = drag_change;
+                    first_change.get_or_insert(drag_change);
+                    for (a, d) in applied.iter_mut().zip(&drag) {
+                        *a += drag_share * (d - *a);
+                    }
+                } else {
+                    // Nothing to take a motion from: the start's drag stands.
+                    moving = None;
+                    drag_change = 0.0;
+                }
             }
-            drag.clear();
-            drag.extend(
-                (0..middles.len()).map(|j| link_drag(&self.mechanics, chain, &frames, j, &velocities[j], None)),
-            );
-            applied.resize(drag.len(), zero);
-            let change = drag.iter().zip(&applied).map(|(d, a)| (d - a).norm()).fold(0.0, f64::max);
-            let first_change = *first_change.get_or_insert(change);
-            if change < MOVING_DRAG_TOLERANCE_N || (iteration == MOVING_DRAG_ITERATIONS && change < first_change) {
-                let correction = applied.iter().enumerate().map(|(j, a)| a - start.get(j).unwrap_or(&zero));
-                motion.remember(tick, middles, correction);
-                break true;
+            let Ok(s) = self.relative_in(chain, &frames, holding_object, applied) else {
+                // The plain estimate, and the next one starts cold.
+                self.last_stretch.clear();
+                self.fit_frames = frames;
+                return (estimator.estimate(chain, measured), false);
+            };
+            for (((a, m), p), s) in arm_side.iter_mut().zip(measured).zip(&mut stretch).zip(&s) {
+                *p += share * (s - *p);
+                *a = m + *p;
             }
-            if iteration == MOVING_DRAG_ITERATIONS || !change.is_finite() {
-                break false;
+            let next = estimator.estimate(chain, &arm_side);
+            let moved = next.angles.iter().zip(&est.angles).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            est = next;
+            if moved < ESTIMATE_TOLERANCE_RAD && drag_change < MOVING_DRAG_TOLERANCE_N {
+                break;
             }
-            if change > 0.9 * change_before {
+            if moved > 0.9 * moved_before {
                 share = (share * 0.5).max(MIN_STRETCH_SHARE);
             }
-            change_before = change;
-            for (a, d) in applied.iter_mut().zip(&drag) {
-                *a += share * (d - *a);
-            }
-            est = self.estimate(chain, estimator, measured, holding_object, &applied);
-            iteration += 1;
-        };
-        self.moving_frames = frames;
-        if converged {
-            return est;
+            moved_before = moved;
         }
-        // A motion too fast for the estimates' spacing (its drag's correction grew): the
-        // start's estimate, and the next starts from the plan's drag again.
-        chain.frames_into(&first.angles, &mut self.moving_frames);
-        motion.remember(tick, link_middles(chain, &self.moving_frames), std::iter::empty());
-        first
+        self.fit_frames = frames;
+        self.last_stretch = stretch;
+        let converged = drag_change.is_finite() && first_change.is_none_or(|first| drag_change <= first);
+        (est, converged)
     }
 
     /// As [`StretchModel::relative_in`], with `held` (0 to 1) of the object's load.
@@ -876,19 +889,14 @@ mod tests {
         assert!(untold > 20.0 * told.max(1e-6), "not told: {untold} m, told: {told} m");
     }
 
-    /// A 16-joint arm bending at 5 mrad/s an angle (its tip at about 0.1 m/s), its
-    /// cables holding the drag of that motion, the plan's drag 10 % short of it: the
-    /// estimate that takes the drag of the motion its own estimates make finds the pose
-    /// (the first estimate's error, the plan's, fading by about a third an estimate),
-    /// one that takes the plan's is off by the difference's stretch. The plain iteration
-    /// of that drag ran away on this arm (see `StretchModel::estimate_moving`).
-    #[test]
-    fn the_estimate_takes_the_drag_of_the_motion_its_estimates_make() {
+    /// The last of 21 estimates 10 ticks apart along a bend at `rate` rad/s an angle, and
+    /// the estimate with the plan's drag: their distances to the true tip, m.
+    fn moving_estimate_errors(rate: f64) -> (f64, f64) {
         let config = cdhrm_shared::Config::from_toml_str("[arm]\njoints = 16\n", "test").unwrap();
         let chain = Chain::new(&config.arm);
         let dt = config.clock.period_s();
         let pose_at = |t: f64| -> Vec<f64> {
-            (0..chain.angle_count()).map(|m| 0.02 * ((m as f64) * 0.7).sin() + 0.005 * t).collect()
+            (0..chain.angle_count()).map(|m| 0.02 * ((m as f64) * 0.7).sin() + rate * t).collect()
         };
         let mut truth = StretchModel::new(&chain, &config).unwrap();
         let mut model = StretchModel::new(&chain, &config).unwrap();
@@ -915,8 +923,29 @@ mod tests {
             planned_only =
                 (plain.estimate(&chain, &mut estimator, &sliders, false, &planned).pose.position - tip).norm();
         }
+        (moving, planned_only)
+    }
+
+    /// A 16-joint arm bending at 5 mrad/s an angle (its tip at about 0.1 m/s), its
+    /// cables holding the drag of that motion, the plan's drag 10 % short of it: the
+    /// estimate that takes the drag of the motion its own estimates make finds the pose
+    /// (the first estimate's error, the plan's, fading by about a third an estimate),
+    /// one that takes the plan's is off by the difference's stretch. The plain iteration
+    /// of that drag ran away on this arm (see `StretchModel::fit`).
+    #[test]
+    fn the_estimate_takes_the_drag_of_the_motion_its_estimates_make() {
+        let (moving, planned_only) = moving_estimate_errors(0.005);
         assert!(moving < 1e-6, "with its own motion's drag: {moving} m from the tip");
         assert!(planned_only > 10.0 * moving.max(1e-7), "with the plan's drag: {planned_only} m, own: {moving} m");
+    }
+
+    /// Ten times faster (the tip at about 1 m/s): the iteration of the drag's correction
+    /// grows instead of converging, and the estimate falls back to the plan's drag, no
+    /// worse than it (the plain iteration had run metres away).
+    #[test]
+    fn a_motion_too_fast_for_the_estimates_spacing_is_estimated_no_worse_than_with_the_plan() {
+        let (moving, planned_only) = moving_estimate_errors(0.05);
+        assert!(moving.is_finite() && moving <= planned_only * 1.001, "own: {moving} m, plan's: {planned_only} m");
     }
 
     /// At the corners of the joint limits (the sweep's deep circle on the prototype) the

@@ -82,7 +82,7 @@ fn sixteen_joints_write_a_stroke() {
     let s = run("n16", "[arm]\njoints = 16\n", &["--text", "-"]);
     assert_eq!(s["cables"], 48);
     // The pose the cables say, with the water drag of the motion the estimates make (the
-    // plant's is the true motion's): 6.4 µm RMS off the truth; with the plan's drag,
+    // plant's is the true motion's): 6.3 µm RMS off the truth; with the plan's drag,
     // which the true motion lags and ripples about, 9.9 µm.
     let estimate = s["estimate_vs_truth_rms_m"].as_f64().unwrap();
     assert!(estimate < 8e-6, "the estimate is {:.1} µm RMS off the truth", estimate * 1e6);

@@ -54,7 +54,7 @@ fn set3_grasps_the_object_and_lifts_it_out_of_the_container() {
     assert_eq!(s["object_grasped_at_end"], true, "{s}");
     assert_eq!(s["object_lifted_out"], true, "{s}");
     // The pose the cables say, the object's load counted from when the jaws take it (as
-    // the plant does): 3.0 µm RMS off the truth; counted from the newest task's gripper
+    // the plant does): 2.9 µm RMS off the truth; counted from the newest task's gripper
     // command, which runs the planner's lead ahead, 44.5 µm.
     let estimate = s["estimate_vs_truth_rms_m"].as_f64().unwrap();
     assert!(estimate < 10e-6, "the estimate is {:.1} µm RMS off the truth", estimate * 1e6);
