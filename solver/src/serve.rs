@@ -469,7 +469,8 @@ const LOADS_REMEMBERED: usize = 64;
 /// pose at that tick: whether the jaws hold the object (the converted task runs up to the
 /// planner's lead ahead of the cables measured: counted from the newest task, and ramped
 /// as the compensation ramps it, the estimate of a grasp took the object's stretch 0.2 s
-/// early) and the desired motion's drag on the links' middles.
+/// early) and the desired motion's drag on the links' middles (where the estimate's drag
+/// of the arm's own motion starts from; see `StretchModel::estimate_moving`).
 struct TickLoad {
     tick: u64,
     object_held: bool,
