@@ -322,7 +322,7 @@ impl MotionDrag {
 /// estimate back, the first-order one). The desired motion's drag ([`MotionDrag`]) is the
 /// plan's; the plant's is the true motion's, which lags and ripples about it: on the
 /// 16-joint arm writing "ZJU" they are 3 % RMS apart, and the estimate that took the
-/// plan's was 11.7 µm off the truth, with this one 6.1 µm.
+/// plan's was 11.7 µm off the truth, with this one 6.2 µm (the sweep, lockstep).
 #[derive(Debug, Clone)]
 pub struct EstimatedMotion {
     /// The link middles of the last two estimates, with their ticks, oldest first.
