@@ -790,18 +790,23 @@ mod tests {
         }
     }
 
-    /// The generalized load equals the finite-difference gradient of the potential.
+    /// The generalized load equals the finite-difference gradient of the potential: of
+    /// the links' wet weight, a payload at the end and a constant force on each link's
+    /// middle (as the drag is, at one instant).
     #[test]
     fn joint_load_is_the_potential_gradient() {
         let (chain, mut model, m) = setup();
+        let payload = Vector3::new(0.3, -0.2, -1.1);
+        model.set_payload_load(payload);
+        let forces: Vec<_> = (0..5).map(|j| Vector3::new(0.05 * j as f64, -0.1, 0.02 * (j as f64 - 2.0))).collect();
         let q = [0.1, 0.2, -0.2, 0.1, 0.3, -0.1, 0.0, 0.25, -0.15, 0.1];
-        let t = model.solve(&chain, &q, &[false; 15]).unwrap();
+        let t = model.solve_with(&chain, &q, &[false; 15], &forces).unwrap();
         let potential = |q: &[f64]| {
             let f = chain.frames(q);
             let w = Vector3::from(m.link_wet_weight());
-            let mut v = 0.0;
-            for j in 0..5 {
-                v -= w.dot(&(f.centre[j] + f.rotation[j + 1].column(0) * link_middle(&chain)));
+            let mut v = -payload.dot(&f.origin[5]);
+            for (j, force) in forces.iter().enumerate() {
+                v -= (w + force).dot(&(f.centre[j] + f.rotation[j + 1].column(0) * link_middle(&chain)));
             }
             v
         };
