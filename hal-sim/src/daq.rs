@@ -51,6 +51,11 @@ pub struct Daq {
     /// The set values pass the QPID's 16-bit DAC (true) or reach the drives as numbers
     /// (a fieldbus drive's target velocity).
     through_dac: bool,
+    /// Slider metres per count of the motors' encoders (none fitted: None), and each
+    /// motor's tick, count and speed at the last sample: its speed is the counts' difference
+    /// over the ticks between samples.
+    motor_count_m: Option<f64>,
+    motor_counts: Vec<Option<(u64, i64, f64)>>,
     /// The ESCONs' speed scale as configured (±range V is ± the slider's top speed): the
     /// servo's slider speed in m/s becomes this many volts on the analog output.
     volts_per_m_s: f64,
@@ -95,6 +100,8 @@ impl Daq {
             arm_update_ns: 0,
             late: false,
             through_dac: true,
+            motor_count_m: config.hardware.motor_count_m(),
+            motor_counts: vec![None; cables],
             volts_per_m_s: config.hardware.analog_out_range_v / config.hardware.max_slider_speed_m_s(),
         })
     }
@@ -149,6 +156,22 @@ impl Daq {
             fb.drive_enabled[r] = u8::from(self.enabled[r] && !self.watchdog.expired && !ch.drive_faulted);
             fb.motor_current[r] = ch.monitored_current;
             self.true_positions[r] = ch.position;
+        }
+        if let Some(count_m) = self.motor_count_m {
+            fb.drive_speed_read = 1;
+            for r in 0..self.cables {
+                // The motor turns with its slider (gearhead and screw taken as rigid).
+                let count = (self.plant.channels[r].position / count_m).floor() as i64;
+                let speed = match self.motor_counts[r] {
+                    Some((t, _, speed)) if t == tick => speed,
+                    Some((t, before, _)) if t < tick => {
+                        (count - before) as f64 * count_m / ((tick - t) as f64 * self.dt)
+                    }
+                    _ => 0.0,
+                };
+                fb.drive_speed_m_s[r] = speed;
+                self.motor_counts[r] = Some((tick, count, speed));
+            }
         }
         fb
     }
@@ -283,6 +306,41 @@ mod tests {
         let fb = daq.sample(t, 0);
         daq.simulate(t, 0);
         (fb, daq.apply(cmd.map(|c| (c, 0)), 0, true, false))
+    }
+
+    /// With motor encoders, each sample carries the slider's speed from their counts:
+    /// within one count per tick of the slider's true speed, and far finer than the
+    /// LM10's difference; without them, none is claimed.
+    #[test]
+    fn motor_encoders_give_the_sliders_speed_finer_than_the_linear_counts() {
+        let mut config = Config::default();
+        let mut daq = Daq::new(&config, &[]).unwrap();
+        for t in 0..50 {
+            let (fb, _) = tick(&mut daq, t, Some(command(t, &config, 0.05)));
+            assert_eq!(fb.drive_speed_read, 0, "no motor encoder fitted");
+        }
+        config.hardware.motor_encoder_lines = 2048;
+        let count_m = config.hardware.motor_count_m().unwrap();
+        assert!((count_m - 0.004 / (5.8 * 8192.0)).abs() < 1e-15, "{count_m}");
+        let mut daq = Daq::new(&config, &[]).unwrap();
+        let (mut worst, mut worst_linear, mut before) = (0.0_f64, 0.0_f64, None::<f64>);
+        for t in 0..400 {
+            let was = daq.true_positions[0];
+            let (fb, _) = tick(&mut daq, t, Some(command(t, &config, 0.05)));
+            assert_eq!(fb.drive_speed_read, 1);
+            // The true speed over the tick that just ended (the sample follows it).
+            let true_speed = (daq.true_positions[0] - was) / daq.dt;
+            if t > 100 {
+                worst = worst.max((fb.drive_speed_m_s[0] - true_speed).abs());
+                if let Some(b) = before {
+                    worst_linear = worst_linear.max(((fb.displacement[0] - b) / daq.dt - true_speed).abs());
+                }
+            }
+            before = Some(fb.displacement[0]);
+        }
+        let count_per_tick = count_m / daq.dt;
+        assert!(worst <= count_per_tick + 1e-12, "{worst} m/s off, a count per tick is {count_per_tick}");
+        assert!(worst_linear > 10.0 * worst, "the LM10's difference {worst_linear}, the motor's {worst}");
     }
 
     #[test]

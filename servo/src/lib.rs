@@ -10,11 +10,14 @@
 //! proportional and integral terms, so every ramp of the trajectory costs millimetres of
 //! lag; with the feed-forward the lag shrinks to what the drive's own speed loop adds.
 //! The measured speed dl_r/dt is the encoder's backward difference over one tick, as
-//! eq (8) has it. It is not filtered: any filter's lag enters the Kd term during every
+//! eq (8) has it, or the drive's own speed where a motor encoder gives one
+//! (`hardware.motor_encoder_lines`, see [`Pid::update_with_speed`]). The encoder's
+//! difference is not filtered: any filter's lag enters the Kd term during every
 //! acceleration, and on the board-writing task a 2 ms filter raised the worst cable RMSE
 //! from 0.36 µm to 2.65 µm, while the quantisation noise it would remove (one 1 µm count
-//! per 1 ms tick, 1 mm/s, ~0.1 V of set value) is smoothed by the drive's speed loop
-//! anyway. The output saturates at the drive's
+//! per 1 ms tick, 1 mm/s, ~0.1 V of set value) is mostly smoothed by the drive's speed
+//! loop. Not wholly: a 64-joint arm's sliders still jitter by 0.10 mm/s RMS about their
+//! motion, which a motor encoder's speed removes. The output saturates at the drive's
 //! full speed; the integral stops growing while the output saturates in its direction
 //! and its contribution is kept within ±`integral_limit` (anti-windup).
 
@@ -62,12 +65,31 @@ impl Pid {
     /// kick the Kd term by the cable's whole speed (seen as drive-current spikes to the
     /// 5 A limit at every missed tick).
     pub fn update(&mut self, r: usize, tick: u64, desired: f64, desired_rate: f64, measured: f64) -> f64 {
+        self.update_with_speed(r, tick, desired, desired_rate, measured, None)
+    }
+
+    /// As [`Pid::update`], with the Kd term's speed from the drive (`drive_speed`, m/s of
+    /// slider, from the motor's encoder) where there is one. The LM10's difference steps
+    /// by a count per tick (1 mm/s at 1 µm), and the sliders jittered by 0.10 mm/s RMS
+    /// about their motion on a 64-joint arm: drag the plant felt and the pose estimate
+    /// could not see. A motor encoder of 2048 lines counts 84 nm of slider; the speeds that
+    /// smooth the LM10's difference instead lag and tracked worse (docs/calibration.md).
+    pub fn update_with_speed(
+        &mut self,
+        r: usize,
+        tick: u64,
+        desired: f64,
+        desired_rate: f64,
+        measured: f64,
+        drive_speed: Option<f64>,
+    ) -> f64 {
         let g = &self.gains;
         let c = &mut self.cables[r];
-        c.speed = c.last_measured.map_or(0.0, |(last_tick, last)| {
+        let encoder_speed = c.last_measured.map_or(0.0, |(last_tick, last)| {
             let ticks = tick.saturating_sub(last_tick).max(1);
             (measured - last) / (ticks as f64 * self.dt)
         });
+        c.speed = drive_speed.unwrap_or(encoder_speed);
         c.last_measured = Some((tick, measured));
         let error = desired - measured;
         let without_integral = g.kp * error + g.kd * (desired_rate - c.speed) + g.velocity_feedforward * desired_rate;
@@ -129,6 +151,19 @@ mod tests {
         // 10 µm in two ticks is 5 mm/s; the Kd term answers −Kd·5 mm/s.
         let u = p.update(0, 12, 0.0, 0.0, 10e-6);
         assert!((u + 0.005).abs() < 1e-12, "{u}");
+    }
+
+    /// The drive's speed, where given, is the Kd term's: the LM10's difference is not.
+    #[test]
+    fn the_drives_speed_replaces_the_encoders_difference_in_the_kd_term() {
+        let gains = ServoConfig { kp: 0.0, kc: 0.0, velocity_feedforward: 0.0, ..ServoConfig::default() };
+        let mut p = Pid::new(&gains, 0.1, 1e-3, 1);
+        p.update_with_speed(0, 10, 0.0, 0.0, 0.0, Some(0.0));
+        // One count in one tick reads 1 mm/s from the LM10; the motor says 0.3 mm/s.
+        let u = p.update_with_speed(0, 11, 0.0, 0.0, 1e-6, Some(3e-4));
+        assert!((u + 3e-4).abs() < 1e-12, "{u}");
+        let u = p.update_with_speed(0, 12, 0.0, 0.0, 2e-6, None);
+        assert!((u + 1e-3).abs() < 1e-12, "without it, the LM10's difference: {u}");
     }
 
     #[test]

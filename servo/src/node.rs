@@ -247,7 +247,8 @@ impl Servo {
             ..ServoStatus::zeroed()
         };
         for r in 0..cables {
-            let mut u = self.pid.update(r, tick, desired[r], rate[r], measured[r]);
+            let drive_speed = (fb.drive_speed_read == 1).then(|| fb.drive_speed_m_s[r]);
+            let mut u = self.pid.update_with_speed(r, tick, desired[r], rate[r], measured[r], drive_speed);
             // The faulty channel's drive is disabled, its set value 0: it must not fight.
             let disabled = self.hardware_fault.is_some_and(|(d, _)| d.cable == r);
             if disabled {

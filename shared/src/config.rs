@@ -346,6 +346,11 @@ pub struct HardwareConfig {
     /// At 1 or more the screw is self-locking: cable tension alone cannot turn it, so a
     /// disabled drive holds its cable.
     pub screw_friction_ratio: f64,
+    /// Lines per turn of an encoder on each motor (counted ×4), read beside the LM10: the
+    /// servo's Kd term then takes the slider's speed from it, 4·lines·gear/lead counts per
+    /// metre of slider instead of the LM10's one count per µm. 0: none (the paper's EC-max
+    /// 30 has only Hall sensors, six states per turn, 0.115 mm of slider each).
+    pub motor_encoder_lines: u32,
     /// Plant integration steps per tick.
     pub substeps: u32,
     /// How far a slider can go either way from where its cable is zeroed, m (the lead
@@ -372,6 +377,7 @@ impl Default for HardwareConfig {
             gear_ratio: 5.8,
             lead_m: 0.004,
             screw_friction_ratio: 1.3,
+            motor_encoder_lines: 0,
             substeps: 10,
             slider_travel_m: 0.2,
         }
@@ -383,6 +389,12 @@ impl HardwareConfig {
     /// motor with T times this, N·m.
     pub fn m_per_motor_rad(&self) -> f64 {
         self.lead_m / (std::f64::consts::TAU * self.gear_ratio)
+    }
+
+    /// Slider metres per count of the motor encoder; none without one.
+    pub fn motor_count_m(&self) -> Option<f64> {
+        (self.motor_encoder_lines > 0)
+            .then(|| self.lead_m / (self.gear_ratio * 4.0 * f64::from(self.motor_encoder_lines)))
     }
 
     /// Steady motor current to pull a cable in against tension `tension_n`, A: the

@@ -137,7 +137,10 @@ pub struct SensorFeedback {
     pub clock_overrun: u8,
     /// The gripper's "closed" digital input.
     pub gripper_closed: u8,
-    pub _pad: [u8; 1],
+    /// 1 when `drive_speed_m_s` holds each drive's measured speed (a motor encoder is
+    /// fitted, `hardware.motor_encoder_lines`); 0: there is none, and the servo takes the
+    /// speed from the LM10's counts.
+    pub drive_speed_read: u8,
     /// Raw LM10 counts after 4X quadrature decoding.
     pub encoder_counts: [i64; MAX_CABLES],
     /// Measured cable (slider) displacement from the straight pose, m.
@@ -146,6 +149,9 @@ pub struct SensorFeedback {
     pub drive_enabled: [u8; MAX_CABLES],
     /// Motor current from each ESCON's current monitor on the DAQ's analog inputs, A.
     pub motor_current: [f64; MAX_CABLES],
+    /// Each slider's speed from its motor's encoder (counts over the last tick, through
+    /// gearhead and lead screw), m/s; valid when `drive_speed_read` is 1.
+    pub drive_speed_m_s: [f64; MAX_CABLES],
 }
 
 /// The servo's per-cycle status: what it commanded and how far each cable was off.
@@ -468,6 +474,7 @@ unsafe impl Payload for SensorFeedback {
         displacement: f64, MAX_CABLES, Cables;
         drive_enabled: u8, MAX_CABLES, Cables;
         motor_current: f64, MAX_CABLES, Cables;
+        drive_speed_m_s: f64, MAX_CABLES, Cables;
     });
     fn counts(&self) -> (usize, usize) {
         (self.cable_count as usize, 0)
@@ -614,6 +621,8 @@ impl SupervisionNote {
 /// servo's speed estimate overflow to a NaN command).
 pub const FEEDBACK_DISPLACEMENT_LIMIT_M: f64 = 1.0;
 pub const FEEDBACK_CURRENT_LIMIT_A: f64 = 1e3;
+/// A drive's measured slider speed beyond this is corrupt, m/s (sliders top out near 0.1).
+pub const FEEDBACK_SPEED_LIMIT_M_S: f64 = 10.0;
 
 impl SensorFeedback {
     pub fn is_well_formed(&self, cables: usize) -> bool {
@@ -621,6 +630,8 @@ impl SensorFeedback {
             && self.cable_count as usize == cables
             && self.displacement[..cables].iter().all(|d| d.is_finite() && d.abs() <= FEEDBACK_DISPLACEMENT_LIMIT_M)
             && self.motor_current[..cables].iter().all(|i| i.is_finite() && i.abs() <= FEEDBACK_CURRENT_LIMIT_A)
+            && self.drive_speed_read <= 1
+            && self.drive_speed_m_s[..cables].iter().all(|v| v.is_finite() && v.abs() <= FEEDBACK_SPEED_LIMIT_M_S)
     }
 }
 
@@ -659,11 +670,12 @@ impl SensorFeedback {
             watchdog_expired: 0,
             clock_overrun: 0,
             gripper_closed: 0,
-            _pad: [0; 1],
+            drive_speed_read: 0,
             encoder_counts: [0; MAX_CABLES],
             displacement: [0.0; MAX_CABLES],
             drive_enabled: [0; MAX_CABLES],
             motor_current: [0.0; MAX_CABLES],
+            drive_speed_m_s: [0.0; MAX_CABLES],
         }
     }
 }
@@ -824,7 +836,7 @@ const _: () = {
     payload::<TaskSetpoint>(104);
     payload::<CableSetpoint>(48 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 16);
     payload::<ActuatorCommand>(40 + 9 * MAX_CABLES);
-    payload::<SensorFeedback>(32 + 25 * MAX_CABLES);
+    payload::<SensorFeedback>(32 + 33 * MAX_CABLES);
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
@@ -913,7 +925,7 @@ mod tests {
         }
         check::<CableSetpoint>("CableSetpoint", 3);
         check::<ActuatorCommand>("ActuatorCommand", 2);
-        check::<SensorFeedback>("SensorFeedback", 4);
+        check::<SensorFeedback>("SensorFeedback", 5);
         check::<ServoStatus>("ServoStatus", 4);
         check::<PoseEstimate>("PoseEstimate", 1);
         check::<SimTruth>("SimTruth", 6);

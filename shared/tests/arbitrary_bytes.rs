@@ -67,6 +67,10 @@ fn feedback(s: &Shaped) -> SensorFeedback {
     let active = s.count as usize;
     fill(&mut fb.displacement, active, 1e-3, s.sane);
     fill(&mut fb.motor_current, active, 0.5, s.sane.map(|(k, _)| (k, 0.5)));
+    fill(&mut fb.drive_speed_m_s, active, 1e-3, s.sane.map(|(k, _)| (k, 1e-3)));
+    if s.sane.is_some() {
+        fb.drive_speed_read &= 1;
+    }
     fb
 }
 
@@ -121,6 +125,9 @@ fn random_payloads_are_refused_or_sound() {
                 if ok {
                     prop_assert!(cables <= MAX_CABLES && fb.cable_count as usize == cables);
                     prop_assert!(fb.displacement[..cables].iter().all(|d| d.is_finite()));
+                    prop_assert!(
+                        fb.drive_speed_read <= 1 && fb.drive_speed_m_s[..cables].iter().all(|v| v.is_finite())
+                    );
                 }
                 let ok_cmd = cmd.is_well_formed(cables);
                 if ok_cmd {

@@ -31,10 +31,16 @@ pub fn arms(joints: &[usize]) -> Vec<Arm> {
     arms
 }
 
+/// The long arms' motor encoders, lines per turn (84 nm of slider a count).
+const LONG_ARM_MOTOR_ENCODER_LINES: u32 = 2048;
+
 /// Long arms of the prototype's geometry, each with cables stiff enough not to buckle
 /// (the default 40 kN rope holds N <= 20): 1.1 times what the planner's margin asks at
 /// the straight pose (the task's poses ask a few percent more), rounded up to 10 kN.
-/// They write "Z" only: a 64-joint arm runs at about real time in lockstep.
+/// They write "Z" only: a 64-joint arm runs at about real time in lockstep. Their motors
+/// carry 2048-line encoders for the servo's Kd speed: with the LM10's difference alone
+/// the 64-joint arm's sliders jittered and its pose estimate was 12.9 µm off the truth,
+/// with them 7.7 µm (docs/calibration.md).
 pub fn long_arms(joints: &[usize]) -> Result<Vec<Arm>, ToolError> {
     joints
         .iter()
@@ -56,8 +62,12 @@ pub fn long_arms(joints: &[usize]) -> Result<Vec<Arm>, ToolError> {
             let needed = 1.1 * cdhrm_planner::scene::BUCKLING_MARGIN * s.critical_stiffness_n;
             let kn = ((needed / 1e4).ceil() * 10.0).max(40.0);
             Ok(Arm {
-                name: format!("N{n}, EA {kn:.0} kN"),
-                toml: format!("[arm]\njoints = {n}\n[mechanics]\ncable_axial_stiffness_n = {:.0}\n", kn * 1e3),
+                name: format!("N{n}, EA {kn:.0} kN, motor encoders"),
+                toml: format!(
+                    "[arm]\njoints = {n}\n[mechanics]\ncable_axial_stiffness_n = {:.0}\n\
+                     [hardware]\nmotor_encoder_lines = {LONG_ARM_MOTOR_ENCODER_LINES}\n",
+                    kn * 1e3
+                ),
             })
         })
         .collect()
