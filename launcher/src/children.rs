@@ -64,6 +64,18 @@ pub struct Supervisor {
 
 impl Supervisor {
     pub fn event(&mut self, tick: u64, process: &'static str, event: EventKind, detail: &str) {
+        self.event_acted(tick, process, event, detail, None);
+    }
+
+    /// An event with its own time on CLOCK_MONOTONIC (`Event::acted_ns`).
+    pub fn event_acted(
+        &mut self,
+        tick: u64,
+        process: &'static str,
+        event: EventKind,
+        detail: &str,
+        acted_ns: Option<[u64; 2]>,
+    ) {
         warn!("{process} {event} at tick {tick}: {detail}");
         if let Some(notes) = &self.notes {
             let note =
@@ -78,6 +90,7 @@ impl Supervisor {
             process: process.into(),
             event,
             detail: detail.into(),
+            acted_ns,
         });
     }
 

@@ -10,6 +10,7 @@ use crate::hosts::{LinkWatch, REMOTE_WAIT};
 use crate::progress::Progress;
 use crate::servo_watch::{ServoAction, ServoWatch};
 use crate::supervision::EventKind;
+use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::hosts::{Place, Split};
 use cdhrm_shared::transport::{ipc, keep_running, Inbox, Node};
 use cdhrm_shared::{Exit, Fault, Health, LinkStatus, ProcessKind, ProcessState, SensorFeedback, TaskSetpoint};
@@ -266,7 +267,7 @@ impl<'a> Supervision<'a> {
         self.injections.retain(|i| tick < i.tick);
         for inj in due {
             if inj.action == Action::Unplug {
-                let began = Instant::now();
+                let (began, began_ns) = (Instant::now(), monotonic_ns());
                 let what = match self.ethercat_cable.as_ref().map(|(ns, link)| crate::hal::set_link(ns, link, false)) {
                     // How long `ip` took: the link went down somewhere within it.
                     Some(Ok(())) => format!(
@@ -276,14 +277,17 @@ impl<'a> Supervision<'a> {
                     Some(Err(e)) => format!("the EtherCAT cable could not be pulled: {e}"),
                     None => "no EtherCAT cable to pull".to_string(),
                 };
-                self.sup.event(tick, ETHERCAT_CABLE, EventKind::Injected, &what);
+                let acted = Some([began_ns, monotonic_ns()]);
+                self.sup.event_acted(tick, ETHERCAT_CABLE, EventKind::Injected, &what, acted);
                 continue;
             }
             let Some(p) = self.procs.iter().find(|p| Target::Process(p.kind) == inj.target) else { continue };
             let (pid, name) = (p.child.id(), p.kind.name());
             let signal = if inj.action == Action::Kill { libc::SIGKILL } else { libc::SIGSTOP };
+            let sent_ns = monotonic_ns();
             // SAFETY: signalling our own child by pid.
             unsafe { libc::kill(pid as i32, signal) };
+            let acted = Some([sent_ns, monotonic_ns()]);
             let what = match inj.action {
                 Action::Stop { ms } => {
                     self.resume_at.push((Instant::now() + Duration::from_millis(ms), pid, name));
@@ -291,7 +295,7 @@ impl<'a> Supervision<'a> {
                 }
                 _ => "SIGKILL".to_string(),
             };
-            self.sup.event(tick, name, EventKind::Injected, &what);
+            self.sup.event_acted(tick, name, EventKind::Injected, &what, acted);
         }
         let now = Instant::now();
         for (_, pid, name) in self.resume_at.iter().filter(|(at, ..)| now >= *at) {

@@ -77,6 +77,11 @@ pub struct Event {
     pub process: String,
     pub event: EventKind,
     pub detail: String,
+    /// An injection's own time: CLOCK_MONOTONIC ns just before and just after the signal
+    /// was sent or the cable pulled, so that what other processes saw can be timed against
+    /// it on their clock (the shared one), not against when a log line was stamped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub acted_ns: Option<[u64; 2]>,
 }
 
 /// Why `supervision.json` could not be read.
@@ -104,7 +109,14 @@ mod tests {
 
     #[test]
     fn events_read_back_as_written_with_the_names_the_file_has_always_used() {
-        let e = Event { time_s: 1.5, tick: 7, process: "servo".into(), event: EventKind::SafeStop, detail: "x".into() };
+        let e = Event {
+            time_s: 1.5,
+            tick: 7,
+            process: "servo".into(),
+            event: EventKind::SafeStop,
+            detail: "x".into(),
+            acted_ns: None,
+        };
         let text = serde_json::to_string(&vec![e.clone()]).unwrap();
         assert!(text.contains("\"event\":\"safe stop\""), "{text}");
         let dir = std::env::temp_dir().join(format!("cdhrm-supervision-{}", std::process::id()));

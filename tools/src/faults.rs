@@ -1127,7 +1127,8 @@ mod judges {
     }
 
     fn event(tick: u64, process: &str, event: EventKind) -> supervision::Event {
-        supervision::Event { time_s: tick as f64 * 1e-3, tick, process: process.into(), event, detail: String::new() }
+        let detail = String::new();
+        supervision::Event { time_s: tick as f64 * 1e-3, tick, process: process.into(), event, detail, acted_ns: None }
     }
 
     /// A run that tracks a still task from tick 0 to END, every tick sampled, answered and
@@ -1426,16 +1427,18 @@ mod judges {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
-    /// What the drives and the launcher say when the master goes silent at 2.005 s of
-    /// the day: `trips` SM watchdog trips after `silent_ms` each.
-    fn silent_master(trips: usize, silent_ms: f64) -> ethercat::Said {
-        let when = 2.005 + silent_ms / 1e3;
-        let line = format!("1970-01-01T00:00:{when:09.6}Z WARN drive: SM watchdog expired silent_ms={silent_ms}\n");
-        ethercat::Said {
-            master: String::new(),
-            drives: line.repeat(trips),
-            launcher: "1970-01-01T00:00:02.005000Z INFO injected at tick 2000: kill:hal-sim".into(),
-        }
+    /// When the launcher killed the master: 2.005 s on CLOCK_MONOTONIC, the signal taking
+    /// 20 µs.
+    const KILLED_NS: [u64; 2] = [2_005_000_000, 2_005_020_000];
+
+    /// What the drives say when the master goes silent `before_ms` before it is killed:
+    /// `trips` SM watchdog trips after `silent_ms` each.
+    fn silent_master(trips: usize, silent_ms: f64, before_ms: f64) -> ethercat::Said {
+        let last_data_ns = KILLED_NS[0] as i64 - (before_ms * 1e6) as i64;
+        let line = format!(
+            "2026-12-24T05:00:02.010Z WARN drive: SM watchdog silent_ms={silent_ms} last_data_ns={last_data_ns}\n"
+        );
+        ethercat::Said { master: String::new(), drives: line.repeat(trips), launcher: String::new() }
     }
 
     #[test]
@@ -1446,17 +1449,22 @@ mod judges {
             }
         });
         let judge = |said: &ethercat::Said| {
-            let events = vec![event(FAULT_TICK, "launcher", EventKind::Injected)];
+            let mut killed = event(FAULT_TICK, "hal-sim", EventKind::Injected);
+            killed.acted_ns = Some(KILLED_NS);
+            let events = vec![killed];
             let mut o = Outcome::new(Kind::EcatKillMaster, "ProcessFailed".into());
             let run = Judged::new(Kind::EcatKillMaster, &log, events, Some(Exit::ProcessFailed));
             run.judge_common(&mut o);
             run.judge_ethercat(&mut o, said, CABLES, 10.0);
             o
         };
-        let o = judge(&silent_master(CABLES, 10.5));
+        let o = judge(&silent_master(CABLES, 10.5, 0.5));
         assert!(o.pass && o.detection_ms == Some(10.5), "{o:?}");
-        assert!(!judge(&silent_master(CABLES - 1, 10.5)).pass, "a drive that never stopped");
-        assert!(!judge(&silent_master(CABLES, 40.0)).pass, "watchdogs 4 times their time");
+        assert!(!judge(&silent_master(CABLES - 1, 10.5, 0.5)).pass, "a drive that never stopped");
+        assert!(!judge(&silent_master(CABLES, 40.0, 0.5)).pass, "watchdogs 4 times their time");
+        let o = judge(&silent_master(CABLES, 10.5, 30.0));
+        assert!(!o.pass && o.detail.contains("not all silent from the fault on"), "silent before the kill: {o:?}");
+        assert!(!judge(&silent_master(CABLES, 10.5, -5.0)).pass, "data after the master was dead");
     }
 
     #[test]

@@ -212,9 +212,12 @@ impl Drives {
         }
         for (position, silent_ns) in self.bus.check_watchdogs(now) {
             self.watchdog_trips += 1;
+            // The last data's time on CLOCK_MONOTONIC, shared with the launcher, so that
+            // the silence can be timed against the fault on one clock.
             warn!(
                 position,
                 silent_ms = silent_ns as f64 / 1e6,
+                last_data_ns = now - silent_ns,
                 "SM watchdog: no process data within its time; the drive stops (AL status code 0x001B)"
             );
         }

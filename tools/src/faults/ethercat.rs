@@ -7,6 +7,7 @@
 //! (`drives.log`) said.
 
 use super::{Judged, Kind, Outcome, FAULT_CABLE, MAX_SAFE_STOP_EXCURSION_M};
+use cdhrm_launcher::supervision::EventKind;
 use cdhrm_shared::Exit;
 use std::path::Path;
 
@@ -40,29 +41,15 @@ impl Said {
         Self { master: read("hal-sim.log"), drives: read("drives.log"), launcher: launcher.to_string() }
     }
 
-    /// When every drive's SM watchdog had fired, s of the day, and how many fired.
-    /// Every drive's SM watchdog trip: when it was said (s of the day) and how long the
-    /// drive had gone without process data then (its watchdog's own measure, ms).
-    fn sm_watchdog_trips(&self) -> Vec<(f64, f64)> {
-        let silent_ms = |l: &str| l.split("silent_ms=").nth(1)?.split_whitespace().next()?.parse::<f64>().ok();
+    /// Every drive's SM watchdog trip: when its last process data came (CLOCK_MONOTONIC,
+    /// ns) and how long it had gone without any then (its watchdog's own measure, ms).
+    fn sm_watchdog_trips(&self) -> Vec<(u64, f64)> {
+        let field = |l: &str, name: &str| l.split(name).nth(1)?.split_whitespace().next().map(str::to_string);
         self.drives
             .lines()
             .filter(|l| l.contains("SM watchdog"))
-            .filter_map(|l| Some((log_time_s(l)?, silent_ms(l)?)))
+            .filter_map(|l| Some((field(l, "last_data_ns=")?.parse().ok()?, field(l, "silent_ms=")?.parse().ok()?)))
             .collect()
-    }
-
-    /// How long pulling the cable took the launcher (`ip` taking the link down), s: the
-    /// link went down somewhere within it, before the injection was said. 0 for a kill.
-    fn pull_s(&self) -> f64 {
-        let line = self.launcher.lines().find(|l| l.contains("injected at tick"));
-        let ms = line.and_then(|l| l.split("veth down) in ").nth(1)?.split(" ms").next()?.parse::<f64>().ok());
-        ms.unwrap_or(0.0) / 1e3
-    }
-
-    /// When the launcher injected the fault, s of the day.
-    fn injected_at(&self) -> Option<f64> {
-        self.launcher.lines().find(|l| l.contains("injected at tick")).and_then(log_time_s)
     }
 }
 
@@ -102,16 +89,16 @@ impl Judged {
             _ => "every drive's SM watchdog; master (process data timeout), then launcher".into(),
         };
         // Detection is each drive's own: how long it went without process data before its
-        // watchdog stopped it (the frames stop when the link goes down, somewhere within
-        // the launcher's `ip` call: timing the trip against when the injection was said
-        // put it up to that call's length early, once -3 ms on a loaded machine). Each
-        // silence must have begun with the fault: within the pull (or, for a kill, at
-        // it), give or take a period for the last frame.
+        // watchdog stopped it. Each silence must have begun with the fault: its last data
+        // within the kill or the pull (the link goes down somewhere within the `ip` call),
+        // give or take a period for the last frame, all on CLOCK_MONOTONIC (log lines'
+        // stamps are not: a loaded machine stamps them late).
         let trips = said.sm_watchdog_trips();
-        let period_s = self.dt;
-        let caused = said.injected_at().is_some_and(|at| {
-            let from = at - said.pull_s() - 2.0 * period_s;
-            trips.iter().all(|(when, silent_ms)| (from..=at + period_s).contains(&(when - silent_ms / 1e3)))
+        let period_ns = (self.dt * 1e9) as u64;
+        let acted = self.events.iter().find(|e| e.event == EventKind::Injected).and_then(|e| e.acted_ns);
+        let caused = acted.is_some_and(|[from, to]| {
+            let window = from.saturating_sub(2 * period_ns)..=to + period_ns;
+            trips.iter().all(|(last_data_ns, _)| window.contains(last_data_ns))
         });
         let slowest_ms = trips.iter().map(|(_, ms)| *ms).reduce(f64::max);
         o.detected = trips.len() == cables && caused;
@@ -130,7 +117,7 @@ impl Judged {
         o.detail = format!(
             "{} of {cables} drives stopped on their SM watchdog ({sm_watchdog_ms} ms){}; fastest slider at the end {:.1} µm/s{}",
             trips.len(),
-            if caused { "" } else { ", not all silent from the fault on" },
+            if caused { String::new() } else { format!(", not all silent from the fault on ({})", offsets(&trips, acted)) },
             fastest * 1e6,
             if named { "" } else { "; the master did not name the process data" }
         );
@@ -161,11 +148,15 @@ impl Judged {
     }
 }
 
-/// A tracing line's time of day, s (`2026-12-22T04:53:22.637872Z ...`).
-fn log_time_s(line: &str) -> Option<f64> {
-    let t = line.split_whitespace().next()?.split('T').nth(1)?.trim_end_matches('Z');
-    let mut parts = t.split(':');
-    let (h, m, s): (f64, f64, f64) =
-        (parts.next()?.parse().ok()?, parts.next()?.parse().ok()?, parts.next()?.parse().ok()?);
-    Some(h * 3600.0 + m * 60.0 + s)
+/// Where the drives' silences began against the fault, for the record of a miss: the
+/// earliest and the latest last data, ms after the fault began.
+fn offsets(trips: &[(u64, f64)], acted: Option<[u64; 2]>) -> String {
+    let Some([from, _]) = acted else { return "the launcher did not time the fault".into() };
+    let ms = |ns: u64| (ns as f64 - from as f64) / 1e6;
+    let first = trips.iter().map(|t| ms(t.0)).reduce(f64::min);
+    let last = trips.iter().map(|t| ms(t.0)).reduce(f64::max);
+    match (first, last) {
+        (Some(a), Some(b)) => format!("last data {a:+.1} to {b:+.1} ms from the fault"),
+        _ => "no drive said when its last data came".into(),
+    }
 }
