@@ -55,9 +55,12 @@ fn encoders_only_run(run: &std::path::Path, seconds: u64) {
             published_ns: tick * 1_000_000,
             watchdog_expired: false,
             clock_overrun: false,
+            gripper_closed: false,
             counts: Cow::Owned(counts),
             displacement: Cow::Owned(displacement),
             drive_enabled: Cow::Owned(vec![1; chain.cable_count()]),
+            motor_current: Cow::Owned(vec![0.0; chain.cable_count()]),
+            drive_speed_m_s: None,
         })
         .unwrap();
     }

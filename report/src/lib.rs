@@ -195,9 +195,12 @@ mod tests {
             published_ns: sampled_ns,
             watchdog_expired: watchdog,
             clock_overrun: false,
+            gripper_closed: false,
             counts: vec![0; CABLES].into(),
             displacement: vec![0.0; CABLES].into(),
             drive_enabled: vec![1; CABLES].into(),
+            motor_current: vec![0.0; CABLES].into(),
+            drive_speed_m_s: None,
         }
     }
 

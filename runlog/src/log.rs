@@ -24,7 +24,7 @@ pub enum LogError {
     NoHeader,
     #[error("bad header: {0}")]
     BadHeader(#[source] bincode::error::DecodeError),
-    #[error("log format_version {found}: this reader reads {FORMAT_VERSION} (format 2 recorded the command's set values in volts, 3 in m/s)")]
+    #[error("log format_version {found}: this reader reads {FORMAT_VERSION} (format 2 recorded the command's set values in volts; 3 in m/s, without the feedback's motor currents, drive speeds and gripper input)")]
     Version { found: u32 },
     #[error("the header's config: {0}")]
     Config(#[source] cdhrm_shared::ConfigError),
@@ -38,7 +38,7 @@ pub enum LogError {
 
 pub const MAGIC: &[u8; 8] = b"CDHRMLG1";
 /// What the records mean, bumped when a field's meaning changes (the framing is MAGIC's).
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 /// Frames larger than this are corrupt (the largest record is a few KiB).
 pub(crate) const MAX_FRAME: u32 = 1 << 20;
 
@@ -89,9 +89,15 @@ pub enum RecordOf<'a> {
         published_ns: u64,
         watchdog_expired: bool,
         clock_overrun: bool,
+        gripper_closed: bool,
         counts: Cow<'a, [i64]>,
         displacement: Cow<'a, [f64]>,
         drive_enabled: Cow<'a, [u8]>,
+        /// Each ESCON's current monitor, A.
+        motor_current: Cow<'a, [f64]>,
+        /// Each slider's speed from its motor's encoder, m/s; None without motor
+        /// encoders (`hardware.motor_encoder_lines = 0`).
+        drive_speed_m_s: Option<Cow<'a, [f64]>>,
     },
     Truth {
         tick: u64,
@@ -278,9 +284,12 @@ impl<'a> From<&'a SensorFeedback> for RecordOf<'a> {
             published_ns: s.published_ns,
             watchdog_expired: s.watchdog_expired != 0,
             clock_overrun: s.clock_overrun != 0,
+            gripper_closed: s.gripper_closed != 0,
             counts: active(&s.encoder_counts, s.cable_count),
             displacement: active(&s.displacement, s.cable_count),
             drive_enabled: active(&s.drive_enabled, s.cable_count),
+            motor_current: active(&s.motor_current, s.cable_count),
+            drive_speed_m_s: (s.drive_speed_read != 0).then(|| active(&s.drive_speed_m_s, s.cable_count)),
         }
     }
 }
@@ -628,13 +637,46 @@ mod tests {
 
     #[test]
     fn a_log_of_another_format_is_refused_naming_its_version() {
-        // Format 2 recorded the command in volts: read as m/s it would be wrong, not unreadable.
-        let mut w = Writer::new(Vec::new(), &Header { format_version: 2, ..header() }).unwrap();
-        w.record(&Record::Pose { tick: 0, angles: vec![0.1; 10].into(), position: [0.6, 0.0, 0.0], residual: 0.0 })
-            .unwrap();
-        let err = read_frames(w.out.as_slice(), &mut |_| {}).unwrap_err();
-        assert!(matches!(err, LogError::Version { found: 2 }), "{err}");
-        assert!(err.to_string().contains("format_version 2"), "{err}");
+        // Format 2 recorded the command in volts: read as m/s it would be wrong, not
+        // unreadable. Format 3's feedback lacks fields 4 has: its records would not decode.
+        for old in [2, 3] {
+            let mut w = Writer::new(Vec::new(), &Header { format_version: old, ..header() }).unwrap();
+            let pose = Record::Pose { tick: 0, angles: vec![0.1; 10].into(), position: [0.6, 0.0, 0.0], residual: 0.0 };
+            w.record(&pose).unwrap();
+            let err = read_frames(w.out.as_slice(), &mut |_| {}).unwrap_err();
+            assert!(matches!(err, LogError::Version { found } if found == old), "{err}");
+            assert!(err.to_string().contains(&format!("format_version {old}")), "{err}");
+        }
+    }
+
+    #[test]
+    fn the_feedback_keeps_its_currents_gripper_and_drive_speeds_where_read() {
+        let mut fb = SensorFeedback::zeroed();
+        fb.cable_count = 3;
+        fb.gripper_closed = 1;
+        fb.motor_current[..3].copy_from_slice(&[0.5, -0.25, 1.0]);
+        fb.drive_speed_m_s[..4].copy_from_slice(&[1e-3, -2e-3, 3e-3, 9.0]);
+        let read_back = |fb: &SensorFeedback| {
+            let mut w = Writer::new(Vec::new(), &header()).unwrap();
+            w.record(&RecordOf::from(fb)).unwrap();
+            w.flush().unwrap();
+            let mut records = Vec::new();
+            read_frames(w.out.as_slice(), &mut |r| records.push(r)).unwrap();
+            records.pop().unwrap()
+        };
+        let Record::Feedback { gripper_closed, motor_current, drive_speed_m_s, .. } = read_back(&fb) else {
+            panic!("not a feedback record")
+        };
+        assert!(gripper_closed);
+        assert_eq!(motor_current.as_ref(), &[0.5, -0.25, 1.0]);
+        assert_eq!(drive_speed_m_s.as_deref(), None, "no motor encoder: the speed field is not a reading");
+        fb.drive_speed_read = 1;
+        let Record::Feedback { drive_speed_m_s, .. } = read_back(&fb) else { panic!("not a feedback record") };
+        assert_eq!(drive_speed_m_s.as_deref(), Some(&[1e-3, -2e-3, 3e-3][..]), "the active cables' only");
+        // The MCAP's per-topic message holds the same fields, read back alike.
+        let record = RecordOf::from(&fb).into_owned();
+        let (kind, _, fields) = crate::mcap::split(&record);
+        assert_eq!(crate::mcap::record_of(kind, fields.to_string().as_bytes()), Some(record));
     }
 
     #[test]

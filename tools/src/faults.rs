@@ -1039,9 +1039,12 @@ mod judges {
             published_ns: tick * 1_000_000,
             watchdog_expired: expired,
             clock_overrun: false,
+            gripper_closed: false,
             counts: vec![0; CABLES].into(),
             displacement: vec![at; CABLES].into(),
             drive_enabled: vec![u8::from(enabled); CABLES].into(),
+            motor_current: vec![0.0; CABLES].into(),
+            drive_speed_m_s: None,
         }
     }
 
