@@ -269,8 +269,8 @@ fn soem_an_independent_master_finds_maps_and_moves_the_emulated_drives() {
 /// emulated drives, `cdhrm-hal run` as the hardware process) against the same task on
 /// the simulated DAQ, both in lockstep: the same cable tracking to 2 %, the truth
 /// where the sim's is, the report naming the backend. Off the default too: a 10-joint
-/// arm (30 drives).
-fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml: &str, text: &str) {
+/// arm (30 drives). The two runs' directories.
+fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml: &str, text: &str) -> [PathBuf; 2] {
     let dir = scratch(&format!("ecat-pipeline-{tag}"));
     let config = write_config(&dir, "config.toml", &format!("[planner]\nsettle_s = 0.1\n{config_toml}"));
     let config = config.to_str().unwrap();
@@ -292,16 +292,55 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml
         assert_eq!((s["watchdog_trips"].as_u64(), s["missed_ticks"].as_u64()), (Some(0), Some(0)), "{s}");
         assert_eq!(s["truth_check_failures"], 0, "{s}");
     }
+    [dir.join(format!("{tag}-sim")), dir.join(format!("{tag}-ecat"))]
 }
 
 #[test]
 fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_the_prototype() {
-    lockstep_over_ethercat_tracks_as_the_shared_memory_run("proto", "", "ZJ");
+    let [_, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("proto", "", "ZJ");
+    assert!(drive_speeds(&ecat).is_empty(), "Hall sensors only: the drives' velocity is not a reading");
 }
 
+/// With motor encoders the servo's Kd takes each drive's speed: over EtherCAT from its
+/// velocity actual value (0x606C), which must carry what the DAQ measures, a whole
+/// number of the motor encoder's counts a tick (to within 0x606C's unit, 11.5 nm/s
+/// against a count a tick's 84 µm/s).
 #[test]
-fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm() {
-    lockstep_over_ethercat_tracks_as_the_shared_memory_run("ten", "[arm]\njoints = 10\n", "Z");
+fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm_with_motor_encoders() {
+    let config = "[arm]\njoints = 10\n[hardware]\nmotor_encoder_lines = 2048\n";
+    let [sim, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("ten", config, "Z");
+    let (sim, ecat) = (drive_speeds(&sim), drive_speeds(&ecat));
+    let mut hardware = Config::default().hardware;
+    hardware.motor_encoder_lines = 2048;
+    let count_a_tick = hardware.motor_count_m().unwrap() / Config::default().clock.period_s();
+    let speeds =
+        |runs: &std::collections::BTreeMap<u64, Vec<f64>>| -> Vec<f64> { runs.values().flatten().copied().collect() };
+    let (a, b) = (speeds(&sim), speeds(&ecat));
+    assert!(b.len() >= 30 * 1000 && b.len() >= a.len() * 9 / 10, "{} and {} drive speeds", a.len(), b.len());
+    let off_a_count = b.iter().map(|v| (v / count_a_tick - (v / count_a_tick).round()).abs()).fold(0.0, f64::max);
+    assert!(off_a_count < 1e-3, "an EtherCAT drive speed {off_a_count} counts off a whole number of counts a tick");
+    // The same motion: the sliders' travel, Σ|v|·dt, alike (1.5-7e-5 apart in two runs;
+    // tick by tick the runs differ by when the task began, and each count's edge may
+    // fall a tick apart).
+    let dt = Config::default().clock.period_s();
+    let travel = |v: &[f64]| v.iter().map(|x| x.abs() * dt).sum::<f64>();
+    let (on_daq, on_wire) = (travel(&a), travel(&b));
+    assert!(
+        on_wire > 1e-3 && (on_wire / on_daq - 1.0).abs() < 0.005,
+        "the sliders' travel by their drive speeds: {on_daq} m on the DAQ, {on_wire} m over EtherCAT"
+    );
+}
+
+/// Each feedback's drive speeds by tick, where the run read them.
+fn drive_speeds(run: &Path) -> std::collections::BTreeMap<u64, Vec<f64>> {
+    let log = cdhrm_runlog::run::read_run(run).unwrap();
+    log.records
+        .into_iter()
+        .filter_map(|r| match r {
+            cdhrm_runlog::log::Record::Feedback { tick, drive_speed_m_s: Some(v), .. } => Some((tick, v.into_owned())),
+            _ => None,
+        })
+        .collect()
 }
 
 /// A real-time launch (`args`, run `id` under `dir`), repeated (three times at most)

@@ -288,9 +288,13 @@ impl Bus {
     fn measured(&self, r: usize) -> Measured {
         let ch = &self.daq.plant.channels[r];
         let speed = self.daq.plant.slider_speed(r);
+        // The velocity actual value from the motor's encoder where one is fitted (the
+        // DAQ's count difference, as an EPOS4 measures it); without one, the plant's own
+        // speed, which the master does not take (see `EthercatArm::feedback`).
+        let measured_speed = if self.fb.drive_speed_read == 1 { self.fb.drive_speed_m_s[r] } else { speed };
         Measured {
             counts: self.fb.encoder_counts[r],
-            speed_m_s: speed,
+            speed_m_s: measured_speed,
             current_a: ch.monitored_current,
             stopped: speed.abs() < 1e-5,
             power_stage_fault: ch.drive_faulted,

@@ -178,6 +178,10 @@ impl EthercatArm {
             sampled_ns,
             cable_count: self.cables as u32,
             watchdog_expired: u8::from(self.watchdog.expired),
+            // The drive's velocity actual value (0x606C) is worth the servo's Kd where it
+            // comes from a motor encoder; from the EC-max 30's Hall sensors alone it is
+            // coarser than the LM10's own differences.
+            drive_speed_read: u8::from(self.config.hardware.motor_encoder_lines > 0),
             ..SensorFeedback::zeroed()
         };
         for r in 0..self.cables {
@@ -189,6 +193,7 @@ impl EthercatArm {
             let state = DriveState::of(i.statusword);
             fb.drive_enabled[r] = u8::from(state == DriveState::OperationEnabled && !self.watchdog.expired);
             fb.motor_current[r] = f64::from(i.current_ma) * 1e-3 * self.direction[r];
+            fb.drive_speed_m_s[r] = f64::from(i.velocity) * self.direction[r] / self.units_per_m_s;
             if i.error_code != 0 && i.error_code != self.reported_faults[p] {
                 warn!(
                     tick,
