@@ -1,6 +1,6 @@
 //! `cdhrm-kinematics serve`: the IK/cable-solver process. Each TaskSetpoint becomes a
 //! CableSetpoint (displacements from warm-started IK, rates from the IK path itself); every
-//! POSE_EVERY_TICKS-th SensorFeedback becomes a PoseEstimate (cables to joints). It runs
+//! `pose_every_ticks`-th SensorFeedback becomes a PoseEstimate (cables to joints). It runs
 //! in the node runtime like every other process.
 //!
 //! Safety contract: never NaN, never a joint outside its limits (the IK guarantees
@@ -25,12 +25,26 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 
-/// A pose estimate of every tick that is a multiple of this (100 Hz at 1 kHz): enough to
-/// watch the arm and to start the planner from, while an estimate every tick (a
-/// stretch-compensated cables-to-joints fit) took a sixth of the CPU the lockstep loop
-/// shares. Fixed ticks, not the newest sample at a wake-up: a lockstep run's estimates
-/// (and the warm starts between them) are then the same in every run.
-const POSE_EVERY_TICKS: u64 = 10;
+/// A pose estimate of every tick that is a multiple of this (200 Hz at 1 kHz, 100 Hz
+/// beyond SHORT_ARM_JOINTS): enough to watch the arm and to start the planner from,
+/// while an estimate every tick (a stretch-compensated cables-to-joints fit) took a sixth
+/// of the CPU the lockstep loop shares. Fixed ticks, not the newest sample at a wake-up:
+/// a lockstep run's estimates (and the warm starts between them) are then the same in
+/// every run. Every 5 ticks where it is cheap: the estimate takes the drag of its own
+/// motion from the estimates before it, and 10 ms apart they saw an 8-joint arm's 20 ms
+/// swing out of its plane late (the sweep's slim8 deep circle: 10.4 µm RMS off the
+/// truth, 8.7 every 5 ticks). Beyond, the estimate grows as N^2.7 (0.26 ms at N = 16,
+/// 16 ms at 64, `cargo bench -p cdhrm-kinematics -- pose_estimate`), and twice as many
+/// took lockstep N = 64 from 1.30 to 0.82 times real time.
+const fn pose_every_ticks(joints: usize) -> u64 {
+    if joints <= SHORT_ARM_JOINTS {
+        5
+    } else {
+        10
+    }
+}
+/// The longest arm estimated every 5 ticks.
+const SHORT_ARM_JOINTS: usize = 16;
 /// Between task setpoints the process looks at the feedback this often (it is woken by
 /// task setpoints only).
 const FEEDBACK_POLL: Duration = Duration::from_millis(1);
@@ -93,7 +107,7 @@ impl KinematicsProcess {
         let chain = cdhrm_kinematics::as_built::controller_chain(config);
         let process = Self {
             task_in: Inbox::taking(node, domain, Topic::TaskSetpoint, Party::KINEMATICS)?,
-            // Read every POSE_EVERY_TICKS-th sample; woken by none (see FEEDBACK_POLL).
+            // Read every `pose_every_ticks`-th sample; woken by none (see FEEDBACK_POLL).
             feedback_in: Inbox::taking(node, domain, Topic::SensorFeedback, Party::KINEMATICS)?,
             cable_out: Outbox::producing(node, domain, Topic::CableSetpoint)?,
             pose_out: Outbox::producing(node, domain, Topic::PoseEstimate)?,
@@ -139,7 +153,8 @@ impl KinematicsProcess {
             if !fb.is_well_formed(self.chain.cable_count()) {
                 continue;
             }
-            let due = fb.tick.is_multiple_of(POSE_EVERY_TICKS) && self.last_pose.is_none_or(|p| fb.tick > p.tick);
+            let due = fb.tick.is_multiple_of(pose_every_ticks(self.chain.joints()))
+                && self.last_pose.is_none_or(|p| fb.tick > p.tick);
             if due {
                 self.estimate(&fb)?;
                 estimated = true;
@@ -446,7 +461,7 @@ struct Converter {
     /// position less it is what the encoder is to read.
     encoder_zero_m: Vec<f64>,
     /// The loads the stretch compensation counted at the ticks a pose is estimated at
-    /// (every POSE_EVERY_TICKS-th), for the estimate: the cables hold their stretch too.
+    /// (every `pose_every_ticks`-th), for the estimate: the cables hold their stretch too.
     loads_of_estimated_ticks: VecDeque<TickLoad>,
     /// The tip loop's trim as joint angles: its damping, m, and the end's Jacobians and
     /// the trimmed angles, reused.
@@ -462,7 +477,8 @@ struct Converter {
 /// price of a large joint motion.
 const TRIM_DAMPING: f64 = 0.05;
 
-/// Estimated ticks whose loads are remembered: the planner's lead (200 ticks) and more.
+/// Estimated ticks whose loads are remembered: 320 ticks or more, beyond the planner's
+/// lead (200 ticks).
 const LOADS_REMEMBERED: usize = 64;
 
 /// The loads on the arm at one tick as the commands have them, for the estimate of the
@@ -626,7 +642,7 @@ impl Converter {
         let Some(model) = &mut self.stretch else { return Ok(None) };
         let middles = cdhrm_kinematics::statics::link_middles(&self.chain, &self.frames);
         let drag = self.motion_drag.drag(&self.mechanics, &self.chain, &self.frames, tick, &middles);
-        if tick.is_multiple_of(POSE_EVERY_TICKS) {
+        if tick.is_multiple_of(pose_every_ticks(self.chain.joints())) {
             // The oldest entry's buffer is reused once all are taken.
             let mut entry = match self.loads_of_estimated_ticks.len() {
                 LOADS_REMEMBERED => self.loads_of_estimated_ticks.pop_front().expect("full"),

@@ -72,6 +72,10 @@ fn eight_joints_of_other_geometry_turn_out_of_their_plane_into_a_deep_circle() {
     std::fs::write(&circle, csv).unwrap();
     let s = run("slim8-deep", cdhrm_tools::sweep::SLIM8, &["--waypoints", circle.to_str().unwrap()]);
     assert_eq!(s["joints"], 8);
+    // The pose the cables say, through the swing out of the plane that estimates 10 ms
+    // apart saw late (10.4 µm RMS off the truth; every 5 ticks 8.7).
+    let estimate = s["estimate_vs_truth_rms_m"].as_f64().unwrap();
+    assert!(estimate < 10e-6, "the estimate is {:.1} µm RMS off the truth", estimate * 1e6);
     // The report says what the run did (it said "Board writing of \"ZJU\"" of any task).
     let report = std::fs::read_to_string(scratch_config("slim8-deep").with_file_name("report.md")).unwrap();
     assert!(report.contains("Following the waypoints of deep.csv, 8 joints / 24 cables"), "{report}");
