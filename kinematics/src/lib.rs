@@ -14,6 +14,7 @@
 pub mod as_built;
 pub mod calibration;
 pub mod chain;
+pub mod clearance;
 pub mod estimate;
 pub mod ik;
 pub mod stability;

@@ -5,6 +5,7 @@
 //! Refusals name the point, the cable or the wall; warnings say what is close.
 
 use crate::trajectory::Trajectory;
+use cdhrm_kinematics::clearance;
 use cdhrm_kinematics::stability::{stability, Stability};
 use cdhrm_kinematics::statics::{link_middles, MotionDrag};
 use cdhrm_kinematics::{Chain, TensionModel};
@@ -26,6 +27,17 @@ pub const BUCKLING_MARGIN: f64 = 1.5;
 /// with the pose, and costs 4N cable Jacobians a pose).
 const STABILITY_INTERVAL_S: f64 = 0.1;
 
+/// Where the body came closest to an obstacle along a trajectory.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ObstacleClearance {
+    /// From the body's surface to the obstacle's, m.
+    pub metres: f64,
+    /// The trajectory's point (as its refusals name it), the body's part, the obstacle.
+    pub at: String,
+    pub part: String,
+    pub obstacle: String,
+}
+
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct SceneReport {
     pub peak_tension_n: f64,
@@ -36,6 +48,8 @@ pub struct SceneReport {
     pub peak_pull_current_a: f64,
     /// Closest approach of the arm to a container wall or floor, m (None: no container).
     pub least_wall_clearance_m: Option<f64>,
+    /// Closest approach of the body to the scene's obstacles (None: there are none).
+    pub least_obstacle_clearance: Option<ObstacleClearance>,
     /// The most the water drag of the motion adds to a cable's tension, N.
     pub peak_drag_tension_n: f64,
     /// The cables' axial stiffness over the least stiffness that holds the poses
@@ -100,11 +114,47 @@ pub fn check_scene(
             report.least_wall_clearance_m =
                 Some(report.least_wall_clearance_m.map_or(clearance, |c: f64| c.min(clearance)));
         }
+        obstacle_clearance(config, &frames, &mut report, || where_(k))?;
     }
     if let Some((k, s)) = stiffest {
         report.least_buckling_margin = buckling_margin(&where_(k), &s, m)?;
     }
     Ok(report)
+}
+
+/// The body's clearance to the scene's obstacles at one pose: refused under
+/// `scene.clearance_m`, naming the point, the body's part and the obstacle; the least
+/// kept in `report`.
+fn obstacle_clearance(
+    config: &Config,
+    frames: &cdhrm_kinematics::Frames,
+    report: &mut SceneReport,
+    at: impl Fn() -> String,
+) -> Result<(), crate::PlanError> {
+    let scene = &config.scene;
+    let radius = config.arm.tube_radius_m + scene.plate_rim_m;
+    let Some(c) = clearance::least_clearance(frames, radius, &scene.obstacle) else { return Ok(()) };
+    let (part, obstacle) = (clearance::part_name(c.part), scene.obstacle[c.obstacle].name());
+    if c.metres < scene.clearance_m {
+        let how = match c.metres < 0.0 {
+            true => format!("would run {:.1} mm into", -c.metres * 1e3),
+            false => format!("would come within {:.1} mm of", c.metres * 1e3),
+        };
+        return Err(format!(
+            "{}: {part} {how} obstacle '{obstacle}' at ({:.3}, {:.3}, {:.3}) m, closer than scene.clearance_m = {} m",
+            at(),
+            c.at.x,
+            c.at.y,
+            c.at.z,
+            scene.clearance_m
+        )
+        .into());
+    }
+    if report.least_obstacle_clearance.as_ref().is_none_or(|l| c.metres < l.metres) {
+        report.least_obstacle_clearance =
+            Some(ObstacleClearance { metres: c.metres, at: at(), part, obstacle: obstacle.to_string() });
+    }
+    Ok(())
 }
 
 /// Refused: the most loaded cable above its tension limit, or its drive above its
@@ -290,5 +340,38 @@ mod tests {
         let (fast, slow) = (peak(0.086, 1.2), peak(0.043, 1.2));
         assert!(fast > 0.1 && (fast / slow - 4.0).abs() < 0.5, "fast {fast} N, slow {slow} N");
         assert_eq!(peak(0.086, 0.0), 0.0);
+    }
+
+    /// An obstacle in the stroke's way is refused before anything moves, naming the
+    /// point, the body's part and the obstacle; one clear of it is reported with the
+    /// least clearance, off the default too (ten joints).
+    #[test]
+    fn an_obstacle_in_the_way_is_refused_naming_the_part_and_one_beside_it_reported() {
+        use cdhrm_shared::scene::Obstacle;
+        for joints in [5, 10] {
+            let mut config = arm(joints);
+            let chain = Chain::new(&config.arm);
+            let tip = chain.forward(&vec![0.0; chain.angle_count()]).position;
+            // Where the stroke's tip passes halfway, and 10 cm beside it.
+            let (x, y) = (0.9 * tip.x, 0.05 * tip.x);
+            let rock = |dz: f64| Obstacle::Sphere { name: "rock".into(), centre_m: [x, y, dz], radius_m: 0.01 };
+            config.scene.obstacle = vec![rock(0.0)];
+            let err = stroke(&config).unwrap_err().to_string();
+            // Named where the stroke first comes closer than the clearance.
+            let last = format!("link {joints} would");
+            assert!(
+                err.contains(&last) && err.contains("obstacle 'rock'") && err.contains("scene.clearance_m"),
+                "{err}"
+            );
+            config.scene.obstacle = vec![rock(0.1)];
+            let c = stroke(&config).unwrap().least_obstacle_clearance.unwrap();
+            let radius = config.arm.tube_radius_m + config.scene.plate_rim_m;
+            assert!((c.metres - (0.1 - 0.01 - radius)).abs() < 2e-3, "{c:?}");
+            assert_eq!((c.part.as_str(), c.obstacle.as_str()), (format!("link {joints}").as_str(), "rock"));
+            // Closer than the clearance asked for, and not touching: refused too.
+            config.scene.clearance_m = 0.1;
+            let err = stroke(&config).unwrap_err().to_string();
+            assert!(err.contains("would come within") && err.contains("scene.clearance_m = 0.1 m"), "{err}");
+        }
     }
 }

@@ -202,6 +202,7 @@ pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) ->
             "least_tension_n": scene.least_tension_n,
             "peak_pull_current_a": scene.peak_pull_current_a,
             "least_wall_clearance_m": scene.least_wall_clearance_m,
+            "least_obstacle_clearance": scene.least_obstacle_clearance,
             "peak_drag_tension_n": scene.peak_drag_tension_n,
             "least_buckling_margin": scene.least_buckling_margin,
             "warnings": scene.warnings,

@@ -20,6 +20,8 @@ pub struct Config {
     pub mechanics: MechanicsConfig,
     pub gripper: GripperConfig,
     pub container: ContainerConfig,
+    /// Obstacles around the arm (`[[scene.obstacle]]`) and the clearance kept from them.
+    pub scene: crate::scene::SceneConfig,
     pub ethercat: EthercatConfig,
     pub plant: PlantConfig,
     pub tracker: TrackerConfig,
@@ -998,6 +1000,7 @@ impl Config {
         self.plant.problems(&self.arm, &mut errors);
         self.tracker.problems(self.clock.rate_hz, &mut errors);
         self.tip_loop.problems(&self.tracker, self.planner.lead_ticks, &mut errors);
+        self.scene.problems(self.arm.tube_radius_m + self.scene.plate_rim_m, &mut errors);
         if let Some(c) = &self.calibration {
             c.problems(&self.arm, &mut errors);
         }

@@ -14,6 +14,7 @@ pub mod health;
 pub mod hosts;
 pub mod lockstep;
 pub mod messages;
+pub mod scene;
 pub mod services;
 pub mod transport;
 

@@ -60,6 +60,30 @@ fn set3_grasps_the_object_and_lifts_it_out_of_the_container() {
     assert!(estimate < 10e-6, "the estimate is {:.1} µm RMS off the truth", estimate * 1e6);
 }
 
+/// An obstacle (`[[scene.obstacle]]`) where the task takes the arm is refused before
+/// anything starts, naming the point, the body's part and the obstacle; one the base
+/// stands in is a bad config naming the field.
+#[test]
+fn a_task_through_an_obstacle_is_refused_before_anything_starts() {
+    let dir = scratch("obstacles");
+    let post = "[[scene.obstacle]]\nkind = \"capsule\"\nname = \"post\"\n\
+                from_m = [0.65, 0.0, -0.2]\nto_m = [0.65, 0.0, 0.2]\nradius_m = 0.01\n";
+    let base =
+        "[[scene.obstacle]]\nkind = \"box\"\nname = \"crate\"\nmin_m = [-0.1, -0.1, -0.1]\nmax_m = [0.1, 0.1, 0.1]\n";
+    for (tag, toml, exit, needles) in [
+        ("post", post, Exit::Refused, vec!["point 0", "link 5 would run", "obstacle 'post'", "scene.clearance_m"]),
+        ("base", base, Exit::BadConfig, vec!["scene.obstacle[0].kind", "box 'crate'", "reaches the arm's base"]),
+    ] {
+        let config = dir.join(format!("{tag}.toml"));
+        std::fs::write(&config, toml).unwrap();
+        let out = launch(&dir, tag, &["--lockstep", "--text", "Z", "--config", config.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code().and_then(Exit::from_code), Some(exit), "{tag}: {err}");
+        assert!(needles.iter().all(|n| err.contains(n)), "{tag}: {needles:?} in {err}");
+        assert!(!dir.join(tag).join("log.bin").exists(), "{tag}: a process was started");
+    }
+}
+
 #[test]
 fn what_the_arm_cannot_hold_or_reach_is_refused_before_anything_starts() {
     let dir = scratch("refusals");

@@ -389,7 +389,8 @@ impl<S: Sink> View<S> {
     fn scene_update(&self, time: u64) -> Value {
         let (d, h) = (self.chain.joint_offset(), self.chain.tube_length());
         let tube_diameter = self.config.mechanics.link_diameter_m;
-        let plate_diameter = 2.3 * self.config.arm.tube_radius_m;
+        // The body the planner keeps clear of the scene's obstacles is this thick.
+        let plate_diameter = 2.0 * (self.config.arm.tube_radius_m + self.config.scene.plate_rim_m);
         // A cylinder's axis is z; the tubes run along x.
         let along_x = quaternion(&Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2));
         let cylinder = |x: f64, diameter: f64, length: f64, rgba: [f64; 4]| {
@@ -444,6 +445,7 @@ impl<S: Sink> View<S> {
                 }],
             }));
         }
+        entities.extend(self.config.scene.obstacle.iter().map(|o| obstacle_entity(o, time)));
         json!({ "deletions": [], "entities": entities })
     }
 
@@ -541,6 +543,46 @@ impl<S: Sink> View<S> {
         });
         self.send(self.log, time, &line)
     }
+}
+
+/// A scene obstacle as one foxglove entity (`obstacle/<name>`), in the base frame: a
+/// sphere, a capsule as its cylinder and two end spheres, a box as a cube.
+fn obstacle_entity(o: &cdhrm_shared::scene::Obstacle, time: u64) -> Value {
+    use cdhrm_shared::scene::Obstacle;
+    let colour = json!({ "r": 0.85, "g": 0.45, "b": 0.2, "a": 0.6 });
+    let identity = json!({ "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 });
+    let at = |p: &[f64; 3]| json!({ "x": p[0], "y": p[1], "z": p[2] });
+    let sphere = |p: &[f64; 3], r: f64| json!({ "pose": { "position": at(p), "orientation": identity }, "size": { "x": 2.0 * r, "y": 2.0 * r, "z": 2.0 * r }, "color": colour });
+    let (mut spheres, mut cylinders, mut cubes) = (Vec::new(), Vec::new(), Vec::new());
+    match o {
+        Obstacle::Sphere { centre_m, radius_m, .. } => spheres.push(sphere(centre_m, *radius_m)),
+        Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
+            let (a, b) = (Vector3::from(*from_m), Vector3::from(*to_m));
+            let axis = b - a;
+            // A cylinder's axis is its z: turned onto the capsule's.
+            let turn = Rotation3::rotation_between(&Vector3::z(), &axis)
+                .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+            let middle: [f64; 3] = ((a + b) / 2.0).into();
+            cylinders.push(json!({
+                "pose": { "position": at(&middle), "orientation": foxglove::quaternion(&turn) },
+                "size": { "x": 2.0 * radius_m, "y": 2.0 * radius_m, "z": axis.norm() },
+                "bottom_scale": 1.0, "top_scale": 1.0, "color": colour,
+            }));
+            spheres.extend([sphere(from_m, *radius_m), sphere(to_m, *radius_m)]);
+        }
+        Obstacle::Box { min_m, max_m, .. } => {
+            let middle: [f64; 3] = std::array::from_fn(|k| (min_m[k] + max_m[k]) / 2.0);
+            cubes.push(json!({
+                "pose": { "position": at(&middle), "orientation": identity },
+                "size": { "x": max_m[0] - min_m[0], "y": max_m[1] - min_m[1], "z": max_m[2] - min_m[2] },
+                "color": colour,
+            }));
+        }
+    }
+    json!({
+        "timestamp": stamp(time), "frame_id": "base_link", "id": format!("obstacle/{}", o.name()),
+        "lifetime": stamp(0), "frame_locked": true, "spheres": spheres, "cylinders": cylinders, "cubes": cubes,
+    })
 }
 
 /// Whether `record` goes to its topic's channel: the per-tick topics every
@@ -732,8 +774,13 @@ mod tests {
 
     #[test]
     fn the_scene_holds_the_container_and_follows_the_object() {
+        use cdhrm_shared::scene::Obstacle;
         let mut config = Config::default();
         (config.container.present, config.gripper.present) = (true, true);
+        config.scene.obstacle = vec![
+            Obstacle::Capsule { name: "post".into(), from_m: [0.4, 0.2, -0.3], to_m: [0.4, 0.2, 0.1], radius_m: 0.02 },
+            Obstacle::Box { name: "crate".into(), min_m: [0.5, -0.3, -0.4], max_m: [0.6, -0.2, -0.3] },
+        ];
         let header = Header {
             software_version: "test".into(),
             format_version: crate::log::FORMAT_VERSION,
@@ -763,6 +810,18 @@ mod tests {
             s["entities"].as_array().unwrap().iter().map(|e| e["id"].as_str().unwrap().to_string()).collect()
         };
         assert!(ids(&scenes[0]).contains(&"container".to_string()), "{:?}", ids(&scenes[0]));
+        // The obstacles as the config has them: the post's cylinder stood on its axis
+        // between its end spheres, the crate a cube.
+        let entity =
+            |id: &str| scenes[0]["entities"].as_array().unwrap().iter().find(|e| e["id"] == id).unwrap().clone();
+        let post = entity("obstacle/post");
+        let cylinder = &post["cylinders"][0];
+        assert_eq!((cylinder["size"]["x"].as_f64(), cylinder["size"]["z"].as_f64()), (Some(0.04), Some(0.4)));
+        assert!((cylinder["pose"]["position"]["z"].as_f64().unwrap() + 0.1).abs() < 1e-12);
+        assert!((cylinder["pose"]["orientation"]["w"].as_f64().unwrap() - 1.0).abs() < 1e-12, "z is its axis already");
+        assert_eq!(post["spheres"].as_array().unwrap().len(), 2);
+        let crate_ = entity("obstacle/crate");
+        assert!((crate_["cubes"][0]["size"]["x"].as_f64().unwrap() - 0.1).abs() < 1e-12, "{crate_}");
         // The object with every /tf of the truth: ticks 0, 20 and 40, held at the last.
         let cables: Vec<&Value> = scenes.iter().filter(|s| ids(s) == ["cables"]).collect();
         assert_eq!(cables.len(), 1, "tick 0 (then every CABLES_EVERY_TICKS)");

@@ -1,0 +1,199 @@
+//! The arm's body against the scene's obstacles (`[[scene.obstacle]]`): the body is a
+//! capsule about each segment of its axis (the base's plate to the first joint, then
+//! each link from its joint's centre to the next, the last to the end-effector), of
+//! the plates' radius. Its clearance to an obstacle is the least distance from a
+//! segment to it less that radius: exact for spheres and capsules, and for boxes the
+//! minimum of the box's (convex) signed distance along the segment.
+
+use crate::Frames;
+use cdhrm_shared::scene::Obstacle;
+use nalgebra::Vector3;
+
+/// Golden-section steps along a segment for a box: the bracket shrinks to 0.618^48
+/// (under 10 nm on a metre-long link).
+const BOX_SEARCH_STEPS: usize = 48;
+
+/// The closest approach of the body to the obstacles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clearance {
+    /// Distance from the body's surface to the obstacle's, m (negative: they overlap).
+    pub metres: f64,
+    /// The body's part ([`part_name`]).
+    pub part: usize,
+    /// The obstacle's index in the scene.
+    pub obstacle: usize,
+    /// The point of the part's axis closest to it, base frame.
+    pub at: Vector3<f64>,
+}
+
+/// Part `part` of the body: 0 the base's plate to joint 1, k the k-th link (1-based).
+pub fn part_name(part: usize) -> String {
+    match part {
+        0 => "the base's plate".to_string(),
+        k => format!("link {k}"),
+    }
+}
+
+/// The body's axis: the base's origin, each joint's centre, the end-effector (N + 2
+/// points, N + 1 segments).
+fn axis_points(frames: &Frames) -> impl Iterator<Item = Vector3<f64>> + '_ {
+    let end = frames.origin.len() - 1;
+    std::iter::once(frames.origin[0]).chain(frames.centre.iter().copied()).chain(std::iter::once(frames.origin[end]))
+}
+
+/// The body's least clearance to any of `obstacles` (None without obstacles), the body a
+/// capsule of `body_radius_m` about each segment of its axis.
+pub fn least_clearance(frames: &Frames, body_radius_m: f64, obstacles: &[Obstacle]) -> Option<Clearance> {
+    let points: Vec<Vector3<f64>> = axis_points(frames).collect();
+    let mut least: Option<Clearance> = None;
+    for (part, pair) in points.windows(2).enumerate() {
+        for (i, o) in obstacles.iter().enumerate() {
+            let (distance, at) = segment_distance(o, &pair[0], &pair[1]);
+            let metres = distance - body_radius_m;
+            if least.is_none_or(|l| metres < l.metres) {
+                least = Some(Clearance { metres, part, obstacle: i, at });
+            }
+        }
+    }
+    least
+}
+
+/// The least signed distance from the segment `a`..`b` to `o`, and the segment's point
+/// where it is.
+pub fn segment_distance(o: &Obstacle, a: &Vector3<f64>, b: &Vector3<f64>) -> (f64, Vector3<f64>) {
+    match o {
+        Obstacle::Sphere { centre_m, radius_m, .. } => {
+            let at = closest_on_segment(a, b, &Vector3::from(*centre_m));
+            ((at - Vector3::from(*centre_m)).norm() - radius_m, at)
+        }
+        Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
+            let (at, on_obstacle) = closest_between_segments(a, b, &Vector3::from(*from_m), &Vector3::from(*to_m));
+            ((at - on_obstacle).norm() - radius_m, at)
+        }
+        Obstacle::Box { .. } => {
+            let f = |t: f64| o.signed_distance((a + (b - a) * t).into());
+            let phi = (5f64.sqrt() - 1.0) / 2.0;
+            let (mut lo, mut hi) = (0.0, 1.0);
+            let (mut x1, mut x2) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
+            let (mut f1, mut f2) = (f(x1), f(x2));
+            for _ in 0..BOX_SEARCH_STEPS {
+                if f1 <= f2 {
+                    (hi, x2, f2) = (x2, x1, f1);
+                    x1 = hi - phi * (hi - lo);
+                    f1 = f(x1);
+                } else {
+                    (lo, x1, f1) = (x1, x2, f2);
+                    x2 = lo + phi * (hi - lo);
+                    f2 = f(x2);
+                }
+            }
+            // The ends too: the minimum of a convex function on [0, 1] may be at one.
+            [(f(0.0), 0.0), (f(1.0), 1.0), (f1.min(f2), if f1 <= f2 { x1 } else { x2 })]
+                .into_iter()
+                .min_by(|x, y| x.0.total_cmp(&y.0))
+                .map(|(d, t)| (d, a + (b - a) * t))
+                .expect("three candidates")
+        }
+    }
+}
+
+fn closest_on_segment(a: &Vector3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
+    let ab = b - a;
+    let length2 = ab.norm_squared();
+    let t = if length2 > 0.0 { ((p - a).dot(&ab) / length2).clamp(0.0, 1.0) } else { 0.0 };
+    a + ab * t
+}
+
+/// The closest points of segments p1..q1 and p2..q2 (Ericson, Real-Time Collision
+/// Detection, 5.1.9), degenerate segments included.
+fn closest_between_segments(
+    p1: &Vector3<f64>,
+    q1: &Vector3<f64>,
+    p2: &Vector3<f64>,
+    q2: &Vector3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
+    const EPS: f64 = 1e-18;
+    let (d1, d2, r) = (q1 - p1, q2 - p2, p1 - p2);
+    let (a, e, f) = (d1.norm_squared(), d2.norm_squared(), d2.dot(&r));
+    let (s, t) = if a <= EPS && e <= EPS {
+        (0.0, 0.0)
+    } else if a <= EPS {
+        (0.0, (f / e).clamp(0.0, 1.0))
+    } else {
+        let c = d1.dot(&r);
+        if e <= EPS {
+            ((-c / a).clamp(0.0, 1.0), 0.0)
+        } else {
+            let b = d1.dot(&d2);
+            let denom = a * e - b * b;
+            let mut s = if denom > EPS { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+            let mut t = (b * s + f) / e;
+            if t < 0.0 {
+                t = 0.0;
+                s = (-c / a).clamp(0.0, 1.0);
+            } else if t > 1.0 {
+                t = 1.0;
+                s = ((b - c) / a).clamp(0.0, 1.0);
+            }
+            (s, t)
+        }
+    };
+    (p1 + d1 * s, p2 + d2 * t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The segment's least signed distance by brute force: 20 001 points along it.
+    fn sampled(o: &Obstacle, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+        (0..=20_000).map(|k| o.signed_distance((a + (b - a) * (k as f64 / 20_000.0)).into())).fold(f64::MAX, f64::min)
+    }
+
+    fn point() -> impl Strategy<Value = [f64; 3]> {
+        [-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+        /// Each shape's segment distance is the least of its signed distance along the
+        /// segment, to the sampling's step (a segment under 3.5 m: 0.2 mm), never below it.
+        #[test]
+        fn a_segments_distance_is_the_least_along_it(
+            a in point(), b in point(), c in point(), d in point(), r in 0.01..0.5f64, shape in 0..3usize,
+        ) {
+            let o = match shape {
+                0 => Obstacle::Sphere { name: "s".into(), centre_m: c, radius_m: r },
+                1 => Obstacle::Capsule { name: "c".into(), from_m: c, to_m: d, radius_m: r },
+                _ => Obstacle::Box {
+                    name: "b".into(),
+                    min_m: std::array::from_fn(|k| c[k].min(d[k]) - 0.01),
+                    max_m: std::array::from_fn(|k| c[k].max(d[k]) + 0.01),
+                },
+            };
+            let (a, b) = (Vector3::from(a), Vector3::from(b));
+            let (exact, at) = segment_distance(&o, &a, &b);
+            let brute = sampled(&o, &a, &b);
+            prop_assert!(exact <= brute + 1e-9, "{exact} above the sampled {brute}");
+            prop_assert!(brute - exact <= 2e-4, "{exact} against the sampled {brute}");
+            prop_assert!((o.signed_distance(at.into()) - exact).abs() < 1e-9, "the point is where it is");
+        }
+    }
+
+    #[test]
+    fn the_straight_arm_names_the_link_that_comes_closest() {
+        let config = cdhrm_shared::Config::default();
+        let chain = crate::Chain::new(&config.arm);
+        let frames = chain.frames(&vec![0.0; chain.angle_count()]);
+        // A post across the straight arm's axis beside its third link.
+        let x = (frames.centre[2].x + frames.centre[3].x) / 2.0;
+        let post =
+            Obstacle::Capsule { name: "post".into(), from_m: [x, 0.1, -1.0], to_m: [x, 0.1, 1.0], radius_m: 0.02 };
+        let far = Obstacle::Sphere { name: "far".into(), centre_m: [0.0, 2.0, 0.0], radius_m: 0.1 };
+        let c = least_clearance(&frames, 0.0388, &[far, post]).unwrap();
+        assert_eq!((c.part, c.obstacle, part_name(c.part)), (3, 1, "link 3".to_string()));
+        assert!((c.metres - (0.1 - 0.02 - 0.0388)).abs() < 1e-12, "{c:?}");
+        assert!(least_clearance(&frames, 0.0388, &[]).is_none());
+    }
+}

@@ -1,0 +1,238 @@
+//! `[scene]`: the obstacles around the arm (`[[scene.obstacle]]`), the clearance the
+//! planner keeps its body from them, and how thick that body is. Each obstacle's signed
+//! distance at a point is here, so that the config can refuse an obstacle that encloses
+//! the base; the body's distance to it (segments, gradients) is the kinematics crate's.
+
+use crate::config::FieldError;
+use serde::{Deserialize, Serialize};
+
+/// `[scene]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneConfig {
+    /// The least distance every part of the body keeps from every obstacle, m (beyond
+    /// its own radius): what the planner refuses a trajectory for coming closer than.
+    pub clearance_m: f64,
+    /// How far each plate reaches beyond its holes' circle, m: the body is capsules of
+    /// `arm.tube_radius_m` plus this about the links' axes (an assumption of the drawing:
+    /// a plate needs material outside its holes).
+    pub plate_rim_m: f64,
+    pub obstacle: Vec<Obstacle>,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self { clearance_m: 0.01, plate_rim_m: 0.005, obstacle: Vec::new() }
+    }
+}
+
+/// One obstacle, in the base frame, m.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Obstacle {
+    Sphere {
+        name: String,
+        centre_m: [f64; 3],
+        radius_m: f64,
+    },
+    /// Every point within `radius_m` of the segment from `from_m` to `to_m` (a post, a
+    /// pipe's outside, a rod).
+    Capsule {
+        name: String,
+        from_m: [f64; 3],
+        to_m: [f64; 3],
+        radius_m: f64,
+    },
+    /// An axis-aligned box between its corners.
+    Box {
+        name: String,
+        min_m: [f64; 3],
+        max_m: [f64; 3],
+    },
+}
+
+impl Obstacle {
+    pub fn name(&self) -> &str {
+        match self {
+            Obstacle::Sphere { name, .. } | Obstacle::Capsule { name, .. } | Obstacle::Box { name, .. } => name,
+        }
+    }
+
+    /// Its signed distance at `p`, m: positive outside, negative inside (exact for each
+    /// shape; each is convex, so along a segment it has one minimum).
+    pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
+        match self {
+            Obstacle::Sphere { centre_m, radius_m, .. } => norm(sub(p, *centre_m)) - radius_m,
+            Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
+                let (ab, ap) = (sub(*to_m, *from_m), sub(p, *from_m));
+                let length2 = dot(ab, ab);
+                let t = if length2 > 0.0 { (dot(ap, ab) / length2).clamp(0.0, 1.0) } else { 0.0 };
+                norm(sub(ap, scale(ab, t))) - radius_m
+            }
+            Obstacle::Box { min_m, max_m, .. } => {
+                // Distance to the box outside it; minus the distance to the nearest face
+                // inside it.
+                let centre = scale(add(*min_m, *max_m), 0.5);
+                let half = scale(sub(*max_m, *min_m), 0.5);
+                let q: [f64; 3] = std::array::from_fn(|k| (p[k] - centre[k]).abs() - half[k]);
+                let outside = norm(q.map(|v| v.max(0.0)));
+                let inside = q[0].max(q[1]).max(q[2]).min(0.0);
+                outside + inside
+            }
+        }
+    }
+}
+
+impl SceneConfig {
+    /// Every bad field: a radius not above 0, a box inside out, a point not finite, a
+    /// name empty or twice, and an obstacle the base stands in (within the body's radius
+    /// of the base's centre, `body_radius_m`).
+    pub fn problems(&self, body_radius_m: f64, errors: &mut Vec<FieldError>) {
+        for (field, value) in [("scene.clearance_m", self.clearance_m), ("scene.plate_rim_m", self.plate_rim_m)] {
+            if !value.is_finite() || value < 0.0 {
+                errors.push(FieldError::new(field, value, "must be finite and >= 0"));
+            }
+        }
+        for (i, o) in self.obstacle.iter().enumerate() {
+            let field = |name: &str| format!("scene.obstacle[{i}].{name}");
+            let before = errors.len();
+            if o.name().trim().is_empty() {
+                errors.push(FieldError::new(field("name"), "\"\"", "must name the obstacle"));
+            } else if self.obstacle[..i].iter().any(|p| p.name() == o.name()) {
+                errors.push(FieldError::new(field("name"), o.name(), "is already another obstacle's name"));
+            }
+            let (points, radius): (Vec<(&str, [f64; 3])>, Option<f64>) = match o {
+                Obstacle::Sphere { centre_m, radius_m, .. } => (vec![("centre_m", *centre_m)], Some(*radius_m)),
+                Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
+                    (vec![("from_m", *from_m), ("to_m", *to_m)], Some(*radius_m))
+                }
+                Obstacle::Box { min_m, max_m, .. } => (vec![("min_m", *min_m), ("max_m", *max_m)], None),
+            };
+            for (name, p) in &points {
+                for (axis, x) in ["x", "y", "z"].iter().zip(p) {
+                    if !x.is_finite() {
+                        errors.push(FieldError::new(format!("{}.{axis}", field(name)), x, "must be finite"));
+                    }
+                }
+            }
+            if let Some(r) = radius.filter(|r| !r.is_finite() || *r <= 0.0) {
+                errors.push(FieldError::new(field("radius_m"), r, "must be finite and > 0"));
+            }
+            if let Obstacle::Box { min_m, max_m, .. } = o {
+                for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+                    if min_m[k] >= max_m[k] {
+                        let problem = format!("must be above scene.obstacle[{i}].min_m.{axis} = {}", min_m[k]);
+                        errors.push(FieldError::new(format!("{}.{axis}", field("max_m")), max_m[k], problem));
+                    }
+                }
+            }
+            let gap = o.signed_distance([0.0; 3]) - body_radius_m;
+            if errors.len() == before && gap < 0.0 {
+                errors.push(FieldError::new(
+                    field("kind"),
+                    format!("{} '{}'", kind(o), o.name()),
+                    format!(
+                        "reaches the arm's base: the base's centre is {:.1} mm from it, inside the body's {:.1} mm radius",
+                        (gap + body_radius_m) * 1e3,
+                        body_radius_m * 1e3
+                    ),
+                ));
+            }
+        }
+    }
+}
+
+fn kind(o: &Obstacle) -> &'static str {
+    match o {
+        Obstacle::Sphere { .. } => "sphere",
+        Obstacle::Capsule { .. } => "capsule",
+        Obstacle::Box { .. } => "box",
+    }
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|k| a[k] - b[k])
+}
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|k| a[k] + b[k])
+}
+fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
+    a.map(|v| v * s)
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sphere(name: &str, centre_m: [f64; 3], radius_m: f64) -> Obstacle {
+        Obstacle::Sphere { name: name.into(), centre_m, radius_m }
+    }
+
+    #[test]
+    fn each_shape_is_its_distance_outside_and_minus_its_depth_inside() {
+        let s = sphere("s", [1.0, 0.0, 0.0], 0.5);
+        assert!((s.signed_distance([2.0, 0.0, 0.0]) - 0.5).abs() < 1e-12);
+        assert!((s.signed_distance([1.0, 0.0, 0.0]) + 0.5).abs() < 1e-12);
+        let c = Obstacle::Capsule { name: "c".into(), from_m: [0.0, 0.0, 0.0], to_m: [0.0, 0.0, 1.0], radius_m: 0.1 };
+        assert!((c.signed_distance([0.3, 0.0, 0.5]) - 0.2).abs() < 1e-12, "beside the axis");
+        assert!((c.signed_distance([0.0, 0.0, 1.3]) - 0.2).abs() < 1e-12, "beyond an end");
+        let b = Obstacle::Box { name: "b".into(), min_m: [0.0; 3], max_m: [1.0, 2.0, 3.0] };
+        assert!((b.signed_distance([2.0, 3.0, 3.0]) - 2f64.sqrt()).abs() < 1e-12, "off an edge");
+        assert!((b.signed_distance([0.5, 1.0, 1.0]) + 0.5).abs() < 1e-12, "inside: to the nearest face");
+        assert!((b.signed_distance([0.5, 1.0, -0.25]) - 0.25).abs() < 1e-12, "below a face");
+    }
+
+    #[test]
+    fn bad_obstacles_are_refused_naming_the_field_and_value() {
+        let scene = SceneConfig {
+            obstacle: vec![
+                sphere("rock", [0.5, 0.0, 0.0], -0.1),
+                sphere("rock", [0.5, f64::NAN, 0.0], 0.1),
+                Obstacle::Box { name: " ".into(), min_m: [0.5, 0.0, 0.0], max_m: [0.4, 1.0, 1.0] },
+                sphere("round the base", [0.0, 0.0, 0.0], 0.2),
+                sphere("beside the base", [0.0, 0.1, 0.0], 0.07),
+            ],
+            ..SceneConfig::default()
+        };
+        let mut errors = Vec::new();
+        scene.problems(0.0388, &mut errors);
+        let named = |field: &str, value: &str| errors.iter().any(|e| e.field == field && e.value == value);
+        assert!(named("scene.obstacle[0].radius_m", "-0.1"), "{errors:?}");
+        assert!(named("scene.obstacle[1].name", "rock"), "{errors:?}");
+        assert!(named("scene.obstacle[1].centre_m.y", "NaN"), "{errors:?}");
+        assert!(named("scene.obstacle[2].name", "\"\""), "{errors:?}");
+        assert!(named("scene.obstacle[2].max_m.x", "0.4"), "{errors:?}");
+        assert!(named("scene.obstacle[3].kind", "sphere 'round the base'"), "{errors:?}");
+        assert!(named("scene.obstacle[4].kind", "sphere 'beside the base'"), "a base 30 mm from it: {errors:?}");
+        assert_eq!(errors.len(), 7, "{errors:?}");
+        let fine = SceneConfig { obstacle: vec![sphere("rock", [0.5, 0.0, 0.0], 0.1)], ..SceneConfig::default() };
+        let mut errors = Vec::new();
+        fine.problems(0.0388, &mut errors);
+        assert!(errors.is_empty(), "{errors:?}");
+    }
+
+    #[test]
+    fn obstacles_read_from_the_config_by_kind_and_a_stray_field_is_refused() {
+        let text = "[scene]\nclearance_m = 0.02\n[[scene.obstacle]]\nkind = \"capsule\"\nname = \"post\"\n\
+                    from_m = [0.4, 0.1, -0.3]\nto_m = [0.4, 0.1, 0.3]\nradius_m = 0.02\n\
+                    [[scene.obstacle]]\nkind = \"box\"\nname = \"wall\"\nmin_m = [0.7, -1, -1]\nmax_m = [0.8, 1, 1]\n";
+        let config = crate::Config::from_toml_str(text, "test").unwrap();
+        assert_eq!(config.scene.obstacle.len(), 2);
+        assert_eq!(config.scene.obstacle[1].name(), "wall");
+        let again = crate::Config::from_toml_str(&config.to_toml_string(), "again").unwrap();
+        assert_eq!(again.scene, config.scene, "written back as read");
+        for (bad, needle) in [
+            (text.replace("radius_m = 0.02", "radius = 0.02"), "radius"),
+            (text.replace("\"box\"", "\"cone\""), "cone"),
+        ] {
+            let err = crate::Config::from_toml_str(&bad, "test").unwrap_err().to_string();
+            assert!(err.contains(needle), "{err}");
+        }
+    }
+}
