@@ -116,7 +116,8 @@ pub fn render(mcap: &Path, svg: &Path, fraction: f64) -> Result<(), Scene3dError
     draw(svg, &segments, &scene.tip).map_err(|e| Scene3dError::Draw { file: svg.to_path_buf(), message: e.to_string() })
 }
 
-/// The scene's tubes, plates, board outline and cables placed by their frames, as lines.
+/// The scene's tubes, plates, board outline, obstacles and cables placed by their frames,
+/// as lines.
 fn segments(scene: &Scene) -> Vec<Segment> {
     let mut segments = Vec::new();
     for entity in &scene.statics {
@@ -150,6 +151,18 @@ fn segments(scene: &Scene) -> Vec<Segment> {
             } else {
                 let half = axis * length / 2.0;
                 segments.push((place(centre - half), place(centre + half), colour, if desired { 3 } else { 6 }));
+            }
+        }
+        for sphere in entity["spheres"].as_array().into_iter().flatten() {
+            // An obstacle's sphere: its three great circles about the axes.
+            let (centre, r) =
+                (place(vector(&sphere["pose"]["position"])), sphere["size"]["x"].as_f64().unwrap_or(0.0) / 2.0);
+            for (u, v) in [(Vector3::x(), Vector3::y()), (Vector3::y(), Vector3::z()), (Vector3::z(), Vector3::x())] {
+                let at = |k: usize| {
+                    let a = k as f64 * std::f64::consts::TAU / 24.0;
+                    centre + (u * a.cos() + v * a.sin()) * r
+                };
+                segments.extend((0..24).map(|k| (at(k), at(k + 1), RGBAColor(215, 115, 50, 1.0), 1)));
             }
         }
         for b in entity["cubes"].as_array().into_iter().flatten() {
@@ -210,4 +223,28 @@ fn draw<'a>(svg: &'a Path, segments: &[Segment], tip: &[Vector3<f64>]) -> Result
     chart.configure_series_labels().border_style(BLACK).background_style(WHITE.mix(0.8)).draw()?;
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An obstacle's sphere is drawn as its three great circles, every point on it.
+    #[test]
+    fn a_sphere_obstacle_is_drawn_as_its_great_circles() {
+        let entity = serde_json::json!({
+            "frame_id": "base_link", "id": "obstacle/rock",
+            "spheres": [{ "pose": { "position": { "x": 0.5, "y": 0.1, "z": -0.2 } }, "size": { "x": 0.06, "y": 0.06, "z": 0.06 } }],
+        });
+        let scene = Scene { statics: vec![entity], ..Scene::default() };
+        let drawn = segments(&scene);
+        assert_eq!(drawn.len(), 72);
+        let centre = Vector3::new(0.5, 0.1, -0.2);
+        assert!(
+            drawn
+                .iter()
+                .all(|(a, b, ..)| ((a - centre).norm() - 0.03).abs() < 1e-12
+                    && ((b - centre).norm() - 0.03).abs() < 1e-12)
+        );
+    }
 }
