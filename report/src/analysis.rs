@@ -315,6 +315,11 @@ pub(crate) struct Samples {
     pub channels: Option<Channels>,
     /// The task's ticks for the plots, evenly spaced (their ticks beside them).
     pub plotted: Decimated<(u64, Tick)>,
+    /// The scene's obstacles, the body's radius and the true body's least clearance to
+    /// them (with its tick).
+    obstacles: Vec<cdhrm_shared::scene::Obstacle>,
+    body_radius_m: f64,
+    least_clearance: Option<(u64, cdhrm_kinematics::clearance::Clearance)>,
 }
 
 impl Samples {
@@ -344,6 +349,9 @@ impl Samples {
             },
             channels,
             plotted: Decimated::new(PLOT_BUDGET_BYTES / tick_bytes),
+            obstacles: config.scene.obstacle.clone(),
+            body_radius_m: config.arm.tube_radius_m + config.scene.plate_rim_m,
+            least_clearance: None,
         }
     }
 
@@ -355,8 +363,13 @@ impl Samples {
             return;
         }
         self.link.add(r);
-        if let Record::Truth { angles, arm_side, tension, slack_cables, .. } = r {
+        if let Record::Truth { tick, angles, arm_side, tension, slack_cables, .. } = r {
             self.truth.check(&self.chain, &mut self.frames, &mut self.fk, (angles, arm_side, tension, *slack_cables));
+            // The true body (its frames just computed) against the obstacles.
+            let c = cdhrm_kinematics::clearance::least_clearance(&self.frames, self.body_radius_m, &self.obstacles);
+            if let Some(c) = c.filter(|c| self.least_clearance.is_none_or(|(_, l)| c.metres < l.metres)) {
+                self.least_clearance = Some((*tick, c));
+            }
         }
         self.ticks.add(r);
         while let Some((tick, t)) = self.ticks.pop_final() {
@@ -450,6 +463,12 @@ impl Samples {
             object_lifted_out: final_object.map(|(p, held)| held && p[2] > config.container.max_m[2]),
             link: self.link.summary,
             peak_motor_current_a: w.peak_current,
+            obstacle_clearance: self.least_clearance.map(|(tick, c)| crate::summary::TrueClearance {
+                metres: c.metres,
+                tick,
+                part: cdhrm_kinematics::clearance::part_name(c.part),
+                obstacle: self.obstacles[c.obstacle].name().to_string(),
+            }),
         };
         let plotted = self.plotted.items.into_iter().filter(|(k, _)| (first..=last).contains(k)).map(|(_, t)| t);
         Ok(Analysis { summary, window: plotted.collect(), channels: self.channels })

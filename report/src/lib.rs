@@ -366,6 +366,24 @@ mod tests {
         assert_eq!(s.tension_max_n[0], 40.0);
     }
 
+    /// The straight arm's true body against the scene's obstacles: its least clearance,
+    /// the part and the obstacle, and none reported without obstacles.
+    #[test]
+    fn the_true_bodys_least_clearance_to_the_obstacles_is_reported() {
+        use cdhrm_shared::scene::Obstacle;
+        assert_eq!(analyse_log(&run(), &Config::default()).unwrap().summary.obstacle_clearance, None);
+        let mut config = Config::default();
+        // Beside the straight arm's tip (0.65 m out): 50 mm off its axis, 10 mm of radius.
+        let rock = Obstacle::Sphere { name: "rock".into(), centre_m: [0.6, 0.05, 0.0], radius_m: 0.01 };
+        config.scene.obstacle = vec![rock];
+        let c = analyse_log(&run(), &config).unwrap().summary.obstacle_clearance.unwrap();
+        let radius = config.arm.tube_radius_m + config.scene.plate_rim_m;
+        assert!((c.metres - (0.05 - 0.01 - radius)).abs() < 1e-9, "{c:?}");
+        assert_eq!((c.tick, c.part.as_str(), c.obstacle.as_str()), (0, "link 5", "rock"));
+        let md = markdown::markdown(&analyse_log(&run(), &config).unwrap().summary, &config, None);
+        assert!(md.contains("link 5 to obstacle 'rock'"), "{md}");
+    }
+
     #[test]
     fn a_log_without_a_task_is_refused_by_name() {
         let mut only_feedback = run();

@@ -215,8 +215,22 @@ fn errors_and_tensions(md: &mut String, s: &Summary, config: &Config) {
     );
 }
 
-/// Where the object ended (a grasping run), and the plots.
+/// Where the object ended (a grasping run), the true body's least clearance to the
+/// obstacles, and the plots.
 fn grasp_and_plots(md: &mut String, s: &Summary, config: &Config) {
+    if let Some(c) = &s.obstacle_clearance {
+        let how = match c.metres < 0.0 {
+            true => format!("**touched**: {:.1} mm into it", -c.metres * 1e3),
+            false => format!("{:.1} mm (the planner keeps {} mm)", c.metres * 1e3, config.scene.clearance_m * 1e3),
+        };
+        let _ = writeln!(
+            md,
+            "## Obstacles\n\nThe true body's least clearance: {part} to obstacle '{obstacle}' at t = {t:.3} s, {how}.\n",
+            part = c.part,
+            obstacle = c.obstacle,
+            t = c.tick as f64 * config.clock.period_s(),
+        );
+    }
     if let (Some(p), Some(held), Some(out)) = (s.object_final_position_m, s.object_grasped_at_end, s.object_lifted_out)
     {
         let _ = writeln!(

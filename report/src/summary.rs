@@ -91,6 +91,21 @@ pub struct Summary {
     /// The link to the other host, for a run across two hosts (none on one host).
     #[serde(default)]
     pub link: Option<LinkSummary>,
+    /// The true body's closest approach to the scene's obstacles over the run (none
+    /// without obstacles).
+    #[serde(default)]
+    pub obstacle_clearance: Option<TrueClearance>,
+}
+
+/// Where the true body came closest to an obstacle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrueClearance {
+    /// From the body's surface to the obstacle's, m (negative: they overlapped).
+    pub metres: f64,
+    pub tick: u64,
+    /// The body's part and the obstacle, as the planner names them.
+    pub part: String,
+    pub obstacle: String,
 }
 
 /// The link to the other host as this host's bridge saw it (its `LinkStatus` records).
