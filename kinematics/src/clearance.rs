@@ -44,6 +44,9 @@ fn axis_points(frames: &Frames) -> impl Iterator<Item = Vector3<f64>> + '_ {
 /// The body's least clearance to any of `obstacles` (None without obstacles), the body a
 /// capsule of `body_radius_m` about each segment of its axis.
 pub fn least_clearance(frames: &Frames, body_radius_m: f64, obstacles: &[Obstacle]) -> Option<Clearance> {
+    if obstacles.is_empty() {
+        return None;
+    }
     let points: Vec<Vector3<f64>> = axis_points(frames).collect();
     let mut least: Option<Clearance> = None;
     for (part, pair) in points.windows(2).enumerate() {
