@@ -176,9 +176,52 @@ fn pose_estimate(cr: &mut Criterion) {
     g.finish();
 }
 
+/// The body's clearance to 10 obstacles (sphere, capsule and box in turn, seeded about
+/// the arm's reach) at random poses: what the planner's check pays per sample, and the
+/// measure an obstacle-aware IK will take each tick. Issue 33 gives that IK 3x today's
+/// warm solve with 10 obstacles; this measure alone was 10.8 µs at N = 5 against the warm
+/// solve's 1.41 µs (7.6x; 19.8 against 2.32 at N = 10, 92 against 9.7 at N = 50,
+/// 2026-12-24): the boxes' golden section (48 steps a segment) is the cost to cut first.
+/// Target: under the warm IK's own solve at the same N.
+fn clearance(cr: &mut Criterion) {
+    use cdhrm_shared::scene::Obstacle;
+    let mut g = cr.benchmark_group("clearance_10_obstacles");
+    for &n in &SIZES {
+        let c = chain(n);
+        let reach = c.forward(&vec![0.0; c.angle_count()]).position.x;
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut at = || -> [f64; 3] {
+            [
+                rng.random_range(0.2..1.0) * reach,
+                rng.random_range(-0.5..0.5) * reach,
+                rng.random_range(-0.5..0.5) * reach,
+            ]
+        };
+        let obstacles: Vec<Obstacle> = (0..10)
+            .map(|k| match k % 3 {
+                0 => Obstacle::Sphere { name: format!("s{k}"), centre_m: at(), radius_m: 0.02 },
+                1 => Obstacle::Capsule { name: format!("c{k}"), from_m: at(), to_m: at(), radius_m: 0.01 },
+                _ => {
+                    let p = at();
+                    Obstacle::Box { name: format!("b{k}"), min_m: p, max_m: p.map(|v| v + 0.05) }
+                }
+            })
+            .collect();
+        let frames: Vec<Frames> = configurations(&c, 64).iter().map(|q| c.frames(q)).collect();
+        let mut k = 0;
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) % frames.len();
+                black_box(cdhrm_kinematics::clearance::least_clearance(&frames[k], 0.0388, &obstacles))
+            })
+        });
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = forward, jacobians, inverse, estimate, pose_estimate
+    targets = forward, jacobians, inverse, estimate, pose_estimate, clearance
 }
 criterion_main!(benches);
