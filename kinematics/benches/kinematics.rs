@@ -179,9 +179,10 @@ fn pose_estimate(cr: &mut Criterion) {
 /// The body's clearance to 10 obstacles (sphere, capsule and box in turn, seeded about
 /// the arm's reach) at random poses: what the planner's check pays per sample, and the
 /// measure an obstacle-aware IK will take each tick. Issue 33 gives that IK 3x today's
-/// warm solve with 10 obstacles; this measure alone was 10.8 µs at N = 5 against the warm
-/// solve's 1.41 µs (7.6x; 19.8 against 2.32 at N = 10, 92 against 9.7 at N = 50,
-/// 2026-12-24): the boxes' golden section (48 steps a segment) is the cost to cut first.
+/// warm solve with 10 obstacles. This measure alone, 2026-12-24: 2.30 µs at N = 5 against
+/// the warm solve's 1.40 (1.6x), 4.20 against 2.29 at N = 10, 18.9 against 9.7 at
+/// N = 50 (1.9x); it was 10.8 µs at N = 5 with the boxes found by golden section, before
+/// their exact piecewise form.
 /// Target: under the warm IK's own solve at the same N.
 fn clearance(cr: &mut Criterion) {
     use cdhrm_shared::scene::Obstacle;

@@ -2,16 +2,11 @@
 //! capsule about each segment of its axis (the base's plate to the first joint, then
 //! each link from its joint's centre to the next, the last to the end-effector), of
 //! the plates' radius. Its clearance to an obstacle is the least distance from a
-//! segment to it less that radius: exact for spheres and capsules, and for boxes the
-//! minimum of the box's (convex) signed distance along the segment.
+//! segment to it less that radius, exact for each shape.
 
 use crate::Frames;
 use cdhrm_shared::scene::Obstacle;
 use nalgebra::Vector3;
-
-/// Golden-section steps along a segment for a box: the bracket shrinks to 0.618^48
-/// (under 10 nm on a metre-long link).
-const BOX_SEARCH_STEPS: usize = 48;
 
 /// The closest approach of the body to the obstacles.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,11 +42,10 @@ pub fn least_clearance(frames: &Frames, body_radius_m: f64, obstacles: &[Obstacl
     if obstacles.is_empty() {
         return None;
     }
-    let points: Vec<Vector3<f64>> = axis_points(frames).collect();
     let mut least: Option<Clearance> = None;
-    for (part, pair) in points.windows(2).enumerate() {
+    for (part, (from, to)) in axis_points(frames).zip(axis_points(frames).skip(1)).enumerate() {
         for (i, o) in obstacles.iter().enumerate() {
-            let (distance, at) = segment_distance(o, &pair[0], &pair[1]);
+            let (distance, at) = segment_distance(o, &from, &to);
             let metres = distance - body_radius_m;
             if least.is_none_or(|l| metres < l.metres) {
                 least = Some(Clearance { metres, part, obstacle: i, at });
@@ -73,31 +67,91 @@ pub fn segment_distance(o: &Obstacle, a: &Vector3<f64>, b: &Vector3<f64>) -> (f6
             let (at, on_obstacle) = closest_between_segments(a, b, &Vector3::from(*from_m), &Vector3::from(*to_m));
             ((at - on_obstacle).norm() - radius_m, at)
         }
-        Obstacle::Box { .. } => {
-            let f = |t: f64| o.signed_distance((a + (b - a) * t).into());
-            let phi = (5f64.sqrt() - 1.0) / 2.0;
-            let (mut lo, mut hi) = (0.0, 1.0);
-            let (mut x1, mut x2) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
-            let (mut f1, mut f2) = (f(x1), f(x2));
-            for _ in 0..BOX_SEARCH_STEPS {
-                if f1 <= f2 {
-                    (hi, x2, f2) = (x2, x1, f1);
-                    x1 = hi - phi * (hi - lo);
-                    f1 = f(x1);
-                } else {
-                    (lo, x1, f1) = (x1, x2, f2);
-                    x2 = lo + phi * (hi - lo);
-                    f2 = f(x2);
-                }
-            }
-            // The ends too: the minimum of a convex function on [0, 1] may be at one.
-            [(f(0.0), 0.0), (f(1.0), 1.0), (f1.min(f2), if f1 <= f2 { x1 } else { x2 })]
-                .into_iter()
-                .min_by(|x, y| x.0.total_cmp(&y.0))
-                .map(|(d, t)| (d, a + (b - a) * t))
-                .expect("three candidates")
+        Obstacle::Box { min_m, max_m, .. } => {
+            let t = segment_box(a, b, min_m, max_m);
+            let at = a + (b - a) * t;
+            (o.signed_distance(at.into()), at)
         }
     }
+}
+
+/// Where along the segment a..b (0..1) the box's signed distance is least, exactly.
+/// Outside the box the squared distance is a sum over the axes of a quadratic in t, each
+/// changing form where its coordinate crosses a face: between those breakpoints it is
+/// one convex quadratic, minimised at its vertex or an end. Where the segment enters
+/// the box, the distance is minus the depth, the least of six linear functions of t: a
+/// concave function whose greatest value lies at an end of the part inside or where two
+/// of them cross.
+fn segment_box(a: &Vector3<f64>, b: &Vector3<f64>, lo: &[f64; 3], hi: &[f64; 3]) -> f64 {
+    let d = b - a;
+    let at = |t: f64| a + d * t;
+    let outside2 = |t: f64| {
+        let p = at(t);
+        (0..3).map(|k| (lo[k] - p[k]).max(0.0).max(p[k] - hi[k])).map(|e| e * e).sum::<f64>()
+    };
+    // The breakpoints, in order: the pieces' ends (on the stack: this runs per box, per
+    // segment, per pose).
+    let mut knots = [1.0; 8];
+    knots[0] = 0.0;
+    for k in 0..3 {
+        if d[k] != 0.0 {
+            for (j, t) in [(lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]].into_iter().enumerate() {
+                knots[2 + 2 * k + j] = t.clamp(0.0, 1.0);
+            }
+        }
+    }
+    knots.sort_unstable_by(f64::total_cmp);
+    let mut best = (outside2(0.0), 0.0);
+    for w in knots.windows(2).filter(|w| w[1] > w[0]) {
+        let (t0, t1) = (w[0], w[1]);
+        // The piece's quadratic from three of its values: its vertex, clamped to it.
+        let (f0, fm, f1) = (outside2(t0), outside2((t0 + t1) / 2.0), outside2(t1));
+        let h = (t1 - t0) / 2.0;
+        let curvature = (f0 - 2.0 * fm + f1) / (h * h);
+        let vertex = if curvature > 0.0 { (t0 + t1) / 2.0 - (f1 - f0) / (2.0 * h) / curvature } else { t0 };
+        for t in [t0, t1, vertex.clamp(t0, t1)] {
+            let f = outside2(t);
+            if f < best.0 {
+                best = (f, t);
+            }
+        }
+    }
+    if best.0 > 0.0 {
+        return best.1;
+    }
+    // Inside: the part of the segment within the box (slab clipping), and the depth's
+    // candidates there.
+    let (mut t_in, mut t_out) = (0.0f64, 1.0f64);
+    for k in 0..3 {
+        if d[k] != 0.0 {
+            let (u, v) = ((lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]);
+            (t_in, t_out) = (t_in.max(u.min(v)), t_out.min(u.max(v)));
+        }
+    }
+    let depth = |t: f64| {
+        let p = at(t);
+        (0..3).map(|k| (p[k] - lo[k]).min(hi[k] - p[k])).fold(f64::INFINITY, f64::min)
+    };
+    // Each face's depth as a line c + s·t; where two cross.
+    let lines: [(f64, f64); 6] = std::array::from_fn(|i| {
+        let k = i / 2;
+        if i % 2 == 0 {
+            (a[k] - lo[k], d[k])
+        } else {
+            (hi[k] - a[k], -d[k])
+        }
+    });
+    let crossings = (0..6).flat_map(|i| (i + 1..6).map(move |j| (i, j))).filter_map(|(i, j)| {
+        let ((c1, s1), (c2, s2)) = (lines[i], lines[j]);
+        (s1 != s2).then(|| (c2 - c1) / (s1 - s2))
+    });
+    [t_in, t_out]
+        .into_iter()
+        .chain(crossings)
+        .filter(|t| (t_in..=t_out).contains(t))
+        .map(|t| (depth(t), t))
+        .max_by(|x, y| x.0.total_cmp(&y.0))
+        .map_or(best.1, |(_, t)| t)
 }
 
 fn closest_on_segment(a: &Vector3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
