@@ -132,7 +132,7 @@ fn obstacle_clearance(
     at: impl Fn() -> String,
 ) -> Result<(), crate::PlanError> {
     let scene = &config.scene;
-    let radius = config.arm.tube_radius_m + scene.plate_rim_m;
+    let radius = config.body_radius_m();
     let Some(c) = clearance::least_clearance(frames, radius, &scene.obstacle) else { return Ok(()) };
     let (part, obstacle) = (clearance::part_name(c.part), scene.obstacle[c.obstacle].name());
     if c.metres < scene.clearance_m {
@@ -365,7 +365,7 @@ mod tests {
             );
             config.scene.obstacle = vec![rock(0.1)];
             let c = stroke(&config).unwrap().least_obstacle_clearance.unwrap();
-            let radius = config.arm.tube_radius_m + config.scene.plate_rim_m;
+            let radius = config.body_radius_m();
             assert!((c.metres - (0.1 - 0.01 - radius)).abs() < 2e-3, "{c:?}");
             assert_eq!((c.part.as_str(), c.obstacle.as_str()), (format!("link {joints}").as_str(), "rock"));
             // Closer than the clearance asked for, and not touching: refused too.

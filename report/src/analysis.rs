@@ -350,7 +350,7 @@ impl Samples {
             channels,
             plotted: Decimated::new(PLOT_BUDGET_BYTES / tick_bytes),
             obstacles: config.scene.obstacle.clone(),
-            body_radius_m: config.arm.tube_radius_m + config.scene.plate_rim_m,
+            body_radius_m: config.body_radius_m(),
             least_clearance: None,
         }
     }

@@ -377,7 +377,7 @@ mod tests {
         let rock = Obstacle::Sphere { name: "rock".into(), centre_m: [0.6, 0.05, 0.0], radius_m: 0.01 };
         config.scene.obstacle = vec![rock];
         let c = analyse_log(&run(), &config).unwrap().summary.obstacle_clearance.unwrap();
-        let radius = config.arm.tube_radius_m + config.scene.plate_rim_m;
+        let radius = config.body_radius_m();
         assert!((c.metres - (0.05 - 0.01 - radius)).abs() < 1e-9, "{c:?}");
         assert_eq!((c.tick, c.part.as_str(), c.obstacle.as_str()), (0, "link 5", "rock"));
         let md = markdown::markdown(&analyse_log(&run(), &config).unwrap().summary, &config, None);

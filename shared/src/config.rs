@@ -993,6 +993,12 @@ impl Config {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
+    /// The radius of the arm's body about its axis, m: its plates, the holes' circle R
+    /// and the rim beyond it (`scene.plate_rim_m`). What obstacles are kept clear of.
+    pub fn body_radius_m(&self) -> f64 {
+        self.arm.tube_radius_m + self.scene.plate_rim_m
+    }
+
     /// Every problem in every section.
     pub fn problems(&self) -> Vec<FieldError> {
         let mut errors = self.arm.problems();
@@ -1000,7 +1006,7 @@ impl Config {
         self.plant.problems(&self.arm, &mut errors);
         self.tracker.problems(self.clock.rate_hz, &mut errors);
         self.tip_loop.problems(&self.tracker, self.planner.lead_ticks, &mut errors);
-        self.scene.problems(self.arm.tube_radius_m + self.scene.plate_rim_m, &mut errors);
+        self.scene.problems(self.body_radius_m(), &mut errors);
         if let Some(c) = &self.calibration {
             c.problems(&self.arm, &mut errors);
         }

@@ -390,7 +390,7 @@ impl<S: Sink> View<S> {
         let (d, h) = (self.chain.joint_offset(), self.chain.tube_length());
         let tube_diameter = self.config.mechanics.link_diameter_m;
         // The body the planner keeps clear of the scene's obstacles is this thick.
-        let plate_diameter = 2.0 * (self.config.arm.tube_radius_m + self.config.scene.plate_rim_m);
+        let plate_diameter = 2.0 * self.config.body_radius_m();
         // A cylinder's axis is z; the tubes run along x.
         let along_x = quaternion(&Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2));
         let cylinder = |x: f64, diameter: f64, length: f64, rgba: [f64; 4]| {
