@@ -20,6 +20,21 @@ pub struct ArmNews {
     pub grasp_changed: Option<bool>,
     /// The joints whose intact cables can no longer hold them, when that set changed.
     pub unheld_changed: Option<Vec<usize>>,
+    /// The body touched an obstacle on this tick (the first touch only: it latches).
+    pub contact: Option<Contact>,
+}
+
+/// The body's first touch of an obstacle of its world.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Contact {
+    pub tick: u64,
+    /// How far into the obstacle the body's surface was, m (>= 0).
+    pub depth_m: f64,
+    /// The part and the obstacle (`cdhrm_kinematics::clearance::part_name`, an index
+    /// into `Config::world_obstacles`), and both named.
+    pub part: usize,
+    pub obstacle: usize,
+    pub text: String,
 }
 
 /// The DAQ, its drives and motors, and the arm they pull.
@@ -59,6 +74,12 @@ pub struct Daq {
     /// The ESCONs' speed scale as configured (±range V is ± the slider's top speed): the
     /// servo's slider speed in m/s becomes this many volts on the analog output.
     volts_per_m_s: f64,
+    /// Every obstacle of the arm's world (the scene's and the plant's) and the body's
+    /// radius: the true body is checked against them every tick.
+    world: Vec<cdhrm_shared::scene::Obstacle>,
+    body_radius_m: f64,
+    /// The first contact: the emergency-stop input opened, every drive held off.
+    pub contact: Option<Contact>,
 }
 
 /// A fault asked for on a cable the arm does not have.
@@ -103,6 +124,9 @@ impl Daq {
             motor_count_m: config.hardware.motor_count_m(),
             motor_counts: vec![None; cables],
             volts_per_m_s: config.hardware.analog_out_range_v / config.hardware.max_slider_speed_m_s(),
+            world: config.world_obstacles(),
+            body_radius_m: config.body_radius_m(),
+            contact: None,
         })
     }
 
@@ -128,11 +152,32 @@ impl Daq {
         injected
     }
 
+    /// The true body's touch of an obstacle, if it touches one now.
+    fn touch(&self, tick: u64) -> Option<Contact> {
+        let c = cdhrm_kinematics::clearance::least_clearance(&self.arm.frames, self.body_radius_m, &self.world)?;
+        (c.metres <= 0.0).then(|| Contact {
+            tick,
+            depth_m: -c.metres,
+            part: c.part,
+            obstacle: c.obstacle,
+            text: cdhrm_shared::scene::contact_text(c.part, c.obstacle, &self.world),
+        })
+    }
+
+    /// While the stop chain is open, every output sits at rest: drive disabled, 0 V.
+    fn hold_off_if_stopped(&mut self) {
+        if self.contact.is_some() {
+            self.volts.fill(0.0);
+            self.enabled.fill(false);
+        }
+    }
+
     /// A tick of a stalled sample clock: nothing is sampled, the drives run on the held
     /// outputs and the watchdog keeps counting. True when it expired on this tick.
     pub fn stalled_tick(&mut self) -> bool {
         let expired = self.watchdog.tick(false);
         self.watchdog.gate(&mut self.volts, &mut self.enabled);
+        self.hold_off_if_stopped();
         self.plant.step(&self.volts, &self.enabled, self.dt);
         expired
     }
@@ -145,6 +190,7 @@ impl Daq {
             cable_count: self.cables as u32,
             watchdog_expired: u8::from(self.watchdog.expired),
             clock_overrun: u8::from(self.late),
+            emergency_stop: u8::from(self.contact.is_some()),
             gripper_closed: u8::from(self.arm.gripper.as_ref().is_some_and(|g| g.closure >= 1.0)),
             ..SensorFeedback::zeroed()
         };
@@ -154,6 +200,7 @@ impl Daq {
             fb.encoder_counts[r] = count;
             fb.displacement[r] = count as f64 * self.encoder_resolution_m;
             fb.drive_enabled[r] = u8::from(self.enabled[r] && !self.watchdog.expired && !ch.drive_faulted);
+            // (An open stop chain has already cleared `enabled`.)
             fb.motor_current[r] = ch.monitored_current;
             self.true_positions[r] = ch.position;
         }
@@ -195,6 +242,10 @@ impl Daq {
         if arm.unheld_joints != self.reported_unheld {
             news.unheld_changed = Some(arm.unheld_joints.clone());
             self.reported_unheld.clone_from(&arm.unheld_joints);
+        }
+        if self.contact.is_none() {
+            news.contact = self.touch(tick);
+            self.contact.clone_from(&news.contact);
         }
         let cables = self.cables;
         let mut truth = SimTruth {
@@ -244,6 +295,8 @@ impl Daq {
     ) -> Applied {
         let step_started = monotonic_ns();
         let dt = self.dt;
+        // A stop chain opened by this tick's pose holds the drives off from its start.
+        self.hold_off_if_stopped();
         let held_for = match (command, lockstep) {
             (Some((_, at)), false) => (at.saturating_sub(sampled_ns) as f64 * 1e-9).min(dt),
             _ => 0.0,
@@ -278,6 +331,7 @@ impl Daq {
         applied.expired = !excused && self.watchdog.tick(fresh);
         applied.latched = self.watchdog.expired;
         self.watchdog.gate(&mut self.volts, &mut self.enabled);
+        self.hold_off_if_stopped();
         if held_for < dt {
             self.plant.step(&self.volts, &self.enabled, dt - held_for);
         }

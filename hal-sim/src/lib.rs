@@ -237,7 +237,7 @@ pub struct Arm {
     chain: Chain,
     mechanics: cdhrm_shared::config::MechanicsConfig,
     tensions: TensionModel,
-    frames: cdhrm_kinematics::Frames,
+    pub frames: cdhrm_kinematics::Frames,
     lengths: Vec<f64>,
     displacement: Vec<f64>,
     /// The inverse of the compatibility solve's Jacobian, kept across ticks while it

@@ -14,9 +14,9 @@ use cdhrm_runtime::Runtime;
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::services::Topic;
 use cdhrm_shared::transport::{Error, Outbox};
-use cdhrm_shared::{ActuatorCommand, SensorFeedback, SimTruth, TipMeasurement};
+use cdhrm_shared::{ActuatorCommand, Fault, FaultDetail, SensorFeedback, SimTruth, TipMeasurement};
 use std::ops::Range;
-use tracing::{info, warn};
+use tracing::{error, info, warn};
 
 /// What the process is asked to do beyond the config.
 #[derive(Debug, Clone, Default)]
@@ -126,6 +126,11 @@ impl Hardware for SimHardware {
         );
     }
 
+    fn emergency_stop(&self) -> Option<(Fault, FaultDetail)> {
+        let c = self.daq.contact.as_ref()?;
+        Some((Fault::Contact, FaultDetail::Contact { part: c.part, obstacle: c.obstacle }))
+    }
+
     fn name(&self) -> String {
         "sim".into()
     }
@@ -138,6 +143,14 @@ fn report_news(tick: u64, news: &ArmNews) {
     }
     if let Some(grasped) = news.grasp_changed {
         info!(tick, "object {}", if grasped { "grasped" } else { "released" });
+    }
+    if let Some(c) = &news.contact {
+        error!(
+            tick,
+            depth_mm = c.depth_m * 1e3,
+            "contact: {}; the emergency stop opened, every drive held off",
+            c.text
+        );
     }
     for joint in news.unheld_changed.iter().flatten() {
         warn!(tick, joint = joint + 1, "a joint's intact cables can no longer hold it (one would have to push)");

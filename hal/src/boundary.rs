@@ -5,7 +5,7 @@
 //! it is in. A new backend (the paper's Quanser HIL board through its C library, or
 //! another fieldbus) is one module implementing [`Hardware`]; see docs/ARCHITECTURE.md.
 
-use cdhrm_shared::{ActuatorCommand, SensorFeedback};
+use cdhrm_shared::{ActuatorCommand, Fault, FaultDetail, SensorFeedback};
 
 /// Why the hardware cannot go on, naming what failed (a bus position, a register, an
 /// object, the interface).
@@ -48,6 +48,12 @@ pub trait Hardware {
     /// and publishes its truth here). Nothing by default.
     fn meanwhile(&mut self, _tick: u64, _sampled_ns: u64) -> Result<(), HalError> {
         Ok(())
+    }
+    /// Why the emergency-stop chain opened, once it has (every drive held off, latched,
+    /// `SensorFeedback::emergency_stop` set): the fault the process reports. None (the
+    /// default) while it is closed, and on hardware that has no such input.
+    fn emergency_stop(&self) -> Option<(Fault, FaultDetail)> {
+        None
     }
     /// When the hardware's own clock says the next tick starts (CLOCK_MONOTONIC ns),
     /// known after [`Hardware::sample`], for hardware that keeps a clock: an EtherCAT

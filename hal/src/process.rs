@@ -40,6 +40,8 @@ pub struct HardwareProcess<H: Hardware> {
     /// The commanding servo's process, for the watchdog's expiry: found once (see
     /// [`HardwareProcess::find_servo`]), then followed through its pidfd.
     servo: ProcessWatch,
+    /// The emergency stop's fault has been reported (it is latched: once).
+    emergency_stop_reported: bool,
 }
 
 impl<H: Hardware> HardwareProcess<H> {
@@ -66,6 +68,7 @@ impl<H: Hardware> HardwareProcess<H> {
             tick: 0,
             feedback: SensorFeedback::zeroed(),
             stopped: false,
+            emergency_stop_reported: false,
             servo: ProcessWatch::new(domain, &[ProcessKind::Servo.name()], Duration::from_secs(1)),
             hardware,
         })
@@ -155,6 +158,19 @@ impl<H: Hardware> HardwareProcess<H> {
         Err(format!("{}: {e}", self.hardware.name()).into())
     }
 
+    /// The emergency-stop chain's opening, said and published once (the drives are
+    /// already held off: the hardware did that itself).
+    fn report_emergency_stop(&mut self, rt: &mut Runtime) -> Result<(), Error> {
+        if self.emergency_stop_reported {
+            return Ok(());
+        }
+        let Some((fault, detail)) = self.hardware.emergency_stop() else { return Ok(()) };
+        error!(tick = self.tick, ?detail, "emergency stop: {fault}; every drive held off (latched)");
+        self.emergency_stop_reported = true;
+        rt.health.sample.set_fault_about(fault, detail);
+        rt.health.publish(ProcessState::Fault, self.tick)
+    }
+
     /// What the command did to the watchdog, said and published.
     fn report(&mut self, rt: &mut Runtime, applied: Applied) -> Result<(), Error> {
         if applied.rearmed {
@@ -211,6 +227,7 @@ impl<H: Hardware> Process for HardwareProcess<H> {
         if let Err(e) = self.hardware.meanwhile(tick, sampled_ns) {
             return self.failed(rt, e);
         }
+        self.report_emergency_stop(rt)?;
         let (command, own_overrun) = match rt.pacing {
             Pacing::Lockstep => (self.lockstep_command(rt, &fb)?, false),
             Pacing::RealTime(wakeup) => self.realtime_command(rt, wakeup, answered)?,
@@ -227,8 +244,8 @@ impl<H: Hardware> Process for HardwareProcess<H> {
         self.report(rt, applied)?;
         rt.health.sample.cycles += 1;
         self.tick += 1;
-        let expired = applied.latched;
-        rt.health.on_cadence(self.tick, || if expired { ProcessState::Fault } else { ProcessState::Running })?;
+        let held_off = applied.latched || self.emergency_stop_reported;
+        rt.health.on_cadence(self.tick, || if held_off { ProcessState::Fault } else { ProcessState::Running })?;
         Ok(Flow::Continue)
     }
 

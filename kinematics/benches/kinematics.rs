@@ -220,9 +220,102 @@ fn clearance(cr: &mut Criterion) {
     g.finish();
 }
 
+/// The streaming IK (1 kHz, the solver process's) along a circle near the edge of the
+/// reach, alone and steering clear of 10 obstacles (spheres, capsules and boxes, seeded)
+/// placed beside the plain solve's body, each 3 to 25 mm beyond its 10 mm clearance so
+/// that the barrier is at work. Issue 33's target: the obstacle-aware solve within 3x
+/// the plain one at the same N. Measured 2026-12-24: 2.59 against 1.58 µs at N = 5
+/// (1.6x), 3.38 against 2.60 at N = 10 (1.3x), 7.88 against 3.98 at N = 16 (2.0x).
+fn streaming_ik(cr: &mut Criterion) {
+    use cdhrm_kinematics::clearance::least_clearance;
+    use cdhrm_shared::scene::Obstacle;
+    const BODY_M: f64 = 0.0388;
+    const CLEARANCE_M: f64 = 0.01;
+    let mut g = cr.benchmark_group("streaming_ik");
+    for n in [5, 10, 16] {
+        let c = chain(n);
+        let reach = c.forward(&vec![0.0; c.angle_count()]).position.x;
+        let stream: Vec<Vector3<f64>> = (0..2000)
+            .map(|k| {
+                let turn = std::f64::consts::TAU * k as f64 / 2000.0;
+                Vector3::new(0.8 * reach, 0.15 * reach + 0.04 * turn.cos(), 0.04 * turn.sin())
+            })
+            .collect();
+        let follow = |solver: &mut IkSolver| -> Vec<Vec<f64>> {
+            let mut q = solver.solve(&IkTarget::position(stream[0]), &vec![0.0; c.angle_count()]).unwrap().angles;
+            (0..stream.len())
+                .map(|k| {
+                    q = solver.solve(&IkTarget::position(stream[k]), &q).unwrap().angles;
+                    q.clone()
+                })
+                .collect()
+        };
+        let plain_path = follow(&mut IkSolver::streaming(c.clone(), 1e-3));
+        let bodies: Vec<Frames> = plain_path.iter().step_by(20).map(|q| c.frames(q)).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(33);
+        let obstacles: Vec<Obstacle> = (0..10)
+            .map(|k| {
+                let frames = &bodies[rng.random_range(0..bodies.len())];
+                let part = rng.random_range(1..=n);
+                let point = frames.centre[part - 1];
+                let side = Vector3::new(0.0, rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)).normalize();
+                let size = 0.015;
+                let obstacle = |out: f64| {
+                    let at: [f64; 3] = (point + side * (BODY_M + CLEARANCE_M + out + size)).into();
+                    match k % 3 {
+                        0 => Obstacle::Sphere { name: format!("s{k}"), centre_m: at, radius_m: size },
+                        1 => Obstacle::Capsule {
+                            name: format!("c{k}"),
+                            from_m: [at[0] - 0.05, at[1], at[2]],
+                            to_m: [at[0] + 0.05, at[1], at[2]],
+                            radius_m: size,
+                        },
+                        _ => Obstacle::Box {
+                            name: format!("b{k}"),
+                            min_m: at.map(|v| v - size),
+                            max_m: at.map(|v| v + size),
+                        },
+                    }
+                };
+                // Moved out until the plain path's whole body keeps 3 mm beyond the clearance.
+                let mut out = rng.random_range(0.003..0.025);
+                loop {
+                    let o = obstacle(out);
+                    let gap = bodies
+                        .iter()
+                        .filter_map(|f| least_clearance(f, BODY_M, std::slice::from_ref(&o)))
+                        .map(|c| c.metres - CLEARANCE_M)
+                        .fold(f64::INFINITY, f64::min);
+                    if gap >= 0.003 {
+                        return o;
+                    }
+                    // (Past the mark by 0.5 mm: a step of exactly the shortfall can land
+                    // a rounding error short of it, for ever.)
+                    out += 0.0035 - gap;
+                }
+            })
+            .collect();
+        for (name, mut solver) in [
+            ("plain", IkSolver::streaming(c.clone(), 1e-3)),
+            ("10_obstacles", IkSolver::streaming(c.clone(), 1e-3).avoiding(&obstacles, BODY_M, CLEARANCE_M)),
+        ] {
+            let mut q = follow(&mut solver).pop().unwrap();
+            let mut k = 0;
+            g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+                b.iter(|| {
+                    k = (k + 1) % stream.len();
+                    q = solver.solve(&IkTarget::position(stream[k]), &q).unwrap().angles;
+                    black_box(q[0])
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = forward, jacobians, inverse, estimate, pose_estimate, clearance
+    targets = forward, jacobians, inverse, estimate, pose_estimate, clearance, streaming_ik
 }
 criterion_main!(benches);

@@ -21,13 +21,7 @@ pub struct Clearance {
     pub at: Vector3<f64>,
 }
 
-/// Part `part` of the body: 0 the base's plate to joint 1, k the k-th link (1-based).
-pub fn part_name(part: usize) -> String {
-    match part {
-        0 => "the base's plate".to_string(),
-        k => format!("link {k}"),
-    }
-}
+pub use cdhrm_shared::scene::part_name;
 
 /// The body's axis: the base's origin, each joint's centre, the end-effector (N + 2
 /// points, N + 1 segments).
@@ -71,6 +65,75 @@ pub fn segment_distance(o: &Obstacle, a: &Vector3<f64>, b: &Vector3<f64>) -> (f6
             let t = segment_box(a, b, min_m, max_m);
             let at = a + (b - a) * t;
             (o.signed_distance(at.into()), at)
+        }
+    }
+}
+
+/// The unit direction in which the obstacle's signed distance grows fastest at `p` (its
+/// gradient): away from its surface outside it, toward the nearest face inside. Where it
+/// has none (the very centre of a sphere, a point on a capsule's axis), any unit vector.
+pub fn outward_normal(o: &Obstacle, p: &Vector3<f64>) -> Vector3<f64> {
+    let away = |from: Vector3<f64>| (p - from).try_normalize(1e-15).unwrap_or_else(Vector3::x);
+    match o {
+        Obstacle::Sphere { centre_m, .. } => away(Vector3::from(*centre_m)),
+        Obstacle::Capsule { from_m, to_m, .. } => {
+            away(closest_on_segment(&Vector3::from(*from_m), &Vector3::from(*to_m), p))
+        }
+        Obstacle::Box { min_m, max_m, .. } => {
+            let (lo, hi) = (Vector3::from(*min_m), Vector3::from(*max_m));
+            let clamped = p.zip_zip_map(&lo, &hi, |x, l, h| x.clamp(l, h));
+            if clamped != *p {
+                return away(clamped);
+            }
+            // Inside: out through the nearest face.
+            let (mut best, mut normal) = (f64::INFINITY, Vector3::x());
+            for k in 0..3 {
+                for (depth, sign) in [(p[k] - lo[k], -1.0), (hi[k] - p[k], 1.0)] {
+                    if depth < best {
+                        best = depth;
+                        normal = Vector3::zeros();
+                        normal[k] = sign;
+                    }
+                }
+            }
+            normal
+        }
+    }
+}
+
+/// How the distance from part `part` of the body (1..=N: the links; the base's plate
+/// moves with no angle) to an obstacle changes with each angle, into `out` (2N):
+/// ∂d/∂q_m = n·(ω_m × (p − o_m)) = ω_m·((p − o_m) × n) for the angles of the joints
+/// before the part, 0 beyond it; p is the part's axis point closest to the obstacle, n
+/// the obstacle's outward normal there ([`outward_normal`]), ω_m and o_m the angle's
+/// axis and its joint's centre. (The closest point's own slide along the part does not
+/// change d to first order.)
+pub fn distance_gradient(
+    chain: &crate::Chain,
+    frames: &Frames,
+    part: usize,
+    at: &Vector3<f64>,
+    normal: &Vector3<f64>,
+    out: &mut [f64],
+) {
+    out.fill(0.0);
+    for (m, d) in out.iter_mut().enumerate().take(2 * part) {
+        *d = chain.angle_axis(frames, m).dot(&(at - frames.centre[m / 2]).cross(normal));
+    }
+}
+
+/// A sphere enclosing the obstacle (centre, radius), for a cheap test of a part far from
+/// it before its exact distance.
+pub fn bounding_sphere(o: &Obstacle) -> (Vector3<f64>, f64) {
+    match o {
+        Obstacle::Sphere { centre_m, radius_m, .. } => (Vector3::from(*centre_m), *radius_m),
+        Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
+            let (a, b) = (Vector3::from(*from_m), Vector3::from(*to_m));
+            ((a + b) * 0.5, (b - a).norm() * 0.5 + radius_m)
+        }
+        Obstacle::Box { min_m, max_m, .. } => {
+            let (lo, hi) = (Vector3::from(*min_m), Vector3::from(*max_m));
+            ((lo + hi) * 0.5, (hi - lo).norm() * 0.5)
         }
     }
 }

@@ -86,6 +86,15 @@ pub struct IkOptions {
     /// joint away from its limit smoothly instead of letting it run into it, where the
     /// clamp would kink the joint path (and step the cable rates).
     pub limit_margin: f64,
+    /// Weight of the obstacle barrier in the posture objective (see
+    /// [`IkSolver::avoiding`]; 0: none). Each part of the body within
+    /// `obstacle_reach_m` of the clearance it must keep from an obstacle adds
+    /// weight·b(d), b(d) = −(d − r)²·ln(d/r), d its gap beyond that clearance, r the reach:
+    /// zero with zero slope and curvature at the reach, so it starts softly, and rising
+    /// without bound toward the clearance.
+    pub obstacle_weight: f64,
+    /// How far beyond the clearance the obstacle barrier reaches, m.
+    pub obstacle_reach_m: f64,
 }
 
 impl Default for IkOptions {
@@ -102,6 +111,8 @@ impl Default for IkOptions {
             max_posture_point_move_m: f64::INFINITY,
             posture_braking_rad: f64::INFINITY,
             limit_margin: LIMIT_MARGIN,
+            obstacle_weight: OBSTACLE_WEIGHT,
+            obstacle_reach_m: OBSTACLE_REACH_M,
         }
     }
 }
@@ -159,6 +170,18 @@ pub const STREAM_POSTURE_SPEED_M_S: f64 = 0.02;
 
 /// Default [`IkOptions::limit_margin`].
 pub const LIMIT_MARGIN: f64 = 0.01;
+/// Default [`IkOptions::obstacle_weight`] (`scene.avoidance_weight`'s default): at
+/// half its reach the barrier's pull on a part 0.3 m out along the arm is about that of
+/// 3 rad of bending on one angle, so the posture turns away well before the clearance.
+/// The prototype writing "Z" past a rock its least-bending path passes 5.0 mm from:
+/// at 30 the stream still came just inside the 10 mm clearance (refused), at 300 it
+/// keeps 10.1 mm.
+pub const OBSTACLE_WEIGHT: f64 = 300.0;
+/// Default [`IkOptions::obstacle_reach_m`] (`scene.avoidance_reach_m`'s).
+pub const OBSTACLE_REACH_M: f64 = 0.03;
+/// The barrier's gap is taken as at least this share of its reach: inside the clearance
+/// (a seed already too close) it pushes hard but stays finite.
+const OBSTACLE_GAP_FLOOR: f64 = 1e-3;
 
 /// Rows of the task: 3 of position, plus 2 of tool axis when it is prescribed.
 const MAX_ROWS: usize = 5;
@@ -171,6 +194,8 @@ const LAMBDA_MAX: f64 = 1e3;
 const POSTURE_DAMPING_M: f64 = 1e-9;
 /// A posture this close to its optimum is left alone when already on target, rad.
 const POSTURE_SETTLED_RAD: f64 = 1e-9;
+/// Most warm passes [`IkSolver::settle_among_obstacles`] takes.
+const SETTLE_PASSES: usize = 100;
 /// Re-solves per step after stopping joints on their limits.
 const MAX_CLAMP_PASSES: usize = 6;
 /// Below this error a step that raises the error slightly is still taken: near the
@@ -243,6 +268,61 @@ pub struct IkSolver {
     inverse_curvature: Vec<f64>,
     /// The posture part of the current step, per angle, before its gain.
     posture_step: Vec<f64>,
+    /// The obstacles the posture keeps the body clear of (none: no barrier), and the
+    /// barrier's curvature per angle before it joins the metric.
+    avoidance: Option<Avoidance>,
+    barrier_curvature: Vec<f64>,
+    /// One part's distance gradient over the angles (scratch).
+    gap_gradient: Vec<f64>,
+}
+
+/// What the obstacle barrier keeps the body from (see [`IkSolver::avoiding`]).
+#[derive(Debug, Clone)]
+struct Avoidance {
+    obstacles: Vec<cdhrm_shared::scene::Obstacle>,
+    /// Each obstacle's enclosing sphere, for the cheap test first.
+    bounds: Vec<(Vector3<f64>, f64)>,
+    body_radius_m: f64,
+    clearance_m: f64,
+}
+
+impl Avoidance {
+    /// Every part of the body within `reach` of the clearance it must keep from an
+    /// obstacle, but the base's plate (no angle moves it): `each(part, p, n, gap)` with p
+    /// the part's axis point closest to the obstacle, n the obstacle's outward normal
+    /// there and gap its distance beyond the clearance, m. A part whose segment is far
+    /// from an obstacle's enclosing sphere is passed over before the exact distance.
+    fn near(&self, frames: &Frames, reach: f64, mut each: impl FnMut(usize, &Vector3<f64>, &Vector3<f64>, f64)) {
+        let (joints, end) = (frames.centre.len(), frames.origin.len() - 1);
+        let beyond = self.body_radius_m + self.clearance_m + reach;
+        for part in 1..=joints {
+            let a = frames.centre[part - 1];
+            let b = if part < joints { frames.centre[part] } else { frames.origin[end] };
+            let (middle, half) = ((a + b) * 0.5, (b - a).norm() * 0.5);
+            for (o, (centre, radius)) in self.obstacles.iter().zip(&self.bounds) {
+                if (centre - middle).norm() - radius - half >= beyond {
+                    continue;
+                }
+                let (distance, at) = crate::clearance::segment_distance(o, &a, &b);
+                let gap = distance - self.body_radius_m - self.clearance_m;
+                if gap < reach {
+                    each(part, &at, &crate::clearance::outward_normal(o, &at), gap);
+                }
+            }
+        }
+    }
+}
+
+/// The obstacle barrier b(d) = −(d − r)²·ln(d/r) at gap `d` for reach `r`, with its
+/// first and second derivatives: zero beyond the reach, and with the gap floored at
+/// OBSTACLE_GAP_FLOOR·r (inside the clearance it pushes hard, but finitely).
+fn obstacle_barrier(d: f64, r: f64) -> (f64, f64, f64) {
+    if d >= r {
+        return (0.0, 0.0, 0.0);
+    }
+    let d = d.max(OBSTACLE_GAP_FLOOR * r);
+    let (e, l) = (d - r, (d / r).ln());
+    (-e * e * l, -2.0 * e * l - e * e / d, -2.0 * l - 4.0 * e / d + e * e / (d * d))
 }
 
 /// Task error at one configuration.
@@ -391,6 +471,9 @@ impl IkSolver {
             posture_gradient: vec![0.0; n],
             inverse_curvature: vec![1.0; n],
             posture_step: vec![0.0; n],
+            avoidance: None,
+            barrier_curvature: vec![0.0; n],
+            gap_gradient: vec![0.0; n],
             options: IkOptions::default(),
             chain,
         }
@@ -416,6 +499,42 @@ impl IkSolver {
             s.options.posture_braking_rad = STREAM_POSTURE_RATE_RAD_S / posture_stop_s * period_s * period_s;
         }
         s
+    }
+
+    /// The solver of `config`'s task stream, task points `period_s` apart: braked as
+    /// `planner.posture_stop_s` says, and steering the body clear of the scene's
+    /// obstacles. The solver process and the planner's whole-trajectory check both build
+    /// it here, so that both take the same joint path.
+    pub fn of_stream(chain: Chain, period_s: f64, config: &cdhrm_shared::Config) -> Self {
+        let scene = &config.scene;
+        let mut s = Self::streaming_braked(chain, period_s, config.planner.posture_stop_s).avoiding(
+            &scene.obstacle,
+            config.body_radius_m(),
+            scene.clearance_m,
+        );
+        (s.options.obstacle_weight, s.options.obstacle_reach_m) = (scene.avoidance_weight, scene.avoidance_reach_m);
+        s
+    }
+
+    /// This solver with its posture keeping every part of the body (capsules of
+    /// `body_radius_m` about the axis) at least `clearance_m` from every one of
+    /// `obstacles`, beside least bending and the joint limits: the barrier of
+    /// [`IkOptions::obstacle_weight`], through the redundancy alone (the task is met
+    /// first). It steers, it does not guarantee: a path whose body cannot keep clear is
+    /// the planner's to refuse.
+    pub fn avoiding(
+        mut self,
+        obstacles: &[cdhrm_shared::scene::Obstacle],
+        body_radius_m: f64,
+        clearance_m: f64,
+    ) -> Self {
+        self.avoidance = (!obstacles.is_empty()).then(|| Avoidance {
+            obstacles: obstacles.to_vec(),
+            bounds: obstacles.iter().map(crate::clearance::bounding_sphere).collect(),
+            body_radius_m,
+            clearance_m,
+        });
+        self
     }
 
     pub fn with_options(chain: Chain, options: IkOptions) -> Self {
@@ -471,6 +590,7 @@ impl IkSolver {
         // returns the nearest reachable point near its seed, flagged.
         if cold {
             (error, iterations) = self.restart_cold(&goal, error, iterations);
+            (error, iterations) = self.settle_among_obstacles(&goal, error, iterations);
         }
         // `run` leaves `frames` at `q` (and so does a restart that kept the better one).
         let reachable = self.is_reachable(&goal, &error);
@@ -536,6 +656,52 @@ impl IkSolver {
                 self.chain.frames_into(&self.q, &mut self.frames);
             }
         }
+        (error, iterations)
+    }
+
+    /// A cold solve's posture brought onto the obstacle barrier's optimum. A cold solve
+    /// moves its posture only while far from the target and then polishes the task
+    /// alone: exact for least bending (a quadratic its steps solve), not for the
+    /// barrier, which only its curvature's diagonal enters. So it takes uncapped warm
+    /// steps (one posture step, then the task) until the posture stops moving, keeping
+    /// only postures on target. Nothing to do without obstacles near the body.
+    fn settle_among_obstacles(
+        &mut self,
+        goal: &Goal,
+        mut error: TaskError,
+        mut iterations: usize,
+    ) -> (TaskError, usize) {
+        let near = |s: &Self| {
+            let mut any = false;
+            if let Some(a) = s.avoidance.as_ref().filter(|_| s.options.obstacle_weight > 0.0) {
+                a.near(&s.frames, s.options.obstacle_reach_m, |_, _, _, _| any = true);
+            }
+            any
+        };
+        if self.options.method == IkMethod::Fabrik || !self.is_reachable(goal, &error) || !near(self) {
+            return (error, iterations);
+        }
+        let kept = self.options;
+        self.options.max_posture_step_rad = f64::INFINITY;
+        self.options.max_posture_point_move_m = f64::INFINITY;
+        self.options.posture_braking_rad = f64::INFINITY;
+        let mut before = self.q.clone();
+        for _ in 0..SETTLE_PASSES {
+            let (e, it) = self.minimum_norm(goal, false);
+            iterations += it;
+            if !self.is_reachable(goal, &e) {
+                self.q.copy_from_slice(&before);
+                self.chain.frames_into(&self.q, &mut self.frames);
+                break;
+            }
+            error = e;
+            let moved = self.q.iter().zip(&before).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            before.copy_from_slice(&self.q);
+            if moved < POSTURE_SETTLED_RAD * 1e3 {
+                break;
+            }
+        }
+        self.options = kept;
         (error, iterations)
     }
 
@@ -696,7 +862,8 @@ impl IkSolver {
                     // Back near the task (the next Newton steps converge from there)
                     // with a better posture: what the long step was for.
                     accepted = trial_error.merit < EXTRAPOLATION_BAND_M
-                        && self.posture_objective(&self.trial) < self.posture_objective(&self.q);
+                        && self.posture_objective(&self.trial, &self.trial_frames)
+                            < self.posture_objective(&self.q, &self.frames);
                     if !accepted {
                         continue;
                     }
@@ -755,16 +922,23 @@ impl IkSolver {
     }
 
     /// The posture objective Σ ½q² + margin·h²·(−ln(1 − u²)) at `q` (see
-    /// [`IkOptions::limit_margin`]; u the angle's place between its limits, h their half-width).
-    fn posture_objective(&self, q: &[f64]) -> f64 {
-        (0..q.len())
+    /// [`IkOptions::limit_margin`]; u the angle's place between its limits, h their
+    /// half-width), plus the obstacle barrier at its `frames`.
+    fn posture_objective(&self, q: &[f64], frames: &Frames) -> f64 {
+        let bending: f64 = (0..q.len())
             .map(|m| {
                 let barrier = self
                     .limit_place(m, q[m])
                     .map_or(0.0, |(u, half)| -self.options.limit_margin * half * half * (1.0 - u * u).ln());
                 0.5 * q[m] * q[m] + barrier
             })
-            .sum()
+            .sum();
+        let (weight, reach) = (self.options.obstacle_weight, self.options.obstacle_reach_m);
+        let mut clearing = 0.0;
+        if let Some(a) = self.avoidance.as_ref().filter(|_| weight > 0.0) {
+            a.near(frames, reach, |_, _, _, gap| clearing += weight * obstacle_barrier(gap, reach).0);
+        }
+        bending + clearing
     }
 
     /// Angle m's place u ∈ (−1, 1) between its limits at value `q`, with their
@@ -777,8 +951,9 @@ impl IkSolver {
     }
 
     /// The posture objective's gradient and inverse curvature at the current angles
-    /// (see [`IkOptions::limit_margin`]).
-    fn update_posture_terms(&mut self) {
+    /// (see [`IkOptions::limit_margin`]), with the obstacle barrier's when the step
+    /// moves the posture (`with_obstacles`; the task alone needs only the metric).
+    fn update_posture_terms(&mut self, with_obstacles: bool) {
         let margin = self.options.limit_margin;
         for m in 0..self.q.len() {
             let q = self.q[m];
@@ -790,6 +965,32 @@ impl IkSolver {
             let room = 1.0 - u * u;
             self.posture_gradient[m] = q + margin * half * 2.0 * u / room;
             self.inverse_curvature[m] = 1.0 / (1.0 + margin * 2.0 * (1.0 + u * u) / (room * room));
+        }
+        if with_obstacles {
+            self.add_obstacle_terms();
+        }
+    }
+
+    /// The obstacle barrier's gradient into the posture's (each near part's distance
+    /// gradient, `clearance::distance_gradient`, times the barrier's slope), and its
+    /// Gauss-Newton curvature's diagonal into the metric.
+    fn add_obstacle_terms(&mut self) {
+        let (weight, reach) = (self.options.obstacle_weight, self.options.obstacle_reach_m);
+        let Some(avoidance) = self.avoidance.as_ref().filter(|_| weight > 0.0) else { return };
+        let (chain, frames) = (&self.chain, &self.frames);
+        let (gradient, inverse_curvature) = (&mut self.posture_gradient, &mut self.inverse_curvature);
+        let (curvature, dgap) = (&mut self.barrier_curvature, &mut self.gap_gradient);
+        curvature.fill(0.0);
+        avoidance.near(frames, reach, |part, at, normal, gap| {
+            let (_, slope, bend) = obstacle_barrier(gap, reach);
+            crate::clearance::distance_gradient(chain, frames, part, at, normal, dgap);
+            for m in 0..2 * part {
+                gradient[m] += weight * slope * dgap[m];
+                curvature[m] += weight * bend * dgap[m] * dgap[m];
+            }
+        });
+        for (w_inv, c) in inverse_curvature.iter_mut().zip(curvature.iter()) {
+            *w_inv = 1.0 / (1.0 / *w_inv + c);
         }
     }
 
@@ -808,7 +1009,7 @@ impl IkSolver {
     fn minimum_norm_step(&mut self, rows: usize, e: &Column, lambda: f64, gain: f64, caps: PostureCaps) -> f64 {
         self.free.fill(true);
         self.step.fill(0.0);
-        self.update_posture_terms();
+        self.update_posture_terms(gain > 0.0);
         let mut posture_move = 0.0_f64;
         for _pass in 0..=self.q.len().min(MAX_CLAMP_PASSES) {
             // G = J_f W⁻¹J_fᵀ and J_f W⁻¹g_f over the free columns; the task less the motion

@@ -113,6 +113,7 @@ fn run_settled(args: &LaunchArgs, prepared: &prepare::Prepared) -> Result<Exit, 
     let progress = progress::Progress::new(prepared.task_s, prepared.period_s);
     let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress, part);
     supervision.ethercat_cable = drives.as_ref().map(|d| (d.wire.drives_ns.clone(), d.wire.drives_if.clone()));
+    supervision.world_obstacles.clone_from(&prepared.world_obstacles);
     let outcome = supervise(&mut supervision, args, reserve);
     // The emulated drives after the master has disabled them and let go of the bus.
     drop(drives);

@@ -25,6 +25,9 @@ pub struct Prepared {
     /// did not say).
     pub task_s: f64,
     pub period_s: f64,
+    /// Every obstacle of the arm's world (`Config::world_obstacles`): a contact fault
+    /// names one by its index here.
+    pub world_obstacles: Vec<cdhrm_shared::scene::Obstacle>,
 }
 
 pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
@@ -61,6 +64,7 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
         return Err(Exit::ProcessFailed);
     }
     let mut prepared = Prepared {
+        world_obstacles: config.world_obstacles(),
         config_path,
         run_dir,
         bin_dir,

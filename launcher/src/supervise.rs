@@ -72,6 +72,8 @@ pub struct Supervision<'a> {
     /// `--hal ethercat`: the emulated bus's cable (the drives' namespace and link), for
     /// `--inject unplug:ethercat@TICK`.
     pub ethercat_cable: Option<(String, String)>,
+    /// The arm's world (`Config::world_obstacles`), to name a contact's obstacle.
+    pub world_obstacles: Vec<cdhrm_shared::scene::Obstacle>,
 }
 
 impl<'a> Supervision<'a> {
@@ -98,6 +100,7 @@ impl<'a> Supervision<'a> {
             progress,
             part,
             ethercat_cable: None,
+            world_obstacles: Vec::new(),
         }
     }
 
@@ -212,10 +215,11 @@ impl<'a> Supervision<'a> {
         Continue(())
     }
 
-    /// Count faults; a hardware fault the servo safe-stopped on ends the run, and so
-    /// does a run log the recorder cannot write.
+    /// Count faults; a hardware fault the servo safe-stopped on ends the run, and so do
+    /// the body's contact with an obstacle (hal-sim's emergency stop) and a run log the
+    /// recorder cannot write.
     fn read_health(&mut self) -> ControlFlow<Exit> {
-        use cdhrm_shared::FaultDetail::{Cable, OsError};
+        use cdhrm_shared::FaultDetail::{Cable, Contact, OsError};
         use ProcessKind::{HalSim, Recorder, Servo};
         while let Ok(Some(h)) = self.health.try_recv() {
             let Ok(h) = h.report().map_err(|e| warn!("{e}: ignored")) else { continue };
@@ -241,6 +245,15 @@ impl<'a> Supervision<'a> {
                             let what = format!("{f} on cable {}", cable + 1);
                             error!("servo safe-stopped the arm: {what}; ending the run");
                             self.sup.event(h.tick, Servo.name(), EventKind::SafeStop, &what);
+                            return Break(Exit::Faults);
+                        }
+                        Some((Fault::Contact, Contact { part, obstacle })) if h.process == HalSim => {
+                            let what = format!(
+                                "contact: {}",
+                                cdhrm_shared::scene::contact_text(part, obstacle, &self.world_obstacles)
+                            );
+                            error!("the body touched an obstacle, every drive held off: {what}; ending the run");
+                            self.sup.event(h.tick, HalSim.name(), EventKind::SafeStop, &what);
                             return Break(Exit::Faults);
                         }
                         _ => {}

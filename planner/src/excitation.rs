@@ -77,7 +77,7 @@ fn through(start: Vector3<f64>, waypoints: &[Vector3<f64>]) -> Vec<Segment> {
 /// How many directions a calibration from `segments`' poses would identify.
 fn identified(config: &Config, chain: &Chain, segments: &[Segment]) -> Result<usize, crate::PlanError> {
     let traj = time_scale(segments, &config.planner, config.clock.period_s());
-    let report = check(&traj, &config.planner, chain)?;
+    let report = check(&traj, config, chain)?;
     let every_tracked = config.tracker.every_ticks(config.clock.rate_hz) as usize;
     let tracked = report.angles.len().div_ceil(every_tracked);
     // As many as `cdhrm-calibrate` will take of the run.

@@ -52,7 +52,7 @@ pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, crate:
             let comfortable = PLACEMENT_SPEED_SHARE * config.hardware.cable_rate_limit_m_s();
             // And no posture restart (a warm solve that missed): its jump is a fast
             // cable transient the arm need not make on a board placed for it.
-            let streamable = check(&traj, &config.planner, chain)
+            let streamable = check(&traj, config, chain)
                 .and_then(|r| {
                     if r.ik_restarts == 0 {
                         Ok(r)
@@ -119,7 +119,7 @@ mod tests {
             assert!(placed.distance_m < chain.straight_length(), "{placed:?}");
             let traj =
                 time_scale(&board_segments(&placed, chain.forward(&[0.0; 6]).position).unwrap(), &c.planner, 1e-3);
-            let report = check(&traj, &c.planner, &chain).unwrap();
+            let report = check(&traj, &c, &chain).unwrap();
             assert_eq!(report.ik_restarts, 0, "{text}: {placed:?}");
             let motion = check_cable_motion(&traj, &report.angles, &chain, f64::INFINITY).unwrap();
             assert!(

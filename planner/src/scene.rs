@@ -301,7 +301,7 @@ mod tests {
         let from = tip - Vector3::new(0.1 * tip.x, 0.0, 0.0);
         let seg = Segment::line(from, from + Vector3::new(0.0, 0.1 * tip.x, 0.0), true);
         let traj = time_scale(&[seg], &config.planner, config.clock.period_s());
-        let report = check(&traj, &config.planner, &chain)?;
+        let report = check(&traj, config, &chain)?;
         check_scene(&traj, &report.angles, config, &chain)
     }
 
@@ -372,6 +372,39 @@ mod tests {
             config.scene.clearance_m = 0.1;
             let err = stroke(&config).unwrap_err().to_string();
             assert!(err.contains("would come within") && err.contains("scene.clearance_m = 0.1 m"), "{err}");
+        }
+    }
+    /// A rock beside a middle link, 5 mm from the least-bending stroke's body: with the
+    /// IK's barrier off the stroke comes closer than the clearance and is refused; with it
+    /// on (the default) the redundancy bends the body away and the stroke keeps the
+    /// clearance, the tip on the same path. Off the default too (ten joints).
+    #[test]
+    fn the_redundancy_keeps_a_middle_link_clear_of_a_rock_the_least_bending_path_passes_too_close() {
+        use cdhrm_shared::scene::Obstacle;
+        for joints in [5, 10] {
+            let mut config = arm(joints);
+            config.scene.avoidance_weight = 0.0;
+            let chain = Chain::new(&config.arm);
+            let tip = chain.forward(&vec![0.0; chain.angle_count()]).position;
+            let from = tip - Vector3::new(0.1 * tip.x, 0.0, 0.0);
+            let seg = Segment::line(from, from + Vector3::new(0.0, 0.1 * tip.x, 0.0), true);
+            let traj = time_scale(&[seg], &config.planner, config.clock.period_s());
+            let plain = check(&traj, &config, &chain).unwrap();
+            let frames = chain.frames(&plain.angles[plain.angles.len() / 2]);
+            let middle = (frames.centre[joints / 2 - 1] + frames.centre[joints / 2]) * 0.5;
+            let radius = 0.01;
+            let out = config.body_radius_m() + 0.005 + radius;
+            let rock = Obstacle::Sphere {
+                name: "rock".into(),
+                centre_m: (middle + Vector3::z() * out).into(),
+                radius_m: radius,
+            };
+            config.scene.obstacle = vec![rock];
+            let err = stroke(&config).unwrap_err().to_string();
+            assert!(err.contains("would come within") && err.contains("obstacle 'rock'"), "N = {joints}: {err}");
+            config.scene.avoidance_weight = cdhrm_shared::scene::SceneConfig::default().avoidance_weight;
+            let c = stroke(&config).unwrap().least_obstacle_clearance.unwrap();
+            assert!(c.metres >= config.scene.clearance_m, "N = {joints}: {c:?}");
         }
     }
 }

@@ -144,7 +144,7 @@ struct Checked {
 /// Time-scale `segs` and run every check on the result.
 fn checked(segs: &[Segment], config: &Config, chain: &Chain) -> Result<Checked, crate::PlanError> {
     let traj = time_scale(segs, &config.planner, config.clock.period_s());
-    let report = check(&traj, &config.planner, chain)?;
+    let report = check(&traj, config, chain)?;
     let scene = crate::scene::check_scene(&traj, &report.angles, config, chain)?;
     // No cable faster than the solver's rate limit (accelerations are reported).
     let motion = check_cable_motion(&traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s())?;

@@ -11,6 +11,7 @@
 use crate::font;
 use cdhrm_kinematics::{Chain, IkSolver, IkTarget};
 use cdhrm_shared::config::{BoardConfig, GripperConfig, PlannerConfig};
+use cdhrm_shared::Config;
 use nalgebra::Vector3;
 use std::path::Path;
 
@@ -424,7 +425,8 @@ fn format_distance(metres: f64) -> String {
 /// within speed and acceleration limits (sampled, with 2% for the discretisation), and
 /// reachable (IK along the path, warm-started as the solver process will). A refusal
 /// names the first bad point.
-pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result<CheckReport, crate::PlanError> {
+pub fn check(traj: &Trajectory, config: &Config, chain: &Chain) -> Result<CheckReport, crate::PlanError> {
+    let limits = &config.planner;
     let s = &traj.samples;
     let where_ = |k: usize| traj.point_name(k);
     for (k, sample) in s.iter().enumerate() {
@@ -455,7 +457,7 @@ pub fn check(traj: &Trajectory, limits: &PlannerConfig, chain: &Chain) -> Result
         peak_v = peak_v.max(v);
         peak_a = peak_a.max(a);
     }
-    let mut solver = IkSolver::streaming_braked(chain.clone(), traj.dt, limits.posture_stop_s);
+    let mut solver = IkSolver::of_stream(chain.clone(), traj.dt, config);
     let mut q = vec![0.0; chain.angle_count()];
     let mut worst = 0.0_f64;
     let mut angles = Vec::with_capacity(s.len());
@@ -566,7 +568,7 @@ mod tests {
     fn line_respects_every_limit_and_ends_at_rest() {
         let seg = Segment::line(Vector3::new(0.6, 0.0, 0.0), Vector3::new(0.6, 0.1, 0.0), true);
         let traj = time_scale(&[seg], &limits(), 1e-3);
-        let report = check(&traj, &limits(), &Chain::new(&ArmConfig::default())).unwrap();
+        let report = check(&traj, &Config::default(), &Chain::new(&ArmConfig::default())).unwrap();
         assert!(report.peak_speed_m_s <= 0.086 * 1.001, "{report:?}");
         assert!(report.peak_accel_m_s2 <= 0.43 * 1.02, "{report:?}");
         let last = traj.samples.last().unwrap();
@@ -578,7 +580,7 @@ mod tests {
     fn arc_includes_centripetal_acceleration() {
         let segs = arc_segments(Vector3::new(0.6, 0.0, 0.0), Vector3::new(0.6, 0.0, 0.0), 0.005, 0.0, 360.0).unwrap();
         let traj = time_scale(&segs, &limits(), 1e-3);
-        let report = check(&traj, &limits(), &Chain::new(&ArmConfig::default())).unwrap();
+        let report = check(&traj, &Config::default(), &Chain::new(&ArmConfig::default())).unwrap();
         assert!(report.peak_accel_m_s2 <= 0.43 * 1.02, "{report:?}");
         let end = traj.samples.last().unwrap().position;
         assert!((end - Vector3::new(0.6, 0.005, 0.0)).norm() < 1e-9, "full circle returns: {end:?}");
@@ -606,13 +608,13 @@ mod tests {
         let fast = dir.join("fast.csv");
         std::fs::write(&fast, "x,y,z,t\n0.6,0,0,0\n0.6,0.1,0,0.2\n").unwrap();
         let traj = time_scale(&waypoint_segments(&fast, start).unwrap(), &limits(), 1e-3);
-        let e = check(&traj, &limits(), &chain).unwrap_err().to_string();
+        let e = check(&traj, &Config::default(), &chain).unwrap_err().to_string();
         assert!(e.contains("above planner.max_") && e.contains("point 301"), "{e}");
         let far = dir.join("far.toml");
         std::fs::write(&far, "[[waypoint]]\nx = 0.6\ny = 0.0\nz = 0.0\n[[waypoint]]\nx = 0.3\ny = 0.0\nz = 0.0\n")
             .unwrap();
         let traj = time_scale(&waypoint_segments(&far, start).unwrap(), &limits(), 1e-3);
-        let e = check(&traj, &limits(), &chain).unwrap_err().to_string();
+        let e = check(&traj, &Config::default(), &chain).unwrap_err().to_string();
         assert!(e.contains("unreachable"), "{e}");
         let bad = dir.join("bad.csv");
         std::fs::write(&bad, "x,y,z\n0.6,0,0\n0.6,abc,0\n").unwrap();
@@ -637,7 +639,7 @@ mod tests {
         let segs = arc_segments(start, centre, 0.016, 0.0, 360.0).unwrap();
         let passes = |segs: &[Segment]| {
             let traj = time_scale(segs, &limits(), 1e-3);
-            let report = check(&traj, &limits(), &chain)?;
+            let report = check(&traj, &Config::default(), &chain)?;
             check_cable_motion(&traj, &report.angles, &chain, rate)
         };
         let e = passes(&segs).unwrap_err().to_string();

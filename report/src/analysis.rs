@@ -318,6 +318,7 @@ pub(crate) struct Samples {
     /// The scene's obstacles, the body's radius and the true body's least clearance to
     /// them (with its tick).
     obstacles: Vec<cdhrm_shared::scene::Obstacle>,
+    known_obstacles: usize,
     body_radius_m: f64,
     least_clearance: Option<(u64, cdhrm_kinematics::clearance::Clearance)>,
 }
@@ -349,7 +350,8 @@ impl Samples {
             },
             channels,
             plotted: Decimated::new(PLOT_BUDGET_BYTES / tick_bytes),
-            obstacles: config.scene.obstacle.clone(),
+            obstacles: config.world_obstacles(),
+            known_obstacles: config.scene.obstacle.len(),
             body_radius_m: config.body_radius_m(),
             least_clearance: None,
         }
@@ -468,7 +470,9 @@ impl Samples {
                 tick,
                 part: cdhrm_kinematics::clearance::part_name(c.part),
                 obstacle: self.obstacles[c.obstacle].name().to_string(),
+                known_to_planner: c.obstacle < self.known_obstacles,
             }),
+            safe_stop: None,
         };
         let plotted = self.plotted.items.into_iter().filter(|(k, _)| (first..=last).contains(k)).map(|(_, t)| t);
         Ok(Analysis { summary, window: plotted.collect(), channels: self.channels })

@@ -46,6 +46,22 @@ impl TaskFile {
     }
 }
 
+/// The safe stop the launcher's `supervision.json` in `run_dir` records, if any (the
+/// file is the launcher's; only the fields a safe stop needs are read).
+pub fn safe_stop(run_dir: &Path) -> Option<crate::summary::SafeStop> {
+    #[derive(serde::Deserialize)]
+    struct Event {
+        tick: u64,
+        process: String,
+        event: String,
+        detail: String,
+    }
+    let text = std::fs::read_to_string(run_dir.join("supervision.json")).ok()?;
+    let events: Vec<Event> = serde_json::from_str(&text).ok()?;
+    let e = events.into_iter().find(|e| e.event == "safe stop")?;
+    Some(crate::summary::SafeStop { tick: e.tick, process: e.process, detail: e.detail })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -126,6 +126,7 @@ pub fn write(run_dir: &Path) -> Result<Summary, ReportError> {
     analysis.summary.hardware = std::fs::read_to_string(run_dir.join("hardware"))
         .map(|h| h.trim().to_string())
         .unwrap_or_else(|_| "sim (simulated QPID DAQ and ESCON drives)".into());
+    analysis.summary.safe_stop = files::safe_stop(run_dir);
     let summary = &analysis.summary;
     let window: Vec<&Tick> = analysis.window.iter().collect();
     let path = run_dir.join("summary.json");

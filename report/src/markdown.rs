@@ -88,6 +88,16 @@ fn run_table(md: &mut String, s: &Summary, config: &Config, task: Option<&str>) 
     );
     let _ = writeln!(md, "{}\n", plant(config));
     let _ = writeln!(md, "{}\n", controller(config));
+    if let Some(stop) = &s.safe_stop {
+        let _ = writeln!(
+            md,
+            "**The run ended in a safe stop** at t = {:.3} s (tick {}), by {}: {}.\n",
+            stop.tick as f64 * config.clock.period_s(),
+            stop.tick,
+            stop.process,
+            stop.detail
+        );
+    }
     let _ = writeln!(md, "| run | value |\n|---|---|");
     let _ = writeln!(md, "| ticks run | {} ({} in the task) |", s.ticks_run, s.task_ticks);
     let _ = writeln!(
@@ -225,9 +235,11 @@ fn grasp_and_plots(md: &mut String, s: &Summary, config: &Config) {
         };
         let _ = writeln!(
             md,
-            "## Obstacles\n\nThe true body's least clearance: {part} to obstacle '{obstacle}' at t = {t:.3} s, {how}.\n",
+            "## Obstacles\n\nThe true body's least clearance: {part} to obstacle '{obstacle}'{unknown} at t = {t:.3} s, \
+             {how}.\n",
             part = c.part,
             obstacle = c.obstacle,
+            unknown = if c.known_to_planner { "" } else { " (the plant's, unknown to the planner)" },
             t = c.tick as f64 * config.clock.period_s(),
         );
     }

@@ -95,6 +95,18 @@ pub struct Summary {
     /// without obstacles).
     #[serde(default)]
     pub obstacle_clearance: Option<TrueClearance>,
+    /// The safe stop that ended the run (a hardware fault, a contact), as the launcher's
+    /// `supervision.json` recorded it; none when it ended otherwise.
+    #[serde(default)]
+    pub safe_stop: Option<SafeStop>,
+}
+
+/// A safe stop the launcher recorded: at which tick, by which process, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SafeStop {
+    pub tick: u64,
+    pub process: String,
+    pub detail: String,
 }
 
 /// Where the true body came closest to an obstacle.
@@ -106,6 +118,14 @@ pub struct TrueClearance {
     /// The body's part and the obstacle, as the planner names them.
     pub part: String,
     pub obstacle: String,
+    /// The obstacle is the scene's, which the planner plans around (false: the plant's,
+    /// unknown to it).
+    #[serde(default = "known")]
+    pub known_to_planner: bool,
+}
+
+fn known() -> bool {
+    true
 }
 
 /// The link to the other host as this host's bridge saw it (its `LinkStatus` records).

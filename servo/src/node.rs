@@ -155,6 +155,9 @@ pub struct Servo {
     enabled_ticks: u32,
     /// A detected hardware fault: latched, with every cable held where it was.
     hardware_fault: Option<(Detected, [f64; MAX_CABLES])>,
+    /// The DAQ's emergency-stop input opened (the drives are held off by the stop
+    /// chain): latched, every cable's reference where it was and every drive disabled.
+    emergency_stop: Option<[f64; MAX_CABLES]>,
 }
 
 impl Servo {
@@ -180,6 +183,7 @@ impl Servo {
             last_command: [0.0; MAX_CABLES],
             enabled_ticks: 0,
             hardware_fault: None,
+            emergency_stop: None,
         }
     }
 
@@ -196,7 +200,7 @@ impl Servo {
         let chosen = selected.map(|(sp, _)| sp);
         // The gripper follows the stream; a hold or a fault keeps it as it is (an object
         // held is never dropped because a setpoint is late).
-        if let (Some(sp), None) = (&chosen, &self.hardware_fault) {
+        if let (Some(sp), None, None) = (&chosen, &self.hardware_fault, &self.emergency_stop) {
             self.gripper_close = sp.gripper != 0;
         }
         let measured = &fb.displacement[..cables];
@@ -211,8 +215,12 @@ impl Servo {
             self.hold = Some(here());
             self.started = true;
         }
+        if fb.emergency_stop != 0 && self.emergency_stop.is_none() {
+            self.emergency_stop = Some(here());
+        }
         let mut detected = None;
-        if self.hardware_fault.is_none() {
+        // Drives the stop chain holds off are not faulty: nothing is checked.
+        if self.hardware_fault.is_none() && self.emergency_stop.is_none() {
             detected = self.monitor.check(
                 tick,
                 measured,
@@ -250,7 +258,7 @@ impl Servo {
             let drive_speed = (fb.drive_speed_read == 1).then(|| fb.drive_speed_m_s[r]);
             let mut u = self.pid.update_with_speed(r, tick, desired[r], rate[r], measured[r], drive_speed);
             // The faulty channel's drive is disabled, its set value 0: it must not fight.
-            let disabled = self.hardware_fault.is_some_and(|(d, _)| d.cable == r);
+            let disabled = self.emergency_stop.is_some() || self.hardware_fault.is_some_and(|(d, _)| d.cable == r);
             if disabled {
                 u = 0.0;
             }
@@ -275,9 +283,9 @@ impl Servo {
         chosen: Option<&CableSetpoint>,
         here: impl FnOnce() -> [f64; MAX_CABLES],
     ) -> (ServoMode, [f64; MAX_CABLES], [f64; MAX_CABLES]) {
-        if let Some((_, held)) = &self.hardware_fault {
+        if let Some(held) = self.hardware_fault.map(|(_, held)| held).or(self.emergency_stop) {
             self.last_tracked = None;
-            return (ServoMode::Fault, *held, [0.0; MAX_CABLES]);
+            return (ServoMode::Fault, held, [0.0; MAX_CABLES]);
         }
         let Some(sp) = chosen else {
             self.last_tracked = None;
@@ -497,5 +505,32 @@ mod tests {
         let (tick, d) = detected.expect("the stall was detected");
         assert_eq!((d.code, d.cable), (Fault::MotorStall, 3));
         assert!(tick < 40, "detected at tick {tick}");
+    }
+    /// The DAQ's stop input opens (the body touched something) and its drives read back
+    /// off: the servo holds every cable where it was with every drive disabled, reports
+    /// no drive fault (the drives are not faulty), and stays so when the input closes.
+    #[test]
+    fn an_open_emergency_stop_holds_every_cable_disabled_and_is_no_drive_fault() {
+        let mut servo = Servo::new(&Config::default(), false);
+        for tick in 0..200 {
+            assert!(servo.offer_setpoint(setpoint(tick, tick as f64 * 1e-5, 0.01), 0));
+            let mut fb = feedback(tick, tick as f64 * 1e-5);
+            let stopped = (50..150).contains(&tick);
+            if stopped {
+                fb.emergency_stop = 1;
+                fb.drive_enabled[..CABLES].fill(0);
+                fb.displacement[..CABLES].fill(50e-5);
+            }
+            let a = servo.step(&fb, 0);
+            assert_eq!(a.detected, None, "tick {tick}");
+            if tick >= 50 {
+                assert_eq!(a.mode, ServoMode::Fault, "tick {tick}");
+                assert!(a.command.enable[..CABLES].iter().all(|e| *e == 0), "tick {tick}");
+                assert!(a.command.speed_m_s[..CABLES].iter().all(|u| *u == 0.0), "tick {tick}");
+                assert!(a.status.desired[..CABLES].iter().all(|d| *d == 50e-5), "held where it stopped");
+            } else {
+                assert_eq!(a.mode, ServoMode::Tracking, "tick {tick}");
+            }
+        }
     }
 }

@@ -3,6 +3,7 @@
 //! needs a file to start.
 
 use crate::messages::MAX_JOINTS;
+use crate::scene::Obstacle;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
@@ -186,6 +187,10 @@ pub struct PlantConfig {
     /// The arm as built: every part off the drawing by its own deviation, drawn from
     /// tolerances with a seed. Absent: the arm is exactly the one drawn in `[arm]`.
     pub as_built: Option<AsBuiltConfig>,
+    /// Obstacles in the arm's world that the controller is not told of
+    /// (`[[plant.obstacle]]`, the scene's kinds): the planner plans past them, and the
+    /// simulated body touching one is a contact fault.
+    pub obstacle: Vec<Obstacle>,
 }
 
 /// `[plant.as_built]`: `seed = 7` alone draws every deviation from the default
@@ -221,7 +226,10 @@ impl Default for Tolerances {
 }
 
 impl PlantConfig {
-    fn problems(&self, arm: &ArmConfig, errors: &mut Vec<FieldError>) {
+    /// `body_radius_m` and `known`: the body and the scene's obstacles (whose names these
+    /// may not take: a contact names its obstacle).
+    fn problems(&self, arm: &ArmConfig, body_radius_m: f64, known: &[Obstacle], errors: &mut Vec<FieldError>) {
+        crate::scene::obstacle_problems("plant.obstacle", &self.obstacle, known, body_radius_m, errors);
         let Some(b) = &self.as_built else { return };
         let t = &b.tolerances;
         // A deviation may not undo the part: no hole past the plate's centre or a tube
@@ -999,11 +1007,17 @@ impl Config {
         self.arm.tube_radius_m + self.scene.plate_rim_m
     }
 
+    /// Every obstacle in the arm's world: the scene's (the controller's), then the
+    /// plant's (unknown to it). A contact's obstacle index counts in this order.
+    pub fn world_obstacles(&self) -> Vec<Obstacle> {
+        self.scene.obstacle.iter().chain(&self.plant.obstacle).cloned().collect()
+    }
+
     /// Every problem in every section.
     pub fn problems(&self) -> Vec<FieldError> {
         let mut errors = self.arm.problems();
         self.ethercat.problems(self.arm.cables(), &mut errors);
-        self.plant.problems(&self.arm, &mut errors);
+        self.plant.problems(&self.arm, self.body_radius_m(), &self.scene.obstacle, &mut errors);
         self.tracker.problems(self.clock.rate_hz, &mut errors);
         self.tip_loop.problems(&self.tracker, self.planner.lead_ticks, &mut errors);
         self.scene.problems(self.body_radius_m(), &mut errors);

@@ -85,10 +85,14 @@ pub enum Fault {
     EncoderStuck = 12,
     MotorStall = 13,
     CableBreak = 14,
+    /// The simulated body touched an obstacle of its world (`Config::world_obstacles`):
+    /// the DAQ's stop input opened, every drive held off. The part and the obstacle are
+    /// `Health::fault_detail` ([`FaultDetail::Contact`]).
+    Contact = 15,
 }
 
 impl Fault {
-    pub const ALL: [Fault; 11] = [
+    pub const ALL: [Fault; 12] = [
         Fault::WatchdogExpired,
         Fault::FeedbackStale,
         Fault::SetpointHold,
@@ -100,6 +104,7 @@ impl Fault {
         Fault::EncoderStuck,
         Fault::MotorStall,
         Fault::CableBreak,
+        Fault::Contact,
     ];
 
     /// The code carried in `Health::last_fault`.
@@ -113,6 +118,7 @@ impl Fault {
         match self {
             f if f.is_hardware() => FaultDetail::Cable(raw as usize),
             Fault::LogWrite if raw > 0 => FaultDetail::OsError(raw as i32),
+            Fault::Contact => FaultDetail::Contact { part: (raw >> 16) as usize, obstacle: (raw & 0xffff) as usize },
             _ => FaultDetail::None,
         }
     }
@@ -134,6 +140,7 @@ impl Fault {
             Fault::EncoderStuck => "encoder stuck",
             Fault::MotorStall => "motor stall",
             Fault::CableBreak => "cable break (load lost)",
+            Fault::Contact => "contact",
         }
     }
 
@@ -160,6 +167,13 @@ pub enum FaultDetail {
     Cable(usize),
     /// The OS error a `LogWrite` met (`std::io::Error::from_raw_os_error`).
     OsError(i32),
+    /// The body's part a `Contact` is on (`scene::part_name`) and
+    /// the obstacle's index in `Config::world_obstacles` (each below 65 536: they share
+    /// the detail's 32 bits).
+    Contact {
+        part: usize,
+        obstacle: usize,
+    },
 }
 
 /// A Health sample decoded once: its process, state and fault as types.
@@ -200,6 +214,7 @@ impl Health {
             FaultDetail::None => 0,
             FaultDetail::Cable(cable) => cable as u32,
             FaultDetail::OsError(errno) => errno.max(0) as u32,
+            FaultDetail::Contact { part, obstacle } => (part.min(0xffff) as u32) << 16 | obstacle.min(0xffff) as u32,
         };
     }
 
@@ -237,6 +252,9 @@ mod tests {
         assert_eq!(h.report().unwrap().fault, Some((Fault::LogWrite, FaultDetail::OsError(28))));
         h.set_fault_about(Fault::LogWrite, FaultDetail::None);
         assert_eq!(h.report().unwrap().fault, Some((Fault::LogWrite, FaultDetail::None)), "no OS error: removed");
+        h.kind = ProcessKind::HalSim as u8;
+        h.set_fault_about(Fault::Contact, FaultDetail::Contact { part: 4, obstacle: 2 });
+        assert_eq!(h.report().unwrap().fault, Some((Fault::Contact, FaultDetail::Contact { part: 4, obstacle: 2 })));
         h.set_fault(Fault::SetpointHold);
         assert_eq!(h.report().unwrap().fault, Some((Fault::SetpointHold, FaultDetail::None)));
         h.last_fault = 0;
@@ -262,7 +280,7 @@ mod fault_tests {
             h.set_fault(f);
             assert_eq!(h.fault(), Some(f));
         }
-        for code in [0, 7, 9, 15, u32::MAX] {
+        for code in [0, 7, 9, 16, u32::MAX] {
             assert_eq!(Fault::from_code(code), None, "{code}");
         }
         let hardware: Vec<u32> = Fault::ALL.into_iter().filter(|f| f.is_hardware()).map(Fault::code).collect();

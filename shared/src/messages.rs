@@ -141,6 +141,12 @@ pub struct SensorFeedback {
     /// fitted, `hardware.motor_encoder_lines`); 0: there is none, and the servo takes the
     /// speed from the LM10's counts.
     pub drive_speed_read: u8,
+    /// 1 when the DAQ's emergency-stop input is open: every drive is held off by the stop
+    /// chain, latched for the rest of the run. The simulator opens it when the body
+    /// touches an obstacle; a real cell wires its contact sensors and its operator's
+    /// button there.
+    pub emergency_stop: u8,
+    pub _pad: [u8; 7],
     /// Raw LM10 counts after 4X quadrature decoding.
     pub encoder_counts: [i64; MAX_CABLES],
     /// Measured cable (slider) displacement from the straight pose, m.
@@ -671,6 +677,8 @@ impl SensorFeedback {
             clock_overrun: 0,
             gripper_closed: 0,
             drive_speed_read: 0,
+            emergency_stop: 0,
+            _pad: [0; 7],
             encoder_counts: [0; MAX_CABLES],
             displacement: [0.0; MAX_CABLES],
             drive_enabled: [0; MAX_CABLES],
@@ -836,7 +844,7 @@ const _: () = {
     payload::<TaskSetpoint>(104);
     payload::<CableSetpoint>(48 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 16);
     payload::<ActuatorCommand>(40 + 9 * MAX_CABLES);
-    payload::<SensorFeedback>(32 + 33 * MAX_CABLES);
+    payload::<SensorFeedback>(40 + 33 * MAX_CABLES);
     payload::<ServoStatus>(56 + 32 * MAX_CABLES);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);

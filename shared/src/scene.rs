@@ -17,12 +17,24 @@ pub struct SceneConfig {
     /// `arm.tube_radius_m` plus this about the links' axes (an assumption of the drawing:
     /// a plate needs material outside its holes).
     pub plate_rim_m: f64,
+    /// How hard the IK spends the arm's redundancy keeping clear: the weight of its
+    /// obstacle barrier against least bending (0: not at all, the planner only checks).
+    pub avoidance_weight: f64,
+    /// How far beyond `clearance_m` the barrier reaches, m: a part farther from every
+    /// obstacle is left to least bending.
+    pub avoidance_reach_m: f64,
     pub obstacle: Vec<Obstacle>,
 }
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { clearance_m: 0.01, plate_rim_m: 0.005, obstacle: Vec::new() }
+        Self {
+            clearance_m: 0.01,
+            plate_rim_m: 0.005,
+            avoidance_weight: 300.0,
+            avoidance_reach_m: 0.03,
+            obstacle: Vec::new(),
+        }
     }
 }
 
@@ -88,57 +100,94 @@ impl SceneConfig {
     /// name empty or twice, and an obstacle the base stands in (within the body's radius
     /// of the base's centre, `body_radius_m`).
     pub fn problems(&self, body_radius_m: f64, errors: &mut Vec<FieldError>) {
-        for (field, value) in [("scene.clearance_m", self.clearance_m), ("scene.plate_rim_m", self.plate_rim_m)] {
+        for (field, value) in [
+            ("scene.clearance_m", self.clearance_m),
+            ("scene.plate_rim_m", self.plate_rim_m),
+            ("scene.avoidance_weight", self.avoidance_weight),
+        ] {
             if !value.is_finite() || value < 0.0 {
                 errors.push(FieldError::new(field, value, "must be finite and >= 0"));
             }
         }
-        for (i, o) in self.obstacle.iter().enumerate() {
-            let field = |name: &str| format!("scene.obstacle[{i}].{name}");
-            let before = errors.len();
-            if o.name().trim().is_empty() {
-                errors.push(FieldError::new(field("name"), "\"\"", "must name the obstacle"));
-            } else if self.obstacle[..i].iter().any(|p| p.name() == o.name()) {
-                errors.push(FieldError::new(field("name"), o.name(), "is already another obstacle's name"));
+        if !self.avoidance_reach_m.is_finite() || self.avoidance_reach_m <= 0.0 {
+            errors.push(FieldError::new("scene.avoidance_reach_m", self.avoidance_reach_m, "must be finite and > 0"));
+        }
+        obstacle_problems("scene.obstacle", &self.obstacle, &[], body_radius_m, errors);
+    }
+}
+
+/// Every bad field of the obstacles under `prefix` (`scene.obstacle`, `plant.obstacle`):
+/// a radius not above 0, a box inside out, a point not finite, a name empty, twice, or
+/// one of `taken` (another list's), and an obstacle the base stands in.
+pub fn obstacle_problems(
+    prefix: &str,
+    obstacles: &[Obstacle],
+    taken: &[Obstacle],
+    body_radius_m: f64,
+    errors: &mut Vec<FieldError>,
+) {
+    for (i, o) in obstacles.iter().enumerate() {
+        let field = |name: &str| format!("{prefix}[{i}].{name}");
+        let before = errors.len();
+        if o.name().trim().is_empty() {
+            errors.push(FieldError::new(field("name"), "\"\"", "must name the obstacle"));
+        } else if obstacles[..i].iter().chain(taken).any(|p| p.name() == o.name()) {
+            errors.push(FieldError::new(field("name"), o.name(), "is already another obstacle's name"));
+        }
+        let (points, radius): (Vec<(&str, [f64; 3])>, Option<f64>) = match o {
+            Obstacle::Sphere { centre_m, radius_m, .. } => (vec![("centre_m", *centre_m)], Some(*radius_m)),
+            Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
+                (vec![("from_m", *from_m), ("to_m", *to_m)], Some(*radius_m))
             }
-            let (points, radius): (Vec<(&str, [f64; 3])>, Option<f64>) = match o {
-                Obstacle::Sphere { centre_m, radius_m, .. } => (vec![("centre_m", *centre_m)], Some(*radius_m)),
-                Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
-                    (vec![("from_m", *from_m), ("to_m", *to_m)], Some(*radius_m))
+            Obstacle::Box { min_m, max_m, .. } => (vec![("min_m", *min_m), ("max_m", *max_m)], None),
+        };
+        for (name, p) in &points {
+            for (axis, x) in ["x", "y", "z"].iter().zip(p) {
+                if !x.is_finite() {
+                    errors.push(FieldError::new(format!("{}.{axis}", field(name)), x, "must be finite"));
                 }
-                Obstacle::Box { min_m, max_m, .. } => (vec![("min_m", *min_m), ("max_m", *max_m)], None),
-            };
-            for (name, p) in &points {
-                for (axis, x) in ["x", "y", "z"].iter().zip(p) {
-                    if !x.is_finite() {
-                        errors.push(FieldError::new(format!("{}.{axis}", field(name)), x, "must be finite"));
-                    }
-                }
-            }
-            if let Some(r) = radius.filter(|r| !r.is_finite() || *r <= 0.0) {
-                errors.push(FieldError::new(field("radius_m"), r, "must be finite and > 0"));
-            }
-            if let Obstacle::Box { min_m, max_m, .. } = o {
-                for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-                    if min_m[k] >= max_m[k] {
-                        let problem = format!("must be above scene.obstacle[{i}].min_m.{axis} = {}", min_m[k]);
-                        errors.push(FieldError::new(format!("{}.{axis}", field("max_m")), max_m[k], problem));
-                    }
-                }
-            }
-            let gap = o.signed_distance([0.0; 3]) - body_radius_m;
-            if errors.len() == before && gap < 0.0 {
-                errors.push(FieldError::new(
-                    field("kind"),
-                    format!("{} '{}'", kind(o), o.name()),
-                    format!(
-                        "reaches the arm's base: the base's centre is {:.1} mm from it, inside the body's {:.1} mm radius",
-                        (gap + body_radius_m) * 1e3,
-                        body_radius_m * 1e3
-                    ),
-                ));
             }
         }
+        if let Some(r) = radius.filter(|r| !r.is_finite() || *r <= 0.0) {
+            errors.push(FieldError::new(field("radius_m"), r, "must be finite and > 0"));
+        }
+        if let Obstacle::Box { min_m, max_m, .. } = o {
+            for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+                if min_m[k] >= max_m[k] {
+                    let problem = format!("must be above {prefix}[{i}].min_m.{axis} = {}", min_m[k]);
+                    errors.push(FieldError::new(format!("{}.{axis}", field("max_m")), max_m[k], problem));
+                }
+            }
+        }
+        let gap = o.signed_distance([0.0; 3]) - body_radius_m;
+        if errors.len() == before && gap < 0.0 {
+            errors.push(FieldError::new(
+                field("kind"),
+                format!("{} '{}'", kind(o), o.name()),
+                format!(
+                    "reaches the arm's base: the base's centre is {:.1} mm from it, inside the body's {:.1} mm radius",
+                    (gap + body_radius_m) * 1e3,
+                    body_radius_m * 1e3
+                ),
+            ));
+        }
+    }
+}
+
+/// Part `part` of the body: 0 the base's plate to joint 1, k the k-th link (1-based).
+pub fn part_name(part: usize) -> String {
+    match part {
+        0 => "the base's plate".to_string(),
+        k => format!("link {k}"),
+    }
+}
+
+/// What a contact of `part` with obstacle `obstacle` of `world` (`Config::world_obstacles`)
+/// is: "link 4 with obstacle 'post'".
+pub fn contact_text(part: usize, obstacle: usize, world: &[Obstacle]) -> String {
+    match world.get(obstacle) {
+        Some(o) => format!("{} with obstacle '{}'", part_name(part), o.name()),
+        None => format!("{} with obstacle #{obstacle} (not in this config)", part_name(part)),
     }
 }
 
@@ -234,5 +283,24 @@ mod tests {
             let err = crate::Config::from_toml_str(&bad, "test").unwrap_err().to_string();
             assert!(err.contains(needle), "{err}");
         }
+    }
+    /// The plant's own obstacles are checked as the scene's, under their own field, and
+    /// may not take a scene obstacle's name (a contact names its obstacle).
+    #[test]
+    fn the_plants_obstacles_are_refused_under_their_own_fields() {
+        let mut config = crate::Config::default();
+        config.scene.obstacle = vec![sphere("rock", [0.5, 0.2, 0.0], 0.05)];
+        config.plant.obstacle = vec![sphere("rock", [0.5, -0.2, 0.0], 0.05), sphere("hidden", [0.5, 0.0, 0.0], 0.0)];
+        let errors = config.problems();
+        let named = |field: &str, value: &str| errors.iter().any(|e| e.field == field && e.value == value);
+        assert!(named("plant.obstacle[0].name", "rock"), "{errors:?}");
+        assert!(named("plant.obstacle[1].radius_m", "0"), "{errors:?}");
+        assert_eq!(errors.len(), 2, "{errors:?}");
+        assert_eq!(config.world_obstacles().len(), 3);
+        assert_eq!(contact_text(4, 2, &config.world_obstacles()), "link 4 with obstacle 'hidden'");
+        assert_eq!(
+            contact_text(0, 9, &config.world_obstacles()),
+            "the base's plate with obstacle #9 (not in this config)"
+        );
     }
 }

@@ -118,7 +118,7 @@ impl KinematicsProcess {
             waiting: VecDeque::new(),
             dt: config.clock.period_s(),
             planning_load,
-            solver: IkSolver::streaming_braked(chain.clone(), config.clock.period_s(), config.planner.posture_stop_s),
+            solver: IkSolver::of_stream(chain.clone(), config.clock.period_s(), config),
             load_solver: IkSolver::new(chain.clone()),
             cold_seed: vec![0.0; chain.angle_count()],
             converter: Converter::new(&chain, config),

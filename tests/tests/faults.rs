@@ -102,6 +102,13 @@ fn cable_break() {
     check(Kind::CableBreak);
 }
 
+/// The body touches a sphere only the plant knows of: hal-sim's emergency stop on the
+/// tick of the touch, named for the part and the obstacle.
+#[test]
+fn contact_with_an_unknown_obstacle() {
+    check(Kind::Contact);
+}
+
 #[test]
 fn sample_clock_stall() {
     check(Kind::ClockStall);

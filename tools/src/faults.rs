@@ -4,6 +4,7 @@
 //! run each one and assert it passes.
 
 mod around;
+mod contact;
 mod ethercat;
 mod link;
 
@@ -65,11 +66,12 @@ pub enum Kind {
     EcatDriveFault,
     EcatBusError,
     EcatWrongDrive,
+    Contact,
 }
 
 /// Every scenario of the campaign, in its order.
-pub const ALL: [Kind; 35] = {
-    let mut all = [Kind::KillServo; 35];
+pub const ALL: [Kind; 36] = {
+    let mut all = [Kind::KillServo; 36];
     let mut k = 0;
     while k < SCENARIOS.len() {
         all[k] = SCENARIOS[k].kind;
@@ -130,13 +132,14 @@ impl Scenario {
 }
 
 /// The campaign, one row per scenario.
-pub const SCENARIOS: [Scenario; 35] = [
+pub const SCENARIOS: [Scenario; 36] = [
     Scenario::new(Kind::EncoderStuck, "encoder stuck (cable 14)").hw(HardwareFault::EncoderStuck, Fault::EncoderStuck),
     Scenario::new(Kind::EncoderJump, "encoder jump (cable 14)").hw(HardwareFault::EncoderJump, Fault::EncoderJump),
     Scenario::new(Kind::MotorStall, "motor stall (cable 14)").hw(HardwareFault::MotorStall, Fault::MotorStall),
     Scenario::new(Kind::DriveFault, "drive fault (cable 14)").hw(HardwareFault::DriveFault, Fault::DriveFault),
     Scenario::new(Kind::CableBreak, "cable break (cable 14)").hw(HardwareFault::CableBreak, Fault::CableBreak),
     Scenario::new(Kind::ClockStall, "sample-clock stall 100 ms"),
+    Scenario::new(Kind::Contact, "contact with an obstacle the planner was not told of").in_lockstep(),
     Scenario::new(Kind::KillServo, "SIGKILL servo").kill("servo"),
     Scenario::new(Kind::StopServo, "SIGSTOP servo 100 ms").stop("servo", 100),
     Scenario::new(Kind::KillHalSim, "SIGKILL hal-sim").kill("hal-sim"),
@@ -299,6 +302,11 @@ fn launch_command(kind: Kind, bin_dir: &Path, runs_dir: &Path, id: &str) -> Resu
         Kind::BadHwFault => {
             cmd.args(["--text", "-", "--hw-fault", "motor-stal:3@2000"]);
         }
+        Kind::Contact => {
+            let file = input.with_extension("toml");
+            std::fs::write(&file, contact::HIDDEN_OBSTACLE).map_err(context(file.display()))?;
+            cmd.arg("--config").arg(&file).args(["--text", "-", "--lockstep"]);
+        }
         _ if kind.is_ethercat() => {
             cmd.args(["--hal", "ethercat", "--text", "-"]).args(ethercat::options(kind));
         }
@@ -413,6 +421,9 @@ pub fn run(kind: Kind, bin_dir: &Path, runs_dir: &Path) -> Outcome {
         let cables = config.as_ref().map_or(15, |c| c.arm.cables());
         let sm_watchdog_ms = config.as_ref().map_or(10.0, |c| c.ethercat.sm_watchdog_ms);
         run.judge_ethercat(&mut o, &said, cables, sm_watchdog_ms);
+    } else if kind == Kind::Contact {
+        run.judge_common(&mut o);
+        run.judge_contact(&mut o, contact::true_touch(&log).as_ref());
     } else {
         run.judge(&mut o, || uninterrupted_stream(bin_dir, runs_dir));
     }
@@ -1170,6 +1181,38 @@ mod judges {
 
     fn is_feedback(r: &Record) -> bool {
         matches!(r, Record::Feedback { .. })
+    }
+
+    /// A contact passes only stopped on the tick of the first touch, named for the part
+    /// and the obstacle the truth shows, with the drives off from the next sample.
+    #[test]
+    fn a_contact_must_stop_on_the_touch_and_name_what_touched() {
+        let touched = FAULT_TICK + 700;
+        let log = run(|t, records| {
+            if t > touched {
+                records.retain(|r| !matches!(r, Record::Feedback { .. }));
+                records.push(feedback(t, false, false, AT));
+            }
+        });
+        let touch = contact::Touch { first_tick: touched, part: 5, obstacle: "hidden rock".into(), deepest_m: 0.1e-3 };
+        let judge = |stop_tick: u64, detail: &str, touch: &contact::Touch| {
+            let stop = supervision::Event { detail: detail.into(), ..event(stop_tick, "hal-sim", EventKind::SafeStop) };
+            let mut o = Outcome::new(Kind::Contact, "safe stop".into());
+            let judged = Judged::new(Kind::Contact, &log, vec![stop], Some(Exit::Faults));
+            judged.judge_common(&mut o);
+            judged.judge_contact(&mut o, Some(touch));
+            o
+        };
+        let right = "contact: link 5 with obstacle 'hidden rock'";
+        let o = judge(touched, right, &touch);
+        assert!(o.pass && o.detection_ticks == Some(0), "{o:?}");
+        assert!(!judge(touched + 1, right, &touch).pass, "a tick late");
+        assert!(!judge(touched, "contact: link 4 with obstacle 'hidden rock'", &touch).pass, "the wrong part");
+        let deep = contact::Touch { deepest_m: 2e-3, ..touch.clone() };
+        assert!(!judge(touched, right, &deep).pass, "2 mm into it");
+        let mut o = Outcome::new(Kind::Contact, "completed".into());
+        Judged::new(Kind::Contact, &log, vec![], Some(Exit::Done)).judge_contact(&mut o, None);
+        assert!(!o.pass && o.detail.contains("never touched"), "{o:?}");
     }
 
     /// The motor on cable 14 seizes: the servo names it within ticks and stops safely.

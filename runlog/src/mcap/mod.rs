@@ -523,6 +523,10 @@ impl<S: Sink> View<S> {
             Some((f, FaultDetail::OsError(errno))) => {
                 (4, format!("{name}: {state_name}, fault {f}: {}", std::io::Error::from_raw_os_error(errno)))
             }
+            Some((f, FaultDetail::Contact { part, obstacle })) => {
+                let what = cdhrm_shared::scene::contact_text(part, obstacle, &self.config.world_obstacles());
+                (4, format!("{name}: {state_name}, fault {f}: {what}"))
+            }
             Some((f, FaultDetail::None)) => (4, format!("{name}: {state_name}, fault {f}")),
             None => (2, format!("{name}: {state_name}")),
         };
