@@ -32,6 +32,8 @@ pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, crate:
     let reach = chain.straight_length();
     let start = chain.forward(&vec![0.0; chain.angle_count()]).position;
     let mut solver = IkSolver::new(chain.clone());
+    // Why the last candidate the quick filter let through was refused.
+    let mut last_refusal = None;
     for letter_share in LETTER_SHARES {
         for share in SHARES {
             let candidate = BoardConfig {
@@ -61,13 +63,18 @@ pub fn place_board(config: &Config, chain: &Chain) -> Result<BoardConfig, crate:
                     }
                 })
                 .and_then(|r| check_cable_motion(&traj, &r.angles, chain, comfortable));
-            if streamable.is_ok() {
-                return Ok(candidate);
+            match streamable {
+                Ok(_) => return Ok(candidate),
+                Err(e) => last_refusal = Some((candidate.distance_m, candidate.letter_height_m, e)),
             }
         }
     }
+    let why = match last_refusal {
+        Some((distance, height, e)) => format!(" (the last tried, at {distance} m with {height} m letters: {e})"),
+        None => " (none had every corner of its text within reach)".into(),
+    };
     Err(format!(
-        "board.auto_place: no board distance within {:.0}-{:.0} % of the reach ({reach:.4} m, {} joints) and no letter height down to {:.4} m lets the arm write {:?}; set [board] distance_m and letter_height_m, or use another task",
+        "board.auto_place: no board distance within {:.0}-{:.0} % of the reach ({reach:.4} m, {} joints) and no letter height down to {:.4} m lets the arm write {:?}{why}; set [board] distance_m and letter_height_m, or use another task",
         100.0 * SHARES.iter().copied().fold(f64::INFINITY, f64::min),
         100.0 * SHARES.iter().copied().fold(0.0, f64::max),
         chain.joints(),

@@ -407,4 +407,36 @@ mod tests {
             assert!(c.metres >= config.scene.clearance_m, "N = {joints}: {c:?}");
         }
     }
+    /// A bulkhead across the arm with a hole it passes through: a wide hole is kept
+    /// clear (its least clearance reported, to the plate), a hole little wider than the
+    /// body is refused naming the plate. Off the default too (ten joints).
+    #[test]
+    fn a_hole_in_a_plate_is_passed_through_when_wide_and_refused_when_tight() {
+        use cdhrm_shared::scene::Obstacle;
+        for joints in [5, 10] {
+            let mut config = arm(joints);
+            let reach = Chain::new(&config.arm).straight_length();
+            let plate = |hole: f64| Obstacle::Plate {
+                name: "bulkhead".into(),
+                centre_m: [0.4 * reach, 0.0, 0.0],
+                normal_m: [1.0, 0.0, 0.0],
+                hole_radius_m: hole,
+                outer_radius_m: reach,
+                thickness_m: 0.01,
+            };
+            // The stroke starts 10 % in from the straight arm's reach: the arm bows out
+            // by about a sixth of its length on the way (0.11 m at N = 5).
+            let wide = 0.3 * reach;
+            config.scene.obstacle = vec![plate(wide)];
+            let c = stroke(&config).unwrap().least_obstacle_clearance.unwrap();
+            assert_eq!(c.obstacle, "bulkhead");
+            assert!(
+                c.metres > config.scene.clearance_m && c.metres < wide - config.body_radius_m(),
+                "N = {joints}: {c:?}"
+            );
+            config.scene.obstacle = vec![plate(config.body_radius_m() + 0.005)];
+            let err = stroke(&config).unwrap_err().to_string();
+            assert!(err.contains("obstacle 'bulkhead'") && err.contains("scene.clearance_m"), "N = {joints}: {err}");
+        }
+    }
 }

@@ -165,6 +165,12 @@ fn segments(scene: &Scene) -> Vec<Segment> {
                 segments.extend((0..24).map(|k| (at(k), at(k + 1), RGBAColor(215, 115, 50, 1.0), 1)));
             }
         }
+        for line in entity["lines"].as_array().into_iter().flatten() {
+            // An opening's lines (a plate's hole and rim, a pipe's bore).
+            let points: Vec<Vector3<f64>> =
+                line["points"].as_array().into_iter().flatten().map(|p| place(vector(p))).collect();
+            segments.extend(points.windows(2).map(|w| (w[0], w[1], RGBAColor(215, 115, 50, 1.0), 1)));
+        }
         for b in entity["cubes"].as_array().into_iter().flatten() {
             // The board (and the container): the outline of its face towards the arm.
             let (centre, size) = (place(vector(&b["pose"]["position"])), vector(&b["size"]));

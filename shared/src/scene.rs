@@ -61,17 +61,50 @@ pub enum Obstacle {
         min_m: [f64; 3],
         max_m: [f64; 3],
     },
+    /// An opening: a flat round plate of `thickness_m` across the axis `normal_m`
+    /// through `centre_m`, out to `outer_radius_m`, with a round hole of
+    /// `hole_radius_m` about that axis for the arm to pass through.
+    Plate {
+        name: String,
+        centre_m: [f64; 3],
+        normal_m: [f64; 3],
+        hole_radius_m: f64,
+        outer_radius_m: f64,
+        thickness_m: f64,
+    },
+    /// A pipe, open at both ends: its wall is every point between `bore_radius_m` and
+    /// `bore_radius_m + wall_m` from the polyline `path_m` (its axis, with its bends),
+    /// between the planes across its first and its last point.
+    Pipe {
+        name: String,
+        path_m: Vec<[f64; 3]>,
+        bore_radius_m: f64,
+        wall_m: f64,
+    },
 }
 
 impl Obstacle {
     pub fn name(&self) -> &str {
         match self {
-            Obstacle::Sphere { name, .. } | Obstacle::Capsule { name, .. } | Obstacle::Box { name, .. } => name,
+            Obstacle::Sphere { name, .. }
+            | Obstacle::Capsule { name, .. }
+            | Obstacle::Box { name, .. }
+            | Obstacle::Plate { name, .. }
+            | Obstacle::Pipe { name, .. } => name,
         }
     }
 
-    /// Its signed distance at `p`, m: positive outside, negative inside (exact for each
-    /// shape; each is convex, so along a segment it has one minimum).
+    /// An opening (a plate's hole, a pipe's bore): not convex, so that along a segment
+    /// its distance may have several minima.
+    pub fn is_opening(&self) -> bool {
+        matches!(self, Obstacle::Plate { .. } | Obstacle::Pipe { .. })
+    }
+
+    /// Its signed distance at `p`, m: positive outside, negative inside. Exact for the
+    /// convex shapes (along a segment they have one minimum) and for a plate (a
+    /// rectangle's distance turned about its axis); for a pipe, exact along its length
+    /// and never more than the true distance near its open ends (the wall is cut there
+    /// by the end planes).
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
         match self {
             Obstacle::Sphere { centre_m, radius_m, .. } => norm(sub(p, *centre_m)) - radius_m,
@@ -90,6 +123,34 @@ impl Obstacle {
                 let outside = norm(q.map(|v| v.max(0.0)));
                 let inside = q[0].max(q[1]).max(q[2]).min(0.0);
                 outside + inside
+            }
+            Obstacle::Plate { centre_m, normal_m, hole_radius_m, outer_radius_m, thickness_m, .. } => {
+                let n = scale(*normal_m, 1.0 / norm(*normal_m));
+                let rel = sub(p, *centre_m);
+                let along = dot(rel, n);
+                let across = norm(sub(rel, scale(n, along)));
+                // The plate's section: the rectangle hole..outer across, ±thickness/2 along.
+                let middle = 0.5 * (hole_radius_m + outer_radius_m);
+                let q =
+                    [(across - middle).abs() - 0.5 * (outer_radius_m - hole_radius_m), along.abs() - 0.5 * thickness_m];
+                norm([q[0].max(0.0), q[1].max(0.0), 0.0]) + q[0].max(q[1]).min(0.0)
+            }
+            Obstacle::Pipe { path_m, bore_radius_m, wall_m, .. } => {
+                let from_axis = path_m
+                    .windows(2)
+                    .map(|w| {
+                        let (ab, ap) = (sub(w[1], w[0]), sub(p, w[0]));
+                        let t = (dot(ap, ab) / dot(ab, ab)).clamp(0.0, 1.0);
+                        norm(sub(ap, scale(ab, t)))
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                let wall = (from_axis - bore_radius_m - wall_m).max(bore_radius_m - from_axis);
+                // Open ends: the wall stops at the planes across the first and last point.
+                let last = path_m.len() - 1;
+                let (first_axis, last_axis) = (sub(path_m[1], path_m[0]), sub(path_m[last], path_m[last - 1]));
+                let before_start = -dot(sub(p, path_m[0]), first_axis) / norm(first_axis);
+                let past_end = dot(sub(p, path_m[last]), last_axis) / norm(last_axis);
+                wall.max(before_start).max(past_end)
             }
         }
     }
@@ -134,12 +195,18 @@ pub fn obstacle_problems(
         } else if obstacles[..i].iter().chain(taken).any(|p| p.name() == o.name()) {
             errors.push(FieldError::new(field("name"), o.name(), "is already another obstacle's name"));
         }
-        let (points, radius): (Vec<(&str, [f64; 3])>, Option<f64>) = match o {
-            Obstacle::Sphere { centre_m, radius_m, .. } => (vec![("centre_m", *centre_m)], Some(*radius_m)),
+        let (points, radius): (Vec<(String, [f64; 3])>, Option<f64>) = match o {
+            Obstacle::Sphere { centre_m, radius_m, .. } => (vec![("centre_m".into(), *centre_m)], Some(*radius_m)),
             Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
-                (vec![("from_m", *from_m), ("to_m", *to_m)], Some(*radius_m))
+                (vec![("from_m".into(), *from_m), ("to_m".into(), *to_m)], Some(*radius_m))
             }
-            Obstacle::Box { min_m, max_m, .. } => (vec![("min_m", *min_m), ("max_m", *max_m)], None),
+            Obstacle::Box { min_m, max_m, .. } => (vec![("min_m".into(), *min_m), ("max_m".into(), *max_m)], None),
+            Obstacle::Plate { centre_m, normal_m, .. } => {
+                (vec![("centre_m".into(), *centre_m), ("normal_m".into(), *normal_m)], None)
+            }
+            Obstacle::Pipe { path_m, .. } => {
+                (path_m.iter().enumerate().map(|(k, p)| (format!("path_m[{k}]"), *p)).collect(), None)
+            }
         };
         for (name, p) in &points {
             for (axis, x) in ["x", "y", "z"].iter().zip(p) {
@@ -159,14 +226,16 @@ pub fn obstacle_problems(
                 }
             }
         }
-        let gap = o.signed_distance([0.0; 3]) - body_radius_m;
-        if errors.len() == before && gap < 0.0 {
+        opening_problems(o, &field, body_radius_m, errors);
+        // (Only of a shape whose fields are good: a pipe of one point has no distance.)
+        let gap = || o.signed_distance([0.0; 3]) - body_radius_m;
+        if errors.len() == before && gap() < 0.0 {
             errors.push(FieldError::new(
                 field("kind"),
                 format!("{} '{}'", kind(o), o.name()),
                 format!(
                     "reaches the arm's base: the base's centre is {:.1} mm from it, inside the body's {:.1} mm radius",
-                    (gap + body_radius_m) * 1e3,
+                    (gap() + body_radius_m) * 1e3,
                     body_radius_m * 1e3
                 ),
             ));
@@ -191,11 +260,67 @@ pub fn contact_text(part: usize, obstacle: usize, world: &[Obstacle]) -> String 
     }
 }
 
+/// An opening's own bad fields: a plate's axis of no length, its sizes not above 0 or
+/// its rim inside its hole, a pipe of fewer than two points or with two the same, and a
+/// hole or bore the body could not pass through (no wider than the body's radius).
+fn opening_problems(o: &Obstacle, field: &dyn Fn(&str) -> String, body_radius_m: f64, errors: &mut Vec<FieldError>) {
+    let positive = |name: &str, value: f64, errors: &mut Vec<FieldError>| {
+        if !value.is_finite() || value <= 0.0 {
+            errors.push(FieldError::new(field(name), value, "must be finite and > 0"));
+        }
+    };
+    let passable = |name: &str, value: f64, errors: &mut Vec<FieldError>| {
+        if value.is_finite() && value > 0.0 && value <= body_radius_m {
+            let problem = format!(
+                "must be wider than the body's {:.1} mm radius (arm.tube_radius_m + scene.plate_rim_m): the arm \
+                 could not pass through",
+                body_radius_m * 1e3
+            );
+            errors.push(FieldError::new(field(name), value, problem));
+        }
+    };
+    match o {
+        Obstacle::Plate { normal_m, hole_radius_m, outer_radius_m, thickness_m, .. } => {
+            if normal_m.iter().all(|v| v.is_finite()) && norm(*normal_m) < 1e-12 {
+                errors.push(FieldError::new(field("normal_m"), format!("{normal_m:?}"), "must not be of zero length"));
+            }
+            positive("hole_radius_m", *hole_radius_m, errors);
+            positive("thickness_m", *thickness_m, errors);
+            passable("hole_radius_m", *hole_radius_m, errors);
+            if !outer_radius_m.is_finite() || outer_radius_m <= hole_radius_m {
+                let problem = format!("must be above the hole's hole_radius_m = {hole_radius_m}");
+                errors.push(FieldError::new(field("outer_radius_m"), outer_radius_m, problem));
+            }
+        }
+        Obstacle::Pipe { path_m, bore_radius_m, wall_m, .. } => {
+            if path_m.len() < 2 {
+                errors.push(FieldError::new(
+                    field("path_m"),
+                    path_m.len(),
+                    "must have at least 2 points (its two ends)",
+                ));
+            }
+            for (k, w) in path_m.windows(2).enumerate() {
+                if norm(sub(w[1], w[0])) < 1e-9 {
+                    let problem = format!("must differ from path_m[{k}]: a pipe's axis has no zero-length piece");
+                    errors.push(FieldError::new(field(&format!("path_m[{}]", k + 1)), format!("{:?}", w[1]), problem));
+                }
+            }
+            positive("bore_radius_m", *bore_radius_m, errors);
+            positive("wall_m", *wall_m, errors);
+            passable("bore_radius_m", *bore_radius_m, errors);
+        }
+        _ => {}
+    }
+}
+
 fn kind(o: &Obstacle) -> &'static str {
     match o {
         Obstacle::Sphere { .. } => "sphere",
         Obstacle::Capsule { .. } => "capsule",
         Obstacle::Box { .. } => "box",
+        Obstacle::Plate { .. } => "plate",
+        Obstacle::Pipe { .. } => "pipe",
     }
 }
 
@@ -302,5 +427,64 @@ mod tests {
             contact_text(0, 9, &config.world_obstacles()),
             "the base's plate with obstacle #9 (not in this config)"
         );
+    }
+    /// A plate's hole or a pipe's bore the body could not pass through is refused naming
+    /// the field and the body's radius, and so are the shapes' own impossibilities.
+    #[test]
+    fn an_opening_smaller_than_the_body_and_a_broken_opening_are_refused() {
+        let plate = |hole: f64, outer: f64, normal: [f64; 3]| Obstacle::Plate {
+            name: String::new(),
+            centre_m: [0.3, 0.0, 0.0],
+            normal_m: normal,
+            hole_radius_m: hole,
+            outer_radius_m: outer,
+            thickness_m: 0.01,
+        };
+        let pipe = |path: Vec<[f64; 3]>, bore: f64| Obstacle::Pipe {
+            name: String::new(),
+            path_m: path,
+            bore_radius_m: bore,
+            wall_m: 0.005,
+        };
+        let scene = SceneConfig {
+            obstacle: vec![
+                plate(0.03, 0.2, [1.0, 0.0, 0.0]),
+                plate(0.06, 0.05, [1.0, 0.0, 0.0]),
+                plate(0.06, 0.2, [0.0, 0.0, 0.0]),
+                pipe(vec![[0.3, 0.0, 0.0], [0.6, 0.0, 0.0]], 0.02),
+                pipe(vec![[0.3, 0.0, 0.0]], 0.06),
+                pipe(vec![[0.3, 0.0, 0.0], [0.3, 0.0, 0.0], [0.6, 0.0, 0.0]], 0.06),
+                plate(0.06, 0.2, [1.0, 0.0, 0.0]),
+                pipe(vec![[0.3, 0.0, 0.0], [0.6, 0.0, 0.0], [0.6, 0.3, 0.0]], 0.06),
+            ],
+            ..SceneConfig::default()
+        };
+        let mut scene = scene;
+        for (k, o) in scene.obstacle.iter_mut().enumerate() {
+            if let Obstacle::Plate { name, .. } | Obstacle::Pipe { name, .. } = o {
+                *name = format!("opening {k}");
+            }
+        }
+        let mut errors = Vec::new();
+        scene.problems(0.0388, &mut errors);
+        let named = |field: &str, value: &str| errors.iter().any(|e| e.field == field && e.value == value);
+        assert!(named("scene.obstacle[0].hole_radius_m", "0.03"), "{errors:?}");
+        assert!(errors[0].to_string().contains("38.8 mm radius"), "{}", errors[0]);
+        assert!(named("scene.obstacle[1].outer_radius_m", "0.05"), "{errors:?}");
+        assert!(named("scene.obstacle[2].normal_m", "[0.0, 0.0, 0.0]"), "{errors:?}");
+        assert!(named("scene.obstacle[3].bore_radius_m", "0.02"), "{errors:?}");
+        assert!(named("scene.obstacle[4].path_m", "1"), "{errors:?}");
+        assert!(named("scene.obstacle[5].path_m[1]", "[0.3, 0.0, 0.0]"), "{errors:?}");
+        assert_eq!(errors.len(), 6, "the good plate and pipe pass: {errors:?}");
+        // Through the good plate's hole on its axis: 60 mm from the rim; in its plane
+        // beyond the rim, the distance to the rim's edge.
+        let good = &scene.obstacle[6];
+        assert!((good.signed_distance([0.3, 0.0, 0.0]) - 0.06).abs() < 1e-12);
+        assert!((good.signed_distance([0.3, 0.25, 0.0]) - 0.05).abs() < 1e-12);
+        assert!((good.signed_distance([0.3, 0.1, 0.0]) + 0.005).abs() < 1e-12, "inside the plate: its half-thickness");
+        let bent = &scene.obstacle[7];
+        assert!((bent.signed_distance([0.45, 0.0, 0.0]) - 0.06).abs() < 1e-12, "on the axis: the bore's radius");
+        assert!((bent.signed_distance([0.45, 0.0625, 0.0]) + 0.0025).abs() < 1e-12, "in the wall");
+        assert!((bent.signed_distance([0.2, 0.0, 0.0]) - 0.1).abs() < 1e-12, "before the open end: to its plane");
     }
 }

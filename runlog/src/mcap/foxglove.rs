@@ -89,7 +89,7 @@ impl serde::Serialize for CableLine<'_> {
         line.serialize_field("type", &0)?;
         line.serialize_field("pose", &identity)?;
         line.serialize_field("thickness", &0.0015)?;
-        line.serialize_field("scale_invisible", &false)?;
+        line.serialize_field("scale_invariant", &false)?;
         line.serialize_field("points", &Points(self.points))?;
         line.serialize_field("color", &Rgba { r: 0.85, g: 0.2, b: 0.2, a: 1.0 })?;
         line.serialize_field("colors", &[(); 0])?;
@@ -268,7 +268,7 @@ pub(super) fn scene_update_schema() -> Value {
     }));
     let line = object(json!({
         "type": { "type": "integer" }, "pose": pose_schema(), "thickness": { "type": "number" },
-        "scale_invisible": { "type": "boolean" }, "points": array(vector_schema(&["x", "y", "z"])), "color": color,
+        "scale_invariant": { "type": "boolean" }, "points": array(vector_schema(&["x", "y", "z"])), "color": color,
     }));
     let entity = object(json!({
         "timestamp": time_schema(), "frame_id": { "type": "string" }, "id": { "type": "string" },

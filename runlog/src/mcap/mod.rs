@@ -557,7 +557,14 @@ fn obstacle_entity(o: &cdhrm_shared::scene::Obstacle, time: u64) -> Value {
     let identity = json!({ "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 });
     let at = |p: &[f64; 3]| json!({ "x": p[0], "y": p[1], "z": p[2] });
     let sphere = |p: &[f64; 3], r: f64| json!({ "pose": { "position": at(p), "orientation": identity }, "size": { "x": 2.0 * r, "y": 2.0 * r, "z": 2.0 * r }, "color": colour });
-    let (mut spheres, mut cylinders, mut cubes) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut spheres, mut cylinders, mut cubes, mut lines) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut strip = |points: Vec<Vector3<f64>>| {
+        let points: Vec<Value> = points.iter().map(|p| json!({ "x": p.x, "y": p.y, "z": p.z })).collect();
+        lines.push(json!({
+            "type": 0, "pose": { "position": at(&[0.0; 3]), "orientation": identity }, "thickness": 0.002,
+            "scale_invariant": false, "points": points, "color": colour, "colors": [], "indices": [],
+        }));
+    };
     match o {
         Obstacle::Sphere { centre_m, radius_m, .. } => spheres.push(sphere(centre_m, *radius_m)),
         Obstacle::Capsule { from_m, to_m, radius_m, .. } => {
@@ -582,11 +589,63 @@ fn obstacle_entity(o: &cdhrm_shared::scene::Obstacle, time: u64) -> Value {
                 "color": colour,
             }));
         }
+        // The openings as lines: a plate's hole and rim on both faces, a pipe's bore as a
+        // circle at every point of its axis joined by four lines along it.
+        Obstacle::Plate { centre_m, normal_m, hole_radius_m, outer_radius_m, thickness_m, .. } => {
+            let n = Vector3::from(*normal_m).normalize();
+            let (u, v) = across(&n);
+            for face in [-0.5, 0.5] {
+                let middle = Vector3::from(*centre_m) + n * (face * thickness_m);
+                for r in [*hole_radius_m, *outer_radius_m] {
+                    strip(circle(&middle, &u, &v, r));
+                }
+            }
+        }
+        Obstacle::Pipe { path_m, bore_radius_m, .. } => {
+            let points: Vec<Vector3<f64>> = path_m.iter().map(|p| Vector3::from(*p)).collect();
+            let mut rings = Vec::with_capacity(points.len());
+            let mut u = across(&(points[1] - points[0]).normalize()).0;
+            for (k, p) in points.iter().enumerate() {
+                let before = if k > 0 { (p - points[k - 1]).normalize() } else { Vector3::zeros() };
+                let after = if k + 1 < points.len() { (points[k + 1] - p).normalize() } else { Vector3::zeros() };
+                let t = (before + after).try_normalize(1e-12).unwrap_or(after);
+                // Carried along the axis (parallel transport), so the lines along it
+                // do not twist.
+                u = (u - t * u.dot(&t)).try_normalize(1e-12).unwrap_or_else(|| across(&t).0);
+                let ring = circle(p, &u, &t.cross(&u), *bore_radius_m);
+                strip(ring.clone());
+                rings.push(ring);
+            }
+            for quarter in 0..4 {
+                strip(rings.iter().map(|ring| ring[quarter * RING_POINTS / 4]).collect());
+            }
+        }
     }
     json!({
         "timestamp": stamp(time), "frame_id": "base_link", "id": format!("obstacle/{}", o.name()),
         "lifetime": stamp(0), "frame_locked": true, "spheres": spheres, "cylinders": cylinders, "cubes": cubes,
+        "lines": lines,
     })
+}
+
+/// Points on a drawn circle (the first repeated last).
+const RING_POINTS: usize = 24;
+
+/// The circle of radius `r` about `centre` in the plane of `u` and `v`.
+fn circle(centre: &Vector3<f64>, u: &Vector3<f64>, v: &Vector3<f64>, r: f64) -> Vec<Vector3<f64>> {
+    (0..=RING_POINTS)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / RING_POINTS as f64;
+            centre + (u * a.cos() + v * a.sin()) * r
+        })
+        .collect()
+}
+
+/// Two unit vectors across `n` (unit), square to it and to each other.
+fn across(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let u = n.cross(&helper).normalize();
+    (u, n.cross(&u))
 }
 
 /// Whether `record` goes to its topic's channel: the per-tick topics every
@@ -784,6 +843,20 @@ mod tests {
         config.scene.obstacle = vec![
             Obstacle::Capsule { name: "post".into(), from_m: [0.4, 0.2, -0.3], to_m: [0.4, 0.2, 0.1], radius_m: 0.02 },
             Obstacle::Box { name: "crate".into(), min_m: [0.5, -0.3, -0.4], max_m: [0.6, -0.2, -0.3] },
+            Obstacle::Plate {
+                name: "bulkhead".into(),
+                centre_m: [0.3, 0.0, 0.0],
+                normal_m: [1.0, 0.0, 0.0],
+                hole_radius_m: 0.1,
+                outer_radius_m: 0.3,
+                thickness_m: 0.01,
+            },
+            Obstacle::Pipe {
+                name: "pipe".into(),
+                path_m: vec![[0.7, 0.0, 0.0], [0.9, 0.0, 0.0], [0.9, 0.2, 0.0]],
+                bore_radius_m: 0.06,
+                wall_m: 0.005,
+            },
         ];
         let header = Header {
             software_version: "test".into(),
@@ -826,6 +899,25 @@ mod tests {
         assert_eq!(post["spheres"].as_array().unwrap().len(), 2);
         let crate_ = entity("obstacle/crate");
         assert!((crate_["cubes"][0]["size"]["x"].as_f64().unwrap() - 0.1).abs() < 1e-12, "{crate_}");
+        // The openings as lines: the plate's hole and rim on both faces, every point on
+        // its circle; the pipe's bore a circle at each of its 3 points, and 4 lines along.
+        let point =
+            |p: &Value| Vector3::new(p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap(), p["z"].as_f64().unwrap());
+        let plate = entity("obstacle/bulkhead");
+        let loops = plate["lines"].as_array().unwrap();
+        assert_eq!(loops.len(), 4);
+        for (k, r) in [(0, 0.1), (1, 0.3), (2, 0.1), (3, 0.3)] {
+            for p in loops[k]["points"].as_array().unwrap() {
+                let p = point(p);
+                assert!(((p.y * p.y + p.z * p.z).sqrt() - r).abs() < 1e-12 && (p.x - 0.3).abs() <= 0.005 + 1e-12);
+            }
+        }
+        let pipe = entity("obstacle/pipe");
+        let lines = pipe["lines"].as_array().unwrap();
+        assert_eq!(lines.len(), 3 + 4);
+        let along = lines[3]["points"].as_array().unwrap();
+        assert_eq!(along.len(), 3);
+        assert!((point(&along[0]) - Vector3::new(0.7, 0.0, 0.0)).norm() - 0.06 < 1e-12);
         // The object with every /tf of the truth: ticks 0, 20 and 40, held at the last.
         let cables: Vec<&Value> = scenes.iter().filter(|s| ids(s) == ["cables"]).collect();
         assert_eq!(cables.len(), 1, "tick 0 (then every CABLES_EVERY_TICKS)");
@@ -845,7 +937,7 @@ mod tests {
                     "type": 0,
                     "pose": { "position": { "x": 0.0, "y": 0.0, "z": 0.0 },
                               "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 } },
-                    "thickness": 0.0015, "scale_invisible": false,
+                    "thickness": 0.0015, "scale_invariant": false,
                     "points": chain.cable_path(&frames, r).into_iter().map(point).collect::<Vec<_>>(),
                     "color": { "r": 0.85, "g": 0.2, "b": 0.2, "a": 1.0 }, "colors": [], "indices": [],
                 })
