@@ -362,6 +362,46 @@ mod tests {
         (fb, daq.apply(cmd.map(|c| (c, 0)), 0, true, false))
     }
 
+    /// The true body touching an obstacle of the plant's world opens the stop chain on
+    /// that tick: every drive off from then on whatever the commands say, the feedback
+    /// saying so, the sliders still; the touch named once, with its part and obstacle.
+    #[test]
+    fn a_touch_holds_every_drive_off_from_its_tick_on() {
+        let mut config = Config::default();
+        config.plant.obstacle = vec![cdhrm_shared::scene::Obstacle::Sphere {
+            name: "rock".into(),
+            centre_m: [0.3, 0.05, 0.0],
+            radius_m: 0.02,
+        }];
+        let mut daq = Daq::new(&config, &[]).unwrap();
+        daq.inject_due(0);
+        assert_eq!(daq.sample(0, 0).emergency_stop, 0, "not before the pose is known");
+        let (_, news) = daq.simulate(0, 0);
+        let touch = news.contact.expect("the straight arm's third link is 8.8 mm into the rock");
+        assert_eq!((touch.part, touch.obstacle, touch.text.as_str()), (3, 0, "link 3 with obstacle 'rock'"));
+        assert!((touch.depth_m - (0.0388 + 0.02 - 0.05)).abs() < 1e-9, "{touch:?}");
+        daq.apply(Some((command(0, &config, 1.0), 0)), 0, true, false);
+        let start: Vec<f64> = daq.plant.channels.iter().map(|c| c.position).collect();
+        for t in 1..20 {
+            let fb = daq.sample(t, 0);
+            assert_eq!(fb.emergency_stop, 1, "tick {t}");
+            assert!(fb.drive_enabled[..15].iter().all(|e| *e == 0), "tick {t}");
+            let (_, news) = daq.simulate(t, 0);
+            assert!(news.contact.is_none(), "said once");
+            daq.apply(Some((command(t, &config, 1.0), 0)), 0, true, false);
+        }
+        let moved = daq.plant.channels.iter().zip(&start).map(|(c, s)| (c.position - s).abs()).fold(0.0, f64::max);
+        assert!(moved < 1e-9, "the sliders moved {moved} m with the drives held off");
+        // Without the rock the same commands drive the sliders.
+        config.plant.obstacle.clear();
+        let mut free = Daq::new(&config, &[]).unwrap();
+        for t in 0..20 {
+            let (fb, _) = tick(&mut free, t, Some(command(t, &config, 1.0)));
+            assert_eq!(fb.emergency_stop, 0);
+        }
+        assert!(free.plant.channels[0].position.abs() > 1e-5, "{}", free.plant.channels[0].position);
+    }
+
     /// With motor encoders, each sample carries the slider's speed from their counts:
     /// within one count per tick of the slider's true speed, and far finer than the
     /// LM10's difference; without them, none is claimed.
