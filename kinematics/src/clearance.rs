@@ -30,6 +30,12 @@ fn axis_points(frames: &Frames) -> impl Iterator<Item = Vector3<f64>> + '_ {
     std::iter::once(frames.origin[0]).chain(frames.centre.iter().copied()).chain(std::iter::once(frames.origin[end]))
 }
 
+/// Every part of the body ([`part_name`]) with its axis segment: (part, from, to), the
+/// base's plate (0) first.
+pub fn parts(frames: &Frames) -> impl Iterator<Item = (usize, Vector3<f64>, Vector3<f64>)> + '_ {
+    axis_points(frames).zip(axis_points(frames).skip(1)).enumerate().map(|(part, (from, to))| (part, from, to))
+}
+
 /// The body's least clearance to any of `obstacles` (None without obstacles), the body a
 /// capsule of `body_radius_m` about each segment of its axis.
 pub fn least_clearance(frames: &Frames, body_radius_m: f64, obstacles: &[Obstacle]) -> Option<Clearance> {
@@ -37,7 +43,7 @@ pub fn least_clearance(frames: &Frames, body_radius_m: f64, obstacles: &[Obstacl
         return None;
     }
     let mut least: Option<Clearance> = None;
-    for (part, (from, to)) in axis_points(frames).zip(axis_points(frames).skip(1)).enumerate() {
+    for (part, from, to) in parts(frames) {
         for (i, o) in obstacles.iter().enumerate() {
             let (distance, at) = segment_distance(o, &from, &to);
             let metres = distance - body_radius_m;

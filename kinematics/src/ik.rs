@@ -293,11 +293,8 @@ impl Avoidance {
     /// there and gap its distance beyond the clearance, m. A part whose segment is far
     /// from an obstacle's enclosing sphere is passed over before the exact distance.
     fn near(&self, frames: &Frames, reach: f64, mut each: impl FnMut(usize, &Vector3<f64>, &Vector3<f64>, f64)) {
-        let (joints, end) = (frames.centre.len(), frames.origin.len() - 1);
         let beyond = self.body_radius_m + self.clearance_m + reach;
-        for part in 1..=joints {
-            let a = frames.centre[part - 1];
-            let b = if part < joints { frames.centre[part] } else { frames.origin[end] };
+        for (part, a, b) in crate::clearance::parts(frames).skip(1) {
             let (middle, half) = ((a + b) * 0.5, (b - a).norm() * 0.5);
             for (o, (centre, radius)) in self.obstacles.iter().zip(&self.bounds) {
                 if (centre - middle).norm() - radius - half >= beyond {
@@ -673,7 +670,7 @@ impl IkSolver {
     ) -> (TaskError, usize) {
         let near = |s: &Self| {
             let mut any = false;
-            if let Some(a) = s.avoidance.as_ref().filter(|_| s.options.obstacle_weight > 0.0) {
+            if let Some(a) = s.barrier() {
                 a.near(&s.frames, s.options.obstacle_reach_m, |_, _, _, _| any = true);
             }
             any
@@ -935,7 +932,7 @@ impl IkSolver {
             .sum();
         let (weight, reach) = (self.options.obstacle_weight, self.options.obstacle_reach_m);
         let mut clearing = 0.0;
-        if let Some(a) = self.avoidance.as_ref().filter(|_| weight > 0.0) {
+        if let Some(a) = self.barrier() {
             a.near(frames, reach, |_, _, _, gap| clearing += weight * obstacle_barrier(gap, reach).0);
         }
         bending + clearing
@@ -971,11 +968,17 @@ impl IkSolver {
         }
     }
 
+    /// The obstacles, when the barrier is in force (some, and a weight above 0).
+    fn barrier(&self) -> Option<&Avoidance> {
+        self.avoidance.as_ref().filter(|_| self.options.obstacle_weight > 0.0)
+    }
+
     /// The obstacle barrier's gradient into the posture's (each near part's distance
     /// gradient, `clearance::distance_gradient`, times the barrier's slope), and its
     /// Gauss-Newton curvature's diagonal into the metric.
     fn add_obstacle_terms(&mut self) {
         let (weight, reach) = (self.options.obstacle_weight, self.options.obstacle_reach_m);
+        // (The fields, not `barrier()`: the gradient and metric are written meanwhile.)
         let Some(avoidance) = self.avoidance.as_ref().filter(|_| weight > 0.0) else { return };
         let (chain, frames) = (&self.chain, &self.frames);
         let (gradient, inverse_curvature) = (&mut self.posture_gradient, &mut self.inverse_curvature);

@@ -1,7 +1,7 @@
 //! The IK's obstacle barrier: its distance gradients against finite differences, and
 //! the redundancy it spends keeping the body clear (the tip on target all the same).
 
-use cdhrm_kinematics::clearance::{distance_gradient, least_clearance, outward_normal, segment_distance};
+use cdhrm_kinematics::clearance::{distance_gradient, least_clearance, outward_normal, parts, segment_distance};
 use cdhrm_kinematics::{Chain, Frames, IkSolver, IkTarget};
 use cdhrm_shared::scene::Obstacle;
 use cdhrm_shared::ArmConfig;
@@ -19,9 +19,7 @@ fn chain(n: usize) -> Chain {
 
 /// The axis of part `part` (1..=N) in `frames`.
 fn part_axis(frames: &Frames, part: usize) -> (Vector3<f64>, Vector3<f64>) {
-    let n = frames.centre.len();
-    let b = if part < n { frames.centre[part] } else { frames.origin[frames.origin.len() - 1] };
-    (frames.centre[part - 1], b)
+    parts(frames).nth(part).map(|(_, from, to)| (from, to)).unwrap()
 }
 
 /// Each part's distance gradient over the angles is the distance's own change, for
