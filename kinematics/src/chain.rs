@@ -86,6 +86,13 @@ pub struct Frames {
 }
 
 impl Frames {
+    /// Every frame moved by `by` (the base carried by an insertion stage).
+    pub fn translate(&mut self, by: &Vector3<f64>) {
+        for p in self.origin.iter_mut().chain(self.centre.iter_mut()) {
+            *p += by;
+        }
+    }
+
     pub fn end(&self) -> Pose {
         let n = self.origin.len() - 1;
         Pose { position: self.origin[n], rotation: self.rotation[n] }
@@ -274,6 +281,34 @@ impl Chain {
             let (lo, hi) = self.angle_bounds(m);
             (!(lo..=hi).contains(&v)).then_some((m, v, lo, hi))
         })
+    }
+
+    /// The distance from joint `i`'s centre to the next joint's (to the tip after the
+    /// last joint): the link between them is straight.
+    pub fn centre_to_next(&self, i: usize) -> f64 {
+        self.next_origin[i] + self.centre_offset.get(i + 1).copied().unwrap_or(0.0)
+    }
+
+    /// From a joint's proximal plate (the base's for joint 0) to its centre.
+    pub fn centre_offset(&self, i: usize) -> f64 {
+        self.centre_offset[i]
+    }
+
+    /// R_i of joint `i` for angles `a`, `b`.
+    pub fn local_rotation_of(i: usize, a: f64, b: f64) -> Matrix3<f64> {
+        let ((sa, ca), (sb, cb)) = (a.sin_cos(), b.sin_cos());
+        Self::local_rotation(i, [sa, ca, sb, cb])
+    }
+
+    /// The angles of joint `i` that point its distal link along `v` (a direction in the
+    /// proximal frame, x forward): R_i·x = v, on the branch with both angles within ±90°.
+    /// Rz(a)·Ry(b)·x = (ca·cb, sa·cb, −sb); Ry(b)·Rz(a)·x = (cb·ca, sa, −sb·ca).
+    pub fn angles_pointing(i: usize, v: &Vector3<f64>) -> (f64, f64) {
+        if is_paper_odd(i) {
+            (v.y.atan2(v.x), (-v.z).atan2(v.x.hypot(v.y)))
+        } else {
+            (v.y.atan2(v.x.hypot(v.z)), (-v.z).atan2(v.x))
+        }
     }
 
     /// R_i of joint `i` (0-based) from its sines and cosines.

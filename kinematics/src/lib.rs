@@ -5,6 +5,8 @@
 //! * [`estimate`]: measured cable displacements -> joint angles and pose, joint by joint.
 //! * [`ik`]: inverse kinematics of the redundant chain (minimum-norm damped Newton, the
 //!   default, and a FABRIK-style geometric solver on the joint centres).
+//! * [`follow`]: follow-the-leader on an insertion stage: the posture that puts every
+//!   joint centre on the tip's path.
 //! * [`stability`]: the cable stiffness below which a pose buckles under the cables.
 //! * [`workspace`]: sampling of the reachable end-effector points.
 //! * [`urdf`]: the arm as a URDF (each universal joint two revolute joints).
@@ -16,6 +18,7 @@ pub mod calibration;
 pub mod chain;
 pub mod clearance;
 pub mod estimate;
+pub mod follow;
 pub mod ik;
 pub mod stability;
 pub mod statics;

@@ -27,6 +27,8 @@ pub struct Config {
     pub plant: PlantConfig,
     pub tracker: TrackerConfig,
     pub tip_loop: TipLoopConfig,
+    /// A linear stage under the base and the path its tip leads the body along.
+    pub insertion: crate::insertion::InsertionConfig,
     /// The arm as `cdhrm-calibrate` identified it (absent: the drawing alone).
     pub calibration: Option<crate::calibration::CalibrationConfig>,
 }
@@ -1021,6 +1023,8 @@ impl Config {
         self.tracker.problems(self.clock.rate_hz, &mut errors);
         self.tip_loop.problems(&self.tracker, self.planner.lead_ticks, &mut errors);
         self.scene.problems(self.body_radius_m(), &mut errors);
+        let top_speed = self.hardware.max_slider_speed_m_s();
+        self.insertion.problems(self.arm.straight_length(), top_speed, &mut errors);
         if let Some(c) = &self.calibration {
             c.problems(&self.arm, &mut errors);
         }

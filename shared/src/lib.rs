@@ -12,6 +12,7 @@ pub mod exit;
 pub mod faults;
 pub mod health;
 pub mod hosts;
+pub mod insertion;
 pub mod lockstep;
 pub mod messages;
 pub mod scene;
