@@ -61,6 +61,7 @@ fn encoders_only_run(run: &std::path::Path, seconds: u64) {
             drive_enabled: Cow::Owned(vec![1; chain.cable_count()]),
             motor_current: Cow::Owned(vec![0.0; chain.cable_count()]),
             drive_speed_m_s: None,
+            stage_m: None,
         })
         .unwrap();
     }

@@ -41,6 +41,9 @@ pub struct Contact {
 #[derive(Debug)]
 pub struct Daq {
     cables: usize,
+    /// The arm rides an insertion stage: its drive is the plant's channel after the
+    /// cables' (`cables`), read by its own LM10.
+    stage: bool,
     dt: f64,
     encoder_resolution_m: f64,
     pub plant: Plant,
@@ -100,12 +103,21 @@ impl Daq {
             return Err(NoSuchCable { cable: r + 1, cables });
         }
         let arm = Arm::new(config);
+        let stage = config.insertion.present;
+        // The stage's drive is one more channel, homed at its retracted end.
+        let channels = cables + usize::from(stage);
+        let mut plant = Plant::new(&config.hardware, channels).with_encoder_zeros(&arm.encoder_zero_m);
+        if stage {
+            let margin = cdhrm_shared::insertion::END_STOP_MARGIN_M;
+            plant = plant.with_end_stops(cables, -margin, config.insertion.travel_m + margin);
+        }
         Ok(Self {
             cables,
+            stage,
             // The sample clock's period as the process keeps it, whole nanoseconds.
             dt: config.clock.period_ns() as f64 * 1e-9,
             encoder_resolution_m: config.hardware.encoder_resolution_m,
-            plant: Plant::new(&config.hardware, cables).with_encoder_zeros(&arm.encoder_zero_m),
+            plant,
             arm,
             watchdog: Watchdog::new(config.hardware.watchdog_ticks),
             broken: vec![false; cables],
@@ -113,8 +125,8 @@ impl Daq {
             reported_unheld: Vec::new(),
             gripper_close: false,
             was_grasped: false,
-            volts: vec![0.0; cables],
-            enabled: vec![false; cables],
+            volts: vec![0.0; channels],
+            enabled: vec![false; channels],
             true_positions: vec![0.0; cables],
             last_applied: (0, 0),
             plant_step_ns: 0,
@@ -152,9 +164,23 @@ impl Daq {
         injected
     }
 
+    /// The insertion stage's true position, m (0 without one).
+    pub fn stage_m(&self) -> f64 {
+        if self.stage {
+            self.plant.channels[self.cables].position
+        } else {
+            0.0
+        }
+    }
+
     /// The true body's touch of an obstacle, if it touches one now.
     fn touch(&self, tick: u64) -> Option<Contact> {
-        let c = cdhrm_kinematics::clearance::least_clearance(&self.arm.frames, self.body_radius_m, &self.world)?;
+        if self.world.is_empty() {
+            return None;
+        }
+        let mut body = self.arm.frames.clone();
+        body.translate(&nalgebra::Vector3::new(self.stage_m(), 0.0, 0.0));
+        let c = cdhrm_kinematics::clearance::least_clearance(&body, self.body_radius_m, &self.world)?;
         (c.metres <= 0.0).then(|| Contact {
             tick,
             depth_m: -c.metres,
@@ -203,6 +229,15 @@ impl Daq {
             // (An open stop chain has already cleared `enabled`.)
             fb.motor_current[r] = ch.monitored_current;
             self.true_positions[r] = ch.position;
+        }
+        if self.stage {
+            let r = self.cables;
+            let ch = &self.plant.channels[r];
+            fb.stage = 1;
+            fb.stage_count = self.plant.encoder_count(r);
+            fb.stage_m = fb.stage_count as f64 * self.encoder_resolution_m;
+            fb.stage_enabled = u8::from(self.enabled[r] && !self.watchdog.expired && !ch.drive_faulted);
+            fb.stage_current_a = ch.monitored_current;
         }
         if let Some(count_m) = self.motor_count_m {
             fb.drive_speed_read = 1;
@@ -258,7 +293,7 @@ impl Daq {
             current: [0.0; MAX_CABLES],
             tension: [0.0; MAX_CABLES],
             angles: [0.0; MAX_ANGLES],
-            position: arm.position,
+            position: [arm.position[0] + self.stage_m(), arm.position[1], arm.position[2]],
             applied_tick: self.last_applied.0,
             applied_ns: self.last_applied.1,
             plant_step_ns: self.plant_step_ns,
@@ -269,6 +304,7 @@ impl Daq {
             _pad: [0; 4],
             arm_side: [0.0; MAX_CABLES],
             compatibility_residual_m: arm.compatibility_residual_m,
+            stage_m: self.stage_m(),
         };
         truth.arm_side[..cables].copy_from_slice(&arm.arm_side);
         truth.displacement[..cables].copy_from_slice(&self.true_positions);
@@ -323,6 +359,15 @@ impl Daq {
                     0.0
                 };
                 self.enabled[r] = cmd.enable[r] != 0;
+            }
+            if self.stage {
+                let (r, v) = (self.cables, cmd.stage_speed_m_s * self.volts_per_m_s);
+                self.volts[r] = match (self.through_dac, v.is_finite()) {
+                    (true, _) => self.plant.dac(v),
+                    (false, true) => v.clamp(-range, range),
+                    (false, false) => 0.0,
+                };
+                self.enabled[r] = cmd.stage_enable != 0;
             }
         }
         let fresh = command.is_some();

@@ -85,6 +85,9 @@ pub struct Plant {
     /// on the straight arm; as built, off by the homing's tolerance).
     encoder_zero_m: Vec<f64>,
     speed_loop: SpeedLoop,
+    /// A channel whose slider meets hard stops (the insertion stage's): its index and
+    /// the positions of its stops, m.
+    end_stops: Option<(usize, f64, f64)>,
     max_speed_rad_s: f64,
     /// Slider metres per motor radian (also N·m of motor load per N of tension).
     m_per_rad: f64,
@@ -95,6 +98,7 @@ impl Plant {
     pub fn new(hw: &HardwareConfig, cables: usize) -> Self {
         Self {
             speed_loop: SpeedLoop::new(hw),
+            end_stops: None,
             max_speed_rad_s: hw.drive_max_speed_rpm * TAU / 60.0,
             m_per_rad: hw.m_per_motor_rad(),
             dac_step_v: 2.0 * hw.analog_out_range_v / f64::from(1u32 << hw.analog_out_bits),
@@ -104,9 +108,16 @@ impl Plant {
         }
     }
 
-    /// The same drive trains with their encoders zeroed at `zeros` (per cable, m).
+    /// The same drive trains with their encoders zeroed at `zeros` (per cable, m; a
+    /// channel beyond them keeps its zero).
     pub fn with_encoder_zeros(mut self, zeros: &[f64]) -> Self {
-        self.encoder_zero_m.copy_from_slice(zeros);
+        self.encoder_zero_m[..zeros.len()].copy_from_slice(zeros);
+        self
+    }
+
+    /// Channel `channel`'s slider stops dead at `lo` and `hi`, m (a stage's end stops).
+    pub fn with_end_stops(mut self, channel: usize, lo: f64, hi: f64) -> Self {
+        self.end_stops = Some((channel, lo, hi));
         self
     }
 
@@ -204,6 +215,13 @@ impl Plant {
                     ch.speed = 0.0;
                 }
                 ch.position += ch.speed * slider_h;
+                if let Some((_, lo, hi)) = self.end_stops.filter(|(c, ..)| *c == r) {
+                    if !(lo..=hi).contains(&ch.position) {
+                        // A hard stop: the slider stops dead against it.
+                        ch.position = ch.position.clamp(lo, hi);
+                        ch.speed = 0.0;
+                    }
+                }
                 ch.current = current;
                 ch.monitored_current += current * share;
             }

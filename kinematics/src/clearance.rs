@@ -396,7 +396,8 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(300))]
         /// An opening's segment search finds the least of its distance along a link-long
         /// segment near it (0.05 to 0.2 m), within 10 µm of the brute force's least of
-        /// 20 001 points (see `segment_search`: 4.1 µm the worst measured).
+        /// 20 001 points where that is clear of it (see `segment_search`: 4.1 µm the worst
+        /// measured), and a touch where the segment enters it.
         #[test]
         fn an_openings_distance_along_a_link_is_found(
             c in point(), n in point(), d in point(), e in point(), f in point(),
@@ -417,7 +418,14 @@ mod tests {
             let b = a + Vector3::from(d).try_normalize(1e-9).unwrap_or_else(Vector3::x) * length;
             let (found, at) = segment_distance(&o, &a, &b);
             let brute = sampled(&o, &a, &b);
-            prop_assert!((found - brute).abs() <= 1e-5, "{found} against the sampled {brute}");
+            if brute >= 0.0 {
+                prop_assert!((found - brute).abs() <= 1e-5, "{found} against the sampled {brute}");
+            } else {
+                // Inside the material the body touches already: its depth is not searched
+                // to the µm (where a random pipe folds into its own wall, the depth has
+                // valleys narrower than a sample), only found below 0.
+                prop_assert!(found < 0.0, "{found} against the sampled {brute}");
+            }
             prop_assert!((o.signed_distance(at.into()) - found).abs() < 1e-12);
             // A unit normal, wherever it is taken (at a fold of a random pipe's axis, or a
             // plate's edge, the distance has a kink and the normal is one side's).

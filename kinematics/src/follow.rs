@@ -14,6 +14,9 @@
 use crate::Chain;
 use nalgebra::{Matrix3, Vector3};
 
+/// A point of a path, m.
+pub type Point = Vector3<f64>;
+
 /// Arcs are cut into chords at most this long, m: 1.25 µm from the arc at R = 0.4 m.
 const CHORD_M: f64 = 0.002;
 

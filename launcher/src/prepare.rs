@@ -92,6 +92,9 @@ fn describe_task(args: &LaunchArgs, config: &Config) -> String {
             format!("Following the waypoints of {}", w.file_name().map_or(w.as_os_str(), |n| n).to_string_lossy())
         }
         (None, Some(task)) if task == ["grasp"] => format!("Grasping the object{scenario}"),
+        (None, Some(task)) if task == ["follow"] => {
+            format!("Follow-the-leader along the tip's path, inserted by the stage{scenario}")
+        }
         _ => format!("Board writing of \"{}\"{scenario}", config.board.text),
     }
 }

@@ -20,6 +20,9 @@ pub enum Scenario {
     /// the task, the excitation, the calibration, the task again calibrated and on an
     /// arm built as drawn, side by side.
     Calibration,
+    /// Follow-the-leader into a bent pipe on an insertion stage (`[insertion]`): the
+    /// stage advances, every joint centre on the tip's path through the bore.
+    Pipe,
 }
 
 /// SET2's load: 500 g (paper) of steel, 64 cm³ (estimate).
@@ -37,6 +40,7 @@ impl Scenario {
             Scenario::Set3 => "set3",
             Scenario::All => "all",
             Scenario::Calibration => "calibration",
+            Scenario::Pipe => "pipe",
         }
     }
 
@@ -76,6 +80,7 @@ impl Scenario {
                 config.plant.as_built.get_or_insert_with(|| AsBuiltConfig { seed: 7, ..AsBuiltConfig::default() });
                 config.tracker.present = true;
             }
+            Scenario::Pipe => pipe(config),
         }
     }
 
@@ -83,7 +88,57 @@ impl Scenario {
     pub fn task(self) -> Vec<String> {
         match self {
             Scenario::Set3 => vec!["grasp".into()],
+            Scenario::Pipe => vec!["follow".into()],
             _ => vec!["write".into()],
         }
     }
+}
+
+/// The pipe scenario's geometry, for an arm of any length L: a pipe of 65 mm bore begins
+/// 0.1 m ahead of the straight tip, runs on along the arm's axis to 0.3 m ahead of it,
+/// bends 30° sideways on a 0.4 m radius and runs 0.2 m past the corner. The tip's path is
+/// the pipe's axis (its corner rounded alike), and the stage inserts at 30 mm/s at its
+/// peak. A config's own `[insertion]` path, or its own obstacle named "pipe", is kept.
+fn pipe(config: &mut Config) {
+    use cdhrm_shared::scene::Obstacle;
+    const AHEAD_M: f64 = 0.1;
+    const CORNER_M: f64 = 0.3;
+    const AFTER_M: f64 = 0.2;
+    const TURN_DEG: f64 = 30.0;
+    const BEND_RADIUS_M: f64 = 0.4;
+    const BORE_RADIUS_M: f64 = 0.065;
+    let length = config.arm.straight_length();
+    let insertion = &mut config.insertion;
+    insertion.present = true;
+    if insertion.path_m.is_empty() {
+        let turn = TURN_DEG.to_radians();
+        let corner = [length + CORNER_M, 0.0, 0.0];
+        insertion.path_m = vec![corner, [corner[0] + AFTER_M * turn.cos(), AFTER_M * turn.sin(), 0.0]];
+        insertion.bend_radius_m = BEND_RADIUS_M;
+        insertion.speed_m_s = 0.03;
+    }
+    if config.scene.obstacle.iter().any(|o| o.name() == "pipe") {
+        return;
+    }
+    // The bore's axis: the tip's path from where the pipe begins, straight to where it
+    // bends, then a point every 20 mm.
+    let Ok(path) = cdhrm_kinematics::follow::LeaderPath::new(length, &insertion.path_m, insertion.bend_radius_m) else {
+        return; // the planner names what is wrong with the path
+    };
+    let mut axis: Vec<[f64; 3]> = vec![[length + AHEAD_M, 0.0, 0.0], [path.lead_in_m(), 0.0, 0.0]];
+    let far_enough = |a: &[f64; 3], p: &cdhrm_kinematics::follow::Point, d: f64| {
+        ((p.x - a[0]).powi(2) + (p.y - a[1]).powi(2) + (p.z - a[2]).powi(2)).sqrt() >= d
+    };
+    for p in path.points().iter().filter(|p| p.x > path.lead_in_m() + 1e-9) {
+        if axis.last().is_some_and(|a| far_enough(a, p, 0.02)) {
+            axis.push([p.x, p.y, p.z]);
+        }
+    }
+    if let Some(end) = path.points().last() {
+        if axis.last().is_some_and(|a| far_enough(a, end, 1e-3)) {
+            axis.push([end.x, end.y, end.z]);
+        }
+    }
+    let pipe = Obstacle::Pipe { name: "pipe".into(), path_m: axis, bore_radius_m: BORE_RADIUS_M, wall_m: 0.005 };
+    config.scene.obstacle.push(pipe);
 }

@@ -4,6 +4,7 @@
 //! the first setpoint is streamed.
 
 pub mod excitation;
+pub mod follow;
 pub mod font;
 pub mod placement;
 pub mod preview;

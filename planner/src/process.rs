@@ -42,6 +42,8 @@ pub struct PlannerProcess {
     task_out: Outbox<TaskSetpoint>,
     traj: Trajectory,
     gripper: bool,
+    /// A follow-the-leader task: its setpoints carry the stage.
+    follow: bool,
     cables: usize,
     lead: u64,
     /// The tick of the first setpoint, one after the newest feedback when streaming began.
@@ -110,6 +112,7 @@ impl PlannerProcess {
             task_out,
             traj,
             gripper: rt.config.gripper.present,
+            follow: matches!(task, Task::Follow),
             cables: rt.config.arm.cables(),
             lead: rt.config.planner.lead_ticks,
             first_tick: resumed.as_ref().map(|s| s.first_tick),
@@ -171,8 +174,10 @@ impl PlannerProcess {
                 last: u8::from(self.sent + 1 == total),
                 // With a gripper, the tool is the gripper: closed while the tool is down.
                 gripper: u8::from(self.gripper && s.tool_down),
-                _pad: [0; 4],
+                follow: u8::from(self.follow),
+                _pad: [0; 3],
                 sequence: self.sent,
+                stage_m: s.stage_m,
             };
             self.task_out.send(&sp)?;
             self.sent += 1;

@@ -88,6 +88,8 @@ pub fn check_scene(
         let holding = config.gripper.present && sample.tool_down;
         tensions.set_payload_load(if holding { with_object } else { payload });
         chain.frames_into(q, &mut frames);
+        // The body in the world: carried by the insertion stage (0 without one).
+        frames.translate(&Vector3::new(sample.stage_m, 0.0, 0.0));
         let middles = link_middles(chain, &frames);
         let drag = motion.drag(m, chain, &frames, k as u64, &middles);
         let statics = |source| crate::PlanError::Statics { at: where_(k), source };

@@ -45,6 +45,9 @@ pub enum Task {
     /// The calibration's excitation: tip waypoints over the arm's reach, as many as
     /// make the calibration's parameters observable (see `excitation`).
     Calibration,
+    /// Follow-the-leader on the insertion stage: the stage advances until the tip reaches
+    /// the end of `insertion.path_m`, every joint centre on the tip's path.
+    Follow,
 }
 
 /// The config the task runs with: its text on the board (validated), and for a writing
@@ -130,6 +133,7 @@ fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Seg
         }
         Task::Grasp => Ok(grasp_segments(&config.gripper, start)),
         Task::Calibration => crate::excitation::excitation_segments(config, start),
+        Task::Follow => unreachable!("a follow task has no segments: see `plan`"),
     }
 }
 
@@ -167,8 +171,13 @@ pub struct Plan {
 /// again with its first move bowed out of its plane (see [`bowed_approach`]); the
 /// first refusal is the one reported if none passes.
 pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) -> Result<Plan, ExitCode> {
+    if matches!(task, Task::Follow) {
+        let c = followed(config, chain).map_err(refuse)?;
+        accepted(&c);
+        return Ok(Plan { traj: c.traj, bow_m: None });
+    }
     let segs = segments(task, config, start).map_err(refuse)?;
-    let (Checked { traj, report, scene, motion }, bow_m) = match checked(&segs, config, chain) {
+    let (c, bow_m) = match checked(&segs, config, chain) {
         Ok(c) => (c, None),
         Err(first_refusal) => APPROACH_BOWS_M
             .iter()
@@ -183,6 +192,23 @@ pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) ->
             })
             .ok_or_else(|| refuse(first_refusal))?,
     };
+    accepted(&c);
+    Ok(Plan { traj: c.traj, bow_m })
+}
+
+/// A follow-the-leader trajectory with every check but the IK's (its postures are exact).
+fn followed(config: &Config, chain: &Chain) -> Result<Checked, crate::PlanError> {
+    let f = crate::follow::follow_trajectory(config, chain)?;
+    let report = crate::follow::report(&f);
+    let scene = crate::scene::check_scene(&f.traj, &report.angles, config, chain)?;
+    let motion = check_cable_motion(&f.traj, &report.angles, chain, config.hardware.cable_rate_limit_m_s())?;
+    Ok(Checked { traj: f.traj, report, scene, motion })
+}
+
+/// Say what the checks of an accepted trajectory found: warnings to the log, the
+/// summary as JSON on stdout.
+fn accepted(c: &Checked) {
+    let Checked { traj, report, scene, motion } = c;
     for w in &scene.warnings {
         warn!("{w}");
     }
@@ -208,7 +234,6 @@ pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) ->
             "warnings": scene.warnings,
         })
     );
-    Ok(Plan { traj, bow_m })
 }
 
 /// The trajectory [`plan`] accepted for the same task, config and start, with its bow,
@@ -217,6 +242,10 @@ pub fn plan(task: &Task, config: &Config, chain: &Chain, start: Vector3<f64>) ->
 /// short task, seconds on a long one). Planning is deterministic, and the caller checks
 /// the length against the record.
 pub fn replan(task: &Task, config: &Config, start: Vector3<f64>, bow_m: Option<f64>) -> Result<Trajectory, ExitCode> {
+    if matches!(task, Task::Follow) {
+        let chain = Chain::new(&config.arm);
+        return crate::follow::follow_trajectory(config, &chain).map(|f| f.traj).map_err(refuse);
+    }
     let mut segs = segments(task, config, start).map_err(refuse)?;
     if let Some(bow) = bow_m {
         segs = bowed_approach(&segs, bow)

@@ -95,6 +95,8 @@ pub struct Sample {
     pub position: Vector3<f64>,
     pub velocity: Vector3<f64>,
     pub tool_down: bool,
+    /// The insertion stage's position, m (a follow-the-leader task's; 0 otherwise).
+    pub stage_m: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -152,7 +154,13 @@ fn duration_ticks(shape: &Shape, limits: &PlannerConfig, dt: f64) -> usize {
 pub fn time_scale(segments: &[Segment], limits: &PlannerConfig, dt: f64) -> Trajectory {
     let settle = (limits.settle_s / dt).round() as usize;
     let first = segments.first().map_or(Vector3::zeros(), |s| s.shape.start());
-    let rest = |p: Vector3<f64>, tool_down: bool| Sample { t: 0.0, position: p, velocity: Vector3::zeros(), tool_down };
+    let rest = |p: Vector3<f64>, tool_down: bool| Sample {
+        t: 0.0,
+        position: p,
+        velocity: Vector3::zeros(),
+        tool_down,
+        stage_m: 0.0,
+    };
     let mut samples = vec![rest(first, segments.first().is_some_and(|s| s.tool_down)); settle + 1];
     for seg in segments {
         let n = match seg.duration_s {
@@ -163,7 +171,13 @@ pub fn time_scale(segments: &[Segment], limits: &PlannerConfig, dt: f64) -> Traj
         for k in 1..=n {
             let (s, v, _) = quintic(k as f64 / n as f64);
             let (p, tangent) = seg.shape.at(s * l);
-            samples.push(Sample { t: 0.0, position: p, velocity: tangent * (v * l / big_t), tool_down: seg.tool_down });
+            samples.push(Sample {
+                t: 0.0,
+                position: p,
+                velocity: tangent * (v * l / big_t),
+                tool_down: seg.tool_down,
+                stage_m: 0.0,
+            });
         }
     }
     // The final rest keeps the tool as the last segment left it (a gripper holding an

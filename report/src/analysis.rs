@@ -321,6 +321,8 @@ pub(crate) struct Samples {
     known_obstacles: usize,
     body_radius_m: f64,
     least_clearance: Option<(u64, cdhrm_kinematics::clearance::Clearance)>,
+    /// With an insertion stage: how the body followed its tip.
+    follow: Option<crate::follow::FollowShape>,
 }
 
 impl Samples {
@@ -354,6 +356,10 @@ impl Samples {
             known_obstacles: config.scene.obstacle.len(),
             body_radius_m: config.body_radius_m(),
             least_clearance: None,
+            follow: config
+                .insertion
+                .present
+                .then(|| crate::follow::FollowShape::new(&cdhrm_kinematics::as_built::plant_chain(config))),
         }
     }
 
@@ -365,13 +371,21 @@ impl Samples {
             return;
         }
         self.link.add(r);
-        if let Record::Truth { tick, angles, arm_side, tension, slack_cables, .. } = r {
+        if let Record::Truth { tick, angles, arm_side, tension, slack_cables, stage_m, .. } = r {
             self.truth.check(&self.chain, &mut self.frames, &mut self.fk, (angles, arm_side, tension, *slack_cables));
-            // The true body (its frames just computed) against the obstacles.
+            // The true body (its frames just computed) in the world, where the stage
+            // carried it, against the obstacles.
+            self.frames.translate(&nalgebra::Vector3::new(*stage_m, 0.0, 0.0));
+            if let Some(follow) = &mut self.follow {
+                follow.add_truth(*tick, &self.frames, *stage_m);
+            }
             let c = cdhrm_kinematics::clearance::least_clearance(&self.frames, self.body_radius_m, &self.obstacles);
             if let Some(c) = c.filter(|c| self.least_clearance.is_none_or(|(_, l)| c.metres < l.metres)) {
                 self.least_clearance = Some((*tick, c));
             }
+        }
+        if let (Record::Status { stage: Some([desired, measured, _]), .. }, Some(follow)) = (r, &mut self.follow) {
+            follow.add_stage_status(*desired, *measured);
         }
         self.ticks.add(r);
         while let Some((tick, t)) = self.ticks.pop_final() {
@@ -473,6 +487,7 @@ impl Samples {
                 known_to_planner: c.obstacle < self.known_obstacles,
             }),
             safe_stop: None,
+            follow: self.follow.and_then(crate::follow::FollowShape::finish),
         };
         let plotted = self.plotted.items.into_iter().filter(|(k, _)| (first..=last).contains(k)).map(|(_, t)| t);
         Ok(Analysis { summary, window: plotted.collect(), channels: self.channels })

@@ -8,6 +8,7 @@ pub mod calibration;
 mod channels;
 mod compare;
 pub mod files;
+mod follow;
 mod markdown;
 mod plots;
 pub mod scene3d;
@@ -202,6 +203,7 @@ mod tests {
             drive_enabled: vec![1; CABLES].into(),
             motor_current: vec![0.0; CABLES].into(),
             drive_speed_m_s: None,
+            stage_m: None,
         }
     }
 
@@ -213,6 +215,7 @@ mod tests {
             published_ns: 0,
             speed_m_s: vec![0.0; CABLES].into(),
             enable: vec![1; CABLES].into(),
+            stage_speed_m_s: None,
         }
     }
 
@@ -230,6 +233,7 @@ mod tests {
             desired: desired.into(),
             measured: vec![0.0; CABLES].into(),
             command: vec![0.0; CABLES].into(),
+            stage: None,
         }
     }
 
@@ -242,6 +246,7 @@ mod tests {
             tool_down: true,
             last: false,
             sequence: tick,
+            stage_m: None,
         }
     }
 
@@ -265,6 +270,7 @@ mod tests {
             applied_ns: 0,
             plant_step_ns: 0,
             object: None,
+            stage_m: 0.0,
         }
     }
 

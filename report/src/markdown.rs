@@ -228,6 +228,23 @@ fn errors_and_tensions(md: &mut String, s: &Summary, config: &Config) {
 /// Where the object ended (a grasping run), the true body's least clearance to the
 /// obstacles, and the plots.
 fn grasp_and_plots(md: &mut String, s: &Summary, config: &Config) {
+    if let Some(f) = &s.follow {
+        let _ = writeln!(
+            md,
+            "## Follow-the-leader\n\nEach true joint centre's distance to the path the true tip swept (the straight \
+             arm's axis before it), as a share of the arm's length ({length:.3} m): mean {mean:.3} %, max {max:.3} % \
+             ({max_mm:.2} mm, joint {joint} at t = {t:.3} s). The insertion stage travelled {travel:.3} m, {rmse:.1} µm \
+             RMS from the servo's reference.\n",
+            length = f.arm_length_m,
+            mean = f.shape_deviation_mean_percent,
+            max = f.shape_deviation_max_percent,
+            max_mm = f.shape_deviation_max_m * 1e3,
+            joint = f.worst_joint,
+            t = f.worst_tick as f64 * config.clock.period_s(),
+            travel = f.stage_travel_m,
+            rmse = f.stage_rmse_m * 1e6,
+        );
+    }
     if let Some(c) = &s.obstacle_clearance {
         let how = match c.metres < 0.0 {
             true => format!("**touched**: {:.1} mm into it", -c.metres * 1e3),

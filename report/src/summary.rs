@@ -99,6 +99,26 @@ pub struct Summary {
     /// `supervision.json` recorded it; none when it ended otherwise.
     #[serde(default)]
     pub safe_stop: Option<SafeStop>,
+    /// With an insertion stage: how the body followed its tip (none without one).
+    #[serde(default)]
+    pub follow: Option<FollowSummary>,
+}
+
+/// Follow-the-leader's shape deviation: each true joint centre's distance to the path
+/// the true tip swept (the straight arm's axis before it), over the run, as a share of
+/// the arm's straight length; and the stage's travel and tracking.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FollowSummary {
+    pub arm_length_m: f64,
+    pub shape_deviation_mean_percent: f64,
+    pub shape_deviation_max_percent: f64,
+    pub shape_deviation_max_m: f64,
+    /// Where the largest was: the tick and the joint (1-based).
+    pub worst_tick: u64,
+    pub worst_joint: usize,
+    /// How far the stage moved, m, and its RMS error against the servo's reference, m.
+    pub stage_travel_m: f64,
+    pub stage_rmse_m: f64,
 }
 
 /// A safe stop the launcher recorded: at which tick, by which process, and why.

@@ -24,7 +24,7 @@ pub enum LogError {
     NoHeader,
     #[error("bad header: {0}")]
     BadHeader(#[source] bincode::error::DecodeError),
-    #[error("log format_version {found}: this reader reads {FORMAT_VERSION} (format 2 recorded the command's set values in volts; 3 in m/s, without the feedback's motor currents, drive speeds and gripper input)")]
+    #[error("log format_version {found}: this reader reads {FORMAT_VERSION} (format 2 recorded the command's set values in volts; 3 in m/s, without the feedback's motor currents, drive speeds and gripper input; 4 without the insertion stage)")]
     Version { found: u32 },
     #[error("the header's config: {0}")]
     Config(#[source] cdhrm_shared::ConfigError),
@@ -38,7 +38,7 @@ pub enum LogError {
 
 pub const MAGIC: &[u8; 8] = b"CDHRMLG1";
 /// What the records mean, bumped when a field's meaning changes (the framing is MAGIC's).
-pub const FORMAT_VERSION: u32 = 4;
+pub const FORMAT_VERSION: u32 = 5;
 /// Frames larger than this are corrupt (the largest record is a few KiB).
 pub(crate) const MAX_FRAME: u32 = 1 << 20;
 
@@ -98,6 +98,8 @@ pub enum RecordOf<'a> {
         /// Each slider's speed from its motor's encoder, m/s; None without motor
         /// encoders (`hardware.motor_encoder_lines = 0`).
         drive_speed_m_s: Option<Cow<'a, [f64]>>,
+        /// The insertion stage's linear encoder, m (None: no stage).
+        stage_m: Option<f64>,
     },
     Truth {
         tick: u64,
@@ -117,6 +119,9 @@ pub enum RecordOf<'a> {
         plant_step_ns: u64,
         /// The scene's object (SET3), when there is one: where, and whether held.
         object: Option<([f64; 3], bool)>,
+        /// The insertion stage's true position, m (0 without one): the base's origin is
+        /// at (stage_m, 0, 0) and `position` in that world frame.
+        stage_m: f64,
     },
     Command {
         tick: u64,
@@ -126,6 +131,8 @@ pub enum RecordOf<'a> {
         /// The slider speed set values, m/s.
         speed_m_s: Cow<'a, [f64]>,
         enable: Cow<'a, [u8]>,
+        /// The insertion stage's speed set value, m/s, when it is enabled.
+        stage_speed_m_s: Option<f64>,
     },
     Status {
         tick: u64,
@@ -138,6 +145,8 @@ pub enum RecordOf<'a> {
         desired: Cow<'a, [f64]>,
         measured: Cow<'a, [f64]>,
         command: Cow<'a, [f64]>,
+        /// The insertion stage's channel: desired, measured (m) and command (m/s).
+        stage: Option<[f64; 3]>,
     },
     Task {
         tick: u64,
@@ -147,6 +156,8 @@ pub enum RecordOf<'a> {
         tool_down: bool,
         last: bool,
         sequence: u64,
+        /// A follow-the-leader task's stage position, m.
+        stage_m: Option<f64>,
     },
     Cable {
         tick: u64,
@@ -160,6 +171,8 @@ pub enum RecordOf<'a> {
         rate_limited: bool,
         position_error: f64,
         solve_ns: u64,
+        /// The insertion stage's setpoint, m (None: no stage).
+        stage_m: Option<f64>,
     },
     Pose {
         tick: u64,
@@ -290,6 +303,7 @@ impl<'a> From<&'a SensorFeedback> for RecordOf<'a> {
             drive_enabled: active(&s.drive_enabled, s.cable_count),
             motor_current: active(&s.motor_current, s.cable_count),
             drive_speed_m_s: (s.drive_speed_read != 0).then(|| active(&s.drive_speed_m_s, s.cable_count)),
+            stage_m: (s.stage != 0).then_some(s.stage_m),
         }
     }
 }
@@ -310,6 +324,7 @@ impl<'a> From<&'a SimTruth> for RecordOf<'a> {
             applied_ns: s.applied_ns,
             plant_step_ns: s.plant_step_ns,
             object: (s.object_present != 0).then_some((s.object_position, s.object_grasped != 0)),
+            stage_m: s.stage_m,
         }
     }
 }
@@ -322,6 +337,7 @@ impl<'a> From<&'a ActuatorCommand> for RecordOf<'a> {
             published_ns: s.servo_published_ns,
             speed_m_s: active(&s.speed_m_s, s.cable_count),
             enable: active(&s.enable, s.cable_count),
+            stage_speed_m_s: (s.stage_enable != 0).then_some(s.stage_speed_m_s),
         }
     }
 }
@@ -338,6 +354,7 @@ impl<'a> From<&'a ServoStatus> for RecordOf<'a> {
             desired: active(&s.desired, s.cable_count),
             measured: active(&s.measured, s.cable_count),
             command: active(&s.command, s.cable_count),
+            stage: (s.stage != 0).then_some([s.stage_desired_m, s.stage_measured_m, s.stage_command_m_s]),
         }
     }
 }
@@ -351,6 +368,7 @@ impl<'a> From<&'a TaskSetpoint> for RecordOf<'a> {
             tool_down: s.tool_down != 0,
             last: s.last != 0,
             sequence: s.sequence,
+            stage_m: (s.follow != 0).then_some(s.stage_m),
         }
     }
 }
@@ -368,6 +386,7 @@ impl<'a> From<&'a CableSetpoint> for RecordOf<'a> {
             rate_limited: s.rate_limited != 0,
             position_error: s.position_error,
             solve_ns: s.solve_ns,
+            stage_m: (s.stage != 0).then_some(s.stage_m),
         }
     }
 }

@@ -14,6 +14,46 @@ use crate::{Detected, FaultMonitor, Pid};
 use cdhrm_shared::{ActuatorCommand, CableSetpoint, Config, SensorFeedback, ServoMode, ServoStatus, MAX_CABLES};
 use std::collections::VecDeque;
 
+/// Every channel the servo drives: the cables, then the insertion stage where there is one.
+pub const MAX_CHANNELS: usize = MAX_CABLES + 1;
+/// One value per channel.
+type Channels = [f64; MAX_CHANNELS];
+
+/// Which channels a servo drives: `cables` cables, and with `stage` the insertion stage
+/// as channel `cables`.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    cables: usize,
+    stage: bool,
+}
+
+impl Layout {
+    fn channels(self) -> usize {
+        self.cables + usize::from(self.stage)
+    }
+
+    /// The measured positions, channel by channel.
+    fn measured(self, fb: &SensorFeedback) -> Channels {
+        let mut m = [0.0; MAX_CHANNELS];
+        m[..self.cables].copy_from_slice(&fb.displacement[..self.cables]);
+        if self.stage {
+            m[self.cables] = fb.stage_m;
+        }
+        m
+    }
+
+    /// A setpoint's positions and rates, channel by channel.
+    fn reference(self, sp: &CableSetpoint) -> (Channels, Channels) {
+        let (mut d, mut r) = ([0.0; MAX_CHANNELS], [0.0; MAX_CHANNELS]);
+        d[..self.cables].copy_from_slice(&sp.displacement[..self.cables]);
+        r[..self.cables].copy_from_slice(&sp.rate[..self.cables]);
+        if self.stage {
+            (d[self.cables], r[self.cables]) = (sp.stage_m, sp.stage_rate_m_s);
+        }
+        (d, r)
+    }
+}
+
 /// The setpoint stream as received.
 #[derive(Debug, Default)]
 pub struct Setpoints {
@@ -27,10 +67,23 @@ pub struct Setpoints {
 impl Setpoints {
     /// Take in one setpoint taken from shared memory at `taken_ns`; false (rejected)
     /// when it is malformed, beyond the sliders' `travel_m` either way (not a cable the
-    /// slider can reach: `hardware.slider_travel_m`) or not newer than the last one
-    /// accepted.
-    pub fn offer(&mut self, sp: CableSetpoint, taken_ns: u64, cables: usize, travel_m: f64) -> bool {
+    /// slider can reach: `hardware.slider_travel_m`), without the stage's setpoint or
+    /// beyond its travel (`stage_travel_m`: `insertion.travel_m` for an arm on a stage)
+    /// or not newer than the last one accepted.
+    pub fn offer(
+        &mut self,
+        sp: CableSetpoint,
+        taken_ns: u64,
+        cables: usize,
+        travel_m: f64,
+        stage_travel_m: Option<f64>,
+    ) -> bool {
+        let stage_ok = match stage_travel_m {
+            Some(travel) => sp.stage == 1 && (0.0..=travel).contains(&sp.stage_m),
+            None => sp.stage == 0,
+        };
         let valid = sp.is_well_formed(cables)
+            && stage_ok
             && sp.displacement[..cables].iter().all(|v| v.abs() <= travel_m)
             && self.newest_tick.is_none_or(|t| sp.tick > t);
         if !valid {
@@ -68,12 +121,15 @@ impl Setpoints {
                     between.displacement[r] += along * (after.displacement[r] - before.displacement[r]);
                     between.rate[r] += along * (after.rate[r] - before.rate[r]);
                 }
+                between.stage_m += along * (after.stage_m - before.stage_m);
+                between.stage_rate_m_s += along * (after.stage_rate_m_s - before.stage_rate_m_s);
                 Some((between, *taken))
             }
             Some((sp, taken)) if sp.tick < tick && (tick - sp.tick <= stale || sp.last != 0) => {
                 // Between ticks of a late stream: hold its position, not its speed.
                 let mut held = *sp;
                 held.rate = [0.0; MAX_CABLES];
+                held.stage_rate_m_s = 0.0;
                 Some((held, *taken))
             }
             _ => None,
@@ -96,7 +152,7 @@ impl Setpoints {
 /// moved on during a hold or an outage, the arm joins it gently).
 #[derive(Debug)]
 struct Resume {
-    offset: [f64; MAX_CABLES],
+    offset: Channels,
 }
 
 impl Resume {
@@ -132,8 +188,11 @@ pub struct Answer {
 #[derive(Debug)]
 pub struct Servo {
     cables: usize,
-    /// `hardware.slider_travel_m`: a setpoint beyond it is refused.
+    layout: Layout,
+    /// `hardware.slider_travel_m`: a setpoint beyond it is refused; so is a stage
+    /// setpoint beyond `insertion.travel_m` (with a stage).
     travel_m: f64,
+    stage_travel_m: Option<f64>,
     dt: f64,
     resume_step_m: f64,
     stale_ticks: u64,
@@ -141,38 +200,43 @@ pub struct Servo {
     rearm: bool,
     pid: Pid,
     pub setpoints: Setpoints,
-    hold: Option<[f64; MAX_CABLES]>,
+    hold: Option<Channels>,
     resume: Option<Resume>,
     /// While tracking: last tick's setpoint (its tick), whether it was a late stream's
     /// older setpoint held, and the reference it gave.
-    last_tracked: Option<(u64, bool, [f64; MAX_CABLES])>,
+    last_tracked: Option<(u64, bool, Channels)>,
     started: bool,
     gripper_close: bool,
     monitor: FaultMonitor,
-    last_command: [f64; MAX_CABLES],
+    last_command: Channels,
     /// Ticks our commands have been enabling the drives (the read-back of a drive lags
     /// its enable by a tick).
     enabled_ticks: u32,
     /// A detected hardware fault: latched, with every cable held where it was.
-    hardware_fault: Option<(Detected, [f64; MAX_CABLES])>,
+    hardware_fault: Option<(Detected, Channels)>,
     /// The DAQ's emergency-stop input opened (the drives are held off by the stop
     /// chain): latched, every cable's reference where it was and every drive disabled.
-    emergency_stop: Option<[f64; MAX_CABLES]>,
+    emergency_stop: Option<Channels>,
 }
 
 impl Servo {
     pub fn new(config: &Config, rearm: bool) -> Self {
         let cables = config.arm.cables();
+        let layout = Layout { cables, stage: config.insertion.present };
         let dt = config.clock.period_s();
         let max_speed = config.hardware.max_slider_speed_m_s();
         Self {
             cables,
+            layout,
             travel_m: config.hardware.slider_travel_m,
+            stage_travel_m: config.insertion.present.then_some(config.insertion.travel_m),
             dt,
             resume_step_m: config.servo.resume_speed_m_s * dt,
             stale_ticks: config.servo.setpoint_stale_ticks,
             rearm,
-            pid: Pid::new(&config.servo, max_speed, dt, cables),
+            // The stage's drive train is the cables' (its own lead screw would need its
+            // own top speed here): the same gains and limits serve it.
+            pid: Pid::new(&config.servo, max_speed, dt, layout.channels()),
             setpoints: Setpoints::default(),
             hold: None,
             resume: None,
@@ -180,7 +244,7 @@ impl Servo {
             started: false,
             gripper_close: false,
             monitor: FaultMonitor::new(config),
-            last_command: [0.0; MAX_CABLES],
+            last_command: [0.0; MAX_CHANNELS],
             enabled_ticks: 0,
             hardware_fault: None,
             emergency_stop: None,
@@ -189,7 +253,7 @@ impl Servo {
 
     /// Take in a setpoint (see [`Setpoints::offer`]); false when rejected.
     pub fn offer_setpoint(&mut self, sp: CableSetpoint, taken_ns: u64) -> bool {
-        self.setpoints.offer(sp, taken_ns, self.cables, self.travel_m)
+        self.setpoints.offer(sp, taken_ns, self.cables, self.travel_m, self.stage_travel_m)
     }
 
     /// The answer to feedback `fb` (well formed, newer than the last answered), received
@@ -203,12 +267,9 @@ impl Servo {
         if let (Some(sp), None, None) = (&chosen, &self.hardware_fault, &self.emergency_stop) {
             self.gripper_close = sp.gripper != 0;
         }
-        let measured = &fb.displacement[..cables];
-        let here = || {
-            let mut h = [0.0; MAX_CABLES];
-            h[..cables].copy_from_slice(measured);
-            h
-        };
+        let (layout, channels) = (self.layout, self.layout.channels());
+        let measured = layout.measured(fb);
+        let here = || measured;
         if !self.started {
             // Starting (or restarted): the reference begins where the arm is, and a
             // stream already running is joined through the resume blend.
@@ -223,7 +284,7 @@ impl Servo {
         if self.hardware_fault.is_none() && self.emergency_stop.is_none() {
             detected = self.monitor.check(
                 tick,
-                measured,
+                &measured[..cables],
                 &fb.drive_enabled[..cables],
                 &fb.motor_current[..cables],
                 &self.last_command[..cables],
@@ -252,10 +313,12 @@ impl Servo {
             setpoint_received_ns: selected.map_or(0, |(_, taken)| taken),
             cable_count: cables as u32,
             mode: mode as u8,
+            stage: u8::from(layout.stage),
             ..ServoStatus::zeroed()
         };
-        for r in 0..cables {
-            let drive_speed = (fb.drive_speed_read == 1).then(|| fb.drive_speed_m_s[r]);
+        for r in 0..channels {
+            let is_stage = r == cables;
+            let drive_speed = (fb.drive_speed_read == 1 && !is_stage).then(|| fb.drive_speed_m_s[r]);
             let mut u = self.pid.update_with_speed(r, tick, desired[r], rate[r], measured[r], drive_speed);
             // The faulty channel's drive is disabled, its set value 0: it must not fight.
             let disabled = self.emergency_stop.is_some() || self.hardware_fault.is_some_and(|(d, _)| d.cable == r);
@@ -263,6 +326,12 @@ impl Servo {
                 u = 0.0;
             }
             self.last_command[r] = u;
+            if is_stage {
+                (command.stage_speed_m_s, command.stage_enable) = (u, u8::from(!disabled));
+                (status.stage_desired_m, status.stage_measured_m, status.stage_command_m_s) =
+                    (desired[r], measured[r], u);
+                continue;
+            }
             command.speed_m_s[r] = u;
             command.enable[r] = u8::from(!disabled);
             status.desired[r] = desired[r];
@@ -281,18 +350,18 @@ impl Servo {
         &mut self,
         tick: u64,
         chosen: Option<&CableSetpoint>,
-        here: impl FnOnce() -> [f64; MAX_CABLES],
-    ) -> (ServoMode, [f64; MAX_CABLES], [f64; MAX_CABLES]) {
+        here: impl FnOnce() -> Channels,
+    ) -> (ServoMode, Channels, Channels) {
         if let Some(held) = self.hardware_fault.map(|(_, held)| held).or(self.emergency_stop) {
             self.last_tracked = None;
-            return (ServoMode::Fault, held, [0.0; MAX_CABLES]);
+            return (ServoMode::Fault, held, [0.0; MAX_CHANNELS]);
         }
         let Some(sp) = chosen else {
             self.last_tracked = None;
             if self.hold.is_none() {
                 self.pid.reset_integrals();
             }
-            return (ServoMode::Holding, *self.hold.get_or_insert_with(here), [0.0; MAX_CABLES]);
+            return (ServoMode::Holding, *self.hold.get_or_insert_with(here), [0.0; MAX_CHANNELS]);
         };
         // Joined through the blend from where the reference was: after a hold, and when
         // a late stream's older setpoint was held and another has come (the stream caught
@@ -304,17 +373,17 @@ impl Servo {
             (None, Some((last_tick, true, last))) if sp.tick != *last_tick => Some(*last),
             _ => None,
         };
+        let (mut desired, mut rate) = self.layout.reference(sp);
+        let channels = self.layout.channels();
         if let Some(from) = from {
-            let mut offset = [0.0; MAX_CABLES];
-            for r in 0..self.cables {
-                offset[r] = from[r] - sp.displacement[r];
+            let mut offset = [0.0; MAX_CHANNELS];
+            for r in 0..channels {
+                offset[r] = from[r] - desired[r];
             }
             self.resume = Some(Resume { offset });
         }
-        let (mut desired, mut rate) = (sp.displacement, sp.rate);
         if let Some(blend) = &mut self.resume {
-            let cables = self.cables;
-            if blend.apply(self.resume_step_m, self.dt, &mut desired[..cables], &mut rate[..cables]) {
+            if blend.apply(self.resume_step_m, self.dt, &mut desired[..channels], &mut rate[..channels]) {
                 self.resume = None;
             }
         }

@@ -56,9 +56,14 @@ pub struct TaskSetpoint {
     /// Gripper command: 1 close, 0 open (its own channel, carried with the motion so
     /// it acts at its tick).
     pub gripper: u8,
-    pub _pad: [u8; 4],
+    /// 1: follow-the-leader on the insertion stage (`[insertion]`): the stage goes to
+    /// `stage_m` and the body follows the tip's path; `position` is where that puts the tip.
+    pub follow: u8,
+    pub _pad: [u8; 3],
     /// Index of this setpoint in its trajectory.
     pub sequence: u64,
+    /// The insertion stage's position, m (with `follow`).
+    pub stage_m: f64,
 }
 
 /// Cable displacement setpoints for one tick, from the IK/cable solver.
@@ -90,9 +95,14 @@ pub struct CableSetpoint {
     pub rate_limited: u8,
     /// Gripper command of the task point: 1 close, 0 open.
     pub gripper: u8,
-    pub _pad: [u8; 4],
+    /// 1: the arm has an insertion stage, and `stage_m` is its setpoint.
+    pub stage: u8,
+    pub _pad: [u8; 3],
     /// Distance between the commanded and the reached task point, m.
     pub position_error: f64,
+    /// The insertion stage's position from its retracted end, m, and its rate, m/s.
+    pub stage_m: f64,
+    pub stage_rate_m_s: f64,
 }
 
 /// Drive set values for one tick, from the servo to the DAQ's analog outputs.
@@ -111,13 +121,18 @@ pub struct ActuatorCommand {
     pub rearm: u8,
     /// The gripper's digital output: 1 close, 0 open.
     pub gripper: u8,
-    pub _pad: [u8; 2],
+    /// The insertion stage's drive enable line (with `stage_speed_m_s`, its channel after
+    /// the cables'): 1 enabled.
+    pub stage_enable: u8,
+    pub _pad: [u8; 1],
     /// Slider speed set value per cable, m/s (a physical unit: each hardware backend
     /// converts it to what its drive takes, volts on an ESCON's analog input or an
     /// EPOS4's target velocity).
     pub speed_m_s: [f64; MAX_CABLES],
     /// Drive enable line per cable: 1 enabled, 0 disabled.
     pub enable: [u8; MAX_CABLES],
+    /// The insertion stage's speed set value, m/s.
+    pub stage_speed_m_s: f64,
 }
 
 /// What the DAQ measured on one hardware tick.
@@ -146,7 +161,11 @@ pub struct SensorFeedback {
     /// touches an obstacle; a real cell wires its contact sensors and its operator's
     /// button there.
     pub emergency_stop: u8,
-    pub _pad: [u8; 7],
+    /// 1 when the DAQ reads an insertion stage (the `stage_*` fields), and its drive's
+    /// enable read back.
+    pub stage: u8,
+    pub stage_enabled: u8,
+    pub _pad: [u8; 5],
     /// Raw LM10 counts after 4X quadrature decoding.
     pub encoder_counts: [i64; MAX_CABLES],
     /// Measured cable (slider) displacement from the straight pose, m.
@@ -158,6 +177,11 @@ pub struct SensorFeedback {
     /// Each slider's speed from its motor's encoder (counts over the last tick, through
     /// gearhead and lead screw), m/s; valid when `drive_speed_read` is 1.
     pub drive_speed_m_s: [f64; MAX_CABLES],
+    /// The insertion stage's linear encoder: counts, position from its retracted end, m,
+    /// and its motor's current, A.
+    pub stage_count: i64,
+    pub stage_m: f64,
+    pub stage_current_a: f64,
 }
 
 /// The servo's per-cycle status: what it commanded and how far each cable was off.
@@ -175,7 +199,9 @@ pub struct ServoStatus {
     pub cable_count: u32,
     /// A [`ServoMode`] as u8 (an enum read from shared memory could hold any byte).
     pub mode: u8,
-    pub _pad: [u8; 3],
+    /// 1: the `stage_*` fields hold the insertion stage's channel.
+    pub stage: u8,
+    pub _pad: [u8; 2],
     /// Desired displacement used this tick, m.
     pub desired: [f64; MAX_CABLES],
     /// Measured displacement, m.
@@ -184,6 +210,10 @@ pub struct ServoStatus {
     pub error: [f64; MAX_CABLES],
     /// Speed command before conversion to volts, m/s of slider.
     pub command: [f64; MAX_CABLES],
+    /// The insertion stage's channel: desired and measured position, m, and command, m/s.
+    pub stage_desired_m: f64,
+    pub stage_measured_m: f64,
+    pub stage_command_m_s: f64,
 }
 
 /// How the servo is driving the cables.
@@ -258,6 +288,9 @@ pub struct SimTruth {
     pub object_present: u8,
     pub slack_cables: u16,
     pub _pad: [u8; 4],
+    /// The insertion stage's true position, m (0 without one): the base's origin is at
+    /// (stage_m, 0, 0), and `position` is in that world frame.
+    pub stage_m: f64,
 }
 
 /// The end-effector as an external tracker measures it (a laser tracker, motion capture,
@@ -629,6 +662,8 @@ pub const FEEDBACK_DISPLACEMENT_LIMIT_M: f64 = 1.0;
 pub const FEEDBACK_CURRENT_LIMIT_A: f64 = 1e3;
 /// A drive's measured slider speed beyond this is corrupt, m/s (sliders top out near 0.1).
 pub const FEEDBACK_SPEED_LIMIT_M_S: f64 = 10.0;
+/// No insertion stage reaches this far, m.
+pub const FEEDBACK_STAGE_LIMIT_M: f64 = 100.0;
 
 impl SensorFeedback {
     pub fn is_well_formed(&self, cables: usize) -> bool {
@@ -638,6 +673,9 @@ impl SensorFeedback {
             && self.motor_current[..cables].iter().all(|i| i.is_finite() && i.abs() <= FEEDBACK_CURRENT_LIMIT_A)
             && self.drive_speed_read <= 1
             && self.drive_speed_m_s[..cables].iter().all(|v| v.is_finite() && v.abs() <= FEEDBACK_SPEED_LIMIT_M_S)
+            && self.stage <= 1
+            && [self.stage_m, self.stage_current_a].iter().all(|v| v.is_finite())
+            && self.stage_m.abs() <= FEEDBACK_STAGE_LIMIT_M
     }
 }
 
@@ -646,6 +684,7 @@ impl ActuatorCommand {
         self.count_is_valid()
             && self.cable_count as usize == cables
             && self.speed_m_s[..cables].iter().all(|v| v.is_finite())
+            && self.stage_speed_m_s.is_finite()
     }
 }
 
@@ -654,6 +693,9 @@ impl CableSetpoint {
         self.count_is_valid()
             && self.cable_count as usize == cables
             && self.displacement[..cables].iter().chain(&self.rate[..cables]).all(|v| v.is_finite())
+            && self.stage <= 1
+            && self.stage_m.is_finite()
+            && self.stage_rate_m_s.is_finite()
     }
 }
 
@@ -661,7 +703,11 @@ impl TaskSetpoint {
     /// Position and velocity finite, and the direction when it is used.
     pub fn is_well_formed(&self) -> bool {
         let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
-        finite(&self.position) && finite(&self.velocity) && (self.has_direction == 0 || finite(&self.direction))
+        finite(&self.position)
+            && finite(&self.velocity)
+            && (self.has_direction == 0 || finite(&self.direction))
+            && self.follow <= 1
+            && self.stage_m.is_finite()
     }
 }
 
@@ -678,12 +724,17 @@ impl SensorFeedback {
             gripper_closed: 0,
             drive_speed_read: 0,
             emergency_stop: 0,
-            _pad: [0; 7],
+            stage: 0,
+            stage_enabled: 0,
+            _pad: [0; 5],
             encoder_counts: [0; MAX_CABLES],
             displacement: [0.0; MAX_CABLES],
             drive_enabled: [0; MAX_CABLES],
             motor_current: [0.0; MAX_CABLES],
             drive_speed_m_s: [0.0; MAX_CABLES],
+            stage_count: 0,
+            stage_m: 0.0,
+            stage_current_a: 0.0,
         }
     }
 }
@@ -699,9 +750,11 @@ impl ActuatorCommand {
             cable_count: 0,
             rearm: 0,
             gripper: 0,
-            _pad: [0; 2],
+            stage_enable: 0,
+            _pad: [0; 1],
             speed_m_s: [0.0; MAX_CABLES],
             enable: [0; MAX_CABLES],
+            stage_speed_m_s: 0.0,
         }
     }
 }
@@ -719,8 +772,10 @@ impl TaskSetpoint {
             tool_down: 0,
             last: 0,
             gripper: 0,
-            _pad: [0; 4],
+            follow: 0,
+            _pad: [0; 3],
             sequence: 0,
+            stage_m: 0.0,
         }
     }
 }
@@ -766,6 +821,7 @@ impl SimTruth {
             object_present: 0,
             slack_cables: 0,
             _pad: [0; 4],
+            stage_m: 0.0,
         }
     }
 }
@@ -801,11 +857,15 @@ impl ServoStatus {
             setpoint_received_ns: 0,
             cable_count: 0,
             mode: 0,
-            _pad: [0; 3],
+            stage: 0,
+            _pad: [0; 2],
             desired: [0.0; MAX_CABLES],
             measured: [0.0; MAX_CABLES],
             error: [0.0; MAX_CABLES],
             command: [0.0; MAX_CABLES],
+            stage_desired_m: 0.0,
+            stage_measured_m: 0.0,
+            stage_command_m_s: 0.0,
         }
     }
 }
@@ -827,8 +887,11 @@ impl CableSetpoint {
             last: 0,
             rate_limited: 0,
             gripper: 0,
-            _pad: [0; 4],
+            stage: 0,
+            _pad: [0; 3],
             position_error: 0.0,
+            stage_m: 0.0,
+            stage_rate_m_s: 0.0,
         }
     }
 }
@@ -841,15 +904,15 @@ const _: () = {
         assert!(core::mem::size_of::<T>() == expected);
         assert!(core::mem::align_of::<T>() == 8);
     }
-    payload::<TaskSetpoint>(104);
-    payload::<CableSetpoint>(48 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 16);
-    payload::<ActuatorCommand>(40 + 9 * MAX_CABLES);
-    payload::<SensorFeedback>(40 + 33 * MAX_CABLES);
-    payload::<ServoStatus>(56 + 32 * MAX_CABLES);
+    payload::<TaskSetpoint>(112);
+    payload::<CableSetpoint>(48 + 2 * 8 * MAX_CABLES + 8 * MAX_ANGLES + 32);
+    payload::<ActuatorCommand>(40 + 9 * MAX_CABLES + 8);
+    payload::<SensorFeedback>(40 + 33 * MAX_CABLES + 24);
+    payload::<ServoStatus>(56 + 32 * MAX_CABLES + 24);
     payload::<PoseEstimate>(32 + 8 * MAX_ANGLES + 24 + 72 + 8);
     payload::<Health>(56);
     payload::<SupervisionNote>(24 + NOTE_TEXT_BYTES);
-    payload::<SimTruth>(24 + 40 * MAX_CABLES + 8 * MAX_ANGLES + 56 + 32);
+    payload::<SimTruth>(24 + 40 * MAX_CABLES + 8 * MAX_ANGLES + 56 + 40);
     payload::<LinkStatus>(88);
     payload::<TipMeasurement>(56);
 };

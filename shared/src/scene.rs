@@ -102,9 +102,9 @@ impl Obstacle {
 
     /// Its signed distance at `p`, m: positive outside, negative inside. Exact for the
     /// convex shapes (along a segment they have one minimum) and for a plate (a
-    /// rectangle's distance turned about its axis); for a pipe, exact along its length
-    /// and never more than the true distance near its open ends (the wall is cut there
-    /// by the end planes).
+    /// rectangle's distance turned about its axis); for a pipe, exact along its length,
+    /// and beyond an open end exact to that end's face (the ring across the axis there)
+    /// where its first and last pieces are straight.
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
         match self {
             Obstacle::Sphere { centre_m, radius_m, .. } => norm(sub(p, *centre_m)) - radius_m,
@@ -136,21 +136,65 @@ impl Obstacle {
                 norm([q[0].max(0.0), q[1].max(0.0), 0.0]) + q[0].max(q[1]).min(0.0)
             }
             Obstacle::Pipe { path_m, bore_radius_m, wall_m, .. } => {
-                let from_axis = path_m
-                    .windows(2)
-                    .map(|w| {
-                        let (ab, ap) = (sub(w[1], w[0]), sub(p, w[0]));
-                        let t = (dot(ap, ab) / dot(ab, ab)).clamp(0.0, 1.0);
-                        norm(sub(ap, scale(ab, t)))
-                    })
-                    .fold(f64::INFINITY, f64::min);
-                let wall = (from_axis - bore_radius_m - wall_m).max(bore_radius_m - from_axis);
+                let (bore, outer) = (*bore_radius_m, bore_radius_m + wall_m);
+                // The wall about the polyline `axis` (its bends rounded on the outside).
+                let wall_about = |axis: &[[f64; 3]]| {
+                    let from_axis = axis
+                        .windows(2)
+                        .map(|w| {
+                            let (ab, ap) = (sub(w[1], w[0]), sub(p, w[0]));
+                            let t = (dot(ap, ab) / dot(ab, ab)).clamp(0.0, 1.0);
+                            norm(sub(ap, scale(ab, t)))
+                        })
+                        .fold(f64::INFINITY, f64::min);
+                    (from_axis - outer).max(bore - from_axis)
+                };
                 // Open ends: the wall stops at the planes across the first and last point.
                 let last = path_m.len() - 1;
-                let (first_axis, last_axis) = (sub(path_m[1], path_m[0]), sub(path_m[last], path_m[last - 1]));
-                let before_start = -dot(sub(p, path_m[0]), first_axis) / norm(first_axis);
-                let past_end = dot(sub(p, path_m[last]), last_axis) / norm(last_axis);
-                wall.max(before_start).max(past_end)
+                let unit = |v: [f64; 3]| scale(v, 1.0 / norm(v));
+                let (first_axis, last_axis) =
+                    (unit(sub(path_m[1], path_m[0])), unit(sub(path_m[last], path_m[last - 1])));
+                let before_start = -dot(sub(p, path_m[0]), first_axis);
+                let past_end = dot(sub(p, path_m[last]), last_axis);
+                if before_start <= 0.0 && past_end <= 0.0 {
+                    // Inside the wall, the end faces bound the depth too.
+                    return wall_about(path_m).max(before_start).max(past_end);
+                }
+                // Beyond an open end the nearest of its piece is the end's face, a ring
+                // across the axis there: `along` in front of its plane, off its band of
+                // radii by `off` (a point on the axis before the mouth is the mouth's
+                // radius off, not the plane's distance). The other pieces count by their
+                // own wall, at least as far as the plane.
+                let ring = |end: [f64; 3], axis: [f64; 3], along: f64| {
+                    let rel = sub(p, end);
+                    let radial = norm(sub(rel, scale(axis, dot(rel, axis))));
+                    let off = (bore - radial).max(radial - outer).max(0.0);
+                    along.hypot(off)
+                };
+                let mut distance = f64::INFINITY;
+                // The rest of the pipe lies behind the end piece: its wall reaches back
+                // along the end piece at most outer·tan(θ/2) from their joint (θ their
+                // turn), and the wall about the rest's polyline alone (its first point
+                // rounded into the end piece's bore) would be nearer than any of it.
+                let rest_beyond = |end: usize, joint: usize, next: Option<usize>, ahead: f64| {
+                    let piece = norm(sub(path_m[joint], path_m[end]));
+                    let half_turn_tan = next.map_or(0.0, |n| {
+                        let c = dot(unit(sub(path_m[joint], path_m[end])), unit(sub(path_m[n], path_m[joint])));
+                        ((1.0 - c) / (1.0 + c).max(1e-12)).sqrt()
+                    });
+                    (ahead + piece - outer * half_turn_tan).max(ahead)
+                };
+                if before_start > 0.0 {
+                    let next = (last >= 2).then_some(2);
+                    let rest = wall_about(&path_m[1..]).max(rest_beyond(0, 1, next, before_start));
+                    distance = distance.min(ring(path_m[0], first_axis, before_start)).min(rest);
+                }
+                if past_end > 0.0 {
+                    let next = last.checked_sub(2);
+                    let rest = wall_about(&path_m[..last]).max(rest_beyond(last, last - 1, next, past_end));
+                    distance = distance.min(ring(path_m[last], last_axis, past_end)).min(rest);
+                }
+                distance
             }
         }
     }
@@ -304,6 +348,21 @@ fn opening_problems(o: &Obstacle, field: &dyn Fn(&str) -> String, body_radius_m:
                 if norm(sub(w[1], w[0])) < 1e-9 {
                     let problem = format!("must differ from path_m[{k}]: a pipe's axis has no zero-length piece");
                     errors.push(FieldError::new(field(&format!("path_m[{}]", k + 1)), format!("{:?}", w[1]), problem));
+                }
+            }
+            // A mouth is square across its piece: a shorter end piece would let the next
+            // piece's wall, rounded about their joint, reach into the mouth's bore.
+            let outer = bore_radius_m + wall_m;
+            let last = path_m.len().saturating_sub(1);
+            for (k, piece) in [(1, path_m.get(..2)), (last, path_m.get(last.saturating_sub(1)..))] {
+                if let Some([a, b]) = piece {
+                    let length = norm(sub(*b, *a));
+                    if length >= 1e-9 && length < outer {
+                        let problem = format!(
+                            "makes an end piece {length:.4} m long: at least the pipe's outer radius, {outer:.4} m"
+                        );
+                        errors.push(FieldError::new(field(&format!("path_m[{k}]")), format!("{b:?}"), problem));
+                    }
                 }
             }
             positive("bore_radius_m", *bore_radius_m, errors);
@@ -485,6 +544,9 @@ mod tests {
         let bent = &scene.obstacle[7];
         assert!((bent.signed_distance([0.45, 0.0, 0.0]) - 0.06).abs() < 1e-12, "on the axis: the bore's radius");
         assert!((bent.signed_distance([0.45, 0.0625, 0.0]) + 0.0025).abs() < 1e-12, "in the wall");
-        assert!((bent.signed_distance([0.2, 0.0, 0.0]) - 0.1).abs() < 1e-12, "before the open end: to its plane");
+        // Before the open end: to the mouth's ring (0.1 m ahead of it, 0.06 m off the axis),
+        // not to its plane; in the mouth's plane within the wall's band, none.
+        assert!((bent.signed_distance([0.2, 0.0, 0.0]) - 0.1f64.hypot(0.06)).abs() < 1e-12, "before the open end");
+        assert!(bent.signed_distance([0.3 - 1e-9, 0.0, 0.0625]).abs() < 1e-8, "on the mouth's face");
     }
 }

@@ -70,6 +70,8 @@ fn feedback(s: &Shaped) -> SensorFeedback {
     fill(&mut fb.drive_speed_m_s, active, 1e-3, s.sane.map(|(k, _)| (k, 1e-3)));
     if s.sane.is_some() {
         fb.drive_speed_read &= 1;
+        fb.stage &= 1;
+        (fb.stage_m, fb.stage_current_a) = (0.1, 0.5);
     }
     fb
 }
@@ -78,6 +80,9 @@ fn command(s: &Shaped) -> ActuatorCommand {
     let mut cmd = ActuatorCommand::from_bytes(&s.bytes).unwrap();
     cmd.cable_count = s.count;
     fill(&mut cmd.speed_m_s, s.count as usize, 1e-3, s.sane);
+    if s.sane.is_some() {
+        cmd.stage_speed_m_s = 1e-3;
+    }
     cmd
 }
 
@@ -86,6 +91,10 @@ fn setpoint(s: &Shaped) -> CableSetpoint {
     sp.cable_count = s.count;
     fill(&mut sp.displacement, s.count as usize, 1e-3, s.sane);
     fill(&mut sp.rate, s.count as usize, 1e-3, s.sane.map(|(k, _)| (k, 1e-3)));
+    if s.sane.is_some() {
+        sp.stage &= 1;
+        (sp.stage_m, sp.stage_rate_m_s) = (0.1, 1e-3);
+    }
     sp
 }
 
@@ -96,6 +105,8 @@ fn task(s: &Shaped) -> TaskSetpoint {
         task.velocity = [0.0; 3];
         task.direction = [0.0, 0.0, 1.0];
         task.position[slot % 3] = value;
+        task.follow &= 1;
+        task.stage_m = 0.1;
     }
     task
 }
@@ -128,15 +139,18 @@ fn random_payloads_are_refused_or_sound() {
                     prop_assert!(
                         fb.drive_speed_read <= 1 && fb.drive_speed_m_s[..cables].iter().all(|v| v.is_finite())
                     );
+                    prop_assert!(fb.stage <= 1 && fb.stage_m.is_finite() && fb.stage_current_a.is_finite());
                 }
                 let ok_cmd = cmd.is_well_formed(cables);
                 if ok_cmd {
                     prop_assert!(cables <= MAX_CABLES && cmd.speed_m_s[..cables].iter().all(|v| v.is_finite()));
+                    prop_assert!(cmd.stage_speed_m_s.is_finite());
                 }
                 let ok_sp = sp.is_well_formed(cables);
                 if ok_sp {
                     prop_assert!(cables <= MAX_CABLES);
                     prop_assert!(sp.displacement[..cables].iter().chain(&sp.rate[..cables]).all(|v| v.is_finite()));
+                    prop_assert!(sp.stage <= 1 && sp.stage_m.is_finite() && sp.stage_rate_m_s.is_finite());
                 }
                 // Counted where this arm's count is asked, with a payload of some count.
                 if cables == CABLES && fb.cable_count as usize == CABLES {
@@ -152,6 +166,7 @@ fn random_payloads_are_refused_or_sound() {
             let ok_task = t.is_well_formed();
             if ok_task {
                 prop_assert!(t.position.iter().chain(&t.velocity).all(|v| v.is_finite()));
+                prop_assert!(t.follow <= 1 && t.stage_m.is_finite());
             }
             seen[3][usize::from(ok_task)] += 1;
             Ok(())

@@ -8,9 +8,10 @@
 //! one flagged; no cable is asked to move faster than its slider can (rate limit).
 
 use crate::tip_loop::TipLoop;
+use cdhrm_kinematics::follow::FollowTheLeader;
 use cdhrm_kinematics::statics::MotionDrag;
 use cdhrm_kinematics::StaticsError;
-use cdhrm_kinematics::{CableEstimator, Chain, EstimatedMotion, Frames, IkSolver, IkTarget, StretchModel};
+use cdhrm_kinematics::{CableEstimator, Chain, EstimatedMotion, Frames, IkSolution, IkSolver, IkTarget, StretchModel};
 use cdhrm_runtime::{Flow, Process, Runtime, HEALTH_EVERY_TICKS};
 use cdhrm_shared::clock::monotonic_ns;
 use cdhrm_shared::dataflow::Party;
@@ -85,7 +86,7 @@ pub struct KinematicsProcess {
     /// The setpoint converted last, sent once the next one gives its rate.
     pending: Option<CableSetpoint>,
     /// The setpoint sent last: tick and displacements.
-    before: Option<(u64, [f64; MAX_CABLES])>,
+    before: Option<CableSetpoint>,
     /// The first estimate's angles: the stream's first seed.
     measured_angles: Option<Vec<f64>>,
     /// The newest well-formed sample seen.
@@ -237,7 +238,8 @@ impl KinematicsProcess {
             angle_count: self.chain.angle_count() as u32,
             _pad: 0,
             angles: [0.0; MAX_ANGLES],
-            position: est.pose.position.into(),
+            // In the world: the stage carries the base (0 without one).
+            position: (est.pose.position + Vector3::new(fb.stage_m, 0.0, 0.0)).into(),
             rotation: std::array::from_fn(|r| std::array::from_fn(|c| est.pose.rotation[(r, c)])),
             residual: est.residual_rms,
         };
@@ -306,10 +308,10 @@ impl KinematicsProcess {
                 warn!(tick = task.tick, error_m = sp.position_error, "unreachable task point: sending the nearest");
             }
             if let Some(mut p) = self.pending.take() {
-                set_rate(&mut p, self.before.as_ref(), Some((sp.tick, &sp.displacement)), self.dt);
+                set_rate(&mut p, self.before.as_ref(), Some(&sp), self.dt);
                 p.kinematics_published_ns = monotonic_ns();
                 self.cable_out.send(&p)?;
-                self.before = Some((p.tick, p.displacement));
+                self.before = Some(p);
             }
             if sp.last != 0 {
                 let mut last = sp;
@@ -424,19 +426,17 @@ fn servo_reference(rt: &Runtime, cables: usize) -> Result<Option<(u64, [f64; MAX
     Ok(newest.filter(usable).map(|s| (s.tick, s.desired)))
 }
 
-/// Rate of `sp` from its neighbours' displacements (central where both exist).
-fn set_rate(
-    sp: &mut CableSetpoint,
-    before: Option<&(u64, [f64; cdhrm_shared::MAX_CABLES])>,
-    after: Option<(u64, &[f64; cdhrm_shared::MAX_CABLES])>,
-    dt: f64,
-) {
+/// Rate of `sp` from its neighbours' displacements, and the stage's (central where both
+/// exist).
+fn set_rate(sp: &mut CableSetpoint, before: Option<&CableSetpoint>, after: Option<&CableSetpoint>, dt: f64) {
     let n = sp.cable_count as usize;
-    let (t0, d0) = before.map_or((sp.tick, &sp.displacement), |(t, d)| (*t, d));
-    let (t1, d1) = after.unwrap_or((sp.tick, &sp.displacement));
-    let span = t1.saturating_sub(t0) as f64 * dt;
-    let rates: Vec<f64> = (0..n).map(|r| if span > 0.0 { (d1[r] - d0[r]) / span } else { 0.0 }).collect();
-    sp.rate[..n].copy_from_slice(&rates);
+    let (b, a) = (before.copied().unwrap_or(*sp), after.copied().unwrap_or(*sp));
+    let span = a.tick.saturating_sub(b.tick) as f64 * dt;
+    let rate = |from: f64, to: f64| if span > 0.0 { (to - from) / span } else { 0.0 };
+    for r in 0..n {
+        sp.rate[r] = rate(b.displacement[r], a.displacement[r]);
+    }
+    sp.stage_rate_m_s = rate(b.stage_m, a.stage_m);
 }
 
 /// Task setpoints to cable setpoints, with the warm start and the rate limit as state.
@@ -469,6 +469,11 @@ struct Converter {
     end_position_jacobian: Vec<Vector3<f64>>,
     end_axis_jacobian: Vec<Vector3<f64>>,
     trimmed: Vec<f64>,
+    /// With an insertion stage: follow-the-leader's postures for `follow` tasks, and
+    /// whether the arm has one (its setpoint rides every cable setpoint).
+    follow: Option<FollowTheLeader>,
+    stage: bool,
+    follow_angles: Vec<f64>,
 }
 
 /// The tip loop's trim is taken into the angles by least squares damped by this share of
@@ -571,6 +576,10 @@ pub enum Refused {
     Ik(#[from] cdhrm_kinematics::ik::IkError),
     #[error(transparent)]
     Stretch(#[from] StaticsError),
+    #[error("a follow-the-leader task for an arm without an insertion stage (insertion.present = false)")]
+    NoStage,
+    #[error("follow-the-leader: {0}")]
+    Follow(#[from] cdhrm_kinematics::follow::FollowError),
 }
 
 impl Converter {
@@ -592,6 +601,11 @@ impl Converter {
             end_position_jacobian: vec![Vector3::zeros(); chain.angle_count()],
             end_axis_jacobian: vec![Vector3::zeros(); chain.angle_count()],
             trimmed: Vec::with_capacity(chain.angle_count()),
+            // Validated with the config; a path the planner could not follow is refused
+            // there, before any task comes.
+            follow: config.insertion.present.then(|| FollowTheLeader::of_config(chain.clone(), config).ok()).flatten(),
+            stage: config.insertion.present,
+            follow_angles: vec![0.0; chain.angle_count()],
         }
     }
 
@@ -691,12 +705,33 @@ impl Converter {
                 return Err(Refused::NotAfter { tick: task.tick, previous: *tick });
             }
         }
+        if task.follow != 0 && !self.stage {
+            return Err(Refused::NoStage);
+        }
+        // The task's point in the base's frame: the stage carries the base.
+        let stage_m = if self.stage { task.stage_m } else { 0.0 };
         let target = IkTarget {
-            position: Vector3::from(task.position),
+            position: Vector3::from(task.position) - Vector3::new(stage_m, 0.0, 0.0),
             direction: (task.has_direction != 0).then(|| Vector3::from(task.direction)),
         };
         let seed = seed.unwrap_or_else(|| vec![0.0; self.chain.angle_count()]);
-        let solution = solver.solve_or_restart(&target, &seed)?;
+        let solution = match &self.follow {
+            Some(follow) if task.follow != 0 => {
+                // The posture is exact: the tip is where the path puts it.
+                follow.posture_into(stage_m, &mut self.follow_angles)?;
+                let position = self.chain.forward(&self.follow_angles).position;
+                IkSolution {
+                    angles: self.follow_angles.clone(),
+                    position,
+                    position_error_m: (position - target.position).norm(),
+                    direction_error_rad: 0.0,
+                    reachable: true,
+                    iterations: 0,
+                    restarted: false,
+                }
+            }
+            _ => solver.solve_or_restart(&target, &seed)?,
+        };
         if solution.restarted {
             let jump = solution.angles.iter().zip(&seed).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             tracing::warn!(
@@ -732,6 +767,8 @@ impl Converter {
         sp.last = task.last;
         sp.gripper = task.gripper;
         sp.position_error = solution.position_error_m;
+        sp.stage = u8::from(self.stage);
+        sp.stage_m = stage_m;
         let angles = if trimmed { &self.trimmed } else { &solution.angles };
         sp.angles[..angles.len()].copy_from_slice(angles);
         sp.displacement[..cables].copy_from_slice(&self.displacement);

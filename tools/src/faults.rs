@@ -1056,6 +1056,7 @@ mod judges {
             drive_enabled: vec![u8::from(enabled); CABLES].into(),
             motor_current: vec![0.0; CABLES].into(),
             drive_speed_m_s: None,
+            stage_m: None,
         }
     }
 
@@ -1067,6 +1068,7 @@ mod judges {
             published_ns: 0,
             speed_m_s: vec![0.0; CABLES].into(),
             enable: vec![1; CABLES].into(),
+            stage_speed_m_s: None,
         }
     }
 
@@ -1082,6 +1084,7 @@ mod judges {
             desired: vec![AT; CABLES].into(),
             measured: vec![AT; CABLES].into(),
             command: vec![0.0; CABLES].into(),
+            stage: None,
         }
     }
 
@@ -1098,12 +1101,22 @@ mod judges {
             rate_limited: false,
             position_error: 0.0,
             solve_ns: 0,
+            stage_m: None,
         }
     }
 
     fn task(tick: u64) -> Record {
         let (position, velocity) = ([0.6, 0.0, 0.0], [0.0; 3]);
-        Record::Task { tick, published_ns: 0, position, velocity, tool_down: false, last: false, sequence: tick }
+        Record::Task {
+            tick,
+            published_ns: 0,
+            position,
+            velocity,
+            tool_down: false,
+            last: false,
+            sequence: tick,
+            stage_m: None,
+        }
     }
 
     fn truth(tick: u64, at: f64) -> Record {
@@ -1122,6 +1135,7 @@ mod judges {
             applied_ns: 0,
             plant_step_ns: 0,
             object: None,
+            stage_m: 0.0,
         }
     }
 
@@ -1383,6 +1397,7 @@ mod judges {
             tool_down: false,
             last: false,
             sequence: tick,
+            stage_m: None,
         };
         run(|t, records| {
             records.push(task(t, 0.6));

@@ -212,6 +212,11 @@ impl EthercatArm {
 
 impl Hardware for EthercatArm {
     fn configure(&mut self) -> Result<(), HalError> {
+        if self.config.insertion.present {
+            // Its drive would be one more on the bus, which neither this master nor the
+            // emulated bus maps yet: refused before anything moves.
+            return Err("insertion.present = true: the EtherCAT backend drives the cables only; the insertion stage runs on the simulated DAQ (--hal sim)".into());
+        }
         let found = self.master.scan()?;
         check_bus(&found, &self.config.ethercat, self.cables)?;
         info!(drives = found.len(), interface = self.master.interface(), "the bus matches the config");

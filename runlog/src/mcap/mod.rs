@@ -289,13 +289,13 @@ impl<S: Sink> View<S> {
         let Some(index) = TOPICS.iter().position(|(k, _)| *k == kind) else { return Ok(()) };
         let time = tick.saturating_mul(self.period_ns);
         match record {
-            RecordOf::Truth { angles, object, .. } => {
+            RecordOf::Truth { angles, object, stage_m, .. } => {
                 if !self.scene_sent || self.sink.scene_wanted_again() {
                     self.scene_sent = true;
                     let scene = self.scene_update(time);
                     self.send(self.scene, time, &scene)?;
                 }
-                if self.frames("true", tick, angles)? {
+                if self.frames("true", tick, angles, *stage_m)? {
                     if let Some((position, held)) = object {
                         self.object(time, position, *held)?;
                     }
@@ -304,8 +304,8 @@ impl<S: Sink> View<S> {
                     }
                 }
             }
-            RecordOf::Cable { angles, .. } => {
-                self.frames("desired", tick, angles)?;
+            RecordOf::Cable { angles, stage_m, .. } => {
+                self.frames("desired", tick, angles, stage_m.unwrap_or(0.0))?;
             }
             RecordOf::Health { kind, state, last_fault, fault_cable, .. } => {
                 self.health_log(time, *kind, *state, *last_fault, *fault_cable)?;
@@ -360,7 +360,7 @@ impl<S: Sink> View<S> {
     /// True when they were sent (at most every `tf_every` ticks). Serialised from the
     /// reused frames and frame names: at 50 Hz per arm a vector of transforms with a
     /// `String` per frame name was the view's steadiest allocation.
-    fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64]) -> Result<bool, ViewError> {
+    fn frames(&mut self, prefix: &'static str, tick: u64, angles: &[f64], stage_m: f64) -> Result<bool, ViewError> {
         if angles.len() != self.chain.angle_count() {
             self.arm_mismatch |= !angles.is_empty();
             return Ok(false);
@@ -375,6 +375,8 @@ impl<S: Sink> View<S> {
         set.last_tick = Some(tick);
         let chain = if prefix == "true" { &self.true_chain } else { &self.chain };
         chain.frames_into(angles, &mut set.frames);
+        // base_link is the world: the insertion stage carries the arm along its x.
+        set.frames.translate(&Vector3::new(stage_m, 0.0, 0.0));
         let time = tick.saturating_mul(self.period_ns);
         let set = if prefix == "true" { &self.true_frames } else { &self.desired_frames };
         let mut data = std::mem::take(&mut self.message);
@@ -756,6 +758,7 @@ mod tests {
             rate_limited: false,
             position_error: 0.0,
             solve_ns: 0,
+            stage_m: None,
         })
         .unwrap();
         view.finish().unwrap();
