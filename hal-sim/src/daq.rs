@@ -407,6 +407,39 @@ mod tests {
         (fb, daq.apply(cmd.map(|c| (c, 0)), 0, true, false))
     }
 
+    /// The insertion stage is the drive after the cables': its speed set value moves it
+    /// (read by its own LM10), it carries the true tip with it, and it stops dead at its
+    /// end stop past its travel.
+    #[test]
+    fn the_stage_drives_carries_the_tip_and_meets_its_end_stop() {
+        let mut config = Config::default();
+        config.insertion.present = true;
+        config.insertion.travel_m = 0.002;
+        let mut daq = Daq::new(&config, &[]).unwrap();
+        let straight_tip = config.arm.straight_length();
+        let mut cmd = command(0, &config, 0.0);
+        (cmd.stage_speed_m_s, cmd.stage_enable) = (0.02, 1);
+        let (mut fb, mut truth) = (SensorFeedback::zeroed(), SimTruth::zeroed());
+        for t in 0..500 {
+            cmd.tick = t;
+            fb = tick(&mut daq, t, Some(cmd)).0;
+            truth = daq.simulate(t, 0).0;
+            if t == 200 {
+                // 0.2 s at 20 mm/s, less the speed loop's few ms to get going.
+                assert!((fb.stage_m - 0.004).abs() < 2e-4, "{}", fb.stage_m);
+                assert_eq!((fb.stage, fb.stage_enabled), (1, 1));
+                assert!((truth.position[0] - straight_tip - truth.stage_m).abs() < 1e-9, "the tip rides the stage");
+            }
+        }
+        // 10 mm in 0.5 s: through the end of travel to the stop 5 mm past it, no further.
+        let stop = 0.002 + cdhrm_shared::insertion::END_STOP_MARGIN_M;
+        assert!((daq.stage_m() - stop).abs() < 1e-12, "{}", daq.stage_m());
+        assert!((fb.stage_m - stop).abs() <= config.hardware.encoder_resolution_m);
+        assert!(truth.stage_m == daq.stage_m());
+        // The cables' drives were told 0 and stayed.
+        assert!(fb.displacement[..config.arm.cables()].iter().all(|d| d.abs() < 1e-5));
+    }
+
     /// The true body touching an obstacle of the plant's world opens the stop chain on
     /// that tick: every drive off from then on whatever the commands say, the feedback
     /// saying so, the sliders still; the touch named once, with its part and obstacle.

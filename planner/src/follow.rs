@@ -99,3 +99,63 @@ pub fn report(followed: &Followed) -> CheckReport {
         ik_restarts: 0,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The arm of `joints` on a stage, the tip's path 0.3 m on, a 30° bend of `radius`
+    /// sideways, 0.2 m on.
+    fn config(joints: usize, radius: f64) -> Config {
+        let mut c = Config::default();
+        c.arm = c.arm.with_joints(joints);
+        let length = c.arm.straight_length();
+        c.insertion.present = true;
+        c.insertion.speed_m_s = 0.05;
+        c.insertion.bend_radius_m = radius;
+        let turn = 30f64.to_radians();
+        c.insertion.path_m = vec![[length + 0.3, 0.0, 0.0], [length + 0.3 + 0.2 * turn.cos(), 0.2 * turn.sin(), 0.0]];
+        c
+    }
+
+    #[test]
+    fn the_stage_inserts_until_the_tip_reaches_the_paths_end() {
+        for joints in [5, 10, 16] {
+            let config = config(joints, 0.4);
+            let chain = Chain::new(&config.arm);
+            let f = follow_trajectory(&config, &chain).unwrap();
+            let (first, last) = (f.traj.samples.first().unwrap(), f.traj.samples.last().unwrap());
+            assert_eq!(first.stage_m, 0.0);
+            assert!((first.position - chain.forward(&vec![0.0; chain.angle_count()]).position).norm() < 1e-12);
+            let end = Vector3::from(config.insertion.path_m[1]);
+            assert!(
+                (last.position - end).norm() < 1e-6,
+                "N = {joints}: ends {} from the path's end",
+                (last.position - end).norm()
+            );
+            // The stage never outruns its speed.
+            let dt = f.traj.dt;
+            let fastest = f.traj.samples.windows(2).map(|w| (w[1].stage_m - w[0].stage_m) / dt).fold(0.0, f64::max);
+            assert!(fastest <= config.insertion.speed_m_s * 1.001, "N = {joints}: {fastest} m/s");
+            assert!(f.angles.iter().all(|q| chain.first_limit_violation(q).is_none()));
+        }
+    }
+
+    #[test]
+    fn what_the_stage_or_the_joints_cannot_follow_is_refused_naming_why() {
+        let chain = Chain::new(&config(5, 0.4).arm);
+        let mut short = config(5, 0.4);
+        short.insertion.travel_m = 0.3;
+        let tight = config(5, 0.1);
+        let mut none = config(5, 0.4);
+        none.insertion.present = false;
+        for (c, needle) in [
+            (short, "beyond insertion.travel_m = 0.3 m"),
+            (tight, "beyond its limits"),
+            (none, "insertion.present = false"),
+        ] {
+            let err = follow_trajectory(&c, &chain).err().expect(needle).to_string();
+            assert!(err.contains(needle), "{needle} in {err}");
+        }
+    }
+}

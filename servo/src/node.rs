@@ -525,6 +525,49 @@ mod tests {
         assert_eq!(servo.step(&feedback(3 + stale, 6e-6), 0).status.desired[0], 5e-6, "the hold stays put");
     }
 
+    /// An arm on an insertion stage: the stage is the channel after the cables. It joins
+    /// its stream through the resume blend like a cable, tracks it, holds where it was
+    /// measured when the stream goes stale, and an open stop chain disables its drive too;
+    /// a setpoint without the stage, or beyond its travel, is refused.
+    #[test]
+    fn the_insertion_stage_is_one_more_channel() {
+        let mut config = Config::default();
+        config.insertion.present = true;
+        let stale = config.servo.setpoint_stale_ticks;
+        let step = config.servo.resume_speed_m_s * config.clock.period_s();
+        let mut servo = Servo::new(&config, false);
+        let staged = |tick: u64, stage_m: f64| CableSetpoint { stage: 1, stage_m, ..setpoint(tick, 0.0, 0.0) };
+        let at = |tick: u64, stage_m: f64| SensorFeedback { stage: 1, stage_m, ..feedback(tick, 0.0) };
+        assert!(!servo.offer_setpoint(setpoint(0, 0.0, 0.0), 0), "no stage setpoint");
+        assert!(!servo.offer_setpoint(staged(0, config.insertion.travel_m + 1e-3), 0), "beyond the travel");
+        assert!(!servo.offer_setpoint(staged(0, -1e-3), 0), "behind the retracted end");
+        // 1 mm out: the stage is blended in at the resume speed (1 mm/s) and then tracks.
+        for tick in 0..1500u64 {
+            assert!(servo.offer_setpoint(staged(tick, 1e-3), 0));
+        }
+        let mut measured = 0.0;
+        for tick in 0..1500u64 {
+            let a = servo.step(&at(tick, measured), 0);
+            assert_eq!(a.status.stage, 1);
+            assert_eq!(a.command.stage_enable, 1);
+            let desired = a.status.stage_desired_m;
+            assert!(desired <= (tick + 1) as f64 * step * (1.0 + 1e-9), "tick {tick}: {desired}");
+            if desired < 1e-3 {
+                assert!(a.command.stage_speed_m_s > 0.0, "tick {tick}: driven out");
+            }
+            measured = desired;
+        }
+        assert_eq!(measured, 1e-3, "joined the stream");
+        // Stale: held where it was measured.
+        let a = servo.step(&at(1500 + stale + 1, 0.9e-3), 0);
+        assert_eq!(a.mode, ServoMode::Holding);
+        assert_eq!(a.status.stage_desired_m, 0.9e-3);
+        // The stop chain opens: the stage's drive is held off with every cable's.
+        let stopped = SensorFeedback { emergency_stop: 1, ..at(1500 + stale + 2, 0.9e-3) };
+        let a = servo.step(&stopped, 0);
+        assert_eq!((a.command.stage_enable, a.command.stage_speed_m_s), (0, 0.0));
+    }
+
     #[test]
     fn malformed_late_or_unreachable_setpoints_are_refused() {
         let mut servo = Servo::new(&Config::default(), false);

@@ -60,6 +60,29 @@ fn set3_grasps_the_object_and_lifts_it_out_of_the_container() {
     assert!(estimate < 10e-6, "the estimate is {:.1} µm RMS off the truth", estimate * 1e6);
 }
 
+/// `--scenario pipe`: the stage inserts the arm 0.49 m into a bent pipe of 65 mm bore by
+/// follow-the-leader, every true joint centre on the true tip's path (Shentu et al.'s
+/// shape deviation: mean at most 0.5 %, max at most 2 % of the arm's length), the body
+/// inside the bore (nearer its wall than the 26.2 mm between a centred body and the
+/// wall) and never closer than the planner's clearance, no contact.
+#[test]
+fn the_pipe_is_threaded_by_follow_the_leader() {
+    let dir = scratch("pipe");
+    let out = launch(&dir, "pipe", &["--lockstep", "--scenario", "pipe"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&dir.join("pipe"));
+    let f = &s["follow"];
+    let (mean, max) =
+        (f["shape_deviation_mean_percent"].as_f64().unwrap(), f["shape_deviation_max_percent"].as_f64().unwrap());
+    assert!(mean <= 0.5 && max <= 2.0, "shape deviation mean {mean} %, max {max} %");
+    assert!(f["stage_travel_m"].as_f64().unwrap() > 0.45, "{f}");
+    let clearance = s["obstacle_clearance"]["metres"].as_f64().unwrap();
+    assert!((0.01..0.0262).contains(&clearance), "least clearance {clearance} m: {s}");
+    assert_eq!(s["obstacle_clearance"]["obstacle"], "pipe");
+    assert!(s["safe_stop"].is_null(), "{s}");
+    assert!(s["max_cable_rmse_m"].as_f64().unwrap() < WORST_RMSE_M, "{}", s["max_cable_rmse_m"]);
+}
+
 /// An obstacle (`[[scene.obstacle]]`) where the task takes the arm is refused before
 /// anything starts, naming the point, the body's part and the obstacle; one the base
 /// stands in is a bad config naming the field.
