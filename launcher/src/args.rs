@@ -11,6 +11,8 @@ use std::path::PathBuf;
 pub enum PlannedTask {
     /// Tip waypoints over the arm's reach, as many as the calibration needs.
     Calibration,
+    /// Follow-the-leader on the insertion stage along `insertion.path_m`.
+    Follow,
 }
 
 #[derive(Parser, Clone)]

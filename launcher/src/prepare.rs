@@ -54,6 +54,7 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
     let task_args: Vec<String> = match (&args.waypoints, args.task, args.scenario) {
         (Some(w), _, _) => vec!["waypoints".into(), w.display().to_string()],
         (None, Some(PlannedTask::Calibration), _) => vec!["calibration".into()],
+        (None, Some(PlannedTask::Follow), _) => vec!["follow".into()],
         (None, None, Some(s)) => s.task(),
         (None, None, None) => vec!["write".into()],
     };
@@ -87,7 +88,11 @@ fn describe_task(args: &LaunchArgs, config: &Config) -> String {
     if args.task == Some(PlannedTask::Calibration) {
         return format!("The calibration's excitation{scenario}");
     }
-    match (&args.waypoints, args.scenario.map(|s| s.task())) {
+    let task = match args.task {
+        Some(PlannedTask::Follow) => Some(vec![String::from("follow")]),
+        _ => args.scenario.map(|s| s.task()),
+    };
+    match (&args.waypoints, task) {
         (Some(w), _) => {
             format!("Following the waypoints of {}", w.file_name().map_or(w.as_os_str(), |n| n).to_string_lossy())
         }

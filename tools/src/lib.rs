@@ -5,6 +5,7 @@
 pub use cdhrm_runlog::log;
 
 pub mod bench;
+pub mod clutter;
 pub mod ecat_bench;
 pub mod error;
 pub mod faults;

@@ -276,7 +276,7 @@ pub fn run_case(bin_dir: &Path, work: &Path, arm: &Arm, task: Task) -> Result<Ca
 
 /// Remove a finished case's run log and channel CSV (0.1-1 GB a case; the sweep's 39
 /// filled tens of GB), keeping its summary, report, plots, config and process logs.
-fn prune_bulk(run_dir: &Path) {
+pub fn prune_bulk(run_dir: &Path) {
     let Ok(entries) = std::fs::read_dir(run_dir) else { return };
     for entry in entries.flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();

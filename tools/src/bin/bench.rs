@@ -94,6 +94,22 @@ enum Cmd {
         #[arg(long, default_value = "runs/bench/sweep.json")]
         json: PathBuf,
     },
+    /// Follow-the-leader through generated clutter (bent pipes, plate openings, post
+    /// slaloms), PATHS scenes per N from SEED, each in lockstep on the insertion stage and
+    /// on a fixed base: success, shape deviation, least clearance, solve time per tick.
+    Clutter {
+        #[arg(long, value_delimiter = ',', default_value = "5,10,16")]
+        joints: Vec<usize>,
+        /// Scenes per N (the kinds in turn).
+        #[arg(long, default_value_t = 40)]
+        paths: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The results as JSON; the markdown table beside it, the runs into JSON's stem +
+        /// `.runs/`.
+        #[arg(long, default_value = "runs/bench/clutter.json")]
+        json: PathBuf,
+    },
     /// The task's setpoints across two hosts (two network namespaces and a veth pair: as
     /// root) through both bridges, against a raw Zenoh ping-pong of the same bytes over
     /// the same link, in the same run.
@@ -218,6 +234,19 @@ fn run(command: Cmd) -> Result<(), ToolError> {
             eprintln!("soaking {minutes} min at 1 kHz (after a bare timer baseline)");
             let soak = cdhrm_tools::soak::soak(minutes * 60.0, &work)?;
             write_results(&json, serde_json::to_string_pretty(&soak), cdhrm_tools::soak::markdown(&soak), "")
+        }
+        Cmd::Clutter { joints, paths, seed, json } => {
+            for &n in &joints {
+                bench::check_joints(n)?;
+            }
+            create_parent(&json)?;
+            let results = cdhrm_tools::clutter::clutter(&bin_dir(), &joints, paths, seed, &json)?;
+            let failed_follow = results.iter().filter(|r| r.base == "follow" && !r.succeeded()).count();
+            eprintln!("wrote {} ({failed_follow} follow-the-leader cases did not succeed)", json.display());
+            if failed_follow > 0 {
+                return Err(failed(format!("{failed_follow} follow-the-leader cases did not succeed")));
+            }
+            Ok(())
         }
         Cmd::Sweep { joints, long_joints, tasks, json } => {
             for &n in joints.iter().chain(&long_joints) {
