@@ -576,7 +576,7 @@ pub enum Refused {
     Ik(#[from] cdhrm_kinematics::ik::IkError),
     #[error(transparent)]
     Stretch(#[from] StaticsError),
-    #[error("a follow-the-leader task for an arm without an insertion stage (insertion.present = false)")]
+    #[error("a follow-the-leader task for an arm without an insertion stage or a path it can follow ([insertion])")]
     NoStage,
     #[error("follow-the-leader: {0}")]
     Follow(#[from] cdhrm_kinematics::follow::FollowError),
@@ -705,9 +705,6 @@ impl Converter {
                 return Err(Refused::NotAfter { tick: task.tick, previous: *tick });
             }
         }
-        if task.follow != 0 && !self.stage {
-            return Err(Refused::NoStage);
-        }
         // The task's point in the base's frame: the stage carries the base.
         let stage_m = if self.stage { task.stage_m } else { 0.0 };
         let target = IkTarget {
@@ -716,6 +713,7 @@ impl Converter {
         };
         let seed = seed.unwrap_or_else(|| vec![0.0; self.chain.angle_count()]);
         let solution = match &self.follow {
+            None if task.follow != 0 => return Err(Refused::NoStage),
             Some(follow) if task.follow != 0 => {
                 // The posture is exact: the tip is where the path puts it.
                 follow.posture_into(stage_m, &mut self.follow_angles)?;
