@@ -246,7 +246,6 @@ fn case_config(scene: &Scene, follow: bool) -> Result<(Config, f64), ToolError> 
     if !follow {
         // The clutter where the stage would have brought it: moved back by the insertion.
         let back = |p: [f64; 3]| [p[0] - insertion, p[1], p[2]];
-        config.insertion = Default::default();
         for o in &mut config.scene.obstacle {
             match o {
                 Obstacle::Sphere { centre_m, .. } => *centre_m = back(*centre_m),
@@ -341,7 +340,6 @@ pub fn markdown(results: &[CaseResult]) -> String {
         "| scene | N | paths | follow-the-leader: success | shape deviation mean / max (% of length) | least clearance | solve per tick p50 / max | fixed base: success | refused before motion |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut groups: Vec<(SceneKind, usize)> = results.iter().map(|r| (r.kind, r.joints)).collect();
-    groups.dedup();
     groups.sort_by_key(|(k, n)| (*k as u8, *n));
     groups.dedup();
     for (kind, n) in groups {
