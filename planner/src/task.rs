@@ -133,7 +133,8 @@ fn segments(task: &Task, config: &Config, start: Vector3<f64>) -> Result<Vec<Seg
         }
         Task::Grasp => Ok(grasp_segments(&config.gripper, start)),
         Task::Calibration => crate::excitation::excitation_segments(config, start),
-        Task::Follow => unreachable!("a follow task has no segments: see `plan`"),
+        // Planned whole by `follow::follow_trajectory` (see `plan`), never as segments.
+        Task::Follow => Err(String::from("follow: a follow-the-leader task has no tip segments").into()),
     }
 }
 

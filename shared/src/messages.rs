@@ -11,6 +11,10 @@
 //! constants below, with an active-count field saying how much of each array is used.
 //! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::clock::monotonic_ns`]); a stamp of
 //! 0 means "not taken". Units are SI.
+//!
+//! An arm on an insertion stage (`[insertion]`) has one drive more than its cables: its
+//! channel rides the same samples in `stage_*` fields beside the cables' arrays, flagged
+//! by each sample's `stage` (or `follow`) byte.
 
 use crate::health::{ProcessKind, ProcessState};
 use iceoryx2::prelude::ZeroCopySend;

@@ -172,10 +172,11 @@ impl Obstacle {
                     along.hypot(off)
                 };
                 let mut distance = f64::INFINITY;
-                // The rest of the pipe lies behind the end piece: its wall reaches back
-                // along the end piece at most outer·tan(θ/2) from their joint (θ their
-                // turn), and the wall about the rest's polyline alone (its first point
-                // rounded into the end piece's bore) would be nearer than any of it.
+                // The rest of the pipe, past the end piece, is at least `ahead + piece −
+                // outer·tan(θ/2)` away: its wall reaches back along the end piece at most
+                // outer·tan(θ/2) from their joint (θ their turn). The wall about the
+                // rest's polyline alone is not enough: its first point is rounded into
+                // the end piece's bore, nearer than any of the pipe there.
                 let rest_beyond = |end: usize, joint: usize, next: Option<usize>, ahead: f64| {
                     let piece = norm(sub(path_m[joint], path_m[end]));
                     let half_turn_tan = next.map_or(0.0, |n| {
