@@ -81,6 +81,8 @@ pub struct Daq {
     /// radius: the true body is checked against them every tick.
     world: Vec<cdhrm_shared::scene::Obstacle>,
     body_radius_m: f64,
+    /// The true body in the world (the arm's frames carried by the stage), reused.
+    body: cdhrm_kinematics::Frames,
     /// The first contact: the emergency-stop input opened, every drive held off.
     pub contact: Option<Contact>,
 }
@@ -138,6 +140,7 @@ impl Daq {
             volts_per_m_s: config.hardware.analog_out_range_v / config.hardware.max_slider_speed_m_s(),
             world: config.world_obstacles(),
             body_radius_m: config.body_radius_m(),
+            body: cdhrm_kinematics::Frames::default(),
             contact: None,
         })
     }
@@ -174,13 +177,13 @@ impl Daq {
     }
 
     /// The true body's touch of an obstacle, if it touches one now.
-    fn touch(&self, tick: u64) -> Option<Contact> {
+    fn touch(&mut self, tick: u64) -> Option<Contact> {
         if self.world.is_empty() {
             return None;
         }
-        let mut body = self.arm.frames.clone();
-        body.translate(&nalgebra::Vector3::new(self.stage_m(), 0.0, 0.0));
-        let c = cdhrm_kinematics::clearance::least_clearance(&body, self.body_radius_m, &self.world)?;
+        self.body.clone_from(&self.arm.frames);
+        self.body.translate(&nalgebra::Vector3::new(self.stage_m(), 0.0, 0.0));
+        let c = cdhrm_kinematics::clearance::least_clearance(&self.body, self.body_radius_m, &self.world)?;
         (c.metres <= 0.0).then(|| Contact {
             tick,
             depth_m: -c.metres,
@@ -282,7 +285,7 @@ impl Daq {
             news.contact = self.touch(tick);
             self.contact.clone_from(&news.contact);
         }
-        let cables = self.cables;
+        let (cables, arm) = (self.cables, &self.arm);
         let mut truth = SimTruth {
             tick,
             sampled_ns,

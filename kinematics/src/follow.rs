@@ -125,6 +125,13 @@ impl LeaderPath {
         Self { points, arc, lead_in_m: 0.0 }
     }
 
+    /// One more point at its end (a path being swept).
+    pub fn push(&mut self, p: Vector3<f64>) {
+        let s = self.points.last().map_or(0.0, |last| self.length() + (p - last).norm());
+        self.points.push(p);
+        self.arc.push(s);
+    }
+
     pub fn length(&self) -> f64 {
         self.arc.last().copied().unwrap_or(0.0)
     }
@@ -178,6 +185,23 @@ impl LeaderPath {
             }
         }
         None
+    }
+
+    /// The axis of a pipe about this path whose mouth is `mouth_m` along the lead-in: the
+    /// mouth, straight to where the path first bends (one piece: a square mouth), then
+    /// the path's own points at least `spacing_m` apart (its straights stay whole, its
+    /// arcs are sampled), and its end.
+    pub fn bore_axis(&self, mouth_m: f64, spacing_m: f64) -> Vec<[f64; 3]> {
+        let mut axis = vec![[mouth_m, 0.0, 0.0], [self.lead_in_m, 0.0, 0.0]];
+        let last = self.points.len() - 1;
+        for (k, p) in self.points.iter().enumerate() {
+            let beyond_lead_in = self.arc[k] > self.lead_in_m + 1e-9;
+            let apart = axis.last().is_none_or(|a| (p - Vector3::from(*a)).norm() >= spacing_m);
+            if beyond_lead_in && (k == last || apart) {
+                axis.push((*p).into());
+            }
+        }
+        axis
     }
 
     /// The least distance from `p` to the path.

@@ -120,25 +120,11 @@ fn pipe(config: &mut Config) {
     if config.scene.obstacle.iter().any(|o| o.name() == "pipe") {
         return;
     }
-    // The bore's axis: the tip's path from where the pipe begins, straight to where it
-    // bends, then a point every 20 mm.
+    // The bore's axis: the tip's path from where the pipe begins, its bend every 20 mm.
     let Ok(path) = cdhrm_kinematics::follow::LeaderPath::new(length, &insertion.path_m, insertion.bend_radius_m) else {
         return; // the planner names what is wrong with the path
     };
-    let mut axis: Vec<[f64; 3]> = vec![[length + AHEAD_M, 0.0, 0.0], [path.lead_in_m(), 0.0, 0.0]];
-    let far_enough = |a: &[f64; 3], p: &cdhrm_kinematics::follow::Point, d: f64| {
-        ((p.x - a[0]).powi(2) + (p.y - a[1]).powi(2) + (p.z - a[2]).powi(2)).sqrt() >= d
-    };
-    for p in path.points().iter().filter(|p| p.x > path.lead_in_m() + 1e-9) {
-        if axis.last().is_some_and(|a| far_enough(a, p, 0.02)) {
-            axis.push([p.x, p.y, p.z]);
-        }
-    }
-    if let Some(end) = path.points().last() {
-        if axis.last().is_some_and(|a| far_enough(a, end, 1e-3)) {
-            axis.push([end.x, end.y, end.z]);
-        }
-    }
+    let axis = path.bore_axis(length + AHEAD_M, 0.02);
     let pipe = Obstacle::Pipe { name: "pipe".into(), path_m: axis, bore_radius_m: BORE_RADIUS_M, wall_m: 0.005 };
     config.scene.obstacle.push(pipe);
 }

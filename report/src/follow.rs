@@ -19,7 +19,7 @@ const EVERY_TICKS: u64 = 20;
 
 #[derive(Debug)]
 pub(crate) struct FollowShape {
-    swept: Vec<Vector3<f64>>,
+    swept: LeaderPath,
     arm_length_m: f64,
     sum_percent: f64,
     measured: usize,
@@ -34,7 +34,7 @@ impl FollowShape {
     pub fn new(chain: &Chain) -> Self {
         let arm_length_m = chain.straight_length();
         Self {
-            swept: vec![Vector3::zeros(), Vector3::new(arm_length_m, 0.0, 0.0)],
+            swept: LeaderPath::from_points(vec![Vector3::zeros(), Vector3::new(arm_length_m, 0.0, 0.0)]),
             arm_length_m,
             sum_percent: 0.0,
             measured: 0,
@@ -49,7 +49,7 @@ impl FollowShape {
     /// where the stage was.
     pub fn add_truth(&mut self, tick: u64, frames: &Frames, stage_m: f64) {
         let tip = frames.end().position;
-        if self.swept.last().is_none_or(|last| (tip - last).norm() >= PATH_STEP_M) {
+        if self.swept.points().last().is_none_or(|last| (tip - last).norm() >= PATH_STEP_M) {
             self.swept.push(tip);
         }
         let (lo, hi) = self.stage_span.unwrap_or((stage_m, stage_m));
@@ -57,9 +57,8 @@ impl FollowShape {
         if !tick.is_multiple_of(EVERY_TICKS) {
             return;
         }
-        let path = LeaderPath::from_points(self.swept.clone());
         for (j, centre) in frames.centre.iter().enumerate() {
-            let off = path.distance(centre);
+            let off = self.swept.distance(centre);
             self.sum_percent += off / self.arm_length_m * 100.0;
             self.measured += 1;
             if self.worst.is_none_or(|(w, ..)| off > w) {

@@ -717,7 +717,8 @@ impl Converter {
             Some(follow) if task.follow != 0 => {
                 // The posture is exact: the tip is where the path puts it.
                 follow.posture_into(stage_m, &mut self.follow_angles)?;
-                let position = self.chain.forward(&self.follow_angles).position;
+                self.chain.frames_into(&self.follow_angles, &mut self.frames);
+                let position = self.frames.end().position;
                 IkSolution {
                     angles: self.follow_angles.clone(),
                     position,

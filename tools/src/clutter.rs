@@ -138,16 +138,7 @@ pub fn scene(kind: SceneKind, joints: usize, seed: u64) -> Result<Scene, ToolErr
         SceneKind::Pipe => {
             let bore = body + rng.random_range(0.020..0.035);
             let mouth = length + rng.random_range(0.05..0.12);
-            // The path's own points from where it bends (its straights whole: square
-            // mouths), its arcs every 20 mm.
-            let mut axis = vec![[mouth, 0.0, 0.0]];
-            let (points, last) = (path.points(), path.points().len() - 1);
-            for (k, p) in points.iter().enumerate().filter(|(_, p)| p.x > path.lead_in_m() - 1e-9) {
-                let previous = Vector3::from(*axis.last().unwrap_or(&[mouth, 0.0, 0.0]));
-                if k == last || (p - previous).norm() >= 0.02 {
-                    axis.push((*p).into());
-                }
-            }
+            let axis = path.bore_axis(mouth, 0.02);
             obstacles.push(Obstacle::Pipe { name: "pipe".into(), path_m: axis, bore_radius_m: bore, wall_m: 0.005 });
         }
         SceneKind::Plates => {
