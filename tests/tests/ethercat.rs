@@ -53,12 +53,18 @@ fn jogged(out: &Output) -> (f64, f64) {
     (number_before(" m asked"), number_before(" m moved"))
 }
 
-/// The real-time runs one at a time: two SCHED_FIFO pipelines on two cores would
-/// measure each other (as the fault campaign's, `tests/tests/faults.rs`).
-static REAL_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+/// The real-time runs alone: on two cores, another test's drives, master or SOEM beside
+/// them would be measured with them (CI saw 1.9 % of the master's frames pushed near
+/// SYNC0 while the SOEM test ran). A real-time test takes the turn whole; every other
+/// test of this file takes a share, so those run together, never during a real-time one.
+static REAL_TIME: std::sync::RwLock<()> = std::sync::RwLock::new(());
 
-fn real_time_turn() -> std::sync::MutexGuard<'static, ()> {
-    REAL_TIME.lock().unwrap_or_else(|e| e.into_inner())
+fn real_time_turn() -> std::sync::RwLockWriteGuard<'static, ()> {
+    REAL_TIME.write().unwrap_or_else(|e| e.into_inner())
+}
+
+fn shared_turn() -> std::sync::RwLockReadGuard<'static, ()> {
+    REAL_TIME.read().unwrap_or_else(|e| e.into_inner())
 }
 
 fn write_config(dir: &Path, name: &str, toml: &str) -> PathBuf {
@@ -74,6 +80,7 @@ const TEST_WATCHDOG: &str = "sm_watchdog_ms = 1000\n";
 
 #[test]
 fn cdhrms_master_finds_identifies_and_moves_every_emulated_drive() {
+    let _turn = shared_turn();
     let dir = scratch("ecat-default");
     let wire = EthercatWire::create("ecdef").expect("veth pair and namespace (root, iproute2)");
     let _drives = drives(&wire, &dir, None, "default");
@@ -101,6 +108,7 @@ fn cdhrms_master_finds_identifies_and_moves_every_emulated_drive() {
 /// master per process: ethercrab's frame storage is static).
 #[test]
 fn a_tick_of_the_ethercat_backend_allocates_nothing() {
+    let _turn = shared_turn();
     let dir = scratch("ecat-alloc");
     let wire = EthercatWire::create("ecall").expect("veth pair and namespace (root, iproute2)");
     let _drives = drives(&wire, &dir, None, "alloc");
@@ -141,6 +149,7 @@ fn a_tick_of_the_ethercat_backend_allocates_nothing() {
 
 #[test]
 fn in_cyclic_synchronous_position_mode_the_drive_follows_the_integrated_target() {
+    let _turn = shared_turn();
     let dir = scratch("ecat-csp");
     let wire = EthercatWire::create("eccsp").expect("veth pair and namespace (root, iproute2)");
     let _drives = drives(&wire, &dir, None, "csp");
@@ -155,6 +164,7 @@ fn in_cyclic_synchronous_position_mode_the_drive_follows_the_integrated_target()
 
 #[test]
 fn off_the_default_a_ten_joint_arm_wired_in_reverse_order_with_a_reversed_drive() {
+    let _turn = shared_turn();
     let dir = scratch("ecat-ten");
     // 30 drives; cable r on bus position 29 - r, and cable 7's drive mounted reversed:
     // the emulated bus is wired so, and the master is told so.
@@ -184,6 +194,7 @@ fn off_the_default_a_ten_joint_arm_wired_in_reverse_order_with_a_reversed_drive(
 
 #[test]
 fn a_bus_unlike_the_config_is_refused_before_anything_is_enabled() {
+    let _turn = shared_turn();
     let dir = scratch("ecat-mismatch");
     let wire = EthercatWire::create("ecmis").expect("veth pair and namespace (root, iproute2)");
     let _drives = drives(&wire, &dir, None, "mismatch");
@@ -232,6 +243,7 @@ fn python_with_pysoem() -> PathBuf {
 
 #[test]
 fn soem_an_independent_master_finds_maps_and_moves_the_emulated_drives() {
+    let _turn = shared_turn();
     let python = python_with_pysoem();
     let dir = scratch("ecat-soem");
     let wire = EthercatWire::create("ecsoem").expect("veth pair and namespace (root, iproute2)");
@@ -297,6 +309,7 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml
 
 #[test]
 fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_the_prototype() {
+    let _turn = shared_turn();
     let [_, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("proto", "", "ZJ");
     assert!(drive_speeds(&ecat).is_empty(), "Hall sensors only: the drives' velocity is not a reading");
 }
@@ -307,6 +320,7 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_the_prototype() {
 /// against a count a tick's 84 µm/s).
 #[test]
 fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm_with_motor_encoders() {
+    let _turn = shared_turn();
     let config = "[arm]\njoints = 10\n[hardware]\nmotor_encoder_lines = 2048\n";
     let [sim, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("ten", config, "Z");
     let (sim, ecat) = (drive_speeds(&sim), drive_speeds(&ecat));
