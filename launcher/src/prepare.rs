@@ -105,11 +105,12 @@ fn describe_task(args: &LaunchArgs, config: &Config) -> String {
 }
 
 /// The config of the run: the file (or the prototype), the scenario and text on top,
-/// validated, and the board placed where this arm can write on it (unless the config
+/// validated as a whole (the scenario may add what the file's fields count, as the
+/// pipe's stage is one more drive for `ethercat.bus_positions`), and the board placed where this arm can write on it (unless the config
 /// places it), so that the run's config.toml says where it was.
 fn load_config(args: &LaunchArgs) -> Result<Config, Exit> {
     let mut config = match &args.config {
-        Some(p) => Config::load(p).map_err(|e| {
+        Some(p) => Config::load_unvalidated(p).map_err(|e| {
             error!("{e}");
             Exit::BadConfig
         })?,

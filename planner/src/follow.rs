@@ -5,7 +5,7 @@
 //! needs no IK: it refuses a stage the path needs beyond its travel, a posture beyond a
 //! joint's limits, and (as for every task) cables too fast, tensions and obstacles.
 
-use crate::trajectory::{CheckReport, Sample, Trajectory};
+use crate::trajectory::{tip_motion, CheckReport, Sample, Trajectory};
 use cdhrm_kinematics::follow::FollowTheLeader;
 use cdhrm_kinematics::Chain;
 use cdhrm_shared::Config;
@@ -84,12 +84,8 @@ pub fn follow_trajectory(config: &Config, chain: &Chain) -> Result<Followed, cra
 /// The check's report of a followed trajectory (its speeds from the samples).
 pub fn report(followed: &Followed) -> CheckReport {
     let s = &followed.traj.samples;
-    let dt = followed.traj.dt;
-    let (mut peak_v, mut peak_a) = (0.0_f64, 0.0_f64);
-    for k in 1..s.len().saturating_sub(1) {
-        peak_v = peak_v.max((s[k + 1].position - s[k - 1].position).norm() / (2.0 * dt));
-        peak_a = peak_a.max((s[k + 1].position - 2.0 * s[k].position + s[k - 1].position).norm() / (dt * dt));
-    }
+    let (peak_v, peak_a) =
+        tip_motion(&followed.traj).fold((0.0_f64, 0.0_f64), |(pv, pa), (_, v, a)| (pv.max(v), pa.max(a)));
     CheckReport {
         peak_speed_m_s: peak_v,
         peak_accel_m_s2: peak_a,

@@ -449,9 +449,7 @@ pub fn check(traj: &Trajectory, config: &Config, chain: &Chain) -> Result<CheckR
         }
     }
     let (mut peak_v, mut peak_a) = (0.0_f64, 0.0_f64);
-    for k in 1..s.len().saturating_sub(1) {
-        let v = (s[k + 1].position - s[k - 1].position).norm() / (2.0 * traj.dt);
-        let a = (s[k + 1].position - 2.0 * s[k].position + s[k - 1].position).norm() / (traj.dt * traj.dt);
+    for (k, v, a) in tip_motion(traj) {
         if v > limits.max_speed_m_s * 1.02 {
             return Err(format!(
                 "{} moves at {v:.4} m/s, above planner.max_speed_m_s = {}",
@@ -502,6 +500,17 @@ pub fn check(traj: &Trajectory, config: &Config, chain: &Chain) -> Result<CheckR
         worst_ik_error_m: worst,
         duration_s: s.last().map_or(0.0, |x| x.t),
         angles,
+    })
+}
+
+/// The tip's speed and acceleration at each inner sample k, by central differences:
+/// (k, m/s, m/s²).
+pub fn tip_motion(traj: &Trajectory) -> impl Iterator<Item = (usize, f64, f64)> + '_ {
+    let (s, dt) = (&traj.samples, traj.dt);
+    (1..s.len().saturating_sub(1)).map(move |k| {
+        let v = (s[k + 1].position - s[k - 1].position).norm() / (2.0 * dt);
+        let a = (s[k + 1].position - 2.0 * s[k].position + s[k - 1].position).norm() / (dt * dt);
+        (k, v, a)
     })
 }
 

@@ -432,8 +432,10 @@ impl HardwareConfig {
 
 /// The drives on EtherCAT (the `ethercat` hardware backend, and the emulated bus of
 /// `cdhrm-hal-sim --ethercat`): one CiA 402 drive per cable (a Maxon EPOS4 by default),
-/// in cyclic synchronous velocity mode, synchronised by distributed clocks (SYNC0 at the
-/// clock's rate).
+/// and with an insertion stage one more for it, in cyclic synchronous velocity mode,
+/// synchronised by distributed clocks (SYNC0 at the clock's rate). The drives are
+/// numbered as the servo's channels: cable r (from 0) is drive r, and the stage's is
+/// drive 3N, after the cables'.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EthercatConfig {
@@ -447,11 +449,11 @@ pub struct EthercatConfig {
     /// `csv` (cyclic synchronous velocity: the servo's slider speed, the default) or
     /// `csp` (cyclic synchronous position: the drive integrates it into a position).
     pub mode: DriveMode,
-    /// Cable r (from 0) is driven by the drive at bus position `bus_positions[r]` (0 =
-    /// the first drive after the master). Empty: cable r at position r.
+    /// Drive r (cable r, or the stage's at 3N) is at bus position `bus_positions[r]` (0 =
+    /// the first drive after the master). Empty: drive r at position r.
     pub bus_positions: Vec<u16>,
-    /// +1 or -1 per cable: -1 where a drive's positive direction pays its cable in.
-    /// Empty: all +1.
+    /// +1 or -1 per drive: -1 where a drive's positive direction pays its cable in (or
+    /// draws the stage back). Empty: all +1.
     pub directions: Vec<i8>,
     /// Encoder counts per metre of slider travel (the drive's position sensor); 0: from
     /// `hardware.encoder_resolution_m` (the LM10's 1 µm: 1e6).
@@ -497,12 +499,12 @@ impl Default for EthercatConfig {
 }
 
 impl EthercatConfig {
-    /// The bus position of cable `r`'s drive.
+    /// The bus position of drive `r` (cable r, or the stage's at 3N).
     pub fn bus_position(&self, r: usize) -> u16 {
         self.bus_positions.get(r).copied().unwrap_or(r as u16)
     }
 
-    /// The direction sign of cable `r`'s drive.
+    /// The direction sign of drive `r` (cable r, or the stage's at 3N).
     pub fn direction(&self, r: usize) -> f64 {
         f64::from(self.directions.get(r).copied().unwrap_or(1))
     }
@@ -530,31 +532,38 @@ impl EthercatConfig {
         }
     }
 
-    fn problems(&self, cables: usize, errors: &mut Vec<FieldError>) {
+    /// `cables` and, with `stage`, the insertion stage's drive after them.
+    fn problems(&self, cables: usize, stage: bool, errors: &mut Vec<FieldError>) {
+        let drives = cables + usize::from(stage);
+        let one_each = if stage {
+            format!("one per drive ({drives}: the {cables} cables', then the insertion stage's)")
+        } else {
+            format!("one per cable ({cables})")
+        };
         if !self.bus_positions.is_empty() {
-            if self.bus_positions.len() != cables {
+            if self.bus_positions.len() != drives {
                 errors.push(FieldError::new(
                     "ethercat.bus_positions",
                     format!("{} entries", self.bus_positions.len()),
-                    format!("must be empty or one per cable ({cables})"),
+                    format!("must be empty or {one_each}"),
                 ));
             }
             let mut seen = std::collections::BTreeSet::new();
             for (r, &p) in self.bus_positions.iter().enumerate() {
-                if usize::from(p) >= cables.max(self.bus_positions.len()) || !seen.insert(p) {
+                if usize::from(p) >= drives.max(self.bus_positions.len()) || !seen.insert(p) {
                     errors.push(FieldError::new(
                         format!("ethercat.bus_positions[{r}]"),
                         p,
-                        format!("must be a distinct position 0..{}", cables.max(1) - 1),
+                        format!("must be a distinct position 0..{}", drives.max(1) - 1),
                     ));
                 }
             }
         }
-        if !self.directions.is_empty() && self.directions.len() != cables {
+        if !self.directions.is_empty() && self.directions.len() != drives {
             errors.push(FieldError::new(
                 "ethercat.directions",
                 format!("{} entries", self.directions.len()),
-                format!("must be empty or one per cable ({cables})"),
+                format!("must be empty or {one_each}"),
             ));
         }
         for (r, &d) in self.directions.iter().enumerate() {
@@ -969,6 +978,13 @@ impl Config {
     /// distance, centre and letter height are placed from the arm's reach
     /// ([`BoardConfig::for_arm`]).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        Self::parsed(text, origin)?.validated()
+    }
+
+    /// A TOML document parsed as [`Config::from_toml_str`] does, not yet validated: for a
+    /// caller that adds to it first (the launcher's scenario, which may add the stage
+    /// the file's `[ethercat]` wiring counts) and validates the whole.
+    pub fn parsed(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let parse_error =
             |e: toml::de::Error| ConfigError::Parse { origin: origin.to_string(), message: e.to_string() };
         let table: toml::Table = toml::from_str(text).map_err(parse_error)?;
@@ -993,14 +1009,25 @@ impl Config {
                 *field = value;
             }
         }
-        config.validated()
+        Ok(config)
     }
 
     /// Read, parse and validate a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        Self::load_unvalidated(path)?.validated()
+    }
+
+    /// Read and parse a TOML file, not yet validated (see [`Config::parsed`]).
+    pub fn load_unvalidated(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        Self::parsed(&text, &path.display().to_string())
+    }
+
+    /// The drives the arm has (the servo's channels): one per cable, then the insertion
+    /// stage's where there is one.
+    pub fn drives(&self) -> usize {
+        self.arm.cables() + usize::from(self.insertion.present)
     }
 
     /// The radius of the arm's body about its axis, m: its plates, the holes' circle R
@@ -1018,7 +1045,7 @@ impl Config {
     /// Every problem in every section.
     pub fn problems(&self) -> Vec<FieldError> {
         let mut errors = self.arm.problems();
-        self.ethercat.problems(self.arm.cables(), &mut errors);
+        self.ethercat.problems(self.arm.cables(), self.insertion.present, &mut errors);
         self.plant.problems(&self.arm, self.body_radius_m(), &self.scene.obstacle, &mut errors);
         self.tracker.problems(self.clock.rate_hz, &mut errors);
         self.tip_loop.problems(&self.tracker, self.planner.lead_ticks, &mut errors);

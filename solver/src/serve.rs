@@ -712,12 +712,15 @@ impl Converter {
             direction: (task.has_direction != 0).then(|| Vector3::from(task.direction)),
         };
         let seed = seed.unwrap_or_else(|| vec![0.0; self.chain.angle_count()]);
+        // Follow-the-leader's posture fills the frames already; the IK's are filled below.
+        let mut frames_filled = false;
         let solution = match &self.follow {
             None if task.follow != 0 => return Err(Refused::NoStage),
             Some(follow) if task.follow != 0 => {
                 // The posture is exact: the tip is where the path puts it.
                 follow.posture_into(stage_m, &mut self.follow_angles)?;
                 self.chain.frames_into(&self.follow_angles, &mut self.frames);
+                frames_filled = true;
                 let position = self.frames.end().position;
                 IkSolution {
                     angles: self.follow_angles.clone(),
@@ -740,7 +743,9 @@ impl Converter {
             );
         }
         let cables = self.chain.cable_count();
-        self.chain.frames_into(&solution.angles, &mut self.frames);
+        if !frames_filled {
+            self.chain.frames_into(&solution.angles, &mut self.frames);
+        }
         // The tip loop's trim moves the angles sent, not the IK's stream (its warm start
         // stays the task's own path).
         let trimmed = trim != Vector3::zeros();

@@ -281,14 +281,16 @@ fn soem_an_independent_master_finds_maps_and_moves_the_emulated_drives() {
 /// emulated drives, `cdhrm-hal run` as the hardware process) against the same task on
 /// the simulated DAQ, both in lockstep: the same cable tracking to 2 %, the truth
 /// where the sim's is, the report naming the backend. Off the default too: a 10-joint
-/// arm (30 drives). The two runs' directories.
-fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml: &str, text: &str) -> [PathBuf; 2] {
+/// arm (30 drives), and an arm on an insertion stage. `task`: the launcher's task
+/// options. The two runs' directories.
+fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml: &str, task: &[&str]) -> [PathBuf; 2] {
     let dir = scratch(&format!("ecat-pipeline-{tag}"));
     let config = write_config(&dir, "config.toml", &format!("[planner]\nsettle_s = 0.1\n{config_toml}"));
     let config = config.to_str().unwrap();
     let run = |id: &str, hal: &str| {
-        let out =
-            cdhrm_system_tests::launch(&dir, id, &["--lockstep", "--hal", hal, "--config", config, "--text", text]);
+        let mut args = vec!["--lockstep", "--hal", hal, "--config", config];
+        args.extend_from_slice(task);
+        let out = cdhrm_system_tests::launch(&dir, id, &args);
         assert!(out.status.success(), "{id}: {}", String::from_utf8_lossy(&out.stderr));
         cdhrm_system_tests::summary(&dir.join(id))
     };
@@ -310,7 +312,7 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run(tag: &str, config_toml
 #[test]
 fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_the_prototype() {
     let _turn = shared_turn();
-    let [_, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("proto", "", "ZJ");
+    let [_, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("proto", "", &["--text", "ZJ"]);
     assert!(drive_speeds(&ecat).is_empty(), "Hall sensors only: the drives' velocity is not a reading");
 }
 
@@ -322,7 +324,7 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_the_prototype() {
 fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm_with_motor_encoders() {
     let _turn = shared_turn();
     let config = "[arm]\njoints = 10\n[hardware]\nmotor_encoder_lines = 2048\n";
-    let [sim, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("ten", config, "Z");
+    let [sim, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("ten", config, &["--text", "Z"]);
     let (sim, ecat) = (drive_speeds(&sim), drive_speeds(&ecat));
     let mut hardware = Config::default().hardware;
     hardware.motor_encoder_lines = 2048;
@@ -343,6 +345,33 @@ fn lockstep_over_ethercat_tracks_as_the_shared_memory_run_on_a_ten_joint_arm_wit
         on_wire > 1e-3 && (on_wire / on_daq - 1.0).abs() < 0.005,
         "the sliders' travel by their drive speeds: {on_daq} m on the DAQ, {on_wire} m over EtherCAT"
     );
+}
+
+/// The insertion stage's drive is one more on the bus (drive 3N, after the cables'):
+/// follow-the-leader into the pipe over EtherCAT as on the DAQ, the stage's travel and
+/// tracking and the body's shape alike. Wired off the default: the stage's drive first
+/// on the bus and turning the other way, the cables' after it.
+#[test]
+fn over_ethercat_the_stage_is_one_more_drive_and_the_pipe_is_threaded_as_on_the_daq() {
+    let _turn = shared_turn();
+    let cables = Config::default().arm.cables();
+    let positions: Vec<String> = (1..=cables).chain([0]).map(|p| p.to_string()).collect();
+    let directions: Vec<&str> = std::iter::repeat_n("1", cables).chain(["-1"]).collect();
+    let config =
+        format!("[ethercat]\nbus_positions = [{}]\ndirections = [{}]\n", positions.join(", "), directions.join(", "));
+    let [sim, ecat] = lockstep_over_ethercat_tracks_as_the_shared_memory_run("stage", &config, &["--scenario", "pipe"]);
+    let (sim, ecat) = (cdhrm_system_tests::summary(&sim), cdhrm_system_tests::summary(&ecat));
+    let f = |s: &serde_json::Value, k: &str| s["follow"][k].as_f64().unwrap_or_else(|| panic!("follow.{k}: {s}"));
+    let (a, b) = (f(&sim, "stage_travel_m"), f(&ecat, "stage_travel_m"));
+    assert!(a > 0.45 && (b - a).abs() < 1e-5, "the stage travelled {a} m on the DAQ, {b} m over EtherCAT");
+    let (a, b) = (f(&sim, "stage_rmse_m"), f(&ecat, "stage_rmse_m"));
+    assert!(b > 0.0 && (b - a).abs() <= 0.05 * a, "the stage's tracking error {a} m on the DAQ, {b} m over EtherCAT");
+    let (a, b) = (f(&sim, "shape_deviation_max_m"), f(&ecat, "shape_deviation_max_m"));
+    assert!(b <= 2.0 * a.max(1e-5), "the largest shape deviation {a} m on the DAQ, {b} m over EtherCAT");
+    for s in [&sim, &ecat] {
+        assert!(s["safe_stop"].is_null(), "{s}");
+        assert_eq!(s["obstacle_clearance"]["obstacle"], "pipe", "{s}");
+    }
 }
 
 /// Each feedback's drive speeds by tick, where the run read them.

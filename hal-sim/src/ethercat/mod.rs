@@ -1,4 +1,5 @@
-//! The simulated arm behind real EtherCAT: one emulated EPOS4 per cable, in a line,
+//! The simulated arm behind real EtherCAT: one emulated EPOS4 per cable (and one for an
+//! insertion stage, the servo's channel after the cables, as in the DAQ), in a line,
 //! answering a master's frames (EtherType 0x88A4) in front of the same plant, encoders
 //! and arm as the DAQ's. `cdhrm-hal-sim --ethercat IFACE` runs it on a raw socket.
 //!
@@ -37,8 +38,9 @@ pub struct Processed {
 /// The drives on the bus and the arm they move.
 pub struct Bus {
     pub escs: Vec<Esc>,
-    /// The cable each bus position drives.
-    cable_at: Vec<usize>,
+    /// The drive each bus position is: cable r, or the stage's at `cables`.
+    drive_at: Vec<usize>,
+    cables: usize,
     pub daq: Daq,
     tick: u64,
     fb: SensorFeedback,
@@ -46,34 +48,35 @@ pub struct Bus {
 }
 
 impl Bus {
-    /// One drive per cable of `config`'s arm, identified as its `[ethercat]` section says,
-    /// wired as `bus_positions` and `directions` say, with `faults` to inject.
+    /// One drive per cable of `config`'s arm and one for its insertion stage, identified
+    /// as its `[ethercat]` section says, wired as `bus_positions` and `directions` say,
+    /// with `faults` to inject.
     pub fn new(config: &Config, faults: &[ScheduledFault]) -> Result<Self, NoSuchCable> {
         let (ec, hw) = (&config.ethercat, &config.hardware);
-        let cables = config.arm.cables();
-        let mut cable_at = vec![0; cables];
-        for r in 0..cables {
-            cable_at[usize::from(ec.bus_position(r))] = r;
+        let (cables, drives) = (config.arm.cables(), config.drives());
+        let mut drive_at = vec![0; drives];
+        for r in 0..drives {
+            drive_at[usize::from(ec.bus_position(r))] = r;
         }
-        let escs = (0..cables)
+        let escs = (0..drives)
             .map(|p| {
-                let wrong = faults.iter().any(|&(kind, r, _)| kind == HardwareFault::WrongDrive && r == cable_at[p]);
+                let wrong = faults.iter().any(|&(kind, r, _)| kind == HardwareFault::WrongDrive && r == drive_at[p]);
                 let id = sii::Identity {
                     vendor_id: ec.vendor_id,
                     product_code: ec.product_code + u32::from(wrong),
                     revision: if ec.revision == 0 { 0x0160_0000 } else { ec.revision },
                     serial: 0x4000_0000 + p as u32,
                 };
-                let drive = Drive::new(id, ec, hw, ec.direction(cable_at[p]), config.clock.rate_hz);
-                let mut esc = Esc::new(p as u16, p + 1 == cables, &id, drive);
-                esc.set_chain_after((cables - 1 - p) as u16);
+                let drive = Drive::new(id, ec, hw, ec.direction(drive_at[p]), config.clock.rate_hz);
+                let mut esc = Esc::new(p as u16, p + 1 == drives, &id, drive);
+                esc.set_chain_after((drives - 1 - p) as u16);
                 esc
             })
             .collect();
         let mut daq = Daq::new(config, faults)?.with_digital_set_values();
         daq.inject_due(0);
         let fb = daq.sample(0, 0);
-        Ok(Self { escs, cable_at, daq, tick: 0, fb, frames: 0 })
+        Ok(Self { escs, drive_at, cables, daq, tick: 0, fb, frames: 0 })
     }
 
     /// Every drive's quartz `ppm` parts per million fast (negative: slow) against the
@@ -251,16 +254,20 @@ impl Bus {
     /// one: the drives run on): each drive's outputs through its state machine, the
     /// plant one period on, the inputs latched. The simulator's truth of the new tick.
     pub fn cycle(&mut self, now_ns: u64) -> SimTruth {
-        let cables = self.cable_at.len();
+        let cables = self.cables;
         let mut cmd = ActuatorCommand { tick: self.tick, cable_count: cables as u32, ..ActuatorCommand::zeroed() };
         for p in 0..self.escs.len() {
-            let r = self.cable_at[p];
+            let r = self.drive_at[p];
             let measured = self.measured(r);
             let esc = &mut self.escs[p];
             let in_op = esc.al_state() == esc::al::OP;
             let outputs = esc.outputs();
             esc.outputs_fresh = false;
             let demand = esc.drive.command(in_op.then_some(outputs.as_slice()), &measured);
+            if r == cables {
+                (cmd.stage_speed_m_s, cmd.stage_enable) = (demand.speed_m_s, u8::from(demand.torque_on));
+                continue;
+            }
             cmd.speed_m_s[r] = demand.speed_m_s;
             cmd.enable[r] = u8::from(demand.torque_on);
             if r == 0 {
@@ -272,28 +279,31 @@ impl Bus {
         for (kind, r) in self.daq.inject_due(self.tick) {
             tracing::warn!(tick = self.tick, cable = r + 1, "injected hardware fault: {kind:?}");
             if kind == HardwareFault::BusError {
-                let p = self.cable_at.iter().position(|&c| c == r).expect("every cable has a drive");
+                let p = self.drive_at.iter().position(|&c| c == r).expect("every cable has a drive");
                 self.escs[p].lose_sync();
             }
         }
         self.fb = self.daq.sample(self.tick, now_ns);
         let (truth, _) = self.daq.simulate(self.tick, now_ns);
         for p in 0..self.escs.len() {
-            let measured = self.measured(self.cable_at[p]);
+            let measured = self.measured(self.drive_at[p]);
             self.escs[p].latch_inputs(&measured);
         }
         truth
     }
 
+    /// What drive `r`'s sensors read: cable r's, or (r = cables) the stage's.
     fn measured(&self, r: usize) -> Measured {
         let ch = &self.daq.plant.channels[r];
         let speed = self.daq.plant.slider_speed(r);
+        let stage = r == self.cables;
         // The velocity actual value from the motor's encoder where one is fitted (the
         // DAQ's count difference, as an EPOS4 measures it); without one, the plant's own
-        // speed, which the master does not take (see `EthercatArm::feedback`).
-        let measured_speed = if self.fb.drive_speed_read == 1 { self.fb.drive_speed_m_s[r] } else { speed };
+        // speed, which the master does not take (see `EthercatArm::feedback`). The DAQ
+        // counts no motor encoder on the stage's drive: its own speed stands for it.
+        let measured_speed = if self.fb.drive_speed_read == 1 && !stage { self.fb.drive_speed_m_s[r] } else { speed };
         Measured {
-            counts: self.fb.encoder_counts[r],
+            counts: if stage { self.fb.stage_count } else { self.fb.encoder_counts[r] },
             speed_m_s: measured_speed,
             current_a: ch.monitored_current,
             stopped: speed.abs() < 1e-5,

@@ -64,9 +64,6 @@ pub fn run(
         Ok(c) => c,
         Err(e) => return bad_config(&e),
     };
-    if config.insertion.present {
-        return bad_config(&"insertion.present = true: the emulated EtherCAT bus has the cables' drives only; the insertion stage runs on the simulated DAQ");
-    }
     let mut bus = match Bus::new(&config, faults) {
         Ok(b) => b,
         Err(e) => return bad_config(&e),

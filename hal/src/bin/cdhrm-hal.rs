@@ -173,7 +173,7 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
             println!("{d}");
         }
     }
-    check_bus(&found, &config.ethercat, config.arm.cables())?;
+    check_bus(&found, &config.ethercat, config.arm.cables(), config.insertion.present)?;
     if let Command::Bench { seconds, free_running, .. } = *command {
         return bench(master, config, seconds, !free_running);
     }
@@ -181,7 +181,8 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         if matches!(command, Command::Run { .. }) {
             unreachable!("run is served by hardware_process");
         }
-        println!("the bus matches the config: {} drives, one per cable", found.len());
+        let stage = if config.insertion.present { " and the insertion stage's" } else { "" };
+        println!("the bus matches the config: {} drives, one per cable{stage}", found.len());
         return Ok(());
     };
     jog(master, config, cable, speed, seconds)

@@ -1,5 +1,6 @@
 //! The arm's drives on EtherCAT as a [`Hardware`]: cable r is the drive at bus position
-//! `ethercat.bus_positions[r]`; the servo's slider speed becomes the drive's target
+//! `ethercat.bus_positions[r]`, and an insertion stage's drive is the one after the
+//! cables' (drive 3N), as in the servo; the servo's slider speed becomes the drive's target
 //! velocity (CSV) or a target position integrated from it (CSP), in the drive's units
 //! and direction; its enable, the CiA 402 controlword that steps the drive towards
 //! operation enabled or back to switched on. Feedback: position actual (the slider's
@@ -24,7 +25,9 @@ pub struct EthercatArm {
     sm_watchdog: bool,
     armed: bool,
     cables: usize,
-    /// Bus position of each cable.
+    /// The insertion stage's drive is drive `cables`.
+    stage: bool,
+    /// Bus position of each drive.
     position_of: Vec<usize>,
     direction: Vec<f64>,
     units_per_m_s: f64,
@@ -77,23 +80,24 @@ impl PhaseHistogram {
 impl EthercatArm {
     pub fn new(master: Master, config: &Config, sm_watchdog: bool) -> Self {
         let (ec, hw) = (&config.ethercat, &config.hardware);
-        let cables = config.arm.cables();
+        let (cables, drives) = (config.arm.cables(), config.drives());
         Self {
             master,
             sm_watchdog,
             armed: false,
             cables,
-            position_of: (0..cables).map(|r| usize::from(ec.bus_position(r))).collect(),
-            direction: (0..cables).map(|r| ec.direction(r)).collect(),
+            stage: config.insertion.present,
+            position_of: (0..drives).map(|r| usize::from(ec.bus_position(r))).collect(),
+            direction: (0..drives).map(|r| ec.direction(r)).collect(),
             units_per_m_s: ec.velocity_units_per_m_s(hw),
             counts_per_m: ec.counts_per_m(hw),
             dt: config.clock.period_s(),
             watchdog: Watchdog::new(hw.watchdog_ticks),
-            outputs: vec![DriveOutputs::default(); cables],
-            inputs: vec![DriveInputs::default(); cables],
-            targets: vec![0.0; cables],
+            outputs: vec![DriveOutputs::default(); drives],
+            inputs: vec![DriveInputs::default(); drives],
+            targets: vec![0.0; drives],
             wkc_errors_in_a_row: 0,
-            reported_faults: vec![0; cables],
+            reported_faults: vec![0; drives],
             next_cycle_ns: None,
             phase: PhaseHistogram::new(config.clock.period_ns()),
             config: config.clone(),
@@ -129,6 +133,15 @@ impl EthercatArm {
         Ok(exchange)
     }
 
+    /// What drive `r` moves: "cable 3", or "the insertion stage".
+    fn drive_name(&self, r: usize) -> String {
+        if r == self.cables {
+            "the insertion stage".into()
+        } else {
+            format!("cable {}", r + 1)
+        }
+    }
+
     /// Which drives the short working counter is about, each with its cable.
     fn which_drives_left(&mut self) -> String {
         let left = self.master.drives_out_of_op();
@@ -138,15 +151,15 @@ impl EthercatArm {
         let named: Vec<String> = left
             .iter()
             .map(|d| {
-                let cable = self.position_of.iter().position(|&p| p == usize::from(d.position));
-                let cable = cable.map_or("no cable".into(), |r| format!("cable {}", r + 1));
+                let drive = self.position_of.iter().position(|&p| p == usize::from(d.position));
+                let cable = drive.map_or("no cable".into(), |r| self.drive_name(r));
                 format!("the drive at bus position {} ({cable}) in {}, AL status code {}", d.position, d.state, d.code)
             })
             .collect();
         named.join("; ")
     }
 
-    /// Outputs for one drive from the servo's cable command.
+    /// Outputs for drive `r` (a cable's, or the stage's) from the servo's command.
     fn drive_outputs(&mut self, r: usize, speed_m_s: f64, enable: bool, reset: bool) {
         let p = self.position_of[r];
         let state = DriveState::of(self.inputs[p].statusword);
@@ -184,20 +197,30 @@ impl EthercatArm {
             drive_speed_read: u8::from(self.config.hardware.motor_encoder_lines > 0),
             ..SensorFeedback::zeroed()
         };
-        for r in 0..self.cables {
+        for r in 0..self.position_of.len() {
             let p = self.position_of[r];
             let i = &self.inputs[p];
             let counts = (f64::from(i.position) * self.direction[r]) as i64;
-            fb.encoder_counts[r] = counts;
-            fb.displacement[r] = counts as f64 / self.counts_per_m;
             let state = DriveState::of(i.statusword);
-            fb.drive_enabled[r] = u8::from(state == DriveState::OperationEnabled && !self.watchdog.expired);
-            fb.motor_current[r] = f64::from(i.current_ma) * 1e-3 * self.direction[r];
-            fb.drive_speed_m_s[r] = f64::from(i.velocity) * self.direction[r] / self.units_per_m_s;
+            let enabled = u8::from(state == DriveState::OperationEnabled && !self.watchdog.expired);
+            let current_a = f64::from(i.current_ma) * 1e-3 * self.direction[r];
+            if r < self.cables {
+                fb.encoder_counts[r] = counts;
+                fb.displacement[r] = counts as f64 / self.counts_per_m;
+                fb.drive_enabled[r] = enabled;
+                fb.motor_current[r] = current_a;
+                fb.drive_speed_m_s[r] = f64::from(i.velocity) * self.direction[r] / self.units_per_m_s;
+            } else {
+                fb.stage = 1;
+                fb.stage_count = counts;
+                fb.stage_m = counts as f64 / self.counts_per_m;
+                fb.stage_enabled = enabled;
+                fb.stage_current_a = current_a;
+            }
             if i.error_code != 0 && i.error_code != self.reported_faults[p] {
                 warn!(
                     tick,
-                    cable = r + 1,
+                    drive = %self.drive_name(r),
                     position = p,
                     error_code = format_args!("{:#06x}", i.error_code),
                     ?state,
@@ -212,13 +235,8 @@ impl EthercatArm {
 
 impl Hardware for EthercatArm {
     fn configure(&mut self) -> Result<(), HalError> {
-        if self.config.insertion.present {
-            // Its drive would be one more on the bus, which neither this master nor the
-            // emulated bus maps yet: refused before anything moves.
-            return Err("insertion.present = true: the EtherCAT backend drives the cables only; the insertion stage runs on the simulated DAQ (--hal sim)".into());
-        }
         let found = self.master.scan()?;
-        check_bus(&found, &self.config.ethercat, self.cables)?;
+        check_bus(&found, &self.config.ethercat, self.cables, self.stage)?;
         info!(drives = found.len(), interface = self.master.interface(), "the bus matches the config");
         Ok(())
     }
@@ -294,8 +312,9 @@ impl Hardware for EthercatArm {
         }
         let expired = self.watchdog.expired;
         applied.latched = expired;
-        for r in 0..self.cables {
+        for r in 0..self.position_of.len() {
             let (speed, enable) = match command {
+                Some(c) if !expired && r == self.cables => (c.stage_speed_m_s, c.stage_enable != 0),
                 Some(c) if !expired => (c.speed_m_s[r], c.enable[r] != 0),
                 // No answer this tick: hold the last set values (the watchdog counts).
                 None if !expired => {

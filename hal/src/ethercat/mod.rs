@@ -56,8 +56,8 @@ pub enum EthercatError {
     Socket(String, std::io::Error),
     #[error("one EtherCAT master per process")]
     SecondMaster,
-    #[error("the bus has {found} drives, the arm {expected} cables: {what}")]
-    Count { expected: usize, found: usize, what: String },
+    #[error("the bus has {found} drives, the arm {arm}: {what}")]
+    Count { expected: usize, found: usize, arm: String, what: String },
     #[error("drive at bus position {position}: expected vendor {ev:#010x} product {ep:#010x}{er}, found vendor {fv:#010x} product {fp:#010x} revision {fr:#010x} ({name})")]
     Identity { position: u16, ev: u32, ep: u32, er: String, fv: u32, fp: u32, fr: u32, name: String },
     #[error("drive at bus position {position}: writing {what}: {source}")]
@@ -440,18 +440,25 @@ impl Master {
     }
 }
 
-/// The bus as found against the config: one drive per cable, each of the configured
-/// identity (revision 0 in the config: any). Refused before anything is enabled,
-/// naming the bus position and both identities.
-pub fn check_bus(found: &[FoundDrive], ec: &EthercatConfig, cables: usize) -> Result<(), EthercatError> {
-    if found.len() != cables {
-        let what = if found.len() < cables {
+/// The bus as found against the config: one drive per cable and, with `stage`, one
+/// more for the insertion stage, each of the configured identity (revision 0 in the
+/// config: any). Refused before anything is enabled, naming the bus position and both
+/// identities.
+pub fn check_bus(found: &[FoundDrive], ec: &EthercatConfig, cables: usize, stage: bool) -> Result<(), EthercatError> {
+    let drives = cables + usize::from(stage);
+    if found.len() != drives {
+        let what = if found.len() < drives {
             format!("missing from bus position {} on", found.len())
         } else {
-            let extra: Vec<String> = found[cables..].iter().map(|d| format!("{} ({})", d.position, d.name)).collect();
+            let extra: Vec<String> = found[drives..].iter().map(|d| format!("{} ({})", d.position, d.name)).collect();
             format!("extra at bus positions {}", extra.join(", "))
         };
-        return Err(EthercatError::Count { expected: cables, found: found.len(), what });
+        let arm = if stage {
+            format!("{cables} cables and an insertion stage ({drives} drives)")
+        } else {
+            format!("{cables} cables")
+        };
+        return Err(EthercatError::Count { expected: drives, found: found.len(), arm, what });
     }
     for d in found {
         let revision_ok = ec.revision == 0 || d.revision == ec.revision;
@@ -491,14 +498,18 @@ mod tests {
     fn a_bus_unlike_the_config_is_refused_naming_the_position_and_both_identities() {
         let ec = EthercatConfig::default();
         let good: Vec<FoundDrive> = (0..3).map(|p| drive(p, ec.product_code)).collect();
-        assert!(check_bus(&good, &ec, 3).is_ok());
-        let e = check_bus(&good[..2], &ec, 3).unwrap_err().to_string();
+        assert!(check_bus(&good, &ec, 3, false).is_ok());
+        let e = check_bus(&good[..2], &ec, 3, false).unwrap_err().to_string();
         assert!(e.contains("2 drives") && e.contains("3 cables") && e.contains("position 2"), "{e}");
-        let e = check_bus(&good, &ec, 2).unwrap_err().to_string();
+        let e = check_bus(&good, &ec, 2, false).unwrap_err().to_string();
         assert!(e.contains("extra at bus positions 2"), "{e}");
+        // An arm on a stage has its drive after the cables'.
+        assert!(check_bus(&good, &ec, 2, true).is_ok());
+        let e = check_bus(&good, &ec, 3, true).unwrap_err().to_string();
+        assert!(e.contains("3 cables and an insertion stage (4 drives)") && e.contains("position 3"), "{e}");
         let mut wrong = good.clone();
         wrong[1] = drive(1, 0x1234);
-        let e = check_bus(&wrong, &ec, 3).unwrap_err().to_string();
+        let e = check_bus(&wrong, &ec, 3, false).unwrap_err().to_string();
         assert!(e.contains("position 1") && e.contains("0x63500000") && e.contains("0x00001234"), "{e}");
     }
 
