@@ -215,6 +215,56 @@ fn a_bus_unlike_the_config_is_refused_before_anything_is_enabled() {
     let long = write_config(&dir, "long.toml", "[arm]\njoints = 6\n");
     let out = hal(&wire, Some(&long), &["scan"]);
     assert!(text(&out).contains("missing from bus position 15 on"), "{}", text(&out));
+    // The prototype on a stage has a 16th drive, the stage's, which this bus lacks.
+    let staged = write_config(&dir, "staged.toml", &on_a_stage());
+    let out = hal(&wire, Some(&staged), &["scan"]);
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{t}");
+    assert!(t.contains("the arm 15 cables and an insertion stage (16 drives)") && t.contains("position 15"), "{t}");
+    // And the stage's drive jogged on an arm that has none.
+    let out = hal(&wire, None, &["jog", "--stage", "--speed", "0.001"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("--stage: the config has no insertion stage"), "{}", text(&out));
+}
+
+/// The prototype on an insertion stage, its tip's path straight on 0.2 m.
+fn on_a_stage() -> String {
+    let end = Config::default().arm.straight_length() + 0.2;
+    format!("[insertion]\npresent = true\npath_m = [[{end}, 0.0, 0.0]]\n")
+}
+
+/// An arm on an insertion stage: the stage's drive is on the bus with the cables' (here
+/// first on the line and mounted reversed), and `jog --stage` moves it as `--cable`
+/// moves a cable's, the others holding.
+#[test]
+fn the_stages_drive_is_found_and_jogged_like_a_cables() {
+    let _turn = shared_turn();
+    let dir = scratch("ecat-stage");
+    let positions: Vec<String> = (1..=15).chain([0]).map(|p| p.to_string()).collect();
+    let directions: Vec<&str> = std::iter::repeat_n("1", 15).chain(["-1"]).collect();
+    let toml = format!(
+        "{}\n[ethercat]\nbus_positions = [{}]\ndirections = [{}]\n{TEST_WATCHDOG}",
+        on_a_stage(),
+        positions.join(", "),
+        directions.join(", ")
+    );
+    let config = write_config(&dir, "stage.toml", &toml);
+    let wire = EthercatWire::create("ecstg").expect("veth pair and namespace (root, iproute2)");
+    let _drives = drives(&wire, &dir, Some(&config), "stage");
+    let out = hal(&wire, Some(&config), &["scan"]);
+    let t = text(&out);
+    assert!(out.status.success() && t.contains("16 drives, one per cable and the insertion stage's"), "{t}");
+    for (what, args, position) in [("the insertion stage", ["--stage", ""], 0), ("cable 1", ["--cable", "1"], 1)] {
+        let mut jog = vec!["jog"];
+        jog.extend(args.iter().filter(|a| !a.is_empty()));
+        jog.extend(["--speed", "0.003", "--seconds", "0.4"]);
+        let out = hal(&wire, Some(&config), &jog);
+        let t = text(&out);
+        assert!(out.status.success(), "{t}");
+        assert!(t.contains(&format!("{what} (drive at bus position {position})")), "{t}");
+        let (asked, moved) = jogged(&out);
+        assert!((moved - asked).abs() < 0.05 * asked, "{what}: asked {asked} m, moved {moved} m: {t}");
+    }
 }
 
 /// A Python with pysoem: the machine's if it has it, else a virtual environment under

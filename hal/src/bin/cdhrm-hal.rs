@@ -2,9 +2,9 @@
 //! on them (in place of `cdhrm-hal-sim`: feedback out, the servo's commands in, at the
 //! clock's rate). For bring-up: `scan` lists every drive with its identity and state
 //! and checks the bus against the config (nothing is enabled); `jog` enables every
-//! drive, moves one cable at a set speed for a while (the others hold), and says how
-//! far its encoder says it went: the check of a cable's direction and counts per metre
-//! before a run.
+//! drive, moves one cable (or the insertion stage) at a set speed for a while (the
+//! others hold), and says how far its encoder says it went: the check of a drive's
+//! direction and counts per metre before a run.
 
 use cdhrm_hal::cia402::{next_controlword, DriveState};
 use cdhrm_hal::ethercat::arm::EthercatArm;
@@ -63,12 +63,15 @@ enum Command {
         #[arg(long)]
         free_running: bool,
     },
-    /// Move one cable at a speed for a while, the others holding.
+    /// Move one cable (or the insertion stage) at a speed for a while, the others holding.
     Jog {
         /// The cable, from 1 (the paper's r).
+        #[arg(long, required_unless_present = "stage", conflicts_with = "stage")]
+        cable: Option<usize>,
+        /// The insertion stage's drive instead of a cable's (`[insertion]`).
         #[arg(long)]
-        cable: usize,
-        /// Slider speed, m/s (positive pays the cable out).
+        stage: bool,
+        /// Slider speed, m/s (positive pays the cable out, or inserts the stage).
         #[arg(long, allow_hyphen_values = true)]
         speed: f64,
         #[arg(long, default_value_t = 0.5)]
@@ -101,10 +104,14 @@ fn main() -> ExitCode {
         eprintln!("cdhrm-hal: no interface: give --interface or set ethercat.interface in the config");
         return Exit::BadConfig.into();
     }
-    if let Command::Jog { cable, speed, seconds } = args.command {
+    if let Command::Jog { cable, stage, speed, seconds } = args.command {
         let cables = config.arm.cables();
-        if cable == 0 || cable > cables {
+        if let Some(cable) = cable.filter(|&c| c == 0 || c > cables) {
             eprintln!("cdhrm-hal: --cable = {cable}: the arm's cables are 1..={cables}");
+            return Exit::BadConfig.into();
+        }
+        if stage && !config.insertion.present {
+            eprintln!("cdhrm-hal: --stage: the config has no insertion stage (insertion.present = false)");
             return Exit::BadConfig.into();
         }
         let top = config.hardware.max_slider_speed_m_s();
@@ -177,7 +184,7 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
     if let Command::Bench { seconds, free_running, .. } = *command {
         return bench(master, config, seconds, !free_running);
     }
-    let Command::Jog { cable, speed, seconds } = *command else {
+    let Command::Jog { cable, speed, seconds, .. } = *command else {
         if matches!(command, Command::Run { .. }) {
             unreachable!("run is served by hardware_process");
         }
@@ -185,15 +192,17 @@ fn run(master: &mut Master, config: &Config, command: &Command) -> Result<(), Et
         println!("the bus matches the config: {} drives, one per cable{stage}", found.len());
         return Ok(());
     };
-    jog(master, config, cable, speed, seconds)
+    // The stage's drive is drive 3N, after the cables'.
+    let r = cable.map_or(config.arm.cables(), |c| c - 1);
+    jog(master, config, r, speed, seconds)
 }
 
-/// `jog`: every drive enabled (holding), one cable moved at `speed` for `seconds`, then
-/// every drive disabled; what it was asked and what it moved, printed.
-fn jog(master: &mut Master, config: &Config, cable: usize, speed: f64, seconds: f64) -> Result<(), EthercatError> {
+/// `jog`: every drive enabled (holding), drive `r` (cable r + 1, or the stage's at 3N)
+/// moved at `speed` for `seconds`, then every drive disabled; what it was asked and
+/// what it moved, printed.
+fn jog(master: &mut Master, config: &Config, r: usize, speed: f64, seconds: f64) -> Result<(), EthercatError> {
     let (ec, hw) = (&config.ethercat, &config.hardware);
     master.start(ec, config.clock.rate_hz, ec.current_limit_a(hw))?;
-    let r = cable - 1;
     let position = usize::from(ec.bus_position(r));
     let units_per_m_s = ec.velocity_units_per_m_s(hw);
     let counts_per_m = ec.counts_per_m(hw);
@@ -247,8 +256,9 @@ fn jog(master: &mut Master, config: &Config, cable: usize, speed: f64, seconds: 
     }
     master.exchange(&outputs)?;
     master.stop()?;
+    let what = if r == config.arm.cables() { "the insertion stage".to_string() } else { format!("cable {}", r + 1) };
     println!(
-        "cable {cable} (drive at bus position {position}): {:+.6} m asked ({speed} m/s for {seconds} s), {moved_m:+.6} m moved ({} counts), {wkc_errors} working-counter errors",
+        "{what} (drive at bus position {position}): {:+.6} m asked ({speed} m/s for {seconds} s), {moved_m:+.6} m moved ({} counts), {wkc_errors} working-counter errors",
         speed * seconds,
         end - start
     );
