@@ -106,12 +106,15 @@ impl Daq {
         }
         let arm = Arm::new(config);
         let stage = config.insertion.present;
-        // The stage's drive is one more channel, homed at its retracted end.
+        // The stage's drive is one more channel, at `plant.stage_start_m` (0: at its
+        // retracted end, as if homed).
         let channels = cables + usize::from(stage);
         let mut plant = Plant::new(&config.hardware, channels).with_encoder_zeros(&arm.encoder_zero_m);
         if stage {
             let margin = cdhrm_shared::insertion::END_STOP_MARGIN_M;
-            plant = plant.with_end_stops(cables, -margin, config.insertion.travel_m + margin);
+            plant = plant
+                .with_end_stops(cables, -margin, config.insertion.travel_m + margin)
+                .with_start(cables, config.plant.stage_start_m);
         }
         Ok(Self {
             cables,

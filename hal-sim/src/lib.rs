@@ -115,6 +115,14 @@ impl Plant {
         self
     }
 
+    /// Channel `channel`'s slider starts at `position`, m, where its incremental encoder,
+    /// powered up there, reads 0 (a stage that has not been homed).
+    pub fn with_start(mut self, channel: usize, position: f64) -> Self {
+        self.channels[channel].position = position;
+        self.encoder_zero_m[channel] = position;
+        self
+    }
+
     /// Channel `channel`'s slider stops dead at `lo` and `hi`, m (a stage's end stops).
     pub fn with_end_stops(mut self, channel: usize, lo: f64, hi: f64) -> Self {
         self.end_stops = Some((channel, lo, hi));

@@ -39,6 +39,19 @@ pub mod controlword {
     pub const DISABLE_VOLTAGE: u16 = 0x0000;
     pub const QUICK_STOP: u16 = 0x0002;
     pub const FAULT_RESET: u16 = 0x0080;
+    /// Enable operation with bit 4, homing operation start (in homing mode).
+    pub const HOMING_START: u16 = 0x001F;
+}
+
+/// Homing mode (0x6060 = 6): its methods on a limit switch without an index pulse, and
+/// the statusword's homing bits.
+pub mod homing {
+    pub const MODE: u8 = 6;
+    pub const ON_NEGATIVE_LIMIT: i8 = 17;
+    pub const ON_POSITIVE_LIMIT: i8 = 18;
+    pub const TARGET_REACHED: u16 = 1 << 10;
+    pub const ATTAINED: u16 = 1 << 12;
+    pub const ERROR: u16 = 1 << 13;
 }
 
 /// The controlword that moves a drive in `state` one step towards operation enabled

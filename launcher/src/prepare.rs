@@ -177,6 +177,12 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
         )));
     } else if args.scan {
         return Err(refuse("--scan: lists an EtherCAT bus; give --hal ethercat or --hal ethercat:IFACE".into()));
+    } else if config.plant.stage_start_m != 0.0 {
+        return Err(refuse(format!(
+            "plant.stage_start_m = {}: the simulated DAQ's stage cannot be homed (its ESCON in speed mode has no homing); \
+             a stage off its retracted end is homed by an EtherCAT drive (--hal ethercat)",
+            config.plant.stage_start_m
+        )));
     }
     for f in &args.hw_fault {
         let HwFault::Channel { fault, cable, .. } = *f else { continue };

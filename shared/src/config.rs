@@ -193,6 +193,11 @@ pub struct PlantConfig {
     /// (`[[plant.obstacle]]`, the scene's kinds): the planner plans past them, and the
     /// simulated body touching one is a contact fault.
     pub obstacle: Vec<Obstacle>,
+    /// Where an insertion stage's carriage truly is at power-up, m from its retracted
+    /// end. Its encoder is incremental and reads 0 wherever that is, so the stage must
+    /// be homed on its limit switch (at the retracted end) before a run: EtherCAT stage
+    /// drives are; the simulated DAQ's ESCON cannot, and refuses a start off 0.
+    pub stage_start_m: f64,
 }
 
 /// `[plant.as_built]`: `seed = 7` alone draws every deviation from the default
@@ -1052,6 +1057,20 @@ impl Config {
         self.scene.problems(self.body_radius_m(), &mut errors);
         let top_speed = self.hardware.max_slider_speed_m_s();
         self.insertion.problems(self.arm.straight_length(), top_speed, &mut errors);
+        let start = self.plant.stage_start_m;
+        if !(start.is_finite() && (0.0..=self.insertion.travel_m).contains(&start)) {
+            errors.push(FieldError::new(
+                "plant.stage_start_m",
+                start,
+                format!("must be within the stage's travel, 0..={} m (insertion.travel_m)", self.insertion.travel_m),
+            ));
+        } else if start != 0.0 && !self.insertion.present {
+            errors.push(FieldError::new(
+                "plant.stage_start_m",
+                start,
+                "needs an insertion stage (insertion.present = true)",
+            ));
+        }
         if let Some(c) = &self.calibration {
             c.problems(&self.arm, &mut errors);
         }
@@ -1309,6 +1328,22 @@ mod tests {
             Err(ConfigError::Invalid(p)) => p,
             other => panic!("expected Invalid, got {other:?}"),
         }
+    }
+
+    /// A stage's start off its travel, or without a stage, and a homing speed the drive
+    /// train cannot give, each named; so is an EtherCAT wiring that leaves out the
+    /// stage's drive.
+    #[test]
+    fn a_stages_start_homing_speed_and_drive_are_checked_by_name() {
+        let staged = "[insertion]\npresent = true\npath_m = [[1.0, 0.0, 0.0]]\nhoming_speed_m_s = 0.0\n";
+        let p = problems_of(&format!("{staged}\n[plant]\nstage_start_m = 0.7\n"));
+        assert!(p.iter().any(|e| e.field == "insertion.homing_speed_m_s" && e.value == "0"), "{p:?}");
+        assert!(p.iter().any(|e| e.field == "plant.stage_start_m" && e.problem.contains("0..=0.6")), "{p:?}");
+        let p = problems_of("[plant]\nstage_start_m = 0.1\n");
+        assert!(p.iter().any(|e| e.field == "plant.stage_start_m" && e.problem.contains("insertion.present")), "{p:?}");
+        let cables: Vec<String> = (0..15).map(|p| p.to_string()).collect();
+        let p = problems_of(&format!("{staged}\n[ethercat]\nbus_positions = [{}]\n", cables.join(", ")));
+        assert!(p.iter().any(|e| e.field == "ethercat.bus_positions" && e.problem.contains("16")), "{p:?}");
     }
 
     #[test]

@@ -29,6 +29,10 @@ pub struct InsertionConfig {
     pub path_m: Vec<[f64; 3]>,
     /// Radius the path's corners are rounded to, m.
     pub bend_radius_m: f64,
+    /// The speed an EtherCAT stage drive homes at, m/s: out to its limit switch at the
+    /// stage's retracted end at this speed, back off it at a hundredth of it (CiA 402
+    /// homing mode, before the run).
+    pub homing_speed_m_s: f64,
 }
 
 /// How far past either end of its travel the simulated stage meets a hard stop, m.
@@ -36,7 +40,14 @@ pub const END_STOP_MARGIN_M: f64 = 0.005;
 
 impl Default for InsertionConfig {
     fn default() -> Self {
-        Self { present: false, travel_m: 0.6, speed_m_s: 0.02, path_m: Vec::new(), bend_radius_m: 0.4 }
+        Self {
+            present: false,
+            travel_m: 0.6,
+            speed_m_s: 0.02,
+            path_m: Vec::new(),
+            bend_radius_m: 0.4,
+            homing_speed_m_s: 0.02,
+        }
     }
 }
 
@@ -47,12 +58,17 @@ impl InsertionConfig {
         if !(self.travel_m.is_finite() && self.travel_m > 0.0) {
             errors.push(FieldError::new(field("travel_m"), self.travel_m, "must be finite and > 0"));
         }
-        if !(self.speed_m_s.is_finite() && self.speed_m_s > 0.0 && self.speed_m_s <= 0.9 * max_speed_m_s) {
-            errors.push(FieldError::new(
-                field("speed_m_s"),
-                self.speed_m_s,
-                format!("must be > 0 and at most 90 % of the drive train's top speed, {:.4} m/s", 0.9 * max_speed_m_s),
-            ));
+        for (name, value) in [("speed_m_s", self.speed_m_s), ("homing_speed_m_s", self.homing_speed_m_s)] {
+            if !(value.is_finite() && value > 0.0 && value <= 0.9 * max_speed_m_s) {
+                errors.push(FieldError::new(
+                    field(name),
+                    value,
+                    format!(
+                        "must be > 0 and at most 90 % of the drive train's top speed, {:.4} m/s",
+                        0.9 * max_speed_m_s
+                    ),
+                ));
+            }
         }
         if !(self.bend_radius_m.is_finite() && self.bend_radius_m > 0.0) {
             errors.push(FieldError::new(field("bend_radius_m"), self.bend_radius_m, "must be finite and > 0"));

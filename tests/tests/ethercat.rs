@@ -424,6 +424,41 @@ fn over_ethercat_the_stage_is_one_more_drive_and_the_pipe_is_threaded_as_on_the_
     }
 }
 
+/// A stage powered up part-way out (its incremental encoder reads 0 wherever that is) is
+/// homed on its limit switch before the run, so the pipe is threaded from the stage's
+/// true retracted end: the true tip where the DAQ run's is to µm, where unhomed it would
+/// be 50 mm on. On the DAQ, whose ESCON cannot home, the same config is refused before
+/// anything starts.
+#[test]
+fn a_stage_powered_up_part_way_out_is_homed_before_the_pipe_is_threaded() {
+    let _turn = shared_turn();
+    let dir = scratch("ecat-homing");
+    let config = write_config(&dir, "config.toml", "[planner]\nsettle_s = 0.1\n\n[plant]\nstage_start_m = 0.05\n");
+    let config = config.to_str().unwrap();
+    let run = |id: &str, hal: &str| {
+        cdhrm_system_tests::launch(&dir, id, &["--lockstep", "--hal", hal, "--config", config, "--scenario", "pipe"])
+    };
+    let out = run("homed", "ethercat");
+    assert!(out.status.success(), "{}", text(&out));
+    let log = std::fs::read_to_string(dir.join("homed").join("hal-sim.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("homed on its limit switch")).unwrap_or_else(|| panic!("{log}"));
+    let out_m: f64 = line.rsplit("out_m=").next().unwrap().trim().parse().unwrap();
+    assert!((out_m - 0.05).abs() < 1e-4, "homed from {out_m} m out: {line}");
+    let s = cdhrm_system_tests::summary(&dir.join("homed"));
+    let f = |k: &str| s[k].as_f64().unwrap_or_else(|| panic!("{k}: {s}"));
+    assert!(f("ee_error_truth_rms_m") < 1e-5, "the true tip {} m from the task", f("ee_error_truth_rms_m"));
+    assert!(s["safe_stop"].is_null() && s["obstacle_clearance"]["metres"].as_f64().unwrap() > 0.01, "{s}");
+    assert!(s["follow"]["shape_deviation_max_percent"].as_f64().unwrap() < 0.1, "{}", s["follow"]);
+    let out = run("daq", "sim");
+    assert_eq!(out.status.code().and_then(cdhrm_shared::Exit::from_code), Some(cdhrm_shared::Exit::BadConfig));
+    assert!(
+        text(&out).contains("plant.stage_start_m = 0.05: the simulated DAQ's stage cannot be homed"),
+        "{}",
+        text(&out)
+    );
+    assert!(!dir.join("daq").join("log.bin").exists(), "a process was started");
+}
+
 /// Each feedback's drive speeds by tick, where the run read them.
 fn drive_speeds(run: &Path) -> std::collections::BTreeMap<u64, Vec<f64>> {
     let log = cdhrm_runlog::run::read_run(run).unwrap();

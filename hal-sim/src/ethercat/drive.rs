@@ -2,7 +2,8 @@
 //! the CiA 402 objects it is driven by), the PDO images it packs and unpacks, and its
 //! per-cycle behaviour in front of one channel of the plant: controlword through the
 //! state machine, target velocity (CSV) or position (CSP) to the speed loop's set
-//! value, encoder, velocity and current back.
+//! value, encoder, velocity and current back; and homing mode (0x6060 = 6) on a limit
+//! switch, for an insertion stage's drive.
 
 use super::cia402::{Machine, State};
 use super::coe::{abort, Dictionary, DownloadCheck};
@@ -23,6 +24,9 @@ pub mod error_code {
     pub const POWER_STAGE: u16 = 0x2320;
     /// Following error (CSP): the position left the following-error window.
     pub const FOLLOWING_ERROR: u16 = 0x8611;
+    /// Homing ran into the limit switch it was not searching (a switch wired to the
+    /// other input, or a method of the wrong direction).
+    pub const HOMING_ERROR: u16 = 0x8A80;
     /// The process data stopped (the sync-manager watchdog).
     pub const COMMUNICATION: u16 = 0x8130;
 }
@@ -51,6 +55,36 @@ pub struct Measured {
     pub stopped: bool,
     pub power_stage_fault: bool,
     pub at_current_limit: bool,
+    /// The limit switches on the drive's digital inputs (0x60FD bits 0 and 1), in the
+    /// drive's own direction: an insertion stage's at its retracted end.
+    pub negative_limit: bool,
+    pub positive_limit: bool,
+}
+
+/// Homing methods (0x6098) this drive runs: on the negative or the positive limit
+/// switch, without an index pulse (CiA 402 methods 17 and 18): out at the search speed
+/// (0x6099:01) until the switch, back at the zero speed (0x6099:02) until it releases;
+/// that edge is the home, where the position becomes the home offset (0x607C).
+pub const HOMING_ON_NEGATIVE_LIMIT: i8 = 17;
+pub const HOMING_ON_POSITIVE_LIMIT: i8 = 18;
+
+/// Statusword bits in homing mode.
+pub mod homing_status {
+    pub const TARGET_REACHED: u16 = 1 << 10;
+    pub const ATTAINED: u16 = 1 << 12;
+    pub const ERROR: u16 = 1 << 13;
+}
+
+/// Where a homing run is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Homing {
+    Idle,
+    /// Out towards the switch.
+    Search,
+    /// Back off it, slowly, until it releases.
+    Release,
+    Attained,
+    Failed,
 }
 
 /// A drive's mapping: (index, subindex, bytes) in order.
@@ -69,6 +103,11 @@ pub struct Drive {
     dt: f64,
     last_target_position: Option<i32>,
     over_current_s: f64,
+    homing: Homing,
+    /// Homing's start is controlword bit 4's rising edge.
+    homing_start_bit: bool,
+    /// Counts added to the encoder's since homing set the home.
+    position_offset: i64,
 }
 
 impl Drive {
@@ -114,6 +153,13 @@ impl Drive {
             d.add(*index, *sub, &vec![0; *bytes], RX_MAPPABLE.iter().any(|m| (m.0, m.1) == (*index, *sub)));
         }
         d.add(0x60FE, 0, &[1], false);
+        // Homing: method, speeds (search, zero; velocity units), acceleration, offset.
+        d.add(0x6098, 0, &[HOMING_ON_NEGATIVE_LIMIT as u8], true);
+        d.add(0x6099, 0, &[2], false);
+        d.add(0x6099, 1, &0u32.to_le_bytes(), true);
+        d.add(0x6099, 2, &0u32.to_le_bytes(), true);
+        d.add(0x609A, 0, &0u32.to_le_bytes(), true);
+        d.add(0x607C, 0, &0i32.to_le_bytes(), true);
         d.add(0x6065, 0, &2000u32.to_le_bytes(), true);
         d.add(0x6502, 0, &0x0000_0180u32.to_le_bytes(), false);
         // Velocity unit (0x60A9): rpm (0x00B44700) by default, 0xFDB44700 milli-rpm.
@@ -134,6 +180,9 @@ impl Drive {
             dt: 1.0 / rate_hz,
             last_target_position: None,
             over_current_s: 0.0,
+            homing: Homing::Idle,
+            homing_start_bit: false,
+            position_offset: 0,
         };
         drive.set_mode(ec.mode);
         drive
@@ -224,7 +273,18 @@ impl Drive {
         }
         self.machine.step(controlword, m.stopped);
         let state = self.machine.state;
+        let start_bit = controlword & 0x0010 != 0;
+        let homing_speed = if mode == 6 && state == State::OperationEnabled {
+            self.home(start_bit, m)
+        } else {
+            if self.homing != Homing::Attained {
+                self.homing = Homing::Idle;
+            }
+            0.0
+        };
+        self.homing_start_bit = start_bit;
         let speed_m_s = match state {
+            State::OperationEnabled if mode == 6 => self.direction * homing_speed,
             State::OperationEnabled if mode == 9 => {
                 self.direction * f64::from(self.dict.i32(0x60FF, 0)) / self.velocity_units_per_m_s()
             }
@@ -243,8 +303,44 @@ impl Drive {
         Demand { speed_m_s, torque_on: state.torque_on(), output_0: self.dict.u32(0x60FE, 1) & 0x0001_0000 != 0 }
     }
 
+    /// One cycle of homing (its start on bit 4's rising edge, its halt when bit 4
+    /// drops); the speed it asks, m/s in the drive's direction.
+    fn home(&mut self, start_bit: bool, m: &Measured) -> f64 {
+        let method = self.dict.i32(0x6098, 0) as i8;
+        let towards = if method == HOMING_ON_NEGATIVE_LIMIT { -1.0 } else { 1.0 };
+        let (on_switch, on_other) =
+            if towards < 0.0 { (m.negative_limit, m.positive_limit) } else { (m.positive_limit, m.negative_limit) };
+        if start_bit && !self.homing_start_bit {
+            self.homing = if on_switch { Homing::Release } else { Homing::Search };
+        }
+        if !start_bit && matches!(self.homing, Homing::Search | Homing::Release) {
+            self.homing = Homing::Idle;
+        }
+        if on_other && matches!(self.homing, Homing::Search | Homing::Release) {
+            self.homing = Homing::Failed;
+            self.machine.fault(error_code::HOMING_ERROR);
+        }
+        let speed = |sub: u8| f64::from(self.dict.u32(0x6099, sub)) / self.velocity_units_per_m_s();
+        match self.homing {
+            Homing::Search if on_switch => {
+                self.homing = Homing::Release;
+                0.0
+            }
+            Homing::Search => towards * speed(1),
+            Homing::Release if !on_switch => {
+                // The edge: the home, where the position reads the home offset.
+                let raw = (m.counts as f64 * self.direction) as i64;
+                self.position_offset = i64::from(self.dict.i32(0x607C, 0)) - raw;
+                self.homing = Homing::Attained;
+                0.0
+            }
+            Homing::Release => -towards * speed(2),
+            Homing::Idle | Homing::Attained | Homing::Failed => 0.0,
+        }
+    }
+
     fn position(&self, m: &Measured) -> i32 {
-        (m.counts as f64 * self.direction) as i32
+        ((m.counts as f64 * self.direction) as i64 + self.position_offset) as i32
     }
 
     /// The cycle's end: the channel as it is after it, latched into the inputs the next
@@ -254,7 +350,16 @@ impl Drive {
         let mode = self.dict.i32(0x6060, 0) as i8;
         let mode_display = if state == State::OperationEnabled { mode } else { 0 };
         self.dict.set(0x6061, 0, &[mode_display as u8]);
-        self.dict.set(0x6041, 0, &state.statusword().to_le_bytes());
+        let homing_bits = match self.homing {
+            _ if mode != 6 => 0,
+            Homing::Attained => homing_status::ATTAINED | homing_status::TARGET_REACHED,
+            Homing::Failed => homing_status::ERROR,
+            Homing::Idle => homing_status::TARGET_REACHED,
+            Homing::Search | Homing::Release => 0,
+        };
+        self.dict.set(0x6041, 0, &(state.statusword() | homing_bits).to_le_bytes());
+        let limits = u32::from(m.negative_limit) | u32::from(m.positive_limit) << 1;
+        self.dict.set(0x60FD, 0, &limits.to_le_bytes());
         self.dict.set(0x603F, 0, &self.machine.error_code.to_le_bytes());
         self.dict.set(0x6064, 0, &self.position(m).to_le_bytes());
         let velocity = (m.speed_m_s * self.direction * self.velocity_units_per_m_s()).round() as i32;
@@ -314,9 +419,78 @@ impl DownloadCheck for Checks {
         if index == 0x60A9 && !matches!(value, 0x00B4_4700 | 0xFDB4_4700 | 0xFEB4_4700 | 0xFFB4_4700) {
             return Err(abort::VALUE_RANGE);
         }
-        if index == 0x6060 && !matches!(value as u8, 8 | 9) {
+        if index == 0x6060 && !matches!(value as u8, 6 | 8 | 9) {
+            return Err(abort::VALUE_RANGE);
+        }
+        if index == 0x6098 && !matches!(value as u8 as i8, HOMING_ON_NEGATIVE_LIMIT | HOMING_ON_POSITIVE_LIMIT) {
             return Err(abort::VALUE_RANGE);
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cdhrm_shared::Config;
+
+    /// A drive of `direction` in homing mode by `method`, in front of a slider that
+    /// starts `start_m` out from a limit switch made behind 0 (on the drive's negative
+    /// input when +1, its positive when -1, as an insertion stage's): (whether it homed,
+    /// where the slider ended, m, the position it read there, counts, the error code).
+    fn home(direction: f64, method: i8, start_m: f64) -> (bool, f64, i32, u16) {
+        let c = Config::default();
+        let id = Identity { vendor_id: 0xFB, product_code: 1, revision: 1, serial: 1 };
+        let mut d = Drive::new(id, &c.ethercat, &c.hardware, direction, 1000.0);
+        d.start_process_data();
+        d.dict.set(0x6060, 0, &[6]);
+        d.dict.set(0x6098, 0, &[method as u8]);
+        let units = d.velocity_units_per_m_s();
+        d.dict.set(0x6099, 1, &((0.02 * units) as u32).to_le_bytes());
+        d.dict.set(0x6099, 2, &((0.002 * units) as u32).to_le_bytes());
+        let (mut x, dt, res) = (start_m, 1e-3, c.hardware.encoder_resolution_m);
+        let measured = |x: f64| Measured {
+            counts: ((x - start_m) / res).floor() as i64,
+            negative_limit: x < 0.0 && direction > 0.0,
+            positive_limit: x < 0.0 && direction < 0.0,
+            stopped: true,
+            ..Measured::default()
+        };
+        let mut inputs = [0u8; 6];
+        for k in 0..20_000 {
+            let cw: u16 = [0x06, 0x07, 0x0F].get(k).copied().unwrap_or(0x1F);
+            let mut out = [0u8; 6];
+            out[..2].copy_from_slice(&cw.to_le_bytes());
+            let demand = d.command(Some(&out), &measured(x));
+            if demand.torque_on {
+                x += demand.speed_m_s * dt;
+            }
+            d.latch(&measured(x), &mut inputs);
+            let status = d.dict.u32(0x6041, 0) as u16;
+            if k > 3 && status & homing_status::ATTAINED != 0 {
+                return (true, x, d.dict.i32(0x6064, 0), d.machine.error_code);
+            }
+            if d.machine.error_code != 0 {
+                break;
+            }
+        }
+        (false, x, d.dict.i32(0x6064, 0), d.machine.error_code)
+    }
+
+    #[test]
+    fn homing_finds_the_limit_switchs_edge_and_zeroes_the_position_there() {
+        for (direction, method) in [(1.0, HOMING_ON_NEGATIVE_LIMIT), (-1.0, HOMING_ON_POSITIVE_LIMIT)] {
+            for start in [0.05, 0.0, -0.001] {
+                let (homed, x, position, _) = home(direction, method, start);
+                assert!(homed, "direction {direction}, from {start} m");
+                // At the edge to within a cycle of the slow speed (2 µm), reading 0.
+                assert!((0.0..3e-6).contains(&x), "direction {direction}, from {start} m: ended at {x} m");
+                assert_eq!(position, 0, "direction {direction}, from {start} m");
+            }
+        }
+        // A method for the other switch, on this one: a homing error, not a run away
+        // from it (a real stage would have run on into its far end stop).
+        let (homed, _, _, code) = home(1.0, HOMING_ON_POSITIVE_LIMIT, -0.001);
+        assert!(!homed && code == error_code::HOMING_ERROR, "{code:#06x}");
     }
 }

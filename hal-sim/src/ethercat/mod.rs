@@ -41,6 +41,9 @@ pub struct Bus {
     /// The drive each bus position is: cable r, or the stage's at `cables`.
     drive_at: Vec<usize>,
     cables: usize,
+    /// The stage's drive's direction: its limit switch, at the stage's retracted end, is
+    /// the drive's negative one when +1, its positive one when -1.
+    stage_direction: f64,
     pub daq: Daq,
     tick: u64,
     fb: SensorFeedback,
@@ -76,7 +79,8 @@ impl Bus {
         let mut daq = Daq::new(config, faults)?.with_digital_set_values();
         daq.inject_due(0);
         let fb = daq.sample(0, 0);
-        Ok(Self { escs, drive_at, cables, daq, tick: 0, fb, frames: 0 })
+        let stage_direction = ec.direction(cables);
+        Ok(Self { escs, drive_at, cables, stage_direction, daq, tick: 0, fb, frames: 0 })
     }
 
     /// Every drive's quartz `ppm` parts per million fast (negative: slow) against the
@@ -302,7 +306,11 @@ impl Bus {
         // speed, which the master does not take (see `EthercatArm::feedback`). The DAQ
         // counts no motor encoder on the stage's drive: its own speed stands for it.
         let measured_speed = if self.fb.drive_speed_read == 1 && !stage { self.fb.drive_speed_m_s[r] } else { speed };
+        // The stage's limit switch is made while the carriage is behind its retracted end.
+        let limit = stage && self.daq.stage_m() < 0.0;
         Measured {
+            negative_limit: limit && self.stage_direction > 0.0,
+            positive_limit: limit && self.stage_direction < 0.0,
             counts: if stage { self.fb.stage_count } else { self.fb.encoder_counts[r] },
             speed_m_s: measured_speed,
             current_a: ch.monitored_current,

@@ -11,11 +11,14 @@
 
 use super::{check_bus, DriveInputs, DriveOutputs, EthercatError, Exchange, Master, GRIPPER_OUTPUT};
 use crate::boundary::{Applied, HalError, Hardware, Sample, Watchdog};
-use crate::cia402::{controlword, next_controlword, DriveState};
+use crate::cia402::{controlword, homing, next_controlword, DriveState};
 use cdhrm_shared::config::DriveMode;
 use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
+
+/// Homing backs off the stage's limit switch at this share of the speed it found it at.
+const ZERO_SEARCH_SHARE: f64 = 0.01;
 
 pub struct EthercatArm {
     master: Master,
@@ -184,6 +187,67 @@ impl EthercatArm {
         }
     }
 
+    /// The stage's drive homed on its limit switch at the stage's retracted end, the
+    /// cables' drives switched on and still meanwhile: CiA 402 homing mode (method 17 on
+    /// the negative limit, 18 on the positive where the drive is mounted reversed), out
+    /// at `insertion.homing_speed_m_s`, back off the switch at a hundredth of it (the
+    /// edge found to 0.2 µm a cycle at the defaults, under the LM10's count); its
+    /// position reads 0 at the switch's edge. Then back to the cyclic mode, switched on.
+    /// Refused, naming the drive, if it faults, reports a homing error, or has not homed
+    /// within the time to cross its whole travel.
+    fn home_stage(&mut self) -> Result<(), HalError> {
+        let (r, dt, paced) = (self.cables, self.dt, self.sm_watchdog);
+        let p = self.position_of[r];
+        let speed = self.config.insertion.homing_speed_m_s;
+        let method = if self.direction[r] > 0.0 { homing::ON_NEGATIVE_LIMIT } else { homing::ON_POSITIVE_LIMIT };
+        let units = |v: f64| (v * self.units_per_m_s).round() as u32;
+        let (search, zero) = (units(speed), units(ZERO_SEARCH_SHARE * speed));
+        let m = &mut self.master;
+        m.sdo_write_in_op(p, 0x6098, 0, method, "0x6098 (homing method)")?;
+        m.sdo_write_in_op(p, 0x6099, 1, search, "0x6099:01 (homing speed to the switch)")?;
+        m.sdo_write_in_op(p, 0x6099, 2, zero, "0x6099:02 (homing speed off the switch)")?;
+        m.sdo_write_in_op(p, 0x607C, 0, 0i32, "0x607C (home offset)")?;
+        m.sdo_write_in_op(p, 0x6060, 0, homing::MODE, "0x6060 (modes of operation: homing)")?;
+        let drive = format!("the insertion stage's drive (bus position {p})");
+        // Out over the whole travel and its end stop's margin, back off over that margin.
+        let margin = cdhrm_shared::insertion::END_STOP_MARGIN_M;
+        let out_and_back = (self.config.insertion.travel_m + margin) / speed + margin / (ZERO_SEARCH_SHARE * speed);
+        let cycles = ((out_and_back + 1.0) / dt).ceil() as u64;
+        let (start, mut before_home) = (self.inputs[p].position, self.inputs[p].position);
+        let mut running = false;
+        for _ in 0..cycles {
+            let (status, position) = (self.inputs[p].statusword, self.inputs[p].position);
+            let state = DriveState::of(status);
+            if state == DriveState::Fault || (running && status & homing::ERROR != 0) {
+                let code = self.inputs[p].error_code;
+                return Err(format!("homing {drive}: {state:?}, error code {code:#06x}").into());
+            }
+            let attained =
+                status & (homing::ATTAINED | homing::TARGET_REACHED) == homing::ATTAINED | homing::TARGET_REACHED;
+            if running && attained {
+                self.outputs[p].controlword = controlword::SWITCH_ON;
+                self.exchange()?;
+                let mode = if self.config.ethercat.mode == DriveMode::Csp { 8u8 } else { 9 };
+                self.master.sdo_write_in_op(p, 0x6060, 0, mode, "0x6060 (modes of operation)")?;
+                let out_m = f64::from(start - before_home) * self.direction[r] / self.counts_per_m;
+                info!(out_m, "{drive} homed on its limit switch at the stage's retracted end");
+                return Ok(());
+            }
+            // Homing has begun once the drive in operation says it is not attained.
+            running |= state == DriveState::OperationEnabled && status & homing::ATTAINED == 0;
+            before_home = position;
+            self.outputs[p].controlword = match state {
+                DriveState::OperationEnabled => controlword::HOMING_START,
+                other => next_controlword(other, true, false),
+            };
+            self.exchange()?;
+            if paced {
+                std::thread::sleep(Duration::from_secs_f64(dt));
+            }
+        }
+        Err(format!("homing {drive}: not homed within {:.1} s", cycles as f64 * dt).into())
+    }
+
     /// The last good inputs as the tick's sample.
     fn feedback(&mut self, tick: u64, sampled_ns: u64) -> SensorFeedback {
         let mut fb = SensorFeedback {
@@ -250,6 +314,9 @@ impl Hardware for EthercatArm {
         loop {
             self.exchange()?;
             if self.inputs.iter().all(|i| DriveState::of(i.statusword) == DriveState::SwitchedOn) {
+                if self.stage {
+                    self.home_stage()?;
+                }
                 for (p, t) in self.targets.iter_mut().enumerate() {
                     *t = f64::from(self.inputs[p].position);
                 }

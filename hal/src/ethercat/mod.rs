@@ -362,6 +362,24 @@ impl Master {
         Ok(exchange)
     }
 
+    /// One SDO download to the drive at bus position `position` with the bus in OP (the
+    /// mailbox runs beside the process data): an object the cycle does not map, as the
+    /// mode of operation or the homing parameters. `what` names the object in errors.
+    pub fn sdo_write_in_op<T: ethercrab::EtherCrabWireWrite>(
+        &mut self,
+        position: usize,
+        index: u16,
+        sub: u8,
+        value: T,
+        what: &str,
+    ) -> Result<(), EthercatError> {
+        let md = &*self.maindevice;
+        let group = self.op.as_ref().ok_or_else(|| EthercatError::State("SDO in OP before start".into()))?;
+        let fail = |source| EthercatError::Configure { position: position as u16, what: what.to_string(), source };
+        let sd = group.subdevice(md, position).map_err(fail)?;
+        self.io.block_on(sd.sdo_write(index, sub, value)).map_err(fail)
+    }
+
     /// The number of drives in OP.
     pub fn drives(&self) -> usize {
         self.outputs.len()
