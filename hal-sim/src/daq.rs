@@ -10,6 +10,7 @@ use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, SimTruth, MAX_ANGLES
 
 /// A fault to inject: what, on which cable (0-based), at which tick.
 pub use cdhrm_shared::faults::ScheduledFault;
+use cdhrm_shared::faults::STAGE_CHANNEL;
 
 /// What the arm's solve found worth saying this tick.
 #[derive(Debug, Clone, Default)]
@@ -87,13 +88,30 @@ pub struct Daq {
     pub contact: Option<Contact>,
 }
 
-/// A fault asked for on a cable the arm does not have.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error("--fault: cable {cable} is beyond the arm's {cables}")]
-pub struct NoSuchCable {
-    /// The paper's r, from 1.
-    pub cable: usize,
-    pub cables: usize,
+/// A fault asked for on a cable (or a stage) the arm does not have.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("--fault: {0}")]
+pub struct NoSuchCable(pub String);
+
+/// `faults` on the hardware's channels of `config`: a cable's as it is, the stage's
+/// ([`cdhrm_shared::faults::STAGE_CHANNEL`]) as the channel after the cables'. A cable
+/// the arm does not have, a stage it does not have, or a stage's cable break (it has
+/// none) is refused.
+pub fn channel_faults(config: &Config, faults: &[ScheduledFault]) -> Result<Vec<ScheduledFault>, NoSuchCable> {
+    let cables = config.arm.cables();
+    let stage = config.insertion.present;
+    faults
+        .iter()
+        .map(|&(kind, r, at)| match r {
+            STAGE_CHANNEL if !stage => Err(NoSuchCable("the stage: this arm has no insertion stage".into())),
+            STAGE_CHANNEL if kind == HardwareFault::CableBreak => {
+                Err(NoSuchCable("cable-break on the stage: the stage has no cable".into()))
+            }
+            STAGE_CHANNEL => Ok((kind, cables, at)),
+            r if r >= cables => Err(NoSuchCable(format!("cable {} is beyond the arm's {cables}", r + 1))),
+            r => Ok((kind, r, at)),
+        })
+        .collect()
 }
 
 impl Daq {
@@ -101,9 +119,7 @@ impl Daq {
     /// on a cable the arm does not have.
     pub fn new(config: &Config, faults: &[ScheduledFault]) -> Result<Self, NoSuchCable> {
         let cables = config.arm.cables();
-        if let Some((_, r, _)) = faults.iter().find(|(_, r, _)| *r >= cables) {
-            return Err(NoSuchCable { cable: r + 1, cables });
-        }
+        let faults = channel_faults(config, faults)?;
         let arm = Arm::new(config);
         let stage = config.insertion.present;
         // The stage's drive is one more channel, at `plant.stage_start_m` (0: at its
@@ -126,7 +142,7 @@ impl Daq {
             arm,
             watchdog: Watchdog::new(config.hardware.watchdog_ticks),
             broken: vec![false; cables],
-            pending_faults: faults.to_vec(),
+            pending_faults: faults,
             reported_unheld: Vec::new(),
             gripper_close: false,
             was_grasped: false,
@@ -163,11 +179,19 @@ impl Daq {
                 return true;
             }
             plant.inject(r, kind);
-            broken[r] |= kind == HardwareFault::CableBreak;
+            // (A stage's channel, after the cables', has no cable to break: refused.)
+            if kind == HardwareFault::CableBreak {
+                broken[r] = true;
+            }
             injected.push((kind, r));
             false
         });
         injected
+    }
+
+    /// The arm's cables (a stage's channel is the one after them).
+    pub fn cables(&self) -> usize {
+        self.cables
     }
 
     /// The insertion stage's true position, m (0 without one).
@@ -569,10 +593,16 @@ mod tests {
         assert!(fb.displacement[0] > 1e-4, "the others move on");
         assert!((fb.displacement[3] - at_stall).abs() <= 1e-6, "{} vs {at_stall}", fb.displacement[3]);
         assert!(fb.motor_current[3].abs() >= 0.99 * config.hardware.drive_current_limit_a);
-        assert_eq!(
-            Daq::new(&config, &[(HardwareFault::MotorStall, 15, 0)]).unwrap_err(),
-            NoSuchCable { cable: 16, cables: 15 }
-        );
+        let refused = |faults: &[ScheduledFault]| Daq::new(&config, faults).err().map(|e| e.to_string());
+        assert_eq!(refused(&[(HardwareFault::MotorStall, 15, 0)]).unwrap(), "--fault: cable 16 is beyond the arm's 15");
+        let stage_fault = (HardwareFault::DriveFault, STAGE_CHANNEL, 0);
+        assert!(refused(&[stage_fault]).unwrap().contains("no insertion stage"));
+        let mut staged = config.clone();
+        staged.insertion.present = true;
+        let on_the_stage = channel_faults(&staged, &[stage_fault, (HardwareFault::CableBreak, 2, 9)]).unwrap();
+        assert_eq!(on_the_stage, vec![(HardwareFault::DriveFault, 15, 0), (HardwareFault::CableBreak, 2, 9)]);
+        let no_cable = channel_faults(&staged, &[(HardwareFault::CableBreak, STAGE_CHANNEL, 0)]);
+        assert!(no_cable.unwrap_err().to_string().contains("the stage has no cable"));
     }
 
     #[test]

@@ -34,7 +34,8 @@ struct Args {
     /// Inject a hardware fault: KIND:CABLE@TICK, KIND one of encoder-stuck,
     /// encoder-jump, motor-stall, drive-fault, cable-break (and, with --ethercat,
     /// bus-error: the drive drops out of OP, and wrong-drive: its identity is not the
-    /// config's, at start-up); CABLE 1..=3N (the paper's r). Repeatable.
+    /// config's, at start-up); CABLE 1..=3N (the paper's r), or `stage` (an insertion
+    /// stage's drive). Repeatable.
     #[arg(long, value_parser = parse_fault)]
     fault: Vec<ScheduledFault>,
     /// Stall the DAQ's sample clock: TICK+MS, no samples for MS milliseconds from TICK

@@ -71,7 +71,8 @@ impl Hardware for SimHardware {
 
     fn sample(&mut self, tick: u64, sampled_ns: u64, fb: &mut SensorFeedback) -> Result<Sample, HalError> {
         for (kind, r) in self.daq.inject_due(tick) {
-            warn!(tick, cable = r + 1, "injected hardware fault: {kind:?}");
+            let on = cdhrm_shared::faults::channel_name(r, self.daq.cables());
+            warn!(tick, on, "injected hardware fault: {kind:?}");
         }
         if let Some(stall) = self.stall.as_ref().filter(|s| s.contains(&tick)) {
             if stall.start == tick {

@@ -68,7 +68,8 @@ pub struct LaunchArgs {
     #[arg(long, value_parser = parse_injection)]
     pub inject: Vec<Injection>,
     /// Inject a simulated hardware fault, passed to hal-sim: KIND:CABLE@TICK with KIND
-    /// encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break; or
+    /// encoder-stuck, encoder-jump, motor-stall, drive-fault or cable-break, and CABLE
+    /// from 1 or `stage` (an insertion stage's drive); or
     /// clock-stall@TICK+MS (the DAQ's sample clock stops for MS ms). Repeatable.
     #[arg(long, value_parser = parse_hw_fault)]
     pub hw_fault: Vec<HwFault>,

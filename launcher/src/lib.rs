@@ -114,6 +114,7 @@ fn run_settled(args: &LaunchArgs, prepared: &prepare::Prepared) -> Result<Exit, 
     let mut supervision = Supervision::new(&specs, ports, sup, args.inject.clone(), progress, part);
     supervision.ethercat_cable = drives.as_ref().map(|d| (d.wire.drives_ns.clone(), d.wire.drives_if.clone()));
     supervision.world_obstacles.clone_from(&prepared.world_obstacles);
+    supervision.cables = prepared.cables;
     let outcome = supervise(&mut supervision, args, reserve);
     // The emulated drives after the master has disabled them and let go of the bus.
     drop(drives);

@@ -4,6 +4,7 @@
 //! here has started nothing.
 
 use super::args::{Action, HwFault, LaunchArgs, PlannedTask};
+use cdhrm_shared::faults::HardwareFault;
 use cdhrm_shared::{Config, Exit, ProcessKind};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -28,6 +29,8 @@ pub struct Prepared {
     /// Every obstacle of the arm's world (`Config::world_obstacles`): a contact fault
     /// names one by its index here.
     pub world_obstacles: Vec<cdhrm_shared::scene::Obstacle>,
+    /// The arm's cables: a servo fault on channel `cables` is the insertion stage's.
+    pub cables: usize,
 }
 
 pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
@@ -66,6 +69,7 @@ pub fn prepare(args: &LaunchArgs, domain: &str) -> Result<Prepared, Exit> {
     }
     let mut prepared = Prepared {
         world_obstacles: config.world_obstacles(),
+        cables: config.arm.cables(),
         config_path,
         run_dir,
         bin_dir,
@@ -189,7 +193,14 @@ fn check_options(args: &LaunchArgs, config: &Config) -> Result<(), Exit> {
         if fault.needs_ethercat() && !args.hal.is_ethercat() {
             return Err(refuse(format!("--hw-fault = '{f}': a fault of the EtherCAT bus; it needs --hal ethercat")));
         }
-        if cable >= config.arm.cables() {
+        if cable == cdhrm_shared::faults::STAGE_CHANNEL {
+            if !config.insertion.present {
+                return Err(refuse(format!("--hw-fault = '{f}': this arm has no insertion stage (insertion.present)")));
+            }
+            if fault == HardwareFault::CableBreak {
+                return Err(refuse(format!("--hw-fault = '{f}': the insertion stage has no cable to break")));
+            }
+        } else if cable >= config.arm.cables() {
             return Err(refuse(format!(
                 "--hw-fault = '{f}': cable {} is beyond this arm's {} cables",
                 cable + 1,

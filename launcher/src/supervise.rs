@@ -74,6 +74,8 @@ pub struct Supervision<'a> {
     pub ethercat_cable: Option<(String, String)>,
     /// The arm's world (`Config::world_obstacles`), to name a contact's obstacle.
     pub world_obstacles: Vec<cdhrm_shared::scene::Obstacle>,
+    /// The arm's cables, to name a fault's channel (the stage's is the one after them).
+    pub cables: usize,
 }
 
 impl<'a> Supervision<'a> {
@@ -101,6 +103,7 @@ impl<'a> Supervision<'a> {
             part,
             ethercat_cable: None,
             world_obstacles: Vec::new(),
+            cables: 0,
         }
     }
 
@@ -242,7 +245,7 @@ impl<'a> Supervision<'a> {
                             return Break(self.log_lost(&why));
                         }
                         Some((f, Cable(cable))) if h.process == Servo => {
-                            let what = format!("{f} on cable {}", cable + 1);
+                            let what = format!("{f} on {}", cdhrm_shared::faults::channel_name(cable, self.cables));
                             error!("servo safe-stopped the arm: {what}; ending the run");
                             self.sup.event(h.tick, Servo.name(), EventKind::SafeStop, &what);
                             return Break(Exit::Faults);

@@ -220,6 +220,9 @@ pub struct FaultMonitor {
     /// The drive has read back enabled since we enabled it.
     seen_enabled: Vec<bool>,
     slack_ticks: Vec<u32>,
+    /// Channels from here on (an insertion stage's drive) carry no cable: every check
+    /// but the slack cable's.
+    cables: usize,
 }
 
 /// A commanded slider speed above this must show on the encoder, m/s.
@@ -279,30 +282,33 @@ pub struct Detected {
 
 impl FaultMonitor {
     pub fn new(config: &cdhrm_shared::Config) -> Self {
-        let (hw, cables) = (&config.hardware, config.arm.cables());
+        // Every drive: the cables', and an insertion stage's after them.
+        let (hw, cables, drives) = (&config.hardware, config.arm.cables(), config.drives());
         // Pulling in against half the least tension is the threshold (see
         // `HardwareConfig::pull_current_a`).
         Self {
+            cables,
             // Twice the top speed over a tick, plus two counts of quantisation.
             max_step_m: 2.0 * hw.max_slider_speed_m_s() * config.clock.period_s() + 2.0 * hw.encoder_resolution_m,
             current_limit_a: hw.drive_current_limit_a,
             slack_current_a: hw.pull_current_a(0.5 * config.mechanics.min_tension_n),
-            last: vec![None; cables],
-            recent: vec![std::collections::VecDeque::with_capacity(2 * INERTIA_WINDOW + 1); cables],
+            last: vec![None; drives],
+            recent: vec![std::collections::VecDeque::with_capacity(2 * INERTIA_WINDOW + 1); drives],
             inertia_a_per_m_s2: hw.motor_inertia_kgm2 / (hw.motor_torque_constant_nm_a * hw.m_per_motor_rad()),
             dt: config.clock.period_s(),
             last_tick: None,
-            still_ticks: vec![0; cables],
-            still_peak_current_a: vec![0.0; cables],
-            disabled_ticks: vec![0; cables],
-            seen_enabled: vec![false; cables],
-            slack_ticks: vec![0; cables],
+            still_ticks: vec![0; drives],
+            still_peak_current_a: vec![0.0; drives],
+            disabled_ticks: vec![0; drives],
+            seen_enabled: vec![false; drives],
+            slack_ticks: vec![0; drives],
         }
     }
 
-    /// Check one tick. `commanded` is last tick's speed command per cable (m/s),
-    /// `enabled` whether our previous commands enabled the drives. Nothing is checked
-    /// while the DAQ watchdog holds the drives off.
+    /// Check one tick. Each slice holds every channel, the cables' and then an
+    /// insertion stage's (its fault named as channel 3N); `commanded` is last tick's
+    /// speed command per channel (m/s), `enabled` whether our previous commands enabled
+    /// the drives. Nothing is checked while the DAQ watchdog holds the drives off.
     #[allow(clippy::too_many_arguments)] // one sample's fields, each a different check's input
     pub fn check(
         &mut self,
@@ -360,7 +366,8 @@ impl FaultMonitor {
             // Until the window is full the acceleration is unknown: no verdict yet.
             let load_a = (window.len() == 2 * INERTIA_WINDOW + 1)
                 .then(|| load_current_a(window, self.inertia_a_per_m_s2, self.dt));
-            if let (Some(load_a), true) = (load_a, measured[r] < last && commanded[r] < 0.0) {
+            let carries_a_cable = r < self.cables;
+            if let (Some(load_a), true) = (load_a, carries_a_cable && measured[r] < last && commanded[r] < 0.0) {
                 if load_a > -self.slack_current_a {
                     self.slack_ticks[r] += 1;
                     if self.slack_ticks[r] >= SLACK_PULL_TICKS {

@@ -42,6 +42,17 @@ impl Layout {
         m
     }
 
+    /// What each channel's drive reads back, enabled (1) or not, and its current, A.
+    fn drives(self, fb: &SensorFeedback) -> ([u8; MAX_CHANNELS], Channels) {
+        let (mut enabled, mut current) = ([0; MAX_CHANNELS], [0.0; MAX_CHANNELS]);
+        enabled[..self.cables].copy_from_slice(&fb.drive_enabled[..self.cables]);
+        current[..self.cables].copy_from_slice(&fb.motor_current[..self.cables]);
+        if self.stage {
+            (enabled[self.cables], current[self.cables]) = (fb.stage_enabled, fb.stage_current_a);
+        }
+        (enabled, current)
+    }
+
     /// A setpoint's positions and rates, channel by channel.
     fn reference(self, sp: &CableSetpoint) -> (Channels, Channels) {
         let (mut d, mut r) = ([0.0; MAX_CHANNELS], [0.0; MAX_CHANNELS]);
@@ -282,12 +293,14 @@ impl Servo {
         let mut detected = None;
         // Drives the stop chain holds off are not faulty: nothing is checked.
         if self.hardware_fault.is_none() && self.emergency_stop.is_none() {
+            // Every drive is watched, an insertion stage's too (its faults as channel 3N).
+            let (readback, current) = layout.drives(fb);
             detected = self.monitor.check(
                 tick,
-                &measured[..cables],
-                &fb.drive_enabled[..cables],
-                &fb.motor_current[..cables],
-                &self.last_command[..cables],
+                &measured[..channels],
+                &readback[..channels],
+                &current[..channels],
+                &self.last_command[..channels],
                 self.enabled_ticks >= 2,
                 fb.watchdog_expired != 0,
             );
@@ -537,7 +550,8 @@ mod tests {
         let step = config.servo.resume_speed_m_s * config.clock.period_s();
         let mut servo = Servo::new(&config, false);
         let staged = |tick: u64, stage_m: f64| CableSetpoint { stage: 1, stage_m, ..setpoint(tick, 0.0, 0.0) };
-        let at = |tick: u64, stage_m: f64| SensorFeedback { stage: 1, stage_m, ..feedback(tick, 0.0) };
+        let at =
+            |tick: u64, stage_m: f64| SensorFeedback { stage: 1, stage_m, stage_enabled: 1, ..feedback(tick, 0.0) };
         assert!(!servo.offer_setpoint(setpoint(0, 0.0, 0.0), 0), "no stage setpoint");
         assert!(!servo.offer_setpoint(staged(0, config.insertion.travel_m + 1e-3), 0), "beyond the travel");
         assert!(!servo.offer_setpoint(staged(0, -1e-3), 0), "behind the retracted end");
@@ -587,6 +601,36 @@ mod tests {
         fb.displacement[3] = f64::NAN;
         assert!(!fb.is_well_formed(CABLES));
         assert!(!feedback(0, 0.0).is_well_formed(6));
+    }
+
+    /// The stage's drive is watched as a cable's: when it reads back off while enabled it
+    /// is a drive fault on channel 3N (the insertion stage), its drive held off with
+    /// every cable held; and the stage drawing back with no load is no cable break.
+    #[test]
+    fn the_stages_drive_dropping_out_is_a_drive_fault_on_the_stage() {
+        let mut config = Config::default();
+        config.insertion.present = true;
+        let mut servo = Servo::new(&config, false);
+        let mut detected = None;
+        for tick in 0..200u64 {
+            // Out 10 mm, then back: the stage's slider pulls in with no cable on it.
+            let stage_m = 0.01 - (tick as f64 - 100.0).abs() * 1e-4;
+            let sp = CableSetpoint { stage: 1, stage_m, ..setpoint(tick, 0.0, 0.0) };
+            assert!(servo.offer_setpoint(sp, 0));
+            let dropped = tick >= 150;
+            let fb = SensorFeedback { stage: 1, stage_m, stage_enabled: u8::from(!dropped), ..feedback(tick, 0.0) };
+            let a = servo.step(&fb, 0);
+            if let Some(d) = a.detected {
+                detected = detected.or(Some((tick, d)));
+            }
+            if detected.is_some() {
+                assert_eq!((a.command.stage_enable, a.command.stage_speed_m_s), (0, 0.0), "tick {tick}");
+                assert!(a.command.enable[..CABLES].iter().all(|e| *e == 1), "the cables hold");
+            }
+        }
+        let (tick, d) = detected.expect("the stage's drive fault was detected");
+        assert_eq!((d.code, d.cable), (Fault::DriveFault, CABLES));
+        assert!((150..160).contains(&tick), "detected at tick {tick}");
     }
 
     /// A seized motor: commanded to move, its encoder never does and its current sits at

@@ -71,8 +71,32 @@ impl std::str::FromStr for HardwareFault {
     }
 }
 
-/// A fault on one cable from a tick on: (fault, cable 0-based, tick).
+/// A fault on one cable from a tick on: (fault, cable 0-based, tick); the cable
+/// [`STAGE_CHANNEL`] is an insertion stage's drive.
 pub type ScheduledFault = (HardwareFault, usize, u64);
+
+/// The channel `KIND:stage@TICK` names: an insertion stage's drive, which the hardware
+/// and the servo place after the cables' (their channel 3N).
+pub const STAGE_CHANNEL: usize = usize::MAX;
+
+/// A fault's channel as its option writes it: the cable from 1, or `stage`.
+pub fn channel_option(cable: usize) -> String {
+    if cable == STAGE_CHANNEL {
+        "stage".into()
+    } else {
+        (cable + 1).to_string()
+    }
+}
+
+/// Channel `r` of an arm of `cables` cables in words: "cable 4", or (r = cables) "the
+/// insertion stage".
+pub fn channel_name(r: usize, cables: usize) -> String {
+    if r == cables {
+        "the insertion stage".into()
+    } else {
+        format!("cable {}", r + 1)
+    }
+}
 
 /// An option that could not be read, naming it, its text and why.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -89,19 +113,25 @@ impl OptionError {
     }
 }
 
-/// `KIND:CABLE@TICK` of `option`, CABLE counted from 1 (the paper's r); the cable comes
-/// back 0-based.
+/// `KIND:CABLE@TICK` of `option`, CABLE counted from 1 (the paper's r) or `stage` (an
+/// insertion stage's drive); the cable comes back 0-based, the stage as
+/// [`STAGE_CHANNEL`].
 pub fn parse_fault_of(option: &'static str, text: &str) -> Result<ScheduledFault, OptionError> {
     let bad = |why: String| OptionError::new(option, text, why);
-    let (kind, rest) = text.split_once(':').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
-    let (cable, tick) = rest.split_once('@').ok_or_else(|| bad("expected KIND:CABLE@TICK".into()))?;
+    let expected = || bad("expected KIND:CABLE@TICK (CABLE from 1, or stage)".into());
+    let (kind, rest) = text.split_once(':').ok_or_else(expected)?;
+    let (cable, tick) = rest.split_once('@').ok_or_else(expected)?;
     let kind = kind.parse().map_err(|e: UnknownFault| bad(e.to_string()))?;
-    let cable: usize = cable.parse().map_err(|_| bad(format!("cable '{cable}' is not a number")))?;
-    if cable == 0 {
-        return Err(bad("cables count from 1".into()));
-    }
+    let cable = match cable {
+        "stage" => STAGE_CHANNEL,
+        _ => match cable.parse::<usize>() {
+            Ok(0) => return Err(bad("cables count from 1".into())),
+            Ok(r) => r - 1,
+            Err(_) => return Err(bad(format!("cable '{cable}' is not a number or 'stage'"))),
+        },
+    };
     let tick = tick.parse().map_err(|_| bad(format!("tick '{tick}' is not a number")))?;
-    Ok((kind, cable - 1, tick))
+    Ok((kind, cable, tick))
 }
 
 /// hal-sim's `--fault KIND:CABLE@TICK`.
@@ -151,7 +181,7 @@ impl HwFault {
 impl fmt::Display for HwFault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
-            HwFault::Channel { fault, cable, tick } => write!(f, "{}:{}@{tick}", fault.name(), cable + 1),
+            HwFault::Channel { fault, cable, tick } => write!(f, "{}:{}@{tick}", fault.name(), channel_option(cable)),
             HwFault::ClockStall { tick, ms } => write!(f, "clock-stall@{tick}+{ms}"),
         }
     }
@@ -244,6 +274,11 @@ mod tests {
         assert!(e.contains("--hw-fault = 'clock-stall@2000'") && e.contains("TICK+MS"), "{e}");
         assert!(parse_hw_fault("drive-fault:0@5").unwrap_err().to_string().contains("count from 1"));
         assert!(parse_fault("cable-break:x@5").unwrap_err().to_string().starts_with("--fault = 'cable-break:x@5'"));
+        // An insertion stage's drive is named `stage`, and passed on so.
+        let f = parse_hw_fault("drive-fault:stage@3000").unwrap();
+        assert_eq!(f, HwFault::Channel { fault: HardwareFault::DriveFault, cable: STAGE_CHANNEL, tick: 3000 });
+        assert_eq!(f.simulator_args(), ["--fault".to_string(), "drive-fault:stage@3000".into()]);
+        assert_eq!((channel_name(15, 15), channel_name(3, 15)), ("the insertion stage".into(), "cable 4".into()));
         for fault in HardwareFault::ALL {
             assert_eq!(fault.name().parse::<HardwareFault>(), Ok(fault));
         }

@@ -83,6 +83,40 @@ fn the_pipe_is_threaded_by_follow_the_leader() {
     assert!(s["max_cable_rmse_m"].as_f64().unwrap() < WORST_RMSE_M, "{}", s["max_cable_rmse_m"]);
 }
 
+/// The stage's drive faulting half-way into the pipe is a servo fault like a cable's:
+/// the arm safe-stopped, named "drive fault on the insertion stage", every drive held
+/// and the body left where it was in the bore, touching nothing. With the servo
+/// watching the cables' drives alone (as it did), the cables went on bending the body
+/// for a stage that had stopped, and link 5 touched the bore 4 s later (tick 18 992).
+#[test]
+fn the_stages_drive_faulting_in_the_pipe_safe_stops_the_arm_naming_the_stage() {
+    let dir = scratch("stage-fault");
+    let out = launch(&dir, "fault", &["--lockstep", "--scenario", "pipe", "--hw-fault", "drive-fault:stage@15000"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::Faults), "{err}");
+    let s = summary(&dir.join("fault"));
+    let stop = &s["safe_stop"];
+    assert_eq!(
+        (stop["process"].as_str(), stop["detail"].as_str()),
+        (Some("servo"), Some("drive fault on the insertion stage")),
+        "{s}"
+    );
+    let tick = stop["tick"].as_u64().unwrap();
+    assert!((15_000..15_020).contains(&tick), "stopped at tick {tick}");
+    let clearance = s["obstacle_clearance"]["metres"].as_f64().unwrap();
+    assert!(clearance > 0.01, "the body came within {clearance} m of the bore: {s}");
+    // And a stage the arm does not have, or a stage's cable, is refused before anything starts.
+    for (fault, why) in [("drive-fault:stage@100", "no insertion stage"), ("cable-break:stage@100", "no cable")] {
+        let extra: &[&str] = if why == "no cable" { &["--scenario", "pipe"] } else { &["--text", "Z"] };
+        let mut args = vec!["--lockstep", "--hw-fault", fault];
+        args.extend_from_slice(extra);
+        let out = launch(&dir, "refused", &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code().and_then(Exit::from_code), Some(Exit::BadConfig), "{fault}: {err}");
+        assert!(err.contains(why), "{fault}: {err}");
+    }
+}
+
 /// An obstacle (`[[scene.obstacle]]`) where the task takes the arm is refused before
 /// anything starts, naming the point, the body's part and the obstacle; one the base
 /// stands in is a bad config naming the field.

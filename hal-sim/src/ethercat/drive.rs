@@ -25,7 +25,8 @@ pub mod error_code {
     /// Following error (CSP): the position left the following-error window.
     pub const FOLLOWING_ERROR: u16 = 0x8611;
     /// Homing ran into the limit switch it was not searching (a switch wired to the
-    /// other input, or a method of the wrong direction).
+    /// other input, or a method of the wrong direction). The emulation's own code, in
+    /// CiA 402's 0x8A00 group (positioning controller): a real EPOS4's may differ.
     pub const HOMING_ERROR: u16 = 0x8A80;
     /// The process data stopped (the sync-manager watchdog).
     pub const COMMUNICATION: u16 = 0x8130;

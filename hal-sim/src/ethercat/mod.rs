@@ -16,7 +16,7 @@ pub mod esc;
 pub mod process;
 pub mod sii;
 
-use crate::daq::{Daq, NoSuchCable, ScheduledFault};
+use crate::daq::{channel_faults, Daq, NoSuchCable, ScheduledFault};
 use crate::HardwareFault;
 use cdhrm_shared::{ActuatorCommand, Config, SensorFeedback, SimTruth};
 use drive::{Drive, Measured};
@@ -57,6 +57,7 @@ impl Bus {
     pub fn new(config: &Config, faults: &[ScheduledFault]) -> Result<Self, NoSuchCable> {
         let (ec, hw) = (&config.ethercat, &config.hardware);
         let (cables, drives) = (config.arm.cables(), config.drives());
+        let faults = &channel_faults(config, faults)?;
         let mut drive_at = vec![0; drives];
         for r in 0..drives {
             drive_at[usize::from(ec.bus_position(r))] = r;
@@ -281,7 +282,8 @@ impl Bus {
         self.daq.apply(Some((cmd, now_ns)), now_ns, true, false);
         self.tick += 1;
         for (kind, r) in self.daq.inject_due(self.tick) {
-            tracing::warn!(tick = self.tick, cable = r + 1, "injected hardware fault: {kind:?}");
+            let on = cdhrm_shared::faults::channel_name(r, self.cables);
+            tracing::warn!(tick = self.tick, on, "injected hardware fault: {kind:?}");
             if kind == HardwareFault::BusError {
                 let p = self.drive_at.iter().position(|&c| c == r).expect("every cable has a drive");
                 self.escs[p].lose_sync();

@@ -520,7 +520,8 @@ impl<S: Sink> View<S> {
         let state_name = cdhrm_shared::ProcessState::try_from(state).map_or("?".to_string(), |s| format!("{s:?}"));
         let (level, text) = match Fault::from_code(fault).map(|f| (f, f.detail_of(detail))) {
             Some((f, FaultDetail::Cable(cable))) => {
-                (4, format!("{name}: {state_name}, fault {f} on cable {}", cable + 1))
+                let on = cdhrm_shared::faults::channel_name(cable, self.config.arm.cables());
+                (4, format!("{name}: {state_name}, fault {f} on {on}"))
             }
             Some((f, FaultDetail::OsError(errno))) => {
                 (4, format!("{name}: {state_name}, fault {f}: {}", std::io::Error::from_raw_os_error(errno)))
