@@ -256,7 +256,7 @@ fn jog(master: &mut Master, config: &Config, r: usize, speed: f64, seconds: f64)
     }
     master.exchange(&outputs)?;
     master.stop()?;
-    let what = if r == config.arm.cables() { "the insertion stage".to_string() } else { format!("cable {}", r + 1) };
+    let what = cdhrm_shared::faults::channel_name(r, config.arm.cables());
     println!(
         "{what} (drive at bus position {position}): {:+.6} m asked ({speed} m/s for {seconds} s), {moved_m:+.6} m moved ({} counts), {wkc_errors} working-counter errors",
         speed * seconds,

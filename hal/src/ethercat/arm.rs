@@ -138,11 +138,7 @@ impl EthercatArm {
 
     /// What drive `r` moves: "cable 3", or "the insertion stage".
     fn drive_name(&self, r: usize) -> String {
-        if r == self.cables {
-            "the insertion stage".into()
-        } else {
-            format!("cable {}", r + 1)
-        }
+        cdhrm_shared::faults::channel_name(r, self.cables)
     }
 
     /// Which drives the short working counter is about, each with its cable.
